@@ -1,0 +1,79 @@
+"""The ``refcart`` command: a thin dispatcher over the subcommands of each package.
+
+Each subcommand lives in the package that owns it and is imported only when it is
+invoked, so ``refcart simulate`` never loads Zenoh and ``refcart goal`` never loads OMPL.
+A module named in :data:`COMMANDS` exposes ``register(subparsers)``, which adds its
+sub-parser(s) with ``set_defaults(func=handler)``; ``handler(args) -> int`` returns the
+exit code.  Any error that escapes a handler is printed as one line (no traceback
+unless ``REFCART_DEBUG=1``) and the exit code is 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+# command name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("tracker.cli", "integrate a closed-loop scenario offline (RK4) to CSV/PNG"),
+    "figures": ("tracker.cli", "reproduce the paper's Figs 3-7"),
+    "plan": ("planner.cli", "plan a Reeds-Shepp path and time it with Ruckig"),
+    "tracker": ("tracker.process_cli", "run the fixed-rate tracker over Zenoh"),
+    "send": ("tracker.process_cli", "send a planned trajectory (or cancel) to a tracker over Zenoh"),
+    "sim": ("clients.sim_cli", "run simulated carts over Zenoh"),
+    "serve": ("service.cli", "run the REST service (uvicorn)"),
+    "up": ("service.cli", "start the whole system on this machine"),
+    "goal": ("clients.cli", "send a goal to a robot"),
+    "goals": ("clients.cli", "list goals"),
+    "robots": ("clients.cli", "list robots"),
+    "cancel": ("clients.cli", "cancel a goal"),
+    "watch": ("clients.cli", "watch a robot's live tracking error and speeds"),
+}
+
+
+def _top_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="refcart",
+        description="refcart: trajectory service for wheeled carts.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="commands:\n" + "\n".join(f"  {name:<10} {hlp}" for name, (_, hlp) in COMMANDS.items()),
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``refcart`` command line and return its exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    top = _top_parser()
+    if not argv or argv[0] in ("-h", "--help"):
+        top.print_help()
+        return 0 if argv else 2
+    name = argv[0]
+    if name not in COMMANDS:
+        print(f"refcart: error: unknown command {name!r} (see refcart --help)", file=sys.stderr)
+        return 2
+    module_name, _ = COMMANDS[name]
+    parser = argparse.ArgumentParser(prog="refcart")
+    sub = parser.add_subparsers(dest="command", required=True)
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:  # a missing optional part, never a traceback
+        print(f"refcart {name}: error: cannot load {module_name}: {exc}", file=sys.stderr)
+        return 1
+    module.register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except Exception as exc:  # noqa: BLE001 - the one place errors become a message
+        if os.environ.get("REFCART_DEBUG"):
+            raise
+        print(f"refcart {name}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
