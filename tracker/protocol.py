@@ -1,0 +1,658 @@
+"""Wire protocol of refcart over Zenoh: key expressions, payloads and per-key QoS.
+
+Pure JSON (standard library only; ``jsonschema`` is imported lazily by :func:`validate_schema`),
+so the service, the clients and the tracker share one definition without importing Zenoh.
+See ``docs/protocol.md`` for the full description and ``tracker/schemas/`` for the JSON Schemas
+and the example payloads used as test vectors.
+
+Every payload is a small frozen dataclass with ``to_dict()`` / ``from_dict()`` and
+``encode()`` (UTF-8 JSON bytes) / ``decode(bytes)``.  Decoding validates every field and raises
+:class:`ProtocolError` naming the offending field; encoding refuses NaN and Inf
+(``allow_nan=False``), so a non-finite number can never leave a process through this module.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+import re
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "DEFAULT_PREFIX",
+    "DEFAULT_TOLERANCE",
+    "DEFAULT_POINT_D",
+    "DEFAULT_PARK",
+    "RESERVED_ROBOT_IDS",
+    "ProtocolError",
+    "Mode",
+    "GoalState",
+    "Reason",
+    "QoS",
+    "QOS",
+    "Keys",
+    "Pose",
+    "Cmd",
+    "Reference",
+    "Cancel",
+    "Telemetry",
+    "Status",
+    "TrackerStats",
+    "decode_reference_message",
+    "validate_robot_id",
+    "validate_prefix",
+    "load_schema",
+    "validate_schema",
+    "SCHEMA_DIR",
+    "EXAMPLES_DIR",
+]
+
+DEFAULT_PREFIX = "refcart"
+DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
+DEFAULT_POINT_D = 0.2  # [m] controlled point N = M + d*i_M for point (eq14) goals when "d" is null
+DEFAULT_TRACKING_D = 0.0  # [m] controlled point for tracking laws when "d" is null (eq28 assumes d = 0)
+DEFAULT_PARK = {"amplitude": 0.5, "period": 8.0, "shrink": 0.9}  # [m], [s], [-] per period
+RESERVED_ROBOT_IDS = frozenset({"alive", "tracker"})
+
+SCHEMA_DIR = Path(__file__).with_name("schemas")
+EXAMPLES_DIR = SCHEMA_DIR / "examples"
+
+_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+_PREFIX_SEG_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
+
+
+class ProtocolError(ValueError):
+    """A payload or key that does not follow the protocol.
+
+    Attributes
+    ----------
+    field : str
+        Dotted path of the offending field (``""`` for the whole message).
+    """
+
+    def __init__(self, field: str, message: str):
+        self.field = field
+        super().__init__(f"{field}: {message}" if field else message)
+
+
+class Mode(enum.StrEnum):
+    """Goal mode of a reference message."""
+
+    PATH = "path"
+    PARK = "park"
+    POINT = "point"
+
+
+class GoalState(enum.StrEnum):
+    """Goal states.  ``IDLE`` appears only in telemetry (no goal)."""
+
+    IDLE = "idle"
+    ACCEPTED = "accepted"
+    EXECUTING = "executing"
+    PARKING = "parking"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELED = "canceled"
+    PREEMPTED = "preempted"
+
+
+TERMINAL_STATES = frozenset({GoalState.SUCCEEDED, GoalState.FAILED, GoalState.CANCELED, GoalState.PREEMPTED})
+
+
+class Reason(enum.StrEnum):
+    """Reason codes carried by ``status`` messages (``failed`` and others)."""
+
+    POSE_STALE = "POSE_STALE"  # no pose newer than the pose timeout
+    NO_PROGRESS = "NO_PROGRESS"  # the error to the goal did not shrink for too long
+    INVALID_REFERENCE = "INVALID_REFERENCE"  # reference rejected (bad trajectory, law, gains)
+    NUMERIC_ERROR = "NUMERIC_ERROR"  # a non-finite command was computed (zeroed, never published)
+    NO_POSE = "NO_POSE"  # goal received for a robot that never published a pose
+    PREEMPTED = "PREEMPTED"  # replaced by a newer goal (detail names it)
+    CANCELED = "CANCELED"  # cancel message received
+    TRACKER_SHUTDOWN = "TRACKER_SHUTDOWN"  # the tracker process stopped while the goal was active
+
+
+# --------------------------------------------------------------------------------------------- QoS
+
+
+@dataclass(frozen=True)
+class QoS:
+    """Zenoh publication options for one key, as plain strings (mapped to zenoh enums in ``zconf``).
+
+    reliability : ``"reliable"`` or ``"best_effort"``
+    congestion_control : ``"block"`` (never dropped; the publisher waits) or ``"drop"`` (newest wins)
+    priority : zenoh priority name (``"real_time"`` ... ``"background"``)
+    express : send without batching (lower latency)
+    """
+
+    reliability: str
+    congestion_control: str
+    priority: str
+    express: bool
+
+
+# Per-key choices (see docs/protocol.md, "QoS"):
+QOS: dict[str, QoS] = {
+    # Poses and commands are streams where only the newest value matters: never block the
+    # publisher's loop, send each sample at once; commands get the highest priority.
+    "pose": QoS("best_effort", "drop", "interactive_high", True),
+    "cmd": QoS("best_effort", "drop", "real_time", True),
+    # References and status transitions must not be lost: reliable, and block rather than drop.
+    "reference": QoS("reliable", "block", "interactive_low", True),
+    "status": QoS("reliable", "block", "interactive_low", True),
+    # Periodic monitoring streams: a lost sample is replaced by the next one.
+    "telemetry": QoS("best_effort", "drop", "data", False),
+    "stats": QoS("best_effort", "drop", "data_low", False),
+}
+
+
+# ------------------------------------------------------------------------------------------ keys
+
+
+def validate_prefix(prefix: str) -> str:
+    """Return ``prefix`` (without surrounding ``/``) or raise :class:`ProtocolError`."""
+    p = str(prefix).strip("/")
+    if not p:
+        raise ProtocolError("prefix", "must not be empty")
+    for seg in p.split("/"):
+        if not _PREFIX_SEG_RE.match(seg):
+            raise ProtocolError("prefix", f"segment {seg!r} must match [A-Za-z0-9_.-]+ (no wildcards)")
+    return p
+
+
+def validate_robot_id(robot: str, field: str = "robot") -> str:
+    """Return ``robot`` or raise :class:`ProtocolError` (1-64 chars of ``[A-Za-z0-9_.-]``)."""
+    if not isinstance(robot, str) or not _ID_RE.match(robot):
+        raise ProtocolError(field, f"{robot!r} is not a valid id (1-64 characters of A-Z a-z 0-9 _ . -)")
+    if robot in RESERVED_ROBOT_IDS:
+        raise ProtocolError(field, f"{robot!r} is reserved")
+    return robot
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key-expression builder under a prefix (default ``refcart``)."""
+
+    prefix: str = DEFAULT_PREFIX
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "prefix", validate_prefix(self.prefix))
+
+    def _robot_key(self, robot: str, leaf: str) -> str:
+        return f"{self.prefix}/{validate_robot_id(robot)}/{leaf}"
+
+    def pose(self, robot: str) -> str:
+        """``P/<robot>/pose``"""
+        return self._robot_key(robot, "pose")
+
+    def cmd(self, robot: str) -> str:
+        """``P/<robot>/cmd``"""
+        return self._robot_key(robot, "cmd")
+
+    def reference(self, robot: str) -> str:
+        """``P/<robot>/reference``"""
+        return self._robot_key(robot, "reference")
+
+    def telemetry(self, robot: str) -> str:
+        """``P/<robot>/telemetry``"""
+        return self._robot_key(robot, "telemetry")
+
+    def status(self, robot: str) -> str:
+        """``P/<robot>/status``"""
+        return self._robot_key(robot, "status")
+
+    def alive_robot(self, robot: str) -> str:
+        """Liveliness token ``P/alive/robot/<robot>``"""
+        return f"{self.prefix}/alive/robot/{validate_robot_id(robot)}"
+
+    def alive_tracker(self, tracker_id: str) -> str:
+        """Liveliness token ``P/alive/tracker/<id>``"""
+        return f"{self.prefix}/alive/tracker/{validate_robot_id(tracker_id, 'tracker')}"
+
+    def stats(self, tracker_id: str) -> str:
+        """Tracker loop statistics ``P/tracker/<id>/stats``"""
+        return f"{self.prefix}/tracker/{validate_robot_id(tracker_id, 'tracker')}/stats"
+
+    # wildcards (for subscribers)
+    def all(self, leaf: str) -> str:
+        """``P/*/<leaf>`` for leaf in pose, cmd, reference, telemetry, status."""
+        return f"{self.prefix}/*/{leaf}"
+
+    def all_alive_robots(self) -> str:
+        return f"{self.prefix}/alive/robot/*"
+
+    def all_alive_trackers(self) -> str:
+        return f"{self.prefix}/alive/tracker/*"
+
+    def all_stats(self) -> str:
+        return f"{self.prefix}/tracker/*/stats"
+
+    def parse(self, key: str) -> tuple[str, str]:
+        """Split ``P/<robot>/<leaf>`` into ``(robot, leaf)``; raise :class:`ProtocolError` otherwise."""
+        key = str(key)
+        head = self.prefix + "/"
+        if not key.startswith(head):
+            raise ProtocolError("key", f"{key!r} is not under prefix {self.prefix!r}")
+        parts = key[len(head):].split("/")
+        if len(parts) != 2:
+            raise ProtocolError("key", f"{key!r} is not of the form {self.prefix}/<robot>/<leaf>")
+        return parts[0], parts[1]
+
+    def robot_of(self, key: str) -> str:
+        """Robot id of a ``P/<robot>/<leaf>`` key."""
+        return self.parse(key)[0]
+
+    def last_segment(self, key: str) -> str:
+        """Last segment of any key (e.g. the id of a liveliness token)."""
+        return str(key).rsplit("/", 1)[-1]
+
+
+# ----------------------------------------------------------------------------------- validation
+
+
+def _obj(d: Any, what: str) -> dict:
+    if not isinstance(d, dict):
+        raise ProtocolError("", f"{what} must be a JSON object, got {type(d).__name__}")
+    return d
+
+
+def _num(d: dict, key: str, *, prefix: str = "", required: bool = True, default: float | None = None,
+         minimum: float | None = None, exclusive_min: bool = False) -> float | None:
+    name = prefix + key
+    if key not in d or d[key] is None:
+        if required and default is None:
+            raise ProtocolError(name, "is required" if key not in d else "must be a number, got null")
+        return default
+    val = d[key]
+    if isinstance(val, bool) or not isinstance(val, int | float):
+        raise ProtocolError(name, f"must be a number, got {type(val).__name__}")
+    val = float(val)
+    if not math.isfinite(val):
+        raise ProtocolError(name, "must be finite")
+    if minimum is not None and (val < minimum or (exclusive_min and val == minimum)):
+        raise ProtocolError(name, f"must be {'>' if exclusive_min else '>='} {minimum}, got {val}")
+    return val
+
+
+def _str(d: dict, key: str, *, required: bool = True, nullable: bool = False,
+         choices: frozenset[str] | None = None) -> str | None:
+    if key not in d:
+        if required:
+            raise ProtocolError(key, "is required")
+        return None
+    val = d[key]
+    if val is None:
+        if nullable:
+            return None
+        raise ProtocolError(key, "must be a string, got null")
+    if not isinstance(val, str) or not val:
+        raise ProtocolError(key, "must be a non-empty string")
+    if choices is not None and val not in choices:
+        raise ProtocolError(key, f"must be one of {sorted(choices)}, got {val!r}")
+    return val
+
+
+def _vec(d: dict, key: str, n: int, *, nullable: bool = False, required: bool = True,
+         positive: bool = False) -> tuple[float, ...] | None:
+    if key not in d or d[key] is None:
+        if key in d and nullable:
+            return None
+        if not required:
+            return None
+        raise ProtocolError(key, "is required" if key not in d else "must not be null")
+    val = d[key]
+    if not isinstance(val, list | tuple) or len(val) != n:
+        raise ProtocolError(key, f"must be an array of {n} numbers")
+    out = []
+    for i, v in enumerate(val):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ProtocolError(f"{key}[{i}]", "must be a finite number")
+        if positive and v <= 0:
+            raise ProtocolError(f"{key}[{i}]", f"must be > 0, got {v}")
+        out.append(float(v))
+    return tuple(out)
+
+
+def _encode(d: dict) -> bytes:
+    try:
+        return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
+    except ValueError as exc:  # NaN or Inf somewhere
+        raise ProtocolError("", f"non-finite number in payload: {exc}") from exc
+
+
+def _load(data: bytes | bytearray | memoryview | str) -> Any:
+    try:
+        if isinstance(data, bytes | bytearray | memoryview):
+            data = bytes(data).decode("utf-8")
+        return json.loads(data, parse_constant=_reject_constant)
+    except ProtocolError:
+        raise
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ProtocolError("", f"not UTF-8 JSON: {exc}") from exc
+
+
+def _reject_constant(name: str) -> float:
+    raise ProtocolError("", f"non-finite number {name} is not allowed")
+
+
+class _Payload:
+    """Mixin: JSON encode/decode around ``to_dict``/``from_dict``."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)  # type: ignore[call-overload]
+
+    def encode(self) -> bytes:
+        """UTF-8 JSON bytes; raises :class:`ProtocolError` on NaN/Inf."""
+        return _encode(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, d: Any):  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    @classmethod
+    def decode(cls, data: bytes | bytearray | memoryview | str):
+        """Parse and validate; raises :class:`ProtocolError` naming the field."""
+        return cls.from_dict(_load(data))
+
+
+# -------------------------------------------------------------------------------------- payloads
+
+
+@dataclass(frozen=True)
+class Pose(_Payload):
+    """``P/<robot>/pose``: pose of the mid-axle point M in the world frame."""
+
+    t: float  # [s] UNIX stamp of the measurement
+    x: float  # [m]
+    y: float  # [m]
+    theta: float  # [rad] in (-pi, pi]
+    v: float = 0.0  # [m/s] measured translational velocity
+    omega: float = 0.0  # [rad/s] measured angular velocity
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Pose:
+        d = _obj(d, "pose")
+        return cls(t=_num(d, "t"), x=_num(d, "x"), y=_num(d, "y"), theta=_num(d, "theta"),
+                   v=_num(d, "v", required=False, default=0.0),
+                   omega=_num(d, "omega", required=False, default=0.0))
+
+
+@dataclass(frozen=True)
+class Cmd(_Payload):
+    """``P/<robot>/cmd``: velocity command (and the wheel speeds from D^-1 of (4))."""
+
+    t: float  # [s] UNIX stamp at which the command was computed
+    seq: int  # [-] per-robot sequence number, +1 per command
+    tracker: str  # [-] id of the sending tracker
+    goal_id: str | None  # [-] goal being executed, None when idle/stopping
+    v: float  # [m/s]
+    omega: float  # [rad/s]
+    wheel_right: float  # [rad/s] q1'
+    wheel_left: float  # [rad/s] q2'
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Cmd:
+        d = _obj(d, "cmd")
+        seq = d.get("seq")
+        if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
+            raise ProtocolError("seq", "must be a non-negative integer")
+        return cls(t=_num(d, "t"), seq=seq, tracker=_str(d, "tracker"),
+                   goal_id=_str(d, "goal_id", nullable=True) if "goal_id" in d else None,
+                   v=_num(d, "v"), omega=_num(d, "omega"),
+                   wheel_right=_num(d, "wheel_right"), wheel_left=_num(d, "wheel_left"))
+
+
+@dataclass(frozen=True)
+class Reference(_Payload):
+    """``P/<robot>/reference`` with ``"type": "reference"``: a goal for one robot.
+
+    ``trajectory`` is the planner's reference JSON (``kind`` ``"trajectory"`` for mode path, ``"park"``
+    or null for mode park, null for mode point).  ``d`` (an addition to the base spec) is the
+    controlled-point offset [m]; null selects the default (0 for tracking laws, 0.2 m for point laws).
+    ``law`` null selects the tracker's default law (eq28 for path/park, eq14 for point).
+    """
+
+    goal_id: str
+    robot: str
+    mode: str  # Mode value
+    t0: float  # [s] UNIX stamp of the reference's time 0
+    goal: tuple[float, float, float]  # [m, m, rad] final pose
+    tolerance: tuple[float, float] = DEFAULT_TOLERANCE  # [m, rad]
+    law: dict | None = None  # {"name": str, "gains": {str: float}}
+    trajectory: dict | None = None  # planner reference JSON
+    park: dict | None = None  # {"amplitude" [m], "period" [s], "shrink" [-]}
+    d: float | None = None  # [m] controlled point offset (null: default per law kind)
+    type: str = field(default="reference")
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        out["goal"] = list(self.goal)
+        out["tolerance"] = list(self.tolerance)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Reference:
+        d = _obj(d, "reference")
+        if d.get("type", "reference") != "reference":
+            raise ProtocolError("type", f"must be 'reference', got {d.get('type')!r}")
+        goal_id = _str(d, "goal_id")
+        robot = validate_robot_id(d.get("robot"), "robot")
+        mode = _str(d, "mode", choices=frozenset(m.value for m in Mode))
+        t0 = _num(d, "t0")
+        goal = _vec(d, "goal", 3)
+        tol = _vec(d, "tolerance", 2, required=False, positive=True) or DEFAULT_TOLERANCE
+        law = d.get("law")
+        if law is not None:
+            if not isinstance(law, dict):
+                raise ProtocolError("law", "must be an object {name, gains} or null")
+            if not isinstance(law.get("name"), str) or not law["name"]:
+                raise ProtocolError("law.name", "must be a non-empty string")
+            gains = law.get("gains", {})
+            if gains is None:
+                gains = {}
+            if not isinstance(gains, dict):
+                raise ProtocolError("law.gains", "must be an object of numbers")
+            for k in gains:
+                _num(gains, k, prefix="law.gains.")
+            law = {"name": law["name"], "gains": {k: float(v) for k, v in gains.items()}}
+        traj = d.get("trajectory")
+        if traj is not None:
+            if not isinstance(traj, dict):
+                raise ProtocolError("trajectory", "must be an object (planner reference JSON) or null")
+            kind = traj.get("kind")
+            if mode == Mode.PATH and kind != "trajectory":
+                raise ProtocolError("trajectory.kind", f"mode 'path' needs kind 'trajectory', got {kind!r}")
+            if mode == Mode.PARK and kind != "park":
+                raise ProtocolError("trajectory.kind", f"mode 'park' needs kind 'park' or null, got {kind!r}")
+            if mode == Mode.POINT:
+                raise ProtocolError("trajectory", "must be null for mode 'point'")
+        elif mode == Mode.PATH:
+            raise ProtocolError("trajectory", "is required for mode 'path'")
+        park = d.get("park")
+        if park is not None:
+            if not isinstance(park, dict):
+                raise ProtocolError("park", "must be an object {amplitude, period, shrink} or null")
+            park = {
+                "amplitude": _num(park, "amplitude", prefix="park.", default=DEFAULT_PARK["amplitude"],
+                                  minimum=0.0, exclusive_min=True),
+                "period": _num(park, "period", prefix="park.", default=DEFAULT_PARK["period"],
+                               minimum=0.0, exclusive_min=True),
+                "shrink": _num(park, "shrink", prefix="park.", default=DEFAULT_PARK["shrink"],
+                               minimum=0.0, exclusive_min=True),
+            }
+            if park["shrink"] > 1.0:
+                raise ProtocolError("park.shrink", f"must be in (0, 1], got {park['shrink']}")
+        dd = _num(d, "d", required=False)
+        return cls(goal_id=goal_id, robot=robot, mode=mode, t0=t0, goal=goal, tolerance=tol, law=law,
+                   trajectory=traj, park=park, d=dd)
+
+
+@dataclass(frozen=True)
+class Cancel(_Payload):
+    """``P/<robot>/reference`` with ``"type": "cancel"``: stop the goal ``goal_id`` (smooth stop).
+
+    ``goal_id`` null cancels whatever goal the robot is executing (an addition to the base spec).
+    """
+
+    goal_id: str | None
+    t: float  # [s] UNIX stamp
+    type: str = field(default="cancel")
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Cancel:
+        d = _obj(d, "cancel")
+        if d.get("type") != "cancel":
+            raise ProtocolError("type", f"must be 'cancel', got {d.get('type')!r}")
+        if "goal_id" not in d:
+            raise ProtocolError("goal_id", "is required (null cancels the current goal)")
+        return cls(goal_id=_str(d, "goal_id", nullable=True), t=_num(d, "t"))
+
+
+def decode_reference_message(data: bytes | bytearray | memoryview | str | dict) -> Reference | Cancel:
+    """Decode a message of ``P/<robot>/reference``: a :class:`Reference` or a :class:`Cancel`."""
+    d = _obj(data if isinstance(data, dict) else _load(data), "reference message")
+    kind = d.get("type")
+    if kind == "cancel":
+        return Cancel.from_dict(d)
+    if kind == "reference":
+        return Reference.from_dict(d)
+    raise ProtocolError("type", f"must be 'reference' or 'cancel', got {kind!r}")
+
+
+_STATES = frozenset(s.value for s in GoalState)
+
+
+@dataclass(frozen=True)
+class Telemetry(_Payload):
+    """``P/<robot>/telemetry``: periodic tracking state of one robot."""
+
+    t: float  # [s]
+    robot: str
+    tracker: str
+    goal_id: str | None
+    state: str  # GoalState value ("idle" when no goal)
+    pose: tuple[float, float, float]  # [m, m, rad] newest pose of M
+    reference: tuple[float, float, float] | None  # [m, m, rad] reference pose (N_r target for point)
+    error: tuple[float, float, float] | None  # [m, m, rad] (e_x, e_y, e_theta) in F_M
+    cmd: tuple[float, float]  # [m/s, rad/s] last command sent
+    progress: dict | None  # {"fraction" [-], "distance_left" [m], "time_left" [s] or null}
+
+    def to_dict(self) -> dict:
+        out = asdict(self)
+        for k in ("pose", "reference", "error", "cmd"):
+            if out[k] is not None:
+                out[k] = list(out[k])
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Telemetry:
+        d = _obj(d, "telemetry")
+        prog = d.get("progress")
+        if prog is not None:
+            if not isinstance(prog, dict):
+                raise ProtocolError("progress", "must be an object or null")
+            prog = {
+                "fraction": _num(prog, "fraction", prefix="progress.", minimum=0.0),
+                "distance_left": _num(prog, "distance_left", prefix="progress.", minimum=0.0),
+                "time_left": _num(prog, "time_left", prefix="progress.", required=False, minimum=0.0),
+            }
+            if prog["fraction"] > 1.0:
+                raise ProtocolError("progress.fraction", "must be in [0, 1]")
+        return cls(t=_num(d, "t"), robot=validate_robot_id(d.get("robot")), tracker=_str(d, "tracker"),
+                   goal_id=_str(d, "goal_id", nullable=True) if "goal_id" in d else None,
+                   state=_str(d, "state", choices=_STATES), pose=_vec(d, "pose", 3),
+                   reference=_vec(d, "reference", 3, nullable=True, required=False),
+                   error=_vec(d, "error", 3, nullable=True, required=False), cmd=_vec(d, "cmd", 2),
+                   progress=prog)
+
+
+@dataclass(frozen=True)
+class Status(_Payload):
+    """``P/<robot>/status``: one goal state change."""
+
+    t: float  # [s]
+    robot: str
+    tracker: str
+    goal_id: str | None
+    state: str  # GoalState value (never "idle")
+    reason: str | None = None  # Reason value or null
+    detail: str | None = None  # human-readable detail
+
+    @classmethod
+    def from_dict(cls, d: Any) -> Status:
+        d = _obj(d, "status")
+        reason = d.get("reason")
+        if reason is not None and not isinstance(reason, str):
+            raise ProtocolError("reason", "must be a string code or null")
+        detail = d.get("detail")
+        if detail is not None and not isinstance(detail, str):
+            raise ProtocolError("detail", "must be a string or null")
+        return cls(t=_num(d, "t"), robot=validate_robot_id(d.get("robot")), tracker=_str(d, "tracker"),
+                   goal_id=_str(d, "goal_id", nullable=True) if "goal_id" in d else None,
+                   state=_str(d, "state", choices=_STATES - {"idle"}), reason=reason, detail=detail)
+
+
+@dataclass(frozen=True)
+class TrackerStats(_Payload):
+    """``P/tracker/<id>/stats``: fixed-rate loop statistics over the last ``window`` ticks."""
+
+    t: float  # [s]
+    tracker: str
+    rate: float  # [Hz] configured loop rate
+    carts: int  # [-] robots known (pose seen)
+    active: int  # [-] robots with an active goal
+    ticks: int  # [-] ticks since start
+    overruns: int  # [-] deadlines missed since start (skipped, never burst)
+    window: int  # [-] ticks in the percentile window
+    tick_p50: float  # [s] compute+publish time of a tick, median
+    tick_p99: float  # [s]
+    tick_max: float  # [s]
+    jitter_p50: float  # [s] wake-up lateness after the deadline, median
+    jitter_p99: float  # [s]
+
+    @classmethod
+    def from_dict(cls, d: Any) -> TrackerStats:
+        d = _obj(d, "stats")
+        ints = {}
+        for k in ("carts", "active", "ticks", "overruns", "window"):
+            v = d.get(k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ProtocolError(k, "must be a non-negative integer")
+            ints[k] = v
+        return cls(t=_num(d, "t"), tracker=_str(d, "tracker"),
+                   rate=_num(d, "rate", minimum=0.0, exclusive_min=True), **ints,
+                   tick_p50=_num(d, "tick_p50", minimum=0.0), tick_p99=_num(d, "tick_p99", minimum=0.0),
+                   tick_max=_num(d, "tick_max", minimum=0.0), jitter_p50=_num(d, "jitter_p50", minimum=0.0),
+                   jitter_p99=_num(d, "jitter_p99", minimum=0.0))
+
+
+# ------------------------------------------------------------------------------------- schemas
+
+SCHEMA_NAMES = ("pose", "cmd", "reference", "cancel", "telemetry", "status", "stats")
+PAYLOAD_CLASSES = {"pose": Pose, "cmd": Cmd, "reference": Reference, "cancel": Cancel,
+                   "telemetry": Telemetry, "status": Status, "stats": TrackerStats}
+
+
+def load_schema(name: str) -> dict:
+    """The JSON Schema (draft 2020-12) of payload ``name`` (one of :data:`SCHEMA_NAMES`)."""
+    if name not in SCHEMA_NAMES:
+        raise ProtocolError("schema", f"unknown payload {name!r}; one of {SCHEMA_NAMES}")
+    return json.loads((SCHEMA_DIR / f"{name}.schema.json").read_text())
+
+
+def validate_schema(name: str, obj: Any) -> None:
+    """Validate ``obj`` against the JSON Schema of ``name``; raise :class:`ProtocolError` if invalid."""
+    import jsonschema  # lazy: only tests and the service use it
+
+    try:
+        jsonschema.validate(obj, load_schema(name), cls=jsonschema.Draft202012Validator)
+    except jsonschema.ValidationError as exc:
+        parts = [str(p) for p in exc.absolute_path]
+        if exc.validator == "required":
+            missing = re.match(r"'([^']+)'", exc.message)
+            if missing:
+                parts.append(missing.group(1))
+        raise ProtocolError(".".join(parts), exc.message) from exc

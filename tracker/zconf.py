@@ -1,0 +1,231 @@
+"""The one helper that builds the ``zenoh.Config`` (and opens the session) for every refcart process.
+
+Sources, in order (later ones win):
+
+1. ``--zenoh-config FILE``, else the file named by the ``ZENOH_CONFIG`` environment variable, else
+   zenoh's defaults;
+2. ``--mode``, ``--connect ENDPOINT`` and ``--listen ENDPOINT`` (both repeatable);
+3. multicast scouting is switched off unless the configuration file explicitly enables it
+   (TCP endpoints only, as in containers).
+
+Embedded default (no endpoint from flags or file): the first refcart process on the machine becomes
+the hub — a zenoh *router* listening on ``tcp/127.0.0.1:7447`` (:data:`DEFAULT_ENDPOINT`) — and every
+later process is a *client* connecting to it.  No external ``zenohd`` is needed.  Which role a process
+takes is decided by probing the port; if two processes race for it, the loser falls back to client.
+
+Mode when endpoints are given and ``--mode`` is not: ``router`` if the process listens, ``client``
+otherwise (star topology through the listening process).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from tracker.protocol import DEFAULT_PREFIX, QOS, Keys, validate_prefix
+
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "ZenohSetup",
+    "ZConfError",
+    "add_zenoh_args",
+    "setup_from_args",
+    "build_config",
+    "open_session",
+    "declare_publisher",
+    "publisher_options",
+    "keys_from_args",
+]
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MODES = ("peer", "client", "router")
+ENV_CONFIG = "ZENOH_CONFIG"
+ENV_PREFIX = "REFCART_PREFIX"
+
+
+class ZConfError(RuntimeError):
+    """A Zenoh set-up problem (bad endpoint, unreadable config file, no router reachable)."""
+
+
+@dataclass
+class ZenohSetup:
+    """Everything needed to open a session: the resolved flags (see :func:`build_config`)."""
+
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=list)
+    config_file: str | None = None
+    mode: str | None = None
+    prefix: str = DEFAULT_PREFIX
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--connect``, ``--listen``, ``--zenoh-config``, ``--mode`` and ``--prefix`` to ``parser``."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable)")
+    g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                   help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help=f"zenoh JSON5 config file (default: ${ENV_CONFIG} if set)")
+    g.add_argument("--mode", choices=MODES, default=None,
+                   help="zenoh mode (default: router if listening, else client; embedded default: "
+                        f"router on {DEFAULT_ENDPOINT} if free, else client of it)")
+    g.add_argument("--prefix", default=os.environ.get(ENV_PREFIX, DEFAULT_PREFIX),
+                   help=f"key-expression prefix (default: ${ENV_PREFIX} or {DEFAULT_PREFIX!r})")
+    return parser
+
+
+def setup_from_args(args: argparse.Namespace) -> ZenohSetup:
+    """Read the flags added by :func:`add_zenoh_args`."""
+    return ZenohSetup(connect=list(getattr(args, "connect", []) or []),
+                      listen=list(getattr(args, "listen", []) or []),
+                      config_file=getattr(args, "zenoh_config", None),
+                      mode=getattr(args, "mode", None),
+                      prefix=validate_prefix(getattr(args, "prefix", DEFAULT_PREFIX)))
+
+
+def keys_from_args(args: argparse.Namespace) -> Keys:
+    """The :class:`~tracker.protocol.Keys` builder for ``--prefix``."""
+    return Keys(getattr(args, "prefix", DEFAULT_PREFIX))
+
+
+def _check_endpoint(ep: str) -> str:
+    proto, sep, addr = ep.partition("/")
+    if not sep or not proto or not addr:
+        raise ZConfError(f"invalid zenoh endpoint {ep!r} (expected e.g. tcp/127.0.0.1:7447)")
+    return ep
+
+
+def _port_free(endpoint: str) -> bool:
+    """True when the TCP host:port of ``endpoint`` can be bound now."""
+    host, _, port = endpoint.partition("/")[2].rpartition(":")
+    host = host.strip("[]")
+    try:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind((host, int(port)))
+        return True
+    except OSError:
+        return False
+
+
+def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config_file: str | None = None,
+                 mode: str | None = None, env: Mapping[str, str] | None = None,
+                 embedded_role: str | None = None) -> Any:
+    """Build the ``zenoh.Config`` of a refcart process.
+
+    Parameters
+    ----------
+    connect, listen : sequence of str
+        Zenoh endpoints (``tcp/host:port``).
+    config_file : str or None
+        JSON5 file; when None, ``env["ZENOH_CONFIG"]`` is used if set.
+    mode : {"peer", "client", "router"} or None
+        Zenoh mode; None selects it as described in the module docstring.
+    env : mapping, optional
+        Environment (default ``os.environ``).
+    embedded_role : {"router", "client"} or None
+        Force the role of the embedded default (no endpoint given); None probes the port.
+
+    Returns
+    -------
+    zenoh.Config
+    """
+    import zenoh
+
+    env = os.environ if env is None else env
+    connect = [_check_endpoint(e) for e in connect]
+    listen = [_check_endpoint(e) for e in listen]
+    if mode is not None and mode not in MODES:
+        raise ZConfError(f"invalid zenoh mode {mode!r}; one of {MODES}")
+    path = config_file or env.get(ENV_CONFIG) or None
+    if path:
+        try:
+            conf = zenoh.Config.from_file(path)
+        except Exception as exc:  # zenoh raises its own error types
+            raise ZConfError(f"cannot load zenoh config {path!r}: {exc}") from exc
+    else:
+        conf = zenoh.Config()
+
+    file_connect = _json(conf, "connect/endpoints") if path else None
+    file_listen = _json(conf, "listen/endpoints") if path else None
+    file_has_endpoints = bool(file_connect) or (bool(file_listen) and isinstance(file_listen, list))
+    if not connect and not listen and not file_has_endpoints:
+        role = embedded_role or ("router" if _port_free(DEFAULT_ENDPOINT) else "client")
+        if role == "router":
+            listen = [DEFAULT_ENDPOINT]
+        else:
+            connect = [DEFAULT_ENDPOINT]
+        mode = mode or role
+    if mode is None and not (path and _json(conf, "mode")):
+        mode = "router" if listen else "client"
+    if mode is not None:
+        conf.insert_json5("mode", json.dumps(mode))
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if not path or _json(conf, "scouting/multicast/enabled") is None:
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+def _json(conf: Any, key: str) -> Any:
+    try:
+        return json.loads(conf.get_json(key))
+    except Exception:  # noqa: BLE001 - absent key
+        return None
+
+
+def open_session(setup: ZenohSetup | None = None, **kw: Any) -> Any:
+    """Open a zenoh session for ``setup`` (or keyword arguments of :func:`build_config`).
+
+    With the embedded default, a failed attempt to become the router (the port was taken in the
+    meantime) falls back to connecting to it as a client.  Raises :class:`ZConfError` with a one-line
+    message when no session can be opened.
+    """
+    import zenoh
+
+    if setup is not None:
+        kw = {"connect": setup.connect, "listen": setup.listen, "config_file": setup.config_file,
+              "mode": setup.mode, **kw}
+    embedded = not kw.get("connect") and not kw.get("listen") and not (
+        kw.get("config_file") or os.environ.get(ENV_CONFIG))
+    try:
+        return zenoh.open(build_config(**kw))
+    except ZConfError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - zenoh.ZError and friends
+        if embedded and kw.get("embedded_role") is None:
+            try:
+                return zenoh.open(build_config(**{**kw, "embedded_role": "client"}))
+            except Exception as exc2:  # noqa: BLE001
+                raise ZConfError(f"cannot open zenoh session (embedded {DEFAULT_ENDPOINT}): {exc2}") from exc2
+        where = ", ".join(kw.get("connect") or []) or ", ".join(kw.get("listen") or []) or "config"
+        raise ZConfError(f"cannot open zenoh session ({where}): {exc}") from exc
+
+
+def publisher_options(kind: str) -> dict[str, Any]:
+    """Keyword arguments of ``Session.declare_publisher`` for a key kind of :data:`~tracker.protocol.QOS`."""
+    import zenoh
+
+    q = QOS[kind]
+    return {
+        "reliability": {"reliable": zenoh.Reliability.RELIABLE,
+                        "best_effort": zenoh.Reliability.BEST_EFFORT}[q.reliability],
+        "congestion_control": {"block": zenoh.CongestionControl.BLOCK,
+                               "drop": zenoh.CongestionControl.DROP}[q.congestion_control],
+        "priority": getattr(zenoh.Priority, q.priority.upper()),
+        "express": q.express,
+    }
+
+
+def declare_publisher(session: Any, key: str, kind: str) -> Any:
+    """Declare a publisher on ``key`` with the QoS of ``kind`` (``"pose"``, ``"cmd"``, ...)."""
+    import zenoh
+
+    return session.declare_publisher(key, encoding=zenoh.Encoding.APPLICATION_JSON, **publisher_options(kind))
