@@ -1,0 +1,420 @@
+"""``Refcart`` and ``AsyncRefcart``: typed clients of the refcart REST API.
+
+Both share every route through :class:`_Routes`: a route method builds a :class:`_Request`
+and hands it to ``_call``, which the sync client runs at once and the async client turns
+into a coroutine.  So ``Refcart(...).get_goal(id)`` returns a :class:`Goal` and
+``await AsyncRefcart(...).get_goal(id)`` does too.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import json
+import math
+import os
+import time
+from collections.abc import AsyncIterator, Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+from urllib.parse import quote
+
+import httpx
+
+from clients.sdk.errors import ConnectionFailed, GoalTimeout, InvalidRequest, error_from_response
+from clients.sdk.models import (
+    Goal,
+    GoalMode,
+    GoalPage,
+    MapInfo,
+    Robot,
+    Status,
+    Telemetry,
+    TrajectorySamples,
+    event_from_json,
+)
+from clients.sdk.sse import SSEParser
+
+DEFAULT_URL = "http://127.0.0.1:8000"
+DEFAULT_TIMEOUT = 30.0  # [s] per request (a POST goal may wait for the planner)
+WAIT_POLL_PERIOD = 0.25  # [s] between two GET /v1/goals/{id} while waiting
+SSE_RECONNECT_DELAY = 0.5  # [s] before re-opening a dropped telemetry stream
+
+Pose = Sequence[float]
+
+
+@dataclass(frozen=True)
+class _Request:
+    method: str
+    path: str
+    parse: Callable[[Any], Any]
+    params: dict[str, Any] | None = None
+    body: Any = None
+
+
+def _q(segment: str) -> str:
+    return quote(str(segment), safe="")
+
+
+def _check_pose(pose: Pose, name: str = "pose", size: int = 3) -> list[float]:
+    """Refuse an obviously broken pose before sending it (the service validates everything again)."""
+    try:
+        values = [float(v) for v in pose]
+    except (TypeError, ValueError) as exc:
+        raise InvalidRequest(f"{name} must be {size} numbers", field=name) from exc
+    if len(values) != size:
+        raise InvalidRequest(f"{name} must have {size} values, got {len(values)}", field=name)
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise InvalidRequest(f"{name}[{i}] must be finite, got {v}", field=f"{name}.{i}")
+    return values
+
+
+def _decode(resp: httpx.Response) -> Any:
+    if not resp.content:
+        return None
+    ctype = resp.headers.get("content-type", "")
+    if "json" in ctype:
+        try:
+            return resp.json()
+        except ValueError:
+            return resp.text
+    return resp.text
+
+
+def _result(req: _Request, resp: httpx.Response) -> Any:
+    body = _decode(resp)
+    if resp.status_code >= 400:
+        raise error_from_response(resp.status_code, body)
+    return req.parse(body)
+
+
+def _robots(body: Any) -> list[Robot]:
+    items = body.get("items", body.get("robots", [])) if isinstance(body, dict) else body
+    return [Robot.from_json(r) for r in items or []]
+
+
+def _identity(body: Any) -> Any:
+    return body
+
+
+def _event_from_sse(event: str, data: str) -> Telemetry | Status | None:
+    try:
+        payload = json.loads(data)
+    except ValueError:
+        return None
+    if not isinstance(payload, dict):
+        return None
+    return event_from_json(event if event != "message" else None, payload)
+
+
+class _Routes:
+    """Every route of ``/v1``; ``_call`` decides whether a result or a coroutine comes back."""
+
+    def _call(self, req: _Request) -> Any:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    # -- goals --------------------------------------------------------------------------------
+    def send_goal(
+        self,
+        robot: str,
+        pose: Pose,
+        mode: GoalMode | str = GoalMode.PATH,
+        *,
+        tolerance: Sequence[float] | None = None,
+        limits: dict[str, float] | None = None,
+        law: dict[str, Any] | None = None,
+        **extra: Any,
+    ) -> Goal:
+        """Send a goal to ``robot`` (``POST /v1/robots/{robot}/goals``); preempts its current goal.
+
+        Parameters
+        ----------
+        robot : str
+            Robot id, e.g. ``"cart1"``.
+        pose : sequence of 3 floats
+            Goal pose (x [m], y [m], theta [rad]).
+        mode : {"path", "park", "point"}
+            Planned path, parking motion, or point stabilisation.
+        tolerance : (float, float), optional
+            (position [m], heading [rad]) at which the goal succeeds.
+        limits, law : dict, optional
+            Kinematic limits and control law overrides (see the service's OpenAPI document).
+
+        Returns
+        -------
+        Goal
+            The accepted goal, with its id, state and a summary of the planned trajectory.
+        """
+        body: dict[str, Any] = {"pose": _check_pose(pose), "mode": str(GoalMode(mode))}
+        if tolerance is not None:
+            body["tolerance"] = _check_pose(tolerance, "tolerance", 2)
+        if limits is not None:
+            body["limits"] = dict(limits)
+        if law is not None:
+            body["law"] = dict(law)
+        body.update(extra)
+        return self._call(_Request("POST", f"/v1/robots/{_q(robot)}/goals", Goal.from_json, body=body))
+
+    def park(self, robot: str, pose: Pose, **kwargs: Any) -> Goal:
+        """Park ``robot`` at ``pose`` with the periodic parking reference (mode ``"park"``)."""
+        return self.send_goal(robot, pose, GoalMode.PARK, **kwargs)
+
+    def path(self, robot: str, pose: Pose, **kwargs: Any) -> Goal:
+        """Drive ``robot`` to ``pose`` along a planned Reeds-Shepp path (mode ``"path"``)."""
+        return self.send_goal(robot, pose, GoalMode.PATH, **kwargs)
+
+    def point(self, robot: str, xy: Pose, **kwargs: Any) -> Goal:
+        """Stabilise ``robot``'s point N at ``xy`` (mode ``"point"``; a third value is the heading kept in
+        the record and otherwise ignored)."""
+        values = list(xy)
+        if len(values) == 2:
+            values.append(0.0)
+        return self.send_goal(robot, values, GoalMode.POINT, **kwargs)
+
+    def get_goal(self, goal_id: str) -> Goal:
+        """``GET /v1/goals/{id}``: state, reason, timestamps, progress."""
+        return self._call(_Request("GET", f"/v1/goals/{_q(goal_id)}", Goal.from_json))
+
+    def list_goals(
+        self,
+        robot: str | None = None,
+        state: str | None = None,
+        *,
+        limit: int | None = None,
+        offset: int | None = None,
+    ) -> GoalPage:
+        """``GET /v1/goals``: one page of goals, newest first, filtered by robot and/or state."""
+        params = {k: v for k, v in
+                  {"robot": robot, "state": None if state is None else str(state),
+                   "limit": limit, "offset": offset}.items() if v is not None}
+        return self._call(_Request("GET", "/v1/goals", GoalPage.from_json, params=params))
+
+    def cancel(self, goal_id: str) -> Goal:
+        """``DELETE /v1/goals/{id}``: cancel the goal; the cart stops smoothly."""
+        return self._call(_Request("DELETE", f"/v1/goals/{_q(goal_id)}", Goal.from_json))
+
+    def trajectory(self, goal_id: str, *, dt: float | None = None) -> TrajectorySamples:
+        """``GET /v1/goals/{id}/trajectory``: samples of the goal's reference (period ``dt`` [s])."""
+        params = {"dt": dt} if dt is not None else None
+        return self._call(_Request("GET", f"/v1/goals/{_q(goal_id)}/trajectory",
+                                   TrajectorySamples.from_json, params=params))
+
+    # -- robots, map, health ------------------------------------------------------------------
+    def robots(self) -> list[Robot]:
+        """``GET /v1/robots``: every robot seen through Zenoh liveliness, online or offline."""
+        return self._call(_Request("GET", "/v1/robots", _robots))
+
+    def robot(self, robot: str) -> Robot:
+        """``GET /v1/robots/{robot}``."""
+        return self._call(_Request("GET", f"/v1/robots/{_q(robot)}", Robot.from_json))
+
+    def get_map(self) -> MapInfo:
+        """``GET /v1/map``: the planning map."""
+        return self._call(_Request("GET", "/v1/map", MapInfo.from_json))
+
+    def put_map(self, map_doc: dict[str, Any]) -> MapInfo:
+        """``PUT /v1/map`` with a planner JSON map (``{"bounds": [...], "obstacles": [...]}``)."""
+        body = {"format": "json", "map": dict(map_doc)}
+        return self._call(_Request("PUT", "/v1/map", MapInfo.from_json, body=body))
+
+    def put_ros_map(self, yaml_text: str, image: bytes) -> MapInfo:
+        """``PUT /v1/map`` with a ROS map_server YAML and the bytes of the image it names."""
+        body = {"format": "ros", "yaml": yaml_text, "image": base64.b64encode(image).decode("ascii")}
+        return self._call(_Request("PUT", "/v1/map", MapInfo.from_json, body=body))
+
+    def health(self) -> Any:
+        """``GET /healthz``."""
+        return self._call(_Request("GET", "/healthz", _identity))
+
+    def ready(self) -> Any:
+        """``GET /readyz``: raises :class:`ServiceUnavailable` while not ready."""
+        return self._call(_Request("GET", "/readyz", _identity))
+
+
+def _env_url(base_url: str | None) -> str:
+    return (base_url or os.environ.get("REFCART_URL") or DEFAULT_URL).rstrip("/")
+
+
+def _headers(token: str | None) -> dict[str, str]:
+    token = token if token is not None else os.environ.get("REFCART_TOKEN")
+    headers = {"Accept": "application/json"}
+    if token:
+        headers["Authorization"] = f"Bearer {token}"
+    return headers
+
+
+def _request_kwargs(req: _Request) -> dict[str, Any]:
+    kw: dict[str, Any] = {"params": req.params}
+    if req.body is not None:
+        kw["json"] = req.body
+    return kw
+
+
+def _connection_error(base_url: str, exc: Exception) -> ConnectionFailed:
+    return ConnectionFailed(f"cannot reach the refcart service at {base_url} ({type(exc).__name__}: {exc})")
+
+
+class Refcart(_Routes):
+    """Synchronous client.
+
+    Parameters
+    ----------
+    base_url : str, optional
+        Service URL; defaults to ``$REFCART_URL`` or ``http://127.0.0.1:8000``.
+    token : str, optional
+        Bearer token for mutating routes; defaults to ``$REFCART_TOKEN``.
+    timeout : float
+        Per-request timeout [s].
+
+    Examples
+    --------
+    >>> with Refcart("http://127.0.0.1:8000", token) as api:   # doctest: +SKIP
+    ...     goal = api.park("cart1", (2.0, 1.0, 0.0))
+    ...     api.wait(goal.id, timeout=60).state
+    <GoalState.SUCCEEDED: 'succeeded'>
+    """
+
+    def __init__(self, base_url: str | None = None, token: str | None = None, *,
+                 timeout: float = DEFAULT_TIMEOUT, transport: httpx.BaseTransport | None = None) -> None:
+        self.base_url = _env_url(base_url)
+        self._http = httpx.Client(base_url=self.base_url, headers=_headers(token), timeout=timeout,
+                                  transport=transport)
+
+    def __enter__(self) -> Refcart:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the connection pool."""
+        self._http.close()
+
+    def _call(self, req: _Request) -> Any:
+        try:
+            resp = self._http.request(req.method, req.path, **_request_kwargs(req))
+        except httpx.TransportError as exc:
+            raise _connection_error(self.base_url, exc) from exc
+        return _result(req, resp)
+
+    def wait(self, goal_id: str, timeout: float | None = None, *, poll: float = WAIT_POLL_PERIOD,
+             on_update: Callable[[Goal], None] | None = None) -> Goal:
+        """Block until the goal reaches a terminal state and return it.
+
+        Raises :class:`GoalTimeout` (with the last state seen) after ``timeout`` [s].
+        ``on_update`` is called with every goal state fetched (for progress displays).
+        """
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            goal = self.get_goal(goal_id)
+            if on_update is not None:
+                on_update(goal)
+            if goal.terminal:
+                return goal
+            if deadline is not None and time.monotonic() >= deadline:
+                raise GoalTimeout(f"goal {goal_id} still {goal.state} after {timeout:g} s", goal)
+            pause = poll if deadline is None else max(0.0, min(poll, deadline - time.monotonic()))
+            time.sleep(pause)
+
+    def telemetry(self, robot: str, *, reconnect: bool = True) -> Iterator[Telemetry | Status]:
+        """Live telemetry and status of ``robot`` over Server-Sent Events.
+
+        ``GET /v1/robots/{robot}/telemetry``; yields :class:`Telemetry` and :class:`Status`
+        until the caller stops iterating.  A dropped stream is re-opened when ``reconnect``.
+        """
+        path = f"/v1/robots/{_q(robot)}/telemetry"
+        headers = {"Accept": "text/event-stream"}
+        while True:
+            parser = SSEParser()
+            try:
+                with self._http.stream("GET", path, headers=headers, timeout=httpx.Timeout(
+                        self._http.timeout.connect, read=None)) as resp:
+                    if resp.status_code >= 400:
+                        resp.read()
+                        raise error_from_response(resp.status_code, _decode(resp))
+                    for line in resp.iter_lines():
+                        msg = parser.feed_line(line)
+                        if msg is None:
+                            continue
+                        event = _event_from_sse(msg.event, msg.data)
+                        if event is not None:
+                            yield event
+            except httpx.TransportError as exc:
+                if not reconnect:
+                    raise _connection_error(self.base_url, exc) from exc
+            if not reconnect:
+                return
+            time.sleep(SSE_RECONNECT_DELAY)
+
+
+class AsyncRefcart(_Routes):
+    """Asynchronous client: the same routes as :class:`Refcart`, each returning an awaitable."""
+
+    def __init__(self, base_url: str | None = None, token: str | None = None, *,
+                 timeout: float = DEFAULT_TIMEOUT, transport: httpx.AsyncBaseTransport | None = None) -> None:
+        self.base_url = _env_url(base_url)
+        self._http = httpx.AsyncClient(base_url=self.base_url, headers=_headers(token), timeout=timeout,
+                                       transport=transport)
+
+    async def __aenter__(self) -> AsyncRefcart:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        """Close the connection pool."""
+        await self._http.aclose()
+
+    async def _call(self, req: _Request) -> Any:  # type: ignore[override]
+        try:
+            resp = await self._http.request(req.method, req.path, **_request_kwargs(req))
+        except httpx.TransportError as exc:
+            raise _connection_error(self.base_url, exc) from exc
+        return _result(req, resp)
+
+    async def wait(self, goal_id: str, timeout: float | None = None, *, poll: float = WAIT_POLL_PERIOD,
+                   on_update: Callable[[Goal], None] | None = None) -> Goal:
+        """Await the goal's terminal state; :class:`GoalTimeout` after ``timeout`` [s]."""
+        loop = asyncio.get_running_loop()
+        deadline = None if timeout is None else loop.time() + timeout
+        while True:
+            goal = await self.get_goal(goal_id)
+            if on_update is not None:
+                on_update(goal)
+            if goal.terminal:
+                return goal
+            if deadline is not None and loop.time() >= deadline:
+                raise GoalTimeout(f"goal {goal_id} still {goal.state} after {timeout:g} s", goal)
+            pause = poll if deadline is None else max(0.0, min(poll, deadline - loop.time()))
+            await asyncio.sleep(pause)
+
+    async def telemetry(self, robot: str, *, reconnect: bool = True) -> AsyncIterator[Telemetry | Status]:
+        """Live telemetry and status of ``robot`` over Server-Sent Events (async iterator)."""
+        path = f"/v1/robots/{_q(robot)}/telemetry"
+        headers = {"Accept": "text/event-stream"}
+        while True:
+            parser = SSEParser()
+            try:
+                async with self._http.stream("GET", path, headers=headers, timeout=httpx.Timeout(
+                        self._http.timeout.connect, read=None)) as resp:
+                    if resp.status_code >= 400:
+                        await resp.aread()
+                        raise error_from_response(resp.status_code, _decode(resp))
+                    async for line in resp.aiter_lines():
+                        msg = parser.feed_line(line)
+                        if msg is None:
+                            continue
+                        event = _event_from_sse(msg.event, msg.data)
+                        if event is not None:
+                            yield event
+            except httpx.TransportError as exc:
+                if not reconnect:
+                    raise _connection_error(self.base_url, exc) from exc
+            if not reconnect:
+                return
+            await asyncio.sleep(SSE_RECONNECT_DELAY)
+
+
+__all__ = ["AsyncRefcart", "Refcart", "DEFAULT_URL"]

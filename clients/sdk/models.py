@@ -1,0 +1,367 @@
+"""Typed results of the SDK: frozen dataclasses built from the service's JSON.
+
+Each model keeps the decoded JSON in ``raw`` so that fields added by a newer service are
+never lost.  Units are SI throughout: metres, radians, seconds, UNIX-second stamps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+
+class GoalState(StrEnum):
+    """Life cycle of a goal (the tracker's states plus the service's own)."""
+
+    ACCEPTED = "accepted"
+    EXECUTING = "executing"
+    PARKING = "parking"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELED = "canceled"
+    PREEMPTED = "preempted"
+    ABORTED = "aborted"
+
+    @property
+    def terminal(self) -> bool:
+        """True once the goal can no longer change."""
+        return self in _TERMINAL
+
+
+_TERMINAL = frozenset(
+    {GoalState.SUCCEEDED, GoalState.FAILED, GoalState.CANCELED, GoalState.PREEMPTED, GoalState.ABORTED}
+)
+
+
+class GoalMode(StrEnum):
+    """How a goal is reached: a planned path, the parking motion, or point stabilisation."""
+
+    PATH = "path"
+    PARK = "park"
+    POINT = "point"
+
+
+def _state(value: Any) -> GoalState | str:
+    try:
+        return GoalState(value)
+    except ValueError:
+        return str(value)
+
+
+def _float(value: Any, default: float | None = None) -> float | None:
+    if value is None:
+        return default
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        return default
+    return out if math.isfinite(out) else default
+
+
+def _triple(value: Any) -> tuple[float, float, float] | None:
+    if isinstance(value, dict):
+        value = [value.get("x"), value.get("y"), value.get("theta")]
+    if not isinstance(value, list | tuple) or len(value) < 3:
+        return None
+    items = [_float(v) for v in value[:3]]
+    if any(v is None for v in items):
+        return None
+    return (items[0], items[1], items[2])  # type: ignore[return-value]
+
+
+def _first(d: dict[str, Any], *names: str, default: Any = None) -> Any:
+    for name in names:
+        if name in d and d[name] is not None:
+            return d[name]
+    return default
+
+
+@dataclass(frozen=True)
+class Progress:
+    """How far a goal has come."""
+
+    fraction: float | None  # [-] in [0, 1]
+    distance_left: float | None  # [m]
+    time_left: float | None  # [s]
+
+    @classmethod
+    def from_json(cls, d: Any) -> Progress | None:
+        if not isinstance(d, dict):
+            return None
+        return cls(_float(d.get("fraction")), _float(d.get("distance_left")), _float(d.get("time_left")))
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A goal as recorded by the service."""
+
+    id: str
+    robot: str
+    state: GoalState | str
+    mode: GoalMode | str | None = None
+    pose: tuple[float, float, float] | None = None  # [m, m, rad] goal pose
+    reason: str | None = None
+    detail: str | None = None
+    progress: Progress | None = None
+    created_at: float | None = None  # [s] UNIX
+    updated_at: float | None = None  # [s] UNIX
+    finished_at: float | None = None  # [s] UNIX
+    trajectory: dict[str, Any] | None = None  # summary of the planned trajectory
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def terminal(self) -> bool:
+        """True once the goal can no longer change."""
+        return isinstance(self.state, GoalState) and self.state.terminal
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Goal:
+        mode = d.get("mode")
+        try:
+            mode = GoalMode(mode) if mode is not None else None
+        except ValueError:
+            pass
+        return cls(
+            id=str(_first(d, "id", "goal_id", default="")),
+            robot=str(d.get("robot", "")),
+            state=_state(d.get("state")),
+            mode=mode,
+            pose=_triple(_first(d, "pose", "goal")),
+            reason=d.get("reason"),
+            detail=d.get("detail"),
+            progress=Progress.from_json(d.get("progress")),
+            created_at=_float(_first(d, "created_at", "created")),
+            updated_at=_float(_first(d, "updated_at", "updated")),
+            finished_at=_float(_first(d, "finished_at", "ended_at", "finished")),
+            trajectory=d.get("trajectory") if isinstance(d.get("trajectory"), dict) else None,
+            raw=d,
+        )
+
+
+@dataclass(frozen=True)
+class GoalPage:
+    """One page of ``GET /v1/goals``."""
+
+    items: list[Goal]
+    total: int | None = None
+    limit: int | None = None
+    offset: int | None = None
+    next_offset: int | None = None
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_json(cls, d: Any) -> GoalPage:
+        if isinstance(d, list):
+            return cls([Goal.from_json(g) for g in d], total=len(d), raw={"items": d})
+        items = [Goal.from_json(g) for g in _first(d, "items", "goals", default=[])]
+        total = d.get("total")
+        limit = d.get("limit")
+        offset = d.get("offset")
+        nxt = d.get("next_offset")
+        if nxt is None and isinstance(total, int) and isinstance(offset, int) and offset + len(items) < total:
+            nxt = offset + len(items)
+        return cls(items, total, limit, offset, nxt, raw=d)
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A robot seen by the service through Zenoh liveliness."""
+
+    id: str
+    online: bool
+    pose: tuple[float, float, float] | None = None  # [m, m, rad]
+    v: float | None = None  # [m/s]
+    omega: float | None = None  # [rad/s]
+    goal_id: str | None = None  # current goal
+    goal_state: str | None = None
+    last_seen: float | None = None  # [s] UNIX stamp of the latest pose
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Robot:
+        pose_src = d.get("pose")
+        v = omega = None
+        if isinstance(pose_src, dict):
+            v, omega = _float(pose_src.get("v")), _float(pose_src.get("omega"))
+        goal = _first(d, "current_goal", "goal")
+        goal_id = d.get("goal_id")
+        goal_state = None
+        if isinstance(goal, dict):
+            goal_id = goal_id or _first(goal, "id", "goal_id")
+            goal_state = goal.get("state")
+        elif isinstance(goal, str):
+            goal_id = goal_id or goal
+        online = d.get("online")
+        if online is None:
+            online = d.get("state", d.get("status")) == "online"
+        return cls(
+            id=str(_first(d, "id", "robot", "name", default="")),
+            online=bool(online),
+            pose=_triple(pose_src),
+            v=_float(d.get("v"), v),
+            omega=_float(d.get("omega"), omega),
+            goal_id=goal_id,
+            goal_state=goal_state,
+            last_seen=_float(_first(d, "last_seen", "pose_t", "t")),
+            raw=d,
+        )
+
+
+@dataclass(frozen=True)
+class TrajectorySamples:
+    """Samples of a goal's reference trajectory; arrays as lists of equal length N."""
+
+    t: list[float]  # [s] since the reference's t0
+    x: list[float]  # [m]
+    y: list[float]  # [m]
+    theta: list[float]  # [rad]
+    v: list[float]  # [m/s]
+    omega: list[float]  # [rad/s]
+    cusps: list[int]  # indices where v changes sign
+    duration: float | None = None  # [s]
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> TrajectorySamples:
+        src = d.get("samples", d)
+        if isinstance(src, list):  # list of per-sample dicts
+            cols = {k: [s.get(k) for s in src] for k in ("t", "x", "y", "theta", "v", "omega")}
+        else:
+            cols = {k: list(src.get(k) or []) for k in ("t", "x", "y", "theta", "v", "omega")}
+        n = len(cols["x"])
+        for k, col in cols.items():
+            if len(col) != n:
+                cols[k] = (col + [0.0] * n)[:n]
+            cols[k] = [_float(c, 0.0) for c in cols[k]]
+        cusps = d.get("cusps")
+        if not isinstance(cusps, list):
+            cusps = cusp_indices(cols["v"])
+        return cls(cols["t"], cols["x"], cols["y"], cols["theta"], cols["v"], cols["omega"],
+                   [int(c) for c in cusps if isinstance(c, int | float)], _float(d.get("duration")), raw=d)
+
+
+def cusp_indices(v: list[float], eps: float = 1e-6) -> list[int]:
+    """Indices of the samples where the speed ``v`` [m/s] changes sign (the path's cusps)."""
+    out: list[int] = []
+    sign = 0
+    for i, vi in enumerate(v):
+        s = 1 if vi > eps else (-1 if vi < -eps else 0)
+        if s and sign and s != sign:
+            out.append(i)
+        if s:
+            sign = s
+    return out
+
+
+@dataclass(frozen=True)
+class MapInfo:
+    """The planning map (``GET /v1/map``): bounds, obstacles, the robots' footprint."""
+
+    format: str  # "json", "ros" or "none" (free space)
+    version: int | None
+    bounds: tuple[float, float, float, float] | None  # [m] (x_min, y_min, x_max, y_max)
+    obstacles: list[dict[str, Any]]  # planner obstacle documents ({"type": "circle", ...})
+    footprint: list[tuple[float, float]] | None  # [m] polygon in the cart frame
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> MapInfo:
+        doc = d.get("map") if isinstance(d.get("map"), dict) else {}
+        summary = d.get("summary") if isinstance(d.get("summary"), dict) else {}
+        b = doc.get("bounds", summary.get("bounds"))
+        if isinstance(b, dict):
+            b = [b.get("x_min"), b.get("y_min"), b.get("x_max"), b.get("y_max")]
+        bounds = None
+        if isinstance(b, list | tuple) and len(b) == 4 and all(_float(v) is not None for v in b):
+            bounds = (float(b[0]), float(b[1]), float(b[2]), float(b[3]))
+        fp = doc.get("footprint", summary.get("footprint"))
+        footprint = None
+        if isinstance(fp, list) and fp and all(isinstance(p, list | tuple) and len(p) == 2 for p in fp):
+            footprint = [(float(p[0]), float(p[1])) for p in fp]
+        obstacles = doc.get("obstacles") if isinstance(doc.get("obstacles"), list) else []
+        version = d.get("version") if isinstance(d.get("version"), int) else None
+        fmt = str(d.get("format", "json" if doc else "none"))
+        return cls(fmt, version, bounds, obstacles, footprint, raw=d)
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """One periodic telemetry message of a tracker (see docs/protocol.md)."""
+
+    t: float  # [s] UNIX
+    robot: str
+    goal_id: str | None
+    state: str | None
+    pose: tuple[float, float, float] | None  # [m, m, rad]
+    reference: tuple[float, float, float] | None  # [m, m, rad]
+    error: tuple[float, float, float] | None  # (e_x [m], e_y [m], e_theta [rad])
+    cmd: tuple[float, float] | None  # (v [m/s], omega [rad/s])
+    progress: Progress | None
+    tracker: str | None = None
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Telemetry:
+        cmd = d.get("cmd")
+        cmd_t = None
+        if isinstance(cmd, list | tuple) and len(cmd) >= 2:
+            v, w = _float(cmd[0]), _float(cmd[1])
+            cmd_t = (v, w) if v is not None and w is not None else None
+        return cls(
+            t=_float(d.get("t"), 0.0) or 0.0,
+            robot=str(d.get("robot", "")),
+            goal_id=d.get("goal_id"),
+            state=d.get("state"),
+            pose=_triple(d.get("pose")),
+            reference=_triple(d.get("reference")),
+            error=_triple(d.get("error")),
+            cmd=cmd_t,
+            progress=Progress.from_json(d.get("progress")),
+            tracker=d.get("tracker"),
+            raw=d,
+        )
+
+
+@dataclass(frozen=True)
+class Status:
+    """A goal state change reported by a tracker or the service."""
+
+    t: float  # [s] UNIX
+    robot: str
+    goal_id: str | None
+    state: GoalState | str
+    reason: str | None = None
+    detail: str | None = None
+    tracker: str | None = None
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def terminal(self) -> bool:
+        return isinstance(self.state, GoalState) and self.state.terminal
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Status:
+        return cls(
+            t=_float(d.get("t"), 0.0) or 0.0,
+            robot=str(d.get("robot", "")),
+            goal_id=d.get("goal_id"),
+            state=_state(d.get("state")),
+            reason=d.get("reason"),
+            detail=d.get("detail"),
+            tracker=d.get("tracker"),
+            raw=d,
+        )
+
+
+def event_from_json(kind: str | None, d: dict[str, Any]) -> Telemetry | Status:
+    """Build a :class:`Telemetry` or :class:`Status` from a bridged event.
+
+    ``kind`` is the SSE event name or the Zenoh key's last chunk when known; otherwise the
+    payload's shape decides (telemetry carries ``pose``).
+    """
+    k = (kind or d.get("type") or d.get("kind") or "").lower()
+    if k == "status" or (k not in ("telemetry",) and "pose" not in d and "state" in d):
+        return Status.from_json(d)
+    return Telemetry.from_json(d)
