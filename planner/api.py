@@ -1,0 +1,154 @@
+"""The planner facade: start, goal, map, limits -> a timed reference trajectory."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from planner.errors import GoalInCollision, InvalidInput, NoPathFound, OutOfBounds, StartInCollision
+from planner.geometry import Segment, merge_segments, sample_path, wrap_angle
+from planner.limits import Limits
+from planner.maps import Map, load_map, map_from_dict
+from planner.rs import ReedsShepp
+from planner.search import DEFAULT_PLANNER, plan_states
+from planner.timing import TimingError, time_segment
+from planner.trajectory import ReferenceTrajectory
+
+#: Default minimum turning radius [m] (= DEFAULT_V_MAX / DEFAULT_OMEGA_MAX).
+DEFAULT_TURNING_RADIUS = 0.5
+#: Default time budget of the sampling planner [s].
+DEFAULT_TIME_BUDGET = 1.0
+#: Arc-length step of the final swept-footprint check, as a fraction of the map resolution.
+SWEEP_STEP_FACTOR = 1.0
+#: Number of planner attempts within the budget when a simplified path fails the final check.
+MAX_ATTEMPTS = 3
+
+
+def parse_pose(pose, name: str) -> tuple[float, float, float]:
+    """Validate a pose (x [m], y [m], theta [rad]); theta is wrapped to (-pi, pi]."""
+    if isinstance(pose, str):
+        pose = pose.split(",")
+    try:
+        vals = [float(v) for v in pose]
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name} must be three numbers x,y,theta, got {pose!r}", field=name) from exc
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise InvalidInput(f"{name} must be three finite numbers x,y,theta, got {pose!r}", field=name)
+    return vals[0], vals[1], wrap_angle(vals[2])
+
+
+def _as_map(world) -> Map | None:
+    if world is None or isinstance(world, Map):
+        return world
+    if isinstance(world, dict):
+        return map_from_dict(world)
+    if isinstance(world, str | Path):
+        return load_map(world)
+    raise InvalidInput(f"map must be a Map, a dict or a path, got {type(world).__name__}", field="map")
+
+
+def path_is_free(world: Map, start, segments: list[Segment], step: float | None = None) -> bool:
+    """Whether the footprint swept along the path stays collision-free (checked every ``step`` [m])."""
+    if not segments:
+        return bool(world.is_valid(start[0], start[1], start[2])[0])
+    step = step or SWEEP_STEP_FACTOR * world.resolution
+    poses = sample_path(start, segments, step)
+    return bool(np.all(world.is_valid(poses[:, 0], poses[:, 1], poses[:, 2])))
+
+
+def geometric_path(
+    start,
+    goal,
+    world: Map | None,
+    rs: ReedsShepp,
+    time_budget: float,
+    planner: str = DEFAULT_PLANNER,
+    seed: int | None = None,
+) -> list[Segment]:
+    """Reeds-Shepp segments from ``start`` to ``goal``: exact shortest if free, else sampled + simplified."""
+    direct = rs.segments(start, goal)
+    if world is None or path_is_free(world, start, direct):
+        return direct
+    deadline = time.monotonic() + time_budget
+    for attempt in range(MAX_ATTEMPTS):
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.01:
+            break
+        waypoints = plan_states(
+            world, rs, start, goal, remaining, planner=planner, seed=None if seed is None else seed + attempt
+        )
+        segs: list[Segment] = []
+        for p, q in zip(waypoints[:-1], waypoints[1:], strict=True):
+            segs.extend(rs.segments(p, q))
+        segs = merge_segments(segs)
+        if path_is_free(world, start, segs):
+            return segs
+    raise NoPathFound(f"no collision-free path found within {time_budget:g} s")
+
+
+def plan(
+    start,
+    goal,
+    map=None,  # noqa: A002 - the documented contract name
+    limits: Limits | dict | None = None,
+    turning_radius: float | None = None,
+    time_budget: float | None = None,
+    planner: str = DEFAULT_PLANNER,
+    seed: int | None = None,
+) -> ReferenceTrajectory:
+    """Plan and time the reference cart's trajectory.
+
+    Parameters
+    ----------
+    start, goal : (x [m], y [m], theta [rad]) or "x,y,theta"
+    map : Map, dict (JSON map format), path to a JSON/YAML map, or None for free space
+    limits : Limits or dict, default ``Limits()``
+    turning_radius : float [m], default :data:`DEFAULT_TURNING_RADIUS`
+    time_budget : float [s] for the sampling planner, default :data:`DEFAULT_TIME_BUDGET`
+    planner : OMPL planner name used when obstacles block the direct path
+    seed : optional seed of OMPL's random generator
+
+    Returns
+    -------
+    ReferenceTrajectory
+
+    Raises
+    ------
+    InvalidInput, OutOfBounds, StartInCollision, GoalInCollision, NoPathFound
+    """
+    start = parse_pose(start, "start")
+    goal = parse_pose(goal, "goal")
+    limits = limits if isinstance(limits, Limits) else Limits.from_dict(limits)
+    rho = DEFAULT_TURNING_RADIUS if turning_radius is None else turning_radius
+    if isinstance(rho, bool) or not isinstance(rho, int | float) or not math.isfinite(rho) or rho <= 0:
+        raise InvalidInput(f"turning_radius must be finite and > 0, got {rho!r}", field="turning_radius")
+    budget = DEFAULT_TIME_BUDGET if time_budget is None else time_budget
+    if (
+        isinstance(budget, bool)
+        or not isinstance(budget, int | float)
+        or not math.isfinite(budget)
+        or budget <= 0
+    ):
+        raise InvalidInput(f"time_budget must be finite and > 0, got {budget!r}", field="time_budget")
+    world = _as_map(map)
+    if world is not None:
+        for pose, name in ((start, "start"), (goal, "goal")):
+            if not world.in_bounds(pose[0], pose[1]):
+                raise OutOfBounds(
+                    f"{name} ({pose[0]:g}, {pose[1]:g}) lies outside the map bounds {world.bounds}",
+                    field=name,
+                )
+        if not world.is_valid(*start)[0]:
+            raise StartInCollision(f"start pose {start} is in collision (footprint + margin)", field="start")
+        if not world.is_valid(*goal)[0]:
+            raise GoalInCollision(f"goal pose {goal} is in collision (footprint + margin)", field="goal")
+    rs = ReedsShepp(float(rho))
+    segments = geometric_path(start, goal, world, rs, float(budget), planner=planner, seed=seed)
+    try:
+        profiles = [time_segment(seg, limits) for seg in segments]
+    except TimingError as exc:
+        raise NoPathFound(f"timing failed: {exc}") from exc
+    return ReferenceTrajectory(start, goal, segments, profiles, limits, float(rho))

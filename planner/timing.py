@@ -1,0 +1,153 @@
+"""Jerk-limited timing of one constant-curvature segment with Ruckig (1-DoF arc length).
+
+The segment is travelled rest to rest: s goes from 0 to its length with v = a = 0 at both
+ends.  On an arc the rotational limits enter through the curvature
+(``v <= omega_max/|kappa|``, ``a <= alpha_max/|kappa|``).  Ruckig's result is checked, not
+trusted: the result enum, the brake/limit pre-phases, the final state and the limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+from planner.geometry import Segment
+from planner.limits import Limits
+
+#: Accepted error on the final arc length / speed / acceleration of a profile [m, m/s, m/s^2].
+FINAL_STATE_TOL = 1e-8
+#: Accepted excess over a limit (relative).
+LIMIT_RTOL = 1e-9
+
+
+class TimingStatus(StrEnum):
+    """Outcome of timing one segment."""
+
+    OK = "OK"
+    RUCKIG_ERROR = "RUCKIG_ERROR"
+    FALLBACK_PROFILE = "FALLBACK_PROFILE"
+    FINAL_STATE_MISSED = "FINAL_STATE_MISSED"
+    LIMIT_EXCEEDED = "LIMIT_EXCEEDED"
+
+
+class TimingError(RuntimeError):
+    """Ruckig returned an unusable profile (``.status`` says why)."""
+
+    def __init__(self, status: TimingStatus, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class JerkProfile:
+    """Piecewise-cubic arc length s(tau) of one segment, tau in [0, duration].
+
+    ``t`` holds the phase start times and the end time (shape (n+1,)), ``j`` the constant
+    jerk of each phase (n,), ``p, v, a`` the state at each phase start (n,).
+    """
+
+    t: np.ndarray  # [s]
+    j: np.ndarray  # [m/s^3]
+    p: np.ndarray  # [m]
+    v: np.ndarray  # [m/s]
+    a: np.ndarray  # [m/s^2]
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k).tolist() for k in ("t", "j", "p", "v", "a")}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> JerkProfile:
+        arrs = {k: np.asarray(d[k], dtype=float) for k in ("t", "j", "p", "v", "a")}
+        n = arrs["j"].shape[0]
+        if arrs["t"].shape != (n + 1,) or any(arrs[k].shape != (n,) for k in ("p", "v", "a")):
+            raise ValueError("profile arrays have inconsistent lengths")
+        return cls(**arrs)
+
+    def evaluate(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(s, s_dot, s_ddot) at local times ``tau`` (clipped to [0, duration])."""
+        tau = np.clip(tau, 0.0, self.t[-1])
+        k = np.clip(np.searchsorted(self.t, tau, side="right") - 1, 0, self.j.shape[0] - 1)
+        d = tau - self.t[k]
+        j, a, v, p = self.j[k], self.a[k], self.v[k], self.p[k]
+        s = p + d * (v + d * (0.5 * a + d * j / 6.0))
+        sd = v + d * (a + 0.5 * d * j)
+        sdd = a + d * j
+        return s, sd, sdd
+
+
+def segment_limits(seg: Segment, limits: Limits) -> tuple[float, float, float]:
+    """(v_lim, a_lim, j_lim) along the arc length of a segment."""
+    k = abs(seg.kappa)
+    v_lim, a_lim, j_lim = limits.v_max, limits.a_max, limits.j_max
+    if k > 0.0:
+        v_lim = min(v_lim, limits.omega_max / k)
+        a_lim = min(a_lim, limits.alpha_max / k)
+    return v_lim, a_lim, j_lim
+
+
+def time_segment(seg: Segment, limits: Limits) -> JerkProfile:
+    """Time-optimal jerk-limited rest-to-rest profile over ``seg.length``, checked.
+
+    Raises
+    ------
+    TimingError
+        If Ruckig fails or its profile is not the requested one.
+    """
+    v_lim, a_lim, j_lim = segment_limits(seg, limits)
+    otg = Ruckig(1)
+    inp = InputParameter(1)
+    inp.current_position = [0.0]
+    inp.current_velocity = [0.0]
+    inp.current_acceleration = [0.0]
+    inp.target_position = [seg.length]
+    inp.target_velocity = [0.0]
+    inp.target_acceleration = [0.0]
+    inp.max_velocity = [v_lim]
+    inp.max_acceleration = [a_lim]
+    inp.max_jerk = [j_lim]
+    traj = Trajectory(1)
+    result = otg.calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise TimingError(
+            TimingStatus.RUCKIG_ERROR, f"Ruckig failed on a {seg.length:.6g} m segment: {result}"
+        )
+    prof = traj.profiles[0][0]
+    if prof.brake.duration != 0.0 or prof.accel.duration != 0.0:
+        raise TimingError(TimingStatus.FALLBACK_PROFILE, "Ruckig inserted a brake/limit pre-phase from rest")
+    dt = np.asarray(prof.t, dtype=float)
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    p = np.asarray(prof.p, dtype=float)
+    v = np.asarray(prof.v, dtype=float)
+    a = np.asarray(prof.a, dtype=float)
+    j = np.asarray(prof.j, dtype=float)
+    if abs(t[-1] - traj.duration) > 1e-9 * max(1.0, traj.duration):
+        raise TimingError(TimingStatus.FALLBACK_PROFILE, "Ruckig profile phases do not sum to its duration")
+    out = JerkProfile(t=t, j=j, p=p[:-1], v=v[:-1], a=a[:-1])
+    s_end, v_end, a_end = (float(z[0]) for z in out.evaluate(np.array([t[-1]])))
+    if (
+        abs(s_end - seg.length) > FINAL_STATE_TOL
+        or abs(v_end) > FINAL_STATE_TOL
+        or abs(a_end) > FINAL_STATE_TOL
+    ):
+        raise TimingError(
+            TimingStatus.FINAL_STATE_MISSED,
+            f"Ruckig profile ends at s={s_end!r}, v={v_end!r}, a={a_end!r} instead of ({seg.length}, 0, 0)",
+        )
+    # Extremes of v (where a = 0) and a (phase ends) lie on knots or inside phases; check densely + knots.
+    tau = np.concatenate([t, np.linspace(0.0, t[-1], 64)])
+    _, vv, aa = out.evaluate(tau)
+    if (
+        np.max(np.abs(vv)) > v_lim * (1 + LIMIT_RTOL) + 1e-12
+        or np.max(np.abs(aa)) > a_lim * (1 + LIMIT_RTOL) + 1e-12
+    ):
+        raise TimingError(TimingStatus.LIMIT_EXCEEDED, "Ruckig profile exceeds the segment limits")
+    if np.max(np.abs(j)) > j_lim * (1 + LIMIT_RTOL):
+        raise TimingError(TimingStatus.LIMIT_EXCEEDED, "Ruckig profile exceeds the jerk limit")
+    return out

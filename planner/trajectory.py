@@ -1,0 +1,229 @@
+"""The reference cart's trajectory: Reeds-Shepp segments timed by per-segment jerk profiles.
+
+A :class:`ReferenceTrajectory` is pure numpy polynomial evaluation: for any t (float or
+array) it returns the pose (x_r, y_r, theta_r) and (v_r, omega_r, a_r, alpha_r) with
+``omega_r = kappa * v_r`` and ``alpha_r = kappa * a_r`` on each segment.  Its JSON carries
+the start pose and each segment's jerk-profile knots, so :func:`reference_from_json`
+rebuilds it exactly, without re-planning.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from planner.errors import InvalidInput
+from planner.geometry import Segment, advance, end_poses, wrap_angle
+from planner.limits import Limits
+from planner.timing import JerkProfile
+
+#: Default sample period of ``to_json`` [s].
+DEFAULT_DT = 0.01
+
+
+class RefSample(NamedTuple):
+    """Reference state; each field a float (scalar t) or an array shaped like t."""
+
+    x: Any  # [m]
+    y: Any  # [m]
+    theta: Any  # [rad] wrapped to (-pi, pi]
+    v: Any  # [m/s] signed translational speed v_r
+    omega: Any  # [rad/s] theta_r dot
+    a: Any  # [m/s^2] v_r dot
+    alpha: Any  # [rad/s^2] theta_r double dot
+
+
+def _as_output(t_in, arrays: list[np.ndarray]) -> RefSample:
+    if np.ndim(t_in) == 0:
+        return RefSample(*(float(a.reshape(-1)[0]) for a in arrays))
+    return RefSample(*arrays)
+
+
+def sample_times(duration: float, dt: float) -> np.ndarray:
+    """0, dt, 2 dt, ... and the duration itself, shape (n,)."""
+    if not (math.isfinite(dt) and dt > 0):
+        raise InvalidInput(f"dt must be finite and > 0, got {dt!r}", field="dt")
+    n = int(math.floor(duration / dt + 1e-9))
+    t = np.arange(n + 1) * dt
+    if duration - t[-1] > 1e-12:
+        t = np.append(t, duration)
+    else:
+        t[-1] = duration
+    return t
+
+
+def samples_dict(ref, t: np.ndarray) -> dict[str, list[float]]:
+    """The issue's ``samples`` block at the times ``t``."""
+    s = ref.sample(t)
+    return {"t": t.tolist(), **{k: np.asarray(getattr(s, k)).tolist() for k in RefSample._fields}}
+
+
+class ReferenceTrajectory:
+    """A planned reference: rest-to-rest timed constant-curvature segments.
+
+    Parameters
+    ----------
+    start, goal : (x [m], y [m], theta [rad])
+        End poses; ``sample(duration)`` returns ``goal`` exactly.
+    segments : list of Segment
+        Path geometry (consecutive segments differ in curvature or direction).
+    profiles : list of JerkProfile
+        One arc-length profile per segment.
+    limits : Limits
+        The limits the profiles were computed under.
+    turning_radius : float
+        [m] minimum turning radius used by the path.
+    """
+
+    kind = "trajectory"
+
+    def __init__(
+        self,
+        start,
+        goal,
+        segments: list[Segment],
+        profiles: list[JerkProfile],
+        limits: Limits,
+        turning_radius: float,
+    ) -> None:
+        if len(segments) != len(profiles):
+            raise ValueError("one profile per segment is required")
+        self.start = tuple(float(v) for v in start)
+        self.goal = (float(goal[0]), float(goal[1]), wrap_angle(float(goal[2])))
+        self.segments = list(segments)
+        self.profiles = list(profiles)
+        self.limits = limits
+        self.turning_radius = float(turning_radius)
+        self._poses = end_poses(self.start, self.segments)  # (n+1, 3) unwrapped headings
+        durations = np.array([p.duration for p in self.profiles])
+        self._t0 = np.concatenate([[0.0], np.cumsum(durations)])  # segment start times [s]
+        self.duration = float(self._t0[-1])  # [s]
+        self.length = float(sum(s.length for s in self.segments))  # [m]
+        # Flattened knots of all profiles for one vectorised searchsorted.
+        if self.segments:
+            self._knot_t = np.concatenate(
+                [p.t[:-1] + t0 for p, t0 in zip(self.profiles, self._t0[:-1], strict=True)]
+            )
+            self._knot_seg = np.concatenate([np.full(p.j.shape[0], i) for i, p in enumerate(self.profiles)])
+            self._knot_j = np.concatenate([p.j for p in self.profiles])
+            self._knot_p = np.concatenate([p.p for p in self.profiles])
+            self._knot_v = np.concatenate([p.v for p in self.profiles])
+            self._knot_a = np.concatenate([p.a for p in self.profiles])
+            self._seg_kappa = np.array([s.kappa for s in self.segments])
+            self._seg_dir = np.array([float(s.direction) for s in self.segments])
+            self._seg_len = np.array([s.length for s in self.segments])
+
+    # ------------------------------------------------------------------ evaluation
+    def sample(self, t) -> RefSample:
+        """Reference state at time(s) ``t`` [s], clipped to [0, duration]."""
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
+        if not np.all(np.isfinite(tt)):
+            raise InvalidInput("sample times must be finite", field="t")
+        if not self.segments:
+            z = np.zeros_like(tt)
+            return _as_output(
+                t, [z + self.start[0], z + self.start[1], z + wrap_angle(self.start[2]), z, z, z, z]
+            )
+        k = np.clip(np.searchsorted(self._knot_t, tt, side="right") - 1, 0, self._knot_t.shape[0] - 1)
+        seg = self._knot_seg[k]
+        d = tt - self._knot_t[k]
+        j, a0, v0, p0 = self._knot_j[k], self._knot_a[k], self._knot_v[k], self._knot_p[k]
+        s = np.clip(p0 + d * (v0 + d * (0.5 * a0 + d * j / 6.0)), 0.0, self._seg_len[seg])
+        sd = v0 + d * (a0 + 0.5 * d * j)
+        sdd = a0 + d * j
+        kap, dirn = self._seg_kappa[seg], self._seg_dir[seg]
+        x, y, th = advance(self._poses[seg, 0], self._poses[seg, 1], self._poses[seg, 2], kap, dirn * s)
+        v = dirn * sd
+        a = dirn * sdd
+        omega = kap * v
+        alpha = kap * a
+        th = wrap_angle(th)
+        end = tt >= self.duration
+        if np.any(end):
+            x = np.where(end, self.goal[0], x)
+            y = np.where(end, self.goal[1], y)
+            th = np.where(end, self.goal[2], th)
+            v, a, omega, alpha = (np.where(end, 0.0, z) for z in (v, a, omega, alpha))
+        return _as_output(t, [x, y, np.asarray(th), v, omega, a, alpha])
+
+    # ------------------------------------------------------------------ geometry helpers
+    @property
+    def final_pose(self) -> tuple[float, float, float]:
+        """(x [m], y [m], theta [rad]) at the end."""
+        return self.goal
+
+    @property
+    def segment_times(self) -> np.ndarray:
+        """Start time of each segment and the end time, shape (n_segments + 1,) [s]."""
+        return self._t0.copy()
+
+    @property
+    def cusps(self) -> list[tuple[float, float, float, float]]:
+        """(t [s], x [m], y [m], theta [rad]) of every change of direction."""
+        out = []
+        for i in range(1, len(self.segments)):
+            if self.segments[i].direction != self.segments[i - 1].direction:
+                x, y, th = self._poses[i]
+                out.append((float(self._t0[i]), float(x), float(y), wrap_angle(float(th))))
+        return out
+
+    def path_poses(self, step: float = 0.05) -> np.ndarray:
+        """Geometric path poses every ``step`` [m], shape (n, 3)."""
+        from planner.geometry import sample_path
+
+        return sample_path(self.start, self.segments, step)
+
+    # ------------------------------------------------------------------ JSON
+    def to_json(self, dt: float = DEFAULT_DT) -> dict:
+        """JSON-ready dict: duration, limits, segments (with jerk-profile knots), samples every ``dt``."""
+        segs = []
+        for seg, prof, t0 in zip(self.segments, self.profiles, self._t0[:-1], strict=True):
+            segs.append({**seg.to_dict(), "t0": float(t0), "profile": prof.to_dict()})
+        return {
+            "kind": self.kind,
+            "duration": self.duration,
+            "length": self.length,
+            "turning_radius": self.turning_radius,
+            "start": list(self.start),
+            "goal": list(self.goal),
+            "limits": self.limits.to_dict(),
+            "segments": segs,
+            "samples": samples_dict(self, sample_times(self.duration, dt)),
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> ReferenceTrajectory:
+        """Rebuild from :meth:`to_json` output (samples are ignored)."""
+        try:
+            segments = [
+                Segment(float(s["kappa"]), int(s["direction"]), float(s["length"])) for s in d["segments"]
+            ]
+            profiles = [JerkProfile.from_dict(s["profile"]) for s in d["segments"]]
+            return cls(
+                start=[float(v) for v in d["start"]],
+                goal=[float(v) for v in d["goal"]],
+                segments=segments,
+                profiles=profiles,
+                limits=Limits.from_dict(d.get("limits")),
+                turning_radius=float(d.get("turning_radius", 1.0)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            if isinstance(exc, InvalidInput):
+                raise
+            raise InvalidInput(f"not a planned trajectory JSON: {exc}", field="segments") from exc
+
+
+def reference_from_json(d: dict):
+    """Rebuild any reference (``"kind"``: ``"trajectory"`` or ``"park"``) from its JSON, exactly."""
+    if not isinstance(d, dict):
+        raise InvalidInput("reference JSON must be an object", field="kind")
+    kind = d.get("kind", "trajectory")
+    if kind == "trajectory":
+        return ReferenceTrajectory.from_json(d)
+    if kind == "park":
+        from planner.parking import ParkingReference
+
+        return ParkingReference.from_json(d)
+    raise InvalidInput(f"unknown reference kind {kind!r} (expected 'trajectory' or 'park')", field="kind")
