@@ -147,7 +147,7 @@ def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config
         try:
             conf = zenoh.Config.from_file(path)
         except Exception as exc:  # zenoh raises its own error types
-            raise ZConfError(f"cannot load zenoh config {path!r}: {exc}") from exc
+            raise ZConfError(f"cannot load zenoh config {path!r}: {_short(exc)}") from exc
     else:
         conf = zenoh.Config()
 
@@ -204,9 +204,15 @@ def open_session(setup: ZenohSetup | None = None, **kw: Any) -> Any:
             try:
                 return zenoh.open(build_config(**{**kw, "embedded_role": "client"}))
             except Exception as exc2:  # noqa: BLE001
-                raise ZConfError(f"cannot open zenoh session (embedded {DEFAULT_ENDPOINT}): {exc2}") from exc2
+                raise ZConfError(
+                    f"cannot open zenoh session (embedded {DEFAULT_ENDPOINT}): {_short(exc2)}") from exc2
         where = ", ".join(kw.get("connect") or []) or ", ".join(kw.get("listen") or []) or "config"
-        raise ZConfError(f"cannot open zenoh session ({where}): {exc}") from exc
+        raise ZConfError(f"cannot open zenoh session ({where}): {_short(exc)}") from exc
+
+
+def _short(exc: BaseException) -> str:
+    """Zenoh error text without the Rust source location."""
+    return str(exc).split(" at /")[0].strip()
 
 
 def publisher_options(kind: str) -> dict[str, Any]:

@@ -1,0 +1,281 @@
+"""Simulated carts over Zenoh: what a real base driver does, for any number of carts in one process.
+
+Each cart integrates the kinematics *exactly* between commands (the twist is held constant between
+two command arrivals, :func:`tracker.kinematics.integrate_exact`), honours a wheel-speed limit
+(both wheels scaled by the same factor: curvature kept), publishes its pose at a fixed rate and stops
+by itself when no command has arrived for ``cmd_timeout`` (0.5 s by default).
+
+Imperfections, all seeded (``seed``) so that a run can be repeated:
+
+- ``noise_xy`` [m], ``noise_theta`` [rad]: standard deviation of white noise on the published pose;
+- ``latency`` [s]: the pose is published that long after it was measured (its stamp is the
+  measurement time);
+- ``drop`` [-]: probability that a pose sample is not published;
+- ``slip`` [-]: each wheel's travel is reduced by a random fraction in [0, slip] at every step;
+- ``radius_error`` [-]: each wheel's true radius is ``r * (1 + e)``, e drawn once per wheel in
+  [-radius_error, radius_error] (the commanded wheel speeds are computed with the nominal r).
+
+The cart obeys the wheel speeds of the command (``wheel_right``, ``wheel_left``), as a real
+differential-drive base does.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracker import kinematics as kin
+from tracker.loop import FixedRateLoop
+from tracker.protocol import Cmd, Keys, ProtocolError, validate_robot_id
+from tracker.zconf import declare_publisher
+
+__all__ = ["SimParams", "SimFleet", "default_poses"]
+
+log = logging.getLogger("refcart.sim")
+
+DEFAULT_WHEEL_RADIUS = 0.05  # [m]
+DEFAULT_HALF_AXLE = 0.2  # [m] R, half the distance between the wheels
+DEFAULT_MAX_WHEEL_SPEED = 25.0  # [rad/s] (1.25 m/s at r = 0.05 m)
+DEFAULT_CMD_TIMEOUT = 0.5  # [s] stop when no command arrived for that long
+DEFAULT_POSE_RATE = 100.0  # [Hz]
+DEFAULT_SPACING = 1.0  # [m] between the default poses of --robots N
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Parameters of the simulated carts (all carts of a fleet share them)."""
+
+    rate: float = DEFAULT_POSE_RATE  # [Hz] integration and pose publication rate
+    wheel_radius: float = DEFAULT_WHEEL_RADIUS  # [m] nominal r
+    half_axle: float = DEFAULT_HALF_AXLE  # [m] R
+    max_wheel_speed: float = DEFAULT_MAX_WHEEL_SPEED  # [rad/s]
+    cmd_timeout: float = DEFAULT_CMD_TIMEOUT  # [s]
+    noise_xy: float = 0.0  # [m] std of published x, y
+    noise_theta: float = 0.0  # [rad] std of published theta
+    latency: float = 0.0  # [s] pose publication delay
+    drop: float = 0.0  # [-] pose drop probability
+    slip: float = 0.0  # [-] max fraction of wheel travel lost per step
+    radius_error: float = 0.0  # [-] max relative error of each wheel's true radius
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, name: str, what: str) -> None:
+            if not cond:
+                raise ValueError(f"{name} must be {what}, got {getattr(self, name)!r}")
+
+        for name in ("rate", "wheel_radius", "half_axle", "max_wheel_speed", "cmd_timeout"):
+            v = getattr(self, name)
+            need(isinstance(v, int | float) and math.isfinite(v) and v > 0, name, "a positive number")
+        for name in ("noise_xy", "noise_theta", "latency"):
+            v = getattr(self, name)
+            need(isinstance(v, int | float) and math.isfinite(v) and v >= 0, name, "a number >= 0")
+        need(0.0 <= self.drop <= 1.0, "drop", "in [0, 1]")
+        need(0.0 <= self.slip < 1.0, "slip", "in [0, 1)")
+        need(0.0 <= self.radius_error < 1.0, "radius_error", "in [0, 1)")
+
+
+def default_poses(n: int, spacing: float = DEFAULT_SPACING) -> np.ndarray:
+    """Distinct start poses of ``cart1..cartN``: a row along y, ``spacing`` apart, heading +x.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        ``(x [m], y [m], theta [rad])`` per cart.
+    """
+    poses = np.zeros((n, 3))
+    poses[:, 1] = spacing * np.arange(n)
+    return poses
+
+
+class SimFleet:
+    """N simulated carts publishing ``P/<robot>/pose`` and obeying ``P/<robot>/cmd``.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    robots : list of str
+        Robot ids.
+    poses : array_like, shape (N, 3)
+        Initial poses ``(x [m], y [m], theta [rad])``.
+    params : SimParams
+    keys : Keys
+    """
+
+    def __init__(self, session, robots: list[str], poses, params: SimParams | None = None,
+                 keys: Keys | None = None):
+        self.session = session
+        self.p = params or SimParams()
+        self.keys = keys or Keys()
+        self.robots = [validate_robot_id(r) for r in robots]
+        if len(set(self.robots)) != len(self.robots):
+            raise ValueError("robot ids must be distinct")
+        n = len(self.robots)
+        poses = np.asarray(poses, dtype=float).reshape(n, 3)
+        if not np.all(np.isfinite(poses)):
+            raise ValueError("initial poses must be finite")
+        self.index = {r: i for i, r in enumerate(self.robots)}
+        self.x = poses[:, 0].copy()  # [m]
+        self.y = poses[:, 1].copy()  # [m]
+        self.theta = kin.wrap_angle(poses[:, 2])  # [rad]
+        self.v = np.zeros(n)  # [m/s] actual twist (held)
+        self.omega = np.zeros(n)  # [rad/s]
+        self.q_right = np.zeros(n)  # [rad/s] wheel speeds being applied
+        self.q_left = np.zeros(n)
+        self.t_state = np.full(n, time.monotonic())  # [s] monotonic time the state refers to
+        self.last_cmd = np.full(n, -math.inf)  # [s] monotonic arrival of the last command
+        self.rng = np.random.default_rng(self.p.seed)
+        e = self.p.radius_error
+        self.r_right = self.p.wheel_radius * (1.0 + self.rng.uniform(-e, e, n))  # [m] true radii
+        self.r_left = self.p.wheel_radius * (1.0 + self.rng.uniform(-e, e, n))
+        self._pending: dict[int, list[tuple[float, float, float]]] = {}  # i -> [(t_arrival, qR, qL)]
+        self._lock = threading.Lock()
+        self._delayed: deque[tuple[float, object, bytes]] = deque()
+        self.cmds_received = 0
+        self.cmds_rejected = 0
+        self.loop = FixedRateLoop(self.p.rate)
+        self._pubs = [declare_publisher(session, self.keys.pose(r), "pose") for r in self.robots]
+        self._tokens = [session.liveliness().declare_token(self.keys.alive_robot(r)) for r in self.robots]
+        self._sub = session.declare_subscriber(self.keys.all("cmd"), self._on_cmd)
+
+    # ------------------------------------------------------------------------------ commands
+    def _on_cmd(self, sample) -> None:
+        t_arr = time.monotonic()
+        try:
+            robot = self.keys.robot_of(str(sample.key_expr))
+        except ProtocolError:
+            return
+        i = self.index.get(robot)
+        if i is None:
+            return
+        try:
+            cmd = Cmd.decode(sample.payload.to_bytes())
+        except ProtocolError as exc:
+            self.cmds_rejected += 1
+            log.warning("%s: rejected command: %s", robot, exc)
+            return
+        with self._lock:
+            self._pending.setdefault(i, []).append((t_arr, cmd.wheel_right, cmd.wheel_left))
+            self.cmds_received += 1
+
+    def _apply_wheels(self, idx: np.ndarray, q_r: np.ndarray, q_l: np.ndarray) -> None:
+        """Set the held wheel speeds of carts ``idx`` (wheel limit, slip and true radii applied)."""
+        peak = np.maximum(np.abs(q_r), np.abs(q_l))
+        q_max = self.p.max_wheel_speed
+        scale = np.where(peak > q_max, q_max / np.maximum(peak, 1e-300), 1.0)
+        q_r = q_r * scale
+        q_l = q_l * scale
+        self.q_right[idx] = q_r
+        self.q_left[idx] = q_l
+        self._update_twist(idx)
+
+    def _update_twist(self, idx: np.ndarray) -> None:
+        q_r, q_l = self.q_right[idx], self.q_left[idx]
+        if self.p.slip > 0.0:
+            q_r = q_r * (1.0 - self.rng.uniform(0.0, self.p.slip, q_r.size))
+            q_l = q_l * (1.0 - self.rng.uniform(0.0, self.p.slip, q_l.size))
+        R = self.p.half_axle
+        s_r, s_l = q_r * self.r_right[idx], q_l * self.r_left[idx]  # [m/s] wheel ground speeds
+        self.v[idx] = 0.5 * (s_r + s_l)
+        self.omega[idx] = (s_r - s_l) / (2.0 * R)
+
+    def _advance(self, idx: np.ndarray, t_to: np.ndarray) -> None:
+        """Integrate carts ``idx`` exactly from their state time to ``t_to`` under the held twist."""
+        if idx.size == 0:
+            return
+        dt = np.maximum(t_to - self.t_state[idx], 0.0)
+        x, y, th = kin.integrate_exact(self.x[idx], self.y[idx], self.theta[idx], self.v[idx],
+                                       self.omega[idx], dt)
+        self.x[idx], self.y[idx], self.theta[idx] = x, y, th
+        self.t_state[idx] = np.maximum(self.t_state[idx], t_to)
+
+    def step(self, now: float | None = None) -> None:
+        """Advance every cart to ``now`` (monotonic [s]), applying the commands that arrived."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            pending, self._pending = self._pending, {}
+        # command arrivals, in rounds so that each cart's commands are applied in order
+        rounds = max((len(v) for v in pending.values()), default=0)
+        for k in range(rounds):
+            items = [(i, cmds[k]) for i, cmds in pending.items() if len(cmds) > k]
+            idx = np.fromiter((i for i, _ in items), dtype=np.intp, count=len(items))
+            t_arr = np.fromiter((c[0] for _, c in items), dtype=float, count=len(items))
+            self._timeout(idx, t_arr)
+            self._advance(idx, t_arr)
+            self._apply_wheels(idx, np.fromiter((c[1] for _, c in items), dtype=float, count=len(items)),
+                               np.fromiter((c[2] for _, c in items), dtype=float, count=len(items)))
+            self.last_cmd[idx] = t_arr
+        every = np.arange(len(self.robots))
+        self._timeout(every, np.full(every.size, now))
+        if self.p.slip > 0.0:
+            moving = every[(self.q_right != 0.0) | (self.q_left != 0.0)]
+            self._advance(moving, np.full(moving.size, now))
+            self._update_twist(moving)  # a new slip draw per step
+        self._advance(every, np.full(every.size, now))
+
+    def _timeout(self, idx: np.ndarray, t_to: np.ndarray) -> None:
+        """Carts whose last command is older than cmd_timeout at ``t_to`` stop at the timeout instant."""
+        t_stop = self.last_cmd[idx] + self.p.cmd_timeout
+        moving = (self.q_right[idx] != 0.0) | (self.q_left[idx] != 0.0)
+        hit = moving & (t_stop < t_to)
+        if np.any(hit):
+            j = idx[hit]
+            self._advance(j, t_stop[hit])
+            self.q_right[j] = 0.0
+            self.q_left[j] = 0.0
+            self.v[j] = 0.0
+            self.omega[j] = 0.0
+
+    # -------------------------------------------------------------------------------- poses
+    def publish(self) -> None:
+        """Publish every cart's pose (noise, drop and latency applied)."""
+        n = len(self.robots)
+        t = time.time()
+        x, y, th = self.x, self.y, self.theta
+        if self.p.noise_xy > 0.0:
+            x = x + self.rng.normal(0.0, self.p.noise_xy, n)
+            y = y + self.rng.normal(0.0, self.p.noise_xy, n)
+        if self.p.noise_theta > 0.0:
+            th = kin.wrap_angle(th + self.rng.normal(0.0, self.p.noise_theta, n))
+        keep = np.ones(n, dtype=bool) if self.p.drop <= 0.0 else self.rng.random(n) >= self.p.drop
+        due = time.monotonic() + self.p.latency
+        xs, ys, ths, vs, ws = x.tolist(), y.tolist(), th.tolist(), self.v.tolist(), self.omega.tolist()
+        for i in np.flatnonzero(keep).tolist():
+            payload = (f'{{"t":{t!r},"x":{xs[i]!r},"y":{ys[i]!r},"theta":{ths[i]!r},'
+                       f'"v":{vs[i]!r},"omega":{ws[i]!r}}}').encode()
+            if self.p.latency > 0.0:
+                self._delayed.append((due, self._pubs[i], payload))
+            else:
+                self._pubs[i].put(payload)
+        self._flush_delayed()
+
+    def _flush_delayed(self) -> None:
+        now = time.monotonic()
+        while self._delayed and self._delayed[0][0] <= now:
+            _, pub, payload = self._delayed.popleft()
+            pub.put(payload)
+
+    def tick(self, k: int = 0, deadline: float = 0.0) -> None:
+        """One loop tick: integrate to now, publish poses."""
+        self.step()
+        self.publish()
+
+    def run(self) -> None:
+        """Run at ``params.rate`` until :meth:`stop`."""
+        self.loop.run(self.tick)
+
+    def stop(self) -> None:
+        self.loop.stop()
+
+    def close(self) -> None:
+        """Undeclare the subscriber, publishers and liveliness tokens."""
+        for obj in [self._sub, *self._pubs, *self._tokens]:
+            try:
+                obj.undeclare()
+            except Exception:  # noqa: BLE001 - session may already be closed
+                pass

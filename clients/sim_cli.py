@@ -1,0 +1,125 @@
+"""``refcart sim``: run simulated carts over Zenoh (see :mod:`clients.sim`)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import signal
+import sys
+
+__all__ = ["register", "parse_pose"]
+
+
+def parse_pose(text: str) -> tuple[float, float, float]:
+    """Parse ``"x,y,theta"`` ([m], [m], [rad]) or raise ``argparse.ArgumentTypeError``."""
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"pose must be 'x,y,theta' with three finite numbers, got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
+def _pos(text: str) -> float:
+    v = _nonneg(text)
+    if v == 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def register(subparsers) -> None:
+    """Add the ``sim`` sub-command."""
+    from clients import sim
+    from tracker.zconf import add_zenoh_args
+
+    p = subparsers.add_parser("sim", help="run simulated carts over Zenoh",
+                              description="Simulated carts: exact kinematics between commands, wheel-speed "
+                                          "limit, stop after --cmd-timeout without command.")
+    who = p.add_mutually_exclusive_group(required=True)
+    who.add_argument("--robot", action="append", metavar="ID",
+                     help="robot id (repeatable; each may have its --pose)")
+    who.add_argument("--robots", type=_count, metavar="N", help="run cart1..cartN at distinct default poses")
+    p.add_argument("--pose", action="append", type=parse_pose, default=[], metavar="X,Y,THETA",
+                   help="initial pose [m,m,rad] of the matching --robot (default 0,0,0)")
+    p.add_argument("--rate", type=_pos, default=sim.DEFAULT_POSE_RATE, help="pose rate [Hz] (default 100)")
+    p.add_argument("--wheel-radius", type=_pos, default=sim.DEFAULT_WHEEL_RADIUS, help="r [m] (default 0.05)")
+    p.add_argument("--half-axle", type=_pos, default=sim.DEFAULT_HALF_AXLE, help="R [m] (default 0.2)")
+    p.add_argument("--max-wheel-speed", type=_pos, default=sim.DEFAULT_MAX_WHEEL_SPEED,
+                   help="wheel speed limit [rad/s] (default 25)")
+    p.add_argument("--cmd-timeout", type=_pos, default=sim.DEFAULT_CMD_TIMEOUT,
+                   help="stop when no command arrived for this long [s] (default 0.5)")
+    p.add_argument("--noise-xy", type=_nonneg, default=0.0, help="pose noise std on x, y [m]")
+    p.add_argument("--noise-theta", type=_nonneg, default=0.0, help="pose noise std on theta [rad]")
+    p.add_argument("--latency", type=_nonneg, default=0.0, help="pose publication delay [s]")
+    p.add_argument("--drop", type=_nonneg, default=0.0, help="pose drop probability [0..1]")
+    p.add_argument("--slip", type=_nonneg, default=0.0, help="max wheel slip fraction per step [0..1)")
+    p.add_argument("--radius-error", type=_nonneg, default=0.0,
+                   help="max relative error of each true wheel radius, e.g. 0.02")
+    p.add_argument("--seed", type=int, default=0, help="seed of noise, drops, slip and radius errors")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    add_zenoh_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from clients.sim import SimFleet, SimParams, default_poses
+    from tracker.protocol import validate_robot_id
+    from tracker.zconf import keys_from_args, open_session, setup_from_args
+
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    log = logging.getLogger("refcart.sim")
+    if args.robots:
+        if args.pose:
+            raise ValueError("--pose goes with --robot; --robots N uses distinct default poses")
+        robots = [f"cart{i + 1}" for i in range(args.robots)]
+        poses = default_poses(args.robots)
+    else:
+        robots = [validate_robot_id(r) for r in args.robot]
+        if len(args.pose) > len(robots):
+            raise ValueError(f"{len(args.pose)} --pose for {len(robots)} --robot")
+        poses = [*args.pose, *[(0.0, 0.0, 0.0)] * (len(robots) - len(args.pose))]
+    params = SimParams(rate=args.rate, wheel_radius=args.wheel_radius, half_axle=args.half_axle,
+                       max_wheel_speed=args.max_wheel_speed, cmd_timeout=args.cmd_timeout,
+                       noise_xy=args.noise_xy, noise_theta=args.noise_theta, latency=args.latency,
+                       drop=args.drop, slip=args.slip, radius_error=args.radius_error, seed=args.seed)
+    keys = keys_from_args(args)
+    session = open_session(setup_from_args(args))
+    fleet = SimFleet(session, robots, poses, params, keys)
+
+    def _stop(signum, frame):  # noqa: ARG001
+        fleet.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    log.info("simulating %d cart(s) %s at %.0f Hz under %r", len(robots),
+             ", ".join(robots[:5]) + (" ..." if len(robots) > 5 else ""), params.rate, keys.prefix)
+    try:
+        fleet.run()
+    finally:
+        fleet.close()
+        session.close()
+    return 0
