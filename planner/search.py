@@ -23,6 +23,7 @@ DEFAULT_PLANNER = "RRTConnect"
 CHECK_STEP_FACTOR = 2.0
 
 _log_quiet = False
+_seeded = False
 
 
 def _quiet_ompl() -> None:
@@ -30,7 +31,7 @@ def _quiet_ompl() -> None:
     if not _log_quiet:
         from ompl import util as ou
 
-        ou.setLogLevel(ou.LOG_ERROR)
+        ou.setLogLevel(ou.LOG_NONE)  # failures are reported by our own exceptions
         _log_quiet = True
 
 
@@ -64,8 +65,11 @@ def plan_states(
     from ompl import util as ou
 
     _quiet_ompl()
-    if seed is not None:
+    global _seeded
+    if seed is not None and not _seeded:
+        # OMPL accepts a seed only before its first random draw in the process.
         ou.RNG.setSeed(int(seed))
+        _seeded = True
     space = ob.ReedsSheppStateSpace(rs.rho)
     bounds = ob.RealVectorBounds(2)
     xmin, ymin, xmax, ymax = world.bounds
