@@ -1,0 +1,51 @@
+"""The FastAPI application factory."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+from fastapi import FastAPI
+
+from service.core import Runtime
+from service.errors import install_error_handlers
+from service.routes import goals, health, maps, robots, telemetry
+from service.settings import Settings
+
+API_VERSION = "1.0.0"
+WEB_DIR = Path(__file__).resolve().parent.parent / "clients" / "dashboard"  # the dashboard, when present
+
+DESCRIPTION = """\
+Goals in, trajectories out, progress streamed.
+
+Mutating routes need `Authorization: Bearer <REFCART_TOKEN>`; read routes too unless the service runs
+with `REFCART_OPEN_READS=true` (SSE and WebSocket clients may pass `?token=`). Every error body is
+`{"code": <reason code>, "detail": <text>, "errors": [{"field", "message", "type"}]?}`.
+Units: metres, radians, seconds, UNIX time stamps.
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; the runtime (goal log, Zenoh, planning pool) starts in the lifespan."""
+    settings = settings or Settings()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        rt = Runtime(settings)
+        app.state.runtime = rt
+        try:
+            await rt.start()
+            yield
+        finally:
+            await rt.stop()
+
+    app = FastAPI(title="refcart", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan)
+    install_error_handlers(app)
+    for r in (goals, robots, maps, telemetry, health):
+        app.include_router(r.router)
+    if (WEB_DIR / "index.html").is_file():
+        from fastapi.staticfiles import StaticFiles
+
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    return app

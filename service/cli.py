@@ -1,0 +1,77 @@
+"""``refcart serve`` (the REST service under uvicorn) and ``refcart up`` (the whole system here)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from tracker import zconf
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``serve`` and ``up`` sub-commands."""
+    p = subparsers.add_parser(
+        "serve",
+        help="run the REST service (uvicorn)",
+        description="Run the REST service. Settings come from REFCART_* variables "
+        "(see service/settings.py); flags override them.",
+    )
+    p.add_argument("--host", default=None, help="bind address (default REFCART_HOST or 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="HTTP port (default REFCART_PORT or 8000)")
+    p.add_argument("--db", dest="db_path", default=None, help="SQLite goal log (default REFCART_DB_PATH)")
+    p.add_argument("--map", dest="map_path", default=None, help="initial planning map (JSON or ROS YAML)")
+    p.add_argument(
+        "--open-reads", action="store_true", default=None, help="serve read routes without a token"
+    )
+    p.add_argument("--plan-workers", type=int, default=None, help="planning processes (default 2)")
+    p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    zconf.add_zenoh_args(p)
+    p.set_defaults(func=_serve)
+
+    from service import up
+
+    up.register(subparsers)
+
+
+def settings_from_args(args: argparse.Namespace):  # noqa: ANN201 - Settings (imported lazily)
+    """Settings from the environment, overridden by the flags that were given."""
+    from service.settings import Settings
+
+    over = {
+        k: getattr(args, k)
+        for k in ("host", "port", "db_path", "map_path", "open_reads", "plan_workers")
+        if getattr(args, k, None) is not None
+    }
+    if args.connect:
+        over["connect"] = args.connect
+    if args.listen:
+        over["listen"] = args.listen
+    if args.zenoh_config:
+        over["zenoh_config"] = args.zenoh_config
+    if args.mode:
+        over["zenoh_mode"] = args.mode
+    over["prefix"] = args.prefix
+    return Settings(**over)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.app import create_app
+
+    settings = settings_from_args(args)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if not settings.token:
+        logging.getLogger("refcart.service").warning("REFCART_TOKEN is not set: mutating routes answer 401")
+    config = uvicorn.Config(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        ws="websockets",
+        lifespan="on",
+        access_log=args.log_level == "debug",
+    )
+    server = uvicorn.Server(config)
+    server.run()
+    return 0 if server.started else 1

@@ -1,0 +1,189 @@
+"""Planning in a process pool: OMPL holds the GIL while it solves, so plans never run in the API process.
+
+Workers are started by a *forkserver* (never forked from the service, whose Zenoh threads must not be
+copied), run at a raised niceness so the API and the telemetry bridge keep the CPU they need, and load
+the planning map from its file once per map version.  A plan that outlives its time budget plus a grace
+period is declared hung: the pool is replaced and the caller gets :class:`~service.errors.PlanTimeout`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures as cf
+import json
+import logging
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from service.errors import PlannerUnavailable, PlanningFailed, PlanTimeout
+
+log = logging.getLogger("refcart.service.planning")
+
+# --------------------------------------------------------------------------------- worker side
+
+_MAP_CACHE: dict[tuple[str, int], Any] = {}
+
+
+def _worker_init(nice: int) -> None:
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:  # pragma: no cover - not permitted: run at normal priority
+            pass
+    import planner.api  # noqa: F401 - load OMPL/Ruckig once per worker
+
+
+def _ping() -> int:
+    return os.getpid()
+
+
+def _load_map(map_ref: tuple[str, int] | None) -> Any:
+    if map_ref is None:
+        return None
+    m = _MAP_CACHE.get(map_ref)
+    if m is None:
+        from planner.maps import load_map
+
+        _MAP_CACHE.clear()
+        m = _MAP_CACHE[map_ref] = load_map(map_ref[0])
+    return m
+
+
+def plan_job(
+    start: tuple[float, float, float],
+    goal: tuple[float, float, float],
+    map_ref: tuple[str, int] | None,
+    limits: dict[str, float] | None,
+    turning_radius: float | None,
+    time_budget: float,
+    dt: float,
+) -> dict[str, Any]:
+    """Run :func:`planner.api.plan` (in a worker) and return a picklable outcome.
+
+    Returns ``{"ok": True, "reference": dict, "duration" [s], "length" [m], "plan_time" [s]}`` or
+    ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.
+    """
+    from planner.api import plan
+    from planner.errors import PlannerError
+    from planner.limits import Limits
+
+    t0 = time.perf_counter()
+    try:
+        ref = plan(
+            start,
+            goal,
+            map=_load_map(map_ref),
+            limits=Limits.from_dict(limits),
+            turning_radius=turning_radius,
+            time_budget=time_budget,
+        )
+        doc = ref.to_json(dt=dt)
+        if isinstance(doc, str):
+            doc = json.loads(doc)
+        return {
+            "ok": True,
+            "reference": doc,
+            "duration": float(ref.duration),
+            "length": float(ref.length),
+            "plan_time": time.perf_counter() - t0,
+        }
+    except PlannerError as exc:
+        return {"ok": False, "code": str(getattr(exc.code, "value", exc.code)), "message": str(exc)}
+
+
+# -------------------------------------------------------------------------------- service side
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    reference: dict[str, Any]  # planner reference JSON (kind "trajectory")
+    duration: float  # [s]
+    length: float  # [m]
+    plan_time: float  # [s] wall time from submission to result, queueing included
+
+
+class PlanPool:
+    """A process pool for :func:`plan_job` with a hard time limit per plan."""
+
+    def __init__(self, workers: int = 2, nice: int = 5, grace: float = 10.0) -> None:
+        self.workers = workers
+        self.nice = nice
+        self.grace = grace
+        self._ctx = mp.get_context("forkserver")
+        self._pool: cf.ProcessPoolExecutor | None = None
+        self.in_flight = 0
+        self.ready = False
+
+    def _new_pool(self) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(
+            self.workers, mp_context=self._ctx, initializer=_worker_init, initargs=(self.nice,)
+        )
+
+    async def start(self) -> None:
+        """Start the workers and wait until each has loaded the planner."""
+        self._pool = self._new_pool()
+        loop = asyncio.get_running_loop()
+        await asyncio.gather(*(loop.run_in_executor(self._pool, _ping) for _ in range(self.workers)))
+        self.ready = True
+
+    def close(self) -> None:
+        self.ready = False
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            self._kill(pool)
+
+    @staticmethod
+    def _kill(pool: cf.ProcessPoolExecutor) -> None:
+        procs = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            try:
+                p.kill()
+            except Exception:  # noqa: BLE001 - already gone
+                pass
+        for p in procs:
+            p.join(timeout=2.0)
+
+    async def plan(
+        self,
+        start: tuple[float, float, float],
+        goal: tuple[float, float, float],
+        *,
+        map_ref: tuple[str, int] | None,
+        limits: dict[str, float] | None,
+        turning_radius: float | None,
+        time_budget: float,
+        dt: float,
+    ) -> PlanResult:
+        """Plan in a worker; raises PlanningFailed, PlanTimeout or PlannerUnavailable."""
+        pool = self._pool
+        if pool is None or not self.ready:
+            raise PlannerUnavailable("the planning pool is not running")
+        loop = asyncio.get_running_loop()
+        t0 = time.perf_counter()
+        self.in_flight += 1
+        try:
+            fut = loop.run_in_executor(
+                pool, plan_job, start, goal, map_ref, limits, turning_radius, time_budget, dt
+            )
+            # queueing behind other plans is allowed for; a single plan never gets more than budget+grace
+            limit = time_budget * (1 + self.in_flight / self.workers) + self.grace
+            out = await asyncio.wait_for(fut, limit)
+        except TimeoutError:
+            log.error("plan exceeded %.1f s: replacing the planning pool", limit)
+            if self._pool is pool:
+                self._pool = self._new_pool()
+                self._kill(pool)
+            raise PlanTimeout(f"planning did not finish within {limit:.1f} s") from None
+        except (cf.process.BrokenProcessPool, RuntimeError) as exc:
+            if self._pool is pool:
+                self._pool = self._new_pool()
+            raise PlannerUnavailable(f"planning worker failed: {exc}") from exc
+        finally:
+            self.in_flight -= 1
+        if not out["ok"]:
+            raise PlanningFailed(out["code"], out["message"])
+        return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0)

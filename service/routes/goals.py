@@ -1,0 +1,106 @@
+"""Goals: submit (plans, preempts), get, list, cancel, trajectory samples."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Path, Query, status
+
+from service.dependencies import RuntimeDep, read_access, require_token
+from service.schemas import (
+    MAX_PAGE,
+    ErrorOut,
+    GoalId,
+    GoalIn,
+    GoalOut,
+    GoalPage,
+    GoalState,
+    RobotId,
+    TrajectorySamples,
+)
+
+router = APIRouter(prefix="/v1", tags=["goals"])
+
+_ERR = {
+    401: {"model": ErrorOut, "description": "missing or invalid bearer token"},
+    404: {"model": ErrorOut, "description": "unknown robot or goal (ROBOT_UNKNOWN, GOAL_NOT_FOUND)"},
+    422: {
+        "model": ErrorOut,
+        "description": "invalid body (VALIDATION_ERROR naming the field) or planning "
+        "refused (GOAL_IN_COLLISION, OUT_OF_BOUNDS, NO_PATH_FOUND, ...)",
+    },
+}
+
+
+@router.post(
+    "/robots/{robot}/goals",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=GoalOut,
+    dependencies=[Depends(require_token)],
+    responses={
+        **_ERR,
+        409: {"model": ErrorOut, "description": "ROBOT_OFFLINE, POSE_STALE, START_IN_COLLISION"},
+        503: {"model": ErrorOut, "description": "PLANNER_UNAVAILABLE, ZENOH_UNAVAILABLE"},
+        504: {"model": ErrorOut, "description": "PLAN_TIMEOUT"},
+    },
+    summary="Send a goal to a robot (preempts its current goal)",
+)
+async def post_goal(rt: RuntimeDep, robot: Annotated[RobotId, Path()], body: GoalIn) -> dict:
+    """Plan from the robot's latest pose (mode ``path``), send the reference to the tracker and record
+    the goal; answers 202 with the goal, state ``accepted``, and a summary of the planned trajectory."""
+    return await rt.submit_goal(robot, body)
+
+
+@router.get(
+    "/goals/{goal_id}",
+    response_model=GoalOut,
+    dependencies=[Depends(read_access)],
+    responses=_ERR,
+    summary="A goal: state, reason, timestamps, progress",
+)
+async def get_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> dict:
+    return rt.get_goal(goal_id)
+
+
+@router.get(
+    "/goals",
+    response_model=GoalPage,
+    dependencies=[Depends(read_access)],
+    responses=_ERR,
+    summary="Goals, newest first, filtered and paginated",
+)
+async def list_goals(
+    rt: RuntimeDep,
+    robot: Annotated[RobotId | None, Query()] = None,
+    state: Annotated[GoalState | None, Query()] = None,
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
+    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+) -> dict:
+    rows, total = rt.store.list(robot, state.value if state else None, limit, offset)
+    return {"items": [rt.goal_out(r) for r in rows], "total": total, "limit": limit, "offset": offset}
+
+
+@router.delete(
+    "/goals/{goal_id}",
+    response_model=GoalOut,
+    dependencies=[Depends(require_token)],
+    responses={**_ERR, 409: {"model": ErrorOut, "description": "GOAL_NOT_ACTIVE"}},
+    summary="Cancel a goal (the cart stops smoothly)",
+)
+async def cancel_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> dict:
+    return await rt.cancel_goal(goal_id)
+
+
+@router.get(
+    "/goals/{goal_id}/trajectory",
+    response_model=TrajectorySamples,
+    dependencies=[Depends(read_access)],
+    responses=_ERR,
+    summary="The goal's reference sampled every dt seconds",
+)
+async def goal_trajectory(
+    rt: RuntimeDep,
+    goal_id: Annotated[GoalId, Path()],
+    dt: Annotated[float, Query(ge=0.01, le=10.0, allow_inf_nan=False, description="[s]")] = 0.1,
+) -> dict:
+    return rt.trajectory(goal_id, dt)

@@ -1,0 +1,38 @@
+"""Liveness, readiness and Prometheus metrics (never behind the token)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
+
+from service.dependencies import RuntimeDep
+from service.metrics import CONTENT_TYPE
+from service.schemas import Health, Ready
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", response_model=Health, summary="The process answers")
+async def healthz() -> dict:
+    return {"status": "ok"}
+
+
+@router.get(
+    "/readyz",
+    response_model=Ready,
+    responses={503: {"model": Ready}},
+    summary="Zenoh connected, planning pool up, goal log reachable",
+)
+async def readyz(rt: RuntimeDep) -> JSONResponse:
+    r = rt.ready()
+    return JSONResponse(r, status_code=200 if r["ready"] else 503)
+
+
+@router.get(
+    "/metrics",
+    summary="Prometheus metrics",
+    response_class=Response,
+    responses={200: {"content": {CONTENT_TYPE: {}}}},
+)
+async def metrics(rt: RuntimeDep) -> Response:
+    return Response(rt.metrics.render(), media_type=CONTENT_TYPE)

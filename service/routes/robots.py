@@ -1,0 +1,32 @@
+"""Robots seen through Zenoh liveliness (and the goal log)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Path
+
+from service.dependencies import RuntimeDep, read_access
+from service.schemas import ErrorOut, RobotId, RobotList, RobotOut
+
+router = APIRouter(prefix="/v1", tags=["robots"], dependencies=[Depends(read_access)])
+
+
+@router.get(
+    "/robots",
+    response_model=RobotList,
+    summary="Every robot seen: online or offline, pose, goal",
+    responses={401: {"model": ErrorOut}},
+)
+async def list_robots(rt: RuntimeDep) -> dict:
+    return {"items": rt.robots_out()}
+
+
+@router.get(
+    "/robots/{robot}",
+    response_model=RobotOut,
+    summary="One robot",
+    responses={401: {"model": ErrorOut}, 404: {"model": ErrorOut, "description": "ROBOT_UNKNOWN"}},
+)
+async def get_robot(rt: RuntimeDep, robot: Annotated[RobotId, Path()]) -> dict:
+    return rt.robot_out(robot)

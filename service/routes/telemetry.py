@@ -1,0 +1,127 @@
+"""Live progress bridged from Zenoh: Server-Sent Events per robot and a WebSocket for any robots.
+
+Each message is one protocol payload: ``telemetry`` (tracking error, command, progress), ``status``
+(a goal state change) or ``pose`` (the robot's pose, at most ``REFCART_POSE_EVENT_RATE`` per second).
+
+- SSE ``GET /v1/robots/{robot}/telemetry?events=telemetry,status``: ``event: <kind>`` and
+  ``data: <payload JSON>``; a comment line every ``KEEPALIVE`` seconds.
+- WebSocket ``/v1/telemetry?robot=cart1&robot=cart2&events=...``: text frames
+  ``{"event": <kind>, "robot": <id>, "data": <payload>}``; no ``robot`` = every robot.
+  Without access the socket is closed with code 1008 (policy violation).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Path, Query, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import StreamingResponse
+
+from service.dependencies import RuntimeDep, read_access, ws_read_access
+from service.errors import InvalidRequest
+from service.hub import Hub
+from service.schemas import ErrorOut, RobotId
+
+router = APIRouter(prefix="/v1", tags=["telemetry"])
+
+KEEPALIVE = 10.0  # [s]
+
+
+def _kinds(events: str | None) -> frozenset[str]:
+    if not events:
+        return Hub.KINDS
+    kinds = frozenset(e.strip() for e in events.split(",") if e.strip())
+    bad = kinds - Hub.KINDS
+    if bad or not kinds:
+        raise InvalidRequest(f"unknown event kind(s) {sorted(bad)}; use {sorted(Hub.KINDS)}", field="events")
+    return kinds
+
+
+@router.get(
+    "/robots/{robot}/telemetry",
+    dependencies=[Depends(read_access)],
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {"text/event-stream": {}}, "description": "event stream"},
+        404: {"model": ErrorOut, "description": "ROBOT_UNKNOWN"},
+        401: {"model": ErrorOut},
+    },
+    summary="Live telemetry, status and pose of one robot (Server-Sent Events)",
+)
+async def sse_telemetry(
+    request: Request,
+    rt: RuntimeDep,
+    robot: Annotated[RobotId, Path()],
+    events: Annotated[
+        str | None, Query(max_length=64, description="comma list of telemetry,status,pose")
+    ] = None,
+) -> StreamingResponse:
+    kinds = _kinds(events)
+    rt.robot_out(robot)  # 404 ROBOT_UNKNOWN for a robot never seen
+    sub = rt.hub.subscribe(frozenset({robot}), kinds)
+
+    async def stream() -> AsyncIterator[bytes]:
+        try:
+            yield b"retry: 2000\n: connected\n\n"
+            while True:
+                try:
+                    ev = await asyncio.wait_for(sub.queue.get(), KEEPALIVE)
+                except TimeoutError:
+                    if await request.is_disconnected():
+                        return
+                    yield b": keep-alive\n\n"
+                    continue
+                yield f"event: {ev.kind}\ndata: {json.dumps(ev.data, allow_nan=False)}\n\n".encode()
+        finally:
+            rt.hub.unsubscribe(sub)
+
+    return StreamingResponse(
+        stream(),
+        media_type="text/event-stream",
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
+
+
+@router.websocket("/telemetry")
+async def ws_telemetry(
+    websocket: WebSocket,
+    robot: Annotated[list[str] | None, Query()] = None,
+    events: Annotated[str | None, Query(max_length=64)] = None,
+) -> None:
+    """Live events of every robot (or of the ``robot`` query values) as JSON text frames."""
+    rt = websocket.app.state.runtime
+    if not ws_read_access(websocket):
+        await websocket.close(code=1008, reason="missing or invalid token")
+        return
+    try:
+        kinds = _kinds(events)
+    except InvalidRequest as exc:
+        await websocket.close(code=1008, reason=exc.detail[:120])
+        return
+    await websocket.accept()
+    sub = rt.hub.subscribe(frozenset(robot) if robot else None, kinds)
+
+    async def drain_client() -> None:  # detect the client going away; its messages are ignored
+        while True:
+            await websocket.receive_text()
+
+    reader = asyncio.create_task(drain_client())
+    try:
+        while not reader.done():
+            getter = asyncio.ensure_future(sub.queue.get())
+            done, _ = await asyncio.wait({getter, reader}, return_when=asyncio.FIRST_COMPLETED)
+            if getter not in done:
+                getter.cancel()
+                break
+            ev = getter.result()
+            await websocket.send_text(
+                json.dumps({"event": ev.kind, "robot": ev.robot, "data": ev.data}, allow_nan=False)
+            )
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        rt.hub.unsubscribe(sub)
+        reader.cancel()

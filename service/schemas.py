@@ -1,0 +1,300 @@
+"""Request and response bodies of the REST API (pydantic v2).
+
+Request bodies are strict: unknown fields, strings for numbers, booleans for numbers, NaN, ±Inf, absurd
+magnitudes and headings outside [−π, π] are refused with HTTP 422 naming the field.  Units are in every
+field description.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+from tracker import protocol
+from tracker.laws import LAW_NAMES
+
+# Named magnitude bounds ("absurd magnitude" = outside these).
+MAX_COORD = 1.0e4  # [m] |x|, |y| of any pose
+MAX_TOL_DIST = 10.0  # [m]
+MAX_V = 20.0  # [m/s]
+MAX_A = 50.0  # [m/s^2]
+MAX_J = 1000.0  # [m/s^3]
+MAX_OMEGA = 20.0  # [rad/s]
+MAX_ALPHA = 200.0  # [rad/s^2]
+MAX_GAIN = 1.0e4  # [-] |gain| of a control law
+MAX_PAGE = 500  # goals per page
+
+_STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
+_OUT = ConfigDict(extra="forbid")
+
+Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]  # a JSON number (no string, no bool)
+Coord = Annotated[Num, Field(ge=-MAX_COORD, le=MAX_COORD)]
+Heading = Annotated[Num, Field(ge=-math.pi, le=math.pi)]
+RobotId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")]
+GoalId = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
+
+
+# path: planned Reeds-Shepp/Ruckig reference, then parking if not within tolerance;
+# park: periodic parking reference around the goal (Fig. 6); point: eq. (14) stabilisation of N.
+Mode = protocol.Mode
+
+
+class GoalState(enum.StrEnum):
+    """Life cycle of a goal; the first three are active."""
+
+    ACCEPTED = "accepted"
+    EXECUTING = "executing"
+    PARKING = "parking"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELED = "canceled"
+    PREEMPTED = "preempted"
+    ABORTED = "aborted"
+
+
+ACTIVE_STATES = frozenset({GoalState.ACCEPTED, GoalState.EXECUTING, GoalState.PARKING})
+
+
+# ----------------------------------------------------------------------------------------------- requests
+
+
+class LimitsIn(BaseModel):
+    """Kinematic limits of the reference cart; omitted fields take the planner's defaults."""
+
+    model_config = _STRICT
+
+    v_max: Num | None = Field(None, gt=0.0, le=MAX_V, description="[m/s] speed bound")
+    a_max: Num | None = Field(None, gt=0.0, le=MAX_A, description="[m/s^2] acceleration bound")
+    j_max: Num | None = Field(None, gt=0.0, le=MAX_J, description="[m/s^3] jerk bound")
+    omega_max: Num | None = Field(None, gt=0.0, le=MAX_OMEGA, description="[rad/s] turn-rate bound")
+    alpha_max: Num | None = Field(None, gt=0.0, le=MAX_ALPHA, description="[rad/s^2] turn acceleration bound")
+
+
+class LawIn(BaseModel):
+    """Feedback law run by the tracker, e.g. ``{"name": "eq28", "gains": {"g1": 1.0}}``.
+
+    Omitted gains take the law's defaults; the law's conditions are checked (422 naming ``law``).
+    Default law: eq28 for path and park goals, eq14 for point goals.
+    """
+
+    model_config = _STRICT
+
+    name: Literal[LAW_NAMES] = Field(..., description="law of the paper: " + ", ".join(LAW_NAMES))
+    gains: dict[
+        Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_]{1,16}$")],
+        Annotated[Num, Field(ge=-MAX_GAIN, le=MAX_GAIN)],
+    ] = Field(default_factory=dict, max_length=16, description="[-] named gains of the law")
+
+
+class GoalIn(BaseModel):
+    """A goal for one robot.  Only ``pose`` is required."""
+
+    model_config = ConfigDict(
+        **_STRICT,
+        json_schema_extra={
+            "examples": [
+                {"pose": [2.0, 1.0, 1.5708]},
+                {"pose": [0.0, 0.0, 0.0], "mode": "park", "tolerance": [0.01, 0.0174533]},
+                {
+                    "pose": [3.0, -1.0, 3.14159],
+                    "mode": "path",
+                    "limits": {"v_max": 0.5, "a_max": 0.5},
+                    "law": {"name": "eq28", "gains": {"g1": 1.0, "g2": 1.0, "g3": 1.5}},
+                },
+            ]
+        },
+    )
+
+    pose: tuple[Coord, Coord, Heading] = Field(..., description="goal pose (x [m], y [m], theta [rad])")
+    mode: Mode = Field(Mode.PATH, description="path | park | point")
+    tolerance: (
+        tuple[Annotated[Num, Field(gt=0.0, le=MAX_TOL_DIST)], Annotated[Num, Field(gt=0.0, le=math.pi)]]
+        | None
+    ) = Field(None, description="success tolerance (distance [m], heading [rad]); default from settings")
+    limits: LimitsIn | None = None
+    law: LawIn | None = None
+
+
+class JsonMapIn(BaseModel):
+    """A planning map in the planner's JSON form (bounds, obstacles, footprint)."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={
+            "examples": [
+                {
+                    "format": "json",
+                    "map": {
+                        "bounds": [-5.0, -5.0, 5.0, 5.0],
+                        "obstacles": [
+                            {"circle": [1.0, 1.0, 0.3]},
+                            {"polygon": [[-2, -2], [-1, -2], [-1, -1]]},
+                        ],
+                        "footprint": {"radius": 0.25},
+                    },
+                }
+            ]
+        },
+    )
+
+    format: Literal["json"]
+    map: dict[str, Any] = Field(..., description="planner map document (see docs/protocol.md / planner.maps)")
+
+
+class RosMapIn(BaseModel):
+    """A ROS map_server map: the YAML text and its image (PGM/PNG) encoded in base64."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["ros"]
+    yaml: str = Field(..., max_length=100_000, description="map YAML (image, resolution, origin, thresholds)")
+    image: str = Field(..., max_length=40_000_000, description="the image file named in the YAML, base64")
+
+
+MapIn = Annotated[JsonMapIn | RosMapIn, Field(discriminator="format")]
+
+
+# ---------------------------------------------------------------------------------------------- responses
+
+
+class FieldError(BaseModel):
+    model_config = _OUT
+
+    field: str = Field(..., description="dotted path of the offending field, e.g. pose.2")
+    message: str
+    type: str
+
+
+class ErrorOut(BaseModel):
+    """Every error response: a stable reason code and a human-readable detail."""
+
+    model_config = _OUT
+
+    code: str = Field(..., description="reason code, e.g. VALIDATION_ERROR, ROBOT_UNKNOWN, NO_PATH_FOUND")
+    detail: str
+    errors: list[FieldError] | None = None
+
+
+class Progress(BaseModel):
+    model_config = _OUT
+
+    fraction: float | None = Field(None, description="[-] 0..1 along the reference")
+    distance_left: float | None = Field(None, description="[m]")
+    time_left: float | None = Field(None, description="[s]")
+
+
+class TrajectorySummary(BaseModel):
+    model_config = _OUT
+
+    kind: str = Field(..., description="trajectory | park | none")
+    duration: float | None = Field(None, description="[s] None for a periodic reference")
+    length: float | None = Field(None, description="[m] path length, None when not defined")
+    plan_time: float = Field(..., description="[s] wall time spent planning")
+    start: tuple[float, float, float] | None = Field(None, description="pose planned from [m, m, rad]")
+
+
+class GoalOut(BaseModel):
+    model_config = _OUT
+
+    id: str
+    robot: str
+    mode: Mode
+    state: GoalState
+    reason: str | None = Field(None, description="reason code of the last transition")
+    detail: str | None = None
+    pose: tuple[float, float, float] = Field(..., description="goal pose [m, m, rad]")
+    tolerance: tuple[float, float] = Field(..., description="[m, rad]")
+    limits: dict[str, float] | None = None
+    law: dict[str, Any] | None = None
+    created_at: float = Field(..., description="[s] UNIX time")
+    updated_at: float = Field(..., description="[s] UNIX time")
+    started_at: float | None = Field(None, description="[s] UNIX time of the reference's t0")
+    finished_at: float | None = Field(None, description="[s] UNIX time of the terminal state")
+    progress: Progress | None = None
+    trajectory: TrajectorySummary | None = None
+
+
+class GoalPage(BaseModel):
+    model_config = _OUT
+
+    items: list[GoalOut]
+    total: int
+    limit: int
+    offset: int
+
+
+class TrajectorySamples(BaseModel):
+    """The goal's reference sampled at a fixed step (arrays of equal length)."""
+
+    model_config = _OUT
+
+    goal_id: str
+    kind: str
+    duration: float | None = Field(None, description="[s] None when periodic (one period is sampled)")
+    dt: float = Field(..., description="[s]")
+    t: list[float] = Field(..., description="[s] from the reference's t0")
+    x: list[float] = Field(..., description="[m]")
+    y: list[float] = Field(..., description="[m]")
+    theta: list[float] = Field(..., description="[rad]")
+    v: list[float] = Field(..., description="[m/s]")
+    omega: list[float] = Field(..., description="[rad/s]")
+
+
+class PoseOut(BaseModel):
+    model_config = _OUT
+
+    t: float = Field(..., description="[s] UNIX stamp")
+    x: float = Field(..., description="[m]")
+    y: float = Field(..., description="[m]")
+    theta: float = Field(..., description="[rad]")
+    v: float = Field(..., description="[m/s]")
+    omega: float = Field(..., description="[rad/s]")
+
+
+class RobotOut(BaseModel):
+    model_config = _OUT
+
+    id: str
+    online: bool = Field(..., description="its Zenoh liveliness token is alive")
+    pose: PoseOut | None = None
+    last_seen: float | None = Field(None, description="[s] UNIX time of the last pose or token")
+    current_goal: str | None = Field(None, description="id of its active goal")
+    goal_state: GoalState | None = None
+
+
+class RobotList(BaseModel):
+    model_config = _OUT
+
+    items: list[RobotOut]
+
+
+class MapOut(BaseModel):
+    model_config = _OUT
+
+    format: Literal["json", "ros", "none"] = Field(..., description="none = free space, no map loaded")
+    version: int
+    updated_at: float | None = None
+    map: dict[str, Any] | None = Field(None, description="map document (JSON form) when format is json")
+    yaml: str | None = None
+    image: str | None = Field(None, description="base64 image when format is ros")
+    summary: dict[str, Any] | None = Field(
+        None, description="bounds and obstacle count as the planner sees it"
+    )
+
+
+class Health(BaseModel):
+    model_config = _OUT
+
+    status: Literal["ok"]
+
+
+class Ready(BaseModel):
+    model_config = _OUT
+
+    ready: bool
+    zenoh: bool
+    planner: bool
+    db: bool

@@ -1,0 +1,62 @@
+"""Service settings, read from the environment (prefix ``REFCART_``) by pydantic-settings.
+
+Every field can be set as ``REFCART_<NAME>`` (e.g. ``REFCART_TOKEN``, ``REFCART_DB_PATH``); list fields
+take JSON (``REFCART_CONNECT='["tcp/127.0.0.1:7447"]'``).  ``refcart serve`` flags override them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from tracker import protocol
+
+
+class Settings(BaseSettings):
+    """Configuration of one service instance."""
+
+    model_config = SettingsConfigDict(env_prefix="REFCART_", extra="ignore")
+
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    token: str | None = Field(None, description="bearer token required on mutating routes; None refuses them")
+    open_reads: bool = Field(False, description="serve read routes without a token")
+    db_path: Path = Field(Path("var/refcart.sqlite3"), description="SQLite goal log")
+    map_path: Path | None = Field(
+        None, description="initial planning map (JSON or ROS YAML); None = free space"
+    )
+    map_store: Path | None = Field(
+        None, description="where PUT /v1/map keeps the map; default beside db_path"
+    )
+
+    # Zenoh (passed to tracker.zconf.build_config)
+    prefix: str = "refcart"
+    connect: list[str] = Field(default_factory=list)
+    listen: list[str] = Field(default_factory=list)
+    zenoh_config: Path | None = None
+    zenoh_mode: str | None = Field(None, pattern="^(peer|client|router)$")
+
+    # planning
+    plan_workers: int = Field(2, ge=1, le=32)
+    plan_time_budget: float = Field(2.0, gt=0.0, le=60.0)  # [s] OMPL solve budget per goal
+    plan_grace: float = Field(10.0, gt=0.0, le=120.0)  # [s] extra wait before a plan is declared hung
+    plan_nice: int = Field(5, ge=0, le=19)  # niceness of planning workers (keeps the API responsive)
+    trajectory_dt: float = Field(0.05, gt=0.0, le=1.0)  # [s] sampling step of the reference JSON
+    turning_radius: float | None = Field(None, gt=0.0, le=100.0)  # [m] None = planner default
+
+    # robots
+    pose_stale_after: float = Field(2.0, gt=0.0, le=3600.0)  # [s] a pose older than this cannot start a plan
+    default_tolerance: tuple[float, float] = protocol.DEFAULT_TOLERANCE  # [m, rad]
+    park_amplitude: float = Field(protocol.DEFAULT_PARK["amplitude"], gt=0.0, le=10.0)  # [m]
+    park_period: float = Field(protocol.DEFAULT_PARK["period"], gt=0.0, le=600.0)  # [s]
+    park_shrink: float = Field(protocol.DEFAULT_PARK["shrink"], gt=0.0, le=1.0)  # [-] per period
+
+    # telemetry
+    telemetry_queue: int = Field(256, ge=8, le=100_000)  # per-subscriber buffer (oldest dropped)
+    pose_event_rate: float = Field(10.0, gt=0.0, le=1000.0)  # [Hz] max pose events per robot to subscribers
+
+    def resolved_map_store(self) -> Path:
+        """Directory where an uploaded map is persisted."""
+        return self.map_store if self.map_store is not None else self.db_path.parent / "map"

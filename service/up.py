@@ -1,0 +1,229 @@
+"""``refcart up``: the whole system on one machine, no Docker and no external router.
+
+This process hosts the Zenoh router endpoint (``--zenoh-listen``, default ``tcp/127.0.0.1:7447``) for
+its whole life; it starts, each connecting to that endpoint as a client:
+
+- the REST service (``refcart serve``) on ``--host``:``--port`` (default 127.0.0.1:8000),
+- one tracker (``refcart tracker``),
+- ``--carts N`` simulated carts ``cart1..cartN`` (``refcart sim --robots N``; cart *i* starts at
+  x = 0 m, y = (i − 1) m, θ = 0, heading +x),
+
+waits until the service is ready and the carts are online, then prints the URL, the token
+(``REFCART_TOKEN`` or a generated one) and a ``curl`` line that parks a cart.  SIGINT or SIGTERM stops
+every child (SIGTERM, then SIGKILL after a grace period); children also die with this process
+(``PR_SET_PDEATHSIG``).  Instances side by side need distinct ``--port`` and ``--zenoh-listen``; each
+keeps its goal log in ``var/up-<port>/`` unless ``--db`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+READY_TIMEOUT = 90.0  # [s] service ready and carts online
+STOP_GRACE = 8.0  # [s] between SIGTERM and SIGKILL
+PARK_EXAMPLE = (1.5, 0.5, 1.5708)  # [m, m, rad] pose of the printed curl line
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "up",
+        help="start the whole system on this machine",
+        description=__doc__.split("\n\n", 1)[1].split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--carts", type=_positive_int, default=3, help="simulated carts cart1..cartN (default 3)")
+    p.add_argument("--port", type=_port, default=8000, help="HTTP port of the service (default 8000)")
+    p.add_argument("--host", default="127.0.0.1", help="HTTP bind address (default 127.0.0.1)")
+    p.add_argument(
+        "--zenoh-listen",
+        default=DEFAULT_LISTEN,
+        metavar="ENDPOINT",
+        help=f"Zenoh endpoint this process hosts; the others connect to it (default {DEFAULT_LISTEN})",
+    )
+    p.add_argument(
+        "--prefix", default=os.environ.get("REFCART_PREFIX", "refcart"), help="key-expression prefix"
+    )
+    p.add_argument("--db", default=None, help="SQLite goal log (default var/up-<port>/refcart.sqlite3)")
+    p.add_argument("--map", default=None, help="initial planning map (JSON or ROS YAML)")
+    p.add_argument("--open-reads", action="store_true", help="serve read routes without the token")
+    p.add_argument("--quiet-children", action="store_true", help="send the children's logs to var/up-<port>/")
+    p.set_defaults(func=run)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if not 1 <= v <= 1000:
+        raise argparse.ArgumentTypeError(f"expected an integer in 1..1000, got {text!r}")
+    return v
+
+
+def _port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {text!r}")
+    return v
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+class Children:
+    """The processes started by ``up``, stopped together."""
+
+    def __init__(self, log_dir: Path | None) -> None:
+        self.procs: list[tuple[str, subprocess.Popen]] = []
+        self.log_dir = log_dir
+
+    def start(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen:
+        out = None
+        if self.log_dir is not None:
+            out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "clients.main", *argv],
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT if out else None,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
+        self.procs.append((name, proc))
+        return proc
+
+    def dead(self) -> list[tuple[str, int]]:
+        return [(n, p.returncode) for n, p in self.procs if p.poll() is not None]
+
+    def stop(self) -> None:
+        for _, p in reversed(self.procs):
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + STOP_GRACE
+        for _, p in self.procs:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+def _get_json(url: str, token: str | None = None, timeout: float = 2.0) -> tuple[int, dict]:
+    req = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"} if token else {})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, {}
+
+
+def run(args: argparse.Namespace) -> int:
+    from tracker import zconf
+
+    token = os.environ.get("REFCART_TOKEN") or secrets.token_urlsafe(24)
+    base = f"http://{args.host}:{args.port}"
+    state_dir = Path("var") / f"up-{args.port}"
+    state_dir.mkdir(parents=True, exist_ok=True)
+    db = args.db or str(state_dir / "refcart.sqlite3")
+
+    # Host the endpoint first: every child connects to it.
+    session = zconf.open_session(
+        zconf.ZenohSetup(listen=[args.zenoh_listen], mode="router", prefix=args.prefix)
+    )
+    stop_requested = False
+
+    def _on_signal(signum: int, frame: object) -> None:  # noqa: ARG001
+        nonlocal stop_requested
+        stop_requested = True
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    children = Children(state_dir if args.quiet_children else None)
+    env = {**os.environ, "REFCART_TOKEN": token, "PYTHONUNBUFFERED": "1"}
+    zargs = ["--connect", args.zenoh_listen, "--prefix", args.prefix]
+    try:
+        serve = ["serve", "--host", args.host, "--port", str(args.port), "--db", db, *zargs]
+        if args.map:
+            serve += ["--map", args.map]
+        if args.open_reads:
+            serve.append("--open-reads")
+        children.start("service", serve, env)
+        children.start("tracker", ["tracker", *zargs], env)
+        children.start("sim", ["sim", "--robots", str(args.carts), *zargs], env)
+
+        deadline = time.monotonic() + READY_TIMEOUT
+        ready = False
+        while not stop_requested and time.monotonic() < deadline:
+            if children.dead():
+                break
+            try:
+                code, _ = _get_json(f"{base}/readyz")
+                if code == 200:
+                    _, robots = _get_json(f"{base}/v1/robots", token)
+                    online = sum(1 for r in robots.get("items", []) if r.get("online"))
+                    if online >= args.carts:
+                        ready = True
+                        break
+            except (OSError, ValueError):
+                pass
+            time.sleep(0.25)
+        if not ready:
+            dead = children.dead()
+            why = (
+                ", ".join(f"{n} exited with {c}" for n, c in dead)
+                if dead
+                else "interrupted"
+                if stop_requested
+                else f"not ready after {READY_TIMEOUT:.0f} s"
+            )
+            print(f"refcart up: {why}; stopping", file=sys.stderr)
+            return 0 if stop_requested and not dead else 1
+
+        x, y, th = PARK_EXAMPLE
+        body = json.dumps({"pose": [x, y, th], "mode": "park"})
+        print(f"refcart is up: {base}/  (dashboard, API docs at {base}/docs)", flush=True)
+        print(f"  token:  {token}")
+        print(
+            f"  carts:  {', '.join(f'cart{i + 1}' for i in range(args.carts))} "
+            f"(cart i starts at x=0, y=i-1, theta=0)"
+        )
+        print(f"  zenoh:  {args.zenoh_listen} (prefix {args.prefix!r})")
+        print("  park cart1:")
+        print(
+            f"    curl -X POST {base}/v1/robots/cart1/goals -H 'Authorization: Bearer {token}' "
+            f"-H 'Content-Type: application/json' -d '{body}'"
+        )
+        print("  Ctrl-C stops everything.", flush=True)
+        while not stop_requested:
+            dead = children.dead()
+            if dead:
+                print(
+                    "refcart up: " + ", ".join(f"{n} exited with {c}" for n, c in dead) + "; stopping",
+                    file=sys.stderr,
+                )
+                return 1
+            time.sleep(0.2)
+        return 0
+    finally:
+        children.stop()
+        session.close()
+        for s, h in old.items():
+            signal.signal(s, h)
