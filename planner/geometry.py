@@ -14,8 +14,9 @@ MIN_SEGMENT_LENGTH = 1e-9
 
 
 def wrap_angle(a):
-    """Wrap angles to (-pi, pi]."""
-    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    """Wrap angles to (-pi, pi]; angles already in range are returned bit-for-bit unchanged."""
+    a = np.asarray(a, dtype=float)
+    w = np.where((a > -np.pi) & (a <= np.pi), a, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
     return float(w) if np.ndim(w) == 0 else w
 
 

@@ -114,6 +114,7 @@ class ReferenceTrajectory:
             self._seg_kappa = np.array([s.kappa for s in self.segments])
             self._seg_dir = np.array([float(s.direction) for s in self.segments])
             self._seg_len = np.array([s.length for s in self.segments])
+            self._cum_len = np.concatenate([[0.0], np.cumsum(self._seg_len)[:-1]])
 
     # ------------------------------------------------------------------ evaluation
     def sample(self, t) -> RefSample:
@@ -147,6 +148,21 @@ class ReferenceTrajectory:
             th = np.where(end, self.goal[2], th)
             v, a, omega, alpha = (np.where(end, 0.0, z) for z in (v, a, omega, alpha))
         return _as_output(t, [x, y, np.asarray(th), v, omega, a, alpha])
+
+    def arc_length(self, t) -> np.ndarray | float:
+        """Path length travelled by time(s) ``t`` [m], t clipped to [0, duration] (progress = it / length)."""
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
+        if not self.segments:
+            out = np.zeros_like(tt)
+        else:
+            k = np.clip(np.searchsorted(self._knot_t, tt, side="right") - 1, 0, self._knot_t.shape[0] - 1)
+            seg = self._knot_seg[k]
+            d = tt - self._knot_t[k]
+            j, a0, v0, p0 = self._knot_j[k], self._knot_a[k], self._knot_v[k], self._knot_p[k]
+            s = np.clip(p0 + d * (v0 + d * (0.5 * a0 + d * j / 6.0)), 0.0, self._seg_len[seg])
+            out = self._cum_len[seg] + s
+            out = np.where(tt >= self.duration, self.length, out)
+        return float(out[0]) if np.ndim(t) == 0 else out
 
     # ------------------------------------------------------------------ geometry helpers
     @property
