@@ -85,6 +85,11 @@ def plan_states(
     # A point of the footprint at distance <= reach + radius from M moves at most
     # (1 + (reach + radius)/rho) per metre of arc: half a step of that is the extra margin.
     extra = 0.5 * check_step * (1.0 + (reach + radius) / rs.rho)
+    # ... but never more than the start and goal themselves have (the final dense check decides).
+    slack = world.footprint_clearance(
+        np.array([start[0], goal[0]]), np.array([start[1], goal[1]]), np.array([start[2], goal[2]])
+    )
+    extra = max(0.0, min(extra, float(slack.min())))
     clear = world.clearance
     ny, nx = clear.shape
     ox, oy = world._origin  # noqa: SLF001 - same package

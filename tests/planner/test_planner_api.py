@@ -1,0 +1,117 @@
+"""The plan() facade: typed errors, obstacle plans with a collision-free swept footprint."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.api import plan
+from planner.errors import (
+    ErrorCode,
+    GoalInCollision,
+    InvalidInput,
+    NoPathFound,
+    OutOfBounds,
+    PlannerError,
+    StartInCollision,
+)
+from planner.limits import Limits
+from planner.maps import load_map, map_from_dict
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
+N_MAP_PLANS = 40
+
+
+def _exact_clearance(m, x, y):
+    from test_planner_maps import _exact_distance
+
+    xmin, ymin, xmax, ymax = m.bounds
+    d = _exact_distance(x, y, m.polygons, m.circles)
+    return np.minimum(d, np.minimum.reduce([x - xmin, xmax - x, y - ymin, ymax - y]))
+
+
+def test_error_codes():
+    m = load_map(EXAMPLES / "warehouse.json")
+    cases = [
+        (dict(start=(3.3, 1.0, 0.0), goal=(1, 1, 0)), StartInCollision, ErrorCode.START_IN_COLLISION),
+        (dict(start=(1, 1, 0), goal=(5.3, 6.4, 0.0)), GoalInCollision, ErrorCode.GOAL_IN_COLLISION),
+        (dict(start=(-1, 1, 0), goal=(1, 1, 0)), OutOfBounds, ErrorCode.OUT_OF_BOUNDS),
+        (dict(start=(1, 1, 0), goal=(1, 99, 0)), OutOfBounds, ErrorCode.OUT_OF_BOUNDS),
+        (dict(start=(1, 1), goal=(1, 2, 0)), InvalidInput, ErrorCode.INVALID_INPUT),
+        (dict(start=(1, 1, float("nan")), goal=(1, 2, 0)), InvalidInput, ErrorCode.INVALID_INPUT),
+    ]
+    for kw, cls, code in cases:
+        with pytest.raises(cls) as err:
+            plan(map=m, **kw)
+        assert isinstance(err.value, PlannerError) and err.value.code == code
+        assert "\n" not in str(err.value)
+    with pytest.raises(InvalidInput) as err:
+        plan((0, 0, 0), (1, 0, 0), limits={"v_max": -1})
+    assert err.value.field == "v_max"
+    with pytest.raises(InvalidInput):
+        plan((0, 0, 0), (1, 0, 0), limits={"speed": 1})
+    with pytest.raises(InvalidInput):
+        plan((0, 0, 0), (1, 0, 0), turning_radius=0)
+    with pytest.raises(InvalidInput):
+        plan((0, 0, 0), (1, 0, 0), time_budget=-1)
+
+
+def test_no_path_found_when_goal_is_walled_in():
+    walls = [
+        {"polygon": [[5, 5], [7, 5], [7, 5.2], [5, 5.2]]},
+        {"polygon": [[5, 6.8], [7, 6.8], [7, 7], [5, 7]]},
+        {"polygon": [[5, 5], [5.2, 5], [5.2, 7], [5, 7]]},
+        {"polygon": [[6.8, 5], [7, 5], [7, 7], [6.8, 7]]},
+    ]
+    m = map_from_dict({"bounds": [0, 0, 10, 10], "obstacles": walls, "footprint": {"radius": 0.2}})
+    with pytest.raises(NoPathFound) as err:
+        plan((1, 1, 0), (6, 6, 0), map=m, time_budget=0.3)
+    assert err.value.code == "NO_PATH_FOUND"
+
+
+def test_free_direct_path_is_the_exact_shortest_even_with_a_map():
+    m = load_map(EXAMPLES / "warehouse.json")
+    free = plan((0.8, 6.0, 0.0), (2.0, 7.0, 1.0))
+    on_map = plan((0.8, 6.0, 0.0), (2.0, 7.0, 1.0), map=m)
+    assert on_map.segments == free.segments
+
+
+@pytest.mark.parametrize("map_name", ["warehouse.json", "room.yaml"])
+def test_obstacle_plans_are_collision_free_and_respect_limits(map_name):
+    m = load_map(EXAMPLES / map_name)
+    rng = np.random.default_rng(11)
+    limits = Limits(v_max=0.6, a_max=0.5, j_max=1.0, omega_max=0.8, alpha_max=0.8)
+    xmin, ymin, xmax, ymax = m.bounds
+    done = 0
+    while done < N_MAP_PLANS // 2:
+        poses = rng.uniform([xmin, ymin, -math.pi], [xmax, ymax, math.pi], size=(2, 3))
+        if not m.is_valid(poses[:, 0], poses[:, 1], poses[:, 2]).all():
+            continue
+        try:
+            ref = plan(poses[0], poses[1], map=m, limits=limits, time_budget=1.0)
+        except NoPathFound:
+            continue
+        done += 1
+        t = np.linspace(0.0, ref.duration, 4000)
+        s = ref.sample(t)
+        assert np.abs(s.v).max() <= limits.v_max + 1e-6 and np.abs(s.a).max() <= limits.a_max + 1e-6
+        assert np.abs(s.omega).max() <= limits.omega_max + 1e-6
+        assert np.abs(s.alpha).max() <= limits.alpha_max + 1e-6
+        # swept footprint, dense in arc length, with the true geometry where the map has it
+        poses_along = ref.path_poses(step=0.5 * m.resolution)
+        assert m.is_valid(poses_along[:, 0], poses_along[:, 1], poses_along[:, 2]).all()
+        if m.polygons or m.circles:
+            need = m.footprint.radius + m.footprint.margin
+            assert _exact_clearance(m, poses_along[:, 0], poses_along[:, 1]).min() >= need - 1e-9
+        s0, s1 = ref.sample(0.0), ref.sample(ref.duration)
+        assert (s0.x, s0.y) == (poses[0, 0], poses[0, 1]) and (s1.x, s1.y) == (poses[1, 0], poses[1, 1])
+
+
+def test_map_argument_forms(tmp_path):
+    d = {"bounds": [0, 0, 5, 5], "obstacles": [], "footprint": {"radius": 0.2}}
+    a = plan((1, 1, 0), (4, 4, 1), map=d)
+    b = plan((1, 1, 0), (4, 4, 1), map=str(EXAMPLES / "warehouse.json"))
+    assert a.length > 0 and b.length > 0
+    with pytest.raises(InvalidInput):
+        plan((1, 1, 0), (4, 4, 1), map=42)
