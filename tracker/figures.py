@@ -108,21 +108,27 @@ def plot_run(
     if result.stop_time is not None and np.isfinite(result.stop_time[0]):
         stop_k = int(np.searchsorted(t, result.stop_time[0]))
     idx = _outline_indices(result, sc.reference_kind == "point", stop_k)
+    # a tracking path is drawn over its transient only (the rest follows the reference exactly)
+    shown = len(t) if sc.reference_kind in ("point", "park") else min(len(t), int(idx[-1] * 1.15) + 2)
     if sc.reference_kind == "point":
         tgt = sc.reference
         ax.plot([tgt.x], [tgt.y], marker="+", ms=14, mew=2, color="k", label="target O")
     else:
         xr, yr, thr = result["x_r"][:, 0], result["y_r"][:, 0], result["theta_r"][:, 0]
-        ax.plot(xr, yr, "--", color="0.45", lw=1.2, label="reference cart")
+        ax.plot(xr[:shown], yr[:shown], "--", color="0.45", lw=1.2, label="reference cart")
         ref_idx = idx if sc.reference_kind != "park" else idx[:1]
         for k in ref_idx:
             draw_cart(ax, xr[k], yr[k], thr[k], R, r, d, color="0.55", alpha=0.7, linestyle="--")
         if sc.reference_kind == "park":
             gx, gy, gth = sc.reference.goal
             ax.plot([gx], [gy], marker="x", ms=10, mew=2, color="C3", label="goal")
-    ax.plot(x, y, color="C0", lw=1.6, label="cart (mid-axle M)")
+    ax.plot(x[:shown], y[:shown], color="C0", lw=1.6, label="cart (mid-axle M)")
+    if compare is not None:
+        label, other = compare
+        ax.plot(other["x"][:shown, 0], other["y"][:shown, 0], color="C1", lw=1.2, ls="-.", label=label)
     if d != 0.0:
-        ax.plot(x + d * np.cos(th), y + d * np.sin(th), color="C2", lw=1.0, label="controlled point N")
+        nx, ny = x + d * np.cos(th), y + d * np.sin(th)
+        ax.plot(nx[:shown], ny[:shown], color="C2", lw=1.0, label="controlled point N")
     for j, k in enumerate(idx):
         draw_cart(ax, x[k], y[k], th[k], R, r, d, color="C0", alpha=0.35 + 0.65 * j / max(1, len(idx) - 1))
     ax.set_aspect("equal", adjustable="datalim")
@@ -130,11 +136,8 @@ def plot_run(
     ax.set_ylabel("y [m]")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(f"path ({sc.law.name}, t = 0 \u2026 {t[-1]:g} s)", fontsize=10)
+    ax.set_title(f"path ({sc.law.name}, t = 0 \u2026 {t[shown - 1]:g} s)", fontsize=10)
 
-    if compare is not None:
-        label, other = compare
-        ax.plot(other["x"][:, 0], other["y"][:, 0], color="C1", lw=1.2, ls="-.", label=label)
     te = t if stop_k is None else t[: stop_k + 1]
     axe.plot(te, result["e_x"][: len(te), 0], label="e_x [m]")
     axe.plot(te, result["e_y"][: len(te), 0], label="e_y [m]")

@@ -86,7 +86,7 @@ def sinc(x: ArrayLike) -> Array:
 
 
 def cosc(x: ArrayLike) -> Array:
-    """``(cos(x) - 1) / x``, equal to 0 at 0, evaluated as ``-2 sin^2(x/2) / x`` (no cancellation).
+    """``(cos(x) - 1) / x``, 0 at 0: ``-2 sin^2(x/2) / x`` (no cancellation), its series near 0.
 
     Parameters
     ----------
@@ -94,10 +94,10 @@ def cosc(x: ArrayLike) -> Array:
         Argument [rad].
     """
     x = _f(x)
-    zero = x == 0.0
-    safe = np.where(zero, 1.0, x)
-    s = np.sin(0.5 * x)
-    return np.where(zero, 0.0, -2.0 * s * s / safe)
+    small = np.abs(x) < SINC_TAYLOR_TOL  # series there: sin^2(x/2) would underflow for tiny x
+    safe = np.where(small, 1.0, x)
+    s = np.sin(0.5 * safe)
+    return np.where(small, x * (-0.5 + x * x / 24.0), -2.0 * s * s / safe)
 
 
 def controlled_point(x: ArrayLike, y: ArrayLike, theta: ArrayLike, d: ArrayLike) -> tuple[Array, Array]:
@@ -253,9 +253,7 @@ def cart_dynamics(t: float, state: ArrayLike, u: ArrayLike, params: dict[str, An
     return np.stack([u[0] * np.cos(theta), u[0] * np.sin(theta), u[1] * np.ones_like(theta)])
 
 
-def error_matrices(
-    X: ArrayLike, v_r: ArrayLike, omega_r: ArrayLike, d: float = 0.0
-) -> tuple[Array, Array]:
+def error_matrices(X: ArrayLike, v_r: ArrayLike, omega_r: ArrayLike, d: float = 0.0) -> tuple[Array, Array]:
     """Matrices A(X, t) (18) and B(X) (19) of the error dynamics (17).
 
     Parameters
