@@ -280,7 +280,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
         source = _watch_source(args, api)
         try:
             for msg in source:
-                if isinstance(msg, Telemetry) and msg.robot and msg.robot != args.robot:
+                if not isinstance(msg, Telemetry | Status) or (msg.robot and msg.robot != args.robot):
                     continue
                 line = watch_line(msg)
                 if tty and isinstance(msg, Telemetry):

@@ -35,7 +35,9 @@ from clients.sdk.models import (
     GoalMode,
     GoalPage,
     GoalState,
+    LiveEvent,
     MapInfo,
+    PoseEvent,
     Progress,
     Robot,
     Status,
@@ -48,7 +50,8 @@ __all__ = [
     "DEFAULT_URL", "AsyncRefcart", "Refcart", "ZenohTelemetry",
     "ApiError", "AuthError", "Conflict", "ConnectionFailed", "GoalTimeout", "InvalidRequest", "NotFound",
     "PlanningFailed", "RefcartError", "RobotUnavailable", "ServiceUnavailable",
-    "Goal", "GoalMode", "GoalPage", "GoalState", "MapInfo", "Progress", "Robot", "Status", "Telemetry",
+    "Goal", "GoalMode", "GoalPage", "GoalState", "LiveEvent", "MapInfo", "PoseEvent", "Progress", "Robot",
+    "Status", "Telemetry",
     "TrajectorySamples", "cusp_indices",
 ]
 

@@ -26,10 +26,9 @@ from clients.sdk.models import (
     Goal,
     GoalMode,
     GoalPage,
+    LiveEvent,
     MapInfo,
     Robot,
-    Status,
-    Telemetry,
     TrajectorySamples,
     event_from_json,
 )
@@ -98,14 +97,21 @@ def _identity(body: Any) -> Any:
     return body
 
 
-def _event_from_sse(event: str, data: str) -> Telemetry | Status | None:
+def _event_from_sse(event: str, data: str, robot: str) -> LiveEvent | None:
     try:
         payload = json.loads(data)
     except ValueError:
         return None
     if not isinstance(payload, dict):
         return None
-    return event_from_json(event if event != "message" else None, payload)
+    return event_from_json(event if event != "message" else None, payload, robot)
+
+
+def _sse_kwargs(http: httpx.Client | httpx.AsyncClient, events: Sequence[str] | None) -> dict[str, Any]:
+    """Arguments of the streaming GET: no read timeout (the stream is long-lived)."""
+    return {"headers": {"Accept": "text/event-stream"},
+            "params": {"events": ",".join(events)} if events else None,
+            "timeout": httpx.Timeout(http.timeout.connect, read=None)}
 
 
 class _Routes:
@@ -317,19 +323,20 @@ class Refcart(_Routes):
             pause = poll if deadline is None else max(0.0, min(poll, deadline - time.monotonic()))
             time.sleep(pause)
 
-    def telemetry(self, robot: str, *, reconnect: bool = True) -> Iterator[Telemetry | Status]:
-        """Live telemetry and status of ``robot`` over Server-Sent Events.
+    def telemetry(self, robot: str, *, events: Sequence[str] | None = ("telemetry", "status"),
+                  reconnect: bool = True) -> Iterator[LiveEvent]:
+        """Live telemetry, status (and, if asked, pose) of ``robot`` over Server-Sent Events.
 
-        ``GET /v1/robots/{robot}/telemetry``; yields :class:`Telemetry` and :class:`Status`
-        until the caller stops iterating.  A dropped stream is re-opened when ``reconnect``.
+        ``GET /v1/robots/{robot}/telemetry?events=...``; yields :class:`Telemetry`, :class:`Status`
+        and :class:`PoseEvent` until the caller stops iterating.  ``events`` selects among
+        ``"telemetry"``, ``"status"``, ``"pose"`` (None: all).  A dropped stream is re-opened
+        when ``reconnect``.
         """
         path = f"/v1/robots/{_q(robot)}/telemetry"
-        headers = {"Accept": "text/event-stream"}
         while True:
             parser = SSEParser()
             try:
-                with self._http.stream("GET", path, headers=headers, timeout=httpx.Timeout(
-                        self._http.timeout.connect, read=None)) as resp:
+                with self._http.stream("GET", path, **_sse_kwargs(self._http, events)) as resp:
                     if resp.status_code >= 400:
                         resp.read()
                         raise error_from_response(resp.status_code, _decode(resp))
@@ -337,7 +344,7 @@ class Refcart(_Routes):
                         msg = parser.feed_line(line)
                         if msg is None:
                             continue
-                        event = _event_from_sse(msg.event, msg.data)
+                        event = _event_from_sse(msg.event, msg.data, robot)
                         if event is not None:
                             yield event
             except httpx.TransportError as exc:
@@ -390,15 +397,14 @@ class AsyncRefcart(_Routes):
             pause = poll if deadline is None else max(0.0, min(poll, deadline - loop.time()))
             await asyncio.sleep(pause)
 
-    async def telemetry(self, robot: str, *, reconnect: bool = True) -> AsyncIterator[Telemetry | Status]:
-        """Live telemetry and status of ``robot`` over Server-Sent Events (async iterator)."""
+    async def telemetry(self, robot: str, *, events: Sequence[str] | None = ("telemetry", "status"),
+                        reconnect: bool = True) -> AsyncIterator[LiveEvent]:
+        """Live telemetry, status and pose events of ``robot`` over Server-Sent Events (async iterator)."""
         path = f"/v1/robots/{_q(robot)}/telemetry"
-        headers = {"Accept": "text/event-stream"}
         while True:
             parser = SSEParser()
             try:
-                async with self._http.stream("GET", path, headers=headers, timeout=httpx.Timeout(
-                        self._http.timeout.connect, read=None)) as resp:
+                async with self._http.stream("GET", path, **_sse_kwargs(self._http, events)) as resp:
                     if resp.status_code >= 400:
                         await resp.aread()
                         raise error_from_response(resp.status_code, _decode(resp))
@@ -406,7 +412,7 @@ class AsyncRefcart(_Routes):
                         msg = parser.feed_line(line)
                         if msg is None:
                             continue
-                        event = _event_from_sse(msg.event, msg.data)
+                        event = _event_from_sse(msg.event, msg.data, robot)
                         if event is not None:
                             yield event
             except httpx.TransportError as exc:

@@ -262,8 +262,8 @@ class MapInfo:
     format: str  # "json", "ros" or "none" (free space)
     version: int | None
     bounds: tuple[float, float, float, float] | None  # [m] (x_min, y_min, x_max, y_max)
-    obstacles: list[dict[str, Any]]  # planner obstacle documents ({"type": "circle", ...})
-    footprint: list[tuple[float, float]] | None  # [m] polygon in the cart frame
+    obstacles: list[dict[str, Any]]  # {"polygon": [[x, y], ...]} [m] or {"circle": [x, y, r]} [m]
+    footprint: dict[str, float] | None  # {"radius"} or {"front", "rear", "width"}, plus "margin" [m]
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
@@ -278,8 +278,8 @@ class MapInfo:
             bounds = (float(b[0]), float(b[1]), float(b[2]), float(b[3]))
         fp = doc.get("footprint", summary.get("footprint"))
         footprint = None
-        if isinstance(fp, list) and fp and all(isinstance(p, list | tuple) and len(p) == 2 for p in fp):
-            footprint = [(float(p[0]), float(p[1])) for p in fp]
+        if isinstance(fp, dict):
+            footprint = {k: float(v) for k, v in fp.items() if _float(v) is not None}
         obstacles = doc.get("obstacles") if isinstance(doc.get("obstacles"), list) else []
         version = d.get("version") if isinstance(d.get("version"), int) else None
         fmt = str(d.get("format", "json" if doc else "none"))
@@ -355,13 +355,48 @@ class Status:
         )
 
 
-def event_from_json(kind: str | None, d: dict[str, Any]) -> Telemetry | Status:
-    """Build a :class:`Telemetry` or :class:`Status` from a bridged event.
+@dataclass(frozen=True)
+class PoseEvent:
+    """A robot's pose as bridged by the service (``event: pose``)."""
+
+    t: float  # [s] UNIX
+    robot: str
+    x: float  # [m]
+    y: float  # [m]
+    theta: float  # [rad]
+    v: float | None = None  # [m/s]
+    omega: float | None = None  # [rad/s]
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return (self.x, self.y, self.theta)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any], robot: str = "") -> PoseEvent:
+        return cls(t=_float(d.get("t"), 0.0) or 0.0, robot=str(d.get("robot", robot)),
+                   x=_float(d.get("x"), 0.0) or 0.0, y=_float(d.get("y"), 0.0) or 0.0,
+                   theta=_float(d.get("theta"), 0.0) or 0.0, v=_float(d.get("v")),
+                   omega=_float(d.get("omega")), raw=d)
+
+
+LiveEvent = Telemetry | Status | PoseEvent
+
+
+def event_from_json(kind: str | None, d: dict[str, Any], robot: str = "") -> LiveEvent:
+    """Build a :class:`Telemetry`, :class:`Status` or :class:`PoseEvent` from a bridged event.
 
     ``kind`` is the SSE event name or the Zenoh key's last chunk when known; otherwise the
-    payload's shape decides (telemetry carries ``pose``).
+    payload's shape decides (telemetry carries a ``pose`` list, a pose carries ``x``).
     """
-    k = (kind or d.get("type") or d.get("kind") or "").lower()
-    if k == "status" or (k not in ("telemetry",) and "pose" not in d and "state" in d):
+    k = (kind or "").lower()
+    if not k:
+        k = "telemetry" if "pose" in d else ("pose" if "x" in d and "theta" in d else "status")
+    if k == "status":
         return Status.from_json(d)
-    return Telemetry.from_json(d)
+    if k == "pose":
+        return PoseEvent.from_json(d, robot)
+    tel = Telemetry.from_json(d)
+    if not tel.robot and robot:
+        tel = Telemetry.from_json({**d, "robot": robot})
+    return tel
