@@ -54,7 +54,9 @@ DEFAULT_PREFIX = "refcart"
 DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
 DEFAULT_POINT_D = 0.2  # [m] controlled point N = M + d*i_M for point (eq14) goals when "d" is null
 DEFAULT_TRACKING_D = 0.0  # [m] controlled point for tracking laws when "d" is null (eq28 assumes d = 0)
-DEFAULT_PARK = {"amplitude": 0.5, "period": 8.0, "shrink": 0.9}  # [m], [s], [-] per period
+#: parking reference defaults: amplitude [m]; period [s] (None: the shortest the planner limits allow);
+#: shrink: lower the amplitude as the tracking error falls
+DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
 RESERVED_ROBOT_IDS = frozenset({"alive", "tracker"})
 
 SCHEMA_DIR = Path(__file__).with_name("schemas")
@@ -423,7 +425,7 @@ class Reference(_Payload):
     tolerance: tuple[float, float] = DEFAULT_TOLERANCE  # [m, rad]
     law: dict | None = None  # {"name": str, "gains": {str: float}}
     trajectory: dict | None = None  # planner reference JSON
-    park: dict | None = None  # {"amplitude" [m], "period" [s], "shrink" [-]}
+    park: dict | None = None  # {"amplitude" [m], "period" [s] or null, "shrink" bool}
     d: float | None = None  # [m] controlled point offset (null: default per law kind)
     type: str = field(default="reference")
 
@@ -475,16 +477,16 @@ class Reference(_Payload):
         if park is not None:
             if not isinstance(park, dict):
                 raise ProtocolError("park", "must be an object {amplitude, period, shrink} or null")
+            shrink = park.get("shrink", DEFAULT_PARK["shrink"])
+            if not isinstance(shrink, bool):
+                raise ProtocolError("park.shrink", f"must be true or false, got {shrink!r}")
             park = {
                 "amplitude": _num(park, "amplitude", prefix="park.", default=DEFAULT_PARK["amplitude"],
                                   minimum=0.0, exclusive_min=True),
-                "period": _num(park, "period", prefix="park.", default=DEFAULT_PARK["period"],
-                               minimum=0.0, exclusive_min=True),
-                "shrink": _num(park, "shrink", prefix="park.", default=DEFAULT_PARK["shrink"],
-                               minimum=0.0, exclusive_min=True),
+                "period": _num(park, "period", prefix="park.", required=False, minimum=0.0,
+                               exclusive_min=True),
+                "shrink": shrink,
             }
-            if park["shrink"] > 1.0:
-                raise ProtocolError("park.shrink", f"must be in (0, 1], got {park['shrink']}")
         dd = _num(d, "d", required=False)
         return cls(goal_id=goal_id, robot=robot, mode=mode, t0=t0, goal=goal, tolerance=tol, law=law,
                    trajectory=traj, park=park, d=dd)

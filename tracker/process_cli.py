@@ -1,0 +1,277 @@
+"""``refcart tracker`` (the fixed-rate tracker over Zenoh) and ``refcart send`` (put a reference)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+import time
+import uuid
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def _pos(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
+def _floats(n: int, what: str):
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            vals = tuple(float(p) for p in text.split(","))
+        except ValueError:
+            vals = ()
+        if len(vals) != n or not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(
+                f"{what} must be {n} comma-separated finite numbers, got {text!r}")
+        return vals
+
+    return parse
+
+
+def _law(text: str) -> dict:
+    """``NAME`` or ``NAME:{"gain": value}`` or a JSON object ``{"name": ..., "gains": {...}}``."""
+    text = text.strip()
+    try:
+        if text.startswith("{"):
+            spec = json.loads(text)
+        elif ":" in text:
+            name, gains = text.split(":", 1)
+            spec = {"name": name, "gains": json.loads(gains)}
+        else:
+            spec = {"name": text, "gains": {}}
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(
+            f"law must be NAME, NAME:{{gains JSON}} or a JSON object: {exc}") from None
+    if not isinstance(spec, dict) or not isinstance(spec.get("name"), str):
+        raise argparse.ArgumentTypeError(f"law must name a law, got {text!r}")
+    return spec
+
+
+def register(subparsers) -> None:
+    """Add the ``tracker`` and ``send`` sub-commands."""
+    from tracker.zconf import add_zenoh_args
+
+    p = subparsers.add_parser("tracker", help="run the fixed-rate tracker over Zenoh",
+                              description="Drive every robot that receives a reference: law (28) (or the "
+                                          "goal's law) at a fixed rate, with parking and point modes.")
+    p.add_argument("--rate", type=_pos, default=50.0, help="control rate [Hz] (default 50)")
+    p.add_argument("--id", dest="tracker_id", default=None, help="tracker id (default tracker-<host>-<pid>)")
+    p.add_argument("--robot", action="append", default=[], metavar="PATTERN",
+                   help="only drive robots matching this glob (repeatable; default all)")
+    p.add_argument("--pose-timeout", type=_pos, default=0.2, help="[s] pose age that fails a goal (0.2)")
+    p.add_argument("--telemetry-rate", type=_pos, default=10.0, help="[Hz] telemetry of busy carts (10)")
+    p.add_argument("--v-max", type=_pos, default=1.0, help="[m/s] (1.0)")
+    p.add_argument("--omega-max", type=_pos, default=2.0, help="[rad/s] (2.0)")
+    p.add_argument("--a-max", type=_pos, default=1.5, help="[m/s^2] |v_dot| bound (1.5)")
+    p.add_argument("--alpha-max", type=_pos, default=6.0, help="[rad/s^2] |omega_dot| bound (6.0)")
+    p.add_argument("--wheel-radius", type=_pos, default=0.05, help="r [m] (0.05)")
+    p.add_argument("--half-axle", type=_pos, default=0.2, help="R [m] (0.2)")
+    p.add_argument("--max-wheel-speed", type=_pos, default=25.0, help="[rad/s] (25)")
+    p.add_argument("--no-progress-timeout", type=_pos, default=30.0, help="[s] (30)")
+    p.add_argument("--stop-hold", type=_nonneg, default=1.0, help="[s] zero commands after a goal ends (1)")
+    p.add_argument("--law", type=_law, default=None, help="default tracking law, e.g. 'eq28:{\"g2\": 20}'")
+    p.add_argument("--point-law", type=_law, default=None, help="default point law, e.g. eq14")
+    p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    add_zenoh_args(p)
+    p.set_defaults(func=run_tracker)
+
+    s = subparsers.add_parser("send", help="send a reference (trajectory, park, point) or a cancel",
+                              description="Put one message on <prefix>/<robot>/reference and, with --wait, "
+                                          "follow the goal's status until it ends.")
+    s.add_argument("--robot", required=True, help="robot id")
+    what = s.add_mutually_exclusive_group(required=True)
+    what.add_argument("--trajectory", metavar="TRAJ.json", help="planned trajectory (refcart plan --out)")
+    what.add_argument("--park", type=_floats(3, "--park"), metavar="X,Y,THETA", help="park at this pose")
+    what.add_argument("--point", type=_floats(2, "--point"), metavar="X,Y", help="bring N to this point")
+    what.add_argument("--cancel", action="store_true", help="cancel the goal --goal-id (default: current)")
+    s.add_argument("--goal-id", default=None,
+                   help="goal id (default: a new uuid; for --cancel: the current goal)")
+    s.add_argument("--tolerance", type=_floats(2, "--tolerance"), default=None, metavar="M,RAD",
+                   help="goal tolerance (default 0.01,0.0174533)")
+    s.add_argument("--law", type=_law, default=None,
+                   help="law for this goal, e.g. eq28 or 'eq26:{\"k3\": 2}'")
+    s.add_argument("--d", type=float, default=None, help="[m] controlled-point offset (point default 0.2)")
+    s.add_argument("--amplitude", type=_pos, default=None, help="[m] parking amplitude (0.3)")
+    s.add_argument("--period", type=_pos, default=None, help="[s] parking period (default: fastest allowed)")
+    s.add_argument("--no-shrink", action="store_true", help="keep the parking amplitude constant")
+    s.add_argument("--delay", type=_nonneg, default=0.0, help="[s] start the reference this long from now")
+    s.add_argument("--wait", action="store_true", help="follow the goal status until it ends")
+    s.add_argument("--timeout", type=_pos, default=10.0,
+                   help="[s] to find a tracker and get 'accepted' (and, with --wait, the whole goal: "
+                        "then default 600)")
+    add_zenoh_args(s)
+    s.set_defaults(func=run_send)
+
+
+# ---------------------------------------------------------------------------------- tracker
+def run_tracker(args: argparse.Namespace) -> int:
+    from tracker.process import (
+        DEFAULT_POINT_LAW,
+        DEFAULT_TRACKING_LAW,
+        TrackerNode,
+        TrackerParams,
+        default_tracker_id,
+    )
+    from tracker.zconf import keys_from_args, open_session, setup_from_args
+
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    params = TrackerParams(
+        tracker_id=args.tracker_id or default_tracker_id(), rate=args.rate, pose_timeout=args.pose_timeout,
+        telemetry_rate=args.telemetry_rate, v_max=args.v_max, omega_max=args.omega_max, a_max=args.a_max,
+        alpha_max=args.alpha_max, wheel_radius=args.wheel_radius, half_axle=args.half_axle,
+        max_wheel_speed=args.max_wheel_speed, no_progress_timeout=args.no_progress_timeout,
+        stop_hold=args.stop_hold, tracking_law=args.law or dict(DEFAULT_TRACKING_LAW),
+        point_law=args.point_law or dict(DEFAULT_POINT_LAW), robots=tuple(args.robot) or ("*",))
+    keys = keys_from_args(args)
+    session = open_session(setup_from_args(args))
+    node = TrackerNode(session, params, keys)
+    node.stats_log_period = args.stats_log_period
+
+    def _stop(signum, frame):  # noqa: ARG001
+        node.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        node.run()
+    finally:
+        node.close()
+        session.close()
+    return 0
+
+
+# ------------------------------------------------------------------------------------- send
+def _build_message(args: argparse.Namespace, now: float) -> dict:
+    from tracker.protocol import DEFAULT_TOLERANCE, Reference, decode_reference_message
+
+    if args.cancel:
+        msg = {"type": "cancel", "goal_id": args.goal_id, "t": now}
+        decode_reference_message(msg)
+        return msg
+    goal_id = args.goal_id or f"g-{uuid.uuid4().hex[:12]}"
+    park = None
+    if args.trajectory:
+        path = Path(args.trajectory)
+        try:
+            traj = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise ValueError(f"--trajectory: no such file {str(path)!r}") from None
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--trajectory: {str(path)!r} is not JSON: {exc}") from None
+        if not isinstance(traj, dict) or traj.get("kind", "trajectory") != "trajectory":
+            raise ValueError(f"--trajectory: {str(path)!r} is not a planned trajectory (kind 'trajectory')")
+        traj.setdefault("kind", "trajectory")
+        goal = traj.get("goal")
+        if not (isinstance(goal, list) and len(goal) == 3):
+            raise ValueError(f"--trajectory: {str(path)!r} has no goal [x, y, theta]")
+        mode = "path"
+    elif args.park is not None:
+        traj, goal, mode = None, list(args.park), "park"
+    else:
+        traj, goal, mode = None, [args.point[0], args.point[1], 0.0], "point"
+    if mode in ("path", "park") and (args.amplitude or args.period or args.no_shrink):
+        park = {"amplitude": args.amplitude or 0.3, "period": args.period, "shrink": not args.no_shrink}
+    msg = {"type": "reference", "goal_id": goal_id, "robot": args.robot, "mode": mode, "t0": now + args.delay,
+           "goal": goal, "tolerance": list(args.tolerance or DEFAULT_TOLERANCE), "law": args.law,
+           "trajectory": traj, "park": park, "d": args.d}
+    Reference.from_dict(msg)  # validate before sending: a clear error naming the field
+    return msg
+
+
+def run_send(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from tracker.protocol import TERMINAL_STATES, GoalState, Status, validate_robot_id
+    from tracker.zconf import declare_publisher, keys_from_args, open_session, setup_from_args
+
+    validate_robot_id(args.robot)
+    keys = keys_from_args(args)
+    msg = _build_message(args, time.time())
+    session = open_session(setup_from_args(args))
+    try:
+        deadline = time.monotonic() + args.timeout
+        # a tracker must be reachable, else the reference would go nowhere
+        trackers: list[str] = []
+        while not trackers and time.monotonic() < deadline:
+            replies = session.liveliness().get(keys.all_alive_trackers(), timeout=1.0)
+            trackers = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+            if not trackers:
+                time.sleep(0.2)
+        if not trackers:
+            print(f"refcart send: error: no tracker alive under {keys.prefix!r} after {args.timeout:g} s",
+                  file=sys.stderr)
+            return 1
+        statuses: list[Status] = []
+
+        def on_status(sample: zenoh.Sample) -> None:
+            try:
+                statuses.append(Status.decode(sample.payload.to_bytes()))
+            except ValueError:
+                pass
+
+        sub = session.declare_subscriber(keys.status(args.robot), on_status)
+        pub = declare_publisher(session, keys.reference(args.robot), "reference")
+        while not pub.matching_status and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not pub.matching_status:
+            print("refcart send: error: no subscriber on the reference key", file=sys.stderr)
+            return 1
+        if msg["type"] == "reference":
+            msg["t0"] = time.time() + args.delay  # the time spent finding the tracker does not count
+        pub.put(json.dumps(msg, separators=(",", ":"), allow_nan=False).encode())
+        goal_id = msg["goal_id"]
+        print(f"sent {msg['type']} {goal_id or '(current goal)'} to {args.robot}", flush=True)
+        wait_until = time.monotonic() + (args.timeout if not args.wait else max(args.timeout, 600.0))
+        seen = 0
+        ok = None
+        while time.monotonic() < wait_until:
+            while seen < len(statuses):
+                st = statuses[seen]
+                seen += 1
+                if goal_id is not None and st.goal_id != goal_id:
+                    continue
+                print(f"{st.robot} {st.goal_id} {st.state}" + (f" {st.reason}" if st.reason else "")
+                      + (f" ({st.detail})" if st.detail else ""), flush=True)
+                if msg["type"] == "cancel" and st.state == GoalState.CANCELED:
+                    ok = True
+                elif st.state in TERMINAL_STATES:
+                    ok = st.state == GoalState.SUCCEEDED
+                elif st.state == GoalState.ACCEPTED and not args.wait:
+                    ok = True
+                if ok is not None:
+                    break
+            if ok is not None:
+                break
+            time.sleep(0.02)
+        sub.undeclare()
+        pub.undeclare()
+        if ok is None:
+            print(f"refcart send: error: no {'final ' if args.wait else ''}status for the goal in time",
+                  file=sys.stderr)
+            return 1
+        return 0 if ok else 1
+    finally:
+        session.close()

@@ -1,0 +1,120 @@
+"""A bank of reference windows: vectorised sampling of many carts' references in one call.
+
+Each cart's reference (planned trajectory or parking reference) is an object with a vectorised
+``sample(t)``; calling it once per cart per tick costs tens of microseconds each.  The bank keeps,
+for every slot, a window of ``width`` samples spaced ``dt`` apart, filled by *one* vectorised
+``sample`` call, and evaluates all slots at once by cubic Hermite interpolation with the exact
+derivatives of the samples (x' = v cos theta, y' = v sin theta, theta' = omega, v' = a,
+omega' = alpha).  With ``dt = 10 ms`` the interpolation error is below 1e-6 m on the planner's
+trajectories (see the tests).  Headings are unwrapped inside a window and wrapped on output.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracker.kinematics import wrap_angle
+
+__all__ = ["RefBank", "BANK_DT", "BANK_WIDTH"]
+
+BANK_DT = 0.01  # [s] sample spacing of a window
+BANK_WIDTH = 256  # [-] samples per window (2.56 s at BANK_DT)
+_FIELDS = ("x", "y", "theta", "v", "omega", "a", "alpha")
+
+
+class RefBank:
+    """Windows of reference samples for ``capacity`` slots (grown on demand).
+
+    Parameters
+    ----------
+    capacity : int
+        Initial number of slots.
+    dt : float
+        Sample spacing [s].
+    width : int
+        Samples per window (>= 4).
+    """
+
+    def __init__(self, capacity: int = 16, dt: float = BANK_DT, width: int = BANK_WIDTH):
+        if width < 4 or not dt > 0:
+            raise ValueError("width must be >= 4 and dt > 0")
+        self.dt = float(dt)
+        self.width = int(width)
+        self._offsets = np.arange(self.width) * self.dt
+        self.data = np.zeros((len(_FIELDS), capacity, self.width))  # [field, slot, sample]
+        self.t_start = np.full(capacity, np.inf)  # [s] reference time of sample 0 (inf: empty)
+        self.fills = 0  # [-] number of window fills since creation
+
+    @property
+    def capacity(self) -> int:
+        return self.t_start.size
+
+    def grow(self, capacity: int) -> None:
+        """Make room for at least ``capacity`` slots."""
+        if capacity <= self.capacity:
+            return
+        data = np.zeros((len(_FIELDS), capacity, self.width))
+        data[:, : self.capacity] = self.data
+        t_start = np.full(capacity, np.inf)
+        t_start[: self.capacity] = self.t_start
+        self.data, self.t_start = data, t_start
+
+    def clear(self, slot: int) -> None:
+        """Forget slot ``slot``'s window."""
+        self.t_start[slot] = np.inf
+
+    def fill(self, slot: int, ref, t_from: float) -> None:
+        """Fill slot ``slot`` with ``ref.sample`` over ``[t_from, t_from + (width-1) dt]``."""
+        t = t_from + self._offsets
+        s = ref.sample(t)
+        for k, name in enumerate(_FIELDS):
+            self.data[k, slot] = np.asarray(getattr(s, name), dtype=float)
+        self.data[2, slot] = np.unwrap(self.data[2, slot])
+        self.t_start[slot] = t_from
+        self.fills += 1
+
+    def end(self, slots: np.ndarray) -> np.ndarray:
+        """Reference time [s] of the last interpolable instant of each slot's window."""
+        return self.t_start[slots] + (self.width - 1) * self.dt
+
+    def covers(self, slots: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Boolean mask: the window of each slot contains time ``t`` [s]."""
+        return (t >= self.t_start[slots]) & (t <= self.end(slots))
+
+    def sample(self, slots: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Interpolate every slot of ``slots`` at its reference time ``t`` (same shape (M,)).
+
+        The caller makes sure that the windows cover ``t`` (:meth:`covers`); outside, the value
+        is extrapolated from the nearest interval.
+
+        Returns
+        -------
+        x, y, theta, v, omega, a, alpha : ndarray, shape (M,)
+            [m, m, rad (wrapped), m/s, rad/s, m/s^2, rad/s^2]
+        """
+        h = self.dt
+        rel = (t - self.t_start[slots]) / h
+        k = np.clip(np.floor(rel).astype(np.intp), 0, self.width - 2)
+        u = rel - k
+        u2, u3 = u * u, u * u * u
+        h00 = 2 * u3 - 3 * u2 + 1
+        h10 = (u3 - 2 * u2 + u) * h
+        h01 = -2 * u3 + 3 * u2
+        h11 = (u3 - u2) * h
+        d = self.data
+        p0 = d[:, slots, k]  # (7, M)
+        p1 = d[:, slots, k + 1]
+        x0, y0, th0, v0, w0, a0, al0 = p0
+        x1, y1, th1, v1, w1, a1, al1 = p1
+
+        def herm(q0, q1, m0, m1):
+            return h00 * q0 + h10 * m0 + h01 * q1 + h11 * m1
+
+        x = herm(x0, x1, v0 * np.cos(th0), v1 * np.cos(th1))
+        y = herm(y0, y1, v0 * np.sin(th0), v1 * np.sin(th1))
+        th = herm(th0, th1, w0, w1)
+        v = herm(v0, v1, a0, a1)
+        w = herm(w0, w1, al0, al1)
+        a = a0 + (a1 - a0) * u
+        al = al0 + (al1 - al0) * u
+        return x, y, wrap_angle(th), v, w, a, al
