@@ -68,7 +68,7 @@ def _serve(args: argparse.Namespace) -> int:
         host=settings.host,
         port=settings.port,
         log_level=args.log_level,
-        ws="websockets",
+        ws="websockets-sansio",
         lifespan="on",
         access_log=args.log_level == "debug",
     )

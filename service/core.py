@@ -30,6 +30,7 @@ log = logging.getLogger("refcart.service")
 PROGRESS_WRITE_PERIOD = 1.0  # [s] at most one progress write per goal and period
 MAX_TRAJECTORY_SAMPLES = 20_000  # [-] per GET /trajectory
 _ACTIVE = {s.value for s in ACTIVE_STATES}
+POINT_LAWS = frozenset({"eq13", "eq14"})  # section 4 of the paper; the others track a reference
 
 
 class Runtime:
@@ -143,26 +144,32 @@ class Runtime:
             raise errors.GoalNotFound(f"no goal {goal_id}")
         return self.goal_out(row)
 
-    def _check_law(self, body: GoalIn) -> dict[str, Any] | None:
+    def _check_law(self, body: GoalIn) -> tuple[dict[str, Any] | None, float | None]:
+        """Validate the law against the mode; returns (law spec or None, controlled-point offset d [m])."""
         if body.law is None:
-            return None
-        from tracker.laws import LawError, LawKind, make_law
+            return None, None  # the tracker's default law and d for the mode
+        from tracker.laws import LawError, make_law
 
         spec = body.law.model_dump()
-        d = protocol.DEFAULT_POINT_D if body.mode == Mode.POINT else protocol.DEFAULT_TRACKING_D
-        try:
-            law = make_law(spec, d=d)
-        except LawError as exc:
-            raise errors.InvalidRequest(str(exc), field="law", code="LAW_INVALID") from exc
-        want = LawKind.POINT if body.mode == Mode.POINT else LawKind.TRACKING
-        if law.kind != want:
+        point = body.mode == Mode.POINT
+        if (spec["name"] in POINT_LAWS) != point:
+            need = "a point law (eq13, eq14)" if point else "a tracking law (eq25, lq, eq26, eq28)"
             raise errors.InvalidRequest(
-                f"law {law.name} is a {law.kind.name.lower()} law; mode {body.mode.value} needs a "
-                f"{want.name.lower()} law",
+                f"mode {body.mode.value} needs {need}, got {spec['name']}",
                 field="law.name",
                 code="LAW_INVALID",
             )
-        return spec
+        # eq13 stabilises M itself (d = 0); eq14 the point N at the protocol's default offset
+        d = (
+            (0.0 if spec["name"] == "eq13" else protocol.DEFAULT_POINT_D)
+            if point
+            else protocol.DEFAULT_TRACKING_D
+        )
+        try:
+            make_law(spec, d=d)
+        except LawError as exc:
+            raise errors.InvalidRequest(str(exc), field="law", code="LAW_INVALID") from exc
+        return spec, (d if point else None)
 
     def _robot_for_goal(self, robot: str) -> protocol.Pose:
         info = self.bridge.robot(robot) if self.bridge else None
@@ -184,14 +191,14 @@ class Runtime:
         mode = Mode(body.mode)
         outcome = "error"
         try:
-            law = self._check_law(body)
+            law, d = self._check_law(body)
             tolerance = tuple(body.tolerance or self.settings.default_tolerance)
             limits = body.limits.model_dump(exclude_none=True) if body.limits is not None else None
             lock = self._locks.setdefault(robot, asyncio.Lock())
             async with lock:
                 pose = self._robot_for_goal(robot)
                 start = (pose.x, pose.y, pose.theta)
-                trajectory, park, summary = None, None, None
+                trajectory, summary = None, None
                 if mode == Mode.PATH:
                     t_plan = time.perf_counter()
                     try:
@@ -217,12 +224,8 @@ class Runtime:
                         "start": list(start),
                     }
                 else:
-                    if mode == Mode.PARK:
-                        park = {
-                            "amplitude": self.settings.park_amplitude,
-                            "period": self.settings.park_period,
-                            "shrink": self.settings.park_shrink,
-                        }
+                    # park: the tracker builds the parking reference around the goal (protocol defaults);
+                    # point: eq. (14) stabilisation, no reference
                     summary = {
                         "kind": mode.value,
                         "duration": None,
@@ -241,7 +244,8 @@ class Runtime:
                     tolerance=tolerance,
                     law=law,
                     trajectory=trajectory,
-                    park=park,
+                    park=None,
+                    d=d,
                 )
                 payload = ref.encode()  # raises ProtocolError on NaN/Inf: nothing recorded yet
                 prev = self.store.active_for(robot)

@@ -122,14 +122,16 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-        errors = [
-            {
-                "field": _field_name(e.get("loc", ())),
-                "message": str(e.get("msg", "")),
-                "type": str(e.get("type")),
-            }
-            for e in exc.errors()
-        ]
+        errors = []
+        for e in exc.errors():
+            loc, msg, typ = tuple(e.get("loc", ())), str(e.get("msg", "")), str(e.get("type"))
+            if typ == "json_invalid":  # loc is ("body", <character offset>)
+                err = (e.get("ctx") or {}).get("error")
+                msg = f"{msg} at character {loc[-1]}" + (f" ({err})" if err else "")
+                loc = ("body",)
+            elif typ in ("union_tag_invalid", "union_tag_not_found"):  # name the discriminator field
+                loc = (*loc, str((e.get("ctx") or {}).get("discriminator", "")).strip("'"))
+            errors.append({"field": _field_name(loc), "message": msg, "type": typ})
         detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors) or "invalid request"
         return JSONResponse(_body("VALIDATION_ERROR", detail, errors), status_code=422)
 

@@ -17,7 +17,7 @@ from tracker import protocol
 from tracker.laws import LAW_NAMES
 
 # Named magnitude bounds ("absurd magnitude" = outside these).
-MAX_COORD = 1.0e4  # [m] |x|, |y| of any pose
+MAX_COORD = 1.0e3  # [m] |x|, |y| of any pose (a cart beyond 1 km of the origin is absurd)
 MAX_TOL_DIST = 10.0  # [m]
 MAX_V = 20.0  # [m/s]
 MAX_A = 50.0  # [m/s^2]

@@ -43,15 +43,12 @@ class Settings(BaseSettings):
     plan_time_budget: float = Field(2.0, gt=0.0, le=60.0)  # [s] OMPL solve budget per goal
     plan_grace: float = Field(10.0, gt=0.0, le=120.0)  # [s] extra wait before a plan is declared hung
     plan_nice: int = Field(5, ge=0, le=19)  # niceness of planning workers (keeps the API responsive)
-    trajectory_dt: float = Field(0.05, gt=0.0, le=1.0)  # [s] sampling step of the reference JSON
+    trajectory_dt: float = Field(0.25, gt=0.0, le=1.0)  # [s] samples step in the reference JSON (size)
     turning_radius: float | None = Field(None, gt=0.0, le=100.0)  # [m] None = planner default
 
     # robots
     pose_stale_after: float = Field(2.0, gt=0.0, le=3600.0)  # [s] a pose older than this cannot start a plan
     default_tolerance: tuple[float, float] = protocol.DEFAULT_TOLERANCE  # [m, rad]
-    park_amplitude: float = Field(protocol.DEFAULT_PARK["amplitude"], gt=0.0, le=10.0)  # [m]
-    park_period: float = Field(protocol.DEFAULT_PARK["period"], gt=0.0, le=600.0)  # [s]
-    park_shrink: float = Field(protocol.DEFAULT_PARK["shrink"], gt=0.0, le=1.0)  # [-] per period
 
     # telemetry
     telemetry_queue: int = Field(256, ge=8, le=100_000)  # per-subscriber buffer (oldest dropped)
