@@ -90,16 +90,20 @@ def goals_table(goals: Sequence[Goal], now: float | None = None) -> str:
 
 
 def progress_line(goal: Goal, width: int = BAR_WIDTH) -> str:
-    """One line: ``[#####-----]  45%  1.23 m left  3.4 s left  executing``."""
+    """One line: ``[#########---------------]  37%  1.23 m to go  ETA 3.4 s  executing``."""
     prog = goal.progress
-    done = 1.0 if goal.state == GoalState.SUCCEEDED else 0.0
-    frac = prog.fraction if prog and prog.fraction is not None else done
+    frac = prog.fraction if prog and prog.fraction is not None else 0.0
+    if goal.state == GoalState.SUCCEEDED:
+        frac = 1.0
     frac = min(1.0, max(0.0, frac))
     filled = int(round(frac * width))
-    bar = "#" * filled + "-" * (width - filled)
-    dist = _num(prog.distance_left if prog else None, "{:.2f} m")
-    left = _num(prog.time_left if prog else None, "{:.1f} s")
-    return f"[{bar}] {100 * frac:3.0f}%  {dist} left  {left} left  {goal.state}"
+    parts = [f"[{'#' * filled}{'-' * (width - filled)}] {100 * frac:3.0f}%"]
+    if prog and prog.distance_left is not None:
+        parts.append(f"{prog.distance_left:.2f} m to go")
+    if prog and prog.time_left is not None:
+        parts.append(f"ETA {prog.time_left:.1f} s")
+    parts.append(str(goal.state))
+    return "  ".join(parts)
 
 
 def _summary(goal: Goal) -> str:

@@ -187,10 +187,10 @@ class Robot:
             v, omega = _float(pose_src.get("v")), _float(pose_src.get("omega"))
         goal = _first(d, "current_goal", "goal")
         goal_id = d.get("goal_id")
-        goal_state = None
+        goal_state = d.get("goal_state")
         if isinstance(goal, dict):
             goal_id = goal_id or _first(goal, "id", "goal_id")
-            goal_state = goal.get("state")
+            goal_state = goal_state or goal.get("state")
         elif isinstance(goal, str):
             goal_id = goal_id or goal
         online = d.get("online")
