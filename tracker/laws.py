@@ -439,13 +439,16 @@ class Law:
             A gain-scheduled linear law meets a sample where its design conditions fail.
         """
         args = [_f(a) for a in (e_x, e_y, e_theta, v_r, omega_r)]
-        for name, a in zip(("e_x", "e_y", "e_theta", "v_r", "omega_r"), args, strict=True):
-            if not np.all(np.isfinite(a)):
-                raise LawInputError(f"{self.name}: {name} is not finite")
+        total = args[0] + args[1] + args[2] + args[3] + args[4]  # broadcast shape; NaN/Inf propagate
+        if not np.isfinite(total).all():
+            for name, a in zip(("e_x", "e_y", "e_theta", "v_r", "omega_r"), args, strict=True):
+                if not np.isfinite(a).all():
+                    raise LawInputError(f"{self.name}: {name} is not finite")
+            raise LawInputError(f"{self.name}: inputs too large (their sum overflows)")
         v, omega = self._fn(*args)
-        shape = np.broadcast_shapes(*(a.shape for a in args))
-        v, omega = np.broadcast_to(v, shape).copy(), np.broadcast_to(omega, shape).copy()
-        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(omega))):  # pragma: no cover - guard
+        if np.shape(v) != total.shape or np.shape(omega) != total.shape:
+            v, omega = np.broadcast_to(v, total.shape).copy(), np.broadcast_to(omega, total.shape).copy()
+        if not np.isfinite(v + omega).all():
             raise LawInputError(f"{self.name}: the command overflowed (inputs too large)")
         return v, omega
 
