@@ -13,6 +13,9 @@ the hub — a zenoh *router* listening on ``tcp/127.0.0.1:7447`` (:data:`DEFAULT
 later process is a *client* connecting to it.  No external ``zenohd`` is needed.  Which role a process
 takes is decided by probing the port; if two processes race for it, the loser falls back to client.
 
+``REFCART_ZENOH_ENDPOINT`` replaces :data:`DEFAULT_ENDPOINT` for the embedded default (e.g. to run
+two independent systems on one machine).
+
 Mode when endpoints are given and ``--mode`` is not: ``router`` if the process listens, ``client``
 otherwise (star topology through the listening process).
 """
@@ -31,6 +34,7 @@ from tracker.protocol import DEFAULT_PREFIX, QOS, Keys, validate_prefix
 
 __all__ = [
     "DEFAULT_ENDPOINT",
+    "embedded_endpoint",
     "ZenohSetup",
     "ZConfError",
     "add_zenoh_args",
@@ -46,6 +50,13 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
 ENV_CONFIG = "ZENOH_CONFIG"
 ENV_PREFIX = "REFCART_PREFIX"
+ENV_ENDPOINT = "REFCART_ZENOH_ENDPOINT"
+
+
+def embedded_endpoint(env: Mapping[str, str] | None = None) -> str:
+    """Endpoint of the embedded default: ``$REFCART_ZENOH_ENDPOINT`` or :data:`DEFAULT_ENDPOINT`."""
+    env = os.environ if env is None else env
+    return _check_endpoint(env.get(ENV_ENDPOINT) or DEFAULT_ENDPOINT)
 
 
 class ZConfError(RuntimeError):
@@ -155,11 +166,12 @@ def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config
     file_listen = _json(conf, "listen/endpoints") if path else None
     file_has_endpoints = bool(file_connect) or (bool(file_listen) and isinstance(file_listen, list))
     if not connect and not listen and not file_has_endpoints:
-        role = embedded_role or ("router" if _port_free(DEFAULT_ENDPOINT) else "client")
+        hub = embedded_endpoint(env)
+        role = embedded_role or ("router" if _port_free(hub) else "client")
         if role == "router":
-            listen = [DEFAULT_ENDPOINT]
+            listen = [hub]
         else:
-            connect = [DEFAULT_ENDPOINT]
+            connect = [hub]
         mode = mode or role
     if mode is None and not (path and _json(conf, "mode")):
         mode = "router" if listen else "client"
@@ -205,7 +217,7 @@ def open_session(setup: ZenohSetup | None = None, **kw: Any) -> Any:
                 return zenoh.open(build_config(**{**kw, "embedded_role": "client"}))
             except Exception as exc2:  # noqa: BLE001
                 raise ZConfError(
-                    f"cannot open zenoh session (embedded {DEFAULT_ENDPOINT}): {_short(exc2)}") from exc2
+                    f"cannot open zenoh session (embedded {embedded_endpoint()}): {_short(exc2)}") from exc2
         where = ", ".join(kw.get("connect") or []) or ", ".join(kw.get("listen") or []) or "config"
         raise ZConfError(f"cannot open zenoh session ({where}): {_short(exc)}") from exc
 
