@@ -1,0 +1,145 @@
+"""``refcart goal | goals | robots | cancel | watch`` against the real system; this module drives cart2."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+
+from clients.cli import progress_line, watch_line
+from clients.main import main
+from clients.sdk import Goal, Telemetry
+
+TOL = ["--tolerance", "0.05", "0.1"]
+GOAL_ID = re.compile(r"goal ([0-9a-f]{32}) ")
+
+
+@pytest.fixture
+def env(system, monkeypatch):
+    monkeypatch.setenv("REFCART_URL", system.url)
+    monkeypatch.setenv("REFCART_TOKEN", system.token)
+    return system
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_robots_table(env, capsys):
+    code, out, err = run(capsys, "robots")
+    assert code == 0 and err == ""
+    lines = out.splitlines()
+    assert lines[0].split()[:4] == ["ROBOT", "STATUS", "X[m]", "Y[m]"]
+    rows = {ln.split()[0]: ln.split() for ln in lines[1:]}
+    assert {"cart1", "cart2", "cart3", "cart4"} <= set(rows)
+    assert rows["cart2"][1] == "online"
+    assert abs(float(rows["cart2"][3]) - 1.0) < 1.5  # cart2 lives around y = 1 m
+
+
+def test_goal_wait_shows_progress_and_ends_succeeded(env, capsys):
+    code, out, err = run(capsys, "goal", "cart2", "0.8", "1.3", "0.3", "--mode", "park", "--wait",
+                         "--timeout", "90", *TOL)
+    assert code == 0, (out, err)
+    lines = out.splitlines()
+    assert re.match(r"goal [0-9a-f]{32} accepted for cart2 \(park", lines[0])
+    bars = [ln for ln in lines if ln.startswith("[")]
+    assert len(bars) >= 2
+    assert any(re.search(r"\d+%\s+\d+\.\d\d m to go", ln) for ln in bars)
+    assert bars[-1].startswith("[" + "#" * 24 + "] 100%") and bars[-1].endswith("succeeded")
+    goal_id = GOAL_ID.match(lines[0]).group(1)
+    assert lines[-1].startswith(f"goal {goal_id} succeeded")
+
+    code, out, _ = run(capsys, "goals", "--robot", "cart2")
+    assert code == 0
+    row = next(ln for ln in out.splitlines() if ln.startswith(goal_id))
+    assert row.split()[1:3] == ["cart2", "park"] and "succeeded" in row
+
+
+def test_goal_then_cancel(env, capsys):
+    code, out, _ = run(capsys, "goal", "cart2", "-1.0", "1.6", "0.0", *TOL)
+    assert code == 0
+    goal_id = GOAL_ID.match(out).group(1)
+    code, out, err = run(capsys, "cancel", goal_id)
+    assert code == 0, err
+    assert out.strip().startswith(f"goal {goal_id} ")
+    code, _, err = run(capsys, "cancel", goal_id)  # a second cancel is refused
+    assert code == 1 and "GOAL_NOT_ACTIVE" in err and len(err.splitlines()) == 1
+
+
+def test_watch_prints_live_error_and_speeds(env, capsys):
+    code, out, _ = run(capsys, "goal", "cart2", "0.0", "0.7", "0.0", "--mode", "point", *TOL)
+    goal_id = GOAL_ID.match(out).group(1)
+    code, out, err = run(capsys, "watch", "cart2", "--count", "4")
+    assert code == 0, err
+    tel = [ln for ln in out.splitlines() if not ln.startswith("status")]
+    assert len(tel) == 4
+    pattern = re.compile(r"e_x=\S+ m\s+e_y=\S+ m\s+e_theta=\S+ rad\s+"
+                         r"v=[+-]\d\.\d{3} m/s\s+omega=[+-]\d\.\d{3}")
+    assert all(pattern.search(ln) for ln in tel), tel
+    assert any(re.search(r"e_x=[+-]\d\.\d{3} m", ln) for ln in tel), tel  # the goal's live error
+    run(capsys, "cancel", goal_id)
+
+
+def test_wait_timeout_exit_code(env, capsys):
+    code, out, _ = run(capsys, "goal", "cart2", "0.3", "1.0", "0.0", "--mode", "park", "--wait",
+                       "--timeout", "0.5", "--tolerance", "0.002", "0.005")
+    assert code == 4
+    run(capsys, "cancel", GOAL_ID.match(out).group(1))
+
+
+@pytest.mark.parametrize(
+    ("argv", "code", "needle"),
+    [
+        (["goal", "no_such_cart", "0", "0", "0"], 1, "ROBOT_UNKNOWN"),
+        (["goal", "cart2", "0", "0", "4"], 1, "pose.2"),
+        (["goal", "cart2", "abc", "0", "0"], 2, "argument x: 'abc' is not a number"),
+        (["goal", "cart2", "0", "nan", "0"], 2, "argument y: 'nan' is not a finite number"),
+        (["goal", "cart2", "0", "0", "0", "--mode", "fly"], 2, "invalid choice: 'fly'"),
+        (["goal", "cart2", "0", "0", "0", "--token", "wrong"], 1, "HTTP 401"),
+        (["cancel", "not-an-id"], 1, "goal_id"),
+        (["robots", "--url", "http://127.0.0.1:9"], 1, "cannot reach the refcart service at http://127.0.0.1:9"),
+    ],
+)
+def test_errors_are_one_line_naming_the_problem(env, capsys, argv, code, needle):
+    got, out, err = run(capsys, *argv)
+    assert got == code
+    assert needle in err
+    if code == 1:
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_missing_token_says_how_to_set_it(env, capsys, monkeypatch):
+    monkeypatch.delenv("REFCART_TOKEN")
+    code, _, err = run(capsys, "goal", "cart2", "0", "1", "0")
+    assert code == 1 and "HTTP 401" in err and "REFCART_TOKEN" in err
+
+
+def test_installed_entry_point(system):
+    env = {**os.environ, "REFCART_URL": system.url, "REFCART_TOKEN": system.token}
+    proc = subprocess.run([sys.executable, "-m", "clients.main", "robots", "--json"], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert '"id": "cart3"' in proc.stdout
+
+
+def test_progress_and_watch_lines_format():
+    base = {"id": "a" * 32, "robot": "cart2", "state": "executing"}
+    g = Goal.from_json({**base, "progress": {"fraction": 0.5, "distance_left": 1.234, "time_left": 3.21}})
+    assert progress_line(g, width=10) == "[#####-----]  50%  1.23 m to go  ETA 3.2 s  executing"
+    g = Goal.from_json({**base, "state": "parking", "progress": {"fraction": 0.25, "distance_left": 0.5,
+                                                                  "time_left": None}})
+    assert progress_line(g, width=4) == "[#---]  25%  0.50 m to go  parking"
+    assert progress_line(Goal.from_json({**base, "state": "accepted"}), width=4) == "[----]   0%  accepted"
+    t = Telemetry.from_json({"t": 1.0, "robot": "cart2", "state": "executing", "pose": [0, 0, 0],
+                             "error": [0.01, -0.02, 0.003], "cmd": [0.25, -0.5],
+                             "progress": {"fraction": 0.4, "distance_left": 1.0}})
+    assert watch_line(t) == ("executing e_x=+0.010 m  e_y=-0.020 m  e_theta=+0.003 rad  v=+0.250 m/s  "
+                             "omega=-0.500 rad/s   40%")
