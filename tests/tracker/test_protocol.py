@@ -1,0 +1,104 @@
+"""The wire protocol: example payloads against the JSON Schemas and the decoders, keys, NaN refusal."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from tracker import protocol as P
+
+VALID = [(name, i, ex) for name in P.SCHEMA_NAMES
+         for i, ex in enumerate(json.loads((P.EXAMPLES_DIR / f"{name}.valid.json").read_text()))]
+INVALID = json.loads((P.EXAMPLES_DIR / "invalid.json").read_text())
+
+
+@pytest.mark.parametrize(("name", "i", "payload"), VALID, ids=[f"{n}-{i}" for n, i, _ in VALID])
+def test_example_payloads_validate_against_their_schema(name, i, payload):
+    P.validate_schema(name, payload)
+    cls = P.PAYLOAD_CLASSES[name]
+    obj = cls.from_dict(payload)
+    again = cls.decode(obj.encode())
+    assert again == obj
+    P.validate_schema(name, json.loads(obj.encode()))  # what the encoder emits is valid too
+
+
+@pytest.mark.parametrize("case", INVALID, ids=[f"{c['schema']}-{c['field']}" for c in INVALID])
+def test_invalid_payloads_are_rejected_by_schema_and_decoder_naming_the_field(case):
+    with pytest.raises(P.ProtocolError) as by_schema:
+        P.validate_schema(case["schema"], case["payload"])
+    with pytest.raises(P.ProtocolError) as by_decoder:
+        P.PAYLOAD_CLASSES[case["schema"]].from_dict(case["payload"])
+    assert by_decoder.value.field.split("[")[0] == case["field"]
+    assert by_schema.value.field.split(".")[0] == case["field"]
+
+
+def test_every_schema_has_examples_and_every_example_file_a_schema():
+    files = {p.name.split(".")[0] for p in P.EXAMPLES_DIR.glob("*.valid.json")}
+    assert files == set(P.SCHEMA_NAMES)
+    assert {c["schema"] for c in INVALID} == set(P.SCHEMA_NAMES)
+
+
+def test_reference_messages_dispatch_on_type():
+    ref, cancel = (json.loads((P.EXAMPLES_DIR / f"{n}.valid.json").read_text())[0]
+                   for n in ("reference", "cancel"))
+    assert isinstance(P.decode_reference_message(json.dumps(ref).encode()), P.Reference)
+    assert isinstance(P.decode_reference_message(json.dumps(cancel)), P.Cancel)
+    with pytest.raises(P.ProtocolError, match="type"):
+        P.decode_reference_message(b'{"type": "launch"}')
+    with pytest.raises(P.ProtocolError, match="not UTF-8 JSON"):
+        P.decode_reference_message(b"\xff{")
+
+
+def test_non_finite_numbers_never_encode_nor_decode():
+    pose = P.Pose(t=1.0, x=math.nan, y=0.0, theta=0.0)
+    with pytest.raises(P.ProtocolError, match="non-finite"):
+        pose.encode()
+    with pytest.raises(P.ProtocolError):
+        P.Pose.decode(b'{"t": 1, "x": NaN, "y": 0, "theta": 0}')
+    with pytest.raises(P.ProtocolError, match="x"):
+        P.Pose.decode(b'{"t": 1, "x": 1e999, "y": 0, "theta": 0}')  # parses to inf
+
+
+def test_keys_under_a_prefix_and_their_parsing():
+    k = P.Keys("fleet/a")
+    assert k.pose("cart1") == "fleet/a/cart1/pose"
+    assert k.cmd("cart1") == "fleet/a/cart1/cmd"
+    assert k.reference("c") == "fleet/a/c/reference"
+    assert k.telemetry("c") == "fleet/a/c/telemetry" and k.status("c") == "fleet/a/c/status"
+    assert k.alive_robot("c") == "fleet/a/alive/robot/c" and k.alive_tracker("t") == "fleet/a/alive/tracker/t"
+    assert k.stats("t") == "fleet/a/tracker/t/stats"
+    assert k.all("pose") == "fleet/a/*/pose"
+    assert k.parse("fleet/a/cart1/pose") == ("cart1", "pose")
+    for bad in ("other/cart1/pose", "fleet/a/alive/robot/x"):
+        with pytest.raises(P.ProtocolError):
+            k.parse(bad)
+    for robot in ("alive", "tracker", "a/b", "*", "", "x" * 65):
+        with pytest.raises(P.ProtocolError):
+            k.pose(robot)
+    for prefix in ("", "a/*", "a b", "$x"):
+        with pytest.raises(P.ProtocolError):
+            P.Keys(prefix)
+
+
+def test_reference_defaults_and_mode_rules():
+    base = {"type": "reference", "goal_id": "g", "robot": "c", "t0": 1.0, "goal": [0, 0, 0]}
+    r = P.Reference.from_dict({**base, "mode": "park"})
+    assert r.tolerance == P.DEFAULT_TOLERANCE and r.law is None and r.d is None
+    with pytest.raises(P.ProtocolError, match="trajectory"):
+        P.Reference.from_dict({**base, "mode": "point", "trajectory": {"kind": "trajectory"}})
+    with pytest.raises(P.ProtocolError, match="trajectory.kind"):
+        P.Reference.from_dict({**base, "mode": "path", "trajectory": {"kind": "park"}})
+    with pytest.raises(P.ProtocolError, match="park.shrink"):
+        P.Reference.from_dict({**base, "mode": "park", "park": {"shrink": 0.5}})
+    with pytest.raises(P.ProtocolError, match="law.gains.g1"):
+        P.Reference.from_dict({**base, "mode": "park", "law": {"name": "eq28", "gains": {"g1": "x"}}})
+
+
+def test_qos_choices_protect_references_and_status():
+    for kind in ("reference", "status"):
+        assert P.QOS[kind].reliability == "reliable" and P.QOS[kind].congestion_control == "block"
+    for kind in ("pose", "cmd", "telemetry", "stats"):
+        assert P.QOS[kind].congestion_control == "drop"
+    assert P.QOS["cmd"].priority == "real_time" and P.QOS["cmd"].express
