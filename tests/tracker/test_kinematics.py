@@ -46,7 +46,7 @@ def test_wrap_angle_at_plus_minus_pi():
 
 
 @given(st.floats(-1e6, 1e6, allow_nan=False))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_wrap_angle_range_and_congruence(a):
     w = float(wrap_angle(a))
     assert -math.pi < w <= math.pi
@@ -74,7 +74,7 @@ def test_sinc_cosc_values_at_zero_and_1e_12():
 
 
 @given(st.floats(-100.0, 100.0, allow_nan=False).filter(lambda x: abs(x) > 1e-3))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_sinc_cosc_match_definitions_away_from_zero(x):
     assert float(sinc(x)) == pytest.approx(math.sin(x) / x, rel=1e-12, abs=1e-15)
     assert float(cosc(x)) == pytest.approx((math.cos(x) - 1) / x, rel=1e-9, abs=1e-15)
@@ -95,7 +95,7 @@ def test_tracking_error_simple_cases():
 
 
 @given(finite, finite, angle, finite, finite, st.floats(-1.0, 1.0))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_point_error_is_n_to_o_in_cart_frame(x, y, th, xo, yo, d):
     ex, ey = point_error(x, y, th, xo, yo, d)
     nx, ny = controlled_point(x, y, th, d)
@@ -107,7 +107,7 @@ def test_point_error_is_n_to_o_in_cart_frame(x, y, th, xo, yo, d):
 
 # ---------------------------------------------------------------------------------- wheels
 @given(finite, finite, st.floats(0.01, 1.0), st.floats(0.05, 2.0))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_wheel_map_round_trip_and_right_wheel(v, omega, r, R):
     q1, q2 = wheels_from_twist(v, omega, r, R)
     v2, w2 = twist_from_wheels(q1, q2, r, R)
@@ -123,7 +123,7 @@ def test_right_wheel_is_faster_when_turning_left():
 
 
 @given(finite, finite, st.floats(0.5, 30.0))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_saturation_bounds_wheels_and_keeps_curvature(v, omega, wmax):
     r, R = 0.05, 0.2
     vs, ws = saturate_wheels(v, omega, r, R, wmax)
@@ -145,7 +145,7 @@ def test_saturation_none_and_bad_limit():
 
 # ---------------------------------------------------------------------------------- exact motion
 @given(finite, finite, angle, st.floats(-3, 3), st.floats(-5, 5), st.floats(0.001, 2.0))
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 def test_integrate_exact_matches_tight_integration(x, y, th, v, omega, dt):
     sol = solve_ivp(lambda t, s: cart_dynamics(t, s, [v, omega]), (0, dt), [x, y, th], rtol=1e-12, atol=1e-12)
     x1, y1, th1 = integrate_exact(x, y, th, v, omega, dt)
@@ -172,7 +172,7 @@ def _world_step(pose, u, h):
     st.floats(-2, 2), st.floats(-2, 2),  # reference twist
     st.floats(-1, 1),  # d
 )  # fmt: skip
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
 def test_error_dynamics_match_finite_differences_of_world_motion(x, y, th, xr, yr, thr, v, w, vr, wr, d):
     h = 1e-5
     X0 = np.array(tracking_error(x, y, th, xr, yr, thr, d))
@@ -203,7 +203,7 @@ def test_error_dynamics_vectorised_shapes():
 
 
 @given(st.floats(-2, 2), st.floats(-2, 2), st.floats(-1, 1))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_linearisation_is_the_jacobian_at_zero(vr, wr, d):
     A0, B0 = linearised_error_matrices(vr, wr, d)
     p = {"v_r": vr, "omega_r": wr, "d": d}
@@ -221,7 +221,7 @@ def test_linearisation_is_the_jacobian_at_zero(vr, wr, d):
 
 
 @given(finite, finite, angle, st.floats(-2, 2), st.floats(-2, 2), st.floats(-1, 1))
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, derandomize=True)
 def test_point_error_dynamics_match_finite_differences(x, y, th, v, w, d):
     h = 1e-5
     X0 = np.array(point_error(x, y, th, 0.3, -0.2, d))

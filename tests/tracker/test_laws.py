@@ -46,7 +46,7 @@ def test_eq25_equals_riccati_gain_with_q_r_identity(v_r):
 
 
 @given(pos, pos, angle, st.floats(0.1, 3.0) | st.floats(-3.0, -0.1))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_eq25_law_equals_lq_law(x, y, th, v_r):
     a = make_law({"name": "eq25"})(x, y, th, v_r, 0.0)
     b = make_law({"name": "lq"})(x, y, th, v_r, 0.0)
@@ -57,7 +57,7 @@ def test_eq25_law_equals_lq_law(x, y, th, v_r):
 
 
 @given(vel, vel, st.floats(-1.0, 1.0))
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 def test_lq_gain_stabilises_and_solves_riccati(v_r, omega_r, d):
     if abs(v_r) < 0.05 and abs(omega_r) < 0.05:
         return
@@ -124,7 +124,7 @@ def test_eq25_conditions():
 
 # ---------------------------------------------------------------------------------- eq26 / eq28
 @given(pos, pos, angle, vel, vel, gain, gain, gain)
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_eq26_with_choice_27_equals_eq28(x, y, th, v_r, omega_r, g1, g2, g3):
     k2 = 1.0 / g2
     k3 = g3 * k2  # g3 = k3 / k2
@@ -146,7 +146,7 @@ def test_default_eq26_is_default_eq28():
 
 
 @given(pos, pos, angle, vel, vel, gain, gain, gain)
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_eq28_lyapunov_derivative_is_non_positive(x, y, th, v_r, omega_r, g1, g2, g3):
     """V = x^2 + y^2 + th^2/g2 has V' = -2 (g1 x^2 + (g3/g2) th^2) <= 0 along (17) under (28)."""
     U = _tilde(eq28(x, y, th, v_r, omega_r, g1, g2, g3), v_r, omega_r)
@@ -160,7 +160,7 @@ def test_eq28_lyapunov_derivative_is_non_positive(x, y, th, v_r, omega_r, g1, g2
 @given(
     pos, pos, angle, vel, vel, gain, gain, gain, st.floats(0.0, 2.0), st.floats(-2.0, 2.0), st.floats(-1, 1)
 )
-@settings(deadline=None, max_examples=150)
+@settings(deadline=None, max_examples=150, derandomize=True)
 def test_eq26_lyapunov_derivative(x, y, th, v_r, omega_r, k1, k2, k3, k4, k6, d):
     """V = (x^2 + k1 (y + d th)^2 + k2 th^2)/2 has V' = -k3 (k5 x^2 + 2 k4 x th + th^2) along (17)."""
     k5 = k4 * k4 + 0.5
@@ -209,7 +209,7 @@ def test_point_law_conditions_are_named():
 
 
 @given(pos, pos, gain, gain, st.floats(0.05, 1.0) | st.floats(-1.0, -0.05))
-@settings(deadline=None)
+@settings(deadline=None, derandomize=True)
 def test_eq14_lyapunov_rate(x, y, k1, k2, d):
     """d/dt ||X||^2 = -2 (k1 x^2 + k2 |d| y^2) <= -2 min(k1, k2 |d|) ||X||^2 along (11)-(12)."""
     from tracker.kinematics import point_error_dynamics

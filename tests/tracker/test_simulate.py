@@ -274,7 +274,7 @@ def test_monte_carlo_eq28_1000_random_starts_all_converge():
     st.floats(-2, 2), st.floats(-2, 2), st.floats(-math.pi, math.pi),
     st.floats(0.3, 3), st.floats(0.3, 3), st.floats(0.3, 3),
 )  # fmt: skip
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=15, deadline=None, derandomize=True)
 def test_eq28_lyapunov_never_increases_along_simulated_loops(x0, y0, th0, g1, g2, g3):
     ref = ConstantReference((0.0, 0.0, 0.0), 0.7, -0.25)
     law = make_law({"name": "eq28", "gains": {"g1": g1, "g2": g2, "g3": g3}})
@@ -284,7 +284,7 @@ def test_eq28_lyapunov_never_increases_along_simulated_loops(x0, y0, th0, g1, g2
 
 
 @given(st.floats(-2, 2), st.floats(-2, 2), st.floats(-math.pi, math.pi), st.sampled_from([0.3, -0.5, 1.0]))
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=15, deadline=None, derandomize=True)
 def test_eq14_decays_at_least_at_rate_min_k1_k2_d(x0, y0, th0, d):
     k1, k2 = 1.0, 2.0
     law = make_law({"name": "eq14", "gains": {"k1": k1, "k2": k2}}, d=d)
