@@ -46,6 +46,17 @@ def simulate_main(args: argparse.Namespace) -> int:
         msg += f"), {args.plot}"
     else:
         msg += ")"
+    if sc.reference_kind == "park":
+        import math
+
+        gx, gy, gth = sc.reference.goal
+        x, y, th = result["x"][-1, 0], result["y"][-1, 0], result["theta"][-1, 0]
+        dth = math.remainder(th - gth, 2.0 * math.pi)
+        ts = None if result.stop_time is None else float(result.stop_time[0])
+        when = f"stopped at t = {ts:.4g} s" if ts is not None and math.isfinite(ts) else "not stopped"
+        dist = math.hypot(x - gx, y - gy)
+        print(f"{msg}; {when}; final pose error to the goal {dist:.3g} m, {dth:.3g} rad")
+        return 0
     ex, ey, et = result["e_x"][-1, 0], result["e_y"][-1, 0], result["e_theta"][-1, 0]
     print(f"{msg}; final error e_x = {ex:.3g} m, e_y = {ey:.3g} m, e_theta = {et:.3g} rad")
     return 0
