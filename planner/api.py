@@ -77,8 +77,10 @@ def geometric_path(
         remaining = deadline - time.monotonic()
         if remaining <= 0.01:
             break
+        # keep a share of the budget for another attempt should the dense final check fail
+        share = remaining if attempt == MAX_ATTEMPTS - 1 else 0.8 * remaining
         waypoints = plan_states(
-            world, rs, start, goal, remaining, planner=planner, seed=None if seed is None else seed + attempt
+            world, rs, start, goal, share, planner=planner, seed=None if seed is None else seed + attempt
         )
         segs: list[Segment] = []
         for p, q in zip(waypoints[:-1], waypoints[1:], strict=True):

@@ -77,19 +77,26 @@ def test_free_direct_path_is_the_exact_shortest_even_with_a_map():
     assert on_map.segments == free.segments
 
 
-@pytest.mark.parametrize("map_name", ["warehouse.json", "room.yaml"])
-def test_obstacle_plans_are_collision_free_and_respect_limits(map_name):
+@pytest.mark.parametrize(
+    "map_name, planner, budget",
+    [
+        ("warehouse.json", "RRTConnect", 1.0),
+        ("room.yaml", "RRTConnect", 1.0),
+        ("warehouse.json", "AORRTC", 0.25),
+    ],
+)
+def test_obstacle_plans_are_collision_free_and_respect_limits(map_name, planner, budget):
     m = load_map(EXAMPLES / map_name)
     rng = np.random.default_rng(11)
     limits = Limits(v_max=0.6, a_max=0.5, j_max=1.0, omega_max=0.8, alpha_max=0.8)
     xmin, ymin, xmax, ymax = m.bounds
     done = 0
-    while done < N_MAP_PLANS // 2:
+    while done < (N_MAP_PLANS // 2 if planner == "RRTConnect" else 6):
         poses = rng.uniform([xmin, ymin, -math.pi], [xmax, ymax, math.pi], size=(2, 3))
         if not m.is_valid(poses[:, 0], poses[:, 1], poses[:, 2]).all():
             continue
         try:
-            ref = plan(poses[0], poses[1], map=m, limits=limits, time_budget=1.0)
+            ref = plan(poses[0], poses[1], map=m, limits=limits, time_budget=budget, planner=planner)
         except NoPathFound:
             continue
         done += 1

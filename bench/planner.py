@@ -1,0 +1,281 @@
+"""Planner benchmark (a script, not a test): prints figures and writes bench/planner.json.
+
+1. Free space: exact Reeds-Shepp path + Ruckig timing latency (p50/p99) over random queries.
+2. The same queries through rsplan (pure-Python Reeds-Shepp): latency ratio, and how often
+   each one's path is longer than the other's.
+3. Obstacles: latency, success rate, path length, cusps and trajectory duration per OMPL
+   planner on fixed maps and fixed queries, under a time budget.
+
+Usage: ``.venv/bin/python bench/planner.py [--queries N] [--budget S] [--map-queries K] [--quick]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner.api import plan  # noqa: E402
+from planner.errors import NoPathFound  # noqa: E402
+from planner.limits import Limits  # noqa: E402
+from planner.maps import load_map, map_from_dict  # noqa: E402
+from planner.rs import ReedsShepp  # noqa: E402
+
+RHO = 0.5  # [m]
+LENGTH_RTOL = 1e-6  # a path is "longer" when it exceeds the other by more than this (relative)
+
+
+def pct(a, q) -> float:
+    return float(np.percentile(np.asarray(a), q))
+
+
+def free_space(n: int, seed: int) -> dict:
+    import rsplan.planner as rsp
+
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
+    goals = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
+    near = rng.random(n) < 0.3
+    goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
+    rs = ReedsShepp(RHO)
+    limits = Limits()
+    plan((0, 0, 0), (1, 1, 1))  # warm-up (imports)
+    t_plan, t_path, t_rsplan, t_rsplan0 = [], [], [], []
+    ours_len, rsp_len, rsp0_len = [], [], []
+    for p, q in zip(starts, goals, strict=True):
+        p, q = tuple(p), tuple(q)
+        t0 = time.perf_counter()
+        ref = plan(p, q, limits=limits, turning_radius=RHO)
+        t_plan.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        segs = rs.segments(p, q)
+        t_path.append(time.perf_counter() - t0)
+        ours_len.append(sum(s.length for s in segs))
+        assert abs(ours_len[-1] - ref.length) < 1e-9
+        t0 = time.perf_counter()
+        rp = rsp.path(p, q, RHO, 0.0, 0.05)
+        t_rsplan.append(time.perf_counter() - t0)
+        rsp_len.append(float(rp.total_length))
+        t0 = time.perf_counter()
+        rp0 = rsp.path(p, q, RHO, 0.0, 0.05, length_tolerance=0.0)
+        t_rsplan0.append(time.perf_counter() - t0)
+        rsp0_len.append(float(rp0.total_length))
+    ours_len, rsp_len, rsp0_len = map(np.asarray, (ours_len, rsp_len, rsp0_len))
+
+    def longer(a, b):
+        return int(np.sum(a > b * (1 + LENGTH_RTOL) + 1e-9))
+
+    return {
+        "queries": n,
+        "turning_radius": RHO,
+        "plan_ms": {
+            "p50": 1e3 * pct(t_plan, 50),
+            "p99": 1e3 * pct(t_plan, 99),
+            "mean": 1e3 * float(np.mean(t_plan)),
+        },
+        "path_only_ms": {"p50": 1e3 * pct(t_path, 50), "p99": 1e3 * pct(t_path, 99)},
+        "rsplan_default_ms": {"p50": 1e3 * pct(t_rsplan, 50), "p99": 1e3 * pct(t_rsplan, 99)},
+        "rsplan_shortest_ms": {"p50": 1e3 * pct(t_rsplan0, 50), "p99": 1e3 * pct(t_rsplan0, 99)},
+        "latency_ratio_rsplan_over_ours_path": pct(t_rsplan, 50) / pct(t_path, 50),
+        "latency_ratio_rsplan_over_ours_plan": pct(t_rsplan, 50) / pct(t_plan, 50),
+        "rsplan_default": {
+            "ours_longer": longer(ours_len, rsp_len),
+            "rsplan_longer": longer(rsp_len, ours_len),
+            "max_excess_m": float(np.max(rsp_len - ours_len)),
+        },
+        "rsplan_length_tolerance_0": {
+            "ours_longer": longer(ours_len, rsp0_len),
+            "rsplan_longer": longer(rsp0_len, ours_len),
+            "max_excess_m": float(np.max(rsp0_len - ours_len)),
+        },
+    }
+
+
+def bench_maps() -> dict:
+    maze = {
+        "bounds": [0, 0, 10, 10],
+        "obstacles": [
+            {"polygon": [[2, 0], [2.4, 0], [2.4, 7], [2, 7]]},
+            {"polygon": [[4.6, 3], [5.0, 3], [5.0, 10], [4.6, 10]]},
+            {"polygon": [[7.2, 0], [7.6, 0], [7.6, 7], [7.2, 7]]},
+            {"circle": [3.5, 8.5, 0.4]},
+            {"circle": [6.1, 1.5, 0.4]},
+        ],
+        "footprint": {"radius": 0.3, "margin": 0.05},
+    }
+    return {
+        "warehouse.json": load_map(ROOT / "examples/maps/warehouse.json"),
+        "room.yaml": load_map(ROOT / "examples/maps/room.yaml"),
+        "maze": map_from_dict(maze),
+    }
+
+
+def fixed_queries(world, k: int, seed: int) -> list[tuple[tuple, tuple]]:
+    """k valid start/goal pairs whose direct Reeds-Shepp path is blocked (so the sampler runs)."""
+    from planner.api import path_is_free
+
+    rng = np.random.default_rng(seed)
+    rs = ReedsShepp(RHO)
+    xmin, ymin, xmax, ymax = world.bounds
+    out = []
+    while len(out) < k:
+        poses = rng.uniform([xmin, ymin, -math.pi], [xmax, ymax, math.pi], size=(2, 3))
+        if not world.is_valid(poses[:, 0], poses[:, 1], poses[:, 2]).all():
+            continue
+        if math.hypot(*(poses[0, :2] - poses[1, :2])) < 0.5 * (xmax - xmin):
+            continue
+        if path_is_free(world, poses[0], rs.segments(poses[0], poses[1])):
+            continue
+        out.append((tuple(poses[0]), tuple(poses[1])))
+    return out
+
+
+def obstacles(planners: list[str], budget: float, k: int, repeats: int, seed: int) -> dict:
+    """Per map: each planner on the same k queries, ``repeats`` times (OMPL is randomised)."""
+    results: dict = {}
+    for name, world in bench_maps().items():
+        queries = fixed_queries(world, k, seed)
+        runs: dict[str, list[list[dict]]] = {p: [[] for _ in queries] for p in planners}
+        for _r in range(repeats):
+            for planner in planners:
+                for i, (p, q) in enumerate(queries):
+                    t0 = time.perf_counter()
+                    try:
+                        ref = plan(p, q, map=world, turning_radius=RHO, time_budget=budget, planner=planner)
+                        rec = {
+                            "ok": True,
+                            "latency": time.perf_counter() - t0,
+                            "length": ref.length,
+                            "duration": ref.duration,
+                            "cusps": len(ref.cusps),
+                        }
+                    except NoPathFound:
+                        rec = {"ok": False, "latency": time.perf_counter() - t0}
+                    runs[planner][i].append(rec)
+        # arrival time = planning latency + trajectory duration; compared per (query, repeat)
+        # against the best planner on it, over the (query, repeat) cells every planner solved.
+        cells = [
+            (i, r)
+            for i in range(len(queries))
+            for r in range(repeats)
+            if all(runs[pl][i][r]["ok"] for pl in planners)
+        ]
+        results[name] = {"queries": [list(map(list, qq)) for qq in queries], "common_solved": len(cells)}
+        for planner in planners:
+            recs = [rec for per_q in runs[planner] for rec in per_q]
+            ok = [rec for rec in recs if rec["ok"]]
+            ratios = []
+            for i, r in cells:
+                best = min(runs[pl][i][r]["latency"] + runs[pl][i][r]["duration"] for pl in planners)
+                mine = runs[planner][i][r]
+                ratios.append((mine["latency"] + mine["duration"]) / best)
+            row = {
+                "success_rate": len(ok) / len(recs),
+                "latency_s": {
+                    "p50": pct([x["latency"] for x in recs], 50),
+                    "p99": pct([x["latency"] for x in recs], 99),
+                },
+                "length_m_mean": float(np.mean([x["length"] for x in ok])) if ok else None,
+                "duration_s_mean": float(np.mean([x["duration"] for x in ok])) if ok else None,
+                "cusps_mean": float(np.mean([x["cusps"] for x in ok])) if ok else None,
+                "arrival_ratio_to_best_mean": float(np.mean(ratios)) if ratios else None,
+            }
+            results[name][planner] = row
+            print(
+                f"  {name:15s} {planner:12s} success {row['success_rate']:4.0%}  "
+                f"latency p50 {row['latency_s']['p50']:.3f}s p99 {row['latency_s']['p99']:.3f}s  "
+                f"length {row['length_m_mean'] or float('nan'):6.2f} m  cusps {row['cusps_mean'] or 0:.1f}  "
+                f"duration {row['duration_s_mean'] or float('nan'):5.1f} s  "
+                f"arrival/best {row['arrival_ratio_to_best_mean'] or float('nan'):.3f}",
+                flush=True,
+            )
+    summary = {}
+    for planner in planners:
+        rows = [results[m][planner] for m in results]
+        summary[planner] = {
+            "success_rate": float(np.mean([r["success_rate"] for r in rows])),
+            "arrival_ratio_to_best_mean": float(
+                np.mean(
+                    [
+                        r["arrival_ratio_to_best_mean"]
+                        for r in rows
+                        if r["arrival_ratio_to_best_mean"] is not None
+                    ]
+                )
+            ),
+            "latency_p50_s": float(np.median([r["latency_s"]["p50"] for r in rows])),
+        }
+    # choice: highest success rate, then lowest arrival time relative to the best
+    choice = min(
+        planners,
+        key=lambda p: (-round(summary[p]["success_rate"], 6), summary[p]["arrival_ratio_to_best_mean"]),
+    )
+    print(
+        "  summary (all maps): "
+        + "; ".join(
+            f"{p} success {v['success_rate']:.0%} arrival/best {v['arrival_ratio_to_best_mean']:.3f}"
+            for p, v in summary.items()
+        )
+    )
+    print(f"  choice by data: {choice}")
+    return {"maps": results, "summary": summary, "choice": choice}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--queries", type=int, default=2000, help="free-space queries")
+    ap.add_argument("--budget", type=float, default=1.0, help="sampling-planner time budget [s]")
+    ap.add_argument("--map-queries", type=int, default=8, help="fixed queries per map")
+    ap.add_argument("--repeats", type=int, default=2, help="runs per planner and query")
+    ap.add_argument("--planners", default="RRTConnect,AORRTC,BITstar,RRTstar,PRMstar,KPIECE1")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "bench" / "planner.json"))
+    args = ap.parse_args()
+    print(f"free space: {args.queries} random queries, rho = {RHO} m", flush=True)
+    fs = free_space(args.queries, args.seed)
+    print(
+        f"  plan (exact path + Ruckig timing): p50 {fs['plan_ms']['p50']:.3f} ms, "
+        f"p99 {fs['plan_ms']['p99']:.3f} ms"
+    )
+    print(f"  path only: p50 {fs['path_only_ms']['p50']:.3f} ms, p99 {fs['path_only_ms']['p99']:.3f} ms")
+    print(
+        f"  rsplan (default): p50 {fs['rsplan_default_ms']['p50']:.3f} ms, "
+        f"p99 {fs['rsplan_default_ms']['p99']:.3f} ms"
+        f"  -> ratio rsplan/ours {fs['latency_ratio_rsplan_over_ours_path']:.1f}x (path), "
+        f"{fs['latency_ratio_rsplan_over_ours_plan']:.1f}x (full plan)"
+    )
+    for key in ("rsplan_default", "rsplan_length_tolerance_0"):
+        r = fs[key]
+        print(
+            f"  {key}: ours longer {r['ours_longer']}, rsplan longer {r['rsplan_longer']} "
+            f"(max excess {r['max_excess_m']:.3f} m)"
+        )
+    planners = [p for p in args.planners.split(",") if p]
+    print(f"obstacles: {args.map_queries} fixed queries per map, budget {args.budget} s", flush=True)
+    obs = obstacles(planners, args.budget, args.map_queries, args.repeats, args.seed)
+    out = {
+        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
+        "free_space": fs,
+        "obstacles": {
+            "budget_s": args.budget,
+            "queries_per_map": args.map_queries,
+            "repeats": args.repeats,
+            **obs,
+        },
+    }
+    Path(args.out).write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
