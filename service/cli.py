@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 
 from tracker import zconf
 
@@ -73,5 +74,9 @@ def _serve(args: argparse.Namespace) -> int:
         access_log=args.log_level == "debug",
     )
     server = uvicorn.Server(config)
+    # uvicorn shuts down gracefully on SIGINT/SIGTERM, then re-raises the signal under the handlers found
+    # at start: make those a no-op so a requested stop exits 0 after the lifespan shutdown completed.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: None)
     server.run()
     return 0 if server.started else 1

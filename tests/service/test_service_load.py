@@ -1,0 +1,96 @@
+"""Planning never blocks the API: /healthz p99 stays under 50 ms while ten plans run in the pool."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import httpx
+import numpy as np
+from conftest import start, start_service, wait_robots
+
+PREFIX = "load"
+HEALTH_P99 = 0.050  # [s] required bound
+BUDGET = 1.5  # [s] planner time budget: each unreachable goal uses all of it
+# A closed box around (9, 4): every plan into it searches for the whole budget, then NO_PATH_FOUND.
+BOXED = {
+    "bounds": [0.0, 0.0, 12.0, 8.0],
+    "obstacles": [
+        {"polygon": [[7, 2], [11, 2], [11, 2.3], [7, 2.3]]},
+        {"polygon": [[7, 5.7], [11, 5.7], [11, 6], [7, 6]]},
+        {"polygon": [[7, 2], [7.3, 2], [7.3, 6], [7, 6]]},
+        {"polygon": [[10.7, 2], [11, 2], [11, 6], [10.7, 6]]},
+    ],
+}
+
+
+def test_healthz_p99_while_ten_plans_run(hub: str, tmp_path: Path):
+    map_path = tmp_path / "boxed.json"
+    map_path.write_text(json.dumps(BOXED))
+    robots = [f"l{i}" for i in range(10)]
+    argv = ["sim", "--rate", "20", "--connect", hub, "--prefix", PREFIX]
+    for i, r in enumerate(robots):
+        argv += ["--robot", r, "--pose", f"1.0,{0.7 + 0.7 * i},0"]
+    sim = start("sim-load", argv)
+    svc = None
+    try:
+        svc = start_service(
+            "service-load",
+            hub,
+            tmp_path / "g.sqlite3",
+            env={"REFCART_PLAN_TIME_BUDGET": str(BUDGET)},
+            extra=["--prefix", PREFIX, "--map", str(map_path)],
+        )
+        wait_robots(svc, robots)
+        latencies: list[float] = []
+        stop = threading.Event()
+
+        def probe() -> None:
+            with httpx.Client(base_url=svc.base, timeout=5.0) as c:
+                while not stop.is_set():
+                    t0 = time.perf_counter()
+                    assert c.get("/healthz").status_code == 200
+                    latencies.append(time.perf_counter() - t0)
+                    time.sleep(0.02)
+
+        def post(robot: str) -> tuple[int, dict, float]:
+            with httpx.Client(base_url=svc.base, headers=svc.auth, timeout=120.0) as c:
+                t0 = time.perf_counter()
+                r = c.post(f"/v1/robots/{robot}/goals", json={"pose": [9.0, 4.0, 0.0]})
+                return r.status_code, r.json(), time.perf_counter() - t0
+
+        with httpx.Client(base_url=svc.base) as c:
+            for _ in range(20):  # warm the connection path
+                c.get("/healthz")
+        prober = threading.Thread(target=probe, daemon=True)
+        t_start = time.perf_counter()
+        with ThreadPoolExecutor(10) as ex:
+            futs = [ex.submit(post, r) for r in robots]
+            time.sleep(0.3)
+            prober.start()
+            results = [f.result() for f in futs]
+        stop.set()
+        prober.join(10)
+        wall = time.perf_counter() - t_start
+
+        assert all(code == 422 and body["code"] == "NO_PATH_FOUND" for code, body, _ in results), results
+        # the plans really ran (2 workers, BUDGET each) while the probe was measuring
+        assert wall >= 10 * BUDGET / 2 * 0.9, wall
+        assert len(latencies) >= 50, len(latencies)
+        p99 = float(np.percentile(latencies, 99))
+        print(
+            f"healthz under 10 plans: n={len(latencies)} p50={np.median(latencies) * 1e3:.1f} ms "
+            f"p99={p99 * 1e3:.1f} ms, plans wall {wall:.1f} s"
+        )
+        assert p99 < HEALTH_P99, f"healthz p99 {p99 * 1e3:.1f} ms"
+        with httpx.Client(base_url=svc.base, headers=svc.auth) as c:
+            assert c.get("/v1/goals").json()["total"] == 0  # refused plans record nothing
+            text = c.get("/metrics").text
+            assert 'refcart_plan_seconds_count{outcome="NO_PATH_FOUND"} 10.0' in text
+    finally:
+        if svc:
+            svc.proc.stop()
+        sim.stop()

@@ -1,0 +1,65 @@
+"""The goal log survives a restart; goals active at the stop come back aborted / SERVICE_RESTART."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import httpx
+from conftest import start, start_service, wait_robots
+
+PREFIX = "restart"
+
+
+def test_goal_log_after_restart(hub: str, tmp_path: Path):
+    db = tmp_path / "goals.sqlite3"
+    sim = start(
+        "sim-restart",
+        [
+            "sim",
+            "--robot",
+            "r1",
+            "--robot",
+            "r2",
+            "--pose",
+            "0,0,0",
+            "--pose",
+            "0,1,0",
+            "--connect",
+            hub,
+            "--prefix",
+            PREFIX,
+        ],
+    )
+    svc = None
+    try:
+        svc = start_service("service-restart-1", hub, db, extra=["--prefix", PREFIX])
+        wait_robots(svc, ["r1", "r2"])
+        with svc.client() as c:
+            done = c.post("/v1/robots/r1/goals", json={"pose": [1.0, 0.0, 0.0]}).json()
+            assert c.delete(f"/v1/goals/{done['id']}").json()["state"] == "canceled"
+            active = c.post("/v1/robots/r2/goals", json={"pose": [1.0, 1.0, 0.5], "mode": "park"}).json()
+            assert active["state"] == "accepted"  # no tracker on this prefix: it stays active
+            before = {g["id"]: g for g in c.get("/v1/goals").json()["items"]}
+        assert svc.proc.stop() == 0  # graceful SIGTERM
+        svc = start_service("service-restart-2", hub, db, extra=["--prefix", PREFIX])
+        with svc.client() as c:
+            after = {g["id"]: g for g in c.get("/v1/goals").json()["items"]}
+            assert set(after) == set(before)
+            assert after[done["id"]]["state"] == "canceled" and after[done["id"]]["reason"] == "CANCELED"
+            g = after[active["id"]]
+            assert (
+                g["state"] == "aborted" and g["reason"] == "SERVICE_RESTART" and g["finished_at"] is not None
+            )
+            # never silently resumed: the record is terminal and the robot has no current goal
+            assert c.delete(f"/v1/goals/{active['id']}").json()["code"] == "GOAL_NOT_ACTIVE"
+            wait_robots(svc, ["r2"])
+            assert c.get("/v1/robots/r2").json()["current_goal"] is None
+            # everything else of the record is kept as accepted
+            for k in ("robot", "mode", "pose", "tolerance", "created_at", "trajectory"):
+                assert g[k] == before[active["id"]][k], k
+            assert c.get(f"/v1/goals/{done['id']}/trajectory").json()["goal_id"] == done["id"]
+            assert 'refcart_goals{state="aborted"} 1.0' in httpx.get(svc.base + "/metrics").text
+    finally:
+        if svc:
+            svc.proc.stop()
+        sim.stop()
