@@ -247,16 +247,12 @@
       return null;
     }
   }
-  function goalHasTrajectory(goal) {
-    if (!goal) return true; // unknown yet: ask once
-    if (goal.mode === "point") return false;
-    const tr = goal.trajectory;
-    return !(tr && tr.kind === "none");
-  }
+  // Only planned paths have samples (GET .../trajectory answers 404 NO_TRAJECTORY for park and point).
   async function loadTrajectory(goalId) {
     if (!goalId || S.trajectories.has(goalId)) return;
     const goal = S.goals.find((g) => g.id === goalId);
-    if (!goalHasTrajectory(goal)) { S.trajectories.set(goalId, "none"); return; }
+    if (!goal) return; // not listed yet: the next goal poll asks again
+    if (!goal.trajectory || goal.trajectory.kind !== "trajectory") { S.trajectories.set(goalId, "none"); return; }
     S.trajectories.set(goalId, "pending");
     try {
       const tr = await api("GET", `/v1/goals/${encodeURIComponent(goalId)}/trajectory`);
@@ -264,7 +260,7 @@
       S.trajectories.set(goalId, { x, y, v, kind: tr.kind, cusps: cusps(v) });
     } catch (e) {
       S.trajectories.set(goalId, "none");
-      if (e.status !== 404) apiFailed(e);
+      apiFailed(e);
     }
   }
   function cusps(v) { // indices where the speed changes sign
@@ -453,6 +449,7 @@
     const ids = [...S.robots.keys()].sort();
     for (const id of ids) drawPlan(g, id);
     for (const id of ids) drawRobot(g, id);
+    for (const id of ids) drawCusps(g, id); // on top: a cusp is often under the cart
     if (S.drag) drawDrag(g);
   }
   function drawGrid(g, w, h) {
@@ -538,27 +535,45 @@
     if (!r || !r.current_goal) return;
     const color = colorOf(id);
     const goal = S.goals.find((x) => x.id === r.current_goal);
-    const tr = S.trajectories.get(r.current_goal);
-    if (tr && typeof tr === "object" && tr.x.length > 1) {
-      g.lineWidth = 2; g.strokeStyle = color;
-      for (let i = 1; i < tr.x.length; i++) { // forward solid, reverse dashed
-        g.setLineDash(tr.v[i] < -1e-6 ? [5, 4] : []);
-        const [a, b] = toScreen(tr.x[i - 1], tr.y[i - 1]), [c, d] = toScreen(tr.x[i], tr.y[i]);
-        g.beginPath(); g.moveTo(a, b); g.lineTo(c, d); g.stroke();
+    const tr = currentTrajectory(id);
+    if (tr && tr.x.length > 1) {
+      g.lineWidth = 2.5; g.strokeStyle = color;
+      // One polyline per run of samples in the same direction: forward solid, reverse dashed.
+      let i = 1;
+      while (i < tr.x.length) {
+        const reverse = tr.v[i] < -1e-6;
+        g.setLineDash(reverse ? [7, 5] : []);
+        g.beginPath();
+        const [a, b] = toScreen(tr.x[i - 1], tr.y[i - 1]);
+        g.moveTo(a, b);
+        while (i < tr.x.length && (tr.v[i] < -1e-6) === reverse) {
+          const [c, d] = toScreen(tr.x[i], tr.y[i]);
+          g.lineTo(c, d); i++;
+        }
+        g.stroke();
       }
       g.setLineDash([]);
-      for (const i of tr.cusps) { // cusps: where the cart reverses
-        const [px, py] = toScreen(tr.x[i], tr.y[i]);
-        g.fillStyle = "#dd6b20"; g.strokeStyle = "#fff"; g.lineWidth = 1.5;
-        g.beginPath(); g.moveTo(px, py - 6); g.lineTo(px + 6, py); g.lineTo(px, py + 6); g.lineTo(px - 6, py);
-        g.closePath(); g.fill(); g.stroke();
-      }
     }
     const gp = goal && triple(goal.pose);
     if (gp) {
       g.save(); g.globalAlpha = 0.8; g.setLineDash([2, 3]);
       cartPath(g, gp); g.strokeStyle = color; g.lineWidth = 1; g.stroke(); g.restore();
       drawArrow(g, gp, color);
+    }
+  }
+  function currentTrajectory(id) {
+    const r = S.robots.get(id);
+    const tr = r && r.current_goal ? S.trajectories.get(r.current_goal) : null;
+    return tr && typeof tr === "object" ? tr : null;
+  }
+  function drawCusps(g, id) { // where the planned path reverses direction
+    const tr = currentTrajectory(id);
+    if (!tr) return;
+    for (const i of tr.cusps) {
+      const [px, py] = toScreen(tr.x[i], tr.y[i]);
+      g.fillStyle = "#dd6b20"; g.strokeStyle = "#fff"; g.lineWidth = 1.5; g.setLineDash([]);
+      g.beginPath(); g.moveTo(px, py - 7); g.lineTo(px + 7, py); g.lineTo(px, py + 7); g.lineTo(px - 7, py);
+      g.closePath(); g.fill(); g.stroke();
     }
   }
   function drawArrow(g, pose, color) {

@@ -1,0 +1,159 @@
+"""The web dashboard in a real headless Chromium (Debian's ``chromium``, driven by Playwright) against the
+real system; this module drives cart3.  A screenshot is kept as ``tests/artifacts/dashboard.png``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from clients.dashboard import FILES, STATIC_DIR
+from clients.sdk import GoalMode
+
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = Path(__file__).resolve().parents[2] / "tests" / "artifacts"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+VIEWPORT = {"width": 1400, "height": 900}
+
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: install Debian's chromium (make system-deps)")
+
+    profiles = []
+
+    def new_context():
+        profiles.append(tempfile.mkdtemp(prefix="refcart-chromium-"))
+        return pw.chromium.launch_persistent_context(profiles[-1], executable_path=CHROMIUM, headless=True,
+                                                     args=CHROMIUM_ARGS, viewport=VIEWPORT)
+
+    with sync_playwright() as pw:
+        yield new_context
+    for p in profiles:
+        shutil.rmtree(p, ignore_errors=True)
+
+
+def _open(ctx, url: str):
+    page = ctx.new_page()
+    problems: list[str] = []
+    page.on("console", lambda m: m.type == "error" and problems.append(f"console error: {m.text}"))
+    page.on("pageerror", lambda e: problems.append(f"page error: {e}"))
+    page.goto(url)
+    return page, problems
+
+
+def _canvas_hash(page) -> str:
+    data = page.evaluate("() => document.querySelector('#map').toDataURL()")
+    return hashlib.sha1(data.encode()).hexdigest()
+
+
+def _dom_pose(page, robot: str) -> tuple[float, float, float]:
+    row = page.locator(f'#robots tr[data-robot="{robot}"]')
+    return tuple(float(row.locator(c).inner_text()) for c in (".pose-x", ".pose-y", ".pose-theta"))
+
+
+def test_static_files_are_served_at_root(system):
+    import httpx
+
+    assert all((STATIC_DIR / f).is_file() for f in FILES)
+    for name in FILES:
+        r = httpx.get(f"{system.url}/{name}", timeout=10)
+        assert r.status_code == 200 and r.content == (STATIC_DIR / name).read_bytes()
+    root = httpx.get(system.url + "/", timeout=10)
+    assert root.status_code == 200 and "<canvas id=\"map\"" in root.text
+    assert "http://" not in (STATIC_DIR / "index.html").read_text().replace("http://www.w3.org", "")
+
+
+def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
+    ctx = browser()
+    page, problems = _open(ctx, f"{system.url}/?token={system.token}")
+    page.wait_for_selector('#robots tr[data-robot="cart4"]', timeout=15000)
+    assert "token=" not in page.url  # the token moved to localStorage
+    assert page.evaluate("() => localStorage.getItem('refcart.token')") == system.token
+    page.wait_for_function("() => window.refcart.liveMode !== 'off' && window.refcart.messages > 0",
+                           timeout=15000)
+    page.select_option("#robot-select", "cart3")
+
+    # A planned path for cart3: the page shows it, its reference ghost, and the cart moving.
+    with system.api() as api:
+        goal = api.send_goal("cart3", (1.2, 2.3, math.pi), GoalMode.PATH, tolerance=(0.05, 0.1))
+    before_pose, before_canvas = _dom_pose(page, "cart3"), _canvas_hash(page)
+    page.wait_for_function(
+        "id => { const t = window.refcart.trajectories.get(id); return t && t.x && t.x.length > 1; }",
+        arg=goal.id, timeout=15000)
+    # Turning around within 1.2 m needs a reversal: the page found the cusp in the samples.
+    cusps = page.evaluate("id => window.refcart.trajectories.get(id).cusps", goal.id)
+    with system.api() as api:
+        assert cusps and cusps == api.trajectory(goal.id).cusps
+    deadline = time.monotonic() + 20
+    moved = 0.0
+    while time.monotonic() < deadline and moved < 0.1:
+        time.sleep(0.3)
+        pose = _dom_pose(page, "cart3")
+        moved = math.hypot(pose[0] - before_pose[0], pose[1] - before_pose[1])
+    assert moved >= 0.1, f"cart3 did not move on the page ({before_pose} -> {pose})"
+    assert _canvas_hash(page) != before_canvas
+    with system.api() as api:  # the page shows the pose the service reports
+        truth = api.robot("cart3").pose
+    shown = _dom_pose(page, "cart3")
+    assert math.hypot(shown[0] - truth[0], shown[1] - truth[1]) < 0.3
+    assert page.locator(f'#goals tr[data-goal="{goal.id}"]').count() == 1
+    page.wait_for_function("() => (window.refcart.history.get('cart3') || []).length > 10", timeout=10000)
+    time.sleep(1.5)  # let the plots fill a little for the picture
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
+
+    # Click and drag: press at the goal position, release toward the heading (45 degrees up-right).
+    page.select_option("#mode-select", "park")
+    box = page.locator("#map").bounding_box()
+    sx, sy = page.evaluate("() => window.refcart.toScreen(0.6, 2.2)")
+    x0, y0 = box["x"] + sx, box["y"] + sy
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x0 + 30, y0 - 30, steps=4)
+    page.mouse.move(x0 + 60, y0 - 60, steps=4)
+    page.mouse.up()
+    page.wait_for_function("() => /accepted for cart3/.test(document.querySelector('#message').textContent)",
+                           timeout=20000)
+    with system.api() as api:
+        newest = api.list_goals(robot="cart3", limit=1).items[0]
+        old = api.get_goal(goal.id)
+    assert newest.id != goal.id and newest.mode is GoalMode.PARK
+    assert math.hypot(newest.pose[0] - 0.6, newest.pose[1] - 2.2) < 0.05
+    assert abs(newest.pose[2] - math.pi / 4) < 0.05
+    assert old.state == "preempted"
+    page.wait_for_selector(f'#goals tr[data-goal="{newest.id}"] button[data-cancel]', timeout=5000)
+
+    # The cancel button of the goal list cancels it through the API.
+    page.click(f'#goals tr[data-goal="{newest.id}"] button[data-cancel]')
+    with system.api() as api:
+        assert api.wait(newest.id, timeout=15).state == "canceled"
+    page.wait_for_selector(f'#goals tr[data-goal="{newest.id}"][data-state="canceled"]', timeout=10000)
+    assert problems == []
+    ctx.close()
+
+
+def test_dashboard_asks_for_a_token_then_uses_it(system, browser):
+    ctx = browser()
+    page, _ = _open(ctx, system.url + "/")  # no token: the read routes answer 401
+    page.wait_for_selector('#conn[data-state="auth"]', timeout=15000)
+    assert "401" in page.locator("#message").inner_text()
+    page.fill("#token", system.token)
+    page.click("#token-form button")
+    page.wait_for_selector('#conn[data-state="ok"]', timeout=15000)
+    page.wait_for_selector('#robots tr[data-robot="cart1"]', timeout=15000)
+    page.reload()  # kept in localStorage
+    page.wait_for_selector('#conn[data-state="ok"]', timeout=15000)
+    assert page.input_value("#token") == system.token
+    ctx.close()
