@@ -14,8 +14,9 @@ Every tick, for the active carts at once:
 4. references are sampled at ``time.time() - t0`` (:class:`tracker.refbank.RefBank`), the errors
    computed and each group of carts sharing a law evaluated in one call (eq28 by default, eq14 for
    point goals, any law of :mod:`tracker.laws` per goal);
-5. limits: |v| <= v_max, |omega| <= omega_max, |v_dot| <= a_max, |omega_dot| <= alpha_max, then the
-   wheel-speed saturation that keeps the curvature;
+5. limits: |v| <= v_max and |omega| <= omega_max (one common factor), the wheel-speed saturation
+   (both keep the curvature), then |v_dot| <= a_max and |omega_dot| <= alpha_max as one step
+   toward the new command;
 6. non-finite commands are zeroed and their goal fails with ``NUMERIC_ERROR``;
 7. goal logic: end of path -> succeeded or parking; parking/point within tolerance -> succeeded;
    no progress -> ``NO_PROGRESS`` (rule in :class:`TrackerParams`).
@@ -393,6 +394,7 @@ class TrackerCore:
             self.cmd_v[:n][stale] = 0.0  # immediate zero, not rate-limited: the pose is unknown
             self.cmd_w[:n][stale] = 0.0
         active &= ~stale
+        active &= np.isfinite(pt)  # no pose yet (within the grace): nothing to control, nothing sent
         # pose predicted to now
         if p.predict:
             lag = np.clip(now - pt, 0.0, p.pose_timeout)
@@ -435,12 +437,20 @@ class TrackerCore:
         return send, events
 
     def _limit(self, v, w, v_prev, w_prev, dt):
+        """|v| <= v_max and |omega| <= omega_max by one common factor, then the wheel saturation
+        (both keep the curvature), then the rate limits as a step along the segment from the
+        previous command: the result is a convex combination of two admissible commands, so every
+        bound holds at once (given an admissible previous command)."""
         p = self.p
-        v = np.clip(v, -p.v_max, p.v_max)
-        w = np.clip(w, -p.omega_max, p.omega_max)
-        v = np.clip(v, v_prev - p.a_max * dt, v_prev + p.a_max * dt)
-        w = np.clip(w, w_prev - p.alpha_max * dt, w_prev + p.alpha_max * dt)
-        return kin.saturate_wheels(v, w, p.wheel_radius, p.half_axle, p.max_wheel_speed)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.minimum(1.0, np.minimum(p.v_max / np.abs(v), p.omega_max / np.abs(w)))
+        s = np.where(np.isfinite(s), s, 1.0)
+        v, w = kin.saturate_wheels(v * s, w * s, p.wheel_radius, p.half_axle, p.max_wheel_speed)
+        dv, dw = v - v_prev, w - w_prev
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = np.minimum(1.0, np.minimum(p.a_max * dt / np.abs(dv), p.alpha_max * dt / np.abs(dw)))
+        k = np.where(np.isnan(k), 1.0, k)
+        return v_prev + k * dv, w_prev + k * dw
 
     def _control(self, now, active, phase, x, y, th, v_new, w_new, events) -> None:
         p = self.p

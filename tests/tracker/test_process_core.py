@@ -1,0 +1,232 @@
+"""The tracker's pure parts without Zenoh: fixed-rate schedule, reference bank, vectorised core."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from planner.api import plan
+from planner.parking import ParkingReference
+from planner.trajectory import RefSample
+from tracker import kinematics as kin
+from tracker.loop import FixedRateLoop
+from tracker.process import Phase, TrackerCore, TrackerParams
+from tracker.protocol import EXAMPLES_DIR, Reference
+from tracker.refbank import RefBank
+
+T0 = 1_000_000.0  # [s] a UNIX-like time origin for the offline runs
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, dt):
+        self.t += dt
+
+
+def test_loop_uses_absolute_deadlines_counts_overruns_and_never_bursts():
+    clock = FakeClock()
+    loop = FixedRateLoop(100.0, clock=clock, sleep=clock.sleep)
+    starts, ks = [], []
+
+    def step(k, deadline):
+        starts.append(clock.t)
+        ks.append(k)
+        assert clock.t >= deadline - 1e-12
+        clock.t += 0.001 if k != 3 else 0.0255  # tick 3 overruns by more than two periods
+
+    loop.run(step, max_ticks=8)
+    assert ks == [0, 1, 2, 3, 6, 7, 8, 9]
+    assert loop.overruns == 2
+    assert min(np.diff(starts)) >= 0.01 - 1e-9  # no back-to-back catch-up ticks
+    assert starts[4] == pytest.approx(0.06)  # the next deadline on the original grid
+    snap = loop.snapshot()
+    assert snap.ticks == 8 and snap.tick_max == pytest.approx(0.0255)
+
+
+def test_reference_bank_matches_the_planner_sample():
+    ref = plan((0.0, 0.0, 0.0), (2.0, 1.0, 1.57))
+    park = ParkingReference.within_limits((1.0, 1.0, 3.1), amplitude=0.3)
+    bank = RefBank(2)
+    rng = np.random.default_rng(1)
+    for slot, r, t_from in ((0, ref, 0.7), (1, park, 3.0)):
+        bank.fill(slot, r, t_from)
+        t = t_from + rng.uniform(0.0, (bank.width - 1) * bank.dt, 500)
+        got = bank.sample(np.full(t.size, slot), t)
+        want = r.sample(t)
+        assert np.max(np.hypot(got[0] - want.x, got[1] - want.y)) < 1e-6
+        assert np.max(np.abs(kin.wrap_angle(got[2] - want.theta))) < 1e-6
+        assert np.max(np.abs(got[3] - want.v)) < 1e-4 and np.max(np.abs(got[4] - want.omega)) < 1e-4
+
+
+def run_closed_loop(core: TrackerCore, poses: dict[str, list[float]], seconds: float, move: bool = True):
+    """Offline loop: ideal carts integrating the commands exactly, fresh poses every tick."""
+    dt = 1.0 / core.p.rate
+    events, cmds = [], []
+    state = {r: [*p, 0.0, 0.0] for r, p in poses.items()}  # x, y, theta, v, omega
+    for k in range(int(seconds / dt)):
+        now = T0 + k * dt
+        for r, s in state.items():
+            core.set_pose(r, now, *s)
+        send, ev = core.tick(now)
+        events += ev
+        sent = {core.robots[i] for i in send.tolist()}
+        for r, s in state.items():
+            i = core.index[r]
+            v, w = (float(core.cmd_v[i]), float(core.cmd_w[i])) if r in sent else (0.0, 0.0)
+            if r in sent:
+                cmds.append((now, r, v, w))
+            if move:
+                s[0], s[1], s[2] = (float(a) for a in kin.integrate_exact(s[0], s[1], s[2], v, w, dt))
+                s[3], s[4] = v, w
+    return state, events, cmds
+
+
+def ref_msg(robot, goal_id, mode, goal, **kw):
+    return Reference(goal_id=goal_id, robot=robot, mode=mode, t0=T0, goal=tuple(goal), **kw)
+
+
+def test_limits_hold_on_every_command():
+    p = TrackerParams(tracker_id="t", v_max=0.4, omega_max=0.8, a_max=0.5, alpha_max=2.0, max_wheel_speed=9.0)
+    core = TrackerCore(p)
+    ref = plan((0.0, 0.0, 0.0), (3.0, 0.0, 0.0))
+    core.submit("c1", ref_msg("c1", "g", "path", ref.goal, trajectory=ref.to_json(dt=0.1)))
+    core.submit("c2", ref_msg("c2", "h", "point", (0.0, 3.0, 0.0)))  # far: the point law saturates
+    _, _, cmds = run_closed_loop(core, {"c1": [0.0, 0.5, 1.0], "c2": [0.0, 0.0, 0.0]}, 4.0)
+    dt = 1.0 / p.rate
+    for r in ("c1", "c2"):
+        v = np.array([c[2] for c in cmds if c[1] == r])
+        w = np.array([c[3] for c in cmds if c[1] == r])
+        assert np.abs(v).max() <= p.v_max + 1e-12 and np.abs(w).max() <= p.omega_max + 1e-12
+        assert np.abs(np.diff(v)).max() <= p.a_max * dt + 1e-12
+        assert np.abs(np.diff(w)).max() <= p.alpha_max * dt + 1e-12
+        q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
+        assert max(np.abs(q_r).max(), np.abs(q_l).max()) <= p.max_wheel_speed + 1e-9
+    assert max(abs(c[2]) for c in cmds if c[1] == "c2") == pytest.approx(p.v_max, rel=0.05)
+
+
+def test_vectorised_fleet_equals_one_cart_at_a_time():
+    ref = plan((0.0, 0.0, 0.0), (2.0, 1.0, 1.0))
+    traj = ref.to_json(dt=0.1)
+    starts = {f"c{i}": [0.05 * math.cos(i), 0.05 * math.sin(i), 0.1 * math.sin(3 * i)] for i in range(40)}
+    fleet = TrackerCore(TrackerParams(tracker_id="t"))
+    for r in starts:
+        fleet.submit(r, ref_msg(r, "g", "path", ref.goal, trajectory=traj))
+    together, _, _ = run_closed_loop(fleet, starts, 3.0)
+    for r in ("c0", "c17", "c39"):
+        single = TrackerCore(TrackerParams(tracker_id="t"))
+        single.submit(r, ref_msg(r, "g", "path", ref.goal, trajectory=traj))
+        alone, _, _ = run_closed_loop(single, {r: starts[r]}, 3.0)
+        assert np.allclose(together[r], alone[r], atol=1e-12, rtol=0)
+
+
+def test_path_converges_and_park_ends_within_tolerance_offline():
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    ref = plan((0.0, 0.0, 0.0), (2.0, 1.0, 1.57))
+    core.submit("a", ref_msg("a", "p", "path", ref.goal, trajectory=ref.to_json(dt=0.1)))
+    core.submit("b", ref_msg("b", "k", "park", (0.3, 0.1, 0.2)))
+    state, events, _ = run_closed_loop(core, {"a": [0.05, -0.05, 0.1], "b": [0.0, 0.0, 0.0]}, 60.0)
+    states = {(e.robot, e.state.value) for e in events}
+    assert ("a", "succeeded") in states and ("b", "succeeded") in states
+    for r, g in (("a", ref.goal), ("b", (0.3, 0.1, 0.2))):
+        x, y, th = state[r][:3]
+        assert math.hypot(x - g[0], y - g[1]) <= 0.01 and abs(kin.wrap_angle(th - g[2])) <= math.radians(1)
+
+
+def test_pose_stale_zeroes_at_once_and_fails_the_goal():
+    core = TrackerCore(TrackerParams(tracker_id="t", pose_timeout=0.2))
+    core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.3, 0.0)
+    core.submit("c", ref_msg("c", "g", "park", (1.0, 0.0, 0.0)))
+    dt = 1.0 / core.p.rate
+    k = 0
+    while True:
+        now = T0 + k * dt
+        send, events = core.tick(now)
+        if any(e.reason == "POSE_STALE" for e in events):
+            break
+        k += 1
+    assert 0.2 < now - T0 <= 0.2 + dt + 1e-9
+    i = core.index["c"]
+    assert i in send.tolist() and core.cmd_v[i] == 0.0 and core.cmd_w[i] == 0.0
+    assert core.phase[i] == Phase.HOLD
+
+
+def test_no_progress_fails_a_blocked_cart():
+    core = TrackerCore(TrackerParams(tracker_id="t", no_progress_timeout=2.0))
+    core.submit("c", ref_msg("c", "g", "point", (2.0, 0.0, 0.0)))
+    _, events, _ = run_closed_loop(core, {"c": [0.0, 0.0, 0.0]}, 3.0, move=False)
+    failed = [e for e in events if e.state.value == "failed"]
+    assert failed and failed[0].reason == "NO_PROGRESS"
+
+
+class NaNReference:
+    """A reference that turns non-finite after 0.3 s (a broken planner output)."""
+
+    duration = 5.0
+    length = 1.0
+
+    def sample(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        bad = np.where(t > 0.3, np.nan, 0.0)
+        return RefSample(0.1 * t + bad, bad, bad, 0.1 + bad, bad, bad, bad)
+
+
+def test_non_finite_values_never_reach_a_command():
+    core = TrackerCore(TrackerParams(tracker_id="t"), reference_from_json=lambda d: NaNReference(),
+                       parking_factory=ParkingReference.within_limits)
+    core.submit("c", ref_msg("c", "g", "path", (0.5, 0.0, 0.0), trajectory={"kind": "trajectory"}))
+    _, events, cmds = run_closed_loop(core, {"c": [0.0, 0.0, 0.0]}, 1.5)
+    assert [e.reason for e in events if e.state.value == "failed"] == ["NUMERIC_ERROR"]
+    assert cmds and all(math.isfinite(v) and math.isfinite(w) for _, _, v, w in cmds)
+    assert cmds[-1][2:] == (0.0, 0.0)
+
+
+def test_preempt_and_cancel_events():
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    core.submit("c", ref_msg("c", "a", "park", (1.0, 0.0, 0.0)))
+    _, ev1 = core.tick(T0)
+    core.submit("c", ref_msg("c", "b", "point", (1.0, 1.0, 0.0)))
+    _, ev2 = core.tick(T0 + 0.02)
+    from tracker.protocol import Cancel
+
+    core.submit("c", Cancel(goal_id="other", t=T0))
+    _, ev3 = core.tick(T0 + 0.04)
+    core.submit("c", Cancel(goal_id=None, t=T0))
+    _, ev4 = core.tick(T0 + 0.06)
+    seq = [(e.goal_id, e.state.value) for e in ev1 + ev2 + ev3 + ev4]
+    assert seq == [("a", "accepted"), ("a", "parking"), ("a", "preempted"), ("b", "accepted"),
+                   ("b", "executing"), ("b", "canceled")]
+    assert core.phase[core.index["c"]] in (Phase.STOPPING, Phase.HOLD)
+
+
+def test_every_reference_example_is_accepted_and_bad_laws_are_invalid_references():
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    for ex in json.loads((EXAMPLES_DIR / "reference.valid.json").read_text()):
+        core.submit(ex["robot"], Reference.from_dict(ex))
+    _, events = core.tick(T0)
+    assert {e.state.value for e in events} <= {"accepted", "executing", "parking"}
+    assert len([e for e in events if e.state.value == "accepted"]) == 3
+    core.submit("x", ref_msg("x", "bad1", "park", (0, 0, 0), law={"name": "eq14", "gains": {}}))
+    core.submit("x", ref_msg("x", "bad2", "park", (0, 0, 0), law={"name": "eq28", "gains": {"g1": -1.0}}))
+    core.submit("x", ref_msg("x", "bad3", "point", (0, 0, 0), law={"name": "nope", "gains": {}}))
+    _, events = core.tick(T0 + 0.02)
+    assert [(e.goal_id, e.reason) for e in events] == [(f"bad{i}", "INVALID_REFERENCE") for i in (1, 2, 3)]
+    assert all(e.detail for e in events)
+
+
+def test_shutdown_fails_active_goals_and_zeroes_their_commands():
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    core.submit("c", ref_msg("c", "a", "park", (1.0, 0.0, 0.0)))
+    core.tick(T0)
+    send, events = core.shutdown(T0 + 0.02)
+    assert [(e.goal_id, e.reason) for e in events] == [("a", "TRACKER_SHUTDOWN")]
+    assert send.tolist() == [0] and core.cmd_v[0] == 0.0
