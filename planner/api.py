@@ -14,6 +14,7 @@ from planner.limits import Limits
 from planner.maps import Map, load_map, map_from_dict
 from planner.rs import ReedsShepp
 from planner.search import DEFAULT_PLANNER, plan_states
+from planner.shortcut import shortcut
 from planner.timing import TimingError, time_segment
 from planner.trajectory import ReferenceTrajectory
 
@@ -25,6 +26,10 @@ DEFAULT_TIME_BUDGET = 1.0
 SWEEP_STEP_FACTOR = 1.0
 #: Number of planner attempts within the budget when a simplified path fails the final check.
 MAX_ATTEMPTS = 3
+#: Share of the remaining budget given to the sampling planner (the rest goes to shortcutting).
+SAMPLER_SHARE = 0.7
+#: Shortcutting always gets at least this long [s].
+MIN_SHORTCUT_TIME = 0.05
 
 
 def parse_pose(pose, name: str) -> tuple[float, float, float]:
@@ -67,6 +72,7 @@ def geometric_path(
     time_budget: float,
     planner: str = DEFAULT_PLANNER,
     seed: int | None = None,
+    shortcuts: bool = True,
 ) -> list[Segment]:
     """Reeds-Shepp segments from ``start`` to ``goal``: exact shortest if free, else sampled + simplified."""
     direct = rs.segments(start, goal)
@@ -78,7 +84,7 @@ def geometric_path(
         if remaining <= 0.01:
             break
         # keep a share of the budget for another attempt should the dense final check fail
-        share = remaining if attempt == MAX_ATTEMPTS - 1 else 0.8 * remaining
+        share = remaining if attempt == MAX_ATTEMPTS - 1 else SAMPLER_SHARE * remaining
         waypoints = plan_states(
             world, rs, start, goal, share, planner=planner, seed=None if seed is None else seed + attempt
         )
@@ -87,7 +93,10 @@ def geometric_path(
             segs.extend(rs.segments(p, q))
         segs = merge_segments(segs)
         if path_is_free(world, start, segs):
-            return segs
+            if not shortcuts:
+                return segs
+            free = lambda p, ss: path_is_free(world, p, ss)  # noqa: E731
+            return shortcut(rs, start, goal, segs, free, max(deadline, time.monotonic() + MIN_SHORTCUT_TIME))
     raise NoPathFound(f"no collision-free path found within {time_budget:g} s")
 
 
@@ -100,6 +109,7 @@ def plan(
     time_budget: float | None = None,
     planner: str = DEFAULT_PLANNER,
     seed: int | None = None,
+    shortcuts: bool = True,
 ) -> ReferenceTrajectory:
     """Plan and time the reference cart's trajectory.
 
@@ -111,7 +121,8 @@ def plan(
     turning_radius : float [m], default :data:`DEFAULT_TURNING_RADIUS`
     time_budget : float [s] for the sampling planner, default :data:`DEFAULT_TIME_BUDGET`
     planner : OMPL planner name used when obstacles block the direct path
-    seed : optional seed of OMPL's random generator
+    seed : optional seed of OMPL's random generator (honoured before its first draw in the process)
+    shortcuts : shorten a sampled path with exact Reeds-Shepp shortcuts (:mod:`planner.shortcut`)
 
     Returns
     -------
@@ -148,7 +159,9 @@ def plan(
         if not world.is_valid(*goal)[0]:
             raise GoalInCollision(f"goal pose {goal} is in collision (footprint + margin)", field="goal")
     rs = ReedsShepp(float(rho))
-    segments = geometric_path(start, goal, world, rs, float(budget), planner=planner, seed=seed)
+    segments = geometric_path(
+        start, goal, world, rs, float(budget), planner=planner, seed=seed, shortcuts=shortcuts
+    )
     try:
         profiles = [time_segment(seg, limits) for seg in segments]
     except TimingError as exc:

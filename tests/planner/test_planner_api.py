@@ -122,3 +122,29 @@ def test_map_argument_forms(tmp_path):
     assert a.length > 0 and b.length > 0
     with pytest.raises(InvalidInput):
         plan((1, 1, 0), (4, 4, 1), map=42)
+
+
+def test_shortcutting_keeps_the_path_free_and_never_longer():
+    from planner.api import path_is_free
+    from planner.rs import ReedsShepp
+    from planner.search import plan_states
+    from planner.shortcut import densify, shortcut
+
+    m = load_map(EXAMPLES / "warehouse.json")
+    rs = ReedsShepp(0.5)
+    start, goal = (1.0, 1.0, 1.57), (11.0, 6.0, 0.0)
+    wp = plan_states(m, rs, start, goal, 0.5, planner="RRTConnect")
+    segs = [s for p, q in zip(wp[:-1], wp[1:], strict=True) for s in rs.segments(p, q)]
+    assert path_is_free(m, start, segs)
+    # densify cuts the path without changing it
+    poses, pieces = densify(start, segs, goal=goal)
+    assert sum(s.length for pc in pieces for s in pc) == pytest.approx(sum(s.length for s in segs), abs=1e-9)
+    import time
+
+    short = shortcut(rs, start, goal, segs, lambda p, ss: path_is_free(m, p, ss), time.monotonic() + 2.0)
+    assert path_is_free(m, start, short)
+    assert sum(s.length for s in short) <= sum(s.length for s in segs) + 1e-9
+    from planner.geometry import end_poses
+
+    end = end_poses(start, short)[-1]
+    assert math.hypot(end[0] - goal[0], end[1] - goal[1]) < 1e-6
