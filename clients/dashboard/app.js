@@ -274,6 +274,8 @@
   }
 
   // ------------------------------------------------------------------ live telemetry
+  // `?live=sse` skips the WebSocket and reads the per-robot Server-Sent Events streams instead.
+  const FORCE_SSE = new URLSearchParams(location.search).get("live") === "sse";
   let ws = null, wsFailed = false, lastLive = 0;
   const sseStreams = new Map(); // robot -> AbortController
   function liveBadge() {
@@ -287,7 +289,7 @@
       if (S.liveMode.startsWith("sse")) openSseForRobots();
       return;
     }
-    if (!wsFailed) openWebSocket(); else openSseForRobots();
+    if (!wsFailed && !FORCE_SSE) openWebSocket(); else openSseForRobots();
   }
   function openWebSocket() {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
@@ -451,6 +453,7 @@
     for (const id of ids) drawRobot(g, id);
     for (const id of ids) drawCusps(g, id); // on top: a cusp is often under the cart
     if (S.drag) drawDrag(g);
+    drawLegend(g, w, h);
   }
   function drawGrid(g, w, h) {
     const step = niceStep(60 / S.view.scale);
@@ -575,6 +578,23 @@
       g.beginPath(); g.moveTo(px, py - 7); g.lineTo(px + 7, py); g.lineTo(px, py + 7); g.lineTo(px - 7, py);
       g.closePath(); g.fill(); g.stroke();
     }
+  }
+  function drawLegend(g, w, h) {
+    const x = w - 272, y = h - 16;
+    g.save();
+    g.fillStyle = "rgba(255,255,255,0.85)"; g.fillRect(x - 8, y - 13, 276, 20);
+    g.font = "11px system-ui"; g.fillStyle = "#4a5568"; g.strokeStyle = "#4a5568"; g.lineWidth = 2;
+    g.setLineDash([]); g.beginPath(); g.moveTo(x, y - 3); g.lineTo(x + 18, y - 3); g.stroke();
+    g.fillText("forward", x + 22, y);
+    g.setLineDash([5, 3]); g.beginPath(); g.moveTo(x + 70, y - 3); g.lineTo(x + 88, y - 3); g.stroke();
+    g.setLineDash([]); g.fillText("reverse", x + 92, y);
+    g.fillStyle = "#dd6b20"; g.beginPath();
+    g.moveTo(x + 146, y - 8); g.lineTo(x + 151, y - 3); g.lineTo(x + 146, y + 2); g.lineTo(x + 141, y - 3);
+    g.closePath(); g.fill();
+    g.fillStyle = "#4a5568"; g.fillText("cusp", x + 155, y);
+    g.setLineDash([3, 2]); g.lineWidth = 1; g.strokeRect(x + 186, y - 9, 12, 10);
+    g.setLineDash([]); g.fillText("reference", x + 202, y);
+    g.restore();
   }
   function drawArrow(g, pose, color) {
     const [x, y, th] = pose;

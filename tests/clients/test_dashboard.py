@@ -157,3 +157,22 @@ def test_dashboard_asks_for_a_token_then_uses_it(system, browser):
     page.wait_for_selector('#conn[data-state="ok"]', timeout=15000)
     assert page.input_value("#token") == system.token
     ctx.close()
+
+
+def test_dashboard_over_server_sent_events(system, browser):
+    """``?live=sse``: the live plots are fed by the per-robot SSE streams instead of the WebSocket."""
+    ctx = browser()
+    page, problems = _open(ctx, f"{system.url}/?live=sse&token={system.token}")
+    page.wait_for_selector('#robots tr[data-robot="cart3"]', timeout=15000)
+    page.select_option("#robot-select", "cart3")
+    page.wait_for_function("() => window.refcart.liveMode === 'sse'", timeout=15000)
+    with system.api() as api:
+        goal = api.point("cart3", (0.3, 1.8), tolerance=(0.05, 0.1))
+    page.wait_for_function(
+        "id => (window.refcart.history.get('cart3') || []).length > 5"
+        " && window.refcart.live.get('cart3').goal_id === id", arg=goal.id, timeout=15000)
+    assert page.locator("#live").inner_text() == "live: sse"
+    with system.api() as api:
+        api.cancel(goal.id)
+    assert problems == []
+    ctx.close()
