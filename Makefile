@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # Debian packages the test suite needs (installed by `make test` when missing).
-APT_PACKAGES := chromium
+APT_PACKAGES := chromium docker-compose
 PYTEST_ARGS ?=
 
 .PHONY: install run test lint bench system-deps clean

@@ -1,0 +1,31 @@
+# refcart: one image for the service, the tracker and the simulated carts (see docker-compose.yml).
+#   docker build -t refcart .
+#   docker run --rm refcart --help
+FROM python:3.11-slim
+
+ENV PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /opt/refcart
+# dependencies first (pinned by constraints.txt), so a code change does not reinstall them
+COPY pyproject.toml constraints.txt README.md ./
+RUN python -c "import tomllib; print(chr(10).join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+        > /tmp/requirements.txt \
+    && pip install -c constraints.txt -r /tmp/requirements.txt
+
+COPY planner planner
+COPY tracker tracker
+COPY service service
+COPY clients clients
+COPY examples examples
+RUN pip install --no-deps . \
+    && useradd --system --create-home --uid 10001 refcart \
+    && mkdir -p /data && chown refcart /data
+
+USER refcart
+WORKDIR /data
+EXPOSE 8000
+ENTRYPOINT ["refcart"]
+CMD ["serve", "--host", "0.0.0.0", "--port", "8000", "--db", "/data/refcart.sqlite3"]
