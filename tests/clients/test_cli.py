@@ -88,6 +88,13 @@ def test_watch_prints_live_error_and_speeds(env, capsys):
     run(capsys, "cancel", goal_id)
 
 
+def test_watch_over_zenoh(env, capsys):
+    code, out, err = run(capsys, "watch", "cart2", "--zenoh", "--connect", env.zenoh, "--count", "2")
+    assert code == 0, err
+    lines = [ln for ln in out.splitlines() if not ln.startswith("status")]
+    assert len(lines) == 2 and all("omega=" in ln for ln in lines)
+
+
 def test_wait_timeout_exit_code(env, capsys):
     code, out, _ = run(capsys, "goal", "cart2", "0.3", "1.0", "0.0", "--mode", "park", "--wait",
                        "--timeout", "0.5", "--tolerance", "0.002", "0.005")
