@@ -18,10 +18,10 @@ from planner.rs import ReedsShepp
 
 #: Planners that can be selected by name (the default is chosen from bench/planner.py data).
 PLANNERS = ("RRTConnect", "AORRTC", "BITstar", "RRTstar", "InformedRRTstar", "PRMstar", "KPIECE1", "RRT")
-#: Chosen by bench/planner.py (3 maps x 8 fixed queries x 2 runs, 1 s budget): AORRTC had the highest
-#: success rate (98 %; RRTConnect 94 %, KPIECE1 96 %, BITstar/RRTstar/PRMstar 92 %) and an arrival time
-#: (planning latency + trajectory duration) within 7.2 % of the per-query best on average
-#: (RRTConnect 11.2 %).  Being anytime, it uses the whole budget.
+#: Chosen by bench/planner.py (3 maps x 8 fixed queries x 2 runs, 1 s budget, with shortcutting):
+#: AORRTC had the highest success rate (100 %; RRTstar and KPIECE1 96 %, PRMstar 94 %, RRTConnect and
+#: BITstar 92 %) and an arrival time (planning latency + trajectory duration) within 5.8 % of the
+#: per-query best on average (RRTstar 5.6 %, RRTConnect 11.0 %).  Being anytime, it uses its budget share.
 DEFAULT_PLANNER = "AORRTC"
 #: Spacing of OMPL's motion checks as a fraction of the map resolution.
 CHECK_STEP_FACTOR = 2.0

@@ -206,6 +206,7 @@ class ReferenceTrajectory:
             "goal": list(self.goal),
             "limits": self.limits.to_dict(),
             "segments": segs,
+            "cusps": [{"t": c[0], "x": c[1], "y": c[2], "theta": c[3]} for c in self.cusps],
             "samples": samples_dict(self, sample_times(self.duration, dt)),
         }
 
