@@ -128,8 +128,12 @@
   }
   function apiFailed(e) {
     S.apiErrors += 1;
-    if (e.status === 401 || e.status === 403) setConn("auth", "token needed");
-    else if (e.status === 0) setConn("error", "service unreachable");
+    if (e.status === 401 || e.status === 403) {
+      setConn("auth", "token needed");
+      say(`${e.message} — paste the token printed by \`refcart up\` (make run) in the box at the top right`, true);
+      return;
+    }
+    if (e.status === 0) setConn("error", "service unreachable");
     else setConn("error", "API error");
     say(e.message, true);
   }

@@ -107,7 +107,8 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     with system.api() as api:  # the page shows the pose the service reports
         truth = api.robot("cart3").pose
     shown = _dom_pose(page, "cart3")
-    assert math.hypot(shown[0] - truth[0], shown[1] - truth[1]) < 0.3
+    # Same cart, same place: within what it drives (<= 0.6 m/s) between two refreshes of a loaded page.
+    assert math.hypot(shown[0] - truth[0], shown[1] - truth[1]) < 0.45
     assert page.locator(f'#goals tr[data-goal="{goal.id}"]').count() == 1
     page.wait_for_function("() => (window.refcart.history.get('cart3') || []).length > 10", timeout=10000)
     time.sleep(1.5)  # let the plots fill a little for the picture
@@ -176,3 +177,66 @@ def test_dashboard_over_server_sent_events(system, browser):
         api.cancel(goal.id)
     assert problems == []
     ctx.close()
+
+
+def _pgm(path: Path) -> tuple[int, int, bytes]:
+    data = path.read_bytes()
+    fields, i = [], 2
+    while len(fields) < 3:
+        while data[i:i + 1].isspace():
+            i += 1
+        j = i
+        while not data[j:j + 1].isspace():
+            j += 1
+        fields.append(int(data[i:j]))
+        i = j
+    w, h, _ = fields
+    return w, h, data[i + 1:i + 1 + w * h]
+
+
+def test_ros_map_is_uploaded_and_drawn(system, browser):
+    """A ROS map_server map (YAML + PGM) sent with the SDK: the page draws its occupied cells."""
+    import yaml
+
+    maps = Path(__file__).resolve().parents[2] / "examples" / "maps"
+    meta = yaml.safe_load((maps / "room.yaml").read_text())
+    w, h, pixels = _pgm(maps / meta["image"])
+    res, (ox, oy, _) = meta["resolution"], meta["origin"]
+
+    def world(k: int) -> tuple[float, float]:  # centre of pixel k (row 0 at the top)
+        row, col = divmod(k, w)
+        return ox + (col + 0.5) * res, oy + (h - row - 0.5) * res
+
+    def interior(k: int) -> bool:
+        row, col = divmod(k, w)
+        return 3 <= row < h - 3 and 3 <= col < w - 3 and all(
+            pixels[(row + dr) * w + col + dc] == pixels[k] for dr in (-2, 0, 2) for dc in (-2, 0, 2))
+
+    occupied = next(k for k in range(w * h) if pixels[k] == 0 and interior(k))
+    free = next(k for k in range(w * h) if pixels[k] >= 254 and interior(k))
+    with system.api() as api:
+        info = api.put_ros_map((maps / "room.yaml").read_text(), (maps / meta["image"]).read_bytes())
+        assert info.format == "ros"
+        assert info.bounds == pytest.approx((ox, oy, ox + w * res, oy + h * res))
+    ctx = browser()
+    try:
+        page, problems = _open(ctx, f"{system.url}/?token={system.token}")
+        page.wait_for_function("() => window.refcart.map && window.refcart.map.image !== null", timeout=15000)
+        page.wait_for_timeout(300)  # a frame drawn with the image
+
+        def lightness(k: int) -> float:
+            return page.evaluate(
+                """([x, y]) => { const c = document.querySelector('#map'); const d = devicePixelRatio;
+                     const [px, py] = window.refcart.toScreen(x, y);
+                     const g = c.getContext('2d');
+                     const v = g.getImageData(Math.round(px * d), Math.round(py * d), 1, 1).data;
+                     const a = v[3] / 255;  // over the page's light background
+                     return (1 - a) * 255 + a * (v[0] + v[1] + v[2]) / 3; }""", list(world(k)))
+
+        assert lightness(occupied) < lightness(free) - 40
+        page.screenshot(path=str(ARTIFACTS / "dashboard-ros-map.png"))
+        assert problems == []
+    finally:
+        ctx.close()
+        with system.api() as api:
+            api.put_map(system.map)
