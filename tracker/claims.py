@@ -211,6 +211,14 @@ class ClaimArbiter:
     def held(self) -> frozenset[str]:
         return frozenset(self._held)
 
+    def release_all(self) -> list[ClaimAction]:
+        """Give up every claim now (leaving the fleet); the tracker must stop commanding first."""
+        actions = [ClaimAction(ClaimOp.RELEASE, r) for r in sorted(self._held)]
+        self._held.clear()
+        self._active.clear()
+        self._robots = set()
+        return actions
+
     # ------------------------------------------------------------------------------- decision
 
     def update(self, now: float) -> list[ClaimAction]:

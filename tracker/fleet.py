@@ -1,0 +1,363 @@
+"""Several trackers sharing one fleet: the claims of :mod:`tracker.claims` on Zenoh liveliness.
+
+:class:`FleetMember` is the Zenoh side of a :class:`~tracker.claims.ClaimArbiter`: it watches the
+tracker tokens ``P/alive/tracker/*`` and the claim tokens ``P/claim/*/*``, declares and undeclares
+this tracker's claims, remembers every robot's newest reference and status, and answers the
+catch-up query ``P/fleet/reference/<robot>`` of a tracker that starts while goals are running.
+
+:class:`FleetTrackerNode` is a :class:`~tracker.process.TrackerNode` whose core runs every robot
+it knows (a hot standby: the same references and poses reach every tracker, so each one's goal
+state follows the same course) but publishes commands, status and telemetry only for the robots it
+owns.  When it takes a robot over it continues the same time-indexed reference from where it
+stands, and publishes the goal's state if the previous owner had not.
+
+Run with ``refcart tracker --fleet`` (see ``docs/deploy.md``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from tracker.claims import (
+    DEFAULT_SETTLE,
+    DEFAULT_STALL_LIMIT,
+    ClaimArbiter,
+    ClaimOp,
+    all_claims_key,
+    claim_key,
+    parse_claim_key,
+)
+from tracker.process import Event, TrackerCore, TrackerNode, TrackerParams
+from tracker.protocol import TERMINAL_STATES, GoalState, Keys, ProtocolError, decode_reference_message
+
+__all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT", "catchup_key", "member_key"]
+
+log = logging.getLogger("refcart.fleet")
+
+SYNC_TIMEOUT = 2.0  # [s] initial liveliness and catch-up queries
+#: order of goal states, to tell whether a standby's state is ahead of the last one on the wire
+_STATE_RANK = {GoalState.ACCEPTED: 0, GoalState.EXECUTING: 1, GoalState.PARKING: 2}
+
+
+def member_key(prefix: str, tracker: str = "*") -> str:
+    """``P/fleet/member/<tracker>``: liveliness token of a fleet tracker that is ready to drive
+    (declared after its catch-up, so robots are never handed to a tracker still starting)."""
+    return f"{prefix}/fleet/member/{tracker}"
+
+
+def catchup_key(prefix: str, robot: str = "*") -> str:
+    """``P/fleet/reference/<robot>``: the queryable of the current references."""
+    return f"{prefix}/fleet/reference/{robot}"
+
+
+def _rank(state: str) -> int:
+    return 3 if state in TERMINAL_STATES else _STATE_RANK.get(GoalState(state), 0)
+
+
+class FleetMember:
+    """One tracker's membership in the fleet.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    keys : Keys
+    tracker_id : str
+    settle, stall_limit : float
+        [s] see :class:`~tracker.claims.ClaimArbiter`.
+    """
+
+    def __init__(self, session: Any, keys: Keys, tracker_id: str, settle: float = DEFAULT_SETTLE,
+                 stall_limit: float = DEFAULT_STALL_LIMIT):
+        import zenoh
+
+        self.session = session
+        self.keys = keys
+        self.tracker_id = tracker_id
+        self.arbiter = ClaimArbiter(tracker_id, settle=settle, stall_limit=stall_limit)
+        self._events: deque[tuple[str, tuple]] = deque()
+        self._tokens: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self.references: dict[str, tuple[float, bytes]] = {}  # robot -> (received [s UNIX], raw message)
+        self.wire_status: dict[str, tuple[str | None, str]] = {}  # robot -> (goal_id, state) last seen
+        self.takeovers: list[tuple[float, str]] = []  # (UNIX time, robot) robots this tracker took over
+        prefix = keys.prefix
+        live = session.liveliness()
+        self._subs = [
+            live.declare_subscriber(member_key(prefix), self._on_tracker),
+            live.declare_subscriber(all_claims_key(prefix), self._on_claim),
+            session.declare_subscriber(keys.all("reference"), self._on_reference),
+            session.declare_subscriber(keys.all("status"), self._on_status),
+        ]
+        self._queryable = session.declare_queryable(catchup_key(prefix), self._on_query)
+        # initial view: who is alive, who claims what (the subscribers above catch later changes)
+        self._member_token: Any = None
+        for key, handler in ((member_key(prefix), self._on_tracker),
+                             (all_claims_key(prefix), self._on_claim)):
+            for reply in live.get(key, timeout=SYNC_TIMEOUT):
+                if reply.ok is not None:
+                    handler(reply.ok, put=True)
+        self._zenoh = zenoh
+
+    def announce(self) -> None:
+        """Join the assignment: declare this tracker's member token (after :meth:`catch_up`)."""
+        self.arbiter.mark_synced()
+        if self._member_token is None:
+            self._member_token = self.session.liveliness().declare_token(
+                member_key(self.keys.prefix, self.tracker_id))
+
+    # ---------------------------------------------------------------- Zenoh callbacks (any thread)
+    def _on_tracker(self, sample: Any, put: bool | None = None) -> None:
+        up = put if put is not None else sample.kind == self._sample_put()
+        tid = self.keys.last_segment(str(sample.key_expr))
+        self._events.append(("tracker_up" if up else "tracker_down", (tid,)))
+
+    def _on_claim(self, sample: Any, put: bool | None = None) -> None:
+        parsed = parse_claim_key(self.keys.prefix, str(sample.key_expr))
+        if parsed is None:
+            return
+        up = put if put is not None else sample.kind == self._sample_put()
+        self._events.append(("claim_up" if up else "claim_down", parsed))
+
+    def _sample_put(self) -> Any:
+        import zenoh
+
+        return zenoh.SampleKind.PUT
+
+    def _on_reference(self, sample: Any) -> None:
+        try:
+            robot = self.keys.robot_of(str(sample.key_expr))
+        except ProtocolError:
+            return
+        raw = sample.payload.to_bytes()
+        with self._lock:
+            self.references[robot] = (time.time(), raw)
+
+    def _on_status(self, sample: Any) -> None:
+        try:
+            d = json.loads(sample.payload.to_bytes())
+            robot = self.keys.robot_of(str(sample.key_expr))
+            state = GoalState(d["state"]).value
+        except (ValueError, KeyError, TypeError, ProtocolError):
+            return
+        with self._lock:
+            self.wire_status[robot] = (d.get("goal_id"), state)
+
+    def _on_query(self, query: Any) -> None:
+        """Reply with every reference whose goal has not ended (as far as the wire says)."""
+        with self._lock:
+            items = list(self.references.items())
+            status = dict(self.wire_status)
+        pattern = self._zenoh.KeyExpr(str(query.key_expr))
+        for robot, (received, raw) in items:
+            key = catchup_key(self.keys.prefix, robot)
+            if not pattern.intersects(self._zenoh.KeyExpr(key)):
+                continue
+            try:
+                msg = json.loads(raw)
+            except ValueError:
+                continue
+            if msg.get("type") != "reference":
+                continue  # a cancel: nothing to resume
+            st = status.get(robot)
+            if st is not None and st[0] == msg.get("goal_id") and st[1] in TERMINAL_STATES:
+                continue
+            reply = {"received": received, "message": msg, "status": list(st) if st else None}
+            query.reply(key, json.dumps(reply).encode())
+
+    # ------------------------------------------------------------------------------ loop side
+    def catch_up(self, core: TrackerCore) -> int:
+        """Ask the other trackers for the running references and submit them to ``core``.
+
+        Returns the number of references submitted.
+        """
+        best: dict[str, tuple[float, dict, Any]] = {}
+        for reply in self.session.get(catchup_key(self.keys.prefix), timeout=SYNC_TIMEOUT,
+                                      target=self._zenoh.QueryTarget.ALL,
+                                      consolidation=self._zenoh.ConsolidationMode.NONE):
+            if reply.ok is None:
+                continue
+            try:
+                d = json.loads(reply.ok.payload.to_bytes())
+                robot = str(reply.ok.key_expr).rsplit("/", 1)[-1]
+                received, msg, st = float(d["received"]), d["message"], d.get("status")
+            except (ValueError, KeyError, TypeError):
+                continue
+            if robot not in best or received > best[robot][0]:
+                best[robot] = (received, msg, st)
+        n = 0
+        for robot, (received, msg, st) in best.items():
+            with self._lock:
+                if robot in self.references:  # a newer one arrived meanwhile
+                    continue
+                self.references[robot] = (received, json.dumps(msg).encode())
+                if isinstance(st, list) and len(st) == 2 and robot not in self.wire_status:
+                    self.wire_status[robot] = (st[0], str(st[1]))
+            try:
+                core.submit(robot, decode_reference_message(msg))
+                n += 1
+            except (ProtocolError, ValueError) as exc:
+                log.warning("%s: catch-up reference rejected: %s", robot, exc)
+        return n
+
+    def update(self, robots: list[str], now: float | None = None) -> list[str]:
+        """Apply the liveliness changes, decide, declare/undeclare claims.
+
+        Returns the robots that became owned (commanded) by this tracker at this update.
+        """
+        arb = self.arbiter
+        while self._events:
+            kind, args = self._events.popleft()
+            getattr(arb, kind)(*args)
+        before = arb.active
+        arb.set_robots(robots)
+        for act in arb.update(time.monotonic() if now is None else now):
+            key = claim_key(self.keys.prefix, act.robot, self.tracker_id)
+            if act.op is ClaimOp.DECLARE:
+                self._tokens[act.robot] = self.session.liveliness().declare_token(key)
+            else:
+                tok = self._tokens.pop(act.robot, None)
+                if tok is not None:
+                    tok.undeclare()
+        gained = sorted(arb.active - before)
+        if gained:
+            t = time.time()
+            self.takeovers.extend((t, r) for r in gained)
+        return gained
+
+    def owns(self, robot: str) -> bool:
+        return self.arbiter.owns(robot)
+
+    def others_alive(self) -> bool:
+        return bool(self.arbiter.live_trackers - {self.tracker_id})
+
+    def release_all(self) -> None:
+        """Leave the fleet: undeclare the member token, stop commanding, undeclare every claim."""
+        tokens = [self._member_token, *self._tokens.values()]
+        self._member_token = None
+        self.arbiter.release_all()
+        self._tokens.clear()
+        for tok in tokens:
+            if tok is None:
+                continue
+            try:
+                tok.undeclare()
+            except Exception:  # noqa: BLE001 - session may be closing
+                pass
+
+    def close(self) -> None:
+        self.release_all()
+        for obj in [*self._subs, self._queryable]:
+            try:
+                obj.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+
+
+class FleetCore(TrackerCore):
+    """A :class:`TrackerCore` that computes every robot and reports only the robots it owns."""
+
+    member: FleetMember | None = None
+
+    def __init__(self, params: TrackerParams | None = None, **kw: Any):
+        super().__init__(params, **kw)
+        self._standby: dict[str, list[Event]] = {}  # robot -> state changes of its goal not published
+
+    def _owned_mask(self) -> np.ndarray:
+        m = self.member
+        return np.array([m is not None and m.owns(r) for r in self.robots], dtype=bool)
+
+    def tick(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
+        m = self.member
+        gained = m.update(list(self.robots)) if m is not None else []
+        send, events = super().tick(now)
+        owned = self._owned_mask()
+        out: list[Event] = []
+        for r in gained:  # taken over: publish the goal's state changes the wire has not seen
+            wire = m.wire_status.get(r) if m is not None else None
+            for ev in self._standby.pop(r, []):
+                if wire is None or wire[0] != ev.goal_id or _rank(ev.state.value) > _rank(wire[1]):
+                    out.append(ev)
+        for ev in events:
+            i = self.index.get(ev.robot)
+            if i is not None and i < owned.size and owned[i]:
+                out.append(ev)
+            else:
+                kept = [e for e in self._standby.get(ev.robot, []) if e.goal_id == ev.goal_id]
+                self._standby[ev.robot] = [*kept, ev]
+        return send[owned[send]] if send.size else send, out
+
+    def shutdown(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
+        m = self.member
+        if m is not None and m.others_alive():  # hand over: the others continue the goals
+            m.release_all()
+            return np.zeros(0, dtype=int), []
+        owned = self._owned_mask()
+        send, events = super().shutdown(now)
+        if m is not None:
+            m.release_all()
+        keep = [ev for ev in events if (i := self.index.get(ev.robot)) is not None and owned[i]]
+        return send[owned[send]] if send.size else send, keep
+
+
+class FleetTrackerNode(TrackerNode):
+    """A tracker that shares the fleet with the other ``--fleet`` trackers under the same prefix."""
+
+    def __init__(self, session: Any, params: TrackerParams | None = None, keys: Keys | None = None,
+                 settle: float = DEFAULT_SETTLE, stall_limit: float = DEFAULT_STALL_LIMIT, **kw: Any):
+        params = params or TrackerParams()
+        keys = keys or Keys()
+        core = FleetCore(params)
+        super().__init__(session, params, keys, core=core, **kw)
+        self.member = FleetMember(session, keys, self.tid, settle=settle, stall_limit=stall_limit)
+        n = self.member.catch_up(core)
+        if n:
+            log.info("caught up with %d running reference(s)", n)
+        core.member = self.member
+        self.member.announce()
+
+    def _telemetry_one(self, i: int, now: float) -> None:
+        if self.member.owns(self.core.robots[i]):
+            super()._telemetry_one(i, now)
+
+    def close(self) -> None:
+        self.member.close()
+        super().close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m tracker.fleet [refcart tracker options] [--settle S] [--stall-limit S]``."""
+    import argparse
+    import sys
+
+    from tracker import process, process_cli
+
+    parser = argparse.ArgumentParser(prog="python -m tracker.fleet")
+    sub = parser.add_subparsers(dest="command", required=True)
+    process_cli.register(sub)
+    tp = sub.choices["tracker"]
+    tp.add_argument("--settle", type=float, default=DEFAULT_SETTLE,
+                    help=f"[s] claim held uncontested before commanding ({DEFAULT_SETTLE})")
+    tp.add_argument("--stall-limit", type=float, default=DEFAULT_STALL_LIMIT,
+                    help=f"[s] tick gap that drops every claim ({DEFAULT_STALL_LIMIT})")
+    args = parser.parse_args(["tracker", *(sys.argv[1:] if argv is None else argv)])
+
+    class _Node(FleetTrackerNode):
+        def __init__(self, session: Any, params: Any = None, keys: Any = None, **kw: Any):
+            super().__init__(session, params, keys, settle=args.settle, stall_limit=args.stall_limit, **kw)
+
+    process.TrackerNode = _Node  # this process only: run_tracker builds the fleet node
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
