@@ -6,8 +6,6 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
-
 from planner.errors import GoalInCollision, InvalidInput, NoPathFound, OutOfBounds, StartInCollision
 from planner.geometry import Segment, merge_segments, sample_path, wrap_angle
 from planner.limits import Limits
@@ -20,10 +18,12 @@ from planner.trajectory import ReferenceTrajectory
 
 #: Default minimum turning radius [m] (= DEFAULT_V_MAX / DEFAULT_OMEGA_MAX).
 DEFAULT_TURNING_RADIUS = 0.5
+#: Largest accepted |x|, |y| of a pose [m].
+MAX_COORDINATE = 1e6
 #: Default time budget of the sampling planner [s].
 DEFAULT_TIME_BUDGET = 1.0
-#: Arc-length step of the final swept-footprint check, as a fraction of the map resolution.
-SWEEP_STEP_FACTOR = 1.0
+#: Arc-length step of the swept-footprint check, as a fraction of the map resolution.
+SWEEP_STEP_FACTOR = 0.5
 #: Number of planner attempts within the budget when a simplified path fails the final check.
 MAX_ATTEMPTS = 3
 #: Share of the remaining budget given to the sampling planner (the rest goes to shortcutting).
@@ -42,6 +42,8 @@ def parse_pose(pose, name: str) -> tuple[float, float, float]:
         raise InvalidInput(f"{name} must be three numbers x,y,theta, got {pose!r}", field=name) from exc
     if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
         raise InvalidInput(f"{name} must be three finite numbers x,y,theta, got {pose!r}", field=name)
+    if max(abs(vals[0]), abs(vals[1])) > MAX_COORDINATE:
+        raise InvalidInput(f"{name} coordinates must be within +-{MAX_COORDINATE:g} m", field=name)
     return vals[0], vals[1], wrap_angle(vals[2])
 
 
@@ -56,12 +58,16 @@ def _as_map(world) -> Map | None:
 
 
 def path_is_free(world: Map, start, segments: list[Segment], step: float | None = None) -> bool:
-    """Whether the footprint swept along the path stays collision-free (checked every ``step`` [m])."""
+    """Whether the footprint swept along the path is certified collision-free.
+
+    Samples every ``step`` [m] (default half a map cell) and applies the Lipschitz bound of
+    :meth:`planner.maps.Map.swept_is_free` between samples.
+    """
     if not segments:
         return bool(world.is_valid(start[0], start[1], start[2])[0])
     step = step or SWEEP_STEP_FACTOR * world.resolution
-    poses = sample_path(start, segments, step)
-    return bool(np.all(world.is_valid(poses[:, 0], poses[:, 1], poses[:, 2])))
+    poses, sigma, kappa = sample_path(start, segments, step, with_steps=True)
+    return world.swept_is_free(poses, sigma, kappa)
 
 
 def geometric_path(

@@ -90,14 +90,26 @@ def merge_segments(segments: list[Segment], kappa_tol: float = 1e-12) -> list[Se
     return out
 
 
-def sample_path(start, segments: list[Segment], step: float) -> np.ndarray:
-    """Poses along the path every ``step`` [m] of arc length (and at every segment end), shape (n, 3)."""
+def sample_path(start, segments: list[Segment], step: float, with_steps: bool = False):
+    """Poses along the path every <= ``step`` [m] of arc length (and at every segment end).
+
+    Returns poses, shape (n, 3); with ``with_steps`` also the signed displacement sigma [m] and
+    the curvature [1/m] of each of the n - 1 intervals between consecutive poses.
+    """
     poses = end_poses(start, segments)
     chunks = [poses[:1]]
+    ds_chunks, k_chunks = [], []
     for i, seg in enumerate(segments):
         n = max(1, math.ceil(seg.length / step))
         s = np.linspace(0.0, seg.length, n + 1)[1:]
         x0, y0, th0 = poses[i]
         x, y, th = advance(x0, y0, th0, seg.kappa, seg.direction * s)
         chunks.append(np.column_stack([x, y, th]))
-    return np.vstack(chunks)
+        ds_chunks.append(np.full(n, seg.direction * seg.length / n))
+        k_chunks.append(np.full(n, seg.kappa))
+    out = np.vstack(chunks)
+    if not with_steps:
+        return out
+    if not segments:
+        return out, np.zeros(0), np.zeros(0)
+    return out, np.concatenate(ds_chunks), np.concatenate(k_chunks)

@@ -26,6 +26,9 @@ DEFAULT_RESOLUTION = 0.02
 #: Default footprint radius [m] and safety margin [m].
 DEFAULT_RADIUS = 0.25
 DEFAULT_MARGIN = 0.05
+#: Swept checks: an uncertified interval is split in this many parts, at most MAX_REFINE per level.
+REFINE_SPLIT = 8
+MAX_REFINE = 64
 #: Largest clearance grid accepted (cells).
 MAX_CELLS = 25_000_000
 
@@ -172,6 +175,46 @@ class Map:
         cy = y[:, None] + np.sin(theta)[:, None] * self._offsets[None, :]
         c = self.clearance_at(cx, cy).min(axis=1)
         return c - self._radius - self.footprint.margin - extra_margin
+
+    def circle_clearance(self, x, y, theta) -> np.ndarray:
+        """Clearance - radius - margin of each footprint circle, shape (n, n_circles) [m]."""
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        y = np.atleast_1d(np.asarray(y, dtype=float))
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        cx = x[:, None] + np.cos(theta)[:, None] * self._offsets[None, :]
+        cy = y[:, None] + np.sin(theta)[:, None] * self._offsets[None, :]
+        return self.clearance_at(cx, cy) - self._radius - self.footprint.margin
+
+    def swept_is_free(self, poses: np.ndarray, sigma: np.ndarray, kappa: np.ndarray, depth: int = 4) -> bool:
+        """Whether the footprint swept between consecutive poses is certified collision-free.
+
+        ``poses`` (n, 3) sample a path that has constant curvature ``kappa`` (n-1,) [1/m] and signed
+        displacement ``sigma`` (n-1,) [m] on each interval.  The true obstacle distance is
+        1-Lipschitz and a circle centre at offset o moves sqrt(1 + o^2 kappa^2) per metre of arc, so
+        an interval is certified when the mean of its two end clearances covers half that motion;
+        an interval that is not is split in REFINE_SPLIT, down to ``depth`` levels.
+        """
+        c = self.circle_clearance(poses[:, 0], poses[:, 1], poses[:, 2])  # (n, m)
+        if np.any(c < 0.0):
+            return False
+        if c.shape[0] < 2:
+            return True
+        rate = np.sqrt(1.0 + (self._offsets[None, :] * kappa[:, None]) ** 2)  # (n-1, m)
+        ok = np.all(0.5 * (c[:-1] + c[1:]) >= 0.5 * np.abs(sigma)[:, None] * rate, axis=1)
+        bad = np.flatnonzero(~ok)
+        if bad.size == 0:
+            return True
+        if depth <= 0 or bad.size > MAX_REFINE:
+            return False
+        from planner.geometry import advance
+
+        for k in bad:
+            sig = np.linspace(0.0, sigma[k], REFINE_SPLIT + 1)
+            x, y, th = advance(poses[k, 0], poses[k, 1], poses[k, 2], kappa[k], sig)
+            sub = np.column_stack([x, y, th])
+            if not self.swept_is_free(sub, np.diff(sig), np.full(REFINE_SPLIT, kappa[k]), depth - 1):
+                return False
+        return True
 
     def is_valid(self, x, y, theta, extra_margin: float = 0.0) -> np.ndarray:
         """Whether the footprint at each pose is collision-free (bool array)."""

@@ -12,12 +12,13 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from planner.geometry import Segment
 from planner.limits import Limits
 
-#: Accepted error on the final arc length / speed / acceleration of a profile [m, m/s, m/s^2].
+#: Accepted error on the final arc length / speed / acceleration of a profile [m, m/s, m/s^2],
+#: scaled by max(1, length [m], duration [s]) (Ruckig's phase times carry a relative rounding error).
 FINAL_STATE_TOL = 1e-8
 #: Accepted excess over a limit (relative).
 LIMIT_RTOL = 1e-9
@@ -113,7 +114,11 @@ def time_segment(seg: Segment, limits: Limits) -> JerkProfile:
     inp.max_acceleration = [a_lim]
     inp.max_jerk = [j_lim]
     traj = Trajectory(1)
-    result = otg.calculate(inp, traj)
+    try:
+        result = otg.calculate(inp, traj)
+    except RuckigError as exc:  # invalid input
+        first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "invalid input")
+        raise TimingError(TimingStatus.RUCKIG_ERROR, f"Ruckig rejected the segment: {first}") from exc
     if result not in (Result.Working, Result.Finished):
         raise TimingError(
             TimingStatus.RUCKIG_ERROR, f"Ruckig failed on a {seg.length:.6g} m segment: {result}"
@@ -131,11 +136,8 @@ def time_segment(seg: Segment, limits: Limits) -> JerkProfile:
         raise TimingError(TimingStatus.FALLBACK_PROFILE, "Ruckig profile phases do not sum to its duration")
     out = JerkProfile(t=t, j=j, p=p[:-1], v=v[:-1], a=a[:-1])
     s_end, v_end, a_end = (float(z[0]) for z in out.evaluate(np.array([t[-1]])))
-    if (
-        abs(s_end - seg.length) > FINAL_STATE_TOL
-        or abs(v_end) > FINAL_STATE_TOL
-        or abs(a_end) > FINAL_STATE_TOL
-    ):
+    tol = FINAL_STATE_TOL * max(1.0, seg.length, float(t[-1]))
+    if abs(s_end - seg.length) > tol or abs(v_end) > tol or abs(a_end) > tol:
         raise TimingError(
             TimingStatus.FINAL_STATE_MISSED,
             f"Ruckig profile ends at s={s_end!r}, v={v_end!r}, a={a_end!r} instead of ({seg.length}, 0, 0)",

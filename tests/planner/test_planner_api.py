@@ -31,6 +31,25 @@ def _exact_clearance(m, x, y):
     return np.minimum(d, np.minimum.reduce([x - xmin, xmax - x, y - ymin, ymax - y]))
 
 
+def _grid_clearance(m, x, y):
+    """Exact distance from points to the occupied cells (squares) of a grid map and to the bounds."""
+    from scipy.spatial import cKDTree
+
+    iy, ix = np.nonzero(m.occupied)
+    h = 0.5 * m.resolution
+    cxs = m.bounds[0] + (ix + 0.5) * m.resolution
+    cys = m.bounds[1] + (iy + 0.5) * m.resolution
+    tree = cKDTree(np.column_stack([cxs, cys]))
+    d = np.full(x.shape, np.inf)
+    for i, near in enumerate(tree.query_ball_point(np.column_stack([x, y]), r=1.0)):
+        if near:
+            dx = np.maximum(np.abs(cxs[near] - x[i]) - h, 0.0)
+            dy = np.maximum(np.abs(cys[near] - y[i]) - h, 0.0)
+            d[i] = np.hypot(dx, dy).min()
+    xmin, ymin, xmax, ymax = m.bounds
+    return np.minimum(d, np.minimum.reduce([x - xmin, xmax - x, y - ymin, ymax - y]))
+
+
 def test_error_codes():
     m = load_map(EXAMPLES / "warehouse.json")
     cases = [
@@ -40,6 +59,8 @@ def test_error_codes():
         (dict(start=(1, 1, 0), goal=(1, 99, 0)), OutOfBounds, ErrorCode.OUT_OF_BOUNDS),
         (dict(start=(1, 1), goal=(1, 2, 0)), InvalidInput, ErrorCode.INVALID_INPUT),
         (dict(start=(1, 1, float("nan")), goal=(1, 2, 0)), InvalidInput, ErrorCode.INVALID_INPUT),
+        (dict(start=(1, 1, 0), goal=(1e9, 2, 0)), InvalidInput, ErrorCode.INVALID_INPUT),
+        (dict(start="1,x,0", goal=(1, 2, 0)), InvalidInput, ErrorCode.INVALID_INPUT),
     ]
     for kw, cls, code in cases:
         with pytest.raises(cls) as err:
@@ -105,12 +126,13 @@ def test_obstacle_plans_are_collision_free_and_respect_limits(map_name, planner,
         assert np.abs(s.v).max() <= limits.v_max + 1e-6 and np.abs(s.a).max() <= limits.a_max + 1e-6
         assert np.abs(s.omega).max() <= limits.omega_max + 1e-6
         assert np.abs(s.alpha).max() <= limits.alpha_max + 1e-6
-        # swept footprint, dense in arc length, with the true geometry where the map has it
-        poses_along = ref.path_poses(step=0.5 * m.resolution)
-        assert m.is_valid(poses_along[:, 0], poses_along[:, 1], poses_along[:, 2]).all()
-        if m.polygons or m.circles:
-            need = m.footprint.radius + m.footprint.margin
-            assert _exact_clearance(m, poses_along[:, 0], poses_along[:, 1]).min() >= need - 1e-9
+        # swept footprint, dense in arc length, against the true obstacle geometry
+        along = ref.path_poses(step=0.1 * m.resolution)
+        offsets, r = m.footprint.circles()
+        cx = (along[:, 0:1] + np.cos(along[:, 2:3]) * offsets[None, :]).ravel()
+        cy = (along[:, 1:2] + np.sin(along[:, 2:3]) * offsets[None, :]).ravel()
+        true = _exact_clearance(m, cx, cy) if (m.polygons or m.circles) else _grid_clearance(m, cx, cy)
+        assert true.min() >= r + m.footprint.margin - 1e-9
         s0, s1 = ref.sample(0.0), ref.sample(ref.duration)
         assert (s0.x, s0.y) == (poses[0, 0], poses[0, 1]) and (s1.x, s1.y) == (poses[1, 0], poses[1, 1])
 

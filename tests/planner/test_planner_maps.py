@@ -148,3 +148,23 @@ def test_json_roundtrip_of_vector_map():
     m = map_from_dict(d)
     again = map_from_dict(m.to_dict())
     assert np.array_equal(m.occupied, again.occupied)
+
+
+def test_swept_check_catches_a_thin_wall_between_samples():
+    from planner.api import path_is_free
+    from planner.geometry import Segment
+
+    wall = {"polygon": [[2.0, 0.0], [2.05, 0.0], [2.05, 4.0], [2.0, 4.0]]}
+    m = map_from_dict(
+        {"bounds": [0, 0, 6, 4], "obstacles": [wall], "footprint": {"radius": 0.2, "margin": 0.0}}
+    )
+    through = [Segment(0.0, 1, 3.6)]  # from x = 0.5 to 4.1 straight through the wall
+    assert m.is_valid(0.5, 1.0, 0.0)[0] and m.is_valid(4.1, 1.0, 0.0)[0]
+    assert not path_is_free(m, (0.5, 1.0, 0.0), through, step=3.6)  # two valid samples, one interval
+    assert not path_is_free(m, (0.5, 1.0, 0.0), through)
+    beside = [Segment(0.0, 1, 1.0)]
+    assert path_is_free(m, (0.5, 1.0, 0.0), beside, step=1.0)
+    # a pose that is barely valid can still be left by moving away from the obstacle
+    x0 = 2.05 + 0.2 + 2 * math.sqrt(2) * m.resolution
+    assert m.is_valid(x0, 1.0, 0.0)[0]
+    assert path_is_free(m, (x0, 1.0, 0.0), [Segment(0.0, 1, 1.0)])

@@ -54,3 +54,13 @@ def test_profile_roundtrip():
         assert np.array_equal(x, y)
     with pytest.raises(ValueError):
         JerkProfile.from_dict({**prof.to_dict(), "j": [1.0]})
+
+
+def test_ruckig_rejections_become_timing_errors():
+    from planner.timing import TimingError, TimingStatus
+
+    for bad in (float("nan"), 1e20):
+        with pytest.raises(TimingError) as err:
+            time_segment(Segment(0.0, 1, bad), Limits())
+        assert err.value.status == TimingStatus.RUCKIG_ERROR
+        assert "\n" not in str(err.value)
