@@ -56,6 +56,7 @@ class Runtime:
 
     async def start(self) -> None:
         await self.pool.start()  # before Zenoh: the forkserver must not inherit its threads
+        await self.pool.warm(self.maps.ref)
         s = self.settings
         setup = zconf.ZenohSetup(
             connect=list(s.connect),

@@ -25,6 +25,7 @@ log = logging.getLogger("refcart.service.planning")
 # --------------------------------------------------------------------------------- worker side
 
 _MAP_CACHE: dict[tuple[str, int], Any] = {}
+WARM_HOLD = 0.3  # [s] a warm job keeps its worker busy this long so each worker gets one
 
 
 def _worker_init(nice: int) -> None:
@@ -37,6 +38,13 @@ def _worker_init(nice: int) -> None:
 
 
 def _ping() -> int:
+    return os.getpid()
+
+
+def _warm(map_ref: tuple[str, int] | None, hold: float) -> int:
+    """Load the map into this worker's cache, then hold the worker so the next warm job goes elsewhere."""
+    _load_map(map_ref)
+    time.sleep(hold)
     return os.getpid()
 
 
@@ -128,6 +136,19 @@ class PlanPool:
         loop = asyncio.get_running_loop()
         await asyncio.gather(*(loop.run_in_executor(self._pool, _ping) for _ in range(self.workers)))
         self.ready = True
+
+    async def warm(self, map_ref: tuple[str, int] | None) -> None:
+        """Have every worker load ``map_ref`` now (a large map's clearance field takes seconds to build)."""
+        pool = self._pool
+        if pool is None or map_ref is None:
+            return
+        loop = asyncio.get_running_loop()
+        try:
+            await asyncio.gather(
+                *(loop.run_in_executor(pool, _warm, map_ref, WARM_HOLD) for _ in range(self.workers))
+            )
+        except Exception as exc:  # noqa: BLE001 - a bad map fails at plan time with its own error
+            log.warning("warming the planning map failed: %s", exc)
 
     def close(self) -> None:
         self.ready = False

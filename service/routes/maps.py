@@ -42,4 +42,5 @@ async def put_map(rt: RuntimeDep, body: Annotated[MapIn, Body()]) -> dict:
         await asyncio.to_thread(rt.maps.put_json, body.map)
     else:
         await asyncio.to_thread(rt.maps.put_ros, body.yaml, body.image)
+    await rt.pool.warm(rt.maps.ref)  # the workers load the new map before the next goal needs it
     return await asyncio.to_thread(rt.maps.document)

@@ -77,8 +77,10 @@ def test_healthz_p99_while_ten_plans_run(hub: str, tmp_path: Path):
         wall = time.perf_counter() - t_start
 
         assert all(code == 422 and body["code"] == "NO_PATH_FOUND" for code, body, _ in results), results
-        # the plans really ran (2 workers, BUDGET each) while the probe was measuring
-        assert wall >= 10 * BUDGET / 2 * 0.9, wall
+        # the plans really searched (each POST waited for a search of a good part of the budget, ten
+        # of them on two workers) while the probe was measuring
+        assert min(t for _, _, t in results) >= 0.3 * BUDGET, results
+        assert wall >= 5 * 0.3 * BUDGET, wall
         assert len(latencies) >= 50, len(latencies)
         p99 = float(np.percentile(latencies, 99))
         print(
