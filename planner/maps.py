@@ -220,12 +220,18 @@ class Map:
         """Whether the footprint at each pose is collision-free (bool array)."""
         return self.footprint_clearance(x, y, theta, extra_margin) >= 0.0
 
+    @property
+    def obstacles(self) -> list[dict]:
+        """The vector obstacles in the JSON map format (empty for grid maps)."""
+        return [{"polygon": p.tolist()} for p in self.polygons] + [{"circle": list(c)} for c in self.circles]
+
     def to_dict(self) -> dict:
         """Vector maps only: the JSON map format."""
-        obstacles = [{"polygon": p.tolist()} for p in self.polygons] + [
-            {"circle": list(c)} for c in self.circles
-        ]
-        return {"bounds": list(self.bounds), "obstacles": obstacles, "footprint": self.footprint.to_dict()}
+        return {
+            "bounds": list(self.bounds),
+            "obstacles": self.obstacles,
+            "footprint": self.footprint.to_dict(),
+        }
 
 
 # ---------------------------------------------------------------------- builders
