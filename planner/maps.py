@@ -144,7 +144,8 @@ class Map:
         padded = np.pad(occ, 1, constant_values=True)
         edt = ndimage.distance_transform_edt(~padded) * self.resolution
         self.clearance = edt - math.sqrt(2.0) * self.resolution  # [m] lower bound, shape (ny+2, nx+2)
-        self._origin = (self.bounds[0] - self.resolution, self.bounds[1] - self.resolution)
+        # [m] lower-left corner of the padded clearance grid
+        self.grid_origin = (self.bounds[0] - self.resolution, self.bounds[1] - self.resolution)
         self._offsets, self._radius = self.footprint.circles()
 
     # ------------------------------------------------------------------ queries
@@ -153,8 +154,8 @@ class Map:
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         ny, nx = self.clearance.shape
-        ix = np.floor((x - self._origin[0]) / self.resolution).astype(np.int64)
-        iy = np.floor((y - self._origin[1]) / self.resolution).astype(np.int64)
+        ix = np.floor((x - self.grid_origin[0]) / self.resolution).astype(np.int64)
+        iy = np.floor((y - self.grid_origin[1]) / self.resolution).astype(np.int64)
         inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
         val = self.clearance[np.clip(iy, 0, ny - 1), np.clip(ix, 0, nx - 1)]
         return np.where(inside, val, -1.0)

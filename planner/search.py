@@ -96,7 +96,7 @@ def plan_states(
     extra = max(0.0, min(extra, float(slack.min())))
     clear = world.clearance
     ny, nx = clear.shape
-    ox, oy = world._origin  # noqa: SLF001 - same package
+    ox, oy = world.grid_origin
     inv_res = 1.0 / world.resolution
     need = radius + world.footprint.margin + extra
     offs = [float(o) for o in offsets]
