@@ -77,7 +77,9 @@ DEFAULT_POINT_LAW = {"name": "eq14", "gains": {"k1": 1.0, "k2": 5.0}}
 STOP_V_EPS = 1e-3
 STOP_OMEGA_EPS = 1e-3
 #: parking-reference window refills started ahead of need per tick (the rest wait or are urgent)
-BANK_REFILL_PER_TICK = 32
+BANK_REFILL_PER_TICK = 8
+#: [s] period of the parking-amplitude update of each cart
+PARK_UPDATE_PERIOD = 0.5
 #: refill a window this long [s] before its end
 BANK_REFILL_LEAD = 1.0
 
@@ -171,8 +173,8 @@ class Goal:
     length: float = 0.0  # [m] path length
     s_t: np.ndarray | None = None  # [s] times of the arc-length table
     s_s: np.ndarray | None = None  # [m] arc length travelled at s_t
-    g0: float | None = None  # [m] goal error at start (progress fraction)
     amplitude: float | None = None  # [m] last parking amplitude (window refilled when it changes)
+    window: tuple[float, Any] | None = None  # first reference window (t_from [s], RefSample), see RefBank
 
 
 @dataclass
@@ -208,6 +210,7 @@ class TrackerCore:
         self.index: dict[str, int] = {}
         self.robots: list[str] = []
         self._lock = threading.Lock()
+        self._fresh: dict[int, tuple[float, float, float, float, float, float]] = {}
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._laws: dict[tuple, tuple[int, Any]] = {}
         self._law_by_id: list[Any] = []
@@ -244,6 +247,13 @@ class TrackerCore:
         self.best_g = grow(g(self, "best_g", None), math.inf)  # [m]
         self.progress_at = grow(g(self, "progress_at", None), -math.inf)  # [s] UNIX
         self.ref_t0 = grow(g(self, "ref_t0", None), 0.0)  # [s] UNIX stamp of reference time 0
+        self.goal_x = grow(g(self, "goal_x", None), 0.0)  # [m] goal of the active goal
+        self.goal_y = grow(g(self, "goal_y", None), 0.0)  # [m]
+        self.goal_th = grow(g(self, "goal_th", None), 0.0)  # [rad]
+        self.tol_xy = grow(g(self, "tol_xy", None), 0.0)  # [m]
+        self.tol_th = grow(g(self, "tol_th", None), 0.0)  # [rad]
+        self.dur = grow(g(self, "dur", None), math.inf)  # [s] duration of the reference
+        self.g0 = grow(g(self, "g0", None), math.nan)  # [m] goal error at start
         # last tick's values (telemetry)
         self.ref_pose = grow(g(self, "ref_pose", None), math.nan)  # x_r only; y, theta below
         self.ref_y = grow(g(self, "ref_y", None), math.nan)
@@ -277,12 +287,27 @@ class TrackerCore:
     # ------------------------------------------------------------------------------- inputs
     def set_pose(self, robot: str, t: float, x: float, y: float, theta: float, v: float,
                  omega: float) -> None:
-        """Store the newest pose of ``robot`` (older stamps than the stored one are ignored)."""
-        i = self.slot(robot)
+        """Store the newest pose of ``robot`` (merged into the arrays at the next tick; a stamp older
+        than the stored one is ignored)."""
+        i = self.index.get(robot)
+        if i is None:
+            i = self.slot(robot)
         with self._lock:
-            if t < self.pt[i]:
-                return
-            self.px[i], self.py[i], self.pth[i], self.pv[i], self.pw[i], self.pt[i] = x, y, theta, v, omega, t
+            prev = self._fresh.get(i)
+            if prev is None or t >= prev[0]:
+                self._fresh[i] = (t, x, y, theta, v, omega)
+
+    def _merge_poses(self) -> None:
+        with self._lock:
+            fresh, self._fresh = self._fresh, {}
+        if not fresh:
+            return
+        idx = np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh))
+        vals = np.array(list(fresh.values()), dtype=float).reshape(-1, 6)
+        newer = vals[:, 0] >= self.pt[idx]
+        idx, vals = idx[newer], vals[newer]
+        self.pt[idx], self.px[idx], self.py[idx] = vals[:, 0], vals[:, 1], vals[:, 2]
+        self.pth[idx], self.pv[idx], self.pw[idx] = vals[:, 3], vals[:, 4], vals[:, 5]
 
     def submit(self, robot: str, msg: Reference | Cancel | Exception, goal_id: str | None = None) -> None:
         """Queue a decoded reference message (or the error it raised) for the next tick.
@@ -342,6 +367,11 @@ class TrackerCore:
             goal.length = float(goal.s_s[-1]) if goal.length <= 0 else goal.length
         elif mode == Mode.PARK:
             goal.ref = self._ref_from_json(ref.trajectory) if ref.trajectory else self._parking_ref(goal)
+        if goal.ref is not None:  # sample the first window here, off the loop thread
+            bank = self.bank
+            back = (hash(goal.goal_id) % 1000) / 1000.0 * 0.5 * (bank.width - 1) * bank.dt
+            t_from = max(time.time() - goal.t0, 0.0) - 5 * bank.dt - back
+            goal.window = (t_from, goal.ref.sample(t_from + bank.offsets))
         return goal
 
     def _parking_ref(self, goal: Goal):
@@ -372,10 +402,10 @@ class TrackerCore:
         dt = 1.0 / p.rate
         events: list[Event] = []
         self._apply_inbox(now, events)
+        self._merge_poses()
         n = len(self.robots)
-        with self._lock:
-            x, y, th = self.px[:n].copy(), self.py[:n].copy(), self.pth[:n].copy()
-            pv, pw, pt = self.pv[:n].copy(), self.pw[:n].copy(), self.pt[:n].copy()
+        x, y, th = self.px[:n].copy(), self.py[:n].copy(), self.pth[:n].copy()
+        pv, pw, pt = self.pv[:n].copy(), self.pw[:n].copy(), self.pt[:n].copy()
         phase = self.phase[:n]
         # HOLD ends -> IDLE
         done_hold = (phase == Phase.HOLD) & (now >= self.hold_until[:n])
@@ -467,55 +497,50 @@ class TrackerCore:
             self._eval_laws(idx, ex, ey, eth, vr, wr, v_new, w_new, now, events)
         pidx = np.flatnonzero(active & (phase == Phase.POINT))
         if pidx.size:
-            gx = np.array([self.goals[i].goal[0] for i in pidx])
-            gy = np.array([self.goals[i].goal[1] for i in pidx])
+            gx, gy = self.goal_x[pidx], self.goal_y[pidx]
             ex, ey = kin.point_error(x[pidx], y[pidx], th[pidx], gx, gy, self.d[pidx])
             self.ref_pose[pidx], self.ref_y[pidx], self.ref_th[pidx] = gx, gy, np.nan
             self.err_x[pidx], self.err_y[pidx], self.err_th[pidx] = ex, ey, np.nan
             z = np.zeros(pidx.size)
             self._eval_laws(pidx, ex, ey, z, z, z, v_new, w_new, now, events)
-        # goal logic per active cart (vectorised errors, python only on transitions)
+        # goal logic, vectorised; Python only for the carts that change state
         aidx = np.flatnonzero(active & np.isin(phase, ACTIVE_PHASES))
         if aidx.size == 0:
             return
-        gxa = np.array([self.goals[i].goal[0] for i in aidx])
-        gya = np.array([self.goals[i].goal[1] for i in aidx])
-        gtha = np.array([self.goals[i].goal[2] for i in aidx])
-        tol_xy = np.array([self.goals[i].tolerance[0] for i in aidx])
-        tol_th = np.array([self.goals[i].tolerance[1] for i in aidx])
-        pos_err = np.hypot(gxa - x[aidx], gya - y[aidx])
-        head_err = np.abs(kin.wrap_angle(th[aidx] - gtha))
-        is_point = phase[aidx] == Phase.POINT
+        ph = phase[aidx]
+        gxa, gya, gtha = self.goal_x[aidx], self.goal_y[aidx], self.goal_th[aidx]
+        tol_xy, tol_th = self.tol_xy[aidx], self.tol_th[aidx]
+        xa, ya, tha = x[aidx], y[aidx], th[aidx]
+        pos_err = np.hypot(gxa - xa, gya - ya)
+        head_err = np.abs(kin.wrap_angle(tha - gtha))
+        is_point = ph == Phase.POINT
         if np.any(is_point):
-            ex, ey = self.err_x[aidx], self.err_y[aidx]
-            n_err = np.hypot(ex, ey)
-            pos_err = np.where(is_point, n_err, pos_err)
+            pos_err = np.where(is_point, np.hypot(self.err_x[aidx], self.err_y[aidx]), pos_err)
             head_err = np.where(is_point, 0.0, head_err)
         g = pos_err + p.half_axle * head_err
+        g0 = self.g0[aidx]
+        self.g0[aidx] = np.where(np.isnan(g0), g, g0)
+        track = ph == Phase.TRACK
         # within tolerance, and slow enough to stop inside half the position tolerance at a_max
-        slow = np.abs(self.cmd_v[aidx]) <= np.sqrt(p.a_max * tol_xy)
         # (the error allows for one more tick of motion before the zero command takes effect)
-        pos_stop = pos_err + np.abs(self.cmd_v[aidx]) / p.rate
-        within = (pos_stop <= tol_xy) & (head_err <= tol_th) & (slow | (phase[aidx] == Phase.TRACK))
+        v_abs = np.abs(self.cmd_v[aidx])
+        slow = v_abs <= np.sqrt(p.a_max * tol_xy)
+        within = (pos_err + v_abs / p.rate <= tol_xy) & (head_err <= tol_th) & (slow | track)
         # progress bookkeeping
         best = self.best_g[aidx]
         improved = g < best - p.progress_eps
         self.best_g[aidx] = np.where(improved, g, best)
-        prog = improved.copy()
-        track = phase[aidx] == Phase.TRACK
-        if np.any(track):
-            t_ref = now - self.ref_t0[aidx]
-            dur = np.array([self.goals[i].duration for i in aidx])
-            e_pos = np.hypot(self.err_x[aidx], self.err_y[aidx])
-            prog |= track & (t_ref < dur) & (e_pos < p.max_tracking_error)
+        t_ref = now - self.ref_t0[aidx]
+        path_over = track & (t_ref >= self.dur[aidx])
+        e_pos = np.hypot(self.err_x[aidx], self.err_y[aidx])
+        prog = improved | (track & ~path_over & (e_pos < p.max_tracking_error))
         self.progress_at[aidx[prog]] = now
         stuck = (now - self.progress_at[aidx]) > p.no_progress_timeout
-        for j, i in enumerate(aidx.tolist()):
-            goal = self.goals[i]
-            if goal.g0 is None:
-                goal.g0 = float(g[j])
-            ph = phase[i]
-            if ph == Phase.TRACK and now - self.ref_t0[i] >= goal.duration:
+        done = within & ~track
+        change = np.flatnonzero(path_over | done | stuck)
+        for j in change.tolist():
+            i = int(aidx[j])
+            if path_over[j]:
                 if within[j]:
                     self._finish(i, now, events, GoalState.SUCCEEDED, None,
                                  f"end of path within tolerance ({pos_err[j]:.4f} m, {head_err[j]:.4f} rad)")
@@ -523,26 +548,30 @@ class TrackerCore:
                 else:
                     self._start_parking(i, now, events,
                                         f"end of path: error {pos_err[j]:.4f} m, {head_err[j]:.4f} rad")
-                continue
-            if ph in (Phase.PARK, Phase.POINT) and within[j]:
+            elif done[j]:
                 self._finish(i, now, events, GoalState.SUCCEEDED, None,
                              f"within tolerance ({pos_err[j]:.4f} m, {head_err[j]:.4f} rad)")
                 v_new[i] = w_new[i] = 0.0
-                # stop at once (not rate-limited): the goal is reached
-                self.cmd_v[i] = self.cmd_w[i] = 0.0
-                continue
-            if stuck[j]:
+                self.cmd_v[i] = self.cmd_w[i] = 0.0  # stop at once (not rate-limited): goal reached
+            else:
                 self._finish(i, now, events, GoalState.FAILED, Reason.NO_PROGRESS.value,
                              f"goal error {g[j]:.3f} m did not improve by {p.progress_eps:g} m "
                              f"in {p.no_progress_timeout:g} s (best {self.best_g[i]:.3f} m)")
-                continue
-            if ph == Phase.PARK and getattr(goal.ref, "shrink", False):
-                # shrink on the part of the error the oscillation must remove: tracking error and the
-                # offset across the goal axis (with the heading error)
-                gx, gy, gth = goal.goal
-                e_lat = abs(-math.sin(gth) * (x[i] - gx) + math.cos(gth) * (y[i] - gy))
-                e_trk = math.hypot(self.err_x[i], self.err_y[i]) + p.half_axle * abs(self.err_th[i])
-                amp = goal.ref.update(now - self.ref_t0[i], max(e_trk, e_lat + p.half_axle * head_err[j]))
+        # parking amplitude: shrink on the part of the error the oscillation must remove (tracking
+        # error, offset across the goal axis with the heading error); each cart every
+        # PARK_UPDATE_PERIOD, staggered over the ticks
+        k_upd = max(1, round(PARK_UPDATE_PERIOD * p.rate))
+        upd = (ph == Phase.PARK) & ((aidx + self.ticks) % k_upd == 0) & (self.phase[aidx] == Phase.PARK)
+        if np.any(upd):
+            e_lat = np.abs(-np.sin(gtha) * (xa - gxa) + np.cos(gtha) * (ya - gya)) + p.half_axle * head_err
+            e_trk = e_pos + p.half_axle * np.abs(self.err_th[aidx])
+            err = np.maximum(e_trk, e_lat)
+            for j in np.flatnonzero(upd).tolist():
+                i = int(aidx[j])
+                goal = self.goals[i]
+                if not getattr(goal.ref, "shrink", False):
+                    continue
+                amp = goal.ref.update(float(t_ref[j]), float(err[j]))
                 if goal.amplitude is not None and amp != goal.amplitude:
                     self.bank.clear(i)  # the future of the window changed
                 goal.amplitude = amp
@@ -576,7 +605,13 @@ class TrackerCore:
         bank = self.bank
         covered = bank.covers(idx, t_ref)
         for i, t in zip(idx[~covered].tolist(), t_ref[~covered].tolist(), strict=True):
-            bank.fill(i, self.goals[i].ref, t - bank.dt)
+            goal = self.goals[i]
+            if goal.window is not None:  # the first window, sampled when the goal arrived
+                bank.load(i, *goal.window)
+                goal.window = None
+                if bank.t_start[i] <= t <= bank.t_start[i] + (bank.width - 1) * bank.dt:
+                    continue
+            bank.fill(i, goal.ref, t - bank.dt)
         # refill ahead of need, a bounded number per tick (spreads the work of many carts)
         soon = np.flatnonzero(covered & (t_ref > bank.end(idx) - BANK_REFILL_LEAD))
         for j in soon[:BANK_REFILL_PER_TICK].tolist():
@@ -611,6 +646,10 @@ class TrackerCore:
 
     def _accept(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
         self.goals[i] = goal
+        self.goal_x[i], self.goal_y[i], self.goal_th[i] = goal.goal
+        self.tol_xy[i], self.tol_th[i] = goal.tolerance
+        self.dur[i] = goal.duration if goal.mode == Mode.PATH else math.inf
+        self.g0[i] = math.nan
         self.law_id[i] = goal.law_id
         self.d[i] = goal.d
         self.accepted_at[i] = now
@@ -643,6 +682,7 @@ class TrackerCore:
             return
         goal.mode = Mode.PARK
         goal.amplitude = None
+        self.dur[i] = math.inf
         self.phase[i] = Phase.PARK
         self.ref_t0[i] = now
         self.bank.clear(i)
@@ -702,7 +742,7 @@ class TrackerCore:
             dist = math.hypot(self.err_x[i], self.err_y[i])
         else:
             dist = math.hypot(goal.goal[0] - self.px[i], goal.goal[1] - self.py[i])
-        g0 = goal.g0 or 0.0
+        g0 = float(self.g0[i]) if math.isfinite(self.g0[i]) else 0.0
         frac = 1.0 - dist / g0 if g0 > 0 else 0.0
         if not math.isfinite(dist):
             return None
@@ -734,7 +774,7 @@ class TrackerNode:
     """
 
     def __init__(self, session, params: TrackerParams | None = None, keys: Keys | None = None,
-                 core: TrackerCore | None = None):
+                 core: TrackerCore | None = None, stats_window: int = 1000):
         from tracker.zconf import declare_publisher
 
         self._declare = declare_publisher
@@ -744,7 +784,7 @@ class TrackerNode:
         self.p = self.core.p
         self.tid = self.p.tracker_id
         self._tid_json = json.dumps(self.tid)
-        self.loop = FixedRateLoop(self.p.rate)
+        self.loop = FixedRateLoop(self.p.rate, window=stats_window)
         self._cmd_pubs: list[Any] = []
         self._tel_pubs: list[Any] = []
         self._status_pubs: dict[str, Any] = {}
@@ -842,12 +882,11 @@ class TrackerNode:
                        f'"wheel_right":{float(q_r[j])!r},"wheel_left":{float(q_l[j])!r}}}')
             self._cmd_pubs[i].put(payload.encode())
 
-    def _telemetry(self, now: float) -> None:
+    def _telemetry(self, now: float, n: int) -> None:
         """Telemetry, spread over the ticks: slot i is published when (i + tick) % k == 0, with
         k = rate / telemetry_rate for carts with a goal (or stopping) and rate / idle_telemetry_rate
         for idle carts, so no tick carries the whole fleet."""
         core = self.core
-        n = len(core.robots)
         if n == 0:
             return
         k_busy = max(1, round(self.p.rate / self.p.telemetry_rate))
@@ -862,8 +901,7 @@ class TrackerNode:
 
     def _telemetry_one(self, i: int, now: float) -> None:
         core = self.core
-        with core._lock:
-            pose = [float(core.px[i]), float(core.py[i]), float(core.pth[i])]
+        pose = [float(core.px[i]), float(core.py[i]), float(core.pth[i])]
         state, goal_id = core.telemetry_state(i)
         has_goal = goal_id is not None
         ref = [float(core.ref_pose[i]), float(core.ref_y[i]), float(core.ref_th[i])] if has_goal else None
@@ -911,12 +949,13 @@ class TrackerNode:
         """One control tick: compute, publish commands, statuses, telemetry and stats."""
         now = time.time()
         send, events = self.core.tick(now)
-        self._pubs_for(len(self.core.robots))
+        n = len(self.core.robots)  # robots may appear meanwhile (pose callbacks): use one count
+        self._pubs_for(n)
         if send.size:
             self._send_cmds(send, now)
         for ev in events:
             self._status(ev, now)
-        self._telemetry(now)
+        self._telemetry(now, n)
         self._stats(now)
 
     def run(self) -> None:

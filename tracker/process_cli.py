@@ -93,6 +93,7 @@ def register(subparsers) -> None:
     p.add_argument("--law", type=_law, default=None, help="default tracking law, e.g. 'eq28:{\"g2\": 20}'")
     p.add_argument("--point-law", type=_law, default=None, help="default point law, e.g. eq14")
     p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
+    p.add_argument("--stats-window", type=int, default=1000, help="ticks in the stats percentiles (1000)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     add_zenoh_args(p)
     p.set_defaults(func=run_tracker)
@@ -147,7 +148,9 @@ def run_tracker(args: argparse.Namespace) -> int:
         point_law=args.point_law or dict(DEFAULT_POINT_LAW), robots=tuple(args.robot) or ("*",))
     keys = keys_from_args(args)
     session = open_session(setup_from_args(args))
-    node = TrackerNode(session, params, keys)
+    if args.stats_window < 1:
+        raise ValueError("--stats-window must be >= 1")
+    node = TrackerNode(session, params, keys, stats_window=args.stats_window)
     node.stats_log_period = args.stats_log_period
 
     def _stop(signum, frame):  # noqa: ARG001

@@ -18,7 +18,7 @@ from tracker.kinematics import wrap_angle
 __all__ = ["RefBank", "BANK_DT", "BANK_WIDTH"]
 
 BANK_DT = 0.01  # [s] sample spacing of a window
-BANK_WIDTH = 256  # [-] samples per window (2.56 s at BANK_DT)
+BANK_WIDTH = 512  # [-] samples per window (5.12 s at BANK_DT)
 _FIELDS = ("x", "y", "theta", "v", "omega", "a", "alpha")
 
 
@@ -63,10 +63,17 @@ class RefBank:
         """Forget slot ``slot``'s window."""
         self.t_start[slot] = np.inf
 
+    @property
+    def offsets(self) -> np.ndarray:
+        """Sample times of a window relative to its start [s], shape (width,)."""
+        return self._offsets
+
     def fill(self, slot: int, ref, t_from: float) -> None:
         """Fill slot ``slot`` with ``ref.sample`` over ``[t_from, t_from + (width-1) dt]``."""
-        t = t_from + self._offsets
-        s = ref.sample(t)
+        self.load(slot, t_from, ref.sample(t_from + self._offsets))
+
+    def load(self, slot: int, t_from: float, s) -> None:
+        """Store samples ``s`` (a RefSample at ``t_from + offsets``) as slot ``slot``'s window."""
         for k, name in enumerate(_FIELDS):
             self.data[k, slot] = np.asarray(getattr(s, name), dtype=float)
         self.data[2, slot] = np.unwrap(self.data[2, slot])

@@ -1,0 +1,230 @@
+"""Benchmark of the fixed-rate tracker: tick time and deadline jitter versus fleet size and rate.
+
+For every (rate, carts) pair, three processes on loopback: this script (a Zenoh router on a free
+port, the goal sender and the observer), ``refcart sim --robots N`` and ``refcart tracker --rate R``.
+Every cart gets a park goal 0.3 m away with a 0.1 mm tolerance, so all N carts stay active (law (28) on a parking reference);
+after a warm-up the tracker's own statistics (``<prefix>/tracker/<id>/stats``, a window covering
+exactly the measured interval) give the tick time p50/p99/max [ms] and the wake-up jitter
+p50/p99 [ms]; the overruns are counted over the measured interval, and the command intervals of
+``cart1`` are measured here, on arrival.  Then the largest fleet one tracker holds at 50 Hz with
+p99 tick time below the period is searched (doubling, then bisection).
+
+Prints a table and writes ``bench/tracker.json``.  A script, not a test::
+
+    .venv/bin/python bench/tracker.py                    # the full run (several minutes)
+    .venv/bin/python bench/tracker.py --carts 1,10 --rates 50 --no-search   # quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from tracker.protocol import Keys  # noqa: E402
+from tracker.zconf import build_config, declare_publisher  # noqa: E402
+
+PREFIX = "bench"
+TRACKER_ID = "bench"
+POSE_RATE = 50.0  # [Hz] simulated pose rate (the sims share the machine with the tracker)
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+class Run:
+    """One (rate, carts) measurement."""
+
+    def __init__(self, session, endpoint: str, rate: float, carts: int, warmup: float, measure: float,
+                 logdir: Path):
+        self.session, self.endpoint = session, endpoint
+        self.rate, self.carts, self.warmup, self.measure = rate, carts, warmup, measure
+        self.logdir = logdir
+        self.keys = Keys(PREFIX)
+        self.stats: list[dict] = []
+        self.cmd_rx: list[float] = []
+        self._lock = threading.Lock()
+
+    def _spawn(self, name: str, *argv: str) -> subprocess.Popen:
+        log = open(self.logdir / f"{name}-{self.rate:g}Hz-{self.carts}.log", "wb")  # noqa: SIM115
+        env = {k: v for k, v in os.environ.items() if k != "ZENOH_CONFIG"}
+        p = subprocess.Popen([sys.executable, "-m", "clients.main", *argv, "--prefix", PREFIX,
+                              "--connect", self.endpoint], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                             env=env)
+        log.close()
+        return p
+
+    def _on_stats(self, sample) -> None:
+        with self._lock:
+            self.stats.append(json.loads(sample.payload.to_bytes()))
+
+    def _on_cmd(self, sample) -> None:
+        t = time.monotonic()
+        with self._lock:
+            self.cmd_rx.append(t)
+
+    def execute(self) -> dict:
+        window = int(self.rate * self.measure)
+        sim = self._spawn("sim", "sim", "--robots", str(self.carts), "--rate", str(POSE_RATE),
+                          "--log-level", "WARNING")
+        trk = self._spawn("tracker", "tracker", "--rate", str(self.rate), "--id", TRACKER_ID,
+                          "--stats-window", str(window), "--log-level", "WARNING")
+        subs = [self.session.declare_subscriber(self.keys.stats(TRACKER_ID), self._on_stats),
+                self.session.declare_subscriber(self.keys.cmd("cart1"), self._on_cmd)]
+        try:
+            return self._measure(sim, trk)
+        finally:
+            for s in subs:
+                s.undeclare()
+            for p in (trk, sim):
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+            for p in (trk, sim):
+                try:
+                    p.wait(20)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+    def _wait(self, pred, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            v = pred()
+            if v:
+                return v
+            time.sleep(0.05)
+        raise RuntimeError(f"timed out waiting for {what}")
+
+    def _latest(self) -> dict | None:
+        with self._lock:
+            return self.stats[-1] if self.stats else None
+
+    def _measure(self, sim, trk) -> dict:
+        self._wait(lambda: (self._latest() or {}).get("carts", 0) >= self.carts, 120,
+                   f"tracker to see {self.carts} carts (sim running: {sim.poll() is None})")
+        pubs = []
+        t0 = time.time()
+        for i in range(1, self.carts + 1):
+            robot = f"cart{i}"
+            pub = declare_publisher(self.session, self.keys.reference(robot), "reference")
+            # a tolerance of 0.1 mm and 0.1 mrad: the parking goals stay active while measured
+            msg = {"type": "reference", "goal_id": f"bench-{i}", "robot": robot, "mode": "park", "t0": t0,
+                   "goal": [0.3, float(i - 1), 0.0], "tolerance": [1e-4, 1e-4], "law": None,
+                   "trajectory": None, "park": None}
+            pub.put(json.dumps(msg).encode())
+            pubs.append(pub)
+        self._wait(lambda: (self._latest() or {}).get("active", 0) >= self.carts, 60, "all carts active")
+        time.sleep(self.warmup)
+        start = self._latest()
+        n_start = len(self.stats)
+        with self._lock:
+            self.cmd_rx.clear()
+        time.sleep(self.measure + 1.5)  # one more stats period: the window is then all measured ticks
+        end = self._latest()
+        with self._lock:
+            rx = np.array(self.cmd_rx)
+            mid = self.stats[n_start:]
+        for p in pubs:
+            p.undeclare()
+        intervals = np.diff(rx) if rx.size > 2 else np.array([np.nan])
+        return {
+            "loadavg_1min": os.getloadavg()[0],
+            "rate": self.rate, "carts": self.carts, "active_min": min(s["active"] for s in mid),
+            "ticks": end["ticks"] - start["ticks"], "overruns": end["overruns"] - start["overruns"],
+            "tick_p50_ms": 1e3 * end["tick_p50"], "tick_p99_ms": 1e3 * end["tick_p99"],
+            "tick_max_ms": 1e3 * end["tick_max"], "jitter_p50_ms": 1e3 * end["jitter_p50"],
+            "jitter_p99_ms": 1e3 * end["jitter_p99"],
+            "cmd_interval_median_ms": float(1e3 * np.median(intervals)),
+            "cmd_interval_p99_ms": float(1e3 * np.percentile(intervals, 99)),
+            "period_ms": 1e3 / self.rate,
+        }
+
+
+def fmt(r: dict) -> str:
+    return (f"{r['rate']:>5g} Hz {r['carts']:>5d} carts (active >= {r['active_min']:>5d}): tick p50 "
+            f"{r['tick_p50_ms']:7.2f} ms  p99 {r['tick_p99_ms']:7.2f} ms  max {r['tick_max_ms']:7.2f} ms | "
+            f"jitter p50 {r['jitter_p50_ms']:6.2f} ms  p99 {r['jitter_p99_ms']:6.2f} ms | overruns "
+            f"{r['overruns']:>4d}/{r['ticks']:<5d} | cart1 cmd interval median "
+            f"{r['cmd_interval_median_ms']:6.2f} p99 {r['cmd_interval_p99_ms']:7.2f} ms | load {r['loadavg_1min']:.1f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rates", default="50,200", help="tracker rates [Hz], comma-separated")
+    ap.add_argument("--carts", default="1,10,100,500,1000", help="fleet sizes, comma-separated")
+    ap.add_argument("--warmup", type=float, default=3.0, help="[s] after all carts are active")
+    ap.add_argument("--measure", type=float, default=8.0, help="[s] measured interval")
+    ap.add_argument("--no-search", action="store_true", help="skip the largest-fleet search at 50 Hz")
+    ap.add_argument("--search-max", type=int, default=8000, help="largest fleet tried by the search")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "tracker.json"))
+    args = ap.parse_args(argv)
+    rates = [float(r) for r in args.rates.split(",")]
+    carts = [int(n) for n in args.carts.split(",")]
+
+    import zenoh
+
+    endpoint = free_endpoint()
+    session = zenoh.open(build_config(listen=[endpoint], mode="router"))
+    logdir = Path(tempfile.mkdtemp(prefix="refcart-bench-"))
+    results: list[dict] = []
+    print(f"tracker benchmark: sims at {POSE_RATE:g} Hz in another process, park goals for every cart; "
+          f"logs in {logdir}", flush=True)
+    try:
+        for rate in rates:
+            for n in carts:
+                r = Run(session, endpoint, rate, n, args.warmup, args.measure, logdir).execute()
+                results.append(r)
+                print(fmt(r), flush=True)
+        search: list[dict] = []
+        largest = None
+        if not args.no_search:
+            def ok(r: dict) -> bool:
+                return r["tick_p99_ms"] < r["period_ms"] and r["active_min"] == r["carts"]
+
+            known = {r["carts"]: r for r in results if r["rate"] == 50.0}
+            good = max((n for n, r in known.items() if ok(r)), default=None)
+            bad = min((n for n, r in known.items() if not ok(r)), default=None)
+            while bad is None and good is not None and good * 2 <= args.search_max:
+                r = Run(session, endpoint, 50.0, good * 2, args.warmup, args.measure, logdir).execute()
+                search.append(r)
+                print("search:", fmt(r), flush=True)
+                good, bad = (good * 2, None) if ok(r) else (good, good * 2)
+            while good is not None and bad is not None and bad - good > max(50, good // 10):
+                mid = (good + bad) // 2
+                r = Run(session, endpoint, 50.0, mid, args.warmup, args.measure, logdir).execute()
+                search.append(r)
+                print("search:", fmt(r), flush=True)
+                good, bad = (mid, bad) if ok(r) else (good, mid)
+            largest = good
+            print(f"largest fleet at 50 Hz with p99 tick < 20 ms and every cart active: {largest}"
+                  + (f" (fails at {bad})" if bad else f" (search capped at {args.search_max})"), flush=True)
+        doc = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                           "platform": platform.platform()},
+               "pose_rate_hz": POSE_RATE, "warmup_s": args.warmup, "measure_s": args.measure,
+               "results": results, "search_50hz": search, "largest_fleet_50hz": largest}
+        Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
