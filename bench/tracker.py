@@ -2,7 +2,8 @@
 
 For every (rate, carts) pair, three processes on loopback: this script (a Zenoh router on a free
 port, the goal sender and the observer), ``refcart sim --robots N`` and ``refcart tracker --rate R``.
-Every cart gets a park goal 0.3 m away with a 0.1 mm tolerance, so all N carts stay active (law (28) on a parking reference);
+Every cart gets a park goal 0.3 m away with a 0.1 mm tolerance, so all N carts stay active
+(law (28) on a parking reference);
 after a warm-up the tracker's own statistics (``<prefix>/tracker/<id>/stats``, a window covering
 exactly the measured interval) give the tick time p50/p99/max [ms] and the wake-up jitter
 p50/p99 [ms]; the overruns are counted over the measured interval, and the command intervals of
@@ -162,7 +163,8 @@ def fmt(r: dict) -> str:
             f"{r['tick_p50_ms']:7.2f} ms  p99 {r['tick_p99_ms']:7.2f} ms  max {r['tick_max_ms']:7.2f} ms | "
             f"jitter p50 {r['jitter_p50_ms']:6.2f} ms  p99 {r['jitter_p99_ms']:6.2f} ms | overruns "
             f"{r['overruns']:>4d}/{r['ticks']:<5d} | cart1 cmd interval median "
-            f"{r['cmd_interval_median_ms']:6.2f} p99 {r['cmd_interval_p99_ms']:7.2f} ms | load {r['loadavg_1min']:.1f}")
+            f"{r['cmd_interval_median_ms']:6.2f} p99 {r['cmd_interval_p99_ms']:7.2f} ms | "
+            f"load {r['loadavg_1min']:.1f}")
 
 
 def main(argv: list[str] | None = None) -> int:
