@@ -114,6 +114,41 @@ def _sse_kwargs(http: httpx.Client | httpx.AsyncClient, events: Sequence[str] | 
             "timeout": httpx.Timeout(http.timeout.connect, read=None)}
 
 
+class _SseDecoder:
+    """Lines of one telemetry stream -> :data:`LiveEvent` objects."""
+
+    def __init__(self, robot: str) -> None:
+        self.robot = robot
+        self.parser = SSEParser()
+
+    def feed(self, line: str) -> LiveEvent | None:
+        msg = self.parser.feed_line(line)
+        return None if msg is None else _event_from_sse(msg.event, msg.data, self.robot)
+
+
+class _WaitClock:
+    """The bookkeeping of ``wait()``: report each state, stop at a terminal one, time out."""
+
+    def __init__(self, goal_id: str, timeout: float | None, poll: float,
+                 on_update: Callable[[Goal], None] | None, now: Callable[[], float]) -> None:
+        self.goal_id, self.timeout, self.poll = goal_id, timeout, poll
+        self.on_update, self.now = on_update, now
+        self.deadline = None if timeout is None else now() + timeout
+
+    def pause_after(self, goal: Goal) -> float | None:
+        """Seconds to sleep before the next poll, or None when ``goal`` is terminal."""
+        if self.on_update is not None:
+            self.on_update(goal)
+        if goal.terminal:
+            return None
+        if self.deadline is None:
+            return self.poll
+        left = self.deadline - self.now()
+        if left <= 0:
+            raise GoalTimeout(f"goal {self.goal_id} still {goal.state} after {self.timeout:g} s", goal)
+        return min(self.poll, left)
+
+
 class _Routes:
     """Every route of ``/v1``; ``_call`` decides whether a result or a coroutine comes back."""
 
@@ -311,16 +346,12 @@ class Refcart(_Routes):
         Raises :class:`GoalTimeout` (with the last state seen) after ``timeout`` [s].
         ``on_update`` is called with every goal state fetched (for progress displays).
         """
-        deadline = None if timeout is None else time.monotonic() + timeout
+        clock = _WaitClock(goal_id, timeout, poll, on_update, time.monotonic)
         while True:
             goal = self.get_goal(goal_id)
-            if on_update is not None:
-                on_update(goal)
-            if goal.terminal:
+            pause = clock.pause_after(goal)
+            if pause is None:
                 return goal
-            if deadline is not None and time.monotonic() >= deadline:
-                raise GoalTimeout(f"goal {goal_id} still {goal.state} after {timeout:g} s", goal)
-            pause = poll if deadline is None else max(0.0, min(poll, deadline - time.monotonic()))
             time.sleep(pause)
 
     def telemetry(self, robot: str, *, events: Sequence[str] | None = ("telemetry", "status"),
@@ -334,18 +365,14 @@ class Refcart(_Routes):
         """
         path = f"/v1/robots/{_q(robot)}/telemetry"
         while True:
-            parser = SSEParser()
+            decoder = _SseDecoder(robot)
             try:
                 with self._http.stream("GET", path, **_sse_kwargs(self._http, events)) as resp:
                     if resp.status_code >= 400:
                         resp.read()
                         raise error_from_response(resp.status_code, _decode(resp))
                     for line in resp.iter_lines():
-                        msg = parser.feed_line(line)
-                        if msg is None:
-                            continue
-                        event = _event_from_sse(msg.event, msg.data, robot)
-                        if event is not None:
+                        if (event := decoder.feed(line)) is not None:
                             yield event
             except httpx.TransportError as exc:
                 if not reconnect:
@@ -384,17 +411,12 @@ class AsyncRefcart(_Routes):
     async def wait(self, goal_id: str, timeout: float | None = None, *, poll: float = WAIT_POLL_PERIOD,
                    on_update: Callable[[Goal], None] | None = None) -> Goal:
         """Await the goal's terminal state; :class:`GoalTimeout` after ``timeout`` [s]."""
-        loop = asyncio.get_running_loop()
-        deadline = None if timeout is None else loop.time() + timeout
+        clock = _WaitClock(goal_id, timeout, poll, on_update, asyncio.get_running_loop().time)
         while True:
             goal = await self.get_goal(goal_id)
-            if on_update is not None:
-                on_update(goal)
-            if goal.terminal:
+            pause = clock.pause_after(goal)
+            if pause is None:
                 return goal
-            if deadline is not None and loop.time() >= deadline:
-                raise GoalTimeout(f"goal {goal_id} still {goal.state} after {timeout:g} s", goal)
-            pause = poll if deadline is None else max(0.0, min(poll, deadline - loop.time()))
             await asyncio.sleep(pause)
 
     async def telemetry(self, robot: str, *, events: Sequence[str] | None = ("telemetry", "status"),
@@ -402,18 +424,14 @@ class AsyncRefcart(_Routes):
         """Live telemetry, status and pose events of ``robot`` over Server-Sent Events (async iterator)."""
         path = f"/v1/robots/{_q(robot)}/telemetry"
         while True:
-            parser = SSEParser()
+            decoder = _SseDecoder(robot)
             try:
                 async with self._http.stream("GET", path, **_sse_kwargs(self._http, events)) as resp:
                     if resp.status_code >= 400:
                         await resp.aread()
                         raise error_from_response(resp.status_code, _decode(resp))
                     async for line in resp.aiter_lines():
-                        msg = parser.feed_line(line)
-                        if msg is None:
-                            continue
-                        event = _event_from_sse(msg.event, msg.data, robot)
-                        if event is not None:
+                        if (event := decoder.feed(line)) is not None:
                             yield event
             except httpx.TransportError as exc:
                 if not reconnect:
