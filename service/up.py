@@ -199,13 +199,13 @@ def run(args: argparse.Namespace) -> int:
 
         x, y, th = PARK_EXAMPLE
         body = json.dumps({"pose": [x, y, th], "mode": "park"})
-        print(f"refcart is up: {base}/  (dashboard, API docs at {base}/docs)", flush=True)
-        print(f"  token:  {token}")
-        print(
-            f"  carts:  {', '.join(f'cart{i + 1}' for i in range(args.carts))} "
-            f"(cart i starts at x=0, y=i-1, theta=0)"
-        )
-        print(f"  zenoh:  {args.zenoh_listen} (prefix {args.prefix!r})")
+        carts = ", ".join(f"cart{i + 1}" for i in range(args.carts))
+        print(f"refcart is up: {base}/", flush=True)
+        print(f"  dashboard: {base}/?token={token}")
+        print(f"  API docs:  {base}/docs")
+        print(f"  token:     {token}")
+        print(f"  carts:     {carts} (cart i starts at x=0 m, y=i-1 m, theta=0)")
+        print(f"  zenoh:     {args.zenoh_listen} (prefix {args.prefix!r})")
         print("  park cart1:")
         print(
             f"    curl -X POST {base}/v1/robots/cart1/goals -H 'Authorization: Bearer {token}' "

@@ -161,8 +161,9 @@ def zsession(hub: str):
 @pytest.fixture(scope="session")
 def fleet(hub: str, tmp_path_factory) -> Iterator[Service]:
     """Service + tracker + 4 simulated carts, shared by the tests that drive carts."""
+    # a pose timeout with margin: the two cores are shared with other suites running at the same time
     procs = [
-        start("tracker", ["tracker", "--connect", hub]),
+        start("tracker", ["tracker", "--connect", hub, "--pose-timeout", "1.0"]),
         start("sim", ["sim", "--robots", "4", "--connect", hub]),
     ]
     svc = None

@@ -219,3 +219,37 @@ def test_websocket_streams_events(fleet: Service):
     with pytest.raises(Exception):  # noqa: B017 - websockets raises InvalidStatus/ConnectionClosed
         with connect(f"{url}?robot=cart4", open_timeout=10) as ws:
             ws.recv(timeout=5)
+
+
+def test_metrics_carry_tracker_tick_figures_and_goal_states(fleet: Service):
+    deadline = time.monotonic() + 15  # the tracker publishes its stats periodically
+    text = ""
+    while time.monotonic() < deadline:
+        text = httpx.get(f"{fleet.base}/metrics").text
+        if "refcart_tracker_tick_seconds{" in text:
+            break
+        time.sleep(0.5)
+    for needle in (
+        'refcart_tracker_tick_seconds{quantile="0.99",tracker=',
+        "refcart_tracker_jitter_seconds{",
+        "refcart_tracker_overruns_total{",
+        "refcart_tracker_rate_hz{",
+        'refcart_robots{online="true"} 4.0',
+        "refcart_trackers 1.0",
+        'refcart_zenoh_messages_total{kind="telemetry"}',
+    ):
+        assert needle in text, needle
+    assert any(
+        line.startswith('refcart_goals{state="succeeded"}') and not line.endswith(" 0.0")
+        for line in text.splitlines()
+    )
+
+
+def test_sse_errors(fleet: Service):
+    r = httpx.get(f"{fleet.base}/v1/robots/nobody/telemetry", headers=fleet.auth)
+    assert r.status_code == 404 and r.json()["code"] == "ROBOT_UNKNOWN"
+    r = httpx.get(
+        f"{fleet.base}/v1/robots/cart1/telemetry", params={"events": "pose,gossip"}, headers=fleet.auth
+    )
+    assert r.status_code == 422 and r.json()["errors"][0]["field"] == "events"
+    assert httpx.get(f"{fleet.base}/v1/robots/cart1/telemetry").status_code == 401

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import httpx
@@ -59,6 +60,14 @@ def test_goal_log_after_restart(hub: str, tmp_path: Path):
                 assert g[k] == before[active["id"]][k], k
             assert c.get(f"/v1/goals/{done['id']}/trajectory").json()["goal_id"] == done["id"]
             assert 'refcart_goals{state="aborted"} 1.0' in httpx.get(svc.base + "/metrics").text
+            # a robot whose liveliness token goes away is listed offline and refuses goals
+            sim.stop()
+            deadline = time.monotonic() + 15
+            while time.monotonic() < deadline and c.get("/v1/robots/r1").json()["online"]:
+                time.sleep(0.2)
+            assert c.get("/v1/robots/r1").json()["online"] is False
+            r = c.post("/v1/robots/r1/goals", json={"pose": [0.0, 0.0, 0.0]})
+            assert r.status_code == 409 and r.json()["code"] == "ROBOT_OFFLINE", r.text
     finally:
         if svc:
             svc.proc.stop()

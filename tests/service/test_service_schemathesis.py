@@ -44,7 +44,9 @@ def test_openapi_fuzzing_finds_no_server_error(hub: str, tmp_path: Path):
             str(report),
             "--no-color",
         ]
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+        out = subprocess.run(
+            cmd, capture_output=True, text=True, timeout=240, cwd=tmp_path
+        )  # its caches there
         (ARTIFACTS / "schemathesis.txt").write_text(out.stdout + out.stderr)
         assert out.returncode == 0, out.stdout[-4000:] + out.stderr[-2000:]
         m = re.search(r"(\d+) generated, (\d+) passed", out.stdout)
