@@ -147,6 +147,7 @@ class ClaimArbiter:
         self._live: set[str] = set()
         self._claims: dict[str, set[str]] = {}  # robot -> trackers seen holding a claim (others and self)
         self._robots: set[str] = set()
+        self._eligible: set[str] | None = None
         self._held: dict[str, float] = {}  # robot -> time since which the claim has been uncontested
         self._active: set[str] = set()
         self._last_update: float | None = None
@@ -158,6 +159,13 @@ class ClaimArbiter:
     def mark_synced(self) -> None:
         """The initial liveliness query (current trackers and claims) has been fully received."""
         self.synced = True
+
+    def reset_view(self) -> None:
+        """Forget the liveliness view (before a fresh query, e.g. after the link to the router came
+        back); nothing is declared until :meth:`mark_synced`."""
+        self._live.clear()
+        self._claims.clear()
+        self.synced = False
 
     def tracker_up(self, tracker: str) -> None:
         self._live.add(tracker)
@@ -175,9 +183,11 @@ class ClaimArbiter:
             if not s:
                 del self._claims[robot]
 
-    def set_robots(self, robots: Iterable[str]) -> None:
-        """The robots this fleet knows (alive robots and robots with a reference)."""
+    def set_robots(self, robots: Iterable[str], eligible: Iterable[str] | None = None) -> None:
+        """The robots this fleet knows, and those this tracker may claim now (default: all of them;
+        e.g. only those whose pose it receives).  A claim already held is kept while the robot is known."""
         self._robots = set(robots)
+        self._eligible = None if eligible is None else set(eligible)
 
     # ------------------------------------------------------------------------------- queries
 
@@ -248,7 +258,7 @@ class ClaimArbiter:
                 continue
             rivals = self.rivals(robot)
             if not mine:
-                if self.synced and not rivals:
+                if self.synced and not rivals and (self._eligible is None or robot in self._eligible):
                     actions.append(ClaimAction(ClaimOp.DECLARE, robot))
                     self._held[robot] = now
                 continue

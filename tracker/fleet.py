@@ -34,8 +34,8 @@ from tracker.claims import (
     claim_key,
     parse_claim_key,
 )
-from tracker.process import Event, TrackerCore, TrackerNode, TrackerParams
-from tracker.protocol import TERMINAL_STATES, GoalState, Keys, ProtocolError, decode_reference_message
+from tracker.process import ACTIVE_PHASES, Event, TrackerCore, TrackerNode, TrackerParams
+from tracker.protocol import TERMINAL_STATES, Cancel, GoalState, Keys, ProtocolError, decode_reference_message
 
 __all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT", "catchup_key", "member_key"]
 
@@ -98,12 +98,24 @@ class FleetMember:
         self._queryable = session.declare_queryable(catchup_key(prefix), self._on_query)
         # initial view: who is alive, who claims what (the subscribers above catch later changes)
         self._member_token: Any = None
-        for key, handler in ((member_key(prefix), self._on_tracker),
-                             (all_claims_key(prefix), self._on_claim)):
+        self._zenoh = zenoh
+        self._query_view()
+        # a process that is itself the hub (no router or peer at start) has no link to lose
+        self._check_link = self._linked()
+        self.link_losses = 0  # [-] times the link to the router was lost (every claim dropped)
+
+    def _query_view(self) -> None:
+        """Current member and claim tokens, queued as events (the subscribers catch later changes)."""
+        live = self.session.liveliness()
+        for key, handler in ((member_key(self.keys.prefix), self._on_tracker),
+                             (all_claims_key(self.keys.prefix), self._on_claim)):
             for reply in live.get(key, timeout=SYNC_TIMEOUT):
                 if reply.ok is not None:
                     handler(reply.ok, put=True)
-        self._zenoh = zenoh
+
+    def _linked(self) -> bool:
+        info = self.session.info
+        return bool(list(info.routers_zid())) or bool(list(info.peers_zid()))
 
     def announce(self) -> None:
         """Join the assignment: declare this tracker's member token (after :meth:`catch_up`)."""
@@ -206,30 +218,63 @@ class FleetMember:
                 log.warning("%s: catch-up reference rejected: %s", robot, exc)
         return n
 
-    def update(self, robots: list[str], now: float | None = None) -> list[str]:
+    def update(self, robots: list[str], now: float | None = None,
+               eligible: list[str] | None = None) -> list[str]:
         """Apply the liveliness changes, decide, declare/undeclare claims.
 
         Returns the robots that became owned (commanded) by this tracker at this update.
         """
         arb = self.arbiter
-        while self._events:
-            kind, args = self._events.popleft()
-            getattr(arb, kind)(*args)
+        self._drain()
+        if self._check_link and not self._linked():
+            # cut off: drop every claim now; after the link is back, query the view afresh before
+            # claiming again (the others may have taken over meanwhile)
+            if arb.synced:
+                self.link_losses += 1
+                log.warning("link to the Zenoh router lost: %d claim(s) dropped", len(arb.held))
+                self._undeclare(arb.release_all())
+                arb.synced = False
+            return []
+        if not arb.synced and self._member_token is not None:
+            arb.reset_view()
+            self._query_view()
+            self._drain()
+            arb.mark_synced()
+            log.info("link to the Zenoh router back: view of %d tracker(s) re-read", len(arb.live_trackers))
         before = arb.active
-        arb.set_robots(robots)
-        for act in arb.update(time.monotonic() if now is None else now):
-            key = claim_key(self.keys.prefix, act.robot, self.tracker_id)
+        fenced = arb.fenced
+        arb.set_robots(robots, eligible)
+        acts = arb.update(time.monotonic() if now is None else now)
+        if arb.fenced != fenced:
+            log.warning("loop stalled for more than %.3f s: %d claim(s) dropped", arb.stall_limit, len(acts))
+        self._undeclare([a for a in acts if a.op is ClaimOp.RELEASE])
+        for act in acts:
             if act.op is ClaimOp.DECLARE:
+                key = claim_key(self.keys.prefix, act.robot, self.tracker_id)
                 self._tokens[act.robot] = self.session.liveliness().declare_token(key)
-            else:
-                tok = self._tokens.pop(act.robot, None)
-                if tok is not None:
-                    tok.undeclare()
         gained = sorted(arb.active - before)
         if gained:
             t = time.time()
             self.takeovers.extend((t, r) for r in gained)
+            log.info("driving %s", ", ".join(gained))
+        lost = sorted(before - arb.active)
+        if lost:
+            log.info("no longer driving %s", ", ".join(lost))
         return gained
+
+    def _drain(self) -> None:
+        while self._events:
+            kind, args = self._events.popleft()
+            getattr(self.arbiter, kind)(*args)
+
+    def _undeclare(self, actions: list) -> None:
+        for act in actions:
+            tok = self._tokens.pop(act.robot, None)
+            if tok is not None:
+                try:
+                    tok.undeclare()
+                except Exception:  # noqa: BLE001 - session closing
+                    pass
 
     def owns(self, robot: str) -> bool:
         return self.arbiter.owns(robot)
@@ -275,23 +320,68 @@ class FleetCore(TrackerCore):
 
     def tick(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
         m = self.member
-        gained = m.update(list(self.robots)) if m is not None else []
-        send, events = super().tick(now)
+        if m is None:
+            return super().tick(now)
+        t = time.time() if now is None else now
+        n = len(self.robots)
+        with self._lock:
+            fresh = t - self.pt[:n] <= self.p.pose_timeout
+        eligible = [r for r, ok in zip(self.robots, fresh.tolist(), strict=True) if ok]
+        gained = m.update(list(self.robots), eligible=eligible)
+        for r in gained:
+            self._resume(r)
+        send, events = super().tick(t)
         owned = self._owned_mask()
         out: list[Event] = []
-        for r in gained:  # taken over: publish the goal's state changes the wire has not seen
-            wire = m.wire_status.get(r) if m is not None else None
+        for r in gained:  # taken over: the goal's state changes the wire has not seen
             for ev in self._standby.pop(r, []):
-                if wire is None or wire[0] != ev.goal_id or _rank(ev.state.value) > _rank(wire[1]):
+                if self._news(ev, resumed=True):
                     out.append(ev)
         for ev in events:
             i = self.index.get(ev.robot)
             if i is not None and i < owned.size and owned[i]:
-                out.append(ev)
+                if self._news(ev):
+                    out.append(ev)
             else:
                 kept = [e for e in self._standby.get(ev.robot, []) if e.goal_id == ev.goal_id]
                 self._standby[ev.robot] = [*kept, ev]
         return send[owned[send]] if send.size else send, out
+
+    def _news(self, ev: Event, resumed: bool = False) -> bool:
+        """Whether ``ev`` is ahead of the last status on the wire for its robot (no repeats, no
+        regressions).  On a takeover of a goal the wire says is running, the standby's own end of it
+        (it may have missed poses) is not news: the goal was resumed instead."""
+        wire = self.member.wire_status.get(ev.robot) if self.member is not None else None
+        if wire is None or wire[0] != ev.goal_id:
+            return not (resumed and wire is not None and wire[1] not in TERMINAL_STATES
+                        and ev.state in TERMINAL_STATES)
+        if resumed and wire[1] not in TERMINAL_STATES and ev.state in TERMINAL_STATES:
+            return False
+        return _rank(ev.state.value) > _rank(wire[1])
+
+    def _resume(self, robot: str) -> None:
+        """On takeover: if the wire says a goal is running and this core does not run it (it ended
+        here while on standby, or was never received), re-submit its reference."""
+        m = self.member
+        wire = m.wire_status.get(robot)
+        if wire is None or wire[0] is None or wire[1] in TERMINAL_STATES:
+            return
+        i = self.index.get(robot)
+        goal = self.goals[i] if i is not None else None
+        if goal is not None and goal.goal_id == wire[0] and self.phase[i] in ACTIVE_PHASES:
+            return
+        with m._lock:
+            ref = m.references.get(robot)
+        if ref is None:
+            return
+        try:
+            msg = decode_reference_message(ref[1])
+        except (ProtocolError, ValueError):
+            return
+        if getattr(msg, "goal_id", None) == wire[0] and not isinstance(msg, Cancel):
+            log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])
+            self.submit(robot, msg)
+            self._standby.pop(robot, None)
 
     def shutdown(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
         m = self.member

@@ -16,6 +16,7 @@ import pytest
 from tests.fleet.conftest import ROOT
 from tests.fleet.fleetlib import (
     Observer,
+    Stack,
     goals_for,
     make_stack,
     path_reference,
@@ -61,13 +62,13 @@ def _wait_done(obs: Observer, goals: dict, timeout: float) -> dict[str, list[str
     return {r: obs.states(r, g) for r, (g, _) in goals.items()}
 
 
-def _start(procs, prefix: str, trackers: list[str]):
+def _start(procs, prefix: str, trackers: list[str], *tracker_args: str) -> tuple[Stack, Observer]:
     st = make_stack(procs, prefix)
     st.start_router()
     obs = Observer(st.endpoint, prefix)
     st.start_sims(len(ROBOTS))
     for tid in trackers:
-        st.start_tracker(tid)
+        st.start_tracker(tid, *tracker_args)
     wait_until(lambda: all(obs.get("pose", r) for r in ROBOTS), 20, what="poses of the 4 carts")
     return st, obs
 
@@ -142,5 +143,47 @@ def test_join_then_graceful_leave_hands_over_without_overlap(procs) -> None:
             else:
                 assert [x[0] for x in rs] == [a], (r, rs)
         _record("failover_join_leave", result)
+    finally:
+        obs.close()
+
+
+LEASE_CONFIG = ROOT / "examples" / "zenoh" / "fleet-client.json5"  # 500 ms lease
+
+
+def test_frozen_tracker_is_taken_over_after_its_lease_and_fences_itself(procs) -> None:
+    """SIGSTOP: the process falls silent with its TCP connection open (as a host that hangs), so only
+    the Zenoh lease reveals it.  On SIGCONT it must not command before it has re-claimed."""
+    a, b = tracker_ids_splitting(ROBOTS)
+    st, obs = _start(procs, "fo3", [a, b], "--zenoh-config", str(LEASE_CONFIG))
+    try:
+        goals, t0, duration = _send_goals(obs, "freeze", dx=2.5)
+        owner = {r: rendezvous_owner(r, [a, b]) for r in ROBOTS}
+        victim = owner["cart1"]
+        survivor = b if victim == a else a
+        time.sleep(max(0.0, t0 + 0.25 * duration - time.time()))
+        t_stop = time.time()
+        st.trackers[victim].send_signal(signal.SIGSTOP)
+        time.sleep(2.0)
+        t_cont = time.time()
+        st.trackers[victim].send_signal(signal.SIGCONT)
+        states = _wait_done(obs, goals, duration + 30)
+        result = {"duration": duration, "lease_ms": 500, "frozen_s": t_cont - t_stop, "takeover": {},
+                  "runs": {}, "states": states}
+        for r in ROBOTS:
+            assert states[r][-1] == "succeeded", (r, states[r])
+            rs = runs(obs.get("cmd", r, since=t0 - 0.5))
+            result["runs"][r] = [(x[0], round(x[1] - t0, 3), round(x[2] - t0, 3), x[3]) for x in rs]
+            if owner[r] != victim:
+                assert [x[0] for x in rs] == [survivor], (r, rs)
+                continue
+            # victim, survivor, and (after it rejoined) possibly the victim again: never interleaved
+            assert [x[0] for x in rs][:2] == [victim, survivor] and len(rs) <= 3, (r, rs)
+            assert rs[0][2] <= t_stop + 0.05
+            takeover = rs[1][1] - t_stop
+            result["takeover"][r] = round(takeover, 4)
+            assert takeover <= TAKEOVER_BOUND, (r, takeover)
+            if len(rs) == 3:  # handed back: strictly after the survivor stopped
+                assert rs[2][1] > rs[1][2] and rs[2][1] > t_cont, (r, rs)
+        _record("failover_freeze", result)
     finally:
         obs.close()
