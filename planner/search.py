@@ -18,10 +18,11 @@ from planner.rs import ReedsShepp
 
 #: Planners that can be selected by name (the default is chosen from bench/planner.py data).
 PLANNERS = ("RRTConnect", "AORRTC", "BITstar", "RRTstar", "InformedRRTstar", "PRMstar", "KPIECE1", "RRT")
-#: Chosen by bench/planner.py (3 maps x 8 fixed queries x 2 runs, 1 s budget, with shortcutting):
-#: AORRTC had the highest success rate (100 %; RRTstar and KPIECE1 96 %, PRMstar 94 %, RRTConnect and
-#: BITstar 92 %) and an arrival time (planning latency + trajectory duration) within 5.8 % of the
-#: per-query best on average (RRTstar 5.6 %, RRTConnect 11.0 %).  Being anytime, it uses its budget share.
+#: Chosen by bench/planner.py (3 maps x 8 fixed queries x 2 runs, 1 s budget, shortcutting and the
+#: certified swept check on): AORRTC had the highest success rate (98 %; KPIECE1 96 %, RRTConnect and
+#: PRMstar 94 %, BITstar and RRTstar 92 %) and the best arrival time (planning latency + trajectory
+#: duration), on average 7.6 % above the per-query best (RRTstar 8.2 %, BITstar 8.5 %, PRMstar 9.0 %,
+#: KPIECE1 10.1 %, RRTConnect 13.3 %).  Being anytime, it uses its whole budget share.
 DEFAULT_PLANNER = "AORRTC"
 #: Spacing of OMPL's motion checks as a fraction of the map resolution.
 CHECK_STEP_FACTOR = 2.0
