@@ -21,9 +21,9 @@ differential-drive base does.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
-import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -32,10 +32,27 @@ import numpy as np
 
 from tracker import kinematics as kin
 from tracker.loop import FixedRateLoop
-from tracker.protocol import Cmd, Keys, ProtocolError, validate_robot_id
+from tracker.protocol import Keys, ProtocolError, validate_robot_id
 from tracker.zconf import declare_publisher
 
 __all__ = ["SimParams", "SimFleet", "default_poses"]
+
+
+def _cmd_from_bytes(data: bytes) -> tuple[float, float, float]:
+    """``(t [s], wheel_right [rad/s], wheel_left [rad/s])`` of a command, checked finite.
+
+    The fields the cart obeys are checked here; :class:`tracker.protocol.Cmd` validates the rest
+    where needed (a base driver only needs the wheel speeds)."""
+    d = json.loads(data)
+    if not isinstance(d, dict):
+        raise ProtocolError("", "command must be a JSON object")
+    out = []
+    for k in ("t", "wheel_right", "wheel_left"):
+        v = d.get(k)
+        if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ProtocolError(k, "must be a finite number")
+        out.append(float(v))
+    return out[0], out[1], out[2]
 
 log = logging.getLogger("refcart.sim")
 
@@ -134,33 +151,55 @@ class SimFleet:
         self.r_right = self.p.wheel_radius * (1.0 + self.rng.uniform(-e, e, n))  # [m] true radii
         self.r_left = self.p.wheel_radius * (1.0 + self.rng.uniform(-e, e, n))
         self._pending: dict[int, list[tuple[float, float, float]]] = {}  # i -> [(t_arrival, qR, qL)]
-        self._lock = threading.Lock()
         self._delayed: deque[tuple[float, object, bytes]] = deque()
         self.cmds_received = 0
         self.cmds_rejected = 0
         self.loop = FixedRateLoop(self.p.rate)
         self._pubs = [declare_publisher(session, self.keys.pose(r), "pose") for r in self.robots]
         self._tokens = [session.liveliness().declare_token(self.keys.alive_robot(r)) for r in self.robots]
-        self._sub = session.declare_subscriber(self.keys.all("cmd"), self._on_cmd)
+        import zenoh
+
+        # commands through a bounded ring drained every tick (newest win under overload)
+        self._cmd_ring = session.declare_subscriber(self.keys.all("cmd"),
+                                                    zenoh.handlers.RingChannel(max(1024, 8 * n)))
+        self._index_of_key: dict[str, int] = {}
+        self._last_drain = time.monotonic()
 
     # ------------------------------------------------------------------------------ commands
-    def _on_cmd(self, sample) -> None:
-        t_arr = time.monotonic()
-        try:
-            robot = self.keys.robot_of(str(sample.key_expr))
-        except ProtocolError:
-            return
-        i = self.index.get(robot)
-        if i is None:
-            return
-        try:
-            cmd = Cmd.decode(sample.payload.to_bytes())
-        except ProtocolError as exc:
-            self.cmds_rejected += 1
-            log.warning("%s: rejected command: %s", robot, exc)
-            return
-        with self._lock:
-            self._pending.setdefault(i, []).append((t_arr, cmd.wheel_right, cmd.wheel_left))
+    def _drain_cmds(self, now_mono: float, now_wall: float) -> None:
+        """Take the commands waiting in the ring and queue them per cart with their arrival time.
+
+        The arrival instant is estimated from the command's stamp (the tracker's clock), clamped to
+        the interval since the previous drain: exact on one host, never off by more than one sim
+        period otherwise.
+        """
+        recv = self._cmd_ring.try_recv
+        lo = self._last_drain
+        self._last_drain = now_mono
+        cache = self._index_of_key
+        while True:
+            sample = recv()
+            if sample is None:
+                break
+            key = str(sample.key_expr)
+            i = cache.get(key, -2)
+            if i == -2:
+                try:
+                    i = cache[key] = self.index.get(self.keys.robot_of(key), -1)
+                except ProtocolError:
+                    i = cache[key] = -1
+            if i < 0:
+                continue
+            try:
+                cmd = _cmd_from_bytes(sample.payload.to_bytes())
+            except (ProtocolError, ValueError) as exc:
+                self.cmds_rejected += 1
+                if self.cmds_rejected < 10 or self.cmds_rejected % 1000 == 0:
+                    log.warning("%s: rejected command (%d so far): %s", self.robots[i],
+                                self.cmds_rejected, exc)
+                continue
+            t_arr = min(max(now_mono - (now_wall - cmd[0]), lo), now_mono)
+            self._pending.setdefault(i, []).append((t_arr, cmd[1], cmd[2]))
             self.cmds_received += 1
 
     def _apply_wheels(self, idx: np.ndarray, q_r: np.ndarray, q_l: np.ndarray) -> None:
@@ -197,8 +236,8 @@ class SimFleet:
     def step(self, now: float | None = None) -> None:
         """Advance every cart to ``now`` (monotonic [s]), applying the commands that arrived."""
         now = time.monotonic() if now is None else now
-        with self._lock:
-            pending, self._pending = self._pending, {}
+        self._drain_cmds(now, time.time())
+        pending, self._pending = self._pending, {}
         # command arrivals, in rounds so that each cart's commands are applied in order
         rounds = max((len(v) for v in pending.values()), default=0)
         for k in range(rounds):
@@ -274,7 +313,7 @@ class SimFleet:
 
     def close(self) -> None:
         """Undeclare the subscriber, publishers and liveliness tokens."""
-        for obj in [self._sub, *self._pubs, *self._tokens]:
+        for obj in [self._cmd_ring, *self._pubs, *self._tokens]:
             try:
                 obj.undeclare()
             except Exception:  # noqa: BLE001 - session may already be closed

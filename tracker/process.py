@@ -78,6 +78,8 @@ STOP_V_EPS = 1e-3
 STOP_OMEGA_EPS = 1e-3
 #: parking-reference window refills started ahead of need per tick (the rest wait or are urgent)
 BANK_REFILL_PER_TICK = 8
+#: poses buffered between two ticks (the oldest are dropped beyond)
+POSE_RING_CAPACITY = 65536
 #: [s] period of the parking-amplitude update of each cart
 PARK_UPDATE_PERIOD = 0.5
 #: refill a window this long [s] before its end
@@ -795,7 +797,13 @@ class TrackerNode:
         self.stats_log_period = 10.0  # [s]
         self._stats_pub = declare_publisher(session, self.keys.stats(self.tid), "stats")
         self._token = session.liveliness().declare_token(self.keys.alive_tracker(self.tid))
-        self._pose_sub = session.declare_subscriber(self.keys.all("pose"), self._on_pose)
+        # poses go through a bounded ring (newest win) drained by the loop: no backlog can build up
+        # behind a busy interpreter, as it would with a callback per sample
+        import zenoh
+
+        self._pose_ring = session.declare_subscriber(self.keys.all("pose"),
+                                                     zenoh.handlers.RingChannel(POSE_RING_CAPACITY))
+        self._robot_of_key: dict[str, str | None] = {}
         self._ref_sub = session.declare_subscriber(self.keys.all("reference"), self._on_reference)
 
     # ------------------------------------------------------------------------- subscribers
@@ -807,18 +815,33 @@ class TrackerNode:
             return None
         return robot if self.core.handles(robot) else None
 
-    def _on_pose(self, sample) -> None:
-        robot = self._robot(str(sample.key_expr))
-        if robot is None:
-            return
-        try:
-            t, x, y, th, v, w = _pose_from_bytes(sample.payload.to_bytes())
-        except (ProtocolError, ValueError) as exc:
-            self.poses_rejected += 1
-            if self.poses_rejected < 10 or self.poses_rejected % 1000 == 0:
-                log.warning("%s: pose rejected (%d so far): %s", robot, self.poses_rejected, exc)
-            return
-        self.core.set_pose(robot, t, x, y, th, v, w)
+    def _drain_poses(self) -> int:
+        """Take every pose waiting in the ring; decode the newest of each robot.  Returns the count."""
+        latest: dict[str, Any] = {}
+        recv = self._pose_ring.try_recv
+        n = 0
+        while n < POSE_RING_CAPACITY:
+            sample = recv()
+            if sample is None:
+                break
+            latest[str(sample.key_expr)] = sample
+            n += 1
+        cache = self._robot_of_key
+        for key, sample in latest.items():
+            robot = cache.get(key, "")
+            if robot == "":
+                robot = cache[key] = self._robot(key)
+            if robot is None:
+                continue
+            try:
+                t, x, y, th, v, w = _pose_from_bytes(sample.payload.to_bytes())
+            except (ProtocolError, ValueError) as exc:
+                self.poses_rejected += 1
+                if self.poses_rejected < 10 or self.poses_rejected % 1000 == 0:
+                    log.warning("%s: pose rejected (%d so far): %s", robot, self.poses_rejected, exc)
+                continue
+            self.core.set_pose(robot, t, x, y, th, v, w)
+        return n
 
     def _on_reference(self, sample) -> None:
         robot = self._robot(str(sample.key_expr))
@@ -947,6 +970,7 @@ class TrackerNode:
     # --------------------------------------------------------------------------------- loop
     def tick(self, k: int = 0, deadline: float = 0.0) -> None:
         """One control tick: compute, publish commands, statuses, telemetry and stats."""
+        self._drain_poses()
         now = time.time()
         send, events = self.core.tick(now)
         n = len(self.core.robots)  # robots may appear meanwhile (pose callbacks): use one count
@@ -984,7 +1008,7 @@ class TrackerNode:
 
     def close(self) -> None:
         """Undeclare every Zenoh entity of the node."""
-        for obj in [self._pose_sub, self._ref_sub, self._token, self._stats_pub, *self._cmd_pubs,
+        for obj in [self._pose_ring, self._ref_sub, self._token, self._stats_pub, *self._cmd_pubs,
                     *self._tel_pubs, *self._status_pubs.values()]:
             try:
                 obj.undeclare()
