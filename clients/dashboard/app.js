@@ -16,6 +16,8 @@
   const PICK_RADIUS_PX = 14; // a press this close to a cart selects it instead of starting a goal
   const LIVE_STALE = 3000; // [ms] without a live message before the stream is reopened
   const SSE_MAX_STREAMS = 4; // per-robot SSE streams when the WebSocket is not available
+  const MAP_FRAME_MS = 40; // [ms] map redraw period (25 fps; every frame while dragging)
+  const PLOT_FRAME_MS = 100; // [ms] plot redraw period
   const ACTIVE_STATES = new Set(["accepted", "executing", "parking"]);
   const COLORS = ["#2b6cb0", "#c05621", "#2f855a", "#805ad5", "#b83280", "#2c7a7b", "#975a16", "#4a5568"];
   // Footprint [m] in the cart frame (x forward from the mid-axle point M) when the map gives none:
@@ -646,7 +648,14 @@
     else { const r = S.robots.get(S.selected); theta = r && r.pose ? r.pose[2] : 0; }
     return [x, y, wrap(theta)];
   }
+  let pan = null; // shift + drag or middle button: move the view
   mapCanvas.addEventListener("pointerdown", (ev) => {
+    if (ev.button === 1 || (ev.button === 0 && ev.shiftKey)) {
+      ev.preventDefault();
+      pan = { x: ev.clientX, y: ev.clientY };
+      mapCanvas.setPointerCapture(ev.pointerId);
+      return;
+    }
     if (ev.button !== 0) return;
     const [px, py] = eventPos(ev);
     const hit = pickRobot(px, py);
@@ -655,17 +664,24 @@
     mapCanvas.setPointerCapture(ev.pointerId);
   });
   mapCanvas.addEventListener("pointermove", (ev) => {
+    if (pan) {
+      S.view.cx -= (ev.clientX - pan.x) / S.view.scale;
+      S.view.cy += (ev.clientY - pan.y) / S.view.scale;
+      pan = { x: ev.clientX, y: ev.clientY }; S.userView = true;
+      return;
+    }
     if (!S.drag) return;
     [S.drag.x1, S.drag.y1] = eventPos(ev);
   });
   mapCanvas.addEventListener("pointerup", (ev) => {
+    if (pan) { pan = null; return; }
     if (!S.drag) return;
     [S.drag.x1, S.drag.y1] = eventPos(ev);
     const pose = dragPose(S.drag);
     S.drag = null;
     sendGoal(S.selected, pose, $("#mode-select").value);
   });
-  mapCanvas.addEventListener("pointercancel", () => { S.drag = null; });
+  mapCanvas.addEventListener("pointercancel", () => { S.drag = null; pan = null; });
   mapCanvas.addEventListener("keydown", (ev) => { if (ev.key === "Escape") S.drag = null; });
   mapCanvas.addEventListener("wheel", (ev) => {
     ev.preventDefault();
@@ -838,11 +854,16 @@
 
   // ------------------------------------------------------------------ main loop
   let lastPoseRefresh = 0;
+  // Redraw at a bounded rate: the data changes at 10-20 Hz, so 60 fps would only burn CPU.
+  let lastMapDraw = -Infinity, lastPlotDraw = -Infinity;
   function frame(ts) {
     try {
-      if (!S.userView && S.view) fitViewIfNeeded();
-      drawMap();
-      drawPlots();
+      if (ts - lastMapDraw >= MAP_FRAME_MS || S.drag) {
+        if (!S.userView && S.view) fitViewIfNeeded();
+        drawMap();
+        lastMapDraw = ts;
+      }
+      if (ts - lastPlotDraw >= PLOT_FRAME_MS) { drawPlots(); lastPlotDraw = ts; }
       if (ts - lastPoseRefresh > 200) { refreshLivePose(); lastPoseRefresh = ts; }
     } catch (e) {
       say("drawing failed: " + e.message, true);
