@@ -199,7 +199,10 @@ def cmd_goal(args: argparse.Namespace) -> int:
     """Send a goal; with --wait, follow it to the end with a progress bar."""
     tolerance = args.tolerance
     with _client(args) as api:
-        goal = api.send_goal(args.robot, (args.x, args.y, args.theta), args.mode, tolerance=tolerance)
+        theta = math.radians(args.theta) if args.deg else args.theta
+        if args.deg and tolerance is not None:
+            tolerance = [tolerance[0], math.radians(tolerance[1])]
+        goal = api.send_goal(args.robot, (args.x, args.y, theta), args.mode, tolerance=tolerance)
         if args.json and not args.wait:
             print(json.dumps(goal.raw, indent=2))
             return EXIT_OK
@@ -353,11 +356,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("robot", help="robot id, e.g. cart1")
     p.add_argument("x", type=_finite_float, help="goal x [m]")
     p.add_argument("y", type=_finite_float, help="goal y [m]")
-    p.add_argument("theta", type=_finite_float, help="goal heading [rad] in [-pi, pi]")
+    p.add_argument("theta", type=_finite_float, help="goal heading [rad] in [-pi, pi] (degrees with --deg)")
+    p.add_argument("--deg", action="store_true", help="theta and the heading tolerance are in degrees")
     p.add_argument("--mode", choices=[m.value for m in GoalMode], default=GoalMode.PATH.value,
                    help="planned path (default), parking motion, or point stabilisation")
     p.add_argument("--tolerance", type=_positive_float, nargs=2, metavar=("M", "RAD"),
-                   help="success tolerance: distance [m] and heading [rad]")
+                   help="success tolerance: distance [m] and heading [rad] (degrees with --deg)")
     p.add_argument("--wait", action="store_true", help="wait for the end, showing progress")
     p.add_argument("--timeout", type=_positive_float, default=300.0, metavar="S",
                    help="give up waiting after S seconds (default 300; exit code 4)")

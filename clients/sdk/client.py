@@ -354,6 +354,17 @@ class Refcart(_Routes):
                 return goal
             time.sleep(pause)
 
+    def iter_goals(self, robot: str | None = None, state: str | None = None, *,
+                   page_size: int = 100) -> Iterator[Goal]:
+        """Every goal matching the filters, newest first, fetching one page at a time."""
+        offset = 0
+        while True:
+            page = self.list_goals(robot, state, limit=page_size, offset=offset)
+            yield from page.items
+            if page.next_offset is None or not page.items:
+                return
+            offset = page.next_offset
+
     def telemetry(self, robot: str, *, events: Sequence[str] | None = ("telemetry", "status"),
                   reconnect: bool = True) -> Iterator[LiveEvent]:
         """Live telemetry, status (and, if asked, pose) of ``robot`` over Server-Sent Events.
@@ -418,6 +429,18 @@ class AsyncRefcart(_Routes):
             if pause is None:
                 return goal
             await asyncio.sleep(pause)
+
+    async def iter_goals(self, robot: str | None = None, state: str | None = None, *,
+                         page_size: int = 100) -> AsyncIterator[Goal]:
+        """Every goal matching the filters, newest first, fetching one page at a time."""
+        offset = 0
+        while True:
+            page = await self.list_goals(robot, state, limit=page_size, offset=offset)
+            for goal in page.items:
+                yield goal
+            if page.next_offset is None or not page.items:
+                return
+            offset = page.next_offset
 
     async def telemetry(self, robot: str, *, events: Sequence[str] | None = ("telemetry", "status"),
                         reconnect: bool = True) -> AsyncIterator[LiveEvent]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import subprocess
@@ -64,9 +65,11 @@ def test_goal_wait_shows_progress_and_ends_succeeded(env, capsys):
 
 
 def test_goal_then_cancel(env, capsys):
-    code, out, _ = run(capsys, "goal", "cart2", "-1.0", "1.6", "0.0", *TOL)
+    code, out, _ = run(capsys, "goal", "cart2", "-1.0", "1.6", "90", "--deg", *TOL)
     assert code == 0
     goal_id = GOAL_ID.match(out).group(1)
+    with env.api() as api:
+        assert abs(api.get_goal(goal_id).pose[2] - math.pi / 2) < 1e-9
     code, out, err = run(capsys, "cancel", goal_id)
     assert code == 0, err
     assert out.strip().startswith(f"goal {goal_id} ")

@@ -97,6 +97,18 @@ def test_list_goals_filters_by_robot_and_state(api):
     assert done.items and all(g.state is GoalState.SUCCEEDED for g in done.items)
 
 
+def test_iter_goals_walks_every_page(api, system):
+    listed = api.list_goals(limit=500)
+    ids = [g.id for g in api.iter_goals(page_size=2)]
+    assert len(ids) == listed.total and ids == [g.id for g in listed.items]
+
+    async def collect():
+        async with AsyncRefcart(system.url, system.token) as a:
+            return [g.id async for g in a.iter_goals(robot="cart1", page_size=1)]
+
+    assert asyncio.run(collect()) == [g.id for g in api.list_goals(robot="cart1", limit=500).items]
+
+
 def test_preempt_then_cancel_stops_the_cart(api):
     first = api.send_goal("cart1", (0.5, -0.8, 0.0), "path", tolerance=TOL)
     second = api.send_goal("cart1", (-1.0, -1.0, 0.0), "path", tolerance=TOL)
