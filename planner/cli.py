@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 from pathlib import Path
 
 from planner.errors import InvalidInput
@@ -16,6 +18,11 @@ def register(subparsers) -> None:
         help="plan a Reeds-Shepp path and time it with Ruckig",
         description="Plan the reference cart's trajectory from START to GOAL and write it as JSON.",
     )
+    # Let poses such as "-1.5,2,0" be values, not options (argparse only knows plain negative numbers).
+    if hasattr(p, "_negative_number_matcher"):
+        p._negative_number_matcher = re.compile(
+            r"^-\d+$|^-\d*\.\d+$|^-[\d.]+([eE][-+]?\d+)?(,[-+]?[\d.eE+-]+)+$"
+        )
     p.add_argument("--start", required=True, metavar="X,Y,THETA", help="start pose [m, m, rad]")
     p.add_argument("--goal", required=True, metavar="X,Y,THETA", help="goal pose [m, m, rad]")
     p.add_argument(
@@ -55,6 +62,13 @@ def handler(args: argparse.Namespace) -> int:
     from planner.maps import load_map
     from planner.search import DEFAULT_PLANNER, PLANNERS
 
+    for path, flag in ((args.out, "--out"), (args.plot, "--plot")):
+        if path is not None:
+            parent = Path(path).resolve().parent
+            if not parent.is_dir() or not os.access(parent, os.W_OK):
+                raise InvalidInput(
+                    f"{flag} {path}: directory {parent} does not exist or is not writable", field=flag
+                )
     start = parse_pose(args.start, "--start")
     goal = parse_pose(args.goal, "--goal")
     limits = Limits.from_dict(_read_json(args.limits, "limits")) if args.limits else Limits()
@@ -77,14 +91,19 @@ def handler(args: argparse.Namespace) -> int:
     )
     doc = ref.to_json(dt=args.dt)
     out = Path(args.out)
-    try:
-        out.write_text(json.dumps(doc))
-    except OSError as exc:
-        raise InvalidInput(f"cannot write {out}: {exc.strerror or exc}", field="out") from exc
     if args.plot:
         from planner.plot import plot_trajectory
 
-        plot_trajectory(ref, args.plot, world)
+        try:
+            plot_trajectory(ref, args.plot, world)
+        except OSError as exc:
+            raise InvalidInput(f"cannot write {args.plot}: {exc.strerror or exc}", field="plot") from exc
+    try:
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(json.dumps(doc))
+        tmp.replace(out)  # all or nothing
+    except OSError as exc:
+        raise InvalidInput(f"cannot write {out}: {exc.strerror or exc}", field="out") from exc
     print(
         f"planned {ref.length:.3f} m in {len(ref.segments)} segments ({len(ref.cusps)} cusps), "
         f"duration {ref.duration:.3f} s -> {out}" + (f", plot {args.plot}" if args.plot else "")

@@ -76,6 +76,9 @@ def test_plan_on_example_maps_with_plot(tmp_path, map_name, start, goal):
         (["--start", "1,1,0", "--goal", "2,2,0", "--map", "/nonexistent/map.yaml"], "does not exist"),
         (["--start", "1,1,0", "--goal", "2,2,0", "--limits", "/nonexistent/l.json"], "cannot read limits"),
         (["--start", "1,1,0", "--goal", "2,2,0", "--turning-radius", "-1"], "turning_radius"),
+        (["--start", "1,1,0", "--goal", "2,2,0", "--plot", "/nonexistent/dir/p.png"], "--plot"),
+        (["--start", "1,1,0", "--goal", "2,2,0", "--dt", "0"], "--dt"),
+        (["--start", "1,1,0", "--goal", "2,2,0", "--planner", "Dijkstra"], "--planner"),
     ],
 )
 def test_errors_are_one_line(tmp_path, args, needle):
@@ -84,3 +87,11 @@ def test_errors_are_one_line(tmp_path, args, needle):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and needle in lines[0] and lines[0].startswith("refcart plan: error:"), r.stderr
     assert not (tmp_path / "t.json").exists()
+
+
+def test_negative_pose_values_are_accepted(tmp_path):
+    out = tmp_path / "t.json"
+    r = _refcart("plan", "--start", "-1.5,2,0", "--goal", "-0.5,-2e-1,-1.57", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert doc["start"] == [-1.5, 2.0, 0.0] and doc["goal"][1] == -0.2
