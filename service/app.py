@@ -23,6 +23,9 @@ Mutating routes need `Authorization: Bearer <REFCART_TOKEN>`; read routes too un
 with `REFCART_OPEN_READS=true` (SSE and WebSocket clients may pass `?token=`). Every error body is
 `{"code": <reason code>, "detail": <text>, "errors": [{"field", "message", "type"}]?}`.
 Units: metres, radians, seconds, UNIX time stamps.
+
+Live events are also served on the WebSocket `/v1/telemetry?robot=<id>&events=telemetry,status,pose` (not
+listed below): text frames `{"event", "robot", "data"}`. See docs/service.md.
 """
 
 
