@@ -20,7 +20,7 @@ from planner.limits import Limits
 from planner.maps import load_map, map_from_dict
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
-N_MAP_PLANS = 40
+N_MAP_PLANS = 120
 
 
 def _exact_clearance(m, x, y):
@@ -121,8 +121,17 @@ def test_obstacle_plans_are_collision_free_and_respect_limits(map_name, planner,
         except NoPathFound:
             continue
         done += 1
-        t = np.linspace(0.0, ref.duration, 4000)
+        t = np.unique(np.concatenate([np.linspace(0.0, ref.duration, 4000), ref.segment_times]))
         s = ref.sample(t)
+        dt = np.diff(t)
+        assert np.all(np.abs(np.diff(s.v)) <= limits.a_max * dt + 1e-9)  # v_r continuous
+        assert np.all(np.abs(np.diff(s.omega)) <= limits.alpha_max * dt + 1e-9)  # omega_r continuous
+        # the pose follows the geometric path: compare with the path at the travelled arc length
+        from planner.rs import poses_at_fractions
+
+        frac = ref.arc_length(t[::40]) / ref.length
+        geo = poses_at_fractions(ref.start, ref.segments, frac)
+        assert np.hypot(s.x[::40] - geo[:, 0], s.y[::40] - geo[:, 1]).max() <= 1e-3
         assert np.abs(s.v).max() <= limits.v_max + 1e-6 and np.abs(s.a).max() <= limits.a_max + 1e-6
         assert np.abs(s.omega).max() <= limits.omega_max + 1e-6
         assert np.abs(s.alpha).max() <= limits.alpha_max + 1e-6
