@@ -1,9 +1,10 @@
 """The whole system for the client tests, started the way a user starts it: ``refcart up``.
 
-One ``refcart up`` per test session (service, tracker and four simulated carts over Zenoh on loopback,
-HTTP and Zenoh on free ports, the goal log in a temporary directory), shared by the SDK, CLI and browser
-tests; each test module drives its own carts so that their goals do not preempt one another.  The
-children's logs are copied to ``tests/artifacts/clients/`` at teardown.
+One ``refcart up`` (service, tracker and four simulated carts over Zenoh on loopback, HTTP and Zenoh on
+free ports, the goal log in a temporary directory) shared by the SDK, CLI and browser tests; each test
+module drives its own carts so that their goals do not preempt one another.  It is stopped as soon as the
+last test of this folder has run, so that it does not load the shared cores during the rest of the suite.
+The children's logs are copied to ``tests/artifacts/clients/`` at teardown.
 """
 
 from __future__ import annotations
@@ -41,6 +42,16 @@ TEST_MAP = {
     ],
     "footprint": {"front": 0.3, "rear": 0.15, "width": 0.4, "margin": 0.05},
 }
+
+
+HERE = Path(__file__).resolve().parent
+_STOPPERS: list = []  # stop() of the running system, called after the last test of this folder
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> None:
+    if _STOPPERS and (nextitem is None or HERE not in Path(nextitem.path).resolve().parents):
+        _STOPPERS.pop()()
 
 
 def free_port() -> int:
@@ -84,6 +95,21 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
              "--zenoh-listen", endpoint, "--quiet-children"],
             cwd=workdir, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     children = workdir / "var" / f"up-{port}"
+
+    def stop() -> None:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(STOP_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            ARTIFACTS.mkdir(parents=True, exist_ok=True)
+            shutil.copy(log, ARTIFACTS / "up.log")
+            for p in children.glob("*.log"):
+                shutil.copy(p, ARTIFACTS / p.name)
+
+    _STOPPERS.append(stop)
     try:
         deadline = time.monotonic() + UP_TIMEOUT
         while "refcart is up" not in log.read_text(errors="replace"):
@@ -96,14 +122,6 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
             api.put_map(TEST_MAP)
         yield system
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(STOP_TIMEOUT)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        ARTIFACTS.mkdir(parents=True, exist_ok=True)
-        shutil.copy(log, ARTIFACTS / "up.log")
-        for p in children.glob("*.log"):
-            shutil.copy(p, ARTIFACTS / p.name)
+        stop()
+        if stop in _STOPPERS:
+            _STOPPERS.remove(stop)
