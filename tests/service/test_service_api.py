@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import json
 import math
+import time
 from pathlib import Path
 
 import httpx
@@ -249,6 +250,25 @@ def test_map_put_get_json_and_ros(bare: Service):
             )
         assert c.get("/v1/map").json()["version"] == m2["version"]
         c.put("/v1/map", json={"format": "json", "map": {"bounds": [-100, -100, 100, 100]}})
+
+
+def test_robot_without_fresh_pose_refuses_goals(bare: Service, hub: str):
+    mute = start(
+        "sim-bare-mute", ["sim", "--robot", "mute", "--drop", "1.0", "--connect", hub, "--prefix", PREFIX]
+    )
+    try:
+        with bare.client() as c:
+            deadline = time.monotonic() + 20
+            while time.monotonic() < deadline and c.get("/v1/robots/mute").status_code != 200:
+                time.sleep(0.2)
+            r = c.get("/v1/robots/mute").json()
+            assert r["online"] is True and r["pose"] is None  # liveliness token, but every pose is dropped
+            before = total(c)
+            r = c.post("/v1/robots/mute/goals", json={"pose": [1.0, 0.0, 0.0]})
+            assert r.status_code == 409 and r.json()["code"] == "POSE_STALE", r.text
+            assert total(c) == before
+    finally:
+        mute.stop()
 
 
 def test_robots_listing(bare: Service):

@@ -110,6 +110,9 @@ def test_goal_succeeds_followed_over_sse_and_zenoh(fleet: Service, zsession):
             lambda k, d: k == "telemetry" and d["goal_id"] == gid and d["progress"], 10
         )
         assert 0.0 <= tel["progress"]["fraction"] <= 1.0 and len(tel["error"]) == 3
+        live = httpx.get(f"{fleet.base}/v1/goals/{gid}", headers=fleet.auth).json()
+        assert live["state"] in ("executing", "parking", "succeeded")
+        assert live["state"] == "succeeded" or live["progress"]["distance_left"] >= 0.0
         (_, st), seen = sse.wait_for(
             lambda k, d: k == "status" and d["goal_id"] == gid and d["state"] in protocol.TERMINAL_STATES,
             duration + 40,
