@@ -278,9 +278,17 @@ def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Pat
         raise InvalidInput("resolution must be > 0", field="resolution")
     footprint = Footprint.from_dict(d.get("footprint"))
     xs, ys = _grid_centres(bounds, res)
-    gx, gy = np.meshgrid(xs, ys)
-    pts = np.column_stack([gx.ravel(), gy.ravel()])
-    occ = np.zeros(pts.shape[0], dtype=bool)
+    occ = np.zeros((len(ys), len(xs)), dtype=bool)
+
+    def window(lo, hi):
+        """Row/column slices of the cells whose centres lie in the box [lo, hi], and their centres."""
+        i0 = max(0, int(math.floor((lo[0] - bounds[0]) / res - 0.5)))
+        i1 = min(len(xs), int(math.ceil((hi[0] - bounds[0]) / res + 0.5)))
+        j0 = max(0, int(math.floor((lo[1] - bounds[1]) / res - 0.5)))
+        j1 = min(len(ys), int(math.ceil((hi[1] - bounds[1]) / res + 0.5)))
+        gx, gy = np.meshgrid(xs[i0:i1], ys[j0:j1])
+        return (slice(j0, j1), slice(i0, i1)), gx.ravel(), gy.ravel()
+
     touch = res / math.sqrt(2.0)  # a cell is occupied when the obstacle reaches it
     polygons, circles = [], []
     obstacles = d.get("obstacles", [])
@@ -303,12 +311,13 @@ def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Pat
                 raise InvalidInput(
                     f"obstacles[{i}].polygon needs >= 3 finite [x, y] points", field=f"obstacles[{i}]"
                 )
-            inside = MplPath(poly).contains_points(pts)
-            near = np.zeros_like(inside)
-            for k in range(poly.shape[0]):
-                a, bb = poly[k], poly[(k + 1) % poly.shape[0]]
-                near |= _segment_distance(pts[:, 0], pts[:, 1], a[0], a[1], bb[0], bb[1]) <= touch
-            occ |= inside | near
+            win, px, py = window(poly.min(axis=0) - touch, poly.max(axis=0) + touch)  # cells near it only
+            if px.size:
+                hit = MplPath(poly).contains_points(np.column_stack([px, py]))
+                for k in range(poly.shape[0]):
+                    a, bb = poly[k], poly[(k + 1) % poly.shape[0]]
+                    hit |= _segment_distance(px, py, a[0], a[1], bb[0], bb[1]) <= touch
+                occ[win] |= hit.reshape(occ[win].shape)
             polygons.append(poly)
         else:
             c = ob["circle"]
@@ -317,9 +326,11 @@ def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Pat
             cx, cy, r = (_num(v, f"obstacles[{i}].circle") for v in c)
             if r <= 0:
                 raise InvalidInput(f"obstacles[{i}].circle radius must be > 0", field=f"obstacles[{i}]")
-            occ |= np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) <= r + touch
+            win, px, py = window((cx - r - touch, cy - r - touch), (cx + r + touch, cy + r + touch))
+            if px.size:
+                occ[win] |= (np.hypot(px - cx, py - cy) <= r + touch).reshape(occ[win].shape)
             circles.append((cx, cy, r))
-    grid = occ.reshape(len(ys), len(xs))
+    grid = occ
     return Map(
         bounds=bounds,
         occupied=grid,
