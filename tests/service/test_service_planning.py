@@ -1,0 +1,86 @@
+"""The planning pool with real worker processes (OMPL, Ruckig): results, planner errors, a killed worker."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+
+from service.errors import PlannerUnavailable, PlanningFailed
+from service.planning import PlanPool
+
+WALLED = {
+    "bounds": [0.0, 0.0, 6.0, 4.0],
+    "obstacles": [{"polygon": [[2.8, 0.0], [3.2, 0.0], [3.2, 3.0], [2.8, 3.0]]}],
+}
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+@pytest.fixture(scope="module")
+def map_ref(tmp_path_factory) -> tuple[str, int]:
+    p = Path(tmp_path_factory.mktemp("map")) / "walled.json"
+    p.write_text(json.dumps(WALLED))
+    return (str(p), 1)
+
+
+def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
+    async def scenario() -> None:
+        pool = PlanPool(workers=2, nice=5, grace=5.0)
+        await pool.start()
+        try:
+            await pool.warm(map_ref)
+            kw = {
+                "map_ref": map_ref,
+                "limits": {"v_max": 0.4},
+                "turning_radius": None,
+                "time_budget": 0.6,
+                "dt": 0.25,
+            }
+            # around the wall: a real plan, timed, its JSON ready for the tracker
+            res = await pool.plan((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw)
+            assert res.reference["kind"] == "trajectory" and res.length > 4.0 and res.duration > 0
+            assert max(abs(v) for v in res.reference["samples"]["v"]) <= 0.4 + 1e-9
+            # planner errors keep their code
+            with pytest.raises(PlanningFailed) as e:
+                await pool.plan((1.0, 1.0, 0.0), (3.0, 1.0, 0.0), **kw)
+            assert e.value.code == "GOAL_IN_COLLISION" and e.value.status == 422
+            with pytest.raises(PlanningFailed) as e:
+                await pool.plan((3.0, 1.0, 0.0), (1.0, 1.0, 0.0), **kw)
+            assert e.value.code == "START_IN_COLLISION" and e.value.status == 409
+            # concurrent plans do not block the event loop
+            t0 = time.perf_counter()
+            ticks = 0
+
+            async def ticker() -> None:
+                nonlocal ticks
+                while True:
+                    await asyncio.sleep(0.01)
+                    ticks += 1
+
+            tk = asyncio.create_task(ticker())
+            outs = await asyncio.gather(
+                *(pool.plan((1.0, 1.0 + 0.2 * i, 0.0), (5.0, 1.0, 0.0), **kw) for i in range(6))
+            )
+            tk.cancel()
+            assert len(outs) == 6 and ticks >= 0.5 * (time.perf_counter() - t0) / 0.01
+            # a worker dies (SIGKILL): that request fails cleanly, the pool is replaced, the next one plans
+            victim = next(iter(pool._pool._processes))
+            os.kill(victim, signal.SIGKILL)
+            await asyncio.sleep(0.5)
+            with pytest.raises(PlannerUnavailable):
+                await pool.plan((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw)
+            res = await pool.plan((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw)
+            assert res.length > 4.0
+            assert victim not in pool._pool._processes
+        finally:
+            pool.close()
+
+    run(scenario())
