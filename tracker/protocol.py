@@ -139,10 +139,13 @@ class QoS:
 # Per-key choices (see docs/protocol.md, "QoS"):
 QOS: dict[str, QoS] = {
     # Poses and commands are streams where only the newest value matters: never block the
-    # publisher's loop, send each sample at once; commands get the highest priority.
-    "pose": QoS("best_effort", "drop", "interactive_high", True),
-    "cmd": QoS("best_effort", "drop", "real_time", True),
-    # References and status transitions must not be lost: reliable, and block rather than drop.
+    # publisher's loop (DROP); commands get the highest priority, poses the next.  They are batched
+    # (express off): an express put is one write per message, about 6x the CPU of a batched one,
+    # which a tracker driving a thousand carts cannot afford; on an idle link a batch leaves at once.
+    "pose": QoS("best_effort", "drop", "interactive_high", False),
+    "cmd": QoS("best_effort", "drop", "real_time", False),
+    # References and status transitions must not be lost: reliable, and block rather than drop;
+    # they are rare, so they are sent at once (express).
     "reference": QoS("reliable", "block", "interactive_low", True),
     "status": QoS("reliable", "block", "interactive_low", True),
     # Periodic monitoring streams: a lost sample is replaced by the next one.

@@ -101,4 +101,5 @@ def test_qos_choices_protect_references_and_status():
         assert P.QOS[kind].reliability == "reliable" and P.QOS[kind].congestion_control == "block"
     for kind in ("pose", "cmd", "telemetry", "stats"):
         assert P.QOS[kind].congestion_control == "drop"
-    assert P.QOS["cmd"].priority == "real_time" and P.QOS["cmd"].express
+    assert P.QOS["cmd"].priority == "real_time"
+    assert not P.QOS["cmd"].express and not P.QOS["pose"].express  # batched: affordable for large fleets
