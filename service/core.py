@@ -121,8 +121,8 @@ class Runtime:
             gid = data.get("goal_id")
             if gid:
                 prog = self._progress.get(gid)
-                row = self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog)
-                if row is not None and row["state"] not in _ACTIVE:
+                self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog)
+                if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
                     self._progress.pop(gid, None)
                     self._progress_written.pop(gid, None)
         elif kind == "stats":

@@ -99,7 +99,7 @@ class Children:
     def start(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen:
         out = None
         if self.log_dir is not None:
-            out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed with the process
+            out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed once handed over
         proc = subprocess.Popen(
             [sys.executable, "-m", "clients.main", *argv],
             env=env,
@@ -109,6 +109,8 @@ class Children:
             preexec_fn=_die_with_parent,
         )
         self.procs.append((name, proc))
+        if out is not None:
+            out.close()  # the child holds its own descriptor
         return proc
 
     def dead(self) -> list[tuple[str, int]]:
