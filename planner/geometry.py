@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 #: Below this |x| the series of sin(x)/x and (1 - cos x)/x are used.
 SERIES_EPS = 1e-4
@@ -13,14 +15,14 @@ SERIES_EPS = 1e-4
 MIN_SEGMENT_LENGTH = 1e-9
 
 
-def wrap_angle(a):
+def wrap_angle(a: ArrayLike) -> float | np.ndarray:
     """Wrap angles to (-pi, pi]; angles already in range are returned bit-for-bit unchanged."""
     a = np.asarray(a, dtype=float)
     w = np.where((a > -np.pi) & (a <= np.pi), a, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
     return float(w) if np.ndim(w) == 0 else w
 
 
-def sinc(x):
+def sinc(x: ArrayLike) -> np.ndarray:
     """sin(x)/x, guarded near 0."""
     x = np.asarray(x, dtype=float)
     small = np.abs(x) < SERIES_EPS
@@ -28,7 +30,7 @@ def sinc(x):
     return np.where(small, 1.0 - x * x / 6.0, np.sin(safe) / safe)
 
 
-def versc(x):
+def versc(x: ArrayLike) -> np.ndarray:
     """(1 - cos x)/x, guarded near 0."""
     x = np.asarray(x, dtype=float)
     small = np.abs(x) < SERIES_EPS
@@ -52,7 +54,9 @@ class Segment:
         return {"kappa": self.kappa, "direction": self.direction, "length": self.length}
 
 
-def advance(x, y, theta, kappa, sigma):
+def advance(
+    x: ArrayLike, y: ArrayLike, theta: ArrayLike, kappa: ArrayLike, sigma: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pose after a signed displacement ``sigma`` [m] at curvature ``kappa`` [1/m] (exact, broadcasts)."""
     phi = np.asarray(kappa, dtype=float) * sigma
     s = sinc(phi)
@@ -63,7 +67,7 @@ def advance(x, y, theta, kappa, sigma):
     return xn, yn, theta + phi
 
 
-def end_poses(start: tuple[float, float, float], segments: list[Segment]) -> np.ndarray:
+def end_poses(start: Sequence[float], segments: list[Segment]) -> np.ndarray:
     """Poses at the start of each segment and at the end of the last, shape (len(segments) + 1, 3).
 
     Headings are unwrapped (continuous), not wrapped.
@@ -90,7 +94,9 @@ def merge_segments(segments: list[Segment], kappa_tol: float = 1e-12) -> list[Se
     return out
 
 
-def sample_path(start, segments: list[Segment], step: float, with_steps: bool = False):
+def sample_path(
+    start: Sequence[float], segments: list[Segment], step: float, with_steps: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Poses along the path every <= ``step`` [m] of arc length (and at every segment end).
 
     Returns poses, shape (n, 3); with ``with_steps`` also the signed displacement sigma [m] and

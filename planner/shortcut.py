@@ -23,7 +23,9 @@ from planner.rs import ReedsShepp
 DENSIFY_STEP = 0.4
 
 
-def densify(start, segments: list[Segment], step: float = DENSIFY_STEP, goal=None):
+def densify(
+    start, segments: list[Segment], step: float = DENSIFY_STEP, goal=None
+) -> tuple[np.ndarray, list[list[Segment]]]:
     """Poses every ~``step`` [m] along the path and the original pieces between them."""
     total = sum(s.length for s in segments)
     n = max(1, math.ceil(total / step))

@@ -10,7 +10,7 @@ rebuilds it exactly, without re-planning.
 from __future__ import annotations
 
 import math
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -18,6 +18,9 @@ from planner.errors import InvalidInput
 from planner.geometry import Segment, advance, end_poses, wrap_angle
 from planner.limits import Limits
 from planner.timing import JerkProfile
+
+if TYPE_CHECKING:
+    from planner.parking import ParkingReference
 
 #: Default sample period of ``to_json`` [s].
 DEFAULT_DT = 0.01
@@ -232,7 +235,7 @@ class ReferenceTrajectory:
             raise InvalidInput(f"not a planned trajectory JSON: {exc}", field="segments") from exc
 
 
-def reference_from_json(d: dict):
+def reference_from_json(d: dict) -> ReferenceTrajectory | ParkingReference:
     """Rebuild any reference (``"kind"``: ``"trajectory"`` or ``"park"``) from its JSON, exactly."""
     if not isinstance(d, dict):
         raise InvalidInput("reference JSON must be an object", field="kind")
