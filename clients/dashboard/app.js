@@ -778,7 +778,8 @@
       return;
     }
     tb.replaceChildren(...S.goals.map((g) => {
-      const p = g.progress && finite(g.progress.fraction) ? `${Math.round(100 * g.progress.fraction)}%` : "–";
+      const p = g.state === "succeeded" ? "100%"
+        : g.progress && finite(g.progress.fraction) ? `${Math.round(100 * g.progress.fraction)}%` : "–";
       const active = ACTIVE_STATES.has(g.state);
       return el("tr", { dataset: { goal: g.id, state: g.state } },
         el("td", { title: g.id }, shortId(g.id)),

@@ -1,4 +1,5 @@
-"""``refcart goal | goals | robots | cancel | watch`` against the real system; this module drives cart2."""
+"""``refcart goal | goals | robots | cancel | watch`` against the real system; this module drives cart2
+(around y = 1 m, below the path the browser test gives cart3)."""
 
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ def test_robots_table(env, capsys):
 
 
 def test_goal_wait_shows_progress_and_ends_succeeded(env, capsys):
-    code, out, err = run(capsys, "goal", "cart2", "0.8", "1.3", "0.3", "--mode", "park", "--wait",
+    code, out, err = run(capsys, "goal", "cart2", "0.8", "0.9", "0.3", "--mode", "park", "--wait",
                          "--timeout", "90", *TOL)
     assert code == 0, (out, err)
     lines = out.splitlines()
@@ -65,7 +66,7 @@ def test_goal_wait_shows_progress_and_ends_succeeded(env, capsys):
 
 
 def test_goal_then_cancel(env, capsys):
-    code, out, _ = run(capsys, "goal", "cart2", "-1.0", "1.6", "90", "--deg", *TOL)
+    code, out, _ = run(capsys, "goal", "cart2", "-1.0", "1.2", "90", "--deg", *TOL)
     assert code == 0
     goal_id = GOAL_ID.match(out).group(1)
     with env.api() as api:
@@ -78,7 +79,7 @@ def test_goal_then_cancel(env, capsys):
 
 
 def test_watch_prints_live_error_and_speeds(env, capsys):
-    code, out, _ = run(capsys, "goal", "cart2", "0.0", "0.7", "0.0", "--mode", "point", *TOL)
+    code, out, _ = run(capsys, "goal", "cart2", "0.0", "0.8", "0.0", "--mode", "point", *TOL)
     goal_id = GOAL_ID.match(out).group(1)
     code, out, err = run(capsys, "watch", "cart2", "--count", "4")
     assert code == 0, err
@@ -99,7 +100,7 @@ def test_watch_over_zenoh(env, capsys):
 
 
 def test_wait_timeout_exit_code(env, capsys):
-    code, out, _ = run(capsys, "goal", "cart2", "0.3", "1.0", "0.0", "--mode", "park", "--wait",
+    code, out, _ = run(capsys, "goal", "cart2", "0.3", "0.9", "0.0", "--mode", "park", "--wait",
                        "--timeout", "0.5", "--tolerance", "0.002", "0.005")
     assert code == 4
     run(capsys, "cancel", GOAL_ID.match(out).group(1))
