@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner.errors import InvalidInput
 from planner.limits import Limits
@@ -79,3 +81,28 @@ def test_limits_are_enforced():
     auto = ParkingReference.within_limits((0, 0, 0), Limits(), amplitude=0.3)
     s = auto.sample(np.arange(0, 100, 0.01))
     assert np.abs(s.v).max() <= Limits().v_max and np.abs(s.a).max() <= Limits().a_max
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    amplitude=st.floats(0.02, 1.0),
+    slow=st.floats(1.0, 3.0),
+    errors=st.lists(st.floats(0.0, 2.0), min_size=1, max_size=40),
+    tick=st.floats(0.05, 3.0),
+    v_max=st.floats(0.1, 2.0),
+    a_max=st.floats(0.1, 2.0),
+)
+def test_bounds_hold_for_any_error_sequence(amplitude, slow, errors, tick, v_max, a_max):
+    limits = Limits(v_max=v_max, a_max=a_max)
+    fast = ParkingReference.within_limits((0, 0, 0), limits, amplitude=amplitude)
+    ref = ParkingReference((0, 0, 0), amplitude, fast.period * slow, shrink=True, limits=limits)
+    for k, e in enumerate(errors):
+        ref.update(k * tick, e)
+    t = np.linspace(0.0, len(errors) * tick + 4 * ref.period, 6000)
+    s = ref.sample(t)
+    assert np.abs(s.v).max() <= v_max * (1 + 1e-9)
+    assert np.abs(s.a).max() <= a_max * (1 + 1e-9)
+    ramp_end = ref.transition_time(amplitude)
+    amp = np.array([ref.amplitude_at(x) for x in t[::50] if x >= ramp_end])
+    assert amp.size and amp.min() >= ref.min_amplitude - 1e-12 and amp.max() <= amplitude + 1e-12
+    assert np.all(np.diff(amp) <= 1e-12)  # only ever lowered
