@@ -11,7 +11,7 @@ from planner.geometry import Segment, merge_segments, sample_path, wrap_angle
 from planner.limits import Limits
 from planner.maps import Map, load_map, map_from_dict
 from planner.rs import ReedsShepp
-from planner.search import DEFAULT_PLANNER, plan_states
+from planner.search import DEFAULT_PLANNER, PLANNERS, plan_states
 from planner.shortcut import shortcut
 from planner.timing import TimingError, time_segment
 from planner.trajectory import ReferenceTrajectory
@@ -152,6 +152,10 @@ def plan(
         or budget <= 0
     ):
         raise InvalidInput(f"time_budget must be finite and > 0, got {budget!r}", field="time_budget")
+    if planner not in PLANNERS:
+        raise InvalidInput(
+            f"unknown planner {planner!r} (choose from {', '.join(PLANNERS)})", field="planner"
+        )
     world = _as_map(map)
     if world is not None:
         for pose, name in ((start, "start"), (goal, "goal")):

@@ -76,6 +76,9 @@ def test_error_codes():
         plan((0, 0, 0), (1, 0, 0), turning_radius=0)
     with pytest.raises(InvalidInput):
         plan((0, 0, 0), (1, 0, 0), time_budget=-1)
+    with pytest.raises(InvalidInput) as err:
+        plan((0, 0, 0), (1, 0, 0), planner="Dijkstra")
+    assert err.value.field == "planner"
 
 
 def test_no_path_found_when_goal_is_walled_in():
