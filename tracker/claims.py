@@ -52,7 +52,7 @@ __all__ = [
 ]
 
 DEFAULT_SETTLE = 0.1  # [s] claim held with no rival before the first command (>> loopback/LAN propagation)
-DEFAULT_STALL_LIMIT = 0.3  # [s] a tick gap longer than this drops every claim (keep below the session lease)
+DEFAULT_STALL_LIMIT = 0.5  # [s] a tick gap longer than this drops every claim (keep below the session lease)
 
 
 class ClaimState(enum.StrEnum):

@@ -42,6 +42,11 @@ __all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT", "catc
 log = logging.getLogger("refcart.fleet")
 
 SYNC_TIMEOUT = 2.0  # [s] initial liveliness and catch-up queries
+#: a robot taken over within this time of another tracker's claim going away was being driven: if
+#: its goal had ended on this standby (which missed poses), the goal is resumed rather than ended
+RESUME_WINDOW = 1.0  # [s]
+#: a robot is claimed only when its newest pose is younger than this fraction of the pose timeout
+CLAIM_POSE_AGE = 0.5
 #: order of goal states, to tell whether a standby's state is ahead of the last one on the wire
 _STATE_RANK = {GoalState.ACCEPTED: 0, GoalState.EXECUTING: 1, GoalState.PARKING: 2}
 
@@ -87,6 +92,7 @@ class FleetMember:
         self.references: dict[str, tuple[float, bytes]] = {}  # robot -> (received [s UNIX], raw message)
         self.wire_status: dict[str, tuple[str | None, str]] = {}  # robot -> (goal_id, state) last seen
         self.takeovers: list[tuple[float, str]] = []  # (UNIX time, robot) robots this tracker took over
+        self._released: dict[str, float] = {}  # robot -> monotonic time another tracker's claim went away
         prefix = keys.prefix
         live = session.liveliness()
         self._subs = [
@@ -237,6 +243,7 @@ class FleetMember:
             return []
         if not arb.synced and self._member_token is not None:
             arb.reset_view()
+            self._released.clear()
             self._query_view()
             self._drain()
             arb.mark_synced()
@@ -265,7 +272,14 @@ class FleetMember:
     def _drain(self) -> None:
         while self._events:
             kind, args = self._events.popleft()
+            if kind == "claim_down" and args[1] != self.tracker_id:
+                self._released[args[0]] = time.monotonic()
             getattr(self.arbiter, kind)(*args)
+
+    def recently_driven(self, robot: str, window: float = RESUME_WINDOW) -> bool:
+        """Whether another tracker's claim on ``robot`` went away less than ``window`` s ago."""
+        t = self._released.get(robot)
+        return t is not None and time.monotonic() - t <= window
 
     def _undeclare(self, actions: list) -> None:
         for act in actions:
@@ -325,17 +339,16 @@ class FleetCore(TrackerCore):
         t = time.time() if now is None else now
         n = len(self.robots)
         with self._lock:
-            fresh = t - self.pt[:n] <= self.p.pose_timeout
+            fresh = t - self.pt[:n] <= CLAIM_POSE_AGE * self.p.pose_timeout
         eligible = [r for r, ok in zip(self.robots, fresh.tolist(), strict=True) if ok]
         gained = m.update(list(self.robots), eligible=eligible)
-        for r in gained:
-            self._resume(r)
+        resumed = {r for r in gained if self._resume(r)}
         send, events = super().tick(t)
         owned = self._owned_mask()
         out: list[Event] = []
         for r in gained:  # taken over: the goal's state changes the wire has not seen
             for ev in self._standby.pop(r, []):
-                if self._news(ev, resumed=True):
+                if self._news(ev, resumed=r in resumed):
                     out.append(ev)
         for ev in events:
             i = self.index.get(ev.robot)
@@ -359,29 +372,34 @@ class FleetCore(TrackerCore):
             return False
         return _rank(ev.state.value) > _rank(wire[1])
 
-    def _resume(self, robot: str) -> None:
-        """On takeover: if the wire says a goal is running and this core does not run it (it ended
-        here while on standby, or was never received), re-submit its reference."""
+    def _resume(self, robot: str) -> bool:
+        """On takeover from a tracker that was driving the robot until just now: if the wire says a
+        goal is running and this core does not run it (it ended here on standby, e.g. after missing
+        poses while paused, or was never received), re-submit its reference.  Returns True if so.
+
+        A robot re-claimed after this tracker's own link was cut is not resumed: the goal ends as
+        this core saw it (e.g. ``POSE_STALE``), as it would with a single tracker."""
         m = self.member
         wire = m.wire_status.get(robot)
-        if wire is None or wire[0] is None or wire[1] in TERMINAL_STATES:
-            return
+        if wire is None or wire[0] is None or wire[1] in TERMINAL_STATES or not m.recently_driven(robot):
+            return False
         i = self.index.get(robot)
         goal = self.goals[i] if i is not None else None
         if goal is not None and goal.goal_id == wire[0] and self.phase[i] in ACTIVE_PHASES:
-            return
+            return False
         with m._lock:
             ref = m.references.get(robot)
         if ref is None:
-            return
+            return False
         try:
             msg = decode_reference_message(ref[1])
         except (ProtocolError, ValueError):
-            return
-        if getattr(msg, "goal_id", None) == wire[0] and not isinstance(msg, Cancel):
-            log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])
-            self.submit(robot, msg)
-            self._standby.pop(robot, None)
+            return False
+        if getattr(msg, "goal_id", None) != wire[0] or isinstance(msg, Cancel):
+            return False
+        log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])
+        self.submit(robot, msg)
+        return True
 
     def shutdown(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
         m = self.member

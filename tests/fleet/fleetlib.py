@@ -18,6 +18,8 @@ from tracker.protocol import Keys
 from tracker.zconf import build_config, declare_publisher
 
 START_TIMEOUT = 60.0  # [s] process start-up on two shared cores (numpy, scipy, OMPL imports)
+POSE_TIMEOUT = 0.5  # [s] trackers' pose timeout in these tests (= the carts' command timeout)
+SIM_RATE = 50.0  # [Hz] pose rate of the simulated carts in these tests (less CPU than the default 100)
 
 
 @dataclass
@@ -121,16 +123,17 @@ class Stack:
         self.procs.wait_log("router", "ready ", START_TIMEOUT)
 
     def start_sims(self, n: int, *extra: str, name: str = "sim") -> None:
-        self.sims = self.procs.start(name, ["-m", "clients.main", "sim", "--robots", str(n),
-                                            "--connect", self.endpoint, "--prefix", self.prefix, *extra])
+        self.sims = self.procs.start(name, ["-m", "clients.main", "sim", "--robots", str(n), "--rate",
+                                            str(SIM_RATE), "--connect", self.endpoint,
+                                            "--prefix", self.prefix, *extra])
         self.procs.wait_log(name, "simulating", START_TIMEOUT)
 
     def start_tracker(self, tid: str, *extra: str, wait: bool = True) -> Any:
-        # pose timeout 0.4 s (default 0.2): the two shared cores are loaded by process start-ups; the
-        # carts' own 0.5 s command timeout still bounds a silent link
+        # pose timeout = POSE_TIMEOUT (default 0.2 s): on two shared cores a Python sim process can be
+        # descheduled for a few hundred ms; the carts' own 0.5 s command timeout still bounds a silent link
         p = self.procs.start(tid, ["-m", "tracker.fleet", "--id", tid, "--connect", self.endpoint,
                                    "--prefix", self.prefix, "--stats-log-period", "5",
-                                   "--pose-timeout", "0.4", *extra])
+                                   "--pose-timeout", str(POSE_TIMEOUT), *extra])
         self.trackers[tid] = p
         if wait:
             self.procs.wait_log(tid, f"tracker {tid} at", START_TIMEOUT)
@@ -166,3 +169,15 @@ def goals_for(n: int, dx: float = 2.5) -> list[tuple[np.ndarray, tuple[float, fl
 
     starts = default_poses(n)
     return [(s, (float(s[0] + dx), float(s[1] + 0.5), 0.0)) for s in starts]
+
+
+#: a hand-over leaves at least the settle time (0.1 s) without commands; interleaved commands of two
+#: trackers would show as short runs separated by gaps of one tick (0.02 s) or less
+MIN_HANDOVER_GAP = 0.05  # [s]
+
+
+def assert_exclusive(rs: list[tuple[str, float, float, int]], robot: str) -> None:
+    """Runs of commands by different trackers never overlap: each switch leaves a gap."""
+    for prev, nxt in zip(rs, rs[1:], strict=False):
+        gap = nxt[1] - prev[2]
+        assert gap >= MIN_HANDOVER_GAP, f"{robot}: {prev[0]} -> {nxt[0]} only {gap:.3f} s apart: {rs}"

@@ -17,6 +17,7 @@ from tests.fleet.conftest import ROOT
 from tests.fleet.fleetlib import (
     Observer,
     Stack,
+    assert_exclusive,
     goals_for,
     make_stack,
     path_reference,
@@ -93,6 +94,7 @@ def test_killed_tracker_is_taken_over(procs) -> None:
             assert states[r].count("accepted") == 1, (r, states[r])
             cmds = obs.get("cmd", r, since=t0 - 0.5)
             rs = runs(cmds)
+            assert_exclusive(rs, r)
             if owner[r] == victim:
                 assert [x[0] for x in rs] == [victim, survivor], (r, rs)
                 assert rs[0][2] <= t_kill + 0.05, "the killed tracker commanded after its death"
@@ -134,6 +136,7 @@ def test_join_then_graceful_leave_hands_over_without_overlap(procs) -> None:
             assert states[r][0] == "accepted" and states[r][-1] == "succeeded", (r, states[r])
             assert "failed" not in states[r] and states[r].count("accepted") == 1, (r, states[r])
             rs = runs(obs.get("cmd", r, since=t0 - 0.5))
+            assert_exclusive(rs, r)
             if r in moved:
                 assert [x[0] for x in rs] == [a, b, a], (r, rs)
                 result["join_gap"][r] = round(rs[1][1] - rs[0][2], 4)
@@ -154,7 +157,7 @@ def test_frozen_tracker_is_taken_over_after_its_lease_and_fences_itself(procs) -
     """SIGSTOP: the process falls silent with its TCP connection open (as a host that hangs), so only
     the Zenoh lease reveals it.  On SIGCONT it must not command before it has re-claimed."""
     a, b = tracker_ids_splitting(ROBOTS)
-    st, obs = _start(procs, "fo3", [a, b], "--zenoh-config", str(LEASE_CONFIG))
+    st, obs = _start(procs, "fo3", [a, b], "--zenoh-config", str(LEASE_CONFIG), "--stall-limit", "0.3")
     try:
         goals, t0, duration = _send_goals(obs, "freeze", dx=2.5)
         owner = {r: rendezvous_owner(r, [a, b]) for r in ROBOTS}
@@ -173,6 +176,7 @@ def test_frozen_tracker_is_taken_over_after_its_lease_and_fences_itself(procs) -
             assert states[r][-1] == "succeeded", (r, states[r])
             rs = runs(obs.get("cmd", r, since=t0 - 0.5))
             result["runs"][r] = [(x[0], round(x[1] - t0, 3), round(x[2] - t0, 3), x[3]) for x in rs]
+            assert_exclusive(rs, r)
             if owner[r] != victim:
                 assert [x[0] for x in rs] == [survivor], (r, rs)
                 continue
