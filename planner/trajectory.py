@@ -24,6 +24,8 @@ if TYPE_CHECKING:
 
 #: Default sample period of ``to_json`` [s].
 DEFAULT_DT = 0.01
+#: Most samples ``to_json`` writes.
+MAX_SAMPLES = 1_000_000
 
 
 class RefSample(NamedTuple):
@@ -48,6 +50,10 @@ def sample_times(duration: float, dt: float) -> np.ndarray:
     """0, dt, 2 dt, ... and the duration itself, shape (n,)."""
     if not (math.isfinite(dt) and dt > 0):
         raise InvalidInput(f"dt must be finite and > 0, got {dt!r}", field="dt")
+    if duration / dt > MAX_SAMPLES:
+        raise InvalidInput(
+            f"dt {dt:g} s is too small for a {duration:g} s reference (> {MAX_SAMPLES} samples)", field="dt"
+        )
     n = int(math.floor(duration / dt + 1e-9))
     t = np.arange(n + 1) * dt
     if duration - t[-1] > 1e-12:
