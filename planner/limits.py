@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -33,7 +34,7 @@ class Limits:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise InvalidInput(f"limits.{f.name} must be a number, got {value!r}", field=f.name)
             if not math.isfinite(value) or value <= 0.0:
                 raise InvalidInput(f"limits.{f.name} must be finite and > 0, got {value!r}", field=f.name)

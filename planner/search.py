@@ -106,6 +106,7 @@ def plan_states(
         x, y, th = state.getX(), state.getY(), state.getYaw()
         c, s = math.cos(th), math.sin(th)
         for o in offs:
+            # int() truncates towards 0: a point just outside the grid lands in its occupied outer ring
             ix = int((x + c * o - ox) * inv_res)
             iy = int((y + s * o - oy) * inv_res)
             if ix < 0 or iy < 0 or ix >= nx or iy >= ny or clear[iy, ix] < need:
