@@ -42,6 +42,7 @@ from tracker.zconf import build_config, declare_publisher  # noqa: E402
 PREFIX = "bench"
 TRACKER_ID = "bench"
 POSE_RATE = 50.0  # [Hz] simulated pose rate (the sims share the machine with the tracker)
+POSE_TIMEOUT = 1.0  # [s] generous: a shared machine stalls processes for 200 ms at times
 
 
 def free_endpoint() -> str:
@@ -86,7 +87,8 @@ class Run:
         sim = self._spawn("sim", "sim", "--robots", str(self.carts), "--rate", str(POSE_RATE),
                           "--log-level", "WARNING")
         trk = self._spawn("tracker", "tracker", "--rate", str(self.rate), "--id", TRACKER_ID,
-                          "--stats-window", str(window), "--log-level", "WARNING")
+                          "--stats-window", str(window), "--pose-timeout", str(POSE_TIMEOUT),
+                          "--log-level", "WARNING")
         subs = [self.session.declare_subscriber(self.keys.stats(TRACKER_ID), self._on_stats),
                 self.session.declare_subscriber(self.keys.cmd("cart1"), self._on_cmd)]
         try:
@@ -131,7 +133,10 @@ class Run:
                    "trajectory": None, "park": None}
             pub.put(json.dumps(msg).encode())
             pubs.append(pub)
-        self._wait(lambda: (self._latest() or {}).get("active", 0) >= self.carts, 60, "all carts active")
+        try:
+            self._wait(lambda: (self._latest() or {}).get("active", 0) >= self.carts, 20, "all carts active")
+        except RuntimeError:
+            pass  # measured anyway: the result shows how many carts stayed active
         time.sleep(self.warmup)
         start = self._latest()
         n_start = len(self.stats)
@@ -148,6 +153,7 @@ class Run:
         return {
             "loadavg_1min": os.getloadavg()[0],
             "rate": self.rate, "carts": self.carts, "active_min": min(s["active"] for s in mid),
+            "active_max": max(s["active"] for s in mid),
             "ticks": end["ticks"] - start["ticks"], "overruns": end["overruns"] - start["overruns"],
             "tick_p50_ms": 1e3 * end["tick_p50"], "tick_p99_ms": 1e3 * end["tick_p99"],
             "tick_max_ms": 1e3 * end["tick_max"], "jitter_p50_ms": 1e3 * end["jitter_p50"],
