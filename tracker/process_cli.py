@@ -119,6 +119,8 @@ def register(subparsers) -> None:
     s.add_argument("--no-shrink", action="store_true", help="keep the parking amplitude constant")
     s.add_argument("--delay", type=_nonneg, default=0.0, help="[s] start the reference this long from now")
     s.add_argument("--wait", action="store_true", help="follow the goal status until it ends")
+    s.add_argument("--watch", action="store_true",
+                   help="with --wait: also print the cart's telemetry (pose, error, progress) twice a second")
     s.add_argument("--timeout", type=_pos, default=10.0,
                    help="[s] to find a tracker and get 'accepted' (and, with --wait, the whole goal: "
                         "then default 600)")
@@ -204,6 +206,22 @@ def _build_message(args: argparse.Namespace, now: float) -> dict:
     return msg
 
 
+def _telemetry_line(d: dict) -> str:
+    """One line of telemetry: state, pose, tracking error and progress."""
+    pose = d.get("pose") or [math.nan] * 3
+    line = f"  {d.get('state', '?'):<9} pose x {pose[0]:+.3f} y {pose[1]:+.3f} th {pose[2]:+.3f}"
+    err = d.get("error")
+    if err:
+        line += f" | err x {err[0]:+.4f} y {err[1]:+.4f} th {err[2]:+.4f}"
+    prog = d.get("progress")
+    if prog:
+        line += f" | {100 * prog['fraction']:5.1f} % left {prog['distance_left']:.3f} m"
+    cmd = d.get("cmd")
+    if cmd:
+        line += f" | cmd v {cmd[0]:+.3f} w {cmd[1]:+.3f}"
+    return line
+
+
 def run_send(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -236,6 +254,17 @@ def run_send(args: argparse.Namespace) -> int:
                 pass
 
         sub = session.declare_subscriber(keys.status(args.robot), on_status)
+        latest_tel: list[dict] = []
+
+        def on_telemetry(sample: zenoh.Sample) -> None:
+            try:
+                latest_tel[:] = [json.loads(sample.payload.to_bytes())]
+            except ValueError:
+                pass
+
+        tel_sub = (session.declare_subscriber(keys.telemetry(args.robot), on_telemetry)
+                   if args.watch and args.wait else None)
+        next_print = 0.0
         pub = declare_publisher(session, keys.reference(args.robot), "reference")
         while not pub.matching_status and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -268,7 +297,12 @@ def run_send(args: argparse.Namespace) -> int:
                     break
             if ok is not None:
                 break
+            if tel_sub is not None and latest_tel and time.monotonic() >= next_print:
+                next_print = time.monotonic() + 0.5
+                print(_telemetry_line(latest_tel[0]), flush=True)
             time.sleep(0.02)
+        if tel_sub is not None:
+            tel_sub.undeclare()
         sub.undeclare()
         pub.undeclare()
         if ok is None:
