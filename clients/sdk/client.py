@@ -187,7 +187,12 @@ class _Routes:
         Goal
             The accepted goal, with its id, state and a summary of the planned trajectory.
         """
-        body: dict[str, Any] = {"pose": _check_pose(pose), "mode": str(GoalMode(mode))}
+        try:
+            mode = GoalMode(mode)
+        except ValueError:
+            modes = ", ".join(m.value for m in GoalMode)
+            raise InvalidRequest(f"mode must be one of {modes}, got {mode!r}", field="mode") from None
+        body: dict[str, Any] = {"pose": _check_pose(pose), "mode": mode.value}
         if tolerance is not None:
             body["tolerance"] = _check_pose(tolerance, "tolerance", 2)
         if limits is not None:

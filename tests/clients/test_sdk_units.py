@@ -166,3 +166,9 @@ def test_send_goal_refuses_broken_pose_before_sending(pose, field):
         api.send_goal("cart1", pose)
     assert ei.value.field == field and ei.value.status is None
     api.close()
+
+
+def test_send_goal_refuses_an_unknown_mode():
+    with Refcart("http://127.0.0.1:9", token="t") as api, pytest.raises(InvalidRequest) as ei:
+        api.send_goal("cart1", (0.0, 0.0, 0.0), "fly")
+    assert ei.value.field == "mode" and "path, park, point" in str(ei.value)
