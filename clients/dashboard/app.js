@@ -23,7 +23,8 @@
   // Footprint [m] in the cart frame (x forward from the mid-axle point M) when the map gives none:
   // the planner's default circle would hide the heading, so a cart-like rectangle is drawn.
   const DEFAULT_FOOTPRINT = [[-0.15, -0.2], [0.3, -0.2], [0.3, 0.2], [-0.15, 0.2]];
-  const DEFAULT_BOUNDS = [-5, -5, 5, 5]; // [m]
+  const DEFAULT_BOUNDS = [-5, -5, 5, 5]; // [m] shown before anything is known
+  const FREE_SPACE_MARGIN = 2.0; // [m] around carts and goals when no map is loaded
 
   // ------------------------------------------------------------------ state
   const S = {
@@ -35,6 +36,7 @@
     goals: [],
     trajectories: new Map(), // goal id -> {x, y, v, cusps} | "pending" | "none"
     selected: null,
+    fleet: "", // ids of the robots listed, to refit the view when they change
     view: null, // {cx, cy, scale} world centre [m] and [px/m]
     userView: false,
     drag: null,
@@ -161,6 +163,8 @@
         S.robots.set(id, rec);
       }
       for (const id of [...S.robots.keys()]) if (!seen.has(id)) S.robots.delete(id);
+      const fleet = [...seen].sort().join(",");
+      if (fleet !== S.fleet) { S.fleet = fleet; if (!S.userView) fitView(); } // a cart came or went
       if (!S.selected || !S.robots.has(S.selected)) S.selected = [...S.robots.keys()].sort()[0] || null;
       setConn("ok", "connected");
       renderRobots();
@@ -405,12 +409,20 @@
     if (c.width !== w || c.height !== h) { c.width = w; c.height = h; }
     return { w: r.width, h: r.height, dpr };
   }
+  // What the view must hold: the map's bounds (or, without a map, a margin around the carts) and
+  // every cart and goal.
   function worldBounds() {
-    const b = (S.map && S.map.bounds) ? [...S.map.bounds] : [...DEFAULT_BOUNDS];
-    for (const r of S.robots.values()) {
-      if (!r.pose) continue;
-      b[0] = Math.min(b[0], r.pose[0] - 1); b[1] = Math.min(b[1], r.pose[1] - 1);
-      b[2] = Math.max(b[2], r.pose[0] + 1); b[3] = Math.max(b[3], r.pose[1] + 1);
+    const pts = [];
+    for (const r of S.robots.values()) if (r.pose) pts.push(r.pose);
+    for (const g of S.goals) if (ACTIVE_STATES.has(g.state) && triple(g.pose)) pts.push(g.pose);
+    let b;
+    if (S.map && S.map.bounds) b = [...S.map.bounds];
+    else if (pts.length) b = [Infinity, Infinity, -Infinity, -Infinity];
+    else b = [...DEFAULT_BOUNDS];
+    const m = S.map && S.map.bounds ? 0.5 : FREE_SPACE_MARGIN;
+    for (const p of pts) {
+      b[0] = Math.min(b[0], p[0] - m); b[1] = Math.min(b[1], p[1] - m);
+      b[2] = Math.max(b[2], p[0] + m); b[3] = Math.max(b[3], p[1] + m);
     }
     return b;
   }
