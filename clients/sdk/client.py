@@ -97,6 +97,10 @@ def _identity(body: Any) -> Any:
     return body
 
 
+def _text(body: Any) -> str:
+    return body if isinstance(body, str) else json.dumps(body)
+
+
 def _event_from_sse(event: str, data: str, robot: str) -> LiveEvent | None:
     try:
         payload = json.loads(data)
@@ -272,6 +276,10 @@ class _Routes:
     def health(self) -> Any:
         """``GET /healthz``."""
         return self._call(_Request("GET", "/healthz", _identity))
+
+    def metrics(self) -> str:
+        """``GET /metrics``: the Prometheus text exposition (goals by state, plan latency, tracker ticks)."""
+        return self._call(_Request("GET", "/metrics", _text))
 
     def ready(self) -> Any:
         """``GET /readyz``: raises :class:`ServiceUnavailable` while not ready."""

@@ -63,6 +63,7 @@ def test_map_round_trip(api, system):
     assert m.obstacles == system.map["obstacles"]
     assert m.footprint["width"] == system.map["footprint"]["width"]
     assert api.health() == {"status": "ok"} and api.ready()["ready"] is True
+    assert "refcart_" in api.metrics()
 
 
 def test_path_goal_plans_tracks_and_succeeds_within_tolerance(api):
