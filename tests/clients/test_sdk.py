@@ -171,6 +171,17 @@ def test_zenoh_telemetry_straight_from_the_tracker(api, system):
     assert first is not None and first.robot == "cart1" and first.pose is not None
     assert abs(first.t - time.time()) < 5.0
 
+    async def first_async():
+        with ZenohTelemetry(None, connect=[system.zenoh], status=False) as tel:  # every robot
+            seen = set()
+            async for msg in tel:
+                seen.add(msg.robot)
+                if len(seen) == system.carts:
+                    return seen
+
+    robots = asyncio.run(asyncio.wait_for(first_async(), 20))
+    assert robots == {f"cart{i}" for i in range(1, system.carts + 1)}
+
 
 def test_errors_carry_status_reason_and_field(api, system):
     before = api.list_goals(limit=1).total
