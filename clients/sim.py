@@ -155,6 +155,8 @@ class SimFleet:
         self.cmds_received = 0
         self.cmds_rejected = 0
         self.loop = FixedRateLoop(self.p.rate)
+        self.stats_log_period = 10.0  # [s]
+        self._last_log = time.monotonic()
         self._pubs = [declare_publisher(session, self.keys.pose(r), "pose") for r in self.robots]
         self._tokens = [session.liveliness().declare_token(self.keys.alive_robot(r)) for r in self.robots]
         import zenoh
@@ -300,9 +302,17 @@ class SimFleet:
             pub.put(payload)
 
     def tick(self, k: int = 0, deadline: float = 0.0) -> None:
-        """One loop tick: integrate to now, publish poses."""
+        """One loop tick: integrate to now, publish poses; a stats line every ``stats_log_period``."""
         self.step()
         self.publish()
+        now = time.monotonic()
+        if now - self._last_log >= self.stats_log_period:
+            self._last_log = now
+            st = self.loop.snapshot()
+            log.info("stats: %d carts, %d ticks, %d overruns, tick p50 %.2f ms p99 %.2f ms, "
+                     "jitter p99 %.2f ms, %d commands (%d rejected)", len(self.robots), st.ticks,
+                     st.overruns, 1e3 * st.tick_p50, 1e3 * st.tick_p99, 1e3 * st.jitter_p99,
+                     self.cmds_received, self.cmds_rejected)
 
     def run(self) -> None:
         """Run at ``params.rate`` until :meth:`stop`."""

@@ -79,6 +79,7 @@ def register(subparsers) -> None:
     p.add_argument("--radius-error", type=_nonneg, default=0.0,
                    help="max relative error of each true wheel radius, e.g. 0.02")
     p.add_argument("--seed", type=int, default=0, help="seed of noise, drops, slip and radius errors")
+    p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     add_zenoh_args(p)
     p.set_defaults(func=run)
@@ -109,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
     session = open_session(setup_from_args(args))
     fleet = SimFleet(session, robots, poses, params, keys)
+    fleet.stats_log_period = args.stats_log_period
 
     def _stop(signum, frame):  # noqa: ARG001
         fleet.stop()

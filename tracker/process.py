@@ -78,6 +78,8 @@ STOP_V_EPS = 1e-3
 STOP_OMEGA_EPS = 1e-3
 #: parking-reference window refills started ahead of need per tick (the rest wait or are urgent)
 BANK_REFILL_PER_TICK = 8
+#: a tick longer than this many periods is logged with its breakdown
+SLOW_TICK_PERIODS = 5
 #: poses buffered between two ticks (the oldest are dropped beyond)
 POSE_RING_CAPACITY = 65536
 #: [s] period of the parking-amplitude update of each cart
@@ -777,7 +779,7 @@ class TrackerNode:
 
     def __init__(self, session, params: TrackerParams | None = None, keys: Keys | None = None,
                  core: TrackerCore | None = None, stats_window: int = 1000):
-        from tracker.zconf import declare_publisher
+        from tracker.zconf import declare_publisher, publisher_options
 
         self._declare = declare_publisher
         self.session = session
@@ -787,9 +789,18 @@ class TrackerNode:
         self.tid = self.p.tracker_id
         self._tid_json = json.dumps(self.tid)
         self.loop = FixedRateLoop(self.p.rate, window=stats_window)
-        self._cmd_pubs: list[Any] = []
-        self._tel_pubs: list[Any] = []
+        # publishers are declared, and status messages (RELIABLE, BLOCK) sent, by a worker thread:
+        # a burst of new robots or of goal transitions never stalls the control loop; until a
+        # robot's publishers exist its commands go out through session.put with the same QoS
+        self._cmd_pubs: dict[int, Any] = {}
+        self._tel_pubs: dict[int, Any] = {}
         self._status_pubs: dict[str, Any] = {}
+        self._declared = 0  # slots whose publishers were requested
+        self._outbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._put_opts = {kind: {k: v for k, v in publisher_options(kind).items() if k != "reliability"}
+                          for kind in ("cmd", "telemetry")}
+        self._worker = threading.Thread(target=self._work, name="tracker-outbox", daemon=True)
+        self._worker.start()
         self.poses_rejected = 0
         self.refs_rejected = 0
         self._last_stats = -math.inf
@@ -869,22 +880,54 @@ class TrackerNode:
 
     # ---------------------------------------------------------------------------- publishing
     def _pubs_for(self, n: int) -> None:
-        while len(self._cmd_pubs) < n:
-            robot = self.core.robots[len(self._cmd_pubs)]
-            self._cmd_pubs.append(self._declare(self.session, self.keys.cmd(robot), "cmd"))
-            self._tel_pubs.append(self._declare(self.session, self.keys.telemetry(robot), "telemetry"))
+        """Ask the worker for the publishers of slots not yet requested."""
+        while self._declared < n:
+            self._outbox.put(("declare", self._declared, self.core.robots[self._declared]))
+            self._declared += 1
 
     def _status(self, ev: Event, now: float) -> None:
-        pub = self._status_pubs.get(ev.robot)
-        if pub is None:
-            pub = self._declare(self.session, self.keys.status(ev.robot), "status")
-            self._status_pubs[ev.robot] = pub
         st = Status(t=now, robot=ev.robot, tracker=self.tid, goal_id=ev.goal_id, state=ev.state.value,
                     reason=ev.reason, detail=ev.detail)
-        pub.put(st.encode())
-        (log.warning if ev.state == GoalState.FAILED else log.info)(
-            "%s goal %s: %s%s%s", ev.robot, ev.goal_id, ev.state.value,
-            f" {ev.reason}" if ev.reason else "", f" ({ev.detail})" if ev.detail else "")
+        self._outbox.put(("status", ev, st.encode()))
+
+    def _work(self) -> None:
+        """Worker: declare publishers, publish status messages in order, log transitions."""
+        while True:
+            item = self._outbox.get()
+            if item is None:
+                return
+            try:
+                if item[0] == "declare":
+                    _, i, robot = item
+                    self._tel_pubs[i] = self._declare(self.session, self.keys.telemetry(robot), "telemetry")
+                    self._cmd_pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
+                elif item[0] == "status":
+                    _, ev, payload = item
+                    pub = self._status_pubs.get(ev.robot)
+                    if pub is None:
+                        pub = self._declare(self.session, self.keys.status(ev.robot), "status")
+                        self._status_pubs[ev.robot] = pub
+                    pub.put(payload)
+                    (log.warning if ev.state == GoalState.FAILED else log.info)(
+                        "%s goal %s: %s%s%s", ev.robot, ev.goal_id, ev.state.value,
+                        f" {ev.reason}" if ev.reason else "", f" ({ev.detail})" if ev.detail else "")
+                elif item[0] == "flush":
+                    item[1].set()
+            except Exception as exc:  # noqa: BLE001 - a closed session on the way out
+                log.warning("outbox: %s", exc)
+
+    def _flush_outbox(self, timeout: float = 5.0) -> None:
+        done = threading.Event()
+        self._outbox.put(("flush", done))
+        done.wait(timeout)
+
+    def _put(self, i: int, kind: str, pubs: dict[int, Any], key: Callable[[str], str],
+             payload: bytes) -> None:
+        pub = pubs.get(i)
+        if pub is not None:
+            pub.put(payload)
+        else:
+            self.session.put(key(self.core.robots[i]), payload, **self._put_opts[kind])
 
     def _send_cmds(self, send: np.ndarray, now: float) -> None:
         core = self.core
@@ -903,7 +946,7 @@ class TrackerNode:
             payload = (f'{{"t":{now!r},"seq":{seqs[j]},"tracker":{tid},"goal_id":{gid},'
                        f'"v":{float(v[j])!r},"omega":{float(w[j])!r},'
                        f'"wheel_right":{float(q_r[j])!r},"wheel_left":{float(q_l[j])!r}}}')
-            self._cmd_pubs[i].put(payload.encode())
+            self._put(i, "cmd", self._cmd_pubs, self.keys.cmd, payload.encode())
 
     def _telemetry(self, now: float, n: int) -> None:
         """Telemetry, spread over the ticks: slot i is published when (i + tick) % k == 0, with
@@ -938,7 +981,8 @@ class TrackerNode:
              "pose": pose, "reference": ref, "error": err,
              "cmd": [float(core.cmd_v[i]), float(core.cmd_w[i])], "progress": core.progress(i, now)}
         try:
-            self._tel_pubs[i].put(json.dumps(d, separators=(",", ":"), allow_nan=False).encode())
+            self._put(i, "telemetry", self._tel_pubs, self.keys.telemetry,
+                      json.dumps(d, separators=(",", ":"), allow_nan=False).encode())
         except ValueError:  # non-finite somewhere: never published
             log.error("%s: telemetry not published (non-finite value)", core.robots[i])
 
@@ -970,17 +1014,28 @@ class TrackerNode:
     # --------------------------------------------------------------------------------- loop
     def tick(self, k: int = 0, deadline: float = 0.0) -> None:
         """One control tick: compute, publish commands, statuses, telemetry and stats."""
-        self._drain_poses()
+        c0 = time.perf_counter()
+        drained = self._drain_poses()
         now = time.time()
+        c1 = time.perf_counter()
         send, events = self.core.tick(now)
+        c2 = time.perf_counter()
         n = len(self.core.robots)  # robots may appear meanwhile (pose callbacks): use one count
         self._pubs_for(n)
         if send.size:
             self._send_cmds(send, now)
+        c3 = time.perf_counter()
         for ev in events:
             self._status(ev, now)
+        c4 = time.perf_counter()
         self._telemetry(now, n)
         self._stats(now)
+        c5 = time.perf_counter()
+        if c5 - c0 > SLOW_TICK_PERIODS * self.loop.period:
+            log.warning("slow tick %.1f ms: poses %.1f ms (%d samples), control %.1f ms, "
+                        "%d commands %.1f ms, %d status %.1f ms, telemetry+stats %.1f ms",
+                        1e3 * (c5 - c0), 1e3 * (c1 - c0), drained, 1e3 * (c2 - c1), send.size,
+                        1e3 * (c3 - c2), len(events), 1e3 * (c4 - c3), 1e3 * (c5 - c4))
 
     def run(self) -> None:
         """Run at ``params.rate`` until :meth:`stop`, then stop every cart."""
@@ -1003,13 +1058,16 @@ class TrackerNode:
                 self._send_cmds(send, now)
             for ev in events:
                 self._status(ev, now)
+            self._flush_outbox()
         except Exception as exc:  # noqa: BLE001 - best effort on the way out
             log.warning("shutdown: %s", exc)
 
     def close(self) -> None:
         """Undeclare every Zenoh entity of the node."""
-        for obj in [self._pose_ring, self._ref_sub, self._token, self._stats_pub, *self._cmd_pubs,
-                    *self._tel_pubs, *self._status_pubs.values()]:
+        self._outbox.put(None)
+        self._worker.join(5.0)
+        for obj in [self._pose_ring, self._ref_sub, self._token, self._stats_pub, *self._cmd_pubs.values(),
+                    *self._tel_pubs.values(), *self._status_pubs.values()]:
             try:
                 obj.undeclare()
             except Exception:  # noqa: BLE001 - session may already be closed
