@@ -67,7 +67,7 @@ class Observer:
     def send(self, robot: str, msg: dict) -> None:
         if robot not in self._pubs:
             pub = declare_publisher(self.session, self.keys.reference(robot), "reference")
-            wait_until(lambda: pub.matching_status, 20, what="a tracker subscribed to references")
+            wait_until(lambda: pub.matching_status.matching, 20, what="a tracker subscribed to references")
             self._pubs[robot] = pub
         self._pubs[robot].put(json.dumps(msg).encode())
 
