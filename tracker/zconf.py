@@ -51,6 +51,11 @@ MODES = ("peer", "client", "router")
 ENV_CONFIG = "ZENOH_CONFIG"
 ENV_PREFIX = "REFCART_PREFIX"
 ENV_ENDPOINT = "REFCART_ZENOH_ENDPOINT"
+#: transmission queue depth per priority [batches of 64 KiB] (zenoh default: 2)
+TX_QUEUE_SIZE = {p: 16 for p in ("control", "real_time", "interactive_high", "interactive_low", "data_high",
+                                 "data", "data_low", "background")}
+#: [us] how long a DROP put waits for room in a full queue before dropping (zenoh default: 1000)
+WAIT_BEFORE_DROP_US = 100
 
 
 def embedded_endpoint(env: Mapping[str, str] | None = None) -> str:
@@ -183,6 +188,13 @@ def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     if not path or _json(conf, "scouting/multicast/enabled") is None:
         conf.insert_json5("scouting/multicast/enabled", "false")
+    if not path:
+        # A tracker puts hundreds of commands per tick on one priority: zenoh's default of 2 batches
+        # per priority queue fills up, and every put then waits wait_before_drop (1 ms) before it is
+        # dropped, stalling the loop.  Deeper queues, and a shorter wait for the DROP streams.
+        conf.insert_json5("transport/link/tx/queue/size", json.dumps(TX_QUEUE_SIZE))
+        conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                          str(WAIT_BEFORE_DROP_US))
     return conf
 
 
