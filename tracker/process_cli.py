@@ -94,6 +94,13 @@ def register(subparsers) -> None:
     p.add_argument("--point-law", type=_law, default=None, help="default point law, e.g. eq14")
     p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
     p.add_argument("--stats-window", type=int, default=1000, help="ticks in the stats percentiles (1000)")
+    fl = p.add_argument_group("fleet (several trackers sharing the robots, see docs/deploy.md)")
+    fl.add_argument("--fleet", action="store_true",
+                    help="share the robots with the other --fleet trackers of this prefix (claims, failover)")
+    fl.add_argument("--settle", type=_nonneg, default=0.1,
+                    help="[s] claim held uncontested before commanding a robot (0.1)")
+    fl.add_argument("--stall-limit", type=_pos, default=0.5,
+                    help="[s] a tick gap that drops every claim; keep below the Zenoh lease (0.5)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     add_zenoh_args(p)
     p.set_defaults(func=run_tracker)
@@ -152,7 +159,13 @@ def run_tracker(args: argparse.Namespace) -> int:
     session = open_session(setup_from_args(args))
     if args.stats_window < 1:
         raise ValueError("--stats-window must be >= 1")
-    node = TrackerNode(session, params, keys, stats_window=args.stats_window)
+    if getattr(args, "fleet", False):
+        from tracker.fleet import FleetTrackerNode
+
+        node = FleetTrackerNode(session, params, keys, settle=args.settle, stall_limit=args.stall_limit,
+                                stats_window=args.stats_window)
+    else:
+        node = TrackerNode(session, params, keys, stats_window=args.stats_window)
     node.stats_log_period = args.stats_log_period
 
     def _stop(signum, frame):  # noqa: ARG001
