@@ -11,7 +11,7 @@ state follows the same course) but publishes commands, status and telemetry only
 owns.  When it takes a robot over it continues the same time-indexed reference from where it
 stands, and publishes the goal's state if the previous owner had not.
 
-Run with ``refcart tracker --fleet`` (see ``docs/deploy.md``).
+Run with ``refcart tracker --fleet`` (or ``python -m tracker.fleet``; see ``docs/deploy.md``).
 """
 
 from __future__ import annotations
@@ -440,31 +440,12 @@ class FleetTrackerNode(TrackerNode):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m tracker.fleet [refcart tracker options] [--settle S] [--stall-limit S]``."""
-    import argparse
+    """``python -m tracker.fleet [options]``: the same as ``refcart tracker --fleet [options]``."""
     import sys
 
-    from tracker import process, process_cli
+    from clients.main import main as refcart
 
-    parser = argparse.ArgumentParser(prog="python -m tracker.fleet")
-    sub = parser.add_subparsers(dest="command", required=True)
-    process_cli.register(sub)
-    tp = sub.choices["tracker"]
-    tp.add_argument("--settle", type=float, default=DEFAULT_SETTLE,
-                    help=f"[s] claim held uncontested before commanding ({DEFAULT_SETTLE})")
-    tp.add_argument("--stall-limit", type=float, default=DEFAULT_STALL_LIMIT,
-                    help=f"[s] tick gap that drops every claim ({DEFAULT_STALL_LIMIT})")
-    args = parser.parse_args(["tracker", *(sys.argv[1:] if argv is None else argv)])
-
-    class _Node(FleetTrackerNode):
-        def __init__(self, session: Any, params: Any = None, keys: Any = None, **kw: Any):
-            super().__init__(session, params, keys, settle=args.settle, stall_limit=args.stall_limit, **kw)
-
-    process.TrackerNode = _Node  # this process only: run_tracker builds the fleet node
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        return 130
+    return refcart(["tracker", "--fleet", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":  # pragma: no cover

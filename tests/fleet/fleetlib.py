@@ -131,7 +131,8 @@ class Stack:
     def start_tracker(self, tid: str, *extra: str, wait: bool = True) -> Any:
         # pose timeout = POSE_TIMEOUT (default 0.2 s): on two shared cores a Python sim process can be
         # descheduled for a few hundred ms; the carts' own 0.5 s command timeout still bounds a silent link
-        p = self.procs.start(tid, ["-m", "tracker.fleet", "--id", tid, "--connect", self.endpoint,
+        p = self.procs.start(tid, ["-m", "clients.main", "tracker", "--fleet", "--id", tid,
+                                   "--connect", self.endpoint,
                                    "--prefix", self.prefix, "--stats-log-period", "5",
                                    "--pose-timeout", str(POSE_TIMEOUT), *extra])
         self.trackers[tid] = p
