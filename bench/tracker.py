@@ -188,6 +188,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import zenoh
 
+    def _interrupt(signum, frame):  # noqa: ARG001 - SIGTERM stops the children too (finally blocks)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _interrupt)
     endpoint = free_endpoint()
     session = zenoh.open(build_config(listen=[endpoint], mode="router"))
     logdir = Path(tempfile.mkdtemp(prefix="refcart-bench-"))
