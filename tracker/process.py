@@ -139,7 +139,15 @@ class TrackerParams:
         if not (self.stop_hold >= 0 and math.isfinite(self.stop_hold)):
             raise ValueError(f"stop_hold must be >= 0, got {self.stop_hold!r}")
         for spec, kind in ((self.tracking_law, laws.LawKind.TRACKING), (self.point_law, laws.LawKind.POINT)):
-            law = laws.make_law(spec, DEFAULT_POINT_D if kind == laws.LawKind.POINT else DEFAULT_TRACKING_D)
+            own_d, other_d = ((DEFAULT_POINT_D, DEFAULT_TRACKING_D) if kind == laws.LawKind.POINT
+                              else (DEFAULT_TRACKING_D, DEFAULT_POINT_D))
+            try:
+                law = laws.make_law(spec, own_d)
+            except laws.LawError as first:
+                try:  # a law of the other kind fails on d first: name the real problem
+                    law = laws.make_law(spec, other_d)
+                except laws.LawError:
+                    raise first from None
             if law.kind != kind:
                 raise ValueError(f"law {spec.get('name')!r} is not a {kind.name.lower()} law")
 
