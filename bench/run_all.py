@@ -516,7 +516,8 @@ def report(results: dict, figs: dict[str, str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="smaller runs of every benchmark")
-    ap.add_argument("--reuse", action="store_true", help="do not run: report from the existing bench/out/*.json")
+    ap.add_argument("--reuse", action="store_true",
+                    help="do not run: report from the existing bench/out/*.json")
     ap.add_argument(
         "--only", default=None, help="comma-separated benchmarks to run (others reused if present)"
     )
