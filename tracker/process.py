@@ -164,6 +164,11 @@ class Phase(enum.IntEnum):
 
 
 ACTIVE_PHASES = (Phase.TRACK, Phase.PARK, Phase.POINT)
+_ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
+_PARK = int(Phase.PARK)
+_TRACK = int(Phase.TRACK)
+_POINT = int(Phase.POINT)
+_ACTIVE_SET = frozenset(int(p) for p in ACTIVE_PHASES)
 
 
 @dataclass
@@ -229,6 +234,7 @@ class TrackerCore:
         self.bank = RefBank(16)
         self._alloc(16)
         self.goals: list[Goal | None] = [None] * 16
+        self.goal_json: list[str] = ["null"] * 16  # JSON of each slot's goal id (commands)
         self.ticks = 0
 
     # ------------------------------------------------------------------------------- slots
@@ -276,6 +282,7 @@ class TrackerCore:
         self.bank.grow(cap)
         if hasattr(self, "goals"):
             self.goals.extend([None] * (cap - len(self.goals)))
+            self.goal_json.extend(["null"] * (cap - len(self.goal_json)))
 
     def slot(self, robot: str) -> int:
         """Slot index of ``robot`` (created on first use)."""
@@ -658,6 +665,7 @@ class TrackerCore:
 
     def _accept(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
         self.goals[i] = goal
+        self.goal_json[i] = json.dumps(goal.goal_id)
         self.goal_x[i], self.goal_y[i], self.goal_th[i] = goal.goal
         self.tol_xy[i], self.tol_th[i] = goal.tolerance
         self.dur[i] = goal.duration if goal.mode == Mode.PATH else math.inf
@@ -732,25 +740,26 @@ class TrackerCore:
     # ------------------------------------------------------------------------------ reports
     def telemetry_state(self, i: int) -> tuple[str, str | None]:
         """(state, goal_id) of slot ``i`` for telemetry."""
-        ph = self.phase[i]
+        ph = int(self.phase[i])
         goal = self.goals[i]
-        if ph in ACTIVE_PHASES and goal is not None:
-            return (GoalState.PARKING.value if ph == Phase.PARK else GoalState.EXECUTING.value), goal.goal_id
-        return GoalState.IDLE.value, None
+        if ph in _ACTIVE_SET and goal is not None:
+            return ("parking" if ph == _PARK else "executing"), goal.goal_id
+        return "idle", None
 
     def progress(self, i: int, now: float) -> dict | None:
         """Progress of slot ``i``'s goal: fraction [-], distance_left [m], time_left [s] or None."""
         goal = self.goals[i]
-        if goal is None or self.phase[i] not in ACTIVE_PHASES:
+        ph = int(self.phase[i])
+        if goal is None or ph not in _ACTIVE_SET:
             return None
-        if self.phase[i] == Phase.TRACK:
+        if ph == _TRACK:
             t = min(max(now - self.ref_t0[i], 0.0), goal.duration)
             s = float(np.interp(t, goal.s_t, goal.s_s)) if goal.s_t is not None else 0.0
             frac = t / goal.duration if goal.duration > 0 else 1.0
             return {"fraction": float(min(max(frac, 0.0), 1.0)),
                     "distance_left": float(max(goal.length - s, 0.0)),
                     "time_left": float(max(goal.duration - t, 0.0))}
-        if self.phase[i] == Phase.POINT:
+        if ph == _POINT:
             dist = math.hypot(self.err_x[i], self.err_y[i])
         else:
             dist = math.hypot(goal.goal[0] - self.px[i], goal.goal[1] - self.py[i])
@@ -761,18 +770,22 @@ class TrackerCore:
         return {"fraction": float(min(max(frac, 0.0), 1.0)), "distance_left": float(dist), "time_left": None}
 
 
+_NUM = (float, int)
+
+
 def _pose_from_bytes(data: bytes) -> tuple[float, float, float, float, float, float]:
     """Fast path of :class:`tracker.protocol.Pose` decoding (same checks, no dataclass)."""
     d = json.loads(data)
-    if not isinstance(d, dict):
+    if type(d) is not dict:
         raise ProtocolError("", "pose must be a JSON object")
-    out = []
-    for k in ("t", "x", "y", "theta", "v", "omega"):
-        v = d.get(k, 0.0 if k in ("v", "omega") else None)
-        if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+    try:
+        vals = (d["t"], d["x"], d["y"], d["theta"], d.get("v", 0.0), d.get("omega", 0.0))
+    except KeyError as exc:
+        raise ProtocolError(exc.args[0], "is required") from None
+    for k, v in zip(("t", "x", "y", "theta", "v", "omega"), vals, strict=True):
+        if type(v) not in _NUM or not math.isfinite(v):  # bool is not accepted (type is bool)
             raise ProtocolError(k, "must be a finite number")
-        out.append(float(v))
-    return tuple(out)  # type: ignore[return-value]
+    return vals  # type: ignore[return-value]
 
 
 class TrackerNode:
@@ -946,15 +959,22 @@ class TrackerNode:
         v = np.where(finite, v, 0.0)  # never publish NaN/Inf (already zeroed by the core)
         w = np.where(finite, w, 0.0)
         q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
+        active = np.isin(core.phase[send], _ACTIVE_CODES).tolist()
         tid = self._tid_json
-        seqs = core.seq[send].tolist()
-        for j, i in enumerate(send.tolist()):
-            goal = core.goals[i]
-            gid = json.dumps(goal.goal_id) if goal is not None and core.phase[i] in ACTIVE_PHASES else "null"
-            payload = (f'{{"t":{now!r},"seq":{seqs[j]},"tracker":{tid},"goal_id":{gid},'
-                       f'"v":{float(v[j])!r},"omega":{float(w[j])!r},'
-                       f'"wheel_right":{float(q_r[j])!r},"wheel_left":{float(q_l[j])!r}}}')
-            self._put(i, "cmd", self._cmd_pubs, self.keys.cmd, payload.encode())
+        head = f'{{"t":{now!r},"seq":'
+        gids = core.goal_json
+        put = self._put
+        pubs = self._cmd_pubs
+        for i, a, seq, vj, wj, qr, ql in zip(send.tolist(), active, core.seq[send].tolist(), v.tolist(),
+                                              w.tolist(), q_r.tolist(), q_l.tolist(), strict=True):
+            gid = gids[i] if a else "null"
+            payload = (f'{head}{seq},"tracker":{tid},"goal_id":{gid},"v":{vj!r},"omega":{wj!r},'
+                       f'"wheel_right":{qr!r},"wheel_left":{ql!r}}}')
+            pub = pubs.get(i)
+            if pub is not None:
+                pub.put(payload.encode())
+            else:
+                put(i, "cmd", pubs, self.keys.cmd, payload.encode())
 
     def _telemetry(self, now: float, n: int) -> None:
         """Telemetry, spread over the ticks: slot i is published when (i + tick) % k == 0, with
@@ -980,7 +1000,7 @@ class TrackerNode:
         has_goal = goal_id is not None
         ref = [float(core.ref_pose[i]), float(core.ref_y[i]), float(core.ref_th[i])] if has_goal else None
         err = [float(core.err_x[i]), float(core.err_y[i]), float(core.err_th[i])] if has_goal else None
-        if ref is not None and core.phase[i] == Phase.POINT:
+        if ref is not None and int(core.phase[i]) == _POINT:
             ref[2] = core.goals[i].goal[2]
             err[2] = 0.0
         if ref is not None and not all(math.isfinite(a) for a in ref + err):
