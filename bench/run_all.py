@@ -106,12 +106,9 @@ def run_one(name: str, extra: list[str]) -> dict:
             "wall_s": wall,
             "loadavg_after": list(os.getloadavg()),
         }
-    return {
-        "ok": True,
-        "wall_s": wall,
-        "loadavg_after": list(os.getloadavg()),
-        "data": json.loads(out.read_text()),
-    }
+    meta = {"wall_s": wall, "loadavg_after": list(os.getloadavg()), "finished_at": time.time(), "args": extra}
+    (OUT / f"{name}.run.json").write_text(json.dumps(meta, indent=2) + "\n")  # reported again by --reuse
+    return {"ok": True, **meta, "data": json.loads(out.read_text())}
 
 
 # ---------------------------------------------------------------------------------------------- plots
@@ -530,13 +527,10 @@ def main(argv: list[str] | None = None) -> int:
         path = OUT / f"{name}.json"
         if args.reuse or (only is not None and name not in only):
             if path.exists():
-                benchmarks[name] = {
-                    "ok": True,
-                    "reused": True,
-                    "wall_s": float("nan"),
-                    "loadavg_after": [float("nan")] * 3,
-                    "data": json.loads(path.read_text()),
-                }
+                run = OUT / f"{name}.run.json"  # when and under what load it was measured
+                meta = (json.loads(run.read_text()) if run.exists()
+                        else {"wall_s": float("nan"), "loadavg_after": [float("nan")] * 3})
+                benchmarks[name] = {"ok": True, "reused": True, **meta, "data": json.loads(path.read_text())}
             continue
         benchmarks[name] = run_one(name, extra)
     results = {"machine": m, "quick": args.quick, "finished_at": time.time(), "benchmarks": benchmarks}
