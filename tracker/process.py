@@ -775,7 +775,7 @@ _NUM = (float, int)
 
 def _pose_from_bytes(data: bytes) -> tuple[float, float, float, float, float, float]:
     """Fast path of :class:`tracker.protocol.Pose` decoding (same checks, no dataclass)."""
-    d = json.loads(data)
+    d = json.loads(data.decode())  # str: skips the encoding detection of bytes
     if type(d) is not dict:
         raise ProtocolError("", "pose must be a JSON object")
     try:
