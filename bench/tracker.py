@@ -59,6 +59,7 @@ class Run:
         self.session, self.endpoint = session, endpoint
         self.rate, self.carts, self.warmup, self.measure = rate, carts, warmup, measure
         self.logdir = logdir
+        self.pose_rate = getattr(Run, "pose_rate_default", POSE_RATE)
         self.keys = Keys(PREFIX)
         self.stats: list[dict] = []
         self.cmd_rx: list[float] = []
@@ -84,7 +85,7 @@ class Run:
 
     def execute(self) -> dict:
         window = int(self.rate * self.measure)
-        sim = self._spawn("sim", "sim", "--robots", str(self.carts), "--rate", str(POSE_RATE),
+        sim = self._spawn("sim", "sim", "--robots", str(self.carts), "--rate", str(self.pose_rate),
                           "--log-level", "WARNING")
         trk = self._spawn("tracker", "tracker", "--rate", str(self.rate), "--id", TRACKER_ID,
                           "--stats-window", str(window), "--pose-timeout", str(POSE_TIMEOUT),
@@ -181,8 +182,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--measure", type=float, default=8.0, help="[s] measured interval")
     ap.add_argument("--no-search", action="store_true", help="skip the largest-fleet search at 50 Hz")
     ap.add_argument("--search-max", type=int, default=8000, help="largest fleet tried by the search")
+    ap.add_argument("--pose-rate", type=float, default=POSE_RATE, help="[Hz] simulated pose rate (50)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "tracker.json"))
     args = ap.parse_args(argv)
+    Run.pose_rate_default = args.pose_rate
     rates = [float(r) for r in args.rates.split(",")]
     carts = [int(n) for n in args.carts.split(",")]
 
@@ -196,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     session = zenoh.open(build_config(listen=[endpoint], mode="router"))
     logdir = Path(tempfile.mkdtemp(prefix="refcart-bench-"))
     results: list[dict] = []
-    print(f"tracker benchmark: sims at {POSE_RATE:g} Hz in another process, park goals for every cart; "
+    print(f"tracker benchmark: sims at {args.pose_rate:g} Hz in another process, park goals for every cart; "
           f"logs in {logdir}", flush=True)
     try:
         for rate in rates:
@@ -229,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
                   + (f" (fails at {bad})" if bad else f" (search capped at {args.search_max})"), flush=True)
         doc = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                            "platform": platform.platform()},
-               "pose_rate_hz": POSE_RATE, "warmup_s": args.warmup, "measure_s": args.measure,
+               "pose_rate_hz": args.pose_rate, "warmup_s": args.warmup, "measure_s": args.measure,
                "results": results, "search_50hz": search, "largest_fleet_50hz": largest}
         Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {args.out}")
