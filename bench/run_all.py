@@ -151,7 +151,8 @@ def plot_tracker(d: dict, m: dict) -> str:
     rates = sorted({r["rate"] for r in rows})
     fig, axes = plt.subplots(1, len(rates), figsize=(6 * len(rates), 4.6), squeeze=False)
     for ax, rate in zip(axes[0], rates, strict=True):
-        rs = sorted((r for r in rows if r["rate"] == rate), key=lambda r: r["carts"])
+        rs = sorted((r for r in rows if r["rate"] == rate and r["active_min"] == r["carts"]),
+                    key=lambda r: r["carts"])  # runs where not every cart was active: in the table only
         n = [r["carts"] for r in rs]
         ax.plot(n, [r["tick_p50_ms"] for r in rs], "o-", label="tick time p50")
         ax.plot(n, [r["tick_p99_ms"] for r in rs], "s-", label="tick time p99")
@@ -169,7 +170,8 @@ def plot_tracker(d: dict, m: dict) -> str:
         fig,
         m,
         "bench/tracker.py: refcart tracker + refcart sim --robots N (other process), park goals "
-        "keep every cart active; the tracker's own tick statistics over the measured interval.",
+        "keep every cart active; the tracker's own tick statistics over the measured interval (runs in "
+        "which not every cart stayed active are left out).",
     )
     return _save(fig, "perf_tracker.png")
 
@@ -375,7 +377,10 @@ def report(results: dict, figs: dict[str, str]) -> str:
         L += [
             "",
             f"Largest fleet one tracker process holds at 50 Hz with p99 tick time below the period and "
-            f"every cart active: **{d.get('largest_fleet_50hz')}** carts.",
+            f"every cart active: **{d.get('largest_fleet_50hz')}** carts.  *active* is the smallest number "
+            "of carts with an active goal seen during the measured interval: a row with fewer active "
+            "carts than carts measured a tracker that was not driving them all (its tick times do not "
+            "count).",
             "",
             f"Method: `bench/tracker.py` {load('tracker')}: a router in the benchmark process, `refcart sim "
             "--robots N` and `refcart tracker --rate R` in two other processes; every cart has a park goal "
@@ -402,7 +407,7 @@ def report(results: dict, figs: dict[str, str]) -> str:
             "default path was longer than ours in "
             f"{fs['rsplan_default']['rsplan_longer']} cases, ours longer "
             f"in {fs['rsplan_default']['ours_longer']}.  Obstacle maps and OMPL planners: see "
-            "`bench/planner.json` (`obstacles`).",
+            "`bench/out/planner.json` (`obstacles`).",
             "",
             f"Method: `bench/planner.py` {load('planner')}.",
             "",
@@ -520,6 +525,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     m = machine()
+    prev = BENCH / "results.json"
+    if args.reuse and prev.exists():  # the report describes the machine as it was when measured
+        m = json.loads(prev.read_text()).get("machine", m)
     params = QUICK if args.quick else FULL
     only = set(args.only.split(",")) if args.only else None
     benchmarks: dict[str, dict] = {}
