@@ -11,10 +11,20 @@ import enum
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainValidator,
+    StringConstraints,
+    ValidationInfo,
+    WithJsonSchema,
+    field_validator,
+)
+from pydantic_core import PydanticCustomError, ValidationError
 
 from tracker import protocol
-from tracker.laws import LAW_NAMES
+from tracker.laws import LAW_NAMES, MATRIX_GAINS
 
 # Named magnitude bounds ("absurd magnitude" = outside these).
 MAX_COORD = 1.0e3  # [m] |x|, |y| of any pose (a cart beyond 1 km of the origin is absurd)
@@ -73,6 +83,49 @@ class LimitsIn(BaseModel):
     alpha_max: Num | None = Field(None, gt=0.0, le=MAX_ALPHA, description="[rad/s^2] turn acceleration bound")
 
 
+def _gain_value(val: Any) -> float | list[float] | list[list[float]]:
+    """A gain as the protocol takes it (a finite number or a small numeric matrix), entries in ±MAX_GAIN."""
+    try:
+        gain = protocol.decode_gain(val, "gain")
+    except protocol.ProtocolError as exc:
+        raise PydanticCustomError("gain_value", "{problem}", {"problem": str(exc)}) from None
+    rows = gain if isinstance(gain, list) else [gain]
+    if any(abs(x) > MAX_GAIN for row in rows for x in (row if isinstance(row, list) else [row])):
+        bound = {"bound": f"{MAX_GAIN:g}"}
+        raise PydanticCustomError("gain_magnitude", "entries must be within ±{bound}", bound)
+    return gain
+
+
+_GAIN_ENTRY = {"type": "number", "minimum": -MAX_GAIN, "maximum": MAX_GAIN}
+_GAIN_ROW = {"type": "array", "items": _GAIN_ENTRY, "minItems": 1, "maxItems": protocol.MAX_GAIN_DIM}
+Gain = Annotated[
+    float | list[float] | list[list[float]],
+    PlainValidator(_gain_value),
+    WithJsonSchema(
+        {
+            "anyOf": [
+                _GAIN_ENTRY,
+                _GAIN_ROW,
+                {"type": "array", "items": _GAIN_ROW, "minItems": 1, "maxItems": protocol.MAX_GAIN_DIM},
+            ],
+            "description": "[-] a number; lq's Q and R: a 3x3 / 2x2 matrix (list of rows) or its diagonal",
+        }
+    ),
+]
+
+
+def _shape(gain: float | list) -> tuple[int, ...]:
+    if not isinstance(gain, list):
+        return ()
+    return (len(gain), len(gain[0])) if isinstance(gain[0], list) else (len(gain),)
+
+
+def _shape_text(shape: tuple[int, ...]) -> str:
+    if len(shape) < 2:
+        return f"a list of {shape[0]}" if shape else "a number"
+    return f"a {shape[0]}x{shape[1]} matrix"
+
+
 class LawIn(BaseModel):
     """Feedback law run by the tracker, e.g. ``{"name": "eq28", "gains": {"g1": 1.0}}``.
 
@@ -83,10 +136,37 @@ class LawIn(BaseModel):
     model_config = _STRICT
 
     name: Literal[LAW_NAMES] = Field(..., description="law of the paper: " + ", ".join(LAW_NAMES))
-    gains: dict[
-        Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_]{1,16}$")],
-        Annotated[Num, Field(ge=-MAX_GAIN, le=MAX_GAIN)],
-    ] = Field(default_factory=dict, max_length=16, description="[-] named gains of the law")
+    gains: dict[Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_]{1,16}$")], Gain] = Field(
+        default_factory=dict,
+        max_length=16,
+        description="[-] named gains of the law: numbers, and for lq the matrices Q (3x3) and R (2x2), "
+        'e.g. {"Q": [[4, 0, 0], [0, 4, 0], [0, 0, 1]], "R": [1, 0.5]}',
+    )
+
+    @field_validator("gains")
+    @classmethod
+    def _gain_shapes(cls, gains: dict[str, Any], info: ValidationInfo) -> dict[str, Any]:
+        """Matrix gains where the law takes one (an n x n matrix or its diagonal of n), numbers elsewhere."""
+        if "name" not in info.data:  # the name was refused: that is the error to report
+            return gains
+        matrices = MATRIX_GAINS.get(info.data["name"], {})
+        errors = []
+        for key, gain in gains.items():
+            shape, n = _shape(gain), matrices.get(key)
+            got = _shape_text(shape)
+            if n is None and shape != ():
+                errors.append((key, gain, f"{key} is a number for this law, got {got}"))
+            elif n is not None and shape not in ((n, n), (n,)):
+                errors.append((key, gain, f"{key} is a {n}x{n} matrix (or its diagonal of {n}), got {got}"))
+        if errors:
+            raise ValidationError.from_exception_data(
+                "gains",
+                [
+                    {"type": PydanticCustomError("gain_shape", msg), "loc": (key,), "input": gain}
+                    for key, gain, msg in errors
+                ],
+            )
+        return gains
 
 
 class GoalIn(BaseModel):

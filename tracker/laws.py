@@ -43,6 +43,7 @@ __all__ = [
     "DEFAULT_GAINS",
     "LAW_NAMES",
     "LQ_CACHE_SIZE",
+    "MATRIX_GAINS",
     "REST_TOL",
     "Law",
     "LawConditionError",
@@ -115,6 +116,8 @@ DEFAULT_GAINS: dict[str, dict[str, Any]] = {
     "eq26": {"k1": 1.0, "k2": 1.0, "k3": 1.5, "k4": 0.0, "k5": 2.0 / 3.0, "k6": 0.0},
     "eq28": {"g1": 1.0, "g2": 1.0, "g3": 1.5},
 }
+#: gains that are square matrices, by law: name -> side n (an n x n matrix, or its diagonal of n numbers)
+MATRIX_GAINS: dict[str, dict[str, int]] = {"lq": {"Q": 3, "R": 2}}
 #: optional gains (design points) that have no default value
 _OPTIONAL_GAINS: dict[str, tuple[str, ...]] = {"eq25": ("v_r",), "lq": ("v_r", "omega_r")}
 _KINDS: dict[str, LawKind] = {
@@ -579,8 +582,8 @@ def make_law(spec: Mapping[str, Any], d: float = 0.0) -> Law:
             fn = _scheduled_eq25
 
     elif name == "lq":
-        Q = _check_matrix(name, "Q", gains["Q"], 3, definite=False)
-        R = _check_matrix(name, "R", gains["R"], 2, definite=True)
+        Q = _check_matrix(name, "Q", gains["Q"], MATRIX_GAINS[name]["Q"], definite=False)
+        R = _check_matrix(name, "R", gains["R"], MATRIX_GAINS[name]["R"], definite=True)
         has_v, has_w = "v_r" in gains, "omega_r" in gains
         if has_v != has_w:
             raise LawConditionError(name, "v_r and omega_r given together (a design point) or not at all")

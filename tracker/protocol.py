@@ -42,6 +42,8 @@ __all__ = [
     "Status",
     "TrackerStats",
     "decode_reference_message",
+    "decode_gain",
+    "MAX_GAIN_DIM",
     "validate_robot_id",
     "validate_prefix",
     "load_schema",
@@ -58,6 +60,8 @@ DEFAULT_TRACKING_D = 0.0  # [m] controlled point for tracking laws when "d" is n
 #: shrink: lower the amplitude as the tracking error falls
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
 RESERVED_ROBOT_IDS = frozenset({"alive", "tracker"})
+#: largest side of a matrix gain on the wire (the LQ law's state weight Q is 3x3)
+MAX_GAIN_DIM = 3
 
 SCHEMA_DIR = Path(__file__).with_name("schemas")
 EXAMPLES_DIR = SCHEMA_DIR / "examples"
@@ -321,6 +325,40 @@ def _vec(d: dict, key: str, n: int, *, nullable: bool = False, required: bool = 
     return tuple(out)
 
 
+def _finite(v: Any, name: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ProtocolError(name, f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def decode_gain(val: Any, name: str = "gain") -> float | list[float] | list[list[float]]:
+    """A law gain from JSON: a finite number, or a small numeric matrix.
+
+    A matrix is a list of 1..:data:`MAX_GAIN_DIM` rows of equal length 1..:data:`MAX_GAIN_DIM`
+    (``[[1, 0], [0, 2]]``), or a flat list of 1..:data:`MAX_GAIN_DIM` numbers (a diagonal).  Which
+    gains are matrices, and of what size, is the law's business (``tracker.laws.make_law``).
+
+    Raises
+    ------
+    ProtocolError
+        ``name`` (or ``name[i]``, ``name[i][j]``) is not a number, is not finite, or the rows are ragged.
+    """
+    if not isinstance(val, list | tuple):
+        return _finite(val, name)
+    if not 1 <= len(val) <= MAX_GAIN_DIM:
+        raise ProtocolError(name, f"a matrix gain has 1 to {MAX_GAIN_DIM} rows, got {len(val)}")
+    if not all(isinstance(row, list | tuple) for row in val):
+        return [_finite(v, f"{name}[{i}]") for i, v in enumerate(val)]
+    width = len(val[0])
+    out = []
+    for i, row in enumerate(val):
+        if not 1 <= len(row) <= MAX_GAIN_DIM or len(row) != width:
+            raise ProtocolError(f"{name}[{i}]", f"the rows of a matrix gain have one length (1 to "
+                                               f"{MAX_GAIN_DIM}): row 0 has {width}, this one {len(row)}")
+        out.append([_finite(v, f"{name}[{i}][{j}]") for j, v in enumerate(row)])
+    return out
+
+
 def _encode(d: dict) -> bytes:
     try:
         return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
@@ -426,7 +464,7 @@ class Reference(_Payload):
     t0: float  # [s] UNIX stamp of the reference's time 0
     goal: tuple[float, float, float]  # [m, m, rad] final pose
     tolerance: tuple[float, float] = DEFAULT_TOLERANCE  # [m, rad]
-    law: dict | None = None  # {"name": str, "gains": {str: float}}
+    law: dict | None = None  # {"name": str, "gains": {str: number or matrix (list of rows)}}
     trajectory: dict | None = None  # planner reference JSON
     park: dict | None = None  # {"amplitude" [m], "period" [s] or null, "shrink" bool}
     d: float | None = None  # [m] controlled point offset (null: default per law kind)
@@ -459,10 +497,9 @@ class Reference(_Payload):
             if gains is None:
                 gains = {}
             if not isinstance(gains, dict):
-                raise ProtocolError("law.gains", "must be an object of numbers")
-            for k in gains:
-                _num(gains, k, prefix="law.gains.")
-            law = {"name": law["name"], "gains": {k: float(v) for k, v in gains.items()}}
+                raise ProtocolError("law.gains", "must be an object of numbers or numeric matrices")
+            law = {"name": law["name"],
+                   "gains": {k: decode_gain(v, f"law.gains.{k}") for k, v in gains.items()}}
         traj = d.get("trajectory")
         if traj is not None:
             if not isinstance(traj, dict):

@@ -39,6 +39,10 @@ def total(c: httpx.Client) -> int:
     return c.get("/v1/goals").json()["total"]
 
 
+def _lq(**gains) -> dict:
+    return {"pose": [1.0, 2.0, 0.0], "law": {"name": "lq", "gains": gains}}
+
+
 BAD_GOALS = [
     # (body, field named in the 422)
     ({"pose": [1.0, 2.0, 3.2]}, "pose.2"),  # theta > pi
@@ -61,6 +65,13 @@ BAD_GOALS = [
     ({"pose": [1.0, 2.0, 0.0], "law": {"name": "eq28", "gains": {"zz": 1.0}}}, "law"),  # unknown gain
     ({"pose": [1.0, 2.0, 0.0], "law": {"name": "eq14"}}, "law.name"),  # point law for a path goal
     ({"pose": [1.0, 2.0, 0.0], "mode": "point", "law": {"name": "eq28"}}, "law.name"),
+    (_lq(Q=[[1.0, 0.0], [0.0, 1.0]]), "law.gains.Q"),  # lq's Q is 3x3 (or its diagonal)
+    (_lq(Q=1.0), "law.gains.Q"),
+    (_lq(Q=[[1, 0, 0], [0, 1], [0, 0, 1]]), "law.gains.Q"),  # ragged rows
+    (_lq(R=[[1.0, "0"], [0.0, 1.0]]), "law.gains.R"),
+    (_lq(R=[[1e9, 0.0], [0.0, 1.0]]), "law.gains.R"),  # absurd magnitude
+    (_lq(Q=[[1, 2, 0], [0, 1, 0], [0, 0, 1]]), "law"),  # not symmetric: the law's condition
+    ({"pose": [1.0, 2.0, 0.0], "law": {"name": "eq28", "gains": {"g1": [[1.0]]}}}, "law.gains.g1"),
 ]
 RAW_BAD = [
     ('{"pose": [1.0, 2.0, NaN]}', "pose.2"),
@@ -70,6 +81,9 @@ RAW_BAD = [
     ('{"pose": [1.0, 2.0, 0.0], "tolerance": [NaN, 0.1]}', "tolerance.0"),
     ('{"pose": [1.0, 2.0, 0.0], "limits": {"a_max": Infinity}}', "limits.a_max"),
     ('{"pose": [1.0, 2.0, 0.0], "law": {"name": "eq28", "gains": {"g1": NaN}}}', "law.gains.g1"),
+    ('{"pose": [1.0, 2.0, 0.0], "law": {"name": "lq", "gains": {"Q": [[1, 0, NaN], [0, 1, 0], [0, 0, 1]]}}}',
+     "law.gains.Q"),
+    ('{"pose": [1.0, 2.0, 0.0], "law": {"name": "lq", "gains": {"R": [Infinity, 1]}}}', "law.gains.R"),
     ('{"pose": [1.0, 2.0, 0.0]', "body"),  # malformed JSON
 ]
 
@@ -101,6 +115,18 @@ def test_non_finite_or_malformed_json_is_422(bare: Service, text: str, field: st
             lambda: c.post("/v1/robots/b2/goals", content=text, headers={"Content-Type": "application/json"}),
             field,
         )
+
+
+def test_lq_goal_with_matrix_gains_is_accepted_and_recorded(bare: Service):
+    gains = {"Q": [[4.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 1.0]], "R": [1.0, 0.5],
+             "v_r": 0.3, "omega_r": 0.0}
+    with bare.client() as c:
+        r = c.post("/v1/robots/b2/goals", json={"pose": [1.5, 1.0, 0.0], "mode": "park",
+                                                 "law": {"name": "lq", "gains": gains}})
+        assert r.status_code == 202, r.text
+        g = c.get(f"/v1/goals/{r.json()['id']}").json()
+        assert g["law"] == {"name": "lq", "gains": gains}
+        assert c.delete(f"/v1/goals/{g['id']}").json()["state"] == "canceled"
 
 
 def test_auth_required_on_mutations_and_reads(bare: Service):

@@ -209,17 +209,50 @@ def test_preempt_and_cancel_events():
 
 def test_every_reference_example_is_accepted_and_bad_laws_are_invalid_references():
     core = TrackerCore(TrackerParams(tracker_id="t"))
-    for ex in json.loads((EXAMPLES_DIR / "reference.valid.json").read_text()):
+    examples = json.loads((EXAMPLES_DIR / "reference.valid.json").read_text())
+    for ex in examples:
         core.submit(ex["robot"], Reference.from_dict(ex))
     _, events = core.tick(T0)
     assert {e.state.value for e in events} <= {"accepted", "executing", "parking"}
-    assert len([e for e in events if e.state.value == "accepted"]) == 3
+    assert len([e for e in events if e.state.value == "accepted"]) == len(examples) == 4
     core.submit("x", ref_msg("x", "bad1", "park", (0, 0, 0), law={"name": "eq14", "gains": {}}))
     core.submit("x", ref_msg("x", "bad2", "park", (0, 0, 0), law={"name": "eq28", "gains": {"g1": -1.0}}))
     core.submit("x", ref_msg("x", "bad3", "point", (0, 0, 0), law={"name": "nope", "gains": {}}))
+    q_bad = {  # wire-valid gains that the lq law refuses: wrong size, not symmetric, R not definite
+        "bad4": ({"Q": [[1.0, 0.0], [0.0, 1.0]]}, "Q is 3x3"),
+        "bad5": ({"Q": [[1.0, 2.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]}, "Q symmetric"),
+        "bad6": ({"R": [[1.0, 0.0], [0.0, -1.0]]}, "R positive definite"),
+    }
+    for gid, (gains, _) in q_bad.items():
+        msg = Reference.from_dict({**ref_msg("x", gid, "park", (0, 0, 0)).to_dict(),
+                                   "law": {"name": "lq", "gains": gains}})
+        core.submit("x", msg)
     _, events = core.tick(T0 + 0.02)
-    assert [(e.goal_id, e.reason) for e in events] == [(f"bad{i}", "INVALID_REFERENCE") for i in (1, 2, 3)]
+    assert [(e.goal_id, e.reason) for e in events] == [(f"bad{i}", "INVALID_REFERENCE") for i in range(1, 7)]
     assert all(e.detail for e in events)
+    for e in events[3:]:
+        assert q_bad[e.goal_id][1] in e.detail, e.detail
+
+
+def test_lq_goal_with_explicit_q_and_r_is_tracked_to_the_goal():
+    Q = [[4.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 1.0]]
+    R = [[1.0, 0.0], [0.0, 0.5]]
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    ref = plan((0.0, 0.0, 0.0), (2.0, 0.5, 0.3))
+    wire = ref_msg("a", "lq", "path", ref.goal, trajectory=ref.to_json(dt=0.1),
+                   law={"name": "lq", "gains": {"Q": Q, "R": R, "v_r": 0.3, "omega_r": 0.0}})
+    msg = Reference.decode(wire.encode())  # through the wire format
+    assert msg.law["gains"]["Q"] == Q
+    core.submit("a", msg)
+    state, events, _ = run_closed_loop(core, {"a": [0.05, -0.05, 0.1]}, 60.0)
+    assert [e.state.value for e in events][0] == "accepted"
+    assert ("a", "succeeded") in {(e.robot, e.state.value) for e in events}, events
+    assert "failed" not in {e.state.value for e in events}
+    used = [law for law in core._law_by_id if law.name == "lq"]  # the law the goal ran with
+    assert len(used) == 1 and used[0].gains["Q"] == Q and used[0].gains["R"] == R
+    x, y, th = state["a"][:3]
+    g = ref.goal
+    assert math.hypot(x - g[0], y - g[1]) <= 0.01 and abs(kin.wrap_angle(th - g[2])) <= math.radians(1)
 
 
 def test_shutdown_fails_active_goals_and_zeroes_their_commands():

@@ -31,7 +31,8 @@ def test_invalid_payloads_are_rejected_by_schema_and_decoder_naming_the_field(ca
     with pytest.raises(P.ProtocolError) as by_decoder:
         P.PAYLOAD_CLASSES[case["schema"]].from_dict(case["payload"])
     assert by_decoder.value.field.split("[")[0] == case["field"]
-    assert by_schema.value.field.split(".")[0] == case["field"]
+    parts = case["field"].split(".")  # e.g. law.gains.Q: the schema names the element below it (.1.1)
+    assert by_schema.value.field.split(".")[:len(parts)] == parts
 
 
 def test_every_schema_has_examples_and_every_example_file_a_schema():
@@ -94,6 +95,29 @@ def test_reference_defaults_and_mode_rules():
         P.Reference.from_dict({**base, "mode": "park", "park": {"shrink": 0.5}})
     with pytest.raises(P.ProtocolError, match="law.gains.g1"):
         P.Reference.from_dict({**base, "mode": "park", "law": {"name": "eq28", "gains": {"g1": "x"}}})
+
+
+def test_law_gains_are_numbers_or_small_numeric_matrices():
+    base = {"type": "reference", "goal_id": "g", "robot": "c", "t0": 1.0, "goal": [0, 0, 0], "mode": "park"}
+    gains = {"Q": [[4, 0, 0], [0, 4, 0], [0, 0, 1]], "R": [1, 0.5], "v_r": 1}
+    r = P.Reference.from_dict({**base, "law": {"name": "lq", "gains": gains}})
+    assert r.law["gains"] == {"Q": [[4.0, 0.0, 0.0], [0.0, 4.0, 0.0], [0.0, 0.0, 1.0]], "R": [1.0, 0.5],
+                              "v_r": 1.0}
+    assert all(isinstance(x, float) for row in r.law["gains"]["Q"] for x in row)
+    assert P.Reference.decode(r.encode()) == r
+    bad = {
+        "law.gains.Q[1]": {"Q": [[1, 0, 0], [0, 1], [0, 0, 1]]},  # ragged rows
+        "law.gains.Q[0][2]": {"Q": [[1, 0, math.nan], [0, 1, 0], [0, 0, 1]]},
+        "law.gains.R[1]": {"R": [1.0, math.inf]},
+        "law.gains.Q[2][0]": {"Q": [[1, 0, 0], [0, 1, 0], [True, 0, 1]]},
+        "law.gains.Q": {"Q": [[1]] * 4},  # more rows than any law's matrix
+        "law.gains.R[0]": {"R": [[1, 2, 3, 4]]},
+        "law.gains.k1": {"k1": []},
+    }
+    for field, g in bad.items():
+        with pytest.raises(P.ProtocolError) as exc:
+            P.Reference.from_dict({**base, "law": {"name": "lq", "gains": g}})
+        assert exc.value.field == field, (field, str(exc.value))
 
 
 def test_qos_choices_protect_references_and_status():
