@@ -3,7 +3,8 @@
 #   REFCART_TOKEN=$(openssl rand -hex 16) docker compose up --build --scale sim=5
 #
 # Every refcart process connects to zenohd over TCP (no multicast scouting anywhere). Each sim container
-# names its cart after its hostname (the container id), so `--scale sim=N` gives N distinct robots.
+# names its cart after its hostname (the container id), so `--scale sim=N` gives N distinct robots,
+# and starts it at a grid slot derived from a hash of that name (`refcart sim --pose-from-id`).
 # The service listens on 127.0.0.1:${REFCART_PORT:-8000} of the host; its goal log is in the `data` volume.
 # See docs/deploy-compose.md.
 
@@ -62,9 +63,9 @@ services:
 
   sim:
     <<: *refcart
-    # one simulated cart per container, named after the container's hostname
+    # one simulated cart per container, named after the container's hostname, its start pose derived from it
     entrypoint: ["sh", "-c"]
-    command: ["exec refcart sim --robot \"sim-$${HOSTNAME}\" --connect tcp/zenohd:7447"]
+    command: ["exec refcart sim --robot \"sim-$${HOSTNAME}\" --pose-from-id --connect tcp/zenohd:7447"]
     healthcheck:
       test: ["CMD-SHELL", "python -m service.healthcheck zenoh \"refcart/alive/robot/sim-$${HOSTNAME}\" --connect tcp/zenohd:7447"]
       interval: 10s

@@ -21,6 +21,7 @@ differential-drive base does.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -35,7 +36,7 @@ from tracker.loop import FixedRateLoop
 from tracker.protocol import Keys, ProtocolError, validate_robot_id
 from tracker.zconf import declare_publisher
 
-__all__ = ["SimParams", "SimFleet", "default_poses"]
+__all__ = ["POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "pose_from_id"]
 
 
 def _cmd_from_bytes(data: bytes) -> tuple[float, float, float]:
@@ -61,7 +62,8 @@ DEFAULT_HALF_AXLE = 0.2  # [m] R, half the distance between the wheels
 DEFAULT_MAX_WHEEL_SPEED = 25.0  # [rad/s] (1.25 m/s at r = 0.05 m)
 DEFAULT_CMD_TIMEOUT = 0.5  # [s] stop when no command arrived for that long
 DEFAULT_POSE_RATE = 100.0  # [Hz]
-DEFAULT_SPACING = 1.0  # [m] between the default poses of --robots N
+DEFAULT_SPACING = 1.0  # [m] between the default poses of --robots N, and between the slots of pose_from_id
+POSE_GRID_SIDE = 32  # [-] pose_from_id places a cart in one of POSE_GRID_SIDE x POSE_GRID_SIDE slots
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,27 @@ class SimParams:
         need(0.0 <= self.drop <= 1.0, "drop", "in [0, 1]")
         need(0.0 <= self.slip < 1.0, "slip", "in [0, 1)")
         need(0.0 <= self.radius_error < 1.0, "radius_error", "in [0, 1)")
+
+
+def pose_from_id(robot: str, side: int = POSE_GRID_SIDE, spacing: float = DEFAULT_SPACING
+                 ) -> tuple[float, float, float]:
+    """A start pose derived from the robot id alone: the same id gives the same pose on every host.
+
+    The slot ``k = SHA-256(id) mod side^2`` (the digest's first 8 bytes, big-endian) of a ``side`` x
+    ``side`` grid centred on the origin: ``x = spacing (k mod side - side/2)``, ``y = spacing
+    (k div side - side/2)``, heading +x.  For carts that cannot be numbered (containers of
+    ``docker compose --scale sim=N`` named after their hostnames).  Distinct ids usually get
+    distinct slots, not always: with the 1024 default slots, 5 carts all differ with probability
+    0.990, 10 carts with 0.957; give a ``--pose`` where that matters.
+
+    Returns
+    -------
+    tuple of float
+        ``(x [m], y [m], theta [rad])``.
+    """
+    validate_robot_id(robot)
+    k = int.from_bytes(hashlib.sha256(robot.encode()).digest()[:8], "big") % (side * side)
+    return spacing * (k % side - side // 2), spacing * (k // side - side // 2), 0.0
 
 
 def default_poses(n: int, spacing: float = DEFAULT_SPACING) -> np.ndarray:

@@ -64,6 +64,9 @@ def register(subparsers) -> None:
     who.add_argument("--robots", type=_count, metavar="N", help="run cart1..cartN at distinct default poses")
     p.add_argument("--pose", action="append", type=parse_pose, default=[], metavar="X,Y,THETA",
                    help="initial pose [m,m,rad] of the matching --robot (default 0,0,0)")
+    p.add_argument("--pose-from-id", action="store_true",
+                   help="start each --robot without its own --pose at a grid slot derived from a hash of its "
+                        "id (for scaled containers named after their hostnames; see docs/deploy-compose.md)")
     p.add_argument("--rate", type=_pos, default=sim.DEFAULT_POSE_RATE, help="pose rate [Hz] (default 100)")
     p.add_argument("--wheel-radius", type=_pos, default=sim.DEFAULT_WHEEL_RADIUS, help="r [m] (default 0.05)")
     p.add_argument("--half-axle", type=_pos, default=sim.DEFAULT_HALF_AXLE, help="R [m] (default 0.2)")
@@ -86,7 +89,7 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from clients.sim import SimFleet, SimParams, default_poses
+    from clients.sim import SimFleet, SimParams, default_poses, pose_from_id
     from tracker.protocol import validate_robot_id
     from tracker.zconf import keys_from_args, open_session, setup_from_args
 
@@ -94,15 +97,16 @@ def run(args: argparse.Namespace) -> int:
                         stream=sys.stderr)
     log = logging.getLogger("refcart.sim")
     if args.robots:
-        if args.pose:
-            raise ValueError("--pose goes with --robot; --robots N uses distinct default poses")
+        if args.pose or args.pose_from_id:
+            raise ValueError("--pose and --pose-from-id go with --robot; --robots N sets distinct poses")
         robots = [f"cart{i + 1}" for i in range(args.robots)]
         poses = default_poses(args.robots)
     else:
         robots = [validate_robot_id(r) for r in args.robot]
         if len(args.pose) > len(robots):
             raise ValueError(f"{len(args.pose)} --pose for {len(robots)} --robot")
-        poses = [*args.pose, *[(0.0, 0.0, 0.0)] * (len(robots) - len(args.pose))]
+        rest = robots[len(args.pose):]
+        poses = [*args.pose, *(pose_from_id(r) if args.pose_from_id else (0.0, 0.0, 0.0) for r in rest)]
     params = SimParams(rate=args.rate, wheel_radius=args.wheel_radius, half_axle=args.half_axle,
                        max_wheel_speed=args.max_wheel_speed, cmd_timeout=args.cmd_timeout,
                        noise_xy=args.noise_xy, noise_theta=args.noise_theta, latency=args.latency,
@@ -119,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     log.info("simulating %d cart(s) %s at %.0f Hz under %r", len(robots),
              ", ".join(robots[:5]) + (" ..." if len(robots) > 5 else ""), params.rate, keys.prefix)
+    for r, (x, y, th) in list(zip(robots, poses, strict=True))[:5]:
+        log.info("%s starts at x=%.3f m, y=%.3f m, theta=%.3f rad", r, x, y, th)
     try:
         fleet.run()
     finally:

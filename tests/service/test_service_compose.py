@@ -23,6 +23,9 @@ import pytest
 import yaml
 from conftest import ARTIFACTS, ROOT, TOKEN, free_port
 
+from clients import sim as simlib
+from tracker.protocol import ProtocolError
+
 COMPOSE = ROOT / "docker-compose.yml"
 
 
@@ -62,9 +65,45 @@ def test_compose_structure(resolved: dict):
     # --scale sim=N: no fixed name, no host port, an id derived from the container's hostname
     assert "container_name" not in s["sim"] and "ports" not in s["sim"]
     assert "HOSTNAME" in " ".join(s["sim"]["command"])
+    assert "--pose-from-id" in " ".join(s["sim"]["command"])  # scaled sims do not overlap at the origin
     assert s["service"]["ports"] == ["127.0.0.1:8000:8000/tcp"]
     assert s["service"]["environment"]["REFCART_TOKEN"] == TOKEN
     assert any(v.endswith(":/data:rw") for v in s["service"]["volumes"])
+
+
+def test_pose_from_id_is_stable_distinct_and_on_the_grid():
+    side, s = simlib.POSE_GRID_SIDE, simlib.DEFAULT_SPACING
+    ids = [f"sim-{i:012x}" for i in range(2000)]
+    poses = [simlib.pose_from_id(r) for r in ids]
+    assert poses == [simlib.pose_from_id(r) for r in ids]  # a function of the id alone
+    # pinned values: the rule is documented (docs/deploy-compose.md), so it must not drift between releases
+    assert simlib.pose_from_id("sim-c0ffee000000") == (15.0, -2.0, 0.0)
+    for x, y, th in poses:
+        assert th == 0.0 and -side // 2 * s <= x < side // 2 * s and -side // 2 * s <= y < side // 2 * s
+        assert (x / s).is_integer() and (y / s).is_integer()
+    # the hash spreads ids over the whole grid: 2000 ids fill most of the 1024 slots, none crowds one
+    counts: dict = {}
+    for p in poses:
+        counts[p] = counts.get(p, 0) + 1
+    assert len(counts) > 0.8 * side * side and max(counts.values()) <= 10
+    with pytest.raises(ProtocolError, match="not a valid id"):
+        simlib.pose_from_id("bad id")
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--robots", "2", "--pose-from-id"], "--pose-from-id go with --robot"),
+        (["--robots", "2", "--pose", "1,2,0"], "--pose and --pose-from-id go with --robot"),
+    ],
+)
+def test_sim_cli_refuses_pose_flags_that_do_not_apply(argv: list[str], message: str):
+    refcart = str(Path(sys.executable).parent / "refcart")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    r = subprocess.run(
+        [refcart, "sim", *argv, "--connect", endpoint], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode != 0 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def _entrypoint() -> list[str]:
@@ -140,6 +179,15 @@ def test_compose_topology_as_processes(resolved: dict, tmp_path: Path):
         auth = {"Authorization": f"Bearer {TOKEN}"}
         items = httpx.get(f"{base}/v1/robots", headers=auth).json()["items"]
         assert sorted(r["id"] for r in items if r["online"]) == sorted(f"sim-{h}" for h in hosts)
+        # each scaled cart starts at the slot derived from its id, all distinct
+        poses = {r["id"]: r["pose"] for r in items}
+        starts = set()
+        for h in hosts:
+            want = simlib.pose_from_id(f"sim-{h}")
+            p = poses[f"sim-{h}"]
+            assert (p["x"], p["y"], p["theta"]) == pytest.approx(want, abs=1e-9), (h, p)
+            starts.add(want)
+        assert len(starts) == len(hosts)
         # the topology works end to end: a goal to one of the scaled carts is executed by the tracker
         r = httpx.post(
             f"{base}/v1/robots/sim-{hosts[2]}/goals", json={"pose": [0.5, 0.2, 0.0]}, headers=auth, timeout=60
