@@ -4,50 +4,19 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import signal
 import sys
+
+from tracker.cliargs import floats, int_range
+from tracker.cliargs import nonneg as _nonneg
+from tracker.cliargs import positive as _pos
 
 __all__ = ["register", "parse_pose"]
 
 
-def parse_pose(text: str) -> tuple[float, float, float]:
-    """Parse ``"x,y,theta"`` ([m], [m], [rad]) or raise ``argparse.ArgumentTypeError``."""
-    parts = text.split(",")
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"pose must be 'x,y,theta' with three finite numbers, got {text!r}")
-    return vals  # type: ignore[return-value]
-
-
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return v
-
-
-def _pos(text: str) -> float:
-    v = _nonneg(text)
-    if v == 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
-    return v
+#: ``"x,y,theta"`` ([m], [m], [rad]), three finite numbers
+parse_pose = floats(3, "--pose")
+_count = int_range(1)
 
 
 def register(subparsers) -> None:

@@ -30,10 +30,15 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from tracker.cliargs import int_range
+
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 READY_TIMEOUT = 90.0  # [s] service ready and carts online
 STOP_GRACE = 8.0  # [s] between SIGTERM and SIGKILL
 PARK_EXAMPLE = (1.5, 0.5, 1.5708)  # [m, m, rad] pose of the printed curl line
+
+_positive_int = int_range(1, 1000)
+_port = int_range(1, 65535)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,26 +65,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--open-reads", action="store_true", help="serve read routes without the token")
     p.add_argument("--quiet-children", action="store_true", help="send the children's logs to var/up-<port>/")
     p.set_defaults(func=run)
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if not 1 <= v <= 1000:
-        raise argparse.ArgumentTypeError(f"expected an integer in 1..1000, got {text!r}")
-    return v
-
-
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 1 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {text!r}")
-    return v
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec

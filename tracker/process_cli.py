@@ -12,41 +12,11 @@ import time
 import uuid
 from pathlib import Path
 
+from tracker.cliargs import floats as _floats
+from tracker.cliargs import nonneg as _nonneg
+from tracker.cliargs import positive as _pos
+
 __all__ = ["register"]
-
-
-def _pos(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return v
-
-
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v < 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return v
-
-
-def _floats(n: int, what: str):
-    def parse(text: str) -> tuple[float, ...]:
-        try:
-            vals = tuple(float(p) for p in text.split(","))
-        except ValueError:
-            vals = ()
-        if len(vals) != n or not all(math.isfinite(v) for v in vals):
-            raise argparse.ArgumentTypeError(
-                f"{what} must be {n} comma-separated finite numbers, got {text!r}")
-        return vals
-
-    return parse
 
 
 def _law(text: str) -> dict:

@@ -1,0 +1,73 @@
+"""Argument types shared by the command lines (``refcart tracker``, ``send``, ``sim``, ``up``).
+
+Each is an ``argparse`` ``type=``: it returns the parsed value or raises
+``argparse.ArgumentTypeError`` with a message naming what was expected, so a bad flag is one clear
+line and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+__all__ = ["positive", "nonneg", "floats", "int_range"]
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def positive(text: str) -> float:
+    """A finite number > 0."""
+    v = _finite(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def nonneg(text: str) -> float:
+    """A finite number >= 0."""
+    v = _finite(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return v
+
+
+def floats(n: int, what: str) -> Callable[[str], tuple[float, ...]]:
+    """``n`` comma-separated finite numbers (``"x,y,theta"``); ``what`` names the flag in the message."""
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            vals = tuple(float(p) for p in text.split(","))
+        except ValueError:
+            vals = ()
+        if len(vals) != n or not all(math.isfinite(v) for v in vals):
+            raise argparse.ArgumentTypeError(
+                f"{what} must be {n} comma-separated finite numbers, got {text!r}")
+        return vals
+
+    return parse
+
+
+def int_range(lo: int, hi: int | None = None) -> Callable[[str], int]:
+    """An integer in ``lo..hi`` (no upper bound when ``hi`` is None)."""
+    expected = "a positive integer" if lo == 1 and hi is None else (
+        f"an integer >= {lo}" if hi is None else f"an integer in {lo}..{hi}")
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return v
+
+    return parse
