@@ -132,6 +132,18 @@ def _json_constant(name: str) -> float:
     raise ValueError(f"{name} is not valid JSON")
 
 
+def _read_json(path: Path) -> Any:
+    """The JSON document in ``path`` (NaN and Infinity refused); :class:`ScenarioError` naming the file."""
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        return json.loads(text, parse_constant=_json_constant)
+    except ValueError as exc:
+        raise ScenarioError(f"{path} is not valid JSON: {exc}") from None
+
+
 def _reference(ref: Any, base: Path) -> tuple[str, Any, StopCondition | None]:
     if not isinstance(ref, Mapping):
         raise ScenarioError(f"reference: must be an object, got {json.dumps(ref)}")
@@ -165,13 +177,9 @@ def _reference(ref: Any, base: Path) -> tuple[str, Any, StopCondition | None]:
         raise ScenarioError(f"reference.file: must be a file name, got {json.dumps(name)}")
     path = Path(name) if Path(name).is_absolute() else base / name
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"reference.file: cannot read {path}: {exc.strerror or exc}") from None
-    try:
-        doc = json.loads(text, parse_constant=_json_constant)
-    except ValueError as exc:
-        raise ScenarioError(f"reference.file: {path} is not valid JSON: {exc}") from None
+        doc = _read_json(path)
+    except ScenarioError as exc:
+        raise ScenarioError(f"reference.file: {exc}") from None
     try:
         from planner.trajectory import reference_from_json
     except ImportError as exc:
@@ -244,14 +252,7 @@ def parse_scenario(doc: Any, base: str | os.PathLike[str] = ".", source: str = "
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and validate a scenario file; every problem raises :class:`ScenarioError` naming it."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    try:
-        doc = json.loads(text, parse_constant=_json_constant)
-    except ValueError as exc:
-        raise ScenarioError(f"{p}: not valid JSON: {exc}") from None
+    doc = _read_json(p)
     try:
         return parse_scenario(doc, base=p.parent, source=str(p))
     except ScenarioError as exc:

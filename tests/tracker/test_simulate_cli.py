@@ -7,6 +7,7 @@ import csv
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -262,7 +263,7 @@ def test_figures_command_reports_a_bad_scenario_directory(tmp_path, capsys):
     assert "--scenarios" in capsys.readouterr().err
     (tmp_path / "s").mkdir()
     assert main(["figures", "--out", str(tmp_path), "--scenarios", str(tmp_path / "s")]) == 2
-    assert "fig3.json: cannot read" in capsys.readouterr().err
+    assert re.search(r"cannot read \S*fig3\.json", capsys.readouterr().err)
 
 
 def test_parse_scenario_defaults():
