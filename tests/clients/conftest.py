@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from fleet_helpers import free_endpoint, free_port  # the suite's helpers (tests/ is on sys.path)
 
 from clients.sdk import Refcart
 
@@ -54,12 +54,6 @@ def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> 
         _STOPPERS.pop()()
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass
 class System:
     url: str
@@ -84,8 +78,7 @@ def _tail(path: Path, n: int = 30) -> str:
 def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
     """``refcart up --carts 4`` on free ports, with :data:`TEST_MAP` loaded."""
     workdir = tmp_path_factory.mktemp("up")
-    port, zport = free_port(), free_port()
-    endpoint = f"tcp/127.0.0.1:{zport}"
+    port, endpoint = free_port(), free_endpoint()
     log = workdir / "up.log"
     env = {**os.environ, "REFCART_TOKEN": TOKEN, "PYTHONUNBUFFERED": "1"}
     env.pop("REFCART_URL", None)
