@@ -29,6 +29,7 @@ from clients.sdk import (
     Status,
     Telemetry,
 )
+from tracker.cliargs import int_range, positive
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -324,28 +325,11 @@ def _finite_float(text: str) -> float:
     return value
 
 
-def _positive_float(text: str) -> float:
-    value = _finite_float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return value
-
-
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--url", default=os.environ.get("REFCART_URL"),
                    help="service URL (default $REFCART_URL or http://127.0.0.1:8000)")
     p.add_argument("--token", default=None, help="bearer token (default $REFCART_TOKEN)")
-    p.add_argument("--http-timeout", type=_positive_float, default=30.0, metavar="S",
+    p.add_argument("--http-timeout", type=positive, default=30.0, metavar="S",
                    help="per-request timeout [s] (default 30)")
 
 
@@ -360,10 +344,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--deg", action="store_true", help="theta and the heading tolerance are in degrees")
     p.add_argument("--mode", choices=[m.value for m in GoalMode], default=GoalMode.PATH.value,
                    help="planned path (default), parking motion, or point stabilisation")
-    p.add_argument("--tolerance", type=_positive_float, nargs=2, metavar=("M", "RAD"),
+    p.add_argument("--tolerance", type=positive, nargs=2, metavar=("M", "RAD"),
                    help="success tolerance: distance [m] and heading [rad] (degrees with --deg)")
     p.add_argument("--wait", action="store_true", help="wait for the end, showing progress")
-    p.add_argument("--timeout", type=_positive_float, default=300.0, metavar="S",
+    p.add_argument("--timeout", type=positive, default=300.0, metavar="S",
                    help="give up waiting after S seconds (default 300; exit code 4)")
     p.add_argument("--json", action="store_true", help="print the goal as JSON")
     _common(p)
@@ -372,8 +356,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("goals", help="list goals", description="List goals, newest first.")
     p.add_argument("--robot", help="only this robot's goals")
     p.add_argument("--state", choices=[s.value for s in GoalState], help="only goals in this state")
-    p.add_argument("--limit", type=_positive_int, default=20, help="goals per page (default 20)")
-    p.add_argument("--offset", type=int, default=0, help="skip this many goals")
+    p.add_argument("--limit", type=int_range(1, 500), default=20, help="goals per page, 1..500 (default 20)")
+    p.add_argument("--offset", type=int_range(0), default=0, help="skip this many goals")
     p.add_argument("--json", action="store_true", help="print the page as JSON")
     _common(p)
     p.set_defaults(func=cmd_goals)
@@ -392,8 +376,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("watch", help="watch a robot's live tracking error and speeds",
                               description="Live e_x, e_y, e_theta, v, omega of a robot (SSE, or --zenoh).")
     p.add_argument("robot", help="robot id")
-    p.add_argument("--count", type=_positive_int, help="stop after this many telemetry messages")
-    p.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds")
+    p.add_argument("--count", type=int_range(1), help="stop after this many telemetry messages")
+    p.add_argument("--duration", type=positive, metavar="S", help="stop after S seconds")
     p.add_argument("--lines", action="store_true", help="one line per message even on a terminal")
     p.add_argument("--zenoh", action="store_true", help="subscribe over Zenoh instead of the service's SSE")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
