@@ -8,7 +8,8 @@ Each benchmark is a script of its own (run here as a subprocess, each writing ``
 - ``bench/service.py``  POST goal -> first command latency; /healthz while plans run;
 - ``bench/laws.py``     law evaluations per second, scalar and vectorised;
 - ``bench/accuracy.py`` RMS tracking error along planned trajectories with pose noise; final parking error;
-- ``bench/rest.py``     REST throughput against concurrency, the best at p99 < 100 ms.
+- ``bench/rest.py``     REST throughput against concurrency, the best at p99 < 100 ms;
+- ``bench/fleet.py``    tick time of one fleet tracker, then of two sharing the same carts.
 
 A benchmark that fails is reported as such (its error in results.json and in the report) and the exit
 code is 1; the others still run.  Usage::
@@ -43,6 +44,7 @@ FULL = {
     "laws": [],
     "accuracy": [],
     "rest": [],
+    "fleet": [],
 }
 QUICK = {
     "planner": [
@@ -60,6 +62,7 @@ QUICK = {
     "laws": [],
     "accuracy": ["--trajectories", "4", "--carts", "4", "--park-carts", "4"],
     "rest": ["--seconds", "1"],
+    "fleet": ["--carts", "50"],
 }
 
 
@@ -512,6 +515,23 @@ def report(results: dict, figs: dict[str, str]) -> str:
             f"![rest]({figs['rest']})",
             "",
         ]
+    L += ["## Two fleet trackers sharing the carts", ""]
+    if not failed("fleet"):
+        d = B["fleet"]["data"]
+        L += ["| carts | trackers | carts owned | tick p50 [ms] | tick p99 [ms] | jitter p99 [ms] |",
+              "|---|---|---|---|---|---|"]
+        for row in d["rows"]:
+            for label, ph in (("1", row["one_tracker"]), ("2", row["two_trackers"])):
+                for tid, v in ph.items():
+                    L.append(f"| {row['carts']} | {label} ({tid}) | {v['owned']} | {v['tick_p50_ms']:.2f} | "
+                             f"{v['tick_p99_ms']:.2f} | {v['jitter_p99_ms']:.2f} |")
+        L += ["", f"Method: `bench/fleet.py` {load('fleet')}: `refcart sim --robots N` and `refcart tracker "
+              "--fleet` at 50 Hz, park goals that keep every cart active; phase 1 one tracker, phase 2 a "
+              "second one joins and the carts split by rendezvous hashing (owners counted from the claim "
+              "tokens); each tracker's own tick statistics over the measured interval.  Each fleet tracker "
+              "still "
+              "evaluates every cart (hot standby, see `docs/deploy.md`): the second tracker halves the "
+              "commands and telemetry each one publishes, not the per-tick work.", ""]
     return "\n".join(L) + "\n"
 
 
