@@ -31,6 +31,7 @@ PROGRESS_WRITE_PERIOD = 1.0  # [s] at most one progress write per goal and perio
 MAX_TRAJECTORY_SAMPLES = 20_000  # [-] per GET /trajectory
 _ACTIVE = {s.value for s in ACTIVE_STATES}
 POINT_LAWS = frozenset({"eq13", "eq14"})  # section 4 of the paper; the others track a reference
+LINEAR_LAWS = frozenset({"eq25", "lq"})  # designed on the linearisation (23): need v_r, omega_r not both 0
 
 
 class Runtime:
@@ -170,6 +171,17 @@ class Runtime:
             make_law(spec, d=d)
         except LawError as exc:
             raise errors.InvalidRequest(str(exc), field="law", code="LAW_INVALID") from exc
+        if spec["name"] in LINEAR_LAWS and "v_r" not in spec["gains"]:
+            # Planned and parking references come to rest (cusps, the goal), where a linear law
+            # scheduled on the current (v_r, omega_r) is undefined (paper §5.2): refuse it now
+            # rather than accept a goal that fails at its first stop.
+            need = "v_r" if spec["name"] == "eq25" else "v_r and omega_r"
+            raise errors.InvalidRequest(
+                f"{spec['name']} needs a design point (gains {need}): the references of mode "
+                f"{body.mode.value} come to rest, where the linear law is undefined",
+                field="law.gains",
+                code="LAW_INVALID",
+            )
         return spec, (d if point else None)
 
     def _robot_for_goal(self, robot: str) -> protocol.Pose:

@@ -72,6 +72,8 @@ BAD_GOALS = [
     (_lq(R=[[1e9, 0.0], [0.0, 1.0]]), "law.gains.R"),  # absurd magnitude
     (_lq(Q=[[1, 2, 0], [0, 1, 0], [0, 0, 1]]), "law"),  # not symmetric: the law's condition
     ({"pose": [1.0, 2.0, 0.0], "law": {"name": "eq28", "gains": {"g1": [[1.0]]}}}, "law.gains.g1"),
+    (_lq(Q=[1.0, 1.0, 1.0]), "law.gains"),  # no design point: undefined where the reference stops
+    ({"pose": [1.0, 2.0, 0.0], "mode": "park", "law": {"name": "eq25", "gains": {}}}, "law.gains"),
 ]
 RAW_BAD = [
     ('{"pose": [1.0, 2.0, NaN]}', "pose.2"),
