@@ -30,7 +30,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from tracker.cliargs import int_range
+from tracker.cliargs import int_range, positive
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 READY_TIMEOUT = 90.0  # [s] service ready and carts online
@@ -64,6 +64,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--map", default=None, help="initial planning map (JSON or ROS YAML)")
     p.add_argument("--open-reads", action="store_true", help="serve read routes without the token")
     p.add_argument("--quiet-children", action="store_true", help="send the children's logs to var/up-<port>/")
+    p.add_argument(
+        "--pose-timeout",
+        type=positive,
+        default=None,
+        metavar="S",
+        help="passed to the tracker: a pose older than this fails the goal POSE_STALE [s] (tracker default)",
+    )
     p.set_defaults(func=run)
 
 
@@ -153,7 +160,10 @@ def run(args: argparse.Namespace) -> int:
         if args.open_reads:
             serve.append("--open-reads")
         children.start("service", serve, env)
-        children.start("tracker", ["tracker", *zargs], env)
+        tracker = ["tracker", *zargs]
+        if args.pose_timeout is not None:
+            tracker += ["--pose-timeout", str(args.pose_timeout)]
+        children.start("tracker", tracker, env)
         children.start("sim", ["sim", "--robots", str(args.carts), *zargs], env)
 
         deadline = time.monotonic() + READY_TIMEOUT

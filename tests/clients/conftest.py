@@ -85,7 +85,10 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
     with open(log, "wb") as out:
         proc = subprocess.Popen(
             [sys.executable, "-m", "clients.main", "up", "--carts", str(CARTS), "--port", str(port),
-             "--zenoh-listen", endpoint, "--quiet-children"],
+             "--zenoh-listen", endpoint, "--quiet-children",
+             # the end-to-end tests share 2 cores with a browser: POSE_STALE itself is tested at the
+             # tracker's 0.2 s default in tests/tracker/test_process_fleet.py
+             "--pose-timeout", "1.0"],
             cwd=workdir, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     children = workdir / "var" / f"up-{port}"
 
