@@ -374,8 +374,8 @@ def report(results: dict, figs: dict[str, str]) -> str:
             L.append(
                 f"| {r['rate']:g} | {r['carts']} | {r['active_min']} | {r['tick_p50_ms']:.2f} | "
                 f"{r['tick_p99_ms']:.2f} | {r['tick_max_ms']:.2f} | {r['jitter_p99_ms']:.2f} | "
-                f"{r['overruns']} / {r['ticks']} | {r['cmd_interval_median_ms']:.1f} / "
-                f"{r['cmd_interval_p99_ms']:.1f} | {r['loadavg_1min']:.1f} |"
+                f"{r['overruns']} / {r['ticks']} | {_f(r['cmd_interval_median_ms'], '{:.1f}')} / "
+                f"{_f(r['cmd_interval_p99_ms'], '{:.1f}')} | {r['loadavg_1min']:.1f} |"
             )
         L += [
             "",

@@ -150,7 +150,9 @@ class Run:
             mid = self.stats[n_start:]
         for p in pubs:
             p.undeclare()
-        intervals = np.diff(rx) if rx.size > 2 else np.array([np.nan])
+        intervals = np.diff(rx)
+        median_ms = float(1e3 * np.median(intervals)) if intervals.size > 1 else None  # None: no commands
+        p99_ms = float(1e3 * np.percentile(intervals, 99)) if intervals.size > 1 else None
         return {
             "loadavg_1min": os.getloadavg()[0],
             "rate": self.rate, "carts": self.carts, "active_min": min(s["active"] for s in mid),
@@ -159,10 +161,14 @@ class Run:
             "tick_p50_ms": 1e3 * end["tick_p50"], "tick_p99_ms": 1e3 * end["tick_p99"],
             "tick_max_ms": 1e3 * end["tick_max"], "jitter_p50_ms": 1e3 * end["jitter_p50"],
             "jitter_p99_ms": 1e3 * end["jitter_p99"],
-            "cmd_interval_median_ms": float(1e3 * np.median(intervals)),
-            "cmd_interval_p99_ms": float(1e3 * np.percentile(intervals, 99)),
+            "cmd_interval_median_ms": median_ms,
+            "cmd_interval_p99_ms": p99_ms,
             "period_ms": 1e3 / self.rate,
         }
+
+
+def _ms(x: float | None) -> str:
+    return "    n/a" if x is None else f"{x:7.2f}"
 
 
 def fmt(r: dict) -> str:
@@ -170,7 +176,7 @@ def fmt(r: dict) -> str:
             f"{r['tick_p50_ms']:7.2f} ms  p99 {r['tick_p99_ms']:7.2f} ms  max {r['tick_max_ms']:7.2f} ms | "
             f"jitter p50 {r['jitter_p50_ms']:6.2f} ms  p99 {r['jitter_p99_ms']:6.2f} ms | overruns "
             f"{r['overruns']:>4d}/{r['ticks']:<5d} | cart1 cmd interval median "
-            f"{r['cmd_interval_median_ms']:6.2f} p99 {r['cmd_interval_p99_ms']:7.2f} ms | "
+            f"{_ms(r['cmd_interval_median_ms'])} p99 {_ms(r['cmd_interval_p99_ms'])} ms | "
             f"load {r['loadavg_1min']:.1f}")
 
 
