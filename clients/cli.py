@@ -29,7 +29,7 @@ from clients.sdk import (
     Status,
     Telemetry,
 )
-from tracker.cliargs import int_range, positive
+from tracker.cliargs import finite, int_range, positive
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -315,16 +315,6 @@ def cmd_watch(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------------ parsers
 
 
-def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return value
-
-
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--url", default=os.environ.get("REFCART_URL"),
                    help="service URL (default $REFCART_URL or http://127.0.0.1:8000)")
@@ -338,9 +328,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("goal", help="send a goal to a robot",
                               description="Send a goal pose to a robot; --wait follows it to the end.")
     p.add_argument("robot", help="robot id, e.g. cart1")
-    p.add_argument("x", type=_finite_float, help="goal x [m]")
-    p.add_argument("y", type=_finite_float, help="goal y [m]")
-    p.add_argument("theta", type=_finite_float, help="goal heading [rad] in [-pi, pi] (degrees with --deg)")
+    p.add_argument("x", type=finite, help="goal x [m]")
+    p.add_argument("y", type=finite, help="goal y [m]")
+    p.add_argument("theta", type=finite, help="goal heading [rad] in [-pi, pi] (degrees with --deg)")
     p.add_argument("--deg", action="store_true", help="theta and the heading tolerance are in degrees")
     p.add_argument("--mode", choices=[m.value for m in GoalMode], default=GoalMode.PATH.value,
                    help="planned path (default), parking motion, or point stabilisation")

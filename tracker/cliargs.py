@@ -11,10 +11,11 @@ import argparse
 import math
 from collections.abc import Callable
 
-__all__ = ["positive", "nonneg", "floats", "int_range"]
+__all__ = ["finite", "positive", "nonneg", "floats", "int_range"]
 
 
-def _finite(text: str) -> float:
+def finite(text: str) -> float:
+    """A finite number."""
     try:
         v = float(text)
     except ValueError:
@@ -26,7 +27,7 @@ def _finite(text: str) -> float:
 
 def positive(text: str) -> float:
     """A finite number > 0."""
-    v = _finite(text)
+    v = finite(text)
     if v <= 0:
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return v
@@ -34,7 +35,7 @@ def positive(text: str) -> float:
 
 def nonneg(text: str) -> float:
     """A finite number >= 0."""
-    v = _finite(text)
+    v = finite(text)
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
     return v

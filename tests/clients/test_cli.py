@@ -111,8 +111,8 @@ def test_wait_timeout_exit_code(env, capsys):
     [
         (["goal", "no_such_cart", "0", "0", "0"], 1, "ROBOT_UNKNOWN"),
         (["goal", "cart2", "0", "0", "4"], 1, "pose.2"),
-        (["goal", "cart2", "abc", "0", "0"], 2, "argument x: 'abc' is not a number"),
-        (["goal", "cart2", "0", "nan", "0"], 2, "argument y: 'nan' is not a finite number"),
+        (["goal", "cart2", "abc", "0", "0"], 2, "argument x: expected a number, got 'abc'"),
+        (["goal", "cart2", "0", "nan", "0"], 2, "argument y: expected a finite number, got 'nan'"),
         (["goal", "cart2", "0", "0", "0", "--mode", "fly"], 2, "invalid choice: 'fly'"),
         (["goal", "cart2", "0", "0", "0", "--token", "wrong"], 1, "HTTP 401"),
         (["cancel", "not-an-id"], 1, "goal_id"),
