@@ -14,6 +14,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -28,7 +29,27 @@ _MAP_CACHE: dict[tuple[str, int], Any] = {}
 WARM_HOLD = 0.3  # [s] a warm job keeps its worker busy this long so each worker gets one
 
 
-def _worker_init(nice: int) -> None:
+PARENT_POLL_PERIOD = 1.0  # [s] how often a worker checks that the service process still exists
+
+
+def _exit_with(service_pid: int) -> None:
+    """Exit this worker once the service process is gone (killed with SIGKILL, say).
+
+    Workers are children of the forkserver, not of the service, so nothing else stops them: without
+    this an OMPL worker would outlive a crashed service.
+    """
+    while True:
+        time.sleep(PARENT_POLL_PERIOD)
+        try:
+            os.kill(service_pid, 0)
+        except ProcessLookupError:
+            os._exit(0)
+        except PermissionError:  # pragma: no cover - the pid was reused by another user's process
+            os._exit(0)
+
+
+def _worker_init(nice: int, service_pid: int) -> None:
+    threading.Thread(target=_exit_with, args=(service_pid,), name="parent-watch", daemon=True).start()
     if nice:
         try:
             os.nice(nice)
@@ -127,7 +148,7 @@ class PlanPool:
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(
-            self.workers, mp_context=self._ctx, initializer=_worker_init, initargs=(self.nice,)
+            self.workers, mp_context=self._ctx, initializer=_worker_init, initargs=(self.nice, os.getpid())
         )
 
     async def start(self) -> None:

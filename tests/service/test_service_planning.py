@@ -84,3 +84,58 @@ def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
             pool.close()
 
     run(scenario())
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (children, grandchildren, ...), from /proc."""
+    parent: dict[int, int] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+            except OSError:
+                continue
+            parent[int(entry)] = int(stat.rsplit(")", 1)[1].split()[1])
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {p for p, pp in parent.items() if pp in frontier} - found
+        found |= frontier
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_planning_workers_exit_when_the_service_is_killed():
+    """A pool owner killed with SIGKILL leaves no planning process behind (workers are the forkserver's
+    children, not the owner's, so they watch the owner themselves)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import asyncio, time\n"
+        "from service.planning import PlanPool\n"
+        "pool = PlanPool(workers=2)\n"
+        "asyncio.run(pool.start())\n"
+        "print('ready', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    owner = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert owner.stdout.readline().strip() == "ready"
+        below = _descendants(owner.pid)
+        assert len(below) >= 2, below  # the forkserver and its workers at least
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(timeout=5)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and any(_alive(p) for p in below):
+            time.sleep(0.1)
+        assert not [p for p in below if _alive(p)], "planning processes outlived their owner"
+    finally:
+        if owner.poll() is None:
+            owner.kill()
