@@ -179,9 +179,26 @@ def plot_tracker(d: dict, m: dict) -> str:
     return _save(fig, "perf_tracker.png")
 
 
-def plot_planner(d: dict, m: dict) -> str:
+def _p50_p99_bars(m: dict, bars: list[tuple[str, float, float]], *, ylabel: str, title: str, method: str,
+                  name: str, rotation: float = 0, bottom: float = 0.25) -> str:
+    """One figure of p50/p99 bar pairs, ``bars`` = [(label, p50, p99), ...]."""
     import matplotlib.pyplot as plt
 
+    fig, ax = plt.subplots(figsize=(7, 4.6))
+    x = range(len(bars))
+    ax.bar([i - 0.2 for i in x], [p50 for _, p50, _ in bars], 0.4, label="p50")
+    ax.bar([i + 0.2 for i in x], [p99 for _, _, p99 in bars], 0.4, label="p99")
+    ax.set_xticks(list(x), [k for k, _, _ in bars], rotation=rotation, fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(True, axis="y", alpha=0.3)
+    fig.subplots_adjust(bottom=bottom)
+    _footer(fig, m, method)
+    return _save(fig, name)
+
+
+def plot_planner(d: dict, m: dict) -> str:
     fs = d["free_space"]
     items = [
         ("refcart: path + Ruckig timing", fs["plan_ms"]),
@@ -189,52 +206,35 @@ def plot_planner(d: dict, m: dict) -> str:
         ("rsplan (default)", fs["rsplan_default_ms"]),
         ("rsplan (shortest)", fs["rsplan_shortest_ms"]),
     ]
-    fig, ax = plt.subplots(figsize=(7, 4.6))
-    x = range(len(items))
-    ax.bar([i - 0.2 for i in x], [v["p50"] for _, v in items], 0.4, label="p50")
-    ax.bar([i + 0.2 for i in x], [v["p99"] for _, v in items], 0.4, label="p99")
-    ax.set_xticks(list(x), [k for k, _ in items], rotation=12, fontsize=8)
-    ax.set_ylabel("latency per query [ms]")
-    ax.set_title(f"Planning latency, free space ({fs['queries']} random queries)")
-    ax.legend()
-    ax.grid(True, axis="y", alpha=0.3)
-    fig.subplots_adjust(bottom=0.3)
-    _footer(
-        fig,
+    return _p50_p99_bars(
         m,
-        "bench/planner.py: the same random start/goal pairs through planner.api.plan and "
+        [(k, v["p50"], v["p99"]) for k, v in items],
+        ylabel="latency per query [ms]",
+        title=f"Planning latency, free space ({fs['queries']} random queries)",
+        method="bench/planner.py: the same random start/goal pairs through planner.api.plan and "
         "through rsplan, in one process.",
+        name="perf_planner.png",
+        rotation=12,
+        bottom=0.3,
     )
-    return _save(fig, "perf_planner.png")
 
 
 def plot_service(d: dict, m: dict) -> str:
-    import matplotlib.pyplot as plt
-
     keys = [
         ("POST -> first command", "post_to_first_cmd"),
         ("POST response", "post_response"),
         ("plan time", "plan_time"),
         ("/healthz during 10 plans", "healthz_under_10_plans"),
     ]
-    keys = [(k, d[v]) for k, v in keys if v in d]
-    fig, ax = plt.subplots(figsize=(7, 4.6))
-    x = range(len(keys))
-    ax.bar([i - 0.2 for i in x], [v["p50_ms"] for _, v in keys], 0.4, label="p50")
-    ax.bar([i + 0.2 for i in x], [v["p99_ms"] for _, v in keys], 0.4, label="p99")
-    ax.set_xticks(list(x), [k for k, _ in keys], fontsize=8)
-    ax.set_ylabel("[ms]")
-    ax.set_title("Service latencies")
-    ax.legend()
-    ax.grid(True, axis="y", alpha=0.3)
-    fig.subplots_adjust(bottom=0.25)
-    _footer(
-        fig,
+    return _p50_p99_bars(
         m,
-        "bench/service.py: refcart serve + tracker + sim on loopback; first command = first "
+        [(k, d[v]["p50_ms"], d[v]["p99_ms"]) for k, v in keys if v in d],
+        ylabel="[ms]",
+        title="Service latencies",
+        method="bench/service.py: refcart serve + tracker + sim on loopback; first command = first "
         "P/<cart>/cmd carrying the new goal id, seen on a Zenoh subscription.",
+        name="perf_service.png",
     )
-    return _save(fig, "perf_service.png")
 
 
 def plot_accuracy(d: dict, m: dict) -> str:
