@@ -15,10 +15,14 @@ RUN python -c "import tomllib; print(chr(10).join(tomllib.load(open('pyproject.t
         > /tmp/requirements.txt \
     && pip install -c constraints.txt -r /tmp/requirements.txt
 
+COPY control control
+COPY wire wire
 COPY planner planner
 COPY tracker tracker
+COPY robots robots
 COPY service service
 COPY clients clients
+COPY refcart refcart
 COPY examples examples
 RUN pip install --no-deps . \
     && useradd --system --create-home --uid 10001 refcart \

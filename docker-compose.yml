@@ -44,7 +44,7 @@ services:
     volumes:
       - data:/data
     healthcheck:
-      test: ["CMD", "python", "-m", "service.healthcheck", "http", "http://127.0.0.1:8000/readyz"]
+      test: ["CMD", "python", "-m", "refcart.healthcheck", "http", "http://127.0.0.1:8000/readyz"]
       interval: 5s
       timeout: 4s
       retries: 12
@@ -54,7 +54,7 @@ services:
     <<: *refcart
     command: ["tracker", "--connect", "tcp/zenohd:7447"]
     healthcheck:
-      test: ["CMD", "python", "-m", "service.healthcheck", "zenoh", "refcart/alive/tracker/*",
+      test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/tracker/*",
              "--connect", "tcp/zenohd:7447"]
       interval: 10s
       timeout: 8s
@@ -67,7 +67,7 @@ services:
     entrypoint: ["sh", "-c"]
     command: ["exec refcart sim --robot \"sim-$${HOSTNAME}\" --pose-from-id --connect tcp/zenohd:7447"]
     healthcheck:
-      test: ["CMD-SHELL", "python -m service.healthcheck zenoh \"refcart/alive/robot/sim-$${HOSTNAME}\" --connect tcp/zenohd:7447"]
+      test: ["CMD-SHELL", "python -m refcart.healthcheck zenoh \"refcart/alive/robot/sim-$${HOSTNAME}\" --connect tcp/zenohd:7447"]
       interval: 10s
       timeout: 8s
       retries: 6

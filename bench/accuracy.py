@@ -4,7 +4,7 @@ the final parking error of real processes.
 1. *Along planned trajectories* (offline, vectorised): K trajectories planned by the real planner
    (Reeds-Shepp + Ruckig) between random poses; for each pose-noise level, M carts (one noise seed each)
    start on the reference and run law (28) (tracker default gains) sampled at 50 Hz with zero-order hold,
-   the motion under each held command integrated exactly (``tracker.kinematics.integrate_exact``), wheel
+   the motion under each held command integrated exactly (``control.kinematics.integrate_exact``), wheel
    speeds saturated at 25 rad/s.  The law sees the true pose plus Gaussian noise (sigma_xy [m],
    sigma_theta [rad]); the error reported is the *true* distance |M - M_r| [m]: its RMS over the whole
    trajectory and its value at the end of the trajectory (before any parking).
@@ -36,8 +36,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker import kinematics as kin  # noqa: E402
-from tracker import laws  # noqa: E402
+from control import kinematics as kin  # noqa: E402
+from control import laws  # noqa: E402
 
 RATE = 50.0  # [Hz]
 NOISE = (
@@ -131,8 +131,8 @@ def _free_port() -> int:
 def park_processes(n: int, timeout: float = 90.0) -> dict:
     import zenoh
 
-    from tracker.protocol import Keys
-    from tracker.zconf import build_config, declare_publisher
+    from wire.protocol import Keys
+    from wire.zconf import build_config, declare_publisher
 
     prefix = "bench-park"
     keys = Keys(prefix)
@@ -143,7 +143,7 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
     common = ["--connect", ep, "--prefix", prefix]
     procs = [
         subprocess.Popen(
-            [sys.executable, "-m", "clients.main", *args, *common],
+            [sys.executable, "-m", "refcart.main", *args, *common],
             env=env,
             cwd=str(ROOT),
             stdout=open(logdir / f"{name}.log", "wb"),

@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tracker.claims import all_claims_key, parse_claim_key  # noqa: E402
-from tracker.protocol import Keys  # noqa: E402
-from tracker.zconf import build_config, declare_publisher  # noqa: E402
+from wire.protocol import Keys  # noqa: E402
+from wire.zconf import build_config, declare_publisher  # noqa: E402
 
 PREFIX = "bench-fleet"
 RATE = 50.0  # [Hz]
@@ -60,7 +60,7 @@ def run(n: int, session, ep: str, logdir: Path) -> dict:
     window = str(int(RATE * MEASURE))
 
     def spawn(name: str, *argv: str) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-m", "clients.main", *argv, *common], cwd=ROOT, env=env,
+        return subprocess.Popen([sys.executable, "-m", "refcart.main", *argv, *common], cwd=ROOT, env=env,
                                 stdout=open(logdir / f"{name}-{n}.log", "wb"), stderr=subprocess.STDOUT)
 
     sub = session.declare_subscriber(keys.all_stats(), on_stats)

@@ -1,6 +1,6 @@
 """Law evaluations per second, scalar and vectorised (a script, not a test).
 
-Method: each law of :mod:`tracker.laws` (through ``make_law``, i.e. with its input checks) is called on
+Method: each law of :mod:`control.laws` (through ``make_law``, i.e. with its input checks) is called on
 random tracking errors.  *Scalar*: one call per cart with Python floats, in a loop.  *Vectorised*: one call
 on arrays of N carts.  The figure is carts evaluated per second (best of 5 repeats of >= 0.2 s each).
 
@@ -20,7 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker import laws  # noqa: E402
+from control import laws  # noqa: E402
 
 SPECS = {
     "eq28": ({"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}, 0.0),

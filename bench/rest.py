@@ -87,7 +87,7 @@ async def _load(base: str, route: str, c: int, seconds: float) -> dict:
 def run(seconds: float) -> dict:
     import zenoh
 
-    from tracker.zconf import build_config
+    from wire.zconf import build_config
 
     ep = f"tcp/127.0.0.1:{_free_port()}"
     session = zenoh.open(build_config(listen=[ep], mode="router"))
@@ -102,7 +102,7 @@ def run(seconds: float) -> dict:
     ]
     procs = [
         subprocess.Popen(
-            [sys.executable, "-m", "clients.main", *a, *common],
+            [sys.executable, "-m", "refcart.main", *a, *common],
             env=env,
             cwd=str(ROOT),
             stdout=open(tmp / f"{n}.log", "wb"),

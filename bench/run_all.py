@@ -141,7 +141,7 @@ def plot_laws(d: dict, m: dict) -> str:
     _footer(
         fig,
         m,
-        "tracker.laws via make_law (input checks included); best of 5 repeats >= 0.2 s; "
+        "control.laws via make_law (input checks included); best of 5 repeats >= 0.2 s; "
         "scalar = one call per cart with Python floats.",
     )
     return _save(fig, "perf_laws.png")

@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker import zconf  # noqa: E402
+from wire import zconf  # noqa: E402
 
 TOKEN = "bench-token"
 CARTS = 4
@@ -116,7 +116,7 @@ class Stack:
     @staticmethod
     def _spawn(argv: list[str], env: dict) -> subprocess.Popen:
         return subprocess.Popen(
-            [sys.executable, "-m", "clients.main", *argv],
+            [sys.executable, "-m", "refcart.main", *argv],
             cwd=ROOT,
             env=env,
             stdout=subprocess.DEVNULL,

@@ -36,8 +36,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker.protocol import Keys  # noqa: E402
-from tracker.zconf import build_config, declare_publisher  # noqa: E402
+from wire.protocol import Keys  # noqa: E402
+from wire.zconf import build_config, declare_publisher  # noqa: E402
 
 PREFIX = "bench"
 TRACKER_ID = "bench"
@@ -68,7 +68,7 @@ class Run:
     def _spawn(self, name: str, *argv: str) -> subprocess.Popen:
         log = open(self.logdir / f"{name}-{self.rate:g}Hz-{self.carts}.log", "wb")  # noqa: SIM115
         env = {k: v for k, v in os.environ.items() if k != "ZENOH_CONFIG"}
-        p = subprocess.Popen([sys.executable, "-m", "clients.main", *argv, "--prefix", PREFIX,
+        p = subprocess.Popen([sys.executable, "-m", "refcart.main", *argv, "--prefix", PREFIX,
                               "--connect", self.endpoint], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
                              env=env)
         log.close()

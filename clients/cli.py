@@ -29,7 +29,7 @@ from clients.sdk import (
     Status,
     Telemetry,
 )
-from tracker.cliargs import finite, int_range, positive
+from wire.cliargs import finite, int_range, positive
 
 EXIT_OK = 0
 EXIT_ERROR = 1

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import AsyncIterator
-from pathlib import Path
 
 from fastapi import FastAPI
 
@@ -14,7 +13,6 @@ from service.routes import goals, health, maps, robots, telemetry
 from service.settings import Settings
 
 API_VERSION = "1.0.0"
-WEB_DIR = Path(__file__).resolve().parent.parent / "clients" / "dashboard"  # the dashboard, when present
 
 DESCRIPTION = """\
 Goals in, trajectories out, progress streamed.
@@ -47,8 +45,4 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(app)
     for r in (goals, robots, maps, telemetry, health):
         app.include_router(r.router)
-    if (WEB_DIR / "index.html").is_file():
-        from fastapi.staticfiles import StaticFiles
-
-        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
     return app

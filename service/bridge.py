@@ -1,9 +1,9 @@
 """The service's Zenoh side: robots seen through liveliness and poses, tracker status/telemetry/stats in,
 references and cancels out.
 
-Zenoh callbacks run on Zenoh's threads: they decode with :mod:`tracker.protocol` (a bad payload is
+Zenoh callbacks run on Zenoh's threads: they decode with :mod:`wire.protocol` (a bad payload is
 counted and dropped), update the thread-safe robot table, and hand events to the asyncio loop with
-``call_soon_threadsafe``.  Everything published goes through :func:`tracker.zconf.declare_publisher`
+``call_soon_threadsafe``.  Everything published goes through :func:`wire.zconf.declare_publisher`
 so the QoS per key is the protocol's (references and cancels: RELIABLE, BLOCK).
 """
 
@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from tracker import protocol, zconf
+from wire import protocol, zconf
 
 log = logging.getLogger("refcart.service.bridge")
 
@@ -36,7 +36,7 @@ class ZenohBridge:
 
     Parameters
     ----------
-    setup : tracker.zconf.ZenohSetup
+    setup : wire.zconf.ZenohSetup
         Endpoints, config file, mode and prefix.
     loop : asyncio.AbstractEventLoop
         Loop on which ``on_event(kind, robot, payload_dict)`` is called.

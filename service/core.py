@@ -23,7 +23,7 @@ from service.metrics import Metrics
 from service.planning import PlanPool
 from service.schemas import ACTIVE_STATES, GoalIn, Mode
 from service.settings import Settings
-from tracker import protocol, zconf
+from wire import protocol, zconf
 
 log = logging.getLogger("refcart.service")
 
@@ -150,7 +150,7 @@ class Runtime:
         """Validate the law against the mode; returns (law spec or None, controlled-point offset d [m])."""
         if body.law is None:
             return None, None  # the tracker's default law and d for the mode
-        from tracker.laws import LawError, make_law
+        from control.laws import LawError, make_law
 
         spec = body.law.model_dump()
         point = body.mode == Mode.POINT

@@ -23,8 +23,8 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError, ValidationError
 
-from tracker import protocol
-from tracker.laws import LAW_NAMES, MATRIX_GAINS
+from control.laws import LAW_NAMES, MATRIX_GAINS
+from wire import protocol
 
 # Named magnitude bounds ("absurd magnitude" = outside these).
 MAX_COORD = 1.0e3  # [m] |x|, |y| of any pose (a cart beyond 1 km of the origin is absurd)

@@ -11,7 +11,7 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from tracker import protocol
+from wire import protocol
 
 
 class Settings(BaseSettings):
@@ -31,7 +31,7 @@ class Settings(BaseSettings):
         None, description="where PUT /v1/map keeps the map; default beside db_path"
     )
 
-    # Zenoh (passed to tracker.zconf.build_config)
+    # Zenoh (passed to wire.zconf.build_config)
     prefix: str = "refcart"
     connect: list[str] = Field(default_factory=list)
     listen: list[str] = Field(default_factory=list)

@@ -63,7 +63,7 @@ class ZenohHub:
     def __init__(self) -> None:
         import zenoh
 
-        from tracker.zconf import build_config
+        from wire.zconf import build_config
 
         last: Exception | None = None
         for _ in range(5):  # the port could be taken between probe and bind
@@ -194,7 +194,7 @@ class ProcGroup:
 
     def refcart(self, name: str, *argv: str, connect: bool = True, env: dict[str, str] | None = None) -> Proc:
         """Start ``refcart <argv> [--connect hub]``; stdout+stderr go to ``<group>/<name>.log``."""
-        cmd = [sys.executable, "-m", "clients.main", *argv]
+        cmd = [sys.executable, "-m", "refcart.main", *argv]
         if connect and self.hub is not None:
             cmd += self.hub.zenoh_args()
         log = self.dir / f"{name}.log"
@@ -209,7 +209,7 @@ class ProcGroup:
     def run(self, name: str, *argv: str, timeout: float = 60.0, connect: bool = True,
             env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
         """Run ``refcart <argv>`` to completion; its output is also kept in the group's directory."""
-        cmd = [sys.executable, "-m", "clients.main", *argv]
+        cmd = [sys.executable, "-m", "refcart.main", *argv]
         if connect and self.hub is not None:
             cmd += self.hub.zenoh_args()
         full_env = _child_env(env)

@@ -11,7 +11,7 @@ state follows the same course) but publishes commands, status and telemetry only
 owns.  When it takes a robot over it continues the same time-indexed reference from where it
 stands, and publishes the goal's state if the previous owner had not.
 
-Run with ``refcart tracker --fleet`` (or ``python -m tracker.fleet``; see ``docs/deploy.md``).
+Run with ``refcart tracker --fleet`` (see ``docs/deploy.md``).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from tracker.claims import (
     parse_claim_key,
 )
 from tracker.process import ACTIVE_PHASES, Event, TrackerCore, TrackerNode, TrackerParams
-from tracker.protocol import TERMINAL_STATES, Cancel, GoalState, Keys, ProtocolError, decode_reference_message
+from wire.protocol import TERMINAL_STATES, Cancel, GoalState, Keys, ProtocolError, decode_reference_message
 
 __all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT", "catchup_key", "member_key"]
 
@@ -437,16 +437,3 @@ class FleetTrackerNode(TrackerNode):
     def close(self) -> None:
         self.member.close()
         super().close()
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m tracker.fleet [options]``: the same as ``refcart tracker --fleet [options]``."""
-    import sys
-
-    from clients.main import main as refcart
-
-    return refcart(["tracker", "--fleet", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

@@ -3,7 +3,7 @@
 :class:`TrackerCore` is the pure, vectorised controller (numpy arrays of shape (N,), one slot per
 robot; no Zenoh).  :class:`TrackerNode` wires it to Zenoh: pose and reference subscribers,
 per-robot command/telemetry/status publishers, a liveliness token and the stats key, and runs the
-core in a :class:`tracker.loop.FixedRateLoop`.
+core in a :class:`wire.loop.FixedRateLoop`.
 
 Every tick, for the active carts at once:
 
@@ -13,7 +13,7 @@ Every tick, for the active carts at once:
 3. each pose is predicted to *now* with its own (v, omega) (exact arc, at most ``pose_timeout``);
 4. references are sampled at ``time.time() - t0`` (:class:`tracker.refbank.RefBank`), the errors
    computed and each group of carts sharing a law evaluated in one call (eq28 by default, eq14 for
-   point goals, any law of :mod:`tracker.laws` per goal);
+   point goals, any law of :mod:`control.laws` per goal);
 5. limits: |v| <= v_max and |omega| <= omega_max (one common factor), the wheel-speed saturation
    (both keep the curvature), then |v_dot| <= a_max and |omega_dot| <= alpha_max as one step
    toward the new command;
@@ -43,10 +43,11 @@ from typing import Any
 
 import numpy as np
 
-from tracker import kinematics as kin
-from tracker import laws
-from tracker.loop import FixedRateLoop
-from tracker.protocol import (
+from control import kinematics as kin
+from control import laws
+from tracker.refbank import RefBank
+from wire.loop import FixedRateLoop
+from wire.protocol import (
     DEFAULT_PARK,
     DEFAULT_POINT_D,
     DEFAULT_TRACKING_D,
@@ -62,7 +63,6 @@ from tracker.protocol import (
     decode_reference_message,
     validate_robot_id,
 )
-from tracker.refbank import RefBank
 
 __all__ = ["TrackerParams", "TrackerCore", "TrackerNode", "Goal", "Phase", "default_tracker_id"]
 
@@ -181,7 +181,7 @@ class Goal:
     t0: float  # [s] UNIX stamp of reference time 0
     goal: tuple[float, float, float]  # [m, m, rad]
     tolerance: tuple[float, float]  # [m, rad]
-    law: Any  # tracker.laws.Law
+    law: Any  # control.laws.Law
     law_id: int
     d: float  # [m]
     ref: Any = None  # planner reference (trajectory or parking), None for point
@@ -774,7 +774,7 @@ _NUM = (float, int)
 
 
 def _pose_from_bytes(data: bytes) -> tuple[float, float, float, float, float, float]:
-    """Fast path of :class:`tracker.protocol.Pose` decoding (same checks, no dataclass)."""
+    """Fast path of :class:`wire.protocol.Pose` decoding (same checks, no dataclass)."""
     d = json.loads(data.decode())  # str: skips the encoding detection of bytes
     if type(d) is not dict:
         raise ProtocolError("", "pose must be a JSON object")
@@ -800,7 +800,7 @@ class TrackerNode:
 
     def __init__(self, session, params: TrackerParams | None = None, keys: Keys | None = None,
                  core: TrackerCore | None = None, stats_window: int = 1000):
-        from tracker.zconf import declare_publisher, publisher_options
+        from wire.zconf import declare_publisher, publisher_options
 
         self._declare = declare_publisher
         self.session = session

@@ -12,9 +12,9 @@ import time
 import uuid
 from pathlib import Path
 
-from tracker.cliargs import floats as _floats
-from tracker.cliargs import nonneg as _nonneg
-from tracker.cliargs import positive as _pos
+from wire.cliargs import floats as _floats
+from wire.cliargs import nonneg as _nonneg
+from wire.cliargs import positive as _pos
 
 __all__ = ["register"]
 
@@ -40,7 +40,7 @@ def _law(text: str) -> dict:
 
 def register(subparsers) -> None:
     """Add the ``tracker`` and ``send`` sub-commands."""
-    from tracker.zconf import add_zenoh_args
+    from wire.zconf import add_zenoh_args
 
     p = subparsers.add_parser("tracker", help="run the fixed-rate tracker over Zenoh",
                               description="Drive every robot that receives a reference: law (28) (or the "
@@ -114,7 +114,7 @@ def run_tracker(args: argparse.Namespace) -> int:
         TrackerParams,
         default_tracker_id,
     )
-    from tracker.zconf import keys_from_args, open_session, setup_from_args
+    from wire.zconf import keys_from_args, open_session, setup_from_args
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
@@ -153,7 +153,7 @@ def run_tracker(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------- send
 def _build_message(args: argparse.Namespace, now: float) -> dict:
-    from tracker.protocol import DEFAULT_TOLERANCE, Reference, decode_reference_message
+    from wire.protocol import DEFAULT_TOLERANCE, Reference, decode_reference_message
 
     if args.cancel:
         msg = {"type": "cancel", "goal_id": args.goal_id, "t": now}
@@ -208,8 +208,8 @@ def _telemetry_line(d: dict) -> str:
 def run_send(args: argparse.Namespace) -> int:
     import zenoh
 
-    from tracker.protocol import TERMINAL_STATES, GoalState, Status, validate_robot_id
-    from tracker.zconf import declare_publisher, keys_from_args, open_session, setup_from_args
+    from wire.protocol import TERMINAL_STATES, GoalState, Status, validate_robot_id
+    from wire.zconf import declare_publisher, keys_from_args, open_session, setup_from_args
 
     validate_robot_id(args.robot)
     keys = keys_from_args(args)

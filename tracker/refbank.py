@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tracker.kinematics import wrap_angle
+from control.kinematics import wrap_angle
 
 __all__ = ["RefBank", "BANK_DT", "BANK_WIDTH"]
 

@@ -1,8 +1,8 @@
 """Telemetry straight from Zenoh, without the REST service in the path.
 
 Subscribes to ``P/<robot>/telemetry`` and ``P/<robot>/status`` (``*`` for every robot), decodes
-them with :mod:`tracker.protocol` and yields the same :class:`Telemetry` / :class:`Status`
-models as the SSE iterator.  The session is configured by :func:`tracker.zconf.build_config`,
+them with :mod:`wire.protocol` and yields the same :class:`Telemetry` / :class:`Status`
+models as the SSE iterator.  The session is configured by :func:`wire.zconf.build_config`,
 like every other refcart process.
 """
 
@@ -17,7 +17,7 @@ from typing import Any
 
 from clients.sdk.errors import ConnectionFailed
 from clients.sdk.models import Status, Telemetry
-from tracker import protocol
+from wire import protocol
 
 DEFAULT_QUEUE = 512  # messages buffered before the oldest is dropped
 POLL_PERIOD = 0.2  # [s] how often a blocked iterator checks whether it was closed
@@ -69,7 +69,7 @@ class ZenohTelemetry:
         self._lock = threading.Lock()
         self._closed = threading.Event()
         try:
-            from tracker import zconf
+            from wire import zconf
 
             self._session = zconf.open_session(connect=list(connect), listen=list(listen),
                                                config_file=None if config_file is None else str(config_file))

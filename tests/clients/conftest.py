@@ -84,7 +84,7 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
     env.pop("REFCART_URL", None)
     with open(log, "wb") as out:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "clients.main", "up", "--carts", str(CARTS), "--port", str(port),
+            [sys.executable, "-m", "refcart.main", "up", "--carts", str(CARTS), "--port", str(port),
              "--zenoh-listen", endpoint, "--quiet-children",
              # the end-to-end tests share 2 cores with a browser: POSE_STALE itself is tested at the
              # tracker's 0.2 s default in tests/tracker/test_process_fleet.py

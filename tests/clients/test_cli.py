@@ -12,8 +12,8 @@ import sys
 import pytest
 
 from clients.cli import progress_line, watch_line
-from clients.main import main
 from clients.sdk import Goal, Telemetry
+from refcart.main import main
 
 TOL = ["--tolerance", "0.05", "0.1"]
 GOAL_ID = re.compile(r"goal ([0-9a-f]{32}) ")
@@ -135,7 +135,7 @@ def test_missing_token_says_how_to_set_it(env, capsys, monkeypatch):
 
 def test_installed_entry_point(system):
     env = {**os.environ, "REFCART_URL": system.url, "REFCART_TOKEN": system.token}
-    proc = subprocess.run([sys.executable, "-m", "clients.main", "robots", "--json"], env=env,
+    proc = subprocess.run([sys.executable, "-m", "refcart.main", "robots", "--json"], env=env,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert '"id": "cart3"' in proc.stdout

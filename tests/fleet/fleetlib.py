@@ -14,8 +14,8 @@ import zenoh
 
 from tests.fleet.conftest import Procs, free_port
 from tracker.claims import rendezvous_owner
-from tracker.protocol import Keys
-from tracker.zconf import build_config, declare_publisher
+from wire.protocol import Keys
+from wire.zconf import build_config, declare_publisher
 
 START_TIMEOUT = 60.0  # [s] process start-up on two shared cores (numpy, scipy, OMPL imports)
 POSE_TIMEOUT = 0.5  # [s] trackers' pose timeout in these tests (= the carts' command timeout)
@@ -119,11 +119,11 @@ class Stack:
     trackers: dict[str, Any] = field(default_factory=dict)
 
     def start_router(self) -> None:
-        self.router = self.procs.start("router", ["-m", "tracker.router", "--listen", self.endpoint])
+        self.router = self.procs.start("router", ["-m", "wire.router", "--listen", self.endpoint])
         self.procs.wait_log("router", "ready ", START_TIMEOUT)
 
     def start_sims(self, n: int, *extra: str, name: str = "sim") -> None:
-        self.sims = self.procs.start(name, ["-m", "clients.main", "sim", "--robots", str(n), "--rate",
+        self.sims = self.procs.start(name, ["-m", "refcart.main", "sim", "--robots", str(n), "--rate",
                                             str(SIM_RATE), "--connect", self.endpoint,
                                             "--prefix", self.prefix, *extra])
         self.procs.wait_log(name, "simulating", START_TIMEOUT)
@@ -131,7 +131,7 @@ class Stack:
     def start_tracker(self, tid: str, *extra: str, wait: bool = True) -> Any:
         # pose timeout = POSE_TIMEOUT (default 0.2 s): on two shared cores a Python sim process can be
         # descheduled for a few hundred ms; the carts' own 0.5 s command timeout still bounds a silent link
-        p = self.procs.start(tid, ["-m", "clients.main", "tracker", "--fleet", "--id", tid,
+        p = self.procs.start(tid, ["-m", "refcart.main", "tracker", "--fleet", "--id", tid,
                                    "--connect", self.endpoint,
                                    "--prefix", self.prefix, "--stats-log-period", "5",
                                    "--pose-timeout", str(POSE_TIMEOUT), *extra])
@@ -166,7 +166,7 @@ def pose_error(pose: dict, goal) -> tuple[float, float]:
 
 def goals_for(n: int, dx: float = 2.5) -> list[tuple[np.ndarray, tuple[float, float, float]]]:
     """(start, goal) of cart1..cartN: from the sims' default poses, ``dx`` ahead and 0.5 m aside."""
-    from clients.sim import default_poses
+    from robots.sim import default_poses
 
     starts = default_poses(n)
     return [(s, (float(s[0] + dx), float(s[1] + 0.5), 0.0)) for s in starts]

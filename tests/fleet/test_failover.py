@@ -1,7 +1,7 @@
 """Two fleet trackers share four simulated carts: exclusive command, takeover, hand-over.
 
-Real processes on loopback: a router (``python -m tracker.router``), ``refcart sim --robots 4`` and
-``python -m tracker.fleet`` trackers; the test's own Zenoh session records every command with its
+Real processes on loopback: a router (``python -m wire.router``), ``refcart sim --robots 4`` and
+``refcart tracker --fleet`` trackers; the test's own Zenoh session records every command with its
 receive time.  The ``tracker`` field of every command shows who drove each cart.
 """
 

@@ -1,7 +1,7 @@
 """Fault injection at process level, seeded: what the carts, the trackers and the service do.
 
 Every test runs real processes on loopback (router, ``refcart sim``, ``refcart tracker`` or
-``python -m tracker.fleet``, ``refcart serve``) and asserts the outcome with numbers, which are also
+``refcart tracker --fleet``, ``refcart serve``) and asserts the outcome with numbers, which are also
 written to ``tests/artifacts/faults_*.json``.
 """
 
@@ -95,9 +95,9 @@ def degraded(tmp_path_factory):
         obs = Observer(st.endpoint, "faults")
         common = ["--connect", st.endpoint, "--prefix", "faults"]
         for robot, (opts, _, pose, _) in CARTS.items():
-            procs.start(f"sim-{robot}", ["-m", "clients.main", "sim", "--robot", robot, "--pose",
+            procs.start(f"sim-{robot}", ["-m", "refcart.main", "sim", "--robot", robot, "--pose",
                                          ",".join(map(str, pose)), *opts, *common])
-        tracker = ["-m", "clients.main", "tracker", "--pose-timeout", str(POSE_TIMEOUT), *common]
+        tracker = ["-m", "refcart.main", "tracker", "--pose-timeout", str(POSE_TIMEOUT), *common]
         procs.start("tracker-main", [*tracker, "--id", "t-main", "--robot", "lossy", "--robot", "noisy",
                                      "--robot", "slippy"])
         procs.start("tracker-weak", [*tracker, "--id", "t-weak", "--robot", "weak",
@@ -214,7 +214,7 @@ def test_router_restart_mid_goal(procs) -> None:
         st.start_tracker(a)
         st.start_tracker(b)
         wait_until(lambda: all(obs.get("pose", r) for r in robots), 20, what="poses")
-        from clients.sim import default_poses
+        from robots.sim import default_poses
 
         starts = default_poses(4)
         t0 = time.time() + 0.5
@@ -229,7 +229,7 @@ def test_router_restart_mid_goal(procs) -> None:
         procs.kill(st.router, signal.SIGKILL)
         time.sleep(1.5)
         t_back = time.time()
-        st.router = procs.start("router2", ["-m", "tracker.router", "--listen", st.endpoint])
+        st.router = procs.start("router2", ["-m", "wire.router", "--listen", st.endpoint])
         procs.wait_log("router2", "ready ", START_TIMEOUT)
         # telemetry comes back (the trackers publish idle telemetry at 1 Hz)
         wait_until(lambda: all(obs.get("telemetry", r, since=t_back + 0.5) for r in robots), 20,
@@ -286,7 +286,7 @@ def test_tracker_killed_with_lossy_poses(procs) -> None:
         st.start_tracker(a)
         st.start_tracker(b)
         wait_until(lambda: all(obs.get("pose", r) for r in robots), 20, what="poses")
-        from clients.sim import default_poses
+        from robots.sim import default_poses
 
         t0 = time.time() + 0.5
         goals = {}
@@ -334,13 +334,13 @@ def test_service_killed_mid_goal(procs, tmp_path) -> None:
     port = free_port()
     db = tmp_path / "goals.sqlite3"
     env = {"REFCART_TOKEN": token}
-    serve = ["-m", "clients.main", "serve", "--port", str(port), "--db", str(db), "--connect", st.endpoint,
+    serve = ["-m", "refcart.main", "serve", "--port", str(port), "--db", str(db), "--connect", st.endpoint,
              "--prefix", "svc"]
     base = f"http://127.0.0.1:{port}"
     auth = {"Authorization": f"Bearer {token}"}
     try:
         st.start_sims(1)
-        procs.start("tracker", ["-m", "clients.main", "tracker", "--id", "t-svc", "--connect", st.endpoint,
+        procs.start("tracker", ["-m", "refcart.main", "tracker", "--id", "t-svc", "--connect", st.endpoint,
                                 "--prefix", "svc", "--pose-timeout", str(POSE_TIMEOUT)])
         procs.wait_log("tracker", "tracker t-svc at", START_TIMEOUT)
         svc = procs.start("service1", serve, env=env)

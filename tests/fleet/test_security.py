@@ -20,7 +20,7 @@ import pytest
 import zenoh
 
 from tests.fleet.conftest import ROOT, free_port
-from tracker.zconf import build_config
+from wire.zconf import build_config
 
 EXAMPLES = ROOT / "examples" / "zenoh"
 DELIVERY_WAIT = 1.0  # [s] generous for loopback
@@ -40,7 +40,7 @@ def secure(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def _router(procs, cwd: Path, name: str, listen: str, connect: str | None = None):
-    args = ["-m", "tracker.router", "--zenoh-config", "router.json5", "--listen", listen]
+    args = ["-m", "wire.router", "--zenoh-config", "router.json5", "--listen", listen]
     if connect:
         args += ["--connect", connect]
     p = procs.start(name, args, cwd=cwd)

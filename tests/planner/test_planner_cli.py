@@ -16,7 +16,7 @@ def _refcart(*args):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     env.pop("REFCART_DEBUG", None)
     return subprocess.run(
-        [sys.executable, "-m", "clients.main", *args],
+        [sys.executable, "-m", "refcart.main", *args],
         capture_output=True,
         text=True,
         cwd=ROOT,

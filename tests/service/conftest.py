@@ -53,7 +53,7 @@ def start(name: str, argv: list[str], env: dict[str, str] | None = None) -> Proc
     log = ARTIFACTS / f"{name}.log"
     out = open(log, "wb")  # noqa: SIM115 - owned by the process
     popen = subprocess.Popen(
-        [sys.executable, "-m", "clients.main", *argv],
+        [sys.executable, "-m", "refcart.main", *argv],
         cwd=ROOT,
         stdout=out,
         stderr=subprocess.STDOUT,
@@ -134,7 +134,7 @@ def wait_robots(svc: Service, robots: list[str], timeout: float = 30.0) -> None:
 @pytest.fixture(scope="session")
 def hub() -> Iterator[str]:
     """A Zenoh router in the test process; yields its endpoint."""
-    from tracker import zconf
+    from wire import zconf
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     session = zconf.open_session(zconf.ZenohSetup(listen=[endpoint], mode="router"))
@@ -145,7 +145,7 @@ def hub() -> Iterator[str]:
 @pytest.fixture(scope="session")
 def zsession(hub: str):
     """A client session of the test process (subscribe to cmd/telemetry like any robot would)."""
-    from tracker import zconf
+    from wire import zconf
 
     s = zconf.open_session(zconf.ZenohSetup(connect=[hub], mode="client"))
     yield s

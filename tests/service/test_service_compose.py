@@ -2,7 +2,7 @@
 
 No Docker engine runs here.  The compose file is resolved by docker-compose itself; the commands,
 environment and health checks it resolves are then executed on loopback, with `tcp/zenohd:7447`
-replaced by a local endpoint served by `python -m tracker.router` (the zenohd stand-in; zenohd's own
+replaced by a local endpoint served by `python -m wire.router` (the zenohd stand-in; zenohd's own
 REST health check is the one command that cannot run here), five sims with distinct HOSTNAMEs (as
 `--scale sim=5` gives), and each service's health check polled the way compose does.
 """
@@ -24,7 +24,7 @@ import yaml
 from conftest import ARTIFACTS, ROOT, TOKEN, free_port
 
 from clients import sim as simlib
-from tracker.protocol import ProtocolError
+from wire.protocol import ProtocolError
 
 COMPOSE = ROOT / "docker-compose.yml"
 
@@ -160,7 +160,7 @@ def test_compose_topology_as_processes(resolved: dict, tmp_path: Path):
         logs.append(log)
         procs.append(
             subprocess.Popen(
-                [sys.executable, "-m", "tracker.router", "--listen", endpoint],
+                [sys.executable, "-m", "wire.router", "--listen", endpoint],
                 cwd=ROOT,
                 stdout=log,
                 stderr=subprocess.STDOUT,

@@ -13,7 +13,7 @@ import httpx
 import pytest
 from conftest import Service
 
-from tracker import protocol
+from wire import protocol
 
 TOL = (0.03, 0.05)  # [m, rad] goal tolerance used here
 

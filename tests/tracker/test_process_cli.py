@@ -11,7 +11,7 @@ from fleet_helpers import ROOT, free_endpoint
 
 
 def refcart(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "clients.main", *argv], cwd=ROOT, capture_output=True,
+    return subprocess.run([sys.executable, "-m", "refcart.main", *argv], cwd=ROOT, capture_output=True,
                           text=True, timeout=timeout)
 
 

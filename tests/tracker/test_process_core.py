@@ -8,14 +8,14 @@ import math
 import numpy as np
 import pytest
 
+from control import kinematics as kin
 from planner.api import plan
 from planner.parking import ParkingReference
 from planner.trajectory import RefSample
-from tracker import kinematics as kin
-from tracker.loop import FixedRateLoop
 from tracker.process import Phase, TrackerCore, TrackerParams
-from tracker.protocol import EXAMPLES_DIR, Reference
 from tracker.refbank import RefBank
+from wire.loop import FixedRateLoop
+from wire.protocol import EXAMPLES_DIR, Reference
 
 T0 = 1_000_000.0  # [s] a UNIX-like time origin for the offline runs
 
@@ -195,7 +195,7 @@ def test_preempt_and_cancel_events():
     _, ev1 = core.tick(T0)
     core.submit("c", ref_msg("c", "b", "point", (1.0, 1.0, 0.0)))
     _, ev2 = core.tick(T0 + 0.02)
-    from tracker.protocol import Cancel
+    from wire.protocol import Cancel
 
     core.submit("c", Cancel(goal_id="other", t=T0))
     _, ev3 = core.tick(T0 + 0.04)

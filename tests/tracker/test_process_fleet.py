@@ -16,8 +16,8 @@ import pytest
 from fleet_helpers import ProcGroup, Recorder, wait_until
 
 from planner.api import plan
-from tracker.protocol import Keys
-from tracker.zconf import declare_publisher
+from wire.protocol import Keys
+from wire.zconf import declare_publisher
 
 RATE = 50.0  # [Hz] tracker rate under test
 PERIOD = 1.0 / RATE

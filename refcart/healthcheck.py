@@ -1,7 +1,7 @@
 """Container health checks (used by docker-compose.yml), runnable anywhere:
 
-- ``python -m service.healthcheck http URL``: exit 0 when ``GET URL`` answers 200 (e.g. ``/readyz``).
-- ``python -m service.healthcheck zenoh KEYEXPR --connect ENDPOINT``: exit 0 when at least one Zenoh
+- ``python -m refcart.healthcheck http URL``: exit 0 when ``GET URL`` answers 200 (e.g. ``/readyz``).
+- ``python -m refcart.healthcheck zenoh KEYEXPR --connect ENDPOINT``: exit 0 when at least one Zenoh
   liveliness token matches ``KEYEXPR`` (e.g. ``refcart/alive/tracker/*``).
 
 Exit 1 otherwise, with one line on stderr.  Standard library and zenoh only.
@@ -28,7 +28,7 @@ def check_http(url: str, timeout: float) -> str | None:
 
 def check_zenoh(key: str, connect: list[str], timeout: float) -> str | None:
     """None when a liveliness token matches ``key``, else the reason."""
-    from tracker import zconf
+    from wire import zconf
 
     try:
         session = zconf.open_session(zconf.ZenohSetup(connect=connect, mode="client"))
@@ -42,7 +42,7 @@ def check_zenoh(key: str, connect: list[str], timeout: float) -> str | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m service.healthcheck", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m refcart.healthcheck", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="kind", required=True)
     h = sub.add_parser("http", help="GET URL answers 200")
     h.add_argument("url")

@@ -19,8 +19,8 @@ def _error(cmd: str, msg: str) -> int:
 
 def simulate_main(args: argparse.Namespace) -> int:
     """Run one scenario file and write its CSV (and optional PNG)."""
-    from tracker.scenario import ScenarioError, load_scenario, run_scenario, write_csv
-    from tracker.simulate import SimulationError
+    from control.scenario import ScenarioError, load_scenario, run_scenario, write_csv
+    from control.simulate import SimulationError
 
     out = Path(args.out)
     for p, what in ((out, "--out"), (Path(args.plot) if args.plot else None, "--plot")):
@@ -37,7 +37,7 @@ def simulate_main(args: argparse.Namespace) -> int:
         return _error("simulate", f"--out: cannot write {out}: {exc.strerror or exc}")
     msg = f"wrote {out} ({len(result.t)} rows"
     if args.plot:
-        from tracker.figures import plot_run
+        from control.figures import plot_run
 
         try:
             plot_run(result, args.plot, sc, title=f"{Path(args.scenario).name}")
@@ -64,9 +64,9 @@ def simulate_main(args: argparse.Namespace) -> int:
 
 def figures_main(args: argparse.Namespace) -> int:
     """Write fig3.png ... fig7.png."""
-    from tracker.figures import SCENARIO_DIR, make_figures
-    from tracker.scenario import ScenarioError
-    from tracker.simulate import SimulationError
+    from control.figures import SCENARIO_DIR, make_figures
+    from control.scenario import ScenarioError
+    from control.simulate import SimulationError
 
     src = Path(args.scenarios) if args.scenarios else SCENARIO_DIR
     if not src.is_dir():

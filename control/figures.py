@@ -19,9 +19,9 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from tracker.laws import make_law  # noqa: E402
-from tracker.scenario import Scenario, load_scenario, run_scenario  # noqa: E402
-from tracker.simulate import SimResult  # noqa: E402
+from control.laws import make_law  # noqa: E402
+from control.scenario import Scenario, load_scenario, run_scenario  # noqa: E402
+from control.simulate import SimResult  # noqa: E402
 
 __all__ = ["FIGURES", "SCENARIO_DIR", "draw_cart", "make_figures", "plot_run"]
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from fleet_helpers import ProcGroup, Recorder, wait_until
 
-from tracker.protocol import Keys
-from tracker.zconf import declare_publisher
+from wire.protocol import Keys
+from wire.zconf import declare_publisher
 
 KEYS = Keys("simtest")
 R_WHEEL, HALF_AXLE = 0.05, 0.2  # sim defaults [m]

@@ -7,7 +7,7 @@ point are integrated at step ``dt`` [s]:
   (the reference sampled at the stage time), so the run converges to the exact closed loop at O(dt^4);
 - ``control_period=m*dt``: a sampled loop as a real tracker runs it; the command is computed every
   ``control_period`` and held in between (zero-order hold), and the motion under the held command is
-  integrated exactly (:func:`tracker.kinematics.integrate_exact`, arcs and segments).
+  integrated exactly (:func:`control.kinematics.integrate_exact`, arcs and segments).
 
 Wheel saturation (``max_wheel_speed``) is applied to every command, keeping its curvature.  All state
 arrays have shape ``(N,)``: N carts are simulated at once against the same reference.
@@ -26,7 +26,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from tracker.kinematics import (
+from control.kinematics import (
     integrate_exact,
     point_error,
     saturate_wheels,
@@ -35,7 +35,7 @@ from tracker.kinematics import (
     wheels_from_twist,
     wrap_angle,
 )
-from tracker.laws import Law, LawError, LawKind
+from control.laws import Law, LawError, LawKind
 
 __all__ = [
     "COLUMNS",
@@ -265,7 +265,7 @@ def simulate(
     pose0 : array_like, shape (3,) or (3, N)
         Initial mid-axle pose(s) ``(x, y, theta)`` [m, m, rad].
     law : Law
-        From :func:`tracker.laws.make_law` (with the same ``d`` as ``cart``).
+        From :func:`control.laws.make_law` (with the same ``d`` as ``cart``).
     reference : Reference or PointTarget
         A reference cart for a tracking law, a :class:`PointTarget` for a point law.
     cart : CartParams, optional

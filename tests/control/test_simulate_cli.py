@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clients.main import main
-from tracker.figures import FIGURES, SCENARIO_DIR
-from tracker.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
+from control.figures import FIGURES, SCENARIO_DIR
+from control.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
+from refcart.main import main
 
 HEADER = "t,x,y,theta,x_r,y_r,theta_r,v_r,omega_r,v,omega,e_x,e_y,e_theta"
 ISSUE_EXAMPLE = {

@@ -49,7 +49,7 @@ class Up:
             [
                 sys.executable,
                 "-m",
-                "clients.main",
+                "refcart.main",
                 "up",
                 "--carts",
                 str(carts),
@@ -151,7 +151,7 @@ def test_up_two_instances_side_by_side_and_stop_everything(tmp_path: Path):
 def test_up_rejects_bad_arguments(tmp_path: Path):
     for argv, needle in ((["--carts", "0"], "--carts"), (["--port", "70000"], "--port")):
         r = subprocess.run(
-            [sys.executable, "-m", "clients.main", "up", *argv],
+            [sys.executable, "-m", "refcart.main", "up", *argv],
             cwd=tmp_path,
             capture_output=True,
             text=True,

@@ -2,7 +2,7 @@
 
 Pure JSON (standard library only; ``jsonschema`` is imported lazily by :func:`validate_schema`),
 so the service, the clients and the tracker share one definition without importing Zenoh.
-See ``docs/protocol.md`` for the full description and ``tracker/schemas/`` for the JSON Schemas
+See ``docs/protocol.md`` for the full description and ``wire/schemas/`` for the JSON Schemas
 and the example payloads used as test vectors.
 
 Every payload is a small frozen dataclass with ``to_dict()`` / ``from_dict()`` and
@@ -336,7 +336,7 @@ def decode_gain(val: Any, name: str = "gain") -> float | list[float] | list[list
 
     A matrix is a list of 1..:data:`MAX_GAIN_DIM` rows of equal length 1..:data:`MAX_GAIN_DIM`
     (``[[1, 0], [0, 2]]``), or a flat list of 1..:data:`MAX_GAIN_DIM` numbers (a diagonal).  Which
-    gains are matrices, and of what size, is the law's business (``tracker.laws.make_law``).
+    gains are matrices, and of what size, is the law's business (``control.laws.make_law``).
 
     Raises
     ------

@@ -30,7 +30,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from tracker.cliargs import int_range, positive
+from wire.cliargs import int_range, positive
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 READY_TIMEOUT = 90.0  # [s] service ready and carts online
@@ -93,7 +93,7 @@ class Children:
         if self.log_dir is not None:
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed once handed over
         proc = subprocess.Popen(
-            [sys.executable, "-m", "clients.main", *argv],
+            [sys.executable, "-m", "refcart.main", *argv],
             env=env,
             stdout=out,
             stderr=subprocess.STDOUT if out else None,
@@ -131,7 +131,7 @@ def _get_json(url: str, token: str | None = None, timeout: float = 2.0) -> tuple
 
 
 def run(args: argparse.Namespace) -> int:
-    from tracker import zconf
+    from wire import zconf
 
     token = os.environ.get("REFCART_TOKEN") or secrets.token_urlsafe(24)
     base = f"http://{args.host}:{args.port}"

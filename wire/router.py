@@ -1,8 +1,8 @@
-"""A Zenoh router as a refcart process: ``python -m tracker.router [--listen EP] [--zenoh-config FILE]``.
+"""A Zenoh router as a refcart process: ``python -m wire.router [--listen EP] [--zenoh-config FILE]``.
 
 The same role as ``zenohd`` (which may be used instead): it forwards between the clients of a host
 and, with ``--connect``, to the routers of other hosts.  The configuration comes from the one
-builder of every refcart process (:func:`tracker.zconf.build_config`), so TLS, user-password
+builder of every refcart process (:func:`wire.zconf.build_config`), so TLS, user-password
 authentication and access control are set in the ``--zenoh-config`` file (see ``docs/deploy.md``
 and ``examples/zenoh/``).  It prints ``ready <zid>`` on stdout once the session is open and runs
 until SIGTERM or SIGINT.
@@ -20,9 +20,9 @@ __all__ = ["main"]
 
 def main(argv: list[str] | None = None) -> int:
     """Run the router until SIGTERM/SIGINT; return the exit code."""
-    from tracker.zconf import ZConfError, add_zenoh_args, build_config
+    from wire.zconf import ZConfError, add_zenoh_args, build_config
 
-    parser = argparse.ArgumentParser(prog="python -m tracker.router",
+    parser = argparse.ArgumentParser(prog="python -m wire.router",
                                      description="Zenoh router for refcart processes.")
     add_zenoh_args(parser)
     args = parser.parse_args(argv)

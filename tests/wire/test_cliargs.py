@@ -1,4 +1,4 @@
-"""tracker.cliargs: the argument types every command line shares refuse bad text with a clear message."""
+"""wire.cliargs: the argument types every command line shares refuse bad text with a clear message."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from tracker import cliargs
+from wire import cliargs
 
 
 @pytest.mark.parametrize(

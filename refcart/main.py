@@ -1,4 +1,4 @@
-"""The ``refcart`` command: a thin dispatcher over the subcommands of each package.
+"""The ``refcart`` command: a thin dispatcher over the subcommands of each package (no package imports it).
 
 Each subcommand lives in the package that owns it and is imported only when it is
 invoked, so ``refcart simulate`` never loads Zenoh and ``refcart goal`` never loads OMPL.
@@ -17,14 +17,14 @@ import sys
 
 # command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("tracker.cli", "integrate a closed-loop scenario offline (RK4) to CSV/PNG"),
-    "figures": ("tracker.cli", "reproduce the paper's Figs 3-7"),
+    "simulate": ("control.cli", "integrate a closed-loop scenario offline (RK4) to CSV/PNG"),
+    "figures": ("control.cli", "reproduce the paper's Figs 3-7"),
     "plan": ("planner.cli", "plan a Reeds-Shepp path and time it with Ruckig"),
     "tracker": ("tracker.process_cli", "run the fixed-rate tracker over Zenoh"),
     "send": ("tracker.process_cli", "send a planned trajectory (or cancel) to a tracker over Zenoh"),
-    "sim": ("clients.sim_cli", "run simulated carts over Zenoh"),
-    "serve": ("service.cli", "run the REST service (uvicorn)"),
-    "up": ("service.cli", "start the whole system on this machine"),
+    "sim": ("robots.sim_cli", "run simulated carts over Zenoh"),
+    "serve": ("refcart.serve", "run the REST service (uvicorn)"),
+    "up": ("refcart.up", "start the whole system on this machine"),
     "goal": ("clients.cli", "send a goal to a robot"),
     "goals": ("clients.cli", "list goals"),
     "robots": ("clients.cli", "list robots"),

@@ -1,4 +1,4 @@
-"""``refcart serve`` (the REST service under uvicorn) and ``refcart up`` (the whole system here)."""
+"""``refcart serve``: the REST service under uvicorn, with the web dashboard mounted at ``/``."""
 
 from __future__ import annotations
 
@@ -6,11 +6,11 @@ import argparse
 import logging
 import signal
 
-from tracker import zconf
+from wire import zconf
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``serve`` and ``up`` sub-commands."""
+    """Add the ``serve`` sub-command."""
     p = subparsers.add_parser(
         "serve",
         help="run the REST service (uvicorn)",
@@ -28,10 +28,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     zconf.add_zenoh_args(p)
     p.set_defaults(func=_serve)
-
-    from service import up
-
-    up.register(subparsers)
 
 
 def settings_from_args(args: argparse.Namespace):  # noqa: ANN201 - Settings (imported lazily)
@@ -58,14 +54,17 @@ def settings_from_args(args: argparse.Namespace):  # noqa: ANN201 - Settings (im
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from clients import dashboard
     from service.app import create_app
 
     settings = settings_from_args(args)
+    app = create_app(settings)
+    dashboard.mount(app)  # after the API routes, so /v1 keeps precedence
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not settings.token:
         logging.getLogger("refcart.service").warning("REFCART_TOKEN is not set: mutating routes answer 401")
     config = uvicorn.Config(
-        create_app(settings),
+        app,
         host=settings.host,
         port=settings.port,
         log_level=args.log_level,

@@ -9,7 +9,7 @@ import socket
 import pytest
 from fleet_helpers import ProcGroup, free_endpoint
 
-from tracker import zconf
+from wire import zconf
 
 
 def _get(conf, key):

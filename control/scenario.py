@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from tracker.laws import Law, LawConditionError, LawKind, make_law
-from tracker.simulate import (
+from control.laws import Law, LawConditionError, LawKind, make_law
+from control.simulate import (
     COLUMNS,
     CartParams,
     ConstantReference,
@@ -260,7 +260,7 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
 
 
 def run_scenario(sc: Scenario) -> SimResult:
-    """Simulate a scenario (raises :class:`tracker.simulate.SimulationError` if the loop fails)."""
+    """Simulate a scenario (raises :class:`control.simulate.SimulationError` if the loop fails)."""
     return simulate(
         np.array(sc.pose0),
         sc.law,
@@ -274,7 +274,7 @@ def run_scenario(sc: Scenario) -> SimResult:
 
 
 def write_csv(result: SimResult, path: str | os.PathLike[str], cart: int = 0) -> None:
-    """Write one cart's run as CSV (header :data:`tracker.simulate.COLUMNS`), atomically."""
+    """Write one cart's run as CSV (header :data:`control.simulate.COLUMNS`), atomically."""
     p = Path(path)
     table = result.table(cart)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")

@@ -1,4 +1,4 @@
-"""tracker.simulate: accuracy against a tight integrator, ZOH, saturation, stops, closed-loop properties."""
+"""control.simulate: accuracy against a tight integrator, ZOH, saturation, stops, closed-loop properties."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from tracker.kinematics import (
+from control.kinematics import (
     integrate_exact,
     point_error,
     saturate_wheels,
@@ -19,8 +19,8 @@ from tracker.kinematics import (
     wheels_from_twist,
     wrap_angle,
 )
-from tracker.laws import make_law
-from tracker.simulate import (
+from control.laws import make_law
+from control.simulate import (
     COLUMNS,
     CartParams,
     ConstantReference,

@@ -37,7 +37,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from tracker.kinematics import cosc, linearised_error_matrices, sinc
+from control.kinematics import cosc, linearised_error_matrices, sinc
 
 __all__ = [
     "DEFAULT_GAINS",
@@ -81,7 +81,7 @@ class LawKind(enum.Enum):
 
 
 class LawError(ValueError):
-    """Base of the errors of :mod:`tracker.laws`."""
+    """Base of the errors of :mod:`control.laws`."""
 
 
 class LawConditionError(LawError):

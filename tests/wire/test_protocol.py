@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from tracker import protocol as P
+from wire import protocol as P
 
 VALID = [(name, i, ex) for name in P.SCHEMA_NAMES
          for i, ex in enumerate(json.loads((P.EXAMPLES_DIR / f"{name}.valid.json").read_text()))]

@@ -1,4 +1,4 @@
-"""``refcart sim``: run simulated carts over Zenoh (see :mod:`clients.sim`)."""
+"""``refcart sim``: run simulated carts over Zenoh (see :mod:`robots.sim`)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import logging
 import signal
 import sys
 
-from tracker.cliargs import floats, int_range
-from tracker.cliargs import nonneg as _nonneg
-from tracker.cliargs import positive as _pos
+from wire.cliargs import floats, int_range
+from wire.cliargs import nonneg as _nonneg
+from wire.cliargs import positive as _pos
 
 __all__ = ["register", "parse_pose"]
 
@@ -22,7 +22,7 @@ _count = int_range(1)
 def register(subparsers) -> None:
     """Add the ``sim`` sub-command."""
     from clients import sim
-    from tracker.zconf import add_zenoh_args
+    from wire.zconf import add_zenoh_args
 
     p = subparsers.add_parser("sim", help="run simulated carts over Zenoh",
                               description="Simulated carts: exact kinematics between commands, wheel-speed "
@@ -58,9 +58,9 @@ def register(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from clients.sim import SimFleet, SimParams, default_poses, pose_from_id
-    from tracker.protocol import validate_robot_id
-    from tracker.zconf import keys_from_args, open_session, setup_from_args
+    from robots.sim import SimFleet, SimParams, default_poses, pose_from_id
+    from wire.protocol import validate_robot_id
+    from wire.zconf import keys_from_args, open_session, setup_from_args
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)

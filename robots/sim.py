@@ -1,7 +1,7 @@
 """Simulated carts over Zenoh: what a real base driver does, for any number of carts in one process.
 
 Each cart integrates the kinematics *exactly* between commands (the twist is held constant between
-two command arrivals, :func:`tracker.kinematics.integrate_exact`), honours a wheel-speed limit
+two command arrivals, :func:`control.kinematics.integrate_exact`), honours a wheel-speed limit
 (both wheels scaled by the same factor: curvature kept), publishes its pose at a fixed rate and stops
 by itself when no command has arrived for ``cmd_timeout`` (0.5 s by default).
 
@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracker import kinematics as kin
-from tracker.loop import FixedRateLoop
-from tracker.protocol import Keys, ProtocolError, validate_robot_id
-from tracker.zconf import declare_publisher
+from control import kinematics as kin
+from wire.loop import FixedRateLoop
+from wire.protocol import Keys, ProtocolError, validate_robot_id
+from wire.zconf import declare_publisher
 
 __all__ = ["POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "pose_from_id"]
 
@@ -42,7 +42,7 @@ __all__ = ["POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "pose_fro
 def _cmd_from_bytes(data: bytes) -> tuple[float, float, float]:
     """``(t [s], wheel_right [rad/s], wheel_left [rad/s])`` of a command, checked finite.
 
-    The fields the cart obeys are checked here; :class:`tracker.protocol.Cmd` validates the rest
+    The fields the cart obeys are checked here; :class:`wire.protocol.Cmd` validates the rest
     where needed (a base driver only needs the wheel speeds)."""
     d = json.loads(data)
     if not isinstance(d, dict):

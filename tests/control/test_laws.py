@@ -1,4 +1,4 @@
-"""tracker.laws: each law against the paper, the (27) mapping, the Riccati gain, the conditions."""
+"""control.laws: each law against the paper, the (27) mapping, the Riccati gain, the conditions."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.kinematics import error_dynamics, linearised_error_matrices
-from tracker.laws import (
+from control.kinematics import error_dynamics, linearised_error_matrices
+from control.laws import (
     DEFAULT_GAINS,
     LAW_NAMES,
     LawConditionError,
@@ -212,7 +212,7 @@ def test_point_law_conditions_are_named():
 @settings(deadline=None, derandomize=True)
 def test_eq14_lyapunov_rate(x, y, k1, k2, d):
     """d/dt ||X||^2 = -2 (k1 x^2 + k2 |d| y^2) <= -2 min(k1, k2 |d|) ||X||^2 along (11)-(12)."""
-    from tracker.kinematics import point_error_dynamics
+    from control.kinematics import point_error_dynamics
 
     law = make_law({"name": "eq14", "gains": {"k1": k1, "k2": k2}}, d=d)
     assert law.kind is LawKind.POINT

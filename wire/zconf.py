@@ -30,7 +30,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from tracker.protocol import DEFAULT_PREFIX, QOS, Keys, validate_prefix
+from wire.protocol import DEFAULT_PREFIX, QOS, Keys, validate_prefix
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -106,7 +106,7 @@ def setup_from_args(args: argparse.Namespace) -> ZenohSetup:
 
 
 def keys_from_args(args: argparse.Namespace) -> Keys:
-    """The :class:`~tracker.protocol.Keys` builder for ``--prefix``."""
+    """The :class:`~wire.protocol.Keys` builder for ``--prefix``."""
     return Keys(getattr(args, "prefix", DEFAULT_PREFIX))
 
 
@@ -240,7 +240,7 @@ def _short(exc: BaseException) -> str:
 
 
 def publisher_options(kind: str) -> dict[str, Any]:
-    """Keyword arguments of ``Session.declare_publisher`` for a key kind of :data:`~tracker.protocol.QOS`."""
+    """Keyword arguments of ``Session.declare_publisher`` for a key kind of :data:`~wire.protocol.QOS`."""
     import zenoh
 
     q = QOS[kind]

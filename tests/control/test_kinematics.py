@@ -1,4 +1,4 @@
-"""tracker.kinematics: wrapping, guarded sinc/cosc, errors, wheel map, saturation, exact motion, (17)-(22)."""
+"""control.kinematics: wrapping, guarded sinc/cosc, errors, wheel map, saturation, exact motion, (17)-(22)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from tracker.kinematics import (
+from control.kinematics import (
     cart_dynamics,
     controlled_point,
     cosc,

@@ -1,0 +1,1 @@
+"""The ``refcart`` command and the ``refcart up`` supervisor. No package imports this one."""

@@ -1,0 +1,1 @@
+"""The robot side: the simulated cart today, adapters for real robots (ROS 2). Not a client of the service."""
