@@ -36,8 +36,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from control import catalogue  # noqa: E402
 from control import kinematics as kin  # noqa: E402
-from control import laws  # noqa: E402
 
 RATE = 50.0  # [Hz]
 NOISE = (
@@ -65,7 +65,7 @@ def _trajectories(k: int, seed: int) -> list:
 
 
 def track_offline(k: int, m: int, seed: int = 3) -> dict:
-    law = laws.make_law(EQ28, 0.0)
+    law = catalogue.make_law(EQ28, 0.0)
     trajs = _trajectories(k, seed)
     dt = 1.0 / RATE
     rows = []

@@ -20,7 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from control import laws  # noqa: E402
+from control import catalogue  # noqa: E402
 
 SPECS = {
     "eq28": ({"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}, 0.0),
@@ -51,7 +51,7 @@ def run() -> dict:
     rng = np.random.default_rng(1)
     out: dict = {"sizes": list(SIZES), "laws": {}}
     for name, (spec, d) in SPECS.items():
-        law = laws.make_law(spec, d)
+        law = catalogue.make_law(spec, d)
         n = 1000
         ex, ey = rng.normal(0, 0.1, n), rng.normal(0, 0.1, n)
         eth = rng.normal(0, 0.2, n)

@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from control.laws import make_law  # noqa: E402
+from control.catalogue import make_law  # noqa: E402
 from control.scenario import Scenario, load_scenario, run_scenario  # noqa: E402
 from control.simulate import SimResult  # noqa: E402
 

@@ -1,8 +1,8 @@
 """The control laws of Samson & Ait-Abderrahim (1991): (13), (14), (25), general LQ, (26), (28).
 
 Pure numpy/scipy calculators, vectorised over N carts (arrays of shape ``(N,)``, scalars broadcast),
-and a small facade :func:`make_law` that validates a law's conditions once and returns a
-:class:`Law`, a callable ``law(e_x, e_y, e_theta, v_r, omega_r) -> (v, omega)``.
+and :class:`Law`, the callable ``law(e_x, e_y, e_theta, v_r, omega_r) -> (v, omega)`` that
+:func:`control.catalogue.make_law` builds after checking a law's conditions once.
 
 Every law returns the *absolute* command ``(v [m/s], omega [rad/s])``.  The tilde laws (25), LQ and
 (26) compute ``U = (v_tilde, theta_tilde_dot)`` of (20) and return ``v = v_r + v_tilde``,
@@ -30,7 +30,6 @@ import enum
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -40,10 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from control.kinematics import cosc, linearised_error_matrices, sinc
 
 __all__ = [
-    "DEFAULT_GAINS",
-    "LAW_NAMES",
     "LQ_CACHE_SIZE",
-    "MATRIX_GAINS",
     "REST_TOL",
     "Law",
     "LawConditionError",
@@ -58,7 +54,6 @@ __all__ = [
     "eq25_gain",
     "lq",
     "lq_gain",
-    "make_law",
 ]
 
 Array = NDArray[np.float64]
@@ -106,29 +101,6 @@ class LawInputError(LawError):
     """A law was called with a non-finite error state or reference velocity."""
 
 
-#: default gains of each law (used for the gains a spec leaves out)
-DEFAULT_GAINS: dict[str, dict[str, Any]] = {
-    "eq13": {"k1": 1.0, "k2": 1.0},
-    "eq14": {"k1": 1.0, "k2": 1.0},
-    "eq25": {},
-    "lq": {"Q": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], "R": [[1.0, 0.0], [0.0, 1.0]]},
-    # the (27) choice that makes eq26 equal to eq28 with its defaults (g1 = k3 k5, g2 = 1/k2, g3 = k3/k2)
-    "eq26": {"k1": 1.0, "k2": 1.0, "k3": 1.5, "k4": 0.0, "k5": 2.0 / 3.0, "k6": 0.0},
-    "eq28": {"g1": 1.0, "g2": 1.0, "g3": 1.5},
-}
-#: gains that are square matrices, by law: name -> side n (an n x n matrix, or its diagonal of n numbers)
-MATRIX_GAINS: dict[str, dict[str, int]] = {"lq": {"Q": 3, "R": 2}}
-#: optional gains (design points) that have no default value
-_OPTIONAL_GAINS: dict[str, tuple[str, ...]] = {"eq25": ("v_r",), "lq": ("v_r", "omega_r")}
-_KINDS: dict[str, LawKind] = {
-    "eq13": LawKind.POINT,
-    "eq14": LawKind.POINT,
-    "eq25": LawKind.TRACKING,
-    "lq": LawKind.TRACKING,
-    "eq26": LawKind.TRACKING,
-    "eq28": LawKind.TRACKING,
-}
-LAW_NAMES: tuple[str, ...] = tuple(_KINDS)
 
 
 def _f(a: ArrayLike) -> Array:
@@ -454,166 +426,3 @@ class Law:
         if not np.isfinite(v + omega).all():
             raise LawInputError(f"{self.name}: the command overflowed (inputs too large)")
         return v, omega
-
-
-def _number(law: str, gains: Mapping[str, Any], key: str) -> float:
-    val = gains[key]
-    if isinstance(val, bool) or not isinstance(val, int | float | np.integer | np.floating):
-        raise LawConditionError(law, f"{key} is a number", f"got {val!r}")
-    val = float(val)
-    if not math.isfinite(val):
-        raise LawConditionError(law, f"{key} finite", f"got {val!r}")
-    return val
-
-
-def _positive(law: str, gains: Mapping[str, Any], key: str) -> float:
-    val = _number(law, gains, key)
-    if not val > 0.0:
-        raise LawConditionError(law, f"{key} > 0", f"got {val:g}")
-    return val
-
-
-def _require_d(law: str, d: float, zero: bool, why: str) -> None:
-    if zero and d != 0.0:
-        raise LawConditionError(law, "d = 0", f"got d = {d:g} m; {why}")
-    if not zero and d == 0.0:
-        raise LawConditionError(law, "d != 0", why)
-
-
-def _scheduled_lq(Q: Array, R: Array, d: float) -> LawFn:
-    @lru_cache(maxsize=LQ_CACHE_SIZE)
-    def gain(v_r: float, omega_r: float) -> Array:
-        return lq_gain(v_r, omega_r, d, Q, R)
-
-    def fn(e_x: Array, e_y: Array, e_theta: Array, v_r: Array, omega_r: Array) -> tuple[Array, Array]:
-        if v_r.ndim == 0 and omega_r.ndim == 0:
-            return lq(e_x, e_y, e_theta, v_r, omega_r, gain(float(v_r), float(omega_r)))
-        shape = np.broadcast_shapes(e_x.shape, v_r.shape, omega_r.shape)
-        pairs = np.stack([np.broadcast_to(v_r, shape).ravel(), np.broadcast_to(omega_r, shape).ravel()], 1)
-        uniq, inverse = np.unique(pairs, axis=0, return_inverse=True)
-        Ks = np.stack([gain(float(a), float(b)) for a, b in uniq])[inverse.ravel()].reshape(*shape, 2, 3)
-        return lq(e_x, e_y, e_theta, v_r, omega_r, Ks)
-
-    return fn
-
-
-def _scheduled_eq25(
-    e_x: Array, e_y: Array, e_theta: Array, v_r: Array, omega_r: Array
-) -> tuple[Array, Array]:
-    if np.any(np.abs(v_r) <= REST_TOL):
-        raise LawConditionError("eq25", "v_r != 0", "the reference cart is at rest at this sample")
-    if np.any(np.abs(omega_r) > REST_TOL):
-        raise LawConditionError("eq25", "theta_r_dot = 0", "use lq for a turning reference")
-    return eq25(e_x, e_y, e_theta, v_r, omega_r)
-
-
-def make_law(spec: Mapping[str, Any], d: float = 0.0) -> Law:
-    """Build a validated law from ``{"name": ..., "gains": {...}}``.
-
-    Gains left out take their :data:`DEFAULT_GAINS` value.  Gain names: eq13/eq14 ``k1, k2``; eq25
-    optional ``v_r``; lq ``Q, R`` and optional ``v_r, omega_r``; eq26 ``k1 ... k6``; eq28 ``g1, g2,
-    g3``.  See the module docstring for the design-point / gain-scheduling modes of eq25 and lq.
-
-    Parameters
-    ----------
-    spec : mapping
-        ``name`` (one of :data:`LAW_NAMES`) and optional ``gains``.
-    d : float
-        Offset of the controlled point N [m] (eq14 needs d != 0; eq13, eq25, eq28 need d = 0).
-
-    Raises
-    ------
-    LawConditionError
-        Unknown name or gain, a gain that is not a finite number, or a failed condition; the message
-        names the condition (e.g. ``eq14: condition d != 0 does not hold``).
-    """
-    if not isinstance(spec, Mapping):
-        raise LawConditionError("spec", "spec is an object with 'name' and 'gains'", f"got {spec!r}")
-    extra = set(spec) - {"name", "gains"}
-    if extra:
-        raise LawConditionError("spec", "only the keys 'name' and 'gains'", f"unknown key(s) {sorted(extra)}")
-    name = spec.get("name")
-    if name not in _KINDS:
-        raise LawConditionError("spec", f"name is one of {', '.join(LAW_NAMES)}", f"got {name!r}")
-    given = spec.get("gains") or {}
-    if not isinstance(given, Mapping):
-        raise LawConditionError(name, "gains is an object", f"got {given!r}")
-    allowed = set(DEFAULT_GAINS[name]) | set(_OPTIONAL_GAINS.get(name, ()))
-    unknown = set(given) - allowed
-    if unknown:
-        raise LawConditionError(
-            name, f"gains among {', '.join(sorted(allowed)) or '(none)'}", f"unknown gain {sorted(unknown)}"
-        )
-    gains: dict[str, Any] = {**DEFAULT_GAINS[name], **given}
-    if isinstance(d, bool) or not isinstance(d, int | float | np.integer | np.floating) or not np.isfinite(d):
-        raise LawConditionError(name, "d is a finite number [m]", f"got {d!r}")
-    d = float(d)
-    fn: LawFn
-
-    if name == "eq13":
-        _require_d(name, d, zero=True, why="(13) stabilises the mid-axle point; use eq14 for d != 0")
-        k1 = _positive(name, gains, "k1")
-        k2 = _number(name, gains, "k2")
-        if k2 == 0.0:
-            raise LawConditionError(name, "k2 != 0")
-
-        def fn(e_x, e_y, e_theta, v_r, omega_r):
-            return eq13(e_x, e_y, k1, k2)
-
-    elif name == "eq14":
-        _require_d(name, d, zero=False, why="(14) stabilises N = M + d i_M off the axle; use eq13 for d = 0")
-        k1, k2 = _positive(name, gains, "k1"), _positive(name, gains, "k2")
-
-        def fn(e_x, e_y, e_theta, v_r, omega_r):
-            return eq14(e_x, e_y, k1, k2, d)
-
-    elif name == "eq25":
-        _require_d(name, d, zero=True, why="(25) is the LQ gain for d = 0; use lq for d != 0")
-        if "v_r" in gains:
-            v_design = _number(name, gains, "v_r")
-            if abs(v_design) <= REST_TOL:
-                raise LawConditionError(name, "v_r != 0", "the design velocity of (25) must not be zero")
-            K = eq25_gain(v_design)
-
-            def fn(e_x, e_y, e_theta, v_r, omega_r):
-                return lq(e_x, e_y, e_theta, v_r, omega_r, K)
-
-        else:
-            fn = _scheduled_eq25
-
-    elif name == "lq":
-        Q = _check_matrix(name, "Q", gains["Q"], MATRIX_GAINS[name]["Q"], definite=False)
-        R = _check_matrix(name, "R", gains["R"], MATRIX_GAINS[name]["R"], definite=True)
-        has_v, has_w = "v_r" in gains, "omega_r" in gains
-        if has_v != has_w:
-            raise LawConditionError(name, "v_r and omega_r given together (a design point) or not at all")
-        if has_v:
-            K = lq_gain(_number(name, gains, "v_r"), _number(name, gains, "omega_r"), d, Q, R)
-
-            def fn(e_x, e_y, e_theta, v_r, omega_r):
-                return lq(e_x, e_y, e_theta, v_r, omega_r, K)
-
-        else:
-            fn = _scheduled_lq(Q, R, d)
-        gains = {**gains, "Q": Q.tolist(), "R": R.tolist()}
-
-    elif name == "eq26":
-        k1, k2, k3, k5 = (_positive(name, gains, k) for k in ("k1", "k2", "k3", "k5"))
-        k4 = _number(name, gains, "k4")
-        if k4 < 0.0:
-            raise LawConditionError(name, "k4 >= 0", f"got {k4:g}")
-        if not k4 * k4 < k5:
-            raise LawConditionError(name, "k4^2 < k5", f"k4^2 = {k4 * k4:g}, k5 = {k5:g}")
-        k6 = _number(name, gains, "k6")
-
-        def fn(e_x, e_y, e_theta, v_r, omega_r):
-            return eq26(e_x, e_y, e_theta, v_r, omega_r, k1, k2, k3, k4, k5, k6, d)
-
-    else:  # eq28
-        _require_d(name, d, zero=True, why="(28) is (26) with the choice (27), which sets d = 0; use eq26")
-        g1, g2, g3 = (_positive(name, gains, g) for g in ("g1", "g2", "g3"))
-
-        def fn(e_x, e_y, e_theta, v_r, omega_r):
-            return eq28(e_x, e_y, e_theta, v_r, omega_r, g1, g2, g3)
-
-    return Law(name=name, kind=_KINDS[name], gains=dict(gains), d=d, _fn=fn)

@@ -36,7 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from control.laws import Law, LawConditionError, LawKind, make_law
+from control.catalogue import make_law
+from control.laws import Law, LawConditionError, LawKind
 from control.simulate import (
     COLUMNS,
     CartParams,

@@ -30,8 +30,6 @@ log = logging.getLogger("refcart.service")
 PROGRESS_WRITE_PERIOD = 1.0  # [s] at most one progress write per goal and period
 MAX_TRAJECTORY_SAMPLES = 20_000  # [-] per GET /trajectory
 _ACTIVE = {s.value for s in ACTIVE_STATES}
-POINT_LAWS = frozenset({"eq13", "eq14"})  # section 4 of the paper; the others track a reference
-LINEAR_LAWS = frozenset({"eq25", "lq"})  # designed on the linearisation (23): need v_r, omega_r not both 0
 
 
 class Runtime:
@@ -150,28 +148,25 @@ class Runtime:
         """Validate the law against the mode; returns (law spec or None, controlled-point offset d [m])."""
         if body.law is None:
             return None, None  # the tracker's default law and d for the mode
-        from control.laws import LawError, make_law
+        from control.catalogue import LAWS, make_law
+        from control.laws import LawError, LawKind
 
         spec = body.law.model_dump()
         point = body.mode == Mode.POINT
-        if (spec["name"] in POINT_LAWS) != point:
+        info = LAWS[spec["name"]]
+        if (info.kind is LawKind.POINT) != point:
             need = "a point law (eq13, eq14)" if point else "a tracking law (eq25, lq, eq26, eq28)"
             raise errors.InvalidRequest(
                 f"mode {body.mode.value} needs {need}, got {spec['name']}",
                 field="law.name",
                 code="LAW_INVALID",
             )
-        # eq13 stabilises M itself (d = 0); eq14 the point N at the protocol's default offset
-        d = (
-            (0.0 if spec["name"] == "eq13" else protocol.DEFAULT_POINT_D)
-            if point
-            else protocol.DEFAULT_TRACKING_D
-        )
+        d = info.default_d  # the law's own controlled point (eq13: d = 0)
         try:
             make_law(spec, d=d)
         except LawError as exc:
             raise errors.InvalidRequest(str(exc), field="law", code="LAW_INVALID") from exc
-        if spec["name"] in LINEAR_LAWS and "v_r" not in spec["gains"]:
+        if info.needs_design_point and "v_r" not in spec["gains"]:
             # Planned and parking references come to rest (cusps, the goal), where a linear law
             # scheduled on the current (v_r, omega_r) is undefined (paper §5.2): refuse it now
             # rather than accept a goal that fails at its first stop.

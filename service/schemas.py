@@ -23,7 +23,7 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError, ValidationError
 
-from control.laws import LAW_NAMES, MATRIX_GAINS
+from control.catalogue import LAW_NAMES, MATRIX_GAINS
 from wire import protocol
 
 # Named magnitude bounds ("absurd magnitude" = outside these).

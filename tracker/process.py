@@ -43,14 +43,12 @@ from typing import Any
 
 import numpy as np
 
+from control import catalogue, laws
 from control import kinematics as kin
-from control import laws
 from tracker.refbank import RefBank
 from wire.loop import FixedRateLoop
 from wire.protocol import (
     DEFAULT_PARK,
-    DEFAULT_POINT_D,
-    DEFAULT_TRACKING_D,
     Cancel,
     GoalState,
     Keys,
@@ -139,15 +137,7 @@ class TrackerParams:
         if not (self.stop_hold >= 0 and math.isfinite(self.stop_hold)):
             raise ValueError(f"stop_hold must be >= 0, got {self.stop_hold!r}")
         for spec, kind in ((self.tracking_law, laws.LawKind.TRACKING), (self.point_law, laws.LawKind.POINT)):
-            own_d, other_d = ((DEFAULT_POINT_D, DEFAULT_TRACKING_D) if kind == laws.LawKind.POINT
-                              else (DEFAULT_TRACKING_D, DEFAULT_POINT_D))
-            try:
-                law = laws.make_law(spec, own_d)
-            except laws.LawError as first:
-                try:  # a law of the other kind fails on d first: name the real problem
-                    law = laws.make_law(spec, other_d)
-                except laws.LawError:
-                    raise first from None
+            law = catalogue.make_law(spec)  # at the law's own default d (the catalogue's)
             if law.kind != kind:
                 raise ValueError(f"law {spec.get('name')!r} is not a {kind.name.lower()} law")
 
@@ -349,7 +339,7 @@ class TrackerCore:
         key = (spec["name"], json.dumps(spec.get("gains") or {}, sort_keys=True), float(d))
         hit = self._laws.get(key)
         if hit is None:
-            law = laws.make_law({"name": spec["name"], "gains": spec.get("gains") or {}}, d)
+            law = catalogue.make_law({"name": spec["name"], "gains": spec.get("gains") or {}}, d)
             with self._lock:
                 hit = self._laws.setdefault(key, (len(self._law_by_id), law))
                 if hit[1] is law:
@@ -362,8 +352,8 @@ class TrackerCore:
         mode = Mode(ref.mode)
         spec = ref.law or (self.p.point_law if mode == Mode.POINT else self.p.tracking_law)
         want = laws.LawKind.POINT if mode == Mode.POINT else laws.LawKind.TRACKING
-        d_default = DEFAULT_POINT_D if want == laws.LawKind.POINT else DEFAULT_TRACKING_D
-        d = ref.d if ref.d is not None else d_default
+        name = spec.get("name") if isinstance(spec, dict) else None
+        d = ref.d if ref.d is not None else catalogue.default_d(name)
         law_id, law = self._law(spec, d)
         if law.kind != want:
             raise ProtocolError("law.name", f"{spec['name']!r} is a {law.kind.name.lower()} law; mode "

@@ -24,7 +24,6 @@ from typing import Any
 __all__ = [
     "DEFAULT_PREFIX",
     "DEFAULT_TOLERANCE",
-    "DEFAULT_POINT_D",
     "DEFAULT_PARK",
     "RESERVED_ROBOT_IDS",
     "ProtocolError",
@@ -54,8 +53,6 @@ __all__ = [
 
 DEFAULT_PREFIX = "refcart"
 DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
-DEFAULT_POINT_D = 0.2  # [m] controlled point N = M + d*i_M for point (eq14) goals when "d" is null
-DEFAULT_TRACKING_D = 0.0  # [m] controlled point for tracking laws when "d" is null (eq28 assumes d = 0)
 #: parking reference defaults: amplitude [m]; period [s] (None: the shortest the planner limits allow);
 #: shrink: lower the amplitude as the tracking error falls
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}

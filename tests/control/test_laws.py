@@ -9,10 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from control.catalogue import DEFAULT_GAINS, LAW_NAMES, make_law
 from control.kinematics import error_dynamics, linearised_error_matrices
 from control.laws import (
-    DEFAULT_GAINS,
-    LAW_NAMES,
     LawConditionError,
     LawInputError,
     LawKind,
@@ -21,7 +20,6 @@ from control.laws import (
     eq26,
     eq28,
     lq_gain,
-    make_law,
 )
 
 angle = st.floats(-math.pi + 1e-9, math.pi)

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
+from control.catalogue import make_law
 from control.kinematics import (
     integrate_exact,
     point_error,
@@ -19,7 +20,6 @@ from control.kinematics import (
     wheels_from_twist,
     wrap_angle,
 )
-from control.laws import make_law
 from control.simulate import (
     COLUMNS,
     CartParams,
