@@ -30,7 +30,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tracker.claims import all_claims_key, parse_claim_key  # noqa: E402
 from wire.protocol import Keys  # noqa: E402
 from wire.zconf import build_config, declare_publisher  # noqa: E402
 
@@ -98,9 +97,9 @@ def run(n: int, session, ep: str, logdir: Path) -> dict:
         def measure(tids: list[str]) -> dict:
             time.sleep(WARMUP + MEASURE + 1.5)  # one more stats period: the window is all measured ticks
             owners = Counter()
-            for r in session.liveliness().get(all_claims_key(PREFIX), timeout=5.0):
+            for r in session.liveliness().get(keys.all_claims(), timeout=5.0):
                 if r.ok is not None:
-                    parsed = parse_claim_key(PREFIX, str(r.ok.key_expr))
+                    parsed = keys.parse_claim(str(r.ok.key_expr))
                     if parsed:
                         owners[parsed[1]] += 1
             out = {}

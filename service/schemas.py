@@ -43,7 +43,7 @@ _OUT = ConfigDict(extra="forbid")
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]  # a JSON number (no string, no bool)
 Coord = Annotated[Num, Field(ge=-MAX_COORD, le=MAX_COORD)]
 Heading = Annotated[Num, Field(ge=-math.pi, le=math.pi)]
-RobotId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}$")]
+RobotId = Annotated[str, StringConstraints(pattern=protocol.ROBOT_ID_PATTERN)]  # the wire's robot-id rule
 GoalId = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
 
 
@@ -53,7 +53,9 @@ Mode = protocol.Mode
 
 
 class GoalState(enum.StrEnum):
-    """Life cycle of a goal; the first three are active."""
+    """Life cycle of a goal in the goal log: the wire's states (:class:`wire.states.GoalState`, less
+    ``idle``, which only telemetry uses) plus ``aborted``, for a goal that no tracker finished (the
+    service restarted, the planning failed after acceptance, or the robot went away)."""
 
     ACCEPTED = "accepted"
     EXECUTING = "executing"
@@ -65,7 +67,8 @@ class GoalState(enum.StrEnum):
     ABORTED = "aborted"
 
 
-ACTIVE_STATES = frozenset({GoalState.ACCEPTED, GoalState.EXECUTING, GoalState.PARKING})
+ACTIVE_STATES = frozenset(GoalState(s.value) for s in protocol.ACTIVE_STATES)
+TERMINAL_STATES = frozenset(GoalState(s.value) for s in protocol.TERMINAL_STATES) | {GoalState.ABORTED}
 
 
 # ----------------------------------------------------------------------------------------------- requests

@@ -43,9 +43,6 @@ __all__ = [
     "ClaimOp",
     "ClaimAction",
     "ClaimArbiter",
-    "claim_key",
-    "all_claims_key",
-    "parse_claim_key",
     "rendezvous_weight",
     "rendezvous_owner",
     "assignment",
@@ -72,32 +69,10 @@ class ClaimOp(enum.StrEnum):
 
 @dataclass(frozen=True)
 class ClaimAction:
-    """Declare or undeclare the claim token of ``robot`` (key :func:`claim_key`)."""
+    """Declare or undeclare the claim token of ``robot`` (key :meth:`wire.keys.Keys.claim`)."""
 
     op: ClaimOp
     robot: str
-
-
-def claim_key(prefix: str, robot: str, tracker: str) -> str:
-    """Liveliness key ``P/claim/<robot>/<tracker>`` of a claim."""
-    return f"{prefix}/claim/{robot}/{tracker}"
-
-
-def all_claims_key(prefix: str) -> str:
-    """``P/claim/*/*``: every claim of every robot."""
-    return f"{prefix}/claim/*/*"
-
-
-def parse_claim_key(prefix: str, key: str) -> tuple[str, str] | None:
-    """``(robot, tracker)`` of a claim key, or None when ``key`` is not one."""
-    head = f"{prefix}/claim/"
-    key = str(key)
-    if not key.startswith(head):
-        return None
-    parts = key[len(head):].split("/")
-    if len(parts) != 2 or not all(parts):
-        return None
-    return parts[0], parts[1]
 
 
 def rendezvous_weight(robot: str, tracker: str) -> int:

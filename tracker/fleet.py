@@ -30,14 +30,11 @@ from tracker.claims import (
     DEFAULT_STALL_LIMIT,
     ClaimArbiter,
     ClaimOp,
-    all_claims_key,
-    claim_key,
-    parse_claim_key,
 )
 from tracker.process import ACTIVE_PHASES, Event, TrackerCore, TrackerNode, TrackerParams
 from wire.protocol import TERMINAL_STATES, Cancel, GoalState, Keys, ProtocolError, decode_reference_message
 
-__all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT", "catchup_key", "member_key"]
+__all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT"]
 
 log = logging.getLogger("refcart.fleet")
 
@@ -49,17 +46,6 @@ RESUME_WINDOW = 1.0  # [s]
 CLAIM_POSE_AGE = 0.5
 #: order of goal states, to tell whether a standby's state is ahead of the last one on the wire
 _STATE_RANK = {GoalState.ACCEPTED: 0, GoalState.EXECUTING: 1, GoalState.PARKING: 2}
-
-
-def member_key(prefix: str, tracker: str = "*") -> str:
-    """``P/fleet/member/<tracker>``: liveliness token of a fleet tracker that is ready to drive
-    (declared after its catch-up, so robots are never handed to a tracker still starting)."""
-    return f"{prefix}/fleet/member/{tracker}"
-
-
-def catchup_key(prefix: str, robot: str = "*") -> str:
-    """``P/fleet/reference/<robot>``: the queryable of the current references."""
-    return f"{prefix}/fleet/reference/{robot}"
 
 
 def _rank(state: str) -> int:
@@ -93,15 +79,14 @@ class FleetMember:
         self.wire_status: dict[str, tuple[str | None, str]] = {}  # robot -> (goal_id, state) last seen
         self.takeovers: list[tuple[float, str]] = []  # (UNIX time, robot) robots this tracker took over
         self._released: dict[str, float] = {}  # robot -> monotonic time another tracker's claim went away
-        prefix = keys.prefix
         live = session.liveliness()
         self._subs = [
-            live.declare_subscriber(member_key(prefix), self._on_tracker),
-            live.declare_subscriber(all_claims_key(prefix), self._on_claim),
+            live.declare_subscriber(keys.fleet_member(), self._on_tracker),
+            live.declare_subscriber(keys.all_claims(), self._on_claim),
             session.declare_subscriber(keys.all("reference"), self._on_reference),
             session.declare_subscriber(keys.all("status"), self._on_status),
         ]
-        self._queryable = session.declare_queryable(catchup_key(prefix), self._on_query)
+        self._queryable = session.declare_queryable(keys.fleet_reference(), self._on_query)
         # initial view: who is alive, who claims what (the subscribers above catch later changes)
         self._member_token: Any = None
         self._zenoh = zenoh
@@ -113,8 +98,8 @@ class FleetMember:
     def _query_view(self) -> None:
         """Current member and claim tokens, queued as events (the subscribers catch later changes)."""
         live = self.session.liveliness()
-        for key, handler in ((member_key(self.keys.prefix), self._on_tracker),
-                             (all_claims_key(self.keys.prefix), self._on_claim)):
+        for key, handler in ((self.keys.fleet_member(), self._on_tracker),
+                             (self.keys.all_claims(), self._on_claim)):
             for reply in live.get(key, timeout=SYNC_TIMEOUT):
                 if reply.ok is not None:
                     handler(reply.ok, put=True)
@@ -128,7 +113,7 @@ class FleetMember:
         self.arbiter.mark_synced()
         if self._member_token is None:
             self._member_token = self.session.liveliness().declare_token(
-                member_key(self.keys.prefix, self.tracker_id))
+                self.keys.fleet_member(self.tracker_id))
 
     # ---------------------------------------------------------------- Zenoh callbacks (any thread)
     def _on_tracker(self, sample: Any, put: bool | None = None) -> None:
@@ -137,7 +122,7 @@ class FleetMember:
         self._events.append(("tracker_up" if up else "tracker_down", (tid,)))
 
     def _on_claim(self, sample: Any, put: bool | None = None) -> None:
-        parsed = parse_claim_key(self.keys.prefix, str(sample.key_expr))
+        parsed = self.keys.parse_claim(str(sample.key_expr))
         if parsed is None:
             return
         up = put if put is not None else sample.kind == self._sample_put()
@@ -174,7 +159,7 @@ class FleetMember:
             status = dict(self.wire_status)
         pattern = self._zenoh.KeyExpr(str(query.key_expr))
         for robot, (received, raw) in items:
-            key = catchup_key(self.keys.prefix, robot)
+            key = self.keys.fleet_reference(robot)
             if not pattern.intersects(self._zenoh.KeyExpr(key)):
                 continue
             try:
@@ -196,7 +181,7 @@ class FleetMember:
         Returns the number of references submitted.
         """
         best: dict[str, tuple[float, dict, Any]] = {}
-        for reply in self.session.get(catchup_key(self.keys.prefix), timeout=SYNC_TIMEOUT,
+        for reply in self.session.get(self.keys.fleet_reference(), timeout=SYNC_TIMEOUT,
                                       target=self._zenoh.QueryTarget.ALL,
                                       consolidation=self._zenoh.ConsolidationMode.NONE):
             if reply.ok is None:
@@ -257,7 +242,7 @@ class FleetMember:
         self._undeclare([a for a in acts if a.op is ClaimOp.RELEASE])
         for act in acts:
             if act.op is ClaimOp.DECLARE:
-                key = claim_key(self.keys.prefix, act.robot, self.tracker_id)
+                key = self.keys.claim(act.robot, self.tracker_id)
                 self._tokens[act.robot] = self.session.liveliness().declare_token(key)
         gained = sorted(arb.active - before)
         if gained:

@@ -1,4 +1,8 @@
-"""Wire protocol of refcart over Zenoh: key expressions, payloads and per-key QoS.
+"""Wire protocol of refcart over Zenoh: the payloads, and the facade of the whole wire.
+
+The payload codecs live here; key expressions and the robot-id rule in :mod:`wire.keys`, goal states
+and reason codes in :mod:`wire.states`, per-key QoS in :mod:`wire.qos`, the error in
+:mod:`wire.errors`.  Their names are re-exported so that ``protocol.Keys`` and friends keep working.
 
 Pure JSON (standard library only; ``jsonschema`` is imported lazily by :func:`validate_schema`),
 so the service, the clients and the tracker share one definition without importing Zenoh.
@@ -13,7 +17,6 @@ Every payload is a small frozen dataclass with ``to_dict()`` / ``from_dict()`` a
 
 from __future__ import annotations
 
-import enum
 import json
 import math
 import re
@@ -21,11 +24,26 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from wire.errors import ProtocolError
+from wire.keys import (
+    DEFAULT_PREFIX,
+    RESERVED_ROBOT_IDS,
+    ROBOT_ID_PATTERN,
+    Keys,
+    validate_prefix,
+    validate_robot_id,
+)
+from wire.qos import QOS, QoS
+from wire.states import ACTIVE_STATES, TERMINAL_STATES, GoalState, Mode, Reason
+
 __all__ = [
     "DEFAULT_PREFIX",
     "DEFAULT_TOLERANCE",
     "DEFAULT_PARK",
     "RESERVED_ROBOT_IDS",
+    "ROBOT_ID_PATTERN",
+    "ACTIVE_STATES",
+    "TERMINAL_STATES",
     "ProtocolError",
     "Mode",
     "GoalState",
@@ -51,209 +69,16 @@ __all__ = [
     "EXAMPLES_DIR",
 ]
 
-DEFAULT_PREFIX = "refcart"
 DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
 #: parking reference defaults: amplitude [m]; period [s] (None: the shortest the planner limits allow);
 #: shrink: lower the amplitude as the tracking error falls
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
-RESERVED_ROBOT_IDS = frozenset({"alive", "tracker"})
 #: largest side of a matrix gain on the wire (the LQ law's state weight Q is 3x3)
 MAX_GAIN_DIM = 3
 
 SCHEMA_DIR = Path(__file__).with_name("schemas")
 EXAMPLES_DIR = SCHEMA_DIR / "examples"
 
-_ID_RE = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
-_PREFIX_SEG_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
-
-
-class ProtocolError(ValueError):
-    """A payload or key that does not follow the protocol.
-
-    Attributes
-    ----------
-    field : str
-        Dotted path of the offending field (``""`` for the whole message).
-    """
-
-    def __init__(self, field: str, message: str):
-        self.field = field
-        super().__init__(f"{field}: {message}" if field else message)
-
-
-class Mode(enum.StrEnum):
-    """Goal mode of a reference message."""
-
-    PATH = "path"
-    PARK = "park"
-    POINT = "point"
-
-
-class GoalState(enum.StrEnum):
-    """Goal states.  ``IDLE`` appears only in telemetry (no goal)."""
-
-    IDLE = "idle"
-    ACCEPTED = "accepted"
-    EXECUTING = "executing"
-    PARKING = "parking"
-    SUCCEEDED = "succeeded"
-    FAILED = "failed"
-    CANCELED = "canceled"
-    PREEMPTED = "preempted"
-
-
-TERMINAL_STATES = frozenset({GoalState.SUCCEEDED, GoalState.FAILED, GoalState.CANCELED, GoalState.PREEMPTED})
-
-
-class Reason(enum.StrEnum):
-    """Reason codes carried by ``status`` messages (``failed`` and others)."""
-
-    POSE_STALE = "POSE_STALE"  # no pose newer than the pose timeout
-    NO_PROGRESS = "NO_PROGRESS"  # the error to the goal did not shrink for too long
-    INVALID_REFERENCE = "INVALID_REFERENCE"  # reference rejected (bad trajectory, law, gains)
-    NUMERIC_ERROR = "NUMERIC_ERROR"  # a non-finite command was computed (zeroed, never published)
-    NO_POSE = "NO_POSE"  # goal received for a robot that never published a pose
-    PREEMPTED = "PREEMPTED"  # replaced by a newer goal (detail names it)
-    CANCELED = "CANCELED"  # cancel message received
-    TRACKER_SHUTDOWN = "TRACKER_SHUTDOWN"  # the tracker process stopped while the goal was active
-
-
-# --------------------------------------------------------------------------------------------- QoS
-
-
-@dataclass(frozen=True)
-class QoS:
-    """Zenoh publication options for one key, as plain strings (mapped to zenoh enums in ``zconf``).
-
-    reliability : ``"reliable"`` or ``"best_effort"``
-    congestion_control : ``"block"`` (never dropped; the publisher waits) or ``"drop"`` (newest wins)
-    priority : zenoh priority name (``"real_time"`` ... ``"background"``)
-    express : send without batching (lower latency)
-    """
-
-    reliability: str
-    congestion_control: str
-    priority: str
-    express: bool
-
-
-# Per-key choices (see docs/protocol.md, "QoS"):
-QOS: dict[str, QoS] = {
-    # Poses and commands are streams where only the newest value matters: never block the
-    # publisher's loop (DROP); commands get the highest priority, poses the next.  They are batched
-    # (express off): an express put is one write per message, about 6x the CPU of a batched one,
-    # which a tracker driving a thousand carts cannot afford; on an idle link a batch leaves at once.
-    "pose": QoS("best_effort", "drop", "interactive_high", False),
-    "cmd": QoS("best_effort", "drop", "real_time", False),
-    # References and status transitions must not be lost: reliable, and block rather than drop;
-    # they are rare, so they are sent at once (express).
-    "reference": QoS("reliable", "block", "interactive_low", True),
-    "status": QoS("reliable", "block", "interactive_low", True),
-    # Periodic monitoring streams: a lost sample is replaced by the next one.
-    "telemetry": QoS("best_effort", "drop", "data", False),
-    "stats": QoS("best_effort", "drop", "data_low", False),
-}
-
-
-# ------------------------------------------------------------------------------------------ keys
-
-
-def validate_prefix(prefix: str) -> str:
-    """Return ``prefix`` (without surrounding ``/``) or raise :class:`ProtocolError`."""
-    p = str(prefix).strip("/")
-    if not p:
-        raise ProtocolError("prefix", "must not be empty")
-    for seg in p.split("/"):
-        if not _PREFIX_SEG_RE.match(seg):
-            raise ProtocolError("prefix", f"segment {seg!r} must match [A-Za-z0-9_.-]+ (no wildcards)")
-    return p
-
-
-def validate_robot_id(robot: str, field: str = "robot") -> str:
-    """Return ``robot`` or raise :class:`ProtocolError` (1-64 chars of ``[A-Za-z0-9_.-]``)."""
-    if not isinstance(robot, str) or not _ID_RE.match(robot):
-        raise ProtocolError(field, f"{robot!r} is not a valid id (1-64 characters of A-Z a-z 0-9 _ . -)")
-    if robot in RESERVED_ROBOT_IDS:
-        raise ProtocolError(field, f"{robot!r} is reserved")
-    return robot
-
-
-@dataclass(frozen=True)
-class Keys:
-    """Key-expression builder under a prefix (default ``refcart``)."""
-
-    prefix: str = DEFAULT_PREFIX
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "prefix", validate_prefix(self.prefix))
-
-    def _robot_key(self, robot: str, leaf: str) -> str:
-        return f"{self.prefix}/{validate_robot_id(robot)}/{leaf}"
-
-    def pose(self, robot: str) -> str:
-        """``P/<robot>/pose``"""
-        return self._robot_key(robot, "pose")
-
-    def cmd(self, robot: str) -> str:
-        """``P/<robot>/cmd``"""
-        return self._robot_key(robot, "cmd")
-
-    def reference(self, robot: str) -> str:
-        """``P/<robot>/reference``"""
-        return self._robot_key(robot, "reference")
-
-    def telemetry(self, robot: str) -> str:
-        """``P/<robot>/telemetry``"""
-        return self._robot_key(robot, "telemetry")
-
-    def status(self, robot: str) -> str:
-        """``P/<robot>/status``"""
-        return self._robot_key(robot, "status")
-
-    def alive_robot(self, robot: str) -> str:
-        """Liveliness token ``P/alive/robot/<robot>``"""
-        return f"{self.prefix}/alive/robot/{validate_robot_id(robot)}"
-
-    def alive_tracker(self, tracker_id: str) -> str:
-        """Liveliness token ``P/alive/tracker/<id>``"""
-        return f"{self.prefix}/alive/tracker/{validate_robot_id(tracker_id, 'tracker')}"
-
-    def stats(self, tracker_id: str) -> str:
-        """Tracker loop statistics ``P/tracker/<id>/stats``"""
-        return f"{self.prefix}/tracker/{validate_robot_id(tracker_id, 'tracker')}/stats"
-
-    # wildcards (for subscribers)
-    def all(self, leaf: str) -> str:
-        """``P/*/<leaf>`` for leaf in pose, cmd, reference, telemetry, status."""
-        return f"{self.prefix}/*/{leaf}"
-
-    def all_alive_robots(self) -> str:
-        return f"{self.prefix}/alive/robot/*"
-
-    def all_alive_trackers(self) -> str:
-        return f"{self.prefix}/alive/tracker/*"
-
-    def all_stats(self) -> str:
-        return f"{self.prefix}/tracker/*/stats"
-
-    def parse(self, key: str) -> tuple[str, str]:
-        """Split ``P/<robot>/<leaf>`` into ``(robot, leaf)``; raise :class:`ProtocolError` otherwise."""
-        key = str(key)
-        head = self.prefix + "/"
-        if not key.startswith(head):
-            raise ProtocolError("key", f"{key!r} is not under prefix {self.prefix!r}")
-        parts = key[len(head):].split("/")
-        if len(parts) != 2:
-            raise ProtocolError("key", f"{key!r} is not of the form {self.prefix}/<robot>/<leaf>")
-        return parts[0], parts[1]
-
-    def robot_of(self, key: str) -> str:
-        """Robot id of a ``P/<robot>/<leaf>`` key."""
-        return self.parse(key)[0]
-
-    def last_segment(self, key: str) -> str:
-        """Last segment of any key (e.g. the id of a liveliness token)."""
-        return str(key).rsplit("/", 1)[-1]
 
 
 # ----------------------------------------------------------------------------------- validation

@@ -17,13 +17,11 @@ from tracker.claims import (
     ClaimArbiter,
     ClaimOp,
     ClaimState,
-    all_claims_key,
     assignment,
-    claim_key,
-    parse_claim_key,
     rendezvous_owner,
     rendezvous_weight,
 )
+from wire.keys import Keys
 
 ROBOTS = [f"cart{i}" for i in range(1, 41)]
 
@@ -47,12 +45,13 @@ def test_join_moves_only_robots_to_the_new_tracker() -> None:
 
 
 def test_claim_keys_round_trip() -> None:
-    k = claim_key("refcart", "cart7", "trk-2")
+    keys = Keys("refcart")
+    k = keys.claim("cart7", "trk-2")
     assert k == "refcart/claim/cart7/trk-2"
-    assert parse_claim_key("refcart", k) == ("cart7", "trk-2")
-    assert parse_claim_key("refcart", "refcart/cart7/pose") is None
-    assert parse_claim_key("other", k) is None
-    assert all_claims_key("refcart") == "refcart/claim/*/*"
+    assert keys.parse_claim(k) == ("cart7", "trk-2")
+    assert keys.parse_claim("refcart/cart7/pose") is None
+    assert Keys("other").parse_claim(k) is None
+    assert keys.all_claims() == "refcart/claim/*/*"
 
 
 def test_single_tracker_settles_then_owns() -> None:
