@@ -21,7 +21,7 @@ _count = int_range(1)
 
 def register(subparsers) -> None:
     """Add the ``sim`` sub-command."""
-    from clients import sim
+    from robots import sim
     from wire.zconf import add_zenoh_args
 
     p = subparsers.add_parser("sim", help="run simulated carts over Zenoh",

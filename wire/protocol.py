@@ -17,14 +17,11 @@ Every payload is a small frozen dataclass with ``to_dict()`` / ``from_dict()`` a
 
 from __future__ import annotations
 
-import json
-import math
-import re
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any
 
 from wire.errors import ProtocolError
+from wire.fields import MAX_GAIN_DIM, decode_gain, encode, load, num, obj, string, vec
 from wire.keys import (
     DEFAULT_PREFIX,
     RESERVED_ROBOT_IDS,
@@ -34,6 +31,7 @@ from wire.keys import (
     validate_robot_id,
 )
 from wire.qos import QOS, QoS
+from wire.schema import EXAMPLES_DIR, SCHEMA_DIR, SCHEMA_NAMES, load_schema, validate_schema
 from wire.states import ACTIVE_STATES, TERMINAL_STATES, GoalState, Mode, Reason
 
 __all__ = [
@@ -67,141 +65,17 @@ __all__ = [
     "validate_schema",
     "SCHEMA_DIR",
     "EXAMPLES_DIR",
+    "SCHEMA_NAMES",
+    "PAYLOAD_CLASSES",
 ]
 
 DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
 #: parking reference defaults: amplitude [m]; period [s] (None: the shortest the planner limits allow);
 #: shrink: lower the amplitude as the tracking error falls
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
-#: largest side of a matrix gain on the wire (the LQ law's state weight Q is 3x3)
-MAX_GAIN_DIM = 3
-
-SCHEMA_DIR = Path(__file__).with_name("schemas")
-EXAMPLES_DIR = SCHEMA_DIR / "examples"
 
 
-
-# ----------------------------------------------------------------------------------- validation
-
-
-def _obj(d: Any, what: str) -> dict:
-    if not isinstance(d, dict):
-        raise ProtocolError("", f"{what} must be a JSON object, got {type(d).__name__}")
-    return d
-
-
-def _num(d: dict, key: str, *, prefix: str = "", required: bool = True, default: float | None = None,
-         minimum: float | None = None, exclusive_min: bool = False) -> float | None:
-    name = prefix + key
-    if key not in d or d[key] is None:
-        if required and default is None:
-            raise ProtocolError(name, "is required" if key not in d else "must be a number, got null")
-        return default
-    val = d[key]
-    if isinstance(val, bool) or not isinstance(val, int | float):
-        raise ProtocolError(name, f"must be a number, got {type(val).__name__}")
-    val = float(val)
-    if not math.isfinite(val):
-        raise ProtocolError(name, "must be finite")
-    if minimum is not None and (val < minimum or (exclusive_min and val == minimum)):
-        raise ProtocolError(name, f"must be {'>' if exclusive_min else '>='} {minimum}, got {val}")
-    return val
-
-
-def _str(d: dict, key: str, *, required: bool = True, nullable: bool = False,
-         choices: frozenset[str] | None = None) -> str | None:
-    if key not in d:
-        if required:
-            raise ProtocolError(key, "is required")
-        return None
-    val = d[key]
-    if val is None:
-        if nullable:
-            return None
-        raise ProtocolError(key, "must be a string, got null")
-    if not isinstance(val, str) or not val:
-        raise ProtocolError(key, "must be a non-empty string")
-    if choices is not None and val not in choices:
-        raise ProtocolError(key, f"must be one of {sorted(choices)}, got {val!r}")
-    return val
-
-
-def _vec(d: dict, key: str, n: int, *, nullable: bool = False, required: bool = True,
-         positive: bool = False) -> tuple[float, ...] | None:
-    if key not in d or d[key] is None:
-        if key in d and nullable:
-            return None
-        if not required:
-            return None
-        raise ProtocolError(key, "is required" if key not in d else "must not be null")
-    val = d[key]
-    if not isinstance(val, list | tuple) or len(val) != n:
-        raise ProtocolError(key, f"must be an array of {n} numbers")
-    out = []
-    for i, v in enumerate(val):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ProtocolError(f"{key}[{i}]", "must be a finite number")
-        if positive and v <= 0:
-            raise ProtocolError(f"{key}[{i}]", f"must be > 0, got {v}")
-        out.append(float(v))
-    return tuple(out)
-
-
-def _finite(v: Any, name: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise ProtocolError(name, f"must be a finite number, got {v!r}")
-    return float(v)
-
-
-def decode_gain(val: Any, name: str = "gain") -> float | list[float] | list[list[float]]:
-    """A law gain from JSON: a finite number, or a small numeric matrix.
-
-    A matrix is a list of 1..:data:`MAX_GAIN_DIM` rows of equal length 1..:data:`MAX_GAIN_DIM`
-    (``[[1, 0], [0, 2]]``), or a flat list of 1..:data:`MAX_GAIN_DIM` numbers (a diagonal).  Which
-    gains are matrices, and of what size, is the law's business (``control.laws.make_law``).
-
-    Raises
-    ------
-    ProtocolError
-        ``name`` (or ``name[i]``, ``name[i][j]``) is not a number, is not finite, or the rows are ragged.
-    """
-    if not isinstance(val, list | tuple):
-        return _finite(val, name)
-    if not 1 <= len(val) <= MAX_GAIN_DIM:
-        raise ProtocolError(name, f"a matrix gain has 1 to {MAX_GAIN_DIM} rows, got {len(val)}")
-    if not all(isinstance(row, list | tuple) for row in val):
-        return [_finite(v, f"{name}[{i}]") for i, v in enumerate(val)]
-    width = len(val[0])
-    out = []
-    for i, row in enumerate(val):
-        if not 1 <= len(row) <= MAX_GAIN_DIM or len(row) != width:
-            raise ProtocolError(f"{name}[{i}]", f"the rows of a matrix gain have one length (1 to "
-                                               f"{MAX_GAIN_DIM}): row 0 has {width}, this one {len(row)}")
-        out.append([_finite(v, f"{name}[{i}][{j}]") for j, v in enumerate(row)])
-    return out
-
-
-def _encode(d: dict) -> bytes:
-    try:
-        return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
-    except ValueError as exc:  # NaN or Inf somewhere
-        raise ProtocolError("", f"non-finite number in payload: {exc}") from exc
-
-
-def _load(data: bytes | bytearray | memoryview | str) -> Any:
-    try:
-        if isinstance(data, bytes | bytearray | memoryview):
-            data = bytes(data).decode("utf-8")
-        return json.loads(data, parse_constant=_reject_constant)
-    except ProtocolError:
-        raise
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ProtocolError("", f"not UTF-8 JSON: {exc}") from exc
-
-
-def _reject_constant(name: str) -> float:
-    raise ProtocolError("", f"non-finite number {name} is not allowed")
-
+# -------------------------------------------------------------------------------------- payloads
 
 class _Payload:
     """Mixin: JSON encode/decode around ``to_dict``/``from_dict``."""
@@ -211,7 +85,7 @@ class _Payload:
 
     def encode(self) -> bytes:
         """UTF-8 JSON bytes; raises :class:`ProtocolError` on NaN/Inf."""
-        return _encode(self.to_dict())
+        return encode(self.to_dict())
 
     @classmethod
     def from_dict(cls, d: Any):  # pragma: no cover - overridden
@@ -220,10 +94,8 @@ class _Payload:
     @classmethod
     def decode(cls, data: bytes | bytearray | memoryview | str):
         """Parse and validate; raises :class:`ProtocolError` naming the field."""
-        return cls.from_dict(_load(data))
+        return cls.from_dict(load(data))
 
-
-# -------------------------------------------------------------------------------------- payloads
 
 
 @dataclass(frozen=True)
@@ -239,10 +111,10 @@ class Pose(_Payload):
 
     @classmethod
     def from_dict(cls, d: Any) -> Pose:
-        d = _obj(d, "pose")
-        return cls(t=_num(d, "t"), x=_num(d, "x"), y=_num(d, "y"), theta=_num(d, "theta"),
-                   v=_num(d, "v", required=False, default=0.0),
-                   omega=_num(d, "omega", required=False, default=0.0))
+        d = obj(d, "pose")
+        return cls(t=num(d, "t"), x=num(d, "x"), y=num(d, "y"), theta=num(d, "theta"),
+                   v=num(d, "v", required=False, default=0.0),
+                   omega=num(d, "omega", required=False, default=0.0))
 
 
 @dataclass(frozen=True)
@@ -260,14 +132,14 @@ class Cmd(_Payload):
 
     @classmethod
     def from_dict(cls, d: Any) -> Cmd:
-        d = _obj(d, "cmd")
+        d = obj(d, "cmd")
         seq = d.get("seq")
         if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
             raise ProtocolError("seq", "must be a non-negative integer")
-        return cls(t=_num(d, "t"), seq=seq, tracker=_str(d, "tracker"),
-                   goal_id=_str(d, "goal_id", nullable=True) if "goal_id" in d else None,
-                   v=_num(d, "v"), omega=_num(d, "omega"),
-                   wheel_right=_num(d, "wheel_right"), wheel_left=_num(d, "wheel_left"))
+        return cls(t=num(d, "t"), seq=seq, tracker=string(d, "tracker"),
+                   goal_id=string(d, "goal_id", nullable=True) if "goal_id" in d else None,
+                   v=num(d, "v"), omega=num(d, "omega"),
+                   wheel_right=num(d, "wheel_right"), wheel_left=num(d, "wheel_left"))
 
 
 @dataclass(frozen=True)
@@ -300,15 +172,15 @@ class Reference(_Payload):
 
     @classmethod
     def from_dict(cls, d: Any) -> Reference:
-        d = _obj(d, "reference")
+        d = obj(d, "reference")
         if d.get("type", "reference") != "reference":
             raise ProtocolError("type", f"must be 'reference', got {d.get('type')!r}")
-        goal_id = _str(d, "goal_id")
+        goal_id = string(d, "goal_id")
         robot = validate_robot_id(d.get("robot"), "robot")
-        mode = _str(d, "mode", choices=frozenset(m.value for m in Mode))
-        t0 = _num(d, "t0")
-        goal = _vec(d, "goal", 3)
-        tol = _vec(d, "tolerance", 2, required=False, positive=True) or DEFAULT_TOLERANCE
+        mode = string(d, "mode", choices=frozenset(m.value for m in Mode))
+        t0 = num(d, "t0")
+        goal = vec(d, "goal", 3)
+        tol = vec(d, "tolerance", 2, required=False, positive=True) or DEFAULT_TOLERANCE
         law = d.get("law")
         if law is not None:
             if not isinstance(law, dict):
@@ -343,13 +215,13 @@ class Reference(_Payload):
             if not isinstance(shrink, bool):
                 raise ProtocolError("park.shrink", f"must be true or false, got {shrink!r}")
             park = {
-                "amplitude": _num(park, "amplitude", prefix="park.", default=DEFAULT_PARK["amplitude"],
+                "amplitude": num(park, "amplitude", prefix="park.", default=DEFAULT_PARK["amplitude"],
                                   minimum=0.0, exclusive_min=True),
-                "period": _num(park, "period", prefix="park.", required=False, minimum=0.0,
+                "period": num(park, "period", prefix="park.", required=False, minimum=0.0,
                                exclusive_min=True),
                 "shrink": shrink,
             }
-        dd = _num(d, "d", required=False)
+        dd = num(d, "d", required=False)
         return cls(goal_id=goal_id, robot=robot, mode=mode, t0=t0, goal=goal, tolerance=tol, law=law,
                    trajectory=traj, park=park, d=dd)
 
@@ -367,17 +239,17 @@ class Cancel(_Payload):
 
     @classmethod
     def from_dict(cls, d: Any) -> Cancel:
-        d = _obj(d, "cancel")
+        d = obj(d, "cancel")
         if d.get("type") != "cancel":
             raise ProtocolError("type", f"must be 'cancel', got {d.get('type')!r}")
         if "goal_id" not in d:
             raise ProtocolError("goal_id", "is required (null cancels the current goal)")
-        return cls(goal_id=_str(d, "goal_id", nullable=True), t=_num(d, "t"))
+        return cls(goal_id=string(d, "goal_id", nullable=True), t=num(d, "t"))
 
 
 def decode_reference_message(data: bytes | bytearray | memoryview | str | dict) -> Reference | Cancel:
     """Decode a message of ``P/<robot>/reference``: a :class:`Reference` or a :class:`Cancel`."""
-    d = _obj(data if isinstance(data, dict) else _load(data), "reference message")
+    d = obj(data if isinstance(data, dict) else load(data), "reference message")
     kind = d.get("type")
     if kind == "cancel":
         return Cancel.from_dict(d)
@@ -413,23 +285,23 @@ class Telemetry(_Payload):
 
     @classmethod
     def from_dict(cls, d: Any) -> Telemetry:
-        d = _obj(d, "telemetry")
+        d = obj(d, "telemetry")
         prog = d.get("progress")
         if prog is not None:
             if not isinstance(prog, dict):
                 raise ProtocolError("progress", "must be an object or null")
             prog = {
-                "fraction": _num(prog, "fraction", prefix="progress.", minimum=0.0),
-                "distance_left": _num(prog, "distance_left", prefix="progress.", minimum=0.0),
-                "time_left": _num(prog, "time_left", prefix="progress.", required=False, minimum=0.0),
+                "fraction": num(prog, "fraction", prefix="progress.", minimum=0.0),
+                "distance_left": num(prog, "distance_left", prefix="progress.", minimum=0.0),
+                "time_left": num(prog, "time_left", prefix="progress.", required=False, minimum=0.0),
             }
             if prog["fraction"] > 1.0:
                 raise ProtocolError("progress.fraction", "must be in [0, 1]")
-        return cls(t=_num(d, "t"), robot=validate_robot_id(d.get("robot")), tracker=_str(d, "tracker"),
-                   goal_id=_str(d, "goal_id", nullable=True) if "goal_id" in d else None,
-                   state=_str(d, "state", choices=_STATES), pose=_vec(d, "pose", 3),
-                   reference=_vec(d, "reference", 3, nullable=True, required=False),
-                   error=_vec(d, "error", 3, nullable=True, required=False), cmd=_vec(d, "cmd", 2),
+        return cls(t=num(d, "t"), robot=validate_robot_id(d.get("robot")), tracker=string(d, "tracker"),
+                   goal_id=string(d, "goal_id", nullable=True) if "goal_id" in d else None,
+                   state=string(d, "state", choices=_STATES), pose=vec(d, "pose", 3),
+                   reference=vec(d, "reference", 3, nullable=True, required=False),
+                   error=vec(d, "error", 3, nullable=True, required=False), cmd=vec(d, "cmd", 2),
                    progress=prog)
 
 
@@ -447,16 +319,16 @@ class Status(_Payload):
 
     @classmethod
     def from_dict(cls, d: Any) -> Status:
-        d = _obj(d, "status")
+        d = obj(d, "status")
         reason = d.get("reason")
         if reason is not None and not isinstance(reason, str):
             raise ProtocolError("reason", "must be a string code or null")
         detail = d.get("detail")
         if detail is not None and not isinstance(detail, str):
             raise ProtocolError("detail", "must be a string or null")
-        return cls(t=_num(d, "t"), robot=validate_robot_id(d.get("robot")), tracker=_str(d, "tracker"),
-                   goal_id=_str(d, "goal_id", nullable=True) if "goal_id" in d else None,
-                   state=_str(d, "state", choices=_STATES - {"idle"}), reason=reason, detail=detail)
+        return cls(t=num(d, "t"), robot=validate_robot_id(d.get("robot")), tracker=string(d, "tracker"),
+                   goal_id=string(d, "goal_id", nullable=True) if "goal_id" in d else None,
+                   state=string(d, "state", choices=_STATES - {"idle"}), reason=reason, detail=detail)
 
 
 @dataclass(frozen=True)
@@ -479,44 +351,23 @@ class TrackerStats(_Payload):
 
     @classmethod
     def from_dict(cls, d: Any) -> TrackerStats:
-        d = _obj(d, "stats")
+        d = obj(d, "stats")
         ints = {}
         for k in ("carts", "active", "ticks", "overruns", "window"):
             v = d.get(k)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ProtocolError(k, "must be a non-negative integer")
             ints[k] = v
-        return cls(t=_num(d, "t"), tracker=_str(d, "tracker"),
-                   rate=_num(d, "rate", minimum=0.0, exclusive_min=True), **ints,
-                   tick_p50=_num(d, "tick_p50", minimum=0.0), tick_p99=_num(d, "tick_p99", minimum=0.0),
-                   tick_max=_num(d, "tick_max", minimum=0.0), jitter_p50=_num(d, "jitter_p50", minimum=0.0),
-                   jitter_p99=_num(d, "jitter_p99", minimum=0.0))
+        return cls(t=num(d, "t"), tracker=string(d, "tracker"),
+                   rate=num(d, "rate", minimum=0.0, exclusive_min=True), **ints,
+                   tick_p50=num(d, "tick_p50", minimum=0.0), tick_p99=num(d, "tick_p99", minimum=0.0),
+                   tick_max=num(d, "tick_max", minimum=0.0), jitter_p50=num(d, "jitter_p50", minimum=0.0),
+                   jitter_p99=num(d, "jitter_p99", minimum=0.0))
 
 
 # ------------------------------------------------------------------------------------- schemas
 
-SCHEMA_NAMES = ("pose", "cmd", "reference", "cancel", "telemetry", "status", "stats")
 PAYLOAD_CLASSES = {"pose": Pose, "cmd": Cmd, "reference": Reference, "cancel": Cancel,
                    "telemetry": Telemetry, "status": Status, "stats": TrackerStats}
 
 
-def load_schema(name: str) -> dict:
-    """The JSON Schema (draft 2020-12) of payload ``name`` (one of :data:`SCHEMA_NAMES`)."""
-    if name not in SCHEMA_NAMES:
-        raise ProtocolError("schema", f"unknown payload {name!r}; one of {SCHEMA_NAMES}")
-    return json.loads((SCHEMA_DIR / f"{name}.schema.json").read_text())
-
-
-def validate_schema(name: str, obj: Any) -> None:
-    """Validate ``obj`` against the JSON Schema of ``name``; raise :class:`ProtocolError` if invalid."""
-    import jsonschema  # lazy: only tests and the service use it
-
-    try:
-        jsonschema.validate(obj, load_schema(name), cls=jsonschema.Draft202012Validator)
-    except jsonschema.ValidationError as exc:
-        parts = [str(p) for p in exc.absolute_path]
-        if exc.validator == "required":
-            missing = re.match(r"'([^']+)'", exc.message)
-            if missing:
-                parts.append(missing.group(1))
-        raise ProtocolError(".".join(parts), exc.message) from exc
