@@ -39,7 +39,9 @@ def test_import_contract_is_kept() -> None:
         ("control/laws.py", "import zenoh  # noqa\n", "control.laws"),
     ],
 )
-def test_import_contract_catches_a_climbing_arrow(tmp_path: Path, module: str, line: str, broken: str) -> None:
+def test_import_contract_catches_a_climbing_arrow(
+    tmp_path: Path, module: str, line: str, broken: str
+) -> None:
     for pkg in PACKAGES:
         shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__", "*.json",
                                                                                    "*.png", "*.html", "*.js"))
@@ -91,6 +93,6 @@ def test_robot_id_rule_is_shared() -> None:
     assert pattern == ROBOT_ID_PATTERN
     for good in ("cart1", "_x", "a.b-c", "A" * 64):
         assert validate_robot_id(good) == good and re.match(pattern, good)
-    for bad in ("-cart", ".cart", "", "a/b", "a*", "A" * 65, "alive", "tracker", "claim", "fleet"):
+    for bad in ("-cart", ".cart", "", "a/b", "a*", "A" * 65, "alive", "tracker", "claim", "fleet", "batch"):
         with pytest.raises(ProtocolError):
             validate_robot_id(bad)

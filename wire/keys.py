@@ -8,6 +8,7 @@ Layout under the prefix ``P`` (default ``refcart``)::
     P/claim/<robot>/<tracker>                         fleet claim tokens (liveliness)
     P/fleet/member/<tracker>                          fleet membership tokens (liveliness)
     P/fleet/reference/<robot>                         queryable of a fleet's current references
+    P/batch/<sender>/{pose,cmd}                       batched poses / commands of a multi-cart process
 
 A robot id (and a tracker id) is 1-64 characters of ``[A-Za-z0-9_.-]`` starting with a letter, a digit
 or ``_`` (so it is never taken for a command-line flag), and not one of :data:`RESERVED_ROBOT_IDS`,
@@ -25,8 +26,8 @@ __all__ = ["DEFAULT_PREFIX", "RESERVED_ROBOT_IDS", "ROBOT_ID_PATTERN", "Keys", "
            "validate_robot_id"]
 
 DEFAULT_PREFIX = "refcart"
-#: first key segments that are not robots (``P/alive``, ``P/tracker``, ``P/claim``, ``P/fleet``)
-RESERVED_ROBOT_IDS = frozenset({"alive", "tracker", "claim", "fleet"})
+#: first key segments that are not robots (``P/alive``, ``P/tracker``, ``P/claim``, ``P/fleet``, ``P/batch``)
+RESERVED_ROBOT_IDS = frozenset({"alive", "tracker", "claim", "fleet", "batch"})
 #: the robot-id rule as a regular expression (also the service's path-parameter pattern)
 ROBOT_ID_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$"
 _ID_RE = re.compile(ROBOT_ID_PATTERN)
@@ -129,6 +130,18 @@ class Keys:
         """``P/fleet/reference/<robot>`` (``*`` for None): the fleet's queryable of current references."""
         r = "*" if robot is None else validate_robot_id(robot)
         return f"{self.prefix}/fleet/reference/{r}"
+
+    def batch(self, sender: str, leaf: str) -> str:
+        """``P/batch/<sender>/<leaf>``, leaf ``pose`` or ``cmd``: the batches of a multi-cart process."""
+        if leaf not in ("pose", "cmd"):
+            raise ProtocolError("leaf", f"a batch is pose or cmd, got {leaf!r}")
+        return f"{self.prefix}/batch/{validate_robot_id(sender, 'sender')}/{leaf}"
+
+    def all_batches(self, leaf: str) -> str:
+        """``P/batch/*/<leaf>``: every process's batches."""
+        if leaf not in ("pose", "cmd"):
+            raise ProtocolError("leaf", f"a batch is pose or cmd, got {leaf!r}")
+        return f"{self.prefix}/batch/*/{leaf}"
 
     # wildcards (for subscribers)
     def all(self, leaf: str) -> str:
