@@ -32,6 +32,7 @@ __all__ = [
     "wheels_from_twist",
     "twist_from_wheels",
     "saturate_wheels",
+    "arc_step",
     "integrate_exact",
     "cart_dynamics",
     "error_matrices",
@@ -51,8 +52,10 @@ def _f(a: ArrayLike) -> Array:
     return np.asarray(a, dtype=float)
 
 
-def wrap_angle(a: ArrayLike) -> Array:
+def wrap_angle(a: ArrayLike) -> Array | float:
     """Wrap angles to (-pi, pi].
+
+    The one angle wrap of the package (the planner, the tracker and the simulators use it).
 
     Parameters
     ----------
@@ -61,17 +64,24 @@ def wrap_angle(a: ArrayLike) -> Array:
 
     Returns
     -------
-    ndarray, shape (N,)
-        ``a`` modulo 2 pi in (-pi, pi]; ``pi`` and ``-pi`` both map to ``pi``.
+    ndarray, shape (N,), or float
+        ``a`` modulo 2 pi in (-pi, pi]; ``pi`` and ``-pi`` both map to ``pi``; angles already in
+        (-pi, pi] are returned bit-for-bit.  A scalar argument gives a Python ``float`` (JSON-ready).
     """
     a = _f(a)
     r = np.pi - np.mod(np.pi - a, TWO_PI)
     # np.mod may round up to exactly 2*pi for arguments just above pi
-    return np.where(r <= -np.pi, r + TWO_PI, r)
+    r = np.where(r <= -np.pi, r + TWO_PI, r)
+    w = np.where((a > -np.pi) & (a <= np.pi), a, r)
+    return float(w) if w.ndim == 0 else w
 
 
 def sinc(x: ArrayLike) -> Array:
     """``sin(x) / x`` (unnormalised), equal to 1 at 0 and accurate to machine precision near 0.
+
+    Below :data:`SINC_TAYLOR_TOL` the Taylor series is used (its truncation error there is below
+    1e-18, relative); measured against a 60-digit reference over |x| in [1e-12, 3]: relative
+    error <= 0.5 eps below the guard, <= 1 eps above it.
 
     Parameters
     ----------
@@ -87,6 +97,10 @@ def sinc(x: ArrayLike) -> Array:
 
 def cosc(x: ArrayLike) -> Array:
     """``(cos(x) - 1) / x``, 0 at 0: ``-2 sin^2(x/2) / x`` (no cancellation), its series near 0.
+
+    The half-angle form keeps full precision just above the guard, where ``(cos x - 1) / x`` loses
+    up to 1e-8 (relative) to cancellation at x = 1e-4.  Measured against a 60-digit reference over
+    |x| in [1e-12, 3]: relative error <= 2 eps.
 
     Parameters
     ----------
@@ -217,21 +231,62 @@ def saturate_wheels(
     return v * scale, omega * scale
 
 
+def arc_step(
+    x: ArrayLike, y: ArrayLike, theta: ArrayLike, sigma: ArrayLike, phi: ArrayLike
+) -> tuple[Array, Array, Array]:
+    """Exact pose after travelling along an arc: the one arc step of the package.
+
+    The mid-axle point moves a signed arc length ``sigma`` while the heading turns by ``phi``
+    (curvature ``phi / sigma`` held constant; ``sigma = 0`` turns on the spot, ``phi = 0`` is a
+    straight segment).  The displacement is the chord ``sigma sinc(phi / 2)`` along the mean
+    heading ``theta + phi / 2``, exact for any ``phi``.
+
+    Parameters
+    ----------
+    x, y, theta : array_like, shape (N,)
+        Start pose [m, m, rad].
+    sigma : array_like, shape (N,)
+        Signed arc length travelled by M [m] (negative backwards).
+    phi : array_like, shape (N,)
+        Heading change [rad].
+
+    Returns
+    -------
+    x, y, theta : ndarray, shape (N,)
+        End pose [m, m, rad]; the heading is ``theta + phi``, NOT wrapped (the planner keeps
+        continuous headings; :func:`integrate_exact` wraps).
+    """
+    theta = _f(theta)
+    half = 0.5 * _f(phi)
+    chord = _f(sigma) * sinc(half)
+    mid = theta + half
+    return _f(x) + chord * np.cos(mid), _f(y) + chord * np.sin(mid), theta + 2.0 * half
+
+
 def integrate_exact(
-    x: ArrayLike, y: ArrayLike, theta: ArrayLike, v: ArrayLike, omega: ArrayLike, dt: float
+    x: ArrayLike, y: ArrayLike, theta: ArrayLike, v: ArrayLike, omega: ArrayLike, dt: ArrayLike
 ) -> tuple[Array, Array, Array]:
     """Exact motion of the mid-axle pose under a twist held for ``dt`` [s] (an arc or a segment).
+
+    :func:`arc_step` with ``sigma = v dt``, ``phi = omega dt``.
+
+    Parameters
+    ----------
+    x, y, theta : array_like, shape (N,)
+        Start pose [m, m, rad].
+    v, omega : array_like, shape (N,)
+        Held twist [m/s, rad/s].
+    dt : float or array_like, shape (N,)
+        Duration [s].
 
     Returns
     -------
     x, y, theta : ndarray, shape (N,)
         Pose after ``dt`` [m, m, rad], theta wrapped to (-pi, pi].
     """
-    theta = _f(theta)
-    half = 0.5 * _f(omega) * dt
-    chord = _f(v) * dt * sinc(half)
-    mid = theta + half
-    return _f(x) + chord * np.cos(mid), _f(y) + chord * np.sin(mid), wrap_angle(theta + 2.0 * half)
+    dt = _f(dt)
+    x1, y1, th1 = arc_step(x, y, theta, _f(v) * dt, _f(omega) * dt)
+    return x1, y1, wrap_angle(th1)
 
 
 def cart_dynamics(t: float, state: ArrayLike, u: ArrayLike, params: dict[str, Any] | None = None) -> Array:

@@ -30,7 +30,6 @@ from control.kinematics import (
     integrate_exact,
     point_error,
     saturate_wheels,
-    sinc,
     tracking_error,
     wheels_from_twist,
     wrap_angle,
@@ -116,13 +115,12 @@ class ConstantReference:
         """Exact reference state at time(s) ``t`` [s] (float or array)."""
         t = np.asarray(t, dtype=float)
         x0, y0, th0 = self.pose
-        half = 0.5 * self.omega * t
-        chord = self.v * t * sinc(half)
         zero = np.zeros_like(t)
+        x, y, th = integrate_exact(x0 + zero, y0 + zero, th0 + zero, self.v, self.omega, t)
         return RefSample(
-            x0 + chord * np.cos(th0 + half),
-            y0 + chord * np.sin(th0 + half),
-            wrap_angle(th0 + 2.0 * half),
+            x,
+            y,
+            th,
             self.v + zero,
             self.omega + zero,
             zero,

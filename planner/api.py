@@ -6,8 +6,9 @@ import math
 import time
 from pathlib import Path
 
+from control.kinematics import wrap_angle
 from planner.errors import GoalInCollision, InvalidInput, NoPathFound, OutOfBounds, StartInCollision
-from planner.geometry import Segment, merge_segments, sample_path, wrap_angle
+from planner.geometry import Segment, merge_segments, sample_path
 from planner.limits import Limits
 from planner.maps import Map, load_map, map_from_dict
 from planner.rs import ReedsShepp

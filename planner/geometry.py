@@ -1,4 +1,8 @@
-"""Constant-curvature path segments and exact pose integration along them (numpy, vectorised)."""
+"""Constant-curvature path segments and the poses along them (numpy, vectorised).
+
+The pose along a segment is :func:`control.kinematics.arc_step` (the one exact arc step) with the
+heading change ``phi = kappa * sigma``; angles are wrapped by :func:`control.kinematics.wrap_angle`.
+"""
 
 from __future__ import annotations
 
@@ -7,35 +11,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
-#: Below this |x| the series of sin(x)/x and (1 - cos x)/x are used.
-SERIES_EPS = 1e-4
+from control.kinematics import arc_step
+
 #: Segments shorter than this are dropped when building a path [m].
 MIN_SEGMENT_LENGTH = 1e-9
-
-
-def wrap_angle(a: ArrayLike) -> float | np.ndarray:
-    """Wrap angles to (-pi, pi]; angles already in range are returned bit-for-bit unchanged."""
-    a = np.asarray(a, dtype=float)
-    w = np.where((a > -np.pi) & (a <= np.pi), a, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
-    return float(w) if np.ndim(w) == 0 else w
-
-
-def sinc(x: ArrayLike) -> np.ndarray:
-    """sin(x)/x, guarded near 0."""
-    x = np.asarray(x, dtype=float)
-    small = np.abs(x) < SERIES_EPS
-    safe = np.where(small, 1.0, x)
-    return np.where(small, 1.0 - x * x / 6.0, np.sin(safe) / safe)
-
-
-def versc(x: ArrayLike) -> np.ndarray:
-    """(1 - cos x)/x, guarded near 0."""
-    x = np.asarray(x, dtype=float)
-    small = np.abs(x) < SERIES_EPS
-    safe = np.where(small, 1.0, x)
-    return np.where(small, 0.5 * x - x**3 / 24.0, (1.0 - np.cos(safe)) / safe)
 
 
 @dataclass(frozen=True)
@@ -54,19 +34,6 @@ class Segment:
         return {"kappa": self.kappa, "direction": self.direction, "length": self.length}
 
 
-def advance(
-    x: ArrayLike, y: ArrayLike, theta: ArrayLike, kappa: ArrayLike, sigma: ArrayLike
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pose after a signed displacement ``sigma`` [m] at curvature ``kappa`` [1/m] (exact, broadcasts)."""
-    phi = np.asarray(kappa, dtype=float) * sigma
-    s = sinc(phi)
-    c = versc(phi)
-    ct, st = np.cos(theta), np.sin(theta)
-    xn = x + sigma * (ct * s - st * c)
-    yn = y + sigma * (st * s + ct * c)
-    return xn, yn, theta + phi
-
-
 def end_poses(start: Sequence[float], segments: list[Segment]) -> np.ndarray:
     """Poses at the start of each segment and at the end of the last, shape (len(segments) + 1, 3).
 
@@ -76,7 +43,8 @@ def end_poses(start: Sequence[float], segments: list[Segment]) -> np.ndarray:
     out[0] = start
     x, y, th = start
     for i, seg in enumerate(segments):
-        x, y, th = advance(x, y, th, seg.kappa, seg.direction * seg.length)
+        sigma = seg.direction * seg.length
+        x, y, th = arc_step(x, y, th, sigma, seg.kappa * sigma)
         out[i + 1] = (float(x), float(y), float(th))
     return out
 
@@ -109,7 +77,8 @@ def sample_path(
         n = max(1, math.ceil(seg.length / step))
         s = np.linspace(0.0, seg.length, n + 1)[1:]
         x0, y0, th0 = poses[i]
-        x, y, th = advance(x0, y0, th0, seg.kappa, seg.direction * s)
+        sigma = seg.direction * s
+        x, y, th = arc_step(x0, y0, th0, sigma, seg.kappa * sigma)
         chunks.append(np.column_stack([x, y, th]))
         ds_chunks.append(np.full(n, seg.direction * seg.length / n))
         k_chunks.append(np.full(n, seg.kappa))

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
+from control.kinematics import arc_step
 from planner.errors import InvalidInput
 
 #: Default grid resolution of the clearance field for vector maps [m].
@@ -207,11 +208,9 @@ class Map:
             return True
         if depth <= 0 or bad.size > MAX_REFINE:
             return False
-        from planner.geometry import advance
-
         for k in bad:
             sig = np.linspace(0.0, sigma[k], REFINE_SPLIT + 1)
-            x, y, th = advance(poses[k, 0], poses[k, 1], poses[k, 2], kappa[k], sig)
+            x, y, th = arc_step(poses[k, 0], poses[k, 1], poses[k, 2], sig, kappa[k] * sig)
             sub = np.column_stack([x, y, th])
             if not self.swept_is_free(sub, np.diff(sig), np.full(REFINE_SPLIT, kappa[k]), depth - 1):
                 return False

@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
+from control.kinematics import wrap_angle
 from planner.errors import InvalidInput
-from planner.geometry import wrap_angle
 from planner.limits import Limits
 from planner.trajectory import DEFAULT_DT, RefSample, _as_output, sample_times, samples_dict
 

@@ -14,8 +14,9 @@ import math
 
 import numpy as np
 
+from control.kinematics import arc_step, wrap_angle
 from planner.errors import InvalidInput
-from planner.geometry import Segment, end_poses, merge_segments, wrap_angle
+from planner.geometry import Segment, end_poses, merge_segments
 
 PI = math.pi
 HALF_PI = 0.5 * math.pi
@@ -300,8 +301,6 @@ class ReedsShepp:
 
 def poses_at_fractions(start, segments: list[Segment], fractions) -> np.ndarray:
     """Poses at fractions of the total length of a segment list, shape (n, 3) (heading unwrapped)."""
-    from planner.geometry import advance
-
     fractions = np.asarray(fractions, dtype=float)
     lengths = np.array([s.length for s in segments])
     total = lengths.sum()
@@ -311,6 +310,6 @@ def poses_at_fractions(start, segments: list[Segment], fractions) -> np.ndarray:
     idx = np.clip(np.searchsorted(cum, target, side="right") - 1, 0, len(segments) - 1)
     kap = np.array([s.kappa for s in segments])[idx]
     dirs = np.array([s.direction for s in segments])[idx]
-    local = target - cum[idx]
-    x, y, th = advance(poses[idx, 0], poses[idx, 1], poses[idx, 2], kap, dirs * local)
+    sigma = dirs * (target - cum[idx])
+    x, y, th = arc_step(poses[idx, 0], poses[idx, 1], poses[idx, 2], sigma, kap * sigma)
     return np.column_stack([x, y, th])

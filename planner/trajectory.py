@@ -14,8 +14,9 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
+from control.kinematics import arc_step, wrap_angle
 from planner.errors import InvalidInput
-from planner.geometry import Segment, advance, end_poses, wrap_angle
+from planner.geometry import Segment, end_poses
 from planner.limits import Limits
 from planner.timing import JerkProfile
 
@@ -144,7 +145,8 @@ class ReferenceTrajectory:
         sd = v0 + d * (a0 + 0.5 * d * j)
         sdd = a0 + d * j
         kap, dirn = self._seg_kappa[seg], self._seg_dir[seg]
-        x, y, th = advance(self._poses[seg, 0], self._poses[seg, 1], self._poses[seg, 2], kap, dirn * s)
+        sigma = dirn * s
+        x, y, th = arc_step(self._poses[seg, 0], self._poses[seg, 1], self._poses[seg, 2], sigma, kap * sigma)
         v = dirn * sd
         a = dirn * sdd
         omega = kap * v

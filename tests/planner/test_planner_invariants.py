@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
+from control.kinematics import wrap_angle
 from planner.api import plan
-from planner.geometry import wrap_angle
 from planner.limits import Limits
 from planner.rs import ReedsShepp
 from planner.trajectory import reference_from_json

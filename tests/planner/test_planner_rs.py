@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from planner.geometry import end_poses, wrap_angle
+from control.kinematics import wrap_angle
+from planner.geometry import end_poses
 from planner.rs import ReedsShepp, poses_at_fractions, rs_candidates, word_length
 
 N_PAIRS = 2500
