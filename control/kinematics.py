@@ -15,13 +15,14 @@ broadcast) and results have the broadcast shape.  Conventions:
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "SINC_TAYLOR_TOL",
+    "RefSample",
     "TWO_PI",
     "wrap_angle",
     "sinc",
@@ -46,6 +47,22 @@ TWO_PI = 2.0 * np.pi
 SINC_TAYLOR_TOL = 1e-4
 
 Array = NDArray[np.float64]
+
+
+class RefSample(NamedTuple):
+    """State of the reference cart at time(s) t, what every reference's ``sample(t)`` returns.
+
+    The planner's references and the simulator's reference carts all sample to it.  Each field is
+    a float for a scalar t, else an array shaped like t.
+    """
+
+    x: Any  # [m] mid-axle x_r
+    y: Any  # [m] mid-axle y_r
+    theta: Any  # [rad] theta_r, wrapped to (-pi, pi]
+    v: Any  # [m/s] signed translational velocity v_r
+    omega: Any  # [rad/s] omega_r = theta_r dot
+    a: Any  # [m/s^2] v_r dot
+    alpha: Any  # [rad/s^2] omega_r dot
 
 
 def _f(a: ArrayLike) -> Array:

@@ -20,7 +20,7 @@ import numpy as np
 from control.kinematics import wrap_angle
 from planner.errors import InvalidInput
 from planner.limits import Limits
-from planner.trajectory import DEFAULT_DT, RefSample, _as_output, sample_times, samples_dict
+from planner.reference import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 
 #: Largest |h'| and |h''| of the quintic smoothstep h(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1].
 H1_MAX = 15.0 / 8.0
@@ -170,7 +170,7 @@ class ParkingReference:
         a = d2 * sn + 2.0 * d1 * w * cs - amp * w * w * sn
         gx, gy, gth = self.goal
         z = np.zeros_like(tt)
-        return _as_output(t, [gx + s * math.cos(gth), gy + s * math.sin(gth), z + gth, v, z, a, z])
+        return as_sample(t, [gx + s * math.cos(gth), gy + s * math.sin(gth), z + gth, v, z, a, z])
 
     def update(self, t: float, pose_error: float) -> float:
         """Lower the amplitude towards ``shrink_gain * pose_error`` (only with ``shrink=True``).

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from planner.maps import Footprint, Map
-from planner.trajectory import ReferenceTrajectory, sample_times
+from planner.reference import sample_times
+from planner.trajectory import ReferenceTrajectory
 
 #: Number of cart outlines drawn along the path.
 N_OUTLINES = 12

@@ -5,69 +5,22 @@ array) it returns the pose (x_r, y_r, theta_r) and (v_r, omega_r, a_r, alpha_r) 
 ``omega_r = kappa * v_r`` and ``alpha_r = kappa * a_r`` on each segment.  Its JSON carries
 the start pose and each segment's jerk-profile knots, so :func:`reference_from_json`
 rebuilds it exactly, without re-planning.
+
+:func:`reference_from_json` rebuilds any kind of reference (this one or the parking reference of
+:mod:`planner.parking`); the sampling helpers both kinds share live in :mod:`planner.reference`.
 """
 
 from __future__ import annotations
-
-import math
-from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from control.kinematics import arc_step, wrap_angle
 from planner.errors import InvalidInput
-from planner.geometry import Segment, end_poses
+from planner.geometry import Segment, end_poses, sample_path
 from planner.limits import Limits
+from planner.parking import ParkingReference
+from planner.reference import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 from planner.timing import JerkProfile
-
-if TYPE_CHECKING:
-    from planner.parking import ParkingReference
-
-#: Default sample period of ``to_json`` [s].
-DEFAULT_DT = 0.01
-#: Most samples ``to_json`` writes.
-MAX_SAMPLES = 1_000_000
-
-
-class RefSample(NamedTuple):
-    """Reference state; each field a float (scalar t) or an array shaped like t."""
-
-    x: Any  # [m]
-    y: Any  # [m]
-    theta: Any  # [rad] wrapped to (-pi, pi]
-    v: Any  # [m/s] signed translational speed v_r
-    omega: Any  # [rad/s] theta_r dot
-    a: Any  # [m/s^2] v_r dot
-    alpha: Any  # [rad/s^2] theta_r double dot
-
-
-def _as_output(t_in, arrays: list[np.ndarray]) -> RefSample:
-    if np.ndim(t_in) == 0:
-        return RefSample(*(float(a.reshape(-1)[0]) for a in arrays))
-    return RefSample(*arrays)
-
-
-def sample_times(duration: float, dt: float) -> np.ndarray:
-    """0, dt, 2 dt, ... and the duration itself, shape (n,)."""
-    if not (math.isfinite(dt) and dt > 0):
-        raise InvalidInput(f"dt must be finite and > 0, got {dt!r}", field="dt")
-    if duration / dt > MAX_SAMPLES:
-        raise InvalidInput(
-            f"dt {dt:g} s is too small for a {duration:g} s reference (> {MAX_SAMPLES} samples)", field="dt"
-        )
-    n = int(math.floor(duration / dt + 1e-9))
-    t = np.arange(n + 1) * dt
-    if duration - t[-1] > 1e-12:
-        t = np.append(t, duration)
-    else:
-        t[-1] = duration
-    return t
-
-
-def samples_dict(ref, t: np.ndarray) -> dict[str, list[float]]:
-    """The issue's ``samples`` block at the times ``t``."""
-    s = ref.sample(t)
-    return {"t": t.tolist(), **{k: np.asarray(getattr(s, k)).tolist() for k in RefSample._fields}}
 
 
 class ReferenceTrajectory:
@@ -134,7 +87,7 @@ class ReferenceTrajectory:
             raise InvalidInput("sample times must be finite", field="t")
         if not self.segments:
             z = np.zeros_like(tt)
-            return _as_output(
+            return as_sample(
                 t, [z + self.start[0], z + self.start[1], z + wrap_angle(self.start[2]), z, z, z, z]
             )
         k = np.clip(np.searchsorted(self._knot_t, tt, side="right") - 1, 0, self._knot_t.shape[0] - 1)
@@ -158,7 +111,7 @@ class ReferenceTrajectory:
             y = np.where(end, self.goal[1], y)
             th = np.where(end, self.goal[2], th)
             v, a, omega, alpha = (np.where(end, 0.0, z) for z in (v, a, omega, alpha))
-        return _as_output(t, [x, y, np.asarray(th), v, omega, a, alpha])
+        return as_sample(t, [x, y, np.asarray(th), v, omega, a, alpha])
 
     def arc_length(self, t) -> np.ndarray | float:
         """Path length travelled by time(s) ``t`` [m], t clipped to [0, duration] (progress = it / length)."""
@@ -198,8 +151,6 @@ class ReferenceTrajectory:
 
     def path_poses(self, step: float = 0.05) -> np.ndarray:
         """Geometric path poses every ``step`` [m], shape (n, 3)."""
-        from planner.geometry import sample_path
-
         return sample_path(self.start, self.segments, step)
 
     # ------------------------------------------------------------------ JSON
@@ -251,7 +202,5 @@ def reference_from_json(d: dict) -> ReferenceTrajectory | ParkingReference:
     if kind == "trajectory":
         return ReferenceTrajectory.from_json(d)
     if kind == "park":
-        from planner.parking import ParkingReference
-
         return ParkingReference.from_json(d)
     raise InvalidInput(f"unknown reference kind {kind!r} (expected 'trajectory' or 'park')", field="kind")
