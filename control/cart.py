@@ -1,15 +1,17 @@
 """Cart parameters: the one home of the wheel radius r, the half axle R and the wheel-speed limit.
 
 The tracker, the simulated carts, the offline simulator and every command-line default read
-:data:`DEFAULT_CART`; a robot with other wheels passes its own :class:`CartParams`.
+:data:`DEFAULT_CART`; a robot with other wheels passes its own :class:`CartParams`.  The offline
+simulator defaults to :data:`UNLIMITED_CART`, the same wheels without a wheel-speed limit (the
+paper's simulations).  The controlled point's offset ``d`` belongs to the law, not to the cart.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-__all__ = ["DEFAULT_CART", "CartParams"]
+__all__ = ["DEFAULT_CART", "UNLIMITED_CART", "CartParams"]
 
 
 @dataclass(frozen=True)
@@ -46,3 +48,5 @@ class CartParams:
 
 #: the cart every refcart process assumes unless told otherwise
 DEFAULT_CART = CartParams()
+#: DEFAULT_CART's wheels without a wheel-speed limit: the offline simulator's default (paper §6)
+UNLIMITED_CART = replace(DEFAULT_CART, max_wheel_speed=None)

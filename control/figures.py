@@ -103,7 +103,7 @@ def plot_run(
     t = result.t
     x, y, th = result["x"][:, 0], result["y"][:, 0], result["theta"][:, 0]
     fig, (ax, axe) = plt.subplots(1, 2, figsize=(11, 4.6), gridspec_kw={"width_ratios": [1.25, 1.0]})
-    R, r, d = sc.cart.half_axle, sc.cart.wheel_radius, sc.cart.d
+    R, r, d = sc.cart.half_axle, sc.cart.wheel_radius, sc.law.d
     stop_k = None
     if result.stop_time is not None and np.isfinite(result.stop_time[0]):
         stop_k = int(np.searchsorted(t, result.stop_time[0]))

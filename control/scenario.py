@@ -8,9 +8,10 @@ A scenario is a JSON object::
      "reference": {"kind": "constant", "pose": [0.0, 0.0, 0.0], "v": 1.0, "omega": 0.0},
      "duration": 20.0, "dt": 0.01, "control_period": null}
 
-Required: ``cart.pose``, ``law.name``, ``reference`` and ``duration``.  Defaults: ``cart.d`` 0 [m],
-``cart.wheel_radius`` 0.05 [m], ``cart.half_axle`` 0.2 [m], ``cart.max_wheel_speed`` null
-(unlimited) [rad/s], ``law.gains`` the law's defaults, ``dt`` 0.01 [s], ``control_period`` null
+Required: ``cart.pose``, ``law.name``, ``reference`` and ``duration``.  Defaults: ``cart.d`` 0 [m]
+(the law's controlled-point offset), ``cart.wheel_radius`` and ``cart.half_axle`` those of
+:data:`control.cart.DEFAULT_CART` (0.05 m, 0.2 m), ``cart.max_wheel_speed`` null (unlimited, as in
+the paper) [rad/s], ``law.gains`` the law's defaults, ``dt`` 0.01 [s], ``control_period`` null
 (continuous) [s].  Reference kinds:
 
 - ``constant``: ``pose`` [m, m, rad], ``v`` [m/s], ``omega`` [rad/s] (default 0);
@@ -36,11 +37,11 @@ from typing import Any
 
 import numpy as np
 
+from control.cart import DEFAULT_CART, CartParams
 from control.catalogue import make_law
 from control.laws import Law, LawConditionError, LawKind
 from control.simulate import (
     COLUMNS,
-    CartParams,
     ConstantReference,
     ParkReference,
     PointTarget,
@@ -82,8 +83,8 @@ class Scenario:
     """A validated scenario."""
 
     pose0: tuple[float, float, float]  # initial mid-axle pose [m, m, rad]
-    cart: CartParams
-    law: Law
+    cart: CartParams  # r, R, wheel limit (None = unlimited)
+    law: Law  # carries d [m], the controlled point's offset (the scenario's cart.d)
     reference: Any  # a reference cart (ConstantReference, ParkReference, planner reference) or a PointTarget
     reference_kind: str
     duration: float  # [s]
@@ -213,11 +214,11 @@ def parse_scenario(doc: Any, base: str | os.PathLike[str] = ".", source: str = "
     c = _object(top["cart"], "cart", _CART, {"pose"})
     pose0 = _vector(c["pose"], "cart.pose", 3, "[x, y, theta]")
     d = _number(c.get("d", 0.0), "cart.d")
-    r = _number(c.get("wheel_radius", 0.05), "cart.wheel_radius", positive=True)
-    R = _number(c.get("half_axle", 0.2), "cart.half_axle", positive=True)
+    r = _number(c.get("wheel_radius", DEFAULT_CART.wheel_radius), "cart.wheel_radius", positive=True)
+    R = _number(c.get("half_axle", DEFAULT_CART.half_axle), "cart.half_axle", positive=True)
     wmax = c.get("max_wheel_speed")
     wmax = None if wmax is None else _number(wmax, "cart.max_wheel_speed", positive=True)
-    cart = CartParams(d=d, wheel_radius=r, half_axle=R, max_wheel_speed=wmax)
+    cart = CartParams(wheel_radius=r, half_axle=R, max_wheel_speed=wmax)
 
     lspec = _object(top["law"], "law", _LAW, {"name"})
     if "gains" in lspec and not isinstance(lspec["gains"], Mapping):

@@ -9,8 +9,11 @@ point are integrated at step ``dt`` [s]:
   ``control_period`` and held in between (zero-order hold), and the motion under the held command is
   integrated exactly (:func:`control.kinematics.integrate_exact`, arcs and segments).
 
-Wheel saturation (``max_wheel_speed``) is applied to every command, keeping its curvature.  All state
-arrays have shape ``(N,)``: N carts are simulated at once against the same reference.
+The cart is a :class:`control.cart.CartParams` (r, R, wheel limit; default
+:data:`control.cart.UNLIMITED_CART`, no limit as in the paper) and the controlled point's offset is
+the law's ``d``.  Wheel saturation (``max_wheel_speed``) is applied to every command, keeping its
+curvature.  All state arrays have shape ``(N,)``: N carts are simulated at once against the same
+reference.
 
 References are duck-typed: any object with ``.duration`` [s] and ``.sample(t)`` returning a sample
 with fields ``x, y, theta, v, omega`` (the planner's references qualify).  :class:`ConstantReference`
@@ -21,12 +24,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from control.cart import UNLIMITED_CART, CartParams
 from control.kinematics import (
+    RefSample,
     integrate_exact,
     point_error,
     saturate_wheels,
@@ -38,7 +43,6 @@ from control.laws import Law, LawError, LawKind
 
 __all__ = [
     "COLUMNS",
-    "CartParams",
     "ConstantReference",
     "ParkReference",
     "PointTarget",
@@ -70,18 +74,6 @@ PERIOD_TOL = 1e-9
 
 class SimulationError(ValueError):
     """The closed loop could not be simulated (bad arguments, or a law failed at some time)."""
-
-
-class RefSample(NamedTuple):
-    """Reference cart state at one time (the same fields as the planner's samples)."""
-
-    x: Any  # [m]
-    y: Any  # [m]
-    theta: Any  # [rad]
-    v: Any  # [m/s]
-    omega: Any  # [rad/s]
-    a: Any  # [m/s^2]
-    alpha: Any  # [rad/s^2]
 
 
 class Reference(Protocol):
@@ -202,16 +194,6 @@ class StopCondition:
         )
 
 
-@dataclass(frozen=True)
-class CartParams:
-    """Cart geometry and limits."""
-
-    d: float = 0.0  # offset of the controlled point N along i_M [m]
-    wheel_radius: float = 0.05  # r [m]
-    half_axle: float = 0.2  # R, half the distance between the wheels [m]
-    max_wheel_speed: float | None = None  # wheel speed limit [rad/s], None = unlimited
-
-
 @dataclass
 class SimResult:
     """A simulated run: ``data[name]`` has shape (n+1,) for ``t`` and (n+1, N) for the others."""
@@ -263,11 +245,12 @@ def simulate(
     pose0 : array_like, shape (3,) or (3, N)
         Initial mid-axle pose(s) ``(x, y, theta)`` [m, m, rad].
     law : Law
-        From :func:`control.laws.make_law` (with the same ``d`` as ``cart``).
+        From :func:`control.catalogue.make_law`; its ``d`` [m] is the offset of the controlled point.
     reference : Reference or PointTarget
         A reference cart for a tracking law, a :class:`PointTarget` for a point law.
-    cart : CartParams, optional
-        Geometry and wheel limit (defaults: d = 0, r = 0.05 m, R = 0.2 m, no limit).
+    cart : control.cart.CartParams, optional
+        Wheel radius, half axle and wheel limit; default :data:`control.cart.UNLIMITED_CART`
+        (:data:`control.cart.DEFAULT_CART`'s wheels, no limit).
     duration : float
         Simulated time [s]; the run has ``n = ceil(duration / dt)`` steps (rows at ``k dt``).
     dt : float
@@ -286,7 +269,7 @@ def simulate(
     SimulationError
         Invalid arguments, or the law failed at some time (the message gives the time).
     """
-    cart = cart or CartParams()
+    cart = UNLIMITED_CART if cart is None else cart
     duration = _check_positive("duration", duration)
     dt = _check_positive("dt", dt)
     if dt > duration:
@@ -301,8 +284,6 @@ def simulate(
             raise SimulationError(
                 f"control_period ({control_period:g} s) must be an integer multiple of dt ({dt:g} s)"
             )
-    if abs(law.d - cart.d) > 0.0:
-        raise SimulationError(f"the law was built for d = {law.d:g} m but the cart has d = {cart.d:g} m")
     point = law.kind is LawKind.POINT
     if point != isinstance(reference, PointTarget):
         raise SimulationError(
@@ -317,7 +298,7 @@ def simulate(
         raise SimulationError(f"pose0 must be finite with shape (3,) or (3, N), got shape {pose0.shape}")
     N = pose0.shape[1]
     x, y, th = pose0[0].copy(), pose0[1].copy(), wrap_angle(pose0[2])
-    d, r, R, wmax = cart.d, cart.wheel_radius, cart.half_axle, cart.max_wheel_speed
+    d, r, R, wmax = law.d, cart.wheel_radius, cart.half_axle, cart.max_wheel_speed
     stopped = np.zeros(N, dtype=bool)
     stop_time = np.full(N, np.nan)
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from control import kinematics as kin
+from control.cart import DEFAULT_CART, CartParams
 from wire.loop import FixedRateLoop
 from wire.protocol import Keys, ProtocolError, validate_robot_id
 from wire.zconf import declare_publisher
@@ -57,9 +58,6 @@ def _cmd_from_bytes(data: bytes) -> tuple[float, float, float]:
 
 log = logging.getLogger("refcart.sim")
 
-DEFAULT_WHEEL_RADIUS = 0.05  # [m]
-DEFAULT_HALF_AXLE = 0.2  # [m] R, half the distance between the wheels
-DEFAULT_MAX_WHEEL_SPEED = 25.0  # [rad/s] (1.25 m/s at r = 0.05 m)
 DEFAULT_CMD_TIMEOUT = 0.5  # [s] stop when no command arrived for that long
 DEFAULT_POSE_RATE = 100.0  # [Hz]
 DEFAULT_SPACING = 1.0  # [m] between the default poses of --robots N, and between the slots of pose_from_id
@@ -68,12 +66,14 @@ POSE_GRID_SIDE = 32  # [-] pose_from_id places a cart in one of POSE_GRID_SIDE x
 
 @dataclass(frozen=True)
 class SimParams:
-    """Parameters of the simulated carts (all carts of a fleet share them)."""
+    """Parameters of the simulated carts (all carts of a fleet share them).
+
+    ``cart`` gives the nominal wheel radius r, the half axle R and the wheel-speed limit
+    (:data:`control.cart.DEFAULT_CART` unless told otherwise; ``max_wheel_speed=None`` = no limit).
+    """
 
     rate: float = DEFAULT_POSE_RATE  # [Hz] integration and pose publication rate
-    wheel_radius: float = DEFAULT_WHEEL_RADIUS  # [m] nominal r
-    half_axle: float = DEFAULT_HALF_AXLE  # [m] R
-    max_wheel_speed: float = DEFAULT_MAX_WHEEL_SPEED  # [rad/s]
+    cart: CartParams = DEFAULT_CART  # r [m] (nominal), R [m], wheel limit [rad/s]
     cmd_timeout: float = DEFAULT_CMD_TIMEOUT  # [s]
     noise_xy: float = 0.0  # [m] std of published x, y
     noise_theta: float = 0.0  # [rad] std of published theta
@@ -88,7 +88,8 @@ class SimParams:
             if not cond:
                 raise ValueError(f"{name} must be {what}, got {getattr(self, name)!r}")
 
-        for name in ("rate", "wheel_radius", "half_axle", "max_wheel_speed", "cmd_timeout"):
+        need(isinstance(self.cart, CartParams), "cart", "a control.cart.CartParams")
+        for name in ("rate", "cmd_timeout"):
             v = getattr(self, name)
             need(isinstance(v, int | float) and math.isfinite(v) and v > 0, name, "a positive number")
         for name in ("noise_xy", "noise_theta", "latency"):
@@ -171,8 +172,9 @@ class SimFleet:
         self.last_cmd = np.full(n, -math.inf)  # [s] monotonic arrival of the last command
         self.rng = np.random.default_rng(self.p.seed)
         e = self.p.radius_error
-        self.r_right = self.p.wheel_radius * (1.0 + self.rng.uniform(-e, e, n))  # [m] true radii
-        self.r_left = self.p.wheel_radius * (1.0 + self.rng.uniform(-e, e, n))
+        r = self.p.cart.wheel_radius
+        self.r_right = r * (1.0 + self.rng.uniform(-e, e, n))  # [m] true radii
+        self.r_left = r * (1.0 + self.rng.uniform(-e, e, n))
         self._pending: dict[int, list[tuple[float, float, float]]] = {}  # i -> [(t_arrival, qR, qL)]
         self._delayed: deque[tuple[float, object, bytes]] = deque()
         self.cmds_received = 0
@@ -229,11 +231,12 @@ class SimFleet:
 
     def _apply_wheels(self, idx: np.ndarray, q_r: np.ndarray, q_l: np.ndarray) -> None:
         """Set the held wheel speeds of carts ``idx`` (wheel limit, slip and true radii applied)."""
-        peak = np.maximum(np.abs(q_r), np.abs(q_l))
-        q_max = self.p.max_wheel_speed
-        scale = np.where(peak > q_max, q_max / np.maximum(peak, 1e-300), 1.0)
-        q_r = q_r * scale
-        q_l = q_l * scale
+        q_max = self.p.cart.max_wheel_speed
+        if q_max is not None:
+            peak = np.maximum(np.abs(q_r), np.abs(q_l))
+            scale = np.where(peak > q_max, q_max / np.maximum(peak, 1e-300), 1.0)
+            q_r = q_r * scale
+            q_l = q_l * scale
         self.q_right[idx] = q_r
         self.q_left[idx] = q_l
         self._update_twist(idx)
@@ -243,7 +246,7 @@ class SimFleet:
         if self.p.slip > 0.0:
             q_r = q_r * (1.0 - self.rng.uniform(0.0, self.p.slip, q_r.size))
             q_l = q_l * (1.0 - self.rng.uniform(0.0, self.p.slip, q_l.size))
-        R = self.p.half_axle
+        R = self.p.cart.half_axle
         s_r, s_l = q_r * self.r_right[idx], q_l * self.r_left[idx]  # [m/s] wheel ground speeds
         self.v[idx] = 0.5 * (s_r + s_l)
         self.omega[idx] = (s_r - s_l) / (2.0 * R)

@@ -7,6 +7,7 @@ import logging
 import signal
 import sys
 
+from control.cart import DEFAULT_CART, CartParams
 from wire.cliargs import floats, int_range
 from wire.cliargs import nonneg as _nonneg
 from wire.cliargs import positive as _pos
@@ -36,13 +37,16 @@ def register(subparsers) -> None:
     p.add_argument("--pose-from-id", action="store_true",
                    help="start each --robot without its own --pose at a grid slot derived from a hash of its "
                         "id (for scaled containers named after their hostnames; see docs/deploy-compose.md)")
-    p.add_argument("--rate", type=_pos, default=sim.DEFAULT_POSE_RATE, help="pose rate [Hz] (default 100)")
-    p.add_argument("--wheel-radius", type=_pos, default=sim.DEFAULT_WHEEL_RADIUS, help="r [m] (default 0.05)")
-    p.add_argument("--half-axle", type=_pos, default=sim.DEFAULT_HALF_AXLE, help="R [m] (default 0.2)")
-    p.add_argument("--max-wheel-speed", type=_pos, default=sim.DEFAULT_MAX_WHEEL_SPEED,
-                   help="wheel speed limit [rad/s] (default 25)")
+    p.add_argument("--rate", type=_pos, default=sim.DEFAULT_POSE_RATE,
+                   help="pose rate [Hz] (default %(default)g)")
+    p.add_argument("--wheel-radius", type=_pos, default=DEFAULT_CART.wheel_radius,
+                   help="r [m] (default %(default)g)")
+    p.add_argument("--half-axle", type=_pos, default=DEFAULT_CART.half_axle,
+                   help="R [m] (default %(default)g)")
+    p.add_argument("--max-wheel-speed", type=_pos, default=DEFAULT_CART.max_wheel_speed,
+                   help="wheel speed limit [rad/s] (default %(default)g)")
     p.add_argument("--cmd-timeout", type=_pos, default=sim.DEFAULT_CMD_TIMEOUT,
-                   help="stop when no command arrived for this long [s] (default 0.5)")
+                   help="stop when no command arrived for this long [s] (default %(default)g)")
     p.add_argument("--noise-xy", type=_nonneg, default=0.0, help="pose noise std on x, y [m]")
     p.add_argument("--noise-theta", type=_nonneg, default=0.0, help="pose noise std on theta [rad]")
     p.add_argument("--latency", type=_nonneg, default=0.0, help="pose publication delay [s]")
@@ -76,8 +80,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{len(args.pose)} --pose for {len(robots)} --robot")
         rest = robots[len(args.pose):]
         poses = [*args.pose, *(pose_from_id(r) if args.pose_from_id else (0.0, 0.0, 0.0) for r in rest)]
-    params = SimParams(rate=args.rate, wheel_radius=args.wheel_radius, half_axle=args.half_axle,
-                       max_wheel_speed=args.max_wheel_speed, cmd_timeout=args.cmd_timeout,
+    cart = CartParams(wheel_radius=args.wheel_radius, half_axle=args.half_axle,
+                      max_wheel_speed=args.max_wheel_speed)
+    params = SimParams(rate=args.rate, cart=cart, cmd_timeout=args.cmd_timeout,
                        noise_xy=args.noise_xy, noise_theta=args.noise_theta, latency=args.latency,
                        drop=args.drop, slip=args.slip, radius_error=args.radius_error, seed=args.seed)
     keys = keys_from_args(args)

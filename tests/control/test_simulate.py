@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
+from control.cart import DEFAULT_CART, UNLIMITED_CART, CartParams
 from control.catalogue import make_law
 from control.kinematics import (
     integrate_exact,
@@ -22,7 +23,6 @@ from control.kinematics import (
 )
 from control.simulate import (
     COLUMNS,
-    CartParams,
     ConstantReference,
     ParkReference,
     PointTarget,
@@ -108,7 +108,7 @@ def test_rk4_run_matches_tight_integration(case):
     spec, d, ref, pose0 = CASES[case]
     law = make_law(spec, d=d)
     T, dt = 15.0, 0.01
-    res = simulate(pose0, law, ref, CartParams(d=d), duration=T, dt=dt)
+    res = simulate(pose0, law, ref, duration=T, dt=dt)
     point = isinstance(ref, PointTarget)
     sol = _tight(law, ref, pose0, T, res.t, d=d, point=point)
     assert sol.success
@@ -195,6 +195,19 @@ def test_wheel_saturation_in_the_loop_keeps_curvature():
     )
 
 
+def test_default_cart_is_the_default_wheels_without_a_limit():
+    assert UNLIMITED_CART.max_wheel_speed is None and DEFAULT_CART.max_wheel_speed is not None
+    assert (UNLIMITED_CART.wheel_radius, UNLIMITED_CART.half_axle) == (DEFAULT_CART.wheel_radius,
+                                                                      DEFAULT_CART.half_axle)
+    ref = ConstantReference((0.0, 0.0, 0.0), 2.0, 0.0)  # 2 m/s = 40 rad/s at r = 0.05 m
+    law = make_law({"name": "eq28"})
+    free = simulate([-1.0, 0.5, 0.0], law, ref, duration=2.0, dt=0.01)
+    limited = simulate([-1.0, 0.5, 0.0], law, ref, DEFAULT_CART, duration=2.0, dt=0.01)
+    peak_free, peak_lim = (np.max(np.abs([r["wheel_right"], r["wheel_left"]])) for r in (free, limited))
+    assert peak_free > 1.5 * DEFAULT_CART.max_wheel_speed  # the default run is not limited ...
+    assert peak_lim <= DEFAULT_CART.max_wheel_speed * (1 + 1e-12)  # ... the DEFAULT_CART run is
+
+
 def test_park_with_tolerance_stops_the_cart():
     goal = (1.0, 2.0, 0.5)
     ref = ParkReference(goal, amplitude=0.6, period=8.0)
@@ -224,11 +237,9 @@ def test_simulate_rejects_bad_arguments_and_names_runtime_failures():
     with pytest.raises(SimulationError, match="integer multiple"):
         simulate([0, 0, 0], law, ref, duration=1.0, dt=0.01, control_period=0.015)
     with pytest.raises(SimulationError, match="point target"):
-        simulate([0, 0, 0], make_law({"name": "eq14"}, d=0.2), ref, CartParams(d=0.2), duration=1.0, dt=0.1)
+        simulate([0, 0, 0], make_law({"name": "eq14"}, d=0.2), ref, duration=1.0, dt=0.1)
     with pytest.raises(SimulationError, match="not a point target"):
         simulate([0, 0, 0], law, PointTarget(0, 0), duration=1.0, dt=0.1)
-    with pytest.raises(SimulationError, match="d = "):
-        simulate([0, 0, 0], law, ref, CartParams(d=0.2), duration=1.0, dt=0.1)
     with pytest.raises(SimulationError, match="duration"):
         simulate([0, 0, 0], law, ref, duration=-1.0, dt=0.1)
     with pytest.raises(SimulationError, match="pose0"):
@@ -288,7 +299,7 @@ def test_eq28_lyapunov_never_increases_along_simulated_loops(x0, y0, th0, g1, g2
 def test_eq14_decays_at_least_at_rate_min_k1_k2_d(x0, y0, th0, d):
     k1, k2 = 1.0, 2.0
     law = make_law({"name": "eq14", "gains": {"k1": k1, "k2": k2}}, d=d)
-    res = simulate([x0, y0, th0], law, PointTarget(0.0, 0.0), CartParams(d=d), duration=8.0, dt=0.01)
+    res = simulate([x0, y0, th0], law, PointTarget(0.0, 0.0), duration=8.0, dt=0.01)
     norm = np.hypot(res["e_x"][:, 0], res["e_y"][:, 0])
     rate = min(k1, k2 * abs(d))
     bound = norm[0] * np.exp(-rate * res.t)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from control.cart import DEFAULT_CART
 from control.figures import FIGURES, SCENARIO_DIR
 from control.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
 from refcart.main import main
@@ -243,7 +244,7 @@ def test_shipped_figure_scenarios_are_valid(name):
         sc.law.name == {"fig3": "eq13", "fig4": "eq14", "fig5": "eq25", "fig6": "eq28", "fig7": "eq28"}[name]
     )
     if name == "fig4":
-        assert sc.cart.d != 0.0
+        assert sc.law.d != 0.0
     if name == "fig6":
         assert sc.reference_kind == "park" and sc.stop is not None
 
@@ -276,10 +277,10 @@ def test_parse_scenario_defaults():
         }
     )
     assert sc.dt == 0.01 and sc.control_period is None
-    assert (sc.cart.d, sc.cart.wheel_radius, sc.cart.half_axle, sc.cart.max_wheel_speed) == (
+    assert (sc.law.d, sc.cart.wheel_radius, sc.cart.half_axle, sc.cart.max_wheel_speed) == (
         0.0,
-        0.05,
-        0.2,
+        DEFAULT_CART.wheel_radius,
+        DEFAULT_CART.half_axle,
         None,
     )
     assert sc.reference.omega == 0.0
