@@ -11,12 +11,17 @@ import numpy as np
 import pytest
 from fleet_helpers import ProcGroup, Recorder, wait_until
 
+from control.cart import DEFAULT_CART
+from robots.sim import DEFAULT_CMD_TIMEOUT
 from wire.protocol import Keys
 from wire.zconf import declare_publisher
 
 KEYS = Keys("simtest")
-R_WHEEL, HALF_AXLE = 0.05, 0.2  # sim defaults [m]
+R_WHEEL, HALF_AXLE = DEFAULT_CART.wheel_radius, DEFAULT_CART.half_axle  # the sims run the defaults [m]
+WHEEL_LIMIT = DEFAULT_CART.max_wheel_speed  # [rad/s]
 START_TIMEOUT = 60.0
+#: exact held-twist motion: poses agree with the closed form to this [m, rad]
+EXACT_TOL = 1e-9
 
 
 def cmd_payload(seq: int, wr: float, wl: float) -> bytes:
@@ -41,7 +46,7 @@ def sims(zenoh_hub):
     def publish(robot: str, payload: bytes) -> None:
         if robot not in pubs:
             pubs[robot] = declare_publisher(zenoh_hub.session, KEYS.cmd(robot), "cmd")
-            wait_until(lambda: pubs[robot].matching_status, 10, what="sim subscribed to commands")
+            wait_until(lambda: pubs[robot].matching_status.matching, 10, what="sim subscribed to commands")
         pubs[robot].put(payload)
 
     yield {"poses": poses, "publish": publish, "session": zenoh_hub.session}
@@ -75,7 +80,8 @@ def test_held_twist_is_integrated_exactly_then_the_cart_stops_after_the_timeout(
     robot = "cart1"  # at (0, 0, 0)
     wr, wl = 6.0, 2.0  # v = 0.2 m/s, omega = 0.5 rad/s: a circle of radius 0.4 about (0, 0.4)
     t_last = drive(sims, robot, wr, wl, 1.5)
-    time.sleep(1.0)
+    wait_until(lambda: any(s.data["t"] > t_last + 0.7 for s in sims["poses"].snapshot(KEYS.pose(robot))), 10,
+               what="poses well after the timeout")
     poses = [s.data for s in sims["poses"].snapshot(KEYS.pose(robot))]
     moving = [p for p in poses if p["v"] != 0.0]
     assert len(moving) > 50
@@ -85,34 +91,65 @@ def test_held_twist_is_integrated_exactly_then_the_cart_stops_after_the_timeout(
         assert math.hypot(p["x"], p["y"] - 0.4) == pytest.approx(0.4, abs=1e-9)
         assert p["x"] == pytest.approx(0.4 * math.sin(p["theta"]), abs=1e-9)
     stop = max(p["t"] for p in moving)
-    assert stop - t_last <= 0.5 + 0.05, stop - t_last  # 0.5 s timeout, one pose period, scheduling
+    assert stop - t_last <= DEFAULT_CMD_TIMEOUT + 0.05, stop - t_last  # timeout, one pose period, scheduling
     still = [p for p in poses if p["t"] > t_last + 0.6]
     assert still and len({(p["x"], p["y"], p["theta"]) for p in still}) == 1
 
 
 def test_wheel_speed_limit_keeps_the_curvature(sims):
     robot = "cart2"
-    drive(sims, robot, 100.0, 50.0, 0.4)  # limit 25 rad/s: both wheels scaled by 1/4
+    wr, wl = 4.0 * WHEEL_LIMIT, 2.0 * WHEEL_LIMIT  # both wheels scaled by 1/4 to the limit
+    drive(sims, robot, wr, wl, 0.4)
     p = [s.data for s in sims["poses"].snapshot(KEYS.pose(robot)) if s.data["v"] != 0.0][-1]
-    assert p["v"] == pytest.approx(R_WHEEL * (25.0 + 12.5) / 2, rel=1e-12)
-    assert p["omega"] == pytest.approx(R_WHEEL * (25.0 - 12.5) / (2 * HALF_AXLE), rel=1e-12)
+    assert p["v"] == pytest.approx(R_WHEEL * (wr + wl) / 8, rel=1e-12)
+    assert p["omega"] == pytest.approx(R_WHEEL * (wr - wl) / (8 * HALF_AXLE), rel=1e-12)
 
 
-def test_invalid_commands_are_ignored(sims):
-    robot = "cart3"
-    for _ in range(5):
-        sims["publish"](robot, b'{"t": 1, "seq": 0, "tracker": "x", "v": NaN, "omega": 0, '
-                               b'"wheel_right": NaN, "wheel_left": 0}')
-        sims["publish"](robot, b"not json")
-    time.sleep(0.3)
-    p = sims["poses"].snapshot(KEYS.pose(robot))[-1].data
-    assert (p["x"], p["y"], p["theta"], p["v"]) == (0.0, 2.0, 0.0, 0.0)
+def test_invalid_commands_are_ignored_and_the_valid_one_after_them_is_obeyed_alone(sims):
+    robot = "cart3"  # at (0, 2, 0); no other test drives it
+    key = KEYS.pose(robot)
+    start = (0.0, 2.0, 0.0)
+    last = sims["poses"].snapshot(key)[-1].data
+    assert (last["x"], last["y"], last["theta"], last["v"]) == (*start, 0.0)
+    t = time.time()
+    base = {"t": t, "seq": 0, "tracker": "test", "goal_id": None, "v": 0.3, "omega": 0.0}
+    no_t = {k: v for k, v in base.items() if k != "t"}
+    invalid = [  # each would move the cart if it were obeyed
+        b'{"t": 1, "seq": 0, "tracker": "x", "v": NaN, "omega": 0, "wheel_right": NaN, "wheel_left": 6}',
+        b"not json",
+        json.dumps([6.0, 6.0]).encode(),
+        json.dumps({**base, "wheel_right": "6", "wheel_left": "6"}).encode(),  # strings
+        json.dumps({**base, "wheel_right": True, "wheel_left": True}).encode(),  # booleans
+        json.dumps({**no_t, "wheel_right": 6.0, "wheel_left": 6.0}).encode(),  # no stamp
+        b'{"t": Infinity, "seq": 0, "tracker": "x", "v": 0.3, "omega": 0, "wheel_right": 6, "wheel_left": 6}',
+    ]
+    for payload in invalid:
+        sims["publish"](robot, payload)
+    time.sleep(0.2)  # had any of them been obeyed, the cart would move during these 0.2 s
+    # positive control, on the same publisher (delivered in order, after the invalid ones): one valid
+    # command is obeyed, alone: the cart runs straight at v = r wr for exactly the command timeout, then stops
+    wr = wl = 4.0
+    t_valid = time.time()
+    sims["publish"](robot, cmd_payload(1, wr, wl))
+
+    def moved_and_stopped():
+        ps = [s.data for s in sims["poses"].snapshot(key)]
+        return any(p["v"] != 0.0 for p in ps) and ps[-1]["v"] == 0.0 and ps
+
+    poses = wait_until(moved_and_stopped, 10, what=f"{robot} to move and stop again")
+    before = [p for p in poses if t < p["t"] < t_valid]  # measured while the invalid ones came in
+    assert len(before) > 10 and all((p["x"], p["y"], p["theta"], p["v"]) == (*start, 0.0) for p in before)
+    end = poses[-1]
+    assert end["x"] == pytest.approx(start[0] + R_WHEEL * wr * DEFAULT_CMD_TIMEOUT, abs=EXACT_TOL)
+    assert (end["y"], end["theta"]) == pytest.approx(start[1:], abs=EXACT_TOL)
 
 
 def test_seeded_imperfections_show_in_the_published_poses(sims):
     t0 = time.time()
     drive(sims, "rough2", 4.0, 4.0, 1.0)  # nominal v = 0.2 m/s
-    time.sleep(0.3)
+    t1 = time.time()
+    wait_until(lambda: [s for s in sims["poses"].snapshot(KEYS.pose("rough1")) if s.t_rx > t1 + 0.3], 10,
+               what="rough1 poses after the drive")
     rec = [s for s in sims["poses"].snapshot(KEYS.pose("rough1")) if s.t_rx > t0]
     span = rec[-1].t_rx - rec[0].t_rx
     rate = (len(rec) - 1) / span
