@@ -48,7 +48,7 @@ def validate_prefix(prefix: str) -> str:
 
 def validate_robot_id(robot: str, field: str = "robot") -> str:
     """Return ``robot`` or raise :class:`ProtocolError` naming ``field`` (rule: module docstring)."""
-    if not isinstance(robot, str) or not _ID_RE.match(robot):
+    if not isinstance(robot, str) or not _ID_RE.fullmatch(robot):  # no trailing newline either
         raise ProtocolError(field, f"{robot!r} is not a valid id ({_RULE})")
     if robot in RESERVED_ROBOT_IDS:
         raise ProtocolError(field, f"{robot!r} is reserved")
