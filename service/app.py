@@ -8,6 +8,7 @@ from collections.abc import AsyncIterator
 from fastapi import FastAPI
 
 from service.core import Runtime
+from service.dependencies import get_runtime
 from service.errors import install_error_handlers
 from service.routes import goals, health, maps, robots, telemetry
 from service.settings import Settings
@@ -28,12 +29,19 @@ listed below): text frames `{"event", "robot", "data"}`. See docs/service.md.
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
-    """Build the app; the runtime (goal log, Zenoh, planning pool) starts in the lifespan."""
+    """Build the app; the runtime (goal log, Zenoh, planning pool) starts in the lifespan.
+
+    The lifespan starts and stops the runtime that :func:`~service.dependencies.get_runtime`
+    resolves to: ``Runtime(settings)``, or what ``app.dependency_overrides[get_runtime]()`` returns
+    when a test (or an embedding program) overrides it, e.g. a runtime with an in-process planner and
+    transport (``InlinePlanner``, ``LocalTransport``).
+    """
     settings = settings or Settings()
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        rt = Runtime(settings)
+        override = app.dependency_overrides.get(get_runtime)
+        rt = override() if override is not None else Runtime(settings)
         app.state.runtime = rt
         try:
             await rt.start()

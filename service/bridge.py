@@ -14,25 +14,16 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
+from service.transport import RobotInfo
 from wire import protocol, zconf
 
 log = logging.getLogger("refcart.service.bridge")
 
 
-@dataclass
-class RobotInfo:
-    id: str
-    online: bool = False
-    pose: protocol.Pose | None = None
-    pose_rx: float | None = None  # [s] local UNIX time the newest pose arrived
-    last_seen: float | None = None  # [s] UNIX time of the last pose or liveliness change
-
-
 class ZenohBridge:
-    """One Zenoh session for the service.
+    """One Zenoh session for the service (the :class:`service.transport.Transport` it runs).
 
     Parameters
     ----------
@@ -133,7 +124,7 @@ class ZenohBridge:
                 self._publishers[robot] = pub
             return pub
 
-    def publisher_put(self, robot: str, payload: bytes) -> None:
+    def send_reference(self, robot: str, payload: bytes) -> None:
         """Publish an encoded reference message on the robot's reference key (RELIABLE, BLOCK)."""
         self._publisher(robot).put(payload)
 

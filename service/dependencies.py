@@ -1,12 +1,17 @@
-"""FastAPI dependencies: the runtime of the app and the bearer-token checks."""
+"""FastAPI dependencies: the runtime of the app and the bearer-token checks.
+
+Every route, the token checks included, reaches the runtime through :func:`get_runtime`, so
+``app.dependency_overrides[get_runtime]`` swaps it whole (see :func:`service.app.create_app`).
+"""
 
 from __future__ import annotations
 
 import secrets
 from typing import Annotated
 
-from fastapi import Depends, Query, Request, WebSocket
+from fastapi import Depends, Query, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from starlette.requests import HTTPConnection
 
 from service.core import Runtime
 from service.errors import Unauthorized
@@ -14,8 +19,12 @@ from service.errors import Unauthorized
 _bearer = HTTPBearer(auto_error=False, description="REFCART_TOKEN (printed by `refcart up`)")
 
 
-def get_runtime(request: Request) -> Runtime:
-    return request.app.state.runtime
+def get_runtime(conn: HTTPConnection) -> Runtime:
+    """The runtime the app's lifespan started (HTTP requests and WebSockets alike)."""
+    return conn.app.state.runtime
+
+
+RuntimeDep = Annotated[Runtime, Depends(get_runtime)]
 
 
 def _check(rt: Runtime, token: str | None) -> None:
@@ -29,27 +38,25 @@ def _check(rt: Runtime, token: str | None) -> None:
 
 
 def require_token(
-    request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+    rt: RuntimeDep, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 ) -> None:
     """Mutating routes: a valid ``Authorization: Bearer`` token."""
-    _check(get_runtime(request), cred.credentials if cred else None)
+    _check(rt, cred.credentials if cred else None)
 
 
 def read_access(
-    request: Request,
+    rt: RuntimeDep,
     cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
     token: Annotated[str | None, Query(description="token for clients that cannot set headers (SSE)")] = None,
 ) -> None:
     """Read routes: open when ``REFCART_OPEN_READS`` is set, else the token (header or ``?token=``)."""
-    rt = get_runtime(request)
     if rt.settings.open_reads:
         return
     _check(rt, cred.credentials if cred else token)
 
 
-def ws_read_access(websocket: WebSocket) -> bool:
+def ws_read_access(rt: Runtime, websocket: WebSocket) -> bool:
     """WebSocket variant of :func:`read_access` (header or ``?token=``); True when allowed."""
-    rt: Runtime = websocket.app.state.runtime
     if rt.settings.open_reads:
         return True
     auth = websocket.headers.get("authorization", "")
@@ -59,6 +66,3 @@ def ws_read_access(websocket: WebSocket) -> bool:
     except Unauthorized:
         return False
     return True
-
-
-RuntimeDep = Annotated[Runtime, Depends(get_runtime)]

@@ -1,8 +1,30 @@
-"""The service's exception tree and its one mapping to HTTP responses.
+"""The service layer's exception tree and its one mapping to HTTP responses.
 
-Every error a route can raise is a :class:`ServiceError` carrying a stable reason ``code``; planner
-errors arrive as their ``code`` (``START_IN_COLLISION`` …) and are mapped by :data:`PLANNER_STATUS`.
-:func:`install_error_handlers` is the only place where exceptions become HTTP status codes.
+The runtime and its steps raise :class:`ServiceError` subclasses, each with a stable reason ``code``
+and no knowledge of HTTP.  This module is the only place where an exception becomes a status code:
+:data:`HTTP_STATUS` (by class) and :data:`PLANNER_STATUS` (by planner code) are read by
+:func:`http_status`, and :func:`install_error_handlers` writes every error as an ``ErrorOut`` body.
+
+::
+
+    ServiceError                      INTERNAL             500
+    ├── Unauthorized                  UNAUTHORIZED         401
+    ├── NotFound                                           404
+    │   ├── RobotUnknown              ROBOT_UNKNOWN
+    │   ├── GoalNotFound              GOAL_NOT_FOUND
+    │   └── NoTrajectory              NO_TRAJECTORY
+    ├── Conflict                                           409
+    │   ├── RobotOffline              ROBOT_OFFLINE
+    │   ├── PoseStale                 POSE_STALE
+    │   └── GoalNotActive             GOAL_NOT_ACTIVE
+    ├── InvalidRequest                VALIDATION_ERROR     422  (names a field)
+    │   ├── LawInvalid                LAW_INVALID
+    │   └── MapInvalid                MAP_INVALID
+    ├── PlanningFailed                the planner's code   PLANNER_STATUS (422, START_IN_COLLISION 409)
+    └── Unavailable                                        503
+        ├── PlannerUnavailable        PLANNER_UNAVAILABLE
+        ├── TransportUnavailable      ZENOH_UNAVAILABLE
+        └── PlanTimeout               PLAN_TIMEOUT         504
 """
 
 from __future__ import annotations
@@ -15,9 +37,128 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from service.schemas import ErrorOut, FieldError
+
 log = logging.getLogger("refcart.service")
 
-# planner.errors.PlannerError.code -> HTTP status
+
+class ServiceError(Exception):
+    """Base of every error the service answers with; ``code`` is the reason code."""
+
+    code: str = "INTERNAL"
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail)
+        self.detail = detail
+
+
+class Unauthorized(ServiceError):
+    code = "UNAUTHORIZED"
+
+
+class NotFound(ServiceError):
+    """The thing named in the path does not exist."""
+
+    code = "NOT_FOUND"
+
+
+class RobotUnknown(NotFound):
+    code = "ROBOT_UNKNOWN"
+
+
+class GoalNotFound(NotFound):
+    code = "GOAL_NOT_FOUND"
+
+
+class NoTrajectory(NotFound):
+    """A park or point goal: nothing was planned."""
+
+    code = "NO_TRAJECTORY"
+
+
+class Conflict(ServiceError):
+    """The request is valid but the state of a robot or goal refuses it."""
+
+    code = "CONFLICT"
+
+
+class RobotOffline(Conflict):
+    code = "ROBOT_OFFLINE"
+
+
+class PoseStale(Conflict):
+    code = "POSE_STALE"
+
+
+class GoalNotActive(Conflict):
+    code = "GOAL_NOT_ACTIVE"
+
+
+class InvalidRequest(ServiceError):
+    """A request that passed the schema but is refused by a deeper check; ``field`` is the dotted path."""
+
+    code = "VALIDATION_ERROR"
+
+    def __init__(self, detail: str, *, field: str) -> None:
+        super().__init__(detail)
+        self.field = field
+
+
+class LawInvalid(InvalidRequest):
+    """The law does not fit the mode, breaks its conditions or lacks its design point."""
+
+    code = "LAW_INVALID"
+
+
+class MapInvalid(InvalidRequest):
+    """The planner refused the uploaded map."""
+
+    code = "MAP_INVALID"
+
+
+class PlanningFailed(ServiceError):
+    """The planner refused or failed; ``code`` is the planner's (``GOAL_IN_COLLISION`` ...)."""
+
+    def __init__(self, code: str, detail: str) -> None:
+        super().__init__(detail)
+        self.code = code
+
+
+class Unavailable(ServiceError):
+    """A part the service needs (planner, Zenoh) cannot serve the request now."""
+
+    code = "UNAVAILABLE"
+
+
+class PlannerUnavailable(Unavailable):
+    code = "PLANNER_UNAVAILABLE"
+
+
+class TransportUnavailable(Unavailable):
+    code = "ZENOH_UNAVAILABLE"
+
+
+class PlanTimeout(Unavailable):
+    """A plan outlived its budget plus the grace period (the pool was replaced)."""
+
+    code = "PLAN_TIMEOUT"
+
+
+# ------------------------------------------------------------------------------- the one mapping
+
+#: exception class -> HTTP status; the most derived class listed wins (see :func:`http_status`)
+HTTP_STATUS: dict[type[ServiceError], int] = {
+    ServiceError: 500,
+    Unauthorized: 401,
+    NotFound: 404,
+    Conflict: 409,
+    InvalidRequest: 422,
+    PlanningFailed: 422,
+    Unavailable: 503,
+    PlanTimeout: 504,
+}
+
+#: planner.errors.PlannerError.code -> HTTP status (a planner code not listed: 422)
 PLANNER_STATUS: dict[str, int] = {
     "START_IN_COLLISION": 409,  # the robot's current pose is the problem, not the request
     "GOAL_IN_COLLISION": 422,
@@ -27,72 +168,11 @@ PLANNER_STATUS: dict[str, int] = {
 }
 
 
-class ServiceError(Exception):
-    """Base of every error the service answers with; ``code`` is the reason code."""
-
-    status: int = 500
-    code: str = "INTERNAL"
-
-    def __init__(self, detail: str, *, code: str | None = None, status: int | None = None) -> None:
-        super().__init__(detail)
-        self.detail = detail
-        if code is not None:
-            self.code = code
-        if status is not None:
-            self.status = status
-
-
-class Unauthorized(ServiceError):
-    status, code = 401, "UNAUTHORIZED"
-
-
-class RobotUnknown(ServiceError):
-    status, code = 404, "ROBOT_UNKNOWN"
-
-
-class RobotOffline(ServiceError):
-    status, code = 409, "ROBOT_OFFLINE"
-
-
-class PoseStale(ServiceError):
-    status, code = 409, "POSE_STALE"
-
-
-class GoalNotFound(ServiceError):
-    status, code = 404, "GOAL_NOT_FOUND"
-
-
-class GoalNotActive(ServiceError):
-    status, code = 409, "GOAL_NOT_ACTIVE"
-
-
-class InvalidRequest(ServiceError):
-    """A body that passed the schema but is refused by a deeper check (law conditions, map)."""
-
-    status, code = 422, "VALIDATION_ERROR"
-
-    def __init__(self, detail: str, *, field: str, code: str | None = None) -> None:
-        super().__init__(detail, code=code)
-        self.field = field
-
-
-class PlanningFailed(ServiceError):
-    """The planner refused or failed; ``code`` is the planner's."""
-
-    def __init__(self, code: str, detail: str) -> None:
-        super().__init__(detail, code=code, status=PLANNER_STATUS.get(code, 422))
-
-
-class PlanTimeout(ServiceError):
-    status, code = 504, "PLAN_TIMEOUT"
-
-
-class PlannerUnavailable(ServiceError):
-    status, code = 503, "PLANNER_UNAVAILABLE"
-
-
-class TransportUnavailable(ServiceError):
-    status, code = 503, "ZENOH_UNAVAILABLE"
+def http_status(exc: ServiceError) -> int:
+    """The HTTP status answering ``exc``."""
+    if isinstance(exc, PlanningFailed):
+        return PLANNER_STATUS.get(exc.code, HTTP_STATUS[PlanningFailed])
+    return next(HTTP_STATUS[c] for c in type(exc).__mro__ if c in HTTP_STATUS)
 
 
 def _field_name(loc: tuple | list) -> str:
@@ -102,11 +182,8 @@ def _field_name(loc: tuple | list) -> str:
     return ".".join(parts) or "body"
 
 
-def _body(code: str, detail: str, errors: list[dict] | None = None) -> dict:
-    out: dict = {"code": code, "detail": detail}
-    if errors is not None:
-        out["errors"] = errors
-    return out
+def _response(status: int, body: ErrorOut, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse(body.model_dump(exclude_none=True), status_code=status, headers=headers)
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -116,9 +193,10 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _service_error(_: Request, exc: ServiceError) -> JSONResponse:
         errors = None
         if isinstance(exc, InvalidRequest):
-            errors = [{"field": exc.field, "message": exc.detail, "type": exc.code.lower()}]
-        headers = {"WWW-Authenticate": "Bearer"} if exc.status == 401 else None
-        return JSONResponse(_body(exc.code, exc.detail, errors), status_code=exc.status, headers=headers)
+            errors = [FieldError(field=exc.field, message=exc.detail, type=exc.code.lower())]
+        status = http_status(exc)
+        headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+        return _response(status, ErrorOut(code=exc.code, detail=exc.detail, errors=errors), headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -131,9 +209,9 @@ def install_error_handlers(app: FastAPI) -> None:
                 loc = ("body",)
             elif typ in ("union_tag_invalid", "union_tag_not_found"):  # name the discriminator field
                 loc = (*loc, str((e.get("ctx") or {}).get("discriminator", "")).strip("'"))
-            errors.append({"field": _field_name(loc), "message": msg, "type": typ})
-        detail = "; ".join(f"{e['field']}: {e['message']}" for e in errors) or "invalid request"
-        return JSONResponse(_body("VALIDATION_ERROR", detail, errors), status_code=422)
+            errors.append(FieldError(field=_field_name(loc), message=msg, type=typ))
+        detail = "; ".join(f"{e.field}: {e.message}" for e in errors) or "invalid request"
+        return _response(422, ErrorOut(code="VALIDATION_ERROR", detail=detail, errors=errors))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -141,11 +219,10 @@ def install_error_handlers(app: FastAPI) -> None:
             code = HTTPStatus(exc.status_code).name
         except ValueError:
             code = "HTTP_ERROR"
-        return JSONResponse(
-            _body(code, str(exc.detail)), status_code=exc.status_code, headers=getattr(exc, "headers", None)
-        )
+        body = ErrorOut(code=code, detail=str(exc.detail))
+        return _response(exc.status_code, body, getattr(exc, "headers", None))
 
     @app.exception_handler(Exception)
     async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
         log.exception("unexpected error: %s", exc)
-        return JSONResponse(_body("INTERNAL", "internal error (see the service log)"), status_code=500)
+        return _response(500, ErrorOut(code="INTERNAL", detail="internal error (see the service log)"))

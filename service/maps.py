@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from service.errors import InvalidRequest
+from service.errors import MapInvalid
 
 _IMAGE_EXT = {b"P5": ".pgm", b"P2": ".pgm", b"\x89P": ".png"}
 
@@ -54,9 +54,7 @@ def _load(path: Path) -> Any:
         return load_map(path)
     except PlannerError as exc:
         field = getattr(exc, "field", None) or "map"
-        raise InvalidRequest(
-            str(exc), field=f"map.{field}" if field != "map" else "map", code="MAP_INVALID"
-        ) from exc
+        raise MapInvalid(str(exc), field=f"map.{field}" if field != "map" else "map") from exc
 
 
 class MapStore:
@@ -139,16 +137,16 @@ class MapStore:
         try:
             image = base64.b64decode(image_b64, validate=True)
         except (binascii.Error, ValueError) as exc:
-            raise InvalidRequest(f"not base64: {exc}", field="image", code="MAP_INVALID") from exc
+            raise MapInvalid(f"not base64: {exc}", field="image") from exc
         try:
             meta = yaml.safe_load(yaml_text)
         except yaml.YAMLError as exc:
-            raise InvalidRequest(f"not YAML: {exc}", field="yaml", code="MAP_INVALID") from exc
+            raise MapInvalid(f"not YAML: {exc}", field="yaml") from exc
         if not isinstance(meta, dict):
-            raise InvalidRequest("the map YAML must be a mapping", field="yaml", code="MAP_INVALID")
+            raise MapInvalid("the map YAML must be a mapping", field="yaml")
         ext = _IMAGE_EXT.get(image[:2])
         if ext is None:
-            raise InvalidRequest("the image must be PGM or PNG", field="image", code="MAP_INVALID")
+            raise MapInvalid("the image must be PGM or PNG", field="image")
         meta["image"] = f"map{ext}"  # the uploaded image, whatever name the YAML gave
         text = yaml.safe_dump(meta, sort_keys=False)
         return self._commit("ros", {"map.yaml": text.encode(), f"map{ext}": image}, "map.yaml")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures as cf
+import importlib
 import json
 import logging
 import multiprocessing as mp
@@ -17,8 +18,9 @@ import os
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
+from planner.limits import Limits
 from service.errors import PlannerUnavailable, PlanningFailed, PlanTimeout
 
 log = logging.getLogger("refcart.service.planning")
@@ -81,35 +83,39 @@ def _load_map(map_ref: tuple[str, int] | None) -> Any:
     return m
 
 
-def plan_job(
-    start: tuple[float, float, float],
-    goal: tuple[float, float, float],
-    map_ref: tuple[str, int] | None,
-    limits: dict[str, float] | None,
-    turning_radius: float | None,
-    time_budget: float,
-    dt: float,
-) -> dict[str, Any]:
-    """Run :func:`planner.api.plan` (in a worker) and return a picklable outcome.
+@dataclass(frozen=True)
+class PlanRequest:
+    """One plan for a worker: everything :func:`plan_job` needs, picklable (plain values only)."""
+
+    start: tuple[float, float, float]  # [m, m, rad] pose planned from (the robot's latest pose)
+    goal: tuple[float, float, float]  # [m, m, rad] goal pose
+    map_ref: tuple[str, int] | None  # (map file path, map version) loaded by the worker; None = free space
+    limits: Limits  # [m/s, m/s^2, m/s^3, rad/s, rad/s^2] bounds of the reference cart
+    turning_radius: float | None  # [m] None = the planner's default
+    time_budget: float  # [s] OMPL solve budget
+    dt: float  # [s] sample step of the reference JSON sent to the tracker
+
+
+def plan_job(req: PlanRequest) -> dict[str, Any]:
+    """Run :func:`planner.api.plan` for ``req`` (in a worker) and return a picklable outcome.
 
     Returns ``{"ok": True, "reference": dict, "duration" [s], "length" [m], "plan_time" [s]}`` or
     ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.
     """
     from planner.api import plan
     from planner.errors import PlannerError
-    from planner.limits import Limits
 
     t0 = time.perf_counter()
     try:
         ref = plan(
-            start,
-            goal,
-            map=_load_map(map_ref),
-            limits=Limits.from_dict(limits),
-            turning_radius=turning_radius,
-            time_budget=time_budget,
+            req.start,
+            req.goal,
+            map=_load_map(req.map_ref),
+            limits=req.limits,
+            turning_radius=req.turning_radius,
+            time_budget=req.time_budget,
         )
-        doc = ref.to_json(dt=dt)
+        doc = ref.to_json(dt=req.dt)
         if isinstance(doc, str):
             doc = json.loads(doc)
         return {
@@ -132,6 +138,67 @@ class PlanResult:
     duration: float  # [s]
     length: float  # [m]
     plan_time: float  # [s] wall time from submission to result, queueing included
+
+
+def _result(out: dict[str, Any], t0: float) -> PlanResult:
+    """The :func:`plan_job` outcome as a result, or :class:`PlanningFailed` with the planner's code."""
+    if not out["ok"]:
+        raise PlanningFailed(out["code"], out["message"])
+    return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0)
+
+
+class Planner(Protocol):
+    """What the runtime needs of a planner: :class:`PlanPool` (processes) or :class:`InlinePlanner`."""
+
+    ready: bool  # accepts plans
+    in_flight: int  # [-] plans submitted and not finished
+
+    async def start(self) -> None: ...
+
+    async def warm(self, map_ref: tuple[str, int] | None) -> None: ...
+
+    async def plan(self, req: PlanRequest) -> PlanResult: ...
+
+    def close(self) -> None: ...
+
+
+class InlinePlanner:
+    """Plans in a thread of this process, one at a time (real OMPL and Ruckig, no worker processes).
+
+    For an embedded service and in-process tests: OMPL holds the GIL while it solves, so a service
+    under load uses :class:`PlanPool`.
+    """
+
+    def __init__(self) -> None:
+        self.ready = False
+        self.in_flight = 0
+        self._lock = threading.Lock()
+
+    async def start(self) -> None:
+        await asyncio.to_thread(importlib.import_module, "planner.api")  # OMPL/Ruckig, once
+        self.ready = True
+
+    async def warm(self, map_ref: tuple[str, int] | None) -> None:
+        await asyncio.to_thread(_load_map, map_ref)
+
+    async def plan(self, req: PlanRequest) -> PlanResult:
+        """Plan ``req``; raises PlanningFailed or PlannerUnavailable (see :meth:`PlanPool.plan`)."""
+        if not self.ready:
+            raise PlannerUnavailable("the planner is not running")
+        t0 = time.perf_counter()
+        self.in_flight += 1
+        try:
+            out = await asyncio.to_thread(self._plan, req)
+        finally:
+            self.in_flight -= 1
+        return _result(out, t0)
+
+    def _plan(self, req: PlanRequest) -> dict[str, Any]:
+        with self._lock:
+            return plan_job(req)
+
+    def close(self) -> None:
+        self.ready = False
 
 
 class PlanPool:
@@ -189,17 +256,7 @@ class PlanPool:
         for p in procs:
             p.join(timeout=2.0)
 
-    async def plan(
-        self,
-        start: tuple[float, float, float],
-        goal: tuple[float, float, float],
-        *,
-        map_ref: tuple[str, int] | None,
-        limits: dict[str, float] | None,
-        turning_radius: float | None,
-        time_budget: float,
-        dt: float,
-    ) -> PlanResult:
+    async def plan(self, req: PlanRequest) -> PlanResult:
         """Plan in a worker; raises PlanningFailed, PlanTimeout or PlannerUnavailable."""
         pool = self._pool
         if pool is None or not self.ready:
@@ -208,11 +265,9 @@ class PlanPool:
         t0 = time.perf_counter()
         self.in_flight += 1
         try:
-            fut = loop.run_in_executor(
-                pool, plan_job, start, goal, map_ref, limits, turning_radius, time_budget, dt
-            )
+            fut = loop.run_in_executor(pool, plan_job, req)
             # queueing behind other plans is allowed for; a single plan never gets more than budget+grace
-            limit = time_budget * (1 + self.in_flight / self.workers) + self.grace
+            limit = req.time_budget * (1 + self.in_flight / self.workers) + self.grace
             out = await asyncio.wait_for(fut, limit)
         except TimeoutError:
             log.error("plan exceeded %.1f s: replacing the planning pool", limit)
@@ -226,6 +281,4 @@ class PlanPool:
             raise PlannerUnavailable(f"planning worker failed: {exc}") from exc
         finally:
             self.in_flight -= 1
-        if not out["ok"]:
-            raise PlanningFailed(out["code"], out["message"])
-        return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0)
+        return _result(out, t0)

@@ -12,6 +12,7 @@ import math
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -43,7 +44,18 @@ _OUT = ConfigDict(extra="forbid")
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]  # a JSON number (no string, no bool)
 Coord = Annotated[Num, Field(ge=-MAX_COORD, le=MAX_COORD)]
 Heading = Annotated[Num, Field(ge=-math.pi, le=math.pi)]
-RobotId = Annotated[str, StringConstraints(pattern=protocol.ROBOT_ID_PATTERN)]  # the wire's robot-id rule
+
+
+def _robot_id(value: str) -> str:
+    """The wire's robot-id rule beyond its pattern (the reserved first key segments)."""
+    try:
+        return protocol.validate_robot_id(value)
+    except protocol.ProtocolError as exc:
+        raise PydanticCustomError("robot_id", "{problem}", {"problem": str(exc)}) from None
+
+
+# the wire's robot-id rule (wire.keys): its pattern (in the OpenAPI document) and the reserved ids
+RobotId = Annotated[str, StringConstraints(pattern=protocol.ROBOT_ID_PATTERN), AfterValidator(_robot_id)]
 GoalId = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
 
 

@@ -45,7 +45,7 @@ _ERR = {
     },
     summary="Send a goal to a robot (preempts its current goal)",
 )
-async def post_goal(rt: RuntimeDep, robot: Annotated[RobotId, Path()], body: GoalIn) -> dict:
+async def post_goal(rt: RuntimeDep, robot: Annotated[RobotId, Path()], body: GoalIn) -> GoalOut:
     """Plan from the robot's latest pose (mode ``path``), send the reference to the tracker and record
     the goal; answers 202 with the goal, state ``accepted``, and a summary of the planned trajectory."""
     return await rt.submit_goal(robot, body)
@@ -58,7 +58,7 @@ async def post_goal(rt: RuntimeDep, robot: Annotated[RobotId, Path()], body: Goa
     responses=_ERR,
     summary="A goal: state, reason, timestamps, progress",
 )
-async def get_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> dict:
+async def get_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> GoalOut:
     return rt.get_goal(goal_id)
 
 
@@ -75,9 +75,8 @@ async def list_goals(
     state: Annotated[GoalState | None, Query()] = None,
     limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
     offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
-) -> dict:
-    rows, total = rt.store.list(robot, state.value if state else None, limit, offset)
-    return {"items": [rt.goal_out(r) for r in rows], "total": total, "limit": limit, "offset": offset}
+) -> GoalPage:
+    return rt.list_goals(robot, state, limit, offset)
 
 
 @router.delete(
@@ -87,7 +86,7 @@ async def list_goals(
     responses={**_ERR, 409: {"model": ErrorOut, "description": "GOAL_NOT_ACTIVE"}},
     summary="Cancel a goal (the cart stops smoothly)",
 )
-async def cancel_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> dict:
+async def cancel_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> GoalOut:
     return await rt.cancel_goal(goal_id)
 
 
@@ -102,5 +101,5 @@ async def goal_trajectory(
     rt: RuntimeDep,
     goal_id: Annotated[GoalId, Path()],
     dt: Annotated[float, Query(ge=0.01, le=10.0, allow_inf_nan=False, description="[s]")] = 0.1,
-) -> dict:
+) -> TrajectorySamples:
     return rt.trajectory(goal_id, dt)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Response
-from fastapi.responses import JSONResponse
 
 from service.dependencies import RuntimeDep
 from service.metrics import CONTENT_TYPE
@@ -13,8 +12,8 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health, summary="The process answers")
-async def healthz() -> dict:
-    return {"status": "ok"}
+async def healthz() -> Health:
+    return Health(status="ok")
 
 
 @router.get(
@@ -23,9 +22,10 @@ async def healthz() -> dict:
     responses={503: {"model": Ready}},
     summary="Zenoh connected, planning pool up, goal log reachable",
 )
-async def readyz(rt: RuntimeDep) -> JSONResponse:
+async def readyz(rt: RuntimeDep, response: Response) -> Ready:
     r = rt.ready()
-    return JSONResponse(r, status_code=200 if r["ready"] else 503)
+    response.status_code = 200 if r.ready else 503
+    return r
 
 
 @router.get(
@@ -35,4 +35,4 @@ async def readyz(rt: RuntimeDep) -> JSONResponse:
     responses={200: {"content": {CONTENT_TYPE: {}}}},
 )
 async def metrics(rt: RuntimeDep) -> Response:
-    return Response(rt.metrics.render(), media_type=CONTENT_TYPE)
+    return Response(rt.metrics_text(), media_type=CONTENT_TYPE)

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import asyncio
 from typing import Annotated
 
 from fastapi import APIRouter, Body, Depends
 
 from service.dependencies import RuntimeDep, read_access, require_token
-from service.schemas import ErrorOut, JsonMapIn, MapIn, MapOut
+from service.schemas import ErrorOut, MapIn, MapOut
 
 router = APIRouter(prefix="/v1", tags=["map"])
 
@@ -20,8 +19,8 @@ router = APIRouter(prefix="/v1", tags=["map"])
     responses={401: {"model": ErrorOut}},
     summary="The planning map in use",
 )
-async def get_map(rt: RuntimeDep) -> dict:
-    return await asyncio.to_thread(rt.maps.document)
+async def get_map(rt: RuntimeDep) -> MapOut:
+    return await rt.get_map()
 
 
 @router.put(
@@ -34,13 +33,8 @@ async def get_map(rt: RuntimeDep) -> dict:
     },
     summary="Replace the planning map (validated before it is used)",
 )
-async def put_map(rt: RuntimeDep, body: Annotated[MapIn, Body()]) -> dict:
+async def put_map(rt: RuntimeDep, body: Annotated[MapIn, Body()]) -> MapOut:
     """``{"format": "json", "map": {...}}`` (planner JSON map) or
     ``{"format": "ros", "yaml": "<map.yaml text>", "image": "<base64 PGM/PNG>"}``; the new map is used by
     the goals submitted afterwards."""
-    if isinstance(body, JsonMapIn):
-        await asyncio.to_thread(rt.maps.put_json, body.map)
-    else:
-        await asyncio.to_thread(rt.maps.put_ros, body.yaml, body.image)
-    await rt.pool.warm(rt.maps.ref)  # the workers load the new map before the next goal needs it
-    return await asyncio.to_thread(rt.maps.document)
+    return await rt.put_map(body)

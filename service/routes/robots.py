@@ -18,15 +18,19 @@ router = APIRouter(prefix="/v1", tags=["robots"], dependencies=[Depends(read_acc
     summary="Every robot seen: online or offline, pose, goal",
     responses={401: {"model": ErrorOut}},
 )
-async def list_robots(rt: RuntimeDep) -> dict:
-    return {"items": rt.robots_out()}
+async def list_robots(rt: RuntimeDep) -> RobotList:
+    return rt.list_robots()
 
 
 @router.get(
     "/robots/{robot}",
     response_model=RobotOut,
     summary="One robot",
-    responses={401: {"model": ErrorOut}, 404: {"model": ErrorOut, "description": "ROBOT_UNKNOWN"}},
+    responses={
+        401: {"model": ErrorOut},
+        404: {"model": ErrorOut, "description": "ROBOT_UNKNOWN"},
+        422: {"model": ErrorOut, "description": "not a robot id (the wire's rule, wire.keys)"},
+    },
 )
-async def get_robot(rt: RuntimeDep, robot: Annotated[RobotId, Path()]) -> dict:
-    return rt.robot_out(robot)
+async def get_robot(rt: RuntimeDep, robot: Annotated[RobotId, Path()]) -> RobotOut:
+    return rt.get_robot(robot)

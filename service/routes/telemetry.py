@@ -60,8 +60,8 @@ async def sse_telemetry(
     ] = None,
 ) -> StreamingResponse:
     kinds = _kinds(events)
-    rt.robot_out(robot)  # 404 ROBOT_UNKNOWN for a robot never seen
-    sub = rt.hub.subscribe(frozenset({robot}), kinds)
+    rt.get_robot(robot)  # 404 ROBOT_UNKNOWN for a robot never seen
+    sub = rt.subscribe(frozenset({robot}), kinds)
 
     async def stream() -> AsyncIterator[bytes]:
         try:
@@ -76,7 +76,7 @@ async def sse_telemetry(
                     continue
                 yield f"event: {ev.kind}\ndata: {json.dumps(ev.data, allow_nan=False)}\n\n".encode()
         finally:
-            rt.hub.unsubscribe(sub)
+            rt.unsubscribe(sub)
 
     return StreamingResponse(
         stream(),
@@ -88,12 +88,12 @@ async def sse_telemetry(
 @router.websocket("/telemetry")
 async def ws_telemetry(
     websocket: WebSocket,
+    rt: RuntimeDep,
     robot: Annotated[list[str] | None, Query()] = None,
     events: Annotated[str | None, Query(max_length=64)] = None,
 ) -> None:
     """Live events of every robot (or of the ``robot`` query values) as JSON text frames."""
-    rt = websocket.app.state.runtime
-    if not ws_read_access(websocket):
+    if not ws_read_access(rt, websocket):
         await websocket.close(code=1008, reason="missing or invalid token")
         return
     try:
@@ -102,7 +102,7 @@ async def ws_telemetry(
         await websocket.close(code=1008, reason=exc.detail[:120])
         return
     await websocket.accept()
-    sub = rt.hub.subscribe(frozenset(robot) if robot else None, kinds)
+    sub = rt.subscribe(frozenset(robot) if robot else None, kinds)
 
     async def drain_client() -> None:  # detect the client going away; its messages are ignored
         while True:
@@ -123,5 +123,5 @@ async def ws_telemetry(
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
-        rt.hub.unsubscribe(sub)
+        rt.unsubscribe(sub)
         reader.cancel()

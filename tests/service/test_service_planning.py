@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from service.errors import PlannerUnavailable, PlanningFailed
-from service.planning import PlanPool
+from planner.limits import Limits
+from service.errors import PlannerUnavailable, PlanningFailed, http_status
+from service.planning import PlanPool, PlanRequest
 
 WALLED = {
     "bounds": [0.0, 0.0, 6.0, 4.0],
@@ -37,24 +38,19 @@ def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
         await pool.start()
         try:
             await pool.warm(map_ref)
-            kw = {
-                "map_ref": map_ref,
-                "limits": {"v_max": 0.4},
-                "turning_radius": None,
-                "time_budget": 0.6,
-                "dt": 0.25,
-            }
+            kw = {"map_ref": map_ref, "limits": Limits(v_max=0.4), "turning_radius": None,
+                  "time_budget": 0.6, "dt": 0.25}
             # around the wall: a real plan, timed, its JSON ready for the tracker
-            res = await pool.plan((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw)
+            res = await pool.plan(PlanRequest((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw))
             assert res.reference["kind"] == "trajectory" and res.length > 4.0 and res.duration > 0
             assert max(abs(v) for v in res.reference["samples"]["v"]) <= 0.4 + 1e-9
             # planner errors keep their code
             with pytest.raises(PlanningFailed) as e:
-                await pool.plan((1.0, 1.0, 0.0), (3.0, 1.0, 0.0), **kw)
-            assert e.value.code == "GOAL_IN_COLLISION" and e.value.status == 422
+                await pool.plan(PlanRequest((1.0, 1.0, 0.0), (3.0, 1.0, 0.0), **kw))
+            assert e.value.code == "GOAL_IN_COLLISION" and http_status(e.value) == 422
             with pytest.raises(PlanningFailed) as e:
-                await pool.plan((3.0, 1.0, 0.0), (1.0, 1.0, 0.0), **kw)
-            assert e.value.code == "START_IN_COLLISION" and e.value.status == 409
+                await pool.plan(PlanRequest((3.0, 1.0, 0.0), (1.0, 1.0, 0.0), **kw))
+            assert e.value.code == "START_IN_COLLISION" and http_status(e.value) == 409
             # concurrent plans do not block the event loop
             t0 = time.perf_counter()
             ticks = 0
@@ -67,7 +63,7 @@ def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
 
             tk = asyncio.create_task(ticker())
             outs = await asyncio.gather(
-                *(pool.plan((1.0, 1.0 + 0.2 * i, 0.0), (5.0, 1.0, 0.0), **kw) for i in range(6))
+                *(pool.plan(PlanRequest((1.0, 1.0 + 0.2 * i, 0.0), (5.0, 1.0, 0.0), **kw)) for i in range(6))
             )
             tk.cancel()
             assert len(outs) == 6 and ticks >= 0.5 * (time.perf_counter() - t0) / 0.01
@@ -76,8 +72,8 @@ def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
             os.kill(victim, signal.SIGKILL)
             await asyncio.sleep(0.5)
             with pytest.raises(PlannerUnavailable):
-                await pool.plan((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw)
-            res = await pool.plan((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw)
+                await pool.plan(PlanRequest((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw))
+            res = await pool.plan(PlanRequest((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw))
             assert res.length > 4.0
             assert victim not in pool._pool._processes
         finally:

@@ -1,0 +1,112 @@
+"""What the runtime needs of the robots' side, and an in-process implementation of it.
+
+:class:`Transport` is the runtime's view of Zenoh: the robots seen (liveliness, latest pose), the
+trackers alive, and the two messages the service sends (a goal's reference, a cancel).  The service
+runs :class:`service.bridge.ZenohBridge`; :class:`LocalTransport` keeps everything in this process
+(robots are announced by the caller, sent messages are kept), for a service embedded without Zenoh
+and for in-process tests of the HTTP layer.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+from wire import protocol
+
+
+@dataclass
+class RobotInfo:
+    id: str
+    online: bool = False
+    pose: protocol.Pose | None = None
+    pose_rx: float | None = None  # [s] local UNIX time the newest pose arrived
+    last_seen: float | None = None  # [s] UNIX time of the last pose or liveliness change
+
+
+class Transport(Protocol):
+    """The robots' side of the service (see the module docstring)."""
+
+    messages: dict[str, int]  # [-] messages received, by kind
+    decode_errors: int  # [-] payloads dropped as undecodable
+
+    def open(self) -> None:
+        """Connect (blocking); raises on failure."""
+
+    def close(self) -> None: ...
+
+    def connected(self) -> bool: ...
+
+    def robot(self, robot: str) -> RobotInfo | None:
+        """A copy of what is known of ``robot``, None if it was never seen."""
+
+    def robots(self) -> list[RobotInfo]: ...
+
+    def trackers(self) -> list[str]: ...
+
+    def send_reference(self, robot: str, payload: bytes) -> None:
+        """Send an encoded :class:`wire.protocol.Reference` to the robot's tracker (blocking)."""
+
+    def send_cancel(self, robot: str, goal_id: str | None) -> None: ...
+
+
+class LocalTransport:
+    """A :class:`Transport` in this process: robots come from :meth:`announce`, messages go to :attr:`sent`.
+
+    ``sent`` holds ``(robot, message)`` pairs, the message decoded (:class:`wire.protocol.Reference`
+    or :class:`wire.protocol.Cancel`).  Sending before :meth:`open` or after :meth:`close` raises
+    ``ConnectionError``, as a closed Zenoh session does.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._robots: dict[str, RobotInfo] = {}
+        self._open = False
+        self.sent: list[tuple[str, protocol.Reference | protocol.Cancel]] = []
+        self.messages: dict[str, int] = {}
+        self.decode_errors = 0
+
+    def open(self) -> None:
+        self._open = True
+
+    def close(self) -> None:
+        self._open = False
+
+    def connected(self) -> bool:
+        return self._open
+
+    def announce(self, robot: str, pose: protocol.Pose | None, *, online: bool = True) -> None:
+        """Make ``robot`` seen: its liveliness (``online``) and, unless None, a pose received now."""
+        protocol.validate_robot_id(robot)
+        now = time.time()
+        with self._lock:
+            info = self._robots.setdefault(robot, RobotInfo(robot))
+            info.online, info.last_seen = online, now
+            if pose is not None:
+                info.pose, info.pose_rx = pose, now
+
+    def robot(self, robot: str) -> RobotInfo | None:
+        with self._lock:
+            r = self._robots.get(robot)
+            return None if r is None else RobotInfo(**vars(r))
+
+    def robots(self) -> list[RobotInfo]:
+        with self._lock:
+            return [RobotInfo(**vars(r)) for r in self._robots.values()]
+
+    def trackers(self) -> list[str]:
+        return []
+
+    def _send(self, robot: str, message: protocol.Reference | protocol.Cancel) -> None:
+        if not self._open:
+            raise ConnectionError("the transport is closed")
+        with self._lock:
+            self.sent.append((robot, message))
+
+    def send_reference(self, robot: str, payload: bytes) -> None:
+        self._send(robot, protocol.Reference.decode(payload))
+
+    def send_cancel(self, robot: str, goal_id: str | None) -> None:
+        self._send(robot, protocol.Cancel(goal_id=goal_id, t=time.time()))
