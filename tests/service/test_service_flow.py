@@ -91,6 +91,18 @@ def wait_state(svc: Service, gid: str, states: set[str], timeout: float) -> dict
     raise AssertionError(f"goal {gid} not in {states} after {timeout} s: {g}")
 
 
+def wait_live_progress(svc: Service, gid: str, timeout: float) -> dict:
+    """The goal as GET shows it once it is active with a progress (the tracker's telemetry)."""
+    deadline = time.monotonic() + timeout
+    g = {}
+    while time.monotonic() < deadline:
+        g = httpx.get(f"{svc.base}/v1/goals/{gid}", headers=svc.auth).json()
+        if g["state"] in ("executing", "parking") and g["progress"] is not None:
+            return g
+        time.sleep(0.1)
+    raise AssertionError(f"goal {gid} showed no live progress in {timeout} s: {g}")
+
+
 def test_goal_succeeds_followed_over_sse_and_zenoh(fleet: Service, zsession):
     start = robot(fleet, "cart1")["pose"]
     goal = (start["x"] + 1.2, start["y"] + 0.4, 0.6)
@@ -110,9 +122,10 @@ def test_goal_succeeds_followed_over_sse_and_zenoh(fleet: Service, zsession):
             lambda k, d: k == "telemetry" and d["goal_id"] == gid and d["progress"], 10
         )
         assert 0.0 <= tel["progress"]["fraction"] <= 1.0 and len(tel["error"]) == 3
-        live = httpx.get(f"{fleet.base}/v1/goals/{gid}", headers=fleet.auth).json()
-        assert live["state"] in ("executing", "parking", "succeeded")
-        assert live["state"] == "succeeded" or live["progress"]["distance_left"] >= 0.0
+        # GET goal shows the live progress while the goal is active
+        live = wait_live_progress(fleet, gid, duration + 10)
+        assert live["state"] in ("executing", "parking"), live
+        assert 0.0 <= live["progress"]["fraction"] <= 1.0 and live["progress"]["distance_left"] >= 0.0
         (_, st), seen = sse.wait_for(
             lambda k, d: k == "status" and d["goal_id"] == gid and d["state"] in protocol.TERMINAL_STATES,
             duration + 40,
@@ -123,7 +136,7 @@ def test_goal_succeeds_followed_over_sse_and_zenoh(fleet: Service, zsession):
         )
         # the goal log agrees; the cart is within tolerance of the goal
         g = wait_state(fleet, gid, {"succeeded"}, 5)
-        assert g["reason"] is None or isinstance(g["reason"], str)
+        assert g["reason"] is None, g  # success carries no reason code (cancel/preempt do: below)
         assert g["finished_at"] >= g["created_at"]
         p = robot(fleet, "cart1")["pose"]
         assert math.hypot(p["x"] - goal[0], p["y"] - goal[1]) <= TOL[0] + 0.01
@@ -136,7 +149,7 @@ def test_goal_succeeds_followed_over_sse_and_zenoh(fleet: Service, zsession):
         assert max(abs(m["v"]) for m in cmds) > 0.1
     finally:
         sse.close()
-        zsession.undeclare(status_q.sub) if hasattr(zsession, "undeclare") else None
+        status_q.sub.undeclare()
         cmd_q.sub.undeclare()
 
 
@@ -163,8 +176,11 @@ def test_cancel_stops_the_cart(fleet: Service):
                 break
             time.sleep(0.1)
         assert abs(p["v"]) < 1e-3 and abs(p["omega"]) < 1e-3, p
-        time.sleep(0.5)
-        assert c.get(f"/v1/goals/{g['id']}").json()["state"] == "canceled"
+        # and the goal stays canceled (a terminal goal never changes), checked over half a second
+        stable_until = time.monotonic() + 0.5
+        while time.monotonic() < stable_until:
+            assert c.get(f"/v1/goals/{g['id']}").json()["state"] == "canceled"
+            time.sleep(0.1)
         assert robot(fleet, "cart2")["current_goal"] is None
 
 
@@ -207,6 +223,7 @@ def test_new_goal_preempts(fleet: Service, zsession):
 
 
 def test_websocket_streams_events(fleet: Service):
+    from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
 
     url = fleet.base.replace("http://", "ws://") + "/v1/telemetry"
@@ -218,10 +235,12 @@ def test_websocket_streams_events(fleet: Service):
             assert msg["robot"] == "cart4" and isinstance(msg["data"], dict)
             kinds.add(msg["event"])
         assert "pose" in kinds
-    # without the token the socket is refused
-    with pytest.raises(Exception):  # noqa: B017 - websockets raises InvalidStatus/ConnectionClosed
-        with connect(f"{url}?robot=cart4", open_timeout=10) as ws:
-            ws.recv(timeout=5)
+    # without the token (or with a wrong one) the handshake is refused: closed before accept = HTTP 403
+    for query in ("?robot=cart4", "?robot=cart4&token=wrong"):
+        with pytest.raises(InvalidStatus) as refused:
+            with connect(url + query, open_timeout=10):
+                pass
+        assert refused.value.response.status_code == 403, query
 
 
 def test_metrics_carry_tracker_tick_figures_and_goal_states(fleet: Service):
