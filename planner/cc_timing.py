@@ -1,0 +1,188 @@
+"""Timing of a curvature-continuous path: the reference rests only where it must (cusps, the goal and any
+remaining jump of curvature), and keeps moving from a line into a clothoid into an arc.
+
+Along a piece of curvature kappa(s) = kappa0 + sharpness * s, with v_r = direction * s_dot,
+
+    theta_dot_r = kappa * v_r,        theta_ddot_r = direction * sharpness * v_r^2 + kappa * v_r_dot,
+
+so each piece gets a speed cap and an acceleration cap that keep both within the limits:
+
+    v_cap = min(v_max, omega_max / kappa_abs_max, sqrt(SHARPNESS_SHARE * alpha_max / |sharpness|)),
+    a_cap = min(a_max, (alpha_max - |sharpness| v_cap^2) / kappa_abs_max).
+
+Between two rests, the speeds at the piece junctions (where the acceleration is 0) are the largest that
+the caps and a jerk-limited change of speed within each piece allow (forward and backward passes over the
+closed-form distance of a jerk-limited speed change); each piece is then one time-optimal Ruckig profile
+from (0, u_k, 0) to (length, u_k+1, 0) under its caps, checked like :func:`planner.timing.time_segment`.
+Because the acceleration is 0 at every junction and kappa is continuous, v_r, theta_dot_r and v_r_dot
+are continuous; theta_ddot_r is bounded (it may jump where the sharpness does).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
+
+from planner.clothoid import Piece, rests
+from planner.limits import Limits
+from planner.timing import FINAL_STATE_TOL, LIMIT_RTOL, JerkProfile, TimingError, TimingStatus
+
+#: Share of alpha_max a clothoid may use for the sharpness term sharpness * v^2 (the rest is for kappa * a).
+SHARPNESS_SHARE = 0.7
+#: Junction speeds are lowered by this factor when a piece cannot be timed between them.
+RETRY_FACTOR = 0.7
+#: Attempts before a junction falls back to rest.
+MAX_RETRIES = 6
+#: Bisection steps of the reachable-speed search.
+BISECTION_STEPS = 48
+
+
+def piece_caps(pc: Piece, limits: Limits) -> tuple[float, float]:
+    """(v_cap [m/s], a_cap [m/s^2]) of a piece: the bounds on |v_r| and |v_r_dot| along it."""
+    k = pc.kappa_abs_max
+    sg = abs(pc.sharpness)
+    v = limits.v_max
+    if k > 0.0:
+        v = min(v, limits.omega_max / k)
+    if sg > 0.0:
+        v = min(v, math.sqrt(SHARPNESS_SHARE * limits.alpha_max / sg))
+    a = limits.a_max
+    if k > 0.0:
+        a = min(a, (limits.alpha_max - sg * v * v) / k)
+    return v, a
+
+
+def speed_change_distance(v0: float, v1: float, a: float, j: float) -> float:
+    """[m] distance of the quickest jerk-limited change of speed from v0 to v1 [m/s], at rest acceleration
+    at both ends (a [m/s^2], j [m/s^3] limits); the profile is symmetric, so its mean speed is (v0 + v1)/2."""
+    dv = abs(v1 - v0)
+    t = dv / a + a / j if dv >= a * a / j else 2.0 * math.sqrt(dv / j)
+    return 0.5 * (v0 + v1) * t
+
+
+def reachable_speed(v0: float, length: float, cap: float, a: float, j: float) -> float:
+    """[m/s] the largest speed <= cap reachable from v0 (or from which v0 is reachable) within ``length``."""
+    if speed_change_distance(v0, cap, a, j) <= length:
+        return cap
+    lo, hi = v0, cap
+    for _ in range(BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        if speed_change_distance(v0, mid, a, j) <= length:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def junction_speeds(pieces: list[Piece], caps: list[tuple[float, float]], j_max: float) -> np.ndarray:
+    """Speeds [m/s] at the n + 1 ends of a run of n pieces: 0 at both ends, passes at every junction."""
+    n = len(pieces)
+    u = np.zeros(n + 1)
+    for k in range(1, n):
+        u[k] = min(caps[k - 1][0], caps[k][0])
+    for _ in range(2):
+        for k in range(n):  # forward: what can be reached
+            u[k + 1] = min(u[k + 1], reachable_speed(u[k], pieces[k].length, caps[k][0], caps[k][1], j_max))
+        for k in range(n - 1, -1, -1):  # backward: what can be stopped from
+            u[k] = min(u[k], reachable_speed(u[k + 1], pieces[k].length, caps[k][0], caps[k][1], j_max))
+    return u
+
+
+def profile(length: float, u0: float, u1: float, v_cap: float, a_cap: float, j_max: float) -> JerkProfile:
+    """Time-optimal Ruckig profile of s from (0, u0, 0) to (length, u1, 0), checked.
+
+    Raises
+    ------
+    TimingError
+        Ruckig failed, inserted a brake phase, missed the final state, reversed or broke a cap.
+    """
+    otg = Ruckig(1)
+    inp = InputParameter(1)
+    inp.current_position = [0.0]
+    inp.current_velocity = [u0]
+    inp.current_acceleration = [0.0]
+    inp.target_position = [length]
+    inp.target_velocity = [u1]
+    inp.target_acceleration = [0.0]
+    inp.max_velocity = [v_cap]
+    inp.min_velocity = [0.0]
+    inp.max_acceleration = [a_cap]
+    inp.max_jerk = [j_max]
+    traj = Trajectory(1)
+    try:
+        result = otg.calculate(inp, traj)
+    except RuckigError as exc:
+        raise TimingError(
+            TimingStatus.RUCKIG_ERROR, f"Ruckig rejected a piece: {str(exc).strip()[:120]}"
+        ) from exc
+    if result not in (Result.Working, Result.Finished):
+        raise TimingError(TimingStatus.RUCKIG_ERROR, f"Ruckig failed on a {length:.6g} m piece: {result}")
+    prof = traj.profiles[0][0]
+    if prof.brake.duration != 0.0 or prof.accel.duration != 0.0:
+        raise TimingError(TimingStatus.FALLBACK_PROFILE, "Ruckig inserted a brake/limit pre-phase")
+    t = np.concatenate([[0.0], np.cumsum(np.asarray(prof.t, dtype=float))])
+    p = np.asarray(prof.p, dtype=float)
+    v = np.asarray(prof.v, dtype=float)
+    a = np.asarray(prof.a, dtype=float)
+    out = JerkProfile(t=t, j=np.asarray(prof.j, dtype=float), p=p[:-1], v=v[:-1], a=a[:-1])
+    s_end, v_end, a_end = (float(z[0]) for z in out.evaluate(np.array([t[-1]])))
+    tol = FINAL_STATE_TOL * max(1.0, length, float(t[-1]))
+    if abs(s_end - length) > tol or abs(v_end - u1) > tol or abs(a_end) > tol:
+        raise TimingError(
+            TimingStatus.FINAL_STATE_MISSED, f"profile ends at s={s_end!r}, v={v_end!r}, a={a_end!r}"
+        )
+    tau = np.concatenate([t, np.linspace(0.0, t[-1], 64)])
+    _, vv, aa = out.evaluate(tau)
+    if (
+        np.min(vv) < -1e-9
+        or np.max(vv) > v_cap * (1 + LIMIT_RTOL) + 1e-12
+        or np.max(np.abs(aa)) > a_cap * (1 + LIMIT_RTOL) + 1e-12
+        or np.max(np.abs(out.j)) > j_max * (1 + LIMIT_RTOL)
+    ):
+        raise TimingError(TimingStatus.LIMIT_EXCEEDED, "profile reverses or exceeds a piece cap")
+    return out
+
+
+def time_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+    """One checked profile per piece of a run between two rests (at rest at both ends)."""
+    caps = [piece_caps(pc, limits) for pc in pieces]
+    for pc, (v, a) in zip(pieces, caps, strict=True):
+        if not (v > 0.0 and a > 0.0):
+            raise TimingError(
+                TimingStatus.LIMIT_EXCEEDED, f"a piece of sharpness {pc.sharpness:g} has no speed"
+            )
+    u = junction_speeds(pieces, caps, limits.j_max)
+    for _ in range(MAX_RETRIES + 1):
+        out, failed = [], None
+        for k, pc in enumerate(pieces):
+            try:
+                out.append(
+                    profile(pc.length, float(u[k]), float(u[k + 1]), caps[k][0], caps[k][1], limits.j_max)
+                )
+            except TimingError:
+                failed = k
+                break
+        if failed is None:
+            return out
+        u[failed] *= RETRY_FACTOR
+        u[failed + 1] *= RETRY_FACTOR
+        if _ == MAX_RETRIES - 1:
+            u[failed] = u[failed + 1] = 0.0
+        u = np.minimum(u, junction_speeds(pieces, caps, limits.j_max))
+    raise TimingError(TimingStatus.RUCKIG_ERROR, "no junction speeds could be timed")
+
+
+def time_pieces(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+    """One profile per piece; the cart rests at the cusps, the goal and every jump of curvature only.
+
+    Raises
+    ------
+    TimingError
+    """
+    cuts = [i + 1 for i in rests(pieces)]
+    out: list[JerkProfile] = []
+    for a, b in zip([0, *cuts], [*cuts, len(pieces)], strict=True):
+        out.extend(time_run(pieces[a:b], limits))
+    return out
