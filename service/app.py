@@ -9,7 +9,9 @@ from fastapi import FastAPI
 
 from service.core import Runtime
 from service.dependencies import get_runtime
+from service.docs import install_docs
 from service.errors import install_error_handlers
+from service.guard import HttpGuard
 from service.routes import goals, health, maps, robots, telemetry
 from service.settings import Settings
 
@@ -49,8 +51,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             await rt.stop()
 
-    app = FastAPI(title="refcart", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan)
+    app = FastAPI(title="refcart", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan,
+                  docs_url=None, redoc_url=None)
     install_error_handlers(app)
     for r in (goals, robots, maps, telemetry, health):
         app.include_router(r.router)
+    install_docs(app)
+
+    def token() -> str | None:  # the running runtime's settings (a test's override included)
+        rt = getattr(app.state, "runtime", None)
+        return (rt.settings if rt is not None else settings).token
+
+    app.add_middleware(HttpGuard, token=token, max_body=settings.max_body_bytes,
+                       throttle_failures=settings.auth_fail_limit, throttle_window=settings.auth_fail_window)
     return app

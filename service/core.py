@@ -36,6 +36,7 @@ from service.schemas import (
     TrajectorySamples,
 )
 from service.settings import Settings
+from service.tickets import TicketBook
 from service.transport import Transport
 from wire import zconf
 
@@ -69,6 +70,7 @@ class Runtime:
         self.aborted_at_start = self.store.abort_active("SERVICE_RESTART", "the service restarted")
         self.maps = MapStore(settings.resolved_map_store(), settings.map_path)
         self.hub = Hub(settings.telemetry_queue)
+        self.tickets = TicketBook()
         self.planner: Planner = planner or PlanPool(
             settings.plan_workers, settings.plan_nice, settings.plan_grace
         )

@@ -47,22 +47,44 @@ def require_token(
 def read_access(
     rt: RuntimeDep,
     cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-    token: Annotated[str | None, Query(description="token for clients that cannot set headers (SSE)")] = None,
+    ticket: Annotated[
+        str | None, Query(max_length=64, description="one-time ticket from POST /v1/telemetry/ticket (SSE)")
+    ] = None,
 ) -> None:
-    """Read routes: open when ``REFCART_OPEN_READS`` is set, else the token (header or ``?token=``)."""
+    """Read routes: open when ``REFCART_OPEN_READS`` is set, else the bearer token in the header, or a
+    one-time ``?ticket=`` for clients that cannot set headers (``EventSource``).  A token is never
+    accepted in the URL, where access logs and browser histories would keep it."""
     if rt.settings.open_reads:
         return
-    _check(rt, cred.credentials if cred else token)
+    if cred is None and ticket is not None:
+        if rt.tickets.redeem(ticket):
+            return
+        raise Unauthorized("invalid or expired ticket (POST /v1/telemetry/ticket gives one)")
+    _check(rt, cred.credentials if cred else None)
+
+
+def origin_allowed(rt: Runtime, websocket: WebSocket) -> bool:
+    """A browser's WebSocket must come from the service's own origin or a configured one.
+
+    Clients that are not browsers send no ``Origin`` and are judged by their credentials alone."""
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return True
+    host = websocket.headers.get("host", "")
+    own = {f"http://{host}", f"https://{host}"}
+    return origin in own or origin in rt.settings.allowed_origins
 
 
 def ws_read_access(rt: Runtime, websocket: WebSocket) -> bool:
-    """WebSocket variant of :func:`read_access` (header or ``?token=``); True when allowed."""
+    """WebSocket variant of :func:`read_access`: the ``Authorization`` header or a one-time
+    ``?ticket=`` (browsers cannot set headers on a WebSocket); True when allowed."""
     if rt.settings.open_reads:
         return True
     auth = websocket.headers.get("authorization", "")
-    token = auth[7:] if auth.lower().startswith("bearer ") else websocket.query_params.get("token")
-    try:
-        _check(rt, token)
-    except Unauthorized:
-        return False
-    return True
+    if auth.lower().startswith("bearer "):
+        try:
+            _check(rt, auth[7:])
+        except Unauthorized:
+            return False
+        return True
+    return rt.tickets.redeem(websocket.query_params.get("ticket"))

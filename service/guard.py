@@ -99,7 +99,7 @@ class HttpGuard:
             why = self._token_problem(headers.get(b"authorization"))
             if why is not None:
                 self._fail(client)
-                await _error(send_secure, 401, "UNAUTHORIZED", why)
+                await _error(send_secure, 401, "UNAUTHORIZED", why, [(b"www-authenticate", b"Bearer")])
                 return
         length = headers.get(b"content-length")
         if length is not None:

@@ -380,6 +380,13 @@ class MapOut(BaseModel):
     )
 
 
+class TicketOut(BaseModel):
+    """A one-time ticket for ``?ticket=`` on the live streams."""
+
+    ticket: str = Field(description="random, valid once")
+    expires_in: float = Field(description="[s] validity from now")
+
+
 class Health(BaseModel):
     model_config = _OUT
 

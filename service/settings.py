@@ -23,6 +23,10 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535)
     token: str | None = Field(None, description="bearer token required on mutating routes; None refuses them")
     open_reads: bool = Field(False, description="serve read routes without a token")
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="extra browser origins allowed on the WebSocket (the service's own origin always is)",
+    )
     db_path: Path = Field(Path("var/refcart.sqlite3"), description="SQLite goal log")
     map_path: Path | None = Field(
         None, description="initial planning map (JSON or ROS YAML); None = free space"
@@ -49,6 +53,11 @@ class Settings(BaseSettings):
     # robots
     pose_stale_after: float = Field(2.0, gt=0.0, le=3600.0)  # [s] a pose older than this cannot start a plan
     default_tolerance: tuple[float, float] = protocol.DEFAULT_TOLERANCE  # [m, rad]
+
+    # HTTP limits (service.guard, before any route runs)
+    max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30)  # [bytes] largest request body (413 above)
+    auth_fail_limit: int = Field(20, ge=1, le=100_000)  # [-] failed tokens per client within the window
+    auth_fail_window: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] then 429 until the window passes
 
     # telemetry
     telemetry_queue: int = Field(256, ge=8, le=100_000)  # per-subscriber buffer (oldest dropped)

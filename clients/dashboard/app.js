@@ -301,9 +301,16 @@
     }
     if (!wsFailed && !FORCE_SSE) openWebSocket(); else openSseForRobots();
   }
-  function openWebSocket() {
+  async function openWebSocket() {
+    // A browser cannot put the token in a WebSocket header, and a token in the URL would reach logs:
+    // trade it (in a header) for a one-time ticket, valid for a few seconds, and put that in the URL.
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const q = S.token ? "?token=" + encodeURIComponent(S.token) : "";
+    let q = "";
+    ws = {}; // placeholder while the ticket is fetched, so ensureLive does not open a second socket
+    try {
+      const r = await fetch("/v1/telemetry/ticket", { method: "POST", headers: headers() });
+      if (r.ok) q = "?ticket=" + encodeURIComponent((await r.json()).ticket);
+    } catch { /* the open below fails and SSE takes over */ }
     let opened = false;
     try {
       ws = new WebSocket(`${proto}//${location.host}/v1/telemetry${q}`);
@@ -750,7 +757,7 @@
     S.token = $("#token").value.trim();
     localStorage.setItem(TOKEN_KEY, S.token);
     say(S.token ? "token saved in this browser" : "token cleared");
-    if (ws) ws.close();
+    if (ws && ws.close) ws.close();
     wsFailed = false;
     for (const ctl of sseStreams.values()) ctl.abort();
     sseStreams.clear();
@@ -895,11 +902,16 @@
 
   function init() {
     const params = new URLSearchParams(location.search);
-    if (params.has("token")) { // a link printed by `make run`: keep the token, drop it from the address bar
-      localStorage.setItem(TOKEN_KEY, params.get("token"));
-      params.delete("token");
-      const q = params.toString();
-      history.replaceState(null, "", location.pathname + (q ? "?" + q : "") + location.hash);
+    const frag = new URLSearchParams(location.hash.replace(/^#/, ""));
+    // A link printed by `make run` carries the token in the fragment (#token=...), which a browser never
+    // sends to the server, so it reaches no log; keep it in this browser and drop it from the address bar.
+    // (?token= in the query is honoured the same way, for older links.)
+    for (const src of [frag, params]) {
+      if (src.has("token")) { localStorage.setItem(TOKEN_KEY, src.get("token")); src.delete("token"); }
+    }
+    if (location.hash.includes("token=") || params.toString() !== location.search.replace(/^\?/, "")) {
+      const q = params.toString(), f = frag.toString();
+      history.replaceState(null, "", location.pathname + (q ? "?" + q : "") + (f ? "#" + f : ""));
     }
     S.token = localStorage.getItem(TOKEN_KEY) || "";
     $("#token").value = S.token;

@@ -5,9 +5,12 @@ Each message is one protocol payload: ``telemetry`` (tracking error, command, pr
 
 - SSE ``GET /v1/robots/{robot}/telemetry?events=telemetry,status``: ``event: <kind>`` and
   ``data: <payload JSON>``; a comment line every ``KEEPALIVE`` seconds.
-- WebSocket ``/v1/telemetry?robot=cart1&robot=cart2&events=...``: text frames
+- WebSocket ``/v1/telemetry?robot=cart1&robot=cart2&events=...&ticket=...``: text frames
   ``{"event": <kind>, "robot": <id>, "data": <payload>}``; no ``robot`` = every robot.
-  Without access the socket is closed with code 1008 (policy violation).
+  Without access (no ``Authorization`` header and no valid one-time ticket), from a foreign browser
+  origin, or with an invalid ``robot``, the socket is closed with code 1008 (policy violation).
+- ``POST /v1/telemetry/ticket`` (read access, token in the header): a one-time ticket for a stream,
+  so that no token is put in a URL.
 """
 
 from __future__ import annotations
@@ -20,10 +23,13 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import StreamingResponse
 
-from service.dependencies import RuntimeDep, read_access, ws_read_access
+from service.dependencies import RuntimeDep, origin_allowed, read_access, ws_read_access
 from service.errors import InvalidRequest
 from service.hub import Hub
-from service.schemas import ErrorOut, RobotId
+from service.schemas import ErrorOut, RobotId, TicketOut
+from service.tickets import TICKET_TTL
+from wire.errors import ProtocolError
+from wire.keys import validate_robot_id
 
 router = APIRouter(prefix="/v1", tags=["telemetry"])
 
@@ -85,6 +91,17 @@ async def sse_telemetry(
     )
 
 
+@router.post(
+    "/telemetry/ticket",
+    dependencies=[Depends(read_access)],
+    response_model=TicketOut,
+    responses={401: {"model": ErrorOut}},
+    summary="A one-time ticket for the WebSocket or the SSE stream (no token in the URL)",
+)
+async def telemetry_ticket(rt: RuntimeDep) -> TicketOut:
+    return TicketOut(ticket=rt.tickets.issue(), expires_in=TICKET_TTL)
+
+
 @router.websocket("/telemetry")
 async def ws_telemetry(
     websocket: WebSocket,
@@ -93,8 +110,19 @@ async def ws_telemetry(
     events: Annotated[str | None, Query(max_length=64)] = None,
 ) -> None:
     """Live events of every robot (or of the ``robot`` query values) as JSON text frames."""
+    if not origin_allowed(rt, websocket):
+        await websocket.close(code=1008, reason="origin not allowed")
+        return
     if not ws_read_access(rt, websocket):
-        await websocket.close(code=1008, reason="missing or invalid token")
+        await websocket.close(code=1008, reason="missing or invalid token or ticket")
+        return
+    try:
+        if robot is not None and len(robot) > 256:
+            raise ProtocolError("robot", "at most 256 robots")
+        for r in robot or ():
+            validate_robot_id(r)
+    except ProtocolError as exc:
+        await websocket.close(code=1008, reason=str(exc)[:120])
         return
     try:
         kinds = _kinds(events)

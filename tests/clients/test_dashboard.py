@@ -77,11 +77,12 @@ def test_static_files_are_served_at_root(system):
 
 def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     ctx = browser()
-    page, problems = _open(ctx, f"{system.url}/?token={system.token}")
+    page, problems = _open(ctx, f"{system.url}/#token={system.token}")  # the link `refcart up` prints
     page.wait_for_selector('#robots tr[data-robot="cart4"]', timeout=15000)
     assert "token=" not in page.url  # the token moved to localStorage
     assert page.evaluate("() => localStorage.getItem('refcart.token')") == system.token
-    page.wait_for_function("() => window.refcart.liveMode !== 'off' && window.refcart.messages > 0",
+    # the live feed is the WebSocket, opened with a one-time ticket (no token in its URL)
+    page.wait_for_function("() => window.refcart.liveMode === 'websocket' && window.refcart.messages > 0",
                            timeout=15000)
     page.select_option("#robot-select", "cart3")
 
@@ -163,7 +164,7 @@ def test_dashboard_asks_for_a_token_then_uses_it(system, browser):
 def test_dashboard_over_server_sent_events(system, browser):
     """``?live=sse``: the live plots are fed by the per-robot SSE streams instead of the WebSocket."""
     ctx = browser()
-    page, problems = _open(ctx, f"{system.url}/?live=sse&token={system.token}")
+    page, problems = _open(ctx, f"{system.url}/?live=sse#token={system.token}")
     page.wait_for_selector('#robots tr[data-robot="cart3"]', timeout=15000)
     page.select_option("#robot-select", "cart3")
     page.wait_for_function("() => window.refcart.liveMode === 'sse'", timeout=15000)

@@ -75,6 +75,7 @@ def test_mutation_without_the_token_is_401_before_the_body(headers: dict, detail
     guard, seen = _app()
     r = TestClient(guard).post("/v1/echo", content=b"z" * 10, headers=headers)
     assert r.status_code == 401 and r.json()["code"] == "UNAUTHORIZED" and detail in r.json()["detail"]
+    assert r.headers["www-authenticate"] == "Bearer"
     assert seen == []
     assert TestClient(guard).post("/v1/echo", content=b"z" * 10, headers=AUTH).status_code == 200
     assert seen == [10]

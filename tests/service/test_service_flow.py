@@ -227,20 +227,43 @@ def test_websocket_streams_events(fleet: Service):
     from websockets.sync.client import connect
 
     url = fleet.base.replace("http://", "ws://") + "/v1/telemetry"
-    with connect(f"{url}?robot=cart4&token={fleet.token}", open_timeout=10) as ws:
-        kinds = set()
+    auth = {"Authorization": f"Bearer {fleet.token}"}
+
+    def ticket() -> str:
+        r = httpx.post(f"{fleet.base}/v1/telemetry/ticket", headers=auth, timeout=10)
+        assert r.status_code == 200, r.text
+        return r.json()["ticket"]
+
+    def stream(ws) -> set[str]:
+        kinds: set[str] = set()
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and "pose" not in kinds:
             msg = json.loads(ws.recv(timeout=5))
             assert msg["robot"] == "cart4" and isinstance(msg["data"], dict)
             kinds.add(msg["event"])
-        assert "pose" in kinds
-    # without the token (or with a wrong one) the handshake is refused: closed before accept = HTTP 403
-    for query in ("?robot=cart4", "?robot=cart4&token=wrong"):
+        return kinds
+
+    t = ticket()
+    with connect(f"{url}?robot=cart4&ticket={t}", open_timeout=10) as ws:  # a browser's way
+        assert "pose" in stream(ws)
+    with connect(f"{url}?robot=cart4", additional_headers=auth, open_timeout=10) as ws:  # a program's way
+        assert "pose" in stream(ws)
+    # refused before accept (HTTP 403): no credentials, a wrong or spent ticket, a token in the URL,
+    # a foreign browser origin (with a valid ticket), an invalid robot filter
+    refused_cases = [("?robot=cart4", {}), (f"?robot=cart4&ticket={t}", {}),
+                     ("?robot=cart4&ticket=wrong", {}),
+                     (f"?robot=cart4&token={fleet.token}", {}),
+                     (f"?robot=cart4&ticket={ticket()}", {"Origin": "http://evil.example"}),
+                     ("?robot=-cart", auth)]
+    for query, headers in refused_cases:
         with pytest.raises(InvalidStatus) as refused:
-            with connect(url + query, open_timeout=10):
+            with connect(url + query, additional_headers=headers, open_timeout=10):
                 pass
         assert refused.value.response.status_code == 403, query
+    own = fleet.base  # positive control: the service's own origin (http://host:port) passes
+    with connect(f"{url}?robot=cart4&ticket={ticket()}", additional_headers={"Origin": own},
+                 open_timeout=10) as ws:
+        assert "pose" in stream(ws)
 
 
 def test_metrics_carry_tracker_tick_figures_and_goal_states(fleet: Service):

@@ -342,7 +342,11 @@ def test_auth_required_on_mutations_and_reads(svc: App):
         assert c.delete("/v1/goals/" + "0" * 32, headers=headers).status_code == 401
         assert c.get("/v1/goals", headers=headers).status_code == 401
         assert c.get("/v1/robots/b1/telemetry", headers=headers).status_code == 401
-    assert c.get("/v1/goals", params={"token": TOKEN}).status_code == 200  # header-less clients
+    assert c.get("/v1/goals", params={"token": TOKEN}).status_code == 401  # a token never goes in a URL
+    ticket = c.post("/v1/telemetry/ticket", headers=AUTH).json()["ticket"]
+    assert c.get("/v1/goals", params={"ticket": ticket}).status_code == 200  # header-less clients
+    assert c.get("/v1/goals", params={"ticket": ticket}).status_code == 401  # once only
+    assert c.post("/v1/telemetry/ticket").status_code == 401
     assert c.delete("/v1/goals/" + "0" * 32, headers=AUTH).json()["code"] == "GOAL_NOT_FOUND"
     assert c.get("/healthz").status_code == 200 and c.get("/metrics").status_code == 200  # always open
 
@@ -461,3 +465,24 @@ def test_plan_request_is_typed_frozen_and_pickles():
     with pytest.raises(FrozenInstanceError):
         req.dt = 1.0
     assert goal.tolerance == (0.05, 0.1) and goal.limits == {"v_max": 0.4}
+
+
+# ------------------------------------------------------------------------------------ HTTP guard
+
+
+def test_the_app_is_behind_the_guard(svc: App):
+    c = svc.client
+    before = svc.total()
+    big = {"pose": [1.0, 1.0, 0.0], "pad": "x" * (2 << 20)}  # over the 1 MiB default body limit
+    r = c.post("/v1/robots/b1/goals", json=big, headers=AUTH)
+    assert r.status_code == 413 and r.json()["code"] == "BODY_TOO_LARGE"
+    r = c.post("/v1/robots/b1/goals", json=big)  # no token: refused before the body
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    assert svc.total() == before  # nothing recorded
+    for path in ("/healthz", "/v1/goals", "/docs"):
+        r = c.get(path, headers=AUTH)
+        assert r.status_code == 200, path
+        assert r.headers["x-frame-options"] == "DENY" and "frame-ancestors 'none'" in r.headers[
+            "content-security-policy"]
+    assert "/docs/assets/swagger-ui-bundle.js" in c.get("/docs").text  # served locally
+    assert c.get("/docs/assets/swagger-ui-bundle.js").status_code == 200
