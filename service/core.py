@@ -76,7 +76,8 @@ class Runtime:
         )
         self.transport: Transport | None = transport
         self.metrics = Metrics(self._metric_source)
-        self.tracker_stats: dict[str, dict[str, Any]] = {}
+        self.tracker_stats: dict[str, dict[str, Any]] = {}  # tracker id -> newest stats (bounded)
+        self.dropped_trackers = 0  # [-] trackers forgotten because of the cap
         self._progress: dict[str, dict[str, Any]] = {}
         self._progress_written: dict[str, float] = {}
         self._pose_sent: dict[str, float] = {}
@@ -136,7 +137,9 @@ class Runtime:
             "plans_in_flight": self.planner.in_flight,
             "messages": dict(t.messages) if t else {},
             "decode_errors": t.decode_errors if t else 0,
-            "tracker_stats": dict(self.tracker_stats),
+            "tracker_stats": {t: d for t, d in self.tracker_stats.items()
+                              if time.monotonic() - d["_rx"] <= self.settings.tracker_stats_ttl},
+            "dropped_trackers": self.dropped_trackers,
         }
 
     # ---------------------------------------------------------------------------------- live events
@@ -165,9 +168,23 @@ class Runtime:
                     self._progress.pop(gid, None)
                     self._progress_written.pop(gid, None)
         elif kind == "stats":
-            self.tracker_stats[who] = data
+            self._note_tracker_stats(who, data)
             return
         self.hub.publish(Event(kind, who, data))
+
+    def _note_tracker_stats(self, who: str, data: dict[str, Any]) -> None:
+        """Keep the newest stats of at most ``max_trackers`` trackers, each for ``tracker_stats_ttl`` s:
+        a flood of fake tracker ids can neither grow memory nor the metrics' label sets."""
+        now = time.monotonic()
+        stats = self.tracker_stats
+        stats.pop(who, None)
+        stats[who] = {**data, "_rx": now}
+        ttl, cap = self.settings.tracker_stats_ttl, self.settings.max_trackers
+        for t in [t for t, d in stats.items() if now - d["_rx"] > ttl]:
+            del stats[t]
+        while len(stats) > cap:
+            del stats[next(iter(stats))]  # the least recently heard
+            self.dropped_trackers += 1
 
     def subscribe(self, robots: frozenset[str] | None, kinds: frozenset[str]) -> Subscription:
         """A live-event subscription (``robots`` None = every robot); end it with :meth:`unsubscribe`."""

@@ -54,6 +54,11 @@ class _Live(Collector):
             "Zenoh payloads dropped as invalid",
             value=s.get("decode_errors", 0),
         )
+        yield CounterMetricFamily(
+            "refcart_trackers_dropped",
+            "Trackers forgotten because more than REFCART_MAX_TRACKERS sent stats",
+            value=s.get("dropped_trackers", 0),
+        )
         stats: dict[str, dict[str, Any]] = s.get("tracker_stats", {})
         fams = {
             "tick": GaugeMetricFamily(

@@ -59,6 +59,10 @@ class Settings(BaseSettings):
     auth_fail_limit: int = Field(20, ge=1, le=100_000)  # [-] failed tokens per client within the window
     auth_fail_window: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] then 429 until the window passes
 
+    # bounded resources
+    max_trackers: int = Field(64, ge=1, le=10_000)  # [-] trackers whose stats (and metric labels) are kept
+    tracker_stats_ttl: float = Field(30.0, gt=0.0, le=3600.0)  # [s] a tracker silent this long is forgotten
+
     # telemetry
     telemetry_queue: int = Field(256, ge=8, le=100_000)  # per-subscriber buffer (oldest dropped)
     pose_event_rate: float = Field(10.0, gt=0.0, le=1000.0)  # [Hz] max pose events per robot to subscribers
