@@ -498,6 +498,7 @@ def test_fake_trackers_cannot_grow_the_stats_or_the_metric_labels(tmp_path: Path
         for i in range(5000):
             app.runtime.on_event("stats", f"evil-{i}", stats)
         text = app.client.get("/metrics").text
-        labels = {line.split('tracker="')[1].split('"')[0] for line in text.splitlines() if 'tracker="' in line}
+        lines = [line for line in text.splitlines() if 'tracker="' in line]
+        labels = {line.split('tracker="')[1].split('"')[0] for line in lines}
         assert len(labels) == 8 and len(app.runtime.tracker_stats) == 8
         assert "refcart_trackers_dropped_total 4993.0" in text
