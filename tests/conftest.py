@@ -1,32 +1,27 @@
-"""Shared fixtures: a Zenoh hub on a free loopback port and a group of ``refcart`` processes.
+"""Fixtures of the whole suite: a Zenoh hub on a free loopback port and the processes of one test.
 
-See ``tests/fleet_helpers.py``.
+The harness itself is the ``support`` package (``tests/support/``); import from it, never from a
+``conftest`` module.
 """
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from fleet_helpers import ProcGroup, ZenohHub  # noqa: E402
+from support import Procs, ZenohHub, artifact_dir_of
 
 
 @pytest.fixture(scope="module")
 def zenoh_hub() -> Iterator[ZenohHub]:
     """A zenoh router in the test process (module scope); children connect with ``hub.zenoh_args()``."""
-    hub = ZenohHub()
-    yield hub
-    hub.close()
+    with ZenohHub() as hub:
+        yield hub
 
 
 @pytest.fixture
-def procs(request, zenoh_hub: ZenohHub) -> Iterator[ProcGroup]:
-    """``refcart`` subprocesses of one test, connected to ``zenoh_hub``, stopped at teardown."""
-    group = ProcGroup(f"{request.module.__name__.rsplit('.', 1)[-1]}/{request.node.name}", zenoh_hub)
-    yield group
-    group.close()
+def procs(request: pytest.FixtureRequest, zenoh_hub: ZenohHub) -> Iterator[Procs]:
+    """``refcart`` subprocesses of one test, connected to ``zenoh_hub``, all stopped at teardown; logs in
+    ``tests/artifacts/<test module>/<test name>/``."""
+    with Procs(artifact_dir_of(request), zenoh_hub) as group:
+        yield group

@@ -14,8 +14,10 @@ import time
 from pathlib import Path
 
 import httpx
-from conftest import ARTIFACTS, ROOT, free_port
+from support import ARTIFACTS as ALL_ARTIFACTS
+from support import ROOT, free_port
 
+ARTIFACTS = ALL_ARTIFACTS / "refcart"  # the logs of `refcart up` of this module
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
 
 

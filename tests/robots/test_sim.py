@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from fleet_helpers import ProcGroup, Recorder, wait_until
+from support import Procs, Recorder, wait_until
 
 from control.cart import DEFAULT_CART
 from robots.sim import DEFAULT_CMD_TIMEOUT
@@ -32,7 +32,7 @@ def cmd_payload(seq: int, wr: float, wl: float) -> bytes:
 
 @pytest.fixture(scope="module")
 def sims(zenoh_hub):
-    group = ProcGroup("test_sim/shared", zenoh_hub)
+    group = Procs("test_sim/shared", zenoh_hub)
     poses = Recorder(zenoh_hub.session, KEYS.all("pose"))
     ideal = group.refcart("sim-ideal", "sim", "--robots", "3", "--prefix", "simtest")
     rough = group.refcart("sim-rough", "sim", "--robot", "rough1", "--robot", "rough2", "--pose", "5,0,0",
@@ -40,13 +40,13 @@ def sims(zenoh_hub):
                           "--latency", "0.1", "--radius-error", "0.05", "--seed", "7", "--prefix", "simtest")
     ideal.wait_ready("simulating 3 cart(s)", START_TIMEOUT)
     rough.wait_ready("simulating 2 cart(s)", START_TIMEOUT)
-    wait_until(lambda: len({s.key for s in poses.snapshot()}) == 5, 20, what="poses of the 5 carts")
+    wait_until(lambda: len({s.key for s in poses.snapshot()}) == 5, 20, message="poses of the 5 carts")
     pubs = {}
 
     def publish(robot: str, payload: bytes) -> None:
         if robot not in pubs:
             pubs[robot] = declare_publisher(zenoh_hub.session, KEYS.cmd(robot), "cmd")
-            wait_until(lambda: pubs[robot].matching_status.matching, 10, what="sim subscribed to commands")
+            wait_until(lambda: pubs[robot].matching_status.matching, 10, message="sim subscribed to commands")
         pubs[robot].put(payload)
 
     yield {"poses": poses, "publish": publish, "session": zenoh_hub.session}
@@ -81,7 +81,7 @@ def test_held_twist_is_integrated_exactly_then_the_cart_stops_after_the_timeout(
     wr, wl = 6.0, 2.0  # v = 0.2 m/s, omega = 0.5 rad/s: a circle of radius 0.4 about (0, 0.4)
     t_last = drive(sims, robot, wr, wl, 1.5)
     wait_until(lambda: any(s.data["t"] > t_last + 0.7 for s in sims["poses"].snapshot(KEYS.pose(robot))), 10,
-               what="poses well after the timeout")
+               message="poses well after the timeout")
     poses = [s.data for s in sims["poses"].snapshot(KEYS.pose(robot))]
     moving = [p for p in poses if p["v"] != 0.0]
     assert len(moving) > 50
@@ -136,7 +136,7 @@ def test_invalid_commands_are_ignored_and_the_valid_one_after_them_is_obeyed_alo
         ps = [s.data for s in sims["poses"].snapshot(key)]
         return any(p["v"] != 0.0 for p in ps) and ps[-1]["v"] == 0.0 and ps
 
-    poses = wait_until(moved_and_stopped, 10, what=f"{robot} to move and stop again")
+    poses = wait_until(moved_and_stopped, 10, message=f"{robot} to move and stop again")
     before = [p for p in poses if t < p["t"] < t_valid]  # measured while the invalid ones came in
     assert len(before) > 10 and all((p["x"], p["y"], p["theta"], p["v"]) == (*start, 0.0) for p in before)
     end = poses[-1]
@@ -149,7 +149,7 @@ def test_seeded_imperfections_show_in_the_published_poses(sims):
     drive(sims, "rough2", 4.0, 4.0, 1.0)  # nominal v = 0.2 m/s
     t1 = time.time()
     wait_until(lambda: [s for s in sims["poses"].snapshot(KEYS.pose("rough1")) if s.t_rx > t1 + 0.3], 10,
-               what="rough1 poses after the drive")
+               message="rough1 poses after the drive")
     rec = [s for s in sims["poses"].snapshot(KEYS.pose("rough1")) if s.t_rx > t0]
     span = rec[-1].t_rx - rec[0].t_rx
     rate = (len(rec) - 1) / span

@@ -7,7 +7,7 @@ import json
 import socket
 
 import pytest
-from fleet_helpers import ProcGroup, free_endpoint
+from support import Procs, free_endpoint
 
 from wire import zconf
 
@@ -89,7 +89,7 @@ def test_publisher_options_follow_the_protocol_qos():
 def test_three_processes_talk_through_the_embedded_default_without_a_router():
     """tracker, sim and send, none given an endpoint: the first becomes the hub, the others connect."""
     env = {"REFCART_ZENOH_ENDPOINT": free_endpoint()}
-    group = ProcGroup("test_zconf/embedded")
+    group = Procs("test_zconf/embedded")
     try:
         tracker = group.refcart("tracker", "tracker", "--id", "t-embedded", "--prefix", "emb", env=env)
         tracker.wait_ready("tracker t-embedded at", 60)
