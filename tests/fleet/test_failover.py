@@ -12,10 +12,8 @@ import signal
 import time
 
 import pytest
-
-from tests.fleet.conftest import ROOT
-from tests.fleet.fleetlib import (
-    Observer,
+from support import ARTIFACTS, ROOT, Observer, wait_until
+from support.fleet import (
     Stack,
     assert_exclusive,
     goals_for,
@@ -24,8 +22,8 @@ from tests.fleet.fleetlib import (
     pose_error,
     runs,
     tracker_ids_splitting,
-    wait_until,
 )
+
 from tracker.claims import rendezvous_owner
 
 pytestmark = pytest.mark.slow
@@ -34,7 +32,6 @@ ROBOTS = [f"cart{i}" for i in range(1, 5)]
 TAKEOVER_BOUND = 1.0  # [s] kill -> first command of the new owner (target of docs/deploy.md)
 HANDOVER_GAP = 0.5  # [s] graceful hand-over: below the carts' command timeout, they never stop
 FINAL_POS_TOL = 0.05  # [m] observed final position error (goal tolerance is 0.02 m)
-ARTIFACTS = ROOT / "tests" / "artifacts"
 
 
 def _record(name: str, data: dict) -> None:
@@ -59,7 +56,7 @@ def _wait_done(obs: Observer, goals: dict, timeout: float) -> dict[str, list[str
     def done():
         return all(any(s in ("succeeded", "failed", "canceled", "preempted") for s in obs.states(r, g))
                    for r, (g, _) in goals.items())
-    wait_until(done, timeout, what="every goal ended")
+    wait_until(done, timeout, message="every goal ended")
     return {r: obs.states(r, g) for r, (g, _) in goals.items()}
 
 
@@ -70,7 +67,7 @@ def _start(procs, prefix: str, trackers: list[str], *tracker_args: str) -> tuple
     st.start_sims(len(ROBOTS))
     for tid in trackers:
         st.start_tracker(tid, *tracker_args)
-    wait_until(lambda: all(obs.get("pose", r) for r in ROBOTS), 20, what="poses of the 4 carts")
+    wait_until(lambda: all(obs.get("pose", r) for r in ROBOTS), 20, message="poses of the 4 carts")
     return st, obs
 
 
@@ -85,7 +82,7 @@ def test_killed_tracker_is_taken_over(procs) -> None:
         t_kill = t0 + 0.4 * duration
         time.sleep(max(0.0, t_kill - time.time()))
         t_kill = time.time()
-        procs.kill(st.trackers[victim], signal.SIGKILL)
+        st.trackers[victim].kill()
         states = _wait_done(obs, goals, duration + 30)
         result = {"duration": duration, "t_kill_after_t0": t_kill - t0, "takeover": {}, "gap": {},
                   "final_error": {}, "states": states}
@@ -117,17 +114,17 @@ def test_join_then_graceful_leave_hands_over_without_overlap(procs) -> None:
     st, obs = _start(procs, "fo2", [a])
     try:
         goals, t0, duration = _send_goals(obs, "join", dx=3.0)
-        wait_until(lambda: all(obs.get("cmd", r, since=t0) for r in ROBOTS), 10, what="commands from A")
+        wait_until(lambda: all(obs.get("cmd", r, since=t0) for r in ROBOTS), 10, message="commands from A")
         time.sleep(max(0.0, t0 + 0.2 * duration - time.time()))  # mid-goal
         t_join = time.time()
         st.start_tracker(b)  # joins mid-goal: catches the references up, then robots move to it
         moved = [r for r in ROBOTS if rendezvous_owner(r, [a, b]) == b]
         wait_until(lambda: all(obs.get("cmd", r, since=t_join) and
                                obs.get("cmd", r, since=t_join)[-1].data["tracker"] == b for r in moved),
-                   30, what="robots handed over to the joining tracker")
+                   30, message="robots handed over to the joining tracker")
         t_leave = time.time()
         assert t_leave < t0 + duration - 1.0, "goal too short for the test: the join came too late"
-        procs.kill(st.trackers[b], signal.SIGTERM)  # graceful: hands its robots back
+        st.trackers[b].stop(signal.SIGTERM)  # graceful: hands its robots back
         states = _wait_done(obs, goals, duration + 30)
         result = {"duration": duration, "join_after_t0": t_join - t0, "leave_after_t0": t_leave - t0,
                   "join_gap": {}, "leave_gap": {}, "states": states}
@@ -165,10 +162,10 @@ def test_frozen_tracker_is_taken_over_after_its_lease_and_fences_itself(procs) -
         survivor = b if victim == a else a
         time.sleep(max(0.0, t0 + 0.25 * duration - time.time()))
         t_stop = time.time()
-        st.trackers[victim].send_signal(signal.SIGSTOP)
+        st.trackers[victim].signal(signal.SIGSTOP)
         time.sleep(2.0)
         t_cont = time.time()
-        st.trackers[victim].send_signal(signal.SIGCONT)
+        st.trackers[victim].signal(signal.SIGCONT)
         states = _wait_done(obs, goals, duration + 30)
         result = {"duration": duration, "lease_ms": 500, "frozen_s": t_cont - t_stop, "takeover": {},
                   "runs": {}, "states": states}

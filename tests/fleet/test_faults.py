@@ -16,25 +16,22 @@ import time
 import httpx
 import numpy as np
 import pytest
-
-from tests.fleet.conftest import ROOT, free_port
-from tests.fleet.fleetlib import (
+from support import ARTIFACTS, Observer, Procs, free_port, wait_until
+from support.fleet import (
     POSE_TIMEOUT,
     START_TIMEOUT,
-    Observer,
     assert_exclusive,
     make_stack,
     path_reference,
     pose_error,
     runs,
     tracker_ids_splitting,
-    wait_until,
 )
+
 from tracker.claims import rendezvous_owner
 
 pytestmark = pytest.mark.slow
 
-ARTIFACTS = ROOT / "tests" / "artifacts"
 TERMINAL = ("succeeded", "failed", "canceled", "preempted", "aborted")
 
 
@@ -46,7 +43,7 @@ def _record(name: str, data: dict) -> None:
 
 def _wait_end(obs: Observer, robot: str, goal_id: str, timeout: float) -> list[str]:
     wait_until(lambda: any(s in TERMINAL for s in obs.states(robot, goal_id)), timeout,
-               what=f"{robot} {goal_id} ended (seen {obs.states(robot, goal_id)})")
+               message=lambda: f"{robot} {goal_id} ended (seen {obs.states(robot, goal_id)})")
     return obs.states(robot, goal_id)
 
 
@@ -57,8 +54,8 @@ def _last_reason(obs: Observer, robot: str, goal_id: str) -> str | None:
 
 def _stopped_after(obs: Observer, robot: str, t: float) -> float:
     """Distance [m] the cart moved between ``t`` + 0.6 s and ``t`` + 1.2 s (after its command timeout)."""
-    wait_until(lambda: obs.get("pose", robot, since=t + 1.2), 10, what=f"poses of {robot}")
-    ps = [p.data for p in obs.get("pose", robot, since=t + 0.6) if p.t <= t + 1.2]
+    wait_until(lambda: obs.get("pose", robot, since=t + 1.2), 10, message=f"poses of {robot}")
+    ps = [p.data for p in obs.get("pose", robot, since=t + 0.6) if p.t_rx <= t + 1.2]
     return math.hypot(ps[-1]["x"] - ps[0]["x"], ps[-1]["y"] - ps[0]["y"])
 
 
@@ -84,10 +81,8 @@ WEAK_WHEEL = 6.0  # [rad/s] wheel limit of the weak cart (r = 0.05 m: 0.3 m/s, b
 
 
 @pytest.fixture(scope="module")
-def degraded(tmp_path_factory):
-    from tests.fleet.conftest import Procs
-
-    procs = Procs(tmp_path_factory.mktemp("degraded"))
+def degraded():
+    procs = Procs("test_faults/degraded")
     obs = None
     try:
         st = make_stack(procs, "faults")
@@ -95,18 +90,18 @@ def degraded(tmp_path_factory):
         obs = Observer(st.endpoint, "faults")
         common = ["--connect", st.endpoint, "--prefix", "faults"]
         for robot, (opts, _, pose, _) in CARTS.items():
-            procs.start(f"sim-{robot}", ["-m", "refcart.main", "sim", "--robot", robot, "--pose",
-                                         ",".join(map(str, pose)), *opts, *common])
-        tracker = ["-m", "refcart.main", "tracker", "--pose-timeout", str(POSE_TIMEOUT), *common]
-        procs.start("tracker-main", [*tracker, "--id", "t-main", "--robot", "lossy", "--robot", "noisy",
-                                     "--robot", "slippy"])
-        procs.start("tracker-weak", [*tracker, "--id", "t-weak", "--robot", "weak",
-                                     "--max-wheel-speed", str(WEAK_WHEEL)])
+            procs.refcart(f"sim-{robot}", "sim", "--robot", robot, "--pose", ",".join(map(str, pose)), *opts,
+                          *common)
+        tracker = ["tracker", "--pose-timeout", str(POSE_TIMEOUT), *common]
+        procs.refcart("tracker-main", *tracker, "--id", "t-main", "--robot", "lossy", "--robot", "noisy",
+                      "--robot", "slippy")
+        procs.refcart("tracker-weak", *tracker, "--id", "t-weak", "--robot", "weak",
+                      "--max-wheel-speed", str(WEAK_WHEEL))
         for name in ("tracker-main", "tracker-weak"):
-            procs.wait_log(name, "tracker t-", START_TIMEOUT)
+            procs.get(name).wait_ready("tracker t-", START_TIMEOUT)
         for robot in CARTS:
-            procs.wait_log(f"sim-{robot}", "simulating", START_TIMEOUT)
-        wait_until(lambda: all(obs.get("pose", r) for r in CARTS), 30, what="poses of every cart")
+            procs.get(f"sim-{robot}").wait_ready("simulating", START_TIMEOUT)
+        wait_until(lambda: all(obs.get("pose", r) for r in CARTS), 30, message="poses of every cart")
         t0 = time.time() + 0.5
         goals = {}
         for robot, (_, _, pose, tol) in CARTS.items():
@@ -120,23 +115,23 @@ def degraded(tmp_path_factory):
     finally:
         if obs is not None:
             obs.close()
-        procs.stop_all()
+        procs.close()
 
 
 def test_pose_loss_and_latency(degraded) -> None:
     obs, (gid, goal, _) = degraded["obs"], degraded["goals"]["lossy"]
     states = degraded["ends"]["lossy"]
     poses = obs.get("pose", "lossy", since=degraded["t0"])
-    span = poses[-1].t - poses[0].t
+    span = poses[-1].t_rx - poses[0].t_rx
     rate = (len(poses) - 1) / span  # [Hz] received; the sim publishes at 100 Hz
-    delay = statistics.median(p.t - p.data["t"] for p in poses)  # [s] receive time - stamp
+    delay = statistics.median(p.t_rx - p.data["t"] for p in poses)  # [s] receive time - stamp
     err = _tracking_errors(obs, "lossy", gid)
     final = pose_error(obs.last_pose("lossy"), goal)
     out = {"states": states, "reason": _last_reason(obs, "lossy", gid), "pose_rate_hz": rate,
            "pose_delay_median_s": delay, "tracking_error_max_m": float(err.max()),
            "tracking_error_rms_m": float(np.sqrt(np.mean(err**2))), "final_error": final}
     if states[-1] != "succeeded":  # the other allowed outcome: a safe stop
-        out["moved_after_stop_m"] = _stopped_after(obs, "lossy", obs.get("status", "lossy")[-1].t)
+        out["moved_after_stop_m"] = _stopped_after(obs, "lossy", obs.get("status", "lossy")[-1].t_rx)
     _record("pose_loss_latency", out)
     assert 60.0 <= rate <= 80.0, rate  # 30 % of 100 Hz lost
     assert 0.09 <= delay <= 0.16, delay  # 100 ms latency (+ loopback and scheduling)
@@ -152,7 +147,7 @@ def test_pose_noise(degraded) -> None:
     obs, (gid, goal, _) = degraded["obs"], degraded["goals"]["noisy"]
     states = degraded["ends"]["noisy"]
     err = _tracking_errors(obs, "noisy", gid)
-    t_end = obs.get("status", "noisy")[-1].t
+    t_end = obs.get("status", "noisy")[-1].t_rx
     rest = [p.data for p in obs.get("pose", "noisy", since=t_end + 0.3)][:50]  # cart at rest after the goal
     mean = {"x": np.mean([p["x"] for p in rest]), "y": np.mean([p["y"] for p in rest]),
             "theta": np.mean([p["theta"] for p in rest])}
@@ -186,7 +181,7 @@ def test_wheel_speed_saturation(degraded) -> None:
     wheel = max(max(abs(c["wheel_right"]), abs(c["wheel_left"])) for c in cmds)
     err = _tracking_errors(obs, "weak", gid)
     st = [r for r in obs.get("status", "weak") if r.data.get("goal_id") == gid]
-    t_goal = st[-1].t - degraded["t0"]
+    t_goal = st[-1].t_rx - degraded["t0"]
     final = pose_error(obs.last_pose("weak"), goal)
     _record("saturation", {"states": states, "max_wheel_cmd_rad_s": wheel, "wheel_limit_rad_s": WEAK_WHEEL,
                            "tracking_error_max_m": float(err.max()) if err.size else None,
@@ -213,7 +208,7 @@ def test_router_restart_mid_goal(procs) -> None:
         st.start_sims(4)
         st.start_tracker(a)
         st.start_tracker(b)
-        wait_until(lambda: all(obs.get("pose", r) for r in robots), 20, what="poses")
+        wait_until(lambda: all(obs.get("pose", r) for r in robots), 20, message="poses")
         from robots.sim import default_poses
 
         starts = default_poses(4)
@@ -226,17 +221,16 @@ def test_router_restart_mid_goal(procs) -> None:
         time.sleep(max(0.0, t0 + 3.0 - time.time()))
         before = {r: obs.last_pose(r) for r in robots}
         t_cut = time.time()
-        procs.kill(st.router, signal.SIGKILL)
+        st.router.kill()
         time.sleep(1.5)
         t_back = time.time()
-        st.router = procs.start("router2", ["-m", "wire.router", "--listen", st.endpoint])
-        procs.wait_log("router2", "ready ", START_TIMEOUT)
+        st.start_router("router2")
         # telemetry comes back (the trackers publish idle telemetry at 1 Hz)
         wait_until(lambda: all(obs.get("telemetry", r, since=t_back + 0.5) for r in robots), 20,
-                   what="telemetry after the restart")
+                   message="telemetry after the restart")
         first_pose = {}
         for r in robots:
-            wait_until(lambda r=r: obs.get("pose", r, since=t_back), 20, what=f"pose of {r} after restart")
+            wait_until(lambda r=r: obs.get("pose", r, since=t_back), 20, message=f"pose of {r} after restart")
             first_pose[r] = obs.get("pose", r, since=t_back)[0]
         moved_cut_off = {r: math.hypot(first_pose[r].data["x"] - before[r]["x"],
                                        first_pose[r].data["y"] - before[r]["y"]) for r in robots}
@@ -285,7 +279,7 @@ def test_tracker_killed_with_lossy_poses(procs) -> None:
         st.start_sims(4, "--drop", "0.3", "--latency", "0.1", "--seed", "21")
         st.start_tracker(a)
         st.start_tracker(b)
-        wait_until(lambda: all(obs.get("pose", r) for r in robots), 20, what="poses")
+        wait_until(lambda: all(obs.get("pose", r) for r in robots), 20, message="poses")
         from robots.sim import default_poses
 
         t0 = time.time() + 0.5
@@ -299,7 +293,7 @@ def test_tracker_killed_with_lossy_poses(procs) -> None:
         victim = rendezvous_owner("cart1", [a, b])
         time.sleep(max(0.0, t0 + 0.4 * duration - time.time()))
         t_kill = time.time()
-        procs.kill(st.trackers[victim], signal.SIGKILL)
+        st.trackers[victim].kill()
         ends = {r: _wait_end(obs, r, g, duration + 40) for r, (g, _) in goals.items()}
         takeover, err_max = {}, {}
         for r in robots:
@@ -334,16 +328,16 @@ def test_service_killed_mid_goal(procs, tmp_path) -> None:
     port = free_port()
     db = tmp_path / "goals.sqlite3"
     env = {"REFCART_TOKEN": token}
-    serve = ["-m", "refcart.main", "serve", "--port", str(port), "--db", str(db), "--connect", st.endpoint,
+    serve = ["serve", "--port", str(port), "--db", str(db), "--connect", st.endpoint,
              "--prefix", "svc"]
     base = f"http://127.0.0.1:{port}"
     auth = {"Authorization": f"Bearer {token}"}
     try:
         st.start_sims(1)
-        procs.start("tracker", ["-m", "refcart.main", "tracker", "--id", "t-svc", "--connect", st.endpoint,
-                                "--prefix", "svc", "--pose-timeout", str(POSE_TIMEOUT)])
-        procs.wait_log("tracker", "tracker t-svc at", START_TIMEOUT)
-        svc = procs.start("service1", serve, env=env)
+        tracker = procs.refcart("tracker", "tracker", "--id", "t-svc", "--connect", st.endpoint,
+                                "--prefix", "svc", "--pose-timeout", str(POSE_TIMEOUT))
+        tracker.wait_ready("tracker t-svc at", START_TIMEOUT)
+        svc = procs.refcart("service1", *serve, env=env)
 
         def online():
             try:
@@ -351,20 +345,20 @@ def test_service_killed_mid_goal(procs, tmp_path) -> None:
                 return r.status_code == 200 and r.json().get("online")
             except httpx.HTTPError:
                 return False
-        wait_until(online, START_TIMEOUT, what="service up and cart1 online")
+        wait_until(online, START_TIMEOUT, message="service up and cart1 online")
         r = httpx.post(f"{base}/v1/robots/cart1/goals", json={"pose": [2.0, 0.5, 0.0]}, headers=auth,
                        timeout=30)
         assert r.status_code == 202, r.text
         before = r.json()
         gid = before["id"]
-        wait_until(lambda: "executing" in obs.states("cart1", gid), 20, what="goal executing")
+        wait_until(lambda: "executing" in obs.states("cart1", gid), 20, message="goal executing")
         time.sleep(2.0)
         t_kill = time.time()
-        procs.kill(svc, signal.SIGKILL)
+        svc.kill()
         states = _wait_end(obs, "cart1", gid, 60)
-        t_end = obs.get("status", "cart1")[-1].t
-        svc2 = procs.start("service2", serve, env=env)
-        wait_until(online, START_TIMEOUT, what="service restarted")
+        t_end = obs.get("status", "cart1")[-1].t_rx
+        svc2 = procs.refcart("service2", *serve, env=env)
+        wait_until(online, START_TIMEOUT, message="service restarted")
         after = httpx.get(f"{base}/v1/goals/{gid}", headers=auth, timeout=5).json()
         final = pose_error(obs.last_pose("cart1"), (2.0, 0.5, 0.0))
         _record("service_killed", {"killed_after_accept_s": t_kill - before["created_at"],
@@ -376,6 +370,6 @@ def test_service_killed_mid_goal(procs, tmp_path) -> None:
         for k in ("id", "robot", "mode", "pose", "tolerance", "created_at", "trajectory"):
             assert after[k] == before[k], k  # the record survived the crash
         assert after["state"] in ("succeeded", "aborted"), after  # never left active
-        procs.kill(svc2, signal.SIGTERM)
+        svc2.stop(signal.SIGTERM)
     finally:
         obs.close()

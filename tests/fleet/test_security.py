@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from support import ROOT, free_port
 
-from tests.fleet.conftest import ROOT, free_port
 from wire.zconf import build_config
 
 EXAMPLES = ROOT / "examples" / "zenoh"
@@ -43,8 +43,8 @@ def _router(procs, cwd: Path, name: str, listen: str, connect: str | None = None
     args = ["-m", "wire.router", "--zenoh-config", "router.json5", "--listen", listen]
     if connect:
         args += ["--connect", connect]
-    p = procs.start(name, args, cwd=cwd)
-    procs.wait_log(name, "ready ")
+    p = procs.python(name, *args, cwd=cwd)
+    p.wait_ready("ready ")
     return p
 
 
