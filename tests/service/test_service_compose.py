@@ -21,9 +21,11 @@ from pathlib import Path
 import httpx
 import pytest
 import yaml
-from conftest import ARTIFACTS, ROOT, TOKEN, free_port
+from support import ROOT, free_port
+from support.service import SERVICE_ARTIFACTS as ARTIFACTS
+from support.service import TOKEN
 
-from clients import sim as simlib
+from robots import sim as simlib
 from wire.protocol import ProtocolError
 
 COMPOSE = ROOT / "docker-compose.yml"

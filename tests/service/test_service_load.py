@@ -10,7 +10,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-from conftest import start, start_service, wait_robots
+from support.service import start, start_service, wait_robots
 
 PREFIX = "load"
 HEALTH_P99 = 0.050  # [s] required bound

@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 import httpx
-from conftest import start, start_service, wait_robots
+from support.service import start, start_service, wait_robots
 
 PREFIX = "restart"
 

@@ -7,7 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import ARTIFACTS, start, start_service, wait_robots
+from support.service import SERVICE_ARTIFACTS as ARTIFACTS
+from support.service import start, start_service, wait_robots
 
 PREFIX = "fuzz"
 
