@@ -9,8 +9,10 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 
 import pytest
+from support import wait_until
 
 from clients.sdk import (
     AsyncRefcart,
@@ -24,6 +26,7 @@ from clients.sdk import (
     NotFound,
     PlanningFailed,
     Refcart,
+    Robot,
     RobotUnavailable,
     Status,
     Telemetry,
@@ -32,6 +35,10 @@ from clients.sdk import (
 
 TOL = (0.05, 0.1)  # [m, rad] success tolerance of the test goals (keeps parking short)
 WAIT = 90.0  # [s] upper bound on one short goal on two shared cores
+MOVED = 0.05  # [m] a cart that went at least this far from where it was has moved
+V_MOVING = 0.05  # [m/s] and this fast is under way, not creeping
+V_REST, OMEGA_REST = 1e-3, 1e-3  # [m/s], [rad/s] below these a cart is at rest
+STOP_WAIT = 5.0  # [s] cancel -> at rest (the smooth stop from 0.5 m/s at 1.5 m/s^2 takes 1/3 s; margin)
 
 
 @pytest.fixture
@@ -46,6 +53,16 @@ def _dist(a, b) -> float:
 
 def _dtheta(a: float, b: float) -> float:
     return abs(math.atan2(math.sin(a - b), math.cos(a - b)))
+
+
+def _at_rest(r: Robot) -> bool:
+    return r.v is not None and abs(r.v) < V_REST and abs(r.omega) < OMEGA_REST
+
+
+def _robot_if(api: Refcart, robot: str, pred: Callable[[Robot], bool]) -> Robot | None:
+    """The robot as the service sees it now, if ``pred`` holds for it (a ``wait_until`` predicate)."""
+    r = api.robot(robot)
+    return r if r.pose is not None and r.v is not None and pred(r) else None
 
 
 def test_robots_lists_every_cart_online_with_a_pose(api, system):
@@ -114,17 +131,21 @@ def test_preempt_then_cancel_stops_the_cart(api):
     first = api.send_goal("cart1", (0.5, -0.8, 0.0), "path", tolerance=TOL)
     second = api.send_goal("cart1", (-1.0, -1.0, 0.0), "path", tolerance=TOL)
     assert api.wait(first.id, timeout=10).state is GoalState.PREEMPTED
-    deadline = time.monotonic() + 20
-    while api.get_goal(second.id).state is GoalState.ACCEPTED and time.monotonic() < deadline:
-        time.sleep(0.1)
-    time.sleep(1.0)  # well under way
+    wait_until(lambda: api.get_goal(second.id).state is not GoalState.ACCEPTED, 20,
+               message="the second goal under way")
+    assert api.get_goal(second.id).state in (GoalState.EXECUTING, GoalState.PARKING)
+    before = api.robot("cart1").pose
+    # the cart really moves under the second goal: also the positive control of the stop check below
+    moving = wait_until(lambda: _robot_if(api, "cart1", lambda r: _dist(r.pose, before) > MOVED and
+                                          abs(r.v) > V_MOVING), 20, 0.1, "cart1 moving under the second goal")
+    assert not _at_rest(moving)
     canceled = api.cancel(second.id)
     assert canceled.id == second.id
     final = api.wait(second.id, timeout=10)
     assert final.state is GoalState.CANCELED
-    time.sleep(3.0)  # the smooth stop is bounded by the acceleration limit
-    r = api.robot("cart1")
-    assert abs(r.v) < 1e-3 and abs(r.omega) < 1e-3
+    # the smooth stop is bounded by the acceleration limit
+    wait_until(lambda: _robot_if(api, "cart1", _at_rest), STOP_WAIT, 0.1,
+               lambda: f"cart1 at rest after the cancel: {api.robot('cart1')}")
     with pytest.raises(Conflict) as ei:
         api.cancel(second.id)
     assert ei.value.status == 409 and ei.value.reason == "GOAL_NOT_ACTIVE"
