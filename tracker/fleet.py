@@ -5,7 +5,7 @@ tracker tokens ``P/alive/tracker/*`` and the claim tokens ``P/claim/*/*``, decla
 this tracker's claims, remembers every robot's newest reference and status, and answers the
 catch-up query ``P/fleet/reference/<robot>`` of a tracker that starts while goals are running.
 
-:class:`FleetTrackerNode` is a :class:`~tracker.process.TrackerNode` whose core runs every robot
+:class:`FleetTrackerNode` is a :class:`~tracker.node.TrackerNode` whose core runs every robot
 it knows (a hot standby: the same references and poses reach every tracker, so each one's goal
 state follows the same course) but publishes commands, status and telemetry only for the robots it
 owns.  When it takes a robot over it continues the same time-indexed reference from where it
@@ -31,7 +31,11 @@ from tracker.claims import (
     ClaimArbiter,
     ClaimOp,
 )
-from tracker.process import ACTIVE_PHASES, Event, TrackerCore, TrackerNode, TrackerParams
+from tracker.core import TrackerCore
+from tracker.goals import Event
+from tracker.node import TrackerNode
+from tracker.params import TrackerParams
+from tracker.slots import ACTIVE_PHASES
 from wire.protocol import TERMINAL_STATES, Cancel, GoalState, Keys, ProtocolError, decode_reference_message
 
 __all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT"]
@@ -324,7 +328,7 @@ class FleetCore(TrackerCore):
         t = time.time() if now is None else now
         n = len(self.robots)
         with self._lock:
-            fresh = t - self.pt[:n] <= CLAIM_POSE_AGE * self.p.pose_timeout
+            fresh = t - self.slots.pt[:n] <= CLAIM_POSE_AGE * self.p.pose_timeout
         eligible = [r for r, ok in zip(self.robots, fresh.tolist(), strict=True) if ok]
         gained = m.update(list(self.robots), eligible=eligible)
         resumed = {r for r in gained if self._resume(r)}
@@ -369,8 +373,8 @@ class FleetCore(TrackerCore):
         if wire is None or wire[0] is None or wire[1] in TERMINAL_STATES or not m.recently_driven(robot):
             return False
         i = self.index.get(robot)
-        goal = self.goals[i] if i is not None else None
-        if goal is not None and goal.goal_id == wire[0] and self.phase[i] in ACTIVE_PHASES:
+        goal = self.slots.goals[i] if i is not None else None
+        if goal is not None and goal.goal_id == wire[0] and self.slots.phase[i] in ACTIVE_PHASES:
             return False
         with m._lock:
             ref = m.references.get(robot)

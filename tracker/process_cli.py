@@ -107,13 +107,8 @@ def register(subparsers) -> None:
 
 # ---------------------------------------------------------------------------------- tracker
 def run_tracker(args: argparse.Namespace) -> int:
-    from tracker.process import (
-        DEFAULT_POINT_LAW,
-        DEFAULT_TRACKING_LAW,
-        TrackerNode,
-        TrackerParams,
-        default_tracker_id,
-    )
+    from tracker.node import TrackerNode
+    from tracker.params import DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW, TrackerParams, default_tracker_id
     from wire.zconf import keys_from_args, open_session, setup_from_args
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",

@@ -19,6 +19,10 @@ __all__ = ["RefBank", "BANK_DT", "BANK_WIDTH"]
 
 BANK_DT = 0.01  # [s] sample spacing of a window
 BANK_WIDTH = 512  # [-] samples per window (5.12 s at BANK_DT)
+#: window refills started ahead of need per call of :meth:`RefBank.ensure` (the rest wait or are urgent)
+BANK_REFILL_PER_TICK = 8
+#: [s] refill a window this long before its end
+BANK_REFILL_LEAD = 1.0
 _FIELDS = ("x", "y", "theta", "v", "omega", "a", "alpha")
 
 
@@ -79,6 +83,28 @@ class RefBank:
         self.data[2, slot] = np.unwrap(self.data[2, slot])
         self.t_start[slot] = t_from
         self.fills += 1
+
+    def ensure(self, slots: np.ndarray, t: np.ndarray, goals) -> None:
+        """Make the window of each slot of ``slots`` cover its reference time ``t`` [s] (shape (M,)).
+
+        ``goals[slot]`` is the slot's :class:`tracker.goals.Goal`: its ``ref`` is sampled, and its first
+        ``window`` (sampled when the goal arrived) used once.  Besides, up to
+        :data:`BANK_REFILL_PER_TICK` windows ending within :data:`BANK_REFILL_LEAD` are refilled ahead
+        of need (spreads the work of many carts over the ticks).
+        """
+        covered = self.covers(slots, t)
+        span = (self.width - 1) * self.dt
+        for i, ti in zip(slots[~covered].tolist(), t[~covered].tolist(), strict=True):
+            goal = goals[i]
+            if goal.window is not None:  # the first window, sampled when the goal arrived
+                self.load(i, *goal.window)
+                goal.window = None
+                if self.t_start[i] <= ti <= self.t_start[i] + span:
+                    continue
+            self.fill(i, goal.ref, ti - self.dt)
+        soon = np.flatnonzero(covered & (t > self.end(slots) - BANK_REFILL_LEAD))
+        for j in soon[:BANK_REFILL_PER_TICK].tolist():
+            self.fill(int(slots[j]), goals[int(slots[j])].ref, float(t[j]) - self.dt)
 
     def end(self, slots: np.ndarray) -> np.ndarray:
         """Reference time [s] of the last interpolable instant of each slot's window."""

@@ -12,8 +12,10 @@ from control import kinematics as kin
 from planner.api import plan
 from planner.parking import ParkingReference
 from planner.trajectory import RefSample
-from tracker.process import Phase, TrackerCore, TrackerParams
+from tracker.core import TrackerCore
+from tracker.params import TrackerParams
 from tracker.refbank import RefBank
+from tracker.slots import Phase
 from wire.loop import FixedRateLoop
 from wire.protocol import EXAMPLES_DIR, Reference
 
@@ -80,7 +82,7 @@ def run_closed_loop(core: TrackerCore, poses: dict[str, list[float]], seconds: f
         sent = {core.robots[i] for i in send.tolist()}
         for r, s in state.items():
             i = core.index[r]
-            v, w = (float(core.cmd_v[i]), float(core.cmd_w[i])) if r in sent else (0.0, 0.0)
+            v, w = (float(core.slots.cmd_v[i]), float(core.slots.cmd_w[i])) if r in sent else (0.0, 0.0)
             if r in sent:
                 cmds.append((now, r, v, w))
             if move:
@@ -154,8 +156,8 @@ def test_pose_stale_zeroes_at_once_and_fails_the_goal():
         k += 1
     assert 0.2 < now - T0 <= 0.2 + dt + 1e-9
     i = core.index["c"]
-    assert i in send.tolist() and core.cmd_v[i] == 0.0 and core.cmd_w[i] == 0.0
-    assert core.phase[i] == Phase.HOLD
+    assert i in send.tolist() and core.slots.cmd_v[i] == 0.0 and core.slots.cmd_w[i] == 0.0
+    assert core.slots.phase[i] == Phase.HOLD
 
 
 def test_no_progress_fails_a_blocked_cart():
@@ -204,7 +206,7 @@ def test_preempt_and_cancel_events():
     seq = [(e.goal_id, e.state.value) for e in ev1 + ev2 + ev3 + ev4]
     assert seq == [("a", "accepted"), ("a", "parking"), ("a", "preempted"), ("b", "accepted"),
                    ("b", "executing"), ("b", "canceled")]
-    assert core.phase[core.index["c"]] in (Phase.STOPPING, Phase.HOLD)
+    assert core.slots.phase[core.index["c"]] in (Phase.STOPPING, Phase.HOLD)
 
 
 def test_every_reference_example_is_accepted_and_bad_laws_are_invalid_references():
@@ -248,7 +250,7 @@ def test_lq_goal_with_explicit_q_and_r_is_tracked_to_the_goal():
     assert [e.state.value for e in events][0] == "accepted"
     assert ("a", "succeeded") in {(e.robot, e.state.value) for e in events}, events
     assert "failed" not in {e.state.value for e in events}
-    used = [law for law in core._law_by_id if law.name == "lq"]  # the law the goal ran with
+    used = [law for law in core.goal_factory.law_by_id if law.name == "lq"]  # the law the goal ran with
     assert len(used) == 1 and used[0].gains["Q"] == Q and used[0].gains["R"] == R
     x, y, th = state["a"][:3]
     g = ref.goal
@@ -262,4 +264,4 @@ def test_shutdown_fails_active_goals_and_zeroes_their_commands():
     core.tick(T0)
     send, events = core.shutdown(T0 + 0.02)
     assert [(e.goal_id, e.reason) for e in events] == [("a", "TRACKER_SHUTDOWN")]
-    assert send.tolist() == [0] and core.cmd_v[0] == 0.0
+    assert send.tolist() == [0] and core.slots.cmd_v[0] == 0.0

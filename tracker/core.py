@@ -1,0 +1,484 @@
+"""The tracker core: one control tick for many carts at once (pure, vectorised, no I/O).
+
+:class:`TrackerCore` orchestrates the pieces: the slot table (:mod:`tracker.slots`), the goal
+factory (:mod:`tracker.goals`), the reference bank (:mod:`tracker.refbank`), the laws, the command
+limiter (:mod:`tracker.limiter`) and the goal and progress checkers (:mod:`tracker.checkers`).
+:class:`tracker.node.TrackerNode` puts it on Zenoh.
+
+Every tick, for the active carts at once:
+
+1. goals and cancels received since the last tick are applied (preempting the current goal);
+2. carts whose newest pose is older than ``pose_timeout`` get a zero command and their goal fails
+   with ``POSE_STALE``;
+3. each pose is predicted to *now* with its own (v, omega) (exact arc, at most ``pose_timeout``);
+4. references are sampled at ``now - t0`` (:class:`tracker.refbank.RefBank`), the errors computed
+   and each group of carts sharing a law evaluated in one call (eq28 by default, eq14 for point
+   goals, any law of :mod:`control.catalogue` per goal);
+5. limits (:func:`tracker.limiter.limit`);
+6. non-finite commands are zeroed and their goal fails with ``NUMERIC_ERROR``;
+7. goal logic: end of path -> succeeded or parking; parking/point within tolerance -> succeeded;
+   no progress -> ``NO_PROGRESS`` (rule in :class:`tracker.params.TrackerParams`).
+
+After a goal ends the cart receives zero commands for ``stop_hold`` seconds, then nothing.  A
+cancel brings the cart to rest within the acceleration limits (smooth stop), then holds zero.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from control import kinematics as kin
+from control import laws
+from tracker.checkers import GoalChecker, ProgressChecker
+from tracker.goals import Event, Goal, GoalFactory
+from tracker.limiter import CommandLimits, limit
+from tracker.params import TrackerParams
+from tracker.refbank import RefBank
+from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
+from wire.codecs import goal_id_json
+from wire.protocol import Cancel, GoalState, Mode, ProtocolError, Reason, Reference
+
+__all__ = ["TrackerCore"]
+
+log = logging.getLogger("refcart.tracker")
+
+#: below these [m/s], [rad/s] a smooth stop is over
+STOP_V_EPS = 1e-3
+STOP_OMEGA_EPS = 1e-3
+#: [s] period of the parking-amplitude update of each cart
+PARK_UPDATE_PERIOD = 0.5
+#: [s] a new goal starts from the measured (v, omega) if the pose is younger than this, else from rest
+START_FROM_POSE_AGE = 1.0
+_ACTIVE_SET = frozenset(int(p) for p in ACTIVE_PHASES)
+
+
+class TrackerCore:
+    """The vectorised controller of many carts (no I/O).
+
+    Thread model: :meth:`set_pose` and :meth:`submit` may be called from any thread; :meth:`tick`
+    from one thread (the loop).
+
+    Parameters
+    ----------
+    params : TrackerParams, optional
+    reference_from_json, parking_factory : callable, optional
+        See :class:`tracker.goals.GoalFactory`.
+    """
+
+    def __init__(self, params: TrackerParams | None = None,
+                 reference_from_json: Callable[[dict], Any] | None = None,
+                 parking_factory: Callable[..., Any] | None = None):
+        p = self.p = params or TrackerParams()
+        self._lock = threading.Lock()
+        self._fresh: dict[int, tuple[float, float, float, float, float, float]] = {}
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.slots = SlotTable(16)
+        self.bank = RefBank(self.slots.size)
+        self.goal_factory = GoalFactory(p.tracking_law, p.point_law, p.park_amplitude, self.bank,
+                                        reference_from_json, parking_factory)
+        self.limits = CommandLimits.of(p)
+        self.goal_checker = GoalChecker(half_axle=p.half_axle, a_max=p.a_max, rate=p.rate)
+        self.progress_checker = ProgressChecker(p.progress_eps, p.max_tracking_error, p.no_progress_timeout)
+        self.ticks = 0
+
+    # ------------------------------------------------------------------------------- slots
+    @property
+    def robots(self) -> list[str]:
+        """Robot of each slot."""
+        return self.slots.robots
+
+    @property
+    def index(self) -> dict[str, int]:
+        """Slot of each robot."""
+        return self.slots.index
+
+    def slot(self, robot: str) -> int:
+        """Slot index of ``robot`` (created on first use)."""
+        i = self.slots.index.get(robot)
+        if i is not None:
+            return i
+        with self._lock:
+            i = self.slots.add(robot)
+            self.bank.grow(self.slots.size)
+        return i
+
+    def handles(self, robot: str) -> bool:
+        """Whether ``robot`` matches the tracker's robot patterns."""
+        return any(fnmatch.fnmatchcase(robot, pat) for pat in self.p.robots)
+
+    # ------------------------------------------------------------------------------- inputs
+    def set_pose(self, robot: str, t: float, x: float, y: float, theta: float, v: float,
+                 omega: float) -> None:
+        """Store the newest pose of ``robot`` (merged into the arrays at the next tick; a stamp older
+        than the stored one is ignored)."""
+        i = self.slots.index.get(robot)
+        if i is None:
+            i = self.slot(robot)
+        with self._lock:
+            prev = self._fresh.get(i)
+            if prev is None or t >= prev[0]:
+                self._fresh[i] = (t, x, y, theta, v, omega)
+
+    def _merge_poses(self) -> None:
+        with self._lock:
+            fresh, self._fresh = self._fresh, {}
+        if not fresh:
+            return
+        s = self.slots
+        idx = np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh))
+        vals = np.array(list(fresh.values()), dtype=float).reshape(-1, 6)
+        newer = vals[:, 0] >= s.pt[idx]
+        idx, vals = idx[newer], vals[newer]
+        s.pt[idx], s.px[idx], s.py[idx] = vals[:, 0], vals[:, 1], vals[:, 2]
+        s.pth[idx], s.pv[idx], s.pw[idx] = vals[:, 3], vals[:, 4], vals[:, 5]
+
+    def submit(self, robot: str, msg: Reference | Cancel | Exception, goal_id: str | None = None) -> None:
+        """Queue a decoded reference message (or the error it raised) for the next tick.
+
+        A :class:`Reference` is turned into a :class:`Goal` here (:class:`GoalFactory`), so that the
+        tick only swaps it in.
+        """
+        if isinstance(msg, Reference):
+            try:
+                item: Any = self.goal_factory.make(robot, msg)
+            except (ProtocolError, ValueError, TypeError, KeyError) as exc:
+                item = Event(robot, msg.goal_id, GoalState.FAILED, Reason.INVALID_REFERENCE.value, str(exc))
+        elif isinstance(msg, Cancel):
+            item = msg
+        else:
+            item = Event(robot, goal_id, GoalState.FAILED, Reason.INVALID_REFERENCE.value, str(msg))
+        self._inbox.put((robot, item))
+
+    # ---------------------------------------------------------------------------------- tick
+    def tick(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
+        """Compute one control step at UNIX time ``now``.
+
+        Returns
+        -------
+        send : ndarray of int, shape (M,)
+            Slots to which a command must be sent this tick (``slots.cmd_v``/``cmd_w`` hold it).
+        events : list of Event
+            Goal state changes, in order.
+        """
+        now = time.time() if now is None else now
+        p = self.p
+        events: list[Event] = []
+        self._apply_inbox(now, events)
+        self._merge_poses()
+        s = self.slots
+        n = len(s.robots)
+        x, y, th = s.px[:n].copy(), s.py[:n].copy(), s.pth[:n].copy()
+        pv, pw, pt = s.pv[:n].copy(), s.pw[:n].copy(), s.pt[:n].copy()
+        phase = s.phase[:n]
+        done_hold = (phase == Phase.HOLD) & (now >= s.hold_until[:n])  # HOLD ends -> IDLE
+        phase[done_hold] = Phase.IDLE
+        active = np.isin(phase, ACTIVE_PHASES)
+        v_new = np.zeros(n)
+        w_new = np.zeros(n)
+        # pose staleness (grace from acceptance for the first pose)
+        age = now - np.maximum(pt, s.accepted_at[:n])
+        stale = active & ~(age <= p.pose_timeout)
+        for i in np.flatnonzero(stale):
+            self._finish(i, now, events, GoalState.FAILED, Reason.POSE_STALE.value,
+                         f"no pose newer than {p.pose_timeout:g} s (newest {now - pt[i]:.3f} s old)"
+                         if math.isfinite(pt[i]) else "no pose received")
+        if np.any(stale):
+            s.cmd_v[:n][stale] = 0.0  # immediate zero, not rate-limited: the pose is unknown
+            s.cmd_w[:n][stale] = 0.0
+        active &= ~stale
+        active &= np.isfinite(pt)  # no pose yet (within the grace): nothing to control, nothing sent
+        if p.predict:  # pose predicted to now
+            lag = np.clip(now - pt, 0.0, p.pose_timeout)
+            ok = active & np.isfinite(pt)
+            if np.any(ok):
+                x[ok], y[ok], th[ok] = kin.integrate_exact(x[ok], y[ok], th[ok], pv[ok], pw[ok], lag[ok])
+        self._control(now, active, phase, x, y, th, v_new, w_new, events)
+        self._check_goals(now, active, phase, x, y, th, v_new, w_new, events)
+        stopping = phase == Phase.STOPPING  # a smooth stop targets zero
+        hold = phase == Phase.HOLD
+        ctrl = active | stopping
+        send = np.flatnonzero(ctrl | hold | stale)
+        if np.any(ctrl):
+            v, w = limit(v_new[ctrl], w_new[ctrl], s.cmd_v[:n][ctrl], s.cmd_w[:n][ctrl], 1.0 / p.rate,
+                         self.limits)
+            bad = ~(np.isfinite(v) & np.isfinite(w))
+            if np.any(bad):
+                for i in np.flatnonzero(ctrl)[bad]:
+                    if s.phase[i] in ACTIVE_PHASES:
+                        self._finish(i, now, events, GoalState.FAILED, Reason.NUMERIC_ERROR.value,
+                                     "non-finite command computed (zeroed)")
+                v[bad] = 0.0
+                w[bad] = 0.0
+            s.cmd_v[:n][ctrl] = v
+            s.cmd_w[:n][ctrl] = w
+        if np.any(stopping):
+            s_idx = np.flatnonzero(stopping)
+            rest = (np.abs(s.cmd_v[s_idx]) < STOP_V_EPS) & (np.abs(s.cmd_w[s_idx]) < STOP_OMEGA_EPS)
+            for i in s_idx[rest]:
+                s.phase[i] = Phase.HOLD
+                s.hold_until[i] = now + p.stop_hold
+                s.cmd_v[i] = 0.0
+                s.cmd_w[i] = 0.0
+        if np.any(hold):
+            s.cmd_v[:n][hold] = 0.0
+            s.cmd_w[:n][hold] = 0.0
+        s.seq[send] += 1
+        self.ticks += 1
+        return send, events
+
+    def _control(self, now, active, phase, x, y, th, v_new, w_new, events) -> None:
+        """Errors and law outputs of the active carts (into ``v_new``, ``w_new``)."""
+        s = self.slots
+        idx = np.flatnonzero(active & ((phase == Phase.TRACK) | (phase == Phase.PARK)))
+        if idx.size:
+            t_ref = now - s.ref_t0[idx]
+            self.bank.ensure(idx, t_ref, s.goals)
+            xr, yr, thr, vr, wr, _, _ = self.bank.sample(idx, t_ref)
+            ex, ey, eth = kin.tracking_error(x[idx], y[idx], th[idx], xr, yr, thr, s.d[idx])
+            s.ref_x[idx], s.ref_y[idx], s.ref_th[idx] = xr, yr, thr
+            s.err_x[idx], s.err_y[idx], s.err_th[idx] = ex, ey, eth
+            self._eval_laws(idx, ex, ey, eth, vr, wr, v_new, w_new, now, events)
+        pidx = np.flatnonzero(active & (phase == Phase.POINT))
+        if pidx.size:
+            gx, gy = s.goal_x[pidx], s.goal_y[pidx]
+            ex, ey = kin.point_error(x[pidx], y[pidx], th[pidx], gx, gy, s.d[pidx])
+            s.ref_x[pidx], s.ref_y[pidx], s.ref_th[pidx] = gx, gy, np.nan
+            s.err_x[pidx], s.err_y[pidx], s.err_th[pidx] = ex, ey, np.nan
+            z = np.zeros(pidx.size)
+            self._eval_laws(pidx, ex, ey, z, z, z, v_new, w_new, now, events)
+
+    def _check_goals(self, now, active, phase, x, y, th, v_new, w_new, events) -> None:
+        """Goal logic, vectorised (Python only for the carts that change state)."""
+        p, s = self.p, self.slots
+        aidx = np.flatnonzero(active & np.isin(phase, ACTIVE_PHASES))
+        if aidx.size == 0:
+            return
+        ph = phase[aidx]
+        gxa, gya, gtha = s.goal_x[aidx], s.goal_y[aidx], s.goal_th[aidx]
+        xa, ya, tha = x[aidx], y[aidx], th[aidx]
+        pos_err, head_err = self.goal_checker.errors(xa, ya, tha, gxa, gya, gtha, ph == Phase.POINT,
+                                                     s.err_x[aidx], s.err_y[aidx])
+        g = self.goal_checker.goal_error(pos_err, head_err)
+        g0 = s.g0[aidx]
+        s.g0[aidx] = np.where(np.isnan(g0), g, g0)
+        track = ph == Phase.TRACK
+        within = self.goal_checker.reached(pos_err, head_err, s.cmd_v[aidx], s.tol_xy[aidx], s.tol_th[aidx],
+                                           track)
+        t_ref = now - s.ref_t0[aidx]
+        path_over = track & (t_ref >= s.dur[aidx])
+        e_pos = np.hypot(s.err_x[aidx], s.err_y[aidx])
+        prog = self.progress_checker.check(now, g, s.best_g[aidx], s.progress_at[aidx], track & ~path_over,
+                                           e_pos)
+        s.best_g[aidx], s.progress_at[aidx] = prog.best_g, prog.progress_at
+        done = within & ~track
+        for j in np.flatnonzero(path_over | done | prog.stuck).tolist():
+            i = int(aidx[j])
+            errs = f"{pos_err[j]:.4f} m, {head_err[j]:.4f} rad"
+            if path_over[j]:
+                if within[j]:
+                    self._finish(i, now, events, GoalState.SUCCEEDED, None,
+                                 f"end of path within tolerance ({errs})")
+                    v_new[i] = w_new[i] = 0.0
+                else:
+                    self._start_parking(i, now, events, f"end of path: error {errs}")
+            elif done[j]:
+                self._finish(i, now, events, GoalState.SUCCEEDED, None, f"within tolerance ({errs})")
+                v_new[i] = w_new[i] = 0.0
+                s.cmd_v[i] = s.cmd_w[i] = 0.0  # stop at once (not rate-limited): goal reached
+            else:
+                self._finish(i, now, events, GoalState.FAILED, Reason.NO_PROGRESS.value,
+                             f"goal error {g[j]:.3f} m did not improve by {p.progress_eps:g} m "
+                             f"in {p.no_progress_timeout:g} s (best {s.best_g[i]:.3f} m)")
+        # parking amplitude: shrink on the part of the error the oscillation must remove (tracking
+        # error, offset across the goal axis with the heading error); each cart every
+        # PARK_UPDATE_PERIOD, staggered over the ticks
+        k_upd = max(1, round(PARK_UPDATE_PERIOD * p.rate))
+        upd = (ph == Phase.PARK) & ((aidx + self.ticks) % k_upd == 0) & (s.phase[aidx] == Phase.PARK)
+        if np.any(upd):
+            e_lat = np.abs(-np.sin(gtha) * (xa - gxa) + np.cos(gtha) * (ya - gya)) + p.half_axle * head_err
+            e_trk = e_pos + p.half_axle * np.abs(s.err_th[aidx])
+            err = np.maximum(e_trk, e_lat)
+            for j in np.flatnonzero(upd).tolist():
+                i = int(aidx[j])
+                goal = s.goals[i]
+                if not getattr(goal.ref, "shrink", False):
+                    continue
+                amp = goal.ref.update(float(t_ref[j]), float(err[j]))
+                if goal.amplitude is not None and amp != goal.amplitude:
+                    self.bank.clear(i)  # the future of the window changed
+                goal.amplitude = amp
+
+    def _eval_laws(self, idx, ex, ey, eth, vr, wr, v_new, w_new, now, events) -> None:
+        """One law call per group of carts sharing a law; a failing group fails its goals."""
+        lid = self.slots.law_id[idx]
+        for law_id in np.unique(lid):
+            m = lid == law_id
+            law = self.goal_factory.law_by_id[int(law_id)]
+            args = (ex[m], ey[m], eth[m], vr[m], wr[m])
+            finite = np.logical_and.reduce([np.isfinite(a) for a in args])
+            sel = idx[m]
+            if not np.all(finite):
+                for i in sel[~finite]:
+                    self._finish(int(i), now, events, GoalState.FAILED, Reason.NUMERIC_ERROR.value,
+                                 "non-finite tracking error (pose or reference)")
+                args = tuple(a[finite] for a in args)
+                sel = sel[finite]
+            if sel.size == 0:
+                continue
+            try:
+                v, w = law(*args)
+            except laws.LawError as exc:
+                for i in sel:
+                    self._finish(int(i), now, events, GoalState.FAILED, Reason.NUMERIC_ERROR.value, str(exc))
+                continue
+            v_new[sel] = v
+            w_new[sel] = w
+
+    # ---------------------------------------------------------------------------- goal state
+    def _apply_inbox(self, now: float, events: list[Event]) -> None:
+        while True:
+            try:
+                robot, item = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            i = self.slot(robot)
+            s = self.slots
+            current = s.goals[i] if s.phase[i] in ACTIVE_PHASES else None
+            if isinstance(item, Event):
+                events.append(item)
+            elif isinstance(item, Cancel):
+                if current is not None and item.goal_id in (None, current.goal_id):
+                    self._finish(i, now, events, GoalState.CANCELED, Reason.CANCELED.value, "cancel received",
+                                 smooth=True)
+                else:
+                    log.info("%s: cancel of %s ignored (current goal %s)", robot, item.goal_id,
+                             current.goal_id if current else None)
+            elif isinstance(item, Goal):
+                if current is not None and current.goal_id == item.goal_id:
+                    log.info("%s: duplicate reference %s ignored", robot, item.goal_id)
+                    continue
+                if current is not None:
+                    self._finish(i, now, events, GoalState.PREEMPTED, Reason.PREEMPTED.value,
+                                 f"replaced by goal {item.goal_id}")
+                self._accept(i, item, now, events)
+
+    def _accept(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
+        s = self.slots
+        s.goals[i] = goal
+        s.goal_json[i] = goal_id_json(goal.goal_id)
+        s.goal_x[i], s.goal_y[i], s.goal_th[i] = goal.goal
+        s.tol_xy[i], s.tol_th[i] = goal.tolerance
+        s.dur[i] = goal.duration if goal.mode == Mode.PATH else math.inf
+        s.g0[i] = math.nan
+        s.law_id[i] = goal.law_id
+        s.d[i] = goal.d
+        s.accepted_at[i] = now
+        s.best_g[i] = math.inf
+        s.progress_at[i] = now
+        self.bank.clear(i)
+        if s.phase[i] not in (Phase.STOPPING, Phase.HOLD):
+            recent = math.isfinite(s.pt[i]) and now - s.pt[i] < START_FROM_POSE_AGE
+            s.cmd_v[i] = s.pv[i] if recent else 0.0
+            s.cmd_w[i] = s.pw[i] if recent else 0.0
+        events.append(Event(goal.robot, goal.goal_id, GoalState.ACCEPTED, None, f"mode {goal.mode.value}"))
+        if goal.mode == Mode.PATH:
+            s.phase[i] = Phase.TRACK
+            s.ref_t0[i] = goal.t0
+            events.append(Event(goal.robot, goal.goal_id, GoalState.EXECUTING))
+        elif goal.mode == Mode.PARK:
+            s.phase[i] = Phase.PARK
+            s.ref_t0[i] = goal.t0
+            events.append(Event(goal.robot, goal.goal_id, GoalState.PARKING))
+        else:
+            s.phase[i] = Phase.POINT
+            events.append(Event(goal.robot, goal.goal_id, GoalState.EXECUTING))
+
+    def _start_parking(self, i: int, now: float, events: list[Event], detail: str) -> None:
+        s = self.slots
+        goal = s.goals[i]
+        try:
+            goal.ref = self.goal_factory.parking_reference(goal)
+        except (ValueError, TypeError) as exc:
+            self._finish(i, now, events, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
+                         f"cannot build the parking reference: {exc}")
+            return
+        goal.mode = Mode.PARK
+        goal.amplitude = None
+        s.dur[i] = math.inf
+        s.phase[i] = Phase.PARK
+        s.ref_t0[i] = now
+        self.bank.clear(i)
+        events.append(Event(goal.robot, goal.goal_id, GoalState.PARKING, None, detail))
+
+    def _finish(self, i: int, now: float, events: list[Event], state: GoalState, reason: str | None,
+                detail: str | None, smooth: bool = False) -> None:
+        s = self.slots
+        goal = s.goals[i]
+        if goal is None or s.phase[i] not in ACTIVE_PHASES:
+            return
+        events.append(Event(goal.robot, goal.goal_id, state, reason, detail))
+        s.goals[i] = None
+        self.bank.clear(i)
+        if smooth:
+            s.phase[i] = Phase.STOPPING
+        else:
+            s.phase[i] = Phase.HOLD
+            s.hold_until[i] = now + self.p.stop_hold
+            s.cmd_v[i] = 0.0
+            s.cmd_w[i] = 0.0
+
+    def shutdown(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
+        """Fail every active goal with TRACKER_SHUTDOWN; return the slots that must get a zero command."""
+        now = time.time() if now is None else now
+        events: list[Event] = []
+        s = self.slots
+        n = len(s.robots)
+        for i in range(n):
+            self._finish(i, now, events, GoalState.FAILED, Reason.TRACKER_SHUTDOWN.value, "tracker stopped")
+        send = np.flatnonzero(s.phase[:n] != Phase.IDLE)
+        s.cmd_v[send] = 0.0
+        s.cmd_w[send] = 0.0
+        s.seq[send] += 1
+        return send, events
+
+    # ------------------------------------------------------------------------------ reports
+    def telemetry_state(self, i: int) -> tuple[str, str | None]:
+        """(state, goal_id) of slot ``i`` for telemetry."""
+        ph = int(self.slots.phase[i])
+        goal = self.slots.goals[i]
+        if ph in _ACTIVE_SET and goal is not None:
+            return ("parking" if ph == Phase.PARK else "executing"), goal.goal_id
+        return "idle", None
+
+    def progress(self, i: int, now: float) -> dict | None:
+        """Progress of slot ``i``'s goal: fraction [-], distance_left [m], time_left [s] or None."""
+        s = self.slots
+        goal = s.goals[i]
+        ph = int(s.phase[i])
+        if goal is None or ph not in _ACTIVE_SET:
+            return None
+        if ph == Phase.TRACK:
+            t = min(max(now - s.ref_t0[i], 0.0), goal.duration)
+            dist = float(np.interp(t, goal.s_t, goal.s_s)) if goal.s_t is not None else 0.0
+            frac = t / goal.duration if goal.duration > 0 else 1.0
+            return {"fraction": float(min(max(frac, 0.0), 1.0)),
+                    "distance_left": float(max(goal.length - dist, 0.0)),
+                    "time_left": float(max(goal.duration - t, 0.0))}
+        if ph == Phase.POINT:
+            dist = math.hypot(s.err_x[i], s.err_y[i])
+        else:
+            dist = math.hypot(goal.goal[0] - s.px[i], goal.goal[1] - s.py[i])
+        g0 = float(s.g0[i]) if math.isfinite(s.g0[i]) else 0.0
+        frac = 1.0 - dist / g0 if g0 > 0 else 0.0
+        if not math.isfinite(dist):
+            return None
+        return {"fraction": float(min(max(frac, 0.0), 1.0)), "distance_left": float(dist), "time_left": None}

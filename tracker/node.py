@@ -1,0 +1,384 @@
+"""The tracker node: a :class:`tracker.core.TrackerCore` on Zenoh.
+
+:class:`TrackerNode` owns the Zenoh side: the pose ring and the reference subscriber, per-robot
+command/telemetry/status publishers (declared by a worker thread), a liveliness token and the stats
+key, and runs the core in a :class:`wire.loop.FixedRateLoop`.  The payloads are built by
+:func:`command_payloads` and :func:`telemetry_payload` with the codecs of :mod:`wire.codecs`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from control import kinematics as kin
+from tracker.core import TrackerCore
+from tracker.goals import Event
+from tracker.params import TrackerParams
+from tracker.slots import ACTIVE_PHASES, Phase
+from wire.codecs import CmdEncoder, decode_pose, encode_telemetry
+from wire.loop import FixedRateLoop
+from wire.protocol import (
+    GoalState,
+    Keys,
+    ProtocolError,
+    Status,
+    TrackerStats,
+    decode_reference_message,
+    validate_robot_id,
+)
+
+__all__ = ["TrackerNode", "command_payloads", "telemetry_payload"]
+
+log = logging.getLogger("refcart.tracker")
+
+#: a tick longer than this many periods is logged with its breakdown
+SLOW_TICK_PERIODS = 5
+#: poses buffered between two ticks (the oldest are dropped beyond)
+POSE_RING_CAPACITY = 65536
+#: [s] default period of the stats line on stderr
+STATS_LOG_PERIOD = 10.0
+#: [-] default number of ticks in the stats percentiles
+STATS_WINDOW = 1000
+_ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
+
+
+def command_payloads(core: TrackerCore, send: np.ndarray, now: float, encoder: CmdEncoder) -> list[bytes]:
+    """The ``cmd`` payloads of slots ``send`` (shape (M,)) at UNIX time ``now`` [s], in that order.
+
+    Carts with a goal carry its id, the others (stopping, holding) null; a non-finite command
+    (already zeroed by the core) is sent as zero.
+    """
+    s, p = core.slots, core.p
+    v, w = s.cmd_v[send], s.cmd_w[send]
+    finite = np.isfinite(v) & np.isfinite(w)
+    v = np.where(finite, v, 0.0)
+    w = np.where(finite, w, 0.0)
+    q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
+    active = np.isin(s.phase[send], _ACTIVE_CODES).tolist()
+    gids = [g if a else "null" for g, a in zip(s.goal_json[send].tolist(), active, strict=True)]
+    return encoder.encode_many(now, s.seq[send], gids, v, w, q_r, q_l)
+
+
+def telemetry_payload(core: TrackerCore, i: int, now: float, tracker: str) -> bytes:
+    """The ``telemetry`` payload of slot ``i`` at UNIX time ``now`` [s].
+
+    Raises
+    ------
+    ProtocolError
+        A non-finite pose, command or progress (nothing is encoded).
+    """
+    s = core.slots
+    pose = [float(s.px[i]), float(s.py[i]), float(s.pth[i])]
+    state, goal_id = core.telemetry_state(i)
+    ref = err = None
+    if goal_id is not None:
+        ref = [float(s.ref_x[i]), float(s.ref_y[i]), float(s.ref_th[i])]
+        err = [float(s.err_x[i]), float(s.err_y[i]), float(s.err_th[i])]
+        if int(s.phase[i]) == Phase.POINT:  # the goal heading is shown; it is not controlled
+            ref[2] = s.goals[i].goal[2]
+            err[2] = 0.0
+        if not all(math.isfinite(a) for a in ref + err):
+            ref = err = None
+    return encode_telemetry(now, core.robots[i], tracker, goal_id, state, pose, ref, err,
+                            [float(s.cmd_v[i]), float(s.cmd_w[i])], core.progress(i, now))
+
+
+class TrackerNode:
+    """A :class:`TrackerCore` on Zenoh.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    params : TrackerParams
+    keys : Keys
+    core : TrackerCore, optional
+        Default ``TrackerCore(params)``.
+    stats_window : int
+        [-] ticks in the stats percentiles.
+    """
+
+    def __init__(self, session, params: TrackerParams | None = None, keys: Keys | None = None,
+                 core: TrackerCore | None = None, stats_window: int = STATS_WINDOW):
+        from wire.zconf import declare_publisher, publisher_options
+
+        self._declare = declare_publisher
+        self.session = session
+        self.keys = keys or Keys()
+        self.core = core or TrackerCore(params)
+        self.p = self.core.p
+        self.tid = self.p.tracker_id
+        self._encoder = CmdEncoder(self.tid)
+        self.loop = FixedRateLoop(self.p.rate, window=stats_window)
+        # publishers are declared, and status messages (RELIABLE, BLOCK) sent, by a worker thread:
+        # a burst of new robots or of goal transitions never stalls the control loop; until a
+        # robot's publishers exist its commands go out through session.put with the same QoS
+        self._cmd_pubs: dict[int, Any] = {}
+        self._tel_pubs: dict[int, Any] = {}
+        self._status_pubs: dict[str, Any] = {}
+        self._declared = 0  # slots whose publishers were requested
+        self._outbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._put_opts = {kind: {k: v for k, v in publisher_options(kind).items() if k != "reliability"}
+                          for kind in ("cmd", "telemetry")}
+        self._worker = threading.Thread(target=self._work, name="tracker-outbox", daemon=True)
+        self._worker.start()
+        self.poses_rejected = 0
+        self.refs_rejected = 0
+        self._last_stats = -math.inf
+        self._last_log = time.monotonic()
+        self.stats_log_period = STATS_LOG_PERIOD  # [s]
+        self._stats_pub = declare_publisher(session, self.keys.stats(self.tid), "stats")
+        self._token = session.liveliness().declare_token(self.keys.alive_tracker(self.tid))
+        # poses go through a bounded ring (newest win) drained by the loop: no backlog can build up
+        # behind a busy interpreter, as it would with a callback per sample
+        import zenoh
+
+        self._pose_ring = session.declare_subscriber(self.keys.all("pose"),
+                                                     zenoh.handlers.RingChannel(POSE_RING_CAPACITY))
+        self._robot_of_key: dict[str, str | None] = {}
+        self._ref_sub = session.declare_subscriber(self.keys.all("reference"), self._on_reference)
+
+    # ------------------------------------------------------------------------- subscribers
+    def _robot(self, key: str) -> str | None:
+        try:
+            robot = self.keys.robot_of(key)
+            validate_robot_id(robot)
+        except ProtocolError:
+            return None
+        return robot if self.core.handles(robot) else None
+
+    def _drain_poses(self) -> int:
+        """Take every pose waiting in the ring; decode the newest of each robot.  Returns the count."""
+        latest: dict[str, Any] = {}
+        recv = self._pose_ring.try_recv
+        n = 0
+        while n < POSE_RING_CAPACITY:
+            sample = recv()
+            if sample is None:
+                break
+            latest[str(sample.key_expr)] = sample
+            n += 1
+        cache = self._robot_of_key
+        for key, sample in latest.items():
+            robot = cache.get(key, "")
+            if robot == "":
+                robot = cache[key] = self._robot(key)
+            if robot is None:
+                continue
+            try:
+                t, x, y, th, v, w = decode_pose(sample.payload.to_bytes())
+            except ProtocolError as exc:
+                self.poses_rejected += 1
+                if self.poses_rejected < 10 or self.poses_rejected % 1000 == 0:
+                    log.warning("%s: pose rejected (%d so far): %s", robot, self.poses_rejected, exc)
+                continue
+            self.core.set_pose(robot, t, x, y, th, v, w)
+        return n
+
+    def _on_reference(self, sample) -> None:
+        robot = self._robot(str(sample.key_expr))
+        if robot is None:
+            return
+        raw = sample.payload.to_bytes()
+        try:
+            msg = decode_reference_message(raw)
+        except ProtocolError as exc:
+            self.refs_rejected += 1
+            goal_id = None
+            try:
+                goal_id = json.loads(raw).get("goal_id")
+                goal_id = goal_id if isinstance(goal_id, str) and goal_id else None
+            except Exception:  # noqa: BLE001 - unreadable message: no goal id
+                pass
+            log.warning("%s: reference rejected: %s", robot, exc)
+            self.core.submit(robot, exc, goal_id)
+            return
+        try:
+            self.core.submit(robot, msg)
+        except Exception as exc:  # noqa: BLE001 - a planner error must not kill the callback
+            log.warning("%s: reference rejected: %s", robot, exc)
+            self.core.submit(robot, exc, getattr(msg, "goal_id", None))
+
+    # ---------------------------------------------------------------------------- publishing
+    def _pubs_for(self, n: int) -> None:
+        """Ask the worker for the publishers of slots not yet requested."""
+        while self._declared < n:
+            self._outbox.put(("declare", self._declared, self.core.robots[self._declared]))
+            self._declared += 1
+
+    def _status(self, ev: Event, now: float) -> None:
+        st = Status(t=now, robot=ev.robot, tracker=self.tid, goal_id=ev.goal_id, state=ev.state.value,
+                    reason=ev.reason, detail=ev.detail)
+        self._outbox.put(("status", ev, st.encode()))
+
+    def _work(self) -> None:
+        """Worker: declare publishers, publish status messages in order, log transitions."""
+        while True:
+            item = self._outbox.get()
+            if item is None:
+                return
+            try:
+                if item[0] == "declare":
+                    _, i, robot = item
+                    self._tel_pubs[i] = self._declare(self.session, self.keys.telemetry(robot), "telemetry")
+                    self._cmd_pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
+                elif item[0] == "status":
+                    _, ev, payload = item
+                    pub = self._status_pubs.get(ev.robot)
+                    if pub is None:
+                        pub = self._declare(self.session, self.keys.status(ev.robot), "status")
+                        self._status_pubs[ev.robot] = pub
+                    pub.put(payload)
+                    (log.warning if ev.state == GoalState.FAILED else log.info)(
+                        "%s goal %s: %s%s%s", ev.robot, ev.goal_id, ev.state.value,
+                        f" {ev.reason}" if ev.reason else "", f" ({ev.detail})" if ev.detail else "")
+                elif item[0] == "flush":
+                    item[1].set()
+            except Exception as exc:  # noqa: BLE001 - a closed session on the way out
+                log.warning("outbox: %s", exc)
+
+    def _flush_outbox(self, timeout: float = 5.0) -> None:
+        done = threading.Event()
+        self._outbox.put(("flush", done))
+        done.wait(timeout)
+
+    def _put(self, i: int, kind: str, pubs: dict[int, Any], key: Callable[[str], str],
+             payload: bytes) -> None:
+        pub = pubs.get(i)
+        if pub is not None:
+            pub.put(payload)
+        else:
+            self.session.put(key(self.core.robots[i]), payload, **self._put_opts[kind])
+
+    def _send_cmds(self, send: np.ndarray, now: float) -> None:
+        try:
+            payloads = command_payloads(self.core, send, now, self._encoder)
+        except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
+            log.error("commands not published: %s", exc)
+            return
+        pubs = self._cmd_pubs
+        for i, payload in zip(send.tolist(), payloads, strict=True):
+            pub = pubs.get(i)
+            if pub is not None:
+                pub.put(payload)
+            else:
+                self._put(i, "cmd", pubs, self.keys.cmd, payload)
+
+    def _telemetry(self, now: float, n: int) -> None:
+        """Telemetry, spread over the ticks: slot i is published when (i + tick) % k == 0, with
+        k = rate / telemetry_rate for carts with a goal (or stopping) and rate / idle_telemetry_rate
+        for idle carts, so no tick carries the whole fleet."""
+        core = self.core
+        if n == 0:
+            return
+        k_busy = max(1, round(self.p.rate / self.p.telemetry_rate))
+        k_idle = max(1, round(self.p.rate / self.p.idle_telemetry_rate))
+        slots = np.arange(n)
+        busy = core.slots.phase[:n] != Phase.IDLE
+        due = np.where(busy, (slots + core.ticks) % k_busy == 0, (slots + core.ticks) % k_idle == 0)
+        due &= np.isfinite(core.slots.pt[:n])
+        for i in np.flatnonzero(due).tolist():
+            self._telemetry_one(i, now)
+
+    def _telemetry_one(self, i: int, now: float) -> None:
+        try:
+            payload = telemetry_payload(self.core, i, now, self.tid)
+        except ProtocolError:  # non-finite somewhere: never published
+            log.error("%s: telemetry not published (non-finite value)", self.core.robots[i])
+            return
+        self._put(i, "telemetry", self._tel_pubs, self.keys.telemetry, payload)
+
+    def stats(self, now: float | None = None) -> TrackerStats:
+        """Current loop statistics as the stats payload."""
+        s = self.loop.snapshot()
+        core = self.core
+        n = len(core.robots)
+        return TrackerStats(t=time.time() if now is None else now, tracker=self.tid, rate=s.rate,
+                            carts=n, active=int(np.isin(core.slots.phase[:n], _ACTIVE_CODES).sum()),
+                            ticks=s.ticks, overruns=s.overruns, window=s.window, tick_p50=s.tick_p50,
+                            tick_p99=s.tick_p99, tick_max=s.tick_max, jitter_p50=s.jitter_p50,
+                            jitter_p99=s.jitter_p99)
+
+    def _stats(self, now: float) -> None:
+        if now - self._last_stats < self.p.stats_period:
+            return
+        self._last_stats = now
+        st = self.stats(now)
+        self._stats_pub.put(st.encode())
+        mono = time.monotonic()
+        if mono - self._last_log >= self.stats_log_period:
+            self._last_log = mono
+            log.info("stats: %d carts (%d active), %d ticks, %d overruns, tick p50 %.2f ms p99 %.2f ms "
+                     "max %.2f ms, jitter p50 %.2f ms p99 %.2f ms", st.carts, st.active, st.ticks,
+                     st.overruns, 1e3 * st.tick_p50, 1e3 * st.tick_p99, 1e3 * st.tick_max,
+                     1e3 * st.jitter_p50, 1e3 * st.jitter_p99)
+
+    # --------------------------------------------------------------------------------- loop
+    def tick(self, k: int = 0, deadline: float = 0.0) -> None:
+        """One control tick: compute, publish commands, statuses, telemetry and stats."""
+        c0 = time.perf_counter()
+        drained = self._drain_poses()
+        now = time.time()
+        c1 = time.perf_counter()
+        send, events = self.core.tick(now)
+        c2 = time.perf_counter()
+        n = len(self.core.robots)  # robots may appear meanwhile (pose callbacks): use one count
+        self._pubs_for(n)
+        if send.size:
+            self._send_cmds(send, now)
+        c3 = time.perf_counter()
+        for ev in events:
+            self._status(ev, now)
+        c4 = time.perf_counter()
+        self._telemetry(now, n)
+        self._stats(now)
+        c5 = time.perf_counter()
+        if c5 - c0 > SLOW_TICK_PERIODS * self.loop.period:
+            log.warning("slow tick %.1f ms: poses %.1f ms (%d samples), control %.1f ms, "
+                        "%d commands %.1f ms, %d status %.1f ms, telemetry+stats %.1f ms",
+                        1e3 * (c5 - c0), 1e3 * (c1 - c0), drained, 1e3 * (c2 - c1), send.size,
+                        1e3 * (c3 - c2), len(events), 1e3 * (c4 - c3), 1e3 * (c5 - c4))
+
+    def run(self) -> None:
+        """Run at ``params.rate`` until :meth:`stop`, then stop every cart."""
+        log.info("tracker %s at %.0f Hz under %r (robots %s)", self.tid, self.p.rate, self.keys.prefix,
+                 ",".join(self.p.robots))
+        try:
+            self.loop.run(self.tick)
+        finally:
+            self._shutdown()
+
+    def stop(self) -> None:
+        self.loop.stop()
+
+    def _shutdown(self) -> None:
+        now = time.time()
+        send, events = self.core.shutdown(now)
+        self._pubs_for(len(self.core.robots))
+        try:
+            if send.size:
+                self._send_cmds(send, now)
+            for ev in events:
+                self._status(ev, now)
+            self._flush_outbox()
+        except Exception as exc:  # noqa: BLE001 - best effort on the way out
+            log.warning("shutdown: %s", exc)
+
+    def close(self) -> None:
+        """Undeclare every Zenoh entity of the node."""
+        self._outbox.put(None)
+        self._worker.join(5.0)
+        for obj in [self._pose_ring, self._ref_sub, self._token, self._stats_pub, *self._cmd_pubs.values(),
+                    *self._tel_pubs.values(), *self._status_pubs.values()]:
+            try:
+                obj.undeclare()
+            except Exception:  # noqa: BLE001 - session may already be closed
+                pass

@@ -1,0 +1,95 @@
+"""Tracker configuration: :class:`TrackerParams`, the one home of every tracker default.
+
+Each numeric field carries its unit and a one-line description in its ``metadata`` (``unit``,
+``help``); ``refcart tracker`` builds its flags, defaults and help strings from them
+(:mod:`tracker.process_cli`), so a default is written once, here.  The cart geometry and wheel
+limit come from :data:`control.cart.DEFAULT_CART`.
+
+This module is light (standard library, :mod:`control.cart`, :mod:`wire.protocol`): the law
+catalogue (numpy, scipy) is imported only when a :class:`TrackerParams` is validated.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from control.cart import DEFAULT_CART
+from wire.protocol import DEFAULT_PARK, validate_robot_id
+
+__all__ = ["DEFAULT_POINT_LAW", "DEFAULT_TRACKING_LAW", "TrackerParams", "default_tracker_id",
+           "numeric_fields"]
+
+DEFAULT_TRACKING_LAW = {"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}
+DEFAULT_POINT_LAW = {"name": "eq14", "gains": {"k1": 1.0, "k2": 5.0}}
+
+
+def default_tracker_id() -> str:
+    """``tracker-<host>-<pid>`` with the host name reduced to protocol id characters."""
+    host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())[:24] or "host"
+    return f"tracker-{host}-{os.getpid()}"
+
+
+def _p(default: float | bool, unit: str, help: str, *, minimum: float | None = None) -> Any:
+    """A documented field: ``unit`` ('' for none), ``help`` line; ``minimum`` None means > 0."""
+    return field(default=default, metadata={"unit": unit, "help": help, "minimum": minimum})
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Tracker configuration.
+
+    No-progress rule: the goal error g = |M - goal| + half_axle * |wrap(theta - theta_goal)| [m]
+    (for point goals g = |N - O|) is remembered at its best; every improvement by more than
+    ``progress_eps`` restarts a timer, and so does every tick of the path phase in which the
+    position tracking error stays below ``max_tracking_error`` (the reference moving on counts as
+    progress).  The goal fails with NO_PROGRESS when the timer exceeds ``no_progress_timeout``.
+    """
+
+    tracker_id: str = field(default_factory=default_tracker_id)
+    rate: float = _p(50.0, "Hz", "control rate")  # [Hz]
+    pose_timeout: float = _p(0.2, "s", "newest pose older than this fails the goal POSE_STALE")  # [s]
+    telemetry_rate: float = _p(10.0, "Hz", "telemetry of carts with a goal")  # [Hz]
+    idle_telemetry_rate: float = _p(1.0, "Hz", "telemetry of idle carts")  # [Hz]
+    stats_period: float = _p(1.0, "s", "period of the stats key")  # [s]
+    v_max: float = _p(1.0, "m/s", "|v| bound")  # [m/s]
+    omega_max: float = _p(2.0, "rad/s", "|omega| bound")  # [rad/s]
+    a_max: float = _p(1.5, "m/s^2", "|v_dot| bound")  # [m/s^2]
+    alpha_max: float = _p(6.0, "rad/s^2", "|omega_dot| bound")  # [rad/s^2]
+    wheel_radius: float = _p(DEFAULT_CART.wheel_radius, "m", "wheel radius r")  # [m]
+    half_axle: float = _p(DEFAULT_CART.half_axle, "m", "half axle R")  # [m]
+    max_wheel_speed: float = _p(DEFAULT_CART.max_wheel_speed, "rad/s", "|wheel speed| bound")  # [rad/s]
+    stop_hold: float = _p(1.0, "s", "zero commands after a goal ends", minimum=0.0)  # [s]
+    no_progress_timeout: float = _p(30.0, "s", "no progress for this long: goal fails NO_PROGRESS")  # [s]
+    progress_eps: float = _p(0.002, "m", "goal-error decrease that counts as progress")  # [m]
+    max_tracking_error: float = _p(1.0, "m", "a path tracking error below this is progress")  # [m]
+    predict: bool = _p(True, "", "predict each pose to the tick time with its (v, omega)")
+    tracking_law: dict = field(default_factory=lambda: dict(DEFAULT_TRACKING_LAW))
+    point_law: dict = field(default_factory=lambda: dict(DEFAULT_POINT_LAW))
+    park_amplitude: float = _p(DEFAULT_PARK["amplitude"], "m", "default parking amplitude")  # [m]
+    robots: tuple[str, ...] = ("*",)  # fnmatch patterns of the robots this tracker drives
+
+    def __post_init__(self) -> None:
+        from control import catalogue, laws  # lazy: numpy and scipy (the CLI parser stays light)
+
+        validate_robot_id(self.tracker_id, "tracker")
+        for f in numeric_fields():
+            v = getattr(self, f.name)
+            lo = f.metadata["minimum"]
+            ok = (not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+                  and (v > 0 if lo is None else v >= lo))
+            if not ok:
+                what = "a positive finite number" if lo is None else f"a finite number >= {lo:g}"
+                raise ValueError(f"{f.name} must be {what}, got {v!r}")
+        for spec, kind in ((self.tracking_law, laws.LawKind.TRACKING), (self.point_law, laws.LawKind.POINT)):
+            law = catalogue.make_law(spec)  # at the law's own default d (the catalogue's)
+            if law.kind != kind:
+                raise ValueError(f"law {spec.get('name')!r} is not a {kind.name.lower()} law")
+
+
+def numeric_fields() -> tuple[Any, ...]:
+    """The numeric fields of :class:`TrackerParams` (those with a unit and help line), in order."""
+    return tuple(f for f in fields(TrackerParams) if "unit" in f.metadata and f.type != "bool")

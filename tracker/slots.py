@@ -1,0 +1,133 @@
+"""The slot table: one numpy array of shape (capacity,) per per-cart quantity, one slot per robot.
+
+Every column is declared once below with its dtype, fill value (the value of a new slot) and unit.
+:meth:`SlotTable.add` gives a robot its slot (doubling every column when full); slots are never
+freed, so a slot index is stable for the life of the tracker.  Growing replaces the arrays: keep
+no view of a column across a call that may add a robot.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import InitVar, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["ACTIVE_PHASES", "Phase", "SlotTable"]
+
+
+class Phase(enum.IntEnum):
+    """What a slot is doing this tick (the ``phase`` column)."""
+
+    IDLE = 0  # no command sent
+    TRACK = 1  # path: following the planned trajectory
+    PARK = 2  # parking reference around the goal
+    POINT = 3  # eq14-type stabilisation of N
+    STOPPING = 4  # smooth stop after cancel (rate-limited to zero)
+    HOLD = 5  # zero commands until hold_until
+
+
+#: phases in which a slot has a goal
+ACTIVE_PHASES = (Phase.TRACK, Phase.PARK, Phase.POINT)
+
+
+def _col(fill: Any, dtype: Any = np.float64) -> Any:
+    return field(init=False, repr=False, metadata={"fill": fill, "dtype": dtype})
+
+
+@dataclass(eq=False)
+class SlotTable:
+    """Per-cart arrays of shape (capacity,), indexed by slot.
+
+    Parameters
+    ----------
+    capacity : int
+        Initial number of slots (>= 1).
+    """
+
+    capacity: InitVar[int] = 16
+    # newest pose (merged by the core from the poses received since the last tick)
+    px: NDArray[np.float64] = _col(0.0)  # [m] x of M
+    py: NDArray[np.float64] = _col(0.0)  # [m] y of M
+    pth: NDArray[np.float64] = _col(0.0)  # [rad] theta
+    pv: NDArray[np.float64] = _col(0.0)  # [m/s] measured v
+    pw: NDArray[np.float64] = _col(0.0)  # [rad/s] measured omega
+    pt: NDArray[np.float64] = _col(-math.inf)  # [s] UNIX stamp (-inf: no pose yet)
+    # loop state
+    phase: NDArray[np.int8] = _col(Phase.IDLE, np.int8)  # [-] Phase
+    law_id: NDArray[np.int32] = _col(-1, np.int32)  # [-] id of the goal's law (GoalFactory.law_by_id)
+    d: NDArray[np.float64] = _col(0.0)  # [m] offset of the controlled point N
+    cmd_v: NDArray[np.float64] = _col(0.0)  # [m/s] last command
+    cmd_w: NDArray[np.float64] = _col(0.0)  # [rad/s] last command
+    seq: NDArray[np.int64] = _col(0, np.int64)  # [-] command sequence number
+    accepted_at: NDArray[np.float64] = _col(-math.inf)  # [s] UNIX time the goal was accepted
+    hold_until: NDArray[np.float64] = _col(-math.inf)  # [s] UNIX end of the zero-command hold
+    best_g: NDArray[np.float64] = _col(math.inf)  # [m] best goal error so far
+    progress_at: NDArray[np.float64] = _col(-math.inf)  # [s] UNIX time of the last progress
+    ref_t0: NDArray[np.float64] = _col(0.0)  # [s] UNIX stamp of reference time 0
+    goal_x: NDArray[np.float64] = _col(0.0)  # [m] goal of the active goal
+    goal_y: NDArray[np.float64] = _col(0.0)  # [m]
+    goal_th: NDArray[np.float64] = _col(0.0)  # [rad]
+    tol_xy: NDArray[np.float64] = _col(0.0)  # [m] position tolerance
+    tol_th: NDArray[np.float64] = _col(0.0)  # [rad] heading tolerance
+    dur: NDArray[np.float64] = _col(math.inf)  # [s] duration of the reference (inf: parking, point)
+    g0: NDArray[np.float64] = _col(math.nan)  # [m] goal error at start (NaN: not yet measured)
+    # last tick's values (telemetry); NaN where not computed
+    ref_x: NDArray[np.float64] = _col(math.nan)  # [m] reference x (N_r for point goals)
+    ref_y: NDArray[np.float64] = _col(math.nan)  # [m]
+    ref_th: NDArray[np.float64] = _col(math.nan)  # [rad]
+    err_x: NDArray[np.float64] = _col(math.nan)  # [m] e_x in F_M
+    err_y: NDArray[np.float64] = _col(math.nan)  # [m] e_y
+    err_th: NDArray[np.float64] = _col(math.nan)  # [rad] e_theta
+    # the goal of each slot (tracker.goals.Goal or None) and the JSON of its id (commands)
+    goals: NDArray[np.object_] = _col(None, object)  # [-]
+    goal_json: NDArray[np.object_] = _col("null", object)  # [-] json.dumps(goal_id)
+
+    def __post_init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity!r}")
+        self.robots: list[str] = []  # robot of each slot
+        self.index: dict[str, int] = {}  # slot of each robot
+        self._size = 0
+        self.grow(capacity)
+
+    @classmethod
+    def columns(cls) -> tuple[str, ...]:
+        """Names of the per-cart arrays, in declaration order."""
+        return tuple(f.name for f in fields(cls) if "fill" in f.metadata)
+
+    @property
+    def size(self) -> int:
+        """[-] capacity of every column."""
+        return self._size
+
+    def grow(self, capacity: int) -> None:
+        """Make every column at least ``capacity`` long (existing slots keep their values)."""
+        if capacity <= self._size:
+            return
+        for f in fields(self):
+            if "fill" not in f.metadata:
+                continue
+            out = np.full(capacity, f.metadata["fill"], dtype=f.metadata["dtype"])
+            if self._size:
+                out[: self._size] = getattr(self, f.name)
+            setattr(self, f.name, out)
+        self._size = capacity
+
+    def add(self, robot: str) -> int:
+        """Slot of ``robot``, created (and every column doubled when full) on first use.
+
+        Not thread-safe: the caller serialises calls (the core holds its lock).
+        """
+        i = self.index.get(robot)
+        if i is not None:
+            return i
+        i = len(self.robots)
+        if i >= self._size:
+            self.grow(2 * self._size)
+        self.robots.append(robot)
+        self.index[robot] = i
+        return i
