@@ -48,6 +48,13 @@ def _make_planner(name: str, si):
     return getattr(og, name)(si)
 
 
+def _ompl_yaw(theta: float) -> float:
+    """theta [rad] in OMPL's SO(2) bounds [-pi, pi): pi (allowed by our (-pi, pi] wrap) fails its
+    satisfiesBounds, so a start or goal heading exactly pi made every sampling planner give up at once."""
+    theta = float(theta)
+    return -math.pi if theta >= math.pi else theta
+
+
 def plan_states(
     world: Map,
     rs: ReedsShepp,
@@ -119,9 +126,9 @@ def plan_states(
     a = space.allocState()
     b = space.allocState()
     a.setXY(float(start[0]), float(start[1]))
-    a.setYaw(float(start[2]))
+    a.setYaw(_ompl_yaw(start[2]))
     b.setXY(float(goal[0]), float(goal[1]))
-    b.setYaw(float(goal[2]))
+    b.setYaw(_ompl_yaw(goal[2]))
     ss.setStartAndGoalStates(a, b)
     ss.setPlanner(_make_planner(planner, si))
     ss.solve(float(time_budget))
