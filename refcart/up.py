@@ -9,10 +9,17 @@ its whole life; it starts, each connecting to that endpoint as a client:
   x = 0 m, y = (i − 1) m, θ = 0, heading +x),
 
 waits until the service is ready and the carts are online, then prints the URL, the token
-(``REFCART_TOKEN`` or a generated one) and a ``curl`` line that parks a cart.  SIGINT or SIGTERM stops
-every child (SIGTERM, then SIGKILL after a grace period); children also die with this process
-(``PR_SET_PDEATHSIG``).  Instances side by side need distinct ``--port`` and ``--zenoh-listen``; each
-keeps its goal log in ``var/up-<port>/`` unless ``--db`` is given.
+(``REFCART_TOKEN`` or a generated one) and a ``curl`` line that parks a cart.
+
+The Zenoh endpoint authenticates every session and applies access control (:mod:`wire.acl`): at each
+start, fresh random passwords for the users ``service``, ``tracker``, ``sim`` (its carts only) and
+``viewer`` (read-only) are written ``0600`` under ``var/up-<port>/zenoh/``, each child gets its user
+and password file through the environment (never its command line), and the viewer's credentials and
+ready client config (``viewer.json5``) are printed.  ``--insecure`` opens plain TCP with neither.
+
+SIGINT or SIGTERM stops every child (SIGTERM, then SIGKILL after a grace period); children also die
+with this process (``PR_SET_PDEATHSIG``).  Instances side by side need distinct ``--port`` and
+``--zenoh-listen``; each keeps its goal log in ``var/up-<port>/`` unless ``--db`` is given.
 """
 
 from __future__ import annotations
@@ -36,6 +43,12 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 READY_TIMEOUT = 90.0  # [s] service ready and carts online
 STOP_GRACE = 8.0  # [s] between SIGTERM and SIGKILL
 PARK_EXAMPLE = (1.5, 0.5, 1.5708)  # [m, m, rad] pose of the printed curl line
+#: the printed one-line Zenoh subscriber (zenoh-python, with the viewer's client config)
+SUBSCRIBE_EXAMPLE = (
+    "python -c \"import zenoh, time; s = zenoh.open(zenoh.Config.from_file('{conf}')); "
+    "s.declare_subscriber('{key}', lambda m: print(m.key_expr, m.payload.to_string(), flush=True)); "
+    'time.sleep(1e9)\"'
+)
 
 _positive_int = int_range(1, 1000)
 _port = int_range(1, 65535)
@@ -64,6 +77,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--map", default=None, help="initial planning map (JSON or ROS YAML)")
     p.add_argument("--open-reads", action="store_true", help="serve read routes without the token")
     p.add_argument("--quiet-children", action="store_true", help="send the children's logs to var/up-<port>/")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="plain TCP with no authentication and no access control: anyone who reaches the Zenoh "
+        "endpoint can drive the carts (default: users, generated passwords and per-role ACL)",
+    )
     p.add_argument(
         "--pose-timeout",
         type=positive,
@@ -130,8 +149,30 @@ def _get_json(url: str, token: str | None = None, timeout: float = 2.0) -> tuple
         return exc.code, {}
 
 
+def _credentials(state_dir: Path, args: argparse.Namespace):  # noqa: ANN202 - wire.zsecrets.Credentials
+    """Fresh users and passwords of this instance, written under ``state_dir/zenoh``."""
+    from wire import zsecrets
+
+    robots = [f"cart{i + 1}" for i in range(args.carts)]
+    return zsecrets.write_credentials(state_dir / "zenoh", zsecrets.up_users(robots), args.zenoh_listen)
+
+
+def _print_zenoh(args: argparse.Namespace, creds: object | None) -> None:
+    if creds is None:
+        print(f"  zenoh:     {args.zenoh_listen} (prefix {args.prefix!r}) INSECURE: no authentication, "
+              "no access control (--insecure)")
+        return
+    viewer = creds.users["viewer"]
+    conf = creds.client_config_file("viewer").resolve()
+    print(f"  zenoh:     {args.zenoh_listen} (prefix {args.prefix!r}), authenticated users, access control")
+    print(f"  viewer:    user viewer, password {viewer.password} (read-only: telemetry, poses, status)")
+    print(f"  zenoh client config: {conf}")
+    print("  subscribe to Zenoh telemetry:")
+    print(f"    {SUBSCRIBE_EXAMPLE.format(conf=conf, key=f'{args.prefix}/*/telemetry')}")
+
+
 def run(args: argparse.Namespace) -> int:
-    from wire import zconf
+    from wire import acl, zconf
 
     token = os.environ.get("REFCART_TOKEN") or secrets.token_urlsafe(24)
     base = f"http://{args.host}:{args.port}"
@@ -140,8 +181,11 @@ def run(args: argparse.Namespace) -> int:
     db = args.db or str(state_dir / "refcart.sqlite3")
 
     # Host the endpoint first: every child connects to it.
+    creds = None if args.insecure else _credentials(state_dir, args)
+    router_extra = {} if creds is None else acl.router_auth(creds.dictionary.resolve(), creds.users.values(),
+                                                            args.prefix)
     session = zconf.open_session(
-        zconf.ZenohSetup(listen=[args.zenoh_listen], mode="router", prefix=args.prefix)
+        zconf.ZenohSetup(listen=[args.zenoh_listen], mode="router", prefix=args.prefix, extra=router_extra)
     )
     stop_requested = False
 
@@ -152,6 +196,11 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     children = Children(state_dir if args.quiet_children else None)
     env = {**os.environ, "REFCART_TOKEN": token, "PYTHONUNBUFFERED": "1"}
+    env = {k: v for k, v in env.items() if k not in zconf.CREDENTIAL_ENV}
+
+    def env_of(user: str) -> dict[str, str]:
+        return env if creds is None else creds.child_env(user, env)
+
     zargs = ["--connect", args.zenoh_listen, "--prefix", args.prefix]
     try:
         serve = ["serve", "--host", args.host, "--port", str(args.port), "--db", db, *zargs]
@@ -159,12 +208,12 @@ def run(args: argparse.Namespace) -> int:
             serve += ["--map", args.map]
         if args.open_reads:
             serve.append("--open-reads")
-        children.start("service", serve, env)
+        children.start("service", serve, env_of("service"))
         tracker = ["tracker", *zargs]
         if args.pose_timeout is not None:
             tracker += ["--pose-timeout", str(args.pose_timeout)]
-        children.start("tracker", tracker, env)
-        children.start("sim", ["sim", "--robots", str(args.carts), *zargs], env)
+        children.start("tracker", tracker, env_of("tracker"))
+        children.start("sim", ["sim", "--robots", str(args.carts), *zargs], env_of("sim"))
 
         deadline = time.monotonic() + READY_TIMEOUT
         ready = False
@@ -202,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  API docs:  {base}/docs")
         print(f"  token:     {token}")
         print(f"  carts:     {carts} (cart i starts at x=0 m, y=i-1 m, theta=0)")
-        print(f"  zenoh:     {args.zenoh_listen} (prefix {args.prefix!r})")
+        _print_zenoh(args, creds)
         print("  park cart1:")
         print(
             f"    curl -X POST {base}/v1/robots/cart1/goals -H 'Authorization: Bearer {token}' "

@@ -16,6 +16,11 @@ takes is decided by probing the port; if two processes race for it, the loser fa
 ``REFCART_ZENOH_ENDPOINT`` replaces :data:`DEFAULT_ENDPOINT` for the embedded default (e.g. to run
 two independent systems on one machine).
 
+Credentials (zenoh ``usrpwd``, for a router that authenticates, such as the one ``refcart up`` hosts;
+see ``docs/security.md``): ``--zenoh-user`` (else ``$REFCART_ZENOH_USER``) and a password read from
+``--zenoh-password-file`` (else ``$REFCART_ZENOH_PASSWORD_FILE``, else ``$REFCART_ZENOH_PASSWORD``).
+There is deliberately no password flag: the command line of a process is visible to every user.
+
 Mode when endpoints are given and ``--mode`` is not: ``router`` if the process listens, ``client``
 otherwise (star topology through the listening process).
 """
@@ -28,6 +33,7 @@ import os
 import socket
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from wire.protocol import DEFAULT_PREFIX, QOS, Keys, validate_prefix
@@ -44,6 +50,7 @@ __all__ = [
     "declare_publisher",
     "publisher_options",
     "keys_from_args",
+    "credentials",
 ]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -51,6 +58,11 @@ MODES = ("peer", "client", "router")
 ENV_CONFIG = "ZENOH_CONFIG"
 ENV_PREFIX = "REFCART_PREFIX"
 ENV_ENDPOINT = "REFCART_ZENOH_ENDPOINT"
+ENV_USER = "REFCART_ZENOH_USER"
+ENV_PASSWORD = "REFCART_ZENOH_PASSWORD"
+ENV_PASSWORD_FILE = "REFCART_ZENOH_PASSWORD_FILE"
+#: every environment variable that carries credentials (``refcart up`` sets them per child)
+CREDENTIAL_ENV = (ENV_USER, ENV_PASSWORD, ENV_PASSWORD_FILE)
 #: transmission queue depth per priority [batches of 64 KiB] (zenoh default: 2)
 TX_QUEUE_SIZE = {p: 16 for p in ("control", "real_time", "interactive_high", "interactive_low", "data_high",
                                  "data", "data_low", "background")}
@@ -77,6 +89,10 @@ class ZenohSetup:
     config_file: str | None = None
     mode: str | None = None
     prefix: str = DEFAULT_PREFIX
+    user: str | None = None
+    password_file: str | None = None
+    #: config insertions applied last, key path -> JSON value (e.g. a router's ``access_control``)
+    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -93,6 +109,11 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         f"router on {DEFAULT_ENDPOINT} if free, else client of it)")
     g.add_argument("--prefix", default=os.environ.get(ENV_PREFIX, DEFAULT_PREFIX),
                    help=f"key-expression prefix (default: ${ENV_PREFIX} or {DEFAULT_PREFIX!r})")
+    g.add_argument("--zenoh-user", metavar="USER", default=None,
+                   help=f"zenoh user name for an authenticating router (default: ${ENV_USER})")
+    g.add_argument("--zenoh-password-file", metavar="FILE", default=None,
+                   help=f"file holding that user's password (default: ${ENV_PASSWORD_FILE}, "
+                        f"else the password in ${ENV_PASSWORD})")
     return parser
 
 
@@ -102,7 +123,9 @@ def setup_from_args(args: argparse.Namespace) -> ZenohSetup:
                       listen=list(getattr(args, "listen", []) or []),
                       config_file=getattr(args, "zenoh_config", None),
                       mode=getattr(args, "mode", None),
-                      prefix=validate_prefix(getattr(args, "prefix", DEFAULT_PREFIX)))
+                      prefix=validate_prefix(getattr(args, "prefix", DEFAULT_PREFIX)),
+                      user=getattr(args, "zenoh_user", None),
+                      password_file=getattr(args, "zenoh_password_file", None))
 
 
 def keys_from_args(args: argparse.Namespace) -> Keys:
@@ -129,9 +152,38 @@ def _port_free(endpoint: str) -> bool:
         return False
 
 
+def credentials(user: str | None = None, password_file: str | None = None,
+                env: Mapping[str, str] | None = None) -> tuple[str, str] | None:
+    """The ``(user, password)`` a process authenticates with, or None (rules: module docstring).
+
+    Raises :class:`ZConfError` when only one of the two is given or the password file is unreadable.
+    """
+    env = os.environ if env is None else env
+    user = user or env.get(ENV_USER) or None
+    path = password_file or env.get(ENV_PASSWORD_FILE) or None
+    if path:
+        try:
+            password = Path(path).read_text().strip()
+        except OSError as exc:
+            raise ZConfError(f"cannot read the zenoh password file {path!r}: {exc.strerror}") from exc
+        if not password:
+            raise ZConfError(f"the zenoh password file {path!r} is empty")
+    else:
+        password = env.get(ENV_PASSWORD) or None
+    if user is None and password is None:
+        return None
+    if user is None:
+        raise ZConfError(f"a zenoh password is given but no user (--zenoh-user or ${ENV_USER})")
+    if password is None:
+        raise ZConfError(f"no password for zenoh user {user!r} "
+                         f"(--zenoh-password-file, ${ENV_PASSWORD_FILE} or ${ENV_PASSWORD})")
+    return user, password
+
+
 def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config_file: str | None = None,
                  mode: str | None = None, env: Mapping[str, str] | None = None,
-                 embedded_role: str | None = None) -> Any:
+                 embedded_role: str | None = None, user: str | None = None,
+                 password_file: str | None = None, extra: Mapping[str, Any] | None = None) -> Any:
     """Build the ``zenoh.Config`` of a refcart process.
 
     Parameters
@@ -146,6 +198,10 @@ def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config
         Environment (default ``os.environ``).
     embedded_role : {"router", "client"} or None
         Force the role of the embedded default (no endpoint given); None probes the port.
+    user, password_file : str or None
+        Credentials, see :func:`credentials` (they replace any in the file).
+    extra : mapping, optional
+        Config insertions applied last, key path -> JSON-serialisable value.
 
     Returns
     -------
@@ -195,6 +251,15 @@ def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config
         conf.insert_json5("transport/link/tx/queue/size", json.dumps(TX_QUEUE_SIZE))
         conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                           str(WAIT_BEFORE_DROP_US))
+    creds = credentials(user, password_file, env)
+    if creds is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(creds[1]))
+    for key, value in (extra or {}).items():
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except Exception as exc:  # noqa: BLE001 - zenoh rejects an invalid section
+            raise ZConfError(f"invalid zenoh config {key!r}: {_short(exc)}") from exc
     return conf
 
 
@@ -216,7 +281,8 @@ def open_session(setup: ZenohSetup | None = None, **kw: Any) -> Any:
 
     if setup is not None:
         kw = {"connect": setup.connect, "listen": setup.listen, "config_file": setup.config_file,
-              "mode": setup.mode, **kw}
+              "mode": setup.mode, "user": setup.user, "password_file": setup.password_file,
+              "extra": setup.extra, **kw}
     embedded = not kw.get("connect") and not kw.get("listen") and not (
         kw.get("config_file") or os.environ.get(ENV_CONFIG))
     try:
@@ -231,7 +297,11 @@ def open_session(setup: ZenohSetup | None = None, **kw: Any) -> Any:
                 raise ZConfError(
                     f"cannot open zenoh session (embedded {embedded_endpoint()}): {_short(exc2)}") from exc2
         where = ", ".join(kw.get("connect") or []) or ", ".join(kw.get("listen") or []) or "config"
-        raise ZConfError(f"cannot open zenoh session ({where}): {_short(exc)}") from exc
+        hint = ""
+        if kw.get("connect") and "Unable to connect" in str(exc):
+            hint = (" (is it running? a router that authenticates refuses a missing or wrong zenoh user/"
+                    f"password: --zenoh-user, ${ENV_PASSWORD_FILE}; see docs/security.md)")
+        raise ZConfError(f"cannot open zenoh session ({where}): {_short(exc)}{hint}") from exc
 
 
 def _short(exc: BaseException) -> str:

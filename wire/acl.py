@@ -1,0 +1,300 @@
+"""Zenoh access control for refcart: users, roles, and the router's ``access_control`` section.
+
+A refcart router authenticates every session by user name and password (zenoh's ``usrpwd``) and
+lets each user do only what its role needs (zenoh ``access_control``, default deny).  Roles, for
+the key layout of :mod:`wire.keys` under the prefix ``P``:
+
+======== ====================================================== ===========================================
+role     may write                                              may read
+======== ====================================================== ===========================================
+service  ``P/*/reference``                                      ``P/*/{pose,telemetry,status}``,
+                                                                ``P/tracker/*/stats``, liveliness under
+                                                                ``P/alive``, ``P/claim``, ``P/fleet``
+tracker  ``P/*/{cmd,telemetry,status}``, ``P/tracker/T/stats``, ``P/*/{pose,reference,status}``, liveliness
+         tokens ``P/alive/tracker/T``, ``P/claim/*/T``,          under ``P/alive``, ``P/claim``,
+         ``P/fleet/member/T``; answers ``P/fleet/reference/*``  ``P/fleet``; asks ``P/fleet/reference/*``
+robot    ``P/R/pose`` and the token ``P/alive/robot/R``, for    ``P/R/cmd``; tokens ``P/alive/robot/R``,
+         each of its robot ids R only                           ``P/claim/R/*``, ``P/alive/tracker/*``
+viewer   nothing                                                ``P/*/{telemetry,pose,status}``, liveliness
+                                                                under ``P/alive``
+======== ====================================================== ===========================================
+
+(T is the tracker's id, ``*`` unless the user is restricted to given ids.)  How a grant maps to
+zenoh messages and flows (the router's point of view: *ingress* from the user, *egress* to it):
+
+- write a key: ``put`` ingress; plus ``declare_subscriber`` egress on ``P/**`` (*discovery*), because
+  a zenoh publisher sends nothing until the router has told it that a matching subscriber exists;
+- read a key: ``declare_subscriber`` ingress and ``put`` egress.  A robot may *declare* a subscriber
+  on ``P/*/cmd`` (the simulator serves several carts with one wildcard subscriber) but only the puts
+  on its own ``P/R/cmd`` are let out to it;
+- own a liveliness token: ``liveliness_token`` ingress;
+- watch liveliness tokens: ``declare_liveliness_subscriber`` and ``liveliness_query`` ingress,
+  ``liveliness_token`` egress;
+- answer queries: ``declare_queryable`` ingress, ``query`` egress, ``reply`` ingress;
+- ask queries: ``query`` ingress, ``reply`` egress, ``declare_queryable`` egress (discovery).
+
+Anything not granted (``delete``, other keys, other messages) is dropped by the router.  The
+tables are checked against the real router by ``tests/wire/test_acl.py``; ``docs/security.md``
+explains the threat model.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import secrets
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+from wire.keys import DEFAULT_PREFIX, validate_prefix, validate_robot_id
+
+__all__ = ["Role", "User", "Grant", "role_grants", "access_control", "users_dictionary", "client_config",
+           "router_auth", "new_password", "ROBOT_ID_GLOB", "PASSWORD_BYTES"]
+
+#: random bytes of a generated password (``secrets.token_urlsafe``: 43 characters)
+PASSWORD_BYTES = 32
+#: zenoh's sub-chunk wildcard, allowed in robot ids of a robot user (``sim-$*``: every id starting ``sim-``)
+ROBOT_ID_GLOB = "$*"
+_USER_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
+
+
+class Role(StrEnum):
+    """What a Zenoh user of a refcart system is (see the module docstring for each role's rights)."""
+
+    SERVICE = "service"
+    TRACKER = "tracker"
+    ROBOT = "robot"
+    VIEWER = "viewer"
+
+
+@dataclass(frozen=True)
+class Grant:
+    """Zenoh messages allowed on key expressions, per flow (the router's view).
+
+    Attributes
+    ----------
+    ingress : tuple of str
+        Messages the user may send to the router on ``key_exprs``.
+    egress : tuple of str
+        Messages the router may send to the user on ``key_exprs``.
+    key_exprs : tuple of str
+        Zenoh key expressions (a message is allowed when one of them *includes* its key).
+    """
+
+    ingress: tuple[str, ...]
+    egress: tuple[str, ...]
+    key_exprs: tuple[str, ...]
+
+
+def _write(*keys: str) -> Grant:
+    return Grant(("put",), (), keys)
+
+
+def _read(*keys: str) -> Grant:
+    return Grant(("declare_subscriber",), ("put",), keys)
+
+
+def _own_tokens(*keys: str) -> Grant:
+    return Grant(("liveliness_token",), (), keys)
+
+
+def _watch_tokens(*keys: str) -> Grant:
+    return Grant(("declare_liveliness_subscriber", "liveliness_query"), ("liveliness_token",), keys)
+
+
+def _answer(*keys: str) -> Grant:
+    return Grant(("declare_queryable", "reply"), ("query",), keys)
+
+
+def _ask(*keys: str) -> Grant:
+    return Grant(("query",), ("reply", "declare_queryable"), keys)
+
+
+def _discover_subscribers(p: str) -> Grant:
+    return Grant((), ("declare_subscriber",), (f"{p}/**",))
+
+
+def _check_id(robot: str, field_name: str) -> str:
+    """A robot/tracker id, or an id pattern with zenoh's ``$*`` sub-chunk wildcard (``sim-$*``)."""
+    validate_robot_id(robot.replace(ROBOT_ID_GLOB, "x"), field_name)
+    return robot
+
+
+@dataclass(frozen=True)
+class User:
+    """One Zenoh user of a refcart system.
+
+    Attributes
+    ----------
+    name : str
+        User name (``usrpwd`` user), 1-64 characters of ``[A-Za-z0-9_.-]``.
+    role : Role
+        What it may do.
+    password : str
+        Its password (no ``:`` at the start, no newline; generated ones are URL-safe base64).
+    ids : tuple of str
+        Robot role: the robot ids it serves (required, at least one; ``sim-$*`` patterns allowed).
+        Tracker role: the tracker ids it may use (empty: any id).  Ignored for the other roles.
+    """
+
+    name: str
+    role: Role
+    password: str = field(repr=False)
+    ids: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not _USER_RE.match(self.name):
+            raise ValueError(f"zenoh user name {self.name!r}: 1-64 characters of A-Z a-z 0-9 _ . -")
+        pw = self.password
+        if not pw or "\n" in pw or "\r" in pw or pw != pw.strip():
+            raise ValueError(f"zenoh password of {self.name!r}: non-empty, one line, no surrounding blanks")
+        object.__setattr__(self, "role", Role(self.role))
+        object.__setattr__(self, "ids", tuple(_check_id(i, self.role.value) for i in self.ids))
+        if self.role is Role.ROBOT and not self.ids:
+            raise ValueError(f"zenoh user {self.name!r}: a robot user needs its robot ids")
+
+
+def new_password() -> str:
+    """A random password (:data:`PASSWORD_BYTES` bytes from :mod:`secrets`, URL-safe base64)."""
+    return secrets.token_urlsafe(PASSWORD_BYTES)
+
+
+def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[str] = ()) -> list[Grant]:
+    """The grants of ``role`` under ``prefix`` (the table of the module docstring).
+
+    Parameters
+    ----------
+    role : Role
+    prefix : str
+        Key-expression prefix ``P``.
+    ids : sequence of str
+        Robot ids of a robot user (required for :attr:`Role.ROBOT`); tracker ids of a tracker user
+        (empty: any tracker id).
+
+    Returns
+    -------
+    list of Grant
+    """
+    p = validate_prefix(prefix)
+    role = Role(role)
+    ids = tuple(_check_id(i, role.value) for i in ids)
+    if role is Role.SERVICE:
+        return [
+            _write(f"{p}/*/reference"),
+            _discover_subscribers(p),
+            _read(f"{p}/*/pose", f"{p}/*/telemetry", f"{p}/*/status", f"{p}/tracker/*/stats"),
+            _watch_tokens(f"{p}/alive/**", f"{p}/claim/**", f"{p}/fleet/**"),
+        ]
+    if role is Role.TRACKER:
+        tids = ids or ("*",)
+        return [
+            _write(f"{p}/*/cmd", f"{p}/*/telemetry", f"{p}/*/status",
+                   *(f"{p}/tracker/{t}/stats" for t in tids)),
+            _discover_subscribers(p),
+            _read(f"{p}/*/pose", f"{p}/*/reference", f"{p}/*/status"),
+            _own_tokens(*(k for t in tids for k in (f"{p}/alive/tracker/{t}", f"{p}/claim/*/{t}",
+                                                    f"{p}/fleet/member/{t}"))),
+            _watch_tokens(f"{p}/alive/**", f"{p}/claim/**", f"{p}/fleet/**"),
+            _answer(f"{p}/fleet/reference/*"),
+            _ask(f"{p}/fleet/reference/*"),
+        ]
+    if role is Role.ROBOT:
+        if not ids:
+            raise ValueError("a robot user needs its robot ids")
+        return [
+            _write(*(f"{p}/{r}/pose" for r in ids)),
+            _discover_subscribers(p),
+            # the simulator declares one wildcard subscriber for all its carts; only its own cmd goes out
+            Grant(("declare_subscriber",), (), (f"{p}/*/cmd",)),
+            Grant((), ("put",), tuple(f"{p}/{r}/cmd" for r in ids)),
+            _own_tokens(*(f"{p}/alive/robot/{r}" for r in ids)),
+            _watch_tokens(*(f"{p}/alive/robot/{r}" for r in ids), *(f"{p}/claim/{r}/*" for r in ids),
+                          f"{p}/alive/tracker/*"),
+        ]
+    return [  # viewer
+        _read(f"{p}/*/telemetry", f"{p}/*/pose", f"{p}/*/status"),
+        _watch_tokens(f"{p}/alive/**"),
+    ]
+
+
+def access_control(users: Iterable[User], prefix: str = DEFAULT_PREFIX) -> dict[str, Any]:
+    """The router's ``access_control`` section for ``users`` (default deny).
+
+    Parameters
+    ----------
+    users : iterable of User
+    prefix : str
+        Key-expression prefix.
+
+    Returns
+    -------
+    dict
+        JSON-serialisable ``{enabled, default_permission, rules, subjects, policies}``.
+    """
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    seen: set[str] = set()
+    for u in users:
+        if u.name in seen:
+            raise ValueError(f"zenoh user {u.name!r} given twice")
+        seen.add(u.name)
+        ids: list[str] = []
+        for n, g in enumerate(role_grants(u.role, prefix, u.ids)):
+            for flow, messages in (("ingress", g.ingress), ("egress", g.egress)):
+                if messages:
+                    rid = f"{u.name}-{n}-{flow}"
+                    rules.append({"id": rid, "messages": list(messages), "flows": [flow],
+                                  "permission": "allow", "key_exprs": list(g.key_exprs)})
+                    ids.append(rid)
+        subjects.append({"id": f"user-{u.name}", "usernames": [u.name]})
+        policies.append({"id": f"policy-{u.name}", "rules": ids, "subjects": [f"user-{u.name}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def users_dictionary(users: Iterable[User]) -> str:
+    """zenoh's ``usrpwd`` dictionary file: one ``user:password`` line per user."""
+    return "".join(f"{u.name}:{u.password}\n" for u in users)
+
+
+def router_auth(dictionary_file: str | os.PathLike[str], users: Iterable[User],
+                prefix: str = DEFAULT_PREFIX) -> dict[str, Any]:
+    """Config insertions of an authenticating router (key path -> JSON value, for ``build_config``).
+
+    Parameters
+    ----------
+    dictionary_file : path
+        The users dictionary (:func:`users_dictionary`) as the router will read it.
+    users : iterable of User
+    prefix : str
+
+    Returns
+    -------
+    dict
+        ``{"transport/auth/usrpwd/dictionary_file": ..., "access_control": ...}``.
+    """
+    return {"transport/auth/usrpwd/dictionary_file": str(dictionary_file),
+            "access_control": access_control(users, prefix)}
+
+
+def client_config(endpoint: str, user: User) -> dict[str, Any]:
+    """A client configuration for stock Zenoh tools and zenoh-python (``zenoh.Config.from_file``).
+
+    Parameters
+    ----------
+    endpoint : str
+        Router endpoint, ``tcp/host:port``.
+    user : User
+
+    Returns
+    -------
+    dict
+        Client mode, the endpoint, multicast scouting off, the user's credentials.
+    """
+    return {"mode": "client", "connect": {"endpoints": [endpoint]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"auth": {"usrpwd": {"user": user.name, "password": user.password}}}}
+
