@@ -21,10 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -38,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from control import catalogue  # noqa: E402
 from control import kinematics as kin  # noqa: E402
+from tests.support import Procs, WaitTimeout, ZenohHub, wait_until  # noqa: E402
 
 RATE = 50.0  # [Hz]
 NOISE = (
@@ -122,36 +119,17 @@ def track_offline(k: int, m: int, seed: int = 3) -> dict:
 # ------------------------------------------------------------------------------------ parking (processes)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def park_processes(n: int, timeout: float = 90.0) -> dict:
-    import zenoh
-
     from wire.protocol import Keys
-    from wire.zconf import build_config, declare_publisher
+    from wire.zconf import declare_publisher
 
     prefix = "bench-park"
     keys = Keys(prefix)
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    session = zenoh.open(build_config(listen=[ep], mode="router"))
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    logdir = Path(tempfile.mkdtemp(prefix="bench-park-"))
-    common = ["--connect", ep, "--prefix", prefix]
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-m", "refcart.main", *args, *common],
-            env=env,
-            cwd=str(ROOT),
-            stdout=open(logdir / f"{name}.log", "wb"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        for name, args in (("tracker", ["tracker", "--id", "t-park"]), ("sim", ["sim", "--robots", str(n)]))
-    ]
+    hub = ZenohHub()
+    session = hub.session
+    procs = Procs(Path(tempfile.mkdtemp(prefix="bench-park-")), hub)
+    procs.refcart("tracker", "tracker", "--id", "t-park", "--prefix", prefix)
+    procs.refcart("sim", "sim", "--robots", str(n), "--prefix", prefix)
     lock = threading.Lock()
     poses: dict[str, list] = {}
     status: dict[str, list] = {}
@@ -172,17 +150,14 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
     ]
     robots = [f"cart{i + 1}" for i in range(n)]
     try:
-        t_end = time.monotonic() + 60
-        while time.monotonic() < t_end and not all(r in poses for r in robots):
-            time.sleep(0.1)
+        wait_until(lambda: all(r in poses for r in robots), 60, 0.1, f"poses of the {n} carts")
         goals, t_sent, pubs = {}, {}, []
         for r in robots:
             p = poses[r][-1][1]
             g = (p["x"] + 0.3, p["y"] + 0.2, 0.3)
             pub = declare_publisher(session, keys.reference(r), "reference")
             pubs.append(pub)  # kept declared until the end (an undeclared publisher may drop its last put)
-            while not pub.matching_status.matching:
-                time.sleep(0.05)
+            wait_until(lambda p=pub: p.matching_status.matching, 20, message="the tracker subscribed")
             msg = {
                 "type": "reference",
                 "goal_id": f"park-{r}",
@@ -199,14 +174,15 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
             t_sent[r] = time.time()
             pub.put(json.dumps(msg).encode())
             goals[r] = g
-        t_end = time.monotonic() + timeout
 
         def ended(r):
             return any(d["state"] in ("succeeded", "failed", "canceled") for _, d in status.get(r, []))
 
-        while time.monotonic() < t_end and not all(ended(r) for r in robots):
-            time.sleep(0.1)
-        time.sleep(0.6)
+        try:
+            wait_until(lambda: all(ended(r) for r in robots), timeout, 0.1)
+        except WaitTimeout:
+            pass  # reported: the carts that did not end count as "timeout"
+        time.sleep(0.6)  # the final error is measured on the poses 0.5 s after success
         per = {}
         for r in robots:
             st = [(t, d) for t, d in status.get(r, []) if d["state"] in ("succeeded", "failed", "canceled")]
@@ -249,15 +225,8 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
     finally:
         for s in subs:
             s.undeclare()
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        session.close()
+        procs.close()
+        hub.close()
 
 
 def main(argv: list[str] | None = None) -> int:

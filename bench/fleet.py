@@ -17,9 +17,6 @@ import argparse
 import json
 import math
 import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -30,21 +27,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tests.support import Procs, ZenohHub, wait_until  # noqa: E402
 from wire.protocol import Keys  # noqa: E402
-from wire.zconf import build_config, declare_publisher  # noqa: E402
+from wire.zconf import declare_publisher  # noqa: E402
 
 PREFIX = "bench-fleet"
 RATE = 50.0  # [Hz]
 WARMUP, MEASURE = 3.0, 6.0  # [s]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def run(n: int, session, ep: str, logdir: Path) -> dict:
+def run(n: int, hub: ZenohHub, logdir: Path) -> dict:
+    session = hub.session
     keys = Keys(PREFIX)
     stats: dict[str, list[dict]] = {}
     lock = threading.Lock()
@@ -54,29 +47,23 @@ def run(n: int, session, ep: str, logdir: Path) -> dict:
         with lock:
             stats.setdefault(d["tracker"], []).append(d)
 
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    common = ["--prefix", PREFIX, "--connect", ep, "--log-level", "WARNING"]
+    common = ["--prefix", PREFIX, "--log-level", "WARNING"]
     window = str(int(RATE * MEASURE))
+    procs = Procs(logdir, hub)
 
-    def spawn(name: str, *argv: str) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-m", "refcart.main", *argv, *common], cwd=ROOT, env=env,
-                                stdout=open(logdir / f"{name}-{n}.log", "wb"), stderr=subprocess.STDOUT)
+    def spawn(name: str, *argv: str) -> None:
+        procs.refcart(f"{name}-{n}", *argv, *common)
 
     sub = session.declare_subscriber(keys.all_stats(), on_stats)
-    procs = [spawn("sim", "sim", "--robots", str(n), "--rate", "50")]
+    spawn("sim", "sim", "--robots", str(n), "--rate", "50")
     # pose timeout 1 s (shared machine), no-progress timeout 600 s: the park goals must stay active throughout
     tracker = ["tracker", "--fleet", "--rate", str(RATE), "--stats-window", window, "--pose-timeout", "1.0",
                "--no-progress-timeout", "600", "--stats-log-period", "60"]
     try:
-        procs.append(spawn("fa", *tracker, "--id", "fa"))
+        spawn("fa", *tracker, "--id", "fa")
 
         def wait(pred, timeout, what):
-            t_end = time.monotonic() + timeout
-            while time.monotonic() < t_end:
-                if pred():
-                    return
-                time.sleep(0.1)
-            raise RuntimeError(f"timed out waiting for {what}")
+            wait_until(pred, timeout, 0.1, what)
 
         def latest(tid: str) -> dict:
             with lock:
@@ -113,7 +100,7 @@ def run(n: int, session, ep: str, logdir: Path) -> dict:
             return out
 
         one = measure(["fa"])
-        procs.append(spawn("fb", *tracker, "--id", "fb"))
+        spawn("fb", *tracker, "--id", "fb")
         wait(lambda: latest("fb").get("carts", 0) >= n, 90, "tracker fb to see every cart")
         two = measure(["fa", "fb"])
         for p in pubs:
@@ -127,14 +114,7 @@ def run(n: int, session, ep: str, logdir: Path) -> dict:
         return res
     finally:
         sub.undeclare()
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        procs.close(timeout=20.0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,15 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--carts", default="100", help="fleet sizes, comma-separated")
     ap.add_argument("--out", default=str(ROOT / "bench" / "fleet.json"))
     args = ap.parse_args(argv)
-    import zenoh
-
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    session = zenoh.open(build_config(listen=[ep], mode="router"))
     logdir = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
-    try:
-        rows = [run(int(n), session, ep, logdir) for n in args.carts.split(",")]
-    finally:
-        session.close()
+    with ZenohHub() as hub:
+        rows = [run(int(n), hub, logdir) for n in args.carts.split(",")]
     Path(args.out).write_text(json.dumps({"rate_hz": RATE, "warmup_s": WARMUP, "measure_s": MEASURE,
                                           "rows": rows}, indent=2) + "\n")
     return 0

@@ -17,10 +17,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -32,16 +28,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tests.support import Procs, ZenohHub, free_port, wait_until  # noqa: E402
+
 TOKEN = "bench-rest-token-0123456789"
 CONCURRENCY = (1, 2, 4, 8, 16, 32, 64)
 P99_BOUND = 0.100  # [s]
 CARTS = 4
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def _load(base: str, route: str, c: int, seconds: float) -> dict:
@@ -85,45 +77,26 @@ async def _load(base: str, route: str, c: int, seconds: float) -> dict:
 
 
 def run(seconds: float) -> dict:
-    import zenoh
-
-    from wire.zconf import build_config
-
-    ep = f"tcp/127.0.0.1:{_free_port()}"
-    session = zenoh.open(build_config(listen=[ep], mode="router"))
-    port = _free_port()
+    hub = ZenohHub()
+    port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench-rest-"))
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "REFCART_TOKEN": TOKEN}
-    common = ["--connect", ep, "--prefix", "bench-rest"]
-    specs = [
-        ("tracker", ["tracker", "--id", "t-rest"]),
-        ("sim", ["sim", "--robots", str(CARTS)]),
-        ("serve", ["serve", "--port", str(port), "--db", str(tmp / "goals.sqlite3")]),
-    ]
-    procs = [
-        subprocess.Popen(
-            [sys.executable, "-m", "refcart.main", *a, *common],
-            env=env,
-            cwd=str(ROOT),
-            stdout=open(tmp / f"{n}.log", "wb"),
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        for n, a in specs
-    ]
+    procs = Procs(tmp, hub)
+    common = ["--prefix", "bench-rest"]
+    procs.refcart("tracker", "tracker", "--id", "t-rest", *common)
+    procs.refcart("sim", "sim", "--robots", str(CARTS), *common)
+    procs.refcart("serve", "serve", "--port", str(port), "--db", str(tmp / "goals.sqlite3"), *common,
+                  env={"REFCART_TOKEN": TOKEN})
     base = f"http://127.0.0.1:{port}"
+
+    def ready() -> bool:
+        try:
+            r = httpx.get(f"{base}/v1/robots", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=2)
+            return r.status_code == 200 and sum(1 for x in r.json()["items"] if x.get("online")) >= CARTS
+        except (httpx.HTTPError, KeyError, ValueError):
+            return False
+
     try:
-        t_end = time.monotonic() + 90
-        while time.monotonic() < t_end:
-            try:
-                r = httpx.get(f"{base}/v1/robots", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=2)
-                if r.status_code == 200 and sum(1 for x in r.json()["items"] if x.get("online")) >= CARTS:
-                    break
-            except (httpx.HTTPError, KeyError, ValueError):
-                pass
-            time.sleep(0.3)
-        else:
-            raise RuntimeError(f"service not ready; see {tmp}")
+        wait_until(ready, 90, 0.3, f"the service and {CARTS} carts online; logs in {tmp}")
         out: dict = {"routes": {}}
         for route in ("/healthz", "/v1/robots", "/v1/goals?limit=20", "POST goal (point)"):
             rows = []
@@ -140,15 +113,8 @@ def run(seconds: float) -> dict:
             out["routes"][route] = {"rows": rows, "best_under_p99_100ms": best}
         return out
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        session.close()
+        procs.close(timeout=15.0)
+        hub.close()
 
 
 def main(argv: list[str] | None = None) -> int:

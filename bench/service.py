@@ -18,9 +18,6 @@ import argparse
 import json
 import os
 import platform
-import signal
-import socket
-import subprocess
 import sys
 import threading
 import time
@@ -33,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from wire import zconf  # noqa: E402
+from tests.support import Procs, ZenohHub, free_port, wait_until  # noqa: E402
 
 TOKEN = "bench-token"
 CARTS = 4
@@ -46,12 +43,6 @@ BOXED = {
         {"polygon": [[10.7, 2], [11, 2], [11, 6], [10.7, 6]]},
     ],
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def pct(a, q) -> float:
@@ -71,67 +62,40 @@ def summary(a) -> dict:
 
 class Stack:
     def __init__(self, tmp: Path) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.hub = ZenohHub()
+        self.router = self.hub.session
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
-        self.router = zconf.open_session(zconf.ZenohSetup(listen=[self.endpoint], mode="router"))
-        env = {**os.environ, "REFCART_TOKEN": TOKEN, "REFCART_PLAN_TIME_BUDGET": "1.5"}
+        env = {"REFCART_TOKEN": TOKEN, "REFCART_PLAN_TIME_BUDGET": "1.5"}
         (tmp / "boxed.json").write_text(json.dumps(BOXED))
-        z = ["--connect", self.endpoint]
-        self.procs = [
-            self._spawn(["tracker", *z], env),
-            self._spawn(["sim", "--robots", str(CARTS), *z], env),
-            self._spawn(
-                [
-                    "serve",
-                    "--port",
-                    str(self.port),
-                    "--db",
-                    str(tmp / "g.sqlite3"),
-                    "--log-level",
-                    "warning",
-                    "--map",
-                    str(tmp / "boxed.json"),
-                    *z,
-                ],
-                env,
-            ),
-        ]
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
+        self.procs = Procs(tmp, self.hub)
+        self.procs.refcart("tracker", "tracker", env=env)
+        self.procs.refcart("sim", "sim", "--robots", str(CARTS), env=env)
+        self.procs.refcart("serve", "serve", "--port", str(self.port), "--db", str(tmp / "g.sqlite3"),
+                           "--log-level", "warning", "--map", str(tmp / "boxed.json"), env=env)
+
+        def ready() -> bool:
             try:
                 if httpx.get(self.base + "/readyz").status_code == 200:
                     items = httpx.get(self.base + "/v1/robots", headers=self.auth).json()["items"]
-                    if sum(r["online"] and r["pose"] is not None for r in items) >= CARTS:
-                        return
+                    return sum(r["online"] and r["pose"] is not None for r in items) >= CARTS
             except httpx.HTTPError:
                 pass
-            time.sleep(0.2)
-        raise RuntimeError("stack not ready")
+            return False
+
+        try:
+            wait_until(ready, 90, 0.2, f"the service and {CARTS} carts online; logs in {tmp}")
+        except BaseException:
+            self.close()
+            raise
 
     @property
     def auth(self) -> dict:
         return {"Authorization": f"Bearer {TOKEN}"}
 
-    @staticmethod
-    def _spawn(argv: list[str], env: dict) -> subprocess.Popen:
-        return subprocess.Popen(
-            [sys.executable, "-m", "refcart.main", *argv],
-            cwd=ROOT,
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-
     def close(self) -> None:
-        for p in self.procs:
-            p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        self.router.close()
+        self.procs.close()
+        self.hub.close()
 
 
 def bench_first_command(st: Stack, trials: int) -> dict:

@@ -23,8 +23,6 @@ import json
 import os
 import platform
 import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -36,8 +34,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tests.support import Proc, Procs, WaitTimeout, ZenohHub, wait_until  # noqa: E402
 from wire.protocol import Keys  # noqa: E402
-from wire.zconf import build_config, declare_publisher  # noqa: E402
+from wire.zconf import declare_publisher  # noqa: E402
 
 PREFIX = "bench"
 TRACKER_ID = "bench"
@@ -45,34 +44,22 @@ POSE_RATE = 50.0  # [Hz] simulated pose rate (the sims share the machine with th
 POSE_TIMEOUT = 1.0  # [s] generous: a shared machine stalls processes for 200 ms at times
 
 
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
 class Run:
     """One (rate, carts) measurement."""
 
-    def __init__(self, session, endpoint: str, rate: float, carts: int, warmup: float, measure: float,
-                 logdir: Path):
-        self.session, self.endpoint = session, endpoint
+    def __init__(self, hub: ZenohHub, rate: float, carts: int, warmup: float, measure: float, logdir: Path):
+        self.hub, self.session = hub, hub.session
         self.rate, self.carts, self.warmup, self.measure = rate, carts, warmup, measure
         self.logdir = logdir
+        self.procs = Procs(logdir, hub)  # the sim and the tracker of this run
         self.pose_rate = getattr(Run, "pose_rate_default", POSE_RATE)
         self.keys = Keys(PREFIX)
         self.stats: list[dict] = []
         self.cmd_rx: list[float] = []
         self._lock = threading.Lock()
 
-    def _spawn(self, name: str, *argv: str) -> subprocess.Popen:
-        log = open(self.logdir / f"{name}-{self.rate:g}Hz-{self.carts}.log", "wb")  # noqa: SIM115
-        env = {k: v for k, v in os.environ.items() if k != "ZENOH_CONFIG"}
-        p = subprocess.Popen([sys.executable, "-m", "refcart.main", *argv, "--prefix", PREFIX,
-                              "--connect", self.endpoint], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                             env=env)
-        log.close()
-        return p
+    def _spawn(self, name: str, *argv: str) -> Proc:
+        return self.procs.refcart(f"{name}-{self.rate:g}Hz-{self.carts}", *argv, "--prefix", PREFIX)
 
     def _on_stats(self, sample) -> None:
         with self._lock:
@@ -97,24 +84,10 @@ class Run:
         finally:
             for s in subs:
                 s.undeclare()
-            for p in (trk, sim):
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
-            for p in (trk, sim):
-                try:
-                    p.wait(20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            self.procs.close(timeout=20.0)
 
-    def _wait(self, pred, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            v = pred()
-            if v:
-                return v
-            time.sleep(0.05)
-        raise RuntimeError(f"timed out waiting for {what}")
+    def _wait(self, pred, timeout: float, what):
+        return wait_until(pred, timeout, 0.05, what)
 
     def _latest(self) -> dict | None:
         with self._lock:
@@ -122,7 +95,7 @@ class Run:
 
     def _measure(self, sim, trk) -> dict:
         self._wait(lambda: (self._latest() or {}).get("carts", 0) >= self.carts, 120,
-                   f"tracker to see {self.carts} carts (sim running: {sim.poll() is None})")
+                   lambda: f"tracker to see {self.carts} carts (sim running: {sim.alive()})")
         pubs = []
         t0 = time.time()
         for i in range(1, self.carts + 1):
@@ -136,7 +109,7 @@ class Run:
             pubs.append(pub)
         try:
             self._wait(lambda: (self._latest() or {}).get("active", 0) >= self.carts, 20, "all carts active")
-        except RuntimeError:
+        except WaitTimeout:
             pass  # measured anyway: the result shows how many carts stayed active
         time.sleep(self.warmup)
         start = self._latest()
@@ -195,14 +168,11 @@ def main(argv: list[str] | None = None) -> int:
     rates = [float(r) for r in args.rates.split(",")]
     carts = [int(n) for n in args.carts.split(",")]
 
-    import zenoh
-
     def _interrupt(signum, frame):  # noqa: ARG001 - SIGTERM stops the children too (finally blocks)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _interrupt)
-    endpoint = free_endpoint()
-    session = zenoh.open(build_config(listen=[endpoint], mode="router"))
+    hub = ZenohHub()
     logdir = Path(tempfile.mkdtemp(prefix="refcart-bench-"))
     results: list[dict] = []
     print(f"tracker benchmark: sims at {args.pose_rate:g} Hz in another process, park goals for every cart; "
@@ -210,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for rate in rates:
             for n in carts:
-                r = Run(session, endpoint, rate, n, args.warmup, args.measure, logdir).execute()
+                r = Run(hub, rate, n, args.warmup, args.measure, logdir).execute()
                 results.append(r)
                 print(fmt(r), flush=True)
         search: list[dict] = []
@@ -223,13 +193,13 @@ def main(argv: list[str] | None = None) -> int:
             good = max((n for n, r in known.items() if ok(r)), default=None)
             bad = min((n for n, r in known.items() if not ok(r)), default=None)
             while bad is None and good is not None and good * 2 <= args.search_max:
-                r = Run(session, endpoint, 50.0, good * 2, args.warmup, args.measure, logdir).execute()
+                r = Run(hub, 50.0, good * 2, args.warmup, args.measure, logdir).execute()
                 search.append(r)
                 print("search:", fmt(r), flush=True)
                 good, bad = (good * 2, None) if ok(r) else (good, good * 2)
             while good is not None and bad is not None and bad - good > max(50, good // 10):
                 mid = (good + bad) // 2
-                r = Run(session, endpoint, 50.0, mid, args.warmup, args.measure, logdir).execute()
+                r = Run(hub, 50.0, mid, args.warmup, args.measure, logdir).execute()
                 search.append(r)
                 print("search:", fmt(r), flush=True)
                 good, bad = (mid, bad) if ok(r) else (good, mid)
@@ -243,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {args.out}")
     finally:
-        session.close()
+        hub.close()
     return 0
 
 
