@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tracker": ("tracker.process_cli", "run the fixed-rate tracker over Zenoh"),
     "send": ("tracker.process_cli", "send a planned trajectory (or cancel) to a tracker over Zenoh"),
     "sim": ("robots.sim_cli", "run simulated carts over Zenoh"),
+    "ros2": ("robots.ros2.cli", "serve ROS 2 diff-drive robots as refcart carts"),
     "serve": ("refcart.serve", "run the REST service (uvicorn)"),
     "up": ("refcart.up", "start the whole system on this machine"),
     "goal": ("clients.cli", "send a goal to a robot"),
