@@ -1,0 +1,466 @@
+"""The traffic schedule: space-time reservations of the reference carts, and goals that respect them.
+
+Pure planning logic (no I/O, no clock: every time is passed in, absolute, in seconds).
+
+- :mod:`planner.reservations`: :class:`Reservation` (robot, goal, window, swept capsules per time slice),
+  the exact conflict test, builders for motions, idle carts and static regions;
+- :mod:`planner.traffic_geometry`: exact segment/capsule distances, the stray bound that certifies a
+  slice's capsule;
+- :mod:`planner.traffic_resolve`: safe-interval scheduling of one path;
+- :mod:`planner.held`: :class:`HeldReference`, holds and slower runs written into the reference.
+
+:meth:`TrafficSchedule.schedule` resolves a new goal, first come first served, preferring in turn
+holds at the reference's rest points (its start, its cusps and the junctions where it already stops),
+slower timing of runs, and a replan around the blocking reservations (a ``replan(keepouts)`` callable
+of the caller); a goal that cannot be scheduled within the horizon is a :attr:`ScheduleStatus.WAIT`
+with reason ``TRAFFIC`` and the blocking robots, a final pose in another cart's footprint a
+:attr:`ScheduleStatus.GOAL_OCCUPIED` naming the cart.  Nothing is reserved until :meth:`commit`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from planner.errors import InvalidInput, PlannerError
+from planner.held import HeldReference, rest_boundaries
+from planner.limits import DEFAULT_A_MAX, DEFAULT_OMEGA_MAX, DEFAULT_V_MAX
+from planner.reservations import (
+    DEFAULT_FOOTPRINT_RADIUS,
+    DEFAULT_SLICE,
+    TRACKING_MARGIN,
+    Grid,
+    Reservation,
+    ReservationKind,
+    Track,
+    idle_reservation,
+    motion_reservation,
+    region_reservation,
+    stop_distance,
+)
+from planner.traffic_geometry import capsule_circles, capsule_gap, stray_bound
+from planner.traffic_resolve import certify, direct_conflicts, search, timed
+
+__all__ = [
+    "DEFAULT_HORIZON",
+    "TrafficSettings",
+    "ScheduleStatus",
+    "Resolution",
+    "WaitReason",
+    "Keepout",
+    "ScheduleOutcome",
+    "TrafficSchedule",
+    "Reservation",
+    "ReservationKind",
+    "Grid",
+    "stop_distance",
+]
+
+#: Default horizon [s]: the most delay a goal is given before it waits.
+DEFAULT_HORIZON = 60.0
+#: Default slower timings tried for a run (time-scale factors).
+DEFAULT_SLOW_FACTORS = (0.7, 0.5, 0.35)
+#: Default number of replans around blocking reservations.
+DEFAULT_MAX_REPLANS = 2
+#: A keepout point is kept when it lies this far [m] from the last kept one along a blocking motion.
+KEEPOUT_STEP = 0.1
+
+
+@dataclass(frozen=True)
+class TrafficSettings:
+    """Settings of the schedule."""
+
+    dt: float = DEFAULT_SLICE  # [s] time slice
+    margin: float = TRACKING_MARGIN  # [m] tracking margin the tracker enforces
+    horizon: float = DEFAULT_HORIZON  # [s] most delay before a goal waits
+    footprint_radius: float = DEFAULT_FOOTPRINT_RADIUS  # [m] circumradius about M
+    slow_factors: tuple[float, ...] = DEFAULT_SLOW_FACTORS  # [-] time scales tried for a run
+    max_replans: int = DEFAULT_MAX_REPLANS  # [-]
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "horizon", "footprint_radius"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidInput(f"traffic.{name} must be finite and > 0, got {v!r}", field=name)
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise InvalidInput(f"traffic.margin must be finite and >= 0, got {self.margin!r}", field="margin")
+        if not all(0.0 < f < 1.0 for f in self.slow_factors):
+            raise InvalidInput("traffic.slow_factors must lie in (0, 1)", field="slow_factors")
+
+    @property
+    def base_radius(self) -> float:
+        """[m] reserved radius of a cart at rest: footprint circumradius + tracking margin."""
+        return self.footprint_radius + self.margin
+
+
+class ScheduleStatus(StrEnum):
+    """Outcome of scheduling a goal."""
+
+    OK = "OK"  # a conflict-free reference (possibly held, slowed or replanned)
+    WAIT = "WAIT"  # not within the horizon: the goal waits (reason, blocking robots)
+    GOAL_OCCUPIED = "GOAL_OCCUPIED"  # the final pose lies in another cart's footprint
+
+
+class Resolution(StrEnum):
+    """How an OK goal was made conflict-free, in order of preference."""
+
+    NONE = "NONE"  # free as planned
+    HOLD = "HOLD"  # holds at rest points
+    SLOW = "SLOW"  # holds and slower runs
+    REPLAN = "REPLAN"  # a new path around blocking reservations (then held / slowed as needed)
+
+
+class WaitReason(StrEnum):
+    """Why a goal waits."""
+
+    TRAFFIC = "TRAFFIC"
+
+
+@dataclass(frozen=True)
+class Keepout:
+    """A disc the new cart's mid-axle point M must keep out of: centre (x, y) [m], ``clearance`` [m]."""
+
+    x: float
+    y: float
+    clearance: float  # [m] least distance of M from (x, y)
+    robot: str
+
+    def obstacle_circle(self, footprint) -> tuple[float, float, float]:
+        """The map circle (x, y, r) [m] that keeps a :class:`planner.maps.Footprint` far enough.
+
+        The map keeps each covering circle (offset o, radius r_c) at r_c + margin + r from the obstacle
+        centre, so M is at least r_c + margin + r - max|o| away: r = clearance - r_c - margin + max|o|.
+        """
+        offsets, r_c = footprint.circles()
+        r = self.clearance - r_c - footprint.margin + float(np.abs(offsets).max())
+        return (self.x, self.y, max(r, 1e-3))
+
+
+@dataclass
+class ScheduleOutcome:
+    """Result of :meth:`TrafficSchedule.schedule`; ``reservation`` is what :meth:`commit` would add."""
+
+    status: ScheduleStatus
+    robot: str
+    goal_id: str | None
+    resolution: Resolution | None = None
+    reference: HeldReference | None = None
+    reservation: Reservation | None = None
+    t0: float | None = None  # [s]
+    delay: float = 0.0  # [s] duration - duration as first planned (holds and slower runs)
+    reason: WaitReason | None = None
+    blocking: tuple[str, ...] = ()
+    replans: int = 0
+    detail: str = ""
+    base_duration: float | None = field(default=None)  # [s]
+
+
+ReplanFn = Callable[[list[Keepout]], object]
+
+
+class TrafficSchedule:
+    """The live schedule: one current reservation per robot.
+
+    Parameters
+    ----------
+    settings : TrafficSettings
+    origin : float
+        [s] absolute time of slice 0 (choose one near the times used, e.g. the service's start).
+    """
+
+    def __init__(self, settings: TrafficSettings | None = None, origin: float = 0.0) -> None:
+        self.settings = settings or TrafficSettings()
+        self.grid = Grid(float(origin), self.settings.dt)
+        self._res: dict[str, Reservation] = {}
+        self.version = 0  # bumped on every change (waiting goals are rescheduled on a change)
+
+    # ------------------------------------------------------------------ the reservations
+    def __iter__(self) -> Iterator[Reservation]:
+        return iter(list(self._res.values()))
+
+    def __len__(self) -> int:
+        return len(self._res)
+
+    def get(self, robot: str) -> Reservation | None:
+        """The robot's current reservation."""
+        return self._res.get(robot)
+
+    def put(self, res: Reservation) -> Reservation:
+        """Replace the robot's reservation atomically (no instant in which it is unreserved)."""
+        self._res[res.robot] = res
+        self.version += 1
+        return res
+
+    def remove(self, robot: str) -> None:
+        """Forget a robot (it left the floor)."""
+        if self._res.pop(robot, None) is not None:
+            self.version += 1
+
+    def set_idle(self, robot: str, pose, t: float, goal_id: str | None = None) -> Reservation:
+        """The robot stands at ``pose`` from ``t`` [s] on, with no end."""
+        return self.put(idle_reservation(robot, pose, t, self.settings.base_radius, goal_id))
+
+    def reserve_park(
+        self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float
+    ) -> Reservation:
+        """A park goal: the hull of the way from ``pose`` to ``goal`` widened by the amplitude [m]."""
+        return self.put(
+            region_reservation(
+                robot,
+                goal_id,
+                pose,
+                goal,
+                amplitude + self.settings.base_radius,
+                t,
+                self.settings.base_radius,
+            )
+        )
+
+    def reserve_point(self, robot: str, goal_id: str | None, pose, goal, d: float, t: float) -> Reservation:
+        """A point goal: the controlled point N (at d [m] ahead of M) goes straight to the goal, so M stays
+        within |d| of the segment; reserved: that hull widened by footprint + margin."""
+        return self.put(
+            region_reservation(
+                robot, goal_id, pose, goal, abs(d) + self.settings.base_radius, t, self.settings.base_radius
+            )
+        )
+
+    def region_conflicts(self, robot: str, a, b, radius: float, t: float) -> list[tuple[str, float, int]]:
+        """Other robots a static region would meet from ``t`` [s] on (park / point goals)."""
+        res = region_reservation(robot, None, a, b, radius, t, self.settings.base_radius)
+        return self.conflicts(res, t)
+
+    def release(self, robot: str, t: float, pose, speed: float = 0.0, limits=None) -> Reservation:
+        """A goal ends early (cancel, preempt, stop, fault) at ``t`` [s], the cart at ``pose``.
+
+        Reserved from then on, with no end: the hull from the cart's pose to its reference's position at
+        ``t`` widened by the braking distance from ``speed`` [m/s] (:func:`stop_distance`); replace it by
+        :meth:`set_idle` when the cart reports it stands still.
+        """
+        cur = self._res.get(robot)
+        a = (float(pose[0]), float(pose[1]))
+        b = a
+        if cur is not None and cur.kind == ReservationKind.MOTION and cur.reference is not None:
+            s = cur.reference.sample(min(max(t - cur.t0, 0.0), cur.reference.duration))
+            b = (float(s.x), float(s.y))
+        a_max = limits.a_max if limits is not None else 0.5
+        j_max = limits.j_max if limits is not None else 1.0
+        r = self.settings.base_radius + stop_distance(speed, a_max, j_max)
+        goal_id = cur.goal_id if cur is not None else None
+        return self.put(region_reservation(robot, goal_id, a, b, r, t, self.settings.base_radius))
+
+    def others(self, robot: str) -> list[tuple[str, Track]]:
+        """(robot, track) of every other robot's reservation."""
+        return [(r.robot, tr) for r in self._res.values() if r.robot != robot for tr in r.tracks]
+
+    def conflicts(self, res: Reservation, t: float) -> list[tuple[str, float, int]]:
+        """(robot, gap [m], slice) of every other reservation ``res`` meets from ``t`` [s] on."""
+        k = self.grid.index(t)
+        out = []
+        for tr in res.tracks:
+            out.extend(direct_conflicts(tr, self.others(res.robot), k))
+        return out
+
+    def check(self, t: float) -> list[tuple[str, str, float]]:
+        """Every pair of current reservations that meet from ``t`` [s] on (empty: the schedule is safe)."""
+        k = self.grid.index(t)
+        items = list(self._res.values())
+        out = []
+        for i, a in enumerate(items):
+            for b in items[i + 1 :]:
+                g, _ = a.gap(b, k)
+                if g <= 0.0:
+                    out.append((a.robot, b.robot, g))
+        return out
+
+    # ------------------------------------------------------------------ goals
+    def occupants(self, robot: str, pose, t: float) -> list[str]:
+        """Other robots whose held footprint (idle, region, or the final pose of a motion) the footprint at
+        ``pose`` would meet — a goal there can never be reached while they stay."""
+        me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
+        out = []
+        for r in self._res.values():
+            if r.robot == robot:
+                continue
+            for tr in r.tracks:
+                if capsule_gap(me, self.settings.base_radius, tr.tail, tr.static_radius) <= 0.0:
+                    out.append(r.robot)
+                    break
+        return out
+
+    def idle_keepouts(self, robot: str) -> list[Keepout]:
+        """Keepouts of the other carts that stand still (idle and region reservations), to plan around."""
+        out = []
+        for r in self._res.values():
+            if r.robot == robot or r.kind == ReservationKind.MOTION:
+                continue
+            for tr in r.tracks:
+                out.extend(self._capsule_keepouts(r.robot, tr.head, tr.static_radius))
+        return out
+
+    def _capsule_keepouts(self, robot: str, seg, radius: float) -> list[Keepout]:
+        r_me = self.settings.base_radius + stray_bound(
+            self.settings.dt, DEFAULT_V_MAX, DEFAULT_A_MAX, DEFAULT_OMEGA_MAX
+        )
+        return [Keepout(x, y, r + r_me, robot) for x, y, r in capsule_circles(seg, radius)]
+
+    def _blocker_keepouts(self, blockers: Sequence[str], start, goal) -> list[Keepout]:
+        """Keepouts covering everything the blocking robots reserve (their swept motion, held capsules),
+        but those that hold the new goal's start or goal pose: only time can resolve them."""
+        out = []
+        v_step = DEFAULT_V_MAX * self.settings.dt  # [m] bound of one slice's chord
+        for robot in blockers:
+            res = self._res.get(robot)
+            if res is None:
+                continue
+            for tr in res.tracks:
+                out.extend(self._capsule_keepouts(robot, tr.head, tr.static_radius))
+                if tr.segs.size:
+                    out.extend(self._capsule_keepouts(robot, tr.tail, tr.static_radius))
+                    pts = np.concatenate([tr.segs[:, 0], tr.segs[-1:, 1]])
+                    last = pts[0]
+                    for p in pts[1:]:
+                        if np.hypot(*(p - last)) >= KEEPOUT_STEP:
+                            seg = np.array([last, p])
+                            out.extend(self._capsule_keepouts(robot, seg, tr.radius + KEEPOUT_STEP + v_step))
+                            last = p
+        return [
+            k
+            for k in out
+            if math.hypot(k.x - start[0], k.y - start[1]) > k.clearance
+            and math.hypot(k.x - goal[0], k.y - goal[1]) > k.clearance
+        ]
+
+    def schedule(
+        self,
+        robot: str,
+        goal_id: str | None,
+        ref,
+        t0: float,
+        replan: ReplanFn | None = None,
+    ) -> ScheduleOutcome:
+        """Make a timed reference conflict-free against every other reservation (first come, first served).
+
+        Parameters
+        ----------
+        robot, goal_id : str
+        ref : ReferenceTrajectory
+            The goal's reference as planned (around the idle carts), starting at rest.
+        t0 : float
+            [s] absolute time of its t = 0.
+        replan : callable, optional
+            ``replan(keepouts) -> ReferenceTrajectory``: the same goal planned with the given
+            :class:`Keepout` discs as extra obstacles (raising a PlannerError when it cannot).
+
+        Returns
+        -------
+        ScheduleOutcome
+            Never raises for traffic: WAIT (reason TRAFFIC, blocking robots) when no timing is found within
+            the horizon, GOAL_OCCUPIED when the final pose lies in another cart's held footprint.
+        """
+        st = self.settings
+        base_duration = float(ref.duration)
+        occupied = self.occupants(robot, ref.goal, t0)
+        if occupied:
+            names = ", ".join(occupied)
+            return ScheduleOutcome(
+                ScheduleStatus.GOAL_OCCUPIED,
+                robot,
+                goal_id,
+                blocking=tuple(occupied),
+                detail=f"the goal lies in the footprint of {names}",
+                base_duration=base_duration,
+            )
+        others = self.others(robot)
+        blockers: list[str] = []
+        tried_replans = 0
+        cur = ref
+        while True:
+            track, direct = certify(cur, t0, others, self.grid, st.base_radius)
+            if not direct:
+                held = HeldReference(cur, [0.0] * (len(rest_boundaries(cur)) - 1))
+                return self._ok(
+                    robot,
+                    goal_id,
+                    held,
+                    t0,
+                    Resolution.REPLAN if tried_replans else Resolution.NONE,
+                    base_duration,
+                    tried_replans,
+                )
+            blockers.extend(b for b, _, _ in direct if b not in blockers)
+            for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, (1.0, *st.slow_factors))):
+                timing = search(cur, t0, others, self.grid, st.base_radius, st.horizon, factors)
+                if timing is None:
+                    continue
+                held = timed(cur, timing)
+                _, left = certify(held, t0, others, self.grid, st.base_radius)
+                if not left:
+                    res = Resolution.REPLAN if tried_replans else stage
+                    return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
+            if replan is None or tried_replans >= st.max_replans:
+                break
+            tried_replans += 1
+            try:
+                cur = replan(self._blocker_keepouts(blockers, cur.start, cur.goal))
+            except PlannerError:
+                break
+        names = ", ".join(blockers)
+        return ScheduleOutcome(
+            ScheduleStatus.WAIT,
+            robot,
+            goal_id,
+            reason=WaitReason.TRAFFIC,
+            blocking=tuple(blockers),
+            replans=tried_replans,
+            base_duration=base_duration,
+            detail=f"no conflict-free timing within {st.horizon:g} s (blocked by {names})",
+        )
+
+    def _ok(
+        self,
+        robot,
+        goal_id,
+        held: HeldReference,
+        t0: float,
+        resolution: Resolution,
+        base_duration: float,
+        replans: int,
+    ) -> ScheduleOutcome:
+        res = motion_reservation(robot, goal_id, held, t0, self.grid, self.settings.base_radius)
+        return ScheduleOutcome(
+            ScheduleStatus.OK,
+            robot,
+            goal_id,
+            resolution=resolution,
+            reference=held,
+            reservation=res,
+            t0=t0,
+            delay=float(held.duration) - base_duration,
+            replans=replans,
+            base_duration=base_duration,
+        )
+
+    def commit(self, outcome: ScheduleOutcome) -> Reservation:
+        """Reserve an OK outcome (replacing the robot's idle reservation with no gap)."""
+        if outcome.status != ScheduleStatus.OK or outcome.reservation is None:
+            raise InvalidInput(f"only an OK outcome can be committed, got {outcome.status}", field="outcome")
+        return self.put(outcome.reservation)
+
+    # ------------------------------------------------------------------ JSON
+    def to_json(self, t: float | None = None) -> dict:
+        """``GET /v1/traffic``-ready: settings and every reservation (see :meth:`Reservation.to_json`)."""
+        items = sorted(self._res.values(), key=lambda r: r.robot)
+        return {
+            "time": t,
+            "slice": self.settings.dt,
+            "margin": self.settings.margin,
+            "horizon": self.settings.horizon,
+            "footprint_radius": self.settings.footprint_radius,
+            "version": self.version,
+            "reservations": [r.to_json(self.grid) for r in items],
+        }
