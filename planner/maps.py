@@ -7,6 +7,13 @@ the true distance to the obstacles at any point (cells touched by an obstacle ar
 everything outside the bounds is occupied).  A state is valid when every covering circle of
 the footprint has clearance >= its radius + margin: one gather per circle, no Python loop over
 obstacles.
+
+Building a map is bounded (:mod:`planner.map_limits`): the grid's cells, the obstacles, their vertices
+and outline are capped and checked before any rasterisation (a ROS image's size from its header, before
+its pixels are decoded), the build runs within a time budget, and the footprint must be a sensible
+size for the grid (at least :data:`MIN_FOOTPRINT_CELLS` cells, at most :data:`MAX_FOOTPRINT_SIZE`, at
+most :data:`MAX_FOOTPRINT_CIRCLES` covering circles).  Errors name the field and the user's file name,
+never a path of the machine.
 """
 
 from __future__ import annotations
@@ -20,7 +27,18 @@ import numpy as np
 from scipy import ndimage
 
 from control.kinematics import arc_step
+from planner import map_raster
 from planner.errors import InvalidInput
+from planner.map_limits import (
+    MAX_CELLS,
+    MapLimits,
+    check_cells,
+    check_document,
+    grid_shape,
+    image_size,
+    ros_meta,
+)
+from planner.map_limits import num as _num
 
 #: Default grid resolution of the clearance field for vector maps [m].
 DEFAULT_RESOLUTION = 0.02
@@ -30,14 +48,14 @@ DEFAULT_MARGIN = 0.05
 #: Swept checks: an uncertified interval is split in this many parts, at most MAX_REFINE per level.
 REFINE_SPLIT = 8
 MAX_REFINE = 64
-#: Largest clearance grid accepted (cells).
-MAX_CELLS = 25_000_000
+#: A footprint's width, length or diameter spans at least this many grid cells [-].
+MIN_FOOTPRINT_CELLS = 2.0
+#: Largest footprint dimension or margin [m].
+MAX_FOOTPRINT_SIZE = 50.0
+#: Most covering circles of a rectangular footprint (its length / width) [-].
+MAX_FOOTPRINT_CIRCLES = 64
 
-
-def _num(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise InvalidInput(f"{name} must be a finite number, got {value!r}", field=name)
-    return float(value)
+__all__ = ["MAX_CELLS", "Footprint", "Map", "MapLimits", "load_map", "load_ros_map", "map_from_dict"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +106,36 @@ class Footprint:
         raise InvalidInput(
             "footprint needs 'radius' or 'width' with 'front'/'rear' (or 'length')", field="footprint"
         )
+
+    def check(self, resolution: float) -> None:
+        """Refuse a footprint too small for a grid of ``resolution`` [m], or absurdly large.
+
+        Its diameter (a circle), or its width and length (a rectangle), must span at least
+        :data:`MIN_FOOTPRINT_CELLS` cells; no dimension nor the margin may exceed
+        :data:`MAX_FOOTPRINT_SIZE`; a rectangle is covered by at most :data:`MAX_FOOTPRINT_CIRCLES` circles.
+        Raises :class:`InvalidInput` naming the footprint's field.
+        """
+        smallest = MIN_FOOTPRINT_CELLS * resolution  # [m]
+        if self.radius is not None:
+            dims = {"footprint.radius": 2.0 * self.radius}
+        else:
+            dims = {"footprint.width": self.width, "footprint.length": self.front + self.rear}
+        for name, size in dims.items():
+            if size < smallest:
+                raise InvalidInput(
+                    f"{name} spans {size / resolution:.3g} cells of {resolution:g} m, at least "
+                    f"{MIN_FOOTPRINT_CELLS:g} needed", field=name)
+        sizes = {**dims, "footprint.margin": self.margin}
+        if self.radius is None:
+            sizes.update({"footprint.front": abs(self.front), "footprint.rear": abs(self.rear)})
+        for name, size in sizes.items():
+            if size > MAX_FOOTPRINT_SIZE:
+                raise InvalidInput(f"{name} is {size:g} m, at most {MAX_FOOTPRINT_SIZE:g} m", field=name)
+        if self.radius is None and (self.front + self.rear) / self.width > MAX_FOOTPRINT_CIRCLES:
+            raise InvalidInput(
+                f"footprint is more than {MAX_FOOTPRINT_CIRCLES} times longer than wide",
+                field="footprint.width",
+            )
 
     def to_dict(self) -> dict:
         if self.radius is not None:
@@ -140,6 +188,7 @@ class Map:
     source: str = "vector"
 
     def __post_init__(self) -> None:
+        self.footprint.check(self.resolution)
         occ = np.asarray(self.occupied, dtype=bool)
         # Pad with one occupied ring so leaving the bounds counts as a collision.
         padded = np.pad(occ, 1, constant_values=True)
@@ -235,37 +284,77 @@ class Map:
 
 
 # ---------------------------------------------------------------------- builders
-def _grid_centres(bounds, res):
-    xmin, ymin, xmax, ymax = bounds
-    nx = max(1, math.ceil((xmax - xmin) / res))
-    ny = max(1, math.ceil((ymax - ymin) / res))
-    if nx * ny > MAX_CELLS:
-        raise InvalidInput(f"map too large for resolution {res} m ({nx}x{ny} cells)", field="resolution")
-    xs = xmin + (np.arange(nx) + 0.5) * res
-    ys = ymin + (np.arange(ny) + 0.5) * res
-    return xs, ys
+def _obstacles(obstacles) -> tuple[list[np.ndarray], list[tuple[float, float, float]]]:
+    """The obstacles of a JSON map, validated: polygons (k, 2) [m] and circles (x, y, r) [m]."""
+    if not isinstance(obstacles, list):
+        raise InvalidInput("map.obstacles must be a list", field="obstacles")
+    polygons, circles = [], []
+    for i, ob in enumerate(obstacles):
+        if not isinstance(ob, dict) or len(ob) != 1 or not ({"polygon", "circle"} & set(ob)):
+            raise InvalidInput(
+                f"obstacles[{i}] must be {{'polygon': [...]}} or {{'circle': [x, y, r]}}",
+                field=f"obstacles[{i}]",
+            )
+        if "polygon" in ob:
+            pts = ob["polygon"]
+            bad = InvalidInput(f"obstacles[{i}].polygon needs >= 3 finite [x, y] points",
+                               field=f"obstacles[{i}]")
+            if not isinstance(pts, list) or not all(isinstance(p, list | tuple) and len(p) == 2 for p in pts):
+                raise bad
+            if not all(isinstance(v, int | float) and not isinstance(v, bool) for p in pts for v in p):
+                raise bad
+            poly = np.asarray(pts, dtype=float).reshape(-1, 2)
+            if poly.shape[0] < 3 or not np.all(np.isfinite(poly)):
+                raise bad
+            polygons.append(poly)
+        else:
+            c = ob["circle"]
+            if not isinstance(c, list | tuple) or len(c) != 3:
+                raise InvalidInput(f"obstacles[{i}].circle must be [x, y, r]", field=f"obstacles[{i}]")
+            cx, cy, r = (_num(v, f"obstacles[{i}].circle") for v in c)
+            if r <= 0:
+                raise InvalidInput(f"obstacles[{i}].circle radius must be > 0", field=f"obstacles[{i}]")
+            circles.append((cx, cy, r))
+    return polygons, circles
 
 
-def _segment_distance(px, py, ax, ay, bx, by):
-    dx, dy = bx - ax, by - ay
-    den = dx * dx + dy * dy
-    t = np.clip(((px - ax) * dx + (py - ay) * dy) / den, 0.0, 1.0) if den > 0 else 0.0
-    return np.hypot(px - (ax + t * dx), py - (ay + t * dy))
+def _check_raster_work(shape, bounds, res, polygons, circles, touch, limits: MapLimits) -> None:
+    """Refuse obstacles whose outline or bounding windows would cost more than ``limits`` allow."""
+    outline = sum(map_raster.outline_cells(p, res) for p in polygons)
+    if outline > limits.max_outline_cells:
+        raise InvalidInput(
+            f"the polygons' outline spans {outline:.0f} cells, at most {limits.max_outline_cells}",
+            field="obstacles",
+        )
+    x0, y0 = bounds[0], bounds[1]
+    cells = sum(map_raster.window_cells(shape, x0, y0, res, p.min(axis=0) - touch, p.max(axis=0) + touch)
+                for p in polygons)
+    cells += sum(map_raster.window_cells(shape, x0, y0, res, (cx - r - touch, cy - r - touch),
+                                         (cx + r + touch, cy + r + touch)) for cx, cy, r in circles)
+    if cells > limits.max_raster_cells:
+        raise InvalidInput(
+            f"the obstacles' bounding boxes cover {cells} cells together, at most {limits.max_raster_cells}",
+            field="obstacles",
+        )
 
 
-def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Path | None = None) -> Map:
+def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Path | None = None,
+                  limits: MapLimits | None = None) -> Map:
     """Build a vector map from the JSON format.
 
     ``{"bounds": [xmin, ymin, xmax, ymax], "obstacles": [{"polygon": [[x, y], ...]},
     {"circle": [x, y, r]}], "footprint": {"radius": r}}``; optional ``"resolution"`` [m].
+    Every size is checked against ``limits`` (default :class:`MapLimits`) before anything is
+    rasterised, and the build runs within ``limits.time_budget``.
     """
-    from matplotlib.path import Path as MplPath
-
+    limits = limits or MapLimits()
+    deadline = map_raster.Deadline(limits.time_budget)
     if not isinstance(d, dict):
         raise InvalidInput("map must be a JSON object", field="map")
     unknown = sorted(set(d) - {"bounds", "obstacles", "footprint", "resolution"})
     if unknown:
         raise InvalidInput(f"unknown map key(s) {', '.join(unknown)}", field=unknown[0])
+    check_document(d, limits)
     b = d.get("bounds")
     if not isinstance(b, list | tuple) or len(b) != 4:
         raise InvalidInput("map.bounds must be [xmin, ymin, xmax, ymax]", field="bounds")
@@ -276,63 +365,21 @@ def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Pat
     if res <= 0:
         raise InvalidInput("resolution must be > 0", field="resolution")
     footprint = Footprint.from_dict(d.get("footprint"))
-    xs, ys = _grid_centres(bounds, res)
-    occ = np.zeros((len(ys), len(xs)), dtype=bool)
-
-    def window(lo, hi):
-        """Row/column slices of the cells whose centres lie in the box [lo, hi], and their centres."""
-        i0 = max(0, int(math.floor((lo[0] - bounds[0]) / res - 0.5)))
-        i1 = min(len(xs), int(math.ceil((hi[0] - bounds[0]) / res + 0.5)))
-        j0 = max(0, int(math.floor((lo[1] - bounds[1]) / res - 0.5)))
-        j1 = min(len(ys), int(math.ceil((hi[1] - bounds[1]) / res + 0.5)))
-        gx, gy = np.meshgrid(xs[i0:i1], ys[j0:j1])
-        return (slice(j0, j1), slice(i0, i1)), gx.ravel(), gy.ravel()
-
+    footprint.check(res)
+    shape = grid_shape(bounds, res, limits)
+    polygons, circles = _obstacles(d.get("obstacles", []))
     touch = res / math.sqrt(2.0)  # a cell is occupied when the obstacle reaches it
-    polygons, circles = [], []
-    obstacles = d.get("obstacles", [])
-    if not isinstance(obstacles, list):
-        raise InvalidInput("map.obstacles must be a list", field="obstacles")
-    for i, ob in enumerate(obstacles):
-        if not isinstance(ob, dict) or len(ob) != 1 or not ({"polygon", "circle"} & set(ob)):
-            raise InvalidInput(
-                f"obstacles[{i}] must be {{'polygon': [...]}} or {{'circle': [x, y, r]}}",
-                field=f"obstacles[{i}]",
-            )
-        if "polygon" in ob:
-            try:
-                poly = np.asarray(ob["polygon"], dtype=float)
-            except (TypeError, ValueError) as exc:
-                raise InvalidInput(
-                    f"obstacles[{i}].polygon must be [[x, y], ...]", field=f"obstacles[{i}]"
-                ) from exc
-            if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3 or not np.all(np.isfinite(poly)):
-                raise InvalidInput(
-                    f"obstacles[{i}].polygon needs >= 3 finite [x, y] points", field=f"obstacles[{i}]"
-                )
-            win, px, py = window(poly.min(axis=0) - touch, poly.max(axis=0) + touch)  # cells near it only
-            if px.size:
-                hit = MplPath(poly).contains_points(np.column_stack([px, py]))
-                for k in range(poly.shape[0]):
-                    a, bb = poly[k], poly[(k + 1) % poly.shape[0]]
-                    hit |= _segment_distance(px, py, a[0], a[1], bb[0], bb[1]) <= touch
-                occ[win] |= hit.reshape(occ[win].shape)
-            polygons.append(poly)
-        else:
-            c = ob["circle"]
-            if not isinstance(c, list | tuple) or len(c) != 3:
-                raise InvalidInput(f"obstacles[{i}].circle must be [x, y, r]", field=f"obstacles[{i}]")
-            cx, cy, r = (_num(v, f"obstacles[{i}].circle") for v in c)
-            if r <= 0:
-                raise InvalidInput(f"obstacles[{i}].circle radius must be > 0", field=f"obstacles[{i}]")
-            win, px, py = window((cx - r - touch, cy - r - touch), (cx + r + touch, cy + r + touch))
-            if px.size:
-                occ[win] |= (np.hypot(px - cx, py - cy) <= r + touch).reshape(occ[win].shape)
-            circles.append((cx, cy, r))
-    grid = occ
+    _check_raster_work(shape, bounds, res, polygons, circles, touch, limits)
+    occ = np.zeros(shape, dtype=bool)
+    for poly in polygons:
+        map_raster.fill_polygon(occ, bounds[0], bounds[1], res, poly, touch, deadline)
+        deadline.check()
+    for cx, cy, r in circles:
+        map_raster.fill_circle(occ, bounds[0], bounds[1], res, cx, cy, r, touch)
+        deadline.check()
     return Map(
         bounds=bounds,
-        occupied=grid,
+        occupied=occ,
         resolution=res,
         footprint=footprint,
         polygons=polygons,
@@ -341,75 +388,84 @@ def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Pat
     )
 
 
-def load_ros_map(path: Path, footprint: Footprint | None = None) -> Map:
+def _decode_image(img_path: Path, limits: MapLimits) -> np.ndarray:
+    """The image's grey levels (h, w) uint8, its size checked from the header before decoding."""
+    from PIL import Image
+
+    w, h = image_size(img_path, img_path.name)
+    check_cells(w, h, limits)
+    saved, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, limits.max_cells  # PIL's bomb guard at the cap
+    try:
+        with Image.open(img_path) as im:
+            return np.asarray(im.convert("L"), dtype=np.uint8)
+    except (Image.DecompressionBombError, SyntaxError, ValueError, EOFError, OSError) as exc:
+        raise InvalidInput(f"{img_path.name}: the image cannot be decoded ({type(exc).__name__})",
+                           field="image") from exc
+    finally:
+        Image.MAX_IMAGE_PIXELS = saved
+
+
+def load_ros_map(path: Path, footprint: Footprint | None = None, limits: MapLimits | None = None) -> Map:
     """Load a ROS ``map_server`` YAML (image, resolution, origin, occupied/free thresholds, negate).
 
     Occupied and unknown cells (between the thresholds) are obstacles.  A ``footprint`` key in
-    the YAML (same format as the JSON maps) is honoured.
+    the YAML (same format as the JSON maps) is honoured.  The image's size is checked against
+    ``limits.max_cells`` from its header, before it is decoded.
     """
     import yaml
-    from PIL import Image
 
+    limits = limits or MapLimits()
+    deadline = map_raster.Deadline(limits.time_budget)
+    path = Path(path)
     try:
         meta = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise InvalidInput(f"cannot read map YAML {path}: {exc}", field="map") from exc
-    if not isinstance(meta, dict):
-        raise InvalidInput(f"map YAML {path} must be a mapping", field="map")
-    for key in ("image", "resolution", "origin"):
-        if key not in meta:
-            raise InvalidInput(f"map YAML {path} lacks '{key}'", field=key)
-    res = _num(meta["resolution"], "resolution")
-    if res <= 0:
-        raise InvalidInput("resolution must be > 0", field="resolution")
-    origin = meta["origin"]
-    if not isinstance(origin, list) or len(origin) < 2:
-        raise InvalidInput("origin must be [x, y, yaw]", field="origin")
-    ox, oy = _num(origin[0], "origin"), _num(origin[1], "origin")
-    yaw = _num(origin[2], "origin") if len(origin) > 2 else 0.0
-    if abs(yaw) > 1e-12:
-        raise InvalidInput("rotated map origins (yaw != 0) are not supported", field="origin")
-    occ_th = _num(meta.get("occupied_thresh", 0.65), "occupied_thresh")
-    free_th = _num(meta.get("free_thresh", 0.196), "free_thresh")
-    negate = int(meta.get("negate", 0))
-    mode = meta.get("mode", "trinary")
-    if mode not in ("trinary", "scale", "raw"):
-        raise InvalidInput(f"unsupported map mode {mode!r}", field="mode")
-    img_path = Path(meta["image"])
+    except OSError as exc:
+        raise InvalidInput(f"cannot read {path.name} ({exc.strerror or type(exc).__name__})",
+                           field="map") from exc
+    except yaml.YAMLError as exc:
+        raise InvalidInput(f"{path.name} is not valid YAML ({type(exc).__name__})", field="yaml") from exc
+    m = ros_meta(meta)
+    fp = footprint or Footprint.from_dict(m.footprint)
+    fp.check(m.resolution)
+    img_path = Path(m.image)
     if not img_path.is_absolute():
         img_path = path.parent / img_path
-    try:
-        with Image.open(img_path) as im:
-            img = np.asarray(im.convert("L"), dtype=float)
-    except OSError as exc:
-        raise InvalidInput(f"cannot read map image {img_path}: {exc}", field="image") from exc
-    if mode == "raw":
-        occupied = img >= 50.0  # raw: values are occupancy percentages, 255 unknown
+    img = _decode_image(img_path, limits)
+    deadline.check()
+    if m.mode == "raw":
+        occupied = img >= 50  # raw: values are occupancy percentages, 255 unknown
     else:
-        p = img / 255.0 if negate else (255.0 - img) / 255.0
-        if not 0.0 <= free_th <= occ_th <= 1.0:
-            raise InvalidInput("need 0 <= free_thresh <= occupied_thresh <= 1", field="free_thresh")
-        # occupied (p > occupied_thresh) and unknown (free_thresh <= p <= occupied_thresh) both block
-        occupied = (p > occ_th) | (p >= free_th)
+        # occupancy p = (255 - v) / 255 (v / 255 negated); occupied (p > occupied_thresh) and unknown
+        # (free_thresh <= p <= occupied_thresh) both block, i.e. p >= free_thresh: one entry per grey level
+        level = np.arange(256, dtype=float)
+        p = level / 255.0 if m.negate else (255.0 - level) / 255.0
+        occupied = (p >= m.free_thresh)[img]
+    del img
     grid = occupied[::-1, :]  # image row 0 is the top (max y)
     ny, nx = grid.shape
-    bounds = (ox, oy, ox + nx * res, oy + ny * res)
-    fp = footprint or Footprint.from_dict(meta.get("footprint"))
-    return Map(bounds=bounds, occupied=grid, resolution=res, footprint=fp, source=str(path))
+    ox, oy = m.origin
+    bounds = (ox, oy, ox + nx * m.resolution, oy + ny * m.resolution)
+    out = Map(bounds=bounds, occupied=grid, resolution=m.resolution, footprint=fp, source=path.name)
+    deadline.check()
+    return out
 
 
-def load_map(path: str | Path, resolution: float = DEFAULT_RESOLUTION) -> Map:
-    """Load a map file: JSON (vector format) or ROS ``map_server`` YAML (+ image)."""
+def load_map(path: str | Path, resolution: float = DEFAULT_RESOLUTION,
+             limits: MapLimits | None = None) -> Map:
+    """Load a map file: JSON (vector format) or ROS ``map_server`` YAML (+ image), within ``limits``."""
     path = Path(path)
     if not path.exists():
-        raise InvalidInput(f"map file {path} does not exist", field="map")
+        raise InvalidInput(f"map file {path.name} does not exist", field="map")
     suffix = path.suffix.lower()
     if suffix in (".yaml", ".yml"):
-        return load_ros_map(path)
+        return load_ros_map(path, limits=limits)
     if suffix == ".json":
         try:
             d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise InvalidInput(f"cannot parse map JSON {path}: {exc}", field="map") from exc
-        return map_from_dict(d, resolution=resolution, base_dir=path.parent)
-    raise InvalidInput(f"map file {path} must be .json or .yaml", field="map")
+        except OSError as exc:
+            raise InvalidInput(f"cannot read {path.name} ({exc.strerror or type(exc).__name__})",
+                               field="map") from exc
+        except json.JSONDecodeError as exc:
+            raise InvalidInput(f"cannot parse map JSON {path.name}: {exc}", field="map") from exc
+        return map_from_dict(d, resolution=resolution, base_dir=path.parent, limits=limits)
+    raise InvalidInput(f"map file {path.name} must be .json or .yaml", field="map")
