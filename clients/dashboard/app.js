@@ -67,6 +67,7 @@
     for (const [k, v] of Object.entries(attrs)) {
       if (k === "class") e.className = v;
       else if (k === "dataset") Object.assign(e.dataset, v);
+      else if (k === "style") Object.assign(e.style, v); // CSSOM, not a style attribute: the CSP allows it
       else e.setAttribute(k, v);
     }
     for (const c of children) e.append(c instanceof Node ? c : document.createTextNode(String(c)));
@@ -781,7 +782,7 @@
       const p = r.pose || [NaN, NaN, NaN];
       const status = r.online ? "online" : "offline";
       return el("tr", { dataset: { robot: id }, class: id === S.selected ? "selected" : "" },
-        el("td", {}, el("span", { class: "swatch", style: `background:${colorOf(id)}` }), id),
+        el("td", {}, el("span", { class: "swatch", style: { background: colorOf(id) } }), id),
         el("td", {}, el("span", { class: "state", dataset: { state: status } }, status)),
         el("td", { class: "num pose-x" }, fmt(p[0], 3)),
         el("td", { class: "num pose-y" }, fmt(p[1], 3)),
