@@ -44,10 +44,6 @@ log = logging.getLogger("refcart.tracker")
 SLOW_TICK_PERIODS = 5
 #: poses buffered between two ticks (the oldest are dropped beyond)
 POSE_RING_CAPACITY = 65536
-#: [s] default period of the stats line on stderr
-STATS_LOG_PERIOD = 10.0
-#: [-] default number of ticks in the stats percentiles
-STATS_WINDOW = 1000
 _ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
 
 
@@ -101,13 +97,11 @@ class TrackerNode:
     params : TrackerParams
     keys : Keys
     core : TrackerCore, optional
-        Default ``TrackerCore(params)``.
-    stats_window : int
-        [-] ticks in the stats percentiles.
+        Default ``TrackerCore(params)``; its params are the node's.
     """
 
     def __init__(self, session, params: TrackerParams | None = None, keys: Keys | None = None,
-                 core: TrackerCore | None = None, stats_window: int = STATS_WINDOW):
+                 core: TrackerCore | None = None):
         from wire.zconf import declare_publisher, publisher_options
 
         self._declare = declare_publisher
@@ -117,7 +111,7 @@ class TrackerNode:
         self.p = self.core.p
         self.tid = self.p.tracker_id
         self._encoder = CmdEncoder(self.tid)
-        self.loop = FixedRateLoop(self.p.rate, window=stats_window)
+        self.loop = FixedRateLoop(self.p.rate, window=self.p.stats_window)
         # publishers are declared, and status messages (RELIABLE, BLOCK) sent, by a worker thread:
         # a burst of new robots or of goal transitions never stalls the control loop; until a
         # robot's publishers exist its commands go out through session.put with the same QoS
@@ -134,7 +128,7 @@ class TrackerNode:
         self.refs_rejected = 0
         self._last_stats = -math.inf
         self._last_log = time.monotonic()
-        self.stats_log_period = STATS_LOG_PERIOD  # [s]
+        self.stats_log_period = self.p.stats_log_period  # [s]
         self._stats_pub = declare_publisher(session, self.keys.stats(self.tid), "stats")
         self._token = session.liveliness().declare_token(self.keys.alive_tracker(self.tid))
         # poses go through a bounded ring (newest win) drained by the loop: no backlog can build up

@@ -34,7 +34,7 @@ def default_tracker_id() -> str:
 
 
 def _p(default: float | bool, unit: str, help: str, *, minimum: float | None = None) -> Any:
-    """A documented field: ``unit`` ('' for none), ``help`` line; ``minimum`` None means > 0."""
+    """A documented field: ``unit`` ('' for none), ``help`` line; ``minimum`` None means > 0, else >= it."""
     return field(default=default, metadata={"unit": unit, "help": help, "minimum": minimum})
 
 
@@ -55,6 +55,8 @@ class TrackerParams:
     telemetry_rate: float = _p(10.0, "Hz", "telemetry of carts with a goal")  # [Hz]
     idle_telemetry_rate: float = _p(1.0, "Hz", "telemetry of idle carts")  # [Hz]
     stats_period: float = _p(1.0, "s", "period of the stats key")  # [s]
+    stats_log_period: float = _p(10.0, "s", "period of the stats line on stderr")  # [s]
+    stats_window: int = _p(1000, "", "ticks in the stats percentiles", minimum=1)  # [-]
     v_max: float = _p(1.0, "m/s", "|v| bound")  # [m/s]
     omega_max: float = _p(2.0, "rad/s", "|omega| bound")  # [rad/s]
     a_max: float = _p(1.5, "m/s^2", "|v_dot| bound")  # [m/s^2]
@@ -79,11 +81,13 @@ class TrackerParams:
         for f in numeric_fields():
             v = getattr(self, f.name)
             lo = f.metadata["minimum"]
-            ok = (not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v)
+            kind = int if f.type == "int" else int | float
+            ok = (not isinstance(v, bool) and isinstance(v, kind) and math.isfinite(v)
                   and (v > 0 if lo is None else v >= lo))
             if not ok:
-                what = "a positive finite number" if lo is None else f"a finite number >= {lo:g}"
-                raise ValueError(f"{f.name} must be {what}, got {v!r}")
+                what = "an integer" if kind is int else "a finite number"
+                bound = "> 0" if lo is None else f">= {lo:g}"
+                raise ValueError(f"{f.name} must be {what} {bound}, got {v!r}")
         for spec, kind in ((self.tracking_law, laws.LawKind.TRACKING), (self.point_law, laws.LawKind.POINT)):
             law = catalogue.make_law(spec)  # at the law's own default d (the catalogue's)
             if law.kind != kind:

@@ -10,13 +10,20 @@ import signal
 import sys
 import time
 import uuid
+from dataclasses import fields
 from pathlib import Path
 
+from tracker.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT
+from tracker.params import DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW, TrackerParams, numeric_fields
 from wire.cliargs import floats as _floats
+from wire.cliargs import int_range
 from wire.cliargs import nonneg as _nonneg
 from wire.cliargs import positive as _pos
+from wire.protocol import DEFAULT_PARK, DEFAULT_TOLERANCE
 
-__all__ = ["register"]
+__all__ = ["params_from_args", "register"]
+
+_FIELDS = {f.name: f for f in fields(TrackerParams)}
 
 
 def _law(text: str) -> dict:
@@ -38,6 +45,41 @@ def _law(text: str) -> dict:
     return spec
 
 
+def _law_text(spec: dict) -> str:
+    return f"{spec['name']}:{json.dumps(spec['gains'], separators=(',', ':'))}"
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _add_param_flags(p: argparse.ArgumentParser) -> None:
+    """One flag per numeric :class:`TrackerParams` field (``--pose-timeout`` for ``pose_timeout``), its
+    default and help from the field; ``--no-predict`` for ``predict``."""
+    for f in numeric_fields():
+        lo, unit = f.metadata["minimum"], f.metadata["unit"]
+        if f.type == "int":
+            kind = int_range(1 if lo is None else int(lo))
+        else:  # the float fields are > 0 (minimum None) or >= 0
+            kind = _pos if lo is None else _nonneg
+        p.add_argument(_flag(f.name), type=kind, default=f.default,
+                       help=f"{f.metadata['help']}{f' [{unit}]' if unit else ''} (default {f.default:g})")
+    p.add_argument("--no-predict", dest="predict", action="store_false",
+                   help="do not " + _FIELDS["predict"].metadata["help"])
+
+
+def params_from_args(args: argparse.Namespace) -> TrackerParams:
+    """The :class:`TrackerParams` of parsed ``refcart tracker`` arguments."""
+    kw: dict = {f.name: getattr(args, f.name) for f in numeric_fields()}
+    if args.law is not None:
+        kw["tracking_law"] = args.law
+    if args.point_law is not None:
+        kw["point_law"] = args.point_law
+    if args.tracker_id:
+        kw["tracker_id"] = args.tracker_id
+    return TrackerParams(predict=args.predict, robots=tuple(args.robot) or ("*",), **kw)
+
+
 def register(subparsers) -> None:
     """Add the ``tracker`` and ``send`` sub-commands."""
     from wire.zconf import add_zenoh_args
@@ -45,32 +87,23 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("tracker", help="run the fixed-rate tracker over Zenoh",
                               description="Drive every robot that receives a reference: law (28) (or the "
                                           "goal's law) at a fixed rate, with parking and point modes.")
-    p.add_argument("--rate", type=_pos, default=50.0, help="control rate [Hz] (default 50)")
     p.add_argument("--id", dest="tracker_id", default=None, help="tracker id (default tracker-<host>-<pid>)")
     p.add_argument("--robot", action="append", default=[], metavar="PATTERN",
                    help="only drive robots matching this glob (repeatable; default all)")
-    p.add_argument("--pose-timeout", type=_pos, default=0.2, help="[s] pose age that fails a goal (0.2)")
-    p.add_argument("--telemetry-rate", type=_pos, default=10.0, help="[Hz] telemetry of busy carts (10)")
-    p.add_argument("--v-max", type=_pos, default=1.0, help="[m/s] (1.0)")
-    p.add_argument("--omega-max", type=_pos, default=2.0, help="[rad/s] (2.0)")
-    p.add_argument("--a-max", type=_pos, default=1.5, help="[m/s^2] |v_dot| bound (1.5)")
-    p.add_argument("--alpha-max", type=_pos, default=6.0, help="[rad/s^2] |omega_dot| bound (6.0)")
-    p.add_argument("--wheel-radius", type=_pos, default=0.05, help="r [m] (0.05)")
-    p.add_argument("--half-axle", type=_pos, default=0.2, help="R [m] (0.2)")
-    p.add_argument("--max-wheel-speed", type=_pos, default=25.0, help="[rad/s] (25)")
-    p.add_argument("--no-progress-timeout", type=_pos, default=30.0, help="[s] (30)")
-    p.add_argument("--stop-hold", type=_nonneg, default=1.0, help="[s] zero commands after a goal ends (1)")
-    p.add_argument("--law", type=_law, default=None, help="default tracking law, e.g. 'eq28:{\"g2\": 20}'")
-    p.add_argument("--point-law", type=_law, default=None, help="default point law, e.g. eq14")
-    p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
-    p.add_argument("--stats-window", type=int, default=1000, help="ticks in the stats percentiles (1000)")
+    _add_param_flags(p)
+    p.add_argument("--law", type=_law, default=None,
+                   help=f"default tracking law, e.g. 'eq28:{{\"g2\": 20}}' "
+                        f"(default {_law_text(DEFAULT_TRACKING_LAW)})")
+    p.add_argument("--point-law", type=_law, default=None,
+                   help=f"default point law, e.g. eq14 (default {_law_text(DEFAULT_POINT_LAW)})")
     fl = p.add_argument_group("fleet (several trackers sharing the robots, see docs/deploy.md)")
     fl.add_argument("--fleet", action="store_true",
                     help="share the robots with the other --fleet trackers of this prefix (claims, failover)")
-    fl.add_argument("--settle", type=_nonneg, default=0.1,
-                    help="[s] claim held uncontested before commanding a robot (0.1)")
-    fl.add_argument("--stall-limit", type=_pos, default=0.5,
-                    help="[s] a tick gap that drops every claim; keep below the Zenoh lease (0.5)")
+    fl.add_argument("--settle", type=_nonneg, default=DEFAULT_SETTLE,
+                    help=f"[s] claim held uncontested before commanding a robot (default {DEFAULT_SETTLE:g})")
+    fl.add_argument("--stall-limit", type=_pos, default=DEFAULT_STALL_LIMIT,
+                    help=f"[s] a tick gap that drops every claim; keep below the Zenoh lease "
+                         f"(default {DEFAULT_STALL_LIMIT:g})")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     add_zenoh_args(p)
     p.set_defaults(func=run_tracker)
@@ -87,11 +120,13 @@ def register(subparsers) -> None:
     s.add_argument("--goal-id", default=None,
                    help="goal id (default: a new uuid; for --cancel: the current goal)")
     s.add_argument("--tolerance", type=_floats(2, "--tolerance"), default=None, metavar="M,RAD",
-                   help="goal tolerance (default 0.01,0.0174533)")
+                   help=f"goal tolerance (default {DEFAULT_TOLERANCE[0]:g},{DEFAULT_TOLERANCE[1]:g})")
     s.add_argument("--law", type=_law, default=None,
                    help="law for this goal, e.g. eq28 or 'eq26:{\"k3\": 2}'")
-    s.add_argument("--d", type=float, default=None, help="[m] controlled-point offset (point default 0.2)")
-    s.add_argument("--amplitude", type=_pos, default=None, help="[m] parking amplitude (0.3)")
+    s.add_argument("--d", type=float, default=None,
+                   help="[m] controlled-point offset (default: the law's, see control.catalogue)")
+    s.add_argument("--amplitude", type=_pos, default=None,
+                   help=f"[m] parking amplitude (default {DEFAULT_PARK['amplitude']:g})")
     s.add_argument("--period", type=_pos, default=None, help="[s] parking period (default: fastest allowed)")
     s.add_argument("--no-shrink", action="store_true", help="keep the parking amplitude constant")
     s.add_argument("--delay", type=_nonneg, default=0.0, help="[s] start the reference this long from now")
@@ -108,30 +143,19 @@ def register(subparsers) -> None:
 # ---------------------------------------------------------------------------------- tracker
 def run_tracker(args: argparse.Namespace) -> int:
     from tracker.node import TrackerNode
-    from tracker.params import DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW, TrackerParams, default_tracker_id
     from wire.zconf import keys_from_args, open_session, setup_from_args
 
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stderr)
-    params = TrackerParams(
-        tracker_id=args.tracker_id or default_tracker_id(), rate=args.rate, pose_timeout=args.pose_timeout,
-        telemetry_rate=args.telemetry_rate, v_max=args.v_max, omega_max=args.omega_max, a_max=args.a_max,
-        alpha_max=args.alpha_max, wheel_radius=args.wheel_radius, half_axle=args.half_axle,
-        max_wheel_speed=args.max_wheel_speed, no_progress_timeout=args.no_progress_timeout,
-        stop_hold=args.stop_hold, tracking_law=args.law or dict(DEFAULT_TRACKING_LAW),
-        point_law=args.point_law or dict(DEFAULT_POINT_LAW), robots=tuple(args.robot) or ("*",))
+    params = params_from_args(args)
     keys = keys_from_args(args)
     session = open_session(setup_from_args(args))
-    if args.stats_window < 1:
-        raise ValueError("--stats-window must be >= 1")
     if getattr(args, "fleet", False):
         from tracker.fleet import FleetTrackerNode
 
-        node = FleetTrackerNode(session, params, keys, settle=args.settle, stall_limit=args.stall_limit,
-                                stats_window=args.stats_window)
+        node = FleetTrackerNode(session, params, keys, settle=args.settle, stall_limit=args.stall_limit)
     else:
-        node = TrackerNode(session, params, keys, stats_window=args.stats_window)
-    node.stats_log_period = args.stats_log_period
+        node = TrackerNode(session, params, keys)
 
     def _stop(signum, frame):  # noqa: ARG001
         node.stop()
@@ -148,7 +172,7 @@ def run_tracker(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------- send
 def _build_message(args: argparse.Namespace, now: float) -> dict:
-    from wire.protocol import DEFAULT_TOLERANCE, Reference, decode_reference_message
+    from wire.protocol import Reference, decode_reference_message
 
     if args.cancel:
         msg = {"type": "cancel", "goal_id": args.goal_id, "t": now}
@@ -176,7 +200,8 @@ def _build_message(args: argparse.Namespace, now: float) -> dict:
     else:
         traj, goal, mode = None, [args.point[0], args.point[1], 0.0], "point"
     if mode in ("path", "park") and (args.amplitude or args.period or args.no_shrink):
-        park = {"amplitude": args.amplitude or 0.3, "period": args.period, "shrink": not args.no_shrink}
+        park = {"amplitude": args.amplitude or DEFAULT_PARK["amplitude"], "period": args.period,
+                "shrink": not args.no_shrink}
     msg = {"type": "reference", "goal_id": goal_id, "robot": args.robot, "mode": mode, "t0": now + args.delay,
            "goal": goal, "tolerance": list(args.tolerance or DEFAULT_TOLERANCE), "law": args.law,
            "trajectory": traj, "park": park, "d": args.d}

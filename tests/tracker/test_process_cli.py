@@ -53,3 +53,61 @@ def test_send_without_a_tracker_says_so(tmp_path):
     assert res.returncode == 1 and "no tracker alive" in res.stderr, res.stderr
     res = refcart("send", "--robot", "c1", "--park", "0,0,0", "--connect", free_endpoint())
     assert res.returncode == 1 and "cannot open zenoh session" in res.stderr, res.stderr
+
+
+def tracker_parser():
+    import argparse
+
+    from tracker import process_cli
+
+    parser = argparse.ArgumentParser(prog="refcart")
+    process_cli.register(parser.add_subparsers(dest="command", required=True))
+    return parser
+
+
+def test_tracker_flags_take_defaults_and_help_from_the_params():
+    import dataclasses
+
+    from control.cart import DEFAULT_CART
+    from tracker.params import TrackerParams, numeric_fields
+    from tracker.process_cli import params_from_args
+
+    parser = tracker_parser()
+    params = params_from_args(parser.parse_args(["tracker", "--id", "t-cli"]))
+    assert params == TrackerParams(tracker_id="t-cli")  # every default is the dataclass's
+    assert (params.wheel_radius, params.half_axle, params.max_wheel_speed) == (
+        DEFAULT_CART.wheel_radius, DEFAULT_CART.half_axle, DEFAULT_CART.max_wheel_speed)
+    sub = parser._subparsers._group_actions[0].choices["tracker"]
+    actions = {a.dest: a for a in sub._actions}
+    for f in numeric_fields():
+        a = actions[f.name]
+        assert a.option_strings == ["--" + f.name.replace("_", "-")] and a.default == f.default, f.name
+        assert f.metadata["help"] in a.help and f"(default {f.default:g})" in a.help, a.help
+        if f.metadata["unit"]:
+            assert f"[{f.metadata['unit']}]" in a.help, a.help
+    flagged = {f.name for f in numeric_fields()} | {"predict", "tracker_id", "tracking_law", "point_law",
+                                                    "robots"}
+    assert flagged == {f.name for f in dataclasses.fields(TrackerParams)}  # no field without a flag
+
+
+def test_tracker_flags_reach_the_params():
+    from tracker.process_cli import params_from_args
+
+    args = tracker_parser().parse_args([
+        "tracker", "--id", "t-cli", "--pose-timeout", "0.5", "--stop-hold", "0", "--stats-window", "7",
+        "--no-predict", "--law", "eq26", "--robot", "a*", "--robot", "b", "--park-amplitude", "0.1"])
+    p = params_from_args(args)
+    assert (p.pose_timeout, p.stop_hold, p.stats_window, p.predict) == (0.5, 0.0, 7, False)
+    assert p.tracking_law == {"name": "eq26", "gains": {}} and p.robots == ("a*", "b")
+    assert p.park_amplitude == 0.1 and p.rate == 50.0
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["--stop-hold", "-1"], "expected a finite number >= 0"),
+    (["--stats-window", "0"], "expected a positive integer"),
+    (["--progress-eps", "0"], "expected a finite number > 0"),
+])
+def test_tracker_flags_refuse_out_of_range_values(argv, needle, capsys):
+    with pytest.raises(SystemExit) as exc:
+        tracker_parser().parse_args(["tracker", *argv])
+    assert exc.value.code == 2 and needle in capsys.readouterr().err
