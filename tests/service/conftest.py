@@ -2,8 +2,7 @@
 topology), and ``refcart serve``, ``refcart tracker``, ``refcart sim`` as subprocesses on loopback, each
 on a free port, logs under ``tests/artifacts/service/``, every process stopped at teardown.
 
-The helpers are in ``support.service``; the names re-exported at the end are a compatibility shim for
-modules that still say ``from conftest import ...`` (remove it once none does).
+The helpers are in ``support.service``.
 """
 
 from __future__ import annotations
@@ -11,17 +10,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from support import ROOT, Proc, ZenohHub, free_port  # noqa: F401 - ROOT, Proc, free_port: shim below
-from support.service import (  # noqa: F401 - re-exported for `from conftest import ...` (shim)
-    READY_TIMEOUT,
-    SERVICE_ARTIFACTS,
-    TOKEN,
-    Service,
-    close_service_procs,
-    start,
-    start_service,
-    wait_robots,
-)
+from support import ZenohHub
+from support.service import Service, close_service_procs, start, start_service, wait_robots
 
 FLEET_CARTS = 4  # simulated carts cart1..cart4 of the shared `fleet`
 
@@ -67,7 +57,3 @@ def fleet(hub: str, tmp_path_factory) -> Iterator[Service]:
     finally:
         for p in ([svc.proc] if svc else []) + procs:
             p.stop()
-
-
-# --- compatibility shim: `from conftest import ...` in test_service_api.py and test_service_flow.py
-ARTIFACTS = SERVICE_ARTIFACTS

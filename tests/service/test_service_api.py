@@ -11,7 +11,8 @@ import time
 
 import httpx
 import pytest
-from conftest import ROOT, Service, start, start_service, wait_robots
+from support import ROOT
+from support.service import Service, start, start_service, wait_robots
 
 PREFIX = "bare"
 
@@ -47,8 +48,10 @@ def test_auth_over_http(bare: Service):
         assert r.status_code == 401 and r.json()["code"] == "UNAUTHORIZED", r.text
         assert r.headers["www-authenticate"] == "Bearer"
         assert c.get("/v1/goals").status_code == 401
-        assert c.get("/v1/goals", params={"token": bare.token}).status_code == 200  # positive control
-        assert c.get("/v1/goals", headers=bare.auth).status_code == 200
+        assert c.get("/v1/goals", params={"token": bare.token}).status_code == 401  # never in a URL
+        assert c.get("/v1/goals", headers=bare.auth).status_code == 200  # positive control
+        ticket = c.post("/v1/telemetry/ticket", headers=bare.auth).json()["ticket"]
+        assert c.get("/v1/goals", params={"ticket": ticket}).status_code == 200
 
 
 def test_goal_accepted_listed_cancelled_and_errors_mapped(bare: Service):

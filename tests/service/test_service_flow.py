@@ -11,7 +11,7 @@ import time
 
 import httpx
 import pytest
-from conftest import Service
+from support.service import Service
 
 from wire import protocol
 
