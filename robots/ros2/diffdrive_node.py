@@ -67,13 +67,16 @@ def main(argv: list[str] | None = None) -> int:
             self.create_subscription(TwistStamped if stamped else Twist, "cmd_vel", self.on_cmd, 10)
             self.create_timer(1.0 / args.rate, self.tick)
 
+        def advance_to(self, t: float) -> None:
+            dt = max(0.0, t - self.t_state)
+            self.x, self.y, self.th = arc(self.x, self.y, self.th, self.v, self.w, dt)
+            self.t_state = max(self.t_state, t)
+
         def advance(self, now: float) -> None:
             if now - self.last_cmd > args.cmd_timeout and (self.v or self.w):
-                stop = self.last_cmd + args.cmd_timeout
-                self.x, self.y, self.th = arc(self.x, self.y, self.th, self.v, self.w, max(0.0, stop - self.t_state))
-                self.t_state, self.v, self.w = max(self.t_state, stop), 0.0, 0.0
-            self.x, self.y, self.th = arc(self.x, self.y, self.th, self.v, self.w, max(0.0, now - self.t_state))
-            self.t_state = max(self.t_state, now)
+                self.advance_to(self.last_cmd + args.cmd_timeout)  # stopped at the timeout instant
+                self.v, self.w = 0.0, 0.0
+            self.advance_to(now)
 
         def on_cmd(self, msg) -> None:
             now = time.time()
@@ -88,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
             if self.log:
                 stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 if stamped else None
                 frame = msg.header.frame_id if stamped else None
-                self.log.write(json.dumps({"t": now, "v": v, "omega": w, "stamp": stamp, "frame": frame}) + "\n")
+                rec = {"t": now, "v": v, "omega": w, "stamp": stamp, "frame": frame}
+                self.log.write(json.dumps(rec) + "\n")
 
         def tick(self) -> None:
             now = time.time()
@@ -98,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
             ns = time.time_ns()
             o.header.stamp.sec, o.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
             o.pose.pose.position.x, o.pose.pose.position.y = self.x, self.y
-            o.pose.pose.orientation.z, o.pose.pose.orientation.w = math.sin(self.th / 2), math.cos(self.th / 2)
+            o.pose.pose.orientation.z = math.sin(self.th / 2)
+            o.pose.pose.orientation.w = math.cos(self.th / 2)
             o.twist.twist.linear.x, o.twist.twist.angular.z = self.v, self.w
             self.pub.publish(o)
 
