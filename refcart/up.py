@@ -29,6 +29,7 @@ import ctypes
 import json
 import os
 import secrets
+import shlex
 import signal
 import subprocess
 import sys
@@ -45,7 +46,7 @@ STOP_GRACE = 8.0  # [s] between SIGTERM and SIGKILL
 PARK_EXAMPLE = (1.5, 0.5, 1.5708)  # [m, m, rad] pose of the printed curl line
 #: the printed one-line Zenoh subscriber (zenoh-python, with the viewer's client config)
 SUBSCRIBE_EXAMPLE = (
-    "python -c \"import zenoh, time; s = zenoh.open(zenoh.Config.from_file('{conf}')); "
+    "{python} -c \"import zenoh, time; s = zenoh.open(zenoh.Config.from_file('{conf}')); "
     "s.declare_subscriber('{key}', lambda m: print(m.key_expr, m.payload.to_string(), flush=True)); "
     'time.sleep(1e9)\"'
 )
@@ -168,7 +169,9 @@ def _print_zenoh(args: argparse.Namespace, creds: object | None) -> None:
     print(f"  viewer:    user viewer, password {viewer.password} (read-only: telemetry, poses, status)")
     print(f"  zenoh client config: {conf}")
     print("  subscribe to Zenoh telemetry:")
-    print(f"    {SUBSCRIBE_EXAMPLE.format(conf=conf, key=f'{args.prefix}/*/telemetry')}")
+    key = f"{args.prefix}/*/telemetry"
+    line = SUBSCRIBE_EXAMPLE.format(python=shlex.quote(sys.executable), conf=conf, key=key)
+    print(f"    {line}")
 
 
 def run(args: argparse.Namespace) -> int:
