@@ -15,7 +15,9 @@ Every tick, for the active carts at once:
    and each group of carts sharing a law evaluated in one call (eq28 by default, eq14 for point
    goals, any law of :mod:`control.catalogue` per goal);
 5. limits (:func:`tracker.limiter.limit`);
-6. non-finite commands are zeroed and their goal fails with ``NUMERIC_ERROR``;
+6. non-finite commands are zeroed and their goal fails with ``NUMERIC_ERROR``; a law whose condition
+   fails on a cart's sample (:class:`control.laws.LawConditionError`) fails that goal with
+   ``LAW_CONDITION``;
 7. goal logic: end of path -> succeeded or parking; parking/point within tolerance -> succeeded;
    no progress -> ``NO_PROGRESS`` (rule in :class:`tracker.params.TrackerParams`).
 
@@ -334,14 +336,26 @@ class TrackerCore:
                 sel = sel[finite]
             if sel.size == 0:
                 continue
-            try:
-                v, w = law(*args)
-            except laws.LawError as exc:
-                for i in sel:
-                    self._finish(int(i), now, events, GoalState.FAILED, Reason.NUMERIC_ERROR.value, str(exc))
-                continue
-            v_new[sel] = v
-            w_new[sel] = w
+            self._run_law(law, sel, args, v_new, w_new, now, events)
+
+    def _run_law(self, law, sel, args, v_new, w_new, now, events) -> None:
+        """``law(*args)`` for the carts ``sel``; a failed condition fails only the carts it fails for."""
+        try:
+            v, w = law(*args)
+        except laws.LawConditionError as exc:  # e.g. a gain-scheduled linear law meeting v_r = 0
+            if sel.size > 1:  # which carts? the others keep their command
+                for j in range(sel.size):
+                    self._run_law(law, sel[j:j + 1], tuple(a[j:j + 1] for a in args), v_new, w_new, now,
+                                  events)
+                return
+            self._finish(int(sel[0]), now, events, GoalState.FAILED, Reason.LAW_CONDITION.value, str(exc))
+            return
+        except laws.LawError as exc:  # LawInputError: non-finite or overflowing inputs
+            for i in sel:
+                self._finish(int(i), now, events, GoalState.FAILED, Reason.NUMERIC_ERROR.value, str(exc))
+            return
+        v_new[sel] = v
+        w_new[sel] = w
 
     # ---------------------------------------------------------------------------- goal state
     def _apply_inbox(self, now: float, events: list[Event]) -> None:

@@ -45,6 +45,7 @@ class Reason(enum.StrEnum):
     NO_PROGRESS = "NO_PROGRESS"  # the error to the goal did not shrink for too long
     INVALID_REFERENCE = "INVALID_REFERENCE"  # reference rejected (bad trajectory, law, gains)
     NUMERIC_ERROR = "NUMERIC_ERROR"  # a non-finite command was computed (zeroed, never published)
+    LAW_CONDITION = "LAW_CONDITION"  # a law condition failed during the goal (scheduled eq25 at rest)
     NO_POSE = "NO_POSE"  # goal received for a robot that never published a pose
     PREEMPTED = "PREEMPTED"  # replaced by a newer goal (detail names it)
     CANCELED = "CANCELED"  # cancel message received

@@ -265,3 +265,58 @@ def test_shutdown_fails_active_goals_and_zeroes_their_commands():
     send, events = core.shutdown(T0 + 0.02)
     assert [(e.goal_id, e.reason) for e in events] == [("a", "TRACKER_SHUTDOWN")]
     assert send.tolist() == [0] and core.slots.cmd_v[0] == 0.0
+
+
+class LineReference:
+    """Along y = y0 at v0 [m/s] until t_stop, then braking to rest over t_brake [s] (a reference that
+    comes to rest, where a gain-scheduled linear law is undefined)."""
+
+    def __init__(self, y0: float, v0: float = 0.3, t_stop: float = 0.4, t_brake: float = 0.5):
+        self.y0, self.v0, self.t_stop, self.t_brake = y0, v0, t_stop, t_brake
+        self.duration = t_stop + t_brake
+        self.length = v0 * (t_stop + 0.5 * t_brake)
+
+    def sample(self, t):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        tau = np.clip(t - self.t_stop, 0.0, self.t_brake)
+        v = np.where(t <= self.t_stop, self.v0, self.v0 * (1.0 - tau / self.t_brake))
+        x = self.v0 * (np.minimum(t, self.t_stop) + tau - tau * tau / (2.0 * self.t_brake))
+        a = np.where((t > self.t_stop) & (t < self.duration), -self.v0 / self.t_brake, 0.0)
+        z = np.zeros_like(t)
+        return RefSample(x, z + self.y0, z, v, z, a, z)
+
+
+def test_a_scheduled_law_meeting_rest_fails_law_condition_for_that_cart_only():
+    refs = {"stops": LineReference(0.0), "runs": LineReference(1.0, t_stop=100.0)}
+    eq25 = {"name": "eq25", "gains": {}}  # no design point: the gain is scheduled on v_r
+
+    def core_for(robots):
+        core = TrackerCore(TrackerParams(tracker_id="t"), reference_from_json=lambda d: refs[d["which"]],
+                           parking_factory=ParkingReference.within_limits)
+        for r, which in robots:
+            core.submit(r, ref_msg(r, f"g-{r}", "path", (1.0, refs[which].y0, 0.0), law=eq25,
+                                   trajectory={"kind": "trajectory", "which": which}))
+        return core
+
+    both = core_for([("a", "stops"), ("b", "runs")])
+    _, events, cmds = run_closed_loop(both, {"a": [0.0, 0.0, 0.0], "b": [0.0, 1.0, 0.0]}, 1.5)
+    assert both.slots.law_id[0] == both.slots.law_id[1]  # one law, one call for both carts
+    failed = [e for e in events if e.state.value == "failed"]
+    assert [(e.robot, e.reason) for e in failed] == [("a", "LAW_CONDITION")]
+    assert "v_r != 0" in failed[0].detail
+    t_fail = max(t for t, r, v, _ in cmds if r == "a" and v != 0.0)  # a's last moving command
+    assert 0.4 < t_fail - T0 <= 0.9 + 0.02  # during the braking, before the reference is at rest
+    alone = core_for([("b", "runs")])
+    _, _, cmds_b = run_closed_loop(alone, {"b": [0.0, 1.0, 0.0]}, 1.5)
+    assert [c for c in cmds if c[1] == "b"] == cmds_b  # b's commands are those it gets alone
+
+
+def test_a_planned_reference_from_rest_with_scheduled_eq25_fails_law_condition():
+    ref = plan((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))  # starts at rest: v_r = 0 at t = 0
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    core.submit("c", ref_msg("c", "g", "path", ref.goal, trajectory=ref.to_json(dt=0.1),
+                             law={"name": "eq25", "gains": {}}))
+    core.submit("d", ref_msg("d", "h", "path", ref.goal, trajectory=ref.to_json(dt=0.1),
+                             law={"name": "eq25", "gains": {"v_r": 0.3}}))  # design point: defined at rest
+    _, events, _ = run_closed_loop(core, {"c": [0.0, 0.0, 0.0], "d": [0.0, 0.0, 0.0]}, 0.5)
+    assert [(e.goal_id, e.reason) for e in events if e.state.value == "failed"] == [("g", "LAW_CONDITION")]
