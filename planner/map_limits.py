@@ -132,7 +132,7 @@ def check_document(d: Any, limits: MapLimits) -> None:
                            field="obstacles")
 
 
-def image_size(source: bytes | str | os.PathLike, name: str = "image") -> tuple[int, int]:
+def image_size(source: bytes | str | os.PathLike, name: str = "the uploaded image") -> tuple[int, int]:
     """(width, height) of an image from its header only (no pixel is decoded).
 
     ``source`` is the file's bytes or its path; ``name`` is the user's name for it in the error.
@@ -149,7 +149,7 @@ def image_size(source: bytes | str | os.PathLike, name: str = "image") -> tuple[
         raise InvalidInput(f"map image {name} has more than {2 * (Image.MAX_IMAGE_PIXELS or 0)} cells, "
                            "far above the cap", field="image") from exc
     except (UnidentifiedImageError, SyntaxError, ValueError, EOFError) as exc:
-        raise InvalidInput(f"map image {name}: not a readable image ({type(exc).__name__})",
+        raise InvalidInput(f"map image {name} is not a readable image ({type(exc).__name__})",
                            field="image") from exc
     except OSError as exc:
         raise InvalidInput(f"cannot read map image {name} ({exc.strerror or type(exc).__name__})",

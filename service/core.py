@@ -68,12 +68,13 @@ class Runtime:
         self.settings = settings
         self.store = GoalStore(settings.db_path)
         self.aborted_at_start = self.store.abort_active("SERVICE_RESTART", "the service restarted")
-        self.maps = MapStore(settings.resolved_map_store(), settings.map_path)
+        self.maps = MapStore(settings.resolved_map_store(), settings.map_path, settings.map_limits())
         self.hub = Hub(settings.telemetry_queue)
         self.tickets = TicketBook()
         self.planner: Planner = planner or PlanPool(
-            settings.plan_workers, settings.plan_nice, settings.plan_grace
+            settings.plan_workers, settings.plan_nice, settings.plan_grace, map_limits=settings.map_limits()
         )
+        self._map_lock = asyncio.Lock()  # one map upload at a time
         self.transport: Transport | None = transport
         self.metrics = Metrics(self._metric_source)
         self.tracker_stats: dict[str, dict[str, Any]] = {}  # tracker id -> newest stats (bounded)
@@ -88,6 +89,8 @@ class Runtime:
 
     async def start(self) -> None:
         await self.planner.start()  # before Zenoh: the forkserver must not inherit its threads
+        if self.maps.ref is not None and self.maps.state.summary is None:  # the initial map: built once
+            self.maps.set_summary(await self.planner.validate_map(self.maps.ref))
         await self.planner.warm(self.maps.ref)
         if self.transport is None:
             from service.bridge import ZenohBridge
@@ -327,10 +330,21 @@ class Runtime:
         return MapOut.model_validate(await asyncio.to_thread(self.maps.document))
 
     async def put_map(self, body: MapIn) -> MapOut:
-        """Validate and store the map (raises MapInvalid), then have the planner load it."""
-        if isinstance(body, JsonMapIn):
-            await asyncio.to_thread(self.maps.put_json, body.map)
-        else:
-            await asyncio.to_thread(self.maps.put_ros, body.yaml, body.image)
+        """Check and stage the map (cheap checks on a thread), have a planning worker build it within
+        the map limits and their budget, then switch to it; raises MapInvalid (nothing changes).
+
+        Nothing heavy runs in this process: the rasterisation and the clearance field are the worker's.
+        """
+        async with self._map_lock:
+            if isinstance(body, JsonMapIn):
+                staged = await asyncio.to_thread(self.maps.stage_json, body.map)
+            else:
+                staged = await asyncio.to_thread(self.maps.stage_ros, body.yaml, body.image)
+            try:
+                summary = await self.planner.validate_map(staged.ref)
+            except BaseException:
+                await asyncio.to_thread(self.maps.discard, staged)
+                raise
+            await asyncio.to_thread(self.maps.commit, staged, summary)
         await self.planner.warm(self.maps.ref)  # loaded before the next goal needs it
         return await self.get_map()

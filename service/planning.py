@@ -4,6 +4,10 @@ Workers are started by a *forkserver* (never forked from the service, whose Zeno
 copied), run at a raised niceness so the API and the telemetry bridge keep the CPU they need, and load
 the planning map from its file once per map version.  A plan that outlives its time budget plus a grace
 period is declared hung: the pool is replaced and the caller gets :class:`~service.errors.PlanTimeout`.
+
+An uploaded map is validated and rasterised here too (:meth:`PlanPool.validate_map`), never in the API
+process: within the map's :class:`~planner.map_limits.MapLimits` and their time budget, the worker that
+built it keeps it, and a build that outlives budget plus grace replaces the pool (a 422 for the map).
 """
 
 from __future__ import annotations
@@ -21,13 +25,15 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from planner.limits import Limits
-from service.errors import PlannerUnavailable, PlanningFailed, PlanTimeout
+from planner.map_limits import MapLimits
+from service.errors import MapInvalid, PlannerUnavailable, PlanningFailed, PlanTimeout
 
 log = logging.getLogger("refcart.service.planning")
 
 # --------------------------------------------------------------------------------- worker side
 
 _MAP_CACHE: dict[tuple[str, int], Any] = {}
+_MAP_LIMITS: list[MapLimits] = [MapLimits()]  # this worker's map limits (set by _worker_init)
 WARM_HOLD = 0.3  # [s] a warm job keeps its worker busy this long so each worker gets one
 
 
@@ -50,7 +56,9 @@ def _exit_with(service_pid: int) -> None:
             os._exit(0)
 
 
-def _worker_init(nice: int, service_pid: int) -> None:
+def _worker_init(nice: int, service_pid: int, map_limits: MapLimits | None = None) -> None:
+    if map_limits is not None:
+        _MAP_LIMITS[0] = map_limits
     threading.Thread(target=_exit_with, args=(service_pid,), name="parent-watch", daemon=True).start()
     if nice:
         try:
@@ -71,7 +79,9 @@ def _warm(map_ref: tuple[str, int] | None, hold: float) -> int:
     return os.getpid()
 
 
-def _load_map(map_ref: tuple[str, int] | None) -> Any:
+def _load_map(map_ref: tuple[str, int] | None, limits: MapLimits | None = None) -> Any:
+    """The map of ``map_ref`` (path, version), from this process's cache or loaded within ``limits``
+    (default: this worker's)."""
     if map_ref is None:
         return None
     m = _MAP_CACHE.get(map_ref)
@@ -79,8 +89,45 @@ def _load_map(map_ref: tuple[str, int] | None) -> Any:
         from planner.maps import load_map
 
         _MAP_CACHE.clear()
-        m = _MAP_CACHE[map_ref] = load_map(map_ref[0])
+        m = _MAP_CACHE[map_ref] = load_map(map_ref[0], limits=limits or _MAP_LIMITS[0])
     return m
+
+
+def map_summary(m: Any) -> dict[str, Any]:
+    """The summary of a :class:`planner.maps.Map` in ``GET /v1/map`` (plain values)."""
+    return {
+        "bounds": [float(b) for b in m.bounds],
+        "resolution": float(m.resolution),
+        "polygons": len(m.polygons),
+        "circles": len(m.circles),
+        "occupied_cells": int(m.occupied.sum()),
+        "footprint": m.footprint.to_dict(),
+    }
+
+
+def map_job(map_ref: tuple[str, int], limits: MapLimits) -> dict[str, Any]:
+    """Validate and build the map of ``map_ref`` within ``limits`` (in a worker, which keeps it).
+
+    Returns ``{"ok": True, "summary": dict, "build_time" [s]}`` or ``{"ok": False, "field": str,
+    "message": str}``; never raises for a refused map.
+    """
+    from planner.errors import PlannerError
+
+    t0 = time.perf_counter()
+    _MAP_CACHE.pop(map_ref, None)
+    try:
+        m = _load_map(map_ref, limits)
+    except PlannerError as exc:
+        return {"ok": False, "field": getattr(exc, "field", None) or "map", "message": str(exc)}
+    return {"ok": True, "summary": map_summary(m), "build_time": time.perf_counter() - t0}
+
+
+def _map_result(out: dict[str, Any]) -> dict[str, Any]:
+    """The :func:`map_job` outcome as the map's summary, or :class:`MapInvalid` naming ``map.<field>``."""
+    if not out["ok"]:
+        field = out["field"]
+        raise MapInvalid(out["message"], field="map" if field == "map" else f"map.{field}")
+    return out["summary"]
 
 
 @dataclass(frozen=True)
@@ -159,6 +206,10 @@ class Planner(Protocol):
 
     async def plan(self, req: PlanRequest) -> PlanResult: ...
 
+    async def validate_map(self, map_ref: tuple[str, int]) -> dict[str, Any]:
+        """Build the map of ``map_ref`` (path, version) off the event loop; its summary, or MapInvalid."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -169,9 +220,10 @@ class InlinePlanner:
     under load uses :class:`PlanPool`.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, map_limits: MapLimits | None = None) -> None:
         self.ready = False
         self.in_flight = 0
+        self.map_limits = map_limits or MapLimits()
         self._lock = threading.Lock()
 
     async def start(self) -> None:
@@ -179,7 +231,15 @@ class InlinePlanner:
         self.ready = True
 
     async def warm(self, map_ref: tuple[str, int] | None) -> None:
-        await asyncio.to_thread(_load_map, map_ref)
+        await asyncio.to_thread(_load_map, map_ref, self.map_limits)
+
+    async def validate_map(self, map_ref: tuple[str, int]) -> dict[str, Any]:
+        """Build the map in a thread of this process (within the limits' cooperative time budget)."""
+        return _map_result(await asyncio.to_thread(self._locked, map_job, map_ref, self.map_limits))
+
+    def _locked(self, fn: Any, *args: Any) -> Any:
+        with self._lock:
+            return fn(*args)
 
     async def plan(self, req: PlanRequest) -> PlanResult:
         """Plan ``req``; raises PlanningFailed or PlannerUnavailable (see :meth:`PlanPool.plan`)."""
@@ -194,8 +254,7 @@ class InlinePlanner:
         return _result(out, t0)
 
     def _plan(self, req: PlanRequest) -> dict[str, Any]:
-        with self._lock:
-            return plan_job(req)
+        return self._locked(plan_job, req)
 
     def close(self) -> None:
         self.ready = False
@@ -204,10 +263,12 @@ class InlinePlanner:
 class PlanPool:
     """A process pool for :func:`plan_job` with a hard time limit per plan."""
 
-    def __init__(self, workers: int = 2, nice: int = 5, grace: float = 10.0) -> None:
+    def __init__(self, workers: int = 2, nice: int = 5, grace: float = 10.0,
+                 map_limits: MapLimits | None = None) -> None:
         self.workers = workers
         self.nice = nice
         self.grace = grace
+        self.map_limits = map_limits or MapLimits()
         self._ctx = mp.get_context("forkserver")
         self._pool: cf.ProcessPoolExecutor | None = None
         self.in_flight = 0
@@ -215,7 +276,8 @@ class PlanPool:
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(
-            self.workers, mp_context=self._ctx, initializer=_worker_init, initargs=(self.nice, os.getpid())
+            self.workers, mp_context=self._ctx, initializer=_worker_init,
+            initargs=(self.nice, os.getpid(), self.map_limits),
         )
 
     async def start(self) -> None:
@@ -256,6 +318,37 @@ class PlanPool:
         for p in procs:
             p.join(timeout=2.0)
 
+    def _replace(self, pool: cf.ProcessPoolExecutor, kill: bool) -> None:
+        """A new pool in place of ``pool`` (killed when ``kill``), unless another call replaced it."""
+        if self._pool is pool:
+            self._pool = self._new_pool()
+            if kill:
+                self._kill(pool)
+
+    async def validate_map(self, map_ref: tuple[str, int]) -> dict[str, Any]:
+        """Build the map in a worker within the limits' budget (plus the grace period, then the pool is
+        replaced); returns its summary, raises MapInvalid or PlannerUnavailable."""
+        pool = self._pool
+        if pool is None or not self.ready:
+            raise PlannerUnavailable("the planning pool is not running")
+        loop = asyncio.get_running_loop()
+        budget = self.map_limits.time_budget
+        limit = None if budget is None else budget + self.grace
+        self.in_flight += 1
+        try:
+            out = await asyncio.wait_for(loop.run_in_executor(pool, map_job, map_ref, self.map_limits), limit)
+        except TimeoutError:
+            log.error("building a map exceeded %.1f s: replacing the planning pool", limit)
+            self._replace(pool, kill=True)
+            raise MapInvalid(f"the map did not build within {limit:.1f} s: use fewer or smaller obstacles, "
+                             "or a coarser resolution", field="map") from None
+        except (cf.process.BrokenProcessPool, RuntimeError) as exc:
+            self._replace(pool, kill=False)
+            raise PlannerUnavailable(f"planning worker failed: {exc}") from exc
+        finally:
+            self.in_flight -= 1
+        return _map_result(out)
+
     async def plan(self, req: PlanRequest) -> PlanResult:
         """Plan in a worker; raises PlanningFailed, PlanTimeout or PlannerUnavailable."""
         pool = self._pool
@@ -271,13 +364,10 @@ class PlanPool:
             out = await asyncio.wait_for(fut, limit)
         except TimeoutError:
             log.error("plan exceeded %.1f s: replacing the planning pool", limit)
-            if self._pool is pool:
-                self._pool = self._new_pool()
-                self._kill(pool)
+            self._replace(pool, kill=True)
             raise PlanTimeout(f"planning did not finish within {limit:.1f} s") from None
         except (cf.process.BrokenProcessPool, RuntimeError) as exc:
-            if self._pool is pool:
-                self._pool = self._new_pool()
+            self._replace(pool, kill=False)
             raise PlannerUnavailable(f"planning worker failed: {exc}") from exc
         finally:
             self.in_flight -= 1

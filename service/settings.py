@@ -11,6 +11,7 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from planner import map_limits as ml
 from wire import protocol
 
 
@@ -34,6 +35,12 @@ class Settings(BaseSettings):
     map_store: Path | None = Field(
         None, description="where PUT /v1/map keeps the map; default beside db_path"
     )
+    # map limits (planner.map_limits), for JSON and ROS maps alike; a map over them is a 422
+    map_max_cells: int = Field(ml.MAX_CELLS, ge=1, le=100_000_000)  # [-] grid cells (ROS: image w x h)
+    map_max_obstacles: int = Field(ml.MAX_OBSTACLES, ge=0, le=1_000_000)  # [-]
+    map_max_vertices: int = Field(ml.MAX_VERTICES, ge=3, le=10_000_000)  # [-] all polygons together
+    map_max_polygon_vertices: int = Field(ml.MAX_POLYGON_VERTICES, ge=3, le=10_000_000)  # [-] one polygon
+    map_build_budget: float = Field(ml.DEFAULT_BUILD_BUDGET, gt=0.0, le=600.0)  # [s] validate + rasterise
 
     # Zenoh (passed to wire.zconf.build_config)
     prefix: str = "refcart"
@@ -66,6 +73,13 @@ class Settings(BaseSettings):
     # telemetry
     telemetry_queue: int = Field(256, ge=8, le=100_000)  # per-subscriber buffer (oldest dropped)
     pose_event_rate: float = Field(10.0, gt=0.0, le=1000.0)  # [Hz] max pose events per robot to subscribers
+
+    def map_limits(self) -> ml.MapLimits:
+        """The limits every map (uploaded or initial) is built within."""
+        return ml.MapLimits(max_cells=self.map_max_cells, max_obstacles=self.map_max_obstacles,
+                            max_vertices=self.map_max_vertices,
+                            max_polygon_vertices=self.map_max_polygon_vertices,
+                            time_budget=self.map_build_budget)
 
     def resolved_map_store(self) -> Path:
         """Directory where an uploaded map is persisted."""

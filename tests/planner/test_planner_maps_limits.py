@@ -246,12 +246,21 @@ def test_valid_negate_values_load(tmp_path: Path, negate: str):
     "data",
     [
         b"\x89PNG\r\n\x1a\n" + b"\x00" * 40,  # a PNG signature and garbage
-        png_bytes(50, 50)[:60],  # a real PNG cut inside its pixel data
+        None,  # a real PNG cut inside its pixel data
         b"P5\n10 10\n255\n" + b"\x00" * 5,  # a PGM with too few pixels
         b"GIF89a",
     ],
 )
-def test_undecodable_images_are_a_field_error_without_a_path(tmp_path: Path, data: bytes):
+def test_undecodable_images_are_a_field_error_without_a_path(tmp_path: Path, data: bytes | None):
+    if data is None:
+        import io
+
+        from PIL import Image
+
+        buf = io.BytesIO()
+        Image.fromarray(np.random.default_rng(0).integers(0, 256, (64, 64), dtype=np.uint8)).save(buf, "PNG")
+        assert len(buf.getvalue()) > 4000  # incompressible: the cut below falls in the pixels
+        data = buf.getvalue()[:2000]
     err, _ = refused(load_map, write_ros(tmp_path, data))
     assert err.field == "image", err
     assert str(tmp_path) not in str(err) and "/" not in str(err), err
