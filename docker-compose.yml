@@ -1,7 +1,13 @@
 # refcart in containers: a zenohd router, the REST service, one tracker and simulated carts.
 #
+#   python3 -m wire.zsecrets compose     # once: Zenoh users, passwords and zenohd's ACL in var/compose-zenoh/
 #   REFCART_TOKEN=$(openssl rand -hex 16) docker compose up --build --scale sim=5
 #
+# Zenoh is secure by default (docs/security.md): zenohd authenticates every session (user + generated
+# password) and applies per-role access control; each container gets its user in REFCART_ZENOH_USER and
+# its password as a compose secret (/run/secrets/zenoh-<user>), never on a command line.  The scaled sims
+# share the user "sim", allowed the robot ids sim-* only.  The viewer's client config for the host is
+# var/compose-zenoh/viewer.json5 (zenohd is published on 127.0.0.1:${REFCART_ZENOH_PORT:-7447}).
 # Every refcart process connects to zenohd over TCP (no multicast scouting anywhere). Each sim container
 # names its cart after its hostname (the container id), so `--scale sim=N` gives N distinct robots,
 # and starts it at a grid slot derived from a hash of that name (`refcart sim --pose-from-id`).
@@ -22,7 +28,13 @@ services:
   zenohd:
     image: eclipse/zenoh:1.10.2  # same release as the eclipse-zenoh Python package (constraints.txt)
     restart: unless-stopped
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting", "--rest-http-port", "8000"]
+    # -c: usrpwd dictionary + access control (generated); the REST plugin (unfiltered by the ACL) only
+    # on the container's loopback, for the health check
+    command: ["-c", "/run/secrets/zenoh-router.json5", "--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting",
+              "--rest-http-port", "127.0.0.1:8000"]
+    secrets: [zenoh-router.json5, zenoh-users]
+    ports:
+      - "127.0.0.1:${REFCART_ZENOH_PORT:-7447}:7447"
     healthcheck:
       # the REST plugin answers once the router runs (busybox wget of the alpine-based image)
       test: ["CMD-SHELL", "wget -q -O /dev/null 'http://127.0.0.1:8000/@/*/router' || exit 1"]
@@ -39,6 +51,9 @@ services:
       <<: *env
       REFCART_TOKEN: ${REFCART_TOKEN:?set REFCART_TOKEN (a secret) to run the service}
       REFCART_OPEN_READS: ${REFCART_OPEN_READS:-false}
+      REFCART_ZENOH_USER: service
+      REFCART_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-service
+    secrets: [zenoh-service]
     ports:
       - "127.0.0.1:${REFCART_PORT:-8000}:8000"
     volumes:
@@ -53,6 +68,11 @@ services:
   tracker:
     <<: *refcart
     command: ["tracker", "--connect", "tcp/zenohd:7447"]
+    environment:
+      <<: *env
+      REFCART_ZENOH_USER: tracker
+      REFCART_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-tracker
+    secrets: [zenoh-tracker]
     healthcheck:
       test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/tracker/*",
              "--connect", "tcp/zenohd:7447"]
@@ -66,6 +86,11 @@ services:
     # one simulated cart per container, named after the container's hostname, its start pose derived from it
     entrypoint: ["sh", "-c"]
     command: ["exec refcart sim --robot \"sim-$${HOSTNAME}\" --pose-from-id --connect tcp/zenohd:7447"]
+    environment:
+      <<: *env
+      REFCART_ZENOH_USER: sim
+      REFCART_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-sim
+    secrets: [zenoh-sim]
     healthcheck:
       test: ["CMD-SHELL", "python -m refcart.healthcheck zenoh \"refcart/alive/robot/sim-$${HOSTNAME}\" --connect tcp/zenohd:7447"]
       interval: 10s
@@ -80,3 +105,16 @@ services:
 
 volumes:
   data:
+
+# written by `python3 -m wire.zsecrets compose [--out DIR]` (REFCART_ZENOH_SECRETS=DIR for another place)
+secrets:
+  zenoh-router.json5:  # zenoh reads a config file by its extension
+    file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/router.json5
+  zenoh-users:
+    file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/users.txt
+  zenoh-service:
+    file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/service.password
+  zenoh-tracker:
+    file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/tracker.password
+  zenoh-sim:
+    file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/sim.password
