@@ -8,6 +8,7 @@ goal after the upload proves the workers plan on the new map.
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import json
 import math
@@ -16,13 +17,16 @@ import threading
 import time
 import zlib
 from collections.abc import Iterator
+from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 from support.service import Service, start, start_service, wait_robots
 
-from planner.map_limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES
+from planner.map_limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits
+from service.errors import MapInvalid
+from service.planning import InlinePlanner, PlanPool
 
 PREFIX = "maps"
 HEALTH_P99 = 0.050  # [s] /healthz while the largest map loads
@@ -244,3 +248,57 @@ def test_healthz_stays_fast_while_the_largest_allowed_map_loads(svc: Service, ki
     g = httpx.post(svc.base + "/v1/robots/m1/goals", json={"pose": [3.0, 1.5, 0.0]}, headers=svc.auth,
                    timeout=60.0)
     assert g.status_code == 202, g.text
+
+
+# ------------------------------------------------------------------------------ the time budget
+
+
+def _write_ros(folder: Path, side: int) -> tuple[str, int]:
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "m.png").write_bytes(png_bytes(side, side, 254))
+    (folder / "m.yaml").write_text(ROS_YAML.replace("any-name.png", "m.png"))
+    return (str(folder / "m.yaml"), 1)
+
+
+def test_a_build_past_its_budget_replaces_the_worker_and_is_a_422(tmp_path: Path):
+    """The hard limit: a worker still building after budget + grace is killed with its pool (the
+    clearance field of a 3000^2 map cannot be interrupted), the map is refused, the pool works on."""
+
+    async def scenario() -> None:
+        pool = PlanPool(workers=1, nice=5, grace=0.05, map_limits=MapLimits(time_budget=0.05))
+        await pool.start()
+        try:
+            first = pool._pool
+            t0 = time.perf_counter()
+            with pytest.raises(MapInvalid) as err:
+                await pool.validate_map(_write_ros(tmp_path / "big", SIDE))
+            took = time.perf_counter() - t0
+            assert err.value.field == "map" and "did not build within 0.1 s" in err.value.detail, err.value
+            assert took < 2.0 and pool._pool is not first  # refused on time, the hung pool replaced
+            # positive control: the new pool builds a map (its worker's start-up counts against the limit)
+            pool.map_limits = MapLimits()
+            s = await pool.validate_map(_write_ros(tmp_path / "small", 40))
+            assert s["bounds"] == [0.0, 0.0, 2.0, 2.0] and s["occupied_cells"] == 0
+        finally:
+            pool.close()
+
+    asyncio.run(scenario())
+
+
+def test_the_cooperative_budget_refuses_in_process_too(tmp_path: Path):
+    """InlinePlanner (in-process tests, embedded services) builds in a thread within the same budget."""
+
+    async def scenario() -> None:
+        planner = InlinePlanner(map_limits=MapLimits(time_budget=1e-6))
+        await planner.start()
+        doc = {"bounds": [0, 0, 20, 20], "obstacles": [{"polygon": _ring(4000, 10, 10, 6)}] * 8}
+        p = tmp_path / "slow.json"
+        p.write_text(json.dumps(doc))
+        with pytest.raises(MapInvalid) as err:
+            await planner.validate_map((str(p), 1))
+        assert err.value.field == "map" and "budget" in err.value.detail
+        planner.map_limits = MapLimits()  # positive control: the default budget builds it
+        s = await planner.validate_map((str(p), 2))
+        assert s["polygons"] == 8 and s["occupied_cells"] > 0
+
+    asyncio.run(scenario())
