@@ -4,11 +4,14 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# Debian packages the test suite needs (installed by `make test` when missing).
-APT_PACKAGES := chromium docker-compose
+# Debian packages the test suite needs (installed by `make test` when missing): the browser of the
+# dashboard tests, docker-compose to validate the compose file, iproute2 for the network namespaces of
+# the ROS 2 and multi-host tests. The bridge's build needs (cmake, libclang-dev) are installed by
+# scripts/ros2-bridge.sh itself.
+APT_PACKAGES := chromium docker-compose iproute2
 PYTEST_ARGS ?=
 
-.PHONY: install run test lint bench system-deps clean
+.PHONY: install run test lint bench system-deps ros2-bridge ros2-venv clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,11 +32,20 @@ system-deps:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
 	fi
 
+# zenoh-bridge-ros2dds from robots/ros2/bridge (pinned Cargo.toml/Cargo.lock), built once and cached in
+# ~/.cache/refcart/ros2-bridge/ (about 10 min cold on 2 cores, instant when warm); prints its path last.
+ros2-bridge:
+	@bash scripts/ros2-bridge.sh
+
+# The ROS 2 (Kilted, Fast DDS) Python venv for the ROS interop tests, cached in ~/.cache/refcart/ros2-venv.
+ros2-venv:
+	@bash scripts/ros2-venv.sh
+
 lint: install
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 
-test: install system-deps
+test: install system-deps ros2-venv ros2-bridge
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
