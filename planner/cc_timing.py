@@ -35,8 +35,6 @@ SHARPNESS_SHARE = 0.7
 RETRY_FACTOR = 0.7
 #: Attempts before a junction falls back to rest.
 MAX_RETRIES = 6
-#: Bisection steps of the reachable-speed search.
-BISECTION_STEPS = 48
 
 
 def piece_caps(pc: Piece, limits: Limits) -> tuple[float, float]:
@@ -63,17 +61,31 @@ def speed_change_distance(v0: float, v1: float, a: float, j: float) -> float:
 
 
 def reachable_speed(v0: float, length: float, cap: float, a: float, j: float) -> float:
-    """[m/s] the largest speed <= cap reachable from v0 (or from which v0 is reachable) within ``length``."""
+    """[m/s] the largest speed <= cap reachable from v0 (or from which v0 is reachable) within ``length``.
+
+    Inverts :func:`speed_change_distance` in closed form: with dv = v1 - v0, the distance is
+    (2 v0 + dv) u / sqrt(j) with u = sqrt(dv) while dv < a^2 / j (a cubic in u), and
+    (2 v0 + dv) (dv / a + a / j) / 2 beyond (a quadratic in dv).
+    """
     if speed_change_distance(v0, cap, a, j) <= length:
         return cap
-    lo, hi = v0, cap
-    for _ in range(BISECTION_STEPS):
-        mid = 0.5 * (lo + hi)
-        if speed_change_distance(v0, mid, a, j) <= length:
-            lo = mid
-        else:
-            hi = mid
-    return lo
+    if speed_change_distance(v0, v0 + a * a / j, a, j) >= length:
+        # u^3 + 2 v0 u - length sqrt(j) = 0, one real root (Cardano)
+        p, q = 2.0 * v0, -length * math.sqrt(j)
+        r = math.sqrt(q * q / 4.0 + p**3 / 27.0)
+        u = math.copysign(abs(-q / 2.0 + r) ** (1 / 3), -q / 2.0 + r) + math.copysign(
+            abs(-q / 2.0 - r) ** (1 / 3), -q / 2.0 - r
+        )
+        dv = u * u
+    else:
+        # dv^2 / (2 a) + dv (v0 / a + a / (2 j)) + v0 a / j - length = 0
+        qa, qb, qc = 0.5 / a, v0 / a + 0.5 * a / j, v0 * a / j - length
+        dv = (-qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa)
+    # never trust the last bit: step back until the distance fits
+    v1 = min(cap, v0 + max(0.0, dv))
+    while v1 > v0 and speed_change_distance(v0, v1, a, j) > length:
+        v1 = v0 + (v1 - v0) * (1.0 - 1e-12) - 1e-15
+    return max(v0, v1)
 
 
 def junction_speeds(pieces: list[Piece], caps: list[tuple[float, float]], j_max: float) -> np.ndarray:

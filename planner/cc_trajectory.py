@@ -6,7 +6,8 @@
 
     omega_r = kappa(s) v_r,        alpha_r = direction * sharpness * v_r^2 + kappa(s) a_r.
 
-The JSON carries the start pose and each piece's profile knots, so :meth:`CCTrajectory.from_json`
+The JSON (``"kind": "trajectory", "timing": "cc"``; each of its ``segments`` has a ``sharpness``) carries
+the start pose and each piece's profile knots, so :meth:`CCTrajectory.from_json`
 rebuilds it exactly; it also carries the Reeds-Shepp path it was made from and the deviation from it.
 """
 
@@ -185,7 +186,7 @@ class CCTrajectory:
     # ------------------------------------------------------------------ JSON
     def to_json(self, dt: float = DEFAULT_DT) -> dict:
         """JSON-ready dict (kind ``trajectory``, timing ``cc``) with samples every ``dt`` [s]."""
-        pieces = [
+        segments = [
             {**pc.to_dict(), "t0": float(t0), "profile": prof.to_dict()}
             for pc, prof, t0 in zip(self.pieces, self.profiles, self._t0[:-1], strict=True)
         ]
@@ -198,7 +199,7 @@ class CCTrajectory:
             "start": list(self.start),
             "goal": list(self.goal),
             "limits": self.limits.to_dict(),
-            "pieces": pieces,
+            "segments": segments,
             "cusps": [{"t": c[0], "x": c[1], "y": c[2], "theta": c[3]} for c in self.cusps],
             "stops": [{"t": c[0], "x": c[1], "y": c[2], "theta": c[3]} for c in self.stops],
             "reeds_shepp": {
@@ -214,8 +215,8 @@ class CCTrajectory:
     def from_json(cls, d: dict) -> CCTrajectory:
         """Rebuild from :meth:`to_json` output (samples are ignored)."""
         try:
-            pieces = [Piece.from_dict(p) for p in d["pieces"]]
-            profiles = [JerkProfile.from_dict(p["profile"]) for p in d["pieces"]]
+            pieces = [Piece.from_dict(p) for p in d["segments"]]
+            profiles = [JerkProfile.from_dict(p["profile"]) for p in d["segments"]]
             rs = d.get("reeds_shepp") or {}
             segs = [
                 Segment(float(s["kappa"]), int(s["direction"]), float(s["length"]))
@@ -240,4 +241,5 @@ class CCTrajectory:
         except (KeyError, TypeError, ValueError) as exc:
             if isinstance(exc, InvalidInput):
                 raise
-            raise InvalidInput(f"not a curvature-continuous trajectory JSON: {exc}", field="pieces") from exc
+            msg = f"not a curvature-continuous trajectory JSON: {exc}"
+            raise InvalidInput(msg, field="segments") from exc

@@ -1,0 +1,318 @@
+"""Cost-aware, curvature-continuous planning against the previous default (a script, not a test).
+
+Prints the figures and writes ``bench/planner_cc.json``:
+
+1. Obstacles: the example maps, the maze of ``bench/planner.py`` and the issue's 16 x 12 m map with four
+   obstacles, fixed queries whose direct path is blocked.  Per map: cost (forward metres + 2 x reverse
+   metres + 1 m per cusp) relative to the best found for the query (a long AORRTC run included),
+   reversing distance, cusps, stops before the goal, plan latency p50/p99, duration.
+2. Free space: random queries, duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max),
+   reversing, stops, latency; and the 3.8 m S-curves.
+
+Methods: ``before`` = AORRTC 1 s + exact Reeds-Shepp timing (the previous default), ``lattice_rs`` =
+cost-aware Hybrid-A* + exact timing, ``after`` = the new default (Hybrid-A* + curvature-continuous
+timing), ``aorrtc_long`` = AORRTC with a long budget (path cost only).
+
+Usage: ``.venv/bin/python bench/planner_cc.py [--queries N] [--map-queries K] [--long-budget S] [--quick]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner.api import geometric_path, path_is_free, plan  # noqa: E402
+from planner.cost import CostModel, count_cusps, reverse_length  # noqa: E402
+from planner.errors import NoPathFound  # noqa: E402
+from planner.limits import Limits  # noqa: E402
+from planner.maps import load_map, map_from_dict  # noqa: E402
+from planner.rs import ReedsShepp  # noqa: E402
+
+RHO = 0.5  # [m]
+#: The issue's limits.
+LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
+MODEL = CostModel()  # default: penalised, reverse x2, 1 m per cusp
+ISSUE_MAP = {
+    "bounds": [0.0, 0.0, 16.0, 12.0],
+    "obstacles": [
+        {"polygon": [[4.0, 0.0], [4.6, 0.0], [4.6, 7.5], [4.0, 7.5]]},
+        {"polygon": [[8.5, 4.5], [9.1, 4.5], [9.1, 12.0], [8.5, 12.0]]},
+        {"polygon": [[11.5, 2.0], [14.0, 2.0], [14.0, 3.2], [11.5, 3.2]]},
+        {"circle": [12.5, 8.0, 1.0]},
+    ],
+    "footprint": {"radius": 0.3, "margin": 0.05},
+}
+MAZE = {
+    "bounds": [0, 0, 10, 10],
+    "obstacles": [
+        {"polygon": [[2, 0], [2.4, 0], [2.4, 7], [2, 7]]},
+        {"polygon": [[4.6, 3], [5.0, 3], [5.0, 10], [4.6, 10]]},
+        {"polygon": [[7.2, 0], [7.6, 0], [7.6, 7], [7.2, 7]]},
+        {"circle": [3.5, 8.5, 0.4]},
+        {"circle": [6.1, 1.5, 0.4]},
+    ],
+    "footprint": {"radius": 0.3, "margin": 0.05},
+}
+
+
+def pct(a, q) -> float:
+    return float(np.percentile(np.asarray(a, dtype=float), q)) if len(a) else float("nan")
+
+
+def bound(length: float, lim: Limits = LIMITS) -> float:
+    """[s] the issue's bound 1.25 (L / v_max + a_max / j_max + v_max / a_max)."""
+    return 1.25 * (length / lim.v_max + lim.a_max / lim.j_max + lim.v_max / lim.a_max)
+
+
+def summary(ref) -> dict:
+    segs = ref.segments
+    stops = len(ref.stops) if hasattr(ref, "stops") else max(0, len(segs) - 1)
+    return {
+        "length": ref.length,
+        "duration": ref.duration,
+        "reverse_length": reverse_length(segs),
+        "cusps": count_cusps(segs),
+        "stops": stops,
+        "cost": MODEL.cost(segs),
+        "deviation": getattr(ref, "rs_deviation", 0.0),
+    }
+
+
+def maps() -> dict:
+    return {
+        "warehouse.json": load_map(ROOT / "examples/maps/warehouse.json"),
+        "room.yaml": load_map(ROOT / "examples/maps/room.yaml"),
+        "maze": map_from_dict(MAZE),
+        "issue 16x12": map_from_dict(ISSUE_MAP),
+    }
+
+
+def fixed_queries(world, k: int, seed: int) -> list[tuple[tuple, tuple]]:
+    """k valid start/goal pairs at least half the map's width apart whose direct path is blocked."""
+    rng = np.random.default_rng(seed)
+    rs = ReedsShepp(RHO)
+    xmin, ymin, xmax, ymax = world.bounds
+    out = []
+    while len(out) < k:
+        poses = rng.uniform([xmin, ymin, -math.pi], [xmax, ymax, math.pi], size=(2, 3))
+        if not world.is_valid(poses[:, 0], poses[:, 1], poses[:, 2]).all():
+            continue
+        if math.hypot(*(poses[0, :2] - poses[1, :2])) < 0.5 * (xmax - xmin):
+            continue
+        if path_is_free(world, poses[0], rs.segments(poses[0], poses[1])):
+            continue
+        out.append((tuple(poses[0]), tuple(poses[1])))
+    return out
+
+
+def run(method: str, world, p, q, long_budget: float):
+    t0 = time.perf_counter()
+    if method == "before":
+        ref = plan(p, q, map=world, limits=LIMITS, planner="AORRTC", time_budget=1.0, timing="rs_exact")
+    elif method == "lattice_rs":
+        ref = plan(p, q, map=world, limits=LIMITS, timing="rs_exact")
+    elif method == "after":
+        ref = plan(p, q, map=world, limits=LIMITS)
+    elif method == "forward_only":
+        ref = plan(p, q, map=world, limits=LIMITS, reversing="forbidden")
+    elif method == "aorrtc_long":
+        segs = geometric_path(p, q, world, ReedsShepp(RHO), long_budget, planner="AORRTC")
+        return {
+            "cost": MODEL.cost(segs),
+            "length": sum(s.length for s in segs),
+            "reverse_length": reverse_length(segs),
+            "cusps": count_cusps(segs),
+            "latency": time.perf_counter() - t0,
+        }
+    else:
+        raise ValueError(method)
+    out = summary(ref)
+    out["latency"] = time.perf_counter() - t0
+    return out
+
+
+def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
+    methods = ["before", "lattice_rs", "after", "forward_only", "aorrtc_long"]
+    results: dict = {}
+    for name, world in maps().items():
+        queries = fixed_queries(world, k, seed)
+        if name == "warehouse.json":
+            queries = [((1.0, 1.0, 0.0), (10.0, 6.0, 1.57)), *queries]  # the README's example
+        rows: dict[str, list] = {m: [] for m in methods}
+        lat: dict[str, list] = {m: [] for m in methods}
+        for p, q in queries:
+            for m in methods:
+                best = None
+                for _ in range(1 if m in ("aorrtc_long", "before") else repeats):
+                    try:
+                        r = run(m, world, p, q, long_budget)
+                    except NoPathFound:
+                        r = None
+                    if r is not None:
+                        lat[m].append(r["latency"])
+                        best = r
+                rows[m].append(best)
+        table = {}
+        for m in methods:
+            ok = [i for i, r in enumerate(rows[m]) if r is not None]
+            rel = []
+            for i in ok:
+                costs = [rows[mm][i]["cost"] for mm in methods if rows[mm][i] is not None]
+                rel.append(rows[m][i]["cost"] / min(costs))
+            entry = {
+                "success": len(ok) / len(queries),
+                "cost_rel_best_mean": float(np.mean(rel)) if rel else None,
+                "cost_rel_best_max": float(np.max(rel)) if rel else None,
+                "reverse_m_mean": float(np.mean([rows[m][i]["reverse_length"] for i in ok])) if ok else None,
+                "cusps_mean": float(np.mean([rows[m][i]["cusps"] for i in ok])) if ok else None,
+                "latency_ms_p50": 1e3 * pct(lat[m], 50),
+                "latency_ms_p99": 1e3 * pct(lat[m], 99),
+            }
+            if m != "aorrtc_long":
+                entry["stops_mean"] = float(np.mean([rows[m][i]["stops"] for i in ok])) if ok else None
+                entry["duration_s_mean"] = (
+                    float(np.mean([rows[m][i]["duration"] for i in ok])) if ok else None
+                )
+                entry["deviation_m_max"] = (
+                    float(np.max([rows[m][i]["deviation"] for i in ok])) if ok else None
+                )
+            table[m] = entry
+        results[name] = {"queries": len(queries), "methods": table, "rows": rows}
+        print(f"\n{name} ({len(queries)} queries)")
+        print(
+            f"  {'method':13s} {'ok':>5s} {'cost/best':>9s} {'max':>6s} {'rev m':>6s} {'cusps':>5s} "
+            f"{'stops':>5s} {'dur s':>6s} {'p50 ms':>7s} {'p99 ms':>7s}"
+        )
+        for m, e in table.items():
+
+            def f(v, fmt):
+                return format(v, fmt) if v is not None else "-"
+
+            print(
+                f"  {m:13s} {e['success']:5.2f} {f(e['cost_rel_best_mean'], '9.3f')} "
+                f"{f(e['cost_rel_best_max'], '6.2f')} {f(e['reverse_m_mean'], '6.2f')} "
+                f"{f(e['cusps_mean'], '5.2f')} "
+                f"{f(e.get('stops_mean'), '5.2f')} {f(e.get('duration_s_mean'), '6.2f')} "
+                f"{e['latency_ms_p50']:7.1f} {e['latency_ms_p99']:7.1f}"
+            )
+    return results
+
+
+def free_space(n: int, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
+    goals = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
+    near = rng.random(n) < 0.3
+    goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
+    plan((0, 0, 0), (1, 1, 1), limits=LIMITS)  # warm-up
+    out = {}
+    for name, kw in (("before", {"timing": "rs_exact", "reversing": "allowed"}), ("after", {})):
+        ratio, lat, rev, stops, cusps, dev = [], [], [], [], [], []
+        for p, q in zip(starts, goals, strict=True):
+            t0 = time.perf_counter()
+            ref = plan(tuple(p), tuple(q), limits=LIMITS, **kw)
+            lat.append(time.perf_counter() - t0)
+            s = summary(ref)
+            ratio.append(ref.duration / bound(ref.length))
+            rev.append(s["reverse_length"])
+            cusps.append(s["cusps"])
+            stops.append(s["stops"] - s["cusps"])
+            dev.append(s["deviation"])
+        ratio = np.asarray(ratio)
+        nocusp = np.asarray(cusps) == 0
+        out[name] = {
+            "duration_over_bound": {
+                "p50": pct(ratio, 50),
+                "p90": pct(ratio, 90),
+                "max": float(ratio.max()),
+                "share_within": float(np.mean(ratio <= 1.0)),
+                "share_within_no_cusp": float(np.mean(ratio[nocusp] <= 1.0)),
+            },
+            "reversing_queries": int(np.sum(np.asarray(rev) > 0)),
+            "reverse_m_mean": float(np.mean(rev)),
+            "stops_between_cusps_mean": float(np.mean(stops)),
+            "queries_with_stops_between_cusps": int(np.sum(np.asarray(stops) > 0)),
+            "deviation_m": {"p50": pct(dev, 50), "p99": pct(dev, 99), "max": float(np.max(dev))},
+            "latency_ms": {"p50": 1e3 * pct(lat, 50), "p99": 1e3 * pct(lat, 99)},
+        }
+        d = out[name]
+        print(
+            f"\nfree space, {n} queries, {name}: duration/bound p50 {d['duration_over_bound']['p50']:.3f} "
+            f"p90 {d['duration_over_bound']['p90']:.3f} max {d['duration_over_bound']['max']:.3f}, "
+            f"within {100 * d['duration_over_bound']['share_within']:.1f} % "
+            f"({100 * d['duration_over_bound']['share_within_no_cusp']:.1f} % of those without cusps); "
+            f"reversing in {d['reversing_queries']} queries; stops between cusps: "
+            f"{d['queries_with_stops_between_cusps']} queries; latency p50 {d['latency_ms']['p50']:.2f} ms "
+            f"p99 {d['latency_ms']['p99']:.2f} ms"
+        )
+    return out
+
+
+def s_curves() -> list[dict]:
+    """3.8 m free-space S-curves (L S R, start and goal headings 0) with lateral offsets 0.5 ... 2.5 m."""
+    from scipy.optimize import brentq
+
+    rs = ReedsShepp(RHO)
+    out = []
+    for y in (0.5, 1.0, 1.5, 2.0, 2.5):
+        x = brentq(lambda x, y=y: rs.distance((0, 0, 0), (x, y, 0)) - 3.8, 0.5, 3.8)
+        old = plan((0, 0, 0), (x, y, 0), limits=LIMITS, timing="rs_exact")
+        new = plan((0, 0, 0), (x, y, 0), limits=LIMITS)
+        b = bound(3.8)
+        out.append(
+            {
+                "goal": [x, y, 0.0],
+                "bound_s": b,
+                "rs_exact_s": old.duration,
+                "rs_exact_stops": len(old.segments) - 1,
+                "cc_s": new.duration,
+                "cc_over_bound": new.duration / b,
+                "cc_stops": len(new.stops),
+                "cc_deviation_m": new.rs_deviation,
+            }
+        )
+        print(
+            f"S to ({x:.3f}, {y:.1f}, 0): rs_exact {old.duration:.2f} s ({len(old.segments) - 1} stops), "
+            f"cc {new.duration:.2f} s = {new.duration / b:.3f} of the bound {b:.3f} s, "
+            f"{len(new.stops)} stops, {new.rs_deviation:.3f} m from the RS path"
+        )
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--queries", type=int, default=2000)
+    ap.add_argument("--map-queries", type=int, default=8)
+    ap.add_argument("--long-budget", type=float, default=10.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--quick", action="store_true", help="200 queries, 4 per map, 2 s long runs")
+    ap.add_argument("--out", default=str(ROOT / "bench/planner_cc.json"))
+    a = ap.parse_args()
+    if a.quick:
+        a.queries, a.map_queries, a.long_budget, a.repeats = 200, 4, 2.0, 2
+    doc = {
+        "machine": platform.platform(),
+        "limits": LIMITS.to_dict(),
+        "turning_radius": RHO,
+        "cost_model": MODEL.to_dict(),
+        "s_curves": s_curves(),
+        "free_space": free_space(a.queries, a.seed),
+        "obstacles": obstacles(a.map_queries, a.long_budget, a.repeats, a.seed),
+    }
+    Path(a.out).write_text(json.dumps(doc, indent=1, default=float))
+    print(f"\nwrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()

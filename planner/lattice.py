@@ -1,0 +1,442 @@
+"""Hybrid-A* over Reeds-Shepp / Dubins primitives on the clearance field (Dolgov et al. 2008; Nav2 Smac).
+
+Nodes are continuous poses binned in (x, y, theta) cells.  A node expands by six primitives of length
+``step``: arcs of curvature +-1/rho and a straight, forward and (unless reversing is forbidden) reverse.
+Each primitive is collision-checked by the certificate of :meth:`planner.maps.Map.swept_is_free` (mean
+end clearance of each footprint circle covers half its motion between samples), vectorised over the six
+primitives.  A move costs its length, ``reverse_penalty`` times it in reverse and ``cusp_penalty`` per
+change of direction (:class:`planner.cost.CostModel`).  The heuristic is the larger of the obstacle-free
+Reeds-Shepp (or Dubins) distance from OMPL and an obstacle-aware 2-D Dijkstra distance to the goal (a
+lower bound: a grid cell is blocked only when no heading can be valid there).  Every few expansions
+(more often near the goal) the cheapest free exact word to the goal is tried (analytic expansion); the
+search ends with the first that is free.  The result is then shortened by exact shortcuts priced by the
+same cost.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.kinematics import arc_step
+from planner.clothoid import pieces_are_free, segments_to_pieces
+from planner.cost import CostModel, Reversing, cheapest_words
+from planner.errors import NoPathFound
+from planner.geometry import Segment, end_poses, merge_segments, sample_path
+from planner.maps import Map
+
+#: Primitive length as a multiple of the xy bin [-].
+STEP_FACTOR = 1.6
+#: Length of the short primitives, tried where no standard one is free, as a multiple of the xy bin [-].
+SHORT_FACTOR = 0.4
+#: xy bin of the search [m] and heading bins.
+XY_BIN = 0.2
+THETA_BINS = 72
+#: Cell of the 2-D heuristic grid [m].
+HEURISTIC_CELL = 0.15
+#: Spacing of the collision samples along a primitive [m].
+SAMPLE_STEP = 0.04
+#: An analytic expansion is tried every max(1, h / ANALYTIC_SPACING) expansions (h in metres).
+ANALYTIC_SPACING = 0.5
+#: Pose spacing of the quick rejection before a certified check [m].
+QUICK_STEP = 0.1
+#: Exact words tried per analytic expansion.
+ANALYTIC_WORDS = 3
+#: Weight of the heuristic (1 = A*; > 1 trades cost for speed).
+HEURISTIC_WEIGHT = 1.6
+#: Cost factor of a turning primitive (Nav2's non_straight_penalty, mild).
+TURN_PENALTY = 1.05
+#: Most node expansions of one search.
+MAX_EXPANSIONS = 60_000
+#: Clearance kept beyond the footprint's margin when the map allows it [m].
+PREFERRED_CLEARANCE = 0.1
+#: Share of the budget the search with the preferred clearance may use.
+PREFERRED_SHARE = 0.5
+#: Waypoint spacing of the shortcutting pass [m].
+SHORTCUT_SPACING = 0.3
+#: Time given to shortcutting [s] (at most the rest of the budget).
+SHORTCUT_BUDGET = 0.04
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """A found path and how it was found."""
+
+    segments: list[Segment]
+    expansions: int  # [-] nodes expanded
+    analytic_tries: int  # [-] analytic expansions attempted
+    search_time: float  # [s]
+
+
+class _Grid:
+    """Per-map, per-footprint data shared by every search on that map: the 2-D heuristic graph."""
+
+    def __init__(self, world: Map, extra: float) -> None:
+        from scipy.sparse import coo_matrix
+
+        offsets, radius = world.footprint.circles()
+        self.need = radius + world.footprint.margin + extra  # [m] clearance a circle needs
+        xmin, ymin, xmax, ymax = world.bounds
+        h = HEURISTIC_CELL
+        self.nx = max(1, math.ceil((xmax - xmin) / h))
+        self.ny = max(1, math.ceil((ymax - ymin) / h))
+        self.origin = (xmin, ymin)
+        xs = xmin + (np.arange(self.nx) + 0.5) * h
+        ys = ymin + (np.arange(self.ny) + 0.5) * h
+        gx, gy = np.meshgrid(xs, ys)
+        c = world.clearance_at(gx, gy)
+        # blocked for every heading: some circle centre lies within |o| of M, and a point of the cell
+        # within h/sqrt(2) of its centre
+        near = float(np.min(np.abs(offsets)))
+        free = c >= self.need - near - h / math.sqrt(2.0)
+        self.free = free
+        idx = np.arange(self.nx * self.ny).reshape(self.ny, self.nx)
+        rows, cols, w = [], [], []
+        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+            i0, i1 = max(0, -dy), self.ny - max(0, dy)
+            j0, j1 = max(0, -dx), self.nx - max(0, dx)
+            ia = idx[i0:i1, j0:j1]
+            ib = idx[i0 + dy : i1 + dy, j0 + dx : j1 + dx]
+            ok = free[i0:i1, j0:j1] & free[i0 + dy : i1 + dy, j0 + dx : j1 + dx]
+            rows.append(ia[ok])
+            cols.append(ib[ok])
+            w.append(np.full(int(ok.sum()), h * math.hypot(dx, dy)))
+        r, cc, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+        n = self.nx * self.ny
+        self.graph = coo_matrix(
+            (np.concatenate([ww, ww]), (np.concatenate([r, cc]), np.concatenate([cc, r]))), shape=(n, n)
+        ).tocsr()
+
+    def cell(self, x: float, y: float) -> int:
+        ix = min(self.nx - 1, max(0, int((x - self.origin[0]) / HEURISTIC_CELL)))
+        iy = min(self.ny - 1, max(0, int((y - self.origin[1]) / HEURISTIC_CELL)))
+        return iy * self.nx + ix
+
+    def distances(self, goal) -> np.ndarray:
+        """[m] lower bound of the obstacle-aware distance from each cell to the goal, shape (ny, nx)."""
+        from scipy.sparse.csgraph import dijkstra
+
+        d = dijkstra(self.graph, indices=self.cell(goal[0], goal[1]), directed=False)
+        # a pose anywhere in a cell is within h/sqrt(2) of its centre
+        return np.maximum(0.0, d - HEURISTIC_CELL * math.sqrt(2.0)).reshape(self.ny, self.nx)
+
+
+_GRIDS: dict[tuple[int, float], tuple[weakref.ref, _Grid]] = {}
+
+
+def _grid(world: Map, extra: float) -> _Grid:
+    """The heuristic grid of ``world`` for an extra clearance [m], cached while the map lives."""
+    key = (id(world), float(extra))
+    hit = _GRIDS.get(key)
+    if hit is not None and hit[0]() is world:
+        return hit[1]
+    grid = _Grid(world, extra)
+    _GRIDS[key] = (weakref.ref(world, lambda _r, k=key: _GRIDS.pop(k, None)), grid)
+    return grid
+
+
+class _Primitives:
+    """Local-frame samples of the motion primitives, shape (P, S) per coordinate."""
+
+    def __init__(self, rho: float, step: float, reverse: bool) -> None:
+        kappas = (1.0 / rho, 0.0, -1.0 / rho)
+        dirs = (1, -1) if reverse else (1,)
+        self.kappa = np.array([k for _ in dirs for k in kappas])
+        self.direction = np.array([d for d in dirs for _ in kappas])
+        self.length = step
+        n = max(2, math.ceil(step / SAMPLE_STEP))
+        s = np.linspace(0.0, step, n + 1)[1:]
+        sig = self.direction[:, None] * s[None, :]
+        self.dx, self.dy, self.dth = arc_step(0.0, 0.0, 0.0, sig, self.kappa[:, None] * sig)
+        self.ds = step / n  # [m] arc between samples
+
+
+class HybridAStar:
+    """One search problem: map, turning radius, cost model.
+
+    Parameters
+    ----------
+    world : Map
+    rho : float
+        [m] turning radius.
+    model : CostModel
+    extra : float
+        [m] clearance demanded on top of the footprint's margin.
+    """
+
+    def __init__(self, world: Map, rho: float, model: CostModel, extra: float = 0.0) -> None:
+        from ompl import base as ob
+
+        self.world = world
+        self.extra = float(extra)
+        self.rho = float(rho)
+        self.model = model
+        self.forbidden = model.reversing is Reversing.FORBIDDEN
+        self.grid = _grid(world, self.extra)
+        self.offsets, self.radius = world.footprint.circles()
+        self.need = self.radius + world.footprint.margin + self.extra
+        # the standard primitives, and short ones for a node none of whose standard moves is free
+        self.sets = [self._primitive_set(STEP_FACTOR * XY_BIN), self._primitive_set(SHORT_FACTOR * XY_BIN)]
+        space = ob.DubinsStateSpace(self.rho) if self.forbidden else ob.ReedsSheppStateSpace(self.rho)
+        self._space = space
+        self._a = space.allocState()
+        self._b = space.allocState()
+
+    def _primitive_set(self, length: float) -> _Primitives:
+        pr = _Primitives(self.rho, length, reverse=not self.forbidden)
+        rate = np.sqrt(1.0 + (self.offsets[None, :] * pr.kappa[:, None]) ** 2)  # (P, m)
+        pr.half_motion = 0.5 * pr.ds * rate  # (P, m) [m]
+        factor = np.where(pr.direction > 0, 1.0, self.model.reverse_factor if not self.forbidden else np.inf)
+        pr.step_cost = factor * pr.length * np.where(pr.kappa != 0.0, TURN_PENALTY, 1.0)
+        return pr
+
+    def _h_exact(self, x: float, y: float, th: float) -> float:
+        self._a.setXY(x, y)
+        self._a.setYaw(th)
+        return float(self._space.distance(self._a, self._b))
+
+    def free_segments(self, start, segs: list[Segment]) -> bool:
+        """Certified swept check of a segment list with the extra clearance (Lipschitz bound between
+        half-cell samples), after a quick rejection on poses every QUICK_STEP."""
+        poses = sample_path(start, segs, QUICK_STEP)
+        c = self.world.footprint_clearance(poses[:, 0], poses[:, 1], poses[:, 2])
+        if np.any(c < self.extra):
+            return False
+        return pieces_are_free(self.world, start, segments_to_pieces(segs), extra=self.extra)
+
+    def _analytic(self, pose, goal) -> list[Segment] | None:
+        for _, segs in cheapest_words(pose, goal, self.rho, self.model, limit=ANALYTIC_WORDS):
+            if self.free_segments(pose, segs):
+                return segs
+        return None
+
+    def search(self, start, goal, time_budget: float) -> SearchResult:
+        """Cheapest path found from ``start`` to ``goal`` (both valid poses).
+
+        Raises
+        ------
+        NoPathFound
+            The open list ran dry, or the budget or MAX_EXPANSIONS ran out.
+        """
+        t_begin = time.perf_counter()
+        deadline = t_begin + time_budget
+        start = tuple(float(v) for v in start)
+        goal = tuple(float(v) for v in goal)
+        direct = self._analytic(start, goal)
+        if direct is not None:
+            return SearchResult(merge_segments(direct), 0, 1, time.perf_counter() - t_begin)
+        self._b.setXY(goal[0], goal[1])
+        self._b.setYaw(goal[2])
+        h2d = self.grid.distances(goal)
+        if not np.isfinite(h2d.flat[self.grid.cell(start[0], start[1])]):
+            raise NoPathFound("the start and the goal are not connected (no corridor wide enough)")
+        h2d_flat = h2d.ravel()
+        world = self.world
+        clear = world.clearance
+        gny, gnx = clear.shape
+        ox, oy = world.grid_origin
+        inv_res = 1.0 / world.resolution
+        offs = self.offsets
+        xs, ys, ths, gs, parents, dirs = [start[0]], [start[1]], [start[2]], [0.0], [-1], [0]
+        prims_of: list[tuple[int, int]] = [(-1, -1)]
+        best: dict[tuple[int, int, int], float] = {}
+        h0 = max(self._h_exact(*start), float(h2d_flat[self.grid.cell(start[0], start[1])]))
+        heap = [(HEURISTIC_WEIGHT * h0, 0)]
+        closed: set[tuple[int, int, int]] = set()
+        expansions = tries = 0
+        tbin = THETA_BINS / (2.0 * math.pi)
+        cusp = self.model.cusp_cost if not self.forbidden else 0.0
+        while heap:
+            if expansions >= MAX_EXPANSIONS or (expansions % 16 == 0 and time.perf_counter() > deadline):
+                break
+            _, i = heapq.heappop(heap)
+            x, y, th = xs[i], ys[i], ths[i]
+            key = (int(x // XY_BIN), int(y // XY_BIN), int((th % (2.0 * math.pi)) * tbin))
+            if key in closed:
+                continue
+            closed.add(key)
+            expansions += 1
+            h_here = float(h2d_flat[self.grid.cell(x, y)])
+            if expansions % max(1, int(h_here / ANALYTIC_SPACING)) == 0 or h_here < 2.0 * self.sets[0].length:
+                tries += 1
+                tail = self._analytic((x, y, th), goal)
+                if tail is not None:
+                    segs = self._backtrack(i, parents, prims_of) + tail
+                    return SearchResult(
+                        merge_segments(segs), expansions, tries, time.perf_counter() - t_begin
+                    )
+            c, s = math.cos(th), math.sin(th)
+            for si in range(len(self.sets)):
+                pr = self.sets[si]
+                px = x + c * pr.dx - s * pr.dy  # (P, S)
+                py = y + s * pr.dx + c * pr.dy
+                pth = th + pr.dth
+                ct, st = np.cos(pth), np.sin(pth)
+                cx = px[..., None] + ct[..., None] * offs  # (P, S, m)
+                cy = py[..., None] + st[..., None] * offs
+                ix = np.floor((cx - ox) * inv_res).astype(np.int64)
+                iy = np.floor((cy - oy) * inv_res).astype(np.int64)
+                inside = (ix >= 0) & (ix < gnx) & (iy >= 0) & (iy < gny)
+                cl = np.where(inside, clear[np.clip(iy, 0, gny - 1), np.clip(ix, 0, gnx - 1)], -1.0)
+                cl = cl - self.need
+                # certificate between consecutive samples (the node itself is valid)
+                ok = np.all(cl >= 0.0, axis=(1, 2)) & np.all(
+                    0.5 * (cl[:, 1:] + cl[:, :-1]) >= pr.half_motion[:, None, :], axis=(1, 2)
+                )
+                if ok.any():
+                    break
+            for k in np.flatnonzero(ok):
+                nx_, ny_, nth = float(px[k, -1]), float(py[k, -1]), float(pth[k, -1])
+                nkey = (int(nx_ // XY_BIN), int(ny_ // XY_BIN), int((nth % (2.0 * math.pi)) * tbin))
+                if nkey in closed:
+                    continue
+                d = int(pr.direction[k])
+                g = gs[i] + float(pr.step_cost[k]) + (cusp if dirs[i] != 0 and dirs[i] != d else 0.0)
+                if g >= best.get(nkey, math.inf):
+                    continue
+                best[nkey] = g
+                h = max(self._h_exact(nx_, ny_, nth), float(h2d_flat[self.grid.cell(nx_, ny_)]))
+                if not math.isfinite(h):
+                    continue
+                xs.append(nx_)
+                ys.append(ny_)
+                ths.append(nth)
+                gs.append(g)
+                parents.append(i)
+                prims_of.append((si, int(k)))
+                dirs.append(d)
+                heapq.heappush(heap, (g + HEURISTIC_WEIGHT * h, len(xs) - 1))
+        raise NoPathFound(
+            f"no collision-free path found ({expansions} expansions in {time.perf_counter() - t_begin:.3f} s)"
+        )
+
+    def _backtrack(self, i: int, parents: list[int], prims_of: list[tuple[int, int]]) -> list[Segment]:
+        out = []
+        while parents[i] >= 0:
+            si, k = prims_of[i]
+            pr = self.sets[si]
+            out.append(Segment(float(pr.kappa[k]), int(pr.direction[k]), pr.length))
+            i = parents[i]
+        return out[::-1]
+
+    def shortcut(self, start, goal, segments: list[Segment], deadline: float) -> list[Segment]:
+        """Greedy farthest-free exact shortcuts priced by the cost model (never worse than the input).
+
+        From each waypoint (every SHORTCUT_SPACING along the path) the goal and the waypoints 2, 4, 8, ...
+        ahead are tried, farthest first, so that wiggles of every scale can go.
+        """
+        total = sum(s.length for s in segments)
+        n = max(1, math.ceil(total / SHORTCUT_SPACING))
+        cuts = np.linspace(0.0, total, n + 1)
+        poses = _poses_at(start, segments, cuts)
+        poses[-1] = goal
+        pieces = _split(segments, cuts)
+        out: list[Segment] = []
+        i = 0
+        while i < n:
+            taken = False
+            if time.perf_counter() < deadline:
+                base = self.model.cost(merge_segments([s for p in pieces[i:] for s in p]))
+                for j in sorted({n, *(i + 2**k for k in range(1, 12) if i + 2**k < n)}, reverse=True):
+                    if j <= i + 1 or j > n or time.perf_counter() >= deadline:
+                        break
+                    words = cheapest_words(poses[i], poses[j], self.rho, self.model, limit=2)
+                    rest = merge_segments([s for p in pieces[j:] for s in p])
+                    for cost, segs in words:
+                        if cost + self.model.cost(rest) > base + 1e-9:
+                            break
+                        if self.free_segments(poses[i], segs):
+                            out.extend(segs)
+                            i = j
+                            taken = True
+                            break
+                    if taken:
+                        break
+            if not taken:
+                out.extend(pieces[i])
+                i += 1
+        return merge_segments(out)
+
+
+def _poses_at(start, segments: list[Segment], cuts: np.ndarray) -> np.ndarray:
+    """Poses at arc lengths ``cuts`` [m] along the path, shape (n, 3) (headings unwrapped)."""
+    ends = end_poses(start, segments)
+    cum = np.concatenate([[0.0], np.cumsum([s.length for s in segments])])
+    idx = np.clip(np.searchsorted(cum, cuts, side="right") - 1, 0, len(segments) - 1)
+    kap = np.array([s.kappa for s in segments])[idx]
+    dr = np.array([s.direction for s in segments])[idx]
+    loc = np.minimum(cuts - cum[idx], np.array([s.length for s in segments])[idx])
+    x, y, th = arc_step(ends[idx, 0], ends[idx, 1], ends[idx, 2], dr * loc, kap * dr * loc)
+    return np.column_stack([x, y, th])
+
+
+def _split(segments: list[Segment], cuts: np.ndarray) -> list[list[Segment]]:
+    """The path between consecutive cuts, as segment lists."""
+    out: list[list[Segment]] = []
+    bounds = np.concatenate([[0.0], np.cumsum([s.length for s in segments])])
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        piece = []
+        for k, s in enumerate(segments):
+            lo, hi = max(a, bounds[k]), min(b, bounds[k + 1])
+            if hi - lo > 1e-12:
+                piece.append(Segment(s.kappa, s.direction, float(hi - lo)))
+        out.append(piece)
+    return out
+
+
+def lattice_path(
+    world: Map, start, goal, rho: float, model: CostModel, time_budget: float
+) -> tuple[list[Segment], dict]:
+    """Cost-aware collision-free Reeds-Shepp path: Hybrid-A* then exact shortcuts.
+
+    The search first keeps :data:`PREFERRED_CLEARANCE` more than the footprint's margin from the
+    obstacles (room for the curvature-continuous smoothing, and a path an operator prefers); where that
+    fails (start, goal or a passage too tight), it searches again with the margin alone.
+
+    Returns
+    -------
+    segments : list of Segment
+    info : dict
+        ``expansions``, ``analytic_tries``, ``search_time`` [s], ``shortcut_time`` [s],
+        ``extra_clearance`` [m].
+
+    Raises
+    ------
+    NoPathFound
+    """
+    t0 = time.perf_counter()
+    deadline = t0 + time_budget
+    slack = float(
+        world.footprint_clearance([start[0], goal[0]], [start[1], goal[1]], [start[2], goal[2]]).min()
+    )
+    extras = [PREFERRED_CLEARANCE, 0.0] if slack >= PREFERRED_CLEARANCE else [0.0]
+    last: NoPathFound | None = None
+    for n, extra in enumerate(extras):
+        planner = HybridAStar(world, rho, model, extra)
+        share = PREFERRED_SHARE * (deadline - time.perf_counter()) if n < len(extras) - 1 else None
+        try:
+            res = planner.search(start, goal, share or max(1e-3, deadline - time.perf_counter()))
+        except NoPathFound as exc:
+            last = exc
+            continue
+        t1 = time.perf_counter()
+        segs = res.segments
+        if res.expansions > 0:
+            segs = planner.shortcut(start, goal, segs, min(deadline, t1 + SHORTCUT_BUDGET))
+        info = {
+            "expansions": res.expansions,
+            "analytic_tries": res.analytic_tries,
+            "search_time": res.search_time,
+            "shortcut_time": time.perf_counter() - t1,
+            "extra_clearance": extra,
+        }
+        return segs, info
+    raise last if last is not None else NoPathFound("no collision-free path found")
+
+
+__all__ = ["HybridAStar", "SearchResult", "lattice_path"]
