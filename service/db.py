@@ -1,8 +1,25 @@
-"""The goal log in SQLite: what was accepted survives a restart.
+"""The goal log in SQLite: what was accepted survives a restart, a SIGKILL and a power loss.
 
-One connection guarded by a lock (Zenoh callbacks and the event loop both write); WAL journal.
-Goals active when the service stopped are marked ``aborted`` / ``SERVICE_RESTART`` by
-:meth:`GoalStore.abort_active` at start, never resumed.
+One connection guarded by a lock (Zenoh callbacks and the event loop both write), in autocommit mode:
+every write below is one statement, hence one transaction, committed before the method returns.
+
+Durability
+----------
+- ``journal_mode=WAL`` (:data:`JOURNAL_MODE`): readers never block the writer and a commit is one
+  sequential append to the ``-wal`` file; the mode is persistent in the file.
+- ``synchronous=FULL`` (:data:`SYNCHRONOUS`): every commit is fsynced to the WAL before it returns.
+  The pipeline inserts a goal *before* the 202 is sent, so a goal whose 202 a client has seen is on
+  disk, whatever happens next: a SIGKILL (which ``NORMAL`` would also survive, the WAL being in the OS
+  page cache) and an OS crash or power loss (which ``NORMAL`` would not: it fsyncs only at
+  checkpoints, so the last commits can roll back — a 202'd goal lost).  The cost is one fsync per goal
+  write (0.1–2 ms on an SSD), negligible against a plan; the goal log's write rate is a few per second
+  and goal, far below what a synchronous WAL sustains.
+- ``busy_timeout`` (:data:`BUSY_TIMEOUT_MS`): a reader in another process (a backup, ``sqlite3`` on
+  the file) makes a write wait instead of failing.
+
+Goals active when the service stopped are reconciled at start with what the trackers report
+(:mod:`service.reconcile`); :meth:`GoalStore.abort_ids` marks ``aborted`` / ``SERVICE_RESTART`` only
+those no tracker knows.
 """
 
 from __future__ import annotations
@@ -18,6 +35,9 @@ from service.schemas import ACTIVE_STATES, GoalState
 
 _ACTIVE = tuple(s.value for s in ACTIVE_STATES)
 _TERMINAL = tuple(s.value for s in GoalState if s not in ACTIVE_STATES)
+JOURNAL_MODE = "wal"
+SYNCHRONOUS = "FULL"  # every commit fsynced: see the module docstring
+BUSY_TIMEOUT_MS = 5000  # [ms] a write waits this long for another process's lock
 _JSON_COLS = ("pose", "tolerance", "limits", "law", "progress", "summary")
 
 _SCHEMA = """
@@ -59,9 +79,17 @@ class GoalStore:
             path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.Lock()
         self._conn = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None)
-        self._conn.execute("PRAGMA journal_mode=WAL")
-        self._conn.execute("PRAGMA synchronous=NORMAL")
+        self._conn.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+        self.journal_mode = self._conn.execute(f"PRAGMA journal_mode={JOURNAL_MODE}").fetchone()[0]
+        self._conn.execute(f"PRAGMA synchronous={SYNCHRONOUS}")
         self._conn.executescript(_SCHEMA)
+
+    def pragma(self, name: str) -> Any:
+        """The value of ``PRAGMA <name>`` on this connection (``journal_mode``, ``synchronous``...)."""
+        if not name.isidentifier():
+            raise ValueError(f"not a pragma name: {name!r}")
+        with self._lock:
+            return self._conn.execute(f"PRAGMA {name}").fetchone()[0]
 
     def close(self) -> None:
         with self._lock:
@@ -102,6 +130,19 @@ class GoalStore:
             )
             return cur.rowcount
 
+    def abort_ids(self, ids: list[str], reason: str = "SERVICE_RESTART", detail: str | None = None) -> int:
+        """Mark the goals of ``ids`` that are still active aborted; returns how many."""
+        if not ids:
+            return 0
+        now = time.time()
+        with self._lock:
+            cur = self._conn.execute(
+                f"UPDATE goals SET state='aborted', reason=?, detail=?, updated_at=?, finished_at=? "
+                f"WHERE id IN ({','.join('?' * len(ids))}) AND state IN ({','.join('?' * len(_ACTIVE))})",
+                (reason, detail, now, now, *ids, *_ACTIVE),
+            )
+            return cur.rowcount
+
     def insert(self, goal: dict[str, Any], reference: str | None) -> None:
         """Record a new goal (``goal`` has the GoalOut fields); ``reference`` is the reference JSON text."""
         with self._lock:
@@ -135,15 +176,39 @@ class GoalStore:
         reason: str | None = None,
         detail: str | None = None,
         progress: dict | None = None,
+        at: float | None = None,
     ) -> dict[str, Any] | None:
-        """Move an *active* goal to ``state``; a terminal goal never changes.  Returns the new row or None."""
-        now = time.time()
+        """Move an *active* goal to ``state``; a terminal goal never changes.  Returns the new row or None.
+
+        ``at`` [s] UNIX time of the change (a tracker's status time when the outcome is learnt late);
+        default now.
+        """
+        now = time.time() if at is None else at
         finished = now if state in _TERMINAL else None
         with self._lock:
             cur = self._conn.execute(
                 f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=?, finished_at=?, "
                 f"progress=COALESCE(?, progress) WHERE id=? AND state IN ({','.join('?' * len(_ACTIVE))})",
                 (state, reason, detail, now, finished, _dump(progress), goal_id, *_ACTIVE),
+            )
+            changed = cur.rowcount
+        return self.get(goal_id) if changed else None
+
+    def override(
+        self, goal_id: str, state: str, reason: str | None, detail: str | None
+    ) -> dict[str, Any] | None:
+        """Move a *terminal* goal to ``state`` (active or terminal); returns the new row or None.
+
+        Only for the owner's word against a forged terminal status (:mod:`service.owners`): a goal its
+        owner still runs is reopened, or canceled by ``DELETE``.
+        """
+        now = time.time()
+        finished = now if state in _TERMINAL else None
+        with self._lock:
+            cur = self._conn.execute(
+                f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=?, finished_at=? "
+                f"WHERE id=? AND state IN ({','.join('?' * len(_TERMINAL))})",
+                (state, reason, detail, now, finished, goal_id, *_TERMINAL),
             )
             changed = cur.rowcount
         return self.get(goal_id) if changed else None
@@ -164,6 +229,24 @@ class GoalStore:
         with self._lock:
             row = self._conn.execute("SELECT reference FROM goals WHERE id=?", (goal_id,)).fetchone()
         return None if row is None else row[0]
+
+    def newest_id(self, robot: str) -> str | None:
+        """Id of ``robot``'s most recent goal, whatever its state."""
+        with self._lock:
+            row = self._conn.execute(
+                "SELECT id FROM goals WHERE robot=? ORDER BY created_at DESC LIMIT 1", (robot,)
+            ).fetchone()
+        return None if row is None else row[0]
+
+    def active(self) -> list[dict[str, Any]]:
+        """Every active goal, oldest first."""
+        with self._lock:
+            cur = self._conn.execute(
+                f"SELECT {_COLS} FROM goals WHERE state IN ({','.join('?' * len(_ACTIVE))}) "
+                "ORDER BY created_at, id",
+                _ACTIVE,
+            )
+            return [self._row(cur, r) for r in cur.fetchall()]
 
     def active_for(self, robot: str) -> dict[str, Any] | None:
         return self._one(

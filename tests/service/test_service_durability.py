@@ -1,0 +1,156 @@
+"""The goal log survives a SIGKILL of the service in the middle of 200 concurrent POSTs.
+
+What "got a 202" and "did not" mean here, per request (each request's goal pose is unique, so a row of
+the log names the request it came from):
+
+- **accepted**: the client read a 202 and its goal id;
+- **refused**: the client read a 4xx (422 ``LAW_INVALID``, 404 ``ROBOT_UNKNOWN``);
+- **unanswered**: no response was read (the connection was reset or refused by the kill).
+
+After the restart every accepted goal is in the log, under its id, in a coherent state; no refused
+request left a row; an unanswered request may have left one (its insert may have committed before the
+kill), and if it did, that row is coherent too.  No other row exists.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+import httpx
+from support import Procs, ZenohHub, wait_until
+from support.service import start_service, wait_robots
+
+PREFIX = "durable"
+ROBOTS = [f"d{i}" for i in range(1, 5)]
+N_POSTS = 200  # [-] requests in all
+KILL_AFTER = 80  # [-] 202s seen before the SIGKILL
+THREADS = 12  # [-] concurrent clients
+X_STEP = 0.01  # [m] goal x of request i = i * X_STEP (unique per request)
+SETTLE_TIMEOUT = 60.0  # [s] every goal terminal after the restart
+TERMINAL = {"succeeded", "failed", "canceled", "preempted", "aborted"}
+ACTIVE = {"accepted", "executing", "parking"}
+
+
+def _body(i: int) -> tuple[str, dict, str]:
+    """Request i: (robot, body, expected kind) — every 5th a law refused (422), every 7th an unknown robot."""
+    pose = [round(i * X_STEP, 6), 0.25, 0.0]
+    if i % 5 == 3:
+        return ROBOTS[i % 4], {"pose": pose, "mode": "point", "law": {"name": "eq28"}}, "refused"
+    if i % 7 == 5:
+        return "ghost", {"pose": pose, "mode": "park"}, "refused"
+    return ROBOTS[i % 4], {"pose": pose, "mode": "park"}, "accepted"
+
+
+def _index(row: dict) -> int:
+    return round(row["pose"][0] / X_STEP)
+
+
+def test_sigkill_during_200_posts_keeps_every_202(procs: Procs, zenoh_hub: ZenohHub, tmp_path: Path):
+    db = tmp_path / "goals.sqlite3"
+    ep = zenoh_hub.endpoint
+    procs.refcart("sim", "sim", *[a for r in ROBOTS for a in ("--robot", r)], "--prefix", PREFIX)
+    svc = start_service("service-1", ep, db, procs=procs,
+                        extra=["--prefix", PREFIX, "--plan-workers", "1"])
+    wait_robots(svc, ROBOTS)
+
+    outcomes: dict[int, tuple[str, object]] = {}
+    lock = threading.Lock()
+    accepted_count = [0]
+    local = threading.local()
+
+    def post(i: int) -> None:
+        robot, body, _ = _body(i)
+        if not hasattr(local, "client"):
+            local.client = svc.client(timeout=10.0)
+        try:
+            r = local.client.post(f"/v1/robots/{robot}/goals", json=body)
+        except httpx.HTTPError as exc:
+            res: tuple[str, object] = ("unanswered", type(exc).__name__)
+        else:
+            if r.status_code == 202:
+                res = ("accepted", r.json()["id"])
+            elif 400 <= r.status_code < 500:
+                res = ("refused", r.json()["code"])
+            else:
+                res = ("other", r.status_code)
+        with lock:
+            outcomes[i] = res
+            accepted_count[0] += res[0] == "accepted"
+
+    with cf.ThreadPoolExecutor(THREADS) as pool:
+        futures = [pool.submit(post, i) for i in range(N_POSTS)]
+        wait_until(lambda: accepted_count[0] >= KILL_AFTER, 60, 0.005, "80 goals accepted")
+        assert svc.proc.kill() == -9
+        cf.wait(futures)
+
+    kinds = {k: [i for i, o in outcomes.items() if o[0] == k] for k in ("accepted", "refused", "unanswered")}
+    assert len(outcomes) == N_POSTS and not [o for o in outcomes.values() if o[0] == "other"], outcomes
+    # the kill came mid-stream: some of each kind, and every refusal was the one the request was built for
+    assert len(kinds["accepted"]) >= KILL_AFTER and kinds["refused"] and kinds["unanswered"], kinds
+    assert all(_body(i)[2] == "refused" for i in kinds["refused"])
+    assert {outcomes[i][1] for i in kinds["refused"]} == {"LAW_INVALID", "ROBOT_UNKNOWN"}
+
+    # the file after the kill: WAL mode (persistent), the WAL not checkpointed away by a clean close
+    with sqlite3.connect(db) as raw:
+        assert raw.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert Path(f"{db}-wal").exists()
+
+    svc = start_service("service-2", ep, db, procs=procs, extra=["--prefix", PREFIX, "--plan-workers", "1"])
+    rows: dict[str, dict] = {}
+
+    def settled() -> bool:
+        with svc.client() as c:
+            items = c.get("/v1/goals", params={"limit": 500}).json()["items"]
+        rows.clear()
+        rows.update({g["id"]: g for g in items})
+        return not [g for g in items if g["state"] in ACTIVE]
+
+    wait_until(settled, SETTLE_TIMEOUT, 0.5, lambda: f"no active goal in {sorted(rows)}")
+
+    accepted_ids = {outcomes[i][1]: i for i in kinds["accepted"]}
+    missing = set(accepted_ids) - set(rows)
+    assert not missing, f"202'd goals lost: {missing}"
+    for gid, row in rows.items():
+        i = _index(row)
+        kind, value = outcomes[i]
+        assert kind in ("accepted", "unanswered"), f"row {gid} from a {kind} request {i}: {row}"
+        if kind == "accepted":
+            assert value == gid
+        assert row["robot"] == _body(i)[0] and row["mode"] == "park"
+        # coherent: terminal with a time, the reason its state calls for
+        assert row["state"] in TERMINAL and row["finished_at"] is not None, row
+        assert row["created_at"] <= row["updated_at"] and row["created_at"] <= row["finished_at"], row
+        if row["state"] == "preempted":
+            assert row["reason"] == "PREEMPTED" and row["detail"].split()[-1] in rows, row
+        else:
+            assert (row["state"], row["reason"]) == ("aborted", "SERVICE_RESTART"), row
+    # per robot: only its newest goal (and the one before, were the kill between the newest's insert and
+    # the preemption of the one before) can have been active at the kill; the others were preempted
+    for robot in ROBOTS:
+        mine = sorted((g for g in rows.values() if g["robot"] == robot), key=lambda g: g["created_at"])
+        assert mine and all(g["state"] == "preempted" for g in mine[:-2]), [g["state"] for g in mine]
+        assert mine[-1]["state"] == "aborted", mine[-1]
+    with svc.client() as c:
+        assert c.get("/v1/goals", params={"limit": 1}).json()["total"] == len(rows)
+
+
+def test_store_pragmas_and_reconciliation_writes(tmp_path: Path):
+    from service.db import GoalStore
+
+    db = GoalStore(tmp_path / "g.sqlite3")
+    assert db.journal_mode == "wal" and db.pragma("journal_mode") == "wal"
+    assert db.pragma("synchronous") == 2  # FULL (NORMAL is 1)
+    now = time.time()
+    for i, robot in enumerate(("a", "b", "c")):
+        db.insert({"id": f"g{i}", "robot": robot, "mode": "park", "state": "accepted", "pose": [0, 0, 0],
+                   "tolerance": [0.01, 0.02], "created_at": now + i, "updated_at": now + i}, None)
+    assert [g["id"] for g in db.active()] == ["g0", "g1", "g2"]
+    row = db.transition("g0", "succeeded", None, "done", at=now + 5.0)  # the tracker's time, not ours
+    assert row["finished_at"] == now + 5.0 and row["updated_at"] == now + 5.0
+    assert db.abort_ids(["g0", "g1", "nope"]) == 1  # g0 is terminal already
+    assert db.get("g1")["state"] == "aborted" and db.get("g1")["reason"] == "SERVICE_RESTART"
+    assert [g["id"] for g in db.active()] == ["g2"] and db.abort_ids([]) == 0
