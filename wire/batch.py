@@ -42,6 +42,7 @@ from wire.keys import validate_robot_id
 
 __all__ = [
     "CMD_DTYPE",
+    "BatchEncoder",
     "MAX_BATCH_BYTES",
     "MAX_BATCH_ROBOTS",
     "POSE_DTYPE",
@@ -143,6 +144,8 @@ def _encode(kind: int, sender: str, robots: tuple[str, ...] | list[str], records
             raise ProtocolError(f"records.{name}", "must be finite")
     for i, r in enumerate(robots):
         validate_robot_id(r, f"ids[{i}]")
+    if len(set(robots)) != n:
+        raise ProtocolError("ids", "a robot id appears twice")
     s, ids = sender.encode(), "\n".join(robots).encode()
     head = HEADER.pack(MAGIC, kind, 0, n, len(s), len(ids), 0) + s + ids
     return head + b"\0" * (-len(head) % 8) + rec.tobytes()
@@ -184,6 +187,46 @@ def _decode(kind: int, data: bytes | bytearray | memoryview) -> tuple[str, tuple
         rec = rec[ok]
         robots = tuple(r for r, k in zip(robots, ok, strict=True) if k)
     return sender, robots, rec, dropped
+
+
+class BatchEncoder:
+    """Encode batches of one sender for one id table, the header built and checked once.
+
+    A sim sends the same ids every tick, and a tracker the same ids to a sim for as long as the
+    same carts are driven: :meth:`encode` then only checks the records and copies them.
+
+    Parameters
+    ----------
+    kind : {"pose", "cmd"}
+    sender : str
+        Id of the publishing process.
+    robots : sequence of str
+        Robot ids, length N, distinct (checked here, once).
+    """
+
+    def __init__(self, kind: str, sender: str, robots: tuple[str, ...] | list[str]):
+        self.kind = {"pose": KIND_POSE, "cmd": KIND_CMD}[kind]
+        self.robots = tuple(robots)
+        self.dtype = _DTYPES[self.kind]
+        # the header of an empty-record batch of these ids: _encode checks the sender, ids and count
+        head = _encode(self.kind, sender, self.robots, np.zeros(len(self.robots), self.dtype))
+        self._head = head[: len(head) - len(self.robots) * self.dtype.itemsize]
+
+    def encode(self, records: NDArray[np.void]) -> bytes:
+        """One batch of ``records`` (shape (N,), dtype :data:`POSE_DTYPE` or :data:`CMD_DTYPE`).
+
+        Raises
+        ------
+        ProtocolError
+            A wrong shape or a non-finite number (nothing is encoded).
+        """
+        rec = np.asarray(records, dtype=self.dtype)
+        if rec.shape != (len(self.robots),):
+            raise ProtocolError("records", f"shape {rec.shape} for {len(self.robots)} robots")
+        for name in _FLOATS[self.kind]:
+            if not np.isfinite(rec[name]).all():
+                raise ProtocolError(f"records.{name}", "must be finite")
+        return self._head + rec.tobytes()
 
 
 def encode_pose_batch(sender: str, robots: tuple[str, ...] | list[str], records: NDArray[np.void]) -> bytes:

@@ -1,5 +1,10 @@
 """Field decoders shared by the payload codecs: every number is checked finite, every string bounded,
-and JSON is parsed without NaN/Infinity constants (a non-finite number never enters or leaves)."""
+and JSON is parsed without NaN/Infinity constants (a non-finite number never enters or leaves).
+
+Hostile input never escapes as anything but :class:`ProtocolError`: :func:`load` checks the size
+before parsing (``max_bytes``), turns a nesting too deep for the parser (``RecursionError``) and an
+integer too long to read (``ValueError``) into a ProtocolError, and the number readers refuse an
+integer too large for a float (``OverflowError``)."""
 
 from __future__ import annotations
 
@@ -11,6 +16,16 @@ from wire.errors import ProtocolError
 
 #: largest side of a matrix gain on the wire (the LQ law's state weight Q is 3x3)
 MAX_GAIN_DIM = 3
+#: [bytes] default size cap of :func:`load` (a reference with a long trajectory table fits)
+MAX_JSON_BYTES = 4 * 1024 * 1024
+
+
+def _float(val: Any, name: str) -> float:
+    """``float(val)`` of an int or float; an int too large for a float is a ProtocolError."""
+    try:
+        return float(val)
+    except OverflowError:
+        raise ProtocolError(name, "must be a finite number (too large)") from None
 
 
 def obj(d: Any, what: str) -> dict:
@@ -29,7 +44,7 @@ def num(d: dict, key: str, *, prefix: str = "", required: bool = True, default: 
     val = d[key]
     if isinstance(val, bool) or not isinstance(val, int | float):
         raise ProtocolError(name, f"must be a number, got {type(val).__name__}")
-    val = float(val)
+    val = _float(val, name)
     if not math.isfinite(val):
         raise ProtocolError(name, "must be finite")
     if minimum is not None and (val < minimum or (exclusive_min and val == minimum)):
@@ -68,18 +83,24 @@ def vec(d: dict, key: str, n: int, *, nullable: bool = False, required: bool = T
         raise ProtocolError(key, f"must be an array of {n} numbers")
     out = []
     for i, v in enumerate(val):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ProtocolError(f"{key}[{i}]", "must be a finite number")
+        v = _float(v, f"{key}[{i}]")
+        if not math.isfinite(v):
             raise ProtocolError(f"{key}[{i}]", "must be a finite number")
         if positive and v <= 0:
             raise ProtocolError(f"{key}[{i}]", f"must be > 0, got {v}")
-        out.append(float(v))
+        out.append(v)
     return tuple(out)
 
 
 def finite(v: Any, name: str) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise ProtocolError(name, f"must be a finite number, got {v!r}")
-    return float(v)
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ProtocolError(name, f"must be a finite number, got {type(v).__name__}")
+    f = _float(v, name)
+    if not math.isfinite(f):
+        raise ProtocolError(name, f"must be a finite number, got {f!r}")
+    return f
 
 
 def decode_gain(val: Any, name: str = "gain") -> float | list[float] | list[list[float]]:
@@ -117,15 +138,26 @@ def encode(d: dict) -> bytes:
         raise ProtocolError("", f"non-finite number in payload: {exc}") from exc
 
 
-def load(data: bytes | bytearray | memoryview | str) -> Any:
+def load(data: bytes | bytearray | memoryview | str, max_bytes: int = MAX_JSON_BYTES) -> Any:
+    """Parse a JSON payload of at most ``max_bytes`` [bytes] (checked before parsing).
+
+    Raises
+    ------
+    ProtocolError
+        Too large, not UTF-8 JSON, nested too deep, an integer too long, or NaN/Infinity.
+    """
+    if len(data) > max_bytes:  # str: characters, each at least one byte
+        raise ProtocolError("", f"payload of {len(data)} bytes is over the limit of {max_bytes}")
     try:
         if isinstance(data, bytes | bytearray | memoryview):
             data = bytes(data).decode("utf-8")
         return json.loads(data, parse_constant=_reject_constant)
     except ProtocolError:
         raise
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ProtocolError("", f"not UTF-8 JSON: {exc}") from exc
+    except RecursionError:
+        raise ProtocolError("", "JSON nested too deep") from None
+    except (UnicodeDecodeError, ValueError) as exc:  # JSONDecodeError, and an int of > 4300 digits
+        raise ProtocolError("", f"not UTF-8 JSON: {exc}") from None
 
 
 def _reject_constant(name: str) -> float:

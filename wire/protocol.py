@@ -18,10 +18,10 @@ Every payload is a small frozen dataclass with ``to_dict()`` / ``from_dict()`` a
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from wire.errors import ProtocolError
-from wire.fields import MAX_GAIN_DIM, decode_gain, encode, load, num, obj, string, vec
+from wire.fields import MAX_GAIN_DIM, MAX_JSON_BYTES, decode_gain, encode, load, num, obj, string, vec
 from wire.keys import (
     DEFAULT_PREFIX,
     RESERVED_ROBOT_IDS,
@@ -77,8 +77,16 @@ DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
 
 # -------------------------------------------------------------------------------------- payloads
 
+#: [bytes] size cap of every payload but the reference (checked before parsing)
+MAX_SMALL_BYTES = 64 * 1024
+
 class _Payload:
-    """Mixin: JSON encode/decode around ``to_dict``/``from_dict``."""
+    """Mixin: JSON encode/decode around ``to_dict``/``from_dict``.
+
+    ``MAX_BYTES`` [bytes] is the size cap :meth:`decode` checks before parsing (per payload class).
+    """
+
+    MAX_BYTES: ClassVar[int] = MAX_SMALL_BYTES
 
     def to_dict(self) -> dict:
         return asdict(self)  # type: ignore[call-overload]
@@ -94,7 +102,7 @@ class _Payload:
     @classmethod
     def decode(cls, data: bytes | bytearray | memoryview | str):
         """Parse and validate; raises :class:`ProtocolError` naming the field."""
-        return cls.from_dict(load(data))
+        return cls.from_dict(load(data, cls.MAX_BYTES))
 
 
 
@@ -129,6 +137,9 @@ class Cmd(_Payload):
     omega: float  # [rad/s]
     wheel_right: float  # [rad/s] q1'
     wheel_left: float  # [rad/s] q2'
+    #: [-] epoch of the sender's fleet claim on the robot (grows per robot, docs/deploy.md "Fencing");
+    #: a robot drops commands older than the newest epoch it has seen.  None: not a fleet command.
+    epoch: int | None = None
 
     @classmethod
     def from_dict(cls, d: Any) -> Cmd:
@@ -136,10 +147,13 @@ class Cmd(_Payload):
         seq = d.get("seq")
         if isinstance(seq, bool) or not isinstance(seq, int) or seq < 0:
             raise ProtocolError("seq", "must be a non-negative integer")
+        epoch = d.get("epoch")
+        if epoch is not None and (isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0):
+            raise ProtocolError("epoch", "must be a non-negative integer or null")
         return cls(t=num(d, "t"), seq=seq, tracker=string(d, "tracker"),
                    goal_id=string(d, "goal_id", nullable=True) if "goal_id" in d else None,
                    v=num(d, "v"), omega=num(d, "omega"),
-                   wheel_right=num(d, "wheel_right"), wheel_left=num(d, "wheel_left"))
+                   wheel_right=num(d, "wheel_right"), wheel_left=num(d, "wheel_left"), epoch=epoch)
 
 
 @dataclass(frozen=True)
@@ -151,6 +165,8 @@ class Reference(_Payload):
     controlled-point offset [m]; null selects the default (0 for tracking laws, 0.2 m for point laws).
     ``law`` null selects the tracker's default law (eq28 for path/park, eq14 for point).
     """
+
+    MAX_BYTES: ClassVar[int] = MAX_JSON_BYTES
 
     goal_id: str
     robot: str
@@ -249,7 +265,7 @@ class Cancel(_Payload):
 
 def decode_reference_message(data: bytes | bytearray | memoryview | str | dict) -> Reference | Cancel:
     """Decode a message of ``P/<robot>/reference``: a :class:`Reference` or a :class:`Cancel`."""
-    d = obj(data if isinstance(data, dict) else load(data), "reference message")
+    d = obj(data if isinstance(data, dict) else load(data, MAX_JSON_BYTES), "reference message")
     kind = d.get("type")
     if kind == "cancel":
         return Cancel.from_dict(d)

@@ -174,3 +174,23 @@ def test_pose_vector_parsed_by_hand_follows_the_documented_layout() -> None:
     assert len(data) == start + 2 * 48
     assert struct.unpack_from("<6d", data, start) == (1767225600.0, 1.0, 2.0, 0.5, 0.25, -0.1)
     assert struct.unpack_from("<6d", data, start + 48)[1] == -3.5
+
+
+@pytest.mark.parametrize("kind", ["pose", "cmd"])
+def test_batch_encoder_equals_the_one_shot_encoder_and_checks_records(kind):
+    robots = [f"cart{i}" for i in range(1, 6)]
+    rec = _poses(5) if kind == "pose" else _cmds(5)
+    enc = B.BatchEncoder(kind, "sim-a", robots)
+    one_shot = B.encode_pose_batch if kind == "pose" else B.encode_cmd_batch
+    assert enc.encode(rec) == one_shot("sim-a", robots, rec)
+    decode = B.decode_pose_batch if kind == "pose" else B.decode_cmd_batch
+    got = decode(enc.encode(rec))
+    assert got.robots == tuple(robots) and got.records.tobytes() == rec.tobytes()
+    bad = rec.copy()
+    bad["v"][2] = np.nan
+    with pytest.raises(ProtocolError, match="records.v"):
+        enc.encode(bad)
+    with pytest.raises(ProtocolError, match="shape"):
+        enc.encode(rec[:4])
+    with pytest.raises(ProtocolError):
+        B.BatchEncoder(kind, "sim-a", ["cart1", "cart1"])

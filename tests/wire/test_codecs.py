@@ -59,7 +59,7 @@ def test_invalid_pose_examples_are_refused_like_the_dataclass(payload):
 
 
 @pytest.mark.parametrize(("raw", "field"), [
-    (b'{"t": 1, "x": NaN, "y": 0, "theta": 0}', "x"),
+    (b'{"t": 1, "x": NaN, "y": 0, "theta": 0}', ""),  # NaN is not JSON: malformed, no field
     (b'{"t": 1, "x": 1e999, "y": 0, "theta": 0}', "x"),
     (b'{"t": true, "x": 0, "y": 0, "theta": 0}', "t"),
     (b'{"t": 1, "x": "0", "y": 0, "theta": 0}', "x"),
@@ -69,7 +69,9 @@ def test_invalid_pose_examples_are_refused_like_the_dataclass(payload):
     (b"[1, 2]", ""),
     (b"\xff{", ""),
     (b"{", ""),
-    (b"[" * 100_000 + b"]" * 100_000, ""),  # nesting deeper than the parser's recursion limit
+    (b"[" * 100_000 + b"]" * 100_000, ""),  # over the size cap: refused unread
+    (b"[" * 1000 + b"]" * 1000, ""),  # nested, under the cap
+    (b'{"t": 1, "x": 0, "y": 0, "theta": 0, "e": ' + b"[" * 1500 + b"]" * 1500 + b"}", ""),  # deep extra
 ])
 def test_bad_poses_raise_protocol_error_naming_the_field(raw, field):
     with pytest.raises(P.ProtocolError) as exc:
@@ -94,7 +96,7 @@ def test_cmd_encoding_is_byte_equal_to_the_dataclass(t, seq, goal_id, v, w, q_r,
 def test_cmd_examples_encode_back_to_themselves(payload):
     enc = codecs.CmdEncoder(payload["tracker"])
     raw = enc.encode(payload["t"], payload["seq"], payload["goal_id"], payload["v"], payload["omega"],
-                     payload["wheel_right"], payload["wheel_left"])
+                     payload["wheel_right"], payload["wheel_left"], payload.get("epoch"))
     assert P.Cmd.decode(raw) == P.Cmd.from_dict(payload)
 
 
