@@ -26,7 +26,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from planner.traffic_geometry import capsule_gap, capsule_polygon, stray_bound
+from planner.traffic_geometry import capsule_gap, capsule_polygon, chunk_discs, stray_bound
 
 #: Default time slice of the schedule [s].
 DEFAULT_SLICE = 0.1
@@ -81,7 +81,7 @@ class Track:
         [m] radius of the head and tail capsules.
     """
 
-    __slots__ = ("k0", "k1", "segs", "radius", "head", "tail", "static_radius", "_ext", "_ext_r")
+    __slots__ = ("k0", "k1", "segs", "radius", "head", "tail", "static_radius", "_ext", "_ext_r", "_chunks")
 
     def __init__(self, k0: int, segs: np.ndarray, radius: float, head, tail, static_radius: float):
         segs = np.asarray(segs, dtype=float).reshape(-1, 2, 2)
@@ -93,6 +93,7 @@ class Track:
         self.tail = np.asarray(tail, dtype=float).reshape(2, 2)
         self.static_radius = float(static_radius)
         self._ext = np.concatenate([self.head[None], segs, self.tail[None]])  # (n + 2, 2, 2)
+        self._chunks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._ext_r = np.concatenate(
             [[self.static_radius], np.full(segs.shape[0], self.radius), [self.static_radius]]
         )
@@ -106,6 +107,14 @@ class Track:
     @property
     def is_static(self) -> bool:
         return self.k1 == self.k0 and np.array_equal(self.head, self.tail)
+
+    def chunk_discs(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """Bounding discs of its motion slices by chunks of ``size`` (:func:`chunk_discs`), cached;
+        the radii include the capsule radius."""
+        if size not in self._chunks:
+            c, r = chunk_discs(self.segs, size)
+            self._chunks[size] = (c, r + self.radius)
+        return self._chunks[size]
 
     def window(self, k_lo: int, length: int) -> tuple[np.ndarray, np.ndarray]:
         """Capsules of slices k_lo .. k_lo + length - 1: segments (length, 2, 2) [m], radii (length,) [m]."""

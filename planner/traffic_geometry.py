@@ -117,6 +117,32 @@ def capsule_gap(s1: np.ndarray, r1: np.ndarray, s2: np.ndarray, r2: np.ndarray) 
     return segment_distance(s1, s2) - r1 - r2
 
 
+def chunk_discs(segs: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding discs of consecutive chunks of ``size`` segments (a broad phase for capsule tests).
+
+    Parameters
+    ----------
+    segs : ndarray, shape (n, 2, 2)
+        [m] segments, n >= 1.
+    size : int
+        Segments per chunk (the last chunk may be shorter).
+
+    Returns
+    -------
+    centres : ndarray, shape (ceil(n / size), 2)
+        [m] centre of each chunk's end-point bounding box.
+    radii : ndarray, shape (ceil(n / size),)
+        [m] distance from the centre to the farthest end point of the chunk (every segment of the chunk
+        lies in the disc: a disc is convex).
+    """
+    n = segs.shape[0]
+    c = -(-n // size)
+    pad = np.concatenate([segs, np.repeat(segs[-1:], c * size - n, axis=0)]).reshape(c, 2 * size, 2)
+    centres = 0.5 * (pad.min(axis=1) + pad.max(axis=1))
+    radii = np.hypot(*(pad - centres[:, None, :]).transpose(2, 0, 1)).max(axis=1)
+    return centres, radii
+
+
 def capsule_polygon(
     seg: np.ndarray, radius: float, arc_points: int = CAPSULE_ARC_POINTS
 ) -> list[list[float]]:

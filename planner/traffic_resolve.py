@@ -25,7 +25,7 @@ import numpy as np
 
 from planner.held import HeldReference, rest_boundaries
 from planner.reservations import Grid, Track, reference_track, track_gap
-from planner.traffic_geometry import capsule_gap, point_segment_distance, stray_bound
+from planner.traffic_geometry import capsule_gap, chunk_discs, point_segment_distance, stray_bound
 from planner.trajectory import ReferenceTrajectory
 
 #: Extra radius [m] of the new cart's capsules in the search, so the exact certificate of the result
@@ -33,8 +33,10 @@ from planner.trajectory import ReferenceTrajectory
 SEARCH_SLACK = 1e-7
 #: Largest search window [slices].
 MAX_WINDOW = 40_000
-#: Rows of candidate (slice, template) pairs evaluated at once.
-CHUNK = 4096
+#: Consecutive slices grouped under one bounding disc in the broad phase of the run checks.
+CHUNK_SLICES = 16
+#: Candidate chunk pairs evaluated at once.
+PAIR_BATCH = 256
 
 
 @dataclass(frozen=True)
@@ -67,13 +69,18 @@ def _mark_range(diff: np.ndarray, lo: int, hi: int) -> None:
 def _motion_free(
     template: np.ndarray, r_me: float, tracks: Sequence[Track], lo: int, length: int
 ) -> np.ndarray:
-    """free[q]: the run's capsules ``template`` (m, 2, 2), departing at window slice q, meet no track."""
+    """free[q]: the run's capsules ``template`` (m, 2, 2), departing at window slice q, meet no track.
+
+    Head and tail capsules forbid ranges of departures (difference array); motion slices are paired with
+    template slices by a broad phase on bounding discs of CHUNK_SLICES consecutive slices of each, then
+    tested exactly.
+    """
     m = template.shape[0]
     diff = np.zeros(length + 1, dtype=np.int64)  # difference array of forbidden departure ranges
     hits = np.zeros(length, dtype=bool)
-    pts = template.reshape(-1, 2)
-    centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
-    reach = float(np.hypot(*(pts - centre).T).max()) + r_me  # template within reach of its centre
+    t_c, t_r = chunk_discs(template, CHUNK_SLICES)
+    t_r = t_r + r_me
+    ar = np.arange(CHUNK_SLICES)
     for tr in tracks:
         h0, h1 = tr.k0 - lo, tr.k1 - lo  # window slices of the track's motion
         # head slices j < h0 and tail slices j >= h1: one capsule each, so conflicting k's forbid ranges
@@ -83,17 +90,24 @@ def _motion_free(
             g = capsule_gap(template, r_me, cap[None], tr.static_radius)
             for k in np.flatnonzero(g <= 0.0):
                 _mark_range(diff, j_lo - k, j_hi - k)
-        j0, j1 = max(h0, 0), min(h1, length)
-        if j1 <= j0:
+        l0, l1 = max(0, -h0), min(tr.k1 - tr.k0, length - h0)  # track-local motion slices in the window
+        if l1 <= l0:
             continue
-        segs = tr.segs[j0 - h0 : j1 - h0]
-        near = point_segment_distance(centre, segs[:, 0], segs[:, 1]) - tr.radius <= reach
-        js = np.flatnonzero(near)
-        for c in range(0, js.size, max(1, CHUNK // m)):
-            jc = js[c : c + max(1, CHUNK // m)]
-            g = capsule_gap(template[None, :], r_me, segs[jc][:, None], tr.radius)  # (len(jc), m)
-            jj, kk = np.nonzero(g <= 0.0)
-            q = j0 + jc[jj] - kk
+        c_c, c_r = tr.chunk_discs(CHUNK_SLICES)
+        near = np.hypot(t_c[:, None, 0] - c_c[None, :, 0], t_c[:, None, 1] - c_c[None, :, 1])
+        ti, ri = np.nonzero(near <= t_r[:, None] + c_r[None, :])
+        keep = (ri * CHUNK_SLICES < l1) & ((ri + 1) * CHUNK_SLICES > l0)
+        ti, ri = ti[keep], ri[keep]
+        for c in range(0, ti.size, PAIR_BATCH):
+            tb, rb = ti[c : c + PAIR_BATCH], ri[c : c + PAIR_BATCH]
+            ks = tb[:, None] * CHUNK_SLICES + ar[None, :]  # (P, S) template slices
+            js = rb[:, None] * CHUNK_SLICES + ar[None, :]  # (P, S) track-local slices
+            k_ok = ks < m
+            j_ok = (js >= l0) & (js < l1)
+            ks, js = np.minimum(ks, m - 1), np.clip(js, 0, tr.k1 - tr.k0 - 1)
+            g = capsule_gap(template[ks][:, :, None], r_me, tr.segs[js][:, None, :], tr.radius)  # (P, S, S)
+            p, a, b = np.nonzero((g <= 0.0) & k_ok[:, :, None] & j_ok[:, None, :])
+            q = h0 + js[p, b] - ks[p, a]
             hits[q[(q >= 0) & (q < length)]] = True
     forbidden = (np.cumsum(diff)[:length] > 0) | hits
     free = ~forbidden

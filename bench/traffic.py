@@ -1,0 +1,209 @@
+"""Traffic benchmark (a script, not a test): prints figures and writes bench/traffic.json.
+
+1. The issue's scenarios (four-cart crossing, six carts through a 1.5 m corridor, 8 carts x 20 seeded random
+   goals) in pure planning code, the reference carts following their references: makespan, total waiting
+   (time in WAIT + holds and slower runs), least footprint clearance, against running the goals one at a
+   time (each planned around the others, started when the previous one ends) and against no coordination
+   (all at once, as planned alone: collisions counted).
+2. Latency of scheduling a new goal with 0, 10 and 50 live moving reservations on the floor: the schedule
+   alone, and planning (around the idle carts) plus the schedule.
+
+Usage: ``.venv/bin/python bench/traffic.py [--queries N] [--out bench/traffic.json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from planner.api import plan  # noqa: E402
+from planner.errors import PlannerError  # noqa: E402
+from planner.traffic import ScheduleStatus, TrafficSchedule, TrafficSettings  # noqa: E402
+from planner.traffic_scenarios import SCENARIOS, make_plan_fn  # noqa: E402
+from planner.traffic_sim import collisions, min_clearance, obstacle_map, run_goals  # noqa: E402
+
+SETTINGS = TrafficSettings()
+
+
+def pct(a, q) -> float:
+    return float(np.percentile(np.asarray(a), q)) if len(a) else float("nan")
+
+
+def sequential(sc, plan_fn) -> dict:
+    """The goals one at a time, in posting order, each planned around every other cart."""
+    sched = TrafficSchedule(SETTINGS)
+    poses = dict(sc.starts)
+    for r, p in poses.items():
+        sched.set_idle(r, p, 0.0)
+    t, total_wait = 0.0, 0.0
+    for robot, goal in sc.jobs:
+        start = poses[robot]
+        world = obstacle_map(sc.world, sched.idle_keepouts(robot), (start, goal))
+        ref = plan_fn(start, goal, world)
+        total_wait += t  # every goal is posted at 0 and waits for the ones before it
+        t += float(ref.duration)
+        poses[robot] = goal
+        sched.set_idle(robot, goal, t)
+    return {"makespan": t, "total_wait": total_wait}
+
+
+def scenario_figures(name: str) -> dict:
+    sc = SCENARIOS[name]()
+    plan_fn = make_plan_fn(seed=11)
+    t_wall = time.perf_counter()
+    res = run_goals(sc.starts, sc.jobs, plan_fn, sc.world, SETTINGS, clock=time.perf_counter)
+    wall = time.perf_counter() - t_wall
+    clearance, pair, when = min_clearance(res, SETTINGS.footprint_radius)
+    waited = sum(g.waited for g in res.goals)
+    delay = sum(g.delay for g in res.goals)
+    alone = run_goals(sc.starts, sc.jobs, plan_fn, sc.world, SETTINGS, coordinate=False)
+    c_alone, pair_alone, _ = min_clearance(alone, SETTINGS.footprint_radius)
+    seq = sequential(sc, plan_fn)
+    resolutions: dict[str, int] = {}
+    for g in res.goals:
+        resolutions[g.resolution or g.status] = resolutions.get(g.resolution or g.status, 0) + 1
+    return {
+        "goals": len(res.goals),
+        "succeeded": sum(g.status == "succeeded" for g in res.goals),
+        "makespan": res.makespan,
+        "total_waiting": waited + delay,
+        "waiting_in_wait_state": waited,
+        "holds_and_slowdowns": delay,
+        "min_clearance": clearance,
+        "min_clearance_pair": list(pair),
+        "min_clearance_time": when,
+        "resolutions": resolutions,
+        "schedule_calls": len(res.latencies),
+        "schedule_p50": pct(res.latencies, 50),
+        "schedule_max": max(res.latencies) if res.latencies else float("nan"),
+        "wall": wall,
+        "sequential": seq,
+        "uncoordinated": {
+            "makespan": alone.makespan,
+            "collisions": collisions(alone, SETTINGS.footprint_radius),
+            "min_clearance": c_alone,
+            "min_clearance_pair": list(pair_alone),
+        },
+    }
+
+
+def live_floor(n: int, rng) -> TrafficSchedule:
+    """n carts moving across a 30 x 30 m floor from t = 0 (each at a start 1.5 m from the others)."""
+    sched = TrafficSchedule(SETTINGS)
+    placed = 0
+    starts: list[np.ndarray] = []
+    while placed < n:
+        a = rng.uniform(0.0, 30.0, 2)
+        if any(np.hypot(*(a - q)) < 1.5 for q in starts):
+            continue
+        b = rng.uniform(0.0, 30.0, 2)
+        ref = plan(
+            (a[0], a[1], rng.uniform(-math.pi, math.pi)),
+            (b[0], b[1], rng.uniform(-math.pi, math.pi)),
+            planner="RRTConnect",
+        )
+        out = sched.schedule(f"live{placed}", None, ref, 0.0)
+        if out.status != ScheduleStatus.OK:
+            continue
+        sched.commit(out)
+        starts.append(a)
+        placed += 1
+    return sched
+
+
+def latency(n_live: int, queries: int, seed: int = 3) -> dict:
+    rng = np.random.default_rng(seed)
+    sched = live_floor(n_live, rng)
+    t_sched, t_total, status = [], [], {}
+    done = 0
+    while done < queries:
+        a = rng.uniform(0.0, 30.0, 2)
+        b = rng.uniform(0.0, 30.0, 2)
+        start = (a[0], a[1], rng.uniform(-math.pi, math.pi))
+        goal = (b[0], b[1], rng.uniform(-math.pi, math.pi))
+        if sched.occupants("new", start, 0.0):
+            continue
+        c0 = time.perf_counter()
+        keep = sched.idle_keepouts("new")
+        try:
+            ref = plan(
+                start,
+                goal,
+                map=obstacle_map(None, keep, (start, goal)),
+                planner="RRTConnect",
+                time_budget=0.5,
+            )
+        except PlannerError:
+            continue
+        c1 = time.perf_counter()
+        out = sched.schedule("new", None, ref, 1.0)
+        c2 = time.perf_counter()
+        t_sched.append(c2 - c1)
+        t_total.append(c2 - c0)
+        status[out.resolution or out.status] = status.get(out.resolution or out.status, 0) + 1
+        done += 1
+    return {
+        "live": n_live,
+        "queries": queries,
+        "schedule_p50": pct(t_sched, 50),
+        "schedule_p99": pct(t_sched, 99),
+        "plan_and_schedule_p50": pct(t_total, 50),
+        "plan_and_schedule_p99": pct(t_total, 99),
+        "outcomes": {str(k): v for k, v in status.items()},
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--queries", type=int, default=40, help="new goals timed per live-reservation count")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "traffic.json"))
+    args = ap.parse_args()
+    report = {
+        "machine": platform.platform(),
+        "python": platform.python_version(),
+        "settings": {
+            "slice": SETTINGS.dt,
+            "margin": SETTINGS.margin,
+            "horizon": SETTINGS.horizon,
+            "footprint_radius": SETTINGS.footprint_radius,
+        },
+        "scenarios": {},
+        "latency": [],
+    }
+    print(
+        f"{'scenario':10} {'goals':>5} {'makespan':>9} {'waiting':>8} {'min clr':>8} | {'one at a time':>13} "
+        f"| {'uncoord. makespan':>17} {'collisions':>10}"
+    )
+    for name in SCENARIOS:
+        f = scenario_figures(name)
+        report["scenarios"][name] = f
+        print(
+            f"{name:10} {f['succeeded']:>2}/{f['goals']:<2} {f['makespan']:8.1f}s {f['total_waiting']:7.1f}s "
+            f"{f['min_clearance']:7.3f}m | {f['sequential']['makespan']:12.1f}s | "
+            f"{f['uncoordinated']['makespan']:16.1f}s {f['uncoordinated']['collisions']:>10}"
+        )
+    print(f"\n{'live reservations':>17} {'schedule p50':>12} {'p99':>8} {'plan+schedule p50':>17} {'p99':>8}")
+    for n in (0, 10, 50):
+        r = latency(n, args.queries)
+        report["latency"].append(r)
+        print(
+            f"{n:>17} {1e3 * r['schedule_p50']:10.1f}ms {1e3 * r['schedule_p99']:6.1f}ms "
+            f"{1e3 * r['plan_and_schedule_p50']:15.1f}ms {1e3 * r['plan_and_schedule_p99']:6.1f}ms  "
+            f"{r['outcomes']}"
+        )
+    Path(args.out).write_text(json.dumps(report, indent=1, allow_nan=False, default=float) + "\n")
+    print(f"\nwrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
