@@ -154,3 +154,21 @@ def test_store_pragmas_and_reconciliation_writes(tmp_path: Path):
     assert db.abort_ids(["g0", "g1", "nope"]) == 1  # g0 is terminal already
     assert db.get("g1")["state"] == "aborted" and db.get("g1")["reason"] == "SERVICE_RESTART"
     assert [g["id"] for g in db.active()] == ["g2"] and db.abort_ids([]) == 0
+
+
+def test_store_override_and_newest(tmp_path: Path):
+    from service.db import GoalStore
+
+    db = GoalStore(tmp_path / "g.sqlite3")
+    assert db.newest_id("a") is None and db.override("nope", "canceled", None, None) is None
+    now = time.time()
+    for i in range(2):
+        db.insert({"id": f"g{i}", "robot": "a", "mode": "park", "state": "accepted", "pose": [0, 0, 0],
+                   "tolerance": [0.01, 0.02], "created_at": now + i, "updated_at": now + i}, None)
+    assert db.newest_id("a") == "g1"
+    db.transition("g1", "failed", "POSE_STALE")
+    row = db.override("g1", "executing", None, "reopened")  # a terminal goal moves back when told so
+    assert row["state"] == "executing" and row["finished_at"] is None and row["reason"] is None
+    assert db.override("g1", "canceled", "CANCELED", None) is None  # an active goal is not overridden
+    row = db.transition("g1", "canceled", "CANCELED")
+    assert db.override("g1", "failed", "X", None)["finished_at"] >= row["finished_at"]
