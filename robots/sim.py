@@ -17,12 +17,22 @@ Imperfections, all seeded (``seed``) so that a run can be repeated:
 
 The cart obeys the wheel speeds of the command (``wheel_right``, ``wheel_left``), as a real
 differential-drive base does.
+
+Keys (``pose_keys``, ``refcart sim --pose-keys``): ``"robot"`` publishes each cart's pose on its own
+``P/<robot>/pose`` at ``rate``; ``"batch"`` publishes all of them as one :mod:`wire.batch` sample per
+tick on ``P/batch/<sim_id>/pose`` and, for the per-robot observers (the REST service's start poses, a
+dashboard), each cart's own pose key at ``robot_pose_rate`` only (spread over the ticks).  ``"auto"``
+(the default) is ``"batch"`` from :data:`BATCH_MIN_ROBOTS` carts up, ``"robot"`` below: a few carts
+cost a tracker nothing per message, and tools watching per-robot keys see every pose.  Commands are
+obeyed from both ``P/<robot>/cmd`` and ``P/batch/<sim_id>/cmd`` (a :class:`wire.batch.CmdBatch`,
+which a tracker sends to a sim it has seen pose batches from), all through :meth:`SimFleet.admit`.
+Every received sample is isolated: a payload that fails to decode is counted (``cmds_rejected``) and
+dropped, its key logged (rate-limited); nothing a sample holds can stop the loop.
 """
 
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import math
 import time
@@ -33,28 +43,15 @@ import numpy as np
 
 from control import kinematics as kin
 from control.cart import DEFAULT_CART, CartParams
+from wire.batch import POSE_DTYPE, BatchEncoder, decode_cmd_batch, encode_pose_batch
+from wire.codecs import decode_cmd
 from wire.loop import FixedRateLoop
 from wire.protocol import Keys, ProtocolError, validate_robot_id
 from wire.zconf import declare_publisher
 
-__all__ = ["POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "pose_from_id"]
+__all__ = ["BATCH_MIN_ROBOTS", "POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "default_sim_id",
+           "pose_from_id"]
 
-
-def _cmd_from_bytes(data: bytes) -> tuple[float, float, float]:
-    """``(t [s], wheel_right [rad/s], wheel_left [rad/s])`` of a command, checked finite.
-
-    The fields the cart obeys are checked here; :class:`wire.protocol.Cmd` validates the rest
-    where needed (a base driver only needs the wheel speeds)."""
-    d = json.loads(data)
-    if not isinstance(d, dict):
-        raise ProtocolError("", "command must be a JSON object")
-    out = []
-    for k in ("t", "wheel_right", "wheel_left"):
-        v = d.get(k)
-        if v is None or isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ProtocolError(k, "must be a finite number")
-        out.append(float(v))
-    return out[0], out[1], out[2]
 
 log = logging.getLogger("refcart.sim")
 
@@ -62,6 +59,19 @@ DEFAULT_CMD_TIMEOUT = 0.5  # [s] stop when no command arrived for that long
 DEFAULT_POSE_RATE = 100.0  # [Hz]
 DEFAULT_SPACING = 1.0  # [m] between the default poses of --robots N, and between the slots of pose_from_id
 POSE_GRID_SIDE = 32  # [-] pose_from_id places a cart in one of POSE_GRID_SIDE x POSE_GRID_SIDE slots
+BATCH_MIN_ROBOTS = 16  # [-] pose_keys "auto" batches the poses of this many carts and more
+DEFAULT_ROBOT_POSE_RATE = 2.0  # [Hz] per-robot pose keys beside the batches (pose_keys "batch")
+POSE_KEYS = ("auto", "batch", "robot")
+_BATCH_CMD_RING = 64  # [-] command batches buffered between two ticks
+
+
+def default_sim_id() -> str:
+    """``sim-<host>-<pid>`` with the host name reduced to protocol id characters."""
+    import os
+    import socket
+
+    host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())[:24] or "host"
+    return f"sim-{host}-{os.getpid()}"
 
 
 @dataclass(frozen=True)
@@ -82,6 +92,8 @@ class SimParams:
     slip: float = 0.0  # [-] max fraction of wheel travel lost per step
     radius_error: float = 0.0  # [-] max relative error of each wheel's true radius
     seed: int = 0
+    pose_keys: str = "auto"  # [-] "auto", "batch" or "robot" (module docstring)
+    robot_pose_rate: float = DEFAULT_ROBOT_POSE_RATE  # [Hz] per-robot pose keys when batching (0: none)
 
     def __post_init__(self) -> None:
         def need(cond: bool, name: str, what: str) -> None:
@@ -98,6 +110,9 @@ class SimParams:
         need(0.0 <= self.drop <= 1.0, "drop", "in [0, 1]")
         need(0.0 <= self.slip < 1.0, "slip", "in [0, 1)")
         need(0.0 <= self.radius_error < 1.0, "radius_error", "in [0, 1)")
+        need(self.pose_keys in POSE_KEYS, "pose_keys", f"one of {POSE_KEYS}")
+        need(isinstance(self.robot_pose_rate, int | float) and math.isfinite(self.robot_pose_rate)
+             and self.robot_pose_rate >= 0, "robot_pose_rate", "a number >= 0")
 
 
 def pose_from_id(robot: str, side: int = POSE_GRID_SIDE, spacing: float = DEFAULT_SPACING
@@ -146,13 +161,16 @@ class SimFleet:
         Initial poses ``(x [m], y [m], theta [rad])``.
     params : SimParams
     keys : Keys
+    sim_id : str, optional
+        Sender id of the batches (default :func:`default_sim_id`).
     """
 
     def __init__(self, session, robots: list[str], poses, params: SimParams | None = None,
-                 keys: Keys | None = None):
+                 keys: Keys | None = None, sim_id: str | None = None):
         self.session = session
         self.p = params or SimParams()
         self.keys = keys or Keys()
+        self.sim_id = validate_robot_id(sim_id or default_sim_id(), "sim_id")
         self.robots = [validate_robot_id(r) for r in robots]
         if len(set(self.robots)) != len(self.robots):
             raise ValueError("robot ids must be distinct")
@@ -179,6 +197,8 @@ class SimFleet:
         self._delayed: deque[tuple[float, object, bytes]] = deque()
         self.cmds_received = 0
         self.cmds_rejected = 0
+        self.cmds_fenced = 0  # [-] commands dropped: an epoch older than the newest seen (fencing)
+        self.epoch = [-1] * n  # [-] newest claim epoch seen per cart (-1: none yet)
         self.loop = FixedRateLoop(self.p.rate)
         self.stats_log_period = 10.0  # [s]
         self._last_log = time.monotonic()
@@ -186,10 +206,22 @@ class SimFleet:
         self._tokens = [session.liveliness().declare_token(self.keys.alive_robot(r)) for r in self.robots]
         import zenoh
 
-        # commands through a bounded ring drained every tick (newest win under overload)
+        # commands through bounded rings drained every tick (newest win under overload)
         self._cmd_ring = session.declare_subscriber(self.keys.all("cmd"),
                                                     zenoh.handlers.RingChannel(max(1024, 8 * n)))
+        self._batch_ring = session.declare_subscriber(self.keys.batch(self.sim_id, "cmd"),
+                                                      zenoh.handlers.RingChannel(_BATCH_CMD_RING))
+        self.batching = self.p.pose_keys == "batch" or (self.p.pose_keys == "auto" and n >= BATCH_MIN_ROBOTS)
+        self._batch_pub = (declare_publisher(session, self.keys.batch(self.sim_id, "pose"), "pose")
+                           if self.batching else None)
+        self._pose_enc = BatchEncoder("pose", self.sim_id, self.robots) if self.batching else None
+        self._robot_every = (max(1, round(self.p.rate / self.p.robot_pose_rate))
+                             if self.p.robot_pose_rate > 0 else 0)  # [ticks] per-robot pose period
+        self._ticks = 0
         self._index_of_key: dict[str, int] = {}
+        self._index_of_ids: dict[tuple[str, ...], np.ndarray] = {}  # batch id table -> cart index (-1)
+        self.batches_received = 0
+        self._last_reject_log = -math.inf
         self._last_drain = time.monotonic()
 
     # ------------------------------------------------------------------------------ commands
@@ -200,34 +232,95 @@ class SimFleet:
         the interval since the previous drain: exact on one host, never off by more than one sim
         period otherwise.
         """
-        recv = self._cmd_ring.try_recv
         lo = self._last_drain
         self._last_drain = now_mono
+        self._drain_batches(now_mono, now_wall, lo)
+        recv = self._cmd_ring.try_recv
         cache = self._index_of_key
         while True:
             sample = recv()
             if sample is None:
                 break
-            key = str(sample.key_expr)
-            i = cache.get(key, -2)
-            if i == -2:
-                try:
-                    i = cache[key] = self.index.get(self.keys.robot_of(key), -1)
-                except ProtocolError:
-                    i = cache[key] = -1
-            if i < 0:
-                continue
             try:
-                cmd = _cmd_from_bytes(sample.payload.to_bytes())
-            except (ProtocolError, ValueError) as exc:
-                self.cmds_rejected += 1
-                if self.cmds_rejected < 10 or self.cmds_rejected % 1000 == 0:
-                    log.warning("%s: rejected command (%d so far): %s", self.robots[i],
-                                self.cmds_rejected, exc)
-                continue
-            t_arr = min(max(now_mono - (now_wall - cmd[0]), lo), now_mono)
-            self._pending.setdefault(i, []).append((t_arr, cmd[1], cmd[2]))
-            self.cmds_received += 1
+                self._on_cmd(sample, cache, now_mono, now_wall, lo)
+            except Exception as exc:  # noqa: BLE001 - one bad sample never stops the loop
+                self._rejected(str(sample.key_expr), exc)
+
+    def _rejected(self, key: str, exc: BaseException) -> None:
+        """Count a command sample that could not be used, log its key at most once a second."""
+        self.cmds_rejected += 1
+        now = time.monotonic()
+        if now - self._last_reject_log >= 1.0:
+            self._last_reject_log = now
+            log.warning("%s: rejected command (%d so far): %s", key, self.cmds_rejected, str(exc)[:200])
+
+    def _drain_batches(self, now_mono: float, now_wall: float, lo: float) -> None:
+        """Queue the commands of every command batch waiting (each batch isolated like a sample)."""
+        while True:
+            sample = self._batch_ring.try_recv()
+            if sample is None:
+                return
+            try:
+                b = decode_cmd_batch(sample.payload.to_bytes())
+                idx = self._index_of_ids.get(b.robots)
+                if idx is None:
+                    if len(self._index_of_ids) >= 64:
+                        self._index_of_ids.clear()
+                    idx = self._index_of_ids[b.robots] = np.fromiter(
+                        (self.index.get(r, -1) for r in b.robots), dtype=np.intp, count=len(b.robots))
+                self.batches_received += 1
+                rec = b.records
+                t_arr = np.minimum(np.maximum(now_mono - (now_wall - rec["t"]), lo), now_mono).tolist()
+                qr, ql, ep = rec["wheel_right"].tolist(), rec["wheel_left"].tolist(), rec["epoch"].tolist()
+                admit, pending = self.admit, self._pending
+                for k, i in enumerate(idx.tolist()):
+                    if i >= 0 and admit(i, ep[k] or None, b.sender):  # epoch 0: not a fleet command
+                        pending.setdefault(i, []).append((t_arr[k], qr[k], ql[k]))
+                        self.cmds_received += 1
+                self.cmds_rejected += b.dropped
+            except Exception as exc:  # noqa: BLE001 - one bad batch never stops the loop
+                self._rejected(str(sample.key_expr), exc)
+
+    def _on_cmd(self, sample, cache: dict[str, int], now_mono: float, now_wall: float, lo: float) -> None:
+        """Queue one per-robot command sample (raises on a payload that does not decode)."""
+        key = str(sample.key_expr)
+        i = cache.get(key, -2)
+        if i == -2:
+            try:
+                i = cache[key] = self.index.get(self.keys.robot_of(key), -1)
+            except ProtocolError:
+                i = cache[key] = -1
+            if len(cache) > 4 * len(self.robots) + 1024:  # keys of strangers: bounded
+                cache.clear()
+        if i < 0:
+            return
+        cmd = decode_cmd(sample.payload.to_bytes())
+        if not self.admit(i, cmd.epoch, cmd.tracker):
+            return
+        t_arr = min(max(now_mono - (now_wall - cmd.t), lo), now_mono)
+        self._pending.setdefault(i, []).append((t_arr, cmd.wheel_right, cmd.wheel_left))
+        self.cmds_received += 1
+
+    def admit(self, i: int, epoch: int | None, tracker: str) -> bool:
+        """Fencing: whether cart ``i`` obeys a command of claim ``epoch`` from ``tracker``.
+
+        A command older than the newest epoch seen for the cart is dropped and counted
+        (``cmds_fenced``, logged); a newer epoch becomes the cart's; None (not a fleet command) is
+        always obeyed.  Every command path (per-robot key or batch) goes through here.
+        """
+        if epoch is None:
+            return True
+        newest = self.epoch[i]
+        if epoch < newest:
+            self.cmds_fenced += 1
+            if self.cmds_fenced < 10 or self.cmds_fenced % 1000 == 0:
+                log.warning("%s: fenced command from %s: epoch %d older than %d (%d fenced so far)",
+                            self.robots[i], tracker, epoch, newest, self.cmds_fenced)
+            return False
+        if epoch > newest:
+            self.epoch[i] = epoch
+            log.info("%s: claim epoch %d (tracker %s)", self.robots[i], epoch, tracker)
+        return True
 
     def _apply_wheels(self, idx: np.ndarray, q_r: np.ndarray, q_l: np.ndarray) -> None:
         """Set the held wheel speeds of carts ``idx`` (wheel limit, slip and true radii applied)."""
@@ -311,8 +404,14 @@ class SimFleet:
             th = kin.wrap_angle(th + self.rng.normal(0.0, self.p.noise_theta, n))
         keep = np.ones(n, dtype=bool) if self.p.drop <= 0.0 else self.rng.random(n) >= self.p.drop
         due = time.monotonic() + self.p.latency
+        per_robot = keep
+        if self.batching:
+            self._publish_batch(t, x, y, th, keep, due)
+            k = self._robot_every
+            per_robot = keep & (np.arange(n) % k == self._ticks % k) if k else np.zeros(n, dtype=bool)
+        self._ticks += 1
         xs, ys, ths, vs, ws = x.tolist(), y.tolist(), th.tolist(), self.v.tolist(), self.omega.tolist()
-        for i in np.flatnonzero(keep).tolist():
+        for i in np.flatnonzero(per_robot).tolist():
             payload = (f'{{"t":{t!r},"x":{xs[i]!r},"y":{ys[i]!r},"theta":{ths[i]!r},'
                        f'"v":{vs[i]!r},"omega":{ws[i]!r}}}').encode()
             if self.p.latency > 0.0:
@@ -320,6 +419,21 @@ class SimFleet:
             else:
                 self._pubs[i].put(payload)
         self._flush_delayed()
+
+    def _publish_batch(self, t: float, x: np.ndarray, y: np.ndarray, th: np.ndarray, keep: np.ndarray,
+                       due: float) -> None:
+        """One :class:`wire.batch.PoseBatch` of the kept carts (all stamped ``t`` [s UNIX])."""
+        rec = np.empty(len(self.robots), POSE_DTYPE)
+        rec["t"], rec["x"], rec["y"], rec["theta"], rec["v"], rec["omega"] = t, x, y, th, self.v, self.omega
+        if keep.all():
+            payload = self._pose_enc.encode(rec)
+        else:  # drops: another id table every tick (a simulation option, not the fast path)
+            idx = np.flatnonzero(keep)
+            payload = encode_pose_batch(self.sim_id, [self.robots[i] for i in idx.tolist()], rec[idx])
+        if self.p.latency > 0.0:
+            self._delayed.append((due, self._batch_pub, payload))
+        else:
+            self._batch_pub.put(payload)
 
     def _flush_delayed(self) -> None:
         now = time.monotonic()
@@ -336,9 +450,9 @@ class SimFleet:
             self._last_log = now
             st = self.loop.snapshot()
             log.info("stats: %d carts, %d ticks, %d overruns, tick p50 %.2f ms p99 %.2f ms, "
-                     "jitter p99 %.2f ms, %d commands (%d rejected)", len(self.robots), st.ticks,
+                     "jitter p99 %.2f ms, %d commands (%d rejected, %d fenced)", len(self.robots), st.ticks,
                      st.overruns, 1e3 * st.tick_p50, 1e3 * st.tick_p99, 1e3 * st.jitter_p99,
-                     self.cmds_received, self.cmds_rejected)
+                     self.cmds_received, self.cmds_rejected, self.cmds_fenced)
 
     def run(self) -> None:
         """Run at ``params.rate`` until :meth:`stop`."""
@@ -349,7 +463,7 @@ class SimFleet:
 
     def close(self) -> None:
         """Undeclare the subscriber, publishers and liveliness tokens."""
-        for obj in [self._cmd_ring, *self._pubs, *self._tokens]:
+        for obj in [self._cmd_ring, self._batch_ring, self._batch_pub, *self._pubs, *self._tokens]:
             try:
                 obj.undeclare()
             except Exception:  # noqa: BLE001 - session may already be closed

@@ -55,6 +55,15 @@ def register(subparsers) -> None:
     p.add_argument("--radius-error", type=_nonneg, default=0.0,
                    help="max relative error of each true wheel radius, e.g. 0.02")
     p.add_argument("--seed", type=int, default=0, help="seed of noise, drops, slip and radius errors")
+    p.add_argument("--id", dest="sim_id", default=None, metavar="ID",
+                   help="sender id of this process's pose batches (default sim-<host>-<pid>)")
+    p.add_argument("--pose-keys", choices=sim.POSE_KEYS, default="auto",
+                   help="poses as one batch per tick on P/batch/<id>/pose ('batch'), on each P/<robot>/pose "
+                        f"('robot'), or 'auto': batch from {sim.BATCH_MIN_ROBOTS} carts up "
+                        "(default %(default)s)")
+    p.add_argument("--robot-pose-rate", type=_nonneg, default=sim.DEFAULT_ROBOT_POSE_RATE,
+                   help="[Hz] each P/<robot>/pose beside the batches, for per-robot observers; 0: none "
+                        "(default %(default)g)")
     p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     add_zenoh_args(p)
@@ -84,10 +93,11 @@ def run(args: argparse.Namespace) -> int:
                       max_wheel_speed=args.max_wheel_speed)
     params = SimParams(rate=args.rate, cart=cart, cmd_timeout=args.cmd_timeout,
                        noise_xy=args.noise_xy, noise_theta=args.noise_theta, latency=args.latency,
-                       drop=args.drop, slip=args.slip, radius_error=args.radius_error, seed=args.seed)
+                       drop=args.drop, slip=args.slip, radius_error=args.radius_error, seed=args.seed,
+                       pose_keys=args.pose_keys, robot_pose_rate=args.robot_pose_rate)
     keys = keys_from_args(args)
     session = open_session(setup_from_args(args))
-    fleet = SimFleet(session, robots, poses, params, keys)
+    fleet = SimFleet(session, robots, poses, params, keys, sim_id=args.sim_id)
     fleet.stats_log_period = args.stats_log_period
 
     def _stop(signum, frame):  # noqa: ARG001
@@ -95,8 +105,9 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    log.info("simulating %d cart(s) %s at %.0f Hz under %r", len(robots),
-             ", ".join(robots[:5]) + (" ..." if len(robots) > 5 else ""), params.rate, keys.prefix)
+    log.info("simulating %d cart(s) %s at %.0f Hz under %r (%s)", len(robots),
+             ", ".join(robots[:5]) + (" ..." if len(robots) > 5 else ""), params.rate, keys.prefix,
+             f"pose batches as {fleet.sim_id}" if fleet.batching else "per-robot pose keys")
     for r, (x, y, th) in list(zip(robots, poses, strict=True))[:5]:
         log.info("%s starts at x=%.3f m, y=%.3f m, theta=%.3f rad", r, x, y, th)
     try:

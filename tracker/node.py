@@ -4,6 +4,14 @@
 command/telemetry/status publishers (declared by a worker thread), a liveliness token and the stats
 key, and runs the core in a :class:`wire.loop.FixedRateLoop`.  The payloads are built by
 :func:`command_payloads` and :func:`telemetry_payload` with the codecs of :mod:`wire.codecs`.
+
+The receive path (:mod:`tracker.ingest`): per-robot poses (``P/*/pose``) and pose batches
+(``P/batch/*/pose``) are drained from bounded rings at each tick, the newest per key; robots get a
+slot only while announced by liveliness (``P/alive/robot/*``) and up to ``max_robots``.  The commands
+of carts whose poses come in a sim's batches go back to that sim as one :class:`wire.batch.CmdBatch`
+per tick (``P/batch/<sim>/cmd``), the others on their own ``cmd`` key.  Every message is isolated:
+one that fails to decode (or whose handling raises) is counted and dropped, its key logged
+(rate-limited), and the loop goes on.
 """
 
 from __future__ import annotations
@@ -22,18 +30,20 @@ import numpy as np
 from control import kinematics as kin
 from tracker.core import TrackerCore
 from tracker.goals import Event
+from tracker.ingest import PoseIntake
 from tracker.params import TrackerParams
 from tracker.slots import ACTIVE_PHASES, Phase
+from wire.batch import CMD_DTYPE, BatchEncoder
 from wire.codecs import CmdEncoder, decode_pose, encode_telemetry
 from wire.loop import FixedRateLoop
 from wire.protocol import (
+    MAX_SMALL_BYTES,
     GoalState,
     Keys,
     ProtocolError,
     Status,
     TrackerStats,
     decode_reference_message,
-    validate_robot_id,
 )
 
 __all__ = ["TrackerNode", "command_payloads", "telemetry_payload"]
@@ -44,14 +54,21 @@ log = logging.getLogger("refcart.tracker")
 SLOW_TICK_PERIODS = 5
 #: poses buffered between two ticks (the oldest are dropped beyond)
 POSE_RING_CAPACITY = 65536
+#: pose batches buffered between two ticks (a few per sim)
+BATCH_RING_CAPACITY = 256
+#: default robots per tracker when the params carry no ``max_robots``
+DEFAULT_MAX_ROBOTS = 10_000
+_ENCODER_CACHE = 64  # [-] command-batch encoders kept (one per sim and set of driven carts)
 _ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
 
 
-def command_payloads(core: TrackerCore, send: np.ndarray, now: float, encoder: CmdEncoder) -> list[bytes]:
+def command_payloads(core: TrackerCore, send: np.ndarray, now: float, encoder: CmdEncoder,
+                     epoch: list[int] | None = None) -> list[bytes]:
     """The ``cmd`` payloads of slots ``send`` (shape (M,)) at UNIX time ``now`` [s], in that order.
 
     Carts with a goal carry its id, the others (stopping, holding) null; a non-finite command
-    (already zeroed by the core) is sent as zero.
+    (already zeroed by the core) is sent as zero.  ``epoch``: the claim epoch of each command
+    (length M, -1 for null; None: null for all, a tracker outside a fleet).
     """
     s, p = core.slots, core.p
     v, w = s.cmd_v[send], s.cmd_w[send]
@@ -61,7 +78,7 @@ def command_payloads(core: TrackerCore, send: np.ndarray, now: float, encoder: C
     q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
     active = np.isin(s.phase[send], _ACTIVE_CODES).tolist()
     gids = [g if a else "null" for g, a in zip(s.goal_json[send].tolist(), active, strict=True)]
-    return encoder.encode_many(now, s.seq[send], gids, v, w, q_r, q_l)
+    return encoder.encode_many(now, s.seq[send], gids, v, w, q_r, q_l, epoch)
 
 
 def telemetry_payload(core: TrackerCore, i: int, now: float, tracker: str) -> bytes:
@@ -85,7 +102,8 @@ def telemetry_payload(core: TrackerCore, i: int, now: float, tracker: str) -> by
         if not all(math.isfinite(a) for a in ref + err):
             ref = err = None
     return encode_telemetry(now, core.robots[i], tracker, goal_id, state, pose, ref, err,
-                            [float(s.cmd_v[i]), float(s.cmd_w[i])], core.progress(i, now))
+                            [float(s.cmd_v[i]), float(s.cmd_w[i])], core.progress(i, now),
+                            core.hold_info(i, now))
 
 
 class TrackerNode:
@@ -135,22 +153,31 @@ class TrackerNode:
         # behind a busy interpreter, as it would with a callback per sample
         import zenoh
 
+        self.intake = PoseIntake(self.core, self.keys, getattr(self.p, "max_robots", DEFAULT_MAX_ROBOTS))
+        self._put_kind = zenoh.SampleKind.PUT
+        self._alive_sub = session.liveliness().declare_subscriber(self.keys.all_alive_robots(),
+                                                                  self._on_alive, history=True)
         self._pose_ring = session.declare_subscriber(self.keys.all("pose"),
                                                      zenoh.handlers.RingChannel(POSE_RING_CAPACITY))
-        self._robot_of_key: dict[str, str | None] = {}
+        self._batch_ring = session.declare_subscriber(self.keys.all_batches("pose"),
+                                                      zenoh.handlers.RingChannel(BATCH_RING_CAPACITY))
+        self._batch_pubs: dict[str, Any] = {}  # sim -> publisher of its command batches
+        self._batch_encoders: dict[tuple[str, bytes], BatchEncoder] = {}
         self._ref_sub = session.declare_subscriber(self.keys.all("reference"), self._on_reference)
 
     # ------------------------------------------------------------------------- subscribers
     def _robot(self, key: str) -> str | None:
+        robot = self.intake.robot_of_key(key)
+        return robot if robot is not None and self.core.handles(robot) else None
+
+    def _on_alive(self, sample) -> None:
         try:
-            robot = self.keys.robot_of(key)
-            validate_robot_id(robot)
-        except ProtocolError:
-            return None
-        return robot if self.core.handles(robot) else None
+            self.intake.on_alive(str(sample.key_expr), sample.kind == self._put_kind)
+        except Exception as exc:  # noqa: BLE001 - a callback never raises into Zenoh
+            self.intake.bad("liveliness", str(sample.key_expr), exc)
 
     def _drain_poses(self) -> int:
-        """Take every pose waiting in the ring; decode the newest of each robot.  Returns the count."""
+        """Take every pose and pose batch waiting; use the newest of each key.  Returns the count."""
         latest: dict[str, Any] = {}
         recv = self._pose_ring.try_recv
         n = 0
@@ -160,24 +187,42 @@ class TrackerNode:
                 break
             latest[str(sample.key_expr)] = sample
             n += 1
-        cache = self._robot_of_key
+        intake = self.intake
         for key, sample in latest.items():
-            robot = cache.get(key, "")
-            if robot == "":
-                robot = cache[key] = self._robot(key)
-            if robot is None:
-                continue
             try:
+                robot = intake.robot_of_key(key)
+                if robot is None:
+                    intake.bad("pose", key, "not a robot's pose key")
+                    continue
                 t, x, y, th, v, w = decode_pose(sample.payload.to_bytes())
-            except ProtocolError as exc:
+                if intake.slot(robot, key) >= 0:
+                    self.core.set_pose(robot, t, x, y, th, v, w)
+            except Exception as exc:  # noqa: BLE001 - one bad sample never stops the loop
                 self.poses_rejected += 1
-                if self.poses_rejected < 10 or self.poses_rejected % 1000 == 0:
-                    log.warning("%s: pose rejected (%d so far): %s", robot, self.poses_rejected, exc)
-                continue
-            self.core.set_pose(robot, t, x, y, th, v, w)
+                intake.bad("pose", key, exc)
+        batches: dict[str, Any] = {}
+        recv = self._batch_ring.try_recv
+        for _ in range(BATCH_RING_CAPACITY):
+            sample = recv()
+            if sample is None:
+                break
+            batches[str(sample.key_expr)] = sample
+        mono = time.monotonic()
+        for key, sample in batches.items():
+            try:
+                n += intake.ingest_batch(key, sample.payload.to_bytes(), mono)
+            except Exception as exc:  # noqa: BLE001 - one bad batch never stops the loop
+                intake.bad("batch", key, exc)
         return n
 
     def _on_reference(self, sample) -> None:
+        try:
+            self._reference(sample)
+        except Exception as exc:  # noqa: BLE001 - a callback never raises into Zenoh
+            self.refs_rejected += 1
+            self.intake.bad("reference", str(sample.key_expr), exc)
+
+    def _reference(self, sample) -> None:
         robot = self._robot(str(sample.key_expr))
         if robot is None:
             return
@@ -188,11 +233,11 @@ class TrackerNode:
             self.refs_rejected += 1
             goal_id = None
             try:
-                goal_id = json.loads(raw).get("goal_id")
+                goal_id = json.loads(raw).get("goal_id") if len(raw) <= MAX_SMALL_BYTES else None
                 goal_id = goal_id if isinstance(goal_id, str) and goal_id else None
             except Exception:  # noqa: BLE001 - unreadable message: no goal id
                 pass
-            log.warning("%s: reference rejected: %s", robot, exc)
+            self.intake.bad("reference", str(sample.key_expr), exc)
             self.core.submit(robot, exc, goal_id)
             return
         try:
@@ -253,8 +298,15 @@ class TrackerNode:
             self.session.put(key(self.core.robots[i]), payload, **self._put_opts[kind])
 
     def _send_cmds(self, send: np.ndarray, now: float) -> None:
+        sim = self.intake.route(send, time.monotonic())
+        batched = sim >= 0
+        if batched.any():
+            self._send_cmd_batches(send[batched], sim[batched], now)
+            send = send[~batched]
+            if not send.size:
+                return
         try:
-            payloads = command_payloads(self.core, send, now, self._encoder)
+            payloads = command_payloads(self.core, send, now, self._encoder, self._cmd_epochs(send))
         except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
             log.error("commands not published: %s", exc)
             return
@@ -265,6 +317,44 @@ class TrackerNode:
                 pub.put(payload)
             else:
                 self._put(i, "cmd", pubs, self.keys.cmd, payload)
+
+    def _send_cmd_batches(self, send: np.ndarray, sim: np.ndarray, now: float) -> None:
+        """One :class:`wire.batch.CmdBatch` per sim: slots ``send`` (shape (M,)), ``sim`` their sims."""
+        s, p = self.core.slots, self.p
+        v, w = s.cmd_v[send], s.cmd_w[send]
+        finite = np.isfinite(v) & np.isfinite(w)
+        v, w = np.where(finite, v, 0.0), np.where(finite, w, 0.0)
+        q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
+        epoch = self._cmd_epochs(send)  # the claim epochs of a fleet tracker (0 in a batch: none)
+        rec = np.empty(send.size, CMD_DTYPE)
+        rec["t"], rec["seq"], rec["v"], rec["omega"] = now, s.seq[send], v, w
+        rec["epoch"] = 0 if epoch is None else np.maximum(np.asarray(epoch, dtype=np.int64), 0)
+        rec["wheel_right"], rec["wheel_left"] = q_r, q_l
+        order = np.argsort(sim, kind="stable")
+        sims = sim[order]
+        cuts = np.flatnonzero(np.diff(sims)) + 1
+        for part in np.split(order, cuts):
+            name = self.intake.sims[int(sim[part[0]])]
+            slots = send[part]
+            enc_key = (name, slots.tobytes())
+            enc = self._batch_encoders.get(enc_key)
+            try:
+                if enc is None:
+                    if len(self._batch_encoders) >= _ENCODER_CACHE:
+                        self._batch_encoders.clear()
+                    enc = self._batch_encoders[enc_key] = BatchEncoder(
+                        "cmd", self.tid, [self.core.robots[i] for i in slots.tolist()])
+                pub = self._batch_pubs.get(name)
+                if pub is None:
+                    pub = self._batch_pubs[name] = self._declare(self.session, self.keys.batch(name, "cmd"),
+                                                                 "cmd")
+                pub.put(enc.encode(rec[part]))
+            except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
+                log.error("command batch to %s not published: %s", name, exc)
+
+    def _cmd_epochs(self, send: np.ndarray) -> list[int] | None:
+        """Claim epochs of the commands of slots ``send`` (None: not a fleet tracker; see fleet.py)."""
+        return None
 
     def _telemetry(self, now: float, n: int) -> None:
         """Telemetry, spread over the ticks: slot i is published when (i + tick) % k == 0, with
@@ -370,7 +460,8 @@ class TrackerNode:
         """Undeclare every Zenoh entity of the node."""
         self._outbox.put(None)
         self._worker.join(5.0)
-        for obj in [self._pose_ring, self._ref_sub, self._token, self._stats_pub, *self._cmd_pubs.values(),
+        for obj in [self._pose_ring, self._batch_ring, self._alive_sub, self._ref_sub, self._token,
+                    self._stats_pub, *self._batch_pubs.values(), *self._cmd_pubs.values(),
                     *self._tel_pubs.values(), *self._status_pubs.values()]:
             try:
                 obj.undeclare()

@@ -72,6 +72,7 @@ class TrackerParams:
     tracking_law: dict = field(default_factory=lambda: dict(DEFAULT_TRACKING_LAW))
     point_law: dict = field(default_factory=lambda: dict(DEFAULT_POINT_LAW))
     park_amplitude: float = _p(DEFAULT_PARK["amplitude"], "m", "default parking amplitude")  # [m]
+    max_robots: int = _p(10_000, "", "robots given a slot; poses past it dropped, counted", minimum=1)  # [-]
     robots: tuple[str, ...] = ("*",)  # fnmatch patterns of the robots this tracker drives
 
     def __post_init__(self) -> None:
