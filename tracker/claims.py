@@ -21,7 +21,18 @@ through Zenoh liveliness and returns the liveliness operations to perform; the Z
    silent host: after the session lease), which frees its claims for the next owner.
 5. **Self-fencing.**  A tracker whose own ticks stall for longer than ``stall_limit`` (process
    paused, CPU starved: its session lease may have expired meanwhile and another tracker taken over)
-   drops every claim before commanding again and goes through the claim steps afresh.
+   drops every claim before commanding again and goes through the claim steps afresh.  So does a
+   tracker that stops receiving a robot's poses (``unreachable``): it may be cut off from the robot
+   while another tracker takes it over.
+6. **Epochs (fencing on the robot side).**  Every claim has an *epoch*, an integer that only grows
+   per robot, carried by every command of the claim; a robot drops commands older than the newest
+   epoch it has seen.  A claim's epoch is a hybrid logical clock: ``max(wall clock [ms], newest epoch
+   seen for the robot + 1)`` (:meth:`ClaimArbiter.next_epoch`), published as a claim record beside
+   the claim token.  A tracker that saw a rival claim while holding its own takes a fresh epoch
+   before commanding again (``ClaimOp.EPOCH``), so the survivor of a partition always outranks the
+   claims made on the other side.
+7. **Owner and standby.**  The tracker of second-highest weight is the robot's *standby*: it alone
+   keeps the goal hot (:func:`rendezvous_ranking`); the others keep only the reference.
 
 Safety (never two trackers commanding one robot) holds as long as liveliness changes propagate
 within ``settle`` seconds and the stall limit is below the session lease; liveness (every robot has a
@@ -33,7 +44,8 @@ from __future__ import annotations
 import enum
 import hashlib
 import math
-from collections.abc import Iterable
+import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 __all__ = [
@@ -45,7 +57,9 @@ __all__ = [
     "ClaimArbiter",
     "rendezvous_weight",
     "rendezvous_owner",
+    "rendezvous_ranking",
     "assignment",
+    "wall_clock_ms",
 ]
 
 DEFAULT_SETTLE = 0.1  # [s] claim held with no rival before the first command (>> loopback/LAN propagation)
@@ -63,16 +77,24 @@ class ClaimState(enum.StrEnum):
 class ClaimOp(enum.StrEnum):
     """Liveliness operation requested by :meth:`ClaimArbiter.update`."""
 
-    DECLARE = "declare"
-    RELEASE = "release"
+    DECLARE = "declare"  # declare the claim token and the claim record of ``epoch``
+    RELEASE = "release"  # undeclare both
+    EPOCH = "epoch"  # keep the claim token, replace the claim record by one of the new ``epoch``
 
 
 @dataclass(frozen=True)
 class ClaimAction:
-    """Declare or undeclare the claim token of ``robot`` (key :meth:`wire.keys.Keys.claim`)."""
+    """Declare or undeclare the claim token of ``robot`` (key :meth:`wire.keys.Keys.claim`) and its
+    claim record (:meth:`wire.keys.Keys.claim_epoch`) of ``epoch`` [-] (0 for a release)."""
 
     op: ClaimOp
     robot: str
+    epoch: int = 0
+
+
+def wall_clock_ms() -> int:
+    """[ms] UNIX wall-clock time, the physical part of a claim epoch."""
+    return time.time_ns() // 1_000_000
 
 
 def rendezvous_weight(robot: str, tracker: str) -> int:
@@ -89,6 +111,12 @@ def rendezvous_owner(robot: str, trackers: Iterable[str]) -> str | None:
         if best is None or key > best:
             best = key
     return None if best is None else best[1]
+
+
+def rendezvous_ranking(robot: str, trackers: Iterable[str], k: int | None = None) -> list[str]:
+    """``trackers`` by decreasing weight for ``robot`` (the first ``k``): owner, standby, then the rest."""
+    ranked = sorted(trackers, key=lambda t: (rendezvous_weight(robot, t), t), reverse=True)
+    return ranked if k is None else ranked[:k]
 
 
 def assignment(robots: Iterable[str], trackers: Iterable[str]) -> dict[str, str | None]:
@@ -108,10 +136,12 @@ class ClaimArbiter:
         [s] time a claim must be held with no rival claim visible before commanding.
     stall_limit : float
         [s] gap between two :meth:`update` calls beyond which every claim is dropped (self-fencing).
+    clock_ms : callable, optional
+        ``() -> int`` [ms] wall clock of the epochs (default :func:`wall_clock_ms`).
     """
 
     def __init__(self, tracker_id: str, settle: float = DEFAULT_SETTLE,
-                 stall_limit: float = DEFAULT_STALL_LIMIT):
+                 stall_limit: float = DEFAULT_STALL_LIMIT, clock_ms: Callable[[], int] | None = None):
         if not (math.isfinite(settle) and settle >= 0):
             raise ValueError(f"settle must be a finite number >= 0 [s], got {settle!r}")
         if not (math.isfinite(stall_limit) and stall_limit > 0):
@@ -128,6 +158,11 @@ class ClaimArbiter:
         self._last_update: float | None = None
         self.synced = False  # no claim is declared before the initial view of the tokens is complete
         self.fenced = 0  # [-] number of self-fencing events (stalls)
+        self._clock_ms = clock_ms or wall_clock_ms
+        self._epoch: dict[str, int] = {}  # robot -> epoch of the claim this tracker holds
+        self._seen: dict[str, int] = {}  # robot -> newest epoch seen in any claim record (kept for ever)
+        self._contested: set[str] = set()  # held claims that saw a rival: a fresh epoch before commanding
+        self._unreachable: set[str] = set()
 
     # ------------------------------------------------------------------ inputs (liveliness view)
 
@@ -158,11 +193,19 @@ class ClaimArbiter:
             if not s:
                 del self._claims[robot]
 
-    def set_robots(self, robots: Iterable[str], eligible: Iterable[str] | None = None) -> None:
-        """The robots this fleet knows, and those this tracker may claim now (default: all of them;
-        e.g. only those whose pose it receives).  A claim already held is kept while the robot is known."""
+    def epoch_seen(self, robot: str, epoch: int) -> None:
+        """A claim record of ``epoch`` for ``robot`` (any tracker's, this one's included)."""
+        if epoch > self._seen.get(robot, -1):
+            self._seen[robot] = int(epoch)
+
+    def set_robots(self, robots: Iterable[str], eligible: Iterable[str] | None = None,
+                   unreachable: Iterable[str] = ()) -> None:
+        """The robots this fleet knows, those this tracker may claim now (default: all of them;
+        e.g. only those whose pose it receives), and those it has lost touch with (no pose for long:
+        a held claim on them is dropped).  Other claims already held are kept while the robot is known."""
         self._robots = set(robots)
         self._eligible = None if eligible is None else set(eligible)
+        self._unreachable = set(unreachable)
 
     # ------------------------------------------------------------------------------- queries
 
@@ -180,6 +223,14 @@ class ClaimArbiter:
     def owns(self, robot: str) -> bool:
         """True when this tracker may command ``robot`` now."""
         return robot in self._active
+
+    def epoch(self, robot: str) -> int | None:
+        """Epoch of this tracker's claim on ``robot`` (None when it holds none)."""
+        return self._epoch.get(robot)
+
+    def next_epoch(self, robot: str) -> int:
+        """The epoch of a new claim on ``robot``: ``max(wall clock [ms], newest seen + 1, own + 1)``."""
+        return max(int(self._clock_ms()), self._seen.get(robot, -1) + 1, self._epoch.get(robot, -1) + 1)
 
     def state(self, robot: str) -> ClaimState:
         if robot in self._active:
@@ -199,10 +250,31 @@ class ClaimArbiter:
     def release_all(self) -> list[ClaimAction]:
         """Give up every claim now (leaving the fleet); the tracker must stop commanding first."""
         actions = [ClaimAction(ClaimOp.RELEASE, r) for r in sorted(self._held)]
-        self._held.clear()
-        self._active.clear()
+        self._drop_all()
         self._robots = set()
         return actions
+
+    def _drop_all(self) -> None:
+        self._held.clear()
+        self._active.clear()
+        self._epoch.clear()
+        self._contested.clear()
+
+    def _declare(self, robot: str, now: float, op: ClaimOp) -> ClaimAction:
+        e = self.next_epoch(robot)
+        self._epoch[robot] = e
+        self.epoch_seen(robot, e)
+        self._held[robot] = now
+        self._active.discard(robot)
+        self._contested.discard(robot)
+        return ClaimAction(op, robot, e)
+
+    def _release(self, robot: str) -> ClaimAction:
+        del self._held[robot]
+        self._active.discard(robot)
+        self._epoch.pop(robot, None)
+        self._contested.discard(robot)
+        return ClaimAction(ClaimOp.RELEASE, robot)
 
     # ------------------------------------------------------------------------------- decision
 
@@ -219,27 +291,27 @@ class ClaimArbiter:
             self.fenced += 1
             for robot in sorted(self._held):
                 actions.append(ClaimAction(ClaimOp.RELEASE, robot))
-            self._held.clear()
-            self._active.clear()
+            self._drop_all()
             return actions
         live = self.live_trackers
         for robot in sorted(self._robots | set(self._held)):
             mine = robot in self._held
-            if robot not in self._robots or rendezvous_owner(robot, live) != self.tracker_id:
+            if (robot not in self._robots or robot in self._unreachable
+                    or rendezvous_owner(robot, live) != self.tracker_id):
                 if mine:
-                    actions.append(ClaimAction(ClaimOp.RELEASE, robot))
-                    del self._held[robot]
-                    self._active.discard(robot)
+                    actions.append(self._release(robot))
                 continue
             rivals = self.rivals(robot)
             if not mine:
                 if self.synced and not rivals and (self._eligible is None or robot in self._eligible):
-                    actions.append(ClaimAction(ClaimOp.DECLARE, robot))
-                    self._held[robot] = now
+                    actions.append(self._declare(robot, now, ClaimOp.DECLARE))
                 continue
-            if rivals:  # contested: silent until the rival withdraws, then settle again
+            if rivals:  # contested: silent until the rival withdraws, then a fresh epoch and settle again
                 self._held[robot] = now
                 self._active.discard(robot)
+                self._contested.add(robot)
+            elif robot in self._contested or self._seen.get(robot, -1) > self._epoch[robot]:
+                actions.append(self._declare(robot, now, ClaimOp.EPOCH))  # outrank the rival's epoch
             elif now - self._held[robot] >= self.settle:
                 self._active.add(robot)
         return actions

@@ -21,6 +21,7 @@ import logging
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -35,8 +36,15 @@ from tracker.core import TrackerCore
 from tracker.goals import Event
 from tracker.node import TrackerNode
 from tracker.params import TrackerParams
-from tracker.slots import ACTIVE_PHASES
-from wire.protocol import TERMINAL_STATES, Cancel, GoalState, Keys, ProtocolError, decode_reference_message
+from tracker.standby import HotSet, HotStandby
+from wire.protocol import (
+    TERMINAL_STATES,
+    GoalState,
+    Keys,
+    ProtocolError,
+    Reference,
+    decode_reference_message,
+)
 
 __all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT"]
 
@@ -48,12 +56,9 @@ SYNC_TIMEOUT = 2.0  # [s] initial liveliness and catch-up queries
 RESUME_WINDOW = 1.0  # [s]
 #: a robot is claimed only when its newest pose is younger than this fraction of the pose timeout
 CLAIM_POSE_AGE = 0.5
-#: order of goal states, to tell whether a standby's state is ahead of the last one on the wire
-_STATE_RANK = {GoalState.ACCEPTED: 0, GoalState.EXECUTING: 1, GoalState.PARKING: 2}
-
-
-def _rank(state: str) -> int:
-    return 3 if state in TERMINAL_STATES else _STATE_RANK.get(GoalState(state), 0)
+#: a claim is dropped when the newest pose is older than this many pose timeouts: the tracker may be
+#: cut off from the robot while another one takes it over (it claims afresh, a new epoch, when poses return)
+UNREACHABLE_POSE_AGE = 2.0
 
 
 class FleetMember:
@@ -77,7 +82,8 @@ class FleetMember:
         self.tracker_id = tracker_id
         self.arbiter = ClaimArbiter(tracker_id, settle=settle, stall_limit=stall_limit)
         self._events: deque[tuple[str, tuple]] = deque()
-        self._tokens: dict[str, Any] = {}
+        self._tokens: dict[str, Any] = {}  # robot -> claim token
+        self._records: dict[str, Any] = {}  # robot -> claim record token (its epoch)
         self._lock = threading.Lock()
         self.references: dict[str, tuple[float, bytes]] = {}  # robot -> (received [s UNIX], raw message)
         self.wire_status: dict[str, tuple[str | None, str]] = {}  # robot -> (goal_id, state) last seen
@@ -87,6 +93,7 @@ class FleetMember:
         self._subs = [
             live.declare_subscriber(keys.fleet_member(), self._on_tracker),
             live.declare_subscriber(keys.all_claims(), self._on_claim),
+            live.declare_subscriber(keys.all_claim_epochs(), self._on_epoch),
             session.declare_subscriber(keys.all("reference"), self._on_reference),
             session.declare_subscriber(keys.all("status"), self._on_status),
         ]
@@ -103,7 +110,8 @@ class FleetMember:
         """Current member and claim tokens, queued as events (the subscribers catch later changes)."""
         live = self.session.liveliness()
         for key, handler in ((self.keys.fleet_member(), self._on_tracker),
-                             (self.keys.all_claims(), self._on_claim)):
+                             (self.keys.all_claims(), self._on_claim),
+                             (self.keys.all_claim_epochs(), self._on_epoch)):
             for reply in live.get(key, timeout=SYNC_TIMEOUT):
                 if reply.ok is not None:
                     handler(reply.ok, put=True)
@@ -131,6 +139,12 @@ class FleetMember:
             return
         up = put if put is not None else sample.kind == self._sample_put()
         self._events.append(("claim_up" if up else "claim_down", parsed))
+
+    def _on_epoch(self, sample: Any, put: bool | None = None) -> None:
+        parsed = self.keys.parse_claim_epoch(str(sample.key_expr))
+        up = put if put is not None else sample.kind == self._sample_put()
+        if parsed is not None and up:  # a record going away changes nothing: the newest seen stays
+            self._events.append(("epoch_seen", (parsed[0], parsed[2])))
 
     def _sample_put(self) -> Any:
         import zenoh
@@ -179,11 +193,13 @@ class FleetMember:
             query.reply(key, json.dumps(reply).encode())
 
     # ------------------------------------------------------------------------------ loop side
-    def catch_up(self, core: TrackerCore) -> int:
-        """Ask the other trackers for the running references and submit them to ``core``.
+    def catch_up(self, core: TrackerCore, want: Callable[[str], bool] | None = None) -> int:
+        """Ask the other trackers for the running references, keep them all and submit to ``core``
+        those of the robots ``want`` selects (default: every one).
 
         Returns the number of references submitted.
         """
+        self._drain()  # the initial view (members) decides ``want``
         best: dict[str, tuple[float, dict, Any]] = {}
         for reply in self.session.get(self.keys.fleet_reference(), timeout=SYNC_TIMEOUT,
                                       target=self._zenoh.QueryTarget.ALL,
@@ -206,6 +222,8 @@ class FleetMember:
                 self.references[robot] = (received, json.dumps(msg).encode())
                 if isinstance(st, list) and len(st) == 2 and robot not in self.wire_status:
                     self.wire_status[robot] = (st[0], str(st[1]))
+            if want is not None and not want(robot):
+                continue
             try:
                 core.submit(robot, decode_reference_message(msg))
                 n += 1
@@ -213,8 +231,8 @@ class FleetMember:
                 log.warning("%s: catch-up reference rejected: %s", robot, exc)
         return n
 
-    def update(self, robots: list[str], now: float | None = None,
-               eligible: list[str] | None = None) -> list[str]:
+    def update(self, robots: list[str], now: float | None = None, eligible: list[str] | None = None,
+               unreachable: list[str] = ()) -> list[str]:
         """Apply the liveliness changes, decide, declare/undeclare claims.
 
         Returns the robots that became owned (commanded) by this tracker at this update.
@@ -239,15 +257,23 @@ class FleetMember:
             log.info("link to the Zenoh router back: view of %d tracker(s) re-read", len(arb.live_trackers))
         before = arb.active
         fenced = arb.fenced
-        arb.set_robots(robots, eligible)
+        arb.set_robots(robots, eligible, unreachable)
         acts = arb.update(time.monotonic() if now is None else now)
         if arb.fenced != fenced:
             log.warning("loop stalled for more than %.3f s: %d claim(s) dropped", arb.stall_limit, len(acts))
         self._undeclare([a for a in acts if a.op is ClaimOp.RELEASE])
+        live = self.session.liveliness()
         for act in acts:
+            if act.op is ClaimOp.RELEASE:
+                continue
             if act.op is ClaimOp.DECLARE:
-                key = self.keys.claim(act.robot, self.tracker_id)
-                self._tokens[act.robot] = self.session.liveliness().declare_token(key)
+                self._tokens[act.robot] = live.declare_token(self.keys.claim(act.robot, self.tracker_id))
+            else:
+                log.info("%s: fresh claim epoch %d (a rival claim was seen)", act.robot, act.epoch)
+            old = self._records.pop(act.robot, None)
+            self._records[act.robot] = live.declare_token(
+                self.keys.claim_epoch(act.robot, self.tracker_id, act.epoch))
+            _undeclare_quietly(old)
         gained = sorted(arb.active - before)
         if gained:
             t = time.time()
@@ -265,6 +291,22 @@ class FleetMember:
                 self._released[args[0]] = time.monotonic()
             getattr(self.arbiter, kind)(*args)
 
+    def retained_goal(self, robot: str) -> Reference | None:
+        """The newest reference retained for ``robot`` if it is a goal the wire does not say ended."""
+        with self._lock:
+            ref = self.references.get(robot)
+            st = self.wire_status.get(robot)
+        if ref is None:
+            return None
+        try:
+            msg = decode_reference_message(ref[1])
+        except (ProtocolError, ValueError):
+            return None
+        if not isinstance(msg, Reference) or (st is not None and st[0] == msg.goal_id
+                                              and st[1] in TERMINAL_STATES):
+            return None
+        return msg
+
     def recently_driven(self, robot: str, window: float = RESUME_WINDOW) -> bool:
         """Whether another tracker's claim on ``robot`` went away less than ``window`` s ago."""
         t = self._released.get(robot)
@@ -272,25 +314,26 @@ class FleetMember:
 
     def _undeclare(self, actions: list) -> None:
         for act in actions:
-            tok = self._tokens.pop(act.robot, None)
-            if tok is not None:
-                try:
-                    tok.undeclare()
-                except Exception:  # noqa: BLE001 - session closing
-                    pass
+            _undeclare_quietly(self._tokens.pop(act.robot, None))
+            _undeclare_quietly(self._records.pop(act.robot, None))
 
     def owns(self, robot: str) -> bool:
         return self.arbiter.owns(robot)
+
+    def epoch(self, robot: str) -> int | None:
+        """Epoch of this tracker's claim on ``robot`` (None when it holds none)."""
+        return self.arbiter.epoch(robot)
 
     def others_alive(self) -> bool:
         return bool(self.arbiter.live_trackers - {self.tracker_id})
 
     def release_all(self) -> None:
         """Leave the fleet: undeclare the member token, stop commanding, undeclare every claim."""
-        tokens = [self._member_token, *self._tokens.values()]
+        tokens = [self._member_token, *self._tokens.values(), *self._records.values()]
         self._member_token = None
         self.arbiter.release_all()
         self._tokens.clear()
+        self._records.clear()
         for tok in tokens:
             if tok is None:
                 continue
@@ -308,14 +351,25 @@ class FleetMember:
                 pass
 
 
-class FleetCore(TrackerCore):
-    """A :class:`TrackerCore` that computes every robot and reports only the robots it owns."""
+def _undeclare_quietly(tok: Any) -> None:
+    if tok is not None:
+        try:
+            tok.undeclare()
+        except Exception:  # noqa: BLE001 - session closing
+            pass
+
+
+class FleetCore(HotStandby, TrackerCore):
+    """A :class:`TrackerCore` that runs the goals of the robots it owns or stands by for
+    (:mod:`tracker.standby`) and reports only the robots it owns."""
 
     member: FleetMember | None = None
 
     def __init__(self, params: TrackerParams | None = None, **kw: Any):
         super().__init__(params, **kw)
         self._standby: dict[str, list[Event]] = {}  # robot -> state changes of its goal not published
+        self.hot = HotSet(self.p.tracker_id)
+        self.final_epochs: dict[str, int | None] = {}  # epochs of the claims given up at shutdown
 
     def _owned_mask(self) -> np.ndarray:
         m = self.member
@@ -328,9 +382,13 @@ class FleetCore(TrackerCore):
         t = time.time() if now is None else now
         n = len(self.robots)
         with self._lock:
-            fresh = t - self.slots.pt[:n] <= CLAIM_POSE_AGE * self.p.pose_timeout
-        eligible = [r for r, ok in zip(self.robots, fresh.tolist(), strict=True) if ok]
-        gained = m.update(list(self.robots), eligible=eligible)
+            age = t - self.slots.pt[:n]
+        robots = list(self.robots)
+        eligible = [r for r, ok in zip(robots, (age <= CLAIM_POSE_AGE * self.p.pose_timeout).tolist(),
+                                       strict=True) if ok]
+        lost = [robots[i] for i in np.flatnonzero(age > UNREACHABLE_POSE_AGE * self.p.pose_timeout).tolist()]
+        gained = m.update(robots, eligible=eligible, unreachable=lost)
+        self._update_hot(m, m.arbiter.live_trackers, m.arbiter.held)
         resumed = {r for r in gained if self._resume(r)}
         send, events = super().tick(t)
         owned = self._owned_mask()
@@ -349,49 +407,10 @@ class FleetCore(TrackerCore):
                 self._standby[ev.robot] = [*kept, ev]
         return send[owned[send]] if send.size else send, out
 
-    def _news(self, ev: Event, resumed: bool = False) -> bool:
-        """Whether ``ev`` is ahead of the last status on the wire for its robot (no repeats, no
-        regressions).  On a takeover of a goal the wire says is running, the standby's own end of it
-        (it may have missed poses) is not news: the goal was resumed instead."""
-        wire = self.member.wire_status.get(ev.robot) if self.member is not None else None
-        if wire is None or wire[0] != ev.goal_id:
-            return not (resumed and wire is not None and wire[1] not in TERMINAL_STATES
-                        and ev.state in TERMINAL_STATES)
-        if resumed and wire[1] not in TERMINAL_STATES and ev.state in TERMINAL_STATES:
-            return False
-        return _rank(ev.state.value) > _rank(wire[1])
-
-    def _resume(self, robot: str) -> bool:
-        """On takeover from a tracker that was driving the robot until just now: if the wire says a
-        goal is running and this core does not run it (it ended here on standby, e.g. after missing
-        poses while paused, or was never received), re-submit its reference.  Returns True if so.
-
-        A robot re-claimed after this tracker's own link was cut is not resumed: the goal ends as
-        this core saw it (e.g. ``POSE_STALE``), as it would with a single tracker."""
-        m = self.member
-        wire = m.wire_status.get(robot)
-        if wire is None or wire[0] is None or wire[1] in TERMINAL_STATES or not m.recently_driven(robot):
-            return False
-        i = self.index.get(robot)
-        goal = self.slots.goals[i] if i is not None else None
-        if goal is not None and goal.goal_id == wire[0] and self.slots.phase[i] in ACTIVE_PHASES:
-            return False
-        with m._lock:
-            ref = m.references.get(robot)
-        if ref is None:
-            return False
-        try:
-            msg = decode_reference_message(ref[1])
-        except (ProtocolError, ValueError):
-            return False
-        if getattr(msg, "goal_id", None) != wire[0] or isinstance(msg, Cancel):
-            return False
-        log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])
-        self.submit(robot, msg)
-        return True
-
     def shutdown(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
         m = self.member
+        if m is not None:
+            self.final_epochs = {r: m.epoch(r) for r in self.robots}
         if m is not None and m.others_alive():  # hand over: the others continue the goals
             m.release_all()
             return np.zeros(0, dtype=int), []
@@ -413,7 +432,7 @@ class FleetTrackerNode(TrackerNode):
         core = FleetCore(params)
         super().__init__(session, params, keys, core=core, **kw)
         self.member = FleetMember(session, keys, self.tid, settle=settle, stall_limit=stall_limit)
-        n = self.member.catch_up(core)
+        n = self.member.catch_up(core, want=core.wants)
         if n:
             log.info("caught up with %d running reference(s)", n)
         core.member = self.member
@@ -422,6 +441,23 @@ class FleetTrackerNode(TrackerNode):
     def _telemetry_one(self, i: int, now: float) -> None:
         if self.member.owns(self.core.robots[i]):
             super()._telemetry_one(i, now)
+
+    def _on_reference(self, sample: Any) -> None:
+        """References of robots neither owned nor stood by for are only retained (by the member)."""
+        robot = self._robot(str(sample.key_expr))
+        if robot is not None and self.core.wants(robot):
+            super()._on_reference(sample)
+
+    def _cmd_epochs(self, send: np.ndarray) -> list[int]:
+        """Claim epoch of each command of slots ``send`` (-1: none, written as null)."""
+        robots, m, final = self.core.robots, self.member, self.core.final_epochs
+        out = []
+        for i in send.tolist():
+            e = m.epoch(robots[i])
+            if e is None:
+                e = final.get(robots[i])
+            out.append(-1 if e is None else e)
+        return out
 
     def close(self) -> None:
         self.member.close()

@@ -8,6 +8,8 @@ Layout under the prefix ``P`` (default ``refcart``)::
     P/claim/<robot>/<tracker>                         fleet claim tokens (liveliness)
     P/fleet/member/<tracker>                          fleet membership tokens (liveliness)
     P/fleet/reference/<robot>                         queryable of a fleet's current references
+    P/fleet/epoch/<robot>/<tracker>/<epoch>           claim records: the epoch of a claim (liveliness)
+    P/tracker/<id>/goals                              queryable of a tracker's goal states
     P/batch/<sender>/{pose,cmd}                       batched poses / commands of a multi-cart process
 
 A robot id (and a tracker id) is 1-64 characters of ``[A-Za-z0-9_.-]`` starting with a letter, a digit
@@ -130,6 +132,37 @@ class Keys:
         """``P/fleet/reference/<robot>`` (``*`` for None): the fleet's queryable of current references."""
         r = "*" if robot is None else validate_robot_id(robot)
         return f"{self.prefix}/fleet/reference/{r}"
+
+    def claim_epoch(self, robot: str, tracker_id: str, epoch: int) -> str:
+        """Claim record ``P/fleet/epoch/<robot>/<tracker>/<epoch>`` (liveliness, beside the claim token)."""
+        if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
+            raise ProtocolError("epoch", f"must be a non-negative integer, got {epoch!r}")
+        return (f"{self.prefix}/fleet/epoch/{validate_robot_id(robot)}/"
+                f"{validate_robot_id(tracker_id, 'tracker')}/{epoch}")
+
+    def all_claim_epochs(self) -> str:
+        """``P/fleet/epoch/*/*/*``: every claim record."""
+        return f"{self.prefix}/fleet/epoch/*/*/*"
+
+    def parse_claim_epoch(self, key: str) -> tuple[str, str, int] | None:
+        """``(robot, tracker, epoch)`` of a claim record key, or None when ``key`` is not a valid one."""
+        head = f"{self.prefix}/fleet/epoch/"
+        key = str(key)
+        if not key.startswith(head):
+            return None
+        parts = key[len(head):].split("/")
+        if len(parts) != 3 or not parts[2].isdigit() or not parts[2].isascii() or len(parts[2]) > 20:
+            return None
+        try:
+            return validate_robot_id(parts[0]), validate_robot_id(parts[1], "tracker"), int(parts[2])
+        except ProtocolError:
+            return None
+
+    def goals(self, tracker_id: str | None = None) -> str:
+        """``P/tracker/<id>/goals`` (``*`` for None): a tracker's queryable of the goals it holds and has
+        recently finished (docs/protocol.md, "Recovering goal status")."""
+        t = "*" if tracker_id is None else validate_robot_id(tracker_id, "tracker")
+        return f"{self.prefix}/tracker/{t}/goals"
 
     def batch(self, sender: str, leaf: str) -> str:
         """``P/batch/<sender>/<leaf>``, leaf ``pose`` or ``cmd``: the batches of a multi-cart process."""

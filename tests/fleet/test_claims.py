@@ -21,6 +21,7 @@ from tracker.claims import (
     rendezvous_owner,
     rendezvous_weight,
 )
+from wire.errors import ProtocolError
 from wire.keys import Keys
 
 ROBOTS = [f"cart{i}" for i in range(1, 41)]
@@ -106,9 +107,13 @@ def test_rival_claim_silences_and_the_non_owner_withdraws() -> None:
     o.update(0.05)
     assert not o.owns("r1") and not n.owns("r1")
     o.claim_down("r1", other)
-    o.update(0.10)
+    first = o.epoch("r1")
+    acts = o.update(0.10)  # contested while held: a fresh epoch, then settle again
+    assert [(x.op, x.robot) for x in acts] == [(ClaimOp.EPOCH, "r1")] and acts[0].epoch > first
     o.update(0.16)
-    assert o.owns("r1") and not n.owns("r1")
+    assert not o.owns("r1")
+    o.update(0.21)
+    assert o.owns("r1") and not n.owns("r1") and o.epoch("r1") == acts[0].epoch
 
 
 def test_stall_drops_every_claim() -> None:
@@ -148,6 +153,7 @@ class Bus:
         self.pending: list[tuple[float, int, str, tuple]] = []  # (due, order, to, event)
         self.last_due: dict[tuple[str, str], float] = {}  # per link FIFO, as a Zenoh session path
         self.order = 0
+        self.now = 0.0
 
     def _broadcast(self, now: float, src: str, event: tuple) -> None:
         for t, arb in self.arbs.items():
@@ -160,13 +166,15 @@ class Bus:
                 self.pending.append((due, self.order, t, event))
 
     def join(self, now: float, t: str, robots: list[str], sees: list[str] | None = None) -> None:
-        arb = ClaimArbiter(t, settle=0.1)
+        skew = self.rng.randint(-5000, 5000)  # [ms] clocks far apart: epochs must still only grow
+        arb = ClaimArbiter(t, settle=0.1, clock_ms=lambda: int(1000 * self.now) + skew)
         arb.set_robots(robots)
         # initial sync: the current tokens (as the liveliness query returns them)
         for o in (self.alive if sees is None else sees):
             arb.tracker_up(o)
             for r in self.arbs[o].held:
                 arb.claim_up(r, o)
+                arb.epoch_seen(r, self.arbs[o].epoch(r))
         arb.mark_synced()
         for o in self.alive - set(self.alive if sees is None else sees):  # learnt later, in order
             due = now + self.max_delay
@@ -184,6 +192,7 @@ class Bus:
             self._broadcast(now, t, ("claim_down", r, t))
 
     def step(self, now: float) -> None:
+        self.now = now
         due = [p for p in self.pending if p[0] <= now]
         self.pending = [p for p in self.pending if p[0] > now]
         for _, _, to, ev in sorted(due):
@@ -191,8 +200,11 @@ class Bus:
                 _apply(self.arbs[to], ev)
         for t in sorted(self.alive):
             for act in self.arbs[t].update(now):
-                ev = ("claim_up" if act.op is ClaimOp.DECLARE else "claim_down", act.robot, t)
-                self._broadcast(now, t, ev)
+                if act.op is not ClaimOp.EPOCH:
+                    ev = ("claim_up" if act.op is ClaimOp.DECLARE else "claim_down", act.robot, t)
+                    self._broadcast(now, t, ev)
+                if act.op is not ClaimOp.RELEASE:
+                    self._broadcast(now, t, ("epoch_seen", act.robot, act.epoch))
 
     def owners(self, robot: str) -> list[str]:
         return [t for t in self.alive if self.arbs[t].owns(robot)]
@@ -214,12 +226,23 @@ def test_never_two_owners_and_always_one_eventually(seed: int, script: list[tupl
     dt = 0.02
     now = 0.0
     bus.join(now, next(names), robots)
+    driving: dict[str, tuple[str, int]] = {}  # robot -> (tracker, epoch) of its commands so far
+
+    def check_epochs() -> None:  # a robot's commands: a new driver always comes with a newer epoch
+        for r in robots:
+            for t in bus.owners(r):
+                e = bus.arbs[t].epoch(r)
+                prev = driving.get(r)
+                assert prev is None or e > prev[1] or (t, e) == prev, (r, prev, (t, e))
+                driving[r] = (t, e)
+
     for op, wait in script:
         for _ in range(int(wait / dt)):
             now += dt
             bus.step(now)
             for r in robots:
                 assert len(bus.owners(r)) <= 1, (r, bus.owners(r), now)
+            check_epochs()
         if op == "join2":  # two trackers start within the propagation delay: neither sees the other
             first = next(names)
             bus.join(now, first, robots)
@@ -235,3 +258,102 @@ def test_never_two_owners_and_always_one_eventually(seed: int, script: list[tupl
             assert len(bus.owners(r)) <= 1
     for r in robots:
         assert bus.owners(r) == [rendezvous_owner(r, bus.alive)], r
+
+
+# ------------------------------------------------------------------------------------ epochs
+
+
+def test_epoch_is_a_hybrid_clock() -> None:
+    clock = [1_000]
+    a = ClaimArbiter("a", clock_ms=lambda: clock[0])
+    assert a.next_epoch("r1") == 1_000  # nothing seen: the wall clock [ms]
+    a.epoch_seen("r1", 5_000)  # a claim made elsewhere by a clock ahead of this one
+    assert a.next_epoch("r1") == 5_001
+    clock[0] = 9_000
+    assert a.next_epoch("r1") == 9_000 and a.next_epoch("r2") == 9_000
+    a.epoch_seen("r1", 10)  # an older record changes nothing
+    assert a.next_epoch("r1") == 9_000
+
+
+def test_partition_survivor_outranks_the_stale_claim() -> None:
+    """A holds r1; cut off, B takes r1 over; when the link returns A claims afresh above B's epoch."""
+    clock = [0]
+    tick = iter(range(10_000))
+    owner = rendezvous_owner("r1", ["a", "b"])
+    other = "b" if owner == "a" else "a"
+    a = ClaimArbiter(owner, settle=0.1, clock_ms=lambda: clock[0])
+    b = ClaimArbiter(other, settle=0.1, clock_ms=lambda: clock[0] - 3_000)  # b's clock 3 s behind
+    for arb in (a, b):
+        arb.set_robots(["r1"])
+        arb.mark_synced()
+        arb.tracker_up(a.tracker_id)
+        arb.tracker_up(b.tracker_id)
+
+    def run(until: float) -> None:
+        while (t := next(tick) * 0.02) < until:
+            clock[0] = int(1000 * t) + 100_000
+            a.update(t)
+            b.update(t)
+
+    run(0.2)
+    assert a.owns("r1")
+    e_a = a.epoch("r1")
+    b.claim_up("r1", a.tracker_id)
+    b.epoch_seen("r1", e_a)
+    # partition: b sees a go (lease expired); a sees nothing change
+    b.tracker_down(a.tracker_id)
+    b.claim_down("r1", a.tracker_id)
+    run(0.5)
+    assert b.owns("r1") and a.owns("r1")  # a stale owner on the other side: the robot fences it
+    e_b = b.epoch("r1")
+    assert e_b > e_a  # b's clock is behind, the record it saw keeps the epoch growing
+    # the link returns: each sees the other's member token, claim and record
+    a.claim_up("r1", b.tracker_id)
+    a.epoch_seen("r1", e_b)
+    b.tracker_up(a.tracker_id)
+    b.claim_up("r1", a.tracker_id)
+    b.epoch_seen("r1", e_a)
+    acts = b.update(0.52)
+    assert [(x.op, x.robot) for x in acts] == [(ClaimOp.RELEASE, "r1")] and not b.owns("r1")
+    a.update(0.52)
+    assert not a.owns("r1")  # contested: silent
+    a.claim_down("r1", b.tracker_id)
+    acts = a.update(0.54)
+    assert [x.op for x in acts] == [ClaimOp.EPOCH] and acts[0].epoch > e_b
+    a.update(0.60)
+    assert not a.owns("r1")
+    a.update(0.66)
+    assert a.owns("r1") and a.epoch("r1") > e_b > e_a
+
+
+def test_unreachable_robot_is_released_then_claimed_with_a_newer_epoch() -> None:
+    clock = [1_000]
+    a = ClaimArbiter("a", settle=0.1, clock_ms=lambda: clock[0])
+    a.mark_synced()
+    a.set_robots(["r1"])
+    a.update(0.0)
+    a.update(0.1)
+    assert a.owns("r1") and a.epoch("r1") == 1_000
+    a.set_robots(["r1"], eligible=[], unreachable=["r1"])  # no pose for long
+    assert [(x.op, x.robot) for x in a.update(0.12)] == [(ClaimOp.RELEASE, "r1")]
+    assert not a.owns("r1") and a.epoch("r1") is None
+    a.set_robots(["r1"], eligible=[])  # not long enough to drop, not fresh enough to claim
+    assert a.update(0.14) == []
+    a.set_robots(["r1"])
+    acts = a.update(0.16)
+    assert [x.op for x in acts] == [ClaimOp.DECLARE] and acts[0].epoch == 1_001  # same ms: still newer
+
+
+def test_claim_epoch_keys_round_trip() -> None:
+    keys = Keys("refcart")
+    k = keys.claim_epoch("cart7", "trk-2", 1765632000123)
+    assert k == "refcart/fleet/epoch/cart7/trk-2/1765632000123"
+    assert keys.parse_claim_epoch(k) == ("cart7", "trk-2", 1765632000123)
+    for bad in ("refcart/fleet/epoch/cart7/trk-2/-1", "refcart/fleet/epoch/cart7/trk-2/x",
+                "refcart/fleet/epoch/cart7/1", "refcart/claim/cart7/trk-2",
+                "refcart/fleet/epoch/cart7/trk-2/\u0663"):
+        assert keys.parse_claim_epoch(bad) is None, bad
+    with pytest.raises(ProtocolError):
+        keys.claim_epoch("cart7", "t", -1)
+    assert keys.all_claim_epochs() == "refcart/fleet/epoch/*/*/*"
+    assert keys.goals("trk-2") == "refcart/tracker/trk-2/goals" and keys.goals() == "refcart/tracker/*/goals"

@@ -1,0 +1,163 @@
+"""Owner and one standby: which robots a fleet tracker keeps *hot* (runs the goal in its core).
+
+With K fleet trackers, robot ``r`` is hot on the first :data:`HOT_DEPTH` trackers of its rendezvous
+ranking among the live members (:func:`tracker.claims.rendezvous_ranking`): the owner, which drives
+it, and the standby, which computes the same goal on the same poses so that it can take over within
+the claim's settle time and continue the time-indexed reference where it stands.  Every other member
+keeps only the robot's newest reference (:class:`tracker.fleet.FleetMember` retains every one); when
+owner and standby both fail, the robot becomes hot on the next member, which submits the retained
+reference to its core and continues it from ``time.time() - t0``.  Each tracker thus evaluates about
+``HOT_DEPTH * N / K`` carts (all N for K <= 2).
+
+Pure logic, thread-safe for :meth:`HotSet.is_hot` (called from Zenoh callbacks) against
+:meth:`HotSet.set_live` (the control loop).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+
+from tracker.claims import rendezvous_ranking
+from tracker.goals import Event
+from tracker.slots import ACTIVE_PHASES, Phase
+from wire.protocol import TERMINAL_STATES, Cancel, GoalState, ProtocolError, decode_reference_message
+
+log = logging.getLogger("refcart.fleet")
+
+#: order of goal states, to tell whether a standby's state is ahead of the last one on the wire
+_STATE_RANK = {GoalState.ACCEPTED: 0, GoalState.EXECUTING: 1, GoalState.PARKING: 2}
+
+
+def _rank(state: str) -> int:
+    return 3 if state in TERMINAL_STATES else _STATE_RANK.get(GoalState(state), 0)
+
+__all__ = ["HOT_DEPTH", "HotSet"]
+
+#: owner + one standby
+HOT_DEPTH = 2
+
+
+class HotSet:
+    """Rank test of one tracker against the live members, cached per member set.
+
+    Parameters
+    ----------
+    tracker_id : str
+        This tracker.
+    depth : int
+        Ranks kept hot (owner = 1, standby = 2, ...).
+    """
+
+    def __init__(self, tracker_id: str, depth: int = HOT_DEPTH):
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth!r}")
+        self.tracker_id = tracker_id
+        self.depth = int(depth)
+        self._state: tuple[frozenset[str], dict[str, bool]] = (frozenset({tracker_id}), {})
+
+    @property
+    def live(self) -> frozenset[str]:
+        return self._state[0]
+
+    def set_live(self, live: Iterable[str]) -> bool:
+        """The live members (this tracker is always one).  Returns True when the set changed."""
+        members = frozenset(live) | {self.tracker_id}
+        if members == self._state[0]:
+            return False
+        self._state = (members, {})  # one assignment: a reader sees the old or the new pair
+        return True
+
+    def is_hot(self, robot: str) -> bool:
+        """Whether this tracker is among the first ``depth`` of ``robot``'s ranking."""
+        live, cache = self._state
+        hot = cache.get(robot)
+        if hot is None:
+            hot = cache[robot] = self.tracker_id in rendezvous_ranking(robot, live, self.depth)
+        return hot
+
+    def rank(self, robot: str) -> int:
+        """1-based rank of this tracker for ``robot`` among the live members."""
+        return rendezvous_ranking(robot, self._state[0]).index(self.tracker_id) + 1
+
+
+class HotStandby:
+    """Mixin of :class:`tracker.fleet.FleetCore`: warm the robots that become hot, cool the others,
+    and tell which of a standby's goal events are news when it takes a robot over.
+
+    A robot that becomes hot with no goal running gets its retained reference (unless the wire says
+    that goal ended); a robot that is no longer hot (nor claimed) has its goal dropped from the core
+    silently: no event, no command (the owner and standby carry it on).
+    """
+
+    hot: HotSet
+    _hot_now: frozenset[str] = frozenset()
+
+    def _update_hot(self, member, live: frozenset[str], held: frozenset[str]) -> None:
+        self.hot.set_live(live)
+        now_hot = frozenset(r for r in self.robots if self.hot.is_hot(r)) | held
+        before = self._hot_now
+        self._hot_now = now_hot
+        s = self.slots
+        for r in now_hot - before:
+            i = self.index.get(r)
+            if i is not None and s.phase[i] in ACTIVE_PHASES:
+                continue
+            msg = member.retained_goal(r)
+            if msg is not None:
+                self.submit(r, msg)
+        for r in before - now_hot:
+            i = self.index.get(r)
+            if i is None or s.phase[i] not in ACTIVE_PHASES:
+                continue
+            s.goals[i] = None
+            s.phase[i] = Phase.IDLE
+            s.cmd_v[i] = 0.0
+            s.cmd_w[i] = 0.0
+            self.bank.clear(i)
+            self._standby.pop(r, None)
+
+    def wants(self, robot: str) -> bool:
+        """Whether a reference for ``robot`` goes to the core now (hot by rank, or claimed)."""
+        return robot in self._hot_now or self.hot.is_hot(robot)
+
+    def _news(self, ev: Event, resumed: bool = False) -> bool:
+        """Whether ``ev`` is ahead of the last status on the wire for its robot (no repeats, no
+        regressions).  On a takeover of a goal the wire says is running, the standby's own end of it
+        (it may have missed poses) is not news: the goal was resumed instead."""
+        wire = self.member.wire_status.get(ev.robot) if self.member is not None else None
+        if wire is None or wire[0] != ev.goal_id:
+            return not (resumed and wire is not None and wire[1] not in TERMINAL_STATES
+                        and ev.state in TERMINAL_STATES)
+        if resumed and wire[1] not in TERMINAL_STATES and ev.state in TERMINAL_STATES:
+            return False
+        return _rank(ev.state.value) > _rank(wire[1])
+
+    def _resume(self, robot: str) -> bool:
+        """On takeover from a tracker that was driving the robot until just now: if the wire says a
+        goal is running and this core does not run it (it ended here on standby, e.g. after missing
+        poses while paused, or was never received), re-submit its reference.  Returns True if so.
+
+        A robot re-claimed after this tracker's own link was cut is not resumed: the goal ends as
+        this core saw it (e.g. ``POSE_STALE``), as it would with a single tracker."""
+        m = self.member
+        wire = m.wire_status.get(robot)
+        if wire is None or wire[0] is None or wire[1] in TERMINAL_STATES or not m.recently_driven(robot):
+            return False
+        i = self.index.get(robot)
+        goal = self.slots.goals[i] if i is not None else None
+        if goal is not None and goal.goal_id == wire[0] and self.slots.phase[i] in ACTIVE_PHASES:
+            return False
+        with m._lock:
+            ref = m.references.get(robot)
+        if ref is None:
+            return False
+        try:
+            msg = decode_reference_message(ref[1])
+        except (ProtocolError, ValueError):
+            return False
+        if getattr(msg, "goal_id", None) != wire[0] or isinstance(msg, Cancel):
+            return False
+        log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])
+        self.submit(robot, msg)
+        return True
