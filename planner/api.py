@@ -7,12 +7,18 @@ import time
 from pathlib import Path
 
 from control.kinematics import wrap_angle
+from planner.cc_plan import cc_reference
+from planner.cc_trajectory import CCTrajectory
+from planner.cost import CostModel, Reversing
+from planner.costaware import LATTICE, Timing, cost_aware_path, parse_timing
 from planner.errors import GoalInCollision, InvalidInput, NoPathFound, OutOfBounds, StartInCollision
 from planner.geometry import Segment, merge_segments, sample_path
 from planner.limits import Limits
 from planner.maps import Map, load_map, map_from_dict
 from planner.rs import ReedsShepp
-from planner.search import DEFAULT_PLANNER, PLANNERS, plan_states
+from planner.search import DEFAULT_PLANNER as OMPL_DEFAULT_PLANNER
+from planner.search import PLANNERS as OMPL_PLANNERS
+from planner.search import plan_states
 from planner.shortcut import shortcut
 from planner.timing import TimingError, time_segment
 from planner.trajectory import ReferenceTrajectory
@@ -31,6 +37,17 @@ MAX_ATTEMPTS = 3
 SAMPLER_SHARE = 0.7
 #: Shortcutting always gets at least this long [s].
 MIN_SHORTCUT_TIME = 0.05
+#: The default planner: the cost-aware Hybrid-A* (bench/planner_cc.py); the OMPL planners plan the
+#: shortest Reeds-Shepp path (reversing allowed, no penalties).
+DEFAULT_PLANNER = LATTICE
+#: Share of the budget the lattice planner may use when the sampling planner can take over.
+LATTICE_SHARE = 0.6
+#: The sampling planner that takes over from the lattice (it answers at its first solution).
+FALLBACK_PLANNER = "RRTConnect"
+#: Least remaining budget for the sampling fallback of the lattice planner [s].
+MIN_FALLBACK_TIME = 0.1
+#: Every planner name accepted by :func:`plan`.
+PLANNERS = (LATTICE, *OMPL_PLANNERS)
 
 
 def parse_pose(pose, name: str) -> tuple[float, float, float]:
@@ -77,7 +94,7 @@ def geometric_path(
     world: Map | None,
     rs: ReedsShepp,
     time_budget: float,
-    planner: str = DEFAULT_PLANNER,
+    planner: str = OMPL_DEFAULT_PLANNER,
     seed: int | None = None,
     shortcuts: bool = True,
 ) -> list[Segment]:
@@ -117,7 +134,11 @@ def plan(
     planner: str = DEFAULT_PLANNER,
     seed: int | None = None,
     shortcuts: bool = True,
-) -> ReferenceTrajectory:
+    timing: str | None = None,
+    reversing: str | None = None,
+    reverse_penalty: float | None = None,
+    cusp_penalty: float | None = None,
+) -> ReferenceTrajectory | CCTrajectory:
     """Plan and time the reference cart's trajectory.
 
     Parameters
@@ -126,14 +147,20 @@ def plan(
     map : Map, dict (JSON map format), path to a JSON/YAML map, or None for free space
     limits : Limits or dict, default ``Limits()``
     turning_radius : float [m], default :data:`DEFAULT_TURNING_RADIUS`
-    time_budget : float [s] for the sampling planner, default :data:`DEFAULT_TIME_BUDGET`
-    planner : OMPL planner name used when obstacles block the direct path
+    time_budget : float [s] most time the path search may take, default :data:`DEFAULT_TIME_BUDGET`
+    planner : ``"lattice"`` (default: cost-aware Hybrid-A*, :mod:`planner.lattice`) or an OMPL planner
+        name (shortest Reeds-Shepp path by sampling, reversing allowed, no penalties)
     seed : optional seed of OMPL's random generator (honoured before its first draw in the process)
-    shortcuts : shorten a sampled path with exact Reeds-Shepp shortcuts (:mod:`planner.shortcut`)
+    shortcuts : shorten an OMPL path with exact Reeds-Shepp shortcuts (:mod:`planner.shortcut`)
+    timing : ``"cc"`` (default: curvature-continuous, rests only at cusps and the goal) or ``"rs_exact"``
+        (the exact Reeds-Shepp path, at rest at every change of curvature)
+    reversing : ``"allowed"``, ``"penalised"`` (default) or ``"forbidden"``
+    reverse_penalty : float [-] >= 1, cost factor of a reverse metre (default 2.0)
+    cusp_penalty : float [m] >= 0, cost of a change of direction (default 1.0)
 
     Returns
     -------
-    ReferenceTrajectory
+    ReferenceTrajectory (``timing="rs_exact"``) or CCTrajectory (``timing="cc"``)
 
     Raises
     ------
@@ -157,6 +184,13 @@ def plan(
         raise InvalidInput(
             f"unknown planner {planner!r} (choose from {', '.join(PLANNERS)})", field="planner"
         )
+    mode = parse_timing(timing)
+    model = CostModel.build(reversing, reverse_penalty, cusp_penalty)
+    if planner != LATTICE and model.reversing is Reversing.FORBIDDEN:
+        raise InvalidInput(
+            f"planner {planner!r} plans Reeds-Shepp paths; reversing='forbidden' needs planner='{LATTICE}'",
+            field="planner",
+        )
     world = _as_map(map)
     if world is not None:
         for pose, name in ((start, "start"), (goal, "goal")):
@@ -169,10 +203,33 @@ def plan(
             raise StartInCollision(f"start pose {start} is in collision (footprint + margin)", field="start")
         if not world.is_valid(*goal)[0]:
             raise GoalInCollision(f"goal pose {goal} is in collision (footprint + margin)", field="goal")
-    rs = ReedsShepp(float(rho))
-    segments = geometric_path(
-        start, goal, world, rs, float(budget), planner=planner, seed=seed, shortcuts=shortcuts
-    )
+    t_begin = time.perf_counter()
+    if planner == LATTICE:
+        share = 1.0 if model.reversing is Reversing.FORBIDDEN else LATTICE_SHARE
+        try:
+            segments, info = cost_aware_path(start, goal, world, float(rho), model, share * float(budget))
+        except NoPathFound:
+            # a start or goal too tight for the lattice: the sampling planner's shortest path, if any
+            remaining = float(budget) - (time.perf_counter() - t_begin)
+            if model.reversing is Reversing.FORBIDDEN or remaining < MIN_FALLBACK_TIME:
+                raise
+            rs = ReedsShepp(float(rho))
+            segments = geometric_path(
+                start, goal, world, rs, remaining, planner=FALLBACK_PLANNER, seed=seed, shortcuts=shortcuts
+            )
+            info = {"fallback": FALLBACK_PLANNER}
+    else:
+        rs = ReedsShepp(float(rho))
+        segments = geometric_path(
+            start, goal, world, rs, float(budget), planner=planner, seed=seed, shortcuts=shortcuts
+        )
+        info = {}
+    if mode is Timing.CC:
+        info = {**info, "planner": planner, "path_time": time.perf_counter() - t_begin, **model.to_dict()}
+        try:
+            return cc_reference(start, goal, segments, limits, float(rho), world, info=info)
+        except (TimingError, ValueError):
+            pass  # not expected (every CC reference is verified): the exact timing below is the safe one
     try:
         profiles = [time_segment(seg, limits) for seg in segments]
     except TimingError as exc:

@@ -21,6 +21,7 @@ are continuous; theta_ddot_r is bounded (it may jump where the sharpness does).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
@@ -30,7 +31,13 @@ from planner.limits import Limits
 from planner.timing import FINAL_STATE_TOL, LIMIT_RTOL, JerkProfile, TimingError, TimingStatus
 
 #: Share of alpha_max a clothoid may use for the sharpness term sharpness * v^2 (the rest is for kappa * a).
-SHARPNESS_SHARE = 0.7
+SHARPNESS_SHARE = 0.5
+#: Pieces whose speed and acceleration caps are within this ratio share one profile.
+MERGE_RATIO = 0.85
+#: Pieces shorter than this [m] join a slower neighbour's profile.
+MERGE_LENGTH = 0.15
+#: Bisection steps locating a piece end on a zone profile.
+SPLIT_BISECTION_STEPS = 60
 #: Junction speeds are lowered by this factor when a piece cannot be timed between them.
 RETRY_FACTOR = 0.7
 #: Attempts before a junction falls back to rest.
@@ -88,8 +95,9 @@ def reachable_speed(v0: float, length: float, cap: float, a: float, j: float) ->
     return max(v0, v1)
 
 
-def junction_speeds(pieces: list[Piece], caps: list[tuple[float, float]], j_max: float) -> np.ndarray:
-    """Speeds [m/s] at the n + 1 ends of a run of n pieces: 0 at both ends, passes at every junction."""
+def junction_speeds(pieces, caps: list[tuple[float, float]], j_max: float) -> np.ndarray:
+    """Speeds [m/s] at the n + 1 ends of a run of n pieces (or zones: anything with a ``length``): 0 at
+    both ends, the smaller cap at every junction, lowered by forward and backward passes."""
     n = len(pieces)
     u = np.zeros(n + 1)
     for k in range(1, n):
@@ -157,32 +165,89 @@ def profile(length: float, u0: float, u1: float, v_cap: float, a_cap: float, j_m
     return out
 
 
+class _Zone(NamedTuple):
+    """Consecutive pieces timed by one profile under the smallest of their caps."""
+
+    members: list[int]  # piece indices
+    length: float  # [m]
+
+
+def zones(
+    pieces: list[Piece], caps: list[tuple[float, float]]
+) -> tuple[list[_Zone], list[tuple[float, float]]]:
+    """Group consecutive pieces whose caps are within MERGE_RATIO of each other, and short pieces (below
+    MERGE_LENGTH) with a slower neighbour: fewer junctions where the acceleration must be 0."""
+    groups, gcaps = [[0]], [caps[0]]
+    for k in range(1, len(pieces)):
+        (v, a), (zv, za) = caps[k], gcaps[-1]
+        similar = min(v, zv) >= MERGE_RATIO * max(v, zv) and min(a, za) >= MERGE_RATIO * max(a, za)
+        short_faster = pieces[k].length < MERGE_LENGTH and v >= zv and a >= za
+        last = groups[-1]
+        prev_short_faster = len(last) == 1 and pieces[last[0]].length < MERGE_LENGTH and zv >= v and za >= a
+        if similar or short_faster or prev_short_faster:
+            last.append(k)
+            gcaps[-1] = (min(v, zv), min(a, za))
+        else:
+            groups.append([k])
+            gcaps.append((v, a))
+    return [_Zone(g, float(sum(pieces[i].length for i in g))) for g in groups], gcaps
+
+
+def _time_at(prof: JerkProfile, s_target: float) -> float:
+    """[s] the time at which the (non-decreasing) profile reaches ``s_target`` (bisection to rounding)."""
+    lo, hi = 0.0, prof.duration
+    for _ in range(SPLIT_BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        if prof.evaluate(np.array([mid]))[0][0] < s_target:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def split_profile(prof: JerkProfile, lengths: list[float]) -> list[JerkProfile]:
+    """The profile of a zone cut into one profile per member piece (positions restarting at 0)."""
+    if len(lengths) == 1:
+        return [prof]
+    cuts = [0.0, *(_time_at(prof, s) for s in np.cumsum(lengths)[:-1]), prof.duration]
+    out = []
+    for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
+        inner = prof.t[(prof.t > ta) & (prof.t < tb)]
+        starts = np.concatenate([[ta], inner])
+        s, v, a = prof.evaluate(starts)
+        k = np.clip(np.searchsorted(prof.t, starts, side="right") - 1, 0, prof.j.shape[0] - 1)
+        t = np.concatenate([starts, [tb]]) - ta
+        out.append(JerkProfile(t=t, j=prof.j[k].copy(), p=s - s[0], v=v, a=a))
+    return out
+
+
 def time_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
-    """One checked profile per piece of a run between two rests (at rest at both ends)."""
+    """One profile per piece of a run between two rests (at rest at both ends): one checked Ruckig profile
+    per zone (:func:`zones`), split at the pieces' ends."""
     caps = [piece_caps(pc, limits) for pc in pieces]
     for pc, (v, a) in zip(pieces, caps, strict=True):
         if not (v > 0.0 and a > 0.0):
             raise TimingError(
                 TimingStatus.LIMIT_EXCEEDED, f"a piece of sharpness {pc.sharpness:g} has no speed"
             )
-    u = junction_speeds(pieces, caps, limits.j_max)
-    for _ in range(MAX_RETRIES + 1):
+    zs, zcaps = zones(pieces, caps)
+    u = junction_speeds(zs, zcaps, limits.j_max)
+    for attempt in range(MAX_RETRIES + 1):
         out, failed = [], None
-        for k, pc in enumerate(pieces):
+        for k, z in enumerate(zs):
             try:
-                out.append(
-                    profile(pc.length, float(u[k]), float(u[k + 1]), caps[k][0], caps[k][1], limits.j_max)
-                )
+                prof = profile(z.length, float(u[k]), float(u[k + 1]), zcaps[k][0], zcaps[k][1], limits.j_max)
             except TimingError:
                 failed = k
                 break
+            out.extend(split_profile(prof, [pieces[i].length for i in z.members]))
         if failed is None:
             return out
         u[failed] *= RETRY_FACTOR
         u[failed + 1] *= RETRY_FACTOR
-        if _ == MAX_RETRIES - 1:
+        if attempt == MAX_RETRIES - 1:
             u[failed] = u[failed + 1] = 0.0
-        u = np.minimum(u, junction_speeds(pieces, caps, limits.j_max))
+        u = np.minimum(u, junction_speeds(zs, zcaps, limits.j_max))
     raise TimingError(TimingStatus.RUCKIG_ERROR, "no junction speeds could be timed")
 
 
@@ -193,6 +258,8 @@ def time_pieces(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     ------
     TimingError
     """
+    if not pieces:
+        return []
     cuts = [i + 1 for i in rests(pieces)]
     out: list[JerkProfile] = []
     for a, b in zip([0, *cuts], [*cuts, len(pieces)], strict=True):

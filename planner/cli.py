@@ -39,7 +39,36 @@ def register(subparsers) -> None:
     )
     p.add_argument("--time-budget", type=float, help="sampling-planner budget with obstacles [s] (default 1)")
     p.add_argument(
-        "--planner", default=None, help="OMPL planner used around obstacles (default: the benchmarked one)"
+        "--planner",
+        default=None,
+        help="'lattice' (default: cost-aware Hybrid-A*) or an OMPL planner (shortest Reeds-Shepp path)",
+    )
+    p.add_argument(
+        "--timing",
+        default=None,
+        metavar="{cc,rs_exact}",
+        help="cc (default: curvature-continuous, rests only at cusps and the goal) or rs_exact "
+        "(the exact Reeds-Shepp path, at rest at every change of curvature)",
+    )
+    p.add_argument(
+        "--reverse",
+        default=None,
+        metavar="{allowed,penalised,forbidden}",
+        help="reversing mode (default penalised)",
+    )
+    p.add_argument(
+        "--reverse-penalty",
+        type=float,
+        default=None,
+        metavar="F",
+        help="cost factor of a reverse metre (default 2)",
+    )
+    p.add_argument(
+        "--cusp-penalty",
+        type=float,
+        default=None,
+        metavar="M",
+        help="cost of a change of direction [m] (default 1)",
     )
     p.add_argument("--out", required=True, metavar="TRAJ.json", help="output trajectory JSON")
     p.add_argument("--plot", metavar="TRAJ.png", help="also write a plot")
@@ -57,10 +86,9 @@ def _read_json(path: str, what: str) -> dict:
 
 def handler(args: argparse.Namespace) -> int:
     """Run ``refcart plan``; errors are raised with a one-line message."""
-    from planner.api import parse_pose, plan
+    from planner.api import DEFAULT_PLANNER, PLANNERS, parse_pose, plan
     from planner.limits import Limits
     from planner.maps import load_map
-    from planner.search import DEFAULT_PLANNER, PLANNERS
 
     for path, flag in ((args.out, "--out"), (args.plot, "--plot")):
         if path is not None:
@@ -88,6 +116,10 @@ def handler(args: argparse.Namespace) -> int:
         turning_radius=args.turning_radius,
         time_budget=args.time_budget,
         planner=planner,
+        timing=args.timing,
+        reversing=args.reverse,
+        reverse_penalty=args.reverse_penalty,
+        cusp_penalty=args.cusp_penalty,
     )
     doc = ref.to_json(dt=args.dt)
     out = Path(args.out)
@@ -104,8 +136,11 @@ def handler(args: argparse.Namespace) -> int:
         tmp.replace(out)  # all or nothing
     except OSError as exc:
         raise InvalidInput(f"cannot write {out}: {exc.strerror or exc}", field="out") from exc
+    extra = ""
+    if getattr(ref, "rs_deviation", None) is not None:
+        extra = f", {len(ref.stops)} stops, {ref.rs_deviation:.3f} m from the Reeds-Shepp path"
     print(
-        f"planned {ref.length:.3f} m in {len(ref.segments)} segments ({len(ref.cusps)} cusps), "
+        f"planned {ref.length:.3f} m in {len(ref.segments)} segments ({len(ref.cusps)} cusps{extra}), "
         f"duration {ref.duration:.3f} s -> {out}" + (f", plot {args.plot}" if args.plot else "")
     )
     return 0

@@ -15,12 +15,16 @@ from __future__ import annotations
 import numpy as np
 
 from control.kinematics import arc_step, wrap_angle
+from planner.cc_trajectory import TIMING_CC, CCTrajectory
 from planner.errors import InvalidInput
 from planner.geometry import Segment, end_poses, sample_path
 from planner.limits import Limits
 from planner.parking import ParkingReference
 from planner.reference import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 from planner.timing import JerkProfile
+
+#: The JSON ``timing`` tag of a trajectory timed rest to rest along exact Reeds-Shepp segments.
+TIMING_RS_EXACT = "rs_exact"
 
 
 class ReferenceTrajectory:
@@ -161,6 +165,7 @@ class ReferenceTrajectory:
             segs.append({**seg.to_dict(), "t0": float(t0), "profile": prof.to_dict()})
         return {
             "kind": self.kind,
+            "timing": TIMING_RS_EXACT,
             "duration": self.duration,
             "length": self.length,
             "turning_radius": self.turning_radius,
@@ -194,12 +199,23 @@ class ReferenceTrajectory:
             raise InvalidInput(f"not a planned trajectory JSON: {exc}", field="segments") from exc
 
 
-def reference_from_json(d: dict) -> ReferenceTrajectory | ParkingReference:
-    """Rebuild any reference (``"kind"``: ``"trajectory"`` or ``"park"``) from its JSON, exactly."""
+def reference_from_json(d: dict) -> ReferenceTrajectory | CCTrajectory | ParkingReference:
+    """Rebuild any reference (``"kind"``: ``"trajectory"`` or ``"park"``) from its JSON, exactly.
+
+    A trajectory with ``"timing": "cc"`` is a :class:`planner.cc_trajectory.CCTrajectory`; without a
+    ``timing`` (or ``"rs_exact"``) it is a :class:`ReferenceTrajectory`.
+    """
     if not isinstance(d, dict):
         raise InvalidInput("reference JSON must be an object", field="kind")
     kind = d.get("kind", "trajectory")
     if kind == "trajectory":
+        timing = d.get("timing", TIMING_RS_EXACT)
+        if timing == TIMING_CC:
+            return CCTrajectory.from_json(d)
+        if timing != TIMING_RS_EXACT:
+            raise InvalidInput(
+                f"unknown trajectory timing {timing!r} (expected 'rs_exact' or 'cc')", field="timing"
+            )
         return ReferenceTrajectory.from_json(d)
     if kind == "park":
         return ParkingReference.from_json(d)

@@ -120,7 +120,8 @@ def test_obstacle_plans_are_collision_free_and_respect_limits(map_name, planner,
         if not m.is_valid(poses[:, 0], poses[:, 1], poses[:, 2]).all():
             continue
         try:
-            ref = plan(poses[0], poses[1], map=m, limits=limits, time_budget=budget, planner=planner)
+            kw = {"limits": limits, "time_budget": budget, "planner": planner, "timing": "rs_exact"}
+            ref = plan(poses[0], poses[1], map=m, **kw)
         except NoPathFound:
             continue
         done += 1

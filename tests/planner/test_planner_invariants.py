@@ -75,7 +75,7 @@ def test_invariants_on_random_free_space_plans():
     spaces: dict[float, ReedsShepp] = {}
     for _ in range(N_PLANS):
         start, goal, limits, rho = _random_query(rng)
-        ref = plan(start, goal, limits=limits, turning_radius=rho)
+        ref = plan(start, goal, limits=limits, turning_radius=rho, timing="rs_exact", reversing="allowed")
         rs = spaces.setdefault(rho, ReedsShepp(rho))
         assert ref.length == pytest.approx(rs.distance(start, goal), rel=1e-9, abs=1e-12)
         _check_reference(ref, start, goal, limits, rs)
