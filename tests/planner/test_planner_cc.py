@@ -217,3 +217,52 @@ def test_json_round_trip_is_exact_and_carries_the_deviation():
     # an exact-timing document is still read as one
     exact = plan((0, 0, 0), (2, 1, 0), timing="rs_exact").to_json(dt=0.1)
     assert isinstance(reference_from_json(exact), ReferenceTrajectory)
+
+
+def _refcart_plan(*args):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    env.pop("REFCART_DEBUG", None)
+    return subprocess.run(
+        [sys.executable, "-m", "refcart.main", "plan", *args],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env=env,
+        timeout=120,
+    )
+
+
+def test_refcart_plan_flags(tmp_path):
+    out = tmp_path / "t.json"
+    r = _refcart_plan("--start", "0,0,0", "--goal", "-1,0,0", "--reverse", "forbidden", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert doc["timing"] == "cc" and doc["plan"]["reversing"] == "forbidden"
+    assert all(s["direction"] == 1 for s in doc["segments"])
+    r = _refcart_plan(
+        "--start",
+        "0,0,0",
+        "--goal",
+        "-1,0,0",
+        "--timing",
+        "rs_exact",
+        "--reverse-penalty",
+        "1.5",
+        "--out",
+        str(out),
+    )
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert doc["timing"] == "rs_exact" and [s["direction"] for s in doc["segments"]] == [-1]
+    for flag, value, field in (
+        ("--reverse", "sometimes", "reversing"),
+        ("--cusp-penalty", "-2", "cusp_penalty"),
+    ):
+        r = _refcart_plan("--start", "0,0,0", "--goal", "1,0,0", flag, value, "--out", str(out))
+        assert r.returncode == 1 and field in r.stderr, r.stderr
