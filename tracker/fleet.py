@@ -442,6 +442,10 @@ class FleetTrackerNode(TrackerNode):
         if self.member.owns(self.core.robots[i]):
             super()._telemetry_one(i, now)
 
+    def _may_report(self, robot: str) -> bool:
+        m = getattr(self, "member", None)
+        return m is not None and m.owns(robot)
+
     def _on_reference(self, sample: Any) -> None:
         """References of robots neither owned nor stood by for are only retained (by the member)."""
         robot = self._robot(str(sample.key_expr))

@@ -29,6 +29,7 @@ import numpy as np
 
 from control import kinematics as kin
 from tracker.core import TrackerCore
+from tracker.goalboard import GoalBoard
 from tracker.goals import Event
 from tracker.ingest import PoseIntake
 from tracker.params import TrackerParams
@@ -149,6 +150,7 @@ class TrackerNode:
         self.stats_log_period = self.p.stats_log_period  # [s]
         self._stats_pub = declare_publisher(session, self.keys.stats(self.tid), "stats")
         self._token = session.liveliness().declare_token(self.keys.alive_tracker(self.tid))
+        self.goals = GoalBoard(session, self.keys, self.tid, self._may_report)  # queryable + repeats
         # poses go through a bounded ring (newest win) drained by the loop: no backlog can build up
         # behind a busy interpreter, as it would with a callback per sample
         import zenoh
@@ -256,7 +258,13 @@ class TrackerNode:
     def _status(self, ev: Event, now: float) -> None:
         st = Status(t=now, robot=ev.robot, tracker=self.tid, goal_id=ev.goal_id, state=ev.state.value,
                     reason=ev.reason, detail=ev.detail)
-        self._outbox.put(("status", ev, st.encode()))
+        payload = st.encode()
+        self.goals.record(st, payload)
+        self._outbox.put(("status", ev, payload))
+
+    def _may_report(self, robot: str) -> bool:
+        """Whether this tracker speaks for the active goal of ``robot`` (goal board; see fleet.py)."""
+        return True
 
     def _work(self) -> None:
         """Worker: declare publishers, publish status messages in order, log transitions."""
@@ -271,18 +279,22 @@ class TrackerNode:
                     self._cmd_pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
                 elif item[0] == "status":
                     _, ev, payload = item
-                    pub = self._status_pubs.get(ev.robot)
-                    if pub is None:
-                        pub = self._declare(self.session, self.keys.status(ev.robot), "status")
-                        self._status_pubs[ev.robot] = pub
-                    pub.put(payload)
+                    self._status_pub(ev.robot).put(payload)
                     (log.warning if ev.state == GoalState.FAILED else log.info)(
                         "%s goal %s: %s%s%s", ev.robot, ev.goal_id, ev.state.value,
                         f" {ev.reason}" if ev.reason else "", f" ({ev.detail})" if ev.detail else "")
+                elif item[0] == "repeat":  # tracker.goalboard: the latest status again, unchanged
+                    self._status_pub(item[1]).put(item[2])
                 elif item[0] == "flush":
                     item[1].set()
             except Exception as exc:  # noqa: BLE001 - a closed session on the way out
                 log.warning("outbox: %s", exc)
+
+    def _status_pub(self, robot: str) -> Any:
+        pub = self._status_pubs.get(robot)
+        if pub is None:
+            pub = self._status_pubs[robot] = self._declare(self.session, self.keys.status(robot), "status")
+        return pub
 
     def _flush_outbox(self, timeout: float = 5.0) -> None:
         done = threading.Event()
@@ -421,6 +433,8 @@ class TrackerNode:
         c3 = time.perf_counter()
         for ev in events:
             self._status(ev, now)
+        for robot, payload in self.goals.due():
+            self._outbox.put(("repeat", robot, payload))
         c4 = time.perf_counter()
         self._telemetry(now, n)
         self._stats(now)
@@ -460,6 +474,7 @@ class TrackerNode:
         """Undeclare every Zenoh entity of the node."""
         self._outbox.put(None)
         self._worker.join(5.0)
+        self.goals.close()
         for obj in [self._pose_ring, self._batch_ring, self._alive_sub, self._ref_sub, self._token,
                     self._stats_pub, *self._batch_pubs.values(), *self._cmd_pubs.values(),
                     *self._tel_pubs.values(), *self._status_pubs.values()]:

@@ -186,6 +186,7 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
             _discover_subscribers(p),
             _read(f"{p}/*/pose", f"{p}/*/telemetry", f"{p}/*/status", f"{p}/tracker/*/stats"),
             _watch_tokens(f"{p}/alive/**", f"{p}/claim/**", f"{p}/fleet/**"),
+            _ask(f"{p}/tracker/*/goals"),
         ]
     if role is Role.TRACKER:
         tids = ids or ("*",)
@@ -195,9 +196,9 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
             _discover_subscribers(p),
             _read(f"{p}/*/pose", f"{p}/*/reference", f"{p}/*/status"),
             _own_tokens(*(k for t in tids for k in (f"{p}/alive/tracker/{t}", f"{p}/claim/*/{t}",
-                                                    f"{p}/fleet/member/{t}"))),
+                                                    f"{p}/fleet/member/{t}", f"{p}/fleet/epoch/*/{t}/*"))),
             _watch_tokens(f"{p}/alive/**", f"{p}/claim/**", f"{p}/fleet/**"),
-            _answer(f"{p}/fleet/reference/*"),
+            _answer(f"{p}/fleet/reference/*", *(f"{p}/tracker/{t}/goals" for t in tids)),
             _ask(f"{p}/fleet/reference/*"),
         ]
     if role is Role.ROBOT:
