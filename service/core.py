@@ -20,6 +20,7 @@ from service.hub import Event, Hub, Subscription
 from service.maps import MapStore
 from service.metrics import Metrics
 from service.planning import Planner, PlanPool
+from service.reconcile import Reconciler
 from service.schemas import (
     ACTIVE_STATES,
     GoalIn,
@@ -67,7 +68,8 @@ class Runtime:
     ) -> None:
         self.settings = settings
         self.store = GoalStore(settings.db_path)
-        self.aborted_at_start = self.store.abort_active("SERVICE_RESTART", "the service restarted")
+        # goals active at the last stop: adopted, settled or aborted by the trackers' word (service.reconcile)
+        self.reconciler = Reconciler(self, settings.reconcile_window, settings.reconcile_period)
         self.maps = MapStore(settings.resolved_map_store(), settings.map_path, settings.map_limits())
         self.hub = Hub(settings.telemetry_queue)
         self.tickets = TicketBook()
@@ -106,13 +108,10 @@ class Runtime:
             self.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.on_event)
         await asyncio.to_thread(self.transport.open)
         self.started = True
-        if self.aborted_at_start:
-            log.warning(
-                "%d goal(s) active at the last stop were marked aborted (SERVICE_RESTART)",
-                self.aborted_at_start,
-            )
+        await self.reconciler.start()
 
     async def stop(self) -> None:
+        await self.reconciler.stop()
         self.started = False
         if self.transport is not None:
             await asyncio.to_thread(self.transport.close)
@@ -122,7 +121,7 @@ class Runtime:
     def ready(self) -> Ready:
         z = self.transport is not None and self.transport.connected()
         parts = {"zenoh": z, "planner": self.planner.ready, "db": self.store.ping()}
-        return Ready(ready=all(parts.values()), **parts)
+        return Ready(ready=all(parts.values()) and self.reconciler.settled, **parts)
 
     def metrics_text(self) -> bytes:
         """The Prometheus exposition of this instance."""
@@ -166,7 +165,8 @@ class Runtime:
             gid = data.get("goal_id")
             if gid:
                 prog = self._progress.get(gid)
-                self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog)
+                at = data["t"] if data.get("recovered") else None  # learnt late: the tracker's time
+                self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog, at=at)
                 if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
                     self._progress.pop(gid, None)
                     self._progress_written.pop(gid, None)

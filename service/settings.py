@@ -58,6 +58,9 @@ class Settings(BaseSettings):
     turning_radius: float | None = Field(None, gt=0.0, le=100.0)  # [m] None = planner default
 
     # robots
+    # goal-log reconciliation with the trackers (service.reconcile)
+    reconcile_window: float = Field(3.0, gt=0.0, le=600.0)  # [s] at start, for a tracker to know a goal
+    reconcile_period: float = Field(5.0, gt=0.0, le=3600.0)  # [s] a round this often while goals are active
     pose_stale_after: float = Field(2.0, gt=0.0, le=3600.0)  # [s] a pose older than this cannot start a plan
     default_tolerance: tuple[float, float] = protocol.DEFAULT_TOLERANCE  # [m, rad]
 

@@ -24,6 +24,8 @@ import httpx
 from support import Procs, ZenohHub, wait_until
 from support.service import start_service, wait_robots
 
+from service.schemas import ACTIVE_STATES, GoalState
+
 PREFIX = "durable"
 ROBOTS = [f"d{i}" for i in range(1, 5)]
 N_POSTS = 200  # [-] requests in all
@@ -31,18 +33,20 @@ KILL_AFTER = 80  # [-] 202s seen before the SIGKILL
 THREADS = 12  # [-] concurrent clients
 X_STEP = 0.01  # [m] goal x of request i = i * X_STEP (unique per request)
 SETTLE_TIMEOUT = 60.0  # [s] every goal terminal after the restart
-TERMINAL = {"succeeded", "failed", "canceled", "preempted", "aborted"}
-ACTIVE = {"accepted", "executing", "parking"}
+ROW_SPACING = 4.0  # [m] robot k starts at (0, k * ROW_SPACING) and gets goals on its own row
+ACTIVE = {s.value for s in ACTIVE_STATES}
+TERMINAL = {s.value for s in GoalState} - ACTIVE
 
 
 def _body(i: int) -> tuple[str, dict, str]:
     """Request i: (robot, body, expected kind) — every 5th a law refused (422), every 7th an unknown robot."""
-    pose = [round(i * X_STEP, 6), 0.25, 0.0]
+    k = i % 4
+    pose = [round(i * X_STEP, 6), k * ROW_SPACING + 0.25, 0.0]
     if i % 5 == 3:
-        return ROBOTS[i % 4], {"pose": pose, "mode": "point", "law": {"name": "eq28"}}, "refused"
+        return ROBOTS[k], {"pose": pose, "mode": "point", "law": {"name": "eq28"}}, "refused"
     if i % 7 == 5:
         return "ghost", {"pose": pose, "mode": "park"}, "refused"
-    return ROBOTS[i % 4], {"pose": pose, "mode": "park"}, "accepted"
+    return ROBOTS[k], {"pose": pose, "mode": "park"}, "accepted"
 
 
 def _index(row: dict) -> int:
@@ -52,7 +56,8 @@ def _index(row: dict) -> int:
 def test_sigkill_during_200_posts_keeps_every_202(procs: Procs, zenoh_hub: ZenohHub, tmp_path: Path):
     db = tmp_path / "goals.sqlite3"
     ep = zenoh_hub.endpoint
-    procs.refcart("sim", "sim", *[a for r in ROBOTS for a in ("--robot", r)], "--prefix", PREFIX)
+    robots = [a for k, r in enumerate(ROBOTS) for a in ("--robot", r, "--pose", f"0,{k * ROW_SPACING},0")]
+    procs.refcart("sim", "sim", *robots, "--prefix", PREFIX)
     svc = start_service("service-1", ep, db, procs=procs,
                         extra=["--prefix", PREFIX, "--plan-workers", "1"])
     wait_robots(svc, ROBOTS)

@@ -1,0 +1,285 @@
+"""The goal log converges to what the trackers know: reconciliation at start and on every reconnection.
+
+A status message can be lost (a router restart, a dropped sample) and the service can be down when a
+goal ends.  The trackers answer a queryable ``P/tracker/<id>/goals`` (:meth:`wire.keys.Keys.goals`,
+docs/protocol.md) with the state of the goals they hold and recently finished; :class:`Reconciler`
+asks all of them (``P/tracker/*/goals``, every queryable, no consolidation) and feeds each active goal's
+report to :meth:`service.core.Runtime.on_event` as a status marked ``recovered`` — so the ownership
+rules (:mod:`service.owners`) apply to it as to any status, and a terminal state is recorded with the
+tracker's time (``t``), not the time the service learnt it.
+
+When (the *rounds*):
+
+- at start, every :data:`TICK` s from the first link to Zenoh until every goal active in the log at
+  start is known to a tracker, or the *window* (``REFCART_RECONCILE_WINDOW``, default
+  :data:`DEFAULT_WINDOW` s) has passed; then the goals no tracker reported are marked ``aborted`` /
+  ``SERVICE_RESTART`` (only those: a goal a tracker still runs is *adopted*, one that finished while the
+  service was down gets its real outcome).  ``/readyz`` answers 503 until then;
+- when the link to Zenoh comes back (a router restart), and when a tracker not seen before appears;
+- every ``REFCART_RECONCILE_PERIOD`` s (default :data:`DEFAULT_PERIOD`) while the log has active goals
+  (a status dropped with no reconnection to notice).
+
+Without a way to query (an in-process :class:`~service.transport.LocalTransport`) nothing can be
+learnt: the goals active at start are aborted at once, as before reconciliation existed.
+
+A reply is JSON: ``{"tracker": id, "goals": [status, ...]}``, a list of statuses, or one status; each
+status is a :class:`wire.protocol.Status` (``tracker`` may be left out: the key names it).  Replies
+that do not decode are counted (:attr:`Reconciler.bad_replies`) and dropped.  When several trackers
+report one goal, those that may speak for the robot (its claim holder) win, then the newest ``t``, then
+a terminal state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from service.schemas import ACTIVE_STATES
+from wire import protocol
+
+if TYPE_CHECKING:
+    from service.core import Runtime
+
+log = logging.getLogger("refcart.service.reconcile")
+
+TICK = 0.5  # [s] how often the loop looks at the link and the trackers
+QUERY_TIMEOUT = 1.0  # [s] one query of every tracker's goals
+DEFAULT_WINDOW = 3.0  # [s] after the first link, how long start waits for a tracker to know a goal
+DEFAULT_PERIOD = 5.0  # [s] a round this often while goals are active
+MAX_REPLY_BYTES = 1 << 20  # [bytes] a larger reply is dropped
+MAX_GOALS_PER_REPLY = 10_000  # [-] statuses read from one reply
+_ACTIVE = frozenset(s.value for s in ACTIVE_STATES)
+
+
+def goals_key(keys: protocol.Keys) -> str:
+    """``P/tracker/*/goals``: every tracker's goal-state queryable."""
+    if hasattr(keys, "goals"):
+        return keys.goals()
+    return f"{keys.prefix}/tracker/*/goals"  # pragma: no cover - a wire.keys older than the queryable
+
+
+def tracker_of(key: str, keys: protocol.Keys) -> str | None:
+    """The tracker id of a ``P/tracker/<id>/goals`` key, or None."""
+    head = f"{keys.prefix}/tracker/"
+    if not key.startswith(head) or not key.endswith("/goals"):
+        return None
+    tid = key[len(head):-len("/goals")]
+    try:
+        return protocol.validate_robot_id(tid, "tracker")
+    except protocol.ProtocolError:
+        return None
+
+
+def decode_reply(tracker: str | None, payload: bytes) -> list[protocol.Status]:
+    """The statuses of one reply (shapes: module docstring); raises ProtocolError if it is not one."""
+    if len(payload) > MAX_REPLY_BYTES:
+        raise protocol.ProtocolError("payload", f"reply over {MAX_REPLY_BYTES} bytes")
+    try:
+        doc = json.loads(payload)
+    except (ValueError, RecursionError) as exc:
+        raise protocol.ProtocolError("payload", f"not JSON: {exc}") from exc
+    if isinstance(doc, dict) and "goals" in doc:
+        tracker = doc.get("tracker") if isinstance(doc.get("tracker"), str) else tracker
+        items = doc["goals"]
+    else:
+        items = doc if isinstance(doc, list) else [doc]
+    if not isinstance(items, list):
+        raise protocol.ProtocolError("goals", "must be a list")
+    out = []
+    for item in items[:MAX_GOALS_PER_REPLY]:
+        if not isinstance(item, dict):
+            raise protocol.ProtocolError("goals", "every entry must be an object")
+        if "tracker" not in item and tracker is not None:
+            item = {**item, "tracker": tracker}
+        st = protocol.Status.from_dict(item)
+        if st.goal_id is not None and math.isfinite(st.t):
+            out.append(st)
+    return out
+
+
+def choose(reports: Iterable[protocol.Status],
+           may_report: Callable[[str, str], bool]) -> dict[str, protocol.Status]:
+    """One report per goal: from a tracker that may speak for the robot if any, then newest, terminal."""
+    best: dict[str, tuple[tuple[bool, float, bool], protocol.Status]] = {}
+    for st in reports:
+        rank = (bool(may_report(st.robot, st.tracker)), st.t, st.state not in _ACTIVE)
+        cur = best.get(st.goal_id)
+        if cur is None or rank > cur[0]:
+            best[st.goal_id] = (rank, st)
+    return {gid: st for gid, (_, st) in best.items()}
+
+
+@dataclass
+class Counters:
+    """What reconciliation did since start [-]."""
+
+    rounds: int = 0
+    adopted: int = 0  # active goals a tracker reported running (kept active, its owner bound)
+    settled: int = 0  # active goals a tracker reported ended (recorded with its outcome and time)
+    aborted: int = 0  # goals active at start that no tracker knew (SERVICE_RESTART)
+    bad_replies: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)  # rounds by trigger
+
+
+class Reconciler:
+    """The reconciliation loop of one :class:`~service.core.Runtime` (see the module docstring).
+
+    Parameters
+    ----------
+    runtime : Runtime
+        Its goal log (``store``), transport and :meth:`~service.core.Runtime.on_event`.
+    window, period : float
+        [s] the start window and the period of rounds while goals are active.
+    """
+
+    def __init__(self, runtime: Runtime, window: float = DEFAULT_WINDOW,
+                 period: float = DEFAULT_PERIOD) -> None:
+        self.rt = runtime
+        self.window, self.period = window, period
+        self.settled = False  # the start reconciliation is over
+        self.counters = Counters()
+        self._pending: set[str] = set()  # active at start, not reported yet
+        self._bound: set[str] = set()  # goals whose report went through on_event once
+        self._task: asyncio.Task | None = None
+
+    # ----------------------------------------------------------------------------------- life cycle
+
+    async def start(self) -> None:
+        """Note the goals active at start and run the loop (call once the transport is open)."""
+        self._pending = {g["id"] for g in self.rt.store.active()}
+        if not self._can_query():
+            self._abort_pending()
+        elif not self._pending:
+            self.settled = True
+        self._task = asyncio.get_running_loop().create_task(self._loop(), name="reconcile")
+
+    async def stop(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            try:
+                await task
+            except (asyncio.CancelledError, Exception):  # noqa: BLE001 - stopping anyway
+                pass
+
+    def _can_query(self) -> bool:
+        return getattr(self.rt.transport, "session", None) is not None or hasattr(
+            self.rt.transport, "goal_reports")
+
+    # ----------------------------------------------------------------------------------------- loop
+
+    async def _loop(self) -> None:
+        t = self.rt.transport
+        first_link: float | None = None
+        was_linked = False
+        trackers: set[str] = set()
+        last_round = -math.inf
+        while True:
+            now = time.monotonic()
+            linked = bool(t.connected())
+            seen = set(t.trackers())
+            trigger = None
+            if linked and first_link is None:
+                first_link = now
+            if not self.settled:
+                trigger = "start"
+            elif linked and not was_linked:
+                trigger = "reconnect"
+            elif seen - trackers:
+                trigger = "tracker"
+            elif now - last_round >= self.period and self.rt.store.active():
+                trigger = "period"
+            was_linked, trackers = linked, seen
+            if trigger is not None and linked:
+                try:
+                    await self.round(trigger)
+                except Exception:  # noqa: BLE001 - the next round tries again
+                    log.exception("reconciliation round failed")
+                last_round = now
+            if not self.settled and first_link is not None and self.counters.rounds > 0 and (
+                    not self._pending or time.monotonic() - first_link >= self.window):
+                self._abort_pending()
+            await asyncio.sleep(TICK)
+
+    def _abort_pending(self) -> None:
+        ids = [g for g in self._pending if (row := self.rt.store.get(g)) and row["state"] in _ACTIVE]
+        n = self.rt.store.abort_ids(ids, "SERVICE_RESTART",
+                                    "the service restarted and no tracker knows the goal")
+        self.counters.aborted += n
+        if n:
+            log.warning("%d goal(s) active at the last stop and unknown to every tracker: aborted "
+                        "(SERVICE_RESTART)", n)
+        self._pending.clear()
+        self.settled = True
+
+    # ---------------------------------------------------------------------------------------- round
+
+    def _query(self) -> list[protocol.Status]:
+        """Every tracker's report (blocking: run in a thread)."""
+        t = self.rt.transport
+        if hasattr(t, "goal_reports"):
+            return list(t.goal_reports())
+        session = getattr(t, "session", None)
+        if session is None:
+            return []
+        import zenoh
+
+        keys = t.keys
+        out: list[protocol.Status] = []
+        for reply in session.get(goals_key(keys), timeout=QUERY_TIMEOUT, target=zenoh.QueryTarget.ALL,
+                                 consolidation=zenoh.ConsolidationMode.NONE):
+            sample = reply.ok
+            if sample is None:
+                continue
+            try:
+                out += decode_reply(tracker_of(str(sample.key_expr), keys), sample.payload.to_bytes())
+            except protocol.ProtocolError as exc:
+                self.counters.bad_replies += 1
+                log.debug("dropped a goals reply on %s: %s", sample.key_expr, exc)
+        return out
+
+    async def round(self, trigger: str) -> dict[str, protocol.Status]:
+        """Ask every tracker once and apply the reports to the active goals; returns the chosen reports."""
+        reports = await asyncio.to_thread(self._query)
+        c = self.counters
+        c.rounds += 1
+        c.reasons[trigger] = c.reasons.get(trigger, 0) + 1
+        may_report = getattr(self.rt.transport, "may_report", None) or (lambda robot, tracker: True)
+        chosen = choose(reports, may_report)
+        for gid, st in chosen.items():
+            row = self.rt.store.get(gid)
+            if row is None or row["robot"] != st.robot:
+                continue
+            if row["state"] not in _ACTIVE:
+                self._pending.discard(gid)
+                continue
+            if st.state == row["state"] and gid in self._bound:
+                continue
+            self.rt.on_event("status", st.robot, {**st.to_dict(), "recovered": True})
+            after = self.rt.store.get(gid)
+            if after is None:
+                continue
+            if after["state"] not in _ACTIVE and st.state not in _ACTIVE:
+                c.settled += 1
+                self._pending.discard(gid)
+                log.info("goal %s of %s: %s (%s) per tracker %s, recovered (%s)", gid, st.robot,
+                         st.state, st.reason, st.tracker, trigger)
+            elif after["state"] in _ACTIVE and st.state in _ACTIVE:
+                if gid not in self._bound:
+                    c.adopted += 1
+                    log.info("goal %s of %s adopted: %s on tracker %s (%s)", gid, st.robot, st.state,
+                             st.tracker, trigger)
+                self._bound.add(gid)
+                self._pending.discard(gid)
+        active = {g["id"] for g in self.rt.store.active()}
+        self._bound &= active
+        for gid in list(self._pending):  # ended meanwhile by a live status
+            if gid not in active:
+                self._pending.discard(gid)
+        return chosen

@@ -1,0 +1,119 @@
+"""Reconciliation of the goal log with what trackers report (service.reconcile), over real processes.
+
+The first test plays the tracker's side itself: a liveliness token ``P/alive/tracker/<id>`` and the
+queryable ``P/tracker/<id>/goals`` declared on the test's Zenoh session answer what the test decides,
+against a real ``refcart serve`` that is SIGKILLed and restarted.  The tests further down run the real
+tracker (its queryable and periodic status repeat).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+from support import Procs, ZenohHub, wait_until
+from support.service import Service, start_service, wait_robots
+
+PREFIX = "reconcile"
+ROW_SPACING = 4.0  # [m] robot k sits at (0, k * ROW_SPACING)
+WINDOW = 3.0  # [s] REFCART_RECONCILE_WINDOW
+PERIOD = 1.0  # [s] REFCART_RECONCILE_PERIOD
+SETTLE = 30.0  # [s] deadline of each convergence
+
+
+class StandInTracker:
+    """A tracker's recoverable-status side on a test session: its token and its goals queryable."""
+
+    def __init__(self, session, prefix: str, tracker: str) -> None:
+        from wire.keys import Keys
+
+        keys = Keys(prefix)
+        self.tracker = tracker
+        self.goals: dict[str, dict] = {}  # goal id -> status dict answered
+        self.queries = 0  # [-] queries answered
+        self._lock = threading.Lock()
+        key = keys.goals(tracker) if hasattr(keys, "goals") else f"{prefix}/tracker/{tracker}/goals"
+        self._key = key
+        self._q = session.declare_queryable(key, self._on_query)
+        self._token = session.liveliness().declare_token(keys.alive_tracker(tracker))
+
+    def report(self, goal_id: str, robot: str, state: str, t: float, reason: str | None = None) -> None:
+        with self._lock:
+            self.goals[goal_id] = {"t": t, "robot": robot, "goal_id": goal_id, "state": state,
+                                   "reason": reason, "detail": "stand-in"}
+
+    def _on_query(self, query) -> None:
+        with self._lock:
+            doc = {"tracker": self.tracker, "goals": list(self.goals.values())}
+            self.queries += 1
+        query.reply(self._key, json.dumps(doc).encode())
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self._q.undeclare()
+
+
+def _goal(c, robot: str, pose: list[float]) -> dict:
+    r = c.post(f"/v1/robots/{robot}/goals", json={"pose": pose, "mode": "park"})
+    assert r.status_code == 202, r.text
+    return r.json()
+
+
+def _state(svc: Service, gid: str) -> dict:
+    with svc.client() as c:
+        return c.get(f"/v1/goals/{gid}").json()
+
+
+def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, zenoh_hub: ZenohHub,
+                                                                 tmp_path: Path):
+    db = tmp_path / "goals.sqlite3"
+    robots = ["r1", "r2", "r3"]
+    sim_args = [a for k, r in enumerate(robots) for a in ("--robot", r, "--pose", f"0,{k * ROW_SPACING},0")]
+    procs.refcart("sim", "sim", *sim_args, "--prefix", PREFIX)
+    env = {"REFCART_RECONCILE_WINDOW": str(WINDOW), "REFCART_RECONCILE_PERIOD": str(PERIOD)}
+    extra = ["--prefix", PREFIX, "--plan-workers", "1"]
+    svc = start_service("service-1", zenoh_hub.endpoint, db, procs=procs, extra=extra, env=env)
+    wait_robots(svc, robots)
+    with svc.client() as c:
+        g = [_goal(c, r, [0.5, k * ROW_SPACING, 0.0])["id"] for k, r in enumerate(robots)]
+    assert svc.proc.kill() == -9  # no tracker on this prefix: all three were active
+
+    fake = StandInTracker(zenoh_hub.session, PREFIX, "standin")
+    try:
+        t_done = time.time() - 5.0  # [s] when the stand-in says g[0] ended: before the restart
+        fake.report(g[0], "r1", "succeeded", t_done)
+        fake.report(g[1], "r2", "executing", time.time())
+        t_start = time.monotonic()
+        svc = start_service("service-2", zenoh_hub.endpoint, db, procs=procs, extra=extra, env=env)
+        # /readyz waited for the start reconciliation: the outcome is there at once
+        first = _state(svc, g[0])
+        assert (first["state"], first["finished_at"]) == ("succeeded", t_done), first
+        assert fake.queries >= 1
+        # g[2]: no tracker knows it: aborted once the window has passed, not before
+        aborted = _state(svc, g[2])
+        assert (aborted["state"], aborted["reason"]) == ("aborted", "SERVICE_RESTART"), aborted
+        assert time.monotonic() - t_start >= WINDOW
+        # g[1] was adopted: still running after the window
+        adopted = _state(svc, g[1])
+        assert adopted["state"] == "executing" and adopted["finished_at"] is None, adopted
+        with svc.client() as c:
+            assert c.get("/v1/robots/r2").json()["current_goal"] == g[1]
+        # then it ends and its status is lost: the periodic round learns it
+        t_end = time.time()
+        fake.report(g[1], "r2", "failed", t_end, reason="POSE_STALE")
+        wait_until(lambda: _state(svc, g[1])["state"] == "failed", SETTLE, 0.2, "g1 failed")
+        last = _state(svc, g[1])
+        assert (last["reason"], last["finished_at"]) == ("POSE_STALE", t_end), last
+        # a terminal goal never changes again, whatever a tracker says later (a new active goal keeps
+        # the periodic rounds going; no tracker knows it, and after start that aborts nothing)
+        with svc.client() as c:
+            g3 = _goal(c, "r3", [0.8, 2 * ROW_SPACING, 0.0])["id"]
+        fake.report(g[0], "r1", "executing", time.time())
+        n = fake.queries
+        wait_until(lambda: fake.queries >= n + 2, SETTLE, 0.2, "two more rounds")
+        assert _state(svc, g[0])["state"] == "succeeded"
+        assert _state(svc, g3)["state"] in ("accepted", "waiting")
+    finally:
+        fake.close()
