@@ -117,6 +117,7 @@ def fixed_queries(world, k: int, seed: int) -> list[tuple[tuple, tuple]]:
 
 def run(method: str, world, p, q, long_budget: float):
     t0 = time.perf_counter()
+    c0 = time.process_time()
     if method == "before":
         ref = plan(p, q, map=world, limits=LIMITS, planner="AORRTC", time_budget=1.0, timing="rs_exact")
     elif method == "lattice_rs":
@@ -125,6 +126,8 @@ def run(method: str, world, p, q, long_budget: float):
         ref = plan(p, q, map=world, limits=LIMITS)
     elif method == "forward_only":
         ref = plan(p, q, map=world, limits=LIMITS, reversing="forbidden")
+    elif method == "lattice_allowed":
+        ref = plan(p, q, map=world, limits=LIMITS, reversing="allowed")
     elif method == "aorrtc_long":
         segs = geometric_path(p, q, world, ReedsShepp(RHO), long_budget, planner="AORRTC")
         return {
@@ -133,16 +136,18 @@ def run(method: str, world, p, q, long_budget: float):
             "reverse_length": reverse_length(segs),
             "cusps": count_cusps(segs),
             "latency": time.perf_counter() - t0,
+            "cpu": time.process_time() - c0,
         }
     else:
         raise ValueError(method)
     out = summary(ref)
     out["latency"] = time.perf_counter() - t0
+    out["cpu"] = time.process_time() - c0
     return out
 
 
 def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
-    methods = ["before", "lattice_rs", "after", "forward_only", "aorrtc_long"]
+    methods = ["before", "lattice_rs", "after", "lattice_allowed", "forward_only", "aorrtc_long"]
     results: dict = {}
     for name, world in maps().items():
         queries = fixed_queries(world, k, seed)
@@ -150,6 +155,7 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
             queries = [((1.0, 1.0, 0.0), (10.0, 6.0, 1.57)), *queries]  # the README's example
         rows: dict[str, list] = {m: [] for m in methods}
         lat: dict[str, list] = {m: [] for m in methods}
+        cpu: dict[str, list] = {m: [] for m in methods}
         for p, q in queries:
             for m in methods:
                 best = None
@@ -160,23 +166,29 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
                         r = None
                     if r is not None:
                         lat[m].append(r["latency"])
+                        cpu[m].append(r["cpu"])
                         best = r
                 rows[m].append(best)
         table = {}
         for m in methods:
             ok = [i for i, r in enumerate(rows[m]) if r is not None]
-            rel = []
+            rel, rel_len = [], []
             for i in ok:
                 costs = [rows[mm][i]["cost"] for mm in methods if rows[mm][i] is not None]
                 rel.append(rows[m][i]["cost"] / min(costs))
+                if rows["aorrtc_long"][i] is not None:
+                    rel_len.append(rows[m][i]["length"] / rows["aorrtc_long"][i]["length"])
             entry = {
                 "success": len(ok) / len(queries),
                 "cost_rel_best_mean": float(np.mean(rel)) if rel else None,
                 "cost_rel_best_max": float(np.max(rel)) if rel else None,
                 "reverse_m_mean": float(np.mean([rows[m][i]["reverse_length"] for i in ok])) if ok else None,
                 "cusps_mean": float(np.mean([rows[m][i]["cusps"] for i in ok])) if ok else None,
+                "length_rel_aorrtc_long_mean": float(np.mean(rel_len)) if rel_len else None,
                 "latency_ms_p50": 1e3 * pct(lat[m], 50),
                 "latency_ms_p99": 1e3 * pct(lat[m], 99),
+                "cpu_ms_p50": 1e3 * pct(cpu[m], 50),
+                "cpu_ms_p99": 1e3 * pct(cpu[m], 99),
             }
             if m != "aorrtc_long":
                 entry["stops_mean"] = float(np.mean([rows[m][i]["stops"] for i in ok])) if ok else None
@@ -190,8 +202,9 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
         results[name] = {"queries": len(queries), "methods": table, "rows": rows}
         print(f"\n{name} ({len(queries)} queries)")
         print(
-            f"  {'method':13s} {'ok':>5s} {'cost/best':>9s} {'max':>6s} {'rev m':>6s} {'cusps':>5s} "
-            f"{'stops':>5s} {'dur s':>6s} {'p50 ms':>7s} {'p99 ms':>7s}"
+            f"  {'method':15s} {'ok':>5s} {'cost/best':>9s} {'max':>6s} {'len/long':>8s} {'rev m':>6s} "
+            f"{'cusps':>5s} {'stops':>5s} {'dur s':>6s} {'p50 ms':>7s} {'p99 ms':>7s} "
+            f"{'cpu50':>6s} {'cpu99':>6s}"
         )
         for m, e in table.items():
 
@@ -199,11 +212,12 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
                 return format(v, fmt) if v is not None else "-"
 
             print(
-                f"  {m:13s} {e['success']:5.2f} {f(e['cost_rel_best_mean'], '9.3f')} "
-                f"{f(e['cost_rel_best_max'], '6.2f')} {f(e['reverse_m_mean'], '6.2f')} "
-                f"{f(e['cusps_mean'], '5.2f')} "
+                f"  {m:15s} {e['success']:5.2f} {f(e['cost_rel_best_mean'], '9.3f')} "
+                f"{f(e['cost_rel_best_max'], '6.2f')} {f(e['length_rel_aorrtc_long_mean'], '8.3f')} "
+                f"{f(e['reverse_m_mean'], '6.2f')} {f(e['cusps_mean'], '5.2f')} "
                 f"{f(e.get('stops_mean'), '5.2f')} {f(e.get('duration_s_mean'), '6.2f')} "
-                f"{e['latency_ms_p50']:7.1f} {e['latency_ms_p99']:7.1f}"
+                f"{e['latency_ms_p50']:7.1f} {e['latency_ms_p99']:7.1f} "
+                f"{e['cpu_ms_p50']:6.1f} {e['cpu_ms_p99']:6.1f}"
             )
     return results
 
@@ -217,11 +231,13 @@ def free_space(n: int, seed: int) -> dict:
     plan((0, 0, 0), (1, 1, 1), limits=LIMITS)  # warm-up
     out = {}
     for name, kw in (("before", {"timing": "rs_exact", "reversing": "allowed"}), ("after", {})):
-        ratio, lat, rev, stops, cusps, dev = [], [], [], [], [], []
+        ratio, lat, cpu, rev, stops, cusps, dev = [], [], [], [], [], [], []
         for p, q in zip(starts, goals, strict=True):
             t0 = time.perf_counter()
+            c0 = time.process_time()
             ref = plan(tuple(p), tuple(q), limits=LIMITS, **kw)
             lat.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
             s = summary(ref)
             ratio.append(ref.duration / bound(ref.length))
             rev.append(s["reverse_length"])
@@ -244,6 +260,7 @@ def free_space(n: int, seed: int) -> dict:
             "queries_with_stops_between_cusps": int(np.sum(np.asarray(stops) > 0)),
             "deviation_m": {"p50": pct(dev, 50), "p99": pct(dev, 99), "max": float(np.max(dev))},
             "latency_ms": {"p50": 1e3 * pct(lat, 50), "p99": 1e3 * pct(lat, 99)},
+            "cpu_ms": {"p50": 1e3 * pct(cpu, 50), "p99": 1e3 * pct(cpu, 99)},
         }
         d = out[name]
         print(

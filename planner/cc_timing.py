@@ -194,15 +194,18 @@ def zones(
 
 
 def _time_at(prof: JerkProfile, s_target: float) -> float:
-    """[s] the time at which the (non-decreasing) profile reaches ``s_target`` (bisection to rounding)."""
-    lo, hi = 0.0, prof.duration
+    """[s] the time at which the (non-decreasing) profile reaches ``s_target``: the phase whose start lies
+    below it, then bisection of that phase's cubic (to rounding)."""
+    k = int(np.clip(np.searchsorted(prof.p, s_target, side="right") - 1, 0, prof.j.shape[0] - 1))
+    p0, v0, a0, j = float(prof.p[k]), float(prof.v[k]), float(prof.a[k]), float(prof.j[k])
+    lo, hi = 0.0, float(prof.t[k + 1] - prof.t[k])
     for _ in range(SPLIT_BISECTION_STEPS):
         mid = 0.5 * (lo + hi)
-        if prof.evaluate(np.array([mid]))[0][0] < s_target:
+        if p0 + mid * (v0 + mid * (0.5 * a0 + mid * j / 6.0)) < s_target:
             lo = mid
         else:
             hi = mid
-    return hi
+    return float(prof.t[k]) + hi
 
 
 def split_profile(prof: JerkProfile, lengths: list[float]) -> list[JerkProfile]:

@@ -21,7 +21,7 @@ from enum import StrEnum
 
 from control.kinematics import wrap_angle
 from planner.errors import InvalidInput
-from planner.geometry import Segment, end_poses, merge_segments
+from planner.geometry import Segment, merge_segments
 from planner.rs import rs_candidates, word_to_segments
 
 TWO_PI = 2.0 * math.pi
@@ -246,7 +246,7 @@ def cheapest_words(
     scored.sort(key=lambda cs: cs[0])
     out = []
     for cost, segs in scored:
-        end = end_poses(p, segs)[-1]
+        end = _end_pose(p, segs)
         if (
             math.hypot(end[0] - q[0], end[1] - q[1]) > WORD_POSE_TOL
             or abs(wrap_angle(end[2] - q[2])) > WORD_POSE_TOL
@@ -256,6 +256,20 @@ def cheapest_words(
         if limit is not None and len(out) >= limit:
             break
     return out
+
+
+def _end_pose(p, segs: list[Segment]) -> tuple[float, float, float]:
+    """End pose of a few segments (scalar chord form of :func:`control.kinematics.arc_step`)."""
+    x, y, th = p
+    for s in segs:
+        sigma = s.direction * s.length
+        phi = s.kappa * sigma
+        half = 0.5 * phi
+        chord = sigma * (math.sin(half) / half if abs(half) > 1e-8 else 1.0 - half * half / 6.0)
+        x += chord * math.cos(th + half)
+        y += chord * math.sin(th + half)
+        th += phi
+    return x, y, th
 
 
 def path_summary(segments: list[Segment], model: CostModel | None = None) -> dict:

@@ -24,10 +24,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from control.kinematics import arc_step
-from planner.clothoid import pieces_are_free, segments_to_pieces
+from planner.clothoid import pieces_are_free, sample_pieces, segments_to_pieces
 from planner.cost import CostModel, Reversing, cheapest_words
 from planner.errors import NoPathFound
-from planner.geometry import Segment, end_poses, merge_segments, sample_path
+from planner.geometry import Segment, end_poses, merge_segments
 from planner.maps import Map
 
 #: Primitive length as a multiple of the xy bin [-].
@@ -56,7 +56,9 @@ MAX_EXPANSIONS = 60_000
 #: Clearance kept beyond the footprint's margin when the map allows it [m].
 PREFERRED_CLEARANCE = 0.1
 #: Share of the budget the search with the preferred clearance may use.
-PREFERRED_SHARE = 0.5
+PREFERRED_SHARE = 0.25
+#: Most expansions of the search with the preferred clearance.
+PREFERRED_EXPANSIONS = 600
 #: Waypoint spacing of the shortcutting pass [m].
 SHORTCUT_SPACING = 0.3
 #: Time given to shortcutting [s] (at most the rest of the budget).
@@ -203,11 +205,12 @@ class HybridAStar:
     def free_segments(self, start, segs: list[Segment]) -> bool:
         """Certified swept check of a segment list with the extra clearance (Lipschitz bound between
         half-cell samples), after a quick rejection on poses every QUICK_STEP."""
-        poses = sample_path(start, segs, QUICK_STEP)
+        pieces = segments_to_pieces(segs)
+        poses = sample_pieces(start, pieces, QUICK_STEP)[0]
         c = self.world.footprint_clearance(poses[:, 0], poses[:, 1], poses[:, 2])
         if np.any(c < self.extra):
             return False
-        return pieces_are_free(self.world, start, segments_to_pieces(segs), extra=self.extra)
+        return pieces_are_free(self.world, start, pieces, extra=self.extra)
 
     def _analytic(self, pose, goal) -> list[Segment] | None:
         for _, segs in cheapest_words(pose, goal, self.rho, self.model, limit=ANALYTIC_WORDS):
@@ -215,13 +218,13 @@ class HybridAStar:
                 return segs
         return None
 
-    def search(self, start, goal, time_budget: float) -> SearchResult:
+    def search(self, start, goal, time_budget: float, max_expansions: int = MAX_EXPANSIONS) -> SearchResult:
         """Cheapest path found from ``start`` to ``goal`` (both valid poses).
 
         Raises
         ------
         NoPathFound
-            The open list ran dry, or the budget or MAX_EXPANSIONS ran out.
+            The open list ran dry, or the budget or ``max_expansions`` ran out.
         """
         t_begin = time.perf_counter()
         deadline = t_begin + time_budget
@@ -252,7 +255,7 @@ class HybridAStar:
         tbin = THETA_BINS / (2.0 * math.pi)
         cusp = self.model.cusp_cost if not self.forbidden else 0.0
         while heap:
-            if expansions >= MAX_EXPANSIONS or (expansions % 16 == 0 and time.perf_counter() > deadline):
+            if expansions >= max_expansions or (expansions % 16 == 0 and time.perf_counter() > deadline):
                 break
             _, i = heapq.heappop(heap)
             x, y, th = xs[i], ys[i], ths[i]
@@ -418,9 +421,13 @@ def lattice_path(
     last: NoPathFound | None = None
     for n, extra in enumerate(extras):
         planner = HybridAStar(world, rho, model, extra)
-        share = PREFERRED_SHARE * (deadline - time.perf_counter()) if n < len(extras) - 1 else None
+        preferred = n < len(extras) - 1
+        remaining = max(1e-3, deadline - time.perf_counter())
         try:
-            res = planner.search(start, goal, share or max(1e-3, deadline - time.perf_counter()))
+            if preferred:
+                res = planner.search(start, goal, PREFERRED_SHARE * remaining, PREFERRED_EXPANSIONS)
+            else:
+                res = planner.search(start, goal, remaining)
         except NoPathFound as exc:
             last = exc
             continue
