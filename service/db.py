@@ -180,16 +180,17 @@ class GoalStore:
     ) -> dict[str, Any] | None:
         """Move an *active* goal to ``state``; a terminal goal never changes.  Returns the new row or None.
 
-        ``at`` [s] UNIX time of the change (a tracker's status time when the outcome is learnt late);
-        default now.
+        ``at`` [s] UNIX time of the change (the tracker's status time), default now; it is clamped to
+        [created_at, now] (a skewed or forged clock cannot end a goal before it began, nor in the future).
         """
-        now = time.time() if at is None else at
+        now = time.time() if at is None else min(float(at), time.time())
         finished = now if state in _TERMINAL else None
         with self._lock:
             cur = self._conn.execute(
-                f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=?, finished_at=?, "
+                f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=MAX(?, created_at), "
+                f"finished_at=CASE WHEN ? IS NULL THEN NULL ELSE MAX(?, created_at) END, "
                 f"progress=COALESCE(?, progress) WHERE id=? AND state IN ({','.join('?' * len(_ACTIVE))})",
-                (state, reason, detail, now, finished, _dump(progress), goal_id, *_ACTIVE),
+                (state, reason, detail, now, finished, finished, _dump(progress), goal_id, *_ACTIVE),
             )
             changed = cur.rowcount
         return self.get(goal_id) if changed else None

@@ -177,3 +177,16 @@ def test_store_override_and_newest(tmp_path: Path):
     assert db.override("g1", "canceled", "CANCELED", None) is None  # an active goal is not overridden
     row = db.transition("g1", "canceled", "CANCELED")
     assert db.override("g1", "failed", "X", None)["finished_at"] >= row["finished_at"]
+
+
+def test_store_clamps_a_trackers_time_to_the_goals_life(tmp_path: Path):
+    from service.db import GoalStore
+
+    db = GoalStore(tmp_path / "g.sqlite3")
+    now = time.time()
+    for gid in ("early", "late"):
+        db.insert({"id": gid, "robot": gid, "mode": "park", "state": "accepted", "pose": [0, 0, 0],
+                   "tolerance": [0.01, 0.02], "created_at": now, "updated_at": now}, None)
+    assert db.transition("early", "failed", "POSE_STALE", at=now - 100.0)["finished_at"] == now
+    row = db.transition("late", "succeeded", at=now + 1e6)
+    assert now <= row["finished_at"] <= time.time()
