@@ -5,21 +5,51 @@ Zenoh callbacks run on Zenoh's threads: they decode with :mod:`wire.protocol` (a
 counted and dropped), update the thread-safe robot table, and hand events to the asyncio loop with
 ``call_soon_threadsafe``.  Everything published goes through :func:`wire.zconf.declare_publisher`
 so the QoS per key is the protocol's (references and cancels: RELIABLE, BLOCK).
+
+Bounded by construction (a flood of fake ids costs neither memory, nor the event loop, nor the GIL):
+
+- a robot exists only once announced by its liveliness token ``P/alive/robot/<id>``, and the service
+  subscribes to the poses and telemetry of announced robots only (``P/<robot>/pose``,
+  ``P/<robot>/telemetry``, declared by a thread of its own): the router does not even forward the
+  samples of other ids, and one that slips through is dropped (counted ``unannounced``);
+  a robot whose token went away is forgotten ``robot_ttl`` s after it was last seen; at most
+  ``max_robots`` are kept (a new one past the cap takes the place of the longest-offline one, or is
+  dropped, counted ``robots``);
+- trackers alive (``P/alive/tracker/<id>``) and fleet claims (``P/claim/<robot>/<tracker>``) are
+  capped likewise (``trackers``, ``claims``); a tracker or claim that went away still counts for
+  :data:`OWNER_GRACE` s, so a final status racing its token is not refused;
+- a status or telemetry whose robot differs from its key's is dropped (``mismatch``).
+
+Who may speak for a robot (:meth:`ZenohBridge.may_report`): a tracker alive that holds its claim, or,
+when no tracker alive does, any tracker alive.  The runtime binds each goal to the tracker that first
+reports it (:mod:`service.owners`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
+from service.ratelog import RateLimitedLog
 from service.transport import RobotInfo
 from wire import protocol, zconf
 
 log = logging.getLogger("refcart.service.bridge")
+
+#: A tracker or claim that went away still speaks for this long (its last status races the token) [s].
+OWNER_GRACE = 2.0
+#: Default number of robots kept, and how long one is remembered after its token went away [-], [s].
+DEFAULT_MAX_ROBOTS = 1024
+DEFAULT_ROBOT_TTL = 60.0
+#: Default number of trackers kept (alive or just gone) [-].
+DEFAULT_MAX_TRACKERS = 64
+#: Most trackers claiming one robot at a time that are remembered [-].
+MAX_CLAIMS_PER_ROBOT = 8
 
 
 class ZenohBridge:
@@ -33,6 +63,8 @@ class ZenohBridge:
         Loop on which ``on_event(kind, robot, payload_dict)`` is called.
     on_event : callable
         Receives ``("status" | "telemetry" | "pose" | "stats", robot_or_tracker, dict)``.
+    max_robots, robot_ttl, max_trackers
+        [-], [s], [-] the bounds of the module docstring.
     """
 
     def __init__(
@@ -40,20 +72,33 @@ class ZenohBridge:
         setup: zconf.ZenohSetup,
         loop: asyncio.AbstractEventLoop,
         on_event: Callable[[str, str, dict[str, Any]], None],
+        *,
+        max_robots: int = DEFAULT_MAX_ROBOTS,
+        robot_ttl: float = DEFAULT_ROBOT_TTL,
+        max_trackers: int = DEFAULT_MAX_TRACKERS,
     ) -> None:
         self.setup = setup
         self.keys = protocol.Keys(setup.prefix)
         self._loop = loop
         self._on_event = on_event
+        self.max_robots, self.robot_ttl, self.max_trackers = max_robots, robot_ttl, max_trackers
         self._lock = threading.Lock()
         self._robots: dict[str, RobotInfo] = {}
-        self._trackers: set[str] = set()
+        self._trackers: dict[str, float | None] = {}  # id -> None while alive, else monotonic time it left
+        self._claims: dict[str, dict[str, float | None]] = {}  # robot -> tracker -> None while held / left
         self._publishers: dict[str, Any] = {}
         self._pub_lock = threading.Lock()
         self._subs: list[Any] = []
+        self._robot_subs: dict[str, list[Any]] = {}  # robot -> its pose and telemetry subscribers
+        self._robot_subs_lock = threading.Lock()
+        self._sub_jobs: queue.SimpleQueue[str | None] = queue.SimpleQueue()  # robots to (un)subscribe
+        self._sub_thread: threading.Thread | None = None
         self.session: Any = None
         self.decode_errors = 0
         self.messages: dict[str, int] = {"pose": 0, "telemetry": 0, "status": 0, "stats": 0}
+        self.dropped: dict[str, int] = {"robots": 0, "trackers": 0, "claims": 0, "unannounced": 0,
+                                        "mismatch": 0}
+        self._warn = RateLimitedLog(log)
 
     # ----------------------------------------------------------------------------------- life cycle
 
@@ -61,19 +106,27 @@ class ZenohBridge:
         """Open the session and declare the subscribers (raises ``zconf.ZConfError``)."""
         self.session = zconf.open_session(self.setup)
         s, k = self.session, self.keys
+        self._sub_thread = threading.Thread(target=self._subscriber_worker, name="robot-subs", daemon=True)
+        self._sub_thread.start()
         self._subs = [
-            s.declare_subscriber(k.all("pose"), self._on_pose),
-            s.declare_subscriber(k.all("telemetry"), self._on_telemetry),
             s.declare_subscriber(k.all("status"), self._on_status),
             s.declare_subscriber(k.all_stats(), self._on_stats),
             s.liveliness().declare_subscriber(k.all_alive_robots(), self._on_robot_alive, history=True),
             s.liveliness().declare_subscriber(k.all_alive_trackers(), self._on_tracker_alive, history=True),
+            s.liveliness().declare_subscriber(k.all_claims(), self._on_claim, history=True),
         ]
 
     def close(self) -> None:
         if self.session is None:
             return
-        for sub in self._subs:
+        if self._sub_thread is not None:
+            self._sub_jobs.put(None)
+            self._sub_thread.join(5.0)
+            self._sub_thread = None
+        with self._robot_subs_lock:
+            robot_subs = [x for subs in self._robot_subs.values() for x in subs]
+            self._robot_subs.clear()
+        for sub in self._subs + robot_subs:
             try:
                 sub.undeclare()
             except Exception:  # noqa: BLE001 - closing anyway
@@ -96,23 +149,102 @@ class ZenohBridge:
 
     def robot(self, robot: str) -> RobotInfo | None:
         with self._lock:
+            self._expire(time.time())
             r = self._robots.get(robot)
             return None if r is None else RobotInfo(**vars(r))
 
     def robots(self) -> list[RobotInfo]:
         with self._lock:
+            self._expire(time.time())
             return [RobotInfo(**vars(r)) for r in self._robots.values()]
 
     def trackers(self) -> list[str]:
         with self._lock:
-            return sorted(self._trackers)
+            return sorted(t for t, left in self._trackers.items() if left is None)
 
-    def _touch(self, robot: str) -> RobotInfo:
+    def _expire(self, now: float) -> None:
+        """Forget the robots offline for more than ``robot_ttl`` s (under the lock)."""
+        old = [r.id for r in self._robots.values()
+               if not r.online and now - (r.last_seen or 0.0) > self.robot_ttl]
+        for rid in old:
+            self._forget(rid)
+
+    def _forget(self, robot: str) -> None:
+        del self._robots[robot]
+        self._sub_jobs.put(robot)  # the worker unsubscribes it
+
+    def _subscriber_worker(self) -> None:
+        """Declare the pose and telemetry subscribers of the robots in the table, undeclare the others.
+
+        A thread of its own: subscribers are never declared from a Zenoh callback.
+        """
+        while (robot := self._sub_jobs.get()) is not None:
+            with self._lock:
+                wanted = robot in self._robots
+            with self._robot_subs_lock:
+                have = self._robot_subs.get(robot)
+            try:
+                if wanted and have is None:
+                    k = self.keys
+                    subs = [self.session.declare_subscriber(k.pose(robot), self._on_pose),
+                            self.session.declare_subscriber(k.telemetry(robot), self._on_telemetry)]
+                    with self._robot_subs_lock:
+                        self._robot_subs[robot] = subs
+                elif have is not None and not wanted:
+                    with self._robot_subs_lock:
+                        del self._robot_subs[robot]
+                    for sub in have:
+                        sub.undeclare()
+            except Exception as exc:  # noqa: BLE001 - a closing session; the next job retries
+                log.warning("subscribers of %s not updated: %s", robot, exc)
+
+    def subscribed(self) -> list[str]:
+        """Robots whose poses and telemetry the session subscribes to now."""
+        with self._robot_subs_lock:
+            return sorted(self._robot_subs)
+
+    def _admit(self, robot: str, now: float) -> RobotInfo | None:
+        """The entry of an announced ``robot``, made room for within ``max_robots`` (under the lock)."""
         r = self._robots.get(robot)
-        if r is None:
-            r = self._robots[robot] = RobotInfo(robot)
-        r.last_seen = time.time()
+        if r is not None:
+            return r
+        self._expire(now)
+        if len(self._robots) >= self.max_robots:
+            offline = [x for x in self._robots.values() if not x.online]
+            if not offline:
+                self.dropped["robots"] += 1
+                self._warn.warning("robots", "robot %s not admitted: %d robots already online "
+                                   "(REFCART_MAX_ROBOTS)", robot, self.max_robots)
+                return None
+            self._forget(min(offline, key=lambda x: x.last_seen or 0.0).id)
+        r = self._robots[robot] = RobotInfo(robot)
+        self._sub_jobs.put(robot)  # the worker subscribes to it
         return r
+
+    # ------------------------------------------------------------------------------ who may speak
+
+    def _fresh(self, left: float | None, now: float) -> bool:
+        return left is None or now - left <= OWNER_GRACE
+
+    def tracker_alive(self, tracker: str) -> bool:
+        """Whether ``tracker``'s token is declared (or went away less than OWNER_GRACE s ago)."""
+        with self._lock:
+            return tracker in self._trackers and self._fresh(self._trackers[tracker], time.monotonic())
+
+    def claimants(self, robot: str) -> set[str]:
+        """The trackers holding ``robot``'s fleet claim (or that released it less than OWNER_GRACE s ago)."""
+        now = time.monotonic()
+        with self._lock:
+            return {t for t, left in self._claims.get(robot, {}).items() if self._fresh(left, now)}
+
+    def holds_claim(self, robot: str, tracker: str) -> bool:
+        return tracker in self.claimants(robot)
+
+    def may_report(self, robot: str, tracker: str) -> bool:
+        """Whether ``tracker`` may speak for ``robot``: it claims it, or no live tracker does, and it is
+        alive (a fleet tracker declares both tokens)."""
+        claimants = {t for t in self.claimants(robot) if self.tracker_alive(t)}
+        return self.tracker_alive(tracker) and (tracker in claimants or not claimants)
 
     # ---------------------------------------------------------------------------------- publishing
 
@@ -155,24 +287,50 @@ class ZenohBridge:
         except protocol.ProtocolError:
             return None
 
+    def _known(self, robot: str | None, kind: str, key: Any) -> bool:
+        """Whether ``robot`` was announced; counts and logs (rate-limited) what is dropped otherwise."""
+        with self._lock:
+            known = robot is not None and robot in self._robots
+        if not known:
+            self.dropped["unannounced"] += 1
+            self._warn.warning("unannounced", "dropped %s on %s: robot not announced by liveliness",
+                               kind, key)
+        return known
+
+    def _mismatch(self, robot: str | None, claimed: str, kind: str, key: Any) -> bool:
+        if robot == claimed:
+            return False
+        self.dropped["mismatch"] += 1
+        self._warn.warning("mismatch", "dropped %s on %s naming robot %s", kind, key, claimed)
+        return True
+
     def _on_pose(self, sample: Any) -> None:
         robot = self._robot_from_key(sample)
-        pose = self._decode(protocol.Pose, sample)
-        if robot is None or pose is None:
+        if not self._known(robot, "pose", sample.key_expr):
             return
+        pose = self._decode(protocol.Pose, sample)
+        if pose is None:
+            return
+        now = time.time()
         with self._lock:
-            r = self._touch(robot)
-            r.pose, r.pose_rx = pose, time.time()
+            r = self._robots.get(robot)
+            if r is None:  # forgotten meanwhile
+                return
+            r.pose, r.pose_rx, r.last_seen = pose, now, now
         self._emit("pose", robot, {"robot": robot, **pose.to_dict()})
 
     def _on_telemetry(self, sample: Any) -> None:
+        robot = self._robot_from_key(sample)
+        if not self._known(robot, "telemetry", sample.key_expr):
+            return
         tel = self._decode(protocol.Telemetry, sample)
-        if tel is not None:
+        if tel is not None and not self._mismatch(robot, tel.robot, "telemetry", sample.key_expr):
             self._emit("telemetry", tel.robot, tel.to_dict())
 
     def _on_status(self, sample: Any) -> None:
+        robot = self._robot_from_key(sample)
         st = self._decode(protocol.Status, sample)
-        if st is not None:
+        if st is not None and not self._mismatch(robot, st.robot, "status", sample.key_expr):
             self._emit("status", st.robot, st.to_dict())
 
     def _on_stats(self, sample: Any) -> None:
@@ -188,15 +346,61 @@ class ZenohBridge:
             protocol.validate_robot_id(robot)
         except protocol.ProtocolError:
             return
+        now = time.time()
         with self._lock:
-            self._touch(robot).online = sample.kind == zenoh.SampleKind.PUT
+            if sample.kind == zenoh.SampleKind.PUT:
+                r = self._admit(robot, now)
+                if r is not None:
+                    r.online, r.last_seen = True, now
+            elif (r := self._robots.get(robot)) is not None:
+                r.online, r.last_seen = False, now
+
+    def _prune(self, table: dict[str, float | None], now: float) -> None:
+        for k in [k for k, left in table.items() if not self._fresh(left, now)]:
+            del table[k]
 
     def _on_tracker_alive(self, sample: Any) -> None:
         import zenoh
 
         tid = self.keys.last_segment(str(sample.key_expr))
+        now = time.monotonic()
         with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._trackers.add(tid)
+            self._prune(self._trackers, now)
+            if sample.kind != zenoh.SampleKind.PUT:
+                if tid in self._trackers:
+                    self._trackers[tid] = now
+            elif tid in self._trackers or len(self._trackers) < self.max_trackers:
+                self._trackers[tid] = None
             else:
-                self._trackers.discard(tid)
+                self.dropped["trackers"] += 1
+                self._warn.warning("trackers", "tracker %s not admitted: %d trackers known "
+                                   "(REFCART_MAX_TRACKERS)", tid, self.max_trackers)
+
+    def _on_claim(self, sample: Any) -> None:
+        import zenoh
+
+        parsed = self.keys.parse_claim(str(sample.key_expr))
+        if parsed is None:
+            return
+        robot, tid = parsed
+        now = time.monotonic()
+        with self._lock:
+            held = self._claims.get(robot)
+            if sample.kind != zenoh.SampleKind.PUT:
+                if held is not None and tid in held:
+                    held[tid] = now
+                return
+            if held is None:
+                for h in self._claims.values():
+                    self._prune(h, now)
+                for r in [r for r, h in self._claims.items() if not h]:
+                    del self._claims[r]
+                if len(self._claims) >= self.max_robots:
+                    self.dropped["claims"] += 1
+                    return
+                held = self._claims[robot] = {}
+            self._prune(held, now)
+            if tid in held or len(held) < MAX_CLAIMS_PER_ROBOT:
+                held[tid] = None
+            else:
+                self.dropped["claims"] += 1

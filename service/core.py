@@ -165,7 +165,7 @@ class Runtime:
             gid = data.get("goal_id")
             if gid:
                 prog = self._progress.get(gid)
-                at = data.get("t")  # the tracker's time (a repeat or a recovered status is learnt late)
+                at = data["t"] if data.get("recovered") else None  # learnt late: the tracker's time
                 self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog, at=at)
                 if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
                     self._progress.pop(gid, None)

@@ -7,6 +7,14 @@
 - ``refcart_tracker_*{tracker}``: the tracker's loop figures from its ``stats`` messages (tick time
   quantiles, wake-up jitter, overruns, ticks, carts, active goals, configured rate).
 - ``refcart_zenoh_messages_total{kind}``, ``refcart_zenoh_decode_errors_total``.
+- ``refcart_zenoh_dropped_total{reason}``: what the bounds dropped (``robots``, ``trackers``, ``claims``
+  past their caps; ``unannounced`` poses/telemetry of robots without a liveliness token; ``mismatch``
+  messages naming another robot than their key's).
+- ``refcart_status_rejected_total{reason}`` (``unknown_goal``, ``not_owner``),
+  ``refcart_telemetry_rejected_total``, ``refcart_goals_reopened_total``: :mod:`service.owners`.
+
+The registry is the service's own: no process or platform collector (no host name, no PID).  The
+``tracker`` label is each tracker's id as it names itself (its default id carries its host and PID).
 """
 
 from __future__ import annotations
@@ -54,6 +62,21 @@ class _Live(Collector):
             "Zenoh payloads dropped as invalid",
             value=s.get("decode_errors", 0),
         )
+        dropped = CounterMetricFamily("refcart_zenoh_dropped", "Zenoh messages or entries dropped by a bound",
+                                      labels=["reason"])
+        for reason, n in s.get("dropped", {}).items():
+            dropped.add_metric([reason], n)
+        yield dropped
+        rejected = CounterMetricFamily("refcart_status_rejected", "Statuses not from the goal's owner",
+                                       labels=["reason"])
+        for reason, n in s.get("status_rejected", {}).items():
+            rejected.add_metric([reason], n)
+        yield rejected
+        yield CounterMetricFamily("refcart_telemetry_rejected", "Telemetry not from the robot's owner",
+                                  value=s.get("telemetry_rejected", 0))
+        yield CounterMetricFamily("refcart_goals_reopened",
+                                  "Goals whose terminal status the owner contradicted",
+                                  value=s.get("goals_reopened", 0))
         yield CounterMetricFamily(
             "refcart_trackers_dropped",
             "Trackers forgotten because more than REFCART_MAX_TRACKERS sent stats",

@@ -31,6 +31,7 @@ class Transport(Protocol):
 
     messages: dict[str, int]  # [-] messages received, by kind
     decode_errors: int  # [-] payloads dropped as undecodable
+    dropped: dict[str, int]  # [-] messages or entries dropped by a bound, by reason
 
     def open(self) -> None:
         """Connect (blocking); raises on failure."""
@@ -46,6 +47,15 @@ class Transport(Protocol):
 
     def trackers(self) -> list[str]: ...
 
+    def tracker_alive(self, tracker: str) -> bool:
+        """Whether ``tracker`` announces itself (liveliness), or did a moment ago."""
+
+    def holds_claim(self, robot: str, tracker: str) -> bool:
+        """Whether ``tracker`` holds ``robot``'s fleet claim (or did a moment ago)."""
+
+    def may_report(self, robot: str, tracker: str) -> bool:
+        """Whether ``tracker`` may speak for ``robot``: it is alive and claims it, or no live tracker does."""
+
     def send_reference(self, robot: str, payload: bytes) -> None:
         """Send an encoded :class:`wire.protocol.Reference` to the robot's tracker (blocking)."""
 
@@ -53,7 +63,8 @@ class Transport(Protocol):
 
 
 class LocalTransport:
-    """A :class:`Transport` in this process: robots come from :meth:`announce`, messages go to :attr:`sent`.
+    """A :class:`Transport` in this process: robots come from :meth:`announce`, trackers and their claims
+    from :meth:`announce_tracker` and :meth:`claim`, messages go to :attr:`sent`.
 
     ``sent`` holds ``(robot, message)`` pairs, the message decoded (:class:`wire.protocol.Reference`
     or :class:`wire.protocol.Cancel`).  Sending before :meth:`open` or after :meth:`close` raises
@@ -67,6 +78,9 @@ class LocalTransport:
         self.sent: list[tuple[str, protocol.Reference | protocol.Cancel]] = []
         self.messages: dict[str, int] = {}
         self.decode_errors = 0
+        self.dropped: dict[str, int] = {}
+        self._trackers: set[str] = set()
+        self._claims: dict[str, set[str]] = {}
 
     def open(self) -> None:
         self._open = True
@@ -96,8 +110,33 @@ class LocalTransport:
         with self._lock:
             return [RobotInfo(**vars(r)) for r in self._robots.values()]
 
+    def announce_tracker(self, tracker: str, alive: bool = True) -> None:
+        """Declare (or, ``alive=False``, undeclare) ``tracker``'s liveliness."""
+        with self._lock:
+            (self._trackers.add if alive else self._trackers.discard)(tracker)
+
+    def claim(self, robot: str, tracker: str, held: bool = True) -> None:
+        """Declare (or, ``held=False``, release) ``tracker``'s fleet claim on ``robot``."""
+        with self._lock:
+            claims = self._claims.setdefault(robot, set())
+            (claims.add if held else claims.discard)(tracker)
+
     def trackers(self) -> list[str]:
-        return []
+        with self._lock:
+            return sorted(self._trackers)
+
+    def tracker_alive(self, tracker: str) -> bool:
+        with self._lock:
+            return tracker in self._trackers
+
+    def holds_claim(self, robot: str, tracker: str) -> bool:
+        with self._lock:
+            return tracker in self._claims.get(robot, set())
+
+    def may_report(self, robot: str, tracker: str) -> bool:
+        with self._lock:
+            claims = self._claims.get(robot, set()) & self._trackers
+            return tracker in self._trackers and (tracker in claims or not claims)
 
     def _send(self, robot: str, message: protocol.Reference | protocol.Cancel) -> None:
         if not self._open:
