@@ -389,7 +389,7 @@ class FleetCore(HotStandby, TrackerCore):
         lost = [robots[i] for i in np.flatnonzero(age > UNREACHABLE_POSE_AGE * self.p.pose_timeout).tolist()]
         gained = m.update(robots, eligible=eligible, unreachable=lost)
         self._update_hot(m, m.arbiter.live_trackers, m.arbiter.held)
-        resumed = {r for r in gained if self._resume(r)}
+        resumed = {r for r in gained if self._resume_takeover(r)}
         send, events = super().tick(t)
         owned = self._owned_mask()
         out: list[Event] = []

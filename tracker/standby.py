@@ -133,7 +133,7 @@ class HotStandby:
             return False
         return _rank(ev.state.value) > _rank(wire[1])
 
-    def _resume(self, robot: str) -> bool:
+    def _resume_takeover(self, robot: str) -> bool:
         """On takeover from a tracker that was driving the robot until just now: if the wire says a
         goal is running and this core does not run it (it ended here on standby, e.g. after missing
         poses while paused, or was never received), re-submit its reference.  Returns True if so.
