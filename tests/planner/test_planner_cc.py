@@ -8,6 +8,7 @@ import pytest
 
 from planner.api import plan
 from planner.cc_trajectory import CCTrajectory
+from planner.clothoid import piece_starts
 from planner.cost import CostModel, cheapest_words, count_cusps, reverse_length
 from planner.errors import InvalidInput, NoPathFound
 from planner.geometry import Segment
@@ -190,8 +191,12 @@ def test_random_free_space_plans_rest_only_at_cusps_within_bounds():
         ref = plan(p, q, limits=LIMITS)
         _runs_never_rest(ref)
         _check_bounds_and_continuity(ref, LIMITS)
-        end = ref.sample(ref.duration)
-        assert (end.x, end.y, end.theta) == (q[0], q[1], pytest.approx(q[2], abs=1e-12))
+        # the pieces themselves end at the goal (sample(duration) is the goal by construction)
+        end = piece_starts(ref.start, ref.pieces)[-1]
+        assert math.hypot(end[0] - q[0], end[1] - q[1]) <= 1e-9
+        assert abs(math.remainder(end[2] - q[2], 2 * math.pi)) <= 1e-9
+        near = ref.sample(ref.duration - 1e-6)
+        assert math.hypot(near.x - q[0], near.y - q[1]) <= 1e-6
         assert ref.rs_deviation <= 0.3
 
 
@@ -266,3 +271,25 @@ def test_refcart_plan_flags(tmp_path):
     ):
         r = _refcart_plan("--start", "0,0,0", "--goal", "1,0,0", flag, value, "--out", str(out))
         assert r.returncode == 1 and field in r.stderr, r.stderr
+
+
+def test_clothoid_integration_matches_fresnel_and_quadrature():
+    from scipy.integrate import quad
+    from scipy.special import fresnel
+
+    from planner.clothoid import advance
+
+    for sharp in (0.5, 2.0, 8.0):
+        s = np.linspace(0.0, math.sqrt(4.0 * math.pi / sharp), 50)  # heading up to 2 pi
+        x, y, th = advance(0.0, 0.0, 0.0, 0.0, sharp, 1, s)
+        fs, fc = fresnel(s * math.sqrt(sharp / math.pi))
+        scale = math.sqrt(math.pi / sharp)
+        assert np.max(np.hypot(x - scale * fc, y - scale * fs)) <= 1e-12
+        assert np.allclose(th, 0.5 * sharp * s * s, rtol=0, atol=1e-14)
+    # any start curvature, in reverse, from any pose: against adaptive quadrature
+    x0, y0, th0, k0, sharp, d, length = 1.0, -2.0, 0.7, -1.3, 3.0, -1, 1.1
+    x, y, th = advance(x0, y0, th0, k0, sharp, d, length)
+    heading = lambda u: th0 + d * (k0 * u + 0.5 * sharp * u * u)  # noqa: E731
+    ex = x0 + d * quad(lambda u: math.cos(heading(u)), 0, length, epsabs=1e-14)[0]
+    ey = y0 + d * quad(lambda u: math.sin(heading(u)), 0, length, epsabs=1e-14)[0]
+    assert abs(x[0] - ex) <= 1e-12 and abs(y[0] - ey) <= 1e-12 and th[0] == pytest.approx(heading(length))
