@@ -152,10 +152,10 @@ def test_store_pragmas_and_reconciliation_writes(tmp_path: Path):
     now = time.time()
     for i, robot in enumerate(("a", "b", "c")):
         db.insert({"id": f"g{i}", "robot": robot, "mode": "park", "state": "accepted", "pose": [0, 0, 0],
-                   "tolerance": [0.01, 0.02], "created_at": now + i, "updated_at": now + i}, None)
+                   "tolerance": [0.01, 0.02], "created_at": now - 10 + i, "updated_at": now - 10 + i}, None)
     assert [g["id"] for g in db.active()] == ["g0", "g1", "g2"]
-    row = db.transition("g0", "succeeded", None, "done", at=now + 5.0)  # the tracker's time, not ours
-    assert row["finished_at"] == now + 5.0 and row["updated_at"] == now + 5.0
+    row = db.transition("g0", "succeeded", None, "done", at=now - 5.0)  # the tracker's time, not ours
+    assert row["finished_at"] == now - 5.0 and row["updated_at"] == now - 5.0
     assert db.abort_ids(["g0", "g1", "nope"]) == 1  # g0 is terminal already
     assert db.get("g1")["state"] == "aborted" and db.get("g1")["reason"] == "SERVICE_RESTART"
     assert [g["id"] for g in db.active()] == ["g2"] and db.abort_ids([]) == 0
@@ -169,7 +169,7 @@ def test_store_override_and_newest(tmp_path: Path):
     now = time.time()
     for i in range(2):
         db.insert({"id": f"g{i}", "robot": "a", "mode": "park", "state": "accepted", "pose": [0, 0, 0],
-                   "tolerance": [0.01, 0.02], "created_at": now + i, "updated_at": now + i}, None)
+                   "tolerance": [0.01, 0.02], "created_at": now - 10 + i, "updated_at": now - 10 + i}, None)
     assert db.newest_id("a") == "g1"
     db.transition("g1", "failed", "POSE_STALE")
     row = db.override("g1", "executing", None, "reopened")  # a terminal goal moves back when told so

@@ -77,12 +77,14 @@ def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, ze
     svc = start_service("service-1", zenoh_hub.endpoint, db, procs=procs, extra=extra, env=env)
     wait_robots(svc, robots)
     with svc.client() as c:
-        g = [_goal(c, r, [0.5, k * ROW_SPACING, 0.0])["id"] for k, r in enumerate(robots)]
+        posted = [_goal(c, r, [0.5, k * ROW_SPACING, 0.0]) for k, r in enumerate(robots)]
+    g = [p["id"] for p in posted]
     assert svc.proc.kill() == -9  # no tracker on this prefix: all three were active
 
     fake = StandInTracker(zenoh_hub.session, PREFIX, "standin")
     try:
-        t_done = time.time() - 5.0  # [s] when the stand-in says g[0] ended: before the restart
+        t_done = time.time()  # [s] when the stand-in says g[0] ended: after its creation, before the restart
+        assert t_done > posted[0]["created_at"]
         fake.report(g[0], "r1", "succeeded", t_done)
         fake.report(g[1], "r2", "executing", time.time())
         t_start = time.monotonic()
