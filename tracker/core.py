@@ -8,12 +8,15 @@ limiter (:mod:`tracker.limiter`) and the goal and progress checkers (:mod:`track
 Every tick, for the active carts at once:
 
 1. goals and cancels received since the last tick are applied (preempting the current goal);
-2. carts whose newest pose is older than ``pose_timeout`` get a zero command and their goal fails
-   with ``POSE_STALE``;
+2. carts whose newest pose is older than ``pose_timeout``, or implausible (a jump, out of bounds), get
+   a zero command at once and their goal is held, its reference clock paused
+   (:mod:`tracker.hold`); fresh plausible poses within ``hold_grace`` resume it, re-timed from the
+   cart's pose (:mod:`tracker.retime`), else it fails with ``POSE_STALE`` / ``POSE_JUMP``;
 3. each pose is predicted to *now* with its own (v, omega) (exact arc, at most ``pose_timeout``);
 4. references are sampled at ``now - t0`` (:class:`tracker.refbank.RefBank`), the errors computed
    and each group of carts sharing a law evaluated in one call (eq28 by default, eq14 for point
-   goals, any law of :mod:`control.catalogue` per goal);
+   goals, any law of :mod:`control.catalogue` per goal, :mod:`tracker.lawrun`); a path cart lagging
+   its reference by more than ``reservation_margin`` is held ``BEHIND`` (reference paused);
 5. limits (:func:`tracker.limiter.limit`);
 6. non-finite commands are zeroed and their goal fails with ``NUMERIC_ERROR``; a law whose condition
    fails on a cart's sample (:class:`control.laws.LawConditionError`) fails that goal with
@@ -22,7 +25,9 @@ Every tick, for the active carts at once:
    no progress -> ``NO_PROGRESS`` (rule in :class:`tracker.params.TrackerParams`).
 
 After a goal ends the cart receives zero commands for ``stop_hold`` seconds, then nothing.  A
-cancel brings the cart to rest within the acceleration limits (smooth stop), then holds zero.
+cancel (and a NO_PROGRESS or LAW_CONDITION failure) brings the cart to rest within the acceleration
+limits (smooth stop), then holds zero.  A preempting goal starts from the last command: every goal
+change is rate-limited from the command last sent.
 """
 
 from __future__ import annotations
@@ -39,12 +44,14 @@ from typing import Any
 import numpy as np
 
 from control import kinematics as kin
-from control import laws
 from tracker.checkers import GoalChecker, ProgressChecker
 from tracker.goals import Event, Goal, GoalFactory
+from tracker.hold import BEHIND, HoldMixin
+from tracker.lawrun import LawsMixin
 from tracker.limiter import CommandLimits, limit
 from tracker.params import TrackerParams
 from tracker.refbank import RefBank
+from tracker.reports import ReportsMixin
 from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
 from wire.codecs import goal_id_json
 from wire.protocol import Cancel, GoalState, Mode, ProtocolError, Reason, Reference
@@ -60,10 +67,9 @@ STOP_OMEGA_EPS = 1e-3
 PARK_UPDATE_PERIOD = 0.5
 #: [s] a new goal starts from the measured (v, omega) if the pose is younger than this, else from rest
 START_FROM_POSE_AGE = 1.0
-_ACTIVE_SET = frozenset(int(p) for p in ACTIVE_PHASES)
 
 
-class TrackerCore:
+class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
     """The vectorised controller of many carts (no I/O).
 
     Thread model: :meth:`set_pose` and :meth:`submit` may be called from any thread; :meth:`tick`
@@ -91,6 +97,7 @@ class TrackerCore:
         self.goal_checker = GoalChecker(half_axle=p.half_axle, a_max=p.a_max, rate=p.rate)
         self.progress_checker = ProgressChecker(p.progress_eps, p.max_tracking_error, p.no_progress_timeout)
         self.ticks = 0
+        self.poses_implausible = 0  # [-] poses not used: a jump or out of bounds (tracker.hold)
 
     # ------------------------------------------------------------------------------- slots
     @property
@@ -129,19 +136,6 @@ class TrackerCore:
             prev = self._fresh.get(i)
             if prev is None or t >= prev[0]:
                 self._fresh[i] = (t, x, y, theta, v, omega)
-
-    def _merge_poses(self) -> None:
-        with self._lock:
-            fresh, self._fresh = self._fresh, {}
-        if not fresh:
-            return
-        s = self.slots
-        idx = np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh))
-        vals = np.array(list(fresh.values()), dtype=float).reshape(-1, 6)
-        newer = vals[:, 0] >= s.pt[idx]
-        idx, vals = idx[newer], vals[newer]
-        s.pt[idx], s.px[idx], s.py[idx] = vals[:, 0], vals[:, 1], vals[:, 2]
-        s.pth[idx], s.pv[idx], s.pw[idx] = vals[:, 3], vals[:, 4], vals[:, 5]
 
     def submit(self, robot: str, msg: Reference | Cancel | Exception, goal_id: str | None = None) -> None:
         """Queue a decoded reference message (or the error it raised) for the next tick.
@@ -186,16 +180,8 @@ class TrackerCore:
         active = np.isin(phase, ACTIVE_PHASES)
         v_new = np.zeros(n)
         w_new = np.zeros(n)
-        # pose staleness (grace from acceptance for the first pose)
-        age = now - np.maximum(pt, s.accepted_at[:n])
-        stale = active & ~(age <= p.pose_timeout)
-        for i in np.flatnonzero(stale):
-            self._finish(i, now, events, GoalState.FAILED, Reason.POSE_STALE.value,
-                         f"no pose newer than {p.pose_timeout:g} s (newest {now - pt[i]:.3f} s old)"
-                         if math.isfinite(pt[i]) else "no pose received")
-        if np.any(stale):
-            s.cmd_v[:n][stale] = 0.0  # immediate zero, not rate-limited: the pose is unknown
-            s.cmd_w[:n][stale] = 0.0
+        # stale or implausible poses (grace from acceptance for the first pose): zero, hold, or fail
+        stale = self._pose_holds(now, active, pt, events)
         active &= ~stale
         active &= np.isfinite(pt)  # no pose yet (within the grace): nothing to control, nothing sent
         if p.predict:  # pose predicted to now
@@ -245,6 +231,7 @@ class TrackerCore:
             t_ref = now - s.ref_t0[idx]
             self.bank.ensure(idx, t_ref, s.goals)
             xr, yr, thr, vr, wr, _, _ = self.bank.sample(idx, t_ref)
+            self._behind(now, idx, t_ref, x[idx], y[idx], xr, yr, thr, vr, wr, events)
             ex, ey, eth = kin.tracking_error(x[idx], y[idx], th[idx], xr, yr, thr, s.d[idx])
             s.ref_x[idx], s.ref_y[idx], s.ref_th[idx] = xr, yr, thr
             s.err_x[idx], s.err_y[idx], s.err_th[idx] = ex, ey, eth
@@ -278,8 +265,8 @@ class TrackerCore:
         t_ref = now - s.ref_t0[aidx]
         path_over = track & (t_ref >= s.dur[aidx])
         e_pos = np.hypot(s.err_x[aidx], s.err_y[aidx])
-        prog = self.progress_checker.check(now, g, s.best_g[aidx], s.progress_at[aidx], track & ~path_over,
-                                           e_pos)
+        caught_up = track & ~path_over & (s.held[aidx] != BEHIND)  # a BEHIND hold is no progress
+        prog = self.progress_checker.check(now, g, s.best_g[aidx], s.progress_at[aidx], caught_up, e_pos)
         s.best_g[aidx], s.progress_at[aidx] = prog.best_g, prog.progress_at
         done = within & ~track
         for j in np.flatnonzero(path_over | done | prog.stuck).tolist():
@@ -299,7 +286,7 @@ class TrackerCore:
             else:
                 self._finish(i, now, events, GoalState.FAILED, Reason.NO_PROGRESS.value,
                              f"goal error {g[j]:.3f} m did not improve by {p.progress_eps:g} m "
-                             f"in {p.no_progress_timeout:g} s (best {s.best_g[i]:.3f} m)")
+                             f"in {p.no_progress_timeout:g} s (best {s.best_g[i]:.3f} m)", smooth=True)
         # parking amplitude: shrink on the part of the error the oscillation must remove (tracking
         # error, offset across the goal axis with the heading error); each cart every
         # PARK_UPDATE_PERIOD, staggered over the ticks
@@ -318,44 +305,6 @@ class TrackerCore:
                 if goal.amplitude is not None and amp != goal.amplitude:
                     self.bank.clear(i)  # the future of the window changed
                 goal.amplitude = amp
-
-    def _eval_laws(self, idx, ex, ey, eth, vr, wr, v_new, w_new, now, events) -> None:
-        """One law call per group of carts sharing a law; a failing group fails its goals."""
-        lid = self.slots.law_id[idx]
-        for law_id in np.unique(lid):
-            m = lid == law_id
-            law = self.goal_factory.law_by_id[int(law_id)]
-            args = (ex[m], ey[m], eth[m], vr[m], wr[m])
-            finite = np.logical_and.reduce([np.isfinite(a) for a in args])
-            sel = idx[m]
-            if not np.all(finite):
-                for i in sel[~finite]:
-                    self._finish(int(i), now, events, GoalState.FAILED, Reason.NUMERIC_ERROR.value,
-                                 "non-finite tracking error (pose or reference)")
-                args = tuple(a[finite] for a in args)
-                sel = sel[finite]
-            if sel.size == 0:
-                continue
-            self._run_law(law, sel, args, v_new, w_new, now, events)
-
-    def _run_law(self, law, sel, args, v_new, w_new, now, events) -> None:
-        """``law(*args)`` for the carts ``sel``; a failed condition fails only the carts it fails for."""
-        try:
-            v, w = law(*args)
-        except laws.LawConditionError as exc:  # e.g. a gain-scheduled linear law meeting v_r = 0
-            if sel.size > 1:  # which carts? the others keep their command
-                for j in range(sel.size):
-                    self._run_law(law, sel[j:j + 1], tuple(a[j:j + 1] for a in args), v_new, w_new, now,
-                                  events)
-                return
-            self._finish(int(sel[0]), now, events, GoalState.FAILED, Reason.LAW_CONDITION.value, str(exc))
-            return
-        except laws.LawError as exc:  # LawInputError: non-finite or overflowing inputs
-            for i in sel:
-                self._finish(int(i), now, events, GoalState.FAILED, Reason.NUMERIC_ERROR.value, str(exc))
-            return
-        v_new[sel] = v
-        w_new[sel] = w
 
     # ---------------------------------------------------------------------------- goal state
     def _apply_inbox(self, now: float, events: list[Event]) -> None:
@@ -380,9 +329,14 @@ class TrackerCore:
                 if current is not None and current.goal_id == item.goal_id:
                     log.info("%s: duplicate reference %s ignored", robot, item.goal_id)
                     continue
-                if current is not None:
+                why = self._check_start(item, now)
+                if why is not None:  # the current goal (if any) goes on
+                    events.append(Event(robot, item.goal_id, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
+                                        why))
+                    continue
+                if current is not None:  # the new goal starts from the last command (rate-limited)
                     self._finish(i, now, events, GoalState.PREEMPTED, Reason.PREEMPTED.value,
-                                 f"replaced by goal {item.goal_id}")
+                                 f"replaced by goal {item.goal_id}", keep_cmd=True)
                 self._accept(i, item, now, events)
 
     def _accept(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
@@ -398,6 +352,8 @@ class TrackerCore:
         s.accepted_at[i] = now
         s.best_g[i] = math.inf
         s.progress_at[i] = now
+        s.held[i] = 0
+        s.held_total[i] = 0.0
         self.bank.clear(i)
         if s.phase[i] not in (Phase.STOPPING, Phase.HOLD):
             recent = math.isfinite(s.pt[i]) and now - s.pt[i] < START_FROM_POSE_AGE
@@ -434,21 +390,25 @@ class TrackerCore:
         events.append(Event(goal.robot, goal.goal_id, GoalState.PARKING, None, detail))
 
     def _finish(self, i: int, now: float, events: list[Event], state: GoalState, reason: str | None,
-                detail: str | None, smooth: bool = False) -> None:
+                detail: str | None, smooth: bool = False, keep_cmd: bool = False) -> None:
+        """End slot ``i``'s goal: a smooth stop (``smooth``), or zero commands at once, or (``keep_cmd``,
+        a preemption) nothing, the next goal taking over from the last command."""
         s = self.slots
         goal = s.goals[i]
         if goal is None or s.phase[i] not in ACTIVE_PHASES:
             return
         events.append(Event(goal.robot, goal.goal_id, state, reason, detail))
         s.goals[i] = None
+        s.held[i] = 0
         self.bank.clear(i)
         if smooth:
             s.phase[i] = Phase.STOPPING
         else:
             s.phase[i] = Phase.HOLD
             s.hold_until[i] = now + self.p.stop_hold
-            s.cmd_v[i] = 0.0
-            s.cmd_w[i] = 0.0
+            if not keep_cmd:
+                s.cmd_v[i] = 0.0
+                s.cmd_w[i] = 0.0
 
     def shutdown(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
         """Fail every active goal with TRACKER_SHUTDOWN; return the slots that must get a zero command."""
@@ -463,36 +423,3 @@ class TrackerCore:
         s.cmd_w[send] = 0.0
         s.seq[send] += 1
         return send, events
-
-    # ------------------------------------------------------------------------------ reports
-    def telemetry_state(self, i: int) -> tuple[str, str | None]:
-        """(state, goal_id) of slot ``i`` for telemetry."""
-        ph = int(self.slots.phase[i])
-        goal = self.slots.goals[i]
-        if ph in _ACTIVE_SET and goal is not None:
-            return ("parking" if ph == Phase.PARK else "executing"), goal.goal_id
-        return "idle", None
-
-    def progress(self, i: int, now: float) -> dict | None:
-        """Progress of slot ``i``'s goal: fraction [-], distance_left [m], time_left [s] or None."""
-        s = self.slots
-        goal = s.goals[i]
-        ph = int(s.phase[i])
-        if goal is None or ph not in _ACTIVE_SET:
-            return None
-        if ph == Phase.TRACK:
-            t = min(max(now - s.ref_t0[i], 0.0), goal.duration)
-            dist = float(np.interp(t, goal.s_t, goal.s_s)) if goal.s_t is not None else 0.0
-            frac = t / goal.duration if goal.duration > 0 else 1.0
-            return {"fraction": float(min(max(frac, 0.0), 1.0)),
-                    "distance_left": float(max(goal.length - dist, 0.0)),
-                    "time_left": float(max(goal.duration - t, 0.0))}
-        if ph == Phase.POINT:
-            dist = math.hypot(s.err_x[i], s.err_y[i])
-        else:
-            dist = math.hypot(goal.goal[0] - s.px[i], goal.goal[1] - s.py[i])
-        g0 = float(s.g0[i]) if math.isfinite(s.g0[i]) else 0.0
-        frac = 1.0 - dist / g0 if g0 > 0 else 0.0
-        if not math.isfinite(dist):
-            return None
-        return {"fraction": float(min(max(frac, 0.0), 1.0)), "distance_left": float(dist), "time_left": None}

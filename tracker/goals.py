@@ -56,6 +56,8 @@ class Goal:
     s_s: np.ndarray | None = None  # [m] arc length travelled at s_t, shape (K,)
     amplitude: float | None = None  # [m] last parking amplitude (window refilled when it changes)
     window: tuple[float, Any] | None = None  # first reference window (t_from [s], RefSample), see RefBank
+    length0: float = 0.0  # [m] path length before the first re-timing (0: never re-timed)
+    retimed: int = 0  # [-] re-timings after holds (tracker.hold)
 
 
 @dataclass

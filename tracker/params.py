@@ -72,6 +72,13 @@ class TrackerParams:
     tracking_law: dict = field(default_factory=lambda: dict(DEFAULT_TRACKING_LAW))
     point_law: dict = field(default_factory=lambda: dict(DEFAULT_POINT_LAW))
     park_amplitude: float = _p(DEFAULT_PARK["amplitude"], "m", "default parking amplitude")  # [m]
+    hold_grace: float = _p(3.0, "s", "a goal held for a stale or jumping pose fails after this")  # [s]
+    pose_jump_margin: float = _p(0.25, "m", "a pose further than v_max dt + this from the last jumps")  # [m]
+    pose_jump_resume: int = _p(5, "", "plausible poses in a row ending a POSE_JUMP hold", minimum=1)  # [-]
+    pose_bound: float = _p(1.0e5, "m", "a pose with |x| or |y| above this is implausible (POSE_JUMP)")  # [m]
+    reservation_margin: float = _p(0.10, "m", "lag behind the reference that holds the goal BEHIND")  # [m]
+    ref_past_max: float = _p(5.0, "s", "a reference starting longer ago than this is rejected")  # [s]
+    ref_future_max: float = _p(60.0, "s", "a reference starting later than this is rejected")  # [s]
     max_robots: int = _p(10_000, "", "robots given a slot; poses past it dropped, counted", minimum=1)  # [-]
     robots: tuple[str, ...] = ("*",)  # fnmatch patterns of the robots this tracker drives
 

@@ -75,6 +75,13 @@ class SlotTable:
     tol_th: NDArray[np.float64] = _col(0.0)  # [rad] heading tolerance
     dur: NDArray[np.float64] = _col(math.inf)  # [s] duration of the reference (inf: parking, point)
     g0: NDArray[np.float64] = _col(math.nan)  # [m] goal error at start (NaN: not yet measured)
+    # holds (tracker.hold): the goal stays, the cart gets zero commands, the reference clock pauses
+    held: NDArray[np.int8] = _col(0, np.int8)  # [-] 0: not held, else 1 + index in wire.states.HOLD_REASONS
+    held_since: NDArray[np.float64] = _col(-math.inf)  # [s] UNIX start of the current hold
+    held_tref: NDArray[np.float64] = _col(0.0)  # [s] reference time the clock is paused at
+    held_total: NDArray[np.float64] = _col(0.0)  # [s] time the current goal has spent held
+    lag_sign: NDArray[np.float64] = _col(1.0)  # [-] direction of travel of the reference when held BEHIND
+    pose_ok_run: NDArray[np.int32] = _col(1 << 30, np.int32)  # [-] consecutive plausible poses
     # last tick's values (telemetry); NaN where not computed
     ref_x: NDArray[np.float64] = _col(math.nan)  # [m] reference x (N_r for point goals)
     ref_y: NDArray[np.float64] = _col(math.nan)  # [m]

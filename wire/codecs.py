@@ -210,7 +210,7 @@ class CmdEncoder:
 
 def encode_telemetry(t: float, robot: str, tracker: str, goal_id: str | None, state: str,
                      pose: Sequence[float], reference: Sequence[float] | None, error: Sequence[float] | None,
-                     cmd: Sequence[float], progress: dict | None) -> bytes:
+                     cmd: Sequence[float], progress: dict | None, held: dict | None = None) -> bytes:
     """The ``telemetry`` payload (fields as :class:`wire.protocol.Telemetry`, units there).
 
     Raises
@@ -220,7 +220,8 @@ def encode_telemetry(t: float, robot: str, tracker: str, goal_id: str | None, st
     """
     d = {"t": t, "robot": robot, "tracker": tracker, "goal_id": goal_id, "state": state,
          "pose": list(pose), "reference": None if reference is None else list(reference),
-         "error": None if error is None else list(error), "cmd": list(cmd), "progress": progress}
+         "error": None if error is None else list(error), "cmd": list(cmd), "progress": progress,
+         "held": held}
     try:
         return _JSON.encode(d).encode()
     except ValueError as exc:

@@ -32,7 +32,7 @@ from wire.keys import (
 )
 from wire.qos import QOS, QoS
 from wire.schema import EXAMPLES_DIR, SCHEMA_DIR, SCHEMA_NAMES, load_schema, validate_schema
-from wire.states import ACTIVE_STATES, TERMINAL_STATES, GoalState, Mode, Reason
+from wire.states import ACTIVE_STATES, HOLD_REASONS, TERMINAL_STATES, GoalState, Mode, Reason
 
 __all__ = [
     "DEFAULT_PREFIX",
@@ -275,6 +275,7 @@ def decode_reference_message(data: bytes | bytearray | memoryview | str | dict) 
 
 
 _STATES = frozenset(s.value for s in GoalState)
+_HOLD_REASONS = frozenset(r.value for r in HOLD_REASONS)
 
 
 @dataclass(frozen=True)
@@ -291,6 +292,9 @@ class Telemetry(_Payload):
     error: tuple[float, float, float] | None  # [m, m, rad] (e_x, e_y, e_theta) in F_M
     cmd: tuple[float, float]  # [m/s, rad/s] last command sent
     progress: dict | None  # {"fraction" [-], "distance_left" [m], "time_left" [s] or null}
+    #: the goal's hold, or None: {"reason" (wire.states.HOLD_REASONS), "since" [s] UNIX start,
+    #: "duration" [s] of this hold, "total" [s] this goal has been held}
+    held: dict | None = None
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -313,12 +317,20 @@ class Telemetry(_Payload):
             }
             if prog["fraction"] > 1.0:
                 raise ProtocolError("progress.fraction", "must be in [0, 1]")
+        held = d.get("held")
+        if held is not None:
+            if not isinstance(held, dict):
+                raise ProtocolError("held", "must be an object or null")
+            held = {"reason": string(held, "reason", choices=_HOLD_REASONS),
+                    "since": num(held, "since", prefix="held."),
+                    "duration": num(held, "duration", prefix="held.", minimum=0.0),
+                    "total": num(held, "total", prefix="held.", minimum=0.0)}
         return cls(t=num(d, "t"), robot=validate_robot_id(d.get("robot")), tracker=string(d, "tracker"),
                    goal_id=string(d, "goal_id", nullable=True) if "goal_id" in d else None,
                    state=string(d, "state", choices=_STATES), pose=vec(d, "pose", 3),
                    reference=vec(d, "reference", 3, nullable=True, required=False),
                    error=vec(d, "error", 3, nullable=True, required=False), cmd=vec(d, "cmd", 2),
-                   progress=prog)
+                   progress=prog, held=held)
 
 
 @dataclass(frozen=True)

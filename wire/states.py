@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import enum
 
-__all__ = ["ACTIVE_STATES", "TERMINAL_STATES", "GoalState", "Mode", "Reason"]
+__all__ = ["ACTIVE_STATES", "HOLD_REASONS", "TERMINAL_STATES", "GoalState", "Mode", "Reason"]
 
 
 class Mode(enum.StrEnum):
@@ -50,3 +50,9 @@ class Reason(enum.StrEnum):
     PREEMPTED = "PREEMPTED"  # replaced by a newer goal (detail names it)
     CANCELED = "CANCELED"  # cancel message received
     TRACKER_SHUTDOWN = "TRACKER_SHUTDOWN"  # the tracker process stopped while the goal was active
+    POSE_JUMP = "POSE_JUMP"  # poses further than the cart can move, or out of bounds (hold, then fail)
+    BEHIND = "BEHIND"  # the cart lags its reference by more than the reservation margin (hold only)
+
+
+#: reasons a goal is held for (the cart stops, the reference clock pauses; telemetry ``held``)
+HOLD_REASONS = (Reason.POSE_STALE, Reason.POSE_JUMP, Reason.BEHIND)

@@ -142,20 +142,26 @@ def test_path_converges_and_park_ends_within_tolerance_offline():
         assert math.hypot(x - g[0], y - g[1]) <= 0.01 and abs(kin.wrap_angle(th - g[2])) <= math.radians(1)
 
 
-def test_pose_stale_zeroes_at_once_and_fails_the_goal():
-    core = TrackerCore(TrackerParams(tracker_id="t", pose_timeout=0.2))
+def test_pose_stale_zeroes_at_once_holds_and_fails_the_goal_after_the_grace():
+    core = TrackerCore(TrackerParams(tracker_id="t", pose_timeout=0.2, hold_grace=3.0))
     core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.3, 0.0)
     core.submit("c", ref_msg("c", "g", "park", (1.0, 0.0, 0.0)))
     dt = 1.0 / core.p.rate
+    i = core.index["c"]
     k = 0
+    held_at = None
     while True:
         now = T0 + k * dt
         send, events = core.tick(now)
+        if held_at is None and core.hold_info(i, now) is not None:
+            held_at = now
+            assert core.hold_info(i, now)["reason"] == "POSE_STALE"
+            assert i in send.tolist() and core.slots.cmd_v[i] == 0.0 and core.slots.cmd_w[i] == 0.0
         if any(e.reason == "POSE_STALE" for e in events):
             break
         k += 1
-    assert 0.2 < now - T0 <= 0.2 + dt + 1e-9
-    i = core.index["c"]
+    assert held_at is not None and 0.2 < held_at - T0 <= 0.2 + dt + 1e-9  # zero at once
+    assert 3.2 < now - T0 <= 3.2 + 2 * dt + 1e-9  # failed past the grace
     assert i in send.tolist() and core.slots.cmd_v[i] == 0.0 and core.slots.cmd_w[i] == 0.0
     assert core.slots.phase[i] == Phase.HOLD
 
@@ -214,7 +220,7 @@ def test_every_reference_example_is_accepted_and_bad_laws_are_invalid_references
     examples = json.loads((EXAMPLES_DIR / "reference.valid.json").read_text())
     for ex in examples:
         core.submit(ex["robot"], Reference.from_dict(ex))
-    _, events = core.tick(T0)
+    _, events = core.tick(max(ex["t0"] for ex in examples))  # start times within the tracker's bounds
     assert {e.state.value for e in events} <= {"accepted", "executing", "parking"}
     assert len([e for e in events if e.state.value == "accepted"]) == len(examples) == 4
     core.submit("x", ref_msg("x", "bad1", "park", (0, 0, 0), law={"name": "eq14", "gains": {}}))

@@ -16,6 +16,7 @@ import pytest
 from fleet_helpers import ProcGroup, Recorder, wait_until
 
 from planner.api import plan
+from tracker.params import TrackerParams
 from wire.protocol import Keys
 from wire.zconf import declare_publisher
 
@@ -146,7 +147,9 @@ def test_preempt_then_cancel_stops_smoothly(fleet):
     wait_state(fleet, robot, "pre-A", "executing", 10)
     time.sleep(2.5)
     assert abs(last_pose(fleet, robot)["v"]) > 0.05, "cart should be moving before the preemption"
-    fleet["send"](robot, reference(robot, "pre-B", "park", (1.0, 2.0, 0.0)))
+    # a park goal 0.5 m to the side: it takes longer than the second before the cancel (the new goal
+    # starts from the last command, so a goal where the cart already is would succeed at once)
+    fleet["send"](robot, reference(robot, "pre-B", "park", (1.0, 2.5, 0.0)))
     pre = wait_state(fleet, robot, "pre-A", "preempted", 5)
     assert "pre-B" in (pre["detail"] or "")
     wait_state(fleet, robot, "pre-B", "accepted", 5)
@@ -167,6 +170,9 @@ def test_preempt_then_cancel_stops_smoothly(fleet):
     assert last_pose(fleet, robot)["v"] == 0.0
 
 
+HOLD_GRACE = TrackerParams.__dataclass_fields__["hold_grace"].default  # [s]
+
+
 def test_silenced_pose_gives_zero_commands_and_pose_stale(fleet, procs):
     robot = "stale1"
     sim = procs.refcart("sim-stale", "sim", "--robot", robot, "--pose", "0,-2,0")
@@ -176,8 +182,8 @@ def test_silenced_pose_gives_zero_commands_and_pose_stale(fleet, procs):
     wait_state(fleet, robot, "stale-1", "parking", 10)
     wait_until(lambda: abs(last_pose(fleet, robot)["v"]) > 0.02, 10, what="cart moving")
     sim.signal(signal.SIGSTOP)  # the sim is frozen: no pose any more
-    try:
-        failed = wait_state(fleet, robot, "stale-1", "failed", 5)
+    try:  # the goal is held (zero commands at once) and fails past the hold grace (3 s default)
+        failed = wait_state(fleet, robot, "stale-1", "failed", 5 + HOLD_GRACE)
     finally:
         sim.signal(signal.SIGCONT)
     assert failed["reason"] == "POSE_STALE"
@@ -189,9 +195,9 @@ def test_silenced_pose_gives_zero_commands_and_pose_stale(fleet, procs):
     late = [c for c in cmds if c["t"] > deadline and c["t"] <= failed["t"] + 0.5]
     assert late, "zero commands are sent after the timeout"
     assert all(c["v"] == 0.0 and c["omega"] == 0.0 for c in late), late[:3]
-    first_zero = min(c["t"] for c in cmds if c["t"] > last_t and c["v"] == 0.0 and c["goal_id"] is None)
+    first_zero = min(c["t"] for c in cmds if c["t"] > last_t and c["v"] == 0.0)  # held: the goal's id
     assert first_zero <= deadline, (first_zero - last_t)
-    assert failed["t"] <= deadline
+    assert deadline - 0.05 - PERIOD + HOLD_GRACE - 0.1 <= failed["t"] <= deadline + HOLD_GRACE
 
 
 def test_killed_tracker_leaves_the_cart_stopped_within_half_a_second(fleet, procs):

@@ -1,0 +1,207 @@
+"""Holds of the tracker core, offline: stale poses, pose jumps, a cart behind its reference, start bounds."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tracker_offline import T0, Step, max_rates, rate_violations, ref_msg, run
+
+from planner.api import plan
+from tracker.core import TrackerCore
+from tracker.params import TrackerParams
+from tracker.retime import retime_remaining, warp_profile
+
+#: [m] final position error of a succeeded goal (the goal's own tolerance is tighter)
+FINAL_TOL = 0.02
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return plan((0.0, 0.0, 0.0), (3.0, 0.5, 0.0))
+
+
+def path_core(ref, **kw) -> TrackerCore:
+    core = TrackerCore(TrackerParams(tracker_id="t", **kw))
+    core.submit("c", ref_msg("c", "g", "path", ref.goal, trajectory=ref.to_json(dt=0.1)))
+    return core
+
+
+def final_error(r, ref) -> float:
+    return math.hypot(r.state[0] - ref.goal[0], r.state[1] - ref.goal[1])
+
+
+# ------------------------------------------------------------------------------------------ retime
+def test_clock_ramp_goes_from_the_cart_rate_to_the_plan_within_its_bounds():
+    for rate0, lam in ((0.0, 1.5), (0.3, 0.5), (1.0, 1.0), (0.9, 3.0)):
+        prof = warp_profile(rate0, lam)
+        _, sd, sdd = prof.evaluate(np.linspace(0.0, prof.duration, 2000))
+        assert sd[0] == pytest.approx(rate0, abs=1e-12) and sd[-1] == pytest.approx(1.0, abs=1e-9)
+        assert np.min(np.diff(sd)) >= -1e-12 and np.max(np.abs(sdd)) <= lam * (1 + 1e-9)
+
+
+def test_retimed_remainder_starts_at_the_path_point_nearest_the_cart_at_rest(ref):
+    a_max = 1.5
+    for t_h in (0.5, 2.0, ref.duration / 2):
+        r = ref.sample(t_h)
+        cart = (float(r.x) + 0.01 * math.cos(float(r.theta)), float(r.y) + 0.01 * math.sin(float(r.theta)))
+        new = retime_remaining(ref, t_h, *cart, 0.0, a_max)
+        s0 = new.sample(0.0)
+        assert math.hypot(s0.x - cart[0], s0.y - cart[1]) < 2e-3  # on the path, at the cart
+        assert s0.v == 0.0 and new.sample(new.duration).x == pytest.approx(ref.goal[0])
+        assert new.length == pytest.approx(ref.length - ref.arc_length(t_h) - 0.01, abs=3e-3)
+        tau = np.linspace(0.0, new.duration, 4000)
+        smp = new.sample(tau)
+        assert np.max(np.abs(smp.a)) <= a_max * (1 + 1e-6)  # the ramp stays within a_max
+        assert np.max(np.abs(np.diff(smp.x))) < 2 * ref.limits.v_max * (tau[1] - tau[0])  # continuous
+        stops = np.flatnonzero(np.abs(smp.v[1:-1]) < 1e-6)  # no added rest: only where the plan rests
+        base_rest = np.abs(ref.sample(new.clock(tau[1:-1][stops])[0]).v) < 1e-6
+        assert np.all(base_rest)
+        assert new.duration > ref.duration - t_h  # from rest: longer than the rest of the plan ...
+        assert new.duration < ref.duration - t_h + 2.0  # ... by less than the clock ramp
+    end = retime_remaining(ref, ref.duration, *ref.goal[:2], 0.0, a_max)
+    assert end.duration == 0.0 and end.sample(0.0).x == pytest.approx(ref.goal[0])
+
+
+# ------------------------------------------------------------------------------------- pose stale
+def frozen(t_from: float, t_to: float):
+    """A sim frozen (SIGSTOP) in [t_from, t_to): no pose, no motion."""
+    return lambda t: Step(publish=False, moves=False) if t_from <= t < t_to else Step()
+
+
+def test_a_one_second_pose_outage_holds_the_goal_and_it_succeeds_with_no_jump(ref):
+    core = path_core(ref)
+    p = core.p
+    dt = 1.0 / p.rate
+    r = run(core, "c", (0.0, 0.0, 0.0), ref.duration + 8.0, frozen(2.0, 3.0))
+    assert r.ends() == [("succeeded", None)], r.events
+    assert final_error(r, ref) < FINAL_TOL
+    t = np.array([c[0] for c in r.cmds]) - T0
+    held = [h is not None for h in r.held]
+    held_t = t[held]
+    # held from the first tick past the pose timeout to the first tick with a fresh pose
+    assert held_t[0] == pytest.approx(2.0 + p.pose_timeout, abs=dt + 1e-9)
+    assert held_t[-1] == pytest.approx(3.0 - dt, abs=dt + 1e-9)
+    assert {h["reason"] for h in r.held if h} == {"POSE_STALE"}
+    assert all(c[1] == 0.0 and c[2] == 0.0 and c[3] for c, h in zip(r.cmds, held, strict=True) if h)
+    # the reference clock is paused while held
+    t_ref = np.array(r.t_ref)[held]
+    assert np.ptp(t_ref) < 1e-9
+    # no jump at the hold's end; the only jump is the zero at the hold's start (pose unknown)
+    after = [c for c in r.cmds if c[0] - T0 >= 3.0 - dt]
+    assert rate_violations(after, dt, p.a_max, p.alpha_max) == []
+    # resume latency: the first moving command follows the first fresh pose at once
+    first_move = next(c[0] - T0 for c in r.cmds if c[0] - T0 >= 3.0 and abs(c[1]) > 0)
+    assert first_move <= 3.0 + 2 * dt
+    assert core.goal_factory is not None and r.held[-1] is None
+
+
+def test_past_the_grace_the_goal_fails_pose_stale(ref):
+    core = path_core(ref, hold_grace=3.0)
+    r = run(core, "c", (0.0, 0.0, 0.0), 10.0, frozen(2.0, 7.0))
+    assert r.ends() == [("failed", "POSE_STALE")]
+    fail_t = next(e for e in r.events if e.state.value == "failed")
+    assert "hold_grace" in fail_t.detail
+    # control: the same outage within the grace succeeds (previous test), and here the cart stays stopped
+    assert all(c[1] == 0.0 for c in r.cmds if c[0] - T0 >= 2.0 + core.p.pose_timeout)
+
+
+# -------------------------------------------------------------------------------------- pose jump
+def test_poses_100_m_off_for_1_5_s_hold_the_cart_and_it_resumes_on_plausible_poses(ref):
+    core = path_core(ref)
+    p = core.p
+    dt = 1.0 / p.rate
+
+    def script(t):
+        return Step(offset=(100.0, 0.0)) if 2.0 <= t < 3.5 else Step()
+
+    r = run(core, "c", (0.0, 0.0, 0.0), ref.duration + 8.0, script)
+    assert r.ends() == [("succeeded", None)], r.events
+    assert final_error(r, ref) < FINAL_TOL
+    reasons = [h["reason"] if h else None for h in r.held]
+    t = np.array([c[0] for c in r.cmds]) - T0
+    jump = np.array([x == "POSE_JUMP" for x in reasons])
+    assert jump.any() and t[jump][0] == pytest.approx(2.0, abs=1e-9)
+    # resumes after pose_jump_resume plausible poses
+    assert t[jump][-1] == pytest.approx(3.5 + (p.pose_jump_resume - 1) * dt, abs=dt + 1e-9)
+    assert all(c[1] == 0.0 for c, j in zip(r.cmds, jump, strict=True) if j)
+    assert max(abs(c[1]) for c in r.cmds if 2.0 <= c[0] - T0 < 3.5) == 0.0  # never v_max on junk
+    assert core.poses_implausible == 75
+    assert rate_violations([c for c in r.cmds if c[0] - T0 >= 3.5], dt, p.a_max, p.alpha_max) == []
+    # positive control: with a margin wider than the jump the junk is taken and the cart is driven
+    wide = path_core(ref, pose_jump_margin=1000.0)
+    rw = run(wide, "c", (0.0, 0.0, 0.0), 4.0, script)
+    junk = [c for c in rw.cmds if 2.0 <= c[0] - T0 < 3.5]
+    assert max(max(abs(c[1]) / p.v_max, abs(c[2]) / p.omega_max) for c in junk) >= 0.9  # saturated
+
+
+def test_an_out_of_bounds_pose_is_not_used_and_jumping_too_long_fails_pose_jump(ref):
+    core = path_core(ref, hold_grace=1.0)
+    r = run(core, "c", (0.0, 0.0, 0.0), 5.0, lambda t: Step(offset=(1e308, 0.0)) if t >= 1.0 else Step())
+    assert r.ends() == [("failed", "POSE_JUMP")]
+    assert all(math.isfinite(c[1]) for c in r.cmds)
+    assert abs(float(core.slots.px[core.index["c"]])) < 10.0  # 1e308 never stored
+
+
+def test_an_idle_cart_is_relocalised_at_once():
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    core.tick(T0)
+    core.set_pose("c", T0 + 0.02, 50.0, 0.0, 0.0, 0.0, 0.0)
+    core.tick(T0 + 0.02)
+    assert float(core.slots.px[core.index["c"]]) == 50.0 and core.poses_implausible == 0
+
+
+# ----------------------------------------------------------------------------------------- behind
+def test_a_blocked_cart_is_held_behind_then_catches_up_resumes_and_succeeds(ref):
+    core = path_core(ref)
+    p = core.p
+    dt = 1.0 / p.rate
+    r = run(core, "c", (0.0, 0.0, 0.0), ref.duration + 10.0,
+            lambda t: Step(moves=False) if 2.0 <= t < 3.0 else Step())
+    assert r.ends() == [("succeeded", None)], r.events
+    assert final_error(r, ref) < FINAL_TOL
+    behind = [h for h in r.held if h and h["reason"] == "BEHIND"]
+    assert behind, "never held BEHIND"
+    t_hold = next(c[0] - T0 for c, h in zip(r.cmds, r.held, strict=True) if h)
+    assert 2.0 < t_hold < 2.5  # at ~0.5 m/s the lag passes 0.10 m within 0.25 s
+    held = np.array([h is not None for h in r.held])
+    assert np.ptp(np.array(r.t_ref)[held]) < 1e-9  # the reference clock paused
+    assert behind[-1]["duration"] > 0.5 and behind[-1]["total"] >= behind[-1]["duration"]
+    assert rate_violations(r.cmds, dt, p.a_max, p.alpha_max) == []  # catch-up and resume: no jump
+
+
+def test_a_cart_on_its_reference_is_never_held_behind(ref):
+    core = path_core(ref)
+    r = run(core, "c", (0.0, 0.0, 0.0), ref.duration + 5.0)
+    assert r.ends() == [("succeeded", None)] and all(h is None for h in r.held)
+    # positive control: a cart doing 60 % of its command falls behind and is held
+    slow = path_core(ref)
+    rs = run(slow, "c", (0.0, 0.0, 0.0), ref.duration, lambda t: Step(speed=0.6))
+    assert any(h and h["reason"] == "BEHIND" for h in rs.held)
+
+
+# ----------------------------------------------------------------------------------- start bounds
+@pytest.mark.parametrize(("dt0", "ok"), [(-6.0, False), (-4.0, True), (59.0, True), (61.0, False),
+                                         (1e12, False)])
+def test_references_starting_too_far_from_now_are_invalid_naming_t0(ref, dt0, ok):
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    core.submit("c", ref_msg("c", "run", "point", (1.0, 0.0, 0.0)))
+    core.tick(T0)
+    core.submit("c", ref_msg("c", "g", "path", ref.goal, t0=T0 + dt0, trajectory=ref.to_json(dt=0.1)))
+    _, events = core.tick(T0 + 0.02)
+    got = [(e.goal_id, e.state.value, e.reason) for e in events]
+    if ok:
+        assert ("g", "accepted", None) in got and ("run", "preempted", "PREEMPTED") in got
+    else:
+        assert got == [("g", "failed", "INVALID_REFERENCE")]
+        assert "t0 = " in events[0].detail
+        assert core.telemetry_state(core.index["c"]) == ("executing", "run")  # the running goal goes on
+
+
+def test_max_rates_helper_sees_a_jump():
+    """Positive control of the pair check used above: the preemption jump of issue 12 is caught."""
+    cmds = [(0.0, 0.502, 0.0, True), (0.02, -0.018, 0.0, True)]
+    assert rate_violations(cmds, 0.02, 1.5, 6.0) and max_rates(cmds, 0.02)[0] == pytest.approx(26.0)

@@ -1,0 +1,205 @@
+"""Holds: a goal kept through a short outage or lag, with its cart stopped and its reference clock paused.
+
+:class:`HoldMixin` is part of :class:`tracker.core.TrackerCore` (it works on the core's slot table).
+A cart's goal is *held* (column ``held`` = 1 + index in :data:`wire.states.HOLD_REASONS`) for
+
+- ``POSE_STALE``: its newest pose is older than ``pose_timeout``;
+- ``POSE_JUMP``: a pose further from the last plausible one than the cart can move
+  (``v_max * dt + pose_jump_margin``) or outside ``|x|, |y| <= pose_bound``; such poses are not
+  used, and the hold lasts until ``pose_jump_resume`` consecutive plausible poses;
+- ``BEHIND``: on a path, it lags its reference (along the reference's direction of travel) by more
+  than ``reservation_margin``.
+
+While held the reference clock is paused: ``ref_t0`` moves with ``now`` so that the reference time
+stays at ``held_tref``.  A pose hold zeroes the command at once (the pose is unknown) and sends
+zero commands; past ``hold_grace`` the goal fails with the hold's reason.  A ``BEHIND`` hold keeps
+the law running against the paused reference point (its reference cart stands still, v_r =
+omega_r = 0, the command rate-limited from the last one) until the cart is back within
+``reservation_margin / 2`` of it; a cart that never gets there fails ``NO_PROGRESS`` by the
+ordinary rule (the hold does not count as progress).
+
+On resume a path goal is re-timed from the cart's actual pose and speed
+(:func:`tracker.retime.retime_remaining`): the reference restarts at the path point nearest the cart,
+so neither the command nor the reference jumps; other references keep the paused clock.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+
+from tracker.goals import Event, GoalFactory
+from tracker.retime import retime_remaining
+from tracker.slots import ACTIVE_PHASES, Phase
+from wire.states import HOLD_REASONS, GoalState, Reason
+
+__all__ = ["BEHIND", "HoldMixin", "POSE_JUMP", "POSE_STALE", "hold_code"]
+
+log = logging.getLogger("refcart.tracker")
+
+
+def hold_code(reason: Reason) -> int:
+    """Value of the ``held`` column for ``reason``."""
+    return 1 + HOLD_REASONS.index(reason)
+
+
+POSE_STALE = hold_code(Reason.POSE_STALE)
+POSE_JUMP = hold_code(Reason.POSE_JUMP)
+BEHIND = hold_code(Reason.BEHIND)
+_OK_RUN_CAP = 1 << 30
+
+
+class HoldMixin:
+    """Pose plausibility, holds and resumes of :class:`tracker.core.TrackerCore`."""
+
+    # ------------------------------------------------------------------------------ poses
+    def _merge_poses(self) -> None:
+        """Merge the poses received since the last tick; implausible ones are counted, not used."""
+        with self._lock:
+            fresh, self._fresh = self._fresh, {}
+        if not fresh:
+            return
+        s, p = self.slots, self.p
+        idx = np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh))
+        vals = np.array(list(fresh.values()), dtype=float).reshape(-1, 6)
+        newer = vals[:, 0] >= s.pt[idx]
+        idx, vals = idx[newer], vals[newer]
+        t, x, y = vals[:, 0], vals[:, 1], vals[:, 2]
+        with np.errstate(invalid="ignore", over="ignore"):
+            reach = p.v_max * (t - s.pt[idx]) + p.pose_jump_margin  # inf for a first pose
+            near = np.hypot(x - s.px[idx], y - s.py[idx]) <= reach
+        inside = (np.abs(x) <= p.pose_bound) & (np.abs(y) <= p.pose_bound)
+        idle = ~np.isin(s.phase[idx], ACTIVE_PHASES)  # no goal to protect: a relocalisation is taken
+        ok = inside & (near | idle | ~np.isfinite(s.pt[idx]))
+        bad = idx[~ok]
+        if bad.size:
+            s.pose_ok_run[bad] = 0
+            self.poses_implausible += int(bad.size)
+        idx, vals = idx[ok], vals[ok]
+        s.pose_ok_run[idx] = np.minimum(s.pose_ok_run[idx] + 1, _OK_RUN_CAP)
+        s.pt[idx], s.px[idx], s.py[idx] = vals[:, 0], vals[:, 1], vals[:, 2]
+        s.pth[idx], s.pv[idx], s.pw[idx] = vals[:, 3], vals[:, 4], vals[:, 5]
+
+    # ------------------------------------------------------------------------------ holds
+    def _pose_holds(self, now: float, active: np.ndarray, pt: np.ndarray, events: list[Event]) -> np.ndarray:
+        """Start, continue, fail or end the pose holds; returns the mask of pose-held carts (zeroed).
+
+        ``active``, ``pt`` have shape (n,) (the active carts, their pose stamps [s]).
+        """
+        p, s = self.p, self.slots
+        n = active.size
+        age = now - np.maximum(pt, s.accepted_at[:n])
+        stale = active & ~(age <= p.pose_timeout)
+        jumped = active & (s.pose_ok_run[:n] < p.pose_jump_resume)
+        cause = np.where(jumped, POSE_JUMP, np.where(stale, POSE_STALE, 0)).astype(np.int8)
+        held = s.held[:n]
+        pose_held = (held == POSE_STALE) | (held == POSE_JUMP)
+        for i in np.flatnonzero(active & (cause > 0)).tolist():
+            if not pose_held[i]:
+                self._hold(i, now, int(cause[i]))
+            s.held[i] = cause[i]
+            if now - s.held_since[i] > p.hold_grace:
+                reason = HOLD_REASONS[int(cause[i]) - 1]
+                what = ("no pose received" if not math.isfinite(pt[i]) else
+                        f"no pose newer than {p.pose_timeout:g} s (newest {now - pt[i]:.3f} s old)"
+                        if reason == Reason.POSE_STALE else "implausible poses (jump or out of bounds)")
+                self._finish(i, now, events, GoalState.FAILED, reason.value,
+                             f"{what}; held {now - s.held_since[i]:.3f} s > hold_grace {p.hold_grace:g} s")
+        for i in np.flatnonzero(active & (cause == 0) & pose_held).tolist():
+            self._resume(i, now, events)
+        out = active & (cause > 0)
+        s.cmd_v[:n][out] = 0.0  # immediate zero, not rate-limited: the pose is unknown
+        s.cmd_w[:n][out] = 0.0
+        self._pause_clocks(now, n)
+        return out
+
+    def _hold(self, i: int, now: float, code: int) -> None:
+        s = self.slots
+        if s.held[i] == 0:  # a BEHIND hold turning into a pose hold keeps its paused time
+            s.held_tref[i] = now - s.ref_t0[i]
+        s.held[i] = code
+        s.held_since[i] = now
+        log.info("%s goal %s: held %s", self.robots[i], getattr(s.goals[i], "goal_id", None),
+                 HOLD_REASONS[code - 1].value)
+
+    def _pause_clocks(self, now: float, n: int) -> None:
+        s = self.slots
+        h = np.flatnonzero(s.held[:n] > 0)
+        if h.size:
+            s.ref_t0[h] = now - s.held_tref[h]
+            pose = s.held[h] != BEHIND
+            s.progress_at[h[pose]] = now  # a pose hold is bounded by hold_grace, not NO_PROGRESS
+
+    def _behind(self, now: float, idx: np.ndarray, t_ref: np.ndarray, x: np.ndarray, y: np.ndarray,
+                xr: np.ndarray, yr: np.ndarray, thr: np.ndarray, vr: np.ndarray, wr: np.ndarray,
+                events: list[Event]) -> None:
+        """BEHIND holds of the path carts ``idx`` (shape (M,)), their poses and samples at ``t_ref``.
+
+        Zeroes ``vr``, ``wr`` in place for the held carts (their reference cart stands still).
+        """
+        s, p = self.slots, self.p
+        on_path = (s.phase[idx] == Phase.TRACK) & (t_ref < s.dur[idx])
+        held = s.held[idx] == BEHIND
+        sign = np.where(held, s.lag_sign[idx], np.where(vr < 0.0, -1.0, 1.0))
+        lag = ((xr - x) * np.cos(thr) + (yr - y) * np.sin(thr)) * sign  # [m] > 0: the reference is ahead
+        for j in np.flatnonzero(on_path & ~held & (s.held[idx] == 0) & (lag > p.reservation_margin)).tolist():
+            i = int(idx[j])
+            s.held_tref[i] = t_ref[j]
+            s.lag_sign[i] = sign[j]
+            self._hold(i, now, BEHIND)
+            held[j] = True
+        vr[held] = 0.0
+        wr[held] = 0.0
+        for j in np.flatnonzero(held & (lag <= 0.5 * p.reservation_margin)).tolist():
+            self._resume(int(idx[j]), now, events)
+
+    def _resume(self, i: int, now: float, events: list[Event]) -> None:
+        """End slot ``i``'s hold: re-time a path from the cart's pose and last command."""
+        s = self.slots
+        goal = s.goals[i]
+        reason = HOLD_REASONS[int(s.held[i]) - 1].value
+        s.held_total[i] += now - s.held_since[i]
+        s.held[i] = 0
+        if goal is None or s.phase[i] != Phase.TRACK:
+            return  # parking: the paused clock resumes; point goals have none
+        try:
+            ref = retime_remaining(goal.ref, float(s.held_tref[i]), float(s.px[i]), float(s.py[i]),
+                                   float(s.cmd_v[i]), self.p.a_max)
+        except (ValueError, RuntimeError) as exc:  # TimingError: keep the paused clock
+            log.warning("%s goal %s: no re-timing after %s (%s)", goal.robot, goal.goal_id, reason, exc)
+            return
+        if ref is None:
+            return
+        goal.length0 = goal.length0 or goal.length
+        goal.ref = ref
+        goal.window = None
+        GoalFactory._arc_table(goal)  # noqa: SLF001 - duration, length and s(t) of the new reference
+        goal.retimed += 1
+        s.dur[i] = goal.duration
+        s.ref_t0[i] = now
+        self.bank.clear(i)
+        log.info("%s goal %s: resumed after %s hold of %.3f s, re-timed: %.3f m in %.3f s", goal.robot,
+                 goal.goal_id, reason, now - s.held_since[i], goal.length, goal.duration)
+
+    def hold_info(self, i: int, now: float) -> dict | None:
+        """``{"reason", "since" [s], "duration" [s], "total" [s]}`` of slot ``i``'s hold, or None."""
+        s = self.slots
+        code = int(s.held[i])
+        if code == 0 or s.phase[i] not in ACTIVE_PHASES:
+            return None
+        d = float(max(now - s.held_since[i], 0.0))
+        return {"reason": HOLD_REASONS[code - 1].value, "since": float(s.held_since[i]), "duration": d,
+                "total": float(s.held_total[i] + d)}
+
+    def _check_start(self, goal, now: float) -> str | None:
+        """Why ``goal``'s start time t0 [s] is refused at ``now`` [s], or None."""
+        p = self.p
+        if goal.t0 < now - p.ref_past_max:
+            return (f"t0 = {goal.t0!r} is {now - goal.t0:.3f} s in the past (more than ref_past_max "
+                    f"{p.ref_past_max:g} s)")
+        if goal.t0 > now + p.ref_future_max:
+            return (f"t0 = {goal.t0!r} is {goal.t0 - now:.3f} s in the future (more than ref_future_max "
+                    f"{p.ref_future_max:g} s)")
+        return None
