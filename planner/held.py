@@ -15,9 +15,9 @@ omega_r stay continuous and differentiable.  For a plain planned ReferenceTrajec
 :meth:`HeldReference.to_json` writes a plain ``"trajectory"`` document (a hold is a zero-length segment
 with a constant zero jerk profile, a slower run has its profiles time-scaled exactly), so
 :func:`planner.trajectory.reference_from_json` rebuilds it and every tracker follows it unchanged; its
-``"traffic"`` block (holds, scales, delay) is informative.  Other bases are written as the documented
-kind ``"held"`` (``{"kind": "held", "base": <base JSON>, "holds": [...], "scales": [...]}``), rebuilt by
-:func:`held_from_json`.
+``"traffic"`` block (holds, scales, delay) is informative.  Other bases are written as a trajectory of the
+documented timing ``"held"`` (``{"kind": "trajectory", "timing": "held", "base": <base JSON>, "holds":
+[...], "scales": [...]}``), rebuilt by :func:`held_from_json`.
 """
 
 from __future__ import annotations
@@ -34,8 +34,8 @@ from planner.timing import JerkProfile
 
 #: |v_r| [m/s] and |a_r| [m/s^2] below which a segment end counts as a rest.
 REST_TOL = 1e-9
-#: The JSON kind of a held reference whose base is not a plain planned trajectory.
-KIND_HELD = "held"
+#: The JSON ``timing`` tag of a held reference whose base is not a plain planned trajectory.
+TIMING_HELD = "held"
 
 
 def scaled_profile(profile: JerkProfile, f: float) -> JerkProfile:
@@ -112,7 +112,8 @@ class HeldReference:
         self.start, self.goal, self.limits = base.start, base.goal, base.limits
         self.length = float(base.length)  # [m]
         self.turning_radius = getattr(base, "turning_radius", None)
-        self.kind = base.kind if self.has_structural_form else KIND_HELD
+        self.kind = "trajectory"
+        self.timing = None if self.has_structural_form else TIMING_HELD
         b = np.asarray(base.segment_times, dtype=float)[rests]  # [s] base time of each rest point
         knot_t, knot_w, slope = [0.0], [float(b[0]) if b.size else 0.0], []
         for i in range(n_runs):
@@ -197,7 +198,7 @@ class HeldReference:
         base = self.base
         return (
             getattr(base, "kind", None) == "trajectory"
-            and getattr(base, "timing", None) is None
+            and getattr(base, "timing", None) in (None, "rs_exact")
             and all(isinstance(s, Segment) for s in base.segments)
         )
 
@@ -232,15 +233,19 @@ class HeldReference:
         }
 
     def to_json(self, dt: float = DEFAULT_DT) -> dict:
-        """A plain trajectory document for a ReferenceTrajectory base, else the kind ``"held"``."""
+        """A plain trajectory document for a ReferenceTrajectory base, else the timing ``"held"``."""
         if self.has_structural_form:
             doc = self.structural().to_json(dt)
             doc["traffic"] = self.traffic_info()
             return doc
         return {
-            "kind": KIND_HELD,
+            "kind": "trajectory",
+            "timing": TIMING_HELD,
             "duration": self.duration,
             "length": self.length,
+            "start": list(self.start),
+            "goal": list(self.goal),
+            "limits": self.limits.to_dict(),
             "base": self.base.to_json(dt),
             "holds": list(self.holds),
             "scales": list(self.scales),
@@ -250,8 +255,8 @@ class HeldReference:
 
 
 def held_from_json(d: dict, base_from_json) -> HeldReference:
-    """Rebuild a kind ``"held"`` document; ``base_from_json`` (:func:`planner.trajectory.reference_from_json`,
-    passed in so that this module does not import it) rebuilds its base."""
+    """Rebuild a timing ``"held"`` document; ``base_from_json`` rebuilds its base
+    (:func:`planner.trajectory.reference_from_json`, passed in so that this module does not import it)."""
     try:
         return HeldReference(base_from_json(d["base"]), d["holds"], d.get("scales"))
     except (KeyError, TypeError) as exc:

@@ -230,9 +230,11 @@ class TrafficSchedule:
         )
 
     def region_conflicts(self, robot: str, a, b, radius: float, t: float) -> list[tuple[str, float, int]]:
-        """Other robots a static region would meet from ``t`` [s] on (park / point goals)."""
+        """Other robots a static region from ``a`` to ``b`` would meet from ``t`` [s] on (park / point goals),
+        but those already overlapping the footprint at ``a`` (see :meth:`overlapping`)."""
         res = region_reservation(robot, None, a, b, radius, t, self.settings.base_radius)
-        return self.conflicts(res, t)
+        skip = set(self.overlapping(robot, a, t))
+        return [c for c in self.conflicts(res, t) if c[0] not in skip]
 
     def release(self, robot: str, t: float, pose, speed: float = 0.0, limits=None) -> Reservation:
         """A goal ends early (cancel, preempt, stop, fault) at ``t`` [s], the cart at ``pose``.
@@ -278,13 +280,15 @@ class TrafficSchedule:
         return out
 
     # ------------------------------------------------------------------ goals
-    def occupants(self, robot: str, pose, t: float) -> list[str]:
+    def occupants(self, robot: str, pose, t: float, start=None) -> list[str]:
         """Other robots whose held footprint (idle, region, or the final pose of a motion) the footprint at
-        ``pose`` would meet — a goal there can never be reached while they stay."""
+        ``pose`` would meet — a goal there can never be reached while they stay (robots already overlapping
+        the footprint at ``start`` are left out, see :meth:`overlapping`)."""
         me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
+        skip = set(self.overlapping(robot, start, t)) if start is not None else set()
         out = []
         for r in self._res.values():
-            if r.robot == robot:
+            if r.robot == robot or r.robot in skip:
                 continue
             for tr in r.tracks:
                 if capsule_gap(me, self.settings.base_radius, tr.tail, tr.static_radius) <= 0.0:
@@ -308,7 +312,7 @@ class TrafficSchedule:
         )
         return [Keepout(x, y, r + r_me, robot) for x, y, r in capsule_circles(seg, radius)]
 
-    def _blocker_keepouts(self, blockers: Sequence[str], start, goal) -> list[Keepout]:
+    def blocker_keepouts(self, blockers: Sequence[str], start, goal) -> list[Keepout]:
         """Keepouts covering everything the blocking robots reserve (their swept motion, held capsules),
         but those that hold the new goal's start or goal pose: only time can resolve them."""
         out = []
@@ -364,7 +368,7 @@ class TrafficSchedule:
         """
         st = self.settings
         base_duration = float(ref.duration)
-        occupied = self.occupants(robot, ref.goal, t0)
+        occupied = self.occupants(robot, ref.goal, t0, ref.start)
         if occupied:
             names = ", ".join(occupied)
             return ScheduleOutcome(
@@ -375,7 +379,8 @@ class TrafficSchedule:
                 detail=f"the goal lies in the footprint of {names}",
                 base_duration=base_duration,
             )
-        others = self.others(robot)
+        skip = set(self.overlapping(robot, ref.start, t0))
+        others = [(name, tr) for name, tr in self.others(robot) if name not in skip]
         blockers: list[str] = []
         tried_replans = 0
         cur = ref
@@ -406,7 +411,7 @@ class TrafficSchedule:
                 break
             tried_replans += 1
             try:
-                cur = replan(self._blocker_keepouts(blockers, cur.start, cur.goal))
+                cur = replan(self.blocker_keepouts(blockers, cur.start, cur.goal))
             except PlannerError:
                 break
         names = ", ".join(blockers)
@@ -420,6 +425,22 @@ class TrafficSchedule:
             base_duration=base_duration,
             detail=f"no conflict-free timing within {st.horizon:g} s (blocked by {names})",
         )
+
+    def overlapping(self, robot: str, start, t0: float) -> list[str]:
+        """Other robots whose reservation at ``t0`` [s] already meets the footprint at ``start``: a
+        collision the schedule cannot undo; a goal of ``robot`` leaves them out (else both wait for ever)."""
+        k = self.grid.index(t0)
+        me = np.array([[start[0], start[1]], [start[0], start[1]]], dtype=float)
+        overlapping = []
+        for r in self._res.values():
+            if r.robot == robot:
+                continue
+            for tr in r.tracks:
+                seg, rad = tr.window(k, 1)
+                if capsule_gap(me, self.settings.base_radius, seg[0], rad[0]) <= 0.0:
+                    overlapping.append(r.robot)
+                    break
+        return overlapping
 
     def _ok(
         self,

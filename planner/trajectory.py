@@ -208,6 +208,10 @@ def reference_from_json(d: dict) -> ReferenceTrajectory | CCTrajectory | Parking
     if not isinstance(d, dict):
         raise InvalidInput("reference JSON must be an object", field="kind")
     kind = d.get("kind", "trajectory")
+    if kind == "trajectory" and d.get("timing") == "held":  # holds written in by the traffic schedule
+        from planner.held import held_from_json
+
+        return held_from_json(d, reference_from_json)
     if kind == "trajectory":
         timing = d.get("timing", TIMING_RS_EXACT)
         if timing == TIMING_CC:

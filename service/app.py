@@ -12,7 +12,7 @@ from service.dependencies import get_runtime
 from service.docs import install_docs
 from service.errors import install_error_handlers
 from service.guard import HttpGuard
-from service.routes import goals, health, maps, robots, telemetry
+from service.routes import goals, health, maps, robots, telemetry, traffic
 from service.settings import Settings
 
 API_VERSION = "1.0.0"
@@ -54,7 +54,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="refcart", version=API_VERSION, description=DESCRIPTION, lifespan=lifespan,
                   docs_url=None, redoc_url=None)
     install_error_handlers(app)
-    for r in (goals, robots, maps, telemetry, health):
+    for r in (goals, robots, maps, telemetry, traffic, health):
         app.include_router(r.router)
     install_docs(app)
 

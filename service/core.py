@@ -38,6 +38,7 @@ from service.schemas import (
 )
 from service.settings import Settings
 from service.tickets import TicketBook
+from service.traffic import KeepoutPlanner, Traffic
 from service.transport import Transport
 from wire import zconf
 
@@ -77,6 +78,8 @@ class Runtime:
             settings.plan_workers, settings.plan_nice, settings.plan_grace, map_limits=settings.map_limits()
         )
         self._map_lock = asyncio.Lock()  # one map upload at a time
+        self.traffic = Traffic(self)  # the live traffic schedule (service.traffic)
+        self.planner = KeepoutPlanner(self.planner, self.traffic)  # plans around the idle carts
         self.transport: Transport | None = transport
         self.metrics = Metrics(self._metric_source)
         self.tracker_stats: dict[str, dict[str, Any]] = {}  # tracker id -> newest stats (bounded)
@@ -108,9 +111,11 @@ class Runtime:
             self.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.on_event)
         await asyncio.to_thread(self.transport.open)
         self.started = True
+        self.traffic.start()
         await self.reconciler.start()
 
     async def stop(self) -> None:
+        await self.traffic.stop()
         await self.reconciler.stop()
         self.started = False
         if self.transport is not None:
@@ -150,6 +155,7 @@ class Runtime:
         """Called on the loop thread for each decoded Zenoh message."""
         now = time.monotonic()
         if kind == "pose":
+            self.traffic.note_pose(who, data)
             last = self._pose_sent.get(who, -math.inf)
             if now - last < 1.0 / self.settings.pose_event_rate:
                 return
@@ -173,6 +179,8 @@ class Runtime:
         elif kind == "stats":
             self._note_tracker_stats(who, data)
             return
+        if kind == "status" and data.get("state") not in _ACTIVE:
+            self.traffic.goal_ended(who, data.get("goal_id"), data["state"])
         self.hub.publish(Event(kind, who, data))
 
     def _note_tracker_stats(self, who: str, data: dict[str, Any]) -> None:
@@ -232,8 +240,21 @@ class Runtime:
             goal = pipeline.check_goal(robot, body, self.settings.default_tolerance)
             async with self._locks.setdefault(robot, asyncio.Lock()):
                 plan = await self._plan(goal)
-                rec = pipeline.record_goal(self.store, goal, plan)
-                await pipeline.publish_goal(self._transport(), self.store, rec)
+                adm = await self.traffic.admit(goal, plan)  # reserves now, or the goal waits
+                if adm.waiting:
+                    outcome = "waiting"
+                    return self.get_goal(self.traffic.record_waiting(goal, adm))
+                try:
+                    rec = pipeline.record_goal(self.store, goal, adm.plan, now=adm.t0)
+                except errors.ServiceError:
+                    self.traffic.schedule.set_idle(robot, plan.start, time.time())  # nothing recorded
+                    raise
+                self.traffic.named(robot, rec.goal_id, rec.preempted)
+                try:
+                    await pipeline.publish_goal(self._transport(), self.store, rec)
+                except errors.ServiceError:
+                    self.traffic.goal_ended(robot, rec.goal_id, "failed")
+                    raise
             outcome = "accepted"
             return self.get_goal(rec.goal_id)
         except errors.ServiceError as exc:
@@ -271,6 +292,7 @@ class Runtime:
         self.store.transition(
             goal_id, "canceled", "CANCELED", "canceled by request", self._progress.get(goal_id)
         )
+        self.traffic.goal_ended(row["robot"], goal_id, "canceled")
         return self.get_goal(goal_id)
 
     def trajectory(self, goal_id: str, dt: float) -> TrajectorySamples:

@@ -214,6 +214,18 @@ class GoalStore:
             changed = cur.rowcount
         return self.get(goal_id) if changed else None
 
+    def start_waiting(self, goal_id: str, reference: str | None, summary: dict, started_at: float) -> bool:
+        """A ``waiting`` goal (service.traffic) was scheduled: state ``accepted``, its reference, summary and
+        start time [s] recorded.  Returns False when the goal is no longer waiting (nothing changes)."""
+        now = time.time()
+        with self._lock:
+            cur = self._conn.execute(
+                "UPDATE goals SET state='accepted', reason=NULL, detail=NULL, updated_at=?, started_at=?, "
+                "summary=?, reference=? WHERE id=? AND state='waiting'",
+                (now, started_at, _dump(summary), reference, goal_id),
+            )
+            return cur.rowcount == 1
+
     def set_progress(self, goal_id: str, progress: dict) -> None:
         with self._lock:
             self._conn.execute(

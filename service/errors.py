@@ -16,7 +16,8 @@ and no knowledge of HTTP.  This module is the only place where an exception beco
     ├── Conflict                                           409
     │   ├── RobotOffline              ROBOT_OFFLINE
     │   ├── PoseStale                 POSE_STALE
-    │   └── GoalNotActive             GOAL_NOT_ACTIVE
+    │   ├── GoalNotActive             GOAL_NOT_ACTIVE
+    │   └── GoalOccupied              GOAL_OCCUPIED
     ├── InvalidRequest                VALIDATION_ERROR     422  (names a field)
     │   ├── LawInvalid                LAW_INVALID
     │   └── MapInvalid                MAP_INVALID
@@ -92,6 +93,12 @@ class PoseStale(Conflict):
 
 class GoalNotActive(Conflict):
     code = "GOAL_NOT_ACTIVE"
+
+
+class GoalOccupied(Conflict):
+    """The goal's final pose lies in another cart's held footprint (service.traffic; the detail names it)."""
+
+    code = "GOAL_OCCUPIED"
 
 
 class InvalidRequest(ServiceError):

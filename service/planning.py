@@ -141,6 +141,9 @@ class PlanRequest:
     turning_radius: float | None  # [m] None = the planner's default
     time_budget: float  # [s] OMPL solve budget
     dt: float  # [s] sample step of the reference JSON sent to the tracker
+    # (x [m], y [m], clearance [m]) discs the cart's mid-axle point keeps out of: the other carts' held
+    # footprints (service.traffic), added to the map as circle obstacles
+    keepouts: tuple[tuple[float, float, float], ...] = ()
 
 
 def plan_job(req: PlanRequest) -> dict[str, Any]:
@@ -154,10 +157,17 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     try:
+        world = _load_map(req.map_ref)
+        if req.keepouts:
+            from planner.traffic import Keepout
+            from planner.traffic_sim import obstacle_map
+
+            keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
+            world = obstacle_map(world, keep, (req.start, req.goal))
         ref = plan(
             req.start,
             req.goal,
-            map=_load_map(req.map_ref),
+            map=world,
             limits=req.limits,
             turning_radius=req.turning_radius,
             time_budget=req.time_budget,

@@ -67,8 +67,12 @@ Mode = protocol.Mode
 class GoalState(enum.StrEnum):
     """Life cycle of a goal in the goal log: the wire's states (:class:`wire.states.GoalState`, less
     ``idle``, which only telemetry uses) plus ``aborted``, for a goal that no tracker finished (the
-    service restarted, the planning failed after acceptance, or the robot went away)."""
+    service restarted, the planning failed after acceptance, or the robot went away), and ``waiting``,
+    the service-side state of a goal the traffic schedule could not fit within its horizon (reason
+    ``TRAFFIC``): recorded, not yet published, rescheduled whenever the schedule changes (service.traffic);
+    it is active (cancel and preempt work) and never reaches a tracker."""
 
+    WAITING = "waiting"
     ACCEPTED = "accepted"
     EXECUTING = "executing"
     PARKING = "parking"
@@ -79,7 +83,7 @@ class GoalState(enum.StrEnum):
     ABORTED = "aborted"
 
 
-ACTIVE_STATES = frozenset(GoalState(s.value) for s in protocol.ACTIVE_STATES)
+ACTIVE_STATES = frozenset(GoalState(s.value) for s in protocol.ACTIVE_STATES) | {GoalState.WAITING}
 TERMINAL_STATES = frozenset(GoalState(s.value) for s in protocol.TERMINAL_STATES) | {GoalState.ABORTED}
 
 

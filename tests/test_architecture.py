@@ -74,9 +74,10 @@ def test_goal_states_have_one_home() -> None:
     from wire import states
 
     wire_states = {s.value for s in states.GoalState} - {"idle"}  # idle is telemetry only
-    assert {s.value for s in ServiceState} == wire_states | {"aborted"}
+    # the service's own states: aborted (no tracker finished it), waiting (for traffic, before publication)
+    assert {s.value for s in ServiceState} == wire_states | {"aborted", "waiting"}
     assert {s.value for s in SdkState} == {s.value for s in ServiceState}  # the SDK's mirror matches
-    assert {s.value for s in SERVICE_ACTIVE} == {s.value for s in states.ACTIVE_STATES}
+    assert {s.value for s in SERVICE_ACTIVE} == {s.value for s in states.ACTIVE_STATES} | {"waiting"}
     assert {s.value for s in SERVICE_TERMINAL} == {s.value for s in states.TERMINAL_STATES} | {"aborted"}
     assert {s.value for s in SdkState if s.terminal} == {s.value for s in SERVICE_TERMINAL}
     assert not states.ACTIVE_STATES & states.TERMINAL_STATES

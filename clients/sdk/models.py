@@ -13,8 +13,10 @@ from typing import Any
 
 
 class GoalState(StrEnum):
-    """Life cycle of a goal (the tracker's states plus the service's own)."""
+    """Life cycle of a goal (the tracker's states plus the service's own: ``waiting`` for traffic,
+    ``aborted``)."""
 
+    WAITING = "waiting"
     ACCEPTED = "accepted"
     EXECUTING = "executing"
     PARKING = "parking"

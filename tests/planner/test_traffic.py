@@ -175,8 +175,8 @@ def test_held_reference_round_trips_and_stands_still_in_holds(timing):
     if held.has_structural_form:  # a plain trajectory document, rebuilt by the existing decoder
         assert doc["kind"] == "trajectory"
         again = reference_from_json(doc)
-    else:  # the documented "held" kind
-        assert doc["kind"] == "held"
+    else:  # the documented "held" timing
+        assert doc["kind"] == "trajectory" and doc["timing"] == "held"
         again = held_from_json(doc, type(ref).from_json)
     t = np.linspace(0.0, held.duration, 4001)
     s, s2 = held.sample(t), again.sample(t)
@@ -199,8 +199,8 @@ def test_held_reference_round_trips_and_stands_still_in_holds(timing):
         sc = held.sample(tc)
         assert math.hypot(sc.x - x, sc.y - y) < 1e-9
     assert held.arc_length(held.duration) == pytest.approx(ref.length)
-    # the "held" kind also carries a plain base
-    doc2 = {"kind": "held", "base": ref.to_json(), "holds": holds, "scales": scales}
+    # the "held" timing also carries a plain base
+    doc2 = {"kind": "trajectory", "timing": "held", "base": ref.to_json(), "holds": holds, "scales": scales}
     assert np.allclose(held_from_json(doc2, type(ref).from_json).sample(t).x, s.x, atol=1e-12)
 
 

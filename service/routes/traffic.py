@@ -1,0 +1,82 @@
+"""The traffic schedule: every reservation (swept footprints over time) and every goal waiting for traffic."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends
+from pydantic import BaseModel, ConfigDict, Field
+
+from service.dependencies import RuntimeDep, read_access
+from service.schemas import ErrorOut
+
+router = APIRouter(prefix="/v1", tags=["traffic"], dependencies=[Depends(read_access)])
+
+_OUT = ConfigDict(extra="forbid")
+
+
+class Footprints(BaseModel):
+    """Reserved footprint centres of a motion at slice ends (decimated), each reserved with ``radius``."""
+
+    model_config = _OUT
+
+    t: list[float] = Field(..., description="[s] UNIX time")
+    x: list[float] = Field(..., description="[m]")
+    y: list[float] = Field(..., description="[m]")
+
+
+class Region(BaseModel):
+    """A held capsule: ``head`` (before the motion), ``tail`` (after it, no end) or ``static``."""
+
+    model_config = _OUT
+
+    role: str
+    polygon: list[tuple[float, float]] = Field(..., description="closed ring [[x, y], ...] [m] containing it")
+    radius: float = Field(..., description="[m] capsule radius")
+
+
+class ReservationOut(BaseModel):
+    model_config = _OUT
+
+    robot: str
+    goal_id: str | None = Field(None, description="the goal it belongs to; None for an undriven cart")
+    kind: str = Field(..., description="motion | idle | region")
+    t_start: float = Field(..., description="[s] UNIX time")
+    t_end: float | None = Field(None, description="[s] end of the motion; None: no end")
+    radius: float = Field(..., description="[m] reserved radius about the mid-axle point")
+    footprints: Footprints
+    regions: list[Region]
+
+
+class WaitingOut(BaseModel):
+    model_config = _OUT
+
+    goal_id: str
+    robot: str
+    since: float = Field(..., description="[s] UNIX time it started waiting")
+    reason: str = Field(..., description="TRAFFIC")
+    blocking: list[str] = Field(..., description="robots whose reservations it could not get past")
+    detail: str
+
+
+class TrafficOut(BaseModel):
+    """The live schedule."""
+
+    model_config = _OUT
+
+    time: float = Field(..., description="[s] UNIX time of the snapshot")
+    slice: float = Field(..., description="[s] time slice of the reservations")
+    margin: float = Field(..., description="[m] tracking margin included in every reservation")
+    horizon: float = Field(..., description="[s] most delay a goal is given before it waits")
+    footprint_radius: float = Field(..., description="[m] footprint circumradius")
+    version: int = Field(..., description="bumped on every change of the schedule")
+    reservations: list[ReservationOut]
+    waiting: list[WaitingOut]
+
+
+@router.get(
+    "/traffic",
+    response_model=TrafficOut,
+    summary="Reservations of every cart (swept footprints over time) and the goals waiting for traffic",
+    responses={401: {"model": ErrorOut}},
+)
+async def get_traffic(rt: RuntimeDep) -> TrafficOut:
+    return TrafficOut.model_validate(rt.traffic.snapshot())

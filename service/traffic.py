@@ -1,0 +1,407 @@
+"""The service's live traffic schedule (:mod:`planner.traffic`): goals that never make carts collide.
+
+The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of what the robot will do:
+
+- an executing goal reserves its reference's swept footprint over absolute time (its final footprint held
+  after it); a park goal the disc of amplitude + footprint + margin around the way to the goal, a point
+  goal the hull of the segment to the goal widened by |d|;
+- an idle, parked, stopped or undriven online robot reserves its current footprint, with no end (from its
+  poses); a robot that goes offline keeps its reservation where it stands.
+
+A new goal is planned around the idle carts (:class:`KeepoutPlanner` adds their keepouts to every plan
+request), timed against the moving reservations and resolved first come, first served: holds at rest
+points, slower runs, a replan around the blockers.  A goal whose final pose lies in another cart's held
+footprint is a 409 ``GOAL_OCCUPIED`` naming the cart.  A goal that cannot be scheduled within the horizon
+is recorded in the service-side state ``waiting`` (reason ``TRAFFIC``, the detail names the blocking
+robots), not published, and rescheduled by :meth:`Traffic.run` whenever the schedule changes (a goal
+ends, a cart is canceled) and every :data:`RETRY_PERIOD`.  Cancel and preempt work in that state.  When
+a goal ends, what is left of its reservation is replaced in one step (no gap): succeeded by the cart's
+footprint where it stands, canceled/preempted/failed by the hull of where it may still brake.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import logging
+import math
+import time
+import uuid
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from planner.errors import PlannerError
+from planner.reservations import ReservationKind
+from planner.traffic import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule, TrafficSettings
+from service import errors, pipeline
+from service.schemas import GoalState, Mode
+from wire import protocol
+
+if TYPE_CHECKING:
+    from service.core import Runtime
+
+log = logging.getLogger("refcart.service.traffic")
+
+#: [s] a waiting goal is retried at least this often (the horizon moves with time).
+RETRY_PERIOD = 2.0
+#: [m] an idle robot's reservation follows its pose when it moved more than this.
+POSE_EPS = 0.02
+#: [s] after a goal ends early, its braking hull is kept this long before the cart's pose replaces it.
+SETTLE_TIME = 3.0
+#: Reason of a waiting goal.
+TRAFFIC = "TRAFFIC"
+
+
+def decode_reference(doc: dict[str, Any]):
+    """The planner's reference JSON as a reference object (curvature-continuous ones included)."""
+    if doc.get("kind", "trajectory") == "trajectory" and doc.get("timing") == "cc":
+        from planner.cc_trajectory import CCTrajectory
+
+        return CCTrajectory.from_json(doc)
+    if doc.get("timing") == "held":
+        from planner.held import held_from_json
+
+        return held_from_json(doc, decode_reference)
+    from planner.trajectory import reference_from_json
+
+    return reference_from_json(doc)
+
+
+class KeepoutPlanner:
+    """A :class:`service.planning.Planner` that plans around the idle carts: each request gets the
+    keepouts of every held footprint except the one the request starts in (the robot's own)."""
+
+    def __init__(self, inner: Any, traffic: Traffic) -> None:
+        self._inner = inner
+        self._traffic = traffic
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)
+
+    async def plan(self, req):
+        keep = self._traffic.keepouts_for(req.start)
+        if keep and hasattr(req, "keepouts"):
+            req = dataclasses.replace(req, keepouts=tuple(req.keepouts) + keep)
+        return await self._inner.plan(req)
+
+
+@dataclass
+class Admission:
+    """A goal through the schedule: OK (reference retimed, reservation made) or WAIT."""
+
+    waiting: bool
+    plan: pipeline.Plan
+    t0: float  # [s] absolute start of the reference
+    outcome: ScheduleOutcome | None = None
+    detail: str = ""
+    blocking: tuple[str, ...] = ()
+
+
+@dataclass
+class Waiting:
+    """A goal in state ``waiting``: what rescheduling it needs."""
+
+    goal_id: str
+    goal: pipeline.CheckedGoal
+    since: float  # [s] UNIX time it started waiting
+    blocking: tuple[str, ...] = ()
+    detail: str = ""
+
+
+class Traffic:
+    """The live schedule of one runtime (see the module docstring)."""
+
+    def __init__(self, rt: Runtime, settings: TrafficSettings | None = None) -> None:
+        self.rt = rt
+        self.schedule = TrafficSchedule(settings, origin=math.floor(time.time()))
+        self.waiting: dict[str, Waiting] = {}
+        self._changed: asyncio.Event | None = None
+        self._released: dict[str, float] = {}  # robot -> UNIX time its goal ended early
+        self._task: asyncio.Task | None = None
+
+    # ------------------------------------------------------------------------------ reservations
+    def keepouts_for(self, start) -> tuple[tuple[float, float, float], ...]:
+        """(x [m], y [m], clearance [m]) of every held footprint but those containing ``start``."""
+        out = []
+        for k in self.schedule.idle_keepouts(""):
+            if math.hypot(k.x - start[0], k.y - start[1]) > k.clearance:
+                out.append((k.x, k.y, k.clearance))
+        return tuple(out)
+
+    def note_pose(self, robot: str, pose: dict[str, Any]) -> None:
+        """A robot's pose: an undriven robot's reservation follows it."""
+        cur = self.schedule.get(robot)
+        now = time.time()
+        if cur is not None and cur.kind == ReservationKind.MOTION:
+            return
+        if cur is not None and cur.kind == ReservationKind.REGION:
+            ended = self._released.get(robot)
+            if ended is None or now - ended < SETTLE_TIME:
+                return  # a park / point goal's region, or a cart still braking
+        x, y = float(pose["x"]), float(pose["y"])
+        if cur is not None and cur.kind == ReservationKind.IDLE:
+            hx, hy = cur.tracks[0].head[0]
+            if math.hypot(x - hx, y - hy) <= POSE_EPS:
+                return
+        self._released.pop(robot, None)
+        self.schedule.set_idle(robot, (x, y, float(pose.get("theta", 0.0))), now)
+
+    def sync_robots(self) -> None:
+        """Reserve every online robot the schedule does not know yet (at its latest pose)."""
+        t = self.rt.transport
+        if t is None:
+            return
+        for info in t.robots():
+            if info.online and info.pose is not None and self.schedule.get(info.id) is None:
+                self.schedule.set_idle(info.id, (info.pose.x, info.pose.y, info.pose.theta), time.time())
+
+    def goal_ended(self, robot: str, goal_id: str | None, state: str) -> None:
+        """A goal left the active states: replace what is left of its reservation in one step."""
+        cur = self.schedule.get(robot)
+        self.forget(goal_id)
+        if cur is None or (goal_id is not None and cur.goal_id not in (None, goal_id)):
+            return  # the robot's reservation belongs to a newer goal
+        info = self.rt.transport.robot(robot) if self.rt.transport else None
+        now = time.time()
+        if info is not None and info.pose is not None:
+            pose = (info.pose.x, info.pose.y, info.pose.theta)
+        elif cur.kind == ReservationKind.MOTION and cur.reference is not None:
+            s = cur.reference.sample(min(max(now - cur.t0, 0.0), cur.reference.duration))
+            pose = (float(s.x), float(s.y), float(s.theta))
+        else:
+            return
+        if state == GoalState.SUCCEEDED.value or cur.kind != ReservationKind.MOTION:
+            self.schedule.set_idle(robot, pose, now, goal_id)
+        else:
+            speed = 0.0
+            if cur.reference is not None:
+                speed = abs(
+                    float(cur.reference.sample(min(max(now - cur.t0, 0.0), cur.reference.duration)).v)
+                )
+            self.schedule.release(
+                robot, now, pose, speed=speed, limits=getattr(cur.reference, "limits", None)
+            )
+            self._released[robot] = now
+        self.changed()
+
+    def forget(self, goal_id: str | None) -> None:
+        """Drop a goal from the waiting list (canceled, preempted, aborted)."""
+        if goal_id is not None and self.waiting.pop(goal_id, None) is not None:
+            self.changed()
+
+    def changed(self) -> None:
+        """The schedule changed: wake the rescheduling of waiting goals."""
+        if self._changed is not None:
+            self._changed.set()
+
+    # ------------------------------------------------------------------------------------ goals
+    async def admit(self, goal: pipeline.CheckedGoal, plan: pipeline.Plan) -> Admission:
+        """Schedule a planned goal now; OK reserves at once (before any await), WAIT reserves nothing.
+
+        Raises GoalOccupied (409) when the final pose lies in another cart's held footprint.
+        """
+        self.sync_robots()
+        sched = self.schedule
+        robot = goal.robot
+        t0 = time.time()
+        if goal.mode != Mode.PATH:
+            return self._admit_region(goal, plan, t0)
+        ref = decode_reference(plan.reference)
+        out = sched.schedule(robot, None, ref, t0)
+        if out.status == ScheduleStatus.WAIT and out.blocking:
+            keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal)
+            replanned = await self._replan(goal, plan, keep)
+            if replanned is not None:
+                t0 = time.time()
+                plan = replanned
+                out = sched.schedule(robot, None, decode_reference(plan.reference), t0)
+                if out.status == ScheduleStatus.OK:
+                    out.resolution = type(out.resolution)("REPLAN")
+        if out.status == ScheduleStatus.GOAL_OCCUPIED:
+            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(out.blocking)}")
+        if out.status == ScheduleStatus.WAIT:
+            return Admission(True, plan, t0, out, out.detail, out.blocking)
+        sched.commit(out)
+        doc = out.reference.to_json(dt=self.rt.settings.trajectory_dt)
+        summary = plan.summary.model_copy(update={"duration": float(out.reference.duration)})
+        return Admission(False, pipeline.Plan(plan.start, doc, summary), t0, out)
+
+    def _admit_region(self, goal: pipeline.CheckedGoal, plan: pipeline.Plan, t0: float) -> Admission:
+        st = self.schedule.settings
+        amplitude = float(protocol.DEFAULT_PARK["amplitude"]) if goal.mode == Mode.PARK else 0.0
+        d = abs(goal.law.d or 0.0) if goal.mode == Mode.POINT else 0.0
+        radius = st.base_radius + amplitude + d
+        occupied = self.schedule.occupants(goal.robot, goal.pose, t0, plan.start)
+        if occupied:
+            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}")
+        hits = self.schedule.region_conflicts(goal.robot, plan.start, goal.pose, radius, t0)
+        if hits:
+            blocking = tuple(dict.fromkeys(h[0] for h in hits))
+            return Admission(
+                True, plan, t0, None, f"its region meets the reservations of {', '.join(blocking)}", blocking
+            )
+        if goal.mode == Mode.PARK:
+            self.schedule.reserve_park(goal.robot, None, plan.start, goal.pose, amplitude, t0)
+        else:
+            self.schedule.reserve_point(goal.robot, None, plan.start, goal.pose, d, t0)
+        return Admission(False, plan, t0, None)
+
+    async def _replan(self, goal, plan, keepouts: list[Keepout]) -> pipeline.Plan | None:
+        if not keepouts:
+            return None
+        rt = self.rt
+        req = pipeline.plan_request(goal, plan.start, rt.maps.ref, rt.settings)
+        extra = tuple((k.x, k.y, k.clearance) for k in keepouts)
+        if not hasattr(req, "keepouts"):
+            return None
+        try:
+            res = await rt.planner.plan(dataclasses.replace(req, keepouts=extra))
+        except (errors.ServiceError, PlannerError):
+            return None
+        summary = plan.summary.model_copy(update={"duration": res.duration, "length": res.length})
+        return pipeline.Plan(plan.start, res.reference, summary)
+
+    def named(self, robot: str, goal_id: str, preempted: str | None = None) -> None:
+        """Give the robot's reservation just made the id its goal was recorded with (and forget the goal it
+        preempted, were it waiting)."""
+        cur = self.schedule.get(robot)
+        if cur is not None and cur.goal_id is None and cur.kind != ReservationKind.IDLE:
+            self.schedule.put(dataclasses.replace(cur, goal_id=goal_id))
+        self.forget(preempted)
+
+    def record_waiting(self, goal: pipeline.CheckedGoal, adm: Admission) -> str:
+        """Record a goal ``waiting`` (reason TRAFFIC), preempting the robot's active goal (whose cart is
+        told to stop when it was driving); returns the new goal's id."""
+        rt = self.rt
+        store = rt.store
+        goal_id = uuid.uuid4().hex
+        now = time.time()
+        prev = store.active_for(goal.robot)
+        detail = f"waiting for traffic: {adm.detail}"
+        store.insert(
+            {
+                "id": goal_id,
+                "robot": goal.robot,
+                "mode": goal.mode.value,
+                "state": GoalState.WAITING.value,
+                "reason": TRAFFIC,
+                "detail": detail,
+                "pose": list(goal.pose),
+                "tolerance": list(goal.tolerance),
+                "limits": goal.limits,
+                "law": goal.law.spec,
+                "created_at": now,
+                "updated_at": now,
+                "started_at": None,
+                "summary": adm.plan.summary.model_dump(mode="json"),
+            },
+            None,
+        )
+        if prev is not None:
+            store.transition(
+                prev["id"], GoalState.PREEMPTED.value, "PREEMPTED", f"preempted by goal {goal_id}"
+            )
+            self.forget(prev["id"])
+            if prev["state"] != GoalState.WAITING.value and rt.transport is not None:
+                try:
+                    rt.transport.send_cancel(goal.robot, prev["id"])
+                except Exception:  # noqa: BLE001 - the cart keeps its reservation, it is still reserved
+                    log.warning("could not stop %s's preempted goal %s", goal.robot, prev["id"])
+                self.goal_ended(goal.robot, prev["id"], GoalState.PREEMPTED.value)
+        self.waiting[goal_id] = Waiting(goal_id, goal, now, adm.blocking, detail)
+        return goal_id
+
+    # --------------------------------------------------------------------------- rescheduling
+    async def run(self) -> None:
+        """Reschedule the waiting goals whenever the schedule changes (and every RETRY_PERIOD)."""
+        self._changed = asyncio.Event()
+        while True:
+            try:
+                await asyncio.wait_for(self._changed.wait(), RETRY_PERIOD)
+            except TimeoutError:
+                pass
+            self._changed.clear()
+            for w in sorted(self.waiting.values(), key=lambda w: w.since):
+                try:
+                    await self._retry(w)
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - one goal's trouble never stops the others
+                    log.info("waiting goal %s not scheduled: %s", w.goal_id, exc)
+
+    async def _retry(self, w: Waiting) -> None:
+        rt = self.rt
+        async with rt._locks.setdefault(w.goal.robot, asyncio.Lock()):
+            row = rt.store.get(w.goal_id)
+            if row is None or row["state"] != GoalState.WAITING.value:
+                self.waiting.pop(w.goal_id, None)
+                return
+            start = pipeline.start_pose(rt._transport(), rt.store, w.goal.robot, rt.settings.pose_stale_after)
+            plan = await pipeline.plan_goal(w.goal, start, rt.planner, rt.maps.ref, rt.settings)
+            if w.goal_id not in self.waiting:  # canceled while planning
+                return
+            try:
+                adm = await self.admit(w.goal, plan)
+            except errors.GoalOccupied as exc:
+                adm = Admission(True, plan, time.time(), None, str(exc))
+            if adm.waiting:
+                detail = f"waiting for traffic: {adm.detail}"
+                if detail != w.detail:
+                    w.detail, w.blocking = detail, adm.blocking
+                    rt.store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, detail)
+                return
+            self.waiting.pop(w.goal_id, None)
+            payload = _payload(w.goal, w.goal_id, adm)
+            reference = (
+                None if adm.plan.reference is None else json.dumps(adm.plan.reference, allow_nan=False)
+            )
+            rt.store.start_waiting(w.goal_id, reference, adm.plan.summary.model_dump(mode="json"), adm.t0)
+            self.named(w.goal.robot, w.goal_id)
+            rec = pipeline.Recorded(w.goal_id, w.goal.robot, payload, None)
+            await pipeline.publish_goal(rt._transport(), rt.store, rec)
+
+    def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self.run())
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except (asyncio.CancelledError, Exception):  # noqa: BLE001
+                pass
+            self._task = None
+
+    # ------------------------------------------------------------------------------------- JSON
+    def snapshot(self) -> dict[str, Any]:
+        """``GET /v1/traffic``: every reservation and every waiting goal."""
+        doc = self.schedule.to_json(time.time())
+        doc["waiting"] = [
+            {
+                "goal_id": w.goal_id,
+                "robot": w.goal.robot,
+                "since": w.since,
+                "reason": TRAFFIC,
+                "blocking": list(w.blocking),
+                "detail": w.detail,
+            }
+            for w in sorted(self.waiting.values(), key=lambda w: w.since)
+        ]
+        return doc
+
+
+def _payload(goal: pipeline.CheckedGoal, goal_id: str, adm: Admission) -> bytes:
+    ref = protocol.Reference(
+        goal_id=goal_id,
+        robot=goal.robot,
+        mode=goal.mode.value,
+        t0=adm.t0,
+        goal=goal.pose,
+        tolerance=goal.tolerance,
+        law=goal.law.spec,
+        trajectory=adm.plan.reference,
+        park=None,
+        d=goal.law.d,
+    )
+    return ref.encode()

@@ -1,0 +1,199 @@
+"""The service's traffic schedule in process: the real app and runtime (OMPL/Ruckig in this process, a
+:class:`~service.transport.LocalTransport` for the robots' side), the issue's four carts.
+
+- the four-cart crossing posted at once: every goal accepted, the references sent to the trackers (with
+  their absolute t0) keep every pair of reference carts apart (dense sampling), GET /v1/traffic lists them;
+- a goal inside another cart's footprint: 409 GOAL_OCCUPIED naming the cart, nothing recorded or sent;
+- a goal that cannot be scheduled within the horizon waits (state ``waiting``, reason TRAFFIC), visible in
+  /v1/traffic; cancel and preempt work in that state; it is published once the blocking goal ends.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from fastapi.testclient import TestClient
+
+from planner.traffic import TrafficSchedule, TrafficSettings
+from service.app import create_app
+from service.core import Runtime
+from service.dependencies import get_runtime
+from service.planning import InlinePlanner
+from service.settings import Settings
+from service.traffic import decode_reference
+from service.transport import LocalTransport
+from wire import protocol
+
+TOKEN = "test-token-traffic"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+CARTS = {f"cart{i + 1}": (0.0, float(i), 0.0) for i in range(4)}  # refcart up's layout
+GOALS = {f"cart{i + 1}": (3.0, float(3 - i), 0.0) for i in range(4)}  # the issue's crossing
+RADIUS = 0.25  # [m] footprint
+DEADLINE = 10.0  # [s] (the blocking cart would still be in the way for ~40 s)
+
+
+@dataclass
+class App:
+    client: TestClient
+    runtime: Runtime
+    transport: LocalTransport
+
+    def post(self, robot: str, pose, **body) -> object:
+        return self.client.post(f"/v1/robots/{robot}/goals", json={"pose": list(pose), **body}, headers=AUTH)
+
+    def goal(self, gid: str) -> dict:
+        return self.client.get(f"/v1/goals/{gid}", headers=AUTH).json()
+
+    def references(self) -> dict[str, protocol.Reference]:
+        return {m.goal_id: m for _, m in self.transport.sent if isinstance(m, protocol.Reference)}
+
+
+@contextmanager
+def in_process(tmp: Path, horizon: float | None = None) -> Iterator[App]:
+    settings = Settings(
+        token=TOKEN,
+        open_reads=False,
+        db_path=tmp / "goals.sqlite3",
+        map_store=tmp / "map",
+        pose_stale_after=3600.0,
+        plan_time_budget=1.0,
+    )
+    transport = LocalTransport()
+    runtime = Runtime(settings, planner=InlinePlanner(), transport=transport)
+    if horizon is not None:
+        runtime.traffic.schedule = TrafficSchedule(
+            TrafficSettings(horizon=horizon), origin=math.floor(time.time())
+        )
+    for robot, (x, y, th) in CARTS.items():
+        transport.announce(robot, protocol.Pose(t=time.time(), x=x, y=y, theta=th))
+    app = create_app(settings)
+    app.dependency_overrides[get_runtime] = lambda: runtime
+    with TestClient(app) as client:
+        yield App(client, runtime, transport)
+
+
+def _min_clearance(refs: list[protocol.Reference]) -> float:
+    """Least footprint clearance [m] of the reference carts, sampled every 10 ms in absolute time."""
+    objs = [(m.t0, decode_reference(m.trajectory)) for m in refs]
+    t = np.arange(min(t0 for t0, _ in objs), max(t0 + r.duration for t0, r in objs) + 0.5, 0.01)
+    xy = []
+    for t0, r in objs:
+        s = r.sample(np.clip(t - t0, 0.0, r.duration))
+        xy.append(np.column_stack([s.x, s.y]))
+    return min(float(np.hypot(*(a - b).T).min()) - 2 * RADIUS for i, a in enumerate(xy) for b in xy[i + 1 :])
+
+
+def test_crossing_is_scheduled_without_a_collision(tmp_path):
+    with in_process(tmp_path) as app:
+        ids = {}
+        for robot, goal in GOALS.items():
+            r = app.post(robot, goal)
+            assert r.status_code == 202, r.text
+            assert r.json()["state"] == "accepted"
+            ids[robot] = r.json()["id"]
+        refs = app.references()
+        assert set(refs) == set(ids.values())
+        clearance = _min_clearance(list(refs.values()))
+        print(f"in-process crossing: least footprint clearance of the references {clearance:.3f} m")
+        assert clearance > 0.0
+        delays = [decode_reference(refs[ids[r]].trajectory).duration for r in GOALS]
+        assert max(delays) > min(delays) + 1.0  # later goals were held
+        # positive control: the same goals as planned alone, started together, collide
+        alone = [
+            protocol.Reference(
+                goal_id=g,
+                robot=r,
+                mode="path",
+                t0=refs[g].t0,
+                goal=GOALS[r],
+                tolerance=(0.01, 0.02),
+                law=None,
+                trajectory=_plain(app, CARTS[r], GOALS[r]),
+                park=None,
+                d=None,
+            )
+            for r, g in ids.items()
+        ]
+        assert _min_clearance(alone) < 0.0
+        doc = app.client.get("/v1/traffic", headers=AUTH).json()
+        motion = {r["robot"]: r for r in doc["reservations"] if r["kind"] == "motion"}
+        assert set(motion) == set(GOALS) and all(motion[r]["goal_id"] == ids[r] for r in GOALS)
+        assert doc["waiting"] == [] and doc["margin"] == 0.1
+
+
+def _plain(app: App, start, goal) -> dict:
+    from planner.api import plan
+
+    return plan(start, goal).to_json()
+
+
+def test_goal_inside_another_cart_is_a_409_naming_it(tmp_path):
+    with in_process(tmp_path) as app:
+        r = app.post("cart1", (0.1, 1.0, 0.0))  # on cart2
+        assert r.status_code == 409, r.text
+        assert r.json()["code"] == "GOAL_OCCUPIED" and "cart2" in r.json()["detail"]
+        assert app.client.get("/v1/goals", headers=AUTH).json()["total"] == 0 and app.references() == {}
+        assert app.post("cart1", (1.5, -0.5, 0.0)).status_code == 202  # positive control: a free goal
+
+
+def _wait_for(pred, what: str):
+    deadline = time.monotonic() + DEADLINE
+    while time.monotonic() < deadline:
+        out = pred()
+        if out:
+            return out
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tmp_path):
+    on_path = (1.5, 1.5, 0.0)  # halfway along cart2's way: no replan avoids it, only time does
+    with in_process(tmp_path, horizon=0.2) as app:
+        first = app.post("cart2", GOALS["cart2"], limits={"v_max": 0.1}).json()  # slow: long in the way
+        r = app.post("cart3", on_path)
+        assert r.status_code == 202, r.text
+        w = r.json()
+        assert w["state"] == "waiting" and w["reason"] == "TRAFFIC" and "cart2" in w["detail"]
+        assert w["id"] not in app.references()  # not published
+        doc = app.client.get("/v1/traffic", headers=AUTH).json()
+        assert [x["goal_id"] for x in doc["waiting"]] == [w["id"]] and doc["waiting"][0]["blocking"] == [
+            "cart2"
+        ]
+        # cancel in that state
+        c = app.client.delete(f"/v1/goals/{w['id']}", headers=AUTH)
+        assert c.status_code == 200 and c.json()["state"] == "canceled"
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+        # preempt in that state
+        w2 = app.post("cart3", on_path).json()
+        assert w2["state"] == "waiting"
+        w3 = app.post("cart3", on_path).json()
+        assert w3["state"] == "waiting" and app.goal(w2["id"])["state"] == "preempted"
+        # cart2 arrives: its tracker says so, its pose is at the goal -> cart3's goal is scheduled and sent
+        x, y, th = GOALS["cart2"]
+        app.transport.announce("cart2", protocol.Pose(t=time.time(), x=x, y=y, theta=th))
+        if hasattr(app.transport, "announce_tracker"):  # a tracker that speaks for cart2 (service.owners)
+            app.transport.announce_tracker("trk")
+            app.transport.claim("cart2", "trk")
+        app.runtime.on_event(
+            "status",
+            "cart2",
+            {
+                "t": time.time(),
+                "robot": "cart2",
+                "tracker": "trk",
+                "goal_id": first["id"],
+                "state": "succeeded",
+                "reason": None,
+                "detail": None,
+            },
+        )
+        assert app.goal(first["id"])["state"] == "succeeded"
+        sent = _wait_for(lambda: app.references().get(w3["id"]), "the waiting goal to be published")
+        assert app.goal(w3["id"])["state"] == "accepted" and app.goal(w3["id"])["started_at"] == sent.t0
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
