@@ -1,14 +1,17 @@
-"""Sharding benchmark (a script, not a test): what a second fleet tracker takes off the first.
+"""Fleet benchmark (a script, not a test): K = 3, 2, 1 fleet trackers sharing N carts on one host.
 
-Method: on loopback, a Zenoh router (this process), ``refcart sim --robots N`` (50 Hz poses) and
-``refcart tracker --fleet`` processes at 50 Hz.  Every cart gets a park goal with a 0.1 mm tolerance, so
-all stay active.  Phase 1: one fleet tracker drives all N carts.  Phase 2: a second fleet tracker joins;
-the robots split by rendezvous hashing (counted from the claim tokens ``P/claim/*/*``).  In each phase,
-after a warm-up, each tracker's own statistics (``P/tracker/<id>/stats``, a window of the measured
-interval) give its tick time p50/p99.  Both trackers still evaluate the laws for every cart (hot standby);
-each publishes only its own carts' commands and telemetry.
+Method: on loopback, a Zenoh router (this process), ``refcart sim --robots N`` (50 Hz poses, sent as pose
+batches) and K ``refcart tracker --fleet`` processes at 50 Hz.  Every cart gets a park goal with a 0.1 mm
+tolerance, so all stay active throughout.  Each robot has an owner and one standby (the top two trackers
+by rendezvous rank, :mod:`tracker.standby`): only those two evaluate its goal.  The run starts with three
+trackers; after a warm-up each tracker's own statistics (``P/tracker/<id>/stats``, a window of exactly the
+measured interval) give the carts it evaluates (``active``) and its tick time p50/p99; the claim tokens
+``P/claim/*/*`` give the carts it drives.  Then the newest tracker is SIGKILLed: the failover time of each
+of its carts is the time from the kill to the first command batch (``P/batch/*/cmd``) of another
+tracker that drives it; the survivors are measured again (K = 2), and once more after the next kill
+(K = 1).
 
-Usage: ``.venv/bin/python bench/fleet.py [--carts 100] [--out bench/fleet.json]``
+Usage: ``.venv/bin/python bench/fleet.py [--carts 600] [--out bench/fleet.json]``
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import argparse
 import json
 import math
 import os
+import signal
+import statistics
 import sys
 import tempfile
 import threading
@@ -28,98 +33,144 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.support import Procs, ZenohHub, wait_until  # noqa: E402
+from wire.batch import decode_cmd_batch  # noqa: E402
 from wire.protocol import Keys  # noqa: E402
 from wire.zconf import declare_publisher  # noqa: E402
 
 PREFIX = "bench-fleet"
 RATE = 50.0  # [Hz]
 WARMUP, MEASURE = 3.0, 6.0  # [s]
+TRACKERS = ["fa", "fb", "fc"]
+
+
+class Watch:
+    """Stats of every tracker, and who drives each cart (from the command batches) since when."""
+
+    def __init__(self, session, keys: Keys):
+        self.lock = threading.Lock()
+        self.stats: dict[str, dict] = {}
+        self.driver: dict[str, tuple[str, float]] = {}  # robot -> (tracker, UNIX time of its first batch)
+        self.subs = [session.declare_subscriber(keys.all_stats(), self._on_stats),
+                     session.declare_subscriber(keys.all_batches("cmd"), self._on_cmds)]
+
+    def _on_stats(self, s) -> None:
+        d = json.loads(s.payload.to_bytes())
+        with self.lock:
+            self.stats[d["tracker"]] = d
+
+    def _on_cmds(self, s) -> None:
+        t = time.time()
+        b = decode_cmd_batch(s.payload.to_bytes())
+        with self.lock:
+            for r in b.robots:
+                cur = self.driver.get(r)
+                if cur is None or cur[0] != b.sender:
+                    self.driver[r] = (b.sender, t)
+
+    def latest(self, tid: str) -> dict:
+        with self.lock:
+            return dict(self.stats.get(tid, {}))
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+
+
+def _owners(session, keys: Keys) -> Counter:
+    owners: Counter = Counter()
+    for r in session.liveliness().get(keys.all_claims(), timeout=5.0):
+        if r.ok is not None:
+            parsed = keys.parse_claim(str(r.ok.key_expr))
+            if parsed:
+                owners[parsed[1]] += 1
+    return owners
+
+
+def _measure(session, keys: Keys, watch: Watch, tids: list[str]) -> dict:
+    time.sleep(WARMUP + MEASURE + 1.5)  # one more stats period: the window is all measured ticks
+    owners = _owners(session, keys)
+    out = {}
+    for tid in tids:
+        s = watch.latest(tid)
+        out[tid] = {"owned": owners.get(tid, 0), "evaluated": s.get("active"), "carts_seen": s.get("carts"),
+                    "tick_p50_ms": 1e3 * s.get("tick_p50", math.nan),
+                    "tick_p99_ms": 1e3 * s.get("tick_p99", math.nan),
+                    "jitter_p99_ms": 1e3 * s.get("jitter_p99", math.nan), "overruns": s.get("overruns")}
+    return out
+
+
+def _failover(watch: Watch, victim: str, proc, n: int, timeout: float = 20.0) -> dict:
+    with watch.lock:
+        carts = [r for r, (t, _) in watch.driver.items() if t == victim]
+    t_kill = time.time()
+    proc.signal(signal.SIGKILL)
+
+    def moved() -> dict:
+        with watch.lock:
+            return {r: watch.driver[r][1] - t_kill for r in carts
+                    if watch.driver[r][0] != victim and watch.driver[r][1] >= t_kill}
+
+    try:
+        wait_until(lambda: len(moved()) == len(carts), timeout, 0.05, f"the carts of {victim} driven again")
+    except AssertionError:
+        pass
+    m = moved()
+    dts = sorted(m.values())
+    return {"killed": victim, "carts": len(carts), "moved": len(m),
+            "failover_p50_s": statistics.median(dts) if dts else math.nan,
+            "failover_max_s": dts[-1] if dts else math.nan}
 
 
 def run(n: int, hub: ZenohHub, logdir: Path) -> dict:
     session = hub.session
     keys = Keys(PREFIX)
-    stats: dict[str, list[dict]] = {}
-    lock = threading.Lock()
-
-    def on_stats(s) -> None:
-        d = json.loads(s.payload.to_bytes())
-        with lock:
-            stats.setdefault(d["tracker"], []).append(d)
-
     common = ["--prefix", PREFIX, "--log-level", "WARNING"]
     window = str(int(RATE * MEASURE))
     procs = Procs(logdir, hub)
-
-    def spawn(name: str, *argv: str) -> None:
-        procs.refcart(f"{name}-{n}", *argv, *common)
-
-    sub = session.declare_subscriber(keys.all_stats(), on_stats)
-    spawn("sim", "sim", "--robots", str(n), "--rate", "50")
-    # pose timeout 1 s (shared machine), no-progress timeout 600 s: the park goals must stay active throughout
+    watch = Watch(session, keys)
     tracker = ["tracker", "--fleet", "--rate", str(RATE), "--stats-window", window, "--pose-timeout", "1.0",
                "--no-progress-timeout", "600", "--stats-log-period", "60"]
+    pubs = []
     try:
-        spawn("fa", *tracker, "--id", "fa")
-
-        def wait(pred, timeout, what):
-            wait_until(pred, timeout, 0.1, what)
-
-        def latest(tid: str) -> dict:
-            with lock:
-                return (stats.get(tid) or [{}])[-1]
-
-        wait(lambda: latest("fa").get("carts", 0) >= n, 90, "tracker fa to see every cart")
-        pubs = []
+        procs.refcart(f"sim-{n}", "sim", "--robots", str(n), "--rate", "50", *common)
+        started = {tid: procs.refcart(f"{tid}-{n}", *tracker, "--id", tid, *common) for tid in TRACKERS}
+        for tid in TRACKERS:
+            wait_until(lambda t=tid: watch.latest(t).get("carts", 0) >= n, 120, 0.2, f"{tid} sees every cart")
         t0 = time.time()
         for i in range(1, n + 1):
             pub = declare_publisher(session, keys.reference(f"cart{i}"), "reference")
             pub.put(json.dumps({"type": "reference", "goal_id": f"bf-{i}", "robot": f"cart{i}",
-                                "mode": "park",
-                                "t0": t0, "goal": [0.3, float(i - 1), 0.0], "tolerance": [1e-4, 1e-4],
-                                "law": None, "trajectory": None, "park": None}).encode())
+                                "mode": "park", "t0": t0, "goal": [0.3, float(i - 1), 0.0],
+                                "tolerance": [1e-4, 1e-4], "law": None, "trajectory": None,
+                                "park": None}).encode())
             pubs.append(pub)
-        wait(lambda: latest("fa").get("active", 0) >= n, 30, "every cart active")
-
-        def measure(tids: list[str]) -> dict:
-            time.sleep(WARMUP + MEASURE + 1.5)  # one more stats period: the window is all measured ticks
-            owners = Counter()
-            for r in session.liveliness().get(keys.all_claims(), timeout=5.0):
-                if r.ok is not None:
-                    parsed = keys.parse_claim(str(r.ok.key_expr))
-                    if parsed:
-                        owners[parsed[1]] += 1
-            out = {}
-            for tid in tids:
-                s = latest(tid)
-                out[tid] = {"owned": owners.get(tid, 0), "active_goals_in_core": s.get("active"),
-                            "tick_p50_ms": 1e3 * s.get("tick_p50", math.nan),
-                            "tick_p99_ms": 1e3 * s.get("tick_p99", math.nan),
-                            "jitter_p99_ms": 1e3 * s.get("jitter_p99", math.nan),
-                            "overruns": s.get("overruns")}
-            return out
-
-        one = measure(["fa"])
-        spawn("fb", *tracker, "--id", "fb")
-        wait(lambda: latest("fb").get("carts", 0) >= n, 90, "tracker fb to see every cart")
-        two = measure(["fa", "fb"])
+        wait_until(lambda: sum(watch.latest(t).get("active", 0) for t in TRACKERS) >= 2 * n, 60, 0.2,
+                   "every cart active on its owner and standby")
+        phases, failovers = {}, []
+        alive = list(TRACKERS)
+        while True:
+            k = len(alive)
+            phases[k] = _measure(session, keys, watch, alive)
+            print(f"{n} carts, K={k}: " + "; ".join(
+                f"{t} drives {v['owned']} evaluates {v['evaluated']}: p50 {v['tick_p50_ms']:.2f} ms "
+                f"p99 {v['tick_p99_ms']:.2f} ms" for t, v in phases[k].items()), flush=True)
+            if k == 1:
+                break
+            victim = alive.pop()
+            failovers.append(_failover(watch, victim, started[victim], n))
+            print(f"  killed {victim}: {failovers[-1]}", flush=True)
+        return {"carts": n, "phases": {str(k): v for k, v in phases.items()}, "failovers": failovers,
+                "loadavg_1min": os.getloadavg()[0]}
+    finally:
         for p in pubs:
             p.undeclare()
-        res = {"carts": n, "one_tracker": one, "two_trackers": two, "loadavg_1min": os.getloadavg()[0]}
-        print(f"{n} carts: 1 tracker: tick p50 {one['fa']['tick_p50_ms']:.2f} ms p99 "
-              f"{one['fa']['tick_p99_ms']:.2f}"
-              f" ms (owns {one['fa']['owned']}) | 2 trackers: " + "; ".join(
-                  f"{t} owns {v['owned']}: p50 {v['tick_p50_ms']:.2f} ms p99 {v['tick_p99_ms']:.2f} ms"
-                  for t, v in two.items()), flush=True)
-        return res
-    finally:
-        sub.undeclare()
+        watch.close()
         procs.close(timeout=20.0)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--carts", default="100", help="fleet sizes, comma-separated")
+    ap.add_argument("--carts", default="600", help="fleet sizes, comma-separated")
     ap.add_argument("--out", default=str(ROOT / "bench" / "fleet.json"))
     args = ap.parse_args(argv)
     logdir = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
@@ -127,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = [run(int(n), hub, logdir) for n in args.carts.split(",")]
     Path(args.out).write_text(json.dumps({"rate_hz": RATE, "warmup_s": WARMUP, "measure_s": MEASURE,
                                           "rows": rows}, indent=2) + "\n")
+    print(f"logs in {logdir}")
     return 0
 
 

@@ -193,7 +193,7 @@ class FleetMember:
             query.reply(key, json.dumps(reply).encode())
 
     # ------------------------------------------------------------------------------ loop side
-    def catch_up(self, core: TrackerCore, want: Callable[[str], bool] | None = None) -> int:
+    def catch_up(self, core: FleetCore, want: Callable[[str], bool] | None = None) -> int:
         """Ask the other trackers for the running references, keep them all and submit to ``core``
         those of the robots ``want`` selects (default: every one).
 
@@ -225,7 +225,7 @@ class FleetMember:
             if want is not None and not want(robot):
                 continue
             try:
-                core.submit(robot, decode_reference_message(msg))
+                core.continue_goal(robot, decode_reference_message(msg))
                 n += 1
             except (ProtocolError, ValueError) as exc:
                 log.warning("%s: catch-up reference rejected: %s", robot, exc)
@@ -369,6 +369,7 @@ class FleetCore(HotStandby, TrackerCore):
         super().__init__(params, **kw)
         self._standby: dict[str, list[Event]] = {}  # robot -> state changes of its goal not published
         self.hot = HotSet(self.p.tracker_id)
+        self._continuing = set()
         self.final_epochs: dict[str, int | None] = {}  # epochs of the claims given up at shutdown
 
     def _owned_mask(self) -> np.ndarray:

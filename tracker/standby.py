@@ -92,6 +92,7 @@ class HotStandby:
 
     hot: HotSet
     _hot_now: frozenset[str] = frozenset()
+    _continuing: set[str]  # goal ids submitted by continue_goal, not yet accepted
 
     def _update_hot(self, member, live: frozenset[str], held: frozenset[str]) -> None:
         self.hot.set_live(live)
@@ -105,7 +106,7 @@ class HotStandby:
                 continue
             msg = member.retained_goal(r)
             if msg is not None:
-                self.submit(r, msg)
+                self.continue_goal(r, msg)
         for r in before - now_hot:
             i = self.index.get(r)
             if i is None or s.phase[i] not in ACTIVE_PHASES:
@@ -116,6 +117,18 @@ class HotStandby:
             s.cmd_w[i] = 0.0
             self.bank.clear(i)
             self._standby.pop(r, None)
+
+    def continue_goal(self, robot: str, msg) -> None:
+        """Submit the reference of a goal already running in the fleet (retained, caught up, resumed):
+        its start time t0 may be long past, it is continued where it stands, not refused as stale."""
+        self._continuing.add(msg.goal_id)
+        self.submit(robot, msg)
+
+    def _check_start(self, goal, now: float) -> str | None:
+        if goal.goal_id in self._continuing:
+            self._continuing.discard(goal.goal_id)
+            return None
+        return super()._check_start(goal, now)
 
     def wants(self, robot: str) -> bool:
         """Whether a reference for ``robot`` goes to the core now (hot by rank, or claimed)."""
@@ -159,5 +172,5 @@ class HotStandby:
         if getattr(msg, "goal_id", None) != wire[0] or isinstance(msg, Cancel):
             return False
         log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])
-        self.submit(robot, msg)
+        self.continue_goal(robot, msg)
         return True

@@ -67,6 +67,7 @@ def test_each_tracker_evaluates_its_share_and_the_third_catches_up(procs) -> Non
         for tid in TRACKERS:
             st.trackers[tid].wait_ready(f"tracker {tid} at")
         wait_until(lambda: all(obs.get("pose", r) for r in ROBOTS), 30, message="poses of every cart")
+        t_sent = time.time()
         for robot, start in zip(ROBOTS, default_poses(N), strict=True):
             obs.send(robot, _park(robot, start))
         ranking = {r: rendezvous_ranking(r, TRACKERS) for r in ROBOTS}
@@ -80,7 +81,9 @@ def test_each_tracker_evaluates_its_share_and_the_third_catches_up(procs) -> Non
         assert sum(want.values()) == 2 * N and max(want.values()) < N  # 2N in all, less than N each
         wait_until(lambda: all(obs.get("cmd", r) and obs.get("cmd", r)[-1].data["tracker"] == ranking[r][0]
                                for r in ROBOTS), 30, 0.1, "every cart driven by its owner")
-        # kill the owner and the standby of one cart: the third (which had it cold) takes it
+        # kill the owner and the standby of one cart: the third (which had it cold) takes it, with a
+        # reference whose t0 is further back than a new goal may start (ref_past_max, 5 s)
+        time.sleep(max(0.0, t_sent + 6.0 - time.time()))
         robot = ROBOTS[0]
         owner, standby, third = ranking[robot]
         t_kill = time.time()
