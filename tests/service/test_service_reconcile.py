@@ -119,3 +119,115 @@ def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, ze
         assert _state(svc, g3)["state"] in ("accepted", "waiting")
     finally:
         fake.close()
+
+
+# ---------------------------------------------------------------------------- with the real tracker
+
+REAL_PREFIX = "reconcile-real"
+POSE_TIMEOUT = 0.5  # [s] the tracker's (as the fleet tests: two shared cores)
+GOAL_TIMEOUT = 90.0  # [s] a 3 m path goal ends, outage included
+
+
+def _tracker_truth(session, prefix: str, tracker: str, goal_id: str) -> dict | None:
+    """The status the tracker answers for ``goal_id`` on its goals queryable (None: it knows nothing)."""
+    from wire.keys import Keys
+
+    for reply in session.get(f"{Keys(prefix).goals(tracker)}?goal_id={goal_id}", timeout=2.0):
+        if reply.ok is not None:
+            for st in json.loads(reply.ok.payload.to_bytes())["goals"]:
+                if st["goal_id"] == goal_id:
+                    return st
+    return None
+
+
+def _topology(procs: Procs, endpoint: str, db: Path, name: str = "service") -> Service:
+    """``refcart tracker --id trk`` and ``refcart sim`` (cart1 at the origin) on ``endpoint``, then the
+    service (one planning worker)."""
+    procs.refcart("tracker", "tracker", "--id", "trk", "--connect", endpoint, "--prefix", REAL_PREFIX,
+                  "--pose-timeout", str(POSE_TIMEOUT), connect=False).wait_ready("tracker trk at")
+    procs.refcart("sim", "sim", "--robot", "cart1", "--pose", "0,0,0", "--rate", "50", "--connect", endpoint,
+                  "--prefix", REAL_PREFIX, connect=False).wait_ready("simulating")
+    svc = start_service(name, endpoint, db, procs=procs,
+                        extra=["--prefix", REAL_PREFIX, "--plan-workers", "1"])
+    wait_robots(svc, ["cart1"])
+    return svc
+
+
+def _wait_terminal(svc: Service, gid: str, timeout: float = GOAL_TIMEOUT) -> dict:
+    box: dict = {}
+
+    def done() -> bool:
+        box.update(_state(svc, gid))
+        return box["finished_at"] is not None
+
+    wait_until(done, timeout, 0.3, lambda: f"goal {gid} terminal (now {box.get('state')})")
+    return box
+
+
+def _assert_log_is_truth(row: dict, truth: dict | None) -> None:
+    assert truth is not None, "the tracker knows the goal"
+    assert truth["state"] not in ("accepted", "executing", "parking"), truth
+    assert (row["state"], row["reason"]) == (truth["state"], truth["reason"]), (row, truth)
+    assert row["finished_at"] == truth["t"], (row, truth)
+
+
+def test_router_outage_mid_goal_converges_to_the_trackers_truth(procs: Procs, tmp_path: Path):
+    """A router on its own; 3 s into a 3 m goal it is killed for 1.5 s and restarted on the same port.
+    Whatever the status published during the outage, the goal log ends equal to the tracker's word."""
+    from support import free_endpoint
+
+    from tracker.params import TrackerParams
+
+    ep = free_endpoint()
+    router = procs.python("router", "-m", "wire.router", "--listen", ep)
+    router.wait_ready("ready ")
+    svc = _topology(procs, ep, tmp_path / "goals.sqlite3")
+    with svc.client() as c:
+        r = c.post("/v1/robots/cart1/goals", json={"pose": [3.0, 0.0, 0.0]})
+        assert r.status_code == 202, r.text
+    gid, t_post = r.json()["id"], time.monotonic()
+    wait_until(lambda: _state(svc, gid)["state"] == "executing", 30, 0.1, "executing")
+    wait_until(lambda: time.monotonic() - t_post >= 3.0, 10, 0.05, "3 s into the goal")
+    assert _state(svc, gid)["finished_at"] is None  # the outage starts mid-goal
+    assert router.kill() == -9
+    t_down = time.monotonic()
+    wait_until(lambda: time.monotonic() - t_down >= 1.5, 5, 0.05, "a 1.5 s outage")
+    router = procs.python("router-2", "-m", "wire.router", "--listen", ep)
+    router.wait_ready("ready ")
+    row = _wait_terminal(svc, gid)
+    from wire import zconf
+
+    session = zconf.open_session(zconf.ZenohSetup(connect=[ep], mode="client"))
+    try:
+        truth = _tracker_truth(session, REAL_PREFIX, "trk", gid)
+    finally:
+        session.close()
+    _assert_log_is_truth(row, truth)
+    if "hold_grace" in TrackerParams.__dataclass_fields__:  # the tracker holds a goal through an outage
+        assert row["state"] == "succeeded", row
+
+
+def test_service_killed_mid_goal_and_restarted_after_its_end(procs: Procs, zenoh_hub: ZenohHub,
+                                                              tmp_path: Path):
+    """SIGKILL of the service while a goal runs; restarted once the tracker has ended it: the log says
+    the tracker's outcome at the tracker's time, not aborted."""
+    db = tmp_path / "goals.sqlite3"
+    svc = _topology(procs, zenoh_hub.endpoint, db, "service-1")
+    with svc.client() as c:
+        r = c.post("/v1/robots/cart1/goals", json={"pose": [1.5, 0.0, 0.0]})
+        assert r.status_code == 202, r.text
+    gid = r.json()["id"]
+    wait_until(lambda: _state(svc, gid)["state"] == "executing", 30, 0.1, "executing")
+    assert svc.proc.kill() == -9
+    truth: dict = {}
+
+    def ended() -> bool:
+        truth.update(_tracker_truth(zenoh_hub.session, REAL_PREFIX, "trk", gid) or {})
+        return truth.get("state") not in (None, "accepted", "executing", "parking")
+
+    wait_until(ended, GOAL_TIMEOUT, 0.3, lambda: f"the tracker ends {gid} ({truth})")
+    assert truth["state"] == "succeeded", truth
+    svc = start_service("service-2", zenoh_hub.endpoint, db, procs=procs,
+                        extra=["--prefix", REAL_PREFIX, "--plan-workers", "1"])
+    row = _state(svc, gid)  # /readyz waited for the start reconciliation
+    _assert_log_is_truth(row, truth)
