@@ -19,6 +19,7 @@ from service.db import GoalStore
 from service.hub import Event, Hub, Subscription
 from service.maps import MapStore
 from service.metrics import Metrics
+from service.owners import GoalOwners, Verdict
 from service.planning import Planner, PlanPool
 from service.reconcile import Reconciler
 from service.schemas import (
@@ -81,6 +82,7 @@ class Runtime:
         self.traffic = Traffic(self)  # the live traffic schedule (service.traffic)
         self.planner = KeepoutPlanner(self.planner, self.traffic)  # plans around the idle carts
         self.transport: Transport | None = transport
+        self.owners = GoalOwners(lambda: self.transport, self.store)
         self.metrics = Metrics(self._metric_source)
         self.tracker_stats: dict[str, dict[str, Any]] = {}  # tracker id -> newest stats (bounded)
         self.dropped_trackers = 0  # [-] trackers forgotten because of the cap
@@ -108,7 +110,9 @@ class Runtime:
                 mode=s.zenoh_mode,
                 prefix=s.prefix,
             )
-            self.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.on_event)
+            self.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.on_event,
+                                         max_robots=s.max_robots, robot_ttl=s.robot_ttl,
+                                         max_trackers=s.max_trackers)
         await asyncio.to_thread(self.transport.open)
         self.started = True
         self.traffic.start()
@@ -144,6 +148,10 @@ class Runtime:
             "plans_in_flight": self.planner.in_flight,
             "messages": dict(t.messages) if t else {},
             "decode_errors": t.decode_errors if t else 0,
+            "dropped": dict(getattr(t, "dropped", {})) if t else {},
+            "status_rejected": dict(self.owners.rejected),
+            "telemetry_rejected": self.owners.telemetry_rejected,
+            "goals_reopened": self.owners.reopened,
             "tracker_stats": {t: d for t, d in self.tracker_stats.items()
                               if time.monotonic() - d["_rx"] <= self.settings.tracker_stats_ttl},
             "dropped_trackers": self.dropped_trackers,
@@ -152,30 +160,44 @@ class Runtime:
     # ---------------------------------------------------------------------------------- live events
 
     def on_event(self, kind: str, who: str, data: dict[str, Any]) -> None:
-        """Called on the loop thread for each decoded Zenoh message."""
+        """Called on the loop thread for each decoded Zenoh message (``who``: the robot, or the tracker
+        of ``stats``).  Status and telemetry count only from the tracker that owns the robot's goal
+        (:mod:`service.owners`); what is refused is counted, not published."""
         now = time.monotonic()
         if kind == "pose":
             self.traffic.note_pose(who, data)
             last = self._pose_sent.get(who, -math.inf)
             if now - last < 1.0 / self.settings.pose_event_rate:
                 return
+            if len(self._pose_sent) >= 2 * self.settings.max_robots:  # robots forgotten by the transport
+                self._pose_sent = {r: t for r, t in self._pose_sent.items() if now - t < 60.0}
             self._pose_sent[who] = now
         elif kind == "telemetry":
+            trusted, reopen = self.owners.note_telemetry(who, data)
+            if not trusted:
+                return
             gid, prog = data.get("goal_id"), data.get("progress")
-            if gid and prog is not None and data.get("state") in _ACTIVE:
+            if reopen is not None and self.owners.reopen(reopen, who, data["state"]):
+                self.hub.publish(Event("status", who, {
+                    "t": time.time(), "robot": who, "tracker": data["tracker"], "goal_id": reopen,
+                    "state": data["state"], "reason": None, "detail": "reopened: the owner still runs it"}))
+            if gid and prog is not None and data.get("state") in _ACTIVE and self.owners.owner(gid):
                 self._progress[gid] = prog
                 if now - self._progress_written.get(gid, -math.inf) >= PROGRESS_WRITE_PERIOD:
                     self._progress_written[gid] = now
                     self.store.set_progress(gid, prog)
         elif kind == "status":
-            gid = data.get("goal_id")
-            if gid:
-                prog = self._progress.get(gid)
-                at = data["t"] if data.get("recovered") else None  # learnt late: the tracker's time
-                self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog, at=at)
-                if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
-                    self._progress.pop(gid, None)
-                    self._progress_written.pop(gid, None)
+            if self.owners.check_status(who, data) is not Verdict.ACCEPTED:
+                return
+            gid = data["goal_id"]
+            prog = self._progress.get(gid)
+            at = data.get("t")  # the tracker's time (a repeat or a recovered status is learnt late)
+            changed = self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog,
+                                            at=at)
+            self.owners.applied(gid, data["state"], changed is not None)
+            if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
+                self._progress.pop(gid, None)
+                self._progress_written.pop(gid, None)
         elif kind == "stats":
             self._note_tracker_stats(who, data)
             return
@@ -282,16 +304,27 @@ class Runtime:
         return self.transport
 
     async def cancel_goal(self, goal_id: str) -> GoalOut:
+        """Publish a cancel for the goal, whatever the log says, so the cart always stops.
+
+        An active goal is marked canceled.  A goal the log has as ended is canceled too when its owner
+        still reports it running (a forged terminal status, :mod:`service.owners`); only a goal that
+        truly ended per its owner answers :class:`~service.errors.GoalNotActive` (409).
+        """
         row = self._row(goal_id)
-        if row["state"] not in _ACTIVE:
-            raise errors.GoalNotActive(f"goal {goal_id} is already {row['state']}")
         try:
             await asyncio.to_thread(self._transport().send_cancel, row["robot"], goal_id)
         except Exception as exc:  # noqa: BLE001
             raise errors.TransportUnavailable(f"cannot publish the cancel: {exc}") from exc
-        self.store.transition(
-            goal_id, "canceled", "CANCELED", "canceled by request", self._progress.get(goal_id)
-        )
+        prog = self._progress.get(goal_id)
+        if row["state"] in _ACTIVE:
+            self.store.transition(goal_id, "canceled", "CANCELED", "canceled by request", prog)
+        elif self.owners.live_goal(row["robot"]) == goal_id:
+            log.warning("goal %s was %s in the log but its owner still runs it: canceled",
+                        goal_id, row["state"])
+            self.store.override(goal_id, "canceled", "CANCELED",
+                                "canceled by request (its owner still ran it)")
+        else:
+            raise errors.GoalNotActive(f"goal {goal_id} is already {row['state']}")
         self.traffic.goal_ended(row["robot"], goal_id, "canceled")
         return self.get_goal(goal_id)
 
