@@ -197,8 +197,9 @@ def test_wheel_speed_saturation(degraded) -> None:
 
 def test_router_restart_mid_goal(procs) -> None:
     """Two fleet trackers, four carts; the router is killed 3 s into the goals and restarted 1.5 s later.
-    Cut off, the carts stop (command timeout 0.5 s) and the goals fail POSE_STALE; after the restart
-    telemetry resumes, new goals succeed, and no cart is ever commanded by two trackers."""
+    Cut off, the carts stop (command timeout 0.5 s) and the goals are held (POSE_STALE, reference clock
+    paused, tracker/hold.py); after the restart, within the hold grace, they resume re-timed from where the
+    carts stand and succeed; new goals succeed, and no cart is ever commanded by two trackers."""
     robots = [f"cart{i}" for i in range(1, 5)]
     a, b = tracker_ids_splitting(robots)
     st = make_stack(procs, "rr")
@@ -257,7 +258,7 @@ def test_router_restart_mid_goal(procs) -> None:
                                    "first_goal": ends, "first_goal_reason": reasons, "second_goal": ends2,
                                    "cmd_runs": overlap})
         for r in robots:
-            assert ends[r][-1] == "failed" and reasons[r] == "POSE_STALE", (r, ends[r], reasons[r])
+            assert ends[r][-1] == "succeeded", (r, ends[r], reasons[r])  # held through the outage
             # v <= 0.5 m/s, a <= 1.5 m/s^2: at most ~0.5 m in the 0.5 s command timeout and the stop
             assert moved_cut_off[r] < 0.6, moved_cut_off
             assert ends2[r][-1] == "succeeded", (r, ends2[r])
