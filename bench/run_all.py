@@ -10,6 +10,7 @@ Each benchmark is a script of its own (run here as a subprocess, each writing ``
 - ``bench/accuracy.py`` RMS tracking error along planned trajectories with pose noise; final parking error;
 - ``bench/rest.py``     REST throughput against concurrency, the best at p99 < 100 ms;
 - ``bench/fleet.py``    tick time of one fleet tracker, then of two sharing the same carts.
+- ``bench/traffic.py``  the traffic scenarios (makespan, waiting, clearance, collisions), scheduling latency.
 
 A benchmark that fails is reported as such (its error in results.json and in the report) and the exit
 code is 1; the others still run.  Usage::
@@ -48,6 +49,7 @@ FULL = {
     "accuracy": [],
     "rest": [],
     "fleet": [],
+    "traffic": [],
 }
 QUICK = {
     "planner": [
@@ -66,6 +68,7 @@ QUICK = {
     "accuracy": ["--trajectories", "4", "--carts", "4", "--park-carts", "4"],
     "rest": ["--seconds", "1"],
     "fleet": ["--carts", "50"],
+    "traffic": ["--queries", "10"],
 }
 
 
@@ -338,6 +341,11 @@ def report(results: dict, figs: dict[str, str]) -> str:
               "still "
               "evaluates every cart (hot standby, see `docs/deploy.md`): the second tracker halves the "
               "commands and telemetry each one publishes, not the per-tick work.", ""]
+    L += ["## Traffic: carts that never collide", ""]
+    if not failed("traffic"):
+        from traffic import markdown as traffic_markdown  # bench/traffic.py (this script's folder)
+
+        L += traffic_markdown(B["traffic"]["data"], load("traffic"))
     return "\n".join(L) + "\n"
 
 

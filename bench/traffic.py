@@ -163,6 +163,47 @@ def latency(n_live: int, queries: int, seed: int = 3) -> dict:
     }
 
 
+def markdown(d: dict, load: str = "") -> list[str]:
+    """The docs/performance.md section of a bench/traffic.json report (also used by bench/run_all.py)."""
+    L = [
+        "| scenario | goals | makespan [s] | total waiting [s] | least clearance [m] "
+        "| one at a time: makespan [s] | no coordination: makespan [s] | collisions |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, f in d["scenarios"].items():
+        u = f["uncoordinated"]
+        L.append(
+            f"| {name} | {f['succeeded']}/{f['goals']} | {f['makespan']:.1f} | {f['total_waiting']:.1f} | "
+            f"{f['min_clearance']:.3f} | {f['sequential']['makespan']:.1f} | {u['makespan']:.1f} | "
+            f"{u['collisions']} |"
+        )
+    L += [
+        "",
+        "| live reservations | schedule p50 [ms] | p99 [ms] | plan + schedule p50 [ms] | p99 [ms] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in d["latency"]:
+        L.append(
+            f"| {r['live']} | {1e3 * r['schedule_p50']:.1f} | {1e3 * r['schedule_p99']:.1f} | "
+            f"{1e3 * r['plan_and_schedule_p50']:.1f} | {1e3 * r['plan_and_schedule_p99']:.1f} |"
+        )
+    L += [
+        "",
+        f"Method: `bench/traffic.py` {load}: the issue's scenarios in pure planning code "
+        "(`planner.traffic_sim`, the reference carts follow their references; docs/traffic.md): "
+        "the four-cart crossing, six carts swapping ends of a 1.5 m corridor, 8 carts x 20 seeded "
+        "random goals.  Total waiting = time in `waiting` + holds and slower runs.  One at a time: "
+        "each goal planned around the others and started when the previous one ends.  No "
+        "coordination: every goal planned alone and started at once (pairs of carts whose footprints "
+        "overlap counted).  Least clearance: between footprints (r = 0.25 m), sampled every 10 ms; "
+        "the margins (2 x 0.10 m) are never entered.  Latency: scheduling a new goal on a 30 x 30 m "
+        "floor with N carts moving (no replan; WAIT and GOAL_OCCUPIED answers included), and "
+        "planning it around the idle carts first.",
+        "",
+    ]
+    return L
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--queries", type=int, default=40, help="new goals timed per live-reservation count")

@@ -293,6 +293,10 @@ class TrajectorySummary(BaseModel):
     length: float | None = Field(None, description="[m] path length, None when not defined")
     plan_time: float = Field(..., description="[s] wall time spent planning")
     start: tuple[float, float, float] | None = Field(None, description="pose planned from [m, m, rad]")
+    delay: float | None = Field(
+        None, description="[s] holds and slower runs the traffic schedule wrote into the reference"
+    )
+    waited: float | None = Field(None, description="[s] time the goal spent in state waiting (traffic)")
 
 
 class GoalOut(BaseModel):

@@ -224,7 +224,9 @@ class Traffic:
             return Admission(True, plan, t0, out, out.detail, out.blocking)
         sched.commit(out)
         doc = out.reference.to_json(dt=self.rt.settings.trajectory_dt)
-        summary = plan.summary.model_copy(update={"duration": float(out.reference.duration)})
+        summary = plan.summary.model_copy(
+            update={"duration": float(out.reference.duration), "delay": out.delay}
+        )
         return Admission(False, pipeline.Plan(plan.start, doc, summary), t0, out)
 
     def _admit_region(self, goal: pipeline.CheckedGoal, plan: pipeline.Plan, t0: float) -> Admission:
@@ -352,6 +354,11 @@ class Traffic:
                     rt.store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, detail)
                 return
             self.waiting.pop(w.goal_id, None)
+            adm.plan = pipeline.Plan(
+                adm.plan.start,
+                adm.plan.reference,
+                adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since}),
+            )
             payload = _payload(w.goal, w.goal_id, adm)
             reference = (
                 None if adm.plan.reference is None else json.dumps(adm.plan.reference, allow_nan=False)

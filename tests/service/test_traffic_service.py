@@ -102,8 +102,10 @@ def test_crossing_is_scheduled_without_a_collision(tmp_path):
         clearance = _min_clearance(list(refs.values()))
         print(f"in-process crossing: least footprint clearance of the references {clearance:.3f} m")
         assert clearance > 0.0
-        delays = [decode_reference(refs[ids[r]].trajectory).duration for r in GOALS]
-        assert max(delays) > min(delays) + 1.0  # later goals were held
+        delays = [app.goal(ids[r])["trajectory"]["delay"] for r in GOALS]
+        assert delays[0] == 0.0 and max(delays) > 1.0, (
+            delays
+        )  # the first goes as planned, later ones are held
         # positive control: the same goals as planned alone, started together, collide
         alone = [
             protocol.Reference(
@@ -195,5 +197,7 @@ def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tm
         )
         assert app.goal(first["id"])["state"] == "succeeded"
         sent = _wait_for(lambda: app.references().get(w3["id"]), "the waiting goal to be published")
-        assert app.goal(w3["id"])["state"] == "accepted" and app.goal(w3["id"])["started_at"] == sent.t0
+        g3 = app.goal(w3["id"])
+        assert g3["state"] == "accepted" and g3["started_at"] == sent.t0
+        assert g3["trajectory"]["waited"] > 0.0 and g3["trajectory"]["delay"] >= 0.0
         assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
