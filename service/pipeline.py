@@ -16,6 +16,11 @@ inputs, testable alone:
    marked ``preempted`` → :class:`Recorded`.
 4. :func:`publish_goal`: the reference goes to the tracker; if that fails the goal just recorded is
    marked ``failed`` (``ZENOH_UNAVAILABLE``) and the request answers 503.
+
+The service never sends a reference whose start ``t0`` lies further from now than the trackers take
+(:data:`T0_PAST_MAX`, :data:`T0_FUTURE_MAX`): :func:`check_t0` runs when the reference is built (step
+3) and again just before it is published (step 4, for references built earlier, e.g. a scheduled goal
+that waited).
 """
 
 from __future__ import annotations
@@ -39,6 +44,23 @@ from service.transport import Transport
 from wire import protocol
 
 Pose3 = tuple[float, float, float]  # (x [m], y [m], theta [rad])
+
+#: A reference starts at most this long before now, and at most this long after it (the trackers'
+#: defaults ``ref_past_max`` and ``ref_future_max``, which refuse what lies further) [s].
+T0_PAST_MAX = 5.0
+T0_FUTURE_MAX = 60.0
+
+
+def check_t0(t0: float, now: float | None = None) -> None:
+    """Refuse a reference start ``t0`` [s, UNIX time] further from ``now`` than the trackers take.
+
+    Raises :class:`~service.errors.InvalidRequest` naming ``t0``.
+    """
+    now = time.time() if now is None else now
+    if not now - T0_PAST_MAX <= t0 <= now + T0_FUTURE_MAX:
+        raise errors.InvalidRequest(
+            f"the reference would start {t0 - now:+.1f} s from now (trackers take {-T0_PAST_MAX:+g} "
+            f"to {T0_FUTURE_MAX:+g} s)", field="t0")
 
 
 # ------------------------------------------------------------------------------------ 1 check-law
@@ -209,6 +231,7 @@ def record_goal(store: GoalStore, goal: CheckedGoal, plan: Plan, now: float | No
     """
     goal_id = uuid.uuid4().hex
     now = time.time() if now is None else now
+    check_t0(now)  # nothing recorded for a start far from now
     ref = protocol.Reference(
         goal_id=goal_id,
         robot=goal.robot,
@@ -251,10 +274,21 @@ def record_goal(store: GoalStore, goal: CheckedGoal, plan: Plan, now: float | No
 
 
 async def publish_goal(transport: Transport, store: GoalStore, rec: Recorded) -> None:
-    """Step 4: send the reference to the tracker; on failure mark the goal failed and raise
-    :class:`~service.errors.TransportUnavailable`."""
+    """Step 4: check the reference's start (:func:`check_t0`) and send it to the tracker.
+
+    A start far from now marks the goal failed (``INVALID_REFERENCE``) and raises
+    :class:`~service.errors.InvalidRequest` (nothing is sent); a transport failure marks it failed
+    (``ZENOH_UNAVAILABLE``) and raises :class:`~service.errors.TransportUnavailable`.
+    """
+    def send() -> None:  # on a thread: the payload may be large
+        check_t0(float(json.loads(rec.payload)["t0"]))
+        transport.send_reference(rec.robot, rec.payload)
+
     try:
-        await asyncio.to_thread(transport.send_reference, rec.robot, rec.payload)
+        await asyncio.to_thread(send)
+    except errors.InvalidRequest as exc:
+        store.transition(rec.goal_id, GoalState.FAILED.value, "INVALID_REFERENCE", exc.detail)
+        raise
     except Exception as exc:  # noqa: BLE001 - any transport failure
         store.transition(rec.goal_id, GoalState.FAILED.value, "ZENOH_UNAVAILABLE", str(exc))
         raise errors.TransportUnavailable(f"cannot publish the reference: {exc}") from exc
