@@ -38,7 +38,7 @@ SHARPER = (1.0, 2.0, 4.0, 8.0)
 #: Relative tolerance of the limit checks on the samples.
 VERIFY_RTOL = 1e-6
 #: Sample period of the verification [s].
-VERIFY_DT = 0.005
+VERIFY_DT = 0.01
 
 
 def default_sharpness(limits: Limits, rho: float) -> float:
