@@ -37,6 +37,10 @@ MAX_OUTLINE_CELLS = 2_000_000
 #: Most cells of the obstacles' bounding windows, all obstacles together, as a multiple of the grid's
 #: cell cap (the interior fill's work; overlapping obstacles count each) [-].
 RASTER_CELLS_FACTOR = 4
+#: Largest |coordinate| of a map's bounds, origin and obstacles [m] (planner.api.MAX_COORDINATE's value).
+MAX_COORDINATE = 1e6
+#: Finest grid resolution [m] (the cell cap bounds the grid anyway; this keeps the arithmetic finite).
+MIN_RESOLUTION = 1e-4
 #: Default time budget of building one map (rasterisation and clearance field) [s].
 DEFAULT_BUILD_BUDGET = 30.0
 #: The keys of a ROS map YAML this planner reads (``footprint`` is its own extension).
@@ -64,11 +68,27 @@ class MapLimits:
         return RASTER_CELLS_FACTOR * self.max_cells
 
 
-def num(value: Any, name: str) -> float:
-    """``value`` as a finite float, or :class:`InvalidInput` naming ``name``."""
+def num(value: Any, name: str, bound: float | None = None) -> float:
+    """``value`` as a finite float (within +-``bound`` if given), or :class:`InvalidInput` naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise InvalidInput(f"{name} must be a finite number, got {_short(value)}", field=name)
+    if bound is not None and abs(value) > bound:
+        raise InvalidInput(f"{name} must be within +-{bound:g}, got {_short(value)}", field=name)
     return float(value)
+
+
+def coordinate(value: Any, name: str) -> float:
+    """A map coordinate [m]: finite, within +-:data:`MAX_COORDINATE`."""
+    return num(value, name, MAX_COORDINATE)
+
+
+def resolution(value: Any, name: str = "resolution") -> float:
+    """A grid resolution [m]: finite, in [:data:`MIN_RESOLUTION`, :data:`MAX_COORDINATE`]."""
+    res = num(value, name)
+    if not MIN_RESOLUTION <= res <= MAX_COORDINATE:
+        raise InvalidInput(f"{name} must be in [{MIN_RESOLUTION:g}, {MAX_COORDINATE:g}] m, got {res:g}",
+                           field=name)
+    return res
 
 
 def _short(value: Any) -> str:
@@ -180,13 +200,11 @@ def ros_meta(meta: Any) -> RosMeta:
     image = meta["image"]
     if not isinstance(image, str) or not image.strip():
         raise InvalidInput("image must be a file name", field="image")
-    res = num(meta["resolution"], "resolution")
-    if res <= 0:
-        raise InvalidInput("resolution must be > 0", field="resolution")
+    res = resolution(meta["resolution"])
     origin = meta["origin"]
     if not isinstance(origin, list) or not 2 <= len(origin) <= 3:
         raise InvalidInput("origin must be [x, y, yaw]", field="origin")
-    ox, oy = num(origin[0], "origin"), num(origin[1], "origin")
+    ox, oy = coordinate(origin[0], "origin"), coordinate(origin[1], "origin")
     yaw = num(origin[2], "origin") if len(origin) > 2 else 0.0
     if abs(yaw) > 1e-12:
         raise InvalidInput("rotated map origins (yaw != 0) are not supported", field="origin")

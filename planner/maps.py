@@ -31,14 +31,17 @@ from planner import map_raster
 from planner.errors import InvalidInput
 from planner.map_limits import (
     MAX_CELLS,
+    MAX_COORDINATE,
     MapLimits,
     check_cells,
     check_document,
+    coordinate,
     grid_shape,
     image_size,
     ros_meta,
 )
 from planner.map_limits import num as _num
+from planner.map_limits import resolution as _resolution
 
 #: Default grid resolution of the clearance field for vector maps [m].
 DEFAULT_RESOLUTION = 0.02
@@ -306,12 +309,15 @@ def _obstacles(obstacles) -> tuple[list[np.ndarray], list[tuple[float, float, fl
             poly = np.asarray(pts, dtype=float).reshape(-1, 2)
             if poly.shape[0] < 3 or not np.all(np.isfinite(poly)):
                 raise bad
+            if np.abs(poly).max() > MAX_COORDINATE:
+                raise InvalidInput(f"obstacles[{i}].polygon must lie within +-{MAX_COORDINATE:g} m",
+                                   field=f"obstacles[{i}]")
             polygons.append(poly)
         else:
             c = ob["circle"]
             if not isinstance(c, list | tuple) or len(c) != 3:
                 raise InvalidInput(f"obstacles[{i}].circle must be [x, y, r]", field=f"obstacles[{i}]")
-            cx, cy, r = (_num(v, f"obstacles[{i}].circle") for v in c)
+            cx, cy, r = (coordinate(v, f"obstacles[{i}].circle") for v in c)
             if r <= 0:
                 raise InvalidInput(f"obstacles[{i}].circle radius must be > 0", field=f"obstacles[{i}]")
             circles.append((cx, cy, r))
@@ -358,12 +364,10 @@ def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Pat
     b = d.get("bounds")
     if not isinstance(b, list | tuple) or len(b) != 4:
         raise InvalidInput("map.bounds must be [xmin, ymin, xmax, ymax]", field="bounds")
-    bounds = tuple(_num(v, "bounds") for v in b)
+    bounds = tuple(coordinate(v, "bounds") for v in b)
     if not (bounds[2] > bounds[0] and bounds[3] > bounds[1]):
         raise InvalidInput("map.bounds must have xmax > xmin and ymax > ymin", field="bounds")
-    res = _num(d.get("resolution", resolution), "resolution")
-    if res <= 0:
-        raise InvalidInput("resolution must be > 0", field="resolution")
+    res = _resolution(d.get("resolution", resolution))
     footprint = Footprint.from_dict(d.get("footprint"))
     footprint.check(res)
     shape = grid_shape(bounds, res, limits)

@@ -280,3 +280,33 @@ def test_no_error_message_carries_a_server_path(tmp_path: Path):
         err, _ = refused(load_map, path)
         assert str(tmp_path) not in str(err) and "/tmp" not in str(err), (path.name, str(err))
         assert path.name in str(err) or err.field in ("image", "yaml"), str(err)
+
+
+@pytest.mark.parametrize(
+    "doc, field",
+    [
+        ({"bounds": [0, 0, 1e308, 1]}, "bounds"),  # the grid's size overflowed math.ceil (a 500)
+        ({"bounds": [-1e308, 0, 1e308, 1]}, "bounds"),
+        ({"bounds": [0, 0, 1, 1], "resolution": 1e-320}, "resolution"),
+        ({"bounds": [0, 0, 1, 1], "resolution": 0}, "resolution"),
+        ({"bounds": [0, 0, 4, 4], "obstacles": [{"circle": [1e308, 1, 0.5]}]}, "obstacles[0].circle"),
+        ({"bounds": [0, 0, 4, 4], "obstacles": [{"circle": [1, 1, 1e300]}]}, "obstacles[0].circle"),
+        ({"bounds": [0, 0, 4, 4], "obstacles": [{"polygon": [[0, 0], [1e300, 0], [0, 1e300]]}]},
+         "obstacles[0]"),
+    ],
+)
+def test_huge_numbers_in_a_map_are_field_errors(doc: dict, field: str):
+    err, took = refused(map_from_dict, doc)
+    assert err.field == field, err
+    assert took < 0.05
+
+
+@pytest.mark.parametrize("extra, field", [("origin: [1.0e+308, 0.0, 0.0]\n", "origin"),
+                                          ("resolution: 1.0e-300\n", "resolution")])
+def test_huge_numbers_in_a_ros_yaml_are_field_errors(tmp_path: Path, extra: str, field: str):
+    y = write_ros(tmp_path, png_bytes(10, 10, 254))
+    key = extra.split(":")[0]
+    kept = [line for line in y.read_text().splitlines() if not line.startswith(key)]
+    y.write_text("\n".join(kept) + "\n" + extra)
+    err, _ = refused(load_map, y)
+    assert err.field == field, err
