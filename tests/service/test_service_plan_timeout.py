@@ -3,7 +3,8 @@
 The map is a 40 m square with 12 walls, each with one 1.5 m gate at alternating ends (a 460 m
 zig-zag).  With a 1 s search budget the planner finds the path within its budget (0.1 s on an idle
 core), but smoothing and timing it takes seconds more (4.5 s): past the pool's limit (one worker:
-budget x 2 + grace = 2.2 s), so the plan is declared hung, the pool is replaced and the request answers 504.  A goal
+budget x 2 + grace = 2.2 s), so the plan is declared hung, the pool is replaced and the request answers
+504.  A goal
 1 m ahead (40 ms to plan in a cold worker) then plans in the new pool: it recovered.
 """
 
