@@ -204,36 +204,42 @@ class TrafficSchedule:
         """The robot stands at ``pose`` from ``t`` [s] on, with no end."""
         return self.put(idle_reservation(robot, pose, t, self.settings.base_radius, goal_id))
 
+    def park_region(
+        self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float
+    ) -> Reservation:
+        """A park goal's region from ``t`` [s], no end: the way from ``pose`` to the goal and the oscillation
+        s(t) = A(t) sin(2 pi t / T) along the goal heading (|A| <= ``amplitude`` [m]), each widened by the
+        footprint and margin."""
+        base = self.settings.base_radius
+        u = np.array([math.cos(goal[2]), math.sin(goal[2])])
+        g = np.array([float(goal[0]), float(goal[1])])
+        swing = np.array([g - amplitude * u, g + amplitude * u])
+        way = np.array([[float(pose[0]), float(pose[1])], g])
+        tracks = (Track.static(way, base), Track.static(swing, base))
+        return Reservation(robot, goal_id, ReservationKind.REGION, float(t), math.inf, tracks, base)
+
+    def point_region(self, robot: str, goal_id: str | None, pose, goal, d: float, t: float) -> Reservation:
+        """A point goal's region from ``t`` [s], no end: the controlled point N (at d [m] ahead of M) goes
+        straight to the goal, so M stays within |d| of the segment: that hull widened by footprint and
+        margin."""
+        return region_reservation(
+            robot, goal_id, pose, goal, abs(d) + self.settings.base_radius, t, self.settings.base_radius
+        )
+
     def reserve_park(
         self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float
     ) -> Reservation:
-        """A park goal: the hull of the way from ``pose`` to ``goal`` widened by the amplitude [m]."""
-        return self.put(
-            region_reservation(
-                robot,
-                goal_id,
-                pose,
-                goal,
-                amplitude + self.settings.base_radius,
-                t,
-                self.settings.base_radius,
-            )
-        )
+        """Reserve :meth:`park_region`."""
+        return self.put(self.park_region(robot, goal_id, pose, goal, amplitude, t))
 
     def reserve_point(self, robot: str, goal_id: str | None, pose, goal, d: float, t: float) -> Reservation:
-        """A point goal: the controlled point N (at d [m] ahead of M) goes straight to the goal, so M stays
-        within |d| of the segment; reserved: that hull widened by footprint + margin."""
-        return self.put(
-            region_reservation(
-                robot, goal_id, pose, goal, abs(d) + self.settings.base_radius, t, self.settings.base_radius
-            )
-        )
+        """Reserve :meth:`point_region`."""
+        return self.put(self.point_region(robot, goal_id, pose, goal, d, t))
 
-    def region_conflicts(self, robot: str, a, b, radius: float, t: float) -> list[tuple[str, float, int]]:
-        """Other robots a static region from ``a`` to ``b`` would meet from ``t`` [s] on (park / point goals),
-        but those already overlapping the footprint at ``a`` (see :meth:`overlapping`)."""
-        res = region_reservation(robot, None, a, b, radius, t, self.settings.base_radius)
-        skip = set(self.overlapping(robot, a, t))
+    def region_conflicts(self, res: Reservation, start, t: float) -> list[tuple[str, float, int]]:
+        """Other robots a region reservation would meet from ``t`` [s] on, but those already overlapping the
+        footprint at ``start`` (see :meth:`overlapping`)."""
+        skip = set(self.overlapping(res.robot, start, t))
         return [c for c in self.conflicts(res, t) if c[0] not in skip]
 
     def release(self, robot: str, t: float, pose, speed: float = 0.0, limits=None) -> Reservation:

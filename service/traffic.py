@@ -230,23 +230,22 @@ class Traffic:
         return Admission(False, pipeline.Plan(plan.start, doc, summary), t0, out)
 
     def _admit_region(self, goal: pipeline.CheckedGoal, plan: pipeline.Plan, t0: float) -> Admission:
-        st = self.schedule.settings
-        amplitude = float(protocol.DEFAULT_PARK["amplitude"]) if goal.mode == Mode.PARK else 0.0
-        d = abs(goal.law.d or 0.0) if goal.mode == Mode.POINT else 0.0
-        radius = st.base_radius + amplitude + d
-        occupied = self.schedule.occupants(goal.robot, goal.pose, t0, plan.start)
+        sched = self.schedule
+        occupied = sched.occupants(goal.robot, goal.pose, t0, plan.start)
         if occupied:
             raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}")
-        hits = self.schedule.region_conflicts(goal.robot, plan.start, goal.pose, radius, t0)
+        if goal.mode == Mode.PARK:
+            amplitude = float(protocol.DEFAULT_PARK["amplitude"])  # the tracker's default parking amplitude
+            res = sched.park_region(goal.robot, None, plan.start, goal.pose, amplitude, t0)
+        else:
+            res = sched.point_region(goal.robot, None, plan.start, goal.pose, goal.law.d or 0.0, t0)
+        hits = sched.region_conflicts(res, plan.start, t0)
         if hits:
             blocking = tuple(dict.fromkeys(h[0] for h in hits))
             return Admission(
                 True, plan, t0, None, f"its region meets the reservations of {', '.join(blocking)}", blocking
             )
-        if goal.mode == Mode.PARK:
-            self.schedule.reserve_park(goal.robot, None, plan.start, goal.pose, amplitude, t0)
-        else:
-            self.schedule.reserve_point(goal.robot, None, plan.start, goal.pose, d, t0)
+        sched.put(res)
         return Admission(False, plan, t0, None)
 
     async def _replan(self, goal, plan, keepouts: list[Keepout]) -> pipeline.Plan | None:

@@ -316,19 +316,25 @@ def test_replan_around_a_cart_that_will_park_on_the_path():
 
 def test_park_and_point_goals_reserve_what_they_sweep():
     sched = TrafficSchedule(SETTINGS)
-    res = sched.reserve_park("p", "gp", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.3, 0.0)
+    res = sched.reserve_park("p", "gp", (-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.3, 0.0)
     assert res.kind == ReservationKind.REGION and math.isinf(res.t_end)
-    ring = 0.3 + 2 * BASE  # amplitude + both footprints with margins
+
+    def crossing_at(x, y0=-3.0, y1=3.0):
+        ref = plan((x, y0, math.pi / 2), (x, y1, math.pi / 2))
+        return motion_reservation("q", None, ref, 0.0, sched.grid, BASE)
+
+    # along the goal heading the oscillation reaches amplitude + footprint + margin, for ever
+    ring = 0.3 + 2 * BASE
     for d, meets in ((ring - 0.01, True), (ring + 0.01, False)):
-        other = motion_reservation(
-            "q", None, plan((d, -3.0, math.pi / 2), (d, 3.0, math.pi / 2)), 0.0, sched.grid, BASE
-        )
-        assert bool(sched.conflicts(other, 0.0)) is meets
-    sched.reserve_point("n", "gn", (5.0, 0.0, 0.0), (7.0, 0.0, 0.0), 0.2, 0.0)
-    across = motion_reservation(
-        "q", None, plan((6.0, -3.0, math.pi / 2), (6.0, 3.0, math.pi / 2)), 0.0, sched.grid, BASE
+        assert bool(sched.conflicts(crossing_at(d), 0.0)) is meets
+    # across it only the footprint and margin (the reference moves along the heading only)
+    side = motion_reservation(
+        "q", None, plan((-3.0, 2 * BASE + 0.01, 0.0), (3.0, 2 * BASE + 0.01, 0.0)), 0.0, sched.grid, BASE
     )
-    assert [c[0] for c in sched.conflicts(across, 0.0)] == ["n"]
+    assert not sched.conflicts(side, 0.0)
+    assert sched.conflicts(crossing_at(-0.5), 0.0)  # the way in from (-1, 0) is reserved too
+    sched.reserve_point("n", "gn", (5.0, 0.0, 0.0), (7.0, 0.0, 0.0), 0.2, 0.0)
+    assert [c[0] for c in sched.conflicts(crossing_at(6.0), 0.0)] == ["n"]
 
 
 def test_release_keeps_the_cart_reserved_where_it_stops_and_frees_the_rest():
