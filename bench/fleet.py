@@ -1,15 +1,16 @@
 """Fleet benchmark (a script, not a test): K = 3, 2, 1 fleet trackers sharing N carts on one host.
 
-Method: on loopback, a Zenoh router (this process), ``refcart sim --robots N`` (50 Hz poses, sent as pose
-batches) and K ``refcart tracker --fleet`` processes at 50 Hz.  Every cart gets a park goal with a 0.1 mm
-tolerance, so all stay active throughout.  Each robot has an owner and one standby (the top two trackers
-by rendezvous rank, :mod:`tracker.standby`): only those two evaluate its goal.  The run starts with three
-trackers; after a warm-up each tracker's own statistics (``P/tracker/<id>/stats``, a window of exactly the
-measured interval) give the carts it evaluates (``active``) and its tick time p50/p99; the claim tokens
-``P/claim/*/*`` give the carts it drives.  Then the newest tracker is SIGKILLed: the failover time of each
-of its carts is the time from the kill to the first command batch (``P/batch/*/cmd``) of another
-tracker that drives it; the survivors are measured again (K = 2), and once more after the next kill
-(K = 1).
+Method: on loopback, a Zenoh router process (``python -m wire.router``; the benchmark's own session is a
+client: a callback of a router in this process would stall the routing), ``refcart sim --robots N`` (50 Hz
+poses, sent as pose batches) and K ``refcart tracker --fleet`` processes at 50 Hz. Every cart gets a park
+goal with a 0.1 mm tolerance, so all stay active throughout. Each robot has an owner and one standby (the
+top two trackers by rendezvous rank, :mod:`tracker.standby`): only those two evaluate its goal. The run
+starts with three trackers; after a warm-up each tracker's own statistics (``P/tracker/<id>/stats``, a
+window of exactly the measured interval) give the carts it evaluates (``active``) and its tick time p50/p99;
+the claim tokens ``P/claim/*/*`` give the carts it drives. Then the newest tracker is SIGKILLed: the
+failover time of each of its carts is the time from the kill to the first command batch (``P/batch/*/cmd``)
+of another tracker that drives it; the survivors are measured again (K = 2), and once more after the next
+kill (K = 1).
 
 Usage: ``.venv/bin/python bench/fleet.py [--carts 600] [--out bench/fleet.json]``
 """
@@ -20,6 +21,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import statistics
 import sys
@@ -32,10 +34,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.support import Procs, ZenohHub, wait_until  # noqa: E402
+from tests.support import Procs, free_endpoint, wait_until  # noqa: E402
 from wire.batch import decode_cmd_batch  # noqa: E402
 from wire.protocol import Keys  # noqa: E402
-from wire.zconf import declare_publisher  # noqa: E402
+from wire.zconf import build_config, declare_publisher  # noqa: E402
 
 PREFIX = "bench-fleet"
 RATE = 50.0  # [Hz]
@@ -86,7 +88,23 @@ def _owners(session, keys: Keys) -> Counter:
     return owners
 
 
-def _measure(session, keys: Keys, watch: Watch, tids: list[str]) -> dict:
+_STAGES = re.compile(r"stages, mean per tick over (\d+) ticks: poses ([\d.]+) ms, control ([\d.]+) ms, "
+                     r"commands ([\d.]+) ms, status ([\d.]+) ms, telemetry\+stats ([\d.]+) ms")
+
+
+def _stages(proc, since: float) -> dict | None:
+    """The tracker's last per-stage line (``tracker.node``: mean per tick since the previous line)."""
+    found = None
+    for line in proc.text().splitlines():
+        m = _STAGES.search(line)
+        if m and time.mktime(time.strptime(line[:19], "%Y-%m-%d %H:%M:%S")) >= since:
+            found = dict(zip(("ticks", "poses_ms", "control_ms", "commands_ms", "status_ms", "telemetry_ms"),
+                             (float(x) for x in m.groups()), strict=True))
+    return found
+
+
+def _measure(session, keys: Keys, watch: Watch, tids: list[str], procs: dict | None = None) -> dict:
+    t0 = time.time()
     time.sleep(WARMUP + MEASURE + 1.5)  # one more stats period: the window is all measured ticks
     owners = _owners(session, keys)
     out = {}
@@ -95,7 +113,8 @@ def _measure(session, keys: Keys, watch: Watch, tids: list[str]) -> dict:
         out[tid] = {"owned": owners.get(tid, 0), "evaluated": s.get("active"), "carts_seen": s.get("carts"),
                     "tick_p50_ms": 1e3 * s.get("tick_p50", math.nan),
                     "tick_p99_ms": 1e3 * s.get("tick_p99", math.nan),
-                    "jitter_p99_ms": 1e3 * s.get("jitter_p99", math.nan), "overruns": s.get("overruns")}
+                    "jitter_p99_ms": 1e3 * s.get("jitter_p99", math.nan), "overruns": s.get("overruns"),
+                    "stages": _stages(procs[tid], t0 + WARMUP) if procs else None}
     return out
 
 
@@ -121,19 +140,25 @@ def _failover(watch: Watch, victim: str, proc, n: int, timeout: float = 20.0) ->
             "failover_max_s": dts[-1] if dts else math.nan}
 
 
-def run(n: int, hub: ZenohHub, logdir: Path) -> dict:
-    session = hub.session
+def run(n: int, logdir: Path) -> dict:
+    import zenoh
+
     keys = Keys(PREFIX)
-    common = ["--prefix", PREFIX, "--log-level", "WARNING"]
+    endpoint = free_endpoint()
+    common = ["--prefix", PREFIX, "--log-level", "WARNING", "--connect", endpoint]
     window = str(int(RATE * MEASURE))
-    procs = Procs(logdir, hub)
+    procs = Procs(logdir)
+    procs.python(f"router-{n}", "-m", "wire.router", "--listen", endpoint).wait_ready("ready ", 60)
+    session = zenoh.open(build_config(connect=[endpoint], env={}))
     watch = Watch(session, keys)
+    # a stats line (with the per-stage means) every MEASURE s: the last one of a phase covers its ticks
     tracker = ["tracker", "--fleet", "--rate", str(RATE), "--stats-window", window, "--pose-timeout", "1.0",
-               "--no-progress-timeout", "600", "--stats-log-period", "60"]
+               "--no-progress-timeout", "600", "--stats-log-period", str(MEASURE)]
     pubs = []
     try:
         procs.refcart(f"sim-{n}", "sim", "--robots", str(n), "--rate", "50", *common)
-        started = {tid: procs.refcart(f"{tid}-{n}", *tracker, "--id", tid, *common) for tid in TRACKERS}
+        started = {tid: procs.refcart(f"{tid}-{n}", *tracker, "--id", tid, *common, "--log-level", "INFO")
+                   for tid in TRACKERS}
         for tid in TRACKERS:
             wait_until(lambda t=tid: watch.latest(t).get("carts", 0) >= n, 120, 0.2, f"{tid} sees every cart")
         t0 = time.time()
@@ -150,7 +175,7 @@ def run(n: int, hub: ZenohHub, logdir: Path) -> dict:
         alive = list(TRACKERS)
         while True:
             k = len(alive)
-            phases[k] = _measure(session, keys, watch, alive)
+            phases[k] = _measure(session, keys, watch, alive, started)
             print(f"{n} carts, K={k}: " + "; ".join(
                 f"{t} drives {v['owned']} evaluates {v['evaluated']}: p50 {v['tick_p50_ms']:.2f} ms "
                 f"p99 {v['tick_p99_ms']:.2f} ms" for t, v in phases[k].items()), flush=True)
@@ -165,6 +190,7 @@ def run(n: int, hub: ZenohHub, logdir: Path) -> dict:
         for p in pubs:
             p.undeclare()
         watch.close()
+        session.close()
         procs.close(timeout=20.0)
 
 
@@ -174,8 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "bench" / "fleet.json"))
     args = ap.parse_args(argv)
     logdir = Path(tempfile.mkdtemp(prefix="bench-fleet-"))
-    with ZenohHub() as hub:
-        rows = [run(int(n), hub, logdir) for n in args.carts.split(",")]
+    rows = [run(int(n), logdir) for n in args.carts.split(",")]
     Path(args.out).write_text(json.dumps({"rate_hz": RATE, "warmup_s": WARMUP, "measure_s": MEASURE,
                                           "rows": rows}, indent=2) + "\n")
     print(f"logs in {logdir}")

@@ -2,14 +2,16 @@
 
 :class:`FleetMember` is the Zenoh side of a :class:`~tracker.claims.ClaimArbiter`: it watches the
 tracker tokens ``P/alive/tracker/*`` and the claim tokens ``P/claim/*/*``, declares and undeclares
-this tracker's claims, remembers every robot's newest reference and status, and answers the
-catch-up query ``P/fleet/reference/<robot>`` of a tracker that starts while goals are running.
+this tracker's claims and their claim records (the epoch of each claim, ``P/fleet/epoch/*/*/*``),
+remembers every robot's newest reference and status, and answers the catch-up query
+``P/fleet/reference/<robot>`` of a tracker that starts while goals are running.
 
-:class:`FleetTrackerNode` is a :class:`~tracker.node.TrackerNode` whose core runs every robot
-it knows (a hot standby: the same references and poses reach every tracker, so each one's goal
-state follows the same course) but publishes commands, status and telemetry only for the robots it
-owns.  When it takes a robot over it continues the same time-indexed reference from where it
-stands, and publishes the goal's state if the previous owner had not.
+:class:`FleetTrackerNode` is a :class:`~tracker.node.TrackerNode` whose core runs the goals of the
+robots it owns or stands by for (the top two of each robot's rendezvous ranking, :mod:`tracker.standby`;
+the same references and poses reach both, so their goal states follow the same course) and publishes
+commands (each with its claim's epoch), status and telemetry only for the robots it owns.  When it takes
+a robot over it continues the same time-indexed reference from where it stands, and publishes the
+goal's state if the previous owner had not.
 
 Run with ``refcart tracker --fleet`` (see ``docs/deploy.md``).
 """
