@@ -44,8 +44,8 @@ DEFAULT_PLANNER = LATTICE
 LATTICE_SHARE = 0.6
 #: The sampling planner that takes over from the lattice (it answers at its first solution).
 FALLBACK_PLANNER = "RRTConnect"
-#: Least remaining budget for the sampling fallback of the lattice planner [s].
-MIN_FALLBACK_TIME = 0.1
+#: Least share of the budget the sampling fallback of the lattice planner gets.
+FALLBACK_MIN_SHARE = 0.25
 #: Every planner name accepted by :func:`plan`.
 PLANNERS = (LATTICE, *OMPL_PLANNERS)
 
@@ -210,9 +210,12 @@ def plan(
             segments, info = cost_aware_path(start, goal, world, float(rho), model, share * float(budget))
         except NoPathFound:
             # a start or goal too tight for the lattice: the sampling planner's shortest path, if any
-            remaining = float(budget) - (time.perf_counter() - t_begin)
-            if model.reversing is Reversing.FORBIDDEN or remaining < MIN_FALLBACK_TIME:
+            if model.reversing is Reversing.FORBIDDEN:
                 raise
+            # (at least a share of the budget, should a loaded machine have slowed the lattice)
+            remaining = max(
+                float(budget) - (time.perf_counter() - t_begin), FALLBACK_MIN_SHARE * float(budget)
+            )
             rs = ReedsShepp(float(rho))
             segments = geometric_path(
                 start, goal, world, rs, remaining, planner=FALLBACK_PLANNER, seed=seed, shortcuts=shortcuts

@@ -56,7 +56,9 @@ MAX_EXPANSIONS = 60_000
 #: Clearance kept beyond the footprint's margin when the map allows it [m].
 PREFERRED_CLEARANCE = 0.1
 #: Share of the budget the search with the preferred clearance may use.
-PREFERRED_SHARE = 0.25
+PREFERRED_SHARE = 0.5
+#: Share of the budget the last search (margin alone) gets at least.
+FINAL_MIN_SHARE = 0.5
 #: Most expansions of the search with the preferred clearance.
 PREFERRED_EXPANSIONS = 600
 #: Waypoint spacing of the shortcutting pass [m].
@@ -123,7 +125,7 @@ class _Grid:
         """[m] lower bound of the obstacle-aware distance from each cell to the goal, shape (ny, nx)."""
         from scipy.sparse.csgraph import dijkstra
 
-        d = dijkstra(self.graph, indices=self.cell(goal[0], goal[1]), directed=False)
+        d = dijkstra(self.graph, indices=self.cell(goal[0], goal[1]), directed=True)  # the graph is symmetric
         # a pose anywhere in a cell is within h/sqrt(2) of its centre
         return np.maximum(0.0, d - HEURISTIC_CELL * math.sqrt(2.0)).reshape(self.ny, self.nx)
 
@@ -422,7 +424,10 @@ def lattice_path(
     for n, extra in enumerate(extras):
         planner = HybridAStar(world, rho, model, extra)
         preferred = n < len(extras) - 1
-        remaining = max(1e-3, deadline - time.perf_counter())
+        # the last search keeps a floor of the budget even if a loaded machine slowed the ones before
+        remaining = max(
+            deadline - time.perf_counter(), 0.0 if preferred else FINAL_MIN_SHARE * time_budget, 1e-3
+        )
         try:
             if preferred:
                 res = planner.search(start, goal, PREFERRED_SHARE * remaining, PREFERRED_EXPANSIONS)
