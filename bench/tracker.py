@@ -7,8 +7,11 @@ Every cart gets a park goal 0.3 m away with a 0.1 mm tolerance, so all N carts s
 after a warm-up the tracker's own statistics (``<prefix>/tracker/<id>/stats``, a window covering
 exactly the measured interval) give the tick time p50/p99/max [ms] and the wake-up jitter
 p50/p99 [ms]; the overruns are counted over the measured interval, and the command intervals of
-``cart1`` are measured here, on arrival.  Then the largest fleet one tracker holds at 50 Hz with
-p99 tick time below the period is searched (doubling, then bisection).
+``cart1`` are measured here, on arrival (on its own ``cmd`` key, or in the command batches to its
+sim).  The tracker's stage line (mean wall time per tick of poses, control, commands, status,
+telemetry) and the CPU time of the tracker and sim processes over the measured interval
+(``/proc/<pid>/stat``) give the per-stage, per-cart cost.  Then the largest fleet one tracker
+holds at 50 Hz with p99 tick time below the period is searched (doubling, then bisection).
 
 Prints a table and writes ``bench/tracker.json``.  A script, not a test::
 
@@ -35,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from tests.support import Proc, Procs, WaitTimeout, ZenohHub, wait_until  # noqa: E402
+from wire.batch import decode_cmd_batch  # noqa: E402
 from wire.protocol import Keys  # noqa: E402
 from wire.zconf import declare_publisher  # noqa: E402
 
@@ -70,15 +74,26 @@ class Run:
         with self._lock:
             self.cmd_rx.append(t)
 
+    def _on_cmd_batch(self, sample) -> None:
+        t = time.monotonic()
+        try:
+            robots = decode_cmd_batch(sample.payload.to_bytes()).robots
+        except Exception:  # noqa: BLE001 - not ours to judge here
+            return
+        if "cart1" in robots:
+            with self._lock:
+                self.cmd_rx.append(t)
+
     def execute(self) -> dict:
         window = int(self.rate * self.measure)
         sim = self._spawn("sim", "sim", "--robots", str(self.carts), "--rate", str(self.pose_rate),
                           "--log-level", "WARNING")
         trk = self._spawn("tracker", "tracker", "--rate", str(self.rate), "--id", TRACKER_ID,
                           "--stats-window", str(window), "--pose-timeout", str(POSE_TIMEOUT),
-                          "--log-level", "WARNING")
+                          "--stats-log-period", str(self.measure), "--log-level", "INFO")
         subs = [self.session.declare_subscriber(self.keys.stats(TRACKER_ID), self._on_stats),
-                self.session.declare_subscriber(self.keys.cmd("cart1"), self._on_cmd)]
+                self.session.declare_subscriber(self.keys.cmd("cart1"), self._on_cmd),
+                self.session.declare_subscriber(self.keys.all_batches("cmd"), self._on_cmd_batch)]
         try:
             return self._measure(sim, trk)
         finally:
@@ -116,7 +131,9 @@ class Run:
         n_start = len(self.stats)
         with self._lock:
             self.cmd_rx.clear()
+        cpu0, wall0 = (_cpu(trk), _cpu(sim)), time.monotonic()
         time.sleep(self.measure + 1.5)  # one more stats period: the window is then all measured ticks
+        cpu1, wall1 = (_cpu(trk), _cpu(sim)), time.monotonic()
         end = self._latest()
         with self._lock:
             rx = np.array(self.cmd_rx)
@@ -137,7 +154,34 @@ class Run:
             "cmd_interval_median_ms": median_ms,
             "cmd_interval_p99_ms": p99_ms,
             "period_ms": 1e3 / self.rate,
+            "tracker_cpu": (cpu1[0] - cpu0[0]) / (wall1 - wall0),  # [-] cores used by the tracker process
+            "sim_cpu": (cpu1[1] - cpu0[1]) / (wall1 - wall0),  # [-] cores used by the sim process
+            "stages_ms": _stages(trk.text()),
         }
+
+
+def _cpu(proc: Proc) -> float:
+    """[s] user + system CPU time of a child process so far (``/proc/<pid>/stat``; 0 if gone)."""
+    try:
+        fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+STAGES = ("poses", "control", "commands", "status", "telemetry+stats")
+
+
+def _stages(log_text: str) -> dict | None:
+    """The last 'stages, mean per tick' line of the tracker's log, as {stage: ms}."""
+    lines = [ln for ln in log_text.splitlines() if "stages, mean per tick" in ln]
+    if not lines:
+        return None
+    out = {}
+    for name in STAGES:
+        part = lines[-1].split(f" {name} ", 1)[1]
+        out[name] = float(part.split(" ms", 1)[0])
+    return out
 
 
 def _ms(x: float | None) -> str:
@@ -150,7 +194,9 @@ def fmt(r: dict) -> str:
             f"jitter p50 {r['jitter_p50_ms']:6.2f} ms  p99 {r['jitter_p99_ms']:6.2f} ms | overruns "
             f"{r['overruns']:>4d}/{r['ticks']:<5d} | cart1 cmd interval median "
             f"{_ms(r['cmd_interval_median_ms'])} p99 {_ms(r['cmd_interval_p99_ms'])} ms | "
-            f"load {r['loadavg_1min']:.1f}")
+            f"load {r['loadavg_1min']:.1f} | cpu tracker {r['tracker_cpu']:.2f} sim {r['sim_cpu']:.2f}"
+            + ("" if not r.get("stages_ms") else " | stages ms " + " ".join(
+                f"{k} {v:.2f}" for k, v in r["stages_ms"].items())))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -59,14 +59,17 @@ def store_poses(core: Any, idx: np.ndarray, vals: np.ndarray) -> None:
     The newest stamp wins against a pose already waiting for the same slot; the core merges them
     (and checks them) at its next tick, as it does the per-robot poses.
     """
-    rows = vals.tolist()
+    keys, rows = idx.tolist(), map(tuple, vals.tolist())
     with core._lock:  # the core's pose inbox (set_pose's): one lock for the whole batch
         fresh = core._fresh
+        if not fresh:  # the usual case (the batches are taken first): no stamp to compare
+            fresh.update(zip(keys, rows, strict=True))
+            return
         get = fresh.get
-        for i, row in zip(idx.tolist(), rows, strict=True):
+        for i, row in zip(keys, rows, strict=True):
             prev = get(i)
             if prev is None or row[0] >= prev[0]:
-                fresh[i] = tuple(row)
+                fresh[i] = row
 
 
 class PoseIntake:

@@ -33,9 +33,10 @@ from tracker.goalboard import GoalBoard
 from tracker.goals import Event
 from tracker.ingest import PoseIntake
 from tracker.params import TrackerParams
+from tracker.payloads import command_payloads, telemetry_payload, telemetry_payloads
 from tracker.slots import ACTIVE_PHASES, Phase
 from wire.batch import CMD_DTYPE, BatchEncoder
-from wire.codecs import CmdEncoder, decode_pose, encode_telemetry
+from wire.codecs import CmdEncoder, decode_pose
 from wire.loop import FixedRateLoop
 from wire.protocol import (
     MAX_SMALL_BYTES,
@@ -47,7 +48,7 @@ from wire.protocol import (
     decode_reference_message,
 )
 
-__all__ = ["TrackerNode", "command_payloads", "telemetry_payload"]
+__all__ = ["TrackerNode", "command_payloads", "telemetry_payload", "telemetry_payloads"]
 
 log = logging.getLogger("refcart.tracker")
 
@@ -61,50 +62,6 @@ BATCH_RING_CAPACITY = 256
 DEFAULT_MAX_ROBOTS = 10_000
 _ENCODER_CACHE = 64  # [-] command-batch encoders kept (one per sim and set of driven carts)
 _ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
-
-
-def command_payloads(core: TrackerCore, send: np.ndarray, now: float, encoder: CmdEncoder,
-                     epoch: list[int] | None = None) -> list[bytes]:
-    """The ``cmd`` payloads of slots ``send`` (shape (M,)) at UNIX time ``now`` [s], in that order.
-
-    Carts with a goal carry its id, the others (stopping, holding) null; a non-finite command
-    (already zeroed by the core) is sent as zero.  ``epoch``: the claim epoch of each command
-    (length M, -1 for null; None: null for all, a tracker outside a fleet).
-    """
-    s, p = core.slots, core.p
-    v, w = s.cmd_v[send], s.cmd_w[send]
-    finite = np.isfinite(v) & np.isfinite(w)
-    v = np.where(finite, v, 0.0)
-    w = np.where(finite, w, 0.0)
-    q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
-    active = np.isin(s.phase[send], _ACTIVE_CODES).tolist()
-    gids = [g if a else "null" for g, a in zip(s.goal_json[send].tolist(), active, strict=True)]
-    return encoder.encode_many(now, s.seq[send], gids, v, w, q_r, q_l, epoch)
-
-
-def telemetry_payload(core: TrackerCore, i: int, now: float, tracker: str) -> bytes:
-    """The ``telemetry`` payload of slot ``i`` at UNIX time ``now`` [s].
-
-    Raises
-    ------
-    ProtocolError
-        A non-finite pose, command or progress (nothing is encoded).
-    """
-    s = core.slots
-    pose = [float(s.px[i]), float(s.py[i]), float(s.pth[i])]
-    state, goal_id = core.telemetry_state(i)
-    ref = err = None
-    if goal_id is not None:
-        ref = [float(s.ref_x[i]), float(s.ref_y[i]), float(s.ref_th[i])]
-        err = [float(s.err_x[i]), float(s.err_y[i]), float(s.err_th[i])]
-        if int(s.phase[i]) == Phase.POINT:  # the goal heading is shown; it is not controlled
-            ref[2] = s.goals[i].goal[2]
-            err[2] = 0.0
-        if not all(math.isfinite(a) for a in ref + err):
-            ref = err = None
-    return encode_telemetry(now, core.robots[i], tracker, goal_id, state, pose, ref, err,
-                            [float(s.cmd_v[i]), float(s.cmd_w[i])], core.progress(i, now),
-                            core.hold_info(i, now))
 
 
 class TrackerNode:
@@ -148,6 +105,8 @@ class TrackerNode:
         self._last_stats = -math.inf
         self._last_log = time.monotonic()
         self.stats_log_period = self.p.stats_log_period  # [s]
+        self._stage_sum = [0.0] * 5  # [s] per stage of the tick (poses, control, commands, status, telemetry)
+        self._stage_ticks = 0  # [-] ticks summed in _stage_sum (reset at each stats line)
         self._stats_pub = declare_publisher(session, self.keys.stats(self.tid), "stats")
         self._token = session.liveliness().declare_token(self.keys.alive_tracker(self.tid))
         self.goals = GoalBoard(session, self.keys, self.tid, self._may_report)  # queryable + repeats
@@ -179,17 +138,31 @@ class TrackerNode:
             self.intake.bad("liveliness", str(sample.key_expr), exc)
 
     def _drain_poses(self) -> int:
-        """Take every pose and pose batch waiting; use the newest of each key.  Returns the count."""
+        """Take every pose batch and pose waiting; use the newest of each key.  Returns the count."""
+        intake = self.intake
+        batches: dict[str, Any] = {}
+        recv = self._batch_ring.try_recv
+        for _ in range(BATCH_RING_CAPACITY):
+            sample = recv()
+            if sample is None:
+                break
+            batches[str(sample.key_expr)] = sample
+        n = 0
+        mono = time.monotonic()
+        for key, sample in batches.items():
+            try:
+                n += intake.ingest_batch(key, sample.payload.to_bytes(), mono)
+            except Exception as exc:  # noqa: BLE001 - one bad batch never stops the loop
+                intake.bad("batch", key, exc)
         latest: dict[str, Any] = {}
         recv = self._pose_ring.try_recv
-        n = 0
-        while n < POSE_RING_CAPACITY:
+        k = 0
+        while k < POSE_RING_CAPACITY:
             sample = recv()
             if sample is None:
                 break
             latest[str(sample.key_expr)] = sample
-            n += 1
-        intake = self.intake
+            k += 1
         for key, sample in latest.items():
             try:
                 robot = intake.robot_of_key(key)
@@ -202,20 +175,7 @@ class TrackerNode:
             except Exception as exc:  # noqa: BLE001 - one bad sample never stops the loop
                 self.poses_rejected += 1
                 intake.bad("pose", key, exc)
-        batches: dict[str, Any] = {}
-        recv = self._batch_ring.try_recv
-        for _ in range(BATCH_RING_CAPACITY):
-            sample = recv()
-            if sample is None:
-                break
-            batches[str(sample.key_expr)] = sample
-        mono = time.monotonic()
-        for key, sample in batches.items():
-            try:
-                n += intake.ingest_batch(key, sample.payload.to_bytes(), mono)
-            except Exception as exc:  # noqa: BLE001 - one bad batch never stops the loop
-                intake.bad("batch", key, exc)
-        return n
+        return n + k
 
     def _on_reference(self, sample) -> None:
         try:
@@ -381,8 +341,12 @@ class TrackerNode:
         busy = core.slots.phase[:n] != Phase.IDLE
         due = np.where(busy, (slots + core.ticks) % k_busy == 0, (slots + core.ticks) % k_idle == 0)
         due &= np.isfinite(core.slots.pt[:n])
-        for i in np.flatnonzero(due).tolist():
-            self._telemetry_one(i, now)
+        idx = np.flatnonzero(due)
+        for i, payload in zip(idx.tolist(), telemetry_payloads(core, idx, now, self.tid), strict=True):
+            if payload is None:  # non-finite somewhere: never published
+                log.error("%s: telemetry not published (non-finite value)", core.robots[i])
+            else:
+                self._put(i, "telemetry", self._tel_pubs, self.keys.telemetry, payload)
 
     def _telemetry_one(self, i: int, now: float) -> None:
         try:
@@ -416,6 +380,12 @@ class TrackerNode:
                      "max %.2f ms, jitter p50 %.2f ms p99 %.2f ms", st.carts, st.active, st.ticks,
                      st.overruns, 1e3 * st.tick_p50, 1e3 * st.tick_p99, 1e3 * st.tick_max,
                      1e3 * st.jitter_p50, 1e3 * st.jitter_p99)
+            k = max(self._stage_ticks, 1)
+            log.info("stages, mean per tick over %d ticks: poses %.3f ms, control %.3f ms, commands %.3f ms, "
+                     "status %.3f ms, telemetry+stats %.3f ms; %d carts", self._stage_ticks,
+                     *(1e3 * x / k for x in self._stage_sum), st.carts)
+            self._stage_sum = [0.0] * 5
+            self._stage_ticks = 0
 
     # --------------------------------------------------------------------------------- loop
     def tick(self, k: int = 0, deadline: float = 0.0) -> None:
@@ -439,6 +409,13 @@ class TrackerNode:
         self._telemetry(now, n)
         self._stats(now)
         c5 = time.perf_counter()
+        st = self._stage_sum
+        st[0] += c1 - c0
+        st[1] += c2 - c1
+        st[2] += c3 - c2
+        st[3] += c4 - c3
+        st[4] += c5 - c4
+        self._stage_ticks += 1
         if c5 - c0 > SLOW_TICK_PERIODS * self.loop.period:
             log.warning("slow tick %.1f ms: poses %.1f ms (%d samples), control %.1f ms, "
                         "%d commands %.1f ms, %d status %.1f ms, telemetry+stats %.1f ms",

@@ -149,12 +149,12 @@ def test_a_command_of_the_tracker_decodes_through_the_dataclass_and_the_schema()
 @settings(max_examples=200, deadline=None)
 @given(finite, goal_ids, st.sampled_from(sorted(s.value for s in P.GoalState)), triple,
        st.one_of(st.none(), triple), st.lists(finite, min_size=2, max_size=2), st.one_of(st.none(), progress))
-def test_telemetry_encoding_is_byte_equal_to_the_dataclass(t, goal_id, state, pose, ref, cmd, progress):
+def test_telemetry_encoding_equals_the_dataclass(t, goal_id, state, pose, ref, cmd, progress):
     raw = codecs.encode_telemetry(t, "cart-1", "tracker-1", goal_id, state, pose, ref, ref, cmd, progress)
     want = P.Telemetry(t=t, robot="cart-1", tracker="tracker-1", goal_id=goal_id, state=state,
                        pose=tuple(pose), reference=None if ref is None else tuple(ref),
                        error=None if ref is None else tuple(ref), cmd=tuple(cmd), progress=progress)
-    assert raw == want.encode()
+    assert json.loads(raw) == json.loads(want.encode())  # the same JSON values (msgspec's float format)
     assert P.Telemetry.decode(raw) == want
     P.validate_schema("telemetry", json.loads(raw))
 
@@ -179,3 +179,20 @@ def test_telemetry_of_the_tracker_decodes_and_non_finite_is_refused():
     with pytest.raises(P.ProtocolError, match="non-finite"):
         codecs.encode_telemetry(0.0, "c", "t", None, "idle", [0.0, math.nan, 0.0], None, None, [0.0, 0.0],
                                 None)
+
+
+@pytest.mark.parametrize("where", ["t", "reference", "error", "cmd", "progress"])
+def test_telemetry_refuses_a_non_finite_number_anywhere(where):
+    args = {"t": 1.0, "reference": [0.0, 0.0, 0.0], "error": [0.0, 0.0, 0.0], "cmd": [0.0, 0.0],
+            "progress": {"fraction": 0.5, "distance_left": 1.0, "time_left": None}}
+    codecs.encode_telemetry(args["t"], "c", "t", "g", "executing", [0.0, 0.0, 0.0], args["reference"],
+                            args["error"], args["cmd"], args["progress"])  # positive control: encodes
+    if where == "t":
+        args["t"] = math.inf
+    elif where == "progress":
+        args["progress"] = {**args["progress"], "distance_left": math.nan}
+    else:
+        args[where] = [*args[where][:-1], math.nan]
+    with pytest.raises(P.ProtocolError):
+        codecs.encode_telemetry(args["t"], "c", "t", "g", "executing", [0.0, 0.0, 0.0], args["reference"],
+                                args["error"], args["cmd"], args["progress"])

@@ -1,0 +1,33 @@
+"""The tracker's outgoing payloads built for many carts at once equal the one-cart builders."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from tracker.core import TrackerCore
+from tracker.node import telemetry_payload, telemetry_payloads
+from tracker.params import TrackerParams
+from wire import protocol as P
+
+
+def test_telemetry_payloads_equal_the_one_cart_payloads_and_skip_non_finite():
+    t0 = 1_000_000.0
+    core = TrackerCore(TrackerParams(tracker_id="t-pay"))
+    for k in range(6):
+        core.set_pose(f"c{k}", t0, float(k), 0.0, 0.0, 0.0, 0.0)
+    core.submit("c1", P.Reference(goal_id="g-point", robot="c1", mode="point", t0=t0, goal=(3.0, 1.0, 0.5)))
+    core.submit("c2", P.Reference(goal_id="g-park", robot="c2", mode="park", t0=t0, goal=(2.3, 0.0, 0.0)))
+    for j in range(5):
+        core.tick(t0 + 0.02 * j)
+    now = t0 + 0.1
+    idx = np.arange(6)
+    many = telemetry_payloads(core, idx, now, "t-pay")
+    one = [telemetry_payload(core, i, now, "t-pay") for i in range(6)]
+    assert [json.loads(m) for m in many] == [json.loads(o) for o in one]
+    states = {P.Telemetry.decode(m).state for m in many}
+    assert {"executing", "parking", "idle"} <= states  # the three kinds were compared
+    core.slots.px[3] = np.nan  # a non-finite pose: nothing encoded for that cart only
+    again = telemetry_payloads(core, idx, now, "t-pay")
+    assert again[3] is None and all(again[i] is not None for i in (0, 1, 2, 4, 5))
