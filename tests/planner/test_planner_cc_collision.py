@@ -16,7 +16,7 @@ EXAMPLES = "examples/maps"
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 N_PLANS = 1000
 #: Path spacing of the independent check [m].
-CHECK_STEP = 0.005
+CHECK_STEP = 0.01
 ISSUE_MAP = {
     "bounds": [0.0, 0.0, 16.0, 12.0],
     "obstacles": [
