@@ -6,13 +6,17 @@ docs/protocol.md) with the state of the goals they hold and recently finished; :
 asks all of them (``P/tracker/*/goals``, every queryable, no consolidation) and feeds each active goal's
 report to :meth:`service.core.Runtime.on_event` as a status marked ``recovered`` — so the ownership
 rules (:mod:`service.owners`) apply to it as to any status, and a terminal state is recorded with the
-tracker's time (``t``), not the time the service learnt it.
+tracker's time (``t``), not the time the service learnt it.  One exception: a live tracker (its token
+declared) that reports a goal *ended* is believed even when those rules refuse it — the robot's fleet
+claim moved to another tracker after the end, or the service restarted and bound nobody yet; the end
+is what that tracker did.
 
 When (the *rounds*):
 
 - at start, every :data:`TICK` s from the first link to Zenoh until every goal active in the log at
   start is known to a tracker, or the *window* (``REFCART_RECONCILE_WINDOW``, default
-  :data:`DEFAULT_WINDOW` s) has passed; then the goals no tracker reported are marked ``aborted`` /
+  :data:`DEFAULT_WINDOW` s) has passed and a round was answered by every tracker alive (liveliness),
+  or :data:`MAX_WINDOWS` windows have passed; then the goals no tracker reported are marked ``aborted`` /
   ``SERVICE_RESTART`` (only those: a goal a tracker still runs is *adopted*, one that finished while the
   service was down gets its real outcome).  ``/readyz`` answers 503 until then;
 - when the link to Zenoh comes back (a router restart), and when a tracker not seen before appears;
@@ -51,6 +55,9 @@ log = logging.getLogger("refcart.service.reconcile")
 TICK = 0.5  # [s] how often the loop looks at the link and the trackers
 QUERY_TIMEOUT = 1.0  # [s] one query of every tracker's goals
 DEFAULT_WINDOW = 3.0  # [s] after the first link, how long start waits for a tracker to know a goal
+#: past the window, the start also waits for a round answered by every live tracker, this many windows
+#: at most (a tracker slow to answer on loaded cores is not taken for one that knows nothing)
+MAX_WINDOWS = 10
 DEFAULT_PERIOD = 5.0  # [s] a round this often while goals are active
 MAX_REPLY_BYTES = 1 << 20  # [bytes] a larger reply is dropped
 MAX_GOALS_PER_REPLY = 10_000  # [-] statuses read from one reply
@@ -146,6 +153,7 @@ class Reconciler:
         self.counters = Counters()
         self._pending: set[str] = set()  # active at start, not reported yet
         self._bound: set[str] = set()  # goals whose report went through on_event once
+        self._answered: set[str] = set()  # trackers that answered the last round
         self._task: asyncio.Task | None = None
 
     # ----------------------------------------------------------------------------------- life cycle
@@ -202,9 +210,12 @@ class Reconciler:
                 except Exception:  # noqa: BLE001 - the next round tries again
                     log.exception("reconciliation round failed")
                 last_round = now
-            if not self.settled and first_link is not None and self.counters.rounds > 0 and (
-                    not self._pending or time.monotonic() - first_link >= self.window):
-                self._abort_pending()
+            if not self.settled and first_link is not None and self.counters.rounds > 0:
+                waited = time.monotonic() - first_link
+                heard_all = set(t.trackers()) <= self._answered
+                if not self._pending or (waited >= self.window and heard_all) or (
+                        waited >= MAX_WINDOWS * self.window):
+                    self._abort_pending()
             await asyncio.sleep(TICK)
 
     def _abort_pending(self) -> None:
@@ -220,6 +231,29 @@ class Reconciler:
 
     # ---------------------------------------------------------------------------------------- round
 
+    def _alive(self, tracker: str) -> bool:
+        alive = getattr(self.rt.transport, "tracker_alive", None)
+        return bool(alive(tracker)) if alive is not None else tracker in self.rt.transport.trackers()
+
+    def _end_as_reported(self, gid: str, data: dict) -> dict | None:
+        """A live tracker reports the goal ended, but the ownership rules refused it: the robot's claim
+        has moved since (the tracker ended the goal, then another tracker took the robot), or the
+        service restarted and nobody is bound to the goal yet.  The end is what that tracker did: record
+        it (its time), tell the owners' bookkeeping and the live subscribers."""
+        row = self.rt.store.transition(gid, data["state"], data.get("reason"), data.get("detail"),
+                                       at=data["t"])
+        if row is None:
+            return None
+        owners = getattr(self.rt, "owners", None)
+        if owners is not None and hasattr(owners, "applied"):
+            owners.applied(gid, data["state"], True)
+        from service.hub import Event
+
+        self.rt.hub.publish(Event("status", data["robot"], data))
+        log.info("goal %s: %s from tracker %s, which no longer speaks for %s: recorded as it ended it",
+                 gid, data["state"], data["tracker"], data["robot"])
+        return row
+
     def _query(self) -> list[protocol.Status]:
         """Every tracker's report (blocking: run in a thread)."""
         t = self.rt.transport
@@ -232,16 +266,22 @@ class Reconciler:
 
         keys = t.keys
         out: list[protocol.Status] = []
+        answered: set[str] = set()
         for reply in session.get(goals_key(keys), timeout=QUERY_TIMEOUT, target=zenoh.QueryTarget.ALL,
                                  consolidation=zenoh.ConsolidationMode.NONE):
             sample = reply.ok
             if sample is None:
                 continue
+            tracker = tracker_of(str(sample.key_expr), keys)
             try:
-                out += decode_reply(tracker_of(str(sample.key_expr), keys), sample.payload.to_bytes())
+                out += decode_reply(tracker, sample.payload.to_bytes())
             except protocol.ProtocolError as exc:
                 self.counters.bad_replies += 1
                 log.debug("dropped a goals reply on %s: %s", sample.key_expr, exc)
+                continue
+            if tracker is not None:
+                answered.add(tracker)
+        self._answered = answered
         return out
 
     async def round(self, trigger: str) -> dict[str, protocol.Status]:
@@ -261,10 +301,13 @@ class Reconciler:
                 continue
             if st.state == row["state"] and gid in self._bound:
                 continue
-            self.rt.on_event("status", st.robot, {**st.to_dict(), "recovered": True})
+            data = {**st.to_dict(), "recovered": True}
+            self.rt.on_event("status", st.robot, data)
             after = self.rt.store.get(gid)
             if after is None:
                 continue
+            if after["state"] in _ACTIVE and st.state not in _ACTIVE and self._alive(st.tracker):
+                after = self._end_as_reported(gid, data) or after
             if after["state"] not in _ACTIVE and st.state not in _ACTIVE:
                 c.settled += 1
                 self._pending.discard(gid)
