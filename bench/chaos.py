@@ -1,0 +1,332 @@
+"""Chaos run (a script, and a 60 s test): a ``refcart up``-like topology under random faults.
+
+Topology on loopback, every part a real process: a Zenoh router (``python -m wire.router``, so it can
+be killed and restarted on its port), ``refcart serve`` (one planning worker, its goal log in a
+temporary directory), two fleet trackers (``refcart tracker --fleet``) and two ``refcart sim``
+processes of three carts each (cart k in its own lane ``y = LANE * k``), the sims dropping
+:data:`POSE_DROP` of their poses at random.
+
+For ``--duration`` s (default 300) a poster thread gives every cart without an active goal a new one
+(path or park, in its lane) and a fault thread injects faults, drawn from a seeded generator, one at a
+time, a random gap apart: SIGKILL then restart, and SIGSTOP then SIGCONT, of a tracker, a sim (a frozen
+sim is also the pose loss: no pose for its carts) and the service; a router restart (SIGKILL, down for a
+while, restarted on the same port).  Each fault is logged with its times.  Every message under the
+prefix is recorded over Zenoh.  Then faults and posts stop, every goal is given time to end, and the
+invariants of :mod:`bench.chaos_check` are computed: one commander per robot and 100 ms, no motion
+0.5 s after the last command, no NaN, every goal terminal and a succeeded one at its goal pose, the
+goal log equal to the trackers' answers.
+
+Usage: ``.venv/bin/python bench/chaos.py [--duration 300] [--seed 1] [--out bench/out/chaos.json]``.
+Exit status 0 when there is no violation, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import random
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import httpx  # noqa: E402
+
+from bench import chaos_check as check  # noqa: E402
+from tests.support import Procs, free_endpoint, free_port, wait_until  # noqa: E402
+
+PREFIX = "chaos"
+TOKEN = "chaos-token-0123456789"
+CARTS = 6  # [-] cart1..cart6, three per sim process
+LANE = 3.0  # [m] cart k starts at (0, LANE * (k - 1), 0)
+POSE_DROP = 0.02  # [-] share of poses the sims drop at random
+POSE_TIMEOUT = 0.5  # [s] the trackers' pose timeout
+SIM_RATE = 50.0  # [Hz]
+READY_TIMEOUT = 90.0  # [s] a (re)started process is up (two loaded cores)
+POST_PERIOD = 0.5  # [s] the poster looks at the carts this often
+FAULT_GAP = (2.0, 6.0)  # [s] between two faults
+KILL_DOWN = (0.5, 2.0)  # [s] a killed process is restarted after this
+STOP_FOR = (0.3, 2.0)  # [s] a stopped process is continued after this
+ROUTER_DOWN = (0.5, 1.5)  # [s]
+DRAIN_TIMEOUT = 120.0  # [s] for every goal to end after the run
+FAULTS = ("tracker_kill", "tracker_stop", "sim_kill", "sim_stop", "service_kill", "service_stop",
+          "router_restart")
+
+
+class Topology:
+    """The processes of the run, each restartable under its role name."""
+
+    def __init__(self, procs: Procs, workdir: Path) -> None:
+        self.procs, self.workdir = procs, workdir
+        self.endpoint = free_endpoint()
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.db = workdir / "goals.sqlite3"
+        self.live: dict[str, Any] = {}
+        self.starts: dict[str, int] = {}
+
+    def _name(self, role: str) -> str:
+        self.starts[role] = self.starts.get(role, 0) + 1
+        return role if self.starts[role] == 1 else f"{role}-{self.starts[role]}"
+
+    def start(self, role: str, wait: bool = True) -> None:
+        p, ep = self.procs, self.endpoint
+        name = self._name(role)
+        if role == "router":
+            proc = p.python(name, "-m", "wire.router", "--listen", ep)
+            needle = "ready "
+        elif role.startswith("tracker"):
+            tid = role.replace("tracker-", "trk")
+            proc = p.refcart(name, "tracker", "--fleet", "--id", tid, "--connect", ep, "--prefix", PREFIX,
+                             "--pose-timeout", str(POSE_TIMEOUT), "--stats-log-period", "30")
+            needle = f"tracker {tid} at"
+        elif role.startswith("sim"):
+            k0 = 1 if role == "sim-a" else 1 + CARTS // 2
+            robots = [a for k in range(k0, k0 + CARTS // 2)
+                      for a in ("--robot", f"cart{k}", "--pose", f"0,{LANE * (k - 1)},0")]
+            proc = p.refcart(name, "sim", *robots, "--id", role, "--rate", str(SIM_RATE), "--drop",
+                             str(POSE_DROP), "--pose-keys", "robot", "--seed", str(self.starts[role]),
+                             "--connect", ep, "--prefix", PREFIX, "--stats-log-period", "30")
+            needle = "simulating"
+        else:
+            proc = p.refcart(name, "serve", "--port", str(self.port), "--db", str(self.db), "--connect", ep,
+                             "--prefix", PREFIX, "--plan-workers", "1", "--log-level", "warning",
+                             env={"REFCART_TOKEN": TOKEN})
+            needle = None
+        self.live[role] = proc
+        if wait:
+            self.wait_ready(role, needle)
+
+    def wait_ready(self, role: str, needle: str | None = None) -> None:
+        proc = self.live[role]
+        if needle is not None:
+            proc.wait_ready(needle, READY_TIMEOUT)
+            return
+
+        def ready() -> bool:
+            if not proc.alive():
+                raise AssertionError(f"service exited: {proc.tail()}")
+            with contextlib.suppress(httpx.HTTPError):
+                return httpx.get(self.base + "/readyz", timeout=2.0).status_code == 200
+            return False
+
+        wait_until(ready, READY_TIMEOUT, 0.2, "service /readyz")
+
+    def client(self) -> httpx.Client:
+        return httpx.Client(base_url=self.base, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=10.0)
+
+
+class Recorder:
+    """Every sample under the prefix, with its arrival time (a client session on the router)."""
+
+    def __init__(self, endpoint: str) -> None:
+        import zenoh
+
+        from wire.zconf import build_config
+
+        self.samples: list[tuple[float, str, bytes]] = []
+        self._lock = threading.Lock()
+        self.session = zenoh.open(build_config(connect=[endpoint], mode="client", env={}))
+        self._sub = self.session.declare_subscriber(f"{PREFIX}/**", self._on)
+
+    def _on(self, sample: Any) -> None:
+        item = (time.time(), str(sample.key_expr), sample.payload.to_bytes())
+        with self._lock:
+            self.samples.append(item)
+
+    def truth(self) -> dict[str, dict]:
+        """Every tracker's answer on its goals queryable: goal id -> status (claim holders' first, then
+        the newest), as the service's reconciliation chooses."""
+        import zenoh
+
+        best: dict[str, dict] = {}
+        for reply in self.session.get(f"{PREFIX}/tracker/*/goals", timeout=3.0,
+                                      target=zenoh.QueryTarget.ALL,
+                                      consolidation=zenoh.ConsolidationMode.NONE):
+            if reply.ok is None:
+                continue
+            for st in json.loads(reply.ok.payload.to_bytes()).get("goals", []):
+                cur = best.get(st["goal_id"])
+                if cur is None or (st["t"], st["state"] not in check.ACTIVE) > (
+                        cur["t"], cur["state"] not in check.ACTIVE):
+                    best[st["goal_id"]] = st
+        return best
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.session.close()
+
+
+class Poster(threading.Thread):
+    """Gives every cart without an active goal a new one, every POST_PERIOD s, until stopped."""
+
+    def __init__(self, topo: Topology, rng: random.Random) -> None:
+        super().__init__(name="poster", daemon=True)
+        self.topo, self.rng = topo, rng
+        self.stop_event = threading.Event()
+        self.current: dict[str, str] = {}  # robot -> newest goal id
+        self.outcomes: dict[str, int] = {}  # "202", "409 POSE_STALE", "unanswered"...
+
+    def _count(self, key: str) -> None:
+        self.outcomes[key] = self.outcomes.get(key, 0) + 1
+
+    def _body(self, k: int) -> dict:
+        x = self.rng.uniform(0.8, 2.5)
+        y = LANE * (k - 1) + self.rng.uniform(-0.3, 0.3)
+        return {"pose": [round(x, 3), round(y, 3), round(self.rng.uniform(-0.5, 0.5), 3)],
+                "mode": "path" if self.rng.random() < 0.7 else "park"}
+
+    def run(self) -> None:
+        with self.topo.client() as c:
+            while not self.stop_event.wait(POST_PERIOD):
+                for k in range(1, CARTS + 1):
+                    robot = f"cart{k}"
+                    try:
+                        gid = self.current.get(robot)
+                        if gid is not None and c.get(f"/v1/goals/{gid}").json()["state"] in check.ACTIVE:
+                            continue
+                        r = c.post(f"/v1/robots/{robot}/goals", json=self._body(k))
+                    except (httpx.HTTPError, ValueError, KeyError):
+                        self._count("unanswered")
+                        continue
+                    if r.status_code == 202:
+                        self.current[robot] = r.json()["id"]
+                        self._count("202")
+                    else:
+                        with contextlib.suppress(ValueError, KeyError):
+                            self._count(f"{r.status_code} {r.json()['code']}")
+
+
+def inject(topo: Topology, rng: random.Random, kind: str, log: list[dict], t_start: float) -> None:
+    """One fault of ``kind`` on a random target, and its recovery."""
+    if kind.startswith("tracker"):
+        role = rng.choice(["tracker-a", "tracker-b"])
+    elif kind.startswith("sim"):
+        role = rng.choice(["sim-a", "sim-b"])
+    elif kind.startswith("service"):
+        role = "service"
+    else:
+        role = "router"
+    proc = topo.live[role]
+    entry: dict[str, Any] = {"kind": kind, "target": role, "t": round(time.time() - t_start, 3)}
+    if kind.endswith("_stop"):
+        entry["for"] = d = round(rng.uniform(*STOP_FOR), 3)
+        proc.signal(signal.SIGSTOP)
+        time.sleep(d)  # the fault's own duration
+        proc.signal(signal.SIGCONT)
+    else:
+        entry["down"] = d = round(rng.uniform(*(ROUTER_DOWN if role == "router" else KILL_DOWN)), 3)
+        proc.kill()
+        time.sleep(d)
+        topo.start(role)
+    entry["recovered"] = round(time.time() - t_start, 3)
+    log.append(entry)
+    print(f"[{entry['t']:7.1f} s] {kind} {role} ({d:.2f} s), recovered at {entry['recovered']:.1f} s",
+          flush=True)
+
+
+def run(duration: float, seed: int, out: Path) -> dict:
+    rng = random.Random(seed)
+    with tempfile.TemporaryDirectory(prefix="refcart-chaos-") as tmp, \
+            Procs(out.parent / f"{out.stem}-logs") as procs:
+        topo = Topology(procs, Path(tmp))
+        topo.start("router")
+        rec = Recorder(topo.endpoint)
+        for role in ("tracker-a", "tracker-b", "sim-a", "sim-b", "service"):
+            topo.start(role)
+        poster = Poster(topo, random.Random(seed + 1))
+        t_start = time.time()
+        poster.start()
+        faults: list[dict] = []
+        cycle: list[str] = []
+        while time.time() - t_start < duration:
+            time.sleep(rng.uniform(*FAULT_GAP))  # the gap between faults is part of the schedule
+            if time.time() - t_start >= duration:
+                break
+            if not cycle:
+                cycle = list(FAULTS)
+                rng.shuffle(cycle)
+            inject(topo, rng, cycle.pop(), faults, t_start)
+        poster.stop_event.set()
+        poster.join(30)
+        t_end = time.time()
+        goals: list[dict] = []
+
+        def drained() -> bool:
+            goals.clear()
+            with topo.client() as c:
+                offset = 0
+                while True:
+                    page = c.get("/v1/goals", params={"limit": 500, "offset": offset}).json()
+                    goals.extend(page["items"])
+                    offset += 500
+                    if offset >= page["total"]:
+                        break
+            return not [g for g in goals if g["state"] in check.ACTIVE]
+
+        with contextlib.suppress(AssertionError):
+            wait_until(drained, DRAIN_TIMEOUT, 1.0, "every goal ended")
+        truth = rec.truth()
+        rec.close()
+        samples = list(rec.samples)
+    report = evaluate(samples, goals, truth)
+    report.update({"seed": seed, "duration": duration, "drain": round(time.time() - t_end, 1),
+                   "faults": faults, "fault_counts": _counts(f["kind"] for f in faults),
+                   "posts": poster.outcomes})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    return report
+
+
+def _counts(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for i in items:
+        out[i] = out.get(i, 0) + 1
+    return out
+
+
+def evaluate(samples: list, goals: list[dict], truth: dict[str, dict]) -> dict:
+    """The report's figures and violations from the records (see :mod:`bench.chaos_check`)."""
+    msgs, nan = check.decode(samples, PREFIX)
+    double, fenced = check.double_commands(msgs["cmd"])
+    moving = check.moving_without_command(msgs["pose"], msgs["cmd"])
+    outcome = check.outcomes_match_poses(goals, msgs["pose"])
+    nan += [{"invariant": "no_nan", "goal": g["id"]} for g in goals if check._non_finite(g) is not None]
+    mismatch, unknown = check.log_equals_truth(goals, truth)
+    violations = nan + double + moving + outcome + mismatch
+    return {
+        "messages": {leaf: len(v) for leaf, v in msgs.items()} | {"all": len(samples)},
+        "goals": len(goals),
+        "outcomes": _counts(f"{g['state']} {g['reason'] or ''}".strip() for g in goals),
+        "known_to_trackers": sum(1 for g in goals if g["id"] in truth),
+        "unknown_to_trackers_by_state": unknown,
+        "fenced_commands": fenced,
+        "violation_counts": _counts(v["invariant"] for v in violations),
+        "violations": violations[:200],
+        "violations_total": len(violations),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=300.0, help="[s] of faults and goals (300)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "chaos.json")
+    args = ap.parse_args(argv)
+    rep = run(args.duration, args.seed, args.out)
+    print(f"chaos: {args.duration:g} s, seed {args.seed}: {len(rep['faults'])} faults {rep['fault_counts']}, "
+          f"{rep['goals']} goals {rep['outcomes']}, posts {rep['posts']}, {rep['messages']['all']} messages, "
+          f"{rep['fenced_commands']} fenced commands; violations {rep['violations_total']} "
+          f"{rep['violation_counts']} -> {args.out}")
+    return 0 if rep["violations_total"] == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

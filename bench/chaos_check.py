@@ -1,0 +1,185 @@
+"""Invariants of a chaos run (:mod:`bench.chaos`), computed on what was recorded over Zenoh and REST.
+
+Every function takes plain records and returns a list of violations (dicts with ``invariant`` and the
+facts), so a report can list them and a test can count them.
+
+Records:
+
+- ``samples``: ``(t_rx [s] UNIX, key, payload bytes)`` of every message under the prefix;
+- ``goals``: the goal log at the end (``GET /v1/goals`` items);
+- ``truth``: ``goal id -> status dict`` the trackers' goals queryables answered at the end.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import math
+from collections import defaultdict
+from typing import Any
+
+#: two trackers' commands to one robot closer than this are a double command [s]
+DOUBLE_COMMAND_WINDOW = 0.1
+#: a cart may move this long after its last command (the carts' command timeout) [s]
+MOVE_AFTER_CMD = 0.5
+#: transport and one sim step on top of MOVE_AFTER_CMD [s]
+MOVE_SLACK = 0.1
+#: speeds below these are "not moving" [m/s], [rad/s]
+V_EPS, OMEGA_EPS = 1e-3, 1e-3
+#: a succeeded goal's recorded pose is within its tolerance plus this [m], [rad]
+POSE_SLACK_XY, POSE_SLACK_THETA = 0.02, 0.05
+#: a succeeded goal: one recorded pose within this window around its end is at the goal [s]; the
+#: tracker decides on the pose it has (a pose period or two old), the next goal may start right after
+POSE_BEFORE_STATUS, POSE_AFTER_STATUS = 0.3, 0.05
+ACTIVE = frozenset({"accepted", "executing", "parking", "waiting"})
+LEAVES = ("pose", "cmd", "telemetry", "status", "reference")
+
+
+def _bad_constant(name: str) -> float:
+    raise ValueError(f"non-finite JSON constant {name}")
+
+
+def _non_finite(x: Any, path: str = "") -> str | None:
+    """The path of the first non-finite number in ``x``, or None."""
+    if isinstance(x, float):
+        return None if math.isfinite(x) else path or "."
+    if isinstance(x, dict):
+        for k, v in x.items():
+            if (p := _non_finite(v, f"{path}.{k}")) is not None:
+                return p
+    elif isinstance(x, list):
+        for i, v in enumerate(x):
+            if (p := _non_finite(v, f"{path}[{i}]")) is not None:
+                return p
+    return None
+
+
+def decode(samples: list[tuple[float, str, bytes]], prefix: str) -> tuple[dict[str, list], list[dict]]:
+    """Per-leaf decoded messages ``{leaf: [(t_rx, robot, dict)]}`` and the NaN/undecodable violations."""
+    out: dict[str, list] = defaultdict(list)
+    bad = []
+    for t_rx, key, payload in samples:
+        parts = key[len(prefix) + 1:].split("/")
+        if len(parts) != 2 or parts[1] not in LEAVES:
+            continue
+        try:
+            d = json.loads(payload, parse_constant=_bad_constant)
+        except ValueError as exc:
+            bad.append({"invariant": "no_nan", "key": key, "t_rx": t_rx, "error": str(exc)[:200]})
+            continue
+        if (p := _non_finite(d)) is not None:
+            bad.append({"invariant": "no_nan", "key": key, "t_rx": t_rx, "path": p})
+            continue
+        out[parts[1]].append((t_rx, parts[0], d))
+    return out, bad
+
+
+def double_commands(cmds: list[tuple[float, str, dict]]) -> tuple[list[dict], int]:
+    """Commands of two trackers to one robot within :data:`DOUBLE_COMMAND_WINDOW` (by the command's t).
+
+    A command whose claim epoch is older than the newest the robot has seen (from any tracker, earlier in
+    time) is dropped by the robot (docs/deploy.md, "Fencing") and does not count.  Returns the
+    violations and the number of such fenced-off commands.
+    """
+    by_robot: dict[str, list[dict]] = defaultdict(list)
+    for _, robot, d in cmds:
+        by_robot[robot].append(d)
+    out, fenced = [], 0
+    for robot, cs in by_robot.items():
+        cs.sort(key=lambda d: d["t"])
+        newest = -1
+        kept = []
+        for d in cs:
+            ep = d.get("epoch")
+            if ep is not None and ep < newest:
+                fenced += 1
+                continue
+            if ep is not None:
+                newest = max(newest, ep)
+            kept.append(d)
+        last_by: dict[str, float] = {}
+        for d in kept:
+            for other, t_other in last_by.items():
+                if other != d["tracker"] and d["t"] - t_other < DOUBLE_COMMAND_WINDOW:
+                    out.append({"invariant": "single_commander", "robot": robot, "t": d["t"],
+                                "trackers": sorted({other, d["tracker"]}), "dt": d["t"] - t_other})
+            last_by[d["tracker"]] = d["t"]
+    return out, fenced
+
+
+def moving_without_command(poses: list[tuple[float, str, dict]],
+                           cmds: list[tuple[float, str, dict]]) -> list[dict]:
+    """Poses showing motion more than MOVE_AFTER_CMD + MOVE_SLACK after the robot's last command."""
+    cmd_t: dict[str, list[float]] = defaultdict(list)
+    for _, robot, d in cmds:
+        cmd_t[robot].append(d["t"])
+    for ts in cmd_t.values():
+        ts.sort()
+    out = []
+    for _, robot, p in poses:
+        if abs(p.get("v", 0.0)) <= V_EPS and abs(p.get("omega", 0.0)) <= OMEGA_EPS:
+            continue
+        ts = cmd_t.get(robot, [])
+        i = bisect.bisect_right(ts, p["t"])
+        last = ts[i - 1] if i else None
+        if last is None or p["t"] - last > MOVE_AFTER_CMD + MOVE_SLACK:
+            out.append({"invariant": "stops_without_command", "robot": robot, "t": p["t"],
+                        "since_last_cmd": None if last is None else p["t"] - last,
+                        "v": p.get("v"), "omega": p.get("omega")})
+    return out
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+def outcomes_match_poses(goals: list[dict], poses: list[tuple[float, str, dict]]) -> list[dict]:
+    """Every goal terminal; a succeeded goal's recorded pose at its end within its tolerance."""
+    by_robot: dict[str, list[tuple[float, dict]]] = defaultdict(list)
+    for _, robot, p in poses:
+        by_robot[robot].append((p["t"], p))
+    for ps in by_robot.values():
+        ps.sort(key=lambda tp: tp[0])
+    out = []
+    for g in goals:
+        if g["state"] in ACTIVE:
+            out.append({"invariant": "goal_terminal", "goal": g["id"], "state": g["state"]})
+            continue
+        if g["state"] != "succeeded" or g["mode"] == "point":
+            continue
+        ps = by_robot.get(g["robot"], [])
+        ts = [t for t, _ in ps]
+        lo = bisect.bisect_left(ts, g["finished_at"] - POSE_BEFORE_STATUS)
+        hi = bisect.bisect_right(ts, g["finished_at"] + POSE_AFTER_STATUS)
+        if lo >= hi:
+            out.append({"invariant": "outcome_matches_poses", "goal": g["id"], "robot": g["robot"],
+                        "why": "no pose recorded at its end", "finished_at": g["finished_at"]})
+            continue
+        tol_xy, tol_th = g["tolerance"]
+        gx, gy, gth = g["pose"]
+        errs = [(math.hypot(p["x"] - gx, p["y"] - gy), abs(_wrap(p["theta"] - gth))) for _, p in ps[lo:hi]]
+        if not any(d <= tol_xy + POSE_SLACK_XY and a <= tol_th + POSE_SLACK_THETA for d, a in errs):
+            d, a = min(errs)
+            out.append({"invariant": "outcome_matches_poses", "goal": g["id"], "robot": g["robot"],
+                        "distance": d, "heading_error": a, "finished_at": g["finished_at"]})
+    return out
+
+
+def log_equals_truth(goals: list[dict], truth: dict[str, dict]) -> tuple[list[dict], dict[str, int]]:
+    """The goal log against the trackers' answers: every goal a tracker reports ended has the same state
+    and reason in the log.  Also counts the goals no tracker knows, by their state in the log."""
+    out = []
+    unknown: dict[str, int] = defaultdict(int)
+    for g in goals:
+        st = truth.get(g["id"])
+        if st is None or st["state"] in ACTIVE:
+            if st is None:
+                unknown[g["state"]] += 1
+            elif g["state"] not in ACTIVE:
+                out.append({"invariant": "log_equals_truth", "goal": g["id"], "log": g["state"],
+                            "tracker": st["state"], "tracker_id": st.get("tracker")})
+            continue
+        if (g["state"], g["reason"]) != (st["state"], st.get("reason")):
+            out.append({"invariant": "log_equals_truth", "goal": g["id"], "log": [g["state"], g["reason"]],
+                        "tracker": [st["state"], st.get("reason")], "tracker_id": st.get("tracker")})
+    return out, dict(unknown)
