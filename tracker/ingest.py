@@ -16,6 +16,8 @@
   :class:`wire.batch.CmdBatch` while its poses keep coming in batches.
 - **Isolation.**  :meth:`PoseIntake.bad` counts a message that could not be used, by key kind, and
   logs its key and reason at most once a second per kind.
+- **Stamps.**  A pose stamped more than :data:`MAX_POSE_AHEAD` ahead of the tracker's clock is
+  dropped: the newest stamp wins in the core, so one forged future stamp would freeze a cart's pose.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from wire.batch import decode_pose_batch
 from wire.errors import ProtocolError
 from wire.keys import Keys, validate_robot_id
 
-__all__ = ["BATCH_ROUTE_TIMEOUT", "PoseIntake", "store_poses"]
+__all__ = ["BATCH_ROUTE_TIMEOUT", "MAX_POSE_AHEAD", "PoseIntake", "store_poses"]
 
 log = logging.getLogger("refcart.tracker")
 
@@ -43,6 +45,9 @@ _MAP_CACHE = 64
 _KEY_CACHE = 16384
 #: [s] a kind of dropped message is logged at most this often
 LOG_PERIOD = 1.0
+#: [s] a pose stamped further than this ahead of the tracker's clock is dropped (counted ``future``):
+#: kept, it would outrank every real pose after it (the newest stamp wins) and freeze the cart's pose
+MAX_POSE_AHEAD = 2.0
 
 
 def store_poses(core: Any, idx: np.ndarray, vals: np.ndarray) -> None:
@@ -90,7 +95,7 @@ class PoseIntake:
         self.alive: set[str] = set()
         self.generation = 0  # [-] +1 at every liveliness change (invalidates the batch maps)
         self.dropped: dict[str, int] = {"unannounced": 0, "over_cap": 0, "not_handled": 0, "pose": 0,
-                                        "batch": 0, "reference": 0, "liveliness": 0}
+                                        "future": 0, "batch": 0, "reference": 0, "liveliness": 0}
         self.batches = 0  # [-] pose batches taken in
         self._last_log: dict[str, float] = {}
         self._maps: dict[tuple[str, tuple[str, ...]], tuple[int, np.ndarray]] = {}
@@ -192,6 +197,10 @@ class PoseIntake:
             self.bad("pose", key, f"{b.dropped} non-finite records in a batch")
         slots = self._slots_of(b.sender, b.robots, key)
         ok = slots >= 0
+        ahead = b.records["t"] > time.time() + MAX_POSE_AHEAD
+        if ahead.any():
+            self.bad("future", key, f"{int(ahead.sum())} poses stamped more than {MAX_POSE_AHEAD:g} s ahead")
+            ok &= ~ahead
         idx = slots[ok] if not ok.all() else slots
         if idx.size == 0:
             return 0

@@ -31,7 +31,7 @@ from control import kinematics as kin
 from tracker.core import TrackerCore
 from tracker.goalboard import GoalBoard
 from tracker.goals import Event
-from tracker.ingest import PoseIntake
+from tracker.ingest import MAX_POSE_AHEAD, PoseIntake
 from tracker.params import TrackerParams
 from tracker.payloads import command_payloads, telemetry_payload, telemetry_payloads
 from tracker.slots import ACTIVE_PHASES, Phase
@@ -156,6 +156,7 @@ class TrackerNode:
                 intake.bad("batch", key, exc)
         latest: dict[str, Any] = {}
         recv = self._pose_ring.try_recv
+        wall = time.time()
         k = 0
         while k < POSE_RING_CAPACITY:
             sample = recv()
@@ -170,7 +171,9 @@ class TrackerNode:
                     intake.bad("pose", key, "not a robot's pose key")
                     continue
                 t, x, y, th, v, w = decode_pose(sample.payload.to_bytes())
-                if intake.slot(robot, key) >= 0:
+                if t > wall + MAX_POSE_AHEAD:
+                    intake.bad("future", key, f"stamp {t - wall:.3g} s ahead")
+                elif intake.slot(robot, key) >= 0:
                     self.core.set_pose(robot, t, x, y, th, v, w)
             except Exception as exc:  # noqa: BLE001 - one bad sample never stops the loop
                 self.poses_rejected += 1
