@@ -308,6 +308,7 @@ def evaluate(samples: list, goals: list[dict], truth: dict[str, dict]) -> dict:
         "known_to_trackers": sum(1 for g in goals if g["id"] in truth),
         "unknown_to_trackers_by_state": unknown,
         "fenced_commands": fenced,
+        "double_commands_unfenced": len(check.double_commands(msgs["cmd"], fence=False)[0]),
         "violation_counts": _counts(v["invariant"] for v in violations),
         "violations": violations[:200],
         "violations_total": len(violations),

@@ -74,12 +74,12 @@ def decode(samples: list[tuple[float, str, bytes]], prefix: str) -> tuple[dict[s
     return out, bad
 
 
-def double_commands(cmds: list[tuple[float, str, dict]]) -> tuple[list[dict], int]:
+def double_commands(cmds: list[tuple[float, str, dict]], fence: bool = True) -> tuple[list[dict], int]:
     """Commands of two trackers to one robot within :data:`DOUBLE_COMMAND_WINDOW` (by the command's t).
 
     A command whose claim epoch is older than the newest the robot has seen (from any tracker, earlier in
-    time) is dropped by the robot (docs/deploy.md, "Fencing") and does not count.  Returns the
-    violations and the number of such fenced-off commands.
+    time) is dropped by the robot (docs/deploy.md, "Fencing") and does not count (``fence=False``: it
+    does, the raw figure).  Returns the violations and the number of such fenced-off commands.
     """
     by_robot: dict[str, list[dict]] = defaultdict(list)
     for _, robot, d in cmds:
@@ -91,7 +91,7 @@ def double_commands(cmds: list[tuple[float, str, dict]]) -> tuple[list[dict], in
         kept = []
         for d in cs:
             ep = d.get("epoch")
-            if ep is not None and ep < newest:
+            if fence and ep is not None and ep < newest:
                 fenced += 1
                 continue
             if ep is not None:

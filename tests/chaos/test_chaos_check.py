@@ -1,0 +1,62 @@
+"""The chaos run's invariant checks catch what they are for (the positive controls of test_chaos)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from bench import chaos_check as check
+
+P = "chaos"
+
+
+def _cmd(t: float, tracker: str, epoch: int | None = None, robot: str = "cart1") -> tuple:
+    return (t, robot, {"t": t, "tracker": tracker, "v": 0.1, "omega": 0.0, "epoch": epoch})
+
+
+def _pose(t: float, x: float, v: float = 0.0, robot: str = "cart1") -> tuple:
+    return (t, robot, {"t": t, "x": x, "y": 0.0, "theta": 0.0, "v": v, "omega": 0.0})
+
+
+def test_nan_and_undecodable_payloads_are_violations():
+    ok = json.dumps({"t": 1.0, "x": 0.0}).encode()
+    samples = [(1.0, f"{P}/cart1/pose", ok), (1.1, f"{P}/cart1/pose", b'{"t": 1.1, "x": NaN}'),
+               (1.2, f"{P}/cart1/cmd", b'{"t": 1e999}'), (1.3, f"{P}/cart1/status", b"not json"),
+               (1.4, f"{P}/alive/robot/cart1", b"")]
+    msgs, bad = check.decode(samples, P)
+    assert len(msgs["pose"]) == 1 and len(bad) == 3
+    assert {b["key"] for b in bad} == {f"{P}/cart1/pose", f"{P}/cart1/cmd", f"{P}/cart1/status"}
+    assert check._non_finite({"a": [1.0, {"b": math.inf}]}) == ".a[1].b"
+
+
+def test_two_commanders_within_100_ms_unless_fenced():
+    clean = [_cmd(0.00, "a"), _cmd(0.02, "a"), _cmd(0.20, "b"), _cmd(0.22, "b")]
+    assert check.double_commands(clean) == ([], 0)
+    double = [_cmd(0.00, "a"), _cmd(0.05, "b")]
+    v, _ = check.double_commands(double)
+    assert len(v) == 1 and v[0]["trackers"] == ["a", "b"]
+    # a stale tracker's command with an older epoch is dropped by the robot: fenced, not a violation
+    fenced = [_cmd(0.00, "b", epoch=5), _cmd(0.05, "a", epoch=3)]
+    assert check.double_commands(fenced) == ([], 1)
+    assert len(check.double_commands(fenced, fence=False)[0]) == 1
+
+
+def test_motion_after_the_command_timeout():
+    cmds = [_cmd(1.0, "a")]
+    assert check.moving_without_command([_pose(1.5, 0.0, v=0.2), _pose(3.0, 0.0)], cmds) == []
+    v = check.moving_without_command([_pose(1.7, 0.0, v=0.2)], cmds)
+    assert len(v) == 1 and abs(v[0]["since_last_cmd"] - 0.7) < 1e-9
+
+
+def test_outcomes_against_poses_and_log_against_truth():
+    goal = {"id": "g", "robot": "cart1", "mode": "path", "state": "succeeded", "reason": None,
+            "pose": [1.0, 0.0, 0.0], "tolerance": [0.01, 0.02], "finished_at": 10.0}
+    assert check.outcomes_match_poses([goal], [_pose(9.9, 1.005)]) == []
+    assert len(check.outcomes_match_poses([goal], [_pose(9.9, 0.5)])) == 1  # not where it succeeded
+    assert len(check.outcomes_match_poses([goal], [])) == 1  # nothing recorded at its end
+    assert len(check.outcomes_match_poses([{**goal, "state": "executing"}], [])) == 1  # never ended
+    truth = {"g": {"state": "succeeded", "reason": None, "tracker": "a"}}
+    assert check.log_equals_truth([goal], truth) == ([], {})
+    bad, _ = check.log_equals_truth([{**goal, "state": "aborted", "reason": "SERVICE_RESTART"}], truth)
+    assert len(bad) == 1
+    assert check.log_equals_truth([goal], {}) == ([], {"succeeded": 1})
