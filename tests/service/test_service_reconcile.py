@@ -231,3 +231,38 @@ def test_service_killed_mid_goal_and_restarted_after_its_end(procs: Procs, zenoh
                         extra=["--prefix", REAL_PREFIX, "--plan-workers", "1"])
     row = _state(svc, gid)  # /readyz waited for the start reconciliation
     _assert_log_is_truth(row, truth)
+
+
+def test_a_status_lost_in_a_router_outage_is_learnt_on_reconnection(procs: Procs, tmp_path: Path):
+    """The goal ends while the router is down (the stand-in publishes nothing: the status is lost by
+    construction); the periodic round is 10 min away, so only the reconnection can teach the service."""
+    from support import free_endpoint
+
+    from wire import zconf
+
+    ep = free_endpoint()
+    procs.python("router", "-m", "wire.router", "--listen", ep).wait_ready("ready ")
+    procs.refcart("sim", "sim", "--robot", "r1", "--pose", "0,0,0", "--connect", ep, "--prefix", PREFIX,
+                  connect=False).wait_ready("simulating")
+    svc = start_service("service", ep, tmp_path / "goals.sqlite3", procs=procs,
+                        extra=["--prefix", PREFIX, "--plan-workers", "1"],
+                        env={"REFCART_RECONCILE_PERIOD": "600"})
+    wait_robots(svc, ["r1"])
+    session = zconf.open_session(zconf.ZenohSetup(connect=[ep], mode="client"))
+    fake = StandInTracker(session, PREFIX, "standin")
+    try:
+        with svc.client() as c:
+            gid = _goal(c, "r1", [0.5, 0.0, 0.0])["id"]
+        fake.report(gid, "r1", "executing", time.time())
+        assert procs.get("router").kill() == -9
+        t_end = time.time()
+        fake.report(gid, "r1", "succeeded", t_end)
+        t_down = time.monotonic()
+        wait_until(lambda: time.monotonic() - t_down >= 1.5, 5, 0.05, "a 1.5 s outage")
+        assert _state(svc, gid)["state"] == "accepted"  # nothing learnt while the router is down
+        procs.python("router", "-m", "wire.router", "--listen", ep).wait_ready("ready ")
+        wait_until(lambda: _state(svc, gid)["state"] == "succeeded", 20, 0.2, "succeeded after the outage")
+        assert _state(svc, gid)["finished_at"] == t_end
+    finally:
+        fake.close()
+        session.close()
