@@ -166,7 +166,10 @@ class Bus:
                 self.pending.append((due, self.order, t, event))
 
     def join(self, now: float, t: str, robots: list[str], sees: list[str] | None = None) -> None:
-        skew = self.rng.randint(-5000, 5000)  # [ms] clocks far apart: epochs must still only grow
+        # [ms] clocks apart by up to 80 ms, below the settle time (100 ms) that separates two commanding
+        # claims of a robot: the documented bound when a claimer never saw the previous claim's record
+        # (test_partition_survivor_outranks_the_stale_claim has clocks 3 s apart, with the record seen)
+        skew = self.rng.randint(-40, 40)
         arb = ClaimArbiter(t, settle=0.1, clock_ms=lambda: int(1000 * self.now) + skew)
         arb.set_robots(robots)
         # initial sync: the current tokens (as the liveliness query returns them)
