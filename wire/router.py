@@ -3,9 +3,11 @@
 The same role as ``zenohd`` (which may be used instead): it forwards between the clients of a host
 and, with ``--connect``, to the routers of other hosts.  The configuration comes from the one
 builder of every refcart process (:func:`wire.zconf.build_config`), so TLS, user-password
-authentication and access control are set in the ``--zenoh-config`` file (see ``docs/deploy.md``
-and ``examples/zenoh/``).  It prints ``ready <zid>`` on stdout once the session is open and runs
-until SIGTERM or SIGINT.
+authentication and access control are set in the ``--zenoh-config`` file (see ``docs/deploy.md``,
+``docs/security.md`` and ``examples/zenoh/``; ``python -m wire.zsecrets compose`` generates one with
+the per-role rules of :mod:`wire.acl`).  ``--zenoh-user`` / ``$REFCART_ZENOH_USER`` and its password
+are the credentials this router presents when it connects to another one.  It prints ``ready <zid>``
+on stdout once the session is open and runs until SIGTERM or SIGINT.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         conf = build_config(connect=args.connect, listen=args.listen, config_file=args.zenoh_config,
-                            mode="router")
+                            mode="router", user=args.zenoh_user, password_file=args.zenoh_password_file)
         session = zenoh.open(conf)
     except ZConfError as exc:
         print(f"router: error: {exc}", file=sys.stderr)

@@ -300,7 +300,8 @@ def open_session(setup: ZenohSetup | None = None, **kw: Any) -> Any:
         hint = ""
         if kw.get("connect") and "Unable to connect" in str(exc):
             hint = (" (is it running? a router that authenticates refuses a missing or wrong zenoh user/"
-                    f"password: --zenoh-user, ${ENV_PASSWORD_FILE}; see docs/security.md)")
+                    f"password (--zenoh-user, ${ENV_PASSWORD_FILE}), one that does not refuses any; "
+                    "see docs/security.md)")
         raise ZConfError(f"cannot open zenoh session ({where}): {_short(exc)}{hint}") from exc
 
 

@@ -71,6 +71,9 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
     up = procs.refcart(
         "up", "up", "--carts", str(CARTS), "--port", str(port), "--zenoh-listen", endpoint,
         "--quiet-children",
+        # plain Zenoh: these tests read telemetry with no credentials (the secure default is
+        # tests/refcart/test_up_secure.py, which also reads it with the SDK and `watch --zenoh`)
+        "--insecure",
         # the end-to-end tests share 2 cores with a browser: POSE_STALE itself is tested at the
         # tracker's 0.2 s default in tests/tracker/test_process_fleet.py
         "--pose-timeout", "1.0",

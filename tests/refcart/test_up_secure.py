@@ -3,9 +3,10 @@
 Secure (the default): a foreign session without credentials, or with a wrong password, cannot connect;
 with the viewer's printed credentials it reads telemetry, poses and status but its forged reference and
 cmd for cart2 (and the same from the sims' own user) change nothing, while a REST park goal succeeds
-and the printed one-line subscriber prints its telemetry.  No child carries a password on its command
-line.  `--insecure`: the same forged reference from an unauthenticated session IS executed, and the
-forged cmd moves the cart, which shows the secure test's negative checks would see an intrusion.
+and the printed one-line subscriber, `refcart watch --zenoh` and the SDK's ZenohTelemetry, given the
+printed client config, read its telemetry.  No child carries a password on its command line.
+`--insecure`: the same forged reference from an unauthenticated session IS executed, and the forged
+cmd moves the cart, which shows the secure test's negative checks would see an intrusion.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import httpx
 import pytest
 from support import Procs, artifact_dir_of, free_port, wait_until
 
+from clients.sdk import ZenohTelemetry
 from control.cart import DEFAULT_CART
 from wire import protocol, zconf
 
@@ -169,6 +171,10 @@ def test_up_is_secure_by_default(procs: Procs, tmp_path: Path):
             viewer.declare_subscriber("refcart/cart2/telemetry", tel)]
     line = next(x.strip() for x in out.splitlines() if x.strip().startswith(("/", "python")) and " -c " in x)
     one_liner = procs.spawn("one-liner", shlex.split(line), cwd=tmp_path)
+    # the other Zenoh readers of a user, given the same client config: `refcart watch --zenoh` and the SDK
+    watch = procs.refcart("watch", "watch", "cart2", "--zenoh", "--zenoh-config", str(conf_file),
+                          "--count", "3", connect=False, cwd=tmp_path)
+    sdk = ZenohTelemetry("cart2", config_file=conf_file, status=False)
     try:
         wait_until(lambda: poses.where(), SEEN_TIMEOUT, message="cart2's pose at the viewer")
         forge_cmds([viewer, sim_user])
@@ -191,7 +197,11 @@ def test_up_is_secure_by_default(procs: Procs, tmp_path: Path):
         # the printed one-line subscriber printed the goal's telemetry
         wait_until(lambda: gid in one_liner.text(), SEEN_TIMEOUT, message=lambda: one_liner.tail())
         assert "refcart/cart2/telemetry" in one_liner.text()
+        assert watch.wait(SEEN_TIMEOUT) == 0, watch.tail()
+        got = sdk.get(timeout=SEEN_TIMEOUT)
+        assert got is not None and got.robot == "cart2", got
     finally:
+        sdk.close()
         for s in subs:
             s.undeclare()
         viewer.close()
