@@ -16,6 +16,7 @@ one that fails to decode (or whose handling raises) is counted and dropped, its 
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -60,6 +61,7 @@ POSE_RING_CAPACITY = 65536
 BATCH_RING_CAPACITY = 256
 #: default robots per tracker when the params carry no ``max_robots``
 DEFAULT_MAX_ROBOTS = 10_000
+GC_FULL_PERIOD = 600.0  # [s] between two full garbage collections (see TrackerNode._gc)
 _ENCODER_CACHE = 64  # [-] command-batch encoders kept (one per sim and set of driven carts)
 _ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
 
@@ -103,6 +105,7 @@ class TrackerNode:
         self.poses_rejected = 0
         self.refs_rejected = 0
         self._last_stats = -math.inf
+        self._last_full_gc = time.monotonic()
         self._last_log = time.monotonic()
         self.stats_log_period = self.p.stats_log_period  # [s]
         self._stage_sum = [0.0] * 5  # [s] per stage of the tick (poses, control, commands, status, telemetry)
@@ -370,10 +373,29 @@ class TrackerNode:
                             tick_p99=s.tick_p99, tick_max=s.tick_max, jitter_p50=s.jitter_p50,
                             jitter_p99=s.jitter_p99)
 
+    def _gc(self) -> None:
+        """Keep the cyclic garbage collector's full passes out of the ticks.
+
+        A full (generation 2) collection over 1000 carts' goals and arrays takes 30-45 ms, two
+        periods at 50 Hz.  Every survivor is frozen once a second (``gc.freeze``: never scanned again),
+        so a collection only scans what the last second allocated; every :data:`GC_FULL_PERIOD` the
+        frozen objects are unfrozen and collected once, so cyclic garbage cannot pile up.
+        """
+        mono = time.monotonic()
+        if mono - self._last_full_gc >= GC_FULL_PERIOD:
+            self._last_full_gc = mono
+            gc.unfreeze()
+            c = time.perf_counter()
+            found = gc.collect()
+            log.info("full garbage collection: %d objects freed in %.1f ms", found,
+                     1e3 * (time.perf_counter() - c))
+        gc.freeze()
+
     def _stats(self, now: float) -> None:
         if now - self._last_stats < self.p.stats_period:
             return
         self._last_stats = now
+        self._gc()
         st = self.stats(now)
         self._stats_pub.put(st.encode())
         mono = time.monotonic()
