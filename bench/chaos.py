@@ -309,6 +309,8 @@ def evaluate(samples: list, goals: list[dict], truth: dict[str, dict]) -> dict:
         "unknown_to_trackers_by_state": unknown,
         "fenced_commands": fenced,
         "double_commands_unfenced": len(check.double_commands(msgs["cmd"], fence=False)[0]),
+        "stale_commands": (stale := check.stale_commands(msgs["cmd"]))[:20],
+        "stale_commands_total": len(stale),
         "violation_counts": _counts(v["invariant"] for v in violations),
         "violations": violations[:200],
         "violations_total": len(violations),

@@ -22,8 +22,10 @@ from typing import Any
 DOUBLE_COMMAND_WINDOW = 0.1
 #: a cart may move this long after its last command (the carts' command timeout) [s]
 MOVE_AFTER_CMD = 0.5
-#: transport and one sim step on top of MOVE_AFTER_CMD [s]
+#: one sim step and the pose's own delay on top of MOVE_AFTER_CMD [s]
 MOVE_SLACK = 0.1
+#: a command delivered this long after its stamp was computed long before it was sent [s]
+STALE_COMMAND = 0.5
 #: speeds below these are "not moving" [m/s], [rad/s]
 V_EPS, OMEGA_EPS = 1e-3, 1e-3
 #: a succeeded goal's recorded pose is within its tolerance plus this [m], [rad]
@@ -109,10 +111,15 @@ def double_commands(cmds: list[tuple[float, str, dict]], fence: bool = True) -> 
 
 def moving_without_command(poses: list[tuple[float, str, dict]],
                            cmds: list[tuple[float, str, dict]]) -> list[dict]:
-    """Poses showing motion more than MOVE_AFTER_CMD + MOVE_SLACK after the robot's last command."""
+    """Poses showing motion more than MOVE_AFTER_CMD + MOVE_SLACK after the robot's last command.
+
+    A command counts from its delivery, as a cart's command timeout does: the later of its stamp and
+    its arrival at the recorder (on the same router as the cart; on two loaded cores a command can
+    arrive 0.1-0.2 s after its stamp, and the cart's 0.5 s run from then).  A pose counts at its stamp.
+    """
     cmd_t: dict[str, list[float]] = defaultdict(list)
-    for _, robot, d in cmds:
-        cmd_t[robot].append(d["t"])
+    for t_rx, robot, d in cmds:
+        cmd_t[robot].append(max(d["t"], t_rx))
     for ts in cmd_t.values():
         ts.sort()
     out = []
@@ -183,3 +190,11 @@ def log_equals_truth(goals: list[dict], truth: dict[str, dict]) -> tuple[list[di
             out.append({"invariant": "log_equals_truth", "goal": g["id"], "log": [g["state"], g["reason"]],
                         "tracker": [st["state"], st.get("reason")], "tracker_id": st.get("tracker")})
     return out, dict(unknown)
+
+
+def stale_commands(cmds: list[tuple[float, str, dict]]) -> list[dict]:
+    """Commands delivered more than STALE_COMMAND s after their stamp (a sender frozen between computing
+    and sending them: a tracker SIGSTOPped mid-tick, or a router restart): a finding, not an invariant
+    of the run (a cart obeys a command from its delivery)."""
+    return [{"robot": robot, "tracker": d["tracker"], "t": d["t"], "late": t_rx - d["t"]}
+            for t_rx, robot, d in cmds if t_rx - d["t"] > STALE_COMMAND]

@@ -46,6 +46,11 @@ def test_motion_after_the_command_timeout():
     assert check.moving_without_command([_pose(1.5, 0.0, v=0.2), _pose(3.0, 0.0)], cmds) == []
     v = check.moving_without_command([_pose(1.7, 0.0, v=0.2)], cmds)
     assert len(v) == 1 and abs(v[0]["since_last_cmd"] - 0.7) < 1e-9
+    # a command counts from its delivery (its arrival at the recorder when later than its stamp)
+    late = [(1.3, "cart1", {"t": 1.0, "tracker": "a", "v": 0.1, "omega": 0.0})]
+    assert check.moving_without_command([_pose(1.7, 0.0, v=0.2)], late) == []
+    assert len(check.stale_commands(late)) == 0
+    assert len(check.stale_commands([(1.6, "cart1", {"t": 1.0, "tracker": "a"})])) == 1
 
 
 def test_outcomes_against_poses_and_log_against_truth():
