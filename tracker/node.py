@@ -94,6 +94,7 @@ class TrackerNode:
         # a burst of new robots or of goal transitions never stalls the control loop; until a
         # robot's publishers exist its commands go out through session.put with the same QoS
         self._cmd_pubs: dict[int, Any] = {}
+        self._cmd_asked: set[int] = set()  # slots whose cmd publisher was requested
         self._tel_pubs: dict[int, Any] = {}
         self._status_pubs: dict[str, Any] = {}
         self._declared = 0  # slots whose publishers were requested
@@ -239,9 +240,11 @@ class TrackerNode:
             if item is None:
                 return
             try:
-                if item[0] == "declare":
+                if item[0] == "declare":  # a cart's cmd publisher only once it is sent a per-robot cmd
                     _, i, robot = item
                     self._tel_pubs[i] = self._declare(self.session, self.keys.telemetry(robot), "telemetry")
+                elif item[0] == "declare_cmd":
+                    _, i, robot = item
                     self._cmd_pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
                 elif item[0] == "status":
                     _, ev, payload = item
@@ -288,13 +291,16 @@ class TrackerNode:
         except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
             log.error("commands not published: %s", exc)
             return
-        pubs = self._cmd_pubs
+        pubs, asked = self._cmd_pubs, self._cmd_asked
         for i, payload in zip(send.tolist(), payloads, strict=True):
             pub = pubs.get(i)
             if pub is not None:
                 pub.put(payload)
             else:
                 self._put(i, "cmd", pubs, self.keys.cmd, payload)
+                if i not in asked:  # batch-served carts never need one: declared on first use
+                    asked.add(i)
+                    self._outbox.put(("declare_cmd", i, self.core.robots[i]))
 
     def _send_cmd_batches(self, send: np.ndarray, sim: np.ndarray, now: float) -> None:
         """One :class:`wire.batch.CmdBatch` per sim: slots ``send`` (shape (M,)), ``sim`` their sims."""
