@@ -35,16 +35,23 @@ def obstacle_map(
     points: Sequence = (),
     pad: float = FREE_SPACE_PAD,
     resolution: float = 0.02,
+    keep_free: Sequence = (),
 ) -> Map | None:
-    """The planning map with the keepouts as circle obstacles (None when there is nothing to add).
+    """The planning map with the keepouts as circle obstacles (``world`` itself when there is nothing to add).
 
     Free space (``world`` None) gets bounds around ``points`` and the keepouts, widened by ``pad`` [m].
     A vector map gets the circles added to its obstacles; a grid map has them rasterised into its cells.
+    Circles that would put a pose of ``keep_free`` (the start and goal) in collision are left out: what
+    holds them is resolved in time by the schedule, which certifies the result anyway.
     """
     if not keepouts:
         return world
     fp = world.footprint if world is not None else Footprint()
     circles = [k.obstacle_circle(fp) for k in keepouts]
+    res = world.resolution if world is not None else resolution
+    circles = [c for c in circles if not any(_blocks(fp, c, pose, res) for pose in keep_free)]
+    if not circles:
+        return world
     if world is None:
         xs = [float(p[0]) for p in points] + [c[0] for c in circles]
         ys = [float(p[1]) for p in points] + [c[1] for c in circles]
@@ -78,6 +85,15 @@ def obstacle_map(
         circles=list(world.circles) + circles,
         source=world.source,
     )
+
+
+def _blocks(fp: Footprint, circle, pose, res: float) -> bool:
+    """Whether the map check would find the footprint at ``pose`` in collision with ``circle`` alone
+    (its covering circles within radius + margin + r of the centre, with the grid's slack)."""
+    offsets, r_c = fp.circles()
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    d = np.hypot(float(pose[0]) + c * offsets - circle[0], float(pose[1]) + s * offsets - circle[1])
+    return bool(np.any(d < r_c + fp.margin + circle[2] + 3.0 * res))
 
 
 @dataclass
@@ -166,7 +182,9 @@ def run_goals(
             start = poses[rec.robot]
             keep = sched.idle_keepouts(rec.robot) if coordinate else []
             try:
-                ref = plan_fn(start, rec.goal, obstacle_map(world, keep, (start, rec.goal)))
+                ref = plan_fn(
+                    start, rec.goal, obstacle_map(world, keep, (start, rec.goal), keep_free=(start, rec.goal))
+                )
             except PlannerError as exc:
                 rec.detail = f"plan: {exc}"
                 still.append(rec)
@@ -176,8 +194,9 @@ def run_goals(
             else:
 
                 def replan(extra, start=start, rec=rec, keep=keep):
+                    ends = (start, rec.goal)
                     return plan_fn(
-                        start, rec.goal, obstacle_map(world, keep + list(extra), (start, rec.goal))
+                        start, rec.goal, obstacle_map(world, keep + list(extra), ends, keep_free=ends)
                     )
 
                 c0 = clock() if clock else 0.0

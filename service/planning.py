@@ -163,7 +163,7 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             from planner.traffic_sim import obstacle_map
 
             keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
-            world = obstacle_map(world, keep, (req.start, req.goal))
+            world = obstacle_map(world, keep, (req.start, req.goal), keep_free=(req.start, req.goal))
         ref = plan(
             req.start,
             req.goal,

@@ -122,10 +122,12 @@ class Traffic:
 
     # ------------------------------------------------------------------------------ reservations
     def keepouts_for(self, start) -> tuple[tuple[float, float, float], ...]:
-        """(x [m], y [m], clearance [m]) of every held footprint but those containing ``start``."""
+        """(x [m], y [m], clearance [m]) of every held footprint, but of the robots whose reservation meets
+        the footprint at ``start`` now (the planning robot's own, or one it already overlaps)."""
+        skip = set(self.schedule.overlapping("", start, time.time()))
         out = []
         for k in self.schedule.idle_keepouts(""):
-            if math.hypot(k.x - start[0], k.y - start[1]) > k.clearance:
+            if k.robot not in skip and math.hypot(k.x - start[0], k.y - start[1]) > k.clearance:
                 out.append((k.x, k.y, k.clearance))
         return tuple(out)
 

@@ -47,7 +47,9 @@ def test_robots_table(env, capsys):
 
 
 def test_goal_wait_shows_progress_and_ends_succeeded(env, capsys):
-    code, out, err = run(capsys, "goal", "cart2", "0.8", "0.9", "0.3", "--mode", "park", "--wait",
+    # cart2's goals keep more than 0.7 m (two footprints with their traffic margins) from the other carts,
+    # else the traffic schedule answers 409 GOAL_OCCUPIED
+    code, out, err = run(capsys, "goal", "cart2", "0.8", "1.3", "0.3", "--mode", "park", "--wait",
                          "--timeout", "90", *TOL)
     assert code == 0, (out, err)
     lines = out.splitlines()
@@ -66,8 +68,8 @@ def test_goal_wait_shows_progress_and_ends_succeeded(env, capsys):
 
 
 def test_goal_then_cancel(env, capsys):
-    code, out, _ = run(capsys, "goal", "cart2", "-1.0", "1.2", "90", "--deg", *TOL)
-    assert code == 0
+    code, out, err = run(capsys, "goal", "cart2", "-1.0", "1.2", "90", "--deg", *TOL)
+    assert code == 0, err
     goal_id = GOAL_ID.match(out).group(1)
     with env.api() as api:
         assert abs(api.get_goal(goal_id).pose[2] - math.pi / 2) < 1e-9
@@ -79,7 +81,8 @@ def test_goal_then_cancel(env, capsys):
 
 
 def test_watch_prints_live_error_and_speeds(env, capsys):
-    code, out, _ = run(capsys, "goal", "cart2", "0.0", "0.8", "0.0", "--mode", "point", *TOL)
+    code, out, err = run(capsys, "goal", "cart2", "0.3", "1.2", "0.0", "--mode", "point", *TOL)
+    assert code == 0, err
     goal_id = GOAL_ID.match(out).group(1)
     code, out, err = run(capsys, "watch", "cart2", "--count", "4")
     assert code == 0, err
@@ -100,7 +103,7 @@ def test_watch_over_zenoh(env, capsys):
 
 
 def test_wait_timeout_exit_code(env, capsys):
-    code, out, _ = run(capsys, "goal", "cart2", "0.3", "0.9", "0.0", "--mode", "park", "--wait",
+    code, out, _ = run(capsys, "goal", "cart2", "0.3", "1.3", "0.0", "--mode", "park", "--wait",
                        "--timeout", "0.5", "--tolerance", "0.002", "0.005")
     assert code == 4
     run(capsys, "cancel", GOAL_ID.match(out).group(1))
