@@ -39,15 +39,21 @@ _ERR = {
     dependencies=[Depends(require_token)],
     responses={
         **_ERR,
-        409: {"model": ErrorOut, "description": "ROBOT_OFFLINE, POSE_STALE, START_IN_COLLISION"},
+        409: {
+            "model": ErrorOut,
+            "description": "ROBOT_OFFLINE, POSE_STALE, START_IN_COLLISION, GOAL_OCCUPIED (the goal lies in "
+            "another cart's footprint; the detail names it)",
+        },
         503: {"model": ErrorOut, "description": "PLANNER_UNAVAILABLE, ZENOH_UNAVAILABLE"},
         504: {"model": ErrorOut, "description": "PLAN_TIMEOUT"},
     },
     summary="Send a goal to a robot (preempts its current goal)",
 )
 async def post_goal(rt: RuntimeDep, robot: Annotated[RobotId, Path()], body: GoalIn) -> GoalOut:
-    """Plan from the robot's latest pose (mode ``path``), send the reference to the tracker and record
-    the goal; answers 202 with the goal, state ``accepted``, and a summary of the planned trajectory."""
+    """Plan from the robot's latest pose (mode ``path``), schedule it against the other carts' reservations
+    (docs/traffic.md), send the reference to the tracker and record the goal; answers 202 with the goal,
+    state ``accepted`` (or ``waiting``, reason TRAFFIC, when it cannot be scheduled within the horizon: it
+    is published as soon as it can), and a summary of the planned trajectory."""
     return await rt.submit_goal(robot, body)
 
 
