@@ -46,6 +46,10 @@ PREFIX = "bench"
 TRACKER_ID = "bench"
 POSE_RATE = 50.0  # [Hz] simulated pose rate (the sims share the machine with the tracker)
 POSE_TIMEOUT = 1.0  # [s] generous: a shared machine stalls processes for 200 ms at times
+#: [s] generous too: on a loaded machine the start of 1000 goals at once stalls a few ticks past the pose
+#: timeout; the goals stay held (zero command) for up to this long instead of failing, so that the row
+#: measures the tick of N active carts (the row reports how many stayed active)
+HOLD_GRACE = 30.0
 
 
 class Run:
@@ -90,6 +94,7 @@ class Run:
                           "--log-level", "WARNING")
         trk = self._spawn("tracker", "tracker", "--rate", str(self.rate), "--id", TRACKER_ID,
                           "--stats-window", str(window), "--pose-timeout", str(POSE_TIMEOUT),
+                          "--hold-grace", str(HOLD_GRACE),
                           "--stats-log-period", str(self.measure), "--log-level", "INFO")
         subs = [self.session.declare_subscriber(self.keys.stats(TRACKER_ID), self._on_stats),
                 self.session.declare_subscriber(self.keys.cmd("cart1"), self._on_cmd),
