@@ -6,10 +6,10 @@ docs/protocol.md) with the state of the goals they hold and recently finished; :
 asks all of them (``P/tracker/*/goals``, every queryable, no consolidation) and feeds each active goal's
 report to :meth:`service.core.Runtime.on_event` as a status marked ``recovered`` — so the ownership
 rules (:mod:`service.owners`) apply to it as to any status, and a terminal state is recorded with the
-tracker's time (``t``), not the time the service learnt it.  One exception: a live tracker (its token
-declared) that reports a goal *ended* is believed even when those rules refuse it — the robot's fleet
-claim moved to another tracker after the end, or the service restarted and bound nobody yet; the end
-is what that tracker did.
+tracker's time (``t``), not the time the service learnt it.  A report the ownership rules refuse
+changes nothing, even a terminal one from a live tracker: the chaos run (bench/chaos.py) found a
+former owner, holding a stale pose, reporting ``succeeded`` 3.5 cm from the goal while the robot's new
+owner was still driving it.
 
 When (the *rounds*):
 
@@ -231,29 +231,6 @@ class Reconciler:
 
     # ---------------------------------------------------------------------------------------- round
 
-    def _alive(self, tracker: str) -> bool:
-        alive = getattr(self.rt.transport, "tracker_alive", None)
-        return bool(alive(tracker)) if alive is not None else tracker in self.rt.transport.trackers()
-
-    def _end_as_reported(self, gid: str, data: dict) -> dict | None:
-        """A live tracker reports the goal ended, but the ownership rules refused it: the robot's claim
-        has moved since (the tracker ended the goal, then another tracker took the robot), or the
-        service restarted and nobody is bound to the goal yet.  The end is what that tracker did: record
-        it (its time), tell the owners' bookkeeping and the live subscribers."""
-        row = self.rt.store.transition(gid, data["state"], data.get("reason"), data.get("detail"),
-                                       at=data["t"])
-        if row is None:
-            return None
-        owners = getattr(self.rt, "owners", None)
-        if owners is not None and hasattr(owners, "applied"):
-            owners.applied(gid, data["state"], True)
-        from service.hub import Event
-
-        self.rt.hub.publish(Event("status", data["robot"], data))
-        log.info("goal %s: %s from tracker %s, which no longer speaks for %s: recorded as it ended it",
-                 gid, data["state"], data["tracker"], data["robot"])
-        return row
-
     def _query(self) -> list[protocol.Status]:
         """Every tracker's report (blocking: run in a thread)."""
         t = self.rt.transport
@@ -306,8 +283,6 @@ class Reconciler:
             after = self.rt.store.get(gid)
             if after is None:
                 continue
-            if after["state"] in _ACTIVE and st.state not in _ACTIVE and self._alive(st.tracker):
-                after = self._end_as_reported(gid, data) or after
             if after["state"] not in _ACTIVE and st.state not in _ACTIVE:
                 c.settled += 1
                 self._pending.discard(gid)
