@@ -63,7 +63,8 @@ FINAL_MIN_SHARE = 0.5
 PREFERRED_EXPANSIONS = 600
 #: Waypoint spacing of the shortcutting pass [m].
 SHORTCUT_SPACING = 0.3
-#: Time given to shortcutting [s] (at most the rest of the budget).
+#: Processor time given to shortcutting [s] (within the rest of the budget): a loaded machine slows it down
+#: but does not cut it short.
 SHORTCUT_BUDGET = 0.04
 
 
@@ -329,12 +330,15 @@ class HybridAStar:
             i = parents[i]
         return out[::-1]
 
-    def shortcut(self, start, goal, segments: list[Segment], deadline: float) -> list[Segment]:
+    def shortcut(
+        self, start, goal, segments: list[Segment], deadline: float, cpu_budget: float = math.inf
+    ) -> list[Segment]:
         """Greedy farthest-free exact shortcuts priced by the cost model (never worse than the input).
 
         From each waypoint (every SHORTCUT_SPACING along the path) the goal and the waypoints 2, 4, 8, ...
         ahead are tried, farthest first, so that wiggles of every scale can go.
         """
+        cpu_end = time.process_time() + cpu_budget
         total = sum(s.length for s in segments)
         n = max(1, math.ceil(total / SHORTCUT_SPACING))
         cuts = np.linspace(0.0, total, n + 1)
@@ -345,10 +349,15 @@ class HybridAStar:
         i = 0
         while i < n:
             taken = False
-            if time.perf_counter() < deadline:
+            if time.perf_counter() < deadline and time.process_time() < cpu_end:
                 base = self.model.cost(merge_segments([s for p in pieces[i:] for s in p]))
                 for j in sorted({n, *(i + 2**k for k in range(1, 12) if i + 2**k < n)}, reverse=True):
-                    if j <= i + 1 or j > n or time.perf_counter() >= deadline:
+                    if (
+                        j <= i + 1
+                        or j > n
+                        or time.perf_counter() >= deadline
+                        or time.process_time() >= cpu_end
+                    ):
                         break
                     words = cheapest_words(poses[i], poses[j], self.rho, self.model, limit=2)
                     rest = merge_segments([s for p in pieces[j:] for s in p])
@@ -439,7 +448,7 @@ def lattice_path(
         t1 = time.perf_counter()
         segs = res.segments
         if res.expansions > 0:
-            segs = planner.shortcut(start, goal, segs, min(deadline, t1 + SHORTCUT_BUDGET))
+            segs = planner.shortcut(start, goal, segs, deadline, SHORTCUT_BUDGET)
         info = {
             "expansions": res.expansions,
             "analytic_tries": res.analytic_tries,

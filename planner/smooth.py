@@ -121,8 +121,9 @@ class _Layout:
         dr = np.broadcast_to(self.dirs, k0.shape)
         return k0, sh, dr, ln
 
-    def end_poses(self, start, p: np.ndarray, sigma: float) -> np.ndarray:
-        """(B, 3) end pose for each parameter row, heading unwrapped."""
+    def end_poses(self, start, p: np.ndarray, sigma: float, ends: bool = False) -> np.ndarray:
+        """(B, 3) end pose for each parameter row, heading unwrapped; with ``ends``, (B, k, 3) the pose at
+        the end of every piece."""
         k0, sh, dr, ln = self.pieces_arrays(p, sigma)
         sig = dr * ln  # signed displacement
         dth = sig * (k0 + 0.5 * sh * ln)  # (B, k)
@@ -137,6 +138,10 @@ class _Layout:
             ang = th0[:, tc, None] + dr[:, tc, None] * u * (k0[:, tc, None] + 0.5 * sh[:, tc, None] * u)
             dx[:, tc] = sig[:, tc] * (np.cos(ang) @ GL_W)
             dy[:, tc] = sig[:, tc] * (np.sin(ang) @ GL_W)
+        if ends:
+            return np.stack(
+                [start[0] + np.cumsum(dx, axis=1), start[1] + np.cumsum(dy, axis=1), th0 + dth], axis=-1
+            )
         return np.column_stack(
             [start[0] + dx.sum(axis=1), start[1] + dy.sum(axis=1), start[2] + dth.sum(axis=1)]
         )
@@ -180,21 +185,39 @@ def _bounded_step(layout: _Layout, p: np.ndarray, jac: np.ndarray, r: np.ndarray
     return None
 
 
+def _jacobian(layout: _Layout, start, goal, p: np.ndarray, sigma: float, r: np.ndarray) -> np.ndarray:
+    """(3, m) Jacobian of the residual.  Plateau lengths: exact — lengthening plateau i (direction d,
+    curvature c) by e at its end q moves the rest of the path by d e along the heading there and turns it
+    by d c e about q.  Arc curvatures: forward differences, one batched evaluation."""
+    n = layout.n
+    ends = layout.end_poses(start, p[None, :], sigma, ends=True)[0]  # (k, 3)
+    end = ends[-1]
+    q = ends[layout.p_cols]  # (n, 3) the end of each plateau
+    d = layout.dirs[layout.p_cols]
+    c = np.concatenate([p, [0.0]])[layout.c_col]
+    jac = np.empty((3, p.shape[0]))
+    jac[0, :n] = d * (np.cos(q[:, 2]) - c * (end[1] - q[:, 1]))
+    jac[1, :n] = d * (np.sin(q[:, 2]) + c * (end[0] - q[:, 0]))
+    jac[2, :n] = d * c
+    if p.shape[0] > n:
+        cols = np.arange(n, p.shape[0])
+        h = 1e-7 * np.maximum(1.0, np.abs(p[cols]))
+        back = p[cols] + h > layout.upper[cols]  # a step that would cross a bound is taken backwards
+        h = np.where(back, -h, h)
+        batch = np.repeat(p[None, :], cols.size, axis=0)
+        batch[np.arange(cols.size), cols] += h
+        jac[:, n:] = ((_residual(layout, start, goal, batch, sigma) - r[None, :]) / h[:, None]).T
+    return jac
+
+
 def _solve(layout: _Layout, start, goal, p: np.ndarray, sigma: float) -> tuple[np.ndarray, float]:
     """Weighted minimum-norm Gauss-Newton with bounds; returns (p, |residual|)."""
     r = _residual(layout, start, goal, p[None, :], sigma)[0]
     err = float(np.linalg.norm(r))
-    m = p.shape[0]
     for _ in range(GN_ITERATIONS):
         if err < SMOOTH_TOL:
             break
-        h = 1e-7 * np.maximum(1.0, np.abs(p))
-        batch = p[None, :] + np.diag(h)
-        # a step that would cross a bound is taken backwards
-        back = batch[np.arange(m), np.arange(m)] > layout.upper
-        batch[back, np.flatnonzero(back)] = p[back] - h[back]
-        hs = np.where(back, -h, h)
-        jac = ((_residual(layout, start, goal, batch, sigma) - r[None, :]) / hs[:, None]).T  # (3, m)
+        jac = _jacobian(layout, start, goal, p, sigma, r)
         step = _bounded_step(layout, p, jac, r)
         if step is None:
             return p, err

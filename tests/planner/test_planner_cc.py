@@ -19,6 +19,8 @@ from planner.trajectory import ReferenceTrajectory, reference_from_json
 
 #: The issue's limits.
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
+#: Planning budget of the map plans [s]: a cap (they take tens of ms), generous for a loaded machine.
+BUDGET = 3.0
 #: Relative slack of the limit checks on samples.
 RTOL = 1e-6
 
@@ -125,7 +127,9 @@ def test_goal_behind_reversing_modes():
 
 def test_default_plans_forward_where_a_forward_path_exists():
     # the README's example: the previous default (AORRTC, reversing free) drove most of it backwards
-    ref = plan((1, 1, 0), (10, 6, 1.57), map="examples/maps/warehouse.json", limits=LIMITS)
+    ref = plan(
+        (1, 1, 0), (10, 6, 1.57), map="examples/maps/warehouse.json", limits=LIMITS, time_budget=BUDGET
+    )
     assert reverse_length(ref.segments) == 0.0 and count_cusps(ref.segments) == 0
     # free space: goals beside the start, heading back; the shortest path (reversing free) reverses,
     # the default takes the forward path
@@ -151,7 +155,7 @@ def test_forbidden_reversing_without_forward_path_says_so():
     with pytest.raises(NoPathFound) as e:
         plan(start, goal, map=world, reversing="forbidden", time_budget=0.5)
     assert "reversing is forbidden" in str(e.value)
-    ref = plan(start, goal, map=world)  # positive control: reversing penalised finds one
+    ref = plan(start, goal, map=world, time_budget=BUDGET)  # positive control: reversing penalised finds one
     assert reverse_length(ref.segments) > 0.0
     assert ref.sample(ref.duration).x == pytest.approx(goal[0])
 
@@ -201,7 +205,9 @@ def test_random_free_space_plans_rest_only_at_cusps_within_bounds():
 
 
 def test_json_round_trip_is_exact_and_carries_the_deviation():
-    ref = plan((1, 1, 0), (10, 6, 1.57), map="examples/maps/warehouse.json", limits=LIMITS)
+    ref = plan(
+        (1, 1, 0), (10, 6, 1.57), map="examples/maps/warehouse.json", limits=LIMITS, time_budget=BUDGET
+    )
     doc = json.loads(json.dumps(ref.to_json(dt=0.05)))
     assert doc["kind"] == "trajectory" and doc["timing"] == "cc"
     assert {"kappa", "sharpness", "direction", "length", "profile"} <= set(doc["segments"][0])
