@@ -141,13 +141,18 @@ class Traffic:
             ended = self._released.get(robot)
             if ended is None or now - ended < SETTLE_TIME:
                 return  # a park / point goal's region, or a cart still braking
-        x, y = float(pose["x"]), float(pose["y"])
+        try:
+            x, y, th = float(pose["x"]), float(pose["y"]), float(pose.get("theta", 0.0))
+        except (KeyError, TypeError, ValueError):
+            return
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+            return  # never a NaN in the schedule (it would compare as "no conflict")
         if cur is not None and cur.kind == ReservationKind.IDLE:
             hx, hy = cur.tracks[0].head[0]
             if math.hypot(x - hx, y - hy) <= POSE_EPS:
                 return
         self._released.pop(robot, None)
-        self.schedule.set_idle(robot, (x, y, float(pose.get("theta", 0.0))), now)
+        self.schedule.set_idle(robot, (x, y, th), now)
 
     def sync_robots(self) -> None:
         """Reserve every online robot the schedule does not know yet (at its latest pose)."""
