@@ -43,6 +43,10 @@ from wire.cliargs import int_range, positive
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 READY_TIMEOUT = 90.0  # [s] service ready and carts online
 STOP_GRACE = 8.0  # [s] between SIGTERM and SIGKILL
+RESTART_BACKOFF = 0.5  # [s] first wait before a crashed child is started again (doubles each time)
+RESTART_BACKOFF_MAX = 8.0  # [s] longest wait between restarts
+RESTART_LIMIT = 5  # [-] crashes of one child within RESTART_WINDOW before up gives up and stops
+RESTART_WINDOW = 60.0  # [s]
 PARK_EXAMPLE = (1.5, 0.5, 1.5708)  # [m, m, rad] pose of the printed curl line
 #: the printed one-line Zenoh subscriber (zenoh-python, with the viewer's client config)
 SUBSCRIBE_EXAMPLE = (
@@ -102,11 +106,21 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
 
 
 class Children:
-    """The processes started by ``up``, stopped together."""
+    """The processes started by ``up``: restarted when they crash, stopped together.
+
+    A child that exits while ``up`` runs is started again with the same arguments and environment after
+    a backoff (:data:`RESTART_BACKOFF` doubling up to :data:`RESTART_BACKOFF_MAX`); a child that crashed
+    :data:`RESTART_LIMIT` times within :data:`RESTART_WINDOW` is given up on, and then ``up`` stops
+    everything (a crash loop is not hidden).
+    """
 
     def __init__(self, log_dir: Path | None) -> None:
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self.log_dir = log_dir
+        self._spec: dict[str, tuple[list[str], dict[str, str]]] = {}
+        self._crashes: dict[str, list[float]] = {}  # name -> monotonic times of its crashes
+        self._due: dict[str, float] = {}  # name -> monotonic time of its pending restart
+        self.restarts = 0  # [-] restarts done
 
     def start(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen:
         out = None
@@ -120,13 +134,36 @@ class Children:
             start_new_session=True,
             preexec_fn=_die_with_parent,
         )
-        self.procs.append((name, proc))
+        self._spec[name] = (argv, env)
+        self.procs = [(n, q) for n, q in self.procs if n != name] + [(name, proc)]
         if out is not None:
             out.close()  # the child holds its own descriptor
         return proc
 
     def dead(self) -> list[tuple[str, int]]:
         return [(n, p.returncode) for n, p in self.procs if p.poll() is not None]
+
+    def supervise(self, now: float) -> list[str]:
+        """Restart crashed children whose backoff has passed; returns the names given up on."""
+        given_up = []
+        for name, code in self.dead():
+            if name not in self._due:
+                times = [t for t in self._crashes.get(name, []) if now - t < RESTART_WINDOW] + [now]
+                self._crashes[name] = times
+                if len(times) > RESTART_LIMIT:
+                    given_up.append(f"{name} exited with {code} {len(times)} times in {RESTART_WINDOW:g} s")
+                    continue
+                delay = min(RESTART_BACKOFF * 2 ** (len(times) - 1), RESTART_BACKOFF_MAX)
+                self._due[name] = now + delay
+                print(f"refcart up: {name} exited with {code}; restarting in {delay:g} s", file=sys.stderr,
+                      flush=True)
+            elif now >= self._due[name]:
+                del self._due[name]
+                argv, env = self._spec[name]
+                self.start(name, argv, env)
+                self.restarts += 1
+                print(f"refcart up: {name} restarted", file=sys.stderr, flush=True)
+        return given_up
 
     def stop(self) -> None:
         for _, p in reversed(self.procs):
@@ -250,7 +287,7 @@ def run(args: argparse.Namespace) -> int:
         body = json.dumps({"pose": [x, y, th], "mode": "park"})
         carts = ", ".join(f"cart{i + 1}" for i in range(args.carts))
         print(f"refcart is up: {base}/", flush=True)
-        print(f"  dashboard: {base}/?token={token}")
+        print(f"  dashboard: {base}/#token={token}")  # a fragment never reaches the server or its log
         print(f"  API docs:  {base}/docs")
         print(f"  token:     {token}")
         print(f"  carts:     {carts} (cart i starts at x=0 m, y=i-1 m, theta=0)")
@@ -262,12 +299,9 @@ def run(args: argparse.Namespace) -> int:
         )
         print("  Ctrl-C stops everything.", flush=True)
         while not stop_requested:
-            dead = children.dead()
-            if dead:
-                print(
-                    "refcart up: " + ", ".join(f"{n} exited with {c}" for n, c in dead) + "; stopping",
-                    file=sys.stderr,
-                )
+            given_up = children.supervise(time.monotonic())
+            if given_up:
+                print("refcart up: " + "; ".join(given_up) + "; stopping", file=sys.stderr)
                 return 1
             time.sleep(0.2)
         return 0
