@@ -64,8 +64,8 @@ def test_crashed_tracker_and_sim_are_restarted_and_goals_still_succeed(tmp_path:
         def goal() -> dict:
             return httpx.get(f"{url}/v1/goals/{gid}", headers=auth, timeout=5).json()
 
-        done = _wait(lambda: (g := goal())["state"] not in ("accepted", "executing", "parking", "waiting") and g,
-                     120, "the goal", goal)
+        active = ("accepted", "executing", "parking", "waiting")
+        done = _wait(lambda: (g := goal())["state"] not in active and g, 120, "the goal", goal)
         assert done["state"] == "succeeded", done
         assert "tracker exited with -9; restarting" in Path(u.log.name).read_text()
     finally:
