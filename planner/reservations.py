@@ -26,6 +26,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from planner.errors import InvalidInput
 from planner.traffic_geometry import capsule_gap, capsule_polygon, chunk_discs, stray_bound
 
 #: Default time slice of the schedule [s].
@@ -226,7 +227,10 @@ class Reservation:
 # ---------------------------------------------------------------------- builders
 def _seg(p, q=None) -> np.ndarray:
     q = p if q is None else q
-    return np.array([[float(p[0]), float(p[1])], [float(q[0]), float(q[1])]])
+    seg = np.array([[float(p[0]), float(p[1])], [float(q[0]), float(q[1])]])
+    if not np.all(np.isfinite(seg)):
+        raise InvalidInput(f"reserved points must be finite, got {seg.tolist()}", field="pose")
+    return seg
 
 
 def idle_reservation(

@@ -148,6 +148,16 @@ def test_certification_never_clears_a_pair_that_comes_close():
     assert clear > 150 and conflict > 150  # both answers are exercised
 
 
+def test_non_finite_poses_are_refused():
+    from planner.errors import InvalidInput
+
+    sched = TrafficSchedule(SETTINGS)
+    for bad in ((math.nan, 0.0, 0.0), (0.0, math.inf, 0.0)):
+        with pytest.raises(InvalidInput):
+            sched.set_idle("a", bad, 0.0)
+    assert sched.set_idle("a", (0.0, 0.0, 0.0), 0.0).kind == ReservationKind.IDLE and len(sched) == 1
+
+
 def test_idle_and_region_reservations_never_end():
     sched = TrafficSchedule(SETTINGS)
     sched.set_idle("b", (2.0, 0.0, 0.0), 0.0)
