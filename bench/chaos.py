@@ -132,17 +132,16 @@ class Recorder:
         from wire.zconf import build_config
 
         self.samples: list[tuple[float, str, bytes]] = []
+        self._lock = threading.Lock()
         self.session = zenoh.open(build_config(connect=[endpoint], mode="client", env={}))
-        # a channel, not a Python callback: Zenoh's receive thread never waits for the GIL, so the router
-        # never has to drop samples for this subscriber when the run's Python threads are busy
-        self._sub = self.session.declare_subscriber(f"{PREFIX}/**", zenoh.handlers.FifoChannel(1 << 20))
-        self._drain = threading.Thread(target=self._run, name="recorder", daemon=True)
-        self._drain.start()
+        self._sub = self.session.declare_subscriber(f"{PREFIX}/**", self._on)
 
-    def _run(self) -> None:
-        with contextlib.suppress(Exception):  # the channel ends when the subscriber is undeclared
-            for sample in self._sub:
-                self.samples.append((time.time(), str(sample.key_expr), sample.payload.to_bytes()))
+    def _on(self, sample: Any) -> None:
+        # a callback, so that t_rx is the arrival (a channel drained by a Python thread lags under load,
+        # and a late t_rx would move commands after the poses they precede)
+        item = (time.time(), str(sample.key_expr), sample.payload.to_bytes())
+        with self._lock:
+            self.samples.append(item)
 
     def truth(self) -> dict[str, dict]:
         """Every tracker's answer on its goals queryable: goal id -> status (claim holders' first, then
@@ -164,7 +163,6 @@ class Recorder:
 
     def close(self) -> None:
         self._sub.undeclare()
-        self._drain.join(5.0)
         self.session.close()
 
 
