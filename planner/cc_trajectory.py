@@ -22,7 +22,7 @@ from planner.clothoid import Piece, advance, piece_starts, rests, sample_pieces
 from planner.errors import InvalidInput
 from planner.geometry import Segment
 from planner.limits import Limits
-from planner.reference import DEFAULT_DT, as_sample, sample_times, samples_dict
+from planner.reference import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 from planner.timing import JerkProfile
 
 #: The JSON ``timing`` tag of this kind of trajectory.
@@ -111,7 +111,7 @@ class CCTrajectory:
         sdd = a0 + d * j
         return seg, s, sd, sdd
 
-    def sample(self, t):
+    def sample(self, t) -> RefSample:
         """Reference state (:class:`planner.reference.RefSample`) at time(s) ``t`` [s], clipped to [0, T]."""
         tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
         if not np.all(np.isfinite(tt)):

@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from control.kinematics import arc_step
 from planner.geometry import Segment
@@ -70,7 +71,15 @@ class Piece:
         return cls(vals[0], vals[1], direction, vals[2])
 
 
-def advance(x, y, theta, kappa, sharpness, direction, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def advance(
+    x: ArrayLike,
+    y: ArrayLike,
+    theta: ArrayLike,
+    kappa: ArrayLike,
+    sharpness: ArrayLike,
+    direction: ArrayLike,
+    s: ArrayLike,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pose after travelling ``s`` [m] along pieces (kappa [1/m], sharpness [1/m^2], direction ±1).
 
     All arguments broadcast to one shape (N,); the heading is not wrapped.

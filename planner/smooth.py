@@ -110,7 +110,9 @@ class _Layout:
             p[self.n + j] = c[i]
         return np.clip(p, self.lower, self.upper)
 
-    def pieces_arrays(self, p: np.ndarray, sigma: float):
+    def pieces_arrays(
+        self, p: np.ndarray, sigma: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(B, k) arrays kappa0, sharpness, direction, length of the k pieces for parameter rows p (B, m)."""
         pz = np.concatenate([p, np.zeros((p.shape[0], 1))], axis=1)
         c = pz[:, self.c_col]  # (B, n)
