@@ -17,10 +17,16 @@ robot    ``P/R/pose`` and the token ``P/alive/robot/R``, for    ``P/R/cmd``; tok
          each of its robot ids R only                           ``P/claim/R/*``, ``P/alive/tracker/*``
 viewer   nothing                                                ``P/*/{telemetry,pose,status}``, liveliness
                                                                 under ``P/alive``
+ros2-    ``N/**`` for each ROS namespace N it serves, nothing   ``N/**``
+bridge   under ``P`` (zenoh-bridge-ros2dds)
+ros2-    as a robot for its ids R, plus ``N/cmd_vel``           as a robot, plus ``N/odom``
+adapter  (``refcart ros2 --transport bridge``)
 ======== ====================================================== ===========================================
 
-(T is the tracker's id, ``*`` unless the user is restricted to given ids.)  How a grant maps to
-zenoh messages and flows (the router's point of view: *ingress* from the user, *egress* to it):
+(T is the tracker's id, ``*`` unless the user is restricted to given ids; N a ROS namespace without its
+leading slash, ``robot7`` for ``/robot7``, as the bridge maps ``/robot7/odom`` to the key ``robot7/odom``.)
+How a grant maps to zenoh messages and flows (the router's point of view: *ingress* from the user,
+*egress* to it):
 
 - write a key: ``put`` ingress; plus ``declare_subscriber`` egress on ``P/**`` (*discovery*), because
   a zenoh publisher sends nothing until the router has told it that a matching subscriber exists;
@@ -51,13 +57,19 @@ from typing import Any
 from wire.keys import DEFAULT_PREFIX, validate_prefix, validate_robot_id
 
 __all__ = ["Role", "User", "Grant", "role_grants", "access_control", "users_dictionary", "client_config",
-           "router_auth", "new_password", "ROBOT_ID_GLOB", "PASSWORD_BYTES"]
+           "router_auth", "new_password", "ROBOT_ID_GLOB", "PASSWORD_BYTES",
+           "ROS2_CMD_TOPIC", "ROS2_ODOM_TOPIC"]
 
 #: random bytes of a generated password (``secrets.token_urlsafe``: 43 characters)
 PASSWORD_BYTES = 32
 #: zenoh's sub-chunk wildcard, allowed in robot ids of a robot user (``sim-$*``: every id starting ``sim-``)
 ROBOT_ID_GLOB = "$*"
 _USER_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
+#: a ROS namespace as a zenoh key (no leading slash): ``robot7``, ``site/robot7``
+_ROS_NS_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*$")
+#: the ROS topics ``refcart ros2`` uses under each namespace (its defaults, pose source ``odom``)
+ROS2_CMD_TOPIC = "cmd_vel"
+ROS2_ODOM_TOPIC = "odom"
 
 
 class Role(StrEnum):
@@ -67,6 +79,8 @@ class Role(StrEnum):
     TRACKER = "tracker"
     ROBOT = "robot"
     VIEWER = "viewer"
+    ROS2_BRIDGE = "ros2-bridge"
+    ROS2_ADAPTER = "ros2-adapter"
 
 
 @dataclass(frozen=True)
@@ -122,6 +136,15 @@ def _check_id(robot: str, field_name: str) -> str:
     return robot
 
 
+def _check_ros_namespace(ns: str, prefix: str) -> str:
+    """A ROS namespace as a key (``robot7``), never inside the refcart prefix's first chunk."""
+    if not _ROS_NS_RE.match(ns):
+        raise ValueError(f"ROS namespace {ns!r}: name[/name...] without the leading slash (e.g. robot7)")
+    if ns.split("/")[0] == prefix.split("/")[0]:
+        raise ValueError(f"ROS namespace {ns!r} overlaps the refcart prefix {prefix!r}")
+    return ns
+
+
 @dataclass(frozen=True)
 class User:
     """One Zenoh user of a refcart system.
@@ -136,13 +159,17 @@ class User:
         Its password (no ``:`` at the start, no newline; generated ones are URL-safe base64).
     ids : tuple of str
         Robot role: the robot ids it serves (required, at least one; ``sim-$*`` patterns allowed).
-        Tracker role: the tracker ids it may use (empty: any id).  Ignored for the other roles.
+        Tracker role: the tracker ids it may use (empty: any id).  ROS 2 adapter: as a robot.
+        Ignored for the other roles.
+    ros_namespaces : tuple of str
+        ROS 2 bridge and adapter roles: the ROS namespaces served, as keys (``robot7``; required).
     """
 
     name: str
     role: Role
     password: str = field(repr=False)
     ids: tuple[str, ...] = ()
+    ros_namespaces: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not _USER_RE.match(self.name):
@@ -152,8 +179,11 @@ class User:
             raise ValueError(f"zenoh password of {self.name!r}: non-empty, one line, no surrounding blanks")
         object.__setattr__(self, "role", Role(self.role))
         object.__setattr__(self, "ids", tuple(_check_id(i, self.role.value) for i in self.ids))
-        if self.role is Role.ROBOT and not self.ids:
+        if self.role in (Role.ROBOT, Role.ROS2_ADAPTER) and not self.ids:
             raise ValueError(f"zenoh user {self.name!r}: a robot user needs its robot ids")
+        object.__setattr__(self, "ros_namespaces", tuple(self.ros_namespaces))
+        if self.role in (Role.ROS2_BRIDGE, Role.ROS2_ADAPTER) and not self.ros_namespaces:
+            raise ValueError(f"zenoh user {self.name!r}: a ROS 2 user needs its ROS namespaces")
 
 
 def new_password() -> str:
@@ -161,7 +191,8 @@ def new_password() -> str:
     return secrets.token_urlsafe(PASSWORD_BYTES)
 
 
-def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[str] = ()) -> list[Grant]:
+def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[str] = (),
+                ros_namespaces: Sequence[str] = ()) -> list[Grant]:
     """The grants of ``role`` under ``prefix`` (the table of the module docstring).
 
     Parameters
@@ -170,8 +201,10 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
     prefix : str
         Key-expression prefix ``P``.
     ids : sequence of str
-        Robot ids of a robot user (required for :attr:`Role.ROBOT`); tracker ids of a tracker user
-        (empty: any tracker id).
+        Robot ids of a robot user (required for :attr:`Role.ROBOT` and :attr:`Role.ROS2_ADAPTER`); tracker
+        ids of a tracker user (empty: any tracker id).
+    ros_namespaces : sequence of str
+        ROS namespaces as keys (``robot7``) of a ROS 2 bridge or adapter user (required for those).
 
     Returns
     -------
@@ -180,6 +213,18 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
     p = validate_prefix(prefix)
     role = Role(role)
     ids = tuple(_check_id(i, role.value) for i in ids)
+    nss = tuple(_check_ros_namespace(n, p) for n in ros_namespaces)
+    if role in (Role.ROS2_BRIDGE, Role.ROS2_ADAPTER) and not nss:
+        raise ValueError(f"a {role.value} user needs its ROS namespaces")
+    if role is Role.ROS2_BRIDGE:
+        return [_write(*(f"{n}/**" for n in nss)),
+                Grant((), ("declare_subscriber",), tuple(f"{n}/**" for n in nss)),  # discovery
+                _read(*(f"{n}/**" for n in nss))]
+    if role is Role.ROS2_ADAPTER:
+        return [*role_grants(Role.ROBOT, p, ids),
+                _write(*(f"{n}/{ROS2_CMD_TOPIC}" for n in nss)),
+                Grant((), ("declare_subscriber",), tuple(f"{n}/**" for n in nss)),  # discovery
+                _read(*(f"{n}/{ROS2_ODOM_TOPIC}" for n in nss))]
     if role is Role.SERVICE:
         return [
             _write(f"{p}/*/reference"),
@@ -243,7 +288,7 @@ def access_control(users: Iterable[User], prefix: str = DEFAULT_PREFIX) -> dict[
             raise ValueError(f"zenoh user {u.name!r} given twice")
         seen.add(u.name)
         ids: list[str] = []
-        for n, g in enumerate(role_grants(u.role, prefix, u.ids)):
+        for n, g in enumerate(role_grants(u.role, prefix, u.ids, u.ros_namespaces)):
             for flow, messages in (("ingress", g.ingress), ("egress", g.egress)):
                 if messages:
                     rid = f"{u.name}-{n}-{flow}"

@@ -74,6 +74,13 @@ USERS = [
     ("simc", acl.Role.ROBOT, ("sim-$*",)),  # the compose sims: any id starting with sim-
     ("viewer", acl.Role.VIEWER, ()),
 ]
+#: the docker-compose ros2 profile's users: (name, role, robot ids, ROS namespaces as keys)
+ROS_USERS = [
+    ("ros2-bridge", acl.Role.ROS2_BRIDGE, (), ("robot7",)),
+    ("ros2-adapter", acl.Role.ROS2_ADAPTER, ("cart7",), ("robot7",)),
+]
+#: key spaces outside the prefix the observer watches (the bridge's, and a namespace nobody serves)
+ROS_SPACES = ("robot7/**", "robot8/**")
 
 
 class System:
@@ -81,6 +88,7 @@ class System:
         import zenoh
 
         users = [acl.User(n, r, acl.new_password(), ids) for n, r, ids in USERS]
+        users += [acl.User(n, r, acl.new_password(), ids, nss) for n, r, ids, nss in ROS_USERS]
         self.creds = zsecrets.write_credentials(tmp / "zenoh", users, "tcp/127.0.0.1:1")
         extra = acl.router_auth(self.creds.dictionary, users, P)
         last: Exception | None = None
@@ -95,8 +103,8 @@ class System:
         else:
             raise RuntimeError(f"cannot open the router: {last}")
         self.seen = Inbox()
-        self._keep = [self.router.declare_subscriber(f"{P}/**", self.seen)]
-        self.s = {n: self.open(n) for n, _, _ in USERS}
+        self._keep = [self.router.declare_subscriber(k, self.seen) for k in (f"{P}/**", *ROS_SPACES)]
+        self.s = {n: self.open(n) for n, *_ in USERS + ROS_USERS}
         self.s["tracker2"] = self.open("tracker")  # another tracker (a session's own puts never leave it)
 
     def open(self, name: str, **kw: Any) -> Any:
@@ -122,7 +130,8 @@ def system(tmp_path_factory: pytest.TempPathFactory):
 
 #: user -> a key it may put on (the control of its forbidden puts); the viewer has none
 CONTROL = {"service": f"{P}/cart1/reference", "tracker": f"{P}/cart1/cmd", "sim": f"{P}/cart1/pose",
-           "sim3": f"{P}/cart3/pose", "simc": f"{P}/sim-c0ffee/pose"}
+           "sim3": f"{P}/cart3/pose", "simc": f"{P}/sim-c0ffee/pose",
+           "ros2-bridge": "robot7/odom", "ros2-adapter": f"{P}/cart7/pose"}
 
 PERMITTED_PUTS = [
     # (writer, key, a permitted subscriber that must receive it, its subscription)
@@ -139,6 +148,11 @@ PERMITTED_PUTS = [
     ("sim", f"{P}/cart2/pose", "viewer", f"{P}/*/pose"),
     ("sim3", f"{P}/cart3/pose", "tracker", f"{P}/*/pose"),
     ("simc", f"{P}/sim-c0ffee/pose", "tracker", f"{P}/*/pose"),
+    # the ros2 profile: odometry bridge -> adapter, cmd_vel adapter -> bridge, the adapter is robot cart7
+    ("ros2-bridge", "robot7/odom", "ros2-adapter", "robot7/odom"),
+    ("ros2-adapter", "robot7/cmd_vel", "ros2-bridge", "robot7/**"),
+    ("ros2-adapter", f"{P}/cart7/pose", "tracker", f"{P}/*/pose"),
+    ("tracker", f"{P}/cart7/cmd", "ros2-adapter", f"{P}/cart7/cmd"),
 ]
 
 
@@ -179,6 +193,26 @@ def test_publisher_of_each_role_delivers(system: System):
         sub.undeclare()
 
 
+@pytest.mark.parametrize("writer,key,reader", [("ros2-bridge", "robot7/odom", "ros2-adapter"),
+                                               ("ros2-adapter", "robot7/cmd_vel", "ros2-bridge")])
+def test_declared_publishers_of_the_ros2_profile_deliver(system: System, writer, key, reader):
+    """The bridge's odometry route and the adapter's cmd_vel publisher need their discovery grant."""
+    inbox = Inbox()
+    sub = system.s[reader].declare_subscriber(key, inbox)
+    pub = system.s[writer].declare_publisher(key)
+    try:
+        payload = token()
+
+        def arrived() -> bool:
+            pub.put(payload)
+            return inbox.has(key, payload)
+
+        wait_until(arrived, ARRIVE_TIMEOUT, interval=0.1, message=f"{writer}'s declared publisher on {key}")
+    finally:
+        pub.undeclare()
+        sub.undeclare()
+
+
 FORBIDDEN_PUTS = [
     ("service", f"{P}/cart1/cmd"), ("service", f"{P}/cart1/pose"), ("service", f"{P}/cart1/status"),
     ("service", f"{P}/cart1/telemetry"), ("service", "elsewhere/x"),
@@ -188,6 +222,10 @@ FORBIDDEN_PUTS = [
     ("sim3", f"{P}/cart1/pose"), ("simc", f"{P}/cart1/pose"),
     ("viewer", f"{P}/cart1/reference"), ("viewer", f"{P}/cart1/cmd"), ("viewer", f"{P}/cart1/pose"),
     ("viewer", f"{P}/cart1/telemetry"), ("viewer", f"{P}/cart1/status"),
+    ("ros2-bridge", "robot8/odom"), ("ros2-bridge", f"{P}/cart7/pose"), ("ros2-bridge", f"{P}/cart7/cmd"),
+    ("ros2-adapter", "robot7/odom"), ("ros2-adapter", "robot8/cmd_vel"), ("ros2-adapter", "robot7/scan"),
+    ("ros2-adapter", f"{P}/cart1/pose"), ("ros2-adapter", f"{P}/cart7/cmd"),
+    ("sim", "robot7/cmd_vel"), ("tracker", "robot7/cmd_vel"),
 ]
 
 
@@ -217,7 +255,9 @@ def test_delete_is_dropped(system: System):
 READ_CONTROL = {"viewer": (f"{P}/*/telemetry", "tracker", f"{P}/cart1/telemetry"),
                 "sim": (f"{P}/*/cmd", "tracker", f"{P}/cart1/cmd"),
                 "service": (f"{P}/*/telemetry", "tracker", f"{P}/cart1/telemetry"),
-                "tracker": (f"{P}/*/pose", "sim", f"{P}/cart1/pose")}
+                "tracker": (f"{P}/*/pose", "sim", f"{P}/cart1/pose"),
+                "ros2-adapter": ("robot7/odom", "ros2-bridge", "robot7/odom"),
+                "ros2-bridge": ("robot7/cmd_vel", "ros2-adapter", "robot7/cmd_vel")}
 
 FORBIDDEN_READS = [
     # (reader, its subscription, writer, key put)
@@ -231,6 +271,11 @@ FORBIDDEN_READS = [
     ("sim", f"{P}/*/pose", "sim3", f"{P}/cart3/pose"),
     ("service", f"{P}/*/cmd", "tracker", f"{P}/cart1/cmd"),
     ("tracker", f"{P}/*/telemetry", "tracker2", f"{P}/cart1/telemetry"),
+    ("ros2-adapter", "robot7/**", "ros2-bridge", "robot7/scan"),  # only odom of its namespace
+    ("ros2-adapter", f"{P}/*/cmd", "tracker", f"{P}/cart1/cmd"),  # another robot's cmd
+    ("ros2-bridge", f"{P}/**", "tracker", f"{P}/cart7/cmd"),  # nothing of refcart's keys
+    ("viewer", "robot7/**", "ros2-bridge", "robot7/odom"),  # nor does anyone else read ROS topics
+    ("tracker", "robot7/odom", "ros2-bridge", "robot7/odom"),
 ]
 
 
@@ -467,6 +512,15 @@ def test_users_and_rules_are_validated():
         acl.User("v", acl.Role.VIEWER, "pw\nevil:pw")
     with pytest.raises(ValueError, match="not a valid id"):
         acl.User("r", acl.Role.ROBOT, "pw", ("cart/1",))
+    with pytest.raises(ValueError, match="ROS namespaces"):
+        acl.User("b", acl.Role.ROS2_BRIDGE, "pw")
+    with pytest.raises(ValueError, match="robot ids"):
+        acl.User("a", acl.Role.ROS2_ADAPTER, "pw", (), ("robot7",))
+    for bad_ns in ("/robot7", "robot7/**", "robot 7", P):  # a key, no wildcard, never the refcart prefix
+        with pytest.raises(ValueError, match="ROS namespace"):
+            acl.access_control([acl.User("b", acl.Role.ROS2_BRIDGE, "pw", (), (bad_ns,))], P)
+    ac_ros = acl.access_control([acl.User("b", acl.Role.ROS2_BRIDGE, "pw", (), ("robot7",))], P)
+    assert {k for r in ac_ros["rules"] for k in r["key_exprs"]} == {"robot7/**"}
     with pytest.raises(ValueError, match="twice"):
         acl.access_control([acl.User("v", "viewer", "a"), acl.User("v", "viewer", "b")])
     ac = acl.access_control([acl.User(n, r, "pw", ids) for n, r, ids in USERS])
