@@ -11,7 +11,9 @@ ENV PYTHONUNBUFFERED=1 \
 WORKDIR /opt/refcart
 # dependencies first (pinned by constraints.txt), so a code change does not reinstall them
 COPY pyproject.toml constraints.txt README.md ./
-RUN python -c "import tomllib; print(chr(10).join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
+# REFCART_EXTRAS: optional dependency groups too, comma-separated (docker-compose's ros2-adapter: "ros2")
+ARG REFCART_EXTRAS=""
+RUN python -c "import os, tomllib; p = tomllib.load(open('pyproject.toml', 'rb'))['project']; print(chr(10).join(p['dependencies'] + [d for e in os.environ['REFCART_EXTRAS'].split(',') if e for d in p['optional-dependencies'][e]]))" \
         > /tmp/requirements.txt \
     && pip install -c constraints.txt -r /tmp/requirements.txt
 

@@ -13,6 +13,12 @@
 # and starts it at a grid slot derived from a hash of that name (`refcart sim --pose-from-id`).
 # The service listens on 127.0.0.1:${REFCART_PORT:-8000} of the host; its goal log is in the `data` volume.
 # See docs/deploy-compose.md.
+#
+# Optional ROS 2 profile (docs/ros2.md): `docker compose --profile ros2 up --build` adds ros2-bridge
+# (zenoh-bridge-ros2dds, a client of zenohd as user ros2-bridge, routing /robot7/* only), ros2-robot (the
+# rclpy diff-drive robot robots/ros2/diffdrive_node.py in namespace /robot7, in the bridge's network
+# namespace, DDS discovery on its loopback only) and ros2-adapter (`refcart ros2`, user ros2-adapter:
+# the robot cart7, plus robot7/cmd_vel and robot7/odom).  Without --profile ros2 none of them starts.
 
 x-refcart: &refcart
   build: .
@@ -103,6 +109,67 @@ services:
       tracker:
         condition: service_healthy
 
+  # ---- profile ros2: a DDS robot behind zenoh-bridge-ros2dds, served as refcart's cart7 ----
+  ros2-bridge:
+    profiles: ["ros2"]
+    image: eclipse/zenoh-bridge-ros2dds:1.10.2  # the zenohd release
+    restart: unless-stopped
+    # -c: client mode, user ros2-bridge and its password, ros2dds allow-list /robot7/.* (generated secret)
+    command: ["-c", "/run/secrets/zenoh-ros2-bridge.json5", "-m", "client", "-e", "tcp/zenohd:7447",
+              "--no-multicast-scouting"]
+    environment: &ros2-dds
+      ROS_DOMAIN_ID: "0"
+      # DDS discovery and traffic on the loopback of the bridge's network namespace only (ROS 2 >= Iron)
+      ROS_AUTOMATIC_DISCOVERY_RANGE: LOCALHOST
+    secrets: [zenoh-ros2-bridge.json5]
+    depends_on:
+      zenohd:
+        condition: service_healthy
+
+  ros2-robot:
+    profiles: ["ros2"]
+    image: ros:kilted-ros-base
+    restart: unless-stopped
+    # shares the bridge's network namespace: DDS between the two stays on that loopback, the robot has no
+    # network of its own (nothing else on the compose network sees its DDS traffic)
+    network_mode: "service:ros2-bridge"
+    # the image's entrypoint sources /opt/ros/kilted; the node imports rclpy and the messages, no refcart
+    command: ["python3", "/opt/refcart/robots/ros2/diffdrive_node.py", "--namespace", "/robot7",
+              "--cmd-type", "twist_stamped"]
+    environment: *ros2-dds
+    volumes:
+      - ./robots/ros2/diffdrive_node.py:/opt/refcart/robots/ros2/diffdrive_node.py:ro
+    depends_on: [ros2-bridge]
+
+  ros2-adapter:
+    <<: *refcart
+    profiles: ["ros2"]
+    build:
+      context: .
+      args:
+        REFCART_EXTRAS: ros2  # rosbags, the CDR codecs of `refcart ros2`
+    image: refcart-ros2:latest
+    command: ["ros2", "--robot", "cart7=/robot7", "--cmd-type", "twist_stamped", "--transport", "bridge",
+              "--connect", "tcp/zenohd:7447"]
+    environment:
+      <<: *env
+      REFCART_ZENOH_USER: ros2-adapter
+      REFCART_ZENOH_PASSWORD_FILE: /run/secrets/zenoh-ros2-adapter
+    secrets: [zenoh-ros2-adapter]
+    healthcheck:
+      # the robot token exists only while the ROS robot's odometry is fresh: robot, bridge and adapter work
+      test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/robot/cart7",
+             "--connect", "tcp/zenohd:7447"]
+      interval: 10s
+      timeout: 8s
+      retries: 6
+      start_period: 20s
+    depends_on:
+      zenohd:
+        condition: service_healthy
+      ros2-bridge:
+        condition: service_started
+
 volumes:
   data:
 
@@ -118,3 +185,7 @@ secrets:
     file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/tracker.password
   zenoh-sim:
     file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/sim.password
+  zenoh-ros2-bridge.json5:  # profile ros2: the bridge's whole config (it holds the bridge's password)
+    file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/ros2-bridge.bridge.json5
+  zenoh-ros2-adapter:
+    file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/ros2-adapter.password
