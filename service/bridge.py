@@ -50,6 +50,10 @@ DEFAULT_ROBOT_TTL = 60.0
 DEFAULT_MAX_TRACKERS = 64
 #: Most trackers claiming one robot at a time that are remembered [-].
 MAX_CLAIMS_PER_ROBOT = 8
+#: Longest wait for a subscriber of a reference while the tracker restarts; under the trackers' 5 s
+#: limit on a past start (service.pipeline.T0_PAST_MAX) [s].
+REFERENCE_MATCH_WAIT = 4.0
+REFERENCE_MATCH_POLL = 0.05  # [s]
 
 
 class ZenohBridge:
@@ -257,8 +261,21 @@ class ZenohBridge:
             return pub
 
     def send_reference(self, robot: str, payload: bytes) -> None:
-        """Publish an encoded reference message on the robot's reference key (RELIABLE, BLOCK)."""
-        self._publisher(robot).put(payload)
+        """Publish an encoded reference message on the robot's reference key (RELIABLE, BLOCK).
+
+        Zenoh delivers a put only to the subscribers matching at that moment: while a tracker is seen
+        (or was) but none subscribes to the key (a crashed tracker being restarted), this waits up to
+        :data:`REFERENCE_MATCH_WAIT` s for one, so a goal posted in that window is not lost.
+        """
+        pub = self._publisher(robot)
+        if self._trackers and not pub.matching_status.matching:
+            deadline = time.monotonic() + REFERENCE_MATCH_WAIT
+            while not pub.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(REFERENCE_MATCH_POLL)
+            if not pub.matching_status.matching:
+                log.warning("%s: no tracker subscribes to its reference after %g s; sent anyway",
+                            robot, REFERENCE_MATCH_WAIT)
+        pub.put(payload)
 
     def send_cancel(self, robot: str, goal_id: str | None) -> None:
         """Publish a cancel for ``goal_id`` on the robot's reference key (RELIABLE, BLOCK)."""
