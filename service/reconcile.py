@@ -7,9 +7,12 @@ asks all of them (``P/tracker/*/goals``, every queryable, no consolidation) and 
 report to :meth:`service.core.Runtime.on_event` as a status marked ``recovered`` — so the ownership
 rules (:mod:`service.owners`) apply to it as to any status, and a terminal state is recorded with the
 tracker's time (``t``), not the time the service learnt it.  A report the ownership rules refuse
-changes nothing, even a terminal one from a live tracker: the chaos run (bench/chaos.py) found a
-former owner, holding a stale pose, reporting ``succeeded`` 3.5 cm from the goal while the robot's new
-owner was still driving it.
+changes nothing, with one exception at start: a goal active when the service stopped that a live
+tracker reports *ended* is recorded so, rather than aborted, even when the robot's claim has moved to
+another tracker since (nobody is bound to the goal after the restart).  The chaos run
+(bench/chaos.py) shows both sides of that choice: without it, goals a former owner had finished were
+aborted ``SERVICE_RESTART``; with it everywhere, a former owner on a stale pose once had a goal
+``succeeded`` 3.5 cm from its pose while the new owner still drove the cart.
 
 When (the *rounds*):
 
@@ -231,6 +234,28 @@ class Reconciler:
 
     # ---------------------------------------------------------------------------------------- round
 
+    def _alive(self, tracker: str) -> bool:
+        alive = getattr(self.rt.transport, "tracker_alive", None)
+        return bool(alive(tracker)) if alive is not None else tracker in self.rt.transport.trackers()
+
+    def _end_as_reported(self, gid: str, data: dict) -> dict | None:
+        """A goal active when the service stopped that a live tracker reports ended, refused by the
+        ownership rules (the robot's claim moved to another tracker after the end, and nobody is bound
+        to the goal after the restart): recorded as that tracker ended it, rather than aborted."""
+        row = self.rt.store.transition(gid, data["state"], data.get("reason"), data.get("detail"),
+                                       at=data["t"])
+        if row is None:
+            return None
+        owners = getattr(self.rt, "owners", None)
+        if owners is not None and hasattr(owners, "applied"):
+            owners.applied(gid, data["state"], True)
+        from service.hub import Event
+
+        self.rt.hub.publish(Event("status", data["robot"], data))
+        log.info("goal %s: %s per tracker %s, which no longer speaks for %s (start)", gid, data["state"],
+                 data["tracker"], data["robot"])
+        return row
+
     def _query(self) -> list[protocol.Status]:
         """Every tracker's report (blocking: run in a thread)."""
         t = self.rt.transport
@@ -283,6 +308,9 @@ class Reconciler:
             after = self.rt.store.get(gid)
             if after is None:
                 continue
+            if (gid in self._pending and after["state"] in _ACTIVE and st.state not in _ACTIVE
+                    and self._alive(st.tracker)):
+                after = self._end_as_reported(gid, data) or after
             if after["state"] not in _ACTIVE and st.state not in _ACTIVE:
                 c.settled += 1
                 self._pending.discard(gid)
