@@ -21,7 +21,7 @@ from enum import StrEnum
 
 from control.kinematics import wrap_angle
 from planner.errors import InvalidInput
-from planner.geometry import Segment, merge_segments
+from planner.geometry import MIN_SEGMENT_LENGTH, Segment
 from planner.rs import rs_candidates, word_to_segments
 
 TWO_PI = 2.0 * math.pi
@@ -229,30 +229,44 @@ def cheapest_words(
     if math.hypot(q[0] - p[0], q[1] - p[1]) < 1e-12 and abs(wrap_angle(q[2] - p[2])) < 1e-12:
         return [(0.0, [])]
     forward_only = model.reversing is Reversing.FORBIDDEN
-    scored: list[tuple[float, list[Segment]]] = []
-    seen: set = set()
+    rev_factor, cusp_cost = model.reverse_factor, model.cusp_cost
+    scored: list[tuple[float, tuple]] = []
     for word in _words(p, q, rho, forward_only):
+        # priced from the word itself (as model.cost prices its merged segments); segments built later
+        fwd = rev = 0.0
+        cusps, last = 0, 0
+        for _, v in word:
+            if abs(v) * rho < MIN_SEGMENT_LENGTH:
+                continue
+            d = 1 if v >= 0 else -1
+            if d > 0:
+                fwd += v
+            else:
+                rev -= v
+            cusps += last != 0 and d != last
+            last = d
+        if last == 0 or (rev > 0.0 and forward_only):
+            continue
+        cost = (
+            rho * fwd + (rev_factor * rho * rev if rev > 0.0 else 0.0) + (cusp_cost * cusps if cusps else 0.0)
+        )
+        scored.append((cost, word))
+    scored.sort(key=lambda cw: cw[0])
+    out = []
+    seen: set = set()
+    for cost, word in scored:
         segs = word_to_segments(word, rho)
-        if not segs:
-            continue
-        cost = model.cost(segs)
-        if not math.isfinite(cost):
-            continue
         key = tuple((round(sg.kappa * rho), sg.direction, round(sg.length, 9)) for sg in segs)
         if key in seen:
             continue
-        scored.append((cost, segs))
         seen.add(key)
-    scored.sort(key=lambda cs: cs[0])
-    out = []
-    for cost, segs in scored:
         end = _end_pose(p, segs)
         if (
             math.hypot(end[0] - q[0], end[1] - q[1]) > WORD_POSE_TOL
             or abs(wrap_angle(end[2] - q[2])) > WORD_POSE_TOL
         ):
             continue
-        out.append((cost, merge_segments(segs)))
+        out.append((cost, segs))
         if limit is not None and len(out) >= limit:
             break
     return out
