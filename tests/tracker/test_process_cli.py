@@ -7,7 +7,7 @@ import subprocess
 import sys
 
 import pytest
-from fleet_helpers import ROOT, free_endpoint
+from support import ROOT, Procs, ZenohHub, free_endpoint
 
 
 def refcart(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
@@ -42,8 +42,6 @@ def test_send_rejects_a_file_that_is_not_a_planned_trajectory(tmp_path):
 
 
 def test_send_without_a_tracker_says_so(tmp_path):
-    from fleet_helpers import ZenohHub
-
     hub = ZenohHub()
     try:
         res = refcart("send", "--robot", "c1", "--park", "0,0,0", "--timeout", "1.5",
@@ -111,3 +109,20 @@ def test_tracker_flags_refuse_out_of_range_values(argv, needle, capsys):
     with pytest.raises(SystemExit) as exc:
         tracker_parser().parse_args(["tracker", *argv])
     assert exc.value.code == 2 and needle in capsys.readouterr().err
+
+
+def test_send_point_goal_with_eq13_runs_it_at_d_zero_end_to_end():
+    """The README's `refcart send --robot cart1 --point 0.6,0.4 --law eq13 --wait` (it used to fail with
+    INVALID_REFERENCE: eq13 needs d = 0 and the tracker gave it 0.2 m); eq14 is the positive control.
+    (13) brings the mid-axle point in slowly (the paper's §4: no smooth law stabilises M exponentially),
+    hence the loose position tolerance."""
+    with ZenohHub() as hub, Procs("test_process_cli/eq13", hub) as procs:
+        procs.refcart("tracker", "tracker", "--pose-timeout", "1.0")
+        procs.refcart("sim", "sim", "--robot", "cart1")
+        for law in ("eq13", "eq14"):
+            # --timeout covers finding the tracker (it may still be starting) and the whole goal
+            res = procs.run(f"send-{law}", "send", "--robot", "cart1", "--point", "0.6,0.4", "--tolerance",
+                            "0.2,3", "--law", law, "--wait", "--timeout", "120", timeout=150)
+            assert res.returncode == 0, (law, res.stdout, res.stderr)
+            assert "succeeded" in res.stdout, res.stdout
+            assert "INVALID_REFERENCE" not in res.stdout + res.stderr

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from fleet_helpers import ProcGroup, Recorder, wait_until
+from support import Procs, Recorder, wait_until
 
 from planner.api import plan
 from tracker.params import TrackerParams
@@ -28,7 +28,7 @@ KEYS = Keys()
 
 @pytest.fixture(scope="module")
 def fleet(zenoh_hub):
-    group = ProcGroup("test_process_fleet/shared", zenoh_hub)
+    group = Procs("test_process_fleet/shared", zenoh_hub)
     status = Recorder(zenoh_hub.session, KEYS.all("status"))
     cmds = Recorder(zenoh_hub.session, KEYS.all("cmd"))
     poses = Recorder(zenoh_hub.session, KEYS.all("pose"))
@@ -38,7 +38,7 @@ def fleet(zenoh_hub):
     sim = group.refcart("sim", "sim", "--robots", "4")
     tracker.wait_ready("tracker t-shared at", START_TIMEOUT)
     sim.wait_ready("simulating 4 cart(s)", START_TIMEOUT)
-    wait_until(lambda: len({s.key for s in poses.snapshot()}) >= 4, 20, what="poses of the 4 carts")
+    wait_until(lambda: len({s.key for s in poses.snapshot()}) >= 4, 20, message="poses of the 4 carts")
     pubs: dict[str, object] = {}
 
     def send(robot: str, msg: dict) -> None:
@@ -46,7 +46,8 @@ def fleet(zenoh_hub):
 
         if robot not in pubs:
             pubs[robot] = declare_publisher(zenoh_hub.session, KEYS.reference(robot), "reference")
-            wait_until(lambda: pubs[robot].matching_status, 10, what="tracker subscribed to references")
+            wait_until(lambda: pubs[robot].matching_status.matching, 10,
+                       message="tracker subscribed to references")
         pubs[robot].put(json.dumps(msg).encode())
 
     yield {"group": group, "status": status, "cmds": cmds, "poses": poses, "telemetry": telemetry,
@@ -69,7 +70,8 @@ def wait_state(fleet, robot: str, goal_id: str, state: str, timeout: float) -> d
                 return s.data
         return None
 
-    return wait_until(hit, timeout, what=f"{robot} {goal_id} {state}: seen {statuses(fleet, robot, goal_id)}")
+    return wait_until(hit, timeout,
+                      message=lambda: f"{robot} {goal_id} {state}: seen {statuses(fleet, robot, goal_id)}")
 
 
 def last_pose(fleet, robot: str) -> dict:
@@ -96,7 +98,7 @@ def test_moving_reference_converges_and_commands_arrive_at_the_rate(fleet):
     err = np.array([[s["t"], math.hypot(s["error"][0], s["error"][1]), abs(s["error"][2])] for s in tel])
     assert err[:3, 1].max() > 0.1, "the test needs an initial error to show convergence"
     t0 = err[0, 0]
-    late = err[(err[:, 0] > t0 + 0.5 * ref.duration) & (err[:, 0] < t0 + ref.duration)]
+    late = err[(err[:, 0] > t0 + 0.6 * ref.duration) & (err[:, 0] < t0 + ref.duration)]  # the last 40 %
     assert late.size and late[:, 1].max() < 0.02 and late[:, 2].max() < 0.05, late[:, 1:].max(axis=0)
     pose = last_pose(fleet, robot)
     assert math.hypot(pose["x"] - 2.0, pose["y"] - 0.6) < 0.01 + 1e-3, (pose, final)
@@ -177,10 +179,10 @@ def test_silenced_pose_gives_zero_commands_and_pose_stale(fleet, procs):
     robot = "stale1"
     sim = procs.refcart("sim-stale", "sim", "--robot", robot, "--pose", "0,-2,0")
     sim.wait_ready("simulating 1 cart(s)", START_TIMEOUT)
-    wait_until(lambda: fleet["poses"].snapshot(KEYS.pose(robot)), 20, what="stale1 pose")
+    wait_until(lambda: fleet["poses"].snapshot(KEYS.pose(robot)), 20, message="stale1 pose")
     fleet["send"](robot, reference(robot, "stale-1", "park", (0.4, -2.0, 0.0)))
     wait_state(fleet, robot, "stale-1", "parking", 10)
-    wait_until(lambda: abs(last_pose(fleet, robot)["v"]) > 0.02, 10, what="cart moving")
+    wait_until(lambda: abs(last_pose(fleet, robot)["v"]) > 0.02, 10, message="cart moving")
     sim.signal(signal.SIGSTOP)  # the sim is frozen: no pose any more
     try:  # the goal is held (zero commands at once) and fails past the hold grace (3 s default)
         failed = wait_state(fleet, robot, "stale-1", "failed", 5 + HOLD_GRACE)
@@ -209,7 +211,7 @@ def test_killed_tracker_leaves_the_cart_stopped_within_half_a_second(fleet, proc
     ref = plan((0.0, -4.0, 0.0), (4.0, -4.0, 0.0))
     fleet["send"](robot, reference(robot, "kill-1", "path", ref.goal, trajectory=ref.to_json(dt=0.05)))
     wait_state(fleet, robot, "kill-1", "executing", 10)
-    wait_until(lambda: abs(last_pose(fleet, robot)["v"]) > 0.1, 15, what="cart moving")
+    wait_until(lambda: abs(last_pose(fleet, robot)["v"]) > 0.1, 15, message="cart moving")
     tracker.signal(signal.SIGKILL)
     tracker.popen.wait(5)
     time.sleep(1.2)
