@@ -264,6 +264,7 @@
     const goal = S.goals.find((g) => g.id === goalId);
     if (!goal) return; // not listed yet: the next goal poll asks again
     if (!goal.trajectory || goal.trajectory.kind !== "trajectory") { S.trajectories.set(goalId, "none"); return; }
+    if (goal.state === "waiting") return; // not scheduled yet (traffic): no reference until it is; ask again later
     S.trajectories.set(goalId, "pending");
     try {
       const tr = await api("GET", `/v1/goals/${encodeURIComponent(goalId)}/trajectory`);

@@ -40,12 +40,12 @@ TEST_MAP = {
 
 
 HERE = Path(__file__).resolve().parent
-_STOPPERS: list = []  # stop() of the running system, called after the last test of this folder
+_STOPPERS: list = []  # stop() of the running system, called after the last test of its module
 
 
 @pytest.hookimpl(trylast=True)
 def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> None:
-    if _STOPPERS and (nextitem is None or HERE not in Path(nextitem.path).resolve().parents):
+    if _STOPPERS and (nextitem is None or Path(nextitem.path) != Path(item.path)):
         _STOPPERS.pop()()
 
 
@@ -62,9 +62,10 @@ class System:
         return Refcart(self.url, self.token, **kw)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
-    """``refcart up --carts 4`` on free ports, with :data:`TEST_MAP` loaded."""
+    """``refcart up --carts 4`` on free ports, with :data:`TEST_MAP` loaded: one per module, so that each
+    module's carts start where ``refcart up`` puts them (the traffic schedule makes positions matter)."""
     workdir = tmp_path_factory.mktemp("up")
     port, endpoint = free_port(), free_endpoint()
     procs = Procs(ARTIFACTS)
@@ -108,3 +109,4 @@ def _tail(path: Path, n: int = 30) -> str:
         return "\n".join(path.read_text(errors="replace").splitlines()[-n:])
     except OSError:
         return ""
+

@@ -8,6 +8,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -76,8 +77,15 @@ def test_goal_then_cancel(env, capsys):
     code, out, err = run(capsys, "cancel", goal_id)
     assert code == 0, err
     assert out.strip().startswith(f"goal {goal_id} ")
-    code, _, err = run(capsys, "cancel", goal_id)  # a second cancel is refused
-    assert code == 1 and "GOAL_NOT_ACTIVE" in err and len(err.splitlines()) == 1
+    # A second cancel still reaches the tracker until the tracker itself reports the goal ended; then it
+    # is refused (409 GOAL_NOT_ACTIVE) in one line.
+    deadline = time.monotonic() + 20
+    while True:
+        code, _, err = run(capsys, "cancel", goal_id)
+        if code != 0 or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert code == 1 and "GOAL_NOT_ACTIVE" in err and len(err.splitlines()) == 1, err
 
 
 def test_watch_prints_live_error_and_speeds(env, capsys):

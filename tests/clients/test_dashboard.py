@@ -12,9 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
+from support import wait_until
+from support.floor import clear_goal
 
 from clients.dashboard import FILES, STATIC_DIR
-from clients.sdk import GoalMode
+from clients.sdk import GoalMode, GoalState
 
 CHROMIUM = "/usr/bin/chromium"
 ARTIFACTS = Path(__file__).resolve().parents[2] / "tests" / "artifacts"
@@ -90,6 +92,9 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     with system.api() as api:
         goal = api.send_goal("cart3", (1.2, 2.3, math.pi), GoalMode.PATH, tolerance=(0.05, 0.1))
     before_pose, before_canvas = _dom_pose(page, "cart3"), _canvas_hash(page)
+    with system.api() as api:
+        wait_until(lambda: api.get_goal(goal.id).state is not GoalState.WAITING, 20,
+                       message=lambda: f"goal still waiting: {api.get_goal(goal.id)}")
     page.wait_for_function(
         "id => { const t = window.refcart.trajectories.get(id); return t && t.x && t.x.length > 1; }",
         arg=goal.id, timeout=15000)
@@ -169,7 +174,8 @@ def test_dashboard_over_server_sent_events(system, browser):
     page.select_option("#robot-select", "cart3")
     page.wait_for_function("() => window.refcart.liveMode === 'sse'", timeout=15000)
     with system.api() as api:
-        goal = api.point("cart3", (0.3, 1.8), tolerance=(0.05, 0.1))
+        x, y, _ = clear_goal(api, "cart3", [(0.3, -0.2), (0.3, 0.2), (-0.3, 0.2), (-0.3, -0.2), (0.4, 0.0)])
+        goal = api.point("cart3", (x, y), tolerance=(0.05, 0.1))
     page.wait_for_function(
         "id => (window.refcart.history.get('cart3') || []).length > 5"
         " && window.refcart.live.get('cart3').goal_id === id", arg=goal.id, timeout=15000)

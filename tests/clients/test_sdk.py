@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import pytest
 from support import wait_until
+from support.floor import clear_goal
 
 from clients.sdk import (
     AsyncRefcart,
@@ -152,8 +153,8 @@ def test_preempt_then_cancel_stops_the_cart(api):
 
 
 def test_wait_times_out_with_the_last_state(api):
-    pose = api.robot("cart1").pose
-    goal = api.park("cart1", (pose[0], pose[1] + 0.3, 0.0), tolerance=(0.005, 0.01))
+    target = clear_goal(api, "cart1", [(0.0, 0.3), (0.0, -0.3), (0.3, 0.0), (-0.3, 0.0)])
+    goal = api.park("cart1", target, tolerance=(0.005, 0.01))
     t0 = time.monotonic()
     with pytest.raises(GoalTimeout) as ei:
         api.wait(goal.id, timeout=0.5)
