@@ -12,8 +12,7 @@ catalogue (numpy, scipy) is imported only when a :class:`TrackerParams` is valid
 from __future__ import annotations
 
 import math
-import os
-import socket
+import secrets
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -28,9 +27,9 @@ DEFAULT_POINT_LAW = {"name": "eq14", "gains": {"k1": 1.0, "k2": 5.0}}
 
 
 def default_tracker_id() -> str:
-    """``tracker-<host>-<pid>`` with the host name reduced to protocol id characters."""
-    host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())[:24] or "host"
-    return f"tracker-{host}-{os.getpid()}"
+    """``tracker-<8 random hex digits>``: distinct per process, and it tells a reader of the metrics,
+    the status messages or the claims nothing about the host or the process (no host name, no PID)."""
+    return f"tracker-{secrets.token_hex(4)}"
 
 
 def _p(default: float | bool, unit: str, help: str, *, minimum: float | None = None) -> Any:

@@ -87,7 +87,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("tracker", help="run the fixed-rate tracker over Zenoh",
                               description="Drive every robot that receives a reference: law (28) (or the "
                                           "goal's law) at a fixed rate, with parking and point modes.")
-    p.add_argument("--id", dest="tracker_id", default=None, help="tracker id (default tracker-<host>-<pid>)")
+    p.add_argument("--id", dest="tracker_id", default=None,
+                   help="tracker id (default tracker-<8 random hex digits>: no host name or PID)")
     p.add_argument("--robot", action="append", default=[], metavar="PATTERN",
                    help="only drive robots matching this glob (repeatable; default all)")
     _add_param_flags(p)

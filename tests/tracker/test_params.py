@@ -38,3 +38,18 @@ def test_bad_values_are_refused_naming_the_field(field, value, needle):
 def test_bounds_are_inclusive_where_documented():
     p = TrackerParams(tracker_id="t", stop_hold=0.0, stats_window=1)
     assert p.stop_hold == 0.0 and p.stats_window == 1
+
+
+def test_default_tracker_id_names_neither_the_host_nor_the_process():
+    import os
+    import socket
+
+    from tracker.params import TrackerParams, default_tracker_id
+
+    ids = {default_tracker_id() for _ in range(50)}
+    assert len(ids) == 50  # distinct per call (per process in practice)
+    host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())
+    for tid in ids:
+        assert tid.startswith("tracker-") and len(tid) == 16 and int(tid[8:], 16) >= 0, tid
+        assert tid != f"tracker-{host[:24]}-{os.getpid()}"  # the old form
+    assert TrackerParams().tracker_id.startswith("tracker-")  # the params use it
