@@ -121,23 +121,30 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
 
-    # Click and drag: press at the goal position, release toward the heading (45 degrees up-right).
+    # Click and drag: press at the goal position, release toward the heading (45 degrees up-right). The
+    # press is away from cart3's path: a press on a cart selects it instead of starting a goal.
     page.select_option("#mode-select", "park")
     box = page.locator("#map").bounding_box()
-    sx, sy = page.evaluate("() => window.refcart.toScreen(0.6, 2.2)")
+    sx, sy = page.evaluate("() => window.refcart.toScreen(1.0, 1.5)")
     x0, y0 = box["x"] + sx, box["y"] + sy
     page.mouse.move(x0, y0)
     page.mouse.down()
     page.mouse.move(x0 + 30, y0 - 30, steps=4)
     page.mouse.move(x0 + 60, y0 - 60, steps=4)
     page.mouse.up()
-    page.wait_for_function("() => /accepted for cart3/.test(document.querySelector('#message').textContent)",
-                           timeout=20000)
+    # the page says what became of the goal: accepted, or waiting for traffic (then scheduled shortly)
+    page.wait_for_function(
+        "() => /(accepted|waiting) for cart3|HTTP \\d+/.test(document.querySelector('#message').textContent)",
+        timeout=30000)
+    said = page.locator("#message").inner_text()
+    assert "accepted for cart3" in said or "waiting for cart3" in said, said
     with system.api() as api:
         newest = api.list_goals(robot="cart3", limit=1).items[0]
+        wait_until(lambda: api.get_goal(newest.id).state is not GoalState.WAITING, 60,
+                   message=lambda: f"park goal still waiting: {api.get_goal(newest.id)}")
         old = api.get_goal(goal.id)
     assert newest.id != goal.id and newest.mode is GoalMode.PARK
-    assert math.hypot(newest.pose[0] - 0.6, newest.pose[1] - 2.2) < 0.05
+    assert math.hypot(newest.pose[0] - 1.0, newest.pose[1] - 1.5) < 0.05
     assert abs(newest.pose[2] - math.pi / 4) < 0.05
     assert old.state == "preempted"
     page.wait_for_selector(f'#goals tr[data-goal="{newest.id}"] button[data-cancel]', timeout=5000)
