@@ -94,7 +94,10 @@ def test_killed_tracker_is_taken_over(procs) -> None:
             assert_exclusive(rs, r)
             if owner[r] == victim:
                 assert [x[0] for x in rs] == [victim, survivor], (r, rs)
-                assert rs[0][2] <= t_kill + 0.05, "the killed tracker commanded after its death"
+                # the stamp says when the victim made its last command; receive times lag under load
+                last_by_victim = max(c.data["t"] for c in cmds if c.data["tracker"] == victim)
+                assert last_by_victim <= t_kill + 0.05, "the killed tracker commanded after its death"
+                assert any(c.data["t"] > t_kill for c in cmds), "positive control: commands after the kill"
                 takeover = rs[1][1] - t_kill
                 result["takeover"][r] = round(takeover, 4)
                 result["gap"][r] = round(rs[1][1] - rs[0][2], 4)
