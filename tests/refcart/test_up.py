@@ -15,28 +15,10 @@ from pathlib import Path
 
 import httpx
 from support import ARTIFACTS as ALL_ARTIFACTS
-from support import ROOT, free_port
+from support import ROOT, alive, children_of, free_port
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart"  # the logs of `refcart up` of this module
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
-
-
-def children_of(pid: int) -> set[int]:
-    out: set[int] = set()
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            out |= {int(c) for c in (task / "children").read_text().split()}
-        except OSError:
-            pass
-    return out
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 class Up:

@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 
 import httpx
-from test_up import ARTIFACTS, UP_TIMEOUT, Up, alive, children_of
+from support import alive, children_of
+from test_up import ARTIFACTS, UP_TIMEOUT, Up
 
 from refcart import up
 

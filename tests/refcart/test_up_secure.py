@@ -23,7 +23,7 @@ from typing import Any
 
 import httpx
 import pytest
-from support import Procs, artifact_dir_of, free_port, wait_until
+from support import Procs, artifact_dir_of, children_of, free_port, wait_until
 
 from clients.sdk import ZenohTelemetry
 from control.cart import DEFAULT_CART
@@ -103,16 +103,6 @@ def distance_from_start(inbox: Inbox) -> float:
     if not poses:
         return 0.0
     return max(((p["x"] - START_CART2[0]) ** 2 + (p["y"] - START_CART2[1]) ** 2) ** 0.5 for p in poses)
-
-
-def children_of(pid: int) -> set[int]:
-    out: set[int] = set()
-    for task in Path(f"/proc/{pid}/task").glob("*"):
-        try:
-            out |= {int(c) for c in (task / "children").read_text().split()}
-        except OSError:
-            pass
-    return out
 
 
 @pytest.fixture

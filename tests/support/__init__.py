@@ -26,7 +26,7 @@ from __future__ import annotations
 from .hub import ZenohHub
 from .paths import ARTIFACTS, ROOT, artifact_dir, artifact_dir_of
 from .ports import free_endpoint, free_port
-from .procs import READY_TIMEOUT, STOP_TIMEOUT, Proc, Procs, child_env
+from .procs import READY_TIMEOUT, STOP_TIMEOUT, Proc, Procs, alive, child_env, children_of
 from .recorders import Observer, Recorder, Sample
 from .wait import WaitTimeout, wait_until
 
@@ -42,7 +42,9 @@ __all__ = [
     "Sample",
     "WaitTimeout",
     "ZenohHub",
+    "alive",
     "artifact_dir",
+    "children_of",
     "artifact_dir_of",
     "child_env",
     "free_endpoint",

@@ -92,6 +92,26 @@ def _killpg(pid: int, sig: int) -> None:
         pass
 
 
+def children_of(pid: int) -> set[int]:
+    """PIDs of the direct children of ``pid`` (from /proc, every thread's ``children`` list)."""
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out |= {int(c) for c in (task / "children").read_text().split()}
+        except OSError:
+            pass
+    return out
+
+
+def alive(pid: int) -> bool:
+    """Whether ``pid`` exists and is not a zombie."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
 class Proc:
     """One child process, its command line and its log file.
 
