@@ -23,7 +23,7 @@ from planner.errors import InvalidInput
 from planner.geometry import Segment
 from planner.limits import Limits
 from planner.reference import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
-from planner.timing import JerkProfile
+from planner.timing import JerkProfile, flatten_profiles
 
 #: The JSON ``timing`` tag of this kind of trajectory.
 TIMING_CC = "cc"
@@ -76,24 +76,14 @@ class CCTrajectory:
         self.rs_deviation = None if rs_deviation is None else float(rs_deviation)
         self.info = dict(info or {})
         self._poses = piece_starts(self.start, self.pieces)  # (n+1, 3) unwrapped headings
-        durations = np.array([p.duration for p in self.profiles])
-        self._t0 = np.concatenate([[0.0], np.cumsum(durations)])  # [s] piece start times
-        self.duration = float(self._t0[-1])  # [s]
+        self._knots = flatten_profiles(self.profiles, [p.length for p in self.pieces])
+        self._t0 = self._knots.t0  # [s] piece start times, then the duration
+        self._knot_t = self._knots.t  # [s] phase start times
+        self.duration = self._knots.duration  # [s]
         self.length = float(sum(p.length for p in self.pieces))  # [m]
-        if self.pieces:
-            self._knot_t = np.concatenate(
-                [p.t[:-1] + t0 for p, t0 in zip(self.profiles, self._t0[:-1], strict=True)]
-            )
-            self._knot_seg = np.concatenate([np.full(p.j.shape[0], i) for i, p in enumerate(self.profiles)])
-            self._knot_j = np.concatenate([p.j for p in self.profiles])
-            self._knot_p = np.concatenate([p.p for p in self.profiles])
-            self._knot_v = np.concatenate([p.v for p in self.profiles])
-            self._knot_a = np.concatenate([p.a for p in self.profiles])
-            self._kappa = np.array([p.kappa for p in self.pieces])
-            self._sharp = np.array([p.sharpness for p in self.pieces])
-            self._dir = np.array([float(p.direction) for p in self.pieces])
-            self._len = np.array([p.length for p in self.pieces])
-            self._cum_len = np.concatenate([[0.0], np.cumsum(self._len)[:-1]])
+        self._kappa = np.array([p.kappa for p in self.pieces])
+        self._sharp = np.array([p.sharpness for p in self.pieces])
+        self._dir = np.array([float(p.direction) for p in self.pieces])
 
     @property
     def segments(self) -> list[Piece]:
@@ -101,16 +91,6 @@ class CCTrajectory:
         return self.pieces
 
     # ------------------------------------------------------------------ evaluation
-    def _state(self, tt: np.ndarray):
-        k = np.clip(np.searchsorted(self._knot_t, tt, side="right") - 1, 0, self._knot_t.shape[0] - 1)
-        seg = self._knot_seg[k]
-        d = tt - self._knot_t[k]
-        j, a0, v0, p0 = self._knot_j[k], self._knot_a[k], self._knot_v[k], self._knot_p[k]
-        s = np.clip(p0 + d * (v0 + d * (0.5 * a0 + d * j / 6.0)), 0.0, self._len[seg])
-        sd = v0 + d * (a0 + 0.5 * d * j)
-        sdd = a0 + d * j
-        return seg, s, sd, sdd
-
     def sample(self, t) -> RefSample:
         """Reference state (:class:`planner.reference.RefSample`) at time(s) ``t`` [s], clipped to [0, T]."""
         tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
@@ -121,7 +101,7 @@ class CCTrajectory:
             return as_sample(
                 t, [z + self.start[0], z + self.start[1], z + wrap_angle(self.start[2]), z, z, z, z]
             )
-        seg, s, sd, sdd = self._state(tt)
+        seg, s, sd, sdd = self._knots.state(tt)
         kap0, sh, dirn = self._kappa[seg], self._sharp[seg], self._dir[seg]
         x, y, th = advance(self._poses[seg, 0], self._poses[seg, 1], self._poses[seg, 2], kap0, sh, dirn, s)
         kap = kap0 + sh * s
@@ -144,8 +124,8 @@ class CCTrajectory:
         if not self.pieces:
             out = np.zeros_like(tt)
         else:
-            seg, s, _, _ = self._state(tt)
-            out = np.where(tt >= self.duration, self.length, self._cum_len[seg] + s)
+            seg, s, _, _ = self._knots.state(tt)
+            out = np.where(tt >= self.duration, self.length, self._knots.cum_len[seg] + s)
         return float(out[0]) if np.ndim(t) == 0 else out
 
     # ------------------------------------------------------------------ geometry helpers

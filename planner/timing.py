@@ -8,6 +8,7 @@ trusted: the result enum, the brake/limit pre-phases, the final state and the li
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -81,6 +82,67 @@ class JerkProfile:
         sd = v + d * (a + 0.5 * d * j)
         sdd = a + d * j
         return s, sd, sdd
+
+
+@dataclass(frozen=True)
+class Knots:
+    """The phases of consecutive profiles (one per piece of path) in one table, searched by
+    :meth:`state` for any number of times at once.
+
+    ``t0`` has shape (n + 1,) (piece start times and the end time), ``length`` and ``cum_len`` (n,),
+    the phase arrays ``t, seg, j, p, v, a`` shape (K,) with K the total number of phases.
+    """
+
+    t0: np.ndarray  # [s] start time of each piece, then the total duration
+    t: np.ndarray  # [s] start time of each phase
+    seg: np.ndarray  # [-] index of the piece each phase belongs to
+    j: np.ndarray  # [m/s^3] jerk of each phase
+    p: np.ndarray  # [m] arc length along its piece at each phase start
+    v: np.ndarray  # [m/s] speed at each phase start
+    a: np.ndarray  # [m/s^2] acceleration at each phase start
+    length: np.ndarray  # [m] length of each piece
+    cum_len: np.ndarray  # [m] arc length of the path at each piece start
+
+    @property
+    def duration(self) -> float:
+        """[s] total duration."""
+        return float(self.t0[-1])
+
+    def state(self, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(piece index, s [m], s_dot [m/s], s_ddot [m/s^2]) at times ``tt`` [s] (shape (N,), within
+        [0, duration]; at least one piece), s along its piece clipped to [0, its length]."""
+        k = np.clip(np.searchsorted(self.t, tt, side="right") - 1, 0, self.t.shape[0] - 1)
+        seg = self.seg[k]
+        d = tt - self.t[k]
+        j, a0, v0, p0 = self.j[k], self.a[k], self.v[k], self.p[k]
+        s = np.clip(p0 + d * (v0 + d * (0.5 * a0 + d * j / 6.0)), 0.0, self.length[seg])
+        sd = v0 + d * (a0 + 0.5 * d * j)
+        sdd = a0 + d * j
+        return seg, s, sd, sdd
+
+
+def flatten_profiles(profiles: Sequence[JerkProfile], lengths: Sequence[float]) -> Knots:
+    """The profiles of consecutive pieces (``lengths`` [m], one per profile) as one :class:`Knots`
+    table, each profile starting when the one before ends."""
+    if len(profiles) != len(lengths):
+        raise ValueError("one length per profile is required")
+    durations = np.array([p.duration for p in profiles], dtype=float)
+    t0 = np.concatenate([[0.0], np.cumsum(durations)])
+    length = np.asarray(lengths, dtype=float).reshape(-1)
+    if not profiles:
+        e = np.zeros(0)
+        return Knots(t0, e, np.zeros(0, dtype=np.int64), e, e, e, e, length, e)
+    return Knots(
+        t0=t0,
+        t=np.concatenate([p.t[:-1] + t for p, t in zip(profiles, t0[:-1], strict=True)]),
+        seg=np.concatenate([np.full(p.j.shape[0], i) for i, p in enumerate(profiles)]),
+        j=np.concatenate([p.j for p in profiles]),
+        p=np.concatenate([p.p for p in profiles]),
+        v=np.concatenate([p.v for p in profiles]),
+        a=np.concatenate([p.a for p in profiles]),
+        length=length,
+        cum_len=np.concatenate([[0.0], np.cumsum(length)[:-1]]),
+    )
 
 
 def segment_limits(seg: Segment, limits: Limits) -> tuple[float, float, float]:

@@ -21,7 +21,7 @@ from planner.geometry import Segment, end_poses, sample_path
 from planner.limits import Limits
 from planner.parking import ParkingReference
 from planner.reference import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
-from planner.timing import JerkProfile
+from planner.timing import JerkProfile, flatten_profiles
 
 #: The JSON ``timing`` tag of a trajectory timed rest to rest along exact Reeds-Shepp segments.
 TIMING_RS_EXACT = "rs_exact"
@@ -64,24 +64,14 @@ class ReferenceTrajectory:
         self.limits = limits
         self.turning_radius = float(turning_radius)
         self._poses = end_poses(self.start, self.segments)  # (n+1, 3) unwrapped headings
-        durations = np.array([p.duration for p in self.profiles])
-        self._t0 = np.concatenate([[0.0], np.cumsum(durations)])  # segment start times [s]
-        self.duration = float(self._t0[-1])  # [s]
+        # all profiles' phases in one table for one vectorised search
+        self._knots = flatten_profiles(self.profiles, [s.length for s in self.segments])
+        self._t0 = self._knots.t0  # [s] segment start times, then the duration
+        self._knot_t = self._knots.t  # [s] phase start times
+        self.duration = self._knots.duration  # [s]
         self.length = float(sum(s.length for s in self.segments))  # [m]
-        # Flattened knots of all profiles for one vectorised searchsorted.
-        if self.segments:
-            self._knot_t = np.concatenate(
-                [p.t[:-1] + t0 for p, t0 in zip(self.profiles, self._t0[:-1], strict=True)]
-            )
-            self._knot_seg = np.concatenate([np.full(p.j.shape[0], i) for i, p in enumerate(self.profiles)])
-            self._knot_j = np.concatenate([p.j for p in self.profiles])
-            self._knot_p = np.concatenate([p.p for p in self.profiles])
-            self._knot_v = np.concatenate([p.v for p in self.profiles])
-            self._knot_a = np.concatenate([p.a for p in self.profiles])
-            self._seg_kappa = np.array([s.kappa for s in self.segments])
-            self._seg_dir = np.array([float(s.direction) for s in self.segments])
-            self._seg_len = np.array([s.length for s in self.segments])
-            self._cum_len = np.concatenate([[0.0], np.cumsum(self._seg_len)[:-1]])
+        self._seg_kappa = np.array([s.kappa for s in self.segments])
+        self._seg_dir = np.array([float(s.direction) for s in self.segments])
 
     # ------------------------------------------------------------------ evaluation
     def sample(self, t) -> RefSample:
@@ -94,13 +84,7 @@ class ReferenceTrajectory:
             return as_sample(
                 t, [z + self.start[0], z + self.start[1], z + wrap_angle(self.start[2]), z, z, z, z]
             )
-        k = np.clip(np.searchsorted(self._knot_t, tt, side="right") - 1, 0, self._knot_t.shape[0] - 1)
-        seg = self._knot_seg[k]
-        d = tt - self._knot_t[k]
-        j, a0, v0, p0 = self._knot_j[k], self._knot_a[k], self._knot_v[k], self._knot_p[k]
-        s = np.clip(p0 + d * (v0 + d * (0.5 * a0 + d * j / 6.0)), 0.0, self._seg_len[seg])
-        sd = v0 + d * (a0 + 0.5 * d * j)
-        sdd = a0 + d * j
+        seg, s, sd, sdd = self._knots.state(tt)
         kap, dirn = self._seg_kappa[seg], self._seg_dir[seg]
         sigma = dirn * s
         x, y, th = arc_step(self._poses[seg, 0], self._poses[seg, 1], self._poses[seg, 2], sigma, kap * sigma)
@@ -123,12 +107,8 @@ class ReferenceTrajectory:
         if not self.segments:
             out = np.zeros_like(tt)
         else:
-            k = np.clip(np.searchsorted(self._knot_t, tt, side="right") - 1, 0, self._knot_t.shape[0] - 1)
-            seg = self._knot_seg[k]
-            d = tt - self._knot_t[k]
-            j, a0, v0, p0 = self._knot_j[k], self._knot_a[k], self._knot_v[k], self._knot_p[k]
-            s = np.clip(p0 + d * (v0 + d * (0.5 * a0 + d * j / 6.0)), 0.0, self._seg_len[seg])
-            out = self._cum_len[seg] + s
+            seg, s, _, _ = self._knots.state(tt)
+            out = self._knots.cum_len[seg] + s
             out = np.where(tt >= self.duration, self.length, out)
         return float(out[0]) if np.ndim(t) == 0 else out
 
