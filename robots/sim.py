@@ -3,7 +3,12 @@
 Each cart integrates the kinematics *exactly* between commands (the twist is held constant between
 two command arrivals, :func:`control.kinematics.integrate_exact`), honours a wheel-speed limit
 (both wheels scaled by the same factor: curvature kept), publishes its pose at a fixed rate and stops
-by itself when no command has arrived for ``cmd_timeout`` (0.5 s by default).
+by itself ``cmd_timeout`` (0.5 s by default) after the stamp of the last command it obeyed.
+
+Commands are timed out from their stamp ``t`` (tracker wall clock), not their delivery
+(:mod:`wire.stamps`): one older than ``cmd_timeout`` on arrival is dropped (``cmds_stale``), one stamped
+over :data:`~wire.stamps.MAX_CLOCK_SKEW` ahead too (``cmds_future``); an obeyed one runs at most
+``cmd_timeout`` past the earlier of its stamp and arrival.  Poses are stamped with their state's time.
 
 Imperfections, all seeded (``seed``) so that a run can be repeated:
 
@@ -32,7 +37,6 @@ dropped, its key logged (rate-limited); nothing a sample holds can stop the loop
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import time
@@ -43,10 +47,12 @@ import numpy as np
 
 from control import kinematics as kin
 from control.cart import DEFAULT_CART, CartParams
+from robots.sim_poses import POSE_GRID_SIDE, default_poses, default_sim_id, pose_from_id
 from wire.batch import POSE_DTYPE, BatchEncoder, decode_cmd_batch, encode_pose_batch
 from wire.codecs import decode_cmd
 from wire.loop import FixedRateLoop
 from wire.protocol import Keys, ProtocolError, validate_robot_id
+from wire.stamps import MAX_CLOCK_SKEW, Freshness, classify, classify_many
 from wire.zconf import declare_publisher
 
 __all__ = ["BATCH_MIN_ROBOTS", "POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "default_sim_id",
@@ -57,21 +63,10 @@ log = logging.getLogger("refcart.sim")
 
 DEFAULT_CMD_TIMEOUT = 0.5  # [s] stop when no command arrived for that long
 DEFAULT_POSE_RATE = 100.0  # [Hz]
-DEFAULT_SPACING = 1.0  # [m] between the default poses of --robots N, and between the slots of pose_from_id
-POSE_GRID_SIDE = 32  # [-] pose_from_id places a cart in one of POSE_GRID_SIDE x POSE_GRID_SIDE slots
 BATCH_MIN_ROBOTS = 16  # [-] pose_keys "auto" batches the poses of this many carts and more
 DEFAULT_ROBOT_POSE_RATE = 2.0  # [Hz] per-robot pose keys beside the batches (pose_keys "batch")
 POSE_KEYS = ("auto", "batch", "robot")
 _BATCH_CMD_RING = 64  # [-] command batches buffered between two ticks
-
-
-def default_sim_id() -> str:
-    """``sim-<host>-<pid>`` with the host name reduced to protocol id characters."""
-    import os
-    import socket
-
-    host = "".join(c if c.isalnum() or c in "_.-" else "-" for c in socket.gethostname())[:24] or "host"
-    return f"sim-{host}-{os.getpid()}"
 
 
 @dataclass(frozen=True)
@@ -115,40 +110,6 @@ class SimParams:
              and self.robot_pose_rate >= 0, "robot_pose_rate", "a number >= 0")
 
 
-def pose_from_id(robot: str, side: int = POSE_GRID_SIDE, spacing: float = DEFAULT_SPACING
-                 ) -> tuple[float, float, float]:
-    """A start pose derived from the robot id alone: the same id gives the same pose on every host.
-
-    The slot ``k = SHA-256(id) mod side^2`` (the digest's first 8 bytes, big-endian) of a ``side`` x
-    ``side`` grid centred on the origin: ``x = spacing (k mod side - side/2)``, ``y = spacing
-    (k div side - side/2)``, heading +x.  For carts that cannot be numbered (containers of
-    ``docker compose --scale sim=N`` named after their hostnames).  Distinct ids usually get
-    distinct slots, not always: with the 1024 default slots, 5 carts all differ with probability
-    0.990, 10 carts with 0.957; give a ``--pose`` where that matters.
-
-    Returns
-    -------
-    tuple of float
-        ``(x [m], y [m], theta [rad])``.
-    """
-    validate_robot_id(robot)
-    k = int.from_bytes(hashlib.sha256(robot.encode()).digest()[:8], "big") % (side * side)
-    return spacing * (k % side - side // 2), spacing * (k // side - side // 2), 0.0
-
-
-def default_poses(n: int, spacing: float = DEFAULT_SPACING) -> np.ndarray:
-    """Distinct start poses of ``cart1..cartN``: a row along y, ``spacing`` apart, heading +x.
-
-    Returns
-    -------
-    ndarray, shape (n, 3)
-        ``(x [m], y [m], theta [rad])`` per cart.
-    """
-    poses = np.zeros((n, 3))
-    poses[:, 1] = spacing * np.arange(n)
-    return poses
-
-
 class SimFleet:
     """N simulated carts publishing ``P/<robot>/pose`` and obeying ``P/<robot>/cmd``.
 
@@ -187,17 +148,22 @@ class SimFleet:
         self.q_right = np.zeros(n)  # [rad/s] wheel speeds being applied
         self.q_left = np.zeros(n)
         self.t_state = np.full(n, time.monotonic())  # [s] monotonic time the state refers to
-        self.last_cmd = np.full(n, -math.inf)  # [s] monotonic arrival of the last command
+        self.last_cmd = np.full(n, -math.inf)  # [s] monotonic stamp (arrival if earlier) of the last command
+        self.t_wall = time.time()  # [s UNIX] the wall time of the state (the last step's instant)
         self.rng = np.random.default_rng(self.p.seed)
         e = self.p.radius_error
         r = self.p.cart.wheel_radius
         self.r_right = r * (1.0 + self.rng.uniform(-e, e, n))  # [m] true radii
         self.r_left = r * (1.0 + self.rng.uniform(-e, e, n))
-        self._pending: dict[int, list[tuple[float, float, float]]] = {}  # i -> [(t_arrival, qR, qL)]
+        # i -> [(t_arrival [s mono], qR [rad/s], qL [rad/s], t_expiry_from [s mono])]
+        self._pending: dict[int, list[tuple[float, float, float, float]]] = {}
         self._delayed: deque[tuple[float, object, bytes]] = deque()
         self.cmds_received = 0
         self.cmds_rejected = 0
         self.cmds_fenced = 0  # [-] commands dropped: an epoch older than the newest seen (fencing)
+        self.cmds_stale = 0  # [-] commands dropped: stamp older than cmd_timeout at arrival
+        self.cmds_future = 0  # [-] commands dropped: stamp more than MAX_CLOCK_SKEW ahead of the clock
+        self._last_stale_log: dict[Freshness, float] = {}  # [s monotonic] last log line per kind
         self.epoch = [-1] * n  # [-] newest claim epoch seen per cart (-1: none yet)
         self.loop = FixedRateLoop(self.p.rate)
         self.stats_log_period = 10.0  # [s]
@@ -270,12 +236,21 @@ class SimFleet:
                         (self.index.get(r, -1) for r in b.robots), dtype=np.intp, count=len(b.robots))
                 self.batches_received += 1
                 rec = b.records
-                t_arr = np.minimum(np.maximum(now_mono - (now_wall - rec["t"]), lo), now_mono).tolist()
+                fresh = classify_many(rec["t"], now_wall, self.p.cmd_timeout)
+                t_stamp = now_mono - (now_wall - rec["t"])  # [s mono] the stamp on this clock
+                t_arr = np.minimum(np.maximum(t_stamp, lo), now_mono)
+                t_from = np.minimum(t_stamp, t_arr).tolist()
+                t_arr = t_arr.tolist()
                 qr, ql, ep = rec["wheel_right"].tolist(), rec["wheel_left"].tolist(), rec["epoch"].tolist()
+                fr = fresh.tolist()
                 admit, pending = self.admit, self._pending
                 for k, i in enumerate(idx.tolist()):
-                    if i >= 0 and admit(i, ep[k] or None, b.sender):  # epoch 0: not a fleet command
-                        pending.setdefault(i, []).append((t_arr[k], qr[k], ql[k]))
+                    if i < 0:
+                        continue
+                    if fr[k] != Freshness.FRESH:
+                        self._dropped_stamp(i, Freshness(fr[k]), now_wall - float(rec["t"][k]), b.sender)
+                    elif admit(i, ep[k] or None, b.sender):  # epoch 0: not a fleet command
+                        pending.setdefault(i, []).append((t_arr[k], qr[k], ql[k], t_from[k]))
                         self.cmds_received += 1
                 self.cmds_rejected += b.dropped
             except Exception as exc:  # noqa: BLE001 - one bad batch never stops the loop
@@ -295,11 +270,30 @@ class SimFleet:
         if i < 0:
             return
         cmd = decode_cmd(sample.payload.to_bytes())
+        fresh = classify(cmd.t, now_wall, self.p.cmd_timeout)
+        if fresh != Freshness.FRESH:
+            self._dropped_stamp(i, fresh, now_wall - cmd.t, cmd.tracker)
+            return
         if not self.admit(i, cmd.epoch, cmd.tracker):
             return
-        t_arr = min(max(now_mono - (now_wall - cmd.t), lo), now_mono)
-        self._pending.setdefault(i, []).append((t_arr, cmd.wheel_right, cmd.wheel_left))
+        t_stamp = now_mono - (now_wall - cmd.t)  # [s mono] the stamp on this clock
+        t_arr = min(max(t_stamp, lo), now_mono)
+        self._pending.setdefault(i, []).append((t_arr, cmd.wheel_right, cmd.wheel_left, min(t_stamp, t_arr)))
         self.cmds_received += 1
+
+    def _dropped_stamp(self, i: int, fresh: Freshness, age: float, tracker: str) -> None:
+        """Count a command dropped for its stamp (STALE or FUTURE), log it at most once a second."""
+        if fresh == Freshness.STALE:
+            self.cmds_stale += 1
+        else:
+            self.cmds_future += 1
+        now = time.monotonic()
+        if now - self._last_stale_log.get(fresh, -math.inf) >= 1.0:  # each kind at most once a second
+            self._last_stale_log[fresh] = now
+            what = (f"{age:.3f} s old (> {self.p.cmd_timeout:g} s)" if fresh == Freshness.STALE
+                    else f"{-age:.3f} s ahead of this clock (> {MAX_CLOCK_SKEW:g} s)")
+            log.warning("%s: command from %s dropped: stamp %s (%d stale, %d future so far)", self.robots[i],
+                        tracker, what, self.cmds_stale, self.cmds_future)
 
     def admit(self, i: int, epoch: int | None, tracker: str) -> bool:
         """Fencing: whether cart ``i`` obeys a command of claim ``epoch`` from ``tracker``.
@@ -356,8 +350,10 @@ class SimFleet:
 
     def step(self, now: float | None = None) -> None:
         """Advance every cart to ``now`` (monotonic [s]), applying the commands that arrived."""
-        now = time.monotonic() if now is None else now
-        self._drain_cmds(now, time.time())
+        wall, mono = time.time(), time.monotonic()
+        now = mono if now is None else now
+        wall += now - mono  # [s UNIX] the wall time of ``now``
+        self._drain_cmds(now, wall)
         pending, self._pending = self._pending, {}
         # command arrivals, in rounds so that each cart's commands are applied in order
         rounds = max((len(v) for v in pending.values()), default=0)
@@ -369,7 +365,7 @@ class SimFleet:
             self._advance(idx, t_arr)
             self._apply_wheels(idx, np.fromiter((c[1] for _, c in items), dtype=float, count=len(items)),
                                np.fromiter((c[2] for _, c in items), dtype=float, count=len(items)))
-            self.last_cmd[idx] = t_arr
+            self.last_cmd[idx] = np.fromiter((c[3] for _, c in items), dtype=float, count=len(items))
         every = np.arange(len(self.robots))
         self._timeout(every, np.full(every.size, now))
         if self.p.slip > 0.0:
@@ -377,6 +373,7 @@ class SimFleet:
             self._advance(moving, np.full(moving.size, now))
             self._update_twist(moving)  # a new slip draw per step
         self._advance(every, np.full(every.size, now))
+        self.t_wall = wall
 
     def _timeout(self, idx: np.ndarray, t_to: np.ndarray) -> None:
         """Carts whose last command is older than cmd_timeout at ``t_to`` stop at the timeout instant."""
@@ -395,7 +392,7 @@ class SimFleet:
     def publish(self) -> None:
         """Publish every cart's pose (noise, drop and latency applied)."""
         n = len(self.robots)
-        t = time.time()
+        t = self.t_wall  # [s UNIX] the state's time, not the publication's
         x, y, th = self.x, self.y, self.theta
         if self.p.noise_xy > 0.0:
             x = x + self.rng.normal(0.0, self.p.noise_xy, n)
@@ -450,9 +447,10 @@ class SimFleet:
             self._last_log = now
             st = self.loop.snapshot()
             log.info("stats: %d carts, %d ticks, %d overruns, tick p50 %.2f ms p99 %.2f ms, "
-                     "jitter p99 %.2f ms, %d commands (%d rejected, %d fenced)", len(self.robots), st.ticks,
-                     st.overruns, 1e3 * st.tick_p50, 1e3 * st.tick_p99, 1e3 * st.jitter_p99,
-                     self.cmds_received, self.cmds_rejected, self.cmds_fenced)
+                     "jitter p99 %.2f ms, %d commands (%d rejected, %d fenced, %d stale, %d future)",
+                     len(self.robots), st.ticks, st.overruns, 1e3 * st.tick_p50, 1e3 * st.tick_p99,
+                     1e3 * st.jitter_p99, self.cmds_received, self.cmds_rejected, self.cmds_fenced,
+                     self.cmds_stale, self.cmds_future)
 
     def run(self) -> None:
         """Run at ``params.rate`` until :meth:`stop`."""

@@ -12,8 +12,9 @@ import pytest
 from support import Procs, Recorder, wait_until
 
 from control.cart import DEFAULT_CART
-from robots.sim import DEFAULT_CMD_TIMEOUT
+from robots.sim import DEFAULT_CMD_TIMEOUT, DEFAULT_POSE_RATE
 from wire.protocol import Keys
+from wire.stamps import MAX_CLOCK_SKEW
 from wire.zconf import declare_publisher
 
 KEYS = Keys("simtest")
@@ -22,12 +23,13 @@ WHEEL_LIMIT = DEFAULT_CART.max_wheel_speed  # [rad/s]
 START_TIMEOUT = 60.0
 #: exact held-twist motion: poses agree with the closed form to this [m, rad]
 EXACT_TOL = 1e-9
+SIM_PERIOD = 1.0 / DEFAULT_POSE_RATE  # [s] the ideal sim's step
 
 
-def cmd_payload(seq: int, wr: float, wl: float) -> bytes:
+def cmd_payload(seq: int, wr: float, wl: float, t: float | None = None) -> bytes:
     v, w = R_WHEEL * (wr + wl) / 2, R_WHEEL * (wr - wl) / (2 * HALF_AXLE)
-    return json.dumps({"t": time.time(), "seq": seq, "tracker": "test", "goal_id": None, "v": v, "omega": w,
-                       "wheel_right": wr, "wheel_left": wl}).encode()
+    return json.dumps({"t": time.time() if t is None else t, "seq": seq, "tracker": "test", "goal_id": None,
+                       "v": v, "omega": w, "wheel_right": wr, "wheel_left": wl}).encode()
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +51,7 @@ def sims(zenoh_hub):
             wait_until(lambda: pubs[robot].matching_status.matching, 10, message="sim subscribed to commands")
         pubs[robot].put(payload)
 
-    yield {"poses": poses, "publish": publish, "session": zenoh_hub.session}
+    yield {"poses": poses, "publish": publish, "session": zenoh_hub.session, "ideal": ideal}
     poses.close()
     for p in pubs.values():
         p.undeclare()
@@ -140,8 +142,39 @@ def test_invalid_commands_are_ignored_and_the_valid_one_after_them_is_obeyed_alo
     before = [p for p in poses if t < p["t"] < t_valid]  # measured while the invalid ones came in
     assert len(before) > 10 and all((p["x"], p["y"], p["theta"], p["v"]) == (*start, 0.0) for p in before)
     end = poses[-1]
-    assert end["x"] == pytest.approx(start[0] + R_WHEEL * wr * DEFAULT_CMD_TIMEOUT, abs=EXACT_TOL)
+    # it runs from its arrival to cmd_timeout after its stamp: exactly cmd_timeout, or less by the part
+    # of its delivery that crossed a sim step (the arrival is placed within the step it was drained in)
+    run = (end["x"] - start[0]) / (R_WHEEL * wr)  # [s]
+    assert DEFAULT_CMD_TIMEOUT - SIM_PERIOD <= run <= DEFAULT_CMD_TIMEOUT + EXACT_TOL, run
     assert (end["y"], end["theta"]) == pytest.approx(start[1:], abs=EXACT_TOL)
+
+
+def test_a_late_or_future_stamped_command_is_dropped_a_fresh_one_is_obeyed(sims):
+    """A command is timed out from its stamp: one made more than cmd_timeout ago (a tracker resumed from
+    SIGSTOP publishing what it computed before the freeze) is not obeyed at all, nor one stamped further
+    ahead than the clock skew allowed; positive control: the same command freshly stamped moves the cart."""
+    robot = "cart2"  # after the wheel-limit test: wait for it to stand still
+    key = KEYS.pose(robot)
+    rest = wait_until(lambda: (ps := sims["poses"].snapshot(key)) and ps[-1].data["v"] == 0.0 and ps[-1].data,
+                      10, message=f"{robot} standing still")
+    t_sent = time.time()
+    late = t_sent - DEFAULT_CMD_TIMEOUT - 0.1
+    for _ in range(5):  # a burst, as a resumed tracker's backlog
+        sims["publish"](robot, cmd_payload(0, 4.0, 4.0, t=late))
+    sims["publish"](robot, cmd_payload(0, 4.0, 4.0, t=t_sent + MAX_CLOCK_SKEW + 0.3))
+    ideal = sims["ideal"]
+    wait_until(lambda: "1 future so far" in ideal.text(), 10, message="the future command logged as dropped")
+    assert "command from test dropped: stamp 0.6" in ideal.text() and "stale, " in ideal.text()
+    poses = wait_until(lambda: (ps := [s.data for s in sims["poses"].snapshot(key) if s.data["t"] > t_sent])
+                       and ps[-1]["t"] > t_sent + 0.3 and ps, 10, message="poses after the dropped commands")
+    still = (rest["x"], rest["y"], rest["theta"], 0.0)
+    assert all((p["x"], p["y"], p["theta"], p["v"]) == still for p in poses)
+    t_fresh = time.time()
+    sims["publish"](robot, cmd_payload(1, 4.0, 4.0))
+    moving = wait_until(lambda: [s.data for s in sims["poses"].snapshot(key)
+                                 if s.data["t"] > t_fresh and s.data["v"] != 0.0], 10,
+                        message="the fresh command obeyed")
+    assert moving[0]["v"] == pytest.approx(R_WHEEL * 4.0, abs=1e-12)
 
 
 def test_seeded_imperfections_show_in_the_published_poses(sims):
