@@ -14,7 +14,8 @@ while, restarted on the same port).  Each fault is logged with its times.  Every
 prefix is recorded over Zenoh.  Then faults and posts stop, every goal is given time to end, and the
 invariants of :mod:`bench.chaos_check` are computed: one commander per robot and 100 ms, no motion
 0.5 s after the last command, no NaN, every goal terminal and a succeeded one at its goal pose, the
-goal log equal to the trackers' answers.
+goal log equal to the trackers' answers, no two carts' footprints overlapping (the traffic schedule of
+the service is on; the lanes are far apart, so a collision would be a cart far off its path).
 
 Usage: ``.venv/bin/python bench/chaos.py [--duration 300] [--seed 1] [--out bench/out/chaos.json]``.
 Exit status 0 when there is no violation, 1 otherwise.
@@ -300,9 +301,10 @@ def evaluate(samples: list, goals: list[dict], truth: dict[str, dict]) -> dict:
     double, fenced = check.double_commands(msgs["cmd"])
     moving = check.moving_without_command(msgs["pose"], msgs["cmd"])
     outcome = check.outcomes_match_poses(goals, msgs["pose"])
+    collide = check.collisions(msgs["pose"])
     nan += [{"invariant": "no_nan", "goal": g["id"]} for g in goals if check._non_finite(g) is not None]
     mismatch, unknown = check.log_equals_truth(goals, truth)
-    violations = nan + double + moving + outcome + mismatch
+    violations = nan + double + moving + outcome + mismatch + collide
     return {
         "messages": {leaf: len(v) for leaf, v in msgs.items()} | {"all": len(samples)},
         "goals": len(goals),

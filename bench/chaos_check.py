@@ -18,6 +18,10 @@ import math
 from collections import defaultdict
 from typing import Any
 
+import numpy as np
+
+from planner.maps import DEFAULT_RADIUS
+
 #: two trackers' commands to one robot closer than this are a double command [s]
 DOUBLE_COMMAND_WINDOW = 0.1
 #: a cart may move this long after its last command (the carts' command timeout) [s]
@@ -33,6 +37,11 @@ POSE_SLACK_XY, POSE_SLACK_THETA = 0.02, 0.05
 #: a succeeded goal: one recorded pose within this window around its end is at the goal [s]; the
 #: tracker decides on the pose it has (a pose period or two old), the next goal may start right after
 POSE_BEFORE_STATUS, POSE_AFTER_STATUS = 0.3, 0.05
+#: two carts' footprints (circles of the planner's default radius about M) overlap closer than this [m]
+COLLISION_DISTANCE = 2.0 * DEFAULT_RADIUS
+#: the carts' recorded poses are compared on a grid of this step [s]; a pose stands for its cart until
+#: the next one, at most POSE_HOLD (a cart whose sim is down has no position to collide with)
+COLLISION_GRID, POSE_HOLD = 0.02, 0.25
 ACTIVE = frozenset({"accepted", "executing", "parking", "waiting"})
 LEAVES = ("pose", "cmd", "telemetry", "status", "reference")
 
@@ -113,13 +122,14 @@ def moving_without_command(poses: list[tuple[float, str, dict]],
                            cmds: list[tuple[float, str, dict]]) -> list[dict]:
     """Poses showing motion more than MOVE_AFTER_CMD + MOVE_SLACK after the robot's last command.
 
-    A command counts from its delivery, as a cart's command timeout does: the later of its stamp and
-    its arrival at the recorder (on the same router as the cart; on two loaded cores a command can
-    arrive 0.1-0.2 s after its stamp, and the cart's 0.5 s run from then).  A pose counts at its stamp.
+    A command counts from its stamp, as a cart's command timeout does (:mod:`wire.stamps`: a command
+    delivered late, by a tracker resumed from SIGSTOP or a router that held it, runs no longer than its
+    stamp allows, and not at all if it arrives older than the timeout).  A pose counts at its stamp,
+    the time its state refers to.
     """
     cmd_t: dict[str, list[float]] = defaultdict(list)
-    for t_rx, robot, d in cmds:
-        cmd_t[robot].append(max(d["t"], t_rx))
+    for _, robot, d in cmds:
+        cmd_t[robot].append(d["t"])
     for ts in cmd_t.values():
         ts.sort()
     out = []
@@ -133,6 +143,42 @@ def moving_without_command(poses: list[tuple[float, str, dict]],
             out.append({"invariant": "stops_without_command", "robot": robot, "t": p["t"],
                         "since_last_cmd": None if last is None else p["t"] - last,
                         "v": p.get("v"), "omega": p.get("omega")})
+    return out
+
+
+def collisions(poses: list[tuple[float, str, dict]], distance: float = COLLISION_DISTANCE) -> list[dict]:
+    """Two carts' footprints overlapping: their recorded poses (by stamp, each held until the next for at
+    most :data:`POSE_HOLD`) closer than ``distance`` [m] at some instant of a :data:`COLLISION_GRID`
+    grid.  One violation per pair and contiguous episode, with its start, duration and closest distance."""
+    by_robot: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
+    for _, robot, p in poses:
+        by_robot[robot].append((p["t"], p["x"], p["y"]))
+    if len(by_robot) < 2:
+        return []
+    t_lo = min(min(r)[0] for r in by_robot.values())
+    t_hi = max(max(r)[0] for r in by_robot.values())
+    grid = np.arange(t_lo, t_hi + COLLISION_GRID, COLLISION_GRID)  # shape (G,) [s UNIX]
+    where: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # robot -> x (G,), y (G,), known (G,)
+    for robot, rows in by_robot.items():
+        a = np.array(sorted(rows))  # shape (P, 3): t, x, y
+        i = np.searchsorted(a[:, 0], grid, side="right") - 1
+        known = (i >= 0) & (grid - a[np.maximum(i, 0), 0] <= POSE_HOLD)
+        j = np.maximum(i, 0)
+        where[robot] = (a[j, 1], a[j, 2], known)
+    out = []
+    names = sorted(where)
+    for k, ra in enumerate(names):
+        for rb in names[k + 1:]:
+            xa, ya, ka = where[ra]
+            xb, yb, kb = where[rb]
+            d = np.hypot(xa - xb, ya - yb)
+            hit = ka & kb & (d < distance)
+            if not hit.any():
+                continue
+            edges = np.flatnonzero(np.diff(np.concatenate(([0], hit.astype(np.int8), [0]))))
+            for s0, s1 in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+                out.append({"invariant": "no_collision", "robots": [ra, rb], "t": float(grid[s0]),
+                            "duration": float(grid[s1 - 1] - grid[s0]), "distance": float(d[s0:s1].min())})
     return out
 
 
@@ -195,6 +241,6 @@ def log_equals_truth(goals: list[dict], truth: dict[str, dict]) -> tuple[list[di
 def stale_commands(cmds: list[tuple[float, str, dict]]) -> list[dict]:
     """Commands delivered more than STALE_COMMAND s after their stamp (a sender frozen between computing
     and sending them: a tracker SIGSTOPped mid-tick, or a router restart): a finding, not an invariant
-    of the run (a cart obeys a command from its delivery)."""
+    of the run (a cart drops such a command, :mod:`wire.stamps`)."""
     return [{"robot": robot, "tracker": d["tracker"], "t": d["t"], "late": t_rx - d["t"]}
             for t_rx, robot, d in cmds if t_rx - d["t"] > STALE_COMMAND]

@@ -46,11 +46,30 @@ def test_motion_after_the_command_timeout():
     assert check.moving_without_command([_pose(1.5, 0.0, v=0.2), _pose(3.0, 0.0)], cmds) == []
     v = check.moving_without_command([_pose(1.7, 0.0, v=0.2)], cmds)
     assert len(v) == 1 and abs(v[0]["since_last_cmd"] - 0.7) < 1e-9
-    # a command counts from its delivery (its arrival at the recorder when later than its stamp)
+    # a command counts from its stamp, not its arrival (the cart times it out so, wire.stamps)
     late = [(1.3, "cart1", {"t": 1.0, "tracker": "a", "v": 0.1, "omega": 0.0})]
-    assert check.moving_without_command([_pose(1.7, 0.0, v=0.2)], late) == []
+    assert len(check.moving_without_command([_pose(1.7, 0.0, v=0.2)], late)) == 1
+    assert check.moving_without_command([_pose(1.55, 0.0, v=0.2)], late) == []
     assert len(check.stale_commands(late)) == 0
     assert len(check.stale_commands([(1.6, "cart1", {"t": 1.0, "tracker": "a"})])) == 1
+
+
+def _at(t: float, robot: str, x: float, y: float) -> tuple:
+    return (t, robot, {"t": t, "x": x, "y": y, "theta": 0.0, "v": 0.0, "omega": 0.0})
+
+
+def test_footprints_overlapping_are_a_collision():
+    apart = [_at(0.01 * k, r, 0.01 * k, y) for k in range(100) for r, y in (("cart1", 0.0), ("cart2", 0.6))]
+    assert check.collisions(apart) == []
+    # cart2 comes within 0.4 m of cart1 for 0.2 s: one episode, its closest distance
+    near = [_at(0.01 * k, "cart1", 0.0, 0.0) for k in range(100)]
+    near += [_at(0.01 * k, "cart2", 0.0, 0.4 if 40 <= k < 60 else 1.0) for k in range(100)]
+    v = check.collisions(near)
+    assert len(v) == 1 and v[0]["robots"] == ["cart1", "cart2"] and abs(v[0]["distance"] - 0.4) < 1e-9
+    assert 0.15 < v[0]["duration"] < 0.25
+    # a cart with no pose for longer than POSE_HOLD is nowhere (a sim down), not at its last pose
+    gap = [_at(0.0, "cart1", 0.0, 0.0), _at(1.0, "cart1", 0.0, 0.0), _at(0.5, "cart2", 0.1, 0.0)]
+    assert check.collisions(gap) == []
 
 
 def test_outcomes_against_poses_and_log_against_truth():
