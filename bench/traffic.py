@@ -48,7 +48,7 @@ def sequential(sc, plan_fn) -> dict:
     t, total_wait = 0.0, 0.0
     for robot, goal in sc.jobs:
         start = poses[robot]
-        world = obstacle_map(sc.world, sched.idle_keepouts(robot), (start, goal))
+        world = obstacle_map(sc.world, sched.idle_keepouts(robot, (start, goal)), (start, goal))
         ref = plan_fn(start, goal, world)
         total_wait += t  # every goal is posted at 0 and waits for the ones before it
         t += float(ref.duration)
@@ -134,7 +134,7 @@ def latency(n_live: int, queries: int, seed: int = 3) -> dict:
         if sched.occupants("new", start, 0.0):
             continue
         c0 = time.perf_counter()
-        keep = sched.idle_keepouts("new")
+        keep = sched.idle_keepouts("new", (start, goal))
         try:
             ref = plan(
                 start,

@@ -28,7 +28,7 @@ import numpy as np
 
 from planner.errors import InvalidInput, PlannerError
 from planner.held import HeldReference, rest_boundaries
-from planner.limits import DEFAULT_A_MAX, DEFAULT_OMEGA_MAX, DEFAULT_V_MAX
+from planner.limits import DEFAULT_V_MAX
 from planner.reservations import (
     DEFAULT_FOOTPRINT_RADIUS,
     DEFAULT_SLICE,
@@ -42,7 +42,8 @@ from planner.reservations import (
     region_reservation,
     stop_distance,
 )
-from planner.traffic_geometry import capsule_circles, capsule_gap, stray_bound
+from planner.traffic_geometry import capsule_gap
+from planner.traffic_keepouts import Keepout, mover_clearance, static_keepouts
 from planner.traffic_resolve import certify, direct_conflicts, search, timed
 
 __all__ = [
@@ -118,26 +119,6 @@ class WaitReason(StrEnum):
     """Why a goal waits."""
 
     TRAFFIC = "TRAFFIC"
-
-
-@dataclass(frozen=True)
-class Keepout:
-    """A disc the new cart's mid-axle point M must keep out of: centre (x, y) [m], ``clearance`` [m]."""
-
-    x: float
-    y: float
-    clearance: float  # [m] least distance of M from (x, y)
-    robot: str
-
-    def obstacle_circle(self, footprint) -> tuple[float, float, float]:
-        """The map circle (x, y, r) [m] that keeps a :class:`planner.maps.Footprint` far enough.
-
-        The map keeps each covering circle (offset o, radius r_c) at r_c + margin + r from the obstacle
-        centre, so M is at least r_c + margin + r - max|o| away: r = clearance - r_c - margin + max|o|.
-        """
-        offsets, r_c = footprint.circles()
-        r = self.clearance - r_c - footprint.margin + float(np.abs(offsets).max())
-        return (self.x, self.y, max(r, 1e-3))
 
 
 @dataclass
@@ -302,45 +283,66 @@ class TrafficSchedule:
                     break
         return out
 
-    def idle_keepouts(self, robot: str) -> list[Keepout]:
-        """Keepouts of the other carts that stand still (idle and region reservations), to plan around."""
+    def idle_keepouts(self, robot: str, poses: Sequence = (), limits=None) -> list[Keepout]:
+        """Keepouts of the other carts that stand still (idle and region reservations), to plan around.
+
+        ``poses``: the planning cart's start and goal, ``limits``: its reference's bounds; the radii are
+        the ones :meth:`schedule` certifies with (:func:`planner.traffic_keepouts.static_keepouts`).
+        """
+        r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
         out = []
         for r in self._res.values():
             if r.robot == robot or r.kind == ReservationKind.MOTION:
                 continue
             for tr in r.tracks:
-                out.extend(self._capsule_keepouts(r.robot, tr.head, tr.static_radius))
+                out.extend(static_keepouts(r.robot, tr.head, tr.static_radius, r_move, poses)[0])
         return out
 
-    def _capsule_keepouts(self, robot: str, seg, radius: float) -> list[Keepout]:
-        r_me = self.settings.base_radius + stray_bound(
-            self.settings.dt, DEFAULT_V_MAX, DEFAULT_A_MAX, DEFAULT_OMEGA_MAX
-        )
-        return [Keepout(x, y, r + r_me, robot) for x, y, r in capsule_circles(seg, radius)]
-
-    def blocker_keepouts(self, blockers: Sequence[str], start, goal) -> list[Keepout]:
-        """Keepouts covering everything the blocking robots reserve (their swept motion, held capsules),
-        but those that hold the new goal's start or goal pose: only time can resolve them."""
+    def certified_tracks(
+        self, robot: str, poses: Sequence = (), limits=None, skip=()
+    ) -> list[tuple[str, Track]]:
+        """(robot, track) of every other reservation as the conflict test sees it: the held capsules with
+        the radii their keepouts were made with (reduced near the planning cart's ``poses``)."""
+        r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
         out = []
+        for name, tr in self.others(robot):
+            if name in skip:
+                continue
+            rad = min(
+                static_keepouts(name, cap, tr.static_radius, r_move, poses)[1] for cap in (tr.head, tr.tail)
+            )
+            if rad < tr.static_radius:
+                tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, rad)
+            out.append((name, tr))
+        return out
+
+    def blocker_keepouts(self, blockers: Sequence[str], start, goal, limits=None) -> list[Keepout]:
+        """Keepouts covering everything the blocking robots reserve (their swept motion, held capsules),
+        but the swept ones that hold the new goal's start or goal pose: only time can resolve them."""
+        r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
+        held, swept = [], []
         v_step = DEFAULT_V_MAX * self.settings.dt  # [m] bound of one slice's chord
         for robot in blockers:
             res = self._res.get(robot)
             if res is None:
                 continue
             for tr in res.tracks:
-                out.extend(self._capsule_keepouts(robot, tr.head, tr.static_radius))
-                if tr.segs.size:
-                    out.extend(self._capsule_keepouts(robot, tr.tail, tr.static_radius))
-                    pts = np.concatenate([tr.segs[:, 0], tr.segs[-1:, 1]])
-                    last = pts[0]
-                    for p in pts[1:]:
-                        if np.hypot(*(p - last)) >= KEEPOUT_STEP:
-                            seg = np.array([last, p])
-                            out.extend(self._capsule_keepouts(robot, seg, tr.radius + KEEPOUT_STEP + v_step))
-                            last = p
-        return [
+                for cap in (tr.head, tr.tail) if tr.segs.size else (tr.head,):
+                    held.extend(static_keepouts(robot, cap, tr.static_radius, r_move, (start, goal))[0])
+                if not tr.segs.size:
+                    continue
+                pts = np.concatenate([tr.segs[:, 0], tr.segs[-1:, 1]])
+                last = pts[0]
+                for p in pts[1:]:
+                    if np.hypot(*(p - last)) >= KEEPOUT_STEP:
+                        seg = np.array([last, p])
+                        swept.extend(
+                            static_keepouts(robot, seg, tr.radius + KEEPOUT_STEP + v_step, r_move)[0]
+                        )
+                        last = p
+        return held + [
             k
-            for k in out
+            for k in swept
             if math.hypot(k.x - start[0], k.y - start[1]) > k.clearance
             and math.hypot(k.x - goal[0], k.y - goal[1]) > k.clearance
         ]
@@ -386,7 +388,7 @@ class TrafficSchedule:
                 base_duration=base_duration,
             )
         skip = set(self.overlapping(robot, ref.start, t0))
-        others = [(name, tr) for name, tr in self.others(robot) if name not in skip]
+        others = self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, skip)
         blockers: list[str] = []
         tried_replans = 0
         cur = ref
@@ -417,7 +419,7 @@ class TrafficSchedule:
                 break
             tried_replans += 1
             try:
-                cur = replan(self.blocker_keepouts(blockers, cur.start, cur.goal))
+                cur = replan(self.blocker_keepouts(blockers, cur.start, cur.goal, cur.limits))
             except PlannerError:
                 break
         names = ", ".join(blockers)

@@ -180,7 +180,7 @@ def run_goals(
         for rec in waiting:
             rec.attempts += 1
             start = poses[rec.robot]
-            keep = sched.idle_keepouts(rec.robot) if coordinate else []
+            keep = sched.idle_keepouts(rec.robot, (start, rec.goal)) if coordinate else []
             try:
                 ref = plan_fn(
                     start, rec.goal, obstacle_map(world, keep, (start, rec.goal), keep_free=(start, rec.goal))

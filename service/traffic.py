@@ -80,7 +80,7 @@ class KeepoutPlanner:
         return getattr(self._inner, name)
 
     async def plan(self, req):
-        keep = self._traffic.keepouts_for(req.start)
+        keep = self._traffic.keepouts_for(req.start, req.goal, getattr(req, "limits", None))
         if keep and hasattr(req, "keepouts"):
             req = dataclasses.replace(req, keepouts=tuple(req.keepouts) + keep)
         return await self._inner.plan(req)
@@ -121,12 +121,14 @@ class Traffic:
         self._task: asyncio.Task | None = None
 
     # ------------------------------------------------------------------------------ reservations
-    def keepouts_for(self, start) -> tuple[tuple[float, float, float], ...]:
+    def keepouts_for(self, start, goal=None, limits=None) -> tuple[tuple[float, float, float], ...]:
         """(x [m], y [m], clearance [m]) of every held footprint, but of the robots whose reservation meets
-        the footprint at ``start`` now (the planning robot's own, or one it already overlaps)."""
+        the footprint at ``start`` now (the planning robot's own, or one it already overlaps); the radii
+        are those the schedule certifies with (for a reference of ``limits`` from ``start`` to ``goal``)."""
         skip = set(self.schedule.overlapping("", start, time.time()))
+        poses = (start,) if goal is None else (start, goal)
         out = []
-        for k in self.schedule.idle_keepouts(""):
+        for k in self.schedule.idle_keepouts("", poses, limits):
             if k.robot not in skip and math.hypot(k.x - start[0], k.y - start[1]) > k.clearance:
                 out.append((k.x, k.y, k.clearance))
         return tuple(out)
@@ -217,7 +219,7 @@ class Traffic:
         ref = decode_reference(plan.reference)
         out = sched.schedule(robot, None, ref, t0)
         if out.status == ScheduleStatus.WAIT and out.blocking:
-            keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal)
+            keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits)
             replanned = await self._replan(goal, plan, keep)
             if replanned is not None:
                 t0 = time.time()

@@ -201,3 +201,20 @@ def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tm
         assert g3["state"] == "accepted" and g3["started_at"] == sent.t0
         assert g3["trajectory"]["waited"] > 0.0 and g3["trajectory"]["delay"] >= 0.0
         assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+
+
+def test_idle_cart_near_the_start_is_planned_around_not_waited_for(tmp_path):
+    """Found while integrating: cart1's goal waited for ever ("blocked by cart5") behind an idle cart 0.73 m
+    ahead, which the planning map left out (too near the start for its conservative check) while the
+    conflict test refused the path through it.  Now both use the same radii: it is accepted and goes round."""
+    with in_process(tmp_path) as app:
+        app.transport.announce("cart5", protocol.Pose(t=time.time(), x=0.73, y=0.0, theta=0.0))
+        r = app.post("cart1", (2.5, 0.0, 0.0))
+        assert r.status_code == 202, r.text
+        assert r.json()["state"] == "accepted", r.json()
+        ref = decode_reference(app.references()[r.json()["id"]].trajectory)
+        s = ref.sample(np.linspace(0.0, ref.duration, 4000))
+        gap = float(np.hypot(np.asarray(s.x) - 0.73, np.asarray(s.y)).min()) - 2 * RADIUS
+        print(f"idle cart 0.73 m ahead: least footprint clearance of cart1's reference {gap:.3f} m")
+        assert gap > 0.1  # footprints apart by more than one tracking margin
+        assert ref.length > 2.55  # positive control: it went round, not through

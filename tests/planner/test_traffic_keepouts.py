@@ -1,0 +1,102 @@
+"""The planner's keepouts and the conflict test use the same radii (planner.traffic_keepouts).
+
+Found while integrating: a goal waited for ever ("blocked by cart2") behind an idle cart it could be planned
+around when that cart stood near its start: the planning map dropped the cart's keepout (the start would be
+in collision by the map's conservative check) while the conflict test still refused the path that drove
+through it.  Both now take their radii from :func:`planner.traffic_keepouts.static_keepouts`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner.api import plan
+from planner.limits import Limits
+from planner.traffic import ScheduleStatus, TrafficSchedule, TrafficSettings
+from planner.traffic_geometry import point_segment_distance, stray_bound
+from planner.traffic_keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius
+from planner.traffic_sim import _blocks, obstacle_map
+from planner.maps import Footprint
+
+SETTINGS = TrafficSettings()
+BASE = SETTINGS.base_radius  # 0.35 m
+START = (0.0, 0.0, 0.0)
+GOAL = (2.5, 0.0, 0.0)  # straight on, beyond the idle cart
+
+
+def _plan_and_schedule(sched: TrafficSchedule, poses_for_keepouts):
+    keep = sched.idle_keepouts("A", poses_for_keepouts)
+    world = obstacle_map(None, keep, (START, GOAL), keep_free=(START, GOAL))
+    kept = 0 if world is None else len(world.circles)
+    ref = plan(START, GOAL, map=world, time_budget=1.0)
+    return sched.schedule("A", None, ref, 0.0), ref, kept, len(keep)
+
+
+@pytest.mark.parametrize("d", [0.72, 0.75])
+def test_idle_cart_near_the_start_is_planned_around_not_waited_for(d):
+    sched = TrafficSchedule(SETTINGS)
+    sched.set_idle("B", (d, 0.0, 0.0), 0.0)  # 0.72-0.75 m ahead: not overlapping (> 0.70), in the map's slack
+    assert sched.overlapping("A", START, 0.0) == []
+    # the wait reproduced: keepouts made without the poses are dropped by the map, the path runs into B
+    old, _, kept, n = _plan_and_schedule(sched, ())
+    assert kept == 0 and n > 0
+    assert old.status == ScheduleStatus.WAIT and old.blocking == ("B",)
+    # the same radii for both: every keepout stays in the map, the path goes round, the schedule clears it
+    out, ref, kept, n = _plan_and_schedule(sched, (START, GOAL))
+    assert kept == n > 0
+    assert out.status == ScheduleStatus.OK, out.detail
+    s = out.reference.sample(np.linspace(0.0, out.reference.duration, 4000))
+    centre_gap = float(np.hypot(np.asarray(s.x) - d, np.asarray(s.y)).min())
+    print(f"idle cart {d} m ahead of the start: least centre distance {centre_gap:.3f} m")
+    assert centre_gap > 2 * BASE - POSE_SLACK  # 0.62 m: footprints (0.5 m) + one tracking margin (0.1 m)
+    assert ref.length > GOAL[0] + 0.05  # it went round (positive control of the detour)
+
+
+def test_keepouts_cover_what_the_conflict_test_refuses_and_never_hold_the_poses():
+    rng = np.random.default_rng(3)
+    fp = Footprint()
+    checked = 0
+    for _ in range(300):
+        a = rng.uniform(-1.0, 1.0, 2)
+        b = a + (rng.uniform(-1.0, 1.0, 2) if rng.random() < 0.5 else 0.0)
+        seg = np.array([a, b])
+        radius = rng.uniform(0.3, 0.6)
+        limits = Limits(v_max=rng.uniform(0.2, 1.5), a_max=rng.uniform(0.2, 2.0), omega_max=rng.uniform(0.5, 2))
+        r_move = mover_clearance(BASE, SETTINGS.dt, limits)
+        stray = stray_bound(SETTINGS.dt, limits.v_max, limits.a_max, limits.omega_max)
+        assert r_move >= BASE + 2 * stray  # the chord is within 2 stray of the path
+        poses = [(*rng.uniform(-2.0, 2.0, 2), 0.0) for _ in range(2)]
+        dist = [float(point_segment_distance(np.array(p[:2]), a, b)) for p in poses]
+        if min(dist) <= radius + BASE:
+            continue  # overlapping: left out by the schedule
+        keep, rad = static_keepouts("B", seg, radius, r_move, poses)
+        assert rad == static_radius(seg, radius, r_move, poses) <= radius
+        assert rad > radius - POSE_SLACK  # never far below the reservation
+        for p in poses:  # the planning map keeps every circle (no pose held)
+            assert not any(_blocks(fp, k.obstacle_circle(fp), p, 0.02) for k in keep)
+        # any point outside every keepout is cleared by the conflict test at the radius it uses
+        pts = np.concatenate([a + rng.normal(0, 1.0, (400, 2)), b + rng.normal(0, 0.8, (400, 2))])
+        outside = np.all([np.hypot(*(pts - [k.x, k.y]).T) >= k.clearance for k in keep], axis=0)
+        gap = point_segment_distance(pts[outside], a, b) - rad - r_move
+        assert np.all(gap >= 0.0)
+        checked += 1
+    assert checked > 100
+    # positive control of the reduction: a pose just outside the reservation shrinks it
+    seg = np.zeros((2, 2))
+    assert static_radius(seg, 0.35, 0.36, [(0.73, 0.0, 0.0)]) < 0.35
+    assert static_radius(seg, 0.35, 0.36, [(1.2, 0.0, 0.0)]) == 0.35
+
+
+def test_certified_tracks_use_the_keepout_radii():
+    sched = TrafficSchedule(SETTINGS)
+    sched.set_idle("B", (0.74, 0.0, 0.0), 0.0)
+    sched.set_idle("C", (3.0, 3.0, 0.0), 0.0)
+    r_move = mover_clearance(BASE, SETTINGS.dt)
+    tracks = dict(sched.certified_tracks("A", (START, GOAL)))
+    keep = {k.robot: k for k in sched.idle_keepouts("A", (START, GOAL))}
+    for robot in ("B", "C"):
+        assert keep[robot].clearance == pytest.approx(math.hypot(tracks[robot].static_radius + r_move, 0.0))
+    assert tracks["B"].static_radius < BASE and tracks["C"].static_radius == BASE
