@@ -15,11 +15,11 @@ import pytest
 
 from planner.api import plan
 from planner.limits import Limits
+from planner.maps import Footprint
 from planner.traffic import ScheduleStatus, TrafficSchedule, TrafficSettings
 from planner.traffic_geometry import point_segment_distance, stray_bound
 from planner.traffic_keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius
 from planner.traffic_sim import _blocks, obstacle_map
-from planner.maps import Footprint
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m
@@ -64,7 +64,9 @@ def test_keepouts_cover_what_the_conflict_test_refuses_and_never_hold_the_poses(
         b = a + (rng.uniform(-1.0, 1.0, 2) if rng.random() < 0.5 else 0.0)
         seg = np.array([a, b])
         radius = rng.uniform(0.3, 0.6)
-        limits = Limits(v_max=rng.uniform(0.2, 1.5), a_max=rng.uniform(0.2, 2.0), omega_max=rng.uniform(0.5, 2))
+        limits = Limits(
+            v_max=rng.uniform(0.2, 1.5), a_max=rng.uniform(0.2, 2.0), omega_max=rng.uniform(0.5, 2)
+        )
         r_move = mover_clearance(BASE, SETTINGS.dt, limits)
         stray = stray_bound(SETTINGS.dt, limits.v_max, limits.a_max, limits.omega_max)
         assert r_move >= BASE + 2 * stray  # the chord is within 2 stray of the path
