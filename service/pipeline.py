@@ -8,9 +8,10 @@ inputs, testable alone:
    design point) and the settings' defaults → :class:`CheckedGoal`; refuses with
    :class:`~service.errors.LawInvalid` before anything else happens.
 2. :func:`start_pose` then :func:`plan_goal`: the robot's fresh pose (robot unknown, offline or stale →
-   refused), then for mode ``path`` one :class:`~service.planning.PlanRequest` to the planner
-   → :class:`Plan`; modes ``park`` and ``point`` plan nothing (the tracker builds the parking
-   reference; eq. (14) needs none).
+   refused), then for mode ``path`` one :class:`~service.planning.PlanRequest` to the planner, with the
+   goal's planning options (timing, reversing, penalties: :func:`planning_options`) → :class:`Plan`;
+   modes ``park`` and ``point`` plan nothing (the tracker builds the parking reference; eq. (14) needs
+   none).
 3. :func:`record_goal`: the reference is encoded first (a payload the protocol refuses is a 422 and
    nothing is recorded), then the goal is inserted ``accepted`` and the robot's previous active goal
    marked ``preempted`` → :class:`Recorded`.
@@ -34,11 +35,22 @@ from typing import Any
 
 from control.catalogue import LAWS, make_law
 from control.laws import LawError, LawKind
+from planner.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY
 from planner.limits import Limits
 from service import errors
 from service.db import GoalStore
 from service.planning import Planner, PlanRequest
-from service.schemas import GoalIn, GoalState, LawIn, Mode, TrajectorySummary
+from service.schemas import (
+    DEFAULT_REVERSING,
+    DEFAULT_TIMING,
+    GoalIn,
+    GoalState,
+    LawIn,
+    Mode,
+    PlanningOut,
+    Reversing,
+    TrajectorySummary,
+)
 from service.settings import Settings
 from service.transport import Transport
 from wire import protocol
@@ -131,10 +143,31 @@ class CheckedGoal:
     tolerance: tuple[float, float]  # [m, rad] success tolerance
     limits: dict[str, float] | None  # [m/s, m/s^2, m/s^3, rad/s, rad/s^2] as given; None = planner's
     law: LawChoice
+    planning: PlanningOut | None = None  # path goals: the planning options, defaults filled in
+
+
+def planning_options(body: GoalIn) -> PlanningOut | None:
+    """The planning options of a path goal with the planner's defaults filled in (None for park and
+    point goals, which plan no path): what the goal's record shows and the planner gets.
+
+    The penalties are None unless reversing is penalised (the schema refuses them otherwise).
+    """
+    if Mode(body.mode) is not Mode.PATH:
+        return None
+    reversing = Reversing(body.reversing or DEFAULT_REVERSING)
+    if reversing is not Reversing.PENALISED:
+        return PlanningOut(timing=body.timing or DEFAULT_TIMING, reversing=reversing)
+    return PlanningOut(
+        timing=body.timing or DEFAULT_TIMING,
+        reversing=reversing,
+        reverse_penalty=DEFAULT_REVERSE_PENALTY if body.reverse_penalty is None else body.reverse_penalty,
+        cusp_penalty=DEFAULT_CUSP_PENALTY if body.cusp_penalty is None else body.cusp_penalty,
+    )
 
 
 def check_goal(robot: str, body: GoalIn, default_tolerance: tuple[float, float]) -> CheckedGoal:
-    """Step 1: :func:`check_law`, then the tolerance default [m, rad]; raises LawInvalid."""
+    """Step 1: :func:`check_law`, then the tolerance default [m, rad] and the planning options;
+    raises LawInvalid."""
     law = check_law(body.mode, body.law)
     limits = body.limits.model_dump(exclude_none=True) if body.limits is not None else None
     return CheckedGoal(
@@ -144,6 +177,7 @@ def check_goal(robot: str, body: GoalIn, default_tolerance: tuple[float, float])
         tolerance=tuple(body.tolerance or default_tolerance),
         limits=limits,
         law=law,
+        planning=planning_options(body),
     )
 
 
@@ -181,6 +215,7 @@ def plan_request(
     goal: CheckedGoal, start: Pose3, map_ref: tuple[str, int] | None, settings: Settings
 ) -> PlanRequest:
     """The planner's request for ``goal`` from ``start``; ``map_ref`` = (map file, version) or None."""
+    opts = goal.planning or PlanningOut(timing=DEFAULT_TIMING, reversing=DEFAULT_REVERSING)
     return PlanRequest(
         start=start,
         goal=goal.pose,
@@ -189,6 +224,10 @@ def plan_request(
         turning_radius=settings.turning_radius,
         time_budget=settings.plan_time_budget,
         dt=settings.trajectory_dt,
+        timing=opts.timing.value,
+        reversing=opts.reversing.value,
+        reverse_penalty=opts.reverse_penalty,
+        cusp_penalty=opts.cusp_penalty,
     )
 
 
@@ -205,7 +244,8 @@ async def plan_goal(
         return Plan(start, None, TrajectorySummary(kind=goal.mode.value, plan_time=0.0, start=start))
     res = await planner.plan(plan_request(goal, start, map_ref, settings))
     summary = TrajectorySummary(
-        kind="trajectory", duration=res.duration, length=res.length, plan_time=res.plan_time, start=start
+        kind="trajectory", duration=res.duration, length=res.length, plan_time=res.plan_time, start=start,
+        planning=goal.planning, reverse_length=res.reverse_length, cusps=res.cusps,
     )
     return Plan(start, res.reference, summary)
 

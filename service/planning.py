@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from planner.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY
 from planner.limits import Limits
 from planner.map_limits import MapLimits
 from service.errors import MapInvalid, PlannerUnavailable, PlanningFailed, PlanTimeout
@@ -144,6 +145,12 @@ class PlanRequest:
     # (x [m], y [m], clearance [m]) discs the cart's mid-axle point keeps out of: the other carts' held
     # footprints (service.traffic), added to the map as circle obstacles
     keepouts: tuple[tuple[float, float, float], ...] = ()
+    # the goal's planning options (service.schemas.GoalIn), by default the planner's defaults; a penalty
+    # None = the planner's default (it is unused unless reversing is penalised)
+    timing: str = "cc"  # "cc" (curvature-continuous) | "rs_exact"
+    reversing: str = "penalised"  # "allowed" | "penalised" | "forbidden"
+    reverse_penalty: float | None = DEFAULT_REVERSE_PENALTY  # [-] cost factor of a reverse metre
+    cusp_penalty: float | None = DEFAULT_CUSP_PENALTY  # [m] cost of a change of direction
 
 
 def plan_job(req: PlanRequest) -> dict[str, Any]:
@@ -153,6 +160,7 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
     ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.
     """
     from planner.api import plan
+    from planner.cost import reverse_length
     from planner.errors import PlannerError
 
     t0 = time.perf_counter()
@@ -171,6 +179,10 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             limits=req.limits,
             turning_radius=req.turning_radius,
             time_budget=req.time_budget,
+            timing=req.timing,
+            reversing=req.reversing,
+            reverse_penalty=req.reverse_penalty,
+            cusp_penalty=req.cusp_penalty,
         )
         doc = ref.to_json(dt=req.dt)
         if isinstance(doc, str):
@@ -181,9 +193,17 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             "duration": float(ref.duration),
             "length": float(ref.length),
             "plan_time": time.perf_counter() - t0,
+            "reverse_length": float(reverse_length(_rs_segments(ref))),
+            "cusps": len(ref.cusps),
         }
     except PlannerError as exc:
         return {"ok": False, "code": str(getattr(exc.code, "value", exc.code)), "message": str(exc)}
+
+
+def _rs_segments(ref: Any) -> list[Any]:
+    """The constant-curvature segments a reference was planned on (a curvature-continuous reference
+    keeps its Reeds-Shepp path in ``rs_segments``; the directions are the same)."""
+    return list(getattr(ref, "rs_segments", None) or ref.segments)
 
 
 # -------------------------------------------------------------------------------- service side
@@ -195,13 +215,16 @@ class PlanResult:
     duration: float  # [s]
     length: float  # [m]
     plan_time: float  # [s] wall time from submission to result, queueing included
+    reverse_length: float | None = None  # [m] length driven backwards
+    cusps: int | None = None  # [-] changes of direction
 
 
 def _result(out: dict[str, Any], t0: float) -> PlanResult:
     """The :func:`plan_job` outcome as a result, or :class:`PlanningFailed` with the planner's code."""
     if not out["ok"]:
         raise PlanningFailed(out["code"], out["message"])
-    return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0)
+    return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0,
+                      out.get("reverse_length"), out.get("cusps"))
 
 
 class Planner(Protocol):

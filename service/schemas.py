@@ -25,6 +25,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError, ValidationError
 
 from control.catalogue import LAW_NAMES, MATRIX_GAINS
+from planner.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MAX_PENALTY, Reversing
 from wire import protocol
 
 # Named magnitude bounds ("absurd magnitude" = outside these).
@@ -37,6 +38,7 @@ MAX_OMEGA = 20.0  # [rad/s]
 MAX_ALPHA = 200.0  # [rad/s^2]
 MAX_GAIN = 1.0e4  # [-] |gain| of a control law
 MAX_PAGE = 500  # goals per page
+MIN_REVERSE_PENALTY = 1.0  # [-] a reverse metre costs at least a forward one (planner.cost.CostModel)
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 _OUT = ConfigDict(extra="forbid")
@@ -62,6 +64,19 @@ GoalId = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
 # path: planned Reeds-Shepp/Ruckig reference, then parking if not within tolerance;
 # park: periodic parking reference around the goal (Fig. 6); point: eq. (14) stabilisation of N.
 Mode = protocol.Mode
+
+
+class Timing(enum.StrEnum):
+    """How a path goal's reference is timed (``planner.costaware.Timing``, the same names)."""
+
+    CC = "cc"  # curvature-continuous (clothoids): rests only at cusps and the goal (the default)
+    RS_EXACT = "rs_exact"  # the exact Reeds-Shepp path of the paper, at rest at every change of curvature
+
+
+DEFAULT_TIMING = Timing.CC
+DEFAULT_REVERSING = Reversing.PENALISED
+#: The planning options of a goal body: they shape the planned path, so only ``path`` goals take them.
+PLAN_OPTIONS = ("timing", "reversing", "reverse_penalty", "cusp_penalty")
 
 
 class GoalState(enum.StrEnum):
@@ -203,6 +218,9 @@ class GoalIn(BaseModel):
                     "limits": {"v_max": 0.5, "a_max": 0.5},
                     "law": {"name": "eq28", "gains": {"g1": 1.0, "g2": 1.0, "g3": 1.5}},
                 },
+                {"pose": [2.0, 1.0, 3.14159], "reversing": "forbidden", "timing": "rs_exact"},
+                {"pose": [2.0, 1.0, 3.14159], "reversing": "penalised", "reverse_penalty": 3.0,
+                 "cusp_penalty": 0.5},
             ]
         },
     )
@@ -215,6 +233,51 @@ class GoalIn(BaseModel):
     ) = Field(None, description="success tolerance (distance [m], heading [rad]); default from settings")
     limits: LimitsIn | None = None
     law: LawIn | None = None
+    # planning options (path goals only; omitted = the planner's default, written in the goal's record)
+    timing: Timing | None = Field(
+        None,
+        description="path goals: cc (default: curvature-continuous, the cart rests only at cusps and the "
+        "goal) | rs_exact (the paper's exact Reeds-Shepp path, at rest at every change of curvature)",
+    )
+    reversing: Reversing | None = Field(
+        None,
+        description="path goals: allowed (reverse metres cost as forward ones, cusps free) | penalised "
+        "(default: reverse_penalty and cusp_penalty apply) | forbidden (forward only; a goal with no "
+        "forward path fails NO_PATH_FOUND)",
+    )
+    reverse_penalty: Annotated[Num, Field(ge=MIN_REVERSE_PENALTY, le=MAX_PENALTY)] | None = Field(
+        None,
+        description=f"[-] cost factor of a reverse metre, default {DEFAULT_REVERSE_PENALTY:g}; "
+        "with reversing penalised only",
+    )
+    cusp_penalty: Annotated[Num, Field(ge=0.0, le=MAX_PENALTY)] | None = Field(
+        None,
+        description=f"[m] cost of a change of direction, default {DEFAULT_CUSP_PENALTY:g}; "
+        "with reversing penalised only",
+    )
+
+    @field_validator(*PLAN_OPTIONS)
+    @classmethod
+    def _plan_option(cls, value: Any, info: ValidationInfo) -> Any:
+        """Planning options shape a planned path: path goals only, and the penalties only where they
+        apply (reversing penalised), so that what the record shows is what the planner used."""
+        if value is None:
+            return value
+        mode = info.data.get("mode")  # absent when the mode itself was refused
+        if mode is not None and Mode(mode) is not Mode.PATH:
+            raise PydanticCustomError(
+                "path_only",
+                "{field} applies to path goals only (a {mode} goal plans no path)",
+                {"field": info.field_name, "mode": Mode(mode).value},
+            )
+        reversing = info.data.get("reversing")
+        if info.field_name.endswith("_penalty") and reversing not in (None, Reversing.PENALISED):
+            raise PydanticCustomError(
+                "penalty_unused",
+                "{field} applies only with reversing penalised (got reversing {reversing})",
+                {"field": info.field_name, "reversing": Reversing(reversing).value},
+            )
+        return value
 
 
 class JsonMapIn(BaseModel):
@@ -285,6 +348,18 @@ class Progress(BaseModel):
     time_left: float | None = Field(None, description="[s]")
 
 
+class PlanningOut(BaseModel):
+    """The planning options a path goal was planned with, defaults filled in (penalties: None unless
+    reversing is penalised)."""
+
+    model_config = _OUT
+
+    timing: Timing
+    reversing: Reversing
+    reverse_penalty: float | None = Field(None, description="[-] cost factor of a reverse metre")
+    cusp_penalty: float | None = Field(None, description="[m] cost of a change of direction")
+
+
 class TrajectorySummary(BaseModel):
     model_config = _OUT
 
@@ -297,6 +372,9 @@ class TrajectorySummary(BaseModel):
         None, description="[s] holds and slower runs the traffic schedule wrote into the reference"
     )
     waited: float | None = Field(None, description="[s] time the goal spent in state waiting (traffic)")
+    planning: PlanningOut | None = Field(None, description="path goals: the options planned with")
+    reverse_length: float | None = Field(None, description="[m] path goals: length driven backwards")
+    cusps: int | None = Field(None, description="[-] path goals: changes of direction")
 
 
 class GoalOut(BaseModel):
