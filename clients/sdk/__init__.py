@@ -39,9 +39,11 @@ from clients.sdk.models import (
     MapInfo,
     PoseEvent,
     Progress,
+    Reversing,
     Robot,
     Status,
     Telemetry,
+    Timing,
     TrajectorySamples,
     cusp_indices,
 )
@@ -50,8 +52,8 @@ __all__ = [
     "DEFAULT_URL", "AsyncRefcart", "Refcart", "ZenohTelemetry",
     "ApiError", "AuthError", "Conflict", "ConnectionFailed", "GoalTimeout", "InvalidRequest", "NotFound",
     "PlanningFailed", "RefcartError", "RobotUnavailable", "ServiceUnavailable",
-    "Goal", "GoalMode", "GoalPage", "GoalState", "LiveEvent", "MapInfo", "PoseEvent", "Progress", "Robot",
-    "Status", "Telemetry",
+    "Goal", "GoalMode", "GoalPage", "GoalState", "LiveEvent", "MapInfo", "PoseEvent", "Progress",
+    "Reversing", "Robot", "Status", "Telemetry", "Timing",
     "TrajectorySamples", "cusp_indices",
 ]
 

@@ -28,10 +28,13 @@ from clients.sdk.models import (
     GoalPage,
     LiveEvent,
     MapInfo,
+    Reversing,
     Robot,
+    Timing,
     TrajectorySamples,
     event_from_json,
 )
+from clients.sdk.options import plan_options
 from clients.sdk.sse import SSEParser
 
 DEFAULT_URL = "http://127.0.0.1:8000"
@@ -169,6 +172,10 @@ class _Routes:
         tolerance: Sequence[float] | None = None,
         limits: dict[str, float] | None = None,
         law: dict[str, Any] | None = None,
+        timing: Timing | str | None = None,
+        reversing: Reversing | str | None = None,
+        reverse_penalty: float | None = None,
+        cusp_penalty: float | None = None,
         **extra: Any,
     ) -> Goal:
         """Send a goal to ``robot`` (``POST /v1/robots/{robot}/goals``); preempts its current goal.
@@ -185,11 +192,22 @@ class _Routes:
             (position [m], heading [rad]) at which the goal succeeds.
         limits, law : dict, optional
             Kinematic limits and control law overrides (see the service's OpenAPI document).
+        timing, reversing, reverse_penalty, cusp_penalty : optional
+            Path goals' planning options (:mod:`clients.sdk.options`): timing ``"cc"`` (default) or
+            ``"rs_exact"``; reversing ``"allowed"``, ``"penalised"`` (default) or ``"forbidden"`` (no
+            forward path: PlanningFailed NO_PATH_FOUND); reverse_penalty [-] in [1, 1000] (default 2) and
+            cusp_penalty [m] in [0, 1000] (default 1), with reversing penalised only.
 
         Returns
         -------
         Goal
-            The accepted goal, with its id, state and a summary of the planned trajectory.
+            The accepted goal, with its id, state and a summary of the planned trajectory
+            (:attr:`Goal.planning`: the options it was planned with).
+
+        Raises
+        ------
+        InvalidRequest
+            Broken values before anything is sent; the service's 422 naming the field otherwise.
         """
         try:
             mode = GoalMode(mode)
@@ -203,6 +221,7 @@ class _Routes:
             body["limits"] = dict(limits)
         if law is not None:
             body["law"] = dict(law)
+        body.update(plan_options(timing, reversing, reverse_penalty, cusp_penalty))
         body.update(extra)
         return self._call(_Request("POST", f"/v1/robots/{_q(robot)}/goals", Goal.from_json, body=body))
 
@@ -211,7 +230,8 @@ class _Routes:
         return self.send_goal(robot, pose, GoalMode.PARK, **kwargs)
 
     def path(self, robot: str, pose: Pose, **kwargs: Any) -> Goal:
-        """Drive ``robot`` to ``pose`` along a planned Reeds-Shepp path (mode ``"path"``)."""
+        """Drive ``robot`` to ``pose`` along a planned path (mode ``"path"``); ``timing``, ``reversing``,
+        ``reverse_penalty`` and ``cusp_penalty`` as in :meth:`send_goal`."""
         return self.send_goal(robot, pose, GoalMode.PATH, **kwargs)
 
     def point(self, robot: str, xy: Pose, **kwargs: Any) -> Goal:

@@ -45,6 +45,21 @@ class GoalMode(StrEnum):
     POINT = "point"
 
 
+class Timing(StrEnum):
+    """How a path goal's reference is timed."""
+
+    CC = "cc"  # curvature-continuous (the default): the cart rests only at cusps and the goal
+    RS_EXACT = "rs_exact"  # the paper's exact Reeds-Shepp path, at rest at every change of curvature
+
+
+class Reversing(StrEnum):
+    """Whether a path goal's cart may drive backwards."""
+
+    ALLOWED = "allowed"  # reverse metres cost as much as forward ones, cusps are free
+    PENALISED = "penalised"  # the default: reverse_penalty per reverse metre, cusp_penalty per cusp
+    FORBIDDEN = "forbidden"  # forward only (a goal with no forward path fails NO_PATH_FOUND)
+
+
 def _state(value: Any) -> GoalState | str:
     try:
         return GoalState(value)
@@ -117,6 +132,13 @@ class Goal:
     def terminal(self) -> bool:
         """True once the goal can no longer change."""
         return isinstance(self.state, GoalState) and self.state.terminal
+
+    @property
+    def planning(self) -> dict[str, Any] | None:
+        """The planning options of a path goal as the service planned it (``timing``, ``reversing``,
+        ``reverse_penalty`` [-], ``cusp_penalty`` [m]; defaults filled in), None for park and point goals."""
+        p = (self.trajectory or {}).get("planning")
+        return p if isinstance(p, dict) else None
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Goal:

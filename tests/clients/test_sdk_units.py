@@ -172,3 +172,82 @@ def test_send_goal_refuses_an_unknown_mode():
     with Refcart("http://127.0.0.1:9", token="t") as api, pytest.raises(InvalidRequest) as ei:
         api.send_goal("cart1", (0.0, 0.0, 0.0), "fly")
     assert ei.value.field == "mode" and "path, park, point" in str(ei.value)
+
+
+# ------------------------------------------------------------------------- a path goal's planning options
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [({"timing": "fast"}, "timing"), ({"reversing": "backwards"}, "reversing"),
+     ({"reversing": 1}, "reversing"), ({"reverse_penalty": math.nan}, "reverse_penalty"),
+     ({"reverse_penalty": True}, "reverse_penalty"), ({"cusp_penalty": "1"}, "cusp_penalty"),
+     ({"cusp_penalty": -math.inf}, "cusp_penalty")],
+)
+def test_send_goal_refuses_broken_planning_options_before_sending(kwargs, field):
+    with Refcart("http://127.0.0.1:9", token="t") as api, pytest.raises(InvalidRequest) as ei:
+        api.path("cart1", (1.0, 0.0, 0.0), **kwargs)  # port 9 (discard): nothing must be sent
+    assert ei.value.field == field and ei.value.status is None and field in str(ei.value)
+
+
+def test_plan_options_body_takes_enums_and_names():
+    from clients.sdk import Reversing, Timing
+    from clients.sdk.options import plan_options
+
+    assert plan_options() == {}  # left out: the service's defaults
+    assert plan_options(Timing.RS_EXACT, "forbidden") == {"timing": "rs_exact", "reversing": "forbidden"}
+    assert plan_options(reversing=Reversing.PENALISED, reverse_penalty=3, cusp_penalty=0) == {
+        "reversing": "penalised", "reverse_penalty": 3.0, "cusp_penalty": 0.0}
+
+
+@pytest.fixture(scope="module")
+def service_sdk(tmp_path_factory):
+    """The SDK against the real service app in this process (its planner inline, its robots on a local
+    transport, no Zenoh): an httpx transport handing every request to the app's TestClient."""
+    import httpx
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.core import Runtime
+    from service.dependencies import get_runtime
+    from service.planning import InlinePlanner
+    from service.settings import Settings
+    from service.transport import LocalTransport
+    from wire import protocol
+
+    tmp = tmp_path_factory.mktemp("sdk-service")
+    settings = Settings(token="t", open_reads=False, db_path=tmp / "goals.sqlite3", map_store=tmp / "map",
+                        pose_stale_after=3600.0, plan_time_budget=1.0)
+    transport = LocalTransport()
+    transport.announce("cart1", protocol.Pose(t=0.0, x=0.0, y=0.0, theta=0.0))
+    runtime = Runtime(settings, planner=InlinePlanner(), transport=transport)
+    app = create_app(settings)
+    app.dependency_overrides[get_runtime] = lambda: runtime
+    with TestClient(app) as client:
+        def forward(request: httpx.Request) -> httpx.Response:
+            r = client.request(request.method, request.url.path, params=request.url.params,
+                               content=request.content, headers=request.headers)
+            return httpx.Response(r.status_code, headers=r.headers, content=r.content)
+
+        with Refcart("http://testserver", token="t", transport=httpx.MockTransport(forward)) as api:
+            yield api
+
+
+def test_planning_options_reach_the_service_and_come_back_in_the_goal(service_sdk):
+    api = service_sdk
+    g = api.path("cart1", (1.5, 2.0, math.pi), reversing="forbidden", timing="rs_exact")
+    assert g.planning == {"timing": "rs_exact", "reversing": "forbidden", "reverse_penalty": None,
+                          "cusp_penalty": None}
+    assert g.trajectory["reverse_length"] == 0.0 and g.trajectory["cusps"] == 0
+    allowed = api.path("cart1", (1.5, 2.0, math.pi), reversing="allowed")  # control: this goal reverses
+    assert allowed.planning["reversing"] == "allowed" and allowed.trajectory["reverse_length"] > 0.5
+    default = api.path("cart1", (1.5, 2.0, math.pi))
+    assert default.planning == {"timing": "cc", "reversing": "penalised", "reverse_penalty": 2.0,
+                                "cusp_penalty": 1.0}
+    assert api.park("cart1", (1.0, 0.0, 0.0)).planning is None
+    with pytest.raises(InvalidRequest) as ei:  # in range only the service knows: its 422 names the field
+        api.path("cart1", (1.5, 2.0, math.pi), reverse_penalty=0.5)
+    assert ei.value.status == 422 and ei.value.field == "reverse_penalty"
+    with pytest.raises(InvalidRequest) as ei:
+        api.park("cart1", (1.0, 0.0, 0.0), timing="cc")
+    assert ei.value.status == 422 and ei.value.field == "timing"
