@@ -19,7 +19,6 @@ import numbers
 from dataclasses import dataclass
 from enum import StrEnum
 
-from control.kinematics import wrap_angle
 from planner.errors import InvalidInput
 from planner.geometry import MIN_SEGMENT_LENGTH, Segment
 from planner.rs import rs_candidates, word_to_segments
@@ -137,6 +136,12 @@ def reverse_length(segments: list[Segment]) -> float:
     return float(sum(s.length for s in segments if s.direction < 0))
 
 
+def _wrap(a: float) -> float:
+    """A scalar angle [rad] wrapped to (-pi, pi] (math only: a scalar through numpy costs ~10 us here)."""
+    r = math.remainder(a, TWO_PI)
+    return math.pi if r <= -math.pi else r
+
+
 def _pos(a: float) -> float:
     """a modulo 2 pi in [0, 2 pi)."""
     r = math.fmod(a, TWO_PI)
@@ -198,7 +203,7 @@ def _words(p, q, rho: float, forward_only: bool) -> list[tuple[tuple[str, float]
     dx, dy = q[0] - p[0], q[1] - p[1]
     c, s = math.cos(p[2]), math.sin(p[2])
     x, y = (c * dx + s * dy) / rho, (-s * dx + c * dy) / rho
-    phi = float(wrap_angle(q[2] - p[2]))
+    phi = _wrap(q[2] - p[2])
     words = dubins_words(x, y, phi)
     if not forward_only:
         words = rs_candidates(x, y, phi) + words
@@ -226,7 +231,7 @@ def cheapest_words(
     """
     p = tuple(float(v) for v in p)
     q = tuple(float(v) for v in q)
-    if math.hypot(q[0] - p[0], q[1] - p[1]) < 1e-12 and abs(wrap_angle(q[2] - p[2])) < 1e-12:
+    if math.hypot(q[0] - p[0], q[1] - p[1]) < 1e-12 and abs(_wrap(q[2] - p[2])) < 1e-12:
         return [(0.0, [])]
     forward_only = model.reversing is Reversing.FORBIDDEN
     rev_factor, cusp_cost = model.reverse_factor, model.cusp_cost
@@ -263,7 +268,7 @@ def cheapest_words(
         end = _end_pose(p, segs)
         if (
             math.hypot(end[0] - q[0], end[1] - q[1]) > WORD_POSE_TOL
-            or abs(wrap_angle(end[2] - q[2])) > WORD_POSE_TOL
+            or abs(_wrap(end[2] - q[2])) > WORD_POSE_TOL
         ):
             continue
         out.append((cost, segs))

@@ -24,11 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from control.kinematics import arc_step
-from planner.clothoid import pieces_are_free, sample_pieces, segments_to_pieces
+from planner.clothoid import pieces_are_free, segments_to_pieces
 from planner.cost import CostModel, Reversing, cheapest_words
 from planner.errors import NoPathFound
-from planner.geometry import Segment, end_poses, merge_segments
+from planner.geometry import Segment, merge_segments
 from planner.maps import Map
+from planner.shortcut import cost_shortcut
 
 #: Primitive length as a multiple of the xy bin [-].
 STEP_FACTOR = 1.6
@@ -61,8 +62,6 @@ PREFERRED_SHARE = 0.5
 FINAL_MIN_SHARE = 0.5
 #: Most expansions of the search with the preferred clearance.
 PREFERRED_EXPANSIONS = 600
-#: Waypoint spacing of the shortcutting pass [m].
-SHORTCUT_SPACING = 0.3
 #: Processor time given to shortcutting [s] (within the rest of the budget): a loaded machine slows it down
 #: but does not cut it short.
 SHORTCUT_BUDGET = 0.04
@@ -155,7 +154,7 @@ class _Primitives:
         self.direction = np.array([d for d in dirs for _ in kappas])
         self.length = step
         n = max(2, math.ceil(step / SAMPLE_STEP))
-        s = np.linspace(0.0, step, n + 1)[1:]
+        s = np.linspace(0.0, step, n + 1)  # the node itself first: its interval to the next is certified too
         sig = self.direction[:, None] * s[None, :]
         self.dx, self.dy, self.dth = arc_step(0.0, 0.0, 0.0, sig, self.kappa[:, None] * sig)
         self.ds = step / n  # [m] arc between samples
@@ -185,41 +184,124 @@ class HybridAStar:
         self.grid = _grid(world, self.extra)
         self.offsets, self.radius = world.footprint.circles()
         self.need = self.radius + world.footprint.margin + self.extra
+        self._one_centre = bool(self.offsets.size == 1 and self.offsets[0] == 0.0)
         # the standard primitives, and short ones for a node none of whose standard moves is free
         self.sets = [self._primitive_set(STEP_FACTOR * XY_BIN), self._primitive_set(SHORT_FACTOR * XY_BIN)]
         space = ob.DubinsStateSpace(self.rho) if self.forbidden else ob.ReedsSheppStateSpace(self.rho)
         self._space = space
         self._a = space.allocState()
         self._b = space.allocState()
+        self._c = space.allocState()
+        self._d = space.allocState()
 
     def _primitive_set(self, length: float) -> _Primitives:
         pr = _Primitives(self.rho, length, reverse=not self.forbidden)
         rate = np.sqrt(1.0 + (self.offsets[None, :] * pr.kappa[:, None]) ** 2)  # (P, m)
-        pr.half_motion = 0.5 * pr.ds * rate  # (P, m) [m]
+        # (P, m) [m] how far a circle may move between two samples.  The certificate: the two end clearances
+        # (lower bounds of a 1-Lipschitz distance, minus the need) sum to at least that motion, so the
+        # clearance stays >= (c_a + c_b - motion) / 2 >= 0 all along, the ends included.
+        pr.motion = pr.ds * rate
         factor = np.where(pr.direction > 0, 1.0, self.model.reverse_factor if not self.forbidden else np.inf)
         pr.step_cost = factor * pr.length * np.where(pr.kappa != 0.0, TURN_PENALTY, 1.0)
         return pr
+
+    def distance(self, p, q) -> float:
+        """[m] obstacle-free Reeds-Shepp (Dubins when forward only) distance from pose p to pose q."""
+        self._c.setXY(float(p[0]), float(p[1]))
+        self._c.setYaw(float(p[2]))
+        self._d.setXY(float(q[0]), float(q[1]))
+        self._d.setYaw(float(q[2]))
+        return float(self._space.distance(self._c, self._d))
 
     def _h_exact(self, x: float, y: float, th: float) -> float:
         self._a.setXY(x, y)
         self._a.setYaw(th)
         return float(self._space.distance(self._a, self._b))
 
-    def free_segments(self, start, segs: list[Segment]) -> bool:
+    def quick_clearance(self, start, seg_lists: list[list[Segment]], step: float = QUICK_STEP) -> np.ndarray:
+        """[m] least clearance beyond the footprint, its margin and the extra clearance of the poses every
+        <= ``step`` along each candidate path (segment ends included), shape (L,), +inf for an empty one.
+
+        A quick rejection only (one vectorised pass over all candidates): a path passes with a clearance
+        >= 0 and still needs :meth:`certified` (or :meth:`free_segments`)."""
+        x0s, y0s, th0s, kap, dirs, hs, ns = [], [], [], [], [], [], []
+        counts = np.zeros(len(seg_lists), dtype=np.int64)
+        for li, segs in enumerate(seg_lists):
+            x, y, th = float(start[0]), float(start[1]), float(start[2])
+            for sg in segs:
+                n = max(1, math.ceil(sg.length / step))
+                x0s.append(x)
+                y0s.append(y)
+                th0s.append(th)
+                kap.append(sg.kappa)
+                dirs.append(sg.direction)
+                hs.append(sg.length / n)
+                ns.append(n)
+                counts[li] += n
+                sigma = sg.direction * sg.length
+                half = 0.5 * sg.kappa * sigma
+                chord = sigma * (math.sin(half) / half if abs(half) > 1e-9 else 1.0 - half * half / 6.0)
+                x += chord * math.cos(th + half)
+                y += chord * math.sin(th + half)
+                th += 2.0 * half
+        out = np.full(len(seg_lists), np.inf)
+        if not ns:
+            return out
+        n_arr = np.asarray(ns)
+        rep = np.repeat(np.arange(n_arr.size), n_arr)
+        first = np.cumsum(n_arr) - n_arr
+        along = (np.arange(rep.size) - first[rep] + 1) * np.asarray(hs)[rep]  # [m] from the segment start
+        sig = np.asarray(dirs, dtype=float)[rep] * along
+        px, py, pth = arc_step(
+            np.asarray(x0s)[rep], np.asarray(y0s)[rep], np.asarray(th0s)[rep], sig, np.asarray(kap)[rep] * sig
+        )
+        c = self._clearance(px, py, pth).min(axis=-1)  # (N,)
+        has = counts > 0
+        out[has] = np.minimum.reduceat(c, (np.cumsum(counts) - counts)[has])
+        return out
+
+    def _clearance(self, px: np.ndarray, py: np.ndarray, pth: np.ndarray) -> np.ndarray:
+        """[m] clearance beyond the need (radius + margin + extra) of each footprint circle at poses of any
+        shape (...) -> (..., m).  Points off the grid read its padded, occupied outer ring (negative)."""
+        world = self.world
+        clear = world.clearance
+        gny, gnx = clear.shape
+        ox, oy = world.grid_origin
+        inv_res = 1.0 / world.resolution
+        if self._one_centre:
+            cx, cy = px[..., None], py[..., None]
+        else:
+            cx = px[..., None] + np.cos(pth)[..., None] * self.offsets
+            cy = py[..., None] + np.sin(pth)[..., None] * self.offsets
+        ix = np.clip(np.floor((cx - ox) * inv_res), 0, gnx - 1).astype(np.intp)
+        iy = np.clip(np.floor((cy - oy) * inv_res), 0, gny - 1).astype(np.intp)
+        return clear[iy, ix] - self.need
+
+    def certified(self, start, segs: list[Segment]) -> bool:
         """Certified swept check of a segment list with the extra clearance (Lipschitz bound between
-        half-cell samples), after a quick rejection on poses every QUICK_STEP."""
-        pieces = segments_to_pieces(segs)
-        poses = sample_pieces(start, pieces, QUICK_STEP)[0]
-        c = self.world.footprint_clearance(poses[:, 0], poses[:, 1], poses[:, 2])
-        if np.any(c < self.extra):
-            return False
-        return pieces_are_free(self.world, start, pieces, extra=self.extra)
+        half-cell samples, :func:`planner.clothoid.pieces_are_free`)."""
+        return pieces_are_free(self.world, start, segments_to_pieces(segs), extra=self.extra)
+
+    def free_segments(self, start, segs: list[Segment]) -> bool:
+        """Certified swept check of a segment list with the extra clearance, after a quick rejection on
+        poses every QUICK_STEP."""
+        return bool(self.quick_clearance(start, [segs])[0] >= 0.0) and self.certified(start, segs)
+
+    def first_free(self, start, candidates: list[list[Segment]]) -> int | None:
+        """Index of the first candidate path whose swept footprint is certified free (quick rejection of
+        all of them at once first), or None."""
+        if not candidates:
+            return None
+        quick = self.quick_clearance(start, candidates)
+        for k in np.flatnonzero(quick >= 0.0):
+            if self.certified(start, candidates[int(k)]):
+                return int(k)
+        return None
 
     def _analytic(self, pose, goal) -> list[Segment] | None:
-        for _, segs in cheapest_words(pose, goal, self.rho, self.model, limit=ANALYTIC_WORDS):
-            if self.free_segments(pose, segs):
-                return segs
-        return None
+        words = [segs for _, segs in cheapest_words(pose, goal, self.rho, self.model, limit=ANALYTIC_WORDS)]
+        k = self.first_free(pose, words)
+        return None if k is None else words[k]
 
     def search(self, start, goal, time_budget: float, max_expansions: int = MAX_EXPANSIONS) -> SearchResult:
         """Cheapest path found from ``start`` to ``goal`` (both valid poses).
@@ -242,12 +324,6 @@ class HybridAStar:
         if not np.isfinite(h2d.flat[self.grid.cell(start[0], start[1])]):
             raise NoPathFound("the start and the goal are not connected (no corridor wide enough)")
         h2d_flat = h2d.ravel()
-        world = self.world
-        clear = world.clearance
-        gny, gnx = clear.shape
-        ox, oy = world.grid_origin
-        inv_res = 1.0 / world.resolution
-        offs = self.offsets
         xs, ys, ths, gs, parents, dirs = [start[0]], [start[1]], [start[2]], [0.0], [-1], [0]
         prims_of: list[tuple[int, int]] = [(-1, -1)]
         best: dict[tuple[int, int, int], float] = {}
@@ -282,18 +358,9 @@ class HybridAStar:
                 px = x + c * pr.dx - s * pr.dy  # (P, S)
                 py = y + s * pr.dx + c * pr.dy
                 pth = th + pr.dth
-                ct, st = np.cos(pth), np.sin(pth)
-                cx = px[..., None] + ct[..., None] * offs  # (P, S, m)
-                cy = py[..., None] + st[..., None] * offs
-                ix = np.floor((cx - ox) * inv_res).astype(np.int64)
-                iy = np.floor((cy - oy) * inv_res).astype(np.int64)
-                inside = (ix >= 0) & (ix < gnx) & (iy >= 0) & (iy < gny)
-                cl = np.where(inside, clear[np.clip(iy, 0, gny - 1), np.clip(ix, 0, gnx - 1)], -1.0)
-                cl = cl - self.need
-                # certificate between consecutive samples (the node itself is valid)
-                ok = np.all(cl >= 0.0, axis=(1, 2)) & np.all(
-                    0.5 * (cl[:, 1:] + cl[:, :-1]) >= pr.half_motion[:, None, :], axis=(1, 2)
-                )
+                cl = self._clearance(px, py, pth)  # (P, S + 1, m), sample 0 the node
+                # certificate between consecutive samples, from the node on (all samples >= 0 follows)
+                ok = np.all(cl[:, 1:] + cl[:, :-1] >= pr.motion[:, None, :], axis=(1, 2))
                 if ok.any():
                     break
             for k in np.flatnonzero(ok):
@@ -333,74 +400,9 @@ class HybridAStar:
     def shortcut(
         self, start, goal, segments: list[Segment], deadline: float, cpu_budget: float = math.inf
     ) -> list[Segment]:
-        """Greedy farthest-free exact shortcuts priced by the cost model (never worse than the input).
-
-        From each waypoint (every SHORTCUT_SPACING along the path) the goal and the waypoints 2, 4, 8, ...
-        ahead are tried, farthest first, so that wiggles of every scale can go.
-        """
-        cpu_end = time.process_time() + cpu_budget
-        total = sum(s.length for s in segments)
-        n = max(1, math.ceil(total / SHORTCUT_SPACING))
-        cuts = np.linspace(0.0, total, n + 1)
-        poses = _poses_at(start, segments, cuts)
-        poses[-1] = goal
-        pieces = _split(segments, cuts)
-        out: list[Segment] = []
-        i = 0
-        while i < n:
-            taken = False
-            if time.perf_counter() < deadline and time.process_time() < cpu_end:
-                base = self.model.cost(merge_segments([s for p in pieces[i:] for s in p]))
-                for j in sorted({n, *(i + 2**k for k in range(1, 12) if i + 2**k < n)}, reverse=True):
-                    if (
-                        j <= i + 1
-                        or j > n
-                        or time.perf_counter() >= deadline
-                        or time.process_time() >= cpu_end
-                    ):
-                        break
-                    words = cheapest_words(poses[i], poses[j], self.rho, self.model, limit=2)
-                    rest = merge_segments([s for p in pieces[j:] for s in p])
-                    for cost, segs in words:
-                        if cost + self.model.cost(rest) > base + 1e-9:
-                            break
-                        if self.free_segments(poses[i], segs):
-                            out.extend(segs)
-                            i = j
-                            taken = True
-                            break
-                    if taken:
-                        break
-            if not taken:
-                out.extend(pieces[i])
-                i += 1
-        return merge_segments(out)
-
-
-def _poses_at(start, segments: list[Segment], cuts: np.ndarray) -> np.ndarray:
-    """Poses at arc lengths ``cuts`` [m] along the path, shape (n, 3) (headings unwrapped)."""
-    ends = end_poses(start, segments)
-    cum = np.concatenate([[0.0], np.cumsum([s.length for s in segments])])
-    idx = np.clip(np.searchsorted(cum, cuts, side="right") - 1, 0, len(segments) - 1)
-    kap = np.array([s.kappa for s in segments])[idx]
-    dr = np.array([s.direction for s in segments])[idx]
-    loc = np.minimum(cuts - cum[idx], np.array([s.length for s in segments])[idx])
-    x, y, th = arc_step(ends[idx, 0], ends[idx, 1], ends[idx, 2], dr * loc, kap * dr * loc)
-    return np.column_stack([x, y, th])
-
-
-def _split(segments: list[Segment], cuts: np.ndarray) -> list[list[Segment]]:
-    """The path between consecutive cuts, as segment lists."""
-    out: list[list[Segment]] = []
-    bounds = np.concatenate([[0.0], np.cumsum([s.length for s in segments])])
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        piece = []
-        for k, s in enumerate(segments):
-            lo, hi = max(a, bounds[k]), min(b, bounds[k + 1])
-            if hi - lo > 1e-12:
-                piece.append(Segment(s.kappa, s.direction, float(hi - lo)))
-        out.append(piece)
-    return out
+        """Greedy farthest-free exact shortcuts priced by the cost model
+        (:func:`planner.shortcut.cost_shortcut`)."""
+        return cost_shortcut(self, start, goal, segments, deadline, cpu_budget)
 
 
 def lattice_path(

@@ -29,8 +29,8 @@ GN_ITERATIONS = 25
 CURVATURE_WEIGHT = 0.05
 #: Smallest |curvature| an arc plateau may take, as a fraction of kappa_max.
 MIN_ARC_FRACTION = 0.05
-#: Largest number of point pairs of a brute-force deviation (beyond: k-d trees).
-BRUTE_FORCE_PAIRS = 250_000
+#: Largest number of point pairs of a brute-force deviation (beyond: k-d trees, the same distances, faster).
+BRUTE_FORCE_PAIRS = 4096
 
 
 class _Layout:
@@ -187,12 +187,14 @@ def _bounded_step(layout: _Layout, p: np.ndarray, jac: np.ndarray, r: np.ndarray
     return None
 
 
-def _jacobian(layout: _Layout, start, goal, p: np.ndarray, sigma: float, r: np.ndarray) -> np.ndarray:
-    """(3, m) Jacobian of the residual.  Plateau lengths: exact — lengthening plateau i (direction d,
-    curvature c) by e at its end q moves the rest of the path by d e along the heading there and turns it
-    by d c e about q.  Arc curvatures: forward differences, one batched evaluation."""
+def _jacobian(
+    layout: _Layout, start, goal, p: np.ndarray, sigma: float, r: np.ndarray, ends: np.ndarray
+) -> np.ndarray:
+    """(3, m) Jacobian of the residual ``r`` at ``p``, whose piece end poses are ``ends`` (k, 3).  Plateau
+    lengths: exact — lengthening plateau i (direction d, curvature c) by e at its end q moves the rest of
+    the path by d e along the heading there and turns it by d c e about q.  Arc curvatures: forward
+    differences, one batched evaluation."""
     n = layout.n
-    ends = layout.end_poses(start, p[None, :], sigma, ends=True)[0]  # (k, 3)
     end = ends[-1]
     q = ends[layout.p_cols]  # (n, 3) the end of each plateau
     d = layout.dirs[layout.p_cols]
@@ -212,24 +214,31 @@ def _jacobian(layout: _Layout, start, goal, p: np.ndarray, sigma: float, r: np.n
     return jac
 
 
+def _ends_residual(layout: _Layout, start, goal, p: np.ndarray, sigma: float):
+    """(ends (k, 3), residual (3,), |residual|) of one parameter row ``p``."""
+    ends = layout.end_poses(start, p[None, :], sigma, ends=True)[0]
+    r = ends[-1] - goal
+    r[2] = math.remainder(float(r[2]), 2.0 * math.pi)  # wrapped (a scalar: math is much cheaper)
+    return ends, r, float(np.sqrt(r @ r))
+
+
 def _solve(layout: _Layout, start, goal, p: np.ndarray, sigma: float) -> tuple[np.ndarray, float]:
     """Weighted minimum-norm Gauss-Newton with bounds; returns (p, |residual|)."""
-    r = _residual(layout, start, goal, p[None, :], sigma)[0]
-    err = float(np.linalg.norm(r))
+    goal = np.asarray(goal, dtype=float)
+    ends, r, err = _ends_residual(layout, start, goal, p, sigma)
     for _ in range(GN_ITERATIONS):
         if err < SMOOTH_TOL:
             break
-        jac = _jacobian(layout, start, goal, p, sigma, r)
+        jac = _jacobian(layout, start, goal, p, sigma, r, ends)
         step = _bounded_step(layout, p, jac, r)
         if step is None:
             return p, err
         t = 1.0
         for _ in range(8):
             q = np.clip(p + t * step, layout.lower, layout.upper)
-            rq = _residual(layout, start, goal, q[None, :], sigma)[0]
-            eq = float(np.linalg.norm(rq))
+            eq_ends, rq, eq = _ends_residual(layout, start, goal, q, sigma)
             if eq < err:
-                p, r, err = q, rq, eq
+                p, r, err, ends = q, rq, eq, eq_ends
                 break
             t *= 0.5
         else:
