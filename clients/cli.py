@@ -25,9 +25,11 @@ from clients.sdk import (
     GoalTimeout,
     Refcart,
     RefcartError,
+    Reversing,
     Robot,
     Status,
     Telemetry,
+    Timing,
 )
 from wire.cliargs import finite, int_range, positive
 
@@ -116,6 +118,11 @@ def _summary(goal: Goal) -> str:
         parts.append(f"{tr['duration']:.1f} s")
     if isinstance(tr.get("plan_time"), int | float):
         parts.append(f"planned in {1000 * tr['plan_time']:.0f} ms")
+    plan = goal.planning
+    if plan:
+        parts.append(f"timing {plan.get('timing')}, reversing {plan.get('reversing')}")
+    if isinstance(tr.get("reverse_length"), int | float) and tr["reverse_length"] > 0:
+        parts.append(f"{tr['reverse_length']:.2f} m backwards, {tr.get('cusps')} cusps")
     return ", ".join(parts)
 
 
@@ -203,7 +210,9 @@ def cmd_goal(args: argparse.Namespace) -> int:
         theta = math.radians(args.theta) if args.deg else args.theta
         if args.deg and tolerance is not None:
             tolerance = [tolerance[0], math.radians(tolerance[1])]
-        goal = api.send_goal(args.robot, (args.x, args.y, theta), args.mode, tolerance=tolerance)
+        goal = api.send_goal(args.robot, (args.x, args.y, theta), args.mode, tolerance=tolerance,
+                             timing=args.timing, reversing=args.reverse,
+                             reverse_penalty=args.reverse_penalty, cusp_penalty=args.cusp_penalty)
         if args.json and not args.wait:
             print(json.dumps(goal.raw, indent=2))
             return EXIT_OK
@@ -336,6 +345,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="planned path (default), parking motion, or point stabilisation")
     p.add_argument("--tolerance", type=positive, nargs=2, metavar=("M", "RAD"),
                    help="success tolerance: distance [m] and heading [rad] (degrees with --deg)")
+    p.add_argument("--timing", choices=[t.value for t in Timing], default=None,
+                   help="path goals: cc (service default: curvature-continuous, rests only at cusps and "
+                   "the goal) or rs_exact (the exact Reeds-Shepp path, at rest at every change of curvature)")
+    p.add_argument("--reverse", choices=[r.value for r in Reversing], default=None,
+                   help="path goals: may the cart drive backwards (service default penalised; forbidden: "
+                   "forward only, NO_PATH_FOUND when no forward path exists)")
+    p.add_argument("--reverse-penalty", type=finite, default=None, metavar="F",
+                   help="path goals: cost factor of a reverse metre, 1..1000 (default 2; with "
+                   "--reverse penalised)")
+    p.add_argument("--cusp-penalty", type=finite, default=None, metavar="M",
+                   help="path goals: cost of a change of direction [m], 0..1000 (default 1; with "
+                   "--reverse penalised)")
     p.add_argument("--wait", action="store_true", help="wait for the end, showing progress")
     p.add_argument("--timeout", type=positive, default=300.0, metavar="S",
                    help="give up waiting after S seconds (default 300; exit code 4)")

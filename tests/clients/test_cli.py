@@ -127,6 +127,16 @@ def test_wait_timeout_exit_code(env, capsys):
         (["goal", "cart2", "0", "0", "0", "--mode", "fly"], 2, "invalid choice: 'fly'"),
         (["goal", "cart2", "0", "0", "0", "--token", "wrong"], 1, "HTTP 401"),
         (["cancel", "not-an-id"], 1, "goal_id"),
+        (["goal", "cart2", "0", "1", "0", "--reverse", "backwards"], 2, "argument --reverse: invalid choice"),
+        (["goal", "cart2", "0", "1", "0", "--timing", "fast"], 2, "argument --timing: invalid choice"),
+        (["goal", "cart2", "0", "1", "0", "--reverse-penalty", "inf"], 2,
+         "argument --reverse-penalty: expected a finite number, got 'inf'"),
+        (["goal", "cart2", "0", "1", "0", "--cusp-penalty", "x"], 2,
+         "argument --cusp-penalty: expected a number"),
+        (["goal", "cart2", "0", "1", "0", "--reverse-penalty", "0.5"], 1, "reverse_penalty"),  # the service's
+        (["goal", "cart2", "0", "1", "0", "--reverse", "forbidden", "--cusp-penalty", "2"], 1,
+         "cusp_penalty"),
+        (["goal", "cart2", "0", "1", "0", "--mode", "park", "--timing", "cc"], 1, "timing"),
         (["robots", "--url", "http://127.0.0.1:9"], 1, "cannot reach the refcart service at http://127.0.0.1:9"),
     ],
 )
@@ -150,6 +160,25 @@ def test_installed_entry_point(system):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert '"id": "cart3"' in proc.stdout
+
+
+def test_goal_planning_options_reach_the_service(env, capsys):
+    for flags, planning in (
+        (["--reverse", "forbidden", "--timing", "rs_exact"],
+         {"timing": "rs_exact", "reversing": "forbidden", "reverse_penalty": None, "cusp_penalty": None}),
+        (["--reverse", "penalised", "--reverse-penalty", "3", "--cusp-penalty", "0.5"],
+         {"timing": "cc", "reversing": "penalised", "reverse_penalty": 3.0, "cusp_penalty": 0.5}),
+    ):
+        code, out, err = run(capsys, "goal", "cart2", "1.2", "0.9", "0.0", *flags, *TOL)
+        assert code == 0, err
+        assert f"timing {planning['timing']}, reversing {planning['reversing']}" in out  # the summary line
+        goal_id = GOAL_ID.match(out).group(1)
+        with env.api() as api:
+            g = api.get_goal(goal_id)
+        assert g.planning == planning, g.trajectory
+        if planning["reversing"] == "forbidden":
+            assert g.trajectory["reverse_length"] == 0.0
+        run(capsys, "cancel", goal_id)
 
 
 def test_progress_and_watch_lines_format():
