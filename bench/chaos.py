@@ -57,6 +57,9 @@ KILL_DOWN = (0.5, 2.0)  # [s] a killed process is restarted after this
 STOP_FOR = (0.3, 2.0)  # [s] a stopped process is continued after this
 ROUTER_DOWN = (0.5, 1.5)  # [s]
 DRAIN_TIMEOUT = 120.0  # [s] for every goal to end after the run
+#: [s] then, for the log to equal the trackers' answers: two of the service's reconciliation periods
+#: (service.reconcile.DEFAULT_PERIOD, 5 s) and a query's time
+CONVERGE_TIMEOUT = 14.0
 FAULTS = ("tracker_kill", "tracker_stop", "sim_kill", "sim_stop", "service_kill", "service_stop",
           "router_restart")
 
@@ -276,11 +279,22 @@ def run(duration: float, seed: int, out: Path) -> dict:
 
         with contextlib.suppress(AssertionError):
             wait_until(drained, DRAIN_TIMEOUT, 1.0, "every goal ended")
-        truth = rec.truth()
+        t_drained = time.time()
+        truth: dict[str, dict] = {}
+
+        def converged() -> bool:  # the log is the trackers' word (service.reconcile overrides a guess)
+            truth.clear()
+            truth.update(rec.truth())
+            return drained() and not check.log_equals_truth(goals, truth)[0]
+
+        with contextlib.suppress(AssertionError):
+            wait_until(converged, CONVERGE_TIMEOUT, 1.0, "the log equal to the trackers' word")
+        converge = time.time() - t_drained
         rec.close()
         samples = list(rec.samples)
     report = evaluate(samples, goals, truth)
     report.update({"seed": seed, "duration": duration, "drain": round(time.time() - t_end, 1),
+                   "converge": round(converge, 1),
                    "faults": faults, "fault_counts": _counts(f["kind"] for f in faults),
                    "posts": poster.outcomes})
     out.parent.mkdir(parents=True, exist_ok=True)

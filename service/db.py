@@ -196,20 +196,22 @@ class GoalStore:
         return self.get(goal_id) if changed else None
 
     def override(
-        self, goal_id: str, state: str, reason: str | None, detail: str | None
+        self, goal_id: str, state: str, reason: str | None, detail: str | None, at: float | None = None
     ) -> dict[str, Any] | None:
         """Move a *terminal* goal to ``state`` (active or terminal); returns the new row or None.
 
         Only for the owner's word against a forged terminal status (:mod:`service.owners`): a goal its
-        owner still runs is reopened, or canceled by ``DELETE``.
+        owner still runs is reopened, or canceled by ``DELETE``; and for a tracker's word against a
+        ``SERVICE_RESTART`` abort (:mod:`service.reconcile`).  ``at`` [s] as in :meth:`transition`.
         """
-        now = time.time()
+        now = time.time() if at is None else min(float(at), time.time())
         finished = now if state in _TERMINAL else None
         with self._lock:
             cur = self._conn.execute(
-                f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=?, finished_at=? "
+                f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=MAX(?, created_at), "
+                f"finished_at=CASE WHEN ? IS NULL THEN NULL ELSE MAX(?, created_at) END "
                 f"WHERE id=? AND state IN ({','.join('?' * len(_TERMINAL))})",
-                (state, reason, detail, now, finished, goal_id, *_TERMINAL),
+                (state, reason, detail, now, finished, finished, goal_id, *_TERMINAL),
             )
             changed = cur.rowcount
         return self.get(goal_id) if changed else None

@@ -14,6 +14,14 @@ another tracker since (nobody is bound to the goal after the restart).  The chao
 aborted ``SERVICE_RESTART``; with it everywhere, a former owner on a stale pose once had a goal
 ``succeeded`` 3.5 cm from its pose while the new owner still drove the cart.
 
+A ``SERVICE_RESTART`` abort is the service's guess, not a tracker's word: for :data:`OVERRIDE_TIME` s
+after it (as long as trackers answer for finished goals) a later report overrides it.  A tracker that
+reports the goal ended gives its real outcome and time (``preempted`` when a newer goal preempted it on
+the tracker); the robot's claim holder reporting it still running reopens it in that state if it is
+still the robot's newest goal (so the log never shows ended a goal a cart still drives).  The chaos
+run had both: a goal aborted at a restart that its tracker then succeeded, and one the tracker ended
+``preempted`` when the next goal came.
+
 When (the *rounds*):
 
 - at start, every :data:`TICK` s from the first link to Zenoh until every goal active in the log at
@@ -24,7 +32,8 @@ When (the *rounds*):
   service was down gets its real outcome).  ``/readyz`` answers 503 until then;
 - when the link to Zenoh comes back (a router restart), and when a tracker not seen before appears;
 - every ``REFCART_RECONCILE_PERIOD`` s (default :data:`DEFAULT_PERIOD`) while the log has active goals
-  (a status dropped with no reconnection to notice).
+  or ``SERVICE_RESTART`` aborts still open to a tracker's word (a status dropped with no reconnection
+  to notice).
 
 Without a way to query (an in-process :class:`~service.transport.LocalTransport`) nothing can be
 learnt: the goals active at start are aborted at once, as before reconciliation existed.
@@ -64,6 +73,12 @@ MAX_WINDOWS = 10
 DEFAULT_PERIOD = 5.0  # [s] a round this often while goals are active
 MAX_REPLY_BYTES = 1 << 20  # [bytes] a larger reply is dropped
 MAX_GOALS_PER_REPLY = 10_000  # [-] statuses read from one reply
+#: [s] a SERVICE_RESTART abort is overridden by a tracker's report this long after it (the trackers'
+#: tracker.goalboard.HISTORY_TIME: they answer for finished goals that long)
+OVERRIDE_TIME = 600.0
+#: [-] SERVICE_RESTART aborts of earlier runs read from the log at start
+MAX_OPEN_ABORTS = 1000
+RESTART = "SERVICE_RESTART"
 _ACTIVE = frozenset(s.value for s in ACTIVE_STATES)
 
 
@@ -133,6 +148,7 @@ class Counters:
     adopted: int = 0  # active goals a tracker reported running (kept active, its owner bound)
     settled: int = 0  # active goals a tracker reported ended (recorded with its outcome and time)
     aborted: int = 0  # goals active at start that no tracker knew (SERVICE_RESTART)
+    overridden: int = 0  # SERVICE_RESTART aborts a tracker's later report ended or reopened
     bad_replies: int = 0
     reasons: dict[str, int] = field(default_factory=dict)  # rounds by trigger
 
@@ -157,6 +173,7 @@ class Reconciler:
         self._pending: set[str] = set()  # active at start, not reported yet
         self._bound: set[str] = set()  # goals whose report went through on_event once
         self._answered: set[str] = set()  # trackers that answered the last round
+        self._restarted: dict[str, float] = {}  # goal id -> [s UNIX] of its SERVICE_RESTART abort (open)
         self._task: asyncio.Task | None = None
 
     # ----------------------------------------------------------------------------------- life cycle
@@ -164,6 +181,10 @@ class Reconciler:
     async def start(self) -> None:
         """Note the goals active at start and run the loop (call once the transport is open)."""
         self._pending = {g["id"] for g in self.rt.store.active()}
+        rows, _ = self.rt.store.list(state="aborted", limit=MAX_OPEN_ABORTS)
+        since = time.time() - OVERRIDE_TIME
+        self._restarted = {g["id"]: g["finished_at"] for g in rows
+                           if g["reason"] == RESTART and (g["finished_at"] or 0.0) >= since}
         if not self._can_query():
             self._abort_pending()
         elif not self._pending:
@@ -204,7 +225,7 @@ class Reconciler:
                 trigger = "reconnect"
             elif seen - trackers:
                 trigger = "tracker"
-            elif now - last_round >= self.period and self.rt.store.active():
+            elif now - last_round >= self.period and (self._open_aborts() or self.rt.store.active()):
                 trigger = "period"
             was_linked, trackers = linked, seen
             if trigger is not None and linked:
@@ -221,10 +242,17 @@ class Reconciler:
                     self._abort_pending()
             await asyncio.sleep(TICK)
 
+    def _open_aborts(self) -> bool:
+        """Whether a SERVICE_RESTART abort is still open to a tracker's word (the expired ones go)."""
+        since = time.time() - OVERRIDE_TIME
+        self._restarted = {g: t for g, t in self._restarted.items() if t >= since}
+        return bool(self._restarted)
+
     def _abort_pending(self) -> None:
         ids = [g for g in self._pending if (row := self.rt.store.get(g)) and row["state"] in _ACTIVE]
-        n = self.rt.store.abort_ids(ids, "SERVICE_RESTART",
-                                    "the service restarted and no tracker knows the goal")
+        n = self.rt.store.abort_ids(ids, RESTART, "the service restarted and no tracker knows the goal")
+        now = time.time()
+        self._restarted.update((g, now) for g in ids)
         self.counters.aborted += n
         if n:
             log.warning("%d goal(s) active at the last stop and unknown to every tracker: aborted "
@@ -254,6 +282,35 @@ class Reconciler:
         self.rt.hub.publish(Event("status", data["robot"], data))
         log.info("goal %s: %s per tracker %s, which no longer speaks for %s (start)", gid, data["state"],
                  data["tracker"], data["robot"])
+        return row
+
+    def _override(self, gid: str, st: protocol.Status, speaks: bool) -> dict | None:
+        """A SERVICE_RESTART abort against a tracker's report ``st`` (module docstring): ended as the
+        tracker ended it, or reopened as the robot's claim holder runs it.  Returns the new row or None."""
+        if st.state not in _ACTIVE:
+            if st.reason == RESTART:
+                return None
+            row = self.rt.store.override(gid, st.state, st.reason, st.detail, at=st.t)
+        elif speaks and self.rt.store.newest_id(st.robot) == gid:
+            row = self.rt.store.override(gid, st.state, None, "reopened: a tracker still runs it", at=st.t)
+        else:
+            return None
+        if row is None:
+            return None
+        self._restarted.pop(gid, None)
+        self.counters.overridden += 1
+        data = {**st.to_dict(), "recovered": True}
+        if st.state in _ACTIVE:
+            self.rt.on_event("status", st.robot, data)  # binds the owner
+        else:
+            owners = getattr(self.rt, "owners", None)
+            if owners is not None and hasattr(owners, "applied"):
+                owners.applied(gid, st.state, True)
+            from service.hub import Event
+
+            self.rt.hub.publish(Event("status", st.robot, data))
+        log.warning("goal %s of %s: aborted %s at a restart, now %s (%s) per tracker %s", gid, st.robot,
+                    RESTART, st.state, st.reason, st.tracker)
         return row
 
     def _query(self) -> list[protocol.Status]:
@@ -300,6 +357,8 @@ class Reconciler:
                 continue
             if row["state"] not in _ACTIVE:
                 self._pending.discard(gid)
+                if gid in self._restarted and row["reason"] == RESTART:
+                    self._override(gid, st, bool(may_report(st.robot, st.tracker)))
                 continue
             if st.state == row["state"] and gid in self._bound:
                 continue

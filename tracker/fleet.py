@@ -28,12 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from tracker.claims import (
-    DEFAULT_SETTLE,
-    DEFAULT_STALL_LIMIT,
-    ClaimArbiter,
-    ClaimOp,
-)
+from tracker.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT, ClaimArbiter, ClaimOp
 from tracker.core import TrackerCore
 from tracker.goals import Event
 from tracker.node import TrackerNode
@@ -45,6 +40,7 @@ from wire.protocol import (
     Keys,
     ProtocolError,
     Reference,
+    Status,
     decode_reference_message,
 )
 
@@ -91,6 +87,7 @@ class FleetMember:
         self.wire_status: dict[str, tuple[str | None, str]] = {}  # robot -> (goal_id, state) last seen
         self.takeovers: list[tuple[float, str]] = []  # (UNIX time, robot) robots this tracker took over
         self._released: dict[str, float] = {}  # robot -> monotonic time another tracker's claim went away
+        self.status_listener: Callable[[bytes], None] | None = None  # every status payload seen (board)
         live = session.liveliness()
         self._subs = [
             live.declare_subscriber(keys.fleet_member(), self._on_tracker),
@@ -171,6 +168,8 @@ class FleetMember:
             return
         with self._lock:
             self.wire_status[robot] = (d.get("goal_id"), state)
+        if self.status_listener is not None:
+            self.status_listener(sample.payload.to_bytes())
 
     def _on_query(self, query: Any) -> None:
         """Reply with every reference whose goal has not ended (as far as the wire says)."""
@@ -373,6 +372,9 @@ class FleetCore(HotStandby, TrackerCore):
         self.hot = HotSet(self.p.tracker_id)
         self._continuing = set()
         self.final_epochs: dict[str, int | None] = {}  # epochs of the claims given up at shutdown
+        #: state changes of owned robots' goals not published because the wire already says them (a goal
+        #: taken over): the node records them on its goal board, so that it answers for those goals
+        self.quiet: list[Event] = []
 
     def _owned_mask(self) -> np.ndarray:
         m = self.member
@@ -397,14 +399,18 @@ class FleetCore(HotStandby, TrackerCore):
         owned = self._owned_mask()
         out: list[Event] = []
         for r in gained:  # taken over: the goal's state changes the wire has not seen
-            for ev in self._standby.pop(r, []):
-                if self._news(ev, resumed=r in resumed):
-                    out.append(ev)
+            pend = self._standby.pop(r, [])
+            news = [ev for ev in pend if self._news(ev, resumed=r in resumed)]
+            out += news
+            if pend and not news:
+                self._quiet(pend[-1])
         for ev in events:
             i = self.index.get(ev.robot)
             if i is not None and i < owned.size and owned[i]:
                 if self._news(ev):
                     out.append(ev)
+                else:
+                    self._quiet(ev)
             else:
                 kept = [e for e in self._standby.get(ev.robot, []) if e.goal_id == ev.goal_id]
                 self._standby[ev.robot] = [*kept, ev]
@@ -439,7 +445,26 @@ class FleetTrackerNode(TrackerNode):
         if n:
             log.info("caught up with %d running reference(s)", n)
         core.member = self.member
+        self.member.status_listener = self._observe_status
         self.member.announce()
+
+    def _observe_status(self, payload: bytes) -> None:
+        """Another tracker's status (Zenoh thread): the goal board keeps it for robots it has recorded."""
+        try:
+            st = Status.from_dict(json.loads(payload))
+        except (ValueError, TypeError, RecursionError):  # ProtocolError is a ValueError
+            return
+        self.goals.observe(st, payload)
+
+    def tick(self, k: int = 0, deadline: float = 0.0) -> None:
+        """One control tick; then the goals taken over without a status to publish are recorded on the
+        goal board (answered at once, published by its repeats)."""
+        super().tick(k, deadline)
+        quiet, self.core.quiet = self.core.quiet, []
+        for ev in quiet:
+            self.goals.record_state(ev.robot, ev.goal_id, ev.state.value, ev.reason, ev.detail)
+            log.info("%s goal %s: answered by this tracker now (%s, taken over)", ev.robot, ev.goal_id,
+                     ev.state.value)
 
     def _telemetry_one(self, i: int, now: float) -> None:
         if self.member.owns(self.core.robots[i]):

@@ -16,6 +16,14 @@ recoverable in two ways (docs/protocol.md, "Recovering goal status"):
 The node records every status it publishes (:meth:`record`, control loop) and hands the repeats
 that are due (:meth:`due`) to the same worker that publishes statuses, in order: a repeat is never
 published after a newer status of the same goal.
+
+A fleet hand-over keeps both sides answering (:mod:`tracker.fleet`): the tracker that takes a goal
+over records its state even when the wire already says it (:meth:`record` of a status it does not
+publish at once: its repeats publish it), and every tracker takes the statuses other trackers publish
+about the robots it has recorded (:meth:`observe`): a goal it handed over is answered with the newest
+status known of it (the original message, its sender named), never repeated by this tracker.  Of a
+robot's goals only the one that came to the board last may be answered as active: an older one still
+active on the board was ended by a status this tracker did not see (a preemption elsewhere).
 """
 
 from __future__ import annotations
@@ -42,14 +50,16 @@ DUE_SCAN_PERIOD = 0.25  # [s] the goals are scanned for due repeats at most this
 
 
 class _Entry:
-    __slots__ = ("status", "payload", "terminal", "ended", "sent")
+    __slots__ = ("status", "payload", "terminal", "ended", "sent", "foreign", "first")
 
-    def __init__(self, status: Status, payload: bytes, now: float):
+    def __init__(self, status: Status, payload: bytes, now: float, foreign: bool = False, first: int = 0):
         self.status = status
         self.payload = payload
         self.terminal = status.state in TERMINAL_STATES
         self.ended = now if self.terminal else None  # [s monotonic]
         self.sent = now  # [s monotonic] last publication (original or repeat)
+        self.foreign = foreign  # another tracker's status (observed): answered, never repeated
+        self.first = first  # [-] order in which the goal first came to the board
 
 
 class GoalBoard:
@@ -80,6 +90,7 @@ class GoalBoard:
         self._goals: OrderedDict[tuple[str, str | None], _Entry] = OrderedDict()  # oldest first
         self.repeats = 0  # [-] repeats handed out
         self._last_due = -float("inf")  # [s monotonic] last scan for repeats
+        self._seq = 0  # [-] goals that came to the board
         self._queryable = None
         if session is not None:
             self._queryable = session.declare_queryable(keys.goals(tracker_id), self._on_query)
@@ -90,9 +101,35 @@ class GoalBoard:
         now = time.monotonic() if now is None else now
         key = (status.robot, status.goal_id)
         with self._lock:
-            self._goals.pop(key, None)
-            self._goals[key] = _Entry(status, payload, now)
+            self._put(key, _Entry(status, payload, now))
             self._prune(now)
+
+    def record_state(self, robot: str, goal_id: str | None, state: str, reason: str | None = None,
+                     detail: str | None = None, t: float | None = None) -> Status:
+        """Record this tracker's status of a goal without publishing it now (a goal taken over whose state
+        the wire already says): answered at once, published by the repeats.  ``t`` [s UNIX], default now."""
+        st = Status(t=time.time() if t is None else t, robot=robot, tracker=self.tracker_id, goal_id=goal_id,
+                    state=state, reason=reason, detail=detail)
+        self.record(st, st.encode())
+        return st
+
+    def observe(self, status: Status, payload: bytes, now: float | None = None) -> bool:
+        """A status another tracker published (``payload`` its bytes): kept for a robot this board has
+        recorded, when newer (by its ``t``) than what the board holds of that goal.  Returns whether
+        it was kept."""
+        if status.tracker == self.tracker_id:
+            return False  # our own, recorded when published
+        now = time.monotonic() if now is None else now
+        key = (status.robot, status.goal_id)
+        with self._lock:
+            if not any(r == status.robot for r, _ in self._goals):
+                return False
+            cur = self._goals.get(key)
+            if cur is not None and cur.status.t >= status.t:
+                return False
+            self._put(key, _Entry(status, payload, now, foreign=True))
+            self._prune(now)
+        return True
 
     def due(self, now: float | None = None) -> list[tuple[str, bytes]]:
         """``(robot, payload)`` of the repeats due at ``now`` [s monotonic] (marked as sent)."""
@@ -103,7 +140,7 @@ class GoalBoard:
         out = []
         with self._lock:
             for (robot, _), e in self._goals.items():
-                if now - e.sent < self.repeat_period:
+                if e.foreign or now - e.sent < self.repeat_period:
                     continue
                 if e.terminal:
                     if now - e.ended > self.linger:
@@ -114,6 +151,16 @@ class GoalBoard:
                 out.append((robot, e.payload))
         self.repeats += len(out)
         return out
+
+    def _put(self, key: tuple[str, str | None], e: _Entry) -> None:
+        """Replace the entry of ``key`` (lock held), keeping when its goal first came."""
+        cur = self._goals.pop(key, None)
+        if cur is not None:
+            e.first = cur.first
+        else:
+            self._seq += 1
+            e.first = self._seq
+        self._goals[key] = e
 
     def _prune(self, now: float) -> None:
         done = [k for k, e in self._goals.items() if e.terminal]
@@ -133,12 +180,16 @@ class GoalBoard:
         with self._lock:
             self._prune(now)
             items = list(self._goals.items())
+        newest: dict[str, tuple[int, str | None]] = {}  # robot -> (first, goal) of its newest goal
+        for (r, g), e in items:
+            if e.first > newest.get(r, (-1, None))[0]:
+                newest[r] = (e.first, g)
         out = []
         for (r, g), e in items:
             if (robot is not None and r != robot) or (goal_id is not None and g != goal_id):
                 continue
-            if not e.terminal and not self.may_report(r):
-                continue  # handed over: the robot's new owner answers for it
+            if not e.terminal and newest[r][1] != g:
+                continue  # superseded: ended by a status this tracker did not see
             out.append(e.status.to_dict())
         return out
 

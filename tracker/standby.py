@@ -93,6 +93,7 @@ class HotStandby:
     hot: HotSet
     _hot_now: frozenset[str] = frozenset()
     _continuing: set[str]  # goal ids submitted by continue_goal, not yet accepted
+    quiet: list[Event]  # taken-over goals' states to record on the goal board (tracker.fleet)
 
     def _update_hot(self, member, live: frozenset[str], held: frozenset[str]) -> None:
         self.hot.set_live(live)
@@ -145,6 +146,15 @@ class HotStandby:
         if resumed and wire[1] not in TERMINAL_STATES and ev.state in TERMINAL_STATES:
             return False
         return _rank(ev.state.value) > _rank(wire[1])
+
+    def _quiet(self, ev: Event) -> None:
+        """Keep ``ev`` for the goal board (``self.quiet``) if the wire says exactly that state of that goal:
+        a goal this tracker now drives, taken over with no change to publish; regressions and ends are not
+        kept."""
+        wire = self.member.wire_status.get(ev.robot) if self.member is not None else None
+        if (wire is not None and wire[0] == ev.goal_id and wire[1] == ev.state.value
+                and ev.state.value not in TERMINAL_STATES):
+            self.quiet.append(ev)
 
     def _resume_takeover(self, robot: str) -> bool:
         """On takeover from a tracker that was driving the robot until just now: if the wire says a

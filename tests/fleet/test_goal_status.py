@@ -53,11 +53,12 @@ def test_board_forgets_active_goals_it_no_longer_speaks_for_and_bounds_its_histo
         b.record(*_status(r, f"g-{r}", "executing"), now=0.0)
     speaks["c2"] = False  # handed over to another tracker
     assert [r for r, _ in b.due(now=REPEAT_PERIOD)] == ["c1"]
-    assert [d["robot"] for d in b.snapshot(now=1.0)] == ["c1"]
+    assert [d["robot"] for d in b.snapshot(now=1.0)] == ["c1", "c2"]  # handed over: answered, not repeated
     for k in range(HISTORY_LEN + 10):
         b.record(*_status("c1", f"done-{k}", "succeeded"), now=1.0)
     goals = [d["goal_id"] for d in b.snapshot(now=1.0)]
-    assert len(goals) == HISTORY_LEN + 1  # the newest finished ones and c1's active goal (c2's not shown)
+    # the newest finished ones and c2's active goal (c1's, older than c1's finished ones, is superseded)
+    assert len(goals) == HISTORY_LEN + 1 and "g-c2" in goals and "g-c1" not in goals
     assert "done-0" not in goals and f"done-{HISTORY_LEN + 9}" in goals
 
 

@@ -97,6 +97,12 @@ def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, ze
         aborted = _state(svc, g[2])
         assert (aborted["state"], aborted["reason"]) == ("aborted", "SERVICE_RESTART"), aborted
         assert time.monotonic() - t_start >= WINDOW
+        # ...a guess a tracker's later word overrides: it ended the goal preempted (a newer goal came to it)
+        t_pre = time.time()
+        fake.report(g[2], "r3", "preempted", t_pre, reason="PREEMPTED")
+        wait_until(lambda: _state(svc, g[2])["state"] == "preempted", SETTLE, 0.2, "g2 preempted")
+        pre = _state(svc, g[2])
+        assert (pre["reason"], pre["finished_at"]) == ("PREEMPTED", t_pre), pre
         # g[1] was adopted: still running after the window
         adopted = _state(svc, g[1])
         assert adopted["state"] == "executing" and adopted["finished_at"] is None, adopted
