@@ -717,6 +717,10 @@
   async function sendGoal(robot, pose, mode) {
     if (!robot) { say("no robot selected: pick one in the list or click a cart", true); return; }
     const body = { pose, mode };
+    if (mode === "path") { // planning options: path goals only (the service refuses them for park and point)
+      body.reversing = $("#reverse-select").value;
+      body.timing = $("#timing-select").value;
+    }
     say(`sending ${mode} goal to ${robot}: (${fmt(pose[0])}, ${fmt(pose[1])}, ${fmt(pose[2])})…`);
     try {
       const g = await api("POST", `/v1/robots/${encodeURIComponent(robot)}/goals`, body);
@@ -745,7 +749,10 @@
     ensureLive();
   }
   $("#robot-select").addEventListener("change", (ev) => select(ev.target.value));
-  $("#mode-select").addEventListener("change", (ev) => localStorage.setItem(MODE_KEY, ev.target.value));
+  function planSelects() { // reversing and timing shape a planned path: path goals only
+    for (const id of ["#reverse-select", "#timing-select"]) $(id).disabled = $("#mode-select").value !== "path";
+  }
+  $("#mode-select").addEventListener("change", (ev) => { localStorage.setItem(MODE_KEY, ev.target.value); planSelects(); });
   $("#robots tbody").addEventListener("click", (ev) => {
     const tr = ev.target.closest("tr[data-robot]");
     if (tr) select(tr.dataset.robot);
@@ -919,6 +926,7 @@
     $("#token").value = S.token;
     const mode = localStorage.getItem(MODE_KEY);
     if (mode) $("#mode-select").value = mode;
+    planSelects();
     liveBadge();
     refreshAll();
     setInterval(pollRobots, ROBOTS_PERIOD);

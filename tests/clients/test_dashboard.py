@@ -193,6 +193,47 @@ def test_dashboard_over_server_sent_events(system, browser):
     ctx.close()
 
 
+def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
+    """The reversing and timing selects go with a dragged path goal (and are disabled for the other modes):
+    in the posted body and in the goal's record."""
+    ctx = browser()
+    page, problems = _open(ctx, f"{system.url}/#token={system.token}")
+    page.wait_for_selector('#robots tr[data-robot="cart3"]', timeout=15000)
+    page.select_option("#robot-select", "cart3")
+    page.select_option("#mode-select", "park")
+    assert page.is_disabled("#reverse-select") and page.is_disabled("#timing-select")
+    page.select_option("#mode-select", "path")
+    assert page.is_enabled("#reverse-select") and page.is_enabled("#timing-select")
+    assert page.input_value("#reverse-select") == "penalised" and page.input_value("#timing-select") == "cc"
+    page.select_option("#reverse-select", "allowed")
+    page.select_option("#timing-select", "rs_exact")
+    with system.api() as api:
+        x, y, _ = clear_goal(api, "cart3", [(-0.8, 0.0), (0.0, 0.8), (-0.8, 0.6), (0.0, -0.8)])
+    box = page.locator("#map").bounding_box()
+    sx, sy = page.evaluate("([x, y]) => window.refcart.toScreen(x, y)", [x, y])
+    x0, y0 = box["x"] + sx, box["y"] + sy
+    with page.expect_request(lambda r: r.method == "POST" and r.url.endswith("/v1/robots/cart3/goals")) as rq:
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x0 + 30, y0, steps=4)  # heading 0
+        page.mouse.move(x0 + 60, y0, steps=4)
+        page.mouse.up()
+    body = rq.value.post_data_json
+    assert (body["mode"], body["reversing"], body["timing"]) == ("path", "allowed", "rs_exact"), body
+    page.wait_for_function(
+        "() => /(accepted|waiting) for cart3|HTTP \\d+/.test(document.querySelector('#message').textContent)",
+        timeout=30000)
+    said = page.locator("#message").inner_text()
+    assert "accepted for cart3" in said or "waiting for cart3" in said, said
+    with system.api() as api:
+        newest = api.list_goals(robot="cart3", limit=1).items[0]
+        assert newest.planning == {"timing": "rs_exact", "reversing": "allowed", "reverse_penalty": None,
+                                   "cusp_penalty": None}, newest.trajectory
+        api.cancel(newest.id)
+    assert problems == []
+    ctx.close()
+
+
 def _pgm(path: Path) -> tuple[int, int, bytes]:
     data = path.read_bytes()
     fields, i = [], 2
