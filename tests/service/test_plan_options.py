@@ -177,6 +177,22 @@ def test_forbidden_reversing_without_forward_path_is_no_path_found_saying_so(tmp
         assert tr["planning"]["reversing"] == "penalised" and tr["reverse_length"] > 0.0 and tr["cusps"] >= 1
 
 
+def test_the_figures_are_those_of_the_published_path_when_traffic_replans(tmp_path: Path):
+    # an idle cart 0.73 m ahead (tests/service/test_traffic_service.py): the goal is replanned around it
+    # (today with a cusp and 0.24 m backwards, where the first plan drove straight through b1)
+    with in_process(tmp_path) as app:
+        app.transport.announce("b1", protocol.Pose(t=0.0, x=START[0] + 0.73, y=START[1], theta=0.0))
+        goal = {"pose": [START[0] + 2.5, START[1], 0.0]}
+        r = app.client.post("/v1/robots/b2/goals", json=goal, headers=AUTH)
+        assert r.status_code == 202, r.text
+        tr = r.json()["trajectory"]
+        doc = _planned(app.transport.sent[-1][1].trajectory)
+        rs = doc["reeds_shepp"]["segments"]
+        assert doc["length"] > 2.55  # positive control: it went round b1, not through
+        assert tr["length"] == pytest.approx(doc["length"]) and tr["cusps"] == len(doc["cusps"])
+        assert tr["reverse_length"] == pytest.approx(sum(s["length"] for s in rs if s["direction"] < 0))
+
+
 # ------------------------------------------------------------------------------------------ units
 
 
