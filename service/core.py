@@ -176,6 +176,7 @@ class Runtime:
             trusted, reopen = self.owners.note_telemetry(who, data)
             if not trusted:
                 return
+            self.traffic.note_telemetry(who, data)  # a hold extends the cart's reservation
             gid, prog = data.get("goal_id"), data.get("progress")
             if reopen is not None and self.owners.reopen(reopen, who, data["state"]):
                 self.hub.publish(Event("status", who, {

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 from planner.errors import PlannerError
 from planner.reservations import ReservationKind
 from planner.traffic import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule, TrafficSettings
+from planner.traffic_held import HOLD_LOOKAHEAD, HeldCarts
 from service import errors, pipeline
 from service.schemas import GoalState, Mode
 from wire import protocol
@@ -51,6 +52,8 @@ POSE_EPS = 0.02
 SETTLE_TIME = 3.0
 #: Reason of a waiting goal.
 TRAFFIC = "TRAFFIC"
+#: [s] while a cart is held, its reservation's look-ahead is checked this often (reports may stop).
+HOLD_CHECK = 0.25 * HOLD_LOOKAHEAD
 
 
 def decode_reference(doc: dict[str, Any]):
@@ -119,6 +122,10 @@ class Traffic:
         self._changed: asyncio.Event | None = None
         self._released: dict[str, float] = {}  # robot -> UNIX time its goal ended early
         self._task: asyncio.Task | None = None
+        self.held = HeldCarts(self.schedule.grid, self.schedule.settings.base_radius)
+        self._admitted: dict[str, tuple[pipeline.CheckedGoal, pipeline.Plan]] = {}  # robot -> just admitted
+        self._goals: dict[str, tuple[pipeline.CheckedGoal, pipeline.Plan]] = {}  # active goal id -> the same
+        self.retimed = 0  # goals re-timed (made to wait) because a held cart's reservation met theirs
 
     # ------------------------------------------------------------------------------ reservations
     def keepouts_for(self, start, goal=None, limits=None) -> tuple[tuple[float, float, float], ...]:
@@ -169,10 +176,17 @@ class Traffic:
         """A goal left the active states: replace what is left of its reservation in one step."""
         cur = self.schedule.get(robot)
         self.forget(goal_id)
+        self._goals.pop(goal_id, None)
         if cur is None or (goal_id is not None and cur.goal_id not in (None, goal_id)):
             return  # the robot's reservation belongs to a newer goal
         info = self.rt.transport.robot(robot) if self.rt.transport else None
         now = time.time()
+        hold = self.held.holds.get(robot)
+        self.held.forget(robot)
+        if hold is not None and cur.kind == ReservationKind.REGION and state != GoalState.SUCCEEDED.value:
+            self._released[robot] = now  # a pose hold's hull stays until the cart reports again
+            self.changed()
+            return
         if info is not None and info.pose is not None:
             pose = (info.pose.x, info.pose.y, info.pose.theta)
         elif cur.kind == ReservationKind.MOTION and cur.reference is not None:
@@ -236,6 +250,7 @@ class Traffic:
         summary = plan.summary.model_copy(
             update={"duration": float(out.reference.duration), "delay": out.delay}
         )
+        self._admitted[robot] = (goal, plan)
         return Admission(False, pipeline.Plan(plan.start, doc, summary), t0, out)
 
     def _admit_region(self, goal: pipeline.CheckedGoal, plan: pipeline.Plan, t0: float) -> Admission:
@@ -255,6 +270,7 @@ class Traffic:
                 True, plan, t0, None, f"its region meets the reservations of {', '.join(blocking)}", blocking
             )
         sched.put(res)
+        self._admitted[goal.robot] = (goal, plan)
         return Admission(False, plan, t0, None)
 
     async def _replan(self, goal, plan, keepouts: list[Keepout]) -> pipeline.Plan | None:
@@ -269,8 +285,14 @@ class Traffic:
             res = await rt.planner.plan(dataclasses.replace(req, keepouts=extra))
         except (errors.ServiceError, PlannerError):
             return None
-        summary = plan.summary.model_copy(update={"duration": res.duration, "length": res.length,
-                                                  "reverse_length": res.reverse_length, "cusps": res.cusps})
+        summary = plan.summary.model_copy(
+            update={
+                "duration": res.duration,
+                "length": res.length,
+                "reverse_length": res.reverse_length,
+                "cusps": res.cusps,
+            }
+        )
         return pipeline.Plan(plan.start, res.reference, summary)
 
     def named(self, robot: str, goal_id: str, preempted: str | None = None) -> None:
@@ -279,6 +301,9 @@ class Traffic:
         cur = self.schedule.get(robot)
         if cur is not None and cur.goal_id is None and cur.kind != ReservationKind.IDLE:
             self.schedule.put(dataclasses.replace(cur, goal_id=goal_id))
+        if robot in self._admitted:
+            self._goals[goal_id] = self._admitted.pop(robot)
+        self._goals.pop(preempted, None)
         self.forget(preempted)
 
     def record_waiting(self, goal: pipeline.CheckedGoal, adm: Admission) -> str:
@@ -325,14 +350,24 @@ class Traffic:
 
     # --------------------------------------------------------------------------- rescheduling
     async def run(self) -> None:
-        """Reschedule the waiting goals whenever the schedule changes (and every RETRY_PERIOD)."""
+        """Reschedule the waiting goals whenever the schedule changes (and every RETRY_PERIOD); while a cart
+        is held, check every HOLD_CHECK that its reports still come (:meth:`HeldCarts.expire`)."""
         self._changed = asyncio.Event()
+        last_retry = -math.inf
         while True:
             try:
-                await asyncio.wait_for(self._changed.wait(), RETRY_PERIOD)
+                await asyncio.wait_for(self._changed.wait(), HOLD_CHECK if self.held.holds else RETRY_PERIOD)
             except TimeoutError:
                 pass
+            woke = self._changed.is_set()
             self._changed.clear()
+            for robot in list(self.held.holds):
+                res = self.held.expire(robot, time.time())
+                if res is not None:
+                    self._apply_hold(robot, res)
+            if not woke and time.monotonic() - last_retry < RETRY_PERIOD:
+                continue
+            last_retry = time.monotonic()
             for w in sorted(self.waiting.values(), key=lambda w: w.since):
                 try:
                     await self._retry(w)
@@ -340,6 +375,44 @@ class Traffic:
                     raise
                 except Exception as exc:  # noqa: BLE001 - one goal's trouble never stops the others
                     log.info("waiting goal %s not scheduled: %s", w.goal_id, exc)
+
+    # ------------------------------------------------------------------------------ held carts
+    def note_telemetry(self, robot: str, data: dict[str, Any]) -> None:
+        """A trusted telemetry: a hold (or its end) replaces the robot's reservation (planner.traffic_held)
+        and the goals that would now meet it are made to wait (then rescheduled)."""
+        self.held.grid, self.held.base = self.schedule.grid, self.schedule.settings.base_radius
+        try:
+            res = self.held.note(robot, data, self.schedule.get(robot), time.time())
+        except (PlannerError, KeyError, TypeError, ValueError) as exc:
+            log.warning("%s: hold not followed: %s", robot, exc)
+            return
+        if res is not None:
+            self._apply_hold(robot, res)
+
+    def _apply_hold(self, robot: str, res) -> None:
+        """Put a held cart's reservation (one step, no gap) and re-time the goals it now meets: an active
+        goal of another cart waits (preempted by the same goal, ``waiting``, rescheduled at once); a standing
+        cart cannot move away, so the held cart's own goal waits (replanned around it)."""
+        now = time.time()
+        self.schedule.put(res)
+        for other in dict.fromkeys(c[0] for c in self.schedule.conflicts(res, now)):
+            row = self.rt.store.active_for(other)
+            who = other
+            if row is None or row["id"] not in self._goals:
+                row, who = self.rt.store.active_for(robot), robot  # the held cart's own goal yields
+                if row is None or row["id"] not in self._goals or robot in self.held.holds:
+                    log.warning("%s's reservation meets %s, which cannot be re-timed", robot, other)
+                    continue
+            goal, plan = self._goals[row["id"]]
+            log.info("%s's goal %s re-timed: it met the reservation of held %s", who, row["id"], robot)
+            self.retimed += 1
+            adm = Admission(
+                True, plan, now, None, f"re-timed: the reservation of {robot} (held) met it", (robot,)
+            )
+            self.record_waiting(goal, adm)
+            if who == robot:
+                break
+        self.changed()
 
     async def _retry(self, w: Waiting) -> None:
         rt = self.rt

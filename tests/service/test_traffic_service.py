@@ -218,3 +218,72 @@ def test_idle_cart_near_the_start_is_planned_around_not_waited_for(tmp_path):
         print(f"idle cart 0.73 m ahead: least footprint clearance of cart1's reference {gap:.3f} m")
         assert gap > 0.1  # footprints apart by more than one tracking margin
         assert ref.length > 2.55  # positive control: it went round, not through
+
+
+def _telemetry(robot: str, gid: str, pose, ref_pose, held: dict | None) -> dict:
+    return {
+        "t": time.time(),
+        "robot": robot,
+        "tracker": "trk",
+        "goal_id": gid,
+        "state": "executing",
+        "pose": tuple(pose),
+        "reference": tuple(ref_pose),
+        "error": (0.0, 0.0, 0.0),
+        "cmd": (0.0, 0.0),
+        "progress": None,
+        "held": held,
+    }
+
+
+def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_are_rescheduled(tmp_path):
+    """cart1 crosses the floor along y = 0; cart2's goal crosses cart1's path behind it.  cart1's tracker
+    reports a pose hold mid-path: the service reserves cart1's footprint where it stands, with no end, and
+    cart2's goal, which would now meet it, is made to wait (preempted by the same goal, ``waiting``) and
+    rescheduled around it; at no moment are the two reservations in conflict.  The hold's end gives the rest
+    of cart1's path, shifted by the hold."""
+    with in_process(tmp_path) as app:
+        sched = app.runtime.traffic.schedule
+        for robot in ("cart1", "cart2"):
+            app.transport.announce_tracker("trk")
+            app.transport.claim(robot, "trk")
+        g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
+        g2 = app.post("cart2", (1.2, -1.3, -math.pi / 2)).json()
+        assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
+        ref1 = decode_reference(app.references()[g1["id"]].trajectory)
+        t0 = app.references()[g1["id"]].t0
+        tau = 3.5  # cart1 is held when its reference is here: on cart2's way
+        s = ref1.sample(tau)
+        at = (float(s.x), float(s.y), float(s.theta))
+        assert 0.8 < at[0] < 1.6, at
+        assert sched.check(time.time()) == []  # positive control: a safe schedule before
+        held = {"reason": "POSE_STALE", "since": t0 + tau, "duration": 0.5, "total": 0.5}
+        app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+        res1 = sched.get("cart1")
+        assert res1.kind.value == "region" and math.isinf(res1.t_end) and res1.goal_id == g1["id"]
+        gap = float(np.hypot(res1.tracks[0].head[:, 0] - at[0], res1.tracks[0].head[:, 1] - at[1]).min())
+        assert gap < 0.05  # reserved where it stands
+        assert app.goal(g2["id"])["state"] == "preempted"  # it met cart1's held footprint
+        assert app.runtime.traffic.retimed == 1
+        assert sched.check(time.time()) == []  # and was released with no conflict left
+        new2 = _wait_for(
+            lambda: next(
+                (
+                    g
+                    for g in app.client.get("/v1/goals", headers=AUTH, params={"robot": "cart2"}).json()[
+                        "items"
+                    ]
+                    if g["state"] == "accepted"
+                ),
+                None,
+            ),
+            "cart2's goal rescheduled",
+        )
+        assert new2["id"] != g2["id"] and tuple(new2["pose"]) == (1.2, -1.3, -math.pi / 2)
+        assert sched.check(time.time()) == []
+        # the hold ends: the rest of cart1's path from where it stands, later by the hold
+        t_resume = time.time()
+        app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
+        res1 = sched.get("cart1")
+        assert res1.kind.value == "motion" and res1.t_end >= t_resume + ref1.duration - tau
+        assert app.runtime.traffic.held.holds == {}
