@@ -156,19 +156,19 @@ def verify(ref: CCTrajectory, limits: Limits) -> None:
     t = np.unique(
         np.concatenate([t, knots, np.clip(knots - 1e-9, 0, None), np.clip(knots + 1e-9, None, ref.duration)])
     )
-    s = ref.sample(t)
+    v, omega, a, alpha = ref.rates(t)  # as ref.sample(t) gives them (the poses are not needed here)
     checks = (
-        ("v_max", np.abs(s.v), limits.v_max),
-        ("omega_max", np.abs(s.omega), limits.omega_max),
-        ("a_max", np.abs(s.a), limits.a_max),
-        ("alpha_max", np.abs(s.alpha), limits.alpha_max),
+        ("v_max", np.abs(v), limits.v_max),
+        ("omega_max", np.abs(omega), limits.omega_max),
+        ("a_max", np.abs(a), limits.a_max),
+        ("alpha_max", np.abs(alpha), limits.alpha_max),
     )
     for name, vals, lim in checks:
         if not np.all(np.isfinite(vals)) or float(np.max(vals)) > lim * (1 + VERIFY_RTOL) + 1e-12:
             raise ValueError(f"trajectory exceeds {name}: {float(np.max(vals)):.6g} > {lim:.6g}")
     # continuity: between consecutive samples |dv| <= a_max dt, |domega| <= alpha_max dt (plus rounding)
     dt = np.diff(t)
-    for name, vals, rate in (("v_r", s.v, limits.a_max), ("omega_r", s.omega, limits.alpha_max)):
+    for name, vals, rate in (("v_r", v, limits.a_max), ("omega_r", omega, limits.alpha_max)):
         jump = np.abs(np.diff(vals)) - rate * dt * (1 + VERIFY_RTOL)
         if np.any(jump > 1e-7):
             raise ValueError(f"{name} jumps by {float(np.max(jump)):.3g} somewhere")

@@ -104,11 +104,7 @@ class CCTrajectory:
         seg, s, sd, sdd = self._knots.state(tt)
         kap0, sh, dirn = self._kappa[seg], self._sharp[seg], self._dir[seg]
         x, y, th = advance(self._poses[seg, 0], self._poses[seg, 1], self._poses[seg, 2], kap0, sh, dirn, s)
-        kap = kap0 + sh * s
-        v = dirn * sd
-        a = dirn * sdd
-        omega = kap * v
-        alpha = dirn * sh * sd * sd + kap * a
+        v, omega, a, alpha = self._rates(seg, s, sd, sdd)
         th = wrap_angle(th)
         end = tt >= self.duration
         if np.any(end):
@@ -117,6 +113,29 @@ class CCTrajectory:
             th = np.where(end, self.goal[2], th)
             v, a, omega, alpha = (np.where(end, 0.0, z) for z in (v, a, omega, alpha))
         return as_sample(t, [x, y, np.asarray(th), v, omega, a, alpha])
+
+    def _rates(self, seg: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray):
+        """(v_r [m/s], omega_r [rad/s], a_r [m/s^2], alpha_r [rad/s^2]) from the piece index, the distance
+        along it and its time derivatives, shape (N,) each."""
+        kap0, sh, dirn = self._kappa[seg], self._sharp[seg], self._dir[seg]
+        kap = kap0 + sh * s
+        v = dirn * sd
+        a = dirn * sdd
+        return v, kap * v, a, dirn * sh * sd * sd + kap * a
+
+    def rates(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(v_r [m/s], omega_r [rad/s], a_r [m/s^2], alpha_r [rad/s^2]) at times ``t`` [s] (shape (N,),
+        within [0, duration]) as :meth:`sample` gives them, without the poses (the verification's need)."""
+        tt = np.asarray(t, dtype=float)
+        if not self.pieces:
+            z = np.zeros_like(tt)
+            return z, z, z, z
+        seg, s, sd, sdd = self._knots.state(tt)
+        out = self._rates(seg, s, sd, sdd)
+        end = tt >= self.duration
+        if np.any(end):
+            out = tuple(np.where(end, 0.0, z) for z in out)
+        return out
 
     def arc_length(self, t) -> np.ndarray | float:
         """Path length travelled by time(s) ``t`` [m], t clipped to [0, duration]."""

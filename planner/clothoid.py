@@ -168,6 +168,41 @@ def sample_pieces(start, pieces: list[Piece], step: float) -> tuple[np.ndarray, 
     return poses, dr[idx] * (s1 - s0), kmax
 
 
+def sample_xy(start, pieces: list[Piece], step: float) -> np.ndarray:
+    """[m] the points of :func:`sample_pieces` (every <= ``step`` [m], every piece end, the start first),
+    shape (n, 2), in one vectorised pass (the positions only: what a distance between paths needs)."""
+    if not pieces:
+        return np.asarray([start[:2]], dtype=float)
+    k0, sh, dr, ln = _piece_arrays(pieces)
+    sig_full = dr * ln
+    dth = sig_full * (k0 + 0.5 * sh * ln)
+    th0 = float(start[2]) + np.cumsum(dth) - dth  # heading at each piece start
+    n = np.maximum(1, np.ceil(ln / step).astype(np.int64))
+    idx = np.repeat(np.arange(ln.size), n)
+    first = np.cumsum(n) - n
+    s = np.minimum((np.arange(idx.size) - first[idx] + 1) * (ln / n)[idx], ln[idx])  # [m] along the piece
+    # displacement from each piece start to the sample, and to the piece end (for the piece starts)
+    kk, hh, dd, tt = k0[idx], sh[idx], dr[idx], th0[idx]
+    sig = dd * s
+    half = 0.5 * sig * (kk + 0.5 * hh * s)
+    chord = sig * np.sinc(half / np.pi)
+    dx, dy = chord * np.cos(tt + half), chord * np.sin(tt + half)
+    curved = np.flatnonzero(hh != 0.0)
+    if curved.size:
+        u = s[curved, None] * GL_U
+        ang = tt[curved, None] + dd[curved, None] * u * (kk[curved, None] + 0.5 * hh[curved, None] * u)
+        dx[curved] = sig[curved] * (np.cos(ang) @ GL_W)
+        dy[curved] = sig[curved] * (np.sin(ang) @ GL_W)
+    last = first + n - 1  # the sample at each piece end: the piece's whole displacement
+    ox = float(start[0]) + np.concatenate([[0.0], np.cumsum(dx[last])[:-1]])
+    oy = float(start[1]) + np.concatenate([[0.0], np.cumsum(dy[last])[:-1]])
+    out = np.empty((idx.size + 1, 2))
+    out[0] = start[0], start[1]
+    out[1:, 0] = ox[idx] + dx
+    out[1:, 1] = oy[idx] + dy
+    return out
+
+
 def pieces_are_free(
     world, start, pieces: list[Piece], step: float | None = None, depth: int = 4, extra: float = 0.0
 ) -> bool:

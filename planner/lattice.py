@@ -185,6 +185,10 @@ class HybridAStar:
         self.offsets, self.radius = world.footprint.circles()
         self.need = self.radius + world.footprint.margin + self.extra
         self._one_centre = bool(self.offsets.size == 1 and self.offsets[0] == 0.0)
+        self._clear_flat = world.clearance.ravel()  # [m] the clearance raster, row-major
+        self._gny, self._gnx = world.clearance.shape
+        self._ox, self._oy = world.grid_origin  # [m]
+        self._inv_res = 1.0 / world.resolution  # [1/m]
         # the standard primitives, and short ones for a node none of whose standard moves is free
         self.sets = [self._primitive_set(STEP_FACTOR * XY_BIN), self._primitive_set(SHORT_FACTOR * XY_BIN)]
         space = ob.DubinsStateSpace(self.rho) if self.forbidden else ob.ReedsSheppStateSpace(self.rho)
@@ -263,19 +267,21 @@ class HybridAStar:
     def _clearance(self, px: np.ndarray, py: np.ndarray, pth: np.ndarray) -> np.ndarray:
         """[m] clearance beyond the need (radius + margin + extra) of each footprint circle at poses of any
         shape (...) -> (..., m).  Points off the grid read its padded, occupied outer ring (negative)."""
-        world = self.world
-        clear = world.clearance
-        gny, gnx = clear.shape
-        ox, oy = world.grid_origin
-        inv_res = 1.0 / world.resolution
         if self._one_centre:
             cx, cy = px[..., None], py[..., None]
         else:
             cx = px[..., None] + np.cos(pth)[..., None] * self.offsets
             cy = py[..., None] + np.sin(pth)[..., None] * self.offsets
-        ix = np.clip(np.floor((cx - ox) * inv_res), 0, gnx - 1).astype(np.intp)
-        iy = np.clip(np.floor((cy - oy) * inv_res), 0, gny - 1).astype(np.intp)
-        return clear[iy, ix] - self.need
+        # truncation, then clipping: a point just below 0 lands in cell 0 either way (as with floor)
+        ix = ((cx - self._ox) * self._inv_res).astype(np.intp)
+        iy = ((cy - self._oy) * self._inv_res).astype(np.intp)
+        np.maximum(ix, 0, out=ix)
+        np.minimum(ix, self._gnx - 1, out=ix)
+        np.maximum(iy, 0, out=iy)
+        np.minimum(iy, self._gny - 1, out=iy)
+        iy *= self._gnx
+        iy += ix
+        return self._clear_flat.take(iy) - self.need
 
     def certified(self, start, segs: list[Segment]) -> bool:
         """Certified swept check of a segment list with the extra clearance (Lipschitz bound between
@@ -324,6 +330,16 @@ class HybridAStar:
         if not np.isfinite(h2d.flat[self.grid.cell(start[0], start[1])]):
             raise NoPathFound("the start and the goal are not connected (no corridor wide enough)")
         h2d_flat = h2d.ravel()
+        grid = self.grid
+        hx0, hy0 = grid.origin
+        hnx, hny = grid.nx, grid.ny
+
+        def h2d_at(px: float, py: float) -> float:
+            """[m] the 2-D heuristic at a point (as _Grid.cell, inlined)."""
+            ix = min(hnx - 1, max(0, int((px - hx0) / HEURISTIC_CELL)))
+            iy = min(hny - 1, max(0, int((py - hy0) / HEURISTIC_CELL)))
+            return float(h2d_flat[iy * hnx + ix])
+
         xs, ys, ths, gs, parents, dirs = [start[0]], [start[1]], [start[2]], [0.0], [-1], [0]
         prims_of: list[tuple[int, int]] = [(-1, -1)]
         best: dict[tuple[int, int, int], float] = {}
@@ -343,7 +359,7 @@ class HybridAStar:
                 continue
             closed.add(key)
             expansions += 1
-            h_here = float(h2d_flat[self.grid.cell(x, y)])
+            h_here = h2d_at(x, y)
             if expansions % max(1, int(h_here / ANALYTIC_SPACING)) == 0 or h_here < 2.0 * self.sets[0].length:
                 tries += 1
                 tail = self._analytic((x, y, th), goal)
@@ -373,7 +389,7 @@ class HybridAStar:
                 if g >= best.get(nkey, math.inf):
                     continue
                 best[nkey] = g
-                h = max(self._h_exact(nx_, ny_, nth), float(h2d_flat[self.grid.cell(nx_, ny_)]))
+                h = max(self._h_exact(nx_, ny_, nth), h2d_at(nx_, ny_))
                 if not math.isfinite(h):
                     continue
                 xs.append(nx_)

@@ -15,9 +15,9 @@ import math
 
 import numpy as np
 
-from control.kinematics import arc_step, wrap_angle
-from planner.clothoid import GL_U, GL_W, MIN_PIECE_LENGTH, Piece, sample_pieces, segments_to_pieces
-from planner.geometry import Segment, end_poses, sample_path
+from control.kinematics import sinc, wrap_angle
+from planner.clothoid import GL_U, GL_W, MIN_PIECE_LENGTH, Piece, sample_xy, segments_to_pieces
+from planner.geometry import Segment, end_poses
 
 #: Accepted end-pose error of a smoothed path [m, rad].
 SMOOTH_TOL = 1e-9
@@ -29,8 +29,8 @@ GN_ITERATIONS = 25
 CURVATURE_WEIGHT = 0.05
 #: Smallest |curvature| an arc plateau may take, as a fraction of kappa_max.
 MIN_ARC_FRACTION = 0.05
-#: Largest number of point pairs of a brute-force deviation (beyond: k-d trees, the same distances, faster).
-BRUTE_FORCE_PAIRS = 4096
+#: Largest number of point pairs of a brute-force deviation (beyond: k-d trees).
+BRUTE_FORCE_PAIRS = 250_000
 
 
 class _Layout:
@@ -82,6 +82,9 @@ class _Layout:
         self.c_col = np.full(self.n, m)
         for j, i in enumerate(self.arcs):
             self.c_col[i] = self.n + j
+        self.kf_col = self.c_col[self.k_from]  # column of each piece's start / end curvature
+        self.kt_col = self.c_col[self.k_to]
+        self.t_dirs = self.dirs[self.t_cols]  # directions of the transitions (clothoids)
 
     def initial(self, sigma: float) -> np.ndarray:
         """Start of the solve: each arc keeps its turn (c P + sides c^2 / (2 sigma) = kappa L, lowering c
@@ -115,9 +118,8 @@ class _Layout:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(B, k) arrays kappa0, sharpness, direction, length of the k pieces for parameter rows p (B, m)."""
         pz = np.concatenate([p, np.zeros((p.shape[0], 1))], axis=1)
-        c = pz[:, self.c_col]  # (B, n)
-        k0 = c[:, self.k_from]
-        dk = c[:, self.k_to] - k0
+        k0 = pz[:, self.kf_col]  # (B, k) the curvature each piece starts with
+        dk = pz[:, self.kt_col] - k0
         ln = np.where(self.is_t, np.abs(dk) / sigma, p[:, self.plateau])
         sh = np.where(self.is_t, np.sign(dk) * sigma, 0.0)
         dr = np.broadcast_to(self.dirs, k0.shape)
@@ -134,10 +136,14 @@ class _Layout:
         dy = np.empty_like(dth)
         pc, tc = self.p_cols, self.t_cols
         # plateaus (lines and arcs): the exact chord; clothoids: Gauss-Legendre quadrature
-        dx[:, pc], dy[:, pc], _ = arc_step(0.0, 0.0, th0[:, pc], sig[:, pc], dth[:, pc])
+        half = 0.5 * dth[:, pc]  # the exact chord of arc_step, without its conversions
+        mid = th0[:, pc] + half
+        chord = sig[:, pc] * sinc(half)
+        dx[:, pc] = chord * np.cos(mid)
+        dy[:, pc] = chord * np.sin(mid)
         if tc.size:
             u = ln[:, tc, None] * GL_U  # (B, t, 16)
-            ang = th0[:, tc, None] + dr[:, tc, None] * u * (k0[:, tc, None] + 0.5 * sh[:, tc, None] * u)
+            ang = th0[:, tc, None] + self.t_dirs[:, None] * u * (k0[:, tc, None] + 0.5 * sh[:, tc, None] * u)
             dx[:, tc] = sig[:, tc] * (np.cos(ang) @ GL_W)
             dy[:, tc] = sig[:, tc] * (np.sin(ang) @ GL_W)
         if ends:
@@ -345,11 +351,12 @@ def merge_pieces(pieces: list[Piece]) -> list[Piece]:
 def deviation(start, segments: list[Segment], pieces: list[Piece], step: float = 0.04) -> float:
     """[m] symmetric Hausdorff distance between the paths of ``segments`` and ``pieces`` (sampled every
     ``step`` [m], plus half a step)."""
-    a = sample_path(start, segments, step)[:, :2] if segments else np.asarray([start[:2]], dtype=float)
-    b = sample_pieces(start, pieces, step)[0][:, :2]
+    a = sample_xy(start, segments_to_pieces(segments), step)
+    b = sample_xy(start, pieces, step)
     if a.shape[0] * b.shape[0] <= BRUTE_FORCE_PAIRS:
-        d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 1] - b[None, :, 1])
-        da, db = d.min(axis=1).max(), d.min(axis=0).max()
+        d2 = np.square(a[:, None, 0] - b[None, :, 0])
+        d2 += np.square(a[:, None, 1] - b[None, :, 1])
+        da, db = math.sqrt(d2.min(axis=1).max()), math.sqrt(d2.min(axis=0).max())
     else:
         from scipy.spatial import cKDTree
 
