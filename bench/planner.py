@@ -1,12 +1,27 @@
 """Planner benchmark (a script, not a test): prints figures and writes bench/planner.json.
 
-1. Free space: exact Reeds-Shepp path + Ruckig timing latency (p50/p99) over random queries.
-2. The same queries through rsplan (pure-Python Reeds-Shepp): latency ratio, and how often
-   each one's path is longer than the other's.
-3. Obstacles: latency, success rate, path length, cusps and trajectory duration per OMPL
-   planner on fixed maps and fixed queries, under a time budget.
+Sections (``--sections``, all by default):
 
-Usage: ``.venv/bin/python bench/planner.py [--queries N] [--budget S] [--map-queries K] [--quick]``
+``free``
+    Free space: exact Reeds-Shepp path + Ruckig timing latency (p50/p99) over random queries, and the
+    same queries through rsplan (pure-Python Reeds-Shepp): latency ratio, and how often each one's path
+    is longer than the other's.
+``obstacles``
+    Latency, success rate, path length, cusps and trajectory duration per OMPL planner on fixed maps
+    and fixed queries, under a time budget.
+``cc``
+    Before and after the cost-aware, curvature-continuous default (issue 14), by
+    ``bench/planner_cc.py``: on the example maps, the maze and the issue's map, and on the free-space
+    queries, duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max), reversing distance,
+    stops, plan latency and the cost gap to a long (10 s) AORRTC run; the 3.8 m S-curves.
+
+``free`` and ``obstacles`` run the previous default's meaning (:data:`BEFORE`: ``timing="rs_exact"``,
+``reversing="allowed"``, the shortest Reeds-Shepp path timed rest to rest), so their figures are the
+old ones.  Run time: ``free`` ~1 min, ``obstacles`` ~5 min (6 planners x 3 maps x 8 queries x 2 runs
+x 1 s), ``cc`` ~8 min (its 10 s AORRTC runs); ``--quick`` cuts each to well under a minute.
+
+Usage: ``.venv/bin/python bench/planner.py [--sections free,obstacles,cc] [--queries N] [--budget S]
+[--map-queries K] [--long-budget S] [--quick]``
 """
 
 from __future__ import annotations
@@ -31,6 +46,9 @@ from planner.maps import load_map, map_from_dict  # noqa: E402
 from planner.rs import ReedsShepp  # noqa: E402
 
 RHO = 0.5  # [m]
+#: The previous default's meaning (what the figures of ``free`` and ``obstacles`` were measured with).
+BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
+SECTIONS = ("free", "obstacles", "cc")
 LENGTH_RTOL = 1e-6  # a path is "longer" when it exceeds the other by more than this (relative)
 
 
@@ -48,13 +66,13 @@ def free_space(n: int, seed: int) -> dict:
     goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
     rs = ReedsShepp(RHO)
     limits = Limits()
-    plan((0, 0, 0), (1, 1, 1))  # warm-up (imports)
+    plan((0, 0, 0), (1, 1, 1), **BEFORE)  # warm-up (imports)
     t_plan, t_path, t_rsplan, t_rsplan0 = [], [], [], []
     ours_len, rsp_len, rsp0_len = [], [], []
     for p, q in zip(starts, goals, strict=True):
         p, q = tuple(p), tuple(q)
         t0 = time.perf_counter()
-        ref = plan(p, q, limits=limits, turning_radius=RHO)
+        ref = plan(p, q, limits=limits, turning_radius=RHO, **BEFORE)
         t_plan.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         segs = rs.segments(p, q)
@@ -150,7 +168,9 @@ def obstacles(planners: list[str], budget: float, k: int, repeats: int, seed: in
                 for i, (p, q) in enumerate(queries):
                     t0 = time.perf_counter()
                     try:
-                        ref = plan(p, q, map=world, turning_radius=RHO, time_budget=budget, planner=planner)
+                        ref = plan(
+                            p, q, map=world, turning_radius=RHO, time_budget=budget, planner=planner, **BEFORE
+                        )
                         rec = {
                             "ok": True,
                             "latency": time.perf_counter() - t0,
@@ -230,16 +250,72 @@ def obstacles(planners: list[str], budget: float, k: int, repeats: int, seed: in
     return {"maps": results, "summary": summary, "choice": choice}
 
 
+def cost_aware(args) -> dict:
+    """The ``cc`` section: bench/planner_cc.py's before/after figures (its functions, its JSON layout)."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import planner_cc
+
+    print(
+        f"cost-aware default, before ({planner_cc.BEFORE}) and after: {args.queries} free-space queries, "
+        f"{args.map_queries} fixed queries per map, {args.long_budget:g} s AORRTC runs",
+        flush=True,
+    )
+    return {
+        "limits": planner_cc.LIMITS.to_dict(),
+        "turning_radius": planner_cc.RHO,
+        "cost_model": planner_cc.MODEL.to_dict(),
+        "s_curves": planner_cc.s_curves(),
+        "free_space": planner_cc.free_space(args.queries, args.cc_seed),
+        "obstacles": planner_cc.obstacles(args.map_queries, args.long_budget, args.cc_repeats, args.cc_seed),
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated, of {SECTIONS}")
     ap.add_argument("--queries", type=int, default=2000, help="free-space queries")
     ap.add_argument("--budget", type=float, default=1.0, help="sampling-planner time budget [s]")
     ap.add_argument("--map-queries", type=int, default=8, help="fixed queries per map")
     ap.add_argument("--repeats", type=int, default=2, help="runs per planner and query")
     ap.add_argument("--planners", default="RRTConnect,AORRTC,BITstar,RRTstar,PRMstar,KPIECE1")
+    ap.add_argument("--long-budget", type=float, default=10.0, help="the long AORRTC run of `cc` [s]")
+    ap.add_argument("--cc-repeats", type=int, default=3, help="runs per lattice method and query in `cc`")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--cc-seed", type=int, default=0, help="queries of `cc` (bench/planner_cc.py's default)")
+    ap.add_argument("--quick", action="store_true", help="200 queries, 2 per map, 1 run, 2 s long runs")
     ap.add_argument("--out", default=str(ROOT / "bench" / "planner.json"))
     args = ap.parse_args()
+    sections = [x for x in args.sections.split(",") if x]
+    unknown = set(sections) - set(SECTIONS)
+    if unknown:
+        ap.error(f"unknown sections {sorted(unknown)} (choose from {SECTIONS})")
+    if args.quick:
+        args.queries, args.map_queries, args.repeats, args.long_budget, args.cc_repeats = 200, 2, 1, 2.0, 1
+    out: dict = {
+        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
+        "configuration_before": BEFORE,
+    }
+    if "free" in sections:
+        out["free_space"] = report_free_space(args)
+    if "obstacles" in sections:
+        planners = [p for p in args.planners.split(",") if p]
+        print(f"obstacles: {args.map_queries} fixed queries per map, budget {args.budget} s", flush=True)
+        obs = obstacles(planners, args.budget, args.map_queries, args.repeats, args.seed)
+        out["obstacles"] = {
+            "budget_s": args.budget,
+            "queries_per_map": args.map_queries,
+            "repeats": args.repeats,
+            **obs,
+        }
+    if "cc" in sections:
+        out["cost_aware"] = cost_aware(args)
+    Path(args.out).write_text(json.dumps(out, indent=2, default=float))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def report_free_space(args) -> dict:
+    """The ``free`` section, printed."""
     print(f"free space: {args.queries} random queries, rho = {RHO} m", flush=True)
     fs = free_space(args.queries, args.seed)
     print(
@@ -259,22 +335,7 @@ def main() -> int:
             f"  {key}: ours longer {r['ours_longer']}, rsplan longer {r['rsplan_longer']} "
             f"(max excess {r['max_excess_m']:.3f} m)"
         )
-    planners = [p for p in args.planners.split(",") if p]
-    print(f"obstacles: {args.map_queries} fixed queries per map, budget {args.budget} s", flush=True)
-    obs = obstacles(planners, args.budget, args.map_queries, args.repeats, args.seed)
-    out = {
-        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
-        "free_space": fs,
-        "obstacles": {
-            "budget_s": args.budget,
-            "queries_per_map": args.map_queries,
-            "repeats": args.repeats,
-            **obs,
-        },
-    }
-    Path(args.out).write_text(json.dumps(out, indent=2))
-    print(f"wrote {args.out}")
-    return 0
+    return fs
 
 
 if __name__ == "__main__":

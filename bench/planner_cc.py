@@ -42,6 +42,9 @@ RHO = 0.5  # [m]
 #: The issue's limits.
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 MODEL = CostModel()  # default: penalised, reverse x2, 1 m per cusp
+#: The previous default's meaning: the shortest Reeds-Shepp path (reversing costs as much as driving
+#: forward, cusps are free), timed rest to rest along its exact segments.
+BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
 ISSUE_MAP = {
     "bounds": [0.0, 0.0, 16.0, 12.0],
     "obstacles": [
@@ -119,7 +122,7 @@ def run(method: str, world, p, q, long_budget: float):
     t0 = time.perf_counter()
     c0 = time.process_time()
     if method == "before":
-        ref = plan(p, q, map=world, limits=LIMITS, planner="AORRTC", time_budget=1.0, timing="rs_exact")
+        ref = plan(p, q, map=world, limits=LIMITS, planner="AORRTC", time_budget=1.0, **BEFORE)
     elif method == "lattice_rs":
         ref = plan(p, q, map=world, limits=LIMITS, timing="rs_exact")
     elif method == "after":
@@ -172,12 +175,13 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
         table = {}
         for m in methods:
             ok = [i for i, r in enumerate(rows[m]) if r is not None]
-            rel, rel_len = [], []
+            rel, rel_len, rel_long = [], [], []
             for i in ok:
                 costs = [rows[mm][i]["cost"] for mm in methods if rows[mm][i] is not None]
                 rel.append(rows[m][i]["cost"] / min(costs))
                 if rows["aorrtc_long"][i] is not None:
                     rel_len.append(rows[m][i]["length"] / rows["aorrtc_long"][i]["length"])
+                    rel_long.append(rows[m][i]["cost"] / rows["aorrtc_long"][i]["cost"])
             entry = {
                 "success": len(ok) / len(queries),
                 "cost_rel_best_mean": float(np.mean(rel)) if rel else None,
@@ -185,6 +189,8 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
                 "reverse_m_mean": float(np.mean([rows[m][i]["reverse_length"] for i in ok])) if ok else None,
                 "cusps_mean": float(np.mean([rows[m][i]["cusps"] for i in ok])) if ok else None,
                 "length_rel_aorrtc_long_mean": float(np.mean(rel_len)) if rel_len else None,
+                # the cost gap to the long AORRTC run: cost / its cost - 1 (negative: cheaper than it)
+                "cost_gap_aorrtc_long_mean": float(np.mean(rel_long)) - 1.0 if rel_long else None,
                 "latency_ms_p50": 1e3 * pct(lat[m], 50),
                 "latency_ms_p99": 1e3 * pct(lat[m], 99),
                 "cpu_ms_p50": 1e3 * pct(cpu[m], 50),
@@ -198,13 +204,18 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
                 entry["deviation_m_max"] = (
                     float(np.max([rows[m][i]["deviation"] for i in ok])) if ok else None
                 )
+                entry["duration_over_bound_mean"] = (
+                    float(np.mean([rows[m][i]["duration"] / bound(rows[m][i]["length"]) for i in ok]))
+                    if ok
+                    else None
+                )
             table[m] = entry
         results[name] = {"queries": len(queries), "methods": table, "rows": rows}
         print(f"\n{name} ({len(queries)} queries)")
         print(
-            f"  {'method':15s} {'ok':>5s} {'cost/best':>9s} {'max':>6s} {'len/long':>8s} {'rev m':>6s} "
-            f"{'cusps':>5s} {'stops':>5s} {'dur s':>6s} {'p50 ms':>7s} {'p99 ms':>7s} "
-            f"{'cpu50':>6s} {'cpu99':>6s}"
+            f"  {'method':15s} {'ok':>5s} {'cost/best':>9s} {'max':>6s} {'gap/long':>8s} {'len/long':>8s} "
+            f"{'rev m':>6s} {'cusps':>5s} {'stops':>5s} {'dur s':>6s} {'dur/bnd':>7s} {'p50 ms':>7s} "
+            f"{'p99 ms':>7s} {'cpu50':>6s} {'cpu99':>6s}"
         )
         for m, e in table.items():
 
@@ -213,9 +224,11 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
 
             print(
                 f"  {m:15s} {e['success']:5.2f} {f(e['cost_rel_best_mean'], '9.3f')} "
-                f"{f(e['cost_rel_best_max'], '6.2f')} {f(e['length_rel_aorrtc_long_mean'], '8.3f')} "
+                f"{f(e['cost_rel_best_max'], '6.2f')} {f(e['cost_gap_aorrtc_long_mean'], '+8.3f')} "
+                f"{f(e['length_rel_aorrtc_long_mean'], '8.3f')} "
                 f"{f(e['reverse_m_mean'], '6.2f')} {f(e['cusps_mean'], '5.2f')} "
                 f"{f(e.get('stops_mean'), '5.2f')} {f(e.get('duration_s_mean'), '6.2f')} "
+                f"{f(e.get('duration_over_bound_mean'), '7.3f')} "
                 f"{e['latency_ms_p50']:7.1f} {e['latency_ms_p99']:7.1f} "
                 f"{e['cpu_ms_p50']:6.1f} {e['cpu_ms_p99']:6.1f}"
             )
@@ -230,7 +243,7 @@ def free_space(n: int, seed: int) -> dict:
     goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
     plan((0, 0, 0), (1, 1, 1), limits=LIMITS)  # warm-up
     out = {}
-    for name, kw in (("before", {"timing": "rs_exact", "reversing": "allowed"}), ("after", {})):
+    for name, kw in (("before", BEFORE), ("after", {})):
         ratio, lat, cpu, rev, stops, cusps, dev = [], [], [], [], [], [], []
         for p, q in zip(starts, goals, strict=True):
             t0 = time.perf_counter()
@@ -256,6 +269,7 @@ def free_space(n: int, seed: int) -> dict:
             },
             "reversing_queries": int(np.sum(np.asarray(rev) > 0)),
             "reverse_m_mean": float(np.mean(rev)),
+            "stops_mean": float(np.mean(np.asarray(stops) + np.asarray(cusps))),
             "stops_between_cusps_mean": float(np.mean(stops)),
             "queries_with_stops_between_cusps": int(np.sum(np.asarray(stops) > 0)),
             "deviation_m": {"p50": pct(dev, 50), "p99": pct(dev, 99), "max": float(np.max(dev))},
@@ -268,7 +282,8 @@ def free_space(n: int, seed: int) -> dict:
             f"p90 {d['duration_over_bound']['p90']:.3f} max {d['duration_over_bound']['max']:.3f}, "
             f"within {100 * d['duration_over_bound']['share_within']:.1f} % "
             f"({100 * d['duration_over_bound']['share_within_no_cusp']:.1f} % of those without cusps); "
-            f"reversing in {d['reversing_queries']} queries; stops between cusps: "
+            f"reversing in {d['reversing_queries']} queries ({d['reverse_m_mean']:.2f} m mean); "
+            f"stops {d['stops_mean']:.2f} mean, between cusps: "
             f"{d['queries_with_stops_between_cusps']} queries; latency p50 {d['latency_ms']['p50']:.2f} ms "
             f"p99 {d['latency_ms']['p99']:.2f} ms"
         )
@@ -283,7 +298,7 @@ def s_curves() -> list[dict]:
     out = []
     for y in (0.5, 1.0, 1.5, 2.0, 2.5):
         x = brentq(lambda x, y=y: rs.distance((0, 0, 0), (x, y, 0)) - 3.8, 0.5, 3.8)
-        old = plan((0, 0, 0), (x, y, 0), limits=LIMITS, timing="rs_exact")
+        old = plan((0, 0, 0), (x, y, 0), limits=LIMITS, **BEFORE)
         new = plan((0, 0, 0), (x, y, 0), limits=LIMITS)
         b = bound(3.8)
         out.append(
