@@ -330,6 +330,7 @@ def evaluate(samples: list, goals: list[dict], truth: dict[str, dict]) -> dict:
         "stale_commands": (stale := check.stale_commands(msgs["cmd"]))[:20],
         "stale_commands_total": len(stale),
         "violation_counts": _counts(v["invariant"] for v in violations),
+        "invariants": {name: sum(v["invariant"] == name for v in violations) for name in check.INVARIANTS},
         "violations": violations[:200],
         "violations_total": len(violations),
     }

@@ -22,6 +22,9 @@ import numpy as np
 
 from planner.maps import DEFAULT_RADIUS
 
+#: every invariant a chaos report counts, 0 violations included
+INVARIANTS = ("single_commander", "stops_without_command", "no_nan", "goal_terminal", "outcome_matches_poses",
+              "log_equals_truth", "no_collision")
 #: two trackers' commands to one robot closer than this are a double command [s]
 DOUBLE_COMMAND_WINDOW = 0.1
 #: a cart may move this long after its last command (the carts' command timeout) [s]

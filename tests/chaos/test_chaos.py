@@ -1,4 +1,4 @@
-"""The chaos run of bench/chaos.py for 60 s: faults of most kinds, 0 violations of the invariants held.
+"""The chaos run of bench/chaos.py for 60 s: faults of most kinds, 0 violations of every invariant.
 
 It runs the real topology (router, service, two fleet trackers, two sims of three carts) in a child
 process and reads its JSON report; the positive controls are in the report itself: faults of every kind
@@ -10,15 +10,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import warnings
 from pathlib import Path
 
 from support import ROOT, artifact_dir
 
+from bench.chaos_check import INVARIANTS
+
 DURATION = 60.0  # [s]
-#: invariants with open findings (a goal aborted at a restart that a former owner ended; a cart moving
-#: 1.0-1.3 s after the last command recorded): every run reports them, the test warns instead of failing
-OPEN = frozenset({"log_equals_truth", "stops_without_command"})
 RUN_TIMEOUT = 600.0  # [s] the run, its restarts and the drain on two loaded cores
 
 
@@ -29,12 +27,10 @@ def test_chaos_60s_has_no_violation():
                          timeout=RUN_TIMEOUT, stdin=subprocess.DEVNULL)
     assert out.exists(), res.stdout[-3000:] + res.stderr[-3000:]
     rep = json.loads(Path(out).read_text())
-    hard = [v for v in rep["violations"] if v["invariant"] not in OPEN]
-    assert not hard, json.dumps(hard[:20], indent=1)
-    open_ones = [v for v in rep["violations"] if v["invariant"] in OPEN]
-    if open_ones:  # known open findings: reported, not yet held to 0 (docs/service.md, "Chaos run")
-        warnings.warn(f"chaos: {len(open_ones)} open violation(s): {json.dumps(open_ones[:5])}", stacklevel=1)
-    assert res.returncode == (1 if open_ones else 0), res.stderr[-3000:]
+    # every invariant was checked, collisions on the traffic schedule's footprints included, and none broken
+    assert set(rep["invariants"]) == set(INVARIANTS), rep["invariants"]
+    assert rep["violations_total"] == 0, json.dumps(rep["violations"][:20], indent=1)
+    assert res.returncode == 0, res.stderr[-3000:]
     # the run did what a chaos run must: faults of most kinds (drawn as shuffled cycles of the 7)...
     assert len(rep["fault_counts"]) >= 5, rep["fault_counts"]
     # ...goals accepted and ended (a POST cut by a service kill may be in the log unanswered), and the
