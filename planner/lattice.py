@@ -189,6 +189,7 @@ class HybridAStar:
         self._gny, self._gnx = world.clearance.shape
         self._ox, self._oy = world.grid_origin  # [m]
         self._inv_res = 1.0 / world.resolution  # [1/m]
+        self._idx_max = np.array([[self._gnx - 1], [self._gny - 1]])  # largest column, row index
         # the standard primitives, and short ones for a node none of whose standard moves is free
         self.sets = [self._primitive_set(STEP_FACTOR * XY_BIN), self._primitive_set(SHORT_FACTOR * XY_BIN)]
         space = ob.DubinsStateSpace(self.rho) if self.forbidden else ob.ReedsSheppStateSpace(self.rho)
@@ -205,9 +206,35 @@ class HybridAStar:
         # (lower bounds of a 1-Lipschitz distance, minus the need) sum to at least that motion, so the
         # clearance stays >= (c_a + c_b - motion) / 2 >= 0 all along, the ends included.
         pr.motion = pr.ds * rate
+        pr.motion_3d = pr.motion[:, None, :]  # (P, 1, m)
         factor = np.where(pr.direction > 0, 1.0, self.model.reverse_factor if not self.forbidden else np.inf)
         pr.step_cost = factor * pr.length * np.where(pr.kappa != 0.0, TURN_PENALTY, 1.0)
+        pr.step_cost_list = pr.step_cost.tolist()  # the same as Python floats (the search's inner loop)
+        pr.direction_list = pr.direction.tolist()
+        # footprint circle centres of every sample in the node's frame, (2, P * (S + 1) * m) [m]: one
+        # rotation and one shift put them on the map
+        lx = pr.dx[..., None] + np.cos(pr.dth)[..., None] * self.offsets
+        ly = pr.dy[..., None] + np.sin(pr.dth)[..., None] * self.offsets
+        pr.centres_shape = lx.shape  # (P, S + 1, m)
+        pr.centres = np.stack([lx.ravel(), ly.ravel()])
+        pr.end_dx, pr.end_dy, pr.end_dth = (a[:, -1].tolist() for a in (pr.dx, pr.dy, pr.dth))
         return pr
+
+    def _primitive_clearance(self, pr: _Primitives, x: float, y: float, c: float, s: float) -> np.ndarray:
+        """[m] clearance beyond the need of every footprint circle at every sample of the primitives of
+        ``pr`` from the node (x, y) [m] with heading cosine / sine (c, s), shape (P, S + 1, m)."""
+        w = np.array([[c, -s], [s, c]]) @ pr.centres
+        w += self._shift(x, y)
+        idx = (w * self._inv_res).astype(np.intp)  # truncation then clipping, as in _clearance
+        np.maximum(idx, 0, out=idx)
+        np.minimum(idx, self._idx_max, out=idx)
+        flat = idx[1] * self._gnx
+        flat += idx[0]
+        return (self._clear_flat.take(flat) - self.need).reshape(pr.centres_shape)
+
+    def _shift(self, x: float, y: float) -> np.ndarray:
+        """(2, 1) [m] the node's position in the raster frame."""
+        return np.array([[x - self._ox], [y - self._oy]])
 
     def distance(self, p, q) -> float:
         """[m] obstacle-free Reeds-Shepp (Dubins when forward only) distance from pose p to pose q."""
@@ -371,21 +398,19 @@ class HybridAStar:
             c, s = math.cos(th), math.sin(th)
             for si in range(len(self.sets)):
                 pr = self.sets[si]
-                px = x + c * pr.dx - s * pr.dy  # (P, S)
-                py = y + s * pr.dx + c * pr.dy
-                pth = th + pr.dth
-                cl = self._clearance(px, py, pth)  # (P, S + 1, m), sample 0 the node
+                cl = self._primitive_clearance(pr, x, y, c, s)  # (P, S + 1, m), sample 0 the node
                 # certificate between consecutive samples, from the node on (all samples >= 0 follows)
-                ok = np.all(cl[:, 1:] + cl[:, :-1] >= pr.motion[:, None, :], axis=(1, 2))
+                ok = (cl[:, 1:] + cl[:, :-1] >= pr.motion_3d).all(axis=(1, 2))
                 if ok.any():
                     break
-            for k in np.flatnonzero(ok):
-                nx_, ny_, nth = float(px[k, -1]), float(py[k, -1]), float(pth[k, -1])
+            for k in np.flatnonzero(ok).tolist():
+                ex, ey = pr.end_dx[k], pr.end_dy[k]
+                nx_, ny_, nth = x + c * ex - s * ey, y + s * ex + c * ey, th + pr.end_dth[k]
                 nkey = (int(nx_ // XY_BIN), int(ny_ // XY_BIN), int((nth % (2.0 * math.pi)) * tbin))
                 if nkey in closed:
                     continue
-                d = int(pr.direction[k])
-                g = gs[i] + float(pr.step_cost[k]) + (cusp if dirs[i] != 0 and dirs[i] != d else 0.0)
+                d = pr.direction_list[k]
+                g = gs[i] + pr.step_cost_list[k] + (cusp if dirs[i] != 0 and dirs[i] != d else 0.0)
                 if g >= best.get(nkey, math.inf):
                     continue
                 best[nkey] = g
@@ -397,7 +422,7 @@ class HybridAStar:
                 ths.append(nth)
                 gs.append(g)
                 parents.append(i)
-                prims_of.append((si, int(k)))
+                prims_of.append((si, k))
                 dirs.append(d)
                 heapq.heappush(heap, (g + HEURISTIC_WEIGHT * h, len(xs) - 1))
         raise NoPathFound(
