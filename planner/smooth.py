@@ -85,6 +85,14 @@ class _Layout:
         self.kf_col = self.c_col[self.k_from]  # column of each piece's start / end curvature
         self.kt_col = self.c_col[self.k_to]
         self.t_dirs = self.dirs[self.t_cols]  # directions of the transitions (clothoids)
+        # end_poses works on the plateaus, then the transitions: their columns of p and curvature
+        self.p_len_col = self.plateau[self.p_cols]
+        self.p_k_col = self.kf_col[self.p_cols]
+        self.p_dirs = self.dirs[self.p_cols]
+        self.t_k0_col = self.kf_col[self.t_cols]
+        self.t_k1_col = self.kt_col[self.t_cols]
+        self.split = np.concatenate([self.p_cols, self.t_cols])  # path order -> plateaus, transitions
+        self.order = np.argsort(self.split)  # and back
 
     def initial(self, sigma: float) -> np.ndarray:
         """Start of the solve: each arc keeps its turn (c P + sides c^2 / (2 sigma) = kappa L, lowering c
@@ -127,32 +135,43 @@ class _Layout:
 
     def end_poses(self, start, p: np.ndarray, sigma: float, ends: bool = False) -> np.ndarray:
         """(B, 3) end pose for each parameter row, heading unwrapped; with ``ends``, (B, k, 3) the pose at
-        the end of every piece."""
-        k0, sh, dr, ln = self.pieces_arrays(p, sigma)
-        sig = dr * ln  # signed displacement
-        dth = sig * (k0 + 0.5 * sh * ln)  # (B, k)
-        th0 = start[2] + np.cumsum(dth, axis=1) - dth
-        dx = np.empty_like(dth)
-        dy = np.empty_like(dth)
-        pc, tc = self.p_cols, self.t_cols
-        # plateaus (lines and arcs): the exact chord; clothoids: Gauss-Legendre quadrature
-        half = 0.5 * dth[:, pc]  # the exact chord of arc_step, without its conversions
-        mid = th0[:, pc] + half
-        chord = sig[:, pc] * sinc(half)
-        dx[:, pc] = chord * np.cos(mid)
-        dy[:, pc] = chord * np.sin(mid)
-        if tc.size:
-            u = ln[:, tc, None] * GL_U  # (B, t, 16)
-            ang = th0[:, tc, None] + self.t_dirs[:, None] * u * (k0[:, tc, None] + 0.5 * sh[:, tc, None] * u)
-            dx[:, tc] = sig[:, tc] * (np.cos(ang) @ GL_W)
-            dy[:, tc] = sig[:, tc] * (np.sin(ang) @ GL_W)
+        the end of every piece.
+
+        Plateaus (lines and arcs) advance by the exact chord (as :func:`control.kinematics.arc_step`),
+        clothoids by Gauss-Legendre quadrature of the heading; the displacements are complex numbers."""
+        pz = np.concatenate([p, np.zeros((p.shape[0], 1))], axis=1)
+        # plateaus: length, curvature; heading change d L c
+        ln_p = pz[:, self.p_len_col]
+        sig_p = self.p_dirs * ln_p
+        dth_p = sig_p * pz[:, self.p_k_col]
+        # transitions: from k0 to k1 at the sharpness sigma, length |k1 - k0| / sigma; heading change
+        # d L (k0 + k1) / 2
+        k0 = pz[:, self.t_k0_col]
+        k1 = pz[:, self.t_k1_col]
+        ln_t = np.abs(k1 - k0) * (1.0 / sigma)
+        sig_t = self.t_dirs * ln_t
+        dth_t = 0.5 * sig_t * (k0 + k1)
+        dth = np.concatenate([dth_p, dth_t], axis=1)[:, self.order]  # (B, k) in path order
+        th_end = start[2] + np.cumsum(dth, axis=1)
+        th0 = th_end - dth
+        th0_all = th0[:, self.split]  # plateaus first, then transitions
+        n_p = ln_p.shape[1]
+        half = 0.5 * dth_p
+        z_p = (sig_p * sinc(half)) * np.exp(1j * (th0_all[:, :n_p] + half))
+        if self.t_cols.size:
+            u = ln_t[..., None] * GL_U  # (B, t, 16)
+            sh = np.copysign(sigma, k1 - k0)[..., None]
+            ang = th0_all[:, n_p:, None] + self.t_dirs[:, None] * u * (k0[..., None] + 0.5 * sh * u)
+            z_t = sig_t * (np.exp(1j * ang) @ GL_W)
+            z = np.concatenate([z_p, z_t], axis=1)[:, self.order]
+        else:
+            z = z_p
+        x0 = complex(start[0], start[1])
         if ends:
-            return np.stack(
-                [start[0] + np.cumsum(dx, axis=1), start[1] + np.cumsum(dy, axis=1), th0 + dth], axis=-1
-            )
-        return np.column_stack(
-            [start[0] + dx.sum(axis=1), start[1] + dy.sum(axis=1), start[2] + dth.sum(axis=1)]
-        )
+            pos = x0 + np.cumsum(z, axis=1)
+            return np.stack([pos.real, pos.imag, th_end], axis=-1)
+        end = x0 + z.sum(axis=1)
+        return np.column_stack([end.real, end.imag, th_end[:, -1]])
 
     def to_pieces(self, p: np.ndarray, sigma: float) -> list[Piece]:
         k0, sh, dr, ln = (a[0] for a in self.pieces_arrays(p[None, :], sigma))
