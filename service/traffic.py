@@ -37,10 +37,13 @@ from planner.traffic import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSch
 from planner.traffic_held import HOLD_LOOKAHEAD, HeldCarts
 from service import errors, pipeline
 from service.schemas import GoalState, Mode
+from service.traffic_plan import KeepoutPlanner, decode_reference
 from wire import protocol
 
 if TYPE_CHECKING:
     from service.core import Runtime
+
+__all__ = ["Admission", "KeepoutPlanner", "Traffic", "Waiting", "decode_reference"]
 
 log = logging.getLogger("refcart.service.traffic")
 
@@ -54,39 +57,6 @@ SETTLE_TIME = 3.0
 TRAFFIC = "TRAFFIC"
 #: [s] while a cart is held, its reservation's look-ahead is checked this often (reports may stop).
 HOLD_CHECK = 0.25 * HOLD_LOOKAHEAD
-
-
-def decode_reference(doc: dict[str, Any]):
-    """The planner's reference JSON as a reference object (curvature-continuous ones included)."""
-    if doc.get("kind", "trajectory") == "trajectory" and doc.get("timing") == "cc":
-        from planner.cc_trajectory import CCTrajectory
-
-        return CCTrajectory.from_json(doc)
-    if doc.get("timing") == "held":
-        from planner.held import held_from_json
-
-        return held_from_json(doc, decode_reference)
-    from planner.trajectory import reference_from_json
-
-    return reference_from_json(doc)
-
-
-class KeepoutPlanner:
-    """A :class:`service.planning.Planner` that plans around the idle carts: each request gets the
-    keepouts of every held footprint except the one the request starts in (the robot's own)."""
-
-    def __init__(self, inner: Any, traffic: Traffic) -> None:
-        self._inner = inner
-        self._traffic = traffic
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._inner, name)
-
-    async def plan(self, req):
-        keep = self._traffic.keepouts_for(req.start, req.goal, getattr(req, "limits", None))
-        if keep and hasattr(req, "keepouts"):
-            req = dataclasses.replace(req, keepouts=tuple(req.keepouts) + keep)
-        return await self._inner.plan(req)
 
 
 @dataclass

@@ -1,0 +1,291 @@
+"""Issue 11's floor scenarios through one ``refcart up`` and REST, every cart's poses recorded over Zenoh.
+
+One ``refcart up --carts 1 --map`` serves the module; each scenario has its own part of the map (walls
+between them) and its own simulated carts (``refcart sim`` processes connected to the same router):
+
+- the corridor: six carts swapping ends of a 1.5 m wide, 1 m long corridor between two rooms;
+- random goals: eight carts, :data:`RANDOM_GOALS` seeded random goals dealt round-robin (each cart posts
+  its next goal when the previous one succeeded);
+- a frozen sim: f1 (a sim process of its own) is frozen by SIGSTOP mid-path; its tracker holds the goal
+  (POSE_STALE), the service keeps f1 reserved where it stands and re-times p1, whose scheduled crossing
+  would now meet it (p1's goal preempted by the same goal, which then succeeds); p2 is posted after the
+  freeze and planned around f1.  f1's own goal may fail.
+
+Each: the least footprint distance over the run (recorded poses on a 10 ms grid, a frozen cart held at its
+last pose) stays above zero, printed and written to ``tests/artifacts/refcart/traffic/<scenario>.json``;
+every goal ends ``succeeded`` (a goal re-timed for traffic ends ``preempted`` by its successor, which must).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from dataclasses import dataclass
+
+import httpx
+import numpy as np
+import pytest
+from support import ARTIFACTS as ALL_ARTIFACTS
+from support import Procs, Recorder, free_endpoint, free_port, wait_until
+
+pytestmark = pytest.mark.slow
+
+ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
+TOKEN = "traffic-scenarios-token-83f1"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
+RUN_TIMEOUT = 120.0  # [s] a scenario's goals ended (they take ~15-25 s unloaded)
+RADIUS = 0.25  # [m] footprint radius (planner.maps.DEFAULT_RADIUS)
+ACTIVE = ("waiting", "accepted", "executing", "parking")
+#: Goals of the random scenario: eight carts, one goal each (twenty took 60 s in the planning simulation
+#: and sixteen 70 s here, beyond this suite's time budget).
+RANDOM_GOALS = 8
+RANDOM_SEED = 11
+FREEZE_X = 24.0  # [m] f1 is frozen once its pose passes this
+
+
+def _wall(x0, y0, x1, y1) -> dict:
+    return {"polygon": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]}
+
+
+#: [-1, 31] x [-1, 5]: refcart up's cart1 at (0, 0); walls at x = 2, 11, 21 part the scenarios; the
+#: corridor x in [6, 7], y in [1.25, 2.75] (1.5 m wide) joins the rooms [2.3, 6] and [7, 10.7].
+MAP = {
+    "bounds": [-1.0, -1.0, 31.0, 5.0],
+    "footprint": {"radius": RADIUS, "margin": 0.05},
+    "obstacles": [
+        _wall(2.0, -1.0, 2.3, 5.0),
+        _wall(6.0, -1.0, 7.0, 1.25),
+        _wall(6.0, 2.75, 7.0, 5.0),
+        _wall(11.0, -1.0, 11.3, 5.0),
+        _wall(20.7, -1.0, 21.0, 5.0),
+    ],
+}
+
+
+@dataclass
+class Floor:
+    procs: Procs
+    http: httpx.Client
+    poses: Recorder
+    endpoint: str
+
+    def sim(self, name: str, carts: dict[str, tuple[float, float, float]]):
+        argv = ["sim"]
+        for robot, (x, y, th) in carts.items():
+            argv += ["--robot", robot, "--pose", f"{x},{y},{th}"]
+        proc = self.procs.refcart(name, *argv, "--connect", self.endpoint, "--prefix", "refcart")
+
+        def online():
+            items = {r["id"]: r for r in self.http.get("/v1/robots", params={"limit": 100}).json()["items"]}
+            return all(r in items and items[r]["online"] and items[r]["pose"] for r in carts)
+
+        wait_until(online, UP_TIMEOUT, message=f"{sorted(carts)} online with poses")
+        return proc
+
+    def post(self, robot: str, pose) -> dict:
+        r = self.http.post(f"/v1/robots/{robot}/goals", json={"pose": list(pose)})
+        assert r.status_code == 202, r.text
+        return r.json()
+
+    def goal(self, gid: str) -> dict:
+        return self.http.get(f"/v1/goals/{gid}").json()
+
+    def last_x(self, robot: str) -> float | None:
+        for s in reversed(self.poses.samples):
+            if s.key.split("/")[-2] == robot and "x" in s.data:
+                return float(s.data["x"])
+        return None
+
+
+@pytest.fixture(scope="module")
+def floor(tmp_path_factory):
+    import zenoh
+
+    from wire.zconf import build_config
+
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    tmp = tmp_path_factory.mktemp("scenarios")
+    (tmp / "floor.json").write_text(json.dumps(MAP))
+    port, endpoint = free_port(), free_endpoint()
+    with Procs(ARTIFACTS) as procs:
+        up = procs.refcart(
+            "up", "up", "--carts", "1", "--map", str(tmp / "floor.json"), "--port", str(port),
+            "--zenoh-listen", endpoint, "--insecure", "--quiet-children", "--pose-timeout", "1.0",
+            cwd=tmp, env={"REFCART_TOKEN": TOKEN, "REFCART_URL": None},
+        )  # fmt: skip
+        up.wait_ready("refcart is up", UP_TIMEOUT)
+        session = zenoh.open(build_config(connect=[endpoint], env={}))
+        try:
+            with (
+                Recorder(session, "refcart/*/pose") as poses,
+                httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=AUTH, timeout=60) as http,
+            ):
+                yield Floor(procs, http, poses, endpoint)
+        finally:
+            session.close()
+
+
+def _final(floor: Floor, gid: str) -> tuple[str, list[str]]:
+    """The goal's outcome, following re-timing to its successor: these tests never preempt a goal
+    themselves, so a ``preempted by goal X`` is the service making it wait for traffic."""
+    chain = [gid]
+    while True:
+        g = floor.goal(chain[-1])
+        detail = g.get("detail") or ""
+        if g["state"] == "preempted" and detail.startswith("preempted by goal "):
+            chain.append(detail.rsplit(" ", 1)[-1])
+            continue
+        return g["state"], chain
+
+
+def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]]) -> dict:
+    """Post each robot's first goal at once, each next one when the previous succeeded; wait for all."""
+    queues: dict[str, list] = {}
+    for robot, pose in jobs:
+        queues.setdefault(robot, []).append(pose)
+    current = {robot: floor.post(robot, q.pop(0))["id"] for robot, q in queues.items()}
+    outcomes: list[tuple[str, str, list[str], dict]] = []
+    deadline = time.monotonic() + RUN_TIMEOUT
+    while current:
+        assert time.monotonic() < deadline, f"goals still running: {current}"
+        for robot, gid in list(current.items()):
+            state, chain = _final(floor, gid)
+            if state in ACTIVE:
+                continue
+            outcomes.append((robot, state, chain, floor.goal(chain[-1]).get("trajectory") or {}))
+            del current[robot]
+            if state == "succeeded" and queues[robot]:
+                current[robot] = floor.post(robot, queues[robot].pop(0))["id"]
+        time.sleep(0.3)
+    keys = ("duration", "delay", "waited", "length")
+    return {
+        "goals": [
+            {"robot": r, "state": s, "chain": c, **{k: tr.get(k) for k in keys}} for r, s, c, tr in outcomes
+        ]
+    }
+
+
+def clearance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, str]:
+    """Least footprint distance [m] of the robots' recorded poses over [t_from, t_to] (10 ms grid, poses
+    interpolated, a cart's first and last poses held outside its samples)."""
+    rec: dict[str, list[tuple[float, float, float]]] = {r: [] for r in robots}
+    for s in floor.poses.samples:
+        robot = s.key.split("/")[-2]
+        if robot in rec and "x" in s.data:
+            rec[robot].append((float(s.data.get("t", s.t_rx)), float(s.data["x"]), float(s.data["y"])))
+    t = np.arange(t_from, t_to, 0.01)
+    xy = {}
+    for robot, p in rec.items():
+        assert p, f"no pose of {robot}"
+        a = np.array(sorted(p))
+        xy[robot] = np.column_stack([np.interp(t, a[:, 0], a[:, 1]), np.interp(t, a[:, 0], a[:, 2])])
+    best, pair = math.inf, ""
+    names = sorted(xy)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            d = float(np.hypot(*(xy[a] - xy[b]).T).min()) - 2 * RADIUS
+            if d < best:
+                best, pair = d, f"{a}-{b}"
+    return best, pair
+
+
+def report(name: str, floor: Floor, robots, t_from: float, out: dict) -> float:
+    t_to = time.time()
+    least, pair = clearance(floor, robots, t_from, t_to)
+    out.update({"scenario": name, "least_clearance": least, "pair": pair, "duration": t_to - t_from})
+    (ARTIFACTS / f"{name}.json").write_text(json.dumps(out, indent=2))
+    print(f"refcart up {name}: least footprint clearance over the run {least:.3f} m ({pair}), "
+          f"{len(out['goals'])} goals in {t_to - t_from:.1f} s")  # fmt: skip
+    return least
+
+
+def test_six_carts_swap_ends_of_a_corridor(floor: Floor):
+    ys = (0.0, 2.0, 4.0)  # 2 m apart: a cart passes between two standing ones
+    west = {f"w{i + 1}": (3.6, y, 0.0) for i, y in enumerate(ys)}
+    east = {f"e{i + 1}": (9.4, y, math.pi) for i, y in enumerate(ys)}
+    floor.sim("sim-corridor", {**west, **east})
+    to_east = [(8.2, 0.5, 0.0), (8.2, 3.5, 0.0), (10.3, 3.0, 0.0)]
+    to_west = [(4.8, 0.5, math.pi), (4.8, 3.5, math.pi), (2.7, 3.0, math.pi)]  # the mirror image
+    jobs = []
+    for i in range(3):
+        jobs += [(f"w{i + 1}", to_east[i]), (f"e{i + 1}", to_west[i])]
+    t0 = time.time()
+    out = run_jobs(floor, jobs)
+    least = report("corridor", floor, [*west, *east], t0, out)
+    assert [g["state"] for g in out["goals"]] == ["succeeded"] * 6, out
+    for robot, goal in jobs:  # every cart reached the other end
+        x = floor.last_x(robot)
+        assert x is not None and abs(x - goal[0]) < 0.2, (robot, x, goal)
+    assert least > 0.0
+
+
+def _random_jobs() -> tuple[dict, list]:
+    rng = np.random.default_rng(RANDOM_SEED)
+    starts = {f"r{i + 1}": (12.0 + i * 1.0, -0.4, math.pi / 2) for i in range(8)}
+    taken = [np.array(p[:2]) for p in starts.values()]
+    jobs = []
+    while len(jobs) < RANDOM_GOALS:
+        p = rng.uniform((11.8, 0.8), (20.2, 4.4))
+        if all(np.hypot(*(p - q)) >= 0.9 for q in taken):
+            taken.append(p)
+            jobs.append(
+                (f"r{len(jobs) % 8 + 1}", (float(p[0]), float(p[1]), float(rng.uniform(-math.pi, math.pi))))
+            )
+    return starts, jobs
+
+
+def test_eight_carts_with_seeded_random_goals(floor: Floor):
+    starts, jobs = _random_jobs()
+    floor.sim("sim-random", starts)
+    t0 = time.time()
+    out = run_jobs(floor, jobs)
+    least = report("random", floor, list(starts), t0, out)
+    assert len(out["goals"]) == RANDOM_GOALS
+    assert all(g["state"] == "succeeded" for g in out["goals"]), out
+    assert least > 0.0
+
+
+def test_frozen_sim_mid_path_is_passed(floor: Floor):
+    f1 = {"f1": (22.0, 2.0, 0.0)}
+    passers = {"p1": (24.6, -0.4, math.pi / 2), "p2": (23.0, 4.4, -math.pi / 2)}
+    frozen = floor.sim("sim-frozen", f1)
+    floor.sim("sim-passers", passers)
+    t0 = time.time()
+    gf = floor.post("f1", (29.5, 2.0, 0.0))
+    g1 = floor.post(
+        "p1", (24.6, 4.4, math.pi / 2)
+    )  # would cross where f1 will be frozen: held to pass behind it
+    try:
+        wait_until(
+            lambda: (floor.last_x("f1") or 0.0) >= FREEZE_X, 60.0, interval=0.02, message="f1 mid-path"
+        )
+        frozen.signal(signal.SIGSTOP)
+        t_frozen = time.time()
+        held = wait_until(
+            lambda: next((r for r in floor.http.get("/v1/traffic").json()["reservations"]
+                          if r["robot"] == "f1" and r["kind"] == "region"), None),
+            30.0, message="f1 reserved where it stands",
+        )  # fmt: skip
+        g2 = floor.post("p2", (23.0, -0.4, -math.pi / 2))  # posted after the freeze: planned around f1
+        out = {"goals": []}
+        deadline = time.monotonic() + RUN_TIMEOUT
+        for robot, gid in (("p1", g1["id"]), ("p2", g2["id"]), ("f1", gf["id"])):
+            while True:
+                state, chain = _final(floor, gid)
+                if state not in ACTIVE:
+                    break
+                assert time.monotonic() < deadline, (robot, state, chain)
+                time.sleep(0.3)
+            out["goals"].append({"robot": robot, "state": state, "chain": chain})
+        out["frozen_at"] = {"t": t_frozen - t0, "x": floor.last_x("f1"), "held_region": held["regions"]}
+        least = report("frozen", floor, [*f1, *passers], t0, out)
+    finally:
+        frozen.signal(signal.SIGCONT)
+    states = {g["robot"]: g for g in out["goals"]}
+    assert states["p1"]["state"] == "succeeded" and states["p2"]["state"] == "succeeded", out
+    assert len(states["p1"]["chain"]) >= 2, out  # p1 was re-timed around the frozen cart
+    assert floor.last_x("f1") < 29.0  # positive control: f1 never got there
+    assert least > 0.0
