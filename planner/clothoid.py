@@ -219,16 +219,29 @@ def pieces_are_free(
     step = step or 0.5 * world.resolution
     offsets = np.asarray(world.footprint.circles()[0])
     starts = piece_starts(start, pieces)
-    k0, sh, dr, _ = _piece_arrays(pieces)
-    idx, s0, s1 = _intervals(pieces, step)
+    k0, sh, dr, ln = _piece_arrays(pieces)
+    # chains of consecutive intervals sharing their end points: at first each piece cut in
+    # ceil(length / step) equal intervals, then each uncertified interval cut in REFINE_SPLIT
+    n = np.maximum(1, np.ceil(ln / step).astype(np.int64))
+    chain_piece, chain_s0, chain_s1, chain_n = np.arange(len(pieces)), np.zeros(len(pieces)), ln, n
     for level in range(depth + 1):
-        p = starts[idx]
-        a = advance(p[:, 0], p[:, 1], p[:, 2], k0[idx], sh[idx], dr[idx], s0)
-        b = advance(p[:, 0], p[:, 1], p[:, 2], k0[idx], sh[idx], dr[idx], s1)
-        ca = world.circle_clearance(*a) - extra  # (N, m)
-        cb = world.circle_clearance(*b) - extra
-        if np.any(ca < 0.0) or np.any(cb < 0.0):
+        # points j = 0 ... n of every chain; interval i runs from point left[i] to left[i] + 1
+        pts = chain_n + 1
+        first = np.cumsum(pts) - pts
+        pc = np.repeat(np.arange(chain_n.size), pts)
+        j = np.arange(pc.size) - first[pc]
+        frac = j / chain_n[pc]
+        s_pt = np.where(j == chain_n[pc], chain_s1[pc], chain_s0[pc] + frac * (chain_s1 - chain_s0)[pc])
+        idx_pt = chain_piece[pc]
+        p = starts[idx_pt]
+        x, y, th = advance(p[:, 0], p[:, 1], p[:, 2], k0[idx_pt], sh[idx_pt], dr[idx_pt], s_pt)
+        c = world.circle_clearance(x, y, th) - extra  # (points, m)
+        if np.any(c < 0.0):
             return False
+        last = first + chain_n  # the last point of each chain starts no interval
+        left = np.delete(np.arange(pc.size), last)
+        ca, cb = c[left], c[left + 1]
+        s0, s1, idx = s_pt[left], s_pt[left + 1], idx_pt[left]
         kmax = np.maximum(np.abs(k0[idx] + sh[idx] * s0), np.abs(k0[idx] + sh[idx] * s1))
         rate = np.sqrt(1.0 + (offsets[None, :] * kmax[:, None]) ** 2)
         ok = np.all(0.5 * (ca + cb) >= 0.5 * (s1 - s0)[:, None] * rate, axis=1)
@@ -237,13 +250,8 @@ def pieces_are_free(
             return True
         if level == depth or bad.size > MAX_REFINE_INTERVALS:
             return False
-        # split each uncertified interval in REFINE_SPLIT
-        frac = np.arange(REFINE_SPLIT) / REFINE_SPLIT
-        h = (s1[bad] - s0[bad]) / REFINE_SPLIT
-        idx = np.repeat(idx[bad], REFINE_SPLIT)
-        new0 = (s0[bad][:, None] + frac[None, :] * (s1[bad] - s0[bad])[:, None]).ravel()
-        s1 = new0 + np.repeat(h, REFINE_SPLIT)
-        s0 = new0
+        chain_piece, chain_s0, chain_s1 = idx[bad], s0[bad], s1[bad]
+        chain_n = np.full(bad.size, REFINE_SPLIT)
     return False
 
 
