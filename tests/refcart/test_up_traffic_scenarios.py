@@ -22,6 +22,7 @@ import json
 import math
 import signal
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import httpx
@@ -43,6 +44,8 @@ ACTIVE = ("waiting", "accepted", "executing", "parking")
 #: and sixteen 70 s here, beyond this suite's time budget).
 RANDOM_GOALS = 8
 RANDOM_SEED = 11
+#: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
+BRISK = {"v_max": 0.8, "a_max": 0.8, "omega_max": 1.6}
 FREEZE_X = 24.0  # [m] f1 is frozen once its pose passes this
 
 
@@ -85,8 +88,9 @@ class Floor:
         wait_until(online, UP_TIMEOUT, message=f"{sorted(carts)} online with poses")
         return proc
 
-    def post(self, robot: str, pose) -> dict:
-        r = self.http.post(f"/v1/robots/{robot}/goals", json={"pose": list(pose)})
+    def post(self, robot: str, pose, limits: dict | None = None) -> dict:
+        body = {"pose": list(pose), **({"limits": limits} if limits else {})}
+        r = self.http.post(f"/v1/robots/{robot}/goals", json=body)
         assert r.status_code == 202, r.text
         return r.json()
 
@@ -141,12 +145,12 @@ def _final(floor: Floor, gid: str) -> tuple[str, list[str]]:
         return g["state"], chain
 
 
-def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]]) -> dict:
+def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]], limits=None) -> dict:
     """Post each robot's first goal at once, each next one when the previous succeeded; wait for all."""
     queues: dict[str, list] = {}
     for robot, pose in jobs:
         queues.setdefault(robot, []).append(pose)
-    current = {robot: floor.post(robot, q.pop(0))["id"] for robot, q in queues.items()}
+    current = {robot: floor.post(robot, q.pop(0), limits)["id"] for robot, q in queues.items()}
     outcomes: list[tuple[str, str, list[str], dict]] = []
     deadline = time.monotonic() + RUN_TIMEOUT
     while current:
@@ -158,7 +162,7 @@ def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]]) -
             outcomes.append((robot, state, chain, floor.goal(chain[-1]).get("trajectory") or {}))
             del current[robot]
             if state == "succeeded" and queues[robot]:
-                current[robot] = floor.post(robot, queues[robot].pop(0))["id"]
+                current[robot] = floor.post(robot, queues[robot].pop(0), limits)["id"]
         time.sleep(0.3)
     keys = ("duration", "delay", "waited", "length")
     return {
@@ -193,6 +197,7 @@ def clearance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, 
 
 
 def report(name: str, floor: Floor, robots, t_from: float, out: dict) -> float:
+    """Least clearance of the run into ``out``, written to the scenario's artifact and printed."""
     t_to = time.time()
     least, pair = clearance(floor, robots, t_from, t_to)
     out.update({"scenario": name, "least_clearance": least, "pair": pair, "duration": t_to - t_from})
@@ -202,24 +207,20 @@ def report(name: str, floor: Floor, robots, t_from: float, out: dict) -> float:
     return least
 
 
-def test_six_carts_swap_ends_of_a_corridor(floor: Floor):
-    ys = (0.0, 2.0, 4.0)  # 2 m apart: a cart passes between two standing ones
-    west = {f"w{i + 1}": (3.6, y, 0.0) for i, y in enumerate(ys)}
-    east = {f"e{i + 1}": (9.4, y, math.pi) for i, y in enumerate(ys)}
-    floor.sim("sim-corridor", {**west, **east})
-    to_east = [(8.2, 0.5, 0.0), (8.2, 3.5, 0.0), (10.3, 3.0, 0.0)]
-    to_west = [(4.8, 0.5, math.pi), (4.8, 3.5, math.pi), (2.7, 3.0, math.pi)]  # the mirror image
-    jobs = []
-    for i in range(3):
-        jobs += [(f"w{i + 1}", to_east[i]), (f"e{i + 1}", to_west[i])]
+CORRIDOR_WEST = {f"w{i + 1}": (5.0, y, 0.0) for i, y in enumerate((0.0, 2.0, 4.0))}  # 2 m apart: passable
+CORRIDOR_EAST = {f"e{i + 1}": (8.0, y, math.pi) for i, y in enumerate((0.0, 2.0, 4.0))}
+TO_EAST = [(9.6, 1.0, 0.0), (9.6, 3.0, 0.0), (10.3, 2.0, 0.0)]
+TO_WEST = [(3.4, 1.0, math.pi), (3.4, 3.0, math.pi), (2.7, 2.0, math.pi)]  # the mirror image
+CORRIDOR_JOBS = [job for i in range(3) for job in ((f"w{i + 1}", TO_EAST[i]), (f"e{i + 1}", TO_WEST[i]))]
+
+
+def run_corridor(floor: Floor) -> dict:
+    floor.sim("sim-corridor", {**CORRIDOR_WEST, **CORRIDOR_EAST})
     t0 = time.time()
-    out = run_jobs(floor, jobs)
-    least = report("corridor", floor, [*west, *east], t0, out)
-    assert [g["state"] for g in out["goals"]] == ["succeeded"] * 6, out
-    for robot, goal in jobs:  # every cart reached the other end
-        x = floor.last_x(robot)
-        assert x is not None and abs(x - goal[0]) < 0.2, (robot, x, goal)
-    assert least > 0.0
+    out = run_jobs(floor, CORRIDOR_JOBS, BRISK)
+    out["arrived_x"] = {robot: floor.last_x(robot) for robot, _ in CORRIDOR_JOBS}
+    report("corridor", floor, [*CORRIDOR_WEST, *CORRIDOR_EAST], t0, out)
+    return out
 
 
 def _random_jobs() -> tuple[dict, list]:
@@ -231,33 +232,30 @@ def _random_jobs() -> tuple[dict, list]:
         p = rng.uniform((11.8, 0.8), (20.2, 4.4))
         if all(np.hypot(*(p - q)) >= 0.9 for q in taken):
             taken.append(p)
-            jobs.append(
-                (f"r{len(jobs) % 8 + 1}", (float(p[0]), float(p[1]), float(rng.uniform(-math.pi, math.pi))))
-            )
+            theta = float(rng.uniform(-math.pi, math.pi))
+            jobs.append((f"r{len(jobs) % 8 + 1}", (float(p[0]), float(p[1]), theta)))
     return starts, jobs
 
 
-def test_eight_carts_with_seeded_random_goals(floor: Floor):
+def run_random(floor: Floor) -> dict:
     starts, jobs = _random_jobs()
     floor.sim("sim-random", starts)
     t0 = time.time()
-    out = run_jobs(floor, jobs)
-    least = report("random", floor, list(starts), t0, out)
-    assert len(out["goals"]) == RANDOM_GOALS
-    assert all(g["state"] == "succeeded" for g in out["goals"]), out
-    assert least > 0.0
+    out = run_jobs(floor, jobs, BRISK)
+    report("random", floor, list(starts), t0, out)
+    return out
 
 
-def test_frozen_sim_mid_path_is_passed(floor: Floor):
-    f1 = {"f1": (22.0, 2.0, 0.0)}
-    passers = {"p1": (24.6, -0.4, math.pi / 2), "p2": (23.0, 4.4, -math.pi / 2)}
-    frozen = floor.sim("sim-frozen", f1)
-    floor.sim("sim-passers", passers)
+FROZEN = {"f1": (22.0, 2.0, 0.0)}
+PASSERS = {"p1": (24.6, -0.4, math.pi / 2), "p2": (23.0, 4.4, -math.pi / 2)}
+
+
+def run_frozen(floor: Floor) -> dict:
+    frozen = floor.sim("sim-frozen", FROZEN)
+    floor.sim("sim-passers", PASSERS)
     t0 = time.time()
     gf = floor.post("f1", (29.5, 2.0, 0.0))
-    g1 = floor.post(
-        "p1", (24.6, 4.4, math.pi / 2)
-    )  # would cross where f1 will be frozen: held to pass behind it
+    g1 = floor.post("p1", (24.6, 4.4, math.pi / 2))  # crosses where f1 is frozen: held to pass behind f1
     try:
         wait_until(
             lambda: (floor.last_x("f1") or 0.0) >= FREEZE_X, 60.0, interval=0.02, message="f1 mid-path"
@@ -270,7 +268,7 @@ def test_frozen_sim_mid_path_is_passed(floor: Floor):
             30.0, message="f1 reserved where it stands",
         )  # fmt: skip
         g2 = floor.post("p2", (23.0, -0.4, -math.pi / 2))  # posted after the freeze: planned around f1
-        out = {"goals": []}
+        out: dict = {"goals": []}
         deadline = time.monotonic() + RUN_TIMEOUT
         for robot, gid in (("p1", g1["id"]), ("p2", g2["id"]), ("f1", gf["id"])):
             while True:
@@ -281,11 +279,42 @@ def test_frozen_sim_mid_path_is_passed(floor: Floor):
                 time.sleep(0.3)
             out["goals"].append({"robot": robot, "state": state, "chain": chain})
         out["frozen_at"] = {"t": t_frozen - t0, "x": floor.last_x("f1"), "held_region": held["regions"]}
-        least = report("frozen", floor, [*f1, *passers], t0, out)
+        out["f1_x_end"] = floor.last_x("f1")
+        report("frozen", floor, [*FROZEN, *PASSERS], t0, out)
     finally:
         frozen.signal(signal.SIGCONT)
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(floor: Floor):
+    """The three scenarios at once, each on its own part of the floor (the suite's time budget)."""
+    drivers = {"corridor": run_corridor, "random": run_random, "frozen": run_frozen}
+    with ThreadPoolExecutor(len(drivers)) as pool:
+        futures = {name: pool.submit(fn, floor) for name, fn in drivers.items()}
+        yield {name: f.result(timeout=RUN_TIMEOUT + UP_TIMEOUT) for name, f in futures.items()}
+
+
+def test_six_carts_swap_ends_of_a_corridor(runs):
+    out = runs["corridor"]
+    assert [g["state"] for g in out["goals"]] == ["succeeded"] * 6, out
+    for robot, goal in CORRIDOR_JOBS:  # every cart reached the other end
+        x = out["arrived_x"][robot]
+        assert x is not None and abs(x - goal[0]) < 0.2, (robot, x, goal)
+    assert out["least_clearance"] > 0.0, out
+
+
+def test_eight_carts_with_seeded_random_goals(runs):
+    out = runs["random"]
+    assert len(out["goals"]) == RANDOM_GOALS
+    assert all(g["state"] == "succeeded" for g in out["goals"]), out
+    assert out["least_clearance"] > 0.0, out
+
+
+def test_frozen_sim_mid_path_is_passed(runs):
+    out = runs["frozen"]
     states = {g["robot"]: g for g in out["goals"]}
     assert states["p1"]["state"] == "succeeded" and states["p2"]["state"] == "succeeded", out
     assert len(states["p1"]["chain"]) >= 2, out  # p1 was re-timed around the frozen cart
-    assert floor.last_x("f1") < 29.0  # positive control: f1 never got there
-    assert least > 0.0
+    assert out["f1_x_end"] < 29.0, out  # positive control: f1 never got there
+    assert out["least_clearance"] > 0.0, out
