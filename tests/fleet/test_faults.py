@@ -295,6 +295,14 @@ def test_tracker_killed_with_lossy_poses(procs) -> None:
         time.sleep(max(0.0, t0 + 0.4 * duration - time.time()))
         t_kill = time.time()
         st.trackers[victim].kill()
+        # the survivor answers for the goals it took over while they run, though the wire had their state
+        # already and it had no change of state to publish (a restarting service would otherwise abort them)
+        survivor = b if victim == a else a
+        taken = [r for r in robots if rendezvous_owner(r, [a, b]) == victim]
+        answers = wait_until(lambda: (d := _goals_answer(obs, survivor)) and all(
+            d.get(goals[r][0], {}).get("tracker") == survivor for r in taken) and d, 0.5 * duration,
+            0.1, "the survivor answering for the goals it took over")
+        assert {answers[goals[r][0]]["state"] for r in taken} <= {"executing", "parking"}, answers
         ends = {r: _wait_end(obs, r, g, duration + 40) for r, (g, _) in goals.items()}
         takeover, err_max = {}, {}
         for r in robots:
@@ -314,6 +322,15 @@ def test_tracker_killed_with_lossy_poses(procs) -> None:
         assert takeover and max(takeover.values()) <= 1.0, takeover
     finally:
         obs.close()
+
+
+def _goals_answer(obs: Observer, tracker: str) -> dict[str, dict]:
+    """Goal id -> status that ``tracker`` answers on its goals queryable (empty if it does not answer)."""
+    out: dict[str, dict] = {}
+    for reply in obs.session.get(obs.keys.goals(tracker), timeout=1.0):
+        if reply.ok is not None:
+            out.update({g["goal_id"]: g for g in json.loads(reply.ok.payload.to_bytes())["goals"]})
+    return out
 
 
 # -------------------------------------------------------------------------- service killed mid-goal

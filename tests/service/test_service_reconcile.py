@@ -69,7 +69,7 @@ def _state(svc: Service, gid: str) -> dict:
 def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, zenoh_hub: ZenohHub,
                                                                  tmp_path: Path):
     db = tmp_path / "goals.sqlite3"
-    robots = ["r1", "r2", "r3"]
+    robots = ["r1", "r2", "r3", "r4"]
     sim_args = [a for k, r in enumerate(robots) for a in ("--robot", r, "--pose", f"0,{k * ROW_SPACING},0")]
     procs.refcart("sim", "sim", *sim_args, "--prefix", PREFIX)
     env = {"REFCART_RECONCILE_WINDOW": str(WINDOW), "REFCART_RECONCILE_PERIOD": str(PERIOD)}
@@ -79,7 +79,7 @@ def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, ze
     with svc.client() as c:
         posted = [_goal(c, r, [0.5, k * ROW_SPACING, 0.0]) for k, r in enumerate(robots)]
     g = [p["id"] for p in posted]
-    assert svc.proc.kill() == -9  # no tracker on this prefix: all three were active
+    assert svc.proc.kill() == -9  # no tracker on this prefix: all four were active
 
     fake = StandInTracker(zenoh_hub.session, PREFIX, "standin")
     try:
@@ -93,16 +93,24 @@ def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, ze
         first = _state(svc, g[0])
         assert (first["state"], first["finished_at"]) == ("succeeded", t_done), first
         assert fake.queries >= 1
-        # g[2]: no tracker knows it: aborted once the window has passed, not before
-        aborted = _state(svc, g[2])
-        assert (aborted["state"], aborted["reason"]) == ("aborted", "SERVICE_RESTART"), aborted
+        # g[2], g[3]: no tracker knows them: aborted once the window has passed, not before
+        for gid in g[2:]:
+            aborted = _state(svc, gid)
+            assert (aborted["state"], aborted["reason"]) == ("aborted", "SERVICE_RESTART"), aborted
         assert time.monotonic() - t_start >= WINDOW
-        # ...a guess a tracker's later word overrides: it ended the goal preempted (a newer goal came to it)
+        # ...a guess a tracker's later word overrides: it ended g[2] preempted (a newer goal came to it), and
+        # it still runs g[3] (reopened: the robot's newest goal), which then succeeds
         t_pre = time.time()
         fake.report(g[2], "r3", "preempted", t_pre, reason="PREEMPTED")
+        fake.report(g[3], "r4", "executing", t_pre)
         wait_until(lambda: _state(svc, g[2])["state"] == "preempted", SETTLE, 0.2, "g2 preempted")
         pre = _state(svc, g[2])
         assert (pre["reason"], pre["finished_at"]) == ("PREEMPTED", t_pre), pre
+        wait_until(lambda: _state(svc, g[3])["state"] == "executing", SETTLE, 0.2, "g3 reopened")
+        t_ok = time.time()
+        fake.report(g[3], "r4", "succeeded", t_ok)
+        wait_until(lambda: _state(svc, g[3])["state"] == "succeeded", SETTLE, 0.2, "g3 succeeded")
+        assert _state(svc, g[3])["finished_at"] == t_ok
         # g[1] was adopted: still running after the window
         adopted = _state(svc, g[1])
         assert adopted["state"] == "executing" and adopted["finished_at"] is None, adopted
@@ -117,12 +125,12 @@ def test_restart_settles_adopts_and_aborts_by_the_trackers_word(procs: Procs, ze
         # a terminal goal never changes again, whatever a tracker says later (a new active goal keeps
         # the periodic rounds going; no tracker knows it, and after start that aborts nothing)
         with svc.client() as c:
-            g3 = _goal(c, "r3", [0.8, 2 * ROW_SPACING, 0.0])["id"]
+            g4 = _goal(c, "r3", [0.8, 2 * ROW_SPACING, 0.0])["id"]
         fake.report(g[0], "r1", "executing", time.time())
         n = fake.queries
         wait_until(lambda: fake.queries >= n + 2, SETTLE, 0.2, "two more rounds")
         assert _state(svc, g[0])["state"] == "succeeded"
-        assert _state(svc, g3)["state"] in ("accepted", "waiting")
+        assert _state(svc, g4)["state"] in ("accepted", "waiting")
     finally:
         fake.close()
 
