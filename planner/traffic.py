@@ -207,9 +207,7 @@ class TrafficSchedule:
             robot, goal_id, pose, goal, abs(d) + self.settings.base_radius, t, self.settings.base_radius
         )
 
-    def reserve_park(
-        self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float
-    ) -> Reservation:
+    def reserve_park(self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float):
         """Reserve :meth:`park_region`."""
         return self.put(self.park_region(robot, goal_id, pose, goal, amplitude, t))
 
@@ -435,17 +433,23 @@ class TrafficSchedule:
         )
 
     def overlapping(self, robot: str, start, t0: float) -> list[str]:
-        """Other robots whose reservation at ``t0`` [s] already meets the footprint at ``start``: a
-        collision the schedule cannot undo; a goal of ``robot`` leaves them out (else both wait for ever)."""
+        """Other robots a goal of ``robot`` from ``start`` leaves out (else both would wait for ever): the
+        motions whose reservation at ``t0`` [s] already meets its footprint there, and the standing carts
+        whose footprint it touches (a collision the schedule cannot undo).  A standing cart only nearer
+        than its reserved radius is kept, with that radius reduced (:meth:`certified_tracks`)."""
         k = self.grid.index(t0)
         me = np.array([[start[0], start[1]], [start[0], start[1]]], dtype=float)
+        body = self.settings.footprint_radius
         overlapping = []
         for r in self._res.values():
             if r.robot == robot:
                 continue
             for tr in r.tracks:
                 seg, rad = tr.window(k, 1)
-                if capsule_gap(me, self.settings.base_radius, seg[0], rad[0]) <= 0.0:
+                gap = capsule_gap(me, self.settings.base_radius, seg[0], rad[0])
+                if r.kind != ReservationKind.MOTION:
+                    gap = capsule_gap(me, body, seg[0], body)
+                if gap <= 0.0:
                     overlapping.append(r.robot)
                     break
         return overlapping

@@ -102,3 +102,24 @@ def test_certified_tracks_use_the_keepout_radii():
     for robot in ("B", "C"):
         assert keep[robot].clearance == pytest.approx(math.hypot(tracks[robot].static_radius + r_move, 0.0))
     assert tracks["B"].static_radius < BASE and tracks["C"].static_radius == BASE
+
+
+def test_a_start_within_a_standing_carts_reservation_keeps_away_from_it():
+    """A cart held where it stands reserves a hull wider than its footprint (its braking); a goal starting
+    inside that reservation, bodies apart, is no longer left to drive through it: the reservation is kept
+    with its radius reduced, and the path never comes nearer than the start (less POSE_SLACK)."""
+    from planner.reservations import region_reservation
+
+    sched = TrafficSchedule(SETTINGS)
+    hull = ((0.75, 0.0), (1.1, 0.0))
+    sched.put(region_reservation("B", "gb", *hull, 0.45, 0.0, BASE))  # the start is 0.75 m away (< 0.8)
+    assert sched.overlapping("A", START, 0.0) == []  # bodies 0.25 m apart: not a collision to ignore
+    out, _, kept, n = _plan_and_schedule(sched, (START, GOAL))
+    assert out.status == ScheduleStatus.OK and kept == n > 0, out.detail
+    s = out.reference.sample(np.linspace(0.0, out.reference.duration, 4000))
+    xy = np.column_stack([s.x, s.y])
+    d = point_segment_distance(xy, np.array(hull[0]), np.array(hull[1]))
+    assert d.min() > 0.75 - POSE_SLACK, d.min()
+    # positive control: a cart whose footprint touches the start's is left out (else both wait for ever)
+    sched.put(region_reservation("B", "gb", (0.45, 0.0), (0.5, 0.0), 0.45, 0.0, BASE))
+    assert sched.overlapping("A", START, 0.0) == ["B"]

@@ -46,7 +46,8 @@ RANDOM_GOALS = 8
 RANDOM_SEED = 11
 #: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
 BRISK = {"v_max": 0.8, "a_max": 0.8, "omega_max": 1.6}
-FREEZE_X = 24.0  # [m] f1 is frozen once its pose passes this
+POST_P1_X = 23.0  # [m] p1's goal is posted once f1 passes this
+FREEZE_X = 23.8  # [m] f1 is frozen once its pose passes this: 0.4 m before p1's crossing
 
 
 def _wall(x0, y0, x1, y1) -> dict:
@@ -96,6 +97,12 @@ class Floor:
 
     def goal(self, gid: str) -> dict:
         return self.http.get(f"/v1/goals/{gid}").json()
+
+    def last_xy(self, robot: str) -> tuple[float, float]:
+        for s in reversed(self.poses.samples):
+            if s.key.split("/")[-2] == robot and "x" in s.data:
+                return float(s.data["x"]), float(s.data["y"])
+        raise AssertionError(f"no pose of {robot}")
 
     def last_x(self, robot: str) -> float | None:
         for s in reversed(self.poses.samples):
@@ -247,7 +254,8 @@ def run_random(floor: Floor) -> dict:
 
 
 FROZEN = {"f1": (22.0, 2.0, 0.0)}
-PASSERS = {"p1": (24.6, -0.4, math.pi / 2), "p2": (23.0, 4.4, -math.pi / 2)}
+#: p1 stands 0.75 m beside f1's way: it is held at its start until f1 has passed, then crosses at x = 24.2
+PASSERS = {"p1": (24.2, 1.25, math.pi / 2), "p2": (23.0, 4.4, -math.pi / 2)}
 
 
 def run_frozen(floor: Floor) -> dict:
@@ -255,8 +263,9 @@ def run_frozen(floor: Floor) -> dict:
     floor.sim("sim-passers", PASSERS)
     t0 = time.time()
     gf = floor.post("f1", (29.5, 2.0, 0.0))
-    g1 = floor.post("p1", (24.6, 4.4, math.pi / 2))  # crosses where f1 is frozen: held to pass behind f1
     try:
+        wait_until(lambda: (floor.last_x("f1") or 0.0) >= POST_P1_X, 60.0, interval=0.02, message="f1 moving")
+        g1 = floor.post("p1", (24.2, 3.7, math.pi / 2))  # too late to cross before f1: held until it passed
         wait_until(
             lambda: (floor.last_x("f1") or 0.0) >= FREEZE_X, 60.0, interval=0.02, message="f1 mid-path"
         )
@@ -280,6 +289,11 @@ def run_frozen(floor: Floor) -> dict:
             out["goals"].append({"robot": robot, "state": state, "chain": chain})
         out["frozen_at"] = {"t": t_frozen - t0, "x": floor.last_x("f1"), "held_region": held["regions"]}
         out["f1_x_end"] = floor.last_x("f1")
+        tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.05}).json()
+        fx, fy = floor.last_xy("f1")
+        out["p1_first_reference_to_f1"] = float(
+            np.hypot(np.array(tr["x"]) - fx, np.array(tr["y"]) - fy).min()
+        )
         report("frozen", floor, [*FROZEN, *PASSERS], t0, out)
     finally:
         frozen.signal(signal.SIGCONT)
@@ -316,5 +330,6 @@ def test_frozen_sim_mid_path_is_passed(runs):
     states = {g["robot"]: g for g in out["goals"]}
     assert states["p1"]["state"] == "succeeded" and states["p2"]["state"] == "succeeded", out
     assert len(states["p1"]["chain"]) >= 2, out  # p1 was re-timed around the frozen cart
+    assert out["p1_first_reference_to_f1"] < 2 * RADIUS, out  # as first scheduled it would have hit f1
     assert out["f1_x_end"] < 29.0, out  # positive control: f1 never got there
     assert out["least_clearance"] > 0.0, out
