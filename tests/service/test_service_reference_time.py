@@ -32,11 +32,13 @@ def _plan() -> pipeline.Plan:
     return pipeline.Plan((0.0, 0.0, 0.0), None, summary)
 
 
-@pytest.mark.parametrize("offset", [-T0_PAST_MAX - 1.0, T0_FUTURE_MAX + 1.0, -1e9, 1e12 - time.time()])
-def test_a_reference_far_from_now_is_never_recorded(tmp_path: Path, offset: float):
+# (offset from now [s], or None for the absolute start 1e12 s): ids fixed at collection (xdist compares them)
+@pytest.mark.parametrize("offset", [-T0_PAST_MAX - 1.0, T0_FUTURE_MAX + 1.0, -1e9, None],
+                         ids=["past", "future", "epoch", "t0=1e12"])
+def test_a_reference_far_from_now_is_never_recorded(tmp_path: Path, offset: float | None):
     store = GoalStore(tmp_path / "g.sqlite3")
     with pytest.raises(errors.InvalidRequest) as err:
-        pipeline.record_goal(store, _goal(), _plan(), now=time.time() + offset)
+        pipeline.record_goal(store, _goal(), _plan(), now=1e12 if offset is None else time.time() + offset)
     assert err.value.field == "t0"
     assert store.list()[1] == 0
     # positive control: at the bounds (a little inside) the goal is recorded with that start
