@@ -49,6 +49,8 @@ RHO = 0.5  # [m]
 #: The previous default's meaning (what the figures of ``free`` and ``obstacles`` were measured with).
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
 SECTIONS = ("free", "obstacles", "cc")
+#: The methods of bench/planner_cc.py on the maps (its METHODS).
+CC_METHODS = ("before", "lattice_rs", "after", "lattice_allowed", "forward_only", "aorrtc_long")
 LENGTH_RTOL = 1e-6  # a path is "longer" when it exceeds the other by more than this (relative)
 
 
@@ -266,7 +268,14 @@ def cost_aware(args) -> dict:
         "cost_model": planner_cc.MODEL.to_dict(),
         "s_curves": planner_cc.s_curves(),
         "free_space": planner_cc.free_space(args.queries, args.cc_seed),
-        "obstacles": planner_cc.obstacles(args.map_queries, args.long_budget, args.cc_repeats, args.cc_seed),
+        "obstacles": planner_cc.obstacles(
+            args.map_queries,
+            args.long_budget,
+            args.cc_repeats,
+            args.cc_seed,
+            only_maps=[m for m in args.cc_maps.split(",") if m],
+            methods=[m for m in args.cc_methods.split(",") if m],
+        ),
     }
 
 
@@ -282,6 +291,8 @@ def main() -> int:
     ap.add_argument("--cc-repeats", type=int, default=3, help="runs per lattice method and query in `cc`")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--cc-seed", type=int, default=0, help="queries of `cc` (bench/planner_cc.py's default)")
+    ap.add_argument("--cc-maps", default="", help="comma-separated subset of the maps of `cc` (default all)")
+    ap.add_argument("--cc-methods", default=",".join(CC_METHODS), help="methods of `cc` on the maps")
     ap.add_argument("--quick", action="store_true", help="200 queries, 2 per map, 1 run, 2 s long runs")
     ap.add_argument("--out", default=str(ROOT / "bench" / "planner.json"))
     args = ap.parse_args()

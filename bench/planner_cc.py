@@ -149,10 +149,16 @@ def run(method: str, world, p, q, long_budget: float):
     return out
 
 
-def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
-    methods = ["before", "lattice_rs", "after", "lattice_allowed", "forward_only", "aorrtc_long"]
+METHODS = ("before", "lattice_rs", "after", "lattice_allowed", "forward_only", "aorrtc_long")
+
+
+def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=None, methods=METHODS) -> dict:
+    """Per map (``only_maps``: a subset of the names of :func:`maps`), each method on the same queries."""
+    methods = list(methods)
     results: dict = {}
     for name, world in maps().items():
+        if only_maps and name not in only_maps:
+            continue
         queries = fixed_queries(world, k, seed)
         if name == "warehouse.json":
             queries = [((1.0, 1.0, 0.0), (10.0, 6.0, 1.57)), *queries]  # the README's example
@@ -179,7 +185,7 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int) -> dict:
             for i in ok:
                 costs = [rows[mm][i]["cost"] for mm in methods if rows[mm][i] is not None]
                 rel.append(rows[m][i]["cost"] / min(costs))
-                if rows["aorrtc_long"][i] is not None:
+                if "aorrtc_long" in rows and rows["aorrtc_long"][i] is not None:
                     rel_len.append(rows[m][i]["length"] / rows["aorrtc_long"][i]["length"])
                     rel_long.append(rows[m][i]["cost"] / rows["aorrtc_long"][i]["cost"])
             entry = {
