@@ -11,6 +11,7 @@
   const ROBOTS_PERIOD = 1000; // [ms] GET /v1/robots
   const GOALS_PERIOD = 1500; // [ms] GET /v1/goals
   const MAP_PERIOD = 10000; // [ms] GET /v1/map (a new version is redrawn)
+  const TRAFFIC_PERIOD = 1000; // [ms] GET /v1/traffic (the other carts' reservations, waiting goals)
   const HISTORY_SPAN = 30; // [s] shown on the plots
   const DRAG_MIN_PX = 8; // below this a click keeps the robot's current heading
   const PICK_RADIUS_PX = 14; // a press this close to a cart selects it instead of starting a goal
@@ -34,6 +35,9 @@
     live: new Map(), // id -> last telemetry {t, pose, reference, error, cmd, state, goal_id, progress}
     history: new Map(), // id -> [{t, ex, ey, eth, v, w}]
     goals: [],
+    traffic: { reservations: [], waiting: [], offset: 0 }, // GET /v1/traffic; offset [s] service - page clock
+    showTraffic: true,
+    drawnTraffic: { reservations: [], moving: [], waiting: [] }, // robots drawn at the last frame (tests)
     trajectories: new Map(), // goal id -> {x, y, v, cusps} | "pending" | "none"
     selected: null,
     fleet: "", // ids of the robots listed, to refit the view when they change
@@ -454,7 +458,65 @@
   }
   S.toScreen = toScreen; S.toWorld = toWorld;
 
+  async function pollTraffic() {
+    try {
+      const t = await api("GET", "/v1/traffic");
+      const now = Date.now() / 1000;
+      S.traffic = { reservations: Array.isArray(t.reservations) ? t.reservations : [],
+        waiting: Array.isArray(t.waiting) ? t.waiting : [], offset: finite(t.time) ? t.time - now : 0 };
+    } catch (e) { apiFailed(e); }
+  }
+  const waitingOf = (id) => S.traffic.waiting.find((w) => w.robot === id) || null;
+
   // ------------------------------------------------------------------ map drawing
+  function drawTraffic(g) { // the other carts' reservations: where their reference carts may be from now on
+    const drawn = [], moving = [];
+    if (S.showTraffic) {
+      const now = Date.now() / 1000 + S.traffic.offset;
+      const scale = S.view.scale;
+      for (const r of S.traffic.reservations) {
+        if (r.robot === S.selected) continue;
+        const color = colorOf(r.robot);
+        g.save(); g.globalAlpha = 0.16; g.fillStyle = color; g.strokeStyle = color; g.setLineDash([]);
+        const fp = r.footprints || {};
+        const ts = Array.isArray(fp.t) ? fp.t : [];
+        const pts = [];
+        for (let i = 0; i < ts.length; i++) if (ts[i] >= now || i === ts.length - 1) pts.push(toScreen(fp.x[i], fp.y[i]));
+        if (pts.length > 1 && finite(r.radius)) { // the swept footprints still ahead, as one wide stroke
+          g.lineWidth = 2 * r.radius * scale; g.lineCap = "round"; g.lineJoin = "round";
+          g.beginPath(); g.moveTo(...pts[0]); for (const p of pts.slice(1)) g.lineTo(...p); g.stroke();
+          moving.push(r.robot);
+        }
+        for (const reg of r.regions || []) {
+          if (reg.role === "head" && finite(r.t_start) && r.t_start < now) continue; // it has left its start
+          if (!Array.isArray(reg.polygon) || reg.polygon.length < 3) continue;
+          g.beginPath(); g.moveTo(...toScreen(...reg.polygon[0]));
+          for (const p of reg.polygon.slice(1)) g.lineTo(...toScreen(...p));
+          g.closePath(); g.fill();
+        }
+        g.restore();
+        drawn.push(r.robot);
+      }
+    }
+    S.drawnTraffic.reservations = drawn;
+    S.drawnTraffic.moving = moving;
+  }
+  function drawWaiting(g) { // a cart whose goal waits for traffic: a dashed ring and what it waits for
+    const drawn = [];
+    for (const w of S.traffic.waiting) {
+      const r = S.robots.get(w.robot);
+      if (!r || !r.pose) continue;
+      const [px, py] = toScreen(r.pose[0], r.pose[1]);
+      g.save(); g.strokeStyle = "#d08c00"; g.lineWidth = 2.5; g.setLineDash([6, 4]);
+      g.beginPath(); g.arc(px, py, Math.max(14, 0.45 * S.view.scale), 0, 2 * Math.PI); g.stroke();
+      g.fillStyle = "#8a5a00"; g.font = "bold 12px system-ui";
+      const by = (w.blocking || []).length ? ` for ${w.blocking.join(", ")}` : "";
+      g.fillText(`waiting${by}`, px + 10, py + 22);
+      g.restore();
+      drawn.push(w.robot);
+    }
+    S.drawnTraffic.waiting = drawn;
+  }
   function drawMap() {
     if (!S.view) fitView();
     const { w, h, dpr } = canvasSize(mapCanvas);
@@ -476,8 +538,10 @@
     }
     for (const o of (S.map ? S.map.obstacles : [])) drawObstacle(g, o);
     const ids = [...S.robots.keys()].sort();
+    drawTraffic(g);
     for (const id of ids) drawPlan(g, id);
     for (const id of ids) drawRobot(g, id);
+    drawWaiting(g);
     for (const id of ids) drawCusps(g, id); // on top: a cusp is often under the cart
     if (S.drag) drawDrag(g);
     drawLegend(g, w, h);
@@ -714,6 +778,7 @@
     S.view.cx += wx - nx; S.view.cy += wy - ny; S.userView = true;
   }, { passive: false });
   $("#fit").addEventListener("click", () => { S.userView = false; fitView(); });
+  $("#traffic-toggle").addEventListener("change", (e) => { S.showTraffic = e.target.checked; });
   async function sendGoal(robot, pose, mode) {
     if (!robot) { say("no robot selected: pick one in the list or click a cart", true); return; }
     const body = { pose, mode };
@@ -795,7 +860,10 @@
         el("td", { class: "num pose-x" }, fmt(p[0], 3)),
         el("td", { class: "num pose-y" }, fmt(p[1], 3)),
         el("td", { class: "num pose-theta" }, fmt(p[2], 3)),
-        el("td", {}, r.current_goal ? `${shortId(r.current_goal)} ${r.goal_state || ""}` : "–"));
+        el("td", {}, waitingOf(id)
+          ? el("span", { class: "state", dataset: { state: "waiting" }, title: waitingOf(id).detail || "" },
+            `${shortId(waitingOf(id).goal_id)} waiting`)
+          : r.current_goal ? `${shortId(r.current_goal)} ${r.goal_state || ""}` : "–"));
     });
     tb.replaceChildren(...rows);
   }
@@ -907,7 +975,7 @@
       if (px < 10 || py < 10 || px > w - 10 || py > h - 10) { fitView(); return; }
     }
   }
-  function refreshAll() { pollMap().then(pollRobots).then(pollGoals); }
+  function refreshAll() { pollMap().then(pollRobots).then(pollGoals).then(pollTraffic); }
 
   function init() {
     const params = new URLSearchParams(location.search);
@@ -932,6 +1000,7 @@
     setInterval(pollRobots, ROBOTS_PERIOD);
     setInterval(pollGoals, GOALS_PERIOD);
     setInterval(pollMap, MAP_PERIOD);
+    setInterval(pollTraffic, TRAFFIC_PERIOD);
     new ResizeObserver(() => { if (!S.userView) fitView(); }).observe(mapCanvas);
     requestAnimationFrame(frame);
   }

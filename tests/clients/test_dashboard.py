@@ -234,6 +234,62 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
     ctx.close()
 
 
+def _pixels(page, points) -> list[list[int]]:
+    """RGBA of the map canvas at world points [(x, y)] [m]."""
+    return page.evaluate(
+        """(pts) => { const g = document.querySelector('#map').getContext('2d');
+        const d = window.devicePixelRatio || 1;
+        return pts.map(([x, y]) => { const [px, py] = window.refcart.toScreen(x, y);
+          return Array.from(g.getImageData(Math.round(px * d), Math.round(py * d), 1, 1).data); }); }""",
+        [list(p) for p in points])
+
+
+def test_dashboard_draws_the_other_carts_reservations_and_a_waiting_cart(system, browser):
+    """cart1 crawls 4 m ahead (v_max 0.04 m/s); cart2's goal lies on that way, which cart1 clears only
+    after more than the 60 s horizon: it waits (TRAFFIC).  With cart2 selected the page draws cart1's
+    reservation from GET /v1/traffic (the pixels beside cart1's path line change with the traffic toggle)
+    and shows cart2 waiting, on the map and in the robot table."""
+    ctx = browser()
+    page, problems = _open(ctx, f"{system.url}/#token={system.token}")
+    page.wait_for_selector('#robots tr[data-robot="cart2"]', timeout=15000)
+    page.select_option("#robot-select", "cart2")
+    with system.api() as api:
+        here = api.robot("cart1").pose
+        crawl = api.send_goal("cart1", (here[0] + 4.0, here[1], 0.0), GoalMode.PATH, limits={"v_max": 0.04})
+        blocked = api.send_goal("cart2", (here[0] + 3.0, here[1], 0.0), GoalMode.PATH)
+        assert blocked.state is GoalState.WAITING, blocked
+    try:
+        page.wait_for_function(
+            "() => window.refcart.drawnTraffic.moving.includes('cart1')"
+            " && window.refcart.drawnTraffic.waiting.includes('cart2')", timeout=15000)
+        page.wait_for_selector('#robots tr[data-robot="cart2"] .state[data-state="waiting"]', timeout=10000)
+        assert not page.evaluate("() => window.refcart.drawnTraffic.reservations.includes('cart2')")
+        with system.api() as api:
+            tr = api.trajectory(crawl.id)
+        beside = []  # 0.2 m beside cart1's path, along its middle: inside its reserved band, off its line
+        n = len(tr.x)
+        for i in range(n // 5, 4 * n // 5, max(1, (3 * n // 5) // 15)):
+            dx, dy = tr.x[i + 1] - tr.x[i - 1], tr.y[i + 1] - tr.y[i - 1]
+            norm = math.hypot(dx, dy) or 1.0
+            beside.append((tr.x[i] - 0.2 * dy / norm, tr.y[i] + 0.2 * dx / norm))
+        on = _pixels(page, beside)
+        page.uncheck("#traffic-toggle")
+        page.wait_for_function("() => window.refcart.drawnTraffic.reservations.length === 0", timeout=5000)
+        time.sleep(0.2)  # a few frames
+        off = _pixels(page, beside)
+        tinted = sum(a[3] > b[3] for a, b in zip(on, off, strict=True))  # drawn with the reservation only
+        assert len(beside) >= 10 and tinted >= 0.7 * len(beside), (on, off)
+        page.check("#traffic-toggle")
+        page.wait_for_function("() => window.refcart.drawnTraffic.reservations.includes('cart1')",
+                               timeout=5000)
+        assert problems == []
+    finally:
+        with system.api() as api:
+            api.cancel(blocked.id)
+            api.cancel(crawl.id)
+    ctx.close()
+
+
 def _pgm(path: Path) -> tuple[int, int, bytes]:
     data = path.read_bytes()
     fields, i = [], 2
