@@ -224,17 +224,13 @@ class HybridAStar:
         """[m] clearance beyond the need of every footprint circle at every sample of the primitives of
         ``pr`` from the node (x, y) [m] with heading cosine / sine (c, s), shape (P, S + 1, m)."""
         w = np.array([[c, -s], [s, c]]) @ pr.centres
-        w += self._shift(x, y)
+        w += np.array([[x - self._ox], [y - self._oy]])  # the node in the raster frame [m]
         idx = (w * self._inv_res).astype(np.intp)  # truncation then clipping, as in _clearance
         np.maximum(idx, 0, out=idx)
         np.minimum(idx, self._idx_max, out=idx)
         flat = idx[1] * self._gnx
         flat += idx[0]
         return (self._clear_flat.take(flat) - self.need).reshape(pr.centres_shape)
-
-    def _shift(self, x: float, y: float) -> np.ndarray:
-        """(2, 1) [m] the node's position in the raster frame."""
-        return np.array([[x - self._ox], [y - self._oy]])
 
     def distance(self, p, q) -> float:
         """[m] obstacle-free Reeds-Shepp (Dubins when forward only) distance from pose p to pose q."""
@@ -254,7 +250,7 @@ class HybridAStar:
         <= ``step`` along each candidate path (segment ends included), shape (L,), +inf for an empty one.
 
         A quick rejection only (one vectorised pass over all candidates): a path passes with a clearance
-        >= 0 and still needs :meth:`certified` (or :meth:`free_segments`)."""
+        >= 0 and still needs :meth:`certified`."""
         x0s, y0s, th0s, kap, dirs, hs, ns = [], [], [], [], [], [], []
         counts = np.zeros(len(seg_lists), dtype=np.int64)
         for li, segs in enumerate(seg_lists):
@@ -314,11 +310,6 @@ class HybridAStar:
         """Certified swept check of a segment list with the extra clearance (Lipschitz bound between
         half-cell samples, :func:`planner.clothoid.pieces_are_free`)."""
         return pieces_are_free(self.world, start, segments_to_pieces(segs), extra=self.extra)
-
-    def free_segments(self, start, segs: list[Segment]) -> bool:
-        """Certified swept check of a segment list with the extra clearance, after a quick rejection on
-        poses every QUICK_STEP."""
-        return bool(self.quick_clearance(start, [segs])[0] >= 0.0) and self.certified(start, segs)
 
     def first_free(self, start, candidates: list[list[Segment]]) -> int | None:
         """Index of the first candidate path whose swept footprint is certified free (quick rejection of

@@ -42,7 +42,7 @@ def test_quick_clearance_is_the_least_footprint_clearance_along_the_path(wall, e
     assert got[2] == math.inf  # an empty path has nothing to collide
     assert planner.first_free(start, [THROUGH, BESIDE]) == 1
     assert planner.first_free(start, [THROUGH]) is None
-    assert planner.free_segments(start, BESIDE) and not planner.free_segments(start, THROUGH)
+    assert planner.certified(start, BESIDE) and not planner.certified(start, THROUGH)
 
 
 @pytest.mark.parametrize("name", ["warehouse.json", "room.yaml"])
