@@ -11,6 +11,11 @@ from service import errors
 if TYPE_CHECKING:
     from service.traffic import Traffic
 
+#: Share of the time budget [-] of the plan without the standing carts (an unreachable goal fails twice).
+FALLBACK_SHARE = 0.25
+#: [s] least budget of that plan.
+MIN_FALLBACK_BUDGET = 0.2
+
 
 def decode_reference(doc: dict[str, Any]):
     """The planner's reference JSON as a reference object (curvature-continuous ones included)."""
@@ -49,4 +54,5 @@ class KeepoutPlanner:
         except errors.PlanningFailed as exc:
             if exc.code != "NO_PATH_FOUND":
                 raise
-        return await self._inner.plan(req)
+        budget = min(req.time_budget, max(MIN_FALLBACK_BUDGET, FALLBACK_SHARE * req.time_budget))
+        return await self._inner.plan(dataclasses.replace(req, time_budget=budget))
