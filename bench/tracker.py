@@ -26,6 +26,7 @@ import json
 import os
 import platform
 import signal
+import struct
 import sys
 import tempfile
 import threading
@@ -50,6 +51,7 @@ POSE_TIMEOUT = 1.0  # [s] generous: a shared machine stalls processes for 200 ms
 #: timeout; the goals stay held (zero command) for up to this long instead of failing, so that the row
 #: measures the tick of N active carts (the row reports how many stayed active)
 HOLD_GRACE = 30.0
+STAGE_LOG_PERIOD = 2.0  # [s] the tracker's stage line period (the lines within the measured interval count)
 
 
 class Run:
@@ -64,6 +66,10 @@ class Run:
         self.keys = Keys(PREFIX)
         self.stats: list[dict] = []
         self.cmd_rx: list[float] = []
+        self.tel_batches = 0  # [-] telemetry batches received (P/batch/<tracker>/telemetry)
+        self.tel_rows = 0  # [-] telemetry records in them
+        self.tel_robot = 0  # [-] per-robot telemetry messages received (--robot-telemetry)
+        self.robot_telemetry = getattr(Run, "robot_telemetry_default", False)
         self._lock = threading.Lock()
 
     def _spawn(self, name: str, *argv: str) -> Proc:
@@ -88,6 +94,17 @@ class Run:
             with self._lock:
                 self.cmd_rx.append(t)
 
+    def _on_tel_batch(self, sample) -> None:
+        data = sample.payload.to_bytes()
+        count = struct.unpack_from("<I", data, 8)[0] if len(data) >= 12 else 0  # the header's count
+        with self._lock:
+            self.tel_batches += 1
+            self.tel_rows += count
+
+    def _on_tel_robot(self, sample) -> None:
+        with self._lock:
+            self.tel_robot += 1
+
     def execute(self) -> dict:
         window = int(self.rate * self.measure)
         sim = self._spawn("sim", "sim", "--robots", str(self.carts), "--rate", str(self.pose_rate),
@@ -95,10 +112,14 @@ class Run:
         trk = self._spawn("tracker", "tracker", "--rate", str(self.rate), "--id", TRACKER_ID,
                           "--stats-window", str(window), "--pose-timeout", str(POSE_TIMEOUT),
                           "--hold-grace", str(HOLD_GRACE),
-                          "--stats-log-period", str(self.measure), "--log-level", "INFO")
+                          "--stats-log-period", str(STAGE_LOG_PERIOD), "--log-level", "INFO")
         subs = [self.session.declare_subscriber(self.keys.stats(TRACKER_ID), self._on_stats),
                 self.session.declare_subscriber(self.keys.cmd("cart1"), self._on_cmd),
-                self.session.declare_subscriber(self.keys.all_batches("cmd"), self._on_cmd_batch)]
+                self.session.declare_subscriber(self.keys.all_batches("cmd"), self._on_cmd_batch),
+                # a fleet consumer of telemetry: the tracker's one batch per tick
+                self.session.declare_subscriber(self.keys.all_batches("telemetry"), self._on_tel_batch)]
+        if self.robot_telemetry:  # and every per-robot telemetry key, as the REST service subscribes
+            subs.append(self.session.declare_subscriber(self.keys.all("telemetry"), self._on_tel_robot))
         try:
             return self._measure(sim, trk)
         finally:
@@ -136,9 +157,15 @@ class Run:
         n_start = len(self.stats)
         with self._lock:
             self.cmd_rx.clear()
+            self.tel_batches = self.tel_rows = self.tel_robot = 0
         cpu0, wall0 = (_cpu(trk), _cpu(sim)), time.monotonic()
+        load0, unix0 = os.getloadavg()[0], time.time()
         time.sleep(self.measure + 1.5)  # one more stats period: the window is then all measured ticks
         cpu1, wall1 = (_cpu(trk), _cpu(sim)), time.monotonic()
+        with self._lock:
+            tel = {"telemetry_batches_per_s": self.tel_batches / (wall1 - wall0),
+                   "telemetry_rows_per_s": self.tel_rows / (wall1 - wall0),
+                   "telemetry_robot_msgs_per_s": self.tel_robot / (wall1 - wall0)}
         end = self._latest()
         with self._lock:
             rx = np.array(self.cmd_rx)
@@ -149,7 +176,8 @@ class Run:
         median_ms = float(1e3 * np.median(intervals)) if intervals.size > 1 else None  # None: no commands
         p99_ms = float(1e3 * np.percentile(intervals, 99)) if intervals.size > 1 else None
         return {
-            "loadavg_1min": os.getloadavg()[0],
+            "loadavg_1min": os.getloadavg()[0], "loadavg_1min_start": load0,
+            "robot_telemetry_subscriber": self.robot_telemetry, **tel,
             "rate": self.rate, "carts": self.carts, "active_min": min(s["active"] for s in mid),
             "active_max": max(s["active"] for s in mid),
             "ticks": end["ticks"] - start["ticks"], "overruns": end["overruns"] - start["overruns"],
@@ -161,7 +189,7 @@ class Run:
             "period_ms": 1e3 / self.rate,
             "tracker_cpu": (cpu1[0] - cpu0[0]) / (wall1 - wall0),  # [-] cores used by the tracker process
             "sim_cpu": (cpu1[1] - cpu0[1]) / (wall1 - wall0),  # [-] cores used by the sim process
-            "stages_ms": _stages(trk.text()),
+            "stages_ms": _stages(trk.text(), unix0 + STAGE_LOG_PERIOD, time.time()),
         }
 
 
@@ -177,16 +205,24 @@ def _cpu(proc: Proc) -> float:
 STAGES = ("poses", "control", "commands", "status", "telemetry+stats")
 
 
-def _stages(log_text: str) -> dict | None:
-    """The last 'stages, mean per tick' line of the tracker's log, as {stage: ms}."""
-    lines = [ln for ln in log_text.splitlines() if "stages, mean per tick" in ln]
-    if not lines:
-        return None
-    out = {}
-    for name in STAGES:
-        part = lines[-1].split(f" {name} ", 1)[1]
-        out[name] = float(part.split(" ms", 1)[0])
-    return out
+def _stages(log_text: str, t_from: float, t_to: float) -> dict | None:
+    """The tracker's 'stages, mean per tick' lines logged in [t_from, t_to] [s UNIX] (each covers the
+    STAGE_LOG_PERIOD before it, so the measured interval only), averaged by ticks, as {stage: ms}."""
+    sums, ticks = dict.fromkeys(STAGES, 0.0), 0
+    for ln in log_text.splitlines():
+        if "stages, mean per tick" not in ln:
+            continue
+        try:
+            stamp = time.mktime(time.strptime(ln[:19], "%Y-%m-%d %H:%M:%S")) + int(ln[20:23]) / 1e3
+        except ValueError:
+            continue
+        if not t_from <= stamp <= t_to:
+            continue
+        k = int(ln.split(" over ", 1)[1].split(" ticks", 1)[0])
+        for name in STAGES:
+            sums[name] += k * float(ln.split(f" {name} ", 1)[1].split(" ms", 1)[0])
+        ticks += k
+    return {name: v / ticks for name, v in sums.items()} if ticks else None
 
 
 def _ms(x: float | None) -> str:
@@ -200,6 +236,9 @@ def fmt(r: dict) -> str:
             f"{r['overruns']:>4d}/{r['ticks']:<5d} | cart1 cmd interval median "
             f"{_ms(r['cmd_interval_median_ms'])} p99 {_ms(r['cmd_interval_p99_ms'])} ms | "
             f"load {r['loadavg_1min']:.1f} | cpu tracker {r['tracker_cpu']:.2f} sim {r['sim_cpu']:.2f}"
+            f" | telemetry rows/s {r.get('telemetry_rows_per_s', 0):.0f} in "
+            f"{r.get('telemetry_batches_per_s', 0):.0f} batches/s, per-robot "
+            f"{r.get('telemetry_robot_msgs_per_s', 0):.0f} msg/s"
             + ("" if not r.get("stages_ms") else " | stages ms " + " ".join(
                 f"{k} {v:.2f}" for k, v in r["stages_ms"].items())))
 
@@ -213,9 +252,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-search", action="store_true", help="skip the largest-fleet search at 50 Hz")
     ap.add_argument("--search-max", type=int, default=8000, help="largest fleet tried by the search")
     ap.add_argument("--pose-rate", type=float, default=POSE_RATE, help="[Hz] simulated pose rate (50)")
+    ap.add_argument("--robot-telemetry", action="store_true",
+                    help="also subscribe to every per-robot telemetry key (as the REST service does)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "tracker.json"))
     args = ap.parse_args(argv)
     Run.pose_rate_default = args.pose_rate
+    Run.robot_telemetry_default = args.robot_telemetry
     rates = [float(r) for r in args.rates.split(",")]
     carts = [int(n) for n in args.carts.split(",")]
 

@@ -88,6 +88,7 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
         p = self.p = params or TrackerParams()
         self._lock = threading.Lock()
         self._fresh: dict[int, tuple[float, float, float, float, float, float]] = {}
+        self._fresh_blocks: list[tuple[np.ndarray, np.ndarray]] = []  # pose batches: (slots (M,), (M, 6))
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.slots = SlotTable(16)
         self.bank = RefBank(self.slots.size)

@@ -466,9 +466,10 @@ class FleetTrackerNode(TrackerNode):
             log.info("%s goal %s: answered by this tracker now (%s, taken over)", ev.robot, ev.goal_id,
                      ev.state.value)
 
-    def _telemetry_one(self, i: int, now: float) -> None:
-        if self.member.owns(self.core.robots[i]):
-            super()._telemetry_one(i, now)
+    def _tel_speaks(self, slots: np.ndarray) -> np.ndarray:
+        """Telemetry only of the robots this tracker owns (tracker.telemetry)."""
+        robots, owns = self.core.robots, self.member.owns
+        return np.fromiter((owns(robots[i]) for i in slots.tolist()), bool, count=slots.size)
 
     def _may_report(self, robot: str) -> bool:
         m = getattr(self, "member", None)

@@ -59,11 +59,20 @@ class HoldMixin:
         """Merge the poses received since the last tick; implausible ones are counted, not used."""
         with self._lock:
             fresh, self._fresh = self._fresh, {}
-        if not fresh:
+            blocks, self._fresh_blocks = self._fresh_blocks, []  # pose batches (tracker.ingest.store_poses)
+        if fresh:
+            blocks.append((np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh)),
+                           np.array(list(fresh.values()), dtype=float).reshape(-1, 6)))
+        if not blocks:
             return
         s, p = self.slots, self.p
-        idx = np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh))
-        vals = np.array(list(fresh.values()), dtype=float).reshape(-1, 6)
+        idx, vals = blocks[0] if len(blocks) == 1 else (np.concatenate([b[0] for b in blocks]),
+                                                         np.concatenate([b[1] for b in blocks]))
+        if len(blocks) > 1:  # one pose per slot: the newest stamp (equal stamps: the later arrival)
+            order = np.lexsort((vals[:, 0], idx))
+            idx, vals = idx[order], vals[order]
+            last = np.append(idx[1:] != idx[:-1], True)
+            idx, vals = idx[last], vals[last]
         newer = vals[:, 0] >= s.pt[idx]
         idx, vals = idx[newer], vals[newer]
         t, x, y = vals[:, 0], vals[:, 1], vals[:, 2]

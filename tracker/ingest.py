@@ -61,20 +61,11 @@ def store_poses(core: Any, idx: np.ndarray, vals: np.ndarray) -> None:
     vals : ndarray, shape (M, 6)
         ``t [s], x [m], y [m], theta [rad], v [m/s], omega [rad/s]`` per slot (finite).
 
-    The newest stamp wins against a pose already waiting for the same slot; the core merges them
-    (and checks them) at its next tick, as it does the per-robot poses.
+    The arrays are queued as one block (no per-pose Python); the core merges them with the per-robot
+    poses at its next tick, the newest stamp of each slot winning.
     """
-    keys, rows = idx.tolist(), map(tuple, vals.tolist())
     with core._lock:  # the core's pose inbox (set_pose's): one lock for the whole batch
-        fresh = core._fresh
-        if not fresh:  # the usual case (the batches are taken first): no stamp to compare
-            fresh.update(zip(keys, rows, strict=True))
-            return
-        get = fresh.get
-        for i, row in zip(keys, rows, strict=True):
-            prev = get(i)
-            if prev is None or row[0] >= prev[0]:
-                fresh[i] = row
+        core._fresh_blocks.append((np.asarray(idx, dtype=np.intp), np.asarray(vals, dtype=float)))
 
 
 class PoseIntake:

@@ -23,6 +23,7 @@ import math
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -35,7 +36,8 @@ from tracker.goals import Event
 from tracker.ingest import MAX_POSE_AHEAD, PoseIntake
 from tracker.params import TrackerParams
 from tracker.payloads import command_payloads, telemetry_payload, telemetry_payloads
-from tracker.slots import ACTIVE_PHASES, Phase
+from tracker.slots import ACTIVE_PHASES
+from tracker.telemetry import TelemetryOut
 from wire.batch import CMD_DTYPE, BatchEncoder
 from wire.codecs import CmdEncoder, decode_pose
 from wire.loop import FixedRateLoop
@@ -63,6 +65,9 @@ BATCH_RING_CAPACITY = 256
 DEFAULT_MAX_ROBOTS = 10_000
 GC_FULL_PERIOD = 600.0  # [s] between two full garbage collections (see TrackerNode._gc)
 _ENCODER_CACHE = 64  # [-] command-batch encoders kept (one per sim and set of driven carts)
+#: [-] status repeats (tracker.goalboard) handed to the worker per tick: the goals accepted together fall
+#: due together, and a thousand puts at once on the worker thread would hold the interpreter for ~10 ms
+REPEATS_PER_TICK = 32
 _ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
 
 
@@ -95,10 +100,11 @@ class TrackerNode:
         # robot's publishers exist its commands go out through session.put with the same QoS
         self._cmd_pubs: dict[int, Any] = {}
         self._cmd_asked: set[int] = set()  # slots whose cmd publisher was requested
-        self._tel_pubs: dict[int, Any] = {}
+        self.telemetry = TelemetryOut(self)
         self._status_pubs: dict[str, Any] = {}
         self._declared = 0  # slots whose publishers were requested
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._repeats: deque[tuple[str, bytes]] = deque()  # status repeats not yet handed to the worker
         self._put_opts = {kind: {k: v for k, v in publisher_options(kind).items() if k != "reliability"}
                           for kind in ("cmd", "telemetry")}
         self._worker = threading.Thread(target=self._work, name="tracker-outbox", daemon=True)
@@ -242,7 +248,8 @@ class TrackerNode:
             try:
                 if item[0] == "declare":  # a cart's cmd publisher only once it is sent a per-robot cmd
                     _, i, robot = item
-                    self._tel_pubs[i] = self._declare(self.session, self.keys.telemetry(robot), "telemetry")
+                    self.telemetry.declared(i, self._declare(self.session, self.keys.telemetry(robot),
+                                                             "telemetry"))
                 elif item[0] == "declare_cmd":
                     _, i, robot = item
                     self._cmd_pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
@@ -340,33 +347,10 @@ class TrackerNode:
         """Claim epochs of the commands of slots ``send`` (None: not a fleet tracker; see fleet.py)."""
         return None
 
-    def _telemetry(self, now: float, n: int) -> None:
-        """Telemetry, spread over the ticks: slot i is published when (i + tick) % k == 0, with
-        k = rate / telemetry_rate for carts with a goal (or stopping) and rate / idle_telemetry_rate
-        for idle carts, so no tick carries the whole fleet."""
-        core = self.core
-        if n == 0:
-            return
-        k_busy = max(1, round(self.p.rate / self.p.telemetry_rate))
-        k_idle = max(1, round(self.p.rate / self.p.idle_telemetry_rate))
-        slots = np.arange(n)
-        busy = core.slots.phase[:n] != Phase.IDLE
-        due = np.where(busy, (slots + core.ticks) % k_busy == 0, (slots + core.ticks) % k_idle == 0)
-        due &= np.isfinite(core.slots.pt[:n])
-        idx = np.flatnonzero(due)
-        for i, payload in zip(idx.tolist(), telemetry_payloads(core, idx, now, self.tid), strict=True):
-            if payload is None:  # non-finite somewhere: never published
-                log.error("%s: telemetry not published (non-finite value)", core.robots[i])
-            else:
-                self._put(i, "telemetry", self._tel_pubs, self.keys.telemetry, payload)
-
-    def _telemetry_one(self, i: int, now: float) -> None:
-        try:
-            payload = telemetry_payload(self.core, i, now, self.tid)
-        except ProtocolError:  # non-finite somewhere: never published
-            log.error("%s: telemetry not published (non-finite value)", self.core.robots[i])
-            return
-        self._put(i, "telemetry", self._tel_pubs, self.keys.telemetry, payload)
+    def _tel_speaks(self, slots: np.ndarray) -> np.ndarray:
+        """Per slot of ``slots`` (shape (M,)): whether this tracker publishes its telemetry (all here; a
+        fleet tracker only its owned robots', see fleet.py)."""
+        return np.ones(slots.size, dtype=bool)
 
     def stats(self, now: float | None = None) -> TrackerStats:
         """Current loop statistics as the stats payload."""
@@ -434,10 +418,12 @@ class TrackerNode:
         c3 = time.perf_counter()
         for ev in events:
             self._status(ev, now)
-        for robot, payload in self.goals.due():
+        self._repeats.extend(self.goals.due())
+        for _ in range(min(len(self._repeats), REPEATS_PER_TICK)):  # spread: no burst for the worker
+            robot, payload = self._repeats.popleft()
             self._outbox.put(("repeat", robot, payload))
         c4 = time.perf_counter()
-        self._telemetry(now, n)
+        self.telemetry.publish(now, n)
         self._stats(now)
         c5 = time.perf_counter()
         st = self._stage_sum
@@ -485,7 +471,7 @@ class TrackerNode:
         self.goals.close()
         for obj in [self._pose_ring, self._batch_ring, self._alive_sub, self._ref_sub, self._token,
                     self._stats_pub, *self._batch_pubs.values(), *self._cmd_pubs.values(),
-                    *self._tel_pubs.values(), *self._status_pubs.values()]:
+                    *self.telemetry.entities(), *self._status_pubs.values()]:
             try:
                 obj.undeclare()
             except Exception:  # noqa: BLE001 - session may already be closed

@@ -15,7 +15,8 @@ These functions produce and accept the same payloads:
 - :class:`CmdEncoder` writes the JSON that :meth:`wire.protocol.Cmd.encode` writes (same keys, same
   order, the same ``repr`` of each float), from arrays, with the goal id's JSON cached by the caller
   (:func:`goal_id_json`).  A non-finite number raises :class:`ProtocolError`: nothing is encoded.
-- :func:`encode_telemetry` writes the JSON values :meth:`wire.protocol.Telemetry.encode` writes, from
+- :func:`encode_telemetry` (and :func:`telemetry_json`, numbers checked by the caller) writes the
+  JSON values :meth:`wire.protocol.Telemetry.encode` writes, from
   plain values, with :mod:`msgspec` (five times faster; the same numbers, not byte for byte: msgspec
   writes ``1e-05`` as ``0.00001``); a non-finite number is refused before encoding.
 
@@ -36,7 +37,7 @@ from numpy.typing import ArrayLike
 from wire.errors import ProtocolError
 
 __all__ = ["MAX_CMD_BYTES", "MAX_POSE_BYTES", "POSE_FIELDS", "CmdEncoder", "CmdMsg", "decode_cmd",
-           "decode_pose", "encode_telemetry", "goal_id_json"]
+           "decode_pose", "encode_telemetry", "goal_id_json", "telemetry_json"]
 
 #: the numbers of a pose, in the order :func:`decode_pose` returns them
 POSE_FIELDS = ("t", "x", "y", "theta", "v", "omega")
@@ -234,4 +235,10 @@ def encode_telemetry(t: float, robot: str, tracker: str, goal_id: str | None, st
         ok = False
     if not ok:  # msgspec would write NaN as null: refused here, nothing encoded
         raise ProtocolError("", "non-finite number in payload")
+    return _ENCODE(d)
+
+
+def telemetry_json(d: dict) -> bytes:
+    """The ``telemetry`` payload of ``d`` (the dict :func:`encode_telemetry` builds), numbers already
+    checked finite by the caller (``tracker.payloads.telemetry_frame`` checks a whole frame at once)."""
     return _ENCODE(d)

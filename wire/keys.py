@@ -10,7 +10,7 @@ Layout under the prefix ``P`` (default ``refcart``)::
     P/fleet/reference/<robot>                         queryable of a fleet's current references
     P/fleet/epoch/<robot>/<tracker>/<epoch>           claim records: the epoch of a claim (liveliness)
     P/tracker/<id>/goals                              queryable of a tracker's goal states
-    P/batch/<sender>/{pose,cmd}                       batched poses / commands of a multi-cart process
+    P/batch/<sender>/{pose,cmd,telemetry}             batched poses / commands / a tracker's telemetry
 
 A robot id (and a tracker id) is 1-64 characters of ``[A-Za-z0-9_.-]`` starting with a letter, a digit
 or ``_`` (so it is never taken for a command-line flag), and not one of :data:`RESERVED_ROBOT_IDS`,
@@ -30,6 +30,8 @@ __all__ = ["DEFAULT_PREFIX", "RESERVED_ROBOT_IDS", "ROBOT_ID_PATTERN", "Keys", "
 DEFAULT_PREFIX = "refcart"
 #: first key segments that are not robots (``P/alive``, ``P/tracker``, ``P/claim``, ``P/fleet``, ``P/batch``)
 RESERVED_ROBOT_IDS = frozenset({"alive", "tracker", "claim", "fleet", "batch"})
+#: last segments of ``P/batch/<sender>/<leaf>``
+BATCH_LEAVES = ("pose", "cmd", "telemetry")
 #: the robot-id rule as a regular expression (also the service's path-parameter pattern)
 ROBOT_ID_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$"
 _ID_RE = re.compile(ROBOT_ID_PATTERN)
@@ -165,15 +167,16 @@ class Keys:
         return f"{self.prefix}/tracker/{t}/goals"
 
     def batch(self, sender: str, leaf: str) -> str:
-        """``P/batch/<sender>/<leaf>``, leaf ``pose`` or ``cmd``: the batches of a multi-cart process."""
-        if leaf not in ("pose", "cmd"):
-            raise ProtocolError("leaf", f"a batch is pose or cmd, got {leaf!r}")
+        """``P/batch/<sender>/<leaf>``, leaf ``pose``, ``cmd`` or ``telemetry``: the batches of a multi-cart
+        process (telemetry: of a tracker)."""
+        if leaf not in BATCH_LEAVES:
+            raise ProtocolError("leaf", f"a batch is pose, cmd or telemetry, got {leaf!r}")
         return f"{self.prefix}/batch/{validate_robot_id(sender, 'sender')}/{leaf}"
 
     def all_batches(self, leaf: str) -> str:
         """``P/batch/*/<leaf>``: every process's batches."""
-        if leaf not in ("pose", "cmd"):
-            raise ProtocolError("leaf", f"a batch is pose or cmd, got {leaf!r}")
+        if leaf not in BATCH_LEAVES:
+            raise ProtocolError("leaf", f"a batch is pose, cmd or telemetry, got {leaf!r}")
         return f"{self.prefix}/batch/*/{leaf}"
 
     # wildcards (for subscribers)

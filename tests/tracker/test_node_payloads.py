@@ -31,3 +31,27 @@ def test_telemetry_payloads_equal_the_one_cart_payloads_and_skip_non_finite():
     core.slots.px[3] = np.nan  # a non-finite pose: nothing encoded for that cart only
     again = telemetry_payloads(core, idx, now, "t-pay")
     assert again[3] is None and all(again[i] is not None for i in (0, 1, 2, 4, 5))
+
+
+def test_the_frame_of_path_goals_and_holds_equals_the_one_cart_payloads():
+    """Path goals (progress along the path, time left) and holds come out of the frame as the one-cart
+    reference writes them, held or not."""
+    from tracker_offline import T0, Step, ref_msg, run
+
+    from planner.api import plan
+
+    ref = plan((0.0, 0.0, 0.0), (3.0, 0.5, 0.0))
+    for frozen in (False, True):
+        core = TrackerCore(TrackerParams(tracker_id="t-pay"))
+        core.submit("c", ref_msg("c", "g", "path", ref.goal, trajectory=ref.to_json(dt=0.1)))
+        script = (lambda t: Step(publish=False, moves=False) if t >= 0.5 else Step()) if frozen else None
+        run(core, "c", (0.0, 0.0, 0.0), 1.0, script)
+        now = T0 + 1.0
+        many = telemetry_payloads(core, np.arange(1), now, "t-pay")
+        one = telemetry_payload(core, 0, now, "t-pay")
+        assert json.loads(many[0]) == json.loads(one)
+        tel = P.Telemetry.decode(many[0])
+        assert tel.state == "executing" and tel.progress["time_left"] > 0 and tel.progress["fraction"] > 0
+        assert (tel.held is not None) == frozen  # the held case and its control
+        if frozen:
+            assert tel.held["reason"] == "POSE_STALE"

@@ -157,8 +157,12 @@ def test_batch_keys() -> None:
     k = Keys("refcart")
     assert k.batch("sim-1", "pose") == "refcart/batch/sim-1/pose"
     assert k.all_batches("cmd") == "refcart/batch/*/cmd"
+    assert k.batch("trk-1", "telemetry") == "refcart/batch/trk-1/telemetry"
+    assert k.all_batches("telemetry") == "refcart/batch/*/telemetry"
     with pytest.raises(ProtocolError):
-        k.batch("sim-1", "telemetry")
+        k.batch("sim-1", "status")
+    with pytest.raises(ProtocolError):
+        k.all_batches("reference")
     with pytest.raises(ProtocolError):
         k.pose("batch")  # a robot can never be called batch
 
@@ -194,3 +198,125 @@ def test_batch_encoder_equals_the_one_shot_encoder_and_checks_records(kind):
         enc.encode(rec[:4])
     with pytest.raises(ProtocolError):
         B.BatchEncoder(kind, "sim-a", ["cart1", "cart1"])
+
+
+# ------------------------------------------------------------------------------------------ telemetry
+def _telemetry(n: int) -> np.ndarray:
+    rec = np.zeros(n, B.TELEMETRY_DTYPE)
+    for name in B.TELEMETRY_DTYPE.names:
+        if B.TELEMETRY_DTYPE[name].kind == "f":
+            rec[name] = np.linspace(-5, 5, n)
+    rec["t"] = 1.7e9
+    rec["state"] = np.arange(n) % 3
+    rec["flags"] = np.arange(n) % 8
+    rec["held"] = np.arange(n) % 4
+    return rec
+
+
+def test_telemetry_round_trip_with_goal_ids_of_any_text() -> None:
+    ids = [f"cart{i}" for i in range(7)]
+    goals = [None, "g-1", 'quote " and \\ back', "new\nline", "ünï", "x" * B.MAX_GOAL_ID_BYTES, None]
+    rec = _telemetry(7)
+    out = B.decode_telemetry_batch(B.encode_telemetry_batch("trk-1", ids, goals, rec))
+    assert out.sender == "trk-1" and out.robots == tuple(ids) and out.goal_ids == tuple(goals)
+    assert out.dropped == 0 and out.records.dtype == B.TELEMETRY_DTYPE
+    np.testing.assert_array_equal(out.records, rec)
+    enc = B.TelemetryBatchEncoder("trk-1", ids)  # the encoder of a fixed id table writes the same bytes
+    assert enc.encode(goals, rec) == B.encode_telemetry_batch("trk-1", ids, goals, rec)
+    assert B.TELEMETRY_DTYPE.itemsize == 152 and B.TELEMETRY_STATES == ("idle", "executing", "parking")
+
+
+def test_telemetry_vector_parsed_by_hand_follows_the_documented_layout() -> None:
+    vec = VECTORS["telemetry"]
+    data = bytes.fromhex(vec["hex"])  # read with struct and json only, not with wire.batch
+    magic, kind, flags, n, s_len, ids_len, g_len = struct.unpack_from("<4sHHIIII", data, 0)
+    assert (magic, kind, flags, n) == (b"RCB1", 3, 0, 2)
+    at = 24 + s_len + ids_len
+    assert data[24:24 + s_len] == b"trk-a" and data[24 + s_len:at] == b"cart1\ncart2"
+    assert json.loads(data[at:at + g_len]) == ["g-park", "g-path"]
+    start = at + g_len + (-(at + g_len) % 8)
+    assert len(data) == start + 2 * 152
+    floats = struct.unpack_from("<18d", data, start)
+    assert floats[:4] == (1767225600.0, 1.0, 2.0, 0.5) and floats[10:12] == (0.25, -0.1)
+    assert struct.unpack_from("<3B", data, start + 144) == (2, 3, 0)  # state parking, flags, not held
+    assert struct.unpack_from("<3B", data, start + 152 + 144) == (1, 0, 1)  # executing, held POSE_STALE
+    dec = B.decode_telemetry_batch(data)
+    assert list(dec.goal_ids) == vec["goal_ids"] and list(dec.robots) == vec["robots"]
+    for r, want in zip(dec.records, vec["records"], strict=True):
+        assert {k: (float(r[k]) if B.TELEMETRY_DTYPE[k].kind == "f" else int(r[k])) for k in want} == want
+    rec = np.zeros(2, B.TELEMETRY_DTYPE)
+    for k, want in enumerate(vec["records"]):
+        for name, v in want.items():
+            rec[name][k] = v
+    assert B.encode_telemetry_batch(vec["sender"], vec["robots"], vec["goal_ids"], rec) == data
+
+
+def _tel_header(n: int, s_len: int, ids_len: int, g_len: int) -> bytes:
+    return struct.pack("<4sHHIIII", b"RCB1", 3, 0, n, s_len, ids_len, g_len)
+
+
+def _tel_body(goals: bytes, n: int = 1) -> bytes:
+    head = _tel_header(n, 1, 1, len(goals)) + b"sa" + goals
+    return head + b"\0" * (-len(head) % 8) + _telemetry(n).tobytes()
+
+
+@pytest.mark.parametrize(
+    ("goals", "field"),
+    [
+        (b'["g"', "goals"),  # not JSON
+        (b'{"a": 1}', "goals"),  # not an array
+        (b"[1]", "goals"),  # not a string
+        (b'[""]', "goals"),  # an empty goal id
+        (b'["a", "b"]', "goals"),  # two goal ids for one record
+        (b"[" * 5000, "goals"),  # deep nesting
+    ],
+)
+def test_hostile_goal_tables_are_refused(goals: bytes, field: str) -> None:
+    with pytest.raises(ProtocolError) as exc:
+        B.decode_telemetry_batch(_tel_body(goals))
+    assert exc.value.field == field
+    assert B.decode_telemetry_batch(_tel_body(b'["g"]')).goal_ids == ("g",)  # positive control
+    assert B.decode_telemetry_batch(_tel_body(b"[null]")).goal_ids == (None,)
+
+
+def test_telemetry_bounds_and_codes() -> None:
+    big = _tel_header(1, 1, 1, 2 + 6 * B.MAX_GOAL_ID_BYTES + 3 + 1) + b"sa"  # goal table over its bound
+    with pytest.raises(ProtocolError, match="goal table"):
+        B.decode_telemetry_batch(big + b"\0" * 4000)
+    with pytest.raises(ProtocolError) as exc:  # a pose batch is not a telemetry batch
+        B.decode_telemetry_batch(B.encode_pose_batch("s", ["a"], _poses(1)))
+    assert exc.value.field == "kind"
+    rec = _telemetry(3)
+    data = bytearray(B.encode_telemetry_batch("s", ["a", "b", "c"], ["g1", "g2", None], rec))
+    off = len(data) - 3 * 152 + 152 + 144  # record 1, state
+    data[off] = 3  # no such state
+    out = B.decode_telemetry_batch(bytes(data))
+    assert out.robots == ("a", "c") and out.goal_ids == ("g1", None) and out.dropped == 1
+    data[off] = 1  # positive control
+    assert B.decode_telemetry_batch(bytes(data)).robots == ("a", "b", "c")
+    data[off + 2] = 4  # no such hold reason
+    assert B.decode_telemetry_batch(bytes(data)).dropped == 1
+    bad = _telemetry(2)
+    bad["err_x"][1] = np.nan
+    with pytest.raises(ProtocolError, match="records.err_x"):
+        B.encode_telemetry_batch("s", ["a", "b"], [None, None], bad)
+    with pytest.raises(ProtocolError, match="goals"):
+        B.encode_telemetry_batch("s", ["a"], ["x" * (B.MAX_GOAL_ID_BYTES + 1)], _telemetry(1))
+    with pytest.raises(ProtocolError, match="goals"):
+        B.encode_telemetry_batch("s", ["a"], [""], _telemetry(1))
+    with pytest.raises(ProtocolError, match="goals"):
+        B.encode_telemetry_batch("s", ["a", "b"], ["g"], _telemetry(2))
+    codes = _telemetry(1)
+    codes["state"] = 3
+    with pytest.raises(ProtocolError, match="code"):
+        B.encode_telemetry_batch("s", ["a"], [None], codes)
+
+
+@given(st.binary(max_size=400))
+@settings(max_examples=200, deadline=None)
+def test_random_bytes_never_break_the_telemetry_decoder(data: bytes) -> None:
+    for blob in (data, _tel_header(1, 1, 1, len(data)) + b"sa" + data):
+        try:
+            B.decode_telemetry_batch(blob)
+        except ProtocolError:
+            pass
