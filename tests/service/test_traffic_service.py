@@ -287,3 +287,25 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_are_resche
         res1 = sched.get("cart1")
         assert res1.kind.value == "motion" and res1.t_end >= t_resume + ref1.duration - tau
         assert app.runtime.traffic.held.holds == {}
+
+
+def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
+    """Six carts stand in a ring around cart1's goal, too close for a cart to pass between them: planned
+    around them there is no path, so the goal is planned without them and waits (TRAFFIC, naming them) rather
+    than failing NO_PATH_FOUND; once one of them leaves, it is scheduled."""
+    centre = (3.0, 0.0)
+    ring = {
+        f"ring{i}": (centre[0] + 0.9 * math.cos(i * math.pi / 3), centre[1] + 0.9 * math.sin(i * math.pi / 3))
+        for i in range(6)
+    }
+    with in_process(tmp_path) as app:
+        for robot, (x, y) in ring.items():
+            app.transport.announce(robot, protocol.Pose(t=time.time(), x=x, y=y, theta=0.0))
+        r = app.post("cart1", (*centre, 0.0))
+        assert r.status_code == 202, r.text
+        w = r.json()
+        assert w["state"] == "waiting" and w["reason"] == "TRAFFIC" and "ring" in w["detail"], w
+        app.transport.announce("ring0", protocol.Pose(t=time.time(), x=6.0, y=-3.0, theta=0.0))  # one leaves
+        app.runtime.on_event("pose", "ring0", {"t": time.time(), "x": 6.0, "y": -3.0, "theta": 0.0})
+        sent = _wait_for(lambda: app.references().get(w["id"]), "the goal scheduled once the ring opened")
+        assert app.goal(w["id"])["state"] == "accepted" and sent.goal == (*centre, 0.0)
