@@ -192,24 +192,42 @@ def _residual(layout: _Layout, start, goal, p: np.ndarray, sigma: float) -> np.n
 def _bounded_step(layout: _Layout, p: np.ndarray, jac: np.ndarray, r: np.ndarray) -> np.ndarray | None:
     """Weighted minimum-norm Gauss-Newton step; parameters at a bound that it would push out are held."""
     m = p.shape[0]
+    if m < 3:
+        return None
+    at_lower, at_upper = p <= layout.lower, p >= layout.upper
+    if not (at_lower.any() or at_upper.any()):  # nothing can be pushed out: one solve over all parameters
+        wj = jac * layout.weight
+        step = _min_norm_step(wj, jac, r)
+        return None if step is None else -step
     free = np.ones(m, dtype=bool)
+    n_free = m
     for _ in range(m):
-        if free.sum() < 3:
+        if n_free < 3:
             return None
         jf = jac[:, free]
         w = layout.weight[free]
-        a = (jf * w) @ jf.T
-        try:
-            lam = np.linalg.solve(a + 1e-12 * np.trace(a) * np.eye(3), r)
-        except np.linalg.LinAlgError:
+        lam_step = _min_norm_step(jf * w, jf, r)
+        if lam_step is None:
             return None
         step = np.zeros(m)
-        step[free] = -w * (jf.T @ lam)
-        out = free & (((p <= layout.lower) & (step < 0.0)) | ((p >= layout.upper) & (step > 0.0)))
+        step[free] = -lam_step
+        out = free & ((at_lower & (step < 0.0)) | (at_upper & (step > 0.0)))
         if not out.any():
             return step
         free &= ~out
+        n_free = int(free.sum())
     return None
+
+
+def _min_norm_step(wj: np.ndarray, jac: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+    """W J^T (J W J^T)^-1 r for the (3, f) Jacobian ``jac`` and ``wj`` = J W, or None when singular."""
+    a = wj @ jac.T
+    a.flat[::4] += 1e-12 * (a[0, 0] + a[1, 1] + a[2, 2])
+    try:
+        lam = np.linalg.solve(a, r)
+    except np.linalg.LinAlgError:
+        return None
+    return lam @ wj
 
 
 def _jacobian(
