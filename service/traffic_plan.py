@@ -12,9 +12,9 @@ if TYPE_CHECKING:
     from service.traffic import Traffic
 
 #: Share of the time budget [-] of the plan without the standing carts (an unreachable goal fails twice).
-FALLBACK_SHARE = 0.25
+FALLBACK_SHARE = 0.1
 #: [s] least budget of that plan.
-MIN_FALLBACK_BUDGET = 0.2
+MIN_FALLBACK_BUDGET = 0.15
 
 
 def decode_reference(doc: dict[str, Any]):
