@@ -201,6 +201,19 @@ class HeldCarts:
         self.holds: dict[str, Hold] = {}
 
     def note(self, robot: str, tel: dict, cur: Reservation | None, now: float) -> Reservation | None:
+        """The reservation that replaces ``cur`` after the telemetry ``tel`` at ``now`` [s], or None.
+
+        Parameters
+        ----------
+        robot : str
+        tel : dict
+            A decoded ``wire.protocol.Telemetry`` (``goal_id``, ``state``, ``held``, ``pose``,
+            ``reference``, ``cmd``).
+        cur : Reservation or None
+            The robot's current reservation (its goal's motion when a hold starts).
+        now : float
+            [s] absolute time.
+        """
         gid, held = tel.get("goal_id"), tel.get("held")
         h = self.holds.get(robot)
         if h is not None and h.goal_id != gid:
@@ -238,6 +251,7 @@ class HeldCarts:
         return held_region(robot, h.goal_id, h.hull, h.hull_radius, now, self.base)
 
     def forget(self, robot: str) -> None:
+        """The robot's goal ended: its hold is no longer followed."""
         self.holds.pop(robot, None)
 
     def _new(self, robot, gid, ref, tel, held, cur, now) -> Hold:
