@@ -70,6 +70,7 @@ class Run:
         self.tel_rows = 0  # [-] telemetry records in them
         self.tel_robot = 0  # [-] per-robot telemetry messages received (--robot-telemetry)
         self.robot_telemetry = getattr(Run, "robot_telemetry_default", False)
+        self.rt_priority = getattr(Run, "rt_priority_default", 0)  # [-] the tracker's --rt-priority
         self._lock = threading.Lock()
 
     def _spawn(self, name: str, *argv: str) -> Proc:
@@ -112,7 +113,8 @@ class Run:
         trk = self._spawn("tracker", "tracker", "--rate", str(self.rate), "--id", TRACKER_ID,
                           "--stats-window", str(window), "--pose-timeout", str(POSE_TIMEOUT),
                           "--hold-grace", str(HOLD_GRACE),
-                          "--stats-log-period", str(STAGE_LOG_PERIOD), "--log-level", "INFO")
+                          "--stats-log-period", str(STAGE_LOG_PERIOD), "--log-level", "INFO",
+                          "--rt-priority", str(self.rt_priority))
         subs = [self.session.declare_subscriber(self.keys.stats(TRACKER_ID), self._on_stats),
                 self.session.declare_subscriber(self.keys.cmd("cart1"), self._on_cmd),
                 self.session.declare_subscriber(self.keys.all_batches("cmd"), self._on_cmd_batch),
@@ -177,7 +179,7 @@ class Run:
         p99_ms = float(1e3 * np.percentile(intervals, 99)) if intervals.size > 1 else None
         return {
             "loadavg_1min": os.getloadavg()[0], "loadavg_1min_start": load0,
-            "robot_telemetry_subscriber": self.robot_telemetry, **tel,
+            "robot_telemetry_subscriber": self.robot_telemetry, "rt_priority": self.rt_priority, **tel,
             "rate": self.rate, "carts": self.carts, "active_min": min(s["active"] for s in mid),
             "active_max": max(s["active"] for s in mid),
             "ticks": end["ticks"] - start["ticks"], "overruns": end["overruns"] - start["overruns"],
@@ -239,6 +241,7 @@ def fmt(r: dict) -> str:
             f" | telemetry rows/s {r.get('telemetry_rows_per_s', 0):.0f} in "
             f"{r.get('telemetry_batches_per_s', 0):.0f} batches/s, per-robot "
             f"{r.get('telemetry_robot_msgs_per_s', 0):.0f} msg/s"
+            + (f" | SCHED_FIFO {r['rt_priority']}" if r.get("rt_priority") else "")
             + ("" if not r.get("stages_ms") else " | stages ms " + " ".join(
                 f"{k} {v:.2f}" for k, v in r["stages_ms"].items())))
 
@@ -254,10 +257,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pose-rate", type=float, default=POSE_RATE, help="[Hz] simulated pose rate (50)")
     ap.add_argument("--robot-telemetry", action="store_true",
                     help="also subscribe to every per-robot telemetry key (as the REST service does)")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="the tracker's --rt-priority (SCHED_FIFO for its control loop thread; 0: normal)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "tracker.json"))
     args = ap.parse_args(argv)
     Run.pose_rate_default = args.pose_rate
     Run.robot_telemetry_default = args.robot_telemetry
+    Run.rt_priority_default = args.rt_priority
     rates = [float(r) for r in args.rates.split(",")]
     carts = [int(n) for n in args.carts.split(",")]
 

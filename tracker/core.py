@@ -52,7 +52,7 @@ from tracker.limiter import CommandLimits, limit
 from tracker.params import TrackerParams
 from tracker.refbank import RefBank
 from tracker.reports import ReportsMixin
-from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
+from tracker.slots import ACTIVE_LUT, ACTIVE_PHASES, Phase, SlotTable
 from wire.codecs import goal_id_json
 from wire.protocol import Cancel, GoalState, Mode, ProtocolError, Reason, Reference
 
@@ -178,7 +178,7 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
         phase = s.phase[:n]
         done_hold = (phase == Phase.HOLD) & (now >= s.hold_until[:n])  # HOLD ends -> IDLE
         phase[done_hold] = Phase.IDLE
-        active = np.isin(phase, ACTIVE_PHASES)
+        active = ACTIVE_LUT[phase]
         v_new = np.zeros(n)
         w_new = np.zeros(n)
         # stale or implausible poses (grace from acceptance for the first pose): zero, hold, or fail
@@ -249,7 +249,7 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
     def _check_goals(self, now, active, phase, x, y, th, v_new, w_new, events) -> None:
         """Goal logic, vectorised (Python only for the carts that change state)."""
         p, s = self.p, self.slots
-        aidx = np.flatnonzero(active & np.isin(phase, ACTIVE_PHASES))
+        aidx = np.flatnonzero(active & ACTIVE_LUT[phase])
         if aidx.size == 0:
             return
         ph = phase[aidx]

@@ -20,6 +20,7 @@ import gc
 import json
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -443,10 +444,28 @@ class TrackerNode:
         """Run at ``params.rate`` until :meth:`stop`, then stop every cart."""
         log.info("tracker %s at %.0f Hz under %r (robots %s)", self.tid, self.p.rate, self.keys.prefix,
                  ",".join(self.p.robots))
+        self._realtime()
         try:
             self.loop.run(self.tick)
         finally:
             self._shutdown()
+
+    def _realtime(self) -> None:
+        """Run the calling (loop) thread under SCHED_FIFO at ``rt_priority`` (0: leave it as it is).
+
+        A control loop's usual deployment: its ~3 ms of work per 20 ms period is not queued behind the
+        other processes of a busy host.  Only this thread: the outbox worker and Zenoh's threads keep
+        their scheduling.  Without the privilege (CAP_SYS_NICE) it says so and runs as it is.
+        """
+        prio = int(getattr(self.p, "rt_priority", 0))
+        if prio <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))  # 0: this thread (Linux)
+            log.info("control loop thread under SCHED_FIFO priority %d", prio)
+        except (OSError, AttributeError) as exc:
+            log.warning("control loop thread left under normal scheduling (SCHED_FIFO %d refused: %s)",
+                        prio, exc)
 
     def stop(self) -> None:
         self.loop.stop()

@@ -24,6 +24,7 @@ __all__ = ["DEFAULT_POINT_LAW", "DEFAULT_TRACKING_LAW", "TrackerParams", "defaul
 
 DEFAULT_TRACKING_LAW = {"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}
 DEFAULT_POINT_LAW = {"name": "eq14", "gains": {"k1": 1.0, "k2": 5.0}}
+MAX_RT_PRIORITY = 99  # [-] highest SCHED_FIFO priority (Linux)
 
 
 def default_tracker_id() -> str:
@@ -79,6 +80,8 @@ class TrackerParams:
     ref_past_max: float = _p(5.0, "s", "a reference starting longer ago than this is rejected")  # [s]
     ref_future_max: float = _p(60.0, "s", "a reference starting later than this is rejected")  # [s]
     max_robots: int = _p(10_000, "", "robots given a slot; poses past it dropped, counted", minimum=1)  # [-]
+    rt_priority: int = _p(0, "", "SCHED_FIFO priority 1-99 of the control loop thread (0: normal scheduling)",
+                          minimum=0)  # [-]
     robots: tuple[str, ...] = ("*",)  # fnmatch patterns of the robots this tracker drives
 
     def __post_init__(self) -> None:
@@ -95,6 +98,8 @@ class TrackerParams:
                 what = "an integer" if kind is int else "a finite number"
                 bound = "> 0" if lo is None else f">= {lo:g}"
                 raise ValueError(f"{f.name} must be {what} {bound}, got {v!r}")
+        if self.rt_priority > MAX_RT_PRIORITY:
+            raise ValueError(f"rt_priority must be at most {MAX_RT_PRIORITY}, got {self.rt_priority!r}")
         for spec, kind in ((self.tracking_law, laws.LawKind.TRACKING), (self.point_law, laws.LawKind.POINT)):
             law = catalogue.make_law(spec)  # at the law's own default d (the catalogue's)
             if law.kind != kind:

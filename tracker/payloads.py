@@ -14,14 +14,13 @@ import numpy as np
 
 from control import kinematics as kin
 from tracker.core import TrackerCore
-from tracker.slots import ACTIVE_PHASES, Phase
+from tracker.slots import ACTIVE_LUT, Phase
 from wire.batch import TEL_PROGRESS, TEL_REFERENCE, TEL_TIME_LEFT, TELEMETRY_DTYPE, TELEMETRY_STATES
 from wire.codecs import CmdEncoder, encode_telemetry, telemetry_json
 from wire.states import HOLD_REASONS
 
 __all__ = ["command_payloads", "telemetry_frame", "telemetry_payload", "telemetry_payloads", "telemetry_rows"]
 
-_ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
 _FLOAT_FIELDS = tuple(n for n in TELEMETRY_DTYPE.names if TELEMETRY_DTYPE[n].kind == "f")
 _JSON_FIELDS = _FLOAT_FIELDS
 
@@ -40,7 +39,7 @@ def command_payloads(core: TrackerCore, send: np.ndarray, now: float, encoder: C
     v = np.where(finite, v, 0.0)
     w = np.where(finite, w, 0.0)
     q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
-    active = np.isin(s.phase[send], _ACTIVE_CODES).tolist()
+    active = ACTIVE_LUT[s.phase[send]].tolist()
     gids = [g if a else "null" for g, a in zip(s.goal_json[send].tolist(), active, strict=True)]
     return encoder.encode_many(now, s.seq[send], gids, v, w, q_r, q_l, epoch)
 
@@ -95,7 +94,7 @@ def telemetry_frame(core: TrackerCore, idx: np.ndarray, now: float) -> tuple[np.
     rec["v"], rec["omega"] = s.cmd_v[idx], s.cmd_w[idx]
     ph = s.phase[idx]
     goals = s.goals[idx].tolist()
-    has_goal = np.isin(ph, _ACTIVE_CODES) & np.fromiter((g is not None for g in goals), bool, count=m)
+    has_goal = ACTIVE_LUT[ph] & np.fromiter((g is not None for g in goals), bool, count=m)
     goal_ids = [g.goal_id if h else None for g, h in zip(goals, has_goal.tolist(), strict=True)]
     rec["state"] = np.where(has_goal, np.where(ph == Phase.PARK, 2, 1), 0)
     point = ph == Phase.POINT  # the goal heading is shown; it is not controlled
@@ -128,7 +127,7 @@ def telemetry_frame(core: TrackerCore, idx: np.ndarray, now: float) -> tuple[np.
     rec["flags"] = flags
     # hold
     code = s.held[idx]
-    held = (code > 0) & np.isin(ph, _ACTIVE_CODES)
+    held = (code > 0) & ACTIVE_LUT[ph]
     if held.any():
         ok &= code <= len(HOLD_REASONS)
         since = s.held_since[idx]

@@ -144,8 +144,9 @@ class TelemetryOut:
     def _send_batch(self, rows: np.ndarray, rec: np.ndarray, goal_ids: list[str | None],
                     keep: np.ndarray) -> None:
         """Publish the rows ``keep`` of a frame (finite, goal id within the batch's bound) as one batch."""
-        keep = keep & np.fromiter((g is None or len(g.encode()) <= MAX_GOAL_ID_BYTES for g in goal_ids),
-                                  bool, count=len(goal_ids))
+        short = MAX_GOAL_ID_BYTES // 4  # [characters] at most 4 bytes each in UTF-8: surely within the bound
+        keep = keep & np.fromiter((g is None or len(g) <= short or len(g.encode()) <= MAX_GOAL_ID_BYTES
+                                   for g in goal_ids), bool, count=len(goal_ids))
         sel = np.flatnonzero(keep)
         if sel.size == 0:
             return

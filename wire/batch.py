@@ -353,8 +353,11 @@ def _check_telemetry(robots: tuple[str, ...], goal_ids: Any, rec: NDArray[np.voi
     goals = list(goal_ids)
     if len(goals) != len(robots):
         raise ProtocolError("goals", f"{len(goals)} goal ids for {len(robots)} robots")
+    short = MAX_GOAL_ID_BYTES // 4  # [characters] at most 4 bytes each in UTF-8: surely within the bound
     for i, g in enumerate(goals):
-        if g is not None and (not isinstance(g, str) or not g or len(g.encode()) > MAX_GOAL_ID_BYTES):
+        if g is None:
+            continue
+        if type(g) is not str or not g or (len(g) > short and len(g.encode()) > MAX_GOAL_ID_BYTES):
             raise ProtocolError(f"goals[{i}]", f"a goal id is a non-empty string of at most "
                                 f"{MAX_GOAL_ID_BYTES} bytes, or null")
     if rec.size and (rec["state"].max() >= len(TELEMETRY_STATES) or rec["held"].max() > len(HOLD_REASONS)):

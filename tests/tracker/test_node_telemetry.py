@@ -4,9 +4,11 @@ per tick whose rows carry the numbers of the per-robot JSON, and per-robot telem
 from __future__ import annotations
 
 import json
+import logging
 import time
 
 import numpy as np
+import pytest
 from support import wait_until
 
 from tracker.node import TrackerNode
@@ -28,6 +30,10 @@ class Feed:
         import zenoh
 
         self.other = zenoh.open(build_config(connect=[hub.endpoint], mode="client", env={}))
+        self.records: list[str] = []
+        self.handler = logging.Handler()
+        self.handler.emit = lambda rec: self.records.append(rec.getMessage())
+        logging.getLogger("refcart.tracker").addHandler(self.handler)
         self.node = TrackerNode(hub.session, TrackerParams(tracker_id="tel", pose_timeout=1.0), KEYS)
         self.robots = [f"c{i}" for i in range(N)]
         for r in self.robots:
@@ -51,7 +57,11 @@ class Feed:
             self.feed()
             self.node.tick()
 
+    def log_text(self) -> str:
+        return "\n".join(self.records)
+
     def close(self) -> None:
+        logging.getLogger("refcart.tracker").removeHandler(self.handler)
         self.node.close()
         self.other.close()
 
@@ -113,5 +123,32 @@ def test_telemetry_batch_rows_equal_the_per_robot_json_and_robot_keys_are_on_dem
         assert busy > len(per_robot) - busy
         for s in (sub_b, sub_r):
             s.undeclare()
+    finally:
+        feed.close()
+
+
+def test_rt_priority_puts_the_loop_thread_alone_under_sched_fifo(zenoh_hub):
+    """--rt-priority: the thread that runs the loop is SCHED_FIFO at that priority, the others are not;
+    0 leaves the loop thread as it is (the control)."""
+    import os
+    import threading
+
+    feed = Feed(zenoh_hub)
+    seen: dict[int, tuple[int, int]] = {}
+    try:
+        for prio in (0, 7):
+            feed.node.p = TrackerParams(tracker_id="tel", rt_priority=prio)
+
+            def loop_thread(prio=prio) -> None:
+                feed.node._realtime()
+                seen[prio] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+
+            t = threading.Thread(target=loop_thread)
+            t.start()
+            t.join(5.0)
+        if seen[7][0] != os.SCHED_FIFO and "refused" in feed.log_text():
+            pytest.skip("no CAP_SYS_NICE here: SCHED_FIFO refused (logged), the loop runs as it is")
+        assert seen[7] == (os.SCHED_FIFO, 7)
+        assert seen[0][0] == os.SCHED_OTHER and os.sched_getscheduler(0) == os.SCHED_OTHER
     finally:
         feed.close()

@@ -29,6 +29,8 @@ def test_cart_defaults_come_from_the_cart_and_every_numeric_field_is_documented(
     ("stats_window", 10.0, "stats_window must be an integer >= 1"),
     ("tracking_law", {"name": "eq14", "gains": {}}, "not a tracking law"),
     ("point_law", {"name": "eq28", "gains": {}}, "not a point law"),
+    ("rt_priority", -1, "rt_priority must be an integer >= 0"),
+    ("rt_priority", 100, "rt_priority must be at most 99"),
 ])
 def test_bad_values_are_refused_naming_the_field(field, value, needle):
     with pytest.raises(ValueError, match=needle):
@@ -36,8 +38,8 @@ def test_bad_values_are_refused_naming_the_field(field, value, needle):
 
 
 def test_bounds_are_inclusive_where_documented():
-    p = TrackerParams(tracker_id="t", stop_hold=0.0, stats_window=1)
-    assert p.stop_hold == 0.0 and p.stats_window == 1
+    p = TrackerParams(tracker_id="t", stop_hold=0.0, stats_window=1, rt_priority=99)
+    assert p.stop_hold == 0.0 and p.stats_window == 1 and p.rt_priority == 99
 
 
 def test_default_tracker_id_names_neither_the_host_nor_the_process():
