@@ -37,11 +37,11 @@ ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
 TOKEN = "traffic-scenarios-token-83f1"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
-RUN_TIMEOUT = 120.0  # [s] a scenario's goals ended (they take ~15-25 s unloaded)
+RUN_TIMEOUT = 120.0  # [s] a scenario's goals ended (they take 20-40 s on two loaded cores)
 RADIUS = 0.25  # [m] footprint radius (planner.maps.DEFAULT_RADIUS)
 ACTIVE = ("waiting", "accepted", "executing", "parking")
 #: Goals of the random scenario: eight carts, one goal each (twenty took 60 s in the planning simulation
-#: and sixteen 70 s here, beyond this suite's time budget).
+#: and 90 s here at v_max 0.8 m/s (sixteen at the default speed 70 s), beyond this suite's time budget).
 RANDOM_GOALS = 8
 RANDOM_SEED = 11
 #: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
