@@ -36,7 +36,7 @@ from support import ROOT, free_port, wait_until
 from support.service import SERVICE_ARTIFACTS as ARTIFACTS
 from support.service import TOKEN
 
-from robots import sim as simlib
+from robots import sim_poses as simlib
 from wire import acl, zconf
 from wire.protocol import ProtocolError
 

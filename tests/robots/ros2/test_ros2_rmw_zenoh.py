@@ -121,6 +121,9 @@ def test_rmw_zenoh_transport_on_a_real_session(zenoh_hub):
         assert zid and all(c in "0123456789abcdef" for c in zid)
         node = rz.node_token(3, zid, 0, "/robot7", "refcart_adapter")
         wait_until(lambda: node in catch.tokens, 10, message=lambda: f"{node} in {catch.tokens}")
+        # the tokens are declared one by one and may arrive in any order
+        wait_until(lambda: {"/MP/", "/MS/"} <= {m for t in catch.tokens for m in ("/MP/", "/MS/") if m in t},
+                   10, message=lambda: f"publisher and subscriber tokens in {catch.tokens}")
         pub_tok = next(t for t in catch.tokens if "/MP/" in t)
         sub_tok = next(t for t in catch.tokens if "/MS/" in t)
         assert pub_tok == (f"@ros2_lv/3/{zid}/0/1/MP/%/%robot7/refcart_adapter/%robot7%cmd_vel/"
