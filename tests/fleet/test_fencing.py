@@ -9,6 +9,7 @@ outside a fleet).
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -53,7 +54,7 @@ def test_sim_obeys_only_the_newest_epoch() -> None:
 
         def send(tracker: str, epoch, wheel: float) -> None:
             nonlocal seen
-            pub.put(enc[tracker].encode(1.0e9, 1, None, 0.0, 0.0, wheel, wheel, epoch))
+            pub.put(enc[tracker].encode(time.time(), 1, None, 0.0, 0.0, wheel, wheel, epoch))  # fresh stamp
             seen += 1
 
             def arrived() -> bool:

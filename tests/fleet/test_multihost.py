@@ -248,11 +248,12 @@ def test_pulled_cable_is_fenced_on_the_robot_side(procs, hosts, tmp_path) -> Non
 
         wait_until(b_drives, 30, 0.1, "B drives A's carts with a newer epoch")
         t_b = min(topo.by(r, b, since=t_cut)[0].t_rx for r in victims)
-        # A's own commands, as it sent them before the cut, arriving now (a stale tracker on h1's side)
+        # A's own commands with its old epoch, freshly stamped (a stale tracker on h1's side still driving:
+        # a stamp-stale command would be dropped by the sim's stamp rule before the epoch is looked at)
         t_replay = time.time()
         for r in victims:
             for _ in range(5):
-                topo.session.put(topo.keys.cmd(r), json.dumps(stale[r].data).encode())
+                topo.session.put(topo.keys.cmd(r), json.dumps({**stale[r].data, "t": time.time()}).encode())
         wait_until(lambda: f"fenced command from {a}" in sim.text(), 10, 0.1, "the sim fences A's commands")
         time.sleep(1.0)
         t_mend = time.time()
