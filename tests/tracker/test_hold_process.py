@@ -88,13 +88,15 @@ def freeze(stack, seconds):
 
 
 def rates(cmds):
-    """Max |dv|/dt [m/s^2] and |domega|/dt [rad/s^2] over consecutive commands (seq + 1), dt the tick
-    period (the limiter's step; the stamps carry the loop's scheduling jitter)."""
+    """Max |dv|/dt [m/s^2] and |domega|/dt [rad/s^2] over consecutive commands (seq + 1) but those to an
+    exact zero, dt the tick period (the limiter's step; the stamps carry the loop's scheduling jitter)."""
     cmds = sorted(cmds, key=lambda c: c["seq"])
     q = np.array([c["seq"] for c in cmds])
     v = np.array([c["v"] for c in cmds])
     w = np.array([c["omega"] for c in cmds])
-    ok = np.diff(q) == 1
+    # a step to an exact zero is the immediate stop of a stale pose (by design, not rate-limited): under
+    # heavy load a pose gap over pose_timeout can recur after the freeze; every other step is limited
+    ok = (np.diff(q) == 1) & ~((v[1:] == 0.0) & (w[1:] == 0.0))
     assert ok.sum() > 10, "consecutive commands recorded"
     return (float(np.max(np.abs(np.diff(v))[ok]) / PERIOD), float(np.max(np.abs(np.diff(w))[ok]) / PERIOD))
 
