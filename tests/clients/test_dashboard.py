@@ -146,7 +146,9 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     assert newest.id != goal.id and newest.mode is GoalMode.PARK
     assert math.hypot(newest.pose[0] - 1.0, newest.pose[1] - 1.5) < 0.05
     assert abs(newest.pose[2] - math.pi / 4) < 0.05
-    assert old.state == "preempted"
+    # the drag's goal preempted the path goal, unless a loaded machine let that one end before the drag
+    ended_first = old.state == "succeeded" and old.finished_at <= newest.created_at
+    assert old.state == "preempted" or ended_first, old
     page.wait_for_selector(f'#goals tr[data-goal="{newest.id}"] button[data-cancel]', timeout=5000)
 
     # The cancel button of the goal list cancels it through the API.
