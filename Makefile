@@ -10,6 +10,7 @@ STAMP := $(VENV)/.installed
 # scripts/ros2-bridge.sh itself.
 APT_PACKAGES := chromium docker-compose iproute2
 PYTEST_ARGS ?=
+PYTEST_JOBS ?= 2
 
 .PHONY: install run test lint bench system-deps ros2-bridge ros2-venv clean
 
@@ -45,10 +46,16 @@ lint: install
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 
+# The suite in two parts: every test but the `solo` ones on PYTEST_JOBS workers (pytest-xdist, a module per
+# worker: module fixtures such as a `refcart up` are started once), then the `solo` ones (they assert latency
+# bounds) alone on the machine. Both parts always run; the target fails if either does.
 test: install system-deps ros2-venv ros2-bridge
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	@rc=0; \
+	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --dist loadfile -m "not solo" --durations=20 $(PYTEST_ARGS) || rc=$$?; \
+	$(BIN)/python -m pytest -m solo --durations=10 $(PYTEST_ARGS) || rc=$$?; \
+	exit $$rc
 
 bench: install
 	$(BIN)/python bench/run_all.py

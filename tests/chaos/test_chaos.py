@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from support import ROOT, artifact_dir
 
 from bench.chaos_check import INVARIANTS
@@ -20,6 +21,7 @@ DURATION = 60.0  # [s]
 RUN_TIMEOUT = 600.0  # [s] the run, its restarts and the drain on two loaded cores
 
 
+@pytest.mark.solo  # a latency bound: run alone, after the parallel part (see the Makefile)
 def test_chaos_60s_has_no_violation():
     out = artifact_dir("test_chaos") / "chaos-60.json"
     res = subprocess.run([sys.executable, str(ROOT / "bench" / "chaos.py"), "--duration", str(DURATION),

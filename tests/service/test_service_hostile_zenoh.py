@@ -143,6 +143,7 @@ class Prober(threading.Thread):
 # ---------------------------------------------------------------------------------- fake robots
 
 
+@pytest.mark.solo  # a latency bound: run alone, after the parallel part (see the Makefile)
 def test_fake_pose_publishers_create_no_robots_and_do_not_slow_the_api(stack: Service):
     poses0 = metric(stack, 'refcart_zenoh_messages_total{kind="pose"}')
     t0 = time.monotonic()

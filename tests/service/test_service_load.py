@@ -10,6 +10,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
 from support.service import start, start_service, wait_robots
 
 PREFIX = "load"
@@ -27,6 +28,7 @@ BOXED = {
 }
 
 
+@pytest.mark.solo  # a latency bound: run alone, after the parallel part (see the Makefile)
 def test_healthz_p99_while_ten_plans_run(hub: str, tmp_path: Path):
     map_path = tmp_path / "boxed.json"
     map_path.write_text(json.dumps(BOXED))

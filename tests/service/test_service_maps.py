@@ -209,6 +209,7 @@ class Prober(threading.Thread):
         self.join(10)
 
 
+@pytest.mark.solo  # a latency bound: run alone, after the parallel part (see the Makefile)
 @pytest.mark.parametrize("kind", ["json", "ros"])
 def test_healthz_stays_fast_while_the_largest_allowed_map_loads(svc: Service, kind: str):
     if kind == "json":

@@ -7,6 +7,7 @@ import json
 import time
 
 import numpy as np
+import pytest
 from support import Recorder, wait_until
 
 from wire import batch as B
@@ -68,6 +69,7 @@ def test_batched_sim_gets_command_batches_and_a_per_robot_sim_its_own_keys(procs
             assert p.alive()
 
 
+@pytest.mark.solo  # a latency bound: run alone, after the parallel part (see the Makefile)
 def test_fake_ids_get_no_slot_and_a_real_goal_still_succeeds(procs, zenoh_hub):
     """One pose each on 5000 ids no liveliness token announces: the slot count stays the real carts',
     tick p99 stays normal, and a real goal succeeds."""
