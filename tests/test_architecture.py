@@ -60,8 +60,14 @@ def test_no_source_module_over_the_limit() -> None:
         for pkg in (*PACKAGES, "bench")
         for p in (ROOT / pkg).rglob("*.py")
     }
+    dashboard = {  # the web dashboard's ES modules follow the same rule
+        str(p.relative_to(ROOT)): len(p.read_text().splitlines())
+        for p in (ROOT / "clients" / "dashboard").glob("*.js")
+    }
     assert len(sizes) > 50  # the walk found the tree
     assert max(sizes.values()) > 100  # and sees real modules
+    assert "clients/dashboard/app.js" in dashboard and max(dashboard.values()) > 100  # and the dashboard's
+    sizes.update(dashboard)
     over = {k: v for k, v in sizes.items() if v > MAX_MODULE_LINES}
     assert not over, f"modules over {MAX_MODULE_LINES} lines: {over}"
 

@@ -1,4 +1,5 @@
-"""The web dashboard: plain static files (``index.html``, ``app.js``, ``style.css``), no build step.
+"""The web dashboard: plain static files (``index.html``, ``style.css`` and ES modules, ``app.js`` the entry
+point, loaded with ``<script type="module">``), no build step.
 
 The service serves this folder at ``/``; the page talks to the service only through the public API
 (``/v1`` REST routes and the live telemetry streams), with the bearer token typed into the page and
@@ -19,7 +20,7 @@ from typing import Any
 STATIC_DIR: Path = Path(__file__).resolve().parent
 
 #: Files the page consists of (the service may check they exist).
-FILES = ("index.html", "app.js", "style.css")
+FILES = ("index.html", "style.css", *sorted(p.name for p in STATIC_DIR.glob("*.js")))  # every ES module
 
 
 def mount(app: Any, path: str = "/", name: str = "dashboard") -> None:
