@@ -2,8 +2,9 @@
 
 :class:`TrackerNode` owns the Zenoh side: the pose ring and the reference subscriber, per-robot
 command/telemetry/status publishers (declared by a worker thread), a liveliness token and the stats
-key, and runs the core in a :class:`wire.loop.FixedRateLoop`.  The payloads are built by
-:func:`command_payloads` and :func:`telemetry_payload` with the codecs of :mod:`wire.codecs`.
+key, and runs the core in a :class:`wire.loop.FixedRateLoop` (its thread optionally under SCHED_FIFO,
+``rt_priority``).  Commands are built by :func:`command_payloads`; telemetry (one batch per tick, the
+per-robot keys on demand) by :class:`tracker.telemetry.TelemetryOut`.
 
 The receive path (:mod:`tracker.ingest`): per-robot poses (``P/*/pose``) and pose batches
 (``P/batch/*/pose``) are drained from bounded rings at each tick, the newest per key; robots get a

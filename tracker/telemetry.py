@@ -9,8 +9,9 @@ carts due (numpy over the slot arrays, no per-cart Python but the path goals' pr
   subscriber (zenoh matching status).
 - **Per-robot JSON** on ``P/<robot>/telemetry`` (the payload every existing consumer reads): carts with
   a goal, or stopping, at ``telemetry_rate``, idle carts at ``idle_telemetry_rate`` (1 Hz), the same
-  spread, for each robot whose telemetry key has a subscriber (each publisher's matching listener), or
-  whose publisher is not declared yet.  With nobody listening nothing is encoded: a fleet of 1000 carts
+  spread, for each robot whose telemetry key has a subscriber (each publisher's matching listener; the
+  publishers are declared by the node's worker as robots appear, a few milliseconds).  With nobody
+  listening nothing is encoded: a fleet of 1000 carts
   seen by a batch consumer costs the tick one frame and one put, not 200 JSON encodes and puts.
 
 A row with a non-finite number is never published (logged); a fleet tracker publishes only the
@@ -76,10 +77,13 @@ class TelemetryOut:
         self._version += 1
 
     def wanted(self, n: int) -> np.ndarray:
-        """Per slot (shape (n,)): its telemetry key has a subscriber, or its publisher is not declared yet."""
+        """Per slot (shape (n,)): its telemetry publisher is declared and its key has a subscriber.
+
+        Not before the publisher exists: a put through the session for each of a thousand robots being
+        declared costs the tick tens of milliseconds, and nobody may be listening."""
         if self._mask.size != n or self._mask_version != self._version:
             self._mask_version = self._version
-            mask = np.ones(n, dtype=bool)
+            mask = np.zeros(n, dtype=bool)
             for i, matching in list(self._match.items()):
                 if i < n:
                     mask[i] = matching
@@ -135,10 +139,8 @@ class TelemetryOut:
             pubs = self.pubs
             for i, payload in zip(idx.tolist(), payloads, strict=True):
                 pub = pubs.get(i)
-                if pub is not None:
+                if pub is not None:  # (wanted only once declared)
                     pub.put(payload)
-                else:  # publisher not declared yet (worker thread): the same QoS through the session
-                    node._put(i, "telemetry", pubs, node.keys.telemetry, payload)
             self.messages += sel.size
 
     def _send_batch(self, rows: np.ndarray, rec: np.ndarray, goal_ids: list[str | None],
