@@ -180,6 +180,10 @@ class GoalStore:
     ) -> dict[str, Any] | None:
         """Move an *active* goal to ``state``; a terminal goal never changes.  Returns the new row or None.
 
+        A ``waiting`` goal leaves for a tracker's active state (accepted, executing, parking) only by
+        :meth:`start_waiting` (the schedule published it): a goal re-timed in place (service.traffic) keeps
+        running on its tracker, whose statuses of the standing reference must not end the wait.
+
         ``at`` [s] UNIX time of the change (the tracker's status time), default now; it is clamped to
         [created_at, now] (a skewed or forged clock cannot end a goal before it began, nor in the future).
         """
@@ -189,8 +193,9 @@ class GoalStore:
             cur = self._conn.execute(
                 f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=MAX(?, created_at), "
                 f"finished_at=CASE WHEN ? IS NULL THEN NULL ELSE MAX(?, created_at) END, "
-                f"progress=COALESCE(?, progress) WHERE id=? AND state IN ({','.join('?' * len(_ACTIVE))})",
-                (state, reason, detail, now, finished, finished, _dump(progress), goal_id, *_ACTIVE),
+                f"progress=COALESCE(?, progress) WHERE id=? AND state IN ({','.join('?' * len(_ACTIVE))}) "
+                "AND (state <> 'waiting' OR ? NOT IN ('accepted', 'executing', 'parking'))",
+                (state, reason, detail, now, finished, finished, _dump(progress), goal_id, *_ACTIVE, state),
             )
             changed = cur.rowcount
         return self.get(goal_id) if changed else None

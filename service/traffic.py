@@ -37,7 +37,15 @@ from planner.traffic import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSch
 from planner.traffic_held import HOLD_LOOKAHEAD, HeldCarts
 from service import errors, pipeline
 from service.schemas import GoalState, Mode
-from service.traffic_plan import KeepoutPlanner, decode_reference
+from service.traffic_plan import (
+    STAND_HOLD,
+    STAND_REFRESH,
+    KeepoutPlanner,
+    decode_reference,
+    reference_payload,
+    stand_in_place,
+    standing_payload,
+)
 from wire import protocol
 
 if TYPE_CHECKING:
@@ -80,6 +88,7 @@ class Waiting:
     since: float  # [s] UNIX time it started waiting
     blocking: tuple[str, ...] = ()
     detail: str = ""
+    stand_until: float | None = None  # [s] end of the standing reference of a goal re-timed in place
 
 
 class Traffic:
@@ -96,6 +105,7 @@ class Traffic:
         self._admitted: dict[str, tuple[pipeline.CheckedGoal, pipeline.Plan]] = {}  # robot -> just admitted
         self._goals: dict[str, tuple[pipeline.CheckedGoal, pipeline.Plan]] = {}  # active goal id -> the same
         self.retimed = 0  # goals re-timed (made to wait) because a held cart's reservation met theirs
+        self.revs: dict[str, int] = {}  # active goal id -> revision of its reference last published
 
     # ------------------------------------------------------------------------------ reservations
     def keepouts_for(self, start, goal=None, limits=None) -> tuple[tuple[float, float, float], ...]:
@@ -147,6 +157,7 @@ class Traffic:
         cur = self.schedule.get(robot)
         self.forget(goal_id)
         self._goals.pop(goal_id, None)
+        self.revs.pop(goal_id, None)
         if cur is None or (goal_id is not None and cur.goal_id not in (None, goal_id)):
             return  # the robot's reservation belongs to a newer goal
         info = self.rt.transport.robot(robot) if self.rt.transport else None
@@ -308,8 +319,9 @@ class Traffic:
             store.transition(
                 prev["id"], GoalState.PREEMPTED.value, "PREEMPTED", f"preempted by goal {goal_id}"
             )
+            in_place = prev["id"] in self.revs  # waiting in place: its tracker holds the cart
             self.forget(prev["id"])
-            if prev["state"] != GoalState.WAITING.value and rt.transport is not None:
+            if (prev["state"] != GoalState.WAITING.value or in_place) and rt.transport is not None:
                 try:
                     rt.transport.send_cancel(goal.robot, prev["id"])
                 except Exception:  # noqa: BLE001 - the cart keeps its reservation, it is still reserved
@@ -361,8 +373,9 @@ class Traffic:
 
     def _apply_hold(self, robot: str, res) -> None:
         """Put a held cart's reservation (one step, no gap) and re-time the goals it now meets: an active
-        goal of another cart waits (preempted by the same goal, ``waiting``, rescheduled at once); a standing
-        cart cannot move away, so the held cart's own goal waits (replanned around it)."""
+        goal of another cart waits (in place, :meth:`_wait_in_place`; else preempted by the same goal,
+        ``waiting``), rescheduled at once; a standing cart cannot move away, so the held cart's own goal
+        waits (replanned around it)."""
         now = time.time()
         self.schedule.put(res)
         for other in dict.fromkeys(c[0] for c in self.schedule.conflicts(res, now)):
@@ -376,13 +389,46 @@ class Traffic:
             goal, plan = self._goals[row["id"]]
             log.info("%s's goal %s re-timed: it met the reservation of held %s", who, row["id"], robot)
             self.retimed += 1
-            adm = Admission(
-                True, plan, now, None, f"re-timed: the reservation of {robot} (held) met it", (robot,)
-            )
-            self.record_waiting(goal, adm)
+            detail = f"re-timed: the reservation of {robot} (held) met it"
+            if not self._wait_in_place(who, row["id"], goal, detail, (robot,)):
+                self.record_waiting(goal, Admission(True, plan, now, None, detail, (robot,)))
             if who == robot:
                 break
         self.changed()
+
+    def _wait_in_place(self, robot: str, goal_id: str, goal, detail: str, blocking: tuple[str, ...]) -> bool:
+        """Re-time an executing path goal in place: ``waiting`` (TRAFFIC) under its own id, its cart stopped
+        where it stands by a standing reference (the next revision), the braking hull reserved; the retry
+        loop then publishes the scheduled reference as the revision after.  False (nothing done) when it
+        cannot be: not a path goal, no transport, no fresh pose of the cart, the goal no longer active."""
+        rt, now, rev = self.rt, time.time(), self.revs.get(goal_id, 0) + 1
+        stand = stand_in_place(rt, self.schedule.get(robot), goal, goal_id, rev, now)
+        if stand is None:
+            return False
+        payload, pose, speed, brake = stand
+        full = f"waiting for traffic: {detail}"
+        if rt.store.transition(goal_id, GoalState.WAITING.value, TRAFFIC, full) is None:
+            return False
+        try:
+            rt.transport.send_reference(robot, payload)
+        except Exception:  # noqa: BLE001 - it is waiting in the log; the retry publishes the next revision
+            log.warning("could not hold %s's goal %s in place", robot, goal_id)
+        self.revs[goal_id] = rev
+        self.schedule.release(robot, now, pose, speed=speed, limits=brake)
+        self._released[robot] = now
+        self.waiting[goal_id] = Waiting(goal_id, goal, now, blocking, full, now + STAND_HOLD)
+        return True
+
+    def _refresh_stand(self, w: Waiting) -> None:
+        """Publish a fresh standing reference for a goal waiting in place whose hold ends soon."""
+        rt, now = self.rt, time.time()
+        if w.stand_until is None or now < w.stand_until - STAND_REFRESH or rt.transport is None:
+            return
+        pose = pipeline.start_pose(rt.transport, rt.store, w.goal.robot, rt.settings.pose_stale_after)
+        rev = self.revs.get(w.goal_id, 0) + 1
+        payload, _ = standing_payload(w.goal, w.goal_id, pose, 0.0, 0.0, None, rev, now)
+        rt.transport.send_reference(w.goal.robot, payload)
+        self.revs[w.goal_id], w.stand_until = rev, now + STAND_HOLD
 
     async def _retry(self, w: Waiting) -> None:
         rt = self.rt
@@ -391,6 +437,7 @@ class Traffic:
             if row is None or row["state"] != GoalState.WAITING.value:
                 self.waiting.pop(w.goal_id, None)
                 return
+            self._refresh_stand(w)
             start = pipeline.start_pose(rt._transport(), rt.store, w.goal.robot, rt.settings.pose_stale_after)
             plan = await pipeline.plan_goal(w.goal, start, rt.planner, rt.maps.ref, rt.settings)
             if w.goal_id not in self.waiting:  # canceled while planning
@@ -411,7 +458,9 @@ class Traffic:
                 adm.plan.reference,
                 adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since}),
             )
-            payload = _payload(w.goal, w.goal_id, adm)
+            rev = self.revs[w.goal_id] + 1 if w.goal_id in self.revs else 0  # in place: the next revision
+            self.revs[w.goal_id] = rev
+            payload = reference_payload(w.goal, w.goal_id, adm.t0, adm.plan.reference, rev)
             reference = (
                 None if adm.plan.reference is None else json.dumps(adm.plan.reference, allow_nan=False)
             )
@@ -449,18 +498,3 @@ class Traffic:
         ]
         return doc
 
-
-def _payload(goal: pipeline.CheckedGoal, goal_id: str, adm: Admission) -> bytes:
-    ref = protocol.Reference(
-        goal_id=goal_id,
-        robot=goal.robot,
-        mode=goal.mode.value,
-        t0=adm.t0,
-        goal=goal.pose,
-        tolerance=goal.tolerance,
-        law=goal.law.spec,
-        trajectory=adm.plan.reference,
-        park=None,
-        d=goal.law.d,
-    )
-    return ref.encode()

@@ -1,12 +1,16 @@
 """Planning for the traffic schedule (:mod:`service.traffic`): references decoded, goals planned around the
-standing carts."""
+standing carts, the reference messages of scheduled goals and of goals re-timed in place."""
 
 from __future__ import annotations
 
 import dataclasses
 from typing import TYPE_CHECKING, Any
 
-from service import errors
+from planner.limits import Limits
+from planner.reservations import ReservationKind
+from planner.traffic_held import stand_decel, standing_reference
+from service import errors, pipeline
+from wire import protocol
 
 if TYPE_CHECKING:
     from service.traffic import Traffic
@@ -15,6 +19,64 @@ if TYPE_CHECKING:
 FALLBACK_SHARE = 0.1
 #: [s] least budget of that plan.
 MIN_FALLBACK_BUDGET = 0.15
+#: [s] a goal re-timed in place is held this long by its standing reference (refreshed before it ends)
+STAND_HOLD = 300.0
+#: [s] the standing reference is published again when less than this is left of it
+STAND_REFRESH = 60.0
+#: [s] sample spacing of a standing reference's JSON (the tracker rebuilds it from its segments)
+STAND_JSON_DT = 1.0
+
+
+def reference_payload(goal, goal_id: str, t0: float, trajectory: dict | None, rev: int = 0) -> bytes:
+    """The encoded :class:`wire.protocol.Reference` of ``goal`` (a ``pipeline.CheckedGoal``) starting at
+    ``t0`` [s], revision ``rev``."""
+    return protocol.Reference(
+        goal_id=goal_id,
+        robot=goal.robot,
+        mode=goal.mode.value,
+        t0=t0,
+        goal=goal.pose,
+        tolerance=goal.tolerance,
+        law=goal.law.spec,
+        trajectory=trajectory,
+        park=None,
+        d=goal.law.d,
+        rev=rev,
+    ).encode()
+
+
+def standing_payload(goal, goal_id: str, pose, v0: float, omega0: float, limits, rev: int, t0: float):
+    """The revision ``rev`` of a path goal that stops its cart where it stands and holds it there
+    (:func:`planner.traffic_held.standing_reference`, :data:`STAND_HOLD`), and the limits [Limits] its stop
+    run keeps (for the braking hull the schedule reserves).  Raises ValueError (no finite pose)."""
+    lim = limits if isinstance(limits, Limits) else Limits()
+    ref = standing_reference(pose, v0, omega0, STAND_HOLD, lim)
+    doc = ref.to_json(dt=STAND_JSON_DT)
+    doc["traffic"] = {"standing": True, "hold": STAND_HOLD}
+    brake = dataclasses.replace(lim, a_max=stand_decel(v0, omega0, lim))
+    return reference_payload(goal, goal_id, t0, doc, rev), brake
+
+
+def stand_in_place(rt, cur, goal, goal_id: str, rev: int, now: float):
+    """What re-timing ``goal`` in place at ``now`` [s] publishes and reserves: ``(payload, pose [m, m, rad],
+    speed [m/s], brake limits)`` for its cart, whose current reservation is ``cur`` (its motion gives the
+    speed and turn rate the stop run starts from); None when it cannot be (not a path goal, no transport,
+    no fresh pose)."""
+    if goal.mode.value != "path" or rt.transport is None:
+        return None
+    try:
+        pose = pipeline.start_pose(rt.transport, rt.store, goal.robot, rt.settings.pose_stale_after)
+    except errors.ServiceError:
+        return None
+    v0, w0, limits = 0.0, 0.0, None
+    if cur is not None and cur.kind == ReservationKind.MOTION and cur.reference is not None:
+        s = cur.reference.sample(min(max(now - cur.t0, 0.0), cur.reference.duration))
+        v0, w0, limits = float(s.v), float(s.omega), getattr(cur.reference, "limits", None)
+    try:
+        payload, brake = standing_payload(goal, goal_id, pose, v0, w0, limits, rev, now)
+    except ValueError:
+        return None
+    return payload, pose, abs(v0), brake
 
 
 def decode_reference(doc: dict[str, Any]):

@@ -45,7 +45,7 @@ import numpy as np
 
 from control import kinematics as kin
 from tracker.checkers import GoalChecker, ProgressChecker
-from tracker.goals import Event, Goal, GoalFactory
+from tracker.goals import RETIMED, Event, Goal, GoalFactory
 from tracker.hold import BEHIND, HoldMixin
 from tracker.lawrun import LawsMixin
 from tracker.limiter import CommandLimits, limit
@@ -327,10 +327,18 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
                     log.info("%s: cancel of %s ignored (current goal %s)", robot, item.goal_id,
                              current.goal_id if current else None)
             elif isinstance(item, Goal):
-                if current is not None and current.goal_id == item.goal_id:
-                    log.info("%s: duplicate reference %s ignored", robot, item.goal_id)
+                same = current is not None and current.goal_id == item.goal_id
+                if same and item.rev <= current.rev:  # a replay (after a reconnection): idempotent
+                    log.info("%s: duplicate reference %s (rev %d) ignored", robot, item.goal_id, item.rev)
                     continue
                 why = self._check_start(item, now)
+                if same and why is not None:  # a revision that cannot start: the goal cannot go on
+                    self._finish(i, now, events, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
+                                 f"revision {item.rev}: {why}", smooth=True)
+                    continue
+                if same:
+                    self._replace(i, item, now, events)
+                    continue
                 if why is not None:  # the current goal (if any) goes on
                     events.append(Event(robot, item.goal_id, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
                                         why))
@@ -372,6 +380,37 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
         else:
             s.phase[i] = Phase.POINT
             events.append(Event(goal.robot, goal.goal_id, GoalState.EXECUTING))
+
+    def _replace(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
+        """A higher revision of slot ``i``'s goal: its trajectory replaced in place (no preemption, no
+        acceptance), the command going on rate-limited from the last one sent; any hold ends (the new
+        reference is timed from where the cart stands)."""
+        s = self.slots
+        old = s.goals[i]
+        goal.retimed = old.retimed
+        if goal.length > 0:
+            goal.length0 = old.length0 or old.length
+        if s.held[i] != 0:
+            s.held_total[i] += now - s.held_since[i]
+        s.goals[i] = goal
+        s.goal_x[i], s.goal_y[i], s.goal_th[i] = goal.goal
+        s.tol_xy[i], s.tol_th[i] = goal.tolerance
+        s.dur[i] = goal.duration if goal.mode == Mode.PATH else math.inf
+        s.law_id[i] = goal.law_id
+        s.d[i] = goal.d
+        s.best_g[i] = math.inf
+        s.progress_at[i] = now
+        s.held[i] = 0
+        self.bank.clear(i)
+        state = GoalState.EXECUTING
+        if goal.mode == Mode.POINT:
+            s.phase[i] = Phase.POINT
+        else:
+            s.phase[i] = Phase.TRACK if goal.mode == Mode.PATH else Phase.PARK
+            s.ref_t0[i] = goal.t0
+            state = GoalState.EXECUTING if goal.mode == Mode.PATH else GoalState.PARKING
+        log.info("%s goal %s: re-timed in place (rev %d)", goal.robot, goal.goal_id, goal.rev)
+        events.append(Event(goal.robot, goal.goal_id, state, None, RETIMED.format(rev=goal.rev)))
 
     def _start_parking(self, i: int, now: float, events: list[Event], detail: str) -> None:
         s = self.slots

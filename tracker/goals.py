@@ -25,7 +25,15 @@ from control import catalogue, laws
 from control import kinematics as kin
 from wire.protocol import DEFAULT_PARK, GoalState, Mode, ProtocolError, Reference
 
-__all__ = ["Event", "Goal", "GoalFactory", "PARK_MIN_AMPLITUDE", "PARK_SHRINK_GAIN"]
+__all__ = ["Event", "Goal", "GoalFactory", "PARK_MIN_AMPLITUDE", "PARK_SHRINK_GAIN", "RETIMED", "is_retimed"]
+
+#: detail of the status of a goal whose reference a higher revision replaced in place (tracker.core)
+RETIMED = "re-timed (rev {rev})"
+
+
+def is_retimed(detail: str | None) -> bool:
+    """Whether a status detail is :data:`RETIMED`'s (a re-timed goal's repeated state is news)."""
+    return bool(detail) and detail.startswith(RETIMED.split("{", 1)[0])
 
 #: parking: target amplitude = PARK_SHRINK_GAIN * error, never below PARK_MIN_AMPLITUDE [m]
 PARK_SHRINK_GAIN = 5.0
@@ -58,6 +66,7 @@ class Goal:
     window: tuple[float, Any] | None = None  # first reference window (t_from [s], RefSample), see RefBank
     length0: float = 0.0  # [m] path length before the first re-timing (0: never re-timed)
     retimed: int = 0  # [-] re-timings after holds (tracker.hold)
+    rev: int = 0  # [-] revision of the reference (wire.protocol.Reference.rev): a higher one replaces it
 
 
 @dataclass
@@ -146,7 +155,7 @@ class GoalFactory:
         park = {**DEFAULT_PARK, "amplitude": self.park_amplitude, **(ref.park or {})}
         goal = Goal(goal_id=ref.goal_id, robot=robot, mode=mode, t0=ref.t0,
                     goal=(ref.goal[0], ref.goal[1], float(kin.wrap_angle(ref.goal[2]))),
-                    tolerance=ref.tolerance, law=law, law_id=law_id, d=d, park=park)
+                    tolerance=ref.tolerance, law=law, law_id=law_id, d=d, park=park, rev=ref.rev)
         if mode == Mode.PATH:
             goal.ref = self._ref_from_json(ref.trajectory)
             self._arc_table(goal)

@@ -19,7 +19,7 @@ import logging
 from collections.abc import Iterable
 
 from tracker.claims import rendezvous_ranking
-from tracker.goals import Event
+from tracker.goals import Event, is_retimed
 from tracker.slots import ACTIVE_PHASES, Phase
 from wire.protocol import TERMINAL_STATES, Cancel, GoalState, ProtocolError, decode_reference_message
 
@@ -145,6 +145,8 @@ class HotStandby:
                         and ev.state in TERMINAL_STATES)
         if resumed and wire[1] not in TERMINAL_STATES and ev.state in TERMINAL_STATES:
             return False
+        if ev.state.value == wire[1] and is_retimed(ev.detail):  # a newer revision, re-timed in place
+            return True
         return _rank(ev.state.value) > _rank(wire[1])
 
     def _quiet(self, ev: Event) -> None:
@@ -169,8 +171,6 @@ class HotStandby:
             return False
         i = self.index.get(robot)
         goal = self.slots.goals[i] if i is not None else None
-        if goal is not None and goal.goal_id == wire[0] and self.slots.phase[i] in ACTIVE_PHASES:
-            return False
         with m._lock:
             ref = m.references.get(robot)
         if ref is None:
@@ -180,6 +180,9 @@ class HotStandby:
         except (ProtocolError, ValueError):
             return False
         if getattr(msg, "goal_id", None) != wire[0] or isinstance(msg, Cancel):
+            return False
+        if (goal is not None and goal.goal_id == wire[0] and self.slots.phase[i] in ACTIVE_PHASES
+                and goal.rev >= msg.rev):  # it runs that goal at its newest revision
             return False
         log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])
         self.continue_goal(robot, msg)

@@ -38,6 +38,7 @@ __all__ = [
     "DEFAULT_PREFIX",
     "DEFAULT_TOLERANCE",
     "DEFAULT_PARK",
+    "MAX_REV",
     "RESERVED_ROBOT_IDS",
     "ROBOT_ID_PATTERN",
     "ACTIVE_STATES",
@@ -73,6 +74,8 @@ DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
 #: parking reference defaults: amplitude [m]; period [s] (None: the shortest the planner limits allow);
 #: shrink: lower the amplitude as the tracking error falls
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
+#: [-] largest reference revision (``Reference.rev``)
+MAX_REV = 2**31 - 1
 
 
 # -------------------------------------------------------------------------------------- payloads
@@ -164,6 +167,9 @@ class Reference(_Payload):
     or null for mode park, null for mode point).  ``d`` (an addition to the base spec) is the
     controlled-point offset [m]; null selects the default (0 for tracking laws, 0.2 m for point laws).
     ``law`` null selects the tracker's default law (eq28 for path/park, eq14 for point).
+    ``rev`` (default 0) is the revision of the goal's reference: a reference with the goal id the tracker
+    runs and a higher ``rev`` replaces its trajectory in place (the goal goes on, re-timed); the same or a
+    lower ``rev`` is a replay and is ignored.
     """
 
     MAX_BYTES: ClassVar[int] = MAX_JSON_BYTES
@@ -178,6 +184,7 @@ class Reference(_Payload):
     trajectory: dict | None = None  # planner reference JSON
     park: dict | None = None  # {"amplitude" [m], "period" [s] or null, "shrink" bool}
     d: float | None = None  # [m] controlled point offset (null: default per law kind)
+    rev: int = 0  # [-] revision of the goal's reference (a higher one replaces it in place)
     type: str = field(default="reference")
 
     def to_dict(self) -> dict:
@@ -238,8 +245,13 @@ class Reference(_Payload):
                 "shrink": shrink,
             }
         dd = num(d, "d", required=False)
+        rev = d.get("rev", 0)
+        if isinstance(rev, float) and rev.is_integer():  # 2.0 is an integer to JSON Schema
+            rev = int(rev)
+        if isinstance(rev, bool) or not isinstance(rev, int) or not 0 <= rev <= MAX_REV:
+            raise ProtocolError("rev", f"must be an integer in [0, {MAX_REV}], got {rev!r}")
         return cls(goal_id=goal_id, robot=robot, mode=mode, t0=t0, goal=goal, tolerance=tol, law=law,
-                   trajectory=traj, park=park, d=dd)
+                   trajectory=traj, park=park, d=dd, rev=rev)
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from fastapi.testclient import TestClient
 from planner.traffic import TrafficSchedule, TrafficSettings
 from service.app import create_app
 from service.core import Runtime
+from service.db import GoalStore
 from service.dependencies import get_runtime
 from service.planning import InlinePlanner
 from service.settings import Settings
@@ -236,12 +237,24 @@ def _telemetry(robot: str, gid: str, pose, ref_pose, held: dict | None) -> dict:
     }
 
 
-def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_are_rescheduled(tmp_path):
+def _status(app: App, robot: str, gid: str, state: str, detail: str | None = None) -> None:
+    app.runtime.on_event("status", robot, {"t": time.time(), "robot": robot, "tracker": "trk", "goal_id": gid,
+                                           "state": state, "reason": None, "detail": detail})
+
+
+def _sent(app: App, gid: str) -> list:
+    return [m for _, m in app.transport.sent if getattr(m, "goal_id", None) == gid]
+
+
+def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_place(tmp_path):
     """cart1 crosses the floor along y = 0; cart2's goal crosses cart1's path behind it.  cart1's tracker
     reports a pose hold mid-path: the service reserves cart1's footprint where it stands, with no end, and
-    cart2's goal, which would now meet it, is made to wait (preempted by the same goal, ``waiting``) and
-    rescheduled around it; at no moment are the two reservations in conflict.  The hold's end gives the rest
-    of cart1's path, shifted by the hold."""
+    cart2's goal, which would now meet it, is re-timed in place: the goal itself goes ``waiting`` (TRAFFIC,
+    naming cart1), its tracker gets revision 1 of its reference, which stops the cart where it stands (no
+    cancel, no successor goal), then revision 2, rescheduled around cart1; at no moment are the two
+    reservations in conflict.  The tracker's statuses of the standing revision do not end the wait, the
+    scheduled one's do, and the goal ends ``succeeded`` under its own id.  The hold's end gives the rest of
+    cart1's path, shifted by the hold."""
     with in_process(tmp_path) as app:
         sched = app.runtime.traffic.schedule
         for robot in ("cart1", "cart2"):
@@ -250,6 +263,8 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_are_resche
         g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
         g2 = app.post("cart2", (1.2, -1.3, -math.pi / 2)).json()
         assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
+        _status(app, "cart2", g2["id"], "executing")
+        assert app.goal(g2["id"])["state"] == "executing"
         ref1 = decode_reference(app.references()[g1["id"]].trajectory)
         t0 = app.references()[g1["id"]].t0
         tau = 3.5  # cart1 is held when its reference is here: on cart2's way
@@ -257,36 +272,60 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_are_resche
         at = (float(s.x), float(s.y), float(s.theta))
         assert 0.8 < at[0] < 1.6, at
         assert sched.check(time.time()) == []  # positive control: a safe schedule before
+        assert [m.rev for m in _sent(app, g2["id"])] == [0]
         held = {"reason": "POSE_STALE", "since": t0 + tau, "duration": 0.5, "total": 0.5}
         app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
         res1 = sched.get("cart1")
         assert res1.kind.value == "region" and math.isinf(res1.t_end) and res1.goal_id == g1["id"]
         gap = float(np.hypot(res1.tracks[0].head[:, 0] - at[0], res1.tracks[0].head[:, 1] - at[1]).min())
         assert gap < 0.05  # reserved where it stands
-        assert app.goal(g2["id"])["state"] == "preempted"  # it met cart1's held footprint
+        row = app.goal(g2["id"])
+        assert row["state"] == "waiting" and row["reason"] == "TRAFFIC" and "cart1" in row["detail"], row
         assert app.runtime.traffic.retimed == 1
+        stand = _sent(app, g2["id"])[1]
+        assert isinstance(stand, protocol.Reference) and stand.rev == 1  # revision 1, not a cancel
+        ref2 = decode_reference(stand.trajectory)
+        x2, y2, _ = CARTS["cart2"]
+        end = ref2.sample(ref2.duration)
+        assert math.hypot(float(end.x) - x2, float(end.y) - y2) < 0.05 and ref2.duration > 60.0  # it stands
         assert sched.check(time.time()) == []  # and was released with no conflict left
-        new2 = _wait_for(
-            lambda: next(
-                (
-                    g
-                    for g in app.client.get("/v1/goals", headers=AUTH, params={"robot": "cart2"}).json()[
-                        "items"
-                    ]
-                    if g["state"] == "accepted"
-                ),
-                None,
-            ),
-            "cart2's goal rescheduled",
+        sent = _wait_for(
+            lambda: next((m for m in _sent(app, g2["id"]) if getattr(m, "rev", 0) == 2), None),
+            "cart2's goal rescheduled in place",
         )
-        assert new2["id"] != g2["id"] and tuple(new2["pose"]) == (1.2, -1.3, -math.pi / 2)
+        assert app.goal(g2["id"])["state"] == "accepted" and tuple(sent.goal) == (1.2, -1.3, -math.pi / 2)
+        assert not any(isinstance(m, protocol.Cancel) for m in _sent(app, g2["id"]))
         assert sched.check(time.time()) == []
+        _status(app, "cart2", g2["id"], "executing", "re-timed (rev 2)")
+        assert app.goal(g2["id"])["state"] == "executing"
+        _status(app, "cart2", g2["id"], "succeeded")
+        assert app.goal(g2["id"])["state"] == "succeeded"
+        goals2 = app.client.get("/v1/goals", headers=AUTH, params={"robot": "cart2"}).json()["items"]
+        assert [g["id"] for g in goals2] == [g2["id"]]  # no successor goal
         # the hold ends: the rest of cart1's path from where it stands, later by the hold
         t_resume = time.time()
         app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
         res1 = sched.get("cart1")
         assert res1.kind.value == "motion" and res1.t_end >= t_resume + ref1.duration - tau
         assert app.runtime.traffic.held.holds == {}
+
+
+def test_a_waiting_goal_leaves_waiting_for_a_tracker_state_only_when_the_schedule_publishes_it(tmp_path):
+    """The goal log's rule behind re-timing in place: the tracker still runs a waiting goal (its standing
+    revision), and its ``executing`` status must not end the wait; terminal states and a new wait detail
+    still apply, and the schedule's publication (``start_waiting``) moves it on."""
+    store = GoalStore(tmp_path / "g.sqlite3")
+    now = time.time()
+    for gid in ("w", "c"):
+        store.insert({"id": gid, "robot": "cart1", "mode": "path", "state": "executing", "pose": [1, 0, 0],
+                      "tolerance": [0.01, 0.02], "created_at": now, "updated_at": now}, None)
+        assert store.transition(gid, "waiting", "TRAFFIC", "waiting for traffic: x")["state"] == "waiting"
+    for state in ("executing", "accepted", "parking"):
+        assert store.transition("w", state) is None and store.get("w")["state"] == "waiting"
+    assert store.transition("w", "waiting", "TRAFFIC", "waiting for traffic: y")["detail"].endswith("y")
+    assert store.start_waiting("w", None, {}, now) and store.get("w")["state"] == "accepted"
+    assert store.transition("w", "executing", None, "re-timed (rev 2)")["state"] == "executing"  # control
+    assert store.transition("c", "canceled", "CANCELED")["state"] == "canceled"  # cancel while waiting
 
 
 def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
