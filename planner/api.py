@@ -154,9 +154,10 @@ def plan(
     shortcuts : shorten an OMPL path with exact Reeds-Shepp shortcuts (:mod:`planner.shortcut`)
     timing : ``"cc"`` (default: curvature-continuous, rests only at cusps and the goal) or ``"rs_exact"``
         (the exact Reeds-Shepp path, at rest at every change of curvature)
-    reversing : ``"allowed"``, ``"penalised"`` (default) or ``"forbidden"``
-    reverse_penalty : float [-] >= 1, cost factor of a reverse metre (default 2.0)
-    cusp_penalty : float [m] >= 0, cost of a change of direction (default 1.0)
+    reversing : ``"forward_first"`` (default: forward only wherever a forward path is found, else
+        penalised; :mod:`planner.costaware`), ``"penalised"``, ``"allowed"`` or ``"forbidden"``
+    reverse_penalty : float [-] >= 1, cost factor of a reverse metre (default 2.0; penalised, forward_first)
+    cusp_penalty : float [m] >= 0, cost of a change of direction (default 1.0; penalised, forward_first)
 
     Returns
     -------

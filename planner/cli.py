@@ -53,8 +53,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--reverse",
         default=None,
-        metavar="{allowed,penalised,forbidden}",
-        help="reversing mode (default penalised)",
+        metavar="{forward_first,penalised,allowed,forbidden}",
+        help="reversing mode (default forward_first: forward only wherever a forward path is found, "
+        "else penalised)",
     )
     p.add_argument(
         "--reverse-penalty",

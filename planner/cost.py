@@ -3,8 +3,9 @@
 The cost of a path of constant-curvature segments is its forward length, plus ``reverse_penalty`` times
 its reverse length, plus ``cusp_penalty`` per change of direction (Nav2 Smac's ``reverse_penalty`` is
 2.0 by default).  :class:`Reversing` says whether reversing is ``allowed`` (every metre costs one:
-the classic shortest Reeds-Shepp path), ``penalised`` (the default) or ``forbidden`` (Dubins-like, a cart
-that must not reverse).
+the classic shortest Reeds-Shepp path), ``penalised`` (every path priced as above, so a short reverse may
+beat a forward loop), ``forbidden`` (Dubins-like, a cart that must not reverse) or ``forward_first`` (the
+default: forward only where a forward path is found, else penalised; :mod:`planner.costaware`).
 
 :func:`cheapest_words` lists the exact connections between two poses in increasing cost: the 48
 Reeds-Shepp words of :mod:`planner.rs` (unless reversing is forbidden) and the 6 Dubins words (forward
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from planner.errors import InvalidInput
@@ -40,6 +41,11 @@ class Reversing(StrEnum):
     ALLOWED = "allowed"  # reversing costs as much as driving forward, cusps are free
     PENALISED = "penalised"  # reverse metres cost reverse_penalty each, every cusp cusp_penalty
     FORBIDDEN = "forbidden"  # forward only
+    FORWARD_FIRST = "forward_first"  # forward only where a forward path is found, else penalised
+
+
+#: The default reversing mode: a forward path wherever one is found.
+DEFAULT_REVERSING = Reversing.FORWARD_FIRST
 
 
 @dataclass(frozen=True)
@@ -50,12 +56,12 @@ class CostModel:
     ----------
     reversing : Reversing
     reverse_penalty : float
-        [-] cost of one reverse metre (>= 1), used when ``reversing`` is penalised.
+        [-] cost of one reverse metre (>= 1), used when ``reversing`` is penalised or forward_first.
     cusp_penalty : float
-        [m] cost of one change of direction (>= 0), used when ``reversing`` is penalised.
+        [m] cost of one change of direction (>= 0), used when ``reversing`` is penalised or forward_first.
     """
 
-    reversing: Reversing = Reversing.PENALISED
+    reversing: Reversing = DEFAULT_REVERSING
     reverse_penalty: float = DEFAULT_REVERSE_PENALTY  # [-]
     cusp_penalty: float = DEFAULT_CUSP_PENALTY  # [m]
 
@@ -69,7 +75,7 @@ class CostModel:
             An unknown reversing mode (field ``reversing``), a reverse penalty not finite or < 1
             (``reverse_penalty``), a cusp penalty not finite or < 0 (``cusp_penalty``).
         """
-        mode = Reversing.PENALISED if reversing is None else reversing
+        mode = DEFAULT_REVERSING if reversing is None else reversing
         try:
             mode = Reversing(mode)
         except ValueError:
@@ -80,6 +86,10 @@ class CostModel:
         rp = _penalty(reverse_penalty, DEFAULT_REVERSE_PENALTY, 1.0, "reverse_penalty")
         cp = _penalty(cusp_penalty, DEFAULT_CUSP_PENALTY, 0.0, "cusp_penalty")
         return cls(mode, rp, cp)
+
+    def with_reversing(self, reversing: Reversing) -> CostModel:
+        """The same penalties with another reversing mode."""
+        return replace(self, reversing=Reversing(reversing))
 
     @property
     def reverse_factor(self) -> float:
@@ -303,6 +313,7 @@ def path_summary(segments: list[Segment], model: CostModel | None = None) -> dic
 
 
 __all__ = [
+    "DEFAULT_REVERSING",
     "CostModel",
     "Reversing",
     "cheapest_words",

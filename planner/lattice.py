@@ -333,7 +333,8 @@ class HybridAStar:
         Raises
         ------
         NoPathFound
-            The open list ran dry, or the budget or ``max_expansions`` ran out.
+            The open list ran dry (then its ``exhausted`` is True), or the budget or ``max_expansions`` ran
+            out.
         """
         t_begin = time.perf_counter()
         deadline = t_begin + time_budget
@@ -382,10 +383,8 @@ class HybridAStar:
                 tries += 1
                 tail = self._analytic((x, y, th), goal)
                 if tail is not None:
-                    segs = self._backtrack(i, parents, prims_of) + tail
-                    return SearchResult(
-                        merge_segments(segs), expansions, tries, time.perf_counter() - t_begin
-                    )
+                    segs = merge_segments(self._backtrack(i, parents, prims_of) + tail)
+                    return SearchResult(segs, expansions, tries, time.perf_counter() - t_begin)
             c, s = math.cos(th), math.sin(th)
             for si in range(len(self.sets)):
                 pr = self.sets[si]
@@ -416,9 +415,11 @@ class HybridAStar:
                 prims_of.append((si, k))
                 dirs.append(d)
                 heapq.heappush(heap, (g + HEURISTIC_WEIGHT * h, len(xs) - 1))
-        raise NoPathFound(
+        err = NoPathFound(
             f"no collision-free path found ({expansions} expansions in {time.perf_counter() - t_begin:.3f} s)"
         )
+        err.exhausted = not heap  # the open list ran dry (not the budget): no path on this lattice
+        raise err
 
     def _backtrack(self, i: int, parents: list[int], prims_of: list[tuple[int, int]]) -> list[Segment]:
         out = []
@@ -429,22 +430,22 @@ class HybridAStar:
             i = parents[i]
         return out[::-1]
 
-    def shortcut(
-        self, start, goal, segments: list[Segment], deadline: float, cpu_budget: float = math.inf
-    ) -> list[Segment]:
-        """Greedy farthest-free exact shortcuts priced by the cost model
-        (:func:`planner.shortcut.cost_shortcut`)."""
-        return cost_shortcut(self, start, goal, segments, deadline, cpu_budget)
-
 
 def lattice_path(
-    world: Map, start, goal, rho: float, model: CostModel, time_budget: float
+    world: Map,
+    start,
+    goal,
+    rho: float,
+    model: CostModel,
+    time_budget: float,
+    max_expansions: int = MAX_EXPANSIONS,
 ) -> tuple[list[Segment], dict]:
     """Cost-aware collision-free Reeds-Shepp path: Hybrid-A* then exact shortcuts.
 
     The search first keeps :data:`PREFERRED_CLEARANCE` more than the footprint's margin from the
     obstacles (room for the curvature-continuous smoothing, and a path an operator prefers); where that
-    fails (start, goal or a passage too tight), it searches again with the margin alone.
+    fails (start, goal or a passage too tight), it searches again with the margin alone (at most
+    ``max_expansions`` expansions).
 
     Returns
     -------
@@ -475,14 +476,14 @@ def lattice_path(
             if preferred:
                 res = planner.search(start, goal, PREFERRED_SHARE * remaining, PREFERRED_EXPANSIONS)
             else:
-                res = planner.search(start, goal, remaining)
+                res = planner.search(start, goal, remaining, max_expansions)
         except NoPathFound as exc:
             last = exc
             continue
         t1 = time.perf_counter()
         segs = res.segments
         if res.expansions > 0:
-            segs = planner.shortcut(start, goal, segs, deadline, SHORTCUT_BUDGET)
+            segs = cost_shortcut(planner, start, goal, segs, deadline, SHORTCUT_BUDGET)
         info = {
             "expansions": res.expansions,
             "analytic_tries": res.analytic_tries,

@@ -121,8 +121,41 @@ def test_goal_behind_reversing_modes():
     s = forbidden.sample(forbidden.duration)
     assert (s.x, s.y) == pytest.approx(goal[:2], abs=1e-12)
     # penalised: a 1 m reverse (cost 2) beats a forward loop; a 4x penalty no longer does
-    assert reverse_length(plan((0, 0, 0), goal).segments) == pytest.approx(1.0)
-    assert reverse_length(plan((0, 0, 0), goal, reverse_penalty=5.0).segments) == 0.0
+    assert reverse_length(plan((0, 0, 0), goal, reversing="penalised").segments) == pytest.approx(1.0)
+    penalised_5 = plan((0, 0, 0), goal, reversing="penalised", reverse_penalty=5.0)
+    assert reverse_length(penalised_5.segments) == 0.0
+    # the default (forward_first) drives the forward loop, as forbidden does
+    default = plan((0, 0, 0), goal)
+    assert reverse_length(default.segments) == 0.0 and default.length == pytest.approx(forbidden.length)
+    assert default.to_json(dt=0.1)["plan"]["reversing"] == "forward_first"
+
+
+@pytest.mark.parametrize("behind", [0.02, 0.1, 0.3])
+def test_default_does_not_back_up_to_a_goal_just_behind(behind):
+    # free space always has a forward (Dubins) path: the default takes it, even for a goal a few cm
+    # behind the start; control: explicit penalised backs up there (a cheaper cost than a forward loop)
+    goal = (-behind, 0.0, 0.0)
+    penalised = plan((0, 0, 0), goal, reversing="penalised")
+    assert reverse_length(penalised.segments) == pytest.approx(behind)
+    default = plan((0, 0, 0), goal, limits=LIMITS)
+    assert reverse_length(default.segments) == 0.0 and count_cusps(default.segments) == 0
+    assert all(p.direction == 1 for p in default.pieces)  # the timed reference too
+    end = default.sample(default.duration)
+    assert (end.x, end.y) == pytest.approx(goal[:2], abs=1e-9)
+    _check_bounds_and_continuity(default, LIMITS)
+
+
+def test_default_free_space_never_reverses_where_penalised_does():
+    # the bench's free-space queries that penalised drove backwards (goals near the start): none left
+    rng = np.random.default_rng(140)
+    starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(200, 3))
+    goals = starts + np.column_stack([rng.normal(0, 1.0, (200, 2)), rng.uniform(-math.pi, math.pi, 200)])
+    reversed_by_penalised = 0
+    for p, q in zip(starts, goals, strict=True):
+        words = cheapest_words(p, q, 0.5, CostModel.build("penalised"), limit=1)
+        reversed_by_penalised += reverse_length(words[0][1]) > 0.0
+        assert reverse_length(plan(p, q, limits=LIMITS, timing="rs_exact").segments) == 0.0
+    assert reversed_by_penalised >= 20  # control: these goals are ones where penalised reverses
 
 
 def test_default_plans_forward_where_a_forward_path_exists():
@@ -158,6 +191,60 @@ def test_forbidden_reversing_without_forward_path_says_so():
     ref = plan(start, goal, map=world, time_budget=BUDGET)  # positive control: reversing penalised finds one
     assert reverse_length(ref.segments) > 0.0
     assert ref.sample(ref.duration).x == pytest.approx(goal[0])
+
+
+def test_default_falls_back_to_reversing_in_a_dead_end():
+    # facing the closed end of a 1.2 m corridor (no room to turn): no forward path, so the default
+    # reverses (penalised, the same path), while forbidden fails NO_PATH_FOUND saying why
+    world = map_from_dict(DEAD_END)
+    start, goal = (4.5, 1.5, 0.0), (1.0, 1.5, math.pi)
+    with pytest.raises(NoPathFound) as e:
+        plan(start, goal, map=world, reversing="forbidden", time_budget=BUDGET)
+    assert e.value.code == "NO_PATH_FOUND" and "reversing is forbidden" in str(e.value)
+    default = plan(start, goal, map=world, limits=LIMITS, time_budget=BUDGET)
+    assert reverse_length(default.segments) > 0.0 and default.to_json(dt=0.1)["plan"]["forward"] is False
+    penalised = plan(start, goal, map=world, limits=LIMITS, reversing="penalised", time_budget=BUDGET)
+    assert reverse_length(default.segments) == pytest.approx(reverse_length(penalised.segments), abs=0.05)
+    end = default.sample(default.duration)
+    assert (end.x, end.y) == pytest.approx(goal[:2], abs=1e-9)
+    # positive control: the same corridor with the goal facing its open end has a forward path
+    ahead = plan((1.0, 1.5, 0.0), (4.5, 1.5, 0.0), map=world, limits=LIMITS, time_budget=BUDGET)
+    assert reverse_length(ahead.segments) == 0.0
+
+
+MAZE = {  # bench/planner_cc.py's maze
+    "bounds": [0, 0, 10, 10],
+    "obstacles": [
+        {"polygon": [[2, 0], [2.4, 0], [2.4, 7], [2, 7]]},
+        {"polygon": [[4.6, 3], [5.0, 3], [5.0, 10], [4.6, 10]]},
+        {"polygon": [[7.2, 0], [7.6, 0], [7.6, 7], [7.2, 7]]},
+        {"circle": [3.5, 8.5, 0.4]},
+        {"circle": [6.1, 1.5, 0.4]},
+    ],
+    "footprint": {"radius": 0.3, "margin": 0.05},
+}
+
+
+@pytest.mark.parametrize(
+    "start, goal, mirrored",
+    [
+        ((8.61, 2.47, -2.25), (6.7, 7.15, -2.09), False),
+        # a start so close to a wall that the forward search from it is stuck: found from the goal side
+        ((5.78, 6.02, 2.91), (0.72, 5.0, 1.53), True),
+    ],
+)
+def test_default_takes_a_forward_path_where_penalised_reverses_on_a_map(start, goal, mirrored):
+    # maze queries of bench/planner_cc.py whose penalised plan backs up though a forward path exists
+    world = map_from_dict(MAZE)
+    penalised = plan(start, goal, map=world, limits=LIMITS, reversing="penalised", time_budget=BUDGET)
+    assert reverse_length(penalised.segments) > 0.3
+    default = plan(start, goal, map=world, limits=LIMITS, time_budget=BUDGET)
+    assert reverse_length(default.segments) == 0.0 and all(p.direction == 1 for p in default.pieces)
+    info = default.to_json(dt=0.1)["plan"]
+    assert info["forward"] is True and info.get("mirrored", False) is mirrored
+    end = default.sample(default.duration)
+    assert (end.x, end.y) == pytest.approx(goal[:2], abs=1e-9)
+    _check_bounds_and_continuity(default, LIMITS)
 
 
 # --------------------------------------------------------------------------------------------- continuity
@@ -263,6 +350,8 @@ def test_refcart_plan_flags(tmp_path):
         "-1,0,0",
         "--timing",
         "rs_exact",
+        "--reverse",
+        "penalised",
         "--reverse-penalty",
         "1.5",
         "--out",
