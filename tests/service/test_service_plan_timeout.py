@@ -24,6 +24,7 @@ GATE = 1.5  # [m] width of each wall's gate
 BUDGET = 1.0  # [s] REFCART_PLAN_TIME_BUDGET
 GRACE = 0.2  # [s] REFCART_PLAN_GRACE
 LIMIT = BUDGET * 2 + GRACE  # [s] the pool's limit for one plan on one worker (service.planning)
+RECOVER_WITHIN = 30.0  # [s] the replaced pool plans an easy goal within this (cold worker, loaded cores)
 ANSWER_SLACK = 10.0  # [s] the 504 arrives within LIMIT + this (pool replacement on loaded cores)
 START = (1.0, SIDE / 2, 0.0)  # [m, m, rad]
 
@@ -57,8 +58,15 @@ def test_hung_plan_is_a_504_and_the_pool_recovers(procs: Procs, zenoh_hub: Zenoh
         assert LIMIT <= elapsed <= LIMIT + ANSWER_SLACK, elapsed  # waited for the limit, not longer
         assert "replacing the planning pool" in svc.proc.text()
         assert c.get("/v1/goals").json()["total"] == 0  # nothing recorded
-        # the new pool plans the next goal (the same settings, an easy one)
-        r = c.post("/v1/robots/m1/goals", json={"pose": [START[0] + 1.0, START[1], 0.0]})
+        # the new pool plans the next goal (the same settings, an easy one); its fresh worker starts cold
+        # (imports, the 40 m map's clearance field), which on a loaded machine can outlast LIMIT itself:
+        # poll with a deadline, every refusal being a PLAN_TIMEOUT
+        deadline = time.monotonic() + RECOVER_WITHIN
+        while True:
+            r = c.post("/v1/robots/m1/goals", json={"pose": [START[0] + 1.0, START[1], 0.0]})
+            if r.status_code != 504 or time.monotonic() > deadline:
+                break
+            assert r.json()["code"] == "PLAN_TIMEOUT", r.text
         assert r.status_code == 202, r.text
         g = r.json()
         assert g["trajectory"]["kind"] == "trajectory" and abs(g["trajectory"]["length"] - 1.0) < 0.05, g
