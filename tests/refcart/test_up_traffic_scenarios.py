@@ -8,12 +8,14 @@ between them) and its own simulated carts (``refcart sim`` processes connected t
   its next goal when the previous one succeeded);
 - a frozen sim: f1 (a sim process of its own) is frozen by SIGSTOP mid-path; its tracker holds the goal
   (POSE_STALE), the service keeps f1 reserved where it stands and re-times p1, whose scheduled crossing
-  would now meet it (p1's goal preempted by the same goal, which then succeeds); p2 is posted after the
-  freeze and planned around f1.  f1's own goal may fail.
+  would now meet it, in place: p1's goal itself waits (its tracker gets a revision that holds the cart,
+  then the rescheduled one, statuses "re-timed (rev N)"), is never preempted and ends ``succeeded`` under
+  its own id; p2 is posted after the freeze and planned around f1.  f1's own goal may fail.
 
 Each: the least footprint distance over the run (recorded poses on a 10 ms grid, a frozen cart held at its
 last pose) stays above zero, printed and written to ``tests/artifacts/refcart/traffic/<scenario>.json``;
-every goal ends ``succeeded`` (a goal re-timed for traffic ends ``preempted`` by its successor, which must).
+every goal ends ``succeeded`` (a goal the fallback re-times by a successor ends ``preempted`` by it, which
+must succeed; the frozen scenario requires the in-place re-timing: p1's own id succeeds).
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ class Floor:
     http: httpx.Client
     poses: Recorder
     endpoint: str
+    statuses: Recorder
 
     def sim(self, name: str, carts: dict[str, tuple[float, float, float]]):
         argv = ["sim"]
@@ -132,9 +135,10 @@ def floor(tmp_path_factory):
         try:
             with (
                 Recorder(session, "refcart/*/pose") as poses,
+                Recorder(session, "refcart/*/status") as statuses,
                 httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=AUTH, timeout=60) as http,
             ):
-                yield Floor(procs, http, poses, endpoint)
+                yield Floor(procs, http, poses, endpoint, statuses)
         finally:
             session.close()
 
@@ -266,6 +270,7 @@ def run_frozen(floor: Floor) -> dict:
     try:
         wait_until(lambda: (floor.last_x("f1") or 0.0) >= POST_P1_X, 60.0, interval=0.02, message="f1 moving")
         g1 = floor.post("p1", (24.2, 3.7, math.pi / 2))  # too late to cross before f1: held until it passed
+        tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.05}).json()  # first plan
         wait_until(
             lambda: (floor.last_x("f1") or 0.0) >= FREEZE_X, 60.0, interval=0.02, message="f1 mid-path"
         )
@@ -289,11 +294,14 @@ def run_frozen(floor: Floor) -> dict:
             out["goals"].append({"robot": robot, "state": state, "chain": chain})
         out["frozen_at"] = {"t": t_frozen - t0, "x": floor.last_x("f1"), "held_region": held["regions"]}
         out["f1_x_end"] = floor.last_x("f1")
-        tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.05}).json()
         fx, fy = floor.last_xy("f1")
         out["p1_first_reference_to_f1"] = float(
             np.hypot(np.array(tr["x"]) - fx, np.array(tr["y"]) - fy).min()
         )
+        out["p1_statuses"] = [
+            (d.get("state"), d.get("detail")) for d in (x.data for x in floor.statuses.samples)
+            if d.get("goal_id") == g1["id"]
+        ]  # fmt: skip
         report("frozen", floor, [*FROZEN, *PASSERS], t0, out)
     finally:
         frozen.signal(signal.SIGCONT)
@@ -329,7 +337,11 @@ def test_frozen_sim_mid_path_is_passed(runs):
     out = runs["frozen"]
     states = {g["robot"]: g for g in out["goals"]}
     assert states["p1"]["state"] == "succeeded" and states["p2"]["state"] == "succeeded", out
-    assert len(states["p1"]["chain"]) >= 2, out  # p1 was re-timed around the frozen cart
+    assert states["p1"]["chain"] == [states["p1"]["chain"][0]], out  # p1's own goal id succeeded
+    seen = out["p1_statuses"]
+    retimed = [d for st, d in seen if st == "executing" and (d or "").startswith("re-timed (rev ")]
+    assert len(set(retimed)) >= 2, seen  # re-timed in place around the frozen cart: held, then rescheduled
+    assert "preempted" not in [st for st, _ in seen] and seen[-1][0] == "succeeded", seen
     assert out["p1_first_reference_to_f1"] < 2 * RADIUS, out  # as first scheduled it would have hit f1
     assert out["f1_x_end"] < 29.0, out  # positive control: f1 never got there
     assert out["least_clearance"] > 0.0, out
