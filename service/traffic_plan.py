@@ -4,11 +4,12 @@ standing carts, the reference messages of scheduled goals and of goals re-timed 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import TYPE_CHECKING, Any
 
 from planner.limits import Limits
 from planner.reservations import ReservationKind
-from planner.traffic_held import stand_decel, standing_reference
+from planner.traffic_held import STAND_V_EPS, stand_decel, standing_reference
 from service import errors, pipeline
 from wire import protocol
 
@@ -59,9 +60,9 @@ def standing_payload(goal, goal_id: str, pose, v0: float, omega0: float, limits,
 
 def stand_in_place(rt, cur, goal, goal_id: str, rev: int, now: float):
     """What re-timing ``goal`` in place at ``now`` [s] publishes and reserves: ``(payload, pose [m, m, rad],
-    speed [m/s], brake limits)`` for its cart, whose current reservation is ``cur`` (its motion gives the
-    speed and turn rate the stop run starts from); None when it cannot be (not a path goal, no transport,
-    no fresh pose)."""
+    speed [m/s], brake limits)`` for its cart, whose current reservation is ``cur``; the stop run starts
+    from the cart's measured speed and turn rate when its poses carry them, else its motion's; None when
+    it cannot be (not a path goal, no transport, no fresh pose)."""
     if goal.mode.value != "path" or rt.transport is None:
         return None
     try:
@@ -72,6 +73,10 @@ def stand_in_place(rt, cur, goal, goal_id: str, rev: int, now: float):
     if cur is not None and cur.kind == ReservationKind.MOTION and cur.reference is not None:
         s = cur.reference.sample(min(max(now - cur.t0, 0.0), cur.reference.duration))
         v0, w0, limits = float(s.v), float(s.omega), getattr(cur.reference, "limits", None)
+    info = rt.transport.robot(goal.robot)
+    measured = (float(info.pose.v), float(info.pose.omega)) if info is not None and info.pose else (0.0, 0.0)
+    if abs(measured[0]) > STAND_V_EPS and all(math.isfinite(q) for q in measured):
+        v0, w0 = measured  # the cart's own speed when its poses carry it
     try:
         payload, brake = standing_payload(goal, goal_id, pose, v0, w0, limits, rev, now)
     except ValueError:
