@@ -14,7 +14,9 @@ points, slower runs, a replan around the blockers.  A goal whose final pose lies
 footprint is a 409 ``GOAL_OCCUPIED`` naming the cart.  A goal that cannot be scheduled within the horizon
 is recorded in the service-side state ``waiting`` (reason ``TRAFFIC``, the detail names the blocking
 robots), not published, and rescheduled by :meth:`Traffic.run` whenever the schedule changes (a goal
-ends, a cart is canceled) and every :data:`RETRY_PERIOD`.  Cancel and preempt work in that state.  When
+ends, a cart is canceled) and every :data:`RETRY_PERIOD`.  Cancel and preempt work in that state.  A path
+goal a held cart's reservation meets waits in place, under its own id (:meth:`Traffic._wait_in_place`):
+its tracker gets a standing revision of its reference, then the scheduled one (``Reference.rev``).  When
 a goal ends, what is left of its reservation is replaced in one step (no gap): succeeded by the cart's
 footprint where it stands, canceled/preempted/failed by the hull of where it may still brake.
 """
@@ -35,17 +37,9 @@ from planner.errors import PlannerError
 from planner.reservations import ReservationKind
 from planner.traffic import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule, TrafficSettings
 from planner.traffic_held import HOLD_LOOKAHEAD, HeldCarts
-from service import errors, pipeline
+from service import errors, pipeline, traffic_plan
 from service.schemas import GoalState, Mode
-from service.traffic_plan import (
-    STAND_HOLD,
-    STAND_REFRESH,
-    KeepoutPlanner,
-    decode_reference,
-    reference_payload,
-    stand_in_place,
-    standing_payload,
-)
+from service.traffic_plan import KeepoutPlanner, decode_reference
 from wire import protocol
 
 if TYPE_CHECKING:
@@ -402,7 +396,7 @@ class Traffic:
         loop then publishes the scheduled reference as the revision after.  False (nothing done) when it
         cannot be: not a path goal, no transport, no fresh pose of the cart, the goal no longer active."""
         rt, now, rev = self.rt, time.time(), self.revs.get(goal_id, 0) + 1
-        stand = stand_in_place(rt, self.schedule.get(robot), goal, goal_id, rev, now)
+        stand = traffic_plan.stand_in_place(rt, self.schedule.get(robot), goal, goal_id, rev, now)
         if stand is None:
             return False
         payload, pose, speed, brake = stand
@@ -416,19 +410,19 @@ class Traffic:
         self.revs[goal_id] = rev
         self.schedule.release(robot, now, pose, speed=speed, limits=brake)
         self._released[robot] = now
-        self.waiting[goal_id] = Waiting(goal_id, goal, now, blocking, full, now + STAND_HOLD)
+        self.waiting[goal_id] = Waiting(goal_id, goal, now, blocking, full, now + traffic_plan.STAND_HOLD)
         return True
 
     def _refresh_stand(self, w: Waiting) -> None:
         """Publish a fresh standing reference for a goal waiting in place whose hold ends soon."""
         rt, now = self.rt, time.time()
-        if w.stand_until is None or now < w.stand_until - STAND_REFRESH or rt.transport is None:
+        if w.stand_until is None or now < w.stand_until - traffic_plan.STAND_REFRESH or rt.transport is None:
             return
         pose = pipeline.start_pose(rt.transport, rt.store, w.goal.robot, rt.settings.pose_stale_after)
         rev = self.revs.get(w.goal_id, 0) + 1
-        payload, _ = standing_payload(w.goal, w.goal_id, pose, 0.0, 0.0, None, rev, now)
+        payload, _ = traffic_plan.standing_payload(w.goal, w.goal_id, pose, 0.0, 0.0, None, rev, now)
         rt.transport.send_reference(w.goal.robot, payload)
-        self.revs[w.goal_id], w.stand_until = rev, now + STAND_HOLD
+        self.revs[w.goal_id], w.stand_until = rev, now + traffic_plan.STAND_HOLD
 
     async def _retry(self, w: Waiting) -> None:
         rt = self.rt
@@ -460,7 +454,7 @@ class Traffic:
             )
             rev = self.revs[w.goal_id] + 1 if w.goal_id in self.revs else 0  # in place: the next revision
             self.revs[w.goal_id] = rev
-            payload = reference_payload(w.goal, w.goal_id, adm.t0, adm.plan.reference, rev)
+            payload = traffic_plan.reference_payload(w.goal, w.goal_id, adm.t0, adm.plan.reference, rev)
             reference = (
                 None if adm.plan.reference is None else json.dumps(adm.plan.reference, allow_nan=False)
             )
