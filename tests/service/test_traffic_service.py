@@ -310,6 +310,52 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_pl
         assert app.runtime.traffic.held.holds == {}
 
 
+def _wait_in_place_for_good(app: App) -> str:
+    """cart2's goal ends where cart1 is then held (a pose hold mid-path): re-timed in place, it stays
+    ``waiting`` (its goal lies in cart1's held footprint); returns its id."""
+    for robot in ("cart1", "cart2"):
+        app.transport.announce_tracker("trk")
+        app.transport.claim(robot, "trk")
+    g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
+    g2 = app.post("cart2", (1.6, 0.0, -math.pi / 2)).json()
+    assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
+    ref1, t0 = decode_reference(app.references()[g1["id"]].trajectory), app.references()[g1["id"]].t0
+    s = ref1.sample(3.5)
+    at = (float(s.x), float(s.y), float(s.theta))
+    held = {"reason": "POSE_STALE", "since": t0 + 3.5, "duration": 0.5, "total": 0.5}
+    app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+    _wait_for(lambda: "footprint of cart1" in (app.goal(g2["id"])["detail"] or ""), "the retry: no way")
+    assert app.goal(g2["id"])["state"] == "waiting"
+    assert [getattr(m, "rev", None) for m in _sent(app, g2["id"])] == [0, 1]  # the standing revision
+    return g2["id"]
+
+
+def test_a_goal_waiting_in_place_can_be_canceled_and_its_cart_is_told(tmp_path):
+    with in_process(tmp_path) as app:
+        gid = _wait_in_place_for_good(app)
+        assert not any(isinstance(m, protocol.Cancel) for m in _sent(app, gid))  # positive control
+        c = app.client.delete(f"/v1/goals/{gid}", headers=AUTH)
+        assert c.status_code == 200 and c.json()["state"] == "canceled", c.text
+        assert isinstance(_sent(app, gid)[-1], protocol.Cancel)  # its tracker stops the standing revision
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+        assert gid not in app.runtime.traffic.revs
+
+
+def test_a_goal_waiting_in_place_can_be_preempted_and_its_cart_is_told(tmp_path):
+    with in_process(tmp_path) as app:
+        gid = _wait_in_place_for_good(app)
+        new = app.post("cart2", (0.6, 1.5, 0.0)).json()
+        assert new["state"] in ("accepted", "waiting"), new
+        assert app.goal(gid)["state"] == "preempted"
+        last = [m for r, m in app.transport.sent if r == "cart2"][-1]
+        # the tracker is told: the new goal's reference preempts it there, or (the new goal waiting) a cancel
+        assert (isinstance(last, protocol.Reference) and last.goal_id == new["id"]) or (
+            isinstance(last, protocol.Cancel) and last.goal_id == gid
+        ), last
+        waiting = app.client.get("/v1/traffic", headers=AUTH).json()["waiting"]
+        assert gid not in [w["goal_id"] for w in waiting]
+
+
 def test_a_waiting_goal_leaves_waiting_for_a_tracker_state_only_when_the_schedule_publishes_it(tmp_path):
     """The goal log's rule behind re-timing in place: the tracker still runs a waiting goal (its standing
     revision), and its ``executing`` status must not end the wait; terminal states and a new wait detail
