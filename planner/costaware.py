@@ -6,10 +6,10 @@ cheapest free exact word if there is one, else Hybrid-A* (:func:`planner.lattice
 
 Reversing ``forward_first`` (the default) plans with reversing forbidden first and falls back to
 ``penalised`` only when that finds no path: in free space a forward (Dubins) word always exists, so the
-default never reverses there; with a map the forward search is capped (:data:`FORWARD_EXPANSIONS`
-expansions, :data:`FORWARD_SHARE` of the budget) so that a goal with no forward path (a dead end) costs
-a bounded search before the penalised one.  A forward search that proves there is no forward path (its
-open list ran dry) falls back at once.
+default never reverses there.  With a map the forward searches are capped in expansions and share of
+the budget, and a short search from the goal's side tells a dead end (its open list runs dry) from a
+hard query (:func:`_forward_first`), so that a goal with no forward path costs a bounded search before
+the penalised one.
 """
 
 from __future__ import annotations
@@ -22,15 +22,19 @@ from planner.clothoid import pieces_are_free, segments_to_pieces
 from planner.cost import CostModel, Reversing, cheapest_words
 from planner.errors import InvalidInput, NoPathFound
 from planner.geometry import Segment
-from planner.lattice import lattice_path
+from planner.lattice import HybridAStar, lattice_path
 from planner.maps import Map
 from planner.rs import ReedsShepp
 
 #: The cost-aware planner's name (``planner=`` of :func:`planner.api.plan`, ``--planner``).
 LATTICE = "lattice"
-#: Most node expansions of the forward search of ``forward_first`` (bench/planner_cc.py: a found forward
-#: path took at most ~1600, most under 600; a dead end runs to the cap).
+#: Node expansions of the forward searches of ``forward_first`` (:func:`_forward_first`; measured on the
+#: maps of bench/planner_cc.py: a forward path found took at most ~1600 expansions, most under 150; where
+#: there is none, one end is in a pocket whose open list runs dry within ~40).
+FORWARD_FIRST_EXPANSIONS = 100
 FORWARD_EXPANSIONS = 1000
+MIRRORED_EXPANSIONS = 150
+PROBE_EXPANSIONS = 64
 #: Share of the budget the forward search of ``forward_first`` may use.
 FORWARD_SHARE = 0.5
 #: Least share of the budget the penalised search after it gets (should a loaded machine have slowed it).
@@ -104,15 +108,32 @@ def _mirrored(segments: list[Segment]) -> list[Segment]:
     return [Segment(-s.kappa, s.direction, s.length) for s in reversed(segments)]
 
 
+def _forward_search(world: Map, start, goal, rho: float, model: CostModel, budget: float, cap: int):
+    """``(segments, info)`` of a forward lattice search, or whether its open list ran dry (bool)."""
+    try:
+        return lattice_path(world, start, goal, rho, model, budget, cap)
+    except NoPathFound as exc:
+        return bool(getattr(exc, "exhausted", False))
+
+
 def _forward_first(
     start, goal, world: Map | None, rho: float, model: CostModel, time_budget: float
 ) -> tuple[list[Segment], dict]:
     """Reversing forbidden first, then penalised (the same penalties) if no forward path was found.
 
-    With a map: the forward search from the start (at most :data:`FORWARD_EXPANSIONS`); if its open list
-    ran dry (the lattice is stuck near the start: a pocket it cannot turn in, or a start so close to a
-    wall that its primitives miss the way out) the same forward problem is searched from the goal turned
-    around to the start turned around (:func:`_mirrored`); then the penalised search.
+    With a map, forward searches (each within :data:`FORWARD_SHARE` of the budget):
+
+    1. from the start, at most :data:`FORWARD_FIRST_EXPANSIONS` (most forward paths are found so);
+    2. if its open list ran dry, the lattice is stuck near the start (a pocket it cannot turn in, or a
+       start so close to a wall that its primitives miss the way out): the same forward problem from the
+       goal turned around to the start turned around (:func:`_mirrored`), at most
+       :data:`MIRRORED_EXPANSIONS`;
+    3. if it ran out of expansions instead: a probe from the goal turned around (at most
+       :data:`PROBE_EXPANSIONS`, the margin alone); if its open list runs dry the goal can only be
+       reached backwards (a dead end); otherwise the search from the start again, at most
+       :data:`FORWARD_EXPANSIONS`;
+
+    then the penalised search.
     """
     t0 = time.perf_counter()
     forward = model.with_reversing(Reversing.FORBIDDEN)
@@ -120,24 +141,27 @@ def _forward_first(
         segs, info = cost_aware_path(start, goal, None, rho, forward, time_budget)
         return segs, {**info, "forward": True, "forward_search_time": time.perf_counter() - t0}
     share = FORWARD_SHARE * time_budget
-    try:
-        segs, info = lattice_path(world, start, goal, rho, forward, share, FORWARD_EXPANSIONS)
-        return segs, {**info, "forward": True, "forward_search_time": time.perf_counter() - t0}
-    except NoPathFound as exc:
-        stuck = getattr(exc, "exhausted", False)
-    if stuck:
-        try:
-            segs, info = lattice_path(
-                world, _flip(goal), _flip(start), rho, forward, share, FORWARD_EXPANSIONS
-            )
-            segs = _mirrored(segs)
+    res = _forward_search(world, start, goal, rho, forward, share, FORWARD_FIRST_EXPANSIONS)
+    mirrored = False
+    if res is True:
+        mirrored = True
+        res = _forward_search(world, _flip(goal), _flip(start), rho, forward, share, MIRRORED_EXPANSIONS)
+        if not isinstance(res, bool):
+            segs = _mirrored(res[0])
             # certified again in the start's frame: the footprint turned around need not be the same
-            if pieces_are_free(world, start, segments_to_pieces(segs)):
-                t_forward = time.perf_counter() - t0
-                return segs, {**info, "forward": True, "mirrored": True, "forward_search_time": t_forward}
-        except NoPathFound:
-            pass
+            res = (segs, res[1]) if pieces_are_free(world, start, segments_to_pieces(segs)) else False
+    elif res is False:
+        try:
+            HybridAStar(world, rho, forward).search(_flip(goal), _flip(start), share, PROBE_EXPANSIONS)
+            dead_end = False
+        except NoPathFound as exc:
+            dead_end = bool(getattr(exc, "exhausted", False))
+        if not dead_end:
+            res = _forward_search(world, start, goal, rho, forward, share, FORWARD_EXPANSIONS)
     t_forward = time.perf_counter() - t0
+    if not isinstance(res, bool):
+        info = {**res[1], "forward": True, "forward_search_time": t_forward}
+        return res[0], {**info, "mirrored": True} if mirrored else info
     remaining = max(time_budget - t_forward, FALLBACK_MIN_SHARE * time_budget)
     segs, info = lattice_path(world, start, goal, rho, model.with_reversing(Reversing.PENALISED), remaining)
     return segs, {**info, "forward": False, "forward_search_time": t_forward}

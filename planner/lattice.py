@@ -444,8 +444,8 @@ def lattice_path(
 
     The search first keeps :data:`PREFERRED_CLEARANCE` more than the footprint's margin from the
     obstacles (room for the curvature-continuous smoothing, and a path an operator prefers); where that
-    fails (start, goal or a passage too tight), it searches again with the margin alone (at most
-    ``max_expansions`` expansions).
+    fails (start, goal or a passage too tight), it searches again with the margin alone (each search at
+    most ``max_expansions`` expansions).
 
     Returns
     -------
@@ -474,7 +474,8 @@ def lattice_path(
         )
         try:
             if preferred:
-                res = planner.search(start, goal, PREFERRED_SHARE * remaining, PREFERRED_EXPANSIONS)
+                cap = min(PREFERRED_EXPANSIONS, max_expansions)
+                res = planner.search(start, goal, PREFERRED_SHARE * remaining, cap)
             else:
                 res = planner.search(start, goal, remaining, max_expansions)
         except NoPathFound as exc:
