@@ -350,7 +350,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    "the goal) or rs_exact (the exact Reeds-Shepp path, at rest at every change of curvature)")
     p.add_argument("--reverse", choices=[r.value for r in Reversing], default=None,
                    help="path goals: may the cart drive backwards (service default penalised; forbidden: "
-                   "forward only, NO_PATH_FOUND when no forward path exists)")
+                   "forward only, NO_PATH_FOUND when no forward path exists; forward_first: forward only "
+                   "wherever a forward path is found, else penalised)")
     p.add_argument("--reverse-penalty", type=finite, default=None, metavar="F",
                    help="path goals: cost factor of a reverse metre, 1..1000 (default 2; with "
                    "--reverse penalised)")

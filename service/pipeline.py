@@ -43,6 +43,7 @@ from service.planning import Planner, PlanRequest
 from service.schemas import (
     DEFAULT_REVERSING,
     DEFAULT_TIMING,
+    PENALISED_MODES,
     GoalIn,
     GoalState,
     LawIn,
@@ -150,12 +151,13 @@ def planning_options(body: GoalIn) -> PlanningOut | None:
     """The planning options of a path goal with the planner's defaults filled in (None for park and
     point goals, which plan no path): what the goal's record shows and the planner gets.
 
-    The penalties are None unless reversing is penalised (the schema refuses them otherwise).
+    The penalties are None unless reversing is penalised or forward_first (the schema refuses them
+    otherwise).
     """
     if Mode(body.mode) is not Mode.PATH:
         return None
     reversing = Reversing(body.reversing or DEFAULT_REVERSING)
-    if reversing is not Reversing.PENALISED:
+    if reversing not in PENALISED_MODES:
         return PlanningOut(timing=body.timing or DEFAULT_TIMING, reversing=reversing)
     return PlanningOut(
         timing=body.timing or DEFAULT_TIMING,

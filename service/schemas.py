@@ -75,6 +75,8 @@ class Timing(enum.StrEnum):
 
 DEFAULT_TIMING = Timing.CC
 DEFAULT_REVERSING = Reversing.PENALISED
+#: The reversing modes that use reverse_penalty and cusp_penalty (forward_first: in its fallback).
+PENALISED_MODES = (Reversing.PENALISED, Reversing.FORWARD_FIRST)
 #: The planning options of a goal body: they shape the planned path, so only ``path`` goals take them.
 PLAN_OPTIONS = ("timing", "reversing", "reverse_penalty", "cusp_penalty")
 
@@ -243,17 +245,18 @@ class GoalIn(BaseModel):
         None,
         description="path goals: allowed (reverse metres cost as forward ones, cusps free) | penalised "
         "(default: reverse_penalty and cusp_penalty apply) | forbidden (forward only; a goal with no "
-        "forward path fails NO_PATH_FOUND)",
+        "forward path fails NO_PATH_FOUND) | forward_first (forward only wherever a forward path is found, "
+        "else penalised)",
     )
     reverse_penalty: Annotated[Num, Field(ge=MIN_REVERSE_PENALTY, le=MAX_PENALTY)] | None = Field(
         None,
         description=f"[-] cost factor of a reverse metre, default {DEFAULT_REVERSE_PENALTY:g}; "
-        "with reversing penalised only",
+        "with reversing penalised or forward_first only",
     )
     cusp_penalty: Annotated[Num, Field(ge=0.0, le=MAX_PENALTY)] | None = Field(
         None,
         description=f"[m] cost of a change of direction, default {DEFAULT_CUSP_PENALTY:g}; "
-        "with reversing penalised only",
+        "with reversing penalised or forward_first only",
     )
 
     @field_validator(*PLAN_OPTIONS)
@@ -271,7 +274,7 @@ class GoalIn(BaseModel):
                 {"field": info.field_name, "mode": Mode(mode).value},
             )
         reversing = info.data.get("reversing")
-        if info.field_name.endswith("_penalty") and reversing not in (None, Reversing.PENALISED):
+        if info.field_name.endswith("_penalty") and reversing not in (None, *PENALISED_MODES):
             raise PydanticCustomError(
                 "penalty_unused",
                 "{field} applies only with reversing penalised (got reversing {reversing})",

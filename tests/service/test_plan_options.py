@@ -114,6 +114,8 @@ GOOD = [
     (_goal(reversing="penalised", reverse_penalty=MAX_PENALTY, cusp_penalty=MAX_PENALTY),
      {"timing": "cc", "reversing": "penalised", "reverse_penalty": MAX_PENALTY, "cusp_penalty": MAX_PENALTY},
      "cc"),
+    (_goal(reversing="forward_first", reverse_penalty=3.0),  # its fallback is penalised: the penalties apply
+     {"timing": "cc", "reversing": "forward_first", "reverse_penalty": 3.0, "cusp_penalty": 1.0}, "cc"),
 ]
 
 
@@ -213,5 +215,5 @@ def test_openapi_documents_the_options(svc: App):
     assert set(PLAN_OPTIONS) <= set(props)
     schemas = doc["components"]["schemas"]
     assert schemas["Timing"]["enum"] == ["cc", "rs_exact"]
-    assert schemas["Reversing"]["enum"] == ["allowed", "penalised", "forbidden"]
+    assert schemas["Reversing"]["enum"] == ["allowed", "penalised", "forbidden", "forward_first"]
     assert "pose" in props and "speed" not in props  # positive and negative control of the lookup
