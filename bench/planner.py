@@ -50,7 +50,7 @@ RHO = 0.5  # [m]
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
 SECTIONS = ("free", "obstacles", "cc")
 #: The methods of bench/planner_cc.py on the maps (its METHODS).
-CC_METHODS = ("before", "lattice_rs", "after", "lattice_allowed", "forward_only", "aorrtc_long")
+CC_METHODS = ("before", "lattice_rs", "after", "penalised", "lattice_allowed", "forward_only", "aorrtc_long")
 LENGTH_RTOL = 1e-6  # a path is "longer" when it exceeds the other by more than this (relative)
 
 
@@ -267,6 +267,7 @@ def cost_aware(args) -> dict:
         "turning_radius": planner_cc.RHO,
         "cost_model": planner_cc.MODEL.to_dict(),
         "s_curves": planner_cc.s_curves(),
+        "dead_end": planner_cc.dead_end(),
         "free_space": planner_cc.free_space(args.queries, args.cc_seed),
         "obstacles": planner_cc.obstacles(
             args.map_queries,

@@ -11,7 +11,10 @@ Prints the figures and writes ``bench/planner_cc.json``:
 
 Methods: ``before`` = AORRTC 1 s + exact Reeds-Shepp timing (the previous default), ``lattice_rs`` =
 cost-aware Hybrid-A* + exact timing, ``after`` = the new default (Hybrid-A* + curvature-continuous
-timing), ``aorrtc_long`` = AORRTC with a long budget (path cost only).
+timing, reversing ``forward_first``: forward only wherever a forward path is found, else penalised),
+``penalised`` = the same with reversing penalised (the default before forward_first), ``aorrtc_long`` =
+AORRTC with a long budget (path cost only).  For ``after``: how often it fell back to reversing
+(``fallback_share``) and the time its forward searches took then (``fallback_forward_ms``).
 
 Usage: ``.venv/bin/python bench/planner_cc.py [--queries N] [--map-queries K] [--long-budget S] [--quick]``
 """
@@ -41,7 +44,7 @@ from planner.rs import ReedsShepp  # noqa: E402
 RHO = 0.5  # [m]
 #: The issue's limits.
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
-MODEL = CostModel()  # default: penalised, reverse x2, 1 m per cusp
+MODEL = CostModel()  # default (forward_first), priced as penalised: reverse x2, 1 m per cusp
 #: The previous default's meaning: the shortest Reeds-Shepp path (reversing costs as much as driving
 #: forward, cusps are free), timed rest to rest along its exact segments.
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
@@ -88,6 +91,8 @@ def summary(ref) -> dict:
         "stops": stops,
         "cost": MODEL.cost(segs),
         "deviation": getattr(ref, "rs_deviation", 0.0),
+        "forward": getattr(ref, "info", {}).get("forward"),
+        "forward_search_time": getattr(ref, "info", {}).get("forward_search_time"),
     }
 
 
@@ -127,6 +132,8 @@ def run(method: str, world, p, q, long_budget: float):
         ref = plan(p, q, map=world, limits=LIMITS, timing="rs_exact")
     elif method == "after":
         ref = plan(p, q, map=world, limits=LIMITS)
+    elif method == "penalised":
+        ref = plan(p, q, map=world, limits=LIMITS, reversing="penalised")
     elif method == "forward_only":
         ref = plan(p, q, map=world, limits=LIMITS, reversing="forbidden")
     elif method == "lattice_allowed":
@@ -149,7 +156,7 @@ def run(method: str, world, p, q, long_budget: float):
     return out
 
 
-METHODS = ("before", "lattice_rs", "after", "lattice_allowed", "forward_only", "aorrtc_long")
+METHODS = ("before", "lattice_rs", "after", "penalised", "lattice_allowed", "forward_only", "aorrtc_long")
 
 
 def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=None, methods=METHODS) -> dict:
@@ -202,6 +209,10 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=Non
                 "cpu_ms_p50": 1e3 * pct(cpu[m], 50),
                 "cpu_ms_p99": 1e3 * pct(cpu[m], 99),
             }
+            if m == "after":
+                fb = [rows[m][i] for i in ok if rows[m][i]["forward"] is False]
+                entry["fallback_share"] = len(fb) / len(ok) if ok else None
+                entry["fallback_forward_ms"] = [1e3 * r["forward_search_time"] for r in fb]
             if m != "aorrtc_long":
                 entry["stops_mean"] = float(np.mean([rows[m][i]["stops"] for i in ok])) if ok else None
                 entry["duration_s_mean"] = (
@@ -238,6 +249,12 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=Non
                 f"{e['latency_ms_p50']:7.1f} {e['latency_ms_p99']:7.1f} "
                 f"{e['cpu_ms_p50']:6.1f} {e['cpu_ms_p99']:6.1f}"
             )
+        if "after" in table and table["after"]["fallback_share"] is not None:
+            fb = table["after"]["fallback_forward_ms"]
+            print(
+                f"  after: fell back to reversing in {100 * table['after']['fallback_share']:.0f} % of the "
+                f"queries, its forward searches then took {pct(fb, 50):.1f} ms p50, {pct(fb, 100):.1f} ms max"
+            )
     return results
 
 
@@ -249,7 +266,7 @@ def free_space(n: int, seed: int) -> dict:
     goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
     plan((0, 0, 0), (1, 1, 1), limits=LIMITS)  # warm-up
     out = {}
-    for name, kw in (("before", BEFORE), ("after", {})):
+    for name, kw in (("before", BEFORE), ("penalised", {"reversing": "penalised"}), ("after", {})):
         ratio, lat, cpu, rev, stops, cusps, dev = [], [], [], [], [], [], []
         for p, q in zip(starts, goals, strict=True):
             t0 = time.perf_counter()
@@ -292,6 +309,49 @@ def free_space(n: int, seed: int) -> dict:
             f"stops {d['stops_mean']:.2f} mean, between cusps: "
             f"{d['queries_with_stops_between_cusps']} queries; latency p50 {d['latency_ms']['p50']:.2f} ms "
             f"p99 {d['latency_ms']['p99']:.2f} ms"
+        )
+    return out
+
+
+#: A 1.2 m wide corridor closed at x = 5.2 m (tests/planner/test_planner_cc.py): facing its end, the goal
+#: behind, heading back, has no forward path.
+DEAD_END = {
+    "bounds": [0.0, 0.0, 6.0, 3.0],
+    "obstacles": [
+        {"polygon": [[0.0, 0.0], [6.0, 0.0], [6.0, 0.9], [0.0, 0.9]]},
+        {"polygon": [[0.0, 2.1], [6.0, 2.1], [6.0, 3.0], [0.0, 3.0]]},
+        {"polygon": [[5.2, 0.9], [6.0, 0.9], [6.0, 2.1], [5.2, 2.1]]},
+    ],
+    "footprint": {"radius": 0.3, "margin": 0.05},
+}
+
+
+def dead_end(repeats: int = 20) -> dict:
+    """Latency of the corridor dead end: the default (forward search, then the penalised fallback) against
+    reversing penalised and forbidden (NO_PATH_FOUND)."""
+    world = map_from_dict(DEAD_END)
+    start, goal = (4.5, 1.5, 0.0), (1.0, 1.5, math.pi)
+    out = {}
+    for name, kw in (
+        ("after", {}),
+        ("penalised", {"reversing": "penalised"}),
+        ("forbidden", {"reversing": "forbidden"}),
+    ):
+        lat, fwd = [], []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            try:
+                ref = plan(start, goal, map=world, limits=LIMITS, time_budget=3.0, **kw)
+                fwd.append(ref.info.get("forward_search_time") or 0.0)
+            except NoPathFound:
+                pass
+            lat.append(time.perf_counter() - t0)
+        out[name] = {"latency_ms_p50": 1e3 * pct(lat, 50), "latency_ms_max": 1e3 * max(lat)}
+        if fwd and name == "after":
+            out[name]["forward_search_ms_p50"] = 1e3 * pct(fwd, 50)
+        print(
+            f"dead end, {name}: latency p50 {out[name]['latency_ms_p50']:.1f} ms "
+            f"max {out[name]['latency_ms_max']:.1f} ms"
         )
     return out
 
@@ -345,6 +405,7 @@ def main() -> None:
         "turning_radius": RHO,
         "cost_model": MODEL.to_dict(),
         "s_curves": s_curves(),
+        "dead_end": dead_end(),
         "free_space": free_space(a.queries, a.seed),
         "obstacles": obstacles(a.map_queries, a.long_budget, a.repeats, a.seed),
     }
