@@ -192,7 +192,8 @@ def _credentials(state_dir: Path, args: argparse.Namespace):  # noqa: ANN202 - w
     from wire import zsecrets
 
     robots = [f"cart{i + 1}" for i in range(args.carts)]
-    return zsecrets.write_credentials(state_dir / "zenoh", zsecrets.up_users(robots), args.zenoh_listen)
+    users = zsecrets.up_users(robots, (zsecrets.UP_SIM_ID,))
+    return zsecrets.write_credentials(state_dir / "zenoh", users, args.zenoh_listen)
 
 
 def _print_zenoh(args: argparse.Namespace, creds: object | None) -> None:
@@ -253,7 +254,9 @@ def run(args: argparse.Namespace) -> int:
         if args.pose_timeout is not None:
             tracker += ["--pose-timeout", str(args.pose_timeout)]
         children.start("tracker", tracker, env_of("tracker"))
-        children.start("sim", ["sim", "--robots", str(args.carts), *zargs], env_of("sim"))
+        from wire.zsecrets import UP_SIM_ID  # the batch sender its ``sim`` user is granted
+
+        children.start("sim", ["sim", "--robots", str(args.carts), "--id", UP_SIM_ID, *zargs], env_of("sim"))
 
         deadline = time.monotonic() + READY_TIMEOUT
         ready = False

@@ -12,11 +12,14 @@ service  ``P/*/reference``                                      ``P/*/{pose,tele
                                                                 ``P/alive``, ``P/claim``, ``P/fleet``
 tracker  ``P/*/{cmd,telemetry,status}``, ``P/tracker/T/stats``, ``P/*/{pose,reference,status}``, liveliness
          tokens ``P/alive/tracker/T``, ``P/claim/*/T``,          under ``P/alive``, ``P/claim``,
-         ``P/fleet/member/T``; answers ``P/fleet/reference/*``  ``P/fleet``; asks ``P/fleet/reference/*``
+         ``P/fleet/member/T``; answers ``P/fleet/reference/*``  ``P/fleet``; asks ``P/fleet/reference/*``;
+         ``P/batch/*/cmd``, ``P/batch/T/telemetry``              ``P/batch/*/pose``
 robot    ``P/R/pose`` and the token ``P/alive/robot/R``, for    ``P/R/cmd``; tokens ``P/alive/robot/R``,
-         each of its robot ids R only                           ``P/claim/R/*``, ``P/alive/tracker/*``
-viewer   nothing                                                ``P/*/{telemetry,pose,status}``, liveliness
-                                                                under ``P/alive``
+         each of its robot ids R only; ``P/batch/S/pose`` for   ``P/claim/R/*``, ``P/alive/tracker/*``;
+         each of its batch senders S                            ``P/batch/S/cmd``
+viewer   nothing                                                ``P/*/{telemetry,pose,status}``,
+                                                                ``P/batch/*/telemetry``, liveliness under
+                                                                ``P/alive``
 ros2-    ``N/**`` for each ROS namespace N it serves, nothing   ``N/**``
 bridge   under ``P`` (zenoh-bridge-ros2dds)
 ros2-    as a robot for its ids R, plus ``N/cmd_vel``           as a robot, plus ``N/odom``
@@ -24,7 +27,11 @@ adapter  (``refcart ros2 --transport bridge``)
 ======== ====================================================== ===========================================
 
 (T is the tracker's id, ``*`` unless the user is restricted to given ids; N a ROS namespace without its
-leading slash, ``robot7`` for ``/robot7``, as the bridge maps ``/robot7/odom`` to the key ``robot7/odom``.)
+leading slash, ``robot7`` for ``/robot7``, as the bridge maps ``/robot7/odom`` to the key ``robot7/odom``;
+S a multi-cart simulator's batch sender id, ``--id`` of ``refcart sim``.)  A pose batch names its carts
+inside the payload, where the router cannot look: a robot user given batch senders is trusted for every
+id its batches name, so batch senders belong to a simulator's user only (``refcart up`` gives its ``sim``
+user the one sender ``UP_SIM_ID`` of :mod:`wire.zsecrets`), never to a real robot's.
 How a grant maps to zenoh messages and flows (the router's point of view: *ingress* from the user,
 *egress* to it):
 
@@ -163,6 +170,9 @@ class User:
         Ignored for the other roles.
     ros_namespaces : tuple of str
         ROS 2 bridge and adapter roles: the ROS namespaces served, as keys (``robot7``; required).
+    batch_senders : tuple of str
+        Robot role: the batch sender ids (``refcart sim --id``) whose pose batches it may publish and
+        whose command batches it may read (a simulator's user only: see the module docstring).
     """
 
     name: str
@@ -170,6 +180,7 @@ class User:
     password: str = field(repr=False)
     ids: tuple[str, ...] = ()
     ros_namespaces: tuple[str, ...] = ()
+    batch_senders: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not _USER_RE.match(self.name):
@@ -182,6 +193,10 @@ class User:
         if self.role in (Role.ROBOT, Role.ROS2_ADAPTER) and not self.ids:
             raise ValueError(f"zenoh user {self.name!r}: a robot user needs its robot ids")
         object.__setattr__(self, "ros_namespaces", tuple(self.ros_namespaces))
+        object.__setattr__(self, "batch_senders", tuple(validate_robot_id(b, "batch sender")
+                                                        for b in self.batch_senders))
+        if self.batch_senders and self.role is not Role.ROBOT:
+            raise ValueError(f"zenoh user {self.name!r}: only a robot user has batch senders")
         if self.role in (Role.ROS2_BRIDGE, Role.ROS2_ADAPTER) and not self.ros_namespaces:
             raise ValueError(f"zenoh user {self.name!r}: a ROS 2 user needs its ROS namespaces")
 
@@ -192,7 +207,7 @@ def new_password() -> str:
 
 
 def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[str] = (),
-                ros_namespaces: Sequence[str] = ()) -> list[Grant]:
+                ros_namespaces: Sequence[str] = (), batch_senders: Sequence[str] = ()) -> list[Grant]:
     """The grants of ``role`` under ``prefix`` (the table of the module docstring).
 
     Parameters
@@ -205,6 +220,8 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
         ids of a tracker user (empty: any tracker id).
     ros_namespaces : sequence of str
         ROS namespaces as keys (``robot7``) of a ROS 2 bridge or adapter user (required for those).
+    batch_senders : sequence of str
+        Batch sender ids of a robot user (a simulator's): its ``P/batch/S/pose`` and ``P/batch/S/cmd``.
 
     Returns
     -------
@@ -213,6 +230,9 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
     p = validate_prefix(prefix)
     role = Role(role)
     ids = tuple(_check_id(i, role.value) for i in ids)
+    senders = tuple(validate_robot_id(b, "batch sender") for b in batch_senders)
+    if senders and role is not Role.ROBOT:
+        raise ValueError(f"a {role.value} user has no batch senders")
     nss = tuple(_check_ros_namespace(n, p) for n in ros_namespaces)
     if role in (Role.ROS2_BRIDGE, Role.ROS2_ADAPTER) and not nss:
         raise ValueError(f"a {role.value} user needs its ROS namespaces")
@@ -237,9 +257,10 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
         tids = ids or ("*",)
         return [
             _write(f"{p}/*/cmd", f"{p}/*/telemetry", f"{p}/*/status",
-                   *(f"{p}/tracker/{t}/stats" for t in tids)),
+                   *(f"{p}/tracker/{t}/stats" for t in tids),
+                   f"{p}/batch/*/cmd", *(f"{p}/batch/{t}/telemetry" for t in tids)),
             _discover_subscribers(p),
-            _read(f"{p}/*/pose", f"{p}/*/reference", f"{p}/*/status"),
+            _read(f"{p}/*/pose", f"{p}/*/reference", f"{p}/*/status", f"{p}/batch/*/pose"),
             _own_tokens(*(k for t in tids for k in (f"{p}/alive/tracker/{t}", f"{p}/claim/*/{t}",
                                                     f"{p}/fleet/member/{t}", f"{p}/fleet/epoch/*/{t}/*"))),
             _watch_tokens(f"{p}/alive/**", f"{p}/claim/**", f"{p}/fleet/**"),
@@ -255,12 +276,14 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
             # the simulator declares one wildcard subscriber for all its carts; only its own cmd goes out
             Grant(("declare_subscriber",), (), (f"{p}/*/cmd",)),
             Grant((), ("put",), tuple(f"{p}/{r}/cmd" for r in ids)),
+            *([_write(*(f"{p}/batch/{b}/pose" for b in senders)),
+               _read(*(f"{p}/batch/{b}/cmd" for b in senders))] if senders else []),
             _own_tokens(*(f"{p}/alive/robot/{r}" for r in ids)),
             _watch_tokens(*(f"{p}/alive/robot/{r}" for r in ids), *(f"{p}/claim/{r}/*" for r in ids),
                           f"{p}/alive/tracker/*"),
         ]
     return [  # viewer
-        _read(f"{p}/*/telemetry", f"{p}/*/pose", f"{p}/*/status"),
+        _read(f"{p}/*/telemetry", f"{p}/*/pose", f"{p}/*/status", f"{p}/batch/*/telemetry"),
         _watch_tokens(f"{p}/alive/**"),
     ]
 
@@ -288,7 +311,7 @@ def access_control(users: Iterable[User], prefix: str = DEFAULT_PREFIX) -> dict[
             raise ValueError(f"zenoh user {u.name!r} given twice")
         seen.add(u.name)
         ids: list[str] = []
-        for n, g in enumerate(role_grants(u.role, prefix, u.ids, u.ros_namespaces)):
+        for n, g in enumerate(role_grants(u.role, prefix, u.ids, u.ros_namespaces, u.batch_senders)):
             for flow, messages in (("ingress", g.ingress), ("egress", g.egress)):
                 if messages:
                     rid = f"{u.name}-{n}-{flow}"

@@ -30,12 +30,15 @@ from wire.acl import Role, User, access_control, client_config, new_password, us
 from wire.keys import DEFAULT_PREFIX
 
 __all__ = ["Credentials", "write_credentials", "up_users", "compose_users", "write_private", "dump_json5",
-           "COMPOSE_SECRETS_DIR", "COMPOSE_ROBOT_IDS", "COMPOSE_ROS2_ROBOTS", "compose_bridge_config", "main"]
+           "COMPOSE_SECRETS_DIR", "UP_SIM_ID", "COMPOSE_ROBOT_IDS", "COMPOSE_ROS2_ROBOTS",
+           "compose_bridge_config", "main"]
 
 DICTIONARY = "users.txt"
 ROUTER_CONFIG = "router.json5"
 #: where compose mounts the secrets inside the containers
 COMPOSE_SECRETS_DIR = "/run/secrets"
+#: batch sender id (``refcart sim --id``) of the one multi-cart simulator of ``refcart up``
+UP_SIM_ID = "sim-up"
 #: robot ids the compose sims may use (each names its cart ``sim-<hostname>``)
 COMPOSE_ROBOT_IDS = ("sim-$*",)
 #: the ``ros2`` profile: refcart robot id -> ROS namespace (as a key) of the rclpy robot behind the bridge
@@ -98,11 +101,12 @@ class Credentials:
         return out
 
 
-def up_users(robots: Sequence[str]) -> list[User]:
-    """The users of ``refcart up``: ``service``, ``tracker``, ``sim`` (robot, for ``robots``), ``viewer``."""
+def up_users(robots: Sequence[str], batch_senders: Sequence[str] = ()) -> list[User]:
+    """The users of ``refcart up``: ``service``, ``tracker``, ``sim`` (robot, for ``robots``, publishing its
+    pose batches as ``batch_senders``: ``refcart up`` gives :data:`UP_SIM_ID`), ``viewer``."""
     return [User("service", Role.SERVICE, new_password()),
             User("tracker", Role.TRACKER, new_password()),
-            User("sim", Role.ROBOT, new_password(), tuple(robots)),
+            User("sim", Role.ROBOT, new_password(), tuple(robots), batch_senders=tuple(batch_senders)),
             User("viewer", Role.VIEWER, new_password())]
 
 
