@@ -12,7 +12,10 @@ Per robot (``cart7`` = ROS namespace ``/robot7``) a :class:`RobotLink`:
 - **liveliness**: the token ``P/alive/robot/<robot>`` exists only while the newest accepted pose
   arrived less than ``odom_timeout`` ago.
 - **silence**: no accepted command for ``cmd_timeout`` -> one zero command, then nothing; one zero
-  command again when the adapter stops.
+  command again when the adapter stops.  Commands are timed from their stamp (:mod:`wire.stamps`, the
+  rule the simulated cart follows too): one older than ``cmd_timeout`` on arrival, or stamped beyond the
+  clock skew ahead, is dropped and counted (``cmds_stale``), and an accepted one is obeyed at most
+  ``cmd_timeout`` past its stamp.
 - **bad input**: NaN/Inf, a malformed message, a stamp older than the previous one, or a pose
   further from the previous (fresh) one than ``v_max dt + jump_margin_xy`` (or turned more than
   ``omega_max dt + jump_margin_theta``) is dropped, counted and logged (rate-limited), never
@@ -45,6 +48,7 @@ from robots.ros2.transport import Transport, resolve
 from wire.keys import Keys, validate_robot_id
 from wire.loop import FixedRateLoop
 from wire.protocol import Cmd, Pose
+from wire.stamps import Freshness, classify
 from wire.zconf import declare_publisher
 
 __all__ = ["AdapterParams", "CmdType", "Counters", "PoseSource", "RateLimitedLog", "RobotLink",
@@ -133,6 +137,7 @@ class Counters:
     cmds_out: int = 0  # cmd_vel published (zero commands included)
     cmds_bad: int = 0  # malformed or non-finite: dropped
     cmds_fenced: int = 0  # older epoch or another tracker: dropped
+    cmds_stale: int = 0  # stamp older than cmd_timeout on arrival, or ahead beyond the clock skew: dropped
     cmds_limited: int = 0  # scaled to the wheel limit
     zero_cmds: int = 0  # zero commands after a silence or at stop
     errors: int = 0  # exceptions caught in a callback
@@ -291,6 +296,12 @@ class RobotLink:
             self.counters.cmds_bad += 1
             self.warn.warn("bad-cmd", "%s: command dropped: %s", self.robot, exc)
             return
+        fresh = classify(cmd.t, time.time(), self.p.cmd_timeout)  # the one stamp rule (wire.stamps)
+        if fresh is not Freshness.FRESH:
+            self.counters.cmds_stale += 1
+            self.warn.warn("stale-cmd", "%s: command from %s dropped: stamp %s (%.3f s from now)", self.robot,
+                           cmd.tracker, fresh.name.lower(), cmd.t - time.time())
+            return
         with self.lock:
             st = self.state
             if epoch is not None:
@@ -309,7 +320,8 @@ class RobotLink:
                     self._fenced(f"from tracker {cmd.tracker}, locked onto {st.tracker}")
                     return
             v, omega, limited = limit_twist(cmd.v, cmd.omega, self.p.cart)
-            st.last_cmd_mono, st.moving = time.monotonic(), True
+            now_mono = time.monotonic()  # the silence counts from the stamp (at most now: skew)
+            st.last_cmd_mono, st.moving = now_mono - max(0.0, time.time() - cmd.t), True
             self._send(v, omega)
         self.counters.cmds_limited += limited
 

@@ -94,12 +94,25 @@ def cmd(tracker: str, seq: int, v: float, omega: float = 0.0, epoch: int | None 
     return json.dumps(d).encode()
 
 
-def stream(session, robot: str, payloads, rate: float = 50.0) -> float:
-    """Put ``payloads`` on ``P/<robot>/cmd`` at ``rate`` Hz; the time of the last put."""
+def restamp(payload: bytes) -> bytes:
+    """``payload`` with its ``t`` set to now when it is a command object with a numeric stamp (the adapter
+    drops commands older than its cmd_timeout); anything else (the malformed payloads) unchanged."""
+    try:
+        d = json.loads(payload)
+    except ValueError:
+        return payload
+    if not isinstance(d, dict) or type(d.get("t")) not in (int, float):
+        return payload
+    return json.dumps({**d, "t": time.time()}).encode()
+
+
+def stream(session, robot: str, payloads, rate: float = 50.0, fresh: bool = True) -> float:
+    """Put ``payloads`` on ``P/<robot>/cmd`` at ``rate`` Hz, each stamped as it is sent unless not ``fresh``;
+    the time of the last put."""
     pub = session.declare_publisher(KEYS.cmd(robot))
     t = time.time()
     for p in payloads:
-        pub.put(p)
+        pub.put(restamp(p) if fresh else p)
         t = time.time()
         time.sleep(1.0 / rate)
     pub.undeclare()
@@ -244,6 +257,25 @@ def test_bad_input_is_dropped_counted_and_never_forwarded(adapter, zenoh_hub, od
     finally:
         raw.undeclare()
         sub.undeclare()
+        rx.close()
+
+
+def test_stale_and_future_stamped_commands_are_dropped_and_counted(adapter, zenoh_hub):
+    rx = CmdVel(zenoh_hub.session, "robot7/cmd_vel", stamped=True)
+    try:
+        route_up(zenoh_hub.session, "cart7", cmd("trk1", 0, 0.05), rx)
+        before = counters(adapter, "cart7").get("cmds_stale", 0)
+        t0 = time.time()
+        late = {**json.loads(cmd("trk1", 1, 0.25)), "t": t0 - 5 * CMD_TIMEOUT}  # made long ago
+        ahead = {**json.loads(cmd("trk1", 2, 0.25)), "t": t0 + 5.0}  # a clock far ahead
+        stream(zenoh_hub.session, "cart7", [json.dumps(d).encode() for d in (late, ahead) * 10], fresh=False)
+        wait_until(lambda: counters(adapter, "cart7").get("cmds_stale", 0) >= before + 20, 5, 0.1,
+                   lambda: f"stale commands counted: {counters(adapter, 'cart7')}")
+        assert not [r for r in rx.since(t0) if r.v == 0.25]
+        # positive control: the same command stamped now is forwarded
+        stream(zenoh_hub.session, "cart7", [cmd("trk1", 3, 0.25)])
+        wait_until(lambda: any(r.v == 0.25 for r in rx.since(t0)), 5, message="the fresh command")
+    finally:
         rx.close()
 
 
