@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import signal
-import sys
 
 from control.cart import DEFAULT_CART, CartParams
-from wire.cliargs import floats, int_range
+from wire.cliargs import add_process_logging, floats, int_range, setup_logging
 from wire.cliargs import nonneg as _nonneg
 from wire.cliargs import positive as _pos
 
@@ -64,8 +62,7 @@ def register(subparsers) -> None:
     p.add_argument("--robot-pose-rate", type=_nonneg, default=sim.DEFAULT_ROBOT_POSE_RATE,
                    help="[Hz] each P/<robot>/pose beside the batches, for per-robot observers; 0: none "
                         "(default %(default)g)")
-    p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
-    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    add_process_logging(p)
     add_zenoh_args(p)
     p.set_defaults(func=run)
 
@@ -75,9 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from wire.protocol import validate_robot_id
     from wire.zconf import keys_from_args, open_session, setup_from_args
 
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
-    log = logging.getLogger("refcart.sim")
+    log = setup_logging(args, "refcart.sim")
     if args.robots:
         if args.pose or args.pose_from_id:
             raise ValueError("--pose and --pose-from-id go with --robot; --robots N sets distinct poses")

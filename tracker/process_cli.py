@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import math
 import signal
 import sys
@@ -15,8 +14,8 @@ from pathlib import Path
 
 from tracker.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT
 from tracker.params import DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW, TrackerParams, numeric_fields
+from wire.cliargs import add_process_logging, int_range, setup_logging
 from wire.cliargs import floats as _floats
-from wire.cliargs import int_range
 from wire.cliargs import nonneg as _nonneg
 from wire.cliargs import positive as _pos
 from wire.protocol import DEFAULT_PARK, DEFAULT_TOLERANCE
@@ -105,7 +104,7 @@ def register(subparsers) -> None:
     fl.add_argument("--stall-limit", type=_pos, default=DEFAULT_STALL_LIMIT,
                     help=f"[s] a tick gap that drops every claim; keep below the Zenoh lease "
                          f"(default {DEFAULT_STALL_LIMIT:g})")
-    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    add_process_logging(p, stats=False)
     add_zenoh_args(p)
     p.set_defaults(func=run_tracker)
 
@@ -146,8 +145,7 @@ def run_tracker(args: argparse.Namespace) -> int:
     from tracker.node import TrackerNode
     from wire.zconf import keys_from_args, open_session, setup_from_args
 
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
+    setup_logging(args, "refcart.tracker")
     params = params_from_args(args)
     keys = keys_from_args(args)
     session = open_session(setup_from_args(args))

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import re
 import signal
-import sys
 
 from control.cart import DEFAULT_CART, CartParams
-from wire.cliargs import int_range
+from wire.cliargs import add_process_logging, int_range, setup_logging
 from wire.cliargs import positive as _pos
 
 __all__ = ["parse_robot", "register", "run"]
@@ -89,8 +87,7 @@ def register(subparsers) -> None:
                         "(%(default)g)")
     p.add_argument("--jump-margin-theta", type=_pos, default=ad.JUMP_MARGIN_THETA,
                    help="[rad] same for the heading, beyond omega_max dt (%(default)g)")
-    p.add_argument("--stats-log-period", type=_pos, default=10.0, help="[s] stats line on stderr (10)")
-    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    add_process_logging(p)
     add_zenoh_args(p)
     p.set_defaults(func=run)
 
@@ -100,9 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from robots.ros2.transport import make_transport
     from wire.zconf import keys_from_args, open_session, setup_from_args
 
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
-                        stream=sys.stderr)
-    log = logging.getLogger("refcart.ros2")
+    log = setup_logging(args, "refcart.ros2")
     robots = dict(args.robot)
     if len(robots) != len(args.robot):
         raise ValueError("robot ids must be distinct")
