@@ -42,8 +42,8 @@ UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
 RUN_TIMEOUT = 120.0  # [s] a scenario's goals ended (they take 20-40 s on two loaded cores)
 RADIUS = 0.25  # [m] footprint radius (planner.maps.DEFAULT_RADIUS)
 ACTIVE = ("waiting", "accepted", "executing", "parking")
-#: Goals of the random scenario: eight carts, one goal each (twenty took 60 s in the planning simulation
-#: and 90 s here at v_max 0.8 m/s (sixteen at the default speed 70 s), beyond this suite's time budget).
+#: Goals of the random scenario: eight carts, one goal each.  Twenty (about 55-65 s at v_max 0.8 m/s)
+#: passed once with a least clearance of 0.215 m and once collided (-0.446 m, r3-r4): open in issue 11.
 RANDOM_GOALS = 8
 RANDOM_SEED = 11
 #: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
@@ -183,9 +183,10 @@ def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]], l
     }
 
 
-def clearance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, str]:
+def clearance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, str, dict]:
     """Least footprint distance [m] of the robots' recorded poses over [t_from, t_to] (10 ms grid, poses
-    interpolated, a cart's first and last poses held outside its samples)."""
+    interpolated, a cart's first and last poses held outside its samples), the pair, and where: the time
+    [s from t_from] and both carts' positions [m] at the least distance."""
     rec: dict[str, list[tuple[float, float, float]]] = {r: [] for r in robots}
     for s in floor.poses.samples:
         robot = s.key.split("/")[-2]
@@ -197,21 +198,26 @@ def clearance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, 
         assert p, f"no pose of {robot}"
         a = np.array(sorted(p))
         xy[robot] = np.column_stack([np.interp(t, a[:, 0], a[:, 1]), np.interp(t, a[:, 0], a[:, 2])])
-    best, pair = math.inf, ""
+    best, pair, where = math.inf, "", {}
     names = sorted(xy)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
-            d = float(np.hypot(*(xy[a] - xy[b]).T).min()) - 2 * RADIUS
+            dist = np.hypot(*(xy[a] - xy[b]).T)
+            k = int(np.argmin(dist))
+            d = float(dist[k]) - 2 * RADIUS
             if d < best:
                 best, pair = d, f"{a}-{b}"
-    return best, pair
+                where = {"t": float(t[k] - t_from), a: xy[a][k].round(3).tolist(),
+                         b: xy[b][k].round(3).tolist()}
+    return best, pair, where
 
 
 def report(name: str, floor: Floor, robots, t_from: float, out: dict) -> float:
     """Least clearance of the run into ``out``, written to the scenario's artifact and printed."""
     t_to = time.time()
-    least, pair = clearance(floor, robots, t_from, t_to)
-    out.update({"scenario": name, "least_clearance": least, "pair": pair, "duration": t_to - t_from})
+    least, pair, where = clearance(floor, robots, t_from, t_to)
+    out.update({"scenario": name, "least_clearance": least, "pair": pair, "where": where,
+                "duration": t_to - t_from})
     (ARTIFACTS / f"{name}.json").write_text(json.dumps(out, indent=2))
     print(f"refcart up {name}: least footprint clearance over the run {least:.3f} m ({pair}), "
           f"{len(out['goals'])} goals in {t_to - t_from:.1f} s")  # fmt: skip
