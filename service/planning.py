@@ -146,9 +146,9 @@ class PlanRequest:
     # footprints (service.traffic), added to the map as circle obstacles
     keepouts: tuple[tuple[float, float, float], ...] = ()
     # the goal's planning options (service.schemas.GoalIn), by default the planner's defaults; a penalty
-    # None = the planner's default (it is unused unless reversing is penalised)
+    # None = the planner's default (it is unused unless reversing is penalised or forward_first)
     timing: str = "cc"  # "cc" (curvature-continuous) | "rs_exact"
-    reversing: str = "penalised"  # "allowed" | "penalised" | "forbidden"
+    reversing: str = "forward_first"  # "forward_first" | "allowed" | "penalised" | "forbidden"
     reverse_penalty: float | None = DEFAULT_REVERSE_PENALTY  # [-] cost factor of a reverse metre
     cusp_penalty: float | None = DEFAULT_CUSP_PENALTY  # [m] cost of a change of direction
 

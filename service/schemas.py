@@ -74,7 +74,7 @@ class Timing(enum.StrEnum):
 
 
 DEFAULT_TIMING = Timing.CC
-DEFAULT_REVERSING = Reversing.PENALISED
+DEFAULT_REVERSING = Reversing.FORWARD_FIRST
 #: The reversing modes that use reverse_penalty and cusp_penalty (forward_first: in its fallback).
 PENALISED_MODES = (Reversing.PENALISED, Reversing.FORWARD_FIRST)
 #: The planning options of a goal body: they shape the planned path, so only ``path`` goals take them.
@@ -243,10 +243,10 @@ class GoalIn(BaseModel):
     )
     reversing: Reversing | None = Field(
         None,
-        description="path goals: allowed (reverse metres cost as forward ones, cusps free) | penalised "
-        "(default: reverse_penalty and cusp_penalty apply) | forbidden (forward only; a goal with no "
-        "forward path fails NO_PATH_FOUND) | forward_first (forward only wherever a forward path is found, "
-        "else penalised)",
+        description="path goals: forward_first (default: forward only wherever a forward path is found, "
+        "else penalised) | allowed (reverse metres cost as forward ones, cusps free) | penalised "
+        "(reverse_penalty and cusp_penalty apply) | forbidden (forward only; a goal with no "
+        "forward path fails NO_PATH_FOUND)",
     )
     reverse_penalty: Annotated[Num, Field(ge=MIN_REVERSE_PENALTY, le=MAX_PENALTY)] | None = Field(
         None,

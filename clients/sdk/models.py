@@ -56,9 +56,9 @@ class Reversing(StrEnum):
     """Whether a path goal's cart may drive backwards."""
 
     ALLOWED = "allowed"  # reverse metres cost as much as forward ones, cusps are free
-    PENALISED = "penalised"  # the default: reverse_penalty per reverse metre, cusp_penalty per cusp
+    PENALISED = "penalised"  # reverse_penalty per reverse metre, cusp_penalty per cusp
     FORBIDDEN = "forbidden"  # forward only (a goal with no forward path fails NO_PATH_FOUND)
-    FORWARD_FIRST = "forward_first"  # forward only wherever a forward path is found, else penalised
+    FORWARD_FIRST = "forward_first"  # the default: forward wherever a forward path is found, else penalised
 
 
 def _state(value: Any) -> GoalState | str:

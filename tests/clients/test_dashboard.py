@@ -90,7 +90,9 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
 
     # A planned path for cart3: the page shows it, its reference ghost, and the cart moving.
     with system.api() as api:
-        goal = api.send_goal("cart3", (1.2, 2.3, math.pi), GoalMode.PATH, tolerance=(0.05, 0.1))
+        # reversing penalised: the default (forward_first) would loop round forward instead of a cusp
+        goal = api.send_goal("cart3", (1.2, 2.3, math.pi), GoalMode.PATH, tolerance=(0.05, 0.1),
+                             reversing="penalised")
     before_pose, before_canvas = _dom_pose(page, "cart3"), _canvas_hash(page)
     with system.api() as api:
         wait_until(lambda: api.get_goal(goal.id).state is not GoalState.WAITING, 20,
@@ -98,7 +100,7 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     page.wait_for_function(
         "id => { const t = window.refcart.trajectories.get(id); return t && t.x && t.x.length > 1; }",
         arg=goal.id, timeout=15000)
-    # Turning around within 1.2 m needs a reversal: the page found the cusp in the samples.
+    # Turning around within 1.2 m with reversing penalised is a reversal: the page found the cusp.
     cusps = page.evaluate("id => window.refcart.trajectories.get(id).cusps", goal.id)
     with system.api() as api:
         assert cusps and cusps == api.trajectory(goal.id).cusps
@@ -206,7 +208,8 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
     assert page.is_disabled("#reverse-select") and page.is_disabled("#timing-select")
     page.select_option("#mode-select", "path")
     assert page.is_enabled("#reverse-select") and page.is_enabled("#timing-select")
-    assert page.input_value("#reverse-select") == "penalised" and page.input_value("#timing-select") == "cc"
+    assert page.input_value("#reverse-select") == "forward_first"  # the service's defaults
+    assert page.input_value("#timing-select") == "cc"
     page.select_option("#reverse-select", "allowed")
     page.select_option("#timing-select", "rs_exact")
     with system.api() as api:

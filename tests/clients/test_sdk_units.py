@@ -241,9 +241,10 @@ def test_planning_options_reach_the_service_and_come_back_in_the_goal(service_sd
     assert g.trajectory["reverse_length"] == 0.0 and g.trajectory["cusps"] == 0
     allowed = api.path("cart1", (1.5, 2.0, math.pi), reversing="allowed")  # control: this goal reverses
     assert allowed.planning["reversing"] == "allowed" and allowed.trajectory["reverse_length"] > 0.5
-    default = api.path("cart1", (1.5, 2.0, math.pi))
-    assert default.planning == {"timing": "cc", "reversing": "penalised", "reverse_penalty": 2.0,
+    default = api.path("cart1", (1.5, 2.0, math.pi))  # free space: the default drives forward only
+    assert default.planning == {"timing": "cc", "reversing": "forward_first", "reverse_penalty": 2.0,
                                 "cusp_penalty": 1.0}
+    assert default.trajectory["reverse_length"] == 0.0
     assert api.park("cart1", (1.0, 0.0, 0.0)).planning is None
     with pytest.raises(InvalidRequest) as ei:  # in range only the service knows: its 422 names the field
         api.path("cart1", (1.5, 2.0, math.pi), reverse_penalty=0.5)
