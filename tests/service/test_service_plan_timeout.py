@@ -1,11 +1,11 @@
 """``PLAN_TIMEOUT`` with a real slow plan: a maze whose plan outlives budget + grace, then an easy goal.
 
-The map is a 40 m square with 12 walls, each with one 1.5 m gate at alternating ends (a 460 m
-zig-zag).  With a 1 s search budget the planner finds the path within its budget (0.1 s on an idle
-core), but smoothing and timing it takes seconds more (4.5 s): past the pool's limit (one worker:
-budget x 2 + grace = 2.2 s), so the plan is declared hung, the pool is replaced and the request answers
-504.  A goal
-1 m ahead (40 ms to plan in a cold worker) then plans in the new pool: it recovered.
+The map is a 60 m square with 18 walls, each with one 1.5 m gate at alternating ends (a 1056 m
+zig-zag; the goal asks for reversing penalised, whose search finds it within the 1 s budget).  Smoothing
+and timing that path takes seconds more (13 s at load 6; the 40 m, 12-wall maze of before now plans in
+1.6-3.3 s, too close to the limit): past the pool's limit (one worker: budget x 2 + grace = 2.2 s), so
+the plan is declared hung, the pool is replaced and the request answers 504.  A goal 1 m ahead (40 ms to
+plan in a cold worker) then plans in the new pool: it recovered.
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from support import Procs, ZenohHub
 from support.service import start_service, wait_robots
 
 PREFIX = "plantimeout"
-SIDE = 40.0  # [m] the map's side
-WALLS = 12  # [-]
+SIDE = 60.0  # [m] the map's side
+WALLS = 18  # [-]
 GATE = 1.5  # [m] width of each wall's gate
 BUDGET = 1.0  # [s] REFCART_PLAN_TIME_BUDGET
 GRACE = 0.2  # [s] REFCART_PLAN_GRACE
@@ -52,7 +52,8 @@ def test_hung_plan_is_a_504_and_the_pool_recovers(procs: Procs, zenoh_hub: Zenoh
     wait_robots(svc, ["m1"])
     with svc.client() as c:
         t0 = time.monotonic()
-        r = c.post("/v1/robots/m1/goals", json={"pose": [SIDE - 1.0, SIDE / 2, 0.0]})
+        far = {"pose": [SIDE - 1.0, SIDE / 2, 0.0], "reversing": "penalised"}
+        r = c.post("/v1/robots/m1/goals", json=far)
         elapsed = time.monotonic() - t0
         assert r.status_code == 504 and r.json()["code"] == "PLAN_TIMEOUT", r.text
         assert LIMIT <= elapsed <= LIMIT + ANSWER_SLACK, elapsed  # waited for the limit, not longer
