@@ -44,7 +44,7 @@ from planner.reservations import (
 )
 from planner.traffic_geometry import capsule_gap
 from planner.traffic_keepouts import Keepout, mover_clearance, static_keepouts
-from planner.traffic_resolve import certify, direct_conflicts, search, timed
+from planner.traffic_resolve import certify, clear_of_start, direct_conflicts, hold_at_start, search, timed
 
 __all__ = [
     "DEFAULT_HORIZON",
@@ -385,33 +385,33 @@ class TrafficSchedule:
                 detail=f"the goal lies in the footprint of {names}",
                 base_duration=base_duration,
             )
-        skip = set(self.overlapping(robot, ref.start, t0))
-        others = self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, skip)
+        # motions already on the start footprint: held at the start until they left it (clear_of_start)
+        near = self.overlapping(robot, ref.start, t0)
+        moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}
+        others = self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, set(near) - moving)
+        on_start = [o for o in others if o[0] in moving]
+        t_go, never = clear_of_start(ref, t0, on_start, self.grid, st.base_radius)
+        others, wait = [o for o in others if o[0] not in never], t_go - t0  # [s] held at the start
         blockers: list[str] = []
         tried_replans = 0
         cur = ref
         while True:
-            track, direct = certify(cur, t0, others, self.grid, st.base_radius)
+            track, direct = certify(cur, t_go, others, self.grid, st.base_radius)
             if not direct:
-                held = HeldReference(cur, [0.0] * (len(rest_boundaries(cur)) - 1))
-                return self._ok(
-                    robot,
-                    goal_id,
-                    held,
-                    t0,
-                    Resolution.REPLAN if tried_replans else Resolution.NONE,
-                    base_duration,
-                    tried_replans,
-                )
+                held = hold_at_start(cur, [0.0] * (len(rest_boundaries(cur)) - 1), None, wait)
+                res = Resolution.REPLAN if tried_replans else Resolution.HOLD if wait > 0 else Resolution.NONE
+                return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
             blockers.extend(b for b, _, _ in direct if b not in blockers)
             for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, (1.0, *st.slow_factors))):
-                timing = search(cur, t0, others, self.grid, st.base_radius, st.horizon, factors)
+                horizon = max(st.horizon - wait, 0.0)
+                timing = search(cur, t_go, others, self.grid, st.base_radius, horizon, factors)
                 if timing is None:
                     continue
                 held = timed(cur, timing)
-                _, left = certify(held, t0, others, self.grid, st.base_radius)
+                _, left = certify(held, t_go, others, self.grid, st.base_radius)
                 if not left:
                     res = Resolution.REPLAN if tried_replans else stage
+                    held = hold_at_start(cur, held.holds, held.scales, wait)
                     return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
             if replan is None or tried_replans >= st.max_replans:
                 break
@@ -433,10 +433,11 @@ class TrafficSchedule:
         )
 
     def overlapping(self, robot: str, start, t0: float) -> list[str]:
-        """Other robots a goal of ``robot`` from ``start`` leaves out (else both would wait for ever): the
-        motions whose reservation at ``t0`` [s] already meets its footprint there, and the standing carts
-        whose footprint it touches (a collision the schedule cannot undo).  A standing cart only nearer
-        than its reserved radius is kept, with that radius reduced (:meth:`certified_tracks`)."""
+        """Other robots already on the footprint of ``robot`` at ``start`` at ``t0`` [s]: the motions whose
+        reservation meets it (:meth:`schedule` holds the goal at its start until they left it, then
+        respects them: :func:`planner.traffic_resolve.clear_of_start`), and the standing carts whose
+        footprint it touches (left out: a collision the schedule cannot undo; one only nearer than its
+        reserved radius is kept, that radius reduced, :meth:`certified_tracks`)."""
         k = self.grid.index(t0)
         me = np.array([[start[0], start[1]], [start[0], start[1]]], dtype=float)
         body = self.settings.footprint_radius

@@ -255,3 +255,40 @@ def certify(
     """The reference's track from ``t0`` and the conflicts it has (empty: certified)."""
     track = reference_track(ref, t0, grid, base_radius)
     return track, direct_conflicts(track, others, grid.index(t0))
+
+
+def clear_of_start(
+    ref, t0: float, others: Sequence[tuple[str, Track]], grid: Grid, base_radius: float
+) -> tuple[float, list[str]]:
+    """[s] the first grid time from ``t0`` at which every given track has left the new cart's start disc,
+    and the robots that never leave it (their tail stays on it: the caller leaves them out).
+
+    A motion whose reservation already meets the start footprint of a new goal (``overlapping``) cannot be
+    kept out by any timing while the new cart stands there, yet it must be respected as soon as the new
+    cart moves: the new cart is held at its start (where it stood idle, the status quo every other
+    reservation was certified against) until then, and checked against that motion from then on.  The
+    start disc is the one :func:`search` keeps free (``base_radius`` + stray bound + slack).
+    """
+    lim = ref.limits
+    r_me = base_radius + stray_bound(grid.dt, lim.v_max, lim.a_max, lim.omega_max) + SEARCH_SLACK
+    p = np.array([float(ref.start[0]), float(ref.start[1])])
+    lo = grid.index(t0)
+    t_go, never = float(t0), []
+    for robot, tr in others:
+        n = max(tr.k1 - lo, 0) + 1  # the motion slices left and the tail
+        seg, rad = tr.window(lo, n)
+        meets = point_segment_distance(p, seg[:, 0], seg[:, 1]) - rad - r_me <= 0.0
+        if meets[-1]:
+            never.append(robot)
+            continue
+        j = int(np.argmin(meets))  # the first slice clear of the start disc
+        t_go = max(t_go, float(grid.time(lo + j)))
+    return t_go, never
+
+
+def hold_at_start(base, holds: Sequence[float], scales, wait: float) -> HeldReference:
+    """The held reference of ``holds`` and ``scales`` with ``wait`` [s] more at its start (none: no run)."""
+    holds = list(holds)
+    if holds and wait > 0.0:
+        holds[0] += wait
+    return HeldReference(base, holds, scales)

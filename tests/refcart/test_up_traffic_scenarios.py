@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -44,7 +45,7 @@ RADIUS = 0.25  # [m] footprint radius (planner.maps.DEFAULT_RADIUS)
 ACTIVE = ("waiting", "accepted", "executing", "parking")
 #: Goals of the random scenario: eight carts, one goal each.  Twenty (about 55-65 s at v_max 0.8 m/s)
 #: passed once with a least clearance of 0.215 m and once collided (-0.446 m, r3-r4): open in issue 11.
-RANDOM_GOALS = 8
+RANDOM_GOALS = int(os.environ.get("REFCART_TEST_RANDOM_GOALS", "8"))
 RANDOM_SEED = 11
 #: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
 BRISK = {"v_max": 0.8, "a_max": 0.8, "omega_max": 1.6}
@@ -92,9 +93,13 @@ class Floor:
         wait_until(online, UP_TIMEOUT, message=f"{sorted(carts)} online with poses")
         return proc
 
-    def post(self, robot: str, pose, limits: dict | None = None) -> dict:
+    def post(self, robot: str, pose, limits: dict | None = None, occupied_ok: bool = False) -> dict | None:
+        """Post a path goal (202); None for a 409 GOAL_OCCUPIED when ``occupied_ok`` (a cart stands there:
+        one waiting for traffic in place, mid-path, may stand on a later goal's pose for a while)."""
         body = {"pose": list(pose), **({"limits": limits} if limits else {})}
         r = self.http.post(f"/v1/robots/{robot}/goals", json=body)
+        if occupied_ok and r.status_code == 409 and r.json().get("code") == "GOAL_OCCUPIED":
+            return None
         assert r.status_code == 202, r.text
         return r.json()
 
@@ -161,26 +166,39 @@ def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]], l
     queues: dict[str, list] = {}
     for robot, pose in jobs:
         queues.setdefault(robot, []).append(pose)
-    current = {robot: floor.post(robot, q.pop(0), limits)["id"] for robot, q in queues.items()}
+    current: dict[str, str | None] = {robot: None for robot in queues}  # None: its next goal to post
+    occupied: list[str] = []  # robots whose next goal was 409 GOAL_OCCUPIED (posted again later)
     outcomes: list[tuple[str, str, list[str], dict]] = []
     deadline = time.monotonic() + RUN_TIMEOUT
     while current:
         assert time.monotonic() < deadline, f"goals still running: {current}"
         for robot, gid in list(current.items()):
+            if gid is None:
+                goal = floor.post(robot, queues[robot][0], limits, occupied_ok=True)
+                if goal is None:
+                    occupied.append(robot)
+                    continue
+                queues[robot].pop(0)
+                current[robot] = goal["id"]
+                continue
             state, chain = _final(floor, gid)
             if state in ACTIVE:
                 continue
-            outcomes.append((robot, state, chain, floor.goal(chain[-1]).get("trajectory") or {}))
+            outcomes.append((robot, state, chain, floor.goal(chain[-1])))
             del current[robot]
             if state == "succeeded" and queues[robot]:
-                current[robot] = floor.post(robot, queues[robot].pop(0), limits)["id"]
+                current[robot] = None
         time.sleep(0.3)
     keys = ("duration", "delay", "waited", "length")
+    times = ("created_at", "started_at", "updated_at")  # [s] UNIX: posted, reference t0, ended
     return {
         "goals": [
-            {"robot": r, "state": s, "chain": c, **{k: tr.get(k) for k in keys}} for r, s, c, tr in outcomes
-        ]
-    }
+            {"robot": r, "state": s, "chain": c, "pose": g.get("pose"), **{k: g.get(k) for k in times},
+             **{k: (g.get("trajectory") or {}).get(k) for k in keys}}
+            for r, s, c, g in outcomes
+        ],
+        "occupied": occupied,
+    }  # fmt: skip
 
 
 def clearance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, str, dict]:
@@ -216,6 +234,14 @@ def report(name: str, floor: Floor, robots, t_from: float, out: dict) -> float:
     """Least clearance of the run into ``out``, written to the scenario's artifact and printed."""
     t_to = time.time()
     least, pair, where = clearance(floor, robots, t_from, t_to)
+    if where and "created_at" in (out["goals"] or [{}])[0]:  # the pair's goals around that time
+        t_at, robots = t_from + where["t"], pair.split("-")
+        where["goals"] = [
+            {"robot": g["robot"], "id": g["chain"][-1], "pose": g["pose"], "state": g["state"],
+             **{k: round(g[k] - t_from, 2) for k in ("created_at", "started_at", "updated_at") if g[k]}}
+            for g in out["goals"]
+            if g["robot"] in robots and g["created_at"] - 5.0 <= t_at <= g["updated_at"] + 5.0
+        ]  # fmt: skip
     out.update({"scenario": name, "least_clearance": least, "pair": pair, "where": where,
                 "duration": t_to - t_from})
     (ARTIFACTS / f"{name}.json").write_text(json.dumps(out, indent=2))
