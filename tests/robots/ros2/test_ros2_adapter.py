@@ -364,9 +364,11 @@ def test_tf_pose_source_over_rmw_zenoh(zenoh_hub, tmp_path):
                 now = time.time()
                 odom_pub.put(msgs.encode_odometry(now, 0.0, 0.0, 0.0, 0.3, 0.1))
                 tf_pub.put(msgs.encode_tf([(now, "odom", "base_link", 1.0, 0.0, 0.25)]))
-                return len(poses) >= 5
+                # the tf and odom subscriptions match one after the other: poses composed before the
+                # first odometry arrived carry no twist yet
+                return len(poses) >= 5 and (poses[-1]["v"], poses[-1]["omega"]) == (0.3, 0.1)
 
-            wait_until(feed, 15, 0.02, "composed poses of cart9")
+            wait_until(feed, 15, 0.02, lambda: f"poses of cart9 with the odometry's twist: {poses[-1:]}")
             last = poses[-1]
             # base_link at (1, 0) in odom, odom at (2, 1) turned by pi/2 in map: (2, 2), heading pi/2 + 0.25
             assert (last["x"], last["y"]) == pytest.approx((2.0, 2.0), abs=1e-12)
