@@ -86,6 +86,7 @@ def reference(robot: str, goal_id: str, mode: str, goal, **kw) -> dict:
     return msg
 
 
+@pytest.mark.solo  # receive gaps and rates of the commands: run alone (see the Makefile)
 def test_moving_reference_converges_and_commands_arrive_at_the_rate(fleet):
     robot = "cart1"  # at (0, 0, 0)
     # the planned reference starts 13 cm and 0.15 rad away from the cart: the cart must catch it
