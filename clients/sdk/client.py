@@ -193,11 +193,9 @@ class _Routes:
         limits, law : dict, optional
             Kinematic limits and control law overrides (see the service's OpenAPI document).
         timing, reversing, reverse_penalty, cusp_penalty : optional
-            Path goals' planning options (:mod:`clients.sdk.options`): timing ``"cc"`` (default) or
-            ``"rs_exact"``; reversing ``"forward_first"`` (default: forward wherever a forward path is
-            found, else penalised), ``"allowed"``, ``"penalised"`` or ``"forbidden"`` (no forward path:
-            PlanningFailed NO_PATH_FOUND); reverse_penalty [-] in [1, 1000] (default 2) and cusp_penalty
-            [m] in [0, 1000] (default 1), with reversing penalised or forward_first only.
+            Path goals' planning options, defaults and ranges in :mod:`clients.sdk.options` (reversing
+            ``"forward_first"`` by default; ``"forbidden"`` with no forward path: PlanningFailed
+            NO_PATH_FOUND); the service's 422 names a value out of range.
 
         Returns
         -------
