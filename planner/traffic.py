@@ -216,9 +216,13 @@ class TrafficSchedule:
         return self.put(self.point_region(robot, goal_id, pose, goal, d, t))
 
     def region_conflicts(self, res: Reservation, start, t: float) -> list[tuple[str, float, int]]:
-        """Other robots a region reservation would meet from ``t`` [s] on, but those already overlapping the
-        footprint at ``start`` (see :meth:`overlapping`)."""
-        skip = set(self.overlapping(res.robot, start, t))
+        """Other robots a region reservation would meet from ``t`` [s] on, but standing carts on the footprint
+        at ``start`` and motions ending on it (:meth:`overlapping`); a passing motion is met (it waits)."""
+        me, base, skip = np.array([start[:2], start[:2]], dtype=float), self.settings.base_radius, set()
+        for o in (self._res[r] for r in self.overlapping(res.robot, start, t)):
+            tails = (capsule_gap(me, base, tr.tail, tr.static_radius) for tr in o.tracks)
+            if o.kind != ReservationKind.MOTION or min(tails) <= 0.0:
+                skip.add(o.robot)
         return [c for c in self.conflicts(res, t) if c[0] not in skip]
 
     def release(self, robot: str, t: float, pose, speed: float = 0.0, limits=None) -> Reservation:
@@ -376,15 +380,11 @@ class TrafficSchedule:
         base_duration = float(ref.duration)
         occupied = self.occupants(robot, ref.goal, t0, ref.start)
         if occupied:
-            names = ", ".join(occupied)
+            detail = f"the goal lies in the footprint of {', '.join(occupied)}"
             return ScheduleOutcome(
-                ScheduleStatus.GOAL_OCCUPIED,
-                robot,
-                goal_id,
-                blocking=tuple(occupied),
-                detail=f"the goal lies in the footprint of {names}",
+                ScheduleStatus.GOAL_OCCUPIED, robot, goal_id, blocking=tuple(occupied), detail=detail,
                 base_duration=base_duration,
-            )
+            )  # fmt: skip
         # motions already on the start footprint: held at the start until they left it (clear_of_start)
         near = self.overlapping(robot, ref.start, t0)
         moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}

@@ -72,3 +72,16 @@ def test_a_passing_cart_that_already_left_changes_nothing():
     assert sched.overlapping("a", far, 0.0) == []
     out = sched.schedule("a", "ga", plan(far, (2.5, 3.0, 0.0)), 0.0)
     assert out.status == ScheduleStatus.OK and out.resolution == Resolution.NONE and out.delay == 0.0
+
+
+def test_a_park_goal_beside_a_passing_cart_waits_until_it_has_gone():
+    sched = TrafficSchedule(SETTINGS)
+    _b_passing(sched)
+    sched.set_idle("a", A_START, 0.0)
+    region = sched.park_region("a", None, A_START, (0.0, -1.0, -math.pi / 2), 0.3, 0.0)  # across b's lane
+    assert {c[0] for c in sched.conflicts(region, 0.0)} == {"b"}  # positive control
+    assert {c[0] for c in sched.region_conflicts(region, A_START, 0.0)} == {"b"}  # no longer left out
+    # a standing cart touching the start is still left out (a collision the schedule cannot undo)
+    sched.set_idle("c", (0.4, 0.6, 0.0), 0.0)
+    assert "c" in sched.overlapping("a", A_START, 0.0)
+    assert "c" not in [c[0] for c in sched.region_conflicts(region, A_START, 0.0)]
