@@ -5,7 +5,8 @@ between them) and its own simulated carts (``refcart sim`` processes connected t
 
 - the corridor: six carts swapping ends of a 1.5 m wide, 1 m long corridor between two rooms;
 - random goals: eight carts, :data:`RANDOM_GOALS` seeded random goals dealt round-robin (each cart posts
-  its next goal when the previous one succeeded);
+  its next goal when the previous one succeeded; a next goal refused 409 ``GOAL_OCCUPIED``, a cart waiting
+  for traffic in place standing on it, is posted again on the next poll);
 - a frozen sim: f1 (a sim process of its own) is frozen by SIGSTOP mid-path; its tracker holds the goal
   (POSE_STALE), the service keeps f1 reserved where it stands and re-times p1, whose scheduled crossing
   would now meet it, in place: p1's goal itself waits (its tracker gets a revision that holds the cart,
@@ -40,12 +41,14 @@ ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
 TOKEN = "traffic-scenarios-token-83f1"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
-RUN_TIMEOUT = 120.0  # [s] a scenario's goals ended (they take 20-40 s on two loaded cores)
+RUN_TIMEOUT = 150.0  # [s] a scenario's goals ended (20-40 s; twenty random goals 50-87 s, 106 s loaded)
 RADIUS = 0.25  # [m] footprint radius (planner.maps.DEFAULT_RADIUS)
 ACTIVE = ("waiting", "accepted", "executing", "parking")
-#: Goals of the random scenario: eight carts, one goal each.  Twenty (about 55-65 s at v_max 0.8 m/s)
-#: passed once with a least clearance of 0.215 m and once collided (-0.446 m, r3-r4): open in issue 11.
-RANDOM_GOALS = int(os.environ.get("REFCART_TEST_RANDOM_GOALS", "8"))
+#: Goals of the random scenario: eight carts, twenty goals (REFCART_TEST_RANDOM_GOALS overrides).  Twenty
+#: once collided (-0.446 m, r3-r4, its logs not kept); chasing it, a goal started beside a passing cart was
+#: found to leave that cart out (planner.traffic now holds it at its start until the cart has gone); since,
+#: seven runs passed at 0.204-0.229 m.
+RANDOM_GOALS = int(os.environ.get("REFCART_TEST_RANDOM_GOALS", "20"))
 RANDOM_SEED = 11
 #: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
 BRISK = {"v_max": 0.8, "a_max": 0.8, "omega_max": 1.6}
