@@ -49,16 +49,15 @@ __all__ = ["Admission", "KeepoutPlanner", "Traffic", "Waiting", "decode_referenc
 
 log = logging.getLogger("refcart.service.traffic")
 
-#: [s] a waiting goal is retried at least this often (the horizon moves with time).
-RETRY_PERIOD = 2.0
-#: [m] an idle robot's reservation follows its pose when it moved more than this.
-POSE_EPS = 0.02
+RETRY_PERIOD = 2.0  # [s] a waiting goal is retried at least this often (the horizon moves with time)
+POSE_EPS = 0.02  # [m] an idle robot's reservation follows its pose when it moved more than this
 #: [s] after a goal ends early, its braking hull is kept this long before the cart's pose replaces it.
 SETTLE_TIME = 3.0
-#: Reason of a waiting goal.
-TRAFFIC = "TRAFFIC"
+TRAFFIC = "TRAFFIC"  # reason of a waiting goal
 #: [s] while a cart is held, its reservation's look-ahead is checked this often (reports may stop).
 HOLD_CHECK = 0.25 * HOLD_LOOKAHEAD
+#: [s] a waiting goal whose robot has had no fresh pose (frozen, offline) this long fails POSE_STALE
+STRANDED_AFTER = 5.0
 
 
 @dataclass
@@ -83,6 +82,7 @@ class Waiting:
     blocking: tuple[str, ...] = ()
     detail: str = ""
     stand_until: float | None = None  # [s] end of the standing reference of a goal re-timed in place
+    stranded_since: float | None = None  # [s] UNIX time its robot was first found without a fresh pose
 
 
 class Traffic:
@@ -347,6 +347,11 @@ class Traffic:
             for w in sorted(self.waiting.values(), key=lambda w: w.since):
                 try:
                     await self._retry(w)
+                    w.stranded_since = None
+                except (errors.PoseStale, errors.RobotOffline) as exc:  # nothing can start it: it fails
+                    w.stranded_since = w.stranded_since or time.time()  # (as a held goal past its grace)
+                    if time.time() - w.stranded_since >= STRANDED_AFTER and self.waiting.pop(w.goal_id, None):
+                        self.rt.store.transition(w.goal_id, GoalState.FAILED.value, "POSE_STALE", str(exc))
                 except asyncio.CancelledError:
                     raise
                 except Exception as exc:  # noqa: BLE001 - one goal's trouble never stops the others

@@ -21,6 +21,7 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from planner.traffic import TrafficSchedule, TrafficSettings
+from service import traffic as service_traffic
 from service.app import create_app
 from service.core import Runtime
 from service.db import GoalStore
@@ -394,3 +395,23 @@ def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
         app.runtime.on_event("pose", "ring0", {"t": time.time(), "x": 6.0, "y": -3.0, "theta": 0.0})
         sent = _wait_for(lambda: app.references().get(w["id"]), "the goal scheduled once the ring opened")
         assert app.goal(w["id"])["state"] == "accepted" and sent.goal == (*centre, 0.0)
+
+
+def test_a_waiting_goal_whose_cart_is_gone_fails_pose_stale(tmp_path, monkeypatch):
+    """A waiting goal nothing can start (its robot offline, or frozen with no fresh pose) fails POSE_STALE
+    after ``STRANDED_AFTER`` instead of waiting for ever; while its robot is there it waits."""
+    monkeypatch.setattr(service_traffic, "STRANDED_AFTER", 0.3)
+    on_path = (1.5, 1.5, 0.0)
+    with in_process(tmp_path, horizon=0.2) as app:
+        app.post("cart2", GOALS["cart2"], limits={"v_max": 0.1})  # slow: long in the way
+        w = app.post("cart3", on_path).json()
+        assert w["state"] == "waiting", w
+        app.runtime.traffic.changed()  # a retry with cart3 still there: it goes on waiting (control)
+        time.sleep(0.5)
+        assert app.goal(w["id"])["state"] == "waiting"
+        app.transport.announce("cart3", None, online=False)  # cart3 is gone
+        app.runtime.traffic.changed()
+        _wait_for(lambda: app.goal(w["id"])["state"] == "failed", "the stranded goal to fail")
+        row = app.goal(w["id"])
+        assert row["reason"] == "POSE_STALE" and "cart3" in row["detail"], row
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
