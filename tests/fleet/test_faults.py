@@ -118,6 +118,7 @@ def degraded():
         procs.close()
 
 
+@pytest.mark.solo  # the sim's pose rate and the injected latency: run alone (see the Makefile)
 def test_pose_loss_and_latency(degraded) -> None:
     obs, (gid, goal, _) = degraded["obs"], degraded["goals"]["lossy"]
     states = degraded["ends"]["lossy"]

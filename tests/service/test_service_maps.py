@@ -261,6 +261,7 @@ def _write_ros(folder: Path, side: int) -> tuple[str, int]:
     return (str(folder / "m.yaml"), 1)
 
 
+@pytest.mark.solo  # which limit fires first (0.05 s budget vs the 0.1 s kill): run alone (see the Makefile)
 def test_a_build_past_its_budget_replaces_the_worker_and_is_a_422(tmp_path: Path):
     """The hard limit: a worker still building after budget + grace is killed with its pool (the
     clearance field of a 3000^2 map cannot be interrupted), the map is refused, the pool works on."""
