@@ -42,7 +42,7 @@ sys.path.insert(0, str(ROOT))
 from planner.api import plan  # noqa: E402
 from planner.errors import NoPathFound  # noqa: E402
 from planner.limits import Limits  # noqa: E402
-from planner.maps import load_map, map_from_dict  # noqa: E402
+from planner.maps import load_map  # noqa: E402
 from planner.rs import ReedsShepp  # noqa: E402
 
 RHO = 0.5  # [m]
@@ -121,21 +121,10 @@ def free_space(n: int, seed: int) -> dict:
 
 
 def bench_maps() -> dict:
-    maze = {
-        "bounds": [0, 0, 10, 10],
-        "obstacles": [
-            {"polygon": [[2, 0], [2.4, 0], [2.4, 7], [2, 7]]},
-            {"polygon": [[4.6, 3], [5.0, 3], [5.0, 10], [4.6, 10]]},
-            {"polygon": [[7.2, 0], [7.6, 0], [7.6, 7], [7.2, 7]]},
-            {"circle": [3.5, 8.5, 0.4]},
-            {"circle": [6.1, 1.5, 0.4]},
-        ],
-        "footprint": {"radius": 0.3, "margin": 0.05},
-    }
     return {
         "warehouse.json": load_map(ROOT / "examples/maps/warehouse.json"),
         "room.yaml": load_map(ROOT / "examples/maps/room.yaml"),
-        "maze": map_from_dict(maze),
+        "maze": load_map(ROOT / "examples/maps/maze.json"),
     }
 
 

@@ -48,27 +48,9 @@ MODEL = CostModel()  # default (forward_first), priced as penalised: reverse x2,
 #: The previous default's meaning: the shortest Reeds-Shepp path (reversing costs as much as driving
 #: forward, cusps are free), timed rest to rest along its exact segments.
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
-ISSUE_MAP = {
-    "bounds": [0.0, 0.0, 16.0, 12.0],
-    "obstacles": [
-        {"polygon": [[4.0, 0.0], [4.6, 0.0], [4.6, 7.5], [4.0, 7.5]]},
-        {"polygon": [[8.5, 4.5], [9.1, 4.5], [9.1, 12.0], [8.5, 12.0]]},
-        {"polygon": [[11.5, 2.0], [14.0, 2.0], [14.0, 3.2], [11.5, 3.2]]},
-        {"circle": [12.5, 8.0, 1.0]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
-MAZE = {
-    "bounds": [0, 0, 10, 10],
-    "obstacles": [
-        {"polygon": [[2, 0], [2.4, 0], [2.4, 7], [2, 7]]},
-        {"polygon": [[4.6, 3], [5.0, 3], [5.0, 10], [4.6, 10]]},
-        {"polygon": [[7.2, 0], [7.6, 0], [7.6, 7], [7.2, 7]]},
-        {"circle": [3.5, 8.5, 0.4]},
-        {"circle": [6.1, 1.5, 0.4]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
+#: The example maps of the issue (16 x 12 m, four obstacles) and the maze, as JSON documents.
+ISSUE_MAP = json.loads((ROOT / "examples/maps/issue-16x12.json").read_text())
+MAZE = json.loads((ROOT / "examples/maps/maze.json").read_text())
 
 
 def pct(a, q) -> float:

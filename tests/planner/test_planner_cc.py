@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from support import ROOT
 
 from planner.api import plan
 from planner.cc_trajectory import CCTrajectory
@@ -212,17 +213,7 @@ def test_default_falls_back_to_reversing_in_a_dead_end():
     assert reverse_length(ahead.segments) == 0.0
 
 
-MAZE = {  # bench/planner_cc.py's maze
-    "bounds": [0, 0, 10, 10],
-    "obstacles": [
-        {"polygon": [[2, 0], [2.4, 0], [2.4, 7], [2, 7]]},
-        {"polygon": [[4.6, 3], [5.0, 3], [5.0, 10], [4.6, 10]]},
-        {"polygon": [[7.2, 0], [7.6, 0], [7.6, 7], [7.2, 7]]},
-        {"circle": [3.5, 8.5, 0.4]},
-        {"circle": [6.1, 1.5, 0.4]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
+MAZE = json.loads((ROOT / "examples/maps/maze.json").read_text())  # bench/planner_cc.py's maze
 
 
 @pytest.mark.parametrize(

@@ -1,11 +1,13 @@
 """1000 random default plans (cost-aware, curvature-continuous) on five maps: every footprint circle stays
 clear of the obstacles, measured on the obstacles' own geometry (not the planner's clearance field)."""
 
+import json
 import math
 
 import numpy as np
 import pytest
 from matplotlib.path import Path as MplPath
+from support import ROOT
 
 from planner.api import plan
 from planner.errors import NoPathFound
@@ -19,27 +21,8 @@ N_PLANS = 1000
 BUDGET = 3.0
 #: Path spacing of the independent check [m].
 CHECK_STEP = 0.01
-ISSUE_MAP = {
-    "bounds": [0.0, 0.0, 16.0, 12.0],
-    "obstacles": [
-        {"polygon": [[4.0, 0.0], [4.6, 0.0], [4.6, 7.5], [4.0, 7.5]]},
-        {"polygon": [[8.5, 4.5], [9.1, 4.5], [9.1, 12.0], [8.5, 12.0]]},
-        {"polygon": [[11.5, 2.0], [14.0, 2.0], [14.0, 3.2], [11.5, 3.2]]},
-        {"circle": [12.5, 8.0, 1.0]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
-MAZE = {
-    "bounds": [0, 0, 10, 10],
-    "obstacles": [
-        {"polygon": [[2, 0], [2.4, 0], [2.4, 7], [2, 7]]},
-        {"polygon": [[4.6, 3], [5.0, 3], [5.0, 10], [4.6, 10]]},
-        {"polygon": [[7.2, 0], [7.6, 0], [7.6, 7], [7.2, 7]]},
-        {"circle": [3.5, 8.5, 0.4]},
-        {"circle": [6.1, 1.5, 0.4]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
+ISSUE_MAP = json.loads((ROOT / "examples/maps/issue-16x12.json").read_text())  # 16 x 12 m, four obstacles
+MAZE = json.loads((ROOT / "examples/maps/maze.json").read_text())
 
 
 def _segment_distance(px, py, a, b):
