@@ -297,15 +297,7 @@ def free_space(n: int, seed: int) -> dict:
 
 #: A 1.2 m wide corridor closed at x = 5.2 m (tests/planner/test_planner_cc.py): facing its end, the goal
 #: behind, heading back, has no forward path.
-DEAD_END = {
-    "bounds": [0.0, 0.0, 6.0, 3.0],
-    "obstacles": [
-        {"polygon": [[0.0, 0.0], [6.0, 0.0], [6.0, 0.9], [0.0, 0.9]]},
-        {"polygon": [[0.0, 2.1], [6.0, 2.1], [6.0, 3.0], [0.0, 3.0]]},
-        {"polygon": [[5.2, 0.9], [6.0, 0.9], [6.0, 2.1], [5.2, 2.1]]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
+DEAD_END = json.loads((ROOT / "examples/maps/dead-end.json").read_text())
 
 
 def dead_end(repeats: int = 20) -> dict:

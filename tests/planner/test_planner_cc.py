@@ -172,15 +172,7 @@ def test_default_plans_forward_where_a_forward_path_exists():
         assert reverse_length(plan((0, 0, 0), goal).segments) == 0.0
 
 
-DEAD_END = {
-    "bounds": [0.0, 0.0, 6.0, 3.0],
-    "obstacles": [
-        {"polygon": [[0.0, 0.0], [6.0, 0.0], [6.0, 0.9], [0.0, 0.9]]},
-        {"polygon": [[0.0, 2.1], [6.0, 2.1], [6.0, 3.0], [0.0, 3.0]]},
-        {"polygon": [[5.2, 0.9], [6.0, 0.9], [6.0, 2.1], [5.2, 2.1]]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
+DEAD_END = json.loads((ROOT / "examples/maps/dead-end.json").read_text())  # 1.2 m wide, closed at x = 5.2 m
 
 
 def test_forbidden_reversing_without_forward_path_says_so():

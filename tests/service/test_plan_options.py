@@ -9,11 +9,13 @@ forbidden) and the goal's record (``trajectory.planning``).
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from support import ROOT
 from test_validation import AUTH, START, App, _assert_refused, in_process
 
 from planner.cost import MAX_PENALTY, Reversing
@@ -150,15 +152,7 @@ def test_park_and_point_goals_record_no_planning(svc: App):
         assert ref.trajectory is None and g["trajectory"]["planning"] is None, g
 
 
-DEAD_END = {  # tests/planner/test_planner_cc.py: a 1.2 m wide corridor closed at x = 5.2 m
-    "bounds": [0.0, 0.0, 6.0, 3.0],
-    "obstacles": [
-        {"polygon": [[0.0, 0.0], [6.0, 0.0], [6.0, 0.9], [0.0, 0.9]]},
-        {"polygon": [[0.0, 2.1], [6.0, 2.1], [6.0, 3.0], [0.0, 3.0]]},
-        {"polygon": [[5.2, 0.9], [6.0, 0.9], [6.0, 2.1], [5.2, 2.1]]},
-    ],
-    "footprint": {"radius": 0.3, "margin": 0.05},
-}
+DEAD_END = json.loads((ROOT / "examples/maps/dead-end.json").read_text())  # the planner tests' dead end
 
 
 def test_forbidden_reversing_without_forward_path_is_no_path_found_saying_so(tmp_path: Path):
