@@ -40,6 +40,11 @@ def test_secure_up_with_a_batching_sim_drives_its_carts(procs: Procs, tmp_path: 
     auth = {"Authorization": f"Bearer {token}"}
     robot = f"cart{carts}"  # starts at (0, carts - 1, 0)
     wait_until(lambda: f"pose batches as {UP_SIM_ID}" in up.text(), 20, message="the sim batches its poses")
+    # the service reads the sim's per-robot poses (2 Hz beside the batches): wait until it has one of cart16
+    def has_pose() -> bool:
+        return bool(httpx.get(f"{base}/v1/robots/{robot}", headers=auth).json().get("pose"))
+
+    wait_until(has_pose, 20, interval=0.25, message=f"the service has a pose of {robot}")
     r = httpx.post(f"{base}/v1/robots/{robot}/goals", json={"pose": [1.0, carts - 1.0, 0.0]}, headers=auth)
     assert r.status_code == 202, r.text
     gid = r.json()["id"]
