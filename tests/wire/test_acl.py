@@ -170,7 +170,8 @@ def test_permitted_put_reaches_a_permitted_subscriber(system: System, writer, ke
             return inbox.has(key, payload)
 
         wait_until(arrived, ARRIVE_TIMEOUT, interval=0.1, message=f"{writer}'s put on {key} at {reader}")
-        assert system.seen.has(key, payload)
+        # the router's own subscriber gets it too, not necessarily before the reader
+        wait_until(lambda: system.seen.has(key, payload), ARRIVE_TIMEOUT, message=f"{key} at the router")
     finally:
         sub.undeclare()
 
