@@ -265,6 +265,25 @@ class Recorded:
     preempted: str | None  # id of the robot's previous active goal, now preempted
 
 
+def reference_payload(goal: CheckedGoal, goal_id: str, t0: float, trajectory: dict | None,
+                      rev: int = 0) -> bytes:
+    """The encoded :class:`wire.protocol.Reference` of ``goal`` starting at ``t0`` [s UNIX], revision
+    ``rev`` (the one builder of the references the service sends); raises ProtocolError."""
+    return protocol.Reference(
+        goal_id=goal_id,
+        robot=goal.robot,
+        mode=goal.mode.value,
+        t0=t0,
+        goal=goal.pose,
+        tolerance=goal.tolerance,
+        law=goal.law.spec,
+        trajectory=trajectory,
+        park=None,
+        d=goal.law.d,
+        rev=rev,
+    ).encode()
+
+
 def record_goal(store: GoalStore, goal: CheckedGoal, plan: Plan, now: float | None = None) -> Recorded:
     """Step 3: encode the reference, insert the goal ``accepted``, preempt the robot's active goal.
 
@@ -274,20 +293,8 @@ def record_goal(store: GoalStore, goal: CheckedGoal, plan: Plan, now: float | No
     goal_id = uuid.uuid4().hex
     now = time.time() if now is None else now
     check_t0(now)  # nothing recorded for a start far from now
-    ref = protocol.Reference(
-        goal_id=goal_id,
-        robot=goal.robot,
-        mode=goal.mode.value,
-        t0=now,
-        goal=goal.pose,
-        tolerance=goal.tolerance,
-        law=goal.law.spec,
-        trajectory=plan.reference,
-        park=None,
-        d=goal.law.d,
-    )
-    try:
-        payload = ref.encode()  # NaN/Inf or a bad field: refused before anything is recorded
+    try:  # NaN/Inf or a bad field: refused before anything is recorded
+        payload = reference_payload(goal, goal_id, now, plan.reference)
     except protocol.ProtocolError as exc:
         raise errors.InvalidRequest(str(exc), field=exc.field or "body") from exc
     prev = store.active_for(goal.robot)

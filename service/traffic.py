@@ -459,7 +459,7 @@ class Traffic:
             )
             rev = self.revs[w.goal_id] + 1 if w.goal_id in self.revs else 0  # in place: the next revision
             self.revs[w.goal_id] = rev
-            payload = traffic_plan.reference_payload(w.goal, w.goal_id, adm.t0, adm.plan.reference, rev)
+            payload = pipeline.reference_payload(w.goal, w.goal_id, adm.t0, adm.plan.reference, rev)
             reference = (
                 None if adm.plan.reference is None else json.dumps(adm.plan.reference, allow_nan=False)
             )

@@ -11,7 +11,6 @@ from planner.limits import Limits
 from planner.reservations import ReservationKind
 from planner.traffic_held import STAND_V_EPS, stand_decel, standing_reference
 from service import errors, pipeline
-from wire import protocol
 
 if TYPE_CHECKING:
     from service.traffic import Traffic
@@ -28,24 +27,6 @@ STAND_REFRESH = 60.0
 STAND_JSON_DT = 1.0
 
 
-def reference_payload(goal, goal_id: str, t0: float, trajectory: dict | None, rev: int = 0) -> bytes:
-    """The encoded :class:`wire.protocol.Reference` of ``goal`` (a ``pipeline.CheckedGoal``) starting at
-    ``t0`` [s], revision ``rev``."""
-    return protocol.Reference(
-        goal_id=goal_id,
-        robot=goal.robot,
-        mode=goal.mode.value,
-        t0=t0,
-        goal=goal.pose,
-        tolerance=goal.tolerance,
-        law=goal.law.spec,
-        trajectory=trajectory,
-        park=None,
-        d=goal.law.d,
-        rev=rev,
-    ).encode()
-
-
 def standing_payload(goal, goal_id: str, pose, v0: float, omega0: float, limits, rev: int, t0: float):
     """The revision ``rev`` of a path goal that stops its cart where it stands and holds it there
     (:func:`planner.traffic_held.standing_reference`, :data:`STAND_HOLD`), and the limits [Limits] its stop
@@ -55,7 +36,7 @@ def standing_payload(goal, goal_id: str, pose, v0: float, omega0: float, limits,
     doc = ref.to_json(dt=STAND_JSON_DT)
     doc["traffic"] = {"standing": True, "hold": STAND_HOLD}
     brake = dataclasses.replace(lim, a_max=stand_decel(v0, omega0, lim))
-    return reference_payload(goal, goal_id, t0, doc, rev), brake
+    return pipeline.reference_payload(goal, goal_id, t0, doc, rev), brake
 
 
 def stand_in_place(rt, cur, goal, goal_id: str, rev: int, now: float):
