@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 import httpx
-from support import alive, children_of
+from support import alive, children_of, wait_until
 from test_up import ARTIFACTS, UP_TIMEOUT, Up
 
 from refcart import up
@@ -30,13 +30,7 @@ def _child(up_pid: int, role: str) -> int | None:
 
 
 def _wait(pred, timeout: float, what: str, show=lambda: ""):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        got = pred()
-        if got:
-            return got
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what} {show()}")
+    return wait_until(pred, timeout, 0.1, lambda: f"{what} {show()}")
 
 
 def test_crashed_tracker_and_sim_are_restarted_and_goals_still_succeed(tmp_path: Path):

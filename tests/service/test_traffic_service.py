@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 from fastapi.testclient import TestClient
+from support import wait_until
 
 from planner.traffic import TrafficSchedule, TrafficSettings
 from service import traffic as service_traffic
@@ -147,13 +148,7 @@ def test_goal_inside_another_cart_is_a_409_naming_it(tmp_path):
 
 
 def _wait_for(pred, what: str):
-    deadline = time.monotonic() + DEADLINE
-    while time.monotonic() < deadline:
-        out = pred()
-        if out:
-            return out
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, DEADLINE, 0.05, what)
 
 
 def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tmp_path):
