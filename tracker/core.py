@@ -348,38 +348,40 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
                                  f"replaced by goal {item.goal_id}", keep_cmd=True)
                 self._accept(i, item, now, events)
 
-    def _accept(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
+    def _load(self, i: int, goal: Goal, now: float) -> GoalState:
+        """Slot ``i`` takes ``goal`` (pose, tolerance, law, phase, reference clock; no hold, progress from
+        ``now``); returns the state it runs in (executing or parking)."""
         s = self.slots
         s.goals[i] = goal
-        s.goal_json[i] = goal_id_json(goal.goal_id)
         s.goal_x[i], s.goal_y[i], s.goal_th[i] = goal.goal
         s.tol_xy[i], s.tol_th[i] = goal.tolerance
         s.dur[i] = goal.duration if goal.mode == Mode.PATH else math.inf
-        s.g0[i] = math.nan
         s.law_id[i] = goal.law_id
         s.d[i] = goal.d
-        s.accepted_at[i] = now
         s.best_g[i] = math.inf
         s.progress_at[i] = now
         s.held[i] = 0
-        s.held_total[i] = 0.0
         self.bank.clear(i)
+        if goal.mode == Mode.POINT:
+            s.phase[i] = Phase.POINT
+            return GoalState.EXECUTING
+        s.phase[i] = Phase.TRACK if goal.mode == Mode.PATH else Phase.PARK
+        s.ref_t0[i] = goal.t0
+        return GoalState.EXECUTING if goal.mode == Mode.PATH else GoalState.PARKING
+
+    def _accept(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
+        s = self.slots
         if s.phase[i] not in (Phase.STOPPING, Phase.HOLD):
             recent = math.isfinite(s.pt[i]) and now - s.pt[i] < START_FROM_POSE_AGE
             s.cmd_v[i] = s.pv[i] if recent else 0.0
             s.cmd_w[i] = s.pw[i] if recent else 0.0
+        s.goal_json[i] = goal_id_json(goal.goal_id)
+        s.g0[i] = math.nan
+        s.accepted_at[i] = now
+        s.held_total[i] = 0.0
+        state = self._load(i, goal, now)
         events.append(Event(goal.robot, goal.goal_id, GoalState.ACCEPTED, None, f"mode {goal.mode.value}"))
-        if goal.mode == Mode.PATH:
-            s.phase[i] = Phase.TRACK
-            s.ref_t0[i] = goal.t0
-            events.append(Event(goal.robot, goal.goal_id, GoalState.EXECUTING))
-        elif goal.mode == Mode.PARK:
-            s.phase[i] = Phase.PARK
-            s.ref_t0[i] = goal.t0
-            events.append(Event(goal.robot, goal.goal_id, GoalState.PARKING))
-        else:
-            s.phase[i] = Phase.POINT
-            events.append(Event(goal.robot, goal.goal_id, GoalState.EXECUTING))
+        events.append(Event(goal.robot, goal.goal_id, state))
 
     def _replace(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
         """A higher revision of slot ``i``'s goal: its trajectory replaced in place (no preemption, no
@@ -392,23 +394,7 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
             goal.length0 = old.length0 or old.length
         if s.held[i] != 0:
             s.held_total[i] += now - s.held_since[i]
-        s.goals[i] = goal
-        s.goal_x[i], s.goal_y[i], s.goal_th[i] = goal.goal
-        s.tol_xy[i], s.tol_th[i] = goal.tolerance
-        s.dur[i] = goal.duration if goal.mode == Mode.PATH else math.inf
-        s.law_id[i] = goal.law_id
-        s.d[i] = goal.d
-        s.best_g[i] = math.inf
-        s.progress_at[i] = now
-        s.held[i] = 0
-        self.bank.clear(i)
-        state = GoalState.EXECUTING
-        if goal.mode == Mode.POINT:
-            s.phase[i] = Phase.POINT
-        else:
-            s.phase[i] = Phase.TRACK if goal.mode == Mode.PATH else Phase.PARK
-            s.ref_t0[i] = goal.t0
-            state = GoalState.EXECUTING if goal.mode == Mode.PATH else GoalState.PARKING
+        state = self._load(i, goal, now)
         log.info("%s goal %s: re-timed in place (rev %d)", goal.robot, goal.goal_id, goal.rev)
         events.append(Event(goal.robot, goal.goal_id, state, None, RETIMED.format(rev=goal.rev)))
 
