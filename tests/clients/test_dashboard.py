@@ -65,6 +65,15 @@ def _dom_pose(page, robot: str) -> tuple[float, float, float]:
     return tuple(float(row.locator(c).inner_text()) for c in (".pose-x", ".pose-y", ".pose-theta"))
 
 
+def _page_took_cart3_goal(page) -> None:
+    """The page says what became of the goal it posted for cart3: accepted, or waiting for traffic."""
+    page.wait_for_function(
+        "() => /(accepted|waiting) for cart3|HTTP \\d+/.test(document.querySelector('#message').textContent)",
+        timeout=30000)
+    said = page.locator("#message").inner_text()
+    assert "accepted for cart3" in said or "waiting for cart3" in said, said
+
+
 def test_static_files_are_served_at_root(system):
     import httpx
 
@@ -135,11 +144,7 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     page.mouse.move(x0 + 60, y0 - 60, steps=4)
     page.mouse.up()
     # the page says what became of the goal: accepted, or waiting for traffic (then scheduled shortly)
-    page.wait_for_function(
-        "() => /(accepted|waiting) for cart3|HTTP \\d+/.test(document.querySelector('#message').textContent)",
-        timeout=30000)
-    said = page.locator("#message").inner_text()
-    assert "accepted for cart3" in said or "waiting for cart3" in said, said
+    _page_took_cart3_goal(page)
     with system.api() as api:
         newest = api.list_goals(robot="cart3", limit=1).items[0]
         wait_until(lambda: api.get_goal(newest.id).state is not GoalState.WAITING, 60,
@@ -225,11 +230,7 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
         page.mouse.up()
     body = rq.value.post_data_json
     assert (body["mode"], body["reversing"], body["timing"]) == ("path", "allowed", "rs_exact"), body
-    page.wait_for_function(
-        "() => /(accepted|waiting) for cart3|HTTP \\d+/.test(document.querySelector('#message').textContent)",
-        timeout=30000)
-    said = page.locator("#message").inner_text()
-    assert "accepted for cart3" in said or "waiting for cart3" in said, said
+    _page_took_cart3_goal(page)
     with system.api() as api:
         newest = api.list_goals(robot="cart3", limit=1).items[0]
         assert newest.planning == {"timing": "rs_exact", "reversing": "allowed", "reverse_penalty": None,
