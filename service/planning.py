@@ -21,6 +21,7 @@ import multiprocessing as mp
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -294,14 +295,31 @@ class InlinePlanner:
 
 
 class PlanPool:
-    """A process pool for :func:`plan_job` with a hard time limit per plan."""
+    """A process pool for :func:`plan_job` with a hard time limit per plan.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    nice : int
+        Niceness added to each worker.
+    grace : float
+        [s] time past a plan's or a map build's budget before the worker is declared hung.
+    map_limits : MapLimits, optional
+        Limits of an uploaded map (its build's cooperative time budget among them).
+    map_builder : callable, optional
+        The job that builds a map in a worker, ``(map_ref, limits) -> dict`` (default :func:`map_job`);
+        a module-level function, since it is sent to the worker by name.
+    """
 
     def __init__(self, workers: int = 2, nice: int = 5, grace: float = 10.0,
-                 map_limits: MapLimits | None = None) -> None:
+                 map_limits: MapLimits | None = None,
+                 map_builder: Callable[[tuple[str, int], MapLimits], dict[str, Any]] | None = None) -> None:
         self.workers = workers
         self.nice = nice
         self.grace = grace
         self.map_limits = map_limits or MapLimits()
+        self.map_builder = map_builder or map_job
         self._ctx = mp.get_context("forkserver")
         self._pool: cf.ProcessPoolExecutor | None = None
         self.in_flight = 0
@@ -369,7 +387,8 @@ class PlanPool:
         limit = None if budget is None else budget + self.grace
         self.in_flight += 1
         try:
-            out = await asyncio.wait_for(loop.run_in_executor(pool, map_job, map_ref, self.map_limits), limit)
+            job = loop.run_in_executor(pool, self.map_builder, map_ref, self.map_limits)
+            out = await asyncio.wait_for(job, limit)
         except TimeoutError:
             log.error("building a map exceeded %.1f s: replacing the planning pool", limit)
             self._replace(pool, kill=True)

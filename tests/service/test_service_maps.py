@@ -22,11 +22,12 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+from support.jobs import HANG, hanging_map_build
 from support.service import Service, start, start_service, wait_robots
 
 from planner.map_limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits
 from service.errors import MapInvalid
-from service.planning import InlinePlanner, PlanPool
+from service.planning import InlinePlanner, PlanPool, map_job
 
 PREFIX = "maps"
 HEALTH_P99 = 0.050  # [s] /healthz while the largest map loads
@@ -261,26 +262,52 @@ def _write_ros(folder: Path, side: int) -> tuple[str, int]:
     return (str(folder / "m.yaml"), 1)
 
 
-@pytest.mark.solo  # which limit fires first (0.05 s budget vs the 0.1 s kill): run alone (see the Makefile)
-def test_a_build_past_its_budget_replaces_the_worker_and_is_a_422(tmp_path: Path):
-    """The hard limit: a worker still building after budget + grace is killed with its pool (the
-    clearance field of a 3000^2 map cannot be interrupted), the map is refused, the pool works on."""
+def test_a_build_that_hangs_replaces_the_worker_and_is_a_422(tmp_path: Path):
+    """The hard limit: a worker still building after budget + grace (code that cannot be interrupted,
+    here a build that never returns) is killed with its pool, the map is refused, the pool works on."""
 
     async def scenario() -> None:
-        pool = PlanPool(workers=1, nice=5, grace=0.05, map_limits=MapLimits(time_budget=0.05))
+        pool = PlanPool(workers=1, nice=5, grace=0.05, map_limits=MapLimits(time_budget=0.05),
+                        map_builder=hanging_map_build)
         await pool.start()
         try:
             first = pool._pool
             t0 = time.perf_counter()
             with pytest.raises(MapInvalid) as err:
-                await pool.validate_map(_write_ros(tmp_path / "big", SIDE))
+                await pool.validate_map(_write_ros(tmp_path / "big", 40))
             took = time.perf_counter() - t0
             assert err.value.field == "map" and "did not build within 0.1 s" in err.value.detail, err.value
-            assert took < 2.0 and pool._pool is not first  # refused on time, the hung pool replaced
+            assert took < HANG / 10 and pool._pool is not first  # refused long before the job ends
             # positive control: the new pool builds a map (its worker's start-up counts against the limit)
+            pool.map_builder = map_job
             pool.map_limits = MapLimits()
             s = await pool.validate_map(_write_ros(tmp_path / "small", 40))
             assert s["bounds"] == [0.0, 0.0, 2.0, 2.0] and s["occupied_cells"] == 0
+        finally:
+            pool.close()
+
+    asyncio.run(scenario())
+
+
+def test_a_build_past_its_cooperative_budget_in_a_worker_is_a_422(tmp_path: Path):
+    """The cooperative limit: the builder checks its own budget between steps and refuses; the worker
+    survives (the pool is not replaced) and builds the same map under the default budget."""
+
+    async def scenario() -> None:
+        pool = PlanPool(workers=1, nice=5, grace=120.0, map_limits=MapLimits(time_budget=1e-6))
+        await pool.start()
+        try:
+            first = pool._pool
+            doc = {"bounds": [0, 0, 20, 20], "obstacles": [{"polygon": _ring(4000, 10, 10, 6)}] * 8}
+            p = tmp_path / "slow.json"
+            p.write_text(json.dumps(doc))
+            with pytest.raises(MapInvalid) as err:
+                await pool.validate_map((str(p), 1))
+            assert err.value.field == "map" and "takes longer than its budget" in err.value.detail, err.value
+            assert pool._pool is first  # refused by the worker itself: nothing to kill
+            pool.map_limits = MapLimits()  # positive control: the default budget builds it in the same pool
+            s = await pool.validate_map((str(p), 2))
+            assert s["polygons"] == 8 and s["occupied_cells"] > 0
         finally:
             pool.close()
 
