@@ -18,8 +18,12 @@ RUN python -c "import os, tomllib; p = tomllib.load(open('pyproject.toml', 'rb')
     && pip install -c constraints.txt -r /tmp/requirements.txt
 
 COPY control control
-COPY wire wire
 COPY planner planner
+COPY traffic traffic
+COPY offline offline
+COPY wire wire
+COPY session session
+COPY process process
 COPY tracker tracker
 COPY robots robots
 COPY service service

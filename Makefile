@@ -58,7 +58,7 @@ test: install system-deps ros2-venv ros2-bridge
 	exit $$rc
 
 bench: install
-	$(BIN)/python bench/run_all.py
+	$(BIN)/python -m bench.run_all
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis tests/artifacts

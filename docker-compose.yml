@@ -1,6 +1,6 @@
 # refcart in containers: a zenohd router, the REST service, one tracker and simulated carts.
 #
-#   python3 -m wire.zsecrets compose     # once: Zenoh users, passwords and zenohd's ACL in var/compose-zenoh/
+#   python3 -m session.zsecrets compose     # once: Zenoh users, passwords and zenohd's ACL in var/compose-zenoh/
 #   REFCART_TOKEN=$(openssl rand -hex 16) docker compose up --build --scale sim=5
 #
 # Zenoh is secure by default (docs/security.md): zenohd authenticates every session (user + generated
@@ -173,7 +173,7 @@ services:
 volumes:
   data:
 
-# written by `python3 -m wire.zsecrets compose [--out DIR]` (REFCART_ZENOH_SECRETS=DIR for another place)
+# written by `python3 -m session.zsecrets compose [--out DIR]` (REFCART_ZENOH_SECRETS=DIR for another place)
 secrets:
   zenoh-router.json5:  # zenoh reads a config file by its extension
     file: ${REFCART_ZENOH_SECRETS:-./var/compose-zenoh}/router.json5

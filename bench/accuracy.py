@@ -13,7 +13,7 @@ the final parking error of real processes.
    aside and 0.3 rad turned, default tolerance (1 cm, 1 deg); reported: success, time to success, and the
    final pose error measured on the cart's poses 0.5 s after success.
 
-Usage: ``.venv/bin/python bench/accuracy.py [--trajectories K] [--carts M] [--out bench/accuracy.json]``
+Usage: ``.venv/bin/python -m bench.accuracy [--trajectories K] [--carts M] [--out bench/accuracy.json]``
 """
 
 from __future__ import annotations
@@ -29,12 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from control import catalogue
+from control import kinematics as kin
+from harness import Procs, WaitTimeout, ZenohHub, wait_until
 
-from control import catalogue  # noqa: E402
-from control import kinematics as kin  # noqa: E402
-from tests.support import Procs, WaitTimeout, ZenohHub, wait_until  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 RATE = 50.0  # [Hz]
 NOISE = (
@@ -120,8 +119,8 @@ def track_offline(k: int, m: int, seed: int = 3) -> dict:
 
 
 def park_processes(n: int, timeout: float = 90.0) -> dict:
-    from wire.protocol import Keys
-    from wire.zconf import declare_publisher
+    from session.zconf import declare_publisher
+    from wire.keys import Keys
 
     prefix = "bench-park"
     keys = Keys(prefix)

@@ -1,6 +1,6 @@
 """Chaos run (a script, and a 60 s test): a ``refcart up``-like topology under random faults.
 
-Topology on loopback, every part a real process: a Zenoh router (``python -m wire.router``, so it can
+Topology on loopback, every part a real process: a Zenoh router (``python -m session.router``, so it can
 be killed and restarted on its port), ``refcart serve`` (one planning worker, its goal log in a
 temporary directory), two fleet trackers (``refcart tracker --fleet``) and two ``refcart sim``
 processes of three carts each (cart k in its own lane ``y = LANE * k``), the sims dropping
@@ -17,7 +17,7 @@ invariants of :mod:`bench.chaos_check` are computed: one commander per robot and
 goal log equal to the trackers' answers, no two carts' footprints overlapping (the traffic schedule of
 the service is on; the lanes are far apart, so a collision would be a cart far off its path).
 
-Usage: ``.venv/bin/python bench/chaos.py [--duration 300] [--seed 1] [--out bench/out/chaos.json]``.
+Usage: ``.venv/bin/python -m bench.chaos [--duration 300] [--seed 1] [--out bench/out/chaos.json]``.
 Exit status 0 when there is no violation, 1 otherwise.
 """
 
@@ -35,13 +35,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import httpx
+
+from bench import chaos_check as check
+from harness import Procs, free_endpoint, free_port, wait_until
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import httpx  # noqa: E402
-
-from bench import chaos_check as check  # noqa: E402
-from tests.support import Procs, free_endpoint, free_port, wait_until  # noqa: E402
 
 PREFIX = "chaos"
 TOKEN = "chaos-token-0123456789"
@@ -84,7 +83,7 @@ class Topology:
         p, ep = self.procs, self.endpoint
         name = self._name(role)
         if role == "router":
-            proc = p.python(name, "-m", "wire.router", "--listen", ep)
+            proc = p.python(name, "-m", "session.router", "--listen", ep)
             needle = "ready "
         elif role.startswith("tracker"):
             tid = role.replace("tracker-", "trk")
@@ -133,7 +132,7 @@ class Recorder:
     def __init__(self, endpoint: str) -> None:
         import zenoh
 
-        from wire.zconf import build_config
+        from session.zconf import build_config
 
         self.samples: list[tuple[float, str, bytes]] = []
         self._lock = threading.Lock()

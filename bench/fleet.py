@@ -1,6 +1,6 @@
 """Fleet benchmark (a script, not a test): K = 3, 2, 1 fleet trackers sharing N carts on one host.
 
-Method: on loopback, a Zenoh router process (``python -m wire.router``; the benchmark's own session is a
+Method: on loopback, a Zenoh router process (``python -m session.router``; the benchmark's own session is a
 client: a callback of a router in this process would stall the routing), ``refcart sim --robots N`` (50 Hz
 poses, sent as pose batches) and K ``refcart tracker --fleet`` processes at 50 Hz. Every cart gets a park
 goal with a 0.1 mm tolerance, so all stay active throughout. Each robot has an owner and one standby (the
@@ -12,7 +12,7 @@ failover time of each of its carts is the time from the kill to the first comman
 of another tracker that drives it; the survivors are measured again (K = 2), and once more after the next
 kill (K = 1).
 
-Usage: ``.venv/bin/python bench/fleet.py [--carts 600] [--out bench/fleet.json]``
+Usage: ``.venv/bin/python -m bench.fleet [--carts 600] [--out bench/fleet.json]``
 """
 
 from __future__ import annotations
@@ -31,13 +31,12 @@ import time
 from collections import Counter
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from harness import Procs, free_endpoint, wait_until
+from session.zconf import build_config, declare_publisher
+from wire.batch import decode_cmd_batch
+from wire.keys import Keys
 
-from tests.support import Procs, free_endpoint, wait_until  # noqa: E402
-from wire.batch import decode_cmd_batch  # noqa: E402
-from wire.protocol import Keys  # noqa: E402
-from wire.zconf import build_config, declare_publisher  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 PREFIX = "bench-fleet"
 RATE = 50.0  # [Hz]
@@ -148,7 +147,7 @@ def run(n: int, logdir: Path) -> dict:
     common = ["--prefix", PREFIX, "--log-level", "WARNING", "--connect", endpoint]
     window = str(int(RATE * MEASURE))
     procs = Procs(logdir)
-    procs.python(f"router-{n}", "-m", "wire.router", "--listen", endpoint).wait_ready("ready ", 60)
+    procs.python(f"router-{n}", "-m", "session.router", "--listen", endpoint).wait_ready("ready ", 60)
     session = zenoh.open(build_config(connect=[endpoint], env={}))
     watch = Watch(session, keys)
     # a stats line (with the per-stage means) every MEASURE s: the last one of a phase covers its ticks

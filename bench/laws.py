@@ -4,7 +4,7 @@ Method: each law of :mod:`control.laws` (through ``make_law``, i.e. with its inp
 random tracking errors.  *Scalar*: one call per cart with Python floats, in a loop.  *Vectorised*: one call
 on arrays of N carts.  The figure is carts evaluated per second (best of 5 repeats of >= 0.2 s each).
 
-Usage: ``.venv/bin/python bench/laws.py [--out bench/laws.json]``
+Usage: ``.venv/bin/python -m bench.laws [--out bench/laws.json]``
 """
 
 from __future__ import annotations
@@ -17,10 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from control import catalogue
 
-from control import catalogue  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SPECS = {
     "eq28": ({"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}, 0.0),

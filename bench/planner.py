@@ -20,7 +20,7 @@ Sections (``--sections``, all by default):
 old ones.  Run time: ``free`` ~1 min, ``obstacles`` ~5 min (6 planners x 3 maps x 8 queries x 2 runs
 x 1 s), ``cc`` ~8 min (its 10 s AORRTC runs); ``--quick`` cuts each to well under a minute.
 
-Usage: ``.venv/bin/python bench/planner.py [--sections free,obstacles,cc] [--queries N] [--budget S]
+Usage: ``.venv/bin/python -m bench.planner [--sections free,obstacles,cc] [--queries N] [--budget S]
 [--map-queries K] [--long-budget S] [--quick]``
 """
 
@@ -36,14 +36,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from planner.api import plan
+from planner.errors import NoPathFound
+from planner.limits import Limits
+from planner.maps.map import load_map
+from planner.paths.rs import ReedsShepp
 
-from planner.api import plan  # noqa: E402
-from planner.errors import NoPathFound  # noqa: E402
-from planner.limits import Limits  # noqa: E402
-from planner.maps import load_map  # noqa: E402
-from planner.rs import ReedsShepp  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 RHO = 0.5  # [m]
 #: The previous default's meaning (what the figures of ``free`` and ``obstacles`` were measured with).
@@ -243,8 +242,7 @@ def obstacles(planners: list[str], budget: float, k: int, repeats: int, seed: in
 
 def cost_aware(args) -> dict:
     """The ``cc`` section: bench/planner_cc.py's before/after figures (its functions, its JSON layout)."""
-    sys.path.insert(0, str(ROOT / "bench"))
-    import planner_cc
+    from bench import planner_cc
 
     print(
         f"cost-aware default, before ({planner_cc.BEFORE}) and after: {args.queries} free-space queries, "

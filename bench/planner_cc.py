@@ -16,7 +16,7 @@ timing, reversing ``forward_first``: forward only wherever a forward path is fou
 AORRTC with a long budget (path cost only).  For ``after``: how often it fell back to reversing
 (``fallback_share``) and the time its forward searches took then (``fallback_forward_ms``).
 
-Usage: ``.venv/bin/python bench/planner_cc.py [--queries N] [--map-queries K] [--long-budget S] [--quick]``
+Usage: ``.venv/bin/python -m bench.planner_cc [--queries N] [--map-queries K] [--long-budget S] [--quick]``
 """
 
 from __future__ import annotations
@@ -25,21 +25,19 @@ import argparse
 import json
 import math
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from planner.api import geometric_path, path_is_free, plan
+from planner.errors import NoPathFound
+from planner.limits import Limits
+from planner.maps.map import load_map, map_from_dict
+from planner.paths.cost import CostModel, count_cusps, reverse_length
+from planner.paths.rs import ReedsShepp
 
-from planner.api import geometric_path, path_is_free, plan  # noqa: E402
-from planner.cost import CostModel, count_cusps, reverse_length  # noqa: E402
-from planner.errors import NoPathFound  # noqa: E402
-from planner.limits import Limits  # noqa: E402
-from planner.maps import load_map, map_from_dict  # noqa: E402
-from planner.rs import ReedsShepp  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 RHO = 0.5  # [m]
 #: The issue's limits.

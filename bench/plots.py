@@ -2,7 +2,7 @@
 
 Used by ``bench/run_all.py``; on its own it redraws the figures from ``bench/results.json``::
 
-    .venv/bin/python bench/plots.py [--results bench/results.json]
+    .venv/bin/python -m bench.plots [--results bench/results.json]
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ stays below 100 ms.  Routes: ``GET /healthz``, ``GET /v1/robots``, ``GET /v1/goa
 ``POST /v1/robots/<cart>/goals`` in point mode (validated, logged in SQLite and sent to the tracker;
 no planning), the carts taken in turn.
 
-Usage: ``.venv/bin/python bench/rest.py [--seconds S] [--out bench/rest.json]``
+Usage: ``.venv/bin/python -m bench.rest [--seconds S] [--out bench/rest.json]``
 """
 
 from __future__ import annotations
@@ -25,10 +25,9 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from harness import Procs, ZenohHub, free_port, wait_until
 
-from tests.support import Procs, ZenohHub, free_port, wait_until  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 TOKEN = "bench-rest-token-0123456789"
 CONCURRENCY = (1, 2, 4, 8, 16, 32, 64)

@@ -15,9 +15,9 @@ Each benchmark is a script of its own (run here as a subprocess, each writing ``
 A benchmark that fails is reported as such (its error in results.json and in the report) and the exit
 code is 1; the others still run.  Usage::
 
-    .venv/bin/python bench/run_all.py            # everything (about 20-30 min on 2 cores)
-    .venv/bin/python bench/run_all.py --quick    # smaller runs of each (a few minutes)
-    .venv/bin/python bench/run_all.py --reuse    # rebuild the report from the existing bench/out/*.json
+    .venv/bin/python -m bench.run_all            # everything (about 20-30 min on 2 cores)
+    .venv/bin/python -m bench.run_all --quick    # smaller runs of each (a few minutes)
+    .venv/bin/python -m bench.run_all --reuse    # rebuild the report from the existing bench/out/*.json
 """
 
 from __future__ import annotations
@@ -32,10 +32,9 @@ import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from bench.plots import IMG, PLOTTERS, machine_line
 
-from bench.plots import IMG, PLOTTERS, machine_line  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 BENCH = ROOT / "bench"
 OUT = BENCH / "out"  # each benchmark's own JSON (bench/<name>.json stays whatever its script last wrote)
@@ -96,10 +95,10 @@ def machine() -> dict:
 def run_one(name: str, extra: list[str]) -> dict:
     OUT.mkdir(parents=True, exist_ok=True)
     out = OUT / f"{name}.json"
-    cmd = [sys.executable, str(BENCH / f"{name}.py"), *extra, "--out", str(out)]
+    cmd = [sys.executable, "-m", f"bench.{name}", *extra, "--out", str(out)]
     print(f"\n=== {name}: {' '.join(cmd[1:])}", flush=True)
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, cwd=str(ROOT), env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.run(cmd, cwd=str(ROOT))
     wall = time.monotonic() - t0
     if proc.returncode != 0:
         return {

@@ -9,7 +9,7 @@ Starts, on loopback with free ports, a Zenoh router (in this process), `refcart 
    Consecutive goals go to the carts in turn (each goal preempts that cart's previous one).
 2. ``/healthz`` latency while ten plans that exhaust a 1.5 s budget run in the pool.
 
-Usage: ``.venv/bin/python bench/service.py [--trials N] [--out FILE]``
+Usage: ``.venv/bin/python -m bench.service [--trials N] [--out FILE]``
 """
 
 from __future__ import annotations
@@ -27,10 +27,9 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from harness import Procs, ZenohHub, free_port, wait_until
 
-from tests.support import Procs, ZenohHub, free_port, wait_until  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 TOKEN = "bench-token"
 CARTS = 4

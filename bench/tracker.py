@@ -15,8 +15,8 @@ holds at 50 Hz with p99 tick time below the period is searched (doubling, then b
 
 Prints a table and writes ``bench/tracker.json``.  A script, not a test::
 
-    .venv/bin/python bench/tracker.py                    # the full run (several minutes)
-    .venv/bin/python bench/tracker.py --carts 1,10 --rates 50 --no-search   # quick look
+    .venv/bin/python -m bench.tracker                    # the full run (several minutes)
+    .venv/bin/python -m bench.tracker --carts 1,10 --rates 50 --no-search   # quick look
 """
 
 from __future__ import annotations
@@ -35,13 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from harness import Proc, Procs, WaitTimeout, ZenohHub, wait_until
+from session.zconf import declare_publisher
+from wire.batch import decode_cmd_batch
+from wire.keys import Keys
 
-from tests.support import Proc, Procs, WaitTimeout, ZenohHub, wait_until  # noqa: E402
-from wire.batch import decode_cmd_batch  # noqa: E402
-from wire.protocol import Keys  # noqa: E402
-from wire.zconf import declare_publisher  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 PREFIX = "bench"
 TRACKER_ID = "bench"

@@ -8,7 +8,7 @@
 2. Latency of scheduling a new goal with 0, 10 and 50 live moving reservations on the floor: the schedule
    alone, and planning (around the idle carts) plus the schedule.
 
-Usage: ``.venv/bin/python bench/traffic.py [--queries N] [--out bench/traffic.json]``
+Usage: ``.venv/bin/python -m bench.traffic [--queries N] [--out bench/traffic.json]``
 """
 
 from __future__ import annotations
@@ -17,20 +17,19 @@ import argparse
 import json
 import math
 import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from planner.api import plan
+from planner.errors import PlannerError
+from planner.maps.obstacles import obstacle_map
+from traffic.schedule import ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.testing.scenarios import SCENARIOS, make_plan_fn
+from traffic.testing.sim import collisions, min_clearance, run_goals
 
-from planner.api import plan  # noqa: E402
-from planner.errors import PlannerError  # noqa: E402
-from planner.traffic import ScheduleStatus, TrafficSchedule, TrafficSettings  # noqa: E402
-from planner.traffic_scenarios import SCENARIOS, make_plan_fn  # noqa: E402
-from planner.traffic_sim import collisions, min_clearance, obstacle_map, run_goals  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SETTINGS = TrafficSettings()
 
@@ -190,7 +189,7 @@ def markdown(d: dict, load: str = "") -> list[str]:
     L += [
         "",
         f"Method: `bench/traffic.py` {load}: the issue's scenarios in pure planning code "
-        "(`planner.traffic_sim`, the reference carts follow their references; docs/traffic.md): "
+        "(`traffic.testing.sim`, the reference carts follow their references; docs/traffic.md): "
         "the four-cart crossing, six carts swapping ends of a 1.5 m corridor, 8 carts x 20 seeded "
         "random goals.  Total waiting = time in `waiting` + holds and slower runs.  One at a time: "
         "each goal planned around the others and started when the previous one ends.  No "

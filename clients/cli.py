@@ -31,7 +31,7 @@ from clients.sdk import (
     Telemetry,
     Timing,
 )
-from wire.cliargs import finite, int_range, positive
+from process.cliargs import finite, int_range, positive
 
 EXIT_OK = 0
 EXIT_ERROR = 1

@@ -7,21 +7,21 @@ import time
 from pathlib import Path
 
 from control.kinematics import wrap_angle
-from planner.cc_plan import cc_reference
-from planner.cc_trajectory import CCTrajectory
-from planner.cost import CostModel, Reversing
-from planner.costaware import LATTICE, Timing, cost_aware_path, parse_timing
 from planner.errors import GoalInCollision, InvalidInput, NoPathFound, OutOfBounds, StartInCollision
 from planner.geometry import Segment, merge_segments, sample_path
 from planner.limits import Limits
-from planner.maps import Map, load_map, map_from_dict
-from planner.rs import ReedsShepp
-from planner.search import DEFAULT_PLANNER as OMPL_DEFAULT_PLANNER
-from planner.search import PLANNERS as OMPL_PLANNERS
-from planner.search import plan_states
-from planner.shortcut import shortcut
-from planner.timing import TimingError, time_segment
-from planner.trajectory import ReferenceTrajectory
+from planner.maps.map import Map, load_map, map_from_dict
+from planner.paths.cost import CostModel, Reversing
+from planner.paths.costaware import LATTICE, Timing, cost_aware_path, parse_timing
+from planner.paths.rs import ReedsShepp
+from planner.paths.search import DEFAULT_PLANNER as OMPL_DEFAULT_PLANNER
+from planner.paths.search import PLANNERS as OMPL_PLANNERS
+from planner.paths.search import plan_states
+from planner.paths.shortcut import shortcut
+from planner.reference.cc import CCTrajectory
+from planner.reference.trajectory import ReferenceTrajectory
+from planner.smoothing.cc_plan import cc_reference
+from planner.timing.segment import TimingError, time_segment
 
 #: Default minimum turning radius [m] (= DEFAULT_V_MAX / DEFAULT_OMEGA_MAX).
 DEFAULT_TURNING_RADIUS = 0.5
@@ -79,7 +79,7 @@ def path_is_free(world: Map, start, segments: list[Segment], step: float | None 
     """Whether the footprint swept along the path is certified collision-free.
 
     Samples every ``step`` [m] (default half a map cell) and applies the Lipschitz bound of
-    :meth:`planner.maps.Map.swept_is_free` between samples.
+    :meth:`planner.maps.map.Map.swept_is_free` between samples.
     """
     if not segments:
         return bool(world.is_valid(start[0], start[1], start[2])[0])
@@ -148,14 +148,14 @@ def plan(
     limits : Limits or dict, default ``Limits()``
     turning_radius : float [m], default :data:`DEFAULT_TURNING_RADIUS`
     time_budget : float [s] most time the path search may take, default :data:`DEFAULT_TIME_BUDGET`
-    planner : ``"lattice"`` (default: cost-aware Hybrid-A*, :mod:`planner.lattice`) or an OMPL planner
+    planner : ``"lattice"`` (default: cost-aware Hybrid-A*, :mod:`planner.paths.lattice`) or an OMPL planner
         name (shortest Reeds-Shepp path by sampling, reversing allowed, no penalties)
     seed : optional seed of OMPL's random generator (honoured before its first draw in the process)
-    shortcuts : shorten an OMPL path with exact Reeds-Shepp shortcuts (:mod:`planner.shortcut`)
+    shortcuts : shorten an OMPL path with exact Reeds-Shepp shortcuts (:mod:`planner.paths.shortcut`)
     timing : ``"cc"`` (default: curvature-continuous, rests only at cusps and the goal) or ``"rs_exact"``
         (the exact Reeds-Shepp path, at rest at every change of curvature)
     reversing : ``"forward_first"`` (default: forward only wherever a forward path is found, else
-        penalised; :mod:`planner.costaware`), ``"penalised"``, ``"allowed"`` or ``"forbidden"``
+        penalised; :mod:`planner.paths.costaware`), ``"penalised"``, ``"allowed"`` or ``"forbidden"``
     reverse_penalty : float [-] >= 1, cost factor of a reverse metre (default 2.0; penalised, forward_first)
     cusp_penalty : float [m] >= 0, cost of a change of direction (default 1.0; penalised, forward_first)
 

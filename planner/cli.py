@@ -89,7 +89,7 @@ def handler(args: argparse.Namespace) -> int:
     """Run ``refcart plan``; errors are raised with a one-line message."""
     from planner.api import DEFAULT_PLANNER, PLANNERS, parse_pose, plan
     from planner.limits import Limits
-    from planner.maps import load_map
+    from planner.maps.map import load_map
 
     for path, flag in ((args.out, "--out"), (args.plot, "--plot")):
         if path is not None:

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.maps import Footprint, Map
-from planner.reference import sample_times
-from planner.trajectory import ReferenceTrajectory
+from planner.maps.map import Footprint, Map
+from planner.reference.sampling import sample_times
+from planner.reference.trajectory import ReferenceTrajectory
 
 #: Number of cart outlines drawn along the path.
 N_OUTLINES = 12

@@ -28,7 +28,7 @@ def check_http(url: str, timeout: float) -> str | None:
 
 def check_zenoh(key: str, connect: list[str], timeout: float) -> str | None:
     """None when a liveliness token matches ``key``, else the reason."""
-    from wire import zconf
+    from session import zconf
 
     try:
         session = zconf.open_session(zconf.ZenohSetup(connect=connect, mode="client"))

@@ -17,8 +17,8 @@ import sys
 
 # command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("control.cli", "integrate a closed-loop scenario offline (RK4) to CSV/PNG"),
-    "figures": ("control.cli", "reproduce the paper's Figs 3-7"),
+    "simulate": ("offline.cli", "integrate a closed-loop scenario offline (RK4) to CSV/PNG"),
+    "figures": ("offline.cli", "reproduce the paper's Figs 3-7"),
     "plan": ("planner.cli", "plan a Reeds-Shepp path and time it with Ruckig"),
     "tracker": ("tracker.process_cli", "run the fixed-rate tracker over Zenoh"),
     "send": ("tracker.process_cli", "send a planned trajectory (or cancel) to a tracker over Zenoh"),

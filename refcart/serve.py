@@ -6,7 +6,7 @@ import argparse
 import logging
 import signal
 
-from wire import zconf
+from session import zconf
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

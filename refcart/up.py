@@ -11,7 +11,7 @@ its whole life; it starts, each connecting to that endpoint as a client:
 waits until the service is ready and the carts are online, then prints the URL, the token
 (``REFCART_TOKEN`` or a generated one) and a ``curl`` line that parks a cart.
 
-The Zenoh endpoint authenticates every session and applies access control (:mod:`wire.acl`): at each
+The Zenoh endpoint authenticates every session and applies access control (:mod:`session.acl`): at each
 start, fresh random passwords for the users ``service``, ``tracker``, ``sim`` (its carts only) and
 ``viewer`` (read-only) are written ``0600`` under ``var/up-<port>/zenoh/``, each child gets its user
 and password file through the environment (never its command line), and the viewer's credentials and
@@ -38,7 +38,7 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
-from wire.cliargs import int_range, positive
+from process.cliargs import int_range, positive
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 READY_TIMEOUT = 90.0  # [s] service ready and carts online
@@ -187,9 +187,9 @@ def _get_json(url: str, token: str | None = None, timeout: float = 2.0) -> tuple
         return exc.code, {}
 
 
-def _credentials(state_dir: Path, args: argparse.Namespace):  # noqa: ANN202 - wire.zsecrets.Credentials
+def _credentials(state_dir: Path, args: argparse.Namespace):  # noqa: ANN202 - session.zsecrets.Credentials
     """Fresh users and passwords of this instance, written under ``state_dir/zenoh``."""
-    from wire import zsecrets
+    from session import zsecrets
 
     robots = [f"cart{i + 1}" for i in range(args.carts)]
     users = zsecrets.up_users(robots, (zsecrets.UP_SIM_ID,))
@@ -213,7 +213,7 @@ def _print_zenoh(args: argparse.Namespace, creds: object | None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from wire import acl, zconf
+    from session import acl, zconf
 
     token = os.environ.get("REFCART_TOKEN") or secrets.token_urlsafe(24)
     base = f"http://{args.host}:{args.port}"
@@ -254,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
         if args.pose_timeout is not None:
             tracker += ["--pose-timeout", str(args.pose_timeout)]
         children.start("tracker", tracker, env_of("tracker"))
-        from wire.zsecrets import UP_SIM_ID  # the batch sender its ``sim`` user is granted
+        from session.zsecrets import UP_SIM_ID  # the batch sender its ``sim`` user is granted
 
         children.start("sim", ["sim", "--robots", str(args.carts), "--id", UP_SIM_ID, *zargs], env_of("sim"))
 

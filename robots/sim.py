@@ -47,13 +47,14 @@ import numpy as np
 
 from control import kinematics as kin
 from control.cart import DEFAULT_CART, CartParams
+from process.loop import FixedRateLoop
 from robots.sim_poses import POSE_GRID_SIDE, default_poses, default_sim_id, pose_from_id
+from session.zconf import declare_publisher
 from wire.batch import POSE_DTYPE, BatchEncoder, decode_cmd_batch, encode_pose_batch
 from wire.codecs import decode_cmd
-from wire.loop import FixedRateLoop
-from wire.protocol import Keys, ProtocolError, validate_robot_id
+from wire.errors import ProtocolError
+from wire.keys import Keys, validate_robot_id
 from wire.stamps import MAX_CLOCK_SKEW, Freshness, classify, classify_many
-from wire.zconf import declare_publisher
 
 __all__ = ["BATCH_MIN_ROBOTS", "POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "default_sim_id",
            "pose_from_id"]

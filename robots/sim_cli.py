@@ -6,9 +6,9 @@ import argparse
 import signal
 
 from control.cart import DEFAULT_CART, CartParams
-from wire.cliargs import add_process_logging, floats, int_range, setup_logging
-from wire.cliargs import nonneg as _nonneg
-from wire.cliargs import positive as _pos
+from process.cliargs import add_process_logging, floats, int_range, setup_logging
+from process.cliargs import nonneg as _nonneg
+from process.cliargs import positive as _pos
 
 __all__ = ["register", "parse_pose"]
 
@@ -21,7 +21,7 @@ _count = int_range(1)
 def register(subparsers) -> None:
     """Add the ``sim`` sub-command."""
     from robots import sim
-    from wire.zconf import add_zenoh_args
+    from session.zconf import add_zenoh_args
 
     p = subparsers.add_parser("sim", help="run simulated carts over Zenoh",
                               description="Simulated carts: exact kinematics between commands, wheel-speed "
@@ -69,8 +69,8 @@ def register(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from robots.sim import SimFleet, SimParams, default_poses, pose_from_id
-    from wire.protocol import validate_robot_id
-    from wire.zconf import keys_from_args, open_session, setup_from_args
+    from session.zconf import keys_from_args, open_session, setup_from_args
+    from wire.keys import validate_robot_id
 
     log = setup_logging(args, "refcart.sim")
     if args.robots:

@@ -6,7 +6,7 @@ import hashlib
 
 import numpy as np
 
-from wire.protocol import validate_robot_id
+from wire.keys import validate_robot_id
 
 __all__ = ["DEFAULT_SPACING", "POSE_GRID_SIDE", "default_poses", "default_sim_id", "pose_from_id"]
 

@@ -20,7 +20,7 @@ from control import kinematics as kin
 from planner.api import plan
 from tracker.core import TrackerCore
 from tracker.params import TrackerParams
-from wire.protocol import Cancel, Reference
+from wire.payloads import Cancel, Reference
 
 T0 = 1_000_000.0  # [s] time origin of the run
 TICKS = 2000  # [-]

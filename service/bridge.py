@@ -1,9 +1,9 @@
 """The service's Zenoh side: robots seen through liveliness and poses, tracker status/telemetry/stats in,
 references and cancels out.
 
-Zenoh callbacks run on Zenoh's threads: they decode with :mod:`wire.protocol` (a bad payload is
+Zenoh callbacks run on Zenoh's threads: they decode with :mod:`wire.payloads` (a bad payload is
 counted and dropped), update the thread-safe robot table, and hand events to the asyncio loop with
-``call_soon_threadsafe``.  Everything published goes through :func:`wire.zconf.declare_publisher`
+``call_soon_threadsafe``.  Everything published goes through :func:`session.zconf.declare_publisher`
 so the QoS per key is the protocol's (references and cancels: RELIABLE, BLOCK).
 
 Bounded by construction (a flood of fake ids costs neither memory, nor the event loop, nor the GIL):
@@ -35,9 +35,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from service.ratelog import RateLimitedLog
+from process.ratelog import RateLimitedLog
 from service.transport import RobotInfo
-from wire import protocol, zconf
+from session import zconf
+from wire.errors import ProtocolError
+from wire.keys import Keys, validate_robot_id
+from wire.payloads import Cancel, Pose, Status, Telemetry, TrackerStats
 
 log = logging.getLogger("refcart.service.bridge")
 
@@ -61,7 +64,7 @@ class ZenohBridge:
 
     Parameters
     ----------
-    setup : wire.zconf.ZenohSetup
+    setup : session.zconf.ZenohSetup
         Endpoints, config file, mode and prefix.
     loop : asyncio.AbstractEventLoop
         Loop on which ``on_event(kind, robot, payload_dict)`` is called.
@@ -82,7 +85,7 @@ class ZenohBridge:
         max_trackers: int = DEFAULT_MAX_TRACKERS,
     ) -> None:
         self.setup = setup
-        self.keys = protocol.Keys(setup.prefix)
+        self.keys = Keys(setup.prefix)
         self._loop = loop
         self._on_event = on_event
         self.max_robots, self.robot_ttl, self.max_trackers = max_robots, robot_ttl, max_trackers
@@ -279,7 +282,7 @@ class ZenohBridge:
 
     def send_cancel(self, robot: str, goal_id: str | None) -> None:
         """Publish a cancel for ``goal_id`` on the robot's reference key (RELIABLE, BLOCK)."""
-        self._publisher(robot).put(protocol.Cancel(goal_id=goal_id, t=time.time()).encode())
+        self._publisher(robot).put(Cancel(goal_id=goal_id, t=time.time()).encode())
 
     # ----------------------------------------------------------------------------------- callbacks
 
@@ -293,7 +296,7 @@ class ZenohBridge:
     def _decode(self, cls: Any, sample: Any) -> Any:
         try:
             return cls.decode(sample.payload.to_bytes())
-        except protocol.ProtocolError as exc:
+        except ProtocolError as exc:
             self.decode_errors += 1
             log.debug("dropped bad %s on %s: %s", cls.__name__, sample.key_expr, exc)
             return None
@@ -301,7 +304,7 @@ class ZenohBridge:
     def _robot_from_key(self, sample: Any) -> str | None:
         try:
             return self.keys.robot_of(str(sample.key_expr))
-        except protocol.ProtocolError:
+        except ProtocolError:
             return None
 
     def _known(self, robot: str | None, kind: str, key: Any) -> bool:
@@ -325,7 +328,7 @@ class ZenohBridge:
         robot = self._robot_from_key(sample)
         if not self._known(robot, "pose", sample.key_expr):
             return
-        pose = self._decode(protocol.Pose, sample)
+        pose = self._decode(Pose, sample)
         if pose is None:
             return
         now = time.time()
@@ -340,18 +343,18 @@ class ZenohBridge:
         robot = self._robot_from_key(sample)
         if not self._known(robot, "telemetry", sample.key_expr):
             return
-        tel = self._decode(protocol.Telemetry, sample)
+        tel = self._decode(Telemetry, sample)
         if tel is not None and not self._mismatch(robot, tel.robot, "telemetry", sample.key_expr):
             self._emit("telemetry", tel.robot, tel.to_dict())
 
     def _on_status(self, sample: Any) -> None:
         robot = self._robot_from_key(sample)
-        st = self._decode(protocol.Status, sample)
+        st = self._decode(Status, sample)
         if st is not None and not self._mismatch(robot, st.robot, "status", sample.key_expr):
             self._emit("status", st.robot, st.to_dict())
 
     def _on_stats(self, sample: Any) -> None:
-        stats = self._decode(protocol.TrackerStats, sample)
+        stats = self._decode(TrackerStats, sample)
         if stats is not None:
             self._emit("stats", stats.tracker, stats.to_dict())
 
@@ -360,8 +363,8 @@ class ZenohBridge:
 
         robot = self.keys.last_segment(str(sample.key_expr))
         try:
-            protocol.validate_robot_id(robot)
-        except protocol.ProtocolError:
+            validate_robot_id(robot)
+        except ProtocolError:
             return
         now = time.time()
         with self._lock:

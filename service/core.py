@@ -41,7 +41,7 @@ from service.settings import Settings
 from service.tickets import TicketBook
 from service.traffic import KeepoutPlanner, Traffic
 from service.transport import Transport
-from wire import zconf
+from session import zconf
 
 log = logging.getLogger("refcart.service")
 
@@ -335,7 +335,7 @@ class Runtime:
         text = self.store.reference(goal_id)
         if text is None:
             raise errors.NoTrajectory(f"goal {goal_id} ({row['mode']} mode) has no planned trajectory")
-        from planner.trajectory import reference_from_json
+        from planner.reference.trajectory import reference_from_json
 
         ref = reference_from_json(json.loads(text))
         duration = float(ref.duration)

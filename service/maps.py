@@ -8,7 +8,7 @@ mistakes a new map for a cached one).
 An upload goes in three steps, so the API process never rasterises anything:
 
 1. :meth:`MapStore.stage_json` / :meth:`MapStore.stage_ros` (cheap, on a thread): the size checks of
-   :mod:`planner.map_limits` that need no rasterisation (obstacle and vertex counts; a ROS YAML's
+   :mod:`planner.maps.limits` that need no rasterisation (obstacle and vertex counts; a ROS YAML's
    values and its image's size read from the image header), then the files are written into the next
    version's folder;
 2. the runtime has a planning worker build that folder's map (:meth:`service.planning.PlanPool.validate_map`,
@@ -34,7 +34,7 @@ from typing import Any
 
 import yaml
 
-from planner.map_limits import ROS_KEYS, MapLimits, check_cells, check_document, image_size, ros_meta
+from planner.maps.limits import ROS_KEYS, MapLimits, check_cells, check_document, image_size, ros_meta
 from service.errors import MapInvalid
 
 _IMAGE_EXT = {b"P5": ".pgm", b"P2": ".pgm", b"\x89P": ".png"}

@@ -30,8 +30,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from process.ratelog import RateLimitedLog
 from service.db import GoalStore
-from service.ratelog import RateLimitedLog
 from service.schemas import ACTIVE_STATES
 from service.transport import Transport
 
@@ -127,7 +127,7 @@ class GoalOwners:
         return verdict
 
     def check_status(self, robot: str, data: dict[str, Any]) -> Verdict:
-        """Whether the goal log takes this status (a decoded ``wire.protocol.Status`` dict) of ``robot``.
+        """Whether the goal log takes this status (a decoded ``wire.payloads.Status`` dict) of ``robot``.
 
         Accepting binds the goal to its owner; the caller then applies the status and calls
         :meth:`applied`.
@@ -153,7 +153,7 @@ class GoalOwners:
             self._remember(self._ended, goal_id, self.clock())
 
     def note_telemetry(self, robot: str, data: dict[str, Any]) -> tuple[bool, str | None]:
-        """Take the telemetry (a decoded ``wire.protocol.Telemetry`` dict) of ``robot``.
+        """Take the telemetry (a decoded ``wire.payloads.Telemetry`` dict) of ``robot``.
 
         Returns ``(trusted, reopen)``: whether it comes from a tracker that speaks for the robot (or
         for its goal), and the goal to reopen (rule 4) in state ``data["state"]``, if any.

@@ -35,8 +35,8 @@ from typing import Any
 
 from control.catalogue import LAWS, make_law
 from control.laws import LawError, LawKind
-from planner.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY
 from planner.limits import Limits
+from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY
 from service import errors
 from service.db import GoalStore
 from service.planning import Planner, PlanRequest
@@ -54,7 +54,8 @@ from service.schemas import (
 )
 from service.settings import Settings
 from service.transport import Transport
-from wire import protocol
+from wire.errors import ProtocolError
+from wire.payloads import Reference
 
 Pose3 = tuple[float, float, float]  # (x [m], y [m], theta [rad])
 
@@ -261,15 +262,15 @@ class Recorded:
 
     goal_id: str
     robot: str
-    payload: bytes  # the encoded wire.protocol.Reference to publish
+    payload: bytes  # the encoded wire.payloads.Reference to publish
     preempted: str | None  # id of the robot's previous active goal, now preempted
 
 
 def reference_payload(goal: CheckedGoal, goal_id: str, t0: float, trajectory: dict | None,
                       rev: int = 0) -> bytes:
-    """The encoded :class:`wire.protocol.Reference` of ``goal`` starting at ``t0`` [s UNIX], revision
+    """The encoded :class:`wire.payloads.Reference` of ``goal`` starting at ``t0`` [s UNIX], revision
     ``rev`` (the one builder of the references the service sends); raises ProtocolError."""
-    return protocol.Reference(
+    return Reference(
         goal_id=goal_id,
         robot=goal.robot,
         mode=goal.mode.value,
@@ -295,7 +296,7 @@ def record_goal(store: GoalStore, goal: CheckedGoal, plan: Plan, now: float | No
     check_t0(now)  # nothing recorded for a start far from now
     try:  # NaN/Inf or a bad field: refused before anything is recorded
         payload = reference_payload(goal, goal_id, now, plan.reference)
-    except protocol.ProtocolError as exc:
+    except ProtocolError as exc:
         raise errors.InvalidRequest(str(exc), field=exc.field or "body") from exc
     prev = store.active_for(goal.robot)
     record = {

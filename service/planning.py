@@ -6,7 +6,7 @@ the planning map from its file once per map version.  A plan that outlives its t
 period is declared hung: the pool is replaced and the caller gets :class:`~service.errors.PlanTimeout`.
 
 An uploaded map is validated and rasterised here too (:meth:`PlanPool.validate_map`), never in the API
-process: within the map's :class:`~planner.map_limits.MapLimits` and their time budget, the worker that
+process: within the map's :class:`~planner.maps.limits.MapLimits` and their time budget, the worker that
 built it keeps it, and a build that outlives budget plus grace replaces the pool (a 422 for the map).
 """
 
@@ -25,9 +25,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from planner.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY
 from planner.limits import Limits
-from planner.map_limits import MapLimits
+from planner.maps.limits import MapLimits
+from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY
 from service.errors import MapInvalid, PlannerUnavailable, PlanningFailed, PlanTimeout
 
 log = logging.getLogger("refcart.service.planning")
@@ -88,7 +88,7 @@ def _load_map(map_ref: tuple[str, int] | None, limits: MapLimits | None = None) 
         return None
     m = _MAP_CACHE.get(map_ref)
     if m is None:
-        from planner.maps import load_map
+        from planner.maps.map import load_map
 
         _MAP_CACHE.clear()
         m = _MAP_CACHE[map_ref] = load_map(map_ref[0], limits=limits or _MAP_LIMITS[0])
@@ -96,7 +96,7 @@ def _load_map(map_ref: tuple[str, int] | None, limits: MapLimits | None = None) 
 
 
 def map_summary(m: Any) -> dict[str, Any]:
-    """The summary of a :class:`planner.maps.Map` in ``GET /v1/map`` (plain values)."""
+    """The summary of a :class:`planner.maps.map.Map` in ``GET /v1/map`` (plain values)."""
     return {
         "bounds": [float(b) for b in m.bounds],
         "resolution": float(m.resolution),
@@ -161,15 +161,15 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
     ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.
     """
     from planner.api import plan
-    from planner.cost import reverse_length
     from planner.errors import PlannerError
+    from planner.paths.cost import reverse_length
 
     t0 = time.perf_counter()
     try:
         world = _load_map(req.map_ref)
         if req.keepouts:
-            from planner.traffic import Keepout
-            from planner.traffic_sim import obstacle_map
+            from planner.maps.obstacles import obstacle_map
+            from traffic.schedule import Keepout
 
             keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
             world = obstacle_map(world, keep, (req.start, req.goal), keep_free=(req.start, req.goal))

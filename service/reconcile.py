@@ -39,7 +39,7 @@ Without a way to query (an in-process :class:`~service.transport.LocalTransport`
 learnt: the goals active at start are aborted at once, as before reconciliation existed.
 
 A reply is JSON: ``{"tracker": id, "goals": [status, ...]}``, a list of statuses, or one status; each
-status is a :class:`wire.protocol.Status` (``tracker`` may be left out: the key names it).  Replies
+status is a :class:`wire.payloads.Status` (``tracker`` may be left out: the key names it).  Replies
 that do not decode are counted (:attr:`Reconciler.bad_replies`) and dropped.  When several trackers
 report one goal, those that may speak for the robot (its claim holder) win, then the newest ``t``, then
 a terminal state.
@@ -57,7 +57,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from service.schemas import ACTIVE_STATES
-from wire import protocol
+from wire.errors import ProtocolError
+from wire.keys import Keys, validate_robot_id
+from wire.payloads import Status
 
 if TYPE_CHECKING:
     from service.core import Runtime
@@ -82,56 +84,56 @@ RESTART = "SERVICE_RESTART"
 _ACTIVE = frozenset(s.value for s in ACTIVE_STATES)
 
 
-def goals_key(keys: protocol.Keys) -> str:
+def goals_key(keys: Keys) -> str:
     """``P/tracker/*/goals``: every tracker's goal-state queryable."""
     if hasattr(keys, "goals"):
         return keys.goals()
     return f"{keys.prefix}/tracker/*/goals"  # pragma: no cover - a wire.keys older than the queryable
 
 
-def tracker_of(key: str, keys: protocol.Keys) -> str | None:
+def tracker_of(key: str, keys: Keys) -> str | None:
     """The tracker id of a ``P/tracker/<id>/goals`` key, or None."""
     head = f"{keys.prefix}/tracker/"
     if not key.startswith(head) or not key.endswith("/goals"):
         return None
     tid = key[len(head):-len("/goals")]
     try:
-        return protocol.validate_robot_id(tid, "tracker")
-    except protocol.ProtocolError:
+        return validate_robot_id(tid, "tracker")
+    except ProtocolError:
         return None
 
 
-def decode_reply(tracker: str | None, payload: bytes) -> list[protocol.Status]:
+def decode_reply(tracker: str | None, payload: bytes) -> list[Status]:
     """The statuses of one reply (shapes: module docstring); raises ProtocolError if it is not one."""
     if len(payload) > MAX_REPLY_BYTES:
-        raise protocol.ProtocolError("payload", f"reply over {MAX_REPLY_BYTES} bytes")
+        raise ProtocolError("payload", f"reply over {MAX_REPLY_BYTES} bytes")
     try:
         doc = json.loads(payload)
     except (ValueError, RecursionError) as exc:
-        raise protocol.ProtocolError("payload", f"not JSON: {exc}") from exc
+        raise ProtocolError("payload", f"not JSON: {exc}") from exc
     if isinstance(doc, dict) and "goals" in doc:
         tracker = doc.get("tracker") if isinstance(doc.get("tracker"), str) else tracker
         items = doc["goals"]
     else:
         items = doc if isinstance(doc, list) else [doc]
     if not isinstance(items, list):
-        raise protocol.ProtocolError("goals", "must be a list")
+        raise ProtocolError("goals", "must be a list")
     out = []
     for item in items[:MAX_GOALS_PER_REPLY]:
         if not isinstance(item, dict):
-            raise protocol.ProtocolError("goals", "every entry must be an object")
+            raise ProtocolError("goals", "every entry must be an object")
         if "tracker" not in item and tracker is not None:
             item = {**item, "tracker": tracker}
-        st = protocol.Status.from_dict(item)
+        st = Status.from_dict(item)
         if st.goal_id is not None and math.isfinite(st.t):
             out.append(st)
     return out
 
 
-def choose(reports: Iterable[protocol.Status],
-           may_report: Callable[[str, str], bool]) -> dict[str, protocol.Status]:
+def choose(reports: Iterable[Status],
+           may_report: Callable[[str, str], bool]) -> dict[str, Status]:
     """One report per goal: from a tracker that may speak for the robot if any, then newest, terminal."""
-    best: dict[str, tuple[tuple[bool, float, bool], protocol.Status]] = {}
+    best: dict[str, tuple[tuple[bool, float, bool], Status]] = {}
     for st in reports:
         rank = (bool(may_report(st.robot, st.tracker)), st.t, st.state not in _ACTIVE)
         cur = best.get(st.goal_id)
@@ -284,7 +286,7 @@ class Reconciler:
                  data["tracker"], data["robot"])
         return row
 
-    def _override(self, gid: str, st: protocol.Status, speaks: bool) -> dict | None:
+    def _override(self, gid: str, st: Status, speaks: bool) -> dict | None:
         """A SERVICE_RESTART abort against a tracker's report ``st`` (module docstring): ended as the
         tracker ended it, or reopened as the robot's claim holder runs it.  Returns the new row or None."""
         if st.state not in _ACTIVE:
@@ -313,7 +315,7 @@ class Reconciler:
                     RESTART, st.state, st.reason, st.tracker)
         return row
 
-    def _query(self) -> list[protocol.Status]:
+    def _query(self) -> list[Status]:
         """Every tracker's report (blocking: run in a thread)."""
         t = self.rt.transport
         if hasattr(t, "goal_reports"):
@@ -324,7 +326,7 @@ class Reconciler:
         import zenoh
 
         keys = t.keys
-        out: list[protocol.Status] = []
+        out: list[Status] = []
         answered: set[str] = set()
         for reply in session.get(goals_key(keys), timeout=QUERY_TIMEOUT, target=zenoh.QueryTarget.ALL,
                                  consolidation=zenoh.ConsolidationMode.NONE):
@@ -334,7 +336,7 @@ class Reconciler:
             tracker = tracker_of(str(sample.key_expr), keys)
             try:
                 out += decode_reply(tracker, sample.payload.to_bytes())
-            except protocol.ProtocolError as exc:
+            except ProtocolError as exc:
                 self.counters.bad_replies += 1
                 log.debug("dropped a goals reply on %s: %s", sample.key_expr, exc)
                 continue
@@ -343,7 +345,7 @@ class Reconciler:
         self._answered = answered
         return out
 
-    async def round(self, trigger: str) -> dict[str, protocol.Status]:
+    async def round(self, trigger: str) -> dict[str, Status]:
         """Ask every tracker once and apply the reports to the active goals; returns the chosen reports."""
         reports = await asyncio.to_thread(self._query)
         c = self.counters

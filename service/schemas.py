@@ -25,8 +25,11 @@ from pydantic import (
 from pydantic_core import PydanticCustomError, ValidationError
 
 from control.catalogue import LAW_NAMES, MATRIX_GAINS
-from planner.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MAX_PENALTY, Reversing
-from wire import protocol
+from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MAX_PENALTY, Reversing
+from wire import states as wire_states
+from wire.errors import ProtocolError
+from wire.fields import MAX_GAIN_DIM, decode_gain
+from wire.keys import ROBOT_ID_PATTERN, validate_robot_id
 
 # Named magnitude bounds ("absurd magnitude" = outside these).
 MAX_COORD = 1.0e3  # [m] |x|, |y| of any pose (a cart beyond 1 km of the origin is absurd)
@@ -38,7 +41,7 @@ MAX_OMEGA = 20.0  # [rad/s]
 MAX_ALPHA = 200.0  # [rad/s^2]
 MAX_GAIN = 1.0e4  # [-] |gain| of a control law
 MAX_PAGE = 500  # goals per page
-MIN_REVERSE_PENALTY = 1.0  # [-] a reverse metre costs at least a forward one (planner.cost.CostModel)
+MIN_REVERSE_PENALTY = 1.0  # [-] a reverse metre costs at least a forward one (planner.paths.cost.CostModel)
 
 _STRICT = ConfigDict(extra="forbid", allow_inf_nan=False)
 _OUT = ConfigDict(extra="forbid")
@@ -51,23 +54,23 @@ Heading = Annotated[Num, Field(ge=-math.pi, le=math.pi)]
 def _robot_id(value: str) -> str:
     """The wire's robot-id rule beyond its pattern (the reserved first key segments)."""
     try:
-        return protocol.validate_robot_id(value)
-    except protocol.ProtocolError as exc:
+        return validate_robot_id(value)
+    except ProtocolError as exc:
         raise PydanticCustomError("robot_id", "{problem}", {"problem": str(exc)}) from None
 
 
 # the wire's robot-id rule (wire.keys): its pattern (in the OpenAPI document) and the reserved ids
-RobotId = Annotated[str, StringConstraints(pattern=protocol.ROBOT_ID_PATTERN), AfterValidator(_robot_id)]
+RobotId = Annotated[str, StringConstraints(pattern=ROBOT_ID_PATTERN), AfterValidator(_robot_id)]
 GoalId = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
 
 
 # path: planned Reeds-Shepp/Ruckig reference, then parking if not within tolerance;
 # park: periodic parking reference around the goal (Fig. 6); point: eq. (14) stabilisation of N.
-Mode = protocol.Mode
+Mode = wire_states.Mode
 
 
 class Timing(enum.StrEnum):
-    """How a path goal's reference is timed (``planner.costaware.Timing``, the same names)."""
+    """How a path goal's reference is timed (``planner.paths.costaware.Timing``, the same names)."""
 
     CC = "cc"  # curvature-continuous (clothoids): rests only at cusps and the goal (the default)
     RS_EXACT = "rs_exact"  # the exact Reeds-Shepp path of the paper, at rest at every change of curvature
@@ -100,8 +103,8 @@ class GoalState(enum.StrEnum):
     ABORTED = "aborted"
 
 
-ACTIVE_STATES = frozenset(GoalState(s.value) for s in protocol.ACTIVE_STATES) | {GoalState.WAITING}
-TERMINAL_STATES = frozenset(GoalState(s.value) for s in protocol.TERMINAL_STATES) | {GoalState.ABORTED}
+ACTIVE_STATES = frozenset(GoalState(s.value) for s in wire_states.ACTIVE_STATES) | {GoalState.WAITING}
+TERMINAL_STATES = frozenset(GoalState(s.value) for s in wire_states.TERMINAL_STATES) | {GoalState.ABORTED}
 
 
 # ----------------------------------------------------------------------------------------------- requests
@@ -122,8 +125,8 @@ class LimitsIn(BaseModel):
 def _gain_value(val: Any) -> float | list[float] | list[list[float]]:
     """A gain as the protocol takes it (a finite number or a small numeric matrix), entries in ±MAX_GAIN."""
     try:
-        gain = protocol.decode_gain(val, "gain")
-    except protocol.ProtocolError as exc:
+        gain = decode_gain(val, "gain")
+    except ProtocolError as exc:
         raise PydanticCustomError("gain_value", "{problem}", {"problem": str(exc)}) from None
     rows = gain if isinstance(gain, list) else [gain]
     if any(abs(x) > MAX_GAIN for row in rows for x in (row if isinstance(row, list) else [row])):
@@ -133,7 +136,7 @@ def _gain_value(val: Any) -> float | list[float] | list[list[float]]:
 
 
 _GAIN_ENTRY = {"type": "number", "minimum": -MAX_GAIN, "maximum": MAX_GAIN}
-_GAIN_ROW = {"type": "array", "items": _GAIN_ENTRY, "minItems": 1, "maxItems": protocol.MAX_GAIN_DIM}
+_GAIN_ROW = {"type": "array", "items": _GAIN_ENTRY, "minItems": 1, "maxItems": MAX_GAIN_DIM}
 Gain = Annotated[
     float | list[float] | list[list[float]],
     PlainValidator(_gain_value),
@@ -142,7 +145,7 @@ Gain = Annotated[
             "anyOf": [
                 _GAIN_ENTRY,
                 _GAIN_ROW,
-                {"type": "array", "items": _GAIN_ROW, "minItems": 1, "maxItems": protocol.MAX_GAIN_DIM},
+                {"type": "array", "items": _GAIN_ROW, "minItems": 1, "maxItems": MAX_GAIN_DIM},
             ],
             "description": "[-] a number; lq's Q and R: a 3x3 / 2x2 matrix (list of rows) or its diagonal",
         }
@@ -306,7 +309,7 @@ class JsonMapIn(BaseModel):
     )
 
     format: Literal["json"]
-    map: dict[str, Any] = Field(..., description="planner map document (see docs/protocol.md / planner.maps)")
+    map: dict[str, Any] = Field(..., description="planner map document (docs/protocol.md, planner.maps.map)")
 
 
 class RosMapIn(BaseModel):

@@ -11,8 +11,8 @@ from pathlib import Path
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from planner import map_limits as ml
-from wire import protocol
+from planner.maps import limits as ml
+from wire.payloads import DEFAULT_TOLERANCE
 
 
 class Settings(BaseSettings):
@@ -35,14 +35,14 @@ class Settings(BaseSettings):
     map_store: Path | None = Field(
         None, description="where PUT /v1/map keeps the map; default beside db_path"
     )
-    # map limits (planner.map_limits), for JSON and ROS maps alike; a map over them is a 422
+    # map limits (planner.maps.limits), for JSON and ROS maps alike; a map over them is a 422
     map_max_cells: int = Field(ml.MAX_CELLS, ge=1, le=100_000_000)  # [-] grid cells (ROS: image w x h)
     map_max_obstacles: int = Field(ml.MAX_OBSTACLES, ge=0, le=1_000_000)  # [-]
     map_max_vertices: int = Field(ml.MAX_VERTICES, ge=3, le=10_000_000)  # [-] all polygons together
     map_max_polygon_vertices: int = Field(ml.MAX_POLYGON_VERTICES, ge=3, le=10_000_000)  # [-] one polygon
     map_build_budget: float = Field(ml.DEFAULT_BUILD_BUDGET, gt=0.0, le=600.0)  # [s] validate + rasterise
 
-    # Zenoh (passed to wire.zconf.build_config)
+    # Zenoh (passed to session.zconf.build_config)
     prefix: str = "refcart"
     connect: list[str] = Field(default_factory=list)
     listen: list[str] = Field(default_factory=list)
@@ -62,7 +62,7 @@ class Settings(BaseSettings):
     reconcile_window: float = Field(3.0, gt=0.0, le=600.0)  # [s] at start, for a tracker to know a goal
     reconcile_period: float = Field(5.0, gt=0.0, le=3600.0)  # [s] a round this often while goals are active
     pose_stale_after: float = Field(2.0, gt=0.0, le=3600.0)  # [s] a pose older than this cannot start a plan
-    default_tolerance: tuple[float, float] = protocol.DEFAULT_TOLERANCE  # [m, rad]
+    default_tolerance: tuple[float, float] = DEFAULT_TOLERANCE  # [m, rad]
 
     # HTTP limits (service.guard, before any route runs)
     max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30)  # [bytes] largest request body (413 above)

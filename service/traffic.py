@@ -1,4 +1,4 @@
-"""The service's live traffic schedule (:mod:`planner.traffic`): goals that never make carts collide.
+"""The service's live traffic schedule (:mod:`traffic.schedule`): goals that never make carts collide.
 
 The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of what the robot will do:
 
@@ -34,13 +34,13 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from planner.errors import PlannerError
-from planner.reservations import ReservationKind
-from planner.traffic import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule, TrafficSettings
-from planner.traffic_held import HOLD_LOOKAHEAD, HeldCarts
 from service import errors, pipeline, traffic_plan
 from service.schemas import GoalState, Mode
 from service.traffic_plan import KeepoutPlanner, decode_reference
-from wire import protocol
+from traffic.held import HOLD_LOOKAHEAD, HeldCarts
+from traffic.reservations import ReservationKind
+from traffic.schedule import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule, TrafficSettings
+from wire.payloads import DEFAULT_PARK
 
 if TYPE_CHECKING:
     from service.core import Runtime
@@ -234,7 +234,7 @@ class Traffic:
         if occupied:
             raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}")
         if goal.mode == Mode.PARK:
-            amplitude = float(protocol.DEFAULT_PARK["amplitude"])  # the tracker's default parking amplitude
+            amplitude = float(DEFAULT_PARK["amplitude"])  # the tracker's default parking amplitude
             res = sched.park_region(goal.robot, None, plan.start, goal.pose, amplitude, t0)
         else:
             res = sched.point_region(goal.robot, None, plan.start, goal.pose, goal.law.d or 0.0, t0)
@@ -359,7 +359,7 @@ class Traffic:
 
     # ------------------------------------------------------------------------------ held carts
     def note_telemetry(self, robot: str, data: dict[str, Any]) -> None:
-        """A trusted telemetry: a hold (or its end) replaces the robot's reservation (planner.traffic_held)
+        """A trusted telemetry: a hold (or its end) replaces the robot's reservation (traffic.held)
         and the goals that would now meet it are made to wait (then rescheduled)."""
         self.held.grid, self.held.base = self.schedule.grid, self.schedule.settings.base_radius
         try:

@@ -14,14 +14,15 @@ import time
 from dataclasses import dataclass
 from typing import Protocol
 
-from wire import protocol
+from wire.keys import validate_robot_id
+from wire.payloads import Cancel, Pose, Reference
 
 
 @dataclass
 class RobotInfo:
     id: str
     online: bool = False
-    pose: protocol.Pose | None = None
+    pose: Pose | None = None
     pose_rx: float | None = None  # [s] local UNIX time the newest pose arrived
     last_seen: float | None = None  # [s] UNIX time of the last pose or liveliness change
 
@@ -57,7 +58,7 @@ class Transport(Protocol):
         """Whether ``tracker`` may speak for ``robot``: it is alive and claims it, or no live tracker does."""
 
     def send_reference(self, robot: str, payload: bytes) -> None:
-        """Send an encoded :class:`wire.protocol.Reference` to the robot's tracker (blocking)."""
+        """Send an encoded :class:`wire.payloads.Reference` to the robot's tracker (blocking)."""
 
     def send_cancel(self, robot: str, goal_id: str | None) -> None: ...
 
@@ -66,8 +67,8 @@ class LocalTransport:
     """A :class:`Transport` in this process: robots come from :meth:`announce`, trackers and their claims
     from :meth:`announce_tracker` and :meth:`claim`, messages go to :attr:`sent`.
 
-    ``sent`` holds ``(robot, message)`` pairs, the message decoded (:class:`wire.protocol.Reference`
-    or :class:`wire.protocol.Cancel`).  Sending before :meth:`open` or after :meth:`close` raises
+    ``sent`` holds ``(robot, message)`` pairs, the message decoded (:class:`wire.payloads.Reference`
+    or :class:`wire.payloads.Cancel`).  Sending before :meth:`open` or after :meth:`close` raises
     ``ConnectionError``, as a closed Zenoh session does.
     """
 
@@ -75,7 +76,7 @@ class LocalTransport:
         self._lock = threading.Lock()
         self._robots: dict[str, RobotInfo] = {}
         self._open = False
-        self.sent: list[tuple[str, protocol.Reference | protocol.Cancel]] = []
+        self.sent: list[tuple[str, Reference | Cancel]] = []
         self.messages: dict[str, int] = {}
         self.decode_errors = 0
         self.dropped: dict[str, int] = {}
@@ -91,9 +92,9 @@ class LocalTransport:
     def connected(self) -> bool:
         return self._open
 
-    def announce(self, robot: str, pose: protocol.Pose | None, *, online: bool = True) -> None:
+    def announce(self, robot: str, pose: Pose | None, *, online: bool = True) -> None:
         """Make ``robot`` seen: its liveliness (``online``) and, unless None, a pose received now."""
-        protocol.validate_robot_id(robot)
+        validate_robot_id(robot)
         now = time.time()
         with self._lock:
             info = self._robots.setdefault(robot, RobotInfo(robot))
@@ -138,14 +139,14 @@ class LocalTransport:
             claims = self._claims.get(robot, set()) & self._trackers
             return tracker in self._trackers and (tracker in claims or not claims)
 
-    def _send(self, robot: str, message: protocol.Reference | protocol.Cancel) -> None:
+    def _send(self, robot: str, message: Reference | Cancel) -> None:
         if not self._open:
             raise ConnectionError("the transport is closed")
         with self._lock:
             self.sent.append((robot, message))
 
     def send_reference(self, robot: str, payload: bytes) -> None:
-        self._send(robot, protocol.Reference.decode(payload))
+        self._send(robot, Reference.decode(payload))
 
     def send_cancel(self, robot: str, goal_id: str | None) -> None:
-        self._send(robot, protocol.Cancel(goal_id=goal_id, t=time.time()))
+        self._send(robot, Cancel(goal_id=goal_id, t=time.time()))

@@ -1,6 +1,6 @@
 """Fixtures of the whole suite: a Zenoh hub on a free loopback port and the processes of one test.
 
-The harness itself is the ``support`` package (``tests/support/``); import from it, never from a
+The harness itself is the ``support`` package (``harness/``); import from it, never from a
 ``conftest`` module.
 """
 
@@ -9,7 +9,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from support import Procs, ZenohHub, artifact_dir_of
+
+from harness import Procs, ZenohHub, artifact_dir_of
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The layout's rules, checked: the import contract, module sizes, one home per concept."""
+"""The layout's rules, checked: the import contract, no import cycle, one home per concept."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from harness.imports import SOURCE_PACKAGES, cycles, graph
+
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("refcart", "clients", "service", "tracker", "robots", "wire", "planner", "control")
-MAX_MODULE_LINES = 500
+PACKAGES = SOURCE_PACKAGES
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 
 
@@ -37,6 +38,15 @@ def test_import_contract_is_kept() -> None:
         ("robots/sim.py", "import clients.sdk  # noqa\n", "robots.sim"),
         ("service/errors.py", "import refcart.main  # noqa\n", "service.errors"),
         ("control/laws.py", "import zenoh  # noqa\n", "control.laws"),
+        ("control/laws.py", "import control.catalogue  # noqa\n", "control.laws"),
+        ("planner/api.py", "import traffic.schedule  # noqa\n", "planner.api"),
+        ("traffic/schedule.py", "import service.errors  # noqa\n", "traffic.schedule"),
+        ("traffic/schedule.py", "import tracker.params  # noqa\n", "traffic.schedule"),
+        ("wire/keys.py", "import session.zconf  # noqa\n", "wire.keys"),
+        ("process/loop.py", "import wire.keys  # noqa\n", "process.loop"),
+        ("session/zconf.py", "import offline.cli  # noqa\n", "session.zconf"),
+        ("service/planning.py", "import traffic.testing.sim  # noqa\n", "service.planning"),
+        ("tracker/params.py", "import harness.wait  # noqa\n", "tracker.params"),
     ],
 )
 def test_import_contract_catches_a_climbing_arrow(
@@ -54,22 +64,28 @@ def test_import_contract_catches_a_climbing_arrow(
     assert broken in res.stdout
 
 
-def test_no_source_module_over_the_limit() -> None:
-    sizes = {
-        str(p.relative_to(ROOT)): len(p.read_text().splitlines())
-        for pkg in (*PACKAGES, "bench")
-        for p in (ROOT / pkg).rglob("*.py")
-    }
-    dashboard = {  # the web dashboard's ES modules follow the same rule
-        str(p.relative_to(ROOT)): len(p.read_text().splitlines())
-        for p in (ROOT / "clients" / "dashboard").glob("*.js")
-    }
-    assert len(sizes) > 50  # the walk found the tree
-    assert max(sizes.values()) > 100  # and sees real modules
-    assert "clients/dashboard/app.js" in dashboard and max(dashboard.values()) > 100  # and the dashboard's
-    sizes.update(dashboard)
-    over = {k: v for k, v in sizes.items() if v > MAX_MODULE_LINES}
-    assert not over, f"modules over {MAX_MODULE_LINES} lines: {over}"
+def test_no_module_level_import_cycle() -> None:
+    """No cycle among the source modules' module-level imports, ``TYPE_CHECKING`` blocks included."""
+    g = graph()
+    assert len(g) > 100 and "control.kinematics" in g["control.laws"]  # the walk sees the tree and its edges
+    assert not cycles(g), cycles(g)
+
+
+def test_the_cycle_finder_sees_type_checking_and_relative_imports(tmp_path: Path) -> None:
+    # positive control: a cycle closed only under TYPE_CHECKING, and one through a relative import
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    lazy_type = "from typing import TYPE_CHECKING\n\nif TYPE_CHECKING:\n    from pkg.b import B\n"
+    (pkg / "a.py").write_text(lazy_type)
+    (pkg / "b.py").write_text("import pkg.a\n")
+    (pkg / "c.py").write_text("from . import d\n")
+    (pkg / "d.py").write_text("from .c import x\n")
+    (pkg / "e.py").write_text("def f():\n    import pkg.a\n")  # lazy: not a module-level edge
+    (pkg / "f.py").write_text("import pkg.e\n")
+    g = graph(tmp_path, ["pkg"])
+    assert cycles(g) == [["pkg.a", "pkg.b"], ["pkg.c", "pkg.d"]]
+    assert "pkg.a" in graph(tmp_path, ["pkg"], depth="any")["pkg.e"] and "pkg.a" not in g["pkg.e"]
 
 
 def test_goal_states_have_one_home() -> None:

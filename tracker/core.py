@@ -54,7 +54,9 @@ from tracker.refbank import RefBank
 from tracker.reports import ReportsMixin
 from tracker.slots import ACTIVE_LUT, ACTIVE_PHASES, Phase, SlotTable
 from wire.codecs import goal_id_json
-from wire.protocol import Cancel, GoalState, Mode, ProtocolError, Reason, Reference
+from wire.errors import ProtocolError
+from wire.payloads import Cancel, Reference
+from wire.states import GoalState, Mode, Reason
 
 __all__ = ["TrackerCore"]
 

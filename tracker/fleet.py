@@ -34,15 +34,10 @@ from tracker.goals import Event
 from tracker.node import TrackerNode
 from tracker.params import TrackerParams
 from tracker.standby import HotSet, HotStandby
-from wire.protocol import (
-    TERMINAL_STATES,
-    GoalState,
-    Keys,
-    ProtocolError,
-    Reference,
-    Status,
-    decode_reference_message,
-)
+from wire.errors import ProtocolError
+from wire.keys import Keys
+from wire.payloads import Reference, Status, decode_reference_message
+from wire.states import TERMINAL_STATES, GoalState
 
 __all__ = ["FleetMember", "FleetCore", "FleetTrackerNode", "SYNC_TIMEOUT"]
 

@@ -36,7 +36,9 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
-from wire.protocol import TERMINAL_STATES, Keys, Status
+from wire.keys import Keys
+from wire.payloads import Status
+from wire.states import TERMINAL_STATES
 
 __all__ = ["GoalBoard", "HISTORY_LEN", "HISTORY_TIME", "REPEAT_LINGER", "REPEAT_PERIOD"]
 

@@ -1,4 +1,4 @@
-"""The goal factory: a decoded :class:`wire.protocol.Reference` becomes a ready-to-run :class:`Goal`.
+"""The goal factory: a decoded :class:`wire.payloads.Reference` becomes a ready-to-run :class:`Goal`.
 
 :class:`GoalFactory` does, off the control loop (in the Zenoh callback that receives the
 reference), everything a goal needs before the tick only swaps it in: the law (built by
@@ -23,7 +23,9 @@ import numpy as np
 
 from control import catalogue, laws
 from control import kinematics as kin
-from wire.protocol import DEFAULT_PARK, GoalState, Mode, ProtocolError, Reference
+from wire.errors import ProtocolError
+from wire.payloads import DEFAULT_PARK, Reference
+from wire.states import GoalState, Mode
 
 __all__ = ["Event", "Goal", "GoalFactory", "PARK_MIN_AMPLITUDE", "PARK_SHRINK_GAIN", "RETIMED", "is_retimed"]
 
@@ -66,7 +68,7 @@ class Goal:
     window: tuple[float, Any] | None = None  # first reference window (t_from [s], RefSample), see RefBank
     length0: float = 0.0  # [m] path length before the first re-timing (0: never re-timed)
     retimed: int = 0  # [-] re-timings after holds (tracker.hold)
-    rev: int = 0  # [-] revision of the reference (wire.protocol.Reference.rev): a higher one replaces it
+    rev: int = 0  # [-] revision of the reference (wire.payloads.Reference.rev): a higher one replaces it
 
 
 @dataclass
@@ -94,8 +96,8 @@ class GoalFactory:
         sampled to fit it.
     reference_from_json, parking_factory : callable, optional
         Planner reference from its JSON, and ``parking_factory(goal, amplitude=, shrink=,
-        shrink_gain=, min_amplitude=)``; default :func:`planner.trajectory.reference_from_json` and
-        :meth:`planner.parking.ParkingReference.within_limits`.
+        shrink_gain=, min_amplitude=)``; default :func:`planner.reference.trajectory.reference_from_json` and
+        :meth:`planner.reference.parking.ParkingReference.within_limits`.
     """
 
     def __init__(self, tracking_law: dict, point_law: dict, park_amplitude: float, bank: Any,
@@ -103,8 +105,8 @@ class GoalFactory:
                  parking_factory: Callable[..., Any] | None = None,
                  clock: Callable[[], float] = time.time):
         if reference_from_json is None or parking_factory is None:
-            from planner.parking import ParkingReference
-            from planner.trajectory import reference_from_json as rfj
+            from planner.reference.parking import ParkingReference
+            from planner.reference.trajectory import reference_from_json as rfj
 
             reference_from_json = reference_from_json or rfj
             parking_factory = parking_factory or ParkingReference.within_limits
@@ -190,7 +192,7 @@ class GoalFactory:
         if park.get("period") is None:
             return self._parking(goal.goal, amplitude=park["amplitude"], shrink=bool(park["shrink"]),
                                  shrink_gain=PARK_SHRINK_GAIN, min_amplitude=min_amp)
-        from planner.parking import ParkingReference
+        from planner.reference.parking import ParkingReference
 
         return ParkingReference(goal.goal, park["amplitude"], park["period"], shrink=bool(park["shrink"]),
                                 shrink_gain=PARK_SHRINK_GAIN, min_amplitude=min_amp)

@@ -2,7 +2,7 @@
 
 :class:`TrackerNode` owns the Zenoh side: the pose ring and the reference subscriber, per-robot
 command/telemetry/status publishers (declared by a worker thread), a liveliness token and the stats
-key, and runs the core in a :class:`wire.loop.FixedRateLoop` (its thread optionally under SCHED_FIFO,
+key, and runs the core in a :class:`process.loop.FixedRateLoop` (its thread optionally under SCHED_FIFO,
 ``rt_priority``).  Commands are built by :func:`command_payloads`; telemetry (one batch per tick, the
 per-robot keys on demand) by :class:`tracker.telemetry.TelemetryOut`.
 
@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from control import kinematics as kin
+from process.loop import FixedRateLoop
 from tracker.core import TrackerCore
 from tracker.goalboard import GoalBoard
 from tracker.goals import Event
@@ -42,16 +43,10 @@ from tracker.slots import ACTIVE_PHASES
 from tracker.telemetry import TelemetryOut
 from wire.batch import CMD_DTYPE, BatchEncoder
 from wire.codecs import CmdEncoder, decode_pose
-from wire.loop import FixedRateLoop
-from wire.protocol import (
-    MAX_SMALL_BYTES,
-    GoalState,
-    Keys,
-    ProtocolError,
-    Status,
-    TrackerStats,
-    decode_reference_message,
-)
+from wire.errors import ProtocolError
+from wire.keys import Keys
+from wire.payloads import MAX_SMALL_BYTES, Status, TrackerStats, decode_reference_message
+from wire.states import GoalState
 
 __all__ = ["TrackerNode", "command_payloads", "telemetry_payload", "telemetry_payloads"]
 
@@ -87,7 +82,7 @@ class TrackerNode:
 
     def __init__(self, session, params: TrackerParams | None = None, keys: Keys | None = None,
                  core: TrackerCore | None = None):
-        from wire.zconf import declare_publisher, publisher_options
+        from session.zconf import declare_publisher, publisher_options
 
         self._declare = declare_publisher
         self.session = session

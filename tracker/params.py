@@ -5,7 +5,7 @@ Each numeric field carries its unit and a one-line description in its ``metadata
 (:mod:`tracker.process_cli`), so a default is written once, here.  The cart geometry and wheel
 limit come from :data:`control.cart.DEFAULT_CART`.
 
-This module is light (standard library, :mod:`control.cart`, :mod:`wire.protocol`): the law
+This module is light (standard library, :mod:`control.cart`, :mod:`wire.payloads`): the law
 catalogue (numpy, scipy) is imported only when a :class:`TrackerParams` is validated.
 """
 
@@ -17,7 +17,8 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from control.cart import DEFAULT_CART
-from wire.protocol import DEFAULT_PARK, validate_robot_id
+from wire.keys import validate_robot_id
+from wire.payloads import DEFAULT_PARK
 
 __all__ = ["DEFAULT_POINT_LAW", "DEFAULT_TRACKING_LAW", "TrackerParams", "default_tracker_id",
            "numeric_fields"]

@@ -12,13 +12,13 @@ import uuid
 from dataclasses import fields
 from pathlib import Path
 
+from process.cliargs import add_process_logging, int_range, setup_logging
+from process.cliargs import floats as _floats
+from process.cliargs import nonneg as _nonneg
+from process.cliargs import positive as _pos
 from tracker.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT
 from tracker.params import DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW, TrackerParams, numeric_fields
-from wire.cliargs import add_process_logging, int_range, setup_logging
-from wire.cliargs import floats as _floats
-from wire.cliargs import nonneg as _nonneg
-from wire.cliargs import positive as _pos
-from wire.protocol import DEFAULT_PARK, DEFAULT_TOLERANCE
+from wire.payloads import DEFAULT_PARK, DEFAULT_TOLERANCE
 
 __all__ = ["params_from_args", "register"]
 
@@ -81,7 +81,7 @@ def params_from_args(args: argparse.Namespace) -> TrackerParams:
 
 def register(subparsers) -> None:
     """Add the ``tracker`` and ``send`` sub-commands."""
-    from wire.zconf import add_zenoh_args
+    from session.zconf import add_zenoh_args
 
     p = subparsers.add_parser("tracker", help="run the fixed-rate tracker over Zenoh",
                               description="Drive every robot that receives a reference: law (28) (or the "
@@ -142,8 +142,8 @@ def register(subparsers) -> None:
 
 # ---------------------------------------------------------------------------------- tracker
 def run_tracker(args: argparse.Namespace) -> int:
+    from session.zconf import keys_from_args, open_session, setup_from_args
     from tracker.node import TrackerNode
-    from wire.zconf import keys_from_args, open_session, setup_from_args
 
     setup_logging(args, "refcart.tracker")
     params = params_from_args(args)
@@ -171,7 +171,7 @@ def run_tracker(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------- send
 def _build_message(args: argparse.Namespace, now: float) -> dict:
-    from wire.protocol import Reference, decode_reference_message
+    from wire.payloads import Reference, decode_reference_message
 
     if args.cancel:
         msg = {"type": "cancel", "goal_id": args.goal_id, "t": now}
@@ -227,8 +227,10 @@ def _telemetry_line(d: dict) -> str:
 def run_send(args: argparse.Namespace) -> int:
     import zenoh
 
-    from wire.protocol import TERMINAL_STATES, GoalState, Status, validate_robot_id
-    from wire.zconf import declare_publisher, keys_from_args, open_session, setup_from_args
+    from session.zconf import declare_publisher, keys_from_args, open_session, setup_from_args
+    from wire.keys import validate_robot_id
+    from wire.payloads import Status
+    from wire.states import TERMINAL_STATES, GoalState
 
     validate_robot_id(args.robot)
     keys = keys_from_args(args)

@@ -44,17 +44,17 @@ def warp_profile(rate0: float, sigma_ddot_max: float) -> Any:
 
     Returns
     -------
-    planner.timing.JerkProfile
+    planner.timing.segment.JerkProfile
         sigma(tau) - sigma(0) [s] over the ramp (``p`` from 0).
 
     Raises
     ------
-    planner.timing.TimingError
+    planner.timing.segment.TimingError
         Ruckig failed or missed the final rate.
     """
     from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Trajectory
 
-    from planner.timing import FINAL_STATE_TOL, JerkProfile, TimingError, TimingStatus
+    from planner.timing.segment import FINAL_STATE_TOL, JerkProfile, TimingError, TimingStatus
 
     rate0 = float(min(max(rate0, 0.0), 1.0))
     inp = InputParameter(1)
@@ -93,7 +93,7 @@ class RetimedReference:
         ``arc_length``, ``limits``).
     t_start : float
         [s] base time of the new reference's t = 0 (the path point nearest the cart).
-    ramp : planner.timing.JerkProfile
+    ramp : planner.timing.segment.JerkProfile
         sigma(tau) - t_start over the ramp, its rate going to 1.
     """
 

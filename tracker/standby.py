@@ -21,7 +21,9 @@ from collections.abc import Iterable
 from tracker.claims import rendezvous_ranking
 from tracker.goals import Event, is_retimed
 from tracker.slots import ACTIVE_PHASES, Phase
-from wire.protocol import TERMINAL_STATES, Cancel, GoalState, ProtocolError, decode_reference_message
+from wire.errors import ProtocolError
+from wire.payloads import Cancel, decode_reference_message
+from wire.states import TERMINAL_STATES, GoalState
 
 log = logging.getLogger("refcart.fleet")
 

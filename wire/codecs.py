@@ -1,10 +1,10 @@
 """Hot-path codecs of the per-robot keys: pose decode, command and telemetry encode, no dataclass.
 
 The tracker decodes every pose and encodes a command for every driven cart at every tick; the
-dataclasses of :mod:`wire.protocol` (validation by field, ``asdict``) cost several times more.
+dataclasses of :mod:`wire.payloads` (validation by field, ``asdict``) cost several times more.
 These functions produce and accept the same payloads:
 
-- :func:`decode_pose` returns the six numbers :meth:`wire.protocol.Pose.decode` would hold, as
+- :func:`decode_pose` returns the six numbers :meth:`wire.payloads.Pose.decode` would hold, as
   floats, and raises :class:`ProtocolError` where it raises.  One difference, on the schema's side:
   ``"v": null`` / ``"omega": null`` are refused (the schema says number) where ``Pose.from_dict``
   reads them as 0.  A number too large for a float (a 400-digit integer) is a ProtocolError.
@@ -12,11 +12,11 @@ These functions produce and accept the same payloads:
 - Both are typed :mod:`msgspec` decoders behind a size cap (``MAX_POSE_BYTES``, ``MAX_CMD_BYTES``):
   no recursion into known fields, no overflow, a RecursionError from a deeply nested unknown field
   is a ProtocolError too.  About 0.25 µs a pose, ten times ``json.loads``.
-- :class:`CmdEncoder` writes the JSON that :meth:`wire.protocol.Cmd.encode` writes (same keys, same
+- :class:`CmdEncoder` writes the JSON that :meth:`wire.payloads.Cmd.encode` writes (same keys, same
   order, the same ``repr`` of each float), from arrays, with the goal id's JSON cached by the caller
   (:func:`goal_id_json`).  A non-finite number raises :class:`ProtocolError`: nothing is encoded.
 - :func:`encode_telemetry` (and :func:`telemetry_json`, numbers checked by the caller) writes the
-  JSON values :meth:`wire.protocol.Telemetry.encode` writes, from
+  JSON values :meth:`wire.payloads.Telemetry.encode` writes, from
   plain values, with :mod:`msgspec` (five times faster; the same numbers, not byte for byte: msgspec
   writes ``1e-05`` as ``0.00001``); a non-finite number is refused before encoding.
 
@@ -123,7 +123,7 @@ def decode_cmd(data: bytes | str) -> CmdMsg:
     """The fields of a ``cmd`` payload a robot obeys, checked (typed :mod:`msgspec` decode).
 
     ``t``, ``wheel_right`` and ``wheel_left`` are required and finite; the others default when
-    absent (:class:`wire.protocol.Cmd` is the full validation).  Size cap :data:`MAX_CMD_BYTES`.
+    absent (:class:`wire.payloads.Cmd` is the full validation).  Size cap :data:`MAX_CMD_BYTES`.
 
     Raises
     ------
@@ -214,7 +214,7 @@ class CmdEncoder:
 def encode_telemetry(t: float, robot: str, tracker: str, goal_id: str | None, state: str,
                      pose: Sequence[float], reference: Sequence[float] | None, error: Sequence[float] | None,
                      cmd: Sequence[float], progress: dict | None, held: dict | None = None) -> bytes:
-    """The ``telemetry`` payload (fields as :class:`wire.protocol.Telemetry`, units there).
+    """The ``telemetry`` payload (fields as :class:`wire.payloads.Telemetry`, units there).
 
     Raises
     ------

@@ -1,4 +1,4 @@
-"""Per-key Zenoh publication options, as plain strings (mapped to zenoh enums in :mod:`wire.zconf`)."""
+"""Per-key Zenoh publication options, as plain strings (mapped to zenoh enums in :mod:`session.zconf`)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """How old a stamped message may be when a receiver acts on it: the one rule for command stamps.
 
 A command's stamp ``t`` [s UNIX] is the tracker's wall clock when it computed the command
-(:class:`wire.protocol.Cmd`).  A receiver times a command out from that stamp, not from its delivery: a
+(:class:`wire.payloads.Cmd`).  A receiver times a command out from that stamp, not from its delivery: a
 sender frozen between computing and sending (a tracker resumed from SIGSTOP, a router that held the
 sample) must not make a cart move longer than ``max_age`` after the command was made.  It needs the
 clocks of sender and receiver to agree (one host, or hosts synchronised by NTP/chrony well within

@@ -1,8 +1,8 @@
 """Telemetry straight from Zenoh, without the REST service in the path.
 
 Subscribes to ``P/<robot>/telemetry`` and ``P/<robot>/status`` (``*`` for every robot), decodes
-them with :mod:`wire.protocol` and yields the same :class:`Telemetry` / :class:`Status`
-models as the SSE iterator.  The session is configured by :func:`wire.zconf.build_config`,
+them with :mod:`wire.payloads` and yields the same :class:`Telemetry` / :class:`Status`
+models as the SSE iterator.  The session is configured by :func:`session.zconf.build_config`,
 like every other refcart process.
 """
 
@@ -17,7 +17,9 @@ from typing import Any
 
 from clients.sdk.errors import ConnectionFailed
 from clients.sdk.models import Status, Telemetry
-from wire import protocol
+from wire import payloads
+from wire.errors import ProtocolError
+from wire.keys import DEFAULT_PREFIX, Keys, validate_robot_id
 
 DEFAULT_QUEUE = 512  # messages buffered before the oldest is dropped
 POLL_PERIOD = 0.2  # [s] how often a blocked iterator checks whether it was closed
@@ -55,13 +57,13 @@ class ZenohTelemetry:
         connect: Sequence[str] = (),
         listen: Sequence[str] = (),
         config_file: str | Path | None = None,
-        prefix: str = protocol.DEFAULT_PREFIX,
+        prefix: str = DEFAULT_PREFIX,
         status: bool = True,
         maxsize: int = DEFAULT_QUEUE,
     ) -> None:
-        self.keys = protocol.Keys(prefix)
+        self.keys = Keys(prefix)
         if robot is not None:
-            protocol.validate_robot_id(robot)
+            validate_robot_id(robot)
         self.robot = robot
         self.dropped = 0  # messages dropped because the consumer was slow
         self.invalid = 0  # messages that failed protocol validation
@@ -69,15 +71,15 @@ class ZenohTelemetry:
         self._lock = threading.Lock()
         self._closed = threading.Event()
         try:
-            from wire import zconf
+            from session import zconf
 
             self._session = zconf.open_session(connect=list(connect), listen=list(listen),
                                                config_file=None if config_file is None else str(config_file))
         except Exception as exc:  # noqa: BLE001 - any failure to open is a connection problem
             raise ConnectionFailed(f"cannot open a Zenoh session: {exc}") from exc
-        leaves = [("telemetry", protocol.Telemetry, Telemetry)]
+        leaves = [("telemetry", payloads.Telemetry, Telemetry)]
         if status:
-            leaves.append(("status", protocol.Status, Status))
+            leaves.append(("status", payloads.Status, Status))
         self._subs = []
         for leaf, wire, model in leaves:
             key = self.keys.all(leaf) if robot is None else getattr(self.keys, leaf)(robot)
@@ -87,7 +89,7 @@ class ZenohTelemetry:
         def on_sample(sample: Any) -> None:
             try:
                 msg = model.from_json(wire.decode(sample.payload.to_bytes()).to_dict())
-            except (protocol.ProtocolError, ValueError):
+            except (ProtocolError, ValueError):
                 self.invalid += 1
                 return
             self._put(msg)

@@ -42,14 +42,14 @@ from typing import Any
 
 from control.cart import DEFAULT_CART, CartParams
 from control.kinematics import wrap_angle
+from process.loop import FixedRateLoop
 from robots.ros2 import msgs
 from robots.ros2.tf import TfTree
 from robots.ros2.transport import Transport, resolve
+from session.zconf import declare_publisher
 from wire.keys import Keys, validate_robot_id
-from wire.loop import FixedRateLoop
-from wire.protocol import Cmd, Pose
+from wire.payloads import Cmd, Pose
 from wire.stamps import Freshness, classify
-from wire.zconf import declare_publisher
 
 __all__ = ["AdapterParams", "CmdType", "Counters", "PoseSource", "RateLimitedLog", "RobotLink",
            "Ros2Adapter", "limit_twist"]

@@ -7,8 +7,8 @@ import re
 import signal
 
 from control.cart import DEFAULT_CART, CartParams
-from wire.cliargs import add_process_logging, int_range, setup_logging
-from wire.cliargs import positive as _pos
+from process.cliargs import add_process_logging, int_range, setup_logging
+from process.cliargs import positive as _pos
 
 __all__ = ["parse_robot", "register", "run"]
 
@@ -51,7 +51,7 @@ def _frame(text: str) -> str:
 def register(subparsers) -> None:
     """Add the ``ros2`` sub-command."""
     from robots.ros2 import adapter as ad
-    from wire.zconf import add_zenoh_args
+    from session.zconf import add_zenoh_args
 
     p = subparsers.add_parser(
         "ros2", help="serve ROS 2 diff-drive robots as refcart carts",
@@ -95,7 +95,7 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     from robots.ros2.adapter import AdapterParams, CmdType, PoseSource, Ros2Adapter
     from robots.ros2.transport import make_transport
-    from wire.zconf import keys_from_args, open_session, setup_from_args
+    from session.zconf import keys_from_args, open_session, setup_from_args
 
     log = setup_logging(args, "refcart.ros2")
     robots = dict(args.robot)

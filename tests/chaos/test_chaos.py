@@ -13,9 +13,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from support import ROOT, artifact_dir
 
 from bench.chaos_check import INVARIANTS
+from harness import ROOT, artifact_dir
 
 DURATION = 60.0  # [s]
 RUN_TIMEOUT = 600.0  # [s] the run, its restarts and the drain on two loaded cores

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from support import ARTIFACTS as ALL_ARTIFACTS
-from support import Procs, free_endpoint, free_port
 
 from clients.sdk import Refcart
+from harness import ARTIFACTS as ALL_ARTIFACTS
+from harness import Procs, free_endpoint, free_port
 
 ARTIFACTS = ALL_ARTIFACTS / "clients"
 TOKEN = "clients-test-token-7f3a"

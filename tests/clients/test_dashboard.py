@@ -12,11 +12,11 @@ import time
 from pathlib import Path
 
 import pytest
-from support import wait_until
-from support.floor import clear_goal
 
 from clients.dashboard import FILES, STATIC_DIR
 from clients.sdk import GoalMode, GoalState
+from harness import wait_until
+from harness.floor import clear_goal
 
 CHROMIUM = "/usr/bin/chromium"
 ARTIFACTS = Path(__file__).resolve().parents[2] / "tests" / "artifacts"

@@ -12,8 +12,6 @@ import time
 from collections.abc import Callable
 
 import pytest
-from support import wait_until
-from support.floor import clear_goal
 
 from clients.sdk import (
     AsyncRefcart,
@@ -33,6 +31,8 @@ from clients.sdk import (
     Telemetry,
     ZenohTelemetry,
 )
+from harness import wait_until
+from harness.floor import clear_goal
 
 TOL = (0.05, 0.1)  # [m, rad] success tolerance of the test goals (keeps parking short)
 WAIT = 90.0  # [s] upper bound on one short goal on two shared cores

@@ -213,13 +213,13 @@ def service_sdk(tmp_path_factory):
     from service.planning import InlinePlanner
     from service.settings import Settings
     from service.transport import LocalTransport
-    from wire import protocol
+    from wire.payloads import Pose
 
     tmp = tmp_path_factory.mktemp("sdk-service")
     settings = Settings(token="t", open_reads=False, db_path=tmp / "goals.sqlite3", map_store=tmp / "map",
                         pose_stale_after=3600.0, plan_time_budget=1.0)
     transport = LocalTransport()
-    transport.announce("cart1", protocol.Pose(t=0.0, x=0.0, y=0.0, theta=0.0))
+    transport.announce("cart1", Pose(t=0.0, x=0.0, y=0.0, theta=0.0))
     runtime = Runtime(settings, planner=InlinePlanner(), transport=transport)
     app = create_app(settings)
     app.dependency_overrides[get_runtime] = lambda: runtime

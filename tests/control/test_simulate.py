@@ -1,4 +1,4 @@
-"""control.simulate: accuracy against a tight integrator, ZOH, saturation, stops, closed-loop properties."""
+"""offline.simulate: accuracy against a tight integrator, ZOH, saturation, stops, closed-loop properties."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ from control.kinematics import (
     wheels_from_twist,
     wrap_angle,
 )
-from control.simulate import (
+from offline.simulate import (
     COLUMNS,
     ConstantReference,
     ParkReference,

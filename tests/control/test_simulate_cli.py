@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from control.cart import DEFAULT_CART
-from control.figures import FIGURES, SCENARIO_DIR
-from control.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
+from offline.figures import FIGURES, SCENARIO_DIR
+from offline.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
 from refcart.main import main
 
 HEADER = "t,x,y,theta,x_r,y_r,theta_r,v_r,omega_r,v,omega,e_x,e_y,e_theta"
@@ -210,7 +210,7 @@ def test_real_command_line_has_no_traceback(tmp_path):
 
 def test_trajectory_reference_from_the_planner(tmp_path):
     planner_api = pytest.importorskip("planner.api")
-    from planner.trajectory import reference_from_json
+    from planner.reference.trajectory import reference_from_json
 
     ref = planner_api.plan((0.0, 0.0, 0.0), (3.0, 1.0, 0.0))
     traj = tmp_path / "traj.json"

@@ -1,11 +1,12 @@
-"""The fleet tests run their own router *process* (``support.fleet.Stack``): ``procs`` without a hub."""
+"""The fleet tests run their own router *process* (``harness.fleet.Stack``): ``procs`` without a hub."""
 
 from __future__ import annotations
 
 from collections.abc import Iterator
 
 import pytest
-from support import Procs, artifact_dir_of
+
+from harness import Procs, artifact_dir_of
 
 
 @pytest.fixture

@@ -1,6 +1,6 @@
 """Two fleet trackers share four simulated carts: exclusive command, takeover, hand-over.
 
-Real processes on loopback: a router (``python -m wire.router``), ``refcart sim --robots 4`` and
+Real processes on loopback: a router (``python -m session.router``), ``refcart sim --robots 4`` and
 ``refcart tracker --fleet`` trackers; the test's own Zenoh session records every command with its
 receive time.  The ``tracker`` field of every command shows who drove each cart.
 """
@@ -12,8 +12,9 @@ import signal
 import time
 
 import pytest
-from support import ARTIFACTS, ROOT, Observer, wait_until
-from support.fleet import (
+
+from harness import ARTIFACTS, ROOT, Observer, wait_until
+from harness.fleet import (
     Stack,
     assert_exclusive,
     goals_for,
@@ -23,7 +24,6 @@ from support.fleet import (
     runs,
     tracker_ids_splitting,
 )
-
 from tracker.claims import rendezvous_owner
 
 pytestmark = pytest.mark.slow

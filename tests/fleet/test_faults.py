@@ -16,8 +16,9 @@ import time
 import httpx
 import numpy as np
 import pytest
-from support import ARTIFACTS, Observer, Procs, free_port, wait_until
-from support.fleet import (
+
+from harness import ARTIFACTS, Observer, Procs, free_port, wait_until
+from harness.fleet import (
     POSE_TIMEOUT,
     START_TIMEOUT,
     assert_exclusive,
@@ -27,7 +28,6 @@ from support.fleet import (
     runs,
     tracker_ids_splitting,
 )
-
 from tracker.claims import rendezvous_owner
 
 pytestmark = pytest.mark.slow

@@ -13,12 +13,14 @@ import time
 
 import numpy as np
 import pytest
-from support import ZenohHub, wait_until
 
+from harness import ZenohHub, wait_until
 from robots.sim import SimFleet, SimParams
-from wire import protocol as P
 from wire.codecs import CmdEncoder, decode_cmd
-from wire.protocol import Keys
+from wire.errors import ProtocolError
+from wire.keys import Keys
+from wire.payloads import Cmd
+from wire.schema import validate_schema
 
 KEYS = Keys("fence")
 
@@ -27,10 +29,10 @@ KEYS = Keys("fence")
 def test_epoch_round_trips(epoch) -> None:
     raw = CmdEncoder("trk").encode(1.0, 3, "g", 0.1, 0.0, 1.0, 1.0, epoch)
     assert json.loads(raw)["epoch"] == epoch
-    assert P.Cmd.decode(raw).epoch == epoch
+    assert Cmd.decode(raw).epoch == epoch
     assert decode_cmd(raw).epoch == epoch
-    P.validate_schema("cmd", json.loads(raw))
-    cmd = P.Cmd(t=1.0, seq=3, tracker="trk", goal_id="g", v=0.1, omega=0.0, wheel_right=1.0, wheel_left=1.0,
+    validate_schema("cmd", json.loads(raw))
+    cmd = Cmd(t=1.0, seq=3, tracker="trk", goal_id="g", v=0.1, omega=0.0, wheel_right=1.0, wheel_left=1.0,
                 epoch=epoch)
     assert cmd.encode() == raw  # the hot-path encoder writes what the dataclass writes
 
@@ -39,10 +41,10 @@ def test_batch_of_epochs_with_none_as_null() -> None:
     zeros = [0.0, 0.0]
     out = CmdEncoder("trk").encode_many(1.0, [1, 2], ["null", "null"], zeros, zeros, zeros, zeros, [7, -1])
     assert [json.loads(b)["epoch"] for b in out] == [7, None]
-    with pytest.raises(P.ProtocolError, match="epoch"):
-        P.Cmd.from_dict({**json.loads(out[0]), "epoch": -1})
-    with pytest.raises(P.ProtocolError, match="epoch"):
-        P.Cmd.from_dict({**json.loads(out[0]), "epoch": True})
+    with pytest.raises(ProtocolError, match="epoch"):
+        Cmd.from_dict({**json.loads(out[0]), "epoch": -1})
+    with pytest.raises(ProtocolError, match="epoch"):
+        Cmd.from_dict({**json.loads(out[0]), "epoch": True})
 
 
 def test_sim_obeys_only_the_newest_epoch() -> None:

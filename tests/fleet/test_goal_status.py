@@ -13,12 +13,14 @@ import time
 
 import pytest
 import zenoh
-from support import Recorder, wait_until
-from support.fleet import goals_for, make_stack, path_reference
 
+from harness import Recorder, wait_until
+from harness.fleet import goals_for, make_stack, path_reference
+from session.zconf import build_config
 from tracker.goalboard import HISTORY_LEN, REPEAT_LINGER, REPEAT_PERIOD, GoalBoard
-from wire.protocol import Keys, Status, validate_schema
-from wire.zconf import build_config
+from wire.keys import Keys
+from wire.payloads import Status
+from wire.schema import validate_schema
 
 TERMINAL = ("succeeded", "failed", "canceled", "preempted", "aborted")
 

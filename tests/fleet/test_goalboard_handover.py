@@ -7,7 +7,8 @@ from __future__ import annotations
 import time
 
 from tracker.goalboard import REPEAT_PERIOD, GoalBoard
-from wire.protocol import Keys, Status
+from wire.keys import Keys
+from wire.payloads import Status
 
 
 def _st(tracker: str, goal: str, state: str, t: float, robot: str = "c1",

@@ -7,7 +7,7 @@ Topology (made and removed by the test, :class:`netns.Hosts`; root is needed and
     h3 10.213.x.3: router r3 -> r1, fleet tracker B, refcart serve (REST on 10.213.x.3)
     root namespace 10.213.x.254 (the switch): the test, recording every command through r1
 
-Plain Zenoh (no TLS, no user-password, no ACL: the routers run ``python -m wire.router`` with a config
+Plain Zenoh (no TLS, no user-password, no ACL: the routers run ``python -m session.router`` with a config
 file that only shortens the lease, the other processes connect with no credentials), which keeps the test
 about placement and partitions; ``tests/fleet/test_security.py`` covers two routers over TLS.
 
@@ -31,13 +31,13 @@ import httpx
 import pytest
 import zenoh
 from netns import Hosts, available
-from support import ARTIFACTS, Recorder, wait_until
-from support.fleet import MIN_HANDOVER_GAP, START_TIMEOUT, assert_exclusive, tracker_ids_splitting
 
+from harness import ARTIFACTS, Recorder, wait_until
+from harness.fleet import MIN_HANDOVER_GAP, START_TIMEOUT, assert_exclusive, tracker_ids_splitting
 from robots.sim import default_poses
+from session.zconf import build_config
 from tracker.claims import rendezvous_owner
-from wire.protocol import Keys
-from wire.zconf import build_config
+from wire.keys import Keys
 
 pytestmark = pytest.mark.slow
 
@@ -73,7 +73,7 @@ class Topology:
         conf = _lease_config(tmp)
         for i in (1, 2, 3):
             extra = [] if i == 1 else ["--connect", hosts.endpoint(1)]
-            p = procs.spawn(f"router{i}", hosts.argv(i, sys.executable, "-m", "wire.router", "--listen",
+            p = procs.spawn(f"router{i}", hosts.argv(i, sys.executable, "-m", "session.router", "--listen",
                                                      hosts.endpoint(i), "--zenoh-config", conf, *extra))
             p.wait_ready("ready ", START_TIMEOUT)
         self.session = zenoh.open(build_config(connect=[hosts.endpoint(1)], env={}))

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from support import ROOT, free_port
 
-from wire.zconf import build_config
+from harness import ROOT, free_port
+from session.zconf import build_config
 
 EXAMPLES = ROOT / "examples" / "zenoh"
 DELIVERY_WAIT = 1.0  # [s] generous for loopback
@@ -40,7 +40,7 @@ def secure(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def _router(procs, cwd: Path, name: str, listen: str, connect: str | None = None):
-    args = ["-m", "wire.router", "--zenoh-config", "router.json5", "--listen", listen]
+    args = ["-m", "session.router", "--zenoh-config", "router.json5", "--listen", listen]
     if connect:
         args += ["--connect", connect]
     p = procs.python(name, *args, cwd=cwd)

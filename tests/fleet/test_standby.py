@@ -14,9 +14,9 @@ import threading
 import time
 
 import pytest
-from support import Observer, wait_until
-from support.fleet import make_stack
 
+from harness import Observer, wait_until
+from harness.fleet import make_stack
 from robots.sim import default_poses
 from tracker.claims import rendezvous_ranking
 from tracker.standby import HotSet

@@ -6,14 +6,14 @@ import math
 import numpy as np
 import pytest
 
-from planner.clothoid import Piece, sample_pieces, sample_xy, segments_to_pieces
-from planner.cost import CostModel
 from planner.geometry import Segment, sample_path
-from planner.lattice import HybridAStar
 from planner.limits import Limits
-from planner.maps import load_map, map_from_dict
-from planner.smooth import deviation
-from planner.timing import flatten_profiles, time_segment
+from planner.maps.map import load_map, map_from_dict
+from planner.paths.cost import CostModel
+from planner.paths.lattice import HybridAStar
+from planner.smoothing.clothoid import Piece, sample_pieces, sample_xy, segments_to_pieces
+from planner.smoothing.smooth import deviation
+from planner.timing.segment import flatten_profiles, time_segment
 
 WALL = {
     "bounds": [0.0, 0.0, 6.0, 4.0],

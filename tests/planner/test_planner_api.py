@@ -17,7 +17,7 @@ from planner.errors import (
     StartInCollision,
 )
 from planner.limits import Limits
-from planner.maps import load_map, map_from_dict
+from planner.maps.map import load_map, map_from_dict
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 N_MAP_PLANS = 120
@@ -131,7 +131,7 @@ def test_obstacle_plans_are_collision_free_and_respect_limits(map_name, planner,
         assert np.all(np.abs(np.diff(s.v)) <= limits.a_max * dt + 1e-9)  # v_r continuous
         assert np.all(np.abs(np.diff(s.omega)) <= limits.alpha_max * dt + 1e-9)  # omega_r continuous
         # the pose follows the geometric path: compare with the path at the travelled arc length
-        from planner.rs import poses_at_fractions
+        from planner.paths.rs import poses_at_fractions
 
         frac = ref.arc_length(t[::40]) / ref.length
         geo = poses_at_fractions(ref.start, ref.segments, frac)
@@ -161,9 +161,9 @@ def test_map_argument_forms(tmp_path):
 
 def test_shortcutting_keeps_the_path_free_and_never_longer():
     from planner.api import path_is_free
-    from planner.rs import ReedsShepp
-    from planner.search import plan_states
-    from planner.shortcut import densify, shortcut
+    from planner.paths.rs import ReedsShepp
+    from planner.paths.search import plan_states
+    from planner.paths.shortcut import densify, shortcut
 
     m = load_map(EXAMPLES / "warehouse.json")
     rs = ReedsShepp(0.5)

@@ -5,18 +5,18 @@ import math
 
 import numpy as np
 import pytest
-from support import ROOT
 
+from harness import ROOT
 from planner.api import plan
-from planner.cc_trajectory import CCTrajectory
-from planner.clothoid import piece_starts
-from planner.cost import CostModel, cheapest_words, count_cusps, reverse_length
 from planner.errors import InvalidInput, NoPathFound
 from planner.geometry import Segment
 from planner.limits import Limits
-from planner.maps import map_from_dict
-from planner.rs import ReedsShepp
-from planner.trajectory import ReferenceTrajectory, reference_from_json
+from planner.maps.map import map_from_dict
+from planner.paths.cost import CostModel, cheapest_words, count_cusps, reverse_length
+from planner.paths.rs import ReedsShepp
+from planner.reference.cc import CCTrajectory
+from planner.reference.trajectory import ReferenceTrajectory, reference_from_json
+from planner.smoothing.clothoid import piece_starts
 
 #: The issue's limits.
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
@@ -355,7 +355,7 @@ def test_clothoid_integration_matches_fresnel_and_quadrature():
     from scipy.integrate import quad
     from scipy.special import fresnel
 
-    from planner.clothoid import advance
+    from planner.smoothing.clothoid import advance
 
     for sharp in (0.5, 2.0, 8.0):
         s = np.linspace(0.0, math.sqrt(4.0 * math.pi / sharp), 50)  # heading up to 2 pi

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 from matplotlib.path import Path as MplPath
-from support import ROOT
 
+from harness import ROOT
 from planner.api import plan
 from planner.errors import NoPathFound
 from planner.limits import Limits
-from planner.maps import load_map, map_from_dict
+from planner.maps.map import load_map, map_from_dict
 
 EXAMPLES = "examples/maps"
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)

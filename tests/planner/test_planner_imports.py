@@ -57,9 +57,10 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 def test_cycle_finder_finds_a_lazy_import_cycle():
     # positive control: the graph sees the edges the modules have, and a two-module cycle is found
     g = import_graph(PKG, "planner")
-    assert "planner.parking" in g["planner.trajectory"]
-    assert "planner.reference" in g["planner.parking"]
-    assert find_cycle({**g, "planner.reference": g["planner.reference"] | {"planner.trajectory"}})
+    assert "planner.reference.parking" in g["planner.reference.trajectory"]
+    assert "planner.reference.sampling" in g["planner.reference.parking"]
+    sampling = "planner.reference.sampling"
+    assert find_cycle({**g, sampling: g[sampling] | {"planner.reference.trajectory"}})
     assert find_cycle({"a": {"b"}, "b": {"a"}}) == ["a", "b", "a"]
 
 

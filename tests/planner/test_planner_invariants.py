@@ -9,8 +9,8 @@ import pytest
 from control.kinematics import wrap_angle
 from planner.api import plan
 from planner.limits import Limits
-from planner.rs import ReedsShepp
-from planner.trajectory import reference_from_json
+from planner.paths.rs import ReedsShepp
+from planner.reference.trajectory import reference_from_json
 
 N_PLANS = 1000
 BOUND_TOL = 1e-6

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from planner.errors import InvalidInput
-from planner.map_limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits, image_size
-from planner.maps import MAX_FOOTPRINT_CIRCLES, load_map, map_from_dict
+from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits, image_size
+from planner.maps.map import MAX_FOOTPRINT_CIRCLES, load_map, map_from_dict
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 REFUSE_FAST = 1.0  # [s] a capped map is refused within this (the old code took minutes, or 28 s)

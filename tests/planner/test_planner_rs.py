@@ -7,7 +7,7 @@ import pytest
 
 from control.kinematics import wrap_angle
 from planner.geometry import end_poses
-from planner.rs import ReedsShepp, poses_at_fractions, rs_candidates, word_length
+from planner.paths.rs import ReedsShepp, poses_at_fractions, rs_candidates, word_length
 
 N_PAIRS = 2500
 

@@ -5,7 +5,7 @@ import pytest
 
 from planner.geometry import Segment
 from planner.limits import Limits
-from planner.timing import JerkProfile, segment_limits, time_segment
+from planner.timing.segment import JerkProfile, segment_limits, time_segment
 
 
 @pytest.mark.parametrize("length", [1e-6, 1e-3, 0.05, 0.7, 3.0, 40.0])
@@ -57,7 +57,7 @@ def test_profile_roundtrip():
 
 
 def test_ruckig_rejections_become_timing_errors():
-    from planner.timing import TimingError, TimingStatus
+    from planner.timing.segment import TimingError, TimingStatus
 
     for bad in (float("nan"), 1e20):
         with pytest.raises(TimingError) as err:

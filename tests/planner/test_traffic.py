@@ -1,4 +1,4 @@
-"""The traffic schedule (planner.traffic): exact geometry, the stray bound, certified conflict tests, held
+"""The traffic schedule (traffic.schedule): exact geometry, the stray bound, certified conflict tests, held
 references, safe-interval resolution and the issue's scenarios, all in pure planning code."""
 
 from __future__ import annotations
@@ -12,10 +12,12 @@ import pytest
 from matplotlib.path import Path as MplPath
 
 from planner.api import plan
-from planner.held import HeldReference, held_from_json, rest_boundaries
 from planner.limits import Limits
-from planner.parking import ParkingReference
-from planner.reservations import (
+from planner.reference.held import HeldReference, held_from_json, rest_boundaries
+from planner.reference.parking import ParkingReference
+from planner.reference.trajectory import reference_from_json
+from traffic.geometry import capsule_polygon, segment_distance, stray_bound
+from traffic.reservations import (
     Grid,
     Reservation,
     ReservationKind,
@@ -23,12 +25,10 @@ from planner.reservations import (
     motion_reservation,
     reference_track,
 )
-from planner.traffic import Resolution, ScheduleStatus, TrafficSchedule, TrafficSettings, WaitReason
-from planner.traffic_geometry import capsule_polygon, segment_distance, stray_bound
-from planner.traffic_resolve import search
-from planner.traffic_scenarios import SCENARIOS, make_plan_fn
-from planner.traffic_sim import collisions, min_clearance, run_goals
-from planner.trajectory import reference_from_json
+from traffic.resolve import search
+from traffic.schedule import Resolution, ScheduleStatus, TrafficSchedule, TrafficSettings, WaitReason
+from traffic.testing.scenarios import SCENARIOS, make_plan_fn
+from traffic.testing.sim import collisions, min_clearance, run_goals
 
 #: The planner's timings (rest to rest, curvature-continuous) when it offers a choice.
 TIMINGS = ["rs_exact", "cc"] if "timing" in inspect.signature(plan).parameters else [None]
@@ -313,7 +313,7 @@ def test_replan_around_a_cart_that_will_park_on_the_path():
     plan_fn = make_plan_fn(seed=5)
 
     def replan(keepouts):
-        from planner.traffic_sim import obstacle_map
+        from planner.maps.obstacles import obstacle_map
 
         return plan_fn((0.0, 0.0, 0.0), (4.0, 0.0, 0.0), obstacle_map(None, keepouts, [(0, 0), (4, 0)]))
 

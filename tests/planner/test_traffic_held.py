@@ -1,4 +1,4 @@
-"""A held cart's reservation (planner.traffic_held): it keeps its footprint where it stands while held and the
+"""A held cart's reservation (traffic.held): it keeps its footprint where it stands while held and the
 rest of its reservation shifts later by the hold; the tracker's own re-timing (tracker.retime) stays in it."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from planner.api import plan
-from planner.reservations import Grid, ReservationKind, motion_reservation
-from planner.traffic import TrafficSchedule, TrafficSettings
-from planner.traffic_geometry import point_segment_distance
-from planner.traffic_held import HOLD_LOOKAHEAD, HeldCarts, hold_hull, resumed_motion
 from tracker.retime import retime_remaining
+from traffic.geometry import point_segment_distance
+from traffic.held import HOLD_LOOKAHEAD, HeldCarts, hold_hull, resumed_motion
+from traffic.reservations import Grid, ReservationKind, motion_reservation
+from traffic.schedule import TrafficSchedule, TrafficSettings
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius

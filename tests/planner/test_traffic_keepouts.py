@@ -1,9 +1,9 @@
-"""The planner's keepouts and the conflict test use the same radii (planner.traffic_keepouts).
+"""The planner's keepouts and the conflict test use the same radii (traffic.keepouts).
 
 Found while integrating: a goal waited for ever ("blocked by cart2") behind an idle cart it could be planned
 around when that cart stood near its start: the planning map dropped the cart's keepout (the start would be
 in collision by the map's conservative check) while the conflict test still refused the path that drove
-through it.  Both now take their radii from :func:`planner.traffic_keepouts.static_keepouts`.
+through it.  Both now take their radii from :func:`traffic.keepouts.static_keepouts`.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ import pytest
 
 from planner.api import plan
 from planner.limits import Limits
-from planner.maps import Footprint
-from planner.traffic import ScheduleStatus, TrafficSchedule, TrafficSettings
-from planner.traffic_geometry import point_segment_distance, stray_bound
-from planner.traffic_keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius
-from planner.traffic_sim import _blocks, obstacle_map
+from planner.maps.map import Footprint
+from planner.maps.obstacles import _blocks, obstacle_map
+from traffic.geometry import point_segment_distance, stray_bound
+from traffic.keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius
+from traffic.schedule import ScheduleStatus, TrafficSchedule, TrafficSettings
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m
@@ -108,7 +108,7 @@ def test_a_start_within_a_standing_carts_reservation_keeps_away_from_it():
     """A cart held where it stands reserves a hull wider than its footprint (its braking); a goal starting
     inside that reservation, bodies apart, is no longer left to drive through it: the reservation is kept
     with its radius reduced, and the path never comes nearer than the start (less POSE_SLACK)."""
-    from planner.reservations import region_reservation
+    from traffic.reservations import region_reservation
 
     sched = TrafficSchedule(SETTINGS)
     hull = ((0.75, 0.0), (1.1, 0.0))

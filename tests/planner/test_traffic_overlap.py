@@ -1,4 +1,4 @@
-"""A goal whose start footprint a passing cart's reservation already meets (planner.traffic).
+"""A goal whose start footprint a passing cart's reservation already meets (traffic.schedule).
 
 Found while chasing a collision of ``refcart up`` with twenty random goals: a cart's next goal can be posted
 while another cart drives by within the reserved distance of it (centres < 2 (r + margin) apart: reference
@@ -17,8 +17,8 @@ import numpy as np
 
 from planner.api import plan
 from planner.limits import Limits
-from planner.reservations import motion_reservation
-from planner.traffic import Resolution, ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.reservations import motion_reservation
+from traffic.schedule import Resolution, ScheduleStatus, TrafficSchedule, TrafficSettings
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m

@@ -14,8 +14,9 @@ import time
 from pathlib import Path
 
 import httpx
-from support import ARTIFACTS as ALL_ARTIFACTS
-from support import ROOT, alive, children_of, free_port
+
+from harness import ARTIFACTS as ALL_ARTIFACTS
+from harness import ROOT, alive, children_of, free_port
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart"  # the logs of `refcart up` of this module
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores

@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 
 import httpx
-from support import alive, children_of, wait_until
 from test_up import ARTIFACTS, UP_TIMEOUT, Up
 
+from harness import alive, children_of, wait_until
 from refcart import up
 
 

@@ -23,11 +23,12 @@ from typing import Any
 
 import httpx
 import pytest
-from support import Procs, artifact_dir_of, children_of, free_port, wait_until
 
 from clients.sdk import ZenohTelemetry
 from control.cart import DEFAULT_CART
-from wire import protocol, zconf
+from harness import Procs, artifact_dir_of, children_of, free_port, wait_until
+from session import zconf
+from wire.payloads import Cmd, Reference
 
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
 GOAL_TIMEOUT = 90.0  # [s] a park goal reaches succeeded
@@ -68,14 +69,14 @@ def start_up(procs: Procs, tmp: Path, carts: int, *extra: str) -> tuple[Any, str
 
 
 def forged_reference(goal_id: str) -> bytes:
-    return protocol.Reference(goal_id=goal_id, robot="cart2", mode="park", t0=time.time(),
+    return Reference(goal_id=goal_id, robot="cart2", mode="park", t0=time.time(),
                               goal=(1.0, 1.5, 0.0)).encode()
 
 
 def forged_cmd(seq: int) -> bytes:
     v = 0.4  # [m/s]
     w = v / DEFAULT_CART.wheel_radius  # [rad/s]
-    return protocol.Cmd(t=time.time(), seq=seq, tracker="evil-tracker", goal_id=None, v=v, omega=0.0,
+    return Cmd(t=time.time(), seq=seq, tracker="evil-tracker", goal_id=None, v=v, omega=0.0,
                         wheel_right=w, wheel_left=w).encode()
 
 

@@ -2,7 +2,7 @@
 
 From 16 carts `refcart sim` sends its poses as one batch per tick (``P/batch/<id>/pose``) and the tracker
 answers with command batches (``P/batch/<id>/cmd``).  The router's access control must let both through for
-``refcart up``'s own users (the ``sim`` user is granted its batch sender ``wire.zsecrets.UP_SIM_ID``): were
+``refcart up``'s own users (the ``sim`` user is granted its batch sender ``session.zsecrets.UP_SIM_ID``): were
 they dropped, the tracker would see only the sim's slow per-robot poses and hold every goal POSE_STALE.
 A path goal of the last cart succeeds, the sim says it sends batches as that sender, and the tracker never
 held the goal for want of poses.
@@ -16,11 +16,11 @@ from pathlib import Path
 
 import httpx
 import pytest
-from support import Procs, artifact_dir_of, wait_until
 from test_up_secure import start_up
 
+from harness import Procs, artifact_dir_of, wait_until
 from robots.sim import BATCH_MIN_ROBOTS
-from wire.zsecrets import UP_SIM_ID
+from session.zsecrets import UP_SIM_ID
 
 pytestmark = pytest.mark.slow
 

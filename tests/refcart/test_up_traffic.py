@@ -15,15 +15,16 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-from support import ARTIFACTS as ALL_ARTIFACTS
-from support import Procs, Recorder, free_endpoint, free_port, wait_until
+
+from harness import ARTIFACTS as ALL_ARTIFACTS
+from harness import Procs, Recorder, free_endpoint, free_port, wait_until
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
 TOKEN = "traffic-test-token-5d2c"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
 RUN_TIMEOUT = 180.0  # [s] every goal ended (the paths take ~10 s, the holds a few more, load may slow it)
-RADIUS = 0.25  # [m] the footprint the schedule reserves (planner.maps.DEFAULT_RADIUS)
+RADIUS = 0.25  # [m] the footprint the schedule reserves (planner.maps.map.DEFAULT_RADIUS)
 GOALS = {f"cart{i + 1}": (3.0, float(3 - i), 0.0) for i in range(4)}
 HELD_AT_START = 1.0  # [s] a reference standing still this long at its start was held
 
@@ -51,7 +52,7 @@ def _min_clearance(poses: dict[str, list[tuple[float, float, float]]]) -> tuple[
 def test_four_cart_crossing_through_refcart_up(tmp_path: Path):
     import zenoh
 
-    from wire.zconf import build_config
+    from session.zconf import build_config
 
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     port, endpoint = free_port(), free_endpoint()

@@ -32,8 +32,9 @@ from dataclasses import dataclass
 import httpx
 import numpy as np
 import pytest
-from support import ARTIFACTS as ALL_ARTIFACTS
-from support import Procs, Recorder, free_endpoint, free_port, wait_until
+
+from harness import ARTIFACTS as ALL_ARTIFACTS
+from harness import Procs, Recorder, free_endpoint, free_port, wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -42,11 +43,11 @@ TOKEN = "traffic-scenarios-token-83f1"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
 RUN_TIMEOUT = 150.0  # [s] a scenario's goals ended (20-40 s; twenty random goals 50-87 s, 106 s loaded)
-RADIUS = 0.25  # [m] footprint radius (planner.maps.DEFAULT_RADIUS)
+RADIUS = 0.25  # [m] footprint radius (planner.maps.map.DEFAULT_RADIUS)
 ACTIVE = ("waiting", "accepted", "executing", "parking")
 #: Goals of the random scenario: eight carts, twenty goals (REFCART_TEST_RANDOM_GOALS overrides).  Twenty
 #: once collided (-0.446 m, r3-r4, its logs not kept); chasing it, a goal started beside a passing cart was
-#: found to leave that cart out (planner.traffic now holds it at its start until the cart has gone); since,
+#: found to leave that cart out (traffic.schedule now holds it at its start until the cart has gone); since,
 #: seven runs passed at 0.204-0.229 m.
 RANDOM_GOALS = int(os.environ.get("REFCART_TEST_RANDOM_GOALS", "20"))
 RANDOM_SEED = 11
@@ -126,7 +127,7 @@ class Floor:
 def floor(tmp_path_factory):
     import zenoh
 
-    from wire.zconf import build_config
+    from session.zconf import build_config
 
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     tmp = tmp_path_factory.mktemp("scenarios")

@@ -9,13 +9,13 @@ import time
 
 import numpy as np
 import pytest
-from support import Procs, Recorder, wait_until
 
 from control.cart import DEFAULT_CART
+from harness import Procs, Recorder, wait_until
 from robots.sim import DEFAULT_CMD_TIMEOUT, DEFAULT_POSE_RATE
-from wire.protocol import Keys
+from session.zconf import declare_publisher
+from wire.keys import Keys
 from wire.stamps import MAX_CLOCK_SKEW
-from wire.zconf import declare_publisher
 
 KEYS = Keys("simtest")
 R_WHEEL, HALF_AXLE = DEFAULT_CART.wheel_radius, DEFAULT_CART.half_axle  # the sims run the defaults [m]

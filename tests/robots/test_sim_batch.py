@@ -7,11 +7,11 @@ import time
 
 import numpy as np
 import pytest
-from support import Recorder, wait_until
 
+from harness import Recorder, wait_until
 from robots.sim import BATCH_MIN_ROBOTS, SimFleet, SimParams, default_poses
 from wire import batch as B
-from wire.protocol import Keys
+from wire.keys import Keys
 
 KEYS = Keys("simbatch")
 

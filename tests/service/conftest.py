@@ -2,7 +2,7 @@
 topology), and ``refcart serve``, ``refcart tracker``, ``refcart sim`` as subprocesses on loopback, each
 on a free port, logs under ``tests/artifacts/service/``, every process stopped at teardown.
 
-The helpers are in ``support.service``.
+The helpers are in ``harness.service``.
 """
 
 from __future__ import annotations
@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from support import ZenohHub
-from support.service import Service, close_service_procs, start, start_service, wait_robots
+
+from harness import ZenohHub
+from harness.service import Service, close_service_procs, start, start_service, wait_robots
 
 FLEET_CARTS = 4  # simulated carts cart1..cart4 of the shared `fleet`
 
@@ -33,7 +34,7 @@ def hub() -> Iterator[str]:
 @pytest.fixture(scope="session")
 def zsession(hub: str):
     """A client session of the test process (subscribe to cmd/telemetry like any robot would)."""
-    from wire import zconf
+    from session import zconf
 
     s = zconf.open_session(zconf.ZenohSetup(connect=[hub], mode="client"))
     yield s

@@ -11,11 +11,10 @@ from __future__ import annotations
 import asyncio
 import threading
 
-from support import Recorder, ZenohHub, wait_until
-
+from harness import Recorder, ZenohHub, wait_until
 from service.bridge import REFERENCE_MATCH_WAIT, ZenohBridge
+from session.zconf import ZenohSetup
 from wire.keys import Keys
-from wire.zconf import ZenohSetup
 
 P = "restartref"
 TIMEOUT = 15.0  # [s] discovery on two loaded cores

@@ -15,15 +15,15 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from support import ROOT
 from test_validation import AUTH, START, App, _assert_refused, in_process
 
-from planner.cost import MAX_PENALTY, Reversing
-from planner.costaware import Timing as PlannerTiming
+from harness import ROOT
+from planner.paths.cost import MAX_PENALTY, Reversing
+from planner.paths.costaware import Timing as PlannerTiming
 from service import pipeline
 from service.schemas import PLAN_OPTIONS, GoalIn, Timing
 from service.settings import Settings
-from wire import protocol
+from wire.payloads import Pose, Reference
 
 BEHIND = [START[0] + 1.5, START[1] + 2.0, math.pi]  # beside the start, heading back (tests/planner)
 
@@ -33,7 +33,7 @@ def svc(tmp_path_factory) -> Iterator[App]:
     with in_process(tmp_path_factory.mktemp("plan-options")) as app:
         # b1 out of b2's way (they start at the same pose): no traffic holds in b2's references (not too
         # far either: the traffic replan's planning map spans every cart)
-        app.transport.announce("b1", protocol.Pose(t=0.0, x=-3.0, y=-3.0, theta=0.0))
+        app.transport.announce("b1", Pose(t=0.0, x=-3.0, y=-3.0, theta=0.0))
         yield app
 
 
@@ -86,14 +86,14 @@ def test_non_finite_penalty_is_422_naming_the_field(svc: App, text: str, field: 
     _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
 
 
-def _accepted(svc: App, body: dict) -> tuple[dict, protocol.Reference]:
+def _accepted(svc: App, body: dict) -> tuple[dict, Reference]:
     sent = len(svc.transport.sent)
     r = svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH)
     assert r.status_code == 202, r.text
     g = r.json()
     assert len(svc.transport.sent) == sent + 1
     robot, ref = svc.transport.sent[-1]
-    assert robot == "b2" and isinstance(ref, protocol.Reference) and ref.goal_id == g["id"]
+    assert robot == "b2" and isinstance(ref, Reference) and ref.goal_id == g["id"]
     stored = svc.client.get(f"/v1/goals/{g['id']}", headers=AUTH).json()
     assert stored["trajectory"] == g["trajectory"]  # the record shows what the answer showed
     assert svc.client.delete(f"/v1/goals/{g['id']}", headers=AUTH).status_code == 200
@@ -161,7 +161,7 @@ def test_forbidden_reversing_without_forward_path_is_no_path_found_saying_so(tmp
         assert c.put("/v1/map", json={"format": "json", "map": DEAD_END}, headers=AUTH).status_code == 200
         app.transport.announce("b2", None, online=False)  # out of the way: only b1 is in the corridor
         # b1 faces the closed end; the goal is behind it, heading back: no forward-only way turns round
-        app.transport.announce("b1", protocol.Pose(t=0.0, x=4.5, y=1.5, theta=0.0))
+        app.transport.announce("b1", Pose(t=0.0, x=4.5, y=1.5, theta=0.0))
         goal = {"pose": [1.0, 1.5, math.pi]}
         r = c.post("/v1/robots/b1/goals", json={**goal, "reversing": "forbidden"}, headers=AUTH)
         assert r.status_code == 422, r.text
@@ -181,7 +181,7 @@ def test_the_figures_are_those_of_the_published_path_when_traffic_replans(tmp_pa
     # an idle cart 0.73 m ahead (tests/service/test_traffic_service.py): the goal is replanned around it
     # (today with a cusp and 0.24 m backwards, where the first plan drove straight through b1)
     with in_process(tmp_path) as app:
-        app.transport.announce("b1", protocol.Pose(t=0.0, x=START[0] + 0.73, y=START[1], theta=0.0))
+        app.transport.announce("b1", Pose(t=0.0, x=START[0] + 0.73, y=START[1], theta=0.0))
         goal = {"pose": [START[0] + 2.5, START[1], 0.0]}
         r = app.client.post("/v1/robots/b2/goals", json=goal, headers=AUTH)
         assert r.status_code == 202, r.text

@@ -11,8 +11,9 @@ import time
 
 import httpx
 import pytest
-from support import ROOT
-from support.service import Service, start, start_service, wait_robots
+
+from harness import ROOT
+from harness.service import Service, start, start_service, wait_robots
 
 PREFIX = "bare"
 

@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 
 import httpx
-from support import Procs, ZenohHub, wait_until
-from support.service import start_service, wait_robots
 
+from harness import Procs, ZenohHub, wait_until
+from harness.service import start_service, wait_robots
 from service.schemas import ACTIVE_STATES, GoalState
 
 PREFIX = "durable"

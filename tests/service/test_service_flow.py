@@ -11,9 +11,9 @@ import time
 
 import httpx
 import pytest
-from support.service import Service
 
-from wire import protocol
+from harness.service import Service
+from wire.states import TERMINAL_STATES
 
 TOL = (0.03, 0.05)  # [m, rad] goal tolerance used here
 
@@ -127,7 +127,7 @@ def test_goal_succeeds_followed_over_sse_and_zenoh(fleet: Service, zsession):
         assert live["state"] in ("executing", "parking"), live
         assert 0.0 <= live["progress"]["fraction"] <= 1.0 and live["progress"]["distance_left"] >= 0.0
         (_, st), seen = sse.wait_for(
-            lambda k, d: k == "status" and d["goal_id"] == gid and d["state"] in protocol.TERMINAL_STATES,
+            lambda k, d: k == "status" and d["goal_id"] == gid and d["state"] in TERMINAL_STATES,
             duration + 40,
         )
         assert st["state"] == "succeeded", st

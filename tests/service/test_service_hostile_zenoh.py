@@ -16,11 +16,13 @@ from collections.abc import Iterator
 import httpx
 import numpy as np
 import pytest
-from support import Recorder
-from support.service import Service, service_procs, start, start_service, wait_robots
-from support.wait import wait_until
 
-from wire import protocol, zconf
+from harness import Recorder
+from harness.service import Service, service_procs, start, start_service, wait_robots
+from harness.wait import wait_until
+from session import zconf
+from wire.keys import Keys
+from wire.payloads import Status
 
 PREFIX = "hostile"
 REAL = ("h1", "h2", "h3")
@@ -29,7 +31,7 @@ ROBOT_TTL = 2.0  # [s] REFCART_ROBOT_TTL of this service
 FAKES = 5000  # [-] fake robot ids posting poses
 HEALTH_P99 = 0.100  # [s] (the finding was 4.1 s; 100 ms leaves room for a loaded 2-core box)
 STOPPED = 1e-3  # [m/s, rad/s] a cart this slow has stopped
-KEYS = protocol.Keys(PREFIX)
+KEYS = Keys(PREFIX)
 #: The flooder, a process of its own (so the test's own threads do not skew the latencies it measures):
 #: one pose on each of FAKES ids, ROUNDS times (a bounded loop), on a session without credentials.  It and
 #: the witness run niced, as an attacker on another machine would: the two shared cores are the test
@@ -38,14 +40,16 @@ ROUNDS = 10
 FLOODER = """
 import os, sys, time
 os.nice(10)
-from wire import protocol, zconf
+from session import zconf
+from wire.keys import Keys
+from wire.payloads import Pose
 endpoint, prefix, fakes, rounds = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
-keys = protocol.Keys(prefix)
+keys = Keys(prefix)
 s = zconf.open_session(zconf.ZenohSetup(connect=[endpoint], mode="client"))
 t0 = time.perf_counter()
 for rnd in range(rounds):
     for i in range(fakes):
-        pose = protocol.Pose(t=time.time(), x=float(rnd), y=float(i % 50), theta=0.0)
+        pose = Pose(t=time.time(), x=float(rnd), y=float(i % 50), theta=0.0)
         s.put(keys.pose(f"fake{i}"), pose.encode())
 print(f"flooded {rounds * fakes} poses in {time.perf_counter() - t0:.2f} s", flush=True)
 s.close()
@@ -55,7 +59,7 @@ s.close()
 WITNESS = """
 import os, sys, threading, time
 os.nice(10)
-from wire import zconf
+from session import zconf
 endpoint, prefix, target = sys.argv[1], sys.argv[2], int(sys.argv[3])
 n = 0
 done = threading.Event()
@@ -211,7 +215,7 @@ def goal(svc: Service, gid: str) -> dict:
 
 
 def forge(stranger, robot: str, gid: str, tracker: str, state: str = "succeeded") -> None:
-    st = protocol.Status(t=time.time(), robot=robot, tracker=tracker, goal_id=gid, state=state)
+    st = Status(t=time.time(), robot=robot, tracker=tracker, goal_id=gid, state=state)
     for _ in range(3):
         stranger.put(KEYS.status(robot), st.encode())
 

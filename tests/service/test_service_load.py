@@ -11,7 +11,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from support.service import start, start_service, wait_robots
+
+from harness.service import start, start_service, wait_robots
 
 PREFIX = "load"
 HEALTH_P99 = 0.050  # [s] required bound

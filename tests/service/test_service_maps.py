@@ -22,10 +22,10 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from support.jobs import HANG, hanging_map_build
-from support.service import Service, start, start_service, wait_robots
 
-from planner.map_limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits
+from harness.jobs import HANG, hanging_map_build
+from harness.service import Service, start, start_service, wait_robots
+from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits
 from service.errors import MapInvalid
 from service.planning import InlinePlanner, PlanPool, map_job
 

@@ -24,7 +24,7 @@ from service.owners import CONTRADICTION_GRACE, WIRE_FRESH
 from service.planning import InlinePlanner
 from service.settings import Settings
 from service.transport import LocalTransport
-from wire import protocol
+from wire.payloads import Cancel, Pose, Status
 
 TOKEN = "test-token-owners"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -48,7 +48,7 @@ class App:
     clock: Clock
 
     def status(self, robot: str, gid: str | None, state: str, tracker: str) -> None:
-        d = protocol.Status(t=time.time(), robot=robot, tracker=tracker, goal_id=gid, state=state).to_dict()
+        d = Status(t=time.time(), robot=robot, tracker=tracker, goal_id=gid, state=state).to_dict()
         self.client.portal.call(self.runtime.on_event, "status", robot, d)
 
     def telemetry(self, robot: str, gid: str | None, state: str, tracker: str, progress=None) -> None:
@@ -73,7 +73,7 @@ class App:
         return 0.0
 
     def cancels(self, gid: str) -> int:
-        return sum(isinstance(m, protocol.Cancel) and m.goal_id == gid for _, m in self.transport.sent)
+        return sum(isinstance(m, Cancel) and m.goal_id == gid for _, m in self.transport.sent)
 
 
 @contextmanager
@@ -85,7 +85,7 @@ def in_process(tmp: Path) -> Iterator[App]:
     clock = Clock()
     runtime.owners.clock = clock
     for robot in ("b1", "b2"):
-        transport.announce(robot, protocol.Pose(t=time.time(), x=0.0, y=0.0, theta=0.0))
+        transport.announce(robot, Pose(t=time.time(), x=0.0, y=0.0, theta=0.0))
     app = create_app(settings)
     app.dependency_overrides[get_runtime] = lambda: runtime
     with TestClient(app) as client:

@@ -14,8 +14,8 @@ import json
 import time
 from pathlib import Path
 
-from support import Procs, ZenohHub
-from support.service import start_service, wait_robots
+from harness import Procs, ZenohHub
+from harness.service import start_service, wait_robots
 
 PREFIX = "plantimeout"
 SIDE = 60.0  # [m] the map's side

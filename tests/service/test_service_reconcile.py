@@ -13,8 +13,8 @@ import threading
 import time
 from pathlib import Path
 
-from support import Procs, ZenohHub, wait_until
-from support.service import Service, start_service, wait_robots
+from harness import Procs, ZenohHub, wait_until
+from harness.service import Service, start_service, wait_robots
 
 PREFIX = "reconcile"
 ROW_SPACING = 4.0  # [m] robot k sits at (0, k * ROW_SPACING)
@@ -188,12 +188,11 @@ def _assert_log_is_truth(row: dict, truth: dict | None) -> None:
 def test_router_outage_mid_goal_converges_to_the_trackers_truth(procs: Procs, tmp_path: Path):
     """A router on its own; 3 s into a 3 m goal it is killed for 1.5 s and restarted on the same port.
     Whatever the status published during the outage, the goal log ends equal to the tracker's word."""
-    from support import free_endpoint
-
+    from harness import free_endpoint
     from tracker.params import TrackerParams
 
     ep = free_endpoint()
-    router = procs.python("router", "-m", "wire.router", "--listen", ep)
+    router = procs.python("router", "-m", "session.router", "--listen", ep)
     router.wait_ready("ready ")
     svc = _topology(procs, ep, tmp_path / "goals.sqlite3")
     with svc.client() as c:
@@ -206,10 +205,10 @@ def test_router_outage_mid_goal_converges_to_the_trackers_truth(procs: Procs, tm
     assert router.kill() == -9
     t_down = time.monotonic()
     wait_until(lambda: time.monotonic() - t_down >= 1.5, 5, 0.05, "a 1.5 s outage")
-    router = procs.python("router-2", "-m", "wire.router", "--listen", ep)
+    router = procs.python("router-2", "-m", "session.router", "--listen", ep)
     router.wait_ready("ready ")
     row = _wait_terminal(svc, gid)
-    from wire import zconf
+    from session import zconf
 
     session = zconf.open_session(zconf.ZenohSetup(connect=[ep], mode="client"))
     try:
@@ -250,12 +249,11 @@ def test_service_killed_mid_goal_and_restarted_after_its_end(procs: Procs, zenoh
 def test_a_status_lost_in_a_router_outage_is_learnt_on_reconnection(procs: Procs, tmp_path: Path):
     """The goal ends while the router is down (the stand-in publishes nothing: the status is lost by
     construction); the periodic round is 10 min away, so only the reconnection can teach the service."""
-    from support import free_endpoint
-
-    from wire import zconf
+    from harness import free_endpoint
+    from session import zconf
 
     ep = free_endpoint()
-    procs.python("router", "-m", "wire.router", "--listen", ep).wait_ready("ready ")
+    procs.python("router", "-m", "session.router", "--listen", ep).wait_ready("ready ")
     procs.refcart("sim", "sim", "--robot", "r1", "--pose", "0,0,0", "--connect", ep, "--prefix", PREFIX,
                   connect=False).wait_ready("simulating")
     svc = start_service("service", ep, tmp_path / "goals.sqlite3", procs=procs,
@@ -274,7 +272,7 @@ def test_a_status_lost_in_a_router_outage_is_learnt_on_reconnection(procs: Procs
         t_down = time.monotonic()
         wait_until(lambda: time.monotonic() - t_down >= 1.5, 5, 0.05, "a 1.5 s outage")
         assert _state(svc, gid)["state"] == "accepted"  # nothing learnt while the router is down
-        procs.python("router", "-m", "wire.router", "--listen", ep).wait_ready("ready ")
+        procs.python("router", "-m", "session.router", "--listen", ep).wait_ready("ready ")
         wait_until(lambda: _state(svc, gid)["state"] == "succeeded", 20, 0.2, "succeeded after the outage")
         assert _state(svc, gid)["finished_at"] == t_end
     finally:

@@ -20,7 +20,7 @@ from service.db import GoalStore
 from service.pipeline import T0_FUTURE_MAX, T0_PAST_MAX
 from service.schemas import GoalIn, TrajectorySummary
 from service.transport import LocalTransport
-from wire import protocol
+from wire.payloads import Reference
 
 
 def _goal() -> pipeline.CheckedGoal:
@@ -44,7 +44,7 @@ def test_a_reference_far_from_now_is_never_recorded(tmp_path: Path, offset: floa
     # positive control: at the bounds (a little inside) the goal is recorded with that start
     for ok in (-T0_PAST_MAX + 0.5, 0.0, T0_FUTURE_MAX - 0.5):
         rec = pipeline.record_goal(store, _goal(), _plan(), now=time.time() + ok)
-        assert protocol.Reference.decode(rec.payload).t0 == pytest.approx(time.time() + ok, abs=0.1)
+        assert Reference.decode(rec.payload).t0 == pytest.approx(time.time() + ok, abs=0.1)
     store.close()
 
 

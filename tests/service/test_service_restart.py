@@ -6,7 +6,8 @@ import time
 from pathlib import Path
 
 import httpx
-from support.service import start, start_service, wait_robots
+
+from harness.service import start, start_service, wait_robots
 
 PREFIX = "restart"
 

@@ -7,8 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from support.service import SERVICE_ARTIFACTS as ARTIFACTS
-from support.service import start, start_service, wait_robots
+from harness.service import SERVICE_ARTIFACTS as ARTIFACTS
+from harness.service import start, start_service, wait_robots
 
 PREFIX = "fuzz"
 

@@ -19,9 +19,8 @@ from pathlib import Path
 
 import numpy as np
 from fastapi.testclient import TestClient
-from support import wait_until
 
-from planner.traffic import TrafficSchedule, TrafficSettings
+from harness import wait_until
 from service import traffic as service_traffic
 from service.app import create_app
 from service.core import Runtime
@@ -31,7 +30,8 @@ from service.planning import InlinePlanner
 from service.settings import Settings
 from service.traffic import decode_reference
 from service.transport import LocalTransport
-from wire import protocol
+from traffic.schedule import TrafficSchedule, TrafficSettings
+from wire.payloads import Cancel, Pose, Reference
 
 TOKEN = "test-token-traffic"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -53,8 +53,8 @@ class App:
     def goal(self, gid: str) -> dict:
         return self.client.get(f"/v1/goals/{gid}", headers=AUTH).json()
 
-    def references(self) -> dict[str, protocol.Reference]:
-        return {m.goal_id: m for _, m in self.transport.sent if isinstance(m, protocol.Reference)}
+    def references(self) -> dict[str, Reference]:
+        return {m.goal_id: m for _, m in self.transport.sent if isinstance(m, Reference)}
 
 
 @contextmanager
@@ -74,14 +74,14 @@ def in_process(tmp: Path, horizon: float | None = None) -> Iterator[App]:
             TrafficSettings(horizon=horizon), origin=math.floor(time.time())
         )
     for robot, (x, y, th) in CARTS.items():
-        transport.announce(robot, protocol.Pose(t=time.time(), x=x, y=y, theta=th))
+        transport.announce(robot, Pose(t=time.time(), x=x, y=y, theta=th))
     app = create_app(settings)
     app.dependency_overrides[get_runtime] = lambda: runtime
     with TestClient(app) as client:
         yield App(client, runtime, transport)
 
 
-def _min_clearance(refs: list[protocol.Reference]) -> float:
+def _min_clearance(refs: list[Reference]) -> float:
     """Least footprint clearance [m] of the reference carts, sampled every 10 ms in absolute time."""
     objs = [(m.t0, decode_reference(m.trajectory)) for m in refs]
     t = np.arange(min(t0 for t0, _ in objs), max(t0 + r.duration for t0, r in objs) + 0.5, 0.01)
@@ -111,7 +111,7 @@ def test_crossing_is_scheduled_without_a_collision(tmp_path):
         )  # the first goes as planned, later ones are held
         # positive control: the same goals as planned alone, started together, collide
         alone = [
-            protocol.Reference(
+            Reference(
                 goal_id=g,
                 robot=r,
                 mode="path",
@@ -175,7 +175,7 @@ def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tm
         assert w3["state"] == "waiting" and app.goal(w2["id"])["state"] == "preempted"
         # cart2 arrives: its tracker says so, its pose is at the goal -> cart3's goal is scheduled and sent
         x, y, th = GOALS["cart2"]
-        app.transport.announce("cart2", protocol.Pose(t=time.time(), x=x, y=y, theta=th))
+        app.transport.announce("cart2", Pose(t=time.time(), x=x, y=y, theta=th))
         if hasattr(app.transport, "announce_tracker"):  # a tracker that speaks for cart2 (service.owners)
             app.transport.announce_tracker("trk")
             app.transport.claim("cart2", "trk")
@@ -205,7 +205,7 @@ def test_idle_cart_near_the_start_is_planned_around_not_waited_for(tmp_path):
     ahead, which the planning map left out (too near the start for its conservative check) while the
     conflict test refused the path through it.  Now both use the same radii: it is accepted and goes round."""
     with in_process(tmp_path) as app:
-        app.transport.announce("cart5", protocol.Pose(t=time.time(), x=0.73, y=0.0, theta=0.0))
+        app.transport.announce("cart5", Pose(t=time.time(), x=0.73, y=0.0, theta=0.0))
         r = app.post("cart1", (2.5, 0.0, 0.0))
         assert r.status_code == 202, r.text
         assert r.json()["state"] == "accepted", r.json()
@@ -279,7 +279,7 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_pl
         assert row["state"] == "waiting" and row["reason"] == "TRAFFIC" and "cart1" in row["detail"], row
         assert app.runtime.traffic.retimed == 1
         stand = _sent(app, g2["id"])[1]
-        assert isinstance(stand, protocol.Reference) and stand.rev == 1  # revision 1, not a cancel
+        assert isinstance(stand, Reference) and stand.rev == 1  # revision 1, not a cancel
         ref2 = decode_reference(stand.trajectory)
         x2, y2, _ = CARTS["cart2"]
         end = ref2.sample(ref2.duration)
@@ -290,7 +290,7 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_pl
             "cart2's goal rescheduled in place",
         )
         assert app.goal(g2["id"])["state"] == "accepted" and tuple(sent.goal) == (1.2, -1.3, -math.pi / 2)
-        assert not any(isinstance(m, protocol.Cancel) for m in _sent(app, g2["id"]))
+        assert not any(isinstance(m, Cancel) for m in _sent(app, g2["id"]))
         assert sched.check(time.time()) == []
         _status(app, "cart2", g2["id"], "executing", "re-timed (rev 2)")
         assert app.goal(g2["id"])["state"] == "executing"
@@ -329,10 +329,10 @@ def _wait_in_place_for_good(app: App) -> str:
 def test_a_goal_waiting_in_place_can_be_canceled_and_its_cart_is_told(tmp_path):
     with in_process(tmp_path) as app:
         gid = _wait_in_place_for_good(app)
-        assert not any(isinstance(m, protocol.Cancel) for m in _sent(app, gid))  # positive control
+        assert not any(isinstance(m, Cancel) for m in _sent(app, gid))  # positive control
         c = app.client.delete(f"/v1/goals/{gid}", headers=AUTH)
         assert c.status_code == 200 and c.json()["state"] == "canceled", c.text
-        assert isinstance(_sent(app, gid)[-1], protocol.Cancel)  # its tracker stops the standing revision
+        assert isinstance(_sent(app, gid)[-1], Cancel)  # its tracker stops the standing revision
         assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
         assert gid not in app.runtime.traffic.revs
 
@@ -345,8 +345,8 @@ def test_a_goal_waiting_in_place_can_be_preempted_and_its_cart_is_told(tmp_path)
         assert app.goal(gid)["state"] == "preempted"
         last = [m for r, m in app.transport.sent if r == "cart2"][-1]
         # the tracker is told: the new goal's reference preempts it there, or (the new goal waiting) a cancel
-        assert (isinstance(last, protocol.Reference) and last.goal_id == new["id"]) or (
-            isinstance(last, protocol.Cancel) and last.goal_id == gid
+        assert (isinstance(last, Reference) and last.goal_id == new["id"]) or (
+            isinstance(last, Cancel) and last.goal_id == gid
         ), last
         waiting = app.client.get("/v1/traffic", headers=AUTH).json()["waiting"]
         assert gid not in [w["goal_id"] for w in waiting]
@@ -381,12 +381,12 @@ def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
     }
     with in_process(tmp_path) as app:
         for robot, (x, y) in ring.items():
-            app.transport.announce(robot, protocol.Pose(t=time.time(), x=x, y=y, theta=0.0))
+            app.transport.announce(robot, Pose(t=time.time(), x=x, y=y, theta=0.0))
         r = app.post("cart1", (*centre, 0.0))
         assert r.status_code == 202, r.text
         w = r.json()
         assert w["state"] == "waiting" and w["reason"] == "TRAFFIC" and "ring" in w["detail"], w
-        app.transport.announce("ring0", protocol.Pose(t=time.time(), x=6.0, y=-3.0, theta=0.0))  # one leaves
+        app.transport.announce("ring0", Pose(t=time.time(), x=6.0, y=-3.0, theta=0.0))  # one leaves
         app.runtime.on_event("pose", "ring0", {"t": time.time(), "x": 6.0, "y": -3.0, "theta": 0.0})
         sent = _wait_for(lambda: app.references().get(w["id"]), "the goal scheduled once the ring opened")
         assert app.goal(w["id"])["state"] == "accepted" and sent.goal == (*centre, 0.0)

@@ -33,8 +33,9 @@ from service.planning import InlinePlanner, PlanRequest
 from service.schemas import GoalIn, LawIn, Mode
 from service.settings import Settings
 from service.transport import LocalTransport
-from wire import protocol
+from wire.errors import ProtocolError
 from wire.keys import RESERVED_ROBOT_IDS, ROBOT_ID_PATTERN, validate_robot_id
+from wire.payloads import Cancel, Pose, Reference
 
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "test-token-validation"
@@ -67,7 +68,7 @@ def in_process(tmp: Path, **overrides) -> Iterator[App]:
     transport = LocalTransport()
     runtime = Runtime(settings, planner=InlinePlanner(), transport=transport)
     for robot in ("b1", "b2"):
-        transport.announce(robot, protocol.Pose(t=time.time(), x=START[0], y=START[1], theta=START[2]))
+        transport.announce(robot, Pose(t=time.time(), x=START[0], y=START[1], theta=START[2]))
     app = create_app(settings)
     app.dependency_overrides[get_runtime] = lambda: runtime
     with TestClient(app) as client:  # the lifespan starts (and stops) the overriding runtime
@@ -197,7 +198,7 @@ def test_valid_goal_is_accepted_recorded_and_sent(svc: App, body: dict):
     assert len(svc.transport.sent) == sent + 1
     robot, ref = svc.transport.sent[-1]
     law = {"gains": {}, **body["law"]} if "law" in body else None  # omitted gains: the law's defaults
-    assert robot == "b2" and isinstance(ref, protocol.Reference) and ref.goal_id == g["id"]
+    assert robot == "b2" and isinstance(ref, Reference) and ref.goal_id == g["id"]
     assert ref.goal == pytest.approx(tuple(body["pose"])) and ref.law == law
     assert (ref.trajectory is not None) == (g["mode"] == "path")  # only path goals are planned
     if "law" in body and g["mode"] == "point":  # the law's own controlled point (eq13: d = 0)
@@ -206,7 +207,7 @@ def test_valid_goal_is_accepted_recorded_and_sent(svc: App, body: dict):
     assert stored["law"] == law and stored["limits"] == body.get("limits")
     assert svc.client.delete(f"/v1/goals/{g['id']}", headers=AUTH).json()["state"] == "canceled"
     robot, cancel = svc.transport.sent[-1]
-    assert robot == "b2" and isinstance(cancel, protocol.Cancel) and cancel.goal_id == g["id"]
+    assert robot == "b2" and isinstance(cancel, Cancel) and cancel.goal_id == g["id"]
 
 
 def test_a_goal_preempts_the_previous_one_in_the_log(svc: App):
@@ -241,7 +242,7 @@ def test_a_failed_publish_is_503_and_the_goal_is_recorded_failed(svc: App):
 
 def test_robot_states_refuse_goals_with_their_code(svc: App):
     svc.transport.announce("mute", None)  # a liveliness token, no pose
-    svc.transport.announce("gone", protocol.Pose(t=time.time(), x=0.0, y=0.0, theta=0.0), online=False)
+    svc.transport.announce("gone", Pose(t=time.time(), x=0.0, y=0.0, theta=0.0), online=False)
     for robot, status, code in (("mute", 409, "POSE_STALE"), ("gone", 409, "ROBOT_OFFLINE"),
                                 ("ghost", 404, "ROBOT_UNKNOWN")):
         before = svc.total()
@@ -287,7 +288,7 @@ def _robot_url(robot: str) -> str:
 def _wire_accepts(robot: str) -> bool:
     try:
         validate_robot_id(robot)
-    except protocol.ProtocolError:
+    except ProtocolError:
         return False
     return True
 

@@ -8,7 +8,7 @@ from tracker_offline import T0, max_rates, rate_violations, ref_msg, run
 from planner.api import plan
 from tracker.core import TrackerCore
 from tracker.params import TrackerParams
-from wire.protocol import Cancel
+from wire.payloads import Cancel
 
 #: relative slack on the rate bounds (floating point only)
 EPS = 1e-9

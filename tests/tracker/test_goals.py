@@ -9,11 +9,13 @@ import pytest
 
 from control import catalogue
 from planner.api import plan
-from planner.parking import ParkingReference
+from planner.reference.parking import ParkingReference
 from tracker.goals import PARK_MIN_AMPLITUDE, PARK_SHRINK_GAIN, GoalFactory
 from tracker.params import DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW
 from tracker.refbank import RefBank
-from wire.protocol import DEFAULT_PARK, Mode, ProtocolError, Reference
+from wire.errors import ProtocolError
+from wire.payloads import DEFAULT_PARK, Reference
+from wire.states import Mode
 
 T0 = 1_000_000.0  # [s]
 

@@ -211,22 +211,23 @@ def test_telemetry_carries_the_hold_and_refuses_an_unknown_hold_reason(ref):
     import json
 
     from tracker.node import telemetry_payload
-    from wire import protocol as P
     from wire.errors import ProtocolError
+    from wire.payloads import Telemetry
+    from wire.schema import validate_schema
 
     core = path_core(ref)
     run(core, "c", (0.0, 0.0, 0.0), 1.0, frozen(0.5, 2.0))
     now = T0 + 1.0
-    tel = P.Telemetry.decode(telemetry_payload(core, core.index["c"], now, "t"))
+    tel = Telemetry.decode(telemetry_payload(core, core.index["c"], now, "t"))
     assert tel.state == "executing" and tel.held["reason"] == "POSE_STALE"
     assert tel.held["duration"] == pytest.approx(1.0 - 0.5 - core.p.pose_timeout, abs=0.03)
-    P.validate_schema("telemetry", json.loads(tel.encode()))
+    validate_schema("telemetry", json.loads(tel.encode()))
     bad = {**tel.to_dict(), "held": {**tel.held, "reason": "NAPPING"}}
     with pytest.raises(ProtocolError):
-        P.Telemetry.from_dict(bad)
+        Telemetry.from_dict(bad)
     with pytest.raises(ProtocolError):
-        P.validate_schema("telemetry", bad)
+        validate_schema("telemetry", bad)
     # control: a cart that is not held has no hold in its telemetry
     free = path_core(ref)
     run(free, "c", (0.0, 0.0, 0.0), 1.0)
-    assert P.Telemetry.decode(telemetry_payload(free, 0, now, "t")).held is None
+    assert Telemetry.decode(telemetry_payload(free, 0, now, "t")).held is None

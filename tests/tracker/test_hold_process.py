@@ -14,12 +14,12 @@ import time
 
 import numpy as np
 import pytest
-from support import Recorder, artifact_dir, wait_until
 
+from harness import Recorder, artifact_dir, wait_until
 from planner.api import plan
+from session.zconf import declare_publisher
 from tracker.params import TrackerParams
-from wire.protocol import Keys
-from wire.zconf import declare_publisher
+from wire.keys import Keys
 
 KEYS = Keys()
 RATE = 50.0  # [Hz]

@@ -16,11 +16,11 @@ import time
 
 import httpx
 import numpy as np
-from support import Recorder, wait_until
-from support.service import start_service
 
+from harness import Recorder, wait_until
+from harness.service import start_service
 from wire import batch as B
-from wire.protocol import Keys
+from wire.keys import Keys
 
 KEYS = Keys()  # the default prefix "refcart": the keys of the issue
 START_TIMEOUT = 60.0

@@ -8,10 +8,10 @@ import time
 
 import numpy as np
 import pytest
-from support import Recorder, wait_until
 
+from harness import Recorder, wait_until
 from wire import batch as B
-from wire.protocol import Keys
+from wire.keys import Keys
 
 PREFIX = "ingest"
 KEYS = Keys(PREFIX)

@@ -9,7 +9,7 @@ import numpy as np
 from tracker.core import TrackerCore
 from tracker.node import telemetry_payload, telemetry_payloads
 from tracker.params import TrackerParams
-from wire import protocol as P
+from wire.payloads import Reference, Telemetry
 
 
 def test_telemetry_payloads_equal_the_one_cart_payloads_and_skip_non_finite():
@@ -17,8 +17,8 @@ def test_telemetry_payloads_equal_the_one_cart_payloads_and_skip_non_finite():
     core = TrackerCore(TrackerParams(tracker_id="t-pay"))
     for k in range(6):
         core.set_pose(f"c{k}", t0, float(k), 0.0, 0.0, 0.0, 0.0)
-    core.submit("c1", P.Reference(goal_id="g-point", robot="c1", mode="point", t0=t0, goal=(3.0, 1.0, 0.5)))
-    core.submit("c2", P.Reference(goal_id="g-park", robot="c2", mode="park", t0=t0, goal=(2.3, 0.0, 0.0)))
+    core.submit("c1", Reference(goal_id="g-point", robot="c1", mode="point", t0=t0, goal=(3.0, 1.0, 0.5)))
+    core.submit("c2", Reference(goal_id="g-park", robot="c2", mode="park", t0=t0, goal=(2.3, 0.0, 0.0)))
     for j in range(5):
         core.tick(t0 + 0.02 * j)
     now = t0 + 0.1
@@ -26,7 +26,7 @@ def test_telemetry_payloads_equal_the_one_cart_payloads_and_skip_non_finite():
     many = telemetry_payloads(core, idx, now, "t-pay")
     one = [telemetry_payload(core, i, now, "t-pay") for i in range(6)]
     assert [json.loads(m) for m in many] == [json.loads(o) for o in one]
-    states = {P.Telemetry.decode(m).state for m in many}
+    states = {Telemetry.decode(m).state for m in many}
     assert {"executing", "parking", "idle"} <= states  # the three kinds were compared
     core.slots.px[3] = np.nan  # a non-finite pose: nothing encoded for that cart only
     again = telemetry_payloads(core, idx, now, "t-pay")
@@ -50,7 +50,7 @@ def test_the_frame_of_path_goals_and_holds_equals_the_one_cart_payloads():
         many = telemetry_payloads(core, np.arange(1), now, "t-pay")
         one = telemetry_payload(core, 0, now, "t-pay")
         assert json.loads(many[0]) == json.loads(one)
-        tel = P.Telemetry.decode(many[0])
+        tel = Telemetry.decode(many[0])
         assert tel.state == "executing" and tel.progress["time_left"] > 0 and tel.progress["fraction"] > 0
         assert (tel.held is not None) == frozen  # the held case and its control
         if frozen:

@@ -9,14 +9,15 @@ import time
 
 import numpy as np
 import pytest
-from support import wait_until
 
+from harness import wait_until
+from session.zconf import build_config
 from tracker.node import TrackerNode
 from tracker.params import TrackerParams
 from wire import batch as B
-from wire import protocol as P
-from wire.protocol import Keys
-from wire.zconf import build_config
+from wire.keys import Keys
+from wire.payloads import Reference
+from wire.schema import validate_schema
 
 KEYS = Keys("teltest")
 N = 30  # [-] carts
@@ -44,7 +45,7 @@ class Feed:
         t0 = time.time()
         for i, r in enumerate(self.robots[:15]):
             mode = "park" if i < 10 else "point"
-            ref = P.Reference(goal_id=f"g{i}", robot=r, mode=mode, t0=t0, goal=(0.3, float(i), 0.0))
+            ref = Reference(goal_id=f"g{i}", robot=r, mode=mode, t0=t0, goal=(0.3, float(i), 0.0))
             self.node.core.submit(r, ref)
 
     def feed(self) -> None:
@@ -105,7 +106,7 @@ def test_telemetry_batch_rows_equal_the_per_robot_json_and_robot_keys_are_on_dem
                 continue
             b, j = hit
             r = b.records[j]
-            P.validate_schema("telemetry", d)
+            validate_schema("telemetry", d)
             assert d["goal_id"] == b.goal_ids[j] and d["state"] == B.TELEMETRY_STATES[r["state"]]
             assert d["pose"] == [float(r["x"]), float(r["y"]), float(r["theta"])]
             assert d["cmd"] == [float(r["v"]), float(r["omega"])]

@@ -7,7 +7,8 @@ import subprocess
 import sys
 
 import pytest
-from support import ROOT, Procs, ZenohHub, free_endpoint
+
+from harness import ROOT, Procs, ZenohHub, free_endpoint
 
 
 def refcart(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:

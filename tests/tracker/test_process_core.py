@@ -10,14 +10,15 @@ import pytest
 
 from control import kinematics as kin
 from planner.api import plan
-from planner.parking import ParkingReference
-from planner.trajectory import RefSample
+from planner.reference.parking import ParkingReference
+from planner.reference.trajectory import RefSample
+from process.loop import FixedRateLoop
 from tracker.core import TrackerCore
 from tracker.params import TrackerParams
 from tracker.refbank import RefBank
 from tracker.slots import Phase
-from wire.loop import FixedRateLoop
-from wire.protocol import EXAMPLES_DIR, Reference
+from wire.payloads import Reference
+from wire.schema import EXAMPLES_DIR
 
 T0 = 1_000_000.0  # [s] a UNIX-like time origin for the offline runs
 
@@ -203,7 +204,7 @@ def test_preempt_and_cancel_events():
     _, ev1 = core.tick(T0)
     core.submit("c", ref_msg("c", "b", "point", (1.0, 1.0, 0.0)))
     _, ev2 = core.tick(T0 + 0.02)
-    from wire.protocol import Cancel
+    from wire.payloads import Cancel
 
     core.submit("c", Cancel(goal_id="other", t=T0))
     _, ev3 = core.tick(T0 + 0.04)

@@ -13,12 +13,12 @@ import time
 
 import numpy as np
 import pytest
-from support import Procs, Recorder, wait_until
 
+from harness import Procs, Recorder, wait_until
 from planner.api import plan
+from session.zconf import declare_publisher
 from tracker.params import TrackerParams
-from wire.protocol import Keys
-from wire.zconf import declare_publisher
+from wire.keys import Keys
 
 RATE = 50.0  # [Hz] tracker rate under test
 PERIOD = 1.0 / RATE

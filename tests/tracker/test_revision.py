@@ -17,12 +17,13 @@ import numpy as np
 
 from control import kinematics as kin
 from planner.api import plan
-from planner.traffic_held import standing_reference
 from tracker.core import TrackerCore
 from tracker.fleet import FleetCore
 from tracker.goals import Event
 from tracker.params import TrackerParams
-from wire.protocol import GoalState, Reference
+from traffic.held import standing_reference
+from wire.payloads import Reference
+from wire.states import GoalState
 
 T0 = 1_000_000.0  # [s]
 A_TOL = 1e-9  # [m/s] rounding on the rate limit

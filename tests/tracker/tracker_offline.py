@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 from control import kinematics as kin
 from tracker.core import TrackerCore
-from wire.protocol import Reference
+from wire.payloads import Reference
 
 T0 = 1_000_000.0  # [s] a UNIX-like time origin for the offline runs
 

@@ -1,8 +1,9 @@
 """Zenoh roles against the REAL router: what each role may do works, what it may not is dropped.
 
-One authenticating router (``wire.acl.router_auth``, built by ``wire.zconf.build_config`` as ``refcart up``
+One authenticating router (``session.acl.router_auth``, built by ``session.zconf.build_config`` as ``refcart
+up``
 does) and one client session per user, each opened with its generated password file
-(``wire.zsecrets``).  The *observer* is the router's own in-process session: it is not subject to the
+(``session.zsecrets``).  The *observer* is the router's own in-process session: it is not subject to the
 access control, so it sees every message the router lets in.
 
 - A forbidden put is followed, on the same session, by a permitted one (the *control*): the control
@@ -26,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from support import ROOT, free_endpoint, wait_until
 
-from wire import acl, zconf, zsecrets
+from harness import ROOT, free_endpoint, wait_until
+from session import acl, zconf, zsecrets
 
 P = "refcart"
 ARRIVE_TIMEOUT = 10.0  # [s] a permitted message reaches its receiver (loaded 2-core machine)
@@ -553,7 +554,7 @@ def test_compose_secrets_generator(tmp_path: Path):
     import zenoh
 
     out = tmp_path / "compose-zenoh"
-    cmd = [sys.executable, "-m", "wire.zsecrets", "compose", "--out", str(out)]
+    cmd = [sys.executable, "-m", "session.zsecrets", "compose", "--out", str(out)]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 0, r.stderr
     assert stat.S_IMODE(out.stat().st_mode) == 0o700

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from wire import acl
-from wire.acl import Role, User
+from session import acl
+from session.acl import Role, User
 
 
 def _keys(grants: list[acl.Grant], message: str, flow: str) -> set[str]:

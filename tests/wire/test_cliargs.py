@@ -1,4 +1,4 @@
-"""wire.cliargs: the argument types every command line shares refuse bad text with a clear message."""
+"""process.cliargs: the argument types every command line shares refuse bad text with a clear message."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 
 import pytest
 
-from wire import cliargs
+from process import cliargs
 
 
 @pytest.mark.parametrize(

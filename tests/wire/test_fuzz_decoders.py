@@ -12,14 +12,23 @@ from hypothesis import strategies as st
 
 from wire import batch as B
 from wire import codecs
-from wire import protocol as P
 from wire.errors import ProtocolError
+from wire.payloads import (
+    Cancel,
+    Cmd,
+    Pose,
+    Reference,
+    Status,
+    Telemetry,
+    TrackerStats,
+    decode_reference_message,
+)
 from wire.schema import EXAMPLES_DIR
 
 DECODERS = {
-    "pose": P.Pose.decode, "cmd": P.Cmd.decode, "reference": P.Reference.decode, "cancel": P.Cancel.decode,
-    "reference_message": P.decode_reference_message, "telemetry": P.Telemetry.decode,
-    "status": P.Status.decode, "stats": P.TrackerStats.decode, "fast_pose": codecs.decode_pose,
+    "pose": Pose.decode, "cmd": Cmd.decode, "reference": Reference.decode, "cancel": Cancel.decode,
+    "reference_message": decode_reference_message, "telemetry": Telemetry.decode,
+    "status": Status.decode, "stats": TrackerStats.decode, "fast_pose": codecs.decode_pose,
     "fast_cmd": codecs.decode_cmd, "pose_batch": B.decode_pose_batch, "cmd_batch": B.decode_cmd_batch,
 }
 HOSTILE = [b'{"t": 1.0, "x": ' + b"1" * 401 + b', "y": 0.0, "theta": 0.0}', b"[" * 5000 + b"]" * 5000,

@@ -6,25 +6,27 @@ import json
 
 import pytest
 
-from wire import protocol as P
+from wire.errors import ProtocolError
+from wire.payloads import MAX_REV, Reference
+from wire.schema import validate_schema
 
 BASE = {"type": "reference", "goal_id": "g", "robot": "cart1", "mode": "park", "t0": 1.0, "goal": [0, 0, 0]}
 
 
 def test_rev_defaults_to_zero_and_round_trips():
-    assert P.Reference.from_dict(BASE).rev == 0
-    ref = P.Reference.from_dict({**BASE, "rev": 7})
-    assert ref.rev == 7 and P.Reference.decode(ref.encode()).rev == 7
+    assert Reference.from_dict(BASE).rev == 0
+    ref = Reference.from_dict({**BASE, "rev": 7})
+    assert ref.rev == 7 and Reference.decode(ref.encode()).rev == 7
     assert json.loads(ref.encode())["rev"] == 7
-    P.validate_schema("reference", json.loads(ref.encode()))
-    assert P.Reference.from_dict({**BASE, "rev": 3.0}).rev == 3  # an integer to JSON Schema too
-    P.validate_schema("reference", {**BASE, "rev": 3.0})
+    validate_schema("reference", json.loads(ref.encode()))
+    assert Reference.from_dict({**BASE, "rev": 3.0}).rev == 3  # an integer to JSON Schema too
+    validate_schema("reference", {**BASE, "rev": 3.0})
 
 
-@pytest.mark.parametrize("rev", [-1, 1.5, True, "2", None, P.MAX_REV + 1])
+@pytest.mark.parametrize("rev", [-1, 1.5, True, "2", None, MAX_REV + 1])
 def test_bad_revisions_are_refused_by_decoder_and_schema(rev):
-    with pytest.raises(P.ProtocolError) as exc:
-        P.Reference.from_dict({**BASE, "rev": rev})
+    with pytest.raises(ProtocolError) as exc:
+        Reference.from_dict({**BASE, "rev": rev})
     assert exc.value.field == "rev"
-    with pytest.raises(P.ProtocolError):
-        P.validate_schema("reference", {**BASE, "rev": rev})
+    with pytest.raises(ProtocolError):
+        validate_schema("reference", {**BASE, "rev": rev})

@@ -7,9 +7,9 @@ import json
 import socket
 
 import pytest
-from support import Procs, free_endpoint
 
-from wire import zconf
+from harness import Procs, free_endpoint
+from session import zconf
 
 
 def _get(conf, key):

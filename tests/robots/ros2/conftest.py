@@ -16,7 +16,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from support import ROOT
+
+from harness import ROOT
 
 VENV_TIMEOUT = 600.0  # [s] a cold ROS venv: ~40 s of downloads, more on a slow link
 BRIDGE_TIMEOUT = 2400.0  # [s] a cold bridge build: ~25 min on two cores

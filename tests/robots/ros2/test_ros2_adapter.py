@@ -14,9 +14,9 @@ import time
 from dataclasses import dataclass
 
 import pytest
-from support import Procs, wait_until
 
 from control.cart import DEFAULT_CART
+from harness import Procs, wait_until
 from robots.ros2 import msgs
 from robots.ros2 import rmw_zenoh as rz
 from wire.keys import Keys
@@ -336,7 +336,7 @@ def test_tf_pose_source_over_rmw_zenoh(zenoh_hub, tmp_path):
     import zenoh
     import zenoh.ext as zext
 
-    from wire.zconf import build_config
+    from session.zconf import build_config
 
     conf = build_config(connect=[zenoh_hub.endpoint], mode="client", env={})
     conf.insert_json5("timestamping/enabled", "true")

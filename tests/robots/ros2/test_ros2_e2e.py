@@ -21,8 +21,9 @@ from pathlib import Path
 
 import httpx
 import pytest
-from support import ROOT, Procs, free_endpoint, wait_until
-from support.service import start_service
+
+from harness import ROOT, Procs, free_endpoint, wait_until
+from harness.service import start_service
 
 pytestmark = pytest.mark.timeout(2700)  # a cold bridge build (~25 min) happens inside the first fixture
 
@@ -64,7 +65,7 @@ class Stack:
         self.ros_python, self.ros_env = ros_python, ros_env
         self.endpoint = free_endpoint()
         sock = f"unixsock-stream/{tmp / 'hub.sock'}"
-        router = procs.python("router", "-m", "wire.router", "--listen", self.endpoint, "--listen", sock)
+        router = procs.python("router", "-m", "session.router", "--listen", self.endpoint, "--listen", sock)
         router.wait_ready("ready ")
         self.bridge = procs.spawn("bridge", netns.argv(bridge, "-m", "router", "-e", sock),
                                   env={**ros_env, "RUST_LOG": "z=info"})

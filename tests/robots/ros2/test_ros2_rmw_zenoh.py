@@ -11,8 +11,8 @@ import threading
 import time
 
 import pytest
-from support import wait_until
 
+from harness import wait_until
 from robots.ros2 import msgs
 from robots.ros2 import rmw_zenoh as rz
 from robots.ros2.transport import BridgeTransport, RmwZenohTransport, resolve

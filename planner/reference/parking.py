@@ -1,0 +1,227 @@
+"""The parking reference of the paper's Fig. 6: a periodic translational motion centred on the goal.
+
+The reference cart oscillates along the goal heading,
+``s(t) = A(t) sin(2 pi t / period)``, ``(x_r, y_r) = goal + s (cos theta_g, sin theta_g)``,
+``theta_r = theta_g``, so omega_r = alpha_r = 0 and v_r = s'(t), a_r = s''(t).  The amplitude
+A(t) starts at 0 (the reference starts from rest at the goal) and moves between levels by
+quintic smoothstep transitions (C2 joins), so v_r is differentiable and |a_r| bounded.  Each
+transition lasts long enough that ``A w + |A'| <= v_max`` and ``A w^2 + 2 |A'| w + |A''| <= a_max``
+(w = 2 pi / period) at every instant.  With ``shrink=True`` the tracker calls
+:meth:`ParkingReference.update` every tick with its pose error; the amplitude is then lowered
+(never raised) towards ``shrink_gain * error``, one transition at a time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from control.kinematics import wrap_angle
+from planner.errors import InvalidInput
+from planner.limits import Limits
+from planner.reference.sampling import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
+
+#: Largest |h'| and |h''| of the quintic smoothstep h(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1].
+H1_MAX = 15.0 / 8.0
+H2_MAX = 10.0 / math.sqrt(3.0)
+#: Fraction of each limit the steady oscillation may use (the rest is left to transitions).
+STEADY_FRACTION = 0.8
+#: An amplitude change smaller than this fraction of the initial amplitude is not started.
+SHRINK_HYSTERESIS = 0.05
+
+
+def _smoothstep(u):
+    u = np.clip(u, 0.0, 1.0)
+    return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+
+
+def _smoothstep_d(u):
+    u = np.clip(u, 0.0, 1.0)
+    return 30.0 * u * u * (1.0 - u) ** 2
+
+
+def _smoothstep_dd(u):
+    u = np.clip(u, 0.0, 1.0)
+    return 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+
+
+class ParkingReference:
+    """Periodic reference about a goal pose.
+
+    Parameters
+    ----------
+    goal : (x [m], y [m], theta [rad])
+    amplitude : float [m] half-stroke of the oscillation, > 0
+    period : float [s] of one oscillation, > 0
+    shrink : bool
+        Whether :meth:`update` lowers the amplitude as the tracking error falls.
+    limits : Limits, default ``Limits()``; the oscillation must fit within STEADY_FRACTION of them
+    shrink_gain : float [-] target amplitude = shrink_gain * error
+    min_amplitude : float [m] floor of the shrunk amplitude (the reference keeps moving)
+    """
+
+    kind = "park"
+    duration = math.inf
+
+    def __init__(
+        self,
+        goal,
+        amplitude: float,
+        period: float,
+        shrink: bool = False,
+        limits: Limits | None = None,
+        shrink_gain: float = 1.0,
+        min_amplitude: float | None = None,
+        _transitions: list[tuple[float, float, float, float]] | None = None,
+    ) -> None:
+        try:
+            gx, gy, gth = (float(v) for v in goal)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInput(f"goal must be x,y,theta, got {goal!r}", field="goal") from exc
+        if not all(math.isfinite(v) for v in (gx, gy, gth)):
+            raise InvalidInput("goal must be finite", field="goal")
+        for name, val in (("amplitude", amplitude), ("period", period), ("shrink_gain", shrink_gain)):
+            if (
+                isinstance(val, bool)
+                or not isinstance(val, int | float)
+                or not math.isfinite(val)
+                or val <= 0
+            ):
+                raise InvalidInput(f"{name} must be finite and > 0, got {val!r}", field=name)
+        self.goal = (gx, gy, wrap_angle(gth))
+        self.amplitude = float(amplitude)  # [m]
+        self.period = float(period)  # [s]
+        self.shrink = bool(shrink)
+        self.limits = limits or Limits()
+        self.shrink_gain = float(shrink_gain)
+        self.min_amplitude = 0.1 * self.amplitude if min_amplitude is None else float(min_amplitude)
+        if not (0.0 < self.min_amplitude <= self.amplitude):
+            raise InvalidInput("min_amplitude must be in (0, amplitude]", field="min_amplitude")
+        w = 2.0 * math.pi / self.period
+        self._w = w
+        v_peak, a_peak = self.amplitude * w, self.amplitude * w * w
+        if v_peak > STEADY_FRACTION * self.limits.v_max or a_peak > STEADY_FRACTION * self.limits.a_max:
+            raise InvalidInput(
+                f"parking oscillation too fast: peak v {v_peak:.3g} m/s, a {a_peak:.3g} m/s^2 exceed "
+                f"{STEADY_FRACTION:g} x (v_max {self.limits.v_max:g}, a_max {self.limits.a_max:g}); "
+                "lower the amplitude or lengthen the period",
+                field="amplitude",
+            )
+        # (t_start [s], duration [s], A_from [m], A_to [m]); the first ramps in from rest.
+        if _transitions is None:
+            _transitions = [(0.0, self.transition_time(self.amplitude), 0.0, self.amplitude)]
+        self._tr = [tuple(float(v) for v in tr) for tr in _transitions]
+        self._arrays()
+
+    @classmethod
+    def within_limits(
+        cls, goal, limits: Limits | None = None, amplitude: float = 0.3, **kw
+    ) -> ParkingReference:
+        """A parking reference of the given amplitude with the shortest period the limits allow."""
+        limits = limits or Limits()
+        w = min(
+            STEADY_FRACTION * limits.v_max / amplitude, math.sqrt(STEADY_FRACTION * limits.a_max / amplitude)
+        )
+        return cls(goal, amplitude, 2.0 * math.pi / w * (1.0 + 1e-9), limits=limits, **kw)
+
+    def transition_time(self, delta: float) -> float:
+        """Shortest duration [s] of an amplitude change by ``delta`` [m] that keeps the bounds."""
+        delta = abs(delta)
+        if delta == 0.0:
+            return self.period
+        w = self._w
+        b_v = self.limits.v_max - self.amplitude * w
+        b_a = self.limits.a_max - self.amplitude * w * w
+        t_v = H1_MAX * delta / b_v
+        # 2 w H1 delta / T + H2 delta / T^2 <= b_a  ->  b_a T^2 - 2 w H1 delta T - H2 delta >= 0
+        bq = 2.0 * w * H1_MAX * delta
+        t_a = (bq + math.sqrt(bq * bq + 4.0 * b_a * H2_MAX * delta)) / (2.0 * b_a)
+        return max(t_v, t_a, self.period)
+
+    def _arrays(self) -> None:
+        tr = np.array(self._tr, dtype=float)
+        self._ts, self._td, self._a0, self._a1 = tr[:, 0], tr[:, 1], tr[:, 2], tr[:, 3]
+
+    def _amplitude(self, t):
+        k = np.clip(np.searchsorted(self._ts, t, side="right") - 1, 0, self._ts.shape[0] - 1)
+        u = (t - self._ts[k]) / self._td[k]
+        da = self._a1[k] - self._a0[k]
+        amp = self._a0[k] + da * _smoothstep(u)
+        d1 = da * _smoothstep_d(u) / self._td[k]
+        d2 = da * _smoothstep_dd(u) / self._td[k] ** 2
+        return amp, d1, d2
+
+    def amplitude_at(self, t: float) -> float:
+        """Current oscillation amplitude A(t) [m]."""
+        return float(self._amplitude(np.array([max(0.0, float(t))]))[0][0])
+
+    def sample(self, t) -> RefSample:
+        """Reference state at time(s) ``t`` [s] (t < 0 is clipped to 0)."""
+        tt = np.atleast_1d(np.asarray(t, dtype=float))
+        if not np.all(np.isfinite(tt)):
+            raise InvalidInput("sample times must be finite", field="t")
+        tt = np.maximum(tt, 0.0)
+        amp, d1, d2 = self._amplitude(tt)
+        w = self._w
+        sn, cs = np.sin(w * tt), np.cos(w * tt)
+        s = amp * sn
+        v = d1 * sn + amp * w * cs
+        a = d2 * sn + 2.0 * d1 * w * cs - amp * w * w * sn
+        gx, gy, gth = self.goal
+        z = np.zeros_like(tt)
+        return as_sample(t, [gx + s * math.cos(gth), gy + s * math.sin(gth), z + gth, v, z, a, z])
+
+    def update(self, t: float, pose_error: float) -> float:
+        """Lower the amplitude towards ``shrink_gain * pose_error`` (only with ``shrink=True``).
+
+        Starts a new smooth transition at time ``t`` [s] when the previous one is over and the
+        target is lower by more than the hysteresis.  Returns the amplitude reached at the end
+        of the current transition [m].
+        """
+        if not self.shrink or not (math.isfinite(t) and math.isfinite(pose_error)):
+            return float(self._a1[-1])
+        t = max(0.0, float(t))
+        last_end = self._ts[-1] + self._td[-1]
+        current = float(self._a1[-1])
+        target = min(current, max(self.min_amplitude, self.shrink_gain * abs(float(pose_error))))
+        if t >= last_end and current - target > SHRINK_HYSTERESIS * self.amplitude:
+            self._tr.append((t, self.transition_time(current - target), current, target))
+            self._arrays()
+        return float(self._a1[-1])
+
+    def to_json(self, dt: float = DEFAULT_DT, horizon: float | None = None) -> dict:
+        """JSON-ready dict; samples cover ``horizon`` [s] (default: ramp-in + 2 periods)."""
+        last_end = float(self._ts[-1] + self._td[-1])
+        horizon = last_end + 2.0 * self.period if horizon is None else float(horizon)
+        return {
+            "kind": self.kind,
+            "duration": None,  # infinite (periodic)
+            "goal": list(self.goal),
+            "amplitude": self.amplitude,
+            "period": self.period,
+            "shrink": self.shrink,
+            "shrink_gain": self.shrink_gain,
+            "min_amplitude": self.min_amplitude,
+            "limits": self.limits.to_dict(),
+            "transitions": [list(tr) for tr in self._tr],
+            "segments": [],
+            "samples": samples_dict(self, sample_times(horizon, dt)),
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> ParkingReference:
+        """Rebuild exactly (including past amplitude transitions) from :meth:`to_json` output."""
+        try:
+            return cls(
+                d["goal"],
+                d["amplitude"],
+                d["period"],
+                shrink=bool(d.get("shrink", False)),
+                limits=Limits.from_dict(d.get("limits")),
+                shrink_gain=d.get("shrink_gain", 1.0),
+                min_amplitude=d.get("min_amplitude"),
+                _transitions=d.get("transitions"),
+            )
+        except (KeyError, TypeError) as exc:
+            raise InvalidInput(f"not a parking reference JSON: {exc}", field="kind") from exc

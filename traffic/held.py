@@ -1,0 +1,381 @@
+"""A held cart's reservations: it keeps its footprint where it stands, the rest shifts later by the hold.
+
+A tracker holds a goal (:mod:`tracker.hold`) when its cart falls behind its reference by more than the margin
+(``BEHIND``) or its poses go stale or jump (``POSE_STALE``, ``POSE_JUMP``): the cart is stopped, the reference
+clock paused at the base time ``tau_p``.  On resume the tracker re-times the rest of the path from the path
+point nearest the cart, ``tau_s``, with a clock that ramps from the cart's speed up to the planned timing
+(:mod:`tracker.retime`): the reference is then at base time sigma(t) with
+
+    tau_s + (t - t_r) - D  <=  sigma(t)  <=  tau_s + (t - t_r),    D = (v_max / a_max + 1/3) / 2,
+
+for a resume at t_r: the clock rate never exceeds 1, and the ramp (acceleration a_max / v_max, jerk three
+times that, from rate 0 in the worst case) loses at most D of base time.  The reservations here are built
+from that bound, widened by :data:`RETIME_SLACK` for the tracker's own projection of a fresher pose:
+
+- :func:`hold_hull`: the capsule from the cart's pose to the paused reference point, widened by the braking
+  distance from its speed and one slice of travel — where the cart may be while it is held;
+- :func:`held_region`: that hull with no end (a pose hold: the cart's state is unknown, it keeps its
+  reservation where it stands until it reports again);
+- :func:`resumed_motion`: the hull until the resume, then for every slice the path between the base times
+  the bound allows, as :data:`WINDOW_SUBS` capsules (chords of equal base-time pieces, each widened by the
+  farthest densely sampled path point).  A resume not known yet is a window [t_early, t_late] of resume
+  times: the lower bound uses the latest, the upper bound the earliest.
+
+:func:`standing_reference` is the reference a goal is re-timed to in place when a held cart's reservation
+meets it (:mod:`service.traffic`): from the cart's pose and speed, a jerk-limited stop along its current
+curvature, then a hold there (the reference cart stands still until the goal is rescheduled).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.kinematics import wrap_angle
+from planner.geometry import Segment, end_poses
+from planner.limits import Limits
+from planner.reference.held import hold_profile
+from planner.reference.trajectory import ReferenceTrajectory
+from planner.timing.segment import JerkProfile
+from traffic.geometry import point_segment_distance, stray_bound
+from traffic.reservations import Grid, Reservation, ReservationKind, Track, region_reservation, stop_distance
+
+#: [s] base-time slack on both sides of the re-timed window (the tracker projects a fresher pose).
+RETIME_SLACK = 0.3
+#: Capsules per slice of a resumed motion (equal base-time pieces of the allowed path window).
+WINDOW_SUBS = 3
+#: [s] base-time step of the dense samples that size the window capsules.
+DENSE_DT = 0.02
+#: [s] a hold is assumed to last at least this much longer when it is reported (refreshed while it lasts).
+HOLD_LOOKAHEAD = 1.0
+#: [s] the tracker's search window for the path point nearest the cart (tracker.retime.PROJECTION_WINDOW).
+PROJECTION_WINDOW = (-1.0, 3.0)
+#: [m/s] below this speed a standing reference holds at once (no stop run)
+STAND_V_EPS = 1e-3
+#: [1/m] largest curvature of a standing reference's stop run
+STAND_KAPPA_MAX = 10.0
+
+
+def stop_profile(v0: float, a_max: float, j_max: float) -> JerkProfile:
+    """Arc length s(tau) of a jerk-limited stop from speed ``v0`` > 0 [m/s] at zero acceleration: jerk
+    -j, (deceleration -a), +j; a triangular profile when ``v0`` < a^2 / j (exact, ends at rest)."""
+    a = min(a_max, math.sqrt(v0 * j_max))
+    t1 = a / j_max
+    t2 = max(v0 - a * a / j_max, 0.0) / a
+    phases = [(t1, -j_max)] + ([(t2, 0.0)] if t2 > 0.0 else []) + [(t1, j_max)]
+    t, p, v, acc = [0.0], [0.0], [float(v0)], [0.0]
+    for d, j in phases:
+        p.append(p[-1] + d * (v[-1] + d * (0.5 * acc[-1] + d * j / 6.0)))
+        v.append(v[-1] + d * (acc[-1] + 0.5 * d * j))
+        acc.append(acc[-1] + d * j)
+        t.append(t[-1] + d)
+    n = len(phases)
+    return JerkProfile(t=np.array(t), j=np.array([j for _, j in phases]), p=np.array(p[:n]),
+                       v=np.array(v[:n]), a=np.array(acc[:n]))
+
+
+def stand_decel(v0: float, omega0: float, limits: Limits) -> float:
+    """[m/s^2] the deceleration of a standing reference's stop run: a_max, less on an arc whose angular
+    acceleration bound alpha_max / |kappa| is lower."""
+    if abs(v0) <= STAND_V_EPS:
+        return float(limits.a_max)
+    kappa = min(abs(omega0 / v0), STAND_KAPPA_MAX)
+    return float(limits.a_max if kappa == 0.0 else min(limits.a_max, limits.alpha_max / kappa))
+
+
+def standing_reference(pose, v0: float, omega0: float, hold: float, limits: Limits | None = None):
+    """A reference that stops the cart where it stands and holds it there for ``hold`` [s].
+
+    Parameters
+    ----------
+    pose : (x [m], y [m], theta [rad])
+        The cart's pose (the reference's start).
+    v0, omega0 : float
+        [m/s], [rad/s] the cart's speed and turn rate: the stop run keeps their curvature omega0 / v0
+        (bounded by :data:`STAND_KAPPA_MAX`) and direction, decelerating within ``limits``.
+    hold : float
+        [s] the hold at the stop point (> 0).
+    limits : Limits, optional
+        Default the planner's.
+
+    Returns
+    -------
+    ReferenceTrajectory
+        A stop run (none below :data:`STAND_V_EPS`) then a zero-length hold segment; its ``goal`` is the
+        stop pose.
+    """
+    lim = limits or Limits()
+    if not (hold > 0.0 and all(math.isfinite(float(q)) for q in (*pose, v0, omega0))):
+        raise ValueError("a standing reference needs a finite pose and speed and a positive hold")
+    speed = abs(float(v0))
+    direction = -1 if v0 < 0.0 else 1
+    segments: list[Segment] = []
+    profiles: list[JerkProfile] = []
+    if speed > STAND_V_EPS:
+        kappa = float(np.clip(omega0 / v0, -STAND_KAPPA_MAX, STAND_KAPPA_MAX))
+        prof = stop_profile(speed, stand_decel(v0, omega0, lim), lim.j_max)
+        length = float(prof.evaluate(np.array([prof.duration]))[0][0])
+        if length > 0.0:
+            segments.append(Segment(kappa, direction, length))
+            profiles.append(prof)
+    segments.append(Segment(0.0, direction, 0.0))
+    profiles.append(hold_profile(hold))
+    start = (float(pose[0]), float(pose[1]), float(pose[2]))
+    end = end_poses(start, segments)[-1]
+    goal = (float(end[0]), float(end[1]), float(wrap_angle(float(end[2]))))
+    return ReferenceTrajectory(start, goal, segments, profiles, lim, 1.0 / STAND_KAPPA_MAX)
+
+
+def _lim(limits, name: str, default: float) -> float:
+    return float(getattr(limits, name, default))
+
+
+def retime_deficit(limits) -> float:
+    """[s] D + RETIME_SLACK: the most base time a re-timed reference loses to its clock ramp (module)."""
+    v, a = _lim(limits, "v_max", 0.5), _lim(limits, "a_max", 0.5)
+    return 0.5 * (v / a + 1.0 / 3.0) + RETIME_SLACK
+
+
+def nearest_time(ref, xy, lo: float, hi: float) -> float:
+    """[s] the base time in [lo, hi] (clipped to the reference) whose position is nearest to ``xy`` [m]."""
+    lo, hi = max(0.0, float(lo)), min(float(ref.duration), float(hi))
+    if hi <= lo:
+        return min(max(lo, 0.0), float(ref.duration))
+    t = np.linspace(lo, hi, max(2, math.ceil((hi - lo) / DENSE_DT) + 1))
+    s = ref.sample(t)
+    d = np.hypot(np.asarray(s.x) - float(xy[0]), np.asarray(s.y) - float(xy[1]))
+    return float(t[int(np.argmin(d))])
+
+
+def hold_hull(ref, tau_p: float, pose, speed: float, base: float, dt: float) -> tuple[np.ndarray, float]:
+    """The held cart's capsule: segment (2, 2) [m] from ``pose`` to the reference at ``tau_p`` [s], and its
+    radius [m]: ``base`` + braking distance from ``speed`` [m/s] + one slice at v_max."""
+    s = ref.sample(min(max(tau_p, 0.0), float(ref.duration)))
+    seg = np.array([[float(pose[0]), float(pose[1])], [float(s.x), float(s.y)]])
+    lim = getattr(ref, "limits", None)
+    brake = stop_distance(speed, _lim(lim, "a_max", 0.5), _lim(lim, "j_max", 1.0))
+    return seg, base + brake + _lim(lim, "v_max", 0.5) * dt
+
+
+def held_region(robot: str, goal_id: str | None, hull: np.ndarray, radius: float, t: float, base: float):
+    """The hull with no end from ``t`` [s] (a pose hold: where the cart stands, for as long as it is held)."""
+    return region_reservation(robot, goal_id, hull[0], hull[1], radius, t, base)
+
+
+def resumed_motion(
+    robot: str,
+    goal_id: str | None,
+    ref,
+    tau_lo: float,
+    tau_hi: float,
+    t_early: float,
+    t_late: float,
+    grid: Grid,
+    base: float,
+    hull: np.ndarray,
+    hull_radius: float,
+) -> Reservation:
+    """The held cart's reservation: the hull until it resumes, then the rest of ``ref`` re-timed.
+
+    Parameters
+    ----------
+    ref : reference
+        The goal's reference as planned (base time).
+    tau_lo, tau_hi : float
+        [s] base times between which the re-timed reference starts (the path point nearest the cart, the
+        paused point).
+    t_early, t_late : float
+        [s] absolute times between which it resumes (equal once the resume is known).
+    grid, base : Grid, float
+        The schedule's grid and the footprint circumradius + margin [m].
+    hull, hull_radius : ndarray (2, 2), float
+        :func:`hold_hull`, held before the first slice that may start after ``t_early``.
+
+    Returns
+    -------
+    Reservation
+        Kind MOTION, ``WINDOW_SUBS`` tracks, ``t_end`` when the lower bound reaches the goal; its tails
+        (the goal) have the hull's radius.
+    """
+    dur = float(ref.duration)
+    lim = getattr(ref, "limits", None)
+    deficit = retime_deficit(lim)
+    k_r = grid.index(t_early) + 1
+    t_end = t_late + (dur - tau_lo) + deficit
+    n = max(1, int(math.ceil((t_end - float(grid.time(k_r))) / grid.dt)) + 1)
+    t_k = np.asarray(grid.time(np.arange(k_r, k_r + n + 1)), dtype=float)
+    lo = np.clip(tau_lo + (t_k[:-1] - t_late) - deficit, 0.0, dur)
+    hi = np.clip(tau_hi + np.maximum(t_k[1:] - t_early, 0.0) + RETIME_SLACK, 0.0, dur)
+    hi = np.maximum(hi, lo)
+    dense_t = np.linspace(0.0, dur, max(2, math.ceil(dur / DENSE_DT) + 1))
+    ds = ref.sample(dense_t)
+    dense = np.column_stack([np.asarray(ds.x, dtype=float), np.asarray(ds.y, dtype=float)])
+    stray = stray_bound(
+        dense_t[1] - dense_t[0], _lim(lim, "v_max", 0.5), _lim(lim, "a_max", 0.5), _lim(lim, "omega_max", 1.0)
+    )
+    cuts = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, WINDOW_SUBS + 1)[None, :]  # (n, S + 1)
+    cs = ref.sample(cuts.reshape(-1))
+    cut_xy = np.column_stack([np.asarray(cs.x), np.asarray(cs.y)]).reshape(n, WINDOW_SUBS + 1, 2)
+    segs = np.stack([cut_xy[:, :-1], cut_xy[:, 1:]], axis=2)  # (n, S, 2, 2)
+    sag = np.zeros(WINDOW_SUBS)
+    idx_lo = np.searchsorted(dense_t, cuts, side="left")
+    idx_hi = np.searchsorted(dense_t, cuts, side="right")
+    for k in range(n):
+        for j in range(WINDOW_SUBS):
+            i0, i1 = idx_lo[k, j], idx_hi[k, j + 1]
+            if i1 > i0:
+                d = point_segment_distance(dense[i0:i1], segs[k, j, 0], segs[k, j, 1])
+                sag[j] = max(sag[j], float(d.max()))
+    goal = cut_xy[-1, -1]
+    tail = np.array([goal, goal])
+    tracks = tuple(
+        Track(k_r, segs[:, j], base + sag[j] + stray, hull, tail, max(hull_radius, base))
+        for j in range(WINDOW_SUBS)
+    )
+    return Reservation(
+        robot,
+        goal_id,
+        ReservationKind.MOTION,
+        float(t_early),
+        float(t_end),
+        tracks,
+        base,
+        reference=ref,
+        t0=float(t_late - tau_lo),
+    )
+
+
+@dataclass
+class Hold:
+    """A reported hold of one robot's goal, as the schedule follows it."""
+
+    goal_id: str
+    ref: object  # the goal's reference (base time)
+    since: float  # [s] UNIX start of the hold (the tracker's)
+    reason: str
+    tau_lo: float  # [s] base times between which the re-timed reference restarts
+    tau_hi: float
+    hull: np.ndarray  # (2, 2) [m]
+    hull_radius: float  # [m]
+    t_late: float  # [s] latest resume the current reservation allows (inf: held_region)
+    seen: float  # [s] last report
+
+
+class HeldCarts:
+    """Follows the holds the trackers report and gives the reservation each robot must have (pure).
+
+    :meth:`note` takes a robot's telemetry (``goal_id``, ``state``, ``held`` {reason, since, duration,
+    total} or None, ``pose``, ``cmd``) with its current reservation and returns the reservation that
+    replaces it (or None: nothing to change):
+
+    - a new hold of a path goal: ``BEHIND`` (the cart is tracked, it lags) gives :func:`resumed_motion`
+      with a resume between now and now + :data:`HOLD_LOOKAHEAD`, refreshed while the hold lasts; a pose
+      hold (``POSE_STALE``, ``POSE_JUMP``: where the cart is, is not known) :func:`held_region`, no end;
+    - the end of a hold (the goal still active, ``held`` None): :func:`resumed_motion` resuming now.
+
+    :meth:`expire` turns a ``BEHIND`` hold whose reports stopped before its latest resume into the
+    held region (the cart is not known to move on).
+    """
+
+    def __init__(self, grid: Grid, base: float) -> None:
+        self.grid = grid
+        self.base = base
+        self.holds: dict[str, Hold] = {}
+
+    def note(self, robot: str, tel: dict, cur: Reservation | None, now: float) -> Reservation | None:
+        """The reservation that replaces ``cur`` after the telemetry ``tel`` at ``now`` [s], or None.
+
+        Parameters
+        ----------
+        robot : str
+        tel : dict
+            A decoded ``wire.payloads.Telemetry`` (``goal_id``, ``state``, ``held``, ``pose``,
+            ``reference``, ``cmd``).
+        cur : Reservation or None
+            The robot's current reservation (its goal's motion when a hold starts).
+        now : float
+            [s] absolute time.
+        """
+        gid, held = tel.get("goal_id"), tel.get("held")
+        h = self.holds.get(robot)
+        if h is not None and h.goal_id != gid:
+            self.holds.pop(robot, None)
+            h = None
+        if held is None:
+            if h is None or tel.get("state") not in ("executing", "accepted"):
+                return None
+            self.holds.pop(robot, None)
+            return self._resumed(robot, h, now - 0.2, now)  # the resume came at most a report ago
+        if cur is None or cur.goal_id != gid or gid is None:
+            return None
+        if h is None or h.since != held.get("since"):
+            ref = cur.reference if cur.reference is not None else (h.ref if h is not None else None)
+            if ref is None or cur.t0 is None:
+                return None  # a park or point goal: its region stands anyway
+            h = self._new(robot, gid, ref, tel, held, cur, now)
+            self.holds[robot] = h
+        else:
+            h.seen = now
+            if h.t_late - now > 0.5 * HOLD_LOOKAHEAD:
+                return None
+        if h.reason != "BEHIND":
+            h.t_late = math.inf
+            return held_region(robot, gid, h.hull, h.hull_radius, now, self.base)
+        h.t_late = now + HOLD_LOOKAHEAD
+        return self._resumed(robot, h, now, h.t_late)
+
+    def expire(self, robot: str, now: float) -> Reservation | None:
+        """The held region of a ``BEHIND`` hold whose reports stopped (None when it is not due)."""
+        h = self.holds.get(robot)
+        if h is None or math.isinf(h.t_late) or now < h.t_late - 0.25 * HOLD_LOOKAHEAD:
+            return None
+        h.t_late = math.inf
+        return held_region(robot, h.goal_id, h.hull, h.hull_radius, now, self.base)
+
+    def forget(self, robot: str) -> None:
+        """The robot's goal ended: its hold is no longer followed."""
+        self.holds.pop(robot, None)
+
+    def _new(self, robot, gid, ref, tel, held, cur, now) -> Hold:
+        pose = tel.get("pose") or (math.nan, math.nan)
+        est = float(held.get("since", now)) - float(cur.t0 if cur.t0 is not None else now)
+        refpose = tel.get("reference")
+        tau_p = (
+            nearest_time(ref, refpose, est - 2.0, est + 2.0) if refpose else min(max(est, 0.0), ref.duration)
+        )
+        lo, hi = PROJECTION_WINDOW
+        tau_s = nearest_time(ref, pose, tau_p + lo, tau_p + hi) if math.isfinite(pose[0]) else tau_p
+        if not math.isfinite(pose[0]):
+            s = ref.sample(tau_p)
+            pose = (float(s.x), float(s.y))
+        speed = abs(float((tel.get("cmd") or (0.0, 0.0))[0]))
+        hull, r = hold_hull(ref, tau_p, pose, speed, self.base, self.grid.dt)
+        return Hold(
+            gid,
+            ref,
+            float(held.get("since", now)),
+            str(held.get("reason")),
+            min(tau_s, tau_p),
+            max(tau_s, tau_p),
+            hull,
+            r,
+            now,
+            now,
+        )
+
+    def _resumed(self, robot: str, h: Hold, t_early: float, t_late: float) -> Reservation:
+        return resumed_motion(
+            robot,
+            h.goal_id,
+            h.ref,
+            h.tau_lo,
+            h.tau_hi,
+            t_early,
+            t_late,
+            self.grid,
+            self.base,
+            h.hull,
+            h.hull_radius,
+        )

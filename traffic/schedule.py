@@ -1,0 +1,500 @@
+"""The traffic schedule: space-time reservations of the reference carts, and goals that respect them.
+
+Pure planning logic (no I/O, no clock: every time is passed in, absolute, in seconds).
+
+- :mod:`traffic.reservations`: :class:`Reservation` (robot, goal, window, swept capsules per time slice),
+  the exact conflict test, builders for motions, idle carts and static regions;
+- :mod:`traffic.geometry`: exact segment/capsule distances, the stray bound that certifies a
+  slice's capsule;
+- :mod:`traffic.resolve`: safe-interval scheduling of one path;
+- :mod:`planner.reference.held`: :class:`HeldReference`, holds and slower runs written into the reference.
+
+:meth:`TrafficSchedule.schedule` resolves a new goal, first come first served, preferring in turn
+holds at the reference's rest points (its start, its cusps and the junctions where it already stops),
+slower timing of runs, and a replan around the blocking reservations (a ``replan(keepouts)`` callable
+of the caller); a goal that cannot be scheduled within the horizon is a :attr:`ScheduleStatus.WAIT`
+with reason ``TRAFFIC`` and the blocking robots, a final pose in another cart's footprint a
+:attr:`ScheduleStatus.GOAL_OCCUPIED` naming the cart.  Nothing is reserved until :meth:`commit`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from planner.errors import InvalidInput, PlannerError
+from planner.limits import DEFAULT_V_MAX
+from planner.reference.held import HeldReference, rest_boundaries
+from traffic.geometry import capsule_gap
+from traffic.keepouts import Keepout, mover_clearance, static_keepouts
+from traffic.reservations import (
+    DEFAULT_FOOTPRINT_RADIUS,
+    DEFAULT_SLICE,
+    TRACKING_MARGIN,
+    Grid,
+    Reservation,
+    ReservationKind,
+    Track,
+    idle_reservation,
+    motion_reservation,
+    region_reservation,
+    stop_distance,
+)
+from traffic.resolve import certify, clear_of_start, direct_conflicts, hold_at_start, search, timed
+
+__all__ = [
+    "DEFAULT_HORIZON",
+    "TrafficSettings",
+    "ScheduleStatus",
+    "Resolution",
+    "WaitReason",
+    "Keepout",
+    "ScheduleOutcome",
+    "TrafficSchedule",
+    "Reservation",
+    "ReservationKind",
+    "Grid",
+    "stop_distance",
+]
+
+#: Default horizon [s]: the most delay a goal is given before it waits.
+DEFAULT_HORIZON = 60.0
+#: Default slower timings tried for a run (time-scale factors).
+DEFAULT_SLOW_FACTORS = (0.7, 0.5, 0.35)
+#: Default number of replans around blocking reservations.
+DEFAULT_MAX_REPLANS = 2
+#: A keepout point is kept when it lies this far [m] from the last kept one along a blocking motion.
+KEEPOUT_STEP = 0.1
+
+
+@dataclass(frozen=True)
+class TrafficSettings:
+    """Settings of the schedule."""
+
+    dt: float = DEFAULT_SLICE  # [s] time slice
+    margin: float = TRACKING_MARGIN  # [m] tracking margin the tracker enforces
+    horizon: float = DEFAULT_HORIZON  # [s] most delay before a goal waits
+    footprint_radius: float = DEFAULT_FOOTPRINT_RADIUS  # [m] circumradius about M
+    slow_factors: tuple[float, ...] = DEFAULT_SLOW_FACTORS  # [-] time scales tried for a run
+    max_replans: int = DEFAULT_MAX_REPLANS  # [-]
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "horizon", "footprint_radius"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise InvalidInput(f"traffic.{name} must be finite and > 0, got {v!r}", field=name)
+        if not (math.isfinite(self.margin) and self.margin >= 0):
+            raise InvalidInput(f"traffic.margin must be finite and >= 0, got {self.margin!r}", field="margin")
+        if not all(0.0 < f < 1.0 for f in self.slow_factors):
+            raise InvalidInput("traffic.slow_factors must lie in (0, 1)", field="slow_factors")
+
+    @property
+    def base_radius(self) -> float:
+        """[m] reserved radius of a cart at rest: footprint circumradius + tracking margin."""
+        return self.footprint_radius + self.margin
+
+
+class ScheduleStatus(StrEnum):
+    """Outcome of scheduling a goal."""
+
+    OK = "OK"  # a conflict-free reference (possibly held, slowed or replanned)
+    WAIT = "WAIT"  # not within the horizon: the goal waits (reason, blocking robots)
+    GOAL_OCCUPIED = "GOAL_OCCUPIED"  # the final pose lies in another cart's footprint
+
+
+class Resolution(StrEnum):
+    """How an OK goal was made conflict-free, in order of preference."""
+
+    NONE = "NONE"  # free as planned
+    HOLD = "HOLD"  # holds at rest points
+    SLOW = "SLOW"  # holds and slower runs
+    REPLAN = "REPLAN"  # a new path around blocking reservations (then held / slowed as needed)
+
+
+class WaitReason(StrEnum):
+    """Why a goal waits."""
+
+    TRAFFIC = "TRAFFIC"
+
+
+@dataclass
+class ScheduleOutcome:
+    """Result of :meth:`TrafficSchedule.schedule`; ``reservation`` is what :meth:`commit` would add."""
+
+    status: ScheduleStatus
+    robot: str
+    goal_id: str | None
+    resolution: Resolution | None = None
+    reference: HeldReference | None = None
+    reservation: Reservation | None = None
+    t0: float | None = None  # [s]
+    delay: float = 0.0  # [s] duration - duration as first planned (holds and slower runs)
+    reason: WaitReason | None = None
+    blocking: tuple[str, ...] = ()
+    replans: int = 0
+    detail: str = ""
+    base_duration: float | None = field(default=None)  # [s]
+
+
+ReplanFn = Callable[[list[Keepout]], object]
+
+
+class TrafficSchedule:
+    """The live schedule: one current reservation per robot.
+
+    Parameters
+    ----------
+    settings : TrafficSettings
+    origin : float
+        [s] absolute time of slice 0 (choose one near the times used, e.g. the service's start).
+    """
+
+    def __init__(self, settings: TrafficSettings | None = None, origin: float = 0.0) -> None:
+        self.settings = settings or TrafficSettings()
+        self.grid = Grid(float(origin), self.settings.dt)
+        self._res: dict[str, Reservation] = {}
+        self.version = 0  # bumped on every change (waiting goals are rescheduled on a change)
+
+    # ------------------------------------------------------------------ the reservations
+    def __iter__(self) -> Iterator[Reservation]:
+        return iter(list(self._res.values()))
+
+    def __len__(self) -> int:
+        return len(self._res)
+
+    def get(self, robot: str) -> Reservation | None:
+        """The robot's current reservation."""
+        return self._res.get(robot)
+
+    def put(self, res: Reservation) -> Reservation:
+        """Replace the robot's reservation atomically (no instant in which it is unreserved)."""
+        self._res[res.robot] = res
+        self.version += 1
+        return res
+
+    def remove(self, robot: str) -> None:
+        """Forget a robot (it left the floor)."""
+        if self._res.pop(robot, None) is not None:
+            self.version += 1
+
+    def set_idle(self, robot: str, pose, t: float, goal_id: str | None = None) -> Reservation:
+        """The robot stands at ``pose`` from ``t`` [s] on, with no end."""
+        return self.put(idle_reservation(robot, pose, t, self.settings.base_radius, goal_id))
+
+    def park_region(
+        self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float
+    ) -> Reservation:
+        """A park goal's region from ``t`` [s], no end: the way from ``pose`` to the goal and the oscillation
+        s(t) = A(t) sin(2 pi t / T) along the goal heading (|A| <= ``amplitude`` [m]), each widened by the
+        footprint and margin."""
+        base = self.settings.base_radius
+        u = np.array([math.cos(goal[2]), math.sin(goal[2])])
+        g = np.array([float(goal[0]), float(goal[1])])
+        swing = np.array([g - amplitude * u, g + amplitude * u])
+        way = np.array([[float(pose[0]), float(pose[1])], g])
+        tracks = (Track.static(way, base), Track.static(swing, base))
+        return Reservation(robot, goal_id, ReservationKind.REGION, float(t), math.inf, tracks, base)
+
+    def point_region(self, robot: str, goal_id: str | None, pose, goal, d: float, t: float) -> Reservation:
+        """A point goal's region from ``t`` [s], no end: the controlled point N (at d [m] ahead of M) goes
+        straight to the goal, so M stays within |d| of the segment: that hull widened by footprint and
+        margin."""
+        return region_reservation(
+            robot, goal_id, pose, goal, abs(d) + self.settings.base_radius, t, self.settings.base_radius
+        )
+
+    def reserve_park(self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float):
+        """Reserve :meth:`park_region`."""
+        return self.put(self.park_region(robot, goal_id, pose, goal, amplitude, t))
+
+    def reserve_point(self, robot: str, goal_id: str | None, pose, goal, d: float, t: float) -> Reservation:
+        """Reserve :meth:`point_region`."""
+        return self.put(self.point_region(robot, goal_id, pose, goal, d, t))
+
+    def region_conflicts(self, res: Reservation, start, t: float) -> list[tuple[str, float, int]]:
+        """Other robots a region reservation would meet from ``t`` [s] on, but standing carts on the footprint
+        at ``start`` and motions ending on it (:meth:`overlapping`); a passing motion is met (it waits)."""
+        me, base, skip = np.array([start[:2], start[:2]], dtype=float), self.settings.base_radius, set()
+        for o in (self._res[r] for r in self.overlapping(res.robot, start, t)):
+            tails = (capsule_gap(me, base, tr.tail, tr.static_radius) for tr in o.tracks)
+            if o.kind != ReservationKind.MOTION or min(tails) <= 0.0:
+                skip.add(o.robot)
+        return [c for c in self.conflicts(res, t) if c[0] not in skip]
+
+    def release(self, robot: str, t: float, pose, speed: float = 0.0, limits=None) -> Reservation:
+        """A goal ends early (cancel, preempt, stop, fault) at ``t`` [s], the cart at ``pose``.
+
+        Reserved from then on, with no end: the hull from the cart's pose to its reference's position at
+        ``t`` widened by the braking distance from ``speed`` [m/s] (:func:`stop_distance`); replace it by
+        :meth:`set_idle` when the cart reports it stands still.
+        """
+        cur = self._res.get(robot)
+        a = (float(pose[0]), float(pose[1]))
+        b = a
+        if cur is not None and cur.kind == ReservationKind.MOTION and cur.reference is not None:
+            s = cur.reference.sample(min(max(t - cur.t0, 0.0), cur.reference.duration))
+            b = (float(s.x), float(s.y))
+        a_max = limits.a_max if limits is not None else 0.5
+        j_max = limits.j_max if limits is not None else 1.0
+        r = self.settings.base_radius + stop_distance(speed, a_max, j_max)
+        goal_id = cur.goal_id if cur is not None else None
+        return self.put(region_reservation(robot, goal_id, a, b, r, t, self.settings.base_radius))
+
+    def others(self, robot: str) -> list[tuple[str, Track]]:
+        """(robot, track) of every other robot's reservation."""
+        return [(r.robot, tr) for r in self._res.values() if r.robot != robot for tr in r.tracks]
+
+    def conflicts(self, res: Reservation, t: float) -> list[tuple[str, float, int]]:
+        """(robot, gap [m], slice) of every other reservation ``res`` meets from ``t`` [s] on."""
+        k = self.grid.index(t)
+        out = []
+        for tr in res.tracks:
+            out.extend(direct_conflicts(tr, self.others(res.robot), k))
+        return out
+
+    def check(self, t: float) -> list[tuple[str, str, float]]:
+        """Every pair of current reservations that meet from ``t`` [s] on (empty: the schedule is safe)."""
+        k = self.grid.index(t)
+        items = list(self._res.values())
+        out = []
+        for i, a in enumerate(items):
+            for b in items[i + 1 :]:
+                g, _ = a.gap(b, k)
+                if g <= 0.0:
+                    out.append((a.robot, b.robot, g))
+        return out
+
+    # ------------------------------------------------------------------ goals
+    def occupants(self, robot: str, pose, t: float, start=None) -> list[str]:
+        """Other robots whose held footprint (idle, region, or the final pose of a motion) the footprint at
+        ``pose`` would meet — a goal there can never be reached while they stay (robots already overlapping
+        the footprint at ``start`` are left out, see :meth:`overlapping`)."""
+        me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
+        skip = set(self.overlapping(robot, start, t)) if start is not None else set()
+        out = []
+        for r in self._res.values():
+            if r.robot == robot or r.robot in skip:
+                continue
+            for tr in r.tracks:
+                if capsule_gap(me, self.settings.base_radius, tr.tail, tr.static_radius) <= 0.0:
+                    out.append(r.robot)
+                    break
+        return out
+
+    def idle_keepouts(self, robot: str, poses: Sequence = (), limits=None) -> list[Keepout]:
+        """Keepouts of the other carts that stand still (idle and region reservations), to plan around.
+
+        ``poses``: the planning cart's start and goal, ``limits``: its reference's bounds; the radii are
+        the ones :meth:`schedule` certifies with (:func:`traffic.keepouts.static_keepouts`).
+        """
+        r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
+        out = []
+        for r in self._res.values():
+            if r.robot == robot or r.kind == ReservationKind.MOTION:
+                continue
+            for tr in r.tracks:
+                out.extend(static_keepouts(r.robot, tr.head, tr.static_radius, r_move, poses)[0])
+        return out
+
+    def certified_tracks(
+        self, robot: str, poses: Sequence = (), limits=None, skip=()
+    ) -> list[tuple[str, Track]]:
+        """(robot, track) of every other reservation as the conflict test sees it: the held capsules with
+        the radii their keepouts were made with (reduced near the planning cart's ``poses``)."""
+        r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
+        out = []
+        for name, tr in self.others(robot):
+            if name in skip:
+                continue
+            rad = min(
+                static_keepouts(name, cap, tr.static_radius, r_move, poses)[1] for cap in (tr.head, tr.tail)
+            )
+            if rad < tr.static_radius:
+                tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, rad)
+            out.append((name, tr))
+        return out
+
+    def blocker_keepouts(self, blockers: Sequence[str], start, goal, limits=None) -> list[Keepout]:
+        """Keepouts covering everything the blocking robots reserve (their swept motion, held capsules),
+        but the swept ones that hold the new goal's start or goal pose: only time can resolve them."""
+        r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
+        held, swept = [], []
+        v_step = DEFAULT_V_MAX * self.settings.dt  # [m] bound of one slice's chord
+        for robot in blockers:
+            res = self._res.get(robot)
+            if res is None:
+                continue
+            for tr in res.tracks:
+                for cap in (tr.head, tr.tail) if tr.segs.size else (tr.head,):
+                    held.extend(static_keepouts(robot, cap, tr.static_radius, r_move, (start, goal))[0])
+                if not tr.segs.size:
+                    continue
+                pts = np.concatenate([tr.segs[:, 0], tr.segs[-1:, 1]])
+                last = pts[0]
+                for p in pts[1:]:
+                    if np.hypot(*(p - last)) >= KEEPOUT_STEP:
+                        seg = np.array([last, p])
+                        swept.extend(
+                            static_keepouts(robot, seg, tr.radius + KEEPOUT_STEP + v_step, r_move)[0]
+                        )
+                        last = p
+        return held + [
+            k
+            for k in swept
+            if math.hypot(k.x - start[0], k.y - start[1]) > k.clearance
+            and math.hypot(k.x - goal[0], k.y - goal[1]) > k.clearance
+        ]
+
+    def schedule(
+        self,
+        robot: str,
+        goal_id: str | None,
+        ref,
+        t0: float,
+        replan: ReplanFn | None = None,
+    ) -> ScheduleOutcome:
+        """Make a timed reference conflict-free against every other reservation (first come, first served).
+
+        Parameters
+        ----------
+        robot, goal_id : str
+        ref : ReferenceTrajectory
+            The goal's reference as planned (around the idle carts), starting at rest.
+        t0 : float
+            [s] absolute time of its t = 0.
+        replan : callable, optional
+            ``replan(keepouts) -> ReferenceTrajectory``: the same goal planned with the given
+            :class:`Keepout` discs as extra obstacles (raising a PlannerError when it cannot).
+
+        Returns
+        -------
+        ScheduleOutcome
+            Never raises for traffic: WAIT (reason TRAFFIC, blocking robots) when no timing is found within
+            the horizon, GOAL_OCCUPIED when the final pose lies in another cart's held footprint.
+        """
+        st = self.settings
+        base_duration = float(ref.duration)
+        occupied = self.occupants(robot, ref.goal, t0, ref.start)
+        if occupied:
+            detail = f"the goal lies in the footprint of {', '.join(occupied)}"
+            return ScheduleOutcome(
+                ScheduleStatus.GOAL_OCCUPIED, robot, goal_id, blocking=tuple(occupied), detail=detail,
+                base_duration=base_duration,
+            )  # fmt: skip
+        # motions already on the start footprint: held at the start until they left it (clear_of_start)
+        near = self.overlapping(robot, ref.start, t0)
+        moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}
+        others = self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, set(near) - moving)
+        on_start = [o for o in others if o[0] in moving]
+        t_go, never = clear_of_start(ref, t0, on_start, self.grid, st.base_radius)
+        others, wait = [o for o in others if o[0] not in never], t_go - t0  # [s] held at the start
+        blockers: list[str] = []
+        tried_replans = 0
+        cur = ref
+        while True:
+            track, direct = certify(cur, t_go, others, self.grid, st.base_radius)
+            if not direct:
+                held = hold_at_start(cur, [0.0] * (len(rest_boundaries(cur)) - 1), None, wait)
+                res = Resolution.REPLAN if tried_replans else Resolution.HOLD if wait > 0 else Resolution.NONE
+                return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
+            blockers.extend(b for b, _, _ in direct if b not in blockers)
+            for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, (1.0, *st.slow_factors))):
+                horizon = max(st.horizon - wait, 0.0)
+                timing = search(cur, t_go, others, self.grid, st.base_radius, horizon, factors)
+                if timing is None:
+                    continue
+                held = timed(cur, timing)
+                _, left = certify(held, t_go, others, self.grid, st.base_radius)
+                if not left:
+                    res = Resolution.REPLAN if tried_replans else stage
+                    held = hold_at_start(cur, held.holds, held.scales, wait)
+                    return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
+            if replan is None or tried_replans >= st.max_replans:
+                break
+            tried_replans += 1
+            try:
+                cur = replan(self.blocker_keepouts(blockers, cur.start, cur.goal, cur.limits))
+            except PlannerError:
+                break
+        names = ", ".join(blockers)
+        return ScheduleOutcome(
+            ScheduleStatus.WAIT,
+            robot,
+            goal_id,
+            reason=WaitReason.TRAFFIC,
+            blocking=tuple(blockers),
+            replans=tried_replans,
+            base_duration=base_duration,
+            detail=f"no conflict-free timing within {st.horizon:g} s (blocked by {names})",
+        )
+
+    def overlapping(self, robot: str, start, t0: float) -> list[str]:
+        """Other robots already on the footprint of ``robot`` at ``start`` at ``t0`` [s]: the motions whose
+        reservation meets it (:meth:`schedule` holds the goal at its start until they left it, then
+        respects them: :func:`traffic.resolve.clear_of_start`), and the standing carts whose
+        footprint it touches (left out: a collision the schedule cannot undo; one only nearer than its
+        reserved radius is kept, that radius reduced, :meth:`certified_tracks`)."""
+        k = self.grid.index(t0)
+        me = np.array([[start[0], start[1]], [start[0], start[1]]], dtype=float)
+        body = self.settings.footprint_radius
+        overlapping = []
+        for r in self._res.values():
+            if r.robot == robot:
+                continue
+            for tr in r.tracks:
+                seg, rad = tr.window(k, 1)
+                gap = capsule_gap(me, self.settings.base_radius, seg[0], rad[0])
+                if r.kind != ReservationKind.MOTION:
+                    gap = capsule_gap(me, body, seg[0], body)
+                if gap <= 0.0:
+                    overlapping.append(r.robot)
+                    break
+        return overlapping
+
+    def _ok(
+        self,
+        robot,
+        goal_id,
+        held: HeldReference,
+        t0: float,
+        resolution: Resolution,
+        base_duration: float,
+        replans: int,
+    ) -> ScheduleOutcome:
+        res = motion_reservation(robot, goal_id, held, t0, self.grid, self.settings.base_radius)
+        return ScheduleOutcome(
+            ScheduleStatus.OK,
+            robot,
+            goal_id,
+            resolution=resolution,
+            reference=held,
+            reservation=res,
+            t0=t0,
+            delay=float(held.duration) - base_duration,
+            replans=replans,
+            base_duration=base_duration,
+        )
+
+    def commit(self, outcome: ScheduleOutcome) -> Reservation:
+        """Reserve an OK outcome (replacing the robot's idle reservation with no gap)."""
+        if outcome.status != ScheduleStatus.OK or outcome.reservation is None:
+            raise InvalidInput(f"only an OK outcome can be committed, got {outcome.status}", field="outcome")
+        return self.put(outcome.reservation)
+
+    # ------------------------------------------------------------------ JSON
+    def to_json(self, t: float | None = None) -> dict:
+        """``GET /v1/traffic``-ready: settings and every reservation (see :meth:`Reservation.to_json`)."""
+        items = sorted(self._res.values(), key=lambda r: r.robot)
+        return {
+            "time": t,
+            "slice": self.settings.dt,
+            "margin": self.settings.margin,
+            "horizon": self.settings.horizon,
+            "footprint_radius": self.settings.footprint_radius,
+            "version": self.version,
+            "reservations": [r.to_json(self.grid) for r in items],
+        }
