@@ -19,7 +19,7 @@ the paper) [rad/s], ``law.gains`` the law's defaults, ``dt`` 0.01 [s], ``control
 - ``park``: ``goal`` [m, m, rad], ``amplitude`` [m], ``period`` [s], optional ``tolerance``
   [m, rad] (the cart stops once its pose is that close to the goal);
 - ``trajectory``: ``file``, a planned trajectory JSON (relative paths are relative to the scenario
-  file), rebuilt by ``planner.reference.trajectory.reference_from_json``.
+  file), rebuilt by ``planner.reference.codec.from_json``.
 
 Unknown keys and bad values raise :class:`ScenarioError` whose message names the key.
 """
@@ -183,11 +183,11 @@ def _reference(ref: Any, base: Path) -> tuple[str, Any, StopCondition | None]:
     except ScenarioError as exc:
         raise ScenarioError(f"reference.file: {exc}") from None
     try:
-        from planner.reference.trajectory import reference_from_json
+        from planner.reference import codec
     except ImportError as exc:
         raise ScenarioError(f"reference.file: the planner is not available: {exc}") from None
     try:
-        reference = reference_from_json(doc)
+        reference = codec.from_json(doc)
     except Exception as exc:  # noqa: BLE001 - any planner error becomes a message naming the key
         raise ScenarioError(f"reference.file: {path} is not a valid trajectory: {exc}") from None
     return kind, reference, None

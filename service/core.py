@@ -335,9 +335,9 @@ class Runtime:
         text = self.store.reference(goal_id)
         if text is None:
             raise errors.NoTrajectory(f"goal {goal_id} ({row['mode']} mode) has no planned trajectory")
-        from planner.reference.trajectory import reference_from_json
+        from planner.reference import codec
 
-        ref = reference_from_json(json.loads(text))
+        ref = codec.from_json(json.loads(text))
         duration = float(ref.duration)
         span = duration if math.isfinite(duration) else float(getattr(ref, "period", 0.0) or 0.0)
         n = int(span / dt) + 2

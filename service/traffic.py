@@ -34,9 +34,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from planner.errors import PlannerError
+from planner.reference import codec
 from service import errors, pipeline, traffic_plan
 from service.schemas import GoalState, Mode
-from service.traffic_plan import KeepoutPlanner, decode_reference
+from service.traffic_plan import KeepoutPlanner
 from traffic.held import HOLD_LOOKAHEAD, HeldCarts
 from traffic.reservations import ReservationKind
 from traffic.schedule import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule, TrafficSettings
@@ -45,7 +46,7 @@ from wire.payloads import DEFAULT_PARK
 if TYPE_CHECKING:
     from service.core import Runtime
 
-__all__ = ["Admission", "KeepoutPlanner", "Traffic", "Waiting", "decode_reference"]
+__all__ = ["Admission", "KeepoutPlanner", "Traffic", "Waiting"]
 
 log = logging.getLogger("refcart.service.traffic")
 
@@ -205,7 +206,7 @@ class Traffic:
         t0 = time.time()
         if goal.mode != Mode.PATH:
             return self._admit_region(goal, plan, t0)
-        ref = decode_reference(plan.reference)
+        ref = codec.from_json(plan.reference)
         out = sched.schedule(robot, None, ref, t0)
         if out.status == ScheduleStatus.WAIT and out.blocking:
             keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits)
@@ -213,7 +214,7 @@ class Traffic:
             if replanned is not None:
                 t0 = time.time()
                 plan = replanned
-                out = sched.schedule(robot, None, decode_reference(plan.reference), t0)
+                out = sched.schedule(robot, None, codec.from_json(plan.reference), t0)
                 if out.status == ScheduleStatus.OK:
                     out.resolution = type(out.resolution)("REPLAN")
         if out.status == ScheduleStatus.GOAL_OCCUPIED:

@@ -8,8 +8,8 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from planner.limits import Limits
+from planner.reference.standing import STAND_V_EPS, stand_decel, standing_reference
 from service import errors, pipeline
-from traffic.held import STAND_V_EPS, stand_decel, standing_reference
 from traffic.reservations import ReservationKind
 
 if TYPE_CHECKING:
@@ -29,8 +29,9 @@ STAND_JSON_DT = 1.0
 
 def standing_payload(goal, goal_id: str, pose, v0: float, omega0: float, limits, rev: int, t0: float):
     """The revision ``rev`` of a path goal that stops its cart where it stands and holds it there
-    (:func:`traffic.held.standing_reference`, :data:`STAND_HOLD`), and the limits [Limits] its stop
-    run keeps (for the braking hull the schedule reserves).  Raises ValueError (no finite pose)."""
+    (:func:`planner.reference.standing.standing_reference`, :data:`STAND_HOLD`), and the limits
+    [Limits] its stop run keeps (for the braking hull the schedule reserves).  Raises ValueError (no
+    finite pose)."""
     lim = limits if isinstance(limits, Limits) else Limits()
     ref = standing_reference(pose, v0, omega0, STAND_HOLD, lim)
     doc = ref.to_json(dt=STAND_JSON_DT)
@@ -63,21 +64,6 @@ def stand_in_place(rt, cur, goal, goal_id: str, rev: int, now: float):
     except ValueError:
         return None
     return payload, pose, abs(v0), brake
-
-
-def decode_reference(doc: dict[str, Any]):
-    """The planner's reference JSON as a reference object (curvature-continuous ones included)."""
-    if doc.get("kind", "trajectory") == "trajectory" and doc.get("timing") == "cc":
-        from planner.reference.cc import CCTrajectory
-
-        return CCTrajectory.from_json(doc)
-    if doc.get("timing") == "held":
-        from planner.reference.held import held_from_json
-
-        return held_from_json(doc, decode_reference)
-    from planner.reference.trajectory import reference_from_json
-
-    return reference_from_json(doc)
 
 
 class KeepoutPlanner:

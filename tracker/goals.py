@@ -96,7 +96,7 @@ class GoalFactory:
         sampled to fit it.
     reference_from_json, parking_factory : callable, optional
         Planner reference from its JSON, and ``parking_factory(goal, amplitude=, shrink=,
-        shrink_gain=, min_amplitude=)``; default :func:`planner.reference.trajectory.reference_from_json` and
+        shrink_gain=, min_amplitude=)``; default :func:`planner.reference.codec.from_json` and
         :meth:`planner.reference.parking.ParkingReference.within_limits`.
     """
 
@@ -105,8 +105,8 @@ class GoalFactory:
                  parking_factory: Callable[..., Any] | None = None,
                  clock: Callable[[], float] = time.time):
         if reference_from_json is None or parking_factory is None:
+            from planner.reference.codec import from_json as rfj
             from planner.reference.parking import ParkingReference
-            from planner.reference.trajectory import reference_from_json as rfj
 
             reference_from_json = reference_from_json or rfj
             parking_factory = parking_factory or ParkingReference.within_limits

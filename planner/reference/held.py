@@ -14,7 +14,7 @@ The clock bends only where the base is at rest (v_r = a_r = omega_r = alpha_r = 
 omega_r stay continuous and differentiable.  For a plain planned ReferenceTrajectory base,
 :meth:`HeldReference.to_json` writes a plain ``"trajectory"`` document (a hold is a zero-length segment
 with a constant zero jerk profile, a slower run has its profiles time-scaled exactly), so
-:func:`planner.reference.trajectory.reference_from_json` rebuilds it and every tracker follows it unchanged;
+:func:`planner.reference.codec.from_json` rebuilds it and every tracker follows it unchanged;
 its
 ``"traffic"`` block (holds, scales, delay) is informative.  Other bases are written as a trajectory of the
 documented timing ``"held"`` (``{"kind": "trajectory", "timing": "held", "base": <base JSON>, "holds":
@@ -257,7 +257,7 @@ class HeldReference:
 
 def held_from_json(d: dict, base_from_json) -> HeldReference:
     """Rebuild a timing ``"held"`` document; ``base_from_json`` rebuilds its base
-    (:func:`planner.reference.trajectory.reference_from_json`, passed in so that this module does not import
+    (:func:`planner.reference.codec.from_json`, passed in so that this module does not import
     it)."""
     try:
         return HeldReference(base_from_json(d["base"]), d["holds"], d.get("scales"))

@@ -2,7 +2,7 @@
 
 A reference has ``.sample(t) -> RefSample`` (:class:`control.kinematics.RefSample`) and its JSON carries
 a ``samples`` block: the state at :func:`sample_times` written by :func:`samples_dict`.  The dispatch
-from JSON to the right kind is :func:`planner.reference.trajectory.reference_from_json`.
+from JSON to the right kind is :func:`planner.reference.codec.from_json`.
 """
 
 from __future__ import annotations

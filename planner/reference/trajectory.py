@@ -3,12 +3,8 @@
 A :class:`ReferenceTrajectory` is pure numpy polynomial evaluation: for any t (float or
 array) it returns the pose (x_r, y_r, theta_r) and (v_r, omega_r, a_r, alpha_r) with
 ``omega_r = kappa * v_r`` and ``alpha_r = kappa * a_r`` on each segment.  Its JSON carries
-the start pose and each segment's jerk-profile knots, so :func:`reference_from_json`
-rebuilds it exactly, without re-planning.
-
-:func:`reference_from_json` rebuilds any kind of reference (this one or the parking reference of
-:mod:`planner.reference.parking`); the sampling helpers both kinds share live in
-:mod:`planner.reference.sampling`.
+the start pose and each segment's jerk-profile knots, so :meth:`ReferenceTrajectory.from_json`
+(through :func:`planner.reference.codec.from_json`) rebuilds it exactly, without re-planning.
 """
 
 from __future__ import annotations
@@ -19,8 +15,6 @@ from control.kinematics import arc_step, wrap_angle
 from planner.errors import InvalidInput
 from planner.geometry import Segment, end_poses, sample_path
 from planner.limits import Limits
-from planner.reference.cc import TIMING_CC, CCTrajectory
-from planner.reference.parking import ParkingReference
 from planner.reference.sampling import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 from planner.timing.segment import JerkProfile, flatten_profiles
 
@@ -178,30 +172,3 @@ class ReferenceTrajectory:
             if isinstance(exc, InvalidInput):
                 raise
             raise InvalidInput(f"not a planned trajectory JSON: {exc}", field="segments") from exc
-
-
-def reference_from_json(d: dict) -> ReferenceTrajectory | CCTrajectory | ParkingReference:
-    """Rebuild any reference (``"kind"``: ``"trajectory"`` or ``"park"``) from its JSON, exactly.
-
-    A trajectory with ``"timing": "cc"`` is a :class:`planner.reference.cc.CCTrajectory`; without a
-    ``timing`` (or ``"rs_exact"``) it is a :class:`ReferenceTrajectory`.
-    """
-    if not isinstance(d, dict):
-        raise InvalidInput("reference JSON must be an object", field="kind")
-    kind = d.get("kind", "trajectory")
-    if kind == "trajectory" and d.get("timing") == "held":  # holds written in by the traffic schedule
-        from planner.reference.held import held_from_json
-
-        return held_from_json(d, reference_from_json)
-    if kind == "trajectory":
-        timing = d.get("timing", TIMING_RS_EXACT)
-        if timing == TIMING_CC:
-            return CCTrajectory.from_json(d)
-        if timing != TIMING_RS_EXACT:
-            raise InvalidInput(
-                f"unknown trajectory timing {timing!r} (expected 'rs_exact' or 'cc')", field="timing"
-            )
-        return ReferenceTrajectory.from_json(d)
-    if kind == "park":
-        return ParkingReference.from_json(d)
-    raise InvalidInput(f"unknown reference kind {kind!r} (expected 'trajectory' or 'park')", field="kind")

@@ -210,7 +210,7 @@ def test_real_command_line_has_no_traceback(tmp_path):
 
 def test_trajectory_reference_from_the_planner(tmp_path):
     planner_api = pytest.importorskip("planner.api")
-    from planner.reference.trajectory import reference_from_json
+    from planner.reference.codec import from_json as reference_from_json
 
     ref = planner_api.plan((0.0, 0.0, 0.0), (3.0, 1.0, 0.0))
     traj = tmp_path / "traj.json"

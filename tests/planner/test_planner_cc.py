@@ -15,7 +15,8 @@ from planner.maps.map import map_from_dict
 from planner.paths.cost import CostModel, cheapest_words, count_cusps, reverse_length
 from planner.paths.rs import ReedsShepp
 from planner.reference.cc import CCTrajectory
-from planner.reference.trajectory import ReferenceTrajectory, reference_from_json
+from planner.reference.codec import from_json as reference_from_json
+from planner.reference.trajectory import ReferenceTrajectory
 from planner.smoothing.clothoid import piece_starts
 
 #: The issue's limits.

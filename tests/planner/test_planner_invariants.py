@@ -10,7 +10,7 @@ from control.kinematics import wrap_angle
 from planner.api import plan
 from planner.limits import Limits
 from planner.paths.rs import ReedsShepp
-from planner.reference.trajectory import reference_from_json
+from planner.reference.codec import from_json as reference_from_json
 
 N_PLANS = 1000
 BOUND_TOL = 1e-6

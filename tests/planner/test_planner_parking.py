@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 
 from planner.errors import InvalidInput
 from planner.limits import Limits
+from planner.reference.codec import from_json as reference_from_json
 from planner.reference.parking import ParkingReference
-from planner.reference.trajectory import reference_from_json
 
 
 def _check_bounds(ref, t, limits):

@@ -13,9 +13,9 @@ from matplotlib.path import Path as MplPath
 
 from planner.api import plan
 from planner.limits import Limits
+from planner.reference.codec import from_json as reference_from_json
 from planner.reference.held import HeldReference, held_from_json, rest_boundaries
 from planner.reference.parking import ParkingReference
-from planner.reference.trajectory import reference_from_json
 from traffic.geometry import capsule_polygon, segment_distance, stray_bound
 from traffic.reservations import (
     Grid,

@@ -21,6 +21,7 @@ import numpy as np
 from fastapi.testclient import TestClient
 
 from harness import wait_until
+from planner.reference.codec import from_json as decode_reference
 from service import traffic as service_traffic
 from service.app import create_app
 from service.core import Runtime
@@ -28,7 +29,6 @@ from service.db import GoalStore
 from service.dependencies import get_runtime
 from service.planning import InlinePlanner
 from service.settings import Settings
-from service.traffic import decode_reference
 from service.transport import LocalTransport
 from traffic.schedule import TrafficSchedule, TrafficSettings
 from wire.payloads import Cancel, Pose, Reference

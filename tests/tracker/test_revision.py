@@ -17,11 +17,11 @@ import numpy as np
 
 from control import kinematics as kin
 from planner.api import plan
+from planner.reference.standing import standing_reference
 from tracker.core import TrackerCore
 from tracker.fleet import FleetCore
 from tracker.goals import Event
 from tracker.params import TrackerParams
-from traffic.held import standing_reference
 from wire.payloads import Reference
 from wire.states import GoalState
 
