@@ -54,7 +54,7 @@ from wire.batch import POSE_DTYPE, BatchEncoder, decode_cmd_batch, encode_pose_b
 from wire.codecs import decode_cmd
 from wire.errors import ProtocolError
 from wire.keys import Keys, validate_robot_id
-from wire.stamps import MAX_CLOCK_SKEW, Freshness, classify, classify_many
+from wire.stamps import DEFAULT_CMD_TIMEOUT, MAX_CLOCK_SKEW, Freshness, classify, classify_many
 
 __all__ = ["BATCH_MIN_ROBOTS", "POSE_GRID_SIDE", "SimParams", "SimFleet", "default_poses", "default_sim_id",
            "pose_from_id"]
@@ -62,7 +62,6 @@ __all__ = ["BATCH_MIN_ROBOTS", "POSE_GRID_SIDE", "SimParams", "SimFleet", "defau
 
 log = logging.getLogger("refcart.sim")
 
-DEFAULT_CMD_TIMEOUT = 0.5  # [s] stop when no command arrived for that long
 DEFAULT_POSE_RATE = 100.0  # [Hz]
 BATCH_MIN_ROBOTS = 16  # [-] pose_keys "auto" batches the poses of this many carts and more
 DEFAULT_ROBOT_POSE_RATE = 2.0  # [Hz] per-robot pose keys beside the batches (pose_keys "batch")

@@ -22,6 +22,7 @@ def register(subparsers) -> None:
     """Add the ``sim`` sub-command."""
     from robots import sim
     from session.zconf import add_zenoh_args
+    from wire.stamps import DEFAULT_CMD_TIMEOUT
 
     p = subparsers.add_parser("sim", help="run simulated carts over Zenoh",
                               description="Simulated carts: exact kinematics between commands, wheel-speed "
@@ -43,7 +44,7 @@ def register(subparsers) -> None:
                    help="R [m] (default %(default)g)")
     p.add_argument("--max-wheel-speed", type=_pos, default=DEFAULT_CART.max_wheel_speed,
                    help="wheel speed limit [rad/s] (default %(default)g)")
-    p.add_argument("--cmd-timeout", type=_pos, default=sim.DEFAULT_CMD_TIMEOUT,
+    p.add_argument("--cmd-timeout", type=_pos, default=DEFAULT_CMD_TIMEOUT,
                    help="stop when no command arrived for this long [s] (default %(default)g)")
     p.add_argument("--noise-xy", type=_nonneg, default=0.0, help="pose noise std on x, y [m]")
     p.add_argument("--noise-theta", type=_nonneg, default=0.0, help="pose noise std on theta [rad]")

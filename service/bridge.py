@@ -39,7 +39,7 @@ from process.ratelog import RateLimitedLog
 from service.transport import RobotInfo
 from session import zconf
 from wire.errors import ProtocolError
-from wire.keys import Keys, validate_robot_id
+from wire.keys import DEFAULT_MAX_ROBOTS, Keys, validate_robot_id
 from wire.payloads import Cancel, Pose, Status, Telemetry, TrackerStats
 
 log = logging.getLogger("refcart.service.bridge")
@@ -47,7 +47,6 @@ log = logging.getLogger("refcart.service.bridge")
 #: A tracker or claim that went away still speaks for this long (its last status races the token) [s].
 OWNER_GRACE = 2.0
 #: Default number of robots kept, and how long one is remembered after its token went away [-], [s].
-DEFAULT_MAX_ROBOTS = 1024
 DEFAULT_ROBOT_TTL = 60.0
 #: Default number of trackers kept (alive or just gone) [-].
 DEFAULT_MAX_TRACKERS = 64

@@ -12,6 +12,7 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from planner.maps import limits as ml
+from wire.keys import DEFAULT_MAX_ROBOTS
 from wire.payloads import DEFAULT_TOLERANCE
 
 
@@ -70,7 +71,7 @@ class Settings(BaseSettings):
     auth_fail_window: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] then 429 until the window passes
 
     # bounded resources
-    max_robots: int = Field(1024, ge=1, le=100_000)  # [-] robots kept (announced by liveliness)
+    max_robots: int = Field(DEFAULT_MAX_ROBOTS, ge=1, le=100_000)  # [-] robots kept (announced by liveliness)
     robot_ttl: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] a robot offline this long is forgotten
     max_trackers: int = Field(64, ge=1, le=10_000)  # [-] trackers whose stats (and metric labels) are kept
     tracker_stats_ttl: float = Field(30.0, gt=0.0, le=3600.0)  # [s] a tracker silent this long is forgotten

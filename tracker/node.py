@@ -58,8 +58,6 @@ SLOW_TICK_PERIODS = 5
 POSE_RING_CAPACITY = 65536
 #: pose batches buffered between two ticks (a few per sim)
 BATCH_RING_CAPACITY = 256
-#: default robots per tracker when the params carry no ``max_robots``
-DEFAULT_MAX_ROBOTS = 10_000
 GC_FULL_PERIOD = 600.0  # [s] between two full garbage collections (see TrackerNode._gc)
 _ENCODER_CACHE = 64  # [-] command-batch encoders kept (one per sim and set of driven carts)
 #: [-] status repeats (tracker.goalboard) handed to the worker per tick: the goals accepted together fall
@@ -121,7 +119,7 @@ class TrackerNode:
         # behind a busy interpreter, as it would with a callback per sample
         import zenoh
 
-        self.intake = PoseIntake(self.core, self.keys, getattr(self.p, "max_robots", DEFAULT_MAX_ROBOTS))
+        self.intake = PoseIntake(self.core, self.keys, self.p.max_robots)
         self._put_kind = zenoh.SampleKind.PUT
         self._alive_sub = session.liveliness().declare_subscriber(self.keys.all_alive_robots(),
                                                                   self._on_alive, history=True)

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from control.cart import DEFAULT_CART
-from wire.keys import validate_robot_id
+from wire.keys import DEFAULT_MAX_ROBOTS, validate_robot_id
 from wire.payloads import DEFAULT_PARK
 
 __all__ = ["DEFAULT_POINT_LAW", "DEFAULT_TRACKING_LAW", "TrackerParams", "default_tracker_id",
@@ -80,7 +80,8 @@ class TrackerParams:
     reservation_margin: float = _p(0.10, "m", "lag behind the reference that holds the goal BEHIND")  # [m]
     ref_past_max: float = _p(5.0, "s", "a reference starting longer ago than this is rejected")  # [s]
     ref_future_max: float = _p(60.0, "s", "a reference starting later than this is rejected")  # [s]
-    max_robots: int = _p(10_000, "", "robots given a slot; poses past it dropped, counted", minimum=1)  # [-]
+    max_robots: int = _p(DEFAULT_MAX_ROBOTS, "", "robots given a slot; poses past it dropped, counted",
+                         minimum=1)  # [-]
     rt_priority: int = _p(0, "", "SCHED_FIFO priority 1-99 of the control loop thread (0: normal scheduling)",
                           minimum=0)  # [-]
     robots: tuple[str, ...] = ("*",)  # fnmatch patterns of the robots this tracker drives

@@ -24,10 +24,12 @@ from dataclasses import dataclass
 
 from wire.errors import ProtocolError
 
-__all__ = ["DEFAULT_PREFIX", "RESERVED_ROBOT_IDS", "ROBOT_ID_PATTERN", "Keys", "validate_prefix",
-           "validate_robot_id"]
+__all__ = ["DEFAULT_MAX_ROBOTS", "DEFAULT_PREFIX", "RESERVED_ROBOT_IDS", "ROBOT_ID_PATTERN", "Keys",
+           "validate_prefix", "validate_robot_id"]
 
 DEFAULT_PREFIX = "refcart"
+#: [-] robot ids one process (a tracker, the service) keeps state for; a flood of new ids past it is refused
+DEFAULT_MAX_ROBOTS = 10_000
 #: first key segments that are not robots (``P/alive``, ``P/tracker``, ``P/claim``, ``P/fleet``, ``P/batch``)
 RESERVED_ROBOT_IDS = frozenset({"alive", "tracker", "claim", "fleet", "batch"})
 #: last segments of ``P/batch/<sender>/<leaf>``

@@ -19,8 +19,10 @@ from enum import IntEnum
 
 import numpy as np
 
-__all__ = ["MAX_CLOCK_SKEW", "Freshness", "classify", "classify_many"]
+__all__ = ["DEFAULT_CMD_TIMEOUT", "MAX_CLOCK_SKEW", "Freshness", "classify", "classify_many"]
 
+#: [s] a cart (simulated or ROS) stops, one zero command, when its newest command is older than this
+DEFAULT_CMD_TIMEOUT = 0.5
 #: [s] a stamp at most this far ahead of the receiver's clock is accepted (the clocks' agreement the
 #: fleet already needs, docs/deploy.md "Fencing": within ``settle``, 0.1 s)
 MAX_CLOCK_SKEW = 0.1

@@ -43,20 +43,20 @@ from typing import Any
 from control.cart import DEFAULT_CART, CartParams
 from control.kinematics import wrap_angle
 from process.loop import FixedRateLoop
+from process.ratelog import RateLimitedLog
 from robots.ros2 import msgs
 from robots.ros2.tf import TfTree
 from robots.ros2.transport import Transport, resolve
 from session.zconf import declare_publisher
 from wire.keys import Keys, validate_robot_id
 from wire.payloads import Cmd, Pose
-from wire.stamps import Freshness, classify
+from wire.stamps import DEFAULT_CMD_TIMEOUT, Freshness, classify
 
-__all__ = ["AdapterParams", "CmdType", "Counters", "PoseSource", "RateLimitedLog", "RobotLink",
+__all__ = ["AdapterParams", "CmdType", "Counters", "PoseSource", "RobotLink",
            "Ros2Adapter", "limit_twist"]
 
 log = logging.getLogger("refcart.ros2")
 
-DEFAULT_CMD_TIMEOUT = 0.5  # [s] silence before the one zero command
 DEFAULT_ODOM_TIMEOUT = 0.5  # [s] pose age (by arrival) that withdraws the liveliness token
 DEFAULT_RATE = 50.0  # [Hz] housekeeping loop (silence, liveliness, stats)
 JUMP_MARGIN_XY = 0.05  # [m] allowed beyond v_max dt between two poses
@@ -146,22 +146,6 @@ class Counters:
         return " ".join(f"{f.name}={getattr(self, f.name)}" for f in fields(self))
 
 
-class RateLimitedLog:
-    """Warnings of one kind: the first at once, then at most one per ``period`` with the count."""
-
-    def __init__(self, logger: logging.Logger, period: float = LOG_EVERY) -> None:
-        self.logger, self.period = logger, period
-        self._last: dict[str, float] = {}
-        self._count: dict[str, int] = {}
-
-    def warn(self, kind: str, msg: str, *args: Any) -> None:
-        now = time.monotonic()
-        n = self._count[kind] = self._count.get(kind, 0) + 1
-        if now - self._last.get(kind, -math.inf) >= self.period:
-            self._last[kind] = now
-            self.logger.warning(msg + " (%d so far)", *args, n)
-
-
 @dataclass
 class _State:
     last_pose: tuple[float, float, float, float] | None = None  # (t [s], x [m], y [m], theta [rad])
@@ -184,7 +168,7 @@ class RobotLink:
         self.session, self.robot, self.namespace = session, validate_robot_id(robot), namespace
         self.p, self.keys, self.transport = params, keys, transport
         self.counters = Counters()
-        self.warn = RateLimitedLog(log)
+        self.warn = RateLimitedLog(log, period=LOG_EVERY)
         self.state = _State()
         self.lock = threading.Lock()
         self.stamped = params.cmd_type == CmdType.TWIST_STAMPED
@@ -208,8 +192,8 @@ class RobotLink:
                 fn(arg)
             except Exception as exc:  # noqa: BLE001 - no message may stop the process
                 self.counters.errors += 1
-                self.warn.warn(f"error-{what}", "%s: %s callback failed: %s: %s", self.robot, what,
-                               type(exc).__name__, exc)
+                self.warn.warning(f"error-{what}", "%s: %s callback failed: %s: %s", self.robot, what,
+                                  type(exc).__name__, exc)
 
         return call
 
@@ -254,7 +238,7 @@ class RobotLink:
 
     def _bad_pose(self, why: str) -> None:
         self.counters.poses_bad += 1
-        self.warn.warn("bad-pose", "%s: pose dropped: %s", self.robot, why)
+        self.warn.warning("bad-pose", "%s: pose dropped: %s", self.robot, why)
 
     def _accept(self, t: float, x: float, y: float, theta: float, v: float, omega: float, now: float) -> None:
         with self.lock:
@@ -264,16 +248,16 @@ class RobotLink:
                 dt = t - prev[0]
                 if dt <= 0.0:
                     self.counters.poses_stale += 1
-                    self.warn.warn("stale-pose", "%s: pose dropped: stamp %.6f not after %.6f", self.robot, t,
-                                   prev[0])
+                    self.warn.warning("stale-pose", "%s: pose dropped: stamp %.6f not after %.6f",
+                                      self.robot, t, prev[0])
                     return
                 dist = math.hypot(x - prev[1], y - prev[2])
                 turn = abs(float(wrap_angle(theta - prev[3])))
                 if (dist > self.p.v_max * dt + self.p.jump_margin_xy
                         or turn > self.p.omega_max * dt + self.p.jump_margin_theta):
                     self.counters.poses_jump += 1
-                    self.warn.warn("jump", "%s: pose dropped: jumped %.3f m / %.3f rad in %.3f s", self.robot,
-                                   dist, turn, dt)
+                    self.warn.warning("jump", "%s: pose dropped: jumped %.3f m / %.3f rad in %.3f s",
+                                      self.robot, dist, turn, dt)
                     return
             elif prev is not None:
                 log.info("%s: pose back after %.2f s without one", self.robot, now - st.last_pose_mono)
@@ -294,13 +278,13 @@ class RobotLink:
                 raise ValueError(f"epoch {epoch!r} is not a non-negative integer")
         except (ValueError, TypeError, RecursionError) as exc:  # ProtocolError is a ValueError
             self.counters.cmds_bad += 1
-            self.warn.warn("bad-cmd", "%s: command dropped: %s", self.robot, exc)
+            self.warn.warning("bad-cmd", "%s: command dropped: %s", self.robot, exc)
             return
         fresh = classify(cmd.t, time.time(), self.p.cmd_timeout)  # the one stamp rule (wire.stamps)
         if fresh is not Freshness.FRESH:
             self.counters.cmds_stale += 1
-            self.warn.warn("stale-cmd", "%s: command from %s dropped: stamp %s (%.3f s from now)", self.robot,
-                           cmd.tracker, fresh.name.lower(), cmd.t - time.time())
+            self.warn.warning("stale-cmd", "%s: command from %s dropped: stamp %s (%.3f s from now)",
+                              self.robot, cmd.tracker, fresh.name.lower(), cmd.t - time.time())
             return
         with self.lock:
             st = self.state
@@ -327,7 +311,7 @@ class RobotLink:
 
     def _fenced(self, why: str) -> None:
         self.counters.cmds_fenced += 1
-        self.warn.warn("fenced", "%s: command dropped: %s", self.robot, why)
+        self.warn.warning("fenced", "%s: command dropped: %s", self.robot, why)
 
     def _send(self, v: float, omega: float) -> None:
         self._put_cmd_vel(msgs.encode_cmd_vel(v, omega, stamped=self.stamped, t=time.time(),
@@ -402,7 +386,8 @@ class Ros2Adapter:
                 link.tick(now)
             except Exception as exc:  # noqa: BLE001 - the loop must go on
                 link.counters.errors += 1
-                link.warn.warn("error-tick", "%s: tick failed: %s: %s", link.robot, type(exc).__name__, exc)
+                link.warn.warning("error-tick", "%s: tick failed: %s: %s", link.robot, type(exc).__name__,
+                                  exc)
         if now - self._last_log >= self.p.stats_log_period:
             self._last_log = now
             for link in self.links:

@@ -52,6 +52,7 @@ def register(subparsers) -> None:
     """Add the ``ros2`` sub-command."""
     from robots.ros2 import adapter as ad
     from session.zconf import add_zenoh_args
+    from wire.stamps import DEFAULT_CMD_TIMEOUT
 
     p = subparsers.add_parser(
         "ros2", help="serve ROS 2 diff-drive robots as refcart carts",
@@ -78,7 +79,7 @@ def register(subparsers) -> None:
     p.add_argument("--max-wheel-speed", type=_pos, default=DEFAULT_CART.max_wheel_speed,
                    help="wheel speed limit [rad/s] (%(default)g): commands are scaled into it, and it "
                         "bounds the plausible pose jump")
-    p.add_argument("--cmd-timeout", type=_pos, default=ad.DEFAULT_CMD_TIMEOUT,
+    p.add_argument("--cmd-timeout", type=_pos, default=DEFAULT_CMD_TIMEOUT,
                    help="[s] without command: one zero cmd_vel, then silence (%(default)g)")
     p.add_argument("--odom-timeout", type=_pos, default=ad.DEFAULT_ODOM_TIMEOUT,
                    help="[s] without pose: the robot goes offline (%(default)g)")

@@ -12,10 +12,10 @@ import pytest
 
 from control.cart import DEFAULT_CART
 from harness import Procs, Recorder, wait_until
-from robots.sim import DEFAULT_CMD_TIMEOUT, DEFAULT_POSE_RATE
+from robots.sim import DEFAULT_POSE_RATE
 from session.zconf import declare_publisher
 from wire.keys import Keys
-from wire.stamps import MAX_CLOCK_SKEW
+from wire.stamps import DEFAULT_CMD_TIMEOUT, MAX_CLOCK_SKEW
 
 KEYS = Keys("simtest")
 R_WHEEL, HALF_AXLE = DEFAULT_CART.wheel_radius, DEFAULT_CART.half_axle  # the sims run the defaults [m]
