@@ -1,9 +1,23 @@
 """The tracker core: one control tick for many carts at once (pure, vectorised, no I/O).
 
-:class:`TrackerCore` orchestrates the pieces: the slot table (:mod:`tracker.slots`), the goal
-factory (:mod:`tracker.goals`), the reference bank (:mod:`tracker.refbank`), the laws, the command
-limiter (:mod:`tracker.limiter`) and the goal and progress checkers (:mod:`tracker.checkers`).
-:class:`tracker.node.TrackerNode` puts it on Zenoh.
+:class:`TrackerCore` owns the slot table (:mod:`tracker.slots`), the reference bank
+(:mod:`tracker.refbank`), the goal factory (:mod:`tracker.goals`) and the tick, and composes
+collaborators that are each given only what they need:
+
+- :class:`tracker.hold.Holds` (slot table, bank, params, ``finish``): pose plausibility, the pose and
+  BEHIND holds, their grace and their resume;
+- :class:`tracker.lawrun.LawRunner` (slot table, the factory's laws, ``finish``): one law call per
+  group of carts sharing a law;
+- :class:`tracker.checkers.GoalChecker` and :class:`tracker.checkers.ProgressChecker`: goal reached,
+  progress made;
+- :func:`tracker.limiter.limit` with :class:`tracker.limiter.CommandLimits`: the command limits;
+- :class:`tracker.reports.Reports` (slot table, read only): state and progress for telemetry;
+- an :class:`tracker.ownership.Ownership` policy: which carts this tracker runs and speaks for
+  (:class:`tracker.ownership.SoleOwnership`, every cart, by default; :class:`tracker.fleet.FleetOwnership`
+  for a fleet tracker), called before and after each tick and at shutdown.
+
+``finish`` is the core's :meth:`TrackerCore._finish`: the one place a goal ends (event, phase, command).
+:class:`tracker.node.TrackerNode` puts the core on Zenoh.
 
 Every tick, for the active carts at once:
 
@@ -46,12 +60,13 @@ import numpy as np
 from control import kinematics as kin
 from tracker.checkers import GoalChecker, ProgressChecker
 from tracker.goals import RETIMED, Event, Goal, GoalFactory
-from tracker.hold import BEHIND, HoldMixin
-from tracker.lawrun import LawsMixin
+from tracker.hold import BEHIND, Holds
+from tracker.lawrun import LawRunner
 from tracker.limiter import CommandLimits, limit
+from tracker.ownership import Ownership, SoleOwnership
 from tracker.params import TrackerParams
 from tracker.refbank import RefBank
-from tracker.reports import ReportsMixin
+from tracker.reports import Reports
 from tracker.slots import ACTIVE_LUT, ACTIVE_PHASES, Phase, SlotTable
 from wire.codecs import goal_id_json
 from wire.errors import ProtocolError
@@ -71,7 +86,7 @@ PARK_UPDATE_PERIOD = 0.5
 START_FROM_POSE_AGE = 1.0
 
 
-class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
+class TrackerCore:
     """The vectorised controller of many carts (no I/O).
 
     Thread model: :meth:`set_pose` and :meth:`submit` may be called from any thread; :meth:`tick`
@@ -82,11 +97,14 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
     params : TrackerParams, optional
     reference_from_json, parking_factory : callable, optional
         See :class:`tracker.goals.GoalFactory`.
+    policy : Ownership, optional
+        Which carts this tracker runs and speaks for; default :class:`SoleOwnership` (all of them).
+        It is attached to the core (:meth:`Ownership.attach`).
     """
 
     def __init__(self, params: TrackerParams | None = None,
                  reference_from_json: Callable[[dict], Any] | None = None,
-                 parking_factory: Callable[..., Any] | None = None):
+                 parking_factory: Callable[..., Any] | None = None, policy: Ownership | None = None):
         p = self.p = params or TrackerParams()
         self._lock = threading.Lock()
         self._fresh: dict[int, tuple[float, float, float, float, float, float]] = {}
@@ -99,8 +117,12 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
         self.limits = CommandLimits.of(p)
         self.goal_checker = GoalChecker(half_axle=p.half_axle, a_max=p.a_max, rate=p.rate)
         self.progress_checker = ProgressChecker(p.progress_eps, p.max_tracking_error, p.no_progress_timeout)
+        self.holds = Holds(self.slots, self.bank, p, self._finish)
+        self.laws = LawRunner(self.slots, self.goal_factory.law_by_id, self._finish)
+        self.reports = Reports(self.slots)
         self.ticks = 0
-        self.poses_implausible = 0  # [-] poses not used: a jump or out of bounds (tracker.hold)
+        self.policy = policy or SoleOwnership()
+        self.policy.attach(self)
 
     # ------------------------------------------------------------------------------- slots
     @property
@@ -127,6 +149,30 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
         """Whether ``robot`` matches the tracker's robot patterns."""
         return any(fnmatch.fnmatchcase(robot, pat) for pat in self.p.robots)
 
+    @property
+    def poses_implausible(self) -> int:
+        """[-] Poses not used: a jump or out of bounds (:class:`tracker.hold.Holds`)."""
+        return self.holds.poses_implausible
+
+    def pose_ages(self, now: float) -> np.ndarray:
+        """[s] Age at ``now`` of each slot's newest merged pose, shape (n,) (inf: none yet)."""
+        n = len(self.robots)
+        with self._lock:
+            return now - self.slots.pt[:n]
+
+    # ------------------------------------------------------------------------------ reports
+    def telemetry_state(self, i: int) -> tuple[str, str | None]:
+        """(state, goal_id) of slot ``i`` for telemetry (:meth:`tracker.reports.Reports.telemetry_state`)."""
+        return self.reports.telemetry_state(i)
+
+    def progress(self, i: int, now: float) -> dict | None:
+        """Progress of slot ``i``'s goal at ``now`` [s] (:meth:`tracker.reports.Reports.progress`)."""
+        return self.reports.progress(i, now)
+
+    def hold_info(self, i: int, now: float) -> dict | None:
+        """Slot ``i``'s hold at ``now`` [s] (:meth:`tracker.hold.Holds.hold_info`)."""
+        return self.holds.hold_info(i, now)
+
     # ------------------------------------------------------------------------------- inputs
     def set_pose(self, robot: str, t: float, x: float, y: float, theta: float, v: float,
                  omega: float) -> None:
@@ -139,6 +185,29 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
             prev = self._fresh.get(i)
             if prev is None or t >= prev[0]:
                 self._fresh[i] = (t, x, y, theta, v, omega)
+
+    def put_poses(self, idx: np.ndarray, vals: np.ndarray) -> None:
+        """Queue a block of poses (merged at the next tick with the per-robot ones, newest stamp wins).
+
+        Parameters
+        ----------
+        idx : ndarray of int, shape (M,)
+            Slots (distinct).
+        vals : ndarray, shape (M, 6)
+            ``t [s], x [m], y [m], theta [rad], v [m/s], omega [rad/s]`` per slot.
+        """
+        with self._lock:
+            self._fresh_blocks.append((idx, vals))
+
+    def _merge_poses(self) -> None:
+        """Hand the poses received since the last tick to :meth:`tracker.hold.Holds.merge_poses`."""
+        with self._lock:
+            fresh, self._fresh = self._fresh, {}
+            blocks, self._fresh_blocks = self._fresh_blocks, []
+        if fresh:
+            blocks.append((np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh)),
+                           np.array(list(fresh.values()), dtype=float).reshape(-1, 6)))
+        self.holds.merge_poses(blocks)
 
     def submit(self, robot: str, msg: Reference | Cancel | Exception, goal_id: str | None = None) -> None:
         """Queue a decoded reference message (or the error it raised) for the next tick.
@@ -161,6 +230,9 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
     def tick(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
         """Compute one control step at UNIX time ``now``.
 
+        The policy sees the tick first (:meth:`Ownership.before_tick`) and filters its output
+        (:meth:`Ownership.after_tick`).
+
         Returns
         -------
         send : ndarray of int, shape (M,)
@@ -169,6 +241,12 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
             Goal state changes, in order.
         """
         now = time.time() if now is None else now
+        self.policy.before_tick(now)
+        send, events = self._step(now)
+        return self.policy.after_tick(send, events)
+
+    def _step(self, now: float) -> tuple[np.ndarray, list[Event]]:
+        """The control step of :meth:`tick` at ``now`` [s], for every slot."""
         p = self.p
         events: list[Event] = []
         self._apply_inbox(now, events)
@@ -184,7 +262,7 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
         v_new = np.zeros(n)
         w_new = np.zeros(n)
         # stale or implausible poses (grace from acceptance for the first pose): zero, hold, or fail
-        stale = self._pose_holds(now, active, pt, events)
+        stale = self.holds.pose_holds(now, active, pt, events)
         active &= ~stale
         active &= np.isfinite(pt)  # no pose yet (within the grace): nothing to control, nothing sent
         if p.predict:  # pose predicted to now
@@ -234,11 +312,11 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
             t_ref = now - s.ref_t0[idx]
             self.bank.ensure(idx, t_ref, s.goals)
             xr, yr, thr, vr, wr, _, _ = self.bank.sample(idx, t_ref)
-            self._behind(now, idx, t_ref, x[idx], y[idx], xr, yr, thr, vr, wr, events)
+            self.holds.behind(now, idx, t_ref, x[idx], y[idx], xr, yr, thr, vr, wr, events)
             ex, ey, eth = kin.tracking_error(x[idx], y[idx], th[idx], xr, yr, thr, s.d[idx])
             s.ref_x[idx], s.ref_y[idx], s.ref_th[idx] = xr, yr, thr
             s.err_x[idx], s.err_y[idx], s.err_th[idx] = ex, ey, eth
-            self._eval_laws(idx, ex, ey, eth, vr, wr, v_new, w_new, now, events)
+            self.laws.evaluate(idx, ex, ey, eth, vr, wr, v_new, w_new, now, events)
         pidx = np.flatnonzero(active & (phase == Phase.POINT))
         if pidx.size:
             gx, gy = s.goal_x[pidx], s.goal_y[pidx]
@@ -246,7 +324,7 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
             s.ref_x[pidx], s.ref_y[pidx], s.ref_th[pidx] = gx, gy, np.nan
             s.err_x[pidx], s.err_y[pidx], s.err_th[pidx] = ex, ey, np.nan
             z = np.zeros(pidx.size)
-            self._eval_laws(pidx, ex, ey, z, z, z, v_new, w_new, now, events)
+            self.laws.evaluate(pidx, ex, ey, z, z, z, v_new, w_new, now, events)
 
     def _check_goals(self, now, active, phase, x, y, th, v_new, w_new, events) -> None:
         """Goal logic, vectorised (Python only for the carts that change state)."""
@@ -333,7 +411,7 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
                 if same and item.rev <= current.rev:  # a replay (after a reconnection): idempotent
                     log.info("%s: duplicate reference %s (rev %d) ignored", robot, item.goal_id, item.rev)
                     continue
-                why = self._check_start(item, now)
+                why = None if self.policy.continues(item) else self._check_start(item, now)
                 if same and why is not None:  # a revision that cannot start: the goal cannot go on
                     self._finish(i, now, events, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
                                  f"revision {item.rev}: {why}", smooth=True)
@@ -349,6 +427,17 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
                     self._finish(i, now, events, GoalState.PREEMPTED, Reason.PREEMPTED.value,
                                  f"replaced by goal {item.goal_id}", keep_cmd=True)
                 self._accept(i, item, now, events)
+
+    def _check_start(self, goal: Goal, now: float) -> str | None:
+        """Why ``goal``'s start time t0 [s] is refused at ``now`` [s], or None."""
+        p = self.p
+        if goal.t0 < now - p.ref_past_max:
+            return (f"t0 = {goal.t0!r} is {now - goal.t0:.3f} s in the past (more than ref_past_max "
+                    f"{p.ref_past_max:g} s)")
+        if goal.t0 > now + p.ref_future_max:
+            return (f"t0 = {goal.t0!r} is {goal.t0 - now:.3f} s in the future (more than ref_future_max "
+                    f"{p.ref_future_max:g} s)")
+        return None
 
     def _load(self, i: int, goal: Goal, now: float) -> GoalState:
         """Slot ``i`` takes ``goal`` (pose, tolerance, law, phase, reference clock; no hold, progress from
@@ -439,7 +528,20 @@ class TrackerCore(HoldMixin, LawsMixin, ReportsMixin):
                 s.cmd_w[i] = 0.0
 
     def shutdown(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
-        """Fail every active goal with TRACKER_SHUTDOWN; return the slots that must get a zero command."""
+        """Stop as the policy says (:meth:`Ownership.shutdown`; by default :meth:`stop_all`).
+
+        Returns
+        -------
+        send : ndarray of int, shape (M,)
+            Slots that must get a zero command.
+        events : list of Event
+            The goals' ends.
+        """
+        return self.policy.shutdown(now, self.stop_all)
+
+    def stop_all(self, now: float | None = None) -> tuple[np.ndarray, list[Event]]:
+        """Fail every active goal with TRACKER_SHUTDOWN; return the slots that must get a zero command
+        and the events."""
         now = time.time() if now is None else now
         events: list[Event] = []
         s = self.slots

@@ -1,7 +1,9 @@
 """Holds: a goal kept through a short outage or lag, with its cart stopped and its reference clock paused.
 
-:class:`HoldMixin` is part of :class:`tracker.core.TrackerCore` (it works on the core's slot table).
-A cart's goal is *held* (column ``held`` = 1 + index in :data:`wire.states.HOLD_REASONS`) for
+:class:`Holds` is a collaborator of :class:`tracker.core.TrackerCore`: it is given the slot table,
+the reference bank, the parameters and the core's ``finish`` (end a goal), and decides which poses
+are used and which goals are held, failed past their grace or resumed.  A cart's goal is *held*
+(column ``held`` = 1 + index in :data:`wire.states.HOLD_REASONS`) for
 
 - ``POSE_STALE``: its newest pose is older than ``pose_timeout``;
 - ``POSE_JUMP``: a pose further from the last plausible one than the cart can move
@@ -27,15 +29,18 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from tracker.goals import Event, GoalFactory
+from tracker.params import TrackerParams
+from tracker.refbank import RefBank
 from tracker.retime import retime_remaining
-from tracker.slots import ACTIVE_PHASES, Phase
+from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
 from wire.states import HOLD_REASONS, GoalState, Reason
 
-__all__ = ["BEHIND", "HoldMixin", "POSE_JUMP", "POSE_STALE", "hold_code"]
+__all__ = ["BEHIND", "Finish", "Holds", "POSE_JUMP", "POSE_STALE", "hold_code"]
 
 log = logging.getLogger("refcart.tracker")
 
@@ -50,19 +55,44 @@ POSE_JUMP = hold_code(Reason.POSE_JUMP)
 BEHIND = hold_code(Reason.BEHIND)
 _OK_RUN_CAP = 1 << 30
 
+#: ``finish(i, now, events, state, reason, detail, smooth=False, keep_cmd=False)``: end slot ``i``'s goal
+#: (:meth:`tracker.core.TrackerCore._finish`)
+Finish = Callable[..., None]
 
-class HoldMixin:
-    """Pose plausibility, holds and resumes of :class:`tracker.core.TrackerCore`."""
+
+class Holds:
+    """Pose plausibility, holds and resumes of the goals of a slot table.
+
+    Parameters
+    ----------
+    slots : tracker.slots.SlotTable
+        The carts' columns (read and written: poses, ``held``, reference clocks, commands).
+    bank : tracker.refbank.RefBank
+        Its window of a re-timed goal is cleared.
+    params : TrackerParams
+        ``pose_timeout``, ``hold_grace``, ``pose_jump_*``, ``pose_bound``, ``v_max``, ``a_max``,
+        ``reservation_margin``.
+    finish : Finish
+        Ends a goal held past ``hold_grace``.
+    """
+
+    def __init__(self, slots: SlotTable, bank: RefBank, params: TrackerParams, finish: Finish):
+        self.slots = slots
+        self.bank = bank
+        self.p = params
+        self._finish = finish
+        self.poses_implausible = 0  # [-] poses not used: a jump or out of bounds
 
     # ------------------------------------------------------------------------------ poses
-    def _merge_poses(self) -> None:
-        """Merge the poses received since the last tick; implausible ones are counted, not used."""
-        with self._lock:
-            fresh, self._fresh = self._fresh, {}
-            blocks, self._fresh_blocks = self._fresh_blocks, []  # pose batches (tracker.ingest.store_poses)
-        if fresh:
-            blocks.append((np.fromiter(fresh.keys(), dtype=np.intp, count=len(fresh)),
-                           np.array(list(fresh.values()), dtype=float).reshape(-1, 6)))
+    def merge_poses(self, blocks: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Merge pose blocks into the slot table; implausible poses are counted, not used.
+
+        Parameters
+        ----------
+        blocks : list of (ndarray of int, shape (M,), ndarray, shape (M, 6))
+            Slots and their ``t [s], x [m], y [m], theta [rad], v [m/s], omega [rad/s]``, in arrival
+            order (a slot may appear in several blocks: the newest stamp wins).
+        """
         if not blocks:
             return
         s, p = self.slots, self.p
@@ -92,10 +122,24 @@ class HoldMixin:
         s.pth[idx], s.pv[idx], s.pw[idx] = vals[:, 3], vals[:, 4], vals[:, 5]
 
     # ------------------------------------------------------------------------------ holds
-    def _pose_holds(self, now: float, active: np.ndarray, pt: np.ndarray, events: list[Event]) -> np.ndarray:
-        """Start, continue, fail or end the pose holds; returns the mask of pose-held carts (zeroed).
+    def pose_holds(self, now: float, active: np.ndarray, pt: np.ndarray, events: list[Event]) -> np.ndarray:
+        """Start, continue, fail or end the pose holds; pause the held goals' reference clocks.
 
-        ``active``, ``pt`` have shape (n,) (the active carts, their pose stamps [s]).
+        Parameters
+        ----------
+        now : float
+            [s] UNIX time of the tick.
+        active : ndarray of bool, shape (n,)
+            Carts with an active goal.
+        pt : ndarray, shape (n,)
+            [s] stamp of each cart's newest pose (NaN: none yet).
+        events : list of Event
+            Goal failures are appended.
+
+        Returns
+        -------
+        ndarray of bool, shape (n,)
+            The pose-held carts (their command zeroed).
         """
         p, s = self.p, self.slots
         n = active.size
@@ -117,7 +161,7 @@ class HoldMixin:
                 self._finish(i, now, events, GoalState.FAILED, reason.value,
                              f"{what}; held {now - s.held_since[i]:.3f} s > hold_grace {p.hold_grace:g} s")
         for i in np.flatnonzero(active & (cause == 0) & pose_held).tolist():
-            self._resume(i, now, events)
+            self.resume(i, now, events)
         out = active & (cause > 0)
         s.cmd_v[:n][out] = 0.0  # immediate zero, not rate-limited: the pose is unknown
         s.cmd_w[:n][out] = 0.0
@@ -130,7 +174,7 @@ class HoldMixin:
             s.held_tref[i] = now - s.ref_t0[i]
         s.held[i] = code
         s.held_since[i] = now
-        log.info("%s goal %s: held %s", self.robots[i], getattr(s.goals[i], "goal_id", None),
+        log.info("%s goal %s: held %s", s.robots[i], getattr(s.goals[i], "goal_id", None),
                  HOLD_REASONS[code - 1].value)
 
     def _pause_clocks(self, now: float, n: int) -> None:
@@ -141,12 +185,26 @@ class HoldMixin:
             pose = s.held[h] != BEHIND
             s.progress_at[h[pose]] = now  # a pose hold is bounded by hold_grace, not NO_PROGRESS
 
-    def _behind(self, now: float, idx: np.ndarray, t_ref: np.ndarray, x: np.ndarray, y: np.ndarray,
-                xr: np.ndarray, yr: np.ndarray, thr: np.ndarray, vr: np.ndarray, wr: np.ndarray,
-                events: list[Event]) -> None:
-        """BEHIND holds of the path carts ``idx`` (shape (M,)), their poses and samples at ``t_ref``.
+    def behind(self, now: float, idx: np.ndarray, t_ref: np.ndarray, x: np.ndarray, y: np.ndarray,
+               xr: np.ndarray, yr: np.ndarray, thr: np.ndarray, vr: np.ndarray, wr: np.ndarray,
+               events: list[Event]) -> None:
+        """Start and end the BEHIND holds of the carts ``idx``.
 
-        Zeroes ``vr``, ``wr`` in place for the held carts (their reference cart stands still).
+        Parameters
+        ----------
+        now : float
+            [s] UNIX time of the tick.
+        idx : ndarray of int, shape (M,)
+            Slots tracking a reference.
+        t_ref : ndarray, shape (M,)
+            [s] reference time of each.
+        x, y : ndarray, shape (M,)
+            [m] their (predicted) positions.
+        xr, yr, thr, vr, wr : ndarray, shape (M,)
+            Their reference samples [m, m, rad, m/s, rad/s]; ``vr``, ``wr`` are zeroed in place for
+            the held carts (their reference cart stands still).
+        events : list of Event
+            Passed on to :meth:`resume`.
         """
         s, p = self.slots, self.p
         on_path = (s.phase[idx] == Phase.TRACK) & (t_ref < s.dur[idx])
@@ -162,9 +220,9 @@ class HoldMixin:
         vr[held] = 0.0
         wr[held] = 0.0
         for j in np.flatnonzero(held & (lag <= 0.5 * p.reservation_margin)).tolist():
-            self._resume(int(idx[j]), now, events)
+            self.resume(int(idx[j]), now, events)
 
-    def _resume(self, i: int, now: float, events: list[Event]) -> None:
+    def resume(self, i: int, now: float, events: list[Event]) -> None:
         """End slot ``i``'s hold: re-time a path from the cart's pose and last command."""
         s = self.slots
         goal = s.goals[i]
@@ -201,14 +259,3 @@ class HoldMixin:
         d = float(max(now - s.held_since[i], 0.0))
         return {"reason": HOLD_REASONS[code - 1].value, "since": float(s.held_since[i]), "duration": d,
                 "total": float(s.held_total[i] + d)}
-
-    def _check_start(self, goal, now: float) -> str | None:
-        """Why ``goal``'s start time t0 [s] is refused at ``now`` [s], or None."""
-        p = self.p
-        if goal.t0 < now - p.ref_past_max:
-            return (f"t0 = {goal.t0!r} is {now - goal.t0:.3f} s in the past (more than ref_past_max "
-                    f"{p.ref_past_max:g} s)")
-        if goal.t0 > now + p.ref_future_max:
-            return (f"t0 = {goal.t0!r} is {goal.t0 - now:.3f} s in the future (more than ref_future_max "
-                    f"{p.ref_future_max:g} s)")
-        return None

@@ -64,8 +64,7 @@ def store_poses(core: Any, idx: np.ndarray, vals: np.ndarray) -> None:
     The arrays are queued as one block (no per-pose Python); the core merges them with the per-robot
     poses at its next tick, the newest stamp of each slot winning.
     """
-    with core._lock:  # the core's pose inbox (set_pose's): one lock for the whole batch
-        core._fresh_blocks.append((np.asarray(idx, dtype=np.intp), np.asarray(vals, dtype=float)))
+    core.put_poses(np.asarray(idx, dtype=np.intp), np.asarray(vals, dtype=float))
 
 
 class PoseIntake:

@@ -1,29 +1,64 @@
-"""Law evaluation of :class:`tracker.core.TrackerCore`: one call per group of carts sharing a law.
+"""Law evaluation for :class:`tracker.core.TrackerCore`: one call per group of carts sharing a law.
 
-:class:`LawsMixin` works on the core's slot table and goal factory; a failing group fails its goals
-(``NUMERIC_ERROR`` for non-finite inputs, ``LAW_CONDITION`` only for the carts whose sample fails the
-law's condition).
+:class:`LawRunner` is given the slot table's ``law_id`` column (through the table), the goal factory's
+list of laws and the core's ``finish``; a failing group fails its goals (``NUMERIC_ERROR`` for
+non-finite inputs, ``LAW_CONDITION`` only for the carts whose sample fails the law's condition).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 from control import laws
+from tracker.slots import SlotTable
 from wire.states import GoalState, Reason
 
-__all__ = ["LawsMixin"]
+__all__ = ["LawRunner"]
 
 
-class LawsMixin:
-    """Law calls of :class:`tracker.core.TrackerCore` (arrays of shape (M,))."""
+class LawRunner:
+    """Law calls for the carts of a slot table.
 
-    def _eval_laws(self, idx, ex, ey, eth, vr, wr, v_new, w_new, now, events) -> None:
-        """One law call per group of carts sharing a law; a failing group fails its goals."""
+    Parameters
+    ----------
+    slots : tracker.slots.SlotTable
+        Its ``law_id`` column selects each cart's law.
+    law_by_id : list of control.laws.Law
+        ``[law_id] -> law`` (:attr:`tracker.goals.GoalFactory.law_by_id`, grown in place).
+    finish : callable
+        ``finish(i, now, events, state, reason, detail, smooth=False)`` ends slot ``i``'s goal.
+    """
+
+    def __init__(self, slots: SlotTable, law_by_id: list[Any], finish: Callable[..., None]):
+        self.slots = slots
+        self.law_by_id = law_by_id
+        self._finish = finish
+
+    def evaluate(self, idx, ex, ey, eth, vr, wr, v_new, w_new, now, events) -> None:
+        """One law call per group of carts sharing a law; a failing group fails its goals.
+
+        Parameters
+        ----------
+        idx : ndarray of int, shape (M,)
+            Slots evaluated.
+        ex, ey, eth : ndarray, shape (M,)
+            Tracking errors [m, m, rad] in the cart frame.
+        vr, wr : ndarray, shape (M,)
+            Reference speeds [m/s, rad/s].
+        v_new, w_new : ndarray, shape (n,)
+            Commands [m/s, rad/s] of every slot, written at ``idx``.
+        now : float
+            [s] UNIX time of the tick.
+        events : list of Event
+            Goal failures are appended.
+        """
         lid = self.slots.law_id[idx]
         for law_id in np.unique(lid):
             m = lid == law_id
-            law = self.goal_factory.law_by_id[int(law_id)]
+            law = self.law_by_id[int(law_id)]
             args = (ex[m], ey[m], eth[m], vr[m], wr[m])
             finite = np.logical_and.reduce([np.isfinite(a) for a in args])
             sel = idx[m]

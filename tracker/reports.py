@@ -1,4 +1,8 @@
-"""Reports of :class:`tracker.core.TrackerCore` for telemetry: state, progress and hold of a slot."""
+"""Reports for telemetry: the state and progress of a slot's goal, read from the slot table only.
+
+:class:`Reports` is a collaborator of :class:`tracker.core.TrackerCore`, which delegates its
+``telemetry_state`` and ``progress`` to it.
+"""
 
 from __future__ import annotations
 
@@ -6,15 +10,23 @@ import math
 
 import numpy as np
 
-from tracker.slots import ACTIVE_PHASES, Phase
+from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
 
-__all__ = ["ReportsMixin"]
+__all__ = ["Reports"]
 
 _ACTIVE_SET = frozenset(int(p) for p in ACTIVE_PHASES)
 
 
-class ReportsMixin:
-    """Telemetry views of one slot of :class:`tracker.core.TrackerCore`."""
+class Reports:
+    """Telemetry views of one slot of ``slots`` (read only).
+
+    Parameters
+    ----------
+    slots : tracker.slots.SlotTable
+    """
+
+    def __init__(self, slots: SlotTable):
+        self.slots = slots
 
     def telemetry_state(self, i: int) -> tuple[str, str | None]:
         """(state, goal_id) of slot ``i`` for telemetry."""
