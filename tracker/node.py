@@ -86,6 +86,7 @@ class TrackerNode:
         self.session = session
         self.keys = keys or Keys()
         self.core = core or TrackerCore(params)
+        self.policy = self.core.policy  # which carts this tracker speaks for (tracker.ownership)
         self.p = self.core.p
         self.tid = self.p.tracker_id
         self._encoder = CmdEncoder(self.tid)
@@ -114,7 +115,7 @@ class TrackerNode:
         self._stage_ticks = 0  # [-] ticks summed in _stage_sum (reset at each stats line)
         self._stats_pub = declare_publisher(session, self.keys.stats(self.tid), "stats")
         self._token = session.liveliness().declare_token(self.keys.alive_tracker(self.tid))
-        self.goals = GoalBoard(session, self.keys, self.tid, self._may_report)  # queryable + repeats
+        self.goals = GoalBoard(session, self.keys, self.tid, self.policy.may_report)  # queryable + repeats
         # poses go through a bounded ring (newest win) drained by the loop: no backlog can build up
         # behind a busy interpreter, as it would with a callback per sample
         import zenoh
@@ -194,7 +195,7 @@ class TrackerNode:
 
     def _reference(self, sample) -> None:
         robot = self._robot(str(sample.key_expr))
-        if robot is None:
+        if robot is None or not self.policy.wants(robot):  # a fleet tracker's cold robot: not for the core
             return
         raw = sample.payload.to_bytes()
         try:
@@ -229,10 +230,6 @@ class TrackerNode:
         payload = st.encode()
         self.goals.record(st, payload)
         self._outbox.put(("status", ev, payload))
-
-    def _may_report(self, robot: str) -> bool:
-        """Whether this tracker speaks for the active goal of ``robot`` (goal board; see fleet.py)."""
-        return True
 
     def _work(self) -> None:
         """Worker: declare publishers, publish status messages in order, log transitions."""
@@ -289,7 +286,7 @@ class TrackerNode:
             if not send.size:
                 return
         try:
-            payloads = command_payloads(self.core, send, now, self._encoder, self._cmd_epochs(send))
+            payloads = command_payloads(self.core, send, now, self._encoder, self.policy.cmd_epochs(send))
         except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
             log.error("commands not published: %s", exc)
             return
@@ -311,7 +308,7 @@ class TrackerNode:
         finite = np.isfinite(v) & np.isfinite(w)
         v, w = np.where(finite, v, 0.0), np.where(finite, w, 0.0)
         q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
-        epoch = self._cmd_epochs(send)  # the claim epochs of a fleet tracker (0 in a batch: none)
+        epoch = self.policy.cmd_epochs(send)  # the claim epochs of a fleet tracker (0 in a batch: none)
         rec = np.empty(send.size, CMD_DTYPE)
         rec["t"], rec["seq"], rec["v"], rec["omega"] = now, s.seq[send], v, w
         rec["epoch"] = 0 if epoch is None else np.maximum(np.asarray(epoch, dtype=np.int64), 0)
@@ -337,15 +334,6 @@ class TrackerNode:
                 pub.put(enc.encode(rec[part]))
             except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
                 log.error("command batch to %s not published: %s", name, exc)
-
-    def _cmd_epochs(self, send: np.ndarray) -> list[int] | None:
-        """Claim epochs of the commands of slots ``send`` (None: not a fleet tracker; see fleet.py)."""
-        return None
-
-    def _tel_speaks(self, slots: np.ndarray) -> np.ndarray:
-        """Per slot of ``slots`` (shape (M,)): whether this tracker publishes its telemetry (all here; a
-        fleet tracker only its owned robots', see fleet.py)."""
-        return np.ones(slots.size, dtype=bool)
 
     def stats(self, now: float | None = None) -> TrackerStats:
         """Current loop statistics as the stats payload."""
@@ -417,6 +405,10 @@ class TrackerNode:
         for _ in range(min(len(self._repeats), REPEATS_PER_TICK)):  # spread: no burst for the worker
             robot, payload = self._repeats.popleft()
             self._outbox.put(("repeat", robot, payload))
+        for ev in self.policy.take_quiet():  # goals taken over with no status to publish: answered now
+            self.goals.record_state(ev.robot, ev.goal_id, ev.state.value, ev.reason, ev.detail)
+            log.info("%s goal %s: answered by this tracker now (%s, taken over)", ev.robot, ev.goal_id,
+                     ev.state.value)
         c4 = time.perf_counter()
         self.telemetry.publish(now, n)
         self._stats(now)

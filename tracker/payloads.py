@@ -75,7 +75,7 @@ def telemetry_frame(core: TrackerCore, idx: np.ndarray, now: float) -> tuple[np.
 
     The same numbers as :func:`telemetry_payload` (state, pose, reference and error, command, progress,
     hold), from the slot arrays in a few numpy operations; only path goals read their goal object
-    (:meth:`tracker.reports.ReportsMixin.progress`, the distance along the path).
+    (:meth:`tracker.reports.Reports.progress`, the distance along the path).
 
     Returns
     -------

@@ -16,14 +16,18 @@ Pure logic, thread-safe for :meth:`HotSet.is_hot` (called from Zenoh callbacks) 
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from tracker.claims import rendezvous_ranking
-from tracker.goals import Event, is_retimed
-from tracker.slots import ACTIVE_PHASES, Phase
+from tracker.goals import Event, Goal, is_retimed
+from tracker.refbank import RefBank
+from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
 from wire.errors import ProtocolError
 from wire.payloads import Cancel, decode_reference_message
 from wire.states import TERMINAL_STATES, GoalState
+
+__all__ = ["HOT_DEPTH", "HotSet", "HotStandby"]
 
 log = logging.getLogger("refcart.fleet")
 
@@ -34,7 +38,6 @@ _STATE_RANK = {GoalState.ACCEPTED: 0, GoalState.EXECUTING: 1, GoalState.PARKING:
 def _rank(state: str) -> int:
     return 3 if state in TERMINAL_STATES else _STATE_RANK.get(GoalState(state), 0)
 
-__all__ = ["HOT_DEPTH", "HotSet"]
 
 #: owner + one standby
 HOT_DEPTH = 2
@@ -84,34 +87,55 @@ class HotSet:
 
 
 class HotStandby:
-    """Mixin of :class:`tracker.fleet.FleetCore`: warm the robots that become hot, cool the others,
-    and tell which of a standby's goal events are news when it takes a robot over.
+    """The hot set of a fleet tracker's core: warm the robots that become hot, cool the others, and
+    tell which of a standby's goal events are news when it takes a robot over.
 
     A robot that becomes hot with no goal running gets its retained reference (unless the wire says
     that goal ended); a robot that is no longer hot (nor claimed) has its goal dropped from the core
     silently: no event, no command (the owner and standby carry it on).
+
+    Parameters
+    ----------
+    hot : HotSet
+        This tracker's rank test.
+    slots : tracker.slots.SlotTable
+        The core's slot table (a cooled robot's goal is dropped from it).
+    bank : tracker.refbank.RefBank
+        The core's reference bank (a cooled robot's window is cleared).
+    submit : callable
+        ``submit(robot, msg)``: queue a reference for the core (:meth:`tracker.core.TrackerCore.submit`).
     """
 
-    hot: HotSet
-    _hot_now: frozenset[str] = frozenset()
-    _continuing: set[str]  # goal ids submitted by continue_goal, not yet accepted
-    quiet: list[Event]  # taken-over goals' states to record on the goal board (tracker.fleet)
+    def __init__(self, hot: HotSet, slots: SlotTable, bank: RefBank, submit: Callable[[str, Any], None]):
+        self.hot = hot
+        self.slots = slots
+        self.bank = bank
+        self._submit = submit
+        self.member: Any = None  # tracker.member.FleetMember: wire status, retained references
+        self._hot_now: frozenset[str] = frozenset()
+        self._continuing: set[str] = set()  # goal ids submitted by continue_goal, not yet accepted
+        self.pending: dict[str, list[Event]] = {}  # robot -> state changes of its goal not published
+        #: state changes of owned robots' goals not published because the wire already says them (a goal
+        #: taken over): the node records them on its goal board, so that it answers for those goals
+        self.quiet: list[Event] = []
 
-    def _update_hot(self, member, live: frozenset[str], held: frozenset[str]) -> None:
+    def update(self, live: frozenset[str], held: frozenset[str]) -> None:
+        """The live members and this tracker's claims changed (or not): warm and cool robots."""
+        member = self.member
         self.hot.set_live(live)
-        now_hot = frozenset(r for r in self.robots if self.hot.is_hot(r)) | held
+        s = self.slots
+        now_hot = frozenset(r for r in s.robots if self.hot.is_hot(r)) | held
         before = self._hot_now
         self._hot_now = now_hot
-        s = self.slots
         for r in now_hot - before:
-            i = self.index.get(r)
+            i = s.index.get(r)
             if i is not None and s.phase[i] in ACTIVE_PHASES:
                 continue
             msg = member.retained_goal(r)
             if msg is not None:
                 self.continue_goal(r, msg)
         for r in before - now_hot:
-            i = self.index.get(r)
+            i = s.index.get(r)
             if i is None or s.phase[i] not in ACTIVE_PHASES:
                 continue
             s.goals[i] = None
@@ -119,25 +143,26 @@ class HotStandby:
             s.cmd_v[i] = 0.0
             s.cmd_w[i] = 0.0
             self.bank.clear(i)
-            self._standby.pop(r, None)
+            self.pending.pop(r, None)
 
-    def continue_goal(self, robot: str, msg) -> None:
+    def continue_goal(self, robot: str, msg: Any) -> None:
         """Submit the reference of a goal already running in the fleet (retained, caught up, resumed):
         its start time t0 may be long past, it is continued where it stands, not refused as stale."""
         self._continuing.add(msg.goal_id)
-        self.submit(robot, msg)
+        self._submit(robot, msg)
 
-    def _check_start(self, goal, now: float) -> str | None:
+    def continues(self, goal: Goal) -> bool:
+        """Whether ``goal`` was submitted by :meth:`continue_goal` (asked once, when the core takes it)."""
         if goal.goal_id in self._continuing:
             self._continuing.discard(goal.goal_id)
-            return None
-        return super()._check_start(goal, now)
+            return True
+        return False
 
     def wants(self, robot: str) -> bool:
         """Whether a reference for ``robot`` goes to the core now (hot by rank, or claimed)."""
         return robot in self._hot_now or self.hot.is_hot(robot)
 
-    def _news(self, ev: Event, resumed: bool = False) -> bool:
+    def news(self, ev: Event, resumed: bool = False) -> bool:
         """Whether ``ev`` is ahead of the last status on the wire for its robot (no repeats, no
         regressions).  On a takeover of a goal the wire says is running, the standby's own end of it
         (it may have missed poses) is not news: the goal was resumed instead."""
@@ -151,8 +176,8 @@ class HotStandby:
             return True
         return _rank(ev.state.value) > _rank(wire[1])
 
-    def _quiet(self, ev: Event) -> None:
-        """Keep ``ev`` for the goal board (``self.quiet``) if the wire says exactly that state of that goal:
+    def keep_quiet(self, ev: Event) -> None:
+        """Keep ``ev`` for the goal board (:attr:`quiet`) if the wire says exactly that state of that goal:
         a goal this tracker now drives, taken over with no change to publish; regressions and ends are not
         kept."""
         wire = self.member.wire_status.get(ev.robot) if self.member is not None else None
@@ -160,7 +185,7 @@ class HotStandby:
                 and ev.state.value not in TERMINAL_STATES):
             self.quiet.append(ev)
 
-    def _resume_takeover(self, robot: str) -> bool:
+    def resume_takeover(self, robot: str) -> bool:
         """On takeover from a tracker that was driving the robot until just now: if the wire says a
         goal is running and this core does not run it (it ended here on standby, e.g. after missing
         poses while paused, or was never received), re-submit its reference.  Returns True if so.
@@ -171,10 +196,10 @@ class HotStandby:
         wire = m.wire_status.get(robot)
         if wire is None or wire[0] is None or wire[1] in TERMINAL_STATES or not m.recently_driven(robot):
             return False
-        i = self.index.get(robot)
-        goal = self.slots.goals[i] if i is not None else None
-        with m._lock:
-            ref = m.references.get(robot)
+        s = self.slots
+        i = s.index.get(robot)
+        goal = s.goals[i] if i is not None else None
+        ref = m.reference(robot)
         if ref is None:
             return False
         try:
@@ -183,7 +208,7 @@ class HotStandby:
             return False
         if getattr(msg, "goal_id", None) != wire[0] or isinstance(msg, Cancel):
             return False
-        if (goal is not None and goal.goal_id == wire[0] and self.slots.phase[i] in ACTIVE_PHASES
+        if (goal is not None and goal.goal_id == wire[0] and s.phase[i] in ACTIVE_PHASES
                 and goal.rev >= msg.rev):  # it runs that goal at its newest revision
             return False
         log.info("%s: resuming goal %s (it had ended on standby)", robot, wire[0])

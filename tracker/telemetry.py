@@ -15,7 +15,7 @@ carts due (numpy over the slot arrays, no per-cart Python but the path goals' pr
   seen by a batch consumer costs the tick one frame and one put, not 200 JSON encodes and puts.
 
 A row with a non-finite number is never published (logged); a fleet tracker publishes only the
-telemetry of the robots it owns (:meth:`tracker.node.TrackerNode._tel_speaks`).
+telemetry of the robots it owns (:meth:`tracker.ownership.Ownership.speaks`).
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ class TelemetryOut:
     Parameters
     ----------
     node : tracker.node.TrackerNode
-        Its session, keys, params, core, id, ``_declare`` and ``_tel_speaks`` are used.
+        Its session, keys, params, core, id, ``_declare`` and ``policy`` are used.
     """
 
     def __init__(self, node: Any):
@@ -122,7 +122,7 @@ class TelemetryOut:
         rows = np.flatnonzero((due | in_batch) & np.isfinite(core.slots.pt[:n]))
         if rows.size == 0:
             return
-        rows = rows[node._tel_speaks(rows)]
+        rows = rows[node.policy.speaks(rows)]
         if rows.size == 0:
             return
         rec, goal_ids, ok = telemetry_frame(core, rows, now)

@@ -11,15 +11,13 @@
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 
 from control import kinematics as kin
 from planner.api import plan
 from planner.reference.standing import standing_reference
 from tracker.core import TrackerCore
-from tracker.fleet import FleetCore
+from tracker.fleet import FleetOwnership
 from tracker.goals import Event
 from tracker.params import TrackerParams
 from wire.payloads import Reference
@@ -128,28 +126,30 @@ class _Member:
     def __init__(self) -> None:
         self.wire_status: dict = {}
         self.references: dict = {}
-        self._lock = threading.Lock()
+
+    def reference(self, robot: str) -> tuple[float, bytes] | None:
+        return self.references.get(robot)
 
     def recently_driven(self, robot: str) -> bool:
         return True
 
 
 def test_a_fleet_tracker_taking_over_runs_the_newest_revision_and_publishes_its_re_timing():
-    core = FleetCore(TrackerParams(tracker_id="t"))
+    policy = FleetOwnership("t")
+    core = TrackerCore(TrackerParams(tracker_id="t"), policy=policy)
     core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.0, 0.0)
     core.submit("c", _msg("g", T0, plan((0.0, 0.0, 0.0), (3.0, 0.0, 0.0))))
-    core.tick(T0)  # no member: a plain core
-    member = core.member = _Member()
+    core.tick(T0)  # not joined to a fleet: a plain core
+    standby = policy.standby
+    member = standby.member = _Member()
     member.wire_status["c"] = ("g", "executing")
     member.references["c"] = (T0, _msg("g", T0, plan((0.0, 0.0, 0.0), (3.0, 0.0, 0.0))).encode())
-    assert not core._resume_takeover("c")  # positive control: it runs that revision already
+    assert not standby.resume_takeover("c")  # positive control: it runs that revision already
     stand = standing_reference((0.0, 0.0, 0.0), 0.0, 0.0, 60.0)
     member.references["c"] = (T0 + 0.1, _msg("g", T0 + 0.1, stand, rev=2).encode())
-    assert core._resume_takeover("c")  # the retained revision is newer: submitted
-    core.member = None
+    assert standby.resume_takeover("c")  # the retained revision is newer: submitted
     _, ev = core.tick(T0 + 0.1)
     assert [(e.goal_id, e.state.value, e.detail) for e in ev] == [("g", "executing", "re-timed (rev 2)")]
     assert core.slots.goals[core.index["c"]].rev == 2
-    core.member = member
-    assert core._news(ev[0])  # a re-timing of the state the wire has is news
-    assert not core._news(Event("c", "g", GoalState.EXECUTING))  # a plain repeat is not
+    assert standby.news(ev[0])  # a re-timing of the state the wire has is news
+    assert not standby.news(Event("c", "g", GoalState.EXECUTING))  # a plain repeat is not
