@@ -3,8 +3,8 @@
 :class:`TrackerNode` owns the Zenoh side: the pose ring and the reference subscriber, per-robot
 command/telemetry/status publishers (declared by a worker thread), a liveliness token and the stats
 key, and runs the core in a :class:`process.loop.FixedRateLoop` (its thread optionally under SCHED_FIFO,
-``rt_priority``).  Commands are built by :func:`command_payloads`; telemetry (one batch per tick, the
-per-robot keys on demand) by :class:`tracker.telemetry.TelemetryOut`.
+``rt_priority``).  Commands are built by :func:`tracker.payloads.command_payloads`; telemetry (one
+batch per tick, the per-robot keys on demand) by :class:`tracker.telemetry.TelemetryOut`.
 
 The receive path (:mod:`tracker.ingest`): per-robot poses (``P/*/pose``) and pose batches
 (``P/batch/*/pose``) are drained from bounded rings at each tick, the newest per key; robots get a
@@ -38,7 +38,10 @@ from tracker.goalboard import GoalBoard
 from tracker.goals import Event
 from tracker.ingest import MAX_POSE_AHEAD, PoseIntake
 from tracker.params import TrackerParams
-from tracker.payloads import command_payloads, telemetry_payload, telemetry_payloads
+from tracker.payloads import (
+    command_payloads,
+    telemetry_payload,  # noqa: F401 - old path, still imported by tests/wire/test_codecs.py
+)
 from tracker.slots import ACTIVE_PHASES
 from tracker.telemetry import TelemetryOut
 from wire.batch import CMD_DTYPE, BatchEncoder
@@ -48,7 +51,7 @@ from wire.keys import Keys
 from wire.payloads import MAX_SMALL_BYTES, Status, TrackerStats, decode_reference_message
 from wire.states import GoalState
 
-__all__ = ["TrackerNode", "command_payloads", "telemetry_payload", "telemetry_payloads"]
+__all__ = ["TrackerNode"]
 
 log = logging.getLogger("refcart.tracker")
 

@@ -210,7 +210,7 @@ def test_max_rates_helper_sees_a_jump():
 def test_telemetry_carries_the_hold_and_refuses_an_unknown_hold_reason(ref):
     import json
 
-    from tracker.node import telemetry_payload
+    from tracker.payloads import telemetry_payload
     from wire.errors import ProtocolError
     from wire.payloads import Telemetry
     from wire.schema import validate_schema

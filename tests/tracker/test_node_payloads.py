@@ -7,8 +7,8 @@ import json
 import numpy as np
 
 from tracker.core import TrackerCore
-from tracker.node import telemetry_payload, telemetry_payloads
 from tracker.params import TrackerParams
+from tracker.payloads import telemetry_payload, telemetry_payloads
 from wire.payloads import Reference, Telemetry
 
 

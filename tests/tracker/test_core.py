@@ -1,4 +1,5 @@
-"""The tracker's pure parts without Zenoh: fixed-rate schedule, reference bank, vectorised core."""
+"""The vectorised core (:class:`tracker.core.TrackerCore`) offline: limits, one cart equal to many, goal
+logic, holds, numeric and law failures, shutdown."""
 
 from __future__ import annotations
 
@@ -12,61 +13,13 @@ from control import kinematics as kin
 from planner.api import plan
 from planner.reference.parking import ParkingReference
 from planner.reference.trajectory import RefSample
-from process.loop import FixedRateLoop
 from tracker.core import TrackerCore
 from tracker.params import TrackerParams
-from tracker.refbank import RefBank
 from tracker.slots import Phase
 from wire.payloads import Reference
 from wire.schema import EXAMPLES_DIR
 
 T0 = 1_000_000.0  # [s] a UNIX-like time origin for the offline runs
-
-
-class FakeClock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-    def sleep(self, dt):
-        self.t += dt
-
-
-def test_loop_uses_absolute_deadlines_counts_overruns_and_never_bursts():
-    clock = FakeClock()
-    loop = FixedRateLoop(100.0, clock=clock, sleep=clock.sleep)
-    starts, ks = [], []
-
-    def step(k, deadline):
-        starts.append(clock.t)
-        ks.append(k)
-        assert clock.t >= deadline - 1e-12
-        clock.t += 0.001 if k != 3 else 0.0255  # tick 3 overruns by more than two periods
-
-    loop.run(step, max_ticks=8)
-    assert ks == [0, 1, 2, 3, 6, 7, 8, 9]
-    assert loop.overruns == 2
-    assert min(np.diff(starts)) >= 0.01 - 1e-9  # no back-to-back catch-up ticks
-    assert starts[4] == pytest.approx(0.06)  # the next deadline on the original grid
-    snap = loop.snapshot()
-    assert snap.ticks == 8 and snap.tick_max == pytest.approx(0.0255)
-
-
-def test_reference_bank_matches_the_planner_sample():
-    ref = plan((0.0, 0.0, 0.0), (2.0, 1.0, 1.57))
-    park = ParkingReference.within_limits((1.0, 1.0, 3.1), amplitude=0.3)
-    bank = RefBank(2)
-    rng = np.random.default_rng(1)
-    for slot, r, t_from in ((0, ref, 0.7), (1, park, 3.0)):
-        bank.fill(slot, r, t_from)
-        t = t_from + rng.uniform(0.0, (bank.width - 1) * bank.dt, 500)
-        got = bank.sample(np.full(t.size, slot), t)
-        want = r.sample(t)
-        assert np.max(np.hypot(got[0] - want.x, got[1] - want.y)) < 1e-6
-        assert np.max(np.abs(kin.wrap_angle(got[2] - want.theta))) < 1e-6
-        assert np.max(np.abs(got[3] - want.v)) < 1e-4 and np.max(np.abs(got[4] - want.omega)) < 1e-4
 
 
 def run_closed_loop(core: TrackerCore, poses: dict[str, list[float]], seconds: float, move: bool = True):
