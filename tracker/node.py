@@ -64,7 +64,8 @@ BATCH_RING_CAPACITY = 256
 GC_FULL_PERIOD = 600.0  # [s] between two full garbage collections (see TrackerNode._gc)
 _ENCODER_CACHE = 64  # [-] command-batch encoders kept (one per sim and set of driven carts)
 #: [-] status repeats (tracker.goalboard) handed to the worker per tick: the goals accepted together fall
-#: due together, and a thousand puts at once on the worker thread would hold the interpreter for ~10 ms
+#: due together, and a thousand puts at once on the worker thread would hold the interpreter (GIL) for
+#: a large part of a period
 REPEATS_PER_TICK = 32
 _ACTIVE_CODES = np.array([int(p) for p in ACTIVE_PHASES], dtype=np.int8)
 
@@ -352,10 +353,11 @@ class TrackerNode:
     def _gc(self) -> None:
         """Keep the cyclic garbage collector's full passes out of the ticks.
 
-        A full (generation 2) collection over 1000 carts' goals and arrays takes 30-45 ms, two
-        periods at 50 Hz.  Every survivor is frozen once a second (``gc.freeze``: never scanned again),
-        so a collection only scans what the last second allocated; every :data:`GC_FULL_PERIOD` the
-        frozen objects are unfrozen and collected once, so cyclic garbage cannot pile up.
+        A full (generation 2) collection scans every goal and array of the fleet: with a thousand
+        carts it lasts longer than a control period.  Every survivor is frozen once a second
+        (``gc.freeze``: never scanned again), so a collection only scans what the last second
+        allocated; every :data:`GC_FULL_PERIOD` the frozen objects are unfrozen and collected once, so
+        cyclic garbage cannot pile up.
         """
         mono = time.monotonic()
         if mono - self._last_full_gc >= GC_FULL_PERIOD:
@@ -442,8 +444,8 @@ class TrackerNode:
     def _realtime(self) -> None:
         """Run the calling (loop) thread under SCHED_FIFO at ``rt_priority`` (0: leave it as it is).
 
-        A control loop's usual deployment: its ~3 ms of work per 20 ms period is not queued behind the
-        other processes of a busy host.  Only this thread: the outbox worker and Zenoh's threads keep
+        A control loop's usual deployment: its work each period is not queued behind the other
+        processes of a busy host.  Only this thread: the outbox worker and Zenoh's threads keep
         their scheduling.  Without the privilege (CAP_SYS_NICE) it says so and runs as it is.
         """
         prio = int(getattr(self.p, "rt_priority", 0))

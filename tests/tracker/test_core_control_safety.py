@@ -82,7 +82,7 @@ def test_the_switch_from_path_to_parking_is_rate_limited(ref):
 
 
 def test_positive_control_zeroing_on_preempt_would_be_caught(ref):
-    """The same run with the old behaviour (the command zeroed when a goal is preempted) violates a_max."""
+    """The same run with the command zeroed when a goal is preempted violates a_max (the check can fail)."""
     core = cruising(ref)
     p = core.p
     dt = 1.0 / p.rate

@@ -32,7 +32,7 @@ def ref(mode: str, goal=(1.0, 0.0, 0.0), robot: str = "c", **kw) -> Reference:
 @pytest.mark.parametrize(("mode", "law", "d"), [
     ("point", None, catalogue.default_d("eq14")),  # the tracker's default point law at its default d
     ("park", None, 0.0),
-    ("point", {"name": "eq13", "gains": {}}, 0.0),  # eq13's own d (was 0.2 m and failed)
+    ("point", {"name": "eq13", "gains": {}}, 0.0),  # eq13's own d (it needs d = 0)
     ("point", {"name": "eq14", "gains": {}}, catalogue.DEFAULT_POINT_D),
     ("park", {"name": "eq26", "gains": {}}, catalogue.DEFAULT_TRACKING_D),
 ])

@@ -202,7 +202,7 @@ def test_references_starting_too_far_from_now_are_invalid_naming_t0(ref, dt0, ok
 
 
 def test_max_rates_helper_sees_a_jump():
-    """Positive control of the pair check used above: the preemption jump of issue 12 is caught."""
+    """Positive control of the pair check used above: a jump from 0.5 m/s to rest in one tick is caught."""
     cmds = [(0.0, 0.502, 0.0, True), (0.02, -0.018, 0.0, True)]
     assert rate_violations(cmds, 0.02, 1.5, 6.0) and max_rates(cmds, 0.02)[0] == pytest.approx(26.0)
 

@@ -1,10 +1,10 @@
 """Hostile input on every key the tracker, the sim and the service subscribe to, against the real
 processes over real Zenoh: nothing kills a process, and a legitimate goal still succeeds.
 
-Issue 12's payloads: a pose whose ``x`` has 401 digits ("int too large to convert to float" killed
-the tracker), and ``"[" * 5000 + "]" * 5000`` (maximum recursion depth), on ``refcart/cart1/pose``
-and on ``refcart/cart1/cmd`` (the same two killed the sim).  Then 10,000 random and adversarial
-payloads on every subscribed key (a bounded, seeded loop).
+Two payloads that break a naive JSON decoder: a pose whose ``x`` has 401 digits ("int too large to
+convert to float") and ``"[" * 5000 + "]" * 5000`` (maximum recursion depth), on ``refcart/cart1/pose``
+and on ``refcart/cart1/cmd``.  Then 10,000 random and adversarial payloads on every subscribed key (a
+bounded, seeded loop).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from harness.service import start_service
 from wire import batch as B
 from wire.keys import Keys
 
-KEYS = Keys()  # the default prefix "refcart": the keys of the issue
+KEYS = Keys()  # the default prefix "refcart": the keys the processes use by default
 START_TIMEOUT = 60.0
 GOAL_TIMEOUT = 60.0
 X401 = b'{"t": 1.0, "x": ' + b"1" * 401 + b', "y": 0.0, "theta": 0.0}'
@@ -37,7 +37,7 @@ def park_goal(session, robot: str, goal: tuple[float, float, float], goal_id: st
     session.put(KEYS.reference(robot), json.dumps(msg).encode())
 
 
-def test_issue12_payloads_on_pose_and_cmd_keep_tracker_and_sim_alive(procs, zenoh_hub):
+def test_huge_number_and_deep_nesting_on_pose_and_cmd_keep_tracker_and_sim_alive(procs, zenoh_hub):
     session = zenoh_hub.session
     with Recorder(session, KEYS.all("status")) as status:
         sim = procs.refcart("sim", "sim", "--robots", "2", "--rate", "50")

@@ -113,8 +113,8 @@ def test_tracker_flags_refuse_out_of_range_values(argv, needle, capsys):
 
 
 def test_send_point_goal_with_eq13_runs_it_at_d_zero_end_to_end():
-    """The README's `refcart send --robot cart1 --point 0.6,0.4 --law eq13 --wait` (it used to fail with
-    INVALID_REFERENCE: eq13 needs d = 0 and the tracker gave it 0.2 m); eq14 is the positive control.
+    """The README's `refcart send --robot cart1 --point 0.6,0.4 --law eq13 --wait` succeeds: eq13 needs
+    d = 0 and runs at its own d, not the tracker's default; eq14 is the positive control.
     (13) brings the mid-axle point in slowly (the paper's §4: no smooth law stabilises M exponentially),
     hence the loose position tolerance."""
     with ZenohHub() as hub, Procs("test_process_cli/eq13", hub) as procs:
