@@ -3,8 +3,9 @@
 :class:`TrackerNode` owns the Zenoh side: the pose ring and the reference subscriber, per-robot
 command/telemetry/status publishers (declared by a worker thread), a liveliness token and the stats
 key, and runs the core in a :class:`process.loop.FixedRateLoop` (its thread optionally under SCHED_FIFO,
-``rt_priority``).  Commands are built by :func:`tracker.payloads.command_payloads`; telemetry (one
-batch per tick, the per-robot keys on demand) by :class:`tracker.telemetry.TelemetryOut`.
+``rt_priority``).  Commands are published by :class:`tracker.cmdout.CommandOut`, telemetry (one
+batch per tick, the per-robot keys on demand) by :class:`tracker.telemetry.TelemetryOut`; which carts
+it speaks for is its core's ownership policy (:mod:`tracker.ownership`).
 
 The receive path (:mod:`tracker.ingest`): per-robot poses (``P/*/pose``) and pose batches
 (``P/batch/*/pose``) are drained from bounded rings at each tick, the newest per key; robots get a
@@ -26,26 +27,21 @@ import queue
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from control import kinematics as kin
 from process.loop import FixedRateLoop
+from tracker.cmdout import CommandOut
 from tracker.core import TrackerCore
 from tracker.goalboard import GoalBoard
 from tracker.goals import Event
 from tracker.ingest import MAX_POSE_AHEAD, PoseIntake
 from tracker.params import TrackerParams
-from tracker.payloads import (
-    command_payloads,
-    telemetry_payload,  # noqa: F401 - old path, still imported by tests/wire/test_codecs.py
-)
+from tracker.payloads import command_payloads, telemetry_payload  # noqa: F401 - tests/wire/test_codecs.py's paths
 from tracker.slots import ACTIVE_PHASES
 from tracker.telemetry import TelemetryOut
-from wire.batch import CMD_DTYPE, BatchEncoder
-from wire.codecs import CmdEncoder, decode_pose
+from wire.codecs import decode_pose
 from wire.errors import ProtocolError
 from wire.keys import Keys
 from wire.payloads import MAX_SMALL_BYTES, Status, TrackerStats, decode_reference_message
@@ -62,7 +58,6 @@ POSE_RING_CAPACITY = 65536
 #: pose batches buffered between two ticks (a few per sim)
 BATCH_RING_CAPACITY = 256
 GC_FULL_PERIOD = 600.0  # [s] between two full garbage collections (see TrackerNode._gc)
-_ENCODER_CACHE = 64  # [-] command-batch encoders kept (one per sim and set of driven carts)
 #: [-] status repeats (tracker.goalboard) handed to the worker per tick: the goals accepted together fall
 #: due together, and a thousand puts at once on the worker thread would hold the interpreter (GIL) for
 #: a large part of a period
@@ -93,20 +88,15 @@ class TrackerNode:
         self.policy = self.core.policy  # which carts this tracker speaks for (tracker.ownership)
         self.p = self.core.p
         self.tid = self.p.tracker_id
-        self._encoder = CmdEncoder(self.tid)
         self.loop = FixedRateLoop(self.p.rate, window=self.p.stats_window)
         # publishers are declared, and status messages (RELIABLE, BLOCK) sent, by a worker thread:
         # a burst of new robots or of goal transitions never stalls the control loop; until a
         # robot's publishers exist its commands go out through session.put with the same QoS
-        self._cmd_pubs: dict[int, Any] = {}
-        self._cmd_asked: set[int] = set()  # slots whose cmd publisher was requested
         self.telemetry = TelemetryOut(self)
         self._status_pubs: dict[str, Any] = {}
         self._declared = 0  # slots whose publishers were requested
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()
         self._repeats: deque[tuple[str, bytes]] = deque()  # status repeats not yet handed to the worker
-        self._put_opts = {kind: {k: v for k, v in publisher_options(kind).items() if k != "reliability"}
-                          for kind in ("cmd", "telemetry")}
         self._worker = threading.Thread(target=self._work, name="tracker-outbox", daemon=True)
         self._worker.start()
         self.poses_rejected = 0
@@ -132,8 +122,9 @@ class TrackerNode:
                                                      zenoh.handlers.RingChannel(POSE_RING_CAPACITY))
         self._batch_ring = session.declare_subscriber(self.keys.all_batches("pose"),
                                                       zenoh.handlers.RingChannel(BATCH_RING_CAPACITY))
-        self._batch_pubs: dict[str, Any] = {}  # sim -> publisher of its command batches
-        self._batch_encoders: dict[tuple[str, bytes], BatchEncoder] = {}
+        cmd_put = {k: v for k, v in publisher_options("cmd").items() if k != "reliability"}
+        self.commands = CommandOut(session, self.keys, self.core, self.intake, declare_publisher, cmd_put,
+                                   lambda i, robot: self._outbox.put(("declare_cmd", i, robot)))
         self._ref_sub = session.declare_subscriber(self.keys.all("reference"), self._on_reference)
 
     # ------------------------------------------------------------------------- subscribers
@@ -248,7 +239,7 @@ class TrackerNode:
                                                              "telemetry"))
                 elif item[0] == "declare_cmd":
                     _, i, robot = item
-                    self._cmd_pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
+                    self.commands.pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
                 elif item[0] == "status":
                     _, ev, payload = item
                     self._status_pub(ev.robot).put(payload)
@@ -272,72 +263,6 @@ class TrackerNode:
         done = threading.Event()
         self._outbox.put(("flush", done))
         done.wait(timeout)
-
-    def _put(self, i: int, kind: str, pubs: dict[int, Any], key: Callable[[str], str],
-             payload: bytes) -> None:
-        pub = pubs.get(i)
-        if pub is not None:
-            pub.put(payload)
-        else:
-            self.session.put(key(self.core.robots[i]), payload, **self._put_opts[kind])
-
-    def _send_cmds(self, send: np.ndarray, now: float) -> None:
-        sim = self.intake.route(send, time.monotonic())
-        batched = sim >= 0
-        if batched.any():
-            self._send_cmd_batches(send[batched], sim[batched], now)
-            send = send[~batched]
-            if not send.size:
-                return
-        try:
-            payloads = command_payloads(self.core, send, now, self._encoder, self.policy.cmd_epochs(send))
-        except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
-            log.error("commands not published: %s", exc)
-            return
-        pubs, asked = self._cmd_pubs, self._cmd_asked
-        for i, payload in zip(send.tolist(), payloads, strict=True):
-            pub = pubs.get(i)
-            if pub is not None:
-                pub.put(payload)
-            else:
-                self._put(i, "cmd", pubs, self.keys.cmd, payload)
-                if i not in asked:  # batch-served carts never need one: declared on first use
-                    asked.add(i)
-                    self._outbox.put(("declare_cmd", i, self.core.robots[i]))
-
-    def _send_cmd_batches(self, send: np.ndarray, sim: np.ndarray, now: float) -> None:
-        """One :class:`wire.batch.CmdBatch` per sim: slots ``send`` (shape (M,)), ``sim`` their sims."""
-        s, p = self.core.slots, self.p
-        v, w = s.cmd_v[send], s.cmd_w[send]
-        finite = np.isfinite(v) & np.isfinite(w)
-        v, w = np.where(finite, v, 0.0), np.where(finite, w, 0.0)
-        q_r, q_l = kin.wheels_from_twist(v, w, p.wheel_radius, p.half_axle)
-        epoch = self.policy.cmd_epochs(send)  # the claim epochs of a fleet tracker (0 in a batch: none)
-        rec = np.empty(send.size, CMD_DTYPE)
-        rec["t"], rec["seq"], rec["v"], rec["omega"] = now, s.seq[send], v, w
-        rec["epoch"] = 0 if epoch is None else np.maximum(np.asarray(epoch, dtype=np.int64), 0)
-        rec["wheel_right"], rec["wheel_left"] = q_r, q_l
-        order = np.argsort(sim, kind="stable")
-        sims = sim[order]
-        cuts = np.flatnonzero(np.diff(sims)) + 1
-        for part in np.split(order, cuts):
-            name = self.intake.sims[int(sim[part[0]])]
-            slots = send[part]
-            enc_key = (name, slots.tobytes())
-            enc = self._batch_encoders.get(enc_key)
-            try:
-                if enc is None:
-                    if len(self._batch_encoders) >= _ENCODER_CACHE:
-                        self._batch_encoders.clear()
-                    enc = self._batch_encoders[enc_key] = BatchEncoder(
-                        "cmd", self.tid, [self.core.robots[i] for i in slots.tolist()])
-                pub = self._batch_pubs.get(name)
-                if pub is None:
-                    pub = self._batch_pubs[name] = self._declare(self.session, self.keys.batch(name, "cmd"),
-                                                                 "cmd")
-                pub.put(enc.encode(rec[part]))
-            except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
-                log.error("command batch to %s not published: %s", name, exc)
 
     def stats(self, now: float | None = None) -> TrackerStats:
         """Current loop statistics as the stats payload."""
@@ -402,7 +327,7 @@ class TrackerNode:
         n = len(self.core.robots)  # robots may appear meanwhile (pose callbacks): use one count
         self._pubs_for(n)
         if send.size:
-            self._send_cmds(send, now)
+            self.commands.send(send, now)
         c3 = time.perf_counter()
         for ev in events:
             self._status(ev, now)
@@ -467,7 +392,7 @@ class TrackerNode:
         self._pubs_for(len(self.core.robots))
         try:
             if send.size:
-                self._send_cmds(send, now)
+                self.commands.send(send, now)
             for ev in events:
                 self._status(ev, now)
             self._flush_outbox()
@@ -480,7 +405,7 @@ class TrackerNode:
         self._worker.join(5.0)
         self.goals.close()
         for obj in [self._pose_ring, self._batch_ring, self._alive_sub, self._ref_sub, self._token,
-                    self._stats_pub, *self._batch_pubs.values(), *self._cmd_pubs.values(),
+                    self._stats_pub, *self.commands.entities(),
                     *self.telemetry.entities(), *self._status_pubs.values()]:
             try:
                 obj.undeclare()
