@@ -120,7 +120,7 @@ class TrackerCore:
         self.holds = Holds(self.slots, self.bank, p, self._finish)
         self.laws = LawRunner(self.slots, self.goal_factory.law_by_id, self._finish)
         self.reports = Reports(self.slots)
-        self.ticks = 0
+        self.ticks = 0  # [-] control steps computed (staggers the parking-amplitude updates)
         self.policy = policy or SoleOwnership()
         self.policy.attach(self)
 

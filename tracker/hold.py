@@ -223,7 +223,11 @@ class Holds:
             self.resume(int(idx[j]), now, events)
 
     def resume(self, i: int, now: float, events: list[Event]) -> None:
-        """End slot ``i``'s hold: re-time a path from the cart's pose and last command."""
+        """End slot ``i``'s hold at ``now`` [s]: re-time a path from the cart's pose and last command.
+
+        A parking goal's paused clock resumes as it is; a path whose re-timing fails keeps the paused
+        clock (logged).  ``events`` is not appended to: a resume publishes no state change.
+        """
         s = self.slots
         goal = s.goals[i]
         reason = HOLD_REASONS[int(s.held[i]) - 1].value
