@@ -120,7 +120,15 @@ class HotStandby:
         self.quiet: list[Event] = []
 
     def update(self, live: frozenset[str], held: frozenset[str]) -> None:
-        """The live members and this tracker's claims changed (or not): warm and cool robots."""
+        """Warm the robots that became hot, cool the ones that are no longer hot.
+
+        Parameters
+        ----------
+        live : frozenset of str
+            The live fleet members (trackers).
+        held : frozenset of str
+            The robots this tracker holds a claim on (hot whatever their rank).
+        """
         member = self.member
         self.hot.set_live(live)
         s = self.slots

@@ -4,7 +4,7 @@
   ``executing`` "re-timed (rev N)", the command continuing rate-limited from the last one sent; the goal then
   ends ``succeeded`` under its own id;
 - the same or a lower rev is a replay and is ignored (no event, the reference unchanged);
-- positive control: another goal id preempts as before;
+- positive control: another goal id preempts;
 - a fleet tracker taking a cart over resubmits a retained reference of the goal it runs when its revision
   is newer, and a re-timing of the state the wire already has is news (published).
 """
