@@ -38,7 +38,6 @@ from tracker.goalboard import GoalBoard
 from tracker.goals import Event
 from tracker.ingest import MAX_POSE_AHEAD, PoseIntake
 from tracker.params import TrackerParams
-from tracker.payloads import command_payloads, telemetry_payload  # noqa: F401 - tests/wire/test_codecs.py's paths
 from tracker.slots import ACTIVE_PHASES
 from tracker.telemetry import TelemetryOut
 from wire.codecs import decode_pose

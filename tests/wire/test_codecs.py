@@ -121,8 +121,8 @@ def test_cmd_batch_encoding_and_refusals():
 
 def test_a_command_of_the_tracker_decodes_through_the_dataclass_and_the_schema():
     from tracker.core import TrackerCore
-    from tracker.node import command_payloads
     from tracker.params import TrackerParams
+    from tracker.payloads import command_payloads
 
     t0 = 1_000_000.0
     core = TrackerCore(TrackerParams(tracker_id="t-codec"))
@@ -164,8 +164,8 @@ def test_telemetry_encoding_equals_the_dataclass(t, goal_id, state, pose, ref, c
 
 def test_telemetry_of_the_tracker_decodes_and_non_finite_is_refused():
     from tracker.core import TrackerCore
-    from tracker.node import telemetry_payload
     from tracker.params import TrackerParams
+    from tracker.payloads import telemetry_payload
 
     t0 = 1_000_000.0
     core = TrackerCore(TrackerParams(tracker_id="t-codec"))
