@@ -60,14 +60,23 @@ Array = NDArray[np.float64]
 #: the CSV / result columns, in order (the first 14 are fixed by the scenario format)
 COLUMNS: tuple[str, ...] = (
     "t",  # [s]
-    "x", "y", "theta",  # cart mid-axle pose [m, m, rad]
-    "x_r", "y_r", "theta_r",  # reference mid-axle pose [m, m, rad] (NaN for a point target)
-    "v_r", "omega_r",  # reference velocities [m/s, rad/s] (NaN for a point target)
-    "v", "omega",  # applied (saturated) command [m/s, rad/s]
-    "e_x", "e_y", "e_theta",  # the law's error state X [m, m, rad]
-    "wheel_right", "wheel_left",  # applied wheel speeds q1_dot, q2_dot [rad/s]
-    "stopped",  # 1 once a stop condition has latched, else 0
-)  # fmt: skip
+    "x",  # [m] cart mid-axle pose
+    "y",  # [m]
+    "theta",  # [rad]
+    "x_r",  # [m] reference mid-axle pose (NaN for a point target)
+    "y_r",  # [m]
+    "theta_r",  # [rad]
+    "v_r",  # [m/s] reference velocities (NaN for a point target)
+    "omega_r",  # [rad/s]
+    "v",  # [m/s] applied (saturated) command
+    "omega",  # [rad/s]
+    "e_x",  # [m] the law's error state X
+    "e_y",  # [m]
+    "e_theta",  # [rad]
+    "wheel_right",  # [rad/s] applied wheel speed q1_dot
+    "wheel_left",  # [rad/s] applied wheel speed q2_dot
+    "stopped",  # [-] 1 once a stop condition has latched, else 0
+)
 #: control_period must be an integer multiple of dt within this relative tolerance
 PERIOD_TOL = 1e-9
 

@@ -13,9 +13,14 @@ import pytest
 
 from harness import ROOT, Procs, Recorder, WaitTimeout, ZenohHub, child_env, wait_until
 
-SLEEPER = ["-c", "import time; print('up', flush=True); time.sleep(600)"]
-DEAF = ["-c", "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('deaf', flush=True);"
-        " time.sleep(600)"]
+SLEEPER = ["-c", "import time\nprint('up', flush=True)\ntime.sleep(600)\n"]
+DEAF = [
+    "-c",
+    "import signal\nimport time\n"
+    "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+    "print('deaf', flush=True)\n"
+    "time.sleep(600)\n",
+]
 
 
 def _gone(pid: int) -> bool:
@@ -66,7 +71,7 @@ def test_procs_log_ready_stop_and_escalate(tmp_path: Path):
 
 def test_wait_ready_fails_at_once_when_the_process_exits(tmp_path: Path):
     with Procs(tmp_path) as procs:
-        p = procs.python("dies", "-c", "print('bye'); raise SystemExit(3)")
+        p = procs.python("dies", "-c", "print('bye')\nraise SystemExit(3)\n")
         t0 = time.monotonic()
         with pytest.raises(AssertionError, match=r"exited \(3\) before 'never'.*bye"):
             p.wait_ready("never", 30)
@@ -81,7 +86,7 @@ def test_children_die_with_the_process_that_started_them(tmp_path: Path):
         sys.path.insert(0, {str(Path(__file__).resolve().parents[1])!r})
         from harness import Procs
         procs = Procs({str(tmp_path / "inner")!r})
-        child = procs.python("child", "-c", "import time; time.sleep(600)")
+        child = procs.python("child", "-c", "import time\\ntime.sleep(600)\\n")
         print(child.pid, flush=True)
         time.sleep(600)
     """))

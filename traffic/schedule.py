@@ -382,9 +382,13 @@ class TrafficSchedule:
         if occupied:
             detail = f"the goal lies in the footprint of {', '.join(occupied)}"
             return ScheduleOutcome(
-                ScheduleStatus.GOAL_OCCUPIED, robot, goal_id, blocking=tuple(occupied), detail=detail,
+                ScheduleStatus.GOAL_OCCUPIED,
+                robot,
+                goal_id,
+                blocking=tuple(occupied),
+                detail=detail,
                 base_duration=base_duration,
-            )  # fmt: skip
+            )
         # motions already on the start footprint: held at the start until they left it (clear_of_start)
         near = self.overlapping(robot, ref.start, t0)
         moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}

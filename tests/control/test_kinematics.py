@@ -166,12 +166,18 @@ def _world_step(pose, u, h):
 
 
 @given(
-    st.floats(-2, 2), st.floats(-2, 2), st.floats(-3.0, 3.0),  # cart pose
-    st.floats(-2, 2), st.floats(-2, 2), st.floats(-3.0, 3.0),  # reference pose
-    st.floats(-2, 2), st.floats(-2, 2),  # cart twist
-    st.floats(-2, 2), st.floats(-2, 2),  # reference twist
-    st.floats(-1, 1),  # d
-)  # fmt: skip
+    st.floats(-2, 2),  # x [m] cart pose
+    st.floats(-2, 2),  # y [m]
+    st.floats(-3.0, 3.0),  # th [rad]
+    st.floats(-2, 2),  # xr [m] reference pose
+    st.floats(-2, 2),  # yr [m]
+    st.floats(-3.0, 3.0),  # thr [rad]
+    st.floats(-2, 2),  # v [m/s] cart twist
+    st.floats(-2, 2),  # w [rad/s]
+    st.floats(-2, 2),  # vr [m/s] reference twist
+    st.floats(-2, 2),  # wr [rad/s]
+    st.floats(-1, 1),  # d [m]
+)
 @settings(max_examples=150, deadline=None, derandomize=True)
 def test_error_dynamics_match_finite_differences_of_world_motion(x, y, th, xr, yr, thr, v, w, vr, wr, d):
     h = 1e-5

@@ -282,9 +282,13 @@ def test_monte_carlo_eq28_1000_random_starts_all_converge():
 
 
 @given(
-    st.floats(-2, 2), st.floats(-2, 2), st.floats(-math.pi, math.pi),
-    st.floats(0.3, 3), st.floats(0.3, 3), st.floats(0.3, 3),
-)  # fmt: skip
+    st.floats(-2, 2),  # x0 [m]
+    st.floats(-2, 2),  # y0 [m]
+    st.floats(-math.pi, math.pi),  # th0 [rad]
+    st.floats(0.3, 3),  # g1
+    st.floats(0.3, 3),  # g2
+    st.floats(0.3, 3),  # g3
+)
 @settings(max_examples=15, deadline=None, derandomize=True)
 def test_eq28_lyapunov_never_increases_along_simulated_loops(x0, y0, th0, g1, g2, g3):
     ref = ConstantReference((0.0, 0.0, 0.0), 0.7, -0.25)

@@ -134,11 +134,10 @@ def floor(tmp_path_factory):
     (tmp / "floor.json").write_text(json.dumps(MAP))
     port, endpoint = free_port(), free_endpoint()
     with Procs(ARTIFACTS) as procs:
-        up = procs.refcart(
-            "up", "up", "--carts", "1", "--map", str(tmp / "floor.json"), "--port", str(port),
-            "--zenoh-listen", endpoint, "--insecure", "--quiet-children", "--pose-timeout", "1.0",
-            cwd=tmp, env={"REFCART_TOKEN": TOKEN, "REFCART_URL": None},
-        )  # fmt: skip
+        args = ["--carts", "1", "--map", str(tmp / "floor.json"), "--port", str(port)]
+        args += ["--zenoh-listen", endpoint, "--insecure", "--quiet-children", "--pose-timeout", "1.0"]
+        env = {"REFCART_TOKEN": TOKEN, "REFCART_URL": None}
+        up = procs.refcart("up", "up", *args, cwd=tmp, env=env)
         up.wait_ready("refcart is up", UP_TIMEOUT)
         session = zenoh.open(build_config(connect=[endpoint], env={}))
         try:
@@ -195,14 +194,13 @@ def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]], l
         time.sleep(0.3)
     keys = ("duration", "delay", "waited", "length")
     times = ("created_at", "started_at", "updated_at")  # [s] UNIX: posted, reference t0, ended
-    return {
-        "goals": [
-            {"robot": r, "state": s, "chain": c, "pose": g.get("pose"), **{k: g.get(k) for k in times},
-             **{k: (g.get("trajectory") or {}).get(k) for k in keys}}
-            for r, s, c, g in outcomes
-        ],
-        "occupied": occupied,
-    }  # fmt: skip
+    goals = []
+    for r, s, c, g in outcomes:
+        goal = {"robot": r, "state": s, "chain": c, "pose": g.get("pose")}
+        goal.update({k: g.get(k) for k in times})
+        goal.update({k: (g.get("trajectory") or {}).get(k) for k in keys})
+        goals.append(goal)
+    return {"goals": goals, "occupied": occupied}
 
 
 def clearance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, str, dict]:
@@ -240,17 +238,21 @@ def report(name: str, floor: Floor, robots, t_from: float, out: dict) -> float:
     least, pair, where = clearance(floor, robots, t_from, t_to)
     if where and "created_at" in (out["goals"] or [{}])[0]:  # the pair's goals around that time
         t_at, robots = t_from + where["t"], pair.split("-")
-        where["goals"] = [
-            {"robot": g["robot"], "id": g["chain"][-1], "pose": g["pose"], "state": g["state"],
-             **{k: round(g[k] - t_from, 2) for k in ("created_at", "started_at", "updated_at") if g[k]}}
-            for g in out["goals"]
-            if g["robot"] in robots and g["created_at"] - 5.0 <= t_at <= g["updated_at"] + 5.0
-        ]  # fmt: skip
+        where["goals"] = []
+        for g in out["goals"]:
+            if g["robot"] not in robots or not g["created_at"] - 5.0 <= t_at <= g["updated_at"] + 5.0:
+                continue
+            goal = {"robot": g["robot"], "id": g["chain"][-1], "pose": g["pose"], "state": g["state"]}
+            stamps = ("created_at", "started_at", "updated_at")
+            goal.update({k: round(g[k] - t_from, 2) for k in stamps if g[k]})
+            where["goals"].append(goal)
     out.update({"scenario": name, "least_clearance": least, "pair": pair, "where": where,
                 "duration": t_to - t_from})
     (ARTIFACTS / f"{name}.json").write_text(json.dumps(out, indent=2))
-    print(f"refcart up {name}: least footprint clearance over the run {least:.3f} m ({pair}), "
-          f"{len(out['goals'])} goals in {t_to - t_from:.1f} s")  # fmt: skip
+    print(
+        f"refcart up {name}: least footprint clearance over the run {least:.3f} m ({pair}), "
+        f"{len(out['goals'])} goals in {t_to - t_from:.1f} s"
+    )
     return least
 
 
@@ -312,11 +314,11 @@ def run_frozen(floor: Floor) -> dict:
         )
         frozen.signal(signal.SIGSTOP)
         t_frozen = time.time()
-        held = wait_until(
-            lambda: next((r for r in floor.http.get("/v1/traffic").json()["reservations"]
-                          if r["robot"] == "f1" and r["kind"] == "region"), None),
-            30.0, message="f1 reserved where it stands",
-        )  # fmt: skip
+        def f1_region():
+            reservations = floor.http.get("/v1/traffic").json()["reservations"]
+            return next((r for r in reservations if r["robot"] == "f1" and r["kind"] == "region"), None)
+
+        held = wait_until(f1_region, 30.0, message="f1 reserved where it stands")
         g2 = floor.post("p2", (23.0, -0.4, -math.pi / 2))  # posted after the freeze: planned around f1
         out: dict = {"goals": []}
         deadline = time.monotonic() + RUN_TIMEOUT
@@ -334,10 +336,8 @@ def run_frozen(floor: Floor) -> dict:
         out["p1_first_reference_to_f1"] = float(
             np.hypot(np.array(tr["x"]) - fx, np.array(tr["y"]) - fy).min()
         )
-        out["p1_statuses"] = [
-            (d.get("state"), d.get("detail")) for d in (x.data for x in floor.statuses.samples)
-            if d.get("goal_id") == g1["id"]
-        ]  # fmt: skip
+        p1_statuses = [x.data for x in floor.statuses.samples if x.data.get("goal_id") == g1["id"]]
+        out["p1_statuses"] = [(d.get("state"), d.get("detail")) for d in p1_statuses]
         report("frozen", floor, [*FROZEN, *PASSERS], t0, out)
     finally:
         frozen.signal(signal.SIGCONT)
