@@ -10,10 +10,10 @@ Sections (``--sections``, all by default):
     Latency, success rate, path length, cusps and trajectory duration per OMPL planner on fixed maps
     and fixed queries, under a time budget.
 ``cc``
-    Before and after the cost-aware, curvature-continuous default (issue 14), by
-    ``bench/planner_cc.py``: on the example maps, the maze and the issue's map, and on the free-space
-    queries, duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max), reversing distance,
-    stops, plan latency and the cost gap to a long (10 s) AORRTC run; the 3.8 m S-curves.
+    The previous default against the cost-aware, curvature-continuous one, by ``bench/planner_cc.py``:
+    on the example maps, the maze and the 16 x 12 m map with four obstacles, and on the free-space queries,
+    duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max), reversing distance, stops,
+    plan latency and the cost gap to a long (10 s) AORRTC run; the 3.8 m S-curves.
 
 ``free`` and ``obstacles`` run the previous default's meaning (:data:`BEFORE`: ``timing="rs_exact"``,
 ``reversing="allowed"``, the shortest Reeds-Shepp path timed rest to rest), so their figures are the

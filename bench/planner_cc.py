@@ -2,7 +2,7 @@
 
 Prints the figures and writes ``bench/planner_cc.json``:
 
-1. Obstacles: the example maps, the maze of ``bench/planner.py`` and the issue's 16 x 12 m map with four
+1. Obstacles: the example maps, the maze of ``bench/planner.py`` and the 16 x 12 m map with four
    obstacles, fixed queries whose direct path is blocked.  Per map: cost (forward metres + 2 x reverse
    metres + 1 m per cusp) relative to the best found for the query (a long AORRTC run included),
    reversing distance, cusps, stops before the goal, plan latency p50/p99, duration.
@@ -40,14 +40,14 @@ from planner.paths.rs import ReedsShepp
 ROOT = Path(__file__).resolve().parents[1]
 
 RHO = 0.5  # [m]
-#: The issue's limits.
+#: The benchmark's limits [m/s, m/s^2, m/s^3, rad/s, rad/s^2].
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 MODEL = CostModel()  # default (forward_first), priced as penalised: reverse x2, 1 m per cusp
 #: The previous default's meaning: the shortest Reeds-Shepp path (reversing costs as much as driving
 #: forward, cusps are free), timed rest to rest along its exact segments.
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
-#: The example maps of the issue (16 x 12 m, four obstacles) and the maze, as JSON documents.
-ISSUE_MAP = json.loads((ROOT / "examples/maps/issue-16x12.json").read_text())
+#: The 16 x 12 m example map with four obstacles and the maze, as JSON documents.
+OBSTACLES_MAP = json.loads((ROOT / "examples/maps/obstacles-16x12.json").read_text())
 MAZE = json.loads((ROOT / "examples/maps/maze.json").read_text())
 
 
@@ -56,7 +56,7 @@ def pct(a, q) -> float:
 
 
 def bound(length: float, lim: Limits = LIMITS) -> float:
-    """[s] the issue's bound 1.25 (L / v_max + a_max / j_max + v_max / a_max)."""
+    """[s] the duration bound 1.25 (L / v_max + a_max / j_max + v_max / a_max)."""
     return 1.25 * (length / lim.v_max + lim.a_max / lim.j_max + lim.v_max / lim.a_max)
 
 
@@ -81,7 +81,7 @@ def maps() -> dict:
         "warehouse.json": load_map(ROOT / "examples/maps/warehouse.json"),
         "room.yaml": load_map(ROOT / "examples/maps/room.yaml"),
         "maze": map_from_dict(MAZE),
-        "issue 16x12": map_from_dict(ISSUE_MAP),
+        "obstacles 16x12": map_from_dict(OBSTACLES_MAP),
     }
 
 

@@ -342,7 +342,7 @@ def report(results: dict, figs: dict[str, str]) -> str:
               "commands and telemetry each one publishes, not the per-tick work.", ""]
     L += ["## Traffic: carts that never collide", ""]
     if not failed("traffic"):
-        from traffic import markdown as traffic_markdown  # bench/traffic.py (this script's folder)
+        from bench.traffic import markdown as traffic_markdown
 
         L += traffic_markdown(B["traffic"]["data"], load("traffic"))
     return "\n".join(L) + "\n"

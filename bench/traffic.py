@@ -1,10 +1,10 @@
 """Traffic benchmark (a script, not a test): prints figures and writes bench/traffic.json.
 
-1. The issue's scenarios (four-cart crossing, six carts through a 1.5 m corridor, 8 carts x 20 seeded random
-   goals) in pure planning code, the reference carts following their references: makespan, total waiting
-   (time in WAIT + holds and slower runs), least footprint clearance, against running the goals one at a
-   time (each planned around the others, started when the previous one ends) and against no coordination
-   (all at once, as planned alone: collisions counted).
+1. The scenarios of :mod:`traffic.testing.scenarios` (four-cart crossing, six carts through a 1.5 m
+   corridor, 8 carts x 20 seeded random goals) in pure planning code, the reference carts following their
+   references: makespan, total waiting (time in WAIT + holds and slower runs), least footprint clearance,
+   against running the goals one at a time (each planned around the others, started when the previous one
+   ends) and against no coordination (all at once, as planned alone: collisions counted).
 2. Latency of scheduling a new goal with 0, 10 and 50 live moving reservations on the floor: the schedule
    alone, and planning (around the idle carts) plus the schedule.
 
@@ -188,7 +188,8 @@ def markdown(d: dict, load: str = "") -> list[str]:
         )
     L += [
         "",
-        f"Method: `bench/traffic.py` {load}: the issue's scenarios in pure planning code "
+        f"Method: `bench/traffic.py` {load}: the scenarios of `traffic.testing.scenarios` in pure "
+        "planning code "
         "(`traffic.testing.sim`, the reference carts follow their references; docs/traffic.md): "
         "the four-cart crossing, six carts swapping ends of a 1.5 m corridor, 8 carts x 20 seeded "
         "random goals.  Total waiting = time in `waiting` + holds and slower runs.  One at a time: "

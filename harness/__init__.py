@@ -1,8 +1,7 @@
 """The one test harness: processes, ports, deadline waits, Zenoh recorders and the Zenoh hub.
 
-Tests import it as ``support`` (``pythonpath`` of ``[tool.pytest.ini_options]`` puts ``tests/`` on
-``sys.path``); the bench scripts as ``harness`` (they put the repository on ``sys.path``).  Inside
-the package every import is relative, so both work.
+An installed package: the tests and the bench scripts (run as ``python -m bench.<name>``) import it as
+``harness``.
 
 - :mod:`.paths`: ``ROOT``, ``ARTIFACTS`` (``tests/artifacts``), :func:`artifact_dir`, :func:`artifact_dir_of`;
 - :mod:`.ports`: :func:`free_port`, :func:`free_endpoint` (picked by the OS, never 7447);
@@ -14,7 +13,10 @@ the package every import is relative, so both work.
 - :mod:`.recorders`: :class:`Recorder` (samples of one key expression with arrival times),
   :class:`Observer` (a fleet prefix's cmd/status/pose/telemetry, and references sent);
 - :mod:`.fleet` (import it explicitly): the router/sim/tracker :class:`~.fleet.Stack` of the fleet tests;
-- :mod:`.service` (import it explicitly): ``refcart serve`` on a free port, :class:`~.service.Service`.
+- :mod:`.service` (import it explicitly): ``refcart serve`` on a free port, :class:`~.service.Service`;
+- :mod:`.floor` (import it explicitly): :func:`~.floor.clear_goal`, a goal clear of the other carts;
+- :mod:`.jobs` (import it explicitly): module-level worker jobs for pool tests;
+- :mod:`.imports` (import it explicitly): the repository's import graph and its cycles.
 
 Fixtures (``tests/conftest.py``): ``zenoh_hub`` (module scope) and ``procs`` (a :class:`Procs` per test,
 logs in ``tests/artifacts/<module>/<test>/``, connected to ``zenoh_hub``; ``tests/fleet`` overrides it

@@ -1,4 +1,4 @@
-"""Start poses and ids of simulated carts (re-exported by :mod:`robots.sim`)."""
+"""Start poses and ids of simulated carts (used by :mod:`robots.sim`)."""
 
 from __future__ import annotations
 

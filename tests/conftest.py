@@ -1,7 +1,7 @@
 """Fixtures of the whole suite: a Zenoh hub on a free loopback port and the processes of one test.
 
-The harness itself is the ``support`` package (``harness/``); import from it, never from a
-``conftest`` module.
+The harness itself is the installed ``harness`` package; import from it, never from a ``conftest``
+module.
 """
 
 from __future__ import annotations

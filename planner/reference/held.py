@@ -14,8 +14,7 @@ The clock bends only where the base is at rest (v_r = a_r = omega_r = alpha_r = 
 omega_r stay continuous and differentiable.  For a plain planned ReferenceTrajectory base,
 :meth:`HeldReference.to_json` writes a plain ``"trajectory"`` document (a hold is a zero-length segment
 with a constant zero jerk profile, a slower run has its profiles time-scaled exactly), so
-:func:`planner.reference.codec.from_json` rebuilds it and every tracker follows it unchanged;
-its
+:func:`planner.reference.codec.from_json` rebuilds it and every tracker follows it unchanged; its
 ``"traffic"`` block (holds, scales, delay) is informative.  Other bases are written as a trajectory of the
 documented timing ``"held"`` (``{"kind": "trajectory", "timing": "held", "base": <base JSON>, "holds":
 [...], "scales": [...]}``), rebuilt by :func:`held_from_json`.

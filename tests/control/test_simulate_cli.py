@@ -21,7 +21,7 @@ from offline.scenario import ScenarioError, load_scenario, parse_scenario, run_s
 from refcart.main import main
 
 HEADER = "t,x,y,theta,x_r,y_r,theta_r,v_r,omega_r,v,omega,e_x,e_y,e_theta"
-ISSUE_EXAMPLE = {
+EXAMPLE_SCENARIO = {
     "cart": {
         "pose": [0.0, -1.0, 2.5],
         "d": 0.0,
@@ -50,7 +50,7 @@ def _read_csv(path: Path):
 
 
 def test_simulate_issue_example_writes_csv_and_plot(tmp_path, capsys):
-    sc = _write(tmp_path, ISSUE_EXAMPLE)
+    sc = _write(tmp_path, EXAMPLE_SCENARIO)
     out, png = tmp_path / "run.csv", tmp_path / "run.png"
     assert main(["simulate", str(sc), "--out", str(out), "--plot", str(png)]) == 0
     header, data = _read_csv(out)
@@ -81,7 +81,7 @@ def test_point_scenario_has_nan_reference_columns(tmp_path):
 
 
 def test_zoh_and_saturation_from_scenario(tmp_path):
-    doc = copy.deepcopy(ISSUE_EXAMPLE)
+    doc = copy.deepcopy(EXAMPLE_SCENARIO)
     doc["cart"]["max_wheel_speed"] = 15.0
     doc["control_period"] = 0.05
     doc["duration"] = 3.0
@@ -157,7 +157,7 @@ BAD = [
 
 @pytest.mark.parametrize("mutate,expected", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_bad_scenarios_are_rejected_with_a_message_naming_the_key(tmp_path, capsys, mutate, expected):
-    doc = copy.deepcopy(ISSUE_EXAMPLE)
+    doc = copy.deepcopy(EXAMPLE_SCENARIO)
     mutate(doc)
     out = tmp_path / "run.csv"
     code = main(["simulate", str(_write(tmp_path, doc)), "--out", str(out)])
@@ -185,13 +185,13 @@ def test_unparsable_scenarios(tmp_path, capsys, text, expected):
 def test_missing_scenario_file_and_output_directory(tmp_path, capsys):
     assert main(["simulate", str(tmp_path / "none.json"), "--out", str(tmp_path / "o.csv")]) == 2
     assert "cannot read" in capsys.readouterr().err
-    sc = _write(tmp_path, ISSUE_EXAMPLE)
+    sc = _write(tmp_path, EXAMPLE_SCENARIO)
     assert main(["simulate", str(sc), "--out", str(tmp_path / "no" / "o.csv")]) == 2
     assert "--out: directory" in capsys.readouterr().err
 
 
 def test_real_command_line_has_no_traceback(tmp_path):
-    doc = copy.deepcopy(ISSUE_EXAMPLE)
+    doc = copy.deepcopy(EXAMPLE_SCENARIO)
     doc["cart"]["wheel_radius"] = "big"
     env = {**os.environ, "REFCART_DEBUG": ""}
     env.pop("REFCART_DEBUG")

@@ -21,7 +21,8 @@ N_PLANS = 1000
 BUDGET = 3.0
 #: Path spacing of the independent check [m].
 CHECK_STEP = 0.01
-ISSUE_MAP = json.loads((ROOT / "examples/maps/issue-16x12.json").read_text())  # 16 x 12 m, four obstacles
+#: 16 x 12 m, four obstacles
+OBSTACLES_MAP = json.loads((ROOT / "examples/maps/obstacles-16x12.json").read_text())
 MAZE = json.loads((ROOT / "examples/maps/maze.json").read_text())
 
 
@@ -67,7 +68,7 @@ def footprint_clear(world, poses: np.ndarray) -> float:
 
 
 def test_the_independent_check_sees_a_collision():
-    world = map_from_dict(ISSUE_MAP)
+    world = map_from_dict(OBSTACLES_MAP)
     x = np.linspace(2.0, 7.0, 200)  # straight through the wall at x = 4..4.6
     poses = np.column_stack([x, np.full_like(x, 3.0), np.zeros_like(x)])
     assert footprint_clear(world, poses) < -0.3
@@ -77,7 +78,7 @@ def test_the_independent_check_sees_a_collision():
 @pytest.mark.parametrize("seed", [0])
 def test_1000_random_plans_are_collision_free(seed):
     worlds = [
-        map_from_dict(ISSUE_MAP),
+        map_from_dict(OBSTACLES_MAP),
         load_map(f"{EXAMPLES}/warehouse.json"),
         load_map(f"{EXAMPLES}/room.yaml"),
         map_from_dict(MAZE),

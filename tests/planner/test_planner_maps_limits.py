@@ -17,7 +17,7 @@ from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, M
 from planner.maps.map import MAX_FOOTPRINT_CIRCLES, load_map, map_from_dict
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
-REFUSE_FAST = 1.0  # [s] a capped map is refused within this (the old code took minutes, or 28 s)
+REFUSE_FAST = 1.0  # [s] a capped map is refused within this (an uncapped build takes minutes)
 
 
 def png_bytes(width: int, height: int, value: int = 0) -> bytes:

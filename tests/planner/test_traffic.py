@@ -1,5 +1,5 @@
 """The traffic schedule (traffic.schedule): exact geometry, the stray bound, certified conflict tests, held
-references, safe-interval resolution and the issue's scenarios, all in pure planning code."""
+references, safe-interval resolution and the traffic scenarios, all in pure planning code."""
 
 from __future__ import annotations
 
@@ -385,7 +385,7 @@ def test_reference_track_covers_the_whole_motion():
     assert np.allclose(tr.tail[0], ref.goal[:2]) and np.allclose(tr.head[0], ref.start[:2])
 
 
-# ---------------------------------------------------------------------- the issue's scenarios
+# ------------------------------------------------------------------------- the traffic scenarios
 @pytest.mark.parametrize("name", ["crossing", "corridor", "random"])
 def test_scenarios_resolve_without_a_collision(name):
     sc = SCENARIOS[name]()

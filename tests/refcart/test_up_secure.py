@@ -1,4 +1,4 @@
-"""`refcart up` is secure by default on Zenoh; `--insecure` is explicit (the findings of issue 12).
+"""`refcart up` is secure by default on Zenoh; `--insecure` is explicit.
 
 Secure (the default): a foreign session without credentials, or with a wrong password, cannot connect;
 with the viewer's printed credentials it reads telemetry, poses and status but its forged reference and

@@ -1,4 +1,4 @@
-"""The issue's four-cart crossing through ``refcart up`` and REST, the carts' poses recorded over Zenoh.
+"""A four-cart crossing through ``refcart up`` and REST, the carts' poses recorded over Zenoh.
 
 cart1..cart4 start at (0, 0), (0, 1), (0, 2), (0, 3) heading +x (refcart up's layout); the goals posted at
 once are (3, 3), (3, 2), (3, 1), (3, 0): every path crosses every other.  Planned alone, cart2 and cart3

@@ -1,4 +1,4 @@
-"""Issue 11's floor scenarios through one ``refcart up`` and REST, every cart's poses recorded over Zenoh.
+"""Floor scenarios through one ``refcart up`` and REST, every cart's poses recorded over Zenoh.
 
 One ``refcart up --carts 1 --map`` serves the module; each scenario has its own part of the map (walls
 between them) and its own simulated carts (``refcart sim`` processes connected to the same router):

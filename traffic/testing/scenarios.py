@@ -1,4 +1,4 @@
-"""The traffic scenarios of issue 11, shared by the tests and ``bench/traffic.py`` (pure planning code).
+"""The traffic scenarios, shared by the tests and ``bench/traffic.py`` (pure planning code).
 
 - :func:`crossing`: four carts at (0, 0), (0, 1), (0, 2), (0, 3) heading +x, goals (3, 3), (3, 2), (3, 1),
   (3, 0): every path crosses every other;
@@ -48,7 +48,7 @@ def make_plan_fn(seed: int = 1, planner: str = SCENARIO_PLANNER, budget: float =
 
 
 def crossing() -> Scenario:
-    """The issue's four-cart crossing."""
+    """Four carts crossing: every path crosses every other."""
     starts = {f"cart{i + 1}": (0.0, float(i), 0.0) for i in range(4)}
     jobs = [(f"cart{i + 1}", (3.0, float(3 - i), 0.0)) for i in range(4)]
     return Scenario("crossing", starts, jobs)
