@@ -1,5 +1,4 @@
-"""The repository's import graph, read from the source (``ast``): what the architecture tests and
-``scripts/import_graph.py`` measure.
+"""The repository's import graph, read from the source (``ast``): what the architecture tests measure.
 
 An edge ``a -> b`` is an import statement in module ``a`` naming module ``b`` of the source packages
 (``from pkg import mod`` names ``pkg.mod`` when that is a module).  *Module-level* imports are the ones

@@ -1,6 +1,6 @@
 """From a collision-free Reeds-Shepp path to a certified curvature-continuous reference (``timing="cc"``).
 
-1. :func:`planner.smoothing.clothoid.smooth_segments` replaces every change of curvature inside a run by a
+1. :func:`planner.smoothing.smooth.smooth_segments` replaces every change of curvature inside a run by a
    clothoid of the sharpness :func:`default_sharpness` (exact end pose).
 2. The result is kept when its deviation from the Reeds-Shepp path is at most ``max_deviation`` and its
    swept footprint is certified free (:func:`planner.smoothing.clothoid.pieces_are_free`); otherwise one more
@@ -63,7 +63,7 @@ def smooth_certified(
 ) -> tuple[list[Piece], float, int]:
     """Smoothed pieces, their deviation [m] and the number of junctions left sharp.
 
-    The path is cut in the middle of its long straights (:func:`planner.smoothing.clothoid.split_at_anchors`)
+    The path is cut in the middle of its long straights (:func:`planner.smoothing.smooth.split_at_anchors`)
     and
     each chunk is smoothed and certified on its own, so a correction stays local.  ``segments`` must be
     collision-free already (they are the last resort).

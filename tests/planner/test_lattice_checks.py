@@ -1,5 +1,5 @@
 """The lattice planner's fast checks agree with the map's own queries, and the shared helpers behind the
-faster planning (knot table, point sampling, deviation) give what the slower code they replaced gave."""
+fast planning (knot table, point sampling, deviation) give what direct evaluations give."""
 
 import math
 
