@@ -20,7 +20,7 @@ from planner.paths.search import plan_states
 from planner.paths.shortcut import shortcut
 from planner.reference.cc import CCTrajectory
 from planner.reference.trajectory import ReferenceTrajectory
-from planner.smoothing.cc_plan import cc_reference
+from planner.smoothing.certified import cc_reference
 from planner.timing.segment import TimingError, time_segment
 
 #: Default minimum turning radius [m] (= DEFAULT_V_MAX / DEFAULT_OMEGA_MAX).

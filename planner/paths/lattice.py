@@ -6,8 +6,9 @@ Each primitive is collision-checked by the certificate of :meth:`planner.maps.ma
 end clearance of each footprint circle covers half its motion between samples), vectorised over the six
 primitives.  A move costs its length, ``reverse_penalty`` times it in reverse and ``cusp_penalty`` per
 change of direction (:class:`planner.paths.cost.CostModel`).  The heuristic is the larger of the obstacle-free
-Reeds-Shepp (or Dubins) distance from OMPL and an obstacle-aware 2-D Dijkstra distance to the goal (a
-lower bound: a grid cell is blocked only when no heading can be valid there).  Every few expansions
+Reeds-Shepp (or Dubins) distance from OMPL and an obstacle-aware 2-D Dijkstra distance to the goal
+(:mod:`planner.paths.heuristic`: a lower bound, a grid cell is blocked only when no heading can be valid
+there).  Every few expansions
 (more often near the goal) the cheapest free exact word to the goal is tried (analytic expansion); the
 search ends with the first that is free.  The result is then shortened by exact shortcuts priced by the
 same cost.
@@ -18,7 +19,6 @@ from __future__ import annotations
 import heapq
 import math
 import time
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +28,7 @@ from planner.errors import NoPathFound
 from planner.geometry import Segment, merge_segments
 from planner.maps.map import Map
 from planner.paths.cost import CostModel, Reversing, cheapest_words
+from planner.paths.heuristic import HEURISTIC_CELL, heuristic_grid
 from planner.paths.shortcut import cost_shortcut
 from planner.smoothing.clothoid import pieces_are_free, segments_to_pieces
 
@@ -38,8 +39,6 @@ SHORT_FACTOR = 0.4
 #: xy bin of the search [m] and heading bins.
 XY_BIN = 0.2
 THETA_BINS = 72
-#: Cell of the 2-D heuristic grid [m].
-HEURISTIC_CELL = 0.15
 #: Spacing of the collision samples along a primitive [m].
 SAMPLE_STEP = 0.04
 #: An analytic expansion is tried every max(1, h / ANALYTIC_SPACING) expansions (h in metres).
@@ -75,73 +74,6 @@ class SearchResult:
     expansions: int  # [-] nodes expanded
     analytic_tries: int  # [-] analytic expansions attempted
     search_time: float  # [s]
-
-
-class _Grid:
-    """Per-map, per-footprint data shared by every search on that map: the 2-D heuristic graph."""
-
-    def __init__(self, world: Map, extra: float) -> None:
-        from scipy.sparse import coo_matrix
-
-        offsets, radius = world.footprint.circles()
-        self.need = radius + world.footprint.margin + extra  # [m] clearance a circle needs
-        xmin, ymin, xmax, ymax = world.bounds
-        h = HEURISTIC_CELL
-        self.nx = max(1, math.ceil((xmax - xmin) / h))
-        self.ny = max(1, math.ceil((ymax - ymin) / h))
-        self.origin = (xmin, ymin)
-        xs = xmin + (np.arange(self.nx) + 0.5) * h
-        ys = ymin + (np.arange(self.ny) + 0.5) * h
-        gx, gy = np.meshgrid(xs, ys)
-        c = world.clearance_at(gx, gy)
-        # blocked for every heading: some circle centre lies within |o| of M, and a point of the cell
-        # within h/sqrt(2) of its centre
-        near = float(np.min(np.abs(offsets)))
-        free = c >= self.need - near - h / math.sqrt(2.0)
-        self.free = free
-        idx = np.arange(self.nx * self.ny).reshape(self.ny, self.nx)
-        rows, cols, w = [], [], []
-        for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
-            i0, i1 = max(0, -dy), self.ny - max(0, dy)
-            j0, j1 = max(0, -dx), self.nx - max(0, dx)
-            ia = idx[i0:i1, j0:j1]
-            ib = idx[i0 + dy : i1 + dy, j0 + dx : j1 + dx]
-            ok = free[i0:i1, j0:j1] & free[i0 + dy : i1 + dy, j0 + dx : j1 + dx]
-            rows.append(ia[ok])
-            cols.append(ib[ok])
-            w.append(np.full(int(ok.sum()), h * math.hypot(dx, dy)))
-        r, cc, ww = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
-        n = self.nx * self.ny
-        self.graph = coo_matrix(
-            (np.concatenate([ww, ww]), (np.concatenate([r, cc]), np.concatenate([cc, r]))), shape=(n, n)
-        ).tocsr()
-
-    def cell(self, x: float, y: float) -> int:
-        ix = min(self.nx - 1, max(0, int((x - self.origin[0]) / HEURISTIC_CELL)))
-        iy = min(self.ny - 1, max(0, int((y - self.origin[1]) / HEURISTIC_CELL)))
-        return iy * self.nx + ix
-
-    def distances(self, goal) -> np.ndarray:
-        """[m] lower bound of the obstacle-aware distance from each cell to the goal, shape (ny, nx)."""
-        from scipy.sparse.csgraph import dijkstra
-
-        d = dijkstra(self.graph, indices=self.cell(goal[0], goal[1]), directed=True)  # the graph is symmetric
-        # a pose anywhere in a cell is within h/sqrt(2) of its centre
-        return np.maximum(0.0, d - HEURISTIC_CELL * math.sqrt(2.0)).reshape(self.ny, self.nx)
-
-
-_GRIDS: dict[tuple[int, float], tuple[weakref.ref, _Grid]] = {}
-
-
-def _grid(world: Map, extra: float) -> _Grid:
-    """The heuristic grid of ``world`` for an extra clearance [m], cached while the map lives."""
-    key = (id(world), float(extra))
-    hit = _GRIDS.get(key)
-    if hit is not None and hit[0]() is world:
-        return hit[1]
-    grid = _Grid(world, extra)
-    _GRIDS[key] = (weakref.ref(world, lambda _r, k=key: _GRIDS.pop(k, None)), grid)
-    return grid
 
 
 class _Primitives:
@@ -181,7 +113,7 @@ class HybridAStar:
         self.rho = float(rho)
         self.model = model
         self.forbidden = model.reversing is Reversing.FORBIDDEN
-        self.grid = _grid(world, self.extra)
+        self.grid = heuristic_grid(world, self.extra)
         self.offsets, self.radius = world.footprint.circles()
         self.need = self.radius + world.footprint.margin + self.extra
         self._one_centre = bool(self.offsets.size == 1 and self.offsets[0] == 0.0)
@@ -354,7 +286,7 @@ class HybridAStar:
         hnx, hny = grid.nx, grid.ny
 
         def h2d_at(px: float, py: float) -> float:
-            """[m] the 2-D heuristic at a point (as _Grid.cell, inlined)."""
+            """[m] the 2-D heuristic at a point (as HeuristicGrid.cell, inlined)."""
             ix = min(hnx - 1, max(0, int((px - hx0) / HEURISTIC_CELL)))
             iy = min(hny - 1, max(0, int((py - hy0) / HEURISTIC_CELL)))
             return float(h2d_flat[iy * hnx + ix])

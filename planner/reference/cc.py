@@ -3,7 +3,7 @@
 :class:`CCTrajectory` has the interface of :class:`planner.reference.trajectory.ReferenceTrajectory`
 (``sample``,
 ``arc_length``, ``cusps``, ``to_json``, ...).  Its pieces are lines, arcs and clothoids
-(:mod:`planner.smoothing.clothoid`), each timed by one jerk profile (:mod:`planner.timing.cc`), so
+(:mod:`planner.smoothing.clothoid`), each timed by one jerk profile (:mod:`planner.timing.piece`), so
 
     omega_r = kappa(s) v_r,        alpha_r = direction * sharpness * v_r^2 + kappa(s) a_r.
 

@@ -6,7 +6,7 @@
    swept footprint is certified free (:func:`planner.smoothing.clothoid.pieces_are_free`); otherwise one more
    junction is left sharp (a rest) and the path is smoothed again — the junction nearest the collision,
    or next to the shortest segment — down to the Reeds-Shepp path itself, which was certified already.
-3. :func:`planner.timing.cc.time_pieces` times it (rests at cusps, the goal and sharp junctions only),
+3. :func:`planner.timing.piece.time_pieces` times it (rests at cusps, the goal and sharp junctions only),
    and the samples are verified against the limits and for continuity (:func:`verify`).
 """
 
@@ -22,7 +22,7 @@ from planner.maps.map import Map
 from planner.reference.cc import CCTrajectory
 from planner.smoothing.clothoid import Piece, piece_starts, pieces_are_free, sample_pieces, segments_to_pieces
 from planner.smoothing.smooth import deviation, merge_pieces, smooth_segments, split_at_anchors
-from planner.timing.cc import SHARPNESS_SHARE, time_pieces
+from planner.timing.piece import SHARPNESS_SHARE, time_pieces
 
 #: Largest accepted deviation of the smoothed path from the Reeds-Shepp path [m].
 DEFAULT_MAX_DEVIATION = 0.3
