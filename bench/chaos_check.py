@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from planner.maps.map import DEFAULT_RADIUS
+from planner.maps.footprint import DEFAULT_RADIUS
 
 #: every invariant a chaos report counts, 0 violations included
 INVARIANTS = ("single_commander", "stops_without_command", "no_nan", "goal_terminal", "outcome_matches_poses",

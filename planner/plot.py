@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.maps.map import Footprint, Map
+from planner.maps.footprint import Footprint
+from planner.maps.map import Map
 from planner.reference.sampling import sample_times
 from planner.reference.trajectory import ReferenceTrajectory
 

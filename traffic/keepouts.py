@@ -50,7 +50,7 @@ class Keepout:
     robot: str
 
     def obstacle_circle(self, footprint) -> tuple[float, float, float]:
-        """The map circle (x, y, r) [m] that keeps a :class:`planner.maps.map.Footprint` far enough.
+        """The map circle (x, y, r) [m] that keeps a :class:`planner.maps.footprint.Footprint` far enough.
 
         The map keeps each covering circle (offset o, radius r_c) at r_c + margin + r from the obstacle
         centre, so M is at least r_c + margin + r - max|o| away: r = clearance - r_c - margin + max|o|.

@@ -33,7 +33,7 @@ from traffic.geometry import capsule_gap, capsule_polygon, chunk_discs, stray_bo
 DEFAULT_SLICE = 0.1
 #: Default tracking margin [m]: how far the tracker lets a cart be from its reference cart.
 TRACKING_MARGIN = 0.10
-#: Default footprint circumradius about the mid-axle point M [m] (planner.maps.map.DEFAULT_RADIUS).
+#: Default footprint circumradius about the mid-axle point M [m] (planner.maps.footprint.DEFAULT_RADIUS).
 DEFAULT_FOOTPRINT_RADIUS = 0.25
 #: Most points per motion written in the JSON (the sampled footprints are decimated to it).
 MAX_JSON_POINTS = 400

@@ -12,7 +12,8 @@ from typing import Protocol
 
 import numpy as np
 
-from planner.maps.map import Footprint, Map, map_from_dict
+from planner.maps.footprint import Footprint
+from planner.maps.map import Map, map_from_dict
 
 
 class CircleSource(Protocol):

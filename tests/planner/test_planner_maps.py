@@ -9,7 +9,8 @@ import pytest
 from PIL import Image
 
 from planner.errors import InvalidInput
-from planner.maps.map import Footprint, load_map, map_from_dict
+from planner.maps.footprint import Footprint
+from planner.maps.map import load_map, map_from_dict
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from planner.errors import InvalidInput
+from planner.maps.footprint import MAX_FOOTPRINT_CIRCLES
 from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits, image_size
-from planner.maps.map import MAX_FOOTPRINT_CIRCLES, load_map, map_from_dict
+from planner.maps.map import load_map, map_from_dict
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 REFUSE_FAST = 1.0  # [s] a capped map is refused within this (an uncapped build takes minutes)

@@ -15,7 +15,7 @@ import pytest
 
 from planner.api import plan
 from planner.limits import Limits
-from planner.maps.map import Footprint
+from planner.maps.footprint import Footprint
 from planner.maps.obstacles import _blocks, obstacle_map
 from traffic.geometry import point_segment_distance, stray_bound
 from traffic.keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius

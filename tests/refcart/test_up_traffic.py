@@ -24,7 +24,7 @@ TOKEN = "traffic-test-token-5d2c"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
 RUN_TIMEOUT = 180.0  # [s] every goal ended (the paths take ~10 s, the holds a few more, load may slow it)
-RADIUS = 0.25  # [m] the footprint the schedule reserves (planner.maps.map.DEFAULT_RADIUS)
+RADIUS = 0.25  # [m] the footprint the schedule reserves (planner.maps.footprint.DEFAULT_RADIUS)
 GOALS = {f"cart{i + 1}": (3.0, float(3 - i), 0.0) for i in range(4)}
 HELD_AT_START = 1.0  # [s] a reference standing still this long at its start was held
 

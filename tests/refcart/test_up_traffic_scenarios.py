@@ -43,7 +43,7 @@ TOKEN = "traffic-scenarios-token-83f1"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
 RUN_TIMEOUT = 150.0  # [s] a scenario's goals ended (20-40 s; twenty random goals 50-87 s, 106 s loaded)
-RADIUS = 0.25  # [m] footprint radius (planner.maps.map.DEFAULT_RADIUS)
+RADIUS = 0.25  # [m] footprint radius (planner.maps.footprint.DEFAULT_RADIUS)
 ACTIVE = ("waiting", "accepted", "executing", "parking")
 #: Goals of the random scenario: eight carts, twenty goals (REFCART_TEST_RANDOM_GOALS overrides).  Twenty
 #: once collided (-0.446 m, r3-r4, its logs not kept); chasing it, a goal started beside a passing cart was
