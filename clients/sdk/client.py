@@ -21,7 +21,7 @@ from urllib.parse import quote
 
 import httpx
 
-from clients.sdk.errors import ConnectionFailed, GoalTimeout, InvalidRequest, error_from_response
+from clients.sdk.errors import ConnectionFailed, InvalidRequest, error_from_response
 from clients.sdk.models import (
     Goal,
     GoalMode,
@@ -32,15 +32,14 @@ from clients.sdk.models import (
     Robot,
     Timing,
     TrajectorySamples,
-    event_from_json,
 )
 from clients.sdk.options import plan_options
-from clients.sdk.sse import SSEParser
+from clients.sdk.stream import SSE_RECONNECT_DELAY, TelemetryDecoder, stream_kwargs
+from clients.sdk.wait import WaitClock
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 DEFAULT_TIMEOUT = 30.0  # [s] per request (a POST goal may wait for the planner)
 WAIT_POLL_PERIOD = 0.25  # [s] between two GET /v1/goals/{id} while waiting
-SSE_RECONNECT_DELAY = 0.5  # [s] before re-opening a dropped telemetry stream
 
 Pose = Sequence[float]
 
@@ -102,58 +101,6 @@ def _identity(body: Any) -> Any:
 
 def _text(body: Any) -> str:
     return body if isinstance(body, str) else json.dumps(body)
-
-
-def _event_from_sse(event: str, data: str, robot: str) -> LiveEvent | None:
-    try:
-        payload = json.loads(data)
-    except ValueError:
-        return None
-    if not isinstance(payload, dict):
-        return None
-    return event_from_json(event if event != "message" else None, payload, robot)
-
-
-def _sse_kwargs(http: httpx.Client | httpx.AsyncClient, events: Sequence[str] | None) -> dict[str, Any]:
-    """Arguments of the streaming GET: no read timeout (the stream is long-lived)."""
-    return {"headers": {"Accept": "text/event-stream"},
-            "params": {"events": ",".join(events)} if events else None,
-            "timeout": httpx.Timeout(http.timeout.connect, read=None)}
-
-
-class _SseDecoder:
-    """Lines of one telemetry stream -> :data:`LiveEvent` objects."""
-
-    def __init__(self, robot: str) -> None:
-        self.robot = robot
-        self.parser = SSEParser()
-
-    def feed(self, line: str) -> LiveEvent | None:
-        msg = self.parser.feed_line(line)
-        return None if msg is None else _event_from_sse(msg.event, msg.data, self.robot)
-
-
-class _WaitClock:
-    """The bookkeeping of ``wait()``: report each state, stop at a terminal one, time out."""
-
-    def __init__(self, goal_id: str, timeout: float | None, poll: float,
-                 on_update: Callable[[Goal], None] | None, now: Callable[[], float]) -> None:
-        self.goal_id, self.timeout, self.poll = goal_id, timeout, poll
-        self.on_update, self.now = on_update, now
-        self.deadline = None if timeout is None else now() + timeout
-
-    def pause_after(self, goal: Goal) -> float | None:
-        """Seconds to sleep before the next poll, or None when ``goal`` is terminal."""
-        if self.on_update is not None:
-            self.on_update(goal)
-        if goal.terminal:
-            return None
-        if self.deadline is None:
-            return self.poll
-        left = self.deadline - self.now()
-        if left <= 0:
-            raise GoalTimeout(f"goal {self.goal_id} still {goal.state} after {self.timeout:g} s", goal)
-        return min(self.poll, left)
 
 
 class _Routes:
@@ -378,7 +325,7 @@ class Refcart(_Routes):
         Raises :class:`GoalTimeout` (with the last state seen) after ``timeout`` [s].
         ``on_update`` is called with every goal state fetched (for progress displays).
         """
-        clock = _WaitClock(goal_id, timeout, poll, on_update, time.monotonic)
+        clock = WaitClock(goal_id, timeout, poll, on_update, time.monotonic)
         while True:
             goal = self.get_goal(goal_id)
             pause = clock.pause_after(goal)
@@ -408,9 +355,9 @@ class Refcart(_Routes):
         """
         path = f"/v1/robots/{_q(robot)}/telemetry"
         while True:
-            decoder = _SseDecoder(robot)
+            decoder = TelemetryDecoder(robot)
             try:
-                with self._http.stream("GET", path, **_sse_kwargs(self._http, events)) as resp:
+                with self._http.stream("GET", path, **stream_kwargs(self._http, events)) as resp:
                     if resp.status_code >= 400:
                         resp.read()
                         raise error_from_response(resp.status_code, _decode(resp))
@@ -454,7 +401,7 @@ class AsyncRefcart(_Routes):
     async def wait(self, goal_id: str, timeout: float | None = None, *, poll: float = WAIT_POLL_PERIOD,
                    on_update: Callable[[Goal], None] | None = None) -> Goal:
         """Await the goal's terminal state; :class:`GoalTimeout` after ``timeout`` [s]."""
-        clock = _WaitClock(goal_id, timeout, poll, on_update, asyncio.get_running_loop().time)
+        clock = WaitClock(goal_id, timeout, poll, on_update, asyncio.get_running_loop().time)
         while True:
             goal = await self.get_goal(goal_id)
             pause = clock.pause_after(goal)
@@ -479,9 +426,9 @@ class AsyncRefcart(_Routes):
         """Live telemetry, status and pose events of ``robot`` over Server-Sent Events (async iterator)."""
         path = f"/v1/robots/{_q(robot)}/telemetry"
         while True:
-            decoder = _SseDecoder(robot)
+            decoder = TelemetryDecoder(robot)
             try:
-                async with self._http.stream("GET", path, **_sse_kwargs(self._http, events)) as resp:
+                async with self._http.stream("GET", path, **stream_kwargs(self._http, events)) as resp:
                     if resp.status_code >= 400:
                         await resp.aread()
                         raise error_from_response(resp.status_code, _decode(resp))
