@@ -25,7 +25,8 @@ import numpy as np
 from planner.api import plan
 from planner.errors import PlannerError
 from planner.maps.obstacles import obstacle_map
-from traffic.schedule import ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.outcome import ScheduleStatus
+from traffic.schedule import TrafficSchedule, TrafficSettings
 from traffic.testing.scenarios import SCENARIOS, make_plan_fn
 from traffic.testing.sim import collisions, min_clearance, run_goals
 

@@ -7,7 +7,8 @@ Pure planning logic (no I/O, no clock: every time is passed in, absolute, in sec
 - :mod:`traffic.geometry`: exact segment/capsule distances, the stray bound that certifies a
   slice's capsule;
 - :mod:`traffic.resolve`: safe-interval scheduling of one path;
-- :mod:`planner.reference.held`: :class:`HeldReference`, holds and slower runs written into the reference.
+- :mod:`planner.reference.held`: :class:`HeldReference`, holds and slower runs written into the reference;
+- :mod:`traffic.outcome`: :class:`ScheduleOutcome` and its status, resolution and wait reason.
 
 :meth:`TrafficSchedule.schedule` resolves a new goal, first come first served, preferring in turn
 holds at the reference's rest points (its start, its cusps and the junctions where it already stops),
@@ -21,8 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
-from enum import StrEnum
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from planner.limits import DEFAULT_V_MAX
 from planner.reference.held import HeldReference, rest_boundaries
 from traffic.geometry import capsule_gap
 from traffic.keepouts import Keepout, mover_clearance, static_keepouts
+from traffic.outcome import Resolution, ScheduleOutcome, ScheduleStatus, WaitReason
 from traffic.reservations import (
     DEFAULT_FOOTPRINT_RADIUS,
     DEFAULT_SLICE,
@@ -46,19 +47,14 @@ from traffic.reservations import (
 )
 from traffic.resolve import certify, clear_of_start, direct_conflicts, hold_at_start, search, timed
 
+#: ``Keepout``, ``ScheduleOutcome`` and ``ScheduleStatus`` stay importable from here for the service.
 __all__ = [
     "DEFAULT_HORIZON",
     "TrafficSettings",
-    "ScheduleStatus",
-    "Resolution",
-    "WaitReason",
+    "TrafficSchedule",
     "Keepout",
     "ScheduleOutcome",
-    "TrafficSchedule",
-    "Reservation",
-    "ReservationKind",
-    "Grid",
-    "stop_distance",
+    "ScheduleStatus",
 ]
 
 #: Default horizon [s]: the most delay a goal is given before it waits.
@@ -96,48 +92,6 @@ class TrafficSettings:
     def base_radius(self) -> float:
         """[m] reserved radius of a cart at rest: footprint circumradius + tracking margin."""
         return self.footprint_radius + self.margin
-
-
-class ScheduleStatus(StrEnum):
-    """Outcome of scheduling a goal."""
-
-    OK = "OK"  # a conflict-free reference (possibly held, slowed or replanned)
-    WAIT = "WAIT"  # not within the horizon: the goal waits (reason, blocking robots)
-    GOAL_OCCUPIED = "GOAL_OCCUPIED"  # the final pose lies in another cart's footprint
-
-
-class Resolution(StrEnum):
-    """How an OK goal was made conflict-free, in order of preference."""
-
-    NONE = "NONE"  # free as planned
-    HOLD = "HOLD"  # holds at rest points
-    SLOW = "SLOW"  # holds and slower runs
-    REPLAN = "REPLAN"  # a new path around blocking reservations (then held / slowed as needed)
-
-
-class WaitReason(StrEnum):
-    """Why a goal waits."""
-
-    TRAFFIC = "TRAFFIC"
-
-
-@dataclass
-class ScheduleOutcome:
-    """Result of :meth:`TrafficSchedule.schedule`; ``reservation`` is what :meth:`commit` would add."""
-
-    status: ScheduleStatus
-    robot: str
-    goal_id: str | None
-    resolution: Resolution | None = None
-    reference: HeldReference | None = None
-    reservation: Reservation | None = None
-    t0: float | None = None  # [s]
-    delay: float = 0.0  # [s] duration - duration as first planned (holds and slower runs)
-    reason: WaitReason | None = None
-    blocking: tuple[str, ...] = ()
-    replans: int = 0
-    detail: str = ""
-    base_duration: float | None = field(default=None)  # [s]
 
 
 ReplanFn = Callable[[list[Keepout]], object]

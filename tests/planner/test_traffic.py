@@ -17,6 +17,7 @@ from planner.reference.codec import from_json as reference_from_json
 from planner.reference.held import HeldReference, held_from_json, rest_boundaries
 from planner.reference.parking import ParkingReference
 from traffic.geometry import capsule_polygon, segment_distance, stray_bound
+from traffic.outcome import Resolution, ScheduleStatus, WaitReason
 from traffic.reservations import (
     Grid,
     Reservation,
@@ -26,7 +27,7 @@ from traffic.reservations import (
     reference_track,
 )
 from traffic.resolve import search
-from traffic.schedule import Resolution, ScheduleStatus, TrafficSchedule, TrafficSettings, WaitReason
+from traffic.schedule import TrafficSchedule, TrafficSettings
 from traffic.testing.scenarios import SCENARIOS, make_plan_fn
 from traffic.testing.sim import collisions, min_clearance, run_goals
 

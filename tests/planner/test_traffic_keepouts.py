@@ -19,7 +19,8 @@ from planner.maps.footprint import Footprint
 from planner.maps.obstacles import _blocks, obstacle_map
 from traffic.geometry import point_segment_distance, stray_bound
 from traffic.keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius
-from traffic.schedule import ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.outcome import ScheduleStatus
+from traffic.schedule import TrafficSchedule, TrafficSettings
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m

@@ -17,8 +17,9 @@ import numpy as np
 
 from planner.api import plan
 from planner.limits import Limits
+from traffic.outcome import Resolution, ScheduleStatus
 from traffic.reservations import motion_reservation
-from traffic.schedule import Resolution, ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.schedule import TrafficSchedule, TrafficSettings
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m

@@ -21,7 +21,8 @@ import numpy as np
 from planner.errors import PlannerError
 from planner.maps.map import Map
 from planner.maps.obstacles import obstacle_map
-from traffic.schedule import ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.outcome import ScheduleStatus
+from traffic.schedule import TrafficSchedule, TrafficSettings
 
 #: Step of the dense sampling of :func:`min_clearance` [s].
 DENSE_DT = 0.01
