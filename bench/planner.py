@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.planner_cc import fixed_queries
 from planner.api import plan
 from planner.errors import NoPathFound
 from planner.limits import Limits
@@ -125,26 +126,6 @@ def bench_maps() -> dict:
         "room.yaml": load_map(ROOT / "examples/maps/room.yaml"),
         "maze": load_map(ROOT / "examples/maps/maze.json"),
     }
-
-
-def fixed_queries(world, k: int, seed: int) -> list[tuple[tuple, tuple]]:
-    """k valid start/goal pairs whose direct Reeds-Shepp path is blocked (so the sampler runs)."""
-    from planner.api import path_is_free
-
-    rng = np.random.default_rng(seed)
-    rs = ReedsShepp(RHO)
-    xmin, ymin, xmax, ymax = world.bounds
-    out = []
-    while len(out) < k:
-        poses = rng.uniform([xmin, ymin, -math.pi], [xmax, ymax, math.pi], size=(2, 3))
-        if not world.is_valid(poses[:, 0], poses[:, 1], poses[:, 2]).all():
-            continue
-        if math.hypot(*(poses[0, :2] - poses[1, :2])) < 0.5 * (xmax - xmin):
-            continue
-        if path_is_free(world, poses[0], rs.segments(poses[0], poses[1])):
-            continue
-        out.append((tuple(poses[0]), tuple(poses[1])))
-    return out
 
 
 def obstacles(planners: list[str], budget: float, k: int, repeats: int, seed: int) -> dict:

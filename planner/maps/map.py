@@ -273,6 +273,15 @@ def map_from_dict(d: dict, resolution: float = DEFAULT_RESOLUTION, base_dir: Pat
     )
 
 
+def _read_text(path: Path) -> str:
+    """The text of a map file; an unreadable file is an :class:`InvalidInput` naming only its file name."""
+    try:
+        return path.read_text()
+    except OSError as exc:
+        raise InvalidInput(f"cannot read {path.name} ({exc.strerror or type(exc).__name__})",
+                           field="map") from exc
+
+
 def _decode_image(img_path: Path, limits: MapLimits) -> np.ndarray:
     """The image's grey levels (h, w) uint8, its size checked from the header before decoding."""
     from PIL import Image
@@ -302,11 +311,9 @@ def load_ros_map(path: Path, footprint: Footprint | None = None, limits: MapLimi
     limits = limits or MapLimits()
     deadline = raster.Deadline(limits.time_budget)
     path = Path(path)
+    text = _read_text(path)
     try:
-        meta = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise InvalidInput(f"cannot read {path.name} ({exc.strerror or type(exc).__name__})",
-                           field="map") from exc
+        meta = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise InvalidInput(f"{path.name} is not valid YAML ({type(exc).__name__})", field="yaml") from exc
     m = ros_meta(meta)
@@ -345,11 +352,9 @@ def load_map(path: str | Path, resolution: float = DEFAULT_RESOLUTION,
     if suffix in (".yaml", ".yml"):
         return load_ros_map(path, limits=limits)
     if suffix == ".json":
+        text = _read_text(path)
         try:
-            d = json.loads(path.read_text())
-        except OSError as exc:
-            raise InvalidInput(f"cannot read {path.name} ({exc.strerror or type(exc).__name__})",
-                               field="map") from exc
+            d = json.loads(text)
         except json.JSONDecodeError as exc:
             raise InvalidInput(f"cannot parse map JSON {path.name}: {exc}", field="map") from exc
         return map_from_dict(d, resolution=resolution, base_dir=path.parent, limits=limits)

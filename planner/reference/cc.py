@@ -141,13 +141,7 @@ class CCTrajectory:
 
     def arc_length(self, t) -> np.ndarray | float:
         """Path length travelled by time(s) ``t`` [m], t clipped to [0, duration]."""
-        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
-        if not self.pieces:
-            out = np.zeros_like(tt)
-        else:
-            seg, s, _, _ = self._knots.state(tt)
-            out = np.where(tt >= self.duration, self.length, self._knots.cum_len[seg] + s)
-        return float(out[0]) if np.ndim(t) == 0 else out
+        return self._knots.arc_length(t, self.length)
 
     # ------------------------------------------------------------------ geometry helpers
     @property

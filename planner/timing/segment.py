@@ -120,6 +120,29 @@ class Knots:
         sdd = a0 + d * j
         return seg, s, sd, sdd
 
+    def arc_length(self, t: float | np.ndarray, total: float) -> np.ndarray | float:
+        """Path length travelled by time(s) ``t`` [s], t clipped to [0, duration].
+
+        Parameters
+        ----------
+        t : float or ndarray, shape (N,)
+            Times [s].
+        total : float
+            The path's length [m], returned from the end on (the sum of the piece lengths).
+
+        Returns
+        -------
+        float or ndarray, shape (N,)
+            Arc length [m]: a float for a scalar ``t``.
+        """
+        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
+        if not self.length.shape[0]:
+            out = np.zeros_like(tt)
+        else:
+            seg, s, _, _ = self.state(tt)
+            out = np.where(tt >= self.duration, total, self.cum_len[seg] + s)
+        return float(out[0]) if np.ndim(t) == 0 else out
+
 
 def flatten_profiles(profiles: Sequence[JerkProfile], lengths: Sequence[float]) -> Knots:
     """The profiles of consecutive pieces (``lengths`` [m], one per profile) as one :class:`Knots`
