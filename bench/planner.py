@@ -10,15 +10,15 @@ Sections (``--sections``, all by default):
     Latency, success rate, path length, cusps and trajectory duration per OMPL planner on fixed maps
     and fixed queries, under a time budget.
 ``cc``
-    The previous default against the cost-aware, curvature-continuous one, by ``bench/planner_cc.py``:
+    The AORRTC baseline against the cost-aware, curvature-continuous default, by ``bench/planner_cc.py``:
     on the example maps, the maze and the 16 x 12 m map with four obstacles, and on the free-space queries,
     duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max), reversing distance, stops,
     plan latency and the cost gap to a long (10 s) AORRTC run; the 3.8 m S-curves.
 
-``free`` and ``obstacles`` run the previous default's meaning (:data:`BEFORE`: ``timing="rs_exact"``,
-``reversing="allowed"``, the shortest Reeds-Shepp path timed rest to rest), so their figures are the
-old ones.  Run time: ``free`` ~1 min, ``obstacles`` ~5 min (6 planners x 3 maps x 8 queries x 2 runs
-x 1 s), ``cc`` ~8 min (its 10 s AORRTC runs); ``--quick`` cuts each to well under a minute.
+``free`` and ``obstacles`` run the baseline's options (:data:`BEFORE`: ``timing="rs_exact"``,
+``reversing="allowed"``, the shortest Reeds-Shepp path timed rest to rest), so their figures compare
+the planners on the shortest path.  Run time: ``free`` ~1 min, ``obstacles`` ~5 min (6 planners x 3 maps
+x 8 queries x 2 runs x 1 s), ``cc`` ~8 min (its 10 s AORRTC runs); ``--quick`` cuts each to under a minute.
 
 Usage: ``.venv/bin/python -m bench.planner [--sections free,obstacles,cc] [--queries N] [--budget S]
 [--map-queries K] [--long-budget S] [--quick]``
@@ -46,7 +46,7 @@ from planner.paths.rs import ReedsShepp
 ROOT = Path(__file__).resolve().parents[1]
 
 RHO = 0.5  # [m]
-#: The previous default's meaning (what the figures of ``free`` and ``obstacles`` were measured with).
+#: The baseline's options (what the figures of ``free`` and ``obstacles`` are measured with).
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
 SECTIONS = ("free", "obstacles", "cc")
 #: The methods of bench/planner_cc.py on the maps (its METHODS).

@@ -1,4 +1,4 @@
-"""Cost-aware, curvature-continuous planning against the previous default (a script, not a test).
+"""Cost-aware, curvature-continuous planning against the AORRTC baseline (a script, not a test).
 
 Prints the figures and writes ``bench/planner_cc.json``:
 
@@ -9,10 +9,10 @@ Prints the figures and writes ``bench/planner_cc.json``:
 2. Free space: random queries, duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max),
    reversing, stops, latency; and the 3.8 m S-curves.
 
-Methods: ``before`` = AORRTC 1 s + exact Reeds-Shepp timing (the previous default), ``lattice_rs`` =
-cost-aware Hybrid-A* + exact timing, ``after`` = the new default (Hybrid-A* + curvature-continuous
+Methods: ``before`` = AORRTC 1 s + exact Reeds-Shepp timing (the baseline), ``lattice_rs`` =
+cost-aware Hybrid-A* + exact timing, ``after`` = the default (Hybrid-A* + curvature-continuous
 timing, reversing ``forward_first``: forward only wherever a forward path is found, else penalised),
-``penalised`` = the same with reversing penalised (the default before forward_first), ``aorrtc_long`` =
+``penalised`` = the same with reversing penalised throughout, ``aorrtc_long`` =
 AORRTC with a long budget (path cost only).  For ``after``: how often it fell back to reversing
 (``fallback_share``) and the time its forward searches took then (``fallback_forward_ms``).
 
@@ -43,7 +43,7 @@ RHO = 0.5  # [m]
 #: The benchmark's limits [m/s, m/s^2, m/s^3, rad/s, rad/s^2].
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 MODEL = CostModel()  # default (forward_first), priced as penalised: reverse x2, 1 m per cusp
-#: The previous default's meaning: the shortest Reeds-Shepp path (reversing costs as much as driving
+#: The baseline's options: the shortest Reeds-Shepp path (reversing costs as much as driving
 #: forward, cusps are free), timed rest to rest along its exact segments.
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
 #: The 16 x 12 m example map with four obstacles and the maze, as JSON documents.

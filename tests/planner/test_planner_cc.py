@@ -161,7 +161,7 @@ def test_default_free_space_never_reverses_where_penalised_does():
 
 
 def test_default_plans_forward_where_a_forward_path_exists():
-    # the README's example: the previous default (AORRTC, reversing free) drove most of it backwards
+    # the README's example: AORRTC with reversing free (timing rs_exact) drives most of it backwards
     ref = plan(
         (1, 1, 0), (10, 6, 1.57), map="examples/maps/warehouse.json", limits=LIMITS, time_budget=BUDGET
     )

@@ -1,9 +1,9 @@
 """The planner's keepouts and the conflict test use the same radii (traffic.keepouts).
 
-Found while integrating: a goal waited for ever ("blocked by cart2") behind an idle cart it could be planned
-around when that cart stood near its start: the planning map dropped the cart's keepout (the start would be
-in collision by the map's conservative check) while the conflict test still refused the path that drove
-through it.  Both now take their radii from :func:`traffic.keepouts.static_keepouts`.
+If they disagreed, a goal could wait for ever ("blocked by cart2") behind an idle cart it could be planned
+around when that cart stands near its start: the planning map would drop the cart's keepout (the start
+would be in collision by the map's conservative check) while the conflict test still refused the path that
+drove through it.  Both take their radii from :func:`traffic.keepouts.static_keepouts`.
 """
 
 from __future__ import annotations
