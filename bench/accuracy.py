@@ -67,7 +67,9 @@ def track_offline(k: int, m: int, seed: int = 3) -> dict:
     rows = []
     for sxy, sth in NOISE:
         rng = np.random.default_rng(seed + int(1e4 * sxy))
-        rms, final, peak = [], [], []
+        rms = []
+        final = []
+        peak = []
         for traj in trajs:
             t_grid = np.arange(0.0, traj.duration + 1e-9, dt)
             ref = traj.sample(t_grid)
@@ -150,7 +152,9 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
     robots = [f"cart{i + 1}" for i in range(n)]
     try:
         wait_until(lambda: all(r in poses for r in robots), 60, 0.1, f"poses of the {n} carts")
-        goals, t_sent, pubs = {}, {}, []
+        goals = {}
+        t_sent = {}
+        pubs = []
         for r in robots:
             p = poses[r][-1][1]
             g = (p["x"] + 0.3, p["y"] + 0.2, 0.3)

@@ -67,7 +67,8 @@ class Topology:
     """The processes of the run, each restartable under its role name."""
 
     def __init__(self, procs: Procs, workdir: Path) -> None:
-        self.procs, self.workdir = procs, workdir
+        self.procs = procs
+        self.workdir = workdir
         self.endpoint = free_endpoint()
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
@@ -174,7 +175,8 @@ class Poster(threading.Thread):
 
     def __init__(self, topo: Topology, rng: random.Random) -> None:
         super().__init__(name="poster", daemon=True)
-        self.topo, self.rng = topo, rng
+        self.topo = topo
+        self.rng = rng
         self.stop_event = threading.Event()
         self.current: dict[str, str] = {}  # robot -> newest goal id
         self.outcomes: dict[str, int] = {}  # "202", "409 POSE_STALE", "unanswered"...

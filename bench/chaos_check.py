@@ -33,18 +33,22 @@ MOVE_AFTER_CMD = 0.5
 MOVE_SLACK = 0.1
 #: a command delivered this long after its stamp was computed long before it was sent [s]
 STALE_COMMAND = 0.5
-#: speeds below these are "not moving" [m/s], [rad/s]
-V_EPS, OMEGA_EPS = 1e-3, 1e-3
-#: a succeeded goal's recorded pose is within its tolerance plus this [m], [rad]
-POSE_SLACK_XY, POSE_SLACK_THETA = 0.02, 0.05
-#: a succeeded goal: one recorded pose within this window around its end is at the goal [s]; the
+#: speeds below these are "not moving"
+V_EPS = 1e-3  # [m/s]
+OMEGA_EPS = 1e-3  # [rad/s]
+#: a succeeded goal's recorded pose is within its tolerance plus this
+POSE_SLACK_XY = 0.02  # [m]
+POSE_SLACK_THETA = 0.05  # [rad]
+#: a succeeded goal: one recorded pose within this window around its end is at the goal; the
 #: tracker decides on the pose it has (a pose period or two old), the next goal may start right after
-POSE_BEFORE_STATUS, POSE_AFTER_STATUS = 0.3, 0.05
+POSE_BEFORE_STATUS = 0.3  # [s] before the status
+POSE_AFTER_STATUS = 0.05  # [s] after it
 #: two carts' footprints (circles of the planner's default radius about M) overlap closer than this [m]
 COLLISION_DISTANCE = 2.0 * DEFAULT_RADIUS
 #: the carts' recorded poses are compared on a grid of this step [s]; a pose stands for its cart until
 #: the next one, at most POSE_HOLD (a cart whose sim is down has no position to collide with)
-COLLISION_GRID, POSE_HOLD = 0.02, 0.25
+COLLISION_GRID = 0.02  # [s]
+POSE_HOLD = 0.25  # [s]
 ACTIVE = frozenset({"accepted", "executing", "parking", "waiting"})
 LEAVES = ("pose", "cmd", "telemetry", "status", "reference")
 
@@ -98,7 +102,8 @@ def double_commands(cmds: list[tuple[float, str, dict]], fence: bool = True) -> 
     by_robot: dict[str, list[dict]] = defaultdict(list)
     for _, robot, d in cmds:
         by_robot[robot].append(d)
-    out, fenced = [], 0
+    out = []
+    fenced = 0
     for robot, cs in by_robot.items():
         cs.sort(key=lambda d: d["t"])
         newest = -1

@@ -170,7 +170,8 @@ def run(n: int, logdir: Path) -> dict:
             pubs.append(pub)
         wait_until(lambda: sum(watch.latest(t).get("active", 0) for t in TRACKERS) >= 2 * n, 60, 0.2,
                    "every cart active on its owner and standby")
-        phases, failovers = {}, []
+        phases = {}
+        failovers = []
         alive = list(TRACKERS)
         while True:
             k = len(alive)

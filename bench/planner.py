@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -69,8 +70,13 @@ def free_space(n: int, seed: int) -> dict:
     rs = ReedsShepp(RHO)
     limits = Limits()
     plan((0, 0, 0), (1, 1, 1), **BEFORE)  # warm-up (imports)
-    t_plan, t_path, t_rsplan, t_rsplan0 = [], [], [], []
-    ours_len, rsp_len, rsp0_len = [], [], []
+    t_plan = []
+    t_path = []
+    t_rsplan = []
+    t_rsplan0 = []
+    ours_len = []
+    rsp_len = []
+    rsp0_len = []
     for p, q in zip(starts, goals, strict=True):
         p, q = tuple(p), tuple(q)
         t0 = time.perf_counter()
@@ -270,9 +276,13 @@ def main() -> int:
     if unknown:
         ap.error(f"unknown sections {sorted(unknown)} (choose from {SECTIONS})")
     if args.quick:
-        args.queries, args.map_queries, args.repeats, args.long_budget, args.cc_repeats = 200, 2, 1, 2.0, 1
+        args.queries = 200
+        args.map_queries = 2
+        args.repeats = 1
+        args.long_budget = 2.0
+        args.cc_repeats = 1
     out: dict = {
-        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
         "configuration_before": BEFORE,
     }
     if "free" in sections:

@@ -168,7 +168,9 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=Non
         table = {}
         for m in methods:
             ok = [i for i, r in enumerate(rows[m]) if r is not None]
-            rel, rel_len, rel_long = [], [], []
+            rel = []
+            rel_len = []
+            rel_long = []
             for i in ok:
                 costs = [rows[mm][i]["cost"] for mm in methods if rows[mm][i] is not None]
                 rel.append(rows[m][i]["cost"] / min(costs))
@@ -247,7 +249,13 @@ def free_space(n: int, seed: int) -> dict:
     plan((0, 0, 0), (1, 1, 1), limits=LIMITS)  # warm-up
     out = {}
     for name, kw in (("before", BEFORE), ("penalised", {"reversing": "penalised"}), ("after", {})):
-        ratio, lat, cpu, rev, stops, cusps, dev = [], [], [], [], [], [], []
+        ratio = []
+        lat = []
+        cpu = []
+        rev = []
+        stops = []
+        cusps = []
+        dev = []
         for p, q in zip(starts, goals, strict=True):
             t0 = time.perf_counter()
             c0 = time.process_time()
@@ -309,7 +317,8 @@ def dead_end(repeats: int = 20) -> dict:
         ("penalised", {"reversing": "penalised"}),
         ("forbidden", {"reversing": "forbidden"}),
     ):
-        lat, fwd = [], []
+        lat = []
+        fwd = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             try:
@@ -370,7 +379,10 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "bench/planner_cc.json"))
     a = ap.parse_args()
     if a.quick:
-        a.queries, a.map_queries, a.long_budget, a.repeats = 200, 4, 2.0, 2
+        a.queries = 200
+        a.map_queries = 4
+        a.long_budget = 2.0
+        a.repeats = 2
     doc = {
         "machine": platform.platform(),
         "limits": LIMITS.to_dict(),

@@ -109,7 +109,9 @@ def bench_first_command(st: Stack, trials: int) -> dict:
                 first.setdefault(gid, t)
 
     sub = st.router.declare_subscriber("refcart/*/cmd", on_cmd)
-    lat, http, plan = [], [], []
+    lat = []
+    http = []
+    plan = []
     with httpx.Client(base_url=st.base, headers=st.auth, timeout=60) as c:
         poses = {r["id"]: r["pose"] for r in c.get("/v1/robots").json()["items"]}
         for i in range(trials):

@@ -57,8 +57,12 @@ class Run:
     """One (rate, carts) measurement."""
 
     def __init__(self, hub: ZenohHub, rate: float, carts: int, warmup: float, measure: float, logdir: Path):
-        self.hub, self.session = hub, hub.session
-        self.rate, self.carts, self.warmup, self.measure = rate, carts, warmup, measure
+        self.hub = hub
+        self.session = hub.session
+        self.rate = rate
+        self.carts = carts
+        self.warmup = warmup
+        self.measure = measure
         self.logdir = logdir
         self.procs = Procs(logdir, hub)  # the sim and the tracker of this run
         self.pose_rate = getattr(Run, "pose_rate_default", POSE_RATE)

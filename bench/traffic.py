@@ -45,7 +45,8 @@ def sequential(sc, plan_fn) -> dict:
     poses = dict(sc.starts)
     for r, p in poses.items():
         sched.set_idle(r, p, 0.0)
-    t, total_wait = 0.0, 0.0
+    t = 0.0
+    total_wait = 0.0
     for robot, goal in sc.jobs:
         start = poses[robot]
         world = obstacle_map(sc.world, sched.idle_keepouts(robot, (start, goal)), (start, goal))
@@ -124,7 +125,9 @@ def live_floor(n: int, rng) -> TrafficSchedule:
 def latency(n_live: int, queries: int, seed: int = 3) -> dict:
     rng = np.random.default_rng(seed)
     sched = live_floor(n_live, rng)
-    t_sched, t_total, status = [], [], {}
+    t_sched = []
+    t_total = []
+    status = {}
     done = 0
     while done < queries:
         a = rng.uniform(0.0, 30.0, 2)

@@ -128,7 +128,10 @@ class Proc:
     """
 
     def __init__(self, name: str, argv: list[str], log: Path, popen: subprocess.Popen) -> None:
-        self.name, self.argv, self.log, self.popen = name, argv, log, popen
+        self.name = name
+        self.argv = argv
+        self.log = log
+        self.popen = popen
 
     def __repr__(self) -> str:
         return f"Proc({self.name!r}, pid={self.pid}, returncode={self.popen.returncode})"

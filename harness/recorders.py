@@ -40,7 +40,8 @@ class Recorder:
     """
 
     def __init__(self, session: Any, key_expr: str) -> None:
-        self.session, self.key_expr = session, key_expr
+        self.session = session
+        self.key_expr = key_expr
         self._lock = threading.Lock()
         self._samples: list[Sample] = []
         self._sub = session.declare_subscriber(key_expr, self._on)

@@ -72,7 +72,8 @@ def sample_path(
     """
     poses = end_poses(start, segments)
     chunks = [poses[:1]]
-    ds_chunks, k_chunks = [], []
+    ds_chunks = []
+    k_chunks = []
     for i, seg in enumerate(segments):
         n = max(1, math.ceil(seg.length / step))
         s = np.linspace(0.0, seg.length, n + 1)[1:]

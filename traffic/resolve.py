@@ -233,7 +233,8 @@ def search(
         while not (arrs[i][j] and (j == q or rest_free[i][j])):  # latest arrival feeding departure q
             j -= 1
         a = j
-    holds, scales = [], []
+    holds = []
+    scales = []
     t_arr = t0
     for i in range(n_runs):
         t_dep = grid.time(lo + deps[i])

@@ -276,7 +276,8 @@ class TrafficSchedule:
         """Keepouts covering everything the blocking robots reserve (their swept motion, held capsules),
         but the swept ones that hold the new goal's start or goal pose: only time can resolve them."""
         r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
-        held, swept = [], []
+        held = []
+        swept = []
         v_step = DEFAULT_V_MAX * self.settings.dt  # [m] bound of one slice's chord
         for robot in blockers:
             res = self._res.get(robot)

@@ -33,7 +33,9 @@ class SSEParser:
                 self._event = ""
                 return None
             msg = SSEMessage(self._event or "message", "\n".join(self._data), self._id, self._retry)
-            self._event, self._data, self._retry = "", [], None
+            self._event = ""
+            self._data = []
+            self._retry = None
             return msg
         if line.startswith(":"):  # comment / keep-alive
             return None

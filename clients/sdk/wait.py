@@ -13,8 +13,11 @@ class WaitClock:
 
     def __init__(self, goal_id: str, timeout: float | None, poll: float,
                  on_update: Callable[[Goal], None] | None, now: Callable[[], float]) -> None:
-        self.goal_id, self.timeout, self.poll = goal_id, timeout, poll
-        self.on_update, self.now = on_update, now
+        self.goal_id = goal_id
+        self.timeout = timeout
+        self.poll = poll
+        self.on_update = on_update
+        self.now = now
         self.deadline = None if timeout is None else now() + timeout
 
     def pause_after(self, goal: Goal) -> float | None:

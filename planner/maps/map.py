@@ -172,7 +172,8 @@ def _obstacles(obstacles) -> tuple[list[np.ndarray], list[tuple[float, float, fl
     """The obstacles of a JSON map, validated: polygons (k, 2) [m] and circles (x, y, r) [m]."""
     if not isinstance(obstacles, list):
         raise InvalidInput("map.obstacles must be a list", field="obstacles")
-    polygons, circles = [], []
+    polygons = []
+    circles = []
     for i, ob in enumerate(obstacles):
         if not isinstance(ob, dict) or len(ob) != 1 or not ({"polygon", "circle"} & set(ob)):
             raise InvalidInput(

@@ -249,7 +249,8 @@ def cheapest_words(
     for word in _words(p, q, rho, forward_only):
         # priced from the word itself (as model.cost prices its merged segments); segments built later
         fwd = rev = 0.0
-        cusps, last = 0, 0
+        cusps = 0
+        last = 0
         for _, v in word:
             if abs(v) * rho < MIN_SEGMENT_LENGTH:
                 continue

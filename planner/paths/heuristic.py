@@ -42,7 +42,9 @@ class HeuristicGrid:
         free = c >= self.need - near - h / math.sqrt(2.0)
         self.free = free
         idx = np.arange(self.nx * self.ny).reshape(self.ny, self.nx)
-        rows, cols, w = [], [], []
+        rows = []
+        cols = []
+        w = []
         for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
             i0, i1 = max(0, -dy), self.ny - max(0, dy)
             j0, j1 = max(0, -dx), self.nx - max(0, dx)

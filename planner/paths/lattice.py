@@ -183,7 +183,13 @@ class HybridAStar:
 
         A quick rejection only (one vectorised pass over all candidates): a path passes with a clearance
         >= 0 and still needs :meth:`certified`."""
-        x0s, y0s, th0s, kap, dirs, hs, ns = [], [], [], [], [], [], []
+        x0s = []
+        y0s = []
+        th0s = []
+        kap = []
+        dirs = []
+        hs = []
+        ns = []
         counts = np.zeros(len(seg_lists), dtype=np.int64)
         for li, segs in enumerate(seg_lists):
             x, y, th = float(start[0]), float(start[1]), float(start[2])

@@ -1,8 +1,7 @@
 """The reference cart's trajectory along a curvature-continuous path (JSON ``"timing": "cc"``).
 
 :class:`CCTrajectory` has the interface of :class:`planner.reference.trajectory.ReferenceTrajectory`
-(``sample``,
-``arc_length``, ``cusps``, ``to_json``, ...).  Its pieces are lines, arcs and clothoids
+(``sample``, ``arc_length``, ``cusps``, ``to_json``, ...).  Its pieces are lines, arcs and clothoids
 (:mod:`planner.smoothing.clothoid`), each timed by one jerk profile (:mod:`planner.timing.piece`), so
 
     omega_r = kappa(s) v_r,        alpha_r = direction * sharpness * v_r^2 + kappa(s) a_r.

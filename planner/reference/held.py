@@ -108,8 +108,12 @@ class HeldReference:
         if not all(math.isfinite(f) and 0.0 < f <= 1.0 for f in scales):
             raise InvalidInput("scales must be in (0, 1]", field="scales")
         self.base = base
-        self.holds, self.scales, self.rests = holds, scales, rests
-        self.start, self.goal, self.limits = base.start, base.goal, base.limits
+        self.holds = holds
+        self.scales = scales
+        self.rests = rests
+        self.start = base.start
+        self.goal = base.goal
+        self.limits = base.limits
         self.length = float(base.length)  # [m]
         self.turning_radius = getattr(base, "turning_radius", None)
         self.kind = "trajectory"

@@ -141,7 +141,10 @@ class ParkingReference:
 
     def _arrays(self) -> None:
         tr = np.array(self._tr, dtype=float)
-        self._ts, self._td, self._a0, self._a1 = tr[:, 0], tr[:, 1], tr[:, 2], tr[:, 3]
+        self._ts = tr[:, 0]
+        self._td = tr[:, 1]
+        self._a0 = tr[:, 2]
+        self._a1 = tr[:, 3]
 
     def _amplitude(self, t):
         k = np.clip(np.searchsorted(self._ts, t, side="right") - 1, 0, self._ts.shape[0] - 1)

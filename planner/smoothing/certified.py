@@ -64,8 +64,7 @@ def smooth_certified(
     """Smoothed pieces, their deviation [m] and the number of junctions left sharp.
 
     The path is cut in the middle of its long straights (:func:`planner.smoothing.smooth.split_at_anchors`)
-    and
-    each chunk is smoothed and certified on its own, so a correction stays local.  ``segments`` must be
+    and each chunk is smoothed and certified on its own, so a correction stays local.  ``segments`` must be
     collision-free already (they are the last resort).
     """
     pieces: list[Piece] = []
@@ -107,7 +106,8 @@ def _smooth_chunk(start, goal, segments, world, sigma, kappa_max, max_deviation,
         parts = split_at_anchors(start, segments, 0.0)
         if len(parts) > 1:
             out: list[Piece] = []
-            dev, sharp = 0.0, 0
+            dev = 0.0
+            sharp = 0
             for c_start, c_end, segs in parts:
                 p, d, k = _smooth_chunk(c_start, c_end, segs, world, sigma, kappa_max, max_deviation, False)
                 out.extend(p)

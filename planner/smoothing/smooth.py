@@ -59,7 +59,11 @@ class _Layout:
             self.weight[self.n + j] = CURVATURE_WEIGHT * kappa_max**2
 
         # the pieces in path order: a transition into segment i (from i - 1) when joined, then its plateau
-        k_from, k_to, is_t, plateau, dirs = [], [], [], [], []
+        k_from = []
+        k_to = []
+        is_t = []
+        plateau = []
+        dirs = []
         for i, seg in enumerate(segments):
             if i > 0 and self.joined[i - 1]:
                 k_from.append(i - 1)
@@ -72,7 +76,8 @@ class _Layout:
             is_t.append(False)
             plateau.append(i)
             dirs.append(float(seg.direction))
-        self.k_from, self.k_to = np.array(k_from), np.array(k_to)
+        self.k_from = np.array(k_from)
+        self.k_to = np.array(k_to)
         self.is_t = np.array(is_t)
         self.t_cols = np.flatnonzero(self.is_t)
         self.p_cols = np.flatnonzero(~self.is_t)
@@ -345,7 +350,8 @@ def split_at_anchors(
     sides of a cut, so chunks smoothed independently (each ending exactly at its end pose) join
     curvature-continuously.
     """
-    chunks, current = [], []
+    chunks = []
+    current = []
     chunk_start = np.asarray(start, dtype=float)
     n = len(segments)
     for k, seg in enumerate(segments):

@@ -237,7 +237,8 @@ def time_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     zs, zcaps = zones(pieces, caps)
     u = junction_speeds(zs, zcaps, limits.j_max)
     for attempt in range(MAX_RETRIES + 1):
-        out, failed = [], None
+        out = []
+        failed = None
         for k, z in enumerate(zs):
             try:
                 prof = profile(z.length, float(u[k]), float(u[k + 1]), zcaps[k][0], zcaps[k][1], limits.j_max)

@@ -165,8 +165,12 @@ class RobotLink:
 
     def __init__(self, session: Any, robot: str, namespace: str, transport: Transport,
                  params: AdapterParams, keys: Keys) -> None:
-        self.session, self.robot, self.namespace = session, validate_robot_id(robot), namespace
-        self.p, self.keys, self.transport = params, keys, transport
+        self.session = session
+        self.robot = validate_robot_id(robot)
+        self.namespace = namespace
+        self.p = params
+        self.keys = keys
+        self.transport = transport
         self.counters = Counters()
         self.warn = RateLimitedLog(log, period=LOG_EVERY)
         self.state = _State()

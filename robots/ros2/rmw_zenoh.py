@@ -60,9 +60,12 @@ GID_SIZE = 16  # [bytes]
 ATTACHMENT = struct.Struct("<qqB16s")  # seq, timestamp [ns], gid length, gid
 
 # rmw/types.h enums
-RELIABLE, BEST_EFFORT = 1, 2
-TRANSIENT_LOCAL, VOLATILE = 1, 2
-KEEP_LAST, KEEP_ALL = 1, 2
+RELIABLE = 1
+BEST_EFFORT = 2
+TRANSIENT_LOCAL = 1
+VOLATILE = 2
+KEEP_LAST = 1
+KEEP_ALL = 2
 AUTOMATIC = 1
 #: RMW_DURATION_INFINITE as (sec, nsec)
 INFINITE = (9223372036, 854775807)

@@ -298,7 +298,8 @@ def test_dashboard_draws_the_other_carts_reservations_and_a_waiting_cart(system,
 
 def _pgm(path: Path) -> tuple[int, int, bytes]:
     data = path.read_bytes()
-    fields, i = [], 2
+    fields = []
+    i = 2
     while len(fields) < 3:
         while data[i:i + 1].isspace():
             i += 1

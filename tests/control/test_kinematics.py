@@ -125,7 +125,8 @@ def test_right_wheel_is_faster_when_turning_left():
 @given(finite, finite, st.floats(0.5, 30.0))
 @settings(deadline=None, derandomize=True)
 def test_saturation_bounds_wheels_and_keeps_curvature(v, omega, wmax):
-    r, R = 0.05, 0.2
+    r = 0.05
+    R = 0.2
     vs, ws = saturate_wheels(v, omega, r, R, wmax)
     q1, q2 = wheels_from_twist(vs, ws, r, R)
     assert max(abs(float(q1)), abs(float(q2))) <= wmax * (1 + 1e-12)

@@ -107,7 +107,8 @@ CASES = {
 def test_rk4_run_matches_tight_integration(case):
     spec, d, ref, pose0 = CASES[case]
     law = make_law(spec, d=d)
-    T, dt = 15.0, 0.01
+    T = 15.0
+    dt = 0.01
     res = simulate(pose0, law, ref, duration=T, dt=dt)
     point = isinstance(ref, PointTarget)
     sol = _tight(law, ref, pose0, T, res.t, d=d, point=point)
@@ -174,7 +175,9 @@ def test_zero_order_hold_converges_to_continuous_loop():
 
 
 def test_wheel_saturation_in_the_loop_keeps_curvature():
-    wmax, r, R = 12.0, 0.05, 0.2
+    wmax = 12.0
+    r = 0.05
+    R = 0.2
     cart = CartParams(wheel_radius=r, half_axle=R, max_wheel_speed=wmax)
     ref = ConstantReference((0.0, 0.0, 0.0), 0.4, 0.0)
     law = make_law({"name": "eq28", "gains": {"g1": 3.0, "g2": 3.0, "g3": 3.0}})
@@ -263,7 +266,9 @@ def _random_initial_errors(rng, n, ref, radius=2.0):
 def test_monte_carlo_eq28_1000_random_starts_all_converge():
     rng = np.random.default_rng(20260101)
     ref = SineReference()
-    g1, g2, g3 = 1.0, 1.0, 1.5
+    g1 = 1.0
+    g2 = 1.0
+    g3 = 1.5
     law = make_law({"name": "eq28", "gains": {"g1": g1, "g2": g2, "g3": g3}})
     pose0 = _random_initial_errors(rng, 1000, ref)
     res = simulate(pose0, law, ref, duration=40.0, dt=0.02)
@@ -301,7 +306,8 @@ def test_eq28_lyapunov_never_increases_along_simulated_loops(x0, y0, th0, g1, g2
 @given(st.floats(-2, 2), st.floats(-2, 2), st.floats(-math.pi, math.pi), st.sampled_from([0.3, -0.5, 1.0]))
 @settings(max_examples=15, deadline=None, derandomize=True)
 def test_eq14_decays_at_least_at_rate_min_k1_k2_d(x0, y0, th0, d):
-    k1, k2 = 1.0, 2.0
+    k1 = 1.0
+    k2 = 2.0
     law = make_law({"name": "eq14", "gains": {"k1": k1, "k2": k2}}, d=d)
     res = simulate([x0, y0, th0], law, PointTarget(0.0, 0.0), duration=8.0, dt=0.01)
     norm = np.hypot(res["e_x"][:, 0], res["e_y"][:, 0])

@@ -366,7 +366,13 @@ def test_clothoid_integration_matches_fresnel_and_quadrature():
         assert np.max(np.hypot(x - scale * fc, y - scale * fs)) <= 1e-12
         assert np.allclose(th, 0.5 * sharp * s * s, rtol=0, atol=1e-14)
     # any start curvature, in reverse, from any pose: against adaptive quadrature
-    x0, y0, th0, k0, sharp, d, length = 1.0, -2.0, 0.7, -1.3, 3.0, -1, 1.1
+    x0 = 1.0
+    y0 = -2.0
+    th0 = 0.7
+    k0 = -1.3
+    sharp = 3.0
+    d = -1
+    length = 1.1
     x, y, th = advance(x0, y0, th0, k0, sharp, d, length)
     heading = lambda u: th0 + d * (k0 * u + 0.5 * sharp * u * u)  # noqa: E731
     ex = x0 + d * quad(lambda u: math.cos(heading(u)), 0, length, epsabs=1e-14)[0]

@@ -24,7 +24,8 @@ UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
 
 class Up:
     def __init__(self, name: str, carts: int, tmp: Path) -> None:
-        self.port, self.zport = free_port(), free_port()
+        self.port = free_port()
+        self.zport = free_port()
         self.lines: list[str] = []
         self.ready = threading.Event()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}

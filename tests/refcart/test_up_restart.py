@@ -71,7 +71,9 @@ def test_a_crash_loop_is_given_up_on(tmp_path: Path):
     kids = up.Children(tmp_path)
     kids.start("broken", ["no-such-command"], {"PYTHONPATH": str(Path(up.__file__).parents[1]),
                                                 "PATH": "/usr/bin:/bin"})
-    now, given_up, starts = 0.0, [], 1
+    now = 0.0
+    given_up = []
+    starts = 1
     deadline = time.monotonic() + 60
     while not given_up:
         assert time.monotonic() < deadline, "never gave up"

@@ -52,7 +52,8 @@ def test_one_pose_batch_per_tick_and_command_batches_drive_their_carts(client, z
             np.testing.assert_allclose(b.records["y"], [0.0, 1.0, 2.0])
             rec = np.zeros(2, B.CMD_DTYPE)
             rec["t"] = time.time()
-            rec["wheel_right"], rec["wheel_left"] = 4.0, 2.0
+            rec["wheel_right"] = 4.0
+            rec["wheel_left"] = 2.0
             pub.put(B.encode_cmd_batch("trk", ["c1", "ghost"], rec))  # ghost: not this sim's cart
             pub.put(b"RCB1 garbage")  # counted, dropped
             wait_until(lambda: (f.tick(), f.cmds_rejected >= 1 and f.q_right[1] != 0.0)[1], 10, 0.02,

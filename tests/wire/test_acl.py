@@ -1,8 +1,7 @@
 """Zenoh roles against the REAL router: what each role may do works, what it may not is dropped.
 
-One authenticating router (``session.acl.router_auth``, built by ``session.zconf.build_config`` as ``refcart
-up``
-does) and one client session per user, each opened with its generated password file
+One authenticating router (``session.acl.router_auth``, built by ``session.zconf.build_config`` as
+``refcart up`` does) and one client session per user, each opened with its generated password file
 (``session.zsecrets``).  The *observer* is the router's own in-process session: it is not subject to the
 access control, so it sees every message the router lets in.
 

@@ -73,7 +73,8 @@ def corridor() -> Scenario:
     east = [(11.4, 1.7, math.pi), (11.4, 2.5, math.pi), (11.4, 3.3, math.pi)]
     west_goals = [(1.4, 0.5, math.pi), (1.4, 4.5, math.pi), (2.8, 0.5, math.pi)]  # for the east carts
     east_goals = [(10.6, 0.5, 0.0), (10.6, 4.5, 0.0), (9.2, 0.5, 0.0)]  # for the west carts
-    starts, jobs = {}, []
+    starts = {}
+    jobs = []
     for i in range(3):
         starts[f"w{i + 1}"] = west[i]
         starts[f"e{i + 1}"] = east[i]

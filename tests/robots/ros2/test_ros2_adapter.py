@@ -43,7 +43,9 @@ class CmdVel:
     """Every cmd_vel the adapter publishes on ``key``, decoded."""
 
     def __init__(self, session, key: str, stamped: bool) -> None:
-        self.stamped, self.lock, self.rx = stamped, threading.Lock(), []
+        self.stamped = stamped
+        self.lock = threading.Lock()
+        self.rx = []
         self.sub = session.declare_subscriber(key, self.on)
 
     def on(self, s) -> None:
@@ -68,7 +70,9 @@ class FakeOdom:
 
     def __init__(self, session, key: str, rate: float = 50.0) -> None:
         self.pub = session.declare_publisher(key)
-        self.rate, self.pose, self.twist = rate, (0.0, 0.0, 0.0), (0.0, 0.0)
+        self.rate = rate
+        self.pose = (0.0, 0.0, 0.0)
+        self.twist = (0.0, 0.0)
         self.running = threading.Event()
         self.stop_ev = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)

@@ -61,8 +61,11 @@ class Robot:
 
 class Stack:
     def __init__(self, procs: Procs, netns, tmp: Path, bridge: Path, ros_python: Path, ros_env: dict) -> None:
-        self.procs, self.netns, self.tmp = procs, netns, tmp
-        self.ros_python, self.ros_env = ros_python, ros_env
+        self.procs = procs
+        self.netns = netns
+        self.tmp = tmp
+        self.ros_python = ros_python
+        self.ros_env = ros_env
         self.endpoint = free_endpoint()
         sock = f"unixsock-stream/{tmp / 'hub.sock'}"
         router = procs.python("router", "-m", "session.router", "--listen", self.endpoint, "--listen", sock)
