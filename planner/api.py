@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from pathlib import Path
@@ -119,7 +120,7 @@ def geometric_path(
         if path_is_free(world, start, segs):
             if not shortcuts:
                 return segs
-            free = lambda p, ss: path_is_free(world, p, ss)  # noqa: E731
+            free = functools.partial(path_is_free, world)
             return shortcut(rs, start, goal, segs, free, max(deadline, time.monotonic() + MIN_SHORTCUT_TIME))
     raise NoPathFound(f"no collision-free path found within {time_budget:g} s")
 

@@ -374,7 +374,10 @@ def test_clothoid_integration_matches_fresnel_and_quadrature():
     d = -1
     length = 1.1
     x, y, th = advance(x0, y0, th0, k0, sharp, d, length)
-    heading = lambda u: th0 + d * (k0 * u + 0.5 * sharp * u * u)  # noqa: E731
+
+    def heading(u: float) -> float:
+        return th0 + d * (k0 * u + 0.5 * sharp * u * u)
+
     ex = x0 + d * quad(lambda u: math.cos(heading(u)), 0, length, epsabs=1e-14)[0]
     ey = y0 + d * quad(lambda u: math.sin(heading(u)), 0, length, epsabs=1e-14)[0]
     assert abs(x[0] - ex) <= 1e-12 and abs(y[0] - ey) <= 1e-12 and th[0] == pytest.approx(heading(length))

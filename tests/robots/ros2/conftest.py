@@ -129,7 +129,10 @@ def short_tmp() -> Iterator[Path]:
         yield d
     finally:
         for p in sorted(d.rglob("*"), reverse=True):
-            p.unlink() if not p.is_dir() else p.rmdir()
+            if p.is_dir():
+                p.rmdir()
+            else:
+                p.unlink()
         d.rmdir()
 
 
