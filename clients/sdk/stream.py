@@ -27,7 +27,8 @@ def _event_from_sse(event: str, data: str, robot: str) -> LiveEvent | None:
 
 
 def stream_kwargs(http: httpx.Client | httpx.AsyncClient, events: Sequence[str] | None) -> dict[str, Any]:
-    """Arguments of the streaming GET: no read timeout (the stream is long-lived)."""
+    """Arguments of the streaming GET of ``events`` (None: every kind): no read timeout (the stream is
+    long-lived), the connect timeout of ``http``."""
     return {"headers": {"Accept": "text/event-stream"},
             "params": {"events": ",".join(events)} if events else None,
             "timeout": httpx.Timeout(http.timeout.connect, read=None)}
@@ -41,5 +42,6 @@ class TelemetryDecoder:
         self.parser = SSEParser()
 
     def feed(self, line: str) -> LiveEvent | None:
+        """One line (without its terminator); the event it completes, if any."""
         msg = self.parser.feed_line(line)
         return None if msg is None else _event_from_sse(msg.event, msg.data, self.robot)

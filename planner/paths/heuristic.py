@@ -79,7 +79,20 @@ _GRIDS: dict[tuple[int, float], tuple[weakref.ref, HeuristicGrid]] = {}
 
 
 def heuristic_grid(world: Map, extra: float) -> HeuristicGrid:
-    """The heuristic grid of ``world`` for an extra clearance [m], cached while the map lives."""
+    """The heuristic grid of ``world``, cached while the map lives.
+
+    Parameters
+    ----------
+    world : Map
+        The planning map (its footprint and clearance field).
+    extra : float
+        Clearance [m] a footprint circle needs beyond its radius and the footprint's margin.
+
+    Returns
+    -------
+    HeuristicGrid
+        Cells of :data:`HEURISTIC_CELL` over the map's bounds, shape (ny, nx), and their free graph.
+    """
     key = (id(world), float(extra))
     hit = _GRIDS.get(key)
     if hit is not None and hit[0]() is world:
