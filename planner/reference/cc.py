@@ -21,7 +21,15 @@ from control.kinematics import wrap_angle
 from planner.errors import InvalidInput
 from planner.geometry import Segment
 from planner.limits import Limits
-from planner.reference.sampling import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
+from planner.reference.sampling import (
+    DEFAULT_DT,
+    RefSample,
+    clipped_times,
+    ended_at_goal,
+    rest_sample,
+    sample_times,
+    samples_dict,
+)
 from planner.smoothing.clothoid import Piece, advance, piece_starts, rests, sample_pieces
 from planner.timing.segment import JerkProfile, flatten_profiles
 
@@ -94,26 +102,15 @@ class CCTrajectory:
     def sample(self, t) -> RefSample:
         """Reference state (:class:`planner.reference.sampling.RefSample`) at time(s) ``t`` [s], clipped to
         [0, T]."""
-        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
-        if not np.all(np.isfinite(tt)):
-            raise InvalidInput("sample times must be finite", field="t")
+        tt = clipped_times(t, self.duration)
         if not self.pieces:
-            z = np.zeros_like(tt)
-            return as_sample(
-                t, [z + self.start[0], z + self.start[1], z + wrap_angle(self.start[2]), z, z, z, z]
-            )
+            return rest_sample(t, tt, self.start)
         seg, s, sd, sdd = self._knots.state(tt)
         kap0, sh, dirn = self._kappa[seg], self._sharp[seg], self._dir[seg]
         x, y, th = advance(self._poses[seg, 0], self._poses[seg, 1], self._poses[seg, 2], kap0, sh, dirn, s)
         v, omega, a, alpha = self._rates(seg, s, sd, sdd)
         th = wrap_angle(th)
-        end = tt >= self.duration
-        if np.any(end):
-            x = np.where(end, self.goal[0], x)
-            y = np.where(end, self.goal[1], y)
-            th = np.where(end, self.goal[2], th)
-            v, a, omega, alpha = (np.where(end, 0.0, z) for z in (v, a, omega, alpha))
-        return as_sample(t, [x, y, np.asarray(th), v, omega, a, alpha])
+        return ended_at_goal(t, tt, self.duration, self.goal, (x, y, th, v, omega, a, alpha))
 
     def _rates(self, seg: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray):
         """(v_r [m/s], omega_r [rad/s], a_r [m/s^2], alpha_r [rad/s^2]) from the piece index, the distance

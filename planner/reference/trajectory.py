@@ -15,7 +15,15 @@ from control.kinematics import arc_step, wrap_angle
 from planner.errors import InvalidInput
 from planner.geometry import Segment, end_poses, sample_path
 from planner.limits import Limits
-from planner.reference.sampling import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
+from planner.reference.sampling import (
+    DEFAULT_DT,
+    RefSample,
+    clipped_times,
+    ended_at_goal,
+    rest_sample,
+    sample_times,
+    samples_dict,
+)
 from planner.timing.segment import JerkProfile, flatten_profiles
 
 #: The JSON ``timing`` tag of a trajectory timed rest to rest along exact Reeds-Shepp segments.
@@ -71,14 +79,9 @@ class ReferenceTrajectory:
     # ------------------------------------------------------------------ evaluation
     def sample(self, t) -> RefSample:
         """Reference state at time(s) ``t`` [s], clipped to [0, duration]."""
-        tt = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
-        if not np.all(np.isfinite(tt)):
-            raise InvalidInput("sample times must be finite", field="t")
+        tt = clipped_times(t, self.duration)
         if not self.segments:
-            z = np.zeros_like(tt)
-            return as_sample(
-                t, [z + self.start[0], z + self.start[1], z + wrap_angle(self.start[2]), z, z, z, z]
-            )
+            return rest_sample(t, tt, self.start)
         seg, s, sd, sdd = self._knots.state(tt)
         kap, dirn = self._seg_kappa[seg], self._seg_dir[seg]
         sigma = dirn * s
@@ -88,13 +91,7 @@ class ReferenceTrajectory:
         omega = kap * v
         alpha = kap * a
         th = wrap_angle(th)
-        end = tt >= self.duration
-        if np.any(end):
-            x = np.where(end, self.goal[0], x)
-            y = np.where(end, self.goal[1], y)
-            th = np.where(end, self.goal[2], th)
-            v, a, omega, alpha = (np.where(end, 0.0, z) for z in (v, a, omega, alpha))
-        return as_sample(t, [x, y, np.asarray(th), v, omega, a, alpha])
+        return ended_at_goal(t, tt, self.duration, self.goal, (x, y, th, v, omega, a, alpha))
 
     def arc_length(self, t) -> np.ndarray | float:
         """Path length travelled by time(s) ``t`` [m], t clipped to [0, duration] (progress = it / length)."""
