@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import sys
@@ -37,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.planner_cc import fixed_queries
+from bench.planner_cc import fixed_queries, random_queries
 from planner.api import plan
 from planner.errors import NoPathFound
 from planner.limits import Limits
@@ -62,11 +61,7 @@ def pct(a, q) -> float:
 def free_space(n: int, seed: int) -> dict:
     import rsplan.planner as rsp
 
-    rng = np.random.default_rng(seed)
-    starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
-    goals = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
-    near = rng.random(n) < 0.3
-    goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
+    starts, goals = random_queries(n, seed)
     rs = ReedsShepp(RHO)
     limits = Limits()
     plan((0, 0, 0), (1, 1, 1), **BEFORE)  # warm-up (imports)

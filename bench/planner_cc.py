@@ -240,12 +240,19 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=Non
     return results
 
 
-def free_space(n: int, seed: int) -> dict:
+def random_queries(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """n seeded random start and goal poses in a 20 x 20 m square, 30 % of the goals within about a metre
+    of their start, shape (n, 3) each [m, m, rad]."""
     rng = np.random.default_rng(seed)
     starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
     goals = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
     near = rng.random(n) < 0.3
     goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
+    return starts, goals
+
+
+def free_space(n: int, seed: int) -> dict:
+    starts, goals = random_queries(n, seed)
     plan((0, 0, 0), (1, 1, 1), limits=LIMITS)  # warm-up
     out = {}
     for name, kw in (("before", BEFORE), ("penalised", {"reversing": "penalised"}), ("after", {})):
