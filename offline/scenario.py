@@ -40,15 +40,8 @@ import numpy as np
 from control.cart import DEFAULT_CART, CartParams
 from control.catalogue import make_law
 from control.laws import Law, LawConditionError, LawKind
-from offline.simulate import (
-    COLUMNS,
-    ConstantReference,
-    ParkReference,
-    PointTarget,
-    SimResult,
-    StopCondition,
-    simulate,
-)
+from offline.references import ConstantReference, ParkReference, PointTarget
+from offline.simulate import COLUMNS, SimResult, StopCondition, simulate
 
 __all__ = [
     "MAX_STEPS",

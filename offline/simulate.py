@@ -16,22 +16,22 @@ curvature.  All state arrays have shape ``(N,)``: N carts are simulated at once 
 reference.
 
 References are duck-typed: any object with ``.duration`` [s] and ``.sample(t)`` returning a sample
-with fields ``x, y, theta, v, omega`` (the planner's references qualify).  :class:`ConstantReference`
-and :class:`ParkReference` are provided here; a point-stabilisation law takes a :class:`PointTarget`.
+with fields ``x, y, theta, v, omega`` (the planner's references qualify).
+:class:`~offline.references.ConstantReference` and :class:`~offline.references.ParkReference` are in
+:mod:`offline.references`; a point-stabilisation law takes a :class:`~offline.references.PointTarget`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from control.cart import UNLIMITED_CART, CartParams
 from control.kinematics import (
-    RefSample,
     integrate_exact,
     point_error,
     saturate_wheels,
@@ -40,14 +40,10 @@ from control.kinematics import (
     wrap_angle,
 )
 from control.laws import Law, LawError, LawKind
+from offline.references import PointTarget, Reference
 
 __all__ = [
     "COLUMNS",
-    "ConstantReference",
-    "ParkReference",
-    "PointTarget",
-    "RefSample",
-    "Reference",
     "SimResult",
     "SimulationError",
     "StopCondition",
@@ -83,98 +79,6 @@ PERIOD_TOL = 1e-9
 
 class SimulationError(ValueError):
     """The closed loop could not be simulated (bad arguments, or a law failed at some time)."""
-
-
-class Reference(Protocol):
-    """What the simulator needs of a reference cart."""
-
-    duration: float
-
-    def sample(self, t: Any) -> Any: ...
-
-
-@dataclass(frozen=True)
-class ConstantReference:
-    """Reference cart with constant velocities: a line (omega = 0) or a circle.
-
-    Parameters
-    ----------
-    pose : (x, y, theta)
-        Mid-axle pose at t = 0 [m, m, rad].
-    v : float
-        Translational velocity [m/s].
-    omega : float
-        Angular velocity [rad/s].
-    """
-
-    pose: tuple[float, float, float]
-    v: float
-    omega: float = 0.0
-    duration: float = math.inf
-
-    def sample(self, t: ArrayLike) -> RefSample:
-        """Exact reference state at time(s) ``t`` [s] (float or array)."""
-        t = np.asarray(t, dtype=float)
-        x0, y0, th0 = self.pose
-        zero = np.zeros_like(t)
-        x, y, th = integrate_exact(x0 + zero, y0 + zero, th0 + zero, self.v, self.omega, t)
-        return RefSample(
-            x,
-            y,
-            th,
-            self.v + zero,
-            self.omega + zero,
-            zero,
-            zero,
-        )
-
-
-@dataclass(frozen=True)
-class ParkReference:
-    """Periodic reference of the parking manoeuvre (Fig. 6).
-
-    The mid-axle point moves as ``goal + A sin(2 pi t / P) (cos theta_g, sin theta_g)`` with
-    ``theta_r = theta_g``: ``v_r = A (2 pi / P) cos(2 pi t / P)``, ``omega_r = 0``.
-
-    Parameters
-    ----------
-    goal : (x, y, theta)
-        Pose to park at [m, m, rad].
-    amplitude : float
-        A [m], > 0.
-    period : float
-        P [s], > 0.
-    """
-
-    goal: tuple[float, float, float]
-    amplitude: float
-    period: float
-    duration: float = math.inf
-
-    def sample(self, t: ArrayLike) -> RefSample:
-        """Reference state at time(s) ``t`` [s] (float or array)."""
-        t = np.asarray(t, dtype=float)
-        gx, gy, gth = self.goal
-        w = 2.0 * math.pi / self.period
-        s, c = np.sin(w * t), np.cos(w * t)
-        zero = np.zeros_like(t)
-        return RefSample(
-            gx + self.amplitude * s * math.cos(gth),
-            gy + self.amplitude * s * math.sin(gth),
-            wrap_angle(gth + zero),
-            self.amplitude * w * c,
-            zero,
-            -self.amplitude * w * w * s,
-            zero,
-        )
-
-
-@dataclass(frozen=True)
-class PointTarget:
-    """Target point O of a point-stabilisation law (13), (14) [m]."""
-
-    x: float
-    y: float
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ from scipy.integrate import solve_ivp
 from control.cart import DEFAULT_CART, UNLIMITED_CART, CartParams
 from control.catalogue import make_law
 from control.kinematics import (
+    RefSample,
     integrate_exact,
     point_error,
     saturate_wheels,
@@ -21,16 +22,8 @@ from control.kinematics import (
     wheels_from_twist,
     wrap_angle,
 )
-from offline.simulate import (
-    COLUMNS,
-    ConstantReference,
-    ParkReference,
-    PointTarget,
-    RefSample,
-    SimulationError,
-    StopCondition,
-    simulate,
-)
+from offline.references import ConstantReference, ParkReference, PointTarget
+from offline.simulate import COLUMNS, SimulationError, StopCondition, simulate
 
 #: required agreement of the RK4 run (control at every stage, dt = 0.01) with DOP853 at 1e-10
 RK4_TOL = 1e-6
