@@ -10,15 +10,15 @@ Sections (``--sections``, all by default):
     Latency, success rate, path length, cusps and trajectory duration per OMPL planner on fixed maps
     and fixed queries, under a time budget.
 ``cc``
-    Before and after the cost-aware, curvature-continuous default (issue 14), by
-    ``bench/planner_cc.py``: on the example maps, the maze and the issue's map, and on the free-space
-    queries, duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max), reversing distance,
-    stops, plan latency and the cost gap to a long (10 s) AORRTC run; the 3.8 m S-curves.
+    The AORRTC baseline against the cost-aware, curvature-continuous default, by ``bench/planner_cc.py``:
+    on the example maps, the maze and the 16 x 12 m map with four obstacles, and on the free-space queries,
+    duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max), reversing distance, stops,
+    plan latency and the cost gap to a long (10 s) AORRTC run; the 3.8 m S-curves.
 
-``free`` and ``obstacles`` run the previous default's meaning (:data:`BEFORE`: ``timing="rs_exact"``,
-``reversing="allowed"``, the shortest Reeds-Shepp path timed rest to rest), so their figures are the
-old ones.  Run time: ``free`` ~1 min, ``obstacles`` ~5 min (6 planners x 3 maps x 8 queries x 2 runs
-x 1 s), ``cc`` ~8 min (its 10 s AORRTC runs); ``--quick`` cuts each to well under a minute.
+``free`` and ``obstacles`` run the baseline's options (:data:`BEFORE`: ``timing="rs_exact"``,
+``reversing="allowed"``, the shortest Reeds-Shepp path timed rest to rest), so their figures compare
+the planners on the shortest path.  Run time: ``free`` ~1 min, ``obstacles`` ~5 min (6 planners x 3 maps
+x 8 queries x 2 runs x 1 s), ``cc`` ~8 min (its 10 s AORRTC runs); ``--quick`` cuts each to under a minute.
 
 Usage: ``.venv/bin/python -m bench.planner [--sections free,obstacles,cc] [--queries N] [--budget S]
 [--map-queries K] [--long-budget S] [--quick]``
@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+import os
 import platform
 import sys
 import time
@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.planner_cc import fixed_queries, random_queries
 from planner.api import plan
 from planner.errors import NoPathFound
 from planner.limits import Limits
@@ -45,7 +46,7 @@ from planner.paths.rs import ReedsShepp
 ROOT = Path(__file__).resolve().parents[1]
 
 RHO = 0.5  # [m]
-#: The previous default's meaning (what the figures of ``free`` and ``obstacles`` were measured with).
+#: The baseline's options (what the figures of ``free`` and ``obstacles`` are measured with).
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
 SECTIONS = ("free", "obstacles", "cc")
 #: The methods of bench/planner_cc.py on the maps (its METHODS).
@@ -60,16 +61,17 @@ def pct(a, q) -> float:
 def free_space(n: int, seed: int) -> dict:
     import rsplan.planner as rsp
 
-    rng = np.random.default_rng(seed)
-    starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
-    goals = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
-    near = rng.random(n) < 0.3
-    goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
+    starts, goals = random_queries(n, seed)
     rs = ReedsShepp(RHO)
     limits = Limits()
     plan((0, 0, 0), (1, 1, 1), **BEFORE)  # warm-up (imports)
-    t_plan, t_path, t_rsplan, t_rsplan0 = [], [], [], []
-    ours_len, rsp_len, rsp0_len = [], [], []
+    t_plan = []
+    t_path = []
+    t_rsplan = []
+    t_rsplan0 = []
+    ours_len = []
+    rsp_len = []
+    rsp0_len = []
     for p, q in zip(starts, goals, strict=True):
         p, q = tuple(p), tuple(q)
         t0 = time.perf_counter()
@@ -125,26 +127,6 @@ def bench_maps() -> dict:
         "room.yaml": load_map(ROOT / "examples/maps/room.yaml"),
         "maze": load_map(ROOT / "examples/maps/maze.json"),
     }
-
-
-def fixed_queries(world, k: int, seed: int) -> list[tuple[tuple, tuple]]:
-    """k valid start/goal pairs whose direct Reeds-Shepp path is blocked (so the sampler runs)."""
-    from planner.api import path_is_free
-
-    rng = np.random.default_rng(seed)
-    rs = ReedsShepp(RHO)
-    xmin, ymin, xmax, ymax = world.bounds
-    out = []
-    while len(out) < k:
-        poses = rng.uniform([xmin, ymin, -math.pi], [xmax, ymax, math.pi], size=(2, 3))
-        if not world.is_valid(poses[:, 0], poses[:, 1], poses[:, 2]).all():
-            continue
-        if math.hypot(*(poses[0, :2] - poses[1, :2])) < 0.5 * (xmax - xmin):
-            continue
-        if path_is_free(world, poses[0], rs.segments(poses[0], poses[1])):
-            continue
-        out.append((tuple(poses[0]), tuple(poses[1])))
-    return out
 
 
 def obstacles(planners: list[str], budget: float, k: int, repeats: int, seed: int) -> dict:
@@ -289,9 +271,13 @@ def main() -> int:
     if unknown:
         ap.error(f"unknown sections {sorted(unknown)} (choose from {SECTIONS})")
     if args.quick:
-        args.queries, args.map_queries, args.repeats, args.long_budget, args.cc_repeats = 200, 2, 1, 2.0, 1
+        args.queries = 200
+        args.map_queries = 2
+        args.repeats = 1
+        args.long_budget = 2.0
+        args.cc_repeats = 1
     out: dict = {
-        "machine": {"python": platform.python_version(), "cpus": __import__("os").cpu_count()},
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
         "configuration_before": BEFORE,
     }
     if "free" in sections:

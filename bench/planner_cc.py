@@ -1,18 +1,18 @@
-"""Cost-aware, curvature-continuous planning against the previous default (a script, not a test).
+"""Cost-aware, curvature-continuous planning against the AORRTC baseline (a script, not a test).
 
 Prints the figures and writes ``bench/planner_cc.json``:
 
-1. Obstacles: the example maps, the maze of ``bench/planner.py`` and the issue's 16 x 12 m map with four
+1. Obstacles: the example maps, the maze of ``bench/planner.py`` and the 16 x 12 m map with four
    obstacles, fixed queries whose direct path is blocked.  Per map: cost (forward metres + 2 x reverse
    metres + 1 m per cusp) relative to the best found for the query (a long AORRTC run included),
    reversing distance, cusps, stops before the goal, plan latency p50/p99, duration.
 2. Free space: random queries, duration relative to 1.25 (L / v_max + a_max / j_max + v_max / a_max),
    reversing, stops, latency; and the 3.8 m S-curves.
 
-Methods: ``before`` = AORRTC 1 s + exact Reeds-Shepp timing (the previous default), ``lattice_rs`` =
-cost-aware Hybrid-A* + exact timing, ``after`` = the new default (Hybrid-A* + curvature-continuous
+Methods: ``before`` = AORRTC 1 s + exact Reeds-Shepp timing (the baseline), ``lattice_rs`` =
+cost-aware Hybrid-A* + exact timing, ``after`` = the default (Hybrid-A* + curvature-continuous
 timing, reversing ``forward_first``: forward only wherever a forward path is found, else penalised),
-``penalised`` = the same with reversing penalised (the default before forward_first), ``aorrtc_long`` =
+``penalised`` = the same with reversing penalised throughout, ``aorrtc_long`` =
 AORRTC with a long budget (path cost only).  For ``after``: how often it fell back to reversing
 (``fallback_share``) and the time its forward searches took then (``fallback_forward_ms``).
 
@@ -40,14 +40,14 @@ from planner.paths.rs import ReedsShepp
 ROOT = Path(__file__).resolve().parents[1]
 
 RHO = 0.5  # [m]
-#: The issue's limits.
+#: The benchmark's limits [m/s, m/s^2, m/s^3, rad/s, rad/s^2].
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 MODEL = CostModel()  # default (forward_first), priced as penalised: reverse x2, 1 m per cusp
-#: The previous default's meaning: the shortest Reeds-Shepp path (reversing costs as much as driving
+#: The baseline's options: the shortest Reeds-Shepp path (reversing costs as much as driving
 #: forward, cusps are free), timed rest to rest along its exact segments.
 BEFORE = {"timing": "rs_exact", "reversing": "allowed"}
-#: The example maps of the issue (16 x 12 m, four obstacles) and the maze, as JSON documents.
-ISSUE_MAP = json.loads((ROOT / "examples/maps/issue-16x12.json").read_text())
+#: The 16 x 12 m example map with four obstacles and the maze, as JSON documents.
+OBSTACLES_MAP = json.loads((ROOT / "examples/maps/obstacles-16x12.json").read_text())
 MAZE = json.loads((ROOT / "examples/maps/maze.json").read_text())
 
 
@@ -56,7 +56,7 @@ def pct(a, q) -> float:
 
 
 def bound(length: float, lim: Limits = LIMITS) -> float:
-    """[s] the issue's bound 1.25 (L / v_max + a_max / j_max + v_max / a_max)."""
+    """[s] the duration bound 1.25 (L / v_max + a_max / j_max + v_max / a_max)."""
     return 1.25 * (length / lim.v_max + lim.a_max / lim.j_max + lim.v_max / lim.a_max)
 
 
@@ -81,7 +81,7 @@ def maps() -> dict:
         "warehouse.json": load_map(ROOT / "examples/maps/warehouse.json"),
         "room.yaml": load_map(ROOT / "examples/maps/room.yaml"),
         "maze": map_from_dict(MAZE),
-        "issue 16x12": map_from_dict(ISSUE_MAP),
+        "obstacles 16x12": map_from_dict(OBSTACLES_MAP),
     }
 
 
@@ -168,7 +168,9 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=Non
         table = {}
         for m in methods:
             ok = [i for i, r in enumerate(rows[m]) if r is not None]
-            rel, rel_len, rel_long = [], [], []
+            rel = []
+            rel_len = []
+            rel_long = []
             for i in ok:
                 costs = [rows[mm][i]["cost"] for mm in methods if rows[mm][i] is not None]
                 rel.append(rows[m][i]["cost"] / min(costs))
@@ -238,16 +240,29 @@ def obstacles(k: int, long_budget: float, repeats: int, seed: int, only_maps=Non
     return results
 
 
-def free_space(n: int, seed: int) -> dict:
+def random_queries(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """n seeded random start and goal poses in a 20 x 20 m square, 30 % of the goals within about a metre
+    of their start, shape (n, 3) each [m, m, rad]."""
     rng = np.random.default_rng(seed)
     starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
     goals = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(n, 3))
     near = rng.random(n) < 0.3
     goals[near, :2] = starts[near, :2] + rng.normal(0, 1.0, size=(near.sum(), 2))
+    return starts, goals
+
+
+def free_space(n: int, seed: int) -> dict:
+    starts, goals = random_queries(n, seed)
     plan((0, 0, 0), (1, 1, 1), limits=LIMITS)  # warm-up
     out = {}
     for name, kw in (("before", BEFORE), ("penalised", {"reversing": "penalised"}), ("after", {})):
-        ratio, lat, cpu, rev, stops, cusps, dev = [], [], [], [], [], [], []
+        ratio = []
+        lat = []
+        cpu = []
+        rev = []
+        stops = []
+        cusps = []
+        dev = []
         for p, q in zip(starts, goals, strict=True):
             t0 = time.perf_counter()
             c0 = time.process_time()
@@ -309,7 +324,8 @@ def dead_end(repeats: int = 20) -> dict:
         ("penalised", {"reversing": "penalised"}),
         ("forbidden", {"reversing": "forbidden"}),
     ):
-        lat, fwd = [], []
+        lat = []
+        fwd = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             try:
@@ -370,7 +386,10 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "bench/planner_cc.json"))
     a = ap.parse_args()
     if a.quick:
-        a.queries, a.map_queries, a.long_budget, a.repeats = 200, 4, 2.0, 2
+        a.queries = 200
+        a.map_queries = 4
+        a.long_budget = 2.0
+        a.repeats = 2
     doc = {
         "machine": platform.platform(),
         "limits": LIMITS.to_dict(),

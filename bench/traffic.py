@@ -1,10 +1,10 @@
 """Traffic benchmark (a script, not a test): prints figures and writes bench/traffic.json.
 
-1. The issue's scenarios (four-cart crossing, six carts through a 1.5 m corridor, 8 carts x 20 seeded random
-   goals) in pure planning code, the reference carts following their references: makespan, total waiting
-   (time in WAIT + holds and slower runs), least footprint clearance, against running the goals one at a
-   time (each planned around the others, started when the previous one ends) and against no coordination
-   (all at once, as planned alone: collisions counted).
+1. The scenarios of :mod:`traffic.testing.scenarios` (four-cart crossing, six carts through a 1.5 m
+   corridor, 8 carts x 20 seeded random goals) in pure planning code, the reference carts following their
+   references: makespan, total waiting (time in WAIT + holds and slower runs), least footprint clearance,
+   against running the goals one at a time (each planned around the others, started when the previous one
+   ends) and against no coordination (all at once, as planned alone: collisions counted).
 2. Latency of scheduling a new goal with 0, 10 and 50 live moving reservations on the floor: the schedule
    alone, and planning (around the idle carts) plus the schedule.
 
@@ -25,7 +25,8 @@ import numpy as np
 from planner.api import plan
 from planner.errors import PlannerError
 from planner.maps.obstacles import obstacle_map
-from traffic.schedule import ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.outcome import ScheduleStatus
+from traffic.schedule import TrafficSchedule, TrafficSettings
 from traffic.testing.scenarios import SCENARIOS, make_plan_fn
 from traffic.testing.sim import collisions, min_clearance, run_goals
 
@@ -44,7 +45,8 @@ def sequential(sc, plan_fn) -> dict:
     poses = dict(sc.starts)
     for r, p in poses.items():
         sched.set_idle(r, p, 0.0)
-    t, total_wait = 0.0, 0.0
+    t = 0.0
+    total_wait = 0.0
     for robot, goal in sc.jobs:
         start = poses[robot]
         world = obstacle_map(sc.world, sched.idle_keepouts(robot, (start, goal)), (start, goal))
@@ -123,7 +125,9 @@ def live_floor(n: int, rng) -> TrafficSchedule:
 def latency(n_live: int, queries: int, seed: int = 3) -> dict:
     rng = np.random.default_rng(seed)
     sched = live_floor(n_live, rng)
-    t_sched, t_total, status = [], [], {}
+    t_sched = []
+    t_total = []
+    status = {}
     done = 0
     while done < queries:
         a = rng.uniform(0.0, 30.0, 2)
@@ -188,7 +192,8 @@ def markdown(d: dict, load: str = "") -> list[str]:
         )
     L += [
         "",
-        f"Method: `bench/traffic.py` {load}: the issue's scenarios in pure planning code "
+        f"Method: `bench/traffic.py` {load}: the scenarios of `traffic.testing.scenarios` in pure "
+        "planning code "
         "(`traffic.testing.sim`, the reference carts follow their references; docs/traffic.md): "
         "the four-cart crossing, six carts swapping ends of a 1.5 m corridor, 8 carts x 20 seeded "
         "random goals.  Total waiting = time in `waiting` + holds and slower runs.  One at a time: "

@@ -16,22 +16,22 @@ curvature.  All state arrays have shape ``(N,)``: N carts are simulated at once 
 reference.
 
 References are duck-typed: any object with ``.duration`` [s] and ``.sample(t)`` returning a sample
-with fields ``x, y, theta, v, omega`` (the planner's references qualify).  :class:`ConstantReference`
-and :class:`ParkReference` are provided here; a point-stabilisation law takes a :class:`PointTarget`.
+with fields ``x, y, theta, v, omega`` (the planner's references qualify).
+:class:`~offline.references.ConstantReference` and :class:`~offline.references.ParkReference` are in
+:mod:`offline.references`; a point-stabilisation law takes a :class:`~offline.references.PointTarget`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from control.cart import UNLIMITED_CART, CartParams
 from control.kinematics import (
-    RefSample,
     integrate_exact,
     point_error,
     saturate_wheels,
@@ -40,14 +40,10 @@ from control.kinematics import (
     wrap_angle,
 )
 from control.laws import Law, LawError, LawKind
+from offline.references import PointTarget, Reference
 
 __all__ = [
     "COLUMNS",
-    "ConstantReference",
-    "ParkReference",
-    "PointTarget",
-    "RefSample",
-    "Reference",
     "SimResult",
     "SimulationError",
     "StopCondition",
@@ -60,112 +56,29 @@ Array = NDArray[np.float64]
 #: the CSV / result columns, in order (the first 14 are fixed by the scenario format)
 COLUMNS: tuple[str, ...] = (
     "t",  # [s]
-    "x", "y", "theta",  # cart mid-axle pose [m, m, rad]
-    "x_r", "y_r", "theta_r",  # reference mid-axle pose [m, m, rad] (NaN for a point target)
-    "v_r", "omega_r",  # reference velocities [m/s, rad/s] (NaN for a point target)
-    "v", "omega",  # applied (saturated) command [m/s, rad/s]
-    "e_x", "e_y", "e_theta",  # the law's error state X [m, m, rad]
-    "wheel_right", "wheel_left",  # applied wheel speeds q1_dot, q2_dot [rad/s]
-    "stopped",  # 1 once a stop condition has latched, else 0
-)  # fmt: skip
+    "x",  # [m] cart mid-axle pose
+    "y",  # [m]
+    "theta",  # [rad]
+    "x_r",  # [m] reference mid-axle pose (NaN for a point target)
+    "y_r",  # [m]
+    "theta_r",  # [rad]
+    "v_r",  # [m/s] reference velocities (NaN for a point target)
+    "omega_r",  # [rad/s]
+    "v",  # [m/s] applied (saturated) command
+    "omega",  # [rad/s]
+    "e_x",  # [m] the law's error state X
+    "e_y",  # [m]
+    "e_theta",  # [rad]
+    "wheel_right",  # [rad/s] applied wheel speed q1_dot
+    "wheel_left",  # [rad/s] applied wheel speed q2_dot
+    "stopped",  # [-] 1 once a stop condition has latched, else 0
+)
 #: control_period must be an integer multiple of dt within this relative tolerance
 PERIOD_TOL = 1e-9
 
 
 class SimulationError(ValueError):
     """The closed loop could not be simulated (bad arguments, or a law failed at some time)."""
-
-
-class Reference(Protocol):
-    """What the simulator needs of a reference cart."""
-
-    duration: float
-
-    def sample(self, t: Any) -> Any: ...
-
-
-@dataclass(frozen=True)
-class ConstantReference:
-    """Reference cart with constant velocities: a line (omega = 0) or a circle.
-
-    Parameters
-    ----------
-    pose : (x, y, theta)
-        Mid-axle pose at t = 0 [m, m, rad].
-    v : float
-        Translational velocity [m/s].
-    omega : float
-        Angular velocity [rad/s].
-    """
-
-    pose: tuple[float, float, float]
-    v: float
-    omega: float = 0.0
-    duration: float = math.inf
-
-    def sample(self, t: ArrayLike) -> RefSample:
-        """Exact reference state at time(s) ``t`` [s] (float or array)."""
-        t = np.asarray(t, dtype=float)
-        x0, y0, th0 = self.pose
-        zero = np.zeros_like(t)
-        x, y, th = integrate_exact(x0 + zero, y0 + zero, th0 + zero, self.v, self.omega, t)
-        return RefSample(
-            x,
-            y,
-            th,
-            self.v + zero,
-            self.omega + zero,
-            zero,
-            zero,
-        )
-
-
-@dataclass(frozen=True)
-class ParkReference:
-    """Periodic reference of the parking manoeuvre (Fig. 6).
-
-    The mid-axle point moves as ``goal + A sin(2 pi t / P) (cos theta_g, sin theta_g)`` with
-    ``theta_r = theta_g``: ``v_r = A (2 pi / P) cos(2 pi t / P)``, ``omega_r = 0``.
-
-    Parameters
-    ----------
-    goal : (x, y, theta)
-        Pose to park at [m, m, rad].
-    amplitude : float
-        A [m], > 0.
-    period : float
-        P [s], > 0.
-    """
-
-    goal: tuple[float, float, float]
-    amplitude: float
-    period: float
-    duration: float = math.inf
-
-    def sample(self, t: ArrayLike) -> RefSample:
-        """Reference state at time(s) ``t`` [s] (float or array)."""
-        t = np.asarray(t, dtype=float)
-        gx, gy, gth = self.goal
-        w = 2.0 * math.pi / self.period
-        s, c = np.sin(w * t), np.cos(w * t)
-        zero = np.zeros_like(t)
-        return RefSample(
-            gx + self.amplitude * s * math.cos(gth),
-            gy + self.amplitude * s * math.sin(gth),
-            wrap_angle(gth + zero),
-            self.amplitude * w * c,
-            zero,
-            -self.amplitude * w * w * s,
-            zero,
-        )
-
-
-@dataclass(frozen=True)
-class PointTarget:
-    """Target point O of a point-stabilisation law (13), (14) [m]."""
-
-    x: float
-    y: float
 
 
 @dataclass(frozen=True)

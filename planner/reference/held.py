@@ -14,8 +14,7 @@ The clock bends only where the base is at rest (v_r = a_r = omega_r = alpha_r = 
 omega_r stay continuous and differentiable.  For a plain planned ReferenceTrajectory base,
 :meth:`HeldReference.to_json` writes a plain ``"trajectory"`` document (a hold is a zero-length segment
 with a constant zero jerk profile, a slower run has its profiles time-scaled exactly), so
-:func:`planner.reference.codec.from_json` rebuilds it and every tracker follows it unchanged;
-its
+:func:`planner.reference.codec.from_json` rebuilds it and every tracker follows it unchanged; its
 ``"traffic"`` block (holds, scales, delay) is informative.  Other bases are written as a trajectory of the
 documented timing ``"held"`` (``{"kind": "trajectory", "timing": "held", "base": <base JSON>, "holds":
 [...], "scales": [...]}``), rebuilt by :func:`held_from_json`.
@@ -109,8 +108,12 @@ class HeldReference:
         if not all(math.isfinite(f) and 0.0 < f <= 1.0 for f in scales):
             raise InvalidInput("scales must be in (0, 1]", field="scales")
         self.base = base
-        self.holds, self.scales, self.rests = holds, scales, rests
-        self.start, self.goal, self.limits = base.start, base.goal, base.limits
+        self.holds = holds
+        self.scales = scales
+        self.rests = rests
+        self.start = base.start
+        self.goal = base.goal
+        self.limits = base.limits
         self.length = float(base.length)  # [m]
         self.turning_radius = getattr(base, "turning_radius", None)
         self.kind = "trajectory"

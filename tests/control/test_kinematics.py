@@ -125,7 +125,8 @@ def test_right_wheel_is_faster_when_turning_left():
 @given(finite, finite, st.floats(0.5, 30.0))
 @settings(deadline=None, derandomize=True)
 def test_saturation_bounds_wheels_and_keeps_curvature(v, omega, wmax):
-    r, R = 0.05, 0.2
+    r = 0.05
+    R = 0.2
     vs, ws = saturate_wheels(v, omega, r, R, wmax)
     q1, q2 = wheels_from_twist(vs, ws, r, R)
     assert max(abs(float(q1)), abs(float(q2))) <= wmax * (1 + 1e-12)
@@ -166,12 +167,18 @@ def _world_step(pose, u, h):
 
 
 @given(
-    st.floats(-2, 2), st.floats(-2, 2), st.floats(-3.0, 3.0),  # cart pose
-    st.floats(-2, 2), st.floats(-2, 2), st.floats(-3.0, 3.0),  # reference pose
-    st.floats(-2, 2), st.floats(-2, 2),  # cart twist
-    st.floats(-2, 2), st.floats(-2, 2),  # reference twist
-    st.floats(-1, 1),  # d
-)  # fmt: skip
+    st.floats(-2, 2),  # x [m] cart pose
+    st.floats(-2, 2),  # y [m]
+    st.floats(-3.0, 3.0),  # th [rad]
+    st.floats(-2, 2),  # xr [m] reference pose
+    st.floats(-2, 2),  # yr [m]
+    st.floats(-3.0, 3.0),  # thr [rad]
+    st.floats(-2, 2),  # v [m/s] cart twist
+    st.floats(-2, 2),  # w [rad/s]
+    st.floats(-2, 2),  # vr [m/s] reference twist
+    st.floats(-2, 2),  # wr [rad/s]
+    st.floats(-1, 1),  # d [m]
+)
 @settings(max_examples=150, deadline=None, derandomize=True)
 def test_error_dynamics_match_finite_differences_of_world_motion(x, y, th, xr, yr, thr, v, w, vr, wr, d):
     h = 1e-5

@@ -19,7 +19,7 @@ from planner.reference.codec import from_json as reference_from_json
 from planner.reference.trajectory import ReferenceTrajectory
 from planner.smoothing.clothoid import piece_starts
 
-#: The issue's limits.
+#: The limits of the curvature-continuous tests [m/s, m/s^2, m/s^3, rad/s, rad/s^2].
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 #: Planning budget of the map plans [s]: a cap (they take tens of ms), generous for a loaded machine.
 BUDGET = 3.0
@@ -161,7 +161,7 @@ def test_default_free_space_never_reverses_where_penalised_does():
 
 
 def test_default_plans_forward_where_a_forward_path_exists():
-    # the README's example: the previous default (AORRTC, reversing free) drove most of it backwards
+    # the README's example: AORRTC with reversing free (timing rs_exact) drives most of it backwards
     ref = plan(
         (1, 1, 0), (10, 6, 1.57), map="examples/maps/warehouse.json", limits=LIMITS, time_budget=BUDGET
     )
@@ -366,9 +366,18 @@ def test_clothoid_integration_matches_fresnel_and_quadrature():
         assert np.max(np.hypot(x - scale * fc, y - scale * fs)) <= 1e-12
         assert np.allclose(th, 0.5 * sharp * s * s, rtol=0, atol=1e-14)
     # any start curvature, in reverse, from any pose: against adaptive quadrature
-    x0, y0, th0, k0, sharp, d, length = 1.0, -2.0, 0.7, -1.3, 3.0, -1, 1.1
+    x0 = 1.0
+    y0 = -2.0
+    th0 = 0.7
+    k0 = -1.3
+    sharp = 3.0
+    d = -1
+    length = 1.1
     x, y, th = advance(x0, y0, th0, k0, sharp, d, length)
-    heading = lambda u: th0 + d * (k0 * u + 0.5 * sharp * u * u)  # noqa: E731
+
+    def heading(u: float) -> float:
+        return th0 + d * (k0 * u + 0.5 * sharp * u * u)
+
     ex = x0 + d * quad(lambda u: math.cos(heading(u)), 0, length, epsabs=1e-14)[0]
     ey = y0 + d * quad(lambda u: math.sin(heading(u)), 0, length, epsabs=1e-14)[0]
     assert abs(x[0] - ex) <= 1e-12 and abs(y[0] - ey) <= 1e-12 and th[0] == pytest.approx(heading(length))

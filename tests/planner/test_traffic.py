@@ -1,5 +1,5 @@
 """The traffic schedule (traffic.schedule): exact geometry, the stray bound, certified conflict tests, held
-references, safe-interval resolution and the issue's scenarios, all in pure planning code."""
+references, safe-interval resolution and the traffic scenarios, all in pure planning code."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from planner.reference.codec import from_json as reference_from_json
 from planner.reference.held import HeldReference, held_from_json, rest_boundaries
 from planner.reference.parking import ParkingReference
 from traffic.geometry import capsule_polygon, segment_distance, stray_bound
+from traffic.outcome import Resolution, ScheduleStatus, WaitReason
 from traffic.reservations import (
     Grid,
     Reservation,
@@ -26,7 +27,7 @@ from traffic.reservations import (
     reference_track,
 )
 from traffic.resolve import search
-from traffic.schedule import Resolution, ScheduleStatus, TrafficSchedule, TrafficSettings, WaitReason
+from traffic.schedule import TrafficSchedule, TrafficSettings
 from traffic.testing.scenarios import SCENARIOS, make_plan_fn
 from traffic.testing.sim import collisions, min_clearance, run_goals
 
@@ -385,7 +386,7 @@ def test_reference_track_covers_the_whole_motion():
     assert np.allclose(tr.tail[0], ref.goal[:2]) and np.allclose(tr.head[0], ref.start[:2])
 
 
-# ---------------------------------------------------------------------- the issue's scenarios
+# ------------------------------------------------------------------------- the traffic scenarios
 @pytest.mark.parametrize("name", ["crossing", "corridor", "random"])
 def test_scenarios_resolve_without_a_collision(name):
     sc = SCENARIOS[name]()

@@ -1,9 +1,9 @@
 """The planner's keepouts and the conflict test use the same radii (traffic.keepouts).
 
-Found while integrating: a goal waited for ever ("blocked by cart2") behind an idle cart it could be planned
-around when that cart stood near its start: the planning map dropped the cart's keepout (the start would be
-in collision by the map's conservative check) while the conflict test still refused the path that drove
-through it.  Both now take their radii from :func:`traffic.keepouts.static_keepouts`.
+If they disagreed, a goal could wait for ever ("blocked by cart2") behind an idle cart it could be planned
+around when that cart stands near its start: the planning map would drop the cart's keepout (the start
+would be in collision by the map's conservative check) while the conflict test still refused the path that
+drove through it.  Both take their radii from :func:`traffic.keepouts.static_keepouts`.
 """
 
 from __future__ import annotations
@@ -15,11 +15,12 @@ import pytest
 
 from planner.api import plan
 from planner.limits import Limits
-from planner.maps.map import Footprint
+from planner.maps.footprint import Footprint
 from planner.maps.obstacles import _blocks, obstacle_map
 from traffic.geometry import point_segment_distance, stray_bound
 from traffic.keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius
-from traffic.schedule import ScheduleStatus, TrafficSchedule, TrafficSettings
+from traffic.outcome import ScheduleStatus
+from traffic.schedule import TrafficSchedule, TrafficSettings
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m

@@ -1,4 +1,4 @@
-"""The traffic scenarios of issue 11, shared by the tests and ``bench/traffic.py`` (pure planning code).
+"""The traffic scenarios, shared by the tests and ``bench/traffic.py`` (pure planning code).
 
 - :func:`crossing`: four carts at (0, 0), (0, 1), (0, 2), (0, 3) heading +x, goals (3, 3), (3, 2), (3, 1),
   (3, 0): every path crosses every other;
@@ -48,7 +48,7 @@ def make_plan_fn(seed: int = 1, planner: str = SCENARIO_PLANNER, budget: float =
 
 
 def crossing() -> Scenario:
-    """The issue's four-cart crossing."""
+    """Four carts crossing: every path crosses every other."""
     starts = {f"cart{i + 1}": (0.0, float(i), 0.0) for i in range(4)}
     jobs = [(f"cart{i + 1}", (3.0, float(3 - i), 0.0)) for i in range(4)]
     return Scenario("crossing", starts, jobs)
@@ -73,7 +73,8 @@ def corridor() -> Scenario:
     east = [(11.4, 1.7, math.pi), (11.4, 2.5, math.pi), (11.4, 3.3, math.pi)]
     west_goals = [(1.4, 0.5, math.pi), (1.4, 4.5, math.pi), (2.8, 0.5, math.pi)]  # for the east carts
     east_goals = [(10.6, 0.5, 0.0), (10.6, 4.5, 0.0), (9.2, 0.5, 0.0)]  # for the west carts
-    starts, jobs = {}, []
+    starts = {}
+    jobs = []
     for i in range(3):
         starts[f"w{i + 1}"] = west[i]
         starts[f"e{i + 1}"] = east[i]

@@ -1,12 +1,12 @@
 """From a collision-free Reeds-Shepp path to a certified curvature-continuous reference (``timing="cc"``).
 
-1. :func:`planner.smoothing.clothoid.smooth_segments` replaces every change of curvature inside a run by a
+1. :func:`planner.smoothing.smooth.smooth_segments` replaces every change of curvature inside a run by a
    clothoid of the sharpness :func:`default_sharpness` (exact end pose).
 2. The result is kept when its deviation from the Reeds-Shepp path is at most ``max_deviation`` and its
    swept footprint is certified free (:func:`planner.smoothing.clothoid.pieces_are_free`); otherwise one more
    junction is left sharp (a rest) and the path is smoothed again — the junction nearest the collision,
    or next to the shortest segment — down to the Reeds-Shepp path itself, which was certified already.
-3. :func:`planner.timing.cc.time_pieces` times it (rests at cusps, the goal and sharp junctions only),
+3. :func:`planner.timing.piece.time_pieces` times it (rests at cusps, the goal and sharp junctions only),
    and the samples are verified against the limits and for continuity (:func:`verify`).
 """
 
@@ -22,7 +22,7 @@ from planner.maps.map import Map
 from planner.reference.cc import CCTrajectory
 from planner.smoothing.clothoid import Piece, piece_starts, pieces_are_free, sample_pieces, segments_to_pieces
 from planner.smoothing.smooth import deviation, merge_pieces, smooth_segments, split_at_anchors
-from planner.timing.cc import SHARPNESS_SHARE, time_pieces
+from planner.timing.piece import SHARPNESS_SHARE, time_pieces
 
 #: Largest accepted deviation of the smoothed path from the Reeds-Shepp path [m].
 DEFAULT_MAX_DEVIATION = 0.3
@@ -63,9 +63,8 @@ def smooth_certified(
 ) -> tuple[list[Piece], float, int]:
     """Smoothed pieces, their deviation [m] and the number of junctions left sharp.
 
-    The path is cut in the middle of its long straights (:func:`planner.smoothing.clothoid.split_at_anchors`)
-    and
-    each chunk is smoothed and certified on its own, so a correction stays local.  ``segments`` must be
+    The path is cut in the middle of its long straights (:func:`planner.smoothing.smooth.split_at_anchors`)
+    and each chunk is smoothed and certified on its own, so a correction stays local.  ``segments`` must be
     collision-free already (they are the last resort).
     """
     pieces: list[Piece] = []
@@ -107,7 +106,8 @@ def _smooth_chunk(start, goal, segments, world, sigma, kappa_max, max_deviation,
         parts = split_at_anchors(start, segments, 0.0)
         if len(parts) > 1:
             out: list[Piece] = []
-            dev, sharp = 0.0, 0
+            dev = 0.0
+            sharp = 0
             for c_start, c_end, segs in parts:
                 p, d, k = _smooth_chunk(c_start, c_end, segs, world, sigma, kappa_max, max_deviation, False)
                 out.extend(p)
