@@ -11,6 +11,8 @@ import pytest
 
 from harness.imports import SOURCE_PACKAGES, cycles, graph
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = SOURCE_PACKAGES
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")

@@ -13,6 +13,8 @@ import pytest
 
 from harness import ROOT, Procs, Recorder, WaitTimeout, ZenohHub, child_env, wait_until
 
+pytestmark = pytest.mark.process
+
 SLEEPER = ["-c", "import time\nprint('up', flush=True)\ntime.sleep(600)\n"]
 DEAF = [
     "-c",

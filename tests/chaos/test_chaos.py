@@ -17,6 +17,8 @@ import pytest
 from bench.chaos_check import INVARIANTS
 from harness import ROOT, artifact_dir
 
+pytestmark = pytest.mark.system
+
 DURATION = 60.0  # [s]
 RUN_TIMEOUT = 600.0  # [s] the run, its restarts and the drain on two loaded cores
 

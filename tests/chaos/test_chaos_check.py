@@ -5,7 +5,11 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from bench import chaos_check as check
+
+pytestmark = pytest.mark.unit
 
 P = "chaos"
 

@@ -16,6 +16,8 @@ from clients.cli import progress_line, watch_line
 from clients.sdk import Goal, Telemetry
 from refcart.main import main
 
+pytestmark = pytest.mark.system
+
 TOL = ["--tolerance", "0.05", "0.1"]
 GOAL_ID = re.compile(r"goal ([0-9a-f]{32}) ")
 

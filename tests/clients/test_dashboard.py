@@ -18,6 +18,8 @@ from clients.sdk import GoalMode, GoalState
 from harness import wait_until
 from harness.floor import clear_goal
 
+pytestmark = pytest.mark.system
+
 CHROMIUM = "/usr/bin/chromium"
 ARTIFACTS = Path(__file__).resolve().parents[2] / "tests" / "artifacts"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

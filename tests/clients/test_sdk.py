@@ -34,6 +34,8 @@ from clients.sdk import (
 from harness import wait_until
 from harness.floor import clear_goal
 
+pytestmark = pytest.mark.system
+
 TOL = (0.05, 0.1)  # [m, rad] success tolerance of the test goals (keeps parking short)
 WAIT = 90.0  # [s] upper bound on one short goal on two shared cores
 MOVED = 0.05  # [m] a cart that went at least this far from where it was has moved

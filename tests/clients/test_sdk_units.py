@@ -29,6 +29,8 @@ from clients.sdk.errors import ApiError, error_from_response
 from clients.sdk.models import event_from_json
 from clients.sdk.sse import SSEParser, iter_sse
 
+pytestmark = pytest.mark.unit
+
 
 def test_sse_parser_events_comments_multiline_and_ids():
     lines = [

@@ -27,6 +27,8 @@ from control.kinematics import (
     wrap_angle,
 )
 
+pytestmark = pytest.mark.unit
+
 finite = st.floats(-50.0, 50.0, allow_nan=False)
 angle = st.floats(-math.pi, math.pi)
 

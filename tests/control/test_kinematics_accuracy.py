@@ -14,6 +14,8 @@ import pytest
 
 from control.kinematics import SINC_TAYLOR_TOL, arc_step, cosc, integrate_exact, sinc, wrap_angle
 
+pytestmark = pytest.mark.unit
+
 EPS = float(np.finfo(float).eps)
 #: sinc and cosc must be within this many eps (relative) of the exact value
 FUNC_TOL = 2.0 * EPS

@@ -22,6 +22,8 @@ from control.laws import (
     lq_gain,
 )
 
+pytestmark = pytest.mark.unit
+
 angle = st.floats(-math.pi + 1e-9, math.pi)
 pos = st.floats(-3.0, 3.0)
 vel = st.floats(-2.0, 2.0)

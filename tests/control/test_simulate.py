@@ -25,6 +25,8 @@ from control.kinematics import (
 from offline.references import ConstantReference, ParkReference, PointTarget
 from offline.simulate import COLUMNS, SimulationError, StopCondition, simulate
 
+pytestmark = pytest.mark.unit
+
 #: required agreement of the RK4 run (control at every stage, dt = 0.01) with DOP853 at 1e-10
 RK4_TOL = 1e-6
 

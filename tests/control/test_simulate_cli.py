@@ -20,6 +20,8 @@ from offline.figures import FIGURES, SCENARIO_DIR
 from offline.scenario import ScenarioError, load_scenario, parse_scenario, run_scenario
 from refcart.main import main
 
+pytestmark = pytest.mark.process
+
 HEADER = "t,x,y,theta,x_r,y_r,theta_r,v_r,omega_r,v,omega,e_x,e_y,e_theta"
 EXAMPLE_SCENARIO = {
     "cart": {

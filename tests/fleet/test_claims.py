@@ -24,6 +24,8 @@ from tracker.claims import (
 from wire.errors import ProtocolError
 from wire.keys import Keys
 
+pytestmark = pytest.mark.system
+
 ROBOTS = [f"cart{i}" for i in range(1, 41)]
 
 

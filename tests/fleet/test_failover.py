@@ -26,7 +26,7 @@ from harness.fleet import (
 )
 from tracker.claims import rendezvous_owner
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 ROBOTS = [f"cart{i}" for i in range(1, 5)]
 TAKEOVER_BOUND = 1.0  # [s] kill -> first command of the new owner (target of docs/deploy.md)

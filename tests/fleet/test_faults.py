@@ -30,7 +30,7 @@ from harness.fleet import (
 )
 from tracker.claims import rendezvous_owner
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 TERMINAL = ("succeeded", "failed", "canceled", "preempted", "aborted")
 

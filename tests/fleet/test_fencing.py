@@ -22,6 +22,8 @@ from wire.keys import Keys
 from wire.payloads import Cmd
 from wire.schema import validate_schema
 
+pytestmark = pytest.mark.system
+
 KEYS = Keys("fence")
 
 

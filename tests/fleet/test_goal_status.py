@@ -22,6 +22,8 @@ from wire.keys import Keys
 from wire.payloads import Status
 from wire.schema import validate_schema
 
+pytestmark = pytest.mark.system
+
 TERMINAL = ("succeeded", "failed", "canceled", "preempted", "aborted")
 
 

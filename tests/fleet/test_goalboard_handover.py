@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import time
 
+import pytest
+
 from tracker.goalboard import REPEAT_PERIOD, GoalBoard
 from wire.keys import Keys
 from wire.payloads import Status
+
+pytestmark = pytest.mark.system
 
 
 def _st(tracker: str, goal: str, state: str, t: float, robot: str = "c1",

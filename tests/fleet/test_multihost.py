@@ -39,7 +39,7 @@ from session.zconf import build_config
 from tracker.claims import rendezvous_owner
 from wire.keys import Keys
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 ROBOTS = ["cart1", "cart2", "cart3", "cart4"]
 TAKEOVER_BOUND = 1.0  # [s] SIGKILL of a tracker -> first command of the tracker on the other host

@@ -22,6 +22,8 @@ import zenoh
 from harness import ROOT, free_port
 from session.zconf import build_config
 
+pytestmark = pytest.mark.system
+
 EXAMPLES = ROOT / "examples" / "zenoh"
 DELIVERY_WAIT = 1.0  # [s] generous for loopback
 

@@ -21,7 +21,7 @@ from robots.sim import default_poses
 from tracker.claims import rendezvous_ranking
 from tracker.standby import HotSet
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 N = 12
 ROBOTS = [f"cart{i}" for i in range(1, N + 1)]

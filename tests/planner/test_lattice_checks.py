@@ -15,6 +15,8 @@ from planner.smoothing.clothoid import Piece, sample_pieces, sample_xy, segments
 from planner.smoothing.smooth import deviation
 from planner.timing.segment import flatten_profiles, time_segment
 
+pytestmark = pytest.mark.unit
+
 WALL = {
     "bounds": [0.0, 0.0, 6.0, 4.0],
     "obstacles": [{"polygon": [[2.9, 0.0], [3.1, 0.0], [3.1, 2.5], [2.9, 2.5]]}],

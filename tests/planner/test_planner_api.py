@@ -19,6 +19,8 @@ from planner.errors import (
 from planner.limits import Limits
 from planner.maps.map import load_map, map_from_dict
 
+pytestmark = pytest.mark.unit
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 N_MAP_PLANS = 120
 

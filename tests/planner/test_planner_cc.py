@@ -19,6 +19,8 @@ from planner.reference.codec import from_json as reference_from_json
 from planner.reference.trajectory import ReferenceTrajectory
 from planner.smoothing.clothoid import piece_starts
 
+pytestmark = pytest.mark.process
+
 #: The limits of the curvature-continuous tests [m/s, m/s^2, m/s^3, rad/s, rad/s^2].
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 #: Planning budget of the map plans [s]: a cap (they take tens of ms), generous for a loaded machine.

@@ -14,6 +14,8 @@ from planner.errors import NoPathFound
 from planner.limits import Limits
 from planner.maps.map import load_map, map_from_dict
 
+pytestmark = pytest.mark.unit
+
 EXAMPLES = "examples/maps"
 LIMITS = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=1.5)
 N_PLANS = 1000

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
+
 from harness.imports import cycles, graph
+
+pytestmark = pytest.mark.unit
 
 
 def test_cycle_finder_sees_the_planners_edges_and_a_lazy_cycle():

@@ -12,6 +12,8 @@ from planner.limits import Limits
 from planner.paths.rs import ReedsShepp
 from planner.reference.codec import from_json as reference_from_json
 
+pytestmark = pytest.mark.unit
+
 N_PLANS = 1000
 BOUND_TOL = 1e-6
 PATH_TOL = 1e-3  # [m]

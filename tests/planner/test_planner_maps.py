@@ -12,6 +12,8 @@ from planner.errors import InvalidInput
 from planner.maps.footprint import Footprint
 from planner.maps.map import load_map, map_from_dict
 
+pytestmark = pytest.mark.unit
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 
 

@@ -17,6 +17,8 @@ from planner.maps.footprint import MAX_FOOTPRINT_CIRCLES
 from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits, image_size
 from planner.maps.map import load_map, map_from_dict
 
+pytestmark = pytest.mark.unit
+
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "maps"
 REFUSE_FAST = 1.0  # [s] a capped map is refused within this (an uncapped build takes minutes)
 

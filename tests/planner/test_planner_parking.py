@@ -13,6 +13,8 @@ from planner.limits import Limits
 from planner.reference.codec import from_json as reference_from_json
 from planner.reference.parking import ParkingReference
 
+pytestmark = pytest.mark.unit
+
 
 def _check_bounds(ref, t, limits):
     s = ref.sample(t)

@@ -9,6 +9,8 @@ from control.kinematics import wrap_angle
 from planner.geometry import end_poses
 from planner.paths.rs import ReedsShepp, poses_at_fractions, rs_candidates, word_length
 
+pytestmark = pytest.mark.unit
+
 N_PAIRS = 2500
 
 

@@ -7,6 +7,8 @@ import pytest
 from planner.api import plan
 from planner.maps.map import map_from_dict
 
+pytestmark = pytest.mark.unit
+
 # a wall between start and goal, so the sampling planner (not the exact direct path) must answer
 WALL = {"bounds": [0, 0, 6, 4], "obstacles": [{"polygon": [[2.8, 0.0], [3.2, 0.0], [3.2, 2.6], [2.8, 2.6]]}]}
 

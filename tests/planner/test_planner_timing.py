@@ -7,6 +7,8 @@ from planner.geometry import Segment
 from planner.limits import Limits
 from planner.timing.segment import JerkProfile, segment_limits, time_segment
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize("length", [1e-6, 1e-3, 0.05, 0.7, 3.0, 40.0])
 @pytest.mark.parametrize("kappa", [0.0, 2.0, -0.5])

@@ -31,6 +31,8 @@ from traffic.schedule import TrafficSchedule, TrafficSettings
 from traffic.testing.scenarios import SCENARIOS, make_plan_fn
 from traffic.testing.sim import collisions, min_clearance, run_goals
 
+pytestmark = pytest.mark.unit
+
 #: The planner's timings (rest to rest, curvature-continuous) when it offers a choice.
 TIMINGS = ["rs_exact", "cc"] if "timing" in inspect.signature(plan).parameters else [None]
 SETTINGS = TrafficSettings()

@@ -15,6 +15,8 @@ from traffic.held import HOLD_LOOKAHEAD, HeldCarts, hold_hull, resumed_motion
 from traffic.reservations import Grid, ReservationKind, motion_reservation
 from traffic.schedule import TrafficSchedule, TrafficSettings
 
+pytestmark = pytest.mark.unit
+
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius
 GRID = Grid(0.0, SETTINGS.dt)

@@ -22,6 +22,8 @@ from traffic.keepouts import POSE_SLACK, mover_clearance, static_keepouts, stati
 from traffic.outcome import ScheduleStatus
 from traffic.schedule import TrafficSchedule, TrafficSettings
 
+pytestmark = pytest.mark.unit
+
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m
 START = (0.0, 0.0, 0.0)

@@ -14,12 +14,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from planner.api import plan
 from planner.limits import Limits
 from traffic.outcome import Resolution, ScheduleStatus
 from traffic.reservations import motion_reservation
 from traffic.schedule import TrafficSchedule, TrafficSettings
+
+pytestmark = pytest.mark.unit
 
 SETTINGS = TrafficSettings()
 BASE = SETTINGS.base_radius  # 0.35 m

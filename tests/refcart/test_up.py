@@ -14,9 +14,12 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 
 from harness import ARTIFACTS as ALL_ARTIFACTS
 from harness import ROOT, alive, children_of, free_port
+
+pytestmark = pytest.mark.system
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart"  # the logs of `refcart up` of this module
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores

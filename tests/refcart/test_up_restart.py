@@ -9,10 +9,13 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 from test_up import ARTIFACTS, UP_TIMEOUT, Up
 
 from harness import alive, children_of, wait_until
 from refcart import up
+
+pytestmark = pytest.mark.system
 
 
 def _cmdline(pid: int) -> str:

@@ -30,6 +30,8 @@ from harness import Procs, artifact_dir_of, children_of, free_port, wait_until
 from session import zconf
 from wire.payloads import Cmd, Reference
 
+pytestmark = pytest.mark.system
+
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
 GOAL_TIMEOUT = 90.0  # [s] a park goal reaches succeeded
 SEEN_TIMEOUT = 15.0  # [s] a message reaches a subscriber

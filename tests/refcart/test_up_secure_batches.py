@@ -22,7 +22,7 @@ from harness import Procs, artifact_dir_of, wait_until
 from robots.sim import BATCH_MIN_ROBOTS
 from session.zsecrets import UP_SIM_ID
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 GOAL_TIMEOUT = 40.0  # [s] a 1 m path goal (about 4 s of motion) on a loaded machine
 

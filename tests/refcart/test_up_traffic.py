@@ -15,9 +15,12 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import pytest
 
 from harness import ARTIFACTS as ALL_ARTIFACTS
 from harness import Procs, Recorder, free_endpoint, free_port, wait_until
+
+pytestmark = pytest.mark.system
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
 TOKEN = "traffic-test-token-5d2c"

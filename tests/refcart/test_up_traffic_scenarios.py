@@ -36,7 +36,7 @@ import pytest
 from harness import ARTIFACTS as ALL_ARTIFACTS
 from harness import Procs, Recorder, free_endpoint, free_port, wait_until
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
 TOKEN = "traffic-scenarios-token-83f1"

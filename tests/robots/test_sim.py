@@ -17,6 +17,8 @@ from session.zconf import declare_publisher
 from wire.keys import Keys
 from wire.stamps import DEFAULT_CMD_TIMEOUT, MAX_CLOCK_SKEW
 
+pytestmark = pytest.mark.process
+
 KEYS = Keys("simtest")
 R_WHEEL, HALF_AXLE = DEFAULT_CART.wheel_radius, DEFAULT_CART.half_axle  # the sims run the defaults [m]
 WHEEL_LIMIT = DEFAULT_CART.max_wheel_speed  # [rad/s]

@@ -13,6 +13,8 @@ from robots.sim import BATCH_MIN_ROBOTS, SimFleet, SimParams, default_poses
 from wire import batch as B
 from wire.keys import Keys
 
+pytestmark = pytest.mark.process
+
 KEYS = Keys("simbatch")
 
 

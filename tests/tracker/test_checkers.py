@@ -9,6 +9,8 @@ import pytest
 
 from tracker.checkers import GoalChecker, ProgressChecker
 
+pytestmark = pytest.mark.unit
+
 GOAL = GoalChecker(half_axle=0.2, a_max=1.5, rate=50.0)
 PROG = ProgressChecker(progress_eps=0.002, max_tracking_error=1.0, no_progress_timeout=30.0)
 TOL_XY, TOL_TH = 0.01, math.radians(1.0)  # [m], [rad]

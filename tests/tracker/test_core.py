@@ -19,6 +19,8 @@ from tracker.slots import Phase
 from wire.payloads import Reference
 from wire.schema import EXAMPLES_DIR
 
+pytestmark = pytest.mark.unit
+
 T0 = 1_000_000.0  # [s] a UNIX-like time origin for the offline runs
 
 

@@ -10,6 +10,8 @@ from tracker.core import TrackerCore
 from tracker.params import TrackerParams
 from wire.payloads import Cancel
 
+pytestmark = pytest.mark.unit
+
 #: relative slack on the rate bounds (floating point only)
 EPS = 1e-9
 

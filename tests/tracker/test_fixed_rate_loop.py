@@ -8,6 +8,8 @@ import pytest
 
 from process.loop import FixedRateLoop
 
+pytestmark = pytest.mark.unit
+
 
 class FakeClock:
     def __init__(self):

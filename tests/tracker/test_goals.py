@@ -17,6 +17,8 @@ from wire.errors import ProtocolError
 from wire.payloads import DEFAULT_PARK, Reference
 from wire.states import Mode
 
+pytestmark = pytest.mark.unit
+
 T0 = 1_000_000.0  # [s]
 
 

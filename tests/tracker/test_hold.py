@@ -13,6 +13,8 @@ from tracker.core import TrackerCore
 from tracker.params import TrackerParams
 from tracker.retime import retime_remaining, warp_profile
 
+pytestmark = pytest.mark.unit
+
 #: [m] final position error of a succeeded goal (the goal's own tolerance is tighter)
 FINAL_TOL = 0.02
 

@@ -21,6 +21,8 @@ from session.zconf import declare_publisher
 from tracker.params import TrackerParams
 from wire.keys import Keys
 
+pytestmark = pytest.mark.process
+
 KEYS = Keys()
 RATE = 50.0  # [Hz]
 PERIOD = 1.0 / RATE  # [s]

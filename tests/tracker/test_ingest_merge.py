@@ -4,10 +4,13 @@ blocks and per-robot poses, and an older stamp never replaces a newer pose alrea
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tracker.core import TrackerCore
 from tracker.ingest import store_poses
 from tracker.params import TrackerParams
+
+pytestmark = pytest.mark.unit
 
 T0 = 1_000_000.0  # [s]
 

@@ -13,6 +13,8 @@ from control import kinematics as kin
 from tracker.limiter import CommandLimits, clip_twist, limit, rate_limit
 from tracker.params import TrackerParams
 
+pytestmark = pytest.mark.unit
+
 LIM = CommandLimits(v_max=1.0, omega_max=2.0, a_max=1.5, alpha_max=6.0, wheel_radius=0.05, half_axle=0.2,
                     max_wheel_speed=25.0)
 DT = 0.02  # [s]

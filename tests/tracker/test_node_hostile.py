@@ -16,11 +16,14 @@ import time
 
 import httpx
 import numpy as np
+import pytest
 
 from harness import Recorder, wait_until
 from harness.service import start_service
 from wire import batch as B
 from wire.keys import Keys
+
+pytestmark = pytest.mark.process
 
 KEYS = Keys()  # the default prefix "refcart": the keys the processes use by default
 START_TIMEOUT = 60.0

@@ -13,6 +13,8 @@ from harness import Recorder, wait_until
 from wire import batch as B
 from wire.keys import Keys
 
+pytestmark = pytest.mark.process
+
 PREFIX = "ingest"
 KEYS = Keys(PREFIX)
 START_TIMEOUT = 60.0

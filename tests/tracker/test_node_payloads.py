@@ -5,11 +5,14 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from tracker.core import TrackerCore
 from tracker.params import TrackerParams
 from tracker.payloads import telemetry_payload, telemetry_payloads
 from wire.payloads import Reference, Telemetry
+
+pytestmark = pytest.mark.unit
 
 
 def test_telemetry_payloads_equal_the_one_cart_payloads_and_skip_non_finite():

@@ -19,6 +19,8 @@ from wire.keys import Keys
 from wire.payloads import Reference
 from wire.schema import validate_schema
 
+pytestmark = pytest.mark.process
+
 KEYS = Keys("teltest")
 N = 30  # [-] carts
 TIMEOUT = 10.0  # [s]

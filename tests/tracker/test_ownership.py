@@ -4,11 +4,14 @@ what a tick sends and reports, which goals skip the start-time check, and how th
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from tracker.core import TrackerCore
 from tracker.ownership import Ownership, SoleOwnership
 from tracker.params import TrackerParams
 from wire.payloads import Reference
+
+pytestmark = pytest.mark.unit
 
 T0 = 1_000_000.0  # [s]
 

@@ -9,6 +9,8 @@ import pytest
 from control.cart import DEFAULT_CART
 from tracker.params import TrackerParams, numeric_fields
 
+pytestmark = pytest.mark.unit
+
 
 def test_cart_defaults_come_from_the_cart_and_every_numeric_field_is_documented():
     p = TrackerParams(tracker_id="t")

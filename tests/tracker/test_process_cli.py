@@ -10,6 +10,8 @@ import pytest
 
 from harness import ROOT, Procs, ZenohHub, free_endpoint
 
+pytestmark = pytest.mark.process
+
 
 def refcart(*argv: str, timeout: float = 60) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "refcart.main", *argv], cwd=ROOT, capture_output=True,

@@ -20,6 +20,8 @@ from session.zconf import declare_publisher
 from tracker.params import TrackerParams
 from wire.keys import Keys
 
+pytestmark = pytest.mark.process
+
 RATE = 50.0  # [Hz] tracker rate under test
 PERIOD = 1.0 / RATE
 START_TIMEOUT = 60.0  # [s] process start-up on two shared cores (numpy, scipy, planner imports)

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from control import kinematics as kin
 from planner.api import plan
 from planner.reference.parking import ParkingReference
 from tracker.refbank import RefBank
+
+pytestmark = pytest.mark.unit
 
 
 def test_reference_bank_matches_the_planner_sample():

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from control import kinematics as kin
 from planner.api import plan
@@ -22,6 +23,8 @@ from tracker.goals import Event
 from tracker.params import TrackerParams
 from wire.payloads import Reference
 from wire.states import GoalState
+
+pytestmark = pytest.mark.unit
 
 T0 = 1_000_000.0  # [s]
 A_TOL = 1e-9  # [m/s] rounding on the rate limit

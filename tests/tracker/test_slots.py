@@ -10,6 +10,8 @@ import pytest
 
 from tracker.slots import Phase, SlotTable
 
+pytestmark = pytest.mark.unit
+
 
 def test_every_column_is_declared_with_its_dtype_and_fill():
     t = SlotTable(4)

@@ -30,6 +30,8 @@ import pytest
 from harness import ROOT, free_endpoint, wait_until
 from session import acl, zconf, zsecrets
 
+pytestmark = pytest.mark.process
+
 P = "refcart"
 ARRIVE_TIMEOUT = 10.0  # [s] a permitted message reaches its receiver (loaded 2-core machine)
 DENY_WINDOW = 0.3  # [s] a forbidden message stays absent this long after its control arrived

@@ -7,6 +7,8 @@ import pytest
 from session import acl
 from session.acl import Role, User
 
+pytestmark = pytest.mark.unit
+
 
 def _keys(grants: list[acl.Grant], message: str, flow: str) -> set[str]:
     out: set[str] = set()

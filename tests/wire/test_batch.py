@@ -15,6 +15,8 @@ from wire.errors import ProtocolError
 from wire.keys import Keys
 from wire.schema import EXAMPLES_DIR
 
+pytestmark = pytest.mark.unit
+
 VECTORS = json.loads((EXAMPLES_DIR / "batch.vectors.json").read_text())
 
 

@@ -8,6 +8,8 @@ import pytest
 
 from process import cliargs
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize(
     "parse,text,want",

@@ -16,6 +16,8 @@ from wire.payloads import Cancel, Cmd, Pose, Reference, Telemetry
 from wire.schema import EXAMPLES_DIR, validate_schema
 from wire.states import GoalState
 
+pytestmark = pytest.mark.unit
+
 finite = st.floats(allow_nan=False, allow_infinity=False)
 number = st.one_of(finite, st.integers(-(2**62), 2**62))
 goal_ids = st.one_of(st.none(), st.text(min_size=1, max_size=20))

@@ -25,6 +25,8 @@ from wire.payloads import (
 )
 from wire.schema import EXAMPLES_DIR
 
+pytestmark = pytest.mark.unit
+
 DECODERS = {
     "pose": Pose.decode, "cmd": Cmd.decode, "reference": Reference.decode, "cancel": Cancel.decode,
     "reference_message": decode_reference_message, "telemetry": Telemetry.decode,

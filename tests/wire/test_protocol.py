@@ -20,6 +20,8 @@ from wire.payloads import (
 from wire.qos import QOS
 from wire.schema import EXAMPLES_DIR, SCHEMA_NAMES, validate_schema
 
+pytestmark = pytest.mark.unit
+
 VALID = [(name, i, ex) for name in SCHEMA_NAMES
          for i, ex in enumerate(json.loads((EXAMPLES_DIR / f"{name}.valid.json").read_text()))]
 INVALID = json.loads((EXAMPLES_DIR / "invalid.json").read_text())

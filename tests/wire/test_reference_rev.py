@@ -10,6 +10,8 @@ from wire.errors import ProtocolError
 from wire.payloads import MAX_REV, Reference
 from wire.schema import validate_schema
 
+pytestmark = pytest.mark.unit
+
 BASE = {"type": "reference", "goal_id": "g", "robot": "cart1", "mode": "park", "t0": 1.0, "goal": [0, 0, 0]}
 
 

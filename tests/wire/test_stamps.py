@@ -5,8 +5,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from wire.stamps import MAX_CLOCK_SKEW, Freshness, classify, classify_many
+
+pytestmark = pytest.mark.unit
 
 NOW = 1_800_000_000.0  # [s UNIX]
 MAX_AGE = 0.5  # [s]

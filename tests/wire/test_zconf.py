@@ -11,6 +11,8 @@ import pytest
 from harness import Procs, free_endpoint
 from session import zconf
 
+pytestmark = pytest.mark.process
+
 
 def _get(conf, key):
     return json.loads(conf.get_json(key))

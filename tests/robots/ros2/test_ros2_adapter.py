@@ -21,6 +21,8 @@ from robots.ros2 import msgs
 from robots.ros2 import rmw_zenoh as rz
 from wire.keys import Keys
 
+pytestmark = pytest.mark.process
+
 PREFIX = "rostest"
 KEYS = Keys(PREFIX)
 START = 60.0  # [s] process start-up on two loaded cores

@@ -22,6 +22,8 @@ import pytest
 
 from robots.ros2 import msgs
 
+pytestmark = pytest.mark.process
+
 T0 = 1797320000.123456789  # [s] a stamp with nanoseconds
 
 

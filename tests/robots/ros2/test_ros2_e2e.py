@@ -25,7 +25,8 @@ import pytest
 from harness import ROOT, Procs, free_endpoint, wait_until
 from harness.service import start_service
 
-pytestmark = pytest.mark.timeout(2700)  # a cold bridge build (~25 min) happens inside the first fixture
+# a cold bridge build (~25 min) happens inside the first fixture
+pytestmark = [pytest.mark.system, pytest.mark.timeout(2700)]
 
 ARTIFACTS = ROOT / "tests" / "artifacts" / "test_ros2_e2e"
 START = 60.0  # [s] process start-up on two loaded cores

@@ -17,6 +17,8 @@ from robots.ros2 import msgs
 from robots.ros2 import rmw_zenoh as rz
 from robots.ros2.transport import BridgeTransport, RmwZenohTransport, resolve
 
+pytestmark = pytest.mark.process
+
 #: the examples of docs/design.md ("Topic and Service name mapping", "Graph Cache")
 STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
 DOC_CHATTER = "0/chatter/std_msgs::msg::dds_::String_/" + STRING_HASH

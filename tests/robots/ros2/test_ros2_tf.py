@@ -10,6 +10,8 @@ from control.kinematics import wrap_angle
 from robots.ros2.msgs import Transform
 from robots.ros2.tf import TfTree, compose, quat_mul, rotate
 
+pytestmark = pytest.mark.unit
+
 
 def planar(t: float, parent: str, child: str, x: float, y: float, theta: float) -> Transform:
     return Transform(t, parent, child, (x, y, 0.0), (0.0, 0.0, math.sin(theta / 2), math.cos(theta / 2)))
