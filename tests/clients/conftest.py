@@ -76,7 +76,7 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
         # tests/refcart/test_up_secure.py, which also reads it with the SDK and `watch --zenoh`)
         "--insecure",
         # the end-to-end tests share 2 cores with a browser: POSE_STALE itself is tested at the
-        # tracker's 0.2 s default in tests/tracker/test_process_fleet.py
+        # tracker's 0.2 s default in tests/tracker/test_tracker_with_sims.py
         "--pose-timeout", "1.0",
         cwd=workdir, env={"REFCART_TOKEN": TOKEN, "REFCART_URL": None})
     children = workdir / "var" / f"up-{port}"

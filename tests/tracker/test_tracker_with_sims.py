@@ -30,7 +30,7 @@ KEYS = Keys()
 
 @pytest.fixture(scope="module")
 def fleet(zenoh_hub):
-    group = Procs("test_process_fleet/shared", zenoh_hub)
+    group = Procs("test_tracker_with_sims/shared", zenoh_hub)
     status = Recorder(zenoh_hub.session, KEYS.all("status"))
     cmds = Recorder(zenoh_hub.session, KEYS.all("cmd"))
     poses = Recorder(zenoh_hub.session, KEYS.all("pose"))

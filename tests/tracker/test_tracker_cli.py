@@ -119,7 +119,7 @@ def test_send_point_goal_with_eq13_runs_it_at_d_zero_end_to_end():
     d = 0 and runs at its own d, not the tracker's default; eq14 is the positive control.
     (13) brings the mid-axle point in slowly (the paper's §4: no smooth law stabilises M exponentially),
     hence the loose position tolerance."""
-    with ZenohHub() as hub, Procs("test_process_cli/eq13", hub) as procs:
+    with ZenohHub() as hub, Procs("test_tracker_cli/eq13", hub) as procs:
         procs.refcart("tracker", "tracker", "--pose-timeout", "1.0")
         procs.refcart("sim", "sim", "--robot", "cart1")
         for law in ("eq13", "eq14"):

@@ -2,7 +2,7 @@
 
 1.0 s frozen: the goal is held (zero commands during the freeze, telemetry ``held`` POSE_STALE) and
 ends ``succeeded``, the commands smooth after the freeze.  5 s frozen: the goal fails ``POSE_STALE``
-past the hold grace (3 s).  Measured figures go to ``tests/artifacts/test_hold_process/<test>.json``.
+past the hold grace (3 s).  Measured figures go to ``tests/artifacts/test_frozen_sim_hold/<test>.json``.
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ def test_a_one_second_freeze_holds_the_goal_and_it_succeeds(stack):
                "resume_latency_s": resume_latency, "max_dv_dt_after": av, "max_domega_dt_after": aw,
                "final_position_error_m": err, "final_heading_error_rad":
                    abs(math.remainder(pose["theta"] - ref.goal[2], 2 * math.pi))}
-    (artifact_dir("test_hold_process") / "freeze_1s.json").write_text(json.dumps(figures, indent=2))
+    (artifact_dir("test_frozen_sim_hold") / "freeze_1s.json").write_text(json.dumps(figures, indent=2))
     print(figures)
 
 
@@ -163,6 +163,6 @@ def test_preempt_and_cancel_at_cruise_keep_every_command_pair_within_the_limits(
     assert max(abs(c["v"]) for c in cmds) > 0.3 and ref.duration > 0
     av, aw = rates(cmds)
     assert av <= P.a_max * (1 + EPS) and aw <= P.alpha_max * (1 + EPS), (av, aw)
-    (artifact_dir("test_hold_process") / "preempt_cancel.json").write_text(
+    (artifact_dir("test_frozen_sim_hold") / "preempt_cancel.json").write_text(
         json.dumps({"max_dv_dt": av, "max_domega_dt": aw, "commands": len(cmds)}, indent=2))
     print({"max_dv_dt": av, "max_domega_dt": aw})
