@@ -39,6 +39,7 @@ def markdown(r: dict) -> str:
     out += ["", "| largest module | lines |", "|---|---|"] + [f"| `{k}` | {v} |" for k, v in r["largest"]]
     out += ["", "| package | imports |", "|---|---|"]
     out += [f"| `{k}` | {', '.join(f'`{d}`' for d in v) or '—'} |" for k, v in r["packages"].items()]
+    out.append("")
     for title, key in (("Module-level import cycles", "cycles"),
                        ("Cycles counting imports inside functions", "cycles_any_depth")):
         out.append(f"{title}: " + ("; ".join(" ↔ ".join(c) for c in r[key]) or "none") + ".")
