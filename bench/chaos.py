@@ -57,7 +57,7 @@ STOP_FOR = (0.3, 2.0)  # [s] a stopped process is continued after this
 ROUTER_DOWN = (0.5, 1.5)  # [s]
 DRAIN_TIMEOUT = 120.0  # [s] for every goal to end after the run
 #: [s] then, for the log to equal the trackers' answers: two of the service's reconciliation periods
-#: (service.reconcile.DEFAULT_PERIOD, 5 s) and a query's time
+#: (service.goals.reconcile.DEFAULT_PERIOD, 5 s) and a query's time
 CONVERGE_TIMEOUT = 14.0
 FAULTS = ("tracker_kill", "tracker_stop", "sim_kill", "sim_stop", "service_kill", "service_stop",
           "router_restart")
@@ -281,7 +281,7 @@ def run(duration: float, seed: int, out: Path) -> dict:
         t_drained = time.time()
         truth: dict[str, dict] = {}
 
-        def converged() -> bool:  # the log is the trackers' word (service.reconcile overrides a guess)
+        def converged() -> bool:  # the log is the trackers' word (service.goals.reconcile overrides a guess)
             truth.clear()
             truth.update(rec.truth())
             return drained() and not check.log_equals_truth(goals, truth)[0]

@@ -55,7 +55,7 @@ def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from clients import dashboard
-    from service.app import create_app
+    from service.api.app import create_app
 
     settings = settings_from_args(args)
     app = create_app(settings)

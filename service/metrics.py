@@ -11,7 +11,7 @@
   past their caps; ``unannounced`` poses/telemetry of robots without a liveliness token; ``mismatch``
   messages naming another robot than their key's).
 - ``refcart_status_rejected_total{reason}`` (``unknown_goal``, ``not_owner``),
-  ``refcart_telemetry_rejected_total``, ``refcart_goals_reopened_total``: :mod:`service.owners`.
+  ``refcart_telemetry_rejected_total``, ``refcart_goals_reopened_total``: :mod:`service.goals.owners`.
 
 The registry is the service's own: no process or platform collector (no host name, no PID).  The
 ``tracker`` label is each tracker's id as it names itself (its default id carries its host and PID).
@@ -26,7 +26,7 @@ from prometheus_client import CollectorRegistry, Counter, Histogram, generate_la
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
 
-from service.schemas import GoalState
+from service.goals.states import GoalState
 
 PLAN_BUCKETS = (0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 5.0, 10.0, 30.0)  # [s]
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"

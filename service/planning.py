@@ -27,10 +27,13 @@ from typing import Any, Protocol
 
 from planner.limits import Limits
 from planner.maps.limits import MapLimits
-from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY
+from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, Reversing
+from planner.paths.costaware import Timing
 from service.errors import MapInvalid, PlannerUnavailable, PlanningFailed, PlanTimeout
 
 log = logging.getLogger("refcart.service.planning")
+
+Pose3 = tuple[float, float, float]  # (x [m], y [m], theta [rad])
 
 # --------------------------------------------------------------------------------- worker side
 
@@ -136,20 +139,20 @@ def _map_result(out: dict[str, Any]) -> dict[str, Any]:
 class PlanRequest:
     """One plan for a worker: everything :func:`plan_job` needs, picklable (plain values only)."""
 
-    start: tuple[float, float, float]  # [m, m, rad] pose planned from (the robot's latest pose)
-    goal: tuple[float, float, float]  # [m, m, rad] goal pose
+    start: Pose3  # [m, m, rad] pose planned from (the robot's latest pose)
+    goal: Pose3  # [m, m, rad] goal pose
     map_ref: tuple[str, int] | None  # (map file path, map version) loaded by the worker; None = free space
     limits: Limits  # [m/s, m/s^2, m/s^3, rad/s, rad/s^2] bounds of the reference cart
     turning_radius: float | None  # [m] None = the planner's default
     time_budget: float  # [s] OMPL solve budget
     dt: float  # [s] sample step of the reference JSON sent to the tracker
     # (x [m], y [m], clearance [m]) discs the cart's mid-axle point keeps out of: the other carts' held
-    # footprints (service.traffic), added to the map as circle obstacles
+    # footprints (service.traffic.admission), added to the map as circle obstacles
     keepouts: tuple[tuple[float, float, float], ...] = ()
-    # the goal's planning options (service.schemas.GoalIn), by default the planner's defaults; a penalty
+    # the goal's planning options (service.api.schemas.GoalIn), by default the planner's defaults; a penalty
     # None = the planner's default (it is unused unless reversing is penalised or forward_first)
-    timing: str = "cc"  # "cc" (curvature-continuous) | "rs_exact"
-    reversing: str = "forward_first"  # "forward_first" | "allowed" | "penalised" | "forbidden"
+    timing: Timing = Timing.CC  # how the reference is timed along its path
+    reversing: Reversing = Reversing.FORWARD_FIRST  # where the path may drive backwards
     reverse_penalty: float | None = DEFAULT_REVERSE_PENALTY  # [-] cost factor of a reverse metre
     cusp_penalty: float | None = DEFAULT_CUSP_PENALTY  # [m] cost of a change of direction
 

@@ -59,13 +59,13 @@ class Settings(BaseSettings):
     turning_radius: float | None = Field(None, gt=0.0, le=100.0)  # [m] None = planner default
 
     # robots
-    # goal-log reconciliation with the trackers (service.reconcile)
+    # goal-log reconciliation with the trackers (service.goals.reconcile)
     reconcile_window: float = Field(3.0, gt=0.0, le=600.0)  # [s] at start, for a tracker to know a goal
     reconcile_period: float = Field(5.0, gt=0.0, le=3600.0)  # [s] a round this often while goals are active
     pose_stale_after: float = Field(2.0, gt=0.0, le=3600.0)  # [s] a pose older than this cannot start a plan
     default_tolerance: tuple[float, float] = DEFAULT_TOLERANCE  # [m, rad]
 
-    # HTTP limits (service.guard, before any route runs)
+    # HTTP limits (service.api.guard, before any route runs)
     max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30)  # [bytes] largest request body (413 above)
     auth_fail_limit: int = Field(20, ge=1, le=100_000)  # [-] failed tokens per client within the window
     auth_fail_window: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] then 429 until the window passes

@@ -90,9 +90,9 @@ def test_the_cycle_finder_sees_type_checking_and_relative_imports(tmp_path: Path
 
 def test_goal_states_have_one_home() -> None:
     from clients.sdk.models import GoalState as SdkState
-    from service.schemas import ACTIVE_STATES as SERVICE_ACTIVE
-    from service.schemas import TERMINAL_STATES as SERVICE_TERMINAL
-    from service.schemas import GoalState as ServiceState
+    from service.goals.states import ACTIVE_STATES as SERVICE_ACTIVE
+    from service.goals.states import TERMINAL_STATES as SERVICE_TERMINAL
+    from service.goals.states import GoalState as ServiceState
     from wire import states
 
     wire_states = {s.value for s in states.GoalState} - {"idle"}  # idle is telemetry only
@@ -108,7 +108,7 @@ def test_goal_states_have_one_home() -> None:
 def test_robot_id_rule_is_shared() -> None:
     import re
 
-    from service.schemas import RobotId
+    from service.api.schemas import RobotId
     from wire.errors import ProtocolError
     from wire.keys import ROBOT_ID_PATTERN, validate_robot_id
 

@@ -207,12 +207,12 @@ def service_sdk(tmp_path_factory):
     import httpx
     from fastapi.testclient import TestClient
 
-    from service.app import create_app
-    from service.core import Runtime
-    from service.dependencies import get_runtime
+    from service.api.app import create_app
+    from service.api.dependencies import get_runtime
     from service.planning import InlinePlanner
+    from service.robots.transport import LocalTransport
+    from service.runtime import Runtime
     from service.settings import Settings
-    from service.transport import LocalTransport
     from wire.payloads import Pose
 
     tmp = tmp_path_factory.mktemp("sdk-service")

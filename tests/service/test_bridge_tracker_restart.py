@@ -12,7 +12,7 @@ import asyncio
 import threading
 
 from harness import Recorder, ZenohHub, wait_until
-from service.bridge import REFERENCE_MATCH_WAIT, ZenohBridge
+from service.robots.bridge import REFERENCE_MATCH_WAIT, ZenohBridge
 from session.zconf import ZenohSetup
 from wire.keys import Keys
 

@@ -7,7 +7,7 @@ import re
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from service.docs import install_docs
+from service.api.docs import install_docs
 
 
 def test_docs_page_and_assets_are_local() -> None:

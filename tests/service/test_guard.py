@@ -15,7 +15,7 @@ import uvicorn
 from fastapi import FastAPI, Request
 from fastapi.testclient import TestClient
 
-from service.guard import CSP, HttpGuard
+from service.api.guard import CSP, HttpGuard
 
 TOKEN = "s3cret"
 

@@ -20,8 +20,9 @@ from test_validation import AUTH, START, App, _assert_refused, in_process
 from harness import ROOT
 from planner.paths.cost import MAX_PENALTY, Reversing
 from planner.paths.costaware import Timing as PlannerTiming
-from service import pipeline
-from service.schemas import PLAN_OPTIONS, GoalIn, Timing
+from service.api.schemas import PLAN_OPTIONS, GoalIn
+from service.goals import checks
+from service.goals.plan import plan_request
 from service.settings import Settings
 from wire.payloads import Pose, Reference
 
@@ -197,11 +198,11 @@ def test_the_figures_are_those_of_the_published_path_when_traffic_replans(tmp_pa
 
 
 def test_the_service_names_are_the_planners():
-    assert {t.value for t in Timing} == {t.value for t in PlannerTiming}
+    assert GoalIn.model_fields["timing"].annotation == PlannerTiming | None  # the planner's own enum
     assert PLAN_OPTIONS == ("timing", "reversing", "reverse_penalty", "cusp_penalty")
     body = GoalIn.model_validate({"pose": [2.0, 1.0, 0.5], "reversing": "forbidden", "timing": "rs_exact"})
-    goal = pipeline.check_goal("b1", body, (0.05, 0.1))
-    req = pipeline.plan_request(goal, START, None, Settings())
+    goal = checks.check_goal("b1", body, (0.05, 0.1))
+    req = plan_request(goal, START, None, Settings())
     assert (req.timing, req.reversing, req.reverse_penalty, req.cusp_penalty) == ("rs_exact", "forbidden",
                                                                                     None, None)
     assert goal.planning.reversing is Reversing.FORBIDDEN

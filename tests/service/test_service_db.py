@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from service.db import GoalStore
+from service.goals.store import GoalStore
 
 
 def goal(i: int, robot: str = "r1", state: str = "accepted") -> dict:

@@ -24,7 +24,7 @@ import httpx
 
 from harness import Procs, ZenohHub, wait_until
 from harness.service import start_service, wait_robots
-from service.schemas import ACTIVE_STATES, GoalState
+from service.goals.states import ACTIVE_STATES, GoalState
 
 PREFIX = "durable"
 ROBOTS = [f"d{i}" for i in range(1, 5)]
@@ -144,7 +144,7 @@ def test_sigkill_during_200_posts_keeps_every_202(procs: Procs, zenoh_hub: Zenoh
 
 
 def test_store_pragmas_and_reconciliation_writes(tmp_path: Path):
-    from service.db import GoalStore
+    from service.goals.store import GoalStore
 
     db = GoalStore(tmp_path / "g.sqlite3")
     assert db.journal_mode == "wal" and db.pragma("journal_mode") == "wal"
@@ -162,7 +162,7 @@ def test_store_pragmas_and_reconciliation_writes(tmp_path: Path):
 
 
 def test_store_override_and_newest(tmp_path: Path):
-    from service.db import GoalStore
+    from service.goals.store import GoalStore
 
     db = GoalStore(tmp_path / "g.sqlite3")
     assert db.newest_id("a") is None and db.override("nope", "canceled", None, None) is None
@@ -180,7 +180,7 @@ def test_store_override_and_newest(tmp_path: Path):
 
 
 def test_store_clamps_a_trackers_time_to_the_goals_life(tmp_path: Path):
-    from service.db import GoalStore
+    from service.goals.store import GoalStore
 
     db = GoalStore(tmp_path / "g.sqlite3")
     now = time.time()

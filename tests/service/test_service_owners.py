@@ -1,5 +1,5 @@
-"""Only the owner speaks for a goal (service.owners), in process: the real app and runtime with a
-:class:`~service.transport.LocalTransport` whose trackers and fleet claims the test declares, and the
+"""Only the owner speaks for a goal (service.goals.owners), in process: the real app and runtime with a
+:class:`~service.robots.transport.LocalTransport` whose trackers and fleet claims the test declares, and the
 tracker's messages handed to the runtime on its event loop, as the Zenoh bridge does.
 
 Each refusal has its positive control: the owner's own message, or the tracker the claim moved to,
@@ -17,13 +17,13 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app
-from service.core import Runtime
-from service.dependencies import get_runtime
-from service.owners import CONTRADICTION_GRACE, WIRE_FRESH
+from service.api.app import create_app
+from service.api.dependencies import get_runtime
+from service.goals.owners import CONTRADICTION_GRACE, WIRE_FRESH
 from service.planning import InlinePlanner
+from service.robots.transport import LocalTransport
+from service.runtime import Runtime
 from service.settings import Settings
-from service.transport import LocalTransport
 from wire.payloads import Cancel, Pose, Status
 
 TOKEN = "test-token-owners"

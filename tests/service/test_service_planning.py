@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from planner.limits import Limits
-from service.errors import PlannerUnavailable, PlanningFailed, http_status
+from service.api.errors import http_status
+from service.errors import PlannerUnavailable, PlanningFailed
 from service.planning import PlanPool, PlanRequest
 
 WALLED = {

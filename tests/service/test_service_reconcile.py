@@ -1,4 +1,4 @@
-"""Reconciliation of the goal log with what trackers report (service.reconcile), over real processes.
+"""Reconciliation of the goal log with what trackers report (service.goals.reconcile), over real processes.
 
 The first test plays the tracker's side itself: a liveliness token ``P/alive/tracker/<id>`` and the
 queryable ``P/tracker/<id>/goals`` declared on the test's Zenoh session answer what the test decides,

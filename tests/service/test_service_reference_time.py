@@ -1,7 +1,8 @@
 """The service never sends a reference that starts far from now (the trackers refuse one starting more than
 ``ref_past_max`` before or ``ref_future_max`` after their clock), and its metrics carry no host nor PID.
 
-In process: the goal pipeline's steps on a real goal log and a :class:`~service.transport.LocalTransport`.
+In process: the goal pipeline's record and publish steps on a real goal log and a
+:class:`~service.robots.transport.LocalTransport`.
 """
 
 from __future__ import annotations
@@ -15,68 +16,75 @@ from pathlib import Path
 
 import pytest
 
-from service import errors, pipeline
-from service.db import GoalStore
-from service.pipeline import T0_FUTURE_MAX, T0_PAST_MAX
-from service.schemas import GoalIn, TrajectorySummary
-from service.transport import LocalTransport
+from service import errors
+from service.api.schemas import GoalIn, TrajectorySummary
+from service.goals.checks import CheckedGoal, check_goal
+from service.goals.plan import Plan
+from service.goals.reference import T0_FUTURE_MAX, T0_PAST_MAX
+from service.planning import InlinePlanner
+from service.robots.transport import LocalTransport
+from service.runtime import Runtime
+from service.settings import Settings
 from wire.payloads import Reference
 
 
-def _goal() -> pipeline.CheckedGoal:
-    return pipeline.check_goal("b1", GoalIn(pose=(1.0, 1.0, 0.0), mode="point"), (0.05, 0.1))
+def _goal() -> CheckedGoal:
+    return check_goal("b1", GoalIn(pose=(1.0, 1.0, 0.0), mode="point"), (0.05, 0.1))
 
 
-def _plan() -> pipeline.Plan:
+def _plan() -> Plan:
     summary = TrajectorySummary(kind="point", plan_time=0.0, start=(0, 0, 0))
-    return pipeline.Plan((0.0, 0.0, 0.0), None, summary)
+    return Plan((0.0, 0.0, 0.0), None, summary)
+
+
+def _runtime(tmp_path: Path) -> Runtime:
+    """A runtime not started: its goal pipeline on a real goal log, an open in-process transport."""
+    transport = LocalTransport()
+    transport.open()
+    return Runtime(Settings(db_path=tmp_path / "g.sqlite3", map_store=tmp_path / "map"),
+                   planner=InlinePlanner(), transport=transport)
 
 
 # (offset from now [s], or None for the absolute start 1e12 s): ids fixed at collection (xdist compares them)
 @pytest.mark.parametrize("offset", [-T0_PAST_MAX - 1.0, T0_FUTURE_MAX + 1.0, -1e9, None],
                          ids=["past", "future", "epoch", "t0=1e12"])
 def test_a_reference_far_from_now_is_never_recorded(tmp_path: Path, offset: float | None):
-    store = GoalStore(tmp_path / "g.sqlite3")
+    rt = _runtime(tmp_path)
     with pytest.raises(errors.InvalidRequest) as err:
-        pipeline.record_goal(store, _goal(), _plan(), now=1e12 if offset is None else time.time() + offset)
+        rt.goals.record(_goal(), _plan(), 1e12 if offset is None else time.time() + offset)
     assert err.value.field == "t0"
-    assert store.list()[1] == 0
+    assert rt.store.list()[1] == 0
     # positive control: at the bounds (a little inside) the goal is recorded with that start
     for ok in (-T0_PAST_MAX + 0.5, 0.0, T0_FUTURE_MAX - 0.5):
-        rec = pipeline.record_goal(store, _goal(), _plan(), now=time.time() + ok)
+        rec = rt.goals.record(_goal(), _plan(), time.time() + ok)
         assert Reference.decode(rec.payload).t0 == pytest.approx(time.time() + ok, abs=0.1)
-    store.close()
+    rt.store.close()
 
 
 def test_a_reference_built_earlier_is_checked_again_before_it_is_sent(tmp_path: Path):
     """A reference recorded with a fine start that is published too late (a goal that waited) is not sent:
     the goal is failed INVALID_REFERENCE and the request refused naming t0."""
-    store = GoalStore(tmp_path / "g.sqlite3")
-    transport = LocalTransport()
-    transport.open()
+    rt = _runtime(tmp_path)
+    transport = rt.transport
     t_built = time.time() - T0_PAST_MAX + 0.2
-    rec = pipeline.record_goal(store, _goal(), _plan(), now=t_built)
+    rec = rt.goals.record(_goal(), _plan(), t_built)
     time.sleep(0.4)  # now the start lies more than T0_PAST_MAX in the past
     with pytest.raises(errors.InvalidRequest) as err:
-        asyncio.run(pipeline.publish_goal(transport, store, rec))
+        asyncio.run(rt.goals.publish(rec))
     assert err.value.field == "t0" and transport.sent == []
-    row = store.get(rec.goal_id)
+    row = rt.store.get(rec.goal_id)
     assert (row["state"], row["reason"]) == ("failed", "INVALID_REFERENCE")
     # positive control: a fresh one is sent
-    rec2 = pipeline.record_goal(store, _goal(), _plan())
-    asyncio.run(pipeline.publish_goal(transport, store, rec2))
+    rec2 = rt.goals.record(_goal(), _plan(), time.time())
+    asyncio.run(rt.goals.publish(rec2))
     assert [m.goal_id for _, m in transport.sent] == [rec2.goal_id]
     assert json.loads(rec2.payload)["t0"] == pytest.approx(time.time(), abs=1.0)
-    store.close()
+    rt.store.close()
 
 
 def test_metrics_carry_no_host_nor_pid(tmp_path: Path):
     """The service's registry has no process/platform collector: no host name, no PID (what remains is
     each tracker's own id, which by default carries its host and PID: the tracker's to change)."""
-    from service.core import Runtime
-    from service.planning import InlinePlanner
-    from service.settings import Settings
-
     rt = Runtime(Settings(db_path=tmp_path / "g.sqlite3", map_store=tmp_path / "map"),
                  planner=InlinePlanner(), transport=LocalTransport())
     stats = {"tracker": "trk-a", "t": 1.0, "rate": 50.0, "carts": 1, "active": 0, "ticks": 10, "overruns": 0,

@@ -1,5 +1,5 @@
 """The service's traffic schedule in process: the real app and runtime (OMPL/Ruckig in this process, a
-:class:`~service.transport.LocalTransport` for the robots' side), the issue's four carts.
+:class:`~service.robots.transport.LocalTransport` for the robots' side), the issue's four carts.
 
 - the four-cart crossing posted at once: every goal accepted, the references sent to the trackers (with
   their absolute t0) keep every pair of reference carts apart (dense sampling), GET /v1/traffic lists them;
@@ -22,14 +22,14 @@ from fastapi.testclient import TestClient
 
 from harness import wait_until
 from planner.reference.codec import from_json as decode_reference
-from service import traffic as service_traffic
-from service.app import create_app
-from service.core import Runtime
-from service.db import GoalStore
-from service.dependencies import get_runtime
+from service.api.app import create_app
+from service.api.dependencies import get_runtime
+from service.goals import pipeline as goal_pipeline
+from service.goals.store import GoalStore
 from service.planning import InlinePlanner
+from service.robots.transport import LocalTransport
+from service.runtime import Runtime
 from service.settings import Settings
-from service.transport import LocalTransport
 from traffic.schedule import TrafficSchedule, TrafficSettings
 from wire.payloads import Cancel, Pose, Reference
 
@@ -176,7 +176,7 @@ def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tm
         # cart2 arrives: its tracker says so, its pose is at the goal -> cart3's goal is scheduled and sent
         x, y, th = GOALS["cart2"]
         app.transport.announce("cart2", Pose(t=time.time(), x=x, y=y, theta=th))
-        if hasattr(app.transport, "announce_tracker"):  # a tracker that speaks for cart2 (service.owners)
+        if hasattr(app.transport, "announce_tracker"):  # a tracker that speaks for cart2 (goals.owners)
             app.transport.announce_tracker("trk")
             app.transport.claim("cart2", "trk")
         app.runtime.on_event(
@@ -395,7 +395,7 @@ def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
 def test_a_waiting_goal_whose_cart_is_gone_fails_pose_stale(tmp_path, monkeypatch):
     """A waiting goal nothing can start (its robot offline, or frozen with no fresh pose) fails POSE_STALE
     after ``STRANDED_AFTER`` instead of waiting for ever; while its robot is there it waits."""
-    monkeypatch.setattr(service_traffic, "STRANDED_AFTER", 0.3)
+    monkeypatch.setattr(goal_pipeline, "STRANDED_AFTER", 0.3)
     on_path = (1.5, 1.5, 0.0)
     with in_process(tmp_path, horizon=0.2) as app:
         app.post("cart2", GOALS["cart2"], limits={"v_max": 0.1})  # slow: long in the way

@@ -1,6 +1,6 @@
 """Request validation and error mapping in process: the real app (FastAPI's ``TestClient``) on a real
 runtime whose planner is OMPL/Ruckig in this process and whose robots' side is a
-:class:`~service.transport.LocalTransport` (no Zenoh, no uvicorn), swapped in through
+:class:`~service.robots.transport.LocalTransport` (no Zenoh, no uvicorn), swapped in through
 ``app.dependency_overrides[get_runtime]``.
 
 Every refusal is checked with its positive control: the same request made valid is accepted,
@@ -25,14 +25,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner.limits import Limits
-from service import errors, pipeline
-from service.app import create_app
-from service.core import Runtime
-from service.dependencies import get_runtime
+from service import errors
+from service.api.app import create_app
+from service.api.dependencies import get_runtime
+from service.api.errors import http_status
+from service.api.schemas import GoalIn, LawIn, Mode
+from service.goals import checks
+from service.goals.plan import plan_request
 from service.planning import InlinePlanner, PlanRequest
-from service.schemas import GoalIn, LawIn, Mode
+from service.robots.transport import LocalTransport
+from service.runtime import Runtime
 from service.settings import Settings
-from service.transport import LocalTransport
 from wire.errors import ProtocolError
 from wire.keys import RESERVED_ROBOT_IDS, ROBOT_ID_PATTERN, validate_robot_id
 from wire.payloads import Cancel, Pose, Reference
@@ -426,10 +429,10 @@ def test_every_service_error_has_its_one_status():
     assert classes == set(EXPECTED_STATUS)  # a new error class needs its status decided here too
     for cls, status in EXPECTED_STATUS.items():
         exc = cls("x", field="f") if issubclass(cls, errors.InvalidRequest) else cls("x")
-        assert errors.http_status(exc) == status, cls
+        assert http_status(exc) == status, cls
     for code, status in (("START_IN_COLLISION", 409), ("NO_PATH_FOUND", 422), ("A_NEW_CODE", 422)):
         exc = errors.PlanningFailed(code, "x")
-        assert (exc.code, errors.http_status(exc)) == (code, status)
+        assert (exc.code, http_status(exc)) == (code, status)
     assert len({c.code for c in classes}) == len(classes)  # one code per class
 
 
@@ -439,28 +442,28 @@ def test_every_service_error_has_its_one_status():
 def test_check_law_takes_d_from_the_catalogue():
     from control.catalogue import LAWS
 
-    eq13 = pipeline.check_law(Mode.POINT, LawIn(name="eq13"))
-    eq14 = pipeline.check_law(Mode.POINT, LawIn(name="eq14"))
+    eq13 = checks.check_law(Mode.POINT, LawIn(name="eq13"))
+    eq14 = checks.check_law(Mode.POINT, LawIn(name="eq14"))
     assert eq13.d == LAWS["eq13"].default_d == 0.0 and eq14.d == LAWS["eq14"].default_d > 0.0
-    assert pipeline.check_law(Mode.PATH, LawIn(name="eq28")).d is None  # tracking: the tracker's d
-    assert pipeline.check_law(Mode.PARK, None) == pipeline.LawChoice(None, None)
+    assert checks.check_law(Mode.PATH, LawIn(name="eq28")).d is None  # tracking: the tracker's d
+    assert checks.check_law(Mode.PARK, None) == checks.LawChoice(None, None)
     with pytest.raises(errors.LawInvalid) as e:
-        pipeline.check_law(Mode.PARK, LawIn(name="eq13"))
+        checks.check_law(Mode.PARK, LawIn(name="eq13"))
     assert e.value.field == "law.name"
     needs = [n for n, info in LAWS.items() if info.needs_design_point]
     assert needs  # the catalogue flags the linear laws
     for name in needs:
         with pytest.raises(errors.LawInvalid) as e:
-            pipeline.check_law(Mode.PARK, LawIn(name=name))
+            checks.check_law(Mode.PARK, LawIn(name=name))
         assert e.value.field == "law.gains"
         design = {"v_r": 0.3} if name == "eq25" else _DESIGN  # eq25 is scheduled on v_r alone
-        assert pipeline.check_law(Mode.PARK, LawIn(name=name, gains=design)).spec["name"] == name
+        assert checks.check_law(Mode.PARK, LawIn(name=name, gains=design)).spec["name"] == name
 
 
 def test_plan_request_is_typed_frozen_and_pickles():
     body = GoalIn.model_validate({"pose": [2.0, 1.0, 0.5], "limits": {"v_max": 0.4}})
-    goal = pipeline.check_goal("b1", body, (0.05, 0.1))
-    req = pipeline.plan_request(goal, START, ("/maps/m.json", 3), Settings(turning_radius=0.5))
+    goal = checks.check_goal("b1", body, (0.05, 0.1))
+    req = plan_request(goal, START, ("/maps/m.json", 3), Settings(turning_radius=0.5))
     assert req == PlanRequest(START, (2.0, 1.0, 0.5), ("/maps/m.json", 3), Limits(v_max=0.4), 0.5,
                               Settings().plan_time_budget, Settings().trajectory_dt)
     assert pickle.loads(pickle.dumps(req)) == req

@@ -6,8 +6,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Query, status
 
-from service.dependencies import RuntimeDep, read_access, require_token
-from service.schemas import (
+from service.api.dependencies import RuntimeDep, read_access, require_token
+from service.api.schemas import (
     MAX_PAGE,
     ErrorOut,
     GoalId,

@@ -7,7 +7,6 @@ field description.
 
 from __future__ import annotations
 
-import enum
 import math
 from typing import Annotated, Any, Literal
 
@@ -26,6 +25,8 @@ from pydantic_core import PydanticCustomError, ValidationError
 
 from control.catalogue import LAW_NAMES, MATRIX_GAINS
 from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MAX_PENALTY, Reversing
+from planner.paths.costaware import Timing
+from service.goals.states import GoalState
 from wire import states as wire_states
 from wire.errors import ProtocolError
 from wire.fields import MAX_GAIN_DIM, decode_gain
@@ -69,42 +70,12 @@ GoalId = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
 Mode = wire_states.Mode
 
 
-class Timing(enum.StrEnum):
-    """How a path goal's reference is timed (``planner.paths.costaware.Timing``, the same names)."""
-
-    CC = "cc"  # curvature-continuous (clothoids): rests only at cusps and the goal (the default)
-    RS_EXACT = "rs_exact"  # the exact Reeds-Shepp path of the paper, at rest at every change of curvature
-
-
 DEFAULT_TIMING = Timing.CC
 DEFAULT_REVERSING = Reversing.FORWARD_FIRST
 #: The reversing modes that use reverse_penalty and cusp_penalty (forward_first: in its fallback).
 PENALISED_MODES = (Reversing.PENALISED, Reversing.FORWARD_FIRST)
 #: The planning options of a goal body: they shape the planned path, so only ``path`` goals take them.
 PLAN_OPTIONS = ("timing", "reversing", "reverse_penalty", "cusp_penalty")
-
-
-class GoalState(enum.StrEnum):
-    """Life cycle of a goal in the goal log: the wire's states (:class:`wire.states.GoalState`, less
-    ``idle``, which only telemetry uses) plus ``aborted``, for a goal that no tracker finished (the
-    service restarted, the planning failed after acceptance, or the robot went away), and ``waiting``,
-    the service-side state of a goal the traffic schedule could not fit within its horizon (reason
-    ``TRAFFIC``): recorded, not yet published, rescheduled whenever the schedule changes (service.traffic);
-    it is active (cancel and preempt work) and never reaches a tracker."""
-
-    WAITING = "waiting"
-    ACCEPTED = "accepted"
-    EXECUTING = "executing"
-    PARKING = "parking"
-    SUCCEEDED = "succeeded"
-    FAILED = "failed"
-    CANCELED = "canceled"
-    PREEMPTED = "preempted"
-    ABORTED = "aborted"
-
-
-ACTIVE_STATES = frozenset(GoalState(s.value) for s in wire_states.ACTIVE_STATES) | {GoalState.WAITING}
-TERMINAL_STATES = frozenset(GoalState(s.value) for s in wire_states.TERMINAL_STATES) | {GoalState.ABORTED}
 
 
 # ----------------------------------------------------------------------------------------------- requests

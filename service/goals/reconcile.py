@@ -4,8 +4,8 @@ A status message can be lost (a router restart, a dropped sample) and the servic
 goal ends.  The trackers answer a queryable ``P/tracker/<id>/goals`` (:meth:`wire.keys.Keys.goals`,
 docs/protocol.md) with the state of the goals they hold and recently finished; :class:`Reconciler`
 asks all of them (``P/tracker/*/goals``, every queryable, no consolidation) and feeds each active goal's
-report to :meth:`service.core.Runtime.on_event` as a status marked ``recovered`` — so the ownership
-rules (:mod:`service.owners`) apply to it as to any status, and a terminal state is recorded with the
+report to :meth:`service.runtime.Runtime.on_event` as a status marked ``recovered`` — so the ownership
+rules (:mod:`service.goals.owners`) apply to it as to any status, and a terminal state is recorded with the
 tracker's time (``t``), not the time the service learnt it.  A report the ownership rules refuse
 changes nothing, with one exception at start: a goal active when the service stopped that a live
 tracker reports *ended* is recorded so, rather than aborted, even when the robot's claim has moved to
@@ -35,7 +35,7 @@ When (the *rounds*):
   or ``SERVICE_RESTART`` aborts still open to a tracker's word (a status dropped with no reconnection
   to notice).
 
-Without a way to query (an in-process :class:`~service.transport.LocalTransport`) nothing can be
+Without a way to query (an in-process :class:`~service.robots.transport.LocalTransport`) nothing can be
 learnt: the goals active at start are aborted at once, as before reconciliation existed.
 
 A reply is JSON: ``{"tracker": id, "goals": [status, ...]}``, a list of statuses, or one status; each
@@ -54,15 +54,15 @@ import math
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
-from service.schemas import ACTIVE_STATES
+from service.goals.owners import GoalOwners
+from service.goals.states import ACTIVE_STATES
+from service.goals.store import GoalStore
+from service.hub import Event, Hub
+from service.robots.transport import Link
 from wire.errors import ProtocolError
 from wire.keys import Keys, validate_robot_id
 from wire.payloads import Status
-
-if TYPE_CHECKING:
-    from service.core import Runtime
 
 log = logging.getLogger("refcart.service.reconcile")
 
@@ -155,20 +155,36 @@ class Counters:
     reasons: dict[str, int] = field(default_factory=dict)  # rounds by trigger
 
 
+#: Applies a tracker's report as a live status would be: ``(robot, status dict)``.
+OnStatus = Callable[[str, dict], None]
+
+
 class Reconciler:
-    """The reconciliation loop of one :class:`~service.core.Runtime` (see the module docstring).
+    """The reconciliation loop of the service (see the module docstring).
 
     Parameters
     ----------
-    runtime : Runtime
-        Its goal log (``store``), transport and :meth:`~service.core.Runtime.on_event`.
+    store : GoalStore
+        The goal log.
+    link : Link
+        The robots' transport: the link to Zenoh, the trackers alive, the goal-state query.
+    owners : GoalOwners
+        The ownership rules: a goal ended as a tracker reported it is applied to them.
+    hub : Hub
+        The live events: a goal ended or reopened here is published there.
+    on_status : callable
+        Applies a report as a live status (the runtime's event handler: ownership, log, traffic).
     window, period : float
         [s] the start window and the period of rounds while goals are active.
     """
 
-    def __init__(self, runtime: Runtime, window: float = DEFAULT_WINDOW,
-                 period: float = DEFAULT_PERIOD) -> None:
-        self.rt = runtime
+    def __init__(self, store: GoalStore, link: Link, owners: GoalOwners, hub: Hub, on_status: OnStatus,
+                 window: float = DEFAULT_WINDOW, period: float = DEFAULT_PERIOD) -> None:
+        self._store = store
+        self._link = link
+        self._owners = owners
+        self._hub = hub
+        self._on_status = on_status
         self.window, self.period = window, period
         self.settled = False  # the start reconciliation is over
         self.counters = Counters()
@@ -182,8 +198,8 @@ class Reconciler:
 
     async def start(self) -> None:
         """Note the goals active at start and run the loop (call once the transport is open)."""
-        self._pending = {g["id"] for g in self.rt.store.active()}
-        rows, _ = self.rt.store.list(state="aborted", limit=MAX_OPEN_ABORTS)
+        self._pending = {g["id"] for g in self._store.active()}
+        rows, _ = self._store.list(state="aborted", limit=MAX_OPEN_ABORTS)
         since = time.time() - OVERRIDE_TIME
         self._restarted = {g["id"]: g["finished_at"] for g in rows
                            if g["reason"] == RESTART and (g["finished_at"] or 0.0) >= since}
@@ -203,13 +219,13 @@ class Reconciler:
                 pass
 
     def _can_query(self) -> bool:
-        return getattr(self.rt.transport, "session", None) is not None or hasattr(
-            self.rt.transport, "goal_reports")
+        return getattr(self._link(), "session", None) is not None or hasattr(
+            self._link(), "goal_reports")
 
     # ----------------------------------------------------------------------------------------- loop
 
     async def _loop(self) -> None:
-        t = self.rt.transport
+        t = self._link.require()
         first_link: float | None = None
         was_linked = False
         trackers: set[str] = set()
@@ -227,7 +243,7 @@ class Reconciler:
                 trigger = "reconnect"
             elif seen - trackers:
                 trigger = "tracker"
-            elif now - last_round >= self.period and (self._open_aborts() or self.rt.store.active()):
+            elif now - last_round >= self.period and (self._open_aborts() or self._store.active()):
                 trigger = "period"
             was_linked, trackers = linked, seen
             if trigger is not None and linked:
@@ -251,8 +267,8 @@ class Reconciler:
         return bool(self._restarted)
 
     def _abort_pending(self) -> None:
-        ids = [g for g in self._pending if (row := self.rt.store.get(g)) and row["state"] in _ACTIVE]
-        n = self.rt.store.abort_ids(ids, RESTART, "the service restarted and no tracker knows the goal")
+        ids = [g for g in self._pending if (row := self._store.get(g)) and row["state"] in _ACTIVE]
+        n = self._store.abort_ids(ids, RESTART, "the service restarted and no tracker knows the goal")
         now = time.time()
         self._restarted.update((g, now) for g in ids)
         self.counters.aborted += n
@@ -265,23 +281,19 @@ class Reconciler:
     # ---------------------------------------------------------------------------------------- round
 
     def _alive(self, tracker: str) -> bool:
-        alive = getattr(self.rt.transport, "tracker_alive", None)
-        return bool(alive(tracker)) if alive is not None else tracker in self.rt.transport.trackers()
+        alive = getattr(self._link(), "tracker_alive", None)
+        return bool(alive(tracker)) if alive is not None else tracker in self._link().trackers()
 
     def _end_as_reported(self, gid: str, data: dict) -> dict | None:
         """A goal active when the service stopped that a live tracker reports ended, refused by the
         ownership rules (the robot's claim moved to another tracker after the end, and nobody is bound
         to the goal after the restart): recorded as that tracker ended it, rather than aborted."""
-        row = self.rt.store.transition(gid, data["state"], data.get("reason"), data.get("detail"),
+        row = self._store.transition(gid, data["state"], data.get("reason"), data.get("detail"),
                                        at=data["t"])
         if row is None:
             return None
-        owners = getattr(self.rt, "owners", None)
-        if owners is not None and hasattr(owners, "applied"):
-            owners.applied(gid, data["state"], True)
-        from service.hub import Event
-
-        self.rt.hub.publish(Event("status", data["robot"], data))
+        self._owners.applied(gid, data["state"], True)
+        self._hub.publish(Event("status", data["robot"], data))
         log.info("goal %s: %s per tracker %s, which no longer speaks for %s (start)", gid, data["state"],
                  data["tracker"], data["robot"])
         return row
@@ -292,9 +304,9 @@ class Reconciler:
         if st.state not in _ACTIVE:
             if st.reason == RESTART:
                 return None
-            row = self.rt.store.override(gid, st.state, st.reason, st.detail, at=st.t)
-        elif speaks and self.rt.store.newest_id(st.robot) == gid:
-            row = self.rt.store.override(gid, st.state, None, "reopened: a tracker still runs it", at=st.t)
+            row = self._store.override(gid, st.state, st.reason, st.detail, at=st.t)
+        elif speaks and self._store.newest_id(st.robot) == gid:
+            row = self._store.override(gid, st.state, None, "reopened: a tracker still runs it", at=st.t)
         else:
             return None
         if row is None:
@@ -303,21 +315,17 @@ class Reconciler:
         self.counters.overridden += 1
         data = {**st.to_dict(), "recovered": True}
         if st.state in _ACTIVE:
-            self.rt.on_event("status", st.robot, data)  # binds the owner
+            self._on_status(st.robot, data)  # binds the owner
         else:
-            owners = getattr(self.rt, "owners", None)
-            if owners is not None and hasattr(owners, "applied"):
-                owners.applied(gid, st.state, True)
-            from service.hub import Event
-
-            self.rt.hub.publish(Event("status", st.robot, data))
+            self._owners.applied(gid, st.state, True)
+            self._hub.publish(Event("status", st.robot, data))
         log.warning("goal %s of %s: aborted %s at a restart, now %s (%s) per tracker %s", gid, st.robot,
                     RESTART, st.state, st.reason, st.tracker)
         return row
 
     def _query(self) -> list[Status]:
         """Every tracker's report (blocking: run in a thread)."""
-        t = self.rt.transport
+        t = self._link()
         if hasattr(t, "goal_reports"):
             return list(t.goal_reports())
         session = getattr(t, "session", None)
@@ -351,10 +359,10 @@ class Reconciler:
         c = self.counters
         c.rounds += 1
         c.reasons[trigger] = c.reasons.get(trigger, 0) + 1
-        may_report = getattr(self.rt.transport, "may_report", None) or (lambda robot, tracker: True)
+        may_report = getattr(self._link(), "may_report", None) or (lambda robot, tracker: True)
         chosen = choose(reports, may_report)
         for gid, st in chosen.items():
-            row = self.rt.store.get(gid)
+            row = self._store.get(gid)
             if row is None or row["robot"] != st.robot:
                 continue
             if row["state"] not in _ACTIVE:
@@ -365,8 +373,8 @@ class Reconciler:
             if st.state == row["state"] and gid in self._bound:
                 continue
             data = {**st.to_dict(), "recovered": True}
-            self.rt.on_event("status", st.robot, data)
-            after = self.rt.store.get(gid)
+            self._on_status(st.robot, data)
+            after = self._store.get(gid)
             if after is None:
                 continue
             if (gid in self._pending and after["state"] in _ACTIVE and st.state not in _ACTIVE
@@ -384,7 +392,7 @@ class Reconciler:
                              st.tracker, trigger)
                 self._bound.add(gid)
                 self._pending.discard(gid)
-        active = {g["id"] for g in self.rt.store.active()}
+        active = {g["id"] for g in self._store.active()}
         self._bound &= active
         for gid in list(self._pending):  # ended meanwhile by a live status
             if gid not in active:

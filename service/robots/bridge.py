@@ -22,7 +22,7 @@ Bounded by construction (a flood of fake ids costs neither memory, nor the event
 
 Who may speak for a robot (:meth:`ZenohBridge.may_report`): a tracker alive that holds its claim, or,
 when no tracker alive does, any tracker alive.  The runtime binds each goal to the tracker that first
-reports it (:mod:`service.owners`).
+reports it (:mod:`service.goals.owners`).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from collections.abc import Callable
 from typing import Any
 
 from process.ratelog import RateLimitedLog
-from service.transport import RobotInfo
+from service.robots.transport import RobotInfo
 from session import zconf
 from wire.errors import ProtocolError
 from wire.keys import DEFAULT_MAX_ROBOTS, Keys, validate_robot_id
@@ -53,13 +53,13 @@ DEFAULT_MAX_TRACKERS = 64
 #: Most trackers claiming one robot at a time that are remembered [-].
 MAX_CLAIMS_PER_ROBOT = 8
 #: Longest wait for a subscriber of a reference while the tracker restarts; under the trackers' 5 s
-#: limit on a past start (service.pipeline.T0_PAST_MAX) [s].
+#: limit on a past start (service.goals.pipeline.T0_PAST_MAX) [s].
 REFERENCE_MATCH_WAIT = 4.0
 REFERENCE_MATCH_POLL = 0.05  # [s]
 
 
 class ZenohBridge:
-    """One Zenoh session for the service (the :class:`service.transport.Transport` it runs).
+    """One Zenoh session for the service (the :class:`service.robots.transport.Transport` it runs).
 
     Parameters
     ----------

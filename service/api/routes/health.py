@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
-from service.dependencies import RuntimeDep
+from service.api.dependencies import RuntimeDep
+from service.api.schemas import Health, Ready
 from service.metrics import CONTENT_TYPE
-from service.schemas import Health, Ready
 
 router = APIRouter(tags=["health"])
 

@@ -14,34 +14,35 @@ from typing import Any
 
 import numpy as np
 
-from service import errors, pipeline
-from service.db import GoalStore
-from service.hub import Event, Hub, Subscription
-from service.maps import MapStore
-from service.metrics import Metrics
-from service.owners import GoalOwners, Verdict
-from service.planning import Planner, PlanPool
-from service.reconcile import Reconciler
-from service.schemas import (
-    ACTIVE_STATES,
+from service import errors
+from service.api.schemas import (
     GoalIn,
     GoalOut,
     GoalPage,
-    GoalState,
     JsonMapIn,
     MapIn,
     MapOut,
-    Mode,
     Ready,
     RobotList,
     RobotOut,
     TrajectorySamples,
 )
+from service.api.tickets import TicketBook
+from service.goals.owners import GoalOwners, Verdict
+from service.goals.pipeline import GoalPipeline
+from service.goals.reconcile import Reconciler
+from service.goals.states import ACTIVE_STATES, GoalState
+from service.goals.store import GoalStore
+from service.hub import Event, Hub, Subscription
+from service.maps import MapStore
+from service.metrics import Metrics
+from service.planning import Planner, PlanPool
+from service.robots.transport import Link, Transport
 from service.settings import Settings
-from service.tickets import TicketBook
-from service.traffic import KeepoutPlanner, Traffic
-from service.transport import Transport
+from service.traffic.admission import Traffic
+from service.traffic.keepouts import KeepoutPlanner
 from session import zconf
+from traffic.schedule import TrafficSchedule
 
 log = logging.getLogger("refcart.service")
 
@@ -61,8 +62,8 @@ class Runtime:
         Default :class:`~service.planning.PlanPool` (worker processes);
         :class:`~service.planning.InlinePlanner` plans in this process.
     transport : Transport, optional
-        Default: a :class:`~service.bridge.ZenohBridge` opened at :meth:`start`;
-        :class:`~service.transport.LocalTransport` keeps the robots' side in this process.
+        Default: a :class:`~service.robots.bridge.ZenohBridge` opened at :meth:`start`;
+        :class:`~service.robots.transport.LocalTransport` keeps the robots' side in this process.
     """
 
     def __init__(
@@ -70,27 +71,35 @@ class Runtime:
     ) -> None:
         self.settings = settings
         self.store = GoalStore(settings.db_path)
-        # goals active at the last stop: adopted, settled or aborted by the trackers' word (service.reconcile)
-        self.reconciler = Reconciler(self, settings.reconcile_window, settings.reconcile_period)
+        self.link = Link(transport)
         self.maps = MapStore(settings.resolved_map_store(), settings.map_path, settings.map_limits())
         self.hub = Hub(settings.telemetry_queue)
         self.tickets = TicketBook()
-        self.planner: Planner = planner or PlanPool(
+        pool = planner or PlanPool(
             settings.plan_workers, settings.plan_nice, settings.plan_grace, map_limits=settings.map_limits()
         )
         self._map_lock = asyncio.Lock()  # one map upload at a time
-        self.traffic = Traffic(self)  # the live traffic schedule (service.traffic)
-        self.planner = KeepoutPlanner(self.planner, self.traffic)  # plans around the idle carts
-        self.transport: Transport | None = transport
-        self.owners = GoalOwners(lambda: self.transport, self.store)
+        schedule = TrafficSchedule(None, origin=math.floor(time.time()))  # the live traffic schedule
+        self.planner: Planner = KeepoutPlanner(pool, schedule)  # plans around the idle carts
+        self.traffic = Traffic(schedule, self.store, self.link, self.planner, self.maps, settings)
+        self.owners = GoalOwners(self.link, self.store)
         self.metrics = Metrics(self._metric_source)
+        self.goals = GoalPipeline(self.store, self.link, self.planner, self.maps, self.traffic, self.metrics,
+                                  settings)
+        # goals active at the last stop: adopted, settled or aborted by the trackers' word
+        self.reconciler = Reconciler(self.store, self.link, self.owners, self.hub, self._on_status,
+                                     settings.reconcile_window, settings.reconcile_period)
         self.tracker_stats: dict[str, dict[str, Any]] = {}  # tracker id -> newest stats (bounded)
         self.dropped_trackers = 0  # [-] trackers forgotten because of the cap
         self._progress: dict[str, dict[str, Any]] = {}
         self._progress_written: dict[str, float] = {}
         self._pose_sent: dict[str, float] = {}
-        self._locks: dict[str, asyncio.Lock] = {}
         self.started = False
+
+    @property
+    def transport(self) -> Transport | None:
+        """The robots' transport, None before :meth:`start` opened it."""
+        return self.link.transport
 
     # ----------------------------------------------------------------------------------- life cycle
 
@@ -99,8 +108,8 @@ class Runtime:
         if self.maps.ref is not None and self.maps.state.summary is None:  # the initial map: built once
             self.maps.set_summary(await self.planner.validate_map(self.maps.ref))
         await self.planner.warm(self.maps.ref)
-        if self.transport is None:
-            from service.bridge import ZenohBridge
+        if self.link.transport is None:
+            from service.robots.bridge import ZenohBridge
 
             s = self.settings
             setup = zconf.ZenohSetup(
@@ -110,16 +119,16 @@ class Runtime:
                 mode=s.zenoh_mode,
                 prefix=s.prefix,
             )
-            self.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.on_event,
-                                         max_robots=s.max_robots, robot_ttl=s.robot_ttl,
-                                         max_trackers=s.max_trackers)
-        await asyncio.to_thread(self.transport.open)
+            self.link.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.on_event,
+                                              max_robots=s.max_robots, robot_ttl=s.robot_ttl,
+                                              max_trackers=s.max_trackers)
+        await asyncio.to_thread(self.link.transport.open)
         self.started = True
-        self.traffic.start()
+        self.goals.start()
         await self.reconciler.start()
 
     async def stop(self) -> None:
-        await self.traffic.stop()
+        await self.goals.stop()
         await self.reconciler.stop()
         self.started = False
         if self.transport is not None:
@@ -162,7 +171,7 @@ class Runtime:
     def on_event(self, kind: str, who: str, data: dict[str, Any]) -> None:
         """Called on the loop thread for each decoded Zenoh message (``who``: the robot, or the tracker
         of ``stats``).  Status and telemetry count only from the tracker that owns the robot's goal
-        (:mod:`service.owners`); what is refused is counted, not published."""
+        (:mod:`service.goals.owners`); what is refused is counted, not published."""
         now = time.monotonic()
         if kind == "pose":
             self.traffic.note_pose(who, data)
@@ -176,7 +185,7 @@ class Runtime:
             trusted, reopen = self.owners.note_telemetry(who, data)
             if not trusted:
                 return
-            self.traffic.note_telemetry(who, data)  # a hold extends the cart's reservation
+            self.goals.note_telemetry(who, data)  # a hold extends the cart's reservation
             gid, prog = data.get("goal_id"), data.get("progress")
             if reopen is not None and self.owners.reopen(reopen, who, data["state"]):
                 self.hub.publish(Event("status", who, {
@@ -205,6 +214,10 @@ class Runtime:
         if kind == "status" and data.get("state") not in _ACTIVE:
             self.traffic.goal_ended(who, data.get("goal_id"), data["state"])
         self.hub.publish(Event(kind, who, data))
+
+    def _on_status(self, robot: str, data: dict[str, Any]) -> None:
+        """A status learnt by reconciliation, applied as a live one."""
+        self.on_event("status", robot, data)
 
     def _note_tracker_stats(self, who: str, data: dict[str, Any]) -> None:
         """Keep the newest stats of at most ``max_trackers`` trackers, each for ``tracker_stats_ttl`` s:
@@ -253,67 +266,24 @@ class Runtime:
         return GoalPage(items=[self._goal_out(r) for r in rows], total=total, limit=limit, offset=offset)
 
     async def submit_goal(self, robot: str, body: GoalIn) -> GoalOut:
-        """The goal pipeline (:mod:`service.pipeline`): check-law → plan → record → publish.
+        """Run the goal pipeline (:meth:`service.goals.pipeline.GoalPipeline.submit`) for ``robot``.
 
-        Returns the goal, state ``accepted``; raises a :class:`~service.errors.ServiceError` with
-        nothing recorded, except a failed publish (the goal is recorded ``failed``).
+        Returns the goal, state ``accepted`` or ``waiting``; raises a
+        :class:`~service.errors.ServiceError` with nothing recorded, except a failed publish (the goal is
+        recorded ``failed``).
         """
-        outcome = "error"
-        try:
-            goal = pipeline.check_goal(robot, body, self.settings.default_tolerance)
-            async with self._locks.setdefault(robot, asyncio.Lock()):
-                plan = await self._plan(goal)
-                adm = await self.traffic.admit(goal, plan)  # reserves now, or the goal waits
-                if adm.waiting:
-                    outcome = "waiting"
-                    return self.get_goal(self.traffic.record_waiting(goal, adm))
-                try:
-                    rec = pipeline.record_goal(self.store, goal, adm.plan, now=adm.t0)
-                except errors.ServiceError:
-                    self.traffic.schedule.set_idle(robot, plan.start, time.time())  # nothing recorded
-                    raise
-                self.traffic.named(robot, rec.goal_id, rec.preempted)
-                try:
-                    await pipeline.publish_goal(self._transport(), self.store, rec)
-                except errors.ServiceError:
-                    self.traffic.goal_ended(robot, rec.goal_id, "failed")
-                    raise
-            outcome = "accepted"
-            return self.get_goal(rec.goal_id)
-        except errors.ServiceError as exc:
-            outcome = exc.code
-            raise
-        finally:
-            self.metrics.goals_submitted.labels(Mode(body.mode).value, outcome).inc()
-
-    async def _plan(self, goal: pipeline.CheckedGoal) -> pipeline.Plan:
-        """Step 2 with its latency metric (path goals)."""
-        start = pipeline.start_pose(self._transport(), self.store, goal.robot, self.settings.pose_stale_after)
-        t_plan = time.perf_counter()
-        try:
-            plan = await pipeline.plan_goal(goal, start, self.planner, self.maps.ref, self.settings)
-        except errors.ServiceError as exc:
-            self.metrics.plan_seconds.labels(exc.code).observe(time.perf_counter() - t_plan)
-            raise
-        if goal.mode == Mode.PATH:
-            self.metrics.plan_seconds.labels("ok").observe(plan.summary.plan_time)
-        return plan
-
-    def _transport(self) -> Transport:
-        if self.transport is None:
-            raise errors.TransportUnavailable("the service is not connected (not started)")
-        return self.transport
+        return self.get_goal(await self.goals.submit(robot, body))
 
     async def cancel_goal(self, goal_id: str) -> GoalOut:
         """Publish a cancel for the goal, whatever the log says, so the cart always stops.
 
         An active goal is marked canceled.  A goal the log has as ended is canceled too when its owner
-        still reports it running (a forged terminal status, :mod:`service.owners`); only a goal that
+        still reports it running (a forged terminal status, :mod:`service.goals.owners`); only a goal that
         truly ended per its owner answers :class:`~service.errors.GoalNotActive` (409).
         """
         row = self._row(goal_id)
         try:
-            await asyncio.to_thread(self._transport().send_cancel, row["robot"], goal_id)
+            await asyncio.to_thread(self.link.require().send_cancel, row["robot"], goal_id)
         except Exception as exc:  # noqa: BLE001
             raise errors.TransportUnavailable(f"cannot publish the cancel: {exc}") from exc
         prog = self._progress.get(goal_id)

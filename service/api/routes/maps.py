@@ -6,8 +6,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body, Depends
 
-from service.dependencies import RuntimeDep, read_access, require_token
-from service.schemas import ErrorOut, MapIn, MapOut
+from service.api.dependencies import RuntimeDep, read_access, require_token
+from service.api.schemas import ErrorOut, MapIn, MapOut
 
 router = APIRouter(prefix="/v1", tags=["map"])
 

@@ -18,7 +18,7 @@ Durability
   the file) makes a write wait instead of failing.
 
 Goals active when the service stopped are reconciled at start with what the trackers report
-(:mod:`service.reconcile`); :meth:`GoalStore.abort_ids` marks ``aborted`` / ``SERVICE_RESTART`` only
+(:mod:`service.goals.reconcile`); :meth:`GoalStore.abort_ids` marks ``aborted`` / ``SERVICE_RESTART`` only
 those no tracker knows.
 """
 
@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from service.schemas import ACTIVE_STATES, GoalState
+from service.goals.states import ACTIVE_STATES, GoalState
 
 _ACTIVE = tuple(s.value for s in ACTIVE_STATES)
 _TERMINAL = tuple(s.value for s in GoalState if s not in ACTIVE_STATES)
@@ -205,9 +205,9 @@ class GoalStore:
     ) -> dict[str, Any] | None:
         """Move a *terminal* goal to ``state`` (active or terminal); returns the new row or None.
 
-        Only for the owner's word against a forged terminal status (:mod:`service.owners`): a goal its
+        Only for the owner's word against a forged terminal status (:mod:`service.goals.owners`): a goal its
         owner still runs is reopened, or canceled by ``DELETE``; and for a tracker's word against a
-        ``SERVICE_RESTART`` abort (:mod:`service.reconcile`).  ``at`` [s] as in :meth:`transition`.
+        ``SERVICE_RESTART`` abort (:mod:`service.goals.reconcile`).  ``at`` [s] as in :meth:`transition`.
         """
         now = time.time() if at is None else min(float(at), time.time())
         finished = now if state in _TERMINAL else None

@@ -2,7 +2,7 @@
 
 :class:`Transport` is the runtime's view of Zenoh: the robots seen (liveliness, latest pose), the
 trackers alive, and the two messages the service sends (a goal's reference, a cancel).  The service
-runs :class:`service.bridge.ZenohBridge`; :class:`LocalTransport` keeps everything in this process
+runs :class:`service.robots.bridge.ZenohBridge`; :class:`LocalTransport` keeps everything in this process
 (robots are announced by the caller, sent messages are kept), for a service embedded without Zenoh
 and for in-process tests of the HTTP layer.
 """
@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 from typing import Protocol
 
+from service.errors import TransportUnavailable
 from wire.keys import validate_robot_id
 from wire.payloads import Cancel, Pose, Reference
 
@@ -150,3 +151,24 @@ class LocalTransport:
 
     def send_cancel(self, robot: str, goal_id: str | None) -> None:
         self._send(robot, Cancel(goal_id=goal_id, t=time.time()))
+
+
+class Link:
+    """The runtime's handle on its transport: None until the runtime opens one at start.
+
+    Its collaborators (the goal pipeline, the traffic admission, the ownership rules, reconciliation)
+    get the link, not the runtime: calling it gives the transport or None, :meth:`require` the
+    transport or :class:`~service.errors.TransportUnavailable`.
+    """
+
+    def __init__(self, transport: Transport | None = None) -> None:
+        self.transport = transport
+
+    def __call__(self) -> Transport | None:
+        return self.transport
+
+    def require(self) -> Transport:
+        """The open transport; raises TransportUnavailable before the runtime started."""
+        if self.transport is None:
+            raise TransportUnavailable("the service is not connected (not started)")
+        return self.transport

@@ -1,7 +1,7 @@
 """FastAPI dependencies: the runtime of the app and the bearer-token checks.
 
 Every route, the token checks included, reaches the runtime through :func:`get_runtime`, so
-``app.dependency_overrides[get_runtime]`` swaps it whole (see :func:`service.app.create_app`).
+``app.dependency_overrides[get_runtime]`` swaps it whole (see :func:`service.api.app.create_app`).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from fastapi import Depends, Query, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
-from service.core import Runtime
 from service.errors import Unauthorized
+from service.runtime import Runtime
 
 _bearer = HTTPBearer(auto_error=False, description="REFCART_TOKEN (printed by `refcart up`)")
 

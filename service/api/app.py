@@ -7,12 +7,12 @@ from collections.abc import AsyncIterator
 
 from fastapi import FastAPI
 
-from service.core import Runtime
-from service.dependencies import get_runtime
-from service.docs import install_docs
-from service.errors import install_error_handlers
-from service.guard import HttpGuard
-from service.routes import goals, health, maps, robots, telemetry, traffic
+from service.api.dependencies import get_runtime
+from service.api.docs import install_docs
+from service.api.errors import install_error_handlers
+from service.api.guard import HttpGuard
+from service.api.routes import goals, health, maps, robots, telemetry, traffic
+from service.runtime import Runtime
 from service.settings import Settings
 
 API_VERSION = "1.0.0"
@@ -33,7 +33,7 @@ listed below): text frames `{"event", "robot", "data"}`. See docs/service.md.
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the app; the runtime (goal log, Zenoh, planning pool) starts in the lifespan.
 
-    The lifespan starts and stops the runtime that :func:`~service.dependencies.get_runtime`
+    The lifespan starts and stops the runtime that :func:`~service.api.dependencies.get_runtime`
     resolves to: ``Runtime(settings)``, or what ``app.dependency_overrides[get_runtime]()`` returns
     when a test (or an embedding program) overrides it, e.g. a runtime with an in-process planner and
     transport (``InlinePlanner``, ``LocalTransport``).

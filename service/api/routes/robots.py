@@ -6,8 +6,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path
 
-from service.dependencies import RuntimeDep, read_access
-from service.schemas import ErrorOut, RobotId, RobotList, RobotOut
+from service.api.dependencies import RuntimeDep, read_access
+from service.api.schemas import ErrorOut, RobotId, RobotList, RobotOut
 
 router = APIRouter(prefix="/v1", tags=["robots"], dependencies=[Depends(read_access)])
 

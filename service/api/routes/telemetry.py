@@ -23,11 +23,11 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import StreamingResponse
 
-from service.dependencies import RuntimeDep, origin_allowed, read_access, ws_read_access
+from service.api.dependencies import RuntimeDep, origin_allowed, read_access, ws_read_access
+from service.api.schemas import ErrorOut, RobotId, TicketOut
+from service.api.tickets import TICKET_TTL
 from service.errors import InvalidRequest
 from service.hub import Hub
-from service.schemas import ErrorOut, RobotId, TicketOut
-from service.tickets import TICKET_TTL
 from wire.errors import ProtocolError
 from wire.keys import validate_robot_id
 

@@ -6,7 +6,7 @@ the service checks what the wire does tell:
 1. a status must be for a goal **the service published** (in the goal log, for the robot of the key
    and of the message), else it is refused ``unknown_goal``;
 2. the first status of a goal must come from a tracker that may speak for the robot
-   (:meth:`~service.transport.Transport.may_report`: its token ``P/alive/tracker/<id>`` is declared,
+   (:meth:`~service.robots.transport.Transport.may_report`: its token ``P/alive/tracker/<id>`` is declared,
    and it holds the robot's fleet claim ``P/claim/<robot>/<tracker>`` or no live tracker does); that
    tracker becomes the goal's **owner**;
 3. later statuses come from the owner (still alive or claiming), or from a tracker that took the
@@ -31,9 +31,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from process.ratelog import RateLimitedLog
-from service.db import GoalStore
-from service.schemas import ACTIVE_STATES
-from service.transport import Transport
+from service.goals.states import ACTIVE_STATES
+from service.goals.store import GoalStore
+from service.robots.transport import Transport
 
 log = logging.getLogger("refcart.service.owners")
 

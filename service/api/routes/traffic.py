@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.dependencies import RuntimeDep, read_access
-from service.schemas import ErrorOut
+from service.api.dependencies import RuntimeDep, read_access
+from service.api.schemas import ErrorOut
 
 router = APIRouter(prefix="/v1", tags=["traffic"], dependencies=[Depends(read_access)])
 

@@ -1,0 +1,403 @@
+"""The goal pipeline: submit, wait for traffic, retry, publish.
+
+:meth:`GoalPipeline.submit` runs ``POST /v1/robots/{robot}/goals`` in order, holding the robot's lock
+from the plan on, so two goals for one robot never interleave:
+
+1. check (:func:`service.goals.checks.check_goal`, pure): the law against the mode, defaults filled in;
+   a law that does not fit is refused before anything else happens;
+2. plan (:mod:`service.goals.plan`): the robot's fresh pose, then for a ``path`` goal one plan request
+   around the standing carts;
+3. admit (:meth:`service.traffic.admission.Traffic.admit`): the traffic schedule reserves the goal's
+   motion now (its reference retimed), or the goal must wait;
+4. record (:meth:`GoalPipeline.record`, or :meth:`GoalPipeline.wait`; one record builder for both): the
+   goal is inserted ``accepted`` (its reference encoded first: a payload the protocol refuses is a 422
+   and nothing is recorded) or ``waiting`` (reason ``TRAFFIC``, nothing published), and the robot's
+   previous active goal is marked ``preempted``;
+5. publish (:meth:`GoalPipeline.publish`, the one publisher): the reference goes to the tracker; a
+   start ``t0`` too far from now marks the goal failed ``INVALID_REFERENCE``, a transport failure
+   ``ZENOH_UNAVAILABLE`` (the request answers 422 or 503).
+
+A waiting goal is retried by :meth:`GoalPipeline.run` whenever the schedule changes and every
+:data:`~service.traffic.admission.RETRY_PERIOD`: planned again from its robot's pose, admitted, then
+published under its own id.  A path goal a held cart's reservation meets waits in place
+(:meth:`GoalPipeline.retime`): its tracker gets a standing revision of its reference, then the scheduled
+one (``Reference.rev``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+import uuid
+from dataclasses import dataclass
+from typing import Any
+
+from service import errors
+from service.api.schemas import GoalIn
+from service.goals.checks import CheckedGoal, check_goal
+from service.goals.plan import Plan, plan_goal, start_pose
+from service.goals.reference import check_t0, reference_payload
+from service.goals.states import GoalState
+from service.goals.store import GoalStore
+from service.maps import MapStore
+from service.metrics import Metrics
+from service.planning import Planner
+from service.robots.transport import Link
+from service.settings import Settings
+from service.traffic import standing
+from service.traffic.admission import RETRY_PERIOD, TRAFFIC, Admission, Traffic, Waiting
+from wire.errors import ProtocolError
+from wire.states import Mode
+
+#: [s] a waiting goal whose robot has had no fresh pose (frozen, offline) this long fails POSE_STALE
+STRANDED_AFTER = 5.0
+
+log = logging.getLogger("refcart.service.traffic")  # its records are about goals waiting for traffic
+
+
+@dataclass(frozen=True)
+class Recorded:
+    """A goal in the log whose reference is ready to publish."""
+
+    goal_id: str
+    robot: str
+    payload: bytes  # the encoded wire.payloads.Reference
+    t0: float  # [s UNIX] the reference's start
+    preempted: str | None  # id of the robot's previous active goal, now preempted
+
+
+class GoalPipeline:
+    """Submits, reschedules and publishes goals (see the module docstring).
+
+    Parameters
+    ----------
+    store : GoalStore
+        The goal log.
+    link : Link
+        The robots' transport (poses, references, cancels).
+    planner : Planner
+        Plans path goals (around the standing carts: :class:`~service.traffic.keepouts.KeepoutPlanner`).
+    maps : MapStore
+        The current planning map.
+    traffic : Traffic
+        The traffic admission: reservations and waiting goals.
+    metrics : Metrics
+        Goals submitted and plan latencies.
+    settings : Settings
+    """
+
+    def __init__(self, store: GoalStore, link: Link, planner: Planner, maps: MapStore, traffic: Traffic,
+                 metrics: Metrics, settings: Settings) -> None:
+        self._store = store
+        self._link = link
+        self._planner = planner
+        self._maps = maps
+        self._traffic = traffic
+        self._metrics = metrics
+        self._settings = settings
+        self._locks: dict[str, asyncio.Lock] = {}  # robot -> held while one of its goals is planned
+        self._task: asyncio.Task | None = None
+
+    # ---------------------------------------------------------------------------------------- submit
+
+    async def submit(self, robot: str, body: GoalIn) -> str:
+        """Run the pipeline for a goal of ``robot``; returns its id (state ``accepted`` or ``waiting``).
+
+        Raises a :class:`~service.errors.ServiceError` with nothing recorded, except a failed publish
+        (the goal is recorded ``failed``).
+        """
+        outcome = "error"
+        try:
+            goal = check_goal(robot, body, self._settings.default_tolerance)
+            async with self._lock(robot):
+                plan = await self._plan(goal)
+                adm = await self._traffic.admit(goal, plan)  # reserves now, or the goal waits
+                if adm.waiting:
+                    outcome = "waiting"
+                    return self.wait(goal, adm)
+                try:
+                    rec = self.record(goal, adm.plan, adm.t0)
+                except errors.ServiceError:
+                    self._traffic.schedule.set_idle(robot, plan.start, time.time())  # nothing recorded
+                    raise
+                self._traffic.named(robot, rec.goal_id, rec.preempted)
+                try:
+                    await self.publish(rec)
+                except errors.ServiceError:
+                    self._traffic.goal_ended(robot, rec.goal_id, GoalState.FAILED.value)
+                    raise
+            outcome = "accepted"
+            return rec.goal_id
+        except errors.ServiceError as exc:
+            outcome = exc.code
+            raise
+        finally:
+            self._metrics.goals_submitted.labels(Mode(body.mode).value, outcome).inc()
+
+    def _lock(self, robot: str) -> asyncio.Lock:
+        return self._locks.setdefault(robot, asyncio.Lock())
+
+    async def _plan(self, goal: CheckedGoal) -> Plan:
+        """Plan ``goal`` from its robot's fresh pose, its latency recorded (path goals)."""
+        start = start_pose(self._link.require(), self._store, goal.robot, self._settings.pose_stale_after)
+        t_plan = time.perf_counter()
+        try:
+            plan = await plan_goal(goal, start, self._planner, self._maps.ref, self._settings)
+        except errors.ServiceError as exc:
+            self._metrics.plan_seconds.labels(exc.code).observe(time.perf_counter() - t_plan)
+            raise
+        if goal.mode == Mode.PATH:
+            self._metrics.plan_seconds.labels("ok").observe(plan.summary.plan_time)
+        return plan
+
+    # ---------------------------------------------------------------------------------------- record
+
+    def record(self, goal: CheckedGoal, plan: Plan, t0: float) -> Recorded:
+        """Encode the goal's first reference, starting at ``t0`` [s UNIX], then record the goal
+        ``accepted``, preempting the robot's active goal.
+
+        Raises InvalidRequest, with nothing recorded, for a start far from now (:func:`check_t0`) or a
+        payload the protocol refuses (NaN/Inf, a bad field).
+        """
+        goal_id = uuid.uuid4().hex
+        check_t0(t0)
+        try:
+            payload = reference_payload(goal, goal_id, t0, plan.reference)
+        except ProtocolError as exc:
+            raise errors.InvalidRequest(str(exc), field=exc.field or "body") from exc
+        prev = self._insert(goal, goal_id, plan, t0)
+        return Recorded(goal_id, goal.robot, payload, t0, prev["id"] if prev is not None else None)
+
+    def _insert(self, goal: CheckedGoal, goal_id: str, plan: Plan, now: float,
+                waiting: str | None = None) -> dict[str, Any] | None:
+        """Insert the goal in the log and preempt the robot's previous active goal.
+
+        Parameters
+        ----------
+        goal : CheckedGoal
+        goal_id : str
+        plan : Plan
+            Its summary is recorded; its reference too unless the goal waits.
+        now : float
+            [s UNIX] the record's time (an accepted goal's start ``t0``).
+        waiting : str, optional
+            The detail of a goal recorded ``waiting`` (reason ``TRAFFIC``); None records it ``accepted``.
+
+        Returns
+        -------
+        dict or None
+            The robot's previous active goal (as it was before it was preempted), or None.
+        """
+        prev = self._store.active_for(goal.robot)
+        record = {
+            "id": goal_id,
+            "robot": goal.robot,
+            "mode": goal.mode.value,
+            "state": GoalState.ACCEPTED.value if waiting is None else GoalState.WAITING.value,
+            "pose": list(goal.pose),
+            "tolerance": list(goal.tolerance),
+            "limits": goal.limits,
+            "law": goal.law.spec,
+            "created_at": now,
+            "updated_at": now,
+            "started_at": now if waiting is None else None,
+            "summary": plan.summary.model_dump(mode="json"),
+        }
+        reference = None
+        if waiting is not None:
+            record["reason"] = TRAFFIC
+            record["detail"] = waiting
+        elif plan.reference is not None:
+            reference = json.dumps(plan.reference, allow_nan=False)
+        self._store.insert(record, reference)
+        if prev is not None:
+            self._store.transition(prev["id"], GoalState.PREEMPTED.value, "PREEMPTED",
+                                   f"preempted by goal {goal_id}")
+        return prev
+
+    # --------------------------------------------------------------------------------------- publish
+
+    async def publish(self, rec: Recorded) -> None:
+        """Check the reference's start (:func:`check_t0`) and send it to the tracker.
+
+        A start far from now marks the goal failed (``INVALID_REFERENCE``) and raises
+        :class:`~service.errors.InvalidRequest` (nothing is sent); a transport failure marks it failed
+        (``ZENOH_UNAVAILABLE``) and raises :class:`~service.errors.TransportUnavailable`.
+        """
+        transport = self._link.require()
+
+        def send() -> None:  # on a thread: the payload may be large
+            check_t0(rec.t0)
+            transport.send_reference(rec.robot, rec.payload)
+
+        try:
+            await asyncio.to_thread(send)
+        except errors.InvalidRequest as exc:
+            self._store.transition(rec.goal_id, GoalState.FAILED.value, "INVALID_REFERENCE", exc.detail)
+            raise
+        except Exception as exc:  # noqa: BLE001 - any transport failure
+            self._store.transition(rec.goal_id, GoalState.FAILED.value, "ZENOH_UNAVAILABLE", str(exc))
+            raise errors.TransportUnavailable(f"cannot publish the reference: {exc}") from exc
+
+    # ------------------------------------------------------------------------------------------ wait
+
+    def wait(self, goal: CheckedGoal, adm: Admission) -> str:
+        """Record a goal ``waiting`` (reason TRAFFIC), preempting the robot's active goal (whose cart is
+        told to stop when it was driving, or held in place); returns the new goal's id."""
+        goal_id = uuid.uuid4().hex
+        now = time.time()
+        detail = f"waiting for traffic: {adm.detail}"
+        prev = self._insert(goal, goal_id, adm.plan, now, waiting=detail)
+        if prev is not None:
+            in_place = prev["id"] in self._traffic.revs  # waiting in place: its tracker holds the cart
+            self._traffic.forget(prev["id"])
+            transport = self._link()
+            if (prev["state"] != GoalState.WAITING.value or in_place) and transport is not None:
+                try:
+                    transport.send_cancel(goal.robot, prev["id"])
+                except Exception:  # noqa: BLE001 - the cart keeps its reservation, it is still reserved
+                    log.warning("could not stop %s's preempted goal %s", goal.robot, prev["id"])
+                self._traffic.goal_ended(goal.robot, prev["id"], GoalState.PREEMPTED.value)
+        self._traffic.add_waiting(Waiting(goal_id, goal, now, adm.blocking, detail))
+        return goal_id
+
+    def retime(self, adm: Admission, goal: CheckedGoal, goal_id: str) -> None:
+        """An active goal a held cart's reservation met waits: in place when it can
+        (:meth:`_wait_in_place`), else preempted by the same goal recorded ``waiting``."""
+        if not self._wait_in_place(goal, goal_id, adm.detail, adm.blocking):
+            self.wait(goal, adm)
+
+    def note_telemetry(self, robot: str, data: dict[str, Any]) -> None:
+        """A trusted telemetry: a hold (or its end) replaces the robot's reservation and the goals that
+        would now meet it wait (:meth:`retime`)."""
+        self._traffic.note_telemetry(robot, data, self.retime)
+
+    def _wait_in_place(self, goal: CheckedGoal, goal_id: str, detail: str, blocking: tuple[str, ...]) -> bool:
+        """Re-time an executing path goal in place: ``waiting`` (TRAFFIC) under its own id, its cart stopped
+        where it stands by a standing reference (the next revision), the braking hull reserved; the retry
+        then publishes the scheduled reference as the revision after.  False (nothing done) when it
+        cannot be: not a path goal, no transport, no fresh pose of the cart, the goal no longer active."""
+        transport = self._link()
+        if goal.mode != Mode.PATH or transport is None:
+            return False
+        try:
+            pose = start_pose(transport, self._store, goal.robot, self._settings.pose_stale_after)
+        except errors.ServiceError:
+            return False
+        now = time.time()
+        rev = self._traffic.revs.get(goal_id, 0) + 1
+        info = transport.robot(goal.robot)
+        measured = (float(info.pose.v), float(info.pose.omega)) if info is not None and info.pose else None
+        stand = standing.stand_in_place(self._traffic.schedule.get(goal.robot), goal, goal_id, rev, now, pose,
+                                        measured)
+        if stand is None:
+            return False
+        payload, speed, brake = stand
+        full = f"waiting for traffic: {detail}"
+        if self._store.transition(goal_id, GoalState.WAITING.value, TRAFFIC, full) is None:
+            return False
+        self._send_standing(goal.robot, goal_id, payload)
+        w = Waiting(goal_id, goal, now, blocking, full, now + standing.STAND_HOLD)
+        self._traffic.stood(w, rev, pose, speed, brake)
+        return True
+
+    def _refresh_stand(self, w: Waiting) -> None:
+        """Publish a fresh standing reference for a goal waiting in place whose hold ends soon."""
+        now = time.time()
+        transport = self._link()
+        if w.stand_until is None or now < w.stand_until - standing.STAND_REFRESH or transport is None:
+            return
+        pose = start_pose(transport, self._store, w.goal.robot, self._settings.pose_stale_after)
+        rev = self._traffic.revs.get(w.goal_id, 0) + 1
+        payload, _ = standing.standing_payload(w.goal, w.goal_id, pose, 0.0, 0.0, None, rev, now)
+        transport.send_reference(w.goal.robot, payload)
+        self._traffic.revs[w.goal_id] = rev
+        w.stand_until = now + standing.STAND_HOLD
+
+    def _send_standing(self, robot: str, goal_id: str, payload: bytes) -> None:
+        """Send a standing reference; a failure leaves the goal waiting (the retry publishes the next
+        revision)."""
+        try:
+            self._link.require().send_reference(robot, payload)
+        except Exception:  # noqa: BLE001 - it is waiting in the log; the retry publishes the next revision
+            log.warning("could not hold %s's goal %s in place", robot, goal_id)
+
+    # ----------------------------------------------------------------------------------------- retry
+
+    async def run(self) -> None:
+        """Reschedule the waiting goals whenever the schedule changes (and every RETRY_PERIOD); while a cart
+        is held, check every HOLD_CHECK that its reports still come."""
+        last_retry = -math.inf
+        while True:
+            woke = await self._traffic.wait_change(self._traffic.check_period)
+            self._traffic.expire_holds(self.retime)
+            if not woke and time.monotonic() - last_retry < RETRY_PERIOD:
+                continue
+            last_retry = time.monotonic()
+            for w in self._traffic.waiting_goals():
+                try:
+                    await self.retry(w)
+                    w.stranded_since = None
+                except (errors.PoseStale, errors.RobotOffline) as exc:  # nothing can start it: it fails
+                    w.stranded_since = w.stranded_since or time.time()  # (as a held goal past its grace)
+                    if time.time() - w.stranded_since >= STRANDED_AFTER and self._traffic.waiting.pop(
+                            w.goal_id, None):
+                        self._store.transition(w.goal_id, GoalState.FAILED.value, "POSE_STALE", str(exc))
+                except asyncio.CancelledError:
+                    raise
+                except Exception as exc:  # noqa: BLE001 - one goal's trouble never stops the others
+                    log.info("waiting goal %s not scheduled: %s", w.goal_id, exc)
+
+    async def retry(self, w: Waiting) -> None:
+        """Plan a waiting goal again and admit it; once admitted it is published under its own id (the
+        revision after its standing one when it waited in place)."""
+        async with self._lock(w.goal.robot):
+            row = self._store.get(w.goal_id)
+            if row is None or row["state"] != GoalState.WAITING.value:
+                self._traffic.waiting.pop(w.goal_id, None)
+                return
+            self._refresh_stand(w)
+            stale_after = self._settings.pose_stale_after
+            start = start_pose(self._link.require(), self._store, w.goal.robot, stale_after)
+            plan = await plan_goal(w.goal, start, self._planner, self._maps.ref, self._settings)
+            if w.goal_id not in self._traffic.waiting:  # canceled while planning
+                return
+            try:
+                adm = await self._traffic.admit(w.goal, plan)
+            except errors.GoalOccupied as exc:
+                adm = Admission(True, plan, time.time(), None, str(exc))
+            if adm.waiting:
+                detail = f"waiting for traffic: {adm.detail}"
+                if detail != w.detail:
+                    w.detail, w.blocking = detail, adm.blocking
+                    self._store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, detail)
+                return
+            self._traffic.waiting.pop(w.goal_id, None)
+            summary = adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since})
+            plan = Plan(adm.plan.start, adm.plan.reference, summary)
+            revs = self._traffic.revs
+            rev = revs[w.goal_id] + 1 if w.goal_id in revs else 0  # in place: the next revision
+            revs[w.goal_id] = rev
+            payload = reference_payload(w.goal, w.goal_id, adm.t0, plan.reference, rev)
+            reference = None if plan.reference is None else json.dumps(plan.reference, allow_nan=False)
+            self._store.start_waiting(w.goal_id, reference, plan.summary.model_dump(mode="json"), adm.t0)
+            self._traffic.named(w.goal.robot, w.goal_id)
+            await self.publish(Recorded(w.goal_id, w.goal.robot, payload, adm.t0, None))
+
+    # ------------------------------------------------------------------------------------ life cycle
+
+    def start(self) -> None:
+        """Run :meth:`run` on the loop (call once the transport is open)."""
+        self._task = asyncio.get_running_loop().create_task(self.run(), name="reschedule")
+
+    async def stop(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            try:
+                await task
+            except (asyncio.CancelledError, Exception):  # noqa: BLE001 - stopping anyway
+                pass

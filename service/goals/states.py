@@ -1,0 +1,33 @@
+"""The goal log's states, derived from the wire's (:mod:`wire.states`).
+
+The log keeps a goal in the wire's states but ``idle`` (which only telemetry uses), plus two of its own:
+
+- ``waiting``: the traffic schedule could not fit the goal within its horizon (reason ``TRAFFIC``); the
+  goal is active (cancel and preempt work) and rescheduled whenever the schedule changes
+  (:mod:`service.goals.pipeline`).  A goal that waits from its submission has not been published to any
+  tracker yet; a path goal re-timed while it executes waits in place, its tracker holding the cart on a
+  standing revision of its reference (:mod:`service.traffic.standing`).
+- ``aborted``: no tracker finished the goal (the service restarted and no tracker knew it,
+  :mod:`service.goals.reconcile`).
+"""
+
+from __future__ import annotations
+
+import enum
+
+from wire import states as wire_states
+
+#: The log's states, in the order the API lists them: ``waiting``, the wire's (but ``idle``), ``aborted``.
+GoalState = enum.StrEnum(
+    "GoalState",
+    [("WAITING", "waiting")]
+    + [(s.name, s.value) for s in wire_states.GoalState if s is not wire_states.GoalState.IDLE]
+    + [("ABORTED", "aborted")],
+    module=__name__,
+)
+GoalState.__doc__ = "Life cycle of a goal in the goal log (module docstring)."
+
+#: States of a goal that still holds its robot: the wire's active states and ``waiting``.
+ACTIVE_STATES = frozenset(GoalState(s.value) for s in wire_states.ACTIVE_STATES) | {GoalState.WAITING}
+#: States a goal ends in: the wire's terminal states and ``aborted``.
+TERMINAL_STATES = frozenset(GoalState(s.value) for s in wire_states.TERMINAL_STATES) | {GoalState.ABORTED}
