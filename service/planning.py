@@ -327,6 +327,11 @@ class PlanPool:
         self._pool: cf.ProcessPoolExecutor | None = None
         self.in_flight = 0
         self.ready = False
+        self.replacements = 0  # [-] pools replaced (a worker hung or died)
+
+    def worker_pids(self) -> list[int]:
+        """The process ids of the current pool's workers."""
+        return list(getattr(self._pool, "_processes", None) or {})
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
         return cf.ProcessPoolExecutor(
@@ -376,6 +381,7 @@ class PlanPool:
         """A new pool in place of ``pool`` (killed when ``kill``), unless another call replaced it."""
         if self._pool is pool:
             self._pool = self._new_pool()
+            self.replacements += 1
             if kill:
                 self._kill(pool)
 

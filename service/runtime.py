@@ -1,6 +1,10 @@
-"""The service layer: one :class:`Runtime` per app instance owns the goal log, the transport (Zenoh),
-the planner, the map, the live-event hub and the metrics.  Routes call its methods only and get
-response models back; its errors are :mod:`service.errors` (mapped to HTTP there).
+"""The service's composition root: one :class:`Runtime` per app instance.
+
+It builds the collaborators and hands each what it needs (the goal log, the transport link, the planner,
+the map store, the traffic admission, the goal pipeline, the ownership rules, reconciliation, the
+live-event hub, the metrics), starts and stops them, routes the robots' live events to them, and answers
+the routes with response models.  Routes call its methods only; its errors are :mod:`service.errors`
+(mapped to HTTP by :mod:`service.api.errors`).
 """
 
 from __future__ import annotations

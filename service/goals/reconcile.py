@@ -9,18 +9,15 @@ rules (:mod:`service.goals.owners`) apply to it as to any status, and a terminal
 tracker's time (``t``), not the time the service learnt it.  A report the ownership rules refuse
 changes nothing, with one exception at start: a goal active when the service stopped that a live
 tracker reports *ended* is recorded so, rather than aborted, even when the robot's claim has moved to
-another tracker since (nobody is bound to the goal after the restart).  The chaos run
-(bench/chaos.py) shows both sides of that choice: without it, goals a former owner had finished were
-aborted ``SERVICE_RESTART``; with it everywhere, a former owner on a stale pose once had a goal
-``succeeded`` 3.5 cm from its pose while the new owner still drove the cart.
+another tracker since (nobody is bound to the goal after the restart).  The exception is kept to the
+start: a goal its former owner finished is not aborted ``SERVICE_RESTART``, while at any other time a
+former owner's word (on a stale pose, say) cannot end a goal the robot's new owner still drives.
 
 A ``SERVICE_RESTART`` abort is the service's guess, not a tracker's word: for :data:`OVERRIDE_TIME` s
 after it (as long as trackers answer for finished goals) a later report overrides it.  A tracker that
 reports the goal ended gives its real outcome and time (``preempted`` when a newer goal preempted it on
 the tracker); the robot's claim holder reporting it still running reopens it in that state if it is
-still the robot's newest goal (so the log never shows ended a goal a cart still drives).  The chaos
-run had both: a goal aborted at a restart that its tracker then succeeded, and one the tracker ended
-``preempted`` when the next goal came.
+still the robot's newest goal (so the log never shows ended a goal a cart still drives).
 
 When (the *rounds*):
 
@@ -36,7 +33,7 @@ When (the *rounds*):
   to notice).
 
 Without a way to query (an in-process :class:`~service.robots.transport.LocalTransport`) nothing can be
-learnt: the goals active at start are aborted at once, as before reconciliation existed.
+learnt: the goals active at start are aborted at once.
 
 A reply is JSON: ``{"tracker": id, "goals": [status, ...]}``, a list of statuses, or one status; each
 status is a :class:`wire.payloads.Status` (``tracker`` may be left out: the key names it).  Replies

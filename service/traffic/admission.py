@@ -1,4 +1,5 @@
-"""The service's live traffic schedule (:mod:`traffic.schedule`): goals that never make carts collide.
+"""The traffic admission: the service's live schedule (:mod:`traffic.schedule`), so goals never make carts
+collide.
 
 The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of what the robot will do:
 
@@ -8,17 +9,17 @@ The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of 
 - an idle, parked, stopped or undriven online robot reserves its current footprint, with no end (from its
   poses); a robot that goes offline keeps its reservation where it stands.
 
-A new goal is planned around the idle carts (:class:`KeepoutPlanner` adds their keepouts to every plan
-request), timed against the moving reservations and resolved first come, first served: holds at rest
-points, slower runs, a replan around the blockers.  A goal whose final pose lies in another cart's held
-footprint is a 409 ``GOAL_OCCUPIED`` naming the cart.  A goal that cannot be scheduled within the horizon
-is recorded in the service-side state ``waiting`` (reason ``TRAFFIC``, the detail names the blocking
-robots), not published, and rescheduled by :meth:`Traffic.run` whenever the schedule changes (a goal
-ends, a cart is canceled) and every :data:`RETRY_PERIOD`.  Cancel and preempt work in that state.  A path
-goal a held cart's reservation meets waits in place, under its own id (:meth:`Traffic._wait_in_place`):
-its tracker gets a standing revision of its reference, then the scheduled one (``Reference.rev``).  When
-a goal ends, what is left of its reservation is replaced in one step (no gap): succeeded by the cart's
-footprint where it stands, canceled/preempted/failed by the hull of where it may still brake.
+A new goal is planned around the idle carts (:class:`~service.traffic.keepouts.KeepoutPlanner` adds their
+keepouts to every plan request), then :meth:`Traffic.admit` times it against the moving reservations,
+first come, first served: holds at rest points, slower runs, a replan around the blockers.  A goal whose
+final pose lies in another cart's held footprint is a 409 ``GOAL_OCCUPIED`` naming the cart.  A goal that
+cannot be scheduled within the horizon must wait: the goal pipeline (:mod:`service.goals.pipeline`)
+records it ``waiting`` (reason ``TRAFFIC``, the detail names the blocking robots), keeps it here
+(:attr:`Traffic.waiting`) and retries it whenever the schedule changes (a goal ends, a cart is canceled)
+and every :data:`RETRY_PERIOD`.  A held cart's new reservation makes the goals it meets wait (the
+pipeline's ``retime``).  When a goal ends, what is left of its reservation is replaced in one step (no
+gap): succeeded by the cart's footprint where it stands, canceled/preempted/failed by the hull of where
+it may still brake.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ from service.planning import InlinePlanner, PlanPool, map_job
 
 PREFIX = "maps"
 HEALTH_P99 = 0.050  # [s] /healthz while the largest map loads
-REFUSE_FAST = 1.0  # [s] a capped map is refused within this over HTTP (the old code: minutes, 28 s)
+REFUSE_FAST = 1.0  # [s] a capped map is refused within this over HTTP
 SIDE = math.isqrt(MAX_CELLS)  # [-] the largest allowed ROS image is SIDE x SIDE
 ROS_YAML = "image: any-name.png\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\n"
 
@@ -271,13 +271,13 @@ def test_a_build_that_hangs_replaces_the_worker_and_is_a_422(tmp_path: Path):
                         map_builder=hanging_map_build)
         await pool.start()
         try:
-            first = pool._pool
+            first = pool.replacements
             t0 = time.perf_counter()
             with pytest.raises(MapInvalid) as err:
                 await pool.validate_map(_write_ros(tmp_path / "big", 40))
             took = time.perf_counter() - t0
             assert err.value.field == "map" and "did not build within 0.1 s" in err.value.detail, err.value
-            assert took < HANG / 10 and pool._pool is not first  # refused long before the job ends
+            assert took < HANG / 10 and pool.replacements > first  # refused long before the job ends
             # positive control: the new pool builds a map (its worker's start-up counts against the limit)
             pool.map_builder = map_job
             pool.map_limits = MapLimits()
@@ -297,14 +297,14 @@ def test_a_build_past_its_cooperative_budget_in_a_worker_is_a_422(tmp_path: Path
         pool = PlanPool(workers=1, nice=5, grace=120.0, map_limits=MapLimits(time_budget=1e-6))
         await pool.start()
         try:
-            first = pool._pool
+            first = pool.replacements
             doc = {"bounds": [0, 0, 20, 20], "obstacles": [{"polygon": _ring(4000, 10, 10, 6)}] * 8}
             p = tmp_path / "slow.json"
             p.write_text(json.dumps(doc))
             with pytest.raises(MapInvalid) as err:
                 await pool.validate_map((str(p), 1))
             assert err.value.field == "map" and "takes longer than its budget" in err.value.detail, err.value
-            assert pool._pool is first  # refused by the worker itself: nothing to kill
+            assert pool.replacements == first  # refused by the worker itself: nothing to kill
             pool.map_limits = MapLimits()  # positive control: the default budget builds it in the same pool
             s = await pool.validate_map((str(p), 2))
             assert s["polygons"] == 8 and s["occupied_cells"] > 0

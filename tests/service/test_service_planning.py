@@ -69,14 +69,14 @@ def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
             tk.cancel()
             assert len(outs) == 6 and ticks >= 0.5 * (time.perf_counter() - t0) / 0.01
             # a worker dies (SIGKILL): that request fails cleanly, the pool is replaced, the next one plans
-            victim = next(iter(pool._pool._processes))
+            victim = pool.worker_pids()[0]
             os.kill(victim, signal.SIGKILL)
             await asyncio.sleep(0.5)
             with pytest.raises(PlannerUnavailable):
                 await pool.plan(PlanRequest((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw))
             res = await pool.plan(PlanRequest((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw))
             assert res.length > 4.0
-            assert victim not in pool._pool._processes
+            assert victim not in pool.worker_pids()
         finally:
             pool.close()
 

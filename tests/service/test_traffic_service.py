@@ -1,5 +1,5 @@
 """The service's traffic schedule in process: the real app and runtime (OMPL/Ruckig in this process, a
-:class:`~service.robots.transport.LocalTransport` for the robots' side), the issue's four carts.
+:class:`~service.robots.transport.LocalTransport` for the robots' side), four carts crossing.
 
 - the four-cart crossing posted at once: every goal accepted, the references sent to the trackers (with
   their absolute t0) keep every pair of reference carts apart (dense sampling), GET /v1/traffic lists them;
@@ -36,7 +36,7 @@ from wire.payloads import Cancel, Pose, Reference
 TOKEN = "test-token-traffic"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 CARTS = {f"cart{i + 1}": (0.0, float(i), 0.0) for i in range(4)}  # refcart up's layout
-GOALS = {f"cart{i + 1}": (3.0, float(3 - i), 0.0) for i in range(4)}  # the issue's crossing
+GOALS = {f"cart{i + 1}": (3.0, float(3 - i), 0.0) for i in range(4)}  # four carts crossing
 RADIUS = 0.25  # [m] footprint
 DEADLINE = 10.0  # [s] (the blocking cart would still be in the way for ~40 s)
 
