@@ -1,6 +1,6 @@
 """A goal's planning options (timing, reversing, reverse_penalty, cusp_penalty) end to end in process: the
 real app and planner (OMPL/Ruckig in this process) behind ``app.dependency_overrides[get_runtime]``, as in
-test_validation.
+test_api_validation.
 
 Refused values are 422 naming the field with nothing recorded or sent; each has an accepted twin one edit
 away.  Accepted options reach the planner (the reference's timing, no reverse metre when reversing is
@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from test_validation import AUTH, START, App, _assert_refused, in_process
+from test_api_validation import AUTH, START, App, _assert_refused, in_process
 
 from harness import ROOT
 from planner.paths.cost import MAX_PENALTY, Reversing
@@ -179,7 +179,7 @@ def test_forbidden_reversing_without_forward_path_is_no_path_found_saying_so(tmp
 
 
 def test_the_figures_are_those_of_the_published_path_when_traffic_replans(tmp_path: Path):
-    # an idle cart 0.73 m ahead (tests/service/test_traffic_service.py): the goal is replanned around it
+    # an idle cart 0.73 m ahead (tests/service/test_traffic_admission.py): the goal is replanned around it
     # (today with a cusp and 0.24 m backwards, where the first plan drove straight through b1)
     with in_process(tmp_path) as app:
         app.transport.announce("b1", Pose(t=0.0, x=START[0] + 0.73, y=START[1], theta=0.0))

@@ -1,7 +1,7 @@
 """REST contract end to end: a real uvicorn service, real Zenoh, the planning pool and simulated carts
 (no tracker: goals stay ``accepted``): a goal planned, listed, preempted and canceled, planner errors
 through the worker pool, a robot without a pose, auth, health and metrics.  Request validation runs in
-process (test_validation.py)."""
+process (test_api_validation.py)."""
 
 from __future__ import annotations
 
@@ -42,7 +42,7 @@ def total(c: httpx.Client) -> int:
 
 
 def test_auth_over_http(bare: Service):
-    """The token checks over a real server (the full matrix runs in process, test_validation.py)."""
+    """The token checks over a real server (the full matrix runs in process, test_api_validation.py)."""
     with httpx.Client(base_url=bare.base) as c:
         wrong = {"Authorization": "Bearer wrong"}
         r = c.post("/v1/robots/b1/goals", json={"pose": [1.0, 1.0, 0.0]}, headers=wrong)
@@ -94,7 +94,7 @@ def test_goal_accepted_listed_cancelled_and_errors_mapped(bare: Service):
         assert c.get("/v1/robots/b1").json()["current_goal"] is None
         # unknown things
         assert c.get("/v1/goals/" + "f" * 32).json()["code"] == "GOAL_NOT_FOUND"
-        # one refusal over the wire (the cases run in process, test_validation.py): nothing recorded
+        # one refusal over the wire (the cases run in process, test_api_validation.py): nothing recorded
         before = total(c)
         r = c.post("/v1/robots/b1/goals", content='{"pose": [1.0, 2.0, NaN]}',
                    headers={"Content-Type": "application/json"})

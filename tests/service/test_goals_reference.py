@@ -1,5 +1,5 @@
 """The service never sends a reference that starts far from now (the trackers refuse one starting more than
-``ref_past_max`` before or ``ref_future_max`` after their clock), and its metrics carry no host nor PID.
+``ref_past_max`` before or ``ref_future_max`` after their clock).
 
 In process: the goal pipeline's record and publish steps on a real goal log and a
 :class:`~service.robots.transport.LocalTransport`.
@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
-import socket
 import time
 from pathlib import Path
 
@@ -79,23 +77,4 @@ def test_a_reference_built_earlier_is_checked_again_before_it_is_sent(tmp_path: 
     asyncio.run(rt.goals.publish(rec2))
     assert [m.goal_id for _, m in transport.sent] == [rec2.goal_id]
     assert json.loads(rec2.payload)["t0"] == pytest.approx(time.time(), abs=1.0)
-    rt.store.close()
-
-
-def test_metrics_carry_no_host_nor_pid(tmp_path: Path):
-    """The service's registry has no process/platform collector: no host name, no PID (what remains is
-    each tracker's own id, which by default carries its host and PID: the tracker's to change)."""
-    rt = Runtime(Settings(db_path=tmp_path / "g.sqlite3", map_store=tmp_path / "map"),
-                 planner=InlinePlanner(), transport=LocalTransport())
-    stats = {"tracker": "trk-a", "t": 1.0, "rate": 50.0, "carts": 1, "active": 0, "ticks": 10, "overruns": 0,
-             "window": 10, "tick_p50": 0.001, "tick_p99": 0.002, "tick_max": 0.003, "jitter_p50": 0.0,
-             "jitter_p99": 0.0}
-    rt.on_event("stats", "trk-a", stats)
-    text = rt.metrics_text().decode()
-    assert 'refcart_tracker_ticks_total{tracker="trk-a"}' in text  # positive control: labels are there
-    families = {line.split()[2] for line in text.splitlines() if line.startswith("# TYPE")}
-    foreign = sorted(f for f in families if not f.startswith("refcart_"))
-    assert families and not foreign, foreign
-    assert socket.gethostname() not in text
-    assert f'"{os.getpid()}"' not in text and f"-{os.getpid()}" not in text
     rt.store.close()

@@ -34,7 +34,7 @@ def test_openapi_fuzzing_finds_no_server_error(hub: str, tmp_path: Path):
             "examples,coverage,fuzzing",
             "--generation-deterministic",
             "--exclude-path-regex",
-            "telemetry$",  # an endless event stream (tested in test_service_flow)
+            "telemetry$",  # an endless event stream (tested in test_goal_flow)
             "--request-timeout",
             "30",
             "--header",
