@@ -1,0 +1,1 @@
+"""Goals: states, checks, plans, reference messages, the pipeline, the goal log, owners, reconciliation."""

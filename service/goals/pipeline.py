@@ -104,10 +104,24 @@ class GoalPipeline:
     # ---------------------------------------------------------------------------------------- submit
 
     async def submit(self, robot: str, body: GoalIn) -> str:
-        """Run the pipeline for a goal of ``robot``; returns its id (state ``accepted`` or ``waiting``).
+        """Run the pipeline for a goal of ``robot``.
 
-        Raises a :class:`~service.errors.ServiceError` with nothing recorded, except a failed publish
-        (the goal is recorded ``failed``).
+        Parameters
+        ----------
+        robot : str
+            The robot's id.
+        body : GoalIn
+            The request body.
+
+        Returns
+        -------
+        str
+            The goal's id; it is ``accepted`` (published) or ``waiting`` (for traffic).
+
+        Raises
+        ------
+        service.errors.ServiceError
+            Nothing is recorded, except after a failed publish (the goal is recorded ``failed``).
         """
         outcome = "error"
         try:
@@ -156,11 +170,27 @@ class GoalPipeline:
     # ---------------------------------------------------------------------------------------- record
 
     def record(self, goal: CheckedGoal, plan: Plan, t0: float) -> Recorded:
-        """Encode the goal's first reference, starting at ``t0`` [s UNIX], then record the goal
-        ``accepted``, preempting the robot's active goal.
+        """Encode the goal's first reference, then record the goal ``accepted``, preempting the robot's
+        active goal.
 
-        Raises InvalidRequest, with nothing recorded, for a start far from now (:func:`check_t0`) or a
-        payload the protocol refuses (NaN/Inf, a bad field).
+        Parameters
+        ----------
+        goal : CheckedGoal
+        plan : Plan
+            The admitted plan (its reference retimed by the schedule).
+        t0 : float
+            [s UNIX] start of the reference.
+
+        Returns
+        -------
+        Recorded
+            What :meth:`publish` sends.
+
+        Raises
+        ------
+        service.errors.InvalidRequest
+            Nothing recorded: a start far from now (:func:`check_t0`) or a payload the protocol refuses
+            (NaN/Inf, a bad field).
         """
         goal_id = uuid.uuid4().hex
         check_t0(t0)
@@ -245,14 +275,29 @@ class GoalPipeline:
     # ------------------------------------------------------------------------------------------ wait
 
     def wait(self, goal: CheckedGoal, adm: Admission) -> str:
-        """Record a goal ``waiting`` (reason TRAFFIC), preempting the robot's active goal (whose cart is
-        told to stop when it was driving, or held in place); returns the new goal's id."""
+        """Record a goal ``waiting`` (reason TRAFFIC), preempting the robot's active goal.
+
+        The preempted goal's cart is told to stop when it was driving (or held in place); the new goal
+        is retried by :meth:`run`.
+
+        Parameters
+        ----------
+        goal : CheckedGoal
+        adm : Admission
+            The schedule's verdict: why the goal waits (``detail``, ``blocking``) and its plan.
+
+        Returns
+        -------
+        str
+            The new goal's id.
+        """
         goal_id = uuid.uuid4().hex
         now = time.time()
         detail = f"waiting for traffic: {adm.detail}"
         prev = self._insert(goal, goal_id, adm.plan, now, waiting=detail)
         if prev is not None:
-            in_place = prev["id"] in self._traffic.revs  # waiting in place: its tracker holds the cart
+            # waiting in place (or published after a wait): its tracker holds the cart
+            in_place = self._traffic.revision(prev["id"]) is not None
             self._traffic.forget(prev["id"])
             transport = self._link()
             if (prev["state"] != GoalState.WAITING.value or in_place) and transport is not None:
@@ -288,7 +333,7 @@ class GoalPipeline:
         except errors.ServiceError:
             return False
         now = time.time()
-        rev = self._traffic.revs.get(goal_id, 0) + 1
+        rev = (self._traffic.revision(goal_id) or 0) + 1
         info = transport.robot(goal.robot)
         measured = (float(info.pose.v), float(info.pose.omega)) if info is not None and info.pose else None
         stand = standing.stand_in_place(self._traffic.schedule.get(goal.robot), goal, goal_id, rev, now, pose,
@@ -311,10 +356,10 @@ class GoalPipeline:
         if w.stand_until is None or now < w.stand_until - standing.STAND_REFRESH or transport is None:
             return
         pose = start_pose(transport, self._store, w.goal.robot, self._settings.pose_stale_after)
-        rev = self._traffic.revs.get(w.goal_id, 0) + 1
+        rev = (self._traffic.revision(w.goal_id) or 0) + 1
         payload, _ = standing.standing_payload(w.goal, w.goal_id, pose, 0.0, 0.0, None, rev, now)
         transport.send_reference(w.goal.robot, payload)
-        self._traffic.revs[w.goal_id] = rev
+        self._traffic.published(w.goal_id, rev)
         w.stand_until = now + standing.STAND_HOLD
 
     def _send_standing(self, robot: str, goal_id: str, payload: bytes) -> None:
@@ -343,8 +388,8 @@ class GoalPipeline:
                     w.stranded_since = None
                 except (errors.PoseStale, errors.RobotOffline) as exc:  # nothing can start it: it fails
                     w.stranded_since = w.stranded_since or time.time()  # (as a held goal past its grace)
-                    if time.time() - w.stranded_since >= STRANDED_AFTER and self._traffic.waiting.pop(
-                            w.goal_id, None):
+                    if time.time() - w.stranded_since >= STRANDED_AFTER and self._traffic.take_waiting(
+                            w.goal_id):
                         self._store.transition(w.goal_id, GoalState.FAILED.value, "POSE_STALE", str(exc))
                 except asyncio.CancelledError:
                     raise
@@ -357,13 +402,13 @@ class GoalPipeline:
         async with self._lock(w.goal.robot):
             row = self._store.get(w.goal_id)
             if row is None or row["state"] != GoalState.WAITING.value:
-                self._traffic.waiting.pop(w.goal_id, None)
+                self._traffic.take_waiting(w.goal_id)
                 return
             self._refresh_stand(w)
             stale_after = self._settings.pose_stale_after
             start = start_pose(self._link.require(), self._store, w.goal.robot, stale_after)
             plan = await plan_goal(w.goal, start, self._planner, self._maps.ref, self._settings)
-            if w.goal_id not in self._traffic.waiting:  # canceled while planning
+            if not self._traffic.is_waiting(w.goal_id):  # canceled while planning
                 return
             try:
                 adm = await self._traffic.admit(w.goal, plan)
@@ -375,12 +420,12 @@ class GoalPipeline:
                     w.detail, w.blocking = detail, adm.blocking
                     self._store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, detail)
                 return
-            self._traffic.waiting.pop(w.goal_id, None)
+            self._traffic.take_waiting(w.goal_id)
             summary = adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since})
             plan = Plan(adm.plan.start, adm.plan.reference, summary)
-            revs = self._traffic.revs
-            rev = revs[w.goal_id] + 1 if w.goal_id in revs else 0  # in place: the next revision
-            revs[w.goal_id] = rev
+            last = self._traffic.revision(w.goal_id)
+            rev = 0 if last is None else last + 1  # in place: the next revision
+            self._traffic.published(w.goal_id, rev)
             payload = reference_payload(w.goal, w.goal_id, adm.t0, plan.reference, rev)
             reference = None if plan.reference is None else json.dumps(plan.reference, allow_nan=False)
             self._store.start_waiting(w.goal_id, reference, plan.summary.model_dump(mode="json"), adm.t0)

@@ -181,7 +181,7 @@ class GoalStore:
         """Move an *active* goal to ``state``; a terminal goal never changes.  Returns the new row or None.
 
         A ``waiting`` goal leaves for a tracker's active state (accepted, executing, parking) only by
-        :meth:`start_waiting` (the pipeline published it): a goal re-timed in place (service.goals.pipeline) keeps
+        :meth:`start_waiting` (the pipeline published it): a goal re-timed in place keeps
         running on its tracker, whose statuses of the standing reference must not end the wait.
 
         ``at`` [s] UNIX time of the change (the tracker's status time), default now; it is clamped to
@@ -222,7 +222,7 @@ class GoalStore:
         return self.get(goal_id) if changed else None
 
     def start_waiting(self, goal_id: str, reference: str | None, summary: dict, started_at: float) -> bool:
-        """A ``waiting`` goal (service.goals.pipeline) was scheduled: state ``accepted``, its reference, summary and
+        """A ``waiting`` goal was scheduled: state ``accepted``, its reference, summary and
         start time [s] recorded.  Returns False when the goal is no longer waiting (nothing changes)."""
         now = time.time()
         with self._lock:

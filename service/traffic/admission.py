@@ -302,6 +302,22 @@ class Traffic:
         """A goal recorded ``waiting``: rescheduled by the goal pipeline until it fits."""
         self.waiting[w.goal_id] = w
 
+    def is_waiting(self, goal_id: str) -> bool:
+        return goal_id in self.waiting
+
+    def take_waiting(self, goal_id: str) -> Waiting | None:
+        """Drop a goal from the waiting list (it was scheduled, or it ended); None if it was not there."""
+        return self.waiting.pop(goal_id, None)
+
+    def revision(self, goal_id: str) -> int | None:
+        """The revision of an active goal's reference last published after it waited (its scheduled
+        reference, or a standing one); None for a goal published only at its submission (revision 0)."""
+        return self.revs.get(goal_id)
+
+    def published(self, goal_id: str, rev: int) -> None:
+        """Revision ``rev`` of an active goal's reference was published."""
+        self.revs[goal_id] = rev
+
     def waiting_goals(self) -> list[Waiting]:
         """The waiting goals, longest waiting first."""
         return sorted(self.waiting.values(), key=lambda w: w.since)
