@@ -32,12 +32,13 @@ from service.api.schemas import (
     TrajectorySamples,
 )
 from service.api.tickets import TicketBook
-from service.goals.owners import GoalOwners, Verdict
+from service.events import LiveEvents
+from service.goals.owners import GoalOwners
 from service.goals.pipeline import GoalPipeline
 from service.goals.reconcile import Reconciler
 from service.goals.states import ACTIVE_STATES, GoalState
 from service.goals.store import GoalStore
-from service.hub import Event, Hub, Subscription
+from service.hub import Hub, Subscription
 from service.maps import MapStore
 from service.metrics import Metrics
 from service.planning import Planner, PlanPool
@@ -50,7 +51,6 @@ from traffic.schedule import TrafficSchedule
 
 log = logging.getLogger("refcart.service")
 
-PROGRESS_WRITE_PERIOD = 1.0  # [s] at most one progress write per goal and period
 MAX_TRAJECTORY_SAMPLES = 20_000  # [-] per GET /trajectory
 SAMPLE_EPS = 1e-9  # [s] slack when the last sample falls on the end of the reference
 _ACTIVE = {s.value for s in ACTIVE_STATES}
@@ -91,13 +91,9 @@ class Runtime:
         self.goals = GoalPipeline(self.store, self.link, self.planner, self.maps, self.traffic, self.metrics,
                                   settings)
         # goals active at the last stop: adopted, settled or aborted by the trackers' word
-        self.reconciler = Reconciler(self.store, self.link, self.owners, self.hub, self._on_status,
+        self.events = LiveEvents(self.store, self.owners, self.goals, self.traffic, self.hub, settings)
+        self.reconciler = Reconciler(self.store, self.link, self.owners, self.hub, self.events.apply_status,
                                      settings.reconcile_window, settings.reconcile_period)
-        self.tracker_stats: dict[str, dict[str, Any]] = {}  # tracker id -> newest stats (bounded)
-        self.dropped_trackers = 0  # [-] trackers forgotten because of the cap
-        self._progress: dict[str, dict[str, Any]] = {}
-        self._progress_written: dict[str, float] = {}
-        self._pose_sent: dict[str, float] = {}
         self.started = False
 
     @property
@@ -123,7 +119,7 @@ class Runtime:
                 mode=s.zenoh_mode,
                 prefix=s.prefix,
             )
-            self.link.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.on_event,
+            self.link.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.events.on_event,
                                               max_robots=s.max_robots, robot_ttl=s.robot_ttl,
                                               max_trackers=s.max_trackers)
         await asyncio.to_thread(self.link.transport.open)
@@ -165,77 +161,11 @@ class Runtime:
             "status_rejected": dict(self.owners.rejected),
             "telemetry_rejected": self.owners.telemetry_rejected,
             "goals_reopened": self.owners.reopened,
-            "tracker_stats": {t: d for t, d in self.tracker_stats.items()
-                              if time.monotonic() - d["_rx"] <= self.settings.tracker_stats_ttl},
-            "dropped_trackers": self.dropped_trackers,
+            "tracker_stats": self.events.fresh_tracker_stats(),
+            "dropped_trackers": self.events.dropped_trackers,
         }
 
     # ---------------------------------------------------------------------------------- live events
-
-    def on_event(self, kind: str, who: str, data: dict[str, Any]) -> None:
-        """Called on the loop thread for each decoded Zenoh message (``who``: the robot, or the tracker
-        of ``stats``).  Status and telemetry count only from the tracker that owns the robot's goal
-        (:mod:`service.goals.owners`); what is refused is counted, not published."""
-        now = time.monotonic()
-        if kind == "pose":
-            self.traffic.note_pose(who, data)
-            last = self._pose_sent.get(who, -math.inf)
-            if now - last < 1.0 / self.settings.pose_event_rate:
-                return
-            if len(self._pose_sent) >= 2 * self.settings.max_robots:  # robots forgotten by the transport
-                self._pose_sent = {r: t for r, t in self._pose_sent.items() if now - t < 60.0}
-            self._pose_sent[who] = now
-        elif kind == "telemetry":
-            trusted, reopen = self.owners.note_telemetry(who, data)
-            if not trusted:
-                return
-            self.goals.note_telemetry(who, data)  # a hold extends the cart's reservation
-            gid, prog = data.get("goal_id"), data.get("progress")
-            if reopen is not None and self.owners.reopen(reopen, who, data["state"]):
-                self.hub.publish(Event("status", who, {
-                    "t": time.time(), "robot": who, "tracker": data["tracker"], "goal_id": reopen,
-                    "state": data["state"], "reason": None, "detail": "reopened: the owner still runs it"}))
-            if gid and prog is not None and data.get("state") in _ACTIVE and self.owners.owner(gid):
-                self._progress[gid] = prog
-                if now - self._progress_written.get(gid, -math.inf) >= PROGRESS_WRITE_PERIOD:
-                    self._progress_written[gid] = now
-                    self.store.set_progress(gid, prog)
-        elif kind == "status":
-            if self.owners.check_status(who, data) is not Verdict.ACCEPTED:
-                return
-            gid = data["goal_id"]
-            prog = self._progress.get(gid)
-            at = data.get("t")  # the tracker's time (a repeat or a recovered status is learnt late)
-            changed = self.store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog,
-                                            at=at)
-            self.owners.applied(gid, data["state"], changed is not None)
-            if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
-                self._progress.pop(gid, None)
-                self._progress_written.pop(gid, None)
-        elif kind == "stats":
-            self._note_tracker_stats(who, data)
-            return
-        if kind == "status" and data.get("state") not in _ACTIVE:
-            self.traffic.goal_ended(who, data.get("goal_id"), data["state"])
-        self.hub.publish(Event(kind, who, data))
-
-    def _on_status(self, robot: str, data: dict[str, Any]) -> None:
-        """A status learnt by reconciliation, applied as a live one."""
-        self.on_event("status", robot, data)
-
-    def _note_tracker_stats(self, who: str, data: dict[str, Any]) -> None:
-        """Keep the newest stats of at most ``max_trackers`` trackers, each for ``tracker_stats_ttl`` s:
-        a flood of fake tracker ids can neither grow memory nor the metrics' label sets."""
-        now = time.monotonic()
-        stats = self.tracker_stats
-        stats.pop(who, None)
-        stats[who] = {**data, "_rx": now}
-        ttl, cap = self.settings.tracker_stats_ttl, self.settings.max_trackers
-        for t in [t for t, d in stats.items() if now - d["_rx"] > ttl]:
-            del stats[t]
-        while len(stats) > cap:
-            del stats[next(iter(stats))]  # the least recently heard
-            self.dropped_trackers += 1
 
     def subscribe(self, robots: frozenset[str] | None, kinds: frozenset[str]) -> Subscription:
         """A live-event subscription (``robots`` None = every robot); end it with :meth:`unsubscribe`."""
@@ -249,8 +179,9 @@ class Runtime:
     def _goal_out(self, row: dict[str, Any]) -> GoalOut:
         out = dict(row)
         out["trajectory"] = out.pop("summary", None)
-        if out["state"] in _ACTIVE and out["id"] in self._progress:
-            out["progress"] = self._progress[out["id"]]
+        prog = self.events.progress(out["id"]) if out["state"] in _ACTIVE else None
+        if prog is not None:
+            out["progress"] = prog
         return GoalOut.model_validate(out)
 
     def _row(self, goal_id: str) -> dict[str, Any]:
@@ -290,7 +221,7 @@ class Runtime:
             await asyncio.to_thread(self.link.require().send_cancel, row["robot"], goal_id)
         except Exception as exc:  # noqa: BLE001
             raise errors.TransportUnavailable(f"cannot publish the cancel: {exc}") from exc
-        prog = self._progress.get(goal_id)
+        prog = self.events.progress(goal_id)
         if row["state"] in _ACTIVE:
             self.store.transition(goal_id, "canceled", "CANCELED", "canceled by request", prog)
         elif self.owners.live_goal(row["robot"]) == goal_id:

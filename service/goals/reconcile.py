@@ -4,7 +4,7 @@ A status message can be lost (a router restart, a dropped sample) and the servic
 goal ends.  The trackers answer a queryable ``P/tracker/<id>/goals`` (:meth:`wire.keys.Keys.goals`,
 docs/protocol.md) with the state of the goals they hold and recently finished; :class:`Reconciler`
 asks all of them (``P/tracker/*/goals``, every queryable, no consolidation) and feeds each active goal's
-report to :meth:`service.runtime.Runtime.on_event` as a status marked ``recovered`` — so the ownership
+report to :meth:`service.events.LiveEvents.apply_status` as a status marked ``recovered`` — so the ownership
 rules (:mod:`service.goals.owners`) apply to it as to any status, and a terminal state is recorded with the
 tracker's time (``t``), not the time the service learnt it.  A report the ownership rules refuse
 changes nothing, with one exception at start: a goal active when the service stopped that a live
@@ -186,7 +186,7 @@ class Reconciler:
         self.settled = False  # the start reconciliation is over
         self.counters = Counters()
         self._pending: set[str] = set()  # active at start, not reported yet
-        self._bound: set[str] = set()  # goals whose report went through on_event once
+        self._bound: set[str] = set()  # goals whose report went through on_status once
         self._answered: set[str] = set()  # trackers that answered the last round
         self._restarted: dict[str, float] = {}  # goal id -> [s UNIX] of its SERVICE_RESTART abort (open)
         self._task: asyncio.Task | None = None

@@ -497,13 +497,13 @@ def test_fake_trackers_cannot_grow_the_stats_or_the_metric_labels(tmp_path: Path
     stats = {"window": 10, "rate": 50.0, "ticks": 1, "overruns": 0, "carts": 0, "active": 0,
              "tick_p50": 0.001, "tick_p99": 0.002, "tick_max": 0.003, "jitter_p50": 0.0, "jitter_p99": 0.0}
     with in_process(tmp_path, max_trackers=8) as app:
-        app.runtime.on_event("stats", "real-tracker", stats)
+        app.runtime.events.on_event("stats", "real-tracker", stats)
         text = app.client.get("/metrics").text
         assert 'tracker="real-tracker"' in text  # positive control: one tracker is a label set
         for i in range(5000):
-            app.runtime.on_event("stats", f"evil-{i}", stats)
+            app.runtime.events.on_event("stats", f"evil-{i}", stats)
         text = app.client.get("/metrics").text
         lines = [line for line in text.splitlines() if 'tracker="' in line]
         labels = {line.split('tracker="')[1].split('"')[0] for line in lines}
-        assert len(labels) == 8 and len(app.runtime.tracker_stats) == 8
+        assert len(labels) == 8 and len(app.runtime.events.tracker_stats) == 8
         assert "refcart_trackers_dropped_total 4993.0" in text

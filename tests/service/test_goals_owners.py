@@ -49,13 +49,13 @@ class App:
 
     def status(self, robot: str, gid: str | None, state: str, tracker: str) -> None:
         d = Status(t=time.time(), robot=robot, tracker=tracker, goal_id=gid, state=state).to_dict()
-        self.client.portal.call(self.runtime.on_event, "status", robot, d)
+        self.client.portal.call(self.runtime.events.on_event, "status", robot, d)
 
     def telemetry(self, robot: str, gid: str | None, state: str, tracker: str, progress=None) -> None:
         d = {"t": time.time(), "robot": robot, "tracker": tracker, "goal_id": gid, "state": state,
              "pose": [0.0, 0.0, 0.0], "reference": None, "error": None, "cmd": [0.0, 0.0],
              "progress": progress}
-        self.client.portal.call(self.runtime.on_event, "telemetry", robot, d)
+        self.client.portal.call(self.runtime.events.on_event, "telemetry", robot, d)
 
     def goal(self, robot: str) -> str:
         r = self.client.post(f"/v1/robots/{robot}/goals", json={"pose": [1.0, 1.0, 0.0], "mode": "point"},

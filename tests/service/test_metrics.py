@@ -20,7 +20,7 @@ def test_metrics_carry_no_host_nor_pid(tmp_path: Path):
     stats = {"tracker": "trk-a", "t": 1.0, "rate": 50.0, "carts": 1, "active": 0, "ticks": 10, "overruns": 0,
              "window": 10, "tick_p50": 0.001, "tick_p99": 0.002, "tick_max": 0.003, "jitter_p50": 0.0,
              "jitter_p99": 0.0}
-    rt.on_event("stats", "trk-a", stats)
+    rt.events.on_event("stats", "trk-a", stats)
     text = rt.metrics_text().decode()
     assert 'refcart_tracker_ticks_total{tracker="trk-a"}' in text  # positive control: labels are there
     families = {line.split()[2] for line in text.splitlines() if line.startswith("# TYPE")}

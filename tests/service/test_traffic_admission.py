@@ -179,7 +179,7 @@ def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tm
         if hasattr(app.transport, "announce_tracker"):  # a tracker that speaks for cart2 (goals.owners)
             app.transport.announce_tracker("trk")
             app.transport.claim("cart2", "trk")
-        app.runtime.on_event(
+        app.runtime.events.on_event(
             "status",
             "cart2",
             {
@@ -234,8 +234,9 @@ def _telemetry(robot: str, gid: str, pose, ref_pose, held: dict | None) -> dict:
 
 
 def _status(app: App, robot: str, gid: str, state: str, detail: str | None = None) -> None:
-    app.runtime.on_event("status", robot, {"t": time.time(), "robot": robot, "tracker": "trk", "goal_id": gid,
-                                           "state": state, "reason": None, "detail": detail})
+    status = {"t": time.time(), "robot": robot, "tracker": "trk", "goal_id": gid, "state": state,
+              "reason": None, "detail": detail}
+    app.runtime.events.on_event("status", robot, status)
 
 
 def _sent(app: App, gid: str) -> list:
@@ -270,7 +271,7 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_pl
         assert sched.check(time.time()) == []  # positive control: a safe schedule before
         assert [m.rev for m in _sent(app, g2["id"])] == [0]
         held = {"reason": "POSE_STALE", "since": t0 + tau, "duration": 0.5, "total": 0.5}
-        app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
         res1 = sched.get("cart1")
         assert res1.kind.value == "region" and math.isinf(res1.t_end) and res1.goal_id == g1["id"]
         gap = float(np.hypot(res1.tracks[0].head[:, 0] - at[0], res1.tracks[0].head[:, 1] - at[1]).min())
@@ -300,7 +301,7 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_pl
         assert [g["id"] for g in goals2] == [g2["id"]]  # no successor goal
         # the hold ends: the rest of cart1's path from where it stands, later by the hold
         t_resume = time.time()
-        app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
         res1 = sched.get("cart1")
         assert res1.kind.value == "motion" and res1.t_end >= t_resume + ref1.duration - tau
         assert app.runtime.traffic.held.holds == {}
@@ -319,7 +320,7 @@ def _wait_in_place_for_good(app: App) -> str:
     s = ref1.sample(3.5)
     at = (float(s.x), float(s.y), float(s.theta))
     held = {"reason": "POSE_STALE", "since": t0 + 3.5, "duration": 0.5, "total": 0.5}
-    app.runtime.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+    app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
     _wait_for(lambda: "footprint of cart1" in (app.goal(g2["id"])["detail"] or ""), "the retry: no way")
     assert app.goal(g2["id"])["state"] == "waiting"
     assert [getattr(m, "rev", None) for m in _sent(app, g2["id"])] == [0, 1]  # the standing revision
@@ -387,7 +388,7 @@ def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
         w = r.json()
         assert w["state"] == "waiting" and w["reason"] == "TRAFFIC" and "ring" in w["detail"], w
         app.transport.announce("ring0", Pose(t=time.time(), x=6.0, y=-3.0, theta=0.0))  # one leaves
-        app.runtime.on_event("pose", "ring0", {"t": time.time(), "x": 6.0, "y": -3.0, "theta": 0.0})
+        app.runtime.events.on_event("pose", "ring0", {"t": time.time(), "x": 6.0, "y": -3.0, "theta": 0.0})
         sent = _wait_for(lambda: app.references().get(w["id"]), "the goal scheduled once the ring opened")
         assert app.goal(w["id"])["state"] == "accepted" and sent.goal == (*centre, 0.0)
 
