@@ -135,7 +135,7 @@ class GoalPipeline:
                 try:
                     rec = self.record(goal, adm.plan, adm.t0)
                 except errors.ServiceError:
-                    self._traffic.schedule.set_idle(robot, plan.start, time.time())  # nothing recorded
+                    self._traffic.unreserve(robot, plan.start)  # nothing recorded
                     raise
                 self._traffic.named(robot, rec.goal_id, rec.preempted)
                 try:
@@ -336,7 +336,7 @@ class GoalPipeline:
         rev = (self._traffic.revision(goal_id) or 0) + 1
         info = transport.robot(goal.robot)
         measured = (float(info.pose.v), float(info.pose.omega)) if info is not None and info.pose else None
-        stand = standing.stand_in_place(self._traffic.schedule.get(goal.robot), goal, goal_id, rev, now, pose,
+        stand = standing.stand_in_place(self._traffic.reservation(goal.robot), goal, goal_id, rev, now, pose,
                                         measured)
         if stand is None:
             return False

@@ -121,7 +121,7 @@ class Traffic:
         self._settings = settings
         self.waiting: dict[str, Waiting] = {}
         self._changed: asyncio.Event | None = None
-        self._released: dict[str, float] = {}  # robot -> UNIX time its goal ended early
+        self._released: dict[str, float] = {}  # robot -> [s UNIX] time its goal ended early
         self.held = HeldCarts(self.schedule.grid, self.schedule.settings.base_radius)
         self._admitted: dict[str, tuple[CheckedGoal, Plan]] = {}  # robot -> just admitted
         self._goals: dict[str, tuple[CheckedGoal, Plan]] = {}  # active goal id -> the same
@@ -285,6 +285,15 @@ class Traffic:
             }
         )
         return Plan(plan.start, res.reference, summary)
+
+    def reservation(self, robot: str) -> Reservation | None:
+        """The robot's current reservation, or None."""
+        return self.schedule.get(robot)
+
+    def unreserve(self, robot: str, pose: Pose3) -> None:
+        """An admitted goal was not recorded: the robot's reservation is its footprint at ``pose``
+        [m, m, rad] again."""
+        self.schedule.set_idle(robot, pose, time.time())
 
     def named(self, robot: str, goal_id: str, preempted: str | None = None) -> None:
         """Give the robot's reservation just made the id its goal was recorded with (and forget the goal it
