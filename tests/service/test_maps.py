@@ -1,5 +1,5 @@
-"""Hostile maps over a real server: ``PUT /v1/map`` refuses each finding of the hostile-input review fast,
-with a 422 naming the field and no server path, and the largest allowed map builds in the planning
+"""Hostile maps over a real server: ``PUT /v1/map`` refuses each oversized or malformed map fast, with a
+422 naming the field and no server path, and the largest allowed map builds in the planning
 workers while ``/healthz`` keeps answering (p99 < 50 ms).
 
 A real ``refcart serve`` (uvicorn, the planning pool, Zenoh on loopback) and one simulated cart, whose

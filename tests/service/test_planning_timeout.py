@@ -2,9 +2,8 @@
 
 The map is a 60 m square with 18 walls, each with one 1.5 m gate at alternating ends (a 1056 m
 zig-zag; the goal asks for reversing penalised, whose search finds it within the 1 s budget).  Smoothing
-and timing that path takes seconds more (13 s at load 6; the 40 m, 12-wall maze of before now plans in
-1.6-3.3 s, too close to the limit): past the pool's limit (one worker: budget x 2 + grace = 2.2 s), so
-the plan is declared hung, the pool is replaced and the request answers 504.  A goal 1 m ahead (40 ms to
+and timing that path takes seconds more, past the pool's limit (one worker: budget x 2 + grace = 2.2 s),
+so the plan is declared hung, the pool is replaced and the request answers 504.  A goal 1 m ahead (40 ms to
 plan in a cold worker) then plans in the new pool: it recovered.
 """
 

@@ -29,7 +29,7 @@ REAL = ("h1", "h2", "h3")
 MAX_ROBOTS = 40  # [-] REFCART_MAX_ROBOTS of this service
 ROBOT_TTL = 2.0  # [s] REFCART_ROBOT_TTL of this service
 FAKES = 5000  # [-] fake robot ids posting poses
-HEALTH_P99 = 0.100  # [s] (the finding was 4.1 s; 100 ms leaves room for a loaded 2-core box)
+HEALTH_P99 = 0.100  # [s] /healthz p99 bound under the flood (room for a loaded 2-core box)
 STOPPED = 1e-3  # [m/s, rad/s] a cart this slow has stopped
 KEYS = Keys(PREFIX)
 #: The flooder, a process of its own (so the test's own threads do not skew the latencies it measures):
