@@ -1,4 +1,5 @@
-"""What the runtime needs of the robots' side, and an in-process implementation of it.
+"""What the service needs of the robots' side: the :class:`Transport` protocol, an in-process
+implementation of it, and the :class:`Link` through which the service's collaborators reach it.
 
 :class:`Transport` is the runtime's view of Zenoh: the robots seen (liveliness, latest pose), the
 trackers alive, and the two messages the service sends (a goal's reference, a cancel).  The service
