@@ -92,9 +92,9 @@ def test_the_cycle_finder_sees_type_checking_and_relative_imports(tmp_path: Path
 
 def test_goal_states_have_one_home() -> None:
     from clients.sdk.models import GoalState as SdkState
-    from service.schemas import ACTIVE_STATES as SERVICE_ACTIVE
-    from service.schemas import TERMINAL_STATES as SERVICE_TERMINAL
-    from service.schemas import GoalState as ServiceState
+    from service.goals.states import ACTIVE_STATES as SERVICE_ACTIVE
+    from service.goals.states import TERMINAL_STATES as SERVICE_TERMINAL
+    from service.goals.states import GoalState as ServiceState
     from wire import states
 
     wire_states = {s.value for s in states.GoalState} - {"idle"}  # idle is telemetry only
@@ -110,7 +110,7 @@ def test_goal_states_have_one_home() -> None:
 def test_robot_id_rule_is_shared() -> None:
     import re
 
-    from service.schemas import RobotId
+    from service.api.schemas import RobotId
     from wire.errors import ProtocolError
     from wire.keys import ROBOT_ID_PATTERN, validate_robot_id
 
@@ -121,3 +121,14 @@ def test_robot_id_rule_is_shared() -> None:
     for bad in ("-cart", ".cart", "", "a/b", "a*", "A" * 65, "alive", "tracker", "claim", "fleet", "batch"):
         with pytest.raises(ProtocolError):
             validate_robot_id(bad)
+
+
+def test_every_traffic_module_is_under_the_harness_contract() -> None:
+    """The contract that production code imports no test code names each production module of traffic/."""
+    import tomllib
+
+    contracts = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["importlinter"]["contracts"]
+    guard = next(c for c in contracts if "traffic.testing" in c.get("forbidden_modules", []))
+    production = {f"traffic.{p.stem}" for p in (ROOT / "traffic").glob("*.py") if p.stem != "__init__"}
+    assert production and "traffic.schedule" in production  # positive control: the walk finds the schedule
+    assert production <= set(guard["source_modules"]), production - set(guard["source_modules"])

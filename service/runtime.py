@@ -1,0 +1,311 @@
+"""The service's composition root: one :class:`Runtime` per app instance.
+
+It builds the collaborators and hands each what it needs (the goal log, the transport link, the planner,
+the map store, the traffic admission, the goal pipeline, the ownership rules, reconciliation, the
+live-event hub, the metrics), starts and stops them, routes the robots' live events to them, and answers
+the routes with response models.  Routes call its methods only; its errors are :mod:`service.errors`
+(mapped to HTTP by :mod:`service.api.errors`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from service import errors
+from service.api.schemas import (
+    GoalIn,
+    GoalOut,
+    GoalPage,
+    JsonMapIn,
+    MapIn,
+    MapOut,
+    Ready,
+    RobotList,
+    RobotOut,
+    TrajectorySamples,
+)
+from service.api.tickets import TicketBook
+from service.events import LiveEvents
+from service.goals.owners import GoalOwners
+from service.goals.pipeline import GoalPipeline
+from service.goals.reconcile import Reconciler
+from service.goals.states import ACTIVE_STATES, GoalState
+from service.goals.store import GoalStore
+from service.hub import Hub, Subscription
+from service.maps import MapStore
+from service.metrics import Metrics
+from service.planning import Planner, PlanPool
+from service.robots.transport import Link, Transport
+from service.settings import Settings
+from service.traffic.admission import Traffic
+from service.traffic.keepouts import KeepoutPlanner
+from session import zconf
+from traffic.schedule import TrafficSchedule
+
+log = logging.getLogger("refcart.service")
+
+MAX_TRAJECTORY_SAMPLES = 20_000  # [-] per GET /trajectory
+SAMPLE_EPS = 1e-9  # [s] slack when the last sample falls on the end of the reference
+_ACTIVE = {s.value for s in ACTIVE_STATES}
+
+
+class Runtime:
+    """Everything one service instance owns.  Create, ``await start()``, ``await stop()``.
+
+    Parameters
+    ----------
+    settings : Settings
+    planner : Planner, optional
+        Default :class:`~service.planning.PlanPool` (worker processes);
+        :class:`~service.planning.InlinePlanner` plans in this process.
+    transport : Transport, optional
+        Default: a :class:`~service.robots.bridge.ZenohBridge` opened at :meth:`start`;
+        :class:`~service.robots.transport.LocalTransport` keeps the robots' side in this process.
+    """
+
+    def __init__(
+        self, settings: Settings, *, planner: Planner | None = None, transport: Transport | None = None
+    ) -> None:
+        self.settings = settings
+        self.store = GoalStore(settings.db_path)
+        self.link = Link(transport)
+        self.maps = MapStore(settings.resolved_map_store(), settings.map_path, settings.map_limits())
+        self.hub = Hub(settings.telemetry_queue)
+        self.tickets = TicketBook()
+        pool = planner or PlanPool(
+            settings.plan_workers, settings.plan_nice, settings.plan_grace, map_limits=settings.map_limits()
+        )
+        self._map_lock = asyncio.Lock()  # one map upload at a time
+        schedule = TrafficSchedule(None, origin=math.floor(time.time()))  # the live traffic schedule
+        self.planner: Planner = KeepoutPlanner(pool, schedule)  # plans around the idle carts
+        self.traffic = Traffic(schedule, self.store, self.link, self.planner, self.maps, settings)
+        self.owners = GoalOwners(self.link, self.store)
+        self.metrics = Metrics(self._metric_source)
+        self.goals = GoalPipeline(self.store, self.link, self.planner, self.maps, self.traffic, self.metrics,
+                                  settings)
+        # goals active at the last stop: adopted, settled or aborted by the trackers' word
+        self.events = LiveEvents(self.store, self.owners, self.goals, self.traffic, self.hub, settings)
+        self.reconciler = Reconciler(self.store, self.link, self.owners, self.hub, self.events.apply_status,
+                                     settings.reconcile_window, settings.reconcile_period)
+        self.started = False
+
+    @property
+    def transport(self) -> Transport | None:
+        """The robots' transport, None before :meth:`start` opened it."""
+        return self.link.transport
+
+    # ----------------------------------------------------------------------------------- life cycle
+
+    async def start(self) -> None:
+        await self.planner.start()  # before Zenoh: the forkserver must not inherit its threads
+        if self.maps.ref is not None and self.maps.state.summary is None:  # the initial map: built once
+            self.maps.set_summary(await self.planner.validate_map(self.maps.ref))
+        await self.planner.warm(self.maps.ref)
+        if self.link.transport is None:
+            from service.robots.bridge import ZenohBridge
+
+            s = self.settings
+            setup = zconf.ZenohSetup(
+                connect=list(s.connect),
+                listen=list(s.listen),
+                config_file=str(s.zenoh_config) if s.zenoh_config else None,
+                mode=s.zenoh_mode,
+                prefix=s.prefix,
+            )
+            self.link.transport = ZenohBridge(setup, asyncio.get_running_loop(), self.events.on_event,
+                                              max_robots=s.max_robots, robot_ttl=s.robot_ttl,
+                                              max_trackers=s.max_trackers)
+        await asyncio.to_thread(self.link.transport.open)
+        self.started = True
+        self.goals.start()
+        await self.reconciler.start()
+
+    async def stop(self) -> None:
+        await self.goals.stop()
+        await self.reconciler.stop()
+        self.started = False
+        if self.transport is not None:
+            await asyncio.to_thread(self.transport.close)
+        self.planner.close()
+        self.store.close()
+
+    def ready(self) -> Ready:
+        z = self.transport is not None and self.transport.connected()
+        parts = {"zenoh": z, "planner": self.planner.ready, "db": self.store.ping()}
+        return Ready(ready=all(parts.values()) and self.reconciler.settled, **parts)
+
+    def metrics_text(self) -> bytes:
+        """The Prometheus exposition of this instance."""
+        return self.metrics.render()
+
+    def _metric_source(self) -> dict[str, Any]:
+        t = self.transport
+        robots = t.robots() if t else []
+        online = sum(r.online for r in robots)
+        return {
+            "goal_counts": self.store.counts_by_state(),
+            "robots_online": online,
+            "robots_offline": len(set(self.store.robots()) | {r.id for r in robots}) - online,
+            "trackers": len(t.trackers()) if t else 0,
+            "plans_in_flight": self.planner.in_flight,
+            "messages": dict(t.messages) if t else {},
+            "decode_errors": t.decode_errors if t else 0,
+            "dropped": dict(getattr(t, "dropped", {})) if t else {},
+            "status_rejected": dict(self.owners.rejected),
+            "telemetry_rejected": self.owners.telemetry_rejected,
+            "goals_reopened": self.owners.reopened,
+            "tracker_stats": self.events.fresh_tracker_stats(),
+            "dropped_trackers": self.events.dropped_trackers,
+        }
+
+    # ---------------------------------------------------------------------------------- live events
+
+    def subscribe(self, robots: frozenset[str] | None, kinds: frozenset[str]) -> Subscription:
+        """A live-event subscription (``robots`` None = every robot); end it with :meth:`unsubscribe`."""
+        return self.hub.subscribe(robots, kinds)
+
+    def unsubscribe(self, sub: Subscription) -> None:
+        self.hub.unsubscribe(sub)
+
+    # ---------------------------------------------------------------------------------------- goals
+
+    def _goal_out(self, row: dict[str, Any]) -> GoalOut:
+        out = dict(row)
+        out["trajectory"] = out.pop("summary", None)
+        prog = self.events.progress(out["id"]) if out["state"] in _ACTIVE else None
+        if prog is not None:
+            out["progress"] = prog
+        return GoalOut.model_validate(out)
+
+    def _row(self, goal_id: str) -> dict[str, Any]:
+        row = self.store.get(goal_id)
+        if row is None:
+            raise errors.GoalNotFound(f"no goal {goal_id}")
+        return row
+
+    def get_goal(self, goal_id: str) -> GoalOut:
+        return self._goal_out(self._row(goal_id))
+
+    def list_goals(
+        self, robot: str | None, state: GoalState | None, limit: int, offset: int
+    ) -> GoalPage:
+        """Goals newest first, filtered by robot and state, ``limit`` from ``offset``."""
+        rows, total = self.store.list(robot, state.value if state else None, limit, offset)
+        return GoalPage(items=[self._goal_out(r) for r in rows], total=total, limit=limit, offset=offset)
+
+    async def submit_goal(self, robot: str, body: GoalIn) -> GoalOut:
+        """Run the goal pipeline (:meth:`service.goals.pipeline.GoalPipeline.submit`) for ``robot``.
+
+        Returns the goal, state ``accepted`` or ``waiting``; raises a
+        :class:`~service.errors.ServiceError` with nothing recorded, except a failed publish (the goal is
+        recorded ``failed``).
+        """
+        return self.get_goal(await self.goals.submit(robot, body))
+
+    async def cancel_goal(self, goal_id: str) -> GoalOut:
+        """Publish a cancel for the goal, whatever the log says, so the cart always stops.
+
+        An active goal is marked canceled.  A goal the log has as ended is canceled too when its owner
+        still reports it running (a forged terminal status, :mod:`service.goals.owners`); only a goal that
+        truly ended per its owner answers :class:`~service.errors.GoalNotActive` (409).
+        """
+        row = self._row(goal_id)
+        try:
+            await asyncio.to_thread(self.link.require().send_cancel, row["robot"], goal_id)
+        except Exception as exc:  # noqa: BLE001
+            raise errors.TransportUnavailable(f"cannot publish the cancel: {exc}") from exc
+        prog = self.events.progress(goal_id)
+        if row["state"] in _ACTIVE:
+            self.store.transition(goal_id, "canceled", "CANCELED", "canceled by request", prog)
+        elif self.owners.live_goal(row["robot"]) == goal_id:
+            log.warning("goal %s was %s in the log but its owner still runs it: canceled",
+                        goal_id, row["state"])
+            self.store.override(goal_id, "canceled", "CANCELED",
+                                "canceled by request (its owner still ran it)")
+        else:
+            raise errors.GoalNotActive(f"goal {goal_id} is already {row['state']}")
+        self.traffic.goal_ended(row["robot"], goal_id, "canceled")
+        return self.get_goal(goal_id)
+
+    def trajectory(self, goal_id: str, dt: float) -> TrajectorySamples:
+        """The goal's planned reference sampled every ``dt`` [s] (its end included)."""
+        row = self._row(goal_id)
+        text = self.store.reference(goal_id)
+        if text is None:
+            raise errors.NoTrajectory(f"goal {goal_id} ({row['mode']} mode) has no planned trajectory")
+        from planner.reference import codec
+
+        ref = codec.from_json(json.loads(text))
+        duration = float(ref.duration)
+        span = duration if math.isfinite(duration) else float(getattr(ref, "period", 0.0) or 0.0)
+        n = int(span / dt) + 2
+        if n > MAX_TRAJECTORY_SAMPLES:
+            raise errors.InvalidRequest(
+                f"dt={dt} gives {n} samples (at most {MAX_TRAJECTORY_SAMPLES})", field="dt"
+            )
+        t = np.arange(int(math.floor(span / dt + SAMPLE_EPS)) + 1) * dt  # (n,) [s]
+        if span - t[-1] > SAMPLE_EPS:
+            t = np.append(t, span)
+        s = ref.sample(t)
+        return TrajectorySamples(
+            goal_id=goal_id,
+            kind=row["summary"]["kind"] if row["summary"] else "trajectory",
+            duration=duration if math.isfinite(duration) else None,
+            dt=dt,
+            t=t.tolist(),
+            **{k: np.asarray(getattr(s, k), dtype=float).tolist() for k in ("x", "y", "theta", "v", "omega")},
+        )
+
+    # --------------------------------------------------------------------------------------- robots
+
+    def get_robot(self, robot: str) -> RobotOut:
+        """What is known of ``robot``; raises RobotUnknown for a robot never seen nor in the goal log."""
+        info = self.transport.robot(robot) if self.transport else None
+        if info is None and robot not in self.store.robots():
+            raise errors.RobotUnknown(f"robot {robot} has never been seen")
+        active = self.store.active_for(robot)
+        return RobotOut(
+            id=robot,
+            online=bool(info and info.online),
+            pose=info.pose.to_dict() if info and info.pose else None,
+            last_seen=info.last_seen if info else None,
+            current_goal=active["id"] if active else None,
+            goal_state=active["state"] if active else None,
+        )
+
+    def list_robots(self) -> RobotList:
+        ids = {r.id for r in self.transport.robots()} if self.transport else set()
+        ids |= set(self.store.robots())
+        return RobotList(items=[self.get_robot(r) for r in sorted(ids)])
+
+    # ------------------------------------------------------------------------------------------ map
+
+    async def get_map(self) -> MapOut:
+        return MapOut.model_validate(await asyncio.to_thread(self.maps.document))
+
+    async def put_map(self, body: MapIn) -> MapOut:
+        """Check and stage the map (cheap checks on a thread), have a planning worker build it within
+        the map limits and their budget, then switch to it; raises MapInvalid (nothing changes).
+
+        Nothing heavy runs in this process: the rasterisation and the clearance field are the worker's.
+        """
+        async with self._map_lock:
+            if isinstance(body, JsonMapIn):
+                staged = await asyncio.to_thread(self.maps.stage_json, body.map)
+            else:
+                staged = await asyncio.to_thread(self.maps.stage_ros, body.yaml, body.image)
+            try:
+                summary = await self.planner.validate_map(staged.ref)
+            except BaseException:
+                await asyncio.to_thread(self.maps.discard, staged)
+                raise
+            await asyncio.to_thread(self.maps.commit, staged, summary)
+        await self.planner.warm(self.maps.ref)  # loaded before the next goal needs it
+        return await self.get_map()

@@ -1,0 +1,422 @@
+"""The traffic admission: the service's live schedule (:mod:`traffic.schedule`), so goals never make carts
+collide.
+
+The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of what the robot will do:
+
+- an executing goal reserves its reference's swept footprint over absolute time (its final footprint held
+  after it); a park goal the disc of amplitude + footprint + margin around the way to the goal, a point
+  goal the hull of the segment to the goal widened by |d|;
+- an idle, parked, stopped or undriven online robot reserves its current footprint, with no end (from its
+  poses); a robot that goes offline keeps its reservation where it stands.
+
+A new goal is planned around the idle carts (:class:`~service.traffic.keepouts.KeepoutPlanner` adds their
+keepouts to every plan request), then :meth:`Traffic.admit` times it against the moving reservations,
+first come, first served: holds at rest points, slower runs, a replan around the blockers.  A goal whose
+final pose lies in another cart's held footprint is a 409 ``GOAL_OCCUPIED`` naming the cart.  A goal that
+cannot be scheduled within the horizon must wait: the goal pipeline (:mod:`service.goals.pipeline`)
+records it ``waiting`` (reason ``TRAFFIC``, the detail names the blocking robots), keeps it here
+(:attr:`Traffic.waiting`) and retries it whenever the schedule changes (a goal ends, a cart is canceled)
+and every :data:`RETRY_PERIOD`.  A held cart's new reservation makes the goals it meets wait (the
+pipeline's ``retime``).  When a goal ends, what is left of its reservation is replaced in one step (no
+gap): succeeded by the cart's footprint where it stands, canceled/preempted/failed by the hull of where
+it may still brake.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from planner.errors import PlannerError
+from planner.limits import Limits
+from planner.reference import codec
+from service import errors
+from service.goals.checks import CheckedGoal
+from service.goals.plan import Plan, plan_request
+from service.goals.states import GoalState
+from service.goals.store import GoalStore
+from service.maps import MapStore
+from service.planning import Planner, Pose3
+from service.robots.transport import Link
+from service.settings import Settings
+from traffic.held import HOLD_LOOKAHEAD, HeldCarts
+from traffic.reservations import Reservation, ReservationKind
+from traffic.schedule import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule
+from wire.payloads import DEFAULT_PARK
+from wire.states import Mode
+
+log = logging.getLogger("refcart.service.traffic")
+
+RETRY_PERIOD = 2.0  # [s] a waiting goal is retried at least this often (the horizon moves with time)
+POSE_EPS = 0.02  # [m] an idle robot's reservation follows its pose when it moved more than this
+#: [s] after a goal ends early, its braking hull is kept this long before the cart's pose replaces it.
+SETTLE_TIME = 3.0
+TRAFFIC = "TRAFFIC"  # reason of a waiting goal
+#: [s] while a cart is held, its reservation's look-ahead is checked this often (reports may stop).
+HOLD_CHECK = 0.25 * HOLD_LOOKAHEAD
+
+
+@dataclass
+class Admission:
+    """A goal through the schedule: OK (reference retimed, reservation made) or WAIT."""
+
+    waiting: bool
+    plan: Plan
+    t0: float  # [s] absolute start of the reference
+    outcome: ScheduleOutcome | None = None
+    detail: str = ""
+    blocking: tuple[str, ...] = ()
+
+
+@dataclass
+class Waiting:
+    """A goal in state ``waiting``: what rescheduling it needs."""
+
+    goal_id: str
+    goal: CheckedGoal
+    since: float  # [s] UNIX time it started waiting
+    blocking: tuple[str, ...] = ()
+    detail: str = ""
+    stand_until: float | None = None  # [s] end of the standing reference of a goal re-timed in place
+    stranded_since: float | None = None  # [s] UNIX time its robot was first found without a fresh pose
+
+
+#: Makes an active goal wait because a held cart's reservation met it: ``(admission, goal, goal id)``,
+#: the admission saying why (detail, blocking) and with which plan (the goal pipeline's ``retime``).
+Retime = Callable[[Admission, CheckedGoal, str], None]
+
+
+class Traffic:
+    """The live schedule of the service (see the module docstring).
+
+    Parameters
+    ----------
+    schedule : TrafficSchedule
+        The reservations (shared with :class:`~service.traffic.keepouts.KeepoutPlanner`).
+    store : GoalStore
+        The goal log: the active goal of a cart a hold meets.
+    link : Link
+        The robots' transport: the online robots and their latest poses.
+    planner : Planner
+        Replans a goal around the carts that block it.
+    maps : MapStore
+        The current planning map.
+    settings : Settings
+        ``trajectory_dt`` [s], the sample step of a retimed reference.
+    """
+
+    def __init__(self, schedule: TrafficSchedule, store: GoalStore, link: Link, planner: Planner,
+                 maps: MapStore, settings: Settings) -> None:
+        self.schedule = schedule
+        self._store = store
+        self._link = link
+        self._planner = planner
+        self._maps = maps
+        self._settings = settings
+        self.waiting: dict[str, Waiting] = {}
+        self._changed: asyncio.Event | None = None
+        self._released: dict[str, float] = {}  # robot -> [s UNIX] time its goal ended early
+        self.held = HeldCarts(self.schedule.grid, self.schedule.settings.base_radius)
+        self._admitted: dict[str, tuple[CheckedGoal, Plan]] = {}  # robot -> just admitted
+        self._goals: dict[str, tuple[CheckedGoal, Plan]] = {}  # active goal id -> the same
+        self.retimed = 0  # goals re-timed (made to wait) because a held cart's reservation met theirs
+        self.revs: dict[str, int] = {}  # active goal id -> revision of its reference last published
+
+    # ------------------------------------------------------------------------------ reservations
+    def note_pose(self, robot: str, pose: dict[str, Any]) -> None:
+        """A robot's pose: an undriven robot's reservation follows it."""
+        cur = self.schedule.get(robot)
+        now = time.time()
+        if cur is not None and cur.kind == ReservationKind.MOTION:
+            return
+        if cur is not None and cur.kind == ReservationKind.REGION:
+            ended = self._released.get(robot)
+            if ended is None or now - ended < SETTLE_TIME:
+                return  # a park / point goal's region, or a cart still braking
+        try:
+            x, y, th = float(pose["x"]), float(pose["y"]), float(pose.get("theta", 0.0))
+        except (KeyError, TypeError, ValueError):
+            return
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+            return  # never a NaN in the schedule (it would compare as "no conflict")
+        if cur is not None and cur.kind == ReservationKind.IDLE:
+            hx, hy = cur.tracks[0].head[0]
+            if math.hypot(x - hx, y - hy) <= POSE_EPS:
+                return
+        self._released.pop(robot, None)
+        self.schedule.set_idle(robot, (x, y, th), now)
+
+    def sync_robots(self) -> None:
+        """Reserve every online robot the schedule does not know yet (at its latest pose)."""
+        t = self._link()
+        if t is None:
+            return
+        for info in t.robots():
+            if info.online and info.pose is not None and self.schedule.get(info.id) is None:
+                self.schedule.set_idle(info.id, (info.pose.x, info.pose.y, info.pose.theta), time.time())
+
+    def goal_ended(self, robot: str, goal_id: str | None, state: str) -> None:
+        """A goal left the active states: replace what is left of its reservation in one step."""
+        cur = self.schedule.get(robot)
+        self.forget(goal_id)
+        self._goals.pop(goal_id, None)
+        self.revs.pop(goal_id, None)
+        if cur is None or (goal_id is not None and cur.goal_id not in (None, goal_id)):
+            return  # the robot's reservation belongs to a newer goal
+        t = self._link()
+        info = t.robot(robot) if t else None
+        now = time.time()
+        hold = self.held.holds.get(robot)
+        self.held.forget(robot)
+        if hold is not None and cur.kind == ReservationKind.REGION and state != GoalState.SUCCEEDED.value:
+            self._released[robot] = now  # a pose hold's hull stays until the cart reports again
+            self.changed()
+            return
+        if info is not None and info.pose is not None:
+            pose = (info.pose.x, info.pose.y, info.pose.theta)
+        elif cur.kind == ReservationKind.MOTION and cur.reference is not None:
+            s = cur.reference.sample(min(max(now - cur.t0, 0.0), cur.reference.duration))
+            pose = (float(s.x), float(s.y), float(s.theta))
+        else:
+            return
+        if state == GoalState.SUCCEEDED.value or cur.kind != ReservationKind.MOTION:
+            self.schedule.set_idle(robot, pose, now, goal_id)
+        else:
+            speed = 0.0
+            if cur.reference is not None:
+                speed = abs(
+                    float(cur.reference.sample(min(max(now - cur.t0, 0.0), cur.reference.duration)).v)
+                )
+            self.schedule.release(
+                robot, now, pose, speed=speed, limits=getattr(cur.reference, "limits", None)
+            )
+            self._released[robot] = now
+        self.changed()
+
+    def forget(self, goal_id: str | None) -> None:
+        """Drop a goal from the waiting list (canceled, preempted, aborted)."""
+        if goal_id is not None and self.waiting.pop(goal_id, None) is not None:
+            self.changed()
+
+    def changed(self) -> None:
+        """The schedule changed: wake the rescheduling of waiting goals."""
+        if self._changed is not None:
+            self._changed.set()
+
+    # ------------------------------------------------------------------------------------ goals
+    async def admit(self, goal: CheckedGoal, plan: Plan) -> Admission:
+        """Schedule a planned goal now; OK reserves at once (before any await), WAIT reserves nothing.
+
+        Raises GoalOccupied (409) when the final pose lies in another cart's held footprint.
+        """
+        self.sync_robots()
+        sched = self.schedule
+        robot = goal.robot
+        t0 = time.time()
+        if goal.mode != Mode.PATH:
+            return self._admit_region(goal, plan, t0)
+        ref = codec.from_json(plan.reference)
+        out = sched.schedule(robot, None, ref, t0)
+        if out.status == ScheduleStatus.WAIT and out.blocking:
+            keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits)
+            replanned = await self._replan(goal, plan, keep)
+            if replanned is not None:
+                t0 = time.time()
+                plan = replanned
+                out = sched.schedule(robot, None, codec.from_json(plan.reference), t0)
+                if out.status == ScheduleStatus.OK:
+                    out.resolution = type(out.resolution)("REPLAN")
+        if out.status == ScheduleStatus.GOAL_OCCUPIED:
+            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(out.blocking)}")
+        if out.status == ScheduleStatus.WAIT:
+            return Admission(True, plan, t0, out, out.detail, out.blocking)
+        sched.commit(out)
+        doc = out.reference.to_json(dt=self._settings.trajectory_dt)
+        summary = plan.summary.model_copy(
+            update={"duration": float(out.reference.duration), "delay": out.delay}
+        )
+        self._admitted[robot] = (goal, plan)
+        return Admission(False, Plan(plan.start, doc, summary), t0, out)
+
+    def _admit_region(self, goal: CheckedGoal, plan: Plan, t0: float) -> Admission:
+        sched = self.schedule
+        occupied = sched.occupants(goal.robot, goal.pose, t0, plan.start)
+        if occupied:
+            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}")
+        if goal.mode == Mode.PARK:
+            amplitude = float(DEFAULT_PARK["amplitude"])  # the tracker's default parking amplitude
+            res = sched.park_region(goal.robot, None, plan.start, goal.pose, amplitude, t0)
+        else:
+            res = sched.point_region(goal.robot, None, plan.start, goal.pose, goal.law.d or 0.0, t0)
+        hits = sched.region_conflicts(res, plan.start, t0)
+        if hits:
+            blocking = tuple(dict.fromkeys(h[0] for h in hits))
+            return Admission(
+                True, plan, t0, None, f"its region meets the reservations of {', '.join(blocking)}", blocking
+            )
+        sched.put(res)
+        self._admitted[goal.robot] = (goal, plan)
+        return Admission(False, plan, t0, None)
+
+    async def _replan(self, goal: CheckedGoal, plan: Plan, keepouts: list[Keepout]) -> Plan | None:
+        """``plan`` replanned with the blockers' ``keepouts`` added; None when no other way is found."""
+        if not keepouts:
+            return None
+        req = plan_request(goal, plan.start, self._maps.ref, self._settings)
+        extra = tuple((k.x, k.y, k.clearance) for k in keepouts)
+        if not hasattr(req, "keepouts"):
+            return None
+        try:
+            res = await self._planner.plan(dataclasses.replace(req, keepouts=extra))
+        except (errors.ServiceError, PlannerError):
+            return None
+        summary = plan.summary.model_copy(
+            update={
+                "duration": res.duration,
+                "length": res.length,
+                "reverse_length": res.reverse_length,
+                "cusps": res.cusps,
+            }
+        )
+        return Plan(plan.start, res.reference, summary)
+
+    def reservation(self, robot: str) -> Reservation | None:
+        """The robot's current reservation, or None."""
+        return self.schedule.get(robot)
+
+    def unreserve(self, robot: str, pose: Pose3) -> None:
+        """An admitted goal was not recorded: the robot's reservation is its footprint at ``pose``
+        [m, m, rad] again."""
+        self.schedule.set_idle(robot, pose, time.time())
+
+    def named(self, robot: str, goal_id: str, preempted: str | None = None) -> None:
+        """Give the robot's reservation just made the id its goal was recorded with (and forget the goal it
+        preempted, were it waiting)."""
+        cur = self.schedule.get(robot)
+        if cur is not None and cur.goal_id is None and cur.kind != ReservationKind.IDLE:
+            self.schedule.put(dataclasses.replace(cur, goal_id=goal_id))
+        if robot in self._admitted:
+            self._goals[goal_id] = self._admitted.pop(robot)
+        self._goals.pop(preempted, None)
+        self.forget(preempted)
+
+    # ------------------------------------------------------------------------------ waiting goals
+    def add_waiting(self, w: Waiting) -> None:
+        """A goal recorded ``waiting``: rescheduled by the goal pipeline until it fits."""
+        self.waiting[w.goal_id] = w
+
+    def is_waiting(self, goal_id: str) -> bool:
+        return goal_id in self.waiting
+
+    def take_waiting(self, goal_id: str) -> Waiting | None:
+        """Drop a goal from the waiting list (it was scheduled, or it ended); None if it was not there."""
+        return self.waiting.pop(goal_id, None)
+
+    def revision(self, goal_id: str) -> int | None:
+        """The revision of an active goal's reference last published after it waited (its scheduled
+        reference, or a standing one); None for a goal published only at its submission (revision 0)."""
+        return self.revs.get(goal_id)
+
+    def published(self, goal_id: str, rev: int) -> None:
+        """Revision ``rev`` of an active goal's reference was published."""
+        self.revs[goal_id] = rev
+
+    def waiting_goals(self) -> list[Waiting]:
+        """The waiting goals, longest waiting first."""
+        return sorted(self.waiting.values(), key=lambda w: w.since)
+
+    def stood(self, w: Waiting, rev: int, pose: Pose3, speed: float, brake: Limits) -> None:
+        """A goal re-timed in place: its standing reference (revision ``rev``) was published, so its cart's
+        reservation becomes the hull where it may still brake from ``speed`` [m/s] at ``pose`` [m, m, rad]
+        with ``brake``, and the goal waits."""
+        self.revs[w.goal_id] = rev
+        self.schedule.release(w.goal.robot, w.since, pose, speed=speed, limits=brake)
+        self._released[w.goal.robot] = w.since
+        self.waiting[w.goal_id] = w
+
+    @property
+    def check_period(self) -> float:
+        """[s] how long the rescheduling may sleep: :data:`HOLD_CHECK` while a cart is held, else
+        :data:`RETRY_PERIOD`."""
+        return HOLD_CHECK if self.held.holds else RETRY_PERIOD
+
+    async def wait_change(self, timeout: float) -> bool:
+        """Sleep until the schedule changes (True) or ``timeout`` [s] passes (False)."""
+        if self._changed is None:
+            self._changed = asyncio.Event()
+        try:
+            await asyncio.wait_for(self._changed.wait(), timeout)
+        except TimeoutError:
+            pass
+        woke = self._changed.is_set()
+        self._changed.clear()
+        return woke
+
+    # ------------------------------------------------------------------------------ held carts
+    def expire_holds(self, retime: Retime) -> None:
+        """Check that the held carts' reports still come (:meth:`HeldCarts.expire`); a hold that ends
+        re-times the goals its reservation meets with ``retime``."""
+        for robot in list(self.held.holds):
+            res = self.held.expire(robot, time.time())
+            if res is not None:
+                self._apply_hold(robot, res, retime)
+
+    def note_telemetry(self, robot: str, data: dict[str, Any], retime: Retime) -> None:
+        """A trusted telemetry: a hold (or its end) replaces the robot's reservation (traffic.held)
+        and the goals that would now meet it are made to wait by ``retime`` (then rescheduled)."""
+        self.held.grid, self.held.base = self.schedule.grid, self.schedule.settings.base_radius
+        try:
+            res = self.held.note(robot, data, self.schedule.get(robot), time.time())
+        except (PlannerError, KeyError, TypeError, ValueError) as exc:
+            log.warning("%s: hold not followed: %s", robot, exc)
+            return
+        if res is not None:
+            self._apply_hold(robot, res, retime)
+
+    def _apply_hold(self, robot: str, res: Reservation, retime: Retime) -> None:
+        """Put a held cart's reservation (one step, no gap) and re-time the goals it now meets: an active
+        goal of another cart waits (``retime``: in place, else preempted by the same goal ``waiting``),
+        rescheduled at once; a standing cart cannot move away, so the held cart's own goal
+        waits (replanned around it)."""
+        now = time.time()
+        self.schedule.put(res)
+        for other in dict.fromkeys(c[0] for c in self.schedule.conflicts(res, now)):
+            row = self._store.active_for(other)
+            who = other
+            if row is None or row["id"] not in self._goals:
+                row, who = self._store.active_for(robot), robot  # the held cart's own goal yields
+                if row is None or row["id"] not in self._goals or robot in self.held.holds:
+                    log.warning("%s's reservation meets %s, which cannot be re-timed", robot, other)
+                    continue
+            goal, plan = self._goals[row["id"]]
+            log.info("%s's goal %s re-timed: it met the reservation of held %s", who, row["id"], robot)
+            self.retimed += 1
+            detail = f"re-timed: the reservation of {robot} (held) met it"
+            retime(Admission(True, plan, now, None, detail, (robot,)), goal, row["id"])
+            if who == robot:
+                break
+        self.changed()
+
+    # ------------------------------------------------------------------------------------- JSON
+    def snapshot(self) -> dict[str, Any]:
+        """``GET /v1/traffic``: every reservation and every waiting goal."""
+        doc = self.schedule.to_json(time.time())
+        doc["waiting"] = [
+            {
+                "goal_id": w.goal_id,
+                "robot": w.goal.robot,
+                "since": w.since,
+                "reason": TRAFFIC,
+                "blocking": list(w.blocking),
+                "detail": w.detail,
+            }
+            for w in self.waiting_goals()
+        ]
+        return doc
+

@@ -1,0 +1,413 @@
+"""The service's traffic schedule in process: the real app and runtime (OMPL/Ruckig in this process, a
+:class:`~service.robots.transport.LocalTransport` for the robots' side), four carts crossing.
+
+- the four-cart crossing posted at once: every goal accepted, the references sent to the trackers (with
+  their absolute t0) keep every pair of reference carts apart (dense sampling), GET /v1/traffic lists them;
+- a goal inside another cart's footprint: 409 GOAL_OCCUPIED naming the cart, nothing recorded or sent;
+- a goal that cannot be scheduled within the horizon waits (state ``waiting``, reason TRAFFIC), visible in
+  /v1/traffic; cancel and preempt work in that state; it is published once the blocking goal ends.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from fastapi.testclient import TestClient
+
+from harness import wait_until
+from planner.reference.codec import from_json as decode_reference
+from service.api.app import create_app
+from service.api.dependencies import get_runtime
+from service.goals import pipeline as goal_pipeline
+from service.goals.store import GoalStore
+from service.planning import InlinePlanner
+from service.robots.transport import LocalTransport
+from service.runtime import Runtime
+from service.settings import Settings
+from traffic.schedule import TrafficSchedule, TrafficSettings
+from wire.payloads import Cancel, Pose, Reference
+
+TOKEN = "test-token-traffic"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+CARTS = {f"cart{i + 1}": (0.0, float(i), 0.0) for i in range(4)}  # refcart up's layout
+GOALS = {f"cart{i + 1}": (3.0, float(3 - i), 0.0) for i in range(4)}  # four carts crossing
+RADIUS = 0.25  # [m] footprint
+DEADLINE = 10.0  # [s] (the blocking cart would still be in the way for ~40 s)
+
+
+@dataclass
+class App:
+    client: TestClient
+    runtime: Runtime
+    transport: LocalTransport
+
+    def post(self, robot: str, pose, **body) -> object:
+        return self.client.post(f"/v1/robots/{robot}/goals", json={"pose": list(pose), **body}, headers=AUTH)
+
+    def goal(self, gid: str) -> dict:
+        return self.client.get(f"/v1/goals/{gid}", headers=AUTH).json()
+
+    def references(self) -> dict[str, Reference]:
+        return {m.goal_id: m for _, m in self.transport.sent if isinstance(m, Reference)}
+
+
+@contextmanager
+def in_process(tmp: Path, horizon: float | None = None) -> Iterator[App]:
+    settings = Settings(
+        token=TOKEN,
+        open_reads=False,
+        db_path=tmp / "goals.sqlite3",
+        map_store=tmp / "map",
+        pose_stale_after=3600.0,
+        plan_time_budget=1.0,
+    )
+    transport = LocalTransport()
+    runtime = Runtime(settings, planner=InlinePlanner(), transport=transport)
+    if horizon is not None:
+        runtime.traffic.schedule = TrafficSchedule(
+            TrafficSettings(horizon=horizon), origin=math.floor(time.time())
+        )
+    for robot, (x, y, th) in CARTS.items():
+        transport.announce(robot, Pose(t=time.time(), x=x, y=y, theta=th))
+    app = create_app(settings)
+    app.dependency_overrides[get_runtime] = lambda: runtime
+    with TestClient(app) as client:
+        yield App(client, runtime, transport)
+
+
+def _min_clearance(refs: list[Reference]) -> float:
+    """Least footprint clearance [m] of the reference carts, sampled every 10 ms in absolute time."""
+    objs = [(m.t0, decode_reference(m.trajectory)) for m in refs]
+    t = np.arange(min(t0 for t0, _ in objs), max(t0 + r.duration for t0, r in objs) + 0.5, 0.01)
+    xy = []
+    for t0, r in objs:
+        s = r.sample(np.clip(t - t0, 0.0, r.duration))
+        xy.append(np.column_stack([s.x, s.y]))
+    return min(float(np.hypot(*(a - b).T).min()) - 2 * RADIUS for i, a in enumerate(xy) for b in xy[i + 1 :])
+
+
+def test_crossing_is_scheduled_without_a_collision(tmp_path):
+    with in_process(tmp_path) as app:
+        ids = {}
+        for robot, goal in GOALS.items():
+            r = app.post(robot, goal)
+            assert r.status_code == 202, r.text
+            assert r.json()["state"] == "accepted"
+            ids[robot] = r.json()["id"]
+        refs = app.references()
+        assert set(refs) == set(ids.values())
+        clearance = _min_clearance(list(refs.values()))
+        print(f"in-process crossing: least footprint clearance of the references {clearance:.3f} m")
+        assert clearance > 0.0
+        delays = [app.goal(ids[r])["trajectory"]["delay"] for r in GOALS]
+        assert delays[0] == 0.0 and max(delays) > 1.0, (
+            delays
+        )  # the first goes as planned, later ones are held
+        # positive control: the same goals as planned alone, started together, collide
+        alone = [
+            Reference(
+                goal_id=g,
+                robot=r,
+                mode="path",
+                t0=refs[g].t0,
+                goal=GOALS[r],
+                tolerance=(0.01, 0.02),
+                law=None,
+                trajectory=_plain(app, CARTS[r], GOALS[r]),
+                park=None,
+                d=None,
+            )
+            for r, g in ids.items()
+        ]
+        assert _min_clearance(alone) < 0.0
+        doc = app.client.get("/v1/traffic", headers=AUTH).json()
+        motion = {r["robot"]: r for r in doc["reservations"] if r["kind"] == "motion"}
+        assert set(motion) == set(GOALS) and all(motion[r]["goal_id"] == ids[r] for r in GOALS)
+        assert doc["waiting"] == [] and doc["margin"] == 0.1
+
+
+def _plain(app: App, start, goal) -> dict:
+    from planner.api import plan
+
+    return plan(start, goal).to_json()
+
+
+def test_goal_inside_another_cart_is_a_409_naming_it(tmp_path):
+    with in_process(tmp_path) as app:
+        r = app.post("cart1", (0.1, 1.0, 0.0))  # on cart2
+        assert r.status_code == 409, r.text
+        assert r.json()["code"] == "GOAL_OCCUPIED" and "cart2" in r.json()["detail"]
+        assert app.client.get("/v1/goals", headers=AUTH).json()["total"] == 0 and app.references() == {}
+        assert app.post("cart1", (1.5, -0.5, 0.0)).status_code == 202  # positive control: a free goal
+
+
+def _wait_for(pred, what: str):
+    return wait_until(pred, DEADLINE, 0.05, what)
+
+
+def test_waiting_goal_is_visible_cancelable_and_published_when_the_way_clears(tmp_path):
+    on_path = (1.5, 1.5, 0.0)  # halfway along cart2's way: no replan avoids it, only time does
+    with in_process(tmp_path, horizon=0.2) as app:
+        first = app.post("cart2", GOALS["cart2"], limits={"v_max": 0.1}).json()  # slow: long in the way
+        r = app.post("cart3", on_path)
+        assert r.status_code == 202, r.text
+        w = r.json()
+        assert w["state"] == "waiting" and w["reason"] == "TRAFFIC" and "cart2" in w["detail"]
+        assert w["id"] not in app.references()  # not published
+        doc = app.client.get("/v1/traffic", headers=AUTH).json()
+        assert [x["goal_id"] for x in doc["waiting"]] == [w["id"]] and doc["waiting"][0]["blocking"] == [
+            "cart2"
+        ]
+        # cancel in that state
+        c = app.client.delete(f"/v1/goals/{w['id']}", headers=AUTH)
+        assert c.status_code == 200 and c.json()["state"] == "canceled"
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+        # preempt in that state
+        w2 = app.post("cart3", on_path).json()
+        assert w2["state"] == "waiting"
+        w3 = app.post("cart3", on_path).json()
+        assert w3["state"] == "waiting" and app.goal(w2["id"])["state"] == "preempted"
+        # cart2 arrives: its tracker says so, its pose is at the goal -> cart3's goal is scheduled and sent
+        x, y, th = GOALS["cart2"]
+        app.transport.announce("cart2", Pose(t=time.time(), x=x, y=y, theta=th))
+        if hasattr(app.transport, "announce_tracker"):  # a tracker that speaks for cart2 (goals.owners)
+            app.transport.announce_tracker("trk")
+            app.transport.claim("cart2", "trk")
+        app.runtime.events.on_event(
+            "status",
+            "cart2",
+            {
+                "t": time.time(),
+                "robot": "cart2",
+                "tracker": "trk",
+                "goal_id": first["id"],
+                "state": "succeeded",
+                "reason": None,
+                "detail": None,
+            },
+        )
+        assert app.goal(first["id"])["state"] == "succeeded"
+        sent = _wait_for(lambda: app.references().get(w3["id"]), "the waiting goal to be published")
+        g3 = app.goal(w3["id"])
+        assert g3["state"] == "accepted" and g3["started_at"] == sent.t0
+        assert g3["trajectory"]["waited"] > 0.0 and g3["trajectory"]["delay"] >= 0.0
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+
+
+def test_idle_cart_near_the_start_is_planned_around_not_waited_for(tmp_path):
+    """Found while integrating: cart1's goal waited for ever ("blocked by cart5") behind an idle cart 0.73 m
+    ahead, which the planning map left out (too near the start for its conservative check) while the
+    conflict test refused the path through it.  Now both use the same radii: it is accepted and goes round."""
+    with in_process(tmp_path) as app:
+        app.transport.announce("cart5", Pose(t=time.time(), x=0.73, y=0.0, theta=0.0))
+        r = app.post("cart1", (2.5, 0.0, 0.0))
+        assert r.status_code == 202, r.text
+        assert r.json()["state"] == "accepted", r.json()
+        ref = decode_reference(app.references()[r.json()["id"]].trajectory)
+        s = ref.sample(np.linspace(0.0, ref.duration, 4000))
+        gap = float(np.hypot(np.asarray(s.x) - 0.73, np.asarray(s.y)).min()) - 2 * RADIUS
+        print(f"idle cart 0.73 m ahead: least footprint clearance of cart1's reference {gap:.3f} m")
+        assert gap > 0.1  # footprints apart by more than one tracking margin
+        assert ref.length > 2.55  # positive control: it went round, not through
+
+
+def _telemetry(robot: str, gid: str, pose, ref_pose, held: dict | None) -> dict:
+    return {
+        "t": time.time(),
+        "robot": robot,
+        "tracker": "trk",
+        "goal_id": gid,
+        "state": "executing",
+        "pose": tuple(pose),
+        "reference": tuple(ref_pose),
+        "error": (0.0, 0.0, 0.0),
+        "cmd": (0.0, 0.0),
+        "progress": None,
+        "held": held,
+    }
+
+
+def _status(app: App, robot: str, gid: str, state: str, detail: str | None = None) -> None:
+    status = {"t": time.time(), "robot": robot, "tracker": "trk", "goal_id": gid, "state": state,
+              "reason": None, "detail": detail}
+    app.runtime.events.on_event("status", robot, status)
+
+
+def _sent(app: App, gid: str) -> list:
+    return [m for _, m in app.transport.sent if getattr(m, "goal_id", None) == gid]
+
+
+def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_place(tmp_path):
+    """cart1 crosses the floor along y = 0; cart2's goal crosses cart1's path behind it.  cart1's tracker
+    reports a pose hold mid-path: the service reserves cart1's footprint where it stands, with no end, and
+    cart2's goal, which would now meet it, is re-timed in place: the goal itself goes ``waiting`` (TRAFFIC,
+    naming cart1), its tracker gets revision 1 of its reference, which stops the cart where it stands (no
+    cancel, no successor goal), then revision 2, rescheduled around cart1; at no moment are the two
+    reservations in conflict.  The tracker's statuses of the standing revision do not end the wait, the
+    scheduled one's do, and the goal ends ``succeeded`` under its own id.  The hold's end gives the rest of
+    cart1's path, shifted by the hold."""
+    with in_process(tmp_path) as app:
+        sched = app.runtime.traffic.schedule
+        for robot in ("cart1", "cart2"):
+            app.transport.announce_tracker("trk")
+            app.transport.claim(robot, "trk")
+        g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
+        g2 = app.post("cart2", (1.2, -1.3, -math.pi / 2)).json()
+        assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
+        _status(app, "cart2", g2["id"], "executing")
+        assert app.goal(g2["id"])["state"] == "executing"
+        ref1 = decode_reference(app.references()[g1["id"]].trajectory)
+        t0 = app.references()[g1["id"]].t0
+        tau = 3.5  # cart1 is held when its reference is here: on cart2's way
+        s = ref1.sample(tau)
+        at = (float(s.x), float(s.y), float(s.theta))
+        assert 0.8 < at[0] < 1.6, at
+        assert sched.check(time.time()) == []  # positive control: a safe schedule before
+        assert [m.rev for m in _sent(app, g2["id"])] == [0]
+        held = {"reason": "POSE_STALE", "since": t0 + tau, "duration": 0.5, "total": 0.5}
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+        res1 = sched.get("cart1")
+        assert res1.kind.value == "region" and math.isinf(res1.t_end) and res1.goal_id == g1["id"]
+        gap = float(np.hypot(res1.tracks[0].head[:, 0] - at[0], res1.tracks[0].head[:, 1] - at[1]).min())
+        assert gap < 0.05  # reserved where it stands
+        row = app.goal(g2["id"])
+        assert row["state"] == "waiting" and row["reason"] == "TRAFFIC" and "cart1" in row["detail"], row
+        assert app.runtime.traffic.retimed == 1
+        stand = _sent(app, g2["id"])[1]
+        assert isinstance(stand, Reference) and stand.rev == 1  # revision 1, not a cancel
+        ref2 = decode_reference(stand.trajectory)
+        x2, y2, _ = CARTS["cart2"]
+        end = ref2.sample(ref2.duration)
+        assert math.hypot(float(end.x) - x2, float(end.y) - y2) < 0.05 and ref2.duration > 60.0  # it stands
+        assert sched.check(time.time()) == []  # and was released with no conflict left
+        sent = _wait_for(
+            lambda: next((m for m in _sent(app, g2["id"]) if getattr(m, "rev", 0) == 2), None),
+            "cart2's goal rescheduled in place",
+        )
+        assert app.goal(g2["id"])["state"] == "accepted" and tuple(sent.goal) == (1.2, -1.3, -math.pi / 2)
+        assert not any(isinstance(m, Cancel) for m in _sent(app, g2["id"]))
+        assert sched.check(time.time()) == []
+        _status(app, "cart2", g2["id"], "executing", "re-timed (rev 2)")
+        assert app.goal(g2["id"])["state"] == "executing"
+        _status(app, "cart2", g2["id"], "succeeded")
+        assert app.goal(g2["id"])["state"] == "succeeded"
+        goals2 = app.client.get("/v1/goals", headers=AUTH, params={"robot": "cart2"}).json()["items"]
+        assert [g["id"] for g in goals2] == [g2["id"]]  # no successor goal
+        # the hold ends: the rest of cart1's path from where it stands, later by the hold
+        t_resume = time.time()
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
+        res1 = sched.get("cart1")
+        assert res1.kind.value == "motion" and res1.t_end >= t_resume + ref1.duration - tau
+        assert app.runtime.traffic.held.holds == {}
+
+
+def _wait_in_place_for_good(app: App) -> str:
+    """cart2's goal ends where cart1 is then held (a pose hold mid-path): re-timed in place, it stays
+    ``waiting`` (its goal lies in cart1's held footprint); returns its id."""
+    for robot in ("cart1", "cart2"):
+        app.transport.announce_tracker("trk")
+        app.transport.claim(robot, "trk")
+    g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
+    g2 = app.post("cart2", (1.6, 0.0, -math.pi / 2)).json()
+    assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
+    ref1, t0 = decode_reference(app.references()[g1["id"]].trajectory), app.references()[g1["id"]].t0
+    s = ref1.sample(3.5)
+    at = (float(s.x), float(s.y), float(s.theta))
+    held = {"reason": "POSE_STALE", "since": t0 + 3.5, "duration": 0.5, "total": 0.5}
+    app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+    _wait_for(lambda: "footprint of cart1" in (app.goal(g2["id"])["detail"] or ""), "the retry: no way")
+    assert app.goal(g2["id"])["state"] == "waiting"
+    assert [getattr(m, "rev", None) for m in _sent(app, g2["id"])] == [0, 1]  # the standing revision
+    return g2["id"]
+
+
+def test_a_goal_waiting_in_place_can_be_canceled_and_its_cart_is_told(tmp_path):
+    with in_process(tmp_path) as app:
+        gid = _wait_in_place_for_good(app)
+        assert not any(isinstance(m, Cancel) for m in _sent(app, gid))  # positive control
+        c = app.client.delete(f"/v1/goals/{gid}", headers=AUTH)
+        assert c.status_code == 200 and c.json()["state"] == "canceled", c.text
+        assert isinstance(_sent(app, gid)[-1], Cancel)  # its tracker stops the standing revision
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+        assert gid not in app.runtime.traffic.revs
+
+
+def test_a_goal_waiting_in_place_can_be_preempted_and_its_cart_is_told(tmp_path):
+    with in_process(tmp_path) as app:
+        gid = _wait_in_place_for_good(app)
+        new = app.post("cart2", (0.6, 1.5, 0.0)).json()
+        assert new["state"] in ("accepted", "waiting"), new
+        assert app.goal(gid)["state"] == "preempted"
+        last = [m for r, m in app.transport.sent if r == "cart2"][-1]
+        # the tracker is told: the new goal's reference preempts it there, or (the new goal waiting) a cancel
+        assert (isinstance(last, Reference) and last.goal_id == new["id"]) or (
+            isinstance(last, Cancel) and last.goal_id == gid
+        ), last
+        waiting = app.client.get("/v1/traffic", headers=AUTH).json()["waiting"]
+        assert gid not in [w["goal_id"] for w in waiting]
+
+
+def test_a_waiting_goal_leaves_waiting_for_a_tracker_state_only_when_the_schedule_publishes_it(tmp_path):
+    """The goal log's rule behind re-timing in place: the tracker still runs a waiting goal (its standing
+    revision), and its ``executing`` status must not end the wait; terminal states and a new wait detail
+    still apply, and the schedule's publication (``start_waiting``) moves it on."""
+    store = GoalStore(tmp_path / "g.sqlite3")
+    now = time.time()
+    for gid in ("w", "c"):
+        store.insert({"id": gid, "robot": "cart1", "mode": "path", "state": "executing", "pose": [1, 0, 0],
+                      "tolerance": [0.01, 0.02], "created_at": now, "updated_at": now}, None)
+        assert store.transition(gid, "waiting", "TRAFFIC", "waiting for traffic: x")["state"] == "waiting"
+    for state in ("executing", "accepted", "parking"):
+        assert store.transition("w", state) is None and store.get("w")["state"] == "waiting"
+    assert store.transition("w", "waiting", "TRAFFIC", "waiting for traffic: y")["detail"].endswith("y")
+    assert store.start_waiting("w", None, {}, now) and store.get("w")["state"] == "accepted"
+    assert store.transition("w", "executing", None, "re-timed (rev 2)")["state"] == "executing"  # control
+    assert store.transition("c", "canceled", "CANCELED")["state"] == "canceled"  # cancel while waiting
+
+
+def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
+    """Six carts stand in a ring around cart1's goal, too close for a cart to pass between them: planned
+    around them there is no path, so the goal is planned without them and waits (TRAFFIC, naming them) rather
+    than failing NO_PATH_FOUND; once one of them leaves, it is scheduled."""
+    centre = (3.0, 0.0)
+    ring = {
+        f"ring{i}": (centre[0] + 0.9 * math.cos(i * math.pi / 3), centre[1] + 0.9 * math.sin(i * math.pi / 3))
+        for i in range(6)
+    }
+    with in_process(tmp_path) as app:
+        for robot, (x, y) in ring.items():
+            app.transport.announce(robot, Pose(t=time.time(), x=x, y=y, theta=0.0))
+        r = app.post("cart1", (*centre, 0.0))
+        assert r.status_code == 202, r.text
+        w = r.json()
+        assert w["state"] == "waiting" and w["reason"] == "TRAFFIC" and "ring" in w["detail"], w
+        app.transport.announce("ring0", Pose(t=time.time(), x=6.0, y=-3.0, theta=0.0))  # one leaves
+        app.runtime.events.on_event("pose", "ring0", {"t": time.time(), "x": 6.0, "y": -3.0, "theta": 0.0})
+        sent = _wait_for(lambda: app.references().get(w["id"]), "the goal scheduled once the ring opened")
+        assert app.goal(w["id"])["state"] == "accepted" and sent.goal == (*centre, 0.0)
+
+
+def test_a_waiting_goal_whose_cart_is_gone_fails_pose_stale(tmp_path, monkeypatch):
+    """A waiting goal nothing can start (its robot offline, or frozen with no fresh pose) fails POSE_STALE
+    after ``STRANDED_AFTER`` instead of waiting for ever; while its robot is there it waits."""
+    monkeypatch.setattr(goal_pipeline, "STRANDED_AFTER", 0.3)
+    on_path = (1.5, 1.5, 0.0)
+    with in_process(tmp_path, horizon=0.2) as app:
+        app.post("cart2", GOALS["cart2"], limits={"v_max": 0.1})  # slow: long in the way
+        w = app.post("cart3", on_path).json()
+        assert w["state"] == "waiting", w
+        app.runtime.traffic.changed()  # a retry with cart3 still there: it goes on waiting (control)
+        time.sleep(0.5)
+        assert app.goal(w["id"])["state"] == "waiting"
+        app.transport.announce("cart3", None, online=False)  # cart3 is gone
+        app.runtime.traffic.changed()
+        _wait_for(lambda: app.goal(w["id"])["state"] == "failed", "the stranded goal to fail")
+        row = app.goal(w["id"])
+        assert row["reason"] == "POSE_STALE" and "cart3" in row["detail"], row
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
