@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import re
 
+import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from service.api.docs import install_docs
+
+pytestmark = pytest.mark.unit
 
 
 def test_docs_page_and_assets_are_local() -> None:

@@ -17,6 +17,8 @@ from fastapi.testclient import TestClient
 
 from service.api.guard import CSP, HttpGuard
 
+pytestmark = pytest.mark.process
+
 TOKEN = "s3cret"
 
 

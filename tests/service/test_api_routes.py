@@ -15,6 +15,8 @@ import pytest
 from harness import ROOT
 from harness.service import Service, start, start_service, wait_robots
 
+pytestmark = pytest.mark.process
+
 PREFIX = "bare"
 
 

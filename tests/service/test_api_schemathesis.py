@@ -7,8 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from harness.service import SERVICE_ARTIFACTS as ARTIFACTS
 from harness.service import start, start_service, wait_robots
+
+pytestmark = pytest.mark.process
 
 PREFIX = "fuzz"
 

@@ -40,6 +40,8 @@ from wire.errors import ProtocolError
 from wire.keys import RESERVED_ROBOT_IDS, ROBOT_ID_PATTERN, validate_robot_id
 from wire.payloads import Cancel, Pose, Reference
 
+pytestmark = pytest.mark.unit
+
 ROOT = Path(__file__).resolve().parents[2]
 TOKEN = "test-token-validation"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -15,6 +15,8 @@ import pytest
 from harness.service import Service
 from wire.states import TERMINAL_STATES
 
+pytestmark = pytest.mark.system
+
 TOL = (0.03, 0.05)  # [m, rad] goal tolerance used here
 
 

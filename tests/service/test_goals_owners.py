@@ -26,6 +26,8 @@ from service.runtime import Runtime
 from service.settings import Settings
 from wire.payloads import Cancel, Pose, Status
 
+pytestmark = pytest.mark.unit
+
 TOKEN = "test-token-owners"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 

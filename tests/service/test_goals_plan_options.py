@@ -26,6 +26,8 @@ from service.goals.plan import plan_request
 from service.settings import Settings
 from wire.payloads import Pose, Reference
 
+pytestmark = pytest.mark.unit
+
 BEHIND = [START[0] + 1.5, START[1] + 2.0, math.pi]  # beside the start, heading back (tests/planner)
 
 

@@ -13,8 +13,12 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from harness import Procs, ZenohHub, wait_until
 from harness.service import Service, start_service, wait_robots
+
+pytestmark = pytest.mark.process
 
 PREFIX = "reconcile"
 ROW_SPACING = 4.0  # [m] robot k sits at (0, k * ROW_SPACING)

@@ -25,6 +25,8 @@ from service.runtime import Runtime
 from service.settings import Settings
 from wire.payloads import Reference
 
+pytestmark = pytest.mark.unit
+
 
 def _goal() -> CheckedGoal:
     return check_goal("b1", GoalIn(pose=(1.0, 1.0, 0.0), mode="point"), (0.05, 0.1))

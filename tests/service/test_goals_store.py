@@ -5,7 +5,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import pytest
+
 from service.goals.store import GoalStore
+
+pytestmark = pytest.mark.unit
 
 
 def goal(i: int, robot: str = "r1", state: str = "accepted") -> dict:

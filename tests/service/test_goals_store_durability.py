@@ -21,10 +21,13 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 
 from harness import Procs, ZenohHub, wait_until
 from harness.service import start_service, wait_robots
 from service.goals.states import ACTIVE_STATES, GoalState
+
+pytestmark = pytest.mark.process
 
 PREFIX = "durable"
 ROBOTS = [f"d{i}" for i in range(1, 5)]

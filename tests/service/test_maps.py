@@ -29,6 +29,8 @@ from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, M
 from service.errors import MapInvalid
 from service.planning import InlinePlanner, PlanPool, map_job
 
+pytestmark = pytest.mark.process
+
 PREFIX = "maps"
 HEALTH_P99 = 0.050  # [s] /healthz while the largest map loads
 REFUSE_FAST = 1.0  # [s] a capped map is refused within this over HTTP

@@ -6,10 +6,14 @@ import os
 import socket
 from pathlib import Path
 
+import pytest
+
 from service.planning import InlinePlanner
 from service.robots.transport import LocalTransport
 from service.runtime import Runtime
 from service.settings import Settings
+
+pytestmark = pytest.mark.unit
 
 
 def test_metrics_carry_no_host_nor_pid(tmp_path: Path):

@@ -16,6 +16,8 @@ from service.api.errors import http_status
 from service.errors import PlannerUnavailable, PlanningFailed
 from service.planning import PlanPool, PlanRequest
 
+pytestmark = pytest.mark.process
+
 WALLED = {
     "bounds": [0.0, 0.0, 6.0, 4.0],
     "obstacles": [{"polygon": [[2.8, 0.0], [3.2, 0.0], [3.2, 3.0], [2.8, 3.0]]}],

@@ -14,6 +14,8 @@ import pytest
 
 from harness.service import start, start_service, wait_robots
 
+pytestmark = pytest.mark.process
+
 PREFIX = "load"
 HEALTH_P99 = 0.050  # [s] required bound
 BUDGET = 1.5  # [s] planner time budget: each unreachable goal uses all of it

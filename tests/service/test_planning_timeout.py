@@ -13,8 +13,12 @@ import json
 import time
 from pathlib import Path
 
+import pytest
+
 from harness import Procs, ZenohHub
 from harness.service import start_service, wait_robots
+
+pytestmark = pytest.mark.process
 
 PREFIX = "plantimeout"
 SIDE = 60.0  # [m] the map's side

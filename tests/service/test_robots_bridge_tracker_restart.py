@@ -11,10 +11,14 @@ from __future__ import annotations
 import asyncio
 import threading
 
+import pytest
+
 from harness import Recorder, ZenohHub, wait_until
 from service.robots.bridge import REFERENCE_MATCH_WAIT, ZenohBridge
 from session.zconf import ZenohSetup
 from wire.keys import Keys
+
+pytestmark = pytest.mark.process
 
 P = "restartref"
 TIMEOUT = 15.0  # [s] discovery on two loaded cores

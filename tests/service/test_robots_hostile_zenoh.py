@@ -24,6 +24,8 @@ from session import zconf
 from wire.keys import Keys
 from wire.payloads import Status
 
+pytestmark = pytest.mark.process
+
 PREFIX = "hostile"
 REAL = ("h1", "h2", "h3")
 MAX_ROBOTS = 40  # [-] REFCART_MAX_ROBOTS of this service

@@ -6,8 +6,11 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 
 from harness.service import start, start_service, wait_robots
+
+pytestmark = pytest.mark.process
 
 PREFIX = "restart"
 

@@ -40,6 +40,8 @@ from robots import sim_poses as simlib
 from session import acl, zconf
 from wire.errors import ProtocolError
 
+pytestmark = pytest.mark.process
+
 COMPOSE = ROOT / "docker-compose.yml"
 #: the services of the optional profile ros2 (docs/ros2.md); every other service has no profile
 ROS2_SERVICES = {"ros2-bridge", "ros2-robot", "ros2-adapter"}

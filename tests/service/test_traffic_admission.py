@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 
 from harness import wait_until
@@ -32,6 +33,8 @@ from service.runtime import Runtime
 from service.settings import Settings
 from traffic.schedule import TrafficSchedule, TrafficSettings
 from wire.payloads import Cancel, Pose, Reference
+
+pytestmark = pytest.mark.unit
 
 TOKEN = "test-token-traffic"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
