@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures as cf
 import importlib
-import json
 import logging
 import multiprocessing as mp
 import os
@@ -23,13 +22,16 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from planner.limits import Limits
 from planner.maps.limits import MapLimits
 from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, Reversing
 from planner.paths.costaware import Timing
 from service.errors import MapInvalid, PlannerUnavailable, PlanningFailed, PlanTimeout
+
+if TYPE_CHECKING:
+    from planner.reference.codec import Reference
 
 log = logging.getLogger("refcart.service.planning")
 
@@ -145,7 +147,6 @@ class PlanRequest:
     limits: Limits  # [m/s, m/s^2, m/s^3, rad/s, rad/s^2] bounds of the reference cart
     turning_radius: float | None  # [m] None = the planner's default
     time_budget: float  # [s] OMPL solve budget
-    dt: float  # [s] sample step of the reference JSON sent to the tracker
     # (x [m], y [m], clearance [m]) discs the cart's mid-axle point keeps out of: the other carts' held
     # footprints (service.traffic.admission), added to the map as circle obstacles
     keepouts: tuple[tuple[float, float, float], ...] = ()
@@ -160,8 +161,9 @@ class PlanRequest:
 def plan_job(req: PlanRequest) -> dict[str, Any]:
     """Run :func:`planner.api.plan` for ``req`` (in a worker) and return a picklable outcome.
 
-    Returns ``{"ok": True, "reference": dict, "duration" [s], "length" [m], "plan_time" [s]}`` or
-    ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.
+    Returns ``{"ok": True, "reference": Reference, "duration" [s], "length" [m], "plan_time" [s]}`` (the
+    planner's reference object itself, pickled back to the service: it is written to JSON once, for the
+    wire) or ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.
     """
     from planner.api import plan
     from planner.errors import PlannerError
@@ -188,12 +190,9 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             reverse_penalty=req.reverse_penalty,
             cusp_penalty=req.cusp_penalty,
         )
-        doc = ref.to_json(dt=req.dt)
-        if isinstance(doc, str):
-            doc = json.loads(doc)
         return {
             "ok": True,
-            "reference": doc,
+            "reference": ref,
             "duration": float(ref.duration),
             "length": float(ref.length),
             "plan_time": time.perf_counter() - t0,
@@ -215,7 +214,7 @@ def _rs_segments(ref: Any) -> list[Any]:
 
 @dataclass(frozen=True)
 class PlanResult:
-    reference: dict[str, Any]  # planner reference JSON (kind "trajectory")
+    reference: Reference  # the planned reference cart (planner.reference.codec.Reference)
     duration: float  # [s]
     length: float  # [m]
     plan_time: float  # [s] wall time from submission to result, queueing included
@@ -313,16 +312,21 @@ class PlanPool:
     map_builder : callable, optional
         The job that builds a map in a worker, ``(map_ref, limits) -> dict`` (default :func:`map_job`);
         a module-level function, since it is sent to the worker by name.
+    planner : callable, optional
+        The job that plans in a worker, ``PlanRequest -> dict`` (default :func:`plan_job`), module-level
+        for the same reason.
     """
 
     def __init__(self, workers: int = 2, nice: int = 5, grace: float = 10.0,
                  map_limits: MapLimits | None = None,
-                 map_builder: Callable[[tuple[str, int], MapLimits], dict[str, Any]] | None = None) -> None:
+                 map_builder: Callable[[tuple[str, int], MapLimits], dict[str, Any]] | None = None,
+                 planner: Callable[[PlanRequest], dict[str, Any]] | None = None) -> None:
         self.workers = workers
         self.nice = nice
         self.grace = grace
         self.map_limits = map_limits or MapLimits()
         self.map_builder = map_builder or map_job
+        self.planner = planner or plan_job
         self._ctx = mp.get_context("forkserver")
         self._pool: cf.ProcessPoolExecutor | None = None
         self.in_flight = 0
@@ -419,7 +423,7 @@ class PlanPool:
         t0 = time.perf_counter()
         self.in_flight += 1
         try:
-            fut = loop.run_in_executor(pool, plan_job, req)
+            fut = loop.run_in_executor(pool, self.planner, req)
             # queueing behind other plans is allowed for; a single plan never gets more than budget+grace
             limit = req.time_budget * (1 + self.in_flight / self.workers) + self.grace
             out = await asyncio.wait_for(fut, limit)

@@ -35,6 +35,7 @@ import uuid
 from dataclasses import dataclass
 from typing import Any
 
+from planner.reference import codec
 from service import errors
 from service.api.schemas import GoalIn
 from service.goals.checks import CheckedGoal, check_goal
@@ -151,6 +152,12 @@ class GoalPipeline:
         finally:
             self._metrics.goals_submitted.labels(Mode(body.mode).value, outcome).inc()
 
+    def _document(self, plan: Plan) -> dict[str, Any] | None:
+        """The reference's JSON document, written once: the same one goes on the wire and in the log."""
+        if plan.reference is None:
+            return None
+        return codec.to_json(plan.reference, dt=self._settings.trajectory_dt)
+
     def _lock(self, robot: str) -> asyncio.Lock:
         return self._locks.setdefault(robot, asyncio.Lock())
 
@@ -195,14 +202,15 @@ class GoalPipeline:
         goal_id = uuid.uuid4().hex
         check_t0(t0)
         try:
-            payload = reference_payload(goal, goal_id, t0, plan.reference)
+            doc = self._document(plan)
+            payload = reference_payload(goal, goal_id, t0, doc)
         except ProtocolError as exc:
             raise errors.InvalidRequest(str(exc), field=exc.field or "body") from exc
-        prev = self._insert(goal, goal_id, plan, t0)
+        prev = self._insert(goal, goal_id, plan, t0, reference=_text(doc))
         return Recorded(goal_id, goal.robot, payload, t0, prev["id"] if prev is not None else None)
 
     def _insert(self, goal: CheckedGoal, goal_id: str, plan: Plan, now: float,
-                waiting: str | None = None) -> dict[str, Any] | None:
+                waiting: str | None = None, reference: str | None = None) -> dict[str, Any] | None:
         """Insert the goal in the log and preempt the robot's previous active goal.
 
         Parameters
@@ -210,11 +218,13 @@ class GoalPipeline:
         goal : CheckedGoal
         goal_id : str
         plan : Plan
-            Its summary is recorded; its reference too unless the goal waits.
+            Its summary is recorded.
         now : float
             [s UNIX] the record's time (an accepted goal's start ``t0``).
         waiting : str, optional
             The detail of a goal recorded ``waiting`` (reason ``TRAFFIC``); None records it ``accepted``.
+        reference : str, optional
+            The JSON text of the reference sent (an accepted path goal), recorded with the goal.
 
         Returns
         -------
@@ -236,12 +246,10 @@ class GoalPipeline:
             "started_at": now if waiting is None else None,
             "summary": plan.summary.model_dump(mode="json"),
         }
-        reference = None
         if waiting is not None:
             record["reason"] = TRAFFIC
             record["detail"] = waiting
-        elif plan.reference is not None:
-            reference = json.dumps(plan.reference, allow_nan=False)
+            reference = None
         self._store.insert(record, reference)
         if prev is not None:
             self._store.transition(prev["id"], GoalState.PREEMPTED.value, "PREEMPTED",
@@ -426,9 +434,9 @@ class GoalPipeline:
             last = self._traffic.revision(w.goal_id)
             rev = 0 if last is None else last + 1  # in place: the next revision
             self._traffic.published(w.goal_id, rev)
-            payload = reference_payload(w.goal, w.goal_id, adm.t0, plan.reference, rev)
-            reference = None if plan.reference is None else json.dumps(plan.reference, allow_nan=False)
-            self._store.start_waiting(w.goal_id, reference, plan.summary.model_dump(mode="json"), adm.t0)
+            doc = self._document(plan)
+            payload = reference_payload(w.goal, w.goal_id, adm.t0, doc, rev)
+            self._store.start_waiting(w.goal_id, _text(doc), plan.summary.model_dump(mode="json"), adm.t0)
             self._traffic.named(w.goal.robot, w.goal_id)
             await self.publish(Recorded(w.goal_id, w.goal.robot, payload, adm.t0, None))
 
@@ -446,3 +454,8 @@ class GoalPipeline:
                 await task
             except (asyncio.CancelledError, Exception):  # noqa: BLE001 - stopping anyway
                 pass
+
+
+def _text(doc: dict[str, Any] | None) -> str | None:
+    """The JSON text of a reference document as the goal log keeps it (NaN and Inf refused)."""
+    return None if doc is None else json.dumps(doc, allow_nan=False)

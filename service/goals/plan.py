@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
 
 from planner.limits import Limits
+from planner.reference.codec import Reference
 from service import errors
 from service.api.schemas import DEFAULT_REVERSING, DEFAULT_TIMING, PlanningOut, TrajectorySummary
 from service.goals.checks import CheckedGoal
@@ -46,7 +46,7 @@ class Plan:
     """A goal's plan: where it starts, its reference, the summary its record shows."""
 
     start: Pose3  # [m, m, rad] the robot's pose the goal starts from
-    reference: dict[str, Any] | None  # planner reference JSON (mode path); None for park and point
+    reference: Reference | None  # the planned reference cart (mode path); None for park and point
     summary: TrajectorySummary
 
 
@@ -62,7 +62,6 @@ def plan_request(
         limits=Limits.from_dict(goal.limits),
         turning_radius=settings.turning_radius,
         time_budget=settings.plan_time_budget,
-        dt=settings.trajectory_dt,
         timing=opts.timing,
         reversing=opts.reversing,
         reverse_penalty=opts.reverse_penalty,

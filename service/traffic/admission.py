@@ -35,7 +35,6 @@ from typing import Any
 
 from planner.errors import PlannerError
 from planner.limits import Limits
-from planner.reference import codec
 from service import errors
 from service.goals.checks import CheckedGoal
 from service.goals.plan import Plan, plan_request
@@ -221,7 +220,7 @@ class Traffic:
         t0 = time.time()
         if goal.mode != Mode.PATH:
             return self._admit_region(goal, plan, t0)
-        ref = codec.from_json(plan.reference)
+        ref = plan.reference
         out = sched.schedule(robot, None, ref, t0)
         if out.status == ScheduleStatus.WAIT and out.blocking:
             keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits)
@@ -229,7 +228,7 @@ class Traffic:
             if replanned is not None:
                 t0 = time.time()
                 plan = replanned
-                out = sched.schedule(robot, None, codec.from_json(plan.reference), t0)
+                out = sched.schedule(robot, None, plan.reference, t0)
                 if out.status == ScheduleStatus.OK:
                     out.resolution = type(out.resolution)("REPLAN")
         if out.status == ScheduleStatus.GOAL_OCCUPIED:
@@ -237,12 +236,11 @@ class Traffic:
         if out.status == ScheduleStatus.WAIT:
             return Admission(True, plan, t0, out, out.detail, out.blocking)
         sched.commit(out)
-        doc = out.reference.to_json(dt=self._settings.trajectory_dt)
         summary = plan.summary.model_copy(
             update={"duration": float(out.reference.duration), "delay": out.delay}
         )
         self._admitted[robot] = (goal, plan)
-        return Admission(False, Plan(plan.start, doc, summary), t0, out)
+        return Admission(False, Plan(plan.start, out.reference, summary), t0, out)
 
     def _admit_region(self, goal: CheckedGoal, plan: Plan, t0: float) -> Admission:
         sched = self.schedule

@@ -467,10 +467,10 @@ def test_plan_request_is_typed_frozen_and_pickles():
     goal = checks.check_goal("b1", body, (0.05, 0.1))
     req = plan_request(goal, START, ("/maps/m.json", 3), Settings(turning_radius=0.5))
     assert req == PlanRequest(START, (2.0, 1.0, 0.5), ("/maps/m.json", 3), Limits(v_max=0.4), 0.5,
-                              Settings().plan_time_budget, Settings().trajectory_dt)
+                              Settings().plan_time_budget)
     assert pickle.loads(pickle.dumps(req)) == req
     with pytest.raises(FrozenInstanceError):
-        req.dt = 1.0
+        req.time_budget = 1.0
     assert goal.tolerance == (0.05, 0.1) and goal.limits == {"v_max": 0.4}
 
 

@@ -42,11 +42,12 @@ def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
         try:
             await pool.warm(map_ref)
             kw = {"map_ref": map_ref, "limits": Limits(v_max=0.4), "turning_radius": None,
-                  "time_budget": 0.6, "dt": 0.25}
+                  "time_budget": 0.6}
             # around the wall: a real plan, timed, its JSON ready for the tracker
             res = await pool.plan(PlanRequest((1.0, 1.0, 0.0), (5.0, 1.0, 0.0), **kw))
-            assert res.reference["kind"] == "trajectory" and res.length > 4.0 and res.duration > 0
-            assert max(abs(v) for v in res.reference["samples"]["v"]) <= 0.4 + 1e-9
+            doc = res.reference.to_json(dt=0.25)  # the planned reference, as the service sends it
+            assert doc["kind"] == "trajectory" and res.length > 4.0 and res.duration > 0
+            assert max(abs(v) for v in doc["samples"]["v"]) <= 0.4 + 1e-9
             # planner errors keep their code
             with pytest.raises(PlanningFailed) as e:
                 await pool.plan(PlanRequest((1.0, 1.0, 0.0), (3.0, 1.0, 0.0), **kw))
