@@ -2,7 +2,7 @@
 
 Each numeric field carries its unit and a one-line description in its ``metadata`` (``unit``,
 ``help``); ``refcart tracker`` builds its flags, defaults and help strings from them
-(:mod:`tracker.process_cli`), so a default is written once, here.  The cart geometry and wheel
+(:mod:`tracker.cli`), so a default is written once, here.  The cart geometry and wheel
 limit come from :data:`control.cart.DEFAULT_CART`.
 
 This module is light (standard library, :mod:`control.cart`, :mod:`wire.payloads`): the law

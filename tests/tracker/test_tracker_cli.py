@@ -59,10 +59,10 @@ def test_send_without_a_tracker_says_so(tmp_path):
 def tracker_parser():
     import argparse
 
-    from tracker import process_cli
+    from tracker import cli
 
     parser = argparse.ArgumentParser(prog="refcart")
-    process_cli.register(parser.add_subparsers(dest="command", required=True))
+    cli.register(parser.add_subparsers(dest="command", required=True))
     return parser
 
 
@@ -70,8 +70,8 @@ def test_tracker_flags_take_defaults_and_help_from_the_params():
     import dataclasses
 
     from control.cart import DEFAULT_CART
+    from tracker.cli import params_from_args
     from tracker.params import TrackerParams, numeric_fields
-    from tracker.process_cli import params_from_args
 
     parser = tracker_parser()
     params = params_from_args(parser.parse_args(["tracker", "--id", "t-cli"]))
@@ -92,7 +92,7 @@ def test_tracker_flags_take_defaults_and_help_from_the_params():
 
 
 def test_tracker_flags_reach_the_params():
-    from tracker.process_cli import params_from_args
+    from tracker.cli import params_from_args
 
     args = tracker_parser().parse_args([
         "tracker", "--id", "t-cli", "--pose-timeout", "0.5", "--stop-hold", "0", "--stats-window", "7",
