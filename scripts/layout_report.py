@@ -28,6 +28,8 @@ def report(root: Path, packages: list[str]) -> dict:
         "largest": sorted(((str(mods[m].relative_to(root)), n) for m, n in lines.items()),
                           key=lambda x: -x[1])[:10],
         "packages": {k: sorted(v) for k, v in sorted(package_graph(g).items())},
+        "packages_lazy": {k: sorted(v - set(package_graph(g).get(k, ())))
+                          for k, v in sorted(package_graph(graph(root, packages, depth="any")).items())},
         "cycles": cycles(g),
         "cycles_any_depth": cycles(graph(root, packages, depth="any")),
     }
@@ -37,8 +39,12 @@ def markdown(r: dict) -> str:
     out = [f"{r['modules']} modules, {r['lines']} lines.", "", "| folder | modules |", "|---|---|"]
     out += [f"| `{k}/` | {v} |" for k, v in r["folders"].items()]
     out += ["", "| largest module | lines |", "|---|---|"] + [f"| `{k}` | {v} |" for k, v in r["largest"]]
-    out += ["", "| package | imports |", "|---|---|"]
-    out += [f"| `{k}` | {', '.join(f'`{d}`' for d in v) or '—'} |" for k, v in r["packages"].items()]
+    out += ["", "| package | imports at module level | and only inside functions |", "|---|---|---|"]
+    def names(pkgs: list[str]) -> str:
+        return ", ".join(f"`{d}`" for d in pkgs) or "—"
+
+    for k, v in r["packages"].items():
+        out.append(f"| `{k}` | {names(v)} | {names(r['packages_lazy'].get(k, []))} |")
     out.append("")
     for title, key in (("Module-level import cycles", "cycles"),
                        ("Cycles counting imports inside functions", "cycles_any_depth")):
