@@ -45,6 +45,7 @@ def test_import_contract_is_kept() -> None:
         ("traffic/schedule.py", "import service.errors  # noqa\n", "traffic.schedule"),
         ("traffic/schedule.py", "import tracker.params  # noqa\n", "traffic.schedule"),
         ("wire/keys.py", "import session.zconf  # noqa\n", "wire.keys"),
+        ("wire/keys.py", "import control.kinematics  # noqa\n", "wire.keys"),
         ("process/loop.py", "import wire.keys  # noqa\n", "process.loop"),
         ("session/zconf.py", "import offline.cli  # noqa\n", "session.zconf"),
         ("service/planning.py", "import traffic.testing.sim  # noqa\n", "service.planning"),
