@@ -1,7 +1,7 @@
 """Goal modes, goal states (with the active and terminal sets) and reason codes: their one home.
 
 The service's goal log uses these states plus ``aborted`` (a goal no tracker finished, see
-``service.schemas.GoalState``); the SDK mirrors them (a test checks the copies match).
+``service.goals.states.GoalState``); the SDK mirrors them (a test checks the copies match).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ class GoalState(enum.StrEnum):
 
 #: states a tracker reports while it drives a goal
 ACTIVE_STATES = frozenset({GoalState.ACCEPTED, GoalState.EXECUTING, GoalState.PARKING})
-#: states a goal ends in on the wire (the service's goal log adds ``aborted``, see service.schemas)
+#: states a goal ends in on the wire (the service's goal log adds ``aborted``, see service.goals.states)
 TERMINAL_STATES = frozenset({GoalState.SUCCEEDED, GoalState.FAILED, GoalState.CANCELED, GoalState.PREEMPTED})
 
 

@@ -348,7 +348,7 @@ def test_tokens_of_each_role(system: System):
     try:
         want = {k for _, k in allowed}
         wait_until(lambda: want <= _router_tokens(system), ARRIVE_TIMEOUT, message=f"tokens {want}")
-        # the service's history liveliness subscriber (as service.bridge) sees them too
+        # the service's history liveliness subscriber (as service.robots.bridge) sees them too
         live = Inbox()
         sub = system.s["service"].liveliness().declare_subscriber(f"{P}/alive/**", live, history=True)
         try:
