@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from planner.reference import codec
+from process.tasks import cancel_and_wait
 from service import errors
 from service.api.schemas import GoalIn
 from service.goals.checks import CheckedGoal, check_goal
@@ -448,12 +449,7 @@ class GoalPipeline:
 
     async def stop(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            try:
-                await task
-            except (asyncio.CancelledError, Exception):  # noqa: BLE001 - stopping anyway
-                pass
+        await cancel_and_wait(task)
 
 
 def _text(doc: dict[str, Any] | None) -> str | None:

@@ -52,6 +52,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
+from process.tasks import cancel_and_wait
 from service.goals.owners import GoalOwners
 from service.goals.states import ACTIVE_STATES
 from service.goals.store import GoalStore
@@ -208,12 +209,7 @@ class Reconciler:
 
     async def stop(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            try:
-                await task
-            except (asyncio.CancelledError, Exception):  # noqa: BLE001 - stopping anyway
-                pass
+        await cancel_and_wait(task)
 
     def _can_query(self) -> bool:
         return getattr(self._link(), "session", None) is not None or hasattr(
