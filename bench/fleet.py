@@ -4,7 +4,7 @@ Method: on loopback, a Zenoh router process (``python -m session.router``; the b
 client: a callback of a router in this process would stall the routing), ``refcart sim --robots N`` (50 Hz
 poses, sent as pose batches) and K ``refcart tracker --fleet`` processes at 50 Hz. Every cart gets a park
 goal with a 0.1 mm tolerance, so all stay active throughout. Each robot has an owner and one standby (the
-top two trackers by rendezvous rank, :mod:`tracker.standby`): only those two evaluate its goal. The run
+top two trackers by rendezvous rank, :mod:`tracker.fleet.standby`): only those two evaluate its goal. The run
 starts with three trackers; after a warm-up each tracker's own statistics (``P/tracker/<id>/stats``, a
 window of exactly the measured interval) give the carts it evaluates (``active``) and its tick time p50/p99;
 the claim tokens ``P/claim/*/*`` give the carts it drives. Then the newest tracker is SIGKILLed: the

@@ -92,7 +92,7 @@ def path_reference(robot: str, goal_id: str, start, goal, t0: float | None = Non
 
 def tracker_ids_splitting(robots: list[str], n: int = 2, base: str = "trk") -> list[str]:
     """Tracker ids such that each of the ``n`` trackers owns at least one robot (deterministic)."""
-    from tracker.claims import rendezvous_owner
+    from tracker.fleet.claims import rendezvous_owner
 
     for k in range(1000):
         ids = [f"{base}{chr(ord('a') + j)}{k}" for j in range(n)]

@@ -35,8 +35,8 @@ def test_import_contract_is_kept() -> None:
         # positive controls: each arrow climbs a layer, and the contract must name it
         ("control/kinematics.py", "import planner.limits  # noqa\n", "control.kinematics"),
         ("planner/limits.py", "import wire.keys  # noqa\n", "planner.limits"),
-        ("wire/keys.py", "import tracker.claims  # noqa\n", "wire.keys"),
-        ("tracker/claims.py", "import service.errors  # noqa\n", "tracker.claims"),
+        ("wire/keys.py", "import tracker.fleet.claims  # noqa\n", "wire.keys"),
+        ("tracker/fleet/claims.py", "import service.errors  # noqa\n", "tracker.fleet.claims"),
         ("robots/sim.py", "import clients.sdk  # noqa\n", "robots.sim"),
         ("service/errors.py", "import refcart.main  # noqa\n", "service.errors"),
         ("control/laws.py", "import zenoh  # noqa\n", "control.laws"),

@@ -16,7 +16,7 @@ from process.cliargs import add_process_logging, int_range, setup_logging
 from process.cliargs import floats as _floats
 from process.cliargs import nonneg as _nonneg
 from process.cliargs import positive as _pos
-from tracker.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT
+from tracker.fleet.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT
 from tracker.params import DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW, TrackerParams, numeric_fields
 from wire.payloads import DEFAULT_PARK, DEFAULT_TOLERANCE
 
@@ -150,7 +150,7 @@ def run_tracker(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
     session = open_session(setup_from_args(args))
     if getattr(args, "fleet", False):
-        from tracker.fleet import FleetTrackerNode
+        from tracker.fleet.node import FleetTrackerNode
 
         node = FleetTrackerNode(session, params, keys, settle=args.settle, stall_limit=args.stall_limit)
     else:

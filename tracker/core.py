@@ -13,8 +13,9 @@ collaborators that are each given only what they need:
 - :func:`tracker.limiter.limit` with :class:`tracker.limiter.CommandLimits`: the command limits;
 - :class:`tracker.reports.Reports` (slot table, read only): state and progress for telemetry;
 - an :class:`tracker.ownership.Ownership` policy: which carts this tracker runs and speaks for
-  (:class:`tracker.ownership.SoleOwnership`, every cart, by default; :class:`tracker.fleet.FleetOwnership`
-  for a fleet tracker), called before and after each tick and at shutdown.
+  (:class:`tracker.ownership.SoleOwnership`, every cart, by default;
+  :class:`tracker.fleet.ownership.FleetOwnership` for a fleet tracker), called before and after each tick
+  and at shutdown.
 
 ``finish`` is the core's :meth:`TrackerCore._finish`: the one place a goal ends (event, phase, command).
 :class:`tracker.node.TrackerNode` puts the core on Zenoh.

@@ -17,7 +17,7 @@ The node records every status it publishes (:meth:`record`, control loop) and ha
 that are due (:meth:`due`) to the same worker that publishes statuses, in order: a repeat is never
 published after a newer status of the same goal.
 
-A fleet hand-over keeps both sides answering (:mod:`tracker.fleet`): the tracker that takes a goal
+A fleet hand-over keeps both sides answering (:mod:`tracker.fleet.node`): the tracker that takes a goal
 over records its state even when the wire already says it (:meth:`record` of a status it does not
 publish at once: its repeats publish it), and every tracker takes the statuses other trackers publish
 about the robots it has recorded (:meth:`observe`): a goal it handed over is answered with the newest

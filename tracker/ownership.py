@@ -12,7 +12,7 @@ A :class:`tracker.core.TrackerCore` and its :class:`tracker.node.TrackerNode` as
   (goal states to record on the board without publishing them).
 
 :class:`SoleOwnership`, the default, is a single tracker's: it owns every cart and speaks for every
-one.  A fleet tracker's is :class:`tracker.fleet.FleetOwnership`.
+one.  A fleet tracker's is :class:`tracker.fleet.ownership.FleetOwnership`.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracker.claims import (
+from tracker.fleet.claims import (
     ClaimArbiter,
     ClaimOp,
     ClaimState,

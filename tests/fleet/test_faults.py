@@ -28,7 +28,7 @@ from harness.fleet import (
     runs,
     tracker_ids_splitting,
 )
-from tracker.claims import rendezvous_owner
+from tracker.fleet.claims import rendezvous_owner
 
 pytestmark = [pytest.mark.system, pytest.mark.slow]
 

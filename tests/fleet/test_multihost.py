@@ -36,7 +36,7 @@ from harness import ARTIFACTS, Recorder, wait_until
 from harness.fleet import MIN_HANDOVER_GAP, START_TIMEOUT, assert_exclusive, tracker_ids_splitting
 from robots.sim import default_poses
 from session.zconf import build_config
-from tracker.claims import rendezvous_owner
+from tracker.fleet.claims import rendezvous_owner
 from wire.keys import Keys
 
 pytestmark = [pytest.mark.system, pytest.mark.slow]

@@ -18,8 +18,8 @@ import pytest
 from harness import Observer, wait_until
 from harness.fleet import make_stack
 from robots.sim import default_poses
-from tracker.claims import rendezvous_ranking
-from tracker.standby import HotSet
+from tracker.fleet.claims import rendezvous_ranking
+from tracker.fleet.standby import HotSet
 
 pytestmark = [pytest.mark.system, pytest.mark.slow]
 

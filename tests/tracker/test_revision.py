@@ -18,7 +18,7 @@ from control import kinematics as kin
 from planner.api import plan
 from planner.reference.standing import standing_reference
 from tracker.core import TrackerCore
-from tracker.fleet import FleetOwnership
+from tracker.fleet.ownership import FleetOwnership
 from tracker.goals import Event
 from tracker.params import TrackerParams
 from wire.payloads import Reference
@@ -124,7 +124,7 @@ def test_another_goal_id_still_preempts():
 
 
 class _Member:
-    """What :class:`tracker.standby.HotStandby` reads of its fleet member (pure)."""
+    """What :class:`tracker.fleet.standby.HotStandby` reads of its fleet member (pure)."""
 
     def __init__(self) -> None:
         self.wire_status: dict = {}

@@ -1,38 +1,29 @@
-"""A tracker sharing one fleet with others: its ownership policy and its node.
+"""The ownership policy of a tracker sharing one fleet with others.
 
 :class:`FleetOwnership` is the :class:`tracker.ownership.Ownership` policy of a fleet tracker: its core
 runs the goals of the robots it owns or stands by for (the top two of each robot's rendezvous ranking,
-:class:`tracker.standby.HotStandby`; the same references and poses reach both, so their goal states
+:class:`tracker.fleet.standby.HotStandby`; the same references and poses reach both, so their goal states
 follow the same course), and it publishes commands (each with its claim's epoch), status and telemetry
-only for the robots it owns (:class:`tracker.member.FleetMember`).  When it takes a robot over it
+only for the robots it owns (:class:`tracker.fleet.member.FleetMember`).  When it takes a robot over it
 continues the same time-indexed reference from where it stands, and publishes the goal's state if the
 previous owner had not.
 
-:class:`FleetTrackerNode` is a :class:`tracker.node.TrackerNode` whose core has that policy.
-
-Run with ``refcart tracker --fleet`` (see ``docs/deploy.md``).
+Its node is :class:`tracker.fleet.node.FleetTrackerNode` (``refcart tracker --fleet``, ``docs/deploy.md``).
 """
 
 from __future__ import annotations
 
-import json
 import logging
-from typing import Any
 
 import numpy as np
 
-from tracker.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT
 from tracker.core import TrackerCore
+from tracker.fleet.member import FleetMember
+from tracker.fleet.standby import HotSet, HotStandby
 from tracker.goals import Event, Goal
-from tracker.member import FleetMember
-from tracker.node import TrackerNode
 from tracker.ownership import Ownership, Stop
-from tracker.params import TrackerParams
-from tracker.standby import HotSet, HotStandby
-from wire.keys import Keys
-from wire.payloads import Status
 
-__all__ = ["CLAIM_POSE_AGE", "FleetOwnership", "FleetTrackerNode", "UNREACHABLE_POSE_AGE"]
+__all__ = ["CLAIM_POSE_AGE", "FleetOwnership", "UNREACHABLE_POSE_AGE"]
 
 log = logging.getLogger("refcart.fleet")
 
@@ -170,44 +161,3 @@ class FleetOwnership(Ownership):
     def take_quiet(self) -> list[Event]:
         quiet, self.standby.quiet = self.standby.quiet, []
         return quiet
-
-
-class FleetTrackerNode(TrackerNode):
-    """A tracker that shares the fleet with the other ``--fleet`` trackers under the same prefix.
-
-    Parameters
-    ----------
-    session : zenoh.Session
-    params : TrackerParams, optional
-    keys : Keys, optional
-    settle, stall_limit : float
-        [s] see :class:`tracker.claims.ClaimArbiter`.
-    """
-
-    def __init__(self, session: Any, params: TrackerParams | None = None, keys: Keys | None = None,
-                 settle: float = DEFAULT_SETTLE, stall_limit: float = DEFAULT_STALL_LIMIT, **kw: Any):
-        params = params or TrackerParams()
-        keys = keys or Keys()
-        policy = FleetOwnership(params.tracker_id)
-        core = TrackerCore(params, policy=policy)
-        super().__init__(session, params, keys, core=core, **kw)
-        self.member = FleetMember(session, keys, self.tid, settle=settle, stall_limit=stall_limit)
-        n = self.member.catch_up(policy.standby.continue_goal, want=policy.wants)
-        if n:
-            log.info("caught up with %d running reference(s)", n)
-        policy.join(self.member)
-        self.member.status_listener = self._observe_status
-        self.member.announce()
-
-    def _observe_status(self, payload: bytes) -> None:
-        """Another tracker's status (Zenoh thread): the goal board keeps it for robots it has recorded."""
-        try:
-            st = Status.from_dict(json.loads(payload))
-        except (ValueError, TypeError, RecursionError):  # ProtocolError is a ValueError
-            return
-        self.goals.observe(st, payload)
-
-    def close(self) -> None:
-        self.member.close()
-        super().close()
-

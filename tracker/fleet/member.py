@@ -1,6 +1,6 @@
-"""One tracker's membership in the fleet: the claims of :mod:`tracker.claims` on Zenoh liveliness.
+"""One tracker's membership in the fleet: the claims of :mod:`tracker.fleet.claims` on Zenoh liveliness.
 
-:class:`FleetMember` is the Zenoh side of a :class:`~tracker.claims.ClaimArbiter`: it watches the
+:class:`FleetMember` is the Zenoh side of a :class:`~tracker.fleet.claims.ClaimArbiter`: it watches the
 tracker tokens ``P/alive/tracker/*`` and the claim tokens ``P/claim/*/*``, declares and undeclares
 this tracker's claims and their claim records (the epoch of each claim, ``P/fleet/epoch/*/*/*``),
 remembers every robot's newest reference and status, and answers the catch-up query
@@ -17,7 +17,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from tracker.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT, ClaimArbiter, ClaimOp
+from tracker.fleet.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT, ClaimArbiter, ClaimOp
 from wire.errors import ProtocolError
 from wire.keys import Keys
 from wire.payloads import Reference, decode_reference_message
@@ -42,7 +42,7 @@ class FleetMember:
     keys : Keys
     tracker_id : str
     settle, stall_limit : float
-        [s] see :class:`~tracker.claims.ClaimArbiter`.
+        [s] see :class:`~tracker.fleet.claims.ClaimArbiter`.
     """
 
     def __init__(self, session: Any, keys: Keys, tracker_id: str, settle: float = DEFAULT_SETTLE,
@@ -171,7 +171,7 @@ class FleetMember:
     def catch_up(self, continue_goal: Callable[[str, Reference], None],
                  want: Callable[[str], bool] | None = None) -> int:
         """Ask the other trackers for the running references, keep them all and hand to
-        ``continue_goal(robot, msg)`` (:meth:`tracker.standby.HotStandby.continue_goal`) those of the
+        ``continue_goal(robot, msg)`` (:meth:`tracker.fleet.standby.HotStandby.continue_goal`) those of the
         robots ``want`` selects (default: every one).
 
         Returns the number of references handed on.

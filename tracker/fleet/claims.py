@@ -2,7 +2,7 @@
 
 Pure logic (standard library only, no Zenoh): :class:`ClaimArbiter` is fed what a tracker sees
 through Zenoh liveliness and returns the liveliness operations to perform; the Zenoh adapter is
-:mod:`tracker.member`.  The scheme (see ``docs/deploy.md``):
+:mod:`tracker.fleet.member`.  The scheme (see ``docs/deploy.md``):
 
 1. **Assignment.**  The *desired owner* of robot ``r`` is the live tracker ``t`` of highest
    rendezvous weight ``w(r, t)`` (highest-random-weight hashing, :func:`rendezvous_owner`).  The

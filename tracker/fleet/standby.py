@@ -1,10 +1,10 @@
 """Owner and one standby: which robots a fleet tracker keeps *hot* (runs the goal in its core).
 
 With K fleet trackers, robot ``r`` is hot on the first :data:`HOT_DEPTH` trackers of its rendezvous
-ranking among the live members (:func:`tracker.claims.rendezvous_ranking`): the owner, which drives
+ranking among the live members (:func:`tracker.fleet.claims.rendezvous_ranking`): the owner, which drives
 it, and the standby, which computes the same goal on the same poses so that it can take over within
 the claim's settle time and continue the time-indexed reference where it stands.  Every other member
-keeps only the robot's newest reference (:class:`tracker.fleet.FleetMember` retains every one); when
+keeps only the robot's newest reference (:class:`tracker.fleet.node.FleetMember` retains every one); when
 owner and standby both fail, the robot becomes hot on the next member, which submits the retained
 reference to its core and continues it from ``time.time() - t0``.  Each tracker thus evaluates about
 ``HOT_DEPTH * N / K`` carts (all N for K <= 2).
@@ -19,7 +19,7 @@ import logging
 from collections.abc import Callable, Iterable
 from typing import Any
 
-from tracker.claims import rendezvous_ranking
+from tracker.fleet.claims import rendezvous_ranking
 from tracker.goals import Event, Goal, is_retimed
 from tracker.refbank import RefBank
 from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
@@ -111,7 +111,7 @@ class HotStandby:
         self.slots = slots
         self.bank = bank
         self._submit = submit
-        self.member: Any = None  # tracker.member.FleetMember: wire status, retained references
+        self.member: Any = None  # tracker.fleet.member.FleetMember: wire status, retained references
         self._hot_now: frozenset[str] = frozenset()
         self._continuing: set[str] = set()  # goal ids submitted by continue_goal, not yet accepted
         self.pending: dict[str, list[Event]] = {}  # robot -> state changes of its goal not published
