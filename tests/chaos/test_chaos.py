@@ -26,7 +26,7 @@ RUN_TIMEOUT = 600.0  # [s] the run, its restarts and the drain on two loaded cor
 @pytest.mark.solo  # a latency bound: run alone, after the parallel part (see the Makefile)
 def test_chaos_60s_has_no_violation():
     out = artifact_dir("test_chaos") / "chaos-60.json"
-    res = subprocess.run([sys.executable, str(ROOT / "bench" / "chaos.py"), "--duration", str(DURATION),
+    res = subprocess.run([sys.executable, "-m", "bench.chaos", "--duration", str(DURATION),
                           "--seed", "7", "--out", str(out)], cwd=ROOT, capture_output=True, text=True,
                          timeout=RUN_TIMEOUT, stdin=subprocess.DEVNULL)
     assert out.exists(), res.stdout[-3000:] + res.stderr[-3000:]
