@@ -323,23 +323,25 @@ def report(results: dict, figs: dict[str, str]) -> str:
             f"![rest]({figs['rest']})",
             "",
         ]
-    L += ["## Two fleet trackers sharing the carts", ""]
+    L += ["## Fleet trackers sharing the carts", ""]
     if not failed("fleet"):
         d = B["fleet"]["data"]
-        L += ["| carts | trackers | carts owned | tick p50 [ms] | tick p99 [ms] | jitter p99 [ms] |",
-              "|---|---|---|---|---|---|"]
+        L += ["| carts | trackers | tracker | carts driven | carts evaluated | tick p50 [ms] | "
+              "tick p99 [ms] | jitter p99 [ms] |", "|---|---|---|---|---|---|---|---|"]
         for row in d["rows"]:
-            for label, ph in (("1", row["one_tracker"]), ("2", row["two_trackers"])):
-                for tid, v in ph.items():
-                    L.append(f"| {row['carts']} | {label} ({tid}) | {v['owned']} | {v['tick_p50_ms']:.2f} | "
-                             f"{v['tick_p99_ms']:.2f} | {v['jitter_p99_ms']:.2f} |")
-        L += ["", f"Method: `bench/fleet.py` {load('fleet')}: `refcart sim --robots N` and `refcart tracker "
-              "--fleet` at 50 Hz, park goals that keep every cart active; phase 1 one tracker, phase 2 a "
-              "second one joins and the carts split by rendezvous hashing (owners counted from the claim "
-              "tokens); each tracker's own tick statistics over the measured interval.  Each fleet tracker "
-              "still "
-              "evaluates every cart (hot standby, see `docs/deploy.md`): the second tracker halves the "
-              "commands and telemetry each one publishes, not the per-tick work.", ""]
+            for k, phase in sorted(row["phases"].items(), key=lambda kv: -int(kv[0])):
+                for tid, v in phase.items():
+                    L.append(f"| {row['carts']} | {k} | {tid} | {v['owned']} | {v['evaluated']} | "
+                             f"{v['tick_p50_ms']:.2f} | {v['tick_p99_ms']:.2f} | {v['jitter_p99_ms']:.2f} |")
+            for f in row["failovers"]:
+                p50, worst = 1e3 * f["failover_p50_s"], 1e3 * f["failover_max_s"]
+                L.append(f"| {row['carts']} | kill {f['killed']} | | {f['moved']}/{f['carts']} moved | | "
+                         f"failover p50 {p50:.0f} ms | max {worst:.0f} ms | |")
+        L += ["", f"Method: `bench/fleet.py` {load('fleet')}: `refcart sim --robots N` and K = 3, 2, 1 "
+              "`refcart tracker --fleet` at 50 Hz, park goals that keep every cart active; each robot is "
+              "evaluated by its owner and one standby (the top two by rendezvous rank); the newest tracker "
+              "is killed between the phases, and a cart's failover is the time to the first command batch "
+              "of its new driver.", ""]
     L += ["## Traffic: carts that never collide", ""]
     if not failed("traffic"):
         from bench.traffic import markdown as traffic_markdown
