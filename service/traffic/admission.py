@@ -120,7 +120,9 @@ class Traffic:
         self._settings = settings
         self.waiting: dict[str, Waiting] = {}
         self._changed: asyncio.Event | None = None
-        self._released: dict[str, float] = {}  # robot -> [s UNIX] time its goal ended early
+        # robot -> ([s UNIX] time its goal ended early, the reservation that goal left): the mark holds for
+        # that reservation only, so a later goal's region is never taken for what an ended goal left
+        self._released: dict[str, tuple[float, Reservation]] = {}
         self.held = HeldCarts(self.schedule.grid, self.schedule.settings.base_radius)
         self._admitted: dict[str, tuple[CheckedGoal, Plan]] = {}  # robot -> just admitted
         self._goals: dict[str, tuple[CheckedGoal, Plan]] = {}  # active goal id -> the same
@@ -135,8 +137,11 @@ class Traffic:
         if cur is not None and cur.kind == ReservationKind.MOTION:
             return
         if cur is not None and cur.kind == ReservationKind.REGION:
-            ended = self._released.get(robot)
-            if ended is None or now - ended < SETTLE_TIME:
+            mark = self._released.get(robot)
+            if mark is not None and mark[1] is not cur:
+                del self._released[robot]  # the reservation it was made for was replaced since
+                mark = None
+            if mark is None or now - mark[0] < SETTLE_TIME:
                 return  # a park / point goal's region, or a cart still braking
         try:
             x, y, th = float(pose["x"]), float(pose["y"]), float(pose.get("theta", 0.0))
@@ -174,7 +179,7 @@ class Traffic:
         hold = self.held.holds.get(robot)
         self.held.forget(robot)
         if hold is not None and cur.kind == ReservationKind.REGION and state != GoalState.SUCCEEDED.value:
-            self._released[robot] = now  # a pose hold's hull stays until the cart reports again
+            self._released[robot] = (now, cur)  # a pose hold's hull stays until the cart reports again
             self.changed()
             return
         if info is not None and info.pose is not None:
@@ -192,10 +197,10 @@ class Traffic:
                 speed = abs(
                     float(cur.reference.sample(min(max(now - cur.t0, 0.0), cur.reference.duration)).v)
                 )
-            self.schedule.release(
+            left = self.schedule.release(
                 robot, now, pose, speed=speed, limits=getattr(cur.reference, "limits", None)
             )
-            self._released[robot] = now
+            self._released[robot] = (now, left)
         self.changed()
 
     def forget(self, goal_id: str | None) -> None:
@@ -334,8 +339,8 @@ class Traffic:
         reservation becomes the hull where it may still brake from ``speed`` [m/s] at ``pose`` [m, m, rad]
         with ``brake``, and the goal waits."""
         self.revs[w.goal_id] = rev
-        self.schedule.release(w.goal.robot, w.since, pose, speed=speed, limits=brake)
-        self._released[w.goal.robot] = w.since
+        left = self.schedule.release(w.goal.robot, w.since, pose, speed=speed, limits=brake)
+        self._released[w.goal.robot] = (w.since, left)
         self.waiting[w.goal_id] = w
 
     @property

@@ -414,3 +414,40 @@ def test_a_waiting_goal_whose_cart_is_gone_fails_pose_stale(tmp_path, monkeypatc
         row = app.goal(w["id"])
         assert row["reason"] == "POSE_STALE" and "cart3" in row["detail"], row
         assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+
+
+def _reservation(app: App, robot: str) -> dict:
+    doc = app.client.get("/v1/traffic", headers=AUTH).json()
+    return next(r for r in doc["reservations"] if r["robot"] == robot)
+
+
+def test_a_canceled_goal_leaves_no_mark_on_the_next_region(tmp_path, monkeypatch):
+    """cart3's goal is canceled once (its tracker says ``canceled``); cart3 then gets a point goal across
+    cart4's lane.  A pose of cart3 must not turn that region into an idle footprint (the cancel's settle
+    mark belongs to the reservation the cancel left), so cart4's path along its lane is not admitted
+    straight through it."""
+    monkeypatch.setattr("service.traffic.admission.SETTLE_TIME", 0.0)  # every mark settled at once
+    with in_process(tmp_path) as app:
+        lane_start = {"t": time.time(), "x": -1.5, "y": 3.0, "theta": 0.0}  # cart4 backs out of the way
+        app.transport.announce("cart4", Pose(**lane_start))
+        app.runtime.events.on_event("pose", "cart4", lane_start)
+        first = app.post("cart3", (3.0, 2.0, 0.0)).json()
+        assert first["state"] == "accepted", first
+        app.transport.announce_tracker("trk")  # the tracker that speaks for cart3 (goals.owners)
+        app.transport.claim("cart3", "trk")
+        _status(app, "cart3", first["id"], "executing")  # its tracker runs it
+        assert app.client.delete(f"/v1/goals/{first['id']}", headers=AUTH).status_code == 200
+        _status(app, "cart3", first["id"], "canceled")
+        pose = {"t": time.time(), "x": 0.0, "y": 2.0, "theta": 0.0}
+        app.runtime.events.on_event("pose", "cart3", pose)
+        assert _reservation(app, "cart3")["kind"] == "idle"  # positive control: the released hull settles
+        across = app.post("cart3", (1.5, 4.0, 0.0), mode="point").json()
+        assert across["state"] == "accepted", across
+        app.runtime.events.on_event("pose", "cart3", {**pose, "t": time.time()})
+        res = _reservation(app, "cart3")
+        assert res["kind"] == "region" and res["goal_id"] == across["id"], res
+        lane = app.post("cart4", (4.0, 3.0, 0.0)).json()
+        assert lane["state"] in ("accepted", "waiting"), lane
+        assert lane["state"] == "waiting" or lane["trajectory"]["delay"] > 0.0 or (
+            lane["trajectory"]["length"] > 4.05
+        ), lane  # waits, is held, or is replanned around the region: never straight through it
