@@ -22,7 +22,7 @@ from harness import Procs, Recorder, free_endpoint, free_port, wait_until
 
 pytestmark = pytest.mark.system
 
-ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
+ARTIFACTS = ALL_ARTIFACTS / "refcart" / "up_traffic"
 TOKEN = "traffic-test-token-5d2c"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores

@@ -38,7 +38,7 @@ from harness import Procs, Recorder, free_endpoint, free_port, wait_until
 
 pytestmark = [pytest.mark.system, pytest.mark.slow]
 
-ARTIFACTS = ALL_ARTIFACTS / "refcart" / "traffic"
+ARTIFACTS = ALL_ARTIFACTS / "refcart" / "up_traffic_scenarios"
 TOKEN = "traffic-scenarios-token-83f1"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
