@@ -23,7 +23,7 @@ import httpx
 import numpy as np
 import pytest
 
-from harness.jobs import HANG, hanging_map_build
+from harness.jobs import hanging_map_build
 from harness.service import Service, start, start_service, wait_robots
 from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits
 from service.errors import MapInvalid
@@ -279,7 +279,7 @@ def test_a_build_that_hangs_replaces_the_worker_and_is_a_422(tmp_path: Path):
                 await pool.validate_map(_write_ros(tmp_path / "big", 40))
             took = time.perf_counter() - t0
             assert err.value.field == "map" and "did not build within 0.1 s" in err.value.detail, err.value
-            assert took < HANG / 10 and pool.replacements > first  # refused long before the job ends
+            assert took < 2.0 and pool.replacements > first  # refused on time, the hung pool replaced
             # positive control: the new pool builds a map (its worker's start-up counts against the limit)
             pool.map_builder = map_job
             pool.map_limits = MapLimits()

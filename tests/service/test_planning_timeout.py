@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from harness.jobs import HANG, hanging_plan
+from harness.jobs import hanging_plan
 from harness.wait import wait_until
 from service.api.app import create_app
 from service.api.dependencies import get_runtime
@@ -30,10 +30,11 @@ pytestmark = pytest.mark.process
 
 TOKEN = "test-token-plan-timeout"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-BUDGET = 0.5  # [s] the plans' time budget (REFCART_PLAN_TIME_BUDGET)
+BUDGET = 1.0  # [s] the plans' time budget (REFCART_PLAN_TIME_BUDGET)
 GRACE = 0.2  # [s] the pool's grace past it
 LIMIT = BUDGET * 2 + GRACE  # [s] the pool's limit for one plan in flight on one worker (service.planning)
-RECOVER_WITHIN = 60.0  # [s] the replaced pool plans an easy goal within this (a cold worker, loaded cores)
+RECOVER_WITHIN = 30.0  # [s] the replaced pool plans an easy goal within this (a cold worker, loaded cores)
+ANSWER_SLACK = 10.0  # [s] the 504 arrives within LIMIT + this (pool replacement on loaded cores)
 START = (1.0, 1.0, 0.0)  # [m, m, rad]
 
 
@@ -59,7 +60,7 @@ def test_hung_plan_is_a_504_and_the_pool_recovers(app: tuple[TestClient, PlanPoo
     r = c.post("/v1/robots/m1/goals", json={"pose": [3.0, 1.0, 0.0]}, headers=AUTH)
     elapsed = time.monotonic() - t0
     assert r.status_code == 504 and r.json()["code"] == "PLAN_TIMEOUT", r.text
-    assert LIMIT <= elapsed < HANG / 10, elapsed  # waited for the limit, not for the job
+    assert LIMIT <= elapsed <= LIMIT + ANSWER_SLACK, elapsed  # waited for the limit, not longer
     assert pool.replacements == 1 and not set(first) & set(pool.worker_pids())  # the hung worker is gone
     assert c.get("/v1/goals", headers=AUTH).json()["total"] == 0  # nothing recorded
     # positive control: the same pool with the real planner plans the next goal; its fresh worker starts
@@ -74,5 +75,6 @@ def test_hung_plan_is_a_504_and_the_pool_recovers(app: tuple[TestClient, PlanPoo
     assert r.status_code == 202, r.text
     g = r.json()
     assert g["trajectory"]["kind"] == "trajectory" and abs(g["trajectory"]["length"] - 1.0) < 0.05, g
+    assert g["trajectory"]["plan_time"] < LIMIT
     assert c.get("/readyz").status_code == 200
     assert c.get("/v1/goals", headers=AUTH).json()["total"] == 1
