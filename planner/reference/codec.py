@@ -21,6 +21,7 @@ from planner.errors import InvalidInput
 from planner.reference.cc import TIMING_CC, CCTrajectory
 from planner.reference.held import TIMING_HELD, HeldReference, held_from_json
 from planner.reference.parking import ParkingReference
+from planner.reference.sampling import DEFAULT_DT
 from planner.reference.trajectory import TIMING_RS_EXACT, ReferenceTrajectory
 
 __all__ = ["TIMING_HELD", "Reference", "from_json", "to_json"]
@@ -61,6 +62,6 @@ def from_json(d: Any) -> Reference:
                        field="timing")
 
 
-def to_json(ref: Reference, dt: float | None = None) -> dict[str, Any]:
-    """The JSON document of ``ref`` (its own ``to_json``), with samples every ``dt`` [s] when given."""
-    return ref.to_json() if dt is None else ref.to_json(dt=dt)
+def to_json(ref: Reference, dt: float = DEFAULT_DT) -> dict[str, Any]:
+    """The JSON document of ``ref`` (its own ``to_json``), with samples every ``dt`` [s]."""
+    return ref.to_json(dt=dt)

@@ -250,7 +250,6 @@ class GoalPipeline:
         if waiting is not None:
             record["reason"] = TRAFFIC
             record["detail"] = waiting
-            reference = None
         self._store.insert(record, reference)
         if prev is not None:
             self._store.transition(prev["id"], GoalState.PREEMPTED.value, "PREEMPTED",

@@ -107,7 +107,7 @@ class Traffic:
     maps : MapStore
         The current planning map.
     settings : Settings
-        ``trajectory_dt`` [s], the sample step of a retimed reference.
+        What a replan's request is built from (:func:`service.goals.plan.plan_request`).
     """
 
     def __init__(self, schedule: TrafficSchedule, store: GoalStore, link: Link, planner: Planner,
@@ -273,8 +273,6 @@ class Traffic:
             return None
         req = plan_request(goal, plan.start, self._maps.ref, self._settings)
         extra = tuple((k.x, k.y, k.clearance) for k in keepouts)
-        if not hasattr(req, "keepouts"):
-            return None
         try:
             res = await self._planner.plan(dataclasses.replace(req, keepouts=extra))
         except (errors.ServiceError, PlannerError):
