@@ -51,6 +51,29 @@ def settings_from_args(args: argparse.Namespace):  # noqa: ANN201 - Settings (im
     return Settings(**over)
 
 
+def uvicorn_config(app, settings, log_level: str = "info"):  # noqa: ANN001, ANN201 - lazily imported types
+    """The uvicorn configuration of the service: ``app`` on ``settings.host``:``settings.port``.
+
+    uvicorn believes ``X-Forwarded-For`` from loopback by default, which would let any local process
+    pick the client address the guard's throttle keys on; here forwarded headers are read only from
+    ``settings.trusted_proxies`` (none by default: the socket peer is the client).
+    """
+    import uvicorn
+
+    trusted = list(settings.trusted_proxies)
+    return uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=log_level,
+        ws="websockets-sansio",
+        lifespan="on",
+        access_log=log_level == "debug",
+        proxy_headers=bool(trusted),
+        forwarded_allow_ips=trusted or None,
+    )
+
+
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -63,15 +86,7 @@ def _serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if not settings.token:
         logging.getLogger("refcart.service").warning("REFCART_TOKEN is not set: mutating routes answer 401")
-    config = uvicorn.Config(
-        app,
-        host=settings.host,
-        port=settings.port,
-        log_level=args.log_level,
-        ws="websockets-sansio",
-        lifespan="on",
-        access_log=args.log_level == "debug",
-    )
+    config = uvicorn_config(app, settings, args.log_level)
     server = uvicorn.Server(config)
     # uvicorn shuts down gracefully on SIGINT/SIGTERM, then re-raises the signal under the handlers found
     # at start: make those a no-op so a requested stop exits 0 after the lifespan shutdown completed.

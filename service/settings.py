@@ -6,9 +6,10 @@ take JSON (``REFCART_CONNECT='["tcp/127.0.0.1:7447"]'``).  ``refcart serve`` fla
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from planner.maps import limits as ml
@@ -69,6 +70,11 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30)  # [bytes] largest request body (413 above)
     auth_fail_limit: int = Field(20, ge=1, le=100_000)  # [-] failed tokens per client within the window
     auth_fail_window: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] then 429 until the window passes
+    trusted_proxies: list[str] = Field(
+        default_factory=list,
+        description="addresses or networks (CIDR) of reverse proxies whose X-Forwarded-For and "
+        "X-Forwarded-Proto are believed; empty (default): none, the socket peer is the client",
+    )
 
     # bounded resources
     max_robots: int = Field(DEFAULT_MAX_ROBOTS, ge=1, le=100_000)  # [-] robots kept (announced by liveliness)
@@ -79,6 +85,20 @@ class Settings(BaseSettings):
     # telemetry
     telemetry_queue: int = Field(256, ge=8, le=100_000)  # per-subscriber buffer (oldest dropped)
     pose_event_rate: float = Field(10.0, gt=0.0, le=1000.0)  # [Hz] max pose events per robot to subscribers
+
+    @field_validator("trusted_proxies")
+    @classmethod
+    def _networks(cls, value: list[str]) -> list[str]:
+        """Each entry an IP address or a network, written as uvicorn reads it (``10.0.0.0/24``)."""
+        out = []
+        for entry in value:
+            try:
+                out.append(str(ipaddress.ip_network(entry, strict=False)) if "/" in entry
+                           else str(ipaddress.ip_address(entry)))
+            except ValueError:
+                msg = f"{entry!r} is not an IP address or network (e.g. 10.0.0.5, 10.0.0.0/24)"
+                raise ValueError(msg) from None
+        return out
 
     def map_limits(self) -> ml.MapLimits:
         """The limits every map (uploaded or initial) is built within."""

@@ -21,7 +21,8 @@ DESCRIPTION = """\
 Goals in, trajectories out, progress streamed.
 
 Mutating routes need `Authorization: Bearer <REFCART_TOKEN>`; read routes too unless the service runs
-with `REFCART_OPEN_READS=true` (SSE and WebSocket clients may pass `?token=`). Every error body is
+with `REFCART_OPEN_READS=true`; the live streams (SSE and WebSocket) also take a one-time `?ticket=`
+from `POST /v1/telemetry/ticket`. Every error body is
 `{"code": <reason code>, "detail": <text>, "errors": [{"field", "message", "type"}]?}`.
 Units: metres, radians, seconds, UNIX time stamps.
 

@@ -1,4 +1,4 @@
-"""FastAPI dependencies: the runtime of the app and the bearer-token checks.
+"""FastAPI dependencies: the runtime of the app and the bearer-token (and stream-ticket) checks.
 
 Every route, the token checks included, reaches the runtime through :func:`get_runtime`, so
 ``app.dependency_overrides[get_runtime]`` swaps it whole (see :func:`service.api.app.create_app`).
@@ -13,6 +13,7 @@ from fastapi import Depends, Query, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.requests import HTTPConnection
 
+from service.api.guard import note_auth_failure
 from service.errors import Unauthorized
 from service.runtime import Runtime
 
@@ -45,15 +46,24 @@ def require_token(
 
 
 def read_access(
+    rt: RuntimeDep, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> None:
+    """Read routes: open when ``REFCART_OPEN_READS`` is set, else the bearer token in the header.  A
+    token is never accepted in the URL, where access logs and browser histories would keep it."""
+    if rt.settings.open_reads:
+        return
+    _check(rt, cred.credentials if cred else None)
+
+
+def stream_access(
     rt: RuntimeDep,
     cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
     ticket: Annotated[
-        str | None, Query(max_length=64, description="one-time ticket from POST /v1/telemetry/ticket (SSE)")
+        str | None, Query(max_length=64, description="one-time ticket from POST /v1/telemetry/ticket")
     ] = None,
 ) -> None:
-    """Read routes: open when ``REFCART_OPEN_READS`` is set, else the bearer token in the header, or a
-    one-time ``?ticket=`` for clients that cannot set headers (``EventSource``).  A token is never
-    accepted in the URL, where access logs and browser histories would keep it."""
+    """The Server-Sent Events stream: :func:`read_access`, or a one-time ``?ticket=`` for clients that
+    cannot set headers (``EventSource``).  Tickets open the streams only, no other route."""
     if rt.settings.open_reads:
         return
     if cred is None and ticket is not None:
@@ -76,8 +86,9 @@ def origin_allowed(rt: Runtime, websocket: WebSocket) -> bool:
 
 
 def ws_read_access(rt: Runtime, websocket: WebSocket) -> bool:
-    """WebSocket variant of :func:`read_access`: the ``Authorization`` header or a one-time
-    ``?ticket=`` (browsers cannot set headers on a WebSocket); True when allowed."""
+    """WebSocket variant of :func:`stream_access`: the ``Authorization`` header or a one-time
+    ``?ticket=`` (browsers cannot set headers on a WebSocket); True when allowed.  A refusal is noted
+    for the guard's throttle (:func:`service.api.guard.note_auth_failure`)."""
     if rt.settings.open_reads:
         return True
     auth = websocket.headers.get("authorization", "")
@@ -85,6 +96,10 @@ def ws_read_access(rt: Runtime, websocket: WebSocket) -> bool:
         try:
             _check(rt, auth[7:])
         except Unauthorized:
+            note_auth_failure(websocket.scope)
             return False
         return True
-    return rt.tickets.redeem(websocket.query_params.get("ticket"))
+    if rt.tickets.redeem(websocket.query_params.get("ticket")):
+        return True
+    note_auth_failure(websocket.scope)
+    return False

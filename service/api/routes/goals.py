@@ -6,6 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path, Query, status
 
+from service.api.bodies import JsonBodyRoute
 from service.api.dependencies import RuntimeDep, read_access, require_token
 from service.api.schemas import (
     MAX_PAGE,
@@ -19,7 +20,7 @@ from service.api.schemas import (
     TrajectorySamples,
 )
 
-router = APIRouter(prefix="/v1", tags=["goals"])
+router = APIRouter(prefix="/v1", tags=["goals"], route_class=JsonBodyRoute)
 
 _ERR = {
     401: {"model": ErrorOut, "description": "missing or invalid bearer token"},

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
+from service.api.bodies import JsonBodyRoute
 from service.api.dependencies import RuntimeDep
 from service.api.schemas import Health, Ready
 from service.metrics import CONTENT_TYPE
 
-router = APIRouter(tags=["health"])
+router = APIRouter(tags=["health"], route_class=JsonBodyRoute)
 
 
 @router.get("/healthz", response_model=Health, summary="The process answers")

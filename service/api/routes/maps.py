@@ -6,10 +6,11 @@ from typing import Annotated
 
 from fastapi import APIRouter, Body, Depends
 
+from service.api.bodies import JsonBodyRoute
 from service.api.dependencies import RuntimeDep, read_access, require_token
 from service.api.schemas import ErrorOut, MapIn, MapOut
 
-router = APIRouter(prefix="/v1", tags=["map"])
+router = APIRouter(prefix="/v1", tags=["map"], route_class=JsonBodyRoute)
 
 
 @router.get(

@@ -6,10 +6,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Path
 
+from service.api.bodies import JsonBodyRoute
 from service.api.dependencies import RuntimeDep, read_access
 from service.api.schemas import ErrorOut, RobotId, RobotList, RobotOut
 
-router = APIRouter(prefix="/v1", tags=["robots"], dependencies=[Depends(read_access)])
+router = APIRouter(prefix="/v1", tags=["robots"], dependencies=[Depends(read_access)],
+                   route_class=JsonBodyRoute)
 
 
 @router.get(

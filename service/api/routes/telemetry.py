@@ -23,7 +23,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path, Query, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import StreamingResponse
 
-from service.api.dependencies import RuntimeDep, origin_allowed, read_access, ws_read_access
+from service.api.bodies import JsonBodyRoute
+from service.api.dependencies import RuntimeDep, origin_allowed, read_access, stream_access, ws_read_access
 from service.api.schemas import ErrorOut, RobotId, TicketOut
 from service.api.tickets import TICKET_TTL
 from service.errors import InvalidRequest
@@ -31,7 +32,7 @@ from service.hub import Hub
 from wire.errors import ProtocolError
 from wire.keys import validate_robot_id
 
-router = APIRouter(prefix="/v1", tags=["telemetry"])
+router = APIRouter(prefix="/v1", tags=["telemetry"], route_class=JsonBodyRoute)
 
 KEEPALIVE = 10.0  # [s]
 
@@ -48,7 +49,7 @@ def _kinds(events: str | None) -> frozenset[str]:
 
 @router.get(
     "/robots/{robot}/telemetry",
-    dependencies=[Depends(read_access)],
+    dependencies=[Depends(stream_access)],
     response_class=StreamingResponse,
     responses={
         200: {"content": {"text/event-stream": {}}, "description": "event stream"},

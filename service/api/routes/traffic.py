@@ -5,10 +5,12 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.api.bodies import JsonBodyRoute
 from service.api.dependencies import RuntimeDep, read_access
 from service.api.schemas import ErrorOut
 
-router = APIRouter(prefix="/v1", tags=["traffic"], dependencies=[Depends(read_access)])
+router = APIRouter(prefix="/v1", tags=["traffic"], dependencies=[Depends(read_access)],
+                   route_class=JsonBodyRoute)
 
 _OUT = ConfigDict(extra="forbid")
 
