@@ -80,9 +80,8 @@ def decode_json(body: bytes | str) -> Any:
     if seen_duplicate:
         path = _first_duplicate(doc)
         if path is not None:
-            key = path.rsplit(".", 1)[-1]
-            raise InvalidRequest(f"duplicate key {key!r}: a key may appear only once in a JSON object",
-                               field=path)
+            raise InvalidRequest(f"duplicate key {path!r} in the JSON body: a key may appear only once "
+                                 "in an object", field=path)
     return doc
 
 

@@ -54,7 +54,9 @@ def test_auth_over_http(bare: Service):
         assert c.get("/v1/goals", params={"token": bare.token}).status_code == 401  # never in a URL
         assert c.get("/v1/goals", headers=bare.auth).status_code == 200  # positive control
         ticket = c.post("/v1/telemetry/ticket", headers=bare.auth).json()["ticket"]
-        assert c.get("/v1/goals", params={"ticket": ticket}).status_code == 200
+        assert c.get("/v1/goals", params={"ticket": ticket}).status_code == 401  # tickets open streams only
+        r = c.get("/v1/robots/zz/telemetry", params={"ticket": ticket})  # past the access check
+        assert r.status_code == 404 and r.json()["code"] == "ROBOT_UNKNOWN", r.text
 
 
 def test_goal_accepted_listed_cancelled_and_errors_mapped(bare: Service):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import base64
 import json
 import pickle
+import re
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -187,6 +188,58 @@ def test_non_finite_or_malformed_json_is_422(svc: App, text: str, field: str):
     _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
 
 
+DUPLICATED = [
+    # (a body with a duplicated key, the field named, the same body with the key given once)
+    ('{"pose": [1.0, 2.0, 0.0], "mode": "park", "mode": "path"}', "mode",
+     '{"pose": [1.0, 2.0, 0.0], "mode": "park"}'),
+    ('{"pose": [1.0, 2.0, 0.0], "pose": [1.0, 2.0, 0.0]}', "pose", '{"pose": [1.0, 2.0, 0.0]}'),
+    ('{"pose": [1.0, 2.0, 0.0], "limits": {"v_max": 0.4, "v_max": 0.5}}', "limits.v_max",
+     '{"pose": [1.0, 2.0, 0.0], "limits": {"v_max": 0.4}}'),
+    ('{"pose": [1.0, 2.0, 0.0], "mode": "park", "law": {"name": "eq28", "gains": {"g1": 1.0, "g1": 2.0}}}',
+     "law.gains.g1",
+     '{"pose": [1.0, 2.0, 0.0], "mode": "park", "law": {"name": "eq28", "gains": {"g1": 1.0}}}'),
+]
+
+
+@pytest.mark.parametrize("text,field,once", DUPLICATED, ids=[f for _, f, _ in DUPLICATED])
+def test_a_duplicated_json_key_is_422_naming_it(svc: App, text: str, field: str, once: str):
+    headers = {**AUTH, "Content-Type": "application/json"}
+    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
+    r = svc.client.post("/v1/robots/b2/goals", content=once, headers=headers)  # positive control
+    assert r.status_code == 202, r.text
+    assert svc.client.delete(f"/v1/goals/{r.json()['id']}", headers=AUTH).status_code == 200
+
+
+def test_a_duplicated_key_in_a_map_is_422_and_the_map_stays(tmp_path: Path):
+    headers = {**AUTH, "Content-Type": "application/json"}
+    with in_process(tmp_path) as app:
+        c = app.client
+        version = c.get("/v1/map", headers=AUTH).json()["version"]
+        twice = '{"format": "json", "map": {"bounds": [0, 0, 9, 9], "bounds": [0, 0, 1, 1]}}'
+        r = c.put("/v1/map", content=twice, headers=headers)
+        assert r.status_code == 422 and r.json()["errors"][0]["field"] == "map.bounds", r.text
+        assert c.get("/v1/map", headers=AUTH).json()["version"] == version
+        r = c.put("/v1/map", content='{"format": "json", "map": {"bounds": [0, 0, 9, 9]}}', headers=headers)
+        assert r.status_code == 200 and r.json()["version"] == version + 1, r.text
+
+
+def test_every_route_with_a_body_refuses_duplicated_keys(svc: App):
+    spec = svc.client.get("/openapi.json").json()
+    with_body = [(m.upper(), path) for path, ops in spec["paths"].items() for m, op in ops.items()
+                 if "requestBody" in op]
+    assert {("POST", "/v1/robots/{robot}/goals"), ("PUT", "/v1/map")} <= set(with_body)
+    headers = {**AUTH, "Content-Type": "application/json"}
+    before, sent = svc.total(), len(svc.transport.sent)
+    for method, path in with_body:
+        url = re.sub(r"\{[^}]+\}", "b2", path)
+        r = svc.client.request(method, url, content='{"twice": 1, "twice": 2}', headers=headers)
+        assert r.status_code == 422, (method, path, r.text)
+        assert r.json()["errors"][0]["field"] == "twice" and "duplicate key" in r.json()["detail"], r.text
+        r = svc.client.request(method, url, content='{"twice": 1}', headers=headers)  # positive control
+        assert r.status_code == 422 and "duplicate" not in r.json()["detail"], (method, path, r.text)
+    assert svc.total() == before and len(svc.transport.sent) == sent
+
+
 def _label(body: dict) -> str:
     law = body.get("law", {}).get("name", "default")
     return f"{body.get('mode', 'path')}-{law}-" + "-".join(k for k in body if k not in ("mode", "law"))
@@ -337,24 +390,64 @@ def test_robot_id_examples_both_ways(svc: App):
 # ----------------------------------------------------------------------------------------- auth
 
 
-def test_auth_required_on_mutations_and_reads(svc: App):
-    c = svc.client
-    for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic abc"}):
-        r = c.post("/v1/robots/b1/goals", json={"pose": [1.0, 1.0, 0.0]}, headers=headers)
-        assert r.status_code == 401 and r.json()["code"] == "UNAUTHORIZED", r.text
-        assert r.headers["www-authenticate"] == "Bearer"
-        map_body = {"format": "json", "map": {"bounds": [0, 0, 1, 1]}}
-        assert c.put("/v1/map", json=map_body, headers=headers).status_code == 401
-        assert c.delete("/v1/goals/" + "0" * 32, headers=headers).status_code == 401
-        assert c.get("/v1/goals", headers=headers).status_code == 401
-        assert c.get("/v1/robots/b1/telemetry", headers=headers).status_code == 401
-    assert c.get("/v1/goals", params={"token": TOKEN}).status_code == 401  # a token never goes in a URL
-    ticket = c.post("/v1/telemetry/ticket", headers=AUTH).json()["ticket"]
-    assert c.get("/v1/goals", params={"ticket": ticket}).status_code == 200  # header-less clients
-    assert c.get("/v1/goals", params={"ticket": ticket}).status_code == 401  # once only
-    assert c.post("/v1/telemetry/ticket").status_code == 401
-    assert c.delete("/v1/goals/" + "0" * 32, headers=AUTH).json()["code"] == "GOAL_NOT_FOUND"
-    assert c.get("/healthz").status_code == 200 and c.get("/metrics").status_code == 200  # always open
+def test_auth_required_on_mutations_and_reads(tmp_path: Path):
+    with in_process(tmp_path) as app:
+        c = app.client
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Basic abc"}):
+            r = c.post("/v1/robots/b1/goals", json={"pose": [1.0, 1.0, 0.0]}, headers=headers)
+            assert r.status_code == 401 and r.json()["code"] == "UNAUTHORIZED", r.text
+            assert r.headers["www-authenticate"] == "Bearer"
+            map_body = {"format": "json", "map": {"bounds": [0, 0, 1, 1]}}
+            assert c.put("/v1/map", json=map_body, headers=headers).status_code == 401
+            assert c.delete("/v1/goals/" + "0" * 32, headers=headers).status_code == 401
+            assert c.get("/v1/goals", headers=headers).status_code == 401
+            assert c.get("/v1/robots/b1/telemetry", headers=headers).status_code == 401
+        assert c.get("/v1/goals", params={"token": TOKEN}).status_code == 401  # a token never goes in a URL
+        assert c.post("/v1/telemetry/ticket").status_code == 401
+        assert c.delete("/v1/goals/" + "0" * 32, headers=AUTH).json()["code"] == "GOAL_NOT_FOUND"
+        assert c.get("/healthz").status_code == 200 and c.get("/metrics").status_code == 200  # always open
+
+
+def test_tickets_open_the_streams_only(tmp_path: Path):
+    with in_process(tmp_path) as app:
+        c = app.client
+
+        def ticket() -> str:
+            return c.post("/v1/telemetry/ticket", headers=AUTH).json()["ticket"]
+
+        # the SSE stream takes a ticket (for a robot never seen: past the access check, 404)
+        t = ticket()
+        assert c.get("/v1/robots/zz/telemetry", params={"ticket": t}).json()["code"] == "ROBOT_UNKNOWN"
+        assert c.get("/v1/robots/zz/telemetry", params={"ticket": t}).status_code == 401  # once only
+        for url in ("/v1/goals", "/v1/robots", "/v1/robots/b1", "/v1/traffic", "/v1/map"):
+            assert c.get(url, headers=AUTH).status_code == 200, url  # positive control
+            r = c.get(url, params={"ticket": ticket()})
+            assert r.status_code == 401 and r.json()["code"] == "UNAUTHORIZED", (url, r.text)
+        chained = c.post("/v1/telemetry/ticket", params={"ticket": ticket()})
+        assert chained.status_code == 401  # a ticket does not buy a ticket
+
+
+def test_bad_tokens_never_lock_out_the_holder(tmp_path: Path):
+    """Bad tokens from the holder's address throttle that address, but not the token: the holder still
+    submits, reads and cancels."""
+    with in_process(tmp_path, auth_fail_limit=3) as app:
+        c = app.client
+        bad = {"Authorization": "Bearer wrong"}
+        assert [c.get("/v1/goals", headers=bad).status_code for _ in range(3)] == [401, 401, 401]
+        for attempt in (lambda: c.get("/v1/goals", headers=bad),
+                        lambda: c.post("/v1/robots/b1/goals", json={"pose": [1.0, 1.0, 0.0]}, headers=bad),
+                        lambda: c.delete("/v1/goals/" + "0" * 32, headers=bad)):
+            r = attempt()
+            assert r.status_code == 429 and r.json()["code"] == "TOO_MANY_FAILURES", r.text
+            assert int(r.headers["retry-after"]) >= 1
+        r = c.post("/v1/robots/b1/goals", json={"pose": [2.0, 1.0, 0.0]}, headers=AUTH)
+        assert r.status_code == 202, r.text
+        goal = r.json()["id"]
+        assert c.get(f"/v1/goals/{goal}", headers=AUTH).status_code == 200
+        assert c.get("/v1/goals", headers=bad).status_code == 429  # still throttled in between
+        r = c.delete(f"/v1/goals/{goal}", headers=AUTH)
+        assert r.status_code == 200 and r.json()["state"] == "canceled", r.text
+        assert app.transport.sent and isinstance(app.transport.sent[-1][1], Cancel)
 
 
 def test_open_reads_and_no_token(tmp_path: Path):
