@@ -68,8 +68,8 @@ class Settings(BaseSettings):
 
     # HTTP limits (service.api.guard, before any route runs)
     max_body_bytes: int = Field(1 << 20, ge=1024, le=1 << 30)  # [bytes] largest request body (413 above)
-    auth_fail_limit: int = Field(20, ge=1, le=100_000)  # [-] failed tokens per client within the window
-    auth_fail_window: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] then 429 until the window passes
+    auth_fail_limit: int = Field(20, ge=1, le=100_000)  # [-] refused credentials per peer in the window
+    auth_fail_window: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] then 429 (never to the right token)
     trusted_proxies: list[str] = Field(
         default_factory=list,
         description="addresses or networks (CIDR) of reverse proxies whose X-Forwarded-For and "

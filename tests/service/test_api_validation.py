@@ -24,6 +24,7 @@ import pytest
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from planner.limits import Limits
 from service import errors
@@ -425,6 +426,15 @@ def test_tickets_open_the_streams_only(tmp_path: Path):
             assert r.status_code == 401 and r.json()["code"] == "UNAUTHORIZED", (url, r.text)
         chained = c.post("/v1/telemetry/ticket", params={"ticket": ticket()})
         assert chained.status_code == 401  # a ticket does not buy a ticket
+
+
+def test_trusted_proxies_are_addresses_or_networks():
+    assert Settings().trusted_proxies == []  # believe no forwarded header by default
+    assert Settings(trusted_proxies=["10.0.0.5", "10.1.0.7/24", "::1"]).trusted_proxies == [
+        "10.0.0.5", "10.1.0.0/24", "::1"]  # written as uvicorn reads them
+    for bad in ("proxy.example", "10.0.0.300", "*"):
+        with pytest.raises(ValidationError, match="trusted_proxies"):
+            Settings(trusted_proxies=[bad])
 
 
 def test_bad_tokens_never_lock_out_the_holder(tmp_path: Path):
