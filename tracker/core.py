@@ -10,7 +10,7 @@ collaborators that are each given only what they need:
   group of carts sharing a law;
 - :class:`tracker.checkers.GoalChecker` and :class:`tracker.checkers.ProgressChecker`: goal reached,
   progress made;
-- :func:`tracker.limiter.limit` with :class:`tracker.limiter.CommandLimits`: the command limits;
+- :func:`control.limiter.limit` with :class:`control.limiter.CommandLimits`: the command limits;
 - :class:`tracker.reports.Reports` (slot table, read only): state and progress for telemetry;
 - an :class:`tracker.ownership.Ownership` policy: which carts this tracker runs and speaks for
   (:class:`tracker.ownership.SoleOwnership`, every cart, by default;
@@ -32,7 +32,7 @@ Every tick, for the active carts at once:
    and each group of carts sharing a law evaluated in one call (eq28 by default, eq14 for point
    goals, any law of :mod:`control.catalogue` per goal, :mod:`tracker.lawrun`); a path cart lagging
    its reference by more than ``reservation_margin`` is held ``BEHIND`` (reference paused);
-5. limits (:func:`tracker.limiter.limit`);
+5. limits (:func:`control.limiter.limit`);
 6. non-finite commands are zeroed and their goal fails with ``NUMERIC_ERROR``; a law whose condition
    fails on a cart's sample (:class:`control.laws.LawConditionError`) fails that goal with
    ``LAW_CONDITION``;
@@ -59,11 +59,11 @@ from typing import Any
 import numpy as np
 
 from control import kinematics as kin
+from control.limiter import CommandLimits, limit
 from tracker.checkers import GoalChecker, ProgressChecker
 from tracker.goals import RETIMED, Event, Goal, GoalFactory
 from tracker.hold import BEHIND, Holds
 from tracker.lawrun import LawRunner
-from tracker.limiter import CommandLimits, limit
 from tracker.ownership import Ownership, SoleOwnership
 from tracker.params import TrackerParams
 from tracker.refbank import RefBank

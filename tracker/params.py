@@ -3,10 +3,12 @@
 Each numeric field carries its unit and a one-line description in its ``metadata`` (``unit``,
 ``help``); ``refcart tracker`` builds its flags, defaults and help strings from them
 (:mod:`tracker.cli`), so a default is written once, here.  The cart geometry and wheel
-limit come from :data:`control.cart.DEFAULT_CART`.
+limit come from :data:`control.cart.DEFAULT_CART`; the rate, the command bounds and the default laws
+from :data:`control.loop.DEFAULT_LOOP` (the traffic schedule simulates the same loop).
 
-This module is light (standard library, :mod:`control.cart`, :mod:`wire.payloads`): the law
-catalogue (numpy, scipy) is imported only when a :class:`TrackerParams` is validated.
+This module is light (standard library, :mod:`control.cart`, :mod:`control.loop`,
+:mod:`wire.payloads`): the law catalogue (numpy, scipy) is imported only when a
+:class:`TrackerParams` is validated.
 """
 
 from __future__ import annotations
@@ -17,14 +19,13 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from control.cart import DEFAULT_CART
+from control.loop import DEFAULT_LOOP, DEFAULT_POINT_LAW, DEFAULT_TRACKING_LAW
 from wire.keys import DEFAULT_MAX_ROBOTS, validate_robot_id
 from wire.payloads import DEFAULT_PARK
 
 __all__ = ["DEFAULT_POINT_LAW", "DEFAULT_TRACKING_LAW", "TrackerParams", "default_tracker_id",
            "numeric_fields"]
 
-DEFAULT_TRACKING_LAW = {"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}
-DEFAULT_POINT_LAW = {"name": "eq14", "gains": {"k1": 1.0, "k2": 5.0}}
 MAX_RT_PRIORITY = 99  # [-] highest SCHED_FIFO priority (Linux)
 
 
@@ -51,17 +52,17 @@ class TrackerParams:
     """
 
     tracker_id: str = field(default_factory=default_tracker_id)
-    rate: float = _p(50.0, "Hz", "control rate")  # [Hz]
+    rate: float = _p(DEFAULT_LOOP.rate, "Hz", "control rate")  # [Hz]
     pose_timeout: float = _p(0.2, "s", "newest pose older than this fails the goal POSE_STALE")  # [s]
     telemetry_rate: float = _p(10.0, "Hz", "telemetry of carts with a goal")  # [Hz]
     idle_telemetry_rate: float = _p(1.0, "Hz", "telemetry of idle carts")  # [Hz]
     stats_period: float = _p(1.0, "s", "period of the stats key")  # [s]
     stats_log_period: float = _p(10.0, "s", "period of the stats line on stderr")  # [s]
     stats_window: int = _p(1000, "", "ticks in the stats percentiles", minimum=1)  # [-]
-    v_max: float = _p(1.0, "m/s", "|v| bound")  # [m/s]
-    omega_max: float = _p(2.0, "rad/s", "|omega| bound")  # [rad/s]
-    a_max: float = _p(1.5, "m/s^2", "|v_dot| bound")  # [m/s^2]
-    alpha_max: float = _p(6.0, "rad/s^2", "|omega_dot| bound")  # [rad/s^2]
+    v_max: float = _p(DEFAULT_LOOP.v_max, "m/s", "|v| bound")  # [m/s]
+    omega_max: float = _p(DEFAULT_LOOP.omega_max, "rad/s", "|omega| bound")  # [rad/s]
+    a_max: float = _p(DEFAULT_LOOP.a_max, "m/s^2", "|v_dot| bound")  # [m/s^2]
+    alpha_max: float = _p(DEFAULT_LOOP.alpha_max, "rad/s^2", "|omega_dot| bound")  # [rad/s^2]
     wheel_radius: float = _p(DEFAULT_CART.wheel_radius, "m", "wheel radius r")  # [m]
     half_axle: float = _p(DEFAULT_CART.half_axle, "m", "half axle R")  # [m]
     max_wheel_speed: float = _p(DEFAULT_CART.max_wheel_speed, "rad/s", "|wheel speed| bound")  # [rad/s]

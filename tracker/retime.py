@@ -14,7 +14,7 @@ the plan's own timing (shifted).  With x_r(tau) = x(sigma(tau)):
 so the reference is continuous, starts at the cart's speed and adds no stop; |sigma_ddot| <=
 a_max / v_peak keeps the added acceleration within a_max.  Works for every reference kind with
 ``sample(t)`` and ``duration`` (planned Reeds-Shepp or curvature-continuous trajectories); the command
-itself stays rate-limited from the last one (:mod:`tracker.limiter`).
+itself stays rate-limited from the last one (:mod:`control.limiter`).
 """
 
 from __future__ import annotations

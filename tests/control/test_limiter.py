@@ -1,4 +1,4 @@
-"""tracker.limiter: every bound holds at once, the curvature is kept, NaN is never made finite."""
+"""control.limiter: every bound holds at once, the curvature is kept, NaN is never made finite."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from control import kinematics as kin
-from tracker.limiter import CommandLimits, clip_twist, limit, rate_limit
+from control.limiter import CommandLimits, clip_twist, limit, rate_limit
 from tracker.params import TrackerParams
 
 pytestmark = pytest.mark.unit
