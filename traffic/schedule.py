@@ -20,15 +20,19 @@ with reason ``TRAFFIC`` and the blocking robots, a final pose in another cart's 
 
 from __future__ import annotations
 
+import json
 import math
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from control.loop import DEFAULT_LOOP, LoopParams
 from planner.errors import InvalidInput, PlannerError
 from planner.limits import DEFAULT_V_MAX
 from planner.reference.held import HeldReference, rest_boundaries
+from traffic.envelope import Envelope, park_envelope, point_envelope
 from traffic.geometry import capsule_gap
 from traffic.keepouts import Keepout, mover_clearance, static_keepouts
 from traffic.outcome import Resolution, ScheduleOutcome, ScheduleStatus, WaitReason
@@ -63,6 +67,8 @@ DEFAULT_HORIZON = 60.0
 DEFAULT_SLOW_FACTORS = (0.7, 0.5, 0.35)
 #: Default number of replans around blocking reservations.
 DEFAULT_MAX_REPLANS = 2
+#: Park and point envelopes kept (:meth:`TrafficSchedule.park_region`: a waiting goal is retried).
+ENVELOPE_CACHE = 64
 #: A keepout point is kept when it lies this far [m] from the last kept one along a blocking motion.
 KEEPOUT_STEP = 0.1
 
@@ -77,6 +83,7 @@ class TrafficSettings:
     footprint_radius: float = DEFAULT_FOOTPRINT_RADIUS  # [m] circumradius about M
     slow_factors: tuple[float, ...] = DEFAULT_SLOW_FACTORS  # [-] time scales tried for a run
     max_replans: int = DEFAULT_MAX_REPLANS  # [-]
+    loop: LoopParams = DEFAULT_LOOP  # the trackers' closed loop, simulated for park and point regions
 
     def __post_init__(self) -> None:
         for name in ("dt", "horizon", "footprint_radius"):
@@ -97,6 +104,11 @@ class TrafficSettings:
 ReplanFn = Callable[[list[Keepout]], object]
 
 
+def _key(value) -> str:
+    """A cache key of a pose or law (JSON text; floats exact)."""
+    return json.dumps(value, sort_keys=True, default=list)
+
+
 class TrafficSchedule:
     """The live schedule: one current reservation per robot.
 
@@ -112,6 +124,8 @@ class TrafficSchedule:
         self.grid = Grid(float(origin), self.settings.dt)
         self._res: dict[str, Reservation] = {}
         self.version = 0  # bumped on every change (waiting goals are rescheduled on a change)
+        self._envelopes: dict[tuple, Envelope] = {}  # the last ENVELOPE_CACHE park / point envelopes
+        self._envelope_lock = threading.Lock()
 
     # ------------------------------------------------------------------ the reservations
     def __iter__(self) -> Iterator[Reservation]:
@@ -140,34 +154,59 @@ class TrafficSchedule:
         return self.put(idle_reservation(robot, pose, t, self.settings.base_radius, goal_id))
 
     def park_region(
-        self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float
+        self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float, law=None
     ) -> Reservation:
-        """A park goal's region from ``t`` [s], no end: the way from ``pose`` to the goal and the oscillation
-        s(t) = A(t) sin(2 pi t / T) along the goal heading (|A| <= ``amplitude`` [m]), each widened by the
-        footprint and margin."""
+        """A park goal's region from ``t`` [s], no end: what the tracker's closed loop sweeps from ``pose``
+        (at rest) while law ``law`` (``{"name", "gains"}``; None: the loop's default) brings the cart onto
+        the parking reference of ``amplitude`` [m] about ``goal`` and follows it
+        (:func:`traffic.envelope.park_envelope`), widened by the footprint and margin.
+
+        Raises control.laws.LawError when the law cannot be built."""
+        key = ("park", _key(pose), _key(goal), float(amplitude), _key(law))
+        env = self._envelope(key, lambda: park_envelope(pose, goal, amplitude, law, self.settings.loop))
+        return self._region(robot, goal_id, env, t)
+
+    def point_region(
+        self, robot: str, goal_id: str | None, pose, goal, d: float | None, t: float, law=None
+    ) -> Reservation:
+        """A point goal's region from ``t`` [s], no end: what the closed loop sweeps from ``pose`` (at rest)
+        while law ``law`` (None: the loop's default point law) brings the controlled point N, ``d`` [m]
+        ahead of M (None: the law's default), to the goal (:func:`traffic.envelope.point_envelope`),
+        widened by the footprint and margin.
+
+        Raises control.laws.LawError when the law cannot be built."""
+        key = ("point", _key(pose), _key(goal[:2]), None if d is None else float(d), _key(law))
+        env = self._envelope(key, lambda: point_envelope(pose, goal, law, d, self.settings.loop))
+        return self._region(robot, goal_id, env, t)
+
+    def _envelope(self, key: tuple, make: Callable[[], Envelope]) -> Envelope:
+        """The envelope of ``key`` (a retried goal from the same pose is not simulated again)."""
+        with self._envelope_lock:  # the service builds regions in worker threads
+            env = self._envelopes.get(key)
+        if env is None:
+            env = make()
+            with self._envelope_lock:
+                self._envelopes[key] = env
+                while len(self._envelopes) > ENVELOPE_CACHE:
+                    self._envelopes.pop(next(iter(self._envelopes)))
+        return env
+
+    def _region(self, robot: str, goal_id: str | None, env: Envelope, t: float) -> Reservation:
         base = self.settings.base_radius
-        u = np.array([math.cos(goal[2]), math.sin(goal[2])])
-        g = np.array([float(goal[0]), float(goal[1])])
-        swing = np.array([g - amplitude * u, g + amplitude * u])
-        way = np.array([[float(pose[0]), float(pose[1])], g])
-        tracks = (Track.static(way, base), Track.static(swing, base))
+        tracks = tuple(Track.static(seg, base + r) for seg, r in zip(env.segs, env.radii, strict=True))
         return Reservation(robot, goal_id, ReservationKind.REGION, float(t), math.inf, tracks, base)
 
-    def point_region(self, robot: str, goal_id: str | None, pose, goal, d: float, t: float) -> Reservation:
-        """A point goal's region from ``t`` [s], no end: the controlled point N (at d [m] ahead of M) goes
-        straight to the goal, so M stays within |d| of the segment: that hull widened by footprint and
-        margin."""
-        return region_reservation(
-            robot, goal_id, pose, goal, abs(d) + self.settings.base_radius, t, self.settings.base_radius
-        )
-
-    def reserve_park(self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float):
+    def reserve_park(
+        self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float, law=None
+    ) -> Reservation:
         """Reserve :meth:`park_region`."""
-        return self.put(self.park_region(robot, goal_id, pose, goal, amplitude, t))
+        return self.put(self.park_region(robot, goal_id, pose, goal, amplitude, t, law))
 
-    def reserve_point(self, robot: str, goal_id: str | None, pose, goal, d: float, t: float) -> Reservation:
+    def reserve_point(
+        self, robot: str, goal_id: str | None, pose, goal, d: float | None, t: float, law=None
+    ) -> Reservation:
         """Reserve :meth:`point_region`."""
-        return self.put(self.point_region(robot, goal_id, pose, goal, d, t))
+        return self.put(self.point_region(robot, goal_id, pose, goal, d, t, law))
 
     def region_conflicts(self, res: Reservation, start, t: float) -> list[tuple[str, float, int]]:
         """Other robots a region reservation would meet from ``t`` [s] on, but standing carts on the footprint

@@ -4,8 +4,8 @@ collide.
 The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of what the robot will do:
 
 - an executing goal reserves its reference's swept footprint over absolute time (its final footprint held
-  after it); a park goal the disc of amplitude + footprint + margin around the way to the goal, a point
-  goal the hull of the segment to the goal widened by |d|;
+  after it); a park or point goal what its closed loop sweeps from the cart's pose, simulated
+  (:mod:`traffic.envelope`, off the event loop), widened by footprint and margin;
 - an idle, parked, stopped or undriven online robot reserves its current footprint, with no end (from its
   poses); a robot that goes offline keeps its reservation where it stands.
 
@@ -223,8 +223,9 @@ class Traffic:
         sched = self.schedule
         robot = goal.robot
         t0 = time.time()
-        if goal.mode != Mode.PATH:
-            return self._admit_region(goal, plan, t0)
+        if goal.mode != Mode.PATH:  # its region is a simulation of the closed loop: off the event loop
+            region = await asyncio.to_thread(self._region, goal, plan, t0)
+            return self._admit_region(goal, plan, t0, region)
         ref = plan.reference
         out = sched.schedule(robot, None, ref, t0)
         if out.status == ScheduleStatus.WAIT and out.blocking:
@@ -247,16 +248,20 @@ class Traffic:
         self._admitted[robot] = (goal, plan)
         return Admission(False, Plan(plan.start, out.reference, summary), t0, out)
 
-    def _admit_region(self, goal: CheckedGoal, plan: Plan, t0: float) -> Admission:
+    def _region(self, goal: CheckedGoal, plan: Plan, t0: float) -> Reservation:
+        """A park or point goal's region: what its closed loop sweeps from the start (the goal's law, or
+        the tracker's default law of the mode and its d)."""
+        sched = self.schedule
+        if goal.mode == Mode.PARK:
+            amplitude = float(DEFAULT_PARK["amplitude"])  # the tracker's default parking amplitude
+            return sched.park_region(goal.robot, None, plan.start, goal.pose, amplitude, t0, goal.law.spec)
+        return sched.point_region(goal.robot, None, plan.start, goal.pose, goal.law.d, t0, goal.law.spec)
+
+    def _admit_region(self, goal: CheckedGoal, plan: Plan, t0: float, res: Reservation) -> Admission:
         sched = self.schedule
         occupied = sched.occupants(goal.robot, goal.pose, t0, plan.start)
         if occupied:
             raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}")
-        if goal.mode == Mode.PARK:
-            amplitude = float(DEFAULT_PARK["amplitude"])  # the tracker's default parking amplitude
-            res = sched.park_region(goal.robot, None, plan.start, goal.pose, amplitude, t0)
-        else:
-            res = sched.point_region(goal.robot, None, plan.start, goal.pose, goal.law.d or 0.0, t0)
         hits = sched.region_conflicts(res, plan.start, t0)
         if hits:
             blocking = tuple(dict.fromkeys(h[0] for h in hits))

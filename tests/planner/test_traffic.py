@@ -331,20 +331,26 @@ def test_park_and_point_goals_reserve_what_they_sweep():
     sched = TrafficSchedule(SETTINGS)
     res = sched.reserve_park("p", "gp", (-1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.3, 0.0)
     assert res.kind == ReservationKind.REGION and math.isinf(res.t_end)
+    assert all(tr.is_static for tr in res.tracks)
 
     def crossing_at(x, y0=-3.0, y1=3.0):
         ref = plan((x, y0, math.pi / 2), (x, y1, math.pi / 2))
         return motion_reservation("q", None, ref, 0.0, sched.grid, BASE)
 
-    # along the goal heading the oscillation reaches amplitude + footprint + margin, for ever
-    ring = 0.3 + 2 * BASE
-    for d, meets in ((ring - 0.01, True), (ring + 0.01, False)):
+    # along the goal heading: at least the oscillation (amplitude + footprint + margin), for ever, and
+    # exactly what the region's capsules reach
+    cross = crossing_at(0.0).tracks[0].radius
+    reach = max(float(tr.head[:, 0].max()) + tr.static_radius for tr in res.tracks)
+    assert reach >= 0.3 + BASE
+    for d, meets in ((reach + cross - 0.01, True), (reach + cross + 0.01, False)):
         assert bool(sched.conflicts(crossing_at(d), 0.0)) is meets
-    # across it only the footprint and margin (the reference moves along the heading only)
-    side = motion_reservation(
-        "q", None, plan((-3.0, 2 * BASE + 0.01, 0.0), (3.0, 2 * BASE + 0.01, 0.0)), 0.0, sched.grid, BASE
+    # across it little more than the footprint and margin (from straight behind, the way in is straight)
+    side = max(float(np.abs(tr.head[:, 1]).max()) + tr.static_radius for tr in res.tracks)
+    assert side < BASE + 0.1
+    lane = side + BASE + 0.01
+    assert not sched.conflicts(
+        motion_reservation("q", None, plan((-3.0, lane, 0.0), (3.0, lane, 0.0)), 0.0, sched.grid, BASE), 0.0
     )
-    assert not sched.conflicts(side, 0.0)
     assert sched.conflicts(crossing_at(-0.5), 0.0)  # the way in from (-1, 0) is reserved too
     sched.reserve_point("n", "gn", (5.0, 0.0, 0.0), (7.0, 0.0, 0.0), 0.2, 0.0)
     assert [c[0] for c in sched.conflicts(crossing_at(6.0), 0.0)] == ["n"]

@@ -1,0 +1,92 @@
+"""A park or point goal posted to the service reserves every footprint the tracker then drives through.
+
+The real app and runtime in process (a :class:`~service.robots.transport.LocalTransport` for the robots'
+side): a goal is posted, the region the admission reserved is read from the schedule, and the same goal
+(the reference the service sent) is driven from the cart's pose by the real tracker core offline
+(:func:`harness.sweep.drive`).  Every footprint must lie inside the region.
+
+Positive controls: the park to (4.0, 0.8, pi) from the origin leaves the old straight capsule by 0.35 m;
+the point goal straight behind the cart leaves the capsule the admission used to build for a goal
+without a law (its d taken as 0, while the tracker's eq14 runs at d = 0.2 m) by 0.09 m.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from harness.sweep import drive, excursion
+from service.api.app import create_app
+from service.api.dependencies import get_runtime
+from service.planning import InlinePlanner
+from service.robots.transport import LocalTransport
+from service.runtime import Runtime
+from service.settings import Settings
+from traffic.reservations import Track
+from wire.payloads import DEFAULT_PARK, Pose, Reference
+
+pytestmark = pytest.mark.unit
+
+TOKEN = "test-token-regions"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+CARTS = {"cart1": (0.0, 0.0, 0.0), "cart2": (0.0, 10.0, 0.0)}  # far apart: nothing makes a goal wait
+
+
+@contextmanager
+def in_process(tmp: Path) -> Iterator[tuple[TestClient, Runtime, LocalTransport]]:
+    settings = Settings(token=TOKEN, open_reads=False, db_path=tmp / "goals.sqlite3", map_store=tmp / "map",
+                        pose_stale_after=3600.0, plan_time_budget=1.0)
+    transport = LocalTransport()
+    runtime = Runtime(settings, planner=InlinePlanner(), transport=transport)
+    for robot, (x, y, th) in CARTS.items():
+        transport.announce(robot, Pose(t=time.time(), x=x, y=y, theta=th))
+    app = create_app(settings)
+    app.dependency_overrides[get_runtime] = lambda: runtime
+    with TestClient(app) as client:
+        yield client, runtime, transport
+
+
+def _posted(client, transport, robot: str, mode: str, goal) -> Reference:
+    r = client.post(f"/v1/robots/{robot}/goals", json={"mode": mode, "pose": list(goal)}, headers=AUTH)
+    assert r.status_code == 202 and r.json()["state"] == "accepted", r.text
+    gid = r.json()["id"]
+    return next(m for _, m in transport.sent if isinstance(m, Reference) and m.goal_id == gid)
+
+
+def test_park_and_point_regions_hold_what_the_tracker_drives(tmp_path):
+    with in_process(tmp_path) as (client, runtime, transport):
+        sched = runtime.traffic.schedule
+        base = sched.settings.base_radius
+        # park from the origin to (4.0, 0.8, pi), the goal the hostile round measured
+        park_goal = (4.0, 0.8, math.pi)
+        ref = _posted(client, transport, "cart1", "park", park_goal)
+        region = sched.get("cart1")
+        assert region.kind.value == "region" and region.goal_id == ref.goal_id
+        pts, end = drive("park", CARTS["cart1"], park_goal, np.random.default_rng(1), noisy=False, t0=ref.t0,
+                         law=ref.law)
+        assert end == "succeeded"
+        u, g = np.array([-1.0, 0.0]), np.array(park_goal[:2])
+        amp = float(DEFAULT_PARK["amplitude"])
+        old = (Track.static(np.array([CARTS["cart1"][:2], g]), base),
+               Track.static(np.array([g - amp * u, g + amp * u]), base))
+        assert excursion(pts, old) > 0.3  # positive control
+        assert excursion(pts, region.tracks) <= 0.0
+        # a point goal without a law, straight behind the cart (the tracker's eq14 at d = 0.2 m)
+        x2, y2, _ = CARTS["cart2"]
+        point_goal = (x2 - 2.0, y2, 0.0)
+        ref = _posted(client, transport, "cart2", "point", point_goal)
+        assert ref.law is None and ref.d is None  # the tracker's defaults
+        region = sched.get("cart2")
+        pts, end = drive("point", CARTS["cart2"], point_goal, np.random.default_rng(2), noisy=False,
+                         t0=ref.t0)
+        assert end == "succeeded"
+        old = (Track.static(np.array([CARTS["cart2"][:2], point_goal[:2]]), base),)  # |d| = 0
+        assert excursion(pts, old) > 0.05  # positive control
+        assert excursion(pts, region.tracks) <= 0.0

@@ -1,0 +1,95 @@
+"""A park or point goal's reserved region holds every footprint the real tracker drives the cart through.
+
+The region is :meth:`traffic.schedule.TrafficSchedule.park_region` / ``point_region`` from the cart's start
+pose, as the service's admission builds it.  The motion is the real :class:`tracker.core.TrackerCore`
+driving an exactly integrated cart (commands held between ticks) for seeded random goals, with what the
+offline region does not model: the reference reaching the tracker up to 0.5 s after its t0, the cart's
+slot among others, poses published a tick late (predicted by the tracker) with a few mm of noise, and the
+tracker's parking-amplitude updates and success stop.  Every recorded pose (each tick and mid-tick) must
+have its footprint (radius r) inside one of the region's capsules.
+
+Positive control: the old straight capsule (start to goal, radius r + margin, plus the swing for park
+goals) misses footprints, e.g. 0.35 m for the park to (4.0, 0.8, pi) from the origin; the old point
+capsule was wide enough when widened by the law's |d|, but the admission gave it the goal's d, which is
+unset (0) for a goal that leaves the law to the tracker, whose eq14 runs at d = 0.2 m.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from harness.sweep import T0, drive, excursion
+from traffic.reservations import Track
+from traffic.schedule import TrafficSchedule, TrafficSettings
+from wire.payloads import DEFAULT_PARK
+
+pytestmark = pytest.mark.unit
+
+AMPLITUDE = float(DEFAULT_PARK["amplitude"])  # [m] the service's parking amplitude
+SETTINGS = TrafficSettings()
+BASE = SETTINGS.base_radius  # [m] footprint + margin
+MAX_DELAY = 0.5  # [s] the reference reaches the tracker this late at most (traffic.envelope.PARK_DELAYS)
+N_PARK, N_POINT = 24, 16  # [-] random goals
+
+
+def old_park_tracks(start, goal):
+    """The straight capsule and the swing the park region was before (the positive control)."""
+    u = np.array([math.cos(goal[2]), math.sin(goal[2])])
+    g = np.array(goal[:2], dtype=float)
+    return (Track.static(np.array([start[:2], g]), BASE),
+            Track.static(np.array([g - AMPLITUDE * u, g + AMPLITUDE * u]), BASE))
+
+
+def old_point_tracks(start, goal, d):
+    """The capsule from the start to the goal widened by |d| [m] the point region was before."""
+    return (Track.static(np.array([start[:2], goal[:2]], dtype=float), abs(d) + BASE),)
+
+
+def random_goal(rng: np.random.Generator):
+    start = (*rng.uniform(-1.0, 1.0, 2), rng.uniform(-math.pi, math.pi))
+    r, a = rng.uniform(0.5, 5.0), rng.uniform(-math.pi, math.pi)
+    goal = (start[0] + r * math.cos(a), start[1] + r * math.sin(a), rng.uniform(-math.pi, math.pi))
+    return tuple(float(v) for v in start), tuple(float(v) for v in goal)
+
+
+def test_the_reported_park_stays_inside_its_region_and_left_the_old_capsule():
+    start, goal = (0.0, 0.0, 0.0), (4.0, 0.8, math.pi)
+    sched = TrafficSchedule(SETTINGS)
+    region = sched.park_region("c", None, start, goal, AMPLITUDE, T0)
+    pts, end = drive("park", start, goal, np.random.default_rng(0), noisy=False)
+    assert end == "succeeded"
+    assert excursion(pts, old_park_tracks(start, goal)) > 0.3  # positive control: 0.35 m out
+    assert excursion(pts, region.tracks) <= 0.0
+
+
+def test_random_park_goals_stay_inside_their_regions():
+    rng = np.random.default_rng(20)
+    sched = TrafficSchedule(SETTINGS)
+    new, old = [], []
+    for _ in range(N_PARK):
+        start, goal = random_goal(rng)
+        region = sched.park_region("c", None, start, goal, AMPLITUDE, T0)
+        pts, end = drive("park", start, goal, rng, delay=float(rng.uniform(0.0, MAX_DELAY)))
+        assert end is not None, (start, goal)
+        new.append(excursion(pts, region.tracks))
+        old.append(excursion(pts, old_park_tracks(start, goal)))
+    assert sum(o > 0.05 for o in old) >= 3, old  # positive control: the straight capsule is left
+    assert max(new) <= 0.0, (max(new), new)
+
+
+def test_random_point_goals_stay_inside_their_regions():
+    rng = np.random.default_rng(21)
+    sched = TrafficSchedule(SETTINGS)
+    new, old = [], []
+    for _ in range(N_POINT):
+        start, goal = random_goal(rng)
+        region = sched.point_region("c", None, start, goal, None, T0)  # the law's own d, as admission asks
+        pts, end = drive("point", start, goal, rng)
+        assert end is not None, (start, goal)
+        new.append(excursion(pts, region.tracks))
+        old.append(excursion(pts, old_point_tracks(start, goal, 0.0)))  # admission's d for a default law
+    assert sum(o > 0.05 for o in old) >= 3, old  # positive control
+    assert max(new) <= 0.0, (max(new), new)
