@@ -18,17 +18,19 @@ point goal reserves is what the real loop sweeps, simulated here, offline, with 
   first tick comes after the reference's t0; a later start shifts the transient, about 0.26 m per second
   on the example above), all these runs at once (one vectorised loop).
 
-Each run ends when it has stayed converged (:data:`CONVERGED_POS`, :data:`CONVERGED_HEAD`) for a whole
-reference period (park: after that law (28) keeps V = x^2 + y^2 + theta^2/g2 from growing, the amplitude
-only shrinks, so the cart stays on the swing already swept), or its controlled point is at rest on the
-goal (point), or at :data:`MAX_SIM_TIME`.  A run that never converges adds the disc about the goal of
+A park run ends when it has stayed converged (:data:`CONVERGED_POS`, :data:`CONVERGED_HEAD`) for
+:data:`CALM_TIME`: from then on law (28) keeps V = x^2 + y^2 + theta^2/g2 from growing and the amplitude
+only shrinks, so the cart stays within about CONVERGED_POS of the swing (reserved with radius
+SWING_SLACK * CONVERGED_POS).  A point run ends when its controlled point rests on the goal.  No run
+goes past :data:`MAX_SIM_TIME`.  A run that never converges adds the disc about the goal of
 its last positions' largest distance from the goal.
 
 :func:`cover` turns the sampled positions into capsules: the first run's path simplified to within
 :data:`SIMPLIFY_TOL`, each segment's radius widened so that it holds every sampled position (of every
-run) nearest to it, plus :data:`SAMPLE_SLACK` (a position between two ticks) and half the largest gap
-between runs of neighbouring delays (a delay between two simulated ones).  The schedule widens these by
-the footprint and the tracking margin (:meth:`traffic.schedule.TrafficSchedule.park_region`).
+run) nearest to it, each position widened by half its distance to the nearest position of a neighbouring
+run (a delay between two simulated ones passes between them), plus :data:`SAMPLE_SLACK` of a tick's
+travel (a position between two ticks).  The schedule widens these by the footprint and the tracking
+margin (:meth:`traffic.schedule.TrafficSchedule.park_region`).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from control import kinematics as kin
 from control.cart import DEFAULT_CART, CartParams
@@ -259,8 +262,9 @@ def cover(runs: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     next to each other; ``step`` [m] the most a run moves between two samples.
 
     Returns the segments (m, 2, 2) of the first run's simplified path and their radii (m,) [m]: the
-    largest distance of the positions nearest to each, plus SAMPLE_SLACK * step and half the largest
-    distance between two neighbouring runs at the same tick.
+    largest, over the positions nearest to each segment, of the position's distance plus half its distance
+    to the nearest position of a neighbouring run (where a run of a delay between the two passes), at
+    least SIMPLIFY_TOL, plus SAMPLE_SLACK * step.
     """
     runs = np.asarray(runs, dtype=float)
     first = runs[0]
@@ -268,15 +272,16 @@ def cover(runs: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     if idx.size < 2:
         idx = np.array([0, 0])
     segs = np.stack([first[idx[:-1]], first[idx[1:]]], axis=1)  # (m, 2, 2)
-    pts = runs.reshape(-1, 2)
+    k, n = runs.shape[:2]
+    between = np.zeros((k, n))  # [m] half the distance to the nearest position of a neighbouring run
+    for i in range(k - 1):
+        between[i] = np.maximum(between[i], 0.5 * cKDTree(runs[i + 1]).query(runs[i])[0])
+        between[i + 1] = np.maximum(between[i + 1], 0.5 * cKDTree(runs[i]).query(runs[i + 1])[0])
+    pts, slack = runs.reshape(-1, 2), between.ravel()
     dist = np.empty((pts.shape[0], segs.shape[0]))
     for j in range(segs.shape[0]):
         dist[:, j] = point_segment_distance(pts, segs[j, 0][None], segs[j, 1][None])
     near = np.argmin(dist, axis=1)
     radii = np.full(segs.shape[0], SIMPLIFY_TOL)
-    np.maximum.at(radii, near, dist[np.arange(pts.shape[0]), near])
-    gap = 0.0
-    if runs.shape[0] > 1:
-        gap = float(np.max(np.hypot(*(runs[1:] - runs[:-1]).transpose(2, 0, 1))))
-    return segs, radii + SAMPLE_SLACK * step + 0.5 * gap
-
+    np.maximum.at(radii, near, dist[np.arange(pts.shape[0]), near] + slack)
+    return segs, radii + SAMPLE_SLACK * step

@@ -81,15 +81,29 @@ def _motion_free(
     t_c, t_r = chunk_discs(template, CHUNK_SLICES)
     t_r = t_r + r_me
     ar = np.arange(CHUNK_SLICES)
+    # head slices j < h0 and tail slices j >= h1: one capsule each, so conflicting k's forbid ranges; all
+    # tracks' held capsules against the template in one call (a park region holds a dozen of them)
+    caps, rads, spans = [], [], []
     for tr in tracks:
         h0, h1 = tr.k0 - lo, tr.k1 - lo  # window slices of the track's motion
-        # head slices j < h0 and tail slices j >= h1: one capsule each, so conflicting k's forbid ranges
         for cap, j_lo, j_hi in ((tr.head, 0, min(h0, length)), (tr.tail, max(h1, 0), length)):
-            if j_hi <= j_lo:
-                continue
-            g = capsule_gap(template, r_me, cap[None], tr.static_radius)
-            for k in np.flatnonzero(g <= 0.0):
-                _mark_range(diff, j_lo - k, j_hi - k)
+            if j_hi > j_lo:
+                caps.append(cap)
+                rads.append(tr.static_radius)
+                spans.append((j_lo, j_hi))
+    if caps:
+        caps_a, rads_a = np.stack(caps), np.asarray(rads)
+        # broad phase: only the capsules near a bounding disc of the template's slices
+        near = point_segment_distance(t_c[:, None], caps_a[None, :, 0], caps_a[None, :, 1])
+        cols = np.flatnonzero(np.any(near <= t_r[:, None] + rads_a[None, :], axis=0))
+        if cols.size:
+            g = capsule_gap(template[:, None], r_me, caps_a[cols][None], rads_a[cols][None])  # (m, C')
+            for c in np.flatnonzero(np.any(g <= 0.0, axis=0)):
+                j_lo, j_hi = spans[int(cols[c])]
+                for k in np.flatnonzero(g[:, c] <= 0.0):
+                    _mark_range(diff, j_lo - k, j_hi - k)
+    for tr in tracks:
+        h0 = tr.k0 - lo
         l0, l1 = max(0, -h0), min(tr.k1 - tr.k0, length - h0)  # track-local motion slices in the window
         if l1 <= l0:
             continue

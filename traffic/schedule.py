@@ -268,15 +268,13 @@ class TrafficSchedule:
         the footprint at ``start`` are left out, see :meth:`overlapping`)."""
         me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
         skip = set(self.overlapping(robot, start, t)) if start is not None else set()
-        out = []
-        for r in self._res.values():
-            if r.robot == robot or r.robot in skip:
-                continue
-            for tr in r.tracks:
-                if capsule_gap(me, self.settings.base_radius, tr.tail, tr.static_radius) <= 0.0:
-                    out.append(r.robot)
-                    break
-        return out
+        held = [(r.robot, tr.tail, tr.static_radius) for r in self._res.values()
+                if r.robot != robot and r.robot not in skip for tr in r.tracks]
+        if not held:
+            return []
+        caps, rads = np.stack([h[1] for h in held]), np.array([h[2] for h in held])
+        gap = capsule_gap(me[None], self.settings.base_radius, caps, rads)  # every held capsule at once
+        return list(dict.fromkeys(held[i][0] for i in np.flatnonzero(gap <= 0.0)))
 
     def idle_keepouts(self, robot: str, poses: Sequence = (), limits=None) -> list[Keepout]:
         """Keepouts of the other carts that stand still (idle and region reservations), to plan around.
@@ -303,9 +301,8 @@ class TrafficSchedule:
         for name, tr in self.others(robot):
             if name in skip:
                 continue
-            rad = min(
-                static_keepouts(name, cap, tr.static_radius, r_move, poses)[1] for cap in (tr.head, tr.tail)
-            )
+            caps = (tr.head,) if tr.is_static else (tr.head, tr.tail)
+            rad = min(static_keepouts(name, cap, tr.static_radius, r_move, poses)[1] for cap in caps)
             if rad < tr.static_radius:
                 tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, rad)
             out.append((name, tr))
@@ -439,19 +436,24 @@ class TrafficSchedule:
         k = self.grid.index(t0)
         me = np.array([[start[0], start[1]], [start[0], start[1]]], dtype=float)
         body = self.settings.footprint_radius
-        overlapping = []
+        names, segs, radii, mine = [], [], [], []  # every other track's capsule at t0, at once
         for r in self._res.values():
             if r.robot == robot:
                 continue
             for tr in r.tracks:
                 seg, rad = tr.window(k, 1)
-                gap = capsule_gap(me, self.settings.base_radius, seg[0], rad[0])
-                if r.kind != ReservationKind.MOTION:
-                    gap = capsule_gap(me, body, seg[0], body)
-                if gap <= 0.0:
-                    overlapping.append(r.robot)
-                    break
-        return overlapping
+                names.append(r.robot)
+                segs.append(seg[0])
+                if r.kind != ReservationKind.MOTION:  # a standing cart: footprint against footprint
+                    radii.append(body)
+                    mine.append(body)
+                else:
+                    radii.append(rad[0])
+                    mine.append(self.settings.base_radius)
+        if not names:
+            return []
+        gap = capsule_gap(me[None], np.array(mine), np.stack(segs), np.array(radii))
+        return list(dict.fromkeys(names[i] for i in np.flatnonzero(gap <= 0.0)))
 
     def _ok(
         self,

@@ -196,7 +196,9 @@ def test_new_goal_preempts(fleet: Service, zsession):
             b = c.post(
                 "/v1/robots/cart3/goals",
                 json={
-                    "pose": [start["x"] + 0.5, start["y"] + 0.4, 0.5],
+                    # 0.2 m aside: a park's sweep from cart3's start reaches farther than the straight way,
+                    # and 0.4 m would bring it within the reserved margin of cart4, 1 m away (it would wait)
+                    "pose": [start["x"] + 0.5, start["y"] + 0.2, 0.5],
                     "mode": "park",
                     "tolerance": [0.03, 0.05],
                 },
@@ -210,7 +212,7 @@ def test_new_goal_preempts(fleet: Service, zsession):
             gb = wait_state(fleet, b["id"], {"succeeded", "failed"}, 60)
             assert gb["state"] == "succeeded", gb
             p = robot(fleet, "cart3")["pose"]
-            assert math.hypot(p["x"] - start["x"] - 0.5, p["y"] - start["y"] - 0.4) <= 0.03 + 0.01
+            assert math.hypot(p["x"] - start["x"] - 0.5, p["y"] - start["y"] - 0.2) <= 0.03 + 0.01
             # the tracker itself reported the preemption of the first goal over Zenoh
             deadline = time.monotonic() + 5
             seen = []
