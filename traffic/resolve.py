@@ -51,12 +51,25 @@ class Timing:
 def direct_conflicts(
     track: Track, others: Sequence[tuple[str, Track]], k_from: int
 ) -> list[tuple[str, float, int]]:
-    """(robot, gap [m], slice) of every other track the given one meets from ``k_from`` on."""
+    """(robot, gap [m], slice) of every other track the given one meets from ``k_from`` on (the static ones,
+    a region's capsules, in one call: :func:`traffic.reservations.track_gap` for each, vectorised)."""
     out = []
+    static = [(robot, tr) for robot, tr in others if tr.is_static]
     for robot, tr in others:
-        g, k = track_gap(track, tr, k_from)
-        if g <= 0.0:
-            out.append((robot, g, k))
+        if not tr.is_static:
+            g, k = track_gap(track, tr, k_from)
+            if g <= 0.0:
+                out.append((robot, g, k))
+    if static:
+        lo = k_from  # track_gap's window against a track held at every slice
+        hi = max(track.k1, lo) + 1
+        seg, rad = track.window(lo, hi - lo)
+        caps = np.stack([tr.head for _, tr in static])
+        rads = np.array([tr.static_radius for _, tr in static])
+        gap = capsule_gap(seg[:, None], rad[:, None], caps[None], rads[None])  # (slices, static tracks)
+        first = np.argmin(gap, axis=0)
+        for j in np.flatnonzero(gap[first, np.arange(len(static))] <= 0.0):
+            out.append((static[j][0], float(gap[first[j], j]), lo + int(first[j])))
     return out
 
 
@@ -182,17 +195,24 @@ def search(
         length = max(length, max(tr.k1 for _, tr in others) - lo + 2)
     length = min(length, MAX_WINDOW)
     tracks = [tr for _, tr in others]
-    if tracks:
-        wins = [tr.window(lo, length) for tr in tracks]
+    moving = [tr for tr in tracks if not tr.is_static]  # a static track's window is one capsule repeated
+    held = [tr for tr in tracks if tr.is_static]
+    if moving:
+        wins = [tr.window(lo, length) for tr in moving]
         win_s = np.stack([w[0] for w in wins])  # (N, L, 2, 2)
         win_r = np.stack([w[1] for w in wins])  # (N, L)
+    if held:
+        held_s = np.stack([tr.head for tr in held])  # (S, 2, 2)
+        held_r = np.array([tr.static_radius for tr in held])  # (S,)
     rest_free = []
     for p in rest_pts:
-        if not tracks:
-            rest_free.append(np.ones(length, dtype=bool))
-            continue
-        g = point_segment_distance(p, win_s[..., 0, :], win_s[..., 1, :]) - win_r - r_me
-        rest_free.append(np.all(g > 0.0, axis=0))
+        free = np.ones(length, dtype=bool)
+        if moving:
+            g = point_segment_distance(p, win_s[..., 0, :], win_s[..., 1, :]) - win_r - r_me
+            free &= np.all(g > 0.0, axis=0)
+        if held and np.any(point_segment_distance(p, held_s[:, 0], held_s[:, 1]) - held_r - r_me <= 0.0):
+            free[:] = False
+        rest_free.append(free)
     # run templates: the run's capsules per slice after a departure on the grid, for each factor
     templates: list[list[tuple[int, np.ndarray]]] = []
     for i in range(n_runs):
