@@ -8,7 +8,13 @@ import time
 from pathlib import Path
 
 from control.kinematics import wrap_angle
-from planner.errors import GoalInCollision, InvalidInput, NoPathFound, OutOfBounds, StartInCollision
+from planner.errors import (
+    GoalInCollision,
+    InvalidInput,
+    NoPathFound,
+    OutOfBounds,
+    StartInCollision,
+)
 from planner.geometry import Segment, merge_segments, sample_path
 from planner.limits import Limits
 from planner.maps.map import Map, load_map, map_from_dict
@@ -22,6 +28,7 @@ from planner.paths.shortcut import shortcut
 from planner.reference.cc import CCTrajectory
 from planner.reference.trajectory import ReferenceTrajectory
 from planner.smoothing.certified import cc_reference
+from planner.timing.bound import check_duration, duration_lower_bound
 from planner.timing.segment import TimingError, time_segment
 
 #: Default minimum turning radius [m] (= DEFAULT_V_MAX / DEFAULT_OMEGA_MAX).
@@ -139,6 +146,7 @@ def plan(
     reversing: str | None = None,
     reverse_penalty: float | None = None,
     cusp_penalty: float | None = None,
+    max_duration: float | None = None,
 ) -> ReferenceTrajectory | CCTrajectory:
     """Plan and time the reference cart's trajectory.
 
@@ -159,6 +167,10 @@ def plan(
         penalised; :mod:`planner.paths.costaware`), ``"penalised"``, ``"allowed"`` or ``"forbidden"``
     reverse_penalty : float [-] >= 1, cost factor of a reverse metre (default 2.0; penalised, forward_first)
     cusp_penalty : float [m] >= 0, cost of a change of direction (default 1.0; penalised, forward_first)
+    max_duration : float [s], optional
+        The longest reference accepted: a path whose reference must last longer (estimated from its
+        lengths and turns before timing, :func:`planner.timing.bound.duration_lower_bound`, then exactly
+        before it is verified or sampled) raises ReferenceTooLong.  None: no cap.
 
     Returns
     -------
@@ -166,7 +178,7 @@ def plan(
 
     Raises
     ------
-    InvalidInput, OutOfBounds, StartInCollision, GoalInCollision, NoPathFound
+    InvalidInput, OutOfBounds, StartInCollision, GoalInCollision, NoPathFound, ReferenceTooLong
     """
     start = parse_pose(start, "start")
     goal = parse_pose(goal, "goal")
@@ -174,6 +186,10 @@ def plan(
     rho = DEFAULT_TURNING_RADIUS if turning_radius is None else turning_radius
     if isinstance(rho, bool) or not isinstance(rho, int | float) or not math.isfinite(rho) or rho <= 0:
         raise InvalidInput(f"turning_radius must be finite and > 0, got {rho!r}", field="turning_radius")
+    cap = max_duration
+    if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int | float)
+                            or not math.isfinite(cap) or cap <= 0):
+        raise InvalidInput(f"max_duration must be finite and > 0, got {max_duration!r}", field="max_duration")
     budget = DEFAULT_TIME_BUDGET if time_budget is None else time_budget
     if (
         isinstance(budget, bool)
@@ -229,14 +245,21 @@ def plan(
             start, goal, world, rs, float(budget), planner=planner, seed=seed, shortcuts=shortcuts
         )
         info = {}
+    if max_duration is not None:
+        check_duration(duration_lower_bound(segments, limits), max_duration, segments, estimated=True)
     if mode is Timing.CC:
         info = {**info, "planner": planner, "path_time": time.perf_counter() - t_begin, **model.to_dict()}
         try:
-            return cc_reference(start, goal, segments, limits, float(rho), world, info=info)
+            return cc_reference(start, goal, segments, limits, float(rho), world, info=info,
+                                max_duration=max_duration)
         except (TimingError, ValueError):
             pass  # not expected (every CC reference is verified): the exact timing below is the safe one
     try:
         profiles = [time_segment(seg, limits) for seg in segments]
     except TimingError as exc:
         raise NoPathFound(f"timing failed: {exc}") from exc
-    return ReferenceTrajectory(start, goal, segments, profiles, limits, float(rho))
+    ref = ReferenceTrajectory(start, goal, segments, profiles, limits, float(rho))
+    if max_duration is not None:
+        check_duration(float(ref.duration), max_duration, segments)
+    return ref
+

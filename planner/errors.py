@@ -17,6 +17,7 @@ class ErrorCode(StrEnum):
     OUT_OF_BOUNDS = "OUT_OF_BOUNDS"
     NO_PATH_FOUND = "NO_PATH_FOUND"
     INVALID_INPUT = "INVALID_INPUT"
+    REFERENCE_TOO_LONG = "REFERENCE_TOO_LONG"
 
 
 class PlannerError(Exception):
@@ -62,3 +63,9 @@ class InvalidInput(PlannerError, ValueError):
     """Malformed input: a bad pose, limits, map file or option."""
 
     code = ErrorCode.INVALID_INPUT
+
+
+class ReferenceTooLong(PlannerError):
+    """The reference would last longer than the caller's cap (found before it is sampled)."""
+
+    code = ErrorCode.REFERENCE_TOO_LONG

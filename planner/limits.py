@@ -16,13 +16,26 @@ DEFAULT_J_MAX = 1.0  # [m/s^3] translational jerk
 DEFAULT_OMEGA_MAX = 1.0  # [rad/s] rotational speed
 DEFAULT_ALPHA_MAX = 1.0  # [rad/s^2] rotational acceleration
 
+#: Physical floors of the limits.  Below them a reference is not a motion (a cart at 1 cm/s takes
+#: 100 s per metre) and the timing's numbers degenerate (the clothoid sharpness ~ alpha_max / v^2
+#: overflows, the verification samples grow as 1/limit): a smaller limit is refused, naming it.
+MIN_V_MAX = 0.01  # [m/s]
+MIN_A_MAX = 0.01  # [m/s^2]
+MIN_J_MAX = 0.01  # [m/s^3]
+MIN_OMEGA_MAX = 0.01  # [rad/s]
+MIN_ALPHA_MAX = 0.01  # [rad/s^2]
+#: the floor of each limit, by field name
+FLOORS = {"v_max": MIN_V_MAX, "a_max": MIN_A_MAX, "j_max": MIN_J_MAX, "omega_max": MIN_OMEGA_MAX,
+          "alpha_max": MIN_ALPHA_MAX}
+
 
 @dataclass(frozen=True)
 class Limits:
     """Bounds on the reference cart's motion.
 
     On an arc of curvature kappa the rotational bounds enter through the curvature:
-    ``|v_r| <= omega_max/|kappa|`` and ``|a_r| <= alpha_max/|kappa|``.
+    ``|v_r| <= omega_max/|kappa|`` and ``|a_r| <= alpha_max/|kappa|``.  Each limit is finite and at
+    least its floor (:data:`FLOORS`).
     """
 
     v_max: float = DEFAULT_V_MAX  # [m/s]
@@ -38,6 +51,9 @@ class Limits:
                 raise InvalidInput(f"limits.{f.name} must be a number, got {value!r}", field=f.name)
             if not math.isfinite(value) or value <= 0.0:
                 raise InvalidInput(f"limits.{f.name} must be finite and > 0, got {value!r}", field=f.name)
+            if value < FLOORS[f.name]:
+                raise InvalidInput(f"limits.{f.name} must be at least {FLOORS[f.name]:g}, got {value!r}",
+                                   field=f.name)
             object.__setattr__(self, f.name, float(value))
 
     @classmethod

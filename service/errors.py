@@ -17,6 +17,8 @@
     │   └── GoalOccupied              GOAL_OCCUPIED
     ├── InvalidRequest                VALIDATION_ERROR     422  (names a field)
     │   ├── LawInvalid                LAW_INVALID
+    │   ├── LimitAboveTracker         LIMIT_ABOVE_TRACKER
+    │   ├── ReferenceTooLarge         REFERENCE_TOO_LARGE
     │   └── MapInvalid                MAP_INVALID
     ├── PlanningFailed                the planner's code   PLANNER_STATUS (422, START_IN_COLLISION 409)
     └── Unavailable                                        503
@@ -100,6 +102,18 @@ class LawInvalid(InvalidRequest):
     """The law does not fit the mode, breaks its conditions or lacks its design point."""
 
     code = "LAW_INVALID"
+
+
+class LimitAboveTracker(InvalidRequest):
+    """A goal's limit lies above the trackers' command bound (``Settings.tracker_limits``)."""
+
+    code = "LIMIT_ABOVE_TRACKER"
+
+
+class ReferenceTooLarge(InvalidRequest):
+    """The encoded reference is larger than the trackers take (``wire.fields.MAX_JSON_BYTES``)."""
+
+    code = "REFERENCE_TOO_LARGE"
 
 
 class MapInvalid(InvalidRequest):

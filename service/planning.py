@@ -156,6 +156,9 @@ class PlanRequest:
     reversing: Reversing = Reversing.FORWARD_FIRST  # where the path may drive backwards
     reverse_penalty: float | None = DEFAULT_REVERSE_PENALTY  # [-] cost factor of a reverse metre
     cusp_penalty: float | None = DEFAULT_CUSP_PENALTY  # [m] cost of a change of direction
+    # [s] the longest reference accepted (planner.api.plan: ReferenceTooLong before it is timed or
+    # sampled); None = no cap
+    max_duration: float | None = None
 
 
 def plan_job(req: PlanRequest) -> dict[str, Any]:
@@ -189,6 +192,7 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             reversing=req.reversing,
             reverse_penalty=req.reverse_penalty,
             cusp_penalty=req.cusp_penalty,
+            max_duration=req.max_duration,
         )
         return {
             "ok": True,

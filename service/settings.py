@@ -57,6 +57,22 @@ class Settings(BaseSettings):
     plan_grace: float = Field(10.0, gt=0.0, le=120.0)  # [s] extra wait before a plan is declared hung
     plan_nice: int = Field(5, ge=0, le=19)  # niceness of planning workers (keeps the API responsive)
     trajectory_dt: float = Field(0.25, gt=0.0, le=1.0)  # [s] samples step in the reference JSON (size)
+    # a reference's caps, checked before it is timed or sampled (a path goal over them is a 422
+    # REFERENCE_TOO_LONG): its duration, and its samples at trajectory_dt (the encoded reference must
+    # also fit the trackers' 4 MiB message cap, wire.fields.MAX_JSON_BYTES: else REFERENCE_TOO_LARGE)
+    max_reference_duration: float = Field(3600.0, gt=0.0, le=86_400.0)  # [s]
+    max_reference_samples: int = Field(20_000, ge=10, le=1_000_000)  # [-]
+    # a goal re-timed in place gets a new revision of its reference each time (a standing one, then the
+    # scheduled one): past this revision it fails REVISION_LIMIT instead of being re-timed for ever
+    max_revisions: int = Field(32, ge=1, le=100_000)  # [-]
+
+    # the trackers' command bounds (tracker.params.TrackerParams: v_max, a_max, omega_max, alpha_max;
+    # set them to what the fleet's trackers run): a goal's limit above one is refused (422
+    # LIMIT_ABOVE_TRACKER naming the field), since the tracker could not follow the reference
+    tracker_v_max: float = Field(1.0, gt=0.0, le=100.0)  # [m/s]
+    tracker_a_max: float = Field(1.5, gt=0.0, le=1000.0)  # [m/s^2]
+    tracker_omega_max: float = Field(2.0, gt=0.0, le=100.0)  # [rad/s]
+    tracker_alpha_max: float = Field(6.0, gt=0.0, le=1000.0)  # [rad/s^2]
     turning_radius: float | None = Field(None, gt=0.0, le=100.0)  # [m] None = planner default
 
     # robots
@@ -106,6 +122,16 @@ class Settings(BaseSettings):
                             max_vertices=self.map_max_vertices,
                             max_polygon_vertices=self.map_max_polygon_vertices,
                             time_budget=self.map_build_budget)
+
+    def tracker_limits(self) -> dict[str, float]:
+        """The trackers' command bounds by limit name [m/s, m/s^2, rad/s, rad/s^2] (no jerk bound)."""
+        return {"v_max": self.tracker_v_max, "a_max": self.tracker_a_max,
+                "omega_max": self.tracker_omega_max, "alpha_max": self.tracker_alpha_max}
+
+    def reference_duration_cap(self) -> float:
+        """[s] the longest reference a path goal may plan: ``max_reference_duration``, and no more than
+        ``max_reference_samples`` samples at ``trajectory_dt``."""
+        return min(self.max_reference_duration, self.max_reference_samples * self.trajectory_dt)
 
     def resolved_map_store(self) -> Path:
         """Directory where an uploaded map is persisted."""

@@ -478,7 +478,9 @@ class TrackerCore:
     def _replace(self, i: int, goal: Goal, now: float, events: list[Event]) -> None:
         """A higher revision of slot ``i``'s goal: its trajectory replaced in place (no preemption, no
         acceptance), the command going on rate-limited from the last one sent; any hold ends (the new
-        reference is timed from where the cart stands)."""
+        reference is timed from where the cart stands).  The no-progress rule goes on across it (best goal
+        error and time of the last progress kept): a revision is the same goal, so revisions cannot keep
+        a goal that makes no progress alive."""
         s = self.slots
         old = s.goals[i]
         goal.retimed = old.retimed
@@ -486,7 +488,9 @@ class TrackerCore:
             goal.length0 = old.length0 or old.length
         if s.held[i] != 0:
             s.held_total[i] += now - s.held_since[i]
+        best_g, progress_at = s.best_g[i], s.progress_at[i]
         state = self._load(i, goal, now)
+        s.best_g[i], s.progress_at[i] = best_g, progress_at
         log.info("%s goal %s: re-timed in place (rev %d)", goal.robot, goal.goal_id, goal.rev)
         events.append(Event(goal.robot, goal.goal_id, state, None, RETIMED.format(rev=goal.rev)))
 

@@ -134,6 +134,15 @@ class TrafficSchedule:
     def __len__(self) -> int:
         return len(self._res)
 
+    def copy(self) -> TrafficSchedule:
+        """A copy with the same settings, grid, version and reservations (shared: they are immutable),
+        which :meth:`schedule` can read on another thread while this one changes."""
+        other = TrafficSchedule(self.settings)
+        other.grid = self.grid
+        other._res = dict(self._res)
+        other.version = self.version
+        return other
+
     def get(self, robot: str) -> Reservation | None:
         """The robot's current reservation."""
         return self._res.get(robot)

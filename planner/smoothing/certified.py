@@ -22,6 +22,7 @@ from planner.maps.map import Map
 from planner.reference.cc import CCTrajectory
 from planner.smoothing.clothoid import Piece, piece_starts, pieces_are_free, sample_pieces, segments_to_pieces
 from planner.smoothing.smooth import deviation, merge_pieces, smooth_segments, split_at_anchors
+from planner.timing.bound import check_duration
 from planner.timing.piece import SHARPNESS_SHARE, time_pieces
 
 #: Largest accepted deviation of the smoothed path from the Reeds-Shepp path [m].
@@ -188,6 +189,7 @@ def cc_reference(
     sharpness: float | None = None,
     max_deviation: float = DEFAULT_MAX_DEVIATION,
     info: dict | None = None,
+    max_duration: float | None = None,
 ) -> CCTrajectory:
     """The curvature-continuous reference along a (collision-free) Reeds-Shepp path.
 
@@ -207,11 +209,16 @@ def cc_reference(
         [m] largest accepted distance from the Reeds-Shepp path.
     info : dict, optional
         Extras stored in the trajectory (``plan`` in its JSON).
+    max_duration : float, optional
+        [s] a timed reference longer than this raises ReferenceTooLong before it is verified (the
+        verification samples it every :data:`VERIFY_DT`).
 
     Raises
     ------
     planner.timing.segment.TimingError, ValueError
         Timing or verification failed (not expected; signals a bug).
+    planner.errors.ReferenceTooLong
+        Longer than ``max_duration``.
     """
     sigma = default_sharpness(limits, rho) if sharpness is None else float(sharpness)
     kappa_max = KAPPA_OVERSHOOT / rho
@@ -220,5 +227,7 @@ def cc_reference(
     extra = dict(info or {})
     extra.update({"sharpness": sigma, "sharp_junctions": sharp})
     ref = CCTrajectory(start, goal, pieces, profiles, limits, rho, segments, dev, extra)
+    if max_duration is not None:
+        check_duration(float(ref.duration), max_duration, segments)
     verify(ref, limits)
     return ref

@@ -50,6 +50,7 @@ PLANNER_STATUS: dict[str, int] = {
     "OUT_OF_BOUNDS": 422,
     "NO_PATH_FOUND": 422,
     "INVALID_INPUT": 422,
+    "REFERENCE_TOO_LONG": 422,  # over Settings.reference_duration_cap, found before it is sampled
 }
 
 

@@ -24,6 +24,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError, ValidationError
 
 from control.catalogue import LAW_NAMES, MATRIX_GAINS
+from planner.limits import MIN_A_MAX, MIN_ALPHA_MAX, MIN_J_MAX, MIN_OMEGA_MAX, MIN_V_MAX
 from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MAX_PENALTY, Reversing
 from planner.paths.costaware import Timing
 from service.goals.states import GoalState
@@ -32,7 +33,9 @@ from wire.errors import ProtocolError
 from wire.fields import MAX_GAIN_DIM, decode_gain
 from wire.keys import ROBOT_ID_PATTERN, validate_robot_id
 
-# Named magnitude bounds ("absurd magnitude" = outside these).
+# Named magnitude bounds ("absurd magnitude" = outside these).  The limits' floors are the planner's
+# (planner.limits.FLOORS); a limit above the trackers' own bound is refused after the schema
+# (service.goals.checks.check_limits, Settings.tracker_limits).
 MAX_COORD = 1.0e3  # [m] |x|, |y| of any pose (a cart beyond 1 km of the origin is absurd)
 MAX_TOL_DIST = 10.0  # [m]
 MAX_V = 20.0  # [m/s]
@@ -82,15 +85,20 @@ PLAN_OPTIONS = ("timing", "reversing", "reverse_penalty", "cusp_penalty")
 
 
 class LimitsIn(BaseModel):
-    """Kinematic limits of the reference cart; omitted fields take the planner's defaults."""
+    """Kinematic limits of the reference cart; omitted fields take the planner's defaults.
+
+    Each is at least its physical floor (planner.limits.FLOORS) and at most the schema's bound; the
+    service also refuses a limit above its trackers' command bound (``LIMIT_ABOVE_TRACKER``).
+    """
 
     model_config = _STRICT
 
-    v_max: Num | None = Field(None, gt=0.0, le=MAX_V, description="[m/s] speed bound")
-    a_max: Num | None = Field(None, gt=0.0, le=MAX_A, description="[m/s^2] acceleration bound")
-    j_max: Num | None = Field(None, gt=0.0, le=MAX_J, description="[m/s^3] jerk bound")
-    omega_max: Num | None = Field(None, gt=0.0, le=MAX_OMEGA, description="[rad/s] turn-rate bound")
-    alpha_max: Num | None = Field(None, gt=0.0, le=MAX_ALPHA, description="[rad/s^2] turn acceleration bound")
+    v_max: Num | None = Field(None, ge=MIN_V_MAX, le=MAX_V, description="[m/s] speed bound")
+    a_max: Num | None = Field(None, ge=MIN_A_MAX, le=MAX_A, description="[m/s^2] acceleration bound")
+    j_max: Num | None = Field(None, ge=MIN_J_MAX, le=MAX_J, description="[m/s^3] jerk bound")
+    omega_max: Num | None = Field(None, ge=MIN_OMEGA_MAX, le=MAX_OMEGA, description="[rad/s] turn-rate bound")
+    alpha_max: Num | None = Field(None, ge=MIN_ALPHA_MAX, le=MAX_ALPHA,
+                                  description="[rad/s^2] turn acceleration bound")
 
 
 def _gain_value(val: Any) -> float | list[float] | list[list[float]]:

@@ -2,11 +2,13 @@
 
 :func:`check_goal` is pure: the law against the mode (``control.catalogue.LAWS``: kind, default d,
 design point) and the settings' defaults give a :class:`CheckedGoal`; a law that does not fit is refused
-with :class:`~service.errors.LawInvalid` before anything else happens.
+with :class:`~service.errors.LawInvalid` before anything else happens, and a limit above the trackers'
+command bound with :class:`~service.errors.LimitAboveTracker` (the schema refused one below its floor).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -82,6 +84,36 @@ def check_law(mode: Mode, law: LawIn | None) -> LawChoice:
     return LawChoice(spec, d if point else None)
 
 
+#: units of the limits, by name (for the messages)
+LIMIT_UNITS = {"v_max": "m/s", "a_max": "m/s^2", "j_max": "m/s^3", "omega_max": "rad/s",
+               "alpha_max": "rad/s^2"}
+
+
+def check_limits(limits: Mapping[str, float] | None, bounds: Mapping[str, float]) -> None:
+    """Refuse a limit above the trackers' own command bound: the reference would outrun the cart.
+
+    Parameters
+    ----------
+    limits : mapping or None
+        The goal's limits as given [m/s, m/s^2, m/s^3, rad/s, rad/s^2]; None = the planner's defaults.
+    bounds : mapping
+        The trackers' bounds by limit name (``Settings.tracker_limits``); a limit not named is unbounded
+        here (the jerk: the tracker has no jerk bound).
+
+    Raises
+    ------
+    service.errors.LimitAboveTracker
+        Naming the field ``limits.<name>`` and the trackers' bound.
+    """
+    for name, value in (limits or {}).items():
+        bound = bounds.get(name)
+        if bound is not None and value > bound:
+            unit = LIMIT_UNITS[name]
+            raise errors.LimitAboveTracker(
+                f"limits.{name} = {value:g} {unit} is above the trackers' bound of {bound:g} {unit} "
+                f"(setting tracker_{name}): the cart could not follow the reference", field=f"limits.{name}")
+
+
 @dataclass(frozen=True)
 class CheckedGoal:
     """A goal body that passed :func:`check_goal`, defaults filled in."""
@@ -115,11 +147,13 @@ def planning_options(body: GoalIn) -> PlanningOut | None:
     )
 
 
-def check_goal(robot: str, body: GoalIn, default_tolerance: tuple[float, float]) -> CheckedGoal:
-    """:func:`check_law`, then the tolerance default [m, rad] and the planning options; raises
-    LawInvalid."""
+def check_goal(robot: str, body: GoalIn, default_tolerance: tuple[float, float],
+               tracker_limits: Mapping[str, float] | None = None) -> CheckedGoal:
+    """:func:`check_law`, :func:`check_limits` against ``tracker_limits`` (None: not checked), then the
+    tolerance default [m, rad] and the planning options; raises LawInvalid or LimitAboveTracker."""
     law = check_law(body.mode, body.law)
     limits = body.limits.model_dump(exclude_none=True) if body.limits is not None else None
+    check_limits(limits, tracker_limits or {})
     return CheckedGoal(
         robot=robot,
         mode=Mode(body.mode),

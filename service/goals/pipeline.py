@@ -17,11 +17,15 @@ from the plan on, so two goals for one robot never interleave:
    start ``t0`` too far from now marks the goal failed ``INVALID_REFERENCE``, a transport failure
    ``ZENOH_UNAVAILABLE`` (the request answers 422 or 503).
 
+A reference is encoded (:meth:`GoalPipeline.encode`: its JSON, the message, the size check against the
+trackers' cap) on a worker thread, and the traffic admission times it off the event loop too
+(:meth:`~service.traffic.admission.Traffic.admit`), so a long reference never stalls the API.
+
 A waiting goal is retried by :meth:`GoalPipeline.run` whenever the schedule changes and every
 :data:`~service.traffic.admission.RETRY_PERIOD`: planned again from its robot's pose, admitted, then
 published under its own id.  A path goal a held cart's reservation meets waits in place
 (:meth:`GoalPipeline.retime`): its tracker gets a standing revision of its reference, then the scheduled
-one (``Reference.rev``).
+one (``Reference.rev``).  A goal re-timed past ``Settings.max_revisions`` fails ``REVISION_LIMIT`` instead.
 """
 
 from __future__ import annotations
@@ -52,12 +56,25 @@ from service.settings import Settings
 from service.traffic import standing
 from service.traffic.admission import RETRY_PERIOD, TRAFFIC, Admission, Traffic, Waiting
 from wire.errors import ProtocolError
+from wire.payloads import Reference
 from wire.states import Mode
 
 #: [s] a waiting goal whose robot has had no fresh pose (frozen, offline) this long fails POSE_STALE
 STRANDED_AFTER = 5.0
 
+#: reason of a goal that failed because it was re-timed past ``Settings.max_revisions``
+REVISION_LIMIT = "REVISION_LIMIT"
+
 log = logging.getLogger("refcart.service.traffic")  # its records are about goals waiting for traffic
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """A goal's reference encoded (:meth:`GoalPipeline.encode`)."""
+
+    goal_id: str
+    payload: bytes  # the encoded wire.payloads.Reference, within the trackers' size cap
+    text: str | None  # the JSON text of the reference document the goal log keeps (None: no trajectory)
 
 
 @dataclass(frozen=True)
@@ -127,7 +144,7 @@ class GoalPipeline:
         """
         outcome = "error"
         try:
-            goal = check_goal(robot, body, self._settings.default_tolerance)
+            goal = check_goal(robot, body, self._settings.default_tolerance, self._settings.tracker_limits())
             async with self._lock(robot):
                 plan = await self._plan(goal)
                 adm = await self._traffic.admit(goal, plan)  # reserves now, or the goal waits
@@ -135,7 +152,8 @@ class GoalPipeline:
                     outcome = "waiting"
                     return self.wait(goal, adm)
                 try:
-                    rec = self.record(goal, adm.plan, adm.t0)
+                    enc = await asyncio.to_thread(self.encode, goal, adm.plan, adm.t0)
+                    rec = self.record(goal, adm.plan, adm.t0, enc)
                 except errors.ServiceError:
                     self._traffic.unreserve(robot, plan.start)  # nothing recorded
                     raise
@@ -159,6 +177,31 @@ class GoalPipeline:
             return None
         return codec.to_json(plan.reference, dt=self._settings.trajectory_dt)
 
+    def encode(self, goal: CheckedGoal, plan: Plan, t0: float, goal_id: str | None = None,
+               rev: int = 0) -> Encoded:
+        """Encode the reference of ``goal`` (revision ``rev``, starting at ``t0`` [s UNIX]); touches no
+        shared state, so it runs on a worker thread (a long reference takes a while to sample and write).
+
+        Raises
+        ------
+        service.errors.InvalidRequest
+            A payload the protocol refuses (NaN/Inf, a bad field).
+        service.errors.ReferenceTooLarge
+            The message is larger than the trackers take (``wire.payloads.Reference.MAX_BYTES``).
+        """
+        goal_id = goal_id or uuid.uuid4().hex
+        try:
+            doc = self._document(plan)
+            payload = reference_payload(goal, goal_id, t0, doc, rev)
+        except ProtocolError as exc:
+            raise errors.InvalidRequest(str(exc), field=exc.field or "body") from exc
+        if len(payload) > Reference.MAX_BYTES:
+            raise errors.ReferenceTooLarge(
+                f"the reference message is {len(payload)} bytes, over the trackers' cap of "
+                f"{Reference.MAX_BYTES} bytes: raise the limits or trajectory_dt, or split the goal",
+                field="limits")
+        return Encoded(goal_id, payload, _text(doc))
+
     def _lock(self, robot: str) -> asyncio.Lock:
         return self._locks.setdefault(robot, asyncio.Lock())
 
@@ -177,9 +220,9 @@ class GoalPipeline:
 
     # ---------------------------------------------------------------------------------------- record
 
-    def record(self, goal: CheckedGoal, plan: Plan, t0: float) -> Recorded:
-        """Encode the goal's first reference, then record the goal ``accepted``, preempting the robot's
-        active goal.
+    def record(self, goal: CheckedGoal, plan: Plan, t0: float, encoded: Encoded | None = None) -> Recorded:
+        """Encode the goal's first reference (unless ``encoded`` already), then record the goal
+        ``accepted``, preempting the robot's active goal.
 
         Parameters
         ----------
@@ -188,6 +231,8 @@ class GoalPipeline:
             The admitted plan (its reference retimed by the schedule).
         t0 : float
             [s UNIX] start of the reference.
+        encoded : Encoded, optional
+            Its reference encoded by :meth:`encode` (off the event loop); None encodes it here.
 
         Returns
         -------
@@ -197,18 +242,13 @@ class GoalPipeline:
         Raises
         ------
         service.errors.InvalidRequest
-            Nothing recorded: a start far from now (:func:`check_t0`) or a payload the protocol refuses
-            (NaN/Inf, a bad field).
+            Nothing recorded: a start far from now (:func:`check_t0`), a payload the protocol refuses
+            (NaN/Inf, a bad field) or one too large (:meth:`encode`).
         """
-        goal_id = uuid.uuid4().hex
         check_t0(t0)
-        try:
-            doc = self._document(plan)
-            payload = reference_payload(goal, goal_id, t0, doc)
-        except ProtocolError as exc:
-            raise errors.InvalidRequest(str(exc), field=exc.field or "body") from exc
-        prev = self._insert(goal, goal_id, plan, t0, reference=_text(doc))
-        return Recorded(goal_id, goal.robot, payload, t0, prev["id"] if prev is not None else None)
+        enc = encoded or self.encode(goal, plan, t0)
+        prev = self._insert(goal, enc.goal_id, plan, t0, reference=enc.text)
+        return Recorded(enc.goal_id, goal.robot, enc.payload, t0, prev["id"] if prev is not None else None)
 
     def _insert(self, goal: CheckedGoal, goal_id: str, plan: Plan, now: float,
                 waiting: str | None = None, reference: str | None = None) -> dict[str, Any] | None:
@@ -319,9 +359,37 @@ class GoalPipeline:
 
     def retime(self, adm: Admission, goal: CheckedGoal, goal_id: str) -> None:
         """An active goal a held cart's reservation met waits: in place when it can
-        (:meth:`_wait_in_place`), else preempted by the same goal recorded ``waiting``."""
+        (:meth:`_wait_in_place`), else preempted by the same goal recorded ``waiting``; one re-timed past
+        ``Settings.max_revisions`` fails instead (:meth:`_revision_limit`)."""
+        if self._revision_limit(goal, goal_id, (self._traffic.revision(goal_id) or 0) + 1):
+            return
         if not self._wait_in_place(goal, goal_id, adm.detail, adm.blocking):
             self.wait(goal, adm)
+
+    def _revision_limit(self, goal: CheckedGoal, goal_id: str, rev: int) -> bool:
+        """Fail ``goal_id`` ``REVISION_LIMIT`` (its cart told to stop, its reservation released) when
+        its next revision ``rev`` would pass ``Settings.max_revisions``; False (nothing done) otherwise.
+
+        A goal its cart cannot follow is re-timed again and again (each revision restarts its
+        reference): the cap makes it end with a clear reason instead of running for ever.
+        """
+        cap = self._settings.max_revisions
+        if rev <= cap:
+            return False
+        detail = (f"re-timed past {cap} revisions of its reference (setting max_revisions): its cart "
+                  "cannot follow it")
+        self._traffic.take_waiting(goal_id)
+        if self._store.transition(goal_id, GoalState.FAILED.value, REVISION_LIMIT, detail) is None:
+            return True  # it ended meanwhile
+        log.warning("%s's goal %s failed: %s", goal.robot, goal_id, detail)
+        transport = self._link()
+        if transport is not None:
+            try:
+                transport.send_cancel(goal.robot, goal_id)
+            except Exception:  # noqa: BLE001 - the cart keeps its reservation where it may still brake
+                log.warning("could not stop %s's failed goal %s", goal.robot, goal_id)
+        self._traffic.goal_ended(goal.robot, goal_id, GoalState.FAILED.value)
+        return True
 
     def note_telemetry(self, robot: str, data: dict[str, Any]) -> None:
         """A trusted telemetry: a hold (or its end) replaces the robot's reservation and the goals that
@@ -428,17 +496,25 @@ class GoalPipeline:
                     w.detail, w.blocking = detail, adm.blocking
                     self._store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, detail)
                 return
-            self._traffic.take_waiting(w.goal_id)
             summary = adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since})
             plan = Plan(adm.plan.start, adm.plan.reference, summary)
             last = self._traffic.revision(w.goal_id)
             rev = 0 if last is None else last + 1  # in place: the next revision
+            if self._revision_limit(w.goal, w.goal_id, rev):
+                return
+            try:  # on a thread: a long reference takes a while to sample and write
+                enc = await asyncio.to_thread(self.encode, w.goal, plan, adm.t0, w.goal_id, rev)
+            except errors.ServiceError as exc:  # too large for the trackers: it can never start
+                if self._traffic.take_waiting(w.goal_id) is not None:
+                    self._store.transition(w.goal_id, GoalState.FAILED.value, exc.code, exc.detail)
+                    self._traffic.goal_ended(w.goal.robot, w.goal_id, GoalState.FAILED.value)
+                return
+            if self._traffic.take_waiting(w.goal_id) is None:  # canceled while it was encoded
+                return
             self._traffic.published(w.goal_id, rev)
-            doc = self._document(plan)
-            payload = reference_payload(w.goal, w.goal_id, adm.t0, doc, rev)
-            self._store.start_waiting(w.goal_id, _text(doc), plan.summary.model_dump(mode="json"), adm.t0)
+            self._store.start_waiting(w.goal_id, enc.text, plan.summary.model_dump(mode="json"), adm.t0)
             self._traffic.named(w.goal.robot, w.goal_id)
-            await self.publish(Recorded(w.goal_id, w.goal.robot, payload, adm.t0, None))
+            await self.publish(Recorded(w.goal_id, w.goal.robot, enc.payload, adm.t0, None))
 
     # ------------------------------------------------------------------------------------ life cycle
 

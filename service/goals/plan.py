@@ -66,6 +66,7 @@ def plan_request(
         reversing=opts.reversing,
         reverse_penalty=opts.reverse_penalty,
         cusp_penalty=opts.cusp_penalty,
+        max_duration=settings.reference_duration_cap(),
     )
 
 
@@ -80,7 +81,15 @@ async def plan_goal(
     PlanTimeout or PlannerUnavailable.  ``park`` and ``point`` goals get a summary only."""
     if goal.mode != Mode.PATH:
         return Plan(start, None, TrajectorySummary(kind=goal.mode.value, plan_time=0.0, start=start))
-    res = await planner.plan(plan_request(goal, start, map_ref, settings))
+    try:
+        res = await planner.plan(plan_request(goal, start, map_ref, settings))
+    except errors.PlanningFailed as exc:
+        if exc.code != "REFERENCE_TOO_LONG":
+            raise
+        raise errors.PlanningFailed(exc.code, (
+            f"{exc.detail} (the service's cap: {settings.reference_duration_cap():g} s, at most "
+            f"{settings.max_reference_duration:g} s and {settings.max_reference_samples} samples of "
+            f"{settings.trajectory_dt:g} s)")) from exc
     summary = TrajectorySummary(
         kind="trajectory", duration=res.duration, length=res.length, plan_time=res.plan_time, start=start,
         planning=goal.planning, reverse_length=res.reverse_length, cusps=res.cusps,

@@ -59,6 +59,9 @@ SETTLE_TIME = 3.0
 TRAFFIC = "TRAFFIC"  # reason of a waiting goal
 #: [s] while a cart is held, its reservation's look-ahead is checked this often (reports may stop).
 HOLD_CHECK = 0.25 * HOLD_LOOKAHEAD
+#: [-] times a goal is timed on a worker thread against a copy of the schedule before, the schedule having
+#: changed under each, it is timed on the event loop against the live one (:meth:`Traffic.admit`)
+OFF_LOOP_ATTEMPTS = 3
 
 
 @dataclass
@@ -215,7 +218,8 @@ class Traffic:
 
     # ------------------------------------------------------------------------------------ goals
     async def admit(self, goal: CheckedGoal, plan: Plan) -> Admission:
-        """Schedule a planned goal now; OK reserves at once (before any await), WAIT reserves nothing.
+        """Schedule a planned goal now; OK reserves the outcome as timed (no change of the schedule in
+        between, :meth:`_timed`), WAIT reserves nothing.
 
         Raises GoalOccupied (409) when the final pose lies in another cart's held footprint.
         """
@@ -227,14 +231,14 @@ class Traffic:
             region = await asyncio.to_thread(self._region, goal, plan, t0)
             return self._admit_region(goal, plan, t0, region)
         ref = plan.reference
-        out = sched.schedule(robot, None, ref, t0)
+        out = await self._timed(robot, ref, t0)
         if out.status == ScheduleStatus.WAIT and out.blocking:
             keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits)
             replanned = await self._replan(goal, plan, keep)
             if replanned is not None:
                 t0 = time.time()
                 plan = replanned
-                out = sched.schedule(robot, None, plan.reference, t0)
+                out = await self._timed(robot, plan.reference, t0)
                 if out.status == ScheduleStatus.OK:
                     out.resolution = type(out.resolution)("REPLAN")
         if out.status == ScheduleStatus.GOAL_OCCUPIED:
@@ -247,6 +251,21 @@ class Traffic:
         )
         self._admitted[robot] = (goal, plan)
         return Admission(False, Plan(plan.start, out.reference, summary), t0, out)
+
+    async def _timed(self, robot: str, ref: Any, t0: float) -> ScheduleOutcome:
+        """:meth:`TrafficSchedule.schedule` of ``ref`` from ``t0`` [s UNIX], timed on a worker thread
+        against a copy of the schedule (a long reference takes a while, and the event loop must go on),
+        and returned only when the live schedule did not change meanwhile, so committing it on the loop
+        is as if it had been timed there; after :data:`OFF_LOOP_ATTEMPTS` changes it is timed on the loop.
+        """
+        sched = self.schedule
+        for _ in range(OFF_LOOP_ATTEMPTS):
+            version = sched.version
+            out = await asyncio.to_thread(sched.copy().schedule, robot, None, ref, t0)
+            if sched.version == version:
+                return out
+        return sched.schedule(robot, None, ref, t0)
+
 
     def _region(self, goal: CheckedGoal, plan: Plan, t0: float) -> Reservation:
         """A park or point goal's region: what its closed loop sweeps from the start (the goal's law, or
