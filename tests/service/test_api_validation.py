@@ -519,7 +519,7 @@ EXPECTED_STATUS = {
     errors.ServiceError: 500, errors.Unauthorized: 401, errors.NotFound: 404, errors.RobotUnknown: 404,
     errors.GoalNotFound: 404, errors.NoTrajectory: 404, errors.Conflict: 409, errors.RobotOffline: 409,
     errors.PoseStale: 409, errors.GoalNotActive: 409, errors.GoalOccupied: 409, errors.InvalidRequest: 422,
-    errors.LawInvalid: 422,
+    errors.LawInvalid: 422, errors.LimitAboveTracker: 422, errors.ReferenceTooLarge: 422,
     errors.MapInvalid: 422, errors.Unavailable: 503, errors.PlannerUnavailable: 503,
     errors.TransportUnavailable: 503, errors.PlanTimeout: 504,
 }
@@ -535,7 +535,8 @@ def test_every_service_error_has_its_one_status():
     for cls, status in EXPECTED_STATUS.items():
         exc = cls("x", field="f") if issubclass(cls, errors.InvalidRequest) else cls("x")
         assert http_status(exc) == status, cls
-    for code, status in (("START_IN_COLLISION", 409), ("NO_PATH_FOUND", 422), ("A_NEW_CODE", 422)):
+    for code, status in (("START_IN_COLLISION", 409), ("NO_PATH_FOUND", 422), ("REFERENCE_TOO_LONG", 422),
+                         ("A_NEW_CODE", 422)):
         exc = errors.PlanningFailed(code, "x")
         assert (exc.code, http_status(exc)) == (code, status)
     assert len({c.code for c in classes}) == len(classes)  # one code per class
@@ -570,7 +571,7 @@ def test_plan_request_is_typed_frozen_and_pickles():
     goal = checks.check_goal("b1", body, (0.05, 0.1))
     req = plan_request(goal, START, ("/maps/m.json", 3), Settings(turning_radius=0.5))
     assert req == PlanRequest(START, (2.0, 1.0, 0.5), ("/maps/m.json", 3), Limits(v_max=0.4), 0.5,
-                              Settings().plan_time_budget)
+                              Settings().plan_time_budget, max_duration=Settings().reference_duration_cap())
     assert pickle.loads(pickle.dumps(req)) == req
     with pytest.raises(FrozenInstanceError):
         req.time_budget = 1.0

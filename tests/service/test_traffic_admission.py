@@ -61,7 +61,7 @@ class App:
 
 
 @contextmanager
-def in_process(tmp: Path, horizon: float | None = None) -> Iterator[App]:
+def in_process(tmp: Path, horizon: float | None = None, **overrides) -> Iterator[App]:
     settings = Settings(
         token=TOKEN,
         open_reads=False,
@@ -69,6 +69,7 @@ def in_process(tmp: Path, horizon: float | None = None) -> Iterator[App]:
         map_store=tmp / "map",
         pose_stale_after=3600.0,
         plan_time_budget=1.0,
+        **overrides,
     )
     transport = LocalTransport()
     runtime = Runtime(settings, planner=InlinePlanner(), transport=transport)
@@ -451,3 +452,52 @@ def test_a_canceled_goal_leaves_no_mark_on_the_next_region(tmp_path, monkeypatch
         assert lane["state"] == "waiting" or lane["trajectory"]["delay"] > 0.0 or (
             lane["trajectory"]["length"] > 4.05
         ), lane  # waits, is held, or is replanned around the region: never straight through it
+
+
+def test_a_goal_re_timed_past_the_revision_cap_fails_with_its_reason_and_its_cart_is_told(tmp_path):
+    """cart1 is held, freed and held again where cart2's goal crosses its path: each hold re-times cart2's
+    goal in place (a standing revision, then the rescheduled one).  With ``max_revisions = 3`` the second
+    re-timing's rescheduled revision would be the 4th: the goal fails ``REVISION_LIMIT`` instead, its
+    tracker is told to stop (a cancel), its reservation is released (no conflict left) and nothing waits
+    any more.  Positive control: the first re-timing (revisions 1 and 2) goes through."""
+    with in_process(tmp_path, max_revisions=3) as app:
+        sched = app.runtime.traffic.schedule
+        for robot in ("cart1", "cart2"):
+            app.transport.announce_tracker("trk")
+            app.transport.claim(robot, "trk")
+        g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
+        g2 = app.post("cart2", (1.2, -1.3, -math.pi / 2)).json()
+        assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
+        _status(app, "cart2", g2["id"], "executing")
+        ref1 = decode_reference(app.references()[g1["id"]].trajectory)
+        t0 = app.references()[g1["id"]].t0
+        s = ref1.sample(3.5)
+        at = (float(s.x), float(s.y), float(s.theta))
+
+        def hold(since: float) -> None:
+            held = {"reason": "POSE_STALE", "since": since, "duration": 0.5, "total": 0.5}
+            app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+
+        def revs() -> list:
+            return [getattr(m, "rev", None) for m in _sent(app, g2["id"]) if isinstance(m, Reference)]
+
+        hold(t0 + 3.5)
+        _wait_for(lambda: revs() == [0, 1, 2], "the first re-timing: standing, then rescheduled")
+        assert app.goal(g2["id"])["state"] == "accepted"  # positive control: under the cap
+        _status(app, "cart2", g2["id"], "executing", "re-timed (rev 2)")
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
+        assert app.runtime.traffic.held.holds == {}
+        # cart1 held again, now on the way cart2's rescheduled reference is still to go
+        rev2 = next(m for m in _sent(app, g2["id"]) if getattr(m, "rev", None) == 2)
+        ref2 = decode_reference(rev2.trajectory)
+        s = ref2.sample(max(time.time() - rev2.t0, 0.0) + 0.5 * ref2.duration)
+        at = (float(s.x), float(s.y), float(s.theta))
+        hold(time.time())
+        row = _wait_for(lambda: (lambda r: r if r["state"] == "failed" else None)(app.goal(g2["id"])),
+                        "the goal failed at the revision cap")
+        assert row["reason"] == goal_pipeline.REVISION_LIMIT and "max_revisions" in row["detail"], row
+        assert revs() == [0, 1, 2, 3], revs()  # the second standing revision, never a 4th
+        assert isinstance(_sent(app, g2["id"])[-1], Cancel)  # its tracker stops the cart
+        assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
+        assert g2["id"] not in app.runtime.traffic.revs
+        assert sched.check(time.time()) == []

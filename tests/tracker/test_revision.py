@@ -156,3 +156,30 @@ def test_a_fleet_tracker_taking_over_runs_the_newest_revision_and_publishes_its_
     assert core.slots.goals[core.index["c"]].rev == 2
     assert standby.news(ev[0])  # a re-timing of the state the wire has is news
     assert not standby.news(Event("c", "g", GoalState.EXECUTING))  # a plain repeat is not
+
+
+def test_revisions_do_not_restart_the_no_progress_timer():
+    """A cart that does not move (stuck) gets a revision every second, each starting 1.5 m behind it (off
+    its path: no tracking counts as progress): its goal still fails NO_PROGRESS once the timeout has passed
+    since its last real progress.  Positive control: each revision is applied ("re-timed (rev N)")."""
+    timeout = 2.0  # [s]
+    core = TrackerCore(TrackerParams(tracker_id="t", no_progress_timeout=timeout))
+    dt = 1.0 / core.p.rate
+    ref = plan((-1.5, 0.0, 0.0), (3.0, 0.0, 0.0))
+    core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    core.submit("c", _msg("g", T0, ref))
+    events, rev = [], 0
+    for k in range(int(4 * timeout / dt)):
+        now = T0 + k * dt
+        if k and k % int(round(1.0 / dt)) == 0:
+            rev += 1
+            core.submit("c", _msg("g", now, ref, rev=rev))
+        core.set_pose("c", now, 0.0, 0.0, 0.0, 0.0, 0.0)  # stuck where it is
+        events += core.tick(now)[1]
+        if any(e.state == GoalState.FAILED for e in events):
+            break
+    retimed = [e.detail for e in events if e.detail and e.detail.startswith("re-timed")]
+    assert retimed[:2] == ["re-timed (rev 1)", "re-timed (rev 2)"], retimed  # the revisions are applied
+    failed = [e for e in events if e.state == GoalState.FAILED]
+    assert [(e.goal_id, e.reason) for e in failed] == [("g", "NO_PROGRESS")], events
+    assert now - T0 <= timeout + 1.0, now - T0  # within the timeout of its last progress (at its start)
