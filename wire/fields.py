@@ -131,11 +131,40 @@ def decode_gain(val: Any, name: str = "gain") -> float | list[float] | list[list
     return out
 
 
-def encode(d: dict) -> bytes:
+#: [-] a list longer than this is written in slices of this many items (:func:`dumps`)
+DUMPS_CHUNK = 1024
+COMPACT = (",", ":")  # the wire's JSON separators (item, key)
+
+
+def dumps(obj: Any, separators: tuple[str, str] = COMPACT) -> str:
+    """``json.dumps(obj, separators=separators, allow_nan=False)``, the same text, written in pieces.
+
+    One ``json.dumps`` call holds the GIL for its whole run: a reference of several MB written at once
+    stalls every other thread of the process (the service's event loop) for as long.  Here objects are
+    written key by key and long lists in slices of :data:`DUMPS_CHUNK` items, so no call holds it long.
+    Raises ValueError on NaN or Inf (as ``json.dumps`` with ``allow_nan=False``).
+    """
+    item, key = separators
+    if isinstance(obj, list | tuple):
+        if len(obj) > DUMPS_CHUNK:
+            parts = (json.dumps(obj[i:i + DUMPS_CHUNK], separators=separators, allow_nan=False)[1:-1]
+                     for i in range(0, len(obj), DUMPS_CHUNK))
+            return "[" + item.join(parts) + "]"
+        if any(isinstance(v, dict | list | tuple) for v in obj):
+            return "[" + item.join(dumps(v, separators) for v in obj) + "]"
+    elif isinstance(obj, dict) and all(isinstance(k, str) for k in obj):
+        return "{" + item.join(json.dumps(k) + key + dumps(v, separators) for k, v in obj.items()) + "}"
+    return json.dumps(obj, separators=separators, allow_nan=False)
+
+
+def encode(d: dict, pieces: bool = False) -> bytes:
+    """UTF-8 JSON bytes of ``d`` with the wire's separators; ProtocolError on NaN/Inf.  ``pieces``: written
+    by :func:`dumps` (a large payload: the reference), else in one call (the small ones, faster)."""
     try:
-        return json.dumps(d, separators=(",", ":"), allow_nan=False).encode()
+        text = dumps(d) if pieces else json.dumps(d, separators=COMPACT, allow_nan=False)
     except ValueError as exc:  # NaN or Inf somewhere
         raise ProtocolError("", f"non-finite number in payload: {exc}") from exc
+    return text.encode()
 
 
 def load(data: bytes | bytearray | memoryview | str, max_bytes: int = MAX_JSON_BYTES) -> Any:

@@ -17,7 +17,7 @@ Every payload is a small frozen dataclass with ``to_dict()`` / ``from_dict()`` a
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar
 
 from wire.errors import ProtocolError
@@ -160,10 +160,17 @@ class Reference(_Payload):
     type: str = field(default="reference")
 
     def to_dict(self) -> dict:
-        out = asdict(self)
+        """The message as a dict, shallow: the trajectory (the planner's JSON, up to MAX_BYTES) is encoded as
+        it is, never deep-copied (``asdict`` copied every sample, the most of a long reference's encoding)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["goal"] = list(self.goal)
         out["tolerance"] = list(self.tolerance)
         return out
+
+    def encode(self) -> bytes:
+        """UTF-8 JSON bytes, written in pieces (``wire.fields.dumps``: a long trajectory in one call would
+        hold the GIL, and stall the sender's other threads, for as long); ProtocolError on NaN/Inf."""
+        return encode(self.to_dict(), pieces=True)
 
     @classmethod
     def from_dict(cls, d: Any) -> Reference:

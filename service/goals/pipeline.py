@@ -31,7 +31,6 @@ one (``Reference.rev``).  A goal re-timed past ``Settings.max_revisions`` fails 
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import math
 import time
@@ -56,6 +55,7 @@ from service.settings import Settings
 from service.traffic import standing
 from service.traffic.admission import RETRY_PERIOD, TRAFFIC, Admission, Traffic, Waiting
 from wire.errors import ProtocolError
+from wire.fields import dumps
 from wire.payloads import Reference
 from wire.states import Mode
 
@@ -529,4 +529,4 @@ class GoalPipeline:
 
 def _text(doc: dict[str, Any] | None) -> str | None:
     """The JSON text of a reference document as the goal log keeps it (NaN and Inf refused)."""
-    return None if doc is None else json.dumps(doc, allow_nan=False)
+    return None if doc is None else dumps(doc, separators=(", ", ": "))  # in pieces (it runs on a thread)

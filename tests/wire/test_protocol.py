@@ -140,3 +140,22 @@ def test_qos_choices_protect_references_and_status():
         assert QOS[kind].congestion_control == "drop"
     assert QOS["cmd"].priority == "real_time"
     assert not QOS["cmd"].express and not QOS["pose"].express  # batched: affordable for large fleets
+
+
+def test_dumps_writes_the_same_text_as_json_dumps_in_pieces():
+    """wire.fields.dumps (what every payload is encoded with) writes exactly json.dumps's text, in pieces:
+    long lists in slices, objects key by key; NaN and Inf still raise."""
+    from wire.fields import DUMPS_CHUNK, dumps
+
+    n = 3 * DUMPS_CHUNK + 7  # several slices, the last one short
+    doc = {"kind": "trajectory", "samples": {"t": [i * 0.25 for i in range(n)],
+                                             "x": [math.sin(i) for i in range(n)]},
+           "segments": [{"kappa": 2.0, "profile": {"phases": [[0.1, 1e-12, -3]] * 5}}] * 3, "empty": [],
+           "nested": [[], [[1, 2]], {"a": None, "b": True}], "tuple": (1.5, 2),
+           "big": [[i, i] for i in range(n)], "unicode": "é", "n": n}
+    for seps in ((",", ":"), (", ", ": ")):
+        assert dumps(doc, seps) == json.dumps(doc, separators=seps, allow_nan=False)
+    assert dumps([]) == "[]" and dumps({}) == "{}" and dumps(1.0) == "1.0"
+    for bad in (math.nan, math.inf):
+        with pytest.raises(ValueError):
+            dumps({"samples": {"x": [0.0] * n + [bad]}})
