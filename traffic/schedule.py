@@ -135,12 +135,14 @@ class TrafficSchedule:
         return len(self._res)
 
     def copy(self) -> TrafficSchedule:
-        """A copy with the same settings, grid, version and reservations (shared: they are immutable),
-        which :meth:`schedule` can read on another thread while this one changes."""
+        """A copy with the same settings, grid, version and reservations (shared: they are immutable) and
+        the same envelope cache (under its lock), which :meth:`schedule` can read on another thread while
+        this one changes."""
         other = TrafficSchedule(self.settings)
         other.grid = self.grid
         other._res = dict(self._res)
         other.version = self.version
+        other._envelopes, other._envelope_lock = self._envelopes, self._envelope_lock
         return other
 
     def get(self, robot: str) -> Reservation | None:
