@@ -21,10 +21,11 @@
     │   ├── ReferenceTooLarge         REFERENCE_TOO_LARGE
     │   └── MapInvalid                MAP_INVALID
     ├── PlanningFailed                the planner's code   PLANNER_STATUS (422, START_IN_COLLISION 409)
-    └── Unavailable                                        503
-        ├── PlannerUnavailable        PLANNER_UNAVAILABLE
-        ├── TransportUnavailable      ZENOH_UNAVAILABLE
-        └── PlanTimeout               PLAN_TIMEOUT         504
+    ├── Unavailable                                        503
+    │   ├── PlannerUnavailable        PLANNER_UNAVAILABLE
+    │   ├── TransportUnavailable      ZENOH_UNAVAILABLE
+    │   └── PlanTimeout               PLAN_TIMEOUT         504
+    └── StorageFull                   STORAGE_FULL         507
 """
 
 from __future__ import annotations
@@ -148,3 +149,13 @@ class PlanTimeout(Unavailable):
     """A plan outlived its budget plus the grace period (the pool was replaced)."""
 
     code = "PLAN_TIMEOUT"
+
+
+class StorageFull(ServiceError):
+    """The goal log cannot grow: its disk is full, or it reached its cap (``db_max_bytes``).
+
+    Nothing the request asked to record was recorded (a ``DELETE``'s cancel was still sent: the detail
+    says so).  Reads keep working; retention (:mod:`service.goals.retention`) or a freed disk ends it.
+    """
+
+    code = "STORAGE_FULL"

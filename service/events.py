@@ -9,10 +9,13 @@ what is refused is counted, not published.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from typing import Any
 
+from process.ratelog import RateLimitedLog
+from service.errors import StorageFull
 from service.goals.owners import GoalOwners, Verdict
 from service.goals.pipeline import GoalPipeline
 from service.goals.states import ACTIVE_STATES
@@ -23,6 +26,8 @@ from service.traffic.admission import Traffic
 
 PROGRESS_WRITE_PERIOD = 1.0  # [s] at most one progress write per goal and period
 _ACTIVE = {s.value for s in ACTIVE_STATES}
+
+log = logging.getLogger("refcart.service")
 
 
 class LiveEvents:
@@ -57,6 +62,7 @@ class LiveEvents:
         self._progress: dict[str, dict[str, Any]] = {}  # active goal id -> its newest trusted progress
         self._progress_written: dict[str, float] = {}  # goal id -> [s monotonic] of its last progress write
         self._pose_sent: dict[str, float] = {}  # robot -> [s monotonic] of its last pose event
+        self._warn = RateLimitedLog(log)
 
     def progress(self, goal_id: str) -> dict[str, Any] | None:
         """The newest progress its owner reported for an active goal, or None."""
@@ -98,15 +104,23 @@ class LiveEvents:
                 self._progress[gid] = prog
                 if now - self._progress_written.get(gid, -math.inf) >= PROGRESS_WRITE_PERIOD:
                     self._progress_written[gid] = now
-                    self._store.set_progress(gid, prog)
+                    try:
+                        self._store.set_progress(gid, prog)
+                    except StorageFull as exc:  # the live progress is still served and published
+                        self._warn.warning("full", "progress of goal %s not recorded: %s", gid, exc.detail)
         elif kind == "status":
             if self._owners.check_status(who, data) is not Verdict.ACCEPTED:
                 return
             gid = data["goal_id"]
             prog = self._progress.get(gid)
             at = data.get("t")  # the tracker's time (a repeat or a recovered status is learnt late)
-            changed = self._store.transition(gid, data["state"], data.get("reason"), data.get("detail"), prog,
-                                            at=at)
+            try:
+                changed = self._store.transition(gid, data["state"], data.get("reason"), data.get("detail"),
+                                                prog, at=at)
+            except StorageFull as exc:  # the log keeps its last state; traffic and the streams still learn it
+                self._warn.warning("full", "status %s of goal %s not recorded: %s", data["state"], gid,
+                                   exc.detail)
+                changed = None
             self._owners.applied(gid, data["state"], changed is not None)
             if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
                 self._progress.pop(gid, None)

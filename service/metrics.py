@@ -12,6 +12,7 @@
   messages naming another robot than their key's).
 - ``refcart_status_rejected_total{reason}`` (``unknown_goal``, ``not_owner``),
   ``refcart_telemetry_rejected_total``, ``refcart_goals_reopened_total``: :mod:`service.goals.owners`.
+- ``refcart_goals_pruned_total``: terminal goals deleted by retention (:mod:`service.goals.retention`).
 
 The registry is the service's own: no process or platform collector (no host name, no PID).  The
 ``tracker`` label is each tracker's id as it names itself (its default id carries its host and PID).
@@ -77,6 +78,8 @@ class _Live(Collector):
         yield CounterMetricFamily("refcart_goals_reopened",
                                   "Goals whose terminal status the owner contradicted",
                                   value=s.get("goals_reopened", 0))
+        yield CounterMetricFamily("refcart_goals_pruned", "Terminal goals deleted by retention",
+                                  value=s.get("goals_pruned", 0))
         yield CounterMetricFamily(
             "refcart_trackers_dropped",
             "Trackers forgotten because more than REFCART_MAX_TRACKERS sent stats",

@@ -36,8 +36,9 @@ from service.events import LiveEvents
 from service.goals.owners import GoalOwners
 from service.goals.pipeline import GoalPipeline
 from service.goals.reconcile import Reconciler
+from service.goals.retention import Retention
 from service.goals.states import ACTIVE_STATES, GoalState
-from service.goals.store import GoalStore
+from service.goals.store import GoalStore, Probe
 from service.hub import Hub, Subscription
 from service.maps import MapStore
 from service.metrics import Metrics
@@ -53,6 +54,7 @@ log = logging.getLogger("refcart.service")
 
 MAX_TRAJECTORY_SAMPLES = 20_000  # [-] per GET /trajectory
 SAMPLE_EPS = 1e-9  # [s] slack when the last sample falls on the end of the reference
+READY_PROBE_PERIOD = 1.0  # [s] the goal log's write probe runs at most this often (GET /readyz is open)
 _ACTIVE = {s.value for s in ACTIVE_STATES}
 
 
@@ -74,7 +76,12 @@ class Runtime:
         self, settings: Settings, *, planner: Planner | None = None, transport: Transport | None = None
     ) -> None:
         self.settings = settings
-        self.store = GoalStore(settings.db_path)
+        self.store = GoalStore(settings.db_path, max_bytes=settings.db_max_bytes,
+                               reference_max_bytes=settings.reference_max_bytes)
+        self.retention = Retention(self.store, settings.retention_max_age, settings.retention_max_goals,
+                                   settings.retention_period)
+        self._probe: tuple[float, Probe] | None = None  # ([s monotonic], the last probe)
+        self._probe_lock = asyncio.Lock()  # one probe at a time
         self.link = Link(transport)
         self.maps = MapStore(settings.resolved_map_store(), settings.map_path, settings.map_limits())
         self.hub = Hub(settings.telemetry_queue)
@@ -126,8 +133,10 @@ class Runtime:
         self.started = True
         self.goals.start()
         await self.reconciler.start()
+        self.retention.start()
 
     async def stop(self) -> None:
+        await self.retention.stop()
         await self.goals.stop()
         await self.reconciler.stop()
         self.started = False
@@ -136,10 +145,25 @@ class Runtime:
         self.planner.close()
         self.store.close()
 
-    def ready(self) -> Ready:
+    async def ready(self) -> Ready:
+        """Zenoh connected, the planning pool up, reconciliation settled, and the goal log writable with
+        room for a goal (:meth:`GoalStore.probe <service.goals.store.GoalStore.probe>`, on a thread)."""
         z = self.transport is not None and self.transport.connected()
-        parts = {"zenoh": z, "planner": self.planner.ready, "db": self.store.ping()}
-        return Ready(ready=all(parts.values()) and self.reconciler.settled, **parts)
+        probe = await self.probe_storage()
+        parts = {"zenoh": z, "planner": self.planner.ready, "db": probe.ok}
+        return Ready(ready=all(parts.values()) and self.reconciler.settled, db_problem=probe.problem, **parts)
+
+    async def probe_storage(self) -> Probe:
+        """The goal log's write probe, rerun at most every :data:`READY_PROBE_PERIOD` s (a flood of
+        ``GET /readyz`` makes no more writes)."""
+        async with self._probe_lock:
+            now = time.monotonic()
+            if self._probe is None or now - self._probe[0] >= READY_PROBE_PERIOD:
+                probe = await asyncio.to_thread(self.store.probe, self.settings.db_min_free_bytes)
+                if not probe.ok:
+                    log.warning("goal log not ready: %s", probe.problem)
+                self._probe = (time.monotonic(), probe)
+            return self._probe[1]
 
     def metrics_text(self) -> bytes:
         """The Prometheus exposition of this instance."""
@@ -163,6 +187,7 @@ class Runtime:
             "goals_reopened": self.owners.reopened,
             "tracker_stats": self.events.fresh_tracker_stats(),
             "dropped_trackers": self.events.dropped_trackers,
+            "goals_pruned": self.retention.pruned,
         }
 
     # ---------------------------------------------------------------------------------- live events
@@ -215,6 +240,9 @@ class Runtime:
         An active goal is marked canceled.  A goal the log has as ended is canceled too when its owner
         still reports it running (a forged terminal status, :mod:`service.goals.owners`); only a goal that
         truly ended per its owner answers :class:`~service.errors.GoalNotActive` (409).
+
+        The cancel is sent before anything is recorded: when the goal log is full the cart still stops,
+        and the answer is :class:`~service.errors.StorageFull` (507) saying the cancel was sent.
         """
         row = self._row(goal_id)
         try:
@@ -222,15 +250,20 @@ class Runtime:
         except Exception as exc:  # noqa: BLE001
             raise errors.TransportUnavailable(f"cannot publish the cancel: {exc}") from exc
         prog = self.events.progress(goal_id)
-        if row["state"] in _ACTIVE:
-            self.store.transition(goal_id, "canceled", "CANCELED", "canceled by request", prog)
-        elif self.owners.live_goal(row["robot"]) == goal_id:
-            log.warning("goal %s was %s in the log but its owner still runs it: canceled",
-                        goal_id, row["state"])
-            self.store.override(goal_id, "canceled", "CANCELED",
-                                "canceled by request (its owner still ran it)")
-        else:
-            raise errors.GoalNotActive(f"goal {goal_id} is already {row['state']}")
+        try:
+            if row["state"] in _ACTIVE:
+                self.store.transition(goal_id, "canceled", "CANCELED", "canceled by request", prog)
+            elif self.owners.live_goal(row["robot"]) == goal_id:
+                log.warning("goal %s was %s in the log but its owner still runs it: canceled",
+                            goal_id, row["state"])
+                self.store.override(goal_id, "canceled", "CANCELED",
+                                    "canceled by request (its owner still ran it)")
+            else:
+                raise errors.GoalNotActive(f"goal {goal_id} is already {row['state']}")
+        except errors.StorageFull as exc:
+            self.traffic.goal_ended(row["robot"], goal_id, "canceled")
+            raise errors.StorageFull(f"the cancel of goal {goal_id} was sent to its tracker (the cart "
+                                     f"stops), but recording it failed: {exc.detail}") from exc
         self.traffic.goal_ended(row["robot"], goal_id, "canceled")
         return self.get_goal(goal_id)
 
@@ -238,6 +271,10 @@ class Runtime:
         """The goal's planned reference sampled every ``dt`` [s] (its end included)."""
         row = self._row(goal_id)
         text = self.store.reference(goal_id)
+        if text is None and (size := self.store.reference_bytes(goal_id)) is not None:
+            raise errors.NoTrajectory(
+                f"goal {goal_id}'s reference ({size} bytes) was longer than the goal log keeps "
+                f"({self.settings.reference_max_bytes} bytes): only its summary is kept")
         if text is None:
             raise errors.NoTrajectory(f"goal {goal_id} ({row['mode']} mode) has no planned trajectory")
         from planner.reference import codec

@@ -31,6 +31,15 @@ class Settings(BaseSettings):
         description="extra browser origins allowed on the WebSocket (the service's own origin always is)",
     )
     db_path: Path = Field(Path("var/refcart.sqlite3"), description="SQLite goal log")
+    # the goal log's bounds (service.goals.store, service.goals.retention); past them a write is a 507
+    db_max_bytes: int | None = Field(4 << 30, ge=1 << 20)  # [bytes] the file's cap; None = the disk's
+    db_min_free_bytes: int = Field(64 << 20, ge=0)  # [bytes] less free on its disk: /readyz not ready
+    reference_max_bytes: int = Field(256 << 10, ge=1024, le=1 << 30)  # [bytes] a longer reference text
+    # is not kept (the goal keeps its summary; GET .../trajectory answers 404 NO_TRAJECTORY)
+    retention_max_age: float = Field(7 * 86_400.0, gt=0.0)  # [s] a terminal goal is deleted this long
+    # after it finished
+    retention_max_goals: int = Field(10_000, ge=1)  # [-] terminal goals kept, the newest (active never count)
+    retention_period: float = Field(60.0, gt=0.0, le=86_400.0)  # [s] between two retention rounds
     map_path: Path | None = Field(
         None, description="initial planning map (JSON or ROS YAML); None = free space"
     )

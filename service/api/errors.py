@@ -22,6 +22,7 @@ from service.errors import (
     PlanningFailed,
     PlanTimeout,
     ServiceError,
+    StorageFull,
     Unauthorized,
     Unavailable,
 )
@@ -41,6 +42,7 @@ HTTP_STATUS: dict[type[ServiceError], int] = {
     PlanningFailed: 422,
     Unavailable: 503,
     PlanTimeout: 504,
+    StorageFull: 507,  # Insufficient Storage (RFC 4918): the goal log cannot grow
 }
 
 #: planner.errors.PlannerError.code -> HTTP status (a planner code not listed: 422)

@@ -470,4 +470,5 @@ class Ready(BaseModel):
     ready: bool
     zenoh: bool
     planner: bool
-    db: bool
+    db: bool  # the goal log took a write and has room for a goal
+    db_problem: str | None = None  # why not, when db is false

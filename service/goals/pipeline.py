@@ -244,6 +244,8 @@ class GoalPipeline:
         service.errors.InvalidRequest
             Nothing recorded: a start far from now (:func:`check_t0`), a payload the protocol refuses
             (NaN/Inf, a bad field) or one too large (:meth:`encode`).
+        service.errors.StorageFull
+            Nothing recorded: the goal log is full.
         """
         check_t0(t0)
         enc = encoded or self.encode(goal, plan, t0)
@@ -290,10 +292,9 @@ class GoalPipeline:
         if waiting is not None:
             record["reason"] = TRAFFIC
             record["detail"] = waiting
-        self._store.insert(record, reference)
-        if prev is not None:
-            self._store.transition(prev["id"], GoalState.PREEMPTED.value, "PREEMPTED",
-                                   f"preempted by goal {goal_id}")
+        # one transaction: a full goal log (StorageFull) records neither the goal nor the preemption
+        self._store.insert(record, reference,
+                           preempt=None if prev is None else (prev["id"], f"preempted by goal {goal_id}"))
         return prev
 
     # --------------------------------------------------------------------------------------- publish

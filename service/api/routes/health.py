@@ -21,10 +21,10 @@ async def healthz() -> Health:
     "/readyz",
     response_model=Ready,
     responses={503: {"model": Ready}},
-    summary="Zenoh connected, planning pool up, goal log reachable",
+    summary="Zenoh connected, planning pool up, goal log writable with room for a goal",
 )
 async def readyz(rt: RuntimeDep, response: Response) -> Ready:
-    r = rt.ready()
+    r = await rt.ready()
     response.status_code = 200 if r.ready else 503
     return r
 
