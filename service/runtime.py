@@ -160,8 +160,11 @@ class Runtime:
             now = time.monotonic()
             if self._probe is None or now - self._probe[0] >= READY_PROBE_PERIOD:
                 probe = await asyncio.to_thread(self.store.probe, self.settings.db_min_free_bytes)
-                if not probe.ok:
+                last = None if self._probe is None else self._probe[1]
+                if not probe.ok and (last is None or last.ok):
                     log.warning("goal log not ready: %s", probe.problem)
+                elif probe.ok and last is not None and not last.ok:
+                    log.warning("goal log ready again")
                 self._probe = (time.monotonic(), probe)
             return self._probe[1]
 
