@@ -151,7 +151,7 @@ def test_retention_makes_room_and_the_service_is_ready_again(tmp_path: Path):
         app.wait_ready(503)
         app.runtime.retention.max_goals = 10  # the next round prunes all but the 10 newest ended goals
         body = app.wait_ready(200)
-        assert body["db"] is True and body["db_problem"] is None
+        assert body == {"ready": True, "zenoh": True, "planner": True, "db": True}
         r = app.client.post("/v1/robots/r000/goals", headers=AUTH,
                             json={"pose": [0.0, 1.0, 0.0], "mode": "point"})
         assert r.status_code == 202, r.text

@@ -22,6 +22,10 @@ from service.api.schemas import (
 
 router = APIRouter(prefix="/v1", tags=["goals"], route_class=JsonBodyRoute)
 
+_FULL = {507: {"model": ErrorOut,
+               "description": "STORAGE_FULL: the goal log cannot grow (a full disk or its cap); nothing "
+               "recorded (a cancel was still sent: the detail says so)"}}
+
 _ERR = {
     401: {"model": ErrorOut, "description": "missing or invalid bearer token"},
     404: {"model": ErrorOut, "description": "unknown robot or goal (ROBOT_UNKNOWN, GOAL_NOT_FOUND)"},
@@ -47,6 +51,7 @@ _ERR = {
         },
         503: {"model": ErrorOut, "description": "PLANNER_UNAVAILABLE, ZENOH_UNAVAILABLE"},
         504: {"model": ErrorOut, "description": "PLAN_TIMEOUT"},
+        **_FULL,
     },
     summary="Send a goal to a robot (preempts its current goal)",
 )
@@ -90,7 +95,7 @@ async def list_goals(
     "/goals/{goal_id}",
     response_model=GoalOut,
     dependencies=[Depends(require_token)],
-    responses={**_ERR, 409: {"model": ErrorOut, "description": "GOAL_NOT_ACTIVE"}},
+    responses={**_ERR, 409: {"model": ErrorOut, "description": "GOAL_NOT_ACTIVE"}, **_FULL},
     summary="Cancel a goal (the cart stops smoothly)",
 )
 async def cancel_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> GoalOut:

@@ -20,6 +20,7 @@ async def healthz() -> Health:
 @router.get(
     "/readyz",
     response_model=Ready,
+    response_model_exclude_none=True,  # db_problem only when there is one
     responses={503: {"model": Ready}},
     summary="Zenoh connected, planning pool up, goal log writable with room for a goal",
 )
