@@ -64,7 +64,7 @@ _JSON_COLS = ("pose", "tolerance", "limits", "law", "progress", "summary")
 FILE_MODE = 0o600  # the database, -wal and -shm: read and written by this user only
 DIR_MODE = 0o700  # the directory holding them
 _SIDE_FILES = ("-wal", "-shm", "-journal")  # SQLite's files beside the database
-PRUNE_BATCH = 500  # [-] goals deleted per statement: the lock is released between two batches
+PRUNE_BATCH = 100  # [-] goals deleted per statement: the lock is released between two batches
 PROBE_BUSY_MS = 1000  # [ms] the readiness probe waits this long for another process's lock
 GOAL_ROW_BYTES = 16 * 1024  # [bytes] room a goal's row takes besides its reference (generous)
 
