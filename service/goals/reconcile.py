@@ -52,7 +52,9 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
+from process.ratelog import RateLimitedLog
 from process.tasks import cancel_and_wait
+from service.errors import StorageFull
 from service.goals.owners import GoalOwners
 from service.goals.states import ACTIVE_STATES
 from service.goals.store import GoalStore
@@ -65,6 +67,7 @@ from wire.payloads import Status
 log = logging.getLogger("refcart.service.reconcile")
 
 TICK = 0.5  # [s] how often the loop looks at the link and the trackers
+_warn = RateLimitedLog(log)  # a full goal log fails the abort at every tick
 QUERY_TIMEOUT = 1.0  # [s] one query of every tracker's goals
 DEFAULT_WINDOW = 3.0  # [s] after the first link, how long start waits for a tracker to know a goal
 #: past the window, the start also waits for a round answered by every live tracker, this many windows
@@ -260,8 +263,14 @@ class Reconciler:
         return bool(self._restarted)
 
     def _abort_pending(self) -> None:
+        """Abort the goals still pending and settle; on a full goal log nothing changes (not settled,
+        so not ready) and the loop tries again: the service still starts and still sends cancels."""
         ids = [g for g in self._pending if (row := self._store.get(g)) and row["state"] in _ACTIVE]
-        n = self._store.abort_ids(ids, RESTART, "the service restarted and no tracker knows the goal")
+        try:
+            n = self._store.abort_ids(ids, RESTART, "the service restarted and no tracker knows the goal")
+        except StorageFull as exc:
+            _warn.warning("full", "cannot abort the %d goal(s) no tracker knows: %s", len(ids), exc.detail)
+            return
         now = time.time()
         self._restarted.update((g, now) for g in ids)
         self.counters.aborted += n

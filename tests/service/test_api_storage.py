@@ -21,6 +21,8 @@ from fastapi.testclient import TestClient
 
 from service.api.app import create_app
 from service.api.dependencies import get_runtime
+from service.errors import StorageFull
+from service.goals.store import GoalStore
 from service.planning import InlinePlanner
 from service.robots.transport import LocalTransport
 from service.runtime import Runtime
@@ -215,3 +217,31 @@ def test_a_reference_under_the_cap_is_kept(tmp_path: Path):
         assert r.status_code == 202, r.text
         t = app.client.get(f"/v1/goals/{r.json()['id']}/trajectory", headers=AUTH)
         assert t.status_code == 200 and len(t.json()["t"]) > 2
+
+
+def test_the_service_starts_on_a_full_log_not_ready_and_still_cancels(tmp_path: Path):
+    """Goals active at the last stop that no tracker knows are aborted at start: a write. On a full log
+    the service still starts (not ready), and a DELETE still sends its cancel."""
+    store = GoalStore(tmp_path / "g.sqlite3", max_bytes=CAP)
+    now = time.time()
+    ids = []
+    while True:  # goals of the last run, all active, until the log is full
+        k = len(ids)
+        row = {"id": f"{k:032x}", "robot": f"r{k:03d}", "mode": "point", "state": "accepted",
+               "pose": [k * SPACING, 1.0, 0.0], "tolerance": [0.01, 0.02], "created_at": now + k * 1e-3,
+               "updated_at": now + k * 1e-3, "started_at": now}
+        try:
+            store.insert(row, None)
+        except StorageFull:
+            break
+        ids.append(row["id"])
+    store.close()
+    assert len(ids) > 20
+    with in_process(tmp_path, db_max_bytes=CAP, reference_max_bytes=REF_CAP) as app:
+        body = app.wait_ready(503)
+        assert body["db"] is False
+        r = app.client.delete(f"/v1/goals/{ids[0]}", headers=AUTH)
+        assert app.cancels(ids[0]) == 1, "the cancel did not reach the tracker"
+        assert r.status_code in (200, 507), r.text
+        if r.status_code == 507:
+            assert "was sent to its tracker" in r.json()["detail"]
