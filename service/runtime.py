@@ -77,7 +77,7 @@ class Runtime:
     ) -> None:
         self.settings = settings
         self.store = GoalStore(settings.db_path, max_bytes=settings.db_max_bytes,
-                               reference_max_bytes=settings.reference_max_bytes)
+                               reference_max_bytes=settings.db_reference_max_bytes)
         self.retention = Retention(self.store, settings.retention_max_age, settings.retention_max_goals,
                                    settings.retention_period)
         self._probe: tuple[float, Probe] | None = None  # ([s monotonic], the last probe)
@@ -277,7 +277,7 @@ class Runtime:
         if text is None and (size := self.store.reference_bytes(goal_id)) is not None:
             raise errors.NoTrajectory(
                 f"goal {goal_id}'s reference ({size} bytes) was longer than the goal log keeps "
-                f"({self.settings.reference_max_bytes} bytes): only its summary is kept")
+                f"({self.settings.db_reference_max_bytes} bytes): only its summary is kept")
         if text is None:
             raise errors.NoTrajectory(f"goal {goal_id} ({row['mode']} mode) has no planned trajectory")
         from planner.reference import codec

@@ -108,7 +108,7 @@ def fill_one(app: App) -> tuple[list[str], object]:
 
 
 def test_a_full_log_answers_507_storage_full_and_readyz_is_not_ready(tmp_path: Path):
-    with in_process(tmp_path, db_max_bytes=CAP, reference_max_bytes=REF_CAP) as app:
+    with in_process(tmp_path, db_max_bytes=CAP, db_reference_max_bytes=REF_CAP) as app:
         app.wait_ready(200)  # positive control
         taken, refused = fill_one(app)
         assert len(taken) > 20  # the log took goals until it was full
@@ -128,7 +128,7 @@ def test_a_full_log_answers_507_storage_full_and_readyz_is_not_ready(tmp_path: P
 
 def test_a_cancel_on_a_full_log_still_stops_the_cart_and_says_so(tmp_path: Path):
     """Canceling a goal changes its row; on a full log that write fails: the cancel was sent first."""
-    with in_process(tmp_path, db_max_bytes=CAP, reference_max_bytes=REF_CAP) as app:
+    with in_process(tmp_path, db_max_bytes=CAP, db_reference_max_bytes=REF_CAP) as app:
         taken, _ = fill(app)
         answers = []
         for gid in taken:  # oldest first, until one cancel cannot be recorded
@@ -146,7 +146,7 @@ def test_a_cancel_on_a_full_log_still_stops_the_cart_and_says_so(tmp_path: Path)
 
 
 def test_retention_makes_room_and_the_service_is_ready_again(tmp_path: Path):
-    with in_process(tmp_path, db_max_bytes=CAP, reference_max_bytes=REF_CAP,
+    with in_process(tmp_path, db_max_bytes=CAP, db_reference_max_bytes=REF_CAP,
                     retention_period=0.05) as app:
         _, r = fill_one(app)
         assert r.status_code == 507, r.text
@@ -196,7 +196,7 @@ def test_readyz_writes_so_a_locked_log_is_not_ready(tmp_path: Path):
 
 
 def test_a_reference_over_the_cap_keeps_its_summary_only(tmp_path: Path):
-    with in_process(tmp_path, reference_max_bytes=1024) as app:
+    with in_process(tmp_path, db_reference_max_bytes=1024) as app:
         r = app.client.post("/v1/robots/r002/goals", headers=AUTH,
                             json={"pose": [2 * SPACING + 3.0, 2.0, 0.5], "mode": "path"})
         assert r.status_code == 202, r.text
@@ -237,7 +237,7 @@ def test_the_service_starts_on_a_full_log_not_ready_and_still_cancels(tmp_path: 
         ids.append(row["id"])
     store.close()
     assert len(ids) > 20
-    with in_process(tmp_path, db_max_bytes=CAP, reference_max_bytes=REF_CAP) as app:
+    with in_process(tmp_path, db_max_bytes=CAP, db_reference_max_bytes=REF_CAP) as app:
         body = app.wait_ready(503)
         assert body["db"] is False
         r = app.client.delete(f"/v1/goals/{ids[0]}", headers=AUTH)
