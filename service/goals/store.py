@@ -126,10 +126,10 @@ def secure_files(path: Path) -> None:
     """Make ``path``'s directory ``0700`` and the database with its side files ``0600``.
 
     A missing directory is created ``0700``; an existing one this user owns is tightened to ``0700``,
-    except a shared one (the sticky bit, as ``/tmp``) or the home directory, which only gets a warning:
-    keep the goal log in a directory of its own.  The database is created ``0600`` before SQLite opens
-    it; SQLite gives its ``-wal`` and ``-shm`` files the database's mode.  Existing files this user owns
-    are tightened to ``0600`` (a link is resolved first, as SQLite does).
+    except a shared one (the sticky bit, as ``/tmp``), the home directory or the working directory, which
+    only get a warning: keep the goal log in a directory of its own.  The database is created ``0600``
+    before SQLite opens it; SQLite gives its ``-wal`` and ``-shm`` files the database's mode.  Existing
+    files this user owns are tightened to ``0600`` (a link is resolved first, as SQLite does).
     """
     path = path.resolve()  # SQLite names its side files after the link's target
     parent = path.parent
@@ -137,7 +137,7 @@ def secure_files(path: Path) -> None:
         parent.mkdir(parents=True, mode=DIR_MODE, exist_ok=True)
     st = parent.stat()
     if st.st_mode & 0o077 and st.st_uid == os.geteuid():
-        shared = bool(st.st_mode & stat.S_ISVTX) or parent.resolve() == Path.home().resolve()
+        shared = bool(st.st_mode & stat.S_ISVTX) or parent in (Path.home().resolve(), Path.cwd().resolve())
         if shared:
             log.warning("the goal log's directory %s is shared (mode %o): keep it in a directory of its own",
                         parent, stat.S_IMODE(st.st_mode))

@@ -281,3 +281,14 @@ def test_existing_files_and_directory_are_tightened(tmp_path: Path):
     db.insert(goal(2), None)
     assert _mode(path.with_name("g.sqlite3-wal")) == 0o600
     db.close()
+
+
+def test_a_shared_directory_is_left_as_it_is(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """The working directory (a log at a bare file name) keeps its mode, only the files are 0600."""
+    os.chmod(tmp_path, 0o755)
+    monkeypatch.chdir(tmp_path)
+    db = GoalStore(Path("g.sqlite3"))
+    db.insert(goal(1), None)
+    assert _mode(tmp_path) == 0o755
+    assert _mode(tmp_path / "g.sqlite3") == 0o600 and _mode(tmp_path / "g.sqlite3-wal") == 0o600
+    db.close()
