@@ -22,6 +22,9 @@ collaborators that are each given only what they need:
 
 Every tick, for the active carts at once:
 
+0. a gap since the last tick longer than :attr:`tracker.hold.Holds.gap_limit` (the process stopped or
+   starved) holds the goals through it: their clocks pause for the gap and the path goals re-time from
+   where their carts are (:meth:`tracker.hold.Holds.tick_gap`);
 1. goals and cancels received since the last tick are applied (preempting the current goal);
 2. carts whose newest pose is older than ``pose_timeout``, or implausible (a jump, out of bounds), get
    a zero command at once and their goal is held, its reference clock paused
@@ -122,6 +125,7 @@ class TrackerCore:
         self.laws = LawRunner(self.slots, self.goal_factory.law_by_id, self._finish)
         self.reports = Reports(self.slots)
         self.ticks = 0  # [-] control steps computed (staggers the parking-amplitude updates)
+        self._last_now = math.nan  # [s] time of the last tick (NaN: none yet)
         self.policy = policy or SoleOwnership()
         self.policy.attach(self)
 
@@ -149,6 +153,11 @@ class TrackerCore:
     def handles(self, robot: str) -> bool:
         """Whether ``robot`` matches the tracker's robot patterns."""
         return any(fnmatch.fnmatchcase(robot, pat) for pat in self.p.robots)
+
+    @property
+    def tick_gaps(self) -> int:
+        """[-] Gaps between two ticks the goals were held through (:meth:`tracker.hold.Holds.tick_gap`)."""
+        return self.holds.tick_gaps
 
     @property
     def poses_implausible(self) -> int:
@@ -250,9 +259,14 @@ class TrackerCore:
         """The control step of :meth:`tick` at ``now`` [s], for every slot."""
         p = self.p
         events: list[Event] = []
+        s = self.slots
+        gap = now - self._last_now  # NaN on the first tick
+        self._last_now = now
+        gapped = self.holds.tick_gap(now, gap, len(s.robots)) if gap > self.holds.gap_limit else None
         self._apply_inbox(now, events)
         self._merge_poses()
-        s = self.slots
+        if gapped is not None:
+            self.holds.restart_after_gap(now, gapped)
         n = len(s.robots)
         x, y, th = s.px[:n].copy(), s.py[:n].copy(), s.pth[:n].copy()
         pv, pw, pt = s.pv[:n].copy(), s.pw[:n].copy(), s.pt[:n].copy()

@@ -23,6 +23,13 @@ ordinary rule (the hold does not count as progress).
 On resume a path goal is re-timed from the cart's actual pose and speed
 (:func:`tracker.retime.retime_remaining`): the reference restarts at the path point nearest the cart,
 so neither the command nor the reference jumps; other references keep the paused clock.
+
+A gap in the tracker's own ticks (the process stopped or starved longer than :meth:`Holds.gap_limit`,
+:data:`TICK_GAP_PERIODS`) is a hold too (:meth:`Holds.tick_gap`): the carts ran on their last command and
+then stopped while nothing was computed, so every goal's clock (reference, progress, hold) is paused for
+the gap, and a path goal is held as for a stale pose (its poses are as old as the gap), then resumes,
+re-timed from the cart's pose and measured speed (:meth:`Holds.restart_after_gap`) at the first fresh pose.
+The reference never jumps ahead by the gap.
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ from tracker.retime import retime_remaining
 from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
 from wire.states import HOLD_REASONS, GoalState, Reason
 
-__all__ = ["BEHIND", "Finish", "Holds", "POSE_JUMP", "POSE_STALE", "hold_code"]
+__all__ = ["BEHIND", "Finish", "Holds", "POSE_JUMP", "POSE_STALE", "TICK_GAP_PERIODS", "hold_code"]
 
 log = logging.getLogger("refcart.tracker")
 
@@ -54,6 +61,9 @@ POSE_STALE = hold_code(Reason.POSE_STALE)
 POSE_JUMP = hold_code(Reason.POSE_JUMP)
 BEHIND = hold_code(Reason.BEHIND)
 _OK_RUN_CAP = 1 << 30
+#: [-] a gap between two ticks longer than this many control periods (and than ``pose_timeout``) is a
+#: tick gap: the goals are held through it (:meth:`Holds.tick_gap`)
+TICK_GAP_PERIODS = 5
 
 #: ``finish(i, now, events, state, reason, detail, smooth=False, keep_cmd=False)``: end slot ``i``'s goal
 #: (:meth:`tracker.core.TrackerCore._finish`)
@@ -82,6 +92,59 @@ class Holds:
         self.p = params
         self._finish = finish
         self.poses_implausible = 0  # [-] poses not used: a jump or out of bounds
+        self.tick_gaps = 0  # [-] gaps between two ticks longer than gap_limit (goals held through them)
+
+    @property
+    def gap_limit(self) -> float:
+        """[s] a gap between two ticks longer than this is a tick gap: the larger of ``pose_timeout`` and
+        :data:`TICK_GAP_PERIODS` control periods (within it the carts still run on fresh commands)."""
+        return max(self.p.pose_timeout, TICK_GAP_PERIODS / self.p.rate)
+
+    # --------------------------------------------------------------------------- tick gaps
+    def tick_gap(self, now: float, gap: float, n: int) -> np.ndarray:
+        """Hold the goals of slots ``[0, n)`` through a gap of ``gap`` [s] between the last tick and ``now``.
+
+        Called before the tick applies its inbox (a goal received during the gap keeps its own clock).
+        Every active goal's clocks move on by the time lost (``gap`` less one period): the reference time
+        (``ref_t0``), the no-progress timer and a hold's start, so the gap counts neither as progress
+        time nor against ``hold_grace``.  A path goal not held yet is held ``POSE_STALE`` at the reference
+        time of the last tick; :meth:`pose_holds` resumes it at the first fresh pose, re-timed from where
+        the cart is.
+
+        Returns
+        -------
+        ndarray of int
+            The path goals' slots held for the gap (for :meth:`restart_after_gap`).
+        """
+        s = self.slots
+        lost = gap - 1.0 / self.p.rate  # [s] one period of the gap is the ordinary tick
+        phase = s.phase[:n]
+        active = np.isin(phase, ACTIVE_PHASES)
+        clocked = active & ((phase == Phase.TRACK) | (phase == Phase.PARK))
+        s.ref_t0[:n][clocked] += lost
+        s.progress_at[:n][active] += lost
+        held = active & (s.held[:n] > 0)
+        s.held_since[:n][held] += lost
+        self.tick_gaps += 1
+        out = np.flatnonzero(active & (phase == Phase.TRACK) & (s.held[:n] == 0))
+        for i in out.tolist():
+            self._hold(i, now, POSE_STALE)
+        log.warning("tick gap of %.3f s (> %.3f s): %d goals' clocks paused by %.3f s, %d paths held to "
+                    "re-time from their carts", gap, self.gap_limit, int(np.count_nonzero(active)), lost,
+                    out.size)
+        return out
+
+    def restart_after_gap(self, now: float, idx: np.ndarray) -> None:
+        """The last command of the slots ``idx`` held for a tick gap becomes the carts' measured speed
+        (their newest pose's, if fresh; else zero): the re-timing and the rate limiter start from what the
+        cart does now, not from a command it stopped obeying during the gap.  Call after the poses merged."""
+        s = self.slots
+        idx = idx[s.held[idx] == POSE_STALE]  # a goal replaced during the gap starts on its own
+        if idx.size == 0:
+            return
+        fresh = (now - s.pt[idx]) <= self.p.pose_timeout
+        s.cmd_v[idx] = np.where(fresh, s.pv[idx], 0.0)
+        s.cmd_w[idx] = np.where(fresh, s.pw[idx], 0.0)
 
     # ------------------------------------------------------------------------------ poses
     def merge_poses(self, blocks: list[tuple[np.ndarray, np.ndarray]]) -> None:

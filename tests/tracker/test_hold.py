@@ -12,6 +12,7 @@ from planner.api import plan
 from tracker.core import TrackerCore
 from tracker.params import TrackerParams
 from tracker.retime import retime_remaining, warp_profile
+from wire.stamps import DEFAULT_CMD_TIMEOUT
 
 pytestmark = pytest.mark.unit
 
@@ -107,6 +108,67 @@ def test_past_the_grace_the_goal_fails_pose_stale(ref):
     assert "hold_grace" in fail_t.detail
     # control: the same outage within the grace succeeds (previous test), and here the cart stays stopped
     assert all(c[1] == 0.0 for c in r.cmds if c[0] - T0 >= 2.0 + core.p.pose_timeout)
+
+
+# -------------------------------------------------------------------------------------- tick gap
+def stalled(t_from: float, t_to: float):
+    """The tracker stopped (SIGSTOP) in [t_from, t_to): no tick, no pose received; the cart runs on its
+    last command until the command expires, then stands."""
+    return lambda t: Step(ticks=False, publish=False) if t_from <= t < t_to else Step()
+
+
+def _nearest(ref, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(distance [m], planned time [s]) of the path point nearest each point of ``xy`` (N, 2), the path
+    sampled every 5 ms."""
+    tt = np.linspace(0.0, ref.duration, int(ref.duration / 0.005))
+    s = ref.sample(tt)
+    d = np.hypot(*(xy[:, None, :] - np.column_stack([s.x, s.y])[None, :, :]).transpose(2, 0, 1))
+    return d.min(axis=1), tt[d.argmin(axis=1)]
+
+
+def test_a_gap_in_the_ticks_pauses_the_reference_and_re_times_it_from_the_cart(ref):
+    """The tracker is stopped for 8 s, 2 s into a 7.6 s path: its reference clock pauses for the gap (no
+    jump to the path's end, no parking run straight to the goal); it resumes, re-timed, at the path point
+    nearest the cart, from the cart's measured speed, and the cart follows the path to the goal."""
+    core = path_core(ref)
+    p = core.p
+    dt = 1.0 / p.rate
+    t_stop, t_cont = 2.0, 10.0
+    r = run(core, "c", (0.0, 0.0, 0.0), t_cont + ref.duration + 6.0, stalled(t_stop, t_cont))
+    t = np.array([c[0] for c in r.cmds]) - T0
+    before = int(np.flatnonzero(t < t_stop)[-1])
+    after = before + 1
+    assert t[after] == pytest.approx(t_cont)
+    # the reference clock did not run on through the gap (8 s on is past the path's end): its point after
+    # the gap is at most the command timeout (the cart's run on its last command) further along the plan
+    _, (tau_before, tau_after) = _nearest(ref, np.array([r.ref_xy[before], r.ref_xy[after]]))
+    assert tau_after - tau_before < DEFAULT_CMD_TIMEOUT + 2 * dt, (tau_before, tau_after)
+    assert core.tick_gaps == 1
+    # re-timed from where the cart stands (it ran on its last command for the command timeout)
+    cart = np.array([(x, y) for tt, x, y in r.path if tt - T0 == pytest.approx(t_cont)][0])
+    moved = float(np.hypot(*(cart - np.array(r.path[int(round(t_stop / dt))][1:]))))
+    assert moved > 0.05  # positive control: the cart did move on after the last tick
+    ref_after = np.array(r.ref_xy[after:])
+    cart_after = np.array([(x, y) for tt, x, y in r.path if tt - T0 >= t_cont - 1e-9])[: len(ref_after)]
+    chase = np.hypot(*(ref_after - cart_after).T)
+    assert chase[0] < 0.02, chase[0]  # the reference restarts at the cart
+    assert chase.max() < p.reservation_margin, chase.max()  # and never runs away from it
+    print(f"tick gap 8 s: reference advanced {tau_after - tau_before:.3f} s of plan over it, cart ran on "
+          f"{moved:.3f} m, reference-cart distance after it {chase[0]:.4f} m first, {chase.max():.4f} m max")
+    assert not any(e.state.value == "parking" for e in r.events)  # never a parking run to the goal
+    off, _ = _nearest(ref, np.array([(x, y) for tt, x, y in r.path if tt - T0 >= t_cont]))
+    assert off.max() < 0.05, off.max()  # the cart follows the path, not a straight line
+    print(f"tick gap 8 s: cart at most {off.max():.4f} m off the planned path after it")
+    assert r.ends() == [("succeeded", None)], r.events
+    assert final_error(r, ref) < FINAL_TOL
+    assert rate_violations(r.cmds[after:], dt, p.a_max, p.alpha_max) == []  # from the measured speed
+    # positive control: a gap within the limit is not one; the reference runs on as the cart did
+    short = path_core(ref)
+    gap = short.holds.gap_limit - 2 * dt
+    rs = run(short, "c", (0.0, 0.0, 0.0), t_stop + 1.0, stalled(t_stop, t_stop + gap))
+    ts = np.array([c[0] for c in rs.cmds]) - T0
+    b = int(np.flatnonzero(ts < t_stop)[-1])
+    assert short.tick_gaps == 0 and rs.t_ref[b + 1] - rs.t_ref[b] == pytest.approx(ts[b + 1] - ts[b])
 
 
 # -------------------------------------------------------------------------------------- pose jump

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from control import kinematics as kin
 from tracker.core import TrackerCore
 from wire.payloads import Reference
+from wire.stamps import DEFAULT_CMD_TIMEOUT
 
 T0 = 1_000_000.0  # [s] a UNIX-like time origin for the offline runs
 
@@ -20,6 +21,8 @@ class Step:
     moves: bool = True  # the cart integrates its command (False: frozen or blocked)
     speed: float = 1.0  # [-] fraction of the commanded twist the cart achieves
     offset: tuple[float, float] = (0.0, 0.0)  # [m] added to the published x, y
+    ticks: bool = True  # the tracker ticks (False: it is stopped; the cart runs on its last command
+    #                     until DEFAULT_CMD_TIMEOUT after it, then stands, as robots.sim does)
 
 
 @dataclass
@@ -31,6 +34,8 @@ class Run:
     events: list = field(default_factory=list)
     state: list = field(default_factory=list)  # x, y, theta, v, omega of the cart at the end
     t_ref: list = field(default_factory=list)  # [s] reference time of each tick
+    ref_xy: list = field(default_factory=list)  # [m] reference point (x, y) of each tick
+    path: list = field(default_factory=list)  # [m] (t, x, y) of the cart at every step, ticked or not
 
     def ends(self) -> list[tuple[str, str | None]]:
         return [(e.state.value, e.reason) for e in self.events
@@ -49,11 +54,18 @@ def run(core: TrackerCore, robot: str, start, seconds: float, script: Callable[[
     out = Run()
     s = [*start, 0.0, 0.0]
     pending = sorted((at or {}).items())
+    last_cmd = (T0, 0.0, 0.0)  # (t, v, omega) of the last command sent
     for k in range(int(round(seconds / dt))):
         now = T0 + k * dt
         while pending and pending[0][0] <= now - T0 + 1e-9:
             pending.pop(0)[1]()
         st = script(now - T0) if script else Step()
+        out.path.append((now, s[0], s[1]))
+        if not st.ticks:  # the tracker is stopped: no tick, the cart obeys its last command till it expires
+            va, wa = last_cmd[1:] if now - last_cmd[0] < DEFAULT_CMD_TIMEOUT else (0.0, 0.0)
+            s[0], s[1], s[2] = (float(a) for a in kin.integrate_exact(s[0], s[1], s[2], va, wa, dt))
+            s[3], s[4] = va, wa
+            continue
         if st.publish:
             core.set_pose(robot, now, s[0] + st.offset[0], s[1] + st.offset[1], s[2], s[3], s[4])
         send, ev = core.tick(now)
@@ -62,8 +74,11 @@ def run(core: TrackerCore, robot: str, start, seconds: float, script: Callable[[
         sent = i in send.tolist()
         v, w = (float(core.slots.cmd_v[i]), float(core.slots.cmd_w[i])) if sent else (0.0, 0.0)
         out.cmds.append((now, v, w, sent))
+        if sent:
+            last_cmd = (now, v, w)
         out.held.append(core.hold_info(i, now))
         out.t_ref.append(now - float(core.slots.ref_t0[i]))
+        out.ref_xy.append((float(core.slots.ref_x[i]), float(core.slots.ref_y[i])))
         if st.moves:
             va, wa = v * st.speed, w * st.speed
             s[0], s[1], s[2] = (float(a) for a in kin.integrate_exact(s[0], s[1], s[2], va, wa, dt))
