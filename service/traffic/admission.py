@@ -17,7 +17,11 @@ cannot be scheduled within the horizon must wait: the goal pipeline (:mod:`servi
 records it ``waiting`` (reason ``TRAFFIC``, the detail names the blocking robots), keeps it here
 (:attr:`Traffic.waiting`) and retries it whenever the schedule changes (a goal ends, a cart is canceled)
 and every :data:`RETRY_PERIOD`.  A held cart's new reservation makes the goals it meets wait (the
-pipeline's ``retime``).  When a goal ends, what is left of its reservation is replaced in one step (no
+pipeline's ``retime``).  A cart whose tracker went silent while driving a path (no report for
+:data:`traffic.held.SILENT_AFTER`) is held too: it reserves the hull where it was last reported and the rest
+of its path, with no end, until the tracker speaks again or the goal ends (checked by
+:meth:`Traffic.expire_holds` and before every admission).  When a
+goal ends, what is left of its reservation is replaced in one step (no
 gap): succeeded by the cart's footprint where it stands, canceled/preempted/failed by the hull of where
 it may still brake.
 """
@@ -159,6 +163,24 @@ class Traffic:
         self._released.pop(robot, None)
         self.schedule.set_idle(robot, (x, y, th), now)
 
+    def hold_silent(self, retime: Retime | None = None) -> None:
+        """Hold where they may be the carts whose tracker went silent while driving a path
+        (:meth:`HeldCarts.silent`): each reserves the rest of its path with no end until the tracker speaks
+        again, and the goals it now meets are re-timed with ``retime`` (None: only the reservation is put;
+        the goals waiting are rescheduled around it)."""
+        now = time.time()
+        if len(self.held.last_heard) > len(self.schedule):
+            self.held.prune({r.robot for r in self.schedule})
+        for cur in self.schedule:
+            started = self.held.silences
+            res = self.held.silent(cur.robot, cur, now)
+            if res is None:
+                continue
+            if self.held.silences > started:
+                log.warning("%s: no report from its tracker for %.2f s: held where it may stand", cur.robot,
+                            now - self.held.last_heard[cur.robot][0])
+            self._apply_hold(cur.robot, res, retime)
+
     def sync_robots(self) -> None:
         """Reserve every online robot the schedule does not know yet (at its latest pose)."""
         t = self._link()
@@ -224,6 +246,7 @@ class Traffic:
         Raises GoalOccupied (409) when the final pose lies in another cart's held footprint.
         """
         self.sync_robots()
+        self.hold_silent()  # a cart whose tracker went silent is held before anything is scheduled by it
         sched = self.schedule
         robot = goal.robot
         t0 = time.time()
@@ -326,6 +349,7 @@ class Traffic:
         cur = self.schedule.get(robot)
         if cur is not None and cur.goal_id is None and cur.kind != ReservationKind.IDLE:
             self.schedule.put(dataclasses.replace(cur, goal_id=goal_id))
+        self.held.heard(robot, time.time())  # its tracker's reports are due from now
         if robot in self._admitted:
             self._goals[goal_id] = self._admitted.pop(robot)
         self._goals.pop(preempted, None)
@@ -367,9 +391,12 @@ class Traffic:
 
     @property
     def check_period(self) -> float:
-        """[s] how long the rescheduling may sleep: :data:`HOLD_CHECK` while a cart is held, else
-        :data:`RETRY_PERIOD`."""
-        return HOLD_CHECK if self.held.holds else RETRY_PERIOD
+        """[s] how long the rescheduling may sleep: :data:`HOLD_CHECK` while a cart is held or drives a path
+        its tracker reports (whose silence is checked), else :data:`RETRY_PERIOD`."""
+        if self.held.holds or any(r.kind == ReservationKind.MOTION and r.robot in self.held.last_heard
+                                  for r in self.schedule):
+            return HOLD_CHECK
+        return RETRY_PERIOD
 
     async def wait_change(self, timeout: float) -> bool:
         """Sleep until the schedule changes (True) or ``timeout`` [s] passes (False)."""
@@ -385,12 +412,14 @@ class Traffic:
 
     # ------------------------------------------------------------------------------ held carts
     def expire_holds(self, retime: Retime) -> None:
-        """Check that the held carts' reports still come (:meth:`HeldCarts.expire`); a hold that ends
+        """Check that the held carts' reports still come (:meth:`HeldCarts.expire`) and that the carts
+        driving a path are still reported (:meth:`hold_silent`); a hold that ends, starts or is refreshed
         re-times the goals its reservation meets with ``retime``."""
         for robot in list(self.held.holds):
             res = self.held.expire(robot, time.time())
             if res is not None:
                 self._apply_hold(robot, res, retime)
+        self.hold_silent(retime)
 
     def note_telemetry(self, robot: str, data: dict[str, Any], retime: Retime) -> None:
         """A trusted telemetry: a hold (or its end) replaces the robot's reservation (traffic.held)
@@ -404,13 +433,16 @@ class Traffic:
         if res is not None:
             self._apply_hold(robot, res, retime)
 
-    def _apply_hold(self, robot: str, res: Reservation, retime: Retime) -> None:
+    def _apply_hold(self, robot: str, res: Reservation, retime: Retime | None) -> None:
         """Put a held cart's reservation (one step, no gap) and re-time the goals it now meets: an active
         goal of another cart waits (``retime``: in place, else preempted by the same goal ``waiting``),
         rescheduled at once; a standing cart cannot move away, so the held cart's own goal
         waits (replanned around it)."""
         now = time.time()
         self.schedule.put(res)
+        if retime is None:
+            self.changed()
+            return
         for other in dict.fromkeys(c[0] for c in self.schedule.conflicts(res, now)):
             row = self._store.active_for(other)
             who = other

@@ -103,3 +103,45 @@ def test_held_carts_follow_a_hold_and_its_resume(ref):
     assert resumed is not None and resumed.kind == ReservationKind.MOTION and resumed.t_start <= since + 9.0
     assert held.holds == {}
     assert held.note("A", {**tel2, "held": None}, resumed, since + 9.1) is None  # no hold: nothing to do
+
+
+def _tel(gid, pose, refpose, held=None) -> dict:
+    return {"goal_id": gid, "state": "executing", "held": held, "pose": tuple(pose),
+            "reference": tuple(refpose), "cmd": (0.0, 0.0)}
+
+
+def test_a_silent_tracker_holds_the_rest_of_the_path_until_it_speaks_and_its_resume_stays_reserved(ref):
+    """A tracker reports its cart 2 s into the path, then stops for 8 s (its cart runs on its last command
+    for 0.5 s, then stands).  Found silent, the cart holds the rest of its path with no end: the plan run on
+    as timed and the cart standing are both inside.  When the tracker speaks again (no hold: it re-timed
+    from the cart), its re-timed reference stays inside the reservation that follows."""
+    held = HeldCarts(GRID, BASE)
+    cur = motion_reservation("A", "g", ref, T0, GRID, BASE)
+    tau = 2.0
+    s = ref.sample(tau)
+    at = (float(s.x), float(s.y))
+    held.note("A", _tel("g", at, at), cur, T0 + tau)
+    assert held.silent("A", cur, T0 + tau + 0.4) is None  # not silent yet (control)
+    region = held.silent("A", cur, T0 + tau + 0.6)
+    assert region is not None and region.kind == ReservationKind.REGION and math.isinf(region.t_end)
+    assert held.holds["A"].reason == "SILENT" and held.silent("A", region, T0 + tau + 1.0) is None
+    t_rest = np.arange(tau, ref.duration, 0.01)
+    rs = ref.sample(t_rest)
+    plan_on = np.column_stack([rs.x, rs.y])  # the plan run on as timed, at any time
+    for t_abs in (T0 + tau + 1.0, T0 + tau + 30.0):
+        assert _inside(region, np.full(len(t_rest), t_abs), plan_on).all()
+    # positive control: the motion as planned has left the rest of the path by then (it is at its goal)
+    late = np.full(len(t_rest), T0 + ref.duration + 1.0)
+    assert not _inside(cur, late, plan_on).all()
+    # the tracker speaks again: it re-timed from where the cart stands (0.5 s further on its last command)
+    s = ref.sample(tau + 0.5)
+    cart = (float(s.x), float(s.y))
+    t_r = T0 + tau + 8.0
+    retimed = retime_remaining(ref, tau, cart[0], cart[1], 0.0, ref.limits.a_max)
+    r0 = retimed.sample(0.0)
+    res = held.note("A", _tel("g", cart, (float(r0.x), float(r0.y))), region, t_r)
+    assert res is not None and res.kind == ReservationKind.MOTION and "A" not in held.holds
+    t = t_r + np.arange(0.0, retimed.duration + 3.0, 0.01)
+    xs = retimed.sample(np.clip(t - t_r, 0.0, retimed.duration))
+    inside = _inside(res, t, np.column_stack([xs.x, xs.y]))
+    assert inside.all(), t[~inside][:5]

@@ -31,6 +31,7 @@ from service.planning import InlinePlanner
 from service.robots.transport import LocalTransport
 from service.runtime import Runtime
 from service.settings import Settings
+from service.traffic.admission import HOLD_CHECK
 from traffic.schedule import TrafficSchedule, TrafficSettings
 from wire.payloads import Cancel, Pose, Reference
 
@@ -501,3 +502,103 @@ def test_a_goal_re_timed_past_the_revision_cap_fails_with_its_reason_and_its_car
         assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
         assert g2["id"] not in app.runtime.traffic.revs
         assert sched.check(time.time()) == []
+
+
+class _Clock:
+    """The traffic admission's clock (``time.time``), moved on by the test: a tracker silent for seconds
+    without waiting for them."""
+
+    def __init__(self) -> None:
+        self.offset = 0.0  # [s]
+
+    def time(self) -> float:
+        return time.time() + self.offset
+
+    def at(self, t: float) -> None:
+        self.offset = t - time.time()
+
+
+def _crossing(app: App, gid: str, path: np.ndarray, until: float) -> float:
+    """[m] least distance between the footprints of every reference published for goal ``gid`` (sampled at
+    absolute times up to ``until`` [s]) and the points ``path`` (N, 2) [m]; inf if none was published."""
+    least = math.inf
+    for m in _sent(app, gid):
+        if not isinstance(m, Reference):
+            continue
+        r = decode_reference(m.trajectory)
+        t = np.arange(m.t0, min(m.t0 + r.duration, until), 0.02)
+        if t.size == 0:
+            continue
+        s = r.sample(t - m.t0)
+        d = np.hypot(np.asarray(s.x)[:, None] - path[None, :, 0], np.asarray(s.y)[:, None] - path[None, :, 1])
+        least = min(least, float(d.min()) - 2 * RADIUS)
+    return least
+
+
+def test_a_silent_tracker_holds_its_cart_and_no_goal_is_admitted_across_its_path(tmp_path, monkeypatch):
+    """cart1's tracker reports 2.5 s into cart1's path along y = 0, then stops (SIGSTOP) for 8 s, past the
+    plan's end.  cart2 then gets a goal across the rest of cart1's path: the schedule must not take cart1's
+    motion for finished (cart1 stands where it stopped, or drives on), so cart2 is never admitted across that
+    rest while cart1 is held: cart1 holds the rest of its path with no end.  When the tracker speaks again the
+    rest of the path is reserved from where the cart is, from then, and the goal's end forgets the hold."""
+    clock = _Clock()
+    monkeypatch.setattr("service.traffic.admission.time", clock)
+    with in_process(tmp_path) as app:
+        traffic, sched = app.runtime.traffic, app.runtime.traffic.schedule
+        app.transport.announce_tracker("trk")
+        for robot in ("cart1", "cart2"):
+            app.transport.claim(robot, "trk")
+        g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
+        assert g1["state"] == "accepted", g1
+        _status(app, "cart1", g1["id"], "executing")
+        msg1 = app.references()[g1["id"]]
+        ref1, t0 = decode_reference(msg1.trajectory), msg1.t0
+        tau = 2.5  # its tracker's last report
+        s = ref1.sample(tau)
+        at = (float(s.x), float(s.y), float(s.theta))
+        clock.at(t0 + tau)
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
+        assert "cart1" not in traffic.held.holds  # positive control: reported, not held
+        rest_t = np.linspace(tau, ref1.duration, 200)
+        rs = ref1.sample(rest_t)
+        rest = np.column_stack([rs.x, rs.y])  # what is left of cart1's path
+        clock.at(t0 + tau + 8.0)  # silent for 8 s: cart1's plan has ended
+        assert t0 + tau + 8.0 > t0 + ref1.duration
+        across = (2.2, -1.2, -math.pi / 2)  # crosses y = 0 at x ~ 2.2, on the rest of cart1's path
+        g2 = app.post("cart2", across).json()
+        assert g2["state"] in ("accepted", "waiting"), g2
+        gap = _crossing(app, g2["id"], rest, math.inf)
+        print(f"silent tracker: cart2 vs the rest of cart1's path, cart1 held: {gap:.3f} m ({g2['state']})")
+        assert gap > 0.0, (gap, g2)  # never admitted across it
+        res1 = sched.get("cart1")
+        assert res1.kind.value == "region" and math.isinf(res1.t_end)  # the rest of its path, no end
+        h = traffic.held.holds["cart1"]
+        assert h.reason == "SILENT" and traffic.held.silences == 1
+        # positive control: the same goal as planned crosses the rest of cart1's path
+        from planner.api import plan
+
+        alone = plan(CARTS["cart2"], across)
+        a = alone.sample(np.linspace(0.0, alone.duration, 400))
+        d = np.hypot(np.asarray(a.x)[:, None] - rest[None, :, 0], np.asarray(a.y)[:, None] - rest[None, :, 1])
+        assert float(d.min()) < 2 * RADIUS
+        # held while the silence lasts: the rescheduling loop's checks (every HOLD_CHECK) change nothing
+        clock.at(t0 + tau + 10.0)
+        time.sleep(2 * HOLD_CHECK)
+        assert sched.get("cart1") is res1 and traffic.held.holds["cart1"] is h
+        assert "cart2" not in traffic.held.holds  # no tracker ever reported cart2: not a silence
+        # the tracker speaks again, the cart where it stopped, first holding it for its stale poses (a pose
+        # hold where it stands), then resuming: the rest of its path from there, from now
+        t_back = t0 + tau + 10.5
+        clock.at(t_back)
+        stale = {"reason": "POSE_STALE", "since": t_back, "duration": 0.0, "total": 0.0}
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, stale))
+        assert traffic.held.holds["cart1"].reason == "POSE_STALE"
+        res1 = sched.get("cart1")
+        assert res1.kind.value == "region" and len(res1.tracks) == 1  # the hull where it stands
+        assert float(np.hypot(*(res1.tracks[0].head - np.array(at[:2])).T).min()) < 0.05
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
+        assert "cart1" not in traffic.held.holds
+        res1 = sched.get("cart1")
+        assert res1.kind.value == "motion" and res1.t_end >= t_back + ref1.duration - tau, res1.t_end - t_back
+        _status(app, "cart1", g1["id"], "succeeded")
+        assert traffic.held.holds == {}
