@@ -24,7 +24,8 @@ Every tick, for the active carts at once:
 
 0. a gap since the last tick longer than :attr:`tracker.hold.Holds.gap_limit` (the process stopped or
    starved) holds the goals through it: their clocks pause for the gap and the path goals re-time from
-   where their carts are (:meth:`tracker.hold.Holds.tick_gap`);
+   where their carts are (:meth:`tracker.hold.Holds.tick_gap`); a goal received during the gap starts
+   with its clock paused for the part of the gap after its t0 (:meth:`tracker.hold.Holds.pause_received`);
 1. goals and cancels received since the last tick are applied (preempting the current goal);
 2. carts whose newest pose is older than ``pose_timeout``, or implausible (a jump, out of bounds), get
    a zero command at once and their goal is held, its reference clock paused
@@ -126,6 +127,7 @@ class TrackerCore:
         self.reports = Reports(self.slots)
         self.ticks = 0  # [-] control steps computed (staggers the parking-amplitude updates)
         self._last_now = math.nan  # [s] time of the last tick (NaN: none yet)
+        self._loaded: list[int] = []  # slots that took a goal or a revision this tick
         self.policy = policy or SoleOwnership()
         self.policy.attach(self)
 
@@ -263,9 +265,11 @@ class TrackerCore:
         gap = now - self._last_now  # NaN on the first tick
         self._last_now = now
         gapped = self.holds.tick_gap(now, gap, len(s.robots)) if gap > self.holds.gap_limit else None
+        self._loaded.clear()
         self._apply_inbox(now, events)
         self._merge_poses()
         if gapped is not None:
+            self.holds.pause_received(now, now - gap + 1.0 / p.rate, self._loaded)
             self.holds.restart_after_gap(now, gapped)
         n = len(s.robots)
         x, y, th = s.px[:n].copy(), s.py[:n].copy(), s.pth[:n].copy()
@@ -458,6 +462,7 @@ class TrackerCore:
         """Slot ``i`` takes ``goal`` (pose, tolerance, law, phase, reference clock; no hold, progress from
         ``now``); returns the state it runs in (executing or parking)."""
         s = self.slots
+        self._loaded.append(i)
         s.goals[i] = goal
         s.goal_x[i], s.goal_y[i], s.goal_th[i] = goal.goal
         s.tol_xy[i], s.tol_th[i] = goal.tolerance

@@ -29,7 +29,8 @@ A gap in the tracker's own ticks (the process stopped or starved longer than :me
 then stopped while nothing was computed, so every goal's clock (reference, progress, hold) is paused for
 the gap, and a path goal is held as for a stale pose (its poses are as old as the gap), then resumes,
 re-timed from the cart's pose and measured speed (:meth:`Holds.restart_after_gap`) at the first fresh pose.
-The reference never jumps ahead by the gap.
+A goal received during the gap starts with its clock paused for the part of the gap after its t0
+(:meth:`Holds.pause_received`).  The reference never jumps ahead by the gap.
 """
 
 from __future__ import annotations
@@ -133,6 +134,16 @@ class Holds:
                     "re-time from their carts", gap, self.gap_limit, int(np.count_nonzero(active)), lost,
                     out.size)
         return out
+
+    def pause_received(self, now: float, since: float, idx: list[int]) -> None:
+        """The goals (or revisions) of slots ``idx`` taken at ``now`` [s], the first tick after a gap that
+        began at ``since`` [s] (the missed tick): their reference clocks pause for the part of the gap after
+        their t0, so a reference that was sent during the gap starts where it did when it was sent, not
+        seconds ahead of a cart that has not moved."""
+        s = self.slots
+        for i in idx:
+            if s.phase[i] in (Phase.TRACK, Phase.PARK) and s.held[i] == 0:
+                s.ref_t0[i] += max(0.0, now - max(float(s.ref_t0[i]), since))
 
     def restart_after_gap(self, now: float, idx: np.ndarray) -> None:
         """The last command of the slots ``idx`` held for a tick gap becomes the carts' measured speed
