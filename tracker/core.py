@@ -128,6 +128,7 @@ class TrackerCore:
         self.ticks = 0  # [-] control steps computed (staggers the parking-amplitude updates)
         self._last_now = math.nan  # [s] time of the last tick (NaN: none yet)
         self._loaded: list[int] = []  # slots that took a goal or a revision this tick
+        self._gap_since = math.inf  # [s] start of the tick gap this tick ends (inf: none)
         self.policy = policy or SoleOwnership()
         self.policy.attach(self)
 
@@ -266,10 +267,11 @@ class TrackerCore:
         self._last_now = now
         gapped = self.holds.tick_gap(now, gap, len(s.robots)) if gap > self.holds.gap_limit else None
         self._loaded.clear()
+        self._gap_since = now - gap + 1.0 / p.rate if gapped is not None else math.inf  # the missed tick
         self._apply_inbox(now, events)
         self._merge_poses()
         if gapped is not None:
-            self.holds.pause_received(now, now - gap + 1.0 / p.rate, self._loaded)
+            self.holds.pause_received(now, self._gap_since, self._loaded)
             self.holds.restart_after_gap(now, gapped)
         n = len(s.robots)
         x, y, th = s.px[:n].copy(), s.py[:n].copy(), s.pth[:n].copy()
@@ -448,10 +450,12 @@ class TrackerCore:
                 self._accept(i, item, now, events)
 
     def _check_start(self, goal: Goal, now: float) -> str | None:
-        """Why ``goal``'s start time t0 [s] is refused at ``now`` [s], or None."""
+        """Why ``goal``'s start time t0 [s] is refused at ``now`` [s], or None (the part of a tick gap
+        after t0 does not count: that clock is paused, :meth:`tracker.hold.Holds.pause_received`)."""
         p = self.p
-        if goal.t0 < now - p.ref_past_max:
-            return (f"t0 = {goal.t0!r} is {now - goal.t0:.3f} s in the past (more than ref_past_max "
+        past = now - goal.t0 - max(0.0, now - max(goal.t0, self._gap_since))  # [s]
+        if past > p.ref_past_max:
+            return (f"t0 = {goal.t0!r} is {past:.3f} s in the past (more than ref_past_max "
                     f"{p.ref_past_max:g} s)")
         if goal.t0 > now + p.ref_future_max:
             return (f"t0 = {goal.t0!r} is {goal.t0 - now:.3f} s in the future (more than ref_future_max "

@@ -172,19 +172,22 @@ def test_a_gap_in_the_ticks_pauses_the_reference_and_re_times_it_from_the_cart(r
 
 
 def test_a_goal_received_during_a_gap_in_the_ticks_starts_from_its_start(ref):
-    """A path goal is sent (t0 = then) while the tracker is stopped; taken 2 s later, after the gap, its
-    reference starts at its start, where the cart stands, not 2 s along the path."""
+    """A path goal is sent (t0 = then) while the tracker is stopped; taken 6 s later, after the gap, it is
+    not refused as started too long ago (ref_past_max, 5 s: the gap does not count) and its reference starts
+    at its start, where the cart stands, not 6 s along the path."""
     core = TrackerCore(TrackerParams(tracker_id="t"))
     p = core.p
     dt = 1.0 / p.rate
-    sent, t_cont = 3.0, 5.0
+    sent, t_cont = 2.0, 8.0
+    assert t_cont - sent > p.ref_past_max
     msg = ref_msg("c", "g", "path", ref.goal, t0=T0 + sent, trajectory=ref.to_json(dt=0.1))
     r = run(core, "c", (0.0, 0.0, 0.0), t_cont + ref.duration + 5.0, stalled(1.0, t_cont),
             at={sent: lambda: core.submit("c", msg)})
     t = np.array([c[0] for c in r.cmds]) - T0
     first = int(np.flatnonzero(t >= t_cont)[0])
     assert t[first] == pytest.approx(t_cont)
-    assert r.t_ref[first] < 2 * dt, r.t_ref[first]  # 2 s along its path (the gap after t0) on the old code
+    assert r.ends() != [("failed", "INVALID_REFERENCE")], r.events
+    assert r.t_ref[first] < 2 * dt, r.t_ref[first]  # 6 s along its path (the gap after t0) on the old code
     off, _ = _nearest(ref, np.array([(x, y) for tt, x, y in r.path if tt - T0 >= t_cont]))
     print(f"goal sent in a tick gap: reference time {r.t_ref[first]:.3f} s when taken, cart at most "
           f"{off.max():.4f} m off its path")
