@@ -3,9 +3,10 @@ poses recorded over Zenoh.
 
 cart1..cart4 start at (0, 0), (0, 1), (0, 2), (0, 3) heading +x (refcart up's layout).
 
-- *A cancel, then a point goal across a lane.*  cart3's goal is canceled once (its tracker confirms); once
-  its braking hull has settled into its footprint, cart3 gets a point goal across onto cart4's lane (y = 3,
-  2.5 m along it) and cart4 a path goal along that lane, past that point.  cart3's point region must stand in the schedule (the cancel's settle
+- *A cancel, then a point goal across a lane.*  cart3's goal is canceled as it starts (its tracker confirms,
+  the cart hardly moved); once its braking hull has settled into its footprint and the settle time has
+  passed, cart3 gets a point goal across onto cart4's lane (y = 3, 2.5 m along it) and cart4 a path goal
+  along that lane, past that point.  cart3's point region must stand in the schedule (the cancel's settle
   mark once turned it into an idle footprint, and cart4 was admitted straight through it: 0.229 m and
   0.265 m between centres).
 - *A stalled tracker.*  The tracker process is stopped (SIGSTOP) for :data:`STALL` s, :data:`STALL_AT` s
@@ -161,13 +162,16 @@ def write(name: str, out: dict) -> None:
 def test_a_cancel_leaves_no_hole_for_the_next_point_region(floor: Floor):
     t_from = time.time()
     first = floor.post("cart3", (1.5, 2.0, 0.0))
-    wait_until(lambda: floor.tracker_status(first["id"], "executing"), 30.0, 0.05, "cart3's goal executing")
-    wait_until(lambda: float(floor.track("cart3", t_from)[-1, 1]) > 0.1, 30.0, 0.05, "cart3 under way")
+    wait_until(lambda: floor.tracker_status(first["id"], "executing"), 30.0, 0.02, "cart3's goal executing")
+    # canceled at once, the cart hardly moved: the old settle mark outlived a cart at rest
     assert floor.http.delete(f"/v1/goals/{first['id']}").status_code == 200
+    t_cancel = time.time()
     wait_until(lambda: floor.tracker_status(first["id"], "canceled"), 30.0, 0.05, "the tracker's cancel")
-    # positive control: the cancel's braking hull settles into cart3's idle footprint (the mark's moment)
+    # positive control: the cancel's braking hull settles into cart3's idle footprint
     wait_until(lambda: floor.reservation("cart3")["kind"] == "idle", SETTLE_TIME + 30.0, 0.1,
                "cart3's hull settled into its footprint")
+    # the next region comes once any settle mark of the cancel would be due (SETTLE_TIME after it)
+    wait_until(lambda: time.time() >= t_cancel + SETTLE_TIME + 0.5, SETTLE_TIME + 5.0, 0.05, "settle time")
     across = floor.post("cart3", (2.5, 3.0, 0.0), mode="point")  # onto cart4's lane, 2.5 m along it
     lane = floor.post("cart4", (4.0, 3.0, 0.0))  # along y = 3
     region = floor.reservation("cart3")
@@ -179,7 +183,8 @@ def test_a_cancel_leaves_no_hole_for_the_next_point_region(floor: Floor):
     write("cancel_then_point", {"least_centre_distance": least, "pair": pair, "at": when, "states": states,
                                 "cart3_region": region["kind"], "cart4": lane.get("state"),
                                 "cart4_delay": (lane.get("trajectory") or {}).get("delay"),
-                                "cart4_length": (lane.get("trajectory") or {}).get("length"), "moved_x": moved})
+                                "cart4_length": (lane.get("trajectory") or {}).get("length"),
+                                "moved_x": moved})
     assert states == {g: "succeeded" for g in ids}, states
     assert moved["cart4"] > 3.0 and moved["cart3"] > 1.5, moved  # both went (control)
     assert least >= 2 * RADIUS, (least, pair, when)
