@@ -303,10 +303,11 @@ class TrackerNode:
         mono = time.monotonic()
         if mono - self._last_log >= self.stats_log_period:
             self._last_log = mono
-            log.info("stats: %d carts (%d active), %d ticks, %d overruns, tick p50 %.2f ms p99 %.2f ms "
-                     "max %.2f ms, jitter p50 %.2f ms p99 %.2f ms", st.carts, st.active, st.ticks,
-                     st.overruns, 1e3 * st.tick_p50, 1e3 * st.tick_p99, 1e3 * st.tick_max,
-                     1e3 * st.jitter_p50, 1e3 * st.jitter_p99)
+            log.info("stats: %d carts (%d active), %d ticks, %d overruns, %d tick gaps held, "
+                     "tick p50 %.2f ms p99 %.2f ms max %.2f ms, jitter p50 %.2f ms p99 %.2f ms", st.carts,
+                     st.active, st.ticks,
+                     st.overruns, self.core.tick_gaps, 1e3 * st.tick_p50, 1e3 * st.tick_p99,
+                     1e3 * st.tick_max, 1e3 * st.jitter_p50, 1e3 * st.jitter_p99)
             k = max(self._stage_ticks, 1)
             log.info("stages, mean per tick over %d ticks: poses %.3f ms, control %.3f ms, commands %.3f ms, "
                      "status %.3f ms, telemetry+stats %.3f ms; %d carts", self._stage_ticks,
