@@ -505,17 +505,17 @@ def test_a_goal_re_timed_past_the_revision_cap_fails_with_its_reason_and_its_car
 
 
 class _Clock:
-    """The traffic admission's clock (``time.time``), moved on by the test: a tracker silent for seconds
-    without waiting for them."""
+    """The traffic admission's clock (``time.time``), standing still but where the test moves it: a tracker
+    silent for seconds without waiting for them, and never silent by a slow test."""
 
     def __init__(self) -> None:
-        self.offset = 0.0  # [s]
+        self.t = time.time()  # [s]
 
     def time(self) -> float:
-        return time.time() + self.offset
+        return self.t
 
     def at(self, t: float) -> None:
-        self.offset = t - time.time()
+        self.t = t
 
 
 def _crossing(app: App, gid: str, path: np.ndarray, until: float) -> float:
