@@ -173,7 +173,11 @@ class Traffic:
             self.held.prune({r.robot for r in self.schedule})
         for cur in self.schedule:
             started = self.held.silences
-            res = self.held.silent(cur.robot, cur, now)
+            try:
+                res = self.held.silent(cur.robot, cur, now)
+            except (PlannerError, KeyError, TypeError, ValueError) as exc:
+                log.warning("%s: silence not followed: %s", cur.robot, exc)
+                continue
             if res is None:
                 continue
             if self.held.silences > started:
