@@ -127,7 +127,7 @@ class TrackerCore:
         self.reports = Reports(self.slots)
         self.ticks = 0  # [-] control steps computed (staggers the parking-amplitude updates)
         self._last_now = math.nan  # [s] time of the last tick (NaN: none yet)
-        self._loaded: list[int] = []  # slots that took a goal or a revision this tick
+        self._loaded: list[int] = []  # slots that took a goal or a revision this tick (not taken over)
         self._gap_since = math.inf  # [s] start of the tick gap this tick ends (inf: none)
         self.policy = policy or SoleOwnership()
         self.policy.attach(self)
@@ -432,13 +432,16 @@ class TrackerCore:
                 if same and item.rev <= current.rev:  # a replay (after a reconnection): idempotent
                     log.info("%s: duplicate reference %s (rev %d) ignored", robot, item.goal_id, item.rev)
                     continue
-                why = None if self.policy.continues(item) else self._check_start(item, now)
+                continued = self.policy.continues(item)  # a goal taken over: its clock is its owner's
+                why = None if continued else self._check_start(item, now)
                 if same and why is not None:  # a revision that cannot start: the goal cannot go on
                     self._finish(i, now, events, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
                                  f"revision {item.rev}: {why}", smooth=True)
                     continue
                 if same:
                     self._replace(i, item, now, events)
+                    if not continued:
+                        self._loaded.append(i)
                     continue
                 if why is not None:  # the current goal (if any) goes on
                     events.append(Event(robot, item.goal_id, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
@@ -448,6 +451,8 @@ class TrackerCore:
                     self._finish(i, now, events, GoalState.PREEMPTED, Reason.PREEMPTED.value,
                                  f"replaced by goal {item.goal_id}", keep_cmd=True)
                 self._accept(i, item, now, events)
+                if not continued:
+                    self._loaded.append(i)
 
     def _check_start(self, goal: Goal, now: float) -> str | None:
         """Why ``goal``'s start time t0 [s] is refused at ``now`` [s], or None (the part of a tick gap
@@ -466,7 +471,6 @@ class TrackerCore:
         """Slot ``i`` takes ``goal`` (pose, tolerance, law, phase, reference clock; no hold, progress from
         ``now``); returns the state it runs in (executing or parking)."""
         s = self.slots
-        self._loaded.append(i)
         s.goals[i] = goal
         s.goal_x[i], s.goal_y[i], s.goal_th[i] = goal.goal
         s.tol_xy[i], s.tol_th[i] = goal.tolerance
