@@ -5,10 +5,13 @@
    references: makespan, total waiting (time in WAIT + holds and slower runs), least footprint clearance,
    against running the goals one at a time (each planned around the others, started when the previous one
    ends) and against no coordination (all at once, as planned alone: collisions counted).
-2. Latency of scheduling a new goal with 0, 10 and 50 live moving reservations on the floor: the schedule
-   alone, and planning (around the idle carts) plus the schedule.
+2. Latency of scheduling a new goal with 0, 10, 50, 200 and 1000 live moving reservations on the floor: the
+   schedule alone, and planning (around the idle carts) plus the schedule.  The floor keeps the density of
+   50 carts on 30 x 30 m (its side grows as sqrt(N) beyond 50) and every trip's goal lies in a 30 x 30 m
+   square around its start, so the rows differ in fleet size only.
 
-Usage: ``.venv/bin/python -m bench.traffic [--queries N] [--out bench/traffic.json]``
+Usage: ``.venv/bin/python -m bench.traffic [--queries N] [--live 0,10,50,200,1000] [--no-scenarios]
+[--out bench/traffic.json]``
 """
 
 from __future__ import annotations
@@ -33,6 +36,14 @@ from traffic.testing.sim import collisions, min_clearance, run_goals
 ROOT = Path(__file__).resolve().parents[1]
 
 SETTINGS = TrafficSettings()
+#: [m] side of the floor up to DENSITY_CARTS carts, and of the square a trip's goal is drawn in.
+TRIP_SPAN = 30.0
+#: Carts on a TRIP_SPAN x TRIP_SPAN floor: the density kept for larger fleets.
+DENSITY_CARTS = 50
+#: [m] least distance between two carts' starts.
+START_SPACING = 1.5
+#: Default live-reservation counts of the latency table.
+DEFAULT_LIVE = (0, 10, 50, 200, 1000)
 
 
 def pct(a, q) -> float:
@@ -98,16 +109,29 @@ def scenario_figures(name: str) -> dict:
     }
 
 
+def floor_side(n: int) -> float:
+    """[m] side of the square floor of n carts: TRIP_SPAN up to DENSITY_CARTS carts, then the same density."""
+    return TRIP_SPAN * max(1.0, math.sqrt(n / DENSITY_CARTS))
+
+
+def trip_goal(a: np.ndarray, side: float, rng) -> np.ndarray:
+    """[m] a goal drawn uniformly in the TRIP_SPAN square of the floor that holds the start ``a`` (2,) [m]
+    (on a TRIP_SPAN floor: anywhere on it)."""
+    corner = np.clip(a - 0.5 * TRIP_SPAN, 0.0, side - TRIP_SPAN)
+    return corner + rng.uniform(0.0, TRIP_SPAN, 2)
+
+
 def live_floor(n: int, rng) -> TrafficSchedule:
-    """n carts moving across a 30 x 30 m floor from t = 0 (each at a start 1.5 m from the others)."""
+    """n carts moving from t = 0 across a floor of side :func:`floor_side` (starts START_SPACING apart)."""
     sched = TrafficSchedule(SETTINGS)
+    side = floor_side(n)
     placed = 0
-    starts: list[np.ndarray] = []
+    starts = np.zeros((0, 2))
     while placed < n:
-        a = rng.uniform(0.0, 30.0, 2)
-        if any(np.hypot(*(a - q)) < 1.5 for q in starts):
+        a = rng.uniform(0.0, side, 2)
+        if starts.shape[0] and np.hypot(*(starts - a).T).min() < START_SPACING:
             continue
-        b = rng.uniform(0.0, 30.0, 2)
+        b = trip_goal(a, side, rng)
         ref = plan(
             (a[0], a[1], rng.uniform(-math.pi, math.pi)),
             (b[0], b[1], rng.uniform(-math.pi, math.pi)),
@@ -117,21 +141,25 @@ def live_floor(n: int, rng) -> TrafficSchedule:
         if out.status != ScheduleStatus.OK:
             continue
         sched.commit(out)
-        starts.append(a)
+        starts = np.vstack([starts, a])
         placed += 1
     return sched
 
 
 def latency(n_live: int, queries: int, seed: int = 3) -> dict:
     rng = np.random.default_rng(seed)
+    t_floor = time.perf_counter()
     sched = live_floor(n_live, rng)
+    t_floor = time.perf_counter() - t_floor
+    side = floor_side(n_live)
     t_sched = []
+    cpu_sched = []
     t_total = []
     status = {}
     done = 0
     while done < queries:
-        a = rng.uniform(0.0, 30.0, 2)
-        b = rng.uniform(0.0, 30.0, 2)
+        a = rng.uniform(0.0, side, 2)
+        b = trip_goal(a, side, rng)
         start = (a[0], a[1], rng.uniform(-math.pi, math.pi))
         goal = (b[0], b[1], rng.uniform(-math.pi, math.pi))
         if sched.occupants("new", start, 0.0):
@@ -148,18 +176,23 @@ def latency(n_live: int, queries: int, seed: int = 3) -> dict:
             )
         except PlannerError:
             continue
-        c1 = time.perf_counter()
+        c1, p1 = time.perf_counter(), time.process_time()
         out = sched.schedule("new", None, ref, 1.0)
-        c2 = time.perf_counter()
+        c2, p2 = time.perf_counter(), time.process_time()
         t_sched.append(c2 - c1)
+        cpu_sched.append(p2 - p1)
         t_total.append(c2 - c0)
         status[out.resolution or out.status] = status.get(out.resolution or out.status, 0) + 1
         done += 1
     return {
         "live": n_live,
+        "floor_side": side,
+        "floor_build_s": t_floor,
         "queries": queries,
         "schedule_p50": pct(t_sched, 50),
         "schedule_p99": pct(t_sched, 99),
+        "schedule_cpu_p50": pct(cpu_sched, 50),
+        "schedule_cpu_p99": pct(cpu_sched, 99),
         "plan_and_schedule_p50": pct(t_total, 50),
         "plan_and_schedule_p99": pct(t_total, 99),
         "outcomes": {str(k): v for k, v in status.items()},
@@ -182,13 +215,18 @@ def markdown(d: dict, load: str = "") -> list[str]:
         )
     L += [
         "",
-        "| live reservations | schedule p50 [ms] | p99 [ms] | plan + schedule p50 [ms] | p99 [ms] |",
-        "|---|---|---|---|---|",
+        "| live reservations | floor [m] | schedule p50 [ms] | p99 [ms] | CPU p50 [ms] | CPU p99 [ms] "
+        "| plan + schedule p50 [ms] | p99 [ms] | floor built in [s] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in d["latency"]:
+        side = r.get("floor_side", TRIP_SPAN)
+        cpu50, cpu99 = r.get("schedule_cpu_p50", math.nan), r.get("schedule_cpu_p99", math.nan)
         L.append(
-            f"| {r['live']} | {1e3 * r['schedule_p50']:.1f} | {1e3 * r['schedule_p99']:.1f} | "
-            f"{1e3 * r['plan_and_schedule_p50']:.1f} | {1e3 * r['plan_and_schedule_p99']:.1f} |"
+            f"| {r['live']} | {side:.0f} x {side:.0f} | {1e3 * r['schedule_p50']:.1f} | "
+            f"{1e3 * r['schedule_p99']:.1f} | {1e3 * cpu50:.1f} | {1e3 * cpu99:.1f} | "
+            f"{1e3 * r['plan_and_schedule_p50']:.1f} | {1e3 * r['plan_and_schedule_p99']:.1f} | "
+            f"{r.get('floor_build_s', math.nan):.0f} |"
         )
     L += [
         "",
@@ -200,9 +238,10 @@ def markdown(d: dict, load: str = "") -> list[str]:
         "each goal planned around the others and started when the previous one ends.  No "
         "coordination: every goal planned alone and started at once (pairs of carts whose footprints "
         "overlap counted).  Least clearance: between footprints (r = 0.25 m), sampled every 10 ms; "
-        "the margins (2 x 0.10 m) are never entered.  Latency: scheduling a new goal on a 30 x 30 m "
-        "floor with N carts moving (no replan; WAIT and GOAL_OCCUPIED answers included), and "
-        "planning it around the idle carts first.",
+        "the margins (2 x 0.10 m) are never entered.  Latency: scheduling a new goal on a floor with N "
+        "carts moving (30 x 30 m up to 50 carts, then the same density; every trip's goal in a 30 x 30 m "
+        "square around its start; no replan; WAIT and GOAL_OCCUPIED answers included), wall clock and "
+        "CPU time of the process, and planning it around the idle carts first.",
         "",
     ]
     return L
@@ -211,8 +250,20 @@ def markdown(d: dict, load: str = "") -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--queries", type=int, default=40, help="new goals timed per live-reservation count")
+    ap.add_argument(
+        "--live",
+        default=",".join(str(n) for n in DEFAULT_LIVE),
+        help="live-reservation counts of the latency table, comma-separated",
+    )
+    ap.add_argument("--no-scenarios", action="store_true", help="the latency table only")
     ap.add_argument("--out", default=str(ROOT / "bench" / "traffic.json"))
     args = ap.parse_args()
+    try:
+        lives = [int(v) for v in args.live.split(",") if v.strip()]
+    except ValueError:
+        ap.error(f"--live must be comma-separated integers, got {args.live!r}")
+    if any(n < 0 for n in lives):
+        ap.error("--live counts must be >= 0")
     report = {
         "machine": platform.platform(),
         "python": platform.python_version(),
@@ -229,7 +280,7 @@ def main() -> None:
         f"{'scenario':10} {'goals':>5} {'makespan':>9} {'waiting':>8} {'min clr':>8} | {'one at a time':>13} "
         f"| {'uncoord. makespan':>17} {'collisions':>10}"
     )
-    for name in SCENARIOS:
+    for name in () if args.no_scenarios else SCENARIOS:
         f = scenario_figures(name)
         report["scenarios"][name] = f
         print(
@@ -237,14 +288,19 @@ def main() -> None:
             f"{f['min_clearance']:7.3f}m | {f['sequential']['makespan']:12.1f}s | "
             f"{f['uncoordinated']['makespan']:16.1f}s {f['uncoordinated']['collisions']:>10}"
         )
-    print(f"\n{'live reservations':>17} {'schedule p50':>12} {'p99':>8} {'plan+schedule p50':>17} {'p99':>8}")
-    for n in (0, 10, 50):
+    print(
+        f"\n{'live reservations':>17} {'schedule p50':>12} {'p99':>8} {'CPU p50':>8} {'p99':>8} "
+        f"{'plan+schedule p50':>17} {'p99':>8}"
+    )
+    for n in lives:
         r = latency(n, args.queries)
         report["latency"].append(r)
         print(
             f"{n:>17} {1e3 * r['schedule_p50']:10.1f}ms {1e3 * r['schedule_p99']:6.1f}ms "
+            f"{1e3 * r['schedule_cpu_p50']:6.1f}ms {1e3 * r['schedule_cpu_p99']:6.1f}ms "
             f"{1e3 * r['plan_and_schedule_p50']:15.1f}ms {1e3 * r['plan_and_schedule_p99']:6.1f}ms  "
-            f"{r['outcomes']}"
+            f"{r['outcomes']} (floor {r['floor_side']:.0f} m, built in {r['floor_build_s']:.0f} s)",
+            flush=True,
         )
     Path(args.out).write_text(json.dumps(report, indent=1, allow_nan=False, default=float) + "\n")
     print(f"\nwrote {args.out}")

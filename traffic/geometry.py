@@ -65,20 +65,23 @@ def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.nd
     ndarray, shape (...)
         [m]
     """
-    d = b - a
-    den = np.einsum("...i,...i->...", d, d)
-    num = np.einsum("...i,...i->...", p - a, d)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = np.where(den > 0.0, num / np.where(den > 0.0, den, 1.0), 0.0)
-    u = np.clip(u, 0.0, 1.0)
-    c = a + u[..., None] * d
-    return np.hypot(p[..., 0] - c[..., 0], p[..., 1] - c[..., 1])
+    return _point_segment(p[..., 0], p[..., 1], a[..., 0], a[..., 1], b[..., 0], b[..., 1])
 
 
-def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (
-        b[..., 0] - o[..., 0]
-    )
+def _point_segment(px, py, ax, ay, bx, by) -> np.ndarray:
+    """:func:`point_segment_distance` on coordinate arrays (broadcast) [m]: the projection of p onto the
+    segment's line, clipped to the segment."""
+    dx, dy = bx - ax, by - ay
+    den = dx * dx + dy * dy
+    num = (px - ax) * dx + (py - ay) * dy
+    pos = den > 0.0
+    u = np.divide(num, den, out=np.zeros(np.broadcast(num, den).shape), where=pos)
+    np.clip(u, 0.0, 1.0, out=u)
+    return np.hypot(px - (ax + u * dx), py - (ay + u * dy))
+
+
+def _cross(ox, oy, ax, ay, bx, by) -> np.ndarray:
+    return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
 
 
 def segment_distance(s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
@@ -94,14 +97,14 @@ def segment_distance(s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
     ndarray, shape (...)
         [m]; 0 where the segments cross or touch.
     """
-    a, b = s1[..., 0, :], s1[..., 1, :]
-    c, d = s2[..., 0, :], s2[..., 1, :]
+    ax, ay, bx, by = s1[..., 0, 0], s1[..., 0, 1], s1[..., 1, 0], s1[..., 1, 1]
+    cx, cy, dx, dy = s2[..., 0, 0], s2[..., 0, 1], s2[..., 1, 0], s2[..., 1, 1]
     dist = np.minimum(
-        np.minimum(point_segment_distance(a, c, d), point_segment_distance(b, c, d)),
-        np.minimum(point_segment_distance(c, a, b), point_segment_distance(d, a, b)),
+        np.minimum(_point_segment(ax, ay, cx, cy, dx, dy), _point_segment(bx, by, cx, cy, dx, dy)),
+        np.minimum(_point_segment(cx, cy, ax, ay, bx, by), _point_segment(dx, dy, ax, ay, bx, by)),
     )
-    o1, o2 = _cross(a, b, c), _cross(a, b, d)
-    o3, o4 = _cross(c, d, a), _cross(c, d, b)
+    o1, o2 = _cross(ax, ay, bx, by, cx, cy), _cross(ax, ay, bx, by, dx, dy)
+    o3, o4 = _cross(cx, cy, dx, dy, ax, ay), _cross(cx, cy, dx, dy, bx, by)
     crossing = (o1 * o2 < 0.0) & (o3 * o4 < 0.0)
     return np.where(crossing, 0.0, dist)
 

@@ -33,10 +33,14 @@ from traffic.reservations import Grid, Track, reference_track, track_gap
 SEARCH_SLACK = 1e-7
 #: Largest search window [slices].
 MAX_WINDOW = 40_000
-#: Consecutive slices grouped under one bounding disc in the broad phase of the run checks.
-CHUNK_SLICES = 16
-#: Candidate chunk pairs evaluated at once.
-PAIR_BATCH = 256
+#: Slices per bounding disc at each level of the run checks' broad phase (each divides the one before; the
+#: first is the broad phase proper, below the last the slice pairs are tested exactly).
+NARROW_LEVELS = (16, 4, 1)
+#: Slice pairs tested exactly at once.
+PAIR_BATCH = 65_536
+#: [m] two chunks count as apart or as all meeting only this far beyond the bound (so rounding cannot make
+#: an exact test of one of their slice pairs disagree).
+DISC_SLACK = 1e-9
 
 
 @dataclass(frozen=True)
@@ -73,73 +77,188 @@ def direct_conflicts(
     return out
 
 
-def _mark_range(diff: np.ndarray, lo: int, hi: int) -> None:
-    if hi > lo:
-        diff[max(lo, 0)] += 1
-        diff[max(hi, 0)] -= 1
+class StackedTracks:
+    """Several tracks' capsules in flat arrays, seen from window slice 0 = absolute slice ``lo``, so that a
+    run's check is a fixed number of array operations whatever the number of tracks.
+
+    Parameters
+    ----------
+    tracks : sequence of Track
+    lo : int
+        [slices] absolute slice of window slice 0.
+    length : int
+        [slices] window length.
+    levels : tuple of int
+        Slices per bounding disc at each level (:data:`NARROW_LEVELS`).
+    """
+
+    def __init__(self, tracks: Sequence[Track], lo: int, length: int, levels: tuple[int, ...] = ()) -> None:
+        levels = levels or NARROW_LEVELS
+        n = len(tracks)
+        self.length = int(length)
+        self.h0 = np.array([tr.k0 - lo for tr in tracks], dtype=np.int64)  # (N,) window slice of motion start
+        self.n = np.array([tr.k1 - tr.k0 for tr in tracks], dtype=np.int64)  # (N,) motion slices
+        self.l0 = np.maximum(0, -self.h0)  # (N,) first track-local motion slice in the window
+        self.l1 = np.minimum(self.n, self.length - self.h0)  # (N,) end of those
+        self.radius = np.array([tr.radius for tr in tracks], dtype=float)  # (N,) [m] motion capsule radius
+        # head (window slices j < h0) and tail (j >= h0 + n) capsules: (2N, 2, 2) [m], radii (2N,) [m]
+        caps = [tr.head for tr in tracks] + [tr.tail for tr in tracks]
+        self.caps = np.array(caps, dtype=float).reshape(-1, 2, 2)
+        self.cap_r = np.array([tr.static_radius for tr in tracks] * 2, dtype=float)
+        self.cap_lo = np.concatenate([np.zeros(n, dtype=np.int64), np.maximum(self.h0 + self.n, 0)])
+        self.cap_hi = np.concatenate(
+            [np.minimum(self.h0, self.length), np.full(n, self.length, dtype=np.int64)]
+        )
+        moving = [i for i in range(n) if tracks[i].k1 > tracks[i].k0 and self.l1[i] > self.l0[i]]
+        self.off = np.zeros(n, dtype=np.int64)  # (N,) offset of each track's motion slices in segs
+        sizes = [int(self.n[i]) for i in moving]
+        self.off[moving] = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if moving else []
+        self.segs = (  # (S, 2, 2) [m] every motion chord
+            np.concatenate([tracks[i].segs for i in moving]) if moving else np.zeros((0, 2, 2))
+        )
+        # per level: disc centres (C, 2) [m], radii (C,) [m] (capsule radius included), track (C,), and the
+        # offset of each track's first disc (N,)
+        self.discs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        for size in levels:
+            cs = [tracks[i].chunk_discs(size) for i in moving]
+            counts = [c[0].shape[0] for c in cs]
+            first = np.zeros(n, dtype=np.int64)
+            if moving:
+                first[moving] = np.concatenate([[0], np.cumsum(counts)[:-1]])
+                centres = np.concatenate([c[0] for c in cs])
+                radii = np.concatenate([c[1] for c in cs])
+                owner = np.repeat(np.asarray(moving, dtype=np.int64), counts)
+            else:
+                centres, radii, owner = np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
+            self.discs.append((centres, radii, owner, first))
+        self.levels = levels
 
 
 def _motion_free(
-    template: np.ndarray, r_me: float, tracks: Sequence[Track], lo: int, length: int
+    template: np.ndarray, r_me: float, st: StackedTracks, q_lo: int = 0, q_hi: int | None = None
 ) -> np.ndarray:
     """free[q]: the run's capsules ``template`` (m, 2, 2), departing at window slice q, meet no track.
 
-    Head and tail capsules forbid ranges of departures (difference array); motion slices are paired with
-    template slices by a broad phase on bounding discs of CHUNK_SLICES consecutive slices of each, then
-    tested exactly.
+    Only the departures ``q_lo <= q < q_hi`` are tested (the others are False): the ones a timing within
+    the horizon can use.  Head and tail capsules forbid ranges of departures (difference array): a
+    template slice s meeting a capsule held in window slices [j_lo, j_hi) forbids the departures
+    [j_lo - s, j_hi - s).  Motion slices are paired with template slices through a hierarchy of bounding
+    discs (:func:`_pair_hits`).
     """
     m = template.shape[0]
+    length = st.length
+    q_hi = length if q_hi is None else min(q_hi, length)
+    if q_hi <= q_lo:
+        return np.zeros(length, dtype=bool)
     diff = np.zeros(length + 1, dtype=np.int64)  # difference array of forbidden departure ranges
     hits = np.zeros(length, dtype=bool)
-    t_c, t_r = chunk_discs(template, CHUNK_SLICES)
-    t_r = t_r + r_me
-    ar = np.arange(CHUNK_SLICES)
-    # head slices j < h0 and tail slices j >= h1: one capsule each, so conflicting k's forbid ranges; all
-    # tracks' held capsules against the template in one call (a park region holds a dozen of them)
-    caps, rads, spans = [], [], []
-    for tr in tracks:
-        h0, h1 = tr.k0 - lo, tr.k1 - lo  # window slices of the track's motion
-        for cap, j_lo, j_hi in ((tr.head, 0, min(h0, length)), (tr.tail, max(h1, 0), length)):
-            if j_hi > j_lo:
-                caps.append(cap)
-                rads.append(tr.static_radius)
-                spans.append((j_lo, j_hi))
-    if caps:
-        caps_a, rads_a = np.stack(caps), np.asarray(rads)
-        # broad phase: only the capsules near a bounding disc of the template's slices
-        near = point_segment_distance(t_c[:, None], caps_a[None, :, 0], caps_a[None, :, 1])
-        cols = np.flatnonzero(np.any(near <= t_r[:, None] + rads_a[None, :], axis=0))
-        if cols.size:
-            g = capsule_gap(template[:, None], r_me, caps_a[cols][None], rads_a[cols][None])  # (m, C')
-            for c in np.flatnonzero(np.any(g <= 0.0, axis=0)):
-                j_lo, j_hi = spans[int(cols[c])]
-                for k in np.flatnonzero(g[:, c] <= 0.0):
-                    _mark_range(diff, j_lo - k, j_hi - k)
-    for tr in tracks:
-        h0 = tr.k0 - lo
-        l0, l1 = max(0, -h0), min(tr.k1 - tr.k0, length - h0)  # track-local motion slices in the window
-        if l1 <= l0:
-            continue
-        c_c, c_r = tr.chunk_discs(CHUNK_SLICES)
-        near = np.hypot(t_c[:, None, 0] - c_c[None, :, 0], t_c[:, None, 1] - c_c[None, :, 1])
-        ti, ri = np.nonzero(near <= t_r[:, None] + c_r[None, :])
-        keep = (ri * CHUNK_SLICES < l1) & ((ri + 1) * CHUNK_SLICES > l0)
-        ti, ri = ti[keep], ri[keep]
-        for c in range(0, ti.size, PAIR_BATCH):
-            tb, rb = ti[c : c + PAIR_BATCH], ri[c : c + PAIR_BATCH]
-            ks = tb[:, None] * CHUNK_SLICES + ar[None, :]  # (P, S) template slices
-            js = rb[:, None] * CHUNK_SLICES + ar[None, :]  # (P, S) track-local slices
-            k_ok = ks < m
-            j_ok = (js >= l0) & (js < l1)
-            ks, js = np.minimum(ks, m - 1), np.clip(js, 0, tr.k1 - tr.k0 - 1)
-            g = capsule_gap(template[ks][:, :, None], r_me, tr.segs[js][:, None, :], tr.radius)  # (P, S, S)
-            p, a, b = np.nonzero((g <= 0.0) & k_ok[:, :, None] & j_ok[:, None, :])
-            q = h0 + js[p, b] - ks[p, a]
-            hits[q[(q >= 0) & (q < length)]] = True
+    live = np.flatnonzero(st.cap_hi > st.cap_lo)  # the held capsules within the window
+    if live.size:
+        # broad phase: template chunks (discs) near a held capsule (its disc), then their slices exactly
+        size = st.levels[0]
+        t_c, t_r = _template_discs(template, r_me, size)
+        caps = st.caps[live]
+        centre = 0.5 * (caps[:, 0] + caps[:, 1])
+        reach = st.cap_r[live] + 0.5 * np.hypot(*(caps[:, 1] - caps[:, 0]).T)
+        d = np.hypot(t_c[:, None, 0] - centre[None, :, 0], t_c[:, None, 1] - centre[None, :, 1])
+        a, c = np.nonzero(d <= t_r[:, None] + reach[None, :] + DISC_SLACK)
+        k = np.repeat(a * size, size) + np.tile(np.arange(size), a.size)
+        c = live[np.repeat(c, size)]
+        k, c = k[k < m], c[k < m]
+        g = capsule_gap(template[k], r_me, st.caps[c], st.cap_r[c])
+        k, c = k[g <= 0.0], c[g <= 0.0]
+        np.add.at(diff, np.maximum(st.cap_lo[c] - k, 0), 1)
+        np.add.at(diff, np.maximum(st.cap_hi[c] - k, 0), -1)
+    if st.segs.shape[0]:
+        _pair_hits(template, r_me, st, diff, hits, q_lo, q_hi)
     forbidden = (np.cumsum(diff)[:length] > 0) | hits
     free = ~forbidden
     free[max(0, length - m) :] = False  # the arrival slice q + m must lie in the window
+    free[:q_lo] = False
+    free[q_hi:] = False
     return free
+
+
+def _pair_hits(
+    template: np.ndarray,
+    r_me: float,
+    st: StackedTracks,
+    diff: np.ndarray,
+    hits: np.ndarray,
+    q_lo: int = 0,
+    q_hi: int | None = None,
+) -> None:
+    """Mark the departures at which a template slice s meets a motion slice j of a track (q = h0 + j - s).
+
+    Pairs of chunks (:data:`NARROW_LEVELS` slices) are classified by their bounding discs (centre distance
+    d, radii with the capsule radii R_t, R_r): apart when d > R_t + R_r (no pair of their capsules meets);
+    all meeting when d + R_t + R_r <= 2 (r_me + r) (every point of one chunk's chords lies within r_me + r
+    of every point of the other's, so every pair meets), and then the whole range of departures
+    h0 + j - s of the two chunks is forbidden at once; otherwise the pair is split into the chunk pairs of
+    the next level, and below the last level the slice pairs are tested exactly
+    (:func:`traffic.geometry.capsule_gap`).  Both disc tests keep :data:`DISC_SLACK` on the safe side, so
+    rounding cannot make them disagree with an exact test.  A pair of chunks whose departures all lie
+    outside ``q_lo <= q < q_hi`` is dropped at once.  ``diff``: difference array of forbidden departures
+    (length + 1,), ``hits``: forbidden departures (length,), both updated in place.
+    """
+    m = template.shape[0]
+    length = st.length
+    q_hi = length if q_hi is None else q_hi
+    levels = st.levels
+    t_c, t_r = _template_discs(template, r_me, levels[0])
+    c_c, c_r, owner, _ = st.discs[0]
+    d = np.hypot(t_c[:, None, 0] - c_c[None, :, 0], t_c[:, None, 1] - c_c[None, :, 1])
+    a, c = np.nonzero(d <= t_r[:, None] + c_r[None, :] + DISC_SLACK)  # template chunk, global track chunk
+    tid = owner[c]
+    b = c - st.discs[0][3][tid]  # track-local chunk
+    for level, size in enumerate(levels):
+        if a.size == 0:
+            return
+        t_c, t_r = (t_c, t_r) if level == 0 else _template_discs(template, r_me, size)
+        c_c, c_r, _, first = st.discs[level]
+        s_lo, s_hi = a * size, np.minimum((a + 1) * size, m)
+        j_lo, j_hi = np.maximum(b * size, st.l0[tid]), np.minimum((b + 1) * size, st.l1[tid])
+        h0 = st.h0[tid]
+        ok = (s_hi > s_lo) & (j_hi > j_lo) & (h0 + j_hi - s_lo > q_lo) & (h0 + j_lo - (s_hi - 1) < q_hi)
+        a, b, tid, s_lo, s_hi, j_lo, j_hi = a[ok], b[ok], tid[ok], s_lo[ok], s_hi[ok], j_lo[ok], j_hi[ok]
+        g = first[tid] + b
+        reach = t_r[a] + c_r[g]
+        d = np.hypot(t_c[a, 0] - c_c[g, 0], t_c[a, 1] - c_c[g, 1])
+        full = d + reach <= 2.0 * (r_me + st.radius[tid]) - DISC_SLACK
+        if full.any():  # departures h0 + j - s over the two chunks: one contiguous range
+            hf = h0[ok][full]
+            lo_f = np.clip(hf + j_lo[full] - (s_hi[full] - 1), 0, length)
+            hi_f = np.clip(hf + j_hi[full] - s_lo[full], 0, length)
+            keep = hi_f > lo_f
+            np.add.at(diff, lo_f[keep], 1)
+            np.add.at(diff, hi_f[keep], -1)
+        split = (d <= reach + DISC_SLACK) & ~full
+        a, b, tid = a[split], b[split], tid[split]
+        f = size // (levels[level + 1] if level + 1 < len(levels) else 1)
+        u = np.arange(f)
+        a = np.repeat(a * f, f * f) + np.tile(np.repeat(u, f), a.size)
+        b = np.repeat(b * f, f * f) + np.tile(u, f * tid.size)
+        tid = np.repeat(tid, f * f)
+        if level + 1 < len(levels):  # children past the end of a track's last chunk
+            nxt = levels[level + 1]
+            keep = (a * nxt < m) & (b * nxt < st.n[tid])
+            a, b, tid = a[keep], b[keep], tid[keep]
+    # slice pairs: the exact test
+    ok = (a < m) & (b >= st.l0[tid]) & (b < st.l1[tid])
+    a, b, tid = a[ok], b[ok], tid[ok]
+    for c0 in range(0, a.size, PAIR_BATCH):
+        s, j, t = a[c0 : c0 + PAIR_BATCH], b[c0 : c0 + PAIR_BATCH], tid[c0 : c0 + PAIR_BATCH]
+        gap = capsule_gap(template[s], r_me, st.segs[st.off[t] + j], st.radius[t])
+        meet = gap <= 0.0
+        q = st.h0[t[meet]] + j[meet] - s[meet]
+        hits[q[(q >= 0) & (q < length)]] = True
+
+
+def _template_discs(template: np.ndarray, r_me: float, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding discs of the template's chunks of ``size`` slices: centres (c, 2) [m], radii (c,) [m]
+    (the capsule radius ``r_me`` included)."""
+    c, r = chunk_discs(template, size)
+    return c, r + r_me
 
 
 def _present(arr: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -204,6 +323,8 @@ def search(
     if held:
         held_s = np.stack([tr.head for tr in held])  # (S, 2, 2)
         held_r = np.array([tr.static_radius for tr in held])  # (S,)
+    if tracks:
+        stacked = StackedTracks(tracks, lo, length)
     rest_free = []
     for p in rest_pts:
         free = np.ones(length, dtype=bool)
@@ -213,22 +334,38 @@ def search(
         if held and np.any(point_segment_distance(p, held_s[:, 0], held_s[:, 1]) - held_r - r_me <= 0.0):
             free[:] = False
         rest_free.append(free)
-    # run templates: the run's capsules per slice after a departure on the grid, for each factor
-    templates: list[list[tuple[int, np.ndarray]]] = []
-    for i in range(n_runs):
+    # run templates: the run's capsules per slice after a departure on the grid, for each factor; built
+    # run by run in the sweep, so that a sweep that can no longer arrive within the horizon stops early
+    slices = [  # [slices] of run i at factor f
+        [max(1, int(math.ceil(durations[i] / f / grid.dt - 1e-9))) for f in factors] for i in range(n_runs)
+    ]
+    # [slices] the least time the runs from i on take: a departure of run i after latest - rest[i] is late
+    rest_min = np.cumsum([min(ms) for ms in slices][::-1])[::-1]
+    latest = int(math.floor((t0 + ref.duration + horizon - grid.time(lo)) / grid.dt))
+
+    def template_free(i: int, q_lo: int) -> list[tuple[int, np.ndarray]]:
+        """(slices, free departures) of run i at each factor, tested from ``q_lo`` up to the last departure
+        from which the runs left can still arrive within the horizon."""
+        after = int(rest_min[i + 1]) if i + 1 < n_runs else 0
         per_f = []
-        for f in factors:
+        for f, m in zip(factors, slices[i], strict=True):
+            q_hi = latest - after - m + 1
+            if q_hi <= q_lo:
+                per_f.append((m, np.zeros(length, dtype=bool)))
+                continue
             span = durations[i] / f
-            m = max(1, int(math.ceil(span / grid.dt - 1e-9)))
             tau = np.minimum(np.arange(m + 1) * grid.dt, span)
             s = ref.sample(run_t0[i] + f * tau)
             pts = np.column_stack([s.x, s.y])
             tmpl = np.stack([pts[:-1], pts[1:]], axis=1)
-            free = _motion_free(tmpl, r_me, tracks, lo, length) if tracks else np.ones(length, dtype=bool)
-            if not tracks:
+            if tracks:
+                free = _motion_free(tmpl, r_me, stacked, q_lo, q_hi)
+            else:
+                free = np.ones(length, dtype=bool)
                 free[max(0, length - m) :] = False
             per_f.append((m, free))
-        templates.append(per_f)
+        return per_f
+
     aligned = abs(grid.time(lo) - t0) <= 1e-9
     arr = np.zeros(length, dtype=bool)
     arr[0] = True
@@ -239,9 +376,12 @@ def search(
         can[1:] |= present[:-1]
         if i == 0 and not aligned:
             can[0] = False  # the first departure is a grid time after t0
+        can[max(latest - int(rest_min[i]) + 1, 0) :] = False  # too late to arrive within the horizon
+        if not can.any():
+            return None
         q_of = np.full(length, -1, dtype=np.int64)
         f_of = np.full(length, -1, dtype=np.int64)
-        for fi, (m, free) in enumerate(templates[i]):
+        for fi, (m, free) in enumerate(template_free(i, int(np.argmax(can)))):
             qs = np.flatnonzero(can & free)
             a = qs + m
             new = q_of[a] < 0
@@ -252,7 +392,6 @@ def search(
         provs.append((q_of, f_of))
     goal_free = rest_free[n_runs]
     suffix_free = np.logical_and.accumulate(goal_free[::-1])[::-1]
-    latest = int(math.floor((t0 + ref.duration + horizon - grid.time(lo)) / grid.dt))
     ok = np.flatnonzero(arr & suffix_free)
     ok = ok[ok <= latest]
     if ok.size == 0:

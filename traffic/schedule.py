@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +33,8 @@ from planner.errors import InvalidInput, PlannerError
 from planner.limits import DEFAULT_V_MAX
 from planner.reference.held import HeldReference, rest_boundaries
 from traffic.envelope import Envelope, park_envelope, point_envelope
-from traffic.geometry import capsule_gap
+from traffic.geometry import capsule_gap, stray_bound
+from traffic.index import ReservationIndex, track_boxes, widen
 from traffic.keepouts import Keepout, mover_clearance, static_keepouts
 from traffic.outcome import Resolution, ScheduleOutcome, ScheduleStatus, WaitReason
 from traffic.reservations import (
@@ -46,10 +47,19 @@ from traffic.reservations import (
     Track,
     idle_reservation,
     motion_reservation,
+    reference_track,
     region_reservation,
     stop_distance,
 )
-from traffic.resolve import certify, clear_of_start, direct_conflicts, hold_at_start, search, timed
+from traffic.resolve import (
+    SEARCH_SLACK,
+    certify,
+    clear_of_start,
+    direct_conflicts,
+    hold_at_start,
+    search,
+    timed,
+)
 
 #: ``Keepout``, ``ScheduleOutcome`` and ``ScheduleStatus`` stay importable from here for the service.
 __all__ = [
@@ -71,6 +81,8 @@ DEFAULT_MAX_REPLANS = 2
 ENVELOPE_CACHE = 64
 #: A keepout point is kept when it lies this far [m] from the last kept one along a blocking motion.
 KEEPOUT_STEP = 0.1
+#: [m] the index is asked for a box this much wider than the capsules a query can reach (rounding).
+INDEX_SLACK = 1e-3
 
 
 @dataclass(frozen=True)
@@ -123,6 +135,7 @@ class TrafficSchedule:
         self.settings = settings or TrafficSettings()
         self.grid = Grid(float(origin), self.settings.dt)
         self._res: dict[str, Reservation] = {}
+        self.index = ReservationIndex()  # where and when each reservation is (traffic.index)
         self.version = 0  # bumped on every change (waiting goals are rescheduled on a change)
         self._envelopes: dict[tuple, Envelope] = {}  # the last ENVELOPE_CACHE park / point envelopes
         self._envelope_lock = threading.Lock()
@@ -152,12 +165,14 @@ class TrafficSchedule:
     def put(self, res: Reservation) -> Reservation:
         """Replace the robot's reservation atomically (no instant in which it is unreserved)."""
         self._res[res.robot] = res
+        self.index.put(res)
         self.version += 1
         return res
 
     def remove(self, robot: str) -> None:
         """Forget a robot (it left the floor)."""
         if self._res.pop(robot, None) is not None:
+            self.index.remove(robot)
             self.version += 1
 
     def set_idle(self, robot: str, pose, t: float, goal_id: str | None = None) -> Reservation:
@@ -248,16 +263,34 @@ class TrafficSchedule:
         goal_id = cur.goal_id if cur is not None else None
         return self.put(region_reservation(robot, goal_id, a, b, r, t, self.settings.base_radius))
 
-    def others(self, robot: str) -> list[tuple[str, Track]]:
-        """(robot, track) of every other robot's reservation."""
-        return [(r.robot, tr) for r in self._res.values() if r.robot != robot for tr in r.tracks]
+    def others(self, robot: str, among: Collection[str] | None = None) -> list[tuple[str, Track]]:
+        """(robot, track) of every other robot's reservation (of those ``among``, in order, when given)."""
+        if among is None:
+            return [(r.robot, tr) for r in self._res.values() if r.robot != robot for tr in r.tracks]
+        return [(name, tr) for name in among if name != robot for tr in self._res[name].tracks]
+
+    def near(self, robot: str, tracks: Sequence[Track], k: int, extra: float = 0.0, timed: bool = True):
+        """Other robots whose reservation may meet ``tracks`` (widened by ``extra`` [m]) from slice ``k`` on,
+        in the order of the reservations (:class:`traffic.index.ReservationIndex`: a superset of the ones the
+        exact test finds); ``timed=False`` asks each track's boxes for every slice from ``k`` on."""
+        boxes, lo, hi = zip(*(track_boxes(tr) for tr in tracks), strict=True)
+        k_lo = np.maximum(np.concatenate(lo), k) if timed else float(k)
+        k_hi = np.concatenate(hi) if timed else math.inf
+        return self.index.near(widen(np.concatenate(boxes), extra + INDEX_SLACK), k_lo, k_hi, (robot,))
+
+    def _near_disc(self, robot: str, xy, radius: float, k_lo: float, k_hi: float = math.inf) -> list[str]:
+        """Other robots whose reservation may meet the disc of ``radius`` [m] about ``xy`` in slices
+        ``k_lo <= k < k_hi`` (a superset, in the order of the reservations)."""
+        x, y, d = float(xy[0]), float(xy[1]), radius + INDEX_SLACK
+        return self.index.near(np.array([[x - d, y - d, x + d, y + d]]), k_lo, k_hi, (robot,))
 
     def conflicts(self, res: Reservation, t: float) -> list[tuple[str, float, int]]:
         """(robot, gap [m], slice) of every other reservation ``res`` meets from ``t`` [s] on."""
         k = self.grid.index(t)
+        others = self.others(res.robot, self.near(res.robot, res.tracks, k))
         out = []
         for tr in res.tracks:
-            out.extend(direct_conflicts(tr, self.others(res.robot), k))
+            out.extend(direct_conflicts(tr, others, k))
         return out
 
     def check(self, t: float) -> list[tuple[str, str, float]]:
@@ -279,8 +312,9 @@ class TrafficSchedule:
         the footprint at ``start`` are left out, see :meth:`overlapping`)."""
         me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
         skip = set(self.overlapping(robot, start, t)) if start is not None else set()
-        held = [(r.robot, tr.tail, tr.static_radius) for r in self._res.values()
-                if r.robot != robot and r.robot not in skip for tr in r.tracks]
+        candidates = self._near_disc(robot, pose, self.settings.base_radius, -math.inf)
+        held = [(name, tr.tail, tr.static_radius) for name in candidates if name not in skip
+                for tr in self._res[name].tracks]
         if not held:
             return []
         caps, rads = np.stack([h[1] for h in held]), np.array([h[2] for h in held])
@@ -303,13 +337,14 @@ class TrafficSchedule:
         return out
 
     def certified_tracks(
-        self, robot: str, poses: Sequence = (), limits=None, skip=()
+        self, robot: str, poses: Sequence = (), limits=None, skip=(), among: Collection[str] | None = None
     ) -> list[tuple[str, Track]]:
-        """(robot, track) of every other reservation as the conflict test sees it: the held capsules with
-        the radii their keepouts were made with (reduced near the planning cart's ``poses``)."""
+        """(robot, track) of every other reservation (of those ``among``, when given) as the conflict test
+        sees it: the held capsules with the radii their keepouts were made with (reduced near the planning
+        cart's ``poses``)."""
         r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
         out = []
-        for name, tr in self.others(robot):
+        for name, tr in self.others(robot, among):
             if name in skip:
                 continue
             caps = (tr.head,) if tr.is_static else (tr.head, tr.tail)
@@ -394,7 +429,8 @@ class TrafficSchedule:
         # motions already on the start footprint: held at the start until they left it (clear_of_start)
         near = self.overlapping(robot, ref.start, t0)
         moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}
-        others = self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, set(near) - moving)
+        skip = set(near) - moving
+        others = self._path_tracks(robot, ref, ref, t0, skip)
         on_start = [o for o in others if o[0] in moving]
         t_go, never = clear_of_start(ref, t0, on_start, self.grid, st.base_radius)
         others, wait = [o for o in others if o[0] not in never], t_go - t0  # [s] held at the start
@@ -426,6 +462,7 @@ class TrafficSchedule:
                 cur = replan(self.blocker_keepouts(blockers, cur.start, cur.goal, cur.limits))
             except PlannerError:
                 break
+            others = [o for o in self._path_tracks(robot, ref, cur, t0, skip) if o[0] not in never]
         names = ", ".join(blockers)
         return ScheduleOutcome(
             ScheduleStatus.WAIT,
@@ -438,6 +475,18 @@ class TrafficSchedule:
             detail=f"no conflict-free timing within {st.horizon:g} s (blocked by {names})",
         )
 
+    def _path_tracks(self, robot: str, ref, path, t0: float, skip: set[str]) -> list[tuple[str, Track]]:
+        """:meth:`certified_tracks` (for ``ref``'s poses and limits) of the robots ``path`` may meet from
+        ``t0`` [s] on at any timing: the index is asked for the boxes of its track widened to hold every
+        capsule :func:`traffic.resolve.search` and the certificate give it (a capsule of radius
+        base + stray + SEARCH_SLACK about a chord whose ends lie within stray of one chunk's chords)."""
+        k = self.grid.index(t0)
+        track = reference_track(path, t0, self.grid, self.settings.base_radius)
+        lim = path.limits
+        extra = stray_bound(self.grid.dt, lim.v_max, lim.a_max, lim.omega_max) + SEARCH_SLACK
+        among = self.near(robot, (track,), k, extra, timed=False)
+        return self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, skip, among)
+
     def overlapping(self, robot: str, start, t0: float) -> list[str]:
         """Other robots already on the footprint of ``robot`` at ``start`` at ``t0`` [s]: the motions whose
         reservation meets it (:meth:`schedule` holds the goal at its start until they left it, then
@@ -447,10 +496,8 @@ class TrafficSchedule:
         k = self.grid.index(t0)
         me = np.array([[start[0], start[1]], [start[0], start[1]]], dtype=float)
         body = self.settings.footprint_radius
-        names, segs, radii, mine = [], [], [], []  # every other track's capsule at t0, at once
-        for r in self._res.values():
-            if r.robot == robot:
-                continue
+        names, segs, radii, mine = [], [], [], []  # every nearby track's capsule at t0, at once
+        for r in (self._res[n] for n in self._near_disc(robot, start, self.settings.base_radius, k, k + 1)):
             for tr in r.tracks:
                 seg, rad = tr.window(k, 1)
                 names.append(r.robot)
