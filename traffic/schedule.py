@@ -480,6 +480,8 @@ class TrafficSchedule:
         ``t0`` [s] on at any timing: the index is asked for the boxes of its track widened to hold every
         capsule :func:`traffic.resolve.search` and the certificate give it (a capsule of radius
         base + stray + SEARCH_SLACK about a chord whose ends lie within stray of one chunk's chords)."""
+        if not any(name != robot for name in self._res):  # nothing to ask for (an empty floor)
+            return []
         k = self.grid.index(t0)
         track = reference_track(path, t0, self.grid, self.settings.base_radius)
         lim = path.limits
