@@ -240,6 +240,8 @@ class ReservationIndex:
         list of str
             A superset of the robots whose reservation has a capsule meeting a box in one of its slices.
         """
+        if len(self._order) <= len(exclude) and all(r in exclude for r in self._order):
+            return []  # nobody to find
         boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         q = boxes.shape[0]
         k_lo = np.broadcast_to(np.asarray(k_lo, dtype=float), (q,))
@@ -249,12 +251,14 @@ class ReservationIndex:
         if float(_cell_counts(boxes, self.cell).sum()) > MAX_QUERY_CELLS:
             return [r for r in self if r not in exclude]
         keys, owner = cell_keys(boxes, self.cell)
-        # one slice range per cell: the union of the ranges asked there
-        order = np.argsort(keys, kind="stable")
-        keys, owner = keys[order], owner[order]
-        uniq, first = np.unique(keys, return_index=True)
-        lo = np.minimum.reduceat(k_lo[owner], first)
-        hi = np.maximum.reduceat(k_hi[owner], first)
+        if q == 1:  # one box: its cells are distinct
+            uniq, lo, hi = keys, np.full(keys.size, k_lo[0]), np.full(keys.size, k_hi[0])
+        else:  # one slice range per cell: the union of the ranges asked there
+            order = np.argsort(keys, kind="stable")
+            keys, owner = keys[order], owner[order]
+            uniq, first = np.unique(keys, return_index=True)
+            lo = np.minimum.reduceat(k_lo[owner], first)
+            hi = np.maximum.reduceat(k_hi[owner], first)
         found = set(self._everywhere)
         cells = self._cells
         for key, a, b in zip(uniq.tolist(), lo.tolist(), hi.tolist(), strict=True):
