@@ -44,7 +44,10 @@ CHUNK_SLICES = 16
 MAX_ENTRY_CELLS = 4096
 #: Most cells a query scans; a larger query answers every robot (it is then no cheaper than the scan).
 MAX_QUERY_CELLS = 65_536
-#: Cell indices are offset by this and packed into one int64 key (|x|, |y| < 2^30 cells: 2e9 m).
+#: [m] coordinates are clamped to +-COORD_LIMIT before they are cut into cells (a clamped box still
+#: shares a cell with every box it intersects; the keys of 2^30 cells a side cannot overflow).
+COORD_LIMIT = 1e9
+#: Cell indices are offset by this and packed into one int64 key (|x|, |y| < 2^30 cells).
 _KEY_OFFSET = 1 << 30
 _KEY_SHIFT = 31
 
@@ -116,6 +119,7 @@ def cell_keys(boxes: np.ndarray, cell: float = CELL_SIZE) -> tuple[np.ndarray, n
     owner : ndarray, shape (c,)
         the box of each pair.
     """
+    boxes = np.clip(boxes, -COORD_LIMIT, COORD_LIMIT)
     ix0 = np.floor(boxes[:, 0] / cell).astype(np.int64)
     iy0 = np.floor(boxes[:, 1] / cell).astype(np.int64)
     nx = np.floor(boxes[:, 2] / cell).astype(np.int64) - ix0 + 1
@@ -131,6 +135,7 @@ def cell_keys(boxes: np.ndarray, cell: float = CELL_SIZE) -> tuple[np.ndarray, n
 
 def _cell_counts(boxes: np.ndarray, cell: float) -> np.ndarray:
     """Cells (q,) each box touches (float, so that a huge box cannot overflow)."""
+    boxes = np.clip(boxes, -COORD_LIMIT, COORD_LIMIT)
     nx = np.floor(boxes[:, 2] / cell) - np.floor(boxes[:, 0] / cell) + 1
     ny = np.floor(boxes[:, 3] / cell) - np.floor(boxes[:, 1] / cell) + 1
     return nx * ny

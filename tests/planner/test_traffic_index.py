@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -232,3 +233,25 @@ def test_a_huge_region_is_a_candidate_everywhere_and_nothing_is_lost():
     sched.remove("big")
     assert sched.schedule("new", None, ref, 0.0).status == ScheduleStatus.OK
     assert len(sched.index) == 1
+
+
+def test_far_away_and_huge_coordinates_stay_exact():
+    """Poses far beyond any floor are clamped into the grid's edge cells, never lost nor overflowing."""
+    sched = TrafficSchedule(SETTINGS)
+    brute = TrafficSchedule(SETTINGS)
+    brute.index = ScanIndex()
+    for s in (sched, brute):
+        s.set_idle("far", (1e15, -1e15, 0.0), 0.0)
+        s.set_idle("farther", (1e15 + 0.5, -1e15, 0.0), 0.0)
+        s.put(region_reservation("wide", None, (-1e12, 0.0), (1e12, 0.0), BASE, 0.0, BASE))
+    probe = idle_reservation("probe", (1e15 + 0.2, -1e15, 0.0), 0.0, BASE)
+    assert sched.conflicts(probe, 0.0) == brute.conflicts(probe, 0.0)
+    assert [c[0] for c in sched.conflicts(probe, 0.0)] == ["far", "farther"]  # positive control
+    near = idle_reservation("probe", (3.0, 0.2, 0.0), 0.0, BASE)
+    assert [c[0] for c in sched.conflicts(near, 0.0)] == ["wide"]
+    index = ReservationIndex()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow in a cast or a key
+        index.put(idle_reservation("edge", (1e300, -1e300, 0.0), 0.0, BASE))
+        assert index.near(np.array([[1e299, -1e301, 1e301, -1e299]]), 0.0) == ["edge"]
+        assert index.near(np.array([[0.0, 0.0, 1.0, 1.0]]), 0.0) == []
