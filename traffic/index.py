@@ -190,11 +190,8 @@ class ReservationIndex:
         hi = np.maximum.reduceat(k_hi[owner], first) if keys.size else k_hi[:0]
         cells = self._cells
         for key, a, b in zip(uniq.tolist(), lo.tolist(), hi.tolist(), strict=True):
-            bucket = cells.get(key)
-            if bucket is None:
-                cells[key] = {robot: (a, b)}
-            else:
-                bucket[robot] = (a, b)
+            bucket = cells.get(key)  # a new dict, never one changed in place (copy)
+            cells[key] = {robot: (a, b)} if bucket is None else {**bucket, robot: (a, b)}
         self._filed[robot] = uniq
 
     def remove(self, robot: str) -> None:
@@ -209,10 +206,25 @@ class ReservationIndex:
             return
         cells = self._cells
         for key in keys.tolist():
-            bucket = cells[key]
-            del bucket[robot]
-            if not bucket:
+            bucket = {r: v for r, v in cells[key].items() if r != robot}  # a new dict (copy)
+            if bucket:
+                cells[key] = bucket
+            else:
                 del cells[key]
+
+    def copy(self) -> ReservationIndex:
+        """A snapshot that answers as this index does now, whatever is put or removed here later.
+
+        The cells' buckets are shared, never changed in place (:meth:`put` and :meth:`remove` give a cell a
+        new bucket), so the snapshot costs one shallow copy of the cell table: a schedule can be answered
+        from it on another thread while this one changes."""
+        other = ReservationIndex(self.cell, self.chunk)
+        other._cells = dict(self._cells)
+        other._filed = dict(self._filed)
+        other._everywhere = set(self._everywhere)
+        other._order = dict(self._order)
+        other._next = self._next
+        return other
 
     def ordered(self, robots: Iterable[str]) -> list[str]:
         """``robots`` in the order they were first added."""

@@ -154,6 +154,7 @@ class TrafficSchedule:
         other = TrafficSchedule(self.settings)
         other.grid = self.grid
         other._res = dict(self._res)
+        other.index = self.index.copy()
         other.version = self.version
         other._envelopes, other._envelope_lock = self._envelopes, self._envelope_lock
         return other

@@ -255,3 +255,27 @@ def test_far_away_and_huge_coordinates_stay_exact():
         index.put(idle_reservation("edge", (1e300, -1e300, 0.0), 0.0, BASE))
         assert index.near(np.array([[1e299, -1e301, 1e301, -1e299]]), 0.0) == ["edge"]
         assert index.near(np.array([[0.0, 0.0, 1.0, 1.0]]), 0.0) == []
+
+
+def test_a_copy_of_the_schedule_answers_from_its_own_snapshot_of_the_index():
+    """The service schedules on a copy off its event loop while the loop changes the schedule."""
+    rng = np.random.default_rng(11)
+    floor = _floor(rng, n_motion=10)
+    sched, brute = _pair(floor)
+    snap = sched.copy()
+    snap_index = {k: dict(v) for k, v in snap.index._cells.items()}
+    ref, t0 = _ref(rng), 1.0
+    want = _answer(brute.schedule("new", None, ref, t0))
+    assert _answer(snap.schedule("new", None, ref, t0)) == want
+    for res in floor[::2]:  # the original changes: robots move and leave
+        sched.put(idle_reservation(res.robot, _pose(rng), 2.0, BASE))
+    for res in floor[1::4]:
+        sched.remove(res.robot)
+    assert {k: dict(v) for k, v in snap.index._cells.items()} == snap_index  # the snapshot is untouched
+    assert _answer(snap.schedule("new", None, ref, t0)) == want
+    assert len(snap.index) == len(floor) and len(sched.index) == len(sched)
+    # positive control: the snapshot knows the floor (a goal onto an idle cart finds it occupied)
+    idle = next(r for r in floor if r.robot.startswith("i"))
+    pose = tuple(idle.tracks[0].head[0]) + (0.0,)
+    out = snap.schedule("new", None, plan((pose[0] + 1.0, pose[1], 0.0), pose), t0)
+    assert out.status == ScheduleStatus.GOAL_OCCUPIED and idle.robot in out.blocking
