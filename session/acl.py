@@ -12,8 +12,9 @@ service  ``P/*/reference``                                      ``P/*/{pose,tele
                                                                 ``P/alive``, ``P/claim``, ``P/fleet``
 tracker  ``P/*/{cmd,telemetry,status}``, ``P/tracker/T/stats``, ``P/*/{pose,reference,status}``, liveliness
          tokens ``P/alive/tracker/T``, ``P/claim/*/T``,          under ``P/alive``, ``P/claim``,
-         ``P/fleet/member/T``; answers ``P/fleet/reference/*``  ``P/fleet``; asks ``P/fleet/reference/*``;
-         ``P/batch/*/cmd``, ``P/batch/T/telemetry``              ``P/batch/*/pose``
+         ``P/fleet/member/T``; answers ``P/fleet/reference/*``  ``P/fleet``; asks ``P/fleet/reference/*``
+         and ``P/tracker/T/goals``; ``P/batch/*/cmd``,           and ``P/tracker/*/goals``;
+         ``P/batch/T/telemetry``                                ``P/batch/*/pose``
 robot    ``P/R/pose`` and the token ``P/alive/robot/R``, for    ``P/R/cmd``; tokens ``P/alive/robot/R``,
          each of its robot ids R only; ``P/batch/S/pose`` for   ``P/claim/R/*``, ``P/alive/tracker/*``;
          each of its batch senders S                            ``P/batch/S/cmd``
@@ -265,7 +266,7 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
                                                     f"{p}/fleet/member/{t}", f"{p}/fleet/epoch/*/{t}/*"))),
             _watch_tokens(f"{p}/alive/**", f"{p}/claim/**", f"{p}/fleet/**"),
             _answer(f"{p}/fleet/reference/*", *(f"{p}/tracker/{t}/goals" for t in tids)),
-            _ask(f"{p}/fleet/reference/*"),
+            _ask(f"{p}/fleet/reference/*", f"{p}/tracker/*/goals"),  # catch-up, re-sync
         ]
     if role is Role.ROBOT:
         if not ids:

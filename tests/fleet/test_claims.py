@@ -127,11 +127,27 @@ def test_stall_drops_every_claim() -> None:
     assert a.owns("r1") and a.owns("r2")
     acts = a.update(1.0)  # 980 ms without a tick
     assert sorted((x.op, x.robot) for x in acts) == [(ClaimOp.RELEASE, "r1"), (ClaimOp.RELEASE, "r2")]
-    assert not a.owns("r1") and a.fenced == 1
-    a.update(1.02)
+    assert not a.owns("r1") and a.fenced == 1 and a.stalls == 1
+    assert a.update(1.02) == [] and a.update(2.0) == []  # nothing declared before the re-sync
+    assert not a.held
+    a.mark_synced()  # the fleet's view re-read (tracker.fleet.member)
+    assert [x.op for x in a.update(2.02)] == [ClaimOp.DECLARE, ClaimOp.DECLARE]
     assert not a.owns("r1")  # declared afresh, settling
-    a.update(1.04)
+    a.update(2.04)
     assert a.owns("r1")
+
+
+def test_stall_without_claims_still_waits_for_a_re_sync() -> None:
+    """A standby that stalled may have missed references as well: it claims nothing before a re-sync."""
+    a = ClaimArbiter("a", settle=0.0, stall_limit=0.3)
+    a.set_robots(["r1"], eligible=[])  # no fresh pose yet: nothing claimed
+    a.mark_synced()
+    a.update(0.0)
+    assert a.update(1.0) == [] and a.stalls == 1 and a.fenced == 0 and not a.synced
+    a.set_robots(["r1"])
+    assert a.update(1.02) == [] and not a.held
+    a.mark_synced()
+    assert [x.op for x in a.update(1.04)] == [ClaimOp.DECLARE]
 
 
 def test_bad_parameters_are_refused() -> None:

@@ -21,9 +21,12 @@ through Zenoh liveliness and returns the liveliness operations to perform; the Z
    silent host: after the session lease), which frees its claims for the next owner.
 5. **Self-fencing.**  A tracker whose own ticks stall for longer than ``stall_limit`` (process
    paused, CPU starved: its session lease may have expired meanwhile and another tracker taken over)
-   drops every claim before commanding again and goes through the claim steps afresh.  So does a
-   tracker that stops receiving a robot's poses (``unreachable``): it may be cut off from the robot
-   while another tracker takes it over.
+   drops every claim before commanding again and goes through the claim steps afresh, once it has
+   re-synced with the fleet (:meth:`ClaimArbiter.mark_synced`; nothing is declared before): it may
+   have missed references and statuses while another tracker drove its robots.  So does a tracker
+   whose link to the router was lost.  A tracker that stops receiving a robot's poses
+   (``unreachable``) drops that claim: it may be cut off from the robot while another tracker takes it
+   over.
 6. **Epochs (fencing on the robot side).**  Every claim has an *epoch*, an integer that only grows
    per robot, carried by every command of the claim; a robot drops commands older than the newest
    epoch it has seen.  A claim's epoch is a hybrid logical clock: ``max(wall clock [ms], newest epoch
@@ -157,7 +160,8 @@ class ClaimArbiter:
         self._active: set[str] = set()
         self._last_update: float | None = None
         self.synced = False  # no claim is declared before the initial view of the tokens is complete
-        self.fenced = 0  # [-] number of self-fencing events (stalls)
+        self.fenced = 0  # [-] number of self-fencing events (stalls while holding claims)
+        self.stalls = 0  # [-] number of stalls (each leaves the arbiter unsynced until mark_synced)
         self._clock_ms = clock_ms or wall_clock_ms
         self._epoch: dict[str, int] = {}  # robot -> epoch of the claim this tracker holds
         self._seen: dict[str, int] = {}  # robot -> newest epoch seen in any claim record (kept for ever)
@@ -287,11 +291,14 @@ class ClaimArbiter:
         actions: list[ClaimAction] = []
         stalled = self._last_update is not None and now - self._last_update > self.stall_limit
         self._last_update = now
-        if stalled and self._held:
-            self.fenced += 1
-            for robot in sorted(self._held):
-                actions.append(ClaimAction(ClaimOp.RELEASE, robot))
-            self._drop_all()
+        if stalled:  # whatever it held: its view may miss what happened meanwhile (re-sync, mark_synced)
+            self.stalls += 1
+            self.synced = False
+            if self._held:
+                self.fenced += 1
+                for robot in sorted(self._held):
+                    actions.append(ClaimAction(ClaimOp.RELEASE, robot))
+                self._drop_all()
             return actions
         live = self.live_trackers
         for robot in sorted(self._robots | set(self._held)):

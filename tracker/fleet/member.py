@@ -4,7 +4,18 @@
 tracker tokens ``P/alive/tracker/*`` and the claim tokens ``P/claim/*/*``, declares and undeclares
 this tracker's claims and their claim records (the epoch of each claim, ``P/fleet/epoch/*/*/*``),
 remembers every robot's newest reference and status, and answers the catch-up query
-``P/fleet/reference/<robot>`` of a tracker that starts while goals are running.
+``P/fleet/reference/<robot>`` of a tracker that starts while goals are running, or that re-syncs after a
+stall or a lost link (:mod:`tracker.fleet.resync`).
+
+**Re-sync.**  A member whose loop stalled beyond the stall limit, or whose link to the router was lost,
+may have missed references and statuses while another tracker drove its robots.  It claims nothing
+until it has re-synced: a worker thread (the control loop goes on, commanding nothing) re-reads the
+liveliness view and asks every member for the references it holds running (``P/fleet/reference/*``) and
+for its goal board (``P/tracker/*/goals``: the goals that ended); it tries again until the view holds this
+member's own token and every other member answered.  On the loop thread it then adopts the fleet's view
+(:mod:`tracker.fleet.resync`: the newest reference per robot, the goals ended elsewhere) and hands it to
+the ownership policy, which drops the goals that ended elsewhere from its core and continues each robot's
+current goal; only then may it claim again.
 """
 
 from __future__ import annotations
@@ -18,12 +29,13 @@ from collections.abc import Callable
 from typing import Any
 
 from tracker.fleet.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT, ClaimArbiter, ClaimOp
+from tracker.fleet.resync import Reply, RobotView, merge, newest, parse_board, parse_reply
 from wire.errors import ProtocolError
-from wire.keys import Keys
-from wire.payloads import Reference, decode_reference_message
+from wire.keys import Keys, validate_robot_id
+from wire.payloads import Reference, Status, decode_reference_message
 from wire.states import TERMINAL_STATES, GoalState
 
-__all__ = ["FleetMember", "RESUME_WINDOW", "SYNC_TIMEOUT"]
+__all__ = ["FleetMember", "RESUME_WINDOW", "RESYNC_RETRY", "SYNC_TIMEOUT"]
 
 log = logging.getLogger("refcart.fleet")
 
@@ -31,6 +43,8 @@ SYNC_TIMEOUT = 2.0  # [s] initial liveliness and catch-up queries
 #: a robot taken over within this time of another tracker's claim going away was being driven: if
 #: its goal had ended on this standby (which missed poses), the goal is resumed rather than ended
 RESUME_WINDOW = 1.0  # [s]
+#: a re-sync that came back void (link down at either end, a query failed) is tried again after this
+RESYNC_RETRY = 0.25  # [s]
 
 
 class FleetMember:
@@ -78,16 +92,24 @@ class FleetMember:
         # a process that is itself the hub (no router or peer at start) has no link to lose
         self._check_link = self._linked()
         self.link_losses = 0  # [-] times the link to the router was lost (every claim dropped)
+        self._cut = False  # the link is down now
+        self.resyncs = 0  # [-] re-syncs completed after a stall or a lost link
+        self._resync_wanted = False  # a stall or a lost link since the last re-sync started
+        self._resync_running = False  # a re-sync worker is out (its answer comes as an event)
+        self._resync_after = 0.0  # [s monotonic] no re-sync starts before (a void one is retried later)
+        self._replay: list[tuple[str, tuple]] | None = None  # view events applied while it is out
+        self._resynced: dict[str, RobotView] | None = None  # the fleet's view, for the policy to apply
 
-    def _query_view(self) -> None:
-        """Current member and claim tokens, queued as events (the subscribers catch later changes)."""
+    def _query_view(self, sink: Any = None) -> None:
+        """Current member and claim tokens, appended as events to ``sink`` (default: the event queue; the
+        subscribers catch later changes)."""
         live = self.session.liveliness()
         for key, handler in ((self.keys.fleet_member(), self._on_tracker),
                              (self.keys.all_claims(), self._on_claim),
                              (self.keys.all_claim_epochs(), self._on_epoch)):
             for reply in live.get(key, timeout=SYNC_TIMEOUT):
                 if reply.ok is not None:
-                    handler(reply.ok, put=True)
+                    handler(reply.ok, put=True, sink=sink)
 
     def _linked(self) -> bool:
         info = self.session.info
@@ -101,23 +123,23 @@ class FleetMember:
                 self.keys.fleet_member(self.tracker_id))
 
     # ---------------------------------------------------------------- Zenoh callbacks (any thread)
-    def _on_tracker(self, sample: Any, put: bool | None = None) -> None:
+    def _on_tracker(self, sample: Any, put: bool | None = None, sink: Any = None) -> None:
         up = put if put is not None else sample.kind == self._sample_put()
         tid = self.keys.last_segment(str(sample.key_expr))
-        self._events.append(("tracker_up" if up else "tracker_down", (tid,)))
+        (self._events if sink is None else sink).append(("tracker_up" if up else "tracker_down", (tid,)))
 
-    def _on_claim(self, sample: Any, put: bool | None = None) -> None:
+    def _on_claim(self, sample: Any, put: bool | None = None, sink: Any = None) -> None:
         parsed = self.keys.parse_claim(str(sample.key_expr))
         if parsed is None:
             return
         up = put if put is not None else sample.kind == self._sample_put()
-        self._events.append(("claim_up" if up else "claim_down", parsed))
+        (self._events if sink is None else sink).append(("claim_up" if up else "claim_down", parsed))
 
-    def _on_epoch(self, sample: Any, put: bool | None = None) -> None:
+    def _on_epoch(self, sample: Any, put: bool | None = None, sink: Any = None) -> None:
         parsed = self.keys.parse_claim_epoch(str(sample.key_expr))
         up = put if put is not None else sample.kind == self._sample_put()
         if parsed is not None and up:  # a record going away changes nothing: the newest seen stays
-            self._events.append(("epoch_seen", (parsed[0], parsed[2])))
+            (self._events if sink is None else sink).append(("epoch_seen", (parsed[0], parsed[2])))
 
     def _sample_put(self) -> Any:
         import zenoh
@@ -170,74 +192,128 @@ class FleetMember:
     # ------------------------------------------------------------------------------ loop side
     def catch_up(self, continue_goal: Callable[[str, Reference], None],
                  want: Callable[[str], bool] | None = None) -> int:
-        """Ask the other trackers for the running references, keep them all and hand to
-        ``continue_goal(robot, msg)`` (:meth:`tracker.fleet.standby.HotStandby.continue_goal`) those of the
-        robots ``want`` selects (default: every one).
+        """Ask the other trackers for the running references (and the goals they saw end), keep the
+        newest of each robot (:func:`tracker.fleet.resync.merge`) and hand to ``continue_goal(robot, msg)``
+        (:meth:`tracker.fleet.standby.HotStandby.continue_goal`) those of the robots ``want`` selects
+        (default: every one) that did not reach this tracker directly.  Blocking: at start only.
 
         Returns the number of references handed on.
         """
         self._drain()  # the initial view (members) decides ``want``
-        best: dict[str, tuple[float, dict, Any]] = {}
-        for reply in self.session.get(self.keys.fleet_reference(), timeout=SYNC_TIMEOUT,
-                                      target=self._zenoh.QueryTarget.ALL,
-                                      consolidation=self._zenoh.ConsolidationMode.NONE):
+        views = self._apply_view(*self._fleet_view())
+        n = 0
+        for robot, view in views.items():
+            if view.current is None or view.local or (want is not None and not want(robot)):
+                continue
+            continue_goal(robot, view.current)
+            n += 1
+        return n
+
+    def _fleet_view(self, boards: bool = False) -> tuple[dict[str, RobotView], dict[str, bytes],
+                                                         dict[str, tuple], frozenset[str]]:
+        """Ask every member for its running references (``P/fleet/reference/*``) and, with ``boards``, for
+        its goal board (``P/tracker/*/goals``: the goals that ended), and merge the answers with what this
+        member holds (blocking, up to :data:`SYNC_TIMEOUT` per query; any thread).
+
+        Returns the views, the snapshot of the retained references and statuses they were merged with,
+        and the trackers whose goal board answered.
+        """
+        zenoh = self._zenoh
+        every = {"timeout": SYNC_TIMEOUT, "target": zenoh.QueryTarget.ALL,
+                 "consolidation": zenoh.ConsolidationMode.NONE}
+        replies: list[Reply] = []
+        for reply in self.session.get(self.keys.fleet_reference(), **every):
             if reply.ok is None:
                 continue
             try:
-                d = json.loads(reply.ok.payload.to_bytes())
-                robot = str(reply.ok.key_expr).rsplit("/", 1)[-1]
-                received, msg, st = float(d["received"]), d["message"], d.get("status")
-            except (ValueError, KeyError, TypeError):
+                robot = validate_robot_id(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+            except ProtocolError:
                 continue
-            if robot not in best or received > best[robot][0]:
-                best[robot] = (received, msg, st)
-        n = 0
-        for robot, (received, msg, st) in best.items():
-            with self._lock:
-                if robot in self.references:  # a newer one arrived meanwhile
+            rep = parse_reply(robot, reply.ok.payload.to_bytes())
+            if rep is not None:
+                replies.append(rep)
+        statuses: list[Status] = []
+        answered: set[str] = set()
+        if boards:
+            for reply in self.session.get(self.keys.goals(), **every):
+                if reply.ok is None:
                     continue
-                self.references[robot] = (received, json.dumps(msg).encode())
-                if isinstance(st, list) and len(st) == 2 and robot not in self.wire_status:
-                    self.wire_status[robot] = (st[0], str(st[1]))
-            if want is not None and not want(robot):
-                continue
-            try:
-                continue_goal(robot, decode_reference_message(msg))
-                n += 1
-            except (ProtocolError, ValueError) as exc:
-                log.warning("%s: catch-up reference rejected: %s", robot, exc)
-        return n
+                board = parse_board(reply.ok.payload.to_bytes())
+                if board is not None and str(reply.ok.key_expr) == self.keys.goals(board[0]):
+                    answered.add(board[0])
+                    statuses += board[1]
+        with self._lock:
+            local = {r: raw for r, (_, raw) in self.references.items()}
+            status = dict(self.wire_status)
+        return merge(replies, statuses, local, status), local, status, frozenset(answered)
+
+    def _apply_view(self, views: dict[str, RobotView], local: dict[str, bytes], status: dict[str, tuple],
+                    answered: frozenset[str] = frozenset()) -> dict[str, RobotView]:
+        """Adopt the fleet's ``views`` (merged with the snapshot ``local``, ``status``): the current
+        references and their statuses; the terminal statuses learnt go to :attr:`status_listener` (the goal
+        board).  What reached this member after the snapshot is newer than anything the snapshot saw and
+        is kept.  Returns the views as adopted."""
+        out: dict[str, RobotView] = {}
+        learnt: list[Status] = []  # terminal statuses of other trackers: for the goal board
+        with self._lock:
+            for robot, v in views.items():
+                learnt += [st for st in v.final.values() if st.tracker != self.tracker_id]
+                now = self.references.get(robot)
+                if now is not None and now[1] is not local.get(robot):  # arrived meanwhile: newer
+                    try:
+                        msg = decode_reference_message(now[1])
+                    except (ProtocolError, ValueError):
+                        msg = None
+                    if isinstance(msg, Reference):
+                        cur = newest([m for m in (v.current, msg) if m is not None])
+                        v = RobotView(cur, now[1] if cur is msg else v.raw, v.status, v.ended, v.final,
+                                      local=cur is msg)
+                if v.current is not None and not v.local:
+                    self.references[robot] = (time.time(), v.raw)
+                if v.status is not None and self.wire_status.get(robot) == status.get(robot):
+                    self.wire_status[robot] = v.status  # (a status seen meanwhile is newer: kept)
+                out[robot] = v
+        if self.status_listener is not None:
+            for st in learnt:
+                self.status_listener(st.encode())
+        return out
 
     def update(self, robots: list[str], now: float | None = None, eligible: list[str] | None = None,
                unreachable: list[str] = ()) -> list[str]:
         """Apply the liveliness changes, decide, declare/undeclare claims.
+
+        After a stall or a lost link nothing is claimed until a re-sync with the fleet has completed
+        (see the module docstring); :meth:`take_resync` then gives the fleet's view once.
 
         Returns the robots that became owned (commanded) by this tracker at this update.
         """
         arb = self.arbiter
         self._drain()
         if self._check_link and not self._linked():
-            # cut off: drop every claim now; after the link is back, query the view afresh before
-            # claiming again (the others may have taken over meanwhile)
-            if arb.synced:
+            # cut off: drop every claim now; after the link is back, re-sync (the view afresh, the
+            # references and statuses missed) before claiming again: the others may have taken over
+            if not self._cut:
+                self._cut = True
                 self.link_losses += 1
                 log.warning("link to the Zenoh router lost: %d claim(s) dropped", len(arb.held))
                 self._undeclare(arb.release_all())
-                arb.synced = False
+            arb.synced = False
+            self._resync_wanted = True
             return []
-        if not arb.synced and self._member_token is not None:
-            arb.reset_view()
-            self._released.clear()
-            self._query_view()
-            self._drain()
-            arb.mark_synced()
-            log.info("link to the Zenoh router back: view of %d tracker(s) re-read", len(arb.live_trackers))
+        if self._cut:
+            self._cut = False
+            log.info("link to the Zenoh router back: re-syncing with the fleet before claiming")
+        if self._resync_wanted:
+            self._start_resync()
         before = arb.active
-        fenced = arb.fenced
+        fenced, stalls = arb.fenced, arb.stalls
         arb.set_robots(robots, eligible, unreachable)
         acts = arb.update(time.monotonic() if now is None else now)
-        if arb.fenced != fenced:
-            log.warning("loop stalled for more than %.3f s: %d claim(s) dropped", arb.stall_limit, len(acts))
+        if arb.stalls != stalls:
+            log.warning("loop stalled for more than %.3f s: %d claim(s) dropped; re-syncing with the fleet "
+                        "before claiming", arb.stall_limit, len(acts) if arb.fenced != fenced else 0)
+            self._resync_wanted = True
+            self._start_resync()
         self._undeclare([a for a in acts if a.op is ClaimOp.RELEASE])
         live = self.session.liveliness()
         for act in acts:
@@ -261,12 +337,92 @@ class FleetMember:
             log.info("no longer driving %s", ", ".join(lost))
         return gained
 
+    # ------------------------------------------------------------------------------- re-sync
+    @property
+    def resyncing(self) -> bool:
+        """Whether a re-sync is wanted or under way (nothing is claimed meanwhile)."""
+        return self._resync_wanted or self._resync_running
+
+    def take_resync(self) -> dict[str, RobotView] | None:
+        """The fleet's view adopted by the re-sync completed at the last :meth:`update` (once), else None."""
+        views, self._resynced = self._resynced, None
+        return views
+
+    def _start_resync(self) -> None:
+        """Start the re-sync worker (loop thread) unless one is out, the member has not joined, or a void
+        one is waiting to be tried again; claims stay off until its answer is applied."""
+        self.arbiter.synced = False
+        if self._resync_running or self._member_token is None or time.monotonic() < self._resync_after:
+            return
+        self._resync_wanted = False
+        self._resync_running = True
+        self._replay = []
+        self.arbiter.synced = False
+        threading.Thread(target=self._resync_worker, name=f"fleet-resync-{self.tracker_id}",
+                         daemon=True).start()
+
+    def _resync_worker(self) -> None:
+        """Worker thread: the liveliness view, the fleet's references and goal boards, handed to the loop as
+        one event.  Void (tried again) unless the link was up at both ends, the fresh view holds this
+        member's own token (the router has its session's declarations again: the queries went through it)
+        and every other member of that view answered its goal board."""
+        view: list[tuple[str, tuple]] = []
+        result = None
+        try:
+            if self._linked() or not self._check_link:
+                self._query_view(sink=view)
+                members = {args[0] for kind, args in view if kind == "tracker_up"}
+                result = self._fleet_view(boards=True)
+                missing = members - result[3] - {self.tracker_id}
+                if self.tracker_id not in members or missing or (self._check_link and not self._linked()):
+                    log.info("re-sync incomplete (%s), trying again",
+                             f"no answer from {', '.join(sorted(missing))}" if missing
+                             else "the fleet's view is not complete yet")
+                    result = None
+        except Exception as exc:  # noqa: BLE001 - a closing session; the loop tries again
+            log.warning("re-sync with the fleet failed: %s", exc)
+            result = None
+        self._events.append(("resync_done", (view, result)))
+
+    def _finish_resync(self, view: list[tuple[str, tuple]], result: Any) -> None:
+        """Loop thread: the worker's answer.  The liveliness view is replaced by the fresh one, then the
+        changes seen since the worker started are applied again in order (each is idempotent); the fleet's
+        references and statuses are adopted and the arbiter may claim again."""
+        self._resync_running = False
+        replay, self._replay = self._replay or [], None
+        if result is None or self._resync_wanted:
+            self._resync_wanted = True  # void, or overtaken by another stall / lost link: again
+            if result is None:
+                self._resync_after = time.monotonic() + RESYNC_RETRY
+            return
+        arb = self.arbiter
+        arb.reset_view()
+        self._released.clear()
+        for kind, args in [*view, *replay]:
+            self._apply_event(kind, args)
+        views = self._apply_view(*result)
+        self._resynced = views
+        self.resyncs += 1
+        arb.mark_synced()
+        ended = sum(len(v.ended) for v in views.values())
+        running = sum(v.current is not None for v in views.values())
+        log.info("re-synced with the fleet: %d tracker(s), %d running goal(s), %d ended goal(s) known",
+                 len(arb.live_trackers), running, ended)
+
+    def _apply_event(self, kind: str, args: tuple) -> None:
+        if kind == "claim_down" and args[1] != self.tracker_id:
+            self._released[args[0]] = time.monotonic()
+        getattr(self.arbiter, kind)(*args)
+
     def _drain(self) -> None:
         while self._events:
             kind, args = self._events.popleft()
-            if kind == "claim_down" and args[1] != self.tracker_id:
-                self._released[args[0]] = time.monotonic()
-            getattr(self.arbiter, kind)(*args)
+            if kind == "resync_done":
+                self._finish_resync(*args)
+                continue
+            self._apply_event(kind, args)
+            if self._replay is not None:
+                self._replay.append((kind, args))
 
     def reference(self, robot: str) -> tuple[float, bytes] | None:
         """The newest reference message retained for ``robot``: (received [s UNIX], raw), or None."""

@@ -82,6 +82,9 @@ class FleetOwnership(Ownership):
                                        strict=True) if ok]
         lost = [robots[i] for i in np.flatnonzero(age > UNREACHABLE_POSE_AGE * core.p.pose_timeout).tolist()]
         gained = m.update(robots, eligible=eligible, unreachable=lost)
+        views = m.take_resync()
+        if views:  # re-synced after a stall or a lost link: the fleet's goals, before any claim settles
+            self.standby.resync(views)
         self.standby.update(m.arbiter.live_trackers, m.arbiter.held)
         self._gained = gained
         self._resumed = {r for r in gained if self.standby.resume_takeover(r)}

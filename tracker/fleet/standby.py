@@ -16,10 +16,11 @@ Pure logic, thread-safe for :meth:`HotSet.is_hot` (called from Zenoh callbacks) 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 from tracker.fleet.claims import rendezvous_ranking
+from tracker.fleet.resync import RobotView
 from tracker.goals import Event, Goal, is_retimed
 from tracker.refbank import RefBank
 from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
@@ -146,12 +147,45 @@ class HotStandby:
             i = s.index.get(r)
             if i is None or s.phase[i] not in ACTIVE_PHASES:
                 continue
-            s.goals[i] = None
-            s.phase[i] = Phase.IDLE
-            s.cmd_v[i] = 0.0
-            s.cmd_w[i] = 0.0
-            self.bank.clear(i)
+            self._drop(i)
             self.pending.pop(r, None)
+
+    def _drop(self, i: int) -> None:
+        """Drop slot ``i``'s goal from the core silently: no event, no command."""
+        s = self.slots
+        s.goals[i] = None
+        s.phase[i] = Phase.IDLE
+        s.held[i] = 0
+        s.cmd_v[i] = 0.0
+        s.cmd_w[i] = 0.0
+        self.bank.clear(i)
+
+    def resync(self, views: Mapping[str, RobotView]) -> None:
+        """Adopt the fleet's view after a re-sync (:meth:`tracker.fleet.member.FleetMember.take_resync`):
+        a goal of this core that ended elsewhere, or that the fleet's current goal superseded, is dropped
+        silently (never driven again, no status: the wire has its end), with the state changes of other
+        goals still pending; the robot's current goal, when this core does not run it (at its revision),
+        is continued where it stands (:meth:`continue_goal`), as on a hand-over."""
+        s = self.slots
+        for r, view in views.items():
+            cur = view.current
+            i = s.index.get(r)
+            goal = s.goals[i] if i is not None and s.phase[i] in ACTIVE_PHASES else None
+            if goal is not None and (goal.goal_id in view.ended
+                                     or (cur is not None and cur.goal_id != goal.goal_id)):
+                why = (f"ended elsewhere ({view.ended[goal.goal_id]})" if goal.goal_id in view.ended
+                       else f"superseded by goal {cur.goal_id}")
+                log.info("%s goal %s: %s, dropped (not driven again)", r, goal.goal_id, why)
+                self._drop(i)
+                goal = None
+            keep = [ev for ev in self.pending.get(r, []) if cur is not None and ev.goal_id == cur.goal_id]
+            if keep:
+                self.pending[r] = keep
+            else:
+                self.pending.pop(r, None)
+            if cur is not None and self.wants(r) and (goal is None or goal.rev < cur.rev):
+                log.info("%s: continuing goal %s (rev %d), the fleet's current one", r, cur.goal_id, cur.rev)
+                self.continue_goal(r, cur)
 
     def continue_goal(self, robot: str, msg: Any) -> None:
         """Submit the reference of a goal already running in the fleet (retained, caught up, resumed):
