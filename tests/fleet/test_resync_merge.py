@@ -7,7 +7,16 @@ import json
 
 import pytest
 
-from tracker.fleet.resync import MAX_BOARD_GOALS, Reply, merge, newest, parse_board, parse_reply
+from tracker.fleet.resync import (
+    MAX_BOARD_GOALS,
+    Reply,
+    end_marker,
+    merge,
+    newest,
+    parse_board,
+    parse_end_marker,
+    parse_reply,
+)
 from wire.payloads import Cancel, Reference, Status
 
 pytestmark = pytest.mark.unit
@@ -90,3 +99,12 @@ def test_malformed_answers_are_void() -> None:
         assert parse_board(bad) is None
     many = {"t": T, "tracker": "trkb", "goals": [st] * (MAX_BOARD_GOALS + 5)}
     assert len(parse_board(json.dumps(many).encode())[1]) == MAX_BOARD_GOALS
+
+
+def test_end_marker_round_trips_and_nothing_else_is_one() -> None:
+    assert parse_end_marker(end_marker("trk-a")) == "trk-a"
+    ref = json.dumps({"received": T, "message": _ref("g", T).to_dict(), "status": None}).encode()
+    for other in (ref, b"{}", b"nope", json.dumps({"tracker": "t", "end": 1}).encode(),
+                  json.dumps({"tracker": "t" * 300, "end": True}).encode()):
+        assert parse_end_marker(other) is None
+    assert parse_reply("trk-a", end_marker("trk-a")) is None  # never taken for a reference

@@ -12,10 +12,11 @@ may have missed references and statuses while another tracker drove its robots. 
 until it has re-synced: a worker thread (the control loop goes on, commanding nothing) re-reads the
 liveliness view and asks every member for the references it holds running (``P/fleet/reference/*``) and
 for its goal board (``P/tracker/*/goals``: the goals that ended); it tries again until the view holds this
-member's own token and every other member answered.  On the loop thread it then adopts the fleet's view
-(:mod:`tracker.fleet.resync`: the newest reference per robot, the goals ended elsewhere) and hands it to
-the ownership policy, which drops the goals that ended elsewhere from its core and continues each robot's
-current goal; only then may it claim again.
+member's own token and every other member answered both (an end marker closes each member's answer to the
+first).  On the loop thread it then adopts the fleet's view (:mod:`tracker.fleet.resync`: the newest
+reference per robot, the goals ended elsewhere) and hands it to the ownership policy, which drops the
+goals that ended elsewhere from its core and continues each robot's current goal; only then may it claim
+again.
 """
 
 from __future__ import annotations
@@ -29,7 +30,16 @@ from collections.abc import Callable
 from typing import Any
 
 from tracker.fleet.claims import DEFAULT_SETTLE, DEFAULT_STALL_LIMIT, ClaimArbiter, ClaimOp
-from tracker.fleet.resync import Reply, RobotView, merge, newest, parse_board, parse_reply
+from tracker.fleet.resync import (
+    Reply,
+    RobotView,
+    end_marker,
+    merge,
+    newest,
+    parse_board,
+    parse_end_marker,
+    parse_reply,
+)
 from wire.errors import ProtocolError
 from wire.keys import Keys, validate_robot_id
 from wire.payloads import Reference, Status, decode_reference_message
@@ -43,6 +53,8 @@ SYNC_TIMEOUT = 2.0  # [s] initial liveliness and catch-up queries
 #: a robot taken over within this time of another tracker's claim going away was being driven: if
 #: its goal had ended on this standby (which missed poses), the goal is resumed rather than ended
 RESUME_WINDOW = 1.0  # [s]
+#: query parameter of a re-sync's catch-up query: each member ends its answer with an end marker
+RESYNC_PARAMETER = "resync=1"
 #: a re-sync that came back void (link down at either end, a query failed) is tried again after this
 RESYNC_RETRY = 0.25  # [s]
 
@@ -94,6 +106,7 @@ class FleetMember:
         self.link_losses = 0  # [-] times the link to the router was lost (every claim dropped)
         self._cut = False  # the link is down now
         self.resyncs = 0  # [-] re-syncs completed after a stall or a lost link
+        self.resync_attempts = 0  # [-] re-sync workers that came back (complete or void)
         self._resync_wanted = False  # a stall or a lost link since the last re-sync started
         self._resync_running = False  # a re-sync worker is out (its answer comes as an event)
         self._resync_after = 0.0  # [s monotonic] no re-sync starts before (a void one is retried later)
@@ -168,7 +181,13 @@ class FleetMember:
             self.status_listener(sample.payload.to_bytes())
 
     def _on_query(self, query: Any) -> None:
-        """Reply with every reference whose goal has not ended (as far as the wire says)."""
+        """Reply with every reference whose goal has not ended (as far as the wire says); a re-sync's query
+        (parameter ``resync=1``) gets an end marker last (:func:`tracker.fleet.resync.end_marker`), so that
+        the asker knows this member's answer reached it."""
+        try:
+            resync = query.parameters.get("resync") == "1"
+        except Exception:  # noqa: BLE001 - no parameters
+            resync = False
         with self._lock:
             items = list(self.references.items())
             status = dict(self.wire_status)
@@ -188,6 +207,8 @@ class FleetMember:
                 continue
             reply = {"received": received, "message": msg, "status": list(st) if st else None}
             query.reply(key, json.dumps(reply).encode())
+        if resync:
+            query.reply(self.keys.fleet_reference(self.tracker_id), end_marker(self.tracker_id))
 
     # ------------------------------------------------------------------------------ loop side
     def catch_up(self, continue_goal: Callable[[str, Reference], None],
@@ -216,36 +237,44 @@ class FleetMember:
         member holds (blocking, up to :data:`SYNC_TIMEOUT` per query; any thread).
 
         Returns the views, the snapshot of the retained references and statuses they were merged with,
-        and the trackers whose goal board answered.
+        and the trackers whose answers both arrived whole (with ``boards``; the reference answer's end
+        marker and the board).
         """
         zenoh = self._zenoh
         every = {"timeout": SYNC_TIMEOUT, "target": zenoh.QueryTarget.ALL,
                  "consolidation": zenoh.ConsolidationMode.NONE}
         replies: list[Reply] = []
-        for reply in self.session.get(self.keys.fleet_reference(), **every):
+        answered: set[str] = set()  # members whose whole answer arrived (end marker), then board too
+        selector = self.keys.fleet_reference() + (f"?{RESYNC_PARAMETER}" if boards else "")
+        for reply in self.session.get(selector, **every):
             if reply.ok is None:
+                continue
+            payload = reply.ok.payload.to_bytes()
+            tid = parse_end_marker(payload)
+            if tid is not None:
+                answered.add(tid)
                 continue
             try:
                 robot = validate_robot_id(str(reply.ok.key_expr).rsplit("/", 1)[-1])
             except ProtocolError:
                 continue
-            rep = parse_reply(robot, reply.ok.payload.to_bytes())
+            rep = parse_reply(robot, payload)
             if rep is not None:
                 replies.append(rep)
         statuses: list[Status] = []
-        answered: set[str] = set()
+        boarded: set[str] = set()
         if boards:
             for reply in self.session.get(self.keys.goals(), **every):
                 if reply.ok is None:
                     continue
                 board = parse_board(reply.ok.payload.to_bytes())
                 if board is not None and str(reply.ok.key_expr) == self.keys.goals(board[0]):
-                    answered.add(board[0])
+                    boarded.add(board[0])
                     statuses += board[1]
         with self._lock:
             local = {r: raw for r, (_, raw) in self.references.items()}
             status = dict(self.wire_status)
-        return merge(replies, statuses, local, status), local, status, frozenset(answered)
+        return merge(replies, statuses, local, status), local, status, frozenset(answered & boarded)
 
     def _apply_view(self, views: dict[str, RobotView], local: dict[str, bytes], status: dict[str, tuple],
                     answered: frozenset[str] = frozenset()) -> dict[str, RobotView]:
@@ -364,8 +393,9 @@ class FleetMember:
     def _resync_worker(self) -> None:
         """Worker thread: the liveliness view, the fleet's references and goal boards, handed to the loop as
         one event.  Void (tried again) unless the link was up at both ends, the fresh view holds this
-        member's own token (the router has its session's declarations again: the queries went through it)
-        and every other member of that view answered its goal board."""
+        member's own token (the router has its session's declarations again) and every other member of that
+        view answered both queries whole (right after a reconnection a query can reach only this session's
+        own queryables)."""
         view: list[tuple[str, tuple]] = []
         result = None
         try:
@@ -389,6 +419,7 @@ class FleetMember:
         changes seen since the worker started are applied again in order (each is idempotent); the fleet's
         references and statuses are adopted and the arbiter may claim again."""
         self._resync_running = False
+        self.resync_attempts += 1
         replay, self._replay = self._replay or [], None
         if result is None or self._resync_wanted:
             self._resync_wanted = True  # void, or overtaken by another stall / lost link: again

@@ -29,11 +29,14 @@ from wire.errors import ProtocolError
 from wire.payloads import Reference, Status, decode_reference_message
 from wire.states import TERMINAL_STATES, GoalState
 
-__all__ = ["MAX_BOARD_GOALS", "Reply", "RobotView", "merge", "newest", "parse_board", "parse_reply",
-           "state_rank"]
+__all__ = ["MAX_BOARD_GOALS", "Reply", "RobotView", "end_marker", "merge", "newest", "parse_board",
+           "parse_end_marker", "parse_reply", "state_rank"]
 
 #: statuses read from one goal board answer at most (a board holds its active goals and 1024 finished)
 MAX_BOARD_GOALS = 8192  # [-]
+
+#: [bytes] an end marker is at most this long (longer replies are references, never parsed as markers)
+_MARKER_MAX = 256
 
 #: order of goal states, to pick the most advanced status of a goal among several members' answers
 _STATE_RANK = {GoalState.ACCEPTED.value: 0, GoalState.EXECUTING.value: 1, GoalState.PARKING.value: 2}
@@ -101,6 +104,24 @@ def parse_reply(robot: str, payload: bytes) -> Reply | None:
     if not isinstance(msg, Reference) or msg.robot != robot:
         return None
     return Reply(robot, msg, _status(d.get("status")))
+
+
+def end_marker(tracker: str) -> bytes:
+    """The last reply of a member to a re-sync's catch-up query: ``{"tracker": id, "end": true}``."""
+    return json.dumps({"tracker": tracker, "end": True}).encode()
+
+
+def parse_end_marker(payload: bytes) -> str | None:
+    """The tracker id of an :func:`end_marker`, or None if ``payload`` is not one."""
+    if len(payload) > _MARKER_MAX:
+        return None
+    try:
+        d = json.loads(payload)
+    except (ValueError, TypeError, RecursionError):
+        return None
+    if isinstance(d, dict) and d.get("end") is True and isinstance(d.get("tracker"), str):
+        return d["tracker"]
+    return None
 
 
 def parse_board(payload: bytes) -> tuple[str, list[Status]] | None:
