@@ -213,15 +213,15 @@ class FleetMember:
     # ------------------------------------------------------------------------------ loop side
     def catch_up(self, continue_goal: Callable[[str, Reference], None],
                  want: Callable[[str], bool] | None = None) -> int:
-        """Ask the other trackers for the running references (and the goals they saw end), keep the
-        newest of each robot (:func:`tracker.fleet.resync.merge`) and hand to ``continue_goal(robot, msg)``
+        """Ask the other trackers for the running references, keep the newest of each robot
+        (:func:`tracker.fleet.resync.merge`) and hand to ``continue_goal(robot, msg)``
         (:meth:`tracker.fleet.standby.HotStandby.continue_goal`) those of the robots ``want`` selects
         (default: every one) that did not reach this tracker directly.  Blocking: at start only.
 
         Returns the number of references handed on.
         """
         self._drain()  # the initial view (members) decides ``want``
-        views = self._apply_view(*self._fleet_view())
+        views = self._apply_view(*self._fleet_view()[:3])
         n = 0
         for robot, view in views.items():
             if view.current is None or view.local or (want is not None and not want(robot)):
@@ -276,8 +276,8 @@ class FleetMember:
             status = dict(self.wire_status)
         return merge(replies, statuses, local, status), local, status, frozenset(answered & boarded)
 
-    def _apply_view(self, views: dict[str, RobotView], local: dict[str, bytes], status: dict[str, tuple],
-                    answered: frozenset[str] = frozenset()) -> dict[str, RobotView]:
+    def _apply_view(self, views: dict[str, RobotView], local: dict[str, bytes],
+                    status: dict[str, tuple]) -> dict[str, RobotView]:
         """Adopt the fleet's ``views`` (merged with the snapshot ``local``, ``status``): the current
         references and their statuses; the terminal statuses learnt go to :attr:`status_listener` (the goal
         board).  What reached this member after the snapshot is newer than anything the snapshot saw and
@@ -386,7 +386,6 @@ class FleetMember:
         self._resync_wanted = False
         self._resync_running = True
         self._replay = []
-        self.arbiter.synced = False
         threading.Thread(target=self._resync_worker, name=f"fleet-resync-{self.tracker_id}",
                          daemon=True).start()
 
@@ -431,7 +430,7 @@ class FleetMember:
         self._released.clear()
         for kind, args in [*view, *replay]:
             self._apply_event(kind, args)
-        views = self._apply_view(*result)
+        views = self._apply_view(*result[:3])
         self._resynced = views
         self.resyncs += 1
         arb.mark_synced()
