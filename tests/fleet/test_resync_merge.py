@@ -83,14 +83,14 @@ def test_what_the_member_holds_wins_when_it_is_newer() -> None:
 
 
 def test_malformed_answers_are_void() -> None:
-    good = {"received": T, "message": _ref("g", T).to_dict(), "status": ["g", "executing"]}
-    assert parse_reply("cart1", json.dumps(good).encode()).message.goal_id == "g"
-    assert parse_reply("cart1", json.dumps({**good, "status": ["g", "bogus"]}).encode()).status is None
-    for bad in (b"not json", b"[]", json.dumps({**good, "message": None}).encode(),
-                json.dumps({**good, "message": {**good["message"], "t0": "x"}}).encode(),
-                json.dumps({**good, "message": Cancel(goal_id="g", t=T).to_dict()}).encode()):
+    good = {"tracker": "trkb", "received": T, "message": _ref("g", T).to_dict(), "status": ["g", "executing"]}
+    assert parse_reply("cart1", good).message.goal_id == "g"
+    assert parse_reply("cart1", {**good, "status": ["g", "bogus"]}).status is None
+    for bad in ("not a dict", [], {**good, "message": None},
+                {**good, "message": {**good["message"], "t0": "x"}},
+                {**good, "message": Cancel(goal_id="g", t=T).to_dict()}):
         assert parse_reply("cart1", bad) is None, bad
-    assert parse_reply("cart2", json.dumps(good).encode()) is None  # another robot's reference
+    assert parse_reply("cart2", good) is None  # another robot's reference
     st = _status("g", "succeeded", T).to_dict()
     doc = {"t": T, "tracker": "trkb", "goals": [st, {"state": "succeeded"}, 7]}
     assert parse_board(json.dumps(doc).encode()) == ("trkb", [Status.from_dict(st)])
@@ -102,9 +102,9 @@ def test_malformed_answers_are_void() -> None:
 
 
 def test_end_marker_round_trips_and_nothing_else_is_one() -> None:
-    assert parse_end_marker(end_marker("trk-a")) == "trk-a"
-    ref = json.dumps({"received": T, "message": _ref("g", T).to_dict(), "status": None}).encode()
-    for other in (ref, b"{}", b"nope", json.dumps({"tracker": "t", "end": 1}).encode(),
-                  json.dumps({"tracker": "t" * 300, "end": True}).encode()):
-        assert parse_end_marker(other) is None
-    assert parse_reply("trk-a", end_marker("trk-a")) is None  # never taken for a reference
+    assert parse_end_marker(json.loads(end_marker("trk-a", 3))) == ("trk-a", 3)
+    ref = {"tracker": "trk-a", "received": T, "message": _ref("g", T).to_dict(), "status": None}
+    for other in (ref, {}, "nope", {"tracker": "t", "end": 1, "sent": 0}, {"tracker": "t", "end": True},
+                  {"tracker": "t", "end": True, "sent": -1}, {"tracker": "t", "end": True, "sent": True}):
+        assert parse_end_marker(other) is None, other
+    assert parse_reply("trk-a", json.loads(end_marker("trk-a", 0))) is None  # never taken for a reference

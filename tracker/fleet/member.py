@@ -12,11 +12,11 @@ may have missed references and statuses while another tracker drove its robots. 
 until it has re-synced: a worker thread (the control loop goes on, commanding nothing) re-reads the
 liveliness view and asks every member for the references it holds running (``P/fleet/reference/*``) and
 for its goal board (``P/tracker/*/goals``: the goals that ended); it tries again until the view holds this
-member's own token and every other member answered both (an end marker closes each member's answer to the
-first).  On the loop thread it then adopts the fleet's view (:mod:`tracker.fleet.resync`: the newest
-reference per robot, the goals ended elsewhere) and hands it to the ownership policy, which drops the
-goals that ended elsewhere from its core and continues each robot's current goal; only then may it claim
-again.
+member's own token and every other member answered both whole (an end marker closes each member's answer
+to the first, with the number of replies it sent).  On the loop thread it then adopts the fleet's view
+(:mod:`tracker.fleet.resync`: the newest reference per robot, the goals ended elsewhere) and hands it to
+the ownership policy, which drops the goals that ended elsewhere from its core and continues each robot's
+current goal; only then may it claim again.
 """
 
 from __future__ import annotations
@@ -181,9 +181,10 @@ class FleetMember:
             self.status_listener(sample.payload.to_bytes())
 
     def _on_query(self, query: Any) -> None:
-        """Reply with every reference whose goal has not ended (as far as the wire says); a re-sync's query
-        (parameter ``resync=1``) gets an end marker last (:func:`tracker.fleet.resync.end_marker`), so that
-        the asker knows this member's answer reached it."""
+        """Reply with every reference whose goal has not ended (as far as the wire says), each naming this
+        tracker; a re-sync's query (parameter ``resync=1``) gets an end marker last, with the number of
+        replies sent (:func:`tracker.fleet.resync.end_marker`), so that the asker knows whether all of this
+        member's answer reached it."""
         try:
             resync = query.parameters.get("resync") == "1"
         except Exception:  # noqa: BLE001 - no parameters
@@ -192,6 +193,7 @@ class FleetMember:
             items = list(self.references.items())
             status = dict(self.wire_status)
         pattern = self._zenoh.KeyExpr(str(query.key_expr))
+        sent = 0
         for robot, (received, raw) in items:
             key = self.keys.fleet_reference(robot)
             if not pattern.intersects(self._zenoh.KeyExpr(key)):
@@ -205,10 +207,12 @@ class FleetMember:
             st = status.get(robot)
             if st is not None and st[0] == msg.get("goal_id") and st[1] in TERMINAL_STATES:
                 continue
-            reply = {"received": received, "message": msg, "status": list(st) if st else None}
+            reply = {"tracker": self.tracker_id, "received": received, "message": msg,
+                     "status": list(st) if st else None}
             query.reply(key, json.dumps(reply).encode())
+            sent += 1
         if resync:
-            query.reply(self.keys.fleet_reference(self.tracker_id), end_marker(self.tracker_id))
+            query.reply(self.keys.fleet_reference(self.tracker_id), end_marker(self.tracker_id, sent))
 
     # ------------------------------------------------------------------------------ loop side
     def catch_up(self, continue_goal: Callable[[str, Reference], None],
@@ -237,30 +241,38 @@ class FleetMember:
         member holds (blocking, up to :data:`SYNC_TIMEOUT` per query; any thread).
 
         Returns the views, the snapshot of the retained references and statuses they were merged with,
-        and the trackers whose answers both arrived whole (with ``boards``; the reference answer's end
-        marker and the board).
+        and the trackers whose answers both arrived whole (with ``boards``: as many references as its end
+        marker says it sent, and its board).
         """
         zenoh = self._zenoh
         every = {"timeout": SYNC_TIMEOUT, "target": zenoh.QueryTarget.ALL,
-                 "consolidation": zenoh.ConsolidationMode.NONE}
+                 "consolidation": zenoh.ConsolidationMode.NONE,
+                 "congestion_control": zenoh.CongestionControl.BLOCK}  # replies wait, not dropped
         replies: list[Reply] = []
-        answered: set[str] = set()  # members whose whole answer arrived (end marker), then board too
+        got: dict[str, int] = {}  # tracker -> replies received from it
+        ends: dict[str, int] = {}  # tracker -> replies it says it sent (its end marker)
         selector = self.keys.fleet_reference() + (f"?{RESYNC_PARAMETER}" if boards else "")
         for reply in self.session.get(selector, **every):
             if reply.ok is None:
                 continue
-            payload = reply.ok.payload.to_bytes()
-            tid = parse_end_marker(payload)
-            if tid is not None:
-                answered.add(tid)
+            try:
+                d = json.loads(reply.ok.payload.to_bytes())
+            except (ValueError, RecursionError):
                 continue
+            end = parse_end_marker(d)
+            if end is not None:
+                ends[end[0]] = end[1]
+                continue
+            if isinstance(d, dict) and isinstance(d.get("tracker"), str):
+                got[d["tracker"]] = got.get(d["tracker"], 0) + 1
             try:
                 robot = validate_robot_id(str(reply.ok.key_expr).rsplit("/", 1)[-1])
             except ProtocolError:
                 continue
-            rep = parse_reply(robot, payload)
+            rep = parse_reply(robot, d)
             if rep is not None:
                 replies.append(rep)
+        answered = {t for t, n in ends.items() if got.get(t, 0) == n}  # whole answers
         statuses: list[Status] = []
         boarded: set[str] = set()
         if boards:

@@ -35,9 +35,6 @@ __all__ = ["MAX_BOARD_GOALS", "Reply", "RobotView", "end_marker", "merge", "newe
 #: statuses read from one goal board answer at most (a board holds its active goals and 1024 finished)
 MAX_BOARD_GOALS = 8192  # [-]
 
-#: [bytes] an end marker is at most this long (longer replies are references, never parsed as markers)
-_MARKER_MAX = 256
-
 #: order of goal states, to pick the most advanced status of a goal among several members' answers
 _STATE_RANK = {GoalState.ACCEPTED.value: 0, GoalState.EXECUTING.value: 1, GoalState.PARKING.value: 2}
 
@@ -88,16 +85,16 @@ def _status(v: Any) -> tuple[str | None, str] | None:
         return None
 
 
-def parse_reply(robot: str, payload: bytes) -> Reply | None:
-    """A catch-up reply for ``robot`` (the last chunk of its key), or None if it is malformed.
+def parse_reply(robot: str, d: Any) -> Reply | None:
+    """A catch-up reply (decoded JSON) for ``robot`` (the last chunk of its key), or None if malformed.
 
-    The payload is ``{"received": s, "message": reference, "status": [goal_id, state] or null}``; a message
-    of another robot than the key's, a cancel, or one the protocol refuses makes the reply void.
+    The reply is ``{"tracker": id, "received": s, "message": reference, "status": [goal_id, state] or
+    null}``; a message of another robot than the key's, a cancel, or one the protocol refuses makes the reply
+    void.
     """
+    if not isinstance(d, dict):
+        return None
     try:
-        d = json.loads(payload)
-        if not isinstance(d, dict):
-            return None
         msg = decode_reference_message(d.get("message"))
     except (ValueError, TypeError, RecursionError):  # ProtocolError is a ValueError
         return None
@@ -106,22 +103,21 @@ def parse_reply(robot: str, payload: bytes) -> Reply | None:
     return Reply(robot, msg, _status(d.get("status")))
 
 
-def end_marker(tracker: str) -> bytes:
-    """The last reply of a member to a re-sync's catch-up query: ``{"tracker": id, "end": true}``."""
-    return json.dumps({"tracker": tracker, "end": True}).encode()
+def end_marker(tracker: str, sent: int) -> bytes:
+    """The last reply of a member to a re-sync's catch-up query, after ``sent`` replies:
+    ``{"tracker": id, "end": true, "sent": n}``.  The asker counts the replies it got from that member
+    (their ``tracker`` field): a reply lost on the way (a reconnection, a congested link) shows."""
+    return json.dumps({"tracker": tracker, "end": True, "sent": int(sent)}).encode()
 
 
-def parse_end_marker(payload: bytes) -> str | None:
-    """The tracker id of an :func:`end_marker`, or None if ``payload`` is not one."""
-    if len(payload) > _MARKER_MAX:
+def parse_end_marker(d: Any) -> tuple[str, int] | None:
+    """``(tracker, sent)`` of an :func:`end_marker` (decoded JSON), or None if ``d`` is not one."""
+    if not (isinstance(d, dict) and d.get("end") is True and isinstance(d.get("tracker"), str)):
         return None
-    try:
-        d = json.loads(payload)
-    except (ValueError, TypeError, RecursionError):
+    sent = d.get("sent")
+    if isinstance(sent, bool) or not isinstance(sent, int) or sent < 0:
         return None
-    if isinstance(d, dict) and d.get("end") is True and isinstance(d.get("tracker"), str):
-        return d["tracker"]
-    return None
+    return d["tracker"], sent
 
 
 def parse_board(payload: bytes) -> tuple[str, list[Status]] | None:
