@@ -55,6 +55,9 @@ SYNC_TIMEOUT = 2.0  # [s] initial liveliness and catch-up queries
 RESUME_WINDOW = 1.0  # [s]
 #: query parameter of a re-sync's catch-up query: each member ends its answer with an end marker
 RESYNC_PARAMETER = "resync=1"
+#: a member known before a stall is waited for this long at most (it may have died while this one was cut
+#: off, its token gone unseen): then only the members the view shows alive must answer
+RESYNC_EXPECT_FOR = 5.0  # [s]
 #: a re-sync that came back void (link down at either end, a query failed) is tried again after this
 RESYNC_RETRY = 0.25  # [s]
 
@@ -111,6 +114,9 @@ class FleetMember:
         self._resync_running = False  # a re-sync worker is out (its answer comes as an event)
         self._resync_after = 0.0  # [s monotonic] no re-sync starts before (a void one is retried later)
         self._replay: list[tuple[str, tuple]] | None = None  # view events applied while it is out
+        #: members known before the stall / link loss and not seen leaving since: they must answer
+        self._resync_expect: set[str] | None = None
+        self._resync_since = 0.0  # [s monotonic] first attempt of the re-sync under way
         self._resynced: dict[str, RobotView] | None = None  # the fleet's view, for the policy to apply
 
     def _query_view(self, sink: Any = None) -> None:
@@ -398,6 +404,9 @@ class FleetMember:
         self._resync_wanted = False
         self._resync_running = True
         self._replay = []
+        if self._resync_expect is None:  # the first attempt of this re-sync: the members known until now
+            self._resync_expect = set(self.arbiter.live_trackers - {self.tracker_id})
+            self._resync_since = time.monotonic()
         threading.Thread(target=self._resync_worker, name=f"fleet-resync-{self.tracker_id}",
                          daemon=True).start()
 
@@ -414,11 +423,8 @@ class FleetMember:
                 self._query_view(sink=view)
                 members = {args[0] for kind, args in view if kind == "tracker_up"}
                 result = self._fleet_view(boards=True)
-                missing = members - result[3] - {self.tracker_id}
-                if self.tracker_id not in members or missing or (self._check_link and not self._linked()):
-                    log.info("re-sync incomplete (%s), trying again",
-                             f"no answer from {', '.join(sorted(missing))}" if missing
-                             else "the fleet's view is not complete yet")
+                if self.tracker_id not in members or (self._check_link and not self._linked()):
+                    log.info("re-sync incomplete (the fleet's view is not complete yet), trying again")
                     result = None
         except Exception as exc:  # noqa: BLE001 - a closing session; the loop tries again
             log.warning("re-sync with the fleet failed: %s", exc)
@@ -442,6 +448,18 @@ class FleetMember:
         self._released.clear()
         for kind, args in [*view, *replay]:
             self._apply_event(kind, args)
+        # every member known alive, now or before the stall (unless seen leaving), must have answered whole:
+        # right after a reconnection a query can reach only this session's own queryables
+        before = self._resync_expect or set()
+        if time.monotonic() - self._resync_since > RESYNC_EXPECT_FOR:
+            before = set()
+        missing = ((arb.live_trackers - {self.tracker_id}) | before) - result[3]
+        if missing:
+            log.info("re-sync incomplete (no whole answer from %s), trying again", ", ".join(sorted(missing)))
+            self._resync_wanted = True
+            self._resync_after = time.monotonic() + RESYNC_RETRY
+            return
+        self._resync_expect = None
         views = self._apply_view(*result[:3])
         self._resynced = views
         self.resyncs += 1
@@ -454,6 +472,8 @@ class FleetMember:
     def _apply_event(self, kind: str, args: tuple) -> None:
         if kind == "claim_down" and args[1] != self.tracker_id:
             self._released[args[0]] = time.monotonic()
+        if kind == "tracker_down" and self._resync_expect is not None:
+            self._resync_expect.discard(args[0])  # it left: no answer expected from it
         getattr(self.arbiter, kind)(*args)
 
     def _drain(self) -> None:
