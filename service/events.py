@@ -16,6 +16,7 @@ from typing import Any
 
 from process.ratelog import RateLimitedLog
 from service.errors import StorageFull
+from service.goals.delivery import Delivery
 from service.goals.owners import GoalOwners, Verdict
 from service.goals.pipeline import GoalPipeline
 from service.goals.states import ACTIVE_STATES
@@ -47,10 +48,13 @@ class LiveEvents:
         The live events published to the subscribers.
     settings : Settings
         ``pose_event_rate`` [1/s], ``max_robots``, ``max_trackers``, ``tracker_stats_ttl`` [s].
+    delivery : Delivery
+        A status the ownership rules take confirms a goal's reference or cancel, or shows a lost cancel.
     """
 
     def __init__(self, store: GoalStore, owners: GoalOwners, goals: GoalPipeline, traffic: Traffic, hub: Hub,
-                 settings: Settings) -> None:
+                 settings: Settings, delivery: Delivery) -> None:
+        self._delivery = delivery
         self._store = store
         self._owners = owners
         self._goals = goals
@@ -122,6 +126,7 @@ class LiveEvents:
                                    exc.detail)
                 changed = None
             self._owners.applied(gid, data["state"], changed is not None)
+            self._delivery.note_status(who, data, self._owners.ended_by_status)
             if data["state"] not in _ACTIVE:  # also for goals the service ended first (cancel, preempt)
                 self._progress.pop(gid, None)
                 self._progress_written.pop(gid, None)

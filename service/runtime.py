@@ -33,6 +33,8 @@ from service.api.schemas import (
 )
 from service.api.tickets import TicketBook
 from service.events import LiveEvents
+from service.goals.delivery import Delivery
+from service.goals.locks import RobotLocks
 from service.goals.owners import GoalOwners
 from service.goals.pipeline import GoalPipeline
 from service.goals.reconcile import Reconciler
@@ -95,12 +97,19 @@ class Runtime:
         self.traffic = Traffic(schedule, self.store, self.link, self.planner, self.maps, settings)
         self.owners = GoalOwners(self.link, self.store)
         self.metrics = Metrics(self._metric_source)
+        locks = RobotLocks()
+        # what is published counts once a tracker confirms it: references and cancels sent until then
+        self.delivery = Delivery(self.store, self.link, self.traffic, locks, self.owners.owner,
+                                 settings.reference_confirm_timeout)
         self.goals = GoalPipeline(self.store, self.link, self.planner, self.maps, self.traffic, self.metrics,
-                                  settings)
+                                  settings, locks, self.delivery)
         # goals active at the last stop: adopted, settled or aborted by the trackers' word
-        self.events = LiveEvents(self.store, self.owners, self.goals, self.traffic, self.hub, settings)
+        self.events = LiveEvents(self.store, self.owners, self.goals, self.traffic, self.hub, settings,
+                                 self.delivery)
         self.reconciler = Reconciler(self.store, self.link, self.owners, self.hub, self.events.apply_status,
-                                     settings.reconcile_window, settings.reconcile_period)
+                                     self.delivery.recancel, settings.reconcile_window,
+                                     settings.reconcile_period)
+        self.delivery.board = self.reconciler.board
         self.started = False
 
     @property
@@ -132,12 +141,14 @@ class Runtime:
         await asyncio.to_thread(self.link.transport.open)
         self.started = True
         self.goals.start()
+        self.delivery.start()
         await self.reconciler.start()
         self.retention.start()
 
     async def stop(self) -> None:
         await self.retention.stop()
         await self.goals.stop()
+        await self.delivery.stop()
         await self.reconciler.stop()
         self.started = False
         if self.transport is not None:
@@ -210,6 +221,7 @@ class Runtime:
         prog = self.events.progress(out["id"]) if out["state"] in _ACTIVE else None
         if prog is not None:
             out["progress"] = prog
+        out["cancel_pending"] = self.delivery.cancel_pending(out["id"])
         return GoalOut.model_validate(out)
 
     def _row(self, goal_id: str) -> dict[str, Any]:
@@ -238,36 +250,23 @@ class Runtime:
         return self.get_goal(await self.goals.submit(robot, body))
 
     async def cancel_goal(self, goal_id: str) -> GoalOut:
-        """Publish a cancel for the goal, whatever the log says, so the cart always stops.
+        """Publish a cancel for the goal, whatever the log says, so the cart always stops
+        (:meth:`service.goals.pipeline.GoalPipeline.cancel`).
 
         An active goal is marked canceled.  A goal the log has as ended is canceled too when its owner
-        still reports it running (a forged terminal status, :mod:`service.goals.owners`); only a goal that
-        truly ended per its owner answers :class:`~service.errors.GoalNotActive` (409).
+        still reports it running (a forged terminal status, :mod:`service.goals.owners`), or while an earlier
+        stop of it is not confirmed yet; only a goal that truly ended per its owner answers
+        :class:`~service.errors.GoalNotActive` (409).  The goal's ``cancel_pending`` says whether its
+        owner has confirmed the stop within ``cancel_confirm_wait`` s (the cancel is sent again until it
+        does).
 
-        The cancel is sent before anything is recorded: when the goal log is full the cart still stops,
-        and the answer is :class:`~service.errors.StorageFull` (507) saying the cancel was sent.
+        When the goal log is full the cancel is still sent (and followed) and the cart stops; the answer
+        is :class:`~service.errors.StorageFull` (507) saying the cancel was sent.
         """
         row = self._row(goal_id)
-        try:
-            await asyncio.to_thread(self.link.require().send_cancel, row["robot"], goal_id)
-        except Exception as exc:  # noqa: BLE001
-            raise errors.TransportUnavailable(f"cannot publish the cancel: {exc}") from exc
-        prog = self.events.progress(goal_id)
-        try:
-            if row["state"] in _ACTIVE:
-                self.store.transition(goal_id, "canceled", "CANCELED", "canceled by request", prog)
-            elif self.owners.live_goal(row["robot"]) == goal_id:
-                log.warning("goal %s was %s in the log but its owner still runs it: canceled",
-                            goal_id, row["state"])
-                self.store.override(goal_id, "canceled", "CANCELED",
-                                    "canceled by request (its owner still ran it)")
-            else:
-                raise errors.GoalNotActive(f"goal {goal_id} is already {row['state']}")
-        except errors.StorageFull as exc:
-            self.traffic.goal_ended(row["robot"], goal_id, "canceled")
-            raise errors.StorageFull(f"the cancel of goal {goal_id} was sent to its tracker (the cart "
-                                     f"stops), but recording it failed: {exc.detail}") from exc
-        self.traffic.goal_ended(row["robot"], goal_id, "canceled")
+        still_runs = self.owners.live_goal(row["robot"]) == goal_id
+        wait = self.settings.cancel_confirm_wait
+        await self.goals.cancel(row, self.events.progress(goal_id), still_runs, wait)
         return self.get_goal(goal_id)
 
     def trajectory(self, goal_id: str, dt: float) -> TrajectorySamples:

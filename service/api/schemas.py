@@ -381,6 +381,10 @@ class GoalOut(BaseModel):
     finished_at: float | None = Field(None, description="[s] UNIX time of the terminal state")
     progress: Progress | None = None
     trajectory: TrajectorySummary | None = None
+    cancel_pending: bool = Field(
+        False, description="the service ended the goal (a cancel, a preemption, TRACKER_UNCONFIRMED) but the "
+        "goal's owner has not confirmed the stop yet: its cart may still drive it, and the cancel is sent "
+        "again until the owner confirms it")
 
 
 class GoalPage(BaseModel):

@@ -152,6 +152,11 @@ class GoalOwners:
         if changed and state not in _ACTIVE:
             self._remember(self._ended, goal_id, self.clock())
 
+    def ended_by_status(self, goal_id: str) -> bool:
+        """Whether ``goal_id``'s terminal state in the log came from a status (its owner's word, or one
+        that rule 4 may find forged and reopen), not from the service itself (a cancel, a preemption)."""
+        return goal_id in self._ended
+
     def note_telemetry(self, robot: str, data: dict[str, Any]) -> tuple[bool, str | None]:
         """Take the telemetry (a decoded ``wire.payloads.Telemetry`` dict) of ``robot``.
 

@@ -43,9 +43,11 @@ from process.tasks import cancel_and_wait
 from service import errors
 from service.api.schemas import GoalIn
 from service.goals.checks import CheckedGoal, check_goal
+from service.goals.delivery import Delivery
+from service.goals.locks import RobotLocks
 from service.goals.plan import Plan, plan_goal, start_pose
 from service.goals.reference import check_t0, reference_payload
-from service.goals.states import GoalState
+from service.goals.states import ACTIVE_STATES, GoalState
 from service.goals.store import GoalStore
 from service.maps import MapStore
 from service.metrics import Metrics
@@ -61,6 +63,7 @@ from wire.states import Mode
 
 #: [s] a waiting goal whose robot has had no fresh pose (frozen, offline) this long fails POSE_STALE
 STRANDED_AFTER = 5.0
+_ACTIVE = frozenset(s.value for s in ACTIVE_STATES)
 
 #: reason of a goal that failed because it was re-timed past ``Settings.max_revisions``
 REVISION_LIMIT = "REVISION_LIMIT"
@@ -106,10 +109,14 @@ class GoalPipeline:
     metrics : Metrics
         Goals submitted and plan latencies.
     settings : Settings
+    locks : RobotLocks
+        A robot's lock, held while one of its goals is planned and published, or canceled.
+    delivery : Delivery
+        Follows what is published (a goal's reference, a cancel) until a tracker confirms it.
     """
 
     def __init__(self, store: GoalStore, link: Link, planner: Planner, maps: MapStore, traffic: Traffic,
-                 metrics: Metrics, settings: Settings) -> None:
+                 metrics: Metrics, settings: Settings, locks: RobotLocks, delivery: Delivery) -> None:
         self._store = store
         self._link = link
         self._planner = planner
@@ -117,7 +124,8 @@ class GoalPipeline:
         self._traffic = traffic
         self._metrics = metrics
         self._settings = settings
-        self._locks: dict[str, asyncio.Lock] = {}  # robot -> held while one of its goals is planned
+        self._locks = locks
+        self._delivery = delivery
         self._task: asyncio.Task | None = None
 
     # ---------------------------------------------------------------------------------------- submit
@@ -203,7 +211,7 @@ class GoalPipeline:
         return Encoded(goal_id, payload, _text(doc))
 
     def _lock(self, robot: str) -> asyncio.Lock:
-        return self._locks.setdefault(robot, asyncio.Lock())
+        return self._locks(robot)
 
     async def _plan(self, goal: CheckedGoal) -> Plan:
         """Plan ``goal`` from its robot's fresh pose, its latency recorded (path goals)."""
@@ -320,6 +328,7 @@ class GoalPipeline:
         except Exception as exc:  # noqa: BLE001 - any transport failure
             self._store.transition(rec.goal_id, GoalState.FAILED.value, "ZENOH_UNAVAILABLE", str(exc))
             raise errors.TransportUnavailable(f"cannot publish the reference: {exc}") from exc
+        self._delivery.published(rec.goal_id, rec.robot, rec.payload, rec.t0)  # until a tracker has it
 
     # ------------------------------------------------------------------------------------------ wait
 
@@ -354,6 +363,7 @@ class GoalPipeline:
                     transport.send_cancel(goal.robot, prev["id"])
                 except Exception:  # noqa: BLE001 - the cart keeps its reservation, it is still reserved
                     log.warning("could not stop %s's preempted goal %s", goal.robot, prev["id"])
+                self._delivery.expect_stop(prev["id"], goal.robot, GoalState.PREEMPTED.value)  # sent again
                 self._traffic.goal_ended(goal.robot, prev["id"], GoalState.PREEMPTED.value)
         self._traffic.add_waiting(Waiting(goal_id, goal, now, adm.blocking, detail))
         return goal_id
@@ -491,6 +501,10 @@ class GoalPipeline:
                 adm = await self._traffic.admit(w.goal, plan)
             except errors.GoalOccupied as exc:
                 adm = Admission(True, plan, time.time(), None, str(exc))
+            if not self._traffic.is_waiting(w.goal_id):  # canceled while it was admitted: never published
+                if not adm.waiting:
+                    self._traffic.unreserve(w.goal.robot, plan.start)
+                return
             if adm.waiting:
                 detail = f"waiting for traffic: {adm.detail}"
                 if detail != w.detail:
@@ -510,12 +524,83 @@ class GoalPipeline:
                     self._store.transition(w.goal_id, GoalState.FAILED.value, exc.code, exc.detail)
                     self._traffic.goal_ended(w.goal.robot, w.goal_id, GoalState.FAILED.value)
                 return
-            if self._traffic.take_waiting(w.goal_id) is None:  # canceled while it was encoded
+            if not self._store.start_waiting(w.goal_id, enc.text, plan.summary.model_dump(mode="json"),
+                                             adm.t0):  # no longer waiting in the log (canceled): never sent
+                self._traffic.take_waiting(w.goal_id)
+                self._traffic.unreserve(w.goal.robot, plan.start)
                 return
+            self._traffic.take_waiting(w.goal_id)
             self._traffic.published(w.goal_id, rev)
-            self._store.start_waiting(w.goal_id, enc.text, plan.summary.model_dump(mode="json"), adm.t0)
             self._traffic.named(w.goal.robot, w.goal_id)
             await self.publish(Recorded(w.goal_id, w.goal.robot, enc.payload, adm.t0, None))
+
+    # ---------------------------------------------------------------------------------------- cancel
+
+    async def cancel(self, row: dict[str, Any], progress: dict[str, Any] | None, still_runs: bool,
+                     wait: float) -> bool:
+        """Cancel the goal ``row`` (as read from the log); True once its owner confirmed the stop.
+
+        The log says ``canceled`` at once, before any await, so neither a retry nor a submission of the
+        robot publishes the goal after this (:meth:`retry` honours :meth:`GoalStore.start_waiting`).  The
+        cancel goes out at once when the robot's lock is taken (a newer goal of the robot being planned
+        must not delay the stop), and again under the lock, so it follows any reference of the robot
+        being published; :class:`~service.goals.delivery.Delivery` sends it again until the goal's owner
+        confirms it, and releases the cart's reservation then.
+
+        Parameters
+        ----------
+        row : dict
+            The goal as the log has it.
+        progress : dict or None
+            Its newest progress, recorded with the cancel.
+        still_runs : bool
+            Its owner's telemetry shows it running (a goal the log has as ended is canceled too).
+        wait : float
+            [s] how long to wait for the owner's confirmation.
+
+        Raises
+        ------
+        service.errors.GoalNotActive
+            The goal ended per its owner and no stop of it is pending (the cancel is sent anyway).
+        service.errors.TransportUnavailable
+            The service has no transport (not started).
+        """
+        transport = self._link.require()
+        gid, robot = row["id"], row["robot"]
+        published = not (row["state"] == GoalState.WAITING.value and self._traffic.revision(gid) is None)
+        full: errors.StorageFull | None = None
+        try:
+            if row["state"] in _ACTIVE:
+                self._traffic.forget(gid)  # off the waiting list: the retry sees it
+                self._store.transition(gid, GoalState.CANCELED.value, "CANCELED", "canceled by request",
+                                       progress)
+            elif still_runs:
+                log.warning("goal %s was %s in the log but its owner still runs it: canceled", gid,
+                            row["state"])
+                self._store.override(gid, GoalState.CANCELED.value, "CANCELED",
+                                     "canceled by request (its owner still ran it)")
+            elif not self._delivery.cancel_pending(gid):
+                try:
+                    await asyncio.to_thread(transport.send_cancel, robot, gid)
+                except Exception as exc:  # noqa: BLE001 - it ended anyway
+                    log.warning("could not send the cancel of %s's ended goal %s: %s", robot, gid, exc)
+                raise errors.GoalNotActive(f"goal {gid} is already {row['state']}")
+        except errors.StorageFull as exc:  # not recorded: the cart must stop all the same
+            full = exc
+        lock = self._lock(robot)
+        if lock.locked():
+            try:
+                await asyncio.to_thread(transport.send_cancel, robot, gid)
+            except Exception as exc:  # noqa: BLE001 - sent again under the lock, then followed
+                log.warning("could not send the cancel of %s's goal %s: %s", robot, gid, exc)
+        async with lock:
+            now = self._store.get(gid) or row
+            ended = now["state"] if now["state"] not in _ACTIVE else GoalState.CANCELED.value
+            await self._delivery.cancel(gid, robot, ended, published)
+        if full is not None:
+            raise errors.StorageFull(f"the cancel of goal {gid} was sent to its tracker (the cart stops), "
+                                     f"but recording it failed: {full.detail}") from full
+        return await self._delivery.wait_stopped(gid, wait)
 
     # ------------------------------------------------------------------------------------ life cycle
 

@@ -32,6 +32,10 @@ When (the *rounds*):
   or ``SERVICE_RESTART`` aborts still open to a tracker's word (a status dropped with no reconnection
   to notice).
 
+A goal the log holds ended by the service (canceled, preempted, failed: not by a tracker's status, which
+the ownership rules may reopen instead) that a tracker reports running lost its cancel: every round sends
+it again, followed until the owner confirms the stop (:meth:`service.goals.delivery.Delivery.recancel`).
+
 Without a way to query (an in-process :class:`~service.robots.transport.LocalTransport`) nothing can be
 learnt: the goals active at start are aborted at once.
 
@@ -152,12 +156,15 @@ class Counters:
     settled: int = 0  # active goals a tracker reported ended (recorded with its outcome and time)
     aborted: int = 0  # goals active at start that no tracker knew (SERVICE_RESTART)
     overridden: int = 0  # SERVICE_RESTART aborts a tracker's later report ended or reopened
+    recanceled: int = 0  # goals the log holds ended by the service that a tracker reported running
     bad_replies: int = 0
     reasons: dict[str, int] = field(default_factory=dict)  # rounds by trigger
 
 
 #: Applies a tracker's report as a live status would be: ``(robot, status dict)``.
 OnStatus = Callable[[str, dict], None]
+#: The goal boards' answer: every report, and the trackers that answered.
+Board = tuple[list[Status], set[str]]
 
 
 class Reconciler:
@@ -175,17 +182,22 @@ class Reconciler:
         The live events: a goal ended or reopened here is published there.
     on_status : callable
         Applies a report as a live status (the runtime's event handler: ownership, log, traffic).
+    recancel : callable
+        ``(robot, goal id)``: cancels again a goal the log holds ended by the service while a tracker
+        reports it running (:meth:`service.goals.delivery.Delivery.recancel`).
     window, period : float
         [s] the start window and the period of rounds while goals are active.
     """
 
     def __init__(self, store: GoalStore, link: Link, owners: GoalOwners, hub: Hub, on_status: OnStatus,
-                 window: float = DEFAULT_WINDOW, period: float = DEFAULT_PERIOD) -> None:
+                 recancel: Callable[[str, str], None], window: float = DEFAULT_WINDOW,
+                 period: float = DEFAULT_PERIOD) -> None:
         self._store = store
         self._link = link
         self._owners = owners
         self._hub = hub
         self._on_status = on_status
+        self._recancel = recancel
         self.window, self.period = window, period
         self.settled = False  # the start reconciliation is over
         self.counters = Counters()
@@ -326,13 +338,28 @@ class Reconciler:
         return row
 
     def _query(self) -> list[Status]:
-        """Every tracker's report (blocking: run in a thread)."""
+        """Every tracker's report (blocking: run in a thread); notes the trackers that answered."""
+        reports, self._answered = self._ask()
+        return reports
+
+    async def board(self) -> Board | None:
+        """Every tracker's report and the trackers that answered (one query), None when the transport
+        cannot be queried (the goal boards of :mod:`service.goals.delivery`)."""
+        if not self._can_query():
+            return None
+        return await asyncio.to_thread(self._ask)
+
+    def _ask(self) -> Board:
+        """Every tracker's report and the trackers that answered (blocking: run in a thread)."""
         t = self._link()
-        if hasattr(t, "goal_reports"):
-            return list(t.goal_reports())
+        if hasattr(t, "goal_reports"):  # an in-process transport: every live tracker answers, or none (None)
+            reports = t.goal_reports()
+            if reports is None:
+                return [], set()
+            return list(reports), set(t.trackers()) | {st.tracker for st in reports}
         session = getattr(t, "session", None)
         if session is None:
-            return []
+            return [], set()
         import zenoh
 
         keys = t.keys
@@ -352,8 +379,7 @@ class Reconciler:
                 continue
             if tracker is not None:
                 answered.add(tracker)
-        self._answered = answered
-        return out
+        return out, answered
 
     async def round(self, trigger: str) -> dict[str, Status]:
         """Ask every tracker once and apply the reports to the active goals; returns the chosen reports."""
@@ -371,6 +397,9 @@ class Reconciler:
                 self._pending.discard(gid)
                 if gid in self._restarted and row["reason"] == RESTART:
                     self._override(gid, st, bool(may_report(st.robot, st.tracker)))
+                elif st.state in _ACTIVE and not self._owners.ended_by_status(gid):
+                    c.recanceled += 1  # ended by the service, yet a tracker runs it: a lost cancel
+                    self._recancel(st.robot, gid)
                 continue
             if st.state == row["state"] and gid in self._bound:
                 continue

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Path, Query, status
+from fastapi import APIRouter, Depends, Path, Query, Response, status
 
 from service.api.bodies import JsonBodyRoute
 from service.api.dependencies import RuntimeDep, read_access, require_token
@@ -95,11 +95,23 @@ async def list_goals(
     "/goals/{goal_id}",
     response_model=GoalOut,
     dependencies=[Depends(require_token)],
-    responses={**_ERR, 409: {"model": ErrorOut, "description": "GOAL_NOT_ACTIVE"}, **_FULL},
+    responses={
+        **_ERR,
+        202: {"model": GoalOut, "description": "canceled in the log, but the goal's owner has not confirmed "
+              "the stop yet (`cancel_pending` true): the cancel is sent again until it does"},
+        409: {"model": ErrorOut, "description": "GOAL_NOT_ACTIVE"},
+        **_FULL,
+    },
     summary="Cancel a goal (the cart stops smoothly)",
 )
-async def cancel_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()]) -> GoalOut:
-    return await rt.cancel_goal(goal_id)
+async def cancel_goal(rt: RuntimeDep, goal_id: Annotated[GoalId, Path()], response: Response) -> GoalOut:
+    """Cancel the goal: 200 once the goal's owner (the tracker that claims the robot) confirmed the stop
+    within a short wait (`cancel_confirm_wait`), else 202 with `cancel_pending` true; the service sends the
+    cancel again until the owner confirms it (`GET` shows `cancel_pending` until then)."""
+    goal = await rt.cancel_goal(goal_id)
+    if goal.cancel_pending:
+        response.status_code = status.HTTP_202_ACCEPTED
+    return goal
 
 
 @router.get(
