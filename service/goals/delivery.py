@@ -16,10 +16,10 @@ sent meanwhile, and when it comes back it drives on the goal it had.  So nothing
   stops re-sending (warned, counted) and releases the reservation; reconciliation still re-cancels a goal a
   tracker reports running (:meth:`Delivery.recancel`).
 - **A goal's first reference** (:meth:`Delivery.published`) is confirmed by any status of the goal from a
-  tracker that speaks for the robot, or by the goal on such a tracker's board.  Until then it is published
-  again (the same bytes, under the robot's lock, only while the goal is still its robot's newest and
-  ``accepted``, and only while its start is within :data:`~service.goals.reference.T0_PAST_MAX` s: a tracker
-  refuses an older one).  Unconfirmed ``reference_confirm_timeout`` s after it was first published, the goal
+  tracker that speaks for the robot, or by the goal on such a tracker's board.  When such a tracker answers
+  without it, or a tracker appears, it is published again (the same bytes, under the robot's lock, only
+  while the goal is still its robot's newest and ``accepted``, and only while its start is within
+  :data:`~service.goals.reference.T0_PAST_MAX` s: a tracker refuses an older one).  Unconfirmed ``reference_confirm_timeout`` s after it was first published, the goal
   fails :data:`TRACKER_UNCONFIRMED` and a cancel follows it as above (its reservation kept until the cancel
   is confirmed: a tracker may still have it).
 
@@ -74,6 +74,7 @@ class _Pending:
     payload: bytes = b""  # (references) the encoded reference
     t0: float = 0.0  # (references) [s UNIX] its start
     deadline: float = math.inf  # (references) [s monotonic] unconfirmed past it: TRACKER_UNCONFIRMED
+    lost: bool = False  # (references) a tracker that speaks for the robot answered without it, or appeared
     done: asyncio.Event = field(default_factory=asyncio.Event)  # (cancels) set once confirmed
 
 
@@ -304,6 +305,8 @@ class Delivery:
             if any(self._speaks(e.robot, st.tracker, gid) for st in by_goal.get(gid, [])):
                 self._refs.pop(gid, None)
                 self.counters.references_confirmed += 1
+            elif any(self._speaks(e.robot, t, gid) for t in answered):
+                e.lost = True  # its tracker answers without it: the put went nowhere
         for gid, e in list(self._cancels.items()):
             mine = by_goal.get(gid, [])
             if any(st.state in _ACTIVE for st in mine):
@@ -334,9 +337,11 @@ class Delivery:
         now = self.clock()
         t = self._link()
         seen = set(t.trackers()) if t is not None else set()
-        if seen - self._trackers:  # a tracker (re)appeared: it may have missed every cancel
+        if seen - self._trackers:  # a tracker (re)appeared: it may have missed every cancel and reference
             for e in self._cancels.values():
                 e.due = now
+            for e in self._refs.values():
+                e.due, e.lost = now, True
         self._trackers = seen
         for e in list(self._cancels.values()):
             if now - e.since >= CANCEL_GIVE_UP:
@@ -366,7 +371,8 @@ class Delivery:
                 await self._unconfirmed(e)
             elif e.due <= now:
                 e.due, e.delay = now + e.delay, min(2.0 * e.delay, REFERENCE_RETRY_MAX)
-                if time.time() - e.t0 < T0_PAST_MAX:
+                if e.lost and time.time() - e.t0 < T0_PAST_MAX:
+                    e.lost = False
                     await self._republish(e)
 
     async def run(self) -> None:

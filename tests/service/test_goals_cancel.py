@@ -28,7 +28,12 @@ from fastapi.testclient import TestClient
 from harness import wait_until
 from service.api.app import create_app
 from service.api.dependencies import get_runtime
-from service.goals.delivery import CANCEL_RETRY_FIRST, CANCEL_RETRY_MAX, REFERENCE_RETRY_FIRST
+from service.goals.delivery import (
+    CANCEL_RETRY_FIRST,
+    CANCEL_RETRY_MAX,
+    REFERENCE_RETRY_FIRST,
+    REFERENCE_RETRY_MAX,
+)
 from service.planning import InlinePlanner
 from service.robots.transport import LocalTransport
 from service.runtime import Runtime
@@ -47,7 +52,7 @@ ON_PATH = (1.5, 1.5, 0.0)  # halfway along cart2's way: cart3's goal there waits
 DEADLINE = 10.0  # [s] any wait on the loop
 CONFIRM_WAIT = 0.3  # [s] DELETE waits this long for the owner's word
 TRK = "trk"
-CONFIRM_TIMEOUT = 1.5  # [s] of the delivery's clock: a reference unconfirmed this long fails
+CONFIRM_TIMEOUT = 5.0  # [s] of the delivery's clock: a reference unconfirmed this long fails
 
 
 class Clock:
@@ -309,7 +314,11 @@ def test_a_reference_no_tracker_confirms_is_sent_again_then_fails_tracker_unconf
     with in_process(tmp_path, reference_confirm_timeout=CONFIRM_TIMEOUT) as app:
         gid = app.post("cart1", (2.0, -1.0, 0.0))["id"]
         app.advance(REFERENCE_RETRY_FIRST)
+        assert len(app.sent(gid)) == 1  # nobody answers: nothing tells it was lost
+        app.transport.board = []  # its tracker answers, without the goal: the put was lost
+        app.advance(REFERENCE_RETRY_MAX)
         wait_until(lambda: len(app.sent(gid)) == 2, DEADLINE, 0.01, "the reference published again")
+        app.transport.board = None
         refs = app.sent(gid)
         assert all(isinstance(m, Reference) and m == refs[0] for m in refs)  # the same reference
         assert app.goal(gid)["state"] == "accepted"

@@ -157,9 +157,11 @@ def test_delete_always_publishes_a_cancel_and_stops_a_goal_the_owner_still_runs(
     app.status("b1", gid, "succeeded", "trk")  # forged, not yet contradicted
     app.telemetry("b1", gid, "executing", "trk")  # the owner's wire: still running it
     r = app.client.delete(f"/v1/goals/{gid}", headers=AUTH)
-    assert r.status_code == 200, r.text
+    assert r.status_code == 202, r.text  # the owner has not confirmed the stop (yet)
     assert r.json()["state"] == "canceled" and r.json()["reason"] == "CANCELED", r.text
-    assert app.cancels(gid) == 1
+    assert r.json()["cancel_pending"] is True and app.cancels(gid) >= 1
+    app.status("b1", gid, "canceled", "trk")  # it does now
+    assert app.client.get(f"/v1/goals/{gid}", headers=AUTH).json()["cancel_pending"] is False
     # a goal that truly ended per its owner: 409, and the cancel goes out anyway
     gid2 = app.goal("b1")
     app.status("b1", gid2, "executing", "trk")

@@ -94,12 +94,13 @@ def _accepted(svc: App, body: dict) -> tuple[dict, Reference]:
     r = svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH)
     assert r.status_code == 202, r.text
     g = r.json()
-    assert len(svc.transport.sent) == sent + 1
-    robot, ref = svc.transport.sent[-1]
+    mine = [(robot, m) for robot, m in svc.transport.sent[sent:] if m.goal_id == g["id"]]
+    assert len(mine) == 1, mine  # (the earlier goals' cancels are still sent: no tracker confirms them)
+    robot, ref = mine[0]
     assert robot == "b2" and isinstance(ref, Reference) and ref.goal_id == g["id"]
     stored = svc.client.get(f"/v1/goals/{g['id']}", headers=AUTH).json()
     assert stored["trajectory"] == g["trajectory"]  # the record shows what the answer showed
-    assert svc.client.delete(f"/v1/goals/{g['id']}", headers=AUTH).status_code == 200
+    assert svc.client.delete(f"/v1/goals/{g['id']}", headers=AUTH).status_code == 202  # no tracker confirms
     return g, ref
 
 
