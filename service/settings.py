@@ -91,7 +91,7 @@ class Settings(BaseSettings):
     pose_stale_after: float = Field(2.0, gt=0.0, le=3600.0)  # [s] a pose older than this cannot start a plan
     # what is published counts once a tracker confirms it (service.goals.delivery)
     reference_confirm_timeout: float = Field(10.0, gt=0.0, le=600.0)  # [s] then TRACKER_UNCONFIRMED
-    cancel_confirm_wait: float = Field(1.0, ge=0.0, le=30.0)  # [s] DELETE waits this long for the owner's word
+    cancel_confirm_wait: float = Field(1.0, ge=0.0, le=30.0)  # [s] DELETE waits for the owner's word
     default_tolerance: tuple[float, float] = DEFAULT_TOLERANCE  # [m, rad]
 
     # HTTP limits (service.api.guard, before any route runs)

@@ -19,9 +19,10 @@ sent meanwhile, and when it comes back it drives on the goal it had.  So nothing
   tracker that speaks for the robot, or by the goal on such a tracker's board.  When such a tracker answers
   without it, or a tracker appears, it is published again (the same bytes, under the robot's lock, only
   while the goal is still its robot's newest and ``accepted``, and only while its start is within
-  :data:`~service.goals.reference.T0_PAST_MAX` s: a tracker refuses an older one).  Unconfirmed ``reference_confirm_timeout`` s after it was first published, the goal
-  fails :data:`TRACKER_UNCONFIRMED` and a cancel follows it as above (its reservation kept until the cancel
-  is confirmed: a tracker may still have it).
+  :data:`~service.goals.reference.T0_PAST_MAX` s: a tracker refuses an older one).  Unconfirmed
+  ``reference_confirm_timeout`` s after it was first published, the goal fails :data:`TRACKER_UNCONFIRMED`
+  and a cancel follows it as above (its reservation kept until the cancel is confirmed: a tracker may still
+  have it).
 
 A goal's status carries no revision, so a later revision of a goal already confirmed is not followed here.
 
@@ -352,7 +353,8 @@ class Delivery:
                 if e.release:
                     self._traffic.goal_ended(e.robot, e.goal_id, e.ended)
         self.counters.steps += 1
-        due = [e for e in [*self._cancels.values(), *self._refs.values()] if e.due <= now or e.deadline <= now]
+        due = [e for e in [*self._cancels.values(), *self._refs.values()]
+               if e.due <= now or e.deadline <= now]
         ask, self._ask = self._ask and bool(self._cancels), False
         if not due and not ask:
             return

@@ -265,7 +265,8 @@ def test_valid_goal_is_accepted_recorded_and_sent(svc: App, body: dict):
     stored = svc.client.get(f"/v1/goals/{g['id']}", headers=AUTH).json()
     assert stored["law"] == law and stored["limits"] == body.get("limits")
     assert svc.client.delete(f"/v1/goals/{g['id']}", headers=AUTH).json()["state"] == "canceled"
-    assert any(robot == "b2" and isinstance(m, Cancel) and m.goal_id == g["id"] for robot, m in svc.transport.sent)
+    sent = svc.transport.sent
+    assert any(robot == "b2" and isinstance(m, Cancel) and m.goal_id == g["id"] for robot, m in sent)
 
 
 def test_a_goal_preempts_the_previous_one_in_the_log(svc: App):

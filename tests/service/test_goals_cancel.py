@@ -224,7 +224,7 @@ def test_a_cancel_landing_while_a_waiting_goals_reference_is_sent_follows_it(tmp
         app.transport.gate.set()
         done.result(DEADLINE)
         kinds = [type(m) for m in app.sent(gid)]
-        assert Reference in kinds and kinds[-1] is Cancel, kinds  # the last word the tracker gets is the cancel
+        assert Reference in kinds and kinds[-1] is Cancel, kinds  # the tracker's last word is the cancel
 
 
 def test_delete_answers_202_cancel_pending_until_the_owner_confirms_and_the_cancel_is_sent_again(tmp_path):

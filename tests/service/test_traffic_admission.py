@@ -337,7 +337,7 @@ def test_a_goal_waiting_in_place_can_be_canceled_and_its_cart_is_told(tmp_path):
         gid = _wait_in_place_for_good(app)
         assert not any(isinstance(m, Cancel) for m in _sent(app, gid))  # positive control
         c = app.client.delete(f"/v1/goals/{gid}", headers=AUTH)
-        assert c.status_code == 202 and c.json()["state"] == "canceled", c.text  # its tracker has not confirmed
+        assert c.status_code == 202 and c.json()["state"] == "canceled", c.text  # unconfirmed
         assert c.json()["cancel_pending"] is True
         assert isinstance(_sent(app, gid)[-1], Cancel)  # its tracker stops the standing revision
         assert app.client.get("/v1/traffic", headers=AUTH).json()["waiting"] == []
@@ -440,7 +440,8 @@ def test_a_canceled_goal_leaves_no_mark_on_the_next_region(tmp_path, monkeypatch
         app.transport.announce_tracker("trk")  # the tracker that speaks for cart3 (goals.owners)
         app.transport.claim("cart3", "trk")
         _status(app, "cart3", first["id"], "executing")  # its tracker runs it
-        assert app.client.delete(f"/v1/goals/{first['id']}", headers=AUTH).status_code == 202  # not yet confirmed
+        r = app.client.delete(f"/v1/goals/{first['id']}", headers=AUTH)
+        assert r.status_code == 202  # not yet confirmed
         _status(app, "cart3", first["id"], "canceled")
         pose = {"t": time.time(), "x": 0.0, "y": 2.0, "theta": 0.0}
         app.runtime.events.on_event("pose", "cart3", pose)
