@@ -269,7 +269,9 @@ def cmd_cancel(args: argparse.Namespace) -> int:
     with _client(args) as api:
         goal = api.cancel(args.goal_id)
     reason = f" ({goal.reason})" if goal.reason else ""
-    print(f"goal {goal.id} {goal.state}{reason}")
+    pending = ("; stop not confirmed by its tracker yet (cancel_pending): the service keeps sending the "
+               "cancel") if goal.cancel_pending else ""
+    print(f"goal {goal.id} {goal.state}{reason}{pending}")
     return EXIT_OK
 
 

@@ -104,7 +104,8 @@ async function sendGoal(robot, pose, mode) {
 async function cancelGoal(id) {
   try {
     const g = await api("DELETE", `/v1/goals/${encodeURIComponent(id)}`);
-    say(`goal ${shortId(id)} ${g && g.state ? g.state : "canceled"}`);
+    const pending = g && g.cancel_pending ? " (stop not confirmed by its tracker yet: cancel pending)" : "";
+    say(`goal ${shortId(id)} ${g && g.state ? g.state : "canceled"}${pending}`, Boolean(pending));
     pollGoals();
   } catch (e) { say(`cancel failed: ${e.message}`, true); }
 }

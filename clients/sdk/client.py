@@ -207,7 +207,12 @@ class _Routes:
         return self._call(_Request("GET", "/v1/goals", GoalPage.from_json, params=params))
 
     def cancel(self, goal_id: str) -> Goal:
-        """``DELETE /v1/goals/{id}``: cancel the goal; the cart stops smoothly."""
+        """``DELETE /v1/goals/{id}``: cancel the goal; the cart stops smoothly.
+
+        The goal comes back ``canceled``.  When its tracker has not confirmed the stop yet (the service
+        answered 202), :attr:`Goal.cancel_pending` is True: the cart may still be driving, and the service
+        sends the cancel again until the tracker confirms it (poll :meth:`get_goal` until
+        :attr:`Goal.stopped`)."""
         return self._call(_Request("DELETE", f"/v1/goals/{_q(goal_id)}", Goal.from_json))
 
     def trajectory(self, goal_id: str, *, dt: float | None = None) -> TrajectorySamples:

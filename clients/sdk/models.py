@@ -127,12 +127,20 @@ class Goal:
     updated_at: float | None = None  # [s] UNIX
     finished_at: float | None = None  # [s] UNIX
     trajectory: dict[str, Any] | None = None  # summary of the planned trajectory
+    #: the service ended the goal (a cancel: ``DELETE`` answered 202) but its tracker has not confirmed the
+    #: stop yet: the cart may still be driving it; the service sends the cancel again until it does
+    cancel_pending: bool = False
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def terminal(self) -> bool:
         """True once the goal can no longer change."""
         return isinstance(self.state, GoalState) and self.state.terminal
+
+    @property
+    def stopped(self) -> bool:
+        """True once the goal is over and its tracker confirmed it (no cancel pending)."""
+        return self.terminal and not self.cancel_pending
 
     @property
     def planning(self) -> dict[str, Any] | None:
@@ -161,6 +169,7 @@ class Goal:
             updated_at=_float(_first(d, "updated_at", "updated")),
             finished_at=_float(_first(d, "finished_at", "ended_at", "finished")),
             trajectory=d.get("trajectory") if isinstance(d.get("trajectory"), dict) else None,
+            cancel_pending=d.get("cancel_pending") is True,
             raw=d,
         )
 

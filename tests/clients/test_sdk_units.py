@@ -254,3 +254,15 @@ def test_planning_options_reach_the_service_and_come_back_in_the_goal(service_sd
     with pytest.raises(InvalidRequest) as ei:
         api.park("cart1", (1.0, 0.0, 0.0), timing="cc")
     assert ei.value.status == 422 and ei.value.field == "timing"
+
+
+def test_a_cancel_no_tracker_confirms_comes_back_pending(service_sdk):
+    """No tracker in process: the service answers 202, and the SDK says the stop is not confirmed."""
+    api = service_sdk
+    g = api.park("cart1", (1.0, 0.5, 0.0))
+    c = api.cancel(g.id)
+    assert c.state == GoalState.CANCELED and c.terminal
+    assert c.cancel_pending and not c.stopped
+    assert api.get_goal(g.id).cancel_pending
+    done = Goal.from_json({"id": "g", "robot": "r", "state": "canceled", "cancel_pending": False})
+    assert done.stopped and not done.cancel_pending  # control: a confirmed stop
