@@ -29,7 +29,8 @@ def bare(hub: str, tmp_path_factory) -> Service:
     svc = None
     try:
         svc = start_service(
-            "service-bare", hub, tmp_path_factory.mktemp("bare") / "goals.sqlite3", extra=["--prefix", PREFIX]
+            "service-bare", hub, tmp_path_factory.mktemp("bare") / "goals.sqlite3", extra=["--prefix", PREFIX],
+            env={"REFCART_REFERENCE_CONFIRM_TIMEOUT": "600"},  # no tracker: goals stay accepted
         )
         wait_robots(svc, ["b1", "b2"])
         yield svc
@@ -90,10 +91,12 @@ def test_goal_accepted_listed_cancelled_and_errors_mapped(bare: Service):
         assert page2["items"][0]["id"] != g2["id"]
         pre = c.get("/v1/goals", params={"state": "preempted"}).json()
         assert all(i["state"] == "preempted" for i in pre["items"]) and pre["total"] >= 1
-        # cancel, then cancel again
+        # cancel (no tracker confirms the stop: 202 cancel_pending), then again (still pending: sent again)
         r = c.delete(f"/v1/goals/{g2['id']}")
-        assert r.status_code == 200 and r.json()["state"] == "canceled"
+        assert r.status_code == 202 and r.json()["state"] == "canceled" and r.json()["cancel_pending"], r.text
         r = c.delete(f"/v1/goals/{g2['id']}")
+        assert r.status_code == 202 and r.json()["cancel_pending"], r.text
+        r = c.delete(f"/v1/goals/{g['id']}")  # preempted, and no stop of it pending
         assert r.status_code == 409 and r.json()["code"] == "GOAL_NOT_ACTIVE"
         assert c.get("/v1/robots/b1").json()["current_goal"] is None
         # unknown things

@@ -37,7 +37,8 @@ def test_goal_log_after_restart(hub: str, tmp_path: Path):
     )
     svc = None
     try:
-        svc = start_service("service-restart-1", hub, db, extra=["--prefix", PREFIX])
+        svc = start_service("service-restart-1", hub, db, extra=["--prefix", PREFIX],
+                            env={"REFCART_REFERENCE_CONFIRM_TIMEOUT": "600"})  # no tracker: it stays accepted
         wait_robots(svc, ["r1", "r2"])
         with svc.client() as c:
             done = c.post("/v1/robots/r1/goals", json={"pose": [1.0, 0.0, 0.0]}).json()
