@@ -29,8 +29,8 @@ def bare(hub: str, tmp_path_factory) -> Service:
     svc = None
     try:
         svc = start_service(
-            "service-bare", hub, tmp_path_factory.mktemp("bare") / "goals.sqlite3", extra=["--prefix", PREFIX],
-            env={"REFCART_REFERENCE_CONFIRM_TIMEOUT": "600"},  # no tracker: goals stay accepted
+            "service-bare", hub, tmp_path_factory.mktemp("bare") / "goals.sqlite3",
+            extra=["--prefix", PREFIX], env={"REFCART_REFERENCE_CONFIRM_TIMEOUT": "600"},  # no tracker
         )
         wait_robots(svc, ["b1", "b2"])
         yield svc

@@ -12,6 +12,7 @@ import time
 import httpx
 import pytest
 
+from harness import wait_until
 from harness.service import Service
 from wire.states import TERMINAL_STATES
 
@@ -169,7 +170,10 @@ def test_cancel_stops_the_cart(fleet: Service):
             time.sleep(0.1)
         assert abs(robot(fleet, "cart2")["pose"]["v"]) >= 0.1, "cart2 never got moving"
         r = c.delete(f"/v1/goals/{g['id']}")
-        assert r.status_code == 200 and r.json()["state"] == "canceled" and r.json()["reason"] == "CANCELED"
+        assert r.status_code in (200, 202) and r.json()["state"] == "canceled", r.text  # 202: not confirmed yet
+        assert r.json()["reason"] == "CANCELED" and r.json()["cancel_pending"] == (r.status_code == 202)
+        wait_until(lambda: not c.get(f"/v1/goals/{g['id']}").json()["cancel_pending"], 10, 0.1,
+                   "the tracker confirming the stop")
         # the cart stops (smoothly: within the tracker's deceleration bound) and stays canceled
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:

@@ -227,7 +227,7 @@ def delete_stops_the_cart(svc: Service, stranger, robot: str, gid: str) -> dict:
     with Recorder(stranger, KEYS.pose(robot)) as poses:
         t_del = time.time()
         r = httpx.delete(svc.base + f"/v1/goals/{gid}", headers=svc.auth, timeout=10.0)
-        assert r.status_code == 200, r.text
+        assert r.status_code in (200, 202), r.text  # 202: the tracker has not confirmed the stop yet
         assert r.json()["state"] == "canceled", r.json()
 
         def at_rest() -> bool:
