@@ -130,6 +130,7 @@ class Delivery:
         self._refs: OrderedDict[str, _Pending] = OrderedDict()
         self._trackers: set[str] = set()
         self._ask = False  # ask the boards at the next step (a cancel was just sent)
+        self._last_step = -math.inf  # [s monotonic] the previous step
         self._wake: asyncio.Event | None = None
         self._task: asyncio.Task | None = None
         self.counters = Counters()
@@ -342,8 +343,10 @@ class Delivery:
             for e in self._cancels.values():
                 e.due = now
             for e in self._refs.values():
-                e.due, e.lost = now, True
+                if e.since <= self._last_step:  # sent before it appeared (a later one: the boards tell)
+                    e.due, e.lost = now, True
         self._trackers = seen
+        self._last_step = now
         for e in list(self._cancels.values()):
             if now - e.since >= CANCEL_GIVE_UP:
                 self._cancels.pop(e.goal_id, None)

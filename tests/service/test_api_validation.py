@@ -164,8 +164,13 @@ GOOD_GOALS = [
 ]
 
 
+def _references(svc: App) -> list[tuple[str, Reference]]:
+    """The references sent so far (the cancels of earlier goals are sent again: no tracker confirms them)."""
+    return [(robot, m) for robot, m in svc.transport.sent if isinstance(m, Reference)]
+
+
 def _assert_refused(svc: App, send, field: str) -> None:
-    before, sent = svc.total(), len(svc.transport.sent)
+    before, sent = svc.total(), len(_references(svc))
     r = send()
     assert r.status_code == 422, r.text
     d = r.json()
@@ -174,7 +179,7 @@ def _assert_refused(svc: App, send, field: str) -> None:
     assert any(f == field or f.startswith(field + ".") for f in fields), (field, d)
     assert field in d["detail"] or d["code"] == "LAW_INVALID"
     assert svc.total() == before  # nothing recorded
-    assert len(svc.transport.sent) == sent  # nothing sent to the tracker
+    assert len(_references(svc)) == sent  # nothing sent to the tracker
     assert svc.client.get("/v1/robots/b2", headers=AUTH).json()["current_goal"] is None
 
 
@@ -208,7 +213,7 @@ def test_a_duplicated_json_key_is_422_naming_it(svc: App, text: str, field: str,
     _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
     r = svc.client.post("/v1/robots/b2/goals", content=once, headers=headers)  # positive control
     assert r.status_code == 202, r.text
-    assert svc.client.delete(f"/v1/goals/{r.json()['id']}", headers=AUTH).status_code == 200
+    assert svc.client.delete(f"/v1/goals/{r.json()['id']}", headers=AUTH).status_code == 202  # no tracker
 
 
 def test_a_duplicated_key_in_a_map_is_422_and_the_map_stays(tmp_path: Path):
@@ -230,7 +235,7 @@ def test_every_route_with_a_body_refuses_duplicated_keys(svc: App):
                  if "requestBody" in op]
     assert {("POST", "/v1/robots/{robot}/goals"), ("PUT", "/v1/map")} <= set(with_body)
     headers = {**AUTH, "Content-Type": "application/json"}
-    before, sent = svc.total(), len(svc.transport.sent)
+    before, sent = svc.total(), len(_references(svc))
     for method, path in with_body:
         url = re.sub(r"\{[^}]+\}", "b2", path)
         r = svc.client.request(method, url, content='{"twice": 1, "twice": 2}', headers=headers)
@@ -238,7 +243,7 @@ def test_every_route_with_a_body_refuses_duplicated_keys(svc: App):
         assert r.json()["errors"][0]["field"] == "twice" and "duplicate key" in r.json()["detail"], r.text
         r = svc.client.request(method, url, content='{"twice": 1}', headers=headers)  # positive control
         assert r.status_code == 422 and "duplicate" not in r.json()["detail"], (method, path, r.text)
-    assert svc.total() == before and len(svc.transport.sent) == sent
+    assert svc.total() == before and len(_references(svc)) == sent
 
 
 def _label(body: dict) -> str:
@@ -248,14 +253,14 @@ def _label(body: dict) -> str:
 
 @pytest.mark.parametrize("body", GOOD_GOALS, ids=[_label(b) for b in GOOD_GOALS])
 def test_valid_goal_is_accepted_recorded_and_sent(svc: App, body: dict):
-    before, sent = svc.total(), len(svc.transport.sent)
+    before, sent = svc.total(), len(_references(svc))
     r = svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH)
     assert r.status_code == 202, r.text
     g = r.json()
     assert g["state"] == "accepted" and g["robot"] == "b2" and g["mode"] == body.get("mode", "path")
     assert svc.total() == before + 1
-    assert len(svc.transport.sent) == sent + 1
-    robot, ref = svc.transport.sent[-1]
+    assert len(_references(svc)) == sent + 1
+    robot, ref = _references(svc)[-1]
     law = {"gains": {}, **body["law"]} if "law" in body else None  # omitted gains: the law's defaults
     assert robot == "b2" and isinstance(ref, Reference) and ref.goal_id == g["id"]
     assert ref.goal == pytest.approx(tuple(body["pose"])) and ref.law == law
@@ -456,7 +461,7 @@ def test_bad_tokens_never_lock_out_the_holder(tmp_path: Path):
         assert c.get(f"/v1/goals/{goal}", headers=AUTH).status_code == 200
         assert c.get("/v1/goals", headers=bad).status_code == 429  # still throttled in between
         r = c.delete(f"/v1/goals/{goal}", headers=AUTH)
-        assert r.status_code == 200 and r.json()["state"] == "canceled", r.text
+        assert r.status_code == 202 and r.json()["state"] == "canceled", r.text  # no tracker to confirm it
         assert app.transport.sent and isinstance(app.transport.sent[-1][1], Cancel)
 
 

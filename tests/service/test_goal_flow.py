@@ -170,7 +170,7 @@ def test_cancel_stops_the_cart(fleet: Service):
             time.sleep(0.1)
         assert abs(robot(fleet, "cart2")["pose"]["v"]) >= 0.1, "cart2 never got moving"
         r = c.delete(f"/v1/goals/{g['id']}")
-        assert r.status_code in (200, 202) and r.json()["state"] == "canceled", r.text  # 202: not confirmed yet
+        assert r.status_code in (200, 202) and r.json()["state"] == "canceled", r.text  # 202: unconfirmed
         assert r.json()["reason"] == "CANCELED" and r.json()["cancel_pending"] == (r.status_code == 202)
         wait_until(lambda: not c.get(f"/v1/goals/{g['id']}").json()["cancel_pending"], 10, 0.1,
                    "the tracker confirming the stop")
