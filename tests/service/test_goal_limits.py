@@ -171,7 +171,7 @@ def test_a_reference_over_the_duration_cap_is_refused_before_the_worker_samples_
     with in_process(tmp_path, planner=pool, robots=("b1",)) as a:
         r = a.post("b1", far)  # positive control: the same path at the default limits
         assert r.status_code == 202, r.text
-        assert a.client.delete(f"/v1/goals/{r.json()['id']}", headers=AUTH).status_code == 200
+        assert a.client.delete(f"/v1/goals/{r.json()['id']}", headers=AUTH).status_code == 202  # unconfirmed
         (pid,) = pool.worker_pids()
         peak = _peak_rss(pid)  # [kB]
         r = a.post("b1", far, limits=dict(FLOORS))
