@@ -206,9 +206,9 @@ def test_a_cancel_landing_while_a_waiting_goal_is_admitted_never_sees_it_publish
         wait_until(lambda: left.is_set() and app.idle("cart3"), DEADLINE, 0.01, "the retry done")
         assert not any(isinstance(m, Reference) for m in app.sent(gid)), app.sent(gid)
         assert app.goal(gid)["state"] == "canceled"
-        assert out.state == "canceled" and not out.cancel_pending  # never published: nothing to stop
         res = app.runtime.traffic.reservation("cart3")
         assert res is None or res.kind == ReservationKind.IDLE, res  # what the admission reserved is gone
+        assert out.state == "canceled" and not out.cancel_pending  # never published: nothing to stop
 
 
 def test_a_cancel_landing_while_a_waiting_goals_reference_is_sent_follows_it(tmp_path):
@@ -223,6 +223,7 @@ def test_a_cancel_landing_while_a_waiting_goals_reference_is_sent_follows_it(tmp
         wait_until(lambda: app.goal(gid)["state"] == "canceled", DEADLINE, 0.01, "the cancel in the log")
         app.transport.gate.set()
         done.result(DEADLINE)
+        wait_until(lambda: app.idle("cart3"), DEADLINE, 0.01, "the retry done")
         kinds = [type(m) for m in app.sent(gid)]
         assert Reference in kinds and kinds[-1] is Cancel, kinds  # the tracker's last word is the cancel
 
