@@ -7,7 +7,8 @@ sent meanwhile, and when it comes back it drives on the goal it had.  So nothing
 
 - **A cancel** (:meth:`Delivery.cancel`, :meth:`Delivery.expect_stop`) is sent at once, then again after
   :data:`CANCEL_RETRY_FIRST` s, the wait doubling up to :data:`CANCEL_RETRY_MAX` s, and at once whenever a
-  tracker appears (liveliness) or reports the goal running, until it is *confirmed*: a status of the goal in
+  tracker appears (liveliness) or reports the goal running (each send under the robot's lock, so it never
+  overtakes a newer goal's reference being published), until it is *confirmed*: a status of the goal in
   a terminal state from a tracker the ownership rules take for the robot (:mod:`service.goals.owners`), or a
   goal-board answer (``P/tracker/*/goals``, :mod:`service.goals.reconcile`) from a tracker that speaks for
   the robot (it holds its claim, or no live tracker does, or it is the goal's owner) in which the goal is
@@ -362,10 +363,16 @@ class Delivery:
         if not due and not ask:
             return
         for e in list(self._cancels.values()):  # sent first: the boards then tell whether it took
-            if e.due <= now:
+            if e.due > now:
+                continue
+            lock = self._locks(e.robot)
+            if lock.locked():  # a goal of the robot is being planned or published: the cancel goes after it
+                e.due = now + TICK
+                continue
+            async with lock:  # free: taken at once (a newer goal's reference never follows it unseen)
                 await self._send_cancel(e.robot, e.goal_id)
-                e.sent += 1
-                e.due, e.delay = now + e.delay, min(2.0 * e.delay, CANCEL_RETRY_MAX)
+            e.sent += 1
+            e.due, e.delay = now + e.delay, min(2.0 * e.delay, CANCEL_RETRY_MAX)
         if self.board is not None:
             board = await self.board()
             if board is not None:
