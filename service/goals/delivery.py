@@ -41,6 +41,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 from process.tasks import cancel_and_wait
+from service.errors import StorageFull
 from service.goals.locks import RobotLocks
 from service.goals.reconcile import Board
 from service.goals.reference import T0_PAST_MAX
@@ -261,8 +262,15 @@ class Delivery:
         async with self._locks(e.robot):
             detail = (f"no tracker confirmed the reference within {self.confirm_timeout:g} s "
                       f"({e.sent} publication(s))")
-            if self._store.transition(e.goal_id, GoalState.FAILED.value, TRACKER_UNCONFIRMED, detail) is None:
-                return  # ended meanwhile
+            try:
+                if self._store.transition(e.goal_id, GoalState.FAILED.value, TRACKER_UNCONFIRMED,
+                                          detail) is None:
+                    return  # ended meanwhile
+            except StorageFull as exc:  # not recorded (the log stays accepted): stopped all the same
+                log.warning("goal %s of %s: %s not recorded: %s", e.goal_id, e.robot, TRACKER_UNCONFIRMED,
+                            exc.detail)
+                await self.cancel(e.goal_id, e.robot, GoalState.FAILED.value)
+                return
             self.counters.unconfirmed += 1
             log.warning("goal %s of %s failed %s: %s", e.goal_id, e.robot, TRACKER_UNCONFIRMED, detail)
             self._traffic.forget(e.goal_id)

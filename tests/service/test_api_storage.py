@@ -134,8 +134,8 @@ def test_a_cancel_on_a_full_log_still_stops_the_cart_and_says_so(tmp_path: Path)
         for gid in taken:  # oldest first, until one cancel cannot be recorded
             r = app.client.delete(f"/v1/goals/{gid}", headers=AUTH)
             answers.append(r.status_code)
-            assert app.cancels(gid) == 1, "the cancel did not reach the tracker"
-            if r.status_code != 200:
+            assert app.cancels(gid) >= 1, "the cancel did not reach the tracker"  # (sent again: unconfirmed)
+            if r.status_code not in (200, 202):  # 202: recorded, no tracker in process to confirm the stop
                 break
         assert answers[-1] == 507, answers  # the log was too full to record a cancel
         body = r.json()
@@ -241,7 +241,7 @@ def test_the_service_starts_on_a_full_log_not_ready_and_still_cancels(tmp_path: 
         body = app.wait_ready(503)
         assert body["db"] is False
         r = app.client.delete(f"/v1/goals/{ids[0]}", headers=AUTH)
-        assert app.cancels(ids[0]) == 1, "the cancel did not reach the tracker"
-        assert r.status_code in (200, 507), r.text
+        assert app.cancels(ids[0]) >= 1, "the cancel did not reach the tracker"
+        assert r.status_code in (200, 202, 507), r.text
         if r.status_code == 507:
             assert "was sent to its tracker" in r.json()["detail"]
