@@ -74,5 +74,5 @@ def excursion(pts: np.ndarray, tracks, footprint: float = DEFAULT_FOOTPRINT_RADI
     best = np.full(pts.shape[0], np.inf)
     for tr in tracks:
         d = point_segment_distance(pts, tr.head[0][None], tr.head[1][None])
-        best = np.minimum(best, d + footprint - tr.static_radius)
+        best = np.minimum(best, d + footprint - tr.head_radius)
     return float(best.max())

@@ -69,7 +69,7 @@ def track_boxes(track: Track, chunk: int = CHUNK_SLICES) -> tuple[np.ndarray, np
         [slices] the entry holds in slices ``k_lo <= k < k_hi`` (``-inf`` / ``+inf`` for the head / tail).
     """
     caps = [track.head, track.tail]
-    rads = [track.static_radius, track.static_radius]
+    rads = [track.head_radius, track.tail_radius]
     lo = [-math.inf, float(track.k1)]
     hi = [float(track.k0), math.inf]
     n = track.segs.shape[0]

@@ -78,13 +78,28 @@ class Track:
         [m] capsule radius of the motion slices.
     head, tail : ndarray, shape (2, 2)
         [m] capsules held before k0 and from k0 + n on (a == b for a disc).
-    static_radius : float
-        [m] radius of the head and tail capsules.
+    head_radius : float
+        [m] radius of the head capsule.
+    tail_radius : float, optional
+        [m] radius of the tail capsule (None: ``head_radius``).  The two ends have their own radii so that
+        one end's radius can be reduced near a planning cart's pose without shrinking the other end
+        (:meth:`traffic.schedule.TrafficSchedule.certified_tracks`).
     """
 
-    __slots__ = ("k0", "k1", "segs", "radius", "head", "tail", "static_radius", "_ext", "_ext_r", "_chunks")
+    __slots__ = (
+        "k0", "k1", "segs", "radius", "head", "tail", "head_radius", "tail_radius", "_ext", "_ext_r", "_chunks"
+    )
 
-    def __init__(self, k0: int, segs: np.ndarray, radius: float, head, tail, static_radius: float):
+    def __init__(
+        self,
+        k0: int,
+        segs: np.ndarray,
+        radius: float,
+        head,
+        tail,
+        head_radius: float,
+        tail_radius: float | None = None,
+    ):
         segs = np.asarray(segs, dtype=float).reshape(-1, 2, 2)
         self.k0 = int(k0)
         self.k1 = self.k0 + segs.shape[0]
@@ -92,11 +107,12 @@ class Track:
         self.radius = float(radius)
         self.head = np.asarray(head, dtype=float).reshape(2, 2)
         self.tail = np.asarray(tail, dtype=float).reshape(2, 2)
-        self.static_radius = float(static_radius)
+        self.head_radius = float(head_radius)
+        self.tail_radius = self.head_radius if tail_radius is None else float(tail_radius)
         self._ext = np.concatenate([self.head[None], segs, self.tail[None]])  # (n + 2, 2, 2)
         self._chunks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._ext_r = np.concatenate(
-            [[self.static_radius], np.full(segs.shape[0], self.radius), [self.static_radius]]
+            [[self.head_radius], np.full(segs.shape[0], self.radius), [self.tail_radius]]
         )
 
     @classmethod
@@ -107,7 +123,12 @@ class Track:
 
     @property
     def is_static(self) -> bool:
-        return self.k1 == self.k0 and np.array_equal(self.head, self.tail)
+        """One capsule held at every time (no motion slices, head and tail the same capsule)."""
+        return (
+            self.k1 == self.k0
+            and np.array_equal(self.head, self.tail)
+            and self.head_radius == self.tail_radius
+        )
 
     def chunk_discs(self, size: int) -> tuple[np.ndarray, np.ndarray]:
         """Bounding discs of its motion slices by chunks of ``size`` (:func:`chunk_discs`), cached;
@@ -183,8 +204,8 @@ class Reservation:
                 regions.append(
                     {
                         "role": "static",
-                        "polygon": capsule_polygon(tr.head, tr.static_radius),
-                        "radius": tr.static_radius,
+                        "polygon": capsule_polygon(tr.head, tr.head_radius),
+                        "radius": tr.head_radius,
                     }
                 )
                 continue
@@ -201,15 +222,15 @@ class Reservation:
             regions.append(
                 {
                     "role": "head",
-                    "polygon": capsule_polygon(tr.head, tr.static_radius),
-                    "radius": tr.static_radius,
+                    "polygon": capsule_polygon(tr.head, tr.head_radius),
+                    "radius": tr.head_radius,
                 }
             )
             regions.append(
                 {
                     "role": "tail",
-                    "polygon": capsule_polygon(tr.tail, tr.static_radius),
-                    "radius": tr.static_radius,
+                    "polygon": capsule_polygon(tr.tail, tr.tail_radius),
+                    "radius": tr.tail_radius,
                 }
             )
         return {

@@ -69,7 +69,7 @@ def direct_conflicts(
         hi = max(track.k1, lo) + 1
         seg, rad = track.window(lo, hi - lo)
         caps = np.stack([tr.head for _, tr in static])
-        rads = np.array([tr.static_radius for _, tr in static])
+        rads = np.array([tr.head_radius for _, tr in static])
         gap = capsule_gap(seg[:, None], rad[:, None], caps[None], rads[None])  # (slices, static tracks)
         first = np.argmin(gap, axis=0)
         for j in np.flatnonzero(gap[first, np.arange(len(static))] <= 0.0):
@@ -104,7 +104,7 @@ class StackedTracks:
         # head (window slices j < h0) and tail (j >= h0 + n) capsules: (2N, 2, 2) [m], radii (2N,) [m]
         caps = [tr.head for tr in tracks] + [tr.tail for tr in tracks]
         self.caps = np.array(caps, dtype=float).reshape(-1, 2, 2)
-        self.cap_r = np.array([tr.static_radius for tr in tracks] * 2, dtype=float)
+        self.cap_r = np.array([tr.head_radius for tr in tracks] + [tr.tail_radius for tr in tracks], dtype=float)
         self.cap_lo = np.concatenate([np.zeros(n, dtype=np.int64), np.maximum(self.h0 + self.n, 0)])
         self.cap_hi = np.concatenate(
             [np.minimum(self.h0, self.length), np.full(n, self.length, dtype=np.int64)]
@@ -322,7 +322,7 @@ def search(
         win_r = np.stack([w[1] for w in wins])  # (N, L)
     if held:
         held_s = np.stack([tr.head for tr in held])  # (S, 2, 2)
-        held_r = np.array([tr.static_radius for tr in held])  # (S,)
+        held_r = np.array([tr.head_radius for tr in held])  # (S,)
     if tracks:
         stacked = StackedTracks(tracks, lo, length)
     rest_free = []

@@ -240,7 +240,7 @@ class TrafficSchedule:
         at ``start`` and motions ending on it (:meth:`overlapping`); a passing motion is met (it waits)."""
         me, base, skip = np.array([start[:2], start[:2]], dtype=float), self.settings.base_radius, set()
         for o in (self._res[r] for r in self.overlapping(res.robot, start, t)):
-            tails = (capsule_gap(me, base, tr.tail, tr.static_radius) for tr in o.tracks)
+            tails = (capsule_gap(me, base, tr.tail, tr.tail_radius) for tr in o.tracks)
             if o.kind != ReservationKind.MOTION or min(tails) <= 0.0:
                 skip.add(o.robot)
         return [c for c in self.conflicts(res, t) if c[0] not in skip]
@@ -314,7 +314,7 @@ class TrafficSchedule:
         me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
         skip = set(self.overlapping(robot, start, t)) if start is not None else set()
         candidates = self._near_disc(robot, pose, self.settings.base_radius, -math.inf)
-        held = [(name, tr.tail, tr.static_radius) for name in candidates if name not in skip
+        held = [(name, tr.tail, tr.tail_radius) for name in candidates if name not in skip
                 for tr in self._res[name].tracks]
         if not held:
             return []
@@ -334,31 +334,58 @@ class TrafficSchedule:
             if r.robot == robot or r.kind == ReservationKind.MOTION:
                 continue
             for tr in r.tracks:
-                out.extend(static_keepouts(r.robot, tr.head, tr.static_radius, r_move, poses)[0])
+                out.extend(static_keepouts(r.robot, tr.head, tr.head_radius, r_move, poses)[0])
         return out
 
     def certified_tracks(
-        self, robot: str, poses: Sequence = (), limits=None, skip=(), among: Collection[str] | None = None
+        self,
+        robot: str,
+        poses: Sequence = (),
+        limits=None,
+        skip=(),
+        among: Collection[str] | None = None,
+        *,
+        t0: float,
     ) -> list[tuple[str, Track]]:
         """(robot, track) of every other reservation (of those ``among``, when given) as the conflict test
-        sees it: the held capsules with the radii their keepouts were made with (reduced near the planning
-        cart's ``poses``)."""
+        sees it from ``t0`` [s] on: the held capsules with the radii their keepouts were made with (reduced
+        near the planning cart's ``poses``).
+
+        Each end has its own radius: a reduction one end needs never shrinks the other (a motion's tail,
+        where its cart parks, keeps its radius however near a pose its start lies).  A head whose hold has
+        ended by ``t0``'s slice (``k0 <= k``) is never met again and is left as it is, so a pose on the
+        spot a cart has since left reduces nothing."""
         r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
+        k = self.grid.index(t0)
         out = []
         for name, tr in self.others(robot, among):
             if name in skip:
                 continue
-            caps = (tr.head,) if tr.is_static else (tr.head, tr.tail)
-            rad = min(static_keepouts(name, cap, tr.static_radius, r_move, poses)[1] for cap in caps)
-            if rad < tr.static_radius:
-                tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, rad)
+            if tr.is_static:  # one capsule held at every time: one radius
+                rad = static_keepouts(name, tr.head, tr.head_radius, r_move, poses)[1]
+                if rad < tr.head_radius:
+                    tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, rad, rad)
+            else:
+                head_r = tr.head_radius
+                if k < tr.k0:  # the head is still held from t0 on
+                    head_r = static_keepouts(name, tr.head, tr.head_radius, r_move, poses)[1]
+                tail_r = static_keepouts(name, tr.tail, tr.tail_radius, r_move, poses)[1]
+                if head_r < tr.head_radius or tail_r < tr.tail_radius:
+                    tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, head_r, tail_r)
             out.append((name, tr))
         return out
 
-    def blocker_keepouts(self, blockers: Sequence[str], start, goal, limits=None) -> list[Keepout]:
+    def blocker_keepouts(
+        self, blockers: Sequence[str], start, goal, limits=None, *, t0: float
+    ) -> list[Keepout]:
         """Keepouts covering everything the blocking robots reserve (their swept motion, held capsules),
-        but the swept ones that hold the new goal's start or goal pose: only time can resolve them."""
+        but the swept ones that hold the new goal's start or goal pose: only time can resolve them.
+
+        Each held capsule gets its own radius (:func:`traffic.keepouts.static_keepouts`).  What has ended
+        by the slice of ``t0`` [s] (the new goal's start) is left out: a head whose hold has ended and the
+        motion slices before it (only what is still reserved can block the new goal)."""
         r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
+        k_now = self.grid.index(t0)
         held = []
         swept = []
         v_step = DEFAULT_V_MAX * self.settings.dt  # [m] bound of one slice's chord
@@ -367,11 +394,17 @@ class TrafficSchedule:
             if res is None:
                 continue
             for tr in res.tracks:
-                for cap in (tr.head, tr.tail) if tr.segs.size else (tr.head,):
-                    held.extend(static_keepouts(robot, cap, tr.static_radius, r_move, (start, goal))[0])
-                if not tr.segs.size:
+                if not tr.segs.size:  # a static capsule, held at every time
+                    caps = [(tr.head, tr.head_radius)]
+                else:
+                    caps = [(tr.head, tr.head_radius)] if k_now < tr.k0 else []
+                    caps.append((tr.tail, tr.tail_radius))
+                for cap, rad in caps:
+                    held.extend(static_keepouts(robot, cap, rad, r_move, (start, goal))[0])
+                segs = tr.segs[max(0, k_now - tr.k0) :]  # the motion slices not yet over
+                if not segs.size:
                     continue
-                pts = np.concatenate([tr.segs[:, 0], tr.segs[-1:, 1]])
+                pts = np.concatenate([segs[:, 0], segs[-1:, 1]])
                 last = pts[0]
                 for p in pts[1:]:
                     if np.hypot(*(p - last)) >= KEEPOUT_STEP:
@@ -460,7 +493,7 @@ class TrafficSchedule:
                 break
             tried_replans += 1
             try:
-                cur = replan(self.blocker_keepouts(blockers, cur.start, cur.goal, cur.limits))
+                cur = replan(self.blocker_keepouts(blockers, cur.start, cur.goal, cur.limits, t0=t0))
             except PlannerError:
                 break
             others = [o for o in self._path_tracks(robot, ref, cur, t0, skip) if o[0] not in never]
@@ -488,7 +521,7 @@ class TrafficSchedule:
         lim = path.limits
         extra = stray_bound(self.grid.dt, lim.v_max, lim.a_max, lim.omega_max) + SEARCH_SLACK
         among = self.near(robot, (track,), k, extra, timed=False)
-        return self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, skip, among)
+        return self.certified_tracks(robot, (ref.start, ref.goal), ref.limits, skip, among, t0=t0)
 
     def overlapping(self, robot: str, start, t0: float) -> list[str]:
         """Other robots already on the footprint of ``robot`` at ``start`` at ``t0`` [s]: the motions whose

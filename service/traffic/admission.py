@@ -260,7 +260,7 @@ class Traffic:
         ref = plan.reference
         out = await self._timed(robot, ref, t0)
         if out.status == ScheduleStatus.WAIT and out.blocking:
-            keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits)
+            keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits, t0=t0)
             replanned = await self._replan(goal, plan, keep)
             if replanned is not None:
                 t0 = time.time()

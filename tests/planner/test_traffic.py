@@ -340,12 +340,12 @@ def test_park_and_point_goals_reserve_what_they_sweep():
     # along the goal heading: at least the oscillation (amplitude + footprint + margin), for ever, and
     # exactly what the region's capsules reach
     cross = crossing_at(0.0).tracks[0].radius
-    reach = max(float(tr.head[:, 0].max()) + tr.static_radius for tr in res.tracks)
+    reach = max(float(tr.head[:, 0].max()) + tr.head_radius for tr in res.tracks)
     assert reach >= 0.3 + BASE
     for d, meets in ((reach + cross - 0.01, True), (reach + cross + 0.01, False)):
         assert bool(sched.conflicts(crossing_at(d), 0.0)) is meets
     # across it little more than the footprint and margin (from straight behind, the way in is straight)
-    side = max(float(np.abs(tr.head[:, 1]).max()) + tr.static_radius for tr in res.tracks)
+    side = max(float(np.abs(tr.head[:, 1]).max()) + tr.head_radius for tr in res.tracks)
     assert side < BASE + 0.1
     lane = side + BASE + 0.01
     assert not sched.conflicts(

@@ -19,7 +19,8 @@ from planner.maps.footprint import Footprint
 from planner.maps.obstacles import _blocks, obstacle_map
 from traffic.geometry import point_segment_distance, stray_bound
 from traffic.keepouts import POSE_SLACK, mover_clearance, static_keepouts, static_radius
-from traffic.outcome import ScheduleStatus
+from traffic.outcome import Resolution, ScheduleStatus
+from traffic.reservations import motion_reservation
 from traffic.schedule import TrafficSchedule, TrafficSettings
 
 pytestmark = pytest.mark.unit
@@ -100,11 +101,11 @@ def test_certified_tracks_use_the_keepout_radii():
     sched.set_idle("B", (0.74, 0.0, 0.0), 0.0)
     sched.set_idle("C", (3.0, 3.0, 0.0), 0.0)
     r_move = mover_clearance(BASE, SETTINGS.dt)
-    tracks = dict(sched.certified_tracks("A", (START, GOAL)))
+    tracks = dict(sched.certified_tracks("A", (START, GOAL), t0=0.0))
     keep = {k.robot: k for k in sched.idle_keepouts("A", (START, GOAL))}
     for robot in ("B", "C"):
-        assert keep[robot].clearance == pytest.approx(math.hypot(tracks[robot].static_radius + r_move, 0.0))
-    assert tracks["B"].static_radius < BASE and tracks["C"].static_radius == BASE
+        assert keep[robot].clearance == pytest.approx(math.hypot(tracks[robot].head_radius + r_move, 0.0))
+    assert tracks["B"].head_radius < BASE and tracks["C"].head_radius == BASE
 
 
 def test_a_start_within_a_standing_carts_reservation_keeps_away_from_it():
@@ -126,3 +127,81 @@ def test_a_start_within_a_standing_carts_reservation_keeps_away_from_it():
     # positive control: a cart whose footprint touches the start's is left out (else both wait for ever)
     sched.put(region_reservation("B", "gb", (0.45, 0.0), (0.5, 0.0), 0.45, 0.0, BASE))
     assert sched.overlapping("A", START, 0.0) == ["B"]
+
+
+# ---------------------------------------------------------------------- a cart that left the goal
+#: The new goal: from the origin straight on to A; m3 parks at B, 0.45 m beside that line (centres nearer
+#: than 2 BASE = 0.7 m meet, so its parked footprint is in the way).
+NEW_START, A = (0.0, 0.0, 0.0), (4.0, 0.0, 0.0)
+B = (2.0, 0.45, math.pi)
+
+
+def _m3_parks_at_b(m3_from, t_new: float):
+    """m3 reserved from t = 0 driving from ``m3_from`` to B and parked there; the new goal of robot "r"
+    from NEW_START to A, timed from ``t_new`` [s]."""
+    sched = TrafficSchedule(SETTINGS)
+    m3 = plan(m3_from, B)
+    sched.put(motion_reservation("m3", "g3", m3, 0.0, sched.grid, BASE))
+    sched.set_idle("r", NEW_START, t_new)
+    return sched, m3, plan(NEW_START, A)
+
+
+def _assert_clear_of_m3(sched: TrafficSchedule, out, t_new: float) -> None:
+    """An OK outcome, committed, meets m3 nowhere: by the schedule's exact test and by dense sampling of
+    the new reference against m3's parked pose."""
+    k = sched.grid.index(t_new)
+    gap, _ = out.reservation.gap(sched.get("m3"), k)
+    assert gap > 0.0, f"the new goal's reservation meets m3's by {gap:.3f} m"
+    sched.commit(out)
+    assert sched.check(t_new) == []
+    s = out.reference.sample(np.linspace(0.0, out.reference.duration, 4001))
+    assert float(np.hypot(s.x - B[0], s.y - B[1]).min()) > 2 * BASE
+
+
+def test_a_head_that_has_left_the_goal_does_not_shrink_the_parked_tail():
+    """m3 drove from A (the new goal) to B and stands there; its head at A is over.  The goal pose on A must
+    not reduce the tail's radius: the new goal, whose straight path passes B, is never scheduled through
+    the parked m3 (it waits, or a replan goes around)."""
+    sched, m3, ref = _m3_parks_at_b((A[0], A[1], math.pi), 0.0)
+    t_new = m3.duration + 1.0  # m3 has arrived: its head (before slice 0) is long past
+    out = sched.schedule("r", "g", ref, t_new)
+    if out.status == ScheduleStatus.OK:  # say how far through m3 it was scheduled
+        _assert_clear_of_m3(sched, out, t_new)
+    assert out.status == ScheduleStatus.WAIT and out.blocking == ("m3",), (out.status, out.resolution)
+    tracks = dict(sched.certified_tracks("r", (ref.start, ref.goal), ref.limits, t0=t_new))
+    assert tracks["m3"].tail_radius == BASE  # the tail is far from both poses: not reduced
+    # a replan around what m3 still holds (its parked tail: the head at A is over and left out, else the
+    # goal would lie in a keepout) goes around and meets m3 nowhere
+    keep = sched.blocker_keepouts(("m3",), ref.start, ref.goal, ref.limits, t0=t_new)
+    assert keep and all(math.hypot(k.x - A[0], k.y - A[1]) > k.clearance for k in keep)
+
+    def replan(keepouts):
+        world = obstacle_map(None, keepouts, (NEW_START, A), keep_free=(NEW_START, A))
+        return plan(NEW_START, A, map=world, time_budget=1.0)
+
+    out = sched.schedule("r", "g", ref, t_new, replan=replan)
+    assert out.status == ScheduleStatus.OK and out.resolution == Resolution.REPLAN, out.detail
+    _assert_clear_of_m3(sched, out, t_new)
+
+
+def test_a_head_still_held_is_reduced_alone():
+    """Before m3 has left A the goal pose on A reduces the head's radius (the pose stays valid for the
+    planning map), never the tail's: each end has its own radius."""
+    sched, m3, ref = _m3_parks_at_b((A[0], A[1], math.pi), -5.0)
+    out = sched.schedule("r", "g", ref, -5.0)  # m3's parked tail stays in the way for ever
+    if out.status == ScheduleStatus.OK:
+        _assert_clear_of_m3(sched, out, -5.0)
+    assert out.status == ScheduleStatus.WAIT and out.blocking == ("m3",), (out.status, out.resolution)
+    tr = dict(sched.certified_tracks("r", (ref.start, ref.goal), ref.limits, t0=-5.0))["m3"]
+    assert tr.head_radius < BASE and tr.tail_radius == BASE
+
+
+def test_positive_control_a_parked_tail_in_the_way_without_a_head_reduction_blocks():
+    """The same new goal with m3 coming from far away (no reduction at all): the parked tail is in the way,
+    the goal waits for it; and as planned the new goal would meet m3 (the check above can fail)."""
+    sched, m3, ref = _m3_parks_at_b((2.0, 3.0, -math.pi / 2), 0.0)
+    t_new = m3.duration + 1.0
+    unheld = motion_reservation("r", "g", ref, t_new, sched.grid, BASE)
+    assert unheld.gap(sched.get("m3"), sched.grid.index(t_new))[0] < 0.0
+    out = sched.schedule("r", "g", ref, t_new)
+    assert out.status == ScheduleStatus.WAIT and out.blocking == ("m3",)
