@@ -87,7 +87,17 @@ class Track:
     """
 
     __slots__ = (
-        "k0", "k1", "segs", "radius", "head", "tail", "head_radius", "tail_radius", "_ext", "_ext_r", "_chunks"
+        "k0",
+        "k1",
+        "segs",
+        "radius",
+        "head",
+        "tail",
+        "head_radius",
+        "tail_radius",
+        "_ext",
+        "_ext_r",
+        "_chunks",
     )
 
     def __init__(

@@ -104,7 +104,8 @@ class StackedTracks:
         # head (window slices j < h0) and tail (j >= h0 + n) capsules: (2N, 2, 2) [m], radii (2N,) [m]
         caps = [tr.head for tr in tracks] + [tr.tail for tr in tracks]
         self.caps = np.array(caps, dtype=float).reshape(-1, 2, 2)
-        self.cap_r = np.array([tr.head_radius for tr in tracks] + [tr.tail_radius for tr in tracks], dtype=float)
+        radii = [tr.head_radius for tr in tracks] + [tr.tail_radius for tr in tracks]
+        self.cap_r = np.array(radii, dtype=float)
         self.cap_lo = np.concatenate([np.zeros(n, dtype=np.int64), np.maximum(self.h0 + self.n, 0)])
         self.cap_hi = np.concatenate(
             [np.minimum(self.h0, self.length), np.full(n, self.length, dtype=np.int64)]
