@@ -13,6 +13,7 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from planner.maps import limits as ml
+from wire.fields import MAX_JSON_BYTES
 from wire.keys import DEFAULT_MAX_ROBOTS
 from wire.payloads import DEFAULT_TOLERANCE
 
@@ -34,8 +35,9 @@ class Settings(BaseSettings):
     # the goal log's bounds (service.goals.store, service.goals.retention); past them a write is a 507
     db_max_bytes: int | None = Field(4 << 30, ge=64 << 10)  # [bytes] the file's cap; None = the disk's
     db_min_free_bytes: int = Field(64 << 20, ge=0)  # [bytes] less free on its disk: /readyz not ready
-    db_reference_max_bytes: int = Field(256 << 10, ge=1024, le=1 << 30)  # [bytes] a longer reference text
-    # is not kept (the goal keeps its summary; GET .../trajectory answers 404 NO_TRAJECTORY)
+    # [bytes] a longer reference text is not kept (the goal keeps its summary; GET .../trajectory answers
+    # 404 NO_TRAJECTORY); by default every reference a tracker takes (wire.fields.MAX_JSON_BYTES) is kept
+    db_reference_max_bytes: int = Field(MAX_JSON_BYTES, ge=1024, le=1 << 30)
     retention_max_age: float = Field(7 * 86_400.0, gt=0.0)  # [s] a terminal goal is deleted this long
     # after it finished
     retention_max_goals: int = Field(10_000, ge=1)  # [-] terminal goals kept, the newest (active never count)
