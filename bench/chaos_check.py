@@ -24,7 +24,7 @@ from planner.maps.footprint import DEFAULT_RADIUS
 
 #: every invariant a chaos report counts, 0 violations included
 INVARIANTS = ("single_commander", "stops_without_command", "no_nan", "goal_terminal", "outcome_matches_poses",
-              "log_equals_truth", "no_collision")
+              "log_equals_truth", "no_collision", "cancel_honoured")
 #: two trackers' commands to one robot closer than this are a double command [s]
 DOUBLE_COMMAND_WINDOW = 0.1
 #: a cart may move this long after its last command (the carts' command timeout) [s]
@@ -49,6 +49,10 @@ COLLISION_DISTANCE = 2.0 * DEFAULT_RADIUS
 #: the next one, at most POSE_HOLD (a cart whose sim is down has no position to collide with)
 COLLISION_GRID = 0.02  # [s]
 POSE_HOLD = 0.25  # [s]
+#: a goal canceled while its tracker was stopped has no moving command of its own stamped later than
+#: this after the tracker is continued: the tracker's Zenoh session comes back (its lease expired
+#: during the outage) and the service's next re-send of the cancel reaches it
+CANCEL_REACTION = 3.0  # [s]
 ACTIVE = frozenset({"accepted", "executing", "parking", "waiting"})
 LEAVES = ("pose", "cmd", "telemetry", "status", "reference")
 
@@ -154,39 +158,100 @@ def moving_without_command(poses: list[tuple[float, str, dict]],
     return out
 
 
-def collisions(poses: list[tuple[float, str, dict]], distance: float = COLLISION_DISTANCE) -> list[dict]:
-    """Two carts' footprints overlapping: their recorded poses (by stamp, each held until the next for at
-    most :data:`POSE_HOLD`) closer than ``distance`` [m] at some instant of a :data:`COLLISION_GRID`
-    grid.  One violation per pair and contiguous episode, with its start, duration and closest distance."""
+def _tracks(poses: list[tuple[float, str, dict]]) -> tuple[np.ndarray, dict[str, tuple[np.ndarray, ...]]]:
+    """Every robot's recorded position on a :data:`COLLISION_GRID` grid: the grid (G,) [s UNIX] and
+    ``robot -> (x (G,) [m], y (G,) [m], known (G,) bool)``; a pose stands for its cart until the next
+    one, for at most :data:`POSE_HOLD`."""
     by_robot: dict[str, list[tuple[float, float, float]]] = defaultdict(list)
     for _, robot, p in poses:
         by_robot[robot].append((p["t"], p["x"], p["y"]))
-    if len(by_robot) < 2:
-        return []
+    if not by_robot:
+        return np.zeros(0), {}
     t_lo = min(min(r)[0] for r in by_robot.values())
     t_hi = max(max(r)[0] for r in by_robot.values())
     grid = np.arange(t_lo, t_hi + COLLISION_GRID, COLLISION_GRID)  # shape (G,) [s UNIX]
-    where: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # robot -> x (G,), y (G,), known (G,)
+    where: dict[str, tuple[np.ndarray, ...]] = {}
     for robot, rows in by_robot.items():
         a = np.array(sorted(rows))  # shape (P, 3): t, x, y
         i = np.searchsorted(a[:, 0], grid, side="right") - 1
         known = (i >= 0) & (grid - a[np.maximum(i, 0), 0] <= POSE_HOLD)
         j = np.maximum(i, 0)
         where[robot] = (a[j, 1], a[j, 2], known)
-    out = []
+    return grid, where
+
+
+def _pairs(where: dict[str, tuple[np.ndarray, ...]]):
+    """``(robot a, robot b, centre distance (G,) [m] where both are known, else inf)`` for every pair."""
     names = sorted(where)
     for k, ra in enumerate(names):
         for rb in names[k + 1:]:
             xa, ya, ka = where[ra]
             xb, yb, kb = where[rb]
-            d = np.hypot(xa - xb, ya - yb)
-            hit = ka & kb & (d < distance)
-            if not hit.any():
+            yield ra, rb, np.where(ka & kb, np.hypot(xa - xb, ya - yb), np.inf)
+
+
+def collisions(poses: list[tuple[float, str, dict]], distance: float = COLLISION_DISTANCE) -> list[dict]:
+    """Two carts' footprints overlapping: their recorded poses (by stamp, each held until the next for at
+    most :data:`POSE_HOLD`) closer than ``distance`` [m] at some instant of a :data:`COLLISION_GRID`
+    grid.  One violation per pair and contiguous episode, with its start, duration and closest distance."""
+    grid, where = _tracks(poses)
+    out = []
+    for ra, rb, d in _pairs(where):
+        hit = d < distance
+        if not hit.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], hit.astype(np.int8), [0]))))
+        for s0, s1 in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+            out.append({"invariant": "no_collision", "robots": [ra, rb], "t": float(grid[s0]),
+                        "duration": float(grid[s1 - 1] - grid[s0]), "distance": float(d[s0:s1].min())})
+    return out
+
+
+def least_clearance(poses: list[tuple[float, str, dict]],
+                    distance: float = COLLISION_DISTANCE) -> dict | None:
+    """The least gap between two carts' footprints over the run: ``{"clearance": centre distance -
+    distance [m], "robots", "t" [s UNIX]}`` (negative: they overlapped), or None with fewer than two
+    carts ever known at once."""
+    grid, where = _tracks(poses)
+    best = None
+    for ra, rb, d in _pairs(where):
+        if d.size == 0:
+            continue
+        i = int(np.argmin(d))
+        if np.isfinite(d[i]) and (best is None or d[i] - distance < best["clearance"]):
+            best = {"clearance": round(float(d[i]) - distance, 4), "robots": [ra, rb], "t": float(grid[i])}
+    return best
+
+
+def cancels_honoured(cancels: list[dict], cmds: list[tuple[float, str, dict]]) -> list[dict]:
+    """A cancel made while the goal's tracker was stopped is honoured: no moving command of that goal
+    stamped more than :data:`CANCEL_REACTION` after the tracker was continued (``t_cont`` [s UNIX]).
+
+    Commands a robot drops by their fleet epoch (older than the newest it has seen) do not count.
+    """
+    by_goal: dict[str, list[dict]] = defaultdict(list)
+    newest: dict[str, list[tuple[float, int]]] = defaultdict(list)  # robot -> (t, epoch) by t
+    for _, robot, d in sorted(cmds, key=lambda c: c[2]["t"]):
+        if d.get("epoch") is not None:
+            newest[robot].append((d["t"], d["epoch"]))
+        if d.get("goal_id") is not None:
+            by_goal[d["goal_id"]].append(d)
+    out = []
+    for c in cancels:
+        epochs = newest.get(c["robot"], [])
+        late = []
+        for d in by_goal.get(c["goal"], []):
+            if d["t"] <= c["t_cont"] + CANCEL_REACTION:
                 continue
-            edges = np.flatnonzero(np.diff(np.concatenate(([0], hit.astype(np.int8), [0]))))
-            for s0, s1 in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
-                out.append({"invariant": "no_collision", "robots": [ra, rb], "t": float(grid[s0]),
-                            "duration": float(grid[s1 - 1] - grid[s0]), "distance": float(d[s0:s1].min())})
+            if abs(d["v"]) <= V_EPS and abs(d["omega"]) <= OMEGA_EPS:
+                continue
+            seen = max((e for t, e in epochs if t < d["t"]), default=-1)
+            if d.get("epoch") is not None and d["epoch"] < seen:
+                continue  # fenced off
+            late.append(d["t"])
+        if late:
+            out.append({"invariant": "cancel_honoured", "robot": c["robot"], "goal": c["goal"],
+                        "moving_commands": len(late), "last_after_cont": max(late) - c["t_cont"]})
     return out
 
 

@@ -76,6 +76,42 @@ def test_footprints_overlapping_are_a_collision():
     assert check.collisions(gap) == []
 
 
+def test_least_clearance_is_the_closest_approach_of_any_pair():
+    track = [_at(0.01 * k, "cart1", 0.0, 0.0) for k in range(100)]
+    track += [_at(0.01 * k, "cart2", 0.0, 0.7 if k != 50 else 0.6) for k in range(100)]
+    track += [_at(0.01 * k, "cart3", 5.0, 0.0) for k in range(100)]
+    best = check.least_clearance(track)
+    assert best["robots"] == ["cart1", "cart2"]
+    assert abs(best["clearance"] - (0.6 - check.COLLISION_DISTANCE)) < 1e-9
+    # overlapping footprints give a negative clearance; a lone cart gives none
+    near = track + [_at(0.5, "cart4", 0.0, 0.3)]
+    assert check.least_clearance(near)["clearance"] < 0
+    assert check.least_clearance(track[:100]) is None
+
+
+def _goal_cmd(t: float, goal: str | None, v: float = 0.2, epoch: int | None = None,
+              tracker: str = "a") -> tuple:
+    return (t, "cart1", {"t": t, "tracker": tracker, "goal_id": goal, "v": v, "omega": 0.0, "epoch": epoch})
+
+
+def test_a_cancel_is_honoured_unless_the_goal_drives_on_after_the_outage():
+    cancel = {"robot": "cart1", "goal": "g", "t_cont": 10.0}
+    reaction = check.CANCEL_REACTION
+    # the tracker resumes, drives g for a moment, then stops (goal_id None) and goes on idle
+    honoured = [_goal_cmd(10.0 + 0.02 * k, "g") for k in range(int(reaction / 0.02))]
+    honoured += [_goal_cmd(10.0 + reaction + 0.02 * k, None, v=0.0) for k in range(100)]
+    assert check.cancels_honoured([cancel], honoured) == []
+    # the lost cancel: g is driven on long after the tracker came back
+    lost = [_goal_cmd(10.0 + 0.02 * k, "g") for k in range(int(2 * reaction / 0.02))]
+    v = check.cancels_honoured([cancel], lost)
+    assert len(v) == 1 and v[0]["goal"] == "g" and v[0]["last_after_cont"] > reaction
+    # stopping commands of g (zero speed), and a stale tracker's fenced-off commands, are no motion
+    assert check.cancels_honoured([cancel], [_goal_cmd(10.0 + reaction + 1, "g", v=0.0)]) == []
+    fenced = [_goal_cmd(11.0, None, v=0.0, epoch=7, tracker="b"),
+              _goal_cmd(10.0 + reaction + 1, "g", epoch=6)]
+    assert check.cancels_honoured([cancel], fenced) == []
+
+
 def test_outcomes_against_poses_and_log_against_truth():
     goal = {"id": "g", "robot": "cart1", "mode": "path", "state": "succeeded", "reason": None,
             "pose": [1.0, 0.0, 0.0], "tolerance": [0.01, 0.02], "finished_at": 10.0}
