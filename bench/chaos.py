@@ -264,7 +264,7 @@ def _cancel_one(topo: Topology, rec: Recorder, poster: Poster, tracker: str, ent
 def inject(topo: Topology, rng: random.Random, kind: str, log: list[dict], t_start: float,
            rec: Recorder, poster: Poster) -> None:
     """One fault of ``kind`` on a random target, and its recovery."""
-    if kind.startswith("tracker"):
+    if kind.startswith("tracker") or kind == "cancel_during_outage":
         role = rng.choice(["tracker-a", "tracker-b"])
     elif kind.startswith("sim"):
         role = rng.choice(["sim-a", "sim-b"])
