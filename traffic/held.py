@@ -116,7 +116,8 @@ def silent_region(robot: str, goal_id: str | None, ref, tau_lo: float, hull: np.
     pts = np.column_stack([np.asarray(s.x, dtype=float), np.asarray(s.y, dtype=float)])
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
     cuts = np.unique(np.searchsorted(arc, np.arange(0.0, arc[-1], SILENT_CHORD)))
-    cuts = np.append(cuts, pts.shape[0] - 1) if cuts[-1] != pts.shape[0] - 1 else cuts
+    if cuts.size == 0 or cuts[-1] != pts.shape[0] - 1:  # none: the rest is a point (tau_lo at the end)
+        cuts = np.append(cuts, pts.shape[0] - 1)
     tracks = [Track.static(hull, hull_radius)]
     for i0, i1 in zip(cuts[:-1], cuts[1:], strict=True):
         sag = float(point_segment_distance(pts[i0:i1 + 1], pts[i0], pts[i1]).max())

@@ -11,7 +11,7 @@ import pytest
 from planner.api import plan
 from tracker.retime import retime_remaining
 from traffic.geometry import point_segment_distance
-from traffic.held import HOLD_LOOKAHEAD, HeldCarts, hold_hull, resumed_motion
+from traffic.held import HOLD_LOOKAHEAD, HeldCarts, hold_hull, resumed_motion, silent_region
 from traffic.reservations import Grid, ReservationKind, motion_reservation
 from traffic.schedule import TrafficSchedule, TrafficSettings
 
@@ -145,3 +145,17 @@ def test_a_silent_tracker_holds_the_rest_of_the_path_until_it_speaks_and_its_res
     xs = retimed.sample(np.clip(t - t_r, 0.0, retimed.duration))
     inside = _inside(res, t, np.column_stack([xs.x, xs.y]))
     assert inside.all(), t[~inside][:5]
+
+
+@pytest.mark.parametrize("past", [0.0, 5.0])
+def test_a_silent_region_of_a_cart_at_its_path_end_holds_the_hull_and_the_goal(ref, past):
+    """A tracker gone silent once its cart's reference time has reached the end (the rest of the path is
+    a point): the region is the hull and the goal pose, not an error (a POST was answered 500 so)."""
+    end = float(ref.duration) + past
+    g = ref.sample(float(ref.duration))
+    hull = np.array([[g.x - 0.1, g.y], [g.x, g.y]])
+    res = silent_region("cart1", "g", ref, end, hull, 0.3, 10.0, 0.25)
+    assert res.kind == ReservationKind.REGION and math.isinf(res.t_end)
+    assert len(res.tracks) == 2 and np.allclose(res.tracks[1].head, [[g.x, g.y], [g.x, g.y]])
+    # positive control: from mid-path the rest of the path is cut into chords
+    assert len(silent_region("cart1", "g", ref, float(ref.duration) / 2, hull, 0.3, 10.0, 0.25).tracks) > 2
