@@ -128,6 +128,7 @@ class TrackerCore:
         self.ticks = 0  # [-] control steps computed (staggers the parking-amplitude updates)
         self._last_now = math.nan  # [s] time of the last tick (NaN: none yet)
         self._loaded: list[int] = []  # slots that took a goal or a revision this tick (not taken over)
+        self._continued: list[int] = []  # slots that took a goal continued from elsewhere this tick
         self._gap_since = math.inf  # [s] start of the tick gap this tick ends (inf: none)
         self.policy = policy or SoleOwnership()
         self.policy.attach(self)
@@ -267,6 +268,7 @@ class TrackerCore:
         self._last_now = now
         gapped = self.holds.tick_gap(now, gap, len(s.robots)) if gap > self.holds.gap_limit else None
         self._loaded.clear()
+        self._continued.clear()
         self._gap_since = now - gap + 1.0 / p.rate if gapped is not None else math.inf  # the missed tick
         self._apply_inbox(now, events)
         self._merge_poses()
@@ -286,6 +288,8 @@ class TrackerCore:
         stale = self.holds.pose_holds(now, active, pt, events)
         active &= ~stale
         active &= np.isfinite(pt)  # no pose yet (within the grace): nothing to control, nothing sent
+        for i in self._continued:  # continued far from its reference: re-timed from the cart, not parked
+            self.holds.continued(i, now, bool(active[i]), events)
         if p.predict:  # pose predicted to now
             lag = np.clip(now - pt, 0.0, p.pose_timeout)
             ok = active & np.isfinite(pt)
@@ -440,8 +444,7 @@ class TrackerCore:
                     continue
                 if same:
                     self._replace(i, item, now, events)
-                    if not continued:
-                        self._loaded.append(i)
+                    (self._continued if continued else self._loaded).append(i)
                     continue
                 if why is not None:  # the current goal (if any) goes on
                     events.append(Event(robot, item.goal_id, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
@@ -451,7 +454,10 @@ class TrackerCore:
                     self._finish(i, now, events, GoalState.PREEMPTED, Reason.PREEMPTED.value,
                                  f"replaced by goal {item.goal_id}", keep_cmd=True)
                 self._accept(i, item, now, events)
-                if not continued:
+                if continued:  # no grace for a first pose: the cart is known to stand somewhere
+                    s.accepted_at[i] = -math.inf
+                    self._continued.append(i)
+                else:
                     self._loaded.append(i)
 
     def _check_start(self, goal: Goal, now: float) -> str | None:
@@ -480,6 +486,7 @@ class TrackerCore:
         s.best_g[i] = math.inf
         s.progress_at[i] = now
         s.held[i] = 0
+        self.holds.forget(i)
         self.bank.clear(i)
         if goal.mode == Mode.POINT:
             s.phase[i] = Phase.POINT

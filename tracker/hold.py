@@ -44,7 +44,7 @@ import numpy as np
 from tracker.goals import Event, GoalFactory
 from tracker.params import TrackerParams
 from tracker.refbank import RefBank
-from tracker.retime import retime_remaining
+from tracker.retime import PROJECTION_WINDOW, WHOLE_PAST, retime_remaining
 from tracker.slots import ACTIVE_PHASES, Phase, SlotTable
 from wire.states import HOLD_REASONS, GoalState, Reason
 
@@ -94,6 +94,7 @@ class Holds:
         self._finish = finish
         self.poses_implausible = 0  # [-] poses not used: a jump or out of bounds
         self.tick_gaps = 0  # [-] gaps between two ticks longer than gap_limit (goals held through them)
+        self._continued: set[int] = set()  # slots of continued goals whose resume searches the whole past
 
     @property
     def gap_limit(self) -> float:
@@ -300,23 +301,35 @@ class Holds:
         """End slot ``i``'s hold at ``now`` [s]: re-time a path from the cart's pose and last command.
 
         A parking goal's paused clock resumes as it is; a path whose re-timing fails keeps the paused
-        clock (logged).  ``events`` is not appended to: a resume publishes no state change.
+        clock (logged).  ``events`` is not appended to: a resume publishes no state change.  The hold of
+        a goal continued from elsewhere (:meth:`continued`) searches the path's whole past for the cart.
         """
         s = self.slots
         goal = s.goals[i]
         reason = HOLD_REASONS[int(s.held[i]) - 1].value
         s.held_total[i] += now - s.held_since[i]
         s.held[i] = 0
+        window = WHOLE_PAST if i in self._continued else PROJECTION_WINDOW
+        self._continued.discard(i)
         if goal is None or s.phase[i] != Phase.TRACK:
             return  # parking: the paused clock resumes; point goals have none
+        if self._retime(i, now, float(s.held_tref[i]), window, reason):
+            log.info("%s goal %s: resumed after %s hold of %.3f s, re-timed: %.3f m in %.3f s", goal.robot,
+                     goal.goal_id, reason, now - s.held_since[i], goal.length, goal.duration)
+
+    def _retime(self, i: int, now: float, t_from: float, window: tuple[float, float], why: str) -> bool:
+        """Re-time slot ``i``'s path from the cart's pose and last command, the nearest path point searched
+        within ``window`` [s] of reference time ``t_from`` [s]; False (logged) if it cannot be."""
+        s = self.slots
+        goal = s.goals[i]
         try:
-            ref = retime_remaining(goal.ref, float(s.held_tref[i]), float(s.px[i]), float(s.py[i]),
-                                   float(s.cmd_v[i]), self.p.a_max)
+            ref = retime_remaining(goal.ref, t_from, float(s.px[i]), float(s.py[i]), float(s.cmd_v[i]),
+                                   self.p.a_max, window)
         except (ValueError, RuntimeError) as exc:  # TimingError: keep the paused clock
-            log.warning("%s goal %s: no re-timing after %s (%s)", goal.robot, goal.goal_id, reason, exc)
-            return
+            log.warning("%s goal %s: no re-timing after %s (%s)", goal.robot, goal.goal_id, why, exc)
+            return False
         if ref is None:
-            return
+            return False
         goal.length0 = goal.length0 or goal.length
         goal.ref = ref
         goal.window = None
@@ -325,8 +338,44 @@ class Holds:
         s.dur[i] = goal.duration
         s.ref_t0[i] = now
         self.bank.clear(i)
-        log.info("%s goal %s: resumed after %s hold of %.3f s, re-timed: %.3f m in %.3f s", goal.robot,
-                 goal.goal_id, reason, now - s.held_since[i], goal.length, goal.duration)
+        return True
+
+    # ------------------------------------------------------------------------- continued goals
+    def continued(self, i: int, now: float, live: bool, events: list[Event]) -> None:
+        """Slot ``i`` just took a path goal continued from elsewhere (a fleet takeover, re-sync or resume):
+        its clock is its first owner's, and its reference time ``now - t0`` may be far ahead of the cart
+        (even past the path's end, which would start parking straight to the goal from wherever it stands).
+
+        With a fresh pose (``live``) a cart further than ``reservation_margin`` (the ``BEHIND`` threshold)
+        from the reference point at that time has the path re-timed from where it stands, the nearest path
+        point searched over the path's whole past; a cart within it goes on with the clock as it is.  Without
+        one the goal is pose-held (:meth:`pose_holds`) and its resume searches the whole past likewise.  A
+        path that cannot be re-timed fails ``INVALID_REFERENCE`` (appended to ``events``), smoothly stopped.
+        """
+        s, p = self.slots, self.p
+        goal = s.goals[i]
+        if goal is None or s.phase[i] != Phase.TRACK:
+            return
+        if not live:
+            self._continued.add(i)
+            return
+        t_ref = min(max(now - float(s.ref_t0[i]), 0.0), float(s.dur[i]))  # [s]
+        smp = goal.ref.sample(t_ref)
+        off = math.hypot(float(smp.x) - float(s.px[i]), float(smp.y) - float(s.py[i]))  # [m]
+        if off <= p.reservation_margin:
+            return
+        dur0 = float(s.dur[i])  # [s]
+        if self._retime(i, now, t_ref, WHOLE_PAST, "its continuation"):
+            log.info("%s goal %s: continued %.3f m from its reference at %.3f s of %.3f s, re-timed: %.3f m "
+                     "in %.3f s", goal.robot, goal.goal_id, off, t_ref, dur0, goal.length, goal.duration)
+        else:  # never driven straight at a reference point that far: the goal ends, the cart stops
+            self._finish(i, now, events, GoalState.FAILED, Reason.INVALID_REFERENCE.value,
+                         f"continued {off:.3f} m from its reference at {t_ref:.3f} s and not re-timed",
+                         smooth=True)
+
+    def forget(self, i: int) -> None:
+        """Slot ``i`` takes a new goal: no continued-goal search is pending for it."""
+        self._continued.discard(i)
 
     def hold_info(self, i: int, now: float) -> dict | None:
         """``{"reason", "since" [s], "duration" [s], "total" [s]}`` of slot ``i``'s hold, or None."""

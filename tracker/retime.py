@@ -26,11 +26,13 @@ import numpy as np
 
 from control.kinematics import RefSample
 
-__all__ = ["PROJECTION_DT", "PROJECTION_WINDOW", "RetimedReference", "WARP_JERK_RATIO", "project",
-           "retime_remaining", "warp_profile"]
+__all__ = ["PROJECTION_DT", "PROJECTION_WINDOW", "RetimedReference", "WARP_JERK_RATIO", "WHOLE_PAST",
+           "project", "retime_remaining", "warp_profile"]
 
 #: [s] the nearest path point is searched at reference times within this of the paused time
 PROJECTION_WINDOW = (-1.0, 3.0)
+#: [s] the window of a search over everything of the reference up to (and a little after) the paused time
+WHOLE_PAST = (-math.inf, PROJECTION_WINDOW[1])
 #: [s] spacing of the reference samples of that search
 PROJECTION_DT = 0.005
 #: [1/s] jerk bound of the clock ramp, as a multiple of its acceleration bound (reaches it in 1/3 s)
@@ -147,10 +149,12 @@ class RetimedReference:
         return getattr(self.base, "goal", None)
 
 
-def project(ref: Any, t_paused: float, x: float, y: float) -> float:
-    """Reference time [s] of the point of ``ref`` nearest (x, y) [m], searched around ``t_paused``."""
-    lo = max(0.0, t_paused + PROJECTION_WINDOW[0])
-    hi = min(float(ref.duration), t_paused + PROJECTION_WINDOW[1])
+def project(ref: Any, t_paused: float, x: float, y: float,
+            window: tuple[float, float] = PROJECTION_WINDOW) -> float:
+    """Reference time [s] of the point of ``ref`` nearest (x, y) [m], searched at reference times within
+    ``window`` [s] of ``t_paused`` (clipped to the reference)."""
+    lo = max(0.0, t_paused + window[0])
+    hi = min(float(ref.duration), t_paused + window[1])
     if hi <= lo:
         return float(min(max(t_paused, 0.0), ref.duration))
     ts = np.linspace(lo, hi, max(2, int((hi - lo) / PROJECTION_DT) + 1))
@@ -159,8 +163,8 @@ def project(ref: Any, t_paused: float, x: float, y: float) -> float:
     return float(ts[int(np.argmin(d2))])
 
 
-def retime_remaining(ref: Any, t_paused: float, x: float, y: float, v0: float, a_max: float
-                     ) -> RetimedReference | None:
+def retime_remaining(ref: Any, t_paused: float, x: float, y: float, v0: float, a_max: float,
+                     window: tuple[float, float] = PROJECTION_WINDOW) -> RetimedReference | None:
     """What is left of ``ref`` after the path point nearest the cart, re-timed from speed ``v0``.
 
     Parameters
@@ -175,6 +179,10 @@ def retime_remaining(ref: Any, t_paused: float, x: float, y: float, v0: float, a
         [m/s] the cart's signed speed (the last command's; 0 after a stop).
     a_max : float
         [m/s^2] bound on the acceleration the new clock adds (sigma_ddot v_peak <= a_max).
+    window : (float, float), optional
+        [s] reference times around ``t_paused`` searched for the nearest path point (:func:`project`);
+        a goal continued from elsewhere, whose cart may stand anywhere behind its reference time, searches
+        its whole past (:data:`WHOLE_PAST`).
 
     Returns
     -------
@@ -185,7 +193,7 @@ def retime_remaining(ref: Any, t_paused: float, x: float, y: float, v0: float, a
     duration = float(getattr(ref, "duration", math.inf))
     if not (math.isfinite(duration) and math.isfinite(t_paused)):
         return None
-    t_star = project(ref, t_paused, x, y)
+    t_star = project(ref, t_paused, x, y, window)
     if t_star >= duration:
         return RetimedReference(ref, duration, warp_profile(1.0, 1.0))
     ts = np.arange(t_star, duration + PEAK_DT, PEAK_DT)
