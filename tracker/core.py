@@ -432,6 +432,10 @@ class TrackerCore:
                     log.info("%s: cancel of %s ignored (current goal %s)", robot, item.goal_id,
                              current.goal_id if current else None)
             elif isinstance(item, Goal):
+                refused = self.policy.refuses(item)
+                if refused is not None:
+                    log.info("%s goal %s: not taken, %s", robot, item.goal_id, refused)
+                    continue
                 same = current is not None and current.goal_id == item.goal_id
                 if same and item.rev <= current.rev:  # a replay (after a reconnection): idempotent
                     log.info("%s: duplicate reference %s (rev %d) ignored", robot, item.goal_id, item.rev)

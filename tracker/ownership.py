@@ -5,7 +5,8 @@ A :class:`tracker.core.TrackerCore` and its :class:`tracker.node.TrackerNode` as
 
 - the core: :meth:`Ownership.before_tick` and :meth:`Ownership.after_tick` around each tick (claims,
   takeovers, the events and commands kept), :meth:`Ownership.continues` (a goal continued from the
-  fleet, whose t0 may be long past) and :meth:`Ownership.shutdown`;
+  fleet, whose t0 may be long past), :meth:`Ownership.refuses` (a continuation not taken) and
+  :meth:`Ownership.shutdown`;
 - the node: :meth:`Ownership.wants` (a reference goes to the core), :meth:`Ownership.speaks` (telemetry
   published), :meth:`Ownership.may_report` (the goal board answers for the goal),
   :meth:`Ownership.cmd_epochs` (the claim epoch of each command) and :meth:`Ownership.take_quiet`
@@ -48,6 +49,11 @@ class Ownership:
     def continues(self, goal: Goal) -> bool:
         """Whether ``goal`` continues a goal already running elsewhere (its start time is not checked)."""
         return False
+
+    def refuses(self, goal: Goal) -> str | None:
+        """Why ``goal`` is dropped unseen when the core takes it (no event: a continuation of a goal whose
+        end this tracker already published), or None."""
+        return None
 
     def shutdown(self, now: float | None, stop: Stop) -> tuple[np.ndarray, list[Event]]:
         """Stop the tracker: by default ``stop(now)``, every goal failed and every cart zeroed."""

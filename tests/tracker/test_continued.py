@@ -18,7 +18,9 @@ from tracker_offline import T0, Step, ref_msg, run
 from planner.api import plan
 from tracker.core import TrackerCore
 from tracker.fleet.ownership import FleetOwnership
+from tracker.goals import Event
 from tracker.params import TrackerParams
+from wire.states import GoalState, Reason
 
 pytestmark = pytest.mark.unit
 
@@ -100,3 +102,25 @@ def test_a_goal_continued_with_its_cart_on_its_reference_keeps_its_clock(ref):
     assert core.slots.goals[i].retimed == 0
     assert r.t_ref[-1] == pytest.approx(t_c + 0.5 - 1.0 / core.p.rate, abs=1e-6)  # the owner's clock
     assert _parkings(r) == []
+
+
+def test_a_goal_whose_end_this_tracker_published_is_never_continued_again(ref):
+    """A goal this fleet tracker reported ended (here failed POSE_STALE, as in the chaos run) is not taken
+    again by a later continuation (takeover resume, re-sync), nor by one already queued when its end was
+    published; another goal is (positive control)."""
+    _, start = _short_of_goal(ref)
+    policy = FleetOwnership("t")
+    core = TrackerCore(TrackerParams(tracker_id="t"), policy=policy)
+    sb = policy.standby
+    gone = Event("c", "g", GoalState.FAILED, Reason.POSE_STALE.value, "held 3.018 s > hold_grace 3 s")
+    queued = ref_msg("c", "q", "path", ref.goal, t0=T0 - 60.0, trajectory=ref.to_json(dt=0.1))
+    sb.continue_goal("c", queued)  # queued before its end is published
+    sb.reported([gone, Event("c", "q", GoalState.FAILED, Reason.POSE_STALE.value, None)])
+    assert sb.reported_ends == {"g": "failed POSE_STALE", "q": "failed POSE_STALE"}
+    sb.continue_goal("c", ref_msg("c", "g", "path", ref.goal, t0=T0 - 60.0, trajectory=ref.to_json(dt=0.1)))
+    core.set_pose("c", T0, *start, 0.0, 0.0)
+    _, events = core.tick(T0)
+    assert events == [] and core.slots.goals[core.index["c"]] is None
+    sb.continue_goal("c", ref_msg("c", "h", "path", ref.goal, t0=T0 - 60.0, trajectory=ref.to_json(dt=0.1)))
+    _, events = core.tick(T0 + 0.02)
+    assert [(e.goal_id, e.state) for e in events] == [("h", GoalState.ACCEPTED), ("h", GoalState.EXECUTING)]

@@ -114,10 +114,14 @@ class FleetOwnership(Ownership):
             else:
                 kept = [e for e in sb.pending.get(ev.robot, []) if e.goal_id == ev.goal_id]
                 sb.pending[ev.robot] = [*kept, ev]
+        sb.reported(out)
         return send[owned[send]] if send.size else send, out
 
     def continues(self, goal: Goal) -> bool:
         return self.standby.continues(goal)
+
+    def refuses(self, goal: Goal) -> str | None:
+        return self.standby.refuses(goal)
 
     def shutdown(self, now: float | None, stop: Stop) -> tuple[np.ndarray, list[Event]]:
         """Hand the goals over when another tracker is alive (nothing sent), else stop the owned carts;

@@ -16,6 +16,7 @@ Pure logic, thread-safe for :meth:`HotSet.is_hot` (called from Zenoh callbacks) 
 from __future__ import annotations
 
 import logging
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -28,7 +29,7 @@ from wire.errors import ProtocolError
 from wire.payloads import Cancel, decode_reference_message
 from wire.states import TERMINAL_STATES, GoalState
 
-__all__ = ["HOT_DEPTH", "HotSet", "HotStandby"]
+__all__ = ["ENDED_KEPT", "HOT_DEPTH", "HotSet", "HotStandby"]
 
 log = logging.getLogger("refcart.fleet")
 
@@ -42,6 +43,8 @@ def _rank(state: str) -> int:
 
 #: owner + one standby
 HOT_DEPTH = 2
+#: [-] goal ids whose end this tracker published that are remembered (never continued again), newest kept
+ENDED_KEPT = 4096
 
 
 class HotSet:
@@ -119,6 +122,8 @@ class HotStandby:
         #: state changes of owned robots' goals not published because the wire already says them (a goal
         #: taken over): the node records them on its goal board, so that it answers for those goals
         self.quiet: list[Event] = []
+        #: goal id -> its end ("failed POSE_STALE") as this tracker published it: never continued again
+        self.reported_ends: OrderedDict[str, str] = OrderedDict()
 
     def update(self, live: frozenset[str], held: frozenset[str]) -> None:
         """Warm the robots that became hot, cool the ones that are no longer hot.
@@ -189,9 +194,35 @@ class HotStandby:
 
     def continue_goal(self, robot: str, msg: Any) -> None:
         """Submit the reference of a goal already running in the fleet (retained, caught up, resumed):
-        its start time t0 may be long past, it is continued where it stands, not refused as stale."""
+        its start time t0 may be long past, it is continued where it stands, not refused as stale.
+
+        A goal whose end this tracker published (:meth:`reported`) is not: the wire and the goal log say it
+        ended, and driving it again would make the tracker and the log disagree (a new goal is the
+        service's to send)."""
+        end = self.reported_ends.get(msg.goal_id)
+        if end is not None:
+            log.info("%s goal %s: not continued, this tracker reported its end (%s)", robot, msg.goal_id, end)
+            return
         self._continuing.add(msg.goal_id)
         self._submit(robot, msg)
+
+    def reported(self, events: Iterable[Event]) -> None:
+        """``events`` were published by this tracker: remember the goals they end (:data:`ENDED_KEPT`)."""
+        for ev in events:
+            if ev.goal_id is not None and ev.state in TERMINAL_STATES:
+                self.reported_ends[ev.goal_id] = f"{ev.state.value} {ev.reason}" if ev.reason else ev.state.value
+                self.reported_ends.move_to_end(ev.goal_id)
+                while len(self.reported_ends) > ENDED_KEPT:
+                    self.reported_ends.popitem(last=False)
+
+    def refuses(self, goal: Goal) -> str | None:
+        """Why the core must not take ``goal``, a continuation submitted before this tracker published its
+        end (:meth:`continue_goal` refuses later ones), or None."""
+        end = self.reported_ends.get(goal.goal_id)
+        if end is None or goal.goal_id not in self._continuing:
+            return None
+        self._continuing.discard(goal.goal_id)
+        return f"this tracker reported its end ({end})"
 
     def continues(self, goal: Goal) -> bool:
         """Whether ``goal`` was submitted by :meth:`continue_goal` (asked once, when the core takes it)."""
