@@ -26,7 +26,10 @@ Every tick, for the active carts at once:
    starved) holds the goals through it: their clocks pause for the gap and the path goals re-time from
    where their carts are (:meth:`tracker.hold.Holds.tick_gap`); a goal received during the gap starts
    with its clock paused for the part of the gap after its t0 (:meth:`tracker.hold.Holds.pause_received`);
-1. goals and cancels received since the last tick are applied (preempting the current goal);
+1. goals and cancels received since the last tick are applied (preempting the current goal); a goal
+   the policy continues from elsewhere keeps its owner's clock, but a path whose cart is not within
+   ``reservation_margin`` of its reference at that time is re-timed from the cart once its pose is known
+   (:meth:`tracker.hold.Holds.continued`): never parked straight at the goal from afar;
 2. carts whose newest pose is older than ``pose_timeout``, or implausible (a jump, out of bounds), get
    a zero command at once and their goal is held, its reference clock paused
    (:mod:`tracker.hold`); fresh plausible poses within ``hold_grace`` resume it, re-timed from the

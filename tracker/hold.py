@@ -24,6 +24,11 @@ On resume a path goal is re-timed from the cart's actual pose and speed
 (:func:`tracker.retime.retime_remaining`): the reference restarts at the path point nearest the cart,
 so neither the command nor the reference jumps; other references keep the paused clock.
 
+A path goal continued from elsewhere (:meth:`Holds.continued`: a fleet takeover, re-sync or resume, on its
+first owner's clock) whose cart is further than ``reservation_margin`` from the reference point is
+re-timed in the same way, the nearest path point searched over the path's whole past
+(:data:`tracker.retime.WHOLE_PAST`): its reference time may be past the path's end.
+
 A gap in the tracker's own ticks (the process stopped or starved longer than :meth:`Holds.gap_limit`,
 :data:`TICK_GAP_PERIODS`) is a hold too (:meth:`Holds.tick_gap`): the carts ran on their last command and
 then stopped while nothing was computed, so every goal's clock (reference, progress, hold) is paused for
