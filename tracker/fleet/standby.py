@@ -210,7 +210,8 @@ class HotStandby:
         """``events`` were published by this tracker: remember the goals they end (:data:`ENDED_KEPT`)."""
         for ev in events:
             if ev.goal_id is not None and ev.state in TERMINAL_STATES:
-                self.reported_ends[ev.goal_id] = f"{ev.state.value} {ev.reason}" if ev.reason else ev.state.value
+                end = f"{ev.state.value} {ev.reason}" if ev.reason else ev.state.value
+                self.reported_ends[ev.goal_id] = end
                 self.reported_ends.move_to_end(ev.goal_id)
                 while len(self.reported_ends) > ENDED_KEPT:
                     self.reported_ends.popitem(last=False)
