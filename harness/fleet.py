@@ -90,6 +90,28 @@ def path_reference(robot: str, goal_id: str, start, goal, t0: float | None = Non
             "park": None, "d": None}
 
 
+#: [s] a batch of references starts this long after it is stamped (:func:`start_together`): time to send it
+START_LEAD = 0.5
+
+
+def start_together(msgs: list[dict], lead: float = START_LEAD) -> float:
+    """Stamp the planned references ``msgs`` with one start time ``t0`` = now + ``lead`` [s], in place.
+
+    Call it after planning, right before sending: a t0 taken before the planning would be in the past when
+    the references arrive on a loaded machine (planning four paths took 2.4 s on two busy cores), and the
+    trackers, as the protocol says, start such a reference that far along its path, ahead of its cart.
+
+    Returns
+    -------
+    float
+        [s] the UNIX start time given to every message.
+    """
+    t0 = time.time() + lead
+    for msg in msgs:
+        msg["t0"] = t0
+    return t0
+
+
 def tracker_ids_splitting(robots: list[str], n: int = 2, base: str = "trk") -> list[str]:
     """Tracker ids such that each of the ``n`` trackers owns at least one robot (deterministic)."""
     from tracker.fleet.claims import rendezvous_owner

@@ -26,6 +26,7 @@ from harness.fleet import (
     path_reference,
     pose_error,
     runs,
+    start_together,
     tracker_ids_splitting,
 )
 from tracker.fleet.claims import rendezvous_owner
@@ -102,13 +103,15 @@ def degraded():
         for robot in CARTS:
             procs.get(f"sim-{robot}").wait_ready("simulating", START_TIMEOUT)
         wait_until(lambda: all(obs.get("pose", r) for r in CARTS), 30, message="poses of every cart")
-        t0 = time.time() + 0.5
-        goals = {}
+        goals, msgs = {}, {}
         for robot, (_, _, pose, tol) in CARTS.items():
             goal = (pose[0] + 2.0, pose[1] + 0.5, 0.0)
-            msg = path_reference(robot, f"deg-{robot}", pose, goal, t0=t0)
+            msg = path_reference(robot, f"deg-{robot}", pose, goal)
             msg["tolerance"] = list(tol)
             goals[robot] = (msg["goal_id"], goal, msg["trajectory"]["duration"])
+            msgs[robot] = msg
+        t0 = start_together(list(msgs.values()))  # planned first: t0 is not in the past when they arrive
+        for robot, msg in msgs.items():
             obs.send(robot, msg)
         ends = {r: _wait_end(obs, r, g, d + 60) for r, (g, _, d) in goals.items()}
         yield {"obs": obs, "goals": goals, "ends": ends, "t0": t0}
@@ -214,11 +217,11 @@ def test_router_restart_mid_goal(procs) -> None:
         from robots.sim import default_poses
 
         starts = default_poses(4)
-        t0 = time.time() + 0.5
-        gids = {}
-        for r, s in zip(robots, starts, strict=True):
-            msg = path_reference(r, f"rr1-{r}", s, (s[0] + 2.0, s[1] + 0.5, 0.0), t0=t0)
-            gids[r] = msg["goal_id"]
+        msgs = {r: path_reference(r, f"rr1-{r}", s, (s[0] + 2.0, s[1] + 0.5, 0.0))
+                for r, s in zip(robots, starts, strict=True)}
+        gids = {r: msg["goal_id"] for r, msg in msgs.items()}
+        t0 = start_together(list(msgs.values()))
+        for r, msg in msgs.items():
             obs.send(r, msg)
         time.sleep(max(0.0, t0 + 3.0 - time.time()))
         before = {r: obs.last_pose(r) for r in robots}
@@ -239,13 +242,14 @@ def test_router_restart_mid_goal(procs) -> None:
         ends = {r: _wait_end(obs, r, gids[r], 30) for r in robots}
         reasons = {r: _last_reason(obs, r, gids[r]) for r in robots}
         # commands resume: a new goal from where each cart stands
-        t1 = time.time() + 0.5
-        gids2 = {}
+        msgs2 = {}
         for r in robots:
             p = obs.last_pose(r)
             start = (p["x"], p["y"], p["theta"])
-            msg = path_reference(r, f"rr2-{r}", start, (start[0] + 0.8, start[1], 0.0), t0=t1)
-            gids2[r] = msg["goal_id"]
+            msgs2[r] = path_reference(r, f"rr2-{r}", start, (start[0] + 0.8, start[1], 0.0))
+        gids2 = {r: msg["goal_id"] for r, msg in msgs2.items()}
+        start_together(list(msgs2.values()))
+        for r, msg in msgs2.items():
             obs.send(r, msg)
         ends2 = {r: _wait_end(obs, r, gids2[r], 40) for r in robots}
         overlap = {}
@@ -284,14 +288,15 @@ def test_tracker_killed_with_lossy_poses(procs) -> None:
         wait_until(lambda: all(obs.get("pose", r) for r in robots), 20, message="poses")
         from robots.sim import default_poses
 
-        t0 = time.time() + 0.5
-        goals = {}
+        goals, msgs = {}, {}
         for r, s in zip(robots, default_poses(4), strict=True):
             goal = (s[0] + 2.0, s[1] + 0.5, 0.0)
-            msg = path_reference(r, f"tk-{r}", s, goal, t0=t0)
+            msgs[r] = msg = path_reference(r, f"tk-{r}", s, goal)
             goals[r] = (msg["goal_id"], goal)
-            obs.send(r, msg)
             duration = msg["trajectory"]["duration"]
+        t0 = start_together(list(msgs.values()))
+        for r, msg in msgs.items():
+            obs.send(r, msg)
         victim = rendezvous_owner("cart1", [a, b])
         time.sleep(max(0.0, t0 + 0.4 * duration - time.time()))
         t_kill = time.time()
