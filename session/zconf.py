@@ -69,6 +69,10 @@ TX_QUEUE_SIZE = {p: 16 for p in ("control", "real_time", "interactive_high", "in
                                  "data", "data_low", "background")}
 #: [us] how long a DROP put waits for room in a full queue before dropping (zenoh default: 1000)
 WAIT_BEFORE_DROP_US = 100
+#: [ms] a client cut off from its router tries to connect again every this long, without backing off
+#: (zenoh default: 1000 ms growing to 4000 ms, so that a router back 1.6 s after it went was reached
+#: only 7 s after, past the trackers' hold_grace of 3 s: every held goal failed POSE_STALE)
+RECONNECT_PERIOD_MS = 250
 
 
 def embedded_endpoint(env: Mapping[str, str] | None = None) -> str:
@@ -252,6 +256,11 @@ def build_config(connect: Sequence[str] = (), listen: Sequence[str] = (), config
         conf.insert_json5("transport/link/tx/queue/size", json.dumps(TX_QUEUE_SIZE))
         conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
                           str(WAIT_BEFORE_DROP_US))
+        # A lost link is tried again at a steady short period: the carts, trackers and service are back
+        # on the router within RECONNECT_PERIOD_MS of its return, whatever the length of the outage.
+        conf.insert_json5("connect/retry", json.dumps({"period_init_ms": RECONNECT_PERIOD_MS,
+                                                       "period_max_ms": RECONNECT_PERIOD_MS,
+                                                       "period_increase_factor": 1}))
     creds = credentials(user, password_file, env)
     if creds is not None:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(creds[0]))

@@ -5,10 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import socket
+import time
 
 import pytest
 
-from harness import Procs, free_endpoint
+from harness import READY_TIMEOUT, Procs, free_endpoint, wait_until
 from session import zconf
 
 pytestmark = pytest.mark.process
@@ -102,4 +103,45 @@ def test_three_processes_talk_through_the_embedded_default_without_a_router():
         assert res.returncode == 0, res.stdout + res.stderr
         assert "accepted" in res.stdout and "succeeded" in res.stdout
     finally:
+        group.close()
+
+
+#: [s] the router is away this long: zenoh's default back-off (tries 1 s, 3 s, 7 s after the loss) would
+#: reach it only at the 7 s try, seconds after it is back
+ROUTER_AWAY = 4.2
+#: [s] a client is back on the router within this of the router's return (RECONNECT_PERIOD_MS, loop time)
+BACK_WITHIN = 1.0
+
+
+def test_a_client_cut_off_from_its_router_is_back_within_a_period_of_its_return():
+    """A router restart: the client session built by build_config reconnects at a steady short period,
+    so it is back on the restarted router right after it returns (trackers hold their goals only for
+    hold_grace), not at the next try of an exponential back-off."""
+    import zenoh
+
+    group = Procs("test_zconf/reconnect")
+    endpoint = free_endpoint()
+    session = None
+    try:
+        router = ("-m", "session.router", "--listen", endpoint)
+        group.python("router", *router).wait_ready("ready ", READY_TIMEOUT)
+        session = zenoh.open(zconf.build_config(connect=[endpoint]))
+
+        def linked() -> bool:
+            return bool(list(session.info.routers_zid()))
+
+        wait_until(linked, 10, message="client on the router")  # positive control: the link is seen
+        group.get("router").kill()
+        wait_until(lambda: not linked(), 10, message="client cut off")  # and so is its loss
+        t_lost = time.monotonic()
+        time.sleep(ROUTER_AWAY)  # the outage itself (no assertion waits on it)
+        group.python("router2", *router).wait_ready("ready ", READY_TIMEOUT)
+        t_back = time.monotonic()
+        wait_until(linked, 30, message="client back on the router")
+        back = time.monotonic() - t_back
+        print(f"router away {t_back - t_lost:.2f} s, client back {back:.3f} s after it")
+        assert back < BACK_WITHIN, back
+    finally:
+        if session is not None:
+            session.close()
         group.close()
