@@ -22,6 +22,7 @@ from harness.fleet import (
     path_reference,
     pose_error,
     runs,
+    start_together,
     tracker_ids_splitting,
 )
 from tracker.fleet.claims import rendezvous_owner
@@ -41,13 +42,14 @@ def _record(name: str, data: dict) -> None:
 
 
 def _send_goals(obs: Observer, tag: str, dx: float = 2.0) -> tuple[dict, float, float]:
-    goals = {}
-    t0 = time.time() + 0.5
+    goals, msgs = {}, {}
     duration = 0.0
     for robot, (start, goal) in zip(ROBOTS, goals_for(len(ROBOTS), dx), strict=True):
-        msg = path_reference(robot, f"{tag}-{robot}", start, goal, t0=t0)
+        msgs[robot] = msg = path_reference(robot, f"{tag}-{robot}", start, goal)
         duration = max(duration, msg["trajectory"]["duration"])
         goals[robot] = (msg["goal_id"], goal)
+    t0 = start_together(list(msgs.values()))  # after planning: not in the past when they arrive
+    for robot, msg in msgs.items():
         obs.send(robot, msg)
     return goals, t0, duration
 

@@ -15,7 +15,7 @@ import pytest
 import zenoh
 
 from harness import Recorder, wait_until
-from harness.fleet import goals_for, make_stack, path_reference
+from harness.fleet import goals_for, make_stack, path_reference, start_together
 from session.zconf import build_config
 from tracker.goalboard import HISTORY_LEN, REPEAT_LINGER, REPEAT_PERIOD, GoalBoard
 from wire.keys import Keys
@@ -83,9 +83,10 @@ def test_query_tells_the_truth_and_a_missed_status_comes_back(procs) -> None:
         st.start_sims(1)
         st.start_tracker("trk-g")
         start, goal = goals_for(1, dx=1.0)[0]
-        msg = path_reference("cart1", "gs-1", start, goal, t0=time.time() + 0.3)
+        msg = path_reference("cart1", "gs-1", start, goal)
         pub = session.declare_publisher(keys.reference("cart1"))
         wait_until(lambda: pub.matching_status.matching, 20, message="the tracker subscribed")
+        start_together([msg], lead=0.3)  # after planning and the wait: t0 is not in the past on arrival
         pub.put(json.dumps(msg).encode())
         wait_until(lambda: any(s.data.get("state") == "executing" for s in early.samples), 20,
                    message="executing")

@@ -25,6 +25,7 @@ from harness.fleet import (
     path_reference,
     pose_error,
     runs,
+    start_together,
     tracker_ids_splitting,
 )
 from tracker.fleet.claims import rendezvous_owner
@@ -69,7 +70,8 @@ class _Outage:
             st.start_tracker(tid, "--zenoh-config", str(LEASE_CONFIG), "--stall-limit", str(STALL_LIMIT))
         wait_until(lambda: all(obs.get("pose", r) for r in ROBOTS), 20, message="poses of the carts")
         (start, goal1), _ = goals_for(len(ROBOTS), dx=3.0)
-        self.old = path_reference("cart1", "stale-cart1", start, goal1, t0=time.time() + 0.5)
+        self.old = path_reference("cart1", "stale-cart1", start, goal1)
+        start_together([self.old])  # after planning: t0 is not in the past when it arrives
         obs.send("cart1", self.old)
         wait_until(lambda: _cmds(obs, "cart1", victim, self.old["goal_id"], 0.0), 20,
                    message="the owner drives the first goal")
