@@ -78,6 +78,7 @@ CARTS = {
                (0.02, 0.035)),
     "weak": (["--max-wheel-speed", "6", "--seed", "14"], "weak", (0.0, 4.5, 0.0), (0.02, 0.035)),
 }
+REST_POSES = 50  # [-] poses of the noisy cart at rest whose spread and mean are measured
 WEAK_WHEEL = 6.0  # [rad/s] wheel limit of the weak cart (r = 0.05 m: 0.3 m/s, below the plan's 0.5 m/s)
 
 
@@ -152,7 +153,9 @@ def test_pose_noise(degraded) -> None:
     states = degraded["ends"]["noisy"]
     err = _tracking_errors(obs, "noisy", gid)
     t_end = obs.get("status", "noisy")[-1].t_rx
-    rest = [p.data for p in obs.get("pose", "noisy", since=t_end + 0.3)][:50]  # cart at rest after the goal
+    wait_until(lambda: len(obs.get("pose", "noisy", since=t_end + 0.3)) >= REST_POSES, 20,
+               message="poses of the noisy cart at rest")  # the fixture may end right after its goal
+    rest = [p.data for p in obs.get("pose", "noisy", since=t_end + 0.3)][:REST_POSES]  # at rest
     mean = {"x": np.mean([p["x"] for p in rest]), "y": np.mean([p["y"] for p in rest]),
             "theta": np.mean([p["theta"] for p in rest])}
     spread = float(np.std([p["x"] for p in rest]))
