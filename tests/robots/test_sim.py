@@ -12,7 +12,6 @@ import pytest
 
 from control.cart import DEFAULT_CART
 from harness import Procs, Recorder, wait_until
-from robots.sim import DEFAULT_POSE_RATE
 from session.zconf import declare_publisher
 from wire.keys import Keys
 from wire.stamps import DEFAULT_CMD_TIMEOUT, MAX_CLOCK_SKEW
@@ -25,7 +24,8 @@ WHEEL_LIMIT = DEFAULT_CART.max_wheel_speed  # [rad/s]
 START_TIMEOUT = 60.0
 #: exact held-twist motion: poses agree with the closed form to this [m, rad]
 EXACT_TOL = 1e-9
-SIM_PERIOD = 1.0 / DEFAULT_POSE_RATE  # [s] the ideal sim's step
+#: the sim turns a stamp into its monotonic clock and a step back into wall time at two instants [s]
+CLOCK_TOL = 1e-3
 
 
 def cmd_payload(seq: int, wr: float, wl: float, t: float | None = None) -> bytes:
@@ -134,7 +134,9 @@ def test_invalid_commands_are_ignored_and_the_valid_one_after_them_is_obeyed_alo
     # command is obeyed, alone: the cart runs straight at v = r wr for exactly the command timeout, then stops
     wr = wl = 4.0
     t_valid = time.time()
-    sims["publish"](robot, cmd_payload(1, wr, wl))
+    valid = cmd_payload(1, wr, wl)
+    stamp = json.loads(valid)["t"]  # [s UNIX]
+    sims["publish"](robot, valid)
 
     def moved_and_stopped():
         ps = [s.data for s in sims["poses"].snapshot(key)]
@@ -144,10 +146,18 @@ def test_invalid_commands_are_ignored_and_the_valid_one_after_them_is_obeyed_alo
     before = [p for p in poses if t < p["t"] < t_valid]  # measured while the invalid ones came in
     assert len(before) > 10 and all((p["x"], p["y"], p["theta"], p["v"]) == (*start, 0.0) for p in before)
     end = poses[-1]
-    # it runs from its arrival to cmd_timeout after its stamp: exactly cmd_timeout, or less by the part
-    # of its delivery that crossed a sim step (the arrival is placed within the step it was drained in)
+    # it runs from its arrival to cmd_timeout after its stamp.  The sim places the arrival at the stamp,
+    # clamped to the steps it was drained between: not before the last step that did not see it (the last
+    # pose still standing, or a later step whose pose was lost), not after the first that did (the first
+    # pose moving).  So the run is cmd_timeout less the part of the delivery that crossed a step, however
+    # late the steps come on a loaded machine.
+    first = next(k for k, p in enumerate(poses) if p["v"] != 0.0)
+    t_still, t_moving = poses[first - 1]["t"], poses[first]["t"]  # [s UNIX] the steps around the arrival
     run = (end["x"] - start[0]) / (R_WHEEL * wr)  # [s]
-    assert DEFAULT_CMD_TIMEOUT - SIM_PERIOD <= run <= DEFAULT_CMD_TIMEOUT + EXACT_TOL, run
+    longest = DEFAULT_CMD_TIMEOUT - max(0.0, t_still - stamp)  # [s] arrival at or after the last still step
+    shortest = DEFAULT_CMD_TIMEOUT - max(0.0, t_moving - stamp)  # [s] arrival by the first moving step
+    assert shortest - CLOCK_TOL <= run <= longest + CLOCK_TOL, (run, shortest, longest)
+    assert longest <= DEFAULT_CMD_TIMEOUT  # never longer than the timeout
     assert (end["y"], end["theta"]) == pytest.approx(start[1:], abs=EXACT_TOL)
 
 
