@@ -25,6 +25,7 @@ import pytest
 
 from harness import Procs, ZenohHub, wait_until
 from harness.service import start_service, wait_robots
+from harness.wait import WaitTimeout
 from service.goals.states import ACTIVE_STATES, GoalState
 
 pytestmark = pytest.mark.process
@@ -36,6 +37,9 @@ KILL_AFTER = 80  # [-] 202s seen before the SIGKILL
 THREADS = 12  # [-] concurrent clients
 X_STEP = 0.01  # [m] goal x of request i = i * X_STEP (unique per request)
 SETTLE_TIMEOUT = 60.0  # [s] every goal terminal after the restart
+#: [s] the POSTs fail when no 202 comes for this long (how long each takes depends on the machine's load:
+#: a park goal's admission simulates its closed loop; progress is what is waited for, not a pace)
+STALL_TIMEOUT = 60.0
 ROW_SPACING = 4.0  # [m] robot k starts at (0, k * ROW_SPACING) and gets goals on its own row
 ACTIVE = {s.value for s in ACTIVE_STATES}
 TERMINAL = {s.value for s in GoalState} - ACTIVE
@@ -73,7 +77,7 @@ def test_sigkill_during_200_posts_keeps_every_202(procs: Procs, zenoh_hub: Zenoh
     def post(i: int) -> None:
         robot, body, _ = _body(i)
         if not hasattr(local, "client"):
-            local.client = svc.client(timeout=10.0)
+            local.client = svc.client(timeout=STALL_TIMEOUT)
         try:
             r = local.client.post(f"/v1/robots/{robot}/goals", json=body)
         except httpx.HTTPError as exc:
@@ -91,7 +95,20 @@ def test_sigkill_during_200_posts_keeps_every_202(procs: Procs, zenoh_hub: Zenoh
 
     with cf.ThreadPoolExecutor(THREADS) as pool:
         futures = [pool.submit(post, i) for i in range(N_POSTS)]
-        wait_until(lambda: accepted_count[0] >= KILL_AFTER, 60, 0.005, "80 goals accepted")
+        last = [0, time.monotonic()]  # [-, s monotonic] 202s seen, when the last one came
+
+        def enough() -> bool:
+            with lock:
+                n = accepted_count[0]
+            now = time.monotonic()
+            if n > last[0]:
+                last[:] = [n, now]
+            if now - last[1] > STALL_TIMEOUT or all(f.done() for f in futures):
+                raise WaitTimeout(f"{n} goals accepted, none for {now - last[1]:.1f} s "
+                                  f"({len(outcomes)} of {N_POSTS} answered): {outcomes}")
+            return n >= KILL_AFTER
+
+        wait_until(enough, (KILL_AFTER + 1) * STALL_TIMEOUT, 0.005, f"{KILL_AFTER} goals accepted")
         assert svc.proc.kill() == -9
         cf.wait(futures)
 
