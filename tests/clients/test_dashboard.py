@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from clients.dashboard import FILES, STATIC_DIR
-from clients.sdk import GoalMode, GoalState
+from clients.sdk import Conflict, GoalMode, GoalState
 from harness import wait_until
 from harness.floor import clear_goal
 
@@ -65,6 +65,18 @@ def _canvas_hash(page) -> str:
 def _dom_pose(page, robot: str) -> tuple[float, float, float]:
     row = page.locator(f'#robots tr[data-robot="{robot}"]')
     return tuple(float(row.locator(c).inner_text()) for c in (".pose-x", ".pose-y", ".pose-theta"))
+
+
+def _end_goal(api, goal_id: str) -> None:
+    """Cancel a goal the test no longer needs, so that the next test finds its cart standing.
+
+    A short goal may have ended on its own before (the browser's waits take their time on a loaded
+    machine): the service then answers 409 ``GOAL_NOT_ACTIVE``, and the goal is indeed terminal."""
+    try:
+        api.cancel(goal_id)
+    except Conflict as exc:
+        assert exc.reason == "GOAL_NOT_ACTIVE", exc
+        assert GoalState(api.get_goal(goal_id).state).terminal, api.get_goal(goal_id)
 
 
 def _page_took_cart3_goal(page) -> None:
@@ -199,7 +211,7 @@ def test_dashboard_over_server_sent_events(system, browser):
         " && window.refcart.live.get('cart3').goal_id === id", arg=goal.id, timeout=15000)
     assert page.locator("#live").inner_text() == "live: sse"
     with system.api() as api:
-        api.cancel(goal.id)
+        _end_goal(api, goal.id)
     assert problems == []
     ctx.close()
 
@@ -237,7 +249,7 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
         newest = api.list_goals(robot="cart3", limit=1).items[0]
         assert newest.planning == {"timing": "rs_exact", "reversing": "allowed", "reverse_penalty": None,
                                    "cusp_penalty": None}, newest.trajectory
-        api.cancel(newest.id)
+        _end_goal(api, newest.id)
     assert problems == []
     ctx.close()
 
@@ -293,8 +305,8 @@ def test_dashboard_draws_the_other_carts_reservations_and_a_waiting_cart(system,
         assert problems == []
     finally:
         with system.api() as api:
-            api.cancel(blocked.id)
-            api.cancel(crawl.id)
+            _end_goal(api, blocked.id)
+            _end_goal(api, crawl.id)
     ctx.close()
 
 
