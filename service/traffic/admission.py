@@ -256,7 +256,10 @@ class Traffic:
         t0 = time.time()
         if goal.mode != Mode.PATH:  # its region is a simulation of the closed loop: off the event loop
             region = await asyncio.to_thread(self._region, goal, plan, t0)
-            return self._admit_region(goal, plan, t0, region)
+            # the reference starts once its region is known: simulating it takes a while on a loaded
+            # machine, and a start taken before could lie further back than the trackers take (T0_PAST_MAX)
+            t0 = time.time()
+            return self._admit_region(goal, plan, t0, dataclasses.replace(region, t_start=t0))
         ref = plan.reference
         out = await self._timed(robot, ref, t0)
         if out.status == ScheduleStatus.WAIT and out.blocking:

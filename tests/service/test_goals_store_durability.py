@@ -116,7 +116,8 @@ def test_sigkill_during_200_posts_keeps_every_202(procs: Procs, zenoh_hub: Zenoh
     assert len(outcomes) == N_POSTS and not [o for o in outcomes.values() if o[0] == "other"], outcomes
     # the kill came mid-stream: some of each kind, and every refusal was the one the request was built for
     assert len(kinds["accepted"]) >= KILL_AFTER and kinds["refused"] and kinds["unanswered"], kinds
-    assert all(_body(i)[2] == "refused" for i in kinds["refused"])
+    assert all(_body(i)[2] == "refused" for i in kinds["refused"]), {
+        i: outcomes[i] for i in kinds["refused"] if _body(i)[2] != "refused"}
     assert {outcomes[i][1] for i in kinds["refused"]} == {"LAW_INVALID", "ROBOT_UNKNOWN"}
 
     # the file after the kill: WAL mode (persistent), the WAL not checkpointed away by a clean close

@@ -12,9 +12,11 @@ without a law (its d taken as 0, while the tracker's eq14 runs at d = 0.2 m) by 
 
 from __future__ import annotations
 
+import asyncio
 import math
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -25,6 +27,7 @@ from fastapi.testclient import TestClient
 from harness.sweep import drive, excursion
 from service.api.app import create_app
 from service.api.dependencies import get_runtime
+from service.goals.reference import T0_PAST_MAX
 from service.planning import InlinePlanner
 from service.robots.transport import LocalTransport
 from service.runtime import Runtime
@@ -90,3 +93,31 @@ def test_park_and_point_regions_hold_what_the_tracker_drives(tmp_path):
         old = (Track.static(np.array([CARTS["cart2"][:2], point_goal[:2]]), base),)  # |d| = 0
         assert excursion(pts, old) > 0.05  # positive control
         assert excursion(pts, region.tracks) <= 0.0
+
+
+#: [s] the region's simulation is held up this long (past the oldest start the trackers take)
+HELD_UP = T0_PAST_MAX + 1.0
+
+
+def test_a_park_goal_whose_region_is_simulated_late_starts_after_it(tmp_path):
+    """The park region is simulated on a worker thread; on a loaded machine it may start, or end, seconds
+    after the request came.  The reference then starts once the region is known, not when the admission
+    began: the goal is accepted (a start taken before would be older than T0_PAST_MAX: 422 on ``t0``), and
+    its region is reserved from that start.  The wait is made real by a busy thread pool (one worker,
+    asleep for HELD_UP) rather than by the machine's load."""
+    with in_process(tmp_path) as (client, runtime, transport):
+        async def one_busy_worker() -> None:
+            loop = asyncio.get_running_loop()
+            loop.set_default_executor(ThreadPoolExecutor(1))
+            loop.run_in_executor(None, time.sleep, HELD_UP)  # the region's simulation queues behind it
+
+        # positive control: with a free worker, the goal's reference starts within the request
+        t_post = time.time()
+        ref = _posted(client, transport, "cart2", "park", (1.0, 10.5, 0.0))
+        assert t_post <= ref.t0 <= time.time()
+        client.portal.call(one_busy_worker)
+        t_post = time.time()
+        ref = _posted(client, transport, "cart1", "park", (1.0, 0.5, 0.0))
+        assert ref.t0 >= t_post + HELD_UP, (ref.t0 - t_post)
+        region = runtime.traffic.schedule.get("cart1")
+        assert region.goal_id == ref.goal_id and region.t_start == ref.t0
