@@ -4,6 +4,8 @@ Workers are started by a *forkserver* (never forked from the service, whose Zeno
 copied), run at a raised niceness so the API and the telemetry bridge keep the CPU they need, and load
 the planning map from its file once per map version.  A plan that outlives its time budget plus a grace
 period is declared hung: the pool is replaced and the caller gets :class:`~service.errors.PlanTimeout`.
+That time is the workers' own: what they spent waiting for a CPU (a niced worker on a crowded machine) is
+not counted (:meth:`PlanPool._worked`).
 
 An uploaded map is validated and rasterised here too (:meth:`PlanPool.validate_map`), never in the API
 process: within the map's :class:`~planner.maps.limits.MapLimits` and their time budget, the worker that
@@ -300,6 +302,20 @@ class InlinePlanner:
         self.ready = False
 
 
+#: [s] how often a plan's wait checks how long the workers waited for a CPU
+STARVED_POLL = 0.5
+
+
+def run_queue_wait(pid: int) -> float | None:
+    """[s] the time process ``pid`` has spent runnable but waiting for a CPU (Linux
+    ``/proc/<pid>/schedstat``, its second field in ns); None where it cannot be read."""
+    try:
+        with open(f"/proc/{pid}/schedstat") as f:
+            return int(f.read().split()[1]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 class PlanPool:
     """A process pool for :func:`plan_job` with a hard time limit per plan.
 
@@ -418,6 +434,35 @@ class PlanPool:
             self.in_flight -= 1
         return _map_result(out)
 
+    @staticmethod
+    async def _worked(fut: asyncio.Future, limit: float, pool: cf.ProcessPoolExecutor) -> Any:
+        """The result of ``fut``, waited for until the pool's workers have had ``limit`` [s] of time not
+        spent waiting for a CPU; raises TimeoutError past it.
+
+        Workers run niced: on a crowded machine a plan of a fraction of a CPU second can take tens of
+        seconds of wall time, all of it in the run queue.  That worker is starved, not hung, so the wait is
+        extended by the most any of the pool's workers waited for a CPU meanwhile (:func:`run_queue_wait`;
+        none where it cannot be read).  A hung job still times out: one that sleeps or is stopped waits for
+        no CPU, one that spins has the CPU time it uses counted.
+        """
+        start = time.monotonic()
+        seen: dict[int, float] = {}  # worker pid -> [s] its run-queue wait when first seen
+        while True:
+            waited = 0.0
+            for pid in list(getattr(pool, "_processes", None) or {}):
+                w = run_queue_wait(pid)
+                if w is not None:
+                    waited = max(waited, w - seen.setdefault(pid, w))
+            left = start + limit + waited - time.monotonic()
+            if left <= 0.0:
+                fut.cancel()
+                raise TimeoutError
+            try:
+                return await asyncio.wait_for(asyncio.shield(fut), min(left, STARVED_POLL))
+            except TimeoutError:
+                if fut.done():
+                    return fut.result()
+
     async def plan(self, req: PlanRequest) -> PlanResult:
         """Plan in a worker; raises PlanningFailed, PlanTimeout or PlannerUnavailable."""
         pool = self._pool
@@ -429,8 +474,9 @@ class PlanPool:
         try:
             fut = loop.run_in_executor(pool, self.planner, req)
             # queueing behind other plans is allowed for; a single plan never gets more than budget+grace
+            # of its workers' time (the time they spent waiting for a CPU is not counted)
             limit = req.time_budget * (1 + self.in_flight / self.workers) + self.grace
-            out = await asyncio.wait_for(fut, limit)
+            out = await self._worked(fut, limit, pool)
         except TimeoutError:
             log.error("plan exceeded %.1f s: replacing the planning pool", limit)
             self._replace(pool, kill=True)

@@ -78,3 +78,48 @@ def test_hung_plan_is_a_504_and_the_pool_recovers(app: tuple[TestClient, PlanPoo
     assert g["trajectory"]["plan_time"] < LIMIT
     assert c.get("/readyz").status_code == 200
     assert c.get("/v1/goals", headers=AUTH).json()["total"] == 1
+
+
+HOG = "while True: pass"  # a process that wants a CPU all the time (normal priority)
+STARVED_WITHIN = 120.0  # [s] the starved plan finishes within this (its 0.1 s of CPU at nice 19 behind a hog)
+
+
+def test_a_starved_worker_is_not_declared_hung():
+    """A worker that gets no CPU (niced, pinned with a hog to one CPU) finishes its plan far past the
+    limit's wall time: its wait for a CPU is not counted, so it is a result, not a 504 and a new pool."""
+    import asyncio
+    import os
+    import subprocess
+    import sys
+
+    from harness.jobs import SPIN_CPU, spinning_plan
+    from planner.limits import Limits
+    from service.planning import PlanRequest, run_queue_wait
+
+    pool = PlanPool(workers=1, nice=19, grace=GRACE, planner=spinning_plan)
+    req = PlanRequest(start=START, goal=(START[0] + 1.0, START[1], 0.0), map_ref=None, limits=Limits(),
+                      turning_radius=None, time_budget=BUDGET / 5)
+    limit = req.time_budget * 2 + GRACE  # [s] its wall-time limit with one plan in flight on one worker
+    hog = subprocess.Popen([sys.executable, "-c", HOG])
+    try:
+        async def run():
+            await pool.start()
+            (worker,) = pool.worker_pids()
+            if run_queue_wait(worker) is None:
+                pytest.skip("no /proc/<pid>/schedstat here")
+            cpu = {min(os.sched_getaffinity(0))}
+            os.sched_setaffinity(worker, cpu)
+            os.sched_setaffinity(hog.pid, cpu)
+            t0 = time.monotonic()
+            res = await asyncio.wait_for(pool.plan(req), STARVED_WITHIN)
+            return res, time.monotonic() - t0, worker
+
+        res, elapsed, worker = asyncio.run(run())
+    finally:
+        hog.kill()
+        hog.wait()
+        pool.close()
+    assert abs(res.length - 1.0) < 0.05, res  # the real plan came back
+    assert pool.replacements == 0  # the worker was not killed as hung
+    # positive control: the worker really was held past its limit (its SPIN_CPU of CPU alone fits in it)
+    assert SPIN_CPU < limit < elapsed, (limit, elapsed)
