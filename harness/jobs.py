@@ -6,7 +6,7 @@ import time
 from typing import Any
 
 HANG = 600.0  # [s] far past every limit a test sets: the job never returns on its own
-SPIN_CPU = 0.1  # [s] CPU time :func:`spinning_plan` spends before it plans
+SPIN_CPU = 0.3  # [s] CPU time :func:`spinning_plan` spends before it plans
 
 
 def hanging_map_build(map_ref: tuple[str, int], limits: Any) -> dict[str, Any]:

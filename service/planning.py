@@ -306,14 +306,23 @@ class InlinePlanner:
 STARVED_POLL = 0.5
 
 
-def run_queue_wait(pid: int) -> float | None:
-    """[s] the time process ``pid`` has spent runnable but waiting for a CPU (Linux
-    ``/proc/<pid>/schedstat``, its second field in ns); None where it cannot be read."""
+def run_queue_wait(pid: int, tid: int | None = None) -> float | None:
+    """[s] the time process ``pid`` (its thread ``tid``, default its main thread) has spent runnable but
+    waiting for a CPU (Linux ``/proc/<pid>/task/<tid>/schedstat``, its second field in ns); None where it
+    cannot be read."""
     try:
-        with open(f"/proc/{pid}/schedstat") as f:
+        with open(f"/proc/{pid}/task/{pid if tid is None else tid}/schedstat") as f:
             return int(f.read().split()[1]) * 1e-9
     except (OSError, ValueError, IndexError):
         return None
+
+
+def _own_threads() -> list[int]:
+    """The ids of this process's threads (none where ``/proc`` cannot be read)."""
+    try:
+        return [int(t) for t in os.listdir(f"/proc/{os.getpid()}/task")]
+    except (OSError, ValueError):
+        return []
 
 
 class PlanPool:
@@ -441,18 +450,22 @@ class PlanPool:
 
         Workers run niced: on a crowded machine a plan of a fraction of a CPU second can take tens of
         seconds of wall time, all of it in the run queue.  That worker is starved, not hung, so the wait is
-        extended by the most any of the pool's workers waited for a CPU meanwhile (:func:`run_queue_wait`;
-        none where it cannot be read).  A hung job still times out: one that sleeps or is stopped waits for
+        extended by the most any of the pool's workers, or of this process's threads (which hand the job
+        over and take its result), waited for a CPU meanwhile (:func:`run_queue_wait`; none where it cannot
+        be read).  A hung job still times out: one that sleeps or is stopped waits for
         no CPU, one that spins has the CPU time it uses counted.
         """
         start = time.monotonic()
-        seen: dict[int, float] = {}  # worker pid -> [s] its run-queue wait when first seen
+        me = os.getpid()
+        seen: dict[tuple[int, int], float] = {}  # (pid, tid) -> [s] its run-queue wait when first seen
         while True:
             waited = 0.0
-            for pid in list(getattr(pool, "_processes", None) or {}):
-                w = run_queue_wait(pid)
+            threads = [(pid, pid) for pid in list(getattr(pool, "_processes", None) or {})]
+            threads += [(me, tid) for tid in _own_threads()]  # the threads that hand the job over
+            for pid, tid in threads:
+                w = run_queue_wait(pid, tid)
                 if w is not None:
-                    waited = max(waited, w - seen.setdefault(pid, w))
+                    waited = max(waited, w - seen.setdefault((pid, tid), w))
             left = start + limit + waited - time.monotonic()
             if left <= 0.0:
                 fut.cancel()

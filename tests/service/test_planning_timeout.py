@@ -81,7 +81,8 @@ def test_hung_plan_is_a_504_and_the_pool_recovers(app: tuple[TestClient, PlanPoo
 
 
 HOG = "while True: pass"  # a process that wants a CPU all the time (normal priority)
-STARVED_WITHIN = 120.0  # [s] the starved plan finishes within this (its 0.1 s of CPU at nice 19 behind a hog)
+STARVED_GRACE = 2.0  # [s] the pool's grace here: room for the worker's own disk reads on a loaded machine
+STARVED_WITHIN = 180.0  # [s] the starved plan finishes within this (SPIN_CPU at nice 19 behind a hog)
 
 
 def test_a_starved_worker_is_not_declared_hung():
@@ -96,30 +97,34 @@ def test_a_starved_worker_is_not_declared_hung():
     from planner.limits import Limits
     from service.planning import PlanRequest, run_queue_wait
 
-    pool = PlanPool(workers=1, nice=19, grace=GRACE, planner=spinning_plan)
+    pool = PlanPool(workers=1, nice=19, grace=STARVED_GRACE, planner=spinning_plan)
     req = PlanRequest(start=START, goal=(START[0] + 1.0, START[1], 0.0), map_ref=None, limits=Limits(),
                       turning_radius=None, time_budget=BUDGET / 5)
-    limit = req.time_budget * 2 + GRACE  # [s] its wall-time limit with one plan in flight on one worker
-    hog = subprocess.Popen([sys.executable, "-c", HOG])
+    limit = req.time_budget * 2 + STARVED_GRACE  # [s] its wall-time limit: one plan in flight, one worker
+    hog = None
     try:
         async def run():
+            nonlocal hog
             await pool.start()
             (worker,) = pool.worker_pids()
             if run_queue_wait(worker) is None:
-                pytest.skip("no /proc/<pid>/schedstat here")
+                pytest.skip("no /proc/<pid>/task/<tid>/schedstat here")
+            await pool.plan(req)  # warm: the job's modules are loaded before it is starved
+            hog = subprocess.Popen([sys.executable, "-c", HOG])
             cpu = {min(os.sched_getaffinity(0))}
             os.sched_setaffinity(worker, cpu)
             os.sched_setaffinity(hog.pid, cpu)
             t0 = time.monotonic()
             res = await asyncio.wait_for(pool.plan(req), STARVED_WITHIN)
-            return res, time.monotonic() - t0, worker
+            return res, time.monotonic() - t0
 
-        res, elapsed, worker = asyncio.run(run())
+        res, elapsed = asyncio.run(run())
     finally:
-        hog.kill()
-        hog.wait()
+        if hog is not None:
+            hog.kill()
+            hog.wait()
         pool.close()
     assert abs(res.length - 1.0) < 0.05, res  # the real plan came back
     assert pool.replacements == 0  # the worker was not killed as hung
-    # positive control: the worker really was held past its limit (its SPIN_CPU of CPU alone fits in it)
+    # positive control: the worker really was held past its wall-time limit (its own CPU fits in it)
     assert SPIN_CPU < limit < elapsed, (limit, elapsed)
