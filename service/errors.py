@@ -145,6 +145,14 @@ class TransportUnavailable(Unavailable):
     code = "ZENOH_UNAVAILABLE"
 
 
+class ServiceLate(Unavailable):
+    """The service itself ran so late (an overloaded machine) that the start it chose for a goal's
+    reference aged past what the trackers take before it could be recorded, at every admission tried.
+    Nothing is recorded; the request may be repeated."""
+
+    code = "SERVICE_LATE"
+
+
 class PlanTimeout(Unavailable):
     """A plan outlived its budget plus the grace period (the pool was replaced)."""
 

@@ -46,7 +46,7 @@ from service.goals.checks import CheckedGoal, check_goal
 from service.goals.delivery import Delivery
 from service.goals.locks import RobotLocks
 from service.goals.plan import Plan, plan_goal, start_pose
-from service.goals.reference import check_t0, reference_payload
+from service.goals.reference import T0_PAST_MAX, check_t0, reference_payload
 from service.goals.states import ACTIVE_STATES, GoalState
 from service.goals.store import GoalStore
 from service.maps import MapStore
@@ -63,6 +63,11 @@ from wire.states import Mode
 
 #: [s] a waiting goal whose robot has had no fresh pose (frozen, offline) this long fails POSE_STALE
 STRANDED_AFTER = 5.0
+#: a goal is admitted afresh (a new start) when the service itself ran so late that the start it chose
+#: would be older than the trackers take (:data:`T0_PAST_MAX`, less :data:`LATE_MARGIN` [s] for the
+#: publish) by the time it is recorded; after this many admissions the POST is answered 503 SERVICE_LATE
+LATE_ADMISSIONS = 3  # [-]
+LATE_MARGIN = 1.0  # [s]
 _ACTIVE = frozenset(s.value for s in ACTIVE_STATES)
 
 #: reason of a goal that failed because it was re-timed past ``Settings.max_revisions``
@@ -155,16 +160,27 @@ class GoalPipeline:
             goal = check_goal(robot, body, self._settings.default_tolerance, self._settings.tracker_limits())
             async with self._lock(robot):
                 plan = await self._plan(goal)
-                adm = await self._traffic.admit(goal, plan)  # reserves now, or the goal waits
-                if adm.waiting:
-                    outcome = "waiting"
-                    return self.wait(goal, adm)
-                try:
-                    enc = await asyncio.to_thread(self.encode, goal, adm.plan, adm.t0)
-                    rec = self.record(goal, adm.plan, adm.t0, enc)
-                except errors.ServiceError:
-                    self._traffic.unreserve(robot, plan.start)  # nothing recorded
-                    raise
+                for attempt in range(1, LATE_ADMISSIONS + 1):
+                    adm = await self._traffic.admit(goal, plan)  # reserves now, or the goal waits
+                    if adm.waiting:
+                        outcome = "waiting"
+                        return self.wait(goal, adm)
+                    try:
+                        enc = await asyncio.to_thread(self.encode, goal, adm.plan, adm.t0)
+                        late = time.time() - adm.t0 > T0_PAST_MAX - LATE_MARGIN
+                        if not late:
+                            rec = self.record(goal, adm.plan, adm.t0, enc)
+                        elif attempt == LATE_ADMISSIONS:
+                            raise errors.ServiceLate(
+                                f"the service ran {time.time() - adm.t0:.1f} s behind the start it chose "
+                                f"at each of {LATE_ADMISSIONS} admissions (trackers take {T0_PAST_MAX:g} s): "
+                                "it is overloaded; nothing was recorded, repeat the request")
+                    except errors.ServiceError:
+                        self._traffic.unreserve(robot, plan.start)  # nothing recorded
+                        raise
+                    if not late:
+                        break
+                    self._traffic.unreserve(robot, plan.start)  # admitted afresh, from a new start
                 self._traffic.named(robot, rec.goal_id, rec.preempted)
                 try:
                     await self.publish(rec)

@@ -121,3 +121,44 @@ def test_a_park_goal_whose_region_is_simulated_late_starts_after_it(tmp_path):
         assert ref.t0 >= t_post + HELD_UP, (ref.t0 - t_post)
         region = runtime.traffic.schedule.get("cart1")
         assert region.goal_id == ref.goal_id and region.t_start == ref.t0
+
+
+@pytest.mark.parametrize("late_admissions", [1, 3])
+def test_a_goal_the_service_ran_late_on_is_admitted_afresh_or_answered_503(tmp_path, monkeypatch,
+                                                                           late_admissions):
+    """The service (an overloaded machine) takes longer between choosing a goal's start and recording it
+    than the trackers take: it admits the goal afresh from a new start, and after LATE_ADMISSIONS late
+    ones answers 503 SERVICE_LATE, nothing recorded -- never a 422 naming a t0 the client never sent."""
+    from service.goals import pipeline, reference
+
+    past = 0.3  # [s] the trackers' oldest start, shrunk so that a short delay makes the service late
+    monkeypatch.setattr(reference, "T0_PAST_MAX", past)
+    monkeypatch.setattr(pipeline, "T0_PAST_MAX", past)
+    monkeypatch.setattr(pipeline, "LATE_MARGIN", 0.0)
+    calls = []
+    encode = pipeline.GoalPipeline.encode
+
+    def slow_encode(self, goal, plan, t0, *a, **kw):
+        calls.append(t0)
+        if len(calls) <= late_admissions:
+            time.sleep(2 * past)  # the service falls behind the start it chose
+        return encode(self, goal, plan, t0, *a, **kw)
+
+    monkeypatch.setattr(pipeline.GoalPipeline, "encode", slow_encode)
+    with in_process(tmp_path) as (client, runtime, transport):
+        body = {"mode": "path", "pose": [2.0, 0.5, 0.0]}
+        r = client.post("/v1/robots/cart1/goals", json=body, headers=AUTH)
+        if late_admissions < pipeline.LATE_ADMISSIONS:
+            assert r.status_code == 202, r.text
+            assert len(calls) == late_admissions + 1 and calls[-1] > calls[0]  # admitted afresh, later
+            sent = [m for _, m in transport.sent if isinstance(m, Reference)]
+            assert [m.t0 for m in sent] == [calls[-1]]  # only the fresh admission's reference went out
+        else:
+            assert r.status_code == 503 and r.json()["code"] == "SERVICE_LATE", r.text
+            assert len(calls) == pipeline.LATE_ADMISSIONS
+            assert client.get("/v1/goals", headers=AUTH).json()["total"] == 0  # nothing recorded
+            # positive control: the same goal, the service on time, is accepted
+            calls.clear()
+            monkeypatch.setattr(pipeline.GoalPipeline, "encode", encode)
+            ok = client.post("/v1/robots/cart1/goals", json=body, headers=AUTH)
+            assert ok.status_code == 202, ok.text
