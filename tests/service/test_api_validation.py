@@ -526,7 +526,8 @@ EXPECTED_STATUS = {
     errors.PoseStale: 409, errors.GoalNotActive: 409, errors.GoalOccupied: 409, errors.InvalidRequest: 422,
     errors.LawInvalid: 422, errors.LimitAboveTracker: 422, errors.ReferenceTooLarge: 422,
     errors.MapInvalid: 422, errors.Unavailable: 503, errors.PlannerUnavailable: 503,
-    errors.TransportUnavailable: 503, errors.ServiceLate: 503, errors.PlanTimeout: 504, errors.StorageFull: 507,
+    errors.TransportUnavailable: 503, errors.ServiceLate: 503, errors.PlanTimeout: 504,
+    errors.StorageFull: 507,
 }
 
 
