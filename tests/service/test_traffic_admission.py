@@ -248,6 +248,24 @@ def _sent(app: App, gid: str) -> list:
     return [m for _, m in app.transport.sent if getattr(m, "goal_id", None) == gid]
 
 
+def _tracked(app: App, robots=("cart1", "cart2")) -> None:
+    """One tracker, ``trk``, announced and claiming every robot: its statuses are the owner's."""
+    app.transport.announce_tracker("trk")
+    for robot in robots:
+        app.transport.claim(robot, "trk")
+
+
+def _behind_cart1(app: App) -> tuple[dict, dict]:
+    """cart1's goal along y = 0 to (3, 0), cart2's across cart1's path behind it: both accepted, cart2's
+    tracker reporting it ``executing``; the two goals as posted."""
+    _tracked(app)
+    g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
+    g2 = app.post("cart2", (1.2, -1.3, -math.pi / 2)).json()
+    assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
+    _status(app, "cart2", g2["id"], "executing")
+    return g1, g2
+
+
 def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_place(tmp_path):
     """cart1 crosses the floor along y = 0; cart2's goal crosses cart1's path behind it.  cart1's tracker
     reports a pose hold mid-path: the service reserves cart1's footprint where it stands, with no end, and
@@ -259,13 +277,7 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_pl
     cart1's path, shifted by the hold."""
     with in_process(tmp_path) as app:
         sched = app.runtime.traffic.schedule
-        for robot in ("cart1", "cart2"):
-            app.transport.announce_tracker("trk")
-            app.transport.claim(robot, "trk")
-        g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
-        g2 = app.post("cart2", (1.2, -1.3, -math.pi / 2)).json()
-        assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
-        _status(app, "cart2", g2["id"], "executing")
+        g1, g2 = _behind_cart1(app)
         assert app.goal(g2["id"])["state"] == "executing"
         ref1 = decode_reference(app.references()[g1["id"]].trajectory)
         t0 = app.references()[g1["id"]].t0
@@ -315,9 +327,7 @@ def test_a_held_cart_keeps_its_reservation_and_the_goals_that_meet_it_wait_in_pl
 def _wait_in_place_for_good(app: App) -> str:
     """cart2's goal ends where cart1 is then held (a pose hold mid-path): re-timed in place, it stays
     ``waiting`` (its goal lies in cart1's held footprint); returns its id."""
-    for robot in ("cart1", "cart2"):
-        app.transport.announce_tracker("trk")
-        app.transport.claim(robot, "trk")
+    _tracked(app)
     g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
     g2 = app.post("cart2", (1.6, 0.0, -math.pi / 2)).json()
     assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
@@ -466,13 +476,7 @@ def test_a_goal_re_timed_past_the_revision_cap_fails_with_its_reason_and_its_car
     any more.  Positive control: the first re-timing (revisions 1 and 2) goes through."""
     with in_process(tmp_path, max_revisions=3) as app:
         sched = app.runtime.traffic.schedule
-        for robot in ("cart1", "cart2"):
-            app.transport.announce_tracker("trk")
-            app.transport.claim(robot, "trk")
-        g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
-        g2 = app.post("cart2", (1.2, -1.3, -math.pi / 2)).json()
-        assert g1["state"] == "accepted" and g2["state"] == "accepted", (g1, g2)
-        _status(app, "cart2", g2["id"], "executing")
+        g1, g2 = _behind_cart1(app)
         ref1 = decode_reference(app.references()[g1["id"]].trajectory)
         t0 = app.references()[g1["id"]].t0
         s = ref1.sample(3.5)
@@ -548,9 +552,7 @@ def test_a_silent_tracker_holds_its_cart_and_no_goal_is_admitted_across_its_path
     monkeypatch.setattr("service.traffic.admission.time", clock)
     with in_process(tmp_path) as app:
         traffic, sched = app.runtime.traffic, app.runtime.traffic.schedule
-        app.transport.announce_tracker("trk")
-        for robot in ("cart1", "cart2"):
-            app.transport.claim(robot, "trk")
+        _tracked(app)
         g1 = app.post("cart1", (3.0, 0.0, 0.0)).json()
         assert g1["state"] == "accepted", g1
         _status(app, "cart1", g1["id"], "executing")
