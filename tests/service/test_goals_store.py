@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pytest
+from goal_rows import goal_row
 
 from service.goals.store import GoalStore
 
@@ -13,21 +13,7 @@ pytestmark = pytest.mark.unit
 
 
 def goal(i: int, robot: str = "r1", state: str = "accepted") -> dict:
-    now = time.time() + i * 1e-3
-    return {
-        "id": f"{i:032x}",
-        "robot": robot,
-        "mode": "path",
-        "state": state,
-        "pose": [1.0, 2.0, 0.5],
-        "tolerance": [0.01, 0.02],
-        "limits": {"v_max": 0.3},
-        "law": None,
-        "created_at": now,
-        "updated_at": now,
-        "started_at": now,
-        "summary": {"kind": "trajectory", "duration": 3.0},
-    }
+    return goal_row(i, robot, state, mode="path")
 
 
 def test_transitions_only_move_active_goals(tmp_path: Path):

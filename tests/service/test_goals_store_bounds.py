@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+from goal_rows import goal_row
 
 from service.errors import StorageFull
 from service.goals.retention import Retention
@@ -29,21 +30,7 @@ DAY = 86_400.0  # [s]
 
 
 def goal(i: int, robot: str = "r1", state: str = "accepted") -> dict:
-    now = time.time() + i * 1e-3
-    return {
-        "id": f"{i:032x}",
-        "robot": robot,
-        "mode": "park",
-        "state": state,
-        "pose": [1.0, 2.0, 0.5],
-        "tolerance": [0.01, 0.02],
-        "limits": {"v_max": 0.3},
-        "law": None,
-        "created_at": now,
-        "updated_at": now,
-        "started_at": now,
-        "summary": {"kind": "parking", "duration": None},
-    }
+    return goal_row(i, robot, state, mode="park")
 
 
 def gid(i: int) -> str:
