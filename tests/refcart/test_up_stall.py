@@ -35,13 +35,13 @@ import numpy as np
 import pytest
 
 from harness import ARTIFACTS as ALL_ARTIFACTS
-from harness import Procs, Recorder, children_of, free_endpoint, free_port, wait_until
+from harness import Procs, Recorder, children_of, wait_until
+from harness.up import running_up
 
 pytestmark = pytest.mark.system
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart" / "up_stall"
 TOKEN = "stall-test-token-6b1e"
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready and carts online, on two shared cores
 RUN_TIMEOUT = 120.0  # [s] a scenario's goals ended (~10-20 s unloaded)
 RADIUS = 0.25  # [m] footprint radius (planner.maps.footprint.DEFAULT_RADIUS)
@@ -103,35 +103,12 @@ class Floor:
 
 @pytest.fixture(scope="module")
 def floor(tmp_path_factory):
-    import zenoh
-
-    from session.zconf import build_config
-
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     tmp = tmp_path_factory.mktemp("stall")
-    port, endpoint = free_port(), free_endpoint()
-    with Procs(ARTIFACTS) as procs:
-        args = ["--carts", "4", "--port", str(port), "--zenoh-listen", endpoint, "--insecure",
-                "--quiet-children", "--pose-timeout", "1.0"]
-        up = procs.refcart("up", "up", *args, cwd=tmp, env={"REFCART_TOKEN": TOKEN, "REFCART_URL": None})
-        up.wait_ready("refcart is up", UP_TIMEOUT)
-        session = zenoh.open(build_config(connect=[endpoint], env={}))
-        try:
-            with (
-                Recorder(session, "refcart/*/pose") as poses,
-                Recorder(session, "refcart/*/status") as statuses,
-                httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=AUTH, timeout=60) as http,
-            ):
-
-                def online():
-                    items = http.get("/v1/robots").json()["items"]
-                    return len([r for r in items if r["online"] and r["pose"]]) == 4
-
-                wait_until(online, UP_TIMEOUT, message="the four carts online with poses")
-                wait_until(lambda: len({s.key for s in poses.samples}) == 4, 30.0, message="poses over Zenoh")
-                yield Floor(procs, up, http, poses, statuses)
-        finally:
-            session.close()
+    with Procs(ARTIFACTS) as procs, running_up(procs, tmp, TOKEN, ["--carts", "4", "--pose-timeout", "1.0"],
+                                               ("pose", "status"), UP_TIMEOUT) as up:
+        up.wait_online(4, UP_TIMEOUT)
+        yield Floor(procs, up.proc, up.http, up.recorders["pose"], up.recorders["status"])
 
 
 def least_distance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, str, float]:

@@ -34,13 +34,13 @@ import numpy as np
 import pytest
 
 from harness import ARTIFACTS as ALL_ARTIFACTS
-from harness import Procs, Recorder, free_endpoint, free_port, wait_until
+from harness import Procs, Recorder, wait_until
+from harness.up import running_up
 
 pytestmark = [pytest.mark.system, pytest.mark.slow]
 
 ARTIFACTS = ALL_ARTIFACTS / "refcart" / "up_traffic_scenarios"
 TOKEN = "traffic-scenarios-token-83f1"
-AUTH = {"Authorization": f"Bearer {TOKEN}"}
 UP_TIMEOUT = 120.0  # [s] service ready on two shared cores
 RUN_TIMEOUT = 150.0  # [s] a scenario's goals ended (20-40 s; twenty random goals 50-87 s, 106 s loaded)
 RADIUS = 0.25  # [m] footprint radius (planner.maps.footprint.DEFAULT_RADIUS)
@@ -125,30 +125,12 @@ class Floor:
 
 @pytest.fixture(scope="module")
 def floor(tmp_path_factory):
-    import zenoh
-
-    from session.zconf import build_config
-
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     tmp = tmp_path_factory.mktemp("scenarios")
     (tmp / "floor.json").write_text(json.dumps(MAP))
-    port, endpoint = free_port(), free_endpoint()
-    with Procs(ARTIFACTS) as procs:
-        args = ["--carts", "1", "--map", str(tmp / "floor.json"), "--port", str(port)]
-        args += ["--zenoh-listen", endpoint, "--insecure", "--quiet-children", "--pose-timeout", "1.0"]
-        env = {"REFCART_TOKEN": TOKEN, "REFCART_URL": None}
-        up = procs.refcart("up", "up", *args, cwd=tmp, env=env)
-        up.wait_ready("refcart is up", UP_TIMEOUT)
-        session = zenoh.open(build_config(connect=[endpoint], env={}))
-        try:
-            with (
-                Recorder(session, "refcart/*/pose") as poses,
-                Recorder(session, "refcart/*/status") as statuses,
-                httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=AUTH, timeout=60) as http,
-            ):
-                yield Floor(procs, http, poses, endpoint, statuses)
-        finally:
-            session.close()
+    args = ["--carts", "1", "--map", str(tmp / "floor.json"), "--pose-timeout", "1.0"]
+    with Procs(ARTIFACTS) as procs, running_up(procs, tmp, TOKEN, args, ("pose", "status"), UP_TIMEOUT) as up:
+        yield Floor(procs, up.http, up.recorders["pose"], up.endpoint, up.recorders["status"])
 
 
 def _final(floor: Floor, gid: str) -> tuple[str, list[str]]:
