@@ -35,7 +35,7 @@ import numpy as np
 import pytest
 
 from harness import ARTIFACTS as ALL_ARTIFACTS
-from harness import Procs, Recorder, children_of, wait_until
+from harness import Procs, Recorder, children_of, tracks, wait_until
 from harness.up import running_up
 
 pytestmark = pytest.mark.system
@@ -112,23 +112,8 @@ def floor(tmp_path_factory):
 
 
 def least_distance(floor: Floor, robots, t_from: float, t_to: float) -> tuple[float, str, float]:
-    """Least centre distance [m] of the robots' recorded poses over [t_from, t_to] (10 ms grid, poses
-    interpolated, a cart's first and last poses held outside its samples), the pair, and when [s from
-    t_from]."""
-    t = np.arange(t_from, t_to, 0.01)
-    xy = {}
-    for robot in robots:
-        a = floor.track(robot, t_from - 1.0, t_to + 1.0)
-        xy[robot] = np.column_stack([np.interp(t, a[:, 0], a[:, 1]), np.interp(t, a[:, 0], a[:, 2])])
-    best, pair, when = math.inf, "", math.nan
-    names = sorted(xy)
-    for i, a in enumerate(names):
-        for b in names[i + 1:]:
-            dist = np.hypot(*(xy[a] - xy[b]).T)
-            k = int(np.argmin(dist))
-            if dist[k] < best:
-                best, pair, when = float(dist[k]), f"{a}-{b}", float(t[k] - t_from)
-    return best, pair, when
+    """:func:`harness.tracks.least_distance` of the robots' recorded poses over [t_from, t_to]."""
+    return tracks.least_distance({r: floor.track(r, t_from - 1.0, t_to + 1.0) for r in robots}, t_from, t_to)
 
 
 def write(name: str, out: dict) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from harness import ARTIFACTS as ALL_ARTIFACTS
-from harness import Procs, Recorder, free_endpoint, free_port, wait_until
+from harness import Procs, Recorder, free_endpoint, free_port, tracks, wait_until
 
 pytestmark = pytest.mark.system
 
@@ -33,23 +33,12 @@ HELD_AT_START = 1.0  # [s] a reference standing still this long at its start was
 
 
 def _min_clearance(poses: dict[str, list[tuple[float, float, float]]]) -> tuple[float, str]:
-    """Least footprint clearance [m] over the run from the recorded (t, x, y) of each cart, the poses
-    linearly interpolated on a common 10 ms grid (the sims publish at 100 Hz)."""
+    """Least footprint clearance [m] over the run from the recorded (t, x, y) of each cart (over the time
+    every cart has poses for), and the pair."""
     t0 = max(p[0][0] for p in poses.values())
     t1 = min(p[-1][0] for p in poses.values())
-    t = np.arange(t0, t1, 0.01)
-    xy = {}
-    for robot, p in poses.items():
-        a = np.array(p)
-        xy[robot] = np.column_stack([np.interp(t, a[:, 0], a[:, 1]), np.interp(t, a[:, 0], a[:, 2])])
-    best, pair = math.inf, ""
-    robots = sorted(xy)
-    for i, a in enumerate(robots):
-        for b in robots[i + 1 :]:
-            d = float(np.hypot(*(xy[a] - xy[b]).T).min()) - 2 * RADIUS
-            if d < best:
-                best, pair = d, f"{a}-{b}"
-    return best, pair
+    least, pair, _ = tracks.least_distance({r: np.array(p) for r, p in poses.items()}, t0, t1)
+    return least - 2 * RADIUS, pair
 
 
 def test_four_cart_crossing_through_refcart_up(tmp_path: Path):
