@@ -429,8 +429,12 @@ class TrackerCore:
                 events.append(item)
             elif isinstance(item, Cancel):
                 if current is not None and item.goal_id in (None, current.goal_id):
-                    self._finish(i, now, events, GoalState.CANCELED, Reason.CANCELED.value, "cancel received",
-                                 smooth=True)
+                    if item.preempted_by is not None:  # the service preempted it by a goal not sent yet
+                        self._finish(i, now, events, GoalState.PREEMPTED, Reason.PREEMPTED.value,
+                                     f"replaced by goal {item.preempted_by}", smooth=True)
+                    else:
+                        self._finish(i, now, events, GoalState.CANCELED, Reason.CANCELED.value,
+                                     "cancel received", smooth=True)
                 else:
                     log.info("%s: cancel of %s ignored (current goal %s)", robot, item.goal_id,
                              current.goal_id if current else None)

@@ -238,11 +238,15 @@ class Cancel(_Payload):
     """``P/<robot>/reference`` with ``"type": "cancel"``: stop the goal ``goal_id`` (smooth stop).
 
     ``goal_id`` null cancels whatever goal the robot is executing (an addition to the base spec).
+    ``preempted_by``: the id of the goal that replaces it, when the service preempted the goal without
+    sending that goal's reference yet (it waits for traffic): the tracker ends the goal ``preempted``
+    (reason ``PREEMPTED``), as a reference of the new goal would, so that its word and the goal log agree.
     """
 
     goal_id: str | None
     t: float  # [s] UNIX stamp
     type: str = field(default="cancel")
+    preempted_by: str | None = None
 
     @classmethod
     def from_dict(cls, d: Any) -> Cancel:
@@ -251,7 +255,8 @@ class Cancel(_Payload):
             raise ProtocolError("type", f"must be 'cancel', got {d.get('type')!r}")
         if "goal_id" not in d:
             raise ProtocolError("goal_id", "is required (null cancels the current goal)")
-        return cls(goal_id=string(d, "goal_id", nullable=True), t=num(d, "t"))
+        return cls(goal_id=string(d, "goal_id", nullable=True), t=num(d, "t"),
+                   preempted_by=string(d, "preempted_by", required=False, nullable=True))
 
 
 def decode_reference_message(data: bytes | bytearray | memoryview | str | dict) -> Reference | Cancel:

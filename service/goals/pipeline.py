@@ -47,7 +47,7 @@ from service.goals.delivery import Delivery
 from service.goals.locks import RobotLocks
 from service.goals.plan import Plan, plan_goal, start_pose
 from service.goals.reference import T0_PAST_MAX, check_t0, reference_payload
-from service.goals.states import ACTIVE_STATES, GoalState
+from service.goals.states import ACTIVE_STATES, PREEMPTED_BY, GoalState
 from service.goals.store import GoalStore
 from service.maps import MapStore
 from service.metrics import Metrics
@@ -318,7 +318,7 @@ class GoalPipeline:
             record["detail"] = waiting
         # one transaction: a full goal log (StorageFull) records neither the goal nor the preemption
         self._store.insert(record, reference,
-                           preempt=None if prev is None else (prev["id"], f"preempted by goal {goal_id}"))
+                           preempt=None if prev is None else (prev["id"], f"{PREEMPTED_BY}{goal_id}"))
         return prev
 
     # --------------------------------------------------------------------------------------- publish
@@ -376,10 +376,11 @@ class GoalPipeline:
             transport = self._link()
             if (prev["state"] != GoalState.WAITING.value or in_place) and transport is not None:
                 try:
-                    transport.send_cancel(goal.robot, prev["id"])
+                    transport.send_cancel(goal.robot, prev["id"], preempted_by=goal_id)
                 except Exception:  # noqa: BLE001 - the cart keeps its reservation, it is still reserved
                     log.warning("could not stop %s's preempted goal %s", goal.robot, prev["id"])
-                self._delivery.expect_stop(prev["id"], goal.robot, GoalState.PREEMPTED.value)  # sent again
+                self._delivery.expect_stop(prev["id"], goal.robot, GoalState.PREEMPTED.value,
+                                           preempted_by=goal_id)  # sent again
                 self._traffic.goal_ended(goal.robot, prev["id"], GoalState.PREEMPTED.value)
         self._traffic.add_waiting(Waiting(goal_id, goal, now, adm.blocking, detail))
         return goal_id

@@ -29,5 +29,16 @@ GoalState.__doc__ = "Life cycle of a goal in the goal log (module docstring)."
 
 #: States of a goal that still holds its robot: the wire's active states and ``waiting``.
 ACTIVE_STATES = frozenset(GoalState(s.value) for s in wire_states.ACTIVE_STATES) | {GoalState.WAITING}
+#: The detail of a goal preempted by the service, before the id of the goal that replaced it.
+PREEMPTED_BY = "preempted by goal "
+
+
+def preempted_by(state: str, detail: str | None) -> str | None:
+    """The goal that replaced a goal the log holds ``preempted`` (its ``detail``), else None."""
+    if state != GoalState.PREEMPTED.value or not detail or not detail.startswith(PREEMPTED_BY):
+        return None
+    return detail[len(PREEMPTED_BY):] or None
+
+
 #: States a goal ends in: the wire's terminal states and ``aborted``.
 TERMINAL_STATES = frozenset(GoalState(s.value) for s in wire_states.TERMINAL_STATES) | {GoalState.ABORTED}

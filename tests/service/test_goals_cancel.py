@@ -33,6 +33,7 @@ from service.goals.delivery import (
     CANCEL_RETRY_MAX,
     REFERENCE_RETRY_FIRST,
     REFERENCE_RETRY_MAX,
+    TICK,
 )
 from service.planning import InlinePlanner
 from service.robots.transport import LocalTransport
@@ -345,3 +346,37 @@ def test_a_reference_a_tracker_confirms_stays_accepted(tmp_path):
         app.advance(2 * CONFIRM_TIMEOUT)  # past the deadline
         assert app.goal(gid)["state"] == "accepted"
         assert [type(m) for m in app.sent(gid)] == [Reference]
+
+
+def test_a_goal_preempted_by_a_waiting_goal_is_stopped_by_cancels_that_name_the_new_goal(tmp_path):
+    """The new goal waits for traffic, so no reference of it preempts the old one on its tracker: every
+    cancel the service sends (at once, again until confirmed, again when a tracker still runs it) names
+    the new goal, and the tracker ends the old one ``preempted`` as the log does."""
+    with in_process(tmp_path) as app:
+        first = app.post("cart2", CART2_GOAL, limits={"v_max": 0.1})
+        app.status("cart2", first["id"], "executing")
+        old = app.post("cart3", (-1.0, 2.0, 0.0))["id"]
+        app.status("cart3", old, "executing")
+        new = app.post("cart3", ON_PATH)
+        assert new["state"] == "waiting", new
+        g = app.goal(old)
+        assert (g["state"], g["reason"]) == ("preempted", "PREEMPTED"), g
+        cancels = [m for m in app.sent(old) if isinstance(m, Cancel)]
+        assert [c.preempted_by for c in cancels] == [new["id"]], cancels
+        # not confirmed: sent again, still naming the new goal (the retry of the waiting goal may hold the
+        # robot's lock at a due time: the send then goes a loop tick later, so the clock moves on by ticks)
+        app.advance(CANCEL_RETRY_FIRST)
+        wait_until(lambda: app.cancels(old) >= 2 or app.advance(TICK), DEADLINE, 0.0, "the cancel sent again")
+        assert {m.preempted_by for m in app.sent(old) if isinstance(m, Cancel)} == {new["id"]}
+        app.status("cart3", old, "preempted")  # its owner's word: confirmed
+        wait_until(lambda: not app.runtime.delivery.cancel_pending(old), DEADLINE, 0.01, "the stop confirmed")
+        # a tracker found still running it later: canceled again, naming the new goal still
+        n = app.cancels(old)
+        app.status("cart3", old, "executing")
+        wait_until(lambda: app.cancels(old) > n or app.advance(TICK), DEADLINE, 0.0, "a cancel sent again")
+        assert app.sent(old)[-1].preempted_by == new["id"]
+        # positive control: a plain cancel by request names no goal
+        gid = app.post("cart1", (2.0, -1.0, 0.0))["id"]
+        app.status("cart1", gid, "executing")
+        app.client.delete(f"/v1/goals/{gid}", headers=AUTH)
+        assert [m.preempted_by for m in app.sent(gid) if isinstance(m, Cancel)] == [None]

@@ -364,7 +364,7 @@ def test_a_goal_waiting_in_place_can_be_preempted_and_its_cart_is_told(tmp_path)
         last = [m for r, m in app.transport.sent if r == "cart2"][-1]
         # the tracker is told: the new goal's reference preempts it there, or (the new goal waiting) a cancel
         assert (isinstance(last, Reference) and last.goal_id == new["id"]) or (
-            isinstance(last, Cancel) and last.goal_id == gid
+            isinstance(last, Cancel) and last.goal_id == gid and last.preempted_by == new["id"]
         ), last
         waiting = app.client.get("/v1/traffic", headers=AUTH).json()["waiting"]
         assert gid not in [w["goal_id"] for w in waiting]

@@ -171,6 +171,22 @@ def test_preempt_and_cancel_events():
     assert core.slots.phase[core.index["c"]] in (Phase.STOPPING, Phase.HOLD)
 
 
+def test_a_cancel_naming_the_goal_that_replaces_it_ends_the_goal_preempted():
+    """The service preempts a goal by one that waits for traffic: its cancel names the new goal, and the
+    goal ends ``preempted`` (reason PREEMPTED) with a smooth stop, as the log records it."""
+    from wire.payloads import Cancel
+
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    core.set_pose("c", T0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    core.submit("c", ref_msg("c", "a", "point", (1.0, 1.0, 0.0)))
+    core.tick(T0)
+    core.submit("c", Cancel.decode(Cancel(goal_id="a", t=T0, preempted_by="b").encode()))
+    _, events = core.tick(T0 + 0.02)
+    assert [(e.goal_id, e.state.value, e.reason) for e in events] == [("a", "preempted", "PREEMPTED")]
+    assert "b" in events[0].detail
+    assert core.slots.phase[core.index["c"]] in (Phase.STOPPING, Phase.HOLD)
+
+
 def test_every_reference_example_is_accepted_and_bad_laws_are_invalid_references():
     core = TrackerCore(TrackerParams(tracker_id="t"))
     examples = json.loads((EXAMPLES_DIR / "reference.valid.json").read_text())
