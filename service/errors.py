@@ -84,9 +84,14 @@ class GoalNotActive(Conflict):
 
 
 class GoalOccupied(Conflict):
-    """The goal's final pose lies in another cart's held footprint (service.traffic; the detail names it)."""
+    """The goal's final pose lies in another cart's held footprint (service.traffic; the detail names it,
+    ``blocking`` lists the carts)."""
 
     code = "GOAL_OCCUPIED"
+
+    def __init__(self, detail: str, blocking: tuple[str, ...] = ()) -> None:
+        super().__init__(detail)
+        self.blocking = tuple(blocking)
 
 
 class InvalidRequest(ServiceError):

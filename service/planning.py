@@ -131,6 +131,19 @@ def map_job(map_ref: tuple[str, int], limits: MapLimits) -> dict[str, Any]:
     return {"ok": True, "summary": map_summary(m), "build_time": time.perf_counter() - t0}
 
 
+def free_job(map_ref: tuple[str, int] | None, poses: list[Pose3]) -> list[bool]:
+    """Whether the cart's footprint at each pose (x [m], y [m], theta [rad]) is free on the map of
+    ``map_ref`` (None: free space, every pose is), as the planner checks a goal
+    (:meth:`planner.maps.map.Map.is_valid`); in a worker, which keeps the map."""
+    m = _load_map(map_ref)
+    if m is None or not poses:
+        return [True] * len(poses)
+    import numpy as np
+
+    a = np.asarray(poses, dtype=float).reshape(-1, 3)
+    return [bool(v) for v in m.is_valid(a[:, 0], a[:, 1], a[:, 2])]
+
+
 def _map_result(out: dict[str, Any]) -> dict[str, Any]:
     """The :func:`map_job` outcome as the map's summary, or :class:`MapInvalid` naming ``map.<field>``."""
     if not out["ok"]:
@@ -252,6 +265,10 @@ class Planner(Protocol):
         """Build the map of ``map_ref`` (path, version) off the event loop; its summary, or MapInvalid."""
         ...
 
+    async def free_poses(self, map_ref: tuple[str, int] | None, poses: list[Pose3]) -> list[bool]:
+        """Whether the footprint at each pose is free on the map (:func:`free_job`), off the event loop."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -282,6 +299,10 @@ class InlinePlanner:
     def _locked(self, fn: Any, *args: Any) -> Any:
         with self._lock:
             return fn(*args)
+
+    async def free_poses(self, map_ref: tuple[str, int] | None, poses: list[Pose3]) -> list[bool]:
+        """:func:`free_job` in a thread of this process."""
+        return await asyncio.to_thread(self._locked, free_job, map_ref, list(poses))
 
     async def plan(self, req: PlanRequest) -> PlanResult:
         """Plan ``req``; raises PlanningFailed or PlannerUnavailable (see :meth:`PlanPool.plan`)."""
@@ -442,6 +463,22 @@ class PlanPool:
         finally:
             self.in_flight -= 1
         return _map_result(out)
+
+    async def free_poses(self, map_ref: tuple[str, int] | None, poses: list[Pose3]) -> list[bool]:
+        """:func:`free_job` in a worker (which keeps the map), within the grace period; raises
+        PlannerUnavailable."""
+        pool = self._pool
+        if pool is None or not self.ready:
+            raise PlannerUnavailable("the planning pool is not running")
+        loop = asyncio.get_running_loop()
+        try:
+            return await asyncio.wait_for(loop.run_in_executor(pool, free_job, map_ref, list(poses)),
+                                          self.grace)
+        except TimeoutError:
+            raise PlannerUnavailable(f"the map check did not finish within {self.grace:.1f} s") from None
+        except (cf.process.BrokenProcessPool, RuntimeError) as exc:
+            self._replace(pool, kill=False)
+            raise PlannerUnavailable(f"planning worker failed: {exc}") from exc
 
     @staticmethod
     async def _worked(fut: asyncio.Future, limit: float, pool: cf.ProcessPoolExecutor) -> Any:

@@ -30,6 +30,7 @@ from service.api.schemas import (
     RobotList,
     RobotOut,
     TrajectorySamples,
+    YieldingOut,
 )
 from service.api.tickets import TicketBook
 from service.events import LiveEvents
@@ -49,6 +50,7 @@ from service.robots.transport import Link, Transport
 from service.settings import Settings
 from service.traffic.admission import Traffic
 from service.traffic.keepouts import KeepoutPlanner
+from service.traffic.yielding import Yielding
 from session import zconf
 from traffic.schedule import TrafficSchedule
 
@@ -101,8 +103,11 @@ class Runtime:
         # what is published counts once a tracker confirms it: references and cancels sent until then
         self.delivery = Delivery(self.store, self.link, self.traffic, locks, self.owners.owner,
                                  settings.reference_confirm_timeout)
+        # idle carts in a goal's way sent aside (YIELD goals), per the fleet's and each robot's setting
+        self.yielding = Yielding(lambda: self.traffic.schedule, self.store, self.link, self.planner,
+                                 self.maps, settings, locks)
         self.goals = GoalPipeline(self.store, self.link, self.planner, self.maps, self.traffic, self.metrics,
-                                  settings, locks, self.delivery)
+                                  settings, locks, self.delivery, self.yielding)
         # goals active at the last stop: adopted, settled or aborted by the trackers' word
         self.events = LiveEvents(self.store, self.owners, self.goals, self.traffic, self.hub, settings,
                                  self.delivery)
@@ -317,7 +322,16 @@ class Runtime:
             last_seen=info.last_seen if info else None,
             current_goal=active["id"] if active else None,
             goal_state=active["state"] if active else None,
+            may_yield=self.yielding.may_yield(robot),
         )
+
+    def set_yielding(self, robot: str, allowed: bool) -> YieldingOut:
+        """Allow or forbid sending ``robot`` aside out of other goals' way (kept in memory: a restart
+        allows every robot again); raises RobotUnknown for a robot never seen nor in the goal log."""
+        self.get_robot(robot)
+        self.yielding.set_allowed(robot, allowed)
+        return YieldingOut(robot=robot, allowed=self.yielding.allowed(robot),
+                           may_yield=self.yielding.may_yield(robot))
 
     def list_robots(self) -> RobotList:
         ids = {r.id for r in self.transport.robots()} if self.transport else set()

@@ -86,6 +86,14 @@ class Settings(BaseSettings):
     tracker_alpha_max: float = Field(6.0, gt=0.0, le=1000.0)  # [rad/s^2]
     turning_radius: float | None = Field(None, gt=0.0, le=100.0)  # [m] None = planner default
 
+    # idle carts make way (service.traffic.yielding): an idle cart whose footprint blocks a new goal's way,
+    # or holds its goal pose, gets a YIELD goal to the nearest pose that frees the way; the fleet's switch
+    # (each robot also has its own, PUT /v1/robots/{robot}/yielding)
+    yield_idle: bool = Field(True, description="send idle carts aside out of a goal's way (YIELD goals)")
+    yield_return: bool = Field(False, description="a cart sent aside returns where it stood once the goal "
+                               "it made way for has ended")
+    yield_max_distance: float = Field(3.0, gt=0.0, le=50.0)  # [m] farthest aside pose searched
+
     # robots
     # goal-log reconciliation with the trackers (service.goals.reconcile)
     reconcile_window: float = Field(3.0, gt=0.0, le=600.0)  # [s] at start, for a tracker to know a goal

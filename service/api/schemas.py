@@ -16,6 +16,7 @@ from pydantic import (
     ConfigDict,
     Field,
     PlainValidator,
+    StrictBool,
     StringConstraints,
     ValidationInfo,
     WithJsonSchema,
@@ -381,6 +382,9 @@ class GoalOut(BaseModel):
     finished_at: float | None = Field(None, description="[s] UNIX time of the terminal state")
     progress: Progress | None = None
     trajectory: TrajectorySummary | None = None
+    yield_for: str | None = Field(
+        None, description="a YIELD goal (an idle cart sent aside, or back afterwards): the id of the goal "
+        "it makes way for")
     cancel_pending: bool = Field(
         False, description="the service ended the goal (a cancel, a preemption, TRACKER_UNCONFIRMED) but the "
         "goal's owner has not confirmed the stop yet: its cart may still drive it, and the cancel is sent "
@@ -433,6 +437,25 @@ class RobotOut(BaseModel):
     last_seen: float | None = Field(None, description="[s] UNIX time of the last pose or token")
     current_goal: str | None = Field(None, description="id of its active goal")
     goal_state: GoalState | None = None
+    may_yield: bool = Field(True, description="sent aside when idle in another goal's way: the fleet's "
+                            "setting yield_idle and the robot's own (PUT /v1/robots/{robot}/yielding)")
+
+
+class YieldingIn(BaseModel):
+    """Whether an idle robot may be sent aside out of another goal's way (a cart being loaded may not)."""
+
+    model_config = ConfigDict(**_STRICT)
+
+    allowed: StrictBool = Field(..., description="false: the robot is never sent aside (goals it blocks "
+                                "wait, or are refused GOAL_OCCUPIED)")
+
+
+class YieldingOut(BaseModel):
+    model_config = _OUT
+
+    robot: str
+    allowed: bool = Field(..., description="the robot's own setting")
+    may_yield: bool = Field(..., description="the robot's setting and the fleet's (yield_idle) together")
 
 
 class RobotList(BaseModel):

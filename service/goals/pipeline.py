@@ -47,7 +47,7 @@ from service.goals.delivery import Delivery
 from service.goals.locks import RobotLocks
 from service.goals.plan import Plan, plan_goal, start_pose
 from service.goals.reference import T0_PAST_MAX, check_t0, reference_payload
-from service.goals.states import ACTIVE_STATES, PREEMPTED_BY, GoalState
+from service.goals.states import ACTIVE_STATES, PREEMPTED_BY, YIELD, GoalState
 from service.goals.store import GoalStore
 from service.maps import MapStore
 from service.metrics import Metrics
@@ -56,6 +56,7 @@ from service.robots.transport import Link
 from service.settings import Settings
 from service.traffic import standing
 from service.traffic.admission import RETRY_PERIOD, TRAFFIC, Admission, Traffic, Waiting
+from service.traffic.yielding import YieldFor, Yielding
 from wire.errors import ProtocolError
 from wire.fields import dumps
 from wire.payloads import Reference
@@ -118,10 +119,13 @@ class GoalPipeline:
         A robot's lock, held while one of its goals is planned and published, or canceled.
     delivery : Delivery
         Follows what is published (a goal's reference, a cancel) until a tracker confirms it.
+    yielding : Yielding
+        Sends the idle carts in a waiting goal's way aside (YIELD goals this pipeline submits).
     """
 
     def __init__(self, store: GoalStore, link: Link, planner: Planner, maps: MapStore, traffic: Traffic,
-                 metrics: Metrics, settings: Settings, locks: RobotLocks, delivery: Delivery) -> None:
+                 metrics: Metrics, settings: Settings, locks: RobotLocks, delivery: Delivery,
+                 yielding: Yielding) -> None:
         self._store = store
         self._link = link
         self._planner = planner
@@ -131,12 +135,16 @@ class GoalPipeline:
         self._settings = settings
         self._locks = locks
         self._delivery = delivery
+        self._yielding = yielding
         self._task: asyncio.Task | None = None
 
     # ---------------------------------------------------------------------------------------- submit
 
-    async def submit(self, robot: str, body: GoalIn) -> str:
+    async def submit(self, robot: str, body: GoalIn, yield_for: YieldFor | None = None) -> str:
         """Run the pipeline for a goal of ``robot``.
+
+        A goal the schedule makes wait, or whose pose an idle cart holds, sends the idle carts in its way
+        aside when they may be (:meth:`_make_way`) and waits for them; else a held pose is a 409.
 
         Parameters
         ----------
@@ -144,6 +152,8 @@ class GoalPipeline:
             The robot's id.
         body : GoalIn
             The request body.
+        yield_for : YieldFor, optional
+            A YIELD goal (:mod:`service.traffic.yielding`): the goal it makes way for.
 
         Returns
         -------
@@ -161,15 +171,22 @@ class GoalPipeline:
             async with self._lock(robot):
                 plan = await self._plan(goal)
                 for attempt in range(1, LATE_ADMISSIONS + 1):
-                    adm = await self._traffic.admit(goal, plan)  # reserves now, or the goal waits
+                    try:
+                        adm = await self._traffic.admit(goal, plan)  # reserves now, or the goal waits
+                    except errors.GoalOccupied as exc:  # an idle cart on the pose may make way
+                        if yield_for is not None or not self._yielding.movable(robot, exc.blocking):
+                            raise
+                        adm = Admission(True, plan, time.time(), None, exc.detail, exc.blocking)
                     if adm.waiting:
                         outcome = "waiting"
-                        return self.wait(goal, adm)
+                        gid = self.wait(goal, adm, yield_for)
+                        await self._make_way(self._traffic.waiting.get(gid), plan, adm.blocking)
+                        return gid
                     try:
                         enc = await asyncio.to_thread(self.encode, goal, adm.plan, adm.t0)
                         late = time.time() - adm.t0 > T0_PAST_MAX - LATE_MARGIN
                         if not late:
-                            rec = self.record(goal, adm.plan, adm.t0, enc)
+                            rec = self.record(goal, adm.plan, adm.t0, enc, yield_for)
                         elif attempt == LATE_ADMISSIONS:
                             raise errors.ServiceLate(
                                 f"the service ran {time.time() - adm.t0:.1f} s behind the start it chose "
@@ -244,7 +261,8 @@ class GoalPipeline:
 
     # ---------------------------------------------------------------------------------------- record
 
-    def record(self, goal: CheckedGoal, plan: Plan, t0: float, encoded: Encoded | None = None) -> Recorded:
+    def record(self, goal: CheckedGoal, plan: Plan, t0: float, encoded: Encoded | None = None,
+               yield_for: YieldFor | None = None) -> Recorded:
         """Encode the goal's first reference (unless ``encoded`` already), then record the goal
         ``accepted``, preempting the robot's active goal.
 
@@ -257,6 +275,8 @@ class GoalPipeline:
             [s UNIX] start of the reference.
         encoded : Encoded, optional
             Its reference encoded by :meth:`encode` (off the event loop); None encodes it here.
+        yield_for : YieldFor, optional
+            A YIELD goal: recorded with reason ``YIELD``, its detail, and the goal it makes way for.
 
         Returns
         -------
@@ -273,11 +293,12 @@ class GoalPipeline:
         """
         check_t0(t0)
         enc = encoded or self.encode(goal, plan, t0)
-        prev = self._insert(goal, enc.goal_id, plan, t0, reference=enc.text)
+        prev = self._insert(goal, enc.goal_id, plan, t0, reference=enc.text, yield_for=yield_for)
         return Recorded(enc.goal_id, goal.robot, enc.payload, t0, prev["id"] if prev is not None else None)
 
     def _insert(self, goal: CheckedGoal, goal_id: str, plan: Plan, now: float,
-                waiting: str | None = None, reference: str | None = None) -> dict[str, Any] | None:
+                waiting: str | None = None, reference: str | None = None,
+                yield_for: YieldFor | None = None) -> dict[str, Any] | None:
         """Insert the goal in the log and preempt the robot's previous active goal.
 
         Parameters
@@ -292,6 +313,8 @@ class GoalPipeline:
             The detail of a goal recorded ``waiting`` (reason ``TRAFFIC``); None records it ``accepted``.
         reference : str, optional
             The JSON text of the reference sent (an accepted path goal), recorded with the goal.
+        yield_for : YieldFor, optional
+            A YIELD goal: the goal it makes way for (an accepted one has reason ``YIELD`` and its detail).
 
         Returns
         -------
@@ -313,6 +336,9 @@ class GoalPipeline:
             "started_at": now if waiting is None else None,
             "summary": plan.summary.model_dump(mode="json"),
         }
+        if yield_for is not None:
+            record["yield_for"] = yield_for.serves
+            record["reason"], record["detail"] = YIELD, yield_for.detail
         if waiting is not None:
             record["reason"] = TRAFFIC
             record["detail"] = waiting
@@ -348,7 +374,7 @@ class GoalPipeline:
 
     # ------------------------------------------------------------------------------------------ wait
 
-    def wait(self, goal: CheckedGoal, adm: Admission) -> str:
+    def wait(self, goal: CheckedGoal, adm: Admission, yield_for: YieldFor | None = None) -> str:
         """Record a goal ``waiting`` (reason TRAFFIC), preempting the robot's active goal.
 
         The preempted goal's cart is told to stop when it was driving (or held in place); the new goal
@@ -359,6 +385,8 @@ class GoalPipeline:
         goal : CheckedGoal
         adm : Admission
             The schedule's verdict: why the goal waits (``detail``, ``blocking``) and its plan.
+        yield_for : YieldFor, optional
+            A YIELD goal: the goal it makes way for.
 
         Returns
         -------
@@ -368,7 +396,7 @@ class GoalPipeline:
         goal_id = uuid.uuid4().hex
         now = time.time()
         detail = f"waiting for traffic: {adm.detail}"
-        prev = self._insert(goal, goal_id, adm.plan, now, waiting=detail)
+        prev = self._insert(goal, goal_id, adm.plan, now, waiting=detail, yield_for=yield_for)
         if prev is not None:
             # waiting in place (or published after a wait): its tracker holds the cart
             in_place = self._traffic.revision(prev["id"]) is not None
@@ -384,6 +412,23 @@ class GoalPipeline:
                 self._traffic.goal_ended(goal.robot, prev["id"], GoalState.PREEMPTED.value)
         self._traffic.add_waiting(Waiting(goal_id, goal, now, adm.blocking, detail))
         return goal_id
+
+    async def _make_way(self, w: Waiting | None, plan: Plan, blocking: tuple[str, ...]) -> None:
+        """Send aside the idle carts of ``blocking`` in the way of the waiting goal ``w``
+        (:meth:`Yielding.make_way <service.traffic.yielding.Yielding.make_way>`, their YIELD goals submitted
+        here); its detail then names them, and it is rescheduled at once, behind their reservations."""
+        if w is None or not blocking:
+            return
+        try:
+            made = await self._yielding.make_way(w.goal_id, w.goal, plan, blocking, self.submit)
+        except Exception as exc:  # noqa: BLE001 - the goal waits as it would have
+            log.warning("no cart sent aside for goal %s: %s", w.goal_id, exc)
+            return
+        if not made:
+            return
+        w.detail = f"{w.detail}; " + ", ".join(f"{r} makes way (goal {g})" for r, g in made)
+        self._store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, w.detail)
+        self._traffic.changed()
 
     def retime(self, adm: Admission, goal: CheckedGoal, goal_id: str) -> None:
         """An active goal a held cart's reservation met waits: in place when it can
@@ -483,6 +528,10 @@ class GoalPipeline:
         while True:
             woke = await self._traffic.wait_change(self._traffic.check_period)
             self._traffic.expire_holds(self.retime)
+            try:
+                await self._yielding.settle(self.submit)  # carts sent aside return, when configured
+            except Exception as exc:  # noqa: BLE001 - the rescheduling goes on
+                log.warning("carts sent aside not followed: %s", exc)
             if not woke and time.monotonic() - last_retry < RETRY_PERIOD:
                 continue
             last_retry = time.monotonic()
@@ -517,7 +566,7 @@ class GoalPipeline:
             try:
                 adm = await self._traffic.admit(w.goal, plan)
             except errors.GoalOccupied as exc:
-                adm = Admission(True, plan, time.time(), None, str(exc))
+                adm = Admission(True, plan, time.time(), None, str(exc), exc.blocking)
             if not self._traffic.is_waiting(w.goal_id):  # canceled while it was admitted: never published
                 if not adm.waiting:
                     self._traffic.unreserve(w.goal.robot, plan.start)
@@ -527,6 +576,7 @@ class GoalPipeline:
                 if detail != w.detail:
                     w.detail, w.blocking = detail, adm.blocking
                     self._store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, detail)
+                await self._make_way(w, plan, adm.blocking)
                 return
             summary = adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since})
             plan = Plan(adm.plan.start, adm.plan.reference, summary)

@@ -42,3 +42,8 @@ def preempted_by(state: str, detail: str | None) -> str | None:
 
 #: States a goal ends in: the wire's terminal states and ``aborted``.
 TERMINAL_STATES = frozenset(GoalState(s.value) for s in wire_states.TERMINAL_STATES) | {GoalState.ABORTED}
+
+#: Reason of a goal that sends an idle cart aside, out of another goal's way (or back where it stood
+#: afterwards): its ``yield_for`` names the goal it makes way for (:mod:`service.traffic.yielding`).  The
+#: log keeps it as the goal's reason through the tracker's states that bring none.
+YIELD = "YIELD"

@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import Any
 
 from service.errors import StorageFull
-from service.goals.states import ACTIVE_STATES, GoalState
+from service.goals.states import ACTIVE_STATES, YIELD, GoalState
 
 _ACTIVE = tuple(s.value for s in ACTIVE_STATES)
 _TERMINAL = tuple(s.value for s in GoalState if s not in ACTIVE_STATES)
@@ -96,11 +96,14 @@ CREATE INDEX IF NOT EXISTS goals_finished ON goals (finished_at);
 CREATE TABLE IF NOT EXISTS heartbeat (id INTEGER PRIMARY KEY CHECK (id = 1), at REAL NOT NULL);
 """
 #: columns added after the first release: (name, SQL type), added to an older file at open
-_ADDED_COLUMNS = (("reference_bytes", "INTEGER"),)  # [bytes] the reference's length, kept or not
+_ADDED_COLUMNS = (
+    ("reference_bytes", "INTEGER"),  # [bytes] the reference's length, kept or not
+    ("yield_for", "TEXT"),  # a YIELD goal: the id of the goal it makes way for
+)
 
 _COLS = (
     "id, robot, mode, state, reason, detail, pose, tolerance, limits, law, created_at, updated_at, "
-    "started_at, finished_at, progress, summary"
+    "started_at, finished_at, progress, summary, yield_for"
 )
 
 
@@ -335,6 +338,7 @@ class GoalStore:
             goal.get("finished_at"),
             _dump(goal.get("progress")),
             _dump(goal.get("summary")),
+            goal.get("yield_for"),
             text,
             size,
         )
@@ -358,6 +362,7 @@ class GoalStore:
         A ``waiting`` goal leaves for a tracker's active state (accepted, executing, parking) only by
         :meth:`start_waiting` (the pipeline published it): a goal re-timed in place keeps
         running on its tracker, whose statuses of the standing reference must not end the wait.
+        A YIELD goal (``yield_for`` set) keeps its reason ``YIELD`` through a state that brings none.
 
         ``at`` [s] UNIX time of the change (the tracker's status time), default now; it is clamped to
         [created_at, now] (a skewed or forged clock cannot end a goal before it began, nor in the future).
@@ -372,11 +377,14 @@ class GoalStore:
         now = time.time() if at is None else min(float(at), time.time())
         finished = now if state in _TERMINAL else None
         cur = self._write(
-            f"UPDATE goals SET state=?, reason=?, detail=?, updated_at=MAX(?, created_at), "
+            "UPDATE goals SET state=?, "
+            "reason=COALESCE(?, CASE WHEN yield_for IS NULL THEN NULL ELSE ? END), "
+            f"detail=?, updated_at=MAX(?, created_at), "
             f"finished_at=CASE WHEN ? IS NULL THEN NULL ELSE MAX(?, created_at) END, "
             f"progress=COALESCE(?, progress) WHERE id=? AND state IN ({','.join('?' * len(_ACTIVE))}) "
             "AND (state <> 'waiting' OR ? NOT IN ('accepted', 'executing', 'parking'))",
-            (state, reason, detail, now, finished, finished, _dump(progress), goal_id, *_ACTIVE, state),
+            (state, reason, YIELD, detail, now, finished, finished, _dump(progress), goal_id, *_ACTIVE,
+             state),
         )
         return cur.rowcount
 
@@ -409,9 +417,10 @@ class GoalStore:
         now = time.time()
         with self._lock:
             cur = self._write(
-                "UPDATE goals SET state='accepted', reason=NULL, detail=NULL, updated_at=?, started_at=?, "
+                "UPDATE goals SET state='accepted', reason=CASE WHEN yield_for IS NULL THEN NULL ELSE ? END, "
+                "detail=NULL, updated_at=?, started_at=?, "
                 "summary=?, reference=?, reference_bytes=? WHERE id=? AND state='waiting'",
-                (now, started_at, _dump(summary), text, size, goal_id),
+                (YIELD, now, started_at, _dump(summary), text, size, goal_id),
             )
             return cur.rowcount == 1
 

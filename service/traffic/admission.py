@@ -272,7 +272,8 @@ class Traffic:
                 if out.status == ScheduleStatus.OK:
                     out.resolution = type(out.resolution)("REPLAN")
         if out.status == ScheduleStatus.GOAL_OCCUPIED:
-            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(out.blocking)}")
+            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(out.blocking)}",
+                                      out.blocking)
         if out.status == ScheduleStatus.WAIT:
             return Admission(True, plan, t0, out, out.detail, out.blocking)
         sched.commit(out)
@@ -310,7 +311,8 @@ class Traffic:
         sched = self.schedule
         occupied = sched.occupants(goal.robot, goal.pose, t0, plan.start)
         if occupied:
-            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}")
+            raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}",
+                                      tuple(occupied))
         hits = sched.region_conflicts(res, plan.start, t0)
         if hits:
             blocking = tuple(dict.fromkeys(h[0] for h in hits))

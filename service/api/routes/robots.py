@@ -7,8 +7,8 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Path
 
 from service.api.bodies import JsonBodyRoute
-from service.api.dependencies import RuntimeDep, read_access
-from service.api.schemas import ErrorOut, RobotId, RobotList, RobotOut
+from service.api.dependencies import RuntimeDep, read_access, require_token
+from service.api.schemas import ErrorOut, RobotId, RobotList, RobotOut, YieldingIn, YieldingOut
 
 router = APIRouter(prefix="/v1", tags=["robots"], dependencies=[Depends(read_access)],
                    route_class=JsonBodyRoute)
@@ -36,3 +36,21 @@ async def list_robots(rt: RuntimeDep) -> RobotList:
 )
 async def get_robot(rt: RuntimeDep, robot: Annotated[RobotId, Path()]) -> RobotOut:
     return rt.get_robot(robot)
+
+
+@router.put(
+    "/robots/{robot}/yielding",
+    response_model=YieldingOut,
+    dependencies=[Depends(require_token)],
+    summary="Allow or forbid sending an idle robot aside out of other goals' way",
+    responses={
+        401: {"model": ErrorOut},
+        404: {"model": ErrorOut, "description": "ROBOT_UNKNOWN"},
+        422: {"model": ErrorOut, "description": "VALIDATION_ERROR naming the field"},
+    },
+)
+async def put_yielding(rt: RuntimeDep, robot: Annotated[RobotId, Path()], body: YieldingIn) -> YieldingOut:
+    """``allowed: false`` keeps the robot where it stands while idle (a cart being loaded): a goal it
+    blocks waits (``TRAFFIC``) or is refused ``GOAL_OCCUPIED``, as with the fleet's ``yield_idle`` off.
+    Kept in memory: a restarted service allows every robot again (docs/traffic.md)."""
+    return rt.set_yielding(robot, body.allowed)
