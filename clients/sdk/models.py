@@ -130,6 +130,8 @@ class Goal:
     #: the service ended the goal (a cancel: ``DELETE`` answered 202) but its tracker has not confirmed the
     #: stop yet: the cart may still be driving it; the service sends the cancel again until it does
     cancel_pending: bool = False
+    #: a YIELD goal (an idle cart sent aside out of another goal's way, or back): the goal it makes way for
+    yield_for: str | None = None
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -170,6 +172,7 @@ class Goal:
             finished_at=_float(_first(d, "finished_at", "ended_at", "finished")),
             trajectory=d.get("trajectory") if isinstance(d.get("trajectory"), dict) else None,
             cancel_pending=d.get("cancel_pending") is True,
+            yield_for=d["yield_for"] if isinstance(d.get("yield_for"), str) else None,
             raw=d,
         )
 

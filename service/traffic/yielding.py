@@ -5,8 +5,8 @@ of another cart's goal, or on that goal's pose, would block it for good: the goa
 until its cart gave up, or be refused ``GOAL_OCCUPIED``.  :class:`Yielding` decides instead whether such a
 cart may move and where to:
 
-- **who**: the idle carts among the blocking robots of the schedule's verdict (:meth:`Yielding.movable`),
-  unless the fleet's setting ``yield_idle`` is off or the robot's own forbids it
+- **who**: the first idle cart among the blocking robots of the schedule's verdict that can go aside
+  (:meth:`Yielding.movable`; one at a time, the goal's retry finds whether another must move too), unless the fleet's setting ``yield_idle`` is off or the robot's own forbids it
   (``PUT /v1/robots/{robot}/yielding``, e.g. a cart being loaded).  A goal is never served by more than
   :data:`YIELDS_PER_GOAL` yields, and a YIELD goal itself sends nobody aside (no cascade);
 - **where** (:meth:`Yielding.aside_poses`): candidate poses on rings around the cart, nearest first
@@ -196,14 +196,16 @@ class Yielding:
     # -------------------------------------------------------------------------------------- how
     async def make_way(self, goal_id: str, goal: CheckedGoal, plan: Plan, blocking: tuple[str, ...],
                        submit: Submit) -> list[tuple[str, str]]:
-        """Send aside the idle carts of ``blocking`` that stand in the way of goal ``goal_id`` (waiting):
-        for each, the nearest aside pose (:meth:`aside_poses`, free on the map) submitted as a YIELD goal
-        (``submit``, the goal pipeline's), the next candidate tried when one is refused.
+        """Send aside the first idle cart of ``blocking`` (in the order the schedule met them) that can go
+        out of the way of goal ``goal_id`` (waiting): its nearest aside pose (:meth:`aside_poses`, free on
+        the map) submitted as a YIELD goal (``submit``, the goal pipeline's), the next candidate tried
+        when one is refused.  One cart at a time: the goal's retry, behind it, finds whether another
+        must move too (a ring of carts closing a goal off needs only one gap).
 
         Returns
         -------
         list of (str, str)
-            (robot, YIELD goal id) of each cart sent aside; empty when none could be (the goal waits).
+            (robot, YIELD goal id) of the cart sent aside; empty when none could be (the goal waits).
         """
         row = self._store.get(goal_id)
         if row is None or row.get("yield_for") is not None or row["state"] != GoalState.WAITING.value:
@@ -222,6 +224,7 @@ class Yielding:
             yid = await self._send_aside(robot, at, poses, goal_id, goal.robot, submit)
             if yid is not None:
                 out.append((robot, yid))
+                break
         return out
 
     async def _send_aside(self, robot: str, at: Pose3, poses: list[Pose3], goal_id: str, owner: str,

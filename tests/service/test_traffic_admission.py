@@ -144,7 +144,7 @@ def _plain(app: App, start, goal) -> dict:
 
 
 def test_goal_inside_another_cart_is_a_409_naming_it(tmp_path):
-    with in_process(tmp_path) as app:
+    with in_process(tmp_path, yield_idle=False) as app:  # an idle cart is not sent aside (its own tests)
         r = app.post("cart1", (0.1, 1.0, 0.0))  # on cart2
         assert r.status_code == 409, r.text
         assert r.json()["code"] == "GOAL_OCCUPIED" and "cart2" in r.json()["detail"]
@@ -397,7 +397,7 @@ def test_a_goal_the_standing_carts_close_off_waits_for_them(tmp_path):
         f"ring{i}": (centre[0] + 0.9 * math.cos(i * math.pi / 3), centre[1] + 0.9 * math.sin(i * math.pi / 3))
         for i in range(6)
     }
-    with in_process(tmp_path) as app:
+    with in_process(tmp_path, yield_idle=False) as app:  # the ring stands (sent aside: test_traffic_yielding)
         for robot, (x, y) in ring.items():
             app.transport.announce(robot, Pose(t=time.time(), x=x, y=y, theta=0.0))
         r = app.post("cart1", (*centre, 0.0))
