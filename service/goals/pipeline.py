@@ -17,6 +17,10 @@ from the plan on, so two goals for one robot never interleave:
    start ``t0`` too far from now marks the goal failed ``INVALID_REFERENCE``, a transport failure
    ``ZENOH_UNAVAILABLE`` (the request answers 422 or 503).
 
+A goal that must wait, or whose pose an idle cart holds, first sends the idle carts in its way aside when
+they may be (:class:`~service.traffic.yielding.Yielding`, :meth:`GoalPipeline._make_way`): their YIELD goals
+go through :meth:`GoalPipeline.submit` like any other, and the goal waits behind them.
+
 A reference is encoded (:meth:`GoalPipeline.encode`: its JSON, the message, the size check against the
 trackers' cap) on a worker thread, and the traffic admission times it off the event loop too
 (:meth:`~service.traffic.admission.Traffic.admit`), so a long reference never stalls the API.

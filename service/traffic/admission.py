@@ -12,7 +12,8 @@ The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of 
 A new goal is planned around the idle carts (:class:`~service.traffic.keepouts.KeepoutPlanner` adds their
 keepouts to every plan request), then :meth:`Traffic.admit` times it against the moving reservations,
 first come, first served: holds at rest points, slower runs, a replan around the blockers.  A goal whose
-final pose lies in another cart's held footprint is a 409 ``GOAL_OCCUPIED`` naming the cart.  A goal that
+final pose lies in another cart's held footprint is a 409 ``GOAL_OCCUPIED`` naming the cart, unless that
+cart is idle and may make way (:mod:`service.traffic.yielding`: the goal then waits for it).  A goal that
 cannot be scheduled within the horizon must wait: the goal pipeline (:mod:`service.goals.pipeline`)
 records it ``waiting`` (reason ``TRAFFIC``, the detail names the blocking robots), keeps it here
 (:attr:`Traffic.waiting`) and retries it whenever the schedule changes (a goal ends, a cart is canceled)

@@ -6,7 +6,8 @@ until its cart gave up, or be refused ``GOAL_OCCUPIED``.  :class:`Yielding` deci
 cart may move and where to:
 
 - **who**: the first idle cart among the blocking robots of the schedule's verdict that can go aside
-  (:meth:`Yielding.movable`; one at a time, the goal's retry finds whether another must move too), unless the fleet's setting ``yield_idle`` is off or the robot's own forbids it
+  (:meth:`Yielding.movable`; one at a time, the goal's retry finds whether another must move too),
+  unless the fleet's setting ``yield_idle`` is off or the robot's own forbids it
   (``PUT /v1/robots/{robot}/yielding``, e.g. a cart being loaded).  A goal is never served by more than
   :data:`YIELDS_PER_GOAL` yields, and a YIELD goal itself sends nobody aside (no cascade);
 - **where** (:meth:`Yielding.aside_poses`): candidate poses on rings around the cart, nearest first

@@ -147,7 +147,8 @@ def test_a_cart_parked_on_a_goal_pose_makes_way_and_the_goal_is_admitted_behind_
         # the aside pose is clear of cart1's goal footprint, near where cart5 stood
         gx, gy, _ = y["pose"]
         away = math.hypot(gx - PARKED[0], gy - PARKED[1])
-        print(f"cart5 went {away:.2f} m aside; cart1's goal waited {app.goal(w['id'])['trajectory']['waited']:.3f} s")
+        waited = app.goal(w["id"])["trajectory"]["waited"]
+        print(f"cart5 went {away:.2f} m aside; cart1's goal waited {waited:.3f} s")
         assert 2 * RADIUS < away <= app.runtime.settings.yield_max_distance, y["pose"]
         # scheduled behind it: the two references, in absolute time, keep the footprints apart
         clearance = _clearance(yref, sent)
@@ -205,7 +206,8 @@ def test_yielding_forbidden_for_one_robot_keeps_the_wait_until_it_is_allowed_aga
         url = "/v1/robots/cart5/yielding"
         bad = app.client.put(url, json={"allowed": "no"}, headers=AUTH)
         assert bad.status_code == 422 and "allowed" in bad.text
-        assert app.client.put("/v1/robots/nobody/yielding", json={"allowed": False}, headers=AUTH).status_code == 404
+        unknown = app.client.put("/v1/robots/nobody/yielding", json={"allowed": False}, headers=AUTH)
+        assert unknown.status_code == 404 and unknown.json()["code"] == "ROBOT_UNKNOWN"
         assert app.client.put(url, json={"allowed": False}).status_code == 401
         r = app.client.put(url, json={"allowed": False}, headers=AUTH)
         assert r.status_code == 200 and r.json() == {"robot": "cart5", "allowed": False, "may_yield": False}

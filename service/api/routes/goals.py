@@ -47,7 +47,7 @@ _ERR = {
         409: {
             "model": ErrorOut,
             "description": "ROBOT_OFFLINE, POSE_STALE, START_IN_COLLISION, GOAL_OCCUPIED (the goal lies in "
-            "another cart's footprint; the detail names it)",
+            "another cart's footprint and that cart may not be sent aside; the detail names it)",
         },
         503: {"model": ErrorOut, "description": "PLANNER_UNAVAILABLE, ZENOH_UNAVAILABLE"},
         504: {"model": ErrorOut, "description": "PLAN_TIMEOUT"},
