@@ -119,6 +119,9 @@ class Yielding:
         self.forbidden: set[str] = set()  # robots that may not be sent aside (their own setting)
         self.served: dict[str, int] = {}  # active goal id -> yields made for it
         self.asides: dict[str, Aside] = {}  # YIELD goal id -> the cart sent aside, until it can return
+        # active goal id -> the schedule's version when no cart could be sent aside for it: not searched
+        # again (at every retry) until the schedule changes
+        self._tried: dict[str, int] = {}
         self.yields = 0  # [-] YIELD goals submitted
 
     # ------------------------------------------------------------------------------------ settings
@@ -131,7 +134,9 @@ class Yielding:
         return self._settings.yield_idle and self.allowed(robot)
 
     def set_allowed(self, robot: str, allowed: bool) -> None:
-        """Forbid (``allowed`` False) or allow again sending ``robot`` aside."""
+        """Forbid (``allowed`` False) or allow again sending ``robot`` aside (every waiting goal is searched
+        for again)."""
+        self._tried.clear()
         if allowed:
             self.forbidden.discard(robot)
         else:
@@ -211,6 +216,9 @@ class Yielding:
         row = self._store.get(goal_id)
         if row is None or row.get("yield_for") is not None or row["state"] != GoalState.WAITING.value:
             return []  # a YIELD goal sends nobody aside
+        version = self._schedule().version
+        if self._tried.get(goal_id) == version:
+            return []  # nothing changed since no cart could go aside for it
         out = []
         for robot in self.movable(goal.robot, blocking):
             if self.served.get(goal_id, 0) >= YIELDS_PER_GOAL:
@@ -226,6 +234,10 @@ class Yielding:
             if yid is not None:
                 out.append((robot, yid))
                 break
+        if out:
+            self._tried.pop(goal_id, None)
+        else:
+            self._tried[goal_id] = version
         return out
 
     async def _send_aside(self, robot: str, at: Pose3, poses: list[Pose3], goal_id: str, owner: str,
@@ -261,8 +273,9 @@ class Yielding:
         """Forget what no longer needs following, and (``yield_return``) send back where it stood each
         cart whose yield succeeded, once the goal it made way for has ended and nothing else was asked of
         the cart since (another YIELD goal, through ``submit``)."""
-        for gid in [g for g in self.served if (self._store.get(g) or {}).get("state") not in _ACTIVE]:
-            del self.served[gid]
+        for book in (self.served, self._tried):
+            for gid in [g for g in book if (self._store.get(g) or {}).get("state") not in _ACTIVE]:
+                del book[gid]
         for yid, aside in list(self.asides.items()):
             mine = self._store.get(yid)
             if mine is not None and mine["state"] in _ACTIVE:

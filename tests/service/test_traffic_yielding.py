@@ -225,19 +225,36 @@ def test_yielding_forbidden_for_one_robot_keeps_the_wait_until_it_is_allowed_aga
         assert _clearance(yref, sent) > 0.0
 
 
+def _returns(app: App, served: str) -> list[dict]:
+    """cart5's YIELD goal for ``served`` succeeds and, after a retry with ``served`` still active (no return
+    then), ``served`` succeeds: cart5's goals once the retry loop has run again."""
+    y, _, _ = _made_way(app, served)
+    app.status("cart5", y["id"], "succeeded")
+    app.pose("cart5", y["pose"])
+    app.runtime.traffic.changed()
+    time.sleep(0.5)
+    assert [g["id"] for g in app.goals_of("cart5")] == [y["id"]]  # not while the goal it serves is active
+    app.pose("cart1", CORRIDOR_GOAL)
+    app.status("cart1", served, "succeeded")
+    assert app.goal(served)["state"] == "succeeded" and app.goal(y["id"])["state"] == "succeeded"
+    app.runtime.traffic.changed()
+    return y
+
+
+def test_a_cart_sent_aside_stays_there_by_default(tmp_path):
+    with in_process(tmp_path, {"cart1": (0.0, 0.0, 0.0), "cart5": PARKED}, corridor=True) as app:
+        y = _returns(app, app.post("cart1", CORRIDOR_GOAL).json()["id"])
+        time.sleep(0.5)
+        assert [g["id"] for g in app.goals_of("cart5")] == [y["id"]]
+
+
 def test_a_cart_sent_aside_returns_where_it_stood_when_configured(tmp_path):
-    with in_process(tmp_path, {"cart1": (0.0, 0.0, 0.0), "cart5": PARKED}, yield_return=True) as app:
-        w = app.post("cart1", PARKED).json()
-        y, _, _ = _made_way(app, w["id"])
-        app.status("cart5", y["id"], "succeeded")
-        app.pose("cart5", y["pose"])
-        time.sleep(0.3)
-        assert len(app.goals_of("cart5")) == 1  # control: no return while the goal it served is active
-        app.status("cart1", w["id"], "succeeded")
-        app.pose("cart1", PARKED)  # cart1 now stands on cart5's old spot: the return waits or is refused
-        app.pose("cart1", (0.0, 0.0, 0.0))  # cart1 went back (a later goal): the spot is free again
-        app.runtime.traffic.changed()
-        back = _wait_for(lambda: next((g for g in app.goals_of("cart5") if g["id"] != y["id"]), None),
-                         "cart5's return")
-        assert back["reason"] == "YIELD" and back["yield_for"] == w["id"] and "returning" in back["detail"]
-        assert np.allclose(back["pose"], PARKED, atol=1e-6), back
+    with in_process(tmp_path, {"cart1": (0.0, 0.0, 0.0), "cart5": PARKED}, corridor=True,
+                    yield_return=True) as app:
+        w = app.post("cart1", CORRIDOR_GOAL).json()
+        y = _returns(app, w["id"])
+        ret = _wait_for(lambda: next((g for g in app.goals_of("cart5") if g["id"] != y["id"]), None),
+                        "cart5's return")
+        assert ret["reason"] == "YIELD" and ret["yield_for"] == w["id"] and "returning" in ret["detail"]
+        assert np.allclose(ret["pose"], PARKED, atol=1e-6), ret
+        assert ret["state"] in ("accepted", "waiting"), ret  # through the pipeline like any goal
