@@ -60,7 +60,7 @@ from service.robots.transport import Link
 from service.settings import Settings
 from service.traffic import standing
 from service.traffic.admission import RETRY_PERIOD, TRAFFIC, Admission, Traffic, Waiting
-from service.traffic.yielding import YieldFor, Yielding
+from service.traffic.yielding import Move, YieldFor, Yielding
 from wire.errors import ProtocolError
 from wire.fields import dumps
 from wire.payloads import Reference
@@ -175,16 +175,19 @@ class GoalPipeline:
             async with self._lock(robot):
                 plan = await self._plan(goal)
                 for attempt in range(1, LATE_ADMISSIONS + 1):
+                    move = None
                     try:
                         adm = await self._traffic.admit(goal, plan)  # reserves now, or the goal waits
                     except errors.GoalOccupied as exc:  # an idle cart on the pose may make way
-                        if yield_for is not None or not self._yielding.movable(robot, exc.blocking):
+                        move = None if yield_for is not None else await self._yielding.move(goal, plan,
+                                                                                            exc.blocking)
+                        if move is None:
                             raise
                         adm = Admission(True, plan, time.time(), None, exc.detail, exc.blocking)
                     if adm.waiting:
                         outcome = "waiting"
                         gid = self.wait(goal, adm, yield_for)
-                        await self._make_way(self._traffic.waiting.get(gid), plan, adm.blocking)
+                        await self._make_way(self._traffic.waiting.get(gid), plan, adm.blocking, move)
                         return gid
                     try:
                         enc = await asyncio.to_thread(self.encode, goal, adm.plan, adm.t0)
@@ -417,14 +420,15 @@ class GoalPipeline:
         self._traffic.add_waiting(Waiting(goal_id, goal, now, adm.blocking, detail))
         return goal_id
 
-    async def _make_way(self, w: Waiting | None, plan: Plan, blocking: tuple[str, ...]) -> None:
-        """Send aside the idle carts of ``blocking`` in the way of the waiting goal ``w``
-        (:meth:`Yielding.make_way <service.traffic.yielding.Yielding.make_way>`, their YIELD goals submitted
-        here); its detail then names them, and it is rescheduled at once, behind their reservations."""
+    async def _make_way(self, w: Waiting | None, plan: Plan, blocking: tuple[str, ...],
+                        move: Move | None = None) -> None:
+        """Send aside an idle cart of ``blocking`` in the way of the waiting goal ``w`` (``move``, when
+        already chosen; :meth:`Yielding.make_way <service.traffic.yielding.Yielding.make_way>`, its YIELD
+        goal submitted here); its detail then names it, and it is rescheduled at once, behind it."""
         if w is None or not blocking:
             return
         try:
-            made = await self._yielding.make_way(w.goal_id, w.goal, plan, blocking, self.submit)
+            made = await self._yielding.make_way(w.goal_id, w.goal, plan, blocking, self.submit, move)
         except Exception as exc:  # noqa: BLE001 - the goal waits as it would have
             log.warning("no cart sent aside for goal %s: %s", w.goal_id, exc)
             return

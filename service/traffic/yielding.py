@@ -77,6 +77,15 @@ Submit = Callable[[str, GoalIn, YieldFor], Awaitable[str]]
 
 
 @dataclass(frozen=True)
+class Move:
+    """An idle cart that can go aside: where it stands and where it may go."""
+
+    robot: str
+    at: Pose3  # (x [m], y [m], theta [rad]) where it stands
+    poses: tuple[Pose3, ...]  # aside poses free on the map, nearest first (at most ASIDE_PLANS)
+
+
+@dataclass(frozen=True)
 class Aside:
     """A cart sent aside: where it stood, to return there (``yield_return``)."""
 
@@ -200,13 +209,45 @@ class Yielding:
         return out
 
     # -------------------------------------------------------------------------------------- how
+    async def move(self, goal: CheckedGoal, plan: Plan, blocking: tuple[str, ...]) -> Move | None:
+        """The first idle cart of ``blocking`` (in the order the schedule met them) that can go out of the
+        way of ``goal`` (as planned, ``plan``), with its aside poses free on the map, nearest first; None
+        when none can (nothing is submitted: the pipeline answers a held goal pose 409 then)."""
+        for robot in self.movable(goal.robot, blocking):
+            t = time.time()
+            sched = self._schedule().copy()  # the candidates are tested on a thread
+            head = sched.get(robot).tracks[0].head[0]
+            info = self._link.require().robot(robot)
+            at = (float(head[0]), float(head[1]), float(info.pose.theta) if info and info.pose else 0.0)
+            way = await asyncio.to_thread(self.way, sched, goal, plan, t)
+            poses = await asyncio.to_thread(self.aside_poses, sched, robot, at, way, t)
+            try:
+                free = await self._free(poses)
+            except errors.ServiceError as exc:
+                log.info("%s is in %s's way: the map check failed: %s", robot, goal.robot, exc)
+                continue
+            poses = [p for p, ok in zip(poses, free, strict=True) if ok]
+            if poses:
+                return Move(robot, at, tuple(poses[:ASIDE_PLANS]))
+            log.info("%s stands in the way of %s's goal: no free pose aside within %.1f m", robot, goal.robot,
+                     self._settings.yield_max_distance)
+        return None
+
+    async def _free(self, poses: list[Pose3]) -> list[bool]:
+        """Whether each pose is free on the map (the planning workers check; a planner that cannot, such as
+        a test's, leaves it to the plan)."""
+        check = getattr(self._planner, "free_poses", None)
+        if check is None or not poses:
+            return [True] * len(poses)
+        return await check(self._maps.ref, poses)
+
     async def make_way(self, goal_id: str, goal: CheckedGoal, plan: Plan, blocking: tuple[str, ...],
-                       submit: Submit) -> list[tuple[str, str]]:
-        """Send aside the first idle cart of ``blocking`` (in the order the schedule met them) that can go
-        out of the way of goal ``goal_id`` (waiting): its nearest aside pose (:meth:`aside_poses`, free on
-        the map) submitted as a YIELD goal (``submit``, the goal pipeline's), the next candidate tried
-        when one is refused.  One cart at a time: the goal's retry, behind it, finds whether another
-        must move too (a ring of carts closing a goal off needs only one gap).
+                       submit: Submit, move: Move | None = None) -> list[tuple[str, str]]:
+        """Send aside the first idle cart of ``blocking`` that can go out of the way of goal ``goal_id``
+        (waiting): its :meth:`move` (``move``, when the caller found it already), the aside poses
+        submitted in turn as YIELD goals (``submit``, the goal pipeline's) until one is taken.  One cart
+        at a time: the goal's retry, behind it, finds whether another must move too (a ring of carts
+        closing a goal off needs only one gap).
 
         Returns
         -------
@@ -217,54 +258,31 @@ class Yielding:
         if row is None or row.get("yield_for") is not None or row["state"] != GoalState.WAITING.value:
             return []  # a YIELD goal sends nobody aside
         version = self._schedule().version
-        if self._tried.get(goal_id) == version:
-            return []  # nothing changed since no cart could go aside for it
-        out = []
-        for robot in self.movable(goal.robot, blocking):
-            if self.served.get(goal_id, 0) >= YIELDS_PER_GOAL:
-                break
-            t = time.time()
-            sched = self._schedule().copy()  # the candidates are tested on a thread
-            head = sched.get(robot).tracks[0].head[0]
-            info = self._link.require().robot(robot)
-            at = (float(head[0]), float(head[1]), float(info.pose.theta) if info and info.pose else 0.0)
-            way = await asyncio.to_thread(self.way, sched, goal, plan, t)
-            poses = await asyncio.to_thread(self.aside_poses, sched, robot, at, way, t)
-            yid = await self._send_aside(robot, at, poses, goal_id, goal.robot, submit)
-            if yid is not None:
-                out.append((robot, yid))
-                break
-        if out:
-            self._tried.pop(goal_id, None)
-        else:
+        if self.served.get(goal_id, 0) >= YIELDS_PER_GOAL or self._tried.get(goal_id) == version:
+            return []  # enough yields for it, or nothing changed since no cart could go aside for it
+        move = move or await self.move(goal, plan, blocking)
+        yid = None if move is None else await self._send_aside(move, goal_id, goal.robot, submit)
+        if yid is None:
             self._tried[goal_id] = version
-        return out
+            return []
+        self._tried.pop(goal_id, None)
+        return [(move.robot, yid)]
 
-    async def _send_aside(self, robot: str, at: Pose3, poses: list[Pose3], goal_id: str, owner: str,
-                          submit: Submit) -> str | None:
-        """Submit the first of ``poses`` free on the map that the pipeline takes; its id, or None."""
-        if not poses:
-            log.info("%s stands in the way of goal %s: no pose aside within %.1f m", robot, goal_id,
-                     self._settings.yield_max_distance)
-            return None
-        free_poses = getattr(self._planner, "free_poses", None)
-        try:
-            free = await free_poses(self._maps.ref, poses) if free_poses is not None else [True] * len(poses)
-        except errors.ServiceError as exc:
-            log.info("%s stands in the way of goal %s: the map check failed: %s", robot, goal_id, exc)
-            return None
-        for pose in [p for p, ok in zip(poses, free, strict=True) if ok][:ASIDE_PLANS]:
+    async def _send_aside(self, move: Move, goal_id: str, owner: str, submit: Submit) -> str | None:
+        """Submit ``move``'s poses in turn as YIELD goals for ``goal_id`` until the pipeline takes one;
+        its id, or None."""
+        for pose in move.poses:
             why = YieldFor(goal_id, f"making way for goal {goal_id} of {owner}")
             try:
-                yid = await submit(robot, GoalIn(pose=pose), why)
+                yid = await submit(move.robot, GoalIn(pose=pose), why)
             except errors.ServiceError as exc:
-                log.info("%s could not go aside to (%.2f, %.2f): %s", robot, pose[0], pose[1], exc)
+                log.info("%s could not go aside to (%.2f, %.2f): %s", move.robot, pose[0], pose[1], exc)
                 continue
             self.served[goal_id] = self.served.get(goal_id, 0) + 1
             self.yields += 1
-            self.asides[yid] = Aside(yid, robot, goal_id, at)
-            log.info("%s makes way for goal %s of %s: goal %s to (%.2f, %.2f)", robot, goal_id, owner, yid,
-                     pose[0], pose[1])
+            self.asides[yid] = Aside(yid, move.robot, goal_id, move.at)
+            log.info("%s makes way for goal %s of %s: goal %s to (%.2f, %.2f)", move.robot, goal_id, owner,
+                     yid, pose[0], pose[1])
             return yid
         return None
 

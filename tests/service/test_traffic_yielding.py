@@ -7,6 +7,7 @@
 - a cart standing in a corridor, the only way to another goal, yields out of the corridor;
 - yielding forbidden by the fleet (``yield_idle`` off) or by the robot (``PUT /v1/robots/{r}/yielding``)
   keeps today's 409 ``GOAL_OCCUPIED`` or ``waiting``; allowed again, the waiting goal's retry sends it aside;
+  a cart with no pose aside keeps the 409 too, nothing recorded;
 - with ``yield_return`` on, the cart returns where it stood once the goal it made way for has ended.
 """
 
@@ -199,6 +200,14 @@ def test_yielding_forbidden_by_the_fleet_keeps_the_409_and_the_wait(tmp_path):
         time.sleep(0.5)
         assert app.goals_of("cart5") == [] and app.goal(w["id"])["state"] == "waiting"
         assert app.client.get("/v1/robots/cart5", headers=AUTH).json()["may_yield"] is False
+
+
+def test_a_cart_with_no_pose_aside_keeps_the_409_and_nothing_is_recorded(tmp_path):
+    with in_process(tmp_path, {"cart1": (0.0, 0.0, 0.0), "cart5": PARKED}, yield_max_distance=0.2) as app:
+        r = app.post("cart1", PARKED)  # within 0.2 m of cart5 every pose is still in the way
+        assert r.status_code == 409 and r.json()["code"] == "GOAL_OCCUPIED" and "cart5" in r.json()["detail"]
+        assert app.goals_of("cart1") == [] and app.goals_of("cart5") == []
+        assert app.post("cart1", (1.5, -0.5, 0.0)).status_code == 202  # positive control: a free goal
 
 
 def test_yielding_forbidden_for_one_robot_keeps_the_wait_until_it_is_allowed_again(tmp_path):
