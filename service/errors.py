@@ -14,7 +14,8 @@
     │   ├── RobotOffline              ROBOT_OFFLINE
     │   ├── PoseStale                 POSE_STALE
     │   ├── GoalNotActive             GOAL_NOT_ACTIVE
-    │   └── GoalOccupied              GOAL_OCCUPIED
+    │   ├── GoalOccupied              GOAL_OCCUPIED
+    │   └── RobotBusy                 ROBOT_BUSY           (a YIELD goal refused inside the service)
     ├── InvalidRequest                VALIDATION_ERROR     422  (names a field)
     │   ├── LawInvalid                LAW_INVALID
     │   ├── LimitAboveTracker         LIMIT_ABOVE_TRACKER
@@ -92,6 +93,13 @@ class GoalOccupied(Conflict):
     def __init__(self, detail: str, blocking: tuple[str, ...] = ()) -> None:
         super().__init__(detail)
         self.blocking = tuple(blocking)
+
+
+class RobotBusy(Conflict):
+    """A YIELD goal for a robot that got a goal of its own meanwhile (service.traffic.yielding): it is
+    not sent aside.  Raised inside the service only: no route submits a YIELD goal."""
+
+    code = "ROBOT_BUSY"
 
 
 class InvalidRequest(ServiceError):

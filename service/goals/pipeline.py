@@ -173,6 +173,8 @@ class GoalPipeline:
         try:
             goal = check_goal(robot, body, self._settings.default_tolerance, self._settings.tracker_limits())
             async with self._lock(robot):
+                if yield_for is not None and self._store.active_for(robot) is not None:
+                    raise errors.RobotBusy(f"{robot} got a goal of its own: it is not sent aside")
                 plan = await self._plan(goal)
                 for attempt in range(1, LATE_ADMISSIONS + 1):
                     move = None

@@ -10,12 +10,13 @@ cart may move and where to:
   unless the fleet's setting ``yield_idle`` is off or the robot's own forbids it
   (``PUT /v1/robots/{robot}/yielding``, e.g. a cart being loaded).  A goal is never served by more than
   :data:`YIELDS_PER_GOAL` yields, and a YIELD goal itself sends nobody aside (no cascade);
-- **where** (:meth:`Yielding.aside_poses`): candidate poses on rings around the cart, nearest first
-  (:data:`ASIDE_STEP` apart, out to ``yield_max_distance``, :data:`ASIDE_BEARINGS` per ring, the cart's
-  heading kept), each kept only if the cart's footprint there, held with no end, meets no other
-  reservation from now on and lies at least :data:`WAY_SLACK` clear of the blocked goal's way (its
-  reference's swept footprint, or its park / point region), and then only if it is free on the map (the
-  planning workers check it, :meth:`service.planning.Planner.free_poses`);
+- **where** (:meth:`Yielding.move`): candidate poses on rings around the cart, nearest first
+  (:meth:`Yielding.rings`: :data:`ASIDE_STEP` apart, out to ``yield_max_distance``, :data:`ASIDE_BEARINGS`
+  per ring, the cart's heading kept); those free on the map (the planning workers check them all at once,
+  :meth:`service.planning.Planner.free_poses`), then the first :data:`ASIDE_PLANS` whose footprint lies at
+  least :data:`WAY_SLACK` clear of the blocked goal's way (its reference's swept footprint, or its park /
+  point region) and, held with no end, meets no other reservation from now on
+  (:meth:`Yielding.aside_poses`);
 - **how**: the first candidates (at most :data:`ASIDE_PLANS`) are submitted in turn through the goal
   pipeline like any other goal (planned, scheduled, recorded, published, tracked), recorded with reason
   ``YIELD`` and ``yield_for`` naming the goal served, until one is taken.  The blocked goal stays
@@ -33,6 +34,8 @@ import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
+
+import numpy as np
 
 from control.kinematics import wrap_angle
 from service import errors
@@ -82,7 +85,7 @@ class Move:
 
     robot: str
     at: Pose3  # (x [m], y [m], theta [rad]) where it stands
-    poses: tuple[Pose3, ...]  # aside poses free on the map, nearest first (at most ASIDE_PLANS)
+    poses: tuple[Pose3, ...]  # aside poses, nearest first (at most ASIDE_PLANS): free and out of the way
 
 
 @dataclass(frozen=True)
@@ -186,49 +189,66 @@ class Yielding:
             return sched.park_region(_WAY, None, plan.start, goal.pose, amplitude, t, goal.law.spec)
         return sched.point_region(_WAY, None, plan.start, goal.pose, goal.law.d, t, goal.law.spec)
 
-    def aside_poses(self, sched: TrafficSchedule, robot: str, at: Pose3, way: Reservation,
-                    t: float) -> list[Pose3]:
-        """Candidate poses for ``robot``, standing at ``at`` (x [m], y [m], theta [rad]), out of ``way``,
-        nearest first (module docstring): its footprint there meets no other reservation of ``sched``
-        from ``t`` [s UNIX] on and lies :data:`WAY_SLACK` clear of ``way``.  Not checked against the map
-        (:meth:`make_way` asks the planner).  Touches no shared state: it runs on a worker thread, against
-        a copy of the schedule."""
-        base, k = sched.settings.base_radius, sched.grid.index(t)
+    def rings(self, at: Pose3) -> list[Pose3]:
+        """The candidate poses around ``at`` (x [m], y [m], theta [rad]), nearest first: rings
+        :data:`ASIDE_STEP` apart out to ``yield_max_distance``, :data:`ASIDE_BEARINGS` per ring, the
+        heading kept."""
         x, y, theta = at
-        out = []
         rings = int(self._settings.yield_max_distance / ASIDE_STEP + 1e-9)
-        for i in range(1, rings + 1):
-            d = i * ASIDE_STEP
-            for j in range(ASIDE_BEARINGS):
-                b = 2.0 * math.pi * j / ASIDE_BEARINGS
-                pose = (x + d * math.cos(b), y + d * math.sin(b), wrap_angle(theta))
-                here = idle_reservation(robot, pose, t, base)
-                if way.gap(here, k)[0] < WAY_SLACK or sched.conflicts(here, t):
-                    continue
+        return [(x + i * ASIDE_STEP * math.cos(b), y + i * ASIDE_STEP * math.sin(b), wrap_angle(theta))
+                for i in range(1, rings + 1)
+                for b in (2.0 * math.pi * j / ASIDE_BEARINGS for j in range(ASIDE_BEARINGS))]
+
+    @staticmethod
+    def aside_poses(sched: TrafficSchedule, robot: str, poses: list[Pose3], way: Reservation, t: float,
+                    limit: int = ASIDE_PLANS) -> list[Pose3]:
+        """The first ``limit`` of ``poses`` (in order) out of ``way``: ``robot``'s footprint there lies
+        :data:`WAY_SLACK` clear of every capsule of ``way`` (all at once) and meets no other reservation of
+        ``sched`` from ``t`` [s UNIX] on (held with no end, the exact conflict test).  Touches no shared
+        state: it runs on a worker thread, against a copy of the schedule."""
+        if not poses:
+            return []
+        base = sched.settings.base_radius
+        caps, rads = [], []
+        for tr in way.tracks:
+            caps += [tr.head, tr.tail]
+            rads += [tr.head_radius, tr.tail_radius]
+            if tr.segs.size:
+                caps.extend(tr.segs)
+                rads.extend(np.broadcast_to(np.asarray(tr.radius, dtype=float), (len(tr.segs),)))
+        gap = _point_capsule_gap(np.array([p[:2] for p in poses], dtype=float), np.stack(caps),
+                                 np.asarray(rads, dtype=float)) - base
+        out = []
+        for pose, g in zip(poses, gap, strict=True):
+            if g >= WAY_SLACK and not sched.conflicts(idle_reservation(robot, pose, t, base), t):
                 out.append(pose)
+                if len(out) >= limit:
+                    break
         return out
 
     # -------------------------------------------------------------------------------------- how
     async def move(self, goal: CheckedGoal, plan: Plan, blocking: tuple[str, ...]) -> Move | None:
         """The first idle cart of ``blocking`` (in the order the schedule met them) that can go out of the
-        way of ``goal`` (as planned, ``plan``), with its aside poses free on the map, nearest first; None
-        when none can (nothing is submitted: the pipeline answers a held goal pose 409 then)."""
+        way of ``goal`` (as planned, ``plan``), with its nearest :data:`ASIDE_PLANS` aside poses: free on
+        the map (:meth:`_free`, all the :meth:`rings` at once), then out of the way (:meth:`aside_poses`);
+        None when none can (nothing is submitted: the pipeline answers a held goal pose 409 then)."""
         for robot in self.movable(goal.robot, blocking):
             t = time.time()
             sched = self._schedule().copy()  # the candidates are tested on a thread
             head = sched.get(robot).tracks[0].head[0]
             info = self._link.require().robot(robot)
             at = (float(head[0]), float(head[1]), float(info.pose.theta) if info and info.pose else 0.0)
-            way = await asyncio.to_thread(self.way, sched, goal, plan, t)
-            poses = await asyncio.to_thread(self.aside_poses, sched, robot, at, way, t)
+            candidates = self.rings(at)
             try:
-                free = await self._free(poses)
+                free = await self._free(candidates)
             except errors.ServiceError as exc:
                 log.info("%s is in %s's way: the map check failed: %s", robot, goal.robot, exc)
                 continue
-            poses = [p for p, ok in zip(poses, free, strict=True) if ok]
+            candidates = [p for p, ok in zip(candidates, free, strict=True) if ok]
+            way = await asyncio.to_thread(self.way, sched, goal, plan, t)
+            poses = await asyncio.to_thread(self.aside_poses, sched, robot, candidates, way, t)
             if poses:
-                return Move(robot, at, tuple(poses[:ASIDE_PLANS]))
+                return Move(robot, at, tuple(poses))
             log.info("%s stands in the way of %s's goal: no free pose aside within %.1f m", robot, goal.robot,
                      self._settings.yield_max_distance)
         return None
@@ -312,3 +332,14 @@ class Yielding:
                 await submit(aside.robot, GoalIn(pose=aside.home), why)
             except errors.ServiceError as exc:
                 log.info("%s does not return where it stood: %s", aside.robot, exc)
+
+
+def _point_capsule_gap(pts: np.ndarray, caps: np.ndarray, rads: np.ndarray) -> np.ndarray:
+    """[m] least gap of each point (C, 2) to the capsules (M, 2, 2) of radii (M,): the distance to the
+    nearest capsule's segment less its radius, shape (C,) (every pair at once)."""
+    a, ab = caps[None, :, 0], caps[None, :, 1] - caps[None, :, 0]  # (1, M, 2)
+    ap = pts[:, None, :] - a  # (C, M, 2)
+    den = np.maximum((ab * ab).sum(-1), 1e-18)
+    u = np.clip((ap * ab).sum(-1) / den, 0.0, 1.0)
+    d = np.hypot(*np.moveaxis(ap - u[..., None] * ab, -1, 0))
+    return (d - rads[None]).min(axis=1)
