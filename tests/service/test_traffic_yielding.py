@@ -7,8 +7,10 @@
 - a cart standing in a corridor, the only way to another goal, yields out of the corridor;
 - yielding forbidden by the fleet (``yield_idle`` off) or by the robot (``PUT /v1/robots/{r}/yielding``)
   keeps today's 409 ``GOAL_OCCUPIED`` or ``waiting``; allowed again, the waiting goal's retry sends it aside;
-  a cart with no pose aside keeps the 409 too, nothing recorded;
-- with ``yield_return`` on, the cart returns where it stood once the goal it made way for has ended.
+  a cart with no pose aside keeps the 409 too, nothing recorded; a yield whose cart got a goal of its own
+  meanwhile is refused, not preempting it;
+- with ``yield_return`` on, the cart returns where it stood once the goal it made way for has ended;
+- the way test (points against capsules, all at once) agrees with the exact capsule gap.
 """
 
 from __future__ import annotations
@@ -267,3 +269,40 @@ def test_a_cart_sent_aside_returns_where_it_stood_when_configured(tmp_path):
         assert ret["reason"] == "YIELD" and ret["yield_for"] == w["id"] and "returning" in ret["detail"]
         assert np.allclose(ret["pose"], PARKED, atol=1e-6), ret
         assert ret["state"] in ("accepted", "waiting"), ret  # through the pipeline like any goal
+
+
+def test_a_yield_for_a_cart_that_got_a_goal_of_its_own_is_refused_not_preempting_it(tmp_path):
+    """The race a yield loses: chosen while its cart was idle, submitted once the cart got a goal of its
+    own (its lock was free when it was chosen); the yield is refused and the cart's goal goes on."""
+    from service import errors
+    from service.api.schemas import GoalIn
+    from service.traffic.yielding import YieldFor
+
+    with in_process(tmp_path, {"cart1": (0.0, 0.0, 0.0), "cart5": PARKED}) as app:
+        own = app.post("cart5", (2.5, -1.5, 0.0)).json()
+        assert own["state"] == "accepted", own
+
+        async def yield_now() -> str:
+            aside = GoalIn(pose=(2.5, 1.5, 0.0))
+            return await app.runtime.goals.submit("cart5", aside, YieldFor("g", "aside"))
+
+        with pytest.raises(errors.RobotBusy):
+            app.client.portal.call(yield_now)
+        assert app.goal(own["id"])["state"] == "accepted" and len(app.goals_of("cart5")) == 1
+
+
+def test_the_way_test_agrees_with_the_capsule_gap():
+    """The aside poses' way test (every point against every capsule at once) against the exact
+    capsule gap of traffic.geometry, on random capsules."""
+    from service.traffic.yielding import _point_capsule_gap
+    from traffic.geometry import capsule_gap
+
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(-3, 3, (200, 2))
+    caps = rng.uniform(-3, 3, (50, 2, 2))
+    caps[::5, 1] = caps[::5, 0]  # some discs
+    rads = rng.uniform(0.1, 0.5, 50)
+    fast = _point_capsule_gap(pts, caps, rads)
+    exact = capsule_gap(np.repeat(pts[:, None, None, :], 2, axis=2), 0.0, caps[None], rads[None]).min(axis=1)
+    assert np.allclose(fast, exact, atol=1e-9), np.abs(fast - exact).max()
+    assert fast.min() < 0.0 < fast.max()  # control: both sides of the test are met
