@@ -55,6 +55,10 @@ def test_pool_plans_maps_errors_and_survives_a_killed_worker(map_ref):
             with pytest.raises(PlanningFailed) as e:
                 await pool.plan(PlanRequest((3.0, 1.0, 0.0), (1.0, 1.0, 0.0), **kw))
             assert e.value.code == "START_IN_COLLISION" and http_status(e.value) == 409
+            # the map check of candidate poses (an idle cart sent aside): free, in the wall, out of bounds
+            assert await pool.free_poses(map_ref, [(1.0, 1.0, 0.0), (3.0, 1.0, 0.0), (-1.0, 1.0, 0.0)]) == [
+                True, False, False]
+            assert await pool.free_poses(None, [(3.0, 1.0, 0.0)]) == [True]  # free space: no map
             # concurrent plans do not block the event loop
             t0 = time.perf_counter()
             ticks = 0
