@@ -12,11 +12,26 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["DEFAULT_LOOP", "DEFAULT_POINT_LAW", "DEFAULT_TRACKING_LAW", "LoopParams"]
+__all__ = ["DEFAULT_LOOP", "DEFAULT_POINT_LAW", "DEFAULT_TRACKING_LAW", "STAND_STILL_BOUND", "LoopParams",
+           "rest_margin"]
 
 #: The default law of path and park goals and of point goals ({"name", "gains"}, control.catalogue).
 DEFAULT_TRACKING_LAW: dict[str, Any] = {"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}
 DEFAULT_POINT_LAW: dict[str, Any] = {"name": "eq14", "gains": {"k1": 1.0, "k2": 5.0}}
+
+#: [m] the tracker's stand-still bound: how far a cart it stopped within the tolerance of a path or park
+#: goal may still move from there (braking from the speed the goal checker lets through, one tick at it,
+#: pose noise) before the tracker holds it and reports it drifted (``DRIFT``, :mod:`tracker.rest`).  The
+#: traffic schedule reserves a parked cart's footprint widened by :func:`rest_margin` only, not by the
+#: moving tracking margin.
+STAND_STILL_BOUND = 0.01
+
+
+def rest_margin(tol_xy: float) -> float:
+    """[m] the at-rest margin of a cart parked by a goal of position tolerance ``tol_xy`` [m]: the tolerance
+    plus :data:`STAND_STILL_BOUND`.  The tracker keeps a parked cart within it of its goal's (x, y), else
+    holds and reports it; the traffic schedule reserves the footprint widened by it about that point."""
+    return float(tol_xy) + STAND_STILL_BOUND
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ collaborators that are each given only what they need:
   progress made;
 - :func:`control.limiter.limit` with :class:`control.limiter.CommandLimits`: the command limits;
 - :class:`tracker.reports.Reports` (slot table, read only): state and progress for telemetry;
+- :class:`tracker.rest.Parked` (slot table): where a cart parked and its ``DRIFT`` hold;
 - an :class:`tracker.ownership.Ownership` policy: which carts this tracker runs and speaks for
   (:class:`tracker.ownership.SoleOwnership`, every cart, by default;
   :class:`tracker.fleet.ownership.FleetOwnership` for a fleet tracker), called before and after each tick
@@ -46,8 +47,10 @@ Every tick, for the active carts at once:
 7. goal logic: end of path -> succeeded or parking; parking/point within tolerance -> succeeded;
    no progress -> ``NO_PROGRESS`` (rule in :class:`tracker.params.TrackerParams`).
 
-After a goal ends the cart receives zero commands for ``stop_hold`` seconds, then nothing.  A
-cancel (and a NO_PROGRESS or LAW_CONDITION failure) brings the cart to rest within the acceleration
+After a goal ends the cart receives zero commands for ``stop_hold`` seconds, then nothing.  A path or
+park goal that succeeds parks its cart at the goal (:class:`tracker.rest.Parked`): a parked cart found
+further than its at-rest margin from there is held ``DRIFT`` (zero commands, reported) until its next
+goal.  A cancel (and a NO_PROGRESS or LAW_CONDITION failure) brings the cart to rest within the acceleration
 limits (smooth stop), then holds zero.  A preempting goal starts from the last command: every goal
 change is rate-limited from the command last sent.
 """
@@ -75,6 +78,7 @@ from tracker.ownership import Ownership, SoleOwnership
 from tracker.params import TrackerParams
 from tracker.refbank import RefBank
 from tracker.reports import Reports
+from tracker.rest import Parked
 from tracker.slots import ACTIVE_LUT, ACTIVE_PHASES, Phase, SlotTable
 from wire.codecs import goal_id_json
 from wire.errors import ProtocolError
@@ -128,6 +132,7 @@ class TrackerCore:
         self.holds = Holds(self.slots, self.bank, p, self._finish)
         self.laws = LawRunner(self.slots, self.goal_factory.law_by_id, self._finish)
         self.reports = Reports(self.slots)
+        self.parked = Parked(self.slots)
         self.ticks = 0  # [-] control steps computed (staggers the parking-amplitude updates)
         self._last_now = math.nan  # [s] time of the last tick (NaN: none yet)
         self._loaded: list[int] = []  # slots that took a goal or a revision this tick (not taken over)
@@ -187,8 +192,9 @@ class TrackerCore:
         return self.reports.progress(i, now)
 
     def hold_info(self, i: int, now: float) -> dict | None:
-        """Slot ``i``'s hold at ``now`` [s] (:meth:`tracker.hold.Holds.hold_info`)."""
-        return self.holds.hold_info(i, now)
+        """Slot ``i``'s hold at ``now`` [s] (:meth:`tracker.hold.Holds.hold_info`), or a parked cart's
+        ``DRIFT`` hold (:meth:`tracker.rest.Parked.hold_info`)."""
+        return self.holds.hold_info(i, now) or self.parked.hold_info(i, now)
 
     # ------------------------------------------------------------------------------- inputs
     def set_pose(self, robot: str, t: float, x: float, y: float, theta: float, v: float,
@@ -284,6 +290,7 @@ class TrackerCore:
         phase = s.phase[:n]
         done_hold = (phase == Phase.HOLD) & (now >= s.hold_until[:n])  # HOLD ends -> IDLE
         phase[done_hold] = Phase.IDLE
+        self.parked.check(now, n)  # a parked cart beyond its at-rest margin: held DRIFT, zero commands
         active = ACTIVE_LUT[phase]
         v_new = np.zeros(n)
         w_new = np.zeros(n)
@@ -496,6 +503,7 @@ class TrackerCore:
         s.d[i] = goal.d
         s.best_g[i] = math.inf
         s.progress_at[i] = now
+        self.parked.clear(i)
         s.held[i] = 0
         self.holds.forget(i)
         self.bank.clear(i)
@@ -565,6 +573,10 @@ class TrackerCore:
         if goal is None or s.phase[i] not in ACTIVE_PHASES:
             return
         events.append(Event(goal.robot, goal.goal_id, state, reason, detail))
+        if state == GoalState.SUCCEEDED:  # within tolerance: parked there (tracker.rest)
+            self.parked.park(i, goal, float(s.tol_xy[i]))
+        else:
+            self.parked.clear(i)
         s.goals[i] = None
         s.held[i] = 0
         self.bank.clear(i)

@@ -66,6 +66,7 @@ def hold_code(reason: Reason) -> int:
 POSE_STALE = hold_code(Reason.POSE_STALE)
 POSE_JUMP = hold_code(Reason.POSE_JUMP)
 BEHIND = hold_code(Reason.BEHIND)
+_DRIFT = hold_code(Reason.DRIFT)  # a parked cart's hold (tracker.rest): no goal, no clock to pause
 _OK_RUN_CAP = 1 << 30
 #: [-] a gap between two ticks longer than this many control periods (and than ``pose_timeout``) is a
 #: tick gap: the goals are held through it (:meth:`Holds.tick_gap`)
@@ -260,6 +261,8 @@ class Holds:
     def _pause_clocks(self, now: float, n: int) -> None:
         s = self.slots
         h = np.flatnonzero(s.held[:n] > 0)
+        if h.size and (s.held[h] == _DRIFT).any():
+            h = h[s.held[h] != _DRIFT]
         if h.size:
             s.ref_t0[h] = now - s.held_tref[h]
             pose = s.held[h] != BEHIND

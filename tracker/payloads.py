@@ -14,6 +14,7 @@ import numpy as np
 
 from control import kinematics as kin
 from tracker.core import TrackerCore
+from tracker.rest import DRIFT
 from tracker.slots import ACTIVE_LUT, Phase
 from wire.batch import TEL_PROGRESS, TEL_REFERENCE, TEL_TIME_LEFT, TELEMETRY_DTYPE, TELEMETRY_STATES
 from wire.codecs import CmdEncoder, encode_telemetry, telemetry_json
@@ -127,7 +128,7 @@ def telemetry_frame(core: TrackerCore, idx: np.ndarray, now: float) -> tuple[np.
     rec["flags"] = flags
     # hold
     code = s.held[idx]
-    held = (code > 0) & ACTIVE_LUT[ph]
+    held = (code > 0) & ACTIVE_LUT[ph] | (code == DRIFT) & (ph == Phase.HOLD)  # a goal's hold, or a drift
     if held.any():
         ok &= code <= len(HOLD_REASONS)
         since = s.held_since[idx]

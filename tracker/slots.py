@@ -86,6 +86,10 @@ class SlotTable:
     held_total: NDArray[np.float64] = _col(0.0)  # [s] time the current goal has spent held
     lag_sign: NDArray[np.float64] = _col(1.0)  # [-] direction of travel of the reference when held BEHIND
     pose_ok_run: NDArray[np.int32] = _col(1 << 30, np.int32)  # [-] consecutive plausible poses
+    # a parked cart (tracker.rest): where its last goal ended within tolerance, and how far it may move
+    rest_x: NDArray[np.float64] = _col(math.nan)  # [m] x of the goal it parked at (NaN: not parked)
+    rest_y: NDArray[np.float64] = _col(math.nan)  # [m]
+    rest_r: NDArray[np.float64] = _col(math.nan)  # [m] its at-rest margin (control.loop.rest_margin)
     # last tick's values (telemetry); NaN where not computed
     ref_x: NDArray[np.float64] = _col(math.nan)  # [m] reference x (N_r for point goals)
     ref_y: NDArray[np.float64] = _col(math.nan)  # [m]

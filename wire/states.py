@@ -52,7 +52,8 @@ class Reason(enum.StrEnum):
     TRACKER_SHUTDOWN = "TRACKER_SHUTDOWN"  # the tracker process stopped while the goal was active
     POSE_JUMP = "POSE_JUMP"  # poses further than the cart can move, or out of bounds (hold, then fail)
     BEHIND = "BEHIND"  # the cart lags its reference by more than the reservation margin (hold only)
+    DRIFT = "DRIFT"  # a parked cart left its at-rest margin (pushed, its pose jumped): hold only, no goal
 
 
 #: reasons a goal is held for (the cart stops, the reference clock pauses; telemetry ``held``)
-HOLD_REASONS = (Reason.POSE_STALE, Reason.POSE_JUMP, Reason.BEHIND)
+HOLD_REASONS = (Reason.POSE_STALE, Reason.POSE_JUMP, Reason.BEHIND, Reason.DRIFT)

@@ -14,6 +14,7 @@ from wire import batch as B
 from wire.errors import ProtocolError
 from wire.keys import Keys
 from wire.schema import EXAMPLES_DIR
+from wire.states import HOLD_REASONS
 
 pytestmark = pytest.mark.unit
 
@@ -296,7 +297,7 @@ def test_telemetry_bounds_and_codes() -> None:
     assert out.robots == ("a", "c") and out.goal_ids == ("g1", None) and out.dropped == 1
     data[off] = 1  # positive control
     assert B.decode_telemetry_batch(bytes(data)).robots == ("a", "b", "c")
-    data[off + 2] = 4  # no such hold reason
+    data[off + 2] = len(HOLD_REASONS) + 1  # no such hold reason
     assert B.decode_telemetry_batch(bytes(data)).dropped == 1
     bad = _telemetry(2)
     bad["err_x"][1] = np.nan
