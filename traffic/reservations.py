@@ -13,7 +13,9 @@ A :class:`Reservation` is a robot's tracks (one for a motion or an idle cart, se
 
 - ``MOTION``: an executing goal's reference from its absolute start ``t_start`` to ``t_end``; its tail
   (the final pose) is held with no end until the service replaces the reservation (success, cancel);
-- ``IDLE``: an idle, parked, stopped or undriven cart's footprint, ``t_end = inf``;
+- ``IDLE``: an idle, parked, stopped or undriven cart's footprint, ``t_end = inf``: widened by the moving
+  tracking margin, or (:func:`rest_reservation`) for a cart the tracker parked after a goal that ended
+  within tolerance, by the at-rest margin only (:func:`control.loop.rest_margin`) about the goal;
 - ``REGION``: a static region with no end (park goals: a disc of amplitude + footprint + margin around
   the goal; point goals: the hull of the segment to the goal; a stopping cart).
 """
@@ -186,6 +188,9 @@ class Reservation:
     base_radius: float  # [m] footprint circumradius + margin
     reference: object | None = field(default=None, repr=False)  # the motion's reference (for JSON)
     t0: float | None = None  # [s] absolute time of the reference's t = 0
+    #: [m] radius of the final footprint once its cart is parked there (footprint + at-rest margin: a goal
+    #: that will end within tolerance, or a parked cart); None: it keeps the moving margin (base_radius)
+    rest_radius: float | None = None
 
     def gap(self, other: Reservation, k_from: int) -> tuple[float, int]:
         """Least gap [m] to another reservation from slice ``k_from`` on, and the slice where it is hit."""
@@ -202,13 +207,15 @@ class Reservation:
 
         ``footprints``: the reserved footprint centres of a motion at slice ends, ``{"t": [...] [s],
         "x": [...], "y": [...] [m]}`` (decimated to at most MAX_JSON_POINTS), each reserved with radius
-        ``radius`` [m]; ``regions``: the held capsules as GeoJSON-like closed polygon rings
-        ``[[x, y], ...]`` (circumscribed, so they contain the reserved set) with their kind
-        (``head``, ``tail``, ``static``).
+        ``radius`` [m] (a parked cart's: footprint + at-rest margin); ``rest_radius``: [m] the radius of its
+        final footprint once parked, or null (the moving margin); ``regions``: the held capsules as
+        GeoJSON-like closed polygon rings ``[[x, y], ...]`` (circumscribed, so they contain the reserved
+        set) with their kind (``head``, ``tail``, ``static``).
         """
         fp: dict[str, list[float]] = {"t": [], "x": [], "y": []}
         regions = []
-        motion_r = self.base_radius
+        parked = self.kind == ReservationKind.IDLE and self.rest_radius is not None
+        motion_r = self.rest_radius if parked else self.base_radius
         for tr in self.tracks:
             if tr.is_static:
                 regions.append(
@@ -250,6 +257,7 @@ class Reservation:
             "t_start": self.t_start,
             "t_end": None if math.isinf(self.t_end) else self.t_end,
             "radius": motion_r,
+            "rest_radius": self.rest_radius,
             "footprints": fp,
             "regions": regions,
         }
@@ -277,6 +285,23 @@ def idle_reservation(
         math.inf,
         (Track.static(_seg(pose), base_radius),),
         base_radius,
+    )
+
+
+def rest_reservation(
+    robot: str, xy, t: float, radius: float, base_radius: float, goal_id: str | None = None
+) -> Reservation:
+    """A parked cart's footprint from ``t`` [s], with no end: the disc of ``radius`` [m] (footprint + at-rest
+    margin) about the point ``xy`` [m] its goal ended at within tolerance (kind IDLE, ``rest_radius`` set)."""
+    return Reservation(
+        robot,
+        goal_id,
+        ReservationKind.IDLE,
+        float(t),
+        math.inf,
+        (Track.static(_seg(xy), radius),),
+        base_radius,
+        rest_radius=float(radius),
     )
 
 

@@ -20,6 +20,7 @@ with reason ``TRAFFIC`` and the blocking robots, a final pose in another cart's 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
@@ -28,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.loop import DEFAULT_LOOP, LoopParams
+from control.loop import DEFAULT_LOOP, LoopParams, rest_margin
 from planner.errors import InvalidInput, PlannerError
 from planner.limits import DEFAULT_V_MAX
 from planner.reference.held import HeldReference, rest_boundaries
@@ -49,6 +50,7 @@ from traffic.reservations import (
     motion_reservation,
     reference_track,
     region_reservation,
+    rest_reservation,
     stop_distance,
 )
 from traffic.resolve import (
@@ -109,8 +111,14 @@ class TrafficSettings:
 
     @property
     def base_radius(self) -> float:
-        """[m] reserved radius of a cart at rest: footprint circumradius + tracking margin."""
+        """[m] reserved radius of an idle cart, or one moving: footprint circumradius + tracking margin."""
         return self.footprint_radius + self.margin
+
+    def rest_radius(self, tol_xy: float) -> float:
+        """[m] reserved radius of a cart parked by a goal of position tolerance ``tol_xy`` [m]: footprint
+        circumradius + at-rest margin (:func:`control.loop.rest_margin`: the tolerance and the tracker's
+        stand-still bound), never more than :attr:`base_radius`."""
+        return min(self.footprint_radius + rest_margin(tol_xy), self.base_radius)
 
 
 ReplanFn = Callable[[list[Keepout]], object]
@@ -179,6 +187,12 @@ class TrafficSchedule:
     def set_idle(self, robot: str, pose, t: float, goal_id: str | None = None) -> Reservation:
         """The robot stands at ``pose`` from ``t`` [s] on, with no end."""
         return self.put(idle_reservation(robot, pose, t, self.settings.base_radius, goal_id))
+
+    def set_rest(self, robot: str, xy, t: float, tol_xy: float, goal_id: str | None = None) -> Reservation:
+        """The robot is parked at ``xy`` [m] (its goal ended there within ``tol_xy`` [m]) from ``t`` [s] on,
+        with no end: its footprint plus the at-rest margin (:meth:`TrafficSettings.rest_radius`)."""
+        st = self.settings
+        return self.put(rest_reservation(robot, xy, t, st.rest_radius(tol_xy), st.base_radius, goal_id))
 
     def park_region(
         self, robot: str, goal_id: str | None, pose, goal, amplitude: float, t: float, law=None
@@ -307,19 +321,31 @@ class TrafficSchedule:
         return out
 
     # ------------------------------------------------------------------ goals
-    def occupants(self, robot: str, pose, t: float, start=None) -> list[str]:
+    def occupants(self, robot: str, pose, t: float, start=None, rest_tol: float | None = None) -> list[str]:
         """Other robots whose held footprint (idle, region, or the final pose of a motion) the footprint at
         ``pose`` would meet — a goal there can never be reached while they stay (robots already overlapping
-        the footprint at ``start`` are left out, see :meth:`overlapping`)."""
+        the footprint at ``start`` are left out, see :meth:`overlapping`).
+
+        Footprints at rest are compared: the new goal's widened by the at-rest margin of its position
+        tolerance ``rest_tol`` [m] (a goal that parks its cart within it, :meth:`TrafficSettings.rest_radius`;
+        None: the moving margin), a motion's final pose by the radius it keeps once parked there
+        (:attr:`Reservation.rest_radius`), every other held capsule as reserved."""
         me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
+        mine = self.settings.base_radius if rest_tol is None else self.settings.rest_radius(rest_tol)
         skip = set(self.overlapping(robot, start, t)) if start is not None else set()
         candidates = self._near_disc(robot, pose, self.settings.base_radius, -math.inf)
-        held = [(name, tr.tail, tr.tail_radius) for name in candidates if name not in skip
-                for tr in self._res[name].tracks]
+        held = []
+        for name in candidates:
+            if name in skip:
+                continue
+            res = self._res[name]
+            parked = res.rest_radius if res.kind == ReservationKind.MOTION else None
+            held.extend((name, tr.tail, tr.tail_radius if parked is None else min(tr.tail_radius, parked))
+                        for tr in res.tracks)
         if not held:
             return []
         caps, rads = np.stack([h[1] for h in held]), np.array([h[2] for h in held])
-        gap = capsule_gap(me[None], self.settings.base_radius, caps, rads)  # every held capsule at once
+        gap = capsule_gap(me[None], mine, caps, rads)  # every held capsule at once
         return list(dict.fromkeys(held[i][0] for i in np.flatnonzero(gap <= 0.0)))
 
     def idle_keepouts(self, robot: str, poses: Sequence = (), limits=None) -> list[Keepout]:
@@ -427,6 +453,7 @@ class TrafficSchedule:
         ref,
         t0: float,
         replan: ReplanFn | None = None,
+        rest_tol: float | None = None,
     ) -> ScheduleOutcome:
         """Make a timed reference conflict-free against every other reservation (first come, first served).
 
@@ -440,6 +467,11 @@ class TrafficSchedule:
         replan : callable, optional
             ``replan(keepouts) -> ReferenceTrajectory``: the same goal planned with the given
             :class:`Keepout` discs as extra obstacles (raising a PlannerError when it cannot).
+        rest_tol : float, optional
+            [m] the position tolerance within which the goal parks its cart at its final pose (the tracker
+            then keeps it within the at-rest margin, :meth:`TrafficSettings.rest_radius`); None: its final
+            pose keeps the moving margin.  The goal's final footprint is checked against the others' at rest
+            (:meth:`occupants`) and its reservation keeps that radius (:attr:`Reservation.rest_radius`).
 
         Returns
         -------
@@ -449,7 +481,7 @@ class TrafficSchedule:
         """
         st = self.settings
         base_duration = float(ref.duration)
-        occupied = self.occupants(robot, ref.goal, t0, ref.start)
+        occupied = self.occupants(robot, ref.goal, t0, ref.start, rest_tol)
         if occupied:
             detail = f"the goal lies in the footprint of {', '.join(occupied)}"
             return ScheduleOutcome(
@@ -476,7 +508,7 @@ class TrafficSchedule:
             if not direct:
                 held = hold_at_start(cur, [0.0] * (len(rest_boundaries(cur)) - 1), None, wait)
                 res = Resolution.REPLAN if tried_replans else Resolution.HOLD if wait > 0 else Resolution.NONE
-                return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
+                return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans, rest_tol)
             blockers.extend(b for b, _, _ in direct if b not in blockers)
             for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, (1.0, *st.slow_factors))):
                 horizon = max(st.horizon - wait, 0.0)
@@ -488,7 +520,7 @@ class TrafficSchedule:
                 if not left:
                     res = Resolution.REPLAN if tried_replans else stage
                     held = hold_at_start(cur, held.holds, held.scales, wait)
-                    return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
+                    return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans, rest_tol)
             if replan is None or tried_replans >= st.max_replans:
                 break
             tried_replans += 1
@@ -558,8 +590,11 @@ class TrafficSchedule:
         resolution: Resolution,
         base_duration: float,
         replans: int,
+        rest_tol: float | None = None,
     ) -> ScheduleOutcome:
         res = motion_reservation(robot, goal_id, held, t0, self.grid, self.settings.base_radius)
+        if rest_tol is not None:  # its final footprint, once parked (occupants)
+            res = dataclasses.replace(res, rest_radius=self.settings.rest_radius(rest_tol))
         return ScheduleOutcome(
             ScheduleStatus.OK,
             robot,

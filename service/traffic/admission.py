@@ -6,8 +6,16 @@ The runtime owns one :class:`Traffic`.  It keeps, per robot, the reservation of 
 - an executing goal reserves its reference's swept footprint over absolute time (its final footprint held
   after it); a park or point goal what its closed loop sweeps from the cart's pose, simulated
   (:mod:`traffic.envelope`, off the event loop), widened by footprint and margin;
-- an idle, parked, stopped or undriven online robot reserves its current footprint, with no end (from its
-  poses); a robot that goes offline keeps its reservation where it stands.
+- an idle, stopped or undriven online robot reserves its current footprint, with no end (from its
+  poses); a robot that goes offline keeps its reservation where it stands;
+- a cart *parked* by a path or park goal that succeeded (its tracker stopped it within the goal's position
+  tolerance, and holds and reports it ``DRIFT`` if it leaves the at-rest margin, :mod:`tracker.rest`)
+  reserves its footprint plus that at-rest margin only (:func:`control.loop.rest_margin`: tolerance plus the
+  tracker's stand-still bound, 2 cm at the default tolerance) about the goal, so carts park side by side at
+  0.6 m; a path goal's final footprint is compared with the others' at rest too
+  (:meth:`TrafficSchedule.occupants`).  A parked cart reported drifted, or whose pose leaves that margin,
+  reserves what it really occupies: its footprint plus the moving margin where it is
+  (:meth:`Traffic.note_pose`, :meth:`Traffic.note_telemetry`).
 
 A new goal is planned around the idle carts (:class:`~service.traffic.keepouts.KeepoutPlanner` adds their
 keepouts to every plan request), then :meth:`Traffic.admit` times it against the moving reservations,
@@ -50,10 +58,10 @@ from service.planning import Planner, Pose3
 from service.robots.transport import Link
 from service.settings import Settings
 from traffic.held import HOLD_LOOKAHEAD, HeldCarts
-from traffic.reservations import Reservation, ReservationKind
+from traffic.reservations import Reservation, ReservationKind, idle_reservation
 from traffic.schedule import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule
 from wire.payloads import DEFAULT_PARK
-from wire.states import Mode
+from wire.states import Mode, Reason
 
 log = logging.getLogger("refcart.service.traffic")
 
@@ -135,11 +143,14 @@ class Traffic:
         self._admitted: dict[str, tuple[CheckedGoal, Plan]] = {}  # robot -> just admitted
         self._goals: dict[str, tuple[CheckedGoal, Plan]] = {}  # active goal id -> the same
         self.retimed = 0  # goals re-timed (made to wait) because a held cart's reservation met theirs
+        self.drifts = 0  # [-] parked carts that left their at-rest margin (reserved where they are since)
         self.revs: dict[str, int] = {}  # active goal id -> revision of its reference last published
 
     # ------------------------------------------------------------------------------ reservations
     def note_pose(self, robot: str, pose: dict[str, Any]) -> None:
-        """A robot's pose: an undriven robot's reservation follows it."""
+        """A robot's pose: an undriven robot's reservation follows it; a parked cart's stays where it parked
+        while the pose lies within its at-rest margin, and grows to the moving margin where the pose is once
+        it does not (:meth:`_drifted`)."""
         cur = self.schedule.get(robot)
         now = time.time()
         if cur is not None and cur.kind == ReservationKind.MOTION:
@@ -159,7 +170,12 @@ class Traffic:
             return  # never a NaN in the schedule (it would compare as "no conflict")
         if cur is not None and cur.kind == ReservationKind.IDLE:
             hx, hy = cur.tracks[0].head[0]
-            if math.hypot(x - hx, y - hy) <= POSE_EPS:
+            off = math.hypot(x - hx, y - hy)
+            if cur.rest_radius is not None:  # parked: held where it parked while within its margin
+                if off > cur.rest_radius - self.schedule.settings.footprint_radius:
+                    self._drifted(robot, (x, y, th), None)
+                return
+            if off <= POSE_EPS:
                 return
         self._released.pop(robot, None)
         self.schedule.set_idle(robot, (x, y, th), now)
@@ -196,13 +212,16 @@ class Traffic:
                 self.schedule.set_idle(info.id, (info.pose.x, info.pose.y, info.pose.theta), time.time())
 
     def goal_ended(self, robot: str, goal_id: str | None, state: str) -> None:
-        """A goal left the active states: replace what is left of its reservation in one step."""
+        """A goal left the active states: replace what is left of its reservation in one step (a path or park
+        goal that succeeded: the cart parked at its goal, :meth:`TrafficSchedule.set_rest`)."""
         cur = self.schedule.get(robot)
         self.forget(goal_id)
-        self._goals.pop(goal_id, None)
+        ended = self._goals.pop(goal_id, None)
         self.revs.pop(goal_id, None)
         if cur is None or (goal_id is not None and cur.goal_id not in (None, goal_id)):
             return  # the robot's reservation belongs to a newer goal
+        if cur.kind == ReservationKind.IDLE and cur.rest_radius is not None and cur.goal_id == goal_id:
+            return  # parked by this goal already: a repeat of its end (reconciliation) leaves it parked
         t = self._link()
         info = t.robot(robot) if t else None
         now = time.time()
@@ -219,7 +238,10 @@ class Traffic:
             pose = (float(s.x), float(s.y), float(s.theta))
         else:
             return
-        if state == GoalState.SUCCEEDED.value or cur.kind != ReservationKind.MOTION:
+        parked = ended[0] if ended is not None and ended[0].mode in (Mode.PATH, Mode.PARK) else None
+        if state == GoalState.SUCCEEDED.value and parked is not None:
+            self.schedule.set_rest(robot, parked.pose[:2], now, parked.tolerance[0], goal_id)
+        elif state == GoalState.SUCCEEDED.value or cur.kind != ReservationKind.MOTION:
             self.schedule.set_idle(robot, pose, now, goal_id)
         else:
             speed = 0.0
@@ -262,14 +284,15 @@ class Traffic:
             t0 = time.time()
             return self._admit_region(goal, plan, t0, dataclasses.replace(region, t_start=t0))
         ref = plan.reference
-        out = await self._timed(robot, ref, t0)
+        rest_tol = float(goal.tolerance[0])  # a path goal parks its cart within it (tracker.rest)
+        out = await self._timed(robot, ref, t0, rest_tol)
         if out.status == ScheduleStatus.WAIT and out.blocking:
             keep = sched.blocker_keepouts(out.blocking, ref.start, ref.goal, ref.limits, t0=t0)
             replanned = await self._replan(goal, plan, keep)
             if replanned is not None:
                 t0 = time.time()
                 plan = replanned
-                out = await self._timed(robot, plan.reference, t0)
+                out = await self._timed(robot, plan.reference, t0, rest_tol)
                 if out.status == ScheduleStatus.OK:
                     out.resolution = type(out.resolution)("REPLAN")
         if out.status == ScheduleStatus.GOAL_OCCUPIED:
@@ -284,19 +307,20 @@ class Traffic:
         self._admitted[robot] = (goal, plan)
         return Admission(False, Plan(plan.start, out.reference, summary), t0, out)
 
-    async def _timed(self, robot: str, ref: Any, t0: float) -> ScheduleOutcome:
+    async def _timed(self, robot: str, ref: Any, t0: float, rest_tol: float | None = None) -> ScheduleOutcome:
         """:meth:`TrafficSchedule.schedule` of ``ref`` from ``t0`` [s UNIX], timed on a worker thread
-        against a copy of the schedule (a long reference takes a while, and the event loop must go on),
+        against a copy of the schedule (a long reference takes a while, and the event loop must go on; its
+        final pose parked within ``rest_tol`` [m], :meth:`TrafficSchedule.schedule`),
         and returned only when the live schedule did not change meanwhile, so committing it on the loop
         is as if it had been timed there; after :data:`OFF_LOOP_ATTEMPTS` changes it is timed on the loop.
         """
         sched = self.schedule
         for _ in range(OFF_LOOP_ATTEMPTS):
             version = sched.version
-            out = await asyncio.to_thread(sched.copy().schedule, robot, None, ref, t0)
+            out = await asyncio.to_thread(sched.copy().schedule, robot, None, ref, t0, None, rest_tol)
             if sched.version == version:
                 return out
-        return sched.schedule(robot, None, ref, t0)
+        return sched.schedule(robot, None, ref, t0, rest_tol=rest_tol)
 
 
     def _region(self, goal: CheckedGoal, plan: Plan, t0: float) -> Reservation:
@@ -310,7 +334,8 @@ class Traffic:
 
     def _admit_region(self, goal: CheckedGoal, plan: Plan, t0: float, res: Reservation) -> Admission:
         sched = self.schedule
-        occupied = sched.occupants(goal.robot, goal.pose, t0, plan.start)
+        rest_tol = float(goal.tolerance[0]) if goal.mode == Mode.PARK else None  # N's, for a point goal
+        occupied = sched.occupants(goal.robot, goal.pose, t0, plan.start, rest_tol)
         if occupied:
             raise errors.GoalOccupied(f"the goal lies in the footprint of {', '.join(occupied)}",
                                       tuple(occupied))
@@ -433,7 +458,14 @@ class Traffic:
 
     def note_telemetry(self, robot: str, data: dict[str, Any], retime: Retime) -> None:
         """A trusted telemetry: a hold (or its end) replaces the robot's reservation (traffic.held)
-        and the goals that would now meet it are made to wait by ``retime`` (then rescheduled)."""
+        and the goals that would now meet it are made to wait by ``retime`` (then rescheduled); a parked
+        cart reported ``DRIFT`` reserves where it is (:meth:`_drifted`)."""
+        held = data.get("held")
+        if isinstance(held, dict) and held.get("reason") == Reason.DRIFT.value:
+            cur = self.schedule.get(robot)
+            if cur is not None and cur.kind == ReservationKind.IDLE and cur.rest_radius is not None:
+                self._drifted(robot, data.get("pose"), retime)
+            return
         self.held.grid, self.held.base = self.schedule.grid, self.schedule.settings.base_radius
         try:
             res = self.held.note(robot, data, self.schedule.get(robot), time.time())
@@ -442,6 +474,23 @@ class Traffic:
             return
         if res is not None:
             self._apply_hold(robot, res, retime)
+
+    def _drifted(self, robot: str, pose: Any, retime: Retime | None) -> None:
+        """A parked cart left its at-rest margin (its tracker reports it ``DRIFT``, or its pose says so): it
+        is not where it reserved, so it reserves what it really occupies, its footprint plus the moving
+        margin at ``pose`` (x [m], y [m], theta [rad]) from now, and the goals that now meet it are re-timed
+        (``retime``; None: only rescheduled).  Its reservation then follows its poses (:meth:`note_pose`)."""
+        try:
+            x, y, th = (float(q) for q in pose[:3])
+        except (TypeError, ValueError, IndexError):
+            return
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+            return
+        log.warning("%s: parked cart left its at-rest margin: reserved where it is (%.3f, %.3f) with the "
+                    "moving margin", robot, x, y)
+        self.drifts += 1
+        res = idle_reservation(robot, (x, y, th), time.time(), self.schedule.settings.base_radius)
+        self._apply_hold(robot, res, retime)
 
     def _apply_hold(self, robot: str, res: Reservation, retime: Retime | None) -> None:
         """Put a held cart's reservation (one step, no gap) and re-time the goals it now meets: an active

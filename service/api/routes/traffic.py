@@ -44,6 +44,9 @@ class ReservationOut(BaseModel):
     t_start: float = Field(..., description="[s] UNIX time")
     t_end: float | None = Field(None, description="[s] end of the motion; None: no end")
     radius: float = Field(..., description="[m] reserved radius about the mid-axle point")
+    rest_radius: float | None = Field(
+        None, description="[m] radius of its final footprint once parked (footprint + at-rest margin: a goal "
+                          "that ends within tolerance, a parked cart); None: the moving margin")
     footprints: Footprints
     regions: list[Region]
 
@@ -66,7 +69,8 @@ class TrafficOut(BaseModel):
 
     time: float = Field(..., description="[s] UNIX time of the snapshot")
     slice: float = Field(..., description="[s] time slice of the reservations")
-    margin: float = Field(..., description="[m] tracking margin included in every reservation")
+    margin: float = Field(..., description="[m] tracking margin included in every reservation but a parked "
+                                           "cart's (its at-rest margin, rest_radius)")
     horizon: float = Field(..., description="[s] most delay a goal is given before it waits")
     footprint_radius: float = Field(..., description="[m] footprint circumradius")
     version: int = Field(..., description="bumped on every change of the schedule")
