@@ -574,7 +574,7 @@ class TrackerCore:
             return
         events.append(Event(goal.robot, goal.goal_id, state, reason, detail))
         if state == GoalState.SUCCEEDED:  # within tolerance: parked there (tracker.rest)
-            self.parked.park(i, goal, float(s.tol_xy[i]))
+            self.parked.park(i, goal, float(s.tol_xy[i]), now)
         else:
             self.parked.clear(i)
         s.goals[i] = None

@@ -50,26 +50,29 @@ class Parked:
         self.slots = slots
         self.drifts = 0  # [-] parked carts held because they left their at-rest margin
 
-    def park(self, i: int, goal, tol_xy: float) -> None:
-        """Slot ``i``'s ``goal`` succeeded within ``tol_xy`` [m]: park it at the goal's (x, y), unless it is
-        a point goal (its tolerance is N's)."""
+    def park(self, i: int, goal, tol_xy: float, now: float) -> None:
+        """Slot ``i``'s ``goal`` succeeded within ``tol_xy`` [m] at ``now`` [s]: park it at the goal's (x, y),
+        unless it is a point goal (its tolerance is N's)."""
         s = self.slots
         if goal is None or goal.mode == Mode.POINT or not math.isfinite(tol_xy):
             self.clear(i)
             return
         s.rest_x[i], s.rest_y[i] = float(goal.goal[0]), float(goal.goal[1])
         s.rest_r[i] = rest_margin(tol_xy)
+        s.rest_t[i] = now
 
     def clear(self, i: int) -> None:
         """Slot ``i`` is no longer parked (a new goal, a goal that did not succeed)."""
         s = self.slots
         s.rest_x[i] = s.rest_y[i] = s.rest_r[i] = math.nan
+        s.rest_t[i] = math.inf
         if s.held[i] == DRIFT:
             s.held[i] = 0
 
     def check(self, now: float, n: int) -> np.ndarray:
         """Hold ``DRIFT`` the parked carts of slots ``[0, n)`` whose newest pose left their margin at ``now``
-        [s]; returns their slots."""
+        [s]; returns their slots.  Only poses stamped after the cart parked count: the success was decided
+        on a pose predicted to its tick, and a pose stamped before it may lie behind that."""
         s = self.slots
         rx = s.rest_x[:n]
         parked = np.isfinite(rx) & ~ACTIVE_LUT[s.phase[:n]]
@@ -77,11 +80,12 @@ class Parked:
             return np.zeros(0, dtype=np.intp)
         with np.errstate(invalid="ignore"):
             off = np.hypot(s.px[:n] - rx, s.py[:n] - s.rest_y[:n])
-        out = np.flatnonzero(parked & np.isfinite(s.pt[:n]) & (off > s.rest_r[:n]))
+        out = np.flatnonzero(parked & (s.pt[:n] > s.rest_t[:n]) & (off > s.rest_r[:n]))
         for i in out.tolist():
             log.warning("%s: parked cart %.3f m from where it parked (at-rest margin %.3f m): held %s",
                         s.robots[i], float(off[i]), float(s.rest_r[i]), Reason.DRIFT.value)
             s.rest_x[i] = s.rest_y[i] = s.rest_r[i] = math.nan
+            s.rest_t[i] = math.inf
             s.held[i] = DRIFT
             s.held_since[i] = now
             s.held_total[i] = 0.0

@@ -90,6 +90,7 @@ class SlotTable:
     rest_x: NDArray[np.float64] = _col(math.nan)  # [m] x of the goal it parked at (NaN: not parked)
     rest_y: NDArray[np.float64] = _col(math.nan)  # [m]
     rest_r: NDArray[np.float64] = _col(math.nan)  # [m] its at-rest margin (control.loop.rest_margin)
+    rest_t: NDArray[np.float64] = _col(math.inf)  # [s] UNIX time it parked (its poses since are checked)
     # last tick's values (telemetry); NaN where not computed
     ref_x: NDArray[np.float64] = _col(math.nan)  # [m] reference x (N_r for point goals)
     ref_y: NDArray[np.float64] = _col(math.nan)  # [m]

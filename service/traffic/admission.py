@@ -150,7 +150,7 @@ class Traffic:
     def note_pose(self, robot: str, pose: dict[str, Any]) -> None:
         """A robot's pose: an undriven robot's reservation follows it; a parked cart's stays where it parked
         while the pose lies within its at-rest margin, and grows to the moving margin where the pose is once
-        it does not (:meth:`_drifted`)."""
+        one stamped after it parked does not (:meth:`_drifted`)."""
         cur = self.schedule.get(robot)
         now = time.time()
         if cur is not None and cur.kind == ReservationKind.MOTION:
@@ -172,7 +172,9 @@ class Traffic:
             hx, hy = cur.tracks[0].head[0]
             off = math.hypot(x - hx, y - hy)
             if cur.rest_radius is not None:  # parked: held where it parked while within its margin
-                if off > cur.rest_radius - self.schedule.settings.footprint_radius:
+                stamp = pose.get("t", math.inf)  # a pose stamped before it parked may lie behind its goal
+                late = not isinstance(stamp, int | float) or stamp > cur.t_start
+                if late and off > cur.rest_radius - self.schedule.settings.footprint_radius:
                     self._drifted(robot, (x, y, th), None)
                 return
             if off <= POSE_EPS:

@@ -5,8 +5,8 @@ and runtime, OMPL/Ruckig in this process, a :class:`~service.robots.transport.Lo
   each accepted and scheduled (none 409), their references keep the footprints apart; once they succeed
   each cart reserves its footprint plus the at-rest margin (tolerance + the tracker's stand-still bound)
   about its goal, and no two reservations meet; a fourth goal 0.5 m from the row is still 409;
-- a parked cart reported drifted (``DRIFT``), or whose pose leaves its at-rest margin, reserves what it
-  really occupies: its footprint plus the moving margin where it is.
+- a parked cart reported drifted (``DRIFT``), or whose pose (stamped after it parked) leaves its at-rest
+  margin, reserves what it really occupies: its footprint plus the moving margin where it is.
 """
 
 from __future__ import annotations
@@ -127,6 +127,10 @@ def test_a_drifted_parked_cart_reserves_what_it_really_occupies(tmp_path):
         # cart2 moved less than its margin: its reservation stays where it parked
         x, y, th = ROW["cart2"]
         runtime.events.on_event("pose", "cart2", {"t": time.time(), "x": x + 0.005, "y": y, "theta": th})
+        assert sched.get("cart2").tracks[0].head_radius == pytest.approx(REST)
+        # a pose stamped before it parked (late on the wire) is not a drift, wherever it lies
+        early = sched.get("cart2").t_start - 0.5
+        runtime.events.on_event("pose", "cart2", {"t": early, "x": x - 0.05, "y": y, "theta": th})
         assert sched.get("cart2").tracks[0].head_radius == pytest.approx(REST)
         # its tracker reports it drifted: it reserves its footprint plus the moving margin where it is
         pose = (x + 0.04, y + 0.03, th)
