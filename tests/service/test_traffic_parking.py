@@ -4,7 +4,8 @@ and runtime, OMPL/Ruckig in this process, a :class:`~service.robots.transport.Lo
 - three goals posted at once to (2.5, 1.6), (2.5, 1.0), (2.5, 0.4) (0.25 m footprints, 0.1 m between them):
   each accepted and scheduled (none 409), their references keep the footprints apart; once they succeed
   each cart reserves its footprint plus the at-rest margin (tolerance + the tracker's stand-still bound)
-  about its goal, and no two reservations meet; a fourth goal 0.5 m from the row is still 409;
+  about its goal, and no two reservations meet; a fourth goal 0.5 m from the row is still 409 (the parked
+  cart it meets not allowed to yield);
 - a parked cart reported drifted (``DRIFT``), or whose pose (stamped after it parked) leaves its at-rest
   margin, reserves what it really occupies: its footprint plus the moving margin where it is.
 """
@@ -115,6 +116,8 @@ def test_three_carts_park_in_a_row_at_0_6_m(tmp_path):
         assert radii["cart4"] == pytest.approx(MOVING)  # an undriven cart keeps the moving margin
         assert all(radii[r] == pytest.approx(REST) for r in ROW)
         # positive control: a goal 0.5 m from the row's end is refused, its footprint meets a parked one's
+        # (cart3 may not yield: else it would be sent aside, idle carts make way)
+        assert client.put("/v1/robots/cart3/yielding", json={"allowed": False}, headers=AUTH).status_code == 200
         r = client.post("/v1/robots/cart4/goals", json={"pose": [2.5, 2.1, 0.0]}, headers=AUTH)
         assert r.status_code == 409 and r.json()["code"] == "GOAL_OCCUPIED" and "cart3" in r.json()["detail"]
         assert _post(client, "cart4", (2.5, 2.2, 0.0))["state"] == "accepted"  # 0.6 m: it fits
