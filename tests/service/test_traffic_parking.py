@@ -117,7 +117,8 @@ def test_three_carts_park_in_a_row_at_0_6_m(tmp_path):
         assert all(radii[r] == pytest.approx(REST) for r in ROW)
         # positive control: a goal 0.5 m from the row's end is refused, its footprint meets a parked one's
         # (cart3 may not yield: else it would be sent aside, idle carts make way)
-        assert client.put("/v1/robots/cart3/yielding", json={"allowed": False}, headers=AUTH).status_code == 200
+        no_yield = client.put("/v1/robots/cart3/yielding", json={"allowed": False}, headers=AUTH)
+        assert no_yield.status_code == 200, no_yield.text
         r = client.post("/v1/robots/cart4/goals", json={"pose": [2.5, 2.1, 0.0]}, headers=AUTH)
         assert r.status_code == 409 and r.json()["code"] == "GOAL_OCCUPIED" and "cart3" in r.json()["detail"]
         assert _post(client, "cart4", (2.5, 2.2, 0.0))["state"] == "accepted"  # 0.6 m: it fits
