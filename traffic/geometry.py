@@ -76,7 +76,8 @@ def _point_segment(px, py, ax, ay, bx, by) -> np.ndarray:
     num = (px - ax) * dx + (py - ay) * dy
     pos = den > 0.0
     u = np.divide(num, den, out=np.zeros(np.broadcast(num, den).shape), where=pos)
-    np.clip(u, 0.0, 1.0, out=u)
+    np.maximum(u, 0.0, out=u)  # clipped to [0, 1] (np.clip costs more per call)
+    np.minimum(u, 1.0, out=u)
     return np.hypot(px - (ax + u * dx), py - (ay + u * dy))
 
 

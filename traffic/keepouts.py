@@ -104,6 +104,22 @@ def static_radius(seg, radius: float, r_move: float, poses: Sequence = ()) -> fl
     return max(rad, 0.0)
 
 
+def may_reduce(segs: np.ndarray, radii: np.ndarray, r_move: float, poses: Sequence = ()) -> np.ndarray:
+    """reducible[i] (q,): :func:`static_radius` may give capsule i (``segs`` (q, 2, 2) [m], ``radii`` (q,)
+    [m]) less than its radius for ``poses``; where False it gives the radius itself.
+
+    A cheap test of every capsule at once: the radius is reduced only for a pose nearer its segment than
+    ``hypot(radius + r_move, h) + POSE_SLACK <= radius + r_move + KEEPOUT_SPACING / 2 + POSE_SLACK``; a
+    capsule counts as reducible up to KEEPOUT_SPACING / 2 beyond that (rounding)."""
+    segs = np.asarray(segs, dtype=float).reshape(-1, 2, 2)
+    out = np.zeros(segs.shape[0], dtype=bool)
+    reach = np.asarray(radii, dtype=float) + r_move + KEEPOUT_SPACING + POSE_SLACK
+    for p in poses:
+        xy = np.array([float(p[0]), float(p[1])])
+        out |= point_segment_distance(xy, segs[:, 0], segs[:, 1]) <= reach
+    return out
+
+
 def static_keepouts(
     robot: str, seg, radius: float, r_move: float, poses: Sequence = ()
 ) -> tuple[list[Keepout], float]:

@@ -98,6 +98,7 @@ class Track:
         "_ext",
         "_ext_r",
         "_chunks",
+        "_pieces",
     )
 
     def __init__(
@@ -121,6 +122,7 @@ class Track:
         self.tail_radius = self.head_radius if tail_radius is None else float(tail_radius)
         self._ext = np.concatenate([self.head[None], segs, self.tail[None]])  # (n + 2, 2, 2)
         self._chunks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._pieces: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
         self._ext_r = np.concatenate(
             [[self.head_radius], np.full(segs.shape[0], self.radius), [self.tail_radius]]
         )
@@ -148,9 +150,49 @@ class Track:
             self._chunks[size] = (c, r + self.radius)
         return self._chunks[size]
 
+    def pieces(self, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The track cut into pieces held over slice ranges, each in a bounding disc, cached: its head (slices
+        before k0), its motion slices by chunks of ``size`` (:meth:`chunk_discs`) and its tail (from k1 on).
+
+        Returns
+        -------
+        lo, hi : ndarray, shape (p,)
+            [slices] piece i holds the track's capsules of slices ``lo[i] <= k < hi[i]`` (-inf, +inf at the
+            ends).
+        centres : ndarray, shape (p, 2)
+            [m] centre of each piece's disc.
+        radii : ndarray, shape (p,)
+            [m] radius of each disc, the capsule radius included.
+        """
+        if size not in self._pieces:
+            ends = np.stack([self.head, self.tail])  # (2, 2, 2)
+            end_c = 0.5 * (ends[:, 0] + ends[:, 1])
+            end_r = 0.5 * np.hypot(*(ends[:, 1] - ends[:, 0]).T)
+            end_r = end_r + np.array([self.head_radius, self.tail_radius])
+            lo, hi, centres, radii = [-math.inf], [float(self.k0)], [end_c[:1]], [end_r[:1]]
+            n = self.k1 - self.k0
+            if n:
+                c, r = self.chunk_discs(size)
+                starts = self.k0 + np.arange(0, n, size)
+                lo.extend(starts.astype(float))
+                hi.extend(np.minimum(starts + size, self.k1).astype(float))
+                centres.append(c)
+                radii.append(r)
+            lo.append(float(self.k1))
+            hi.append(math.inf)
+            centres.append(end_c[1:])
+            radii.append(end_r[1:])
+            self._pieces[size] = (
+                np.asarray(lo),
+                np.asarray(hi),
+                np.concatenate(centres),
+                np.concatenate(radii),
+            )
+        return self._pieces[size]
+
     def window(self, k_lo: int, length: int) -> tuple[np.ndarray, np.ndarray]:
         """Capsules of slices k_lo .. k_lo + length - 1: segments (length, 2, 2) [m], radii (length,) [m]."""
-        idx = np.clip(np.arange(k_lo, k_lo + length) - self.k0 + 1, 0, self.k1 - self.k0 + 1)
+        idx = np.minimum(np.maximum(np.arange(k_lo, k_lo + length) - self.k0 + 1, 0), self.k1 - self.k0 + 1)
         return self._ext[idx], self._ext_r[idx]
 
 

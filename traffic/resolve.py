@@ -56,11 +56,16 @@ def direct_conflicts(
     track: Track, others: Sequence[tuple[str, Track]], k_from: int
 ) -> list[tuple[str, float, int]]:
     """(robot, gap [m], slice) of every other track the given one meets from ``k_from`` on (the static ones,
-    a region's capsules, in one call: :func:`traffic.reservations.track_gap` for each, vectorised)."""
+    a region's capsules, in one call: :func:`traffic.reservations.track_gap` for each, vectorised).
+
+    The moving tracks pass a broad phase first (:func:`_near_in_time`): only those with a piece that comes
+    near one of ``track``'s pieces in a common slice are tested exactly; the others cannot meet it."""
     out = []
     static = [(robot, tr) for robot, tr in others if tr.is_static]
-    for robot, tr in others:
-        if not tr.is_static:
+    moving = [(robot, tr) for robot, tr in others if not tr.is_static]
+    near = _near_in_time(track, [tr for _, tr in moving], k_from)
+    for (robot, tr), close in zip(moving, near, strict=True):
+        if close:
             g, k = track_gap(track, tr, k_from)
             if g <= 0.0:
                 out.append((robot, g, k))
@@ -75,6 +80,28 @@ def direct_conflicts(
         for j in np.flatnonzero(gap[first, np.arange(len(static))] <= 0.0):
             out.append((static[j][0], float(gap[first[j], j]), lo + int(first[j])))
     return out
+
+
+def _near_in_time(track: Track, others: Sequence[Track], k_from: int) -> np.ndarray:
+    """close[i] (len(others),): some piece of ``others[i]`` (:meth:`Track.pieces`) and one of ``track``'s are
+    held in a common slice from ``k_from`` on and their bounding discs meet (with :data:`DISC_SLACK`).  A
+    track that is not close has no capsule meeting ``track``'s capsule of the same slice."""
+    if not others:
+        return np.zeros(0, dtype=bool)
+    a_lo, a_hi, a_c, a_r = track.pieces(NARROW_LEVELS[0])
+    parts = [tr.pieces(NARROW_LEVELS[0]) for tr in others]
+    b_lo = np.concatenate([p[0] for p in parts])
+    b_hi = np.concatenate([p[1] for p in parts])
+    b_c = np.concatenate([p[2] for p in parts])
+    b_r = np.concatenate([p[3] for p in parts])
+    owner = np.repeat(np.arange(len(others)), [p[0].shape[0] for p in parts])
+    a_lo = np.maximum(a_lo, float(k_from))
+    common = np.maximum(a_lo[:, None], b_lo[None, :]) < np.minimum(a_hi[:, None], b_hi[None, :])
+    d = np.hypot(a_c[:, None, 0] - b_c[None, :, 0], a_c[:, None, 1] - b_c[None, :, 1])
+    hit = common & (d <= a_r[:, None] + b_r[None, :] + DISC_SLACK)
+    close = np.zeros(len(others), dtype=bool)
+    close[owner[hit.any(axis=0)]] = True
+    return close
 
 
 class StackedTracks:
@@ -136,21 +163,31 @@ class StackedTracks:
 
 
 def _motion_free(
-    template: np.ndarray, r_me: float, st: StackedTracks, q_lo: int = 0, q_hi: int | None = None
+    template: np.ndarray,
+    r_me: float,
+    st: StackedTracks,
+    q_lo: int = 0,
+    q_hi: int | None = None,
+    care: np.ndarray | None = None,
 ) -> np.ndarray:
     """free[q]: the run's capsules ``template`` (m, 2, 2), departing at window slice q, meet no track.
 
-    Only the departures ``q_lo <= q < q_hi`` are tested (the others are False): the ones a timing within
-    the horizon can use.  Head and tail capsules forbid ranges of departures (difference array): a
-    template slice s meeting a capsule held in window slices [j_lo, j_hi) forbids the departures
-    [j_lo - s, j_hi - s).  Motion slices are paired with template slices through a hierarchy of bounding
-    discs (:func:`_pair_hits`).
+    Only the departures ``q_lo <= q < q_hi`` (and, when given, where ``care`` (length,) is True) are tested
+    (the others are False): the ones a timing within the horizon can use.  Head and tail capsules forbid
+    ranges of departures (difference array): a template slice s meeting a capsule held in window slices
+    [j_lo, j_hi) forbids the departures [j_lo - s, j_hi - s).  Motion slices are paired with template
+    slices through a hierarchy of bounding discs (:func:`_pair_hits`), which drops a pair of chunks as soon
+    as every departure it could forbid is forbidden already or not asked.
     """
     m = template.shape[0]
     length = st.length
     q_hi = length if q_hi is None else min(q_hi, length)
-    if q_hi <= q_lo:
-        return np.zeros(length, dtype=bool)
+    want = np.zeros(length, dtype=bool)  # the departures asked
+    want[max(q_lo, 0) : max(min(q_hi, length - m), 0)] = True  # the arrival q + m lies in the window
+    if care is not None:
+        want &= care
+    if not want.any():
+        return want
     diff = np.zeros(length + 1, dtype=np.int64)  # difference array of forbidden departure ranges
     hits = np.zeros(length, dtype=bool)
     live = np.flatnonzero(st.cap_hi > st.cap_lo)  # the held capsules within the window
@@ -171,13 +208,16 @@ def _motion_free(
         np.add.at(diff, np.maximum(st.cap_lo[c] - k, 0), 1)
         np.add.at(diff, np.maximum(st.cap_hi[c] - k, 0), -1)
     if st.segs.shape[0]:
-        _pair_hits(template, r_me, st, diff, hits, q_lo, q_hi)
+        _pair_hits(template, r_me, st, diff, hits, ~want)
     forbidden = (np.cumsum(diff)[:length] > 0) | hits
-    free = ~forbidden
-    free[max(0, length - m) :] = False  # the arrival slice q + m must lie in the window
-    free[:q_lo] = False
-    free[q_hi:] = False
-    return free
+    return want & ~forbidden
+
+
+def _settled(diff: np.ndarray, hits: np.ndarray, skip: np.ndarray) -> np.ndarray:
+    """Prefix counts (length + 1,) of the departures already settled: forbidden (``diff``'s ranges,
+    ``hits``) or not asked (``skip``)."""
+    done = (np.cumsum(diff)[: hits.shape[0]] > 0) | hits | skip
+    return np.concatenate([[0], np.cumsum(done)])
 
 
 def _pair_hits(
@@ -186,8 +226,7 @@ def _pair_hits(
     st: StackedTracks,
     diff: np.ndarray,
     hits: np.ndarray,
-    q_lo: int = 0,
-    q_hi: int | None = None,
+    skip: np.ndarray,
 ) -> None:
     """Mark the departures at which a template slice s meets a motion slice j of a track (q = h0 + j - s).
 
@@ -198,13 +237,13 @@ def _pair_hits(
     h0 + j - s of the two chunks is forbidden at once; otherwise the pair is split into the chunk pairs of
     the next level, and below the last level the slice pairs are tested exactly
     (:func:`traffic.geometry.capsule_gap`).  Both disc tests keep :data:`DISC_SLACK` on the safe side, so
-    rounding cannot make them disagree with an exact test.  A pair of chunks whose departures all lie
-    outside ``q_lo <= q < q_hi`` is dropped at once.  ``diff``: difference array of forbidden departures
-    (length + 1,), ``hits``: forbidden departures (length,), both updated in place.
+    rounding cannot make them disagree with an exact test.  A pair whose departures are all settled
+    (forbidden already, or in ``skip`` (length,): not asked) is dropped at once: it can change nothing
+    asked.  ``diff``: difference array of forbidden departures (length + 1,), ``hits``: forbidden
+    departures (length,), both updated in place.
     """
     m = template.shape[0]
     length = st.length
-    q_hi = length if q_hi is None else q_hi
     levels = st.levels
     t_c, t_r = _template_discs(template, r_me, levels[0])
     c_c, c_r, owner, _ = st.discs[0]
@@ -220,19 +259,19 @@ def _pair_hits(
         s_lo, s_hi = a * size, np.minimum((a + 1) * size, m)
         j_lo, j_hi = np.maximum(b * size, st.l0[tid]), np.minimum((b + 1) * size, st.l1[tid])
         h0 = st.h0[tid]
-        ok = (s_hi > s_lo) & (j_hi > j_lo) & (h0 + j_hi - s_lo > q_lo) & (h0 + j_lo - (s_hi - 1) < q_hi)
-        a, b, tid, s_lo, s_hi, j_lo, j_hi = a[ok], b[ok], tid[ok], s_lo[ok], s_hi[ok], j_lo[ok], j_hi[ok]
+        # the departures h0 + j - s of the two chunks: one contiguous range, clipped to the window
+        lo_q = np.minimum(np.maximum(h0 + j_lo - (s_hi - 1), 0), length)
+        hi_q = np.minimum(np.maximum(h0 + j_hi - s_lo, 0), length)
+        done = _settled(diff, hits, skip)
+        ok = (s_hi > s_lo) & (j_hi > j_lo) & (done[hi_q] - done[lo_q] < hi_q - lo_q)
+        a, b, tid, lo_q, hi_q = a[ok], b[ok], tid[ok], lo_q[ok], hi_q[ok]
         g = first[tid] + b
         reach = t_r[a] + c_r[g]
         d = np.hypot(t_c[a, 0] - c_c[g, 0], t_c[a, 1] - c_c[g, 1])
         full = d + reach <= 2.0 * (r_me + st.radius[tid]) - DISC_SLACK
-        if full.any():  # departures h0 + j - s over the two chunks: one contiguous range
-            hf = h0[ok][full]
-            lo_f = np.clip(hf + j_lo[full] - (s_hi[full] - 1), 0, length)
-            hi_f = np.clip(hf + j_hi[full] - s_lo[full], 0, length)
-            keep = hi_f > lo_f
-            np.add.at(diff, lo_f[keep], 1)
-            np.add.at(diff, hi_f[keep], -1)
+        if full.any():  # every pair meets: the whole range is forbidden
+            np.add.at(diff, lo_q[full], 1)
+            np.add.at(diff, hi_q[full], -1)
         split = (d <= reach + DISC_SLACK) & ~full
         a, b, tid = a[split], b[split], tid[split]
         f = size // (levels[level + 1] if level + 1 < len(levels) else 1)
@@ -244,15 +283,21 @@ def _pair_hits(
             nxt = levels[level + 1]
             keep = (a * nxt < m) & (b * nxt < st.n[tid])
             a, b, tid = a[keep], b[keep], tid[keep]
-    # slice pairs: the exact test
+    # slice pairs: the exact test, in batches, each dropping the pairs the ones before it settled
     ok = (a < m) & (b >= st.l0[tid]) & (b < st.l1[tid])
     a, b, tid = a[ok], b[ok], tid[ok]
+    q = st.h0[tid] + b - a
+    ok = (q >= 0) & (q < length)
+    a, b, tid, q = a[ok], b[ok], tid[ok], q[ok]
+    settled = (np.cumsum(diff)[:length] > 0) | hits | skip
     for c0 in range(0, a.size, PAIR_BATCH):
-        s, j, t = a[c0 : c0 + PAIR_BATCH], b[c0 : c0 + PAIR_BATCH], tid[c0 : c0 + PAIR_BATCH]
+        batch = slice(c0, c0 + PAIR_BATCH)
+        open_ = ~settled[q[batch]]
+        s, j, t, qq = a[batch][open_], b[batch][open_], tid[batch][open_], q[batch][open_]
         gap = capsule_gap(template[s], r_me, st.segs[st.off[t] + j], st.radius[t])
-        meet = gap <= 0.0
-        q = st.h0[t[meet]] + j[meet] - s[meet]
-        hits[q[(q >= 0) & (q < length)]] = True
+        meet = qq[gap <= 0.0]
+        hits[meet] = True
+        settled[meet] = True
 
 
 def _template_discs(template: np.ndarray, r_me: float, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -297,126 +342,202 @@ def search(
     factors : sequence of float
         Time scales in (0, 1] a run may be travelled with, 1.0 first (preferred on ties).
     """
-    rests = rest_boundaries(ref)
-    n_runs = len(rests) - 1
-    if n_runs <= 0:
-        return None
-    seg_t = ref.segment_times
-    run_t0 = np.array([seg_t[r] for r in rests])  # [s] rest times on the base reference
-    durations = np.diff(run_t0)
-    rest_xy = ref.sample(run_t0)
-    rest_pts = np.column_stack([rest_xy.x, rest_xy.y])  # (n_runs + 1, 2)
-    lim = ref.limits
-    r_me = base_radius + stray_bound(grid.dt, lim.v_max, lim.a_max, lim.omega_max) + SEARCH_SLACK
-    lo = grid.index(t0)
-    f_min = min(factors)
-    length = int(math.ceil((ref.duration / f_min + horizon) / grid.dt)) + 2 * n_runs + 3
-    if others:
-        length = max(length, max(tr.k1 for _, tr in others) - lo + 2)
-    length = min(length, MAX_WINDOW)
-    tracks = [tr for _, tr in others]
-    moving = [tr for tr in tracks if not tr.is_static]  # a static track's window is one capsule repeated
-    held = [tr for tr in tracks if tr.is_static]
-    if moving:
-        wins = [tr.window(lo, length) for tr in moving]
-        win_s = np.stack([w[0] for w in wins])  # (N, L, 2, 2)
-        win_r = np.stack([w[1] for w in wins])  # (N, L)
-    if held:
-        held_s = np.stack([tr.head for tr in held])  # (S, 2, 2)
-        held_r = np.array([tr.head_radius for tr in held])  # (S,)
-    if tracks:
-        stacked = StackedTracks(tracks, lo, length)
-    rest_free = []
-    for p in rest_pts:
-        free = np.ones(length, dtype=bool)
-        if moving:
-            g = point_segment_distance(p, win_s[..., 0, :], win_s[..., 1, :]) - win_r - r_me
-            free &= np.all(g > 0.0, axis=0)
-        if held and np.any(point_segment_distance(p, held_s[:, 0], held_s[:, 1]) - held_r - r_me <= 0.0):
-            free[:] = False
-        rest_free.append(free)
-    # run templates: the run's capsules per slice after a departure on the grid, for each factor; built
-    # run by run in the sweep, so that a sweep that can no longer arrive within the horizon stops early
-    slices = [  # [slices] of run i at factor f
-        [max(1, int(math.ceil(durations[i] / f / grid.dt - 1e-9))) for f in factors] for i in range(n_runs)
-    ]
-    # [slices] the least time the runs from i on take: a departure of run i after latest - rest[i] is late
-    rest_min = np.cumsum([min(ms) for ms in slices][::-1])[::-1]
-    latest = int(math.floor((t0 + ref.duration + horizon - grid.time(lo)) / grid.dt))
+    return RunSearch(ref, t0, others, grid, base_radius, horizon, factors).timing(factors)
 
-    def template_free(i: int, q_lo: int) -> list[tuple[int, np.ndarray]]:
-        """(slices, free departures) of run i at each factor, tested from ``q_lo`` up to the last departure
-        from which the runs left can still arrive within the horizon."""
-        after = int(rest_min[i + 1]) if i + 1 < n_runs else 0
-        per_f = []
-        for f, m in zip(factors, slices[i], strict=True):
-            q_hi = latest - after - m + 1
-            if q_hi <= q_lo:
-                per_f.append((m, np.zeros(length, dtype=bool)))
-                continue
-            span = durations[i] / f
-            tau = np.minimum(np.arange(m + 1) * grid.dt, span)
-            s = ref.sample(run_t0[i] + f * tau)
+
+def _point_free(p: np.ndarray, r_me: float, st: StackedTracks) -> np.ndarray:
+    """free[j] (length,): the disc of radius ``r_me`` [m] about ``p`` (2,) [m] meets no track's capsule of
+    window slice j.  The held capsules forbid their slice ranges; of the motion slices only those of chunks
+    whose bounding disc (:data:`NARROW_LEVELS`' first level) comes within reach are tested exactly."""
+    length = st.length
+    diff = np.zeros(length + 1, dtype=np.int64)
+    live = np.flatnonzero(st.cap_hi > st.cap_lo)
+    if live.size:
+        caps = st.caps[live]
+        g = point_segment_distance(p, caps[:, 0], caps[:, 1]) - st.cap_r[live] - r_me
+        c = live[g <= 0.0]
+        np.add.at(diff, st.cap_lo[c], 1)
+        np.add.at(diff, st.cap_hi[c], -1)
+    forbidden = np.cumsum(diff)[:length] > 0
+    if st.segs.shape[0]:
+        size = st.levels[0]
+        c_c, c_r, owner, first = st.discs[0]
+        near = np.flatnonzero(np.hypot(c_c[:, 0] - p[0], c_c[:, 1] - p[1]) <= c_r + r_me + DISC_SLACK)
+        if near.size:
+            tid = owner[near]
+            j = np.repeat((near - first[tid]) * size, size) + np.tile(np.arange(size), near.size)
+            tid = np.repeat(tid, size)
+            ok = (j >= st.l0[tid]) & (j < st.l1[tid])
+            j, tid = j[ok], tid[ok]
+            seg = st.segs[st.off[tid] + j]
+            g = point_segment_distance(p, seg[:, 0], seg[:, 1]) - st.radius[tid] - r_me
+            meet = g <= 0.0
+            forbidden[st.h0[tid[meet]] + j[meet]] = True
+    return ~forbidden
+
+
+class RunSearch:
+    """The search of one path's timing (:func:`search`), built once for the widest set of time scales and
+    asked for the timing of any subset of them (the schedule asks for holds alone, then for slower runs).
+
+    What both stages share is computed once: the window of the reservations (:class:`StackedTracks`), the
+    free slices of every rest point, each run's capsules at each time scale, and the departures found free
+    for them (a stage that asks departures another has answered reads them).  The window is the one the
+    slowest scale needs; a stage with faster scales only would have used a shorter one, but every slice
+    beyond it lies past the stage's latest arrival and after every reservation has come to rest, so the
+    answer is the same.
+
+    Parameters
+    ----------
+    ref, t0, others, grid, base_radius, horizon
+        As :func:`search`.
+    factors : sequence of float
+        Every time scale a stage may ask for.
+    """
+
+    def __init__(
+        self,
+        ref: ReferenceTrajectory,
+        t0: float,
+        others: Sequence[tuple[str, Track]],
+        grid: Grid,
+        base_radius: float,
+        horizon: float,
+        factors: Sequence[float] = (1.0,),
+    ) -> None:
+        self.ref = ref
+        self.t0 = float(t0)
+        self.grid = grid
+        rests = rest_boundaries(ref)
+        self.n_runs = len(rests) - 1
+        if self.n_runs <= 0:
+            return
+        seg_t = ref.segment_times
+        self.run_t0 = np.array([seg_t[r] for r in rests])  # [s] rest times on the base reference
+        self.durations = np.diff(self.run_t0)
+        rest_xy = ref.sample(self.run_t0)
+        rest_pts = np.column_stack([rest_xy.x, rest_xy.y])  # (n_runs + 1, 2)
+        lim = ref.limits
+        self.r_me = base_radius + stray_bound(grid.dt, lim.v_max, lim.a_max, lim.omega_max) + SEARCH_SLACK
+        self.lo = lo = grid.index(t0)
+        length = int(math.ceil((ref.duration / min(factors) + horizon) / grid.dt)) + 2 * self.n_runs + 3
+        if others:
+            length = max(length, max(tr.k1 for _, tr in others) - lo + 2)
+        self.length = length = min(length, MAX_WINDOW)
+        tracks = [tr for _, tr in others]
+        self.stacked = StackedTracks(tracks, lo, length) if tracks else None
+        if self.stacked is None:
+            self.rest_free = [np.ones(length, dtype=bool) for _ in rest_pts]
+        else:
+            self.rest_free = [_point_free(p, self.r_me, self.stacked) for p in rest_pts]
+        goal_free = self.rest_free[self.n_runs]
+        self.suffix_free = np.logical_and.accumulate(goal_free[::-1])[::-1]  # free at the goal from then on
+        # [slices] the last arrival within the horizon
+        self.latest = int(math.floor((t0 + ref.duration + horizon - grid.time(lo)) / grid.dt))
+        self.aligned = abs(grid.time(lo) - t0) <= 1e-9
+        self._templates: dict[tuple[int, float], np.ndarray] = {}
+        self._answered: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}  # asked, free
+
+    def slices(self, i: int, f: float) -> int:
+        """[slices] run i at time scale f."""
+        return max(1, int(math.ceil(self.durations[i] / f / self.grid.dt - 1e-9)))
+
+    def template(self, i: int, f: float) -> np.ndarray:
+        """Run i's capsules (m, 2, 2) [m] per slice after a departure on the grid, at time scale f."""
+        key = (i, f)
+        if key not in self._templates:
+            m = self.slices(i, f)
+            span = self.durations[i] / f
+            tau = np.minimum(np.arange(m + 1) * self.grid.dt, span)
+            s = self.ref.sample(self.run_t0[i] + f * tau)
             pts = np.column_stack([s.x, s.y])
-            tmpl = np.stack([pts[:-1], pts[1:]], axis=1)
-            if tracks:
-                free = _motion_free(tmpl, r_me, stacked, q_lo, q_hi)
-            else:
-                free = np.ones(length, dtype=bool)
-                free[max(0, length - m) :] = False
-            per_f.append((m, free))
-        return per_f
+            self._templates[key] = np.stack([pts[:-1], pts[1:]], axis=1)
+        return self._templates[key]
 
-    aligned = abs(grid.time(lo) - t0) <= 1e-9
-    arr = np.zeros(length, dtype=bool)
-    arr[0] = True
-    arrs, provs = [arr], []
-    for i in range(n_runs):
-        present = _present(arr, rest_free[i])
-        can = arr.copy()
-        can[1:] |= present[:-1]
-        if i == 0 and not aligned:
-            can[0] = False  # the first departure is a grid time after t0
-        can[max(latest - int(rest_min[i]) + 1, 0) :] = False  # too late to arrive within the horizon
-        if not can.any():
+    def free(self, i: int, f: float, want: np.ndarray) -> np.ndarray:
+        """free[q] (length,): run i at time scale f departs at q without meeting a track, for the departures
+        ``want`` (length,) asks (False elsewhere); what an earlier call answered is not tested again."""
+        key = (i, f)
+        m = self.slices(i, f)
+        if self.stacked is None:
+            free = np.ones(self.length, dtype=bool)
+            free[max(0, self.length - m) :] = False
+            return free & want
+        none = np.zeros(self.length, dtype=bool)
+        asked, free = self._answered.get(key, (none, none))
+        need = want & ~asked
+        if need.any():
+            new = _motion_free(self.template(i, f), self.r_me, self.stacked, care=need)
+            asked, free = asked | need, (free & ~need) | new
+            self._answered[key] = (asked, free)
+        return free & want
+
+    def timing(self, factors: Sequence[float]) -> Timing | None:
+        """The earliest conflict-free timing with the time scales ``factors`` (1.0 first, preferred on ties;
+        each one given to the constructor), or None within the horizon."""
+        n_runs = self.n_runs
+        if n_runs <= 0:
             return None
-        q_of = np.full(length, -1, dtype=np.int64)
-        f_of = np.full(length, -1, dtype=np.int64)
-        for fi, (m, free) in enumerate(template_free(i, int(np.argmax(can)))):
-            qs = np.flatnonzero(can & free)
-            a = qs + m
-            new = q_of[a] < 0
-            q_of[a[new]] = qs[new]
-            f_of[a[new]] = fi
-        arr = q_of >= 0
-        arrs.append(arr)
-        provs.append((q_of, f_of))
-    goal_free = rest_free[n_runs]
-    suffix_free = np.logical_and.accumulate(goal_free[::-1])[::-1]
-    ok = np.flatnonzero(arr & suffix_free)
-    ok = ok[ok <= latest]
-    if ok.size == 0:
-        return None
-    a = int(ok[0])
-    deps, fis = [0] * n_runs, [0] * n_runs
-    for i in range(n_runs - 1, -1, -1):
-        q_of, f_of = provs[i]
-        q, fi = int(q_of[a]), int(f_of[a])
-        deps[i], fis[i] = q, fi
-        j = q
-        while not (arrs[i][j] and (j == q or rest_free[i][j])):  # latest arrival feeding departure q
-            j -= 1
-        a = j
-    holds = []
-    scales = []
-    t_arr = t0
-    for i in range(n_runs):
-        t_dep = grid.time(lo + deps[i])
-        holds.append(max(0.0, t_dep - t_arr))
-        f = factors[fis[i]]
-        scales.append(f)
-        t_arr = max(t_dep, t_arr) + durations[i] / f
-    return Timing(tuple(holds), tuple(scales), float(t_arr))
+        length, latest = self.length, self.latest
+        slices = [[self.slices(i, f) for f in factors] for i in range(n_runs)]
+        # [slices] the least time the runs from i on take: a departure of run i after latest - rest[i] is late
+        rest_min = np.cumsum([min(ms) for ms in slices][::-1])[::-1]
+        rest_free, suffix_free = self.rest_free, self.suffix_free
+        arr = np.zeros(length, dtype=bool)
+        arr[0] = True
+        arrs, provs = [arr], []
+        for i in range(n_runs):
+            present = _present(arr, rest_free[i])
+            can = arr.copy()
+            can[1:] |= present[:-1]
+            if i == 0 and not self.aligned:
+                can[0] = False  # the first departure is a grid time after t0
+            can[max(latest - int(rest_min[i]) + 1, 0) :] = False  # too late to arrive within the horizon
+            if not can.any():
+                return None
+            after = int(rest_min[i + 1]) if i + 1 < n_runs else 0
+            q_of = np.full(length, -1, dtype=np.int64)
+            f_of = np.full(length, -1, dtype=np.int64)
+            for fi, (f, m) in enumerate(zip(factors, slices[i], strict=True)):
+                want = can.copy()
+                want[max(latest - after - m + 1, 0) :] = False  # the runs left could not arrive in time
+                want[max(0, length - m) :] = False  # the arrival slice q + m must lie in the window
+                if i == n_runs - 1:  # the last run: only an arrival from which the goal stays free counts
+                    want[: length - m] &= suffix_free[m:]
+                if not want.any():
+                    continue
+                qs = np.flatnonzero(self.free(i, f, want))
+                a = qs + m
+                new = q_of[a] < 0
+                q_of[a[new]] = qs[new]
+                f_of[a[new]] = fi
+            arr = q_of >= 0
+            arrs.append(arr)
+            provs.append((q_of, f_of))
+        ok = np.flatnonzero(arr & suffix_free)
+        ok = ok[ok <= latest]
+        if ok.size == 0:
+            return None
+        a = int(ok[0])
+        deps, fis = [0] * n_runs, [0] * n_runs
+        for i in range(n_runs - 1, -1, -1):
+            q_of, f_of = provs[i]
+            q, fi = int(q_of[a]), int(f_of[a])
+            deps[i], fis[i] = q, fi
+            j = q
+            while not (arrs[i][j] and (j == q or rest_free[i][j])):  # latest arrival feeding departure q
+                j -= 1
+            a = j
+        holds = []
+        scales = []
+        t_arr = self.t0
+        for i in range(n_runs):
+            t_dep = self.grid.time(self.lo + deps[i])
+            holds.append(max(0.0, t_dep - t_arr))
+            f = factors[fis[i]]
+            scales.append(f)
+            t_arr = max(t_dep, t_arr) + self.durations[i] / f
+        return Timing(tuple(holds), tuple(scales), float(t_arr))
 
 
 def timed(ref: ReferenceTrajectory, timing: Timing) -> HeldReference:

@@ -35,7 +35,7 @@ from planner.reference.held import HeldReference, rest_boundaries
 from traffic.envelope import Envelope, park_envelope, point_envelope
 from traffic.geometry import capsule_gap, stray_bound
 from traffic.index import ReservationIndex, track_boxes, widen
-from traffic.keepouts import Keepout, mover_clearance, static_keepouts
+from traffic.keepouts import Keepout, may_reduce, mover_clearance, static_keepouts, static_radius
 from traffic.outcome import Resolution, ScheduleOutcome, ScheduleStatus, WaitReason
 from traffic.reservations import (
     DEFAULT_FOOTPRINT_RADIUS,
@@ -53,11 +53,11 @@ from traffic.reservations import (
 )
 from traffic.resolve import (
     SEARCH_SLACK,
+    RunSearch,
     certify,
     clear_of_start,
     direct_conflicts,
     hold_at_start,
-    search,
     timed,
 )
 
@@ -357,19 +357,29 @@ class TrafficSchedule:
         spot a cart has since left reduces nothing."""
         r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
         k = self.grid.index(t0)
+        items = [(name, tr) for name, tr in self.others(robot, among) if name not in skip]
+        if not items:
+            return []
+        # which held capsules a pose is near enough to reduce (static_radius on those only): head, tail
+        ends = np.array([[tr.head, tr.tail] for _, tr in items]).reshape(-1, 2, 2)
+        radii = np.array([[tr.head_radius, tr.tail_radius] for _, tr in items]).ravel()
+        near = may_reduce(ends, radii, r_move, poses).reshape(-1, 2)
         out = []
-        for name, tr in self.others(robot, among):
-            if name in skip:
+        for (name, tr), (near_head, near_tail) in zip(items, near.tolist(), strict=True):
+            if not (near_head or near_tail):
+                out.append((name, tr))
                 continue
             if tr.is_static:  # one capsule held at every time: one radius
-                rad = static_keepouts(name, tr.head, tr.head_radius, r_move, poses)[1]
+                rad = static_radius(tr.head, tr.head_radius, r_move, poses)
                 if rad < tr.head_radius:
                     tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, rad, rad)
             else:
                 head_r = tr.head_radius
-                if k < tr.k0:  # the head is still held from t0 on
-                    head_r = static_keepouts(name, tr.head, tr.head_radius, r_move, poses)[1]
-                tail_r = static_keepouts(name, tr.tail, tr.tail_radius, r_move, poses)[1]
+                if k < tr.k0 and near_head:  # the head is still held from t0 on
+                    head_r = static_radius(tr.head, tr.head_radius, r_move, poses)
+                tail_r = tr.tail_radius
+                if near_tail:
+                    tail_r = static_radius(tr.tail, tr.tail_radius, r_move, poses)
                 if head_r < tr.head_radius or tail_r < tr.tail_radius:
                     tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, head_r, tail_r)
             out.append((name, tr))
@@ -478,9 +488,10 @@ class TrafficSchedule:
                 res = Resolution.REPLAN if tried_replans else Resolution.HOLD if wait > 0 else Resolution.NONE
                 return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans)
             blockers.extend(b for b, _, _ in direct if b not in blockers)
-            for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, (1.0, *st.slow_factors))):
-                horizon = max(st.horizon - wait, 0.0)
-                timing = search(cur, t_go, others, self.grid, st.base_radius, horizon, factors)
+            slow = (1.0, *st.slow_factors)
+            runs = RunSearch(cur, t_go, others, self.grid, st.base_radius, max(st.horizon - wait, 0.0), slow)
+            for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, slow)):
+                timing = runs.timing(factors)  # the second stage reuses what the first one tested
                 if timing is None:
                     continue
                 held = timed(cur, timing)
