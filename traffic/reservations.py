@@ -190,6 +190,11 @@ class Track:
             )
         return self._pieces[size]
 
+    def capsules(self, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Capsules of the absolute slices ``ks`` (n,): segments (n, 2, 2) [m], radii (n,) [m]."""
+        idx = np.minimum(np.maximum(np.asarray(ks, dtype=np.int64) - self.k0 + 1, 0), self.k1 - self.k0 + 1)
+        return self._ext[idx], self._ext_r[idx]
+
     def window(self, k_lo: int, length: int) -> tuple[np.ndarray, np.ndarray]:
         """Capsules of slices k_lo .. k_lo + length - 1: segments (length, 2, 2) [m], radii (length,) [m]."""
         idx = np.minimum(np.maximum(np.arange(k_lo, k_lo + length) - self.k0 + 1, 0), self.k1 - self.k0 + 1)

@@ -26,7 +26,7 @@ import numpy as np
 from planner.reference.held import HeldReference, rest_boundaries
 from planner.reference.trajectory import ReferenceTrajectory
 from traffic.geometry import capsule_gap, chunk_discs, point_segment_distance, stray_bound
-from traffic.reservations import Grid, Track, reference_track, track_gap
+from traffic.reservations import Grid, Track, reference_track
 
 #: Extra radius [m] of the new cart's capsules in the search, so the exact certificate of the result
 #: (sampled through the held reference, rounding differently) cannot flip at a touching contact.
@@ -58,17 +58,19 @@ def direct_conflicts(
     """(robot, gap [m], slice) of every other track the given one meets from ``k_from`` on (the static ones,
     a region's capsules, in one call: :func:`traffic.reservations.track_gap` for each, vectorised).
 
-    The moving tracks pass a broad phase first (:func:`_near_in_time`): only those with a piece that comes
-    near one of ``track``'s pieces in a common slice are tested exactly; the others cannot meet it."""
+    The moving tracks pass a broad phase first (:func:`_near_slices`): a track is tested exactly in the
+    slices where one of its pieces comes near one of ``track``'s only, the answer :func:`track_gap` gives
+    (in every other slice the two capsules are apart)."""
     out = []
     static = [(robot, tr) for robot, tr in others if tr.is_static]
     moving = [(robot, tr) for robot, tr in others if not tr.is_static]
-    near = _near_in_time(track, [tr for _, tr in moving], k_from)
-    for (robot, tr), close in zip(moving, near, strict=True):
-        if close:
-            g, k = track_gap(track, tr, k_from)
-            if g <= 0.0:
-                out.append((robot, g, k))
+    for robot, tr, ks in _near_slices(track, moving, k_from):
+        sa, ra = track.capsules(ks)
+        sb, rb = tr.capsules(ks)
+        gap = capsule_gap(sa, ra, sb, rb)
+        i = int(np.argmin(gap))
+        if gap[i] <= 0.0:
+            out.append((robot, float(gap[i]), int(ks[i])))
     if static:
         lo = k_from  # track_gap's window against a track held at every slice
         hi = max(track.k1, lo) + 1
@@ -82,26 +84,44 @@ def direct_conflicts(
     return out
 
 
-def _near_in_time(track: Track, others: Sequence[Track], k_from: int) -> np.ndarray:
-    """close[i] (len(others),): some piece of ``others[i]`` (:meth:`Track.pieces`) and one of ``track``'s are
-    held in a common slice from ``k_from`` on and their bounding discs meet (with :data:`DISC_SLACK`).  A
-    track that is not close has no capsule meeting ``track``'s capsule of the same slice."""
+def _near_slices(
+    track: Track, others: Sequence[tuple[str, Track]], k_from: int
+) -> list[tuple[str, Track, np.ndarray]]:
+    """(robot, other track, slices) of the ``others`` with a piece (:meth:`Track.pieces`) held in a common
+    slice with one of ``track``'s from ``k_from`` on, their bounding discs meeting (with
+    :data:`DISC_SLACK`), and those common slices, sorted, within :func:`track_gap`'s window (a slice before
+    it stands for it: both tracks are in their heads; one after it likewise in their tails).  In any other
+    slice from ``k_from`` on the two capsules are apart."""
     if not others:
-        return np.zeros(0, dtype=bool)
+        return []
     a_lo, a_hi, a_c, a_r = track.pieces(NARROW_LEVELS[0])
-    parts = [tr.pieces(NARROW_LEVELS[0]) for tr in others]
+    parts = [tr.pieces(NARROW_LEVELS[0]) for _, tr in others]
     b_lo = np.concatenate([p[0] for p in parts])
     b_hi = np.concatenate([p[1] for p in parts])
     b_c = np.concatenate([p[2] for p in parts])
     b_r = np.concatenate([p[3] for p in parts])
     owner = np.repeat(np.arange(len(others)), [p[0].shape[0] for p in parts])
     a_lo = np.maximum(a_lo, float(k_from))
-    common = np.maximum(a_lo[:, None], b_lo[None, :]) < np.minimum(a_hi[:, None], b_hi[None, :])
+    x = np.maximum(a_lo[:, None], b_lo[None, :])  # (pa, pb) [slices] the common slices x <= k < y
+    y = np.minimum(a_hi[:, None], b_hi[None, :])
     d = np.hypot(a_c[:, None, 0] - b_c[None, :, 0], a_c[:, None, 1] - b_c[None, :, 1])
-    hit = common & (d <= a_r[:, None] + b_r[None, :] + DISC_SLACK)
-    close = np.zeros(len(others), dtype=bool)
-    close[owner[hit.any(axis=0)]] = True
-    return close
+    ia, ib = np.nonzero((x < y) & (d <= a_r[:, None] + b_r[None, :] + DISC_SLACK))
+    if ia.size == 0:
+        return []
+    x, y, who = x[ia, ib], y[ia, ib], owner[ib]
+    out = []
+    for i in np.unique(who).tolist():
+        robot, tr = others[i]
+        lo = max(k_from, min(track.k0, tr.k0) - 1)  # track_gap's window [lo, hi)
+        hi = max(track.k1, tr.k1, lo) + 1
+        mine = who == i
+        xs = np.minimum(np.maximum(x[mine], lo), hi - 1).astype(np.int64)
+        ys = np.maximum(np.minimum(y[mine], hi), xs + 1).astype(np.int64)
+        diff = np.zeros(hi - lo + 1, dtype=np.int64)
+        np.add.at(diff, xs - lo, 1)
+        np.add.at(diff, ys - lo, -1)
+        out.append((robot, tr, lo + np.flatnonzero(np.cumsum(diff)[:-1] > 0)))
+    return out
 
 
 class StackedTracks:
@@ -246,11 +266,29 @@ def _pair_hits(
     length = st.length
     levels = st.levels
     t_c, t_r = _template_discs(template, r_me, levels[0])
-    c_c, c_r, owner, _ = st.discs[0]
+    c_c, c_r, owner, first0 = st.discs[0]
+    # the track chunks a departure asked can meet: held in a window slice q + s (q asked, s < m), their disc
+    # within reach of the template's bounding box
+    asked = np.flatnonzero(~skip)
+    if asked.size == 0:
+        return
+    size = levels[0]
+    start = st.h0[owner] + (np.arange(owner.size) - first0[owner]) * size  # window slice of each chunk
+    lo_box = (template.min(axis=(0, 1)) - r_me)[None, :]
+    hi_box = (template.max(axis=(0, 1)) + r_me)[None, :]
+    reach = c_r[:, None] + DISC_SLACK
+    cand = np.flatnonzero(
+        (start + size > asked[0])
+        & (start < asked[-1] + m)
+        & np.all(c_c + reach >= lo_box, axis=1)
+        & np.all(c_c - reach <= hi_box, axis=1)
+    )
+    c_c, c_r = c_c[cand], c_r[cand]
     d = np.hypot(t_c[:, None, 0] - c_c[None, :, 0], t_c[:, None, 1] - c_c[None, :, 1])
-    a, c = np.nonzero(d <= t_r[:, None] + c_r[None, :] + DISC_SLACK)  # template chunk, global track chunk
+    a, c = np.nonzero(d <= t_r[:, None] + c_r[None, :] + DISC_SLACK)  # template chunk, candidate chunk
+    c = cand[c]  # global track chunk
     tid = owner[c]
-    b = c - st.discs[0][3][tid]  # track-local chunk
+    b = c - first0[tid]  # track-local chunk
     for level, size in enumerate(levels):
         if a.size == 0:
             return
@@ -546,10 +584,17 @@ def timed(ref: ReferenceTrajectory, timing: Timing) -> HeldReference:
 
 
 def certify(
-    ref, t0: float, others: Sequence[tuple[str, Track]], grid: Grid, base_radius: float
+    ref,
+    t0: float,
+    others: Sequence[tuple[str, Track]],
+    grid: Grid,
+    base_radius: float,
+    track: Track | None = None,
 ) -> tuple[Track, list]:
-    """The reference's track from ``t0`` and the conflicts it has (empty: certified)."""
-    track = reference_track(ref, t0, grid, base_radius)
+    """The reference's track from ``t0`` and the conflicts it has (empty: certified); ``track``: that track
+    when the caller has built it already."""
+    if track is None:
+        track = reference_track(ref, t0, grid, base_radius)
     return track, direct_conflicts(track, others, grid.index(t0))
 
 

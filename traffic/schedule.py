@@ -474,7 +474,8 @@ class TrafficSchedule:
         near = self.overlapping(robot, ref.start, t0)
         moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}
         skip = set(near) - moving
-        others = self._path_tracks(robot, ref, ref, t0, skip)
+        track = reference_track(ref, t0, self.grid, st.base_radius)
+        others = self._path_tracks(robot, ref, ref, t0, skip, track)
         on_start = [o for o in others if o[0] in moving]
         t_go, never = clear_of_start(ref, t0, on_start, self.grid, st.base_radius)
         others, wait = [o for o in others if o[0] not in never], t_go - t0  # [s] held at the start
@@ -482,7 +483,8 @@ class TrafficSchedule:
         tried_replans = 0
         cur = ref
         while True:
-            track, direct = certify(cur, t_go, others, self.grid, st.base_radius)
+            same = cur is ref and t_go == t0  # the track built above
+            track, direct = certify(cur, t_go, others, self.grid, st.base_radius, track if same else None)
             if not direct:
                 held = hold_at_start(cur, [0.0] * (len(rest_boundaries(cur)) - 1), None, wait)
                 res = Resolution.REPLAN if tried_replans else Resolution.HOLD if wait > 0 else Resolution.NONE
@@ -520,15 +522,19 @@ class TrafficSchedule:
             detail=f"no conflict-free timing within {st.horizon:g} s (blocked by {names})",
         )
 
-    def _path_tracks(self, robot: str, ref, path, t0: float, skip: set[str]) -> list[tuple[str, Track]]:
+    def _path_tracks(
+        self, robot: str, ref, path, t0: float, skip: set[str], track: Track | None = None
+    ) -> list[tuple[str, Track]]:
         """:meth:`certified_tracks` (for ``ref``'s poses and limits) of the robots ``path`` may meet from
         ``t0`` [s] on at any timing: the index is asked for the boxes of its track widened to hold every
         capsule :func:`traffic.resolve.search` and the certificate give it (a capsule of radius
-        base + stray + SEARCH_SLACK about a chord whose ends lie within stray of one chunk's chords)."""
+        base + stray + SEARCH_SLACK about a chord whose ends lie within stray of one chunk's chords);
+        ``track``: ``path``'s track from ``t0`` when the caller has built it."""
         if not any(name != robot for name in self._res):  # nothing to ask for (an empty floor)
             return []
         k = self.grid.index(t0)
-        track = reference_track(path, t0, self.grid, self.settings.base_radius)
+        if track is None:
+            track = reference_track(path, t0, self.grid, self.settings.base_radius)
         lim = path.limits
         extra = stray_bound(self.grid.dt, lim.v_max, lim.a_max, lim.omega_max) + SEARCH_SLACK
         among = self.near(robot, (track,), k, extra, timed=False)
