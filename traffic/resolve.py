@@ -102,6 +102,15 @@ def _near_slices(
     b_r = np.concatenate([p[3] for p in parts])
     owner = np.repeat(np.arange(len(others)), [p[0].shape[0] for p in parts])
     a_lo = np.maximum(a_lo, float(k_from))
+    # first the pieces held from k_from on within reach of the box of all of track's discs
+    box_lo = (a_c - a_r[:, None]).min(axis=0) - DISC_SLACK
+    box_hi = (a_c + a_r[:, None]).max(axis=0) + DISC_SLACK
+    cand = np.flatnonzero(
+        (b_hi > k_from)
+        & np.all(b_c + b_r[:, None] >= box_lo, axis=1)
+        & np.all(b_c - b_r[:, None] <= box_hi, axis=1)
+    )
+    b_lo, b_hi, b_c, b_r, owner = b_lo[cand], b_hi[cand], b_c[cand], b_r[cand], owner[cand]
     x = np.maximum(a_lo[:, None], b_lo[None, :])  # (pa, pb) [slices] the common slices x <= k < y
     y = np.minimum(a_hi[:, None], b_hi[None, :])
     d = np.hypot(a_c[:, None, 0] - b_c[None, :, 0], a_c[:, None, 1] - b_c[None, :, 1])
@@ -472,6 +481,8 @@ class RunSearch:
         self.suffix_free = np.logical_and.accumulate(goal_free[::-1])[::-1]  # free at the goal from then on
         # [slices] the last arrival within the horizon
         self.latest = int(math.floor((t0 + ref.duration + horizon - grid.time(lo)) / grid.dt))
+        # no arrival within the horizon from which the goal stays free: no timing at any scale
+        self.hopeless = not self.suffix_free[: max(self.latest + 1, 0)].any()
         self.aligned = abs(grid.time(lo) - t0) <= 1e-9
         self._templates: dict[tuple[int, float], np.ndarray] = {}
         self._answered: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}  # asked, free
@@ -514,7 +525,7 @@ class RunSearch:
         """The earliest conflict-free timing with the time scales ``factors`` (1.0 first, preferred on ties;
         each one given to the constructor), or None within the horizon."""
         n_runs = self.n_runs
-        if n_runs <= 0:
+        if n_runs <= 0 or self.hopeless:
             return None
         length, latest = self.length, self.latest
         slices = [[self.slices(i, f) for f in factors] for i in range(n_runs)]
