@@ -568,6 +568,8 @@ class GoalPipeline:
                 self._traffic.take_waiting(w.goal_id)
                 return
             self._refresh_stand(w)
+            if self._traffic.deferred(w.goal.robot):  # re-timed by a hold that lasts: after its end
+                return
             stale_after = self._settings.pose_stale_after
             start = start_pose(self._link.require(), self._store, w.goal.robot, stale_after)
             plan = await plan_goal(w.goal, start, self._planner, self._maps.ref, self._settings)

@@ -53,7 +53,7 @@ from traffic.held import HOLD_LOOKAHEAD, HeldCarts
 from traffic.reservations import Reservation, ReservationKind
 from traffic.schedule import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule
 from wire.payloads import DEFAULT_PARK
-from wire.states import Mode
+from wire.states import Mode, Reason
 
 log = logging.getLogger("refcart.service.traffic")
 
@@ -135,6 +135,9 @@ class Traffic:
         self._admitted: dict[str, tuple[CheckedGoal, Plan]] = {}  # robot -> just admitted
         self._goals: dict[str, tuple[CheckedGoal, Plan]] = {}  # active goal id -> the same
         self.retimed = 0  # goals re-timed (made to wait) because a held cart's reservation met theirs
+        # robot -> (held robot, its hold's start [s]): the BEHIND hold that re-timed the robot's goal, which
+        # waits (its retry deferred) until that hold ends and is never re-timed by it again
+        self._deferred: dict[str, tuple[str, float]] = {}
         self.revs: dict[str, int] = {}  # active goal id -> revision of its reference last published
 
     # ------------------------------------------------------------------------------ reservations
@@ -278,6 +281,7 @@ class Traffic:
         if out.status == ScheduleStatus.WAIT:
             return Admission(True, plan, t0, out, out.detail, out.blocking)
         sched.commit(out)
+        self._deferred.pop(robot, None)  # a goal of its own from now: re-timed afresh by any hold
         summary = plan.summary.model_copy(
             update={"duration": float(out.reference.duration), "delay": out.delay}
         )
@@ -321,6 +325,7 @@ class Traffic:
                 True, plan, t0, None, f"its region meets the reservations of {', '.join(blocking)}", blocking
             )
         sched.put(res)
+        self._deferred.pop(goal.robot, None)
         self._admitted[goal.robot] = (goal, plan)
         return Admission(False, plan, t0, None)
 
@@ -443,17 +448,37 @@ class Traffic:
         if res is not None:
             self._apply_hold(robot, res, retime)
 
+    def deferred(self, robot: str) -> bool:
+        """True while the goal of ``robot`` waits for the end of the ``BEHIND`` hold that re-timed it (its
+        retry would only schedule it behind a resume the hold's next report pushes later)."""
+        by = self._deferred.get(robot)
+        if by is None:
+            return False
+        h = self.held.holds.get(by[0])
+        if h is not None and h.since == by[1] and h.reason == Reason.BEHIND:
+            return True
+        del self._deferred[robot]  # that hold ended (or became another): the goal is rescheduled
+        return False
+
     def _apply_hold(self, robot: str, res: Reservation, retime: Retime | None) -> None:
         """Put a held cart's reservation (one step, no gap) and re-time the goals it now meets: an active
         goal of another cart waits (``retime``: in place, else preempted by the same goal ``waiting``),
         rescheduled at once; a standing cart cannot move away, so the held cart's own goal
-        waits (replanned around it)."""
+        waits (replanned around it).
+
+        A ``BEHIND`` hold's reservation moves later with each of its reports (the resume is due later), so
+        a goal it re-times waits for the hold's end (:meth:`deferred`) and is re-timed once per hold, not
+        once per report: the reports that follow only touch the goals they newly meet."""
         now = time.time()
         self.schedule.put(res)
         if retime is None:
             self.changed()
             return
+        h = self.held.holds.get(robot)
+        hold = (robot, h.since) if h is not None and h.reason == Reason.BEHIND else None
         for other in dict.fromkeys(c[0] for c in self.schedule.conflicts(res, now)):
+            if hold is not None and self._deferred.get(other) == hold:
+                continue  # re-timed by this hold already: it waits for the hold's end
             row = self._store.active_for(other)
             who = other
             if row is None or row["id"] not in self._goals:
@@ -466,6 +491,8 @@ class Traffic:
             self.retimed += 1
             detail = f"re-timed: the reservation of {robot} (held) met it"
             retime(Admission(True, plan, now, None, detail, (robot,)), goal, row["id"])
+            if hold is not None and who != robot:
+                self._deferred[who] = hold
             if who == robot:
                 break
         self.changed()

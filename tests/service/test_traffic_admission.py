@@ -607,3 +607,57 @@ def test_a_silent_tracker_holds_its_cart_and_no_goal_is_admitted_across_its_path
         assert res1.kind.value == "motion" and res1.t_end >= t_back + ref1.duration - tau, res1.t_end - t_back
         _status(app, "cart1", g1["id"], "succeeded")
         assert traffic.held.holds == {}
+
+
+def test_a_long_behind_hold_re_times_each_goal_it_meets_once(tmp_path):
+    """cart1 crosses the floor along y = 0; cart2's goal crosses cart1's path behind it; cart4's goal stays
+    clear of both.  cart1's tracker reports it ``BEHIND`` mid-path, on cart2's way, and keeps reporting
+    the same hold for 6 s, each report pushing cart1's resume later.  cart2's goal, which the held cart now
+    meets, is re-timed once for the whole hold: a standing revision while cart1 is held, then, when the
+    hold ends, one rescheduled revision; never one re-timing per report.  cart4's goal is never touched.
+    Once cart2's braking hull has given way to its footprint (it reports standing), no two reservations
+    conflict."""
+    with in_process(tmp_path) as app:
+        traffic, sched = app.runtime.traffic, app.runtime.traffic.schedule
+        _tracked(app, ("cart1", "cart2", "cart4"))
+        g1, g2 = _behind_cart1(app)
+        g3 = app.post("cart4", (-2.0, 3.0, 0.0)).json()
+        assert g3["state"] == "accepted", g3
+        _status(app, "cart4", g3["id"], "executing")
+        ref1 = decode_reference(app.references()[g1["id"]].trajectory)
+        t0 = app.references()[g1["id"]].t0
+        s = ref1.sample(3.5)  # cart1 is held here: on cart2's way
+        at = (float(s.x), float(s.y), float(s.theta))
+        held = {"reason": "BEHIND", "since": t0 + 3.5, "duration": 0.0, "total": 0.0}
+
+        def revs(gid: str) -> list:
+            return [m.rev for m in _sent(app, gid) if isinstance(m, Reference)]
+
+        assert sched.check(time.time()) == []  # positive control: a safe schedule before
+        start = time.monotonic()
+        settled = []  # conflicts once cart2's braking hull has given way to its footprint (SETTLE_TIME)
+        resumes = set()  # [s] the earliest resume of each reservation cart1 was given
+        while time.monotonic() - start < 6.0:  # the tracker's reports of the hold, 10 a second
+            held = {**held, "duration": time.monotonic() - start, "total": time.monotonic() - start}
+            app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, held))
+            # cart2 stands where it was stopped and says so (its reservation follows its poses)
+            app.runtime.events.on_event("pose", "cart2", {"t": time.time(), "x": 0.0, "y": 1.0, "theta": 0.0})
+            resumes.add(sched.get("cart1").t_start)
+            if sched.get("cart2").kind.value == "idle":
+                settled += sched.check(time.time())
+            time.sleep(0.1)
+        assert traffic.held.holds["cart1"].reason == "BEHIND" and sched.get("cart1").kind.value == "motion"
+        assert len(resumes) >= 5  # positive control: the reports kept pushing cart1's resume later
+        print(f"BEHIND for 6 s: cart2's revisions {revs(g2['id'])}, re-timed {traffic.retimed}")
+        assert revs(g2["id"])[:2] == [0, 1]  # positive control: the hold met cart2's goal: it stands
+        assert revs(g2["id"]) == [0, 1] and traffic.retimed == 1, (revs(g2["id"]), traffic.retimed)
+        assert app.goal(g2["id"])["state"] == "waiting"
+        assert revs(g3["id"]) == [0]  # a goal the held cart does not meet is never touched
+        assert sched.get("cart2").kind.value == "idle" and settled == [], sorted({c[:2] for c in settled})
+        # the hold ends: cart1 resumes from where it stands; cart2's goal is rescheduled, once
+        app.runtime.events.on_event("telemetry", "cart1", _telemetry("cart1", g1["id"], at, at, None))
+        assert traffic.held.holds == {}
+        _wait_for(lambda: len(revs(g2["id"])) >= 3, "cart2's goal rescheduled after the hold")
+        assert revs(g2["id"]) == [0, 1, 2] and traffic.retimed == 1
+        assert app.goal(g2["id"])["state"] == "accepted" and sched.check(time.time()) == []
+        assert revs(g3["id"]) == [0]
