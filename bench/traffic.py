@@ -44,6 +44,10 @@ DENSITY_CARTS = 50
 START_SPACING = 1.5
 #: Default live-reservation counts of the latency table.
 DEFAULT_LIVE = (0, 10, 50, 200, 1000)
+#: [s] the schedule's latency targets: p99 of scheduling a new goal alone with N live moving reservations.
+SCHEDULE_P99_TARGETS = {50: 0.010, 200: 0.020, 1000: 0.050}
+#: [s] the target p99 of planning plus scheduling a new goal, with N live reservations.
+PLAN_AND_SCHEDULE_P99_TARGETS = {200: 0.100}
 
 
 def pct(a, q) -> float:
@@ -155,6 +159,7 @@ def latency(n_live: int, queries: int, seed: int = 3) -> dict:
     t_sched = []
     cpu_sched = []
     t_total = []
+    cpu_total = []
     status = {}
     done = 0
     while done < queries:
@@ -164,7 +169,7 @@ def latency(n_live: int, queries: int, seed: int = 3) -> dict:
         goal = (b[0], b[1], rng.uniform(-math.pi, math.pi))
         if sched.occupants("new", start, 0.0):
             continue
-        c0 = time.perf_counter()
+        c0, p0 = time.perf_counter(), time.process_time()
         keep = sched.idle_keepouts("new", (start, goal))
         try:
             ref = plan(
@@ -182,6 +187,7 @@ def latency(n_live: int, queries: int, seed: int = 3) -> dict:
         t_sched.append(c2 - c1)
         cpu_sched.append(p2 - p1)
         t_total.append(c2 - c0)
+        cpu_total.append(p2 - p0)
         status[out.resolution or out.status] = status.get(out.resolution or out.status, 0) + 1
         done += 1
     return {
@@ -195,8 +201,40 @@ def latency(n_live: int, queries: int, seed: int = 3) -> dict:
         "schedule_cpu_p99": pct(cpu_sched, 99),
         "plan_and_schedule_p50": pct(t_total, 50),
         "plan_and_schedule_p99": pct(t_total, 99),
+        "plan_and_schedule_cpu_p50": pct(cpu_total, 50),
+        "plan_and_schedule_cpu_p99": pct(cpu_total, 99),
         "outcomes": {str(k): v for k, v in status.items()},
     }
+
+
+def targets(latency: list[dict]) -> list[dict]:
+    """The latency rows the targets name (:data:`SCHEDULE_P99_TARGETS`,
+    :data:`PLAN_AND_SCHEDULE_P99_TARGETS`), each with its p50 and p99 [s], the target [s] and whether it is
+    met, for the live counts measured."""
+    rows = {r["live"]: r for r in latency}
+    out = []
+    for what, key, goal in (
+        ("schedule", "schedule", SCHEDULE_P99_TARGETS),
+        ("plan_and_schedule", "plan_and_schedule", PLAN_AND_SCHEDULE_P99_TARGETS),
+    ):
+        for n, target in goal.items():
+            r = rows.get(n)
+            if r is None:
+                continue
+            p99 = r[f"{key}_p99"]
+            out.append(
+                {
+                    "what": what,
+                    "live": n,
+                    "p50": r[f"{key}_p50"],
+                    "p99": p99,
+                    "cpu_p50": r.get(f"{key}_cpu_p50"),
+                    "cpu_p99": r.get(f"{key}_cpu_p99"),
+                    "p99_target": target,
+                    "met": bool(p99 <= target),
+                }
+            )
+    return out
 
 
 def markdown(d: dict, load: str = "") -> list[str]:
@@ -228,6 +266,21 @@ def markdown(d: dict, load: str = "") -> list[str]:
             f"{1e3 * r['plan_and_schedule_p50']:.1f} | {1e3 * r['plan_and_schedule_p99']:.1f} | "
             f"{r.get('floor_build_s', math.nan):.0f} |"
         )
+    rows = d.get("targets") or targets(d["latency"])
+    if rows:
+        L += [
+            "",
+            "| target | live reservations | p50 [ms] | p99 [ms] | CPU p99 [ms] | p99 target [ms] | met |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for t in rows:
+            cpu = t.get("cpu_p99")
+            cpu_text = "—" if cpu is None else f"{1e3 * cpu:.1f}"
+            what = "schedule alone" if t["what"] == "schedule" else "plan + schedule"
+            L.append(
+                f"| {what} | {t['live']} | {1e3 * t['p50']:.1f} | {1e3 * t['p99']:.1f} | {cpu_text} | "
+                f"{1e3 * t['p99_target']:.0f} | {'yes' if t['met'] else 'no'} |"
+            )
     L += [
         "",
         f"Method: `bench/traffic.py` {load}: the scenarios of `traffic.testing.scenarios` in pure "
@@ -301,6 +354,15 @@ def main() -> None:
             f"{1e3 * r['plan_and_schedule_p50']:15.1f}ms {1e3 * r['plan_and_schedule_p99']:6.1f}ms  "
             f"{r['outcomes']} (floor {r['floor_side']:.0f} m, built in {r['floor_build_s']:.0f} s)",
             flush=True,
+        )
+    report["targets"] = targets(report["latency"])
+    if report["targets"]:
+        print(f"\n{'target':>17} {'live':>5} {'p50':>8} {'p99':>8} {'CPU p99':>8} {'p99 target':>10}")
+    for t in report["targets"]:
+        cpu = t["cpu_p99"] if t["cpu_p99"] is not None else math.nan
+        print(
+            f"{t['what']:>17} {t['live']:>5} {1e3 * t['p50']:6.1f}ms {1e3 * t['p99']:6.1f}ms "
+            f"{1e3 * cpu:6.1f}ms {1e3 * t['p99_target']:8.0f}ms  {'met' if t['met'] else 'NOT met'}"
         )
     Path(args.out).write_text(json.dumps(report, indent=1, allow_nan=False, default=float) + "\n")
     print(f"\nwrote {args.out}")

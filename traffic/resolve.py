@@ -59,18 +59,27 @@ def direct_conflicts(
     a region's capsules, in one call: :func:`traffic.reservations.track_gap` for each, vectorised).
 
     The moving tracks pass a broad phase first (:func:`_near_slices`): a track is tested exactly in the
-    slices where one of its pieces comes near one of ``track``'s only, the answer :func:`track_gap` gives
-    (in every other slice the two capsules are apart)."""
+    slices where one of its pieces comes near one of ``track``'s only, with the answer :func:`track_gap`
+    gives (in every other slice the two capsules are apart)."""
     out = []
     static = [(robot, tr) for robot, tr in others if tr.is_static]
     moving = [(robot, tr) for robot, tr in others if not tr.is_static]
-    for robot, tr, ks in _near_slices(track, moving, k_from):
+    which, ks = _near_slices(track, [tr for _, tr in moving], k_from)
+    if ks.size:
         sa, ra = track.capsules(ks)
-        sb, rb = tr.capsules(ks)
+        cut = np.flatnonzero(np.diff(which)) + 1  # each track's slices: which is sorted
+        starts = np.concatenate([[0], cut])
+        parts = [moving[int(i)][1].capsules(k) for i, k in zip(which[starts], np.split(ks, cut), strict=True)]
+        sb = np.concatenate([p[0] for p in parts])
+        rb = np.concatenate([p[1] for p in parts])
         gap = capsule_gap(sa, ra, sb, rb)
-        i = int(np.argmin(gap))
-        if gap[i] <= 0.0:
-            out.append((robot, float(gap[i]), int(ks[i])))
+        least = np.minimum.reduceat(gap, starts)  # per track, and its first slice (track_gap's argmin)
+        seg = np.repeat(np.arange(starts.size), np.diff(np.concatenate([starts, [gap.size]])))
+        hit = np.flatnonzero(gap == least[seg])
+        _, first = np.unique(seg[hit], return_index=True)
+        for j, i in enumerate(hit[first].tolist()):
+            if least[j] <= 0.0:
+                out.append((moving[int(which[i])][0], float(least[j]), int(ks[i])))
     if static:
         lo = k_from  # track_gap's window against a track held at every slice
         hi = max(track.k1, lo) + 1
@@ -84,18 +93,17 @@ def direct_conflicts(
     return out
 
 
-def _near_slices(
-    track: Track, others: Sequence[tuple[str, Track]], k_from: int
-) -> list[tuple[str, Track, np.ndarray]]:
-    """(robot, other track, slices) of the ``others`` with a piece (:meth:`Track.pieces`) held in a common
-    slice with one of ``track``'s from ``k_from`` on, their bounding discs meeting (with
-    :data:`DISC_SLACK`), and those common slices, sorted, within :func:`track_gap`'s window (a slice before
-    it stands for it: both tracks are in their heads; one after it likewise in their tails).  In any other
-    slice from ``k_from`` on the two capsules are apart."""
+def _near_slices(track: Track, others: Sequence[Track], k_from: int) -> tuple[np.ndarray, np.ndarray]:
+    """(which, slices): the slices, sorted by track then slice, in which a piece of ``others[which]``
+    (:meth:`Track.pieces`) and one of ``track``'s are held together from ``k_from`` on with their bounding
+    discs meeting (with :data:`DISC_SLACK`), within :func:`track_gap`'s window of the two tracks (a slice
+    before it stands for it: both tracks are in their heads; one after it likewise in their tails).  In any
+    other slice from ``k_from`` on the two capsules are apart."""
+    none = np.zeros(0, dtype=np.int64)
     if not others:
-        return []
+        return none, none
     a_lo, a_hi, a_c, a_r = track.pieces(NARROW_LEVELS[0])
-    parts = [tr.pieces(NARROW_LEVELS[0]) for _, tr in others]
+    parts = [tr.pieces(NARROW_LEVELS[0]) for tr in others]
     b_lo = np.concatenate([p[0] for p in parts])
     b_hi = np.concatenate([p[1] for p in parts])
     b_c = np.concatenate([p[2] for p in parts])
@@ -116,21 +124,21 @@ def _near_slices(
     d = np.hypot(a_c[:, None, 0] - b_c[None, :, 0], a_c[:, None, 1] - b_c[None, :, 1])
     ia, ib = np.nonzero((x < y) & (d <= a_r[:, None] + b_r[None, :] + DISC_SLACK))
     if ia.size == 0:
-        return []
+        return none, none
     x, y, who = x[ia, ib], y[ia, ib], owner[ib]
-    out = []
-    for i in np.unique(who).tolist():
-        robot, tr = others[i]
-        lo = max(k_from, min(track.k0, tr.k0) - 1)  # track_gap's window [lo, hi)
-        hi = max(track.k1, tr.k1, lo) + 1
-        mine = who == i
-        xs = np.minimum(np.maximum(x[mine], lo), hi - 1).astype(np.int64)
-        ys = np.maximum(np.minimum(y[mine], hi), xs + 1).astype(np.int64)
-        diff = np.zeros(hi - lo + 1, dtype=np.int64)
-        np.add.at(diff, xs - lo, 1)
-        np.add.at(diff, ys - lo, -1)
-        out.append((robot, tr, lo + np.flatnonzero(np.cumsum(diff)[:-1] > 0)))
-    return out
+    k0 = np.array([tr.k0 for tr in others], dtype=np.int64)[who]
+    k1 = np.array([tr.k1 for tr in others], dtype=np.int64)[who]
+    lo = np.maximum(k_from, np.minimum(track.k0, k0) - 1)  # track_gap's window [lo, hi) of each pair
+    hi = np.maximum(np.maximum(track.k1, k1), lo) + 1
+    xs = np.minimum(np.maximum(x, lo), hi - 1).astype(np.int64)
+    ys = np.maximum(np.minimum(y, hi), xs + 1).astype(np.int64)
+    n = ys - xs
+    first = np.concatenate([[0], np.cumsum(n)[:-1]])
+    ks = np.repeat(xs - first, n) + np.arange(int(n.sum()))  # every slice of every range
+    who = np.repeat(who, n)
+    span = int(ks.max() - ks.min()) + 1
+    key = np.unique(who * span + (ks - ks.min()))  # sorted by track, then slice, each once
+    return key // span, key % span + ks.min()
 
 
 class StackedTracks:
