@@ -244,8 +244,9 @@ def _motion_free(
         k, c = k[g <= 0.0], c[g <= 0.0]
         np.add.at(diff, np.maximum(st.cap_lo[c] - k, 0), 1)
         np.add.at(diff, np.maximum(st.cap_hi[c] - k, 0), -1)
-    if st.segs.shape[0]:
-        _pair_hits(template, r_me, st, diff, hits, ~want)
+    held = np.cumsum(diff)[:length] > 0  # forbidden by the held capsules
+    if st.segs.shape[0] and (want & ~held).any():  # some departure asked is still open
+        _pair_hits(template, r_me, st, diff, hits, ~want | held)
     forbidden = (np.cumsum(diff)[:length] > 0) | hits
     return want & ~forbidden
 
