@@ -311,8 +311,12 @@ class TrafficSchedule:
         """Other robots whose held footprint (idle, region, or the final pose of a motion) the footprint at
         ``pose`` would meet — a goal there can never be reached while they stay (robots already overlapping
         the footprint at ``start`` are left out, see :meth:`overlapping`)."""
-        me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
         skip = set(self.overlapping(robot, start, t)) if start is not None else set()
+        return self._occupants(robot, pose, skip)
+
+    def _occupants(self, robot: str, pose, skip: Collection[str]) -> list[str]:
+        """:meth:`occupants`, the robots ``skip`` left out."""
+        me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
         candidates = self._near_disc(robot, pose, self.settings.base_radius, -math.inf)
         held = [(name, tr.tail, tr.tail_radius) for name in candidates if name not in skip
                 for tr in self._res[name].tracks]
@@ -459,7 +463,8 @@ class TrafficSchedule:
         """
         st = self.settings
         base_duration = float(ref.duration)
-        occupied = self.occupants(robot, ref.goal, t0, ref.start)
+        near = self.overlapping(robot, ref.start, t0)  # already on the start footprint
+        occupied = self._occupants(robot, ref.goal, set(near))
         if occupied:
             detail = f"the goal lies in the footprint of {', '.join(occupied)}"
             return ScheduleOutcome(
@@ -471,7 +476,6 @@ class TrafficSchedule:
                 base_duration=base_duration,
             )
         # motions already on the start footprint: held at the start until they left it (clear_of_start)
-        near = self.overlapping(robot, ref.start, t0)
         moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}
         skip = set(near) - moving
         track = reference_track(ref, t0, self.grid, st.base_radius)
