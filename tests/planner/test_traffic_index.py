@@ -19,8 +19,15 @@ from planner.api import plan
 from traffic.geometry import capsule_gap
 from traffic.index import CELL_SIZE, CHUNK_SLICES, MAX_ENTRY_CELLS, ReservationIndex
 from traffic.outcome import ScheduleStatus
-from traffic.reservations import Track, idle_reservation, motion_reservation, region_reservation
-from traffic.resolve import StackedTracks, _motion_free
+from traffic.reservations import (
+    Reservation,
+    ReservationKind,
+    Track,
+    idle_reservation,
+    motion_reservation,
+    region_reservation,
+)
+from traffic.resolve import RunSearch, StackedTracks, _motion_free, search
 from traffic.schedule import TrafficSchedule, TrafficSettings
 
 pytestmark = pytest.mark.unit
@@ -184,6 +191,56 @@ def test_run_check_matches_every_departure_tested_directly():
         forbidden += int((~want[: length - template.shape[0]]).sum())
         partly += int(want.any() and not want[: length - template.shape[0]].all())
     assert forbidden > 100 and partly >= 3  # positive control: departures are forbidden, others are not
+
+
+def test_one_search_shared_by_the_hold_and_slow_stages_answers_as_a_search_per_stage():
+    """The schedule builds one :class:`RunSearch` (the window of the slowest scale, the rest points, the runs'
+    capsules and the departures tested, shared) and asks it for holds alone, then for slower runs: each
+    answer is the one a search of its own (its own window) gives."""
+    rng = np.random.default_rng(13)
+    slow = (1.0, *SETTINGS.slow_factors)
+    seen = {"hold": 0, "slow only": 0, "neither": 0}  # on random floors
+    for _floor_no in range(4):
+        sched = TrafficSchedule(SETTINGS)
+        for res in _floor(rng, n_motion=6, n_idle=1, n_region=1):
+            sched.put(res)
+        for i in range(8):  # carts standing on a spot for a while: windows a hold may not thread
+            xy, k = _pose(rng)[:2], int(rng.integers(0, 150))
+            segs = np.tile(np.array([xy, xy]), (int(rng.integers(20, 200)), 1, 1))
+            away = np.array([[-50.0, -50.0 - i], [-50.0, -50.0 - i]])
+            track = Track(k, segs, BASE, away, away, BASE)
+            sched.put(Reservation(f"w{i}", None, ReservationKind.MOTION, k * 0.1, (k + len(segs)) * 0.1,
+                                  (track,), BASE))
+        for _ in range(12):
+            ref, t0 = _ref(rng), float(rng.uniform(0.0, 6.0))
+            horizon = float(rng.choice([3.0, 10.0, 60.0]))
+            others = sched.certified_tracks("new", (ref.start, ref.goal), ref.limits, t0=t0)
+            shared = RunSearch(ref, t0, others, sched.grid, BASE, horizon, slow)
+            hold, slower = shared.timing((1.0,)), shared.timing(slow)
+            assert hold == search(ref, t0, others, sched.grid, BASE, horizon, (1.0,))
+            assert slower == search(ref, t0, others, sched.grid, BASE, horizon, slow)
+            seen["hold" if hold else "slow only" if slower else "neither"] += 1
+    # a timing only a slower run finds: two carts standing on the path in windows no hold threads
+    ref = plan((0.0, 0.0, 0.0), (4.5, 0.0, 0.0))
+    t = np.arange(0.0, ref.duration, 0.01)
+    x = np.asarray(ref.sample(t).x)
+    near = [t[np.abs(x - xc) < 2 * BASE + 0.01] for xc in (0.8, 3.2)]  # when a's footprint is at 0.8, 3.2
+    f = SETTINGS.slow_factors[0]
+    wins = [(near[0][-1] / f + 0.4, near[0][-1] / f + 40.0), (near[1][0] - 1.0, near[1][0] / f - 0.4)]
+    sched = TrafficSchedule(TrafficSettings(horizon=10.0))
+    for i, (xc, (w0, w1)) in enumerate(zip((0.8, 3.2), wins, strict=True)):
+        k0, k1 = sched.grid.index(w0), sched.grid.index(w1) + 1
+        away = np.array([[50.0, 50.0 * (-1) ** i]] * 2)
+        track = Track(k0, np.tile(np.array([[xc, 0.0], [xc, 0.0]]), (k1 - k0, 1, 1)), BASE, away, away, BASE)
+        sched.put(Reservation(f"s{i}", None, ReservationKind.MOTION, w0, w1, (track,), BASE))
+    others = sched.certified_tracks("a", (ref.start, ref.goal), ref.limits, t0=0.0)
+    shared = RunSearch(ref, 0.0, others, sched.grid, BASE, 10.0, slow)
+    hold, slower = shared.timing((1.0,)), shared.timing(slow)
+    assert hold is None and slower is not None and min(slower.scales) < 1.0
+    assert hold == search(ref, 0.0, others, sched.grid, BASE, 10.0, (1.0,))
+    assert slower == search(ref, 0.0, others, sched.grid, BASE, 10.0, slow)
+    # positive controls: timings found by holds, and none
+    assert seen["hold"] > 0 and seen["neither"] > 0, seen
 
 
 def test_the_index_is_kept_incrementally():
