@@ -302,7 +302,7 @@ def markdown(d: dict, load: str = "") -> list[str]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--queries", type=int, default=40, help="new goals timed per live-reservation count")
+    ap.add_argument("--queries", type=int, default=100, help="new goals timed per live-reservation count")
     ap.add_argument(
         "--live",
         default=",".join(str(n) for n in DEFAULT_LIVE),
