@@ -36,7 +36,7 @@ from planner.reference.held import HeldReference, rest_boundaries
 from traffic.envelope import Envelope, park_envelope, point_envelope
 from traffic.geometry import capsule_gap, stray_bound
 from traffic.index import ReservationIndex, track_boxes, widen
-from traffic.keepouts import Keepout, mover_clearance, static_keepouts
+from traffic.keepouts import Keepout, may_reduce, mover_clearance, static_keepouts, static_radius
 from traffic.outcome import Resolution, ScheduleOutcome, ScheduleStatus, WaitReason
 from traffic.reservations import (
     DEFAULT_FOOTPRINT_RADIUS,
@@ -55,11 +55,11 @@ from traffic.reservations import (
 )
 from traffic.resolve import (
     SEARCH_SLACK,
+    RunSearch,
     certify,
     clear_of_start,
     direct_conflicts,
     hold_at_start,
-    search,
     timed,
 )
 
@@ -330,9 +330,13 @@ class TrafficSchedule:
         tolerance ``rest_tol`` [m] (a goal that parks its cart within it, :meth:`TrafficSettings.rest_radius`;
         None: the moving margin), a motion's final pose by the radius it keeps once parked there
         (:attr:`Reservation.rest_radius`), every other held capsule as reserved."""
+        skip = set(self.overlapping(robot, start, t)) if start is not None else set()
+        return self._occupants(robot, pose, skip, rest_tol)
+
+    def _occupants(self, robot: str, pose, skip: Collection[str], rest_tol: float | None = None) -> list[str]:
+        """:meth:`occupants`, the robots ``skip`` left out."""
         me = np.array([[pose[0], pose[1]], [pose[0], pose[1]]], dtype=float)
         mine = self.settings.base_radius if rest_tol is None else self.settings.rest_radius(rest_tol)
-        skip = set(self.overlapping(robot, start, t)) if start is not None else set()
         candidates = self._near_disc(robot, pose, self.settings.base_radius, -math.inf)
         held = []
         for name in candidates:
@@ -383,19 +387,29 @@ class TrafficSchedule:
         spot a cart has since left reduces nothing."""
         r_move = mover_clearance(self.settings.base_radius, self.settings.dt, limits)
         k = self.grid.index(t0)
+        items = [(name, tr) for name, tr in self.others(robot, among) if name not in skip]
+        if not items:
+            return []
+        # which held capsules a pose is near enough to reduce (static_radius on those only): head, tail
+        ends = np.array([[tr.head, tr.tail] for _, tr in items]).reshape(-1, 2, 2)
+        radii = np.array([[tr.head_radius, tr.tail_radius] for _, tr in items]).ravel()
+        near = may_reduce(ends, radii, r_move, poses).reshape(-1, 2)
         out = []
-        for name, tr in self.others(robot, among):
-            if name in skip:
+        for (name, tr), (near_head, near_tail) in zip(items, near.tolist(), strict=True):
+            if not (near_head or near_tail):
+                out.append((name, tr))
                 continue
             if tr.is_static:  # one capsule held at every time: one radius
-                rad = static_keepouts(name, tr.head, tr.head_radius, r_move, poses)[1]
+                rad = static_radius(tr.head, tr.head_radius, r_move, poses)
                 if rad < tr.head_radius:
                     tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, rad, rad)
             else:
                 head_r = tr.head_radius
-                if k < tr.k0:  # the head is still held from t0 on
-                    head_r = static_keepouts(name, tr.head, tr.head_radius, r_move, poses)[1]
-                tail_r = static_keepouts(name, tr.tail, tr.tail_radius, r_move, poses)[1]
+                if k < tr.k0 and near_head:  # the head is still held from t0 on
+                    head_r = static_radius(tr.head, tr.head_radius, r_move, poses)
+                tail_r = tr.tail_radius
+                if near_tail:
+                    tail_r = static_radius(tr.tail, tr.tail_radius, r_move, poses)
                 if head_r < tr.head_radius or tail_r < tr.tail_radius:
                     tr = Track(tr.k0, tr.segs, tr.radius, tr.head, tr.tail, head_r, tail_r)
             out.append((name, tr))
@@ -481,7 +495,8 @@ class TrafficSchedule:
         """
         st = self.settings
         base_duration = float(ref.duration)
-        occupied = self.occupants(robot, ref.goal, t0, ref.start, rest_tol)
+        near = self.overlapping(robot, ref.start, t0)  # already on the start footprint
+        occupied = self._occupants(robot, ref.goal, set(near), rest_tol)
         if occupied:
             detail = f"the goal lies in the footprint of {', '.join(occupied)}"
             return ScheduleOutcome(
@@ -493,10 +508,10 @@ class TrafficSchedule:
                 base_duration=base_duration,
             )
         # motions already on the start footprint: held at the start until they left it (clear_of_start)
-        near = self.overlapping(robot, ref.start, t0)
         moving = {r for r in near if self._res[r].kind == ReservationKind.MOTION}
         skip = set(near) - moving
-        others = self._path_tracks(robot, ref, ref, t0, skip)
+        track = reference_track(ref, t0, self.grid, st.base_radius)
+        others = self._path_tracks(robot, ref, ref, t0, skip, track)
         on_start = [o for o in others if o[0] in moving]
         t_go, never = clear_of_start(ref, t0, on_start, self.grid, st.base_radius)
         others, wait = [o for o in others if o[0] not in never], t_go - t0  # [s] held at the start
@@ -504,15 +519,17 @@ class TrafficSchedule:
         tried_replans = 0
         cur = ref
         while True:
-            track, direct = certify(cur, t_go, others, self.grid, st.base_radius)
+            same = cur is ref and t_go == t0  # the track built above
+            track, direct = certify(cur, t_go, others, self.grid, st.base_radius, track if same else None)
             if not direct:
                 held = hold_at_start(cur, [0.0] * (len(rest_boundaries(cur)) - 1), None, wait)
                 res = Resolution.REPLAN if tried_replans else Resolution.HOLD if wait > 0 else Resolution.NONE
                 return self._ok(robot, goal_id, held, t0, res, base_duration, tried_replans, rest_tol)
             blockers.extend(b for b, _, _ in direct if b not in blockers)
-            for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, (1.0, *st.slow_factors))):
-                horizon = max(st.horizon - wait, 0.0)
-                timing = search(cur, t_go, others, self.grid, st.base_radius, horizon, factors)
+            slow = (1.0, *st.slow_factors)
+            runs = RunSearch(cur, t_go, others, self.grid, st.base_radius, max(st.horizon - wait, 0.0), slow)
+            for stage, factors in ((Resolution.HOLD, (1.0,)), (Resolution.SLOW, slow)):
+                timing = runs.timing(factors)  # the second stage reuses what the first one tested
                 if timing is None:
                     continue
                 held = timed(cur, timing)
@@ -541,15 +558,19 @@ class TrafficSchedule:
             detail=f"no conflict-free timing within {st.horizon:g} s (blocked by {names})",
         )
 
-    def _path_tracks(self, robot: str, ref, path, t0: float, skip: set[str]) -> list[tuple[str, Track]]:
+    def _path_tracks(
+        self, robot: str, ref, path, t0: float, skip: set[str], track: Track | None = None
+    ) -> list[tuple[str, Track]]:
         """:meth:`certified_tracks` (for ``ref``'s poses and limits) of the robots ``path`` may meet from
         ``t0`` [s] on at any timing: the index is asked for the boxes of its track widened to hold every
         capsule :func:`traffic.resolve.search` and the certificate give it (a capsule of radius
-        base + stray + SEARCH_SLACK about a chord whose ends lie within stray of one chunk's chords)."""
+        base + stray + SEARCH_SLACK about a chord whose ends lie within stray of one chunk's chords);
+        ``track``: ``path``'s track from ``t0`` when the caller has built it."""
         if not any(name != robot for name in self._res):  # nothing to ask for (an empty floor)
             return []
         k = self.grid.index(t0)
-        track = reference_track(path, t0, self.grid, self.settings.base_radius)
+        if track is None:
+            track = reference_track(path, t0, self.grid, self.settings.base_radius)
         lim = path.limits
         extra = stray_bound(self.grid.dt, lim.v_max, lim.a_max, lim.omega_max) + SEARCH_SLACK
         among = self.near(robot, (track,), k, extra, timed=False)
