@@ -16,7 +16,8 @@ An installed package: the tests and the bench scripts (run as ``python -m bench.
 - :mod:`.service` (import it explicitly): ``refcart serve`` on a free port, :class:`~.service.Service`;
 - :mod:`.floor` (import it explicitly): :func:`~.floor.clear_goal`, a goal clear of the other carts;
 - :mod:`.up` (import it explicitly): :func:`~.up.running_up`, ``refcart up`` watched over Zenoh and REST;
-- :mod:`.tracks` (import it explicitly): :func:`~.tracks.least_distance` between recorded tracks;
+- :mod:`.tracks` (import it explicitly): :func:`~.tracks.least_distance` and :func:`~.tracks.close_episodes`
+  between recorded tracks, :class:`~.tracks.TrackRecorder` (poses and command stamps, batches decoded);
 - :mod:`.jobs` (import it explicitly): module-level worker jobs for pool tests;
 - :mod:`.imports` (import it explicitly): the repository's import graph and its cycles.
 

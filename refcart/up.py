@@ -5,8 +5,9 @@ its whole life; it starts, each connecting to that endpoint as a client:
 
 - the REST service (``refcart serve``) on ``--host``:``--port`` (default 127.0.0.1:8000),
 - one tracker (``refcart tracker``),
-- ``--carts N`` simulated carts ``cart1..cartN`` (``refcart sim --robots N``; cart *i* starts at
-  x = 0 m, y = (i − 1) m, θ = 0, heading +x),
+- ``--carts N`` simulated carts ``cart1..cartN`` (``refcart sim``; cart *i* starts at x = 0 m,
+  y = (i − 1) m, θ = 0, heading +x, or with ``--stations FILE`` at a station of that floor,
+  :func:`refcart.stations.start_stations`, on the file's map unless ``--map`` names another),
 
 waits until the service is ready and the carts are online, then prints the URL, the token
 (``REFCART_TOKEN`` or a generated one) and a ``curl`` line that parks a cart.
@@ -80,6 +81,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--db", default=None, help="SQLite goal log (default var/up-<port>/refcart.sqlite3)")
     p.add_argument("--map", default=None, help="initial planning map (JSON or ROS YAML)")
+    p.add_argument(
+        "--stations",
+        default=None,
+        metavar="FILE",
+        help="a floor's stations file (refcart.stations): the carts start at its stations, spread over "
+        "the floor, and its map is the planning map unless --map is given",
+    )
     p.add_argument("--open-reads", action="store_true", help="serve read routes without the token")
     p.add_argument("--quiet-children", action="store_true", help="send the children's logs to var/up-<port>/")
     p.add_argument(
@@ -212,9 +220,27 @@ def _print_zenoh(args: argparse.Namespace, creds: object | None) -> None:
     print(f"    {line}")
 
 
+def _sim_argv(args: argparse.Namespace) -> tuple[list[str], str]:
+    """The ``refcart sim`` arguments of the carts (without the Zenoh ones) and where they start, for the
+    printed summary; reads ``--stations`` (raises StationsInvalid) and sets ``args.map`` from it."""
+    if args.stations is None:
+        return ["sim", "--robots", str(args.carts)], "cart i starts at x=0 m, y=i-1 m, theta=0"
+    from refcart.stations import load_stations, start_stations
+
+    floor = load_stations(args.stations)
+    starts = start_stations(floor.stations, args.carts)
+    if args.map is None and floor.map_path is not None:
+        args.map = str(floor.map_path)
+    argv = ["sim"]
+    for i, st in enumerate(starts):
+        argv += ["--robot", f"cart{i + 1}", "--pose=" + ",".join(repr(v) for v in st.pose)]
+    return argv, f"cart i starts at a station of {args.stations} ({starts[0].name} first)"
+
+
 def run(args: argparse.Namespace) -> int:
     from session import acl, zconf
 
+    sim_argv, starts = _sim_argv(args)  # a bad stations file is refused before anything starts
     token = os.environ.get("REFCART_TOKEN") or secrets.token_urlsafe(24)
     base = f"http://{args.host}:{args.port}"
     state_dir = Path("var") / f"up-{args.port}"
@@ -256,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
         children.start("tracker", tracker, env_of("tracker"))
         from session.zsecrets import UP_SIM_ID  # the batch sender its ``sim`` user is granted
 
-        children.start("sim", ["sim", "--robots", str(args.carts), "--id", UP_SIM_ID, *zargs], env_of("sim"))
+        children.start("sim", [*sim_argv, "--id", UP_SIM_ID, *zargs], env_of("sim"))
 
         deadline = time.monotonic() + READY_TIMEOUT
         ready = False
@@ -293,7 +319,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  dashboard: {base}/#token={token}")  # a fragment never reaches the server or its log
         print(f"  API docs:  {base}/docs")
         print(f"  token:     {token}")
-        print(f"  carts:     {carts} (cart i starts at x=0 m, y=i-1 m, theta=0)")
+        print(f"  carts:     {carts} ({starts})")
         _print_zenoh(args, creds)
         print("  park cart1:")
         print(

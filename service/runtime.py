@@ -95,7 +95,8 @@ class Runtime:
         )
         self._map_lock = asyncio.Lock()  # one map upload at a time
         schedule = TrafficSchedule(None, origin=math.floor(time.time()))  # the live traffic schedule
-        self.planner: Planner = KeepoutPlanner(pool, schedule)  # plans around the idle carts
+        # plans around the idle carts (with the traffic schedule off, each goal is planned alone)
+        self.planner: Planner = KeepoutPlanner(pool, schedule) if settings.traffic else pool
         self.traffic = Traffic(schedule, self.store, self.link, self.planner, self.maps, settings)
         self.owners = GoalOwners(self.link, self.store)
         self.metrics = Metrics(self._metric_source)

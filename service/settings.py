@@ -62,6 +62,10 @@ class Settings(BaseSettings):
     zenoh_config: Path | None = None
     zenoh_mode: str | None = Field(None, pattern="^(peer|client|router)$")
 
+    # traffic: False runs with no coordination (every goal planned alone and sent as planned, nothing
+    # reserved, no GOAL_OCCUPIED, no wait: carts may collide); the baseline of bench/lifelong.py
+    traffic: bool = Field(True, description="coordinate the carts through the traffic schedule")
+
     # planning
     plan_workers: int = Field(2, ge=1, le=32)
     plan_time_budget: float = Field(2.0, gt=0.0, le=60.0)  # [s] OMPL solve budget per goal

@@ -25,6 +25,11 @@ of its path, with no end, until the tracker speaks again or the goal ends (check
 goal ends, what is left of its reservation is replaced in one step (no
 gap): succeeded by the cart's footprint where it stands, canceled/preempted/failed by the hull of where
 it may still brake.
+
+With ``Settings.traffic`` False there is no coordination: :meth:`Traffic.admit` accepts every goal as
+planned and reserves nothing for it, and holds re-time nothing (the idle carts' reservations still follow
+their poses, for ``GET /v1/traffic``).  Carts may then collide; it is the baseline the lifelong benchmark
+measures the schedule against.
 """
 
 from __future__ import annotations
@@ -136,6 +141,7 @@ class Traffic:
         self._goals: dict[str, tuple[CheckedGoal, Plan]] = {}  # active goal id -> the same
         self.retimed = 0  # goals re-timed (made to wait) because a held cart's reservation met theirs
         self.revs: dict[str, int] = {}  # active goal id -> revision of its reference last published
+        self.enabled = settings.traffic  # False: no coordination (see the module docstring)
 
     # ------------------------------------------------------------------------------ reservations
     def note_pose(self, robot: str, pose: dict[str, Any]) -> None:
@@ -169,6 +175,8 @@ class Traffic:
         (:meth:`HeldCarts.silent`): each reserves the rest of its path with no end until the tracker speaks
         again, and the goals it now meets are re-timed with ``retime`` (None: only the reservation is put;
         the goals waiting are rescheduled around it)."""
+        if not self.enabled:
+            return
         now = time.time()
         if len(self.held.last_heard) > len(self.schedule):
             self.held.prune({r.robot for r in self.schedule})
@@ -248,8 +256,11 @@ class Traffic:
         """Schedule a planned goal now; OK reserves the outcome as timed (no change of the schedule in
         between, :meth:`_timed`), WAIT reserves nothing.
 
-        Raises GoalOccupied (409) when the final pose lies in another cart's held footprint.
+        Raises GoalOccupied (409) when the final pose lies in another cart's held footprint.  With the
+        schedule off (:attr:`enabled` False) every goal is OK as planned and nothing is reserved.
         """
+        if not self.enabled:
+            return Admission(False, plan, time.time(), None)
         self.sync_robots()
         self.hold_silent()  # a cart whose tracker went silent is held before anything is scheduled by it
         sched = self.schedule
@@ -425,6 +436,8 @@ class Traffic:
         """Check that the held carts' reports still come (:meth:`HeldCarts.expire`) and that the carts
         driving a path are still reported (:meth:`hold_silent`); a hold that ends, starts or is refreshed
         re-times the goals its reservation meets with ``retime``."""
+        if not self.enabled:
+            return
         for robot in list(self.held.holds):
             res = self.held.expire(robot, time.time())
             if res is not None:
@@ -434,6 +447,8 @@ class Traffic:
     def note_telemetry(self, robot: str, data: dict[str, Any], retime: Retime) -> None:
         """A trusted telemetry: a hold (or its end) replaces the robot's reservation (traffic.held)
         and the goals that would now meet it are made to wait by ``retime`` (then rescheduled)."""
+        if not self.enabled:
+            return
         self.held.grid, self.held.base = self.schedule.grid, self.schedule.settings.base_radius
         try:
             res = self.held.note(robot, data, self.schedule.get(robot), time.time())

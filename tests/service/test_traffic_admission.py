@@ -4,6 +4,7 @@
 - the four-cart crossing posted at once: every goal accepted, the references sent to the trackers (with
   their absolute t0) keep every pair of reference carts apart (dense sampling), GET /v1/traffic lists them;
 - a goal inside another cart's footprint: 409 GOAL_OCCUPIED naming the cart, nothing recorded or sent;
+- with the schedule off (``traffic=False``) goals go as planned alone, nothing reserved, no 409;
 - a goal that cannot be scheduled within the horizon waits (state ``waiting``, reason TRAFFIC), visible in
   /v1/traffic; cancel and preempt work in that state; it is published once the blocking goal ends.
 """
@@ -150,6 +151,26 @@ def test_goal_inside_another_cart_is_a_409_naming_it(tmp_path):
         assert r.json()["code"] == "GOAL_OCCUPIED" and "cart2" in r.json()["detail"]
         assert app.client.get("/v1/goals", headers=AUTH).json()["total"] == 0 and app.references() == {}
         assert app.post("cart1", (1.5, -0.5, 0.0)).status_code == 202  # positive control: a free goal
+
+
+def test_traffic_off_sends_every_goal_as_planned_and_reserves_nothing(tmp_path):
+    """``traffic=False`` (``REFCART_TRAFFIC=false``, the lifelong benchmark's no-coordination baseline): the
+    crossing goes as planned alone (no delay, references that collide), a goal on another cart is taken,
+    and no motion is reserved; the same crossing through the schedule is the first test of this module."""
+    with in_process(tmp_path, traffic=False) as app:
+        ids = {}
+        for robot, goal in GOALS.items():
+            r = app.post(robot, goal)
+            assert r.status_code == 202, r.text
+            ids[robot] = r.json()["id"]
+        refs = app.references()
+        assert set(refs) == set(ids.values())
+        assert all(app.goal(g)["trajectory"]["delay"] in (None, 0.0) for g in ids.values())
+        assert _min_clearance(list(refs.values())) < 0.0  # nothing kept them apart
+        on_cart2 = app.post("cart1", (0.1, 1.0, 0.0))  # with the schedule: 409 GOAL_OCCUPIED (above)
+        assert on_cart2.status_code == 202, on_cart2.text
+        doc = app.client.get("/v1/traffic", headers=AUTH).json()
+        assert [r for r in doc["reservations"] if r["kind"] != "idle"] == [] and doc["waiting"] == []
 
 
 def _wait_for(pred, what: str):
