@@ -57,6 +57,8 @@ test: install system-deps ros2-venv ros2-bridge
 	$(BIN)/python -m pytest -m solo --durations=10 $(PYTEST_ARGS) || rc=$$?; \
 	exit $$rc
 
+# make bench: every benchmark of bench/run_all.py (its FULL table: bench/lifelong.py at N = 10, 25, 50, 100
+# and T = 10 min), then docs/performance.md.
 bench: install
 	$(BIN)/python -m bench.run_all
 

@@ -52,6 +52,7 @@ import json
 import math
 import os
 import random
+import shutil
 import sys
 import tempfile
 import threading
@@ -375,6 +376,8 @@ def evaluate(n: int, minutes: float, mode: str, posts: dict[str, dict], goals: l
         "least_clearance_m": round(least - 2 * RADIUS, 4) if math.isfinite(least) else None,
         "least_pair": pair, "least_at_s": round(when, 2) if math.isfinite(when) else None,
         "collisions": len(hits), "collision_episodes": hits[:20],
+        "not_succeeded": [{k: g.get(k) for k in ("id", "robot", "state", "reason", "detail")}
+                          for g in mine if g["state"] != "succeeded"][:20],
         "carts_recorded": len(span),
     }
     return row
@@ -440,6 +443,8 @@ def run_row(n: int, minutes: float, seed: int, mode: str, logs: Path, drain: flo
         tracks, cmds = rec.tracks(), rec.commands()
         bad = rec.bad
         rec.close()
+        for log in Path(tmp).glob("var/up-*/*.log"):  # the children's logs (--quiet-children), kept
+            shutil.copy(log, logs / f"{mode}-{n}" / log.name)
     row = evaluate(n, minutes, mode, dict(poster.posts), goals, statuses, tracks, cmds, t_start, t_stop,
                    t_end)
     row |= {"seed": seed, "answers": dict(poster.answers), "cpu_percent": use, "undecoded_samples": bad,

@@ -10,12 +10,14 @@ Each benchmark is a script of its own (run here as a subprocess, each writing ``
 - ``bench/accuracy.py`` RMS tracking error along planned trajectories with pose noise; final parking error;
 - ``bench/rest.py``     REST throughput against concurrency, the best at p99 < 100 ms;
 - ``bench/fleet.py``    tick time of one fleet tracker, then of two sharing the same carts.
-- ``bench/traffic.py``  the traffic scenarios (makespan, waiting, clearance, collisions), scheduling latency.
+- ``bench/traffic.py``  the traffic scenarios (makespan, waiting, clearance, collisions), scheduling latency;
+- ``bench/lifelong.py`` N = 10, 25, 50, 100 carts sent from station to station through ``refcart up`` for
+  T = 10 min each, against no coordination and one goal at a time (about 2 h 15 min on 2 cores).
 
 A benchmark that fails is reported as such (its error in results.json and in the report) and the exit
 code is 1; the others still run.  Usage::
 
-    .venv/bin/python -m bench.run_all            # everything (about 20-30 min on 2 cores)
+    .venv/bin/python -m bench.run_all            # everything (about 2.5-3 h on 2 cores, lifelong most of it)
     .venv/bin/python -m bench.run_all --quick    # smaller runs of each (a few minutes)
     .venv/bin/python -m bench.run_all --reuse    # rebuild the report from the existing bench/out/*.json
 """
@@ -49,6 +51,7 @@ FULL = {
     "rest": [],
     "fleet": [],
     "traffic": [],
+    "lifelong": ["--carts", "10,25,50,100", "--minutes", "10"],
 }
 QUICK = {
     "planner": [
@@ -68,6 +71,7 @@ QUICK = {
     "rest": ["--seconds", "1"],
     "fleet": ["--carts", "50"],
     "traffic": ["--queries", "10"],
+    "lifelong": ["--carts", "10", "--minutes", "2"],
 }
 
 
@@ -347,6 +351,11 @@ def report(results: dict, figs: dict[str, str]) -> str:
         from bench.traffic import markdown as traffic_markdown
 
         L += traffic_markdown(B["traffic"]["data"], load("traffic"))
+    L += ["## Lifelong: carts sent from station to station for T minutes", ""]
+    if not failed("lifelong"):
+        from bench.lifelong import markdown as lifelong_markdown
+
+        L += lifelong_markdown(B["lifelong"]["data"], load("lifelong"))
     return "\n".join(L) + "\n"
 
 
