@@ -125,7 +125,8 @@ class Poster(threading.Thread):
         self.answers: Counter[str] = Counter()  # "202", "409 GOAL_OCCUPIED", "unanswered"...
         self._turn = 0
 
-    def _active_ids(self) -> set[str]:
+    def active_ids(self) -> set[str]:
+        """The ids of every goal in an active state, from the goal log (paged)."""
         ids: set[str] = set()
         for state in ACTIVE:
             offset = 0
@@ -145,7 +146,7 @@ class Poster(threading.Thread):
             current = dict(self.current)
         if not current:
             return
-        active = self._active_ids()
+        active = self.active_ids()
         for robot, gid in current.items():
             if gid in active:
                 continue
@@ -431,7 +432,7 @@ def run_row(n: int, minutes: float, seed: int, mode: str, logs: Path, drain: flo
 
         def drained() -> bool:
             with contextlib.suppress(httpx.HTTPError, ValueError):
-                return not (set(poster.posts) & poster._active_ids())
+                return not (set(poster.posts) & poster.active_ids())
             return False
 
         with contextlib.suppress(AssertionError):
@@ -443,8 +444,10 @@ def run_row(n: int, minutes: float, seed: int, mode: str, logs: Path, drain: flo
         tracks, cmds = rec.tracks(), rec.commands()
         bad = rec.bad
         rec.close()
+        kept = logs / f"{mode}-{n}"
+        kept.mkdir(parents=True, exist_ok=True)
         for log in Path(tmp).glob("var/up-*/*.log"):  # the children's logs (--quiet-children), kept
-            shutil.copy(log, logs / f"{mode}-{n}" / log.name)
+            shutil.copy(log, kept / log.name)
     row = evaluate(n, minutes, mode, dict(poster.posts), goals, statuses, tracks, cmds, t_start, t_stop,
                    t_end)
     row |= {"seed": seed, "answers": dict(poster.answers), "cpu_percent": use, "undecoded_samples": bad,
@@ -528,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
     modes = args.modes.split(",")
     if any(m not in MODES for m in modes) or not all(1 <= s <= 126 for s in sizes) or args.minutes <= 0:
         ap.error(f"--modes of {MODES}, --carts in 1..126 (the floor's stations), --minutes > 0")
-    logs = args.out.parent / f"{args.out.stem}-logs"
+    logs = args.out.resolve().parent / f"{args.out.stem}-logs"
     rows = []
     report = {"carts": sizes, "minutes": args.minutes, "seed": args.seed, "modes": modes, "rows": rows,
               "started_at": time.time(), "loadavg_at_start": list(os.getloadavg())}
