@@ -452,7 +452,7 @@ def run_row(n: int, minutes: float, seed: int, mode: str, logs: Path, drain: flo
                    t_end)
     row |= {"seed": seed, "answers": dict(poster.answers), "cpu_percent": use, "undecoded_samples": bad,
             "deadlocks": _deadlock_counters(traffic), "loadavg": list(os.getloadavg()),
-            "drain_s": round(t_end - t_stop, 1)}
+            "drain_s": round(t_end - t_stop, 1), "t_start": t_start}  # [s UNIX] episodes' t count from it
     row["invariants"] = invariants(row)
     row["ok"] = all(row["invariants"].values())
     return row
