@@ -25,7 +25,7 @@ Per row:
   commanded is counted apart;
 - waiting share: the goals' time spent waiting (``waited``, in state ``waiting``, plus ``delay``, the
   holds and slower runs written into the reference) over their time from POST to their end;
-- yields: goals in the log with the reason ``YIELD`` (0 until idle carts make way);
+- yields: goals in the log the service gave idle carts to make way (``yield_for`` set, reason ``YIELD``);
 - deadlocks detected and resolved: counters of ``GET /v1/traffic`` whose name holds ``deadlock``, or
   ``null`` when the service has none (then say so); the longest any goal stayed unfinished (from its
   POST to its end, or to the end of the drain);
@@ -371,7 +371,7 @@ def evaluate(n: int, minutes: float, mode: str, posts: dict[str, dict], goals: l
         "plan_p99_s": round(float(np.percentile(plan_time, 99)), 3) if plan_time else None,
         "decision_s": [round(x, 3) for x in lat],
         "waiting_share": round(waited / goal_time, 4) if goal_time > 0 else None,
-        "yields": sum(1 for g in goals if g.get("reason") == "YIELD"),
+        "yields": sum(1 for g in goals if g.get("yield_for") or g.get("reason") == "YIELD"),
         "longest_unfinished_s": round(max(unfinished), 1) if unfinished else None,
         "active_after_drain": active_left,
         "least_clearance_m": round(least - 2 * RADIUS, 4) if math.isfinite(least) else None,
