@@ -55,6 +55,9 @@ RANDOM_SEED = 11
 BRISK = {"v_max": 0.8, "a_max": 0.8, "omega_max": 1.6}
 POST_P1_X = 23.0  # [m] p1's goal is posted once f1 passes this
 FREEZE_X = 23.8  # [m] f1 is frozen once its pose passes this: 0.4 m before p1's crossing
+#: f1 drives slowly, so that p1's POST (a plan on a loaded machine) answers before f1 is past FREEZE_X:
+#: 0.8 m at 0.3 m/s is 2.7 s, and f1 frozen up to 0.3 m past p1's crossing still stands on p1's path
+F1_LIMITS = {"v_max": 0.3}
 
 
 def _wall(x0, y0, x1, y1) -> dict:
@@ -286,16 +289,17 @@ def run_frozen(floor: Floor) -> dict:
     frozen = floor.sim("sim-frozen", FROZEN)
     floor.sim("sim-passers", PASSERS)
     t0 = time.time()
-    gf = floor.post("f1", (29.5, 2.0, 0.0))
+    gf = floor.post("f1", (29.5, 2.0, 0.0), limits=F1_LIMITS)
     try:
         wait_until(lambda: (floor.last_x("f1") or 0.0) >= POST_P1_X, 60.0, interval=0.02, message="f1 moving")
         g1 = floor.post("p1", (24.2, 3.7, math.pi / 2))  # too late to cross before f1: held until it passed
-        tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.05}).json()  # first plan
         wait_until(
             lambda: (floor.last_x("f1") or 0.0) >= FREEZE_X, 60.0, interval=0.02, message="f1 mid-path"
         )
         frozen.signal(signal.SIGSTOP)
         t_frozen = time.time()
+        # p1's first plan: a re-timing in place since keeps its path, so its distance to f1 is the same
+        tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.05}).json()
         def f1_region():
             reservations = floor.http.get("/v1/traffic").json()["reservations"]
             return next((r for r in reservations if r["robot"] == "f1" and r["kind"] == "region"), None)
