@@ -49,10 +49,12 @@ from service.planning import Planner, PlanPool
 from service.robots.transport import Link, Transport
 from service.settings import Settings
 from service.traffic.admission import Traffic
+from service.traffic.deadlock import Deadlocks
 from service.traffic.keepouts import KeepoutPlanner
 from service.traffic.yielding import Yielding
 from session import zconf
 from traffic.schedule import TrafficSchedule
+from traffic.waitfor import WaitForGraph
 
 log = logging.getLogger("refcart.service")
 
@@ -96,7 +98,11 @@ class Runtime:
         self._map_lock = asyncio.Lock()  # one map upload at a time
         schedule = TrafficSchedule(None, origin=math.floor(time.time()))  # the live traffic schedule
         self.planner: Planner = KeepoutPlanner(pool, schedule)  # plans around the idle carts
-        self.traffic = Traffic(schedule, self.store, self.link, self.planner, self.maps, settings)
+        # the wait-for graph of the waiting goals: its cycles (deadlocks) are resolved by the retry
+        self.deadlocks = Deadlocks(WaitForGraph(), self.planner, self.maps, settings)
+        self.traffic = Traffic(schedule, self.store, self.link, self.planner, self.maps, settings,
+                               waits=self.deadlocks)
+        self.deadlocks.on_cycle(self.traffic.changed)
         self.owners = GoalOwners(self.link, self.store)
         self.metrics = Metrics(self._metric_source)
         locks = RobotLocks()
@@ -107,7 +113,7 @@ class Runtime:
         self.yielding = Yielding(lambda: self.traffic.schedule, self.store, self.link, self.planner,
                                  self.maps, settings, locks)
         self.goals = GoalPipeline(self.store, self.link, self.planner, self.maps, self.traffic, self.metrics,
-                                  settings, locks, self.delivery, self.yielding)
+                                  settings, locks, self.delivery, self.yielding, deadlocks=self.deadlocks)
         # goals active at the last stop: adopted, settled or aborted by the trackers' word
         self.events = LiveEvents(self.store, self.owners, self.goals, self.traffic, self.hub, settings,
                                  self.delivery)
@@ -227,6 +233,8 @@ class Runtime:
         if prog is not None:
             out["progress"] = prog
         out["cancel_pending"] = self.delivery.cancel_pending(out["id"])
+        w = self.traffic.waiting.get(out["id"]) if out["state"] == GoalState.WAITING.value else None
+        out["waiting_for"] = None if w is None else list(w.blocking)
         return GoalOut.model_validate(out)
 
     def _row(self, goal_id: str) -> dict[str, Any]:

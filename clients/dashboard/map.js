@@ -42,11 +42,20 @@ function drawTraffic(g) { // the other carts' reservations: where their referenc
   S.drawnTraffic.moving = moving;
 }
 function drawWaiting(g) { // a cart whose goal waits for traffic: a dashed ring and what it waits for
-  const drawn = [];
+  const drawn = [], edges = [];
+  const cycles = ((S.traffic.waitfor || {}).cycles || []).flatMap((c) => c.members || []);
   for (const w of S.traffic.waiting) {
     const r = S.robots.get(w.robot);
     if (!r || !r.pose) continue;
     const [px, py] = toScreen(r.pose[0], r.pose[1]);
+    for (const b of w.blocking || []) { // the wait-for edge: an arrow-less dotted line to the blocker (red: a deadlock)
+      const o = S.robots.get(b);
+      if (!o || !o.pose) continue;
+      const [qx, qy] = toScreen(o.pose[0], o.pose[1]);
+      g.save(); g.strokeStyle = cycles.includes(w.robot) ? "#c0392b" : "#d08c00"; g.lineWidth = 1.5;
+      g.setLineDash([2, 4]); g.beginPath(); g.moveTo(px, py); g.lineTo(qx, qy); g.stroke(); g.restore();
+      edges.push(`${w.robot}>${b}`);
+    }
     g.save(); g.strokeStyle = "#d08c00"; g.lineWidth = 2.5; g.setLineDash([6, 4]);
     g.beginPath(); g.arc(px, py, Math.max(14, 0.45 * S.view.scale), 0, 2 * Math.PI); g.stroke();
     g.fillStyle = "#8a5a00"; g.font = "bold 12px system-ui";
@@ -56,6 +65,7 @@ function drawWaiting(g) { // a cart whose goal waits for traffic: a dashed ring 
     drawn.push(w.robot);
   }
   S.drawnTraffic.waiting = drawn;
+  S.drawnTraffic.edges = edges;
 }
 export function drawMap() {
   if (!S.view) fitView();

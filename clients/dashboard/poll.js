@@ -126,6 +126,7 @@ export async function pollTraffic() {
     const t = await api("GET", "/v1/traffic");
     const now = Date.now() / 1000;
     S.traffic = { reservations: Array.isArray(t.reservations) ? t.reservations : [],
-      waiting: Array.isArray(t.waiting) ? t.waiting : [], offset: finite(t.time) ? t.time - now : 0 };
+      waiting: Array.isArray(t.waiting) ? t.waiting : [], offset: finite(t.time) ? t.time - now : 0,
+      waitfor: t.waitfor && typeof t.waitfor === "object" ? t.waitfor : null };
   } catch (e) { apiFailed(e); }
 }

@@ -15,9 +15,9 @@ export const S = {
   live: new Map(), // id -> last telemetry {t, pose, reference, error, cmd, state, goal_id, progress}
   history: new Map(), // id -> [{t, ex, ey, eth, v, w}]
   goals: [],
-  traffic: { reservations: [], waiting: [], offset: 0 }, // GET /v1/traffic; offset [s] service - page clock
+  traffic: { reservations: [], waiting: [], offset: 0, waitfor: null }, // GET /v1/traffic; offset [s] service - page clock
   showTraffic: true,
-  drawnTraffic: { reservations: [], moving: [], waiting: [] }, // robots drawn at the last frame (tests)
+  drawnTraffic: { reservations: [], moving: [], waiting: [], edges: [] }, // robots drawn at the last frame (tests)
   trajectories: new Map(), // goal id -> {x, y, v, cusps} | "pending" | "none"
   selected: null,
   fleet: "", // ids of the robots listed, to refit the view when they change

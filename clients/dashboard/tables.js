@@ -24,7 +24,8 @@ export function renderRobots() {
       el("td", { class: "num pose-theta" }, fmt(p[2], 3)),
       el("td", {}, waitingOf(id)
         ? el("span", { class: "state", dataset: { state: "waiting" }, title: waitingOf(id).detail || "" },
-          `${shortId(waitingOf(id).goal_id)} waiting`)
+          `${shortId(waitingOf(id).goal_id)} waiting${(waitingOf(id).blocking || []).length
+            ? " for " + waitingOf(id).blocking.join(", ") : ""}`)
         : r.current_goal ? `${shortId(r.current_goal)} ${r.goal_state || ""}` : "–"));
   });
   tb.replaceChildren(...rows);

@@ -78,6 +78,11 @@ def _float(value: Any, default: float | None = None) -> float | None:
     return out if math.isfinite(out) else default
 
 
+def _names(v: Any) -> tuple[str, ...] | None:
+    """A list of robot ids, or None."""
+    return tuple(str(x) for x in v) if isinstance(v, list) else None
+
+
 def _triple(value: Any) -> tuple[float, float, float] | None:
     if isinstance(value, dict):
         value = [value.get("x"), value.get("y"), value.get("theta")]
@@ -132,6 +137,8 @@ class Goal:
     cancel_pending: bool = False
     #: a YIELD goal (an idle cart sent aside out of another goal's way, or back): the goal it makes way for
     yield_for: str | None = None
+    #: a goal waiting for traffic: the robots whose reservations it waits for (None otherwise)
+    waiting_for: tuple[str, ...] | None = None
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -173,6 +180,7 @@ class Goal:
             trajectory=d.get("trajectory") if isinstance(d.get("trajectory"), dict) else None,
             cancel_pending=d.get("cancel_pending") is True,
             yield_for=d["yield_for"] if isinstance(d.get("yield_for"), str) else None,
+            waiting_for=_names(d.get("waiting_for")),
             raw=d,
         )
 

@@ -385,6 +385,9 @@ class GoalOut(BaseModel):
     yield_for: str | None = Field(
         None, description="a YIELD goal (an idle cart sent aside, or back afterwards): the id of the goal "
         "it makes way for")
+    waiting_for: list[str] | None = Field(
+        None, description="a goal waiting for traffic: the robots whose reservations it waits for (the "
+        "edges of the wait-for graph, GET /v1/traffic); None otherwise")
     cancel_pending: bool = Field(
         False, description="the service ended the goal (a cancel, a preemption, TRACKER_UNCONFIRMED) but the "
         "goal's owner has not confirmed the stop yet: its cart may still drive it, and the cancel is sent "

@@ -39,6 +39,7 @@ import logging
 import math
 import time
 import uuid
+from contextlib import AsyncExitStack
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,6 +61,7 @@ from service.robots.transport import Link
 from service.settings import Settings
 from service.traffic import standing
 from service.traffic.admission import RETRY_PERIOD, TRAFFIC, Admission, Traffic, Waiting
+from service.traffic.deadlock import Deadlocks, Resolved
 from service.traffic.yielding import Move, YieldFor, Yielding
 from wire.errors import ProtocolError
 from wire.fields import dumps
@@ -125,11 +127,14 @@ class GoalPipeline:
         Follows what is published (a goal's reference, a cancel) until a tracker confirms it.
     yielding : Yielding
         Sends the idle carts in a waiting goal's way aside (YIELD goals this pipeline submits).
+    deadlocks : Deadlocks, optional
+        The wait-for graph's cycles, resolved by the retry (None: none are).
     """
 
     def __init__(self, store: GoalStore, link: Link, planner: Planner, maps: MapStore, traffic: Traffic,
                  metrics: Metrics, settings: Settings, locks: RobotLocks, delivery: Delivery,
-                 yielding: Yielding) -> None:
+                 yielding: Yielding, deadlocks: Deadlocks | None = None) -> None:
+        self._deadlocks = deadlocks
         self._store = store
         self._link = link
         self._planner = planner
@@ -419,7 +424,7 @@ class GoalPipeline:
                 self._delivery.expect_stop(prev["id"], goal.robot, GoalState.PREEMPTED.value,
                                            preempted_by=goal_id)  # sent again
                 self._traffic.goal_ended(goal.robot, prev["id"], GoalState.PREEMPTED.value)
-        self._traffic.add_waiting(Waiting(goal_id, goal, now, adm.blocking, detail))
+        self._traffic.add_waiting(Waiting(goal_id, goal, now, adm.blocking, detail, plan=adm.plan))
         return goal_id
 
     async def _make_way(self, w: Waiting | None, plan: Plan, blocking: tuple[str, ...],
@@ -545,7 +550,10 @@ class GoalPipeline:
             if not woke and time.monotonic() - last_retry < RETRY_PERIOD:
                 continue
             last_retry = time.monotonic()
+            await self._resolve_deadlocks()  # first: a cycle's members would only be retried in vain
             for w in self._traffic.waiting_goals():
+                if self._deadlocks is not None and self._deadlocks.open_cycles(time.time()):
+                    break  # a cycle formed meanwhile: resolved first, on the next turn (the loop was woken)
                 try:
                     await self.retry(w)
                     w.stranded_since = None
@@ -568,6 +576,8 @@ class GoalPipeline:
                 self._traffic.take_waiting(w.goal_id)
                 return
             self._refresh_stand(w)
+            if w.resume_at is not None and time.time() < w.resume_at:
+                return  # its cart is stepping aside (a deadlock): planned from where it stops
             stale_after = self._settings.pose_stale_after
             start = start_pose(self._link.require(), self._store, w.goal.robot, stale_after)
             plan = await plan_goal(w.goal, start, self._planner, self._maps.ref, self._settings)
@@ -583,33 +593,101 @@ class GoalPipeline:
                 return
             if adm.waiting:
                 detail = f"waiting for traffic: {adm.detail}"
-                if detail != w.detail:
-                    w.detail, w.blocking = detail, adm.blocking
+                changed = detail != w.detail
+                self._traffic.still_waits(w, detail, adm.blocking, adm.plan)
+                if changed:
                     self._store.transition(w.goal_id, GoalState.WAITING.value, TRAFFIC, detail)
                 await self._make_way(w, plan, adm.blocking)
                 return
-            summary = adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since})
-            plan = Plan(adm.plan.start, adm.plan.reference, summary)
-            last = self._traffic.revision(w.goal_id)
-            rev = 0 if last is None else last + 1  # in place: the next revision
-            if self._revision_limit(w.goal, w.goal_id, rev):
-                return
-            try:  # on a thread: a long reference takes a while to sample and write
-                enc = await asyncio.to_thread(self.encode, w.goal, plan, adm.t0, w.goal_id, rev)
-            except errors.ServiceError as exc:  # too large for the trackers: it can never start
-                if self._traffic.take_waiting(w.goal_id) is not None:
-                    self._store.transition(w.goal_id, GoalState.FAILED.value, exc.code, exc.detail)
-                    self._traffic.goal_ended(w.goal.robot, w.goal_id, GoalState.FAILED.value)
-                return
-            if not self._store.start_waiting(w.goal_id, enc.text, plan.summary.model_dump(mode="json"),
-                                             adm.t0):  # no longer waiting in the log (canceled): never sent
-                self._traffic.take_waiting(w.goal_id)
-                self._traffic.unreserve(w.goal.robot, plan.start)
-                return
+            await self._start_waiting(w, adm)
+
+    async def _start_waiting(self, w: Waiting, adm: Admission) -> None:
+        """Publish a waiting goal its admission ``adm`` scheduled (reserved), under its own id (the revision
+        after its standing one when it waited in place); under the robot's lock."""
+        summary = adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since})
+        plan = Plan(adm.plan.start, adm.plan.reference, summary)
+        last = self._traffic.revision(w.goal_id)
+        rev = 0 if last is None else last + 1  # in place: the next revision
+        if self._revision_limit(w.goal, w.goal_id, rev):
+            return
+        try:  # on a thread: a long reference takes a while to sample and write
+            enc = await asyncio.to_thread(self.encode, w.goal, plan, adm.t0, w.goal_id, rev)
+        except errors.ServiceError as exc:  # too large for the trackers: it can never start
+            if self._traffic.take_waiting(w.goal_id) is not None:
+                self._store.transition(w.goal_id, GoalState.FAILED.value, exc.code, exc.detail)
+                self._traffic.goal_ended(w.goal.robot, w.goal_id, GoalState.FAILED.value)
+            return
+        if not self._store.start_waiting(w.goal_id, enc.text, plan.summary.model_dump(mode="json"),
+                                         adm.t0):  # no longer waiting in the log (canceled): never sent
             self._traffic.take_waiting(w.goal_id)
-            self._traffic.published(w.goal_id, rev)
-            self._traffic.named(w.goal.robot, w.goal_id)
-            await self.publish(Recorded(w.goal_id, w.goal.robot, enc.payload, adm.t0, None))
+            self._traffic.unreserve(w.goal.robot, plan.start)
+            return
+        self._traffic.take_waiting(w.goal_id)
+        self._traffic.published(w.goal_id, rev)
+        self._traffic.named(w.goal.robot, w.goal_id)
+        await self.publish(Recorded(w.goal_id, w.goal.robot, enc.payload, adm.t0, None))
+
+    # ------------------------------------------------------------------------------------- deadlocks
+
+    async def _resolve_deadlocks(self) -> None:
+        """Resolve the deadlocks of the wait-for graph that are due (:meth:`Deadlocks.resolve`), under
+        their members' locks (taken in order of robot id): one member steps aside, one goes first."""
+        if self._deadlocks is None:
+            return
+        for c in self._deadlocks.open_cycles(time.time()):
+            try:
+                async with AsyncExitStack() as stack:
+                    for robot in sorted(c.members):
+                        await stack.enter_async_context(self._lock(robot))
+                    waiting = {w.goal.robot: w for w in self._traffic.waiting_goals()}
+                    res = await self._deadlocks.resolve(c, waiting, self._traffic.schedule, self._pose)
+                    if res is not None:
+                        await self._apply_resolution(res, waiting)
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - a failed resolution is tried again
+                log.warning("deadlock %s not resolved: %s", "/".join(c.members), exc)
+            self._traffic.changed()
+
+    def _pose(self, robot: str) -> tuple[float, float, float]:
+        return start_pose(self._link.require(), self._store, robot, self._settings.pose_stale_after)
+
+    async def _apply_resolution(self, res: Resolved, waiting: dict[str, Waiting]) -> None:
+        """Publish a resolved deadlock: the step aside (a revision of the stepping member's goal, which
+        keeps waiting and is retried once its run ends), then the first member's goal, which is timed
+        behind it and so is published only when the step aside was sent."""
+        ws, wf = waiting[res.cycle.aside or ""], waiting[res.cycle.first or ""]
+        if self._send_aside(ws, wf, res) and self._traffic.is_waiting(wf.goal_id):
+            await self._start_waiting(wf, Admission(False, res.first_plan, res.t0, None))
+        else:
+            self._traffic.unreserve(wf.goal.robot, res.first_plan.start)
+
+    def _send_aside(self, ws: Waiting, wf: Waiting, res: Resolved) -> bool:
+        """Publish ``ws``'s step aside for ``wf`` as the next revision of its goal, which stays
+        ``waiting``; False (its reservation released where it stands) when it cannot be sent."""
+        last = self._traffic.revision(ws.goal_id)
+        rev = 0 if last is None else last + 1
+        if self._revision_limit(ws.goal, ws.goal_id, rev):
+            return False
+        doc = res.aside_plan.reference.to_json(dt=standing.STAND_JSON_DT)
+        doc["traffic"] = {"standing": True, "hold": standing.STAND_HOLD, "aside_for": wf.goal_id}
+        cycle = " -> ".join((*res.cycle.members, res.cycle.members[0]))
+        detail = (f"waiting for traffic: stepping aside for goal {wf.goal_id} of {wf.goal.robot} "
+                  f"(deadlock {cycle})")
+        try:
+            payload = reference_payload(ws.goal, ws.goal_id, res.t0, doc, rev)
+            if self._store.transition(ws.goal_id, GoalState.WAITING.value, TRAFFIC, detail) is None:
+                raise errors.GoalNotActive(f"goal {ws.goal_id} ended")
+            self._link.require().send_reference(ws.goal.robot, payload)
+        except Exception as exc:  # noqa: BLE001 - nothing moves: both goals wait on
+            log.warning("%s's step aside for %s not sent: %s", ws.goal.robot, wf.goal.robot, exc)
+            self._traffic.unreserve(ws.goal.robot, res.aside_plan.start)
+            return False
+        self._traffic.published(ws.goal_id, rev)
+        self._traffic.named(ws.goal.robot, ws.goal_id)
+        ws.detail, ws.resume_at = detail, res.aside_end
+        ws.stand_until = res.t0 + float(res.aside_plan.reference.duration)
+        return True
 
     # ---------------------------------------------------------------------------------------- cancel
 

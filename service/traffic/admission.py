@@ -34,9 +34,9 @@ import dataclasses
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from planner.errors import PlannerError
 from planner.limits import Limits
@@ -49,6 +49,7 @@ from service.maps import MapStore
 from service.planning import Planner, Pose3
 from service.robots.transport import Link
 from service.settings import Settings
+from service.traffic import fairness
 from traffic.held import HOLD_LOOKAHEAD, HeldCarts
 from traffic.reservations import Reservation, ReservationKind
 from traffic.schedule import Keepout, ScheduleOutcome, ScheduleStatus, TrafficSchedule
@@ -92,6 +93,18 @@ class Waiting:
     detail: str = ""
     stand_until: float | None = None  # [s] end of the standing reference of a goal re-timed in place
     stranded_since: float | None = None  # [s] UNIX time its robot was first found without a fresh pose
+    plan: Plan | None = None  # its latest plan (the way its fairness keeps clear, :mod:`.fairness`)
+    resume_at: float | None = None  # [s UNIX] not retried before (its cart steps aside for a deadlock)
+
+
+class WaitObserver(Protocol):
+    """Told of every wait and its end (:class:`service.traffic.deadlock.Deadlocks`: the wait-for graph)."""
+
+    def waits(self, robot: str, goal_id: str, blocking: Sequence[str]) -> None: ...
+
+    def done(self, robot: str, goal_id: str | None = None) -> None: ...
+
+    def to_json(self) -> dict[str, Any]: ...
 
 
 #: Makes an active goal wait because a held cart's reservation met it: ``(admission, goal, goal id)``,
@@ -116,10 +129,14 @@ class Traffic:
         The current planning map.
     settings : Settings
         What a replan's request is built from (:func:`service.goals.plan.plan_request`).
+    waits : WaitObserver, optional
+        Told of every wait, its blockers and its end: the wait-for graph
+        (:class:`~service.traffic.deadlock.Deadlocks`); None keeps none.
     """
 
     def __init__(self, schedule: TrafficSchedule, store: GoalStore, link: Link, planner: Planner,
-                 maps: MapStore, settings: Settings) -> None:
+                 maps: MapStore, settings: Settings, waits: WaitObserver | None = None) -> None:
+        self.waits = waits
         self.schedule = schedule
         self._store = store
         self._link = link
@@ -235,7 +252,8 @@ class Traffic:
 
     def forget(self, goal_id: str | None) -> None:
         """Drop a goal from the waiting list (canceled, preempted, aborted)."""
-        if goal_id is not None and self.waiting.pop(goal_id, None) is not None:
+        if goal_id is not None and (w := self.waiting.pop(goal_id, None)) is not None:
+            self._ended_wait(w)
             self.changed()
 
     def changed(self) -> None:
@@ -277,6 +295,9 @@ class Traffic:
                                       out.blocking)
         if out.status == ScheduleStatus.WAIT:
             return Admission(True, plan, t0, out, out.detail, out.blocking)
+        behind = fairness.behind(goal, out.reservation, self.waiting.values(), sched, t0)
+        if behind is not None:
+            return Admission(True, plan, t0, None, fairness.detail(behind, t0), (behind.goal.robot,))
         sched.commit(out)
         summary = plan.summary.model_copy(
             update={"duration": float(out.reference.duration), "delay": out.delay}
@@ -320,6 +341,9 @@ class Traffic:
             return Admission(
                 True, plan, t0, None, f"its region meets the reservations of {', '.join(blocking)}", blocking
             )
+        behind = fairness.behind(goal, res, self.waiting.values(), sched, t0)
+        if behind is not None:
+            return Admission(True, plan, t0, None, fairness.detail(behind, t0), (behind.goal.robot,))
         sched.put(res)
         self._admitted[goal.robot] = (goal, plan)
         return Admission(False, plan, t0, None)
@@ -369,13 +393,33 @@ class Traffic:
     def add_waiting(self, w: Waiting) -> None:
         """A goal recorded ``waiting``: rescheduled by the goal pipeline until it fits."""
         self.waiting[w.goal_id] = w
+        self._noted_wait(w)
+
+    def still_waits(self, w: Waiting, detail: str, blocking: tuple[str, ...], plan: Plan | None) -> None:
+        """A waiting goal was tried again and still waits: for ``blocking`` now, as ``detail`` says."""
+        changed = blocking != w.blocking
+        w.detail, w.blocking = detail, blocking
+        w.plan = plan or w.plan
+        if changed and self.waiting.get(w.goal_id) is w:
+            self._noted_wait(w)
+
+    def _noted_wait(self, w: Waiting) -> None:
+        if self.waits is not None:
+            self.waits.waits(w.goal.robot, w.goal_id, w.blocking)
+
+    def _ended_wait(self, w: Waiting) -> None:
+        if self.waits is not None:
+            self.waits.done(w.goal.robot, w.goal_id)
 
     def is_waiting(self, goal_id: str) -> bool:
         return goal_id in self.waiting
 
     def take_waiting(self, goal_id: str) -> Waiting | None:
         """Drop a goal from the waiting list (it was scheduled, or it ended); None if it was not there."""
-        return self.waiting.pop(goal_id, None)
+        w = self.waiting.pop(goal_id, None)
+        if w is not None:
+            self._ended_wait(w)
+        return w
 
     def revision(self, goal_id: str) -> int | None:
         """The revision of an active goal's reference last published after it waited (its scheduled
@@ -397,7 +441,7 @@ class Traffic:
         self.revs[w.goal_id] = rev
         left = self.schedule.release(w.goal.robot, w.since, pose, speed=speed, limits=brake)
         self._released[w.goal.robot] = (w.since, left)
-        self.waiting[w.goal_id] = w
+        self.add_waiting(w)
 
     @property
     def check_period(self) -> float:
@@ -485,5 +529,7 @@ class Traffic:
             }
             for w in self.waiting_goals()
         ]
+        if self.waits is not None:
+            doc["waitfor"] = self.waits.to_json()
         return doc
 

@@ -59,6 +59,47 @@ class WaitingOut(BaseModel):
     detail: str
 
 
+class WaitEdgeOut(BaseModel):
+    """An edge of the wait-for graph: ``robot``'s waiting goal waits for ``waits_for``'s reservation."""
+
+    model_config = _OUT
+
+    robot: str
+    goal_id: str
+    waits_for: str
+
+
+class CycleOut(BaseModel):
+    """A deadlock: a cycle of the wait-for graph, open or resolved."""
+
+    model_config = _OUT
+
+    members: list[str] = Field(..., description="robots in wait order (each waits for the next)")
+    goals: list[str] = Field(..., description="their waiting goals, in the same order")
+    detected_at: float = Field(..., description="[s] UNIX time it formed")
+    resolved_at: float | None = Field(None, description="[s] UNIX time it was resolved or broken")
+    seconds: float | None = Field(None, description="[s] from detection to resolution")
+    first: str | None = Field(None, description="the member that went first")
+    aside: str | None = Field(None, description="the member that stepped aside for it")
+    resolution: str | None = Field(None, description="STEP_ASIDE, or BROKEN (a member stopped waiting)")
+    attempts: int = Field(..., description="resolutions tried")
+
+
+class WaitForOut(BaseModel):
+    """The wait-for graph of the waiting goals and its deadlocks."""
+
+    model_config = _OUT
+
+    edges: list[WaitEdgeOut]
+    cycles: list[CycleOut] = Field(..., description="deadlocks open now")
+    detected: int = Field(..., description="deadlocks detected since the service started")
+    resolved: int = Field(..., description="deadlocks resolved (a member stepped aside)")
+    attempts_failed: int = Field(..., description="resolutions that found no way yet (tried again)")
+    broken: int = Field(..., description="deadlocks that opened by themselves (a member's goal canceled, "
+                        "scheduled by its retry, or its blockers changed)")
+    recent: list[CycleOut] = Field(..., description="the latest deadlocks resolved or broken")
+
+
 class TrafficOut(BaseModel):
     """The live schedule."""
 
@@ -72,6 +113,7 @@ class TrafficOut(BaseModel):
     version: int = Field(..., description="bumped on every change of the schedule")
     reservations: list[ReservationOut]
     waiting: list[WaitingOut]
+    waitfor: WaitForOut | None = Field(None, description="the wait-for graph and its deadlocks")
 
 
 @router.get(

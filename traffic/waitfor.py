@@ -1,0 +1,162 @@
+"""The wait-for graph of the traffic schedule: which cart's waiting goal waits for which carts.
+
+Pure (no I/O, no clock, no service): the service updates it whenever a goal starts waiting, its
+blockers change or it stops waiting, and asks it for cycles.
+
+- A *node* is a cart with a goal waiting for traffic, labelled with that goal's id.
+- An *edge* u -> v says that u's waiting goal is blocked by v's reservation (v's footprint where it
+  stands, or its motion).  A blocker that has no waiting goal of its own has no edges out: it moves on
+  (a motion ends) or stands for good (an idle cart, which waiting cannot free), so no cycle passes
+  through it.
+- A *cycle* u1 -> u2 -> ... -> u1 is a deadlock: every member waits for the next one's place and none
+  will ever move by itself.
+
+Detection is incremental: a cycle can only form through the node whose edges just changed, so
+:meth:`WaitForGraph.wait` searches from that node only (a depth-first search over the nodes it reaches)
+and returns the cycle it closed.  :meth:`WaitForGraph.cycles` finds every cycle of the whole graph
+(Tarjan's strongly connected components), for a check from scratch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Edge:
+    """``robot``'s waiting goal ``goal_id`` waits for ``blocker``'s reservation."""
+
+    robot: str
+    goal_id: str
+    blocker: str
+
+
+class WaitForGraph:
+    """Carts with waiting goals and the carts each waits for (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self._out: dict[str, tuple[str, ...]] = {}  # robot -> the robots its waiting goal waits for
+        self._goal: dict[str, str] = {}  # robot -> id of its waiting goal
+
+    def __len__(self) -> int:
+        return len(self._out)
+
+    def __contains__(self, robot: object) -> bool:
+        return robot in self._out
+
+    def wait(self, robot: str, goal_id: str, blockers: Iterable[str]) -> tuple[str, ...] | None:
+        """``robot``'s goal ``goal_id`` waits for ``blockers`` (replacing what it waited for before).
+
+        Returns
+        -------
+        tuple of str or None
+            The cycle this closed, ``(robot, b1, ..., bk)`` in wait order (``robot`` waits for ``b1``,
+            ..., ``bk`` waits for ``robot``), or None when ``robot`` lies on no cycle.
+        """
+        self._out[robot] = tuple(dict.fromkeys(b for b in blockers if b != robot))
+        self._goal[robot] = goal_id
+        return self.cycle_through(robot)
+
+    def done(self, robot: str, goal_id: str | None = None) -> bool:
+        """``robot`` no longer waits (its goal was scheduled or ended); with ``goal_id``, only if that is
+        still the goal it waits with.  True when a node was removed (removing never closes a cycle)."""
+        if robot not in self._out or (goal_id is not None and self._goal.get(robot) != goal_id):
+            return False
+        del self._out[robot]
+        del self._goal[robot]
+        return True
+
+    def blockers(self, robot: str) -> tuple[str, ...]:
+        """The robots ``robot``'s waiting goal waits for (empty when it does not wait)."""
+        return self._out.get(robot, ())
+
+    def goal(self, robot: str) -> str | None:
+        """The id of ``robot``'s waiting goal, or None."""
+        return self._goal.get(robot)
+
+    def edges(self) -> Iterator[Edge]:
+        """Every edge, by robot then in the order its blockers were given."""
+        for robot in sorted(self._out):
+            for b in self._out[robot]:
+                yield Edge(robot, self._goal[robot], b)
+
+    def cycle_through(self, robot: str) -> tuple[str, ...] | None:
+        """The shortest-found cycle through ``robot`` (depth-first, blockers in their order), or None."""
+        if robot not in self._out:
+            return None
+        path = [robot]
+        on_path = {robot}
+        seen: set[str] = set()
+        iters = [iter(self._out[robot])]
+        while iters:
+            nxt = next(iters[-1], None)
+            if nxt is None:
+                iters.pop()
+                on_path.discard(path.pop())
+                continue
+            if nxt == robot:
+                return tuple(path)
+            if nxt in on_path or nxt in seen or nxt not in self._out:
+                continue
+            seen.add(nxt)
+            path.append(nxt)
+            on_path.add(nxt)
+            iters.append(iter(self._out[nxt]))
+        return None
+
+    def cycles(self) -> list[tuple[str, ...]]:
+        """One cycle per strongly connected component of more than one node (Tarjan, iterative), each
+        starting at its least robot id; sorted."""
+        index: dict[str, int] = {}
+        low: dict[str, int] = {}
+        stack: list[str] = []
+        on_stack: set[str] = set()
+        comps: list[list[str]] = []
+        counter = 0
+        for root in sorted(self._out):
+            if root in index:
+                continue
+            work = [(root, iter(self._out[root]))]
+            index[root] = low[root] = counter
+            counter += 1
+            stack.append(root)
+            on_stack.add(root)
+            while work:
+                v, it = work[-1]
+                w = next(it, None)
+                if w is not None:
+                    if w not in self._out:
+                        continue
+                    if w not in index:
+                        index[w] = low[w] = counter
+                        counter += 1
+                        stack.append(w)
+                        on_stack.add(w)
+                        work.append((w, iter(self._out[w])))
+                    elif w in on_stack:
+                        low[v] = min(low[v], index[w])
+                    continue
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    comp = []
+                    while True:
+                        w = stack.pop()
+                        on_stack.discard(w)
+                        comp.append(w)
+                        if w == v:
+                            break
+                    if len(comp) > 1:
+                        comps.append(comp)
+        out = []
+        for comp in comps:
+            cyc = self.cycle_through(min(comp))
+            if cyc is not None:
+                out.append(cyc)
+        return sorted(out)
+
+    def to_json(self) -> list[dict]:
+        """The edges as ``[{"robot", "goal_id", "waits_for"}]``."""
+        return [{"robot": e.robot, "goal_id": e.goal_id, "waits_for": e.blocker} for e in self.edges()]
