@@ -1,14 +1,16 @@
 """A deadlock through one ``refcart up --carts 2``: two carts swapping ends of a dead-end corridor, every
 cart's poses recorded over Zenoh.
 
-The map (:data:`BAY_AND_CORRIDOR`) is an open bay (x < 1.5 m) and a corridor 1.2 m wide along y = 1 from it
-to a dead end at x = 6.5 m.  cart1 and cart2 start at (0, 0) and (0, 1) heading +x (refcart up's layout) and
-are first driven into the corridor: cart2 to x = 5, cart1 behind it to x = 3.  Then the swap: cart2 out into
-the bay, cart1 to the dead end.  Each goal's way passes the other cart, so each waits for the other: the
-service must find the cycle, have one cart step aside into the bay and the other go first, and then send the
-first one on; both goals succeed.  From the recorded poses, the footprints (radius :data:`RADIUS`) never
-overlap: the least centre distance stays at least 2 :data:`RADIUS` (printed, and written with the run's
-figures to ``tests/artifacts/refcart/up_deadlock/swap.json``).
+The map (:data:`BAY_AND_CORRIDOR`) is an open bay (x < 1.5 m) and a corridor 1.2 m wide along y = 1 from
+it to a dead end at x = 6.5 m.  cart1 and cart2 start at (0, 0) and (0, 1) heading +x (refcart up's layout)
+and are first driven into the corridor: cart2 to x = 5, cart1 behind it to x = 3.  Yielding is then
+forbidden for both (``PUT /v1/robots/{robot}/yielding``), so the idle cart in the first goal's way is not
+sent aside before the second goal comes.  Then the swap: cart2 out into the bay, cart1 to the dead end.
+Each goal's way passes the other cart, so each waits for the other: the service must find the cycle, have
+one cart step aside into the bay and the other go first, and then send the first one on; both goals
+succeed.  From the recorded poses, the footprints (radius :data:`RADIUS`) never overlap: the least centre
+distance stays at least 2 :data:`RADIUS` (printed, and written with the run's figures to
+``tests/artifacts/refcart/up_deadlock/swap.json``).
 """
 
 from __future__ import annotations
@@ -72,6 +74,11 @@ def test_two_carts_swap_ends_of_a_dead_end_corridor(tmp_path):
         before = http.get("/v1/traffic").json()["waitfor"]
         assert before["detected"] == 0, before  # positive control: no cycle so far
 
+        # the carts may not make way while idle (an operator's setting, as for carts being loaded): cart1
+        # would otherwise be sent aside for cart2's goal before its own came, and no cycle would form
+        for robot in ("cart1", "cart2"):
+            r = http.put(f"/v1/robots/{robot}/yielding", json={"allowed": False})
+            assert r.status_code == 200 and r.json()["allowed"] is False, r.text
         t_from = time.time()
         out = post("cart2", (-1.0, 1.0, math.pi))  # out into the bay: past cart1
         deep = post("cart1", (5.8, 1.0, 0.0))  # to the dead end: past cart2

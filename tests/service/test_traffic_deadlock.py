@@ -48,6 +48,10 @@ def _cross() -> dict:
 
 #: no tracker confirms the references here: they stay accepted (not TRACKER_UNCONFIRMED) while checked
 UNCONFIRMED_OK = {"reference_confirm_timeout": 600.0}
+#: the carts may not make way while idle (the fleet's setting, as for carts being loaded): an idle cart in
+#: the first goal's way would otherwise be sent aside (service.traffic.yielding) before the second goal
+#: came, and no cycle would form; here only the deadlock's resolution can free them
+NO_YIELD = {"yield_idle": False}
 RESOLVE_WITHIN = 5.0  # [s] a deadlock is resolved within this of its detection
 FAST = {"v_max": 1.0, "a_max": 1.0}  # [m/s, m/s^2] the trackers' bounds: the carts step aside quickly
 DEADLINE = 30.0  # [s] a loaded machine plans slowly; resolved in a few seconds here
@@ -131,7 +135,7 @@ def _resolve(app: App, goals: dict, starts: dict, members: int) -> dict:
 @pytest.mark.solo  # resolved within RESOLVE_WITHIN of its detection: a latency bound
 def test_two_carts_swapping_ends_of_a_dead_end_corridor(tmp_path):
     starts = {"a": (6.5, 2.5, 0.0), "b": (4.0, 2.5, 0.0)}  # a deep in the corridor, b nearer its mouth
-    with in_process(tmp_path, **UNCONFIRMED_OK) as app:
+    with in_process(tmp_path, **UNCONFIRMED_OK, **NO_YIELD) as app:
         _setup(app, BAY_AND_CORRIDOR, starts)
         ga = _post_waiting(app, "a", (1.5, 2.5, math.pi))  # out into the bay: past b
         g = app.goal(ga)
@@ -154,7 +158,7 @@ def test_a_ring_of_four_carts_each_heading_behind_the_next(tmp_path):
     ends = {"east": (11.2, 6.0, 0.0), "north": (6.0, 11.2, math.pi / 2), "west": (0.8, 6.0, math.pi),
             "south": (6.0, 0.8, -math.pi / 2)}
     nxt = {"east": "north", "north": "west", "west": "south", "south": "east"}
-    with in_process(tmp_path, **UNCONFIRMED_OK) as app:
+    with in_process(tmp_path, **UNCONFIRMED_OK, **NO_YIELD) as app:
         _setup(app, _cross(), starts)
         goals = {}
         for robot in starts:
