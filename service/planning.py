@@ -166,36 +166,39 @@ class PlanRequest:
 def plan_job(req: PlanRequest) -> dict[str, Any]:
     """Run :func:`planner.api.plan` for ``req`` (in a worker) and return a picklable outcome.
 
-    Returns ``{"ok": True, "reference": Reference, "duration" [s], "length" [m], "plan_time" [s]}`` (the
-    planner's reference object itself, pickled back to the service: it is written to JSON once, for the
-    wire) or ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.
+    Returns ``{"ok": True, "reference": Reference, "duration" [s], "length" [m], "plan_time" [s],
+    "planning_map": dict, ...}`` (the planner's reference object itself, pickled back to the service: it
+    is written to JSON once, for the wire; the map it was planned on, ``LocalPlan.summary``) or
+    ``{"ok": False, "code": str, "message": str}``; never raises for a planning error.  The request's
+    keepouts are planned around on a local map (:func:`planner.around.plan_around`).
     """
     from planner.api import plan
+    from planner.around import plan_around
     from planner.errors import PlannerError
     from planner.paths.cost import reverse_length
+    from traffic.keepouts import Keepout
 
-    t0 = time.perf_counter()
-    try:
-        world = _load_map(req.map_ref)
-        if req.keepouts:
-            from planner.maps.obstacles import obstacle_map
-            from traffic.schedule import Keepout
-
-            keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
-            world = obstacle_map(world, keep, (req.start, req.goal), keep_free=(req.start, req.goal))
-        ref = plan(
+    def plan_on(world: Any, time_budget: float) -> Any:
+        return plan(
             req.start,
             req.goal,
             map=world,
             limits=req.limits,
             turning_radius=req.turning_radius,
-            time_budget=req.time_budget,
+            time_budget=time_budget,
             timing=req.timing,
             reversing=req.reversing,
             reverse_penalty=req.reverse_penalty,
             cusp_penalty=req.cusp_penalty,
             max_duration=req.max_duration,
         )
+
+    t0 = time.perf_counter()
+    try:
+        # the other carts' keepouts: on the smallest window around the start and goal that holds a path
+        keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
+        local = plan_around(plan_on, _load_map(req.map_ref), keep, req.start, req.goal, req.time_budget)
+        ref = local.reference
         return {
             "ok": True,
             "reference": ref,
@@ -204,6 +207,7 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             "plan_time": time.perf_counter() - t0,
             "reverse_length": float(reverse_length(_rs_segments(ref))),
             "cusps": len(ref.cusps),
+            "planning_map": local.summary(),
         }
     except PlannerError as exc:
         return {"ok": False, "code": str(getattr(exc.code, "value", exc.code)), "message": str(exc)}
@@ -226,6 +230,9 @@ class PlanResult:
     plan_time: float  # [s] wall time from submission to result, queueing included
     reverse_length: float | None = None  # [m] length driven backwards
     cusps: int | None = None  # [-] changes of direction
+    # the map the path was found on (planner.around.LocalPlan.summary): its window [m], circles [-], the
+    # windows tried
+    planning_map: dict[str, Any] | None = None
 
 
 def _result(out: dict[str, Any], t0: float) -> PlanResult:
@@ -233,7 +240,7 @@ def _result(out: dict[str, Any], t0: float) -> PlanResult:
     if not out["ok"]:
         raise PlanningFailed(out["code"], out["message"])
     return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0,
-                      out.get("reverse_length"), out.get("cusps"))
+                      out.get("reverse_length"), out.get("cusps"), out.get("planning_map"))
 
 
 class Planner(Protocol):

@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 
 from planner.maps.footprint import Footprint
-from planner.maps.map import Map, map_from_dict
+from planner.maps.map import DEFAULT_RESOLUTION, Map, map_from_dict
 
 
 class CircleSource(Protocol):
@@ -45,9 +45,7 @@ def obstacle_map(
     if not keepouts:
         return world
     fp = world.footprint if world is not None else Footprint()
-    circles = [k.obstacle_circle(fp) for k in keepouts]
-    res = world.resolution if world is not None else resolution
-    circles = [c for c in circles if not any(_blocks(fp, c, pose, res) for pose in keep_free)]
+    circles = keepout_circles(world, keepouts, resolution, keep_free)
     if not circles:
         return world
     if world is None:
@@ -83,6 +81,21 @@ def obstacle_map(
         circles=list(world.circles) + circles,
         source=world.source,
     )
+
+
+def keepout_circles(
+    world: Map | None,
+    keepouts: Sequence[CircleSource],
+    resolution: float = DEFAULT_RESOLUTION,
+    keep_free: Sequence = (),
+) -> list[tuple[float, float, float]]:
+    """The map circles (x, y, r) [m] of the keepouts for ``world``'s footprint (the default one in free
+    space, whose grid has ``resolution`` [m]), but those that would put a pose of ``keep_free`` in
+    collision (see :func:`obstacle_map`)."""
+    fp = world.footprint if world is not None else Footprint()
+    res = world.resolution if world is not None else resolution
+    circles = [k.obstacle_circle(fp) for k in keepouts]
+    return [c for c in circles if not any(_blocks(fp, c, pose, res) for pose in keep_free)]
 
 
 def _blocks(fp: Footprint, circle, pose, res: float) -> bool:
