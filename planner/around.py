@@ -101,13 +101,14 @@ class LocalPlan:
 
     def summary(self) -> dict[str, Any]:
         """Plain values: the window [m], its circles, the windows tried, the outcomes, whether it was the
-        whole floor."""
+        whole floor, whether the path was planned in free space (no map at all)."""
         return {
             "window": [float(v) for v in self.window],
             "circles": int(self.circles),
             "windows": len(self.attempts),
             "outcomes": [a.outcome.value for a in self.attempts],
             "floor": bool(self.attempts[-1].floor),
+            "free_space": self.map is None,
         }
 
 
@@ -192,8 +193,9 @@ def plan_around(
             if bare is not None and bare is not False and stays_inside(bare.path_poses(INSIDE_STEP), fp, box):
                 attempts.append(Attempt(box, 0, WindowOutcome.PLANNED))
                 return LocalPlan(bare, world, tuple(attempts))
-            missed = {None: WindowOutcome.OUT_OF_TIME, False: WindowOutcome.NO_PATH}
-            attempts.append(Attempt(box, 0, missed.get(bare, WindowOutcome.LEFT_WINDOW)))
+            missed = WindowOutcome.OUT_OF_TIME if bare is None else WindowOutcome.NO_PATH if bare is False \
+                else WindowOutcome.LEFT_WINDOW
+            attempts.append(Attempt(box, 0, missed))
             continue
         if window_cells(world, box, resolution) > cap:
             attempts.append(Attempt(box, len(near), WindowOutcome.TOO_LARGE))
