@@ -91,6 +91,11 @@ def measure(fn, goal, keepouts, repeats: int) -> dict:
     return {"p50_ms": 1e3 * pct(times, 50), "p99_ms": 1e3 * pct(times, 99), **info}
 
 
+def size(r: dict) -> str:
+    """A case's map as printed: its width x height [m], or free space."""
+    return "free space" if r["size"] == [0.0, 0.0] else f"{r['size'][0]:.0f} x {r['size'][1]:.0f}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=10, help="plans per case and method")
@@ -108,12 +113,9 @@ def main() -> None:
         old = measure(everything, goal, keepouts, args.repeats)
         report["cases"][name] = {"local": new, "every_cart": old}
 
-        def size(r):
-            return "free space" if r["size"] == [0.0, 0.0] else f"{r['size'][0]:.0f} x {r['size'][1]:.0f}"
-
-        print(f"{name:26} | {new['p50_ms']:11.1f}ms {new['p99_ms']:6.1f}ms {size(new):>13} {new['circles']:>7} | "
-              f"{old['p50_ms']:19.1f}ms {old['p99_ms']:6.1f}ms {size(old):>13} {old['circles']:>7} | "
-              f"{','.join(new['windows'])}", flush=True)
+        print(f"{name:26} | {new['p50_ms']:11.1f}ms {new['p99_ms']:6.1f}ms {size(new):>13} "
+              f"{new['circles']:>7} | {old['p50_ms']:19.1f}ms {old['p99_ms']:6.1f}ms {size(old):>13} "
+              f"{old['circles']:>7} | {','.join(new['windows'])}", flush=True)
     Path(args.out).write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
     print(f"\nwrote {args.out}")
 
