@@ -8,16 +8,20 @@ circle, widened by the free-space pad: the map every plan was made on before).  
 1. when no circle reaches it, the path planned on the floor as it is (free space, or the loaded map:
    nothing rebuilt) is taken if its footprint stays inside the window (``LEFT_WINDOW`` when it does not);
 2. else its map is built (:func:`planner.maps.local.window_map`: the floor's cells there and the circles
-   that reach it, walled at its edges) and, unless the 2-D heuristic grid of the lattice search finds no
-   corridor from the start to the goal in it (``NO_CONNECTION``, found without a search), searched;
+   that reach it, walled at its edges) and :func:`planner.maps.local.corridor` labels its free regions:
+   a start and goal in one region are searched; apart, the window grows without a search
+   (``NO_CONNECTION``), unless the start's or the goal's region is closed in within the window, when no
+   window can join them and :class:`~planner.errors.NoPathFound` is raised at once;
 3. a search that finds no path there (``NO_PATH``) passes to the next window.
 
 A path found on a window is valid on the whole floor (:mod:`planner.maps.local`).  The searches on the
 windows together get at most :data:`LOCAL_SHARE` of the time budget, one at most :data:`WINDOW_SHARE`; a
 window whose grid would exceed the map cell cap (``TOO_LARGE``) or a budget spent passes straight to the
 whole floor, which is always searched last, on the very map built before local maps existed, with what
-remains of the budget (at least ``1 - LOCAL_SHARE`` of it).  Only ``NoPathFound`` grows the window: the
-other planner errors (a pose in collision, a reference too long) are the whole floor's too, and raised.
+remains of the budget (at least ``1 - LOCAL_SHARE`` of it).  The budget is the searches' (the time inside
+``plan_fn``), as before: building a map is bounded by the map limits, not by it.  Only ``NoPathFound``
+grows the window: the other planner errors (a pose in collision, a reference too long) are the whole
+floor's too, and raised.
 """
 
 from __future__ import annotations
@@ -174,20 +178,26 @@ def plan_around(
     inside = _inside(world, start) and _inside(world, goal)
     res = resolution if world is None else world.resolution
     boxes = windows(points, extent, margin, growth, res) if inside else [extent]
-    t_end = time.perf_counter() + time_budget
-    local_end = time.perf_counter() + LOCAL_SHARE * time_budget
     attempts: list[Attempt] = []
     bare: Any = None  # the path on the floor as it is, once planned (False: none found)
+    spent = [0.0]  # [s] searched on windows so far (building their maps is not the search's budget)
 
     def budget() -> float:
-        return min(WINDOW_SHARE * time_budget, local_end - time.perf_counter())
+        return min(WINDOW_SHARE * time_budget, LOCAL_SHARE * time_budget - spent[0])
+
+    def search(m: Map | None, b: float) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return plan_fn(m, b)
+        finally:
+            spent[0] += time.perf_counter() - t0
 
     for box in boxes[:-1]:
         near = window_circles(circles, box)
         if not near:
             if bare is None and budget() >= MIN_WINDOW_BUDGET:
                 try:
-                    bare = plan_fn(world, budget())
+                    bare = search(world, budget())
                 except NoPathFound:
                     bare = False
             if bare is not None and bare is not False and stays_inside(bare.path_poses(INSIDE_STEP), fp, box):
@@ -213,7 +223,7 @@ def plan_around(
             attempts.append(Attempt(box, len(near), WindowOutcome.OUT_OF_TIME))
             break
         try:
-            ref = plan_fn(local, left)
+            ref = search(local, left)
         except NoPathFound:
             attempts.append(Attempt(box, len(near), WindowOutcome.NO_PATH))
             continue
@@ -224,7 +234,7 @@ def plan_around(
             f"no path found near the start and goal, and a map of every cart would exceed {cap} cells"
         )
     whole = obstacle_map(world, keepouts, points, pad, resolution, keep_free)
-    ref = plan_fn(whole, max(t_end - time.perf_counter(), (1.0 - LOCAL_SHARE) * time_budget))
+    ref = plan_fn(whole, max(time_budget - spent[0], (1.0 - LOCAL_SHARE) * time_budget))
     n = len(whole.circles) - (len(world.circles) if world is not None else 0) if whole is not None else 0
     attempts.append(Attempt(extent, n, WindowOutcome.PLANNED, True))
     return LocalPlan(ref, whole, tuple(attempts))

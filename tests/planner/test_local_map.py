@@ -23,7 +23,8 @@ pytestmark = pytest.mark.unit
 
 START = (0.0, 0.0, 0.0)
 GOAL = (5.0, 1.0, 0.0)
-BUDGET = 1.0  # [s]
+#: [s] the search budget: ample (a search ends when it finds its path), so no window fails for want of a CPU
+BUDGET = 8.0
 #: [m] clearance of a keepout (a map circle of 0.3 m for the default 0.25 m footprint and 0.05 m margin).
 CLEARANCE = 0.6
 FAR = Keepout(70.0, 0.0, CLEARANCE, "far")  # an idle cart 70 m away
@@ -209,7 +210,7 @@ def _outcome(fn, *args, **kwargs):
 
 
 def test_local_maps_agree_with_the_map_of_every_cart_on_random_floors():
-    budget = 0.4
+    budget = 1.0  # [s] for both (a ringed goal costs the map of every cart this much)
     agree = []
     for seed in range(12):
         world, start, goal, keep = _random_floor(seed)
