@@ -137,36 +137,38 @@ def window_circles(circles: Sequence[Circle], window: Box, slack: float = WINDOW
     return out
 
 
-def crop(world: Map, window: Box) -> Map:
-    """The cells of ``world`` that cover ``window`` [m], as a map of their own (the same cells, the same
-    footprint; the polygons and circles kept for plots are the ones whose box meets the window)."""
+def _cells_of(world: Map, window: Box) -> tuple[Box, np.ndarray]:
+    """The bounds [m] and a copy of the occupied cells of ``world`` that cover ``window`` [m]."""
     res = world.resolution
     ny, nx = world.occupied.shape
     x0, y0 = world.bounds[0], world.bounds[1]
-    i0 = min(max(math.floor((window[0] - x0) / res), 0), nx - 1)
-    j0 = min(max(math.floor((window[1] - y0) / res), 0), ny - 1)
-    i1 = max(min(math.ceil((window[2] - x0) / res), nx), i0 + 1)
-    j1 = max(min(math.ceil((window[3] - y0) / res), ny), j0 + 1)
+    i0 = min(max(math.floor((window[0] - x0) / res + ROUNDING), 0), nx - 1)
+    j0 = min(max(math.floor((window[1] - y0) / res + ROUNDING), 0), ny - 1)
+    i1 = max(min(math.ceil((window[2] - x0) / res - ROUNDING), nx), i0 + 1)
+    j1 = max(min(math.ceil((window[3] - y0) / res - ROUNDING), ny), j0 + 1)
     bounds = (
         x0 + i0 * res,
         y0 + j0 * res,
         world.bounds[2] if i1 == nx else x0 + i1 * res,
         world.bounds[3] if j1 == ny else y0 + j1 * res,
     )
-    polygons = [
-        p for p in world.polygons
-        if p[:, 0].min() <= bounds[2] and p[:, 0].max() >= bounds[0]
-        and p[:, 1].min() <= bounds[3] and p[:, 1].max() >= bounds[1]
-    ]
-    return Map(
-        bounds=bounds,
-        occupied=np.array(world.occupied[j0:j1, i0:i1], dtype=bool),
-        resolution=res,
-        footprint=world.footprint,
-        polygons=polygons,
-        circles=window_circles(world.circles, bounds, 0.0),
-        source=world.source,
-    )
+    return bounds, np.array(world.occupied[j0:j1, i0:i1], dtype=bool)
+
+
+def _polygons_in(polygons: Sequence[np.ndarray], box: Box) -> list[np.ndarray]:
+    """The polygons (k, 2) [m] whose bounding box meets ``box`` [m]."""
+    out = []
+    for p in polygons:
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        if lo[0] <= box[2] and hi[0] >= box[0] and lo[1] <= box[3] and hi[1] >= box[1]:
+            out.append(p)
+    return out
+
+
+def crop(world: Map, window: Box) -> Map:
+    """The cells of ``world`` that cover ``window`` [m], as a map of their own (the same cells, the same
+    footprint; the polygons and circles kept for plots are the ones whose box meets the window)."""
+    return window_map(world, (), window, world.resolution)
 
 
 def window_map(
@@ -176,29 +178,23 @@ def window_map(
     resolution: float,
     footprint: Footprint | None = None,
 ) -> Map:
-    """The planning map of ``window`` [m]: the floor's cells there (a crop of ``world``; free space when
-    ``world`` is None, a grid of ``resolution`` [m] and ``footprint``) with ``circles`` (x, y, r) [m]
-    rasterised in (pass the ones that reach the window, :func:`window_circles`)."""
+    """The planning map of ``window`` [m]: the floor's cells there (a crop of ``world``, :func:`crop`; free
+    space when ``world`` is None, a grid of ``resolution`` [m] and ``footprint``) with ``circles``
+    (x, y, r) [m] rasterised in (pass the ones that reach the window, :func:`window_circles`)."""
     if world is None:
-        fp = footprint or Footprint()
-        shape = (_cells(window[3] - window[1], resolution), _cells(window[2] - window[0], resolution))
-        base = Map(bounds=tuple(window), occupied=np.zeros(shape, dtype=bool), resolution=resolution,
-                   footprint=fp)
+        bounds = tuple(window)
+        occ = np.zeros((_cells(window[3] - window[1], resolution), _cells(window[2] - window[0], resolution)),
+                       dtype=bool)
+        res, fp, polygons, kept, source = resolution, footprint or Footprint(), [], [], "vector"
     else:
-        base = crop(world, window)
-    occ = base.occupied
-    touch = base.resolution / math.sqrt(2.0)
+        bounds, occ = _cells_of(world, window)
+        res, fp, source = world.resolution, world.footprint, world.source
+        polygons, kept = _polygons_in(world.polygons, bounds), window_circles(world.circles, bounds, 0.0)
+    touch = res / math.sqrt(2.0)
     for cx, cy, r in circles:
-        raster.fill_circle(occ, base.bounds[0], base.bounds[1], base.resolution, cx, cy, r, touch)
-    return Map(
-        bounds=base.bounds,
-        occupied=occ,
-        resolution=base.resolution,
-        footprint=base.footprint,
-        polygons=base.polygons,
-        circles=list(base.circles) + [tuple(c) for c in circles],
-        source=base.source,
-    )
+        raster.fill_circle(occ, bounds[0], bounds[1], res, cx, cy, r, touch)
+    return Map(bounds=bounds, occupied=occ, resolution=res, footprint=fp, polygons=polygons,
+               circles=kept + [tuple(c) for c in circles], source=source)
 
 
 def window_cells(world: Map | None, window: Box, resolution: float) -> int:
