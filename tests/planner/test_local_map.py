@@ -109,12 +109,15 @@ def test_a_blocked_corridor_grows_the_window_to_the_detour():
         plan(START, goal, map=small, time_budget=0.3)
 
 
-def test_a_goal_on_a_map_keeps_to_its_obstacles_and_bounds():
+@pytest.mark.parametrize("source", ["vector", "grid"])
+def test_a_goal_on_a_map_keeps_to_its_obstacles_and_bounds(source):
     # a 60 x 8 m floor; a shelf (polygon) and a row of carts between the start and the goal, a cart far off
     world = map_from_dict({
         "bounds": [-1.0, -4.0, 59.0, 4.0],
         "obstacles": [{"polygon": [[2.6, -4.0], [3.4, -4.0], [3.4, -1.0], [2.6, -1.0]]}],
     })
+    if source == "grid":  # the same cells as a ROS map's occupancy grid
+        world = Map(bounds=world.bounds, occupied=world.occupied, resolution=world.resolution, source="grid")
     goal = (6.0, 0.0, 0.0)
     keep = wall(3.0, -1.0, 2.6) + [Keepout(50.0, 0.0, CLEARANCE, "far")]
     local = plan_around(plan_fn(START, goal), world, keep, START, goal, BUDGET)
@@ -122,7 +125,7 @@ def test_a_goal_on_a_map_keeps_to_its_obstacles_and_bounds():
     b = local.map.bounds
     assert b[0] >= world.bounds[0] and b[1] >= world.bounds[1] and b[3] <= world.bounds[3]
     assert b[2] < 20.0  # a window, not the 60 m floor
-    assert len(local.map.polygons) == 1
+    assert len(local.map.polygons) == (1 if source == "vector" else 0) and local.map.source == source
     everything = obstacle_map(world, keep, (START, goal), keep_free=(START, goal))
     assert free_on(everything, local.reference)  # the shelf, the carts, the floor's edge
     assert float(local.reference.path_poses(0.05)[:, 1].max()) > 2.6  # between the carts and the wall
