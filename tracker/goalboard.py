@@ -24,10 +24,18 @@ about the robots it has recorded (:meth:`observe`): a goal it handed over is ans
 status known of it (the original message, its sender named), never repeated by this tracker.  Of a
 robot's goals only the one that came to the board last may be answered as active: an older one still
 active on the board was ended by a status this tracker did not see (a preemption elsewhere).
+
+**Work proportional to the changes.**  A board that has finished thousands of goals does not look at
+them at every step: the repeats wait in a heap keyed by when they fall due (:meth:`due` pops only
+those; an entry replaced meanwhile leaves a stale heap item, skipped when popped), the finished goals
+are kept in the order they ended (:meth:`_prune` drops from the front only), and each robot's goals
+are indexed (:meth:`observe` and a query narrowed to a robot look at that robot's goals only).
+:attr:`GoalBoard.examined` counts the entries each step looked at.
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import logging
 import threading
@@ -48,11 +56,13 @@ REPEAT_PERIOD = 2.0  # [s] between two repeats of a goal's latest status
 REPEAT_LINGER = 30.0  # [s] a finished goal's final status is repeated that long after its end
 HISTORY_TIME = 600.0  # [s] finished goals are answered that long after their end
 HISTORY_LEN = 1024  # [-] finished goals answered at most
-DUE_SCAN_PERIOD = 0.25  # [s] the goals are scanned for due repeats at most this often
+DUE_SCAN_PERIOD = 0.25  # [s] the repeats falling due are looked at at most this often
+
+_Key = tuple[str, str | None]  # (robot, goal id)
 
 
 class _Entry:
-    __slots__ = ("status", "payload", "terminal", "ended", "sent", "foreign", "first")
+    __slots__ = ("status", "payload", "terminal", "ended", "sent", "foreign", "first", "changed")
 
     def __init__(self, status: Status, payload: bytes, now: float, foreign: bool = False, first: int = 0):
         self.status = status
@@ -62,6 +72,7 @@ class _Entry:
         self.sent = now  # [s monotonic] last publication (original or repeat)
         self.foreign = foreign  # another tracker's status (observed): answered, never repeated
         self.first = first  # [-] order in which the goal first came to the board
+        self.changed = 0  # [-] order of its last change (the board's answer lists goals in that order)
 
 
 class GoalBoard:
@@ -89,13 +100,22 @@ class GoalBoard:
         self.repeat_period = float(repeat_period)
         self.linger = float(linger)
         self._lock = threading.Lock()
-        self._goals: OrderedDict[tuple[str, str | None], _Entry] = OrderedDict()  # oldest first
+        self._goals: OrderedDict[_Key, _Entry] = OrderedDict()  # in the order of their last change
+        self._by_robot: dict[str, dict[str | None, _Entry]] = {}  # robot -> goal id -> its entry
+        self._ended: OrderedDict[_Key, None] = OrderedDict()  # finished goals, in the order they ended
+        self._heap: list[tuple[float, int, _Key, _Entry]] = []  # (due [s monotonic], seq, key, entry)
+        self._pushes = 0  # [-] heap items pushed (orders items due at the same time)
         self.repeats = 0  # [-] repeats handed out
-        self._last_due = -float("inf")  # [s monotonic] last scan for repeats
+        self.examined = 0  # [-] entries looked at by due() and the pruning (the work of the steps)
+        self._last_due = -float("inf")  # [s monotonic] last look at the repeats due
         self._seq = 0  # [-] goals that came to the board
+        self._changes = 0  # [-] entries put on the board
         self._queryable = None
         if session is not None:
             self._queryable = session.declare_queryable(keys.goals(tracker_id), self._on_query)
+
+    def __len__(self) -> int:
+        return len(self._goals)
 
     # ----------------------------------------------------------------------- control loop side
     def record(self, status: Status, payload: bytes, now: float | None = None) -> None:
@@ -124,7 +144,7 @@ class GoalBoard:
         now = time.monotonic() if now is None else now
         key = (status.robot, status.goal_id)
         with self._lock:
-            if not any(r == status.robot for r, _ in self._goals):
+            if status.robot not in self._by_robot:
                 return False
             cur = self._goals.get(key)
             if cur is not None and cur.status.t >= status.t:
@@ -134,27 +154,41 @@ class GoalBoard:
         return True
 
     def due(self, now: float | None = None) -> list[tuple[str, bytes]]:
-        """``(robot, payload)`` of the repeats due at ``now`` [s monotonic] (marked as sent)."""
+        """``(robot, payload)`` of the repeats due at ``now`` [s monotonic] (marked as sent).
+
+        Pops only the heap items due by ``now``: an active goal comes back every ``repeat_period``, a
+        finished one until ``linger`` after its end; an active goal this tracker no longer speaks for is
+        looked at again :data:`DUE_SCAN_PERIOD` later.
+        """
         now = time.monotonic() if now is None else now
         if now - self._last_due < DUE_SCAN_PERIOD:
             return []
         self._last_due = now
         out = []
         with self._lock:
-            for (robot, _), e in self._goals.items():
-                if e.foreign or now - e.sent < self.repeat_period:
-                    continue
+            heap = self._heap
+            while heap and heap[0][0] <= now:
+                _, _, key, e = heapq.heappop(heap)
+                self.examined += 1
+                if self._goals.get(key) is not e:
+                    continue  # replaced or forgotten since it was scheduled
                 if e.terminal:
                     if now - e.ended > self.linger:
-                        continue
-                elif not self.may_report(robot):
+                        continue  # no more repeats (still answered)
+                elif not self.may_report(key[0]):
+                    self._schedule(key, e, now + DUE_SCAN_PERIOD)
                     continue
                 e.sent = now
-                out.append((robot, e.payload))
+                out.append((key[0], e.payload))
+                self._schedule(key, e, now + self.repeat_period)
         self.repeats += len(out)
         return out
 
-    def _put(self, key: tuple[str, str | None], e: _Entry) -> None:
+    def _schedule(self, key: _Key, e: _Entry, at: float) -> None:
+        self._pushes += 1
+        heapq.heappush(self._heap, (at, self._pushes, key, e))
+
+    def _put(self, key: _Key, e: _Entry) -> None:
         """Replace the entry of ``key`` (lock held), keeping when its goal first came."""
         cur = self._goals.pop(key, None)
         if cur is not None:
@@ -162,16 +196,36 @@ class GoalBoard:
         else:
             self._seq += 1
             e.first = self._seq
+        self._changes += 1
+        e.changed = self._changes
         self._goals[key] = e
+        self._by_robot.setdefault(key[0], {})[key[1]] = e
+        self._ended.pop(key, None)
+        if e.terminal:
+            self._ended[key] = None
+        if not e.foreign:
+            self._schedule(key, e, e.sent + self.repeat_period)
+        if len(self._heap) > 4 * len(self._goals) + 64:  # stale items of replaced entries: rebuilt
+            self._heap = [item for item in self._heap if self._goals.get(item[2]) is item[3]]
+            heapq.heapify(self._heap)
+
+    def _forget(self, key: _Key) -> None:
+        del self._goals[key]
+        goals = self._by_robot[key[0]]
+        del goals[key[1]]
+        if not goals:
+            del self._by_robot[key[0]]
 
     def _prune(self, now: float) -> None:
-        done = [k for k, e in self._goals.items() if e.terminal]
-        extra = len(done) - HISTORY_LEN
-        for k in done:
-            e = self._goals[k]
-            if extra > 0 or now - e.ended > HISTORY_TIME:
-                del self._goals[k]
-                extra -= 1
+        """Forget the finished goals past HISTORY_LEN or HISTORY_TIME, the oldest first (lock held)."""
+        ended = self._ended
+        while ended:
+            key = next(iter(ended))
+            self.examined += 1
+            if len(ended) <= HISTORY_LEN and now - self._goals[key].ended <= HISTORY_TIME:
+                return
+            del ended[key]
+            self._forget(key)
 
     # ------------------------------------------------------------------------- query side
     def snapshot(self, robot: str | None = None, goal_id: str | None = None,
@@ -181,11 +235,16 @@ class GoalBoard:
         now = time.monotonic() if now is None else now
         with self._lock:
             self._prune(now)
-            items = list(self._goals.items())
-        newest: dict[str, tuple[int, str | None]] = {}  # robot -> (first, goal) of its newest goal
-        for (r, g), e in items:
-            if e.first > newest.get(r, (-1, None))[0]:
-                newest[r] = (e.first, g)
+            if robot is not None:
+                items = sorted((((robot, g), e) for g, e in self._by_robot.get(robot, {}).items()),
+                               key=lambda kv: kv[1].changed)
+            else:
+                items = list(self._goals.items())
+            newest: dict[str, tuple[int, str | None]] = {}  # robot -> (first, goal) of its newest goal
+            for r in {r for (r, _), _e in items}:
+                for g, e in self._by_robot[r].items():
+                    if e.first > newest.get(r, (-1, None))[0]:
+                        newest[r] = (e.first, g)
         out = []
         for (r, g), e in items:
             if (robot is not None and r != robot) or (goal_id is not None and g != goal_id):
