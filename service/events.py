@@ -84,7 +84,17 @@ class LiveEvents:
 
     def on_event(self, kind: str, who: str, data: dict[str, Any]) -> None:
         """Apply one decoded Zenoh message of ``kind`` (pose, telemetry, status, stats) from ``who`` (the
-        robot, or the tracker of ``stats``); called on the loop thread."""
+        robot, or the tracker of ``stats``); called on the loop thread.  A ``telemetry_batch`` (from the
+        tracker ``who``: ``{"tracker", "rows": [telemetry dict, ...]}``, the rows of a
+        :class:`wire.batch.TelemetryBatch` the transport took) is each row's telemetry, in order."""
+        if kind == "telemetry_batch":
+            for row in data["rows"]:
+                try:
+                    self.on_event("telemetry", row["robot"], row)
+                except Exception as exc:  # noqa: BLE001 - one row never keeps the batch's others out
+                    self._warn.warning("batch_row", "telemetry of %s from %s not applied: %r", row.get("robot"),
+                                       who, exc)
+            return
         now = time.monotonic()
         if kind == "pose":
             self._traffic.note_pose(who, data)

@@ -8,6 +8,7 @@ the key layout of :mod:`wire.keys` under the prefix ``P``:
 role     may write                                              may read
 ======== ====================================================== ===========================================
 service  ``P/*/reference``                                      ``P/*/{pose,telemetry,status}``,
+                                                                ``P/batch/*/telemetry``,
                                                                 ``P/tracker/*/stats``, liveliness under
                                                                 ``P/alive``, ``P/claim``, ``P/fleet``
 tracker  ``P/*/{cmd,telemetry,status}``, ``P/tracker/T/stats``, ``P/*/{pose,reference,status}``, liveliness
@@ -250,7 +251,8 @@ def role_grants(role: Role | str, prefix: str = DEFAULT_PREFIX, ids: Sequence[st
         return [
             _write(f"{p}/*/reference"),
             _discover_subscribers(p),
-            _read(f"{p}/*/pose", f"{p}/*/telemetry", f"{p}/*/status", f"{p}/tracker/*/stats"),
+            _read(f"{p}/*/pose", f"{p}/*/telemetry", f"{p}/*/status", f"{p}/tracker/*/stats",
+                  f"{p}/batch/*/telemetry"),
             _watch_tokens(f"{p}/alive/**", f"{p}/claim/**", f"{p}/fleet/**"),
             _ask(f"{p}/tracker/*/goals"),
         ]

@@ -65,6 +65,7 @@ __all__ = [
     "encode_cmd_batch",
     "encode_pose_batch",
     "encode_telemetry_batch",
+    "telemetry_dicts",
 ]
 
 MAGIC = b"RCB1"
@@ -432,3 +433,42 @@ def decode_telemetry_batch(data: bytes | bytearray | memoryview) -> TelemetryBat
     out of range is dropped and counted)."""
     sender, robots, rec, dropped, goals = _decode(KIND_TELEMETRY, data)
     return TelemetryBatch(sender, robots, rec, dropped, goals)
+
+
+def telemetry_dicts(batch: TelemetryBatch, rows: NDArray[np.intp] | None = None) -> list[dict[str, Any]]:
+    """The per-robot telemetry (the dict of ``wire.payloads.Telemetry.to_dict``) of ``rows`` of a batch.
+
+    The same dict the per-robot JSON of that record decodes to (``P/<robot>/telemetry``, the tracker
+    naming itself the batch's sender), built from a few column conversions: a consumer of the batch
+    applies each robot's row as it would that robot's message.
+
+    Parameters
+    ----------
+    batch : TelemetryBatch
+    rows : ndarray of int, shape (M,), optional
+        Indices of the records wanted (default: every record), in the order returned.
+    """
+    rec = batch.records if rows is None else batch.records[rows]
+    idx = range(len(batch.robots)) if rows is None else np.asarray(rows).tolist()
+    robots, goals, tracker = batch.robots, batch.goal_ids, batch.sender
+    c = {name: rec[name].tolist() for name in _FLOATS[KIND_TELEMETRY]}
+    t, x, y, th = c["t"], c["x"], c["y"], c["theta"]
+    rx, ry, rth, ex, ey, eth = c["ref_x"], c["ref_y"], c["ref_theta"], c["err_x"], c["err_y"], c["err_theta"]
+    v, w, fr, dl, tl = c["v"], c["omega"], c["fraction"], c["distance_left"], c["time_left"]
+    hs, hd, ht = c["held_since"], c["held_duration"], c["held_total"]
+    flags, state, held = rec["flags"].tolist(), rec["state"].tolist(), rec["held"].tolist()
+    out: list[dict[str, Any]] = []
+    for k, j in enumerate(idx):
+        f, h = flags[k], held[k]
+        ref_on = f & TEL_REFERENCE
+        progress = None
+        if f & TEL_PROGRESS:
+            progress = {"fraction": fr[k], "distance_left": dl[k], "time_left": tl[k] if f & TEL_TIME_LEFT else None}
+        out.append({
+            "t": t[k], "robot": robots[j], "tracker": tracker, "goal_id": goals[j],
+            "state": TELEMETRY_STATES[state[k]], "pose": [x[k], y[k], th[k]],
+            "reference": [rx[k], ry[k], rth[k]] if ref_on else None,
+            "error": [ex[k], ey[k], eth[k]] if ref_on else None, "cmd": [v[k], w[k]], "progress": progress,
+            "held": None if not h else {"reason": HOLD_REASONS[h - 1].value, "since": hs[k],
+                                        "duration": hd[k], "total": ht[k]}})
+    return out

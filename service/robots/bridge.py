@@ -1,24 +1,43 @@
 """The service's Zenoh side: robots seen through liveliness and poses, tracker status/telemetry/stats in,
 references and cancels out.
 
-Zenoh callbacks run on Zenoh's threads: they decode with :mod:`wire.payloads` (a bad payload is
-counted and dropped), update the thread-safe robot table, and hand events to the asyncio loop with
-``call_soon_threadsafe``.  Everything published goes through :func:`session.zconf.declare_publisher`
-so the QoS per key is the protocol's (references and cancels: RELIABLE, BLOCK).
+Zenoh callbacks run on Zenoh's threads: they decode with :mod:`wire.payloads` and :mod:`wire.batch` (a
+bad payload is counted and dropped), update the thread-safe robot table, and hand events to the asyncio
+loop with ``call_soon_threadsafe``.  Everything published goes through
+:func:`session.zconf.declare_publisher` so the QoS per key is the protocol's (references and cancels:
+RELIABLE, BLOCK).
+
+**Telemetry comes in batches.**  The service reads each tracker's :class:`wire.batch.TelemetryBatch`
+(``P/batch/<tracker>/telemetry``, one subscriber for every tracker), not the per-robot
+``P/<robot>/telemetry`` keys: a batch is decoded in one go (``np.frombuffer``), the rows that may reach
+the service are chosen with numpy, and only those become per-robot dicts (:func:`wire.batch.telemetry_dicts`)
+handed to the loop in one call.  A row is taken when its tracker may speak for its robot (below) and it
+says something: a goal, a hold, a state that changed since the last batch of that id table, or an idle
+robot not heard for :data:`IDLE_TELEMETRY_PERIOD` (an idle fleet costs the loop one row per robot a
+second, as the per-robot keys did).  The per-robot telemetry keys stay for other readers (the SDK,
+viewers); no path of the service needs them: every tracker publishes the batch, and the service's goal
+ids (32 hex digits) are always within the batch's goal-id bound.  Since the service no longer subscribes
+to them, a tracker encodes per-robot telemetry only for those other readers.
 
 Bounded by construction (a flood of fake ids costs neither memory, nor the event loop, nor the GIL):
 
 - a robot exists only once announced by its liveliness token ``P/alive/robot/<id>``, and the service
-  subscribes to the poses and telemetry of announced robots only (``P/<robot>/pose``,
-  ``P/<robot>/telemetry``, declared by a thread of its own): the router does not even forward the
-  samples of other ids, and one that slips through is dropped (counted ``unannounced``);
-  a robot whose token went away is forgotten ``robot_ttl`` s after it was last seen; at most
+  subscribes to the poses of announced robots only (``P/<robot>/pose``, declared by a thread of its
+  own): the router does not even forward the samples of other ids, and one that slips through is
+  dropped (counted ``unannounced``); a batch row of a robot not announced is dropped and counted
+  likewise; a robot whose token went away is forgotten ``robot_ttl`` s after it was last seen; at most
   ``max_robots`` are kept (a new one past the cap takes the place of the longest-offline one, or is
   dropped, counted ``robots``);
 - trackers alive (``P/alive/tracker/<id>``) and fleet claims (``P/claim/<robot>/<tracker>``) are
   capped likewise (``trackers``, ``claims``); a tracker or claim that went away still counts for
   :data:`OWNER_GRACE` s, so a final status racing its token is not refused;
-- a status or telemetry whose robot differs from its key's is dropped (``mismatch``).
+- a status or telemetry whose robot differs from its key's, or a batch whose sender is not its key's,
+  is dropped (``mismatch``);
+- a telemetry batch that does not decode (over :data:`wire.batch.MAX_TELEMETRY_BATCH_BYTES`, a broken
+  layout, ids that break the robot-id rule) is dropped whole (``batch``, and ``decode_errors``); a row
+  with a non-finite number or a code out of range is dropped (``records``); rows of a tracker that may
+  not speak for their robot are dropped (``not_speaker``); at most :data:`MAX_TABLES` id tables are
+  remembered (their row state: a few bytes a row, at most :data:`wire.batch.MAX_BATCH_ROBOTS` rows).
 
 Who may speak for a robot (:meth:`ZenohBridge.may_report`): a tracker alive that holds its claim, or,
 when no tracker alive does, any tracker alive.  The runtime binds each goal to the tracker that first
@@ -32,12 +51,16 @@ import logging
 import queue
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
+
+import numpy as np
 
 from process.ratelog import RateLimitedLog
 from service.robots.transport import RobotInfo
 from session import zconf
+from wire.batch import TelemetryBatch, decode_telemetry_batch, telemetry_dicts
 from wire.errors import ProtocolError
 from wire.keys import DEFAULT_MAX_ROBOTS, Keys, validate_robot_id
 from wire.payloads import Cancel, Pose, Status, Telemetry, TrackerStats
@@ -56,6 +79,28 @@ MAX_CLAIMS_PER_ROBOT = 8
 #: limit on a past start (service.goals.pipeline.T0_PAST_MAX) [s].
 REFERENCE_MATCH_WAIT = 4.0
 REFERENCE_MATCH_POLL = 0.05  # [s]
+#: [s] an idle robot's batch row reaches the service this often (a row with a goal, a hold or a changed
+#: state: every batch); the per-robot keys' idle rate
+IDLE_TELEMETRY_PERIOD = 1.0
+#: [s] which robots of an id table the batch's tracker may speak for is looked up again this often (a
+#: tracker or claim gone counts OWNER_GRACE s longer); at once after any liveliness or claim change
+SPEAKERS_TTL = 0.5
+#: [-] telemetry id tables (tracker, robots) whose row state is remembered, the least recent dropped
+MAX_TABLES = 256
+
+
+class _Table:
+    """What the bridge remembers of one telemetry id table (one tracker's batch of these robots)."""
+
+    __slots__ = ("known", "speaks", "version", "at", "state", "done")
+
+    def __init__(self, n: int) -> None:
+        self.known = np.zeros(n, dtype=bool)  # [-] the robot is announced
+        self.speaks = np.zeros(n, dtype=bool)  # [-] announced, and the tracker may speak for it
+        self.version = -1  # [-] the bridge's table version the masks were computed at
+        self.at = -np.inf  # [s monotonic] when they were computed
+        self.state = np.full(n, 255, dtype=np.uint8)  # [-] each row's state code in the last batch
+        self.done = np.full(n, -np.inf)  # [s monotonic] when each row last reached the loop
 
 
 class ZenohBridge:
@@ -101,9 +146,13 @@ class ZenohBridge:
         self._sub_thread: threading.Thread | None = None
         self.session: Any = None
         self.decode_errors = 0
-        self.messages: dict[str, int] = {"pose": 0, "telemetry": 0, "status": 0, "stats": 0}
+        self.messages: dict[str, int] = {"pose": 0, "telemetry": 0, "status": 0, "stats": 0,
+                                          "telemetry_batch": 0}
         self.dropped: dict[str, int] = {"robots": 0, "trackers": 0, "claims": 0, "unannounced": 0,
-                                        "mismatch": 0}
+                                        "mismatch": 0, "batch": 0, "records": 0, "not_speaker": 0}
+        self._version = 0  # [-] +1 at every change of the robots, trackers or claims (speakers recomputed)
+        self._tables: OrderedDict[tuple[str, tuple[str, ...]], _Table] = OrderedDict()
+        self.rows_taken = 0  # [-] telemetry batch rows handed to the loop
         self._warn = RateLimitedLog(log)
 
     # ----------------------------------------------------------------------------------- life cycle
@@ -116,6 +165,7 @@ class ZenohBridge:
         self._sub_thread.start()
         self._subs = [
             s.declare_subscriber(k.all("status"), self._on_status),
+            s.declare_subscriber(k.all_batches("telemetry"), self._on_telemetry_batch),
             s.declare_subscriber(k.all_stats(), self._on_stats),
             s.liveliness().declare_subscriber(k.all_alive_robots(), self._on_robot_alive, history=True),
             s.liveliness().declare_subscriber(k.all_alive_trackers(), self._on_tracker_alive, history=True),
@@ -177,10 +227,11 @@ class ZenohBridge:
 
     def _forget(self, robot: str) -> None:
         del self._robots[robot]
+        self._version += 1
         self._sub_jobs.put(robot)  # the worker unsubscribes it
 
     def _subscriber_worker(self) -> None:
-        """Declare the pose and telemetry subscribers of the robots in the table, undeclare the others.
+        """Declare the pose subscribers of the robots in the table, undeclare the others.
 
         A thread of its own: subscribers are never declared from a Zenoh callback.
         """
@@ -192,8 +243,7 @@ class ZenohBridge:
             try:
                 if wanted and have is None:
                     k = self.keys
-                    subs = [self.session.declare_subscriber(k.pose(robot), self._on_pose),
-                            self.session.declare_subscriber(k.telemetry(robot), self._on_telemetry)]
+                    subs = [self.session.declare_subscriber(k.pose(robot), self._on_pose)]
                     with self._robot_subs_lock:
                         self._robot_subs[robot] = subs
                 elif have is not None and not wanted:
@@ -205,7 +255,7 @@ class ZenohBridge:
                 log.warning("subscribers of %s not updated: %s", robot, exc)
 
     def subscribed(self) -> list[str]:
-        """Robots whose poses and telemetry the session subscribes to now."""
+        """Robots whose poses the session subscribes to now."""
         with self._robot_subs_lock:
             return sorted(self._robot_subs)
 
@@ -224,6 +274,7 @@ class ZenohBridge:
                 return None
             self._forget(min(offline, key=lambda x: x.last_seen or 0.0).id)
         r = self._robots[robot] = RobotInfo(robot)
+        self._version += 1
         self._sub_jobs.put(robot)  # the worker subscribes to it
         return r
 
@@ -339,19 +390,110 @@ class ZenohBridge:
             r.pose, r.pose_rx, r.last_seen = pose, now, now
         self._emit("pose", robot, {"robot": robot, **pose.to_dict()})
 
-    def _on_telemetry(self, sample: Any) -> None:
-        robot = self._robot_from_key(sample)
-        if not self._known(robot, "telemetry", sample.key_expr):
-            return
-        tel = self._decode(Telemetry, sample)
-        if tel is not None and not self._mismatch(robot, tel.robot, "telemetry", sample.key_expr):
-            self._emit("telemetry", tel.robot, tel.to_dict())
-
     def _on_status(self, sample: Any) -> None:
         robot = self._robot_from_key(sample)
         st = self._decode(Status, sample)
         if st is not None and not self._mismatch(robot, st.robot, "status", sample.key_expr):
             self._emit("status", st.robot, st.to_dict())
+
+    def _on_telemetry_batch(self, sample: Any) -> None:
+        """A tracker's telemetry batch: decoded in one go, the rows to take chosen with numpy, those
+        handed to the loop as one ``telemetry_batch`` event of per-robot dicts (module docstring)."""
+        try:
+            self._telemetry_batch(str(sample.key_expr), sample.payload.to_bytes())
+        except Exception as exc:  # noqa: BLE001 - a callback never raises into Zenoh
+            self.dropped["batch"] += 1
+            self._warn.warning("batch", "dropped telemetry batch on %s: %s", sample.key_expr, exc)
+
+    def _telemetry_batch(self, key: str, payload: bytes) -> None:
+        try:
+            b = decode_telemetry_batch(payload)
+        except ProtocolError as exc:
+            self.decode_errors += 1
+            self.dropped["batch"] += 1
+            self._warn.warning("batch", "dropped telemetry batch on %s: %s", key, exc)
+            return
+        if self.keys.batch(b.sender, "telemetry") != key:
+            self.dropped["mismatch"] += 1
+            self._warn.warning("mismatch", "dropped telemetry batch on %s naming sender %s", key, b.sender)
+            return
+        if b.dropped:
+            self.dropped["records"] += b.dropped
+            self._warn.warning("records", "dropped %d telemetry rows on %s: a non-finite number or a code "
+                               "out of range", b.dropped, key)
+        self.messages["telemetry_batch"] += 1
+        if not b.robots:
+            return
+        now = time.monotonic()
+        tab = self._table(b, now)
+        state, held = b.records["state"], b.records["held"]
+        if not tab.speaks.all():
+            unknown = int(np.count_nonzero(~tab.known))
+            refused = int(np.count_nonzero(tab.known & ~tab.speaks))
+            if unknown:
+                self.dropped["unannounced"] += unknown
+                self._warn.warning("unannounced", "dropped %d telemetry rows on %s: robots not announced",
+                                   unknown, key)
+            if refused:
+                self.dropped["not_speaker"] += refused
+                self._warn.warning("not_speaker", "dropped %d telemetry rows on %s: tracker %s does not "
+                                   "speak for them", refused, key, b.sender)
+        take = tab.speaks & ((state != 0) | (held != 0) | (state != tab.state)
+                             | (now - tab.done >= IDLE_TELEMETRY_PERIOD))
+        tab.state[:] = state
+        rows = np.flatnonzero(take)
+        if rows.size == 0:
+            return
+        tab.done[rows] = now
+        self.rows_taken += int(rows.size)
+        self.messages["telemetry"] += int(rows.size)
+        self._emit_batch(b.sender, telemetry_dicts(b, rows))
+
+    def _table(self, b: TelemetryBatch, now: float) -> _Table:
+        """The remembered state of ``b``'s id table, its speakers looked up when stale."""
+        key = (b.sender, b.robots)
+        tab = self._tables.get(key)
+        if tab is None:
+            tab = self._tables[key] = _Table(len(b.robots))
+            while len(self._tables) > MAX_TABLES:
+                self._tables.popitem(last=False)
+        else:
+            self._tables.move_to_end(key)
+        if tab.version != self._version or now - tab.at > SPEAKERS_TTL:
+            tab.version, tab.at = self._version, now
+            tab.known[:], tab.speaks[:] = self._speakers(b.sender, b.robots, now)
+        return tab
+
+    def _speakers(self, tracker: str, robots: tuple[str, ...], mono: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per robot: announced, and announced and ``tracker`` may speak for it (:meth:`may_report`,
+        for a whole id table under one lock)."""
+        n = len(robots)
+        known = np.zeros(n, dtype=bool)
+        speaks = np.zeros(n, dtype=bool)
+        with self._lock:
+            table, claims, trackers = self._robots, self._claims, self._trackers
+            alive = tracker in trackers and self._fresh(trackers[tracker], mono)
+            for j, r in enumerate(robots):
+                if r not in table:
+                    continue
+                known[j] = True
+                held = claims.get(r)
+                if not alive:
+                    continue
+                if not held:
+                    speaks[j] = True
+                    continue
+                live = [t for t, left in held.items() if self._fresh(left, mono)
+                        and t in trackers and self._fresh(trackers[t], mono)]
+                speaks[j] = tracker in live or not live
+        return known, speaks
+
+    def _emit_batch(self, tracker: str, rows: list[dict[str, Any]]) -> None:
+        try:
+            self._loop.call_soon_threadsafe(self._on_event, "telemetry_batch", tracker,
+                                            {"tracker": tracker, "rows": rows})
+        except RuntimeError:  # loop closed during shutdown
+            pass
 
     def _on_stats(self, sample: Any) -> None:
         stats = self._decode(TrackerStats, sample)
@@ -385,6 +527,7 @@ class ZenohBridge:
         tid = self.keys.last_segment(str(sample.key_expr))
         now = time.monotonic()
         with self._lock:
+            self._version += 1
             self._prune(self._trackers, now)
             if sample.kind != zenoh.SampleKind.PUT:
                 if tid in self._trackers:
@@ -405,6 +548,7 @@ class ZenohBridge:
         robot, tid = parsed
         now = time.monotonic()
         with self._lock:
+            self._version += 1
             held = self._claims.get(robot)
             if sample.kind != zenoh.SampleKind.PUT:
                 if held is not None and tid in held:

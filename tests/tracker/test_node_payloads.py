@@ -58,3 +58,37 @@ def test_the_frame_of_path_goals_and_holds_equals_the_one_cart_payloads():
         assert (tel.held is not None) == frozen  # the held case and its control
         if frozen:
             assert tel.held["reason"] == "POSE_STALE"
+
+
+def test_a_telemetry_batch_row_reads_as_the_per_robot_message_of_the_same_cart():
+    """wire.batch.telemetry_dicts of a batch row equals the decoded per-robot JSON of that cart: a reader
+    of the batch (the service) applies the same telemetry as a reader of ``P/<robot>/telemetry``."""
+    from tracker_offline import T0, Step, ref_msg, run
+
+    from planner.api import plan
+    from tracker.payloads import telemetry_frame, telemetry_rows
+    from wire.batch import decode_telemetry_batch, encode_telemetry_batch, telemetry_dicts
+
+    ref = plan((0.0, 0.0, 0.0), (3.0, 0.5, 0.0))
+    core = TrackerCore(TrackerParams(tracker_id="t-pay"))
+    core.submit("c", ref_msg("c", "g", "path", ref.goal, trajectory=ref.to_json(dt=0.1)))
+    run(core, "c", (0.0, 0.0, 0.0), 1.0, lambda t: Step(publish=False, moves=False) if t >= 0.5 else Step())
+    now = T0 + 1.0
+    for k in range(4):
+        core.set_pose(f"o{k}", now, float(k), 1.0, 0.0, 0.0, 0.0)
+    core.submit("o1", Reference(goal_id="g-point", robot="o1", mode="point", t0=now, goal=(3.0, 1.0, 0.5)))
+    core.submit("o2", Reference(goal_id="g-park", robot="o2", mode="park", t0=now, goal=(2.3, 1.0, 0.0)))
+    for j in range(3):
+        core.tick(now + 0.02 * j)
+    now += 0.06
+    idx = np.arange(len(core.robots))
+    rec, goals, ok = telemetry_frame(core, idx, now)
+    assert ok.all()
+    per_robot = [Telemetry.decode(m).to_dict() for m in telemetry_rows(core, idx, rec, goals, ok, "t-pay")]
+    batch = decode_telemetry_batch(encode_telemetry_batch("t-pay", core.robots, goals, rec))
+    assert telemetry_dicts(batch) == per_robot
+    rows = np.array([3, 0])
+    assert telemetry_dicts(batch, rows) == [per_robot[3], per_robot[0]]
+    kinds = {(d["state"], d["held"] is not None, d["progress"] is not None) for d in per_robot}
+    assert {("executing", True, True), ("executing", False, True), ("parking", False, True),
+            ("idle", False, False)} <= kinds  # held, path or point, park and idle rows were compared

@@ -142,6 +142,7 @@ PERMITTED_PUTS = [
     ("tracker", f"{P}/cart3/cmd", "sim3", f"{P}/*/cmd"),
     ("tracker", f"{P}/cart1/telemetry", "viewer", f"{P}/*/telemetry"),
     ("tracker", f"{P}/cart1/telemetry", "service", f"{P}/*/telemetry"),
+    ("tracker", f"{P}/batch/t1/telemetry", "service", f"{P}/batch/*/telemetry"),
     ("tracker", f"{P}/cart1/status", "service", f"{P}/*/status"),
     ("tracker", f"{P}/cart1/status", "viewer", f"{P}/*/status"),
     ("tracker", f"{P}/tracker/t1/stats", "service", f"{P}/tracker/*/stats"),

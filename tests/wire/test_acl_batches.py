@@ -34,6 +34,9 @@ def test_tracker_and_viewer_batch_grants():
     viewer = acl.role_grants(Role.VIEWER, "refcart")
     assert "refcart/batch/*/telemetry" in _keys(viewer, "put", "egress")
     assert not any("/batch/" in k for k in _keys(viewer, "put", "ingress"))
+    service = acl.role_grants(Role.SERVICE, "refcart")  # reads the trackers' telemetry batches, writes none
+    assert "refcart/batch/*/telemetry" in _keys(service, "put", "egress")
+    assert not any("/batch/" in k for k in _keys(service, "put", "ingress"))
 
 
 def test_batch_senders_are_for_robot_users_only_and_valid_ids():
