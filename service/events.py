@@ -92,8 +92,8 @@ class LiveEvents:
                 try:
                     self.on_event("telemetry", row["robot"], row)
                 except Exception as exc:  # noqa: BLE001 - one row never keeps the batch's others out
-                    self._warn.warning("batch_row", "telemetry of %s from %s not applied: %r", row.get("robot"),
-                                       who, exc)
+                    self._warn.warning("batch_row", "telemetry of %s from %s not applied: %r",
+                                       row.get("robot"), who, exc)
             return
         now = time.monotonic()
         if kind == "pose":

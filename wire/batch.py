@@ -463,7 +463,8 @@ def telemetry_dicts(batch: TelemetryBatch, rows: NDArray[np.intp] | None = None)
         ref_on = f & TEL_REFERENCE
         progress = None
         if f & TEL_PROGRESS:
-            progress = {"fraction": fr[k], "distance_left": dl[k], "time_left": tl[k] if f & TEL_TIME_LEFT else None}
+            progress = {"fraction": fr[k], "distance_left": dl[k],
+                        "time_left": tl[k] if f & TEL_TIME_LEFT else None}
         out.append({
             "t": t[k], "robot": robots[j], "tracker": tracker, "goal_id": goals[j],
             "state": TELEMETRY_STATES[state[k]], "pose": [x[k], y[k], th[k]],

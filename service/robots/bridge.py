@@ -63,7 +63,7 @@ from session import zconf
 from wire.batch import TelemetryBatch, decode_telemetry_batch, telemetry_dicts
 from wire.errors import ProtocolError
 from wire.keys import DEFAULT_MAX_ROBOTS, Keys, validate_robot_id
-from wire.payloads import Cancel, Pose, Status, Telemetry, TrackerStats
+from wire.payloads import Cancel, Pose, Status, TrackerStats
 
 log = logging.getLogger("refcart.service.bridge")
 

@@ -134,12 +134,12 @@ def test_hostile_batches_are_dropped_counted_and_the_bridge_goes_on(rig):
     pub = ta.declare_publisher(KEYS.batch("ta", "telemetry"))
     wait_until(lambda: pub.matching_status.matching, TIMEOUT, message="the bridge subscribes to batches")
     good = B.encode_telemetry_batch("ta", ["r1", "r2"], ["g1", "g2"], _records([1, 1], time.time()))
-    forged = B.encode_telemetry_batch("tb", ["r1"], ["g1"], _records([1], time.time()))  # not the key's sender
+    forged = B.encode_telemetry_batch("tb", ["r1"], ["g1"], _records([1], time.time()))  # another's sender
     pub.put(forged)
     pub.put(b"RCB1 garbage")
     pub.put(good[:-8])  # truncated
-    big = ta.declare_publisher(KEYS.batch("ta", "telemetry"), congestion_control=zenoh.CongestionControl.BLOCK,
-                               reliability=zenoh.Reliability.RELIABLE)
+    big = ta.declare_publisher(KEYS.batch("ta", "telemetry"), reliability=zenoh.Reliability.RELIABLE,
+                               congestion_control=zenoh.CongestionControl.BLOCK)
     big.put(b"\0" * (B.MAX_TELEMETRY_BATCH_BYTES + 1))  # oversized: refused before anything is read
     bad = bytearray(good)  # r1's x is NaN: that row dropped, r2's kept
     off = len(good) - 2 * B.TELEMETRY_DTYPE.itemsize + B.TELEMETRY_DTYPE.fields["x"][1]
@@ -147,7 +147,8 @@ def test_hostile_batches_are_dropped_counted_and_the_bridge_goes_on(rig):
     pub.put(bytes(bad))
     wait_until(lambda: rows.of("r2"), TIMEOUT, message="the NaN batch's good row")
     wait_until(lambda: bridge.dropped["batch"] >= 3 and bridge.dropped["mismatch"] >= 1
-               and bridge.dropped["records"] >= 1, TIMEOUT, message=lambda: f"the drops counted: {bridge.dropped}")
+               and bridge.dropped["records"] >= 1, TIMEOUT,
+               message=lambda: f"the drops counted: {bridge.dropped}")
     assert bridge.decode_errors >= 3
     assert not rows.of("r1")  # neither the forged, nor the broken, nor the NaN row reached the loop
     pub.put(good)  # positive control: the bridge goes on
