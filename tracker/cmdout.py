@@ -69,6 +69,7 @@ class CommandOut:
         self._asked: set[int] = set()  # slots whose cmd publisher was requested
         self.batch_pubs: dict[str, Any] = {}  # sim -> publisher of its command batches
         self._encoders: dict[tuple[str, bytes], BatchEncoder] = {}
+        self._encoders_version = 0  # [-] the slot table's version the encoders' id tables are of
 
     def send(self, send: np.ndarray, now: float) -> None:
         """Publish the commands of slots ``send`` (shape (M,)) held in the slot table at ``now`` [s]."""
@@ -107,6 +108,9 @@ class CommandOut:
         rec["t"], rec["seq"], rec["v"], rec["omega"] = now, s.seq[send], v, w
         rec["epoch"] = 0 if epoch is None else np.maximum(np.asarray(epoch, dtype=np.int64), 0)
         rec["wheel_right"], rec["wheel_left"] = q_r, q_l
+        if self._encoders_version != self.core.slots.version:  # slots changed hands: other ids
+            self._encoders.clear()
+            self._encoders_version = self.core.slots.version
         order = np.argsort(sim, kind="stable")
         sims = sim[order]
         cuts = np.flatnonzero(np.diff(sims)) + 1
@@ -128,6 +132,12 @@ class CommandOut:
                 pub.put(enc.encode(rec[part]))
             except ProtocolError as exc:  # cannot happen with finite limits; never a crashed loop
                 log.error("command batch to %s not published: %s", name, exc)
+
+    def release(self, i: int) -> list[Any]:
+        """Slot ``i`` was given back: forget its per-robot publisher; returns it to undeclare (if any)."""
+        self._asked.discard(i)
+        pub = self.pubs.pop(i, None)
+        return [] if pub is None else [pub]
 
     def entities(self) -> list[Any]:
         """Every publisher declared (undeclared by the node on close)."""

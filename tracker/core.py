@@ -157,6 +157,39 @@ class TrackerCore:
             self.bank.grow(self.slots.size)
         return i
 
+    def free(self, robot: str) -> int:
+        """Give ``robot``'s slot back (:meth:`tracker.slots.SlotTable.free`: every column reset, its
+        reference bank and hold state cleared); returns the slot, -1 if it had none.  The caller decides
+        when (:meth:`departed`); call from the loop thread, between ticks."""
+        with self._lock:
+            i = self.slots.free(robot)
+            if i >= 0:
+                self._fresh.pop(i, None)
+                self._fresh_blocks = [(idx[idx != i], vals[idx != i]) for idx, vals in self._fresh_blocks]
+        if i >= 0:
+            self.bank.clear(i)
+            self.holds.forget(i)
+        return i
+
+    def departed(self, now: float, gone: np.ndarray) -> list[str]:
+        """The robots whose slot may be given back at ``now`` [s UNIX]: no goal and not stopping or holding
+        after one (phase IDLE), and either silent (newest pose older than ``departure_time``, or none) or
+        ``gone`` (per slot, shape (len(robots),): its liveliness token left).
+
+        Returns
+        -------
+        list of str
+            Robot ids, in slot order (free slots never named).
+        """
+        s = self.slots
+        n = len(s.robots)
+        with self._lock:
+            idle = s.phase[:n] == Phase.IDLE
+            silent = ~(now - s.pt[:n] <= self.p.departure_time)  # -inf: never a pose
+        out = np.flatnonzero(idle & (silent | gone[:n]))
+        robots = s.robots
+        return [robots[i] for i in out.tolist() if robots[i]]
+
     def handles(self, robot: str) -> bool:
         """Whether ``robot`` matches the tracker's robot patterns."""
         return any(fnmatch.fnmatchcase(robot, pat) for pat in self.p.robots)

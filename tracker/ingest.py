@@ -5,9 +5,10 @@
 - **Admission.**  A robot exists for the tracker only while its liveliness token
   ``P/alive/robot/<robot>`` is announced (:meth:`PoseIntake.on_alive`).  A pose for a robot that is
   not announced, that the tracker's patterns do not cover, or that would take the tracker past
-  ``max_robots`` slots gets no slot: it is dropped and counted (:attr:`PoseIntake.dropped`).  A slot,
-  once given, is never freed (:class:`tracker.slots.SlotTable`); a robot whose token went away gets
-  no more poses, so its goal ends ``POSE_STALE``.
+  ``max_robots`` slots gets no slot: it is dropped and counted (:attr:`PoseIntake.dropped`).  A robot
+  whose token went away gets no more poses, so its goal ends ``POSE_STALE``; the node then gives its
+  slot back (:meth:`tracker.node.TrackerNode.depart`, :meth:`PoseIntake.release`), as it does for an
+  idle robot silent for ``departure_time``; a robot that comes back gets a slot again.
 - **Batches.**  A :class:`wire.batch.PoseBatch` (``P/batch/<sim>/pose``) is decoded with one
   ``np.frombuffer``; its id table is mapped to slot indices once per (sender, id table, liveliness
   generation) and cached, so a steady fleet costs one dictionary lookup per batch; the poses are
@@ -145,12 +146,24 @@ class PoseIntake:
         if not core.handles(robot):
             self.dropped["not_handled"] += 1  # another tracker's robot: expected, not logged
             return -1
-        if len(core.robots) >= self.max_robots:
-            self.bad("over_cap", key or robot, f"{len(core.robots)} robots already (max_robots)")
+        if core.slots.live >= self.max_robots:
+            self.bad("over_cap", key or robot, f"{core.slots.live} robots already (max_robots)")
             return -1
         i = core.slot(robot)
         self._grow(i + 1)
         return i
+
+    def gone(self, robots: list[str]) -> np.ndarray:
+        """Per robot of ``robots`` (the core's slots): its liveliness token is not announced."""
+        alive = self.alive
+        return np.fromiter((r not in alive for r in robots), dtype=bool, count=len(robots))
+
+    def release(self, i: int) -> None:
+        """Slot ``i`` was given back: it has no sim, and every id table is mapped to slots again."""
+        if i < self.sim_of.size:
+            self.sim_of[i] = -1
+            self.batch_seen[i] = -math.inf
+        self.generation += 1
 
     def _grow(self, n: int) -> None:
         if n > self.sim_of.size:

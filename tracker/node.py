@@ -9,7 +9,11 @@ it speaks for is its core's ownership policy (:mod:`tracker.ownership`).
 
 The receive path (:mod:`tracker.ingest`): per-robot poses (``P/*/pose``) and pose batches
 (``P/batch/*/pose``) are drained from bounded rings at each tick, the newest per key; robots get a
-slot only while announced by liveliness (``P/alive/robot/*``) and up to ``max_robots``.  The commands
+slot only while announced by liveliness (``P/alive/robot/*``) and up to ``max_robots``.  Departed
+robots give their slot back (:meth:`TrackerNode.depart`, every :data:`DEPARTURE_SCAN_PERIOD`): an idle
+robot (no goal, not stopping) whose token left, or whose pose has been silent for ``departure_time``;
+its publishers are undeclared, its goal board entries stay (history), and a robot that comes back is
+given a slot again.  The commands
 of carts whose poses come in a sim's batches go back to that sim as one :class:`wire.batch.CmdBatch`
 per tick (``P/batch/<sim>/cmd``), the others on their own ``cmd`` key.  Every message is isolated:
 one that fails to decode (or whose handling raises) is counted and dropped, its key logged
@@ -57,6 +61,7 @@ POSE_RING_CAPACITY = 65536
 #: pose batches buffered between two ticks (a few per sim)
 BATCH_RING_CAPACITY = 256
 GC_FULL_PERIOD = 600.0  # [s] between two full garbage collections (see TrackerNode._gc)
+DEPARTURE_SCAN_PERIOD = 1.0  # [s] between two looks for departed robots (TrackerNode.depart)
 #: [-] status repeats (tracker.goalboard) handed to the worker per tick: the goals accepted together fall
 #: due together, and a thousand puts at once on the worker thread would hold the interpreter (GIL) for
 #: a large part of a period
@@ -93,7 +98,12 @@ class TrackerNode:
         # robot's publishers exist its commands go out through session.put with the same QoS
         self.telemetry = TelemetryOut(self)
         self._status_pubs: dict[str, Any] = {}
-        self._declared = 0  # slots whose publishers were requested
+        self._declared: dict[int, str] = {}  # slot -> robot whose publishers were requested for it
+        self._declared_n = 0  # [-] slots looked at by _pubs_for at _declared_version
+        self._declared_version = 0  # [-] the slot table's version then
+        self._pub_lock = threading.Lock()  # a slot's publishers installed (worker) or released (loop)
+        self._last_departures = time.monotonic()  # [s monotonic] last look for departed robots
+        self.departed = 0  # [-] slots given back
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()
         self._repeats: deque[tuple[str, bytes]] = deque()  # status repeats not yet handed to the worker
         self._worker = threading.Thread(target=self._work, name="tracker-outbox", daemon=True)
@@ -213,10 +223,44 @@ class TrackerNode:
 
     # ---------------------------------------------------------------------------- publishing
     def _pubs_for(self, n: int) -> None:
-        """Ask the worker for the publishers of slots not yet requested."""
-        while self._declared < n:
-            self._outbox.put(("declare", self._declared, self.core.robots[self._declared]))
-            self._declared += 1
+        """Ask the worker for the publishers of slots not yet requested for their robot (all slots are
+        looked at again only after a slot changed hands)."""
+        version = self.core.slots.version
+        start = self._declared_n if version == self._declared_version else 0
+        robots, declared = self.core.robots, self._declared
+        for i in range(start, n):
+            robot = robots[i]
+            if robot and declared.get(i) != robot:
+                declared[i] = robot
+                self._outbox.put(("declare", i, robot))
+        self._declared_n, self._declared_version = n, version
+
+    def _holds(self, i: int, robot: str) -> bool:
+        robots = self.core.robots
+        return i < len(robots) and robots[i] == robot
+
+    def depart(self, now: float) -> list[str]:
+        """Give back the slots of the departed robots (:meth:`tracker.core.TrackerCore.departed`) at
+        ``now`` [s UNIX]: their publishers undeclared (by the worker), the intake's maps and the output
+        caches dropped.  Returns the robots."""
+        if not self.policy.frees_departed():
+            return []
+        core = self.core
+        robots = core.departed(now, self.intake.gone(core.robots))
+        for robot in robots:
+            with self._pub_lock:
+                i = core.free(robot)
+                if i < 0:
+                    continue
+                self._declared.pop(i, None)
+                dead = self.telemetry.release(i) + self.commands.release(i)
+            self.intake.release(i)
+            self._outbox.put(("release", robot, dead))
+            self.departed += 1
+        if robots:
+            log.info("%d departed robots gave their slot back (%d slots in use, %d robots): %s",
+                     len(robots), len(core.robots), core.slots.live, ",".join(robots[:8]))
+        return robots
 
     def _status(self, ev: Event, now: float) -> None:
         st = Status(t=now, robot=ev.robot, tracker=self.tid, goal_id=ev.goal_id, state=ev.state.value,
@@ -234,11 +278,27 @@ class TrackerNode:
             try:
                 if item[0] == "declare":  # a cart's cmd publisher only once it is sent a per-robot cmd
                     _, i, robot = item
-                    self.telemetry.declared(i, self._declare(self.session, self.keys.telemetry(robot),
-                                                             "telemetry"))
+                    pub = self._declare(self.session, self.keys.telemetry(robot), "telemetry")
+                    with self._pub_lock:
+                        held = self._holds(i, robot)  # the slot may have been given back meanwhile
+                        if held:
+                            self.telemetry.declared(i, pub)
+                    if not held:
+                        pub.undeclare()
                 elif item[0] == "declare_cmd":
                     _, i, robot = item
-                    self.commands.pubs[i] = self._declare(self.session, self.keys.cmd(robot), "cmd")
+                    pub = self._declare(self.session, self.keys.cmd(robot), "cmd")
+                    with self._pub_lock:
+                        held = self._holds(i, robot)
+                        if held:
+                            self.commands.pubs[i] = pub
+                    if not held:
+                        pub.undeclare()
+                elif item[0] == "release":  # a departed robot's slot was given back
+                    _, robot, dead = item
+                    status = self._status_pubs.pop(robot, None)  # declared again by a later repeat
+                    for obj in [*dead, *([status] if status is not None else [])]:
+                        obj.undeclare()
                 elif item[0] == "status":
                     _, ev, payload = item
                     self._status_pub(ev.robot).put(payload)
@@ -269,7 +329,8 @@ class TrackerNode:
         core = self.core
         n = len(core.robots)
         return TrackerStats(t=time.time() if now is None else now, tracker=self.tid, rate=s.rate,
-                            carts=n, active=int(np.isin(core.slots.phase[:n], _ACTIVE_CODES).sum()),
+                            carts=core.slots.live,
+                            active=int(np.isin(core.slots.phase[:n], _ACTIVE_CODES).sum()),
                             ticks=s.ticks, overruns=s.overruns, window=s.window, tick_p50=s.tick_p50,
                             tick_p99=s.tick_p99, tick_max=s.tick_max, jitter_p50=s.jitter_p50,
                             jitter_p99=s.jitter_p99)
@@ -341,6 +402,10 @@ class TrackerNode:
                      ev.state.value)
         c4 = time.perf_counter()
         self.telemetry.publish(now, n)
+        mono = time.monotonic()
+        if mono - self._last_departures >= DEPARTURE_SCAN_PERIOD:
+            self._last_departures = mono
+            self.depart(now)
         self._stats(now)
         c5 = time.perf_counter()
         st = self._stage_sum

@@ -81,6 +81,10 @@ class Ownership:
         """Claim epoch of the command of each slot of ``send`` (shape (M,); -1: none), or None: no claims."""
         return None
 
+    def frees_departed(self) -> bool:
+        """Whether the node gives departed robots' slots back (:meth:`tracker.node.TrackerNode.depart`)."""
+        return True
+
     def take_quiet(self) -> list[Event]:
         """Goal states this tracker now answers for without publishing them (taken over), once each."""
         return []

@@ -81,6 +81,7 @@ class TrackerParams:
     reservation_margin: float = _p(0.10, "m", "lag behind the reference that holds the goal BEHIND")  # [m]
     ref_past_max: float = _p(5.0, "s", "a reference starting longer ago than this is rejected")  # [s]
     ref_future_max: float = _p(60.0, "s", "a reference starting later than this is rejected")  # [s]
+    departure_time: float = _p(60.0, "s", "an idle robot silent this long gives its slot back")  # [s]
     max_robots: int = _p(DEFAULT_MAX_ROBOTS, "", "robots given a slot; poses past it dropped, counted",
                          minimum=1)  # [-]
     rt_priority: int = _p(0, "", "SCHED_FIFO priority 1-99 of the control loop thread (0: normal scheduling)",

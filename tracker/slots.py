@@ -1,9 +1,15 @@
 """The slot table: one numpy array of shape (capacity,) per per-cart quantity, one slot per robot.
 
 Every column is declared once below with its dtype, fill value (the value of a new slot) and unit.
-:meth:`SlotTable.add` gives a robot its slot (doubling every column when full); slots are never
-freed, so a slot index is stable for the life of the tracker.  Growing replaces the arrays: keep
-no view of a column across a call that may add a robot.
+:meth:`SlotTable.add` gives a robot its slot (doubling every column when full); :meth:`SlotTable.free`
+gives a departed robot's slot back: every column of it returns to its fill value, the slot goes on a
+free list that the next new robot takes (the lowest free slot first), and free slots at the end are
+trimmed off ``robots``.  So the slots in use never exceed the most robots present at once, however
+many come and go.  A slot index is stable while its robot holds it; :attr:`SlotTable.version` changes
+whenever a slot changes hands, so a cache keyed by slots (an id table, a publisher) knows when to
+drop what it holds.  A free slot inside ``robots`` is named ``""`` (no robot id is empty) and has no
+pose (``pt`` is -inf): it is neither commanded nor reported.  Growing replaces the arrays: keep no
+view of a column across a call that may add a robot.
 """
 
 from __future__ import annotations
@@ -100,8 +106,10 @@ class SlotTable:
     def __post_init__(self, capacity: int) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity!r}")
-        self.robots: list[str] = []  # robot of each slot
+        self.robots: list[str] = []  # robot of each slot ("" for a free one)
         self.index: dict[str, int] = {}  # slot of each robot
+        self.version = 0  # [-] +1 whenever a slot is freed or a free slot is taken again
+        self._free: set[int] = set()  # free slots below len(robots)
         self._size = 0
         self.grow(capacity)
 
@@ -136,9 +144,39 @@ class SlotTable:
         i = self.index.get(robot)
         if i is not None:
             return i
-        i = len(self.robots)
-        if i >= self._size:
-            self.grow(2 * self._size)
-        self.robots.append(robot)
+        if self._free:
+            i = min(self._free)
+            self._free.discard(i)
+            self.robots[i] = robot
+            self.version += 1
+        else:
+            i = len(self.robots)
+            if i >= self._size:
+                self.grow(2 * self._size)
+            self.robots.append(robot)
         self.index[robot] = i
         return i
+
+    def free(self, robot: str) -> int:
+        """Give ``robot``'s slot back (every column reset to its fill value); returns it, -1 if none.
+
+        Not thread-safe: the caller serialises calls (the core holds its lock).
+        """
+        i = self.index.pop(robot, None)
+        if i is None:
+            return -1
+        for f in fields(self):
+            if "fill" in f.metadata:
+                getattr(self, f.name)[i] = f.metadata["fill"]
+        self.robots[i] = ""
+        self._free.add(i)
+        while self.robots and self.robots[-1] == "":  # trailing free slots: the table shrinks
+            self.robots.pop()
+            self._free.discard(len(self.robots))
+        self.version += 1
+        return i
+
+    @property
+    def live(self) -> int:
+        """[-] slots held by a robot."""
+        return len(self.index)

@@ -54,10 +54,11 @@ class TelemetryOut:
         self._version = 0  # [-] +1 at every matching change (the mask is rebuilt)
         self._mask = np.ones(0, dtype=bool)
         self._mask_version = -1
-        self._listeners: list[Any] = []
+        self._listeners: dict[int, Any] = {}  # slot -> the matching listener of its publisher
         self._lock = threading.Lock()
         self._batch_pub: Any = None  # P/batch/<tracker>/telemetry, declared on first use
         self._encoders: dict[bytes, TelemetryBatchEncoder] = {}
+        self._encoders_version = 0  # [-] the slot table's version the encoders' id tables are of
         self._put_opts: dict[str, Any] | None = None
         self.batches = 0  # [-] telemetry batches published
         self.messages = 0  # [-] per-robot telemetry messages published
@@ -65,16 +66,28 @@ class TelemetryOut:
     # ------------------------------------------------------------------------ subscribers seen
     def declared(self, i: int, pub: Any) -> None:
         """Slot ``i``'s telemetry publisher exists (worker thread): follow its matching status."""
-        listener = pub.declare_matching_listener(lambda st, i=i: self._on_matching(i, st.matching))
-        with self._lock:
-            self._listeners.append(listener)
-        self._on_matching(i, pub.matching_status.matching)
         self.pubs[i] = pub
+        listener = pub.declare_matching_listener(
+            lambda st, i=i, pub=pub: self._on_matching(i, pub, st.matching))
+        with self._lock:
+            self._listeners[i] = listener
+        self._on_matching(i, pub, pub.matching_status.matching)
 
-    def _on_matching(self, i: int, matching: bool) -> None:
-        """Matching listener of slot ``i``'s publisher (a zenoh thread)."""
+    def _on_matching(self, i: int, pub: Any, matching: bool) -> None:
+        """Matching listener of slot ``i``'s publisher ``pub`` (a zenoh thread; a freed slot's is ignored)."""
+        if self.pubs.get(i) is not pub:
+            return
         self._match[i] = bool(matching)
         self._version += 1
+
+    def release(self, i: int) -> list[Any]:
+        """Slot ``i`` was given back: forget its publisher; returns the entities to undeclare."""
+        pub = self.pubs.pop(i, None)
+        self._match.pop(i, None)
+        self._version += 1
+        with self._lock:
+            listener = self._listeners.pop(i, None)
+        return [x for x in (listener, pub) if x is not None]
 
     def wanted(self, n: int) -> np.ndarray:
         """Per slot (shape (n,)): its telemetry publisher is declared and its key has a subscriber.
@@ -154,6 +167,9 @@ class TelemetryOut:
             return
         slots = rows[sel]
         key = slots.tobytes()
+        if self._encoders_version != self.node.core.slots.version:  # slots changed hands: other ids
+            self._encoders.clear()
+            self._encoders_version = self.node.core.slots.version
         enc = self._encoders.get(key)
         if enc is None:
             if len(self._encoders) >= _ENCODER_CACHE:
@@ -169,7 +185,7 @@ class TelemetryOut:
     def entities(self) -> list[Any]:
         """Every zenoh entity declared here (undeclared by the node's close)."""
         with self._lock:
-            out = list(self._listeners)
+            out = list(self._listeners.values())
         if self._batch_pub is not None:
             out.append(self._batch_pub)
         return out + list(self.pubs.values())

@@ -54,3 +54,25 @@ def test_capacity_must_be_positive():
     with pytest.raises(ValueError, match="capacity"):
         SlotTable(0)
     assert SlotTable(1).size == 1
+
+
+def test_a_freed_slot_is_reset_reused_lowest_first_and_trailing_ones_trimmed():
+    t = SlotTable(4)
+    for r in ("a", "b", "c", "d"):
+        t.add(r)
+    t.px[1], t.pt[1], t.phase[1], t.goals[1], t.seq[1] = 3.0, 10.0, Phase.TRACK, "goal-of-b", 5
+    v0 = t.version
+    assert t.free("b") == 1 and t.free("b") == -1 and t.free("zz") == -1
+    assert t.version > v0 and t.robots == ["a", "", "c", "d"] and "b" not in t.index and t.live == 3
+    assert t.px[1] == 0.0 and t.pt[1] == -math.inf and t.phase[1] == Phase.IDLE  # every column at its fill
+    assert t.goals[1] is None and t.seq[1] == 0 and t.goal_json[1] == "null"
+    t.free("c")
+    assert t.add("e") == 1 and t.add("f") == 2  # the lowest free slot first
+    assert t.add("g") == 4 and t.size == 8  # no free slot left: appended (grown)
+    for r in ("d", "g"):
+        t.free(r)
+    assert t.robots == ["a", "e", "f"] and t.add("h") == 3  # trailing free slots trimmed off
+    for k in range(100):  # robots come and go: the table stays as large as the most present at once
+        t.add(f"x{k}")
+        t.free(f"x{k}")
+    assert len(t.robots) == 4 and t.size == 8 and t.live == 4

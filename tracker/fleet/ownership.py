@@ -165,6 +165,10 @@ class FleetOwnership(Ownership):
             out.append(-1 if e is None else e)
         return out
 
+    def frees_departed(self) -> bool:
+        """No: a fleet tracker keeps every slot (its hot standby and claims follow robots by slot)."""
+        return False
+
     def take_quiet(self) -> list[Event]:
         quiet, self.standby.quiet = self.standby.quiet, []
         return quiet
