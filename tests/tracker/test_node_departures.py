@@ -120,7 +120,7 @@ def test_departed_robots_free_their_slots_and_a_returning_robot_is_driven_again(
                 node.intake.on_alive(KEYS.alive_robot(r), False)
             fleet.silent(f"sim{w}")
             wait_until(lambda: (fleet.ticks(), core.slots.live == 0)[1], TIMEOUT,
-                       message=lambda: f"wave {w} departed: {sorted(core.index)}")
+                       message=lambda w=w: f"wave {w} departed: {sorted(core.index)}")
             most = max(most, len(core.robots))
             assert len(core.robots) <= WAVE  # the slot table never grew past one wave
         assert node.departed == WAVES * WAVE
