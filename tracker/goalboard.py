@@ -110,6 +110,8 @@ class GoalBoard:
         self._last_due = -float("inf")  # [s monotonic] last look at the repeats due
         self._seq = 0  # [-] goals that came to the board
         self._changes = 0  # [-] entries put on the board
+        self._version = 0  # [-] +1 whenever an entry is put or forgotten (the answer is cached per version)
+        self._answer: tuple[int, str] | None = None  # (version, JSON of the whole board's goals)
         self._queryable = None
         if session is not None:
             self._queryable = session.declare_queryable(keys.goals(tracker_id), self._on_query)
@@ -197,6 +199,7 @@ class GoalBoard:
             self._seq += 1
             e.first = self._seq
         self._changes += 1
+        self._version += 1
         e.changed = self._changes
         self._goals[key] = e
         self._by_robot.setdefault(key[0], {})[key[1]] = e
@@ -210,6 +213,7 @@ class GoalBoard:
             heapq.heapify(self._heap)
 
     def _forget(self, key: _Key) -> None:
+        self._version += 1
         del self._goals[key]
         goals = self._by_robot[key[0]]
         del goals[key[1]]
@@ -254,6 +258,23 @@ class GoalBoard:
             out.append(e.status.to_dict())
         return out
 
+    def answer(self, robot: str | None = None, goal_id: str | None = None) -> str:
+        """The JSON list of :meth:`snapshot` (the ``goals`` of a query's answer).  The whole board's is
+        encoded once per change of the board: queries of an unchanged board cost a lookup."""
+        if robot is not None or goal_id is not None:
+            return json.dumps(self.snapshot(robot, goal_id))
+        with self._lock:
+            self._prune(time.monotonic())
+            cached = self._answer
+            version = self._version
+        if cached is not None and cached[0] == version:
+            return cached[1]
+        text = json.dumps(self.snapshot())
+        with self._lock:
+            if self._version == version:
+                self._answer = (version, text)
+        return text
+
     def _on_query(self, query: Any) -> None:
         try:
             params = query.parameters
@@ -261,9 +282,9 @@ class GoalBoard:
         except Exception:  # noqa: BLE001 - no parameters
             robot = goal_id = None
         try:
-            doc = {"t": time.time(), "tracker": self.tracker_id,
-                   "goals": self.snapshot(robot or None, goal_id or None)}
-            query.reply(self.keys.goals(self.tracker_id), json.dumps(doc).encode())
+            head = json.dumps({"t": time.time(), "tracker": self.tracker_id})[:-1]
+            query.reply(self.keys.goals(self.tracker_id),
+                        f'{head}, "goals": {self.answer(robot or None, goal_id or None)}}}'.encode())
         except Exception as exc:  # noqa: BLE001 - a closing session must not kill the callback thread
             log.warning("goals query: %s", exc)
 

@@ -32,6 +32,10 @@ When (the *rounds*):
   or ``SERVICE_RESTART`` aborts still open to a tracker's word (a status dropped with no reconnection
   to notice).
 
+A round does work proportional to what can change, not to every goal the boards answer for: a report of
+a goal ended on its board that the log does not hold active (nor as an open ``SERVICE_RESTART`` abort)
+is skipped without reading the log; a board holds up to a thousand finished goals.
+
 A goal the log holds ended by the service (canceled, preempted, failed: not by a tracker's status, which
 the ownership rules may reopen instead) that a tracker reports running lost its cancel: every round sends
 it again, followed until the owner confirms the stop (:meth:`service.goals.delivery.Delivery.recancel`).
@@ -158,6 +162,7 @@ class Counters:
     overridden: int = 0  # SERVICE_RESTART aborts a tracker's later report ended or reopened
     recanceled: int = 0  # goals the log holds ended by the service that a tracker reported running
     bad_replies: int = 0
+    examined: int = 0  # reports a round looked up in the log (active there, reported running, or open aborts)
     reasons: dict[str, int] = field(default_factory=dict)  # rounds by trigger
 
 
@@ -389,7 +394,11 @@ class Reconciler:
         c.reasons[trigger] = c.reasons.get(trigger, 0) + 1
         may_report = getattr(self._link(), "may_report", None) or (lambda robot, tracker: True)
         chosen = choose(reports, may_report)
+        active = {g["id"] for g in self._store.active()}
         for gid, st in chosen.items():
+            if gid not in active and gid not in self._restarted and st.state not in _ACTIVE:
+                continue  # ended on the board and not active in the log: nothing to learn (no log read)
+            c.examined += 1
             row = self._store.get(gid)
             if row is None or row["robot"] != st.robot:
                 continue

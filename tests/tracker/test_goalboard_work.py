@@ -72,3 +72,29 @@ def test_observe_and_a_narrowed_query_look_at_one_robot() -> None:
     assert [d["robot"] for d in mine] == ["c7"] * len(kept) and len(kept) >= 5
     assert mine[-1] == other.to_dict()  # in the order of the last change
     assert {d["goal_id"] for d in mine} == {d["goal_id"] for d in b.snapshot(now=t) if d["robot"] == "c7"}
+
+
+def test_the_whole_board_is_encoded_once_per_change(monkeypatch):
+    import json
+    import types
+
+    import tracker.goalboard as gb
+
+    b = GoalBoard(None, Keys("gw"), "trk")
+    for k in range(HISTORY_LEN + 100):  # on the real clock: the history kept
+        st = Status(t=float(k), robot=f"c{k % 200}", tracker="trk", goal_id=f"old-{k}", state="succeeded")
+        b.record(st, st.encode())
+    first = b.answer()
+    assert json.loads(first) == b.snapshot() and len(json.loads(first)) == HISTORY_LEN
+    encoded = []
+    monkeypatch.setattr(gb, "json", types.SimpleNamespace(
+        dumps=lambda obj: (encoded.append(len(obj)), json.dumps(obj))[1]))
+    for _ in range(20):  # queries of an unchanged board: no encoding
+        assert b.answer() == first
+    assert not encoded
+    st = Status(t=1e6, robot="c1", tracker="trk", goal_id="newer", state="executing")
+    b.record(st, st.encode())
+    again = b.answer()
+    assert encoded == [HISTORY_LEN + 1]  # a change: the board encoded once more
+    assert json.loads(again)[-1]["goal_id"] == "newer" and b.answer() == again
+    assert json.loads(b.answer(robot="c1")) == b.snapshot(robot="c1")  # a narrowed one: its own
