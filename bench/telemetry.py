@@ -1,14 +1,17 @@
 """Telemetry benchmark (a script, not a test): the service's CPU for N carts' telemetry, and the goal
 board's step cost with ten thousand finished goals.
 
-**Service.**  On loopback: a Zenoh router process (``python -m session.router``), ``refcart sim --robots N``
-(50 Hz pose batches), one ``refcart tracker`` at 50 Hz and ``refcart serve``.  Once the service lists every
-cart, the service process's CPU time (``/proc/<pid>/stat``, user + system) is read over ``--seconds`` s with
-the carts idle, then again with every cart given a park goal (0.1 mm tolerance: active throughout, sent
-straight to the tracker's reference keys).  The figure is the share of one core the service spends
-[% of a core], with the telemetry messages it counted (``refcart_zenoh_messages_total``).  The tracker's
-CPU is read the same way.  Run from another checkout (``cd <checkout> && python <this file>``) it measures
-that checkout's code: the way the "before" rows were taken.
+**Service.**  On loopback: a Zenoh router process (``python -m session.router``), ``refcart serve``, and a
+stand-in tracker, a process of its own (this script with ``--publisher``): it announces N robots and
+itself (liveliness) and publishes their telemetry as the tracker does, both ways at once: one
+``TelemetryBatch`` per 50 Hz tick on ``P/batch/trk/telemetry`` (a fifth of the carts each tick: every cart
+at 10 Hz), and per-robot JSON on ``P/<robot>/telemetry`` (10 Hz for a cart with a goal, 1 Hz for an idle
+one).  Publishing both, its cost is the same whichever the service reads.  Two phases of ``--seconds``
+s each: every cart idle, then every cart executing a goal (goal id, reference, error, progress).  The
+figure is the service process's CPU time over the phase (``/proc/<pid>/stat``, user + system) as a share
+of one core, with the telemetry messages it counted (``refcart_zenoh_messages_total{kind="telemetry"}``).
+Run from another checkout (``cd <checkout> && PYTHONPATH=. python <this file>``) it measures that
+checkout's service: the way the "before" rows were taken.
 
 **Goal board.**  In process: a :class:`tracker.goalboard.GoalBoard` that recorded 10 000 goals, each run
 and finished (1024 kept as history), and 5 running ones; the mean cost of one ``due()`` call per control
@@ -33,7 +36,6 @@ from pathlib import Path
 import httpx
 
 from harness import Procs, free_endpoint, free_port, wait_until
-from session.zconf import build_config, declare_publisher
 from wire.keys import Keys
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,61 +71,104 @@ def _phase(procs: dict, base: str, seconds: float) -> dict:
             "telemetry_per_s": round((m1 - m0) / dt, 1)}
 
 
-def service_run(n: int, seconds: float, logdir: Path) -> dict:
-    import zenoh
+def publish(endpoint: str, n: int, mode: str, seconds: float) -> None:
+    """The stand-in tracker (``--publisher``): N robots' telemetry for ``seconds`` s (module docstring)."""
+    import numpy as np
+
+    from session import zconf
+    from wire import batch as B
 
     keys = Keys(PREFIX)
+    s = zconf.open_session(zconf.ZenohSetup(connect=[endpoint], mode="client", prefix=PREFIX))
+    robots = [f"cart{i}" for i in range(1, n + 1)]
+    tokens = [s.liveliness().declare_token(keys.alive_tracker("trk"))]
+    tokens += [s.liveliness().declare_token(keys.alive_robot(r)) for r in robots]
+    batch_pub = zconf.declare_publisher(s, keys.batch("trk", "telemetry"), "telemetry")
+    pubs = [zconf.declare_publisher(s, keys.telemetry(r), "telemetry") for r in robots]
+    k_busy, k_idle = 5, 50  # ticks between two reports of a cart: 10 Hz, 1 Hz at 50 Hz
+    active = mode == "active"
+    parts = [np.arange(j, n, k_busy) for j in range(k_busy)]
+    encs = [B.TelemetryBatchEncoder("trk", [robots[i] for i in part]) for part in parts]
+    goals = [f"goal{i:028x}" if active else None for i in range(n)]
+    period, t_end = 1.0 / 50.0, time.monotonic() + seconds
+    tick, sent = 0, 0
+    next_t = time.monotonic()
+    print("publishing", flush=True)
+    while time.monotonic() < t_end:
+        now = time.time()
+        j = tick % k_busy
+        part = parts[j]
+        rec = np.zeros(part.size, B.TELEMETRY_DTYPE)
+        rec["t"], rec["x"], rec["y"] = now, 0.3, part.astype(float)
+        if active:
+            rec["state"], rec["flags"] = 1, B.TEL_REFERENCE | B.TEL_PROGRESS | B.TEL_TIME_LEFT
+            rec["ref_x"], rec["v"], rec["fraction"] = 0.31, 0.1, 0.5
+            rec["distance_left"], rec["time_left"] = 1.0, 9.0
+        batch_pub.put(encs[j].encode([goals[i] for i in part.tolist()], rec))
+        due = part if active else np.arange(tick % k_idle, n, k_idle)
+        for i in due.tolist():
+            d = {"t": now, "robot": robots[i], "tracker": "trk", "goal_id": goals[i],
+                 "state": "executing" if active else "idle", "pose": [0.3, float(i), 0.0],
+                 "reference": [0.31, float(i), 0.0] if active else None,
+                 "error": [0.01, 0.0, 0.0] if active else None, "cmd": [0.1 if active else 0.0, 0.0],
+                 "progress": {"fraction": 0.5, "distance_left": 1.0, "time_left": 9.0} if active else None,
+                 "held": None}
+            pubs[i].put(json.dumps(d).encode())
+        sent += 1 + len(due)
+        tick += 1
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    print(f"published {tick} ticks in {seconds:g} s, {sent} messages", flush=True)
+    for x in [*pubs, batch_pub, *tokens]:
+        x.undeclare()
+    s.close()
+
+
+def _phase(procs: Procs, svc, base: str, endpoint: str, n: int, mode: str, seconds: float) -> dict:
+    pub = procs.python(f"publisher-{mode}-{n}", __file__, "--publisher", endpoint, str(n), mode,
+                       str(WARMUP + seconds + 2.0), env={"PYTHONPATH": str(Path.cwd())})
+    pub.wait_ready("publishing", 120)
+    time.sleep(WARMUP)
+    c0 = cpu_seconds(svc.pid)
+    m0 = _metric(base, 'refcart_zenoh_messages_total{kind="telemetry"}')
+    t0 = time.monotonic()
+    time.sleep(seconds)
+    dt = time.monotonic() - t0
+    c1 = cpu_seconds(svc.pid)
+    m1 = _metric(base, 'refcart_zenoh_messages_total{kind="telemetry"}')
+    pub.wait(60.0)
+    return {"service_cpu_pct": round(100.0 * (c1 - c0) / dt, 1), "telemetry_per_s": round((m1 - m0) / dt, 1),
+            "publisher": pub.text().strip().splitlines()[-1]}
+
+
+def service_run(n: int, seconds: float, logdir: Path) -> dict:
     endpoint = free_endpoint()
-    common = ["--prefix", PREFIX, "--connect", endpoint]
     procs = Procs(logdir)
-    pubs = []
-    session = None
     try:
         procs.python(f"router-{n}", "-m", "session.router", "--listen", endpoint).wait_ready("ready ", 60)
-        session = zenoh.open(build_config(connect=[endpoint], env={}))
-        procs.refcart(f"sim-{n}", "sim", "--robots", str(n), "--rate", "50", "--pose-keys", "batch",
-                      "--id", "simb", *common, "--log-level", "WARNING")
-        trk = procs.refcart(f"tracker-{n}", "tracker", "--id", "trk", "--rate", "50", "--pose-timeout", "1.0",
-                            "--no-progress-timeout", "600", *common, "--log-level", "WARNING")
         port = free_port()
         db = logdir / f"goals-{n}.sqlite3"
-        svc = procs.refcart(f"serve-{n}", "serve", "--port", str(port), "--db", str(db), *common,
-                            "--log-level", "warning",
+        svc = procs.refcart(f"serve-{n}", "serve", "--port", str(port), "--db", str(db),
+                            "--prefix", PREFIX, "--connect", endpoint, "--log-level", "warning",
                             env={"REFCART_TOKEN": TOKEN, "REFCART_MAX_ROBOTS": str(2 * n)})
         base = f"http://127.0.0.1:{port}"
-        auth = {"Authorization": f"Bearer {TOKEN}"}
-
-        def listed() -> int:
-            try:
-                r = httpx.get(base + "/v1/robots", headers=auth, timeout=5)
-                items = r.json()["items"] if r.status_code == 200 else []
-                return sum(1 for x in items if x["online"] and x["pose"] is not None)
-            except httpx.HTTPError:
-                return 0
-
-        wait_until(lambda: listed() >= n, 180, 0.5, f"the service lists {n} carts")
-        watched = {"service": svc, "tracker": trk}
-        idle = _phase(watched, base, seconds)
-        t0 = time.time()
-        for i in range(1, n + 1):
-            pub = declare_publisher(session, keys.reference(f"cart{i}"), "reference")
-            pub.put(json.dumps({"type": "reference", "goal_id": f"bt-{i}", "robot": f"cart{i}",
-                                "mode": "park", "t0": t0, "goal": [0.3, float(i - 1), 0.0],
-                                "tolerance": [1e-4, 1e-4], "law": None, "trajectory": None,
-                                "park": None}).encode())
-            pubs.append(pub)
-        active = _phase(watched, base, seconds)
+        wait_until(lambda: _ready(base), 120, 0.5, "the service ready")
+        idle = _phase(procs, svc, base, endpoint, n, "idle", seconds)
+        active = _phase(procs, svc, base, endpoint, n, "active", seconds)
         row = {"carts": n, "idle": idle, "active": active, "loadavg_1min": round(os.getloadavg()[0], 2)}
-        print(f"{n} carts: idle service {idle['service_cpu_pct']} % ({idle['telemetry_per_s']} telemetry/s), "
-              f"active service {active['service_cpu_pct']} % ({active['telemetry_per_s']} telemetry/s); "
-              f"tracker {idle['tracker_cpu_pct']} / {active['tracker_cpu_pct']} %", flush=True)
+        print(f"{n} carts: service {idle['service_cpu_pct']} % of a core idle ({idle['telemetry_per_s']} "
+              f"telemetry/s), {active['service_cpu_pct']} % active ({active['telemetry_per_s']} telemetry/s)",
+              flush=True)
         return row
     finally:
-        for p in pubs:
-            p.undeclare()
-        if session is not None:
-            session.close()
         procs.close(timeout=20.0)
+
+
+def _ready(base: str) -> bool:
+    try:
+        return httpx.get(base + "/readyz", timeout=5).status_code == 200
+    except httpx.HTTPError:
+        return False
 
 
 def board_run() -> dict:
@@ -173,7 +218,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="[s] measured per phase")
     ap.add_argument("--out", default=str(ROOT / "bench" / "telemetry.json"))
     ap.add_argument("--label", default="", help="a name for this run (e.g. before / after)")
+    ap.add_argument("--publisher", nargs=4, metavar=("ENDPOINT", "N", "MODE", "SECONDS"),
+                    help="run as the stand-in tracker (internal)")
     args = ap.parse_args(argv)
+    if args.publisher:
+        endpoint, n, mode, seconds = args.publisher
+        publish(endpoint, int(n), mode, float(seconds))
+        return 0
     board = board_run()
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-tel-") as tmp:

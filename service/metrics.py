@@ -8,8 +8,10 @@
   quantiles, wake-up jitter, overruns, ticks, carts, active goals, configured rate).
 - ``refcart_zenoh_messages_total{kind}``, ``refcart_zenoh_decode_errors_total``.
 - ``refcart_zenoh_dropped_total{reason}``: what the bounds dropped (``robots``, ``trackers``, ``claims``
-  past their caps; ``unannounced`` poses/telemetry of robots without a liveliness token; ``mismatch``
-  messages naming another robot than their key's).
+  past their caps; ``unannounced`` poses and telemetry batch rows of robots without a liveliness token;
+  ``mismatch`` messages naming another robot than their key's, or batches another sender than theirs;
+  ``batch`` telemetry batches that do not decode; ``records`` batch rows with a non-finite number;
+  ``not_speaker`` batch rows of a tracker that may not speak for their robot).
 - ``refcart_status_rejected_total{reason}`` (``unknown_goal``, ``not_owner``),
   ``refcart_telemetry_rejected_total``, ``refcart_goals_reopened_total``: :mod:`service.goals.owners`.
 - ``refcart_goals_pruned_total``: terminal goals deleted by retention (:mod:`service.goals.retention`).
