@@ -113,7 +113,9 @@ class ZenohBridge:
     loop : asyncio.AbstractEventLoop
         Loop on which ``on_event(kind, robot, payload_dict)`` is called.
     on_event : callable
-        Receives ``("status" | "telemetry" | "pose" | "stats", robot_or_tracker, dict)``.
+        Receives ``("status" | "pose" | "stats", robot_or_tracker, dict)``, and
+        ``("telemetry_batch", tracker, {"tracker", "rows": [telemetry dict, ...]})`` for the rows of a
+        telemetry batch taken (each row the dict a per-robot ``telemetry`` message decodes to).
     max_robots, robot_ttl, max_trackers
         [-], [s], [-] the bounds of the module docstring.
     """
