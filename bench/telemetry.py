@@ -28,6 +28,7 @@ import argparse
 import json
 import os
 import re
+import signal
 import sys
 import tempfile
 import time
@@ -43,6 +44,7 @@ PREFIX = "bench-tel"
 TOKEN = "bench-token-0123456789"
 TICK = os.sysconf("SC_CLK_TCK")  # [1/s] clock ticks of /proc/<pid>/stat
 WARMUP = 3.0  # [s] after each phase starts
+SETTLE = 10.0  # [s] after the service lists every robot (its per-robot subscribers being declared)
 
 
 def cpu_seconds(pid: int) -> float:
@@ -53,7 +55,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 def _metric(base: str, name: str) -> float:
-    text = httpx.get(base + "/metrics", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=10).text
+    text = httpx.get(base + "/metrics", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=120).text
     m = re.search(rf"^{re.escape(name)} ([0-9.e+]+)$", text, re.M)
     return float(m.group(1)) if m else float("nan")
 
@@ -71,8 +73,9 @@ def _phase(procs: dict, base: str, seconds: float) -> dict:
             "telemetry_per_s": round((m1 - m0) / dt, 1)}
 
 
-def publish(endpoint: str, n: int, mode: str, seconds: float) -> None:
-    """The stand-in tracker (``--publisher``): N robots' telemetry for ``seconds`` s (module docstring)."""
+def publish(endpoint: str, n: int) -> None:
+    """The stand-in tracker (``--publisher``): announces N robots, then publishes their telemetry, idle
+    after the first SIGUSR1, executing a goal after the second (module docstring); runs until killed."""
     import numpy as np
 
     from session import zconf
@@ -86,15 +89,20 @@ def publish(endpoint: str, n: int, mode: str, seconds: float) -> None:
     batch_pub = zconf.declare_publisher(s, keys.batch("trk", "telemetry"), "telemetry")
     pubs = [zconf.declare_publisher(s, keys.telemetry(r), "telemetry") for r in robots]
     k_busy, k_idle = 5, 50  # ticks between two reports of a cart: 10 Hz, 1 Hz at 50 Hz
-    active = mode == "active"
     parts = [np.arange(j, n, k_busy) for j in range(k_busy)]
     encs = [B.TelemetryBatchEncoder("trk", [robots[i] for i in part]) for part in parts]
-    goals = [f"goal{i:028x}" if active else None for i in range(n)]
-    period, t_end = 1.0 / 50.0, time.monotonic() + seconds
-    tick, sent = 0, 0
+    phase = {"k": 0}  # 0: announced only, 1: idle telemetry, 2: active telemetry
+    signal.signal(signal.SIGUSR1, lambda *_: phase.update(k=phase["k"] + 1))
+    period = 1.0 / 50.0
+    tick = 0
     next_t = time.monotonic()
-    print("publishing", flush=True)
-    while time.monotonic() < t_end:
+    print("announced", flush=True)
+    while True:
+        next_t += period
+        time.sleep(max(0.0, next_t - time.monotonic()))
+        if phase["k"] == 0:
+            continue
+        active = phase["k"] >= 2
         now = time.time()
         j = tick % k_busy
         part = parts[j]
@@ -104,41 +112,46 @@ def publish(endpoint: str, n: int, mode: str, seconds: float) -> None:
             rec["state"], rec["flags"] = 1, B.TEL_REFERENCE | B.TEL_PROGRESS | B.TEL_TIME_LEFT
             rec["ref_x"], rec["v"], rec["fraction"] = 0.31, 0.1, 0.5
             rec["distance_left"], rec["time_left"] = 1.0, 9.0
-        batch_pub.put(encs[j].encode([goals[i] for i in part.tolist()], rec))
+        goals = [f"goal{i:028x}" if active else None for i in part.tolist()]
+        batch_pub.put(encs[j].encode(goals, rec))
         due = part if active else np.arange(tick % k_idle, n, k_idle)
         for i in due.tolist():
-            d = {"t": now, "robot": robots[i], "tracker": "trk", "goal_id": goals[i],
+            gid = f"goal{i:028x}" if active else None
+            d = {"t": now, "robot": robots[i], "tracker": "trk", "goal_id": gid,
                  "state": "executing" if active else "idle", "pose": [0.3, float(i), 0.0],
                  "reference": [0.31, float(i), 0.0] if active else None,
                  "error": [0.01, 0.0, 0.0] if active else None, "cmd": [0.1 if active else 0.0, 0.0],
                  "progress": {"fraction": 0.5, "distance_left": 1.0, "time_left": 9.0} if active else None,
                  "held": None}
             pubs[i].put(json.dumps(d).encode())
-        sent += 1 + len(due)
         tick += 1
-        next_t += period
-        time.sleep(max(0.0, next_t - time.monotonic()))
-    print(f"published {tick} ticks in {seconds:g} s, {sent} messages", flush=True)
-    for x in [*pubs, batch_pub, *tokens]:
-        x.undeclare()
-    s.close()
 
 
-def _phase(procs: Procs, svc, base: str, endpoint: str, n: int, mode: str, seconds: float) -> dict:
-    pub = procs.python(f"publisher-{mode}-{n}", __file__, "--publisher", endpoint, str(n), mode,
-                       str(WARMUP + seconds + 2.0), env={"PYTHONPATH": str(Path.cwd())})
-    pub.wait_ready("publishing", 120)
+def _latency(base: str, path: str) -> float:
+    """[s] one GET of ``path`` (inf: no answer within a minute)."""
+    c = time.perf_counter()
+    try:
+        httpx.get(base + path, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60)
+    except httpx.HTTPError:
+        return float("inf")
+    return time.perf_counter() - c
+
+
+def _phase(pub, svc, base: str, seconds: float) -> dict:
+    pub.signal(signal.SIGUSR1)  # the stand-in tracker's next phase
     time.sleep(WARMUP)
     c0 = cpu_seconds(svc.pid)
     m0 = _metric(base, 'refcart_zenoh_messages_total{kind="telemetry"}')
     t0 = time.monotonic()
-    time.sleep(seconds)
+    lat = []
+    while time.monotonic() - t0 < seconds:  # the API meanwhile: GET /healthz twice a second
+        lat.append(_latency(base, "/healthz"))
+        time.sleep(0.5)
     dt = time.monotonic() - t0
     c1 = cpu_seconds(svc.pid)
     m1 = _metric(base, 'refcart_zenoh_messages_total{kind="telemetry"}')
-    pub.wait(60.0)
     return {"service_cpu_pct": round(100.0 * (c1 - c0) / dt, 1), "telemetry_per_s": round((m1 - m0) / dt, 1),
-            "publisher": pub.text().strip().splitlines()[-1]}
+            "healthz_max_ms": round(1e3 * max(lat), 1)}
 
 
 def service_run(n: int, seconds: float, logdir: Path) -> dict:
@@ -153,15 +166,29 @@ def service_run(n: int, seconds: float, logdir: Path) -> dict:
                             env={"REFCART_TOKEN": TOKEN, "REFCART_MAX_ROBOTS": str(2 * n)})
         base = f"http://127.0.0.1:{port}"
         wait_until(lambda: _ready(base), 120, 0.5, "the service ready")
-        idle = _phase(procs, svc, base, endpoint, n, "idle", seconds)
-        active = _phase(procs, svc, base, endpoint, n, "active", seconds)
+        pub = procs.python(f"publisher-{n}", __file__, "--publisher", endpoint, str(n),
+                           env={"PYTHONPATH": str(Path.cwd())})
+        pub.wait_ready("announced", 120)
+        wait_until(lambda: _listed(base) >= n, 300, 1.0, f"the service lists {n} robots")
+        time.sleep(SETTLE)  # its per-robot subscribers declared
+        idle = _phase(pub, svc, base, seconds)
+        active = _phase(pub, svc, base, seconds)
         row = {"carts": n, "idle": idle, "active": active, "loadavg_1min": round(os.getloadavg()[0], 2)}
         print(f"{n} carts: service {idle['service_cpu_pct']} % of a core idle ({idle['telemetry_per_s']} "
-              f"telemetry/s), {active['service_cpu_pct']} % active ({active['telemetry_per_s']} telemetry/s)",
+              f"telemetry/s, /healthz max {idle['healthz_max_ms']} ms), {active['service_cpu_pct']} % "
+              f"active ({active['telemetry_per_s']} telemetry/s, /healthz max {active['healthz_max_ms']} ms)",
               flush=True)
         return row
     finally:
         procs.close(timeout=20.0)
+
+
+def _listed(base: str) -> int:
+    try:
+        r = httpx.get(base + "/v1/robots", headers={"Authorization": f"Bearer {TOKEN}"}, timeout=60)
+        return len(r.json()["items"]) if r.status_code == 200 else 0
+    except httpx.HTTPError:
+        return 0
 
 
 def _ready(base: str) -> bool:
@@ -218,12 +245,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="[s] measured per phase")
     ap.add_argument("--out", default=str(ROOT / "bench" / "telemetry.json"))
     ap.add_argument("--label", default="", help="a name for this run (e.g. before / after)")
-    ap.add_argument("--publisher", nargs=4, metavar=("ENDPOINT", "N", "MODE", "SECONDS"),
+    ap.add_argument("--publisher", nargs=2, metavar=("ENDPOINT", "N"),
                     help="run as the stand-in tracker (internal)")
     args = ap.parse_args(argv)
     if args.publisher:
-        endpoint, n, mode, seconds = args.publisher
-        publish(endpoint, int(n), mode, float(seconds))
+        publish(args.publisher[0], int(args.publisher[1]))
         return 0
     board = board_run()
     rows = []
