@@ -37,7 +37,8 @@ Bounded by construction (a flood of fake ids costs neither memory, nor the event
   layout, ids that break the robot-id rule) is dropped whole (``batch``, and ``decode_errors``); a row
   with a non-finite number or a code out of range is dropped (``records``); rows of a tracker that may
   not speak for their robot are dropped (``not_speaker``); at most :data:`MAX_TABLES` id tables are
-  remembered (their row state: a few bytes a row, at most :data:`wire.batch.MAX_BATCH_ROBOTS` rows).
+  remembered (their row state: a few bytes a row), with at most ``2 * max_robots`` +
+  :data:`wire.batch.MAX_BATCH_ROBOTS` rows in all.
 
 Who may speak for a robot (:meth:`ZenohBridge.may_report`): a tracker alive that holds its claim, or,
 when no tracker alive does, any tracker alive.  The runtime binds each goal to the tracker that first
@@ -60,7 +61,7 @@ import numpy as np
 from process.ratelog import RateLimitedLog
 from service.robots.transport import RobotInfo
 from session import zconf
-from wire.batch import TelemetryBatch, decode_telemetry_batch, telemetry_dicts
+from wire.batch import MAX_BATCH_ROBOTS, TelemetryBatch, decode_telemetry_batch, telemetry_dicts
 from wire.errors import ProtocolError
 from wire.keys import DEFAULT_MAX_ROBOTS, Keys, validate_robot_id
 from wire.payloads import Cancel, Pose, Status, TrackerStats
@@ -85,8 +86,9 @@ IDLE_TELEMETRY_PERIOD = 1.0
 #: [s] which robots of an id table the batch's tracker may speak for is looked up again this often (a
 #: tracker or claim gone counts OWNER_GRACE s longer); at once after any liveliness or claim change
 SPEAKERS_TTL = 0.5
-#: [-] telemetry id tables (tracker, robots) whose row state is remembered, the least recent dropped
-MAX_TABLES = 256
+#: [-] telemetry id tables (tracker, robots) whose row state is remembered, the least recent dropped; and
+#: at most this many rows in all of them over ``2 * max_robots`` (a flood of made-up tables costs a bound)
+MAX_TABLES = 64
 
 
 class _Table:
@@ -154,6 +156,7 @@ class ZenohBridge:
                                         "mismatch": 0, "batch": 0, "records": 0, "not_speaker": 0}
         self._version = 0  # [-] +1 at every change of the robots, trackers or claims (speakers recomputed)
         self._tables: OrderedDict[tuple[str, tuple[str, ...]], _Table] = OrderedDict()
+        self._table_rows = 0  # [-] rows of the tables remembered
         self.rows_taken = 0  # [-] telemetry batch rows handed to the loop
         self._warn = RateLimitedLog(log)
 
@@ -457,8 +460,11 @@ class ZenohBridge:
         tab = self._tables.get(key)
         if tab is None:
             tab = self._tables[key] = _Table(len(b.robots))
-            while len(self._tables) > MAX_TABLES:
-                self._tables.popitem(last=False)
+            self._table_rows += len(b.robots)
+            while len(self._tables) > MAX_TABLES or (self._table_rows > 2 * self.max_robots + MAX_BATCH_ROBOTS
+                                                     and len(self._tables) > 1):
+                (_, robots), _old = self._tables.popitem(last=False)
+                self._table_rows -= len(robots)
         else:
             self._tables.move_to_end(key)
         if tab.version != self._version or now - tab.at > SPEAKERS_TTL:
