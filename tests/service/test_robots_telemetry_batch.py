@@ -19,7 +19,7 @@ import pytest
 import zenoh
 
 from harness import ZenohHub, wait_until
-from service.robots.bridge import IDLE_TELEMETRY_PERIOD, ZenohBridge
+from service.robots.bridge import IDLE_TELEMETRY_PERIOD, MAX_TABLES, ZenohBridge
 from session.zconf import ZenohSetup
 from wire import batch as B
 from wire.keys import Keys
@@ -151,6 +151,12 @@ def test_hostile_batches_are_dropped_counted_and_the_bridge_goes_on(rig):
                message=lambda: f"the drops counted: {bridge.dropped}")
     assert bridge.decode_errors >= 3
     assert not rows.of("r1")  # neither the forged, nor the broken, nor the NaN row reached the loop
+    for k in range(2 * MAX_TABLES):  # a flood of made-up id tables: the state kept is bounded
+        big.put(B.encode_telemetry_batch("ta", [f"made{k}-{j}" for j in range(50)], [None] * 50,
+                                         _records([0] * 50, time.time())))  # (reliable: none lost)
+    wait_until(lambda: bridge.dropped["unannounced"] >= 50 * 2 * MAX_TABLES, TIMEOUT,
+               message=lambda: f"the made-up rows dropped: {bridge.dropped}")
+    assert len(bridge._tables) <= MAX_TABLES
     pub.put(good)  # positive control: the bridge goes on
     wait_until(lambda: rows.of("r1"), TIMEOUT, message="a good batch after the hostile ones")
     assert rows.of("r1")[0]["goal_id"] == "g1"
