@@ -165,7 +165,7 @@ def service_run(n: int, seconds: float, logdir: Path) -> dict:
                             "--prefix", PREFIX, "--connect", endpoint, "--log-level", "warning",
                             env={"REFCART_TOKEN": TOKEN, "REFCART_MAX_ROBOTS": str(2 * n)})
         base = f"http://127.0.0.1:{port}"
-        wait_until(lambda: _ready(base), 120, 0.5, "the service ready")
+        wait_until(lambda: _ready(base), 300, 0.5, "the service ready")
         pub = procs.python(f"publisher-{n}", __file__, "--publisher", endpoint, str(n),
                            env={"PYTHONPATH": str(Path.cwd())})
         pub.wait_ready("announced", 120)
