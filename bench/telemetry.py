@@ -245,6 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="[s] measured per phase")
     ap.add_argument("--out", default=str(ROOT / "bench" / "telemetry.json"))
     ap.add_argument("--label", default="", help="a name for this run (e.g. before / after)")
+    ap.add_argument("--logs", default=None, help="keep the processes' logs in this folder (default: none)")
     ap.add_argument("--publisher", nargs=2, metavar=("ENDPOINT", "N"),
                     help="run as the stand-in tracker (internal)")
     args = ap.parse_args(argv)
@@ -254,8 +255,10 @@ def main(argv: list[str] | None = None) -> int:
     board = board_run()
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-tel-") as tmp:
+        logs = Path(args.logs or tmp)
+        logs.mkdir(parents=True, exist_ok=True)
         for n in (int(x) for x in args.carts.split(",") if x):
-            rows.append(service_run(n, args.seconds, Path(tmp)))
+            rows.append(service_run(n, args.seconds, logs))
     doc = {"label": args.label, "code": str(Path.cwd()), "python": sys.version.split()[0],
            "cpus": os.cpu_count(), "board": board, "service": rows}
     Path(args.out).write_text(json.dumps(doc, indent=2) + "\n")
