@@ -29,7 +29,15 @@ from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from planner.limits import Limits
 from planner.smoothing.clothoid import Piece, rests
-from planner.timing.segment import FINAL_STATE_TOL, LIMIT_RTOL, JerkProfile, TimingError, TimingStatus
+from planner.timing.segment import (
+    FINAL_STATE_TOL,
+    LIMIT_RTOL,
+    JerkProfile,
+    TimingError,
+    TimingStatus,
+    split_profile,
+)
+from planner.timing.topp import time_run_topp
 
 #: Share of alpha_max a clothoid may use for the sharpness term sharpness * v^2 (the rest is for kappa * a).
 SHARPNESS_SHARE = 0.5
@@ -37,8 +45,6 @@ SHARPNESS_SHARE = 0.5
 MERGE_RATIO = 0.85
 #: Pieces shorter than this [m] join a slower neighbour's profile.
 MERGE_LENGTH = 0.15
-#: Bisection steps locating a piece end on a zone profile.
-SPLIT_BISECTION_STEPS = 60
 #: Junction speeds are lowered by this factor when a piece cannot be timed between them.
 RETRY_FACTOR = 0.7
 #: Attempts before a junction falls back to rest.
@@ -194,37 +200,6 @@ def zones(
     return [_Zone(g, float(sum(pieces[i].length for i in g))) for g in groups], gcaps
 
 
-def _time_at(prof: JerkProfile, s_target: float) -> float:
-    """[s] the time at which the (non-decreasing) profile reaches ``s_target``: the phase whose start lies
-    below it, then bisection of that phase's cubic (to rounding)."""
-    k = int(np.clip(np.searchsorted(prof.p, s_target, side="right") - 1, 0, prof.j.shape[0] - 1))
-    p0, v0, a0, j = float(prof.p[k]), float(prof.v[k]), float(prof.a[k]), float(prof.j[k])
-    lo, hi = 0.0, float(prof.t[k + 1] - prof.t[k])
-    for _ in range(SPLIT_BISECTION_STEPS):
-        mid = 0.5 * (lo + hi)
-        if p0 + mid * (v0 + mid * (0.5 * a0 + mid * j / 6.0)) < s_target:
-            lo = mid
-        else:
-            hi = mid
-    return float(prof.t[k]) + hi
-
-
-def split_profile(prof: JerkProfile, lengths: list[float]) -> list[JerkProfile]:
-    """The profile of a zone cut into one profile per member piece (positions restarting at 0)."""
-    if len(lengths) == 1:
-        return [prof]
-    cuts = [0.0, *(_time_at(prof, s) for s in np.cumsum(lengths)[:-1]), prof.duration]
-    out = []
-    for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
-        inner = prof.t[(prof.t > ta) & (prof.t < tb)]
-        starts = np.concatenate([[ta], inner])
-        s, v, a = prof.evaluate(starts)
-        k = np.clip(np.searchsorted(prof.t, starts, side="right") - 1, 0, prof.j.shape[0] - 1)
-        t = np.concatenate([starts, [tb]]) - ta
-        out.append(JerkProfile(t=t, j=prof.j[k].copy(), p=s - s[0], v=v, a=a))
-    return out
-
-
 def time_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     """One profile per piece of a run between two rests (at rest at both ends): one checked Ruckig profile
     per zone (:func:`zones`), split at the pieces' ends."""
@@ -256,8 +231,34 @@ def time_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     raise TimingError(TimingStatus.RUCKIG_ERROR, "no junction speeds could be timed")
 
 
+def quickest_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+    """The quicker of the two timings of a run between rests: the time-optimal speed profile averaged
+    into a jerk-limited one (:func:`planner.timing.topp.time_run_topp`) and the zone timing
+    (:func:`time_run`), each certified on its samples; either may fail alone.
+
+    Raises
+    ------
+    TimingError
+        Both failed (the zone timing's error).
+    """
+    try:
+        fast = time_run_topp(pieces, limits)
+    except TimingError:
+        fast = None
+    try:
+        zoned = time_run(pieces, limits)
+    except TimingError:
+        if fast is None:
+            raise
+        return fast
+    if fast is None or sum(p.duration for p in zoned) <= sum(p.duration for p in fast):
+        return zoned
+    return fast
+
+
 def time_pieces(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
-    """One profile per piece; the cart rests at the cusps, the goal and every jump of curvature only.
+    """One profile per piece; the cart rests at the cusps, the goal and every jump of curvature only
+    (each run between rests timed by :func:`quickest_run`).
 
     Raises
     ------
@@ -268,5 +269,5 @@ def time_pieces(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     cuts = [i + 1 for i in rests(pieces)]
     out: list[JerkProfile] = []
     for a, b in zip([0, *cuts], [*cuts, len(pieces)], strict=True):
-        out.extend(time_run(pieces[a:b], limits))
+        out.extend(quickest_run(pieces[a:b], limits))
     return out

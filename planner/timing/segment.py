@@ -23,6 +23,8 @@ from planner.limits import Limits
 FINAL_STATE_TOL = 1e-8
 #: Accepted excess over a limit (relative).
 LIMIT_RTOL = 1e-9
+#: Bisection steps locating a piece end on a profile (:func:`split_profile`).
+SPLIT_BISECTION_STEPS = 60
 
 
 class TimingStatus(StrEnum):
@@ -237,4 +239,35 @@ def time_segment(seg: Segment, limits: Limits) -> JerkProfile:
         raise TimingError(TimingStatus.LIMIT_EXCEEDED, "Ruckig profile exceeds the segment limits")
     if np.max(np.abs(j)) > j_lim * (1 + LIMIT_RTOL):
         raise TimingError(TimingStatus.LIMIT_EXCEEDED, "Ruckig profile exceeds the jerk limit")
+    return out
+
+
+def _time_at(prof: JerkProfile, s_target: float) -> float:
+    """[s] the time at which the (non-decreasing) profile reaches ``s_target``: the phase whose start lies
+    below it, then bisection of that phase's cubic (to rounding)."""
+    k = int(np.clip(np.searchsorted(prof.p, s_target, side="right") - 1, 0, prof.j.shape[0] - 1))
+    p0, v0, a0, j = float(prof.p[k]), float(prof.v[k]), float(prof.a[k]), float(prof.j[k])
+    lo, hi = 0.0, float(prof.t[k + 1] - prof.t[k])
+    for _ in range(SPLIT_BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        if p0 + mid * (v0 + mid * (0.5 * a0 + mid * j / 6.0)) < s_target:
+            lo = mid
+        else:
+            hi = mid
+    return float(prof.t[k]) + hi
+
+
+def split_profile(prof: JerkProfile, lengths: list[float]) -> list[JerkProfile]:
+    """The profile of a run of pieces (a zone) cut into one profile per piece (positions restarting at 0)."""
+    if len(lengths) == 1:
+        return [prof]
+    cuts = [0.0, *(_time_at(prof, s) for s in np.cumsum(lengths)[:-1]), prof.duration]
+    out = []
+    for ta, tb in zip(cuts[:-1], cuts[1:], strict=True):
+        inner = prof.t[(prof.t > ta) & (prof.t < tb)]
+        starts = np.concatenate([[ta], inner])
+        s, v, a = prof.evaluate(starts)
+        k = np.clip(np.searchsorted(prof.t, starts, side="right") - 1, 0, prof.j.shape[0] - 1)
+        t = np.concatenate([starts, [tb]]) - ta
+        out.append(JerkProfile(t=t, j=prof.j[k].copy(), p=s - s[0], v=v, a=a))
     return out

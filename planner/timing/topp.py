@@ -1,0 +1,288 @@
+"""Near-time-optimal timing of a run of curvature-continuous pieces: a time-optimal path parameterisation
+(TOPP) of the speed, then jerk limiting by a moving average.
+
+Along a piece of curvature kappa(s) = kappa0 + sharpness * s, with the path speed u = s_dot >= 0 and the
+path acceleration s_ddot (v_r = direction * u, a_r = direction * s_ddot),
+
+    |v_r| = u <= v_max,     |omega_r| = |kappa| u <= omega_max,     |a_r| = |s_ddot| <= a_max,
+    |alpha_r| = |sharpness u^2 + kappa s_ddot| <= alpha_max.
+
+**1. The speed profile** (:func:`speed_profile`).  The run is cut into cells of at most :data:`CELL_LENGTH`
+(and at every piece end).  On each cell, x = u^2 is linear in s (s_ddot constant), and the cell gets a
+bound on x (the speed and turn-rate bounds at the cell's largest |kappa|, and sharpness x <= alpha_max, so
+that the cart may hold its speed) and bounds on the acceleration and the deceleration (a_max and what
+alpha_max leaves of |kappa| s_ddot, at the cell's worst x).  These bounds do not depend on x, so the
+forward pass (accelerate as hard as allowed, never above the bound) and the backward pass (the same from
+the end) are running minima, ``np.minimum.accumulate`` of ``x_lim - C`` with C the cumulated
+``2 ds a``: the profile min(forward, backward) is the time-optimal one on the cells (TOPP-RA gives the
+same to within 1 % on the benchmark paths).
+
+**2. Jerk limiting** (:func:`smoothed`).  The profile in time, u*(t), is piecewise linear (one slope per
+cell).  Its moving average over the last ``w = a_max / j_max`` seconds,
+
+    u(t) = (s*(t) - s*(t - w)) / w,      s(t) = (1 / w) int_{t-w}^{t} s*(tau) dtau,
+
+has s_ddot(t) = (u*(t) - u*(t - w)) / w, the mean of s*_ddot over the window (within a_max), continuous,
+and a piecewise-constant jerk (s*_ddot(t) - s*_ddot(t - w)) / w, within j_max wherever s*_ddot changes by
+at most a_max within a window.  It lasts w longer than the TOPP profile (the ramp time a_max / j_max);
+where s*_ddot swings by more (a peak or a dip of speed passed in less than w) the window is doubled
+(2 a_max / j_max, any swing fits) — or the bound on x is cut there first (below).
+
+**3. Certification** (:func:`check`).  The averaged motion is checked against every bound at its phase
+starts and on samples every :data:`CHECK_DT`, at the position it is at.  Where it breaks one (averaging
+mixes speeds of the window's positions, so it may run too fast into an arc), the bound on x is lowered
+over the window's positions and steps 1-2 run again, at most :data:`MAX_REPAIRS` times; then the
+caller falls back to :func:`planner.timing.piece.time_run`.  The reference is verified on its samples
+again afterwards (:func:`planner.smoothing.certified.verify`).
+
+v_r and v_r_dot = a_r are continuous, the jerk is bounded; theta_ddot_r = direction (sharpness v_r^2 +
+kappa a_r) is bounded and jumps only where the sharpness does (a clothoid's ends).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from planner.limits import Limits
+from planner.smoothing.clothoid import Piece
+from planner.timing.segment import LIMIT_RTOL, JerkProfile, TimingError, TimingStatus, split_profile
+
+#: [m] longest cell of the speed profile (cells also end at every piece end).
+CELL_LENGTH = 0.05
+#: [-] share of alpha_max the term sharpness u^2 may take (the rest is left to kappa s_ddot, which the
+#: averaging mixes over a window)
+SHARPNESS_SHARE = 0.85
+#: [-] the checks keep this relative margin below the speed, turn-rate and alpha bounds (their extremes may
+#: fall between samples)
+CHECK_MARGIN = 1e-3
+#: [-] most cells in one run (longer runs get longer cells).
+MAX_CELLS = 4000
+#: [s] period of the samples the averaged motion is checked on (besides its phase starts).
+CHECK_DT = 0.01
+#: [-] a lowered bound on x is this share of the square of the speed that broke a bound.
+REPAIR_SHARE = 0.97
+#: Most repairs of the bound on x before the run falls back to the zone timing.
+MAX_REPAIRS = 8
+#: [s] phases shorter than this are merged into their neighbour.
+MIN_PHASE = 1e-9
+
+
+class Cells(NamedTuple):
+    """The cells of a run: arc-length nodes and per-cell curvature data and bounds."""
+
+    s: np.ndarray  # [m] nodes, shape (n + 1,)
+    piece: np.ndarray  # [-] piece index of each cell, (n,)
+    x_lim: np.ndarray  # [m^2/s^2] bound on u^2 over each cell, (n,)
+    acc: np.ndarray  # [m/s^2] bound on s_ddot over each cell, (n,)
+    dec: np.ndarray  # [m/s^2] bound on -s_ddot over each cell, (n,)
+
+
+def cells(pieces: list[Piece], limits: Limits) -> Cells:
+    """The cells of a run of pieces and their bounds (see the module docstring)."""
+    lengths = np.array([p.length for p in pieces], dtype=float)
+    ends = np.concatenate([[0.0], np.cumsum(lengths)])
+    total = float(ends[-1])
+    step = max(CELL_LENGTH, total / MAX_CELLS)
+    n = max(1, math.ceil(total / step))
+    s = np.unique(np.concatenate([np.linspace(0.0, total, n + 1), ends]))
+    mid = 0.5 * (s[:-1] + s[1:])
+    idx = np.clip(np.searchsorted(ends, mid, side="right") - 1, 0, len(pieces) - 1)
+    k0 = np.array([p.kappa for p in pieces], dtype=float)[idx]
+    sh = np.array([p.sharpness for p in pieces], dtype=float)[idx]
+    ka = np.abs(k0 + sh * (s[:-1] - ends[idx]))
+    kb = np.abs(k0 + sh * (s[1:] - ends[idx]))
+    kmax = np.maximum(ka, kb)
+    shabs = np.abs(sh)
+    x_lim = np.full(mid.shape, limits.v_max**2)
+    turning = kmax > 0.0
+    x_lim[turning] = np.minimum(x_lim[turning], (limits.omega_max / kmax[turning]) ** 2)
+    sharp = shabs > 0.0
+    x_lim[sharp] = np.minimum(x_lim[sharp], SHARPNESS_SHARE * limits.alpha_max / shabs[sharp])
+    # |sharpness u^2 + kappa s_ddot| <= alpha_max: where |kappa| grows the term sharpness u^2 has the sign
+    # of kappa, so it eats into the acceleration; where it shrinks, into the deceleration
+    acc = np.full(mid.shape, limits.a_max)
+    dec = np.full(mid.shape, limits.a_max)
+    spare = np.maximum(limits.alpha_max - shabs * x_lim, 0.0)  # at the cell's worst x
+    full = np.full(mid.shape, limits.alpha_max)
+    grow = kb > ka
+    k_safe = np.where(turning, kmax, 1.0)
+    acc = np.where(turning, np.minimum(acc, np.where(grow, spare, full) / k_safe), acc)
+    dec = np.where(turning, np.minimum(dec, np.where(grow, full, spare) / k_safe), dec)
+    return Cells(s, idx, x_lim, acc, dec)
+
+
+def speed_profile(c: Cells, x_lim: np.ndarray, acc: np.ndarray, dec: np.ndarray) -> np.ndarray:
+    """[m/s] the time-optimal speed at the nodes (0 at both ends) under the cell bounds.
+
+    Forward: x_i = min_{k <= i} (xn_k + C_i - C_k), C the cumulated 2 ds acc; backward alike with dec.
+    """
+    h = np.diff(c.s)
+    xn = np.minimum(np.concatenate([[0.0], x_lim]), np.concatenate([x_lim, [0.0]]))
+    cf = np.concatenate([[0.0], np.cumsum(2.0 * h * acc)])
+    xf = cf + np.minimum.accumulate(xn - cf)
+    cb = np.concatenate([np.cumsum((2.0 * h * dec)[::-1])[::-1], [0.0]])
+    xb = cb + np.minimum.accumulate((xf - cb)[::-1])[::-1]
+    return np.sqrt(np.maximum(xb, 0.0))
+
+
+class Motion(NamedTuple):
+    """A piecewise-linear speed profile in time: node times, positions, speeds, cell accelerations."""
+
+    t: np.ndarray  # [s] (n + 1,)
+    s: np.ndarray  # [m] (n + 1,)
+    u: np.ndarray  # [m/s] (n + 1,)
+    a: np.ndarray  # [m/s^2] (n,)
+
+
+def in_time(s: np.ndarray, u: np.ndarray) -> Motion:
+    """The speed profile u(s) at the nodes as a motion in time (constant acceleration per cell)."""
+    h = np.diff(s)
+    mean = u[:-1] + u[1:]
+    if np.any(mean <= 0.0):
+        raise TimingError(TimingStatus.LIMIT_EXCEEDED, "the speed profile stops inside a run")
+    dt = 2.0 * h / mean
+    a = (u[1:] - u[:-1]) / dt
+    return Motion(np.concatenate([[0.0], np.cumsum(dt)]), s, u, a)
+
+
+def _integral(m: Motion, tau: np.ndarray) -> np.ndarray:
+    """[m s] int_0^tau s*(t) dt of the motion, s* = 0 before 0 and its end position after its end."""
+    T = float(m.t[-1])
+    tc = np.clip(tau, 0.0, T)
+    k = np.clip(np.searchsorted(m.t, tc, side="right") - 1, 0, m.a.shape[0] - 1)
+    d = tc - m.t[k]
+    s0, u0, a0 = m.s[:-1], m.u[:-1], m.a
+    dts = np.diff(m.t)
+    cell = s0 * dts + 0.5 * u0 * dts**2 + a0 * dts**3 / 6.0
+    cum = np.concatenate([[0.0], np.cumsum(cell)])
+    inside = cum[k] + s0[k] * d + 0.5 * u0[k] * d**2 + a0[k] * d**3 / 6.0
+    return inside + np.maximum(tau - T, 0.0) * m.s[-1]
+
+
+def _state(m: Motion, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s*, u*, s*_ddot) at times tau (s* = 0 before 0, its end after; the acceleration of the phase
+    starting at tau, 0 outside)."""
+    T = float(m.t[-1])
+    tc = np.clip(tau, 0.0, T)
+    k = np.clip(np.searchsorted(m.t, tc, side="right") - 1, 0, m.a.shape[0] - 1)
+    d = tc - m.t[k]
+    s = m.s[k] + m.u[k] * d + 0.5 * m.a[k] * d * d
+    u = m.u[k] + m.a[k] * d
+    acc = np.where((tau < 0.0) | (tau >= T), 0.0, m.a[k])
+    return np.where(tau < 0.0, 0.0, s), np.where((tau < 0.0) | (tau > T), 0.0, u), acc
+
+
+def smoothed(m: Motion, w: float) -> JerkProfile:
+    """The moving average of the motion over the last ``w`` [s], as one jerk profile (see the module
+    docstring); it lasts ``w`` longer."""
+    T = float(m.t[-1])
+    knots = np.unique(np.concatenate([m.t, m.t + w]))
+    keep = np.concatenate([[True], np.diff(knots) > MIN_PHASE])
+    knots = knots[keep]
+    knots[-1] = T + w
+    starts = knots[:-1]
+    mid = 0.5 * (knots[:-1] + knots[1:])
+    _, _, a_now = _state(m, mid)
+    _, _, a_then = _state(m, mid - w)
+    j = (a_now - a_then) / w
+    s1, u1, _ = _state(m, starts)
+    s0, u0, _ = _state(m, starts - w)
+    p = (_integral(m, starts) - _integral(m, starts - w)) / w
+    v = (s1 - s0) / w
+    # the acceleration is (u*(t) - u*(t - w)) / w (continuous)
+    a = (u1 - u0) / w
+    # merge consecutive phases of the same jerk (cruise)
+    same = np.concatenate([[False], np.abs(np.diff(j)) <= 1e-12 * max(1.0, float(np.max(np.abs(j))))])
+    first = ~same
+    return JerkProfile(t=np.concatenate([starts[first], [T + w]]), j=j[first], p=p[first], v=v[first],
+                       a=a[first])
+
+
+def jerk_window(m: Motion, limits: Limits) -> float:
+    """[s] the shortest averaging window, a_max / j_max or twice that, within which the TOPP
+    acceleration never swings by more than the window allows."""
+    w = limits.a_max / limits.j_max
+    if _worst_swing(m, w) <= limits.j_max * w * (1.0 + LIMIT_RTOL):
+        return w
+    return 2.0 * w
+
+
+def _worst_swing(m: Motion, w: float) -> float:
+    """[m/s^2] the largest |s*_ddot(t) - s*_ddot(t - w)| over the motion."""
+    knots = np.unique(np.concatenate([m.t, m.t + w]))
+    mid = 0.5 * (knots[:-1] + knots[1:])
+    _, _, a_now = _state(m, mid)
+    _, _, a_then = _state(m, mid - w)
+    return float(np.max(np.abs(a_now - a_then))) if mid.size else 0.0
+
+
+class Breach(NamedTuple):
+    """Where an averaged motion breaks a bound: the times and what to do there."""
+
+    t: np.ndarray  # [s] times of the breaches
+    ratio: np.ndarray  # [-] < 1: the share of the motion's speed (or alpha) the broken bound allows
+    u: np.ndarray  # [m/s] the speed there
+
+
+def check(prof: JerkProfile, pieces: list[Piece], limits: Limits) -> Breach:
+    """The breaches of the bounds by the profile ``prof`` of the run ``pieces`` (empty: none), on its
+    phase starts and samples every :data:`CHECK_DT`."""
+    T = prof.duration
+    t = np.unique(np.concatenate([prof.t, np.linspace(0.0, T, max(2, math.ceil(T / CHECK_DT)) + 1)]))
+    s, u, acc = prof.evaluate(t)
+    lengths = np.array([p.length for p in pieces], dtype=float)
+    ends = np.concatenate([[0.0], np.cumsum(lengths)])
+    k = np.clip(np.searchsorted(ends, s, side="right") - 1, 0, len(pieces) - 1)
+    sh = np.array([p.sharpness for p in pieces], dtype=float)[k]
+    kap = np.array([p.kappa for p in pieces], dtype=float)[k] + sh * (s - ends[k])
+    tol = 1.0 - CHECK_MARGIN
+    u_ok = np.full(t.shape, limits.v_max * tol)
+    turning = np.abs(kap) > 0.0
+    u_ok[turning] = np.minimum(u_ok[turning], limits.omega_max * tol / np.abs(kap[turning]))
+    alpha = np.abs(sh * u * u + kap * acc)
+    bad_u = (u > u_ok) | (u < -1e-9)
+    bad_a = np.abs(acc) > limits.a_max * (1.0 + LIMIT_RTOL)
+    bad_alpha = alpha > limits.alpha_max * tol
+    bad = bad_u | bad_a | bad_alpha
+    # the share of its bound each breach may keep: speed for a speed breach, alpha for an alpha breach
+    ratio = np.minimum(np.where(bad_u, u_ok / np.maximum(u, 1e-300), 1.0),
+                       np.where(bad_alpha, limits.alpha_max * tol / np.maximum(alpha, 1e-300), 1.0))
+    ratio = np.where(bad_a, np.minimum(ratio, limits.a_max / np.maximum(np.abs(acc), 1e-300)), ratio)
+    return Breach(t[bad], ratio[bad], u[bad])
+
+
+def time_run_topp(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+    """One profile per piece of a run between two rests, by TOPP and averaging (module docstring).
+
+    Raises
+    ------
+    TimingError
+        No certified profile within :data:`MAX_REPAIRS` repairs (the caller falls back).
+    """
+    c = cells(pieces, limits)
+    x_lim, acc, dec = c.x_lim.copy(), c.acc.copy(), c.dec.copy()
+    if not np.all(x_lim > 0.0):
+        raise TimingError(TimingStatus.LIMIT_EXCEEDED, "a cell of the run has no speed or acceleration")
+    for _ in range(MAX_REPAIRS + 1):
+        m = in_time(c.s, speed_profile(c, x_lim, acc, dec))
+        w = jerk_window(m, limits)
+        prof = smoothed(m, w)
+        breach = check(prof, pieces, limits)
+        if breach.t.size == 0 and float(np.max(np.abs(prof.j))) <= limits.j_max * (1.0 + LIMIT_RTOL):
+            return split_profile(prof, [p.length for p in pieces])
+        # the averaged speed at t mixes the TOPP speeds of the positions passed in [t - w, t]: lower the
+        # bound on x over those cells to what the bound broken at t allows
+        lo, _, _ = _state(m, breach.t - w)
+        hi, _, _ = _state(m, breach.t)
+        first = np.clip(np.searchsorted(c.s, lo, side="right") - 1, 0, x_lim.shape[0] - 1)
+        last = np.clip(np.searchsorted(c.s, hi, side="left"), 1, x_lim.shape[0])
+        share = np.minimum(breach.ratio, 1.0) * REPAIR_SHARE
+        cap = (breach.u * share) ** 2
+        for i0, i1, x, r in zip(first, last, cap, share, strict=True):
+            x_lim[i0:i1] = np.minimum(x_lim[i0:i1], x)
+            acc[i0:i1] = np.minimum(acc[i0:i1], r * c.acc[i0:i1])
+            dec[i0:i1] = np.minimum(dec[i0:i1], r * c.dec[i0:i1])
+    raise TimingError(TimingStatus.LIMIT_EXCEEDED, "the averaged speed profile could not be certified")
