@@ -351,15 +351,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="path goals: cc (service default: curvature-continuous, rests only at cusps and "
                    "the goal) or rs_exact (the exact Reeds-Shepp path, at rest at every change of curvature)")
     p.add_argument("--reverse", choices=[r.value for r in Reversing], default=None,
-                   help="path goals: may the cart drive backwards (service default forward_first: forward "
+                   help="path goals: may the cart drive backwards (service default quickest: the least "
+                   "time cost of the best forward and the best penalised plans; forward_first: forward "
                    "only wherever a forward path is found, else penalised; forbidden: forward only, "
                    "NO_PATH_FOUND when no forward path exists)")
     p.add_argument("--reverse-penalty", type=finite, default=None, metavar="F",
                    help="path goals: cost factor of a reverse metre, 1..1000 (default 2; with "
-                   "--reverse penalised or forward_first)")
+                   "--reverse penalised, forward_first or quickest)")
     p.add_argument("--cusp-penalty", type=finite, default=None, metavar="M",
                    help="path goals: cost of a change of direction [m], 0..1000 (default 1; with "
-                   "--reverse penalised or forward_first)")
+                   "--reverse penalised, forward_first or quickest)")
     p.add_argument("--wait", action="store_true", help="wait for the end, showing progress")
     p.add_argument("--timeout", type=positive, default=300.0, metavar="S",
                    help="give up waiting after S seconds (default 300; exit code 4)")

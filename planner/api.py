@@ -13,13 +13,14 @@ from planner.errors import (
     InvalidInput,
     NoPathFound,
     OutOfBounds,
+    ReferenceTooLong,
     StartInCollision,
 )
 from planner.geometry import Segment, merge_segments, sample_path
 from planner.limits import Limits
 from planner.maps.map import Map, load_map, map_from_dict
-from planner.paths.cost import CostModel, Reversing
-from planner.paths.costaware import LATTICE, Timing, cost_aware_path, parse_timing
+from planner.paths.cost import CostModel, Reversing, reverse_length
+from planner.paths.costaware import LATTICE, Timing, candidate_paths, cost_aware_path, parse_timing
 from planner.paths.rs import ReedsShepp
 from planner.paths.search import DEFAULT_PLANNER as OMPL_DEFAULT_PLANNER
 from planner.paths.search import PLANNERS as OMPL_PLANNERS
@@ -163,10 +164,14 @@ def plan(
     shortcuts : shorten an OMPL path with exact Reeds-Shepp shortcuts (:mod:`planner.paths.shortcut`)
     timing : ``"cc"`` (default: curvature-continuous, rests only at cusps and the goal) or ``"rs_exact"``
         (the exact Reeds-Shepp path, at rest at every change of curvature)
-    reversing : ``"forward_first"`` (default: forward only wherever a forward path is found, else
-        penalised; :mod:`planner.paths.costaware`), ``"penalised"``, ``"allowed"`` or ``"forbidden"``
-    reverse_penalty : float [-] >= 1, cost factor of a reverse metre (default 2.0; penalised, forward_first)
-    cusp_penalty : float [m] >= 0, cost of a change of direction (default 1.0; penalised, forward_first)
+    reversing : ``"quickest"`` (default: the best forward path and the cheapest penalised one are both
+        timed and the one of least time cost is kept, :meth:`planner.paths.cost.CostModel.time_cost`),
+        ``"forward_first"`` (forward only wherever a forward path is found, else penalised;
+        :mod:`planner.paths.costaware`), ``"penalised"``, ``"allowed"`` or ``"forbidden"``
+    reverse_penalty : float [-] >= 1, cost factor of a reverse metre (default 2.0; penalised, forward_first,
+        quickest: there a reverse metre costs ``(reverse_penalty - 1) / v_max`` seconds more)
+    cusp_penalty : float [m] >= 0, cost of a change of direction (default 1.0; penalised, forward_first,
+        quickest: there a cusp costs ``cusp_penalty / v_max`` seconds)
     max_duration : float [s], optional
         The longest reference accepted: a path whose reference must last longer (estimated from its
         lengths and turns before timing, :func:`planner.timing.bound.duration_lower_bound`, then exactly
@@ -225,7 +230,10 @@ def plan(
     if planner == LATTICE:
         share = 1.0 if model.reversing is Reversing.FORBIDDEN else LATTICE_SHARE
         try:
-            segments, info = cost_aware_path(start, goal, world, float(rho), model, share * float(budget))
+            if model.reversing is Reversing.QUICKEST:
+                candidates = candidate_paths(start, goal, world, float(rho), model, share * float(budget))
+            else:
+                candidates = [cost_aware_path(start, goal, world, float(rho), model, share * float(budget))]
         except NoPathFound:
             # a start or goal too tight for the lattice: the sampling planner's shortest path, if any
             if model.reversing is Reversing.FORBIDDEN:
@@ -238,19 +246,57 @@ def plan(
             segments = geometric_path(
                 start, goal, world, rs, remaining, planner=FALLBACK_PLANNER, seed=seed, shortcuts=shortcuts
             )
-            info = {"fallback": FALLBACK_PLANNER}
+            candidates = [(segments, {"fallback": FALLBACK_PLANNER})]
     else:
         rs = ReedsShepp(float(rho))
         segments = geometric_path(
             start, goal, world, rs, float(budget), planner=planner, seed=seed, shortcuts=shortcuts
         )
-        info = {}
+        candidates = [(segments, {})]
+    path_time = time.perf_counter() - t_begin
+    if len(candidates) == 1:
+        segments, info = candidates[0]
+        return _timed(start, goal, segments, {**info, "path_time": path_time}, limits, float(rho), world,
+                      mode, planner, model, max_duration)
+    # reversing quickest: time each candidate, keep the least time cost (the other's figures in the info)
+    best = None
+    tried = []
+    error: Exception | None = None
+    for segments, info in candidates:
+        try:
+            ref = _timed(start, goal, segments, {**info, "path_time": path_time}, limits, float(rho), world,
+                         mode, planner, model, max_duration)
+        except (ReferenceTooLong, NoPathFound) as exc:
+            error = exc
+            continue
+        cost = model.time_cost(float(ref.duration), segments, limits.v_max)
+        tried.append({"forward": reverse_length(segments) == 0.0, "duration": float(ref.duration),
+                      "time_cost": cost})
+        if best is None or cost < best[0]:
+            best = (cost, ref)
+    if best is None:
+        assert error is not None
+        raise error
+    ref = best[1]
+    if isinstance(getattr(ref, "info", None), dict):
+        ref.info["quickest"] = {"time_cost": best[0], "candidates": tried}
+    return ref
+
+
+def _timed(start, goal, segments: list[Segment], info: dict, limits: Limits, rho: float, world: Map | None,
+           mode: Timing, planner: str, model: CostModel, max_duration: float | None):
+    """The timed reference along ``segments`` (curvature-continuous or exact, as ``mode`` says).
+
+    Raises
+    ------
+    ReferenceTooLong, NoPathFound
+    """
     if max_duration is not None:
         check_duration(duration_lower_bound(segments, limits), max_duration, segments, estimated=True)
     if mode is Timing.CC:
-        info = {**info, "planner": planner, "path_time": time.perf_counter() - t_begin, **model.to_dict()}
+        info = {**info, "planner": planner, **model.to_dict()}
         try:
-            return cc_reference(start, goal, segments, limits, float(rho), world, info=info,
+            return cc_reference(start, goal, segments, limits, rho, world, info=info,
                                 max_duration=max_duration)
         except (TimingError, ValueError):
             pass  # not expected (every CC reference is verified): the exact timing below is the safe one
@@ -258,7 +304,7 @@ def plan(
         profiles = [time_segment(seg, limits) for seg in segments]
     except TimingError as exc:
         raise NoPathFound(f"timing failed: {exc}") from exc
-    ref = ReferenceTrajectory(start, goal, segments, profiles, limits, float(rho))
+    ref = ReferenceTrajectory(start, goal, segments, profiles, limits, rho)
     if max_duration is not None:
         check_duration(float(ref.duration), max_duration, segments)
     return ref

@@ -53,8 +53,9 @@ def register(subparsers) -> None:
     p.add_argument(
         "--reverse",
         default=None,
-        metavar="{forward_first,penalised,allowed,forbidden}",
-        help="reversing mode (default forward_first: forward only wherever a forward path is found, "
+        metavar="{quickest,forward_first,penalised,allowed,forbidden}",
+        help="reversing mode (default quickest: the best forward plan and the best penalised one are "
+        "timed, the least time cost wins; forward_first: forward only wherever a forward path is found, "
         "else penalised)",
     )
     p.add_argument(

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 from planner.limits import Limits
 from planner.maps.limits import MapLimits
-from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, Reversing
+from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, DEFAULT_REVERSING, Reversing
 from planner.paths.costaware import Timing
 from service.errors import MapInvalid, PlannerUnavailable, PlanningFailed, PlanTimeout
 
@@ -166,9 +166,9 @@ class PlanRequest:
     # footprints (service.traffic.admission), added to the map as circle obstacles
     keepouts: tuple[tuple[float, float, float], ...] = ()
     # the goal's planning options (service.api.schemas.GoalIn), by default the planner's defaults; a penalty
-    # None = the planner's default (it is unused unless reversing is penalised or forward_first)
+    # None = the planner's default (it is unused unless reversing is penalised, forward_first or quickest)
     timing: Timing = Timing.CC  # how the reference is timed along its path
-    reversing: Reversing = Reversing.FORWARD_FIRST  # where the path may drive backwards
+    reversing: Reversing = DEFAULT_REVERSING  # where the path may drive backwards
     reverse_penalty: float | None = DEFAULT_REVERSE_PENALTY  # [-] cost factor of a reverse metre
     cusp_penalty: float | None = DEFAULT_CUSP_PENALTY  # [m] cost of a change of direction
     # [s] the longest reference accepted (planner.api.plan: ReferenceTooLong before it is timed or

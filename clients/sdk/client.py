@@ -141,7 +141,7 @@ class _Routes:
             Kinematic limits and control law overrides (see the service's OpenAPI document).
         timing, reversing, reverse_penalty, cusp_penalty : optional
             Path goals' planning options, defaults and ranges in :mod:`clients.sdk.options` (reversing
-            ``"forward_first"`` by default; ``"forbidden"`` with no forward path: PlanningFailed
+            ``"quickest"`` by default; ``"forbidden"`` with no forward path: PlanningFailed
             NO_PATH_FOUND); the service's 422 names a value out of range.
 
         Returns

@@ -58,7 +58,8 @@ class Reversing(StrEnum):
     ALLOWED = "allowed"  # reverse metres cost as much as forward ones, cusps are free
     PENALISED = "penalised"  # reverse_penalty per reverse metre, cusp_penalty per cusp
     FORBIDDEN = "forbidden"  # forward only (a goal with no forward path fails NO_PATH_FOUND)
-    FORWARD_FIRST = "forward_first"  # the default: forward wherever a forward path is found, else penalised
+    FORWARD_FIRST = "forward_first"  # forward wherever a forward path is found, else penalised
+    QUICKEST = "quickest"  # the default: the least time cost of the best forward and penalised plans
 
 
 def _state(value: Any) -> GoalState | str:

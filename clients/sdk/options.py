@@ -2,13 +2,16 @@
 
 ``timing``: ``"cc"`` (the service's default) times a curvature-continuous reference that rests only at
 cusps and the goal; ``"rs_exact"`` the paper's exact Reeds-Shepp path, at rest at every change of
-curvature.  ``reversing``: ``"forward_first"`` (the service's default: forward only wherever a forward
-path is found, else penalised), ``"allowed"`` (reverse metres cost as forward ones), ``"penalised"``
+curvature.  ``reversing``: ``"quickest"`` (the service's default: the best forward plan and the best
+penalised one are timed, and the least time cost wins, in seconds: the duration, plus
+``(reverse_penalty - 1) / v_max`` per reverse metre, plus ``cusp_penalty / v_max`` per cusp),
+``"forward_first"`` (forward only wherever a forward path is found, else penalised), ``"allowed"``
+(reverse metres cost as forward ones), ``"penalised"``
 (reverse metres and cusps priced by the penalties) or ``"forbidden"`` (forward only: a goal with no forward
 path fails with :class:`~clients.sdk.errors.PlanningFailed`, reason ``NO_PATH_FOUND``, whose detail says
 that reversing is forbidden).
 ``reverse_penalty`` [-] in [1, 1000] (default 2.0) prices a reverse metre and ``cusp_penalty`` [m] in
-[0, 1000] (default 1.0) a change of direction, with reversing penalised or forward_first only.
+[0, 1000] (default 1.0) a change of direction, with reversing penalised, forward_first or quickest only.
 
 Here only what is plainly broken is refused (an unknown name, a penalty that is not a finite number); the
 ranges and the combinations are the service's to check (a 422 naming the field).

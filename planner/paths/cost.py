@@ -5,7 +5,10 @@ its reverse length, plus ``cusp_penalty`` per change of direction (Nav2 Smac's `
 2.0 by default).  :class:`Reversing` says whether reversing is ``allowed`` (every metre costs one:
 the classic shortest Reeds-Shepp path), ``penalised`` (every path priced as above, so a short reverse may
 beat a forward loop), ``forbidden`` (Dubins-like, a cart that must not reverse) or ``forward_first`` (the
-default: forward only where a forward path is found, else penalised; :mod:`planner.paths.costaware`).
+explicit choice: forward only where a forward path is found, else penalised; :mod:`planner.paths.costaware`)
+or ``quickest`` (the default: the best forward path and the cheapest penalised one are both timed, and the
+one of least :func:`time_cost` is kept, so a goal behind the cart is reached by reversing when a forward
+loop takes longer than the reverse with its penalties).
 
 :func:`cheapest_words` lists the exact connections between two poses in increasing cost: the 48
 Reeds-Shepp words of :mod:`planner.paths.rs` (unless reversing is forbidden) and the 6 Dubins words (forward
@@ -42,10 +45,13 @@ class Reversing(StrEnum):
     PENALISED = "penalised"  # reverse metres cost reverse_penalty each, every cusp cusp_penalty
     FORBIDDEN = "forbidden"  # forward only
     FORWARD_FIRST = "forward_first"  # forward only where a forward path is found, else penalised
+    QUICKEST = "quickest"  # the least time cost (time_cost) of the best forward and best penalised paths
 
 
-#: The default reversing mode: a forward path wherever one is found.
-DEFAULT_REVERSING = Reversing.FORWARD_FIRST
+#: The default reversing mode: the plan of least time cost among the best forward and penalised ones.
+DEFAULT_REVERSING = Reversing.QUICKEST
+#: The modes whose searches price reverse metres and cusps with the penalties.
+PENALISED_MODES = (Reversing.PENALISED, Reversing.FORWARD_FIRST, Reversing.QUICKEST)
 
 
 @dataclass(frozen=True)
@@ -56,9 +62,11 @@ class CostModel:
     ----------
     reversing : Reversing
     reverse_penalty : float
-        [-] cost of one reverse metre (>= 1), used when ``reversing`` is penalised or forward_first.
+        [-] cost of one reverse metre (>= 1), used when ``reversing`` is penalised, forward_first or
+        quickest.
     cusp_penalty : float
-        [m] cost of one change of direction (>= 0), used when ``reversing`` is penalised or forward_first.
+        [m] cost of one change of direction (>= 0), used when ``reversing`` is penalised, forward_first or
+        quickest.
     """
 
     reversing: Reversing = DEFAULT_REVERSING
@@ -117,6 +125,22 @@ class CostModel:
             + (self.reverse_factor * rev if rev > 0.0 else 0.0)
             + (self.cusp_cost * cusps if cusps else 0.0)
         )
+
+    def time_cost(self, duration: float, segments: list[Segment], v_max: float) -> float:
+        """[s] the time cost of a timed path: its duration [s], plus ``(reverse_penalty - 1)`` times the
+        time of its reverse metres at ``v_max`` [m/s], plus ``cusp_penalty / v_max`` [s] per cusp.
+
+        The penalties keep their units (a reverse metre costs ``reverse_penalty`` forward metres, a cusp
+        ``cusp_penalty`` metres) and are turned into seconds at the top speed, so that
+        ``reverse_penalty = 1`` and ``cusp_penalty = 0`` price a path by its duration alone.
+        """
+        rev = reverse_length(segments)
+        cusps = count_cusps(segments)
+        if rev > 0.0 and self.reversing is Reversing.FORBIDDEN:
+            return math.inf
+        extra = (self.reverse_factor - 1.0) * rev if rev > 0.0 else 0.0
+        extra += self.cusp_cost * cusps if cusps else 0.0
+        return float(duration) + extra / v_max
 
     def to_dict(self) -> dict:
         return {
@@ -315,6 +339,7 @@ def path_summary(segments: list[Segment], model: CostModel | None = None) -> dic
 
 __all__ = [
     "DEFAULT_REVERSING",
+    "PENALISED_MODES",
     "CostModel",
     "Reversing",
     "cheapest_words",

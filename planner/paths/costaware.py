@@ -21,7 +21,7 @@ from enum import StrEnum
 from planner.errors import InvalidInput, NoPathFound
 from planner.geometry import Segment
 from planner.maps.map import Map
-from planner.paths.cost import CostModel, Reversing, cheapest_words
+from planner.paths.cost import CostModel, Reversing, cheapest_words, reverse_length
 from planner.paths.lattice import HybridAStar, lattice_path
 from planner.paths.rs import ReedsShepp
 from planner.smoothing.clothoid import pieces_are_free, segments_to_pieces
@@ -35,6 +35,8 @@ FORWARD_FIRST_EXPANSIONS = 100
 FORWARD_EXPANSIONS = 1000
 MIRRORED_EXPANSIONS = 150
 PROBE_EXPANSIONS = 64
+#: Exact words listed (cheapest first) in free space to find the cheapest one that reverses (quickest).
+FREE_SPACE_WORDS = 12
 #: Share of the budget the forward search of ``forward_first`` may use.
 FORWARD_SHARE = 0.5
 #: Least share of the budget the penalised search after it gets (should a loaded machine have slowed it).
@@ -81,6 +83,8 @@ def cost_aware_path(
     """
     if model.reversing is Reversing.FORWARD_FIRST:
         return _forward_first(start, goal, world, rho, model, time_budget)
+    if model.reversing is Reversing.QUICKEST:  # one path: the penalised search's (api.plan times both)
+        model = model.with_reversing(Reversing.PENALISED)
     if world is None:
         if model.reversing is Reversing.ALLOWED:  # OMPL's own shortest word (its ties resolved as OMPL does)
             return ReedsShepp(rho).segments(start, goal), {"expansions": 0, "analytic_tries": 1}
@@ -116,25 +120,11 @@ def _forward_search(world: Map, start, goal, rho: float, model: CostModel, budge
         return bool(getattr(exc, "exhausted", False))
 
 
-def _forward_first(
+def _forward_only(
     start, goal, world: Map | None, rho: float, model: CostModel, time_budget: float
-) -> tuple[list[Segment], dict]:
-    """Reversing forbidden first, then penalised (the same penalties) if no forward path was found.
-
-    With a map, forward searches (each within :data:`FORWARD_SHARE` of the budget):
-
-    1. from the start, at most :data:`FORWARD_FIRST_EXPANSIONS` (most forward paths are found so);
-    2. if its open list ran dry, the lattice is stuck near the start (a pocket it cannot turn in, or a
-       start so close to a wall that its primitives miss the way out): the same forward problem from the
-       goal turned around to the start turned around (:func:`_mirrored`), at most
-       :data:`MIRRORED_EXPANSIONS`;
-    3. if it ran out of expansions instead: a probe from the goal turned around (at most
-       :data:`PROBE_EXPANSIONS`, the margin alone); if its open list runs dry the goal can only be
-       reached backwards (a dead end); otherwise the search from the start again, at most
-       :data:`FORWARD_EXPANSIONS`;
-
-    then the penalised search.
-    """
+) -> tuple[list[Segment], dict] | None:
+    """The forward searches of ``forward_first`` (below): ``(segments, info)`` of the forward path found,
+    or None.  ``info`` has ``forward_search_time`` [s]."""
     t0 = time.perf_counter()
     forward = model.with_reversing(Reversing.FORBIDDEN)
     if world is None:  # a forward Dubins word always exists
@@ -159,9 +149,78 @@ def _forward_first(
         if not dead_end:
             res = _forward_search(world, start, goal, rho, forward, share, FORWARD_EXPANSIONS)
     t_forward = time.perf_counter() - t0
-    if not isinstance(res, bool):
-        info = {**res[1], "forward": True, "forward_search_time": t_forward}
-        return res[0], {**info, "mirrored": True} if mirrored else info
+    if isinstance(res, bool):
+        return None
+    info = {**res[1], "forward": True, "forward_search_time": t_forward}
+    return res[0], {**info, "mirrored": True} if mirrored else info
+
+
+def _forward_first(
+    start, goal, world: Map | None, rho: float, model: CostModel, time_budget: float
+) -> tuple[list[Segment], dict]:
+    """Reversing forbidden first, then penalised (the same penalties) if no forward path was found.
+
+    With a map, forward searches (each within :data:`FORWARD_SHARE` of the budget):
+
+    1. from the start, at most :data:`FORWARD_FIRST_EXPANSIONS` (most forward paths are found so);
+    2. if its open list ran dry, the lattice is stuck near the start (a pocket it cannot turn in, or a
+       start so close to a wall that its primitives miss the way out): the same forward problem from the
+       goal turned around to the start turned around (:func:`_mirrored`), at most
+       :data:`MIRRORED_EXPANSIONS`;
+    3. if it ran out of expansions instead: a probe from the goal turned around (at most
+       :data:`PROBE_EXPANSIONS`, the margin alone); if its open list runs dry the goal can only be
+       reached backwards (a dead end); otherwise the search from the start again, at most
+       :data:`FORWARD_EXPANSIONS`;
+
+    then the penalised search.
+    """
+    t0 = time.perf_counter()
+    found = _forward_only(start, goal, world, rho, model, time_budget)
+    if found is not None:
+        return found
+    t_forward = time.perf_counter() - t0
     remaining = max(time_budget - t_forward, FALLBACK_MIN_SHARE * time_budget)
-    segs, info = lattice_path(world, start, goal, rho, model.with_reversing(Reversing.PENALISED), remaining)
+    penalised = model.with_reversing(Reversing.PENALISED)
+    segs, info = cost_aware_path(start, goal, world, rho, penalised, remaining)
     return segs, {**info, "forward": False, "forward_search_time": t_forward}
+
+
+def candidate_paths(
+    start, goal, world: Map | None, rho: float, model: CostModel, time_budget: float
+) -> list[tuple[list[Segment], dict]]:
+    """The paths reversing ``quickest`` chooses among: the best forward path found (the forward searches
+    of ``forward_first``) and the cheapest penalised one (the same penalties), the latter left out when it
+    is the forward one.  At least one.
+
+    In free space the penalised candidate is the cheapest exact word that reverses (priced penalised): the
+    cheapest word overall may be a forward loop, whose time the forward candidate has already.
+
+    Raises
+    ------
+    NoPathFound
+        Neither search found a path within the budget.
+    """
+    t0 = time.perf_counter()
+    out: list[tuple[list[Segment], dict]] = []
+    found = _forward_only(start, goal, world, rho, model, time_budget)
+    if found is not None:
+        out.append(found)
+    t_forward = time.perf_counter() - t0
+    remaining = max(time_budget - t_forward, FALLBACK_MIN_SHARE * time_budget)
+    if world is None:
+        words = cheapest_words(start, goal, rho, model.with_reversing(Reversing.PENALISED),
+                               limit=FREE_SPACE_WORDS)
+        reversing = [w for _, w in words if reverse_length(w) > 0.0]
+        if reversing:
+            out.append((reversing[0], {"expansions": 0, "analytic_tries": 1, "forward": False}))
+        return out
+    try:
+        segs, info = cost_aware_path(start, goal, world, rho, model.with_reversing(Reversing.PENALISED),
+                                     remaining)
+    except NoPathFound:
+        if not out:
+            raise
+        return out
+    if not out or reverse_length(segs) > 0.0:
+        out.append((segs, {**info, "forward": reverse_length(segs) == 0.0}))
+    return out

@@ -27,6 +27,8 @@ from pydantic_core import PydanticCustomError, ValidationError
 from control.catalogue import LAW_NAMES, MATRIX_GAINS
 from planner.limits import MIN_A_MAX, MIN_ALPHA_MAX, MIN_J_MAX, MIN_OMEGA_MAX, MIN_V_MAX
 from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MAX_PENALTY, Reversing
+from planner.paths.cost import DEFAULT_REVERSING as PLANNER_DEFAULT_REVERSING
+from planner.paths.cost import PENALISED_MODES as PLANNER_PENALISED_MODES
 from planner.paths.costaware import Timing
 from service.goals.states import GoalState
 from wire import states as wire_states
@@ -75,9 +77,9 @@ Mode = wire_states.Mode
 
 
 DEFAULT_TIMING = Timing.CC
-DEFAULT_REVERSING = Reversing.FORWARD_FIRST
+DEFAULT_REVERSING = PLANNER_DEFAULT_REVERSING
 #: The reversing modes that use reverse_penalty and cusp_penalty (forward_first: in its fallback).
-PENALISED_MODES = (Reversing.PENALISED, Reversing.FORWARD_FIRST)
+PENALISED_MODES = PLANNER_PENALISED_MODES
 #: The planning options of a goal body: they shape the planned path, so only ``path`` goals take them.
 PLAN_OPTIONS = ("timing", "reversing", "reverse_penalty", "cusp_penalty")
 
@@ -226,7 +228,9 @@ class GoalIn(BaseModel):
     )
     reversing: Reversing | None = Field(
         None,
-        description="path goals: forward_first (default: forward only wherever a forward path is found, "
+        description="path goals: quickest (default: the best forward path and the cheapest penalised one "
+        "are timed, the least time cost wins: duration [s] + (reverse_penalty - 1) x reverse metres / v_max "
+        "+ cusp_penalty x cusps / v_max) | forward_first (forward only wherever a forward path is found, "
         "else penalised) | allowed (reverse metres cost as forward ones, cusps free) | penalised "
         "(reverse_penalty and cusp_penalty apply) | forbidden (forward only; a goal with no "
         "forward path fails NO_PATH_FOUND)",
@@ -234,12 +238,12 @@ class GoalIn(BaseModel):
     reverse_penalty: Annotated[Num, Field(ge=MIN_REVERSE_PENALTY, le=MAX_PENALTY)] | None = Field(
         None,
         description=f"[-] cost factor of a reverse metre, default {DEFAULT_REVERSE_PENALTY:g}; "
-        "with reversing penalised or forward_first only",
+        "with reversing penalised, forward_first or quickest only",
     )
     cusp_penalty: Annotated[Num, Field(ge=0.0, le=MAX_PENALTY)] | None = Field(
         None,
         description=f"[m] cost of a change of direction, default {DEFAULT_CUSP_PENALTY:g}; "
-        "with reversing penalised or forward_first only",
+        "with reversing penalised, forward_first or quickest only",
     )
 
     @field_validator(*PLAN_OPTIONS)

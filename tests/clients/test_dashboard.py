@@ -227,7 +227,7 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
     assert page.is_disabled("#reverse-select") and page.is_disabled("#timing-select")
     page.select_option("#mode-select", "path")
     assert page.is_enabled("#reverse-select") and page.is_enabled("#timing-select")
-    assert page.input_value("#reverse-select") == "forward_first"  # the service's defaults
+    assert page.input_value("#reverse-select") == "quickest"  # the service's defaults
     assert page.input_value("#timing-select") == "cc"
     page.select_option("#reverse-select", "allowed")
     page.select_option("#timing-select", "rs_exact")

@@ -244,7 +244,7 @@ def test_planning_options_reach_the_service_and_come_back_in_the_goal(service_sd
     allowed = api.path("cart1", (1.5, 2.0, math.pi), reversing="allowed")  # control: this goal reverses
     assert allowed.planning["reversing"] == "allowed" and allowed.trajectory["reverse_length"] > 0.5
     default = api.path("cart1", (1.5, 2.0, math.pi))  # free space: the default drives forward only
-    assert default.planning == {"timing": "cc", "reversing": "forward_first", "reverse_penalty": 2.0,
+    assert default.planning == {"timing": "cc", "reversing": "quickest", "reverse_penalty": 2.0,
                                 "cusp_penalty": 1.0}
     assert default.trajectory["reverse_length"] == 0.0
     assert api.park("cart1", (1.0, 0.0, 0.0)).planning is None

@@ -128,10 +128,14 @@ def test_goal_behind_reversing_modes():
     assert reverse_length(plan((0, 0, 0), goal, reversing="penalised").segments) == pytest.approx(1.0)
     penalised_5 = plan((0, 0, 0), goal, reversing="penalised", reverse_penalty=5.0)
     assert reverse_length(penalised_5.segments) == 0.0
-    # the default (forward_first) drives the forward loop, as forbidden does
+    # forward_first drives the forward loop, as forbidden does
+    first = plan((0, 0, 0), goal, reversing="forward_first")
+    assert reverse_length(first.segments) == 0.0 and first.length == pytest.approx(forbidden.length)
+    assert first.to_json(dt=0.1)["plan"]["reversing"] == "forward_first"
+    # the default (quickest) reverses: the loop takes longer than the reverse with its penalty
     default = plan((0, 0, 0), goal)
-    assert reverse_length(default.segments) == 0.0 and default.length == pytest.approx(forbidden.length)
-    assert default.to_json(dt=0.1)["plan"]["reversing"] == "forward_first"
+    assert reverse_length(default.segments) == pytest.approx(1.0)
+    assert default.to_json(dt=0.1)["plan"]["reversing"] == "quickest"
 
 
 @pytest.mark.parametrize("behind", [0.02, 0.1, 0.3])

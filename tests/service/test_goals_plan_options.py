@@ -106,10 +106,10 @@ def _accepted(svc: App, body: dict) -> tuple[dict, Reference]:
 
 GOOD = [
     # (body, the record's planning, the reference's timing): each is one edit from a refused body above
-    (_goal(), {"timing": "cc", "reversing": "forward_first", "reverse_penalty": 2.0, "cusp_penalty": 1.0},
+    (_goal(), {"timing": "cc", "reversing": "quickest", "reverse_penalty": 2.0, "cusp_penalty": 1.0},
      "cc"),
     (_goal(timing="rs_exact"),
-     {"timing": "rs_exact", "reversing": "forward_first", "reverse_penalty": 2.0, "cusp_penalty": 1.0},
+     {"timing": "rs_exact", "reversing": "quickest", "reverse_penalty": 2.0, "cusp_penalty": 1.0},
      "rs_exact"),
     (_goal(reversing="allowed"),
      {"timing": "cc", "reversing": "allowed", "reverse_penalty": None, "cusp_penalty": None}, "cc"),
@@ -117,7 +117,7 @@ GOOD = [
      {"timing": "rs_exact", "reversing": "forbidden", "reverse_penalty": None, "cusp_penalty": None},
      "rs_exact"),
     (_goal(reverse_penalty=1.0, cusp_penalty=0.0),  # the bounds themselves
-     {"timing": "cc", "reversing": "forward_first", "reverse_penalty": 1.0, "cusp_penalty": 0.0}, "cc"),
+     {"timing": "cc", "reversing": "quickest", "reverse_penalty": 1.0, "cusp_penalty": 0.0}, "cc"),
     (_goal(reversing="penalised", reverse_penalty=MAX_PENALTY, cusp_penalty=MAX_PENALTY),
      {"timing": "cc", "reversing": "penalised", "reverse_penalty": MAX_PENALTY, "cusp_penalty": MAX_PENALTY},
      "cc"),
@@ -172,12 +172,12 @@ def test_forbidden_reversing_without_forward_path_is_no_path_found_saying_so(tmp
         d = r.json()
         assert d["code"] == "NO_PATH_FOUND" and "reversing is forbidden" in d["detail"], d
         assert app.total() == 0 and app.transport.sent == []  # nothing recorded, nothing sent
-        # positive control: the default (forward_first) finds no forward path either and falls back to
-        # penalised reversing
+        # positive control: the default (quickest) finds no forward path either and takes the
+        # penalised one
         r = c.post("/v1/robots/b1/goals", json=goal, headers=AUTH)
         assert r.status_code == 202, r.text
         tr = r.json()["trajectory"]
-        assert tr["planning"]["reversing"] == "forward_first"
+        assert tr["planning"]["reversing"] == "quickest"
         assert tr["reverse_length"] > 0.0 and tr["cusps"] >= 1
 
 
@@ -217,5 +217,5 @@ def test_openapi_documents_the_options(svc: App):
     assert set(PLAN_OPTIONS) <= set(props)
     schemas = doc["components"]["schemas"]
     assert schemas["Timing"]["enum"] == ["cc", "rs_exact"]
-    assert schemas["Reversing"]["enum"] == ["allowed", "penalised", "forbidden", "forward_first"]
+    assert schemas["Reversing"]["enum"] == ["allowed", "penalised", "forbidden", "forward_first", "quickest"]
     assert "pose" in props and "speed" not in props  # positive and negative control of the lookup
