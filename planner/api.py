@@ -263,11 +263,16 @@ def plan(
     tried = []
     error: Exception | None = None
     for segments, info in candidates:
+        # a candidate that cannot beat the best one even at its duration's lower bound is not timed
+        if best is not None and model.time_cost(
+                duration_lower_bound(segments, limits), segments, limits.v_max) >= best[0]:
+            tried.append({"forward": reverse_length(segments) == 0.0, "duration": None, "time_cost": None})
+            continue
         try:
             ref = _timed(start, goal, segments, {**info, "path_time": path_time}, limits, float(rho), world,
                          mode, planner, model, max_duration)
         except (ReferenceTooLong, NoPathFound) as exc:
-            error = exc
+            error = error or exc  # the forward candidate's, the first one
             continue
         cost = model.time_cost(float(ref.duration), segments, limits.v_max)
         tried.append({"forward": reverse_length(segments) == 0.0, "duration": float(ref.duration),

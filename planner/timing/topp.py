@@ -62,8 +62,13 @@ CHECK_MARGIN = 1e-3
 MAX_CELLS = 4000
 #: [s] period of the samples the averaged motion is checked on (besides its phase starts).
 CHECK_DT = 0.01
-#: [-] a lowered bound on x is this share of the square of the speed that broke a bound.
+#: [-] where alpha_max was broken, the speed and the accelerations are cut to this share of what the
+#: breach allows.
 REPAIR_SHARE = 0.97
+#: [-] where the speed or the turn rate was broken, the speed is cut to this share of what it allows.
+REPAIR_SPEED_SHARE = 0.995
+#: Most cuts of the bound on x at swings of the acceleration before the window is doubled instead.
+MAX_SWING_REPAIRS = 8
 #: Most repairs of the bound on x before the run falls back to the zone timing.
 MAX_REPAIRS = 8
 #: [s] phases shorter than this are merged into their neighbour.
@@ -201,22 +206,16 @@ def smoothed(m: Motion, w: float) -> JerkProfile:
                        a=a[first])
 
 
-def jerk_window(m: Motion, limits: Limits) -> float:
-    """[s] the shortest averaging window, a_max / j_max or twice that, within which the TOPP
-    acceleration never swings by more than the window allows."""
-    w = limits.a_max / limits.j_max
-    if _worst_swing(m, w) <= limits.j_max * w * (1.0 + LIMIT_RTOL):
-        return w
-    return 2.0 * w
-
-
-def _worst_swing(m: Motion, w: float) -> float:
-    """[m/s^2] the largest |s*_ddot(t) - s*_ddot(t - w)| over the motion."""
+def swings(m: Motion, w: float, limits: Limits) -> tuple[np.ndarray, np.ndarray]:
+    """The windows [t - w, t] within which the TOPP acceleration swings by more than the averaging over
+    ``w`` [s] keeps within j_max: their end times t [s] and whether each is a peak of speed (True: the
+    acceleration falls) or a dip."""
     knots = np.unique(np.concatenate([m.t, m.t + w]))
     mid = 0.5 * (knots[:-1] + knots[1:])
     _, _, a_now = _state(m, mid)
     _, _, a_then = _state(m, mid - w)
-    return float(np.max(np.abs(a_now - a_then))) if mid.size else 0.0
+    bad = np.abs(a_now - a_then) > limits.j_max * w * (1.0 + LIMIT_RTOL)
+    return mid[bad], (a_now < a_then)[bad]
 
 
 class Breach(NamedTuple):
@@ -225,6 +224,7 @@ class Breach(NamedTuple):
     t: np.ndarray  # [s] times of the breaches
     ratio: np.ndarray  # [-] < 1: the share of the motion's speed (or alpha) the broken bound allows
     u: np.ndarray  # [m/s] the speed there
+    alpha: np.ndarray  # [-] True: alpha_max (or a_max) is broken there, not the speed or turn rate
 
 
 def check(prof: JerkProfile, pieces: list[Piece], limits: Limits) -> Breach:
@@ -251,7 +251,7 @@ def check(prof: JerkProfile, pieces: list[Piece], limits: Limits) -> Breach:
     ratio = np.minimum(np.where(bad_u, u_ok / np.maximum(u, 1e-300), 1.0),
                        np.where(bad_alpha, limits.alpha_max * tol / np.maximum(alpha, 1e-300), 1.0))
     ratio = np.where(bad_a, np.minimum(ratio, limits.a_max / np.maximum(np.abs(acc), 1e-300)), ratio)
-    return Breach(t[bad], ratio[bad], u[bad])
+    return Breach(t[bad], ratio[bad], u[bad], (bad_alpha | bad_a)[bad] & ~bad_u[bad])
 
 
 def time_run_topp(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
@@ -266,23 +266,57 @@ def time_run_topp(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     x_lim, acc, dec = c.x_lim.copy(), c.acc.copy(), c.dec.copy()
     if not np.all(x_lim > 0.0):
         raise TimingError(TimingStatus.LIMIT_EXCEEDED, "a cell of the run has no speed or acceleration")
-    for _ in range(MAX_REPAIRS + 1):
+    ramp = limits.a_max / limits.j_max
+    swing_repairs = breach_repairs = 0
+    while True:
         m = in_time(c.s, speed_profile(c, x_lim, acc, dec))
-        w = jerk_window(m, limits)
+        t_sw, peak = swings(m, ramp, limits)
+        if t_sw.size and swing_repairs < MAX_SWING_REPAIRS:
+            # a peak or a dip of speed passed in less than the ramp time: cut the bound on x over the
+            # window's positions so that the speed holds for a window there (a peak: half a ramp of
+            # acceleration below its top; a dip: at its bottom)
+            _cap_windows(c, m, x_lim, t_sw - ramp, t_sw, peak, limits.a_max * ramp)
+            swing_repairs += 1
+            continue
+        w = ramp if t_sw.size == 0 else 2.0 * ramp  # the doubled window fits any swing
         prof = smoothed(m, w)
         breach = check(prof, pieces, limits)
         if breach.t.size == 0 and float(np.max(np.abs(prof.j))) <= limits.j_max * (1.0 + LIMIT_RTOL):
             return split_profile(prof, [p.length for p in pieces])
-        # the averaged speed at t mixes the TOPP speeds of the positions passed in [t - w, t]: lower the
-        # bound on x over those cells to what the bound broken at t allows
+        if breach_repairs >= MAX_REPAIRS:
+            raise TimingError(TimingStatus.LIMIT_EXCEEDED, "the averaged profile could not be certified")
+        breach_repairs += 1
+        # the averaged motion at t mixes the TOPP speeds and accelerations of the positions passed in
+        # [t - w, t]: lower the bound on x over those cells to what the speed bound broken at t allows,
+        # or the accelerations there to what alpha_max allows
         lo, _, _ = _state(m, breach.t - w)
         hi, _, _ = _state(m, breach.t)
-        first = np.clip(np.searchsorted(c.s, lo, side="right") - 1, 0, x_lim.shape[0] - 1)
-        last = np.clip(np.searchsorted(c.s, hi, side="left"), 1, x_lim.shape[0])
-        share = np.minimum(breach.ratio, 1.0) * REPAIR_SHARE
-        cap = (breach.u * share) ** 2
-        for i0, i1, x, r in zip(first, last, cap, share, strict=True):
-            x_lim[i0:i1] = np.minimum(x_lim[i0:i1], x)
-            acc[i0:i1] = np.minimum(acc[i0:i1], r * c.acc[i0:i1])
-            dec[i0:i1] = np.minimum(dec[i0:i1], r * c.dec[i0:i1])
-    raise TimingError(TimingStatus.LIMIT_EXCEEDED, "the averaged speed profile could not be certified")
+        first = np.clip(np.searchsorted(c.s, lo, side="right") - 2, 0, x_lim.shape[0] - 1)
+        last = np.clip(np.searchsorted(c.s, hi, side="left") + 1, 1, x_lim.shape[0])
+        ratio = np.minimum(breach.ratio, 1.0)
+        for i0, i1, r, u, is_alpha in zip(first, last, ratio, breach.u, breach.alpha, strict=True):
+            if is_alpha:
+                acc[i0:i1] *= r * REPAIR_SHARE
+                dec[i0:i1] *= r * REPAIR_SHARE
+                x_lim[i0:i1] = np.minimum(x_lim[i0:i1], (u * (1.0 - 0.5 * (1.0 - r))) ** 2)
+            else:
+                x_lim[i0:i1] = np.minimum(x_lim[i0:i1], (u * r * REPAIR_SPEED_SHARE) ** 2)
+
+
+def _cap_windows(c: Cells, m: Motion, x_lim: np.ndarray, t0: np.ndarray, t1: np.ndarray, peak: np.ndarray,
+                 drop: float) -> None:
+    """Lower ``x_lim`` in place over the positions of the motion ``m`` in each window [t0, t1] [s]: to
+    (the window's top speed - drop / 2)^2 for a peak, to its bottom speed squared for a dip."""
+    lo, u0, _ = _state(m, t0)
+    hi, u1, _ = _state(m, t1)
+    first = np.clip(np.searchsorted(c.s, lo, side="right") - 1, 0, x_lim.shape[0] - 1)
+    last = np.clip(np.searchsorted(c.s, hi, side="left"), 1, x_lim.shape[0])
+    for i0, i1, is_peak, ua, ub in zip(first, last, peak, u0, u1, strict=True):
+        seg = m.u[i0:i1 + 1]
+        if is_peak:
+            target = max(float(np.max(seg)) - 0.5 * drop, min(ua, ub))
+        else:
+            target = float(np.min(seg))
+        if np.all(x_lim[i0:i1] <= target * target):  # already flat there: lower it further
+            target = REPAIR_SHARE * float(np.min(seg))
+        x_lim[i0:i1] = np.minimum(x_lim[i0:i1], target * target)

@@ -139,13 +139,16 @@ def test_goal_behind_reversing_modes():
 
 
 @pytest.mark.parametrize("behind", [0.02, 0.1, 0.3])
-def test_default_does_not_back_up_to_a_goal_just_behind(behind):
-    # free space always has a forward (Dubins) path: the default takes it, even for a goal a few cm
-    # behind the start; control: explicit penalised backs up there (a cheaper cost than a forward loop)
+def test_forward_first_does_not_back_up_to_a_goal_just_behind(behind):
+    # free space always has a forward (Dubins) path: forward_first takes it, even for a goal a few cm
+    # behind the start; control: explicit penalised backs up there (a cheaper cost than a forward loop),
+    # and so does the default (quickest: the loop takes longer than the reverse with its penalty)
     goal = (-behind, 0.0, 0.0)
     penalised = plan((0, 0, 0), goal, reversing="penalised")
     assert reverse_length(penalised.segments) == pytest.approx(behind)
-    default = plan((0, 0, 0), goal, limits=LIMITS)
+    quickest = plan((0, 0, 0), goal, limits=LIMITS)
+    assert reverse_length(quickest.segments) == pytest.approx(behind)
+    default = plan((0, 0, 0), goal, limits=LIMITS, reversing="forward_first")
     assert reverse_length(default.segments) == 0.0 and count_cusps(default.segments) == 0
     assert all(p.direction == 1 for p in default.pieces)  # the timed reference too
     end = default.sample(default.duration)
@@ -153,7 +156,7 @@ def test_default_does_not_back_up_to_a_goal_just_behind(behind):
     _check_bounds_and_continuity(default, LIMITS)
 
 
-def test_default_free_space_never_reverses_where_penalised_does():
+def test_forward_first_free_space_never_reverses_where_penalised_does():
     # the bench's free-space queries that penalised drove backwards (goals near the start): none left
     rng = np.random.default_rng(140)
     starts = rng.uniform([-10, -10, -math.pi], [10, 10, math.pi], size=(200, 3))
@@ -162,7 +165,8 @@ def test_default_free_space_never_reverses_where_penalised_does():
     for p, q in zip(starts, goals, strict=True):
         words = cheapest_words(p, q, 0.5, CostModel.build("penalised"), limit=1)
         reversed_by_penalised += reverse_length(words[0][1]) > 0.0
-        assert reverse_length(plan(p, q, limits=LIMITS, timing="rs_exact").segments) == 0.0
+        ref = plan(p, q, limits=LIMITS, timing="rs_exact", reversing="forward_first")
+        assert reverse_length(ref.segments) == 0.0
     assert reversed_by_penalised >= 20  # control: these goals are ones where penalised reverses
 
 
@@ -223,12 +227,12 @@ MAZE = json.loads((ROOT / "examples/maps/maze.json").read_text())  # bench/plann
         ((5.78, 6.02, 2.91), (0.72, 5.0, 1.53), True),
     ],
 )
-def test_default_takes_a_forward_path_where_penalised_reverses_on_a_map(start, goal, mirrored):
+def test_forward_first_takes_a_forward_path_where_penalised_reverses_on_a_map(start, goal, mirrored):
     # maze queries of bench/planner_cc.py whose penalised plan backs up though a forward path exists
     world = map_from_dict(MAZE)
     penalised = plan(start, goal, map=world, limits=LIMITS, reversing="penalised", time_budget=BUDGET)
     assert reverse_length(penalised.segments) > 0.3
-    default = plan(start, goal, map=world, limits=LIMITS, time_budget=BUDGET)
+    default = plan(start, goal, map=world, limits=LIMITS, time_budget=BUDGET, reversing="forward_first")
     assert reverse_length(default.segments) == 0.0 and all(p.direction == 1 for p in default.pieces)
     info = default.to_json(dt=0.1)["plan"]
     assert info["forward"] is True and info.get("mirrored", False) is mirrored

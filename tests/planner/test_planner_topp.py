@@ -137,7 +137,8 @@ def test_default_reverses_to_a_goal_behind_and_drives_forward_when_a_forward_pla
     ahead = plan((0, 0, 0), (3.0, 1.0, 0.5), limits=LIMITS, turning_radius=1.0)
     assert reverse_length(ahead.segments) == 0.0
     cands = ahead.info["quickest"]["candidates"]
-    assert cands[0]["forward"] and cands[0]["time_cost"] == min(c["time_cost"] for c in cands)
+    costs = [c["time_cost"] for c in cands if c["time_cost"] is not None]  # None: not worth timing
+    assert cands[0]["forward"] and cands[0]["time_cost"] == min(costs)
     # a much higher penalty makes the loop the cheaper one: the same goal behind goes forward
     heavy = plan((0, 0, 0), behind, limits=LIMITS, turning_radius=1.0, reverse_penalty=5.0)
     assert reverse_length(heavy.segments) == 0.0
