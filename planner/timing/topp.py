@@ -52,9 +52,9 @@ from planner.timing.segment import LIMIT_RTOL, JerkProfile, TimingError, TimingS
 
 #: [m] longest cell of the speed profile (cells also end at every piece end).
 CELL_LENGTH = 0.05
-#: [-] share of alpha_max the term sharpness u^2 may take (the rest is left to kappa s_ddot, which the
-#: averaging mixes over a window)
-SHARPNESS_SHARE = 0.85
+#: [-] shares of alpha_max the term sharpness u^2 may take (the rest is left to kappa s_ddot, which the
+#: averaging mixes over a window), tried in turn until one is certified
+SHARPNESS_SHARES = (0.92, 0.75)
 #: [-] the checks keep this relative margin below the speed, turn-rate and alpha bounds (their extremes may
 #: fall between samples)
 CHECK_MARGIN = 1e-3
@@ -85,8 +85,9 @@ class Cells(NamedTuple):
     dec: np.ndarray  # [m/s^2] bound on -s_ddot over each cell, (n,)
 
 
-def cells(pieces: list[Piece], limits: Limits) -> Cells:
-    """The cells of a run of pieces and their bounds (see the module docstring)."""
+def cells(pieces: list[Piece], limits: Limits, share: float = SHARPNESS_SHARES[0]) -> Cells:
+    """The cells of a run of pieces and their bounds (see the module docstring); ``share`` [-] of
+    alpha_max bounds sharpness u^2."""
     lengths = np.array([p.length for p in pieces], dtype=float)
     ends = np.concatenate([[0.0], np.cumsum(lengths)])
     total = float(ends[-1])
@@ -105,7 +106,7 @@ def cells(pieces: list[Piece], limits: Limits) -> Cells:
     turning = kmax > 0.0
     x_lim[turning] = np.minimum(x_lim[turning], (limits.omega_max / kmax[turning]) ** 2)
     sharp = shabs > 0.0
-    x_lim[sharp] = np.minimum(x_lim[sharp], SHARPNESS_SHARE * limits.alpha_max / shabs[sharp])
+    x_lim[sharp] = np.minimum(x_lim[sharp], share * limits.alpha_max / shabs[sharp])
     # |sharpness u^2 + kappa s_ddot| <= alpha_max: where |kappa| grows the term sharpness u^2 has the sign
     # of kappa, so it eats into the acceleration; where it shrinks, into the deceleration
     acc = np.full(mid.shape, limits.a_max)
@@ -255,14 +256,26 @@ def check(prof: JerkProfile, pieces: list[Piece], limits: Limits) -> Breach:
 
 
 def time_run_topp(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
-    """One profile per piece of a run between two rests, by TOPP and averaging (module docstring).
+    """One profile per piece of a run between two rests, by TOPP and averaging (module docstring), with
+    each of :data:`SHARPNESS_SHARES` in turn until one is certified.
 
     Raises
     ------
     TimingError
         No certified profile within :data:`MAX_REPAIRS` repairs (the caller falls back).
     """
-    c = cells(pieces, limits)
+    error = None
+    for share in SHARPNESS_SHARES:
+        try:
+            return _time_run(pieces, limits, cells(pieces, limits, share))
+        except TimingError as exc:
+            error = error or exc
+    assert error is not None
+    raise error
+
+
+def _time_run(pieces: list[Piece], limits: Limits, c: Cells) -> list[JerkProfile]:
+    """:func:`time_run_topp` on the cells ``c`` of the run."""
     x_lim, acc, dec = c.x_lim.copy(), c.acc.copy(), c.dec.copy()
     if not np.all(x_lim > 0.0):
         raise TimingError(TimingStatus.LIMIT_EXCEEDED, "a cell of the run has no speed or acceleration")
