@@ -44,6 +44,7 @@ DOC = ROOT / "docs" / "performance.md"
 
 FULL = {
     "planner": [],
+    "timing": ["--queries", "2000"],
     "tracker": [],
     "service": [],
     "laws": [],
@@ -64,6 +65,7 @@ QUICK = {
         "--planners",
         "RRTConnect,AORRTC",
     ],
+    "timing": ["--queries", "200", "--map-queries", "2"],
     "tracker": ["--carts", "1,10,100", "--rates", "50", "--no-search", "--warmup", "1", "--measure", "3"],
     "service": ["--trials", "20"],
     "laws": [],
@@ -117,6 +119,26 @@ def run_one(name: str, extra: list[str]) -> dict:
 
 
 # --------------------------------------------------------------------------------------------- report
+
+
+def timing_section(d: dict) -> list[str]:
+    """The table of bench/timing.py: refcart's duration over TOPP-RA's on the same paths."""
+    L = ["| set | queries | ÷ toppra p50 / max | ÷ (toppra + 2 a_max/j_max) p50 / max | "
+         "÷ (toppra + a_max/j_max per run) p50 / max | plan p50 / p99 [ms] | reversed |",
+         "|---|---|---|---|---|---|---|"]
+    for name, s in d["sets"].items():
+        s = s["summary"]
+        L.append(f"| {name} | {s['n']} | {s['ratio']['p50']:.3f} / {s['ratio']['max']:.3f} | "
+                 f"{s['ratio_allowance']['p50']:.3f} / {s['ratio_allowance']['max']:.3f} | "
+                 f"{s['ratio_per_run']['p50']:.3f} / {s['ratio_per_run']['max']:.3f} | "
+                 f"{s['plan_ms']['p50']:.0f} / {s['plan_ms']['p99']:.0f} | {s['reversed']} |")
+    free = d["sets"].get("free space", {}).get("summary")
+    L += [""]
+    if free:
+        saved = free["time_cost_saved_by_reversing_s"]
+        L += [f"In free space {free['reversed']} of {free['n']} plans reverse (the default, `quickest`); "
+              f"the time cost they save over the forward plan: {saved:.1f} s in all.", ""]
+    return L
 
 
 def _f(x, fmt="{:.2f}") -> str:
@@ -229,6 +251,11 @@ def report(results: dict, figs: dict[str, str]) -> str:
             f"![planner]({figs['planner']})",
             "",
         ]
+
+    L += ["## Timing against TOPP-RA", ""]
+    if not failed("timing"):
+        L += timing_section(B["timing"]["data"])
+        L += [f"Method: `bench/timing.py` {load('timing')}.", ""]
 
     L += ["## POST goal -> first command", ""]
     if not failed("service"):

@@ -8,7 +8,7 @@ q(s) = (s, theta(s)) under |s_dot| <= v_max, |theta_dot| <= omega_max, |s_ddot| 
 refcart's duration to toppra's, to toppra's plus 2 a_max / j_max (the jerk allowance, once per query) and
 to toppra's plus a_max / j_max per run (each rest-to-rest run pays the jerk ramp once).
 
-Usage: ``.venv/bin/python -m bench.timing [--queries N] [--map-queries K] [--seed S]``
+Usage: ``.venv/bin/python -m bench.timing [--queries N] [--map-queries K] [--seed S] [--out PATH]``
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import numpy as np
 
 from bench.planner_cc import LIMITS, RHO, fixed_queries, random_queries
 from planner.api import plan
+from planner.errors import PlannerError
 from planner.maps.map import load_map
 from planner.smoothing.clothoid import rests
 
@@ -99,6 +100,7 @@ def main(argv=None) -> None:
     ap.add_argument("--queries", type=int, default=200, help="free-space queries")
     ap.add_argument("--map-queries", type=int, default=3, help="queries per map")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "timing.json", help="the JSON written")
     args = ap.parse_args(argv)
     import toppra as ta
 
@@ -109,7 +111,8 @@ def main(argv=None) -> None:
     print(f"{'set':22s} {'n':>4s} {'ratio p50/max':>15s} {'+2a/j p50/max':>15s} {'+a/j/run p50/max':>17s}"
           f" {'plan ms p50/p99':>16s} {'reversed':>8s}")
     for name, world in [*sets, ("free space", None)]:
-        rows = []
+        rows: list[dict] = []
+        failures: list[str] = []
         if world is None:
             starts, goals = random_queries(args.queries, args.seed)
             queries = list(zip(map(tuple, starts), map(tuple, goals), strict=True))
@@ -117,7 +120,11 @@ def main(argv=None) -> None:
             queries = fixed_queries(world, args.map_queries, args.seed)
         for p, q in queries:
             t0 = time.perf_counter()
-            ref = plan(p, q, map=world, limits=LIMITS, turning_radius=RHO, time_budget=3.0)
+            try:
+                ref = plan(p, q, map=world, limits=LIMITS, turning_radius=RHO, time_budget=3.0)
+            except PlannerError as exc:  # counted, not timed
+                failures.append(f"{type(exc).__name__}: {exc}")
+                continue
             dt = time.perf_counter() - t0
             if not ref.pieces or ref.length < 1e-6:
                 continue
@@ -125,12 +132,13 @@ def main(argv=None) -> None:
             row["plan_ms"] = 1e3 * dt
             rows.append(row)
         s = summary(rows)
-        results["sets"][name] = {"summary": s, "queries": rows}
+        s["failures"] = len(failures)
+        results["sets"][name] = {"summary": s, "queries": rows, "failures": failures}
         print(f"{name:22s} {s['n']:4d} {s['ratio']['p50']:7.3f}/{s['ratio']['max']:.3f}"
               f" {s['ratio_allowance']['p50']:7.3f}/{s['ratio_allowance']['max']:.3f}"
               f" {s['ratio_per_run']['p50']:9.3f}/{s['ratio_per_run']['max']:.3f}"
               f" {s['plan_ms']['p50']:8.0f}/{s['plan_ms']['p99']:.0f} {s['reversed']:8d}")
-    (ROOT / "bench" / "timing.json").write_text(json.dumps(results, indent=1))
+    args.out.write_text(json.dumps(results, indent=1))
 
 
 if __name__ == "__main__":

@@ -113,7 +113,7 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
 
     # A planned path for cart3: the page shows it, its reference ghost, and the cart moving.
     with system.api() as api:
-        # reversing penalised: the default (forward_first) would loop round forward instead of a cusp
+        # reversing penalised: a path with a cusp (forward_first would loop round forward)
         goal = api.send_goal("cart3", (1.2, 2.3, math.pi), GoalMode.PATH, tolerance=(0.05, 0.1),
                              reversing="penalised")
     before_pose, before_canvas = _dom_pose(page, "cart3"), _canvas_hash(page)
