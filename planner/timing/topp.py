@@ -288,7 +288,7 @@ def _time_run(pieces: list[Piece], limits: Limits, c: Cells) -> list[JerkProfile
             # a peak or a dip of speed passed in less than the ramp time: cut the bound on x over the
             # window's positions so that the speed holds for a window there (a peak: half a ramp of
             # acceleration below its top; a dip: at its bottom)
-            _cap_windows(c, m, x_lim, t_sw - ramp, t_sw, peak, limits.a_max * ramp)
+            _cap_windows(c, m, x_lim, t_sw - ramp, t_sw, peak, ramp)
             swing_repairs += 1
             continue
         w = ramp if t_sw.size == 0 else 2.0 * ramp  # the doubled window fits any swing
@@ -317,9 +317,11 @@ def _time_run(pieces: list[Piece], limits: Limits, c: Cells) -> list[JerkProfile
 
 
 def _cap_windows(c: Cells, m: Motion, x_lim: np.ndarray, t0: np.ndarray, t1: np.ndarray, peak: np.ndarray,
-                 drop: float) -> None:
-    """Lower ``x_lim`` in place over the positions of the motion ``m`` in each window [t0, t1] [s]: to
-    (the window's top speed - drop / 2)^2 for a peak, to its bottom speed squared for a dip."""
+                 w: float) -> None:
+    """Lower ``x_lim`` in place over the positions of the motion ``m`` in each window [t0, t1] [s], so
+    that the speed holds for ``w`` [s] there: for a peak reached at a1 and left at a2 [m/s^2], to
+    (top - w / (1/a1 + 1/a2))^2 (the time the motion spends above that speed is w); for a dip, to its
+    bottom speed squared."""
     lo, u0, _ = _state(m, t0)
     hi, u1, _ = _state(m, t1)
     first = np.clip(np.searchsorted(c.s, lo, side="right") - 1, 0, x_lim.shape[0] - 1)
@@ -327,7 +329,9 @@ def _cap_windows(c: Cells, m: Motion, x_lim: np.ndarray, t0: np.ndarray, t1: np.
     for i0, i1, is_peak, ua, ub in zip(first, last, peak, u0, u1, strict=True):
         seg = m.u[i0:i1 + 1]
         if is_peak:
-            target = max(float(np.max(seg)) - 0.5 * drop, min(ua, ub))
+            a1 = max(float(np.max(m.a[i0:i1])), 1e-9)
+            a2 = max(-float(np.min(m.a[i0:i1])), 1e-9)
+            target = max(float(np.max(seg)) - w / (1.0 / a1 + 1.0 / a2), min(ua, ub))
         else:
             target = float(np.min(seg))
         if np.all(x_lim[i0:i1] <= target * target):  # already flat there: lower it further
