@@ -113,7 +113,7 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
 
     # A planned path for cart3: the page shows it, its reference ghost, and the cart moving.
     with system.api() as api:
-        # reversing penalised: the default (forward_first) would loop round forward instead of a cusp
+        # reversing penalised: a path with a cusp (forward_first would loop round forward)
         goal = api.send_goal("cart3", (1.2, 2.3, math.pi), GoalMode.PATH, tolerance=(0.05, 0.1),
                              reversing="penalised")
     before_pose, before_canvas = _dom_pose(page, "cart3"), _canvas_hash(page)
@@ -227,7 +227,7 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
     assert page.is_disabled("#reverse-select") and page.is_disabled("#timing-select")
     page.select_option("#mode-select", "path")
     assert page.is_enabled("#reverse-select") and page.is_enabled("#timing-select")
-    assert page.input_value("#reverse-select") == "forward_first"  # the service's defaults
+    assert page.input_value("#reverse-select") == "quickest"  # the service's defaults
     assert page.input_value("#timing-select") == "cc"
     page.select_option("#reverse-select", "allowed")
     page.select_option("#timing-select", "rs_exact")
