@@ -66,14 +66,19 @@ def _covers(a: Box, b: Box) -> bool:
 
 
 def _snap(box: Box, extent: Box, res: float) -> Box:
-    """``box`` widened to the cells of a grid of ``res`` [m] from ``extent``'s corner, clipped to it."""
+    """``box`` widened to the cells of a grid of ``res`` [m] from ``extent``'s corner, clipped to it; an edge
+    that reaches one of ``extent``'s is that edge exactly (the grid's last line may fall a rounding short of
+    it, and a window that never covers the floor would grow without end)."""
     x0, y0 = extent[0], extent[1]
-    return (
-        max(x0 + math.floor((box[0] - x0) / res) * res, extent[0]),
-        max(y0 + math.floor((box[1] - y0) / res) * res, extent[1]),
-        min(x0 + math.ceil((box[2] - x0) / res) * res, extent[2]),
-        min(y0 + math.ceil((box[3] - y0) / res) * res, extent[3]),
-    )
+
+    def lo(v: float, origin: float, edge: float) -> float:
+        return edge if v <= edge else max(origin + math.floor((v - origin) / res + ROUNDING) * res, edge)
+
+    def hi(v: float, origin: float, edge: float) -> float:
+        return edge if v >= edge else min(origin + math.ceil((v - origin) / res - ROUNDING) * res, edge)
+
+    return (lo(box[0], x0, extent[0]), lo(box[1], y0, extent[1]), hi(box[2], x0, extent[2]),
+            hi(box[3], y0, extent[3]))
 
 
 def windows(

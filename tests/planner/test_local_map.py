@@ -153,6 +153,21 @@ def test_windows_grow_to_the_whole_floor():
     assert margins == [2.0 * 2**k for k in range(len(margins))]
 
 
+@pytest.mark.parametrize("extent", [(-8.266, -5.096, 0.084, 2.34), (-0.939, -8.467, 9.66, 6.283),
+                                    (-5.525, -3.209, 1.925, 7.553)])
+def test_windows_on_a_grid_end_on_a_floor_whose_edge_the_grid_misses_by_a_rounding(extent):
+    """Floors whose far edge a grid of 0.05 m from their corner reaches only within a rounding: the windows
+    still end with the floor itself (they grew without end, one box a step, until memory ran out)."""
+    lo, hi = extent[:2], extent[2:]
+    x = extent[0] + 0.05 * np.ceil((hi[0] - lo[0]) / 0.05)
+    y = extent[1] + 0.05 * np.ceil((hi[1] - lo[1]) / 0.05)
+    assert (x, y) != (hi[0], hi[1])  # positive control: the grid's last line is not the floor's edge
+    boxes = windows(((lo[0] + 1.0, lo[1] + 1.0), (lo[0] + 2.0, lo[1] + 1.5)), extent, resolution=0.05)
+    assert len(boxes) < 10 and boxes[-1] == extent
+    for b in boxes:
+        assert extent[0] <= b[0] < b[2] <= extent[2] and extent[1] <= b[1] < b[3] <= extent[3]
+
+
 def test_corridor_tells_a_cut_window_from_a_joined_one_and_a_closed_goal():
     keep = keepout_circles(None, wall(3.0, -5.0, 5.0))
     floor = (-2.0, -7.0, 42.0, 12.0)
