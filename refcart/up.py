@@ -48,7 +48,9 @@ RESTART_BACKOFF = 0.5  # [s] first wait before a crashed child is started again 
 RESTART_BACKOFF_MAX = 8.0  # [s] longest wait between restarts
 RESTART_LIMIT = 5  # [-] crashes of one child within RESTART_WINDOW before up gives up and stops
 RESTART_WINDOW = 60.0  # [s]
-PARK_EXAMPLE = (1.5, 0.5, 1.5708)  # [m, m, rad] pose of the printed curl line
+#: [m, m, rad] pose of the printed curl line: cart1's park motion from (0, 0) toward it keeps clear of
+#: cart2 at (0, 1), so the example is admitted at once (no cart is sent aside and nothing waits)
+PARK_EXAMPLE = (1.0, -1.0, -1.5708)
 #: the printed one-line Zenoh subscriber (zenoh-python, with the viewer's client config)
 SUBSCRIBE_EXAMPLE = (
     "{python} -c \"import zenoh, time; s = zenoh.open(zenoh.Config.from_file('{conf}')); "

@@ -118,7 +118,9 @@ def test_up_two_instances_side_by_side_and_stop_everything(tmp_path: Path):
             )
             assert r.status_code == 202, r.text
         goals = httpx.get(f"{url}/v1/goals", headers={"Authorization": f"Bearer {token}"}).json()
-        assert goals["total"] == 1 and goals["items"][0]["mode"] == "park"
+        # the example is admitted as it is: no other cart is sent aside for it
+        assert goals["total"] == 1 and goals["items"][0]["mode"] == "park", goals
+        assert goals["items"][0]["state"] in ("accepted", "executing", "parking", "succeeded"), goals
         kids_a, kids_b = children_of(a.p.pid), children_of(b.p.pid)
         assert len(kids_a) == 3 and len(kids_b) == 3  # service, tracker, sim
     finally:
