@@ -341,7 +341,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("robot", help="robot id, e.g. cart1")
     p.add_argument("x", type=finite, help="goal x [m]")
     p.add_argument("y", type=finite, help="goal y [m]")
-    p.add_argument("theta", type=finite, help="goal heading [rad] in [-pi, pi] (degrees with --deg)")
+    p.add_argument("theta", type=finite, help="goal heading [rad], any finite angle (degrees with --deg)")
     p.add_argument("--deg", action="store_true", help="theta and the heading tolerance are in degrees")
     p.add_argument("--mode", choices=[m.value for m in GoalMode], default=GoalMode.PATH.value,
                    help="planned path (default), parking motion, or point stabilisation")

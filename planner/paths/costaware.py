@@ -4,9 +4,10 @@
 cheapest exact word (Reeds-Shepp or Dubins, priced by :class:`planner.paths.cost.CostModel`); with a map, the
 cheapest free exact word if there is one, else Hybrid-A* (:func:`planner.paths.lattice.lattice_path`).
 
-Reversing ``forward_first`` (the default) plans with reversing forbidden first and falls back to
-``penalised`` only when that finds no path: in free space a forward (Dubins) word always exists, so the
-default never reverses there.  With a map the forward searches are capped in expansions and share of
+Reversing ``forward_first`` plans with reversing forbidden first and falls back to ``penalised`` only
+when that finds no path: in free space a forward (Dubins) word always exists, so it never reverses there
+(the default, ``quickest``, times both candidates, :func:`candidate_paths`, and keeps the cheaper).
+With a map the forward searches are capped in expansions and share of
 the budget, and a short search from the goal's side tells a dead end (its open list runs dry) from a
 hard query (:func:`_forward_first`), so that a goal with no forward path costs a bounded search before
 the penalised one.

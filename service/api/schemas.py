@@ -25,6 +25,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError, ValidationError
 
 from control.catalogue import LAW_NAMES, MATRIX_GAINS
+from control.kinematics import wrap_angle
 from planner.limits import MIN_A_MAX, MIN_ALPHA_MAX, MIN_J_MAX, MIN_OMEGA_MAX, MIN_V_MAX
 from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MAX_PENALTY, Reversing
 from planner.paths.cost import DEFAULT_REVERSING as PLANNER_DEFAULT_REVERSING
@@ -55,7 +56,9 @@ _OUT = ConfigDict(extra="forbid")
 
 Num = Annotated[float, Field(strict=True, allow_inf_nan=False)]  # a JSON number (no string, no bool)
 Coord = Annotated[Num, Field(ge=-MAX_COORD, le=MAX_COORD)]
-Heading = Annotated[Num, Field(ge=-math.pi, le=math.pi)]
+# any finite angle, as people write it (3.1416, 7.0, -270 degrees in radians), is taken modulo 2 pi into
+# (-pi, pi]: the goal's record, its reference and its events carry the wrapped angle
+Heading = Annotated[Num, AfterValidator(wrap_angle)]  # [rad]
 
 
 def _robot_id(value: str) -> str:
@@ -212,7 +215,9 @@ class GoalIn(BaseModel):
         },
     )
 
-    pose: tuple[Coord, Coord, Heading] = Field(..., description="goal pose (x [m], y [m], theta [rad])")
+    pose: tuple[Coord, Coord, Heading] = Field(
+        ..., description="goal pose (x [m], y [m], theta [rad]; any finite angle, wrapped to (-pi, pi])"
+    )
     mode: Mode = Field(Mode.PATH, description="path | park | point")
     tolerance: (
         tuple[Annotated[Num, Field(gt=0.0, le=MAX_TOL_DIST)], Annotated[Num, Field(gt=0.0, le=math.pi)]]

@@ -123,7 +123,7 @@ def test_wait_timeout_exit_code(env, capsys):
     ("argv", "code", "needle"),
     [
         (["goal", "no_such_cart", "0", "0", "0"], 1, "ROBOT_UNKNOWN"),
-        (["goal", "cart2", "0", "0", "4"], 1, "pose.2"),
+        (["goal", "cart2", "5000", "0", "0"], 1, "pose.0"),
         (["goal", "cart2", "abc", "0", "0"], 2, "argument x: expected a number, got 'abc'"),
         (["goal", "cart2", "0", "nan", "0"], 2, "argument y: expected a finite number, got 'nan'"),
         (["goal", "cart2", "0", "0", "0", "--mode", "fly"], 2, "invalid choice: 'fly'"),

@@ -213,8 +213,8 @@ def test_errors_carry_status_reason_and_field(api, system):
         api.park("no_such_cart", (0.0, 0.0, 0.0))
     assert ei.value.status == 404 and ei.value.reason == "ROBOT_UNKNOWN"
     with pytest.raises(InvalidRequest) as ei:
-        api.park("cart1", (0.0, 0.0, 3.5))
-    assert ei.value.status == 422 and ei.value.field == "pose.2"
+        api.park("cart1", (5000.0, 0.0, 0.0))
+    assert ei.value.status == 422 and ei.value.field == "pose.0"
     with pytest.raises(PlanningFailed) as ei:
         api.path("cart1", (2.2, 0.0, 0.0))  # inside the first wall of the test map
     assert ei.value.status == 422 and ei.value.reason == "GOAL_IN_COLLISION"

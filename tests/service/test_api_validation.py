@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 import pickle
 import re
 import time
@@ -103,8 +104,8 @@ def _lq(**gains) -> dict:
 
 BAD_GOALS = [
     # (body, field named in the 422)
-    ({"pose": [1.0, 2.0, 3.2]}, "pose.2"),  # theta > pi
-    ({"pose": [1.0, 2.0, -3.2]}, "pose.2"),  # theta < -pi
+    ({"pose": [1.0, 2.0, True]}, "pose.2"),  # bool for the heading
+    ({"pose": [1.0, 2.0, None]}, "pose.2"),  # no heading
     ({"pose": [1.0, 2.0]}, "pose"),  # too short
     ({"pose": [1.0, 2.0, 0.0, 1.0]}, "pose"),  # too long
     ({"pose": ["1", 2.0, 0.0]}, "pose.0"),  # string for a number
@@ -272,6 +273,23 @@ def test_valid_goal_is_accepted_recorded_and_sent(svc: App, body: dict):
     assert svc.client.delete(f"/v1/goals/{g['id']}", headers=AUTH).json()["state"] == "canceled"
     sent = svc.transport.sent
     assert any(robot == "b2" and isinstance(m, Cancel) and m.goal_id == g["id"] for robot, m in sent)
+
+
+@pytest.mark.parametrize("theta", [3.1416, -3.1416, 3.2, 7.0, -4.0 * math.pi - 0.5, 1.0e6, math.pi, -math.pi])
+def test_a_goal_angle_as_people_write_it_is_wrapped_into_minus_pi_pi(tmp_path: Path, theta: float):
+    """Any finite heading is taken modulo 2 pi into (-pi, pi]: the goal's record and its reference carry the
+    wrapped angle (the same heading), and the cart is sent there."""
+    with in_process(tmp_path) as svc:
+        r = svc.client.post("/v1/robots/b2/goals", json={"pose": [1.0, 2.0, theta]}, headers=AUTH)
+        assert r.status_code == 202, r.text
+        g = r.json()
+        wrapped = g["pose"][2]
+        assert -math.pi < wrapped <= math.pi
+        assert math.cos(wrapped - theta) == pytest.approx(1.0, abs=1e-9)  # the same heading
+        assert wrapped == theta or not (-math.pi < theta <= math.pi)  # a wrapped angle is kept as it is
+        _, ref = _references(svc)[-1]
+        assert ref.goal_id == g["id"] and ref.goal[2] == wrapped
+        assert svc.client.get(f"/v1/goals/{g['id']}", headers=AUTH).json()["pose"][2] == wrapped
 
 
 def test_a_goal_preempts_the_previous_one_in_the_log(svc: App):
