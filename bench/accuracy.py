@@ -9,9 +9,10 @@ the final parking error of real processes.
    sigma_theta [rad]); the error reported is the *true* distance |M - M_r| [m]: its RMS over the whole
    trajectory and its value at the end of the trajectory (before any parking).
 2. *Parking* (processes on loopback): ``refcart tracker`` (50 Hz) and ``refcart sim --robots N``
-   (noise-free, so the published pose is the true one); every cart gets a park goal 0.3 m ahead, 0.2 m
-   aside and 0.3 rad turned, default tolerance (1 cm, 1 deg); reported: success, time to success, and the
-   final pose error measured on the cart's poses 0.5 s after success.
+   (noise-free, so the published pose is the true one); cart i gets a park goal at the offset
+   ``PARK_OFFSETS[i % len(PARK_OFFSETS)]`` from where it stands (ahead, aside, turned), default tolerance
+   (1 cm, 1 deg); reported: success, time to success (median, p90, max), and the final pose error measured
+   on the cart's poses 0.5 s after success.
 
 Usage: ``.venv/bin/python -m bench.accuracy [--trajectories K] [--carts M] [--out bench/accuracy.json]``
 """
@@ -45,6 +46,17 @@ NOISE = (
 )  # (sigma_xy [m], sigma_th [rad])
 EQ28 = {"name": "eq28", "gains": {"g1": 1.0, "g2": 20.0, "g3": 2.0}}
 WHEEL_RADIUS, HALF_AXLE, MAX_WHEEL = 0.05, 0.2, 25.0  # [m], [m], [rad/s]
+#: (ahead [m], aside [m], turned [rad]) of the park goals from each cart's pose
+PARK_OFFSETS = (
+    (0.3, 0.2, 0.3),
+    (0.3, -0.2, -0.3),
+    (-0.3, 0.2, 0.3),
+    (0.5, 0.0, 0.0),
+    (0.0, 0.3, 0.0),
+    (0.2, 0.1, 0.6),
+    (0.4, 0.3, 1.0),
+    (0.2, 0.05, 0.1),
+)
 
 
 def _trajectories(k: int, seed: int) -> list:
@@ -155,9 +167,12 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
         goals = {}
         t_sent = {}
         pubs = []
-        for r in robots:
+        for i, r in enumerate(robots):
             p = poses[r][-1][1]
-            g = (p["x"] + 0.3, p["y"] + 0.2, 0.3)
+            dx, dy, dth = PARK_OFFSETS[i % len(PARK_OFFSETS)]
+            cth, sth = math.cos(p["theta"]), math.sin(p["theta"])
+            g = (p["x"] + cth * dx - sth * dy, p["y"] + sth * dx + cth * dy,
+                 float(kin.wrap_angle(p["theta"] + dth)))
             pub = declare_publisher(session, keys.reference(r), "reference")
             pubs.append(pub)  # kept declared until the end (an undeclared publisher may drop its last put)
             wait_until(lambda p=pub: p.matching_status.matching, 20, message="the tracker subscribed")
@@ -209,6 +224,7 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
         if ok:
             res["time_s"] = {
                 "median": float(np.median([v["time_s"] for v in ok])),
+                "p90": float(np.percentile([v["time_s"] for v in ok], 90)),
                 "max": float(max(v["time_s"] for v in ok)),
             }
             res["final_position_error_m_max"] = float(max(v["final_position_error_m"] for v in ok))
@@ -216,7 +232,8 @@ def park_processes(n: int, timeout: float = 90.0) -> dict:
         print(
             f"parking: {len(ok)}/{n} succeeded; "
             + (
-                f"time median {res['time_s']['median']:.1f} s; final error max "
+                f"time median {res['time_s']['median']:.1f} s, p90 {res['time_s']['p90']:.1f} s, max "
+                f"{res['time_s']['max']:.1f} s; final error max "
                 f"{res['final_position_error_m_max'] * 1e3:.1f} mm, "
                 f"{math.degrees(res['final_heading_error_rad_max']):.2f} deg"
                 if ok

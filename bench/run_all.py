@@ -306,7 +306,9 @@ def report(results: dict, figs: dict[str, str]) -> str:
             "",
             f"Parking (processes): {pk['succeeded']}/{pk['carts']} carts reached 1 cm / 1 deg"
             + (
-                f" in {pk['time_s']['median']:.1f} s (median, max {pk['time_s']['max']:.1f} s); final pose "
+                f" in {pk['time_s']['median']:.1f} s (median"
+                + (f", p90 {pk['time_s']['p90']:.1f} s" if "p90" in pk["time_s"] else "")
+                + f", max {pk['time_s']['max']:.1f} s); final pose "
                 f"error at most {1e3 * pk['final_position_error_m_max']:.1f} mm and "
                 f"{math.degrees(pk['final_heading_error_rad_max']):.3f} deg (measured on the cart's poses "
                 "0.5 s after success)"
@@ -321,7 +323,8 @@ def report(results: dict, figs: dict[str, str]) -> str:
             "integrated exactly, wheels saturated at 25 rad/s, Gaussian noise added to the pose the law "
             "sees; "
             "the error is the true |M - M_r|.  Parking: `refcart tracker` + `refcart sim` (noise-free) on "
-            "loopback, park goals 0.3 m ahead, 0.2 m aside, 0.3 rad turned.",
+            "loopback, park goals at the offsets `PARK_OFFSETS` (ahead, aside, turned; 0.3 m, 0.2 m, "
+            "0.3 rad first) from each cart.",
             "",
             f"![accuracy]({figs['accuracy']})",
             "",

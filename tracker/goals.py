@@ -38,7 +38,7 @@ def is_retimed(detail: str | None) -> bool:
     return bool(detail) and detail.startswith(RETIMED.split("{", 1)[0])
 
 #: parking: target amplitude = PARK_SHRINK_GAIN * error, never below PARK_MIN_AMPLITUDE [m]
-PARK_SHRINK_GAIN = 5.0
+PARK_SHRINK_GAIN = 4.0
 PARK_MIN_AMPLITUDE = 0.03  # [m]
 #: samples of the arc-length table of a path: one per ARC_TABLE_DT [s], within ARC_TABLE_SIZE
 ARC_TABLE_DT = 0.02  # [s]

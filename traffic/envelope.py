@@ -187,10 +187,13 @@ def park_envelope(
         extra.append((np.array([goal[:2], goal[:2]], dtype=float), r))
     u = np.array([math.cos(ref.goal[2]), math.sin(ref.goal[2])])
     g = np.array(ref.goal[:2])
-    extra.append((np.array([g - ref.amplitude * u, g + ref.amplitude * u]), SWING_SLACK * CONVERGED_POS))
-    segs, radii = cover(np.transpose(pts, (1, 0, 2)), loop.v_max / loop.rate)
-    segs = np.concatenate([segs, np.array([e[0] for e in extra])])
-    radii = np.concatenate([radii, [e[1] for e in extra]])
+    # the swing, as a capsule of the cover: the positions along it widen it, not the way in
+    swing_seg = np.array([[g - ref.amplitude * u, g + ref.amplitude * u]])
+    swing = swing_seg, np.array([SWING_SLACK * CONVERGED_POS])
+    segs, radii = cover(np.transpose(pts, (1, 0, 2)), loop.v_max / loop.rate, swing)
+    if extra:
+        segs = np.concatenate([segs, np.array([e[0] for e in extra])])
+        radii = np.concatenate([radii, [e[1] for e in extra]])
     return Envelope(segs, radii, bool(np.all(done)), n * dt, k)
 
 
@@ -257,14 +260,17 @@ def _simplify(p: np.ndarray, tol: float) -> np.ndarray:
     return np.flatnonzero(keep)
 
 
-def cover(runs: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+def cover(runs: np.ndarray, step: float, fixed: tuple[np.ndarray, np.ndarray] | None = None
+          ) -> tuple[np.ndarray, np.ndarray]:
     """Capsules holding every sampled position of ``runs`` (k, n, 2) [m], runs of neighbouring delays
     next to each other; ``step`` [m] the most a run moves between two samples.
 
-    Returns the segments (m, 2, 2) of the first run's simplified path and their radii (m,) [m]: the
-    largest, over the positions nearest to each segment, of the position's distance plus half its distance
-    to the nearest position of a neighbouring run (where a run of a delay between the two passes), at
-    least SIMPLIFY_TOL, plus SAMPLE_SLACK * step.
+    Returns the segments (m, 2, 2) of the first run's simplified path, then the ``fixed`` ones (segments
+    (f, 2, 2) [m] and their least radii (f,) [m], e.g. the parking swing), and their radii (m + f,) [m]:
+    the largest, over the positions nearest to each segment, of the position's distance plus half its
+    distance to the nearest position of a neighbouring run (where a run of a delay between the two
+    passes), at least SIMPLIFY_TOL (a fixed segment: its own radius), plus SAMPLE_SLACK * step.  A
+    position on a fixed segment widens no path segment.
     """
     runs = np.asarray(runs, dtype=float)
     first = runs[0]
@@ -272,6 +278,10 @@ def cover(runs: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     if idx.size < 2:
         idx = np.array([0, 0])
     segs = np.stack([first[idx[:-1]], first[idx[1:]]], axis=1)  # (m, 2, 2)
+    least = np.full(segs.shape[0], SIMPLIFY_TOL)
+    if fixed is not None:
+        segs = np.concatenate([segs, np.asarray(fixed[0], dtype=float).reshape(-1, 2, 2)])
+        least = np.concatenate([least, np.asarray(fixed[1], dtype=float)])
     k, n = runs.shape[:2]
     between = np.zeros((k, n))  # [m] half the distance to the nearest position of a neighbouring run
     for i in range(k - 1):
@@ -282,6 +292,6 @@ def cover(runs: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
     for j in range(segs.shape[0]):
         dist[:, j] = point_segment_distance(pts, segs[j, 0][None], segs[j, 1][None])
     near = np.argmin(dist, axis=1)
-    radii = np.full(segs.shape[0], SIMPLIFY_TOL)
+    radii = least.copy()
     np.maximum.at(radii, near, dist[np.arange(pts.shape[0]), near] + slack)
     return segs, radii + SAMPLE_SLACK * step

@@ -5,8 +5,9 @@ The reference cart oscillates along the goal heading,
 ``theta_r = theta_g``, so omega_r = alpha_r = 0 and v_r = s'(t), a_r = s''(t).  The amplitude
 A(t) starts at 0 (the reference starts from rest at the goal) and moves between levels by
 quintic smoothstep transitions (C2 joins), so v_r is differentiable and |a_r| bounded.  Each
-transition lasts long enough that ``A w + |A'| <= v_max`` and ``A w^2 + 2 |A'| w + |A''| <= a_max``
-(w = 2 pi / period) at every instant.  With ``shrink=True`` the tracker calls
+transition is as short as ``A(t) w + |A'(t)| <= v_max`` and ``A(t) w^2 + 2 |A'(t)| w + |A''(t)| <= a_max``
+(w = 2 pi / period) allow at every instant of it, with the amplitude A(t) it has there (a shrink from a
+large amplitude is slow only while the amplitude is still large).  With ``shrink=True`` the tracker calls
 :meth:`ParkingReference.update` every tick with its pose error; the amplitude is then lowered
 (never raised) towards ``shrink_gain * error``, one transition at a time.
 """
@@ -22,9 +23,10 @@ from planner.errors import InvalidInput
 from planner.limits import Limits
 from planner.reference.sampling import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 
-#: Largest |h'| and |h''| of the quintic smoothstep h(u) = 10u^3 - 15u^4 + 6u^5 on [0, 1].
-H1_MAX = 15.0 / 8.0
-H2_MAX = 10.0 / math.sqrt(3.0)
+#: [-] values of u in [0, 1] on which the bounds of a transition are met (ParkingReference.transition_time)
+TRANSITION_SAMPLES = 2001
+#: [-] a transition lasts this much longer than its samples ask (its extremes may fall between them)
+TRANSITION_MARGIN = 1.01
 #: Fraction of each limit the steady oscillation may use (the rest is left to transitions).
 STEADY_FRACTION = 0.8
 #: An amplitude change smaller than this fraction of the initial amplitude is not started.
@@ -44,6 +46,19 @@ def _smoothstep_d(u):
 def _smoothstep_dd(u):
     u = np.clip(u, 0.0, 1.0)
     return 60.0 * u * (1.0 - u) * (1.0 - 2.0 * u)
+
+
+def _smoothstep_ddd(u):
+    u = np.clip(u, 0.0, 1.0)
+    return 60.0 * (1.0 - 6.0 * u + 6.0 * u * u)
+
+
+_U = np.linspace(0.0, 1.0, TRANSITION_SAMPLES)
+# h(u), |h'(u)|, |h''(u)|, |h'''(u)| on the samples of a transition
+_H, _H1, _H2, _H3 = (_smoothstep(_U), np.abs(_smoothstep_d(_U)), np.abs(_smoothstep_dd(_U)),
+                     np.abs(_smoothstep_ddd(_U)))
+#: bisection steps on 1/T of the jerk bound of a transition
+JERK_BISECTIONS = 60
 
 
 class ParkingReference:
@@ -110,7 +125,7 @@ class ParkingReference:
             )
         # (t_start [s], duration [s], A_from [m], A_to [m]); the first ramps in from rest.
         if _transitions is None:
-            _transitions = [(0.0, self.transition_time(self.amplitude), 0.0, self.amplitude)]
+            _transitions = [(0.0, self.transition_time(0.0, self.amplitude), 0.0, self.amplitude)]
         self._tr = [tuple(float(v) for v in tr) for tr in _transitions]
         self._arrays()
 
@@ -125,19 +140,52 @@ class ParkingReference:
         )
         return cls(goal, amplitude, 2.0 * math.pi / w * (1.0 + 1e-9), limits=limits, **kw)
 
-    def transition_time(self, delta: float) -> float:
-        """Shortest duration [s] of an amplitude change by ``delta`` [m] that keeps the bounds."""
-        delta = abs(delta)
+    def transition_time(self, a_from: float, a_to: float) -> float:
+        """Shortest duration [s] of an amplitude change from ``a_from`` to ``a_to`` [m] (both within
+        [0, amplitude]) that keeps |v_r| <= v_max and |a_r| <= a_max at every instant (no change: one period).
+
+        Along the change A(u) = a_from + delta h(u), A' = delta h'(u) / T and A'' = delta h''(u) / T^2
+        (u = (t - t_start) / T, delta = a_to - a_from), and |v_r| <= A w + |A'|, |a_r| <= A w^2 + 2 |A'| w
+        + |A''|.  Each bound gives, at each u, the least T that meets it (a linear, a quadratic inequality
+        in T); the change lasts the largest of them over :data:`TRANSITION_SAMPLES` values of u, times
+        :data:`TRANSITION_MARGIN`.
+        """
+        delta = abs(float(a_to) - float(a_from))
         if delta == 0.0:
             return self.period
         w = self._w
-        b_v = self.limits.v_max - self.amplitude * w
-        b_a = self.limits.a_max - self.amplitude * w * w
-        t_v = H1_MAX * delta / b_v
-        # 2 w H1 delta / T + H2 delta / T^2 <= b_a  ->  b_a T^2 - 2 w H1 delta T - H2 delta >= 0
-        bq = 2.0 * w * H1_MAX * delta
-        t_a = (bq + math.sqrt(bq * bq + 4.0 * b_a * H2_MAX * delta)) / (2.0 * b_a)
-        return max(t_v, t_a, self.period)
+        amp = float(a_from) + (float(a_to) - float(a_from)) * _H
+        b_v = self.limits.v_max - amp * w  # [m/s] > 0: the steady oscillation keeps within STEADY_FRACTION
+        b_a = self.limits.a_max - amp * w * w  # [m/s^2] > 0
+        t_v = delta * _H1 / b_v
+        # b_a T^2 - 2 w delta |h'| T - delta |h''| >= 0
+        bq = 2.0 * w * delta * _H1
+        t_a = (bq + np.sqrt(bq * bq + 4.0 * b_a * delta * _H2)) / (2.0 * b_a)
+        return TRANSITION_MARGIN * max(float(np.max(t_v)), float(np.max(t_a)), self._jerk_time(amp, delta))
+
+    def _jerk_time(self, amp: np.ndarray, delta: float) -> float:
+        """[s] least duration of a change by ``delta`` [m] through the amplitudes ``amp`` (its samples, [m])
+        with |j_r| <= |A'''| + 3 |A''| w + 3 |A'| w^2 + A w^3 <= j_max at each of them; 0 when the steady
+        oscillation takes more than STEADY_FRACTION of j_max (the transitions would grow without bound as it
+        nears j_max: the jerk is then left unbounded, v_max and a_max still hold)."""
+        w = self._w
+        if self.amplitude * w**3 > STEADY_FRACTION * self.limits.j_max:
+            return 0.0
+        b_j = self.limits.j_max - amp * w**3  # [m/s^3] >= (1 - STEADY_FRACTION) j_max
+        c1, c2, c3 = 3.0 * w * w * delta * _H1, 3.0 * w * delta * _H2, delta * _H3
+
+        def within(x: np.ndarray) -> np.ndarray:
+            return c3 * x**3 + c2 * x**2 + c1 * x <= b_j
+
+        # the largest x = 1/T [1/s] within the bound at every sample (the jerk grows with x > 0)
+        lo, hi = np.zeros_like(amp), np.ones_like(amp)
+        while np.any(within(hi)):
+            hi = np.where(within(hi), 2.0 * hi, hi)
+        for _ in range(JERK_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            ok = within(mid)
+            lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+        return float(1.0 / np.min(hi))
 
     def _arrays(self) -> None:
         tr = np.array(self._tr, dtype=float)
@@ -189,7 +237,7 @@ class ParkingReference:
         current = float(self._a1[-1])
         target = min(current, max(self.min_amplitude, self.shrink_gain * abs(float(pose_error))))
         if t >= last_end and current - target > SHRINK_HYSTERESIS * self.amplitude:
-            self._tr.append((t, self.transition_time(current - target), current, target))
+            self._tr.append((t, self.transition_time(current, target), current, target))
             self._arrays()
         return float(self._a1[-1])
 

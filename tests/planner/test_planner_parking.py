@@ -98,13 +98,44 @@ def test_bounds_hold_for_any_error_sequence(amplitude, slow, errors, tick, v_max
     limits = Limits(v_max=v_max, a_max=a_max)
     fast = ParkingReference.within_limits((0, 0, 0), limits, amplitude=amplitude)
     ref = ParkingReference((0, 0, 0), amplitude, fast.period * slow, shrink=True, limits=limits)
+    ramp_end = ref.transition_time(0.0, amplitude)
     for k, e in enumerate(errors):
-        ref.update(k * tick, e)
-    t = np.linspace(0.0, len(errors) * tick + 4 * ref.period, 6000)
+        ref.update(ramp_end + k * tick, e)
+    t = np.linspace(0.0, ramp_end + len(errors) * tick + 4 * ref.period, 6000)
     s = ref.sample(t)
     assert np.abs(s.v).max() <= v_max * (1 + 1e-9)
     assert np.abs(s.a).max() <= a_max * (1 + 1e-9)
-    ramp_end = ref.transition_time(amplitude)
     amp = np.array([ref.amplitude_at(x) for x in t[::50] if x >= ramp_end])
     assert amp.size and amp.min() >= ref.min_amplitude - 1e-12 and amp.max() <= amplitude + 1e-12
     assert np.all(np.diff(amp) <= 1e-12)  # only ever lowered
+
+
+def _peaks(ref, t):
+    """(max |v_r| [m/s], max |a_r| [m/s^2], max |j_r| [m/s^3]) of ``ref`` on the times ``t`` (j by
+    differences of a)."""
+    s = ref.sample(t)
+    return float(np.abs(s.v).max()), float(np.abs(s.a).max()), float(np.abs(np.diff(s.a) / np.diff(t)).max())
+
+
+def test_a_shrink_is_as_short_as_its_bounds_allow_at_the_amplitudes_it_passes():
+    """A transition's bounds are met with the amplitude it has at each instant: the same change costs less
+    time at a small amplitude, and each change keeps |v_r|, |a_r| and |j_r| within the limits (one three
+    times shorter breaks one of them: the checks can fail)."""
+    limits = Limits()
+    ref = ParkingReference.within_limits((0, 0, 0), limits, amplitude=0.3)
+    assert ref.transition_time(0.1, 0.05) < 0.7 * ref.transition_time(0.3, 0.25)
+    t = np.arange(0.0, 40.0, 0.002)
+    for a_from, a_to in ((0.0, 0.3), (0.3, 0.05), (0.3, 0.2), (0.12, 0.03)):
+        T = ref.transition_time(a_from, a_to)
+
+        def with_change(duration, a_from=a_from, a_to=a_to):
+            tr = [(0.0, ref.transition_time(0.0, a_from), 0.0, a_from)] if a_from else []
+            t1 = tr[0][1] + 1.0 if tr else 0.0
+            return ParkingReference((0, 0, 0), 0.3, ref.period, limits=limits,
+                                    _transitions=[*tr, (t1, duration, a_from, a_to)])
+
+        v, a, j = _peaks(with_change(T), t)
+        assert v <= limits.v_max * (1 + 1e-9) and a <= limits.a_max * (1 + 1e-9), (a_from, a_to, v, a)
+        assert j <= limits.j_max * 1.01, (a_from, a_to, j)
+        v, a, j = _peaks(with_change(T / 3.0), t)
+        assert v > limits.v_max or a > limits.a_max or j > limits.j_max, (a_from, a_to, v, a, j)

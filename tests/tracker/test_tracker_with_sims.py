@@ -123,11 +123,22 @@ def test_moving_reference_converges_and_commands_arrive_at_the_rate(fleet):
     assert np.all(np.diff(seqs) >= 1) and (seqs[-1] - seqs[0]) <= 1.01 * (len(seqs) - 1)  # < 1 % lost
 
 
+#: [s] the most a park from 0.3 m ahead, 0.1 m aside and 0.2 rad turned may take, from the tracker's
+#: "parking" to its "succeeded" (13.6 s measured, with the shrink's transitions as short as the bounds
+#: allow; 24.4 s when each one lasted at least a period and was bounded at the largest amplitude)
+PARK_TIME_BOUND = 20.0
+
+
 def test_park_reaches_1cm_1deg_and_stops(fleet):
     robot, goal = "cart2", (0.3, 1.1, 0.2)  # cart2 starts at (0, 1, 0)
+    start = last_pose(fleet, robot)
+    assert math.hypot(start["x"] - goal[0], start["y"] - goal[1]) > 0.3  # positive control: far from it
     fleet["send"](robot, reference(robot, "park-1", "park", goal))
-    wait_state(fleet, robot, "park-1", "parking", 10)
-    wait_state(fleet, robot, "park-1", "succeeded", 90)
+    parking = wait_state(fleet, robot, "park-1", "parking", 10)
+    done = wait_state(fleet, robot, "park-1", "succeeded", 90)
+    took = done["t"] - parking["t"]  # [s] the tracker's own clock, both
+    print(f"parked to 1 cm / 1 deg in {took:.1f} s")
+    assert 0.0 < took <= PARK_TIME_BOUND, took
     time.sleep(0.6)  # the sim has settled (zero commands, then its own timeout)
     pose = last_pose(fleet, robot)
     assert math.hypot(pose["x"] - goal[0], pose["y"] - goal[1]) <= 0.01, pose
