@@ -40,7 +40,8 @@ PROBE_EXPANSIONS = 64
 FREE_SPACE_WORDS = 12
 #: Share of the budget the forward search of ``forward_first`` may use.
 FORWARD_SHARE = 0.5
-#: Least share of the budget the penalised search after it gets (should a loaded machine have slowed it).
+#: Least share of the budget the penalised candidate of ``quickest`` gets beside a forward path found
+#: (should a loaded machine have slowed the forward searches).
 FALLBACK_MIN_SHARE = 0.25
 
 
@@ -173,17 +174,18 @@ def _forward_first(
        reached backwards (a dead end); otherwise the search from the start again, at most
        :data:`FORWARD_EXPANSIONS`;
 
-    then the penalised search.
+    then the penalised search, with the whole budget (it is the only way left: a hard query must not fail
+    for the time the forward searches took; the plan may take their time longer than the budget).  The
+    info has ``fallback_budget`` [s], the budget the penalised search got.
     """
     t0 = time.perf_counter()
     found = _forward_only(start, goal, world, rho, model, time_budget)
     if found is not None:
         return found
     t_forward = time.perf_counter() - t0
-    remaining = max(time_budget - t_forward, FALLBACK_MIN_SHARE * time_budget)
     penalised = model.with_reversing(Reversing.PENALISED)
-    segs, info = cost_aware_path(start, goal, world, rho, penalised, remaining)
-    return segs, {**info, "forward": False, "forward_search_time": t_forward}
+    segs, info = cost_aware_path(start, goal, world, rho, penalised, time_budget)
+    return segs, {**info, "forward": False, "forward_search_time": t_forward, "fallback_budget": time_budget}
 
 
 def candidate_paths(
@@ -207,7 +209,11 @@ def candidate_paths(
     if found is not None:
         out.append(found)
     t_forward = time.perf_counter() - t0
-    remaining = max(time_budget - t_forward, FALLBACK_MIN_SHARE * time_budget)
+    # the penalised candidate: what is left of the budget beside a forward path (at least a share of it),
+    # the whole budget when there is none (it is then the only way)
+    remaining = time_budget
+    if found is not None:
+        remaining = max(time_budget - t_forward, FALLBACK_MIN_SHARE * time_budget)
     if world is None:
         words = cheapest_words(start, goal, rho, model.with_reversing(Reversing.PENALISED),
                                limit=FREE_SPACE_WORDS)

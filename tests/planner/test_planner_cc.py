@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from harness import ROOT
-from planner.api import plan
+from planner.api import LATTICE_SHARE, plan
 from planner.errors import InvalidInput, NoPathFound
 from planner.geometry import Segment
 from planner.limits import Limits
@@ -207,6 +207,13 @@ def test_default_falls_back_to_reversing_in_a_dead_end():
     assert e.value.code == "NO_PATH_FOUND" and "reversing is forbidden" in str(e.value)
     default = plan(start, goal, map=world, limits=LIMITS, time_budget=BUDGET)
     assert reverse_length(default.segments) > 0.0 and default.to_json(dt=0.1)["plan"]["forward"] is False
+    # forward_first falls back the same way, the penalised search given the lattice's whole budget (the
+    # forward searches' time is not taken from it)
+    first = plan(start, goal, map=world, limits=LIMITS, time_budget=BUDGET, reversing="forward_first")
+    info = first.to_json(dt=0.1)["plan"]
+    assert info["forward"] is False and reverse_length(first.segments) > 0.0
+    assert info["forward_search_time"] > 0.0
+    assert info["fallback_budget"] == pytest.approx(LATTICE_SHARE * BUDGET, rel=1e-12)
     penalised = plan(start, goal, map=world, limits=LIMITS, reversing="penalised", time_budget=BUDGET)
     assert reverse_length(default.segments) == pytest.approx(reverse_length(penalised.segments), abs=0.05)
     end = default.sample(default.duration)
