@@ -472,6 +472,9 @@ class TrackerCore:
                     if item.preempted_by is not None:  # the service preempted it by a goal not sent yet
                         self._finish(i, now, events, GoalState.PREEMPTED, Reason.PREEMPTED.value,
                                      f"replaced by goal {item.preempted_by}", smooth=True)
+                    elif item.failed is not None:  # the service failed it (its reason, as the log says)
+                        self._finish(i, now, events, GoalState.FAILED, item.failed,
+                                     "failed by the service", smooth=True)
                     else:
                         self._finish(i, now, events, GoalState.CANCELED, Reason.CANCELED.value,
                                      "cancel received", smooth=True)

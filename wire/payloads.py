@@ -25,7 +25,7 @@ from wire.fields import MAX_JSON_BYTES, decode_gain, encode, load, num, obj, str
 from wire.keys import (
     validate_robot_id,
 )
-from wire.states import HOLD_REASONS, GoalState, Mode
+from wire.states import HOLD_REASONS, GoalState, Mode, Reason
 
 __all__ = [
     "DEFAULT_TOLERANCE",
@@ -233,6 +233,10 @@ class Reference(_Payload):
                    trajectory=traj, park=park, d=dd, rev=rev)
 
 
+#: the reasons a service fails a goal with itself, which a cancel may carry (``Cancel.failed``)
+SERVICE_FAILURES = (Reason.DEADLOCK.value, Reason.REVISION_LIMIT.value)
+
+
 @dataclass(frozen=True)
 class Cancel(_Payload):
     """``P/<robot>/reference`` with ``"type": "cancel"``: stop the goal ``goal_id`` (smooth stop).
@@ -241,12 +245,15 @@ class Cancel(_Payload):
     ``preempted_by``: the id of the goal that replaces it, when the service preempted the goal without
     sending that goal's reference yet (it waits for traffic): the tracker ends the goal ``preempted``
     (reason ``PREEMPTED``), as a reference of the new goal would, so that its word and the goal log agree.
+    ``failed``: the reason the service failed the goal with (one of :data:`SERVICE_FAILURES`): the tracker
+    ends it ``failed`` with that reason, for the same agreement.
     """
 
     goal_id: str | None
     t: float  # [s] UNIX stamp
     type: str = field(default="cancel")
     preempted_by: str | None = None
+    failed: str | None = None
 
     @classmethod
     def from_dict(cls, d: Any) -> Cancel:
@@ -255,8 +262,12 @@ class Cancel(_Payload):
             raise ProtocolError("type", f"must be 'cancel', got {d.get('type')!r}")
         if "goal_id" not in d:
             raise ProtocolError("goal_id", "is required (null cancels the current goal)")
+        failed = string(d, "failed", required=False, nullable=True)
+        if failed is not None and failed not in SERVICE_FAILURES:
+            raise ProtocolError("failed", f"must be one of {', '.join(SERVICE_FAILURES)} or null, "
+                                          f"got {failed!r}")
         return cls(goal_id=string(d, "goal_id", nullable=True), t=num(d, "t"),
-                   preempted_by=string(d, "preempted_by", required=False, nullable=True))
+                   preempted_by=string(d, "preempted_by", required=False, nullable=True), failed=failed)
 
 
 def decode_reference_message(data: bytes | bytearray | memoryview | str | dict) -> Reference | Cancel:

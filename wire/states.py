@@ -53,6 +53,8 @@ class Reason(enum.StrEnum):
     POSE_JUMP = "POSE_JUMP"  # poses further than the cart can move, or out of bounds (hold, then fail)
     BEHIND = "BEHIND"  # the cart lags its reference by more than the reservation margin (hold only)
     DRIFT = "DRIFT"  # a parked cart left its at-rest margin (pushed, its pose jumped): hold only, no goal
+    DEADLOCK = "DEADLOCK"  # the service ended a waiting goal of a deadlock no step aside resolved
+    REVISION_LIMIT = "REVISION_LIMIT"  # the service ended a goal re-timed past its revision cap
 
 
 #: reasons a goal is held for (the cart stops, the reference clock pauses; telemetry ``held``)

@@ -45,7 +45,7 @@ from service.errors import StorageFull
 from service.goals.locks import RobotLocks
 from service.goals.reconcile import Board
 from service.goals.reference import T0_PAST_MAX
-from service.goals.states import ACTIVE_STATES, GoalState, preempted_by
+from service.goals.states import ACTIVE_STATES, GoalState, failed_by_service, preempted_by
 from service.goals.store import GoalStore
 from service.robots.transport import Link
 from service.traffic.admission import Traffic
@@ -75,6 +75,7 @@ class _Pending:
     ended: str = GoalState.CANCELED.value  # (cancels) the state the reservation is released with
     release: bool = True  # (cancels) release the reservation once confirmed (not done before)
     preempted_by: str | None = None  # (cancels) the goal replacing it: every send says so
+    failed: str | None = None  # (cancels) the reason the service failed it with: every send says so
     payload: bytes = b""  # (references) the encoded reference
     t0: float = 0.0  # (references) [s UNIX] its start
     deadline: float = math.inf  # (references) [s monotonic] unconfirmed past it: TRACKER_UNCONFIRMED
@@ -178,12 +179,14 @@ class Delivery:
         self._kick()
 
     def expect_stop(self, goal_id: str, robot: str, ended: str, release: bool = False,
-                    preempted_by: str | None = None) -> None:
+                    preempted_by: str | None = None, failed: str | None = None) -> None:
         """A cancel of ``goal_id`` was just sent (or must be): follow it until its owner confirms it (sent
         again by the loop); ``release``: release the reservation then; ``preempted_by``: the goal that
-        replaces it, named in every send (the tracker ends it ``preempted``, as the log does)."""
+        replaces it, named in every send (the tracker ends it ``preempted``, as the log does); ``failed``:
+        the reason the service failed it with, likewise."""
         self._refs.pop(goal_id, None)
-        self._follow_cancel(goal_id, robot, ended, release).preempted_by = preempted_by
+        e = self._follow_cancel(goal_id, robot, ended, release)
+        e.preempted_by, e.failed = preempted_by, failed
         self._kick()
 
     def recancel(self, robot: str, goal_id: str) -> None:
@@ -197,6 +200,7 @@ class Delivery:
             e = self._follow_cancel(goal_id, robot, row["state"] if row else GoalState.CANCELED.value, True)
             if row is not None:
                 e.preempted_by = preempted_by(row["state"], row.get("detail"))
+                e.failed = failed_by_service(row["state"], row.get("reason"))
         e.due = self.clock()
         self._kick()
 
@@ -223,12 +227,13 @@ class Delivery:
         if e.release and release:
             self._traffic.goal_ended(e.robot, e.goal_id, e.ended)
 
-    async def _send_cancel(self, robot: str, goal_id: str, preempting: str | None = None) -> None:
+    async def _send_cancel(self, robot: str, goal_id: str, preempting: str | None = None,
+                           failed: str | None = None) -> None:
         t = self._link()
         if t is None:
             return
         try:
-            await asyncio.to_thread(t.send_cancel, robot, goal_id, preempting)
+            await asyncio.to_thread(t.send_cancel, robot, goal_id, preempting, failed)
             self.counters.cancels_sent += 1
         except Exception as exc:  # noqa: BLE001 - followed: the loop sends it again
             log.warning("could not send the cancel of %s's goal %s: %s", robot, goal_id, exc)
@@ -383,7 +388,7 @@ class Delivery:
                 e.due = now + TICK
                 continue
             async with lock:  # free: taken at once (a newer goal's reference never follows it unseen)
-                await self._send_cancel(e.robot, e.goal_id, e.preempted_by)
+                await self._send_cancel(e.robot, e.goal_id, e.preempted_by, e.failed)
             e.sent += 1
             e.due, e.delay = now + e.delay, min(2.0 * e.delay, CANCEL_RETRY_MAX)
         if self.board is not None:

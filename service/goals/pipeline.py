@@ -61,12 +61,12 @@ from service.robots.transport import Link
 from service.settings import Settings
 from service.traffic import standing
 from service.traffic.admission import RETRY_PERIOD, TRAFFIC, Admission, Traffic, Waiting
-from service.traffic.deadlock import Deadlocks, Resolved
+from service.traffic.deadlock import Cycle, Deadlocks, Resolved
 from service.traffic.yielding import Move, YieldFor, Yielding
 from wire.errors import ProtocolError
 from wire.fields import dumps
 from wire.payloads import Reference
-from wire.states import Mode
+from wire.states import Mode, Reason
 
 #: [s] a waiting goal whose robot has had no fresh pose (frozen, offline) this long fails POSE_STALE
 STRANDED_AFTER = 5.0
@@ -77,8 +77,10 @@ LATE_ADMISSIONS = 3  # [-]
 LATE_MARGIN = 1.0  # [s]
 _ACTIVE = frozenset(s.value for s in ACTIVE_STATES)
 
+#: reason of a waiting goal failed to break a deadlock no member could resolve (``Deadlocks.given_up``)
+DEADLOCK = Reason.DEADLOCK.value
 #: reason of a goal that failed because it was re-timed past ``Settings.max_revisions``
-REVISION_LIMIT = "REVISION_LIMIT"
+REVISION_LIMIT = Reason.REVISION_LIMIT.value
 
 log = logging.getLogger("refcart.service.traffic")  # its records are about goals waiting for traffic
 
@@ -466,18 +468,24 @@ class GoalPipeline:
             return False
         detail = (f"re-timed past {cap} revisions of its reference (setting max_revisions): its cart "
                   "cannot follow it")
+        self._fail(goal, goal_id, REVISION_LIMIT, detail)
+        return True
+
+    def _fail(self, goal: CheckedGoal, goal_id: str, reason: str, detail: str) -> None:
+        """Fail ``goal_id`` with ``reason`` (one of ``wire.payloads.SERVICE_FAILURES``): out of the waiting
+        goals, ``failed`` in the log, its cart told to stop (the cancel names the reason, so that the
+        tracker ends it ``failed`` too), its reservation released."""
         self._traffic.take_waiting(goal_id)
-        if self._store.transition(goal_id, GoalState.FAILED.value, REVISION_LIMIT, detail) is None:
-            return True  # it ended meanwhile
+        if self._store.transition(goal_id, GoalState.FAILED.value, reason, detail) is None:
+            return  # it ended meanwhile
         log.warning("%s's goal %s failed: %s", goal.robot, goal_id, detail)
         transport = self._link()
         if transport is not None:
             try:
-                transport.send_cancel(goal.robot, goal_id)
+                transport.send_cancel(goal.robot, goal_id, failed=reason)
             except Exception:  # noqa: BLE001 - the cart keeps its reservation where it may still brake
                 log.warning("could not stop %s's failed goal %s", goal.robot, goal_id)
         self._traffic.goal_ended(goal.robot, goal_id, GoalState.FAILED.value)
-        return True
 
     def note_telemetry(self, robot: str, data: dict[str, Any]) -> None:
         """A trusted telemetry: a hold (or its end) replaces the robot's reservation and the goals that
@@ -645,11 +653,26 @@ class GoalPipeline:
                     res = await self._deadlocks.resolve(c, waiting, self._traffic.schedule, self._pose)
                     if res is not None:
                         await self._apply_resolution(res, waiting)
+                    elif self._deadlocks.given_up(c, time.time()):
+                        self._give_up(c, waiting)
             except asyncio.CancelledError:
                 raise
             except Exception as exc:  # noqa: BLE001 - a failed resolution is tried again
                 log.warning("deadlock %s not resolved: %s", "/".join(c.members), exc)
             self._traffic.changed()
+
+    def _give_up(self, c: Cycle, waiting: dict[str, Waiting]) -> None:
+        """A cycle no member could resolve for ``GIVE_UP_AFTER``: its youngest member's goal fails
+        ``DEADLOCK`` (its cart stands; the others wait on for a way that is now free of its goal)."""
+        members = [r for r in c.members if r in waiting]
+        if not members:
+            return
+        youngest = waiting[max(members, key=lambda r: waiting[r].since)]
+        cycle = " -> ".join((*c.members, c.members[0]))
+        detail = (f"deadlock {cycle}: no member could step aside for {self._deadlocks.give_up_after:g} s "
+                  "(its goal ends so that the others can go)")
+        self._deadlocks.gave_up(c, youngest.goal.robot)
+        self._fail(youngest.goal, youngest.goal_id, DEADLOCK, detail)
 
     def _pose(self, robot: str) -> tuple[float, float, float]:
         return start_pose(self._link.require(), self._store, robot, self._settings.pose_stale_after)

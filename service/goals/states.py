@@ -16,6 +16,7 @@ from __future__ import annotations
 import enum
 
 from wire import states as wire_states
+from wire.payloads import SERVICE_FAILURES
 
 #: The log's states, in the order the API lists them: ``waiting``, the wire's (but ``idle``), ``aborted``.
 GoalState = enum.StrEnum(
@@ -38,6 +39,12 @@ def preempted_by(state: str, detail: str | None) -> str | None:
     if state != GoalState.PREEMPTED.value or not detail or not detail.startswith(PREEMPTED_BY):
         return None
     return detail[len(PREEMPTED_BY):] or None
+
+
+def failed_by_service(state: str, reason: str | None) -> str | None:
+    """The reason a goal the log holds ``failed`` was failed with by the service itself
+    (``wire.payloads.SERVICE_FAILURES``: a cancel tells the tracker so), else None."""
+    return reason if state == GoalState.FAILED.value and reason in SERVICE_FAILURES else None
 
 
 #: States a goal ends in: the wire's terminal states and ``aborted``.

@@ -335,10 +335,13 @@ class ZenohBridge:
                             robot, REFERENCE_MATCH_WAIT)
         pub.put(payload)
 
-    def send_cancel(self, robot: str, goal_id: str | None, preempted_by: str | None = None) -> None:
+    def send_cancel(self, robot: str, goal_id: str | None, preempted_by: str | None = None,
+                    failed: str | None = None) -> None:
         """Publish a cancel for ``goal_id`` on the robot's reference key (RELIABLE, BLOCK); ``preempted_by``
-        names the goal replacing it (the tracker ends it ``preempted``)."""
-        self._publisher(robot).put(Cancel(goal_id=goal_id, t=time.time(), preempted_by=preempted_by).encode())
+        names the goal replacing it (the tracker ends it ``preempted``); ``failed``, the reason the service
+        failed it with (the tracker ends it ``failed`` with it)."""
+        msg = Cancel(goal_id=goal_id, t=time.time(), preempted_by=preempted_by, failed=failed)
+        self._publisher(robot).put(msg.encode())
 
     # ----------------------------------------------------------------------------------- callbacks
 

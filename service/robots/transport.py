@@ -62,8 +62,10 @@ class Transport(Protocol):
     def send_reference(self, robot: str, payload: bytes) -> None:
         """Send an encoded :class:`wire.payloads.Reference` to the robot's tracker (blocking)."""
 
-    def send_cancel(self, robot: str, goal_id: str | None, preempted_by: str | None = None) -> None:
-        """Send a :class:`wire.payloads.Cancel` of ``goal_id`` (``preempted_by``: the goal replacing it)."""
+    def send_cancel(self, robot: str, goal_id: str | None, preempted_by: str | None = None,
+                    failed: str | None = None) -> None:
+        """Send a :class:`wire.payloads.Cancel` of ``goal_id`` (``preempted_by``: the goal replacing it;
+        ``failed``: the reason the service failed it with, ``wire.payloads.SERVICE_FAILURES``)."""
 
 
 class LocalTransport:
@@ -151,8 +153,9 @@ class LocalTransport:
     def send_reference(self, robot: str, payload: bytes) -> None:
         self._send(robot, Reference.decode(payload))
 
-    def send_cancel(self, robot: str, goal_id: str | None, preempted_by: str | None = None) -> None:
-        self._send(robot, Cancel(goal_id=goal_id, t=time.time(), preempted_by=preempted_by))
+    def send_cancel(self, robot: str, goal_id: str | None, preempted_by: str | None = None,
+                    failed: str | None = None) -> None:
+        self._send(robot, Cancel(goal_id=goal_id, t=time.time(), preempted_by=preempted_by, failed=failed))
 
 
 class Link:

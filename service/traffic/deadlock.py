@@ -30,7 +30,9 @@ The first goal is then published (it leaves ``waiting``); the member that steppe
 ``waiting`` (its detail says for whom it stepped aside), is not retried before its run ends, and is then
 planned from where it stands like any waiting goal.  The rest of the cycle needs nothing more: each of
 them waited for a cart that now moves.  When no member can go first (no aside pose plans, or a goal does
-not fit behind the step aside) the cycle stays recorded and is tried again every :data:`RETRY_AFTER`.
+not fit behind the step aside) the cycle stays recorded and is tried again every :data:`RETRY_AFTER`; one
+still open after :data:`GIVE_UP_AFTER` is broken by failing its youngest member's goal (``DEADLOCK``: a
+wait that cannot end is worse than a clear failure the goal's owner can act on).
 """
 
 from __future__ import annotations
@@ -82,6 +84,9 @@ ASIDE_PARALLEL = 2
 RETRY_AFTER = 2.0
 #: [s] the resolution of a cycle must be done within this of its detection (the goal set by the issue)
 RESOLVE_WITHIN = 5.0
+#: [s] a cycle no member could resolve for this long (a park or point goal cannot step aside, nor can a
+#: path goal for one: no aside pose leaves a way) is broken: its youngest member's goal fails DEADLOCK
+GIVE_UP_AFTER = 20.0
 #: [s] margin after a step aside's run before its goal is retried (the cart settles)
 SETTLE = 0.5
 #: resolutions kept for ``GET /v1/traffic``
@@ -93,6 +98,7 @@ HEADING_EPS = 0.05  # [rad] and its heading within this
 #: scheduled by its retry, or its blockers changed)
 STEP_ASIDE = "STEP_ASIDE"
 BROKEN = "BROKEN"
+GAVE_UP = "GAVE_UP"  # no member could step aside for GIVE_UP_AFTER: the youngest member's goal failed
 
 PoseOf = Callable[[str], Pose3]
 
@@ -107,7 +113,7 @@ class Cycle:
     resolved_at: float | None = None  # [s UNIX]
     first: str | None = None  # the member that went first
     aside: str | None = None  # the member that stepped aside for it
-    how: str | None = None  # STEP_ASIDE
+    how: str | None = None  # STEP_ASIDE, BROKEN or GAVE_UP
     attempts: int = 0
     next_try: float = 0.0  # [s UNIX]
 
@@ -164,6 +170,9 @@ class Deadlocks:
         self.resolved = 0  # cycles resolved
         self.attempts_failed = 0  # resolutions tried that found no way (tried again)
         self.broken = 0  # cycles that opened by themselves
+        self.given_ups = 0  # cycles broken by failing a member's goal (GIVE_UP_AFTER)
+        #: [s] an unresolved cycle is broken after this (:data:`GIVE_UP_AFTER`; tests may shorten it)
+        self.give_up_after = GIVE_UP_AFTER
         self._wake: Callable[[], None] | None = None
 
     def on_cycle(self, wake: Callable[[], None]) -> None:
@@ -215,6 +224,19 @@ class Deadlocks:
         return all(m[(i + 1) % len(m)] in self.graph.blockers(r) for i, r in enumerate(m))
 
     # ------------------------------------------------------------------------------ resolution
+    def given_up(self, c: Cycle, now: float) -> bool:
+        """Whether cycle ``c``, still open, has gone unresolved for :attr:`give_up_after` [s]."""
+        return c.resolved_at is None and now - c.detected_at >= self.give_up_after
+
+    def gave_up(self, c: Cycle, failed: str) -> None:
+        """Cycle ``c`` is broken by failing the goal of its member ``failed`` (recorded in the history)."""
+        c.resolved_at, c.first, c.aside, c.how = time.time(), None, failed, GAVE_UP
+        self._open.pop(frozenset(c.members), None)
+        self.history.append(c)
+        self.given_ups += 1
+        log.warning("deadlock %s given up after %.1f s: %s's goal fails", "/".join(c.members),
+                    c.resolved_at - c.detected_at, failed)
+
     async def resolve(self, c: Cycle, waiting: dict[str, Waiting], schedule: TrafficSchedule,
                       pose_of: PoseOf) -> Resolved | None:
         """Resolve cycle ``c`` on ``schedule`` (see the module docstring); None when no member could go
@@ -346,6 +368,7 @@ class Deadlocks:
             "resolved": self.resolved,
             "attempts_failed": self.attempts_failed,
             "broken": self.broken,
+            "given_up": self.given_ups,
             "recent": [c.to_json() for c in self.history],
         }
 

@@ -202,3 +202,40 @@ def test_a_goal_that_waited_long_is_not_overtaken_on_its_way(tmp_path, monkeypat
         clearance = _least_clearance(app, {"cart3": aged["id"], "cart1": newer["id"]},
                                      {"cart3": (0.0, 2.0, 0.0), "cart1": (1.4, 3.6, 0.0)})
         assert clearance > 0.0
+
+
+def test_a_deadlock_no_member_can_step_aside_from_is_broken_by_failing_its_youngest_goal(tmp_path):
+    """Two carts in the corridor, each sent to park where the other stands: each park region meets the
+    other's footprint, a cycle of park goals, which no step aside resolves (only path goals step aside).
+    Once it has stayed open for ``give_up_after``, the younger goal fails DEADLOCK (its cart told so: the
+    cancel says ``failed``), the cycle is recorded GAVE_UP and no cycle is left; the older goal waits on
+    for the cart that now stands for good."""
+    from wire.payloads import Cancel
+
+    starts = {"a": (6.5, 2.5, 0.0), "b": (4.0, 2.5, 0.0)}
+    with in_process(tmp_path, **UNCONFIRMED_OK, **NO_YIELD) as app:
+        deadlocks = app.runtime.deadlocks
+        deadlocks.give_up_after = 3.0  # [s] (20 s in service): the test's own clock is short
+        _setup(app, BAY_AND_CORRIDOR, starts)
+        ra = app.post("a", (4.75, 2.5, 0.0), mode="park")
+        assert ra.status_code == 202 and ra.json()["state"] == "waiting", ra.text
+        rb = app.post("b", (5.75, 2.5, 0.0), mode="park")
+        assert rb.status_code == 202 and rb.json()["state"] == "waiting", rb.text
+        ga, gb = ra.json()["id"], rb.json()["id"]
+
+        def traffic() -> dict:
+            return app.client.get("/v1/traffic", headers=AUTH).json()["waitfor"]
+
+        # positive control: the cycle forms and stays open while it is retried
+        wait_until(lambda: traffic()["cycles"], DEADLINE, 0.1, "the cycle of park goals to be detected")
+        assert app.goal(ga)["state"] == app.goal(gb)["state"] == "waiting"
+        wait_until(lambda: app.goal(gb)["state"] == "failed", DEADLINE, 0.1, "the younger goal to fail")
+        g = app.goal(gb)
+        assert g["reason"] == "DEADLOCK" and "deadlock" in g["detail"] and "b" in g["detail"], g
+        doc = traffic()
+        assert doc["cycles"] == [] and doc["given_up"] == 1, doc
+        assert doc["recent"][0]["resolution"] == "GAVE_UP" and doc["recent"][0]["aside"] == "b", doc
+        assert doc["recent"][0]["seconds"] >= deadlocks.give_up_after
+        stops = [m for r, m in app.transport.sent if r == "b" and isinstance(m, Cancel) and m.goal_id == gb]
+        assert stops and all(m.failed == "DEADLOCK" for m in stops), stops
+        assert app.goal(ga)["state"] == "waiting" and app.goal(ga)["waiting_for"] == ["b"]

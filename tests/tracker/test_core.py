@@ -187,6 +187,29 @@ def test_a_cancel_naming_the_goal_that_replaces_it_ends_the_goal_preempted():
     assert core.slots.phase[core.index["c"]] in (Phase.STOPPING, Phase.HOLD)
 
 
+def test_a_cancel_naming_the_services_failure_ends_the_goal_failed_with_that_reason():
+    """The service fails a goal itself (a deadlock it gave up on): its cancel names the reason, and the goal
+    ends ``failed`` with it, a smooth stop, as the log records it; a reason outside the service's own is
+    refused (positive control: without ``failed`` the same cancel ends it ``canceled``)."""
+    from wire.errors import ProtocolError
+    from wire.payloads import Cancel
+
+    core = TrackerCore(TrackerParams(tracker_id="t"))
+    for robot in ("c", "d"):
+        core.set_pose(robot, T0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        core.submit(robot, ref_msg(robot, f"a-{robot}", "point", (1.0, 1.0, 0.0)))
+    core.tick(T0)
+    core.submit("c", Cancel.decode(Cancel(goal_id="a-c", t=T0, failed="DEADLOCK").encode()))
+    core.submit("d", Cancel.decode(Cancel(goal_id="a-d", t=T0).encode()))
+    _, events = core.tick(T0 + 0.02)
+    ended = sorted((e.goal_id, e.state.value, e.reason) for e in events)
+    assert ended == [("a-c", "failed", "DEADLOCK"), ("a-d", "canceled", "CANCELED")]
+    assert core.slots.phase[core.index["c"]] in (Phase.STOPPING, Phase.HOLD)
+    with pytest.raises(ProtocolError) as e:
+        Cancel.decode(b'{"type": "cancel", "goal_id": "a", "t": 1.0, "failed": "NO_PROGRESS"}')
+    assert e.value.field == "failed"
+
+
 def test_every_reference_example_is_accepted_and_bad_laws_are_invalid_references():
     core = TrackerCore(TrackerParams(tracker_id="t"))
     examples = json.loads((EXAMPLES_DIR / "reference.valid.json").read_text())

@@ -84,7 +84,8 @@ class CycleOut(BaseModel):
     seconds: float | None = Field(None, description="[s] from detection to resolution")
     first: str | None = Field(None, description="the member that went first")
     aside: str | None = Field(None, description="the member that stepped aside for it")
-    resolution: str | None = Field(None, description="STEP_ASIDE, or BROKEN (a member stopped waiting)")
+    resolution: str | None = Field(None, description="STEP_ASIDE, BROKEN (a member stopped waiting) or "
+                                   "GAVE_UP (nobody could step aside; `aside`'s goal fails DEADLOCK)")
     attempts: int = Field(..., description="resolutions tried")
 
 
@@ -100,6 +101,8 @@ class WaitForOut(BaseModel):
     attempts_failed: int = Field(..., description="resolutions that found no way yet (tried again)")
     broken: int = Field(..., description="deadlocks that opened by themselves (a member's goal canceled, "
                         "scheduled by its retry, or its blockers changed)")
+    given_up: int = Field(..., description="deadlocks no member could resolve for 20 s, broken by failing "
+                          "their youngest member's goal (DEADLOCK)")
     recent: list[CycleOut] = Field(..., description="the latest deadlocks resolved or broken")
 
 
