@@ -12,6 +12,10 @@ import ast
 from collections.abc import Iterable
 from pathlib import Path
 
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
+
 from harness.paths import ROOT
 
 #: The source packages, top of the layers first.
@@ -97,45 +101,14 @@ def package_graph(g: dict[str, set[str]]) -> dict[str, set[str]]:
 
 def cycles(g: dict[str, set[str]]) -> list[list[str]]:
     """The import cycles of ``g``: its strongly connected components of more than one module, each sorted
-    (Tarjan's algorithm, iterative)."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    on_stack: set[str] = set()
-    stack: list[str] = []
-    found: list[list[str]] = []
-    counter = 0
-    for start in sorted(g):
-        if start in index:
-            continue
-        work = [(start, iter(sorted(g.get(start, ()))))]
-        index[start] = low[start] = counter
-        counter += 1
-        stack.append(start)
-        on_stack.add(start)
-        while work:
-            node, it = work[-1]
-            nxt = next(it, None)
-            if nxt is not None:
-                if nxt not in index:
-                    index[nxt] = low[nxt] = counter
-                    counter += 1
-                    stack.append(nxt)
-                    on_stack.add(nxt)
-                    work.append((nxt, iter(sorted(g.get(nxt, ())))))
-                elif nxt in on_stack:
-                    low[node] = min(low[node], index[nxt])
-                continue
-            work.pop()
-            if work:
-                low[work[-1][0]] = min(low[work[-1][0]], low[node])
-            if low[node] == index[node]:
-                comp = []
-                while True:
-                    m = stack.pop()
-                    on_stack.discard(m)
-                    comp.append(m)
-                    if m == node:
-                        break
-                if len(comp) > 1:
-                    found.append(sorted(comp))
-    return sorted(found)
+    (:func:`scipy.sparse.csgraph.connected_components`)."""
+    nodes = sorted(set(g) | {m for targets in g.values() for m in targets})
+    at = {m: k for k, m in enumerate(nodes)}
+    pairs = [(at[a], at[b]) for a in g for b in g[a]]
+    if not pairs:
+        return []
+    rows, cols = zip(*pairs, strict=True)
+    adj = csr_matrix((np.ones(len(pairs)), (rows, cols)), shape=(len(nodes), len(nodes)))
+    _, labels = connected_components(adj, directed=True, connection="strong")
+    sizes = np.bincount(labels)
+    return sorted([nodes[k] for k in np.flatnonzero(labels == comp)] for comp in np.flatnonzero(sizes > 1))

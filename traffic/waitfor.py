@@ -14,13 +14,17 @@ blockers change or it stops waiting, and asks it for cycles.
 Detection is incremental: a cycle can only form through the node whose edges just changed, so
 :meth:`WaitForGraph.wait` searches from that node only (a depth-first search over the nodes it reaches)
 and returns the cycle it closed.  :meth:`WaitForGraph.cycles` finds every cycle of the whole graph
-(Tarjan's strongly connected components), for a check from scratch.
+(the graph's strongly connected components), for a check from scratch.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 
 @dataclass(frozen=True)
@@ -106,53 +110,20 @@ class WaitForGraph:
         return None
 
     def cycles(self) -> list[tuple[str, ...]]:
-        """One cycle per strongly connected component of more than one node (Tarjan, iterative), each
-        starting at its least robot id; sorted."""
-        index: dict[str, int] = {}
-        low: dict[str, int] = {}
-        stack: list[str] = []
-        on_stack: set[str] = set()
-        comps: list[list[str]] = []
-        counter = 0
-        for root in sorted(self._out):
-            if root in index:
-                continue
-            work = [(root, iter(self._out[root]))]
-            index[root] = low[root] = counter
-            counter += 1
-            stack.append(root)
-            on_stack.add(root)
-            while work:
-                v, it = work[-1]
-                w = next(it, None)
-                if w is not None:
-                    if w not in self._out:
-                        continue
-                    if w not in index:
-                        index[w] = low[w] = counter
-                        counter += 1
-                        stack.append(w)
-                        on_stack.add(w)
-                        work.append((w, iter(self._out[w])))
-                    elif w in on_stack:
-                        low[v] = min(low[v], index[w])
-                    continue
-                work.pop()
-                if work:
-                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
-                if low[v] == index[v]:
-                    comp = []
-                    while True:
-                        w = stack.pop()
-                        on_stack.discard(w)
-                        comp.append(w)
-                        if w == v:
-                            break
-                    if len(comp) > 1:
-                        comps.append(comp)
+        """One cycle per strongly connected component of more than one node
+        (:func:`scipy.sparse.csgraph.connected_components`), each starting at its least robot id; sorted."""
+        nodes = sorted(self._out)
+        at = {r: k for k, r in enumerate(nodes)}
+        pairs = [(at[r], at[b]) for r in nodes for b in self._out[r] if b in at]
+        if not pairs:
+            return []
+        rows, cols = zip(*pairs, strict=True)
+        adj = csr_matrix((np.ones(len(pairs)), (rows, cols)), shape=(len(nodes), len(nodes)))
+        _, labels = connected_components(adj, directed=True, connection="strong")
+        sizes = np.bincount(labels)
         out = []
-        for comp in comps:
-            cyc = self.cycle_through(min(comp))
+        for comp in np.flatnonzero(sizes > 1):
+            cyc = self.cycle_through(nodes[int(np.flatnonzero(labels == comp)[0])])
             if cyc is not None:
                 out.append(cyc)
         return sorted(out)
