@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from planner.maps.footprint import DEFAULT_RADIUS
+from service.goals.states import YIELD
 
 #: every invariant a chaos report counts, 0 violations included
 INVARIANTS = ("single_commander", "stops_without_command", "no_nan", "goal_terminal", "outcome_matches_poses",
@@ -293,7 +294,8 @@ def outcomes_match_poses(goals: list[dict], poses: list[tuple[float, str, dict]]
 
 def log_equals_truth(goals: list[dict], truth: dict[str, dict]) -> tuple[list[dict], dict[str, int]]:
     """The goal log against the trackers' answers: every goal a tracker reports ended has the same state
-    and reason in the log.  Also counts the goals no tracker knows, by their state in the log."""
+    and reason in the log (or, where the tracker brings none, the log's YIELD label).  Also counts the
+    goals no tracker knows, by their state in the log."""
     out = []
     unknown: dict[str, int] = defaultdict(int)
     for g in goals:
@@ -305,7 +307,10 @@ def log_equals_truth(goals: list[dict], truth: dict[str, dict]) -> tuple[list[di
                 out.append({"invariant": "log_equals_truth", "goal": g["id"], "log": g["state"],
                             "tracker": st["state"], "tracker_id": st.get("tracker")})
             continue
-        if (g["state"], g["reason"]) != (st["state"], st.get("reason")):
+        # the log's own label of a goal (YIELD: it sends an idle cart aside) stands where the tracker brings
+        # no reason
+        label = g["reason"] == YIELD and st.get("reason") is None
+        if g["state"] != st["state"] or (g["reason"] != st.get("reason") and not label):
             out.append({"invariant": "log_equals_truth", "goal": g["id"], "log": [g["state"], g["reason"]],
                         "tracker": [st["state"], st.get("reason")], "tracker_id": st.get("tracker")})
     return out, dict(unknown)

@@ -24,7 +24,7 @@ from planner.limits import Limits
 from planner.reference.sampling import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 
 #: [-] values of u in [0, 1] on which the bounds of a transition are met (ParkingReference.transition_time)
-TRANSITION_SAMPLES = 2001
+TRANSITION_SAMPLES = 201
 #: [-] a transition lasts this much longer than its samples ask (its extremes may fall between them)
 TRANSITION_MARGIN = 1.01
 #: Fraction of each limit the steady oscillation may use (the rest is left to transitions).
@@ -57,8 +57,8 @@ _U = np.linspace(0.0, 1.0, TRANSITION_SAMPLES)
 # h(u), |h'(u)|, |h''(u)|, |h'''(u)| on the samples of a transition
 _H, _H1, _H2, _H3 = (_smoothstep(_U), np.abs(_smoothstep_d(_U)), np.abs(_smoothstep_dd(_U)),
                      np.abs(_smoothstep_ddd(_U)))
-#: bisection steps on 1/T of the jerk bound of a transition
-JERK_BISECTIONS = 60
+#: Newton steps on 1/T of the jerk bound of a transition (quadratic convergence from a bound within 3x)
+JERK_NEWTON_STEPS = 12
 
 
 class ParkingReference:
@@ -167,25 +167,22 @@ class ParkingReference:
         """[s] least duration of a change by ``delta`` [m] through the amplitudes ``amp`` (its samples, [m])
         with |j_r| <= |A'''| + 3 |A''| w + 3 |A'| w^2 + A w^3 <= j_max at each of them; 0 when the steady
         oscillation takes more than STEADY_FRACTION of j_max (the transitions would grow without bound as it
-        nears j_max: the jerk is then left unbounded, v_max and a_max still hold)."""
+        nears j_max: the jerk is then left unbounded, v_max and a_max still hold).
+
+        With x = 1/T the bound is c3 x^3 + c2 x^2 + c1 x <= b_j at each sample, convex and increasing in
+        x > 0: Newton's steps from above (where one term alone reaches b_j) stay above the root and reach it
+        in :data:`JERK_NEWTON_STEPS`."""
         w = self._w
         if self.amplitude * w**3 > STEADY_FRACTION * self.limits.j_max:
             return 0.0
         b_j = self.limits.j_max - amp * w**3  # [m/s^3] >= (1 - STEADY_FRACTION) j_max
         c1, c2, c3 = 3.0 * w * w * delta * _H1, 3.0 * w * delta * _H2, delta * _H3
-
-        def within(x: np.ndarray) -> np.ndarray:
-            return c3 * x**3 + c2 * x**2 + c1 * x <= b_j
-
-        # the largest x = 1/T [1/s] within the bound at every sample (the jerk grows with x > 0)
-        lo, hi = np.zeros_like(amp), np.ones_like(amp)
-        while np.any(within(hi)):
-            hi = np.where(within(hi), 2.0 * hi, hi)
-        for _ in range(JERK_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            ok = within(mid)
-            lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
-        return float(1.0 / np.min(hi))
+        with np.errstate(divide="ignore"):  # a zero coefficient bounds nothing
+            x = np.minimum(np.minimum(b_j / c1, np.sqrt(b_j / c2)), np.cbrt(b_j / c3))  # [1/s]
+        for _ in range(JERK_NEWTON_STEPS):
+            f = ((c3 * x + c2) * x + c1) * x - b_j
+            x = x - f / ((3.0 * c3 * x + 2.0 * c2) * x + c1)
+        return float(1.0 / np.min(x))
 
     def _arrays(self) -> None:
         tr = np.array(self._tr, dtype=float)

@@ -124,3 +124,8 @@ def test_outcomes_against_poses_and_log_against_truth():
     bad, _ = check.log_equals_truth([{**goal, "state": "aborted", "reason": "SERVICE_RESTART"}], truth)
     assert len(bad) == 1
     assert check.log_equals_truth([goal], {}) == ([], {"succeeded": 1})
+    # a YIELD goal keeps its label in the log where the tracker brings no reason; any other reason differs
+    assert check.log_equals_truth([{**goal, "reason": "YIELD"}], truth) == ([], {})
+    assert len(check.log_equals_truth([{**goal, "reason": "PREEMPTED"}], truth)[0]) == 1
+    failed = {"g": {"state": "failed", "reason": "NO_PROGRESS", "tracker": "a"}}
+    assert len(check.log_equals_truth([{**goal, "state": "failed", "reason": "YIELD"}], failed)[0]) == 1
