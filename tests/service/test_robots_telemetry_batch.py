@@ -131,7 +131,10 @@ def test_hostile_batches_are_dropped_counted_and_the_bridge_goes_on(rig):
     tokens.append(ta.liveliness().declare_token(KEYS.alive_tracker("ta")))
     wait_until(lambda: len(bridge.robots()) == 2 and bridge.trackers() == ["ta"], TIMEOUT,
                message="robots and tracker")
-    pub = ta.declare_publisher(KEYS.batch("ta", "telemetry"))
+    # reliable and blocking, as the oversized one below: a put behind that megabyte must not be dropped by
+    # congestion on a loaded machine (the NaN batch's good row is awaited)
+    pub = ta.declare_publisher(KEYS.batch("ta", "telemetry"), reliability=zenoh.Reliability.RELIABLE,
+                               congestion_control=zenoh.CongestionControl.BLOCK)
     wait_until(lambda: pub.matching_status.matching, TIMEOUT, message="the bridge subscribes to batches")
     good = B.encode_telemetry_batch("ta", ["r1", "r2"], ["g1", "g2"], _records([1, 1], time.time()))
     forged = B.encode_telemetry_batch("tb", ["r1"], ["g1"], _records([1], time.time()))  # another's sender
