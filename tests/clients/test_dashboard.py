@@ -284,9 +284,10 @@ def test_dashboard_draws_the_other_carts_reservations_and_a_waiting_cart(system,
             " && window.refcart.drawnTraffic.waiting.includes('cart2')", timeout=15000)
         page.wait_for_selector('#robots tr[data-robot="cart2"] .state[data-state="waiting"]', timeout=10000)
         # whom it waits for: in the robot table, and the wait-for edge on the map
+        # (the table is redrawn on every update: between two, the cell may be another state's for a moment)
         page.wait_for_function(
-            "() => document.querySelector('#robots tr[data-robot=\"cart2\"] .state[data-state=\"waiting\"]')"
-            ".textContent.includes('waiting for cart1')"
+            "() => (document.querySelector('#robots tr[data-robot=\"cart2\"] .state[data-state=\"waiting\"]')"
+            "?.textContent ?? '').includes('waiting for cart1')"
             " && window.refcart.drawnTraffic.edges.includes('cart2>cart1')", timeout=10000)
         assert not page.evaluate("() => window.refcart.drawnTraffic.reservations.includes('cart2')")
         with system.api() as api:
