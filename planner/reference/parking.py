@@ -142,13 +142,14 @@ class ParkingReference:
 
     def transition_time(self, a_from: float, a_to: float) -> float:
         """Shortest duration [s] of an amplitude change from ``a_from`` to ``a_to`` [m] (both within
-        [0, amplitude]) that keeps |v_r| <= v_max and |a_r| <= a_max at every instant (no change: one period).
+        [0, amplitude]) that keeps |v_r| <= v_max, |a_r| <= a_max and |j_r| <= j_max (:meth:`_jerk_time`)
+        at every instant (no change: one period).
 
         Along the change A(u) = a_from + delta h(u), A' = delta h'(u) / T and A'' = delta h''(u) / T^2
         (u = (t - t_start) / T, delta = a_to - a_from), and |v_r| <= A w + |A'|, |a_r| <= A w^2 + 2 |A'| w
-        + |A''|.  Each bound gives, at each u, the least T that meets it (a linear, a quadratic inequality
-        in T); the change lasts the largest of them over :data:`TRANSITION_SAMPLES` values of u, times
-        :data:`TRANSITION_MARGIN`.
+        + |A''|.  Each bound gives, at each u, the least T that meets it (a linear, a quadratic, a cubic
+        inequality in T); the change lasts the largest of them over :data:`TRANSITION_SAMPLES` values of u,
+        times :data:`TRANSITION_MARGIN`.
         """
         delta = abs(float(a_to) - float(a_from))
         if delta == 0.0:
