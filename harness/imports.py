@@ -12,11 +12,8 @@ import ast
 from collections.abc import Iterable
 from pathlib import Path
 
-import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
-
 from harness.paths import ROOT
+from traffic.waitfor import strong_components
 
 #: The source packages, top of the layers first.
 SOURCE_PACKAGES = ("refcart", "clients", "service", "tracker", "robots", "offline", "traffic", "session",
@@ -101,14 +98,5 @@ def package_graph(g: dict[str, set[str]]) -> dict[str, set[str]]:
 
 def cycles(g: dict[str, set[str]]) -> list[list[str]]:
     """The import cycles of ``g``: its strongly connected components of more than one module, each sorted
-    (:func:`scipy.sparse.csgraph.connected_components`)."""
-    nodes = sorted(set(g) | {m for targets in g.values() for m in targets})
-    at = {m: k for k, m in enumerate(nodes)}
-    pairs = [(at[a], at[b]) for a in g for b in g[a]]
-    if not pairs:
-        return []
-    rows, cols = zip(*pairs, strict=True)
-    adj = csr_matrix((np.ones(len(pairs)), (rows, cols)), shape=(len(nodes), len(nodes)))
-    _, labels = connected_components(adj, directed=True, connection="strong")
-    sizes = np.bincount(labels)
-    return sorted([nodes[k] for k in np.flatnonzero(labels == comp)] for comp in np.flatnonzero(sizes > 1))
+    (:func:`traffic.waitfor.strong_components`)."""
+    return strong_components(g)

@@ -19,7 +19,7 @@ and returns the cycle it closed.  :meth:`WaitForGraph.cycles` finds every cycle 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,20 +110,11 @@ class WaitForGraph:
         return None
 
     def cycles(self) -> list[tuple[str, ...]]:
-        """One cycle per strongly connected component of more than one node
-        (:func:`scipy.sparse.csgraph.connected_components`), each starting at its least robot id; sorted."""
-        nodes = sorted(self._out)
-        at = {r: k for k, r in enumerate(nodes)}
-        pairs = [(at[r], at[b]) for r in nodes for b in self._out[r] if b in at]
-        if not pairs:
-            return []
-        rows, cols = zip(*pairs, strict=True)
-        adj = csr_matrix((np.ones(len(pairs)), (rows, cols)), shape=(len(nodes), len(nodes)))
-        _, labels = connected_components(adj, directed=True, connection="strong")
-        sizes = np.bincount(labels)
+        """One cycle per strongly connected component of more than one node (:func:`strong_components`),
+        each starting at its least robot id; sorted."""
         out = []
-        for comp in np.flatnonzero(sizes > 1):
-            cyc = self.cycle_through(nodes[int(np.flatnonzero(labels == comp)[0])])
+        for comp in strong_components(self._out):
+            cyc = self.cycle_through(comp[0])
             if cyc is not None:
                 out.append(cyc)
         return sorted(out)
@@ -131,3 +122,19 @@ class WaitForGraph:
     def to_json(self) -> list[dict]:
         """The edges as ``[{"robot", "goal_id", "waits_for"}]``."""
         return [{"robot": e.robot, "goal_id": e.goal_id, "waits_for": e.blocker} for e in self.edges()]
+
+
+def strong_components(graph: Mapping[str, Iterable[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one node of the directed graph ``graph`` (node ->
+    the nodes its edges lead to; a node only led to is a node too), by
+    :func:`scipy.sparse.csgraph.connected_components`: each sorted, the list sorted."""
+    nodes = sorted(set(graph) | {m for targets in graph.values() for m in targets})
+    at = {m: k for k, m in enumerate(nodes)}
+    pairs = [(at[a], at[b]) for a, targets in graph.items() for b in targets]
+    if not pairs:
+        return []
+    rows, cols = zip(*pairs, strict=True)
+    adj = csr_matrix((np.ones(len(pairs)), (rows, cols)), shape=(len(nodes), len(nodes)))
+    _, labels = connected_components(adj, directed=True, connection="strong")
+    sizes = np.bincount(labels)
+    return sorted([nodes[k] for k in np.flatnonzero(labels == comp)] for comp in np.flatnonzero(sizes > 1))

@@ -668,8 +668,7 @@ class GoalPipeline:
         if not members:
             return
         youngest = waiting[max(members, key=lambda r: waiting[r].since)]
-        cycle = " -> ".join((*c.members, c.members[0]))
-        detail = (f"deadlock {cycle}: no member could step aside for {self._deadlocks.give_up_after:g} s "
+        detail = (f"deadlock {c.path}: no member could step aside for {self._deadlocks.give_up_after:g} s "
                   "(its goal ends so that the others can go)")
         self._deadlocks.gave_up(c, youngest.goal.robot)
         self._fail(youngest.goal, youngest.goal_id, DEADLOCK, detail)
@@ -696,9 +695,8 @@ class GoalPipeline:
             return False
         doc = res.aside_plan.reference.to_json(dt=standing.STAND_JSON_DT)
         doc["traffic"] = {"standing": True, "hold": standing.STAND_HOLD, "aside_for": wf.goal_id}
-        cycle = " -> ".join((*res.cycle.members, res.cycle.members[0]))
         detail = (f"waiting for traffic: stepping aside for goal {wf.goal_id} of {wf.goal.robot} "
-                  f"(deadlock {cycle})")
+                  f"(deadlock {res.cycle.path})")
         try:
             payload = reference_payload(ws.goal, ws.goal_id, res.t0, doc, rev)
             if self._store.transition(ws.goal_id, GoalState.WAITING.value, TRAFFIC, detail) is None:

@@ -117,6 +117,11 @@ class Cycle:
     attempts: int = 0
     next_try: float = 0.0  # [s UNIX]
 
+    @property
+    def path(self) -> str:
+        """The cycle as the log writes it: ``a -> b -> a``."""
+        return " -> ".join((*self.members, self.members[0]))
+
     def to_json(self) -> dict[str, Any]:
         return {
             "members": list(self.members),
@@ -192,7 +197,7 @@ class Deadlocks:
         c = Cycle(cyc, goals, time.time())
         self._open[key] = c
         self.detected += 1
-        log.warning("deadlock: %s (goals %s)", " -> ".join((*cyc, cyc[0])), ", ".join(goals))
+        log.warning("deadlock: %s (goals %s)", c.path, ", ".join(goals))
         if self._wake is not None:
             self._wake()
 
@@ -203,9 +208,13 @@ class Deadlocks:
                 self._broken(key)
 
     def _broken(self, key: frozenset[str]) -> None:
-        c = self._open.pop(key)
-        c.resolved_at, c.how = time.time(), BROKEN
+        self._end(self._open[key], BROKEN)
         self.broken += 1
+
+    def _end(self, c: Cycle, how: str) -> None:
+        """Cycle ``c`` is over (``how``: STEP_ASIDE, BROKEN or GAVE_UP): no longer open, in the history."""
+        self._open.pop(frozenset(c.members), None)
+        c.resolved_at, c.how = time.time(), how
         self.history.append(c)
 
     def open_cycles(self, now: float) -> list[Cycle]:
@@ -230,9 +239,8 @@ class Deadlocks:
 
     def gave_up(self, c: Cycle, failed: str) -> None:
         """Cycle ``c`` is broken by failing the goal of its member ``failed`` (recorded in the history)."""
-        c.resolved_at, c.first, c.aside, c.how = time.time(), None, failed, GAVE_UP
-        self._open.pop(frozenset(c.members), None)
-        self.history.append(c)
+        c.aside = failed
+        self._end(c, GAVE_UP)
         self.given_ups += 1
         log.warning("deadlock %s given up after %.1f s: %s's goal fails", "/".join(c.members),
                     c.resolved_at - c.detected_at, failed)
@@ -265,10 +273,9 @@ class Deadlocks:
                 log.info("deadlock %s: %s cannot go first: %s", "/".join(members), first, exc)
                 continue
             if res is not None:
-                c.resolved_at, c.first, c.aside, c.how = time.time(), first, aside, STEP_ASIDE
+                c.first, c.aside = first, aside
+                self._end(c, STEP_ASIDE)
                 self.resolved += 1
-                self._open.pop(frozenset(members), None)
-                self.history.append(c)
                 log.warning("deadlock %s resolved in %.2f s: %s steps aside, %s goes first",
                             "/".join(members), c.resolved_at - c.detected_at, aside, first)
                 return res

@@ -15,15 +15,23 @@ from wire.payloads import Reference, Telemetry
 pytestmark = pytest.mark.unit
 
 
+def _point_park_and_idle(core: TrackerCore, prefix: str, n: int, y: float, t0: float, ticks: int) -> None:
+    """``n`` carts ``prefix0..`` at (k, y) [m]: ``prefix1`` given a point goal and ``prefix2`` a park goal
+    at ``t0`` [s UNIX], the rest idle; then ``ticks`` ticks of 20 ms from ``t0``."""
+    for k in range(n):
+        core.set_pose(f"{prefix}{k}", t0, float(k), y, 0.0, 0.0, 0.0)
+    core.submit(f"{prefix}1", Reference(goal_id="g-point", robot=f"{prefix}1", mode="point", t0=t0,
+                                         goal=(3.0, 1.0, 0.5)))
+    core.submit(f"{prefix}2", Reference(goal_id="g-park", robot=f"{prefix}2", mode="park", t0=t0,
+                                         goal=(2.3, y, 0.0)))
+    for j in range(ticks):
+        core.tick(t0 + 0.02 * j)
+
+
 def test_telemetry_payloads_equal_the_one_cart_payloads_and_skip_non_finite():
     t0 = 1_000_000.0
     core = TrackerCore(TrackerParams(tracker_id="t-pay"))
-    for k in range(6):
-        core.set_pose(f"c{k}", t0, float(k), 0.0, 0.0, 0.0, 0.0)
-    core.submit("c1", Reference(goal_id="g-point", robot="c1", mode="point", t0=t0, goal=(3.0, 1.0, 0.5)))
-    core.submit("c2", Reference(goal_id="g-park", robot="c2", mode="park", t0=t0, goal=(2.3, 0.0, 0.0)))
-    for j in range(5):
-        core.tick(t0 + 0.02 * j)
+    _point_park_and_idle(core, "c", 6, 0.0, t0, 5)
     now = t0 + 0.1
     idx = np.arange(6)
     many = telemetry_payloads(core, idx, now, "t-pay")
@@ -74,12 +82,7 @@ def test_a_telemetry_batch_row_reads_as_the_per_robot_message_of_the_same_cart()
     core.submit("c", ref_msg("c", "g", "path", ref.goal, trajectory=ref.to_json(dt=0.1)))
     run(core, "c", (0.0, 0.0, 0.0), 1.0, lambda t: Step(publish=False, moves=False) if t >= 0.5 else Step())
     now = T0 + 1.0
-    for k in range(4):
-        core.set_pose(f"o{k}", now, float(k), 1.0, 0.0, 0.0, 0.0)
-    core.submit("o1", Reference(goal_id="g-point", robot="o1", mode="point", t0=now, goal=(3.0, 1.0, 0.5)))
-    core.submit("o2", Reference(goal_id="g-park", robot="o2", mode="park", t0=now, goal=(2.3, 1.0, 0.0)))
-    for j in range(3):
-        core.tick(now + 0.02 * j)
+    _point_park_and_idle(core, "o", 4, 1.0, now, 3)
     now += 0.06
     idx = np.arange(len(core.robots))
     rec, goals, ok = telemetry_frame(core, idx, now)
