@@ -180,10 +180,12 @@ class TrackerNode:
                 if robot is None:
                     intake.bad("pose", key, "not a robot's pose key")
                     continue
+                if intake.slot(robot, key) < 0:  # admission first: a robot with no slot costs no decoding
+                    continue
                 t, x, y, th, v, w = decode_pose(sample.payload.to_bytes())
                 if t > wall + MAX_POSE_AHEAD:
                     intake.bad("future", key, f"stamp {t - wall:.3g} s ahead")
-                elif intake.slot(robot, key) >= 0:
+                else:
                     self.core.set_pose(robot, t, x, y, th, v, w)
             except Exception as exc:  # noqa: BLE001 - one bad sample never stops the loop
                 self.poses_rejected += 1

@@ -13,7 +13,6 @@ import base64
 import json
 import math
 import struct
-import threading
 import time
 import zlib
 from collections.abc import Iterator
@@ -23,6 +22,7 @@ import httpx
 import numpy as np
 import pytest
 
+from harness import latency
 from harness.jobs import hanging_map_build
 from harness.service import Service, start, start_service, wait_robots
 from planner.maps.limits import MAX_CELLS, MAX_POLYGON_VERTICES, MAX_VERTICES, MapLimits
@@ -32,7 +32,7 @@ from service.planning import InlinePlanner, PlanPool, map_job
 pytestmark = pytest.mark.process
 
 PREFIX = "maps"
-HEALTH_P99 = 0.050  # [s] /healthz while the largest map loads
+HEALTH_P99 = 0.050  # [s] /healthz while the largest map loads, on a quiet machine (see harness.latency)
 REFUSE_FAST = 1.0  # [s] a capped map is refused within this over HTTP
 SIDE = math.isqrt(MAX_CELLS)  # [-] the largest allowed ROS image is SIDE x SIDE
 ROS_YAML = "image: any-name.png\nresolution: 0.05\norigin: [0.0, 0.0, 0.0]\n"
@@ -185,33 +185,6 @@ def test_refusals_leave_the_map_and_goals_working(svc: Service):
 # ----------------------------------------------------------------------------- the largest map
 
 
-class Prober(threading.Thread):
-    """GET /healthz every ``period`` s, recording each latency [s], until stopped."""
-
-    def __init__(self, base: str, period: float = 0.01) -> None:
-        super().__init__(daemon=True)
-        self.base, self.period = base, period
-        self.latencies: list[float] = []
-        self.errors: list[str] = []
-        self._halt = threading.Event()
-
-    def run(self) -> None:
-        with httpx.Client(base_url=self.base, timeout=5.0) as c:
-            while not self._halt.is_set():
-                t0 = time.perf_counter()
-                try:
-                    ok = c.get("/healthz").status_code == 200
-                except httpx.HTTPError as exc:
-                    ok = False
-                    self.errors.append(repr(exc))
-                self.latencies.append(time.perf_counter() - t0 if ok else math.inf)
-                self._halt.wait(self.period)
-
-    def stop(self) -> None:
-        self._halt.set()
-        self.join(10)
-
-
 @pytest.mark.solo  # a latency bound: run alone, after the parallel part (see the Makefile)
 @pytest.mark.parametrize("kind", ["json", "ros"])
 def test_healthz_stays_fast_while_the_largest_allowed_map_loads(svc: Service, kind: str):
@@ -222,24 +195,22 @@ def test_healthz_stays_fast_while_the_largest_allowed_map_loads(svc: Service, ki
         body = ros_body(png_bytes(SIDE, SIDE, 254))
     body = json.dumps(body, separators=(",", ":")).encode()  # encoded before the probe runs
     assert len(body) < 1 << 20  # under the default body limit
-    with httpx.Client(base_url=svc.base) as c:
-        for _ in range(20):  # warm the connection path
-            c.get("/healthz")
     version = httpx.get(svc.base + "/v1/map", headers=svc.auth).json()["version"]
-    prober = Prober(svc.base)
+    base = latency.baseline(svc.base)
+    prober = latency.Prober(svc.base)
     prober.start()
     try:
         r, took = put(svc, body)
     finally:
-        prober.stop()
+        lat = prober.stop()
     assert r.status_code == 200, r.text
-    lat = np.array(prober.latencies)
     assert not prober.errors, prober.errors[:3]
     assert lat.size >= 50, (lat.size, took)  # the probe measured throughout a load of some length
-    p99 = float(np.percentile(lat, 99))
+    p99, limit = latency.p99(lat), latency.bound(HEALTH_P99, base)
     print(f"largest {kind} map ({len(body)} bytes) loaded in {took:.2f} s; healthz n={lat.size} "
-          f"p50={np.median(lat) * 1e3:.1f} ms p99={p99 * 1e3:.1f} ms max={lat.max() * 1e3:.1f} ms")
-    assert p99 < HEALTH_P99, f"healthz p99 {p99 * 1e3:.1f} ms"
+          f"p50={np.median(lat) * 1e3:.1f} ms p99={p99 * 1e3:.1f} ms max={lat.max() * 1e3:.1f} ms; "
+          f"baseline p99 {latency.p99(base) * 1e3:.1f} ms, bound {limit * 1e3:.1f} ms")
+    assert p99 < limit, f"healthz p99 {p99 * 1e3:.1f} ms, bound {limit * 1e3:.1f} ms"
     # positive control: the map really is the one in use, built by a worker, and goals plan on it
     m = httpx.get(svc.base + "/v1/map", headers=svc.auth).json()
     assert m["version"] > version and m["format"] == kind

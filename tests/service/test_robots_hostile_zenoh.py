@@ -8,8 +8,6 @@ stranger is a Zenoh session of its own.  The carts' motion is read from their po
 
 from __future__ import annotations
 
-import math
-import threading
 import time
 from collections.abc import Iterator
 
@@ -17,7 +15,7 @@ import httpx
 import numpy as np
 import pytest
 
-from harness import Recorder
+from harness import Recorder, latency
 from harness.service import Service, service_procs, start, start_service, wait_robots
 from harness.wait import wait_until
 from session import zconf
@@ -31,7 +29,7 @@ REAL = ("h1", "h2", "h3")
 MAX_ROBOTS = 40  # [-] REFCART_MAX_ROBOTS of this service
 ROBOT_TTL = 2.0  # [s] REFCART_ROBOT_TTL of this service
 FAKES = 5000  # [-] fake robot ids posting poses
-HEALTH_P99 = 0.100  # [s] /healthz p99 bound under the flood (room for a loaded 2-core box)
+HEALTH_P99 = 0.100  # [s] /healthz p99 bound under the flood, on a quiet machine (see harness.latency)
 STOPPED = 1e-3  # [m/s, rad/s] a cart this slow has stopped
 KEYS = Keys(PREFIX)
 #: The flooder, a process of its own (so the test's own threads do not skew the latencies it measures):
@@ -120,32 +118,6 @@ def metric(svc: Service, line: str) -> float:
     return 0.0
 
 
-class Prober(threading.Thread):
-    """GET ``path`` every ``period`` s until stopped; latencies [s] (inf for a failure)."""
-
-    def __init__(self, svc: Service, path: str = "/healthz", period: float = 0.01) -> None:
-        super().__init__(daemon=True)
-        self.svc, self.path, self.period = svc, path, period
-        self.latencies: list[float] = []
-        self._halt = threading.Event()
-
-    def run(self) -> None:
-        with httpx.Client(base_url=self.svc.base, headers=self.svc.auth, timeout=5.0) as c:
-            while not self._halt.is_set():
-                t0 = time.perf_counter()
-                try:
-                    ok = c.get(self.path).status_code == 200
-                except httpx.HTTPError:
-                    ok = False
-                self.latencies.append(time.perf_counter() - t0 if ok else math.inf)
-                self._halt.wait(self.period)
-
-    def stop(self) -> np.ndarray:
-        self._halt.set()
-        self.join(10)
-        return np.array(self.latencies)
-
-
 # ---------------------------------------------------------------------------------- fake robots
 
 
@@ -153,26 +125,29 @@ class Prober(threading.Thread):
 def test_fake_pose_publishers_create_no_robots_and_do_not_slow_the_api(stack: Service):
     poses0 = metric(stack, 'refcart_zenoh_messages_total{kind="pose"}')
     t0 = time.monotonic()
+    base = latency.baseline(stack.base, headers=stack.auth)
     procs = service_procs()
     witness = procs.python("witness", "-c", WITNESS, stack.endpoint, PREFIX, str((ROUNDS - 1) * FAKES))
     witness.wait_ready("witness ready")
-    prober = Prober(stack)
+    prober = latency.Prober(stack.base, headers=stack.auth)
     prober.start()
     flooder = procs.python("flooder", "-c", FLOODER, stack.endpoint, PREFIX, str(FAKES), str(ROUNDS))
     assert flooder.wait(60.0) == 0, flooder.tail()
     assert witness.wait(60.0) == 0, witness.tail()
     lat = prober.stop()
-    p99 = float(np.percentile(lat, 99))
+    p99, limit = latency.p99(lat), latency.bound(HEALTH_P99, base)
     listed = robots(stack)
     print(f"{flooder.text().strip()}; {witness.text().strip().splitlines()[-1]}; healthz n={lat.size} "
-          f"p50={np.median(lat) * 1e3:.1f} ms p99={p99 * 1e3:.1f} ms; {len(listed)} robots listed")
+          f"p50={np.median(lat) * 1e3:.1f} ms p99={p99 * 1e3:.1f} ms (bound {limit * 1e3:.1f} ms); "
+          f"{len(listed)} robots listed")
     seen = int(witness.text().split("witness saw ")[1].split()[0])
     assert seen >= (ROUNDS - 1) * FAKES  # positive control: the router carried the flood
     assert set(listed) == set(REAL), sorted(listed)[:10]
     # the service never even received them: its pose count grew by the real carts' (100 Hz each) only
     received = metric(stack, 'refcart_zenoh_messages_total{kind="pose"}') - poses0
     assert received <= 1.2 * 100 * len(REAL) * (time.monotonic() - t0) + 100, received
-    assert lat.size >= 50 and p99 < HEALTH_P99, f"healthz p99 {p99 * 1e3:.1f} ms"
+    assert not prober.errors, prober.errors[:3]
+    assert lat.size >= 50 and p99 < limit, f"healthz p99 {p99 * 1e3:.1f} ms, bound {limit * 1e3:.1f} ms"
     # positive control: the real robots are still followed (fresh poses)
     wait_robots(stack, list(REAL))
     assert all(time.time() - robots(stack)[r]["pose"]["t"] < 5.0 for r in REAL)

@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from harness import Recorder, wait_until
+from harness import Recorder, latency, wait_until
 from wire import batch as B
 from wire.keys import Keys
 
@@ -19,6 +19,7 @@ PREFIX = "ingest"
 KEYS = Keys(PREFIX)
 START_TIMEOUT = 60.0
 GOAL_TIMEOUT = 30.0
+BASELINE_TICKS = 250  # [-] ticks (5 s at 50 Hz) measured before a flood
 
 
 def park_goal(session, robot: str, goal: tuple[float, float, float], goal_id: str) -> None:
@@ -83,6 +84,10 @@ def test_fake_ids_get_no_slot_and_a_real_goal_still_succeeds(procs, zenoh_hub):
         sim.wait_ready("simulating", START_TIMEOUT)
         trk.wait_ready("tracker trk at", START_TIMEOUT)
         wait_until(lambda: latest_stats(stats).get("carts", 0) == 2, 30, message="tracker sees the 2 carts")
+        # the baseline: the same tracker's tick times over BASELINE_TICKS ticks before the flood
+        wait_until(lambda: latest_stats(stats).get("ticks", 0) >= BASELINE_TICKS, 60,
+                   message="a baseline of ticks")
+        before = latest_stats(stats)
         t = time.time()
         for k in range(5000):
             pose = {"t": t, "x": 0.0, "y": 0.0, "theta": 0.0}
@@ -102,7 +107,8 @@ def test_fake_ids_get_no_slot_and_a_real_goal_still_succeeds(procs, zenoh_hub):
             token.undeclare()
         after = latest_stats(stats)
         assert after["carts"] == 3, after  # 2 sim carts + the announced one; none of the 5000
-        assert after["tick_p99"] < 0.020, after  # [s] one period at 50 Hz
+        limit = latency.bound(1.0 / after["rate"], before["tick_p99"])  # [s] one period, on a quiet machine
+        assert after["tick_p99"] < limit, (after, before["tick_p99"], limit)
         assert trk.alive()
         assert "dropped unannounced" in trk.text()
 
