@@ -19,7 +19,9 @@ An installed package: the tests and the bench scripts (run as ``python -m bench.
 - :mod:`.tracks` (import it explicitly): :func:`~.tracks.least_distance` and :func:`~.tracks.close_episodes`
   between recorded tracks, :class:`~.tracks.TrackRecorder` (poses and command stamps, batches decoded);
 - :mod:`.jobs` (import it explicitly): module-level worker jobs for pool tests;
-- :mod:`.imports` (import it explicitly): the repository's import graph and its cycles.
+- :mod:`.imports` (import it explicitly): the repository's import graph and its cycles;
+- :mod:`.latency` (import it explicitly): :class:`~.latency.Prober` and the bound of a latency under load
+  against the same machine's baseline.
 
 Fixtures (``tests/conftest.py``): ``zenoh_hub`` (module scope) and ``procs`` (a :class:`Procs` per test,
 logs in ``tests/artifacts/<module>/<test>/``, connected to ``zenoh_hub``; ``tests/fleet`` overrides it

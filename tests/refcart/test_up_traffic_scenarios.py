@@ -53,11 +53,13 @@ RANDOM_GOALS = int(os.environ.get("REFCART_TEST_RANDOM_GOALS", "20"))
 RANDOM_SEED = 11
 #: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
 BRISK = {"v_max": 0.8, "a_max": 0.8, "omega_max": 1.6}
-POST_P1_X = 23.0  # [m] p1's goal is posted once f1 passes this
+POST_P1_X = 23.3  # [m] p1's goal is posted once f1 passes this: too late for p1 to cross first
 FREEZE_X = 23.8  # [m] f1 is frozen once its pose passes this: 0.4 m before p1's crossing
 #: f1 drives slowly, so that p1's POST (a plan on a loaded machine) answers before f1 is past FREEZE_X:
-#: 0.8 m at 0.3 m/s is 2.7 s, and f1 frozen up to 0.3 m past p1's crossing still stands on p1's path
-F1_LIMITS = {"v_max": 0.3}
+#: 0.5 m at 0.15 m/s is 3.3 s, and f1 frozen up to 0.3 m past p1's crossing (8 s after the POST) still
+#: stands on p1's path
+F1_LIMITS = {"v_max": 0.15}
+FROZEN_ON_P1_PATH_X = 24.5  # [m] the farthest f1 may be frozen and still stand on p1's first path
 
 
 def _wall(x0, y0, x1, y1) -> dict:
@@ -292,12 +294,17 @@ def run_frozen(floor: Floor) -> dict:
     gf = floor.post("f1", (29.5, 2.0, 0.0), limits=F1_LIMITS)
     try:
         wait_until(lambda: (floor.last_x("f1") or 0.0) >= POST_P1_X, 60.0, interval=0.02, message="f1 moving")
+        t_post = time.monotonic()
         g1 = floor.post("p1", (24.2, 3.7, math.pi / 2))  # too late to cross before f1: held until it passed
+        post_took = time.monotonic() - t_post
         wait_until(
             lambda: (floor.last_x("f1") or 0.0) >= FREEZE_X, 60.0, interval=0.02, message="f1 mid-path"
         )
         frozen.signal(signal.SIGSTOP)
         t_frozen = time.time()
+        x_frozen = floor.last_x("f1")
+        # the scenario's premise, not its result: p1 was accepted before f1, frozen, left p1's first path
+        assert x_frozen < FROZEN_ON_P1_PATH_X, f"f1 frozen at x = {x_frozen}, POST took {post_took:.2f} s"
         # p1's first plan: a re-timing in place since keeps its path, so its distance to f1 is the same
         tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.05}).json()
         def f1_region():
@@ -316,7 +323,8 @@ def run_frozen(floor: Floor) -> dict:
                 assert time.monotonic() < deadline, (robot, state, chain)
                 time.sleep(0.3)
             out["goals"].append({"robot": robot, "state": state, "chain": chain})
-        out["frozen_at"] = {"t": t_frozen - t0, "x": floor.last_x("f1"), "held_region": held["regions"]}
+        out["frozen_at"] = {"t": t_frozen - t0, "x": x_frozen, "held_region": held["regions"],
+                            "p1_post_took": post_took}
         out["f1_x_end"] = floor.last_x("f1")
         fx, fy = floor.last_xy("f1")
         out["p1_first_reference_to_f1"] = float(
