@@ -53,12 +53,13 @@ RANDOM_GOALS = int(os.environ.get("REFCART_TEST_RANDOM_GOALS", "20"))
 RANDOM_SEED = 11
 #: Limits of the corridor and random goals (brisker than the defaults, to keep the runs short).
 BRISK = {"v_max": 0.8, "a_max": 0.8, "omega_max": 1.6}
-POST_P1_X = 23.3  # [m] p1's goal is posted once f1 passes this: too late for p1 to cross first
 FREEZE_X = 23.8  # [m] f1 is frozen once its pose passes this: 0.4 m before p1's crossing
-#: f1 drives slowly, so that p1's POST (a plan on a loaded machine) answers before f1 is past FREEZE_X:
-#: 0.5 m at 0.15 m/s is 3.3 s, and f1 frozen up to 0.3 m past p1's crossing (8 s after the POST) still
-#: stands on p1's path
+#: f1 and p1 drive slowly, and p1's goal is posted as soon as f1's is accepted: p1 cannot cross f1's way
+#: before f1 comes (it needs 14 s to clear it, f1 is there in 10 s), so it is held until f1 has passed,
+#: and its POST (a plan on a loaded machine, seconds when the other scenarios post theirs) has 11 s before
+#: f1 reaches FREEZE_X and 16 s before f1 leaves p1's path
 F1_LIMITS = {"v_max": 0.15}
+P1_LIMITS = {"v_max": 0.1}
 FROZEN_ON_P1_PATH_X = 24.5  # [m] the farthest f1 may be frozen and still stand on p1's first path
 
 
@@ -293,9 +294,8 @@ def run_frozen(floor: Floor) -> dict:
     t0 = time.time()
     gf = floor.post("f1", (29.5, 2.0, 0.0), limits=F1_LIMITS)
     try:
-        wait_until(lambda: (floor.last_x("f1") or 0.0) >= POST_P1_X, 60.0, interval=0.02, message="f1 moving")
         t_post = time.monotonic()
-        g1 = floor.post("p1", (24.2, 3.7, math.pi / 2))  # too late to cross before f1: held until it passed
+        g1 = floor.post("p1", (24.2, 3.7, math.pi / 2), limits=P1_LIMITS)  # held until f1 has passed
         post_took = time.monotonic() - t_post
         wait_until(
             lambda: (floor.last_x("f1") or 0.0) >= FREEZE_X, 60.0, interval=0.02, message="f1 mid-path"
