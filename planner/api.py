@@ -5,7 +5,10 @@ from __future__ import annotations
 import functools
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
+
+import numpy as np
 
 from control.kinematics import wrap_angle
 from planner.errors import (
@@ -31,6 +34,7 @@ from planner.reference.trajectory import ReferenceTrajectory
 from planner.smoothing.certified import cc_reference
 from planner.timing.bound import check_duration, duration_lower_bound
 from planner.timing.segment import TimingError, time_segment
+from planner.via import HALF_STRAIGHTS, Via, parse_vias, passes, straight_through, with_headings
 
 #: Default minimum turning radius [m] (= DEFAULT_V_MAX / DEFAULT_OMEGA_MAX).
 DEFAULT_TURNING_RADIUS = 0.5
@@ -148,6 +152,7 @@ def plan(
     reverse_penalty: float | None = None,
     cusp_penalty: float | None = None,
     max_duration: float | None = None,
+    via: Sequence | None = None,
 ) -> ReferenceTrajectory | CCTrajectory:
     """Plan and time the reference cart's trajectory.
 
@@ -176,6 +181,10 @@ def plan(
         The longest reference accepted: a path whose reference must last longer (estimated from its
         lengths and turns before timing, :func:`planner.timing.bound.duration_lower_bound`, then exactly
         before it is verified or sampled) raises ReferenceTooLong.  None: no cap.
+    via : sequence, optional
+        Poses the path passes in order, without stopping (:mod:`planner.via`): each ``[x, y, theta]``,
+        ``[x, y]`` (position only) or ``{"pose": ..., "tolerance": [m, rad]}``, at most
+        :data:`planner.via.MAX_VIAS`.  Where the reference passes each is in its ``info["via"]``.
 
     Returns
     -------
@@ -187,6 +196,7 @@ def plan(
     """
     start = parse_pose(start, "start")
     goal = parse_pose(goal, "goal")
+    vias = with_headings(start, parse_vias(via, MAX_COORDINATE), goal)
     limits = limits if isinstance(limits, Limits) else Limits.from_dict(limits)
     rho = DEFAULT_TURNING_RADIUS if turning_radius is None else turning_radius
     if isinstance(rho, bool) or not isinstance(rho, int | float) or not math.isfinite(rho) or rho <= 0:
@@ -226,33 +236,18 @@ def plan(
             raise StartInCollision(f"start pose {start} is in collision (footprint + margin)", field="start")
         if not world.is_valid(*goal)[0]:
             raise GoalInCollision(f"goal pose {goal} is in collision (footprint + margin)", field="goal")
+        for k, v in enumerate(vias):
+            if not world.in_bounds(v.x, v.y):
+                raise OutOfBounds(f"via {k} ({v.x:g}, {v.y:g}) lies outside the map bounds {world.bounds}",
+                                  field=f"via.{k}")
+            if not world.is_valid(v.x, v.y, v.theta)[0]:
+                raise GoalInCollision(f"via {k} ({v.x:g}, {v.y:g}, {v.theta:.4g}) is in collision "
+                                      "(footprint + margin)", field=f"via.{k}")
+    if vias:
+        return _plan_through(start, vias, goal, world, limits, float(rho), float(budget), planner, seed,
+                             shortcuts, mode, model, max_duration)
     t_begin = time.perf_counter()
-    if planner == LATTICE:
-        share = 1.0 if model.reversing is Reversing.FORBIDDEN else LATTICE_SHARE
-        try:
-            if model.reversing is Reversing.QUICKEST:
-                candidates = candidate_paths(start, goal, world, float(rho), model, share * float(budget))
-            else:
-                candidates = [cost_aware_path(start, goal, world, float(rho), model, share * float(budget))]
-        except NoPathFound:
-            # a start or goal too tight for the lattice: the sampling planner's shortest path, if any
-            if model.reversing is Reversing.FORBIDDEN:
-                raise
-            # (at least a share of the budget, should a loaded machine have slowed the lattice)
-            remaining = max(
-                float(budget) - (time.perf_counter() - t_begin), FALLBACK_MIN_SHARE * float(budget)
-            )
-            rs = ReedsShepp(float(rho))
-            segments = geometric_path(
-                start, goal, world, rs, remaining, planner=FALLBACK_PLANNER, seed=seed, shortcuts=shortcuts
-            )
-            candidates = [(segments, {"fallback": FALLBACK_PLANNER})]
-    else:
-        rs = ReedsShepp(float(rho))
-        segments = geometric_path(
-            start, goal, world, rs, float(budget), planner=planner, seed=seed, shortcuts=shortcuts
-        )
-        candidates = [(segments, {})]
+    candidates = _candidates(start, goal, world, float(rho), model, float(budget), planner, seed, shortcuts)
     path_time = time.perf_counter() - t_begin
     if len(candidates) == 1:
         segments, info = candidates[0]
@@ -285,6 +280,126 @@ def plan(
     ref = best[1]
     if isinstance(getattr(ref, "info", None), dict):
         ref.info["quickest"] = {"time_cost": best[0], "candidates": tried}
+    return ref
+
+
+def _candidates(start, goal, world: Map | None, rho: float, model: CostModel, budget: float, planner: str,
+                seed: int | None, shortcuts: bool) -> list[tuple[list[Segment], dict]]:
+    """The paths from ``start`` to ``goal`` the timing chooses among: ``(segments, info)``, at least one.
+
+    The lattice (both candidates of reversing ``quickest``, else the one of the model), falling back to
+    the sampling planner's shortest path where the lattice finds none; or an OMPL planner's path.
+
+    Raises
+    ------
+    NoPathFound
+    """
+    t_begin = time.perf_counter()
+    if planner == LATTICE:
+        share = 1.0 if model.reversing is Reversing.FORBIDDEN else LATTICE_SHARE
+        try:
+            if model.reversing is Reversing.QUICKEST:
+                return candidate_paths(start, goal, world, rho, model, share * budget)
+            return [cost_aware_path(start, goal, world, rho, model, share * budget)]
+        except NoPathFound:
+            # a start or goal too tight for the lattice: the sampling planner's shortest path, if any
+            if model.reversing is Reversing.FORBIDDEN:
+                raise
+            # (at least a share of the budget, should a loaded machine have slowed the lattice)
+            remaining = max(budget - (time.perf_counter() - t_begin), FALLBACK_MIN_SHARE * budget)
+            segments = geometric_path(start, goal, world, ReedsShepp(rho), remaining,
+                                      planner=FALLBACK_PLANNER, seed=seed, shortcuts=shortcuts)
+            return [(segments, {"fallback": FALLBACK_PLANNER})]
+    segments = geometric_path(start, goal, world, ReedsShepp(rho), budget, planner=planner, seed=seed,
+                              shortcuts=shortcuts)
+    return [(segments, {})]
+
+
+def _quickest(candidates: list[tuple[list[Segment], dict]], model: CostModel, limits: Limits):
+    """The candidate of least time cost at its duration's lower bound (a leg of a through-pose goal is
+    chosen so, not timed: the legs are timed together)."""
+    return min(candidates, key=lambda c: model.time_cost(duration_lower_bound(c[0], limits), c[0],
+                                                         limits.v_max))
+
+
+def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limits, rho: float, budget: float,
+                  planner: str, seed: int | None, shortcuts: bool, mode: Timing, model: CostModel,
+                  max_duration: float | None):
+    """The timed reference from ``start`` through ``vias`` to ``goal`` (:mod:`planner.via`).
+
+    Each via is passed on the longest straight of :data:`planner.via.HALF_STRAIGHTS` that is free; the
+    legs between them share the budget (what is left, evenly over the legs left) and are chosen as
+    :func:`plan` chooses a path (reversing ``quickest``: by their time cost's lower bound); the path is
+    timed as one reference, the smoothing cut at every via so that each is passed exactly.
+
+    Raises
+    ------
+    NoPathFound
+        No room for a straight through a via, or a leg with no path (field ``via.<k>`` of the via the
+        leg ends at; ``pose`` for the last leg).
+    ReferenceTooLong, OutOfBounds, GoalInCollision
+    """
+    t_begin = time.perf_counter()
+    ends: list[tuple[tuple[float, float, float], tuple[float, float, float], Segment]] = []
+    for k, v in enumerate(vias):
+        for half in HALF_STRAIGHTS:
+            approach, depart, straight = straight_through(v, half)
+            if world is None or (world.in_bounds(approach[0], approach[1])
+                                 and world.in_bounds(depart[0], depart[1])
+                                 and path_is_free(world, approach, [straight])):
+                ends.append((approach, depart, straight))
+                break
+        else:
+            raise NoPathFound(f"via {k}: no room to pass it on a straight of {2 * HALF_STRAIGHTS[-1]:g} m "
+                              "in its heading (footprint + margin)", field=f"via.{k}")
+    froms = [start, *(d for _, d, _ in ends)]
+    tos = [*(a for a, _, _ in ends), goal]
+    chunks: list[list[Segment]] = []
+    infos = []
+    for k, (a, b) in enumerate(zip(froms, tos, strict=True)):
+        left = budget - (time.perf_counter() - t_begin)
+        leg_budget = max(left, FALLBACK_MIN_SHARE * budget) / (len(froms) - k)
+        try:
+            segs, info = _quickest(_candidates(a, b, world, rho, model, leg_budget, planner, seed, shortcuts),
+                                   model, limits)
+        except NoPathFound as exc:
+            field = f"via.{k}" if k < len(vias) else "pose"
+            to = f"via {k}" if k < len(vias) else "the goal"
+            raise NoPathFound(f"no path to {to}: {exc.message}", field=field) from exc
+        # via k's straight is cut in its middle, at the via: its first half ends leg k, its second opens
+        # leg k + 1
+        before = [Segment(0.0, 1, 0.5 * ends[k - 1][2].length)] if k > 0 else []
+        after = [Segment(0.0, 1, 0.5 * ends[k][2].length)] if k < len(vias) else []
+        chunks.append([*before, *segs, *after])
+        infos.append(info)
+    merged = [merge_segments(c) for c in chunks]
+    segments = [seg for c in merged for seg in c]
+    breaks = list(np.cumsum([len(c) for c in merged])[:-1])
+    path_time = time.perf_counter() - t_begin
+    info = {"path_time": path_time, "legs": infos, "planner": planner, **model.to_dict()}
+    if max_duration is not None:
+        check_duration(duration_lower_bound(segments, limits), max_duration, segments, estimated=True)
+    ref = None
+    if mode is Timing.CC:
+        try:
+            ref = cc_reference(start, goal, segments, limits, rho, world, info=info,
+                               max_duration=max_duration, breaks=breaks)
+        except (TimingError, ValueError):
+            ref = None  # not expected (every CC reference is verified): the exact timing is the safe one
+    if ref is None:
+        exact = merge_segments(segments)
+        try:
+            profiles = [time_segment(seg, limits) for seg in exact]
+        except TimingError as exc:
+            raise NoPathFound(f"timing failed: {exc}") from exc
+        ref = ReferenceTrajectory(start, goal, exact, profiles, limits, rho)
+        if max_duration is not None:
+            check_duration(float(ref.duration), max_duration, exact)
+    via_info = [{**v.to_dict(), **p} for v, p in zip(vias, passes(ref, vias, limits.v_max), strict=True)]
+    if isinstance(getattr(ref, "info", None), dict):
+        ref.info["via"] = via_info
+    else:
+        ref.info = {"via": via_info}
     return ref
 
 

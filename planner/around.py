@@ -120,6 +120,22 @@ def _inside(world: Map | None, pose) -> bool:
     return world is None or bool(world.in_bounds(float(pose[0]), float(pose[1])))
 
 
+def _joins(local: Map, points: Sequence, extent) -> Corridor | int:
+    """Whether the window's map ``local`` joins each of ``points`` to the next: JOINED, CUT, the start or
+    the goal closed in, or the index of a via closed in (an int)."""
+    out = Corridor.JOINED
+    last = len(points) - 2
+    for k, (p, q) in enumerate(zip(points[:-1], points[1:], strict=True)):
+        joins = corridor(local, p, q, extent)
+        if joins is Corridor.START_CLOSED:
+            return Corridor.START_CLOSED if k == 0 else k - 1
+        if joins is Corridor.GOAL_CLOSED:
+            return Corridor.GOAL_CLOSED if k == last else k
+        if joins is Corridor.CUT:
+            out = Corridor.CUT
+    return out
+
+
 def plan_around(
     plan_fn: PlanFn,
     world: Map | None,
@@ -133,6 +149,7 @@ def plan_around(
     pad: float = FREE_SPACE_PAD,
     resolution: float = DEFAULT_RESOLUTION,
     map_limits: MapLimits | None = None,
+    via: Sequence = (),
 ) -> LocalPlan:
     """Plan from ``start`` to ``goal`` around ``keepouts`` on the smallest window that holds a path.
 
@@ -156,6 +173,9 @@ def plan_around(
         [m] the free-space floor's pad and grid (as :func:`planner.maps.obstacles.obstacle_map`).
     map_limits : MapLimits, optional
         The cell cap of a window's grid (default :class:`MapLimits`).
+    via : sequence of (x [m], y [m], ...), optional
+        The poses a through-pose goal passes between ``start`` and ``goal``: every window holds them, the
+        circles keep them free, and a window must join each to the next.
 
     Returns
     -------
@@ -166,7 +186,7 @@ def plan_around(
     PlannerError
         What ``plan_fn`` raises on the whole floor (``NoPathFound`` when no window held a path).
     """
-    points = (start, goal)
+    points = (start, *via, goal)
     keep_free = points if keep_free is None else keep_free
     circles = keepout_circles(world, keepouts, resolution, keep_free)
     extent = floor_extent(world, points, circles, pad)
@@ -175,7 +195,7 @@ def plan_around(
         return LocalPlan(plan_fn(world, time_budget), world, (only,))
     fp = world.footprint if world is not None else Footprint()
     cap = (map_limits or MapLimits()).max_cells
-    inside = _inside(world, start) and _inside(world, goal)
+    inside = all(_inside(world, p) for p in points)
     res = resolution if world is None else world.resolution
     boxes = windows(points, extent, margin, growth, res) if inside else [extent]
     attempts: list[Attempt] = []
@@ -211,10 +231,13 @@ def plan_around(
             attempts.append(Attempt(box, len(near), WindowOutcome.TOO_LARGE))
             break
         local = window_map(world, near, box, resolution, fp)
-        joins = corridor(local, start, goal, extent)
+        joins = _joins(local, points, extent)
         if joins in (Corridor.START_CLOSED, Corridor.GOAL_CLOSED):
             which = "start" if joins is Corridor.START_CLOSED else "goal"
             raise NoPathFound(f"no path: the {which} is closed in by obstacles and other carts")
+        if isinstance(joins, int):
+            raise NoPathFound(f"no path: via {joins} is closed in by obstacles and other carts",
+                              field=f"via.{joins}")
         if joins is Corridor.CUT:
             attempts.append(Attempt(box, len(near), WindowOutcome.NO_CONNECTION))
             continue

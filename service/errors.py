@@ -139,9 +139,10 @@ class MapInvalid(InvalidRequest):
 class PlanningFailed(ServiceError):
     """The planner refused or failed; ``code`` is the planner's (``GOAL_IN_COLLISION`` ...)."""
 
-    def __init__(self, code: str, detail: str) -> None:
+    def __init__(self, code: str, detail: str, field: str | None = None) -> None:
         super().__init__(detail)
         self.code = code
+        self.field = field  # the request's field at fault (``via.2``, ``pose``), when the planner names one
 
 
 class Unavailable(ServiceError):

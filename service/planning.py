@@ -174,6 +174,8 @@ class PlanRequest:
     # [s] the longest reference accepted (planner.api.plan: ReferenceTooLong before it is timed or
     # sampled); None = no cap
     max_duration: float | None = None
+    # the poses passed on the way (planner.via.parse_vias: {"pose": [m, m(, rad)], "tolerance": ...})
+    via: tuple[dict[str, Any], ...] = ()
 
 
 def plan_job(req: PlanRequest) -> dict[str, Any]:
@@ -204,13 +206,16 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             reverse_penalty=req.reverse_penalty,
             cusp_penalty=req.cusp_penalty,
             max_duration=req.max_duration,
+            via=list(req.via) or None,
         )
 
     t0 = time.perf_counter()
     try:
         # the other carts' keepouts: on the smallest window around the start and goal that holds a path
         keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
-        local = plan_around(plan_on, _load_map(req.map_ref), keep, req.start, req.goal, req.time_budget)
+        vias = [tuple(v["pose"]) for v in req.via]
+        local = plan_around(plan_on, _load_map(req.map_ref), keep, req.start, req.goal, req.time_budget,
+                            via=vias)
         ref = local.reference
         return {
             "ok": True,
@@ -221,9 +226,11 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             "reverse_length": float(reverse_length(_rs_segments(ref))),
             "cusps": len(ref.cusps),
             "planning_map": local.summary(),
+            "via": list(ref.info.get("via", [])) if req.via else [],
         }
     except PlannerError as exc:
-        return {"ok": False, "code": str(getattr(exc.code, "value", exc.code)), "message": str(exc)}
+        return {"ok": False, "code": str(getattr(exc.code, "value", exc.code)), "message": str(exc),
+                "field": exc.field}
 
 
 def _rs_segments(ref: Any) -> list[Any]:
@@ -246,14 +253,17 @@ class PlanResult:
     # the map the path was found on (planner.around.LocalPlan.summary): its window [m], circles [-], the
     # windows tried
     planning_map: dict[str, Any] | None = None
+    # path goals through vias: where the reference passes each (planner.via.passes, with the via)
+    via: tuple[dict[str, Any], ...] = ()
 
 
 def _result(out: dict[str, Any], t0: float) -> PlanResult:
     """The :func:`plan_job` outcome as a result, or :class:`PlanningFailed` with the planner's code."""
     if not out["ok"]:
-        raise PlanningFailed(out["code"], out["message"])
+        raise PlanningFailed(out["code"], out["message"], field=out.get("field"))
     return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0,
-                      out.get("reverse_length"), out.get("cusps"), out.get("planning_map"))
+                      out.get("reverse_length"), out.get("cusps"), out.get("planning_map"),
+                      tuple(out.get("via", ())))
 
 
 class Planner(Protocol):

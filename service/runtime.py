@@ -38,6 +38,7 @@ from service.goals.delivery import Delivery
 from service.goals.locks import RobotLocks
 from service.goals.owners import GoalOwners
 from service.goals.pipeline import GoalPipeline
+from service.goals.progress import with_via_passed
 from service.goals.reconcile import Reconciler
 from service.goals.retention import Retention
 from service.goals.states import ACTIVE_STATES, GoalState
@@ -232,7 +233,7 @@ class Runtime:
         out["trajectory"] = out.pop("summary", None)
         prog = self.events.progress(out["id"]) if out["state"] in _ACTIVE else None
         if prog is not None:
-            out["progress"] = prog
+            out["progress"] = with_via_passed(prog, out["trajectory"])
         out["cancel_pending"] = self.delivery.cancel_pending(out["id"])
         w = self.traffic.waiting.get(out["id"]) if out["state"] == GoalState.WAITING.value else None
         out["waiting_for"] = None if w is None else list(w.blocking)

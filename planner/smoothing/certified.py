@@ -13,10 +13,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
-from planner.geometry import Segment
+from planner.geometry import Segment, end_poses
 from planner.limits import Limits
 from planner.maps.map import Map
 from planner.reference.cc import CCTrajectory
@@ -61,21 +62,30 @@ def smooth_certified(
     sigma: float,
     kappa_max: float,
     max_deviation: float = DEFAULT_MAX_DEVIATION,
+    breaks: Sequence[int] = (),
 ) -> tuple[list[Piece], float, int]:
     """Smoothed pieces, their deviation [m] and the number of junctions left sharp.
 
-    The path is cut in the middle of its long straights (:func:`planner.smoothing.smooth.split_at_anchors`)
-    and each chunk is smoothed and certified on its own, so a correction stays local.  ``segments`` must be
-    collision-free already (they are the last resort).
+    The path is cut at ``breaks`` (indices into ``segments``: a cut before each; both sides of a cut
+    must be straight), then in the middle of its long straights
+    (:func:`planner.smoothing.smooth.split_at_anchors`), and each chunk is smoothed and certified on its
+    own, so a correction stays local and the pose at every cut is kept exactly (the vias of a
+    through-pose goal, :mod:`planner.via`).  ``segments`` must be collision-free already (they are the
+    last resort).
     """
     pieces: list[Piece] = []
     dev = 0.0
     sharp = 0
-    for c_start, c_end, segs in split_at_anchors(start, segments, ANCHOR_MIN):
-        p, d, k = _smooth_chunk(c_start, c_end, segs, world, sigma, kappa_max, max_deviation)
-        pieces.extend(p)
-        dev = max(dev, d)
-        sharp += k
+    bounds = [0, *sorted(set(int(b) for b in breaks if 0 < b < len(segments))), len(segments)]
+    poses = end_poses(start, segments)
+    for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
+        if lo == hi:
+            continue
+        for c_start, c_end, segs in split_at_anchors(poses[lo], segments[lo:hi], ANCHOR_MIN):
+            p, d, k = _smooth_chunk(c_start, c_end, segs, world, sigma, kappa_max, max_deviation)
+            pieces.extend(p)
+            dev = max(dev, d)
+            sharp += k
     return merge_pieces(pieces), dev, sharp
 
 
@@ -190,6 +200,7 @@ def cc_reference(
     max_deviation: float = DEFAULT_MAX_DEVIATION,
     info: dict | None = None,
     max_duration: float | None = None,
+    breaks: Sequence[int] = (),
 ) -> CCTrajectory:
     """The curvature-continuous reference along a (collision-free) Reeds-Shepp path.
 
@@ -212,6 +223,9 @@ def cc_reference(
     max_duration : float, optional
         [s] a timed reference longer than this raises ReferenceTooLong before it is verified (the
         verification samples it every :data:`VERIFY_DT`).
+    breaks : sequence of int
+        Indices into ``segments`` where the path is cut before smoothing, the pose there kept exactly
+        (:func:`smooth_certified`); both sides of a cut straight.
 
     Raises
     ------
@@ -222,7 +236,8 @@ def cc_reference(
     """
     sigma = default_sharpness(limits, rho) if sharpness is None else float(sharpness)
     kappa_max = KAPPA_OVERSHOOT / rho
-    pieces, dev, sharp = smooth_certified(start, goal, segments, world, sigma, kappa_max, max_deviation)
+    pieces, dev, sharp = smooth_certified(start, goal, segments, world, sigma, kappa_max, max_deviation,
+                                          breaks)
     profiles = time_pieces(pieces, limits)
     extra = dict(info or {})
     extra.update({"sharpness": sigma, "sharp_junctions": sharp})

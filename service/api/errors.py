@@ -63,6 +63,16 @@ def http_status(exc: ServiceError) -> int:
     return next(HTTP_STATUS[c] for c in type(exc).__mro__ if c in HTTP_STATUS)
 
 
+def _request_field(planner_field: str | None) -> str | None:
+    """The goal body's field a planner error names (its ``goal`` is the body's ``pose``, a ``via.<k>`` the
+    body's), or None (the start is the robot's pose, not the request's)."""
+    if planner_field == "goal":
+        return "pose"
+    if planner_field is not None and (planner_field == "via" or planner_field.startswith("via.")):
+        return planner_field
+    return None
+
+
 def _field_name(loc: tuple | list) -> str:
     parts = [str(p) for p in loc]
     if parts and parts[0] in ("body", "query", "path", "header"):
@@ -82,6 +92,8 @@ def install_error_handlers(app: FastAPI) -> None:
         errors = None
         if isinstance(exc, InvalidRequest):
             errors = [FieldError(field=exc.field, message=exc.detail, type=exc.code.lower())]
+        elif isinstance(exc, PlanningFailed) and _request_field(exc.field):
+            errors = [FieldError(field=_request_field(exc.field), message=exc.detail, type=exc.code.lower())]
         status = http_status(exc)
         headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
         return _response(status, ErrorOut(code=exc.code, detail=exc.detail, errors=errors), headers)

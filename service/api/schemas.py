@@ -21,6 +21,7 @@ from pydantic import (
     ValidationInfo,
     WithJsonSchema,
     field_validator,
+    model_validator,
 )
 from pydantic_core import PydanticCustomError, ValidationError
 
@@ -31,6 +32,7 @@ from planner.paths.cost import DEFAULT_CUSP_PENALTY, DEFAULT_REVERSE_PENALTY, MA
 from planner.paths.cost import DEFAULT_REVERSING as PLANNER_DEFAULT_REVERSING
 from planner.paths.cost import PENALISED_MODES as PLANNER_PENALISED_MODES
 from planner.paths.costaware import Timing
+from planner.via import DEFAULT_VIA_TOLERANCE, MAX_VIA_TOLERANCE, MAX_VIAS
 from service.goals.states import GoalState
 from wire import states as wire_states
 from wire.errors import ProtocolError
@@ -193,6 +195,53 @@ class LawIn(BaseModel):
         return gains
 
 
+class ViaIn(BaseModel):
+    """One via of a through-pose path goal: ``{"pose": [x, y, theta], "tolerance": [m, rad]}``, or the
+    pose alone as the shorthand ``[x, y, theta]``; ``[x, y]`` is a position-only via (its heading is the
+    bisector of the directions in and out).  The cart passes it on a straight, driving forward, without
+    stopping (``planner.via``)."""
+
+    model_config = ConfigDict(
+        **_STRICT,
+        json_schema_extra={"examples": [{"pose": [2.0, 1.0, 0.0]}, {"pose": [4.0, 2.0], "tolerance": [0.1]}]},
+    )
+
+    pose: Annotated[list[Num], Field(min_length=2, max_length=3)] = Field(
+        ..., description="(x [m], y [m]) or (x [m], y [m], theta [rad]; any finite angle, wrapped)"
+    )
+    tolerance: (
+        Annotated[list[Annotated[Num, Field(gt=0.0)]], Field(min_length=1, max_length=2)] | None
+    ) = Field(None, description="(distance [m]) or (distance [m], heading [rad]); default "
+              f"({DEFAULT_VIA_TOLERANCE[0]:g} m, {math.degrees(DEFAULT_VIA_TOLERANCE[1]):g} deg)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _shorthand(cls, value: Any) -> Any:
+        """A bare list is the pose."""
+        return {"pose": list(value)} if isinstance(value, list | tuple) else value
+
+    @field_validator("pose")
+    @classmethod
+    def _pose(cls, value: list[float]) -> list[float]:
+        if max(abs(value[0]), abs(value[1])) > MAX_COORD:
+            raise PydanticCustomError("coordinate", "x and y must be within +-{bound} m",
+                                      {"bound": MAX_COORD})
+        return [value[0], value[1], wrap_angle(value[2])] if len(value) == 3 else list(value)
+
+    @field_validator("tolerance")
+    @classmethod
+    def _tolerance(cls, value: list[float] | None) -> list[float] | None:
+        if value is not None and (value[0] > MAX_VIA_TOLERANCE or (len(value) == 2 and value[1] > math.pi)):
+            raise PydanticCustomError("tolerance", "a via's tolerance is at most {d} m and pi rad",
+                                      {"d": MAX_VIA_TOLERANCE})
+        return value
+
+    def to_planner(self) -> dict[str, Any]:
+        """The planner's form (``planner.via.parse_vias``)."""
+        tolerance = None if self.tolerance is None else list(self.tolerance)
+        return {"pose": list(self.pose), "tolerance": tolerance}
+
+
 class GoalIn(BaseModel):
     """A goal for one robot.  Only ``pose`` is required."""
 
@@ -211,6 +260,8 @@ class GoalIn(BaseModel):
                 {"pose": [2.0, 1.0, 3.14159], "reversing": "forbidden", "timing": "rs_exact"},
                 {"pose": [2.0, 1.0, 3.14159], "reversing": "penalised", "reverse_penalty": 3.0,
                  "cusp_penalty": 0.5},
+                {"pose": [6.0, 0.0, 0.0], "via": [[2.0, 1.0, 0.0], [4.0, 2.0],
+                                                   {"pose": [5.0, 1.0, -1.0], "tolerance": [0.1, 0.2]}]},
             ]
         },
     )
@@ -251,11 +302,17 @@ class GoalIn(BaseModel):
         "with reversing penalised, forward_first or quickest only",
     )
 
-    @field_validator(*PLAN_OPTIONS)
+    via: Annotated[list[ViaIn], Field(max_length=MAX_VIAS)] | None = Field(
+        None,
+        description=f"path goals: poses passed in order on the way to ``pose``, without a stop (at most "
+        f"{MAX_VIAS}); each [x, y, theta], [x, y] (position only) or {{pose, tolerance}}",
+    )
+
+    @field_validator(*PLAN_OPTIONS, "via")
     @classmethod
     def _plan_option(cls, value: Any, info: ValidationInfo) -> Any:
-        """Planning options shape a planned path: path goals only, and the penalties only where they
-        apply (reversing penalised), so that what the record shows is what the planner used."""
+        """Planning options and vias shape a planned path: path goals only, and the penalties only where
+        they apply (reversing penalised), so that what the record shows is what the planner used."""
         if value is None:
             return value
         mode = info.data.get("mode")  # absent when the mode itself was refused
@@ -341,6 +398,8 @@ class Progress(BaseModel):
     fraction: float | None = Field(None, description="[-] 0..1 along the reference")
     distance_left: float | None = Field(None, description="[m]")
     time_left: float | None = Field(None, description="[s]")
+    via_passed: int | None = Field(None, description="[-] path goals through vias: how many the reference "
+                                   "has passed so far")
 
 
 class PlanningOut(BaseModel):
@@ -353,6 +412,22 @@ class PlanningOut(BaseModel):
     reversing: Reversing
     reverse_penalty: float | None = Field(None, description="[-] cost factor of a reverse metre")
     cusp_penalty: float | None = Field(None, description="[m] cost of a change of direction")
+
+
+class ViaPass(BaseModel):
+    """Where a path goal's reference passes one of its vias."""
+
+    model_config = _OUT
+
+    pose: list[float] = Field(..., description="[m, m] or [m, m, rad] the via as requested (wrapped)")
+    tolerance: list[float] = Field(..., description="[m] or [m, rad] its tolerance, defaults filled in")
+    heading: float = Field(..., description="[rad] the heading it is passed at (a position-only via: the "
+                           "bisector)")
+    t: float = Field(..., description="[s] time of the pass from the reference's start")
+    s: float = Field(..., description="[m] arc length of the pass from the reference's start")
+    error: float = Field(..., description="[m] the reference's distance to the via there")
+    heading_error: float = Field(..., description="[rad] the reference's heading error there")
+    v: float = Field(..., description="[m/s] the reference's speed there (never 0: no stop at a via)")
 
 
 class TrajectorySummary(BaseModel):
@@ -370,6 +445,7 @@ class TrajectorySummary(BaseModel):
     planning: PlanningOut | None = Field(None, description="path goals: the options planned with")
     reverse_length: float | None = Field(None, description="[m] path goals: length driven backwards")
     cusps: int | None = Field(None, description="[-] path goals: changes of direction")
+    via: list[ViaPass] | None = Field(None, description="path goals through vias: where each is passed")
 
 
 class GoalOut(BaseModel):

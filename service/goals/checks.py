@@ -125,6 +125,8 @@ class CheckedGoal:
     limits: dict[str, float] | None  # [m/s, m/s^2, m/s^3, rad/s, rad/s^2] as given; None = planner's
     law: LawChoice
     planning: PlanningOut | None = None  # path goals: the planning options, defaults filled in
+    # path goals through vias: each {"pose": [x, y(, theta)] [m, m, rad], "tolerance": [m(, rad)] or None}
+    via: tuple[dict[str, Any], ...] = ()
 
 
 def planning_options(body: GoalIn) -> PlanningOut | None:
@@ -162,4 +164,5 @@ def check_goal(robot: str, body: GoalIn, default_tolerance: tuple[float, float],
         limits=limits,
         law=law,
         planning=planning_options(body),
+        via=tuple(v.to_planner() for v in body.via or ()),
     )

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 from planner.limits import Limits
 from planner.reference.codec import Reference
 from service import errors
-from service.api.schemas import DEFAULT_REVERSING, DEFAULT_TIMING, PlanningOut, TrajectorySummary
+from service.api.schemas import DEFAULT_REVERSING, DEFAULT_TIMING, PlanningOut, TrajectorySummary, ViaPass
 from service.goals.checks import CheckedGoal
 from service.goals.store import GoalStore
-from service.planning import Planner, PlanRequest, Pose3
+from service.planning import Planner, PlanRequest, PlanResult, Pose3
 from service.robots.transport import Transport
 from service.settings import Settings
 from wire.states import Mode
@@ -50,6 +50,11 @@ class Plan:
     summary: TrajectorySummary
 
 
+def via_passes(res: PlanResult) -> list[ViaPass] | None:
+    """Where a plan's reference passes its vias, as the goal's summary shows it (None: no via)."""
+    return [ViaPass.model_validate(v) for v in res.via] if res.via else None
+
+
 def plan_request(
     goal: CheckedGoal, start: Pose3, map_ref: tuple[str, int] | None, settings: Settings
 ) -> PlanRequest:
@@ -67,6 +72,7 @@ def plan_request(
         reverse_penalty=opts.reverse_penalty,
         cusp_penalty=opts.cusp_penalty,
         max_duration=settings.reference_duration_cap(),
+        via=goal.via,
     )
 
 
@@ -89,9 +95,10 @@ async def plan_goal(
         raise errors.PlanningFailed(exc.code, (
             f"{exc.detail} (the service's cap: {settings.reference_duration_cap():g} s, at most "
             f"{settings.max_reference_duration:g} s and {settings.max_reference_samples} samples of "
-            f"{settings.trajectory_dt:g} s)")) from exc
+            f"{settings.trajectory_dt:g} s)"), field=exc.field) from exc
     summary = TrajectorySummary(
         kind="trajectory", duration=res.duration, length=res.length, plan_time=res.plan_time, start=start,
         planning=goal.planning, reverse_length=res.reverse_length, cusps=res.cusps,
+        via=via_passes(res),
     )
     return Plan(start, res.reference, summary)

@@ -55,7 +55,7 @@ from planner.errors import PlannerError
 from planner.limits import Limits
 from service import errors
 from service.goals.checks import CheckedGoal
-from service.goals.plan import Plan, plan_request
+from service.goals.plan import Plan, plan_request, via_passes
 from service.goals.states import GoalState
 from service.goals.store import GoalStore
 from service.maps import MapStore
@@ -407,6 +407,7 @@ class Traffic:
                 "length": res.length,
                 "reverse_length": res.reverse_length,
                 "cusps": res.cusps,
+                "via": via_passes(res),
             }
         )
         return Plan(plan.start, res.reference, summary)
