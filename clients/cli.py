@@ -92,6 +92,17 @@ def goals_table(goals: Sequence[Goal], now: float | None = None) -> str:
     return format_table(["ID", "ROBOT", "MODE", "POSE", "STATE", "REASON", "PROGRESS", "CREATED"], rows)
 
 
+def via_pose(text: str) -> tuple[float, ...]:
+    """``X,Y`` or ``X,Y,TH``: finite numbers (an ``argparse`` type)."""
+    try:
+        vals = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) not in (2, 3) or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,TH (finite numbers), got {text!r}")
+    return vals
+
+
 def progress_line(goal: Goal, width: int = BAR_WIDTH) -> str:
     """One line: ``[#########---------------]  37%  1.23 m to go  ETA 3.4 s  executing``."""
     prog = goal.progress
@@ -105,6 +116,8 @@ def progress_line(goal: Goal, width: int = BAR_WIDTH) -> str:
         parts.append(f"{prog.distance_left:.2f} m to go")
     if prog and prog.time_left is not None:
         parts.append(f"ETA {prog.time_left:.1f} s")
+    if prog and prog.via_passed is not None and goal.via:
+        parts.append(f"via {prog.via_passed}/{len(goal.via)}")
     parts.append(str(goal.state))
     return "  ".join(parts)
 
@@ -210,9 +223,12 @@ def cmd_goal(args: argparse.Namespace) -> int:
         theta = math.radians(args.theta) if args.deg else args.theta
         if args.deg and tolerance is not None:
             tolerance = [tolerance[0], math.radians(tolerance[1])]
+        via = None
+        if args.via is not None:
+            via = [[*v[:2], math.radians(v[2])] if args.deg and len(v) == 3 else list(v) for v in args.via]
         goal = api.send_goal(args.robot, (args.x, args.y, theta), args.mode, tolerance=tolerance,
                              timing=args.timing, reversing=args.reverse,
-                             reverse_penalty=args.reverse_penalty, cusp_penalty=args.cusp_penalty)
+                             reverse_penalty=args.reverse_penalty, cusp_penalty=args.cusp_penalty, via=via)
         if args.json and not args.wait:
             print(json.dumps(goal.raw, indent=2))
             return EXIT_OK
@@ -361,6 +377,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--cusp-penalty", type=finite, default=None, metavar="M",
                    help="path goals: cost of a change of direction [m], 0..1000 (default 1; with "
                    "--reverse penalised, forward_first or quickest)")
+    p.add_argument("--via", type=via_pose, action="append", default=None, metavar="X,Y[,TH]",
+                   help="path goals: a pose passed on the way, without a stop (repeat for more, in order; "
+                   "X,Y alone: position only; TH in degrees with --deg)")
     p.add_argument("--wait", action="store_true", help="wait for the end, showing progress")
     p.add_argument("--timeout", type=positive, default=300.0, metavar="S",
                    help="give up waiting after S seconds (default 300; exit code 4)")

@@ -34,7 +34,7 @@ from planner.reference.trajectory import ReferenceTrajectory
 from planner.smoothing.certified import cc_reference
 from planner.timing.bound import check_duration, duration_lower_bound
 from planner.timing.segment import TimingError, time_segment
-from planner.via import HALF_STRAIGHTS, Via, parse_vias, passes, straight_through, with_headings
+from planner.via import Via, half_straights, parse_vias, passes, straight_through, with_headings
 
 #: Default minimum turning radius [m] (= DEFAULT_V_MAX / DEFAULT_OMEGA_MAX).
 DEFAULT_TURNING_RADIUS = 0.5
@@ -327,7 +327,7 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
                   max_duration: float | None):
     """The timed reference from ``start`` through ``vias`` to ``goal`` (:mod:`planner.via`).
 
-    Each via is passed on the longest straight of :data:`planner.via.HALF_STRAIGHTS` that is free; the
+    Each via is passed on the longest straight of :func:`planner.via.half_straights` that is free; the
     legs between them share the budget (what is left, evenly over the legs left) and are chosen as
     :func:`plan` chooses a path (reversing ``quickest``: by their time cost's lower bound); the path is
     timed as one reference, the smoothing cut at every via so that each is passed exactly.
@@ -341,8 +341,10 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
     """
     t_begin = time.perf_counter()
     ends: list[tuple[tuple[float, float, float], tuple[float, float, float], Segment]] = []
+    points = [start, *((v.x, v.y) for v in vias), goal]
     for k, v in enumerate(vias):
-        for half in HALF_STRAIGHTS:
+        halves = half_straights(points[k], v, points[k + 2])
+        for half in halves:
             approach, depart, straight = straight_through(v, half)
             if world is None or (world.in_bounds(approach[0], approach[1])
                                  and world.in_bounds(depart[0], depart[1])
@@ -350,7 +352,7 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
                 ends.append((approach, depart, straight))
                 break
         else:
-            raise NoPathFound(f"via {k}: no room to pass it on a straight of {2 * HALF_STRAIGHTS[-1]:g} m "
+            raise NoPathFound(f"via {k}: no room to pass it on a straight of {2 * halves[-1]:.3g} m "
                               "in its heading (footprint + margin)", field=f"via.{k}")
     froms = [start, *(d for _, d, _ in ends)]
     tos = [*(a for a, _, _ in ends), goal]
@@ -363,7 +365,7 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
             segs, info = _quickest(_candidates(a, b, world, rho, model, leg_budget, planner, seed, shortcuts),
                                    model, limits)
         except NoPathFound as exc:
-            field = f"via.{k}" if k < len(vias) else "pose"
+            field = f"via.{k}" if k < len(vias) else "goal"
             to = f"via {k}" if k < len(vias) else "the goal"
             raise NoPathFound(f"no path to {to}: {exc.message}", field=field) from exc
         # via k's straight is cut in its middle, at the via: its first half ends leg k, its second opens

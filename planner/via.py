@@ -38,6 +38,7 @@ __all__ = [
     "Via",
     "parse_vias",
     "passes",
+    "half_straights",
     "straight_through",
     "with_headings",
 ]
@@ -50,10 +51,16 @@ DEFAULT_VIA_TOLERANCE = (0.05, math.radians(5.0))
 MAX_VIA_TOLERANCE = 1.0
 #: Half lengths [m] of the straight a via is passed on, tried in turn until one is collision-free.
 HALF_STRAIGHTS = (0.5, 0.25, 0.1)
+#: A via's half straight is at most this share of the distance to the pose before it and to the one after
+#: (vias close together keep legs to plan between their straights).
+HALF_SHARE = 0.4
+#: [m] the shortest half straight (a via that close to its neighbour is passed on this one).
+MIN_HALF = 0.02
 #: Sample period [s] of the search for a via's pass along a reference (refined to the nearest point).
 PASS_DT = 0.01
-#: Least speed [m/s] a reference may have at a via, as a share of v_max: below it, it has stopped there.
-MOVING_SHARE = 0.05
+#: Least speed [m/s] a reference may have at a via, as a share of v_max: below it, it rests there (a via is
+#: never a rest by construction; it may be slow where a leg's cusp follows it closely).
+MOVING_SHARE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -169,6 +176,16 @@ def with_headings(start: Sequence[float], vias: Sequence[Via], goal: Sequence[fl
         theta = wrap_angle(math.atan2(float(u[1]), float(u[0]))) if float(np.hypot(*u)) > 0 else 0.0
         out.append(Via(v.x, v.y, theta, v.tol_xy, None))
     return out
+
+
+def half_straights(before: Sequence[float], via: Via, after: Sequence[float]) -> list[float]:
+    """The half lengths [m] to try for ``via``'s straight, longest first: :data:`HALF_STRAIGHTS` up to
+    :data:`HALF_SHARE` of the distance to the pose ``before`` and the one ``after`` (at least
+    :data:`MIN_HALF`)."""
+    cap = HALF_SHARE * min(math.hypot(via.x - before[0], via.y - before[1]),
+                           math.hypot(after[0] - via.x, after[1] - via.y))
+    cap = max(cap, MIN_HALF)
+    return [h for h in HALF_STRAIGHTS if h <= cap] or [cap]
 
 
 def straight_through(via: Via, half: float) -> tuple[tuple[float, float, float], tuple[float, float, float],

@@ -1,6 +1,6 @@
 // The goal form and the map's pointer: drag to send a goal (press: position, release: heading), click a
-// cart to select it, wheel to zoom, shift-drag to pan; the toolbar's selects, the tables' clicks
-// (select a robot, cancel a goal).
+// cart to select it, shift-click to add a via to the next path goal (Esc clears them), wheel to zoom,
+// shift-drag to pan; the toolbar's selects, the tables' clicks (select a robot, cancel a goal).
 import { api, setConn } from "./api.js";
 import { ensureLive } from "./live.js";
 import { pollGoals } from "./poll.js";
@@ -33,11 +33,17 @@ export function dragPose(d) {
   else { const r = S.robots.get(S.selected); theta = r && r.pose ? r.pose[2] : 0; }
   return [x, y, wrap(theta)];
 }
-let pan = null; // shift + drag or middle button: move the view
+let pan = null; // shift + drag or middle button: move the view (a shift-click that does not move: a via)
+function viasSay() {
+  const n = S.vias.length;
+  say(n ? `${n} via${n > 1 ? "s" : ""} for the next path goal (Esc clears): ` +
+    S.vias.map((v) => `(${fmt(v[0])}, ${fmt(v[1])})`).join(" → ") : "vias cleared");
+}
 mapCanvas.addEventListener("pointerdown", (ev) => {
   if (ev.button === 1 || (ev.button === 0 && ev.shiftKey)) {
     ev.preventDefault();
-    pan = { x: ev.clientX, y: ev.clientY };
+    const [px, py] = eventPos(ev);
+    pan = { x: ev.clientX, y: ev.clientY, x0: ev.clientX, y0: ev.clientY, px, py, via: ev.button === 0 };
     mapCanvas.setPointerCapture(ev.pointerId);
     return;
   }
@@ -52,14 +58,19 @@ mapCanvas.addEventListener("pointermove", (ev) => {
   if (pan) {
     S.view.cx -= (ev.clientX - pan.x) / S.view.scale;
     S.view.cy += (ev.clientY - pan.y) / S.view.scale;
-    pan = { x: ev.clientX, y: ev.clientY }; S.userView = true;
+    pan.x = ev.clientX; pan.y = ev.clientY; S.userView = true;
     return;
   }
   if (!S.drag) return;
   [S.drag.x1, S.drag.y1] = eventPos(ev);
 });
 mapCanvas.addEventListener("pointerup", (ev) => {
-  if (pan) { pan = null; return; }
+  if (pan) {
+    const still = Math.hypot(ev.clientX - pan.x0, ev.clientY - pan.y0) < DRAG_MIN_PX;
+    if (pan.via && still) { S.vias.push(toWorld(pan.px, pan.py)); viasSay(); }
+    pan = null;
+    return;
+  }
   if (!S.drag) return;
   [S.drag.x1, S.drag.y1] = eventPos(ev);
   const pose = dragPose(S.drag);
@@ -67,7 +78,11 @@ mapCanvas.addEventListener("pointerup", (ev) => {
   sendGoal(S.selected, pose, $("#mode-select").value);
 });
 mapCanvas.addEventListener("pointercancel", () => { S.drag = null; pan = null; });
-mapCanvas.addEventListener("keydown", (ev) => { if (ev.key === "Escape") S.drag = null; });
+mapCanvas.addEventListener("keydown", (ev) => {
+  if (ev.key !== "Escape") return;
+  if (S.drag) { S.drag = null; return; }
+  if (S.vias.length) { S.vias = []; viasSay(); }
+});
 mapCanvas.addEventListener("wheel", (ev) => {
   ev.preventDefault();
   const [px, py] = eventPos(ev);
@@ -85,12 +100,19 @@ async function sendGoal(robot, pose, mode) {
   if (mode === "path") { // planning options: path goals only (the service refuses them for park and point)
     body.reversing = $("#reverse-select").value;
     body.timing = $("#timing-select").value;
+    if (S.vias.length) body.via = S.vias.map((v) => [v[0], v[1]]); // position only, in order
+  } else if (S.vias.length) {
+    say(`vias apply to path goals only: ${S.vias.length} kept for the next one (Esc clears)`, true);
+    return;
   }
   say(`sending ${mode} goal to ${robot}: (${fmt(pose[0])}, ${fmt(pose[1])}, ${fmt(pose[2])})…`);
   try {
     const g = await api("POST", `/v1/robots/${encodeURIComponent(robot)}/goals`, body);
+    const vias = g.trajectory && Array.isArray(g.trajectory.via) ? g.trajectory.via.length : 0;
     say(`goal ${shortId(g.id)} ${g.state} for ${robot}` +
-      (g.trajectory && finite(g.trajectory.length) ? ` (${g.trajectory.length.toFixed(2)} m planned)` : ""));
+      (g.trajectory && finite(g.trajectory.length) ? ` (${g.trajectory.length.toFixed(2)} m planned` +
+        (vias ? ` through ${vias} via${vias > 1 ? "s" : ""})` : ")") : ""));
+    if (body.via) S.vias = []; // used: the next goal starts with none
     const r = S.robots.get(robot);
     if (r) r.current_goal = g.id;
     S.goals = [g, ...S.goals.filter((x) => x.id !== g.id)];

@@ -93,6 +93,7 @@ export function drawMap() {
   for (const id of ids) drawRobot(g, id);
   drawWaiting(g);
   for (const id of ids) drawCusps(g, id); // on top: a cusp is often under the cart
+  drawVias(g);
   if (S.drag) drawDrag(g);
   drawLegend(g, w, h);
 }
@@ -249,6 +250,19 @@ function drawArrow(g, pose, color) {
   g.lineTo(c - 8 * Math.cos(ang + 0.45), d - 8 * Math.sin(ang + 0.45));
   g.closePath(); g.fill();
   g.beginPath(); g.arc(a, b, 4, 0, 2 * Math.PI); g.stroke();
+}
+function drawVias(g) { // the vias of the next path goal: numbered rings, joined in order
+  if (!S.vias.length) return;
+  g.save(); g.strokeStyle = "#7b2cbf"; g.fillStyle = "#7b2cbf"; g.lineWidth = 1.5;
+  g.setLineDash([4, 3]); g.beginPath();
+  S.vias.forEach(([x, y], k) => { const [a, b] = toScreen(x, y); if (k) g.lineTo(a, b); else g.moveTo(a, b); });
+  g.stroke(); g.setLineDash([]); g.font = "11px system-ui";
+  S.vias.forEach(([x, y], k) => {
+    const [a, b] = toScreen(x, y);
+    g.beginPath(); g.arc(a, b, 6, 0, 2 * Math.PI); g.stroke();
+    g.fillText(String(k + 1), a + 8, b - 6);
+  });
+  g.restore();
 }
 function drawDrag(g) {
   const d = S.drag;

@@ -24,6 +24,7 @@ export const S = {
   view: null, // {cx, cy, scale} world centre [m] and [px/m]
   userView: false,
   drag: null,
+  vias: [], // [x, y] [m] position-only vias of the next path goal (shift-click), in order
   conn: "connecting",
   liveMode: "off",
   messages: 0, // live messages received

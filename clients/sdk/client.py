@@ -71,6 +71,22 @@ def _check_pose(pose: Pose, name: str = "pose", size: int = 3) -> list[float]:
     return values
 
 
+def _check_vias(via: Sequence[Any]) -> list[Any]:
+    """Refuse an obviously broken via list before sending it (the service validates everything again)."""
+    if isinstance(via, str | dict) or not isinstance(via, Sequence):
+        raise InvalidRequest("via must be a list of poses", field="via")
+    out: list[Any] = []
+    for k, v in enumerate(via):
+        if isinstance(v, dict):
+            pose = v.get("pose")
+            size = len(pose) if isinstance(pose, Sequence) and len(pose) in (2, 3) else 3
+            out.append({**v, "pose": _check_pose(pose if pose is not None else (), f"via.{k}.pose", size)})
+            continue
+        size = len(v) if isinstance(v, Sequence) and len(v) in (2, 3) else 3
+        out.append(_check_pose(v, f"via.{k}", size))
+    return out
+
+
 def _decode(resp: httpx.Response) -> Any:
     if not resp.content:
         return None
@@ -123,6 +139,7 @@ class _Routes:
         reversing: Reversing | str | None = None,
         reverse_penalty: float | None = None,
         cusp_penalty: float | None = None,
+        via: Sequence[Any] | None = None,
         **extra: Any,
     ) -> Goal:
         """Send a goal to ``robot`` (``POST /v1/robots/{robot}/goals``); preempts its current goal.
@@ -143,6 +160,11 @@ class _Routes:
             Path goals' planning options, defaults and ranges in :mod:`clients.sdk.options` (reversing
             ``"quickest"`` by default; ``"forbidden"`` with no forward path: PlanningFailed
             NO_PATH_FOUND); the service's 422 names a value out of range.
+        via : sequence, optional
+            Path goals: poses passed in order on the way, without a stop (at most 16): each
+            ``(x, y, theta)``, ``(x, y)`` (position only) or ``{"pose": ..., "tolerance": [m, rad]}``.
+            :attr:`Goal.via` says where the reference passes each, ``progress.via_passed`` how many
+            it has passed.
 
         Returns
         -------
@@ -168,6 +190,8 @@ class _Routes:
         if law is not None:
             body["law"] = dict(law)
         body.update(plan_options(timing, reversing, reverse_penalty, cusp_penalty))
+        if via is not None:
+            body["via"] = _check_vias(via)
         body.update(extra)
         return self._call(_Request("POST", f"/v1/robots/{_q(robot)}/goals", Goal.from_json, body=body))
 

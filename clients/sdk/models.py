@@ -109,12 +109,15 @@ class Progress:
     fraction: float | None  # [-] in [0, 1]
     distance_left: float | None  # [m]
     time_left: float | None  # [s]
+    via_passed: int | None = None  # [-] a goal through vias: how many its reference has passed
 
     @classmethod
     def from_json(cls, d: Any) -> Progress | None:
         if not isinstance(d, dict):
             return None
-        return cls(_float(d.get("fraction")), _float(d.get("distance_left")), _float(d.get("time_left")))
+        passed = d.get("via_passed")
+        return cls(_float(d.get("fraction")), _float(d.get("distance_left")), _float(d.get("time_left")),
+                   passed if isinstance(passed, int) and not isinstance(passed, bool) else None)
 
 
 @dataclass(frozen=True)
@@ -158,6 +161,13 @@ class Goal:
         ``reverse_penalty`` [-], ``cusp_penalty`` [m]; defaults filled in), None for park and point goals."""
         p = (self.trajectory or {}).get("planning")
         return p if isinstance(p, dict) else None
+
+    @property
+    def via(self) -> list[dict[str, Any]]:
+        """A path goal through vias: where its reference passes each (``pose``, ``tolerance``,
+        ``heading`` [rad], ``t`` [s], ``s`` [m], ``error`` [m], ``v`` [m/s]); empty otherwise."""
+        v = (self.trajectory or {}).get("via")
+        return [p for p in v if isinstance(p, dict)] if isinstance(v, list) else []
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> Goal:

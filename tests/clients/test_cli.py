@@ -139,6 +139,10 @@ def test_wait_timeout_exit_code(env, capsys):
         (["goal", "cart2", "0", "1", "0", "--reverse", "forbidden", "--cusp-penalty", "2"], 1,
          "cusp_penalty"),
         (["goal", "cart2", "0", "1", "0", "--mode", "park", "--timing", "cc"], 1, "timing"),
+        (["goal", "cart2", "0", "1", "0", "--via", "1"], 2, "argument --via: expected X,Y or X,Y,TH"),
+        (["goal", "cart2", "0", "1", "0", "--via", "1,nan"], 2, "argument --via: expected X,Y or X,Y,TH"),
+        (["goal", "cart2", "0", "1", "0", "--via", "3000,1"], 1, "via.0.pose"),  # the service's
+        (["goal", "cart2", "0", "1", "0", "--mode", "park", "--via", "1,1"], 1, "via"),
         (["robots", "--url", "http://127.0.0.1:9"], 1, "cannot reach the refcart service at http://127.0.0.1:9"),
     ],
 )
@@ -183,6 +187,18 @@ def test_goal_planning_options_reach_the_service(env, capsys):
         run(capsys, "cancel", goal_id)
 
 
+def test_goal_through_vias_reaches_the_service(env, capsys):
+    vias = ["--via", "0.6,1.2", "--via", "1.1,0.9,-10"]
+    code, out, err = run(capsys, "goal", "cart2", "1.6", "1.0", "0", *vias, "--deg", *TOL)
+    assert code == 0, err
+    goal_id = GOAL_ID.match(out).group(1)
+    with env.api() as api:
+        g = api.get_goal(goal_id)
+    assert [v["pose"] for v in g.via] == [[0.6, 1.2], [1.1, 0.9, pytest.approx(math.radians(-10))]]
+    assert all(v["v"] > 0 for v in g.via)  # passed at speed
+    run(capsys, "cancel", goal_id)
+
+
 def test_progress_and_watch_lines_format():
     base = {"id": "a" * 32, "robot": "cart2", "state": "executing"}
     g = Goal.from_json({**base, "progress": {"fraction": 0.5, "distance_left": 1.234, "time_left": 3.21}})
@@ -191,6 +207,9 @@ def test_progress_and_watch_lines_format():
                                                                   "time_left": None}})
     assert progress_line(g, width=4) == "[#---]  25%  0.50 m to go  parking"
     assert progress_line(Goal.from_json({**base, "state": "accepted"}), width=4) == "[----]   0%  accepted"
+    g = Goal.from_json({**base, "trajectory": {"via": [{"pose": [1, 2]}, {"pose": [2, 2]}]},
+                        "progress": {"fraction": 0.5, "distance_left": 1.0, "via_passed": 1}})
+    assert progress_line(g, width=2) == "[#-]  50%  1.00 m to go  via 1/2  executing"
     t = Telemetry.from_json({"t": 1.0, "robot": "cart2", "state": "executing", "pose": [0, 0, 0],
                              "error": [0.01, -0.02, 0.003], "cmd": [0.25, -0.5],
                              "progress": {"fraction": 0.4, "distance_left": 1.0}})

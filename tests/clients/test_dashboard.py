@@ -254,6 +254,61 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
     ctx.close()
 
 
+def test_shift_clicks_add_vias_to_the_next_path_goal(system, browser):
+    """Two shift-clicks on the map, then a dragged goal: the posted body carries the two vias in order
+    (position only), the goal's record says where its reference passes them, and the next goal has none."""
+    ctx = browser()
+    page, problems = _open(ctx, f"{system.url}/#token={system.token}")
+    page.wait_for_selector('#robots tr[data-robot="cart3"]', timeout=15000)
+    page.select_option("#robot-select", "cart3")
+    page.select_option("#mode-select", "path")
+    with system.api() as api:
+        here = api.robot("cart3").pose
+        x, y, _ = clear_goal(api, "cart3", [(1.5, 0.0), (-1.5, 0.0), (0.0, 1.5), (0.0, -1.5)])
+    vias = [(here[0] + (x - here[0]) * f, here[1] + (y - here[1]) * f) for f in (1 / 3, 2 / 3)]
+    box = page.locator("#map").bounding_box()
+
+    def screen(wx: float, wy: float) -> tuple[float, float]:
+        sx, sy = page.evaluate("([x, y]) => window.refcart.toScreen(x, y)", [wx, wy])
+        return box["x"] + sx, box["y"] + sy
+
+    for vx, vy in vias:
+        page.keyboard.down("Shift")
+        page.mouse.click(*screen(vx, vy))
+        page.keyboard.up("Shift")
+    page.wait_for_function("() => window.refcart.vias.length === 2", timeout=5000)
+    assert "2 vias for the next path goal" in page.locator("#message").inner_text()
+    x0, y0 = screen(x, y)
+    with page.expect_request(lambda r: r.method == "POST" and r.url.endswith("/v1/robots/cart3/goals")) as rq:
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        page.mouse.move(x0 + 30, y0, steps=4)  # heading 0
+        page.mouse.move(x0 + 60, y0, steps=4)
+        page.mouse.up()
+    body = rq.value.post_data_json
+    px = 1.0 / page.evaluate("() => window.refcart.view.scale")  # [m] one pixel
+    assert len(body["via"]) == 2, body
+    for got, want in zip(body["via"], vias, strict=True):
+        assert len(got) == 2 and math.dist(got, want) < 2 * px, (got, want)
+    _page_took_cart3_goal(page)
+    assert "through 2 vias" in page.locator("#message").inner_text()
+    page.wait_for_function("() => window.refcart.vias.length === 0", timeout=5000)  # used up
+    with system.api() as api:
+        newest = api.list_goals(robot="cart3", limit=1).items[0]
+        assert [v["pose"] for v in newest.via] == body["via"], newest.trajectory
+        _end_goal(api, newest.id)
+    # positive control of the clearing: a shift-click, then Esc, leaves no via for the next goal
+    page.keyboard.down("Shift")
+    page.mouse.click(*screen(*vias[0]))
+    page.keyboard.up("Shift")
+    page.wait_for_function("() => window.refcart.vias.length === 1", timeout=5000)
+    page.focus("#map")
+    page.keyboard.press("Escape")
+    page.wait_for_function("() => window.refcart.vias.length === 0", timeout=5000)
+    assert problems == []
+    ctx.close()
+
+
 def _pixels(page, points) -> list[list[int]]:
     """RGBA of the map canvas at world points [(x, y)] [m]."""
     return page.evaluate(

@@ -170,6 +170,29 @@ def test_send_goal_refuses_broken_pose_before_sending(pose, field):
     api.close()
 
 
+@pytest.mark.parametrize(
+    ("via", "field"),
+    [("1,2", "via"), ({"pose": [1.0, 2.0]}, "via"), ([(1.0, math.nan)], "via.0.1"), ([(1.0,)], "via.0"),
+     ([(1.0, 2.0, 0.0), {"pose": [1.0, math.inf]}], "via.1.pose.1")],
+)
+def test_send_goal_refuses_broken_vias_before_sending(via, field):
+    with Refcart("http://127.0.0.1:9", token="t") as api, pytest.raises(InvalidRequest) as ei:
+        api.path("cart1", (1.0, 0.0, 0.0), via=via)  # port 9 (discard): nothing must be sent
+    assert ei.value.field == field and ei.value.status is None
+
+
+def test_goal_via_and_progress_via_passed_from_service_json():
+    passes = [{"pose": [1.0, 2.0], "tolerance": [0.05], "heading": 0.3, "t": 2.0, "s": 1.5, "error": 0.0,
+               "heading_error": 0.0, "v": 0.5}]
+    progress = {"fraction": 0.5, "distance_left": 1.0, "time_left": 2.0, "via_passed": 1}
+    g = Goal.from_json({"id": "a" * 32, "robot": "cart1", "state": "executing", "trajectory": {"via": passes},
+                        "progress": progress})
+    assert g.via == passes and g.progress.via_passed == 1
+    g = Goal.from_json({"id": "a" * 32, "robot": "cart1", "state": "executing", "trajectory": {"via": None},
+                        "progress": {"fraction": 0.5}})
+    assert g.via == [] and g.progress.via_passed is None
+
+
 def test_send_goal_refuses_an_unknown_mode():
     with Refcart("http://127.0.0.1:9", token="t") as api, pytest.raises(InvalidRequest) as ei:
         api.send_goal("cart1", (0.0, 0.0, 0.0), "fly")
