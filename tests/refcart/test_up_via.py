@@ -57,7 +57,7 @@ def test_a_goal_through_three_vias_passes_each_moving(tmp_path):
         r = http.post("/v1/robots/cart1/goals", json={"pose": GOAL})
         assert r.status_code == 202, r.text
         plain = http.get(f"/v1/goals/{r.json()['id']}/trajectory", params={"dt": 0.05}).json()
-        assert http.delete(f"/v1/goals/{r.json()['id']}").status_code == 202
+        assert http.delete(f"/v1/goals/{r.json()['id']}").status_code in (200, 202)  # stopped or pending
         for v in VIAS:
             pose, tol, _ = _via(v)
             assert np.hypot(np.array(plain["x"]) - pose[0], np.array(plain["y"]) - pose[1]).min() > 2 * tol
