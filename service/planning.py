@@ -191,6 +191,7 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
     from planner.around import plan_around
     from planner.errors import PlannerError
     from planner.paths.cost import reverse_length
+    from planner.via import parse_vias, with_headings
     from traffic.keepouts import Keepout
 
     def plan_on(world: Any, time_budget: float) -> Any:
@@ -213,7 +214,9 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
     try:
         # the other carts' keepouts: on the smallest window around the start and goal that holds a path
         keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
-        vias = [tuple(v["pose"]) for v in req.via]
+        # the vias' poses, a position-only one's heading filled in as the planner fills it (the circles
+        # keep a footprint at each free)
+        vias = [(v.x, v.y, v.theta) for v in with_headings(req.start, parse_vias(list(req.via)), req.goal)]
         local = plan_around(plan_on, _load_map(req.map_ref), keep, req.start, req.goal, req.time_budget,
                             via=vias)
         ref = local.reference

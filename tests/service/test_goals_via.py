@@ -9,6 +9,7 @@ record says where (``trajectory.via``); the progress counts the vias passed.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -133,3 +134,19 @@ def test_progress_counts_the_vias_the_reference_has_passed():
     assert with_via_passed({"distance_left": 2.5}, summary)["via_passed"] == 2
     assert with_via_passed({"distance_left": 0.0}, summary)["via_passed"] == 3
     assert "via_passed" not in with_via_passed({"distance_left": 1.0}, {"length": 10.0, "via": None})
+
+
+def test_a_position_only_via_is_kept_through_a_replan_around_a_standing_cart(tmp_path):
+    """b1 stands on the straight way to the goal: the plan is replanned around it (its keepout on a local
+    map that keeps every via's footprint free, a position-only one at its bisector heading)."""
+    with in_process(tmp_path) as svc:
+        svc.transport.announce("b1", Pose(t=time.time(), x=START[0] + 3.0, y=START[1], theta=0.0))
+        via = [[START[0] + 1.5, START[1]]]
+        r = svc.client.post("/v1/robots/b2/goals", json={"pose": GOAL, "via": via}, headers=AUTH)
+        assert r.status_code == 202, r.text
+        tr = r.json()["trajectory"]
+        assert [v["pose"] for v in tr["via"]] == via
+        doc = svc.client.get(f"/v1/goals/{r.json()['id']}/trajectory", params={"dt": 0.05},
+                             headers=AUTH).json()
+        # positive control of the replan: the path keeps clear of b1 (two footprints, 0.5 m)
+        assert np.hypot(np.array(doc["x"]) - (START[0] + 3.0), np.array(doc["y"]) - START[1]).min() > 0.5
