@@ -397,7 +397,7 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
         ref = ReferenceTrajectory(start, goal, exact, profiles, limits, rho)
         if max_duration is not None:
             check_duration(float(ref.duration), max_duration, exact)
-    via_info = [{**v.to_dict(), **p} for v, p in zip(vias, passes(ref, vias, limits.v_max), strict=True)]
+    via_info = [{**v.to_dict(), **p} for v, p in zip(vias, passes(ref, vias), strict=True)]
     if isinstance(getattr(ref, "info", None), dict):
         ref.info["via"] = via_info
     else:

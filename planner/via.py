@@ -58,9 +58,6 @@ HALF_SHARE = 0.4
 MIN_HALF = 0.02
 #: Sample period [s] of the search for a via's pass along a reference (refined to the nearest point).
 PASS_DT = 0.01
-#: Least speed [m/s] a reference may have at a via, as a share of v_max: below it, it rests there (a via is
-#: never a rest by construction; it may be slow where a leg's cusp follows it closely).
-MOVING_SHARE = 1e-3
 
 
 @dataclass(frozen=True)
@@ -199,7 +196,7 @@ def straight_through(via: Via, half: float) -> tuple[tuple[float, float, float],
     return approach, depart, Segment(0.0, 1, 2.0 * half)
 
 
-def passes(ref: Any, vias: Sequence[Via], v_max: float) -> list[dict[str, float]]:
+def passes(ref: Any, vias: Sequence[Via]) -> list[dict[str, float]]:
     """Where the timed reference ``ref`` passes each via, in order.
 
     For each via, the first pass within its distance tolerance after the previous via's, at its nearest
@@ -209,8 +206,11 @@ def passes(ref: Any, vias: Sequence[Via], v_max: float) -> list[dict[str, float]
     Raises
     ------
     NoPathFound
-        A via the reference misses (distance or heading beyond its tolerance) or passes at rest (field
-        ``via.<k>``): not expected for a plan made through the vias, checked as every bound is.
+        A via the reference misses (distance or heading beyond its tolerance; field ``via.<k>``): not
+        expected for a plan made through the vias, checked as every bound is.
+
+    A via is never a rest of the reference (it lies inside a straight); its ``v`` is small only where a
+    leg's cusp follows it closely (vias closer to their neighbours than the legs can turn in).
     """
     duration = float(ref.duration)
     t = np.linspace(0.0, duration, max(2, int(math.ceil(duration / PASS_DT)) + 1))
@@ -233,8 +233,6 @@ def passes(ref: Any, vias: Sequence[Via], v_max: float) -> list[dict[str, float]
         if via.tol_theta is not None and head > via.tol_theta:
             raise NoPathFound(f"the reference passes via {k} {math.degrees(head):.1f} deg off its heading",
                               field=f"via.{k}")
-        if abs(float(v[i])) < MOVING_SHARE * v_max:
-            raise NoPathFound(f"the reference stops at via {k}", field=f"via.{k}")
         out.append({"t": float(t[i]), "s": float(s[i]), "error": float(d[j]), "heading_error": head,
                     "v": float(v[i])})
         i0 = i

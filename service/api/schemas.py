@@ -427,7 +427,8 @@ class ViaPass(BaseModel):
     s: float = Field(..., description="[m] arc length of the pass from the reference's start")
     error: float = Field(..., description="[m] the reference's distance to the via there")
     heading_error: float = Field(..., description="[rad] the reference's heading error there")
-    v: float = Field(..., description="[m/s] the reference's speed there (never 0: no stop at a via)")
+    v: float = Field(..., description="[m/s] the reference's speed there (a via is never a rest; the speed "
+                   "is low only where a cusp follows it closely)")
 
 
 class TrajectorySummary(BaseModel):

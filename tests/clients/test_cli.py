@@ -188,14 +188,14 @@ def test_goal_planning_options_reach_the_service(env, capsys):
 
 
 def test_goal_through_vias_reaches_the_service(env, capsys):
-    vias = ["--via", "0.6,1.2", "--via", "1.1,0.9,-10"]
-    code, out, err = run(capsys, "goal", "cart2", "1.6", "1.0", "0", *vias, "--deg", *TOL)
+    vias = ["--via", "0.5,1.15", "--via", "1.0,1.0,-10"]
+    code, out, err = run(capsys, "goal", "cart2", "1.3", "1.0", "0", *vias, "--deg", *TOL)
     assert code == 0, err
     goal_id = GOAL_ID.match(out).group(1)
     with env.api() as api:
         g = api.get_goal(goal_id)
-    assert [v["pose"] for v in g.via] == [[0.6, 1.2], [1.1, 0.9, pytest.approx(math.radians(-10))]]
-    assert all(v["v"] > 0 for v in g.via)  # passed at speed
+    assert [v["pose"] for v in g.via] == [[0.5, 1.15], [1.0, 1.0, pytest.approx(math.radians(-10))]]
+    assert all(v["error"] <= v["tolerance"][0] for v in g.via)  # the reference passes each
     run(capsys, "cancel", goal_id)
 
 

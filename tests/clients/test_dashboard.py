@@ -264,7 +264,7 @@ def test_shift_clicks_add_vias_to_the_next_path_goal(system, browser):
     page.select_option("#mode-select", "path")
     with system.api() as api:
         here = api.robot("cart3").pose
-        x, y, _ = clear_goal(api, "cart3", [(1.5, 0.0), (-1.5, 0.0), (0.0, 1.5), (0.0, -1.5)])
+        x, y, _ = clear_goal(api, "cart3", [(-1.2, 0.0), (0.0, 1.2), (-1.2, 0.6), (0.0, -1.2)])
     vias = [(here[0] + (x - here[0]) * f, here[1] + (y - here[1]) * f) for f in (1 / 3, 2 / 3)]
     box = page.locator("#map").bounding_box()
 
@@ -297,6 +297,9 @@ def test_shift_clicks_add_vias_to_the_next_path_goal(system, browser):
         newest = api.list_goals(robot="cart3", limit=1).items[0]
         assert [v["pose"] for v in newest.via] == body["via"], newest.trajectory
         _end_goal(api, newest.id)
+        # cart3 back where it stood (the next tests plan around it there)
+        back = api.send_goal("cart3", here, GoalMode.PATH)
+        assert api.wait(back.id, timeout=90.0).state == GoalState.SUCCEEDED
     # positive control of the clearing: a shift-click, then Esc, leaves no via for the next goal
     page.keyboard.down("Shift")
     page.mouse.click(*screen(*vias[0]))
