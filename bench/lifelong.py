@@ -28,16 +28,18 @@ Per row:
 - yields: goals in the log the service gave idle carts to make way (``yield_for`` set, reason ``YIELD``);
 - deadlocks detected and resolved: counters of ``GET /v1/traffic`` whose name holds ``deadlock``, or
   ``null`` when the service has none (then say so); the longest any goal stayed unfinished (from its
-  POST to its end, or to the end of the drain);
+  POST to its end, or to the end of the drain), and the longest *overtime*: that time less the goal's own
+  motion, its reference's duration without the holds and slower runs written into it (``duration -
+  delay``): what it spent waiting, held or parking beyond its path (a long trip at 0.5 m/s is not stuck);
 - least footprint clearance (centre distance minus twice :data:`RADIUS`) and collisions (contiguous
   episodes of two footprints overlapping), on the recorded poses;
 - CPU of the service (its planning workers included), the tracker and the sims [% of one core], from
   ``/proc`` over the T minutes.
 
-The invariants of a row: no collision, every goal ended at the end of the drain, none unfinished longer
-than :data:`STUCK` s, at least :data:`SUCCESS_SHARE` of the goals succeeded, no deadlock left unresolved
-(when counted).  The largest N of the ``traffic`` rows whose invariants hold and whose decision p99 is at
-most :data:`DECISION_P99` is reported.
+The invariants of a row: no collision, every goal ended at the end of the drain, none with an overtime
+longer than :data:`STUCK` s, at least :data:`SUCCESS_SHARE` of the goals succeeded, no deadlock left
+unresolved (when counted).  The largest N of the ``traffic`` rows whose invariants hold and whose
+decision p99 is at most :data:`DECISION_P99` is reported.
 
 Usage: ``.venv/bin/python -m bench.lifelong [--carts 10,25,50,100] [--minutes 10] [--seed 1]
 [--modes traffic,none,one] [--out bench/out/lifelong.json]``.  Exit status 0 when every ``traffic`` row
@@ -81,7 +83,7 @@ POLL = 0.5  # [s] the poster looks for ended goals this often
 POST_WORKERS = 4  # [-] POSTs in flight at once (an operator's dispatcher sends them concurrently)
 ONLINE_TIMEOUT = 120.0  # [s] every cart online with a pose (REST) and recorded over Zenoh
 DRAIN = 150.0  # [s] after the posting stops, for every goal to end
-STUCK = 120.0  # [s] a goal unfinished longer than this breaks an invariant
+STUCK = 120.0  # [s] a goal whose overtime (unfinished less its own motion) is longer breaks an invariant
 SUCCESS_SHARE = 0.95  # [-] of the goals posted must succeed
 DECISION_P99 = 1.0  # [s] the decision latency bound of the largest N
 GRID = 0.02  # [s] the recorded tracks are compared on this grid
@@ -326,6 +328,16 @@ def decision_latencies(posts: dict[str, dict], statuses: list[Any],
     return out, never
 
 
+def own_motion(goal: dict) -> float:
+    """[s] a goal's own motion: its reference's duration less the holds and slower runs the schedule
+    wrote into it (``trajectory.duration - trajectory.delay``); 0 for a goal with no finite reference."""
+    tr = goal.get("trajectory") or {}
+    duration = tr.get("duration")
+    if not isinstance(duration, int | float) or not math.isfinite(duration):
+        return 0.0
+    return max(0.0, float(duration) - float(tr.get("delay") or 0.0))
+
+
 def evaluate(n: int, minutes: float, mode: str, posts: dict[str, dict], goals: list[dict],
              statuses: list[Any], tracks: dict[str, np.ndarray], cmds: dict[str, np.ndarray],
              t_start: float, t_stop: float, t_end: float) -> dict[str, Any]:
@@ -342,6 +354,7 @@ def evaluate(n: int, minutes: float, mode: str, posts: dict[str, dict], goals: l
                  + ((g.get("trajectory") or {}).get("delay") or 0.0) for g in ended)
     unfinished = [(g["finished_at"] if g["finished_at"] is not None else t_end) - posts[g["id"]]["t_post"]
                   for g in mine]
+    overtime = [u - own_motion(g) for u, g in zip(unfinished, mine, strict=True)]
     lat, never = decision_latencies(posts, statuses, cmds)
     answer = [p["t_answer"] - p["t_post"] for p in posts.values()]
     plan_time = [g["trajectory"]["plan_time"] for g in mine if g.get("trajectory")]
@@ -373,6 +386,7 @@ def evaluate(n: int, minutes: float, mode: str, posts: dict[str, dict], goals: l
         "waiting_share": round(waited / goal_time, 4) if goal_time > 0 else None,
         "yields": sum(1 for g in goals if g.get("yield_for") or g.get("reason") == "YIELD"),
         "longest_unfinished_s": round(max(unfinished), 1) if unfinished else None,
+        "longest_overtime_s": round(max(overtime), 1) if overtime else None,
         "active_after_drain": active_left,
         "least_clearance_m": round(least - 2 * RADIUS, 4) if math.isfinite(least) else None,
         "least_pair": pair, "least_at_s": round(when, 2) if math.isfinite(when) else None,
@@ -391,7 +405,7 @@ def invariants(row: dict[str, Any]) -> dict[str, bool]:
     return {
         "no_collision": row["collisions"] == 0,
         "every_goal_ended": row["active_after_drain"] == 0,
-        "none_stuck": row["longest_unfinished_s"] is not None and row["longest_unfinished_s"] <= STUCK,
+        "none_stuck": row["longest_overtime_s"] is not None and row["longest_overtime_s"] <= STUCK,
         "succeeded_share": row["succeeded_share"] >= SUCCESS_SHARE,
         "no_unresolved_deadlock": not any(unresolved),
     }
@@ -507,8 +521,9 @@ def markdown(d: dict, load: str = "") -> list[str]:
         "included); waiting share is the goals' time in `waiting` plus the holds written into their "
         "references, over their time from POST to end; clearance and collisions are on the poses recorded "
         f"over Zenoh (footprints of radius {RADIUS:g} m). *deadlocks* is n/a when `GET /v1/traffic` has no "
-        "deadlock counter. Invariants: no collision, every goal ended, none unfinished longer than "
-        f"{STUCK:g} s, at least {100 * SUCCESS_SHARE:g} % succeeded (and no unresolved deadlock when "
+        "deadlock counter. Invariants: no collision, every goal ended, none unfinished longer than its own "
+        f"motion (its reference's duration less the holds written into it) plus {STUCK:g} s, at least "
+        f"{100 * SUCCESS_SHARE:g} % succeeded (and no unresolved deadlock when "
         "counted). *none*: no coordination (`REFCART_TRAFFIC=false`), which collides; *one at a time*: "
         "one goal in flight fleet-wide.",
         "",

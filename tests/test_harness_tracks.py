@@ -51,3 +51,10 @@ def test_decision_latency_is_post_to_the_first_command_of_the_goals_tick():
             "cart2": np.array([[100.5, 100.51]])}
     lat, never = lifelong.decision_latencies(posts, statuses, cmds)
     assert lat == [pytest.approx(0.32)] and never == 1  # g2 was never reported by a tracker
+
+
+def test_a_goals_own_motion_is_its_reference_less_the_holds_written_into_it():
+    assert lifelong.own_motion({"trajectory": {"duration": 100.0, "delay": 30.0}}) == 70.0
+    assert lifelong.own_motion({"trajectory": {"duration": 12.5, "delay": None}}) == 12.5
+    assert lifelong.own_motion({"trajectory": {"kind": "park", "duration": None}}) == 0.0  # periodic
+    assert lifelong.own_motion({"trajectory": None}) == 0.0
