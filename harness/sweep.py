@@ -25,12 +25,15 @@ ENDS = ("succeeded", "failed", "canceled")
 
 
 def drive(mode: str, start, goal, rng: np.random.Generator, delay: float = 0.0, noisy: bool = True,
-          seconds: float = 60.0, t0: float = T0, law: dict | None = None) -> tuple[np.ndarray, str | None]:
+          seconds: float = 60.0, t0: float = T0, law: dict | None = None, trajectory: dict | None = None,
+          park: dict | None = None, tolerance=None) -> tuple[np.ndarray, str | None]:
     """Drive a cart at rest at ``start`` (x [m], y [m], theta [rad]) to ``goal`` with a ``mode`` goal.
 
-    ``delay`` [s]: the reference's t0 lies that long before the first tick.  Returns the true positions
-    (n, 2) [m] and the goal's end state (None when it did not end within ``seconds`` [s]); the run stops
-    once the goal ended and the cart stands.
+    ``delay`` [s]: the reference's t0 lies that long before the first tick.  ``trajectory`` (a path goal's
+    planned reference JSON), ``park`` and ``tolerance`` [m, rad] go into the goal's reference message as
+    given.  Returns the true positions (1 + 2 k, 2) [m] (the start, then each tick's mid-tick and tick: the
+    tick ``k`` at ``t0 + k / rate``) and the goal's end state (None when it did not end within ``seconds``
+    [s]); the run stops once the goal ended and the cart stands.
     """
     from tracker.core import TrackerCore
     from tracker.params import TrackerParams
@@ -41,7 +44,9 @@ def drive(mode: str, start, goal, rng: np.random.Generator, delay: float = 0.0, 
             core.slot(f"other{j}")
         core.ticks = int(rng.integers(0, 25))  # the phase of the staggered parking updates
     dt = 1.0 / core.p.rate
-    core.submit("c", Reference(goal_id="g", robot="c", mode=mode, t0=t0 - delay, goal=tuple(goal), law=law))
+    extra = {"tolerance": tuple(tolerance)} if tolerance is not None else {}
+    core.submit("c", Reference(goal_id="g", robot="c", mode=mode, t0=t0 - delay, goal=tuple(goal), law=law,
+                               trajectory=trajectory, park=park, **extra))
     s = [float(start[0]), float(start[1]), float(start[2]), 0.0, 0.0]
     late = noisy and bool(rng.integers(0, 2))  # poses published one tick late
     prev = list(s)

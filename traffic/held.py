@@ -39,7 +39,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from traffic.geometry import point_segment_distance, stray_bound
-from traffic.reservations import Grid, Reservation, ReservationKind, Track, region_reservation, stop_distance
+from traffic.reservations import (
+    Grid,
+    Reservation,
+    ReservationKind,
+    Track,
+    region_reservation,
+    stop_distance,
+    swing_tail,
+)
 
 #: [s] base-time slack on both sides of the re-timed window (the tracker projects a fresher pose).
 RETIME_SLACK = 0.3
@@ -191,8 +199,7 @@ def resumed_motion(
             if i1 > i0:
                 d = point_segment_distance(dense[i0:i1], segs[k, j, 0], segs[k, j, 1])
                 sag[j] = max(sag[j], float(d.max()))
-    goal = cut_xy[-1, -1]
-    tail = np.array([goal, goal])
+    tail = swing_tail(cut_xy[-1, -1], float(np.asarray(ref.sample(np.array([dur])).theta, dtype=float)[-1]))
     tracks = tuple(
         Track(k_r, segs[:, j], base + sag[j] + stray, hull, tail, max(hull_radius, base))
         for j in range(WINDOW_SUBS)

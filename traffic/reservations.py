@@ -30,6 +30,7 @@ import numpy as np
 
 from planner.errors import InvalidInput
 from traffic.geometry import capsule_gap, capsule_polygon, chunk_discs, stray_bound
+from wire.payloads import PATH_PARK
 
 #: Default time slice of the schedule [s].
 DEFAULT_SLICE = 0.1
@@ -37,6 +38,9 @@ DEFAULT_SLICE = 0.1
 TRACKING_MARGIN = 0.10
 #: Default footprint circumradius about the mid-axle point M [m] (planner.maps.footprint.DEFAULT_RADIUS).
 DEFAULT_FOOTPRINT_RADIUS = 0.25
+#: [m] half length of a path's tail along its final heading: the swing of the parking a path goal ends with
+#: when its cart ends outside tolerance (the service sends it, ``wire.payloads.PATH_PARK``)
+FINAL_SWING = float(PATH_PARK["amplitude"])
 #: Most points per motion written in the JSON (the sampled footprints are decimated to it).
 MAX_JSON_POINTS = 400
 
@@ -367,12 +371,22 @@ def region_reservation(
     )
 
 
+def swing_tail(end, heading: float, swing: float = FINAL_SWING) -> np.ndarray:
+    """The tail segment (2, 2) [m] of a path ending at ``end`` (x, y) [m] with ``heading`` [rad]: ``end`` +-
+    ``swing`` [m] along the heading, where the parking that may follow the path swings the reference cart
+    (:data:`FINAL_SWING`)."""
+    u = np.array([math.cos(float(heading)), math.sin(float(heading))]) * float(swing)
+    e = np.asarray(end, dtype=float)[:2]
+    return _seg(e - u, e + u)
+
+
 def reference_track(ref, t0: float, grid: Grid, base_radius: float) -> Track:
     """The track of a finite reference whose t = 0 is the absolute time ``t0`` [s].
 
     The reference is sampled at every grid time of [t0, t0 + duration] (clipped to it, so the first and
     last slices hold the start and final positions around the motion) and each slice's capsule has
-    radius ``base_radius + stray_bound(dt, limits)``.  Head: the start footprint; tail: the final one.
+    radius ``base_radius + stray_bound(dt, limits)``.  Head: the start footprint; tail: the final one,
+    along the swing of a final parking (:func:`swing_tail`).
     """
     duration = float(ref.duration)
     k0 = grid.index(t0)
@@ -384,7 +398,8 @@ def reference_track(ref, t0: float, grid: Grid, base_radius: float) -> Track:
     segs = np.stack([pts[:-1], pts[1:]], axis=1)
     lim = ref.limits
     radius = base_radius + stray_bound(grid.dt, lim.v_max, lim.a_max, lim.omega_max)
-    return Track(k0, segs, radius, _seg(pts[0]), _seg(pts[-1]), base_radius)
+    tail = swing_tail(pts[-1], float(np.asarray(s.theta, dtype=float)[-1]))
+    return Track(k0, segs, radius, _seg(pts[0]), tail, base_radius)
 
 
 def motion_reservation(

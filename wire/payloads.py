@@ -30,6 +30,7 @@ from wire.states import HOLD_REASONS, GoalState, Mode, Reason
 __all__ = [
     "DEFAULT_TOLERANCE",
     "DEFAULT_PARK",
+    "PATH_PARK",
     "MAX_REV",
     "Pose",
     "Cmd",
@@ -46,6 +47,11 @@ DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
 #: parking reference defaults: amplitude [m]; period [s] (None: the shortest the planner limits allow);
 #: shrink: lower the amplitude as the tracking error falls
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
+#: the parking the service gives a path goal, should its cart end the path outside its tolerance: a swing
+#: of at most ``amplitude`` [m] along the goal heading, which the path's reservation holds after its end
+#: (traffic.reservations.swing_tail).  A park goal's: smaller swings park slower (from 5 cm off the goal,
+#: 13 s at 0.3 m against up to 27 s at 0.1 m and 47 s at 0.05 m; tests/tracker/test_region_sweep.py).
+PATH_PARK = dict(DEFAULT_PARK)
 #: [-] largest reference revision (``Reference.rev``)
 MAX_REV = 2**31 - 1
 

@@ -12,7 +12,8 @@ from typing import Any
 
 from service import errors
 from service.goals.checks import CheckedGoal
-from wire.payloads import Reference
+from wire.payloads import PATH_PARK, Reference
+from wire.states import Mode
 
 #: A reference starts at most this long before now, and at most this long after it (the trackers'
 #: defaults ``ref_past_max`` and ``ref_future_max``, which refuse what lies further) [s].
@@ -45,7 +46,7 @@ def reference_payload(goal: CheckedGoal, goal_id: str, t0: float, trajectory: di
         tolerance=goal.tolerance,
         law=goal.law.spec,
         trajectory=trajectory,
-        park=None,
+        park=dict(PATH_PARK) if goal.mode == Mode.PATH else None,  # the final swing its reservation holds
         d=goal.law.d,
         rev=rev,
     ).encode()

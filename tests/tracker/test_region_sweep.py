@@ -93,3 +93,37 @@ def test_random_point_goals_stay_inside_their_regions():
         old.append(excursion(pts, old_point_tracks(start, goal, 0.0)))  # admission's d for a default law
     assert sum(o > 0.05 for o in old) >= 3, old  # positive control
     assert max(new) <= 0.0, (max(new), new)
+
+
+def test_a_path_ending_outside_tolerance_parks_inside_the_paths_tail():
+    """A path goal whose cart ends its path off the goal (up to 5 cm along and across it, 0.1 rad) parks with
+    the swing of ``PATH_PARK`` the service sends: every footprint lies inside the path track's tail (the
+    end +- the swing along the goal heading, radius footprint + margin), and it parks.  The path is a short
+    straight into the goal whose reference has ended when the tracker gets it, the cart placed off the goal:
+    its parking starts at once.  Positive control: the tail as it was (the end's footprint alone, the swing
+    left to the margin) misses footprints."""
+    from planner.api import plan
+    from planner.reference.codec import to_json
+    from traffic.reservations import FINAL_SWING, Grid, reference_track
+    from wire.payloads import PATH_PARK
+
+    rng = np.random.default_rng(7)
+    worst, worst_old, took = -math.inf, -math.inf, []
+    for _ in range(8):
+        goal = (*rng.uniform(-2.0, 2.0, 2), rng.uniform(-math.pi, math.pi))
+        c, s = math.cos(goal[2]), math.sin(goal[2])
+        ref = plan((goal[0] - 0.3 * c, goal[1] - 0.3 * s, goal[2]), goal)  # 0.3 m straight into the goal
+        track = reference_track(ref, T0, Grid(SETTINGS.dt), BASE)
+        assert math.dist(*track.tail) == pytest.approx(2 * FINAL_SWING)
+        along, across, dth = rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng.uniform(-0.1, 0.1)
+        cart = (goal[0] + along * c - across * s, goal[1] + along * s + across * c, goal[2] + dth)
+        pts, end = drive("path", cart, goal, np.random.default_rng(int(rng.integers(1 << 30))), seconds=60.0,
+                         trajectory=to_json(ref), park=dict(PATH_PARK), delay=float(ref.duration) + 0.2)
+        assert end == "succeeded"
+        took.append(pts.shape[0] / 100.0)  # [s] two points a tick at 50 Hz
+        worst = max(worst, excursion(pts, (Track.static(track.tail, track.tail_radius),)))
+        worst_old = max(worst_old, excursion(pts, (Track.static(track.tail.mean(axis=0)[None].repeat(2, 0),
+                                                                track.tail_radius),)))
+    assert worst <= 0.0, (worst, took)
+    assert worst_old > 0.05, worst_old  # positive control: the swing leaves the end's footprint
+    assert max(took) < 30.0, took  # [s] and it parks
