@@ -377,26 +377,8 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
     merged = [merge_segments(c) for c in chunks]
     segments = [seg for c in merged for seg in c]
     breaks = list(np.cumsum([len(c) for c in merged])[:-1])
-    path_time = time.perf_counter() - t_begin
-    info = {"path_time": path_time, "legs": infos, "planner": planner, **model.to_dict()}
-    if max_duration is not None:
-        check_duration(duration_lower_bound(segments, limits), max_duration, segments, estimated=True)
-    ref = None
-    if mode is Timing.CC:
-        try:
-            ref = cc_reference(start, goal, segments, limits, rho, world, info=info,
-                               max_duration=max_duration, breaks=breaks)
-        except (TimingError, ValueError):
-            ref = None  # not expected (every CC reference is verified): the exact timing is the safe one
-    if ref is None:
-        exact = merge_segments(segments)
-        try:
-            profiles = [time_segment(seg, limits) for seg in exact]
-        except TimingError as exc:
-            raise NoPathFound(f"timing failed: {exc}") from exc
-        ref = ReferenceTrajectory(start, goal, exact, profiles, limits, rho)
-        if max_duration is not None:
-            check_duration(float(ref.duration), max_duration, exact)
+    info = {"path_time": time.perf_counter() - t_begin, "legs": infos}
+    ref = _timed(start, goal, segments, info, limits, rho, world, mode, planner, model, max_duration, breaks)
     via_info = [{**v.to_dict(), **p} for v, p in zip(vias, passes(ref, vias), strict=True)]
     if isinstance(getattr(ref, "info", None), dict):
         ref.info["via"] = via_info
@@ -406,8 +388,10 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
 
 
 def _timed(start, goal, segments: list[Segment], info: dict, limits: Limits, rho: float, world: Map | None,
-           mode: Timing, planner: str, model: CostModel, max_duration: float | None):
-    """The timed reference along ``segments`` (curvature-continuous or exact, as ``mode`` says).
+           mode: Timing, planner: str, model: CostModel, max_duration: float | None,
+           breaks: Sequence[int] = ()):
+    """The timed reference along ``segments`` (curvature-continuous or exact, as ``mode`` says); the
+    smoothing is cut at ``breaks`` (a through-pose path's vias, :func:`_plan_through`).
 
     Raises
     ------
@@ -419,15 +403,16 @@ def _timed(start, goal, segments: list[Segment], info: dict, limits: Limits, rho
         info = {**info, "planner": planner, **model.to_dict()}
         try:
             return cc_reference(start, goal, segments, limits, rho, world, info=info,
-                                max_duration=max_duration)
+                                max_duration=max_duration, breaks=breaks)
         except (TimingError, ValueError):
             pass  # not expected (every CC reference is verified): the exact timing below is the safe one
+    exact = merge_segments(segments)  # (a via's straight is one segment, not a rest at its middle)
     try:
-        profiles = [time_segment(seg, limits) for seg in segments]
+        profiles = [time_segment(seg, limits) for seg in exact]
     except TimingError as exc:
         raise NoPathFound(f"timing failed: {exc}") from exc
-    ref = ReferenceTrajectory(start, goal, segments, profiles, limits, rho)
+    ref = ReferenceTrajectory(start, goal, exact, profiles, limits, rho)
     if max_duration is not None:
-        check_duration(float(ref.duration), max_duration, segments)
+        check_duration(float(ref.duration), max_duration, exact)
     return ref
 

@@ -79,6 +79,15 @@ def _end_goal(api, goal_id: str) -> None:
         assert GoalState(api.get_goal(goal_id).state).terminal, api.get_goal(goal_id)
 
 
+def _drag(page, x0: float, y0: float, dx: float, dy: float) -> None:
+    """Press at (x0, y0) [px] on the page, drag by (dx, dy) [px] in two moves, release: a dragged goal."""
+    page.mouse.move(x0, y0)
+    page.mouse.down()
+    page.mouse.move(x0 + 0.5 * dx, y0 + 0.5 * dy, steps=4)
+    page.mouse.move(x0 + dx, y0 + dy, steps=4)
+    page.mouse.up()
+
+
 def _page_took_cart3_goal(page) -> None:
     """The page says what became of the goal it posted for cart3: accepted, or waiting for traffic."""
     page.wait_for_function(
@@ -152,11 +161,7 @@ def test_dashboard_live_map_drag_goal_and_screenshot(system, browser):
     box = page.locator("#map").bounding_box()
     sx, sy = page.evaluate("() => window.refcart.toScreen(1.0, 1.5)")
     x0, y0 = box["x"] + sx, box["y"] + sy
-    page.mouse.move(x0, y0)
-    page.mouse.down()
-    page.mouse.move(x0 + 30, y0 - 30, steps=4)
-    page.mouse.move(x0 + 60, y0 - 60, steps=4)
-    page.mouse.up()
+    _drag(page, x0, y0, 60.0, -60.0)
     # the page says what became of the goal: accepted, or waiting for traffic (then scheduled shortly)
     _page_took_cart3_goal(page)
     with system.api() as api:
@@ -237,11 +242,7 @@ def test_goal_form_sends_reversing_and_timing_with_path_goals(system, browser):
     sx, sy = page.evaluate("([x, y]) => window.refcart.toScreen(x, y)", [x, y])
     x0, y0 = box["x"] + sx, box["y"] + sy
     with page.expect_request(lambda r: r.method == "POST" and r.url.endswith("/v1/robots/cart3/goals")) as rq:
-        page.mouse.move(x0, y0)
-        page.mouse.down()
-        page.mouse.move(x0 + 30, y0, steps=4)  # heading 0
-        page.mouse.move(x0 + 60, y0, steps=4)
-        page.mouse.up()
+        _drag(page, x0, y0, 60.0, 0.0)  # heading 0
     body = rq.value.post_data_json
     assert (body["mode"], body["reversing"], body["timing"]) == ("path", "allowed", "rs_exact"), body
     _page_took_cart3_goal(page)
@@ -280,11 +281,7 @@ def test_shift_clicks_add_vias_to_the_next_path_goal(system, browser):
     assert "2 vias for the next path goal" in page.locator("#message").inner_text()
     x0, y0 = screen(x, y)
     with page.expect_request(lambda r: r.method == "POST" and r.url.endswith("/v1/robots/cart3/goals")) as rq:
-        page.mouse.move(x0, y0)
-        page.mouse.down()
-        page.mouse.move(x0 + 30, y0, steps=4)  # heading 0
-        page.mouse.move(x0 + 60, y0, steps=4)
-        page.mouse.up()
+        _drag(page, x0, y0, 60.0, 0.0)  # heading 0
     body = rq.value.post_data_json
     px = 1.0 / page.evaluate("() => window.refcart.view.scale")  # [m] one pixel
     assert len(body["via"]) == 2, body
