@@ -19,10 +19,17 @@ import math
 import numpy as np
 
 from control.kinematics import wrap_angle
+from control.loop import DEFAULT_LOOP
 from planner.errors import InvalidInput
 from planner.limits import Limits
 from planner.reference.sampling import DEFAULT_DT, RefSample, as_sample, sample_times, samples_dict
 
+#: The parking reference's limits: half the loop's |v| and |v_dot| bounds (control.loop.DEFAULT_LOOP: 1 m/s,
+#: 1.5 m/s^2) for the reference cart, the other half left to the feedback of law (28); jerk: a_max per
+#: 0.5 s.  Its period is the shortest they allow (:meth:`ParkingReference.within_limits`): from the eight
+#: offsets of bench/accuracy.py it parks in 9.4 s median, 11.7 s p90 (at the planner's default limits,
+#: 0.5 m/s^2: 13.5 s, 16.1 s).
+PARK_LIMITS = Limits(v_max=0.5 * DEFAULT_LOOP.v_max, a_max=0.5 * DEFAULT_LOOP.a_max, j_max=DEFAULT_LOOP.a_max)
 #: [-] values of u in [0, 1] on which the bounds of a transition are met (ParkingReference.transition_time)
 TRANSITION_SAMPLES = 201
 #: [-] a transition lasts this much longer than its samples ask (its extremes may fall between them)
@@ -71,7 +78,7 @@ class ParkingReference:
     period : float [s] of one oscillation, > 0
     shrink : bool
         Whether :meth:`update` lowers the amplitude as the tracking error falls.
-    limits : Limits, default ``Limits()``; the oscillation must fit within STEADY_FRACTION of them
+    limits : Limits, default :data:`PARK_LIMITS`; the oscillation must fit within STEADY_FRACTION of them
     shrink_gain : float [-] target amplitude = shrink_gain * error
     min_amplitude : float [m] floor of the shrunk amplitude (the reference keeps moving)
     """
@@ -108,7 +115,7 @@ class ParkingReference:
         self.amplitude = float(amplitude)  # [m]
         self.period = float(period)  # [s]
         self.shrink = bool(shrink)
-        self.limits = limits or Limits()
+        self.limits = limits or PARK_LIMITS
         self.shrink_gain = float(shrink_gain)
         self.min_amplitude = 0.1 * self.amplitude if min_amplitude is None else float(min_amplitude)
         if not (0.0 < self.min_amplitude <= self.amplitude):
@@ -133,8 +140,9 @@ class ParkingReference:
     def within_limits(
         cls, goal, limits: Limits | None = None, amplitude: float = 0.3, **kw
     ) -> ParkingReference:
-        """A parking reference of the given amplitude with the shortest period the limits allow."""
-        limits = limits or Limits()
+        """A parking reference of the given amplitude with the shortest period the limits allow (default
+        :data:`PARK_LIMITS`)."""
+        limits = limits or PARK_LIMITS
         w = min(
             STEADY_FRACTION * limits.v_max / amplitude, math.sqrt(STEADY_FRACTION * limits.a_max / amplitude)
         )
