@@ -429,9 +429,11 @@ class TrackerCore:
                 else:
                     self._start_parking(i, now, events, f"end of path: error {errs}")
             elif done[j]:
-                self._finish(i, now, events, GoalState.SUCCEEDED, None, f"within tolerance ({errs})")
+                # a smooth stop: the speed the success allows (|v| <= sqrt(a_max tol), the checker) takes a
+                # tick or two at a_max and less than half the tolerance; at once it could exceed a_max
+                self._finish(i, now, events, GoalState.SUCCEEDED, None, f"within tolerance ({errs})",
+                             smooth=True)
                 v_new[i] = w_new[i] = 0.0
-                s.cmd_v[i] = s.cmd_w[i] = 0.0  # stop at once (not rate-limited): goal reached
             else:
                 self._finish(i, now, events, GoalState.FAILED, Reason.NO_PROGRESS.value,
                              f"goal error {g[j]:.3f} m did not improve by {p.progress_eps:g} m "

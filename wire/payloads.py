@@ -49,9 +49,10 @@ DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
 #: the parking the service gives a path goal, should its cart end the path outside its tolerance: a swing
 #: of at most ``amplitude`` [m] along the goal heading, which the path's reservation holds after its end
-#: (traffic.reservations.swing_tail).  A park goal's: smaller swings park slower (from 5 cm off the goal,
-#: 13 s at 0.3 m against up to 27 s at 0.1 m and 47 s at 0.05 m; tests/tracker/test_region_sweep.py).
-PATH_PARK = dict(DEFAULT_PARK)
+#: (traffic.reservations.swing_tail).  Half a park goal's: a longer tail keeps other carts off the goal's
+#: surroundings for the whole motion; a smaller swing parks slower (from 5 cm off the goal: 9.4 s at 0.3 m,
+#: 16 s at 0.15 m, 21 s at 0.1 m; tests/tracker/test_region_sweep.py), and a path rarely ends that far off.
+PATH_PARK = {**DEFAULT_PARK, "amplitude": 0.15}
 #: [-] largest reference revision (``Reference.rev``)
 MAX_REV = 2**31 - 1
 

@@ -19,6 +19,7 @@ from planner.reference.parking import ParkingReference
 from traffic.geometry import capsule_polygon, segment_distance, stray_bound
 from traffic.outcome import Resolution, ScheduleStatus, WaitReason
 from traffic.reservations import (
+    FINAL_SWING,
     Grid,
     Reservation,
     ReservationKind,
@@ -146,8 +147,9 @@ def test_certification_never_clears_a_pair_that_comes_close():
             assert dense >= 2 * BASE, (i, gap, dense)
         else:
             conflict += 1
-            # meeting capsules put the carts within 2 (base + delta) + 2 v_max dt at a slice start
-            assert dense <= 2 * (BASE + delta) + 2 * lim.v_max * GRID.dt + 1e-9, (i, gap, dense)
+            # meeting capsules put the carts within 2 (base + delta) + 2 v_max dt at a slice start, or
+            # their tails, which hold the final parking's swing, within 2 (base + swing)
+            assert dense <= 2 * (BASE + delta + FINAL_SWING) + 2 * lim.v_max * GRID.dt + 1e-9, (i, gap, dense)
     assert clear > 150 and conflict > 150  # both answers are exercised
 
 
@@ -391,7 +393,10 @@ def test_reference_track_covers_the_whole_motion():
     t0 = 3.05
     tr = reference_track(ref, t0, GRID, BASE)
     assert GRID.time(tr.k0) <= t0 and GRID.time(tr.k1) >= t0 + ref.duration
-    assert np.allclose(tr.tail[0], ref.goal[:2]) and np.allclose(tr.head[0], ref.start[:2])
+    assert np.allclose(tr.tail.mean(axis=0), ref.goal[:2]) and np.allclose(tr.head[0], ref.start[:2])
+    # the tail: the goal +- the final parking's swing along the goal heading
+    u = np.array([math.cos(ref.goal[2]), math.sin(ref.goal[2])])
+    assert np.allclose(tr.tail[1] - tr.tail[0], 2 * FINAL_SWING * u)
 
 
 # ------------------------------------------------------------------------- the traffic scenarios
