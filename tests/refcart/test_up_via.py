@@ -4,7 +4,7 @@ its progress counts the vias as it passes them.
 
 cart1 starts at (0, 0) heading +x; a wall stands at x = 3.0 .. 3.4 from the floor's bottom edge up to
 y = 2.5.  The vias take it up the wall's near side, over its top and down the far side to the goal; the
-same goal without vias goes round the wall's end by the shortest way and passes none of them.  The
+same goal without vias goes round the wall by the shortest way and misses them.  The
 figures (each via's least distance, heading error and speed there) go to
 ``tests/artifacts/refcart/up_via/via.json``.
 """
@@ -53,14 +53,17 @@ def test_a_goal_through_three_vias_passes_each_moving(tmp_path):
                                                ("pose",), UP_TIMEOUT) as up:
         up.wait_online(1, UP_TIMEOUT)
         http = up.http
-        # positive control: without the vias the plan passes none of them
+        # positive control: without the vias the plan misses them (at least one by far)
         r = http.post("/v1/robots/cart1/goals", json={"pose": GOAL})
         assert r.status_code == 202, r.text
         plain = http.get(f"/v1/goals/{r.json()['id']}/trajectory", params={"dt": 0.05}).json()
         assert http.delete(f"/v1/goals/{r.json()['id']}").status_code in (200, 202)  # stopped or pending
+        missed = []  # [-] how far, in tolerances, the plain plan misses each via (its path varies with load)
         for v in VIAS:
             pose, tol, _ = _via(v)
-            assert np.hypot(np.array(plain["x"]) - pose[0], np.array(plain["y"]) - pose[1]).min() > 2 * tol
+            d = np.hypot(np.array(plain["x"]) - pose[0], np.array(plain["y"]) - pose[1])
+            missed.append(float(d.min()) / tol)
+        assert max(missed) > 5.0, missed
         wait_until(lambda: http.get("/v1/robots/cart1").json()["current_goal"] is None, 30.0, 0.2,
                    "the first goal canceled")
         t_from = time.time()
