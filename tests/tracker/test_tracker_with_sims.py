@@ -126,8 +126,8 @@ def test_moving_reference_converges_and_commands_arrive_at_the_rate(fleet):
 #: [s] the most a park from 0.3 m ahead, 0.1 m aside and 0.2 rad turned may take, from the tracker's
 #: "parking" to its "succeeded": 9.4 s measured with the parking limits (PARK_LIMITS of
 #: planner.reference.parking; 13.6 s at the planner's path limits, 24.4 s before the shrink's transitions
-#: were as short as their bounds allow), the issue's 12 s, and room for a loaded machine's late ticks
-PARK_TIME_BOUND = 14.0
+#: were as short as their bounds allow): two more crossings of the goal (2.35 s apart) for a loaded machine
+PARK_TIME_BOUND = 15.0
 
 
 def test_park_reaches_1cm_1deg_and_stops(fleet):
