@@ -184,15 +184,25 @@ def _assert_refused(svc: App, send, field: str) -> None:
     assert svc.client.get("/v1/robots/b2", headers=AUTH).json()["current_goal"] is None
 
 
+def refused_body(svc: App, body, field: str) -> None:
+    """POST ``body`` as b2's goal: a 422 naming ``field``, nothing recorded or sent."""
+    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH), field)
+
+
+def refused_text(svc: App, text: str, field: str) -> None:
+    """POST the raw JSON ``text`` as b2's goal: a 422 naming ``field``, nothing recorded or sent."""
+    headers = {**AUTH, "Content-Type": "application/json"}
+    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
+
+
 @pytest.mark.parametrize("body,field", BAD_GOALS, ids=[f for _, f in BAD_GOALS])
 def test_bad_goal_is_422_naming_the_field_and_records_nothing(svc: App, body, field: str):
-    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH), field)
+    refused_body(svc, body, field)
 
 
 @pytest.mark.parametrize("text,field", RAW_BAD, ids=[f for _, f in RAW_BAD])
 def test_non_finite_or_malformed_json_is_422(svc: App, text: str, field: str):
-    headers = {**AUTH, "Content-Type": "application/json"}
-    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
+    refused_text(svc, text, field)
 
 
 DUPLICATED = [
@@ -210,8 +220,8 @@ DUPLICATED = [
 
 @pytest.mark.parametrize("text,field,once", DUPLICATED, ids=[f for _, f, _ in DUPLICATED])
 def test_a_duplicated_json_key_is_422_naming_it(svc: App, text: str, field: str, once: str):
+    refused_text(svc, text, field)
     headers = {**AUTH, "Content-Type": "application/json"}
-    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
     r = svc.client.post("/v1/robots/b2/goals", content=once, headers=headers)  # positive control
     assert r.status_code == 202, r.text
     assert svc.client.delete(f"/v1/goals/{r.json()['id']}", headers=AUTH).status_code == 202  # no tracker

@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from test_api_validation import AUTH, START, App, _assert_refused, in_process
+from test_api_validation import AUTH, START, App, in_process, refused_body, refused_text
 
 from harness import ROOT
 from planner.paths.cost import MAX_PENALTY, Reversing
@@ -80,13 +80,12 @@ RAW_BAD = [
 
 @pytest.mark.parametrize("body,field", BAD, ids=[f"{f}-{i}" for i, (_, f) in enumerate(BAD)])
 def test_bad_option_is_422_naming_the_field_and_records_nothing(svc: App, body: dict, field: str):
-    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH), field)
+    refused_body(svc, body, field)
 
 
 @pytest.mark.parametrize("text,field", RAW_BAD, ids=[f"{f}-{i}" for i, (_, f) in enumerate(RAW_BAD)])
 def test_non_finite_penalty_is_422_naming_the_field(svc: App, text: str, field: str):
-    headers = {**AUTH, "Content-Type": "application/json"}
-    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
+    refused_text(svc, text, field)
 
 
 def _accepted(svc: App, body: dict) -> tuple[dict, Reference]:

@@ -14,7 +14,8 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-from test_api_validation import AUTH, START, App, _assert_refused, in_process
+from test_api_validation import AUTH, START, App, in_process, refused_body, refused_text
+from test_goals_plan_options import _accepted
 
 from planner.reference.codec import from_json
 from planner.via import MAX_VIAS
@@ -59,24 +60,19 @@ RAW_BAD = [
 
 @pytest.mark.parametrize("body,field", BAD, ids=[f"{f}-{i}" for i, (_, f) in enumerate(BAD)])
 def test_bad_via_is_422_naming_the_field_and_records_nothing(svc: App, body: dict, field: str):
-    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH), field)
+    refused_body(svc, body, field)
 
 
 @pytest.mark.parametrize("text,field", RAW_BAD, ids=[f"{f}-{i}" for i, (_, f) in enumerate(RAW_BAD)])
 def test_non_finite_via_is_422_naming_the_field(svc: App, text: str, field: str):
-    headers = {**AUTH, "Content-Type": "application/json"}
-    _assert_refused(svc, lambda: svc.client.post("/v1/robots/b2/goals", content=text, headers=headers), field)
+    refused_text(svc, text, field)
 
 
 def _accept(svc: App, body: dict) -> tuple[dict, object]:
-    sent = len(svc.transport.sent)
-    r = svc.client.post("/v1/robots/b2/goals", json=body, headers=AUTH)
-    assert r.status_code == 202, r.text
-    g = r.json()
-    refs = [m for robot, m in svc.transport.sent[sent:] if getattr(m, "goal_id", None) == g["id"]]
-    assert len(refs) == 1  # one reference for the whole goal
-    assert svc.client.delete(f"/v1/goals/{g['id']}", headers=AUTH).status_code == 202
-    return g, from_json(refs[0].trajectory)
+    """The accepted goal (one reference sent, its record as answered, canceled after) and the planner's
+    reference it was sent with."""
+    g, msg = _accepted(svc, body)
+    return g, from_json(msg.trajectory)
 
 
 def test_a_goal_through_three_vias_passes_each_at_speed_and_records_where(svc: App):
