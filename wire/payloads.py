@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 DEFAULT_TOLERANCE = (0.01, 0.0174533)  # [m, rad]: 1 cm, 1 degree
-#: parking reference defaults: amplitude [m]; period [s] (None: the shortest the planner limits allow);
+#: parking reference defaults: amplitude [m]; period [s] (None: the shortest the parking limits allow);
 #: shrink: lower the amplitude as the tracking error falls
 DEFAULT_PARK = {"amplitude": 0.3, "period": None, "shrink": True}
 #: the parking the service gives a path goal, should its cart end the path outside its tolerance: a swing

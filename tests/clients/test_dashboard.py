@@ -333,6 +333,9 @@ def test_dashboard_draws_the_other_carts_reservations_and_a_waiting_cart(system,
         crawl = api.send_goal("cart1", (here[0] + 4.0, here[1], 0.0), GoalMode.PATH, limits={"v_max": 0.04})
         blocked = api.send_goal("cart2", (here[0] + 3.0, here[1], 0.0), GoalMode.PATH)
         assert blocked.state is GoalState.WAITING, blocked
+        # the premise, through the API: cart1 drives (it may first wait for an idle cart to make way)
+        wait_until(lambda: api.get_goal(crawl.id).state in (GoalState.ACCEPTED, GoalState.EXECUTING), 60.0,
+                   0.2, message=lambda: f"cart1's crawl: {api.get_goal(crawl.id)}")
     try:
         page.wait_for_function(
             "() => window.refcart.drawnTraffic.moving.includes('cart1')"
