@@ -222,17 +222,28 @@ def passes(ref: Any, vias: Sequence[Via]) -> list[dict[str, float]]:
     i0 = 0
     for k, via in enumerate(vias):
         d = np.hypot(x[i0:] - via.x, y[i0:] - via.y)
-        inside = np.flatnonzero(d <= via.tol_xy)
-        if inside.size == 0:
+        inside = d <= via.tol_xy
+        if not np.any(inside):
             raise NoPathFound(f"the reference misses via {k} by {float(d.min()):.3f} m", field=f"via.{k}")
-        j = inside[0]
-        while j + 1 < d.size and d[j + 1] <= d[j]:  # the nearest sample of this pass
-            j += 1
+        # each pass within the distance tolerance (a leg may loop over a via before it takes its straight):
+        # the first whose heading matches, at its nearest sample
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], inside.astype(np.int8), [0]))))
+        tol_th = via.tol_theta if via.tol_theta is not None else DEFAULT_VIA_TOLERANCE[1]
+        best = None
+        for lo, hi in zip(edges[::2], edges[1::2], strict=True):
+            j = lo + int(np.argmin(d[lo:hi]))
+            head = abs(wrap_angle(float(th[i0 + j]) - via.theta)) if via.theta is not None else 0.0
+            if best is None or (head <= tol_th < best[1]):
+                best = (j, head)
+            if head <= tol_th:
+                break
+        j, head = best
         i = i0 + j
-        head = abs(wrap_angle(float(th[i]) - via.theta)) if via.theta is not None else 0.0
         if via.tol_theta is not None and head > via.tol_theta:
             raise NoPathFound(f"the reference passes via {k} {math.degrees(head):.1f} deg off its heading",
                               field=f"via.{k}")
+        if via.tol_theta is None:
+            head = 0.0  # a position-only via holds no heading
         out.append({"t": float(t[i]), "s": float(s[i]), "error": float(d[j]), "heading_error": head,
                     "v": float(v[i])})
         i0 = i
