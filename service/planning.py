@@ -207,18 +207,18 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             reverse_penalty=req.reverse_penalty,
             cusp_penalty=req.cusp_penalty,
             max_duration=req.max_duration,
-            via=list(req.via) or None,
+            via=vias or None,
         )
 
     t0 = time.perf_counter()
     try:
         # the other carts' keepouts: on the smallest window around the start and goal that holds a path
         keep = [Keepout(x, y, c, "") for x, y, c in req.keepouts]
-        # the vias' poses, a position-only one's heading filled in as the planner fills it (the circles
-        # keep a footprint at each free)
-        vias = [(v.x, v.y, v.theta) for v in with_headings(req.start, parse_vias(list(req.via)), req.goal)]
+        # the vias parsed once, a position-only one's heading filled in: the planner takes them as they are
+        # (every window's plan), and the circles keep a footprint at each free
+        vias = with_headings(req.start, parse_vias(list(req.via)), req.goal)
         local = plan_around(plan_on, _load_map(req.map_ref), keep, req.start, req.goal, req.time_budget,
-                            via=vias)
+                            via=[(v.x, v.y, v.theta) for v in vias])
         ref = local.reference
         return {
             "ok": True,
