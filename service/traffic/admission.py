@@ -250,6 +250,8 @@ class Traffic:
         self.revs.pop(goal_id, None)
         if cur is None or (goal_id is not None and cur.goal_id not in (None, goal_id)):
             return  # the robot's reservation belongs to a newer goal
+        if cur.goal_id is None and cur.kind != ReservationKind.IDLE:
+            return  # a goal's motion or region admitted and not named yet: the next goal, being recorded
         if cur.kind == ReservationKind.IDLE and cur.rest_radius is not None and cur.goal_id == goal_id:
             return  # parked by this goal already: a repeat of its end (reconciliation) leaves it parked
         t = self._link()

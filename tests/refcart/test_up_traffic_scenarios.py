@@ -122,6 +122,13 @@ class Floor:
                 return float(s.data["x"]), float(s.data["y"])
         raise AssertionError(f"no pose of {robot}")
 
+    def x_at(self, robot: str, t: float) -> float | None:
+        """The robot's x [m] at its last pose stamped at or before ``t`` [s UNIX], or None."""
+        for s in reversed(self.poses.samples):
+            if s.key.split("/")[-2] == robot and "x" in s.data and float(s.data.get("t", s.t_rx)) <= t:
+                return float(s.data["x"])
+        return None
+
     def last_x(self, robot: str) -> float | None:
         for s in reversed(self.poses.samples):
             if s.key.split("/")[-2] == robot and "x" in s.data:
@@ -255,7 +262,9 @@ def run_corridor(floor: Floor) -> dict:
     floor.sim("sim-corridor", {**CORRIDOR_WEST, **CORRIDOR_EAST})
     t0 = time.time()
     out = run_jobs(floor, CORRIDOR_JOBS, BRISK)
-    out["arrived_x"] = {robot: floor.last_x(robot) for robot, _ in CORRIDOR_JOBS}
+    # where each cart was when its goal ended (an idle cart may make way for another's goal later)
+    ended = {g["robot"]: g["updated_at"] for g in out["goals"]}
+    out["arrived_x"] = {robot: floor.x_at(robot, ended[robot]) for robot, _ in CORRIDOR_JOBS}
     report("corridor", floor, [*CORRIDOR_WEST, *CORRIDOR_EAST], t0, out)
     return out
 
@@ -307,11 +316,21 @@ def run_frozen(floor: Floor) -> dict:
         assert x_frozen < FROZEN_ON_P1_PATH_X, f"f1 frozen at x = {x_frozen}, POST took {post_took:.2f} s"
         # p1's first plan: a re-timing in place since keeps its path, so its distance to f1 is the same
         tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.05}).json()
+        seen: dict = {}
+
         def f1_region():
             reservations = floor.http.get("/v1/traffic").json()["reservations"]
+            seen["f1"] = next((r for r in reservations if r["robot"] == "f1"), None)
             return next((r for r in reservations if r["robot"] == "f1" and r["kind"] == "region"), None)
 
-        held = wait_until(f1_region, 30.0, message="f1 reserved where it stands")
+        def not_held() -> str:
+            res = seen.get("f1") or {}
+            goal = floor.goal(gf["id"])
+            return (f"f1 reserved where it stands: f1's reservation {res.get('kind')} of goal "
+                    f"{res.get('goal_id')} from {res.get('t_start')} to {res.get('t_end')}, its goal "
+                    f"{goal['state']} ({goal.get('reason')}: {goal.get('detail')}), frozen at {t_frozen}")
+
+        held = wait_until(f1_region, 30.0, message=not_held)
         g2 = floor.post("p2", (23.0, -0.4, -math.pi / 2))  # posted after the freeze: planned around f1
         out: dict = {"goals": []}
         deadline = time.monotonic() + RUN_TIMEOUT

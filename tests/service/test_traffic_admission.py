@@ -682,3 +682,31 @@ def test_a_long_behind_hold_re_times_each_goal_it_meets_once(tmp_path):
         assert revs(g2["id"]) == [0, 1, 2] and traffic.retimed == 1
         assert app.goal(g2["id"])["state"] == "accepted" and sched.check(time.time()) == []
         assert revs(g3["id"]) == [0]
+
+
+def test_a_goal_that_ends_while_the_next_is_recorded_leaves_the_next_one_reserved(tmp_path, monkeypatch):
+    """cart1's goal ends (its tracker says ``succeeded``) while the service records cart1's next goal: the
+    next goal's motion is reserved already, under no id yet, and the first goal's end must not replace it
+    with a parked footprint (which let a crossing goal be admitted through the moving cart)."""
+    real = goal_pipeline.GoalPipeline.encode
+    ended: list[str] = []
+
+    def encode_while_the_first_ends(self, goal, plan, t0, goal_id=None, rev=0):
+        if goal.robot == "cart1" and goal_id is None and first_id:  # the next goal's admission
+            _status(app, "cart1", first_id[0], "succeeded")  # its end arrives while this one is encoded
+            ended.append(first_id[0])
+        return real(self, goal, plan, t0, goal_id, rev)
+
+    monkeypatch.setattr(goal_pipeline.GoalPipeline, "encode", encode_while_the_first_ends)
+    first_id: list[str] = []
+    with in_process(tmp_path) as app:
+        _tracked(app, ("cart1",))
+        first = app.post("cart1", (1.0, 0.0, 0.0)).json()
+        assert first["state"] == "accepted", first
+        _status(app, "cart1", first["id"], "executing")
+        first_id.append(first["id"])
+        nxt = app.post("cart1", (3.0, -1.5, 0.0)).json()
+        assert nxt["state"] == "accepted", nxt
+        assert ended == [first["id"]]  # positive control: the end came during the next goal's record
+        res = _reservation(app, "cart1")
+        assert res["kind"] == "motion" and res["goal_id"] == nxt["id"], res
