@@ -331,11 +331,12 @@ def test_dashboard_draws_the_other_carts_reservations_and_a_waiting_cart(system,
     with system.api() as api:
         here = api.robot("cart1").pose
         crawl = api.send_goal("cart1", (here[0] + 4.0, here[1], 0.0), GoalMode.PATH, limits={"v_max": 0.04})
-        blocked = api.send_goal("cart2", (here[0] + 3.0, here[1], 0.0), GoalMode.PATH)
-        assert blocked.state is GoalState.WAITING, blocked
-        # the premise, through the API: cart1 drives (it may first wait for an idle cart to make way)
+        # the premise, through the API: cart1's crawl is reserved (it may first wait for an idle cart to make
+        # way) before cart2's goal on its way is posted, so that goal can only wait
         wait_until(lambda: api.get_goal(crawl.id).state in (GoalState.ACCEPTED, GoalState.EXECUTING), 60.0,
                    0.2, message=lambda: f"cart1's crawl: {api.get_goal(crawl.id)}")
+        blocked = api.send_goal("cart2", (here[0] + 3.0, here[1], 0.0), GoalMode.PATH)
+        assert blocked.state is GoalState.WAITING, blocked
     try:
         page.wait_for_function(
             "() => window.refcart.drawnTraffic.moving.includes('cart1')"
