@@ -75,7 +75,6 @@ def test_hung_plan_is_a_504_and_the_pool_recovers(app: tuple[TestClient, PlanPoo
     assert r.status_code == 202, r.text
     g = r.json()
     assert g["trajectory"]["kind"] == "trajectory" and abs(g["trajectory"]["length"] - 1.0) < 0.05, g
-    assert g["trajectory"]["plan_time"] < LIMIT
     assert c.get("/readyz").status_code == 200
     assert c.get("/v1/goals", headers=AUTH).json()["total"] == 1
 

@@ -236,12 +236,21 @@ def _owner_of(stranger, robot: str) -> str:
         return tel.latest().data["tracker"]
 
 
+def _forged_taken(stack: Service, gid: str, reopened0: float) -> None:
+    """Wait until the forged ``succeeded`` was taken: the goal shows it, or its owner has reopened it already
+    (the only way a goal leaves an end; on a loaded machine the forged state may last less than one poll)."""
+    wait_until(lambda: goal(stack, gid)["state"] == "succeeded"
+               or metric(stack, "refcart_goals_reopened_total") > reopened0, 20.0, 0.05,
+               "the forged status taken")
+
+
 def test_a_forged_succeeded_in_the_owners_name_cannot_keep_delete_from_stopping_it(stack: Service, stranger):
     """The forger uses the real tracker's id (read off the wire): its status is taken, but DELETE still
     cancels (the owner's telemetry shows the goal running) and stops the cart."""
     gid = start_goal(stack, "h2")
+    reopened0 = metric(stack, "refcart_goals_reopened_total")
     forge(stranger, "h2", gid, _owner_of(stranger, "h2"))
-    wait_until(lambda: goal(stack, gid)["state"] == "succeeded", 5.0, 0.05, "the forged status taken")
+    _forged_taken(stack, gid, reopened0)
     body = delete_stops_the_cart(stack, stranger, "h2", gid)
     print(f"DELETE of a goal forged 'succeeded': {body['state']} ({body['detail']})")
 
@@ -250,7 +259,7 @@ def test_the_owner_reopens_a_goal_ended_by_a_forged_status_in_its_name(stack: Se
     reopened0 = metric(stack, "refcart_goals_reopened_total")
     gid = start_goal(stack, "h3")
     forge(stranger, "h3", gid, _owner_of(stranger, "h3"))
-    wait_until(lambda: goal(stack, gid)["state"] == "succeeded", 5.0, 0.05, "the forged status taken")
+    _forged_taken(stack, gid, reopened0)
     wait_until(lambda: goal(stack, gid)["state"] == "executing", 10.0, 0.1, "the goal reopened")
     assert metric(stack, "refcart_goals_reopened_total") == reopened0 + 1
     assert goal(stack, gid)["finished_at"] is None
