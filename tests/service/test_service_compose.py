@@ -225,7 +225,7 @@ def test_compose_topology_as_processes(resolved: dict, tmp_path: Path):
             _healthcheck(s["sim"]["healthcheck"]["test"], e, endpoint, port, tmp_path, 60)
         base = f"http://127.0.0.1:{port}"
         auth = {"Authorization": f"Bearer {TOKEN}"}
-        items = httpx.get(f"{base}/v1/robots", headers=auth).json()["items"]
+        items = httpx.get(f"{base}/v1/robots", headers=auth, timeout=60).json()["items"]
         assert sorted(r["id"] for r in items if r["online"]) == sorted(f"sim-{h}" for h in hosts)
         # each scaled cart starts at the slot derived from its id, all distinct
         poses = {r["id"]: r["pose"] for r in items}
@@ -245,7 +245,7 @@ def test_compose_topology_as_processes(resolved: dict, tmp_path: Path):
         deadline = time.monotonic() + 20
         state = None
         while time.monotonic() < deadline and state not in ("executing", "parking", "succeeded"):
-            state = httpx.get(f"{base}/v1/goals/{gid}", headers=auth).json()["state"]
+            state = httpx.get(f"{base}/v1/goals/{gid}", headers=auth, timeout=60).json()["state"]
             time.sleep(0.2)
         assert state in ("executing", "parking", "succeeded"), state
     finally:
