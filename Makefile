@@ -6,9 +6,10 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # Debian packages the test suite needs (installed by `make test` when missing): the browser of the
 # dashboard tests, docker-compose to validate the compose file, iproute2 for the network namespaces of
-# the ROS 2 and multi-host tests. The bridge's build needs (cmake, libclang-dev) are installed by
+# the ROS 2 and multi-host tests, mosquitto (the MQTT broker of the VDA 5050 tests and `refcart up
+# --vda5050`). The bridge's build needs (cmake, libclang-dev) are installed by
 # scripts/ros2-bridge.sh itself.
-APT_PACKAGES := chromium docker-compose iproute2
+APT_PACKAGES := chromium docker-compose iproute2 mosquitto
 PYTEST_ARGS ?=
 PYTEST_JOBS ?= 2
 

@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "send": ("tracker.cli", "send a planned trajectory (or cancel) to a tracker over Zenoh"),
     "sim": ("robots.sim_cli", "run simulated carts over Zenoh"),
     "ros2": ("robots.ros2.cli", "serve ROS 2 diff-drive robots as refcart carts"),
+    "vda5050": ("robots.vda5050.cli", "serve refcart robots as VDA 5050 vehicles on an MQTT broker"),
     "serve": ("refcart.serve", "run the REST service (uvicorn)"),
     "up": ("refcart.up", "start the whole system on this machine"),
     "goal": ("clients.cli", "send a goal to a robot"),

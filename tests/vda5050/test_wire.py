@@ -20,14 +20,38 @@ pytestmark = pytest.mark.unit
 def order(n: int = 3, released: int | None = None, oid: str = "o1", uid: int = 0, s0: int = 0) -> dict:
     """A valid order of ``n`` nodes along +x, the first ``released`` of them released (all by default)."""
     released = n if released is None else released
-    nodes = [{"nodeId": f"n{s0 // 2 + i}", "sequenceId": s0 + 2 * i, "released": i < released, "actions": [],
-              "nodePosition": {"x": float(i), "y": 0.0, "mapId": "refcart"}} for i in range(n)]
-    edges = [{"edgeId": f"e{s0 // 2 + i}", "sequenceId": s0 + 2 * i + 1, "released": i + 1 < released,
-              "startNodeId": nodes[i]["nodeId"], "endNodeId": nodes[i + 1]["nodeId"], "actions": []}
-             for i in range(n - 1)]
-    return {"headerId": 1, "timestamp": "2026-01-01T00:00:00.00Z", "version": "2.0.0",
-            "manufacturer": "refcart", "serialNumber": "cart1", "orderId": oid, "orderUpdateId": uid,
-            "nodes": nodes, "edges": edges}
+    nodes = [
+        {
+            "nodeId": f"n{s0 // 2 + i}",
+            "sequenceId": s0 + 2 * i,
+            "released": i < released,
+            "actions": [],
+            "nodePosition": {"x": float(i), "y": 0.0, "mapId": "refcart"},
+        }
+        for i in range(n)
+    ]
+    edges = [
+        {
+            "edgeId": f"e{s0 // 2 + i}",
+            "sequenceId": s0 + 2 * i + 1,
+            "released": i + 1 < released,
+            "startNodeId": nodes[i]["nodeId"],
+            "endNodeId": nodes[i + 1]["nodeId"],
+            "actions": [],
+        }
+        for i in range(n - 1)
+    ]
+    return {
+        "headerId": 1,
+        "timestamp": "2026-01-01T00:00:00.00Z",
+        "version": "2.0.0",
+        "manufacturer": "refcart",
+        "serialNumber": "cart1",
+        "orderId": oid,
+        "orderUpdateId": uid,
+        "nodes": nodes,
+        "edges": edges,
+    }
 
 
 def test_topics():
@@ -77,16 +101,19 @@ def test_a_sound_order_passes_the_code_checks():
     check_order(order(3, s0=8))
 
 
-@pytest.mark.parametrize("breakage, needle", [
-    (lambda o: o["edges"].pop(), "need 2 edges"),
-    (lambda o: o["nodes"][1].update(sequenceId=4), "expected 2"),
-    (lambda o: o["edges"][0].update(sequenceId=3), "expected 1"),
-    (lambda o: o["edges"][0].update(endNodeId="n2"), "must join"),
-    (lambda o: o["nodes"][0].update(released=False), "first node"),
-    (lambda o: (o["nodes"][1].update(released=False), o["edges"][0].update(released=False)), "horizon"),
-    (lambda o: o["edges"][1].update(released=False), "edge e1 is not released"),
-    (lambda o: [n.update(sequenceId=n["sequenceId"] + 1) for n in o["nodes"]], "even"),
-])
+@pytest.mark.parametrize(
+    "breakage, needle",
+    [
+        (lambda o: o["edges"].pop(), "need 2 edges"),
+        (lambda o: o["nodes"][1].update(sequenceId=4), "expected 2"),
+        (lambda o: o["edges"][0].update(sequenceId=3), "expected 1"),
+        (lambda o: o["edges"][0].update(endNodeId="n2"), "must join"),
+        (lambda o: o["nodes"][0].update(released=False), "first node"),
+        (lambda o: (o["nodes"][1].update(released=False), o["edges"][0].update(released=False)), "horizon"),
+        (lambda o: o["edges"][1].update(released=False), "edge e1 is not released"),
+        (lambda o: [n.update(sequenceId=n["sequenceId"] + 1) for n in o["nodes"]], "even"),
+    ],
+)
 def test_unsound_orders_are_validation_errors(breakage, needle):
     o = order()
     breakage(o)
@@ -122,23 +149,42 @@ def test_acceptance_rules():
 def test_every_builder_is_schema_valid(version):
     h = m.Headers(version, "refcart", "cart1")
     spec_circle = m.VehicleSpec("refcart-sim", 1.0, 1.5, 1.5, 0.05, 0.2, radius=0.3)
-    spec_rect = m.VehicleSpec("refcart-sim", 1.0, 1.5, 1.5, 0.05, 0.2, length=0.6, width=0.4,
-                              center_offset=0.1)
+    spec_rect = m.VehicleSpec(
+        "refcart-sim", 1.0, 1.5, 1.5, 0.05, 0.2, length=0.6, width=0.4, center_offset=0.1
+    )
     for spec in (spec_circle, spec_rect):
         fs = h.stamp("factsheet", m.factsheet(spec, version))
         assert validate("factsheet", fs, version) == []
     for s in m.ConnectionState:
         assert validate("connection", h.stamp("connection", m.connection(s)), version) == []
-    st = m.state(order_id="o1", order_update_id=2, last_node_id="n1", last_node_sequence_id=2,
-                 node_states=[{"nodeId": "n2", "sequenceId": 4, "released": True,
-                               "nodePosition": {"x": 1.0, "y": 2.0, "mapId": "refcart"}}],
-                 edge_states=[{"edgeId": "e1", "sequenceId": 3, "released": True}],
-                 driving=True, paused=False, new_base_request=False, distance_since_last_node=0.4,
-                 position=(1.0, 2.0, 0.5), map_id="refcart", position_initialized=True, velocity=(0.3, 0.1),
-                 battery_charge=97.5, charging=False,
-                 action_states=[m.action_state("a1", m.ActionStatus.FAILED, "startPause", "x", "no")],
-                 errors=[{"errorType": "validationError", "errorLevel": "WARNING"}],
-                 info=[m.information("refcartGoal", "waiting: TRAFFIC", references=(("goalId", "g1"),))])
+    st = m.state(
+        order_id="o1",
+        order_update_id=2,
+        last_node_id="n1",
+        last_node_sequence_id=2,
+        node_states=[
+            {
+                "nodeId": "n2",
+                "sequenceId": 4,
+                "released": True,
+                "nodePosition": {"x": 1.0, "y": 2.0, "mapId": "refcart"},
+            }
+        ],
+        edge_states=[{"edgeId": "e1", "sequenceId": 3, "released": True}],
+        driving=True,
+        paused=False,
+        new_base_request=False,
+        distance_since_last_node=0.4,
+        position=(1.0, 2.0, 0.5),
+        map_id="refcart",
+        position_initialized=True,
+        velocity=(0.3, 0.1),
+        battery_charge=97.5,
+        charging=False,
+        action_states=[m.action_state("a1", m.ActionStatus.FAILED, "startPause", "x", "no")],
+        errors=[{"errorType": "validationError", "errorLevel": "WARNING"}],
+        info=[m.information("refcartGoal", "waiting: TRAFFIC", references=(("goalId", "g1"),))],
+    )
     assert validate("state", h.stamp("state", st), version) == []
     bad = dict(st, driving="yes")  # positive control
     assert validate("state", h.stamp("state", bad), version)

@@ -14,8 +14,16 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
-__all__ = ["ErrorLevel", "ErrorType", "Held", "OrderRefused", "VdaError", "base_of", "check_order",
-           "classify"]
+__all__ = [
+    "ErrorLevel",
+    "ErrorType",
+    "Held",
+    "OrderRefused",
+    "VdaError",
+    "base_of",
+    "check_order",
+    "classify",
+]
 
 
 class ErrorType(StrEnum):
@@ -44,11 +52,15 @@ class VdaError:
 
     def to_json(self) -> dict[str, Any]:
         """The state's form of the error."""
-        out: dict[str, Any] = {"errorType": self.type, "errorLevel": self.level.value,
-                               "errorDescription": self.description[:500]}
+        out: dict[str, Any] = {
+            "errorType": self.type,
+            "errorLevel": self.level.value,
+            "errorDescription": self.description[:500],
+        }
         if self.references:
-            out["errorReferences"] = [{"referenceKey": k, "referenceValue": str(v)[:200]}
-                                      for k, v in self.references]
+            out["errorReferences"] = [
+                {"referenceKey": k, "referenceValue": str(v)[:200]} for k, v in self.references
+            ]
         return out
 
 
@@ -79,37 +91,66 @@ def check_order(order: dict[str, Any]) -> None:
     if not nodes:
         raise _refuse(ErrorType.VALIDATION, "an order needs at least one node", order, ("nodes", "[]"))
     if len(edges) != len(nodes) - 1:
-        raise _refuse(ErrorType.VALIDATION,
-                      f"{len(nodes)} nodes need {len(nodes) - 1} edges, got {len(edges)}", order,
-                      ("edges", str(len(edges))))
+        raise _refuse(
+            ErrorType.VALIDATION,
+            f"{len(nodes)} nodes need {len(nodes) - 1} edges, got {len(edges)}",
+            order,
+            ("edges", str(len(edges))),
+        )
     s0 = nodes[0]["sequenceId"]
     if s0 % 2:
-        raise _refuse(ErrorType.VALIDATION, f"node sequenceIds are even; the first is {s0}", order,
-                      ("nodeId", nodes[0]["nodeId"]))
+        raise _refuse(
+            ErrorType.VALIDATION,
+            f"node sequenceIds are even; the first is {s0}",
+            order,
+            ("nodeId", nodes[0]["nodeId"]),
+        )
     for i, n in enumerate(nodes):
         if n["sequenceId"] != s0 + 2 * i:
-            raise _refuse(ErrorType.VALIDATION, f"node {i} has sequenceId {n['sequenceId']}, expected "
-                          f"{s0 + 2 * i} (no gap, in order)", order, ("nodeId", n["nodeId"]))
+            raise _refuse(
+                ErrorType.VALIDATION,
+                f"node {i} has sequenceId {n['sequenceId']}, expected {s0 + 2 * i} (no gap, in order)",
+                order,
+                ("nodeId", n["nodeId"]),
+            )
     for i, e in enumerate(edges):
         if e["sequenceId"] != s0 + 2 * i + 1:
-            raise _refuse(ErrorType.VALIDATION, f"edge {i} has sequenceId {e['sequenceId']}, expected "
-                          f"{s0 + 2 * i + 1}", order, ("edgeId", e["edgeId"]))
+            raise _refuse(
+                ErrorType.VALIDATION,
+                f"edge {i} has sequenceId {e['sequenceId']}, expected {s0 + 2 * i + 1}",
+                order,
+                ("edgeId", e["edgeId"]),
+            )
         if e["startNodeId"] != nodes[i]["nodeId"] or e["endNodeId"] != nodes[i + 1]["nodeId"]:
-            raise _refuse(ErrorType.VALIDATION, f"edge {e['edgeId']} must join {nodes[i]['nodeId']} to "
-                          f"{nodes[i + 1]['nodeId']}", order, ("edgeId", e["edgeId"]))
+            raise _refuse(
+                ErrorType.VALIDATION,
+                f"edge {e['edgeId']} must join {nodes[i]['nodeId']} to {nodes[i + 1]['nodeId']}",
+                order,
+                ("edgeId", e["edgeId"]),
+            )
     if not nodes[0]["released"]:
-        raise _refuse(ErrorType.VALIDATION, "the first node must be released", order,
-                      ("nodeId", nodes[0]["nodeId"]))
+        raise _refuse(
+            ErrorType.VALIDATION, "the first node must be released", order, ("nodeId", nodes[0]["nodeId"])
+        )
     released = [bool(n["released"]) for n in nodes]
     k = released.index(False) if False in released else len(nodes)  # base nodes
     if any(released[k:]):
-        raise _refuse(ErrorType.VALIDATION, "released nodes must come before the horizon", order,
-                      ("nodeId", nodes[released.index(True, k)]["nodeId"]))
+        raise _refuse(
+            ErrorType.VALIDATION,
+            "released nodes must come before the horizon",
+            order,
+            ("nodeId", nodes[released.index(True, k)]["nodeId"]),
+        )
     for i, e in enumerate(edges):
         if bool(e["released"]) != (i + 1 < k):
-            raise _refuse(ErrorType.VALIDATION, f"edge {e['edgeId']} is {'' if e['released'] else 'not '}"
-                          "released but the node it leads to is "
-                          f"{'' if released[i + 1] else 'not '}released", order, ("edgeId", e["edgeId"]))
+            raise _refuse(
+                ErrorType.VALIDATION,
+                f"edge {e['edgeId']} is {'' if e['released'] else 'not '}"
+                "released but the node it leads to is "
+                f"{'' if released[i + 1] else 'not '}released",
+                order,
+                ("edgeId", e["edgeId"]),
+            )
 
 
 def base_of(order: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
@@ -145,18 +186,24 @@ def classify(order: dict[str, Any], held: Held) -> str:
     first = (order["nodes"][0]["nodeId"], order["nodes"][0]["sequenceId"])
     if order["orderId"] != held.order_id:
         if held.active:
-            raise _refuse(ErrorType.ORDER_UPDATE, f"order {held.order_id} is still active: cancel it first",
-                          order)
+            raise _refuse(
+                ErrorType.ORDER_UPDATE, f"order {held.order_id} is still active: cancel it first", order
+            )
         return "new"
     uid = order["orderUpdateId"]
     if uid < held.update_id:
-        raise _refuse(ErrorType.ORDER_UPDATE, f"orderUpdateId {uid} is older than the current "
-                      f"{held.update_id}", order)
+        raise _refuse(
+            ErrorType.ORDER_UPDATE, f"orderUpdateId {uid} is older than the current {held.update_id}", order
+        )
     if uid == held.update_id:
         return "duplicate"
     stitch = held.decision if held.active else held.last
     if stitch is None or first != stitch:
-        raise _refuse(ErrorType.ORDER_UPDATE, f"an update must start on node {stitch[0] if stitch else '-'} "
-                      f"(sequenceId {stitch[1] if stitch else '-'}), got {first[0]} ({first[1]})", order,
-                      ("nodeId", first[0]))
+        raise _refuse(
+            ErrorType.ORDER_UPDATE,
+            f"an update must start on node {stitch[0] if stitch else '-'} "
+            f"(sequenceId {stitch[1] if stitch else '-'}), got {first[0]} ({first[1]})",
+            order,
+            ("nodeId", first[0]),
+        )
     return "update"

@@ -57,5 +57,5 @@ class Topics:
         prefix = f"{self.interface}/{self.major}/{self.manufacturer}/{self.serial}/"
         if not topic.startswith(prefix):
             return None
-        name = topic[len(prefix):]
+        name = topic[len(prefix) :]
         return name if name in TOPICS else None
