@@ -23,15 +23,28 @@ MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 BROKER_READY = 30.0  # [s]
 
 
-def start_mosquitto(procs: Procs, workdir: Path, *, passwords: Path | None = None, acl: Path | None = None,
-                    name: str = "mosquitto") -> tuple[Proc, int]:
+def start_mosquitto(
+    procs: Procs,
+    workdir: Path,
+    *,
+    passwords: Path | None = None,
+    acl: Path | None = None,
+    name: str = "mosquitto",
+) -> tuple[Proc, int]:
     """A mosquitto bound to 127.0.0.1 on a free port (``allow_anonymous`` unless ``passwords``); waits until
     it accepts connections.  Returns the process and its port."""
     for _ in range(5):  # another process may take the free port first
         port = free_port()
         conf = workdir / f"{name}-{port}.conf"
-        lines = [f"listener {port} 127.0.0.1", "persistence false", "log_dest stdout",
-                 "log_type error", "log_type warning", "log_type notice", "log_type information"]
+        lines = [
+            f"listener {port} 127.0.0.1",
+            "persistence false",
+            "log_dest stdout",
+            "log_type error",
+            "log_type warning",
+            "log_type notice",
+            "log_type information",
+        ]
         if passwords is None:
             lines.append("allow_anonymous true")
         else:
@@ -41,8 +54,12 @@ def start_mosquitto(procs: Procs, workdir: Path, *, passwords: Path | None = Non
         conf.write_text("\n".join(lines) + "\n")
         proc = procs.spawn(name, [MOSQUITTO, "-c", str(conf)])
         try:  # its log is block-buffered on a file: the port answering is the sign
-            wait_until(lambda p=proc, n=port: _answers(n) or not p.alive(), BROKER_READY, 0.05,
-                       f"mosquitto listening on {port}")
+            wait_until(
+                lambda p=proc, n=port: _answers(n) or not p.alive(),
+                BROKER_READY,
+                0.05,
+                f"mosquitto listening on {port}",
+            )
         except Exception:  # noqa: BLE001 - stopped below
             pass
         if proc.alive() and _answers(port):
@@ -72,8 +89,14 @@ class Seen:
 class Peer:
     """A paho client on ``port`` subscribed to ``topics`` (QoS 1), keeping every message in order."""
 
-    def __init__(self, port: int, topics: tuple[str, ...] = ("#",), username: str | None = None,
-                 password: str | None = None, client_id: str = "") -> None:
+    def __init__(
+        self,
+        port: int,
+        topics: tuple[str, ...] = ("#",),
+        username: str | None = None,
+        password: str | None = None,
+        client_id: str = "",
+    ) -> None:
         import paho.mqtt.client as mqtt
 
         self._lock = threading.Lock()
@@ -94,7 +117,7 @@ class Peer:
     def _on_message(self, _c: Any, _u: Any, m: Any) -> None:
         try:
             body = json.loads(m.payload)
-        except ValueError:
+        except (ValueError, RecursionError):
             body = None
         with self._lock:
             self.seen.append(Seen(m.topic, body, bool(m.retain), time.time()))
@@ -108,8 +131,9 @@ class Peer:
         with self._lock:
             return [s for s in self.seen if s.topic.endswith("/" + suffix)]
 
-    def wait_for(self, suffix: str, pred: Callable[[Any], bool], timeout: float, message: str,
-                 since: float = 0.0) -> Seen:
+    def wait_for(
+        self, suffix: str, pred: Callable[[Any], bool], timeout: float, message: str, since: float = 0.0
+    ) -> Seen:
         """The first message on ``.../<suffix>`` that arrived after ``since`` [s UNIX] whose body satisfies
         ``pred``, waiting up to ``timeout`` [s]."""
 

@@ -33,6 +33,7 @@ from typing import Any
 
 from planner.limits import MIN_V_MAX
 from planner.via import DEFAULT_VIA_TOLERANCE, MAX_VIA_TOLERANCE
+from process.ratelog import RateLimitedLog
 from wire.vda5050 import messages as msgs
 from wire.vda5050.orders import ErrorType, Held, OrderRefused, VdaError, base_of, check_order, classify
 from wire.vda5050.schemas import validate
@@ -145,6 +146,7 @@ class Vehicle:
         self.distance_since_node = 0.0  # [m]
         self.dirty = True  # an event: publish a state now
         self.refused = 0  # [-] messages refused (for the log and tests)
+        self._ratelog = RateLimitedLog(log)  # a flood of refusals logs a line per reason and period
 
     # ---- what it holds ----------------------------------------------------------------------------------
     @property
@@ -161,7 +163,7 @@ class Vehicle:
         self.errors = [*self.errors, err][-MAX_ERRORS:]
         self.refused += 1
         self.dirty = True
-        log.warning("%s: %s: %s", self.cfg.serial, err.type, err.description)
+        self._ratelog.warning(err.type, "%s: %s: %s", self.cfg.serial, err.type, err.description)
 
     def _note(self, info_type: str, text: str | None) -> None:
         if text is None:
