@@ -42,6 +42,7 @@ from pathlib import Path
 from process.cliargs import int_range, positive
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEFAULT_MQTT_LISTEN = "127.0.0.1:1883"  # --vda5050: the broker's address
 READY_TIMEOUT = 90.0  # [s] service ready and carts online
 STOP_GRACE = 8.0  # [s] between SIGTERM and SIGKILL
 RESTART_BACKOFF = 0.5  # [s] first wait before a crashed child is started again (doubles each time)
@@ -105,6 +106,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="S",
         help="passed to the tracker: a pose older than this fails the goal POSE_STALE [s] (tracker default)",
     )
+    p.add_argument("--vda5050", action="store_true",
+                   help="also start a mosquitto broker on --mqtt-listen and `refcart vda5050` for every "
+                   "cart: the carts answer to a VDA 5050 master (docs/vda5050.md)")
+    p.add_argument("--mqtt-listen", default=DEFAULT_MQTT_LISTEN, metavar="HOST:PORT",
+                   help=f"with --vda5050: the broker's address (default {DEFAULT_MQTT_LISTEN})")
+    p.add_argument("--vda-version", choices=["2.0.0", "2.1.0"], default="2.0.0",
+                   help="with --vda5050: the protocol version sent and accepted (default %(default)s)")
     p.set_defaults(func=run)
 
 
@@ -127,24 +135,26 @@ class Children:
     def __init__(self, log_dir: Path | None) -> None:
         self.procs: list[tuple[str, subprocess.Popen]] = []
         self.log_dir = log_dir
-        self._spec: dict[str, tuple[list[str], dict[str, str]]] = {}
+        self._spec: dict[str, tuple[list[str], dict[str, str], str | None]] = {}
         self._crashes: dict[str, list[float]] = {}  # name -> monotonic times of its crashes
         self._due: dict[str, float] = {}  # name -> monotonic time of its pending restart
         self.restarts = 0  # [-] restarts done
 
-    def start(self, name: str, argv: list[str], env: dict[str, str]) -> subprocess.Popen:
+    def start(self, name: str, argv: list[str], env: dict[str, str], program: str | None = None
+              ) -> subprocess.Popen:
+        """Start ``refcart ARGV`` (or ``PROGRAM ARGV`` when given, e.g. mosquitto) as the child ``name``."""
         out = None
         if self.log_dir is not None:
             out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed once handed over
         proc = subprocess.Popen(
-            [sys.executable, "-m", "refcart.main", *argv],
+            [program, *argv] if program else [sys.executable, "-m", "refcart.main", *argv],
             env=env,
             stdout=out,
             stderr=subprocess.STDOUT if out else None,
             start_new_session=True,
             preexec_fn=_die_with_parent,
         )
-        self._spec[name] = (argv, env)
+        self._spec[name] = (argv, env, program)
         self.procs = [(n, q) for n, q in self.procs if n != name] + [(name, proc)]
         if out is not None:
             out.close()  # the child holds its own descriptor
@@ -169,8 +179,8 @@ class Children:
                       flush=True)
             elif now >= self._due[name]:
                 del self._due[name]
-                argv, env = self._spec[name]
-                self.start(name, argv, env)
+                argv, env, program = self._spec[name]
+                self.start(name, argv, env, program)
                 self.restarts += 1
                 print(f"refcart up: {name} restarted", file=sys.stderr, flush=True)
         return given_up
@@ -239,6 +249,37 @@ def _sim_argv(args: argparse.Namespace) -> tuple[list[str], str]:
     return argv, f"cart i starts at a station of {args.stations} ({starts[0].name} first)"
 
 
+def _start_vda5050(args: argparse.Namespace, children: Children, state_dir: Path, base: str,
+                   env: dict[str, str]):  # noqa: ANN202 - refcart.mqtt.Broker
+    """mosquitto on ``--mqtt-listen`` (users, passwords and per-vehicle ACL unless ``--insecure``) and one
+    ``refcart vda5050`` for every cart, logging each vehicle in as its own user."""
+    from refcart.mqtt import mosquitto_binary, write_broker
+
+    carts = [f"cart{i + 1}" for i in range(args.carts)]
+    broker = write_broker(state_dir / "mqtt", args.mqtt_listen, carts, "uagv", "refcart", args.insecure)
+    children.start("mosquitto", ["-c", str(broker.config.resolve())], env, program=mosquitto_binary())
+    adapter = ["vda5050", "--broker", f"mqtt://{args.mqtt_listen}", "--url", base,
+               "--vda-version", args.vda_version]
+    for cart in carts:
+        adapter += ["--robot", cart]
+    venv = dict(env)
+    if broker.credentials is not None:
+        venv["REFCART_MQTT_CREDENTIALS"] = str(broker.credentials.resolve())
+    children.start("vda5050", adapter, venv)
+    return broker
+
+
+def _print_vda5050(args: argparse.Namespace, broker) -> None:  # noqa: ANN001 - refcart.mqtt.Broker
+    topics = "uagv/v2/refcart/<cart>/{order,instantActions,state,connection,factsheet,visualization}"
+    if broker.master.username is None:
+        print(f"  vda5050:   mqtt://{args.mqtt_listen} INSECURE: anonymous, no ACL (--insecure); "
+              f"VDA 5050 {args.vda_version}")
+    else:
+        print(f"  vda5050:   mqtt://{args.mqtt_listen}, master user {broker.master.username}, password "
+              f"{broker.master.password} (VDA 5050 {args.vda_version}; per-vehicle ACL)")
+    print(f"  vda5050 topics: {topics}, mapId refcart")
+
+
 def run(args: argparse.Namespace) -> int:
     from session import acl, zconf
 
@@ -285,6 +326,7 @@ def run(args: argparse.Namespace) -> int:
         from session.zsecrets import UP_SIM_ID  # the batch sender its ``sim`` user is granted
 
         children.start("sim", [*sim_argv, "--id", UP_SIM_ID, *zargs], env_of("sim"))
+        broker = _start_vda5050(args, children, state_dir, base, env) if args.vda5050 else None
 
         deadline = time.monotonic() + READY_TIMEOUT
         ready = False
@@ -323,6 +365,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  token:     {token}")
         print(f"  carts:     {carts} ({starts})")
         _print_zenoh(args, creds)
+        if broker is not None:
+            _print_vda5050(args, broker)
         print("  park cart1:")
         print(
             f"    curl -X POST {base}/v1/robots/cart1/goals -H 'Authorization: Bearer {token}' "
