@@ -7,13 +7,13 @@ STAMP := $(VENV)/.installed
 # Debian packages the test suite needs (installed by `make test` when missing): the browser of the
 # dashboard tests, docker-compose to validate the compose file, iproute2 for the network namespaces of
 # the ROS 2 and multi-host tests, mosquitto (the MQTT broker of the VDA 5050 tests and `refcart up
-# --vda5050`). The bridge's build needs (cmake, libclang-dev) are installed by
+# --vda5050`), nodejs (the VDA 5050 master of the interop tests, `make vda5050-master`). The bridge's build needs (cmake, libclang-dev) are installed by
 # scripts/ros2-bridge.sh itself.
-APT_PACKAGES := chromium docker-compose iproute2 mosquitto
+APT_PACKAGES := chromium docker-compose iproute2 mosquitto nodejs
 PYTEST_ARGS ?=
 PYTEST_JOBS ?= 2
 
-.PHONY: install run test lint bench system-deps ros2-bridge ros2-venv clean
+.PHONY: install run test lint bench system-deps ros2-bridge ros2-venv vda5050-master clean
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -23,8 +23,11 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
+# `make run` is `refcart up`; `make run UP_ARGS=--vda5050` also starts the MQTT broker and the VDA 5050
+# adapter of every cart (docs/vda5050.md), and prints the master's login.
+UP_ARGS ?=
 run: install
-	$(BIN)/refcart up
+	$(BIN)/refcart up $(UP_ARGS)
 
 system-deps:
 	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -43,6 +46,14 @@ ros2-bridge:
 ros2-venv:
 	@bash scripts/ros2-venv.sh
 
+# The third-party VDA 5050 master of tests/vda5050 (vda-5050-lib from npm, pinned by its package-lock.json):
+# `npm ci` into tests/vda5050/master/node_modules (gitignored), again only when the lockfile changes.
+VDA_MASTER := tests/vda5050/master
+$(VDA_MASTER)/node_modules/.package-lock.json: $(VDA_MASTER)/package-lock.json $(VDA_MASTER)/package.json
+	cd $(VDA_MASTER) && npm ci --no-audit --no-fund --loglevel=error
+
+vda5050-master: $(VDA_MASTER)/node_modules/.package-lock.json
+
 lint: install
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
@@ -50,7 +61,7 @@ lint: install
 # The suite in two parts: every test but the `solo` ones on PYTEST_JOBS workers (pytest-xdist, a module per
 # worker: module fixtures such as a `refcart up` are started once), then the `solo` ones (they assert latency
 # bounds) alone on the machine. Both parts always run; the target fails if either does.
-test: install system-deps ros2-venv ros2-bridge
+test: install system-deps ros2-venv ros2-bridge vda5050-master
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
 	@rc=0; \

@@ -512,18 +512,18 @@ class Vehicle:
                     "unsupportedActionError",
                     f"instant action {kind!r} is not supported "
                     f"(the factsheet lists {', '.join(SUPPORTED_INSTANT)})",
-                    references=(("actionId", aid), ("actionType", kind)),
+                    references=(("topic", "instantActions"), ("actionId", aid), ("actionType", kind)),
                 )
             )
 
     def _cancel_order(self, aid: str) -> None:
-        if not self.active or (self.cancel is not None and not self.order.nodes and self.goal is None):
+        if not self.active or self.cancel is not None:  # no order, or the order is being canceled already
             self._action(aid, msgs.ActionStatus.FAILED, "cancelOrder", result="no order to cancel")
             self._error(
                 VdaError(
                     ErrorType.NO_ORDER_TO_CANCEL,
                     "cancelOrder without an order",
-                    references=(("actionId", aid),),
+                    references=(("topic", "instantActions"), ("actionId", aid)),
                 )
             )
             return
@@ -532,8 +532,7 @@ class Vehicle:
             status, answer = self.rest.cancel(goal_id)
             if status not in (200, 202, 409):
                 log.warning("%s: cancel of %s answered %s %s", self.cfg.serial, goal_id, status, answer)
-        self.goal = None
-        self.order.nodes, self.order.edges = [], []
+        self.goal = None  # the nodes stay in the state until the cart stands (then FINISHED, in one state)
         self.cancel = _Pending(aid, goal_id, self.clock())
         self._action(aid, msgs.ActionStatus.RUNNING, "cancelOrder")
 
@@ -624,6 +623,7 @@ class Vehicle:
             stopped = c.goal_id is None or self.robot.goal_id != c.goal_id
             if standing and stopped:
                 self._action(c.action_id, msgs.ActionStatus.FINISHED, "cancelOrder")
+                self.order.nodes, self.order.edges = [], []
                 self.cancel = None
         self._note(
             "refcartPoseStale",

@@ -241,7 +241,7 @@ def test_cancel_order_mid_motion_stops_the_cart(stack):
     running = state(
         stack, lambda b: any(a["actionId"] == "c1" for a in b["actionStates"]), t1, what="cancelOrder seen"
     )
-    assert running["nodeStates"] == [] and running["orderId"] == "o3"
+    assert running["orderId"] == "o3"
     done = state(
         stack,
         lambda b: any(a["actionId"] == "c1" and a["actionStatus"] == "FINISHED" for a in b["actionStates"]),
@@ -250,6 +250,7 @@ def test_cancel_order_mid_motion_stops_the_cart(stack):
         "cancelOrder FINISHED",
     )
     assert not done["driving"] and done["orderId"] == "o3"
+    assert done["nodeStates"] == [] and done["edgeStates"] == []  # cleared once it stands
     g = http.get("/v1/goals", params={"robot": "cart1", "limit": 1}).json()["items"][0]
     assert g["state"] == "canceled", g
     x = pose(stack)["x"]

@@ -109,7 +109,7 @@ def test_up_vda5050_broker_acl_and_a_master_driving_cart1(tmp_path):
             done = master.wait_for(
                 "state",
                 lambda b: (
-                    b["serialNumber"] == "cart1"
+                    b.get("serialNumber") == "cart1"
                     and b["orderId"] == "u1"
                     and b["lastNodeId"] == "n2"
                     and not b["driving"]
