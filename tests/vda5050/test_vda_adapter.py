@@ -33,6 +33,7 @@ UP_TIMEOUT = 120.0  # [s] on two shared cores
 DRIVE_TIMEOUT = 120.0  # [s] a 2 m order (about 8 s unloaded)
 ANSWER_TIMEOUT = 30.0  # [s] the adapter answers a message (a state with the verdict)
 STANDING = 0.02  # [m/s]
+HOPS = 15  # [-] short orders timed from receipt to the first command
 PREFIX = "uagv/v2/refcart/cart1/"
 FIGURES: dict = {}
 
@@ -265,6 +266,34 @@ def test_cancel_order_while_idle_fails_with_no_order_to_cancel(stack):
     (e,) = errors_of(b, "noOrderToCancel")
     assert e["errorLevel"] == "WARNING"
     assert {"referenceKey": "actionId", "referenceValue": "c2"} in e["errorReferences"]
+
+
+def test_order_to_first_command_latency(stack):
+    """Short orders back and forth (0.4 m, the last node's heading 0, so the cart reverses on the way
+    back): order published -> the goal's reference t0 (the tracker's first command), p50 and p99."""
+    http = stack["up"].http
+    lat = []
+    for k in range(HOPS):
+        p = pose(stack)
+        dx = 0.4 if k % 2 == 0 else -0.4
+        o = vda.order("cart1", f"hop{k}", 0, [(p["x"], p["y"]), (p["x"] + dx, 0.0)], theta_last=0.0)
+        o["nodes"][-1]["nodePosition"]["allowedDeviationXY"] = 0.05
+        t0 = send(stack, "order", o)
+        state(
+            stack,
+            lambda b, k=k: b["orderId"] == f"hop{k}" and b["lastNodeId"] == "n2" and idle(b),
+            t0,
+            DRIVE_TIMEOUT,
+            f"hop {k} done",
+        )
+        g = http.get("/v1/goals", params={"robot": "cart1", "limit": 1}).json()["items"][0]
+        assert g["state"] == "succeeded" and g["created_at"] >= t0 - 1.0, g
+        lat.append(g["started_at"] - t0)
+    lat.sort()
+    FIGURES["order_to_first_command_samples"] = lat
+    FIGURES["order_to_first_command_p50"] = float(np.percentile(lat, 50))
+    FIGURES["order_to_first_command_p99"] = float(np.percentile(lat, 99))
+    assert all(x > 0 for x in lat), lat
 
 
 def _verdict(stack, leaf, message, kind: str, what: str, since_errors: int | None = None):
