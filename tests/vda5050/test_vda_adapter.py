@@ -226,7 +226,10 @@ def test_an_update_while_driving_extends_the_order(stack):
     after = tr[(tr[:, 0] > t1) & (tr[:, 1] < 7.5)]
     FIGURES["update_while_driving_min_speed_at_stitch"] = float(np.abs(near[:, 3]).min())
     FIGURES["update_while_driving_min_speed_after_update"] = float(np.abs(after[:, 3]).min())
-    assert float(np.abs(near[:, 3]).min()) > STANDING  # it did not stop at the old decision point (6, 0)
+    # the first goal, to the old decision point (6, 0), was preempted by the update's: not driven to its end
+    log = stack["up"].http.get("/v1/goals", params={"robot": "cart1", "limit": 2}).json()["items"]
+    assert [g["state"] for g in log] == ["succeeded", "preempted"], [(g["state"], g["pose"]) for g in log]
+    assert log[1]["pose"][:2] == pytest.approx([6.0, 0.0], abs=1e-6)
     p = pose(stack)
     assert math.hypot(p["x"] - 8.0, p["y"]) < 0.1, p
 
