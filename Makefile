@@ -47,9 +47,12 @@ ros2-venv:
 	@bash scripts/ros2-venv.sh
 
 # The third-party VDA 5050 master of tests/vda5050 (vda-5050-lib from npm, pinned by its package-lock.json):
-# `npm ci` into tests/vda5050/master/node_modules (gitignored), again only when the lockfile changes.
+# `npm ci` into tests/vda5050/master/node_modules (gitignored), again only when the lockfile changes; Debian's
+# npm is installed first where nodejs came without it.
 VDA_MASTER := tests/vda5050/master
 $(VDA_MASTER)/node_modules/.package-lock.json: $(VDA_MASTER)/package-lock.json $(VDA_MASTER)/package.json
+	@command -v npm >/dev/null || { SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends npm; }
 	cd $(VDA_MASTER) && npm ci --no-audit --no-fund --loglevel=error
 
 vda5050-master: $(VDA_MASTER)/node_modules/.package-lock.json
