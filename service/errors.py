@@ -95,6 +95,13 @@ class GoalOccupied(Conflict):
         self.blocking = tuple(blocking)
 
 
+class NotPausable(Conflict):
+    """A pause asked of a robot whose active goal cannot be held in place (a park or point goal, or a
+    path goal with no fresh pose of its cart): nothing was changed."""
+
+    code = "NOT_PAUSABLE"
+
+
 class RobotBusy(Conflict):
     """A YIELD goal for a robot that got a goal of its own meanwhile (service.traffic.yielding): it is
     not sent aside.  Raised inside the service only: no route submits a YIELD goal."""

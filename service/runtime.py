@@ -26,6 +26,7 @@ from service.api.schemas import (
     JsonMapIn,
     MapIn,
     MapOut,
+    PausedOut,
     Ready,
     RobotList,
     RobotOut,
@@ -333,6 +334,7 @@ class Runtime:
             current_goal=active["id"] if active else None,
             goal_state=active["state"] if active else None,
             may_yield=self.yielding.may_yield(robot),
+            paused=robot in self.traffic.paused,
         )
 
     def set_yielding(self, robot: str, allowed: bool) -> YieldingOut:
@@ -342,6 +344,14 @@ class Runtime:
         self.yielding.set_allowed(robot, allowed)
         return YieldingOut(robot=robot, allowed=self.yielding.allowed(robot),
                            may_yield=self.yielding.may_yield(robot))
+
+    async def set_paused(self, robot: str, paused: bool) -> PausedOut:
+        """Pause or resume ``robot`` (:meth:`GoalPipeline.pause`; kept in memory: a restarted service has
+        no robot paused); raises RobotUnknown for a robot never seen, NotPausable (nothing changed)."""
+        self.get_robot(robot)
+        row = await (self.goals.pause(robot) if paused else self.goals.resume(robot))
+        return PausedOut(robot=robot, paused=robot in self.traffic.paused, goal_id=row["id"] if row else None,
+                         goal_state=row["state"] if row else None)
 
     def list_robots(self) -> RobotList:
         ids = {r.id for r in self.transport.robots()} if self.transport else set()

@@ -53,3 +53,7 @@ class Rest:
     def cancel(self, goal_id: str) -> tuple[int, dict[str, Any]]:
         """``DELETE /v1/goals/{id}`` (200 stopped, 202 stop pending, 409 no longer active)."""
         return self._call("DELETE", f"/v1/goals/{goal_id}")
+
+    def set_paused(self, robot: str, paused: bool) -> tuple[int, dict[str, Any]]:
+        """``PUT /v1/robots/{robot}/paused`` (200: applied; 409 NOT_PAUSABLE: nothing changed)."""
+        return self._call("PUT", f"/v1/robots/{robot}/paused", json={"paused": paused})

@@ -59,7 +59,7 @@ PASSED_RADIUS = 0.3
 #: [m] distance left to the decision point under which ``newBaseRequest`` is set (a horizon waiting)
 NEW_BASE_DISTANCE = 1.5
 GOAL_ACTIVE = ("waiting", "accepted", "executing", "parking")
-SUPPORTED_INSTANT = ("cancelOrder", "stateRequest", "factsheetRequest")
+SUPPORTED_INSTANT = ("cancelOrder", "startPause", "stopPause", "stateRequest", "factsheetRequest")
 
 #: ``publish(topic_leaf, message, retain)``
 Publish = Callable[[str, dict[str, Any], bool], None]
@@ -107,6 +107,7 @@ class _Robot:
     velocity: tuple[float, float] | None = None  # [m/s, rad/s]
     pose_t: float | None = None  # [s UNIX]
     goal_id: str | None = None
+    paused: bool = False  # held by the service's pause (PUT /v1/robots/{id}/paused)
 
 
 @dataclass
@@ -505,6 +506,8 @@ class Vehicle:
             self._action(aid, msgs.ActionStatus.FINISHED, kind)
         elif kind == "cancelOrder":
             self._cancel_order(aid)
+        elif kind in ("startPause", "stopPause"):
+            self._pause(aid, kind)
         else:
             self._action(aid, msgs.ActionStatus.FAILED, kind, result="not supported")
             self._error(
@@ -515,6 +518,23 @@ class Vehicle:
                     references=(("topic", "instantActions"), ("actionId", aid), ("actionType", kind)),
                 )
             )
+
+    def _pause(self, aid: str, kind: str) -> None:
+        """``startPause`` / ``stopPause``: the service's pause of the robot (its goal held where the cart
+        stands, re-timed in place; resumed from there), FINISHED once the service has applied it."""
+        status, answer = self.rest.set_paused(self.cfg.robot, kind == "startPause")
+        if status != 200:
+            self._action(aid, msgs.ActionStatus.FAILED, kind, result=str(answer.get("code", status)))
+            self._error(
+                VdaError(
+                    "pauseError" if kind == "startPause" else "resumeError",
+                    f"{kind}: the service answered {status} {answer.get('detail', '')}"[:300],
+                    references=(("topic", "instantActions"), ("actionId", aid), ("actionType", kind)),
+                )
+            )
+            return
+        self.robot.paused = bool(answer.get("paused"))
+        self._action(aid, msgs.ActionStatus.FINISHED, kind)
 
     def _cancel_order(self, aid: str) -> None:
         if not self.active or self.cancel is not None:  # no order, or the order is being canceled already
@@ -552,6 +572,7 @@ class Vehicle:
                     self.distance_since_node += math.hypot(pose[0] - r.pose[0], pose[1] - r.pose[1])
                 r.pose, r.velocity, r.pose_t = pose, (float(p["v"]), float(p["omega"])), float(p["t"])
             r.goal_id = item.get("current_goal")
+            r.paused = bool(item.get("paused"))
         if (r.online, r.pose is not None) != was:
             self.dirty = True
 
@@ -669,7 +690,7 @@ class Vehicle:
             node_states=nodes,
             edge_states=edges,
             driving=self.driving,
-            paused=False,
+            paused=r.paused,
             new_base_request=horizon and near,
             distance_since_last_node=self.distance_since_node,
             position=r.pose,

@@ -528,6 +528,8 @@ class RobotOut(BaseModel):
     goal_state: GoalState | None = None
     may_yield: bool = Field(True, description="sent aside when idle in another goal's way: the fleet's "
                             "setting yield_idle and the robot's own (PUT /v1/robots/{robot}/yielding)")
+    paused: bool = Field(False, description="held where it stands until resumed "
+                         "(PUT /v1/robots/{robot}/paused)")
 
 
 class YieldingIn(BaseModel):
@@ -537,6 +539,23 @@ class YieldingIn(BaseModel):
 
     allowed: StrictBool = Field(..., description="false: the robot is never sent aside (goals it blocks "
                                 "wait, or are refused GOAL_OCCUPIED)")
+
+
+class PausedIn(BaseModel):
+    """Pause a robot (its goal held where the cart stands, no goal of it driven) or resume it."""
+
+    model_config = ConfigDict(**_STRICT)
+
+    paused: StrictBool = Field(..., description="true: hold the robot where it stands; false: resume it")
+
+
+class PausedOut(BaseModel):
+    model_config = _OUT
+
+    robot: str
+    paused: bool
+    goal_id: str | None = Field(None, description="its active goal (waiting, reason PAUSED, while paused)")
+    goal_state: GoalState | None = None
 
 
 class YieldingOut(BaseModel):

@@ -81,6 +81,9 @@ _ACTIVE = frozenset(s.value for s in ACTIVE_STATES)
 DEADLOCK = Reason.DEADLOCK.value
 #: reason of a goal that failed because it was re-timed past ``Settings.max_revisions``
 REVISION_LIMIT = Reason.REVISION_LIMIT.value
+#: reason of a goal waiting because its robot is paused (:meth:`GoalPipeline.pause`), and its detail
+PAUSED = "PAUSED"
+PAUSE_DETAIL = "paused: held where it stands until resumed"
 
 log = logging.getLogger("refcart.service.traffic")  # its records are about goals waiting for traffic
 
@@ -182,7 +185,13 @@ class GoalPipeline:
             async with self._lock(robot):
                 if yield_for is not None and self._store.active_for(robot) is not None:
                     raise errors.RobotBusy(f"{robot} got a goal of its own: it is not sent aside")
+                if yield_for is not None and robot in self._traffic.paused:
+                    raise errors.RobotBusy(f"{robot} is paused: it is not sent aside")
                 plan = await self._plan(goal)
+                if robot in self._traffic.paused:  # recorded, never driven before the robot is resumed
+                    outcome = "waiting"
+                    adm = Admission(True, plan, time.time(), None, PAUSE_DETAIL, ())
+                    return self.wait(goal, adm, reason=PAUSED)
                 for attempt in range(1, LATE_ADMISSIONS + 1):
                     move = None
                     try:
@@ -314,7 +323,7 @@ class GoalPipeline:
 
     def _insert(self, goal: CheckedGoal, goal_id: str, plan: Plan, now: float,
                 waiting: str | None = None, reference: str | None = None,
-                yield_for: YieldFor | None = None) -> dict[str, Any] | None:
+                yield_for: YieldFor | None = None, reason: str = TRAFFIC) -> dict[str, Any] | None:
         """Insert the goal in the log and preempt the robot's previous active goal.
 
         Parameters
@@ -326,11 +335,13 @@ class GoalPipeline:
         now : float
             [s UNIX] the record's time (an accepted goal's start ``t0``).
         waiting : str, optional
-            The detail of a goal recorded ``waiting`` (reason ``TRAFFIC``); None records it ``accepted``.
+            The detail of a goal recorded ``waiting`` (with ``reason``); None records it ``accepted``.
         reference : str, optional
             The JSON text of the reference sent (an accepted path goal), recorded with the goal.
         yield_for : YieldFor, optional
             A YIELD goal: the goal it makes way for (an accepted one has reason ``YIELD`` and its detail).
+        reason : str
+            The reason of a goal recorded ``waiting``: ``TRAFFIC``, or ``PAUSED`` (its robot is paused).
 
         Returns
         -------
@@ -356,7 +367,7 @@ class GoalPipeline:
             record["yield_for"] = yield_for.serves
             record["reason"], record["detail"] = YIELD, yield_for.detail
         if waiting is not None:
-            record["reason"] = TRAFFIC
+            record["reason"] = reason
             record["detail"] = waiting
         # one transaction: a full goal log (StorageFull) records neither the goal nor the preemption
         self._store.insert(record, reference,
@@ -390,8 +401,9 @@ class GoalPipeline:
 
     # ------------------------------------------------------------------------------------------ wait
 
-    def wait(self, goal: CheckedGoal, adm: Admission, yield_for: YieldFor | None = None) -> str:
-        """Record a goal ``waiting`` (reason TRAFFIC), preempting the robot's active goal.
+    def wait(self, goal: CheckedGoal, adm: Admission, yield_for: YieldFor | None = None,
+             reason: str = TRAFFIC) -> str:
+        """Record a goal ``waiting`` (``reason`` TRAFFIC, or PAUSED), preempting the robot's active goal.
 
         The preempted goal's cart is told to stop when it was driving (or held in place); the new goal
         is retried by :meth:`run`.
@@ -411,8 +423,8 @@ class GoalPipeline:
         """
         goal_id = uuid.uuid4().hex
         now = time.time()
-        detail = f"waiting for traffic: {adm.detail}"
-        prev = self._insert(goal, goal_id, adm.plan, now, waiting=detail, yield_for=yield_for)
+        detail = f"waiting for traffic: {adm.detail}" if reason == TRAFFIC else adm.detail
+        prev = self._insert(goal, goal_id, adm.plan, now, waiting=detail, yield_for=yield_for, reason=reason)
         if prev is not None:
             # waiting in place (or published after a wait): its tracker holds the cart
             in_place = self._traffic.revision(prev["id"]) is not None
@@ -492,9 +504,11 @@ class GoalPipeline:
         would now meet it wait (:meth:`retime`)."""
         self._traffic.note_telemetry(robot, data, self.retime)
 
-    def _wait_in_place(self, goal: CheckedGoal, goal_id: str, detail: str, blocking: tuple[str, ...]) -> bool:
-        """Re-time an executing path goal in place: ``waiting`` (TRAFFIC) under its own id, its cart stopped
-        where it stands by a standing reference (the next revision), the braking hull reserved; the retry
+    def _wait_in_place(self, goal: CheckedGoal, goal_id: str, detail: str, blocking: tuple[str, ...],
+                       reason: str = TRAFFIC) -> bool:
+        """Re-time an executing path goal in place: ``waiting`` (``reason``: TRAFFIC, or PAUSED) under its own
+        id, its cart stopped where it stands by a standing reference (the next revision), the braking hull
+        reserved; the retry
         then publishes the scheduled reference as the revision after.  False (nothing done) when it
         cannot be: not a path goal, no transport, no fresh pose of the cart, the goal no longer active."""
         transport = self._link()
@@ -513,8 +527,8 @@ class GoalPipeline:
         if stand is None:
             return False
         payload, speed, brake = stand
-        full = f"waiting for traffic: {detail}"
-        if self._store.transition(goal_id, GoalState.WAITING.value, TRAFFIC, full) is None:
+        full = f"waiting for traffic: {detail}" if reason == TRAFFIC else detail
+        if self._store.transition(goal_id, GoalState.WAITING.value, reason, full) is None:
             return False
         self._send_standing(goal.robot, goal_id, payload)
         w = Waiting(goal_id, goal, now, blocking, full, now + standing.STAND_HOLD)
@@ -584,6 +598,8 @@ class GoalPipeline:
                 self._traffic.take_waiting(w.goal_id)
                 return
             self._refresh_stand(w)
+            if w.goal.robot in self._traffic.paused:  # held where it stands until resumed
+                return
             if self._traffic.deferred(w.goal.robot):  # re-timed by a hold that lasts: after its end
                 return
             if w.resume_at is not None and time.time() < w.resume_at:
@@ -636,6 +652,53 @@ class GoalPipeline:
         self._traffic.published(w.goal_id, rev)
         self._traffic.named(w.goal.robot, w.goal_id)
         await self.publish(Recorded(w.goal_id, w.goal.robot, enc.payload, adm.t0, None))
+
+    # ------------------------------------------------------------------------------------------ pause
+
+    async def pause(self, robot: str) -> dict[str, Any] | None:
+        """Pause ``robot``: its active goal waits (reason ``PAUSED``) and is never retried until
+        :meth:`resume` — a path goal being driven is re-timed in place (its cart stopped where it stands by
+        a standing reference, its footprint reserved there), a waiting one stays waiting — and a goal posted
+        meanwhile is recorded ``waiting`` (``PAUSED``) without being driven.  Idempotent.
+
+        Returns
+        -------
+        dict or None
+            The robot's active goal as recorded after the pause, or None (idle).
+
+        Raises
+        ------
+        service.errors.NotPausable
+            Its goal is a park or point goal being driven, or its cart has no fresh pose: nothing changed.
+        """
+        async with self._lock(robot):
+            row = self._store.active_for(robot)
+            if row is not None and row["state"] != GoalState.WAITING.value:
+                entry = self._traffic.goal_of(row["id"])
+                if entry is None or entry[0].mode != Mode.PATH:
+                    raise errors.NotPausable(
+                        f"{robot}'s goal {row['id']} is a {row['mode']} goal being driven: only a path goal "
+                        "is held in place (cancel it instead)")
+                if not self._wait_in_place(entry[0], row["id"], PAUSE_DETAIL, (), reason=PAUSED):
+                    raise errors.NotPausable(f"{robot}'s goal {row['id']} cannot be held in place now "
+                                             "(no fresh pose of its cart)")
+            elif row is not None:
+                self._store.transition(row["id"], GoalState.WAITING.value, PAUSED, PAUSE_DETAIL)
+            self._traffic.paused.add(robot)
+            return self._store.active_for(robot)
+
+    async def resume(self, robot: str) -> dict[str, Any] | None:
+        """Resume ``robot`` (a robot not paused is left as it is): its goal waiting ``PAUSED`` waits for
+        traffic again, and is rescheduled from where the cart stands at once.  Returns its active goal."""
+        async with self._lock(robot):
+            if robot in self._traffic.paused:
+                self._traffic.paused.discard(robot)
+                row = self._store.active_for(robot)
+                if row is not None and row["state"] == GoalState.WAITING.value and row["reason"] == PAUSED:
+                    self._store.transition(row["id"], GoalState.WAITING.value, TRAFFIC,
+                                           "waiting for traffic: resumed")
+                self._traffic.changed()
+            return self._store.active_for(robot)
 
     # ------------------------------------------------------------------------------------- deadlocks
 

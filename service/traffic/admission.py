@@ -157,6 +157,7 @@ class Traffic:
         self._maps = maps
         self._settings = settings
         self.waiting: dict[str, Waiting] = {}
+        self.paused: set[str] = set()  # robots paused (GoalPipeline.pause): their goals are never retried
         self._changed: asyncio.Event | None = None
         # robot -> ([s UNIX] time its goal ended early, the reservation that goal left): the mark holds for
         # that reservation only, so a later goal's region is never taken for what an ended goal left
@@ -336,7 +337,7 @@ class Traffic:
                                       out.blocking)
         if out.status == ScheduleStatus.WAIT:
             return Admission(True, plan, t0, out, out.detail, out.blocking)
-        behind = fairness.behind(goal, out.reservation, self.waiting.values(), sched, t0)
+        behind = fairness.behind(goal, out.reservation, self._unpaused(), sched, t0)
         if behind is not None:
             return Admission(True, plan, t0, None, fairness.detail(behind, t0), (behind.goal.robot,))
         sched.commit(out)
@@ -385,7 +386,7 @@ class Traffic:
             return Admission(
                 True, plan, t0, None, f"its region meets the reservations of {', '.join(blocking)}", blocking
             )
-        behind = fairness.behind(goal, res, self.waiting.values(), sched, t0)
+        behind = fairness.behind(goal, res, self._unpaused(), sched, t0)
         if behind is not None:
             return Admission(True, plan, t0, None, fairness.detail(behind, t0), (behind.goal.robot,))
         sched.put(res)
@@ -413,6 +414,14 @@ class Traffic:
             }
         )
         return Plan(plan.start, res.reference, summary)
+
+    def _unpaused(self) -> list[Waiting]:
+        """The waiting goals of robots not paused (a paused goal's age gives it no way ahead of others)."""
+        return [w for w in self.waiting.values() if w.goal.robot not in self.paused]
+
+    def goal_of(self, goal_id: str) -> tuple[CheckedGoal, Plan] | None:
+        """The checked goal and plan of an admitted goal (None: not admitted by this schedule, or ended)."""
+        return self._goals.get(goal_id)
 
     def reservation(self, robot: str) -> Reservation | None:
         """The robot's current reservation, or None."""

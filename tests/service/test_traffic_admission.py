@@ -710,3 +710,54 @@ def test_a_goal_that_ends_while_the_next_is_recorded_leaves_the_next_one_reserve
         assert ended == [first["id"]]  # positive control: the end came during the next goal's record
         res = _reservation(app, "cart1")
         assert res["kind"] == "motion" and res["goal_id"] == nxt["id"], res
+
+
+def _pause(app: App, robot: str, paused: bool):
+    return app.client.put(f"/v1/robots/{robot}/paused", json={"paused": paused}, headers=AUTH)
+
+
+def test_a_paused_robot_is_held_where_it_stands_and_driven_again_once_resumed(tmp_path):
+    """PUT /v1/robots/cart1/paused: its path goal being driven waits (PAUSED) under its own id, its cart held
+    by a standing revision; a goal posted while paused is recorded waiting and never sent; resumed, that goal
+    is scheduled and sent."""
+    with in_process(tmp_path) as app:
+        _tracked(app, ("cart1",))
+        g = app.post("cart1", (3.0, 0.0, 0.0)).json()
+        assert g["state"] == "accepted", g
+        _status(app, "cart1", g["id"], "executing")
+        assert [m.rev for m in _sent(app, g["id"])] == [0]
+        r = _pause(app, "cart1", True)
+        assert r.status_code == 200, r.text
+        assert r.json() == {"robot": "cart1", "paused": True, "goal_id": g["id"], "goal_state": "waiting"}
+        held = app.goal(g["id"])
+        assert held["state"] == "waiting" and held["reason"] == "PAUSED", held
+        standing = _sent(app, g["id"])[-1]
+        assert standing.rev == 1, _sent(app, g["id"])  # the cart is stopped where it stands
+        assert app.client.get("/v1/robots/cart1", headers=AUTH).json()["paused"] is True
+        assert _pause(app, "cart1", True).json()["goal_state"] == "waiting"  # idempotent
+        later = app.post("cart1", (1.0, -1.0, 0.0)).json()  # posted while paused
+        assert later["state"] == "waiting" and app.goal(later["id"])["reason"] == "PAUSED", later
+        assert app.goal(g["id"])["state"] == "preempted"
+        r = _pause(app, "cart1", False)
+        assert r.status_code == 200 and r.json()["paused"] is False, r.text
+        # positive control of "never sent while paused": resumed, it is scheduled and sent
+        wait_until(lambda: _sent(app, later["id"]), DEADLINE, 0.05, "the goal posted while paused sent")
+        assert app.goal(later["id"])["state"] in ("accepted", "executing"), app.goal(later["id"])
+        assert app.client.get("/v1/robots/cart1", headers=AUTH).json()["paused"] is False
+
+
+def test_a_pause_that_cannot_hold_changes_nothing(tmp_path):
+    with in_process(tmp_path) as app:
+        _tracked(app, ("cart2",))
+        g = app.post("cart2", (1.0, 1.5, 0.0), mode="park").json()
+        assert g["state"] == "accepted", g
+        r = _pause(app, "cart2", True)
+        assert r.status_code == 409 and r.json()["code"] == "NOT_PAUSABLE", r.text
+        assert app.goal(g["id"])["state"] == "accepted"
+        assert app.client.get("/v1/robots/cart2", headers=AUTH).json()["paused"] is False
+        r = _pause(app, "nobody", True)
+        assert r.status_code == 404 and r.json()["code"] == "ROBOT_UNKNOWN", r.text
+        r = app.client.put("/v1/robots/cart2/paused", json={"paused": "yes"}, headers=AUTH)
+        assert r.status_code == 422 and "paused" in r.text, r.text
+        r = app.client.put("/v1/robots/cart2/paused", json={"paused": True})
+        assert r.status_code == 401, r.text

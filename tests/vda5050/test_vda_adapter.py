@@ -322,7 +322,7 @@ def test_refusals_each_with_the_spec_error_and_nothing_applied(stack):
         ("order", b"[" * 100000 + b"]" * 100000, "validationError", "deeply nested JSON"),
         ("order", b'{"a": "' + b"x" * (1 << 20) + b'"}', "validationError", "a 1 MB payload"),
         ("order", {"orderId": "h1"}, "validationError", "schema"),
-        ("instantActions", vda.instant("cart1", ("p1", "startPause")), "unsupportedActionError", "pause"),
+        ("instantActions", vda.instant("cart1", ("p1", "liftUp")), "unsupportedActionError", "unknown"),
     ]
     for leaf, message, kind, what in cases:
         before = len(errors_of(stack["peer"].messages("state")[-1].body, kind))

@@ -7,7 +7,8 @@ refcart's REST goal log and the poses recorded over Zenoh:
 - an order with base and horizon: nodes traversed, processed and still active (its horizon), the cart at
   the decision point;
 - an update through the stitching node sent while the cart drives: taken without a stop there;
-- startPause: not supported by refcart (no REST hold): FAILED, with an error, through the master;
+- startPause mid-motion (the cart held where it stands, its goal waiting PAUSED) and stopPause (the same
+  goal resumed to its end);
 - a cancel mid-motion, and cancelOrder while idle (FAILED, noOrderToCancel);
 - two carts, one master, crossing orders: the traffic schedule holds one, they never come closer than
   their footprints allow.
@@ -168,25 +169,43 @@ def test_the_libraries_own_instant_actions_are_refused_as_invalid(stack):
     )
 
 
-def test_start_pause_is_refused_failed_through_the_master(stack):
-    master = stack["master"]
-    master.send(
-        op="instant",
-        serial="cart1",
-        actions=[{"actionId": "pause1", "actionType": "startPause", "blockingType": "HARD"}],
+def _instant(master, aid: str, kind: str, timeout: float) -> dict:
+    """Send one instant action through the master; its FINISHED or FAILED actionState."""
+    action = {"actionId": aid, "actionType": kind, "blockingType": "HARD"}
+    master.send(op="instant", serial="cart1", actions=[action])
+    return master.wait(
+        lambda e: e["ev"] == "actionState" and e["actionId"] == aid and e["status"] in ("FINISHED", "FAILED"),
+        timeout,
+        f"{kind} {aid} ended",
     )
-    ev = master.wait(
-        lambda e: (
-            e["ev"] in ("actionState", "actionError")
-            and e["actionId"] == "pause1"
-            and (e["ev"] == "actionError" or e["status"] == "FAILED")
-        ),
-        ANSWER_TIMEOUT,
-        "pause FAILED",
-    )
-    FIGURES["start_pause_master_event"] = ev
-    assert ev["ev"] == "actionState", ev
-    assert ev["error"] and ev["error"]["errorType"] == "unsupportedActionError", ev  # the master sees why
+
+
+def test_pause_mid_motion_holds_the_cart_and_resume_completes_the_order(stack):
+    up, master = stack["up"], stack["master"]
+    p = robot_pose(up, "cart1")
+    end = (p["x"] + 1.0, p["y"])
+    o = vda.order("cart1", "pz", 0, [(p["x"], p["y"]), end], max_speed=0.1)  # 10 s: paused on the way
+    t0 = master.send(op="order", serial="cart1", order=headerless(o))
+    wait_until(lambda: robot_pose(up, "cart1")["x"] > p["x"] + 0.2, DRIVE_TIMEOUT, 0.05, "cart1 moving")
+    fin = _instant(master, "pause1", "startPause", ANSWER_TIMEOUT)
+    FIGURES["start_pause_master_event"] = fin
+    assert fin["status"] == "FINISHED", fin
+    g = goals(up, "cart1", t0)[-1]
+    assert g["state"] == "waiting" and g["reason"] == "PAUSED", g  # the goal log: held by the pause
+    wait_until(lambda: abs(robot_pose(up, "cart1")["v"]) < STANDING, 30.0, 0.1, "cart1 standing")
+    held_x = robot_pose(up, "cart1")["x"]
+    assert held_x < end[0] - 0.1, held_x  # stopped on the way, not at the end
+    assert up.http.get("/v1/robots/cart1").json()["paused"] is True
+    assert goals(up, "cart1", t0)[-1]["state"] == "waiting"
+    assert abs(robot_pose(up, "cart1")["x"] - held_x) < 0.02  # still held where it stopped
+    fin = _instant(master, "resume1", "stopPause", ANSWER_TIMEOUT)
+    assert fin["status"] == "FINISHED", fin
+    proc = master.wait(lambda e: e["ev"] == "orderProcessed" and e["orderId"] == "pz", DRIVE_TIMEOUT,
+                       "pz processed")
+    assert proc["byCancelation"] is False and not proc["error"], proc
+    done = goals(up, "cart1", t0)[-1]
+    assert done["state"] == "succeeded" and done["id"] == g["id"], done  # the same goal, resumed
+    assert abs(robot_pose(up, "cart1")["x"] - end[0]) < 0.05
 
 
 def test_cancel_mid_motion_then_cancel_order_while_idle(stack):

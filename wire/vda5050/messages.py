@@ -212,7 +212,8 @@ class VehicleSpec:
     width: float | None = None  # [m]
     center_offset: float = 0.0  # [m] the rectangle's centre ahead of the mid-axle point
     height: float = 0.5  # [m] not modelled by refcart: a nominal figure, said so in the description
-    instant_actions: tuple[str, ...] = ("cancelOrder", "stateRequest", "factsheetRequest")
+    instant_actions: tuple[str, ...] = ("cancelOrder", "startPause", "stopPause", "stateRequest",
+                                        "factsheetRequest")
     max_nodes: int = 17  # [-] nodes a base may hold (refcart: 16 vias and the goal)
 
 
