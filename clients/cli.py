@@ -291,6 +291,16 @@ def cmd_cancel(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+@_guarded
+def cmd_pause(args: argparse.Namespace) -> int:
+    """Pause a robot where it stands, or resume it."""
+    with _client(args) as api:
+        robot = api.pause(args.robot) if args.command == "pause" else api.resume(args.robot)
+    goal = f"; goal {robot.goal_id} {robot.goal_state}" if robot.goal_id else ""
+    print(f"{robot.id} {'paused' if robot.paused else 'resumed'}{goal}")
+    return EXIT_OK
+
+
 def _watch_source(args: argparse.Namespace, api: Refcart) -> Iterable[Telemetry | Status]:
     if args.zenoh:
         from clients.sdk.zenoh_telemetry import ZenohTelemetry
@@ -406,6 +416,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("goal_id", metavar="ID", help="goal id")
     _common(p)
     p.set_defaults(func=cmd_cancel)
+
+    p = subparsers.add_parser("pause", help="hold a robot where it stands",
+                              description="Hold a robot where it stands: its goal waits (PAUSED).")
+    p.add_argument("robot", help="robot id")
+    _common(p)
+    p.set_defaults(func=cmd_pause)
+
+    p = subparsers.add_parser("resume", help="resume a paused robot",
+                              description="Resume a paused robot: its goal goes on from where it stands.")
+    p.add_argument("robot", help="robot id")
+    _common(p)
+    p.set_defaults(func=cmd_pause)
 
     p = subparsers.add_parser("watch", help="watch a robot's live tracking error and speeds",
                               description="Live e_x, e_y, e_theta, v, omega of a robot (SSE, or --zenoh).")

@@ -31,6 +31,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "goals": ("clients.cli", "list goals"),
     "robots": ("clients.cli", "list robots"),
     "cancel": ("clients.cli", "cancel a goal"),
+    "pause": ("clients.cli", "hold a robot where it stands (its goal waits) until resumed"),
+    "resume": ("clients.cli", "resume a paused robot"),
     "watch": ("clients.cli", "watch a robot's live tracking error and speeds"),
 }
 

@@ -254,6 +254,19 @@ class _Routes:
         """``GET /v1/robots/{robot}``."""
         return self._call(_Request("GET", f"/v1/robots/{_q(robot)}", Robot.from_json))
 
+    def pause(self, robot: str) -> Robot:
+        """``PUT /v1/robots/{robot}/paused`` ``true``: hold the robot where it stands (its path goal waits,
+        reason ``PAUSED``; a goal sent meanwhile waits too) until :meth:`resume`.  Raises
+        :class:`~clients.sdk.errors.RefcartError` ``NOT_PAUSABLE`` (nothing changed) for a park or point goal
+        being driven.  Returns the robot as it is then."""
+        self._call(_Request("PUT", f"/v1/robots/{_q(robot)}/paused", dict, body={"paused": True}))
+        return self.robot(robot)
+
+    def resume(self, robot: str) -> Robot:
+        """``PUT /v1/robots/{robot}/paused`` ``false``: its goal is rescheduled from where the cart stands."""
+        self._call(_Request("PUT", f"/v1/robots/{_q(robot)}/paused", dict, body={"paused": False}))
+        return self.robot(robot)
+
     def get_map(self) -> MapInfo:
         """``GET /v1/map``: the planning map."""
         return self._call(_Request("GET", "/v1/map", MapInfo.from_json))

@@ -233,6 +233,7 @@ class Robot:
     goal_id: str | None = None  # current goal
     goal_state: str | None = None
     last_seen: float | None = None  # [s] UNIX stamp of the latest pose
+    paused: bool = False  # held where it stands until resumed (Refcart.pause)
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
@@ -261,6 +262,7 @@ class Robot:
             goal_id=goal_id,
             goal_state=goal_state,
             last_seen=_float(_first(d, "last_seen", "pose_t", "t")),
+            paused=d.get("paused") is True,
             raw=d,
         )
 

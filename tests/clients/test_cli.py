@@ -215,3 +215,23 @@ def test_progress_and_watch_lines_format():
                              "progress": {"fraction": 0.4, "distance_left": 1.0}})
     assert watch_line(t) == ("executing e_x=+0.010 m  e_y=-0.020 m  e_theta=+0.003 rad  v=+0.250 m/s  "
                              "omega=-0.500 rad/s   40%")
+
+
+def test_pause_then_resume_holds_a_goal_and_drives_it_on(env, capsys):
+    from clients.sdk import GoalMode, GoalState
+    from harness import wait_until
+
+    code, out, err = run(capsys, "pause", "cart2")
+    assert code == 0 and out.strip() == "cart2 paused", (out, err)
+    with env.api() as api:
+        assert api.robot("cart2").paused
+        here = api.robot("cart2").pose
+        g = api.send_goal("cart2", (here[0] + 0.3, here[1], here[2]), GoalMode.PATH)
+        assert g.state is GoalState.WAITING and g.reason == "PAUSED", g  # recorded, not driven
+        code, out, err = run(capsys, "resume", "cart2")
+        assert code == 0 and out.startswith(f"cart2 resumed; goal {g.id} "), (out, err)
+        assert not api.robot("cart2").paused
+        wait_until(lambda: api.get_goal(g.id).state is GoalState.SUCCEEDED, 90.0, 0.2,
+                   lambda: f"the goal driven once resumed: {api.get_goal(g.id)}")
+    code, _, err = run(capsys, "pause", "nobody")
+    assert code == 1 and "ROBOT_UNKNOWN" in err and len(err.splitlines()) == 1, err
