@@ -1,10 +1,11 @@
 """The whole system for the client tests, started the way a user starts it: ``refcart up``.
 
-One ``refcart up`` (service, tracker and four simulated carts over Zenoh on loopback, HTTP and Zenoh on
-free ports, the goal log in a temporary directory) shared by the SDK, CLI and browser tests; each test
-module drives its own carts so that their goals do not preempt one another.  It is stopped as soon as the
-last test of this folder has run, so that it does not load the shared cores during the rest of the suite.
-Its log is ``tests/artifacts/clients/up.log``; the children's logs are copied there at teardown.
+One ``refcart up`` per test module (service, tracker and four simulated carts over Zenoh on loopback, HTTP
+and Zenoh on free ports, the goal log in a temporary directory) for the SDK, CLI and browser tests; each
+module drives its own carts.  pytest stops it once the module's last test has run (the fixture's module
+scope), so that it does not load the shared cores during the rest of the suite.  Its log is
+``tests/artifacts/clients/up-<module>.log`` (named after the module: two modules' systems run at once on
+two workers), and the children's logs are copied there at teardown as ``<module>-<child>.log``.
 """
 
 from __future__ import annotations
@@ -40,13 +41,6 @@ TEST_MAP = {
 
 
 HERE = Path(__file__).resolve().parent
-_STOPPERS: list = []  # stop() of the running system, called after the last test of its module
-
-
-@pytest.hookimpl(trylast=True)
-def pytest_runtest_teardown(item: pytest.Item, nextitem: pytest.Item | None) -> None:
-    if _STOPPERS and (nextitem is None or Path(nextitem.path) != Path(item.path)):
-        _STOPPERS.pop()()
 
 
 @dataclass
@@ -63,14 +57,15 @@ class System:
 
 
 @pytest.fixture(scope="module")
-def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
+def system(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> Iterator[System]:
     """``refcart up --carts 4`` on free ports, with :data:`TEST_MAP` loaded: one per module, so that each
     module's carts start where ``refcart up`` puts them (the traffic schedule makes positions matter)."""
+    module = request.module.__name__.rsplit(".", 1)[-1]  # its own log: another module's may run meanwhile
     workdir = tmp_path_factory.mktemp("up")
     port, endpoint = free_port(), free_endpoint()
     procs = Procs(ARTIFACTS)
     up = procs.refcart(
-        "up", "up", "--carts", str(CARTS), "--port", str(port), "--zenoh-listen", endpoint,
+        f"up-{module}", "up", "--carts", str(CARTS), "--port", str(port), "--zenoh-listen", endpoint,
         "--quiet-children",
         # plain Zenoh: these tests read telemetry with no credentials (the secure default is
         # tests/refcart/test_up_secure.py, which also reads it with the SDK and `watch --zenoh`)
@@ -85,9 +80,8 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
         if procs.procs:
             procs.close(STOP_TIMEOUT)
             for p in children.glob("*.log"):
-                shutil.copy(p, ARTIFACTS / p.name)
+                shutil.copy(p, ARTIFACTS / f"{module}-{p.name}")
 
-    _STOPPERS.append(stop)
     try:
         try:
             up.wait_ready("refcart is up", UP_TIMEOUT)
@@ -99,9 +93,8 @@ def system(tmp_path_factory: pytest.TempPathFactory) -> Iterator[System]:
             api.put_map(TEST_MAP)
         yield system
     finally:
-        stop()
-        if stop in _STOPPERS:
-            _STOPPERS.remove(stop)
+        stop()  # pytest tears a module's fixture down once its last test has run (or before another
+        # module's test runs in between, and sets it up again for the module's next test)
 
 
 def _tail(path: Path, n: int = 30) -> str:
