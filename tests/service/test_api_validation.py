@@ -552,6 +552,7 @@ EXPECTED_STATUS = {
     errors.ServiceError: 500, errors.Unauthorized: 401, errors.NotFound: 404, errors.RobotUnknown: 404,
     errors.GoalNotFound: 404, errors.NoTrajectory: 404, errors.Conflict: 409, errors.RobotOffline: 409,
     errors.PoseStale: 409, errors.GoalNotActive: 409, errors.GoalOccupied: 409, errors.RobotBusy: 409,
+    errors.NotPausable: 409,
     errors.InvalidRequest: 422,
     errors.LawInvalid: 422, errors.LimitAboveTracker: 422, errors.ReferenceTooLarge: 422,
     errors.MapInvalid: 422, errors.Unavailable: 503, errors.PlannerUnavailable: 503,
