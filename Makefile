@@ -5,14 +5,17 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # Debian packages the test suite needs (installed by `make test` when missing): the browser of the
-# dashboard tests, docker-compose to validate the compose file, iproute2 for the network namespaces of
-# the ROS 2 and multi-host tests. The bridge's build needs (cmake, libclang-dev) are installed by
-# scripts/ros2-bridge.sh itself.
-APT_PACKAGES := chromium docker-compose iproute2
+# dashboard tests, docker-compose to validate and run the compose file, iproute2 for the network
+# namespaces of the ROS 2 and multi-host tests, docker.io and debootstrap for the containerised fleet
+# (tests/deploy/test_compose.py, `make compose-up`). The bridge's build needs (cmake, libclang-dev) are
+# installed by scripts/ros2-bridge.sh itself.
+APT_PACKAGES := chromium docker-compose iproute2 docker.io debootstrap
 PYTEST_ARGS ?=
 PYTEST_JOBS ?= 2
 
-.PHONY: install run test lint bench system-deps ros2-bridge ros2-venv clean
+SIMS ?= 3
+
+.PHONY: install run test lint bench system-deps ros2-bridge ros2-venv clean compose-up compose-down
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -41,6 +44,16 @@ ros2-bridge:
 # The ROS 2 (Kilted, Fast DDS) Python venv for the ROS interop tests, cached in ~/.cache/refcart/ros2-venv.
 ros2-venv:
 	@bash scripts/ros2-venv.sh
+
+# docker-compose.yml on this machine (docs/deploy-compose.md): a dockerd of its own when none answers (data in
+# ~/.cache/refcart/docker), the Zenoh secrets, the images (built from a debootstrapped Debian where no
+# registry answers), `up` with SIMS sims; prints the URL, token and viewer config.  compose-down stops it
+# all (and that dockerd); VOLUMES=1 drops the goal log too.
+compose-up: install
+	@REFCART_PYTHON=$(abspath $(BIN))/python bash scripts/compose.sh up $(SIMS)
+
+compose-down:
+	@bash scripts/compose.sh down $(if $(VOLUMES),-v)
 
 lint: install
 	$(BIN)/ruff check .

@@ -20,10 +20,19 @@
 # namespace, DDS discovery on its loopback only) and ros2-adapter (`refcart ros2`, user ros2-adapter:
 # the robot cart7, plus robot7/cmd_vel and robot7/odom).  Without --profile ros2 none of them starts.
 
+# Image names: the public images by default; `make compose-up` (scripts/compose.sh) sets REFCART_PYTHON_IMAGE
+# and REFCART_ZENOH_IMAGE to images it builds when no registry can be reached (docs/deploy-compose.md).
+x-build: &build
+  context: .
+  args: &build-args
+    REFCART_PYTHON_IMAGE: ${REFCART_PYTHON_IMAGE:-python:3.11-slim}
+    PIP_INDEX_URL: ${REFCART_PIP_INDEX_URL:-}
+
 x-refcart: &refcart
-  build: .
+  build: *build
   image: refcart:latest
   restart: unless-stopped
+  init: true  # PID 1 forwards SIGTERM: a stop takes no 10 s grace period
   environment: &env
     REFCART_PREFIX: refcart
   depends_on:
@@ -32,8 +41,10 @@ x-refcart: &refcart
 
 services:
   zenohd:
-    image: eclipse/zenoh:1.10.2  # same release as the eclipse-zenoh Python package (constraints.txt)
+    # same release as the eclipse-zenoh Python package (constraints.txt)
+    image: ${REFCART_ZENOH_IMAGE:-eclipse/zenoh:1.10.2}
     restart: unless-stopped
+    init: true
     # -c: usrpwd dictionary + access control (generated); the REST plugin (unfiltered by the ACL) only
     # on the container's loopback, for the health check
     command: ["-c", "/run/secrets/zenoh-router.json5", "--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting",
@@ -145,8 +156,9 @@ services:
     <<: *refcart
     profiles: ["ros2"]
     build:
-      context: .
+      <<: *build
       args:
+        <<: *build-args
         REFCART_EXTRAS: ros2  # rosbags, the CDR codecs of `refcart ros2`
     image: refcart-ros2:latest
     command: ["ros2", "--robot", "cart7=/robot7", "--cmd-type", "twist_stamped", "--transport", "bridge",
