@@ -1,4 +1,4 @@
-"""zenohd's command line over the refcart router: the Zenoh router image where ``eclipse/zenoh`` cannot be pulled.
+"""zenohd's command line over the refcart router: the router image where ``eclipse/zenoh`` cannot be pulled.
 
 ``python -m session.zenohd -c FILE --listen EP --no-multicast-scouting --rest-http-port HOST:PORT`` accepts
 the flags ``docker-compose.yml`` gives ``zenohd`` and runs :mod:`session.router` (the eclipse-zenoh package

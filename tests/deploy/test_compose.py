@@ -50,7 +50,8 @@ DOWN_TIMEOUT = 300.0  # [s]
 HEALTHY = 180.0  # [s] a (re)started container healthy
 GOAL_TIMEOUT = 120.0  # [s] a goal of 1-2 m ended
 TOL = (0.01, math.radians(1.0))  # [m, rad]
-OWN_PID = Path(os.environ.get("REFCART_DOCKER_CACHE", Path.home() / ".cache/refcart/docker")) / "run/dockerd.pid"
+CACHE = Path(os.environ.get("REFCART_DOCKER_CACHE", Path.home() / ".cache/refcart/docker"))
+OWN_PID = CACHE / "run" / "dockerd.pid"  # scripts/compose.sh's own dockerd
 
 
 def _pid_alive(path: Path) -> int | None:
@@ -249,7 +250,8 @@ def test_down_leaves_nothing_running(fleet: Fleet):
     (ARTIFACTS / "down.log").write_text(r.stdout + r.stderr)
     assert r.returncode == 0, r.stderr
     _record(down_s=round(took, 1))
-    started_here = fleet.engine_before is None and fleet.env.get("DOCKER_HOST", "").endswith("run/docker.sock")
+    own = fleet.env.get("DOCKER_HOST", "").endswith("run/docker.sock")
+    started_here = fleet.engine_before is None and own
     if started_here:
         wait_until(lambda: _pid_alive(OWN_PID) is None, 60.0, 0.5, "the dockerd of the test stopped")
     else:  # the engine was there before: nothing of the project is left in it
