@@ -33,6 +33,7 @@ x-refcart: &refcart
   image: refcart:latest
   restart: unless-stopped
   init: true  # PID 1 forwards SIGTERM: a stop takes no 10 s grace period
+  networks: [fleet]
   environment: &env
     REFCART_PREFIX: refcart
   depends_on:
@@ -45,6 +46,7 @@ services:
     image: ${REFCART_ZENOH_IMAGE:-eclipse/zenoh:1.10.2}
     restart: unless-stopped
     init: true
+    networks: [fleet, edge]  # edge: only for its port published on the host's loopback
     # -c: usrpwd dictionary + access control (generated); the REST plugin (unfiltered by the ACL) only
     # on the container's loopback, for the health check
     command: ["-c", "/run/secrets/zenoh-router.json5", "--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting",
@@ -55,7 +57,7 @@ services:
     healthcheck:
       # the REST plugin answers once the router runs (busybox wget of the alpine-based image)
       test: ["CMD-SHELL", "wget -q -O /dev/null 'http://127.0.0.1:8000/@/*/router' || exit 1"]
-      interval: 5s
+      interval: 2s  # cheap; the first check runs one interval after the start, and the rest waits on it
       timeout: 3s
       retries: 12
       start_period: 5s
@@ -73,6 +75,7 @@ services:
     secrets: [zenoh-service]
     ports:
       - "127.0.0.1:${REFCART_PORT:-8000}:8000"
+    networks: [fleet, edge]  # edge: only for its port published on the host's loopback
     volumes:
       - data:/data
     healthcheck:
@@ -93,7 +96,7 @@ services:
     healthcheck:
       test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/tracker/*",
              "--connect", "tcp/zenohd:7447"]
-      interval: 10s
+      interval: 5s  # the sims wait on it
       timeout: 8s
       retries: 6
       start_period: 15s
@@ -125,6 +128,7 @@ services:
     profiles: ["ros2"]
     image: eclipse/zenoh-bridge-ros2dds:1.10.2  # the zenohd release
     restart: unless-stopped
+    networks: [fleet]
     # -c: client mode, user ros2-bridge and its password, ros2dds allow-list /robot7/.* (generated secret)
     command: ["-c", "/run/secrets/zenoh-ros2-bridge.json5", "-m", "client", "-e", "tcp/zenohd:7447",
               "--no-multicast-scouting"]
@@ -181,6 +185,13 @@ services:
         condition: service_healthy
       ros2-bridge:
         condition: service_started
+
+# fleet: every container, internal (no route off it: the containers reach each other only); edge: the
+# zenohd and service containers too, as Docker publishes ports only from a network with a gateway
+networks:
+  fleet:
+    internal: true
+  edge:
 
 volumes:
   data:

@@ -36,7 +36,7 @@ ZENOHD_IMAGE=refcart-zenohd:latest      # the refcart image running session.zeno
 # the legacy builder: docker-compose v1 builds through the API; BuildKit would need Debian's buildx
 export DOCKER_BUILDKIT=0 COMPOSE_DOCKER_CLI_BUILD=0
 
-say() { echo "compose: $*" >&2; }
+say() { echo "compose: [${SECONDS} s] $*" >&2; }
 die() { say "error: $*"; exit 1; }
 SUDO=$([ "$(id -u)" = 0 ] || echo sudo)
 as_root() { $SUDO "$@"; }
