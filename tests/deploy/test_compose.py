@@ -155,11 +155,12 @@ def fleet(tmp_path_factory):
            "REFCART_ZENOH_SECRETS": str(secrets / "zenoh"), "REFCART_PYTHON": sys.executable}
     policy = _forward_policy()
     engine_before = _pid_alive(OWN_PID)
+    load = os.getloadavg()[0]
     r, took = _run(env, "up", str(SIMS), timeout=UP_TIMEOUT)
     (ARTIFACTS / "up.log").write_text(r.stdout + r.stderr)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    _record(up_s=round(took, 1), built=[ln for ln in r.stderr.splitlines() if "cannot be pulled" in ln
-                                        or "debootstrap" in ln])
+    built = [ln for ln in r.stderr.splitlines() if "cannot be pulled" in ln or "debootstrap" in ln]
+    _record(up_s=round(took, 1), load_average_before=round(load, 1), built=built)
     envs = subprocess.run(["bash", str(SCRIPT), "env"], capture_output=True, text=True, env=env, timeout=120,
                           cwd=ROOT)
     assert envs.returncode == 0, envs.stderr
@@ -249,7 +250,7 @@ def test_down_leaves_nothing_running(fleet: Fleet):
     fleet.down = True
     (ARTIFACTS / "down.log").write_text(r.stdout + r.stderr)
     assert r.returncode == 0, r.stderr
-    _record(down_s=round(took, 1))
+    _record(down_s=round(took, 1), load_average_at_down=round(os.getloadavg()[0], 1))
     own = fleet.env.get("DOCKER_HOST", "").endswith("run/docker.sock")
     started_here = fleet.engine_before is None and own
     if started_here:
