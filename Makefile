@@ -47,10 +47,10 @@ ros2-venv:
 
 # docker-compose.yml on this machine (docs/deploy-compose.md): a dockerd of its own when none answers (data in
 # ~/.cache/refcart/docker), the Zenoh secrets, the images (built from a debootstrapped Debian where no
-# registry answers), `up` with SIMS sims; prints the URL, token and viewer config.  compose-down stops it
-# all (and that dockerd); VOLUMES=1 drops the goal log too.
+# registry answers), `up` with SIMS sims (ROS2=1: the profile ros2 too, cart7); prints the URL, token and
+# viewer config.  compose-down stops it all (and that dockerd); VOLUMES=1 drops the goal log too.
 compose-up: install
-	@REFCART_PYTHON=$(abspath $(BIN))/python bash scripts/compose.sh up $(SIMS)
+	@REFCART_PYTHON=$(abspath $(BIN))/python bash scripts/compose.sh up $(SIMS) $(if $(ROS2),--ros2)
 
 compose-down:
 	@bash scripts/compose.sh down $(if $(VOLUMES),-v)

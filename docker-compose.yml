@@ -58,7 +58,7 @@ services:
       # the REST plugin answers once the router runs (busybox wget of the alpine-based image)
       test: ["CMD-SHELL", "wget -q -O /dev/null 'http://127.0.0.1:8000/@/*/router' || exit 1"]
       interval: 2s  # cheap; the first check runs one interval after the start, and the rest waits on it
-      timeout: 3s
+      timeout: 20s  # generous: a loaded machine takes seconds to exec a check
       retries: 12
       start_period: 5s
 
@@ -79,9 +79,10 @@ services:
     volumes:
       - data:/data
     healthcheck:
-      test: ["CMD", "python", "-m", "refcart.healthcheck", "http", "http://127.0.0.1:8000/readyz"]
+      test: ["CMD", "python", "-m", "refcart.healthcheck", "http", "http://127.0.0.1:8000/readyz",
+             "--timeout", "15"]
       interval: 5s
-      timeout: 4s
+      timeout: 20s  # a check of an idle service takes 0.1 s; `docker exec` and python alone took 3-8 s at load 30
       retries: 12
       start_period: 20s
 
@@ -97,7 +98,7 @@ services:
       test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/tracker/*",
              "--connect", "tcp/zenohd:7447"]
       interval: 5s  # the sims wait on it
-      timeout: 8s
+      timeout: 20s
       retries: 6
       start_period: 15s
 
@@ -114,7 +115,7 @@ services:
     healthcheck:
       test: ["CMD-SHELL", "python -m refcart.healthcheck zenoh \"refcart/alive/robot/sim-$${HOSTNAME}\" --connect tcp/zenohd:7447"]
       interval: 10s
-      timeout: 8s
+      timeout: 20s
       retries: 6
       start_period: 15s
     depends_on:
@@ -126,7 +127,8 @@ services:
   # ---- profile ros2: a DDS robot behind zenoh-bridge-ros2dds, served as refcart's cart7 ----
   ros2-bridge:
     profiles: ["ros2"]
-    image: eclipse/zenoh-bridge-ros2dds:1.10.2  # the zenohd release
+    # the zenohd release (REFCART_ROS2_BRIDGE_IMAGE: an equivalent, docker/ros2-bridge.Dockerfile)
+    image: ${REFCART_ROS2_BRIDGE_IMAGE:-eclipse/zenoh-bridge-ros2dds:1.10.2}
     restart: unless-stopped
     networks: [fleet]
     # -c: client mode, user ros2-bridge and its password, ros2dds allow-list /robot7/.* (generated secret)
@@ -143,7 +145,8 @@ services:
 
   ros2-robot:
     profiles: ["ros2"]
-    image: ros:kilted-ros-base
+    # REFCART_ROS2_IMAGE: an equivalent with `python3` and rclpy (docker/ros2-robot.Dockerfile)
+    image: ${REFCART_ROS2_IMAGE:-ros:kilted-ros-base}
     restart: unless-stopped
     # shares the bridge's network namespace: DDS between the two stays on that loopback, the robot has no
     # network of its own (nothing else on the compose network sees its DDS traffic)
@@ -177,7 +180,7 @@ services:
       test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/robot/cart7",
              "--connect", "tcp/zenohd:7447"]
       interval: 10s
-      timeout: 8s
+      timeout: 20s
       retries: 6
       start_period: 20s
     depends_on:

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # make compose-up [SIMS=N] / make compose-down: the containerised fleet of docker-compose.yml on this machine.
 #
-#   scripts/compose.sh up [N]     engine (its own dockerd if none answers), Zenoh secrets, images, `up -d`
-#                                 with N sims (default 3), then the URL, token and viewer config
+#   scripts/compose.sh up [N] [--ros2]  engine (its own dockerd if none answers), Zenoh secrets, images,
+#                                 `up -d` with N sims (default 3), with --ros2 the profile ros2 too (cart7),
+#                                 then the URL, token and viewer config
 #   scripts/compose.sh down [-v]  `down` (-v: the goal log volume too); stops the dockerd `up` started
 #                                 once none of its containers runs
 #   scripts/compose.sh env        the environment (DOCKER_HOST, image variables) `up` used, for `docker`
@@ -33,6 +34,10 @@ PUBLIC_PYTHON_IMAGE=python:3.11-slim
 PUBLIC_ZENOH_IMAGE=eclipse/zenoh:1.10.2
 BASE_IMAGE=refcart-base:bookworm        # debootstrapped Debian 12 + a Python venv on PATH
 ZENOHD_IMAGE=refcart-zenohd:latest      # the refcart image running session.zenohd
+PUBLIC_ROS2_BRIDGE_IMAGE=eclipse/zenoh-bridge-ros2dds:1.10.2
+PUBLIC_ROS2_IMAGE=ros:kilted-ros-base
+ROS2_BRIDGE_IMAGE=refcart-ros2-bridge:latest   # scripts/ros2-bridge.sh's binary on the base
+ROS2_IMAGE=refcart-ros2-robot:latest           # scripts/ros2-venv.sh's wheels on the base
 # the legacy builder: docker-compose v1 builds through the API; BuildKit would need Debian's buildx
 export DOCKER_BUILDKIT=0 COMPOSE_DOCKER_CLI_BUILD=0
 
@@ -158,6 +163,40 @@ choose_images() {  # the public images where they can be had, else the ones buil
   export REFCART_ZENOH_IMAGE
 }
 
+choose_ros2_images() {  # profile ros2: the bridge and the ROS 2 robot, public or built here
+  if [ -z "${REFCART_ROS2_BRIDGE_IMAGE:-}" ]; then
+    if pullable "$PUBLIC_ROS2_BRIDGE_IMAGE"; then REFCART_ROS2_BRIDGE_IMAGE=$PUBLIC_ROS2_BRIDGE_IMAGE
+    else
+      REFCART_ROS2_BRIDGE_IMAGE=$ROS2_BRIDGE_IMAGE
+      if ! have_image "$ROS2_BRIDGE_IMAGE"; then
+        say "$PUBLIC_ROS2_BRIDGE_IMAGE cannot be pulled: building $ROS2_BRIDGE_IMAGE (scripts/ros2-bridge.sh)"
+        local bin ctx="$CACHE/ros2-bridge-context"
+        bin=$(bash scripts/ros2-bridge.sh | tail -1)
+        [ -x "$bin" ] || die "scripts/ros2-bridge.sh gave no binary"
+        rm -rf "$ctx"; mkdir -p "$ctx"; cp "$bin" "$ctx/"
+        docker build -q -t "$ROS2_BRIDGE_IMAGE" --build-arg "REFCART_PYTHON_IMAGE=$REFCART_PYTHON_IMAGE" \
+          -f docker/ros2-bridge.Dockerfile "$ctx" >/dev/null
+        rm -rf "$ctx"
+      fi
+    fi
+  fi
+  if [ -z "${REFCART_ROS2_IMAGE:-}" ]; then
+    if pullable "$PUBLIC_ROS2_IMAGE"; then REFCART_ROS2_IMAGE=$PUBLIC_ROS2_IMAGE
+    else
+      REFCART_ROS2_IMAGE=$ROS2_IMAGE
+      if ! have_image "$ROS2_IMAGE"; then
+        say "$PUBLIC_ROS2_IMAGE cannot be pulled: building $ROS2_IMAGE (the wheels of scripts/ros2-venv.sh)"
+        local reqs
+        eval "$(grep -m1 '^reqs=' scripts/ros2-venv.sh)"
+        docker build -q -t "$ROS2_IMAGE" --build-arg "REFCART_PYTHON_IMAGE=$REFCART_PYTHON_IMAGE" \
+          --build-arg "ROS2_REQUIREMENTS=${reqs[*]}" --build-arg "PIP_INDEX_URL=$REFCART_PIP_INDEX_URL" \
+          -f docker/ros2-robot.Dockerfile . >/dev/null
+      fi
+    fi
+  fi
+  export REFCART_ROS2_BRIDGE_IMAGE REFCART_ROS2_IMAGE
+}
+
 build_ca() {  # the machine's extra CA certificates into the build context (gitignored), for pip
   rm -f docker/build-ca/*.crt
   local c
@@ -190,13 +229,18 @@ token() {
 }
 
 up() {
-  local sims=${1:-3}
-  [[ "$sims" =~ ^[0-9]+$ ]] || die "SIMS must be a number, not '$sims'"
+  local sims=3 ros2=0 a
+  for a in "$@"; do
+    case "$a" in
+      --ros2) ros2=1 ;;
+      *) [[ "$a" =~ ^[0-9]+$ ]] || die "SIMS must be a number, not '$a'"; sims=$a ;;
+    esac
+  done
   use_engine
   install_packages docker-compose 2>/dev/null || true
   command -v docker-compose >/dev/null || docker compose version >/dev/null 2>&1 || die "no docker compose"
   token
-  local recreate=()
+  local recreate=() profile=()
   secrets && recreate=(--force-recreate)
   choose_images
   build_ca
@@ -205,10 +249,15 @@ up() {
   if [ "$REFCART_ZENOH_IMAGE" = "$ZENOHD_IMAGE" ]; then
     docker build -q -t "$ZENOHD_IMAGE" -f docker/zenohd.Dockerfile docker >/dev/null
   fi
-  say "starting the fleet ($sims sims)"
-  compose up -d --no-build "${recreate[@]}" --scale "sim=$sims" --remove-orphans
-  wait_ready "$sims"
-  summary "$sims"
+  if [ "$ros2" = 1 ]; then
+    profile=(--profile ros2)
+    choose_ros2_images
+    compose "${profile[@]}" build -q ros2-adapter >/dev/null || compose "${profile[@]}" build ros2-adapter
+  fi
+  say "starting the fleet ($sims sims$([ "$ros2" = 1 ] && echo ", profile ros2"))"
+  compose "${profile[@]}" up -d --no-build "${recreate[@]}" --scale "sim=$sims" --remove-orphans
+  wait_ready $((sims + ros2))
+  summary "$sims" "$ros2"
 }
 
 wait_ready() {  # the service answers and the sims' carts are online (as `refcart up` waits)
@@ -238,7 +287,7 @@ summary() {
   echo "  dashboard: $base/#token=$REFCART_TOKEN"
   echo "  API docs:  $base/docs"
   echo "  token:     $REFCART_TOKEN"
-  echo "  carts:     $1 sims (sim-<container id>)"
+  echo "  carts:     $1 sims (sim-<container id>)$([ "${2:-0}" = 1 ] && echo ", cart7 (ROS 2 robot /robot7 behind the bridge)")"
   echo "  zenoh:     tcp/127.0.0.1:$REFCART_ZENOH_PORT (prefix '$prefix'), authenticated users, access control"
   echo "  viewer:    user viewer, password $(cat "$REFCART_ZENOH_SECRETS/viewer.password") (read-only)"
   echo "  zenoh client config: $conf"
@@ -256,6 +305,8 @@ env_out() {
   echo "export REFCART_TOKEN=$REFCART_TOKEN"
   echo "export REFCART_PYTHON_IMAGE=${REFCART_PYTHON_IMAGE:-$( have_image $BASE_IMAGE && echo $BASE_IMAGE || echo $PUBLIC_PYTHON_IMAGE)}"
   echo "export REFCART_ZENOH_IMAGE=${REFCART_ZENOH_IMAGE:-$( have_image $ZENOHD_IMAGE && echo $ZENOHD_IMAGE || echo $PUBLIC_ZENOH_IMAGE)}"
+  echo "export REFCART_ROS2_BRIDGE_IMAGE=${REFCART_ROS2_BRIDGE_IMAGE:-$( have_image $ROS2_BRIDGE_IMAGE && echo $ROS2_BRIDGE_IMAGE || echo $PUBLIC_ROS2_BRIDGE_IMAGE)}"
+  echo "export REFCART_ROS2_IMAGE=${REFCART_ROS2_IMAGE:-$( have_image $ROS2_IMAGE && echo $ROS2_IMAGE || echo $PUBLIC_ROS2_IMAGE)}"
 }
 
 stop_own_dockerd() {
@@ -289,7 +340,7 @@ down() {
     engine_answers || { say "no engine runs: nothing to stop"; return 0; }
   fi
   # the file resolves only with a token; down needs none of the values
-  REFCART_TOKEN=${REFCART_TOKEN:-down} compose "${args[@]}"
+  REFCART_TOKEN=${REFCART_TOKEN:-down} compose --profile ros2 "${args[@]}"
   [ "$DOCKER_HOST" = "unix://$OWN_SOCK" ] && stop_own_dockerd
   return 0
 }
@@ -298,5 +349,5 @@ case "${1:-}" in
   up) shift; up "$@" ;;
   down) shift; down "$@" ;;
   env) env_out ;;
-  *) echo "usage: scripts/compose.sh up [SIMS] | down [-v] | env" >&2; exit 2 ;;
+  *) echo "usage: scripts/compose.sh up [SIMS] [--ros2] | down [-v] | env" >&2; exit 2 ;;
 esac
