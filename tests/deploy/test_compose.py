@@ -14,6 +14,7 @@ order on one fleet:
 - crash: the tracker container's init is SIGKILLed from the host (a crash; `docker kill` is a manual stop
   to the engine, which no restart policy undoes); `restart: unless-stopped` brings it back, a goal succeeds;
 - restart: the service container is restarted; the goals of before are still listed (the `data` volume);
+- ros2: `up --ros2` adds the profile ros2 (bridge, ROS 2 robot, adapter) and a goal to cart7 succeeds;
 - down: no container, network or volume of the project is left, nor the dockerd the test started, and the
   iptables FORWARD policy is what it was before (the network-namespace tests need ACCEPT).
 
@@ -35,7 +36,7 @@ import httpx
 import pytest
 
 from harness import ARTIFACTS as ALL_ARTIFACTS
-from harness import ROOT, free_port, wait_until
+from harness import ROOT, WaitTimeout, free_port, wait_until
 from harness.recorders import Recorder
 
 # the module's fixture (`up`, cold: the base and the images built) runs within its first test's timeout
@@ -107,7 +108,7 @@ class Fleet:
                 g = self.http.get(f"/v1/goals/{gid}").json()
             except httpx.TransportError:
                 return None
-            return g if g["state"] in ("succeeded", "failed", "canceled", "aborted", "rejected") else None
+            return g if g["state"] in ("succeeded", "failed", "canceled", "preempted") else None
 
         return wait_until(ended, GOAL_TIMEOUT, 0.5, f"goal {gid} of {robot} ended")
 
@@ -122,10 +123,24 @@ class Fleet:
                 return (x, y, 0.0)
         raise AssertionError(f"no goal clear of the other carts around {robot}: {robots}")
 
-    def reached(self, robot: str, pose: tuple[float, float, float]) -> bool:
+    def off(self, robot: str, pose: tuple[float, float, float]) -> tuple[float, float]:
+        """[m, rad] how far the pose the service last received of ``robot`` is from ``pose``."""
         p = next(r for r in self.robots() if r["id"] == robot)["pose"]
         dth = math.atan2(math.sin(p["theta"] - pose[2]), math.cos(p["theta"] - pose[2]))
-        return math.hypot(p["x"] - pose[0], p["y"] - pose[1]) <= TOL[0] and abs(dth) <= TOL[1]
+        return math.hypot(p["x"] - pose[0], p["y"] - pose[1]), abs(dth)
+
+    def assert_reached(self, robot: str, pose: tuple[float, float, float], goal: dict) -> None:
+        """The cart's reported pose comes within 1 cm / 1 degree of ``pose`` (polled: the service's copy of
+        the pose trails the cart by its publishing period)."""
+        def within():
+            d, a = self.off(robot, pose)
+            return d <= TOL[0] and a <= TOL[1]
+
+        try:
+            wait_until(within, 20.0, 0.2, f"{robot} within 1 cm / 1 degree of {pose}")
+        except WaitTimeout:
+            raise AssertionError(f"{robot} off {pose} by {self.off(robot, pose)} [m, rad] after its goal "
+                                 f"{goal['state']}: {goal.get('detail')}") from None
 
 
 def _run(env: dict[str, str], *args: str, timeout: float) -> tuple[subprocess.CompletedProcess, float]:
@@ -168,7 +183,9 @@ def fleet(tmp_path_factory):
         for kv in line.removeprefix("export ").split():
             k, _, v = kv.partition("=")
             env[k] = v
+    base_env = dict(env)  # what `up` got (without the image names `env` printed)
     f = Fleet(env, r.stdout, project, port, secrets / "zenoh")
+    f.base_env = base_env
     f.policy, f.engine_before = policy, engine_before
     try:
         yield f
@@ -206,7 +223,7 @@ def test_drive_four_carts_path_and_park_and_telemetry_on_the_host(fleet: Fleet):
                 pose, mode = fleet.clear_goal(r["id"]), ("path" if i % 2 == 0 else "park")
                 g = fleet.goal(r["id"], pose, mode)
                 assert g["state"] == "succeeded" and g["mode"] == mode, g
-                assert fleet.reached(r["id"], pose), (g, fleet.robots())
+                fleet.assert_reached(r["id"], pose, g)
             ids = {online_r["id"] for online_r in online}
             wait_until(lambda: ids <= {s.key.split("/")[-2] for s in tel.samples}, 60.0, 0.5,
                        "telemetry of every cart over the viewer's config")
@@ -225,7 +242,7 @@ def test_a_crashed_tracker_is_restarted_and_drives_again(fleet: Fleet):
     pose = fleet.clear_goal(robot)
     g = fleet.goal(robot, pose, "path")
     assert g["state"] == "succeeded", g
-    assert fleet.reached(robot, pose), (g, fleet.robots())
+    fleet.assert_reached(robot, pose, g)
 
 
 def test_the_goal_log_survives_a_service_restart(fleet: Fleet):
@@ -243,6 +260,26 @@ def test_the_goal_log_survives_a_service_restart(fleet: Fleet):
 
     after = wait_until(listed, 60.0, 0.5, "the goals listed after the restart")
     assert {k: v for k, v in after.items() if k in before} == before
+
+
+def test_the_ros2_profile_drives_cart7(fleet: Fleet):
+    """`up --ros2` on the running fleet adds the bridge, the ROS 2 robot (in the bridge's network namespace,
+    DDS on its loopback) and the adapter; cart7 comes online beside the sims and a goal to it succeeds."""
+    r, took = _run(fleet.base_env, "up", str(SIMS), "--ros2", timeout=UP_TIMEOUT)
+    (ARTIFACTS / "up-ros2.log").write_text(r.stdout + r.stderr)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    _record(up_ros2_s=round(took, 1))
+    assert "cart7" in r.stdout
+    for service in ("ros2-bridge", "ros2-robot", "ros2-adapter"):
+        assert fleet.state(service)["Running"], service
+    wait_until(lambda: fleet.healthy("ros2-adapter"), HEALTHY, 1.0, "ros2-adapter healthy")
+    wait_until(lambda: any(x["id"] == "cart7" and x["online"] and x["pose"] for x in fleet.robots()),
+               HEALTHY, 1.0, "cart7 online")
+    assert len([x for x in fleet.robots() if x["online"]]) == SIMS + 1
+    pose = fleet.clear_goal("cart7")
+    g = fleet.goal("cart7", pose, "path")
+    assert g["state"] == "succeeded", g
+    fleet.assert_reached("cart7", pose, g)
 
 
 def test_down_leaves_nothing_running(fleet: Fleet):
