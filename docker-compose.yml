@@ -136,8 +136,11 @@ services:
               "--no-multicast-scouting"]
     environment: &ros2-dds
       ROS_DOMAIN_ID: "0"
-      # DDS discovery and traffic on the loopback of the bridge's network namespace only (ROS 2 >= Iron)
-      ROS_AUTOMATIC_DISCOVERY_RANGE: LOCALHOST
+      ROS_DISTRO: kilted  # the bridge assumes iron without it
+      # SUBNET on both sides: run in containers, LOCALHOST on both found nothing (the bridge's CycloneDDS
+      # needs its static localhost peer, robots/ros2/bridge/README.md); the DDS discovery of the two then
+      # also reaches the bridge's interface on the internal `fleet` network, where nothing else speaks DDS
+      ROS_AUTOMATIC_DISCOVERY_RANGE: SUBNET
     secrets: [zenoh-ros2-bridge.json5]
     depends_on:
       zenohd:

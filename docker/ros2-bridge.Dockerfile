@@ -5,5 +5,10 @@
 ARG REFCART_PYTHON_IMAGE=refcart-base:bookworm
 FROM ${REFCART_PYTHON_IMAGE}
 COPY zenoh-bridge-ros2dds /usr/local/bin/zenoh-bridge-ros2dds
-RUN zenoh-bridge-ros2dds --version
-ENTRYPOINT ["zenoh-bridge-ros2dds"]
+# The pinned minimal bridge has upstream's flags but --no-multicast-scouting: the entry point drops that one
+# flag (the generated config, session.zsecrets's ros2-bridge.bridge.json5, has multicast scouting off)
+RUN printf '%s\n' '#!/bin/sh' \
+      'for a do shift; [ "$a" = --no-multicast-scouting ] && continue; set -- "$@" "$a"; done' \
+      'exec /usr/local/bin/zenoh-bridge-ros2dds "$@"' > /usr/local/bin/bridge-entrypoint \
+    && chmod 755 /usr/local/bin/bridge-entrypoint && zenoh-bridge-ros2dds --version
+ENTRYPOINT ["/usr/local/bin/bridge-entrypoint"]

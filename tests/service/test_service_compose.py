@@ -285,11 +285,13 @@ def test_compose_ros2_profile(resolved: dict):
     assert _flag(bc, "-c").startswith("/run/secrets/")
     assert bridge["depends_on"]["zenohd"]["condition"] == "service_healthy"
     # the robot: a ROS 2 image running the repository's rclpy node, in the bridge's network namespace
-    # (no network of its own), DDS discovery on that loopback only, like the bridge
+    # (no network of its own), the same DDS domain and discovery range as the bridge (SUBNET: run in
+    # containers, LOCALHOST on both sides found nothing; tests/deploy/test_compose.py drives cart7)
     assert robot["image"].startswith("ros:") and robot["network_mode"] == "service:ros2-bridge"
     assert "networks" not in robot
     for svc in (bridge, robot):
-        assert svc["environment"]["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+        assert svc["environment"]["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+        assert svc["environment"]["ROS_DISTRO"] == "kilted"
         assert svc["environment"]["ROS_DOMAIN_ID"] == "0"
     rc = robot["command"]
     assert rc[:2] == ["python3", "/opt/refcart/robots/ros2/diffdrive_node.py"]
