@@ -5,15 +5,18 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # Debian packages the test suite needs (installed by `make test` when missing): the browser of the
-# dashboard tests, docker-compose to validate the compose file, iproute2 for the network namespaces of
-# the ROS 2 and multi-host tests, mosquitto (the MQTT broker of the VDA 5050 tests and `refcart up
-# --vda5050`), nodejs (the VDA 5050 master of the interop tests, `make vda5050-master`). The bridge's build needs (cmake, libclang-dev) are installed by
-# scripts/ros2-bridge.sh itself.
-APT_PACKAGES := chromium docker-compose iproute2 mosquitto nodejs
+# dashboard tests, docker-compose to validate and run the compose file, iproute2 for the network
+# namespaces of the ROS 2 and multi-host tests, docker.io and debootstrap for the containerised fleet
+# (tests/deploy/test_compose.py, `make compose-up`), mosquitto (the MQTT broker of the VDA 5050 tests and
+# `refcart up --vda5050`), nodejs (the VDA 5050 master of the interop tests, `make vda5050-master`). The
+# bridge's build needs (cmake, libclang-dev) are installed by scripts/ros2-bridge.sh itself.
+APT_PACKAGES := chromium docker-compose iproute2 docker.io debootstrap mosquitto nodejs
 PYTEST_ARGS ?=
 PYTEST_JOBS ?= 2
 
-.PHONY: install run test lint bench system-deps ros2-bridge ros2-venv vda5050-master clean
+SIMS ?= 3
+
+.PHONY: install run test lint bench system-deps ros2-bridge ros2-venv vda5050-master clean compose-up compose-down
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -56,6 +59,16 @@ $(VDA_MASTER)/node_modules/.package-lock.json: $(VDA_MASTER)/package-lock.json $
 	cd $(VDA_MASTER) && npm ci --no-audit --no-fund --loglevel=error
 
 vda5050-master: $(VDA_MASTER)/node_modules/.package-lock.json
+
+# docker-compose.yml on this machine (docs/deploy-compose.md): a dockerd of its own when none answers (data in
+# ~/.cache/refcart/docker), the Zenoh secrets, the images (built from a debootstrapped Debian where no
+# registry answers), `up` with SIMS sims (ROS2=1: the profile ros2 too, cart7); prints the URL, token and
+# viewer config.  compose-down stops it all (and that dockerd); VOLUMES=1 drops the goal log too.
+compose-up: install
+	@REFCART_PYTHON=$(abspath $(BIN))/python bash scripts/compose.sh up $(SIMS) $(if $(ROS2),--ros2)
+
+compose-down:
+	@bash scripts/compose.sh down $(if $(VOLUMES),-v)
 
 lint: install
 	$(BIN)/ruff check .

@@ -20,10 +20,20 @@
 # namespace, DDS discovery on its loopback only) and ros2-adapter (`refcart ros2`, user ros2-adapter:
 # the robot cart7, plus robot7/cmd_vel and robot7/odom).  Without --profile ros2 none of them starts.
 
+# Image names: the public images by default; `make compose-up` (scripts/compose.sh) sets REFCART_PYTHON_IMAGE
+# and REFCART_ZENOH_IMAGE to images it builds when no registry can be reached (docs/deploy-compose.md).
+x-build: &build
+  context: .
+  args: &build-args
+    REFCART_PYTHON_IMAGE: ${REFCART_PYTHON_IMAGE:-python:3.11-slim}
+    PIP_INDEX_URL: ${REFCART_PIP_INDEX_URL:-}
+
 x-refcart: &refcart
-  build: .
+  build: *build
   image: refcart:latest
   restart: unless-stopped
+  init: true  # PID 1 forwards SIGTERM: a stop takes no 10 s grace period
+  networks: [fleet]
   environment: &env
     REFCART_PREFIX: refcart
   depends_on:
@@ -32,8 +42,11 @@ x-refcart: &refcart
 
 services:
   zenohd:
-    image: eclipse/zenoh:1.10.2  # same release as the eclipse-zenoh Python package (constraints.txt)
+    # same release as the eclipse-zenoh Python package (constraints.txt)
+    image: ${REFCART_ZENOH_IMAGE:-eclipse/zenoh:1.10.2}
     restart: unless-stopped
+    init: true
+    networks: [fleet, edge]  # edge: only for its port published on the host's loopback
     # -c: usrpwd dictionary + access control (generated); the REST plugin (unfiltered by the ACL) only
     # on the container's loopback, for the health check
     command: ["-c", "/run/secrets/zenoh-router.json5", "--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting",
@@ -44,8 +57,8 @@ services:
     healthcheck:
       # the REST plugin answers once the router runs (busybox wget of the alpine-based image)
       test: ["CMD-SHELL", "wget -q -O /dev/null 'http://127.0.0.1:8000/@/*/router' || exit 1"]
-      interval: 5s
-      timeout: 3s
+      interval: 2s  # cheap; the first check runs one interval after the start, and the rest waits on it
+      timeout: 20s  # generous: a loaded machine takes seconds to exec a check
       retries: 12
       start_period: 5s
 
@@ -62,12 +75,14 @@ services:
     secrets: [zenoh-service]
     ports:
       - "127.0.0.1:${REFCART_PORT:-8000}:8000"
+    networks: [fleet, edge]  # edge: only for its port published on the host's loopback
     volumes:
       - data:/data
     healthcheck:
-      test: ["CMD", "python", "-m", "refcart.healthcheck", "http", "http://127.0.0.1:8000/readyz"]
+      test: ["CMD", "python", "-m", "refcart.healthcheck", "http", "http://127.0.0.1:8000/readyz",
+             "--timeout", "15"]
       interval: 5s
-      timeout: 4s
+      timeout: 20s  # a check of an idle service takes 0.1 s; `docker exec` and python alone took 3-8 s at load 30
       retries: 12
       start_period: 20s
 
@@ -82,8 +97,8 @@ services:
     healthcheck:
       test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/tracker/*",
              "--connect", "tcp/zenohd:7447"]
-      interval: 10s
-      timeout: 8s
+      interval: 5s  # the sims wait on it
+      timeout: 20s
       retries: 6
       start_period: 15s
 
@@ -100,7 +115,7 @@ services:
     healthcheck:
       test: ["CMD-SHELL", "python -m refcart.healthcheck zenoh \"refcart/alive/robot/sim-$${HOSTNAME}\" --connect tcp/zenohd:7447"]
       interval: 10s
-      timeout: 8s
+      timeout: 20s
       retries: 6
       start_period: 15s
     depends_on:
@@ -112,15 +127,20 @@ services:
   # ---- profile ros2: a DDS robot behind zenoh-bridge-ros2dds, served as refcart's cart7 ----
   ros2-bridge:
     profiles: ["ros2"]
-    image: eclipse/zenoh-bridge-ros2dds:1.10.2  # the zenohd release
+    # the zenohd release (REFCART_ROS2_BRIDGE_IMAGE: an equivalent, docker/ros2-bridge.Dockerfile)
+    image: ${REFCART_ROS2_BRIDGE_IMAGE:-eclipse/zenoh-bridge-ros2dds:1.10.2}
     restart: unless-stopped
+    networks: [fleet]
     # -c: client mode, user ros2-bridge and its password, ros2dds allow-list /robot7/.* (generated secret)
     command: ["-c", "/run/secrets/zenoh-ros2-bridge.json5", "-m", "client", "-e", "tcp/zenohd:7447",
               "--no-multicast-scouting"]
     environment: &ros2-dds
       ROS_DOMAIN_ID: "0"
-      # DDS discovery and traffic on the loopback of the bridge's network namespace only (ROS 2 >= Iron)
-      ROS_AUTOMATIC_DISCOVERY_RANGE: LOCALHOST
+      ROS_DISTRO: kilted  # the bridge assumes iron without it
+      # SUBNET on both sides: run in containers, LOCALHOST on both found nothing (the bridge's CycloneDDS
+      # needs its static localhost peer, robots/ros2/bridge/README.md); the DDS discovery of the two then
+      # also reaches the bridge's interface on the internal `fleet` network, where nothing else speaks DDS
+      ROS_AUTOMATIC_DISCOVERY_RANGE: SUBNET
     secrets: [zenoh-ros2-bridge.json5]
     depends_on:
       zenohd:
@@ -128,7 +148,8 @@ services:
 
   ros2-robot:
     profiles: ["ros2"]
-    image: ros:kilted-ros-base
+    # REFCART_ROS2_IMAGE: an equivalent with `python3` and rclpy (docker/ros2-robot.Dockerfile)
+    image: ${REFCART_ROS2_IMAGE:-ros:kilted-ros-base}
     restart: unless-stopped
     # shares the bridge's network namespace: DDS between the two stays on that loopback, the robot has no
     # network of its own (nothing else on the compose network sees its DDS traffic)
@@ -145,8 +166,9 @@ services:
     <<: *refcart
     profiles: ["ros2"]
     build:
-      context: .
+      <<: *build
       args:
+        <<: *build-args
         REFCART_EXTRAS: ros2  # rosbags, the CDR codecs of `refcart ros2`
     image: refcart-ros2:latest
     command: ["ros2", "--robot", "cart7=/robot7", "--cmd-type", "twist_stamped", "--transport", "bridge",
@@ -161,7 +183,7 @@ services:
       test: ["CMD", "python", "-m", "refcart.healthcheck", "zenoh", "refcart/alive/robot/cart7",
              "--connect", "tcp/zenohd:7447"]
       interval: 10s
-      timeout: 8s
+      timeout: 20s
       retries: 6
       start_period: 20s
     depends_on:
@@ -169,6 +191,13 @@ services:
         condition: service_healthy
       ros2-bridge:
         condition: service_started
+
+# fleet: every container, internal (no route off it: the containers reach each other only); edge: the
+# zenohd and service containers too, as Docker publishes ports only from a network with a gateway
+networks:
+  fleet:
+    internal: true
+  edge:
 
 volumes:
   data:
