@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+from session.router import serve
 
 __all__ = ["main", "parse_args"]
 
@@ -66,35 +67,11 @@ def _serve_rest(spec: str, zid: str) -> ThreadingHTTPServer:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the router until SIGTERM/SIGINT; return the exit code."""
-    from session.zconf import ZConfError, build_config
-
     args = parse_args(argv)
-    import zenoh
-
-    try:
-        conf = build_config(connect=args.connect, listen=args.listen, config_file=args.config, mode="router")
-        session = zenoh.open(conf)
-    except ZConfError as exc:
-        print(f"zenohd: error: {exc}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # noqa: BLE001 - zenoh.ZError: one line, no traceback
-        print(f"zenohd: error: cannot open the zenoh router: {str(exc).split(' at /')[0]}", file=sys.stderr)
-        return 1
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    zid = str(session.info.zid())
-    rest = None
-    try:
-        if args.rest_http_port:
-            rest = _serve_rest(args.rest_http_port, zid)
-        print(f"ready {zid}", flush=True)
-        stop.wait()
-    finally:
-        if rest is not None:
-            rest.shutdown()
-        session.close()
-    return 0
+    spec = args.rest_http_port
+    companion = (lambda zid: _serve_rest(spec, zid).shutdown) if spec else None
+    return serve("zenohd", {"connect": args.connect, "listen": args.listen, "config_file": args.config},
+                 companion)
 
 
 if __name__ == "__main__":  # pragma: no cover
