@@ -4,7 +4,6 @@ that records every message it sees (import it explicitly: ``from harness.mqtt im
 from __future__ import annotations
 
 import json
-import shutil
 import socket
 import threading
 import time
@@ -13,46 +12,27 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from refcart.mqtt import mosquitto_binary, write_broker
+from wire.vda5050.topics import INTERFACE, MANUFACTURER
+
 from .ports import free_port
 from .procs import Proc, Procs
 from .wait import wait_until
 
-__all__ = ["MOSQUITTO", "Peer", "Seen", "start_mosquitto"]
+__all__ = ["Peer", "Seen", "start_mosquitto"]
 
-MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 BROKER_READY = 30.0  # [s]
 
 
-def start_mosquitto(
-    procs: Procs,
-    workdir: Path,
-    *,
-    passwords: Path | None = None,
-    acl: Path | None = None,
-    name: str = "mosquitto",
-) -> tuple[Proc, int]:
-    """A mosquitto bound to 127.0.0.1 on a free port (``allow_anonymous`` unless ``passwords``); waits until
-    it accepts connections.  Returns the process and its port."""
+def start_mosquitto(procs: Procs, workdir: Path, *, name: str = "mosquitto") -> tuple[Proc, int]:
+    """A mosquitto bound to 127.0.0.1 on a free port, anonymous clients allowed, configured as ``refcart up
+    --vda5050 --insecure`` configures its own (:func:`refcart.mqtt.write_broker`); waits until it accepts
+    connections.  Returns the process and its port."""
     for _ in range(5):  # another process may take the free port first
         port = free_port()
-        conf = workdir / f"{name}-{port}.conf"
-        lines = [
-            f"listener {port} 127.0.0.1",
-            "persistence false",
-            "log_dest stdout",
-            "log_type error",
-            "log_type warning",
-            "log_type notice",
-            "log_type information",
-        ]
-        if passwords is None:
-            lines.append("allow_anonymous true")
-        else:
-            lines += ["allow_anonymous false", f"password_file {passwords}"]
-        if acl is not None:
-            lines.append(f"acl_file {acl}")
-        conf.write_text("\n".join(lines) + "\n")
-        proc = procs.spawn(name, [MOSQUITTO, "-c", str(conf)])
+        broker = write_broker(workdir / f"{name}-{port}", f"127.0.0.1:{port}", [], INTERFACE, MANUFACTURER,
+                              insecure=True)
+        proc = procs.spawn(name, [mosquitto_binary(), "-c", str(broker.config)])
         try:  # its log is block-buffered on a file: the port answering is the sign
             wait_until(
                 lambda p=proc, n=port: _answers(n) or not p.alive(),
