@@ -254,9 +254,10 @@ def _start_vda5050(args: argparse.Namespace, children: Children, state_dir: Path
     """mosquitto on ``--mqtt-listen`` (users, passwords and per-vehicle ACL unless ``--insecure``) and one
     ``refcart vda5050`` for every cart, logging each vehicle in as its own user."""
     from refcart.mqtt import mosquitto_binary, write_broker
+    from wire.vda5050.topics import INTERFACE, MANUFACTURER
 
     carts = [f"cart{i + 1}" for i in range(args.carts)]
-    broker = write_broker(state_dir / "mqtt", args.mqtt_listen, carts, "uagv", "refcart", args.insecure)
+    broker = write_broker(state_dir / "mqtt", args.mqtt_listen, carts, INTERFACE, MANUFACTURER, args.insecure)
     children.start("mosquitto", ["-c", str(broker.config.resolve())], env, program=mosquitto_binary())
     adapter = ["vda5050", "--broker", f"mqtt://{args.mqtt_listen}", "--url", base,
                "--vda-version", args.vda_version]
@@ -270,7 +271,9 @@ def _start_vda5050(args: argparse.Namespace, children: Children, state_dir: Path
 
 
 def _print_vda5050(args: argparse.Namespace, broker) -> None:  # noqa: ANN001 - refcart.mqtt.Broker
-    topics = "uagv/v2/refcart/<cart>/{order,instantActions,state,connection,factsheet,visualization}"
+    from wire.vda5050.topics import INTERFACE, MANUFACTURER, TOPICS
+
+    topics = f"{INTERFACE}/v2/{MANUFACTURER}/<cart>/{{{','.join(TOPICS)}}}"
     if broker.master.username is None:
         print(f"  vda5050:   mqtt://{args.mqtt_listen} INSECURE: anonymous, no ACL (--insecure); "
               f"VDA 5050 {args.vda_version}")

@@ -30,7 +30,7 @@ import paho.mqtt.client as mqtt
 from process.ratelog import RateLimitedLog
 from robots.vda5050.vehicle import MAX_PAYLOAD, Vehicle, VehicleConfig
 from wire.vda5050 import messages as msgs
-from wire.vda5050.topics import Topics, major_of
+from wire.vda5050.topics import INTERFACE, Topics, major_of
 
 __all__ = ["Adapter", "Broker", "Inbox", "parse_broker"]
 
@@ -193,7 +193,7 @@ class Adapter:
         configs: list[VehicleConfig],
         rest: Any,
         broker: Broker,
-        interface: str = "uagv",
+        interface: str = INTERFACE,
         credentials: dict[str, tuple[str, str]] | None = None,
         state_period: float = 0.5,
         idle_period: float = 15.0,

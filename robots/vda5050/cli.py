@@ -10,6 +10,7 @@ import signal
 import threading
 
 from process.cliargs import add_process_logging, positive, setup_logging
+from wire.vda5050.topics import INTERFACE, MANUFACTURER
 
 __all__ = ["parse_robot", "register", "run"]
 
@@ -28,7 +29,7 @@ def parse_robot(text: str) -> tuple[str, str]:
     serial = serial or robot
     try:
         validate_robot_id(robot)
-        Topics("uagv", "v2", "refcart", serial)
+        Topics(INTERFACE, "v2", MANUFACTURER, serial)
     except (ProtocolError, ValueError) as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return robot, serial
@@ -56,8 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="ID[=SERIAL]",
         help="refcart robot id, and its serial number (default the id); repeatable",
     )
-    p.add_argument("--manufacturer", default="refcart")
-    p.add_argument("--interface", default="uagv", help="first topic level (default %(default)s)")
+    p.add_argument("--manufacturer", default=MANUFACTURER)
+    p.add_argument("--interface", default=INTERFACE, help="first topic level (default %(default)s)")
     p.add_argument(
         "--vda-version",
         choices=SUPPORTED_VERSIONS,

@@ -34,9 +34,11 @@ from typing import Any
 from planner.limits import MIN_V_MAX
 from planner.via import DEFAULT_VIA_TOLERANCE, MAX_VIA_TOLERANCE
 from process.ratelog import RateLimitedLog
+from wire.states import ACTIVE_STATES
 from wire.vda5050 import messages as msgs
 from wire.vda5050.orders import ErrorType, Held, OrderRefused, VdaError, base_of, check_order, classify
 from wire.vda5050.schemas import validate
+from wire.vda5050.topics import MANUFACTURER
 
 __all__ = ["MAX_PAYLOAD", "Publish", "Vehicle", "VehicleConfig"]
 
@@ -58,7 +60,8 @@ POSE_FRESH = 2.0
 PASSED_RADIUS = 0.3
 #: [m] distance left to the decision point under which ``newBaseRequest`` is set (a horizon waiting)
 NEW_BASE_DISTANCE = 1.5
-GOAL_ACTIVE = ("waiting", "accepted", "executing", "parking")
+#: the REST goal states of a goal not ended: the trackers' active ones and the service's ``waiting``
+GOAL_ACTIVE = frozenset({s.value for s in ACTIVE_STATES} | {"waiting"})
 SUPPORTED_INSTANT = ("cancelOrder", "startPause", "stopPause", "stateRequest", "factsheetRequest")
 
 #: ``publish(topic_leaf, message, retain)``
@@ -71,7 +74,7 @@ class VehicleConfig:
 
     robot: str
     serial: str
-    manufacturer: str = "refcart"
+    manufacturer: str = MANUFACTURER
     version: str = "2.0.0"
     map_id: str = "refcart"
     start_range: float = 0.25  # [m] a new order's first node within this (or its allowedDeviationXY)

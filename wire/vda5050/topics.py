@@ -5,7 +5,12 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-__all__ = ["TOPICS", "Topics", "major_of"]
+__all__ = ["INTERFACE", "MANUFACTURER", "TOPICS", "Topics", "major_of"]
+
+#: the first topic level the standard gives as its default
+INTERFACE = "uagv"
+#: the manufacturer refcart's vehicles report (topic level and header field)
+MANUFACTURER = "refcart"
 
 #: the six topics of VDA 5050 2.x (``order`` and ``instantActions`` go to the vehicle, the rest from it)
 TOPICS = ("order", "instantActions", "state", "visualization", "connection", "factsheet")
