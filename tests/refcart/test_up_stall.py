@@ -13,7 +13,9 @@ cart1..cart4 start at (0, 0), (0, 1), (0, 2), (0, 3) heading +x (refcart up's la
   into cart1's goal; meanwhile cart2 gets a goal across the rest of cart1's path; then SIGCONT.  The
   service must hold cart1 on the rest of its path while its tracker is silent (cart2 was admitted across
   it), and the tracker must resume cart1 on its path from where it stands (it once drove cart1 2.0 m
-  straight to its goal in parking mode, through cart2: 0.332 m between centres).
+  straight to its goal in parking mode, through cart2: 0.332 m between centres); when cart2's goal then
+  makes cart1 wait in place, the rest of cart1's way is planned afresh from where it stopped, and cart1
+  keeps to the one path or the other.
 
 Each asserts, from the recorded poses, that the footprints (radius :data:`RADIUS`) never overlapped: the
 least centre distance stays at least 2 :data:`RADIUS` (printed, and written with the run's figures to
@@ -52,7 +54,7 @@ STALL = 8.0  # [s] it stays stopped (less than the Zenoh lease: its session surv
 POST_IN_STALL = 4.0  # [s] into the stall cart2's goal is posted (the service has found the tracker silent)
 CART1_GOAL = (2.0, -1.2, -math.pi)  # east along y = 0, a loop down, back west: a straight run cuts the loop
 CART2_GOAL = (1.2, -2.0, -math.pi / 2)  # from (0, 1): planned alone it crosses the rest of cart1's path
-ON_PATH = 0.15  # [m] cart1's recorded positions after the stall stay this near its planned path
+ON_PATH = 0.15  # [m] cart1's recorded positions after the stall stay this near its planned paths
 STRAIGHT = 0.3  # [m] a straight run to the goal from where cart1 stopped leaves its path by more than this
 
 
@@ -87,6 +89,11 @@ class Floor:
     def ended(self, ids: list[str]) -> dict[str, str] | None:
         states = {g: self.goal(g)["state"] for g in ids}
         return None if any(s in ACTIVE for s in states.values()) else states
+
+    def path(self, gid: str) -> np.ndarray:
+        """The (x, y) [m] of the goal's latest reference every 20 ms, shape (N, 2)."""
+        tr = self.http.get(f"/v1/goals/{gid}/trajectory", params={"dt": 0.02}).json()
+        return np.column_stack([tr["x"], tr["y"]])
 
     def tracker_status(self, gid: str, state: str) -> bool:
         return any(s.data.get("goal_id") == gid and s.data.get("state") == state
@@ -168,6 +175,7 @@ def test_a_stalled_tracker_neither_lets_a_cart_across_nor_drives_straight_throug
     try:
         wait_until(lambda: time.time() >= t_stop + POST_IN_STALL, POST_IN_STALL + 5.0, 0.01, "the silence")
         cart1_held = floor.reservation("cart1")
+        planned = floor.path(g1["id"])  # cart1's path as first planned (a wait in place may replan the rest)
         g2 = floor.post("cart2", CART2_GOAL)  # across the rest of cart1's path
         traffic = {r["robot"]: r["kind"] for r in floor.http.get("/v1/traffic").json()["reservations"]}
         wait_until(lambda: time.time() >= t_stop + STALL, STALL + 5.0, 0.01, "the stall's end")
@@ -178,28 +186,32 @@ def test_a_stalled_tracker_neither_lets_a_cart_across_nor_drives_straight_throug
     states = wait_until(lambda: floor.ended(ids), RUN_TIMEOUT, 0.5, "both goals ended")
     t_to = time.time()
     least, pair, when = least_distance(floor, ["cart1", "cart2"], t_from, t_to)
-    # cart1's planned path, and what it did after the stall
-    tr = floor.http.get(f"/v1/goals/{g1['id']}/trajectory", params={"dt": 0.02}).json()
-    path = np.column_stack([tr["x"], tr["y"]])
+    # cart1's paths: as first planned, and the last revision's (cart2's goal, posted in the silence, may
+    # make cart1 wait in place once its tracker speaks again, and its rest is then planned afresh from
+    # where it stopped); what it did after the stall
+    latest = floor.path(g1["id"])
+    path = np.vstack([planned, latest])
     still = floor.track("cart1", t_stop + 1.0, t_cont)  # the stall (its last command expired)
     after = floor.track("cart1", t_cont, t_to)
     stood = float(np.hypot(*(still[-1, 1:] - still[0, 1:])))
     off = float(_path_distance(path, after[:, 1:]).max())
     # control: a straight run from where cart1 stood to its goal leaves the path by more than STRAIGHT
-    chord = still[-1, 1:] + np.linspace(0.0, 1.0, 200)[:, None] * (path[-1] - still[-1, 1:])
-    straight = float(_path_distance(path, chord).max())
+    chord = still[-1, 1:] + np.linspace(0.0, 1.0, 200)[:, None] * (planned[-1] - still[-1, 1:])
+    straight = float(_path_distance(planned, chord).max())
     # control: cart2's goal as planned alone crosses the rest of cart1's path (where cart1 stood on)
     from planner.api import plan
 
     alone = plan((0.0, 1.0, 0.0), CART2_GOAL)
     a = alone.sample(np.linspace(0.0, alone.duration, 400))
-    rest = path[int(np.argmin(np.hypot(*(path - still[-1, 1:]).T))):]
+    rest = planned[int(np.argmin(np.hypot(*(planned - still[-1, 1:]).T))):]
     crossing = float(_path_distance(rest, np.column_stack([a.x, a.y])).min())
     write("tracker_stall", {"least_centre_distance": least, "pair": pair, "at": when, "states": states,
                             "cart1_during_stall": cart1_held["kind"], "cart2": g2["state"],
                             "reservations_after_post": traffic, "cart1_moved_in_stall": stood,
                             "cart1_off_path_after": off, "straight_run_off_path": straight,
                             "cart2_alone_to_cart1_rest": crossing,
+                            "cart1_replanned": bool(len(latest) != len(planned) or
+                                                    not np.allclose(latest, planned)),
                             "stall": t_cont - t_stop})
     assert stood < 0.05, stood  # the stall stopped cart1 (control)
     assert straight > STRAIGHT, straight

@@ -159,6 +159,21 @@ def _final(floor: Floor, gid: str) -> tuple[str, list[str]]:
         return g["state"], chain
 
 
+def _running(floor: Floor, current: dict[str, str | None]) -> dict:
+    """What holds the goals still running: each one's state, reason and detail, its robot's reservation and
+    its entry among the waiting goals of ``GET /v1/traffic`` (a failure message, not a result)."""
+    doc = floor.http.get("/v1/traffic").json()
+    out = {}
+    for robot, gid in current.items():
+        g = floor.goal(gid) if gid else {}
+        out[robot] = {"goal": gid, "state": g.get("state"), "reason": g.get("reason"),
+                      "detail": g.get("detail"), "started_at": g.get("started_at"),
+                      "reservation": next(({k: r.get(k) for k in ("kind", "goal_id", "t_start", "t_end")}
+                                           for r in doc["reservations"] if r["robot"] == robot), None),
+                      "waiting": next((w for w in doc["waiting"] if w["robot"] == robot), None)}
+    return out
+
+
 def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]], limits=None) -> dict:
     """Post each robot's first goal at once, each next one when the previous succeeded; wait for all."""
     queues: dict[str, list] = {}
@@ -169,7 +184,7 @@ def run_jobs(floor: Floor, jobs: list[tuple[str, tuple[float, float, float]]], l
     outcomes: list[tuple[str, str, list[str], dict]] = []
     deadline = time.monotonic() + RUN_TIMEOUT
     while current:
-        assert time.monotonic() < deadline, f"goals still running: {current}"
+        assert time.monotonic() < deadline, f"goals still running: {_running(floor, current)}"
         for robot, gid in list(current.items()):
             if gid is None:
                 goal = floor.post(robot, queues[robot][0], limits, occupied_ok=True)
@@ -339,7 +354,8 @@ def run_frozen(floor: Floor) -> dict:
                 state, chain = _final(floor, gid)
                 if state not in ACTIVE:
                     break
-                assert time.monotonic() < deadline, (robot, state, chain)
+                assert time.monotonic() < deadline, (robot, state, chain, floor.goal(chain[-1]),
+                                                     _running(floor, {"f1": gf["id"]}))
                 time.sleep(0.3)
             out["goals"].append({"robot": robot, "state": state, "chain": chain})
         out["frozen_at"] = {"t": t_frozen - t0, "x": x_frozen, "held_region": held["regions"],
