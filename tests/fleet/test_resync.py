@@ -102,9 +102,11 @@ class _Outage:
         return _cmds(self.obs, "cart1", self.victim, self.old["goal_id"], self.t_cont)
 
     def stale_status(self) -> list[dict]:
-        """The frozen tracker's statuses of the stale goal since SIGCONT."""
+        """The frozen tracker's statuses of the stale goal stamped since SIGCONT (one stamped before the
+        freeze may still arrive after SIGCONT: it left the frozen process late, it was not said after it)."""
         return [s.data for s in self.obs.get("status", "cart1", since=self.t_cont)
-                if s.data.get("goal_id") == self.old["goal_id"] and s.data["tracker"] == self.victim]
+                if s.data.get("goal_id") == self.old["goal_id"] and s.data["tracker"] == self.victim
+                and float(s.data.get("t", s.t_rx)) >= self.t_cont]
 
     def record(self, name: str, **extra) -> dict:
         obs = self.obs
