@@ -629,7 +629,9 @@ class GoalPipeline:
 
     async def _start_waiting(self, w: Waiting, adm: Admission) -> None:
         """Publish a waiting goal its admission ``adm`` scheduled (reserved), under its own id (the revision
-        after its standing one when it waited in place); under the robot's lock."""
+        after its standing one when it waited in place); under the robot's lock.  A start that aged past
+        what the trackers take (less :data:`LATE_MARGIN`) while the reference was encoded leaves the goal
+        waiting, its reservation released, to be admitted afresh (never failed for the service's delay)."""
         summary = adm.plan.summary.model_copy(update={"waited": adm.t0 - w.since})
         plan = Plan(adm.plan.start, adm.plan.reference, summary)
         last = self._traffic.revision(w.goal_id)
@@ -642,6 +644,12 @@ class GoalPipeline:
             if self._traffic.take_waiting(w.goal_id) is not None:
                 self._store.transition(w.goal_id, GoalState.FAILED.value, exc.code, exc.detail)
                 self._traffic.goal_ended(w.goal.robot, w.goal_id, GoalState.FAILED.value)
+            return
+        if time.time() - adm.t0 > T0_PAST_MAX - LATE_MARGIN:  # the service ran late (an overloaded machine)
+            self._traffic.unreserve(w.goal.robot, plan.start)  # waiting on: admitted afresh on the next round
+            log.warning("%s's goal %s: the service ran %.1f s behind the start it was admitted at; it waits "
+                        "on and is admitted again", w.goal.robot, w.goal_id, time.time() - adm.t0)
+            self._traffic.changed()
             return
         if not self._store.start_waiting(w.goal_id, enc.text, plan.summary.model_dump(mode="json"),
                                          adm.t0):  # no longer waiting in the log (canceled): never sent

@@ -27,6 +27,7 @@ from planner.reference.codec import from_json as decode_reference
 from service.api.app import create_app
 from service.api.dependencies import get_runtime
 from service.goals import pipeline as goal_pipeline
+from service.goals.reference import T0_PAST_MAX
 from service.goals.store import GoalStore
 from service.planning import InlinePlanner
 from service.robots.transport import LocalTransport
@@ -761,3 +762,39 @@ def test_a_pause_that_cannot_hold_changes_nothing(tmp_path):
         assert r.status_code == 422 and "paused" in r.text, r.text
         r = app.client.put("/v1/robots/cart2/paused", json={"paused": True})
         assert r.status_code == 401, r.text
+
+
+def test_a_waiting_goal_whose_start_aged_while_it_was_encoded_waits_on_and_is_published_fresh(tmp_path):
+    """On an overloaded machine the encoding of a waiting goal's admitted reference once took longer than
+    the trackers' window (a start 11.2 s in the past): the goal failed INVALID_REFERENCE.  Now it waits on,
+    its reservation released, and the next admission publishes it with a fresh start."""
+    late = T0_PAST_MAX + 0.5  # [s] the first encoding of the waiting goal takes this long
+    on_path = (1.5, 1.5, 0.0)  # halfway along cart2's way (as in the test above)
+    with in_process(tmp_path, horizon=0.2) as app:
+        pipeline = app.runtime.goals
+        real = pipeline.encode
+        slowed: list[str] = []
+
+        def encode(goal, plan, t0, goal_id=None, rev=0):
+            if goal_id is not None and not slowed:  # the waiting goal's publication (a POST's has no id)
+                slowed.append(goal_id)
+                time.sleep(late)
+            return real(goal, plan, t0, goal_id, rev)
+
+        pipeline.encode = encode
+        first = app.post("cart2", GOALS["cart2"], limits={"v_max": 0.1}).json()
+        w = app.post("cart3", on_path).json()
+        assert w["state"] == "waiting", w
+        x, y, th = GOALS["cart2"]
+        app.transport.announce("cart2", Pose(t=time.time(), x=x, y=y, theta=th))
+        app.transport.announce_tracker("trk")  # a tracker that speaks for cart2 (goals.owners)
+        app.transport.claim("cart2", "trk")
+        app.runtime.events.on_event("status", "cart2", {"t": time.time(), "robot": "cart2", "tracker": "trk",
+                                                        "goal_id": first["id"], "state": "succeeded",
+                                                        "reason": None, "detail": None})
+        sent = wait_until(lambda: app.references().get(w["id"]), DEADLINE + late, 0.05,
+                          "the waiting goal published after the late encoding")
+        assert slowed == [w["id"]]  # positive control: its first publication was the late one
+        g = app.goal(w["id"])
+        assert g["state"] == "accepted" and g["started_at"] == sent.t0, g
+        assert time.time() - sent.t0 < T0_PAST_MAX  # a start the trackers take
