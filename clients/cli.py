@@ -103,6 +103,25 @@ def via_pose(text: str) -> tuple[float, ...]:
     return vals
 
 
+def leg_caps(text: str) -> list[float | None]:
+    """``V,V,...``: one speed cap [m/s] per leg, each a finite number > 0 or ``-`` for none (an
+    ``argparse`` type)."""
+    out: list[float | None] = []
+    for part in text.split(","):
+        if part.strip() == "-":
+            out.append(None)
+            continue
+        try:
+            v = float(part)
+        except ValueError:
+            v = math.nan
+        if not (math.isfinite(v) and v > 0.0):
+            raise argparse.ArgumentTypeError(f"expected speeds [m/s] > 0 or '-', comma-separated, "
+                                             f"got {text!r}")
+        out.append(v)
+    return out
+
+
 def progress_line(goal: Goal, width: int = BAR_WIDTH) -> str:
     """One line: ``[#########---------------]  37%  1.23 m to go  ETA 3.4 s  executing``."""
     prog = goal.progress
@@ -228,7 +247,8 @@ def cmd_goal(args: argparse.Namespace) -> int:
             via = [[*v[:2], math.radians(v[2])] if args.deg and len(v) == 3 else list(v) for v in args.via]
         goal = api.send_goal(args.robot, (args.x, args.y, theta), args.mode, tolerance=tolerance,
                              timing=args.timing, reversing=args.reverse,
-                             reverse_penalty=args.reverse_penalty, cusp_penalty=args.cusp_penalty, via=via)
+                             reverse_penalty=args.reverse_penalty, cusp_penalty=args.cusp_penalty, via=via,
+                             leg_v_max=args.leg_v_max)
         if args.json and not args.wait:
             print(json.dumps(goal.raw, indent=2))
             return EXIT_OK
@@ -390,6 +410,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--via", type=via_pose, action="append", default=None, metavar="X,Y[,TH]",
                    help="path goals: a pose passed on the way, without a stop (repeat for more, in order; "
                    "X,Y alone: position only; TH in degrees with --deg)")
+    p.add_argument("--leg-v-max", type=leg_caps, default=None, metavar="V,V,...",
+                   help="path goals: a speed cap [m/s] per leg, one more than the --via poses (leg k ends "
+                   "at via k, the last at the goal; '-' for no cap), e.g. --leg-v-max -,0.3,-")
     p.add_argument("--wait", action="store_true", help="wait for the end, showing progress")
     p.add_argument("--timeout", type=positive, default=300.0, metavar="S",
                    help="give up waiting after S seconds (default 300; exit code 4)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import time
@@ -11,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from control.kinematics import wrap_angle
+from planner.caps import SpeedCaps, leg_caps
 from planner.errors import (
     GoalInCollision,
     InvalidInput,
@@ -153,6 +155,7 @@ def plan(
     cusp_penalty: float | None = None,
     max_duration: float | None = None,
     via: Sequence | None = None,
+    leg_v_max: Sequence[float | None] | None = None,
 ) -> ReferenceTrajectory | CCTrajectory:
     """Plan and time the reference cart's trajectory.
 
@@ -185,6 +188,10 @@ def plan(
         Poses the path passes in order, without stopping (:mod:`planner.via`): each ``[x, y, theta]``,
         ``[x, y]`` (position only) or ``{"pose": ..., "tolerance": [m, rad]}``, at most
         :data:`planner.via.MAX_VIAS`.  Where the reference passes each is in its ``info["via"]``.
+    leg_v_max : sequence of float or None, optional
+        [m/s] a speed cap per leg of the path, ``len(via) + 1`` of them (leg k ends at via k, the last at the
+        goal; None: no cap but ``limits.v_max``): :mod:`planner.caps`.  The caps below ``limits.v_max`` are in
+        the reference's ``info["leg_v_max"]``.
 
     Returns
     -------
@@ -198,6 +205,9 @@ def plan(
     goal = parse_pose(goal, "goal")
     vias = with_headings(start, parse_vias(via, MAX_COORDINATE), goal)
     limits = limits if isinstance(limits, Limits) else Limits.from_dict(limits)
+    caps = leg_caps(leg_v_max, len(vias) + 1, limits)
+    if caps is not None and not vias:  # one leg: its cap is the path's speed limit
+        limits, caps = dataclasses.replace(limits, v_max=caps[0]), None
     rho = DEFAULT_TURNING_RADIUS if turning_radius is None else turning_radius
     if isinstance(rho, bool) or not isinstance(rho, int | float) or not math.isfinite(rho) or rho <= 0:
         raise InvalidInput(f"turning_radius must be finite and > 0, got {rho!r}", field="turning_radius")
@@ -245,7 +255,7 @@ def plan(
                                       "(footprint + margin)", field=f"via.{k}")
     if vias:
         return _plan_through(start, vias, goal, world, limits, float(rho), float(budget), planner, seed,
-                             shortcuts, mode, model, max_duration)
+                             shortcuts, mode, model, max_duration, caps)
     t_begin = time.perf_counter()
     candidates = _candidates(start, goal, world, float(rho), model, float(budget), planner, seed, shortcuts)
     path_time = time.perf_counter() - t_begin
@@ -324,8 +334,9 @@ def _quickest(candidates: list[tuple[list[Segment], dict]], model: CostModel, li
 
 def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limits, rho: float, budget: float,
                   planner: str, seed: int | None, shortcuts: bool, mode: Timing, model: CostModel,
-                  max_duration: float | None):
-    """The timed reference from ``start`` through ``vias`` to ``goal`` (:mod:`planner.via`).
+                  max_duration: float | None, caps: tuple[float, ...] | None = None):
+    """The timed reference from ``start`` through ``vias`` to ``goal`` (:mod:`planner.via`), leg k's speed
+    capped at ``caps[k]`` [m/s] (None: ``limits.v_max`` on every leg).
 
     Each via is passed on the longest straight of :func:`planner.via.half_straights` that is free; the
     legs between them share the budget (what is left, evenly over the legs left) and are chosen as
@@ -378,7 +389,10 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
     segments = [seg for c in merged for seg in c]
     breaks = list(np.cumsum([len(c) for c in merged])[:-1])
     info = {"path_time": time.perf_counter() - t_begin, "legs": infos}
-    ref = _timed(start, goal, segments, info, limits, rho, world, mode, planner, model, max_duration, breaks)
+    if caps is not None:
+        info["leg_v_max"] = list(caps)
+    ref = _timed(start, goal, segments, info, limits, rho, world, mode, planner, model, max_duration, breaks,
+                 caps)
     via_info = [{**v.to_dict(), **p} for v, p in zip(vias, passes(ref, vias), strict=True)]
     if isinstance(getattr(ref, "info", None), dict):
         ref.info["via"] = via_info
@@ -389,9 +403,10 @@ def _plan_through(start, vias: list[Via], goal, world: Map | None, limits: Limit
 
 def _timed(start, goal, segments: list[Segment], info: dict, limits: Limits, rho: float, world: Map | None,
            mode: Timing, planner: str, model: CostModel, max_duration: float | None,
-           breaks: Sequence[int] = ()):
+           breaks: Sequence[int] = (), caps: Sequence[float] | None = None):
     """The timed reference along ``segments`` (curvature-continuous or exact, as ``mode`` says); the
-    smoothing is cut at ``breaks`` (a through-pose path's vias, :func:`_plan_through`).
+    smoothing is cut at ``breaks`` (a through-pose path's vias, :func:`_plan_through`), and the speed of
+    the stretch before each break and of the last one capped by ``caps`` [m/s] (None: no cap).
 
     Raises
     ------
@@ -403,12 +418,13 @@ def _timed(start, goal, segments: list[Segment], info: dict, limits: Limits, rho
         info = {**info, "planner": planner, **model.to_dict()}
         try:
             return cc_reference(start, goal, segments, limits, rho, world, info=info,
-                                max_duration=max_duration, breaks=breaks)
+                                max_duration=max_duration, breaks=breaks, leg_v_max=caps)
         except (TimingError, ValueError):
             pass  # not expected (every CC reference is verified): the exact timing below is the safe one
     exact = merge_segments(segments)  # (a via's straight is one segment, not a rest at its middle)
     try:
-        profiles = [time_segment(seg, limits) for seg in exact]
+        per = _segment_limits(segments, exact, limits, breaks, caps)
+        profiles = [time_segment(seg, lim) for seg, lim in zip(exact, per, strict=True)]
     except TimingError as exc:
         raise NoPathFound(f"timing failed: {exc}") from exc
     ref = ReferenceTrajectory(start, goal, exact, profiles, limits, rho)
@@ -416,3 +432,18 @@ def _timed(start, goal, segments: list[Segment], info: dict, limits: Limits, rho
         check_duration(float(ref.duration), max_duration, exact)
     return ref
 
+
+def _segment_limits(segments: list[Segment], exact: list[Segment], limits: Limits, breaks: Sequence[int],
+                    caps: Sequence[float] | None) -> list[Limits]:
+    """The limits of each of the ``exact`` segments (``segments`` merged): ``limits`` with ``v_max`` the
+    least of ``caps`` over the segment (the caps change at the arc lengths of ``breaks`` along
+    ``segments``; a merged straight through a via keeps the lower cap of its two legs)."""
+    if caps is None:
+        return [limits] * len(exact)
+    lengths = np.array([seg.length for seg in segments], dtype=float)
+    cuts = tuple(float(np.sum(lengths[:b])) for b in breaks)
+    if len(cuts) != len(caps) - 1:
+        return [dataclasses.replace(limits, v_max=float(min(caps)))] * len(exact)
+    ends = np.concatenate([[0.0], np.cumsum([seg.length for seg in exact])])
+    per = SpeedCaps(cuts, tuple(float(c) for c in caps)).per_span(ends)
+    return [dataclasses.replace(limits, v_max=float(v)) for v in per]

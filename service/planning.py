@@ -176,6 +176,8 @@ class PlanRequest:
     max_duration: float | None = None
     # the poses passed on the way (planner.via.parse_vias: {"pose": [m, m(, rad)], "tolerance": ...})
     via: tuple[dict[str, Any], ...] = ()
+    # [m/s] a speed cap per leg of the path (len(via) + 1; None: limits.v_max only): planner.caps
+    leg_v_max: tuple[float | None, ...] | None = None
 
 
 def plan_job(req: PlanRequest) -> dict[str, Any]:
@@ -208,6 +210,7 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             cusp_penalty=req.cusp_penalty,
             max_duration=req.max_duration,
             via=vias or None,
+            leg_v_max=req.leg_v_max,
         )
 
     t0 = time.perf_counter()

@@ -87,6 +87,26 @@ def _check_vias(via: Sequence[Any]) -> list[Any]:
     return out
 
 
+def _check_caps(caps: Sequence[float | None]) -> list[float | None]:
+    """Refuse an obviously broken list of leg speed caps before sending it (the service checks the
+    ranges and the count)."""
+    if isinstance(caps, str | dict) or not isinstance(caps, Sequence):
+        raise InvalidRequest("leg_v_max must be a list of speeds [m/s] or None", field="leg_v_max")
+    out: list[float | None] = []
+    for k, v in enumerate(caps):
+        if v is None:
+            out.append(None)
+            continue
+        try:
+            value = float(v)
+        except (TypeError, ValueError) as exc:
+            raise InvalidRequest(f"leg_v_max[{k}] must be a number or None", field=f"leg_v_max.{k}") from exc
+        if not math.isfinite(value) or value <= 0.0:
+            raise InvalidRequest(f"leg_v_max[{k}] must be finite and > 0, got {v}", field=f"leg_v_max.{k}")
+        out.append(value)
+    return out
+
+
 def _decode(resp: httpx.Response) -> Any:
     if not resp.content:
         return None
@@ -140,6 +160,7 @@ class _Routes:
         reverse_penalty: float | None = None,
         cusp_penalty: float | None = None,
         via: Sequence[Any] | None = None,
+        leg_v_max: Sequence[float | None] | None = None,
         **extra: Any,
     ) -> Goal:
         """Send a goal to ``robot`` (``POST /v1/robots/{robot}/goals``); preempts its current goal.
@@ -165,6 +186,9 @@ class _Routes:
             ``(x, y, theta)``, ``(x, y)`` (position only) or ``{"pose": ..., "tolerance": [m, rad]}``.
             :attr:`Goal.via` says where the reference passes each, ``progress.via_passed`` how many
             it has passed.
+        leg_v_max : sequence of float or None, optional
+            Path goals: a speed cap [m/s] per leg, one more than the vias (leg k ends at via k, the last
+            at the goal; None: no cap but ``limits["v_max"]``).
 
         Returns
         -------
@@ -192,6 +216,8 @@ class _Routes:
         body.update(plan_options(timing, reversing, reverse_penalty, cusp_penalty))
         if via is not None:
             body["via"] = _check_vias(via)
+        if leg_v_max is not None:
+            body["leg_v_max"] = _check_caps(leg_v_max)
         body.update(extra)
         return self._call(_Request("POST", f"/v1/robots/{_q(robot)}/goals", Goal.from_json, body=body))
 

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from planner.caps import SpeedCaps
 from planner.geometry import Segment, end_poses
 from planner.limits import Limits
 from planner.maps.map import Map
@@ -63,8 +64,11 @@ def smooth_certified(
     kappa_max: float,
     max_deviation: float = DEFAULT_MAX_DEVIATION,
     breaks: Sequence[int] = (),
-) -> tuple[list[Piece], float, int]:
-    """Smoothed pieces, their deviation [m] and the number of junctions left sharp.
+    keep_cuts: bool = False,
+) -> tuple[list[Piece], float, int, list[float]]:
+    """Smoothed pieces, their deviation [m], the number of junctions left sharp and the arc length [m]
+    along the pieces of each cut at ``breaks`` (in order).  With ``keep_cuts`` every cut is a junction
+    of two pieces (the straight halves on either side stay two pieces: a speed cap may change there).
 
     The path is cut at ``breaks`` (indices into ``segments``: a cut before each; both sides of a cut
     must be straight), then in the middle of its long straights
@@ -76,17 +80,23 @@ def smooth_certified(
     pieces: list[Piece] = []
     dev = 0.0
     sharp = 0
+    cuts: list[float] = []
+    merged: list[Piece] = []  # with keep_cuts: the chunks before the last cut, each merged on its own
     bounds = [0, *sorted(set(int(b) for b in breaks if 0 < b < len(segments))), len(segments)]
     poses = end_poses(start, segments)
     for lo, hi in zip(bounds[:-1], bounds[1:], strict=True):
         if lo == hi:
             continue
+        if lo > 0:
+            cuts.append(float(sum(p.length for p in merged) + sum(p.length for p in pieces)))
+            if keep_cuts:
+                merged, pieces = merged + merge_pieces(pieces), []
         for c_start, c_end, segs in split_at_anchors(poses[lo], segments[lo:hi], ANCHOR_MIN):
             p, d, k = _smooth_chunk(c_start, c_end, segs, world, sigma, kappa_max, max_deviation)
             pieces.extend(p)
             dev = max(dev, d)
             sharp += k
-    return merge_pieces(pieces), dev, sharp
+    return merged + merge_pieces(pieces), dev, sharp, cuts
 
 
 def _try_smooth(start, goal, segments, world, sigma, kappa_max, max_deviation, cuts=frozenset()):
@@ -157,9 +167,10 @@ def _nearest_junction(world: Map, start, segments, pieces, remaining: list[int])
     return min(remaining, key=lambda i: float(np.hypot(*(ends[i, :2] - worst))))
 
 
-def verify(ref: CCTrajectory, limits: Limits) -> None:
-    """Check the limits and the continuity of v_r, omega_r on dense samples; raise AssertionError-free
-    ``ValueError`` naming the first violation."""
+def verify(ref: CCTrajectory, limits: Limits, v_caps: np.ndarray | None = None) -> None:
+    """Check the limits (and ``v_caps``, shape (len(ref.pieces),) [m/s], each piece's speed cap; None:
+    none) and the continuity of v_r, omega_r on dense samples; raise AssertionError-free ``ValueError``
+    naming the first violation."""
     if ref.duration <= 0.0:
         return
     n = max(2, math.ceil(ref.duration / VERIFY_DT))
@@ -178,6 +189,13 @@ def verify(ref: CCTrajectory, limits: Limits) -> None:
     for name, vals, lim in checks:
         if not np.all(np.isfinite(vals)) or float(np.max(vals)) > lim * (1 + VERIFY_RTOL) + 1e-12:
             raise ValueError(f"trajectory exceeds {name}: {float(np.max(vals)):.6g} > {lim:.6g}")
+    if v_caps is not None:
+        piece = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(v_caps) - 1)
+        over = np.abs(v) - np.asarray(v_caps, dtype=float)[piece] * (1 + VERIFY_RTOL) - 1e-12
+        if np.any(over > 0.0):
+            k = int(np.argmax(over))
+            raise ValueError(f"trajectory exceeds its leg's speed cap: {abs(float(v[k])):.6g} > "
+                             f"{float(v_caps[piece[k]]):.6g} at t = {float(t[k]):.3f} s")
     # continuity: between consecutive samples |dv| <= a_max dt, |domega| <= alpha_max dt (plus rounding)
     dt = np.diff(t)
     for name, vals, rate in (("v_r", v, limits.a_max), ("omega_r", omega, limits.alpha_max)):
@@ -201,6 +219,7 @@ def cc_reference(
     info: dict | None = None,
     max_duration: float | None = None,
     breaks: Sequence[int] = (),
+    leg_v_max: Sequence[float] | None = None,
 ) -> CCTrajectory:
     """The curvature-continuous reference along a (collision-free) Reeds-Shepp path.
 
@@ -226,6 +245,9 @@ def cc_reference(
     breaks : sequence of int
         Indices into ``segments`` where the path is cut before smoothing, the pose there kept exactly
         (:func:`smooth_certified`); both sides of a cut straight.
+    leg_v_max : sequence of float, optional
+        [m/s] the speed cap of each stretch between the cuts (``len(breaks) + 1`` of them, each at most
+        ``limits.v_max``; :mod:`planner.caps`); None: ``limits.v_max`` throughout.
 
     Raises
     ------
@@ -236,13 +258,27 @@ def cc_reference(
     """
     sigma = default_sharpness(limits, rho) if sharpness is None else float(sharpness)
     kappa_max = KAPPA_OVERSHOOT / rho
-    pieces, dev, sharp = smooth_certified(start, goal, segments, world, sigma, kappa_max, max_deviation,
-                                          breaks)
-    profiles = time_pieces(pieces, limits)
+    pieces, dev, sharp, cuts = smooth_certified(start, goal, segments, world, sigma, kappa_max,
+                                                max_deviation, breaks, keep_cuts=leg_v_max is not None)
+    v_caps = _piece_caps(pieces, cuts, leg_v_max)
+    profiles = time_pieces(pieces, limits, v_caps)
     extra = dict(info or {})
     extra.update({"sharpness": sigma, "sharp_junctions": sharp})
     ref = CCTrajectory(start, goal, pieces, profiles, limits, rho, segments, dev, extra)
     if max_duration is not None:
         check_duration(float(ref.duration), max_duration, segments)
-    verify(ref, limits)
+    verify(ref, limits, v_caps)
     return ref
+
+
+def _piece_caps(pieces: list[Piece], cuts: list[float],
+                leg_v_max: Sequence[float] | None) -> np.ndarray | None:
+    """[m/s] each piece's speed cap, shape (len(pieces),): the least of ``leg_v_max`` over its span, the
+    stretches changing at ``cuts`` [m] (:class:`planner.caps.SpeedCaps`); None without caps.  Caps that do
+    not match the cuts (a cut dropped) give every piece the least of them."""
+    if leg_v_max is None:
+        return None
+    ends = np.concatenate([[0.0], np.cumsum([p.length for p in pieces])])
+    if len(cuts) != len(leg_v_max) - 1:
+        return np.full(len(pieces), float(min(leg_v_max)))
+    return SpeedCaps(tuple(cuts), tuple(float(v) for v in leg_v_max)).per_span(ends)

@@ -200,10 +200,13 @@ def zones(
     return [_Zone(g, float(sum(pieces[i].length for i in g))) for g in groups], gcaps
 
 
-def time_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+def time_run(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None = None) -> list[JerkProfile]:
     """One profile per piece of a run between two rests (at rest at both ends): one checked Ruckig profile
-    per zone (:func:`zones`), split at the pieces' ends."""
+    per zone (:func:`zones`), split at the pieces' ends; ``v_caps`` (shape (len(pieces),), [m/s]) caps the
+    speed of each piece below ``limits.v_max`` (None: none)."""
     caps = [piece_caps(pc, limits) for pc in pieces]
+    if v_caps is not None:
+        caps = [(min(v, float(cap)), a) for (v, a), cap in zip(caps, v_caps, strict=True)]
     for pc, (v, a) in zip(pieces, caps, strict=True):
         if not (v > 0.0 and a > 0.0):
             raise TimingError(
@@ -231,10 +234,11 @@ def time_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     raise TimingError(TimingStatus.RUCKIG_ERROR, "no junction speeds could be timed")
 
 
-def quickest_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+def quickest_run(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None = None) -> list[JerkProfile]:
     """The quicker of the two timings of a run between rests: the time-optimal speed profile averaged
     into a jerk-limited one (:func:`planner.timing.topp.time_run_topp`) and the zone timing
-    (:func:`time_run`), each certified on its samples; either may fail alone.
+    (:func:`time_run`), each certified on its samples; either may fail alone.  ``v_caps`` as for
+    :func:`time_run`.
 
     Raises
     ------
@@ -242,11 +246,11 @@ def quickest_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
         Both failed (the zone timing's error).
     """
     try:
-        fast = time_run_topp(pieces, limits)
+        fast = time_run_topp(pieces, limits, v_caps)
     except TimingError:
         fast = None
     try:
-        zoned = time_run(pieces, limits)
+        zoned = time_run(pieces, limits, v_caps)
     except TimingError:
         if fast is None:
             raise
@@ -256,9 +260,10 @@ def quickest_run(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     return fast
 
 
-def time_pieces(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+def time_pieces(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None = None) -> list[JerkProfile]:
     """One profile per piece; the cart rests at the cusps, the goal and every jump of curvature only
-    (each run between rests timed by :func:`quickest_run`).
+    (each run between rests timed by :func:`quickest_run`).  ``v_caps`` (shape (len(pieces),), [m/s])
+    caps the speed of each piece below ``limits.v_max`` (:mod:`planner.caps`; None: none).
 
     Raises
     ------
@@ -269,5 +274,5 @@ def time_pieces(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     cuts = [i + 1 for i in rests(pieces)]
     out: list[JerkProfile] = []
     for a, b in zip([0, *cuts], [*cuts, len(pieces)], strict=True):
-        out.extend(quickest_run(pieces[a:b], limits))
+        out.extend(quickest_run(pieces[a:b], limits, None if v_caps is None else v_caps[a:b]))
     return out

@@ -85,9 +85,11 @@ class Cells(NamedTuple):
     dec: np.ndarray  # [m/s^2] bound on -s_ddot over each cell, (n,)
 
 
-def cells(pieces: list[Piece], limits: Limits, share: float = SHARPNESS_SHARES[0]) -> Cells:
+def cells(pieces: list[Piece], limits: Limits, share: float = SHARPNESS_SHARES[0],
+          v_caps: np.ndarray | None = None) -> Cells:
     """The cells of a run of pieces and their bounds (see the module docstring); ``share`` [-] of
-    alpha_max bounds sharpness u^2."""
+    alpha_max bounds sharpness u^2; ``v_caps`` (shape (len(pieces),), [m/s]), a cap on the speed of each
+    piece below ``limits.v_max`` (:mod:`planner.caps`; None: none)."""
     lengths = np.array([p.length for p in pieces], dtype=float)
     ends = np.concatenate([[0.0], np.cumsum(lengths)])
     total = float(ends[-1])
@@ -103,6 +105,8 @@ def cells(pieces: list[Piece], limits: Limits, share: float = SHARPNESS_SHARES[0
     kmax = np.maximum(ka, kb)
     shabs = np.abs(sh)
     x_lim = np.full(mid.shape, limits.v_max**2)
+    if v_caps is not None:
+        x_lim = np.minimum(x_lim, np.asarray(v_caps, dtype=float)[idx] ** 2)
     turning = kmax > 0.0
     x_lim[turning] = np.minimum(x_lim[turning], (limits.omega_max / kmax[turning]) ** 2)
     sharp = shabs > 0.0
@@ -228,9 +232,9 @@ class Breach(NamedTuple):
     alpha: np.ndarray  # [-] True: alpha_max (or a_max) is broken there, not the speed or turn rate
 
 
-def check(prof: JerkProfile, pieces: list[Piece], limits: Limits) -> Breach:
+def check(prof: JerkProfile, pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None = None) -> Breach:
     """The breaches of the bounds by the profile ``prof`` of the run ``pieces`` (empty: none), on its
-    phase starts and samples every :data:`CHECK_DT`."""
+    phase starts and samples every :data:`CHECK_DT`; ``v_caps`` as for :func:`cells`."""
     T = prof.duration
     t = np.unique(np.concatenate([prof.t, np.linspace(0.0, T, max(2, math.ceil(T / CHECK_DT)) + 1)]))
     s, u, acc = prof.evaluate(t)
@@ -241,6 +245,8 @@ def check(prof: JerkProfile, pieces: list[Piece], limits: Limits) -> Breach:
     kap = np.array([p.kappa for p in pieces], dtype=float)[k] + sh * (s - ends[k])
     tol = 1.0 - CHECK_MARGIN
     u_ok = np.full(t.shape, limits.v_max * tol)
+    if v_caps is not None:
+        u_ok = np.minimum(u_ok, np.asarray(v_caps, dtype=float)[k] * tol)
     turning = np.abs(kap) > 0.0
     u_ok[turning] = np.minimum(u_ok[turning], limits.omega_max * tol / np.abs(kap[turning]))
     alpha = np.abs(sh * u * u + kap * acc)
@@ -255,9 +261,9 @@ def check(prof: JerkProfile, pieces: list[Piece], limits: Limits) -> Breach:
     return Breach(t[bad], ratio[bad], u[bad], (bad_alpha | bad_a)[bad] & ~bad_u[bad])
 
 
-def time_run_topp(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
+def time_run_topp(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None = None) -> list[JerkProfile]:
     """One profile per piece of a run between two rests, by TOPP and averaging (module docstring), with
-    each of :data:`SHARPNESS_SHARES` in turn until one is certified.
+    each of :data:`SHARPNESS_SHARES` in turn until one is certified; ``v_caps`` as for :func:`cells`.
 
     Raises
     ------
@@ -267,14 +273,14 @@ def time_run_topp(pieces: list[Piece], limits: Limits) -> list[JerkProfile]:
     error = None
     for share in SHARPNESS_SHARES:
         try:
-            return _time_run(pieces, limits, cells(pieces, limits, share))
+            return _time_run(pieces, limits, cells(pieces, limits, share, v_caps), v_caps)
         except TimingError as exc:
             error = error or exc
     assert error is not None
     raise error
 
 
-def _time_run(pieces: list[Piece], limits: Limits, c: Cells) -> list[JerkProfile]:
+def _time_run(pieces: list[Piece], limits: Limits, c: Cells, v_caps: np.ndarray | None) -> list[JerkProfile]:
     """:func:`time_run_topp` on the cells ``c`` of the run."""
     x_lim, acc, dec = c.x_lim.copy(), c.acc.copy(), c.dec.copy()
     if not np.all(x_lim > 0.0):
@@ -293,7 +299,7 @@ def _time_run(pieces: list[Piece], limits: Limits, c: Cells) -> list[JerkProfile
             continue
         w = ramp if t_sw.size == 0 else 2.0 * ramp  # the doubled window fits any swing
         prof = smoothed(m, w)
-        breach = check(prof, pieces, limits)
+        breach = check(prof, pieces, limits, v_caps)
         if breach.t.size == 0 and float(np.max(np.abs(prof.j))) <= limits.j_max * (1.0 + LIMIT_RTOL):
             return split_profile(prof, [p.length for p in pieces])
         if breach_repairs >= MAX_REPAIRS:

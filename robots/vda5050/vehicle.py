@@ -9,7 +9,7 @@ How an order becomes motion (docs/vda5050.md has the table):
 - the released nodes after the last one reached become **one path goal** of the REST service, through
   the intermediate nodes as vias (passed on a straight, without a stop) to the decision point (the last
   released node), where the path goal ends at rest: the cart stops at the decision point;
-- the least ``maxSpeed`` of those edges caps the goal's ``v_max``; the decision point's
+- each edge's ``maxSpeed`` caps the speed on its leg of the path (``leg_v_max``); the decision point's
   ``allowedDeviationXY`` / ``allowedDeviationTheta`` are the goal's tolerance, each via's its own;
 - an update stitched onto the decision point sends a new goal through what is left of the base and the
   new base, which preempts the running one: the service plans it from the cart's pose, so the cart slows
@@ -459,7 +459,7 @@ class Vehicle:
 
     def _goal_body(self, nodes: list[dict[str, Any]], edges: list[dict[str, Any]]) -> dict[str, Any]:
         """The REST path goal through ``nodes``: vias with their deviations, the last node's pose and
-        tolerance, the least edge maxSpeed as ``v_max``."""
+        tolerance, each edge's maxSpeed as the cap of its leg (``leg_v_max``: edge k arrives at node k)."""
         vias = []
         for n in nodes[:-1]:
             p = n["nodePosition"]
@@ -495,9 +495,11 @@ class Vehicle:
                 min(max(float(dxy or 0.01), 0.005), 10.0),
                 math.pi if free_heading else min(max(float(dth or 0.0174533), 1e-3), math.pi),
             ]
-        speeds = [float(e["maxSpeed"]) for e in edges if e.get("maxSpeed") is not None]
-        if speeds:
-            body["limits"] = {"v_max": max(min(speeds), MIN_V_MAX)}
+        caps = [None if e.get("maxSpeed") is None else max(float(e["maxSpeed"]), MIN_V_MAX) for e in edges]
+        if len(caps) == len(nodes) and any(c is not None for c in caps):
+            body["leg_v_max"] = caps  # edge k arrives at nodes[k]: it is the path's leg k
+        elif any(c is not None for c in caps):  # (not expected) no leg per edge: the least caps them all
+            body["limits"] = {"v_max": min(c for c in caps if c is not None)}
         return body
 
     def _on_instant(self, action: dict[str, Any]) -> None:

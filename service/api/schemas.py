@@ -307,8 +307,17 @@ class GoalIn(BaseModel):
         description=f"path goals: poses passed in order on the way to ``pose``, without a stop (at most "
         f"{MAX_VIAS}); each [x, y, theta], [x, y] (position only) or {{pose, tolerance}}",
     )
+    leg_v_max: (
+        Annotated[list[Annotated[Num, Field(ge=MIN_V_MAX, le=MAX_V)] | None], Field(min_length=1,
+                                                                                   max_length=MAX_VIAS + 1)]
+        | None
+    ) = Field(
+        None,
+        description="path goals: [m/s] a speed cap per leg, one more than the vias (leg k ends at via k, "
+        "the last leg at the goal; null: no cap but limits.v_max), as a VDA 5050 edge's maxSpeed",
+    )
 
-    @field_validator(*PLAN_OPTIONS, "via")
+    @field_validator(*PLAN_OPTIONS, "via", "leg_v_max")
     @classmethod
     def _plan_option(cls, value: Any, info: ValidationInfo) -> Any:
         """Planning options and vias shape a planned path: path goals only, and the penalties only where
@@ -328,6 +337,11 @@ class GoalIn(BaseModel):
                 "penalty_unused",
                 "{field} applies only with reversing penalised (got reversing {reversing})",
                 {"field": info.field_name, "reversing": Reversing(reversing).value},
+            )
+        if info.field_name == "leg_v_max" and len(value) != len(info.data.get("via") or ()) + 1:
+            raise PydanticCustomError(
+                "legs", "leg_v_max has {n} entries: the path has {legs} legs (one more than its vias)",
+                {"n": len(value), "legs": len(info.data.get("via") or ()) + 1},
             )
         return value
 

@@ -127,6 +127,8 @@ class CheckedGoal:
     planning: PlanningOut | None = None  # path goals: the planning options, defaults filled in
     # path goals through vias: each {"pose": [x, y(, theta)] [m, m, rad], "tolerance": [m(, rad)] or None}
     via: tuple[dict[str, Any], ...] = ()
+    # path goals: [m/s] a speed cap per leg (len(via) + 1; None: limits.v_max only); None: no caps
+    leg_v_max: tuple[float | None, ...] | None = None
 
 
 def planning_options(body: GoalIn) -> PlanningOut | None:
@@ -165,4 +167,5 @@ def check_goal(robot: str, body: GoalIn, default_tolerance: tuple[float, float],
         law=law,
         planning=planning_options(body),
         via=tuple(v.to_planner() for v in body.via or ()),
+        leg_v_max=None if body.leg_v_max is None else tuple(body.leg_v_max),
     )

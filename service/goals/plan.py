@@ -73,6 +73,7 @@ def plan_request(
         cusp_penalty=opts.cusp_penalty,
         max_duration=settings.reference_duration_cap(),
         via=goal.via,
+        leg_v_max=goal.leg_v_max,
     )
 
 

@@ -324,7 +324,8 @@ class Deadlocks:
     async def _plan_aside(self, goal: CheckedGoal, start: Pose3, pose: Pose3) -> ReferenceTrajectory | None:
         """The step aside of ``goal``'s cart from ``start`` to ``pose``: exact Reeds-Shepp, reversing
         allowed, around the standing carts; then standing there.  None when it does not plan."""
-        aside = dataclasses.replace(goal, pose=pose, via=())  # straight to the aside pose, no via
+        # straight to the aside pose: no via, and its legs' caps go with them
+        aside = dataclasses.replace(goal, pose=pose, via=(), leg_v_max=None)
         req = plan_request(aside, start, self._maps.ref, self._settings)
         req = dataclasses.replace(req, timing=Timing.RS_EXACT, reversing=Reversing.ALLOWED,
                                   reverse_penalty=None, cusp_penalty=None,

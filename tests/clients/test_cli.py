@@ -143,6 +143,9 @@ def test_wait_timeout_exit_code(env, capsys):
         (["goal", "cart2", "0", "1", "0", "--via", "1,nan"], 2, "argument --via: expected X,Y or X,Y,TH"),
         (["goal", "cart2", "0", "1", "0", "--via", "3000,1"], 1, "via.0.pose"),  # the service's
         (["goal", "cart2", "0", "1", "0", "--mode", "park", "--via", "1,1"], 1, "via"),
+        (["goal", "cart2", "0", "1", "0", "--leg-v-max", "0.3,x"], 2, "argument --leg-v-max: expected"),
+        (["goal", "cart2", "0", "1", "0", "--leg-v-max", "-1"], 2, "argument --leg-v-max: expected"),
+        (["goal", "cart2", "0", "1", "0", "--leg-v-max", "0.3,0.3"], 1, "leg_v_max"),  # the service's
         (["robots", "--url", "http://127.0.0.1:9"], 1, "cannot reach the refcart service at http://127.0.0.1:9"),
     ],
 )
@@ -196,6 +199,20 @@ def test_goal_through_vias_reaches_the_service(env, capsys):
         g = api.get_goal(goal_id)
     assert [v["pose"] for v in g.via] == [[0.5, 1.15], [1.0, 1.0, pytest.approx(math.radians(-10))]]
     assert all(v["error"] <= v["tolerance"][0] for v in g.via)  # the reference passes each
+    run(capsys, "cancel", goal_id)
+
+
+def test_goal_with_a_speed_cap_per_leg_reaches_the_service(env, capsys):
+    code, out, err = run(capsys, "goal", "cart2", "1.3", "1.0", "0", "--via", "0.5,1.15", "--leg-v-max",
+                         "0.15,-", *TOL)
+    assert code == 0, err
+    goal_id = GOAL_ID.match(out).group(1)
+    with env.api() as api:
+        t_via = api.get_goal(goal_id).via[0]["t"]
+        tr = api.trajectory(goal_id, dt=0.01)
+    v = [abs(vk) for tk, vk in zip(tr.t, tr.v, strict=True) if tk < t_via]
+    assert max(v) <= 0.15 * (1.0 + 1e-3), max(v)  # the first leg's cap
+    assert max(abs(vk) for vk in tr.v) > 0.15  # positive control: the second leg is faster
     run(capsys, "cancel", goal_id)
 
 

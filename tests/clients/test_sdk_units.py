@@ -181,6 +181,16 @@ def test_send_goal_refuses_broken_vias_before_sending(via, field):
     assert ei.value.field == field and ei.value.status is None
 
 
+@pytest.mark.parametrize(
+    ("caps", "field"),
+    [("0.3", "leg_v_max"), ([0.3, "x"], "leg_v_max.1"), ([math.nan], "leg_v_max.0"), ([0.0], "leg_v_max.0")],
+)
+def test_send_goal_refuses_broken_leg_caps_before_sending(caps, field):
+    with Refcart("http://127.0.0.1:9", token="t") as api, pytest.raises(InvalidRequest) as ei:
+        api.path("cart1", (1.0, 0.0, 0.0), leg_v_max=caps)  # port 9 (discard): nothing must be sent
+    assert ei.value.field == field and ei.value.status is None
+
+
 def test_goal_via_and_progress_via_passed_from_service_json():
     passes = [{"pose": [1.0, 2.0], "tolerance": [0.05], "heading": 0.3, "t": 2.0, "s": 1.5, "error": 0.0,
                "heading_error": 0.0, "v": 0.5}]

@@ -51,9 +51,18 @@ BAD = [
     ({"pose": GOAL, "via": [{"pose": [2.0, 2.0], "tolerance": [0.1, 4.0]}]}, "via.0.tolerance"),
     ({"pose": GOAL, "via": [{"pose": [2.0, 2.0], "speed": 1.0}]}, "via.0.speed"),  # unknown key
     ({"pose": GOAL, "mode": "park", "via": [[2.0, 2.0]]}, "via"),  # park and point goals plan no path
+    # speed caps per leg: one more than the vias, each a speed within the schema's range, path goals only
+    ({"pose": GOAL, "via": VIAS, "leg_v_max": [0.3, 0.3, 0.3]}, "leg_v_max"),  # three for four legs
+    ({"pose": GOAL, "leg_v_max": [0.3, 0.3]}, "leg_v_max"),  # two for one leg
+    ({"pose": GOAL, "leg_v_max": []}, "leg_v_max"),
+    ({"pose": GOAL, "via": VIAS[:1], "leg_v_max": [None, 0.001]}, "leg_v_max.1"),  # below the floor
+    ({"pose": GOAL, "via": VIAS[:1], "leg_v_max": [None, "0.3"]}, "leg_v_max.1"),
+    ({"pose": GOAL, "via": VIAS[:1], "leg_v_max": [None, 1e9]}, "leg_v_max.1"),
+    ({"pose": GOAL, "mode": "point", "leg_v_max": [0.3]}, "leg_v_max"),
 ]
 RAW_BAD = [
     ('{"pose": [7.0, 1.0, 0.0], "via": [[3.0, NaN, 0.0]]}', "via.0.pose"),
+    ('{"pose": [7.0, 1.0, 0.0], "leg_v_max": [NaN]}', "leg_v_max.0"),
     ('{"pose": [7.0, 1.0, 0.0], "via": [[3.0, 1.0, Infinity]]}', "via.0.pose"),
 ]
 
@@ -146,3 +155,20 @@ def test_a_position_only_via_is_kept_through_a_replan_around_a_standing_cart(tmp
                              headers=AUTH).json()
         # positive control of the replan: the path keeps clear of b1 (two footprints, 0.5 m)
         assert np.hypot(np.array(doc["x"]) - (START[0] + 3.0), np.array(doc["y"]) - START[1]).min() > 0.5
+
+
+def test_each_leg_keeps_its_own_speed_cap(svc: App):
+    """The legs' caps reach the planner: the reference sent is slow on the capped leg only."""
+    vias = VIAS[:1]  # two legs: to via 0 (x < b2 + 2), then to the goal
+    g, ref = _accept(svc, {"pose": GOAL, "via": vias, "leg_v_max": [0.2, None]})
+    t = np.linspace(0.0, float(ref.duration), 20001)
+    smp = ref.sample(t)
+    t_via = g["trajectory"]["via"][0]["t"]
+    assert float(np.abs(smp.v[t < t_via]).max()) <= 0.2 * (1.0 + 1e-3)
+    assert float(np.abs(smp.v[t > t_via]).max()) > 0.35  # the second leg is not held to the first's cap
+    # positive control: without the caps the first leg is faster
+    g0, ref0 = _accept(svc, {"pose": GOAL, "via": vias})
+    t0 = np.linspace(0.0, float(ref0.duration), 20001)
+    first = np.abs(ref0.sample(t0).v)[t0 < g0["trajectory"]["via"][0]["t"]]
+    assert float(first.max()) > 0.35
+

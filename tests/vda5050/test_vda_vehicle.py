@@ -68,7 +68,9 @@ def test_an_order_is_one_path_goal_through_its_released_nodes():
     assert body["mode"] == "path" and body["pose"] == [2.0, 0.5, 0.5]
     assert body["via"] == [{"pose": [1.0, 0.0], "tolerance": [0.05]}]
     assert body["tolerance"] == [0.1, 0.2]
-    assert body["limits"] == {"v_max": 0.3}  # the least maxSpeed of the base (the horizon's is not counted)
+    # each base edge's maxSpeed caps its leg (edge k arrives at the k-th node driven); the horizon's is not
+    # counted, and nothing caps the whole goal
+    assert body["leg_v_max"] == [0.6, 0.3] and "limits" not in body
     s = v.state_body()
     assert [n["nodeId"] for n in s["nodeStates"]] == ["n2", "n4", "n6"] and s["lastNodeId"] == "n0"
     # the via passed, then the goal succeeded: the nodes leave the state in order
