@@ -233,10 +233,22 @@ def plan_job(req: PlanRequest) -> dict[str, Any]:
             "cusps": len(ref.cusps),
             "planning_map": local.summary(),
             "via": list(ref.info.get("via", [])) if req.via else [],
+            "leg_v_max": _leg_caps(req),
         }
     except PlannerError as exc:
         return {"ok": False, "code": str(getattr(exc.code, "value", exc.code)), "message": str(exc),
                 "field": exc.field}
+
+
+def _leg_caps(req: PlanRequest) -> list[float] | None:
+    """[m/s] the speed cap of each leg the reference was timed with (:func:`planner.caps.leg_caps`: the
+    request's caps clipped to its v_max, v_max where it gave none); None when the request gave none."""
+    from planner.caps import leg_caps
+
+    if req.leg_v_max is None:
+        return None
+    caps = leg_caps(req.leg_v_max, len(req.leg_v_max), req.limits)
+    return [float(c) for c in caps] if caps is not None else [req.limits.v_max] * len(req.leg_v_max)
 
 
 def _rs_segments(ref: Any) -> list[Any]:
@@ -261,6 +273,8 @@ class PlanResult:
     planning_map: dict[str, Any] | None = None
     # path goals through vias: where the reference passes each (planner.via.passes, with the via)
     via: tuple[dict[str, Any], ...] = ()
+    # [m/s] path goals with leg_v_max: the cap each leg was timed with
+    leg_v_max: list[float] | None = None
 
 
 def _result(out: dict[str, Any], t0: float) -> PlanResult:
@@ -269,7 +283,7 @@ def _result(out: dict[str, Any], t0: float) -> PlanResult:
         raise PlanningFailed(out["code"], out["message"], field=out.get("field"))
     return PlanResult(out["reference"], out["duration"], out["length"], time.perf_counter() - t0,
                       out.get("reverse_length"), out.get("cusps"), out.get("planning_map"),
-                      tuple(out.get("via", ())))
+                      tuple(out.get("via", ())), out.get("leg_v_max"))
 
 
 class Planner(Protocol):

@@ -461,6 +461,8 @@ class TrajectorySummary(BaseModel):
     reverse_length: float | None = Field(None, description="[m] path goals: length driven backwards")
     cusps: int | None = Field(None, description="[-] path goals: changes of direction")
     via: list[ViaPass] | None = Field(None, description="path goals through vias: where each is passed")
+    leg_v_max: list[float] | None = Field(None, description="[m/s] path goals with leg_v_max: the speed cap "
+                                          "each leg was timed with (limits.v_max where none was given)")
 
 
 class GoalOut(BaseModel):

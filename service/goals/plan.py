@@ -100,6 +100,6 @@ async def plan_goal(
     summary = TrajectorySummary(
         kind="trajectory", duration=res.duration, length=res.length, plan_time=res.plan_time, start=start,
         planning=goal.planning, reverse_length=res.reverse_length, cusps=res.cusps,
-        via=via_passes(res),
+        via=via_passes(res), leg_v_max=res.leg_v_max,
     )
     return Plan(start, res.reference, summary)

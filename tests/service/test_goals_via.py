@@ -164,6 +164,7 @@ def test_each_leg_keeps_its_own_speed_cap(svc: App):
     t = np.linspace(0.0, float(ref.duration), 20001)
     smp = ref.sample(t)
     t_via = g["trajectory"]["via"][0]["t"]
+    assert g["trajectory"]["leg_v_max"] == [0.2, 0.5]  # the record: each leg's cap (v_max 0.5 by default)
     assert float(np.abs(smp.v[t < t_via]).max()) <= 0.2 * (1.0 + 1e-3)
     assert float(np.abs(smp.v[t > t_via]).max()) > 0.35  # the second leg is not held to the first's cap
     # positive control: without the caps the first leg is faster
@@ -171,4 +172,5 @@ def test_each_leg_keeps_its_own_speed_cap(svc: App):
     t0 = np.linspace(0.0, float(ref0.duration), 20001)
     first = np.abs(ref0.sample(t0).v)[t0 < g0["trajectory"]["via"][0]["t"]]
     assert float(first.max()) > 0.35
+    assert g0["trajectory"]["leg_v_max"] is None
 

@@ -157,12 +157,12 @@ def test_an_order_stops_at_its_decision_point_and_reports_its_horizon(stack):
     assert done["newBaseRequest"] is True
     assert done["errors"] == []
     t1 = time.time()
-    # the goal log: one path goal through (1, 0) to (2, 0), v_max from the edges, succeeded
+    # the goal log: one path goal through (1, 0) to (2, 0), its legs capped by the edges, succeeded
     goals = http.get("/v1/goals", params={"robot": "cart1", "limit": 5}).json()["items"]
     g = goals[0]
     assert g["state"] == "succeeded", g
     assert g["pose"][:2] == pytest.approx([2.0, 0.0], abs=1e-6)
-    assert g["limits"]["v_max"] == pytest.approx(0.4)
+    assert g["trajectory"]["leg_v_max"] == pytest.approx([0.4, 0.4])  # each edge's maxSpeed caps its leg
     FIGURES.setdefault("order_to_first_command", []).append(g["started_at"] - t0)
     # it stands at the decision point: stays there (no creep toward the horizon node at x = 3)
     tr = track(stack, t0, t1)
