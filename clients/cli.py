@@ -103,7 +103,7 @@ def via_pose(text: str) -> tuple[float, ...]:
     return vals
 
 
-def leg_caps(text: str) -> list[float | None]:
+def leg_speeds(text: str) -> list[float | None]:
     """``V,V,...``: one speed cap [m/s] per leg, each a finite number > 0 or ``-`` for none (an
     ``argparse`` type)."""
     out: list[float | None] = []
@@ -410,7 +410,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--via", type=via_pose, action="append", default=None, metavar="X,Y[,TH]",
                    help="path goals: a pose passed on the way, without a stop (repeat for more, in order; "
                    "X,Y alone: position only; TH in degrees with --deg)")
-    p.add_argument("--leg-v-max", type=leg_caps, default=None, metavar="V,V,...",
+    p.add_argument("--leg-v-max", type=leg_speeds, default=None, metavar="V,V,...",
                    help="path goals: a speed cap [m/s] per leg, one more than the --via poses (leg k ends "
                    "at via k, the last at the goal; '-' for no cap), e.g. --leg-v-max -,0.3,-")
     p.add_argument("--wait", action="store_true", help="wait for the end, showing progress")

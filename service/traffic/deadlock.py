@@ -324,8 +324,9 @@ class Deadlocks:
     async def _plan_aside(self, goal: CheckedGoal, start: Pose3, pose: Pose3) -> ReferenceTrajectory | None:
         """The step aside of ``goal``'s cart from ``start`` to ``pose``: exact Reeds-Shepp, reversing
         allowed, around the standing carts; then standing there.  None when it does not plan."""
-        # straight to the aside pose: no via, and its legs' caps go with them
-        aside = dataclasses.replace(goal, pose=pose, via=(), leg_v_max=None)
+        # straight to the aside pose, no via: one leg, capped by the least of the goal's legs' caps
+        caps = [c for c in goal.leg_v_max or () if c is not None]
+        aside = dataclasses.replace(goal, pose=pose, via=(), leg_v_max=(min(caps),) if caps else None)
         req = plan_request(aside, start, self._maps.ref, self._settings)
         req = dataclasses.replace(req, timing=Timing.RS_EXACT, reversing=Reversing.ALLOWED,
                                   reverse_penalty=None, cusp_penalty=None,

@@ -239,3 +239,26 @@ def test_a_deadlock_no_member_can_step_aside_from_is_broken_by_failing_its_young
         stops = [m for r, m in app.transport.sent if r == "b" and isinstance(m, Cancel) and m.goal_id == gb]
         assert stops and all(m.failed == "DEADLOCK" for m in stops), stops
         assert app.goal(ga)["state"] == "waiting" and app.goal(ga)["waiting_for"] == ["b"]
+
+
+def test_a_step_aside_drives_at_the_least_of_its_goals_leg_caps(tmp_path):
+    """A cart stepping aside drops its goal's vias and drives straight to the aside pose: at the least of its
+    legs' speed caps (a slow edge of a VDA 5050 order stays slow), at v_max when the goal has none."""
+    import asyncio
+    import dataclasses
+
+    from service.api.schemas import GoalIn
+    from service.goals.checks import check_goal
+
+    with in_process(tmp_path) as app:
+        body = GoalIn.model_validate({"pose": [3.0, 0.0, 0.0], "via": [[1.5, 0.0, 0.0]],
+                                      "leg_v_max": [None, 0.15]})
+        goal = check_goal("cart1", body, (0.01, 0.02))
+        deadlocks = app.runtime.deadlocks
+
+        def top_speed(g) -> float:
+            ref = asyncio.run(deadlocks._plan_aside(g, (0.0, 0.0, 0.0), (0.0, -2.0, 0.0)))  # noqa: SLF001
+            return float(np.abs(ref.sample(np.linspace(0.0, float(ref.duration), 2001)).v).max())
+
+        assert top_speed(goal) <= 0.15 * (1.0 + 1e-3)
+        assert top_speed(dataclasses.replace(goal, leg_v_max=None)) > 0.3  # positive control: uncapped
