@@ -238,7 +238,8 @@ def quickest_run(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None 
     """The quicker of the two timings of a run between rests: the time-optimal speed profile averaged
     into a jerk-limited one (:func:`planner.timing.topp.time_run_topp`) and the zone timing
     (:func:`time_run`), each certified on its samples; either may fail alone.  ``v_caps`` as for
-    :func:`time_run`.
+    :func:`time_run`.  The zone timing runs first: the TOPP one gives up as soon as its speed profile
+    alone lasts as long (it can only be slower once averaged), before it is checked on its samples.
 
     Raises
     ------
@@ -246,16 +247,19 @@ def quickest_run(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None 
         Both failed (the zone timing's error).
     """
     try:
-        fast = time_run_topp(pieces, limits, v_caps)
+        zoned = time_run(pieces, limits, v_caps)
+    except TimingError as exc:
+        zoned, error = None, exc
+    beat = math.inf if zoned is None else sum(p.duration for p in zoned)
+    try:
+        fast = time_run_topp(pieces, limits, v_caps, beat)
     except TimingError:
         fast = None
-    try:
-        zoned = time_run(pieces, limits, v_caps)
-    except TimingError:
+    if zoned is None:
         if fast is None:
-            raise
+            raise error
         return fast
-    if fast is None or sum(p.duration for p in zoned) <= sum(p.duration for p in fast):
+    if fast is None or beat <= sum(p.duration for p in fast):
         return zoned
     return fast
 

@@ -261,9 +261,12 @@ def check(prof: JerkProfile, pieces: list[Piece], limits: Limits, v_caps: np.nda
     return Breach(t[bad], ratio[bad], u[bad], (bad_alpha | bad_a)[bad] & ~bad_u[bad])
 
 
-def time_run_topp(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None = None) -> list[JerkProfile]:
+def time_run_topp(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None = None,
+                  beat: float = math.inf) -> list[JerkProfile]:
     """One profile per piece of a run between two rests, by TOPP and averaging (module docstring), with
     each of :data:`SHARPNESS_SHARES` in turn until one is certified; ``v_caps`` as for :func:`cells`.
+    ``beat`` [s]: a run whose speed profile lasts this long or longer is given up at once (another timing
+    of that duration is at hand; the checks of a slow profile's many samples would be wasted).
 
     Raises
     ------
@@ -273,14 +276,15 @@ def time_run_topp(pieces: list[Piece], limits: Limits, v_caps: np.ndarray | None
     error = None
     for share in SHARPNESS_SHARES:
         try:
-            return _time_run(pieces, limits, cells(pieces, limits, share, v_caps), v_caps)
+            return _time_run(pieces, limits, cells(pieces, limits, share, v_caps), v_caps, beat)
         except TimingError as exc:
             error = error or exc
     assert error is not None
     raise error
 
 
-def _time_run(pieces: list[Piece], limits: Limits, c: Cells, v_caps: np.ndarray | None) -> list[JerkProfile]:
+def _time_run(pieces: list[Piece], limits: Limits, c: Cells, v_caps: np.ndarray | None,
+              beat: float = math.inf) -> list[JerkProfile]:
     """:func:`time_run_topp` on the cells ``c`` of the run."""
     x_lim, acc, dec = c.x_lim.copy(), c.acc.copy(), c.dec.copy()
     if not np.all(x_lim > 0.0):
@@ -289,6 +293,9 @@ def _time_run(pieces: list[Piece], limits: Limits, c: Cells, v_caps: np.ndarray 
     swing_repairs = breach_repairs = 0
     while True:
         m = in_time(c.s, speed_profile(c, x_lim, acc, dec))
+        if float(m.t[-1]) >= beat:  # each repair only slows it further
+            raise TimingError(TimingStatus.LIMIT_EXCEEDED, f"the speed profile lasts {float(m.t[-1]):.3g} s, "
+                              f"not less than {beat:.3g} s")
         t_sw, peak = swings(m, ramp, limits)
         if t_sw.size and swing_repairs < MAX_SWING_REPAIRS:
             # a peak or a dip of speed passed in less than the ramp time: cut the bound on x over the

@@ -151,3 +151,23 @@ def test_explicit_reversing_modes_unchanged(mode, reverses):
     assert ref.info["reversing"] == mode
     assert (reverse_length(ref.segments) > 0.0) is reverses
     assert "quickest" not in ref.info
+
+
+def test_the_quicker_timing_is_kept_and_a_topp_profile_slower_than_the_zones_is_given_up():
+    """``quickest_run`` times the zones first and lets the TOPP timing give up once its speed profile alone
+    lasts as long (``beat``): the timing kept is the quicker of the two, as when both are completed (on one
+    alpha_max at its floor the TOPP profile's checks took 30 s for a timing the zones beat)."""
+    from planner.timing.piece import quickest_run, time_run
+    from planner.timing.segment import TimingError
+    from planner.timing.topp import time_run_topp
+
+    run = _pieces()
+    zoned = sum(p.duration for p in time_run(run, LIMITS))
+    fast = sum(p.duration for p in time_run_topp(run, LIMITS))
+    kept = sum(p.duration for p in quickest_run(run, LIMITS))
+    assert kept == pytest.approx(min(zoned, fast), rel=1e-12) and fast < zoned  # TOPP wins on this path
+    with pytest.raises(TimingError, match="not less than"):
+        time_run_topp(run, LIMITS, beat=0.5 * fast)  # slower than what is at hand: given up, not checked
+    slow = Limits(v_max=1.0, a_max=0.5, j_max=1.0, omega_max=1.2, alpha_max=0.01)  # the floor of alpha_max
+    ref = plan((0.0, 0.0, 0.0), (2.0, 1.0, 0.5), limits=slow)
+    verify(ref, slow)
