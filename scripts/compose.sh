@@ -163,37 +163,37 @@ choose_images() {  # the public images where they can be had, else the ones buil
   export REFCART_ZENOH_IMAGE
 }
 
+pick_built() {  # VAR PUBLIC LOCAL BUILD: unless VAR is set, PUBLIC when it can be pulled, else LOCAL, built by
+  local var=$1 public=$2 local_image=$3 build=$4  # the function BUILD when it is not here yet
+  [ -z "${!var:-}" ] || return 0
+  if pullable "$public"; then printf -v "$var" '%s' "$public"; return 0; fi
+  printf -v "$var" '%s' "$local_image"
+  have_image "$local_image" || "$build"
+}
+
+build_ros2_bridge() {  # the bridge image from the cached cargo build of scripts/ros2-bridge.sh
+  say "$PUBLIC_ROS2_BRIDGE_IMAGE cannot be pulled: building $ROS2_BRIDGE_IMAGE (scripts/ros2-bridge.sh)"
+  local bin ctx="$CACHE/ros2-bridge-context"
+  bin=$(bash scripts/ros2-bridge.sh | tail -1)
+  [ -x "$bin" ] || die "scripts/ros2-bridge.sh gave no binary"
+  rm -rf "$ctx"; mkdir -p "$ctx"; cp "$bin" "$ctx/"
+  docker build -q -t "$ROS2_BRIDGE_IMAGE" --build-arg "REFCART_PYTHON_IMAGE=$REFCART_PYTHON_IMAGE" \
+    -f docker/ros2-bridge.Dockerfile "$ctx" >/dev/null
+  rm -rf "$ctx"
+}
+
+build_ros2_robot() {  # the ROS 2 robot image from the pinned wheels of scripts/ros2-venv.sh
+  say "$PUBLIC_ROS2_IMAGE cannot be pulled: building $ROS2_IMAGE (the wheels of scripts/ros2-venv.sh)"
+  local reqs
+  eval "$(grep -m1 '^reqs=' scripts/ros2-venv.sh)"
+  docker build -q -t "$ROS2_IMAGE" --build-arg "REFCART_PYTHON_IMAGE=$REFCART_PYTHON_IMAGE" \
+    --build-arg "ROS2_REQUIREMENTS=${reqs[*]}" --build-arg "PIP_INDEX_URL=$REFCART_PIP_INDEX_URL" \
+    -f docker/ros2-robot.Dockerfile . >/dev/null
+}
+
 choose_ros2_images() {  # profile ros2: the bridge and the ROS 2 robot, public or built here
-  if [ -z "${REFCART_ROS2_BRIDGE_IMAGE:-}" ]; then
-    if pullable "$PUBLIC_ROS2_BRIDGE_IMAGE"; then REFCART_ROS2_BRIDGE_IMAGE=$PUBLIC_ROS2_BRIDGE_IMAGE
-    else
-      REFCART_ROS2_BRIDGE_IMAGE=$ROS2_BRIDGE_IMAGE
-      if ! have_image "$ROS2_BRIDGE_IMAGE"; then
-        say "$PUBLIC_ROS2_BRIDGE_IMAGE cannot be pulled: building $ROS2_BRIDGE_IMAGE (scripts/ros2-bridge.sh)"
-        local bin ctx="$CACHE/ros2-bridge-context"
-        bin=$(bash scripts/ros2-bridge.sh | tail -1)
-        [ -x "$bin" ] || die "scripts/ros2-bridge.sh gave no binary"
-        rm -rf "$ctx"; mkdir -p "$ctx"; cp "$bin" "$ctx/"
-        docker build -q -t "$ROS2_BRIDGE_IMAGE" --build-arg "REFCART_PYTHON_IMAGE=$REFCART_PYTHON_IMAGE" \
-          -f docker/ros2-bridge.Dockerfile "$ctx" >/dev/null
-        rm -rf "$ctx"
-      fi
-    fi
-  fi
-  if [ -z "${REFCART_ROS2_IMAGE:-}" ]; then
-    if pullable "$PUBLIC_ROS2_IMAGE"; then REFCART_ROS2_IMAGE=$PUBLIC_ROS2_IMAGE
-    else
-      REFCART_ROS2_IMAGE=$ROS2_IMAGE
-      if ! have_image "$ROS2_IMAGE"; then
-        say "$PUBLIC_ROS2_IMAGE cannot be pulled: building $ROS2_IMAGE (the wheels of scripts/ros2-venv.sh)"
-        local reqs
-        eval "$(grep -m1 '^reqs=' scripts/ros2-venv.sh)"
-        docker build -q -t "$ROS2_IMAGE" --build-arg "REFCART_PYTHON_IMAGE=$REFCART_PYTHON_IMAGE" \
-          --build-arg "ROS2_REQUIREMENTS=${reqs[*]}" --build-arg "PIP_INDEX_URL=$REFCART_PIP_INDEX_URL" \
-          -f docker/ros2-robot.Dockerfile . >/dev/null
-      fi
-    fi
-  fi
+  pick_built REFCART_ROS2_BRIDGE_IMAGE "$PUBLIC_ROS2_BRIDGE_IMAGE" "$ROS2_BRIDGE_IMAGE" build_ros2_bridge
+  pick_built REFCART_ROS2_IMAGE "$PUBLIC_ROS2_IMAGE" "$ROS2_IMAGE" build_ros2_robot
   export REFCART_ROS2_BRIDGE_IMAGE REFCART_ROS2_IMAGE
 }
 
