@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from control.kinematics import wrap_angle
-from planner.caps import SpeedCaps, leg_caps
+from planner.caps import leg_caps, span_caps
 from planner.errors import (
     GoalInCollision,
     InvalidInput,
@@ -441,9 +441,6 @@ def _segment_limits(segments: list[Segment], exact: list[Segment], limits: Limit
     if caps is None:
         return [limits] * len(exact)
     lengths = np.array([seg.length for seg in segments], dtype=float)
-    cuts = tuple(float(np.sum(lengths[:b])) for b in breaks)
-    if len(cuts) != len(caps) - 1:
-        return [dataclasses.replace(limits, v_max=float(min(caps)))] * len(exact)
-    ends = np.concatenate([[0.0], np.cumsum([seg.length for seg in exact])])
-    per = SpeedCaps(cuts, tuple(float(c) for c in caps)).per_span(ends)
+    cuts = [float(np.sum(lengths[:b])) for b in breaks]
+    per = span_caps(cuts, caps, [seg.length for seg in exact])
     return [dataclasses.replace(limits, v_max=float(v)) for v in per]

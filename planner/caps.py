@@ -51,6 +51,16 @@ class SpeedCaps:
         return float(self.per_span(np.array([s0, s1]))[0])
 
 
+def span_caps(cuts: Sequence[float], caps: Sequence[float], lengths: Sequence[float]) -> np.ndarray:
+    """[m/s] the cap of each of consecutive spans of ``lengths`` [m] along a path whose caps ``caps`` [m/s]
+    change at ``cuts`` [m] (:meth:`SpeedCaps.per_span`), shape (len(lengths),); caps that do not match the
+    cuts (one more cap than cuts; a cut dropped) give every span the least of them."""
+    if len(cuts) != len(caps) - 1:
+        return np.full(len(lengths), float(min(caps)))
+    ends = np.concatenate([[0.0], np.cumsum(np.asarray(lengths, dtype=float))])
+    return SpeedCaps(tuple(float(c) for c in cuts), tuple(float(v) for v in caps)).per_span(ends)
+
+
 def leg_caps(leg_v_max: Sequence[float | None] | None, legs: int, limits: Limits) -> tuple[float, ...] | None:
     """The caps [m/s] of the ``legs`` legs of a path from the request's ``leg_v_max`` (None: no cap), each
     at most ``limits.v_max``; None when none is below it (the limits alone bound the path).

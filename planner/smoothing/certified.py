@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from planner.caps import SpeedCaps
+from planner.caps import span_caps
 from planner.geometry import Segment, end_poses
 from planner.limits import Limits
 from planner.maps.map import Map
@@ -274,11 +274,5 @@ def cc_reference(
 def _piece_caps(pieces: list[Piece], cuts: list[float],
                 leg_v_max: Sequence[float] | None) -> np.ndarray | None:
     """[m/s] each piece's speed cap, shape (len(pieces),): the least of ``leg_v_max`` over its span, the
-    stretches changing at ``cuts`` [m] (:class:`planner.caps.SpeedCaps`); None without caps.  Caps that do
-    not match the cuts (a cut dropped) give every piece the least of them."""
-    if leg_v_max is None:
-        return None
-    ends = np.concatenate([[0.0], np.cumsum([p.length for p in pieces])])
-    if len(cuts) != len(leg_v_max) - 1:
-        return np.full(len(pieces), float(min(leg_v_max)))
-    return SpeedCaps(tuple(cuts), tuple(float(v) for v in leg_v_max)).per_span(ends)
+    stretches changing at ``cuts`` [m] (:func:`planner.caps.span_caps`); None without caps."""
+    return None if leg_v_max is None else span_caps(cuts, leg_v_max, [p.length for p in pieces])
